@@ -1,0 +1,55 @@
+"""`rheobatch simulate`: one forward run written to a folder."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+import numpy as np
+
+from .. import io
+from ..errors import InputError
+from ..scene import METHODS, PRESETS, from_dict, load, preset_dict
+from ..simulate import simulate
+
+
+def build_scene(scene_file, preset_name, overrides: dict):
+    if scene_file and preset_name:
+        raise InputError("--preset", "give a scene file or --preset, not both")
+    if scene_file:
+        sc = load(scene_file)
+        raw = sc.to_dict()
+    else:
+        raw = preset_dict(preset_name or "paper-case-1")
+    for sec, vals in overrides.items():
+        for k, v in vals.items():
+            if v is not None:
+                raw.setdefault(sec, {})[k] = v
+    return from_dict(raw)
+
+
+@click.command("simulate")
+@click.argument("scene_file", required=False, type=click.Path(dir_okay=False))
+@click.option("--preset", "preset_name", type=str, default=None,
+              help=f"built-in scene ({', '.join(PRESETS)}); default paper-case-1 when no SCENE_FILE")
+@click.option("--out", "out", required=True, type=click.Path(file_okay=False), help="output folder (must not exist)")
+@click.option("--overwrite", is_flag=True, help="replace an existing output folder")
+@click.option("--integrator", "method", type=click.Choice(METHODS), default=None, help="override integrator.method")
+@click.option("--dt", type=float, default=None, help="override integrator.dt [s]")
+@click.option("--quiet", is_flag=True, help="print nothing on success")
+def simulate_cmd(scene_file, preset_name, out, overwrite, method, dt, quiet):
+    """Run one forward simulation (SCENE_FILE is a TOML scene) and write Parquet tables to --out."""
+    sc = build_scene(scene_file, preset_name, {"integrator": {"method": method, "dt": dt}})
+    out = Path(out)
+    io.check_out_dir(out, overwrite)
+    res = simulate(sc)
+    with io.atomic_dir(out, overwrite) as tmp:
+        io.write_simulation(tmp, sc, res)
+    if not quiet:
+        peak = float(np.max(np.abs(res.total_fy)))
+        umax = float(np.max(np.linalg.norm(res.u_final, axis=1)))
+        eff = ", ".join(k for k, v in res.effects.items() if v is True) or "none"
+        click.echo(f"{res.method}: {len(res.times)} samples, {res.steps} steps; effects: {eff}")
+        click.echo(f"peak total bottom force {peak:.6g} N; final max displacement {umax:.6g} m; "
+                   f"wall time {res.wall_time:.3g} s")
+        click.echo(f"wrote {out}/ (forces.parquet, nodes.parquet"
+                   f"{', displacements.parquet' if res.displacements is not None else ''}, run.json)")

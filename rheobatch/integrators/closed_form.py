@@ -1,0 +1,114 @@
+"""Closed form for uniform, quasi-static scenes (model notes section 5).
+
+For a uniform material the deformation pattern is the elastic one, phi (the
+solution for a unit downward top displacement), scaled in time.  With s(t) the
+dashpot amplitude, the nodal force is F(t) = (c2/E) ds/dt K phi.  During
+release the body is stress free: s is frozen and the Voigt part recovers at
+rate E/c1.  Kelvin-Voigt (no flow): F = (d + (c1/E) d') K phi.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from scipy.sparse.linalg import spsolve
+
+from ..errors import InputError
+from ..result import SimResult
+from ..scene import Scene
+from .plan import constrained_dofs, phases, top_y_dofs
+
+
+def unit_pattern(scene: Scene) -> np.ndarray:
+    """phi (ndof,): quasi-static elastic displacement for a unit downward top displacement."""
+    m = scene.mesh
+    K = m.assemble(*_lame_unit(scene))
+    cons = constrained_dofs(scene, top_y=True)
+    free = np.setdiff1d(np.arange(m.n_dof), cons)
+    phi = np.zeros(m.n_dof)
+    phi[top_y_dofs(scene)] = -1.0
+    K = K.tocsr()
+    rhs = -K[free][:, cons] @ phi[cons]
+    phi[free] = spsolve(K[free][:, free].tocsc(), rhs)
+    return phi
+
+
+def _lame_unit(scene: Scene):
+    nu = scene.material.nu[0]
+    return nu / ((1 + nu) * (1 - 2 * nu)), 1 / (2 * (1 + nu))
+
+
+def amplitude(scene: Scene, t: np.ndarray):
+    """(d(t), s(t), s'(t), w(t)): top displacement, dashpot amplitude, its rate, and the
+    displacement amplitude of the pattern (all in m or m/s), at times t [s]."""
+    mat, eff, pr = scene.material, scene.effects, scene.protocol
+    E = mat.E[0]
+    c1 = mat.c1[0] if eff.voigt_viscosity else 0.0
+    V, tp, tk, d = pr.speed, pr.t_push, pr.t_keep, pr.depth
+    t = np.asarray(t, float)
+    push = t <= tp
+    keep = (t > tp) & (t <= tp + tk)
+    rel = t > tp + tk
+    dd = np.where(push, V * t, d)
+    w = dd.copy()
+    if eff.plastic_flow:
+        c2 = mat.c2[0]
+        a = E / (c1 + c2)
+        s_p = V * tp - (V / a) * (1 - a * c1 / E) * (-np.expm1(-a * tp))
+        s = np.where(push, V * t - (V / a) * (1 - a * c1 / E) * (-np.expm1(-a * t)), 0.0)
+        ds = np.where(push, V + (a * c1 * V / E - V) * np.exp(-a * t), 0.0)
+        tau = t - tp
+        s = np.where(keep | rel, d - (d - s_p) * np.exp(-a * np.minimum(tau, tk)), s)
+        ds = np.where(keep, a * (d - s_p) * np.exp(-a * tau), ds)
+        s_r = d - (d - s_p) * np.exp(-a * tk)
+    else:
+        s = np.zeros_like(t)
+        ds = np.zeros_like(t)
+        s_r = 0.0
+    tr = t - tp - tk
+    if c1 > 0:
+        w = np.where(rel, s_r + (d - s_r) * np.exp(-(E / c1) * tr), w)
+    else:
+        w = np.where(rel, s_r, w)
+    return dd, s, ds, w
+
+
+def run(scene: Scene) -> SimResult:
+    mat, eff = scene.material, scene.effects
+    if not mat.uniform:
+        raise InputError("integrator.method", "closed-form needs a uniform material (no layers)")
+    if eff.constraints != "exact":
+        raise InputError("integrator.method", "closed-form needs effects.constraints = 'exact'")
+    t0 = time.perf_counter()
+    m = scene.mesh
+    plist = phases(scene)
+    times = [np.zeros(1)]
+    for p in plist:
+        times.append(p.t0 + p.duration * np.arange(1, p.n_out + 1) / p.n_out)
+    times = np.concatenate(times)
+    phi = unit_pattern(scene)
+    E = mat.E[0]
+    Kphi = (m.assemble(*_lame_unit(scene)) @ phi) * E  # K(E) phi
+    bd = (m.bottom_nodes[:, None] * m.dim + np.arange(m.dim)).ravel()
+    Kb = Kphi[bd]
+    dd, s, ds, w = amplitude(scene, times)
+    pr = scene.protocol
+    # at a phase boundary the recorded value is the left limit (end of the phase)
+    if eff.plastic_flow:
+        amp = (mat.c2[0] / E) * ds
+    else:
+        c1 = mat.c1[0] if eff.voigt_viscosity else 0.0
+        rate = np.where(times <= pr.t_push, pr.speed, 0.0)
+        amp = np.where(times <= pr.t_push + pr.t_keep, dd + (c1 / E) * rate, 0.0)
+    amp = np.where(times > pr.t_push + pr.t_keep, 0.0, amp)
+    amp[0] = 0.0  # initial state at rest
+    forces = amp[:, None] * Kb[None, :]
+    disp = w[:, None] * phi[None, :]
+    nt = len(times)
+    return SimResult(
+        times=times, bottom_nodes=m.bottom_nodes, forces=forces.reshape(nt, -1, m.dim),
+        u_final=disp[-1].reshape(-1, m.dim),
+        displacements=disp.reshape(nt, -1, m.dim) if scene.output.displacements else None,
+        method="closed-form", effects=eff.as_dict(), dt=[], steps=0, wall_time=time.perf_counter() - t0,
+        phases=[dict(name=p.name, t0=p.t0, duration=p.duration, n_steps=0) for p in plist],
+        notes=["one elastic solve; exact for uniform quasi-static scenes"])

@@ -1,0 +1,158 @@
+"""Semi-implicit (inertia on) and quasi-static (inertia off) time stepping.
+
+Velocities are implicit: each step solves (M/dt + G_ff) v_f = M v_f^n/dt - F,
+G = sum_e (a2_lambda J_lambda^e + a2_mu J_mu^e), with the internal variables
+updated exactly (model notes section 3).  The model is linear and each phase
+has a fixed step, so the matrix is factored once per phase and parameter set
+(dense Cholesky: the free-DOF count of the meshes this tool targets is a few
+hundred to a few thousand) and each step back-substitutes.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .. import kernels
+from ..errors import SimulationError
+from ..material import step_coefficients
+from ..mesh import STRAIN_I, STRAIN_J
+from ..result import SimResult
+from ..scene import Scene
+from .plan import Phase, phases, ramped
+
+MAX_DENSE_FREE = 6000
+
+
+def lumped_mass(scene: Scene, scaling: float = 1.0) -> np.ndarray:
+    """(ndof,) lumped nodal masses [kg]: rho * V / nen per element, shared by its nodes."""
+    m = scene.mesh
+    node = np.zeros(m.n_nodes)
+    rho = scene.material.rho * scaling
+    np.add.at(node, m.conn.ravel(), np.repeat(rho * m.vol / (m.dim + 1), m.dim + 1))
+    return np.repeat(node, m.dim)
+
+
+def phase_coefficients(scene: Scene, plist: list[Phase], iv_update: str) -> np.ndarray:
+    """(n_phase, 2, N_COEF, ne) coefficients for each phase's step."""
+    k, k1, k2 = scene.material.modes(scene.effects)
+    out = [np.swapaxes(step_coefficients(k, k1, k2, p.dt, iv_update), 0, 1) for p in plist]
+    return np.ascontiguousarray(np.stack(out))
+
+
+class DenseOperators:
+    """Free-DOF blocks of J_lambda and J_mu per material group, built once per run.
+
+    Elements with equal parameters share every step coefficient, so the
+    system matrix of any step is a short sum over groups (one group for a
+    uniform body, one per layer otherwise)."""
+
+    def __init__(self, scene: Scene):
+        mat = scene.material
+        keys = np.stack([mat.E, mat.c1, mat.c2, mat.nu], axis=1)
+        _, self.first, self.group = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+        self.group = self.group.ravel()
+        self.mesh = scene.mesh
+        self._cache: dict[bytes, list] = {}
+
+    def blocks(self, free: np.ndarray):
+        key = free.tobytes()
+        if key not in self._cache:
+            out = []
+            for g in range(len(self.first)):
+                w = (self.group == g).astype(float)
+                Jl = self.mesh.assemble(w, 0.0)[free][:, free].toarray()
+                Jm = self.mesh.assemble(0.0, w)[free][:, free].toarray()
+                out.append((Jl, Jm))
+            self._cache[key] = out
+        return self._cache[key]
+
+    def factor(self, p: Phase, coef: np.ndarray, mass: np.ndarray | None) -> np.ndarray:
+        """Cholesky factor of (M/dt + G)_ff for one phase: (2, nf, nf) = (L, L^T)."""
+        nf = len(p.free)
+        if nf > MAX_DENSE_FREE:
+            raise SimulationError(f"{nf} free DOFs exceed the dense-solver limit {MAX_DENSE_FREE}; "
+                                  "use a coarser mesh")
+        S = np.zeros((nf, nf))
+        for g, (Jl, Jm) in enumerate(self.blocks(p.free)):
+            e = self.first[g]
+            S += coef[0, 1, e] * Jl + coef[1, 1, e] * Jm
+        if mass is not None:
+            S[np.diag_indices(nf)] += mass[p.free] / p.dt
+        try:
+            L = np.linalg.cholesky(S)
+        except np.linalg.LinAlgError:
+            raise SimulationError(f"phase {p.name}: system matrix is not positive definite "
+                                  "(degenerate material)") from None
+        return np.stack([L, np.ascontiguousarray(L.T)])
+
+
+RAMP_LEVELS = 6
+
+
+def run(scene: Scene, inertia: bool, extrapolate: bool = True, ramp: int | None = None) -> SimResult:
+    t_start = time.perf_counter()
+    m = scene.mesh
+    base = phases(scene)
+    ramp = (RAMP_LEVELS if inertia else 0) if ramp is None else ramp
+    plist = ramped(base, ramp)
+    iv = scene.integrator.iv_update
+    coef = phase_coefficients(scene, plist, iv)
+    mass = lumped_mass(scene) if inertia else None
+    ops = DenseOperators(scene)
+    Ls = [ops.factor(p, coef[i], mass) for i, p in enumerate(plist)]
+    args = pack(scene, plist, coef, Ls)
+    flow = scene.effects.plastic_flow
+    ne, ns, ndof = m.n_elem, m.n_strain, m.n_dof
+    u = np.zeros(ndof)
+    v = np.zeros(ndof)
+    thD = np.zeros(ne if flow else 0)
+    epD = np.zeros((ne if flow else 0, ns))
+    nt = 1 + sum(p.n_out for p in plist)
+    bdofs = (m.bottom_nodes[:, None] * m.dim + np.arange(m.dim)).ravel()
+    t_out = np.zeros(nt)
+    f_out = np.zeros((nt, len(bdofs)))
+    u_out = np.zeros((nt if scene.output.displacements else 0, ndof))
+    kernels._run_implicit(m.conn, m.grads, m.vol, STRAIN_I[m.dim], STRAIN_J[m.dim],
+                          mass if inertia else np.zeros(0), flow, *args, extrapolate, bdofs,
+                          u, v, thD, epD, t_out, f_out, u_out)
+    if not np.all(np.isfinite(f_out)):
+        raise SimulationError("non-finite force in the semi-implicit run")
+    wall = time.perf_counter() - t_start
+    return SimResult(
+        times=t_out, bottom_nodes=m.bottom_nodes, forces=f_out.reshape(nt, -1, m.dim),
+        u_final=u.reshape(-1, m.dim),
+        displacements=u_out.reshape(nt, -1, m.dim) if scene.output.displacements else None,
+        method="semi-implicit" if inertia else "quasi-static",
+        effects=scene.effects.as_dict(), dt=[p.dt for p in base], steps=sum(p.n_steps for p in plist),
+        wall_time=wall, phases=[dict(name=p.name, t0=p.t0, duration=p.duration, n_steps=p.n_steps) for p in base],
+        notes=[f"iv_update={iv}", f"start ramp levels={ramp}"])
+
+
+def pack(scene: Scene, plist: list[Phase], coef: np.ndarray, Ls: list[np.ndarray] | None):
+    """Phase arrays in the order the kernels take them (after mass, flow)."""
+    ph_nsteps = np.array([p.n_steps for p in plist], np.int64)
+    ph_dt = np.array([p.dt for p in plist])
+    ph_rec = np.array([p.rec for p in plist], np.int64)
+    ph_recoff = np.array([p.rec_off for p in plist], np.int64)
+    ph_cont = np.array([p.cont for p in plist], np.bool_)
+    ph_free_ptr = np.cumsum([0] + [len(p.free) for p in plist]).astype(np.int64)
+    ph_free = np.concatenate([p.free for p in plist]).astype(np.int64)
+    ph_vc = np.stack([p.vc for p in plist])
+    ph_gc0 = np.stack([p.gc0 for p in plist])
+    ph_omega = np.full(len(plist), scene.effects.omega if scene.effects.constraints == "lagrange" else 0.0)
+    if Ls is None:
+        return ph_nsteps, ph_dt, ph_rec, ph_recoff, ph_cont, coef, ph_free_ptr, ph_free, ph_vc, ph_gc0, ph_omega
+    ph_L = stack_factors(Ls)
+    return (ph_nsteps, ph_dt, ph_rec, ph_recoff, ph_cont, coef, ph_free_ptr, ph_free, ph_L,
+            ph_vc, ph_gc0, ph_omega)
+
+
+def stack_factors(Ls: list[np.ndarray]) -> np.ndarray:
+    """(n_phase, 2, nmax, nmax) zero-padded stack of per-phase factors."""
+    nmax = max(L.shape[1] for L in Ls)
+    out = np.zeros((len(Ls), 2, nmax, nmax))
+    for i, L in enumerate(Ls):
+        n = L.shape[1]
+        out[i, :, :n, :n] = L
+    return out

@@ -1,0 +1,145 @@
+"""Material parameters -> per-element mode constants and per-step update coefficients.
+
+Each element carries E [Pa], c1 [Pa*s], c2 [Pa*s], Poisson ratio and density
+[kg/m^3].  Eq. 1 of the paper maps X in {E, c1, c2} to a Lame pair
+(lambda_X, mu_X).  Per Lame mode the element is a Voigt element (spring k,
+dashpot k1) in series with a dashpot k2 (model notes section 2).
+
+The state of a mode is its dashpot strain e_D (theta_D for the lambda mode,
+the strain tensor eps_D for the mu mode).  Over a step of length dt with the
+total strain varying linearly (rate r) the update is exact (notes section 3):
+
+    e_D+ = e_D + omx * (e - e_D) + cr * r           omx = 1 - exp(-alpha dt)
+    s_bar = a1 * (e - e_D) + a2 * r                  mean mode stress over the step
+    s(t)  = kap * (e - e_D) + eta * de/dt            instantaneous mode stress
+
+COEF_NAMES fixes the row order of the coefficient arrays the kernels read.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+COEF_NAMES = ("a1", "a2", "omx", "cr", "kap", "eta")
+N_COEF = len(COEF_NAMES)
+
+
+@dataclass(frozen=True)
+class Effects:
+    """Which physics a scene asks for.  Switched-off effects are not simulated at all."""
+
+    inertia: bool = True
+    voigt_viscosity: bool = True  # c1; off -> Maxwell body
+    plastic_flow: bool = True  # c2; off -> Kelvin-Voigt body, no internal variables
+    release: bool = True
+    constraints: str = "exact"  # "exact" prescribed DOFs or "lagrange" (paper Eq. 2)
+    omega: float = 0.0  # [rad/s] Eq. 2 stabilisation, lagrange only
+
+    def as_dict(self) -> dict:
+        return dict(inertia=self.inertia, voigt_viscosity=self.voigt_viscosity,
+                    plastic_flow=self.plastic_flow, release=self.release,
+                    constraints=self.constraints, omega=self.omega)
+
+
+def lame(X, nu):
+    """Eq. 1: (lambda_X, mu_X) for a modulus or viscosity X and Poisson ratio nu."""
+    X = np.asarray(X, float)
+    nu = np.asarray(nu, float)
+    return X * nu / ((1 + nu) * (1 - 2 * nu)), X / (2 * (1 + nu))
+
+
+@dataclass(frozen=True, eq=False)
+class ElementMaterial:
+    """Per-element parameter arrays, all shape (n_elem,)."""
+
+    E: np.ndarray
+    c1: np.ndarray
+    c2: np.ndarray
+    nu: np.ndarray
+    rho: np.ndarray
+
+    @property
+    def uniform(self) -> bool:
+        return all(np.all(a == a[0]) for a in (self.E, self.c1, self.c2, self.nu, self.rho))
+
+    def modes(self, effects: Effects):
+        """(k, k1, k2) per mode as arrays of shape (2, n_elem); k2 = inf when flow is off."""
+        kl, km = lame(self.E, self.nu)
+        c1 = self.c1 if effects.voigt_viscosity else np.zeros_like(self.c1)
+        k1l, k1m = lame(c1, self.nu)
+        if effects.plastic_flow:
+            k2l, k2m = lame(self.c2, self.nu)
+        else:
+            k2l = k2m = np.full_like(kl, np.inf)
+        return np.stack([kl, km]), np.stack([k1l, k1m]), np.stack([k2l, k2m])
+
+
+def phi1(x):
+    """(1 - exp(-x)) / x, accurate for small x."""
+    x = np.asarray(x, float)
+    out = np.ones_like(x)
+    nz = x > 1e-300
+    out[nz] = -np.expm1(-x[nz]) / x[nz]
+    return out
+
+
+def one_minus_phi1(x):
+    """1 - (1 - exp(-x)) / x without cancellation (series below x = 1e-3)."""
+    x = np.asarray(x, float)
+    out = np.empty_like(x)
+    small = x < 1e-3
+    xs = x[small]
+    out[small] = xs / 2 - xs**2 / 6 + xs**3 / 24 - xs**4 / 120 + xs**5 / 720
+    xl = x[~small]
+    out[~small] = 1 + np.expm1(-xl) / xl
+    return out
+
+
+def step_coefficients(k, k1, k2, dt: float, iv_update: str = "exact", kv_theta: float = 0.5):
+    """Coefficient array (N_COEF, *k.shape) for one step of length dt [s].
+
+    iv_update = "exact" uses the exponential update above; "backward-euler"
+    replaces it by the first-order implicit update (kept for the accuracy
+    study: it biases the relaxation rate by about alpha dt / 2).  Where k2 is
+    infinite (no plastic flow) the mode is Kelvin-Voigt: no internal variable,
+    mean stress k (e + kv_theta r dt) + k1 r.
+    """
+    k, k1, k2 = (np.asarray(a, float) for a in (k, k1, k2))
+    out = np.zeros((N_COEF,) + k.shape)
+    flow = np.isfinite(k2)
+    kv = ~flow
+    # Kelvin-Voigt / elastic modes
+    out[0][kv] = k[kv]
+    out[1][kv] = k1[kv] + kv_theta * k[kv] * dt
+    out[4][kv] = k[kv]
+    out[5][kv] = k1[kv]
+    if np.any(flow):
+        kf, k1f, k2f = k[flow], k1[flow], k2[flow]
+        s = k1f + k2f
+        alpha = kf / s
+        x = alpha * dt
+        kap = kf * k2f / s
+        eta = k1f * k2f / s
+        if iv_update == "exact":
+            p1 = phi1(x)
+            omx = x * p1
+            a1 = kap * p1
+            a2 = eta + (k2f * k2f / s) * one_minus_phi1(x)
+        elif iv_update == "backward-euler":
+            # e_D+ = (e_D + dt alpha (e+ - ...)): with e+ = e + r dt,
+            # e_D+ = e_D + x/(1+x) (e - e_D) + dt (x + beta)/(1+x) r, beta = k1/(k1+k2)
+            beta = k1f / s
+            omx = x / (1 + x)
+            cr_be = dt * (x + beta) / (1 + x)
+            a1 = k2f * omx / dt
+            a2 = k2f * cr_be / dt
+        else:
+            raise ValueError("integrator.iv_update: must be 'exact' or 'backward-euler'")
+        out[0][flow] = a1
+        out[1][flow] = a2
+        out[2][flow] = omx
+        out[3][flow] = dt * a2 / k2f
+        out[4][flow] = kap
+        out[5][flow] = eta
+    return out

@@ -1,0 +1,34 @@
+import numpy as np
+import pytest
+
+import rheobatch as rb
+from rheobatch.simulate import simulate
+
+
+@pytest.fixture(scope="session")
+def paper_refs():
+    """Reference (Radau) runs of both paper cases, computed once per test session."""
+    out = {}
+    for case in ("paper-case-1", "paper-case-2"):
+        sc = rb.preset(case)
+        out[case] = simulate(sc.replace(integrator={"rtol": 1e-7}), "reference")
+    return out
+
+
+def small_scene(**over):
+    """A 3 x 3 x 3 node body with case-2 parameters and short phases (fast to run)."""
+    d = {
+        "mesh": {"nodes": [3, 3, 3], "spacing": [0.02, 0.02, 0.02]},
+        "material": {"E": 300.0, "c1": 200.0, "c2": 500.0, "poisson": 0.35, "density": 1000.0},
+        "protocol": {"depth": 0.01, "t_push": 8.0, "t_keep": 6.0, "t_release": 6.0},
+        "integrator": {"dt": 0.05},
+        "output": {"dt": 0.5},
+    }
+    for sec, vals in over.items():
+        d.setdefault(sec, {}).update(vals)
+    return rb.from_dict(d)
+
+
+def rel_err(a, b):
+    a, b = np.asarray(a), np.asarray(b)
+    return float(np.max(np.abs(a - b)) / np.max(np.abs(b)))

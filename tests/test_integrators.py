@@ -1,0 +1,193 @@
+"""Integrators against the closed form, the reference integrator and each other."""
+import numpy as np
+import pytest
+
+import rheobatch as rb
+from rheobatch.errors import SimulationError
+from rheobatch.integrators import explicit
+from rheobatch.simulate import simulate
+
+from .conftest import rel_err, small_scene
+
+LAYERED = {"layers": [{"y_top": 0.02, "E": 150.0, "c1": 100.0}, {"y_top": 0.04, "c2": 900.0, "poisson": 0.3}]}
+
+
+@pytest.mark.parametrize("case", ["paper-case-1", "paper-case-2"])
+@pytest.mark.parametrize("dt", [0.1, 1.0])
+def test_quasi_static_matches_closed_form(case, dt):
+    """For a uniform body the quasi-static scheme is exact (the strain is linear in time within
+    a phase), so it must match the closed form at round-off for any step."""
+    sc = rb.preset(case).replace(effects={"inertia": False}, integrator={"dt": dt})
+    cf = simulate(sc, "closed-form")
+    qs = simulate(sc, "quasi-static")
+    assert cf.method == "closed-form" and qs.method == "quasi-static"
+    np.testing.assert_array_equal(cf.times, qs.times)
+    pk = qs.times <= sc.protocol.t_push + sc.protocol.t_keep
+    assert rel_err(qs.total_fy[pk], cf.total_fy[pk]) < 1e-10
+    assert rel_err(qs.forces[pk], cf.forces[pk]) < 1e-10
+    assert rel_err(qs.displacements, cf.displacements) < 1e-10
+    # in release the displacement relaxes exponentially (not linearly), so the step is no
+    # longer exact there; the bottom force stays zero to 1e-9 of the peak
+    assert np.max(np.abs(qs.total_fy[~pk])) < 1e-9 * np.max(np.abs(cf.total_fy))
+
+
+def test_closed_form_matches_reference_quasi_static():
+    sc = small_scene(effects={"inertia": False})
+    cf = simulate(sc)
+    assert cf.method == "closed-form"  # auto picks it for uniform quasi-static scenes
+    ref = simulate(sc.replace(integrator={"rtol": 1e-11}), "reference")
+    assert rel_err(cf.total_fy, ref.total_fy) < 1e-9
+    assert rel_err(cf.displacements, ref.displacements) < 1e-9
+
+
+@pytest.mark.parametrize("case", ["paper-case-1", "paper-case-2"])
+def test_semi_implicit_light_inertia_matches_closed_form(case):
+    sc = rb.preset(case).replace(material={"density": 1.0}, integrator={"dt": 0.1})
+    si = simulate(sc)
+    assert si.method == "semi-implicit"
+    cf = simulate(sc, "closed-form")
+    assert rel_err(si.total_fy, cf.total_fy) < 1e-4
+
+
+@pytest.mark.parametrize("case", ["paper-case-1", "paper-case-2"])
+def test_paper_cases_default_integrator_matches_reference(case, paper_refs):
+    sc = rb.preset(case)
+    res = simulate(sc)
+    assert res.method == "semi-implicit" and res.effects["inertia"]
+    ref = paper_refs[case]
+    np.testing.assert_allclose(res.times, ref.times, rtol=0, atol=1e-9)
+    assert rel_err(res.total_fy, ref.total_fy) < 1e-4
+
+
+def test_explicit_matches_reference_where_affordable():
+    sc = small_scene(material={"density": 1e5}, integrator={"dt": 0.01})
+    ex = simulate(sc, "explicit")
+    assert ex.method == "explicit"
+    ref = simulate(sc.replace(integrator={"rtol": 1e-10}), "reference")
+    assert rel_err(ex.total_fy, ref.total_fy) < 1e-3
+
+
+def test_explicit_substeps_below_its_limit_and_refuses_over_max_steps():
+    sc = small_scene(material={"density": 1e5}, integrator={"dt": 1.0})
+    dtc = explicit.critical_step(sc)
+    ex = simulate(sc, "explicit")
+    assert max(ex.dt) <= 0.9 * dtc * (1 + 1e-12)
+    assert np.all(np.isfinite(ex.forces))
+    with pytest.raises(SimulationError, match=r"critical step .* over integrator.max_steps = 100;"):
+        simulate(sc.replace(integrator={"max_steps": 100}), "explicit")
+
+
+def test_explicit_critical_step_is_sharp():
+    """Above the computed limit the scheme does blow up (so the limit is not just conservative)."""
+    sc = small_scene(material={"density": 1e5}, protocol={"t_push": 2.0, "t_keep": 2.0},
+                     effects={"release": False}, output={"dt": 1.0})
+    dtc = explicit.critical_step(sc)
+    stable = explicit.run(sc.replace(integrator={"dt": 0.99 * dtc}), dt_crit=0.99 * dtc / 0.9)
+    blown = explicit.run(sc.replace(integrator={"dt": 1.5 * dtc}), dt_crit=1.5 * dtc / 0.9)
+    peak = np.abs(stable.total_fy).max()
+    assert np.all(np.isfinite(stable.forces)) and peak < 1.0
+    assert np.abs(blown.total_fy).max() > 1e6 * peak
+
+
+def _order(errs, ratio=2.0):
+    return np.log(errs[-2] / errs[-1]) / np.log(ratio)
+
+
+def test_convergence_orders():
+    """Observed orders from three steps on a layered (non-proportional) quasi-static body."""
+    sc = small_scene(effects={"inertia": False}, material=LAYERED)
+    ref = simulate(sc.replace(integrator={"rtol": 1e-11}), "reference")
+    orders = {}
+    for iv in ("exact", "backward-euler"):
+        errs = [rel_err(simulate(sc.replace(integrator={"dt": dt, "iv_update": iv}), "quasi-static").total_fy,
+                        ref.total_fy) for dt in (0.2, 0.1, 0.05)]
+        orders[iv] = _order(errs)
+    assert 1.8 < orders["exact"] < 2.6, orders
+    assert 0.8 < orders["backward-euler"] < 1.3, orders
+
+
+def test_semi_implicit_and_explicit_orders_with_inertia():
+    """With inertia the implicit velocity step is backward Euler in the momentum: first order;
+    symplectic Euler is first order too."""
+    sc = small_scene(material={"density": 1e5})
+    ref = simulate(sc.replace(integrator={"rtol": 1e-10}), "reference")
+    errs = [rel_err(simulate(sc.replace(integrator={"dt": dt}), "semi-implicit").total_fy, ref.total_fy)
+            for dt in (0.02, 0.01, 0.005)]
+    assert 0.8 < _order(errs) < 1.3
+    dtc = explicit.critical_step(sc)
+    errs = [rel_err(simulate(sc.replace(integrator={"dt": f * dtc}), "explicit").total_fy, ref.total_fy)
+            for f in (0.4, 0.2, 0.1)]
+    assert 0.8 < _order(errs) < 1.3
+
+
+def test_effects_off_equal_negligible_effects():
+    base = small_scene(effects={"inertia": False})
+    a = simulate(base.replace(effects={"plastic_flow": False}), "quasi-static")
+    b = simulate(base.replace(material={"c2": 1e12}), "quasi-static")
+    assert rel_err(a.total_fy, b.total_fy) < 1e-7
+    a = simulate(base.replace(effects={"voigt_viscosity": False}), "quasi-static")
+    b = simulate(base.replace(material={"c1": 1e-9}), "quasi-static")
+    assert rel_err(a.total_fy, b.total_fy) < 1e-7 and rel_err(a.u_final, b.u_final) < 1e-7
+    dyn = small_scene(material={"density": 1e-6})
+    a = simulate(dyn, "semi-implicit")
+    b = simulate(dyn, "quasi-static")
+    assert not b.effects["inertia"]
+    assert rel_err(a.total_fy, b.total_fy) < 1e-7
+    a = simulate(base.replace(effects={"release": False}))
+    b = simulate(base)
+    n = len(a.times)
+    assert len(b.times) > n and not any(p["name"] == "release" for p in a.phases)
+    assert rel_err(a.total_fy, b.total_fy[:n]) < 1e-12
+
+
+def test_switched_off_effects_allocate_no_state():
+    """Kelvin-Voigt runs carry no internal variables; quasi-static runs no mass."""
+    sc = small_scene(effects={"inertia": False, "plastic_flow": False})
+    res = simulate(sc, "quasi-static")
+    assert res.effects == {**res.effects, "plastic_flow": False, "inertia": False}
+    # closed form of the Kelvin-Voigt body: F = (d + (c1/E) d') K phi
+    cf = simulate(sc, "closed-form")
+    pk = res.times <= sc.protocol.t_push + sc.protocol.t_keep
+    assert rel_err(res.total_fy[pk], cf.total_fy[pk]) < 1e-10
+    # release: the body is stress free; the first step after the jump carries an O(dt) rate
+    # error of the trapezoidal Kelvin-Voigt step (measured 6.6e-4 of the peak at dt = 0.05 s)
+    assert np.max(np.abs(res.total_fy[~pk])) < 1e-3 * np.max(np.abs(cf.total_fy))
+
+
+def test_plane_strain_equals_slab_with_z_held():
+    base = rb.preset("paper-case-2").to_dict()
+    h = 0.01
+    s2 = rb.from_dict({**base, "mesh": {"dim": 2, "nodes": [5, 5], "spacing": [h, h], "thickness": h},
+                       "effects": {"inertia": False}})
+    s3 = rb.from_dict({**base, "mesh": {"dim": 3, "nodes": [5, 5, 2], "spacing": [h, h, h], "hold_z": True},
+                       "effects": {"inertia": False}})
+    r2, r3 = simulate(s2), simulate(s3)
+    # same body, different simplex splits: equal to discretisation error (measured 1.1e-3 here,
+    # 2.2e-4 at 17 x 17 nodes)
+    assert abs(r2.total_fy.max() / r3.total_fy.max() - 1) < 2e-3
+    # and each 2D integrator agrees with the 2D closed form
+    qs2 = simulate(s2, "quasi-static")
+    assert rel_err(qs2.total_fy, r2.total_fy) < 1e-10
+
+
+def test_layers_with_equal_parameters_equal_uniform_body():
+    sc = small_scene(effects={"inertia": False})
+    lay = sc.replace(material={"layers": [{"y_top": 0.02}, {"y_top": 0.04}]})
+    a, b = simulate(sc, "quasi-static"), simulate(lay, "quasi-static")
+    np.testing.assert_allclose(a.forces, b.forces, rtol=0, atol=1e-14 * np.abs(a.forces).max())
+
+
+def test_layered_semi_implicit_matches_reference():
+    sc = small_scene(material=LAYERED)
+    ref = simulate(sc.replace(integrator={"rtol": 1e-9}), "reference")
+    si = simulate(sc.replace(integrator={"dt": 0.02}))
+    assert rel_err(si.total_fy, ref.total_fy) < 2e-3
+
+
+def test_lagrange_constraints_converge_to_exact():
+    sc = small_scene()
+    exact = simulate(sc)
+    errs = [rel_err(simulate(sc.replace(effects={"constraints": "lagrange", "omega": om})).total_fy,
+                    exact.total_fy) for om in (10.0, 100.0, 1000.0)]
+    assert errs[0] > errs[1] > errs[2]
+    assert errs[2] < 1e-6

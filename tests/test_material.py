@@ -1,0 +1,62 @@
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from rheobatch.material import COEF_NAMES, lame, one_minus_phi1, step_coefficients
+
+A1, A2, OMX, CR, KAP, ETA = range(len(COEF_NAMES))
+
+
+def test_eq1_lame_constants():
+    lam, mu = lame(300.0, 0.35)
+    np.testing.assert_allclose(lam, 300 * 0.35 / (1.35 * 0.3))
+    np.testing.assert_allclose(mu, 300 / 2.7)
+
+
+@pytest.mark.parametrize("dt", [1e-3, 0.1, 2.0, 50.0])
+def test_exact_update_matches_ode(dt):
+    """e_D update and mean stress over a step with linear strain, against solve_ivp."""
+    k, k1, k2 = 3.0, 2.0, 5.0
+    e0, eD0, r = 0.3, 0.1, -0.02
+    alpha, beta = k / (k1 + k2), k1 / (k1 + k2)
+    sol = solve_ivp(lambda t, y: [alpha * (e0 + r * t - y[0]) + beta * r], (0, dt), [eD0],
+                    rtol=1e-12, atol=1e-14, dense_output=True)
+    eD1 = sol.y[0, -1]
+    c = step_coefficients(np.array([k]), np.array([k1]), np.array([k2]), dt)[:, 0]
+    np.testing.assert_allclose(eD0 + c[OMX] * (e0 - eD0) + c[CR] * r, eD1, rtol=1e-10)
+    # the mean stress is k2 (eD1 - eD0) / dt, and is the time average of s = k2 de_D/dt
+    s_bar = c[A1] * (e0 - eD0) + c[A2] * r
+    np.testing.assert_allclose(s_bar, k2 * (eD1 - eD0) / dt, rtol=1e-10)
+    # instantaneous stress at the step end
+    s_end = c[KAP] * (e0 + r * dt - eD1) + c[ETA] * r
+    np.testing.assert_allclose(s_end, k2 * (alpha * (e0 + r * dt - eD1) + beta * r), rtol=1e-10)
+
+
+def test_small_step_limits_are_continuous():
+    k, k1, k2 = np.array([3.0]), np.array([2.0]), np.array([5.0])
+    c = step_coefficients(k, k1, k2, 1e-9)[:, 0]
+    np.testing.assert_allclose(c[A1], c[KAP], rtol=1e-8)
+    np.testing.assert_allclose(c[A2], c[ETA], rtol=1e-8)
+    # the series branch agrees with the direct formula where both are accurate
+    x = np.array([0.9e-3, 0.99e-3])
+    direct = 1 + np.expm1(-x) / x
+    np.testing.assert_allclose(one_minus_phi1(x), direct, rtol=1e-11)
+
+
+def test_kelvin_voigt_limit():
+    """c2 -> infinity: the three-element coefficients tend to the Kelvin-Voigt ones."""
+    k, k1, dt = np.array([3.0]), np.array([2.0]), 0.1
+    kv = step_coefficients(k, k1, np.array([np.inf]), dt)[:, 0]
+    big = step_coefficients(k, k1, np.array([1e9]), dt)[:, 0]
+    for i in (A1, A2, KAP, ETA):
+        np.testing.assert_allclose(big[i], kv[i], rtol=1e-7)
+
+
+def test_backward_euler_rate_bias():
+    """Backward Euler relaxes at ln(1 + alpha dt)/dt instead of alpha: bias ~ alpha dt / 2."""
+    k, k1, k2 = np.array([3.0]), np.array([2.0]), np.array([5.0])
+    alpha = 3.0 / 7.0
+    for dt in (0.05, 0.01):
+        c = step_coefficients(k, k1, k2, dt, iv_update="backward-euler")[:, 0]
+        rate = -np.log(1 - c[OMX]) / dt
+        np.testing.assert_allclose((alpha - rate) / alpha, alpha * dt / 2, rtol=0.05)

@@ -1,0 +1,115 @@
+import numpy as np
+import pytest
+
+from rheobatch import kernels
+from rheobatch.mesh import STRAIN_I, STRAIN_J, STRAIN_W, box3d, rect2d
+
+from .reference import force as ref_force
+from .reference import strain as ref_strain
+
+
+@pytest.fixture(params=["3d", "2d-up", "2d-down"])
+def mesh(request):
+    if request.param == "3d":
+        return box3d(5, 5, 5, 0.01, 0.01, 0.01)
+    return rect2d(5, 4, 0.01, 0.015, diagonal=request.param[3:], thickness=0.2)
+
+
+def test_paper_mesh_counts():
+    m = box3d(5, 5, 5, 0.01, 0.01, 0.01)
+    assert (m.n_nodes, m.n_elem) == (125, 384)
+    assert len(m.bottom_nodes) == len(m.top_nodes) == 25
+    assert np.all(m.vol > 0)
+    np.testing.assert_allclose(m.vol.sum(), 0.04**3, rtol=1e-13)
+    # six equal tetrahedra per cube
+    np.testing.assert_allclose(m.vol, 1e-6 / 6, rtol=1e-12)
+
+
+def test_2d_counts_and_area():
+    m = rect2d(5, 4, 0.01, 0.015, thickness=0.2)
+    assert (m.n_nodes, m.n_elem) == (20, 24)
+    np.testing.assert_allclose(m.vol.sum(), 0.04 * 0.045 * 0.2, rtol=1e-13)
+
+
+def test_conforming_split_shares_faces():
+    """Every interior face of the 6-tet split is shared by exactly two tetrahedra."""
+    m = box3d(3, 3, 3, 1.0, 1.0, 1.0)
+    faces = {}
+    for tet in m.conn:
+        for skip in range(4):
+            f = tuple(sorted(np.delete(tet, skip)))
+            faces[f] = faces.get(f, 0) + 1
+    assert set(faces.values()) <= {1, 2}
+    boundary = sum(1 for v in faces.values() if v == 1)
+    assert boundary == 6 * 4 * 2  # 6 sides, 4 squares each, 2 triangles per square
+
+
+def test_patch_test_homogeneous_strain(mesh):
+    rng = np.random.default_rng(0)
+    d = mesh.dim
+    G = rng.normal(size=(d, d))
+    u = (mesh.coords @ G.T).ravel()
+    th, ep = kernels.element_strain(u, mesh.conn, mesh.grads, STRAIN_I[d], STRAIN_J[d])
+    S = 0.5 * (G + G.T)
+    np.testing.assert_allclose(th, np.trace(G), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(ep, np.broadcast_to(S[STRAIN_I[d], STRAIN_J[d]], ep.shape), rtol=0, atol=1e-12)
+    # a homogeneous stress gives zero force at every interior node
+    s_lam = np.full(mesh.n_elem, 1.3)
+    s_mu = np.broadcast_to(S[STRAIN_I[d], STRAIN_J[d]], ep.shape).copy()
+    f = kernels.element_force(mesh.conn, mesh.grads, mesh.vol, STRAIN_I[d], STRAIN_J[d], s_lam, s_mu, mesh.n_dof)
+    x = mesh.coords
+    interior = np.all((x > x.min(0) + 1e-9) & (x < x.max(0) - 1e-9), axis=1)
+    if interior.any():
+        assert np.max(np.abs(f.reshape(-1, d)[interior])) < 1e-12 * np.max(np.abs(f))
+
+
+def test_kernels_match_numpy_reference(mesh):
+    rng = np.random.default_rng(1)
+    d = mesh.dim
+    u = rng.normal(size=mesh.n_dof)
+    th, ep = kernels.element_strain(u, mesh.conn, mesh.grads, STRAIN_I[d], STRAIN_J[d])
+    th_r, ep_r = ref_strain(u, mesh.coords, mesh.conn)
+    np.testing.assert_allclose(th, th_r, rtol=1e-11, atol=1e-11 * np.abs(th_r).max())
+    np.testing.assert_allclose(ep, ep_r, rtol=1e-11, atol=1e-11 * np.abs(ep_r).max())
+    s_lam = rng.normal(size=mesh.n_elem)
+    s_mu = rng.normal(size=(mesh.n_elem, len(STRAIN_W[d])))
+    f = kernels.element_force(mesh.conn, mesh.grads, mesh.vol, STRAIN_I[d], STRAIN_J[d], s_lam, s_mu, mesh.n_dof)
+    f_r = ref_force(mesh.coords, mesh.conn, mesh.thickness, s_lam, s_mu)
+    np.testing.assert_allclose(f, f_r, rtol=1e-11, atol=1e-12 * np.abs(f_r).max())
+
+
+def test_zero_net_force_and_rigid_invariance(mesh):
+    rng = np.random.default_rng(2)
+    d = mesh.dim
+    s_lam = rng.normal(size=mesh.n_elem)
+    s_mu = rng.normal(size=(mesh.n_elem, len(STRAIN_W[d])))
+    f = kernels.element_force(mesh.conn, mesh.grads, mesh.vol, STRAIN_I[d], STRAIN_J[d], s_lam, s_mu, mesh.n_dof)
+    fn = f.reshape(-1, d)
+    scale = np.abs(fn).max()
+    np.testing.assert_allclose(fn.sum(axis=0), 0.0, atol=1e-12 * scale)
+    # zero net moment (the stress is symmetric)
+    x = mesh.coords
+    if d == 3:
+        M = np.cross(x, fn).sum(axis=0)
+    else:
+        M = (x[:, 0] * fn[:, 1] - x[:, 1] * fn[:, 0]).sum()
+    np.testing.assert_allclose(M, 0.0, atol=1e-12 * scale)
+    # infinitesimal rigid motions produce no strain
+    W = rng.normal(size=(d, d))
+    W = W - W.T
+    u = (x @ W.T + rng.normal(size=d)).ravel()
+    th, ep = kernels.element_strain(u, mesh.conn, mesh.grads, STRAIN_I[d], STRAIN_J[d])
+    assert np.max(np.abs(th)) < 1e-12 and np.max(np.abs(ep)) < 1e-12
+
+
+def test_assembled_operators_energy(mesh):
+    """(1/2) u^T (lambda J_lambda + mu J_mu) u = sum V (lambda/2 tr(eps)^2 + mu eps:eps)."""
+    rng = np.random.default_rng(3)
+    d = mesh.dim
+    u = rng.normal(size=mesh.n_dof)
+    lam, mu = 2.7, 1.1
+    K = mesh.assemble(lam, mu)
+    th, ep = kernels.element_strain(u, mesh.conn, mesh.grads, STRAIN_I[d], STRAIN_J[d])
+    energy = np.sum(mesh.vol * (lam / 2 * th**2 + mu * (ep**2 @ STRAIN_W[d])))
+    np.testing.assert_allclose(0.5 * u @ (K @ u), energy, rtol=1e-12)
+    assert abs(K - K.T).max() < 1e-12 * abs(K).max()
