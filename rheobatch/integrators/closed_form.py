@@ -16,7 +16,7 @@ from scipy.sparse.linalg import spsolve
 from ..errors import InputError
 from ..result import SimResult
 from ..scene import Scene
-from .plan import constrained_dofs, phases, top_y_dofs
+from .plan import constrained_dofs, output_times, phases, top_y_dofs
 
 
 def unit_pattern(scene: Scene) -> np.ndarray:
@@ -82,10 +82,7 @@ def run(scene: Scene) -> SimResult:
     t0 = time.perf_counter()
     m = scene.mesh
     plist = phases(scene)
-    times = [np.zeros(1)]
-    for p in plist:
-        times.append(p.t0 + p.duration * np.arange(1, p.n_out + 1) / p.n_out)
-    times = np.concatenate(times)
+    times = output_times(plist)
     phi = unit_pattern(scene)
     E = mat.E[0]
     Kphi = (m.assemble(*_lame_unit(scene)) @ phi) * E  # K(E) phi

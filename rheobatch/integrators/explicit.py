@@ -22,7 +22,7 @@ from ..errors import InputError, SimulationError
 from ..mesh import STRAIN_I, STRAIN_J
 from ..result import SimResult
 from ..scene import Scene
-from .plan import phases
+from .plan import checked_times, output_times, phases
 from .semi_implicit import lumped_mass, pack, phase_coefficients
 
 SAFETY = 0.9
@@ -90,7 +90,7 @@ def run(scene: Scene, dt_crit: float | None = None) -> SimResult:
     if rc < 0:
         raise SimulationError(f"explicit: non-finite state at step {-rc} (dt {dt:.3g} s, critical {dtc:.3g} s)")
     return SimResult(
-        times=t_out, bottom_nodes=m.bottom_nodes, forces=f_out.reshape(nt, -1, m.dim),
+        times=checked_times(t_out, output_times(plist)), bottom_nodes=m.bottom_nodes, forces=f_out.reshape(nt, -1, m.dim),
         u_final=u.reshape(-1, m.dim),
         displacements=u_out.reshape(nt, -1, m.dim) if scene.output.displacements else None,
         method="explicit", effects=scene.effects.as_dict(), dt=[p.dt for p in plist], steps=steps,

@@ -123,3 +123,18 @@ def phase_index_at(plist: list[Phase], times: np.ndarray) -> np.ndarray:
     for i, p in enumerate(plist):
         idx[times > p.t0 + 1e-12 * max(1.0, p.t0)] = i
     return idx
+
+
+def output_times(plist: list[Phase]) -> np.ndarray:
+    """Recorded times [s]: 0, then each phase's records, computed exactly (not by summing steps)."""
+    out = [np.zeros(1)]
+    for p in plist:
+        out.append(p.t0 + p.duration * np.arange(1, p.n_out + 1) / p.n_out)
+    return np.concatenate(out)
+
+
+def checked_times(kernel_times: np.ndarray, exact: np.ndarray) -> np.ndarray:
+    """The exact record times, after checking the kernel recorded at those times."""
+    if kernel_times.shape != exact.shape or not np.allclose(kernel_times, exact, rtol=1e-9, atol=1e-9):
+        raise RuntimeError("internal: kernel record times do not match the plan")
+    return exact

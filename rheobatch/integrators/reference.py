@@ -84,6 +84,7 @@ def run(scene: Scene, rtol: float | None = None) -> SimResult:
         nf, ni = len(f), ops.n_iv
         uc0, vc = u[c].copy(), p.vc[c]
         t_eval = p.t0 + p.duration * np.arange(1, p.n_out + 1) / p.n_out
+        t_rec = t_eval.copy()
         Bf, Bc = ops.B[:, f], ops.B[:, c]
         if inertia:
             minv = 1.0 / mass[f]
@@ -151,7 +152,7 @@ def run(scene: Scene, rtol: float | None = None) -> SimResult:
             else:
                 e = y[nf:] if ops.flow else eD
                 vv[f], vv[c] = vel(tau, y[:nf], e)[0], vc
-            times.append(p.t0 + tau)
+            times.append(t_rec[j])
             forces.append(ops.force(u, vv, e)[bd])
             disps.append(u.copy())
         v, eD = vv, e

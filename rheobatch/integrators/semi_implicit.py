@@ -19,7 +19,7 @@ from ..material import step_coefficients
 from ..mesh import STRAIN_I, STRAIN_J
 from ..result import SimResult
 from ..scene import Scene
-from .plan import Phase, phases, ramped
+from .plan import Phase, checked_times, output_times, phases, ramped
 
 MAX_DENSE_FREE = 6000
 
@@ -120,7 +120,7 @@ def run(scene: Scene, inertia: bool, extrapolate: bool = True, ramp: int | None 
         raise SimulationError("non-finite force in the semi-implicit run")
     wall = time.perf_counter() - t_start
     return SimResult(
-        times=t_out, bottom_nodes=m.bottom_nodes, forces=f_out.reshape(nt, -1, m.dim),
+        times=checked_times(t_out, output_times(base)), bottom_nodes=m.bottom_nodes, forces=f_out.reshape(nt, -1, m.dim),
         u_final=u.reshape(-1, m.dim),
         displacements=u_out.reshape(nt, -1, m.dim) if scene.output.displacements else None,
         method="semi-implicit" if inertia else "quasi-static",
