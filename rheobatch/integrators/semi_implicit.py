@@ -12,6 +12,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import scipy.linalg.lapack
 
 from .. import kernels
 from ..errors import SimulationError
@@ -54,6 +55,7 @@ class DenseOperators:
         self.group = self.group.ravel()
         self.mesh = scene.mesh
         self._cache: dict[bytes, list] = {}
+        self._inverses: dict[tuple, np.ndarray] = {}
 
     def blocks(self, free: np.ndarray):
         key = free.tobytes()
@@ -68,23 +70,30 @@ class DenseOperators:
         return self._cache[key]
 
     def factor(self, p: Phase, coef: np.ndarray, mass: np.ndarray | None) -> np.ndarray:
-        """Cholesky factor of (M/dt + G)_ff for one phase: (2, nf, nf) = (L, L^T)."""
+        """Inverse of (M/dt + G)_ff for one phase (via its Cholesky factor, which also
+        checks that the matrix is positive definite)."""
         nf = len(p.free)
         if nf > MAX_DENSE_FREE:
             raise SimulationError(f"{nf} free DOFs exceed the dense-solver limit {MAX_DENSE_FREE}; "
                                   "use a coarser mesh")
+        key = (p.free.tobytes(), p.dt, mass is not None)
+        if key in self._inverses:  # push and keep share free set and steps
+            return self._inverses[key]
         S = np.zeros((nf, nf))
         for g, (Jl, Jm) in enumerate(self.blocks(p.free)):
             e = self.first[g]
             S += coef[0, 1, e] * Jl + coef[1, 1, e] * Jm
         if mass is not None:
             S[np.diag_indices(nf)] += mass[p.free] / p.dt
-        try:
-            L = np.linalg.cholesky(S)
-        except np.linalg.LinAlgError:
+        c, info = scipy.linalg.lapack.dpotrf(S, lower=1)
+        if info == 0:
+            inv, info = scipy.linalg.lapack.dpotri(c, lower=1)
+        if info != 0:
             raise SimulationError(f"phase {p.name}: system matrix is not positive definite "
-                                  "(degenerate material)") from None
-        return np.stack([L, np.ascontiguousarray(L.T)])
+                                  "(degenerate material)")
+        inv = np.tril(inv) + np.tril(inv, -1).T
+        self._inverses[key] = inv
+        return inv
 
 
 RAMP_LEVELS = 6
@@ -149,10 +158,10 @@ def pack(scene: Scene, plist: list[Phase], coef: np.ndarray, Ls: list[np.ndarray
 
 
 def stack_factors(Ls: list[np.ndarray]) -> np.ndarray:
-    """(n_phase, 2, nmax, nmax) zero-padded stack of per-phase factors."""
-    nmax = max(L.shape[1] for L in Ls)
-    out = np.zeros((len(Ls), 2, nmax, nmax))
+    """(n_phase, nmax, nmax) zero-padded stack of per-phase inverses."""
+    nmax = max(L.shape[0] for L in Ls)
+    out = np.zeros((len(Ls), nmax, nmax))
     for i, L in enumerate(Ls):
-        n = L.shape[1]
-        out[i, :, :n, :n] = L
+        n = L.shape[0]
+        out[i, :n, :n] = L
     return out
