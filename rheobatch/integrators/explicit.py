@@ -19,6 +19,7 @@ from scipy.sparse.linalg import eigsh
 
 from .. import kernels
 from ..errors import InputError, SimulationError
+from ..material import step_coefficients
 from ..mesh import STRAIN_I, STRAIN_J
 from ..result import SimResult
 from ..scene import Scene
@@ -41,7 +42,6 @@ def critical_step(scene: Scene, mass_scaling: float | None = None) -> float:
     ms = scene.integrator.mass_scaling if mass_scaling is None else mass_scaling
     mass = lumped_mass(scene, ms)
     k, k1, k2 = scene.material.modes(scene.effects)
-    from ..material import step_coefficients
     c = step_coefficients(k, k1, k2, 1.0)
     kap, eta = c[4], c[5]
     m = scene.mesh

@@ -1,0 +1,158 @@
+"""What accuracy costs in time, for every integrator, on both paper cases.
+
+Run:  python benchmarks/bench_simulate.py [--quick] [--out benchmarks/results/simulate.json]
+
+For each integrator it finds the coarsest setting (step, or tolerance for the reference)
+whose total-bottom-force history is within 1e-4 of the peak of a tight reference
+(Radau, rtol 1e-8), and times it warm (best of 3, one thread).  Times are reported as
+ratios to the reference at equal accuracy, measured in the same process.
+Also: first-call compile time with a cold and a warm numba cache (fresh subprocesses),
+batch throughput for 64 parameter sets on 1 and 2 threads, and the estimator's cost.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numba
+import numpy as np
+
+import rheobatch as rb
+from rheobatch.batch import simulate_batch
+from rheobatch.identify import identify
+from rheobatch.simulate import simulate
+
+TARGET = 1e-4
+
+
+def err(res, ref):
+    return float(np.max(np.abs(res.total_fy - ref.total_fy)) / np.max(np.abs(ref.total_fy)))
+
+
+def warm(fn, reps=3):
+    fn()
+    best = np.inf
+    out = None
+    for _ in range(reps):
+        t = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t)
+    return best, out
+
+
+def sweep_setting(label, make, settings, ref, reps=3):
+    """Errors and warm times over settings (coarse to fine); returns rows and the chosen one."""
+    rows, chosen = [], None
+    for s in settings:
+        wall, res = warm(lambda: make(s), reps)
+        e = err(res, ref)
+        rows.append(dict(integrator=label, setting=s, error=e, wall_s=wall, steps=res.steps))
+        if chosen is None and e <= TARGET:
+            chosen = rows[-1]
+    return rows, chosen
+
+
+def compile_times():
+    code = ("import time; t=time.perf_counter(); import rheobatch as rb; from rheobatch.simulate import simulate; "
+            "simulate(rb.preset('paper-case-2').replace(integrator={'dt': 1.0})); print(time.perf_counter()-t)")
+    with tempfile.TemporaryDirectory() as d:
+        env = {**os.environ, "NUMBA_CACHE_DIR": d}
+        cold = float(subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                                    check=True).stdout.split()[-1])
+        cached = float(subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                                      check=True).stdout.split()[-1])
+    return dict(first_call_cold_cache_s=cold, first_call_warm_cache_s=cached)
+
+
+def batch_throughput(n=64):
+    sc = rb.preset("paper-case-2").replace(integrator={"dt": 0.5})
+    rng = np.random.default_rng(0)
+    params = [dict(E=float(e), c1=float(c1), c2=float(c2), poisson=float(nu)) for e, c1, c2, nu in
+              zip(rng.uniform(100, 500, n), rng.uniform(50, 400, n), rng.uniform(200, 900, n), rng.uniform(0.2, 0.45, n))]
+    simulate_batch(sc, params[:2], threads=2)
+    out = {}
+    for th in (1, 2):
+        t = time.perf_counter()
+        res = simulate_batch(sc, params, threads=th)
+        out[th] = time.perf_counter() - t
+    one = simulate(sc.replace(material=params[0]))
+    assert np.array_equal(res.forces[0], one.forces)
+    return dict(n_sets=n, dt_s=0.5, sims_per_s_1_thread=n / out[1], sims_per_s_2_threads=n / out[2],
+                speedup_2_threads=out[1] / out[2])
+
+
+def identify_cost():
+    out = {}
+    for case in ("paper-case-1", "paper-case-2"):
+        sc = rb.preset(case)
+        r = simulate(sc)
+        args = (r.times, r.fy, r.u_final, sc.mesh, sc.protocol.t_push, sc.protocol.t_keep)
+        wall, _ = warm(lambda: identify(*args), reps=20)
+        out[case] = wall
+    return out
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true", help="skip the explicit runs and the cold-compile subprocesses")
+    ap.add_argument("--out", default="benchmarks/results/simulate.json")
+    a = ap.parse_args()
+    numba.set_num_threads(1)
+    report = dict(machine=dict(cpus=os.cpu_count(), numba_threads=numba.config.NUMBA_NUM_THREADS), cases={})
+    for case in ("paper-case-1", "paper-case-2"):
+        sc = rb.preset(case)
+        t = time.perf_counter()
+        ref = simulate(sc.replace(integrator={"rtol": 1e-8}), "reference")
+        ref_wall = time.perf_counter() - t
+        rows = [dict(integrator="reference", setting=1e-8, error=0.0, wall_s=ref_wall, steps=ref.steps)]
+        r_rows, r_best = sweep_setting("reference", lambda tol: simulate(sc.replace(integrator={"rtol": tol}), "reference"),
+                                       [1e-4, 1e-5, 1e-6], ref, reps=1)
+        rows += r_rows
+        s_rows, s_best = sweep_setting("semi-implicit", lambda dt: simulate(sc.replace(integrator={"dt": dt}), "semi-implicit"),
+                                       [1.0, 0.5, 0.25, 0.1, 0.05], ref)
+        rows += s_rows
+        q_rows, q_best = sweep_setting("quasi-static", lambda dt: simulate(sc.replace(integrator={"dt": dt}), "quasi-static"),
+                                       [1.0, 0.1], ref)
+        rows += q_rows
+        cf_wall, cf = warm(lambda: simulate(sc, "closed-form"), reps=10)
+        rows.append(dict(integrator="closed-form", setting=None, error=err(cf, ref), wall_s=cf_wall, steps=0))
+        if not a.quick:
+            scale = 1.0 if case == "paper-case-1" else 100.0
+            t = time.perf_counter()
+            ex = simulate(sc.replace(integrator={"dt": 1.0, "mass_scaling": scale}), "explicit")
+            rows.append(dict(integrator=f"explicit (mass x{scale:g})", setting=max(ex.dt), error=err(ex, ref),
+                             wall_s=time.perf_counter() - t, steps=ex.steps))
+        ref_at_target = r_best["wall_s"] if r_best else ref_wall
+        for r in rows:
+            r["ratio_to_reference_at_1e-4"] = r["wall_s"] / ref_at_target
+        report["cases"][case] = dict(rows=rows, chosen=dict(reference=r_best, semi_implicit=s_best))
+        print(f"\n{case}: reference (rtol 1e-8) {ref_wall:.1f} s")
+        print(f"{'integrator':<24}{'setting':>10}{'error/peak':>12}{'wall [s]':>11}{'steps':>9}{'x ref@1e-4':>12}")
+        for r in rows:
+            s = "" if r["setting"] is None else f"{r['setting']:g}"
+            print(f"{r['integrator']:<24}{s:>10}{r['error']:>12.2e}{r['wall_s']:>11.4f}{r['steps']:>9}"
+                  f"{r['ratio_to_reference_at_1e-4']:>12.2e}")
+        if s_best and r_best:
+            print(f"semi-implicit at 1e-4 (dt {s_best['setting']:g} s): {s_best['wall_s'] * 1e3:.1f} ms, "
+                  f"{r_best['wall_s'] / s_best['wall_s']:.0f}x faster than the reference at 1e-4 "
+                  f"(rtol {r_best['setting']:g}, {r_best['wall_s']:.2f} s)")
+    report["identify_s_per_call"] = identify_cost()
+    print("\nidentify per call [ms]:", {k: round(v * 1e3, 2) for k, v in report["identify_s_per_call"].items()})
+    numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+    report["batch"] = batch_throughput()
+    print("batch:", report["batch"])
+    if not a.quick:
+        report["compile"] = compile_times()
+        print("compile:", report["compile"])
+    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(a.out).write_text(json.dumps(report, indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,80 @@
+"""`rheobatch sweep` and `rheobatch study`: grids of runs + identification, streamed to Parquet."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import click
+
+from ..errors import InputError
+
+
+def _progress(quiet: bool):
+    if quiet or not sys.stderr.isatty():
+        return None
+    from tqdm import tqdm
+    return tqdm(total=0, unit="chunk", file=sys.stderr, dynamic_ncols=True)
+
+
+def _run(spec_path, out, workers, chunk, executor, scheduler, quiet, overwrite):
+    from ..sweep import load_spec, run_sweep
+    spec = load_spec(spec_path)
+    if chunk is not None:
+        if chunk < 1:
+            raise InputError("--chunk", f"must be >= 1 (got {chunk})")
+        from dataclasses import replace
+        raw = {**spec.raw, "study": {**spec.raw.get("study", {}), "chunk": chunk}}
+        spec = replace(spec, chunk=chunk, raw=raw)
+    if workers < 1:
+        raise InputError("--workers", f"must be >= 1 (got {workers})")
+    bar = _progress(quiet)
+    try:
+        stats = run_sweep(spec, Path(out), workers=workers, executor=executor, scheduler=scheduler,
+                          overwrite=overwrite, progress=bar)
+    finally:
+        if bar is not None:
+            bar.close()
+    if not quiet:
+        import pandas as pd
+        df = pd.read_parquet(Path(out) / "results")
+        n_ok = int((df.status == "ok").sum())
+        click.echo(f"{spec.name}: {len(df)} rows ({n_ok} ok, {len(df) - n_ok} failed) from {stats['points']} points; "
+                   f"{stats['chunks_run']} chunks run, {stats['chunks_skipped']} already done; "
+                   f"{stats['wall_time_s']:.1f} s -> {out}/results")
+
+
+_options = [
+    click.option("--out", required=True, type=click.Path(file_okay=False), help="sweep folder (resumes if it exists)"),
+    click.option("--workers", type=int, default=1, show_default=True, help="parallel worker processes"),
+    click.option("--chunk", type=int, default=None, help="points per chunk (default: the spec's study.chunk)"),
+    click.option("--executor", type=click.Choice(["local", "dask"]), default="local", show_default=True),
+    click.option("--scheduler", type=str, default=None, help="dask scheduler address (default: a LocalCluster)"),
+    click.option("--quiet", is_flag=True, help="no progress bar or summary"),
+    click.option("--overwrite", is_flag=True, help="discard an existing sweep folder"),
+]
+
+
+def _with_options(f):
+    for o in reversed(_options):
+        f = o(f)
+    return f
+
+
+@click.command("sweep")
+@click.argument("spec", type=click.Path(dir_okay=False))
+@_with_options
+def sweep_cmd(spec, out, workers, chunk, executor, scheduler, quiet, overwrite):
+    """Run the study SPEC (a TOML file): simulate + identify every grid point, into --out/results."""
+    _run(spec, out, workers, chunk, executor, scheduler, quiet, overwrite)
+
+
+@click.command("study")
+@click.argument("name")
+@_with_options
+def study_cmd(name, out, workers, chunk, executor, scheduler, quiet, overwrite):
+    """Shortcut: run studies/NAME.toml (from the current folder)."""
+    p = Path("studies") / f"{name}.toml"
+    if not p.exists():
+        have = sorted(x.stem for x in Path("studies").glob("*.toml")) if Path("studies").is_dir() else []
+        raise InputError("NAME", f"no studies/{name}.toml (have: {', '.join(have) or 'none'})")
+    _run(p, out, workers, chunk, executor, scheduler, quiet, overwrite)

@@ -1,0 +1,449 @@
+"""Parameter sweeps: study specs -> grid points -> batched runs + identification -> Parquet chunks.
+
+A spec (TOML) has sections:
+  [study]     name, seed (int), chunk (points per chunk, default 32)
+  [base]      a scene (the simulate schema) or `preset = "paper-case-1"` plus overrides
+  [grid]      mode = "product" | "zip" | "lhs"; [grid.axes] NAME = axis; lhs: n = samples
+              an axis is a list of values, {values = [...]}, {linspace = [lo, hi, n]},
+              {logspace = [log10 lo, log10 hi, n]}; for lhs {range = [lo, hi]} or {logrange = [lo, hi]}
+              NAME is "section.key" or a short alias (E, c1, c2, poisson, density, depth,
+              t_push, t_keep, t_release, dt, method, nodes, dim)
+  [identify]  t1, t2, keep_end, keep_fraction, weights (rheobatch.identify.Settings)
+  [noise]     replicates (per noise level), force_rel (list of relative sd), force_abs [N],
+              disp_abs [m], sample_every (keep every k-th force sample)
+  [output]    keep_forces (store each point's noise-free total force history)
+
+Every grid point is simulated once; each noise level gets `replicates` noisy copies of its
+data (level 0 gets one, noise-free), each identified.  One row per (point, level, replicate).
+Chunks are written atomically as DIR/results/chunk-NNNNN.parquet; a rerun skips finished chunks.
+"""
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import math
+import os
+import time
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from . import io
+from .batch import simulate_batch
+from .errors import InputError, SimulationError
+from .identify import PARAMS, Settings, identify
+from .scene import from_dict, preset_dict, resolve
+from .simulate import resolve_method, simulate
+
+ALIASES = {"E": "material.E", "c1": "material.c1", "c2": "material.c2", "poisson": "material.poisson",
+           "gamma": "material.poisson", "density": "material.density", "depth": "protocol.depth",
+           "t_push": "protocol.t_push", "t_keep": "protocol.t_keep", "t_release": "protocol.t_release",
+           "dt": "integrator.dt", "method": "integrator.method", "nodes": "mesh.nodes", "dim": "mesh.dim",
+           "iv_update": "integrator.iv_update", "inertia": "effects.inertia"}
+SPEC_SECTIONS = {"study", "base", "grid", "identify", "noise", "output"}
+NOISE_KEYS = {"replicates": 0, "force_rel": [0.0], "force_abs": 0.0, "disp_abs": 0.0, "sample_every": 1}
+IDENTIFY_KEYS = {"t1", "t2", "keep_end", "keep_fraction", "weights"}
+
+
+@dataclass(frozen=True)
+class Spec:
+    name: str
+    seed: int
+    chunk: int
+    base: dict  # resolved scene dict
+    points: list  # list of {axis: value} (dotted names)
+    identify: dict
+    noise: dict
+    keep_forces: bool
+    raw: dict
+
+    @property
+    def digest(self) -> str:
+        return hashlib.sha256(json.dumps(self.raw, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+    @property
+    def n_chunks(self) -> int:
+        return math.ceil(len(self.points) / self.chunk)
+
+
+def _axis_values(name, ax):
+    if isinstance(ax, list):
+        return ax
+    if isinstance(ax, dict) and len(ax) == 1:
+        (kind, v), = ax.items()
+        if kind == "values" and isinstance(v, list):
+            return v
+        if kind in ("linspace", "logspace") and isinstance(v, list) and len(v) == 3:
+            lo, hi, n = v
+            if not isinstance(n, int) or n < 1:
+                raise InputError(f"grid.axes.{name}", f"{kind} needs [lo, hi, n] with integer n >= 1")
+            return (np.linspace if kind == "linspace" else np.logspace)(lo, hi, n).tolist()
+    raise InputError(f"grid.axes.{name}", "must be a list, {values = [...]}, {linspace = [lo, hi, n]} "
+                     "or {logspace = [lo, hi, n]}")
+
+
+def _lhs(axes: dict, n: int, seed: int):
+    rng = np.random.default_rng(seed)
+    cols = {}
+    for name, ax in axes.items():
+        if not (isinstance(ax, dict) and len(ax) == 1 and next(iter(ax)) in ("range", "logrange")):
+            raise InputError(f"grid.axes.{name}", "lhs axes must be {range = [lo, hi]} or {logrange = [lo, hi]}")
+        (kind, (lo, hi)), = ax.items()
+        u = (rng.permutation(n) + rng.random(n)) / n
+        cols[name] = (lo + (hi - lo) * u) if kind == "range" else 10 ** (math.log10(lo) + (math.log10(hi) - math.log10(lo)) * u)
+    return [{k: float(cols[k][i]) for k in axes} for i in range(n)]
+
+
+def _dotted(name: str) -> str:
+    full = ALIASES.get(name, name)
+    if full.count(".") != 1:
+        raise InputError(f"grid.axes.{name}", f"unknown axis (use section.key or one of {', '.join(ALIASES)})")
+    return full
+
+
+def load_spec(path) -> Spec:
+    try:
+        with open(path, "rb") as f:
+            raw = tomllib.load(f)
+    except tomllib.TOMLDecodeError as e:
+        raise InputError(str(path), f"malformed TOML ({e})") from None
+    except OSError as e:
+        raise InputError(str(path), f"cannot read study spec ({e.strerror})") from None
+    return spec_from_dict(raw)
+
+
+def spec_from_dict(raw: dict) -> Spec:
+    for k in raw:
+        if k not in SPEC_SECTIONS:
+            raise InputError(k, f"unknown section (allowed: {', '.join(sorted(SPEC_SECTIONS))})")
+    st = raw.get("study", {})
+    for k in st:
+        if k not in ("name", "seed", "chunk"):
+            raise InputError(f"study.{k}", "unknown key (allowed: name, seed, chunk)")
+    seed = st.get("seed", 0)
+    chunk = st.get("chunk", 32)
+    if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
+        raise InputError("study.seed", f"must be an integer >= 0 (got {seed!r})")
+    if not isinstance(chunk, int) or isinstance(chunk, bool) or chunk < 1:
+        raise InputError("study.chunk", f"must be an integer >= 1 (got {chunk!r})")
+    base = copy.deepcopy(raw.get("base", {}))
+    pre = base.pop("preset", None)
+    if pre is not None:
+        b = preset_dict(pre)
+        for sec, vals in base.items():
+            b.setdefault(sec, {}).update(vals)
+        base = b
+    base = resolve(base)
+    grid = raw.get("grid", {})
+    for k in grid:
+        if k not in ("mode", "axes", "n"):
+            raise InputError(f"grid.{k}", "unknown key (allowed: mode, axes, n)")
+    mode = grid.get("mode", "product")
+    axes = grid.get("axes", {})
+    if not isinstance(axes, dict):
+        raise InputError("grid.axes", "must be a table of axes")
+    names = {n: _dotted(n) for n in axes}
+    if mode == "product":
+        pts = [{}]
+        for n, ax in axes.items():
+            vals = _axis_values(n, ax)
+            pts = [{**p, names[n]: v} for p in pts for v in vals]
+    elif mode == "zip":
+        cols = {n: _axis_values(n, ax) for n, ax in axes.items()}
+        lens = {len(v) for v in cols.values()}
+        if len(lens) > 1:
+            raise InputError("grid.axes", f"zip needs axes of equal length (got {sorted(lens)})")
+        pts = [{names[n]: cols[n][i] for n in cols} for i in range(lens.pop() if lens else 0)] or [{}]
+    elif mode == "lhs":
+        n = grid.get("n")
+        if not isinstance(n, int) or n < 1:
+            raise InputError("grid.n", f"lhs needs an integer number of samples n >= 1 (got {n!r})")
+        pts = [{names[k]: v for k, v in p.items()} for p in _lhs(axes, n, seed)]
+    else:
+        raise InputError("grid.mode", f"must be product, zip or lhs (got {mode!r})")
+    ident = raw.get("identify", {})
+    for k in ident:
+        if k not in IDENTIFY_KEYS:
+            raise InputError(f"identify.{k}", f"unknown key (allowed: {', '.join(sorted(IDENTIFY_KEYS))})")
+    Settings(**ident)  # validates
+    noise = dict(NOISE_KEYS)
+    for k, v in raw.get("noise", {}).items():
+        if k not in NOISE_KEYS:
+            raise InputError(f"noise.{k}", f"unknown key (allowed: {', '.join(NOISE_KEYS)})")
+        noise[k] = v
+    if isinstance(noise["force_rel"], (int, float)):
+        noise["force_rel"] = [float(noise["force_rel"])]
+    for k in ("force_abs", "disp_abs"):
+        if not isinstance(noise[k], (int, float)) or noise[k] < 0:
+            raise InputError(f"noise.{k}", f"must be a number >= 0 (got {noise[k]!r})")
+    if any((not isinstance(x, (int, float))) or x < 0 for x in noise["force_rel"]):
+        raise InputError("noise.force_rel", "must be numbers >= 0")
+    if not isinstance(noise["replicates"], int) or noise["replicates"] < 0:
+        raise InputError("noise.replicates", f"must be an integer >= 0 (got {noise['replicates']!r})")
+    if not isinstance(noise["sample_every"], int) or noise["sample_every"] < 1:
+        raise InputError("noise.sample_every", f"must be an integer >= 1 (got {noise['sample_every']!r})")
+    outp = raw.get("output", {})
+    for k in outp:
+        if k != "keep_forces":
+            raise InputError(f"output.{k}", "unknown key (allowed: keep_forces)")
+    return Spec(name=st.get("name", "study"), seed=seed, chunk=chunk, base=base, points=pts, identify=ident,
+                noise=noise, keep_forces=bool(outp.get("keep_forces", False)), raw=raw)
+
+
+# ------------------------------------------------------------------ one chunk
+def point_scene_dict(spec: Spec, point: dict) -> dict:
+    d = copy.deepcopy(spec.base)
+    for k, v in point.items():
+        sec, key = k.split(".")
+        d.setdefault(sec, {})[key] = v
+    return d
+
+
+def run_id(scene_dict: dict, seed: int) -> str:
+    return hashlib.sha256(json.dumps([scene_dict, seed], sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def _row_seed(spec_seed: int, rid: str, level: int, rep: int) -> int:
+    h = hashlib.sha256(f"{spec_seed}:{rid}:{level}:{rep}".encode()).digest()
+    return int.from_bytes(h[:8], "little") >> 1
+
+
+def _batch_key(d: dict) -> str:
+    """Everything but the uniform material values: points sharing it run in one batch."""
+    k = copy.deepcopy(d)
+    for key in ("E", "c1", "c2", "poisson", "density"):
+        k["material"].pop(key, None)
+    return json.dumps(k, sort_keys=True, default=str)
+
+
+def _input_columns(d: dict) -> dict:
+    m, p = d["material"], d["protocol"]
+    return dict(E=m["E"], c1=m["c1"], c2=m["c2"], gamma=m["poisson"], density=m["density"], d=p["depth"],
+                tp=p["t_push"], tk=p["t_keep"], tr=p["t_release"], dim=d["mesh"]["dim"],
+                nodes="x".join(str(n) for n in (d["mesh"]["nodes"] or [])), dt=d["integrator"]["dt"])
+
+
+def run_chunk(spec: Spec, k: int) -> pd.DataFrame:
+    """Simulate and identify the points of chunk k; one row per (point, noise level, replicate)."""
+    lo, hi = k * spec.chunk, min(len(spec.points), (k + 1) * spec.chunk)
+    entries = []  # (index, scene dict, scene or None, error)
+    for i in range(lo, hi):
+        d = point_scene_dict(spec, spec.points[i])
+        try:
+            sc = from_dict(d)
+            sc, method = resolve_method(sc)
+            entries.append([i, sc.to_dict(), sc, method, None])
+        except InputError as e:
+            entries.append([i, d, None, None, str(e)])
+    sims: dict[int, tuple] = {}
+    groups: dict[str, list] = {}
+    for e in entries:
+        if e[2] is None:
+            continue
+        batchable = e[3] in ("semi-implicit", "quasi-static", "closed-form") and not e[1]["material"]["layers"]
+        if batchable:
+            groups.setdefault(_batch_key(e[1]), []).append(e)
+        else:
+            t0 = time.perf_counter()
+            try:
+                r = simulate(e[2])
+                sims[e[0]] = (r.times, r.fy, r.u_final, r.method, time.perf_counter() - t0, None)
+            except (SimulationError, InputError) as err:
+                sims[e[0]] = (None, None, None, e[3], time.perf_counter() - t0, str(err))
+    for members in groups.values():
+        sc0 = members[0][2]
+        params = [dict(E=m[1]["material"]["E"], c1=m[1]["material"]["c1"], c2=m[1]["material"]["c2"],
+                       poisson=m[1]["material"]["poisson"], density=m[1]["material"]["density"]) for m in members]
+        try:
+            br = simulate_batch(sc0, params, threads=1)
+            per = br.wall_time / len(members)
+            for j, m in enumerate(members):
+                if br.ok[j]:
+                    sims[m[0]] = (br.times, br.forces[j][:, :, 1], br.u_final[j], br.method, per, None)
+                else:
+                    sims[m[0]] = (None, None, None, br.method, per, "non-finite result (unstable run)")
+        except (SimulationError, InputError) as err:
+            for m in members:
+                sims[m[0]] = (None, None, None, m[3], 0.0, str(err))
+    rows = []
+    st = Settings(**spec.identify)
+    levels = spec.noise["force_rel"]
+    for i, d, sc, method, err in entries:
+        rid = run_id(d, spec.seed)
+        base = dict(run_id=rid, point=i, **_input_columns(d),
+                    effects=json.dumps(d["effects"], sort_keys=True), integrator=method or "")
+        if err is None:
+            times, fy, u, method, wall, err = sims[i]
+            base["integrator"] = method
+            base["wall_time_s"] = wall
+        else:
+            times = fy = u = None
+            base["wall_time_s"] = 0.0
+        for li, rel in enumerate(levels):
+            reps = 1 if (rel == 0 and spec.noise["force_abs"] == 0 and spec.noise["disp_abs"] == 0) \
+                else max(1, spec.noise["replicates"])
+            for rep in range(reps):
+                seed = _row_seed(spec.seed, rid, li, rep)
+                row = dict(base, noise_force_rel=float(rel), noise_force_abs=float(spec.noise["force_abs"]),
+                           noise_disp_abs=float(spec.noise["disp_abs"]), sample_every=spec.noise["sample_every"],
+                           replicate=rep, seed=seed, status="failed", error=err or "")
+                if err is None:
+                    try:
+                        row.update(_identify_row(sc, times, fy, u, rel, spec.noise, seed, st, d))
+                        row["status"], row["error"] = "ok", ""
+                    except InputError as e:
+                        row["error"] = f"identify: {e}"
+                if spec.keep_forces and err is None and li == 0 and rep == 0:
+                    row["t_samples"] = times.tolist()
+                    row["fy_total"] = fy.sum(axis=1).tolist()
+                rows.append(row)
+    return _frame(rows, spec)
+
+
+def _identify_row(sc, times, fy, u, rel, noise, seed, st, d):
+    rng = np.random.default_rng(seed)
+    k = noise["sample_every"]
+    t, f = times[::k], fy[::k]
+    if rel > 0 or noise["force_abs"] > 0:
+        f = f * (1 + rel * rng.standard_normal(f.shape)) + noise["force_abs"] * rng.standard_normal(f.shape)
+    if noise["disp_abs"] > 0:
+        u = u + noise["disp_abs"] * rng.standard_normal(u.shape)
+    pr = sc.protocol
+    est = identify(t, f, u, sc.mesh, pr.t_push, pr.t_keep, st)
+    truth = dict(E=d["material"]["E"], c1=d["material"]["c1"], c2=d["material"]["c2"], gamma=d["material"]["poisson"])
+    out = {}
+    for p in PARAMS:
+        out[f"{p}_hat"] = est.values[p]
+        out[f"{p}_se"] = est.stderr[p]
+        out[f"err_{p}"] = (est.values[p] - truth[p]) / truth[p]
+    for key in ("alpha", "lambda2", "mu2", "r"):
+        out[f"{key}_hat"] = est.values[key]
+    dg = est.diagnostics
+    out.update(cond_split=dg["cond_split"], rms_push=dg["rms_push"], rms_keep=dg["rms_keep"],
+               n_push=dg["n_push"], n_keep=dg["n_keep"], t1=dg["t1"], t2=dg["t2"], keep_end=dg["keep_end"])
+    return out
+
+
+RESULT_FLOATS = [f"{p}_{s}" for p in PARAMS for s in ("hat", "se")] + [f"err_{p}" for p in PARAMS] + \
+    ["alpha_hat", "lambda2_hat", "mu2_hat", "r_hat", "cond_split", "rms_push", "rms_keep", "t1", "t2", "keep_end"]
+
+
+def _frame(rows, spec: Spec) -> pd.DataFrame:
+    df = pd.DataFrame(rows)
+    for c in RESULT_FLOATS:
+        if c not in df:
+            df[c] = np.nan
+        df[c] = df[c].astype(float)
+    for c in ("n_push", "n_keep"):
+        if c not in df:
+            df[c] = 0
+        df[c] = df[c].fillna(0).astype(np.int64)
+    df["seed"] = df["seed"].astype(np.int64)
+    df["study"] = spec.name
+    return df
+
+
+# ------------------------------------------------------------------ the driver
+def chunk_path(out: Path, k: int) -> Path:
+    return Path(out) / "results" / f"chunk-{k:05d}.parquet"
+
+
+def prepare_out(spec: Spec, out: Path, overwrite: bool) -> list[int]:
+    """Create or check DIR; return the chunks still to run (resume)."""
+    out = Path(out)
+    manifest = out / "spec.json"
+    if out.exists() and not overwrite:
+        if not manifest.exists():
+            raise InputError("--out", f"{out} exists and is not a sweep folder; choose a new folder or --overwrite")
+        old = json.loads(manifest.read_text())
+        if old.get("digest") != spec.digest:
+            raise InputError("--out", f"{out} holds a sweep of a different spec; choose a new folder or --overwrite")
+    elif out.exists() and overwrite:
+        import shutil
+        shutil.rmtree(out)
+    if not out.exists():
+        io.check_out_dir(out, overwrite=False)
+        out.mkdir()
+        (out / "results").mkdir()
+        tmp = manifest.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(dict(name=spec.name, digest=spec.digest, n_points=len(spec.points),
+                                       chunk=spec.chunk, spec=spec.raw, versions=io.versions()), indent=2, default=str))
+        os.replace(tmp, manifest)
+    for stale in (out / "results").glob(".chunk-*.tmp"):  # left by a killed run
+        stale.unlink()
+    return [k for k in range(spec.n_chunks) if not chunk_path(out, k).exists()]
+
+
+def _write_chunk(out: Path, k: int, df: pd.DataFrame):
+    io.write_parquet_atomic(df, chunk_path(out, k))
+
+
+def run_sweep(spec: Spec, out: Path, workers: int = 1, executor: str = "local", scheduler: str | None = None,
+              overwrite: bool = False, progress=None) -> dict:
+    """Run every unfinished chunk; results stream to DIR/results as chunks finish."""
+    todo = prepare_out(spec, out, overwrite)
+    done = spec.n_chunks - len(todo)
+    stats = dict(chunks_total=spec.n_chunks, chunks_skipped=done, chunks_run=0, points=len(spec.points))
+    t0 = time.perf_counter()
+    if progress:
+        progress.total = spec.n_chunks
+        progress.update(done)
+
+    def finished(k, df):
+        _write_chunk(out, k, df)
+        stats["chunks_run"] += 1
+        if progress:
+            progress.update(1)
+
+    if executor == "dask":
+        _run_dask(spec, todo, scheduler, workers, finished)
+    elif workers <= 1 or len(todo) <= 1:
+        for k in todo:
+            finished(k, run_chunk(spec, k))
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                                 initializer=_worker_init) as ex:
+            futs = {ex.submit(run_chunk, spec, k): k for k in todo}
+            for f in as_completed(futs):
+                finished(futs[f], f.result())
+    stats["wall_time_s"] = time.perf_counter() - t0
+    return stats
+
+
+def _worker_init():
+    import numba
+    numba.set_num_threads(1)
+
+
+def _run_dask(spec, todo, scheduler, workers, finished):
+    try:
+        from dask.distributed import Client, LocalCluster, as_completed
+    except ImportError:
+        raise InputError("--executor", "dask needs the optional extra: pip install 'rheobatch[dask]'") from None
+    cluster = None
+    if scheduler:
+        client = Client(scheduler)
+    else:
+        cluster = LocalCluster(n_workers=max(1, workers), threads_per_worker=1, processes=True,
+                               dashboard_address=None)
+        client = Client(cluster)
+    try:
+        client.run(_worker_init)
+        futs = [client.submit(run_chunk, spec, k, key=f"chunk-{spec.digest}-{k}", pure=False) for k in todo]
+        keyed = {f.key: k for f, k in zip(futs, todo)}
+        for f in as_completed(futs):
+            finished(keyed[f.key], f.result())
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def read_results(out: Path) -> pd.DataFrame:
+    return pd.read_parquet(Path(out) / "results")

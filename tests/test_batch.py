@@ -1,0 +1,36 @@
+import numpy as np
+
+import rheobatch as rb
+from rheobatch.batch import simulate_batch
+from rheobatch.simulate import simulate
+
+from .conftest import small_scene
+
+
+def test_batch_equals_single_runs_bitwise():
+    sc = small_scene()
+    params = [dict(E=300.0, c1=200.0, c2=500.0, poisson=0.35), dict(E=80.0, c1=20.0, c2=900.0, poisson=0.2),
+              dict(E=300.0, c1=200.0, c2=500.0, poisson=0.45, density=10.0)]
+    res = simulate_batch(sc, params)
+    assert res.ok.all() and res.method == "semi-implicit"
+    for i, p in enumerate(params):
+        single = simulate(sc.replace(material=p))
+        np.testing.assert_array_equal(res.forces[i], single.forces)
+        np.testing.assert_array_equal(res.u_final[i], single.u_final)
+        np.testing.assert_array_equal(res.times, single.times)
+
+
+def test_batch_thread_count_does_not_change_results():
+    sc = rb.preset("paper-case-2").replace(integrator={"dt": 0.5})
+    params = [dict(E=300.0 * (1 + 0.1 * k), c1=200.0) for k in range(4)]
+    a = simulate_batch(sc, params, threads=1)
+    b = simulate_batch(sc, params, threads=2)
+    np.testing.assert_array_equal(a.forces, b.forces)
+
+
+def test_batch_quasi_static_matches_closed_form():
+    sc = small_scene(effects={"inertia": False})
+    res = simulate_batch(sc, [dict(E=50.0, c2=800.0)])
+    cf = simulate(sc.replace(material=dict(E=50.0, c2=800.0)), "closed-form")
+    pk = res.times <= 14.0
+    np.testing.assert_allclose(res.forces[0][pk], cf.forces[pk], rtol=0, atol=1e-10 * np.abs(cf.forces).max())

@@ -1,0 +1,149 @@
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from rheobatch.errors import InputError
+from rheobatch.sweep import load_spec, read_results, run_sweep, spec_from_dict
+
+from .cli_helpers import run_cli
+
+TINY = """
+[study]
+name = "tiny"
+seed = 3
+chunk = 2
+[base.mesh]
+nodes = [3, 3, 3]
+spacing = [0.02, 0.02, 0.02]
+[base.material]
+E = 300.0
+c1 = 200.0
+c2 = 500.0
+poisson = 0.35
+[base.protocol]
+depth = 0.01
+t_push = 30.0
+t_keep = 20.0
+t_release = 5.0
+[base.integrator]
+dt = 0.25
+[base.output]
+dt = 0.5
+[grid]
+mode = "product"
+[grid.axes]
+E = [200.0, 400.0]
+poisson = [0.3, 0.6, 0.45]
+[noise]
+replicates = 2
+force_rel = [0.0, 0.01]
+"""
+
+KEY = ["point", "noise_force_rel", "replicate"]
+
+
+def norm(df):
+    return df.drop(columns=["wall_time_s"]).sort_values(KEY).reset_index(drop=True)
+
+
+@pytest.fixture
+def spec_file(tmp_path):
+    p = tmp_path / "tiny.toml"
+    p.write_text(TINY)
+    return p
+
+
+def test_rows_columns_and_failed_points(spec_file, tmp_path):
+    spec = load_spec(spec_file)
+    run_sweep(spec, tmp_path / "out")
+    df = read_results(tmp_path / "out")
+    assert len(df) == 6 * 3  # 6 points x (1 clean + 2 noisy)
+    for c in ["run_id", "E", "c1", "c2", "gamma", "d", "tp", "tk", "effects", "integrator", "dt", "wall_time_s",
+              "status", "error", "E_hat", "E_se", "err_E", "err_c1", "err_c2", "err_gamma",
+              "noise_force_rel", "seed"]:
+        assert c in df.columns, c
+    bad = df[df.gamma == 0.6]
+    assert (bad.status == "failed").all()
+    assert (bad.error == "material.poisson: must be in (-1, 0.5) (got 0.6)").all()
+    good = df[df.gamma != 0.6]
+    assert (good.status == "ok").all() and np.isfinite(good.E_hat).all()
+    assert good.integrator.eq("semi-implicit").all()
+    # seeds are recorded and distinct per noisy replicate; the run id is stable
+    assert good.seed.nunique() == len(good)
+    again = read_results(tmp_path / "out")
+    assert list(again.run_id) == list(df.run_id)
+
+
+def test_serial_parallel_and_dask_agree(spec_file, tmp_path):
+    spec = load_spec(spec_file)
+    run_sweep(spec, tmp_path / "serial", workers=1)
+    run_sweep(spec, tmp_path / "par", workers=2)
+    run_sweep(spec, tmp_path / "dask", workers=2, executor="dask")
+    a = norm(read_results(tmp_path / "serial"))
+    pd.testing.assert_frame_equal(a, norm(read_results(tmp_path / "par")))
+    pd.testing.assert_frame_equal(a, norm(read_results(tmp_path / "dask")))
+
+
+def test_killed_sweep_resumes_to_the_same_table(tmp_path):
+    spec = TINY.replace('E = [200.0, 400.0]', 'E = [150.0, 200.0, 300.0, 400.0, 500.0]').replace(
+        "chunk = 2", "chunk = 1")
+    p = tmp_path / "s.toml"
+    p.write_text(spec)
+    full = tmp_path / "full"
+    run_sweep(load_spec(p), full)
+    out = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, "-m", "rheobatch.cli", "sweep", str(p), "--out", str(out), "--quiet"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while time.time() < deadline and len(list((out / "results").glob("chunk-*.parquet"))) < 3:
+        time.sleep(0.02)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    n_before = len(list((out / "results").glob("chunk-*.parquet")))
+    assert 3 <= n_before < 15
+    stats = run_sweep(load_spec(p), out)
+    assert stats["chunks_skipped"] == n_before and stats["chunks_run"] == 15 - n_before
+    pd.testing.assert_frame_equal(norm(read_results(full)), norm(read_results(out)))
+
+
+def test_spec_errors():
+    with pytest.raises(InputError, match=r"grid.axes.Q: unknown axis"):
+        spec_from_dict({"grid": {"axes": {"Q": [1.0]}}})
+    with pytest.raises(InputError, match=r"noise.sigma: unknown key"):
+        spec_from_dict({"noise": {"sigma": 1.0}})
+    with pytest.raises(InputError, match=r"grid.axes: zip needs axes of equal length \(got \[1, 2\]\)"):
+        spec_from_dict({"grid": {"mode": "zip", "axes": {"E": [1.0], "c1": [1.0, 2.0]}}})
+    with pytest.raises(InputError, match=r"base: unknown section"):
+        spec_from_dict({"base": {"base": {}}})
+
+
+def test_grid_modes():
+    s = spec_from_dict({"grid": {"axes": {"E": {"linspace": [1.0, 3.0, 3]}, "c1": {"logspace": [0.0, 1.0, 2]}}}})
+    assert [p["material.E"] for p in s.points] == [1.0, 1.0, 2.0, 2.0, 3.0, 3.0]
+    assert [p["material.c1"] for p in s.points][:2] == [1.0, 10.0]
+    lhs = spec_from_dict({"study": {"seed": 5}, "grid": {"mode": "lhs", "n": 10,
+                                                          "axes": {"E": {"range": [1.0, 2.0]}, "c2": {"logrange": [1.0, 100.0]}}}})
+    e = np.sort([p["material.E"] for p in lhs.points])
+    # one sample per stratum
+    assert np.array_equal(np.floor((e - 1.0) * 10).astype(int), np.arange(10))
+    assert spec_from_dict({"study": {"seed": 5}, "grid": lhs.raw["grid"]}).points == lhs.points
+
+
+def test_sweep_cli_errors_and_summary(spec_file, tmp_path, capsys):
+    code, out, err = run_cli(capsys, "sweep", spec_file, "--out", tmp_path / "o")
+    assert code == 0, err
+    assert out.startswith("tiny: 18 rows (12 ok, 6 failed) from 6 points; 3 chunks run, 0 already done;")
+    other = tmp_path / "other.toml"
+    other.write_text(TINY.replace("seed = 3", "seed = 4"))
+    code, _, err = run_cli(capsys, "sweep", other, "--out", tmp_path / "o")
+    assert code == 2
+    assert err == f"Error: --out: {tmp_path / 'o'} holds a sweep of a different spec; choose a new folder or --overwrite\n"
+    code, _, err = run_cli(capsys, "sweep", spec_file, "--out", tmp_path / "o2", "--workers", "0")
+    assert code == 2 and err == "Error: --workers: must be >= 1 (got 0)\n"
+    assert not (tmp_path / "o2").exists()
