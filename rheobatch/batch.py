@@ -18,7 +18,7 @@ from .errors import InputError
 from .integrators import semi_implicit as si
 from .integrators.plan import checked_times, output_times, phases, ramped
 from .material import ElementMaterial
-from .mesh import STRAIN_I, STRAIN_J
+from .mesh import STRAIN_I, STRAIN_J, worst_volume_ratio
 from .scene import Scene
 from .simulate import resolve_method
 
@@ -33,7 +33,8 @@ class BatchResult:
     u_final: np.ndarray  # (B, n_nodes, dim) [m]
     method: str
     wall_time: float  # whole batch [s]
-    ok: np.ndarray  # (B,) bool: finite results
+    ok: np.ndarray  # (B,) bool: finite results, no inverted element at the end
+    errors: list  # (B,) reason when not ok, else None
 
 
 def _material_for(scene: Scene, p: dict) -> ElementMaterial:
@@ -64,7 +65,7 @@ def simulate_batch(scene: Scene, params: list[dict], threads: int | None = None)
     coefs, masses, invs = [], [], []
     for p in params:
         sc = replace(scene, material=_material_for(scene, p))
-        coef = si.phase_coefficients(sc, plist, scene.integrator.iv_update)
+        coef = si.phase_coefficients(sc, plist, scene.integrator.iv_update, si.balance_for(sc, inertia, min(ph.dt for ph in base)))
         mass = si.lumped_mass(sc) if inertia else None
         ops = si.DenseOperators(sc)
         coefs.append(coef)
@@ -95,5 +96,12 @@ def simulate_batch(scene: Scene, params: list[dict], threads: int | None = None)
         numba.set_num_threads(old)
     times = checked_times(t_out[0], output_times(base))
     ok = np.all(np.isfinite(f_out), axis=(1, 2)) & np.all(np.isfinite(u), axis=1)
+    errors = [None if o else "non-finite result (unstable run)" for o in ok]
+    for b in np.flatnonzero(ok):
+        e, det = worst_volume_ratio(m, u[b])
+        if det <= 0:
+            ok[b] = False
+            errors[b] = f"element {e} inverted at t = {times[-1]:g} s (det(I + grad u) = {det:.3g})"
     return BatchResult(times=times, bottom_nodes=m.bottom_nodes, forces=f_out.reshape(B, nt, -1, m.dim),
-                       u_final=u.reshape(B, -1, m.dim), method=method, wall_time=time.perf_counter() - t0, ok=ok)
+                       u_final=u.reshape(B, -1, m.dim), method=method, wall_time=time.perf_counter() - t0, ok=ok,
+                       errors=errors)

@@ -96,7 +96,8 @@ def one_minus_phi1(x):
     return out
 
 
-def step_coefficients(k, k1, k2, dt: float, iv_update: str = "exact", kv_theta: float = 0.5):
+def step_coefficients(k, k1, k2, dt: float, iv_update: str = "exact", kv_theta: float = 0.5,
+                      balance: str = "mean"):
     """Coefficient array (N_COEF, *k.shape) for one step of length dt [s].
 
     iv_update = "exact" uses the exponential update above; "backward-euler"
@@ -104,11 +105,20 @@ def step_coefficients(k, k1, k2, dt: float, iv_update: str = "exact", kv_theta: 
     study: it biases the relaxation rate by about alpha dt / 2).  Where k2 is
     infinite (no plastic flow) the mode is Kelvin-Voigt: no internal variable,
     mean stress k (e + kv_theta r dt) + k1 r.
+
+    balance = "mean" (a1, a2 give the mean stress over the step: the impulse balance,
+    second order) or "end" (a1, a2 give the stress at the step's end: equilibrium
+    collocated there, L-stable).  Quasi-static bodies whose instantaneous response is
+    elastic (no Voigt viscosity) need "end": with the mean balance the instantaneous
+    elastic part rings (amplification -> -1) after a release.
     """
     k, k1, k2 = (np.asarray(a, float) for a in (k, k1, k2))
     out = np.zeros((N_COEF,) + k.shape)
-    flow = np.isfinite(k2)
-    kv = ~flow
+    # a mode with no stiffness and no viscosity at all (the lambda mode at Poisson ratio 0)
+    # carries no stress: all its coefficients stay zero
+    live = (k != 0) | (k1 != 0) | (k2 != 0)
+    flow = np.isfinite(k2) & live
+    kv = ~np.isfinite(k2) & live
     # Kelvin-Voigt / elastic modes
     out[0][kv] = k[kv]
     out[1][kv] = k1[kv] + kv_theta * k[kv] * dt
@@ -142,4 +152,11 @@ def step_coefficients(k, k1, k2, dt: float, iv_update: str = "exact", kv_theta: 
         out[3][flow] = dt * a2 / k2f
         out[4][flow] = kap
         out[5][flow] = eta
+    if balance == "end":
+        # s(t_n+1) = kap (z (1 - omx) + r (dt - cr)) + eta r
+        out[0] = out[4] * (1 - out[2])
+        out[1] = out[4] * (dt - out[3]) + out[5]
+        out[1][kv] = k1[kv] + k[kv] * dt
+    elif balance != "mean":
+        raise ValueError("balance must be 'mean' or 'end'")
     return out

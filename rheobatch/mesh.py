@@ -148,6 +148,16 @@ class Mesh:
         return bt, be
 
 
+def worst_volume_ratio(mesh: "Mesh", u: np.ndarray) -> tuple[int, float]:
+    """(element, det(I + grad u)) of the element whose deformed volume ratio is smallest.
+
+    The model is small-strain; a ratio <= 0 means the displacement folds that element."""
+    ue = np.asarray(u, float).reshape(-1, mesh.dim)[mesh.conn]
+    det = np.linalg.det(np.eye(mesh.dim)[None] + np.einsum("eai,eaj->eij", ue, mesh.grads))
+    e = int(np.argmin(det))
+    return e, float(det[e])
+
+
 def element_geometry(coords: np.ndarray, conn: np.ndarray, thickness: float = 1.0):
     """Gradients (n_elem, dim+1, dim) and volumes (n_elem,) of linear simplices."""
     x = coords[conn]  # (ne, nen, dim)

@@ -9,8 +9,11 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from .errors import InputError
+import numpy as np
+
+from .errors import InputError, SimulationError
 from .integrators import closed_form, explicit, reference, semi_implicit
+from .mesh import worst_volume_ratio
 from .result import SimResult
 from .scene import METHODS, Scene
 
@@ -40,14 +43,37 @@ def _without_inertia(scene: Scene) -> Scene:
     return replace(scene, raw=raw, effects=replace(scene.effects, inertia=False))
 
 
+LOCKING_POISSON = 0.49
+
+
 def simulate(scene: Scene, method: str | None = None) -> SimResult:
     scene, method = resolve_method(scene, method)
     if method == "closed-form":
-        return closed_form.run(scene)
-    if method == "quasi-static":
-        return semi_implicit.run(scene, inertia=False)
-    if method == "semi-implicit":
-        return semi_implicit.run(scene, inertia=True)
-    if method == "explicit":
-        return explicit.run(scene)
-    return reference.run(scene)
+        res = closed_form.run(scene)
+    elif method == "quasi-static":
+        res = semi_implicit.run(scene, inertia=False)
+    elif method == "semi-implicit":
+        res = semi_implicit.run(scene, inertia=True)
+    elif method == "explicit":
+        res = explicit.run(scene)
+    else:
+        res = reference.run(scene)
+    check_inversion(scene, res)
+    if np.max(scene.material.nu) > LOCKING_POISSON:
+        res.notes.append(f"warning: Poisson ratio {np.max(scene.material.nu):g} > {LOCKING_POISSON}: linear "
+                         "simplices lock volumetrically; forces are too stiff on coarse meshes")
+    return res
+
+
+def check_inversion(scene: Scene, res: SimResult) -> None:
+    """Raise if any element's deformed volume det(I + grad u) is <= 0 at a recorded time.
+
+    The model is small-strain, so nothing in the equations stops a large push from folding
+    an element; such a result is meaningless and is reported, with the time and element."""
+    hist = res.displacements if res.displacements is not None else res.u_final[None]
+    times = res.times if res.displacements is not None else res.times[-1:]
+    for it in range(hist.shape[0]):
+        e, det = worst_volume_ratio(scene.mesh, hist[it])
+        if det <= 0:
+            raise SimulationError(f"element {e} inverted at t = {times[it]:g} s (det(I + grad u) = {det:.3g}); "
+                                  "the push is too deep for this small-strain model")

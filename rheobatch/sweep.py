@@ -265,7 +265,7 @@ def run_chunk(spec: Spec, k: int) -> pd.DataFrame:
                 if br.ok[j]:
                     sims[m[0]] = (br.times, br.forces[j][:, :, 1], br.u_final[j], br.method, per, None)
                 else:
-                    sims[m[0]] = (None, None, None, br.method, per, "non-finite result (unstable run)")
+                    sims[m[0]] = (None, None, None, br.method, per, br.errors[j])
         except (SimulationError, InputError) as err:
             for m in members:
                 sims[m[0]] = (None, None, None, m[3], 0.0, str(err))

@@ -44,6 +44,9 @@ def simulate_cmd(scene_file, preset_name, out, overwrite, method, dt, quiet):
     res = simulate(sc)
     with io.atomic_dir(out, overwrite) as tmp:
         io.write_simulation(tmp, sc, res)
+    for note in res.notes:
+        if note.startswith("warning: "):
+            click.echo(f"Warning: {note[9:]}", err=True)
     if not quiet:
         peak = float(np.max(np.abs(res.total_fy)))
         umax = float(np.max(np.linalg.norm(res.u_final, axis=1)))

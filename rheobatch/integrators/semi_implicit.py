@@ -34,10 +34,24 @@ def lumped_mass(scene: Scene, scaling: float = 1.0) -> np.ndarray:
     return np.repeat(node, m.dim)
 
 
-def phase_coefficients(scene: Scene, plist: list[Phase], iv_update: str) -> np.ndarray:
+def balance_for(scene: Scene, inertia: bool, dt: float) -> str:
+    """Impulse ("mean") balance, except for quasi-static bodies whose instantaneous response
+    is stiff for the step: where kap dt / eta > 2 the mean balance has a negative
+    amplification (it rings after a release), so equilibrium is taken at the step end."""
+    if inertia:
+        return "mean"
+    k, k1, k2 = scene.material.modes(scene.effects)
+    c = step_coefficients(k, k1, k2, dt)
+    kap, eta = c[4], c[5]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x = np.where(kap > 0, kap * dt / eta, 0.0)
+    return "end" if np.any(x > 2) else "mean"
+
+
+def phase_coefficients(scene: Scene, plist: list[Phase], iv_update: str, balance: str = "mean") -> np.ndarray:
     """(n_phase, 2, N_COEF, ne) coefficients for each phase's step."""
     k, k1, k2 = scene.material.modes(scene.effects)
-    out = [np.swapaxes(step_coefficients(k, k1, k2, p.dt, iv_update), 0, 1) for p in plist]
+    out = [np.swapaxes(step_coefficients(k, k1, k2, p.dt, iv_update, balance=balance), 0, 1) for p in plist]
     return np.ascontiguousarray(np.stack(out))
 
 
@@ -106,7 +120,8 @@ def run(scene: Scene, inertia: bool, extrapolate: bool = True, ramp: int | None 
     ramp = (RAMP_LEVELS if inertia else 0) if ramp is None else ramp
     plist = ramped(base, ramp)
     iv = scene.integrator.iv_update
-    coef = phase_coefficients(scene, plist, iv)
+    balance = balance_for(scene, inertia, min(p.dt for p in base))
+    coef = phase_coefficients(scene, plist, iv, balance)
     mass = lumped_mass(scene) if inertia else None
     ops = DenseOperators(scene)
     Ls = [ops.factor(p, coef[i], mass) for i, p in enumerate(plist)]
@@ -135,7 +150,7 @@ def run(scene: Scene, inertia: bool, extrapolate: bool = True, ramp: int | None 
         method="semi-implicit" if inertia else "quasi-static",
         effects=scene.effects.as_dict(), dt=[p.dt for p in base], steps=sum(p.n_steps for p in plist),
         wall_time=wall, phases=[dict(name=p.name, t0=p.t0, duration=p.duration, n_steps=p.n_steps) for p in base],
-        notes=[f"iv_update={iv}", f"start ramp levels={ramp}"])
+        notes=[f"iv_update={iv}", f"start ramp levels={ramp}", f"balance={balance}"])
 
 
 def pack(scene: Scene, plist: list[Phase], coef: np.ndarray, Ls: list[np.ndarray] | None):

@@ -1,0 +1,72 @@
+"""Sweep throughput: simulations (+ identification) per second on this machine.
+
+Run:  python benchmarks/bench_sweep.py [--points 1000]
+
+A grid around paper case 1 (E x c1 x c2 x poisson), quasi-static and semi-implicit
+(inertia on, dt 0.5 s, outputs every 1 s), each with 1 and 2 worker processes, in the same
+process so the ratio is measured under the same conditions.  Peak memory is the largest
+resident set of this process and of any worker.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from rheobatch.sweep import read_results, run_sweep, spec_from_dict
+
+
+def spec(n_side: tuple, inertia: bool, chunk: int):
+    nE, nc1, nc2, nnu = n_side
+    return spec_from_dict({
+        "study": {"name": "bench", "seed": 1, "chunk": chunk},
+        "base": {"preset": "paper-case-1", "effects": {"inertia": inertia},
+                 "integrator": {"dt": 0.5, "method": "semi-implicit" if inertia else "quasi-static"},
+                 "output": {"dt": 1.0, "displacements": False}},
+        "grid": {"mode": "product", "axes": {"E": {"linspace": [4.0, 16.0, nE]}, "c1": {"logspace": [0.0, 1.3, nc1]},
+                                             "c2": {"logspace": [1.3, 2.3, nc2]}, "poisson": {"linspace": [0.3, 0.45, nnu]}}},
+    })
+
+
+def timed(sp, workers):
+    with tempfile.TemporaryDirectory() as d:
+        t = time.perf_counter()
+        run_sweep(sp, Path(d) / "o", workers=workers)
+        wall = time.perf_counter() - t
+        df = read_results(Path(d) / "o")
+    assert (df.status == "ok").all()
+    return wall, df
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--out", default="benchmarks/results/sweep.json")
+    a = ap.parse_args()
+    report = {}
+    for label, inertia, grid in (("quasi-static", False, (10, 10, 5, 2)), ("semi-implicit", True, (10, 10, 5, 2))):
+        sp = spec(grid, inertia, chunk=50)
+        n = len(sp.points)
+        timed(spec((2, 1, 1, 1), inertia, 2), 1)  # compile and warm the cache
+        w1, d1 = timed(sp, 1)
+        w2, d2 = timed(sp, 2)
+        cols = [c for c in d1.columns if c != "wall_time_s"]
+        same = d1.sort_values("point")[cols].reset_index(drop=True).equals(d2.sort_values("point")[cols].reset_index(drop=True))
+        report[label] = dict(points=n, wall_1_worker_s=w1, wall_2_workers_s=w2, sims_per_s_1=n / w1,
+                             sims_per_s_2=n / w2, speedup=w1 / w2, identical_tables=bool(same),
+                             median_err_E=float(np.median(np.abs(d1.err_E))))
+        print(label, report[label], flush=True)
+    report["peak_rss_MiB"] = dict(
+        main=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        largest_worker=resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024)
+    print("peak memory [MiB]:", report["peak_rss_MiB"])
+    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(a.out).write_text(json.dumps(report, indent=2))
+
+
+if __name__ == "__main__":
+    main()
