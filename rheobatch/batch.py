@@ -62,7 +62,7 @@ def simulate_batch(scene: Scene, params: list[dict], threads: int | None = None)
     base = phases(scene)
     plist = ramped(base, si.RAMP_LEVELS if inertia else 0)
     B = len(params)
-    coefs, masses, invs = [], [], []
+    coefs, masses, invs, idx = [], [], [], None
     for p in params:
         sc = replace(scene, material=_material_for(scene, p))
         coef = si.phase_coefficients(sc, plist, scene.integrator.iv_update, si.balance_for(sc, inertia, min(ph.dt for ph in base)))
@@ -70,9 +70,10 @@ def simulate_batch(scene: Scene, params: list[dict], threads: int | None = None)
         ops = si.DenseOperators(sc)
         coefs.append(coef)
         masses.append(mass if inertia else np.zeros(0))
-        invs.append(si.stack_factors([ops.factor(ph, coef[i], mass) for i, ph in enumerate(plist)]))
+        inv, idx = si.stack_factors([ops.factor(ph, coef[i], mass) for i, ph in enumerate(plist)])
+        invs.append(inv)
     args = si.pack(scene, plist, coefs[0], [np.zeros((1, 1))])
-    ph_nsteps, ph_dt, ph_rec, ph_recoff, ph_cont, _, ph_free_ptr, ph_free, _, ph_vc, ph_gc0, ph_omega = args
+    ph_nsteps, ph_dt, ph_rec, ph_recoff, ph_cont, _, ph_free_ptr, ph_free, _, _, ph_vc, ph_gc0, ph_omega = args
     flow = scene.effects.plastic_flow
     ne, ns, ndof = m.n_elem, m.n_strain, m.n_dof
     nt = 1 + sum(p.n_out for p in plist)
@@ -90,7 +91,7 @@ def simulate_batch(scene: Scene, params: list[dict], threads: int | None = None)
     try:
         kernels._run_implicit_batch(m.conn, m.grads, m.vol, STRAIN_I[m.dim], STRAIN_J[m.dim],
                                     np.stack(masses), flow, ph_nsteps, ph_dt, ph_rec, ph_recoff, ph_cont,
-                                    np.stack(coefs), ph_free_ptr, ph_free, np.stack(invs),
+                                    np.stack(coefs), ph_free_ptr, ph_free, np.stack(invs), idx,
                                     ph_vc, ph_gc0, ph_omega, True, bdofs, u, v, thD, epD, t_out, f_out, u_out)
     finally:
         numba.set_num_threads(old)

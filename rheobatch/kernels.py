@@ -252,7 +252,7 @@ def _record(io, t, F, bottom_dofs, u, t_out, f_out, u_out):
 
 @njit
 def _run_implicit(conn, grads, vol, sI, sJ, mass, flow,
-                  ph_nsteps, ph_dt, ph_rec, ph_recoff, ph_cont, ph_coef, ph_free_ptr, ph_free, ph_L,
+                  ph_nsteps, ph_dt, ph_rec, ph_recoff, ph_cont, ph_coef, ph_free_ptr, ph_free, ph_L, ph_Lidx,
                   ph_vc, ph_gc0, ph_omega, extrap, bottom_dofs,
                   u, v, thD, epD, t_out, f_out, u_out):
     """Semi-implicit (mass.size > 0) or quasi-static (mass.size == 0) run over all phases.
@@ -298,7 +298,7 @@ def _run_implicit(conn, grads, vol, sI, sJ, mass, flow,
         coef = ph_coef[p]
         free = ph_free[ph_free_ptr[p]:ph_free_ptr[p + 1]]
         nf = free.shape[0]
-        Sinv = ph_L[p]
+        Sinv = ph_L[ph_Lidx[p]]
         cmask[:] = True
         for k in range(nf):
             cmask[free[k]] = False
@@ -338,7 +338,7 @@ def _run_implicit(conn, grads, vol, sI, sJ, mass, flow,
 
 @njit_parallel
 def _run_implicit_batch(conn, grads, vol, sI, sJ, mass, flow,
-                        ph_nsteps, ph_dt, ph_rec, ph_recoff, ph_cont, ph_coef, ph_free_ptr, ph_free, ph_L,
+                        ph_nsteps, ph_dt, ph_rec, ph_recoff, ph_cont, ph_coef, ph_free_ptr, ph_free, ph_L, ph_Lidx,
                         ph_vc, ph_gc0, ph_omega, extrap, bottom_dofs,
                         u, v, thD, epD, t_out, f_out, u_out):
     """Batched _run_implicit: axis 0 of mass, ph_coef, ph_L and the state/output
@@ -347,7 +347,7 @@ def _run_implicit_batch(conn, grads, vol, sI, sJ, mass, flow,
     nb = u.shape[0]
     for b in prange(nb):
         _run_implicit(conn, grads, vol, sI, sJ, mass[b], flow,
-                      ph_nsteps, ph_dt, ph_rec, ph_recoff, ph_cont, ph_coef[b], ph_free_ptr, ph_free, ph_L[b],
+                      ph_nsteps, ph_dt, ph_rec, ph_recoff, ph_cont, ph_coef[b], ph_free_ptr, ph_free, ph_L[b], ph_Lidx,
                       ph_vc, ph_gc0, ph_omega, extrap, bottom_dofs,
                       u[b], v[b], thD[b], epD[b], t_out[b], f_out[b], u_out[b])
 

@@ -293,16 +293,33 @@ def _element_material(mesh: Mesh, mat: dict, eff: dict, height: float) -> Elemen
     return ElementMaterial(E=arrays["E"], c1=arrays["c1"], c2=arrays["c2"], nu=arrays["poisson"], rho=arrays["density"])
 
 
-def load(path) -> Scene:
-    """Read and validate a scene TOML file."""
+def read_toml(path, what: str = "scene file") -> dict:
+    """A TOML file as a dict; malformed or unreadable files are input errors naming the file."""
     try:
         with open(path, "rb") as f:
-            d = tomllib.load(f)
+            return tomllib.load(f)
     except tomllib.TOMLDecodeError as e:
         raise InputError(str(path), f"malformed TOML ({e})") from None
     except OSError as e:
-        raise InputError(str(path), f"cannot read scene file ({e.strerror})") from None
-    return from_dict(d)
+        raise InputError(str(path), f"cannot read {what} ({e.strerror})") from None
+
+
+def load(path) -> Scene:
+    """Read and validate a scene TOML file."""
+    return from_dict(read_toml(path))
+
+
+def with_preset(base: dict) -> dict:
+    """A scene dict that may name `preset = ...`: the preset with the other keys laid over it,
+    resolved (checked, defaults filled)."""
+    base = copy.deepcopy(base)
+    name = base.pop("preset", None)
+    if name is not None:
+        b = preset_dict(name)
+        for sec, vals in base.items():
+            b.setdefault(sec, {}).update(vals)
+        base = b
+    return resolve(base)
 
 
 PRESETS = ("paper-case-1", "paper-case-2")

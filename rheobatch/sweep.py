@@ -19,13 +19,13 @@ Chunks are written atomically as DIR/results/chunk-NNNNN.parquet; a rerun skips 
 """
 from __future__ import annotations
 
+import contextlib
 import copy
 import hashlib
 import json
 import math
 import os
 import time
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,7 +36,7 @@ from . import io
 from .batch import simulate_batch
 from .errors import InputError, SimulationError
 from .identify import PARAMS, Settings, identify
-from .scene import from_dict, preset_dict, resolve
+from .scene import from_dict, read_toml, with_preset
 from .simulate import resolve_method, simulate
 
 ALIASES = {"E": "material.E", "c1": "material.c1", "c2": "material.c2", "poisson": "material.poisson",
@@ -106,14 +106,7 @@ def _dotted(name: str) -> str:
 
 
 def load_spec(path) -> Spec:
-    try:
-        with open(path, "rb") as f:
-            raw = tomllib.load(f)
-    except tomllib.TOMLDecodeError as e:
-        raise InputError(str(path), f"malformed TOML ({e})") from None
-    except OSError as e:
-        raise InputError(str(path), f"cannot read study spec ({e.strerror})") from None
-    return spec_from_dict(raw)
+    return spec_from_dict(read_toml(path, "study spec"))
 
 
 def spec_from_dict(raw: dict) -> Spec:
@@ -130,14 +123,7 @@ def spec_from_dict(raw: dict) -> Spec:
         raise InputError("study.seed", f"must be an integer >= 0 (got {seed!r})")
     if not isinstance(chunk, int) or isinstance(chunk, bool) or chunk < 1:
         raise InputError("study.chunk", f"must be an integer >= 1 (got {chunk!r})")
-    base = copy.deepcopy(raw.get("base", {}))
-    pre = base.pop("preset", None)
-    if pre is not None:
-        b = preset_dict(pre)
-        for sec, vals in base.items():
-            b.setdefault(sec, {}).update(vals)
-        base = b
-    base = resolve(base)
+    base = with_preset(raw.get("base", {}))
     grid = raw.get("grid", {})
     for k in grid:
         if k not in ("mode", "axes", "n"):
@@ -228,7 +214,17 @@ def _input_columns(d: dict) -> dict:
 
 
 def run_chunk(spec: Spec, k: int) -> pd.DataFrame:
-    """Simulate and identify the points of chunk k; one row per (point, noise level, replicate)."""
+    """Simulate and identify the points of chunk k; one row per (point, noise level, replicate).
+
+    BLAS runs single-threaded here whatever the executor: a LAPACK factorisation's
+    summation order depends on its thread count, and rows must not depend on where the
+    chunk ran (serial, worker process or dask worker give the same bits)."""
+    from threadpoolctl import threadpool_limits
+    with threadpool_limits(limits=1):
+        return _run_chunk(spec, k)
+
+
+def _run_chunk(spec: Spec, k: int) -> pd.DataFrame:
     lo, hi = k * spec.chunk, min(len(spec.points), (k + 1) * spec.chunk)
     entries = []  # (index, scene dict, scene or None, error)
     for i in range(lo, hi):
@@ -407,13 +403,33 @@ def run_sweep(spec: Spec, out: Path, workers: int = 1, executor: str = "local", 
     else:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor, as_completed
-        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
-                                 initializer=_worker_init) as ex:
+        with _single_threaded_children(), ProcessPoolExecutor(
+                max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_worker_init) as ex:
             futs = {ex.submit(run_chunk, spec, k): k for k in todo}
             for f in as_completed(futs):
                 finished(futs[f], f.result())
     stats["wall_time_s"] = time.perf_counter() - t0
     return stats
+
+
+THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
+
+
+@contextlib.contextmanager
+def _single_threaded_children():
+    """Workers are the parallelism: each must use one thread for BLAS and numba, or two
+    workers on two cores oversubscribe them (measured: 2 workers slower than 1).  Spawned
+    children read these variables at import, so they are set around the pool's start."""
+    old = {k: os.environ.get(k) for k in THREAD_VARS}
+    os.environ.update({k: "1" for k in THREAD_VARS})
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def _worker_init():

@@ -86,8 +86,8 @@ def test_serial_parallel_and_dask_agree(spec_file, tmp_path):
     run_sweep(spec, tmp_path / "par", workers=2)
     run_sweep(spec, tmp_path / "dask", workers=2, executor="dask")
     a = norm(read_results(tmp_path / "serial"))
-    pd.testing.assert_frame_equal(a, norm(read_results(tmp_path / "par")))
-    pd.testing.assert_frame_equal(a, norm(read_results(tmp_path / "dask")))
+    pd.testing.assert_frame_equal(a, norm(read_results(tmp_path / "par")), check_exact=True)
+    pd.testing.assert_frame_equal(a, norm(read_results(tmp_path / "dask")), check_exact=True)
 
 
 def test_killed_sweep_resumes_to_the_same_table(tmp_path):
@@ -109,7 +109,7 @@ def test_killed_sweep_resumes_to_the_same_table(tmp_path):
     assert 3 <= n_before < 15
     stats = run_sweep(load_spec(p), out)
     assert stats["chunks_skipped"] == n_before and stats["chunks_run"] == 15 - n_before
-    pd.testing.assert_frame_equal(norm(read_results(full)), norm(read_results(out)))
+    pd.testing.assert_frame_equal(norm(read_results(full)), norm(read_results(out)), check_exact=True)
 
 
 def test_spec_errors():

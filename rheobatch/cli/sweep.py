@@ -17,8 +17,23 @@ def _progress(quiet: bool):
 
 
 def _run(spec_path, out, workers, chunk, executor, scheduler, quiet, overwrite):
-    from ..sweep import load_spec, run_sweep
-    spec = load_spec(spec_path)
+    from ..studies import kind_of, load_study, run_accuracy
+    from ..sweep import run_sweep, spec_from_dict
+    raw = load_study(spec_path)
+    if kind_of(raw) == "accuracy":
+        bar = _progress(quiet)
+        try:
+            df = run_accuracy(raw, Path(out), overwrite=overwrite, progress=bar)
+        finally:
+            if bar is not None:
+                bar.close()
+        if not quiet:
+            click.echo(f"accuracy study: {len(df)} runs ({int((df.status == 'ok').sum())} ok) -> {out}/results")
+        return
+    raw = {k: v for k, v in raw.items()}
+    if "study" in raw:
+        raw["study"] = {k: v for k, v in raw["study"].items() if k != "kind"}
+    spec = spec_from_dict(raw)
     if chunk is not None:
         if chunk < 1:
             raise InputError("--chunk", f"must be >= 1 (got {chunk})")

@@ -21,10 +21,10 @@ from .. import kernels
 from ..errors import InputError, SimulationError
 from ..material import step_coefficients
 from ..mesh import STRAIN_I, STRAIN_J
-from ..result import SimResult
 from ..scene import Scene
-from .plan import checked_times, output_times, phases
+from .plan import phases
 from .semi_implicit import lumped_mass, pack, phase_coefficients
+from .state import allocate, to_result
 
 SAFETY = 0.9
 
@@ -74,26 +74,10 @@ def run(scene: Scene, dt_crit: float | None = None) -> SimResult:
     coef = phase_coefficients(scene, plist, it.iv_update)
     mass = lumped_mass(scene, it.mass_scaling)
     args = pack(scene, plist, coef, None)
-    flow = scene.effects.plastic_flow
-    ne, ns, ndof = m.n_elem, m.n_strain, m.n_dof
-    u = np.zeros(ndof)
-    v = np.zeros(ndof)
-    thD = np.zeros(ne if flow else 0)
-    epD = np.zeros((ne if flow else 0, ns))
-    nt = 1 + sum(p.n_out for p in plist)
-    bdofs = (m.bottom_nodes[:, None] * m.dim + np.arange(m.dim)).ravel()
-    t_out = np.zeros(nt)
-    f_out = np.zeros((nt, len(bdofs)))
-    u_out = np.zeros((nt if scene.output.displacements else 0, ndof))
-    rc = kernels._run_explicit(m.conn, m.grads, m.vol, STRAIN_I[m.dim], STRAIN_J[m.dim], mass, flow,
-                               *args, bdofs, u, v, thD, epD, t_out, f_out, u_out)
+    a = allocate(scene, plist)
+    rc = kernels._run_explicit(m.conn, m.grads, m.vol, STRAIN_I[m.dim], STRAIN_J[m.dim], mass,
+                               scene.effects.plastic_flow, *args, a.bdofs, *a.kernel_tail())
     if rc < 0:
         raise SimulationError(f"explicit: non-finite state at step {-rc} (dt {dt:.3g} s, critical {dtc:.3g} s)")
-    return SimResult(
-        times=checked_times(t_out, output_times(plist)), bottom_nodes=m.bottom_nodes, forces=f_out.reshape(nt, -1, m.dim),
-        u_final=u.reshape(-1, m.dim),
-        displacements=u_out.reshape(nt, -1, m.dim) if scene.output.displacements else None,
-        method="explicit", effects=scene.effects.as_dict(), dt=[p.dt for p in plist], steps=steps,
-        wall_time=time.perf_counter() - t0,
-        phases=[dict(name=p.name, t0=p.t0, duration=p.duration, n_steps=p.n_steps) for p in plist],
-        notes=[f"dt_crit={dtc:.6g} s", f"mass_scaling={it.mass_scaling:g}"])
+    return to_result(scene, a, plist, "explicit", steps, time.perf_counter() - t0,
+                     [f"dt_crit={dtc:.6g} s", f"mass_scaling={it.mass_scaling:g}"])

@@ -18,9 +18,9 @@ from .. import kernels
 from ..errors import SimulationError
 from ..material import step_coefficients
 from ..mesh import STRAIN_I, STRAIN_J
-from ..result import SimResult
 from ..scene import Scene
-from .plan import Phase, checked_times, output_times, phases, ramped
+from .plan import Phase, phases, ramped
+from .state import allocate, to_result
 
 MAX_DENSE_FREE = 6000
 
@@ -126,31 +126,15 @@ def run(scene: Scene, inertia: bool, extrapolate: bool = True, ramp: int | None 
     ops = DenseOperators(scene)
     Ls = [ops.factor(p, coef[i], mass) for i, p in enumerate(plist)]
     args = pack(scene, plist, coef, Ls)
-    flow = scene.effects.plastic_flow
-    ne, ns, ndof = m.n_elem, m.n_strain, m.n_dof
-    u = np.zeros(ndof)
-    v = np.zeros(ndof)
-    thD = np.zeros(ne if flow else 0)
-    epD = np.zeros((ne if flow else 0, ns))
-    nt = 1 + sum(p.n_out for p in plist)
-    bdofs = (m.bottom_nodes[:, None] * m.dim + np.arange(m.dim)).ravel()
-    t_out = np.zeros(nt)
-    f_out = np.zeros((nt, len(bdofs)))
-    u_out = np.zeros((nt if scene.output.displacements else 0, ndof))
+    a = allocate(scene, plist)
     kernels._run_implicit(m.conn, m.grads, m.vol, STRAIN_I[m.dim], STRAIN_J[m.dim],
-                          mass if inertia else np.zeros(0), flow, *args, extrapolate, bdofs,
-                          u, v, thD, epD, t_out, f_out, u_out)
-    if not np.all(np.isfinite(f_out)):
+                          mass if inertia else np.zeros(0), scene.effects.plastic_flow, *args, extrapolate, a.bdofs,
+                          *a.kernel_tail())
+    if not np.all(np.isfinite(a.f_out)):
         raise SimulationError("non-finite force in the semi-implicit run")
-    wall = time.perf_counter() - t_start
-    return SimResult(
-        times=checked_times(t_out, output_times(base)), bottom_nodes=m.bottom_nodes, forces=f_out.reshape(nt, -1, m.dim),
-        u_final=u.reshape(-1, m.dim),
-        displacements=u_out.reshape(nt, -1, m.dim) if scene.output.displacements else None,
-        method="semi-implicit" if inertia else "quasi-static",
-        effects=scene.effects.as_dict(), dt=[p.dt for p in base], steps=sum(p.n_steps for p in plist),
-        wall_time=wall, phases=[dict(name=p.name, t0=p.t0, duration=p.duration, n_steps=p.n_steps) for p in base],
-        notes=[f"iv_update={iv}", f"start ramp levels={ramp}", f"balance={balance}"])
+    return to_result(scene, a, base, "semi-implicit" if inertia else "quasi-static", sum(p.n_steps for p in plist),
+                     time.perf_counter() - t_start,
+                     [f"iv_update={iv}", f"start ramp levels={ramp}", f"balance={balance}"])
 
 
 def pack(scene: Scene, plist: list[Phase], coef: np.ndarray, Ls: list[np.ndarray] | None):
@@ -167,16 +151,24 @@ def pack(scene: Scene, plist: list[Phase], coef: np.ndarray, Ls: list[np.ndarray
     ph_omega = np.full(len(plist), scene.effects.omega if scene.effects.constraints == "lagrange" else 0.0)
     if Ls is None:
         return ph_nsteps, ph_dt, ph_rec, ph_recoff, ph_cont, coef, ph_free_ptr, ph_free, ph_vc, ph_gc0, ph_omega
-    ph_L = stack_factors(Ls)
-    return (ph_nsteps, ph_dt, ph_rec, ph_recoff, ph_cont, coef, ph_free_ptr, ph_free, ph_L,
+    ph_L, ph_Lidx = stack_factors(Ls)
+    return (ph_nsteps, ph_dt, ph_rec, ph_recoff, ph_cont, coef, ph_free_ptr, ph_free, ph_L, ph_Lidx,
             ph_vc, ph_gc0, ph_omega)
 
 
-def stack_factors(Ls: list[np.ndarray]) -> np.ndarray:
-    """(n_phase, nmax, nmax) zero-padded stack of per-phase inverses."""
-    nmax = max(L.shape[0] for L in Ls)
-    out = np.zeros((len(Ls), nmax, nmax))
-    for i, L in enumerate(Ls):
+def stack_factors(Ls: list[np.ndarray]):
+    """Zero-padded stack (n_unique, nmax, nmax) of the distinct per-phase inverses and the
+    index of each phase's.  Phases that share a step and a free set share one matrix
+    (DenseOperators returns the same array), which keeps a chunk's memory down."""
+    uniq, idx, seen = [], [], {}
+    for L in Ls:
+        if id(L) not in seen:
+            seen[id(L)] = len(uniq)
+            uniq.append(L)
+        idx.append(seen[id(L)])
+    nmax = max(L.shape[0] for L in uniq)
+    out = np.zeros((len(uniq), nmax, nmax))
+    for i, L in enumerate(uniq):
         n = L.shape[0]
         out[i, :n, :n] = L
-    return out
+    return out, np.array(idx, np.int64)
