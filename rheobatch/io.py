@@ -40,15 +40,20 @@ def versions() -> dict:
 
 
 def check_out_dir(out: Path, overwrite: bool) -> None:
-    """Refuse an existing output folder unless overwrite; check the parent is writable."""
+    """Refuse an existing output folder unless overwrite, and a place that cannot hold one.
+
+    Missing parent folders are fine (they are made when the results are written, so a
+    failed run leaves nothing behind); the nearest existing ancestor must be a writable folder."""
     out = Path(out)
     if out.exists() and not overwrite:
         raise InputError("--out", f"{out} exists; choose a new folder or pass --overwrite")
-    parent = out.resolve().parent
-    if not parent.exists():
-        raise InputError("--out", f"parent folder {parent} does not exist")
-    if not os.access(parent, os.W_OK):
-        raise InputError("--out", f"parent folder {parent} is not writable")
+    anc = out.resolve().parent
+    while not anc.exists():
+        anc = anc.parent
+    if not anc.is_dir():
+        raise InputError("--out", f"{anc} is a file, not a folder")
+    if not os.access(anc, os.W_OK):
+        raise InputError("--out", f"folder {anc} is not writable")
 
 
 @contextlib.contextmanager
@@ -56,11 +61,23 @@ def atomic_dir(out: Path, overwrite: bool = False):
     """Yield a temporary sibling folder; on success it replaces `out`, on error it vanishes."""
     out = Path(out)
     check_out_dir(out, overwrite)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.resolve().parent))
+    parent = out.resolve().parent
+    made = []
+    p = parent
+    while not p.exists():
+        made.append(p)
+        p = p.parent
+    parent.mkdir(parents=True, exist_ok=True)
+    try:
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=parent))
+    except BaseException:
+        _remove_empty(made)
+        raise
     try:
         yield tmp
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
+        _remove_empty(made)
         raise
     if out.exists():
         trash = out.with_name(f".{out.name}.old-{os.getpid()}")
@@ -69,6 +86,12 @@ def atomic_dir(out: Path, overwrite: bool = False):
         shutil.rmtree(trash, ignore_errors=True)
     else:
         os.replace(tmp, out)
+
+
+def _remove_empty(folders):
+    for f in folders:  # innermost first
+        with contextlib.suppress(OSError):
+            f.rmdir()
 
 
 def write_parquet_atomic(df: pd.DataFrame, path: Path) -> None:

@@ -363,7 +363,7 @@ def prepare_out(spec: Spec, out: Path, overwrite: bool) -> list[int]:
         shutil.rmtree(out)
     if not out.exists():
         io.check_out_dir(out, overwrite=False)
-        out.mkdir()
+        out.mkdir(parents=True)
         (out / "results").mkdir()
         tmp = manifest.with_suffix(".json.tmp")
         tmp.write_text(json.dumps(dict(name=spec.name, digest=spec.digest, n_points=len(spec.points),

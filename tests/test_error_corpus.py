@@ -113,8 +113,21 @@ def test_simulate_out_exists_and_parent_missing(tmp_path, capsys):
     before = sorted(str(p) for p in tmp_path.rglob("*"))
     code, _, err = run_cli(capsys, "simulate", scene, "--out", tmp_path / "out")
     _assert_clean_failure(code, err, "--out: ", "exists; choose a new folder or pass --overwrite", before, tmp_path)
-    code, _, err = run_cli(capsys, "simulate", scene, "--out", tmp_path / "nope" / "out")
-    _assert_clean_failure(code, err, "--out: parent folder ", "does not exist", before, tmp_path)
+    code, _, err = run_cli(capsys, "simulate", scene, "--out", tmp_path / "s.toml" / "out")
+    _assert_clean_failure(code, err, f"--out: {scene} is a file, not a folder", None, before, tmp_path)
+
+
+def test_simulate_makes_missing_parents(tmp_path, capsys):
+    scene = tmp_path / "s.toml"
+    scene.write_text(SCENE)
+    code, _, err = run_cli(capsys, "simulate", scene, "--out", tmp_path / "a" / "b" / "out")
+    assert code == 0, err
+    assert (tmp_path / "a" / "b" / "out" / "forces.parquet").exists()
+    # a run that fails leaves no parent folders behind
+    scene.write_text(SCENE + "[integrator]\nmethod = 'explicit'\nmax_steps = 5\n")
+    scene.write_text(scene.read_text().replace("inertia = false", "inertia = true"))
+    code, _, err = run_cli(capsys, "simulate", scene, "--out", tmp_path / "x" / "y" / "out")
+    assert code == 1 and not (tmp_path / "x").exists()
 
 
 @pytest.fixture(scope="module")

@@ -38,8 +38,8 @@ def identify_cmd(folder, scene_path, t1, t2, keep_end, keep_fraction, weights, a
         outp = Path(out)
         if outp.exists() and not overwrite:
             raise InputError("--out", f"{outp} exists; choose a new file or pass --overwrite")
-        if not outp.resolve().parent.exists():
-            raise InputError("--out", f"parent folder {outp.resolve().parent} does not exist")
+        if not outp.resolve().parent.is_dir():
+            raise InputError("--out", f"folder {outp.resolve().parent} does not exist")
     settings = Settings(t1=t1, t2=t2, keep_end=keep_end, keep_fraction=keep_fraction, weights=weights)
     obs = io.read_observations(Path(folder), Path(scene_path) if scene_path else None)
     est = identify_observations(obs, settings)
