@@ -9,8 +9,9 @@ A spec (TOML) has sections:
               NAME is "section.key" or a short alias (E, c1, c2, poisson, density, depth,
               t_push, t_keep, t_release, dt, method, nodes, dim)
   [identify]  t1, t2, keep_end, keep_fraction, weights (rheobatch.identify.Settings)
-  [noise]     replicates (per noise level), force_rel (list of relative sd), force_abs [N],
-              disp_abs [m], sample_every (keep every k-th force sample)
+  [noise]     replicates (per noise level); force_rel (relative sd), force_abs [N], disp_abs [m],
+              sample_every (keep every k-th force sample): each a value or a list, and the
+              levels are their product
   [output]    keep_forces (store each point's noise-free total force history)
 
 Every grid point is simulated once; each noise level gets `replicates` noisy copies of its
@@ -22,6 +23,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import hashlib
+import itertools
 import json
 import math
 import os
@@ -161,17 +163,15 @@ def spec_from_dict(raw: dict) -> Spec:
         if k not in NOISE_KEYS:
             raise InputError(f"noise.{k}", f"unknown key (allowed: {', '.join(NOISE_KEYS)})")
         noise[k] = v
-    if isinstance(noise["force_rel"], (int, float)):
-        noise["force_rel"] = [float(noise["force_rel"])]
-    for k in ("force_abs", "disp_abs"):
-        if not isinstance(noise[k], (int, float)) or noise[k] < 0:
-            raise InputError(f"noise.{k}", f"must be a number >= 0 (got {noise[k]!r})")
-    if any((not isinstance(x, (int, float))) or x < 0 for x in noise["force_rel"]):
-        raise InputError("noise.force_rel", "must be numbers >= 0")
+    for k in ("force_rel", "force_abs", "disp_abs"):
+        vals = noise[k] if isinstance(noise[k], list) else [noise[k]]
+        if not vals or any(isinstance(x, bool) or not isinstance(x, (int, float)) or x < 0 for x in vals):
+            raise InputError(f"noise.{k}", "must be numbers >= 0 (a number or a list)")
+    se = noise["sample_every"] if isinstance(noise["sample_every"], list) else [noise["sample_every"]]
+    if not se or any(isinstance(x, bool) or not isinstance(x, int) or x < 1 for x in se):
+        raise InputError("noise.sample_every", "must be integers >= 1 (a number or a list)")
     if not isinstance(noise["replicates"], int) or noise["replicates"] < 0:
         raise InputError("noise.replicates", f"must be an integer >= 0 (got {noise['replicates']!r})")
-    if not isinstance(noise["sample_every"], int) or noise["sample_every"] < 1:
-        raise InputError("noise.sample_every", f"must be an integer >= 1 (got {noise['sample_every']!r})")
     outp = raw.get("output", {})
     for k in outp:
         if k != "keep_forces":
@@ -267,7 +267,7 @@ def _run_chunk(spec: Spec, k: int) -> pd.DataFrame:
                 sims[m[0]] = (None, None, None, m[3], 0.0, str(err))
     rows = []
     st = Settings(**spec.identify)
-    levels = spec.noise["force_rel"]
+    levels = noise_levels(spec.noise)
     for i, d, sc, method, err in entries:
         rid = run_id(d, spec.seed)
         base = dict(run_id=rid, point=i, **_input_columns(d),
@@ -279,17 +279,18 @@ def _run_chunk(spec: Spec, k: int) -> pd.DataFrame:
         else:
             times = fy = u = None
             base["wall_time_s"] = 0.0
-        for li, rel in enumerate(levels):
-            reps = 1 if (rel == 0 and spec.noise["force_abs"] == 0 and spec.noise["disp_abs"] == 0) \
-                else max(1, spec.noise["replicates"])
+        for li, lv in enumerate(levels):
+            rel = lv["force_rel"]
+            noisy = lv["force_rel"] > 0 or lv["force_abs"] > 0 or lv["disp_abs"] > 0
+            reps = max(1, spec.noise["replicates"]) if noisy else 1
             for rep in range(reps):
                 seed = _row_seed(spec.seed, rid, li, rep)
-                row = dict(base, noise_force_rel=float(rel), noise_force_abs=float(spec.noise["force_abs"]),
-                           noise_disp_abs=float(spec.noise["disp_abs"]), sample_every=spec.noise["sample_every"],
+                row = dict(base, noise_force_rel=float(rel), noise_force_abs=float(lv["force_abs"]),
+                           noise_disp_abs=float(lv["disp_abs"]), sample_every=int(lv["sample_every"]),
                            replicate=rep, seed=seed, status="failed", error=err or "")
                 if err is None:
                     try:
-                        row.update(_identify_row(sc, times, fy, u, rel, spec.noise, seed, st, d))
+                        row.update(_identify_row(sc, times, fy, u, lv, seed, st, d))
                         row["status"], row["error"] = "ok", ""
                     except InputError as e:
                         row["error"] = f"identify: {e}"
@@ -300,14 +301,21 @@ def _run_chunk(spec: Spec, k: int) -> pd.DataFrame:
     return _frame(rows, spec)
 
 
-def _identify_row(sc, times, fy, u, rel, noise, seed, st, d):
+def noise_levels(noise: dict) -> list[dict]:
+    """The product of the listed force_rel, force_abs, disp_abs and sample_every values."""
+    keys = ("force_rel", "force_abs", "disp_abs", "sample_every")
+    vals = [noise[k] if isinstance(noise[k], list) else [noise[k]] for k in keys]
+    return [dict(zip(keys, combo)) for combo in itertools.product(*vals)]
+
+
+def _identify_row(sc, times, fy, u, lv, seed, st, d):
     rng = np.random.default_rng(seed)
-    k = noise["sample_every"]
+    k = lv["sample_every"]
     t, f = times[::k], fy[::k]
-    if rel > 0 or noise["force_abs"] > 0:
-        f = f * (1 + rel * rng.standard_normal(f.shape)) + noise["force_abs"] * rng.standard_normal(f.shape)
-    if noise["disp_abs"] > 0:
-        u = u + noise["disp_abs"] * rng.standard_normal(u.shape)
+    if lv["force_rel"] > 0 or lv["force_abs"] > 0:
+        f = f * (1 + lv["force_rel"] * rng.standard_normal(f.shape)) + lv["force_abs"] * rng.standard_normal(f.shape)
+    if lv["disp_abs"] > 0:
+        u = u + lv["disp_abs"] * rng.standard_normal(u.shape)
     pr = sc.protocol
     est = identify(t, f, u, sc.mesh, pr.t_push, pr.t_keep, st)
     truth = dict(E=d["material"]["E"], c1=d["material"]["c1"], c2=d["material"]["c2"], gamma=d["material"]["poisson"])

@@ -202,7 +202,7 @@ SWEEP = [
     ("mode", SPEC_OK + "[grid]\nmode = 'random'\n", (), "grid.mode: must be product, zip or lhs (got 'random')", None),
     ("lhs n", SPEC_OK + "[grid]\nmode = 'lhs'\n", (), "grid.n: lhs needs an integer number of samples", None),
     ("noise key", SPEC_OK + "[noise]\nsigma = 0.1\n", (), "noise.sigma: unknown key", None),
-    ("noise level", SPEC_OK + "[noise]\nforce_rel = [-0.1]\n", (), "noise.force_rel: must be numbers >= 0", None),
+    ("noise level", SPEC_OK + "[noise]\nforce_rel = [-0.1]\n", (), "noise.force_rel: must be numbers >= 0 (a number or a list)", None),
     ("identify key", SPEC_OK + "[identify]\nwindow = 3\n", (), "identify.window: unknown key", None),
     ("base key", SPEC_OK + "[base.material]\nEE = 3.0\n", (), "material.EE: unknown key", None),
     ("preset", "[base]\npreset = 'case-9'\n", (), "--preset: unknown preset 'case-9'", None),
