@@ -251,6 +251,23 @@ def _record(io, t, F, bottom_dofs, u, t_out, f_out, u_out):
 
 
 @njit
+def _mask_constrained(cmask, free):
+    cmask[:] = True
+    for k in range(free.shape[0]):
+        cmask[free[k]] = False
+
+
+@njit
+def _record_initial(conn, grads, vol, sI, sJ, coef, u, v, thD, epD, flow, th, ep, rth, rep, F, smu,
+                    bottom_dofs, t_out, f_out, u_out):
+    """Strain and rate of the initial state, and its record at t = 0."""
+    _strain(u, conn, grads, sI, sJ, th, ep)
+    _strain(v, conn, grads, sI, sJ, rth, rep)
+    _pass_inst_force(conn, grads, vol, sI, sJ, coef, th, ep, thD, epD, flow, rth, rep, rth, rep, 0.0, F, smu)
+    _record(0, 0.0, F, bottom_dofs, u, t_out, f_out, u_out)
+
+
+@njit
 def _run_implicit(conn, grads, vol, sI, sJ, mass, flow,
                   ph_nsteps, ph_dt, ph_rec, ph_recoff, ph_cont, ph_coef, ph_free_ptr, ph_free, ph_L, ph_Lidx,
                   ph_vc, ph_gc0, ph_omega, extrap, bottom_dofs,
@@ -286,12 +303,10 @@ def _run_implicit(conn, grads, vol, sI, sJ, mass, flow,
     rhs = np.empty(nmax)
     sol = np.empty(nmax)
 
-    _strain(u, conn, grads, sI, sJ, th, ep)
+    _record_initial(conn, grads, vol, sI, sJ, ph_coef[0], u, v, thD, epD, flow, th, ep, rth, rep, F, smu,
+                    bottom_dofs, t_out, f_out, u_out)
     t = 0.0
     dt_prev = 1.0
-    _pass_inst_force(conn, grads, vol, sI, sJ, ph_coef[0], th, ep, thD, epD, flow, rth, rep, rth_p, rep_p,
-                     0.0, F, smu)
-    _record(0, t, F, bottom_dofs, u, t_out, f_out, u_out)
     io = 1
     for p in range(ph_nsteps.shape[0]):
         dt = ph_dt[p]
@@ -299,9 +314,7 @@ def _run_implicit(conn, grads, vol, sI, sJ, mass, flow,
         free = ph_free[ph_free_ptr[p]:ph_free_ptr[p + 1]]
         nf = free.shape[0]
         Sinv = ph_L[ph_Lidx[p]]
-        cmask[:] = True
-        for k in range(nf):
-            cmask[free[k]] = False
+        _mask_constrained(cmask, free)
         vc = ph_vc[p]
         gc0 = ph_gc0[p]
         omega = ph_omega[p]
@@ -372,12 +385,9 @@ def _run_explicit(conn, grads, vol, sI, sJ, mass, flow,
     F = np.empty(ndof)
     vnew = np.empty(ndof)
     cmask = np.empty(ndof, np.bool_)
-    _strain(u, conn, grads, sI, sJ, th, ep)
-    _strain(v, conn, grads, sI, sJ, rth, rep)
+    _record_initial(conn, grads, vol, sI, sJ, ph_coef[0], u, v, thD, epD, flow, th, ep, rth, rep, F, smu,
+                    bottom_dofs, t_out, f_out, u_out)
     t = 0.0
-    _pass_inst_force(conn, grads, vol, sI, sJ, ph_coef[0], th, ep, thD, epD, flow, rth, rep, rth, rep,
-                     0.0, F, smu)
-    _record(0, t, F, bottom_dofs, u, t_out, f_out, u_out)
     io = 1
     step = 0
     for p in range(ph_nsteps.shape[0]):
@@ -385,9 +395,7 @@ def _run_explicit(conn, grads, vol, sI, sJ, mass, flow,
         coef = ph_coef[p]
         free = ph_free[ph_free_ptr[p]:ph_free_ptr[p + 1]]
         nf = free.shape[0]
-        cmask[:] = True
-        for k in range(nf):
-            cmask[free[k]] = False
+        _mask_constrained(cmask, free)
         vc = ph_vc[p]
         gc0 = ph_gc0[p]
         omega = ph_omega[p]

@@ -32,3 +32,13 @@ def small_scene(**over):
 def rel_err(a, b):
     a, b = np.asarray(a), np.asarray(b)
     return float(np.max(np.abs(a - b)) / np.max(np.abs(b)))
+
+
+@pytest.fixture(scope="session")
+def case2_dir(tmp_path_factory):
+    """A `rheobatch simulate` folder of paper case 2 (closed form), made once per session.
+    Tests that change files copy it first."""
+    from rheobatch.cli import main
+    out = tmp_path_factory.mktemp("sim") / "case2"
+    assert main(["simulate", "--preset", "paper-case-2", "--integrator", "closed-form", "--out", str(out)]) == 0
+    return out

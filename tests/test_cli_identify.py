@@ -8,12 +8,9 @@ import pytest
 from .cli_helpers import run_cli
 
 
-@pytest.fixture(scope="module")
-def sim_dir(tmp_path_factory):
-    from rheobatch.cli import main
-    out = tmp_path_factory.mktemp("sim") / "case2"
-    assert main(["simulate", "--preset", "paper-case-2", "--integrator", "closed-form", "--out", str(out)]) == 0
-    return out
+@pytest.fixture
+def sim_dir(case2_dir):
+    return case2_dir
 
 
 def copy(src, dst):

@@ -21,10 +21,10 @@ def assert_png(path):
 
 
 @pytest.fixture(scope="module")
-def sim(tmp_path_factory):
-    from rheobatch.cli import main
+def sim(case2_dir, tmp_path_factory):
+    import shutil
     out = tmp_path_factory.mktemp("r") / "sim"
-    assert main(["simulate", "--preset", "paper-case-2", "--integrator", "closed-form", "--out", str(out)]) == 0
+    shutil.copytree(case2_dir, out)  # the report writes into the folder
     return out
 
 
