@@ -60,3 +60,8 @@ print("\n== local sensitivities at paper case 1 (closed-form data): elasticities
 s = sensitivity(__import__("rheobatch").from_dict(d).to_dict())
 print(s.pivot(index="input", columns="estimate", values="elasticity").to_string())
 print("cond(lambda2/mu2 split):", s.cond_split.iloc[0])
+
+if (root / "bias-discretization").exists():
+    bd = read_results(root / "bias-discretization")
+    print("\n== bias against mesh, 2D/3D and dt (paper case 1, inertia on) ==")
+    print(bd[["dim", "nodes", "dt", "status", "err_E", "err_c1", "err_c2", "err_gamma"]].to_string(index=False))

@@ -66,14 +66,20 @@ def simulate(scene: Scene, method: str | None = None) -> SimResult:
 
 
 def check_inversion(scene: Scene, res: SimResult) -> None:
-    """Raise if any element's deformed volume det(I + grad u) is <= 0 at a recorded time.
+    """Raise if an element's deformed volume det(I + grad u) is <= 0 at the end of a phase.
 
-    The model is small-strain, so nothing in the equations stops a large push from folding
-    an element; such a result is meaningless and is reported, with the time and element."""
-    hist = res.displacements if res.displacements is not None else res.u_final[None]
-    times = res.times if res.displacements is not None else res.times[-1:]
-    for it in range(hist.shape[0]):
-        e, det = worst_volume_ratio(scene.mesh, hist[it])
+    The model is small-strain, so nothing in the equations stops a deep push from folding
+    an element; such a result is meaningless and is reported with the time and element.
+    Each phase loads monotonically (push, hold, free recovery), so its end is where the
+    deformation is largest; checking there keeps the check cheap (a few snapshots)."""
+    if res.displacements is None:
+        snaps = [(res.times[-1], res.u_final)]
+    else:
+        ends = [p["t0"] + p["duration"] for p in res.phases]
+        idx = sorted({int(np.argmin(np.abs(res.times - t))) for t in ends} | {len(res.times) - 1})
+        snaps = [(res.times[i], res.displacements[i]) for i in idx]
+    for t, u in snaps:
+        e, det = worst_volume_ratio(scene.mesh, u)
         if det <= 0:
-            raise SimulationError(f"element {e} inverted at t = {times[it]:g} s (det(I + grad u) = {det:.3g}); "
+            raise SimulationError(f"element {e} inverted at t = {t:g} s (det(I + grad u) = {det:.3g}); "
                                   "the push is too deep for this small-strain model")

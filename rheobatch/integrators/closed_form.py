@@ -22,7 +22,7 @@ from .plan import constrained_dofs, output_times, phases, top_y_dofs
 def unit_pattern(scene: Scene) -> np.ndarray:
     """phi (ndof,): quasi-static elastic displacement for a unit downward top displacement."""
     m = scene.mesh
-    K = m.assemble(*_lame_unit(scene))
+    K = unit_stiffness(scene)
     cons = constrained_dofs(scene, top_y=True)
     free = np.setdiff1d(np.arange(m.n_dof), cons)
     phi = np.zeros(m.n_dof)
@@ -31,6 +31,12 @@ def unit_pattern(scene: Scene) -> np.ndarray:
     rhs = -K[free][:, cons] @ phi[cons]
     phi[free] = spsolve(K[free][:, free].tocsc(), rhs)
     return phi
+
+
+def unit_stiffness(scene: Scene):
+    """K for E = 1 Pa: lambda(1, nu) J_lambda + mu(1, nu) J_mu (the mesh caches both)."""
+    lam, mu = _lame_unit(scene)
+    return (lam * scene.mesh.J_lambda + mu * scene.mesh.J_mu).tocsr()
 
 
 def _lame_unit(scene: Scene):
@@ -85,7 +91,7 @@ def run(scene: Scene) -> SimResult:
     times = output_times(plist)
     phi = unit_pattern(scene)
     E = mat.E[0]
-    Kphi = (m.assemble(*_lame_unit(scene)) @ phi) * E  # K(E) phi
+    Kphi = (unit_stiffness(scene) @ phi) * E  # K(E) phi
     bd = (m.bottom_nodes[:, None] * m.dim + np.arange(m.dim)).ravel()
     Kb = Kphi[bd]
     dd, s, ds, w = amplitude(scene, times)
