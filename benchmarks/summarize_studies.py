@@ -11,7 +11,12 @@ from pathlib import Path
 
 import pandas as pd
 
-from rheobatch.studies import bias_summary, cheapest_at, noise_at_one_percent, noise_summary
+from rheobatch.studies import (
+    bias_summary,
+    cheapest_at,
+    noise_at_one_percent,
+    noise_summary,
+)
 from rheobatch.sweep import read_results
 
 root = Path(sys.argv[1] if len(sys.argv) > 1 else "results")

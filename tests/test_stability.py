@@ -8,7 +8,7 @@ import pytest
 
 import rheobatch as rb
 from rheobatch.errors import SimulationError
-from rheobatch.material import lame, step_coefficients
+from rheobatch.material import step_coefficients
 from rheobatch.simulate import simulate
 
 POISSON = [0.0, 0.3, 0.45, 0.49, 0.499, 0.4999]

@@ -8,8 +8,16 @@ import pandas as pd
 import rheobatch as rb
 from rheobatch.identify import identify
 from rheobatch.simulate import simulate
-from rheobatch.studies import (bias_summary, cheapest_at, load_study, noise_at_one_percent, noise_summary,
-                               pareto_front, run_accuracy, sensitivity)
+from rheobatch.studies import (
+    bias_summary,
+    cheapest_at,
+    load_study,
+    noise_at_one_percent,
+    noise_summary,
+    pareto_front,
+    run_accuracy,
+    sensitivity,
+)
 from rheobatch.sweep import read_results, run_sweep, spec_from_dict
 
 from .cli_helpers import run_cli

@@ -21,6 +21,7 @@ from .. import kernels
 from ..errors import InputError, SimulationError
 from ..material import step_coefficients
 from ..mesh import STRAIN_I, STRAIN_J
+from ..result import SimResult
 from ..scene import Scene
 from .plan import phases
 from .semi_implicit import lumped_mass, pack, phase_coefficients

@@ -18,6 +18,7 @@ from .. import kernels
 from ..errors import SimulationError
 from ..material import step_coefficients
 from ..mesh import STRAIN_I, STRAIN_J
+from ..result import SimResult
 from ..scene import Scene
 from .plan import Phase, phases, ramped
 from .state import allocate, to_result
