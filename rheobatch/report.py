@@ -111,10 +111,17 @@ def _accuracy_figures(folder: Path, outdir: Path):
     df = pd.read_parquet(folder / "results" / "accuracy.parquet")
     pareto = pd.read_parquet(folder / "pareto.parquet")
     ok = df[df.status == "ok"]
-    fig, ax = plt.subplots(figsize=(7, 5))
+    fig, ax = plt.subplots(figsize=(8, 5.5))
+    schemes = sorted(ok.scheme.unique())
+    meshes = sorted(ok.mesh.unique())
+    styles = ["-", "--", ":", "-."]
+    markers = ["o", "s", "^", "D"]
     for (scheme, mesh), g in ok.groupby(["scheme", "mesh"]):
-        ax.loglog(g.wall_s, np.maximum(g.force_error, 1e-16), "o-", ms=4, label=f"{scheme} ({mesh})")
-    ax.loglog(pareto.wall_s, np.maximum(pareto.force_error, 1e-16), "k--", lw=1, label="Pareto front")
+        k = meshes.index(mesh) % 4
+        ax.loglog(g.wall_s, np.maximum(g.force_error, 1e-16), ls=styles[k], marker=markers[k], ms=4,
+                  color=f"C{schemes.index(scheme) % 10}", label=f"{scheme} ({mesh})")
+    for i, (mesh, g) in enumerate(pareto.groupby("mesh")):
+        ax.loglog(g.wall_s, np.maximum(g.force_error, 1e-16), "k--", lw=1, label="Pareto front (per mesh)" if i == 0 else None)
     ax.set_xlabel("wall time per run [s]")
     ax.set_ylabel("force error / peak")
     ax.legend(fontsize=6)

@@ -10,7 +10,7 @@ Two kinds of spec (TOML, `[study] kind = ...`):
     [[schemes]] method, and lists for dt / mass_scaling / omega, plus iv_update / constraints
   It writes DIR/results/accuracy.parquet (one row per run: force error vs the reference
   [relative to its peak], identification errors, wall time [s]) and DIR/pareto.parquet
-  (the cheapest run at each accuracy level).
+  (per mesh, the cheapest run at each accuracy level).
 """
 from __future__ import annotations
 
@@ -135,7 +135,8 @@ def run_accuracy(raw: dict, out: Path, overwrite: bool = False, progress=None) -
         df = pd.DataFrame(rows)
         (tmp / "results").mkdir()
         df.to_parquet(tmp / "results" / "accuracy.parquet", index=False)
-        pareto_front(df).to_parquet(tmp / "pareto.parquet", index=False)
+        pd.concat([pareto_front(g) for _, g in df.groupby("mesh", sort=False)], ignore_index=True) \
+            .to_parquet(tmp / "pareto.parquet", index=False)
         (tmp / "spec.json").write_text(json.dumps(dict(kind="accuracy", spec=raw, versions=io.versions()),
                                                   indent=2, default=str))
     return df
