@@ -63,14 +63,15 @@ def simulate_batch(scene: Scene, params: list[dict], threads: int | None = None)
     plist = ramped(base, si.RAMP_LEVELS if inertia else 0)
     B = len(params)
     coefs, masses, invs, idx = [], [], [], None
+    ops = si.DenseOperators(scene)  # one uniform group for every set: blocks are shared
     for p in params:
         sc = replace(scene, material=_material_for(scene, p))
         coef = si.phase_coefficients(sc, plist, scene.integrator.iv_update, si.balance_for(sc, inertia, min(ph.dt for ph in base)))
         mass = si.lumped_mass(sc) if inertia else None
-        ops = si.DenseOperators(sc)
         coefs.append(coef)
         masses.append(mass if inertia else np.zeros(0))
-        inv, idx = si.stack_factors([ops.factor(ph, coef[i], mass) for i, ph in enumerate(plist)])
+        cache: dict = {}
+        inv, idx = si.stack_factors([ops.factor(ph, coef[i], mass, cache) for i, ph in enumerate(plist)])
         invs.append(inv)
     args = si.pack(scene, plist, coefs[0], [np.zeros((1, 1))])
     ph_nsteps, ph_dt, ph_rec, ph_recoff, ph_cont, _, ph_free_ptr, ph_free, _, _, ph_vc, ph_gc0, ph_omega = args

@@ -19,15 +19,15 @@ from ..scene import Scene
 from .plan import constrained_dofs, output_times, phases, top_y_dofs
 
 
-def unit_pattern(scene: Scene) -> np.ndarray:
-    """phi (ndof,): quasi-static elastic displacement for a unit downward top displacement."""
+def unit_pattern(scene: Scene, K=None) -> np.ndarray:
+    """phi (ndof,): quasi-static elastic displacement for a unit downward top displacement
+    (K: the E = 1 Pa stiffness, if the caller has it)."""
     m = scene.mesh
-    K = unit_stiffness(scene)
+    K = unit_stiffness(scene) if K is None else K
     cons = constrained_dofs(scene, top_y=True)
     free = np.setdiff1d(np.arange(m.n_dof), cons)
     phi = np.zeros(m.n_dof)
     phi[top_y_dofs(scene)] = -1.0
-    K = K.tocsr()
     rhs = -K[free][:, cons] @ phi[cons]
     phi[free] = spsolve(K[free][:, free].tocsc(), rhs)
     return phi
@@ -89,9 +89,10 @@ def run(scene: Scene) -> SimResult:
     m = scene.mesh
     plist = phases(scene)
     times = output_times(plist)
-    phi = unit_pattern(scene)
+    K1 = unit_stiffness(scene)
+    phi = unit_pattern(scene, K1)
     E = mat.E[0]
-    Kphi = (unit_stiffness(scene) @ phi) * E  # K(E) phi
+    Kphi = (K1 @ phi) * E  # K(E) phi
     bd = (m.bottom_nodes[:, None] * m.dim + np.arange(m.dim)).ravel()
     Kb = Kphi[bd]
     dd, s, ds, w = amplitude(scene, times)

@@ -57,7 +57,8 @@ def phase_coefficients(scene: Scene, plist: list[Phase], iv_update: str, balance
 
 
 class DenseOperators:
-    """Free-DOF blocks of J_lambda and J_mu per material group, built once per run.
+    """Free-DOF blocks of J_lambda and J_mu per material group, built once per run
+    (or once per batch: they depend on the grouping of elements, not on the values).
 
     Elements with equal parameters share every step coefficient, so the
     system matrix of any step is a short sum over groups (one group for a
@@ -70,7 +71,6 @@ class DenseOperators:
         self.group = self.group.ravel()
         self.mesh = scene.mesh
         self._cache: dict[bytes, list] = {}
-        self._inverses: dict[tuple, np.ndarray] = {}
 
     def blocks(self, free: np.ndarray):
         key = free.tobytes()
@@ -84,16 +84,17 @@ class DenseOperators:
             self._cache[key] = out
         return self._cache[key]
 
-    def factor(self, p: Phase, coef: np.ndarray, mass: np.ndarray | None) -> np.ndarray:
+    def factor(self, p: Phase, coef: np.ndarray, mass: np.ndarray | None, cache: dict) -> np.ndarray:
         """Inverse of (M/dt + G)_ff for one phase (via its Cholesky factor, which also
-        checks that the matrix is positive definite)."""
+        checks that the matrix is positive definite).  `cache` belongs to one material:
+        phases with the same free set and step (push and keep) share an inverse."""
         nf = len(p.free)
         if nf > MAX_DENSE_FREE:
             raise SimulationError(f"{nf} free DOFs exceed the dense-solver limit {MAX_DENSE_FREE}; "
                                   "use a coarser mesh")
         key = (p.free.tobytes(), p.dt, mass is not None)
-        if key in self._inverses:  # push and keep share free set and steps
-            return self._inverses[key]
+        if key in cache:
+            return cache[key]
         S = np.zeros((nf, nf))
         for g, (Jl, Jm) in enumerate(self.blocks(p.free)):
             e = self.first[g]
@@ -107,7 +108,7 @@ class DenseOperators:
             raise SimulationError(f"phase {p.name}: system matrix is not positive definite "
                                   "(degenerate material)")
         inv = np.tril(inv) + np.tril(inv, -1).T
-        self._inverses[key] = inv
+        cache[key] = inv
         return inv
 
 
@@ -125,7 +126,8 @@ def run(scene: Scene, inertia: bool, extrapolate: bool = True, ramp: int | None 
     coef = phase_coefficients(scene, plist, iv, balance)
     mass = lumped_mass(scene) if inertia else None
     ops = DenseOperators(scene)
-    Ls = [ops.factor(p, coef[i], mass) for i, p in enumerate(plist)]
+    cache: dict = {}
+    Ls = [ops.factor(p, coef[i], mass, cache) for i, p in enumerate(plist)]
     args = pack(scene, plist, coef, Ls)
     a = allocate(scene, plist)
     kernels._run_implicit(m.conn, m.grads, m.vol, STRAIN_I[m.dim], STRAIN_J[m.dim],
