@@ -13,10 +13,11 @@ from dataclasses import dataclass, replace
 import numba
 import numpy as np
 
-from . import kernels
+from . import kernels, modal_kernels
 from .errors import InputError
 from .integrators import semi_implicit as si
-from .integrators.plan import checked_times, output_times, phases, ramped
+from .integrators import modal
+from .integrators.plan import NEVER, checked_times, output_times, phases, ramped, top_y_dofs
 from .material import ElementMaterial
 from .mesh import STRAIN_I, STRAIN_J, worst_volume_ratio
 from .scene import Scene
@@ -60,40 +61,25 @@ def simulate_batch(scene: Scene, params: list[dict], threads: int | None = None)
     t0 = time.perf_counter()
     m = scene.mesh
     base = phases(scene)
-    plist = ramped(base, si.RAMP_LEVELS if inertia else 0)
     B = len(params)
-    coefs, masses, invs, idx = [], [], [], None
-    ops = si.DenseOperators(scene)  # one uniform group for every set: blocks are shared
-    for p in params:
-        sc = replace(scene, material=_material_for(scene, p))
-        coef = si.phase_coefficients(sc, plist, scene.integrator.iv_update, si.balance_for(sc, inertia, min(ph.dt for ph in base)))
-        mass = si.lumped_mass(sc) if inertia else None
-        coefs.append(coef)
-        masses.append(mass if inertia else np.zeros(0))
-        cache: dict = {}
-        inv, idx = si.stack_factors([ops.factor(ph, coef[i], mass, cache) for i, ph in enumerate(plist)])
-        invs.append(inv)
-    args = si.pack(scene, plist, coefs[0], [np.zeros((1, 1))])
-    ph_nsteps, ph_dt, ph_rec, ph_recoff, ph_cont, _, ph_free_ptr, ph_free, _, _, ph_vc, ph_gc0, ph_omega = args
-    flow = scene.effects.plastic_flow
-    ne, ns, ndof = m.n_elem, m.n_strain, m.n_dof
-    nt = 1 + sum(p.n_out for p in plist)
+    mats = [_material_for(scene, p) for p in params]
+    scenes = [replace(scene, material=mat) for mat in mats]
+    nt = 1 + sum(p.n_out for p in base)
     bdofs = (m.bottom_nodes[:, None] * m.dim + np.arange(m.dim)).ravel()
-    u = np.zeros((B, ndof))
-    v = np.zeros((B, ndof))
-    thD = np.zeros((B, ne if flow else 0))
-    epD = np.zeros((B, ne if flow else 0, ns))
+    plans = [ramped(base, si.RAMP_LEVELS if inertia else 0, *si.start_grading([mat], scene.effects)) for mat in mats]
+    coefs = [si.phase_coefficients(sc, pl, scene.integrator.iv_update,
+                                   si.balance_for(sc, inertia, min(ph.dt for ph in base)))
+             for sc, pl in zip(scenes, plans)]
     t_out = np.zeros((B, nt))
     f_out = np.zeros((B, nt, len(bdofs)))
-    u_out = np.zeros((B, 0, ndof))
     old = numba.get_num_threads()
     if threads is not None:
         numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
     try:
-        kernels._run_implicit_batch(m.conn, m.grads, m.vol, STRAIN_I[m.dim], STRAIN_J[m.dim],
-                                    np.stack(masses), flow, ph_nsteps, ph_dt, ph_rec, ph_recoff, ph_cont,
-                                    np.stack(coefs), ph_free_ptr, ph_free, np.stack(invs), idx,
-                                    ph_vc, ph_gc0, ph_omega, True, bdofs, u, v, thD, epD, t_out, f_out, u_out)
+        if si.resolve_solver(scene, base) == "modal":
+            u = _modal_batch(scenes, base, plans, coefs, inertia, bdofs, t_out, f_out)
+        else:
+            u = _dense_batch(scenes, plans, coefs, inertia, bdofs, t_out, f_out)
     finally:
         numba.set_num_threads(old)
     times = checked_times(t_out[0], output_times(base))
@@ -107,3 +93,78 @@ def simulate_batch(scene: Scene, params: list[dict], threads: int | None = None)
     return BatchResult(times=times, bottom_nodes=m.bottom_nodes, forces=f_out.reshape(B, nt, -1, m.dim),
                        u_final=u.reshape(B, -1, m.dim), method=method, wall_time=time.perf_counter() - t0, ok=ok,
                        errors=errors)
+
+
+def _modal_batch(scenes, base, plans, coefs, inertia, bdofs, t_out, f_out) -> np.ndarray:
+    """Every set through modal_kernels._run_modal_batch; returns u_final (B, ndof)."""
+    B = len(scenes)
+    sc0 = scenes[0]
+    bases = [modal.basis(sc, base[0].free, top_y_dofs(sc), bdofs) for sc in scenes]
+    rho = np.array([float(sc.material.rho[0]) if inertia else 0.0 for sc in scenes])
+    per = [modal.phase_arrays(sc, pl, modal.scalar_coefficients(sc, c), b, r)
+           for sc, pl, c, b, r in zip(scenes, plans, coefs, bases, rho)]
+    stacked = [_pad_stack([a[i] for a in per], fill) for i, fill in enumerate(_PHASE_FILL)]
+    b0 = bases[0]
+    nI, nT = len(b0.I), len(b0.T)
+    z = np.zeros
+    q, p, om = z((B, nI)), z((B, nI)), z((B, nI))
+    uT, vT, wT = z((B, nT)), z((B, nT)), z((B, nT))
+    modal_kernels._run_modal_batch(
+        np.stack([b.lam for b in bases]), np.stack([b.BTt for b in bases]), np.stack([b.KTT for b in bases]), b0.mT,
+        np.stack([b.R_I for b in bases]), np.stack([b.R_T for b in bases]), rho, sc0.effects.plastic_flow,
+        *stacked, True, q, p, om, uT, vT, wT, t_out, f_out, z((B, 0, nI)), z((B, 0, nT)))
+    u = np.zeros((B, sc0.mesh.n_dof))
+    for i, b in enumerate(bases):
+        u[i, b.I] = b.Phi @ q[i]
+        u[i, b.T] = uT[i]
+    return u
+
+
+# padding of each phase array of modal.phase_arrays: zero-step phases that never record
+_PHASE_FILL = (0, 1.0, NEVER, 0, False, 0.0, False, 0.0, 0, 0.0, 0.0, 0.0)
+
+
+def _pad_stack(arrays: list[np.ndarray], fill) -> np.ndarray:
+    """Stack along a new axis 0, padding axis 0 of each to the longest with `fill`."""
+    n = max(a.shape[0] for a in arrays)
+    out = np.full((len(arrays), n) + arrays[0].shape[1:], fill, dtype=arrays[0].dtype)
+    for i, a in enumerate(arrays):
+        out[i, :a.shape[0]] = a
+    return out
+
+
+def _dense_batch(scenes, plans, coefs, inertia, bdofs, t_out, f_out) -> np.ndarray:
+    """Sets grouped by their step plan (the graded start depends on c1/E), each group through
+    kernels._run_implicit_batch; returns u_final (B, ndof)."""
+    sc0 = scenes[0]
+    m = sc0.mesh
+    flow = sc0.effects.plastic_flow
+    ne, ns, ndof = m.n_elem, m.n_strain, m.n_dof
+    u = np.zeros((len(scenes), ndof))
+    ops = si.DenseOperators(sc0)  # one uniform group for every set: blocks are shared
+    groups: dict = {}
+    for i, pl in enumerate(plans):
+        groups.setdefault(tuple((ph.n_steps, ph.duration) for ph in pl), []).append(i)
+    for idx in groups.values():
+        plist = plans[idx[0]]
+        masses, invs, fidx = [], [], None
+        for i in idx:
+            mass = si.lumped_mass(scenes[i]) if inertia else None
+            masses.append(mass if inertia else np.zeros(0))
+            cache: dict = {}
+            inv, fidx = si.stack_factors([ops.factor(ph, coefs[i][k], mass, cache) for k, ph in enumerate(plist)])
+            invs.append(inv)
+        args = si.pack(sc0, plist, coefs[idx[0]], [np.zeros((1, 1))])
+        ph_nsteps, ph_dt, ph_rec, ph_recoff, ph_cont, _, ph_free_ptr, ph_free, _, _, ph_vc, ph_gc0, ph_omega = args
+        G = len(idx)
+        ug = np.zeros((G, ndof))
+        tg = np.zeros((G,) + t_out.shape[1:])
+        fg = np.zeros((G,) + f_out.shape[1:])
+        kernels._run_implicit_batch(m.conn, m.grads, m.vol, STRAIN_I[m.dim], STRAIN_J[m.dim],
+                                    np.stack(masses), flow, ph_nsteps, ph_dt, ph_rec, ph_recoff, ph_cont,
+                                    np.stack([coefs[i] for i in idx]), ph_free_ptr, ph_free, np.stack(invs), fidx,
+                                    ph_vc, ph_gc0, ph_omega, True, bdofs, ug, np.zeros((G, ndof)),
+                                    np.zeros((G, ne if flow else 0)), np.zeros((G, ne if flow else 0, ns)),
+                                    tg, fg, np.zeros((G, 0, ndof)))
+        u[idx], t_out[idx], f_out[idx] = ug, tg, fg
+    return u

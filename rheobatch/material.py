@@ -18,6 +18,7 @@ COEF_NAMES fixes the row order of the coefficient arrays the kernels read.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -59,6 +60,16 @@ class ElementMaterial:
     nu: np.ndarray
     rho: np.ndarray
 
+    @cached_property
+    def groups(self) -> tuple[np.ndarray, np.ndarray]:
+        """(first, group): the first element of each distinct (E, c1, c2, nu) and each
+        element's group.  Elements of a group share every step coefficient."""
+        if all(np.all(a == a[0]) for a in (self.E, self.c1, self.c2, self.nu)):
+            return np.zeros(1, np.int64), np.zeros(len(self.E), np.int64)
+        keys = np.stack([self.E, self.c1, self.c2, self.nu], axis=1)
+        _, first, group = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+        return first, group.ravel()
+
     @property
     def uniform(self) -> bool:
         return all(np.all(a == a[0]) for a in (self.E, self.c1, self.c2, self.nu, self.rho))
@@ -96,9 +107,10 @@ def one_minus_phi1(x):
     return out
 
 
-def step_coefficients(k, k1, k2, dt: float, iv_update: str = "exact", kv_theta: float = 0.5,
+def step_coefficients(k, k1, k2, dt, iv_update: str = "exact", kv_theta: float = 0.5,
                       balance: str = "mean"):
-    """Coefficient array (N_COEF, *k.shape) for one step of length dt [s].
+    """Coefficient array (N_COEF, *shape) for one step of length dt [s]; k, k1, k2 and dt
+    broadcast together to shape (so many step sizes take one call).
 
     iv_update = "exact" uses the exponential update above; "backward-euler"
     replaces it by the first-order implicit update (kept for the accuracy
@@ -112,7 +124,7 @@ def step_coefficients(k, k1, k2, dt: float, iv_update: str = "exact", kv_theta: 
     elastic (no Voigt viscosity) need "end": with the mean balance the instantaneous
     elastic part rings (amplification -> -1) after a release.
     """
-    k, k1, k2 = (np.asarray(a, float) for a in (k, k1, k2))
+    k, k1, k2, dt = np.broadcast_arrays(*(np.asarray(a, float) for a in (k, k1, k2, dt)))
     out = np.zeros((N_COEF,) + k.shape)
     # a mode with no stiffness and no viscosity at all (the lambda mode at Poisson ratio 0)
     # carries no stress: all its coefficients stay zero
@@ -121,14 +133,14 @@ def step_coefficients(k, k1, k2, dt: float, iv_update: str = "exact", kv_theta: 
     kv = ~np.isfinite(k2) & live
     # Kelvin-Voigt / elastic modes
     out[0][kv] = k[kv]
-    out[1][kv] = k1[kv] + kv_theta * k[kv] * dt
+    out[1][kv] = k1[kv] + kv_theta * k[kv] * dt[kv]
     out[4][kv] = k[kv]
     out[5][kv] = k1[kv]
     if np.any(flow):
-        kf, k1f, k2f = k[flow], k1[flow], k2[flow]
+        kf, k1f, k2f, dtf = k[flow], k1[flow], k2[flow], dt[flow]
         s = k1f + k2f
         alpha = kf / s
-        x = alpha * dt
+        x = alpha * dtf
         kap = kf * k2f / s
         eta = k1f * k2f / s
         if iv_update == "exact":
@@ -136,27 +148,36 @@ def step_coefficients(k, k1, k2, dt: float, iv_update: str = "exact", kv_theta: 
             omx = x * p1
             a1 = kap * p1
             a2 = eta + (k2f * k2f / s) * one_minus_phi1(x)
+            rest = dtf * (k2f / s) * p1  # dt - cr without cancellation (k1/s + k2/s = 1)
+            keep = np.exp(-x)  # 1 - omx
         elif iv_update == "backward-euler":
             # e_D+ = (e_D + dt alpha (e+ - ...)): with e+ = e + r dt,
             # e_D+ = e_D + x/(1+x) (e - e_D) + dt (x + beta)/(1+x) r, beta = k1/(k1+k2)
             beta = k1f / s
             omx = x / (1 + x)
-            cr_be = dt * (x + beta) / (1 + x)
-            a1 = k2f * omx / dt
-            a2 = k2f * cr_be / dt
+            cr_be = dtf * (x + beta) / (1 + x)
+            a1 = k2f * omx / dtf
+            a2 = k2f * cr_be / dtf
+            rest = dtf * (k2f / s) / (1 + x)
+            keep = 1 / (1 + x)
         else:
             raise ValueError("integrator.iv_update: must be 'exact' or 'backward-euler'")
         out[0][flow] = a1
         out[1][flow] = a2
         out[2][flow] = omx
-        out[3][flow] = dt * a2 / k2f
+        out[3][flow] = dtf * a2 / k2f
         out[4][flow] = kap
         out[5][flow] = eta
     if balance == "end":
         # s(t_n+1) = kap (z (1 - omx) + r (dt - cr)) + eta r
-        out[0] = out[4] * (1 - out[2])
-        out[1] = out[4] * (dt - out[3]) + out[5]
-        out[1][kv] = k1[kv] + k[kv] * dt
+        dt_minus_cr = dt.copy()
+        one_minus_omx = 1 - out[2]
+        if np.any(flow):
+            dt_minus_cr[flow] = rest
+            one_minus_omx[flow] = keep
+        out[0] = out[4] * one_minus_omx
+        out[1] = out[4] * dt_minus_cr + out[5]
+        out[1][kv] = k1[kv] + k[kv] * dt[kv]
     elif balance != "mean":
         raise ValueError("balance must be 'mean' or 'end'")
     return out

@@ -20,6 +20,7 @@ from .material import Effects, ElementMaterial
 from .mesh import Mesh, box3d, rect2d
 
 METHODS = ("auto", "closed-form", "semi-implicit", "quasi-static", "explicit", "reference")
+SOLVERS = ("auto", "modal", "dense")
 
 # section -> key -> (python types, default, unit, description)
 SCHEMA: dict[str, dict[str, tuple]] = {
@@ -61,6 +62,9 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "mass_scaling": ((int, float), 1.0, "-", "explicit only: density multiplier >= 1"),
         "max_steps": ((int,), 20_000_000, "-", "explicit only: refuse runs needing more steps"),
         "rtol": ((int, float), 1e-9, "-", "reference only: relative tolerance"),
+        "solver": ((str,), "auto", "-", "semi-implicit and quasi-static only: 'modal' (uniform bodies: one "
+                   "eigendecomposition, O(n) steps), 'dense' (element kernels, a dense inverse per step size) "
+                   "or 'auto' (modal where it applies)"),
     },
     "output": {
         "dt": ((int, float), 1.0, "s", "sampling interval of forces and displacements"),
@@ -90,6 +94,7 @@ class Integrator:
     mass_scaling: float
     max_steps: int
     rtol: float
+    solver: str = "auto"
 
 
 @dataclass(frozen=True)
@@ -248,6 +253,8 @@ def from_dict(d: dict) -> Scene:
     _positive("integrator.max_steps", it["max_steps"])
     if not (0 < it["rtol"] < 1):
         raise InputError("integrator.rtol", f"must be in (0, 1) (got {it['rtol']!r})")
+    if it["solver"] not in SOLVERS:
+        raise InputError("integrator.solver", f"must be one of {', '.join(SOLVERS)} (got {it['solver']!r})")
     _positive("output.dt", outp["dt"])
 
     if dim == 3:
@@ -262,7 +269,8 @@ def from_dict(d: dict) -> Scene:
         raw=r, mesh=mesh, material=material,
         protocol=Protocol(pr["depth"], pr["t_push"], pr["t_keep"], pr["t_release"]),
         effects=effects,
-        integrator=Integrator(it["method"], it["dt"], it["iv_update"], it["mass_scaling"], it["max_steps"], it["rtol"]),
+        integrator=Integrator(it["method"], it["dt"], it["iv_update"], it["mass_scaling"], it["max_steps"], it["rtol"],
+                              it["solver"]),
         output=Output(outp["dt"], outp["displacements"]),
     )
 

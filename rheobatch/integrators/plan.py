@@ -40,29 +40,44 @@ class Phase:
 NEVER = 2**62
 
 
-def ramped(plist: list[Phase], levels: int) -> list[Phase]:
-    """Split the first step of every phase into steps h/2^m, h/2^m, h/2^(m-1), ..., h/2.
+def ramped(plist: list[Phase], levels: int, fine_step: float = math.inf, fine_time: float = 0.0) -> list[Phase]:
+    """Graded start of every phase: steps h/2^m, h/2^m, h/2^(m-1), ..., h/(2 q), then steps
+    h/q until the first step end at or after fine_time from the phase start, where q is the
+    smallest power of two (<= 2^m) with h/q <= fine_step (q = 1: grade up to h/2 only).
 
     With inertia a jump of the prescribed velocity is absorbed by the body
     within the viscous-inertial time 1/c (milliseconds here); a single
     implicit step of length h spreads that momentum over h and spoils the
-    first recorded force.  The graded start resolves the transient at the
-    cost of `levels` extra factorisations per phase."""
+    first recorded force, so the steps grow geometrically from h/2^m.  The
+    body is then left lagging the quasi-static motion by about V/c, and the
+    lag decays over the Voigt retardation time c1/E (0.6 s in the paper
+    cases): the first-order momentum step needs steps well below c1/E while
+    it lasts, hence the fine segment."""
     if levels <= 0:
         return plist
     out = []
     for p in plist:
         h = p.dt
-        lengths = [h / 2**levels] + [h / 2**k for k in range(levels, 0, -1)]
+        j = 0
+        while j < levels and h / 2**j > fine_step * (1 + 1e-12):
+            j += 1
+        fine_div = 2**j
+        lengths = [h / 2**levels] + [h / 2**k for k in range(levels, j, -1)]
         t = p.t0
         for i, L in enumerate(lengths):
-            last = i == len(lengths) - 1
-            rec = 1 if (last and p.rec == 1) else NEVER
+            rec = 1 if (j == 0 and i == len(lengths) - 1 and p.rec == 1) else NEVER
             out.append(Phase(p.name, t, L, p.free, p.vc, p.gc0 + p.vc * (t - p.t0), 1, rec, 0, i > 0))
             t += L
-        if p.n_steps > 1:
-            out.append(Phase(p.name, t, p.duration - h, p.free, p.vc, p.gc0 + p.vc * (t - p.t0),
-                             p.n_steps - 1, p.rec, 1, True))
+        n_full = 1
+        if j > 0:
+            n_full = max(1, min(p.n_steps, int(math.ceil(fine_time / h - 1e-9))))
+            hf = h / fine_div
+            out.append(Phase(p.name, t, n_full * h - hf, p.free, p.vc, p.gc0 + p.vc * (t - p.t0),
+                             n_full * fine_div - 1, p.rec * fine_div, 1, True))
+            t = p.t0 + n_full * h
+        if p.n_steps > n_full:
+            out.append(Phase(p.name, t, p.duration - n_full * h, p.free, p.vc, p.gc0 + p.vc * (t - p.t0),
+                             p.n_steps - n_full, p.rec, n_full, True))
     return out
 
 

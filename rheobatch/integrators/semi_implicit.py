@@ -9,17 +9,19 @@ hundred to a few thousand) and each step back-substitutes.
 """
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
 import scipy.linalg.lapack
 
 from .. import kernels
-from ..errors import SimulationError
+from ..errors import InputError, SimulationError
 from ..material import step_coefficients
 from ..mesh import STRAIN_I, STRAIN_J
 from ..result import SimResult
 from ..scene import Scene
+from . import modal
 from .plan import Phase, phases, ramped
 from .state import allocate, to_result
 
@@ -50,10 +52,12 @@ def balance_for(scene: Scene, inertia: bool, dt: float) -> str:
 
 
 def phase_coefficients(scene: Scene, plist: list[Phase], iv_update: str, balance: str = "mean") -> np.ndarray:
-    """(n_phase, 2, N_COEF, ne) coefficients for each phase's step."""
-    k, k1, k2 = scene.material.modes(scene.effects)
-    out = [np.swapaxes(step_coefficients(k, k1, k2, p.dt, iv_update, balance=balance), 0, 1) for p in plist]
-    return np.ascontiguousarray(np.stack(out))
+    """(n_phase, 2, N_COEF, ne) coefficients for each phase's step (computed per material group)."""
+    first, group = scene.material.groups
+    k, k1, k2 = (a[:, first] for a in scene.material.modes(scene.effects))
+    dts = np.array([p.dt for p in plist])[:, None, None]
+    out = step_coefficients(k[None], k1[None], k2[None], dts, iv_update, balance=balance)  # (N_COEF, nph, 2, G)
+    return np.ascontiguousarray(np.transpose(out, (1, 2, 0, 3))[..., group])
 
 
 class DenseOperators:
@@ -65,10 +69,7 @@ class DenseOperators:
     uniform body, one per layer otherwise)."""
 
     def __init__(self, scene: Scene):
-        mat = scene.material
-        keys = np.stack([mat.E, mat.c1, mat.c2, mat.nu], axis=1)
-        _, self.first, self.group = np.unique(keys, axis=0, return_index=True, return_inverse=True)
-        self.group = self.group.ravel()
+        self.first, self.group = scene.material.groups
         self.mesh = scene.mesh
         self._cache: dict[bytes, list] = {}
 
@@ -113,6 +114,17 @@ class DenseOperators:
 
 
 RAMP_LEVELS = 6
+FINE_PER_RETARDATION = 8  # fine start steps <= c1/E / 8
+FINE_RETARDATIONS = 6  # ... for 6 c1/E after each phase start (the lag has decayed to 0.25 %)
+
+
+def start_grading(materials, effects) -> tuple[float, float]:
+    """(fine_step, fine_time) [s] of the graded phase start (plan.ramped) for a run or a batch
+    of runs: resolve the shortest Voigt retardation time c1/E, cover the longest."""
+    if not effects.voigt_viscosity:
+        return math.inf, 0.0
+    tau = np.concatenate([np.asarray(m.c1 / m.E, float).ravel() for m in materials])
+    return float(tau.min()) / FINE_PER_RETARDATION, FINE_RETARDATIONS * float(tau.max())
 
 
 def run(scene: Scene, inertia: bool, extrapolate: bool = True, ramp: int | None = None) -> SimResult:
@@ -120,24 +132,47 @@ def run(scene: Scene, inertia: bool, extrapolate: bool = True, ramp: int | None 
     m = scene.mesh
     base = phases(scene)
     ramp = (RAMP_LEVELS if inertia else 0) if ramp is None else ramp
-    plist = ramped(base, ramp)
+    fine_step, fine_time = start_grading([scene.material], scene.effects)
+    plist = ramped(base, ramp, fine_step, fine_time)
     iv = scene.integrator.iv_update
     balance = balance_for(scene, inertia, min(p.dt for p in base))
     coef = phase_coefficients(scene, plist, iv, balance)
-    mass = lumped_mass(scene) if inertia else None
-    ops = DenseOperators(scene)
-    cache: dict = {}
-    Ls = [ops.factor(p, coef[i], mass, cache) for i, p in enumerate(plist)]
-    args = pack(scene, plist, coef, Ls)
     a = allocate(scene, plist)
-    kernels._run_implicit(m.conn, m.grads, m.vol, STRAIN_I[m.dim], STRAIN_J[m.dim],
-                          mass if inertia else np.zeros(0), scene.effects.plastic_flow, *args, extrapolate, a.bdofs,
-                          *a.kernel_tail())
+    solver = resolve_solver(scene, base)
+    if solver == "modal":
+        t_out, f_out, u_final, u_out = modal.run(scene, base, plist, coef, inertia, extrapolate, a.bdofs)
+        a.t_out[:], a.f_out[:], a.u[:] = t_out, f_out, u_final
+        if u_out is not None:
+            a.u_out[:] = u_out
+    else:
+        mass = lumped_mass(scene) if inertia else None
+        ops = DenseOperators(scene)
+        cache: dict = {}
+        Ls = [ops.factor(p, coef[i], mass, cache) for i, p in enumerate(plist)]
+        args = pack(scene, plist, coef, Ls)
+        kernels._run_implicit(m.conn, m.grads, m.vol, STRAIN_I[m.dim], STRAIN_J[m.dim],
+                              mass if inertia else np.zeros(0), scene.effects.plastic_flow, *args, extrapolate,
+                              a.bdofs, *a.kernel_tail())
     if not np.all(np.isfinite(a.f_out)):
         raise SimulationError("non-finite force in the semi-implicit run")
+    start = f"start ramp levels={ramp}, fine steps <= {fine_step:.3g} s for {fine_time:.3g} s" if ramp else \
+        "no graded start"
     return to_result(scene, a, base, "semi-implicit" if inertia else "quasi-static", sum(p.n_steps for p in plist),
                      time.perf_counter() - t_start,
-                     [f"iv_update={iv}", f"start ramp levels={ramp}", f"balance={balance}"])
+                     [f"solver={solver}", f"iv_update={iv}", start, f"balance={balance}"])
+
+
+def resolve_solver(scene: Scene, base: list[Phase]) -> str:
+    """'modal' or 'dense' for this scene (integrator.solver; 'auto' takes modal where it applies)."""
+    want = scene.integrator.solver
+    if want == "dense":
+        return "dense"
+    why = modal.eligible(scene, base)
+    if why is None:
+        return "modal"
+    if want == "modal":
+        raise InputError("integrator.solver", f"'modal' needs a uniform body ({why}); use 'dense' or 'auto'")
+    return "dense"
 
 
 def pack(scene: Scene, plist: list[Phase], coef: np.ndarray, Ls: list[np.ndarray] | None):
