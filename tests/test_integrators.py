@@ -191,3 +191,11 @@ def test_lagrange_constraints_converge_to_exact():
                     exact.total_fy) for om in (10.0, 100.0, 1000.0)]
     assert errs[0] > errs[1] > errs[2]
     assert errs[2] < 1e-6
+
+
+@pytest.mark.parametrize("case", ["paper-case-1", "paper-case-2"])
+def test_paper_cases_at_the_output_step_match_reference(case, paper_refs):
+    """dt = output dt (0.5 s): the graded start (fine steps over 6 c1/E) keeps the first
+    samples after each phase start accurate; without it case 1 was 5.8e-4 off there."""
+    res = simulate(rb.preset(case).replace(integrator={"dt": 0.5}))
+    assert rel_err(res.total_fy, paper_refs[case].total_fy) < 1e-5

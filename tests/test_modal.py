@@ -1,0 +1,89 @@
+"""The modal solver against the dense element path (a second implementation of the same scheme)."""
+import numpy as np
+import pytest
+
+import rheobatch as rb
+from rheobatch.errors import InputError
+from rheobatch.integrators import modal, plan
+from rheobatch.simulate import simulate
+
+from .conftest import rel_err, small_scene
+
+VARIANTS = {
+    "case-2 parameters": {},
+    "quasi-static": {"effects": {"inertia": False}},
+    "kelvin-voigt": {"effects": {"plastic_flow": False}},
+    "maxwell": {"effects": {"voigt_viscosity": False}},
+    "maxwell quasi-static (balance end)": {"effects": {"voigt_viscosity": False, "inertia": False}},
+    "no release": {"effects": {"release": False}},
+    "no keep": {"protocol": {"t_keep": 0.0, "t_release": 4.0}},
+    "lagrange": {"effects": {"constraints": "lagrange", "omega": 30.0}},
+    "backward-euler update": {"integrator": {"iv_update": "backward-euler"}},
+    "poisson 0": {"material": {"poisson": 0.0}},
+    "poisson 0.499": {"material": {"poisson": 0.499}},
+    "negative poisson": {"material": {"poisson": -0.5}},
+    "hold z": {"mesh": {"hold_z": True}},
+    "2D": {"mesh": {"dim": 2, "nodes": [4, 3], "spacing": [0.02, 0.02]}},
+    "2D down, thick": {"mesh": {"dim": 2, "nodes": [3, 4], "spacing": [0.02, 0.015], "diagonal": "down",
+                                "thickness": 0.3}},
+    "light, coarse step": {"material": {"density": 1.0}, "integrator": {"dt": 0.5}},
+    "heavy": {"material": {"density": 1e6}},
+}
+
+
+def _both(sc, method=None):
+    dense = simulate(sc.replace(integrator={"solver": "dense"}), method)
+    mod = simulate(sc.replace(integrator={"solver": "modal"}), method)
+    return dense, mod
+
+
+@pytest.mark.parametrize("name", list(VARIANTS))
+def test_modal_equals_dense_element_path(name):
+    sc = small_scene(**VARIANTS[name])
+    method = "quasi-static" if not sc.effects.inertia else "semi-implicit"
+    dense, mod = _both(sc, method)
+    assert "solver=dense" in dense.notes and "solver=modal" in mod.notes
+    assert dense.steps == mod.steps
+    np.testing.assert_array_equal(dense.times, mod.times)
+    assert rel_err(mod.forces, dense.forces) < 1e-11
+    assert rel_err(mod.displacements, dense.displacements) < 1e-11
+    assert rel_err(mod.u_final, dense.u_final) < 1e-11
+
+
+@pytest.mark.parametrize("case", ["paper-case-1", "paper-case-2"])
+def test_modal_equals_dense_on_paper_cases(case):
+    dense, mod = _both(rb.preset(case).replace(integrator={"dt": 0.5}))
+    assert rel_err(mod.forces, dense.forces) < 1e-12
+    assert rel_err(mod.displacements, dense.displacements) < 1e-12
+
+
+def test_auto_picks_modal_for_uniform_and_dense_for_layers():
+    assert "solver=modal" in simulate(small_scene()).notes
+    layered = small_scene(material={"layers": [{"y_top": 0.02, "E": 150.0}, {"y_top": 0.04}]})
+    assert "solver=dense" in simulate(layered).notes
+    with pytest.raises(InputError, match=r"^integrator.solver: 'modal' needs a uniform body \(non-uniform material\)"):
+        simulate(layered.replace(integrator={"solver": "modal"}))
+
+
+def test_basis_diagonalises_the_pencil_and_is_reused():
+    sc = small_scene()
+    base = plan.phases(sc)
+    m = sc.mesh
+    bd = (m.bottom_nodes[:, None] * 3 + np.arange(3)).ravel()
+    modal._BASIS_CACHE.clear()
+    b = modal.basis(sc, base[0].free, plan.top_y_dofs(sc), bd)
+    assert modal.basis(sc.replace(material={"E": 1.0, "c1": 2.0, "density": 5.0}), base[0].free,
+                       plan.top_y_dofs(sc), bd) is b  # depends on mesh and Poisson ratio only
+    assert modal.basis(sc.replace(material={"poisson": 0.2}), base[0].free, plan.top_y_dofs(sc), bd) is not b
+    from rheobatch.material import lame
+    lf, mf = lame(1.0, 0.35)
+    K = m.assemble(float(lf), float(mf)).toarray()
+    M1 = modal.unit_mass(sc)
+    I = b.I
+    np.testing.assert_allclose(b.Phi.T @ (M1[I, None] * b.Phi), np.eye(len(I)), atol=1e-10)
+    np.testing.assert_allclose(b.Phi.T @ K[np.ix_(I, I)] @ b.Phi, np.diag(b.lam), atol=1e-9 * b.lam.max())
+    # the cache does not change results
+    first = simulate(sc)
+    modal._BASIS_CACHE.clear()
+    again = simulate(sc)
+    np.testing.assert_array_equal(first.forces, again.forces)
