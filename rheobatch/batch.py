@@ -106,16 +106,19 @@ def _modal_batch(scenes, base, plans, coefs, inertia, bdofs, t_out, f_out) -> np
     stacked = [_pad_stack([a[i] for a in per], fill) for i, fill in enumerate(_PHASE_FILL)]
     b0 = bases[0]
     nI, nT = len(b0.I), len(b0.T)
+    nt = t_out.shape[1]
     z = np.zeros
     q, p, om = z((B, nI)), z((B, nI)), z((B, nI))
     uT, vT, wT = z((B, nT)), z((B, nT)), z((B, nT))
+    sig, sigT = np.empty((B, nt, nI)), np.empty((B, nt, nT))
     modal_kernels._run_modal_batch(
         np.stack([b.lam for b in bases]), np.stack([b.BTt for b in bases]), np.stack([b.KTT for b in bases]), b0.mT,
-        np.stack([b.R_I for b in bases]), np.stack([b.R_T for b in bases]), rho, sc0.effects.plastic_flow,
-        *stacked, True, q, p, om, uT, vT, wT, t_out, f_out, z((B, 0, nI)), z((B, 0, nT)))
+        rho, sc0.effects.plastic_flow, *stacked, True, q, p, om, uT, vT, wT, t_out, sig, sigT,
+        z((B, 0, nI)), z((B, 0, nT)))
     u = np.zeros((B, sc0.mesh.n_dof))
     for i, b in enumerate(bases):
-        u[i, b.I] = b.Phi @ q[i]
+        f_out[i] = b.forces(sig[i], sigT[i])
+        u[i, b.I] = b.nodal(q[i:i + 1])[0]
         u[i, b.T] = uT[i]
     return u
 

@@ -217,6 +217,31 @@ def element_force(conn, grads, vol, sI, sJ, s_lam, s_mu, n_dof):
     return f
 
 
+@njit
+def _worst_volume_ratio(u, conn, grads):
+    """(element, det(I + grad u)) of the element with the smallest deformed volume ratio."""
+    ne, nen, dim = grads.shape
+    worst = np.inf
+    at = 0
+    for e in range(ne):
+        F = np.eye(dim)
+        for a in range(nen):
+            b = conn[e, a] * dim
+            for i in range(dim):
+                for j in range(dim):
+                    F[i, j] += u[b + i] * grads[e, a, j]
+        if dim == 3:
+            det = (F[0, 0] * (F[1, 1] * F[2, 2] - F[1, 2] * F[2, 1])
+                   - F[0, 1] * (F[1, 0] * F[2, 2] - F[1, 2] * F[2, 0])
+                   + F[0, 2] * (F[1, 0] * F[2, 1] - F[1, 1] * F[2, 0]))
+        else:
+            det = F[0, 0] * F[1, 1] - F[0, 1] * F[1, 0]
+        if det < worst:
+            worst = det
+            at = e
+    return at, worst
+
+
 # ---------------------------------------------------------------- constraints
 @njit
 def _constrained_velocity(u, v, vnew, cmask, vc, gc0, omega, dt, tau):

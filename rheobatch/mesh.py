@@ -114,6 +114,19 @@ class Mesh:
         return sp.csr_matrix((data.ravel(), (rows, cols)), shape=(self.n_dof, self.n_dof))
 
     @cached_property
+    def _dense_index(self) -> np.ndarray:
+        dofs = self.elem_dofs
+        return (dofs[:, :, None] * self.n_dof + dofs[:, None, :]).ravel()
+
+    def assemble_dense(self, w_lambda: float, w_mu: float) -> np.ndarray:
+        """Dense w_lambda J_lambda + w_mu J_mu (uniform weights), for the few-hundred-DOF
+        meshes where dense slicing beats sparse indexing."""
+        jl, jm = self.local_operators
+        data = (w_lambda * jl + w_mu * jm).ravel()
+        n = self.n_dof
+        return np.bincount(self._dense_index, weights=data, minlength=n * n).reshape(n, n)
+
+    @cached_property
     def J_lambda(self) -> sp.csr_matrix:
         return self.assemble(1.0, 0.0)
 
@@ -152,10 +165,9 @@ def worst_volume_ratio(mesh: "Mesh", u: np.ndarray) -> tuple[int, float]:
     """(element, det(I + grad u)) of the element whose deformed volume ratio is smallest.
 
     The model is small-strain; a ratio <= 0 means the displacement folds that element."""
-    ue = np.asarray(u, float).reshape(-1, mesh.dim)[mesh.conn]
-    det = np.linalg.det(np.eye(mesh.dim)[None] + np.einsum("eai,eaj->eij", ue, mesh.grads))
-    e = int(np.argmin(det))
-    return e, float(det[e])
+    from .kernels import _worst_volume_ratio
+    e, det = _worst_volume_ratio(np.ascontiguousarray(u, float).ravel(), mesh.conn, mesh.grads)
+    return int(e), float(det)
 
 
 def element_geometry(coords: np.ndarray, conn: np.ndarray, thickness: float = 1.0):

@@ -59,20 +59,10 @@ def _matvec_t(A, x, y):
 
 
 @njit
-def _bottom_force(R_I, R_T, sig, sigT, fb, f_out, io):
-    _matvec(R_I, sig, fb)
-    for i in range(fb.shape[0]):
-        s = fb[i]
-        for k in range(sigT.shape[0]):
-            s += R_T[i, k] * sigT[k]
-        f_out[io, i] = s
-
-
-@njit
-def _run_modal(lam, BTt, KTT, mT, R_I, R_T, rho, flow,
+def _run_modal(lam, BTt, KTT, mT, rho, flow,
                ph_nsteps, ph_dt, ph_rec, ph_recoff, ph_cont, ph_c, ph_tfree, ph_Sinv, ph_Sidx,
                ph_vcT, ph_gcT, ph_omega, extrap,
-               q, p, om, uT, vT, wT, t_out, f_out, q_out, uT_out):
+               q, p, om, uT, vT, wT, t_out, sig_out, sigT_out, q_out, uT_out):
     """One run over all phases; rho > 0 with inertia, rho = 0 quasi-static.
 
     Step (same equations as kernels._run_implicit, diagonal here):
@@ -80,9 +70,10 @@ def _run_modal(lam, BTt, KTT, mT, R_I, R_T, rho, flow,
       z_T = a1 (u_T - w_T) + a2 v_T+ with v_T+ prescribed (push, keep), or
       v_T+ from the 25-DOF Schur complement ph_Sinv when T is free (release);
       then om += omx (q - om) + cr p+, q += dt p+ (and the same on T).
-    Records the bottom forces R_I sig + R_T sig_T of the modal and T-DOF instantaneous
-    stresses sig = kap (u - w) + eta r_hat and, when q_out has rows, the modal and T
-    displacements."""
+    Records the modal and T-DOF instantaneous stresses sig = kap (u - w) + eta r_hat (the
+    bottom forces are a fixed linear map of them, applied after the loop as one matrix
+    product: per record in here it costs twice as much) and, when q_out has rows, the modal
+    and T displacements."""
     nI = lam.shape[0]
     nT = uT.shape[0]
     y = np.empty(nI)
@@ -94,18 +85,14 @@ def _run_modal(lam, BTt, KTT, mT, R_I, R_T, rho, flow,
     rT = np.empty(nT)
     gT = np.empty(nT)
     vTn = np.empty(nT)
-    sig = np.empty(nI)
-    sigT = np.empty(nT)
-    fb = np.empty(f_out.shape[1])
     store_u = q_out.shape[0] > 0
 
     c = ph_c[0]
     t_out[0] = 0.0
     for j in range(nI):
-        sig[j] = c[KAP] * (q[j] - om[j]) + c[ETA] * p[j]
+        sig_out[0, j] = c[KAP] * (q[j] - om[j]) + c[ETA] * p[j]
     for k in range(nT):
-        sigT[k] = c[KAP] * (uT[k] - wT[k]) + c[ETA] * vT[k]
-    _bottom_force(R_I, R_T, sig, sigT, fb, f_out, 0)
+        sigT_out[0, k] = c[KAP] * (uT[k] - wT[k]) + c[ETA] * vT[k]
     if store_u:
         q_out[0, :] = q
         uT_out[0, :] = uT
@@ -179,11 +166,10 @@ def _run_modal(lam, BTt, KTT, mT, R_I, R_T, rho, flow,
                 t_out[io] = t + tau
                 for j in range(nI):
                     z = q[j] - om[j] if flow else q[j]
-                    sig[j] = c[KAP] * z + c[ETA] * (p[j] + w * (p[j] - pp[j]))
+                    sig_out[io, j] = c[KAP] * z + c[ETA] * (p[j] + w * (p[j] - pp[j]))
                 for k in range(nT):
                     z = uT[k] - wT[k] if flow else uT[k]
-                    sigT[k] = c[KAP] * z + c[ETA] * (vT[k] + w * (vT[k] - vTp[k]))
-                _bottom_force(R_I, R_T, sig, sigT, fb, f_out, io)
+                    sigT_out[io, k] = c[KAP] * z + c[ETA] * (vT[k] + w * (vT[k] - vTp[k]))
                 if store_u:
                     q_out[io, :] = q
                     uT_out[io, :] = uT
@@ -194,15 +180,15 @@ def _run_modal(lam, BTt, KTT, mT, R_I, R_T, rho, flow,
 
 
 @njit_parallel
-def _run_modal_batch(lam, BTt, KTT, mT, R_I, R_T, rho, flow,
+def _run_modal_batch(lam, BTt, KTT, mT, rho, flow,
                      ph_nsteps, ph_dt, ph_rec, ph_recoff, ph_cont, ph_c, ph_tfree, ph_Sinv, ph_Sidx,
                      ph_vcT, ph_gcT, ph_omega, extrap,
-                     q, p, om, uT, vT, wT, t_out, f_out, q_out, uT_out):
+                     q, p, om, uT, vT, wT, t_out, sig_out, sigT_out, q_out, uT_out):
     """Batched _run_modal: axis 0 of every argument but flow and extrap is the parameter set
     (phase arrays padded with zero-step phases).  Each set runs on one thread from start
     to end, so results do not depend on the thread count."""
     for b in prange(q.shape[0]):
-        _run_modal(lam[b], BTt[b], KTT[b], mT, R_I[b], R_T[b], rho[b], flow,
+        _run_modal(lam[b], BTt[b], KTT[b], mT, rho[b], flow,
                    ph_nsteps[b], ph_dt[b], ph_rec[b], ph_recoff[b], ph_cont[b], ph_c[b], ph_tfree[b],
                    ph_Sinv[b], ph_Sidx[b], ph_vcT[b], ph_gcT[b], ph_omega[b], extrap,
-                   q[b], p[b], om[b], uT[b], vT[b], wT[b], t_out[b], f_out[b], q_out[b], uT_out[b])
+                   q[b], p[b], om[b], uT[b], vT[b], wT[b], t_out[b], sig_out[b], sigT_out[b], q_out[b], uT_out[b])

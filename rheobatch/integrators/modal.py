@@ -41,13 +41,34 @@ class Basis:
 
     I: np.ndarray  # interior free DOFs (free in every phase)
     T: np.ndarray  # top-face y DOFs
-    lam: np.ndarray  # (nI,) eigenvalues of (Khat_II, M1_II) [1/(kg m) ... per unit E, rho]
+    lam: np.ndarray  # (nI,) eigenvalues of (Khat_II, M1_II) (unit E and density)
     Phi: np.ndarray  # (nI, nI) M1-orthonormal eigenvectors
     BTt: np.ndarray  # (nT, nI) Khat_TI Phi
     KTT: np.ndarray  # (nT, nT)
     mT: np.ndarray  # (nT,) unit-density lumped masses of T
     R_I: np.ndarray  # (nb, nI) Khat_bI Phi: bottom forces of modal stresses
     R_T: np.ndarray  # (nb, nT) Khat_bT
+    mirror: tuple | None = None  # (fixed, pair, image, s, ve, vo): Phi in its even/odd blocks
+
+    def nodal(self, Q: np.ndarray) -> np.ndarray:
+        """(rows, nI) interior nodal values Q Phi^T of modal coordinates Q (rows, nI); with a
+        mirror symmetry as two half-size products (Phi is block-structured)."""
+        if self.mirror is None:
+            return Q @ self.Phi.T
+        fixed, pair, image, s, ve, vo = self.mirror
+        ne, nf = ve.shape[1], len(fixed)
+        Ue = Q[:, :ne] @ ve.T
+        Uo = Q[:, ne:] @ vo.T
+        out = np.empty((Q.shape[0], len(self.I)))
+        r = np.sqrt(0.5)
+        out[:, fixed] = Ue[:, :nf]
+        out[:, pair] = r * (Ue[:, nf:] + Uo)
+        out[:, image] = r * (Ue[:, nf:] - Uo)
+        return out * s
+
+    def forces(self, sig: np.ndarray, sigT: np.ndarray) -> np.ndarray:
+        """(rows, nb) bottom forces of modal and top-DOF stresses."""
+        return sig @ self.R_I.T + sigT @ self.R_T.T
 
 
 def unit_mass(scene: Scene) -> np.ndarray:
@@ -81,22 +102,78 @@ def basis(scene: Scene, I: np.ndarray, T: np.ndarray, bdofs: np.ndarray) -> Basi
         return _BASIS_CACHE[key]
     m = scene.mesh
     lf, mf = lame(1.0, scene.material.nu[0])
-    K = m.assemble(float(lf), float(mf)).tocsr()
+    K = m.assemble_dense(float(lf), float(mf))  # a few hundred DOFs: dense slicing is cheapest
     m1 = unit_mass(scene)
     s = 1.0 / np.sqrt(m1[I])
-    KII = K[I][:, I].toarray()
-    lam, psi = np.linalg.eigh(s[:, None] * KII * s[None, :])
-    if lam[0] <= 0:
+    lam, psi, halves = _eigh_with_mirror(s[:, None] * K[np.ix_(I, I)] * s[None, :], _mirror(m, K, m1, I, T))
+    if lam.min() <= 0:
         raise SimulationError("the interior stiffness is not positive definite (degenerate mesh or material)")
     Phi = s[:, None] * psi
-    KIT = K[I][:, T].toarray()
     Kb = K[bdofs]
-    b = Basis(I=I, T=T, lam=lam, Phi=Phi, BTt=np.ascontiguousarray(KIT.T @ Phi), KTT=K[T][:, T].toarray(),
-              mT=m1[T], R_I=np.ascontiguousarray(Kb[:, I] @ Phi), R_T=Kb[:, T].toarray())
+    b = Basis(I=I, T=T, lam=lam, Phi=Phi, BTt=np.ascontiguousarray(K[np.ix_(T, I)] @ Phi), KTT=K[np.ix_(T, T)],
+              mT=m1[T], R_I=np.ascontiguousarray(Kb[:, I] @ Phi), R_T=np.ascontiguousarray(Kb[:, T]),
+              mirror=None if halves is None else (*halves[:3], s, *halves[3:]))
     _BASIS_CACHE[key] = b
     if len(_BASIS_CACHE) > CACHE_SIZE:
         _BASIS_CACHE.popitem(last=False)
     return b
+
+
+def _mirror(mesh, K: np.ndarray, m1: np.ndarray, I: np.ndarray, T: np.ndarray) -> np.ndarray | None:
+    """The x <-> z reflection as a permutation of the interior DOFs (positions within I), if
+    it maps the mesh, the stiffness, the masses and the DOF sets onto themselves (3D boxes
+    with a square cross-section: the main-diagonal tetrahedra are symmetric under it)."""
+    if mesh.dim != 3:
+        return None
+    c = mesh.coords
+    q = np.round((c - c.min(axis=0)) / max(float(np.ptp(c)), 1e-300) * 1e6).astype(np.int64)
+    code = lambda a: (a[:, 0] * 1_000_003 + a[:, 1]) * 1_000_003 + a[:, 2]  # noqa: E731
+    c0, c1 = code(q), code(q[:, [2, 1, 0]])
+    order = np.argsort(c0)
+    img = order[np.clip(np.searchsorted(c0[order], c1), 0, len(c0) - 1)]
+    if not np.array_equal(c0[img], c1):
+        return None
+    dof = (img[:, None] * 3 + np.array([2, 1, 0])[None, :]).ravel()
+    pos = np.full(len(dof), -1)
+    pos[I] = np.arange(len(I))
+    if np.any(pos[dof[I]] < 0) or not np.array_equal(np.sort(dof[T]), np.sort(T)):
+        return None
+    if not np.allclose(K[np.ix_(dof, dof)], K, rtol=0, atol=1e-12 * np.abs(K).max()) or \
+            not np.allclose(m1[dof], m1, rtol=1e-12, atol=0):
+        return None
+    return pos[dof[I]]
+
+
+def _eigh_with_mirror(A: np.ndarray, perm: np.ndarray | None):
+    """(lam, psi, halves) with A psi = psi diag(lam).  With a symmetry permutation (A[perm][:,
+    perm] = A, perm an involution) A splits into half-size problems on the even and odd
+    subspaces (eigh is cubic: this halves its cost here); psi is then [even | odd] and
+    halves = (fixed, pair, image, ve, vo) describes it: even basis e_d (fixed points) and
+    (e_d + e_Pd)/sqrt 2 (pairs d, Pd = image), odd basis (e_d - e_Pd)/sqrt 2."""
+    if perm is None:
+        lam, psi = np.linalg.eigh(A)
+        return lam, psi, None
+    n = len(A)
+    i = np.arange(n)
+    fixed = i[perm == i]
+    pair = i[perm > i]
+    image = perm[pair]
+    r = np.sqrt(0.5)
+    i1 = np.concatenate([fixed, pair])
+    i2 = np.concatenate([fixed, image])
+    ce = np.concatenate([np.full(len(fixed), 0.5), np.full(len(pair), r)])
+    Ae = ce[:, None] * ce[None, :] * (A[np.ix_(i1, i1)] + A[np.ix_(i1, i2)] + A[np.ix_(i2, i1)] + A[np.ix_(i2, i2)])
+    Ao = 0.5 * (A[np.ix_(pair, pair)] - A[np.ix_(pair, image)] - A[np.ix_(image, pair)] + A[np.ix_(image, image)])
+    le, ve = np.linalg.eigh(Ae)
+    lo, vo = np.linalg.eigh(Ao)
+    psi = np.zeros((n, n))
+    ne = len(le)
+    psi[fixed, :ne] = ve[:len(fixed)]
+    psi[pair, :ne] = r * ve[len(fixed):]
+    psi[image, :ne] = r * ve[len(fixed):]
+    psi[pair, ne:] = r * vo
+    psi[image, ne:] = -r * vo
+    return np.concatenate([le, lo]), psi, (fixed, pair, image, ve, vo)
 
 
 SCALED = np.array([1.0, 1.0, 0.0, 0.0, 1.0, 1.0])  # a1, a2, kap, eta carry the Lame factor; omx, cr do not
@@ -156,17 +233,18 @@ def run(scene: Scene, base: list[Phase], plist: list[Phase], coef: np.ndarray, i
     q, p, om = np.zeros(nI), np.zeros(nI), np.zeros(nI)
     uT, vT, wT = np.zeros(nT), np.zeros(nT), np.zeros(nT)
     t_out = np.zeros(nt)
-    f_out = np.zeros((nt, len(bdofs)))
-    q_out = np.zeros((nt if store_u else 0, nI))
-    uT_out = np.zeros((nt if store_u else 0, nT))
-    modal_kernels._run_modal(b.lam, b.BTt, b.KTT, b.mT, b.R_I, b.R_T, rho, scene.effects.plastic_flow, *args,
-                             extrapolate, q, p, om, uT, vT, wT, t_out, f_out, q_out, uT_out)
+    sig = np.empty((nt, nI))
+    sigT = np.empty((nt, nT))
+    q_out = np.empty((nt if store_u else 0, nI))
+    uT_out = np.empty((nt if store_u else 0, nT))
+    modal_kernels._run_modal(b.lam, b.BTt, b.KTT, b.mT, rho, scene.effects.plastic_flow, *args,
+                             extrapolate, q, p, om, uT, vT, wT, t_out, sig, sigT, q_out, uT_out)
     u_final = np.zeros(m.n_dof)
-    u_final[b.I] = b.Phi @ q
+    u_final[b.I] = b.nodal(q[None])[0]
     u_final[b.T] = uT
     u_out = None
     if store_u:
         u_out = np.zeros((nt, m.n_dof))
-        u_out[:, b.I] = q_out @ b.Phi.T
+        u_out[:, b.I] = b.nodal(q_out)
         u_out[:, b.T] = uT_out
-    return t_out, f_out, u_final, u_out
+    return t_out, b.forces(sig, sigT), u_final, u_out

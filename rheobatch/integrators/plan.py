@@ -82,17 +82,21 @@ def ramped(plist: list[Phase], levels: int, fine_step: float = math.inf, fine_ti
 
 
 def constrained_dofs(scene: Scene, top_y: bool) -> np.ndarray:
+    return np.flatnonzero(_constrained_mask(scene, top_y))
+
+
+def _constrained_mask(scene: Scene, top_y: bool) -> np.ndarray:
     m = scene.mesh
     d = m.dim
-    bottom = (m.bottom_nodes[:, None] * d + np.arange(d)).ravel()
+    mask = np.zeros((m.n_nodes, d), bool)
+    mask[m.bottom_nodes] = True
     lateral = [a for a in range(d) if a != 1]
-    top = (m.top_nodes[:, None] * d + np.array(lateral)).ravel()
-    parts = [bottom, top]
+    mask[m.top_nodes[:, None], lateral] = True
     if d == 3 and scene.raw["mesh"]["hold_z"]:
-        parts.append(np.arange(m.n_nodes) * d + 2)
+        mask[:, 2] = True
     if top_y:
-        parts.append(m.top_nodes * d + 1)
-    return np.unique(np.concatenate(parts))
+        mask[m.top_nodes, 1] = True
+    return mask.ravel()
 
 
 def top_y_dofs(scene: Scene) -> np.ndarray:
@@ -108,11 +112,9 @@ def phases(scene: Scene, dt: float | None = None) -> list[Phase]:
     pr = scene.protocol
     ndof = scene.mesh.n_dof
     ty = top_y_dofs(scene)
-    all_dofs = np.arange(ndof)
 
     def make(name, t0, T, top_y, v_top, g_top):
-        cons = constrained_dofs(scene, top_y)
-        free = np.setdiff1d(all_dofs, cons)
+        free = np.flatnonzero(~_constrained_mask(scene, top_y))
         vc = np.zeros(ndof)
         gc0 = np.zeros(ndof)
         if top_y:
