@@ -221,10 +221,13 @@ def element_force(conn, grads, vol, sI, sJ, s_lam, s_mu, n_dof):
 def _worst_volume_ratio(u, conn, grads):
     """(element, det(I + grad u)) of the element with the smallest deformed volume ratio."""
     ne, nen, dim = grads.shape
+    F = np.empty((dim, dim))
     worst = np.inf
     at = 0
     for e in range(ne):
-        F = np.eye(dim)
+        for i in range(dim):
+            for j in range(dim):
+                F[i, j] = 1.0 if i == j else 0.0
         for a in range(nen):
             b = conn[e, a] * dim
             for i in range(dim):

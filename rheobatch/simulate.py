@@ -38,7 +38,7 @@ def resolve_method(scene: Scene, method: str | None = None) -> tuple[Scene, str]
 
 
 def _without_inertia(scene: Scene) -> Scene:
-    raw = scene.to_dict()
+    raw = {sec: dict(v) for sec, v in scene.raw.items()}  # sections copied; values are never mutated
     raw["effects"]["inertia"] = False
     return replace(scene, raw=raw, effects=replace(scene.effects, inertia=False))
 

@@ -70,7 +70,7 @@ def test_basis_diagonalises_the_pencil_and_is_reused():
     base = plan.phases(sc)
     m = sc.mesh
     bd = (m.bottom_nodes[:, None] * 3 + np.arange(3)).ravel()
-    modal._BASIS_CACHE.clear()
+    modal.BASIS_CACHE.clear()
     b = modal.basis(sc, base[0].free, plan.top_y_dofs(sc), bd)
     assert modal.basis(sc.replace(material={"E": 1.0, "c1": 2.0, "density": 5.0}), base[0].free,
                        plan.top_y_dofs(sc), bd) is b  # depends on mesh and Poisson ratio only
@@ -84,6 +84,6 @@ def test_basis_diagonalises_the_pencil_and_is_reused():
     np.testing.assert_allclose(b.Phi.T @ K[np.ix_(I, I)] @ b.Phi, np.diag(b.lam), atol=1e-9 * b.lam.max())
     # the cache does not change results
     first = simulate(sc)
-    modal._BASIS_CACHE.clear()
+    modal.BASIS_CACHE.clear()
     again = simulate(sc)
     np.testing.assert_array_equal(first.forces, again.forces)

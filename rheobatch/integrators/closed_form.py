@@ -11,26 +11,51 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import scipy.linalg.lapack
 from scipy.sparse.linalg import spsolve
 
-from ..errors import InputError
+from .._cache import LRU, mesh_key
+from ..errors import InputError, SimulationError
 from ..result import SimResult
 from ..scene import Scene
 from .plan import constrained_dofs, output_times, phases, top_y_dofs
 
 
-def unit_pattern(scene: Scene, K=None) -> np.ndarray:
-    """phi (ndof,): quasi-static elastic displacement for a unit downward top displacement
-    (K: the E = 1 Pa stiffness, if the caller has it)."""
+DENSE_MAX = 3000  # free DOFs up to which a dense Cholesky beats the sparse LU here
+PATTERN_CACHE = LRU(16)
+
+
+def unit_pattern(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
+    """(phi (ndof,), K1 phi (ndof,)): quasi-static elastic displacement for a unit downward top
+    displacement, and its nodal force for E = 1 Pa.  Both depend only on the mesh and the
+    Poisson ratio, so they are cached per process."""
+    return PATTERN_CACHE.get((mesh_key(scene), float(scene.material.nu[0])), lambda: _unit_pattern(scene))
+
+
+def _unit_pattern(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
     m = scene.mesh
-    K = unit_stiffness(scene) if K is None else K
+    lam, mu = _lame_unit(scene)
     cons = constrained_dofs(scene, top_y=True)
     free = np.setdiff1d(np.arange(m.n_dof), cons)
     phi = np.zeros(m.n_dof)
     phi[top_y_dofs(scene)] = -1.0
-    rhs = -K[free][:, cons] @ phi[cons]
-    phi[free] = spsolve(K[free][:, free].tocsc(), rhs)
-    return phi
+    if len(free) <= DENSE_MAX:
+        K = m.assemble_dense(lam, mu)
+        rhs = -K[np.ix_(free, cons)] @ phi[cons]
+        c, info = scipy.linalg.lapack.dpotrf(K[np.ix_(free, free)], lower=1)
+        if info == 0:
+            x, info = scipy.linalg.lapack.dpotrs(c, rhs, lower=1)
+        if info != 0:
+            raise SimulationError("the elastic stiffness is not positive definite (degenerate mesh or material)")
+        phi[free] = x
+    else:
+        K = unit_stiffness(scene)
+        rhs = -K[free][:, cons] @ phi[cons]
+        phi[free] = spsolve(K[free][:, free].tocsc(), rhs)
+    phi.flags.writeable = False
+    Kphi = K @ phi
+    Kphi.flags.writeable = False
+    return phi, Kphi
 
 
 def unit_stiffness(scene: Scene):
@@ -40,7 +65,7 @@ def unit_stiffness(scene: Scene):
 
 
 def _lame_unit(scene: Scene):
-    nu = scene.material.nu[0]
+    nu = float(scene.material.nu[0])
     return nu / ((1 + nu) * (1 - 2 * nu)), 1 / (2 * (1 + nu))
 
 
@@ -89,12 +114,10 @@ def run(scene: Scene) -> SimResult:
     m = scene.mesh
     plist = phases(scene)
     times = output_times(plist)
-    K1 = unit_stiffness(scene)
-    phi = unit_pattern(scene, K1)
+    phi, K1phi = unit_pattern(scene)
     E = mat.E[0]
-    Kphi = (K1 @ phi) * E  # K(E) phi
     bd = (m.bottom_nodes[:, None] * m.dim + np.arange(m.dim)).ravel()
-    Kb = Kphi[bd]
+    Kb = K1phi[bd] * E  # K(E) phi at the bottom
     dd, s, ds, w = amplitude(scene, times)
     pr = scene.protocol
     # at a phase boundary the recorded value is the left limit (end of the phase)

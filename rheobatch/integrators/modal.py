@@ -16,13 +16,12 @@ one material (layers) keep the element path.
 """
 from __future__ import annotations
 
-import json
-from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
 
 from .. import modal_kernels
+from .._cache import LRU, mesh_key
 from ..errors import SimulationError
 from ..material import lame
 from ..scene import Scene
@@ -31,8 +30,7 @@ from .plan import Phase, top_y_dofs
 # eigh costs about 10x a Cholesky factorisation; past this size a run with a
 # few step sizes is cheaper on the element path's dense inverses
 MAX_MODAL_FREE = 1500
-CACHE_SIZE = 16
-_BASIS_CACHE: OrderedDict = OrderedDict()
+BASIS_CACHE = LRU(16)
 
 
 @dataclass(frozen=True, eq=False)
@@ -95,11 +93,11 @@ def eligible(scene: Scene, base: list[Phase]) -> str | None:
 
 
 def basis(scene: Scene, I: np.ndarray, T: np.ndarray, bdofs: np.ndarray) -> Basis:
-    key = (json.dumps(scene.raw["mesh"], sort_keys=True), float(scene.material.nu[0]), I.tobytes(), T.tobytes(),
-           bdofs.tobytes())
-    if key in _BASIS_CACHE:
-        _BASIS_CACHE.move_to_end(key)
-        return _BASIS_CACHE[key]
+    key = (mesh_key(scene), float(scene.material.nu[0]), I.tobytes(), T.tobytes(), bdofs.tobytes())
+    return BASIS_CACHE.get(key, lambda: _basis(scene, I, T, bdofs))
+
+
+def _basis(scene: Scene, I: np.ndarray, T: np.ndarray, bdofs: np.ndarray) -> Basis:
     m = scene.mesh
     lf, mf = lame(1.0, scene.material.nu[0])
     K = m.assemble_dense(float(lf), float(mf))  # a few hundred DOFs: dense slicing is cheapest
@@ -113,9 +111,6 @@ def basis(scene: Scene, I: np.ndarray, T: np.ndarray, bdofs: np.ndarray) -> Basi
     b = Basis(I=I, T=T, lam=lam, Phi=Phi, BTt=np.ascontiguousarray(K[np.ix_(T, I)] @ Phi), KTT=K[np.ix_(T, T)],
               mT=m1[T], R_I=np.ascontiguousarray(Kb[:, I] @ Phi), R_T=np.ascontiguousarray(Kb[:, T]),
               mirror=None if halves is None else (*halves[:3], s, *halves[3:]))
-    _BASIS_CACHE[key] = b
-    if len(_BASIS_CACHE) > CACHE_SIZE:
-        _BASIS_CACHE.popitem(last=False)
     return b
 
 

@@ -1,0 +1,34 @@
+"""A small per-process LRU cache for mesh-and-Poisson-ratio quantities (modal bases,
+elastic patterns).  They do not depend on E, c1, c2 or density, so a sweep over those
+computes them once."""
+from __future__ import annotations
+
+import json
+from collections import OrderedDict
+
+
+class LRU:
+    def __init__(self, size: int = 16):
+        self.size = size
+        self._d: OrderedDict = OrderedDict()
+
+    def get(self, key, make):
+        if key in self._d:
+            self._d.move_to_end(key)
+            return self._d[key]
+        value = make()
+        self._d[key] = value
+        if len(self._d) > self.size:
+            self._d.popitem(last=False)
+        return value
+
+    def clear(self):
+        self._d.clear()
+
+    def __len__(self):
+        return len(self._d)
+
+
+def mesh_key(scene) -> str:
+    """The resolved mesh section: it determines the mesh completely."""
+    return json.dumps(scene.raw["mesh"], sort_keys=True)
