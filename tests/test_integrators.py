@@ -199,3 +199,19 @@ def test_paper_cases_at_the_output_step_match_reference(case, paper_refs):
     samples after each phase start accurate; without it case 1 was 5.8e-4 off there."""
     res = simulate(rb.preset(case).replace(integrator={"dt": 0.5}))
     assert rel_err(res.total_fy, paper_refs[case].total_fy) < 1e-5
+
+
+def test_closed_form_pattern_dense_sparse_and_cache(monkeypatch):
+    from rheobatch.integrators import closed_form
+    sc = small_scene(effects={"inertia": False})
+    closed_form.PATTERN_CACHE.clear()
+    dense = simulate(sc, "closed-form")
+    assert len(closed_form.PATTERN_CACHE) == 1
+    # the pattern depends on the mesh and the Poisson ratio only
+    assert closed_form.unit_pattern(sc.replace(material={"E": 3.0, "c2": 9.0}))[0] is closed_form.unit_pattern(sc)[0]
+    assert closed_form.unit_pattern(sc.replace(material={"poisson": 0.2}))[0] is not closed_form.unit_pattern(sc)[0]
+    closed_form.PATTERN_CACHE.clear()
+    monkeypatch.setattr(closed_form, "DENSE_MAX", 0)
+    sparse = simulate(sc, "closed-form")
+    closed_form.PATTERN_CACHE.clear()
+    assert rel_err(sparse.forces, dense.forces) < 1e-12 and rel_err(sparse.displacements, dense.displacements) < 1e-12

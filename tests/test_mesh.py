@@ -113,3 +113,16 @@ def test_assembled_operators_energy(mesh):
     energy = np.sum(mesh.vol * (lam / 2 * th**2 + mu * (ep**2 @ STRAIN_W[d])))
     np.testing.assert_allclose(0.5 * u @ (K @ u), energy, rtol=1e-12)
     assert abs(K - K.T).max() < 1e-12 * abs(K).max()
+
+
+def test_dense_assembly_equals_sparse(mesh):
+    np.testing.assert_allclose(mesh.assemble_dense(1.7, 0.3), mesh.assemble(1.7, 0.3).toarray(), rtol=0, atol=1e-14)
+
+
+def test_worst_volume_ratio_matches_numpy_determinants(mesh):
+    from rheobatch.mesh import worst_volume_ratio
+    u = np.random.default_rng(3).normal(0.0, 0.3 * mesh.height, mesh.n_dof)
+    ue = u.reshape(-1, mesh.dim)[mesh.conn]
+    det = np.linalg.det(np.eye(mesh.dim)[None] + np.einsum("eai,eaj->eij", ue, mesh.grads))
+    e, d = worst_volume_ratio(mesh, u)
+    assert e == int(np.argmin(det)) and d == pytest.approx(det.min(), rel=1e-12)

@@ -87,3 +87,34 @@ def test_basis_diagonalises_the_pencil_and_is_reused():
     modal.BASIS_CACHE.clear()
     again = simulate(sc)
     np.testing.assert_array_equal(first.forces, again.forces)
+
+
+def test_mirror_split_equals_plain_eigendecomposition(monkeypatch):
+    """The x <-> z symmetry of square boxes halves the eigenproblem; results must not change."""
+    sc = rb.preset("paper-case-2").replace(integrator={"dt": 0.5}, protocol={"t_push": 20.0, "t_keep": 10.0})
+    base = plan.phases(sc)
+    m = sc.mesh
+    bd = (m.bottom_nodes[:, None] * 3 + np.arange(3)).ravel()
+    modal.BASIS_CACHE.clear()
+    b = modal.basis(sc, base[0].free, plan.top_y_dofs(sc), bd)
+    assert b.mirror is not None
+    Q = np.random.default_rng(0).normal(size=(7, len(b.I)))
+    np.testing.assert_allclose(b.nodal(Q), Q @ b.Phi.T, rtol=0, atol=1e-12 * np.abs(Q @ b.Phi.T).max())
+    split = simulate(sc)
+    modal.BASIS_CACHE.clear()
+    monkeypatch.setattr(modal, "_mirror", lambda *a: None)
+    plain = simulate(sc)
+    modal.BASIS_CACHE.clear()
+    assert rel_err(split.forces, plain.forces) < 1e-12 and rel_err(split.displacements, plain.displacements) < 1e-12
+
+
+@pytest.mark.parametrize("mesh,symmetric", [({}, True), ({"nodes": [4, 3, 3]}, False),
+                                            ({"spacing": [0.02, 0.02, 0.03]}, False), ({"hold_z": True}, False),
+                                            ({"dim": 2, "nodes": [3, 3], "spacing": [0.02, 0.02]}, False)])
+def test_mirror_found_only_where_the_body_is_symmetric(mesh, symmetric):
+    sc = small_scene(mesh=mesh)
+    base = plan.phases(sc)
+    m = sc.mesh
+    bd = (m.bottom_nodes[:, None] * m.dim + np.arange(m.dim)).ravel()
+    modal.BASIS_CACHE.clear()
+    assert (modal.basis(sc, base[0].free, plan.top_y_dofs(sc), bd).mirror is not None) == symmetric
