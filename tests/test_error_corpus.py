@@ -76,6 +76,11 @@ SIM = [
     ("dt negative", scene_with("integrator", "dt = -0.1"), "integrator.dt: must be > 0 (got -0.1)", None),
     ("output dt 0", scene_with("output", "dt = 0.0"), "output.dt: must be > 0 (got 0.0)", None),
     ("method", scene_with("integrator", "method = 'rk4'"), "integrator.method: must be one of", None),
+    ("solver", scene_with("integrator", "solver = 'lu'"),
+     "integrator.solver: must be one of auto, modal, dense (got 'lu')", None),
+    ("modal on layers", scene_with("integrator", "solver = 'modal'") + "[[material.layers]]\ny_top = 0.02\nE = 100.0\n"
+     "[[material.layers]]\ny_top = 0.04\n",
+     "integrator.solver: 'modal' needs a uniform body (non-uniform material); use 'dense' or 'auto'", None),
     ("lagrange quasi-static", scene_with("effects", "constraints = 'lagrange'"),
      "effects.constraints: 'lagrange' (Eq. 2) needs effects.inertia = true", None),
     ("layer key", SCENE + "[[material.layers]]\ny_top = 0.04\nstiffness = 3.0\n",
