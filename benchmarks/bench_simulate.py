@@ -5,7 +5,10 @@ Run:  python benchmarks/bench_simulate.py [--quick] [--out benchmarks/results/si
 For each integrator it finds the coarsest setting (step, or tolerance for the reference)
 whose total-bottom-force history is within 1e-4 of the peak of a tight reference
 (Radau, rtol 1e-8), and times it warm (best of 3, one thread).  Times are reported as
-ratios to the reference at equal accuracy, measured in the same process.
+ratios to the reference at equal accuracy, measured in the same process.  "fresh" times
+empty the per-process caches (modal basis, elastic pattern) before every call: the cost of
+the first run on a new mesh or Poisson ratio.  The semi-implicit step is capped by the
+output interval (0.5 s), so 0.5 s is its coarsest setting.
 Also: first-call compile time with a cold and a warm numba cache (fresh subprocesses),
 batch throughput for 64 parameter sets on 1 and 2 threads, and the estimator's cost.
 """
@@ -18,14 +21,17 @@ import subprocess
 import sys
 import tempfile
 import time
+from functools import partial
 from pathlib import Path
 
 import numba
+from threadpoolctl import threadpool_limits
 import numpy as np
 
 import rheobatch as rb
 from rheobatch.batch import simulate_batch
 from rheobatch.identify import identify
+from rheobatch.integrators import closed_form, modal
 from rheobatch.simulate import simulate
 
 TARGET = 1e-4
@@ -46,16 +52,28 @@ def warm(fn, reps=3):
     return best, out
 
 
-def sweep_setting(label, make, settings, ref, reps=3):
-    """Errors and warm times over settings (coarse to fine); returns rows and the chosen one."""
+def sweep_setting(label, make, settings, ref, reps=3, fresh=None):
+    """Errors and warm times over settings (coarse to fine); returns rows and the chosen one.
+
+    fresh: a callable run before each timed call that empties the per-process caches
+    (modal basis, elastic pattern), so the time includes building them."""
     rows, chosen = [], None
     for s in settings:
-        wall, res = warm(lambda: make(s), reps)
+        run = make(s)  # the scene is built outside the timed call
+        wall, res = warm(run, reps)
         e = err(res, ref)
-        rows.append(dict(integrator=label, setting=s, error=e, wall_s=wall, steps=res.steps))
+        row = dict(integrator=label, setting=s, error=e, wall_s=wall, steps=res.steps)
+        if fresh is not None:
+            row["wall_fresh_s"], _ = warm(lambda: (fresh(), run())[1], reps)
+        rows.append(row)
         if chosen is None and e <= TARGET:
             chosen = rows[-1]
     return rows, chosen
+
+
+def clear_caches():
+    modal.BASIS_CACHE.clear()
+    closed_form.PATTERN_CACHE.clear()
 
 
 def compile_times():
@@ -104,6 +122,7 @@ def main():
     ap.add_argument("--out", default="benchmarks/results/simulate.json")
     a = ap.parse_args()
     numba.set_num_threads(1)
+    blas = threadpool_limits(1)  # one core: numba and BLAS/LAPACK (eigh, Cholesky) both
     report = dict(machine=dict(cpus=os.cpu_count(), numba_threads=numba.config.NUMBA_NUM_THREADS), cases={})
     for case in ("paper-case-1", "paper-case-2"):
         sc = rb.preset(case)
@@ -111,17 +130,27 @@ def main():
         ref = simulate(sc.replace(integrator={"rtol": 1e-8}), "reference")
         ref_wall = time.perf_counter() - t
         rows = [dict(integrator="reference", setting=1e-8, error=0.0, wall_s=ref_wall, steps=ref.steps)]
-        r_rows, r_best = sweep_setting("reference", lambda tol: simulate(sc.replace(integrator={"rtol": tol}), "reference"),
-                                       [1e-4, 1e-5, 1e-6], ref, reps=1)
+        r_rows, r_best = sweep_setting("reference", lambda tol: partial(simulate, sc.replace(integrator={"rtol": tol}),
+                                                                        "reference"), [1e-4, 1e-5, 1e-6], ref, reps=1)
         rows += r_rows
-        s_rows, s_best = sweep_setting("semi-implicit", lambda dt: simulate(sc.replace(integrator={"dt": dt}), "semi-implicit"),
-                                       [1.0, 0.5, 0.25, 0.1, 0.05], ref)
+        steps = [0.5, 0.25, 0.1, 0.05]
+        run = lambda dt, method, solver: partial(simulate, sc.replace(integrator={"dt": dt, "solver": solver}),  # noqa
+                                                 method)
+        s_rows, s_best = sweep_setting("semi-implicit (modal)", lambda dt: run(dt, "semi-implicit", "modal"), steps,
+                                       ref, fresh=clear_caches)
         rows += s_rows
-        q_rows, q_best = sweep_setting("quasi-static", lambda dt: simulate(sc.replace(integrator={"dt": dt}), "quasi-static"),
-                                       [1.0, 0.1], ref)
+        d_rows, d_best = sweep_setting("semi-implicit (dense)", lambda dt: run(dt, "semi-implicit", "dense"),
+                                       steps[:3], ref)
+        rows += d_rows
+        q_rows, _ = sweep_setting("quasi-static (modal)", lambda dt: run(dt, "quasi-static", "modal"), [0.5, 0.1], ref,
+                                  fresh=clear_caches)
+        rows += q_rows
+        q_rows, _ = sweep_setting("quasi-static (dense)", lambda dt: run(dt, "quasi-static", "dense"), [0.5], ref)
         rows += q_rows
         cf_wall, cf = warm(lambda: simulate(sc, "closed-form"), reps=10)
-        rows.append(dict(integrator="closed-form", setting=None, error=err(cf, ref), wall_s=cf_wall, steps=0))
+        cf_fresh, _ = warm(lambda: (clear_caches(), simulate(sc, "closed-form")), reps=10)
+        rows.append(dict(integrator="closed-form", setting=None, error=err(cf, ref), wall_s=cf_wall,
+                         wall_fresh_s=cf_fresh, steps=0))
         if not a.quick:
             scale = 1.0 if case == "paper-case-1" else 100.0
             t = time.perf_counter()
@@ -131,18 +160,23 @@ def main():
         ref_at_target = r_best["wall_s"] if r_best else ref_wall
         for r in rows:
             r["ratio_to_reference_at_1e-4"] = r["wall_s"] / ref_at_target
-        report["cases"][case] = dict(rows=rows, chosen=dict(reference=r_best, semi_implicit=s_best))
+        report["cases"][case] = dict(rows=rows, chosen=dict(reference=r_best, semi_implicit=s_best,
+                                                            semi_implicit_dense=d_best))
         print(f"\n{case}: reference (rtol 1e-8) {ref_wall:.1f} s")
-        print(f"{'integrator':<24}{'setting':>10}{'error/peak':>12}{'wall [s]':>11}{'steps':>9}{'x ref@1e-4':>12}")
+        print(f"{'integrator':<24}{'setting':>10}{'error/peak':>12}{'wall [ms]':>11}{'fresh [ms]':>12}{'steps':>9}"
+              f"{'x ref@1e-4':>12}")
         for r in rows:
             s = "" if r["setting"] is None else f"{r['setting']:g}"
-            print(f"{r['integrator']:<24}{s:>10}{r['error']:>12.2e}{r['wall_s']:>11.4f}{r['steps']:>9}"
+            fr = f"{r['wall_fresh_s'] * 1e3:.2f}" if "wall_fresh_s" in r else ""
+            print(f"{r['integrator']:<24}{s:>10}{r['error']:>12.2e}{r['wall_s'] * 1e3:>11.2f}{fr:>12}{r['steps']:>9}"
                   f"{r['ratio_to_reference_at_1e-4']:>12.2e}")
         if s_best and r_best:
-            print(f"semi-implicit at 1e-4 (dt {s_best['setting']:g} s): {s_best['wall_s'] * 1e3:.1f} ms, "
-                  f"{r_best['wall_s'] / s_best['wall_s']:.0f}x faster than the reference at 1e-4 "
-                  f"(rtol {r_best['setting']:g}, {r_best['wall_s']:.2f} s)")
+            print(f"semi-implicit at 1e-4 (dt {s_best['setting']:g} s): {s_best['wall_s'] * 1e3:.1f} ms "
+                  f"({s_best['wall_fresh_s'] * 1e3:.1f} ms building the modal basis), "
+                  f"{r_best['wall_s'] / s_best['wall_s']:.0f}x ({r_best['wall_s'] / s_best['wall_fresh_s']:.0f}x) "
+                  f"faster than the reference at 1e-4 (rtol {r_best['setting']:g}, {r_best['wall_s']:.2f} s)")
     report["identify_s_per_call"] = identify_cost()
+    blas.restore_original_limits()
     print("\nidentify per call [ms]:", {k: round(v * 1e3, 2) for k, v in report["identify_s_per_call"].items()})
     numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
     report["batch"] = batch_throughput()

@@ -1,6 +1,6 @@
-"""A small per-process LRU cache for mesh-and-Poisson-ratio quantities (modal bases,
-elastic patterns).  They do not depend on E, c1, c2 or density, so a sweep over those
-computes them once."""
+"""Per-process caches of mesh-and-Poisson-ratio quantities (modal bases, elastic patterns),
+which do not depend on E, c1, c2 or density, so a sweep over those computes them once;
+and the BLAS thread pinning that keeps them bit-reproducible."""
 from __future__ import annotations
 
 import json
@@ -32,3 +32,17 @@ class LRU:
 def mesh_key(scene) -> str:
     """The resolved mesh section: it determines the mesh completely."""
     return json.dumps(scene.raw["mesh"], sort_keys=True)
+
+
+_CONTROLLER = None
+
+
+def one_blas_thread():
+    """Context manager: BLAS/LAPACK on one thread.  Dense results (eigh, Cholesky, products)
+    can depend on the thread count at round-off, so everything whose bits must not depend
+    on the machine load or on the executor (single runs vs batches vs sweeps) runs inside."""
+    global _CONTROLLER
+    if _CONTROLLER is None:
+        from threadpoolctl import ThreadpoolController
+        _CONTROLLER = ThreadpoolController()
+    return _CONTROLLER.limit(limits=1, user_api="blas")

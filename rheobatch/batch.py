@@ -8,12 +8,14 @@ from start to end, so the numbers do not depend on the thread count.
 from __future__ import annotations
 
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 
 import numba
 import numpy as np
 
 from . import kernels, modal_kernels
+from ._cache import one_blas_thread
 from .errors import InputError
 from .integrators import semi_implicit as si
 from .integrators import modal
@@ -99,7 +101,15 @@ def _modal_batch(scenes, base, plans, coefs, inertia, bdofs, t_out, f_out) -> np
     """Every set through modal_kernels._run_modal_batch; returns u_final (B, ndof)."""
     B = len(scenes)
     sc0 = scenes[0]
-    bases = [modal.basis(sc, base[0].free, top_y_dofs(sc), bdofs) for sc in scenes]
+    # eigendecompositions release the GIL: one per distinct Poisson ratio, spread over the
+    # threads.  BLAS is pinned around the pool: the limit is process-wide, so per-thread
+    # contexts alone would undo each other.
+    nthreads = numba.get_num_threads()
+    with one_blas_thread(), ThreadPoolExecutor(max_workers=nthreads) as pool:
+        uniq = {float(sc.material.nu[0]): sc for sc in scenes}
+        done = dict(zip(uniq, pool.map(lambda sc: modal.basis(sc, base[0].free, top_y_dofs(sc), bdofs),
+                                       uniq.values())))
+    bases = [done[float(sc.material.nu[0])] for sc in scenes]
     rho = np.array([float(sc.material.rho[0]) if inertia else 0.0 for sc in scenes])
     per = [modal.phase_arrays(sc, pl, modal.scalar_coefficients(sc, c), b, r)
            for sc, pl, c, b, r in zip(scenes, plans, coefs, bases, rho)]
@@ -116,10 +126,11 @@ def _modal_batch(scenes, base, plans, coefs, inertia, bdofs, t_out, f_out) -> np
         rho, sc0.effects.plastic_flow, *stacked, True, q, p, om, uT, vT, wT, t_out, sig, sigT,
         z((B, 0, nI)), z((B, 0, nT)))
     u = np.zeros((B, sc0.mesh.n_dof))
-    for i, b in enumerate(bases):
-        f_out[i] = b.forces(sig[i], sigT[i])
-        u[i, b.I] = b.nodal(q[i:i + 1])[0]
-        u[i, b.T] = uT[i]
+    with one_blas_thread():
+        for i, b in enumerate(bases):
+            f_out[i] = b.forces(sig[i], sigT[i])
+            u[i, b.I] = b.nodal(q[i:i + 1])[0]
+            u[i, b.T] = uT[i]
     return u
 
 

@@ -14,7 +14,7 @@ import numpy as np
 import scipy.linalg.lapack
 from scipy.sparse.linalg import spsolve
 
-from .._cache import LRU, mesh_key
+from .._cache import LRU, mesh_key, one_blas_thread
 from ..errors import InputError, SimulationError
 from ..result import SimResult
 from ..scene import Scene
@@ -29,7 +29,8 @@ def unit_pattern(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
     """(phi (ndof,), K1 phi (ndof,)): quasi-static elastic displacement for a unit downward top
     displacement, and its nodal force for E = 1 Pa.  Both depend only on the mesh and the
     Poisson ratio, so they are cached per process."""
-    return PATTERN_CACHE.get((mesh_key(scene), float(scene.material.nu[0])), lambda: _unit_pattern(scene))
+    with one_blas_thread():
+        return PATTERN_CACHE.get((mesh_key(scene), float(scene.material.nu[0])), lambda: _unit_pattern(scene))
 
 
 def _unit_pattern(scene: Scene) -> tuple[np.ndarray, np.ndarray]:

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import modal_kernels
-from .._cache import LRU, mesh_key
+from .._cache import LRU, mesh_key, one_blas_thread
 from ..errors import SimulationError
 from ..material import lame
 from ..scene import Scene
@@ -31,6 +31,7 @@ from .plan import Phase, top_y_dofs
 # few step sizes is cheaper on the element path's dense inverses
 MAX_MODAL_FREE = 1500
 BASIS_CACHE = LRU(16)
+MIRROR_CACHE = LRU(16)
 
 
 @dataclass(frozen=True, eq=False)
@@ -94,7 +95,8 @@ def eligible(scene: Scene, base: list[Phase]) -> str | None:
 
 def basis(scene: Scene, I: np.ndarray, T: np.ndarray, bdofs: np.ndarray) -> Basis:
     key = (mesh_key(scene), float(scene.material.nu[0]), I.tobytes(), T.tobytes(), bdofs.tobytes())
-    return BASIS_CACHE.get(key, lambda: _basis(scene, I, T, bdofs))
+    with one_blas_thread():
+        return BASIS_CACHE.get(key, lambda: _basis(scene, I, T, bdofs))
 
 
 def _basis(scene: Scene, I: np.ndarray, T: np.ndarray, bdofs: np.ndarray) -> Basis:
@@ -103,7 +105,8 @@ def _basis(scene: Scene, I: np.ndarray, T: np.ndarray, bdofs: np.ndarray) -> Bas
     K = m.assemble_dense(float(lf), float(mf))  # a few hundred DOFs: dense slicing is cheapest
     m1 = unit_mass(scene)
     s = 1.0 / np.sqrt(m1[I])
-    lam, psi, halves = _eigh_with_mirror(s[:, None] * K[np.ix_(I, I)] * s[None, :], _mirror(m, K, m1, I, T))
+    perm = MIRROR_CACHE.get((mesh_key(scene), I.tobytes(), T.tobytes()), lambda: _mirror(m, m1, I, T))
+    lam, psi, halves = _eigh_with_mirror(s[:, None] * K[np.ix_(I, I)] * s[None, :], perm)
     if lam.min() <= 0:
         raise SimulationError("the interior stiffness is not positive definite (degenerate mesh or material)")
     Phi = s[:, None] * psi
@@ -114,10 +117,11 @@ def _basis(scene: Scene, I: np.ndarray, T: np.ndarray, bdofs: np.ndarray) -> Bas
     return b
 
 
-def _mirror(mesh, K: np.ndarray, m1: np.ndarray, I: np.ndarray, T: np.ndarray) -> np.ndarray | None:
+def _mirror(mesh, m1: np.ndarray, I: np.ndarray, T: np.ndarray) -> np.ndarray | None:
     """The x <-> z reflection as a permutation of the interior DOFs (positions within I), if
-    it maps the mesh, the stiffness, the masses and the DOF sets onto themselves (3D boxes
-    with a square cross-section: the main-diagonal tetrahedra are symmetric under it)."""
+    it maps the mesh, both stiffness operators, the masses and the DOF sets onto themselves
+    (3D boxes with a square cross-section: the main-diagonal tetrahedra are symmetric under
+    it).  It holds for every Poisson ratio when it holds for J_lambda and J_mu."""
     if mesh.dim != 3:
         return None
     c = mesh.coords
@@ -133,8 +137,10 @@ def _mirror(mesh, K: np.ndarray, m1: np.ndarray, I: np.ndarray, T: np.ndarray) -
     pos[I] = np.arange(len(I))
     if np.any(pos[dof[I]] < 0) or not np.array_equal(np.sort(dof[T]), np.sort(T)):
         return None
-    if not np.allclose(K[np.ix_(dof, dof)], K, rtol=0, atol=1e-12 * np.abs(K).max()) or \
-            not np.allclose(m1[dof], m1, rtol=1e-12, atol=0):
+    for K in (mesh.assemble_dense(1.0, 0.0), mesh.assemble_dense(0.0, 1.0)):
+        if not np.allclose(K[np.ix_(dof, dof)], K, rtol=0, atol=1e-12 * np.abs(K).max()):
+            return None
+    if not np.allclose(m1[dof], m1, rtol=1e-12, atol=0):
         return None
     return pos[dof[I]]
 
@@ -235,11 +241,13 @@ def run(scene: Scene, base: list[Phase], plist: list[Phase], coef: np.ndarray, i
     modal_kernels._run_modal(b.lam, b.BTt, b.KTT, b.mT, rho, scene.effects.plastic_flow, *args,
                              extrapolate, q, p, om, uT, vT, wT, t_out, sig, sigT, q_out, uT_out)
     u_final = np.zeros(m.n_dof)
-    u_final[b.I] = b.nodal(q[None])[0]
-    u_final[b.T] = uT
     u_out = None
-    if store_u:
-        u_out = np.zeros((nt, m.n_dof))
-        u_out[:, b.I] = b.nodal(q_out)
-        u_out[:, b.T] = uT_out
-    return t_out, b.forces(sig, sigT), u_final, u_out
+    with one_blas_thread():
+        u_final[b.I] = b.nodal(q[None])[0]
+        u_final[b.T] = uT
+        if store_u:
+            u_out = np.zeros((nt, m.n_dof))
+            u_out[:, b.I] = b.nodal(q_out)
+            u_out[:, b.T] = uT_out
+        f_out = b.forces(sig, sigT)
+    return t_out, f_out, u_final, u_out
