@@ -129,7 +129,7 @@ def _modal_batch(scenes, base, plans, coefs, inertia, bdofs, t_out, f_out) -> np
     with one_blas_thread():
         for i, b in enumerate(bases):
             f_out[i] = b.forces(sig[i], sigT[i])
-            u[i, b.I] = b.nodal(q[i:i + 1])[0]
+            b.nodal(q[i:i + 1], u[i:i + 1])
             u[i, b.T] = uT[i]
     return u
 

@@ -49,21 +49,26 @@ class Basis:
     R_T: np.ndarray  # (nb, nT) Khat_bT
     mirror: tuple | None = None  # (fixed, pair, image, s, ve, vo): Phi in its even/odd blocks
 
-    def nodal(self, Q: np.ndarray) -> np.ndarray:
-        """(rows, nI) interior nodal values Q Phi^T of modal coordinates Q (rows, nI); with a
-        mirror symmetry as two half-size products (Phi is block-structured)."""
+    def nodal(self, Q: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Interior nodal values Q Phi^T (rows, nI) of modal coordinates Q (rows, nI), written
+        into out[:, I] when out (rows, ndof) is given; with a mirror symmetry as two
+        half-size products (Phi is block-structured)."""
+        cols = self.I if out is not None else np.arange(len(self.I))
+        if out is None:
+            out = np.empty((Q.shape[0], len(self.I)))
         if self.mirror is None:
-            return Q @ self.Phi.T
+            out[:, cols] = Q @ self.Phi.T
+            return out
         fixed, pair, image, s, ve, vo = self.mirror
         ne, nf = ve.shape[1], len(fixed)
         Ue = Q[:, :ne] @ ve.T
         Uo = Q[:, ne:] @ vo.T
-        out = np.empty((Q.shape[0], len(self.I)))
         r = np.sqrt(0.5)
-        out[:, fixed] = Ue[:, :nf]
-        out[:, pair] = r * (Ue[:, nf:] + Uo)
-        out[:, image] = r * (Ue[:, nf:] - Uo)
-        return out * s
+        E = Ue[:, nf:]
+        out[:, cols[fixed]] = Ue[:, :nf] * s[fixed]
+        out[:, cols[pair]] = (E + Uo) * (r * s[pair])
+        out[:, cols[image]] = (E - Uo) * (r * s[image])
+        return out
 
     def forces(self, sig: np.ndarray, sigT: np.ndarray) -> np.ndarray:
         """(rows, nb) bottom forces of modal and top-DOF stresses."""
@@ -243,11 +248,11 @@ def run(scene: Scene, base: list[Phase], plist: list[Phase], coef: np.ndarray, i
     u_final = np.zeros(m.n_dof)
     u_out = None
     with one_blas_thread():
-        u_final[b.I] = b.nodal(q[None])[0]
+        b.nodal(q[None], u_final[None])
         u_final[b.T] = uT
         if store_u:
             u_out = np.zeros((nt, m.n_dof))
-            u_out[:, b.I] = b.nodal(q_out)
+            b.nodal(q_out, u_out)
             u_out[:, b.T] = uT_out
         f_out = b.forces(sig, sigT)
     return t_out, f_out, u_final, u_out
