@@ -35,6 +35,11 @@ class Mesh:
     conn: np.ndarray
     thickness: float = 1.0
 
+    def __post_init__(self):
+        # meshes are shared between scenes (scene._mesh): nothing may change them in place
+        for a in (self.coords, self.conn):
+            a.flags.writeable = False
+
     @property
     def dim(self) -> int:
         return self.coords.shape[1]
@@ -61,7 +66,7 @@ class Mesh:
 
     @cached_property
     def _geometry(self):
-        return element_geometry(self.coords, self.conn, self.thickness)
+        return _frozen(element_geometry(self.coords, self.conn, self.thickness))
 
     @property
     def grads(self) -> np.ndarray:
@@ -93,7 +98,7 @@ class Mesh:
     @cached_property
     def local_operators(self):
         """Per-element J_lambda^e = V b b^T and J_mu^e = 2 V Bs^T W Bs, shape (n_elem, nloc, nloc)."""
-        return local_operators(self.grads, self.vol)
+        return _frozen(local_operators(self.grads, self.vol))
 
     @cached_property
     def elem_dofs(self) -> np.ndarray:
@@ -159,6 +164,12 @@ class Mesh:
         be = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
                            shape=(ne * ns, self.n_dof))
         return bt, be
+
+
+def _frozen(arrays):
+    for a in arrays:
+        a.flags.writeable = False
+    return arrays
 
 
 def worst_volume_ratio(mesh: "Mesh", u: np.ndarray) -> tuple[int, float]:

@@ -17,6 +17,7 @@ import numpy as np
 
 from .errors import InputError
 from .material import Effects, ElementMaterial
+from ._cache import LRU
 from .mesh import Mesh, box3d, rect2d
 
 METHODS = ("auto", "closed-form", "semi-implicit", "quasi-static", "explicit", "reference")
@@ -257,10 +258,7 @@ def from_dict(d: dict) -> Scene:
         raise InputError("integrator.solver", f"must be one of {', '.join(SOLVERS)} (got {it['solver']!r})")
     _positive("output.dt", outp["dt"])
 
-    if dim == 3:
-        mesh = box3d(*ms["nodes"], *ms["spacing"])
-    else:
-        mesh = rect2d(*ms["nodes"], *ms["spacing"], diagonal=ms["diagonal"], thickness=ms["thickness"])
+    mesh = _mesh(ms)
     material = _element_material(mesh, mat, eff, height)
     effects = Effects(inertia=eff["inertia"], voigt_viscosity=eff["voigt_viscosity"],
                       plastic_flow=eff["plastic_flow"], release=eff["release"],
@@ -273,6 +271,21 @@ def from_dict(d: dict) -> Scene:
                               it["solver"]),
         output=Output(outp["dt"], outp["displacements"]),
     )
+
+
+_MESHES = LRU(8)
+
+
+def _mesh(ms: dict) -> Mesh:
+    """The mesh of a resolved mesh section, shared by every scene with the same section
+    (meshes are immutable), so its cached geometry and operators are built once: a sweep
+    builds thousands of scenes on one mesh."""
+    def make():
+        if ms["dim"] == 3:
+            return box3d(*ms["nodes"], *ms["spacing"])
+        return rect2d(*ms["nodes"], *ms["spacing"], diagonal=ms["diagonal"], thickness=ms["thickness"])
+    return _MESHES.get(json.dumps({k: ms[k] for k in ("dim", "nodes", "spacing", "diagonal", "thickness")},
+                                  sort_keys=True), make)
 
 
 def _element_material(mesh: Mesh, mat: dict, eff: dict, height: float) -> ElementMaterial:

@@ -409,15 +409,35 @@ def run_sweep(spec: Spec, out: Path, workers: int = 1, executor: str = "local", 
         for k in todo:
             finished(k, run_chunk(spec, k))
     else:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-        with _single_threaded_children(), ProcessPoolExecutor(
-                max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_worker_init) as ex:
-            futs = {ex.submit(run_chunk, spec, k): k for k in todo}
-            for f in as_completed(futs):
-                finished(futs[f], f.result())
+        _run_local(spec, todo, workers, finished)
     stats["wall_time_s"] = time.perf_counter() - t0
     return stats
+
+
+def _run_local(spec: Spec, todo: list[int], workers: int, finished):
+    """The calling process is one of the workers: it runs chunks from the back of the queue
+    while workers - 1 spawned processes take them from the front.  A spawned worker needs
+    about a second to import and load the compiled kernels; this way that second is not
+    lost, and no chunk waits for a slower worker at the end by more than one chunk."""
+    import multiprocessing as mp
+    from collections import deque
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    queue = deque(todo)
+    ahead = 2 * (workers - 1)  # one running and one queued per spawned worker
+    with _single_threaded_children(), ProcessPoolExecutor(
+            max_workers=workers - 1, mp_context=mp.get_context("spawn"), initializer=_worker_init) as ex:
+        futs: dict = {}
+        while queue or futs:
+            while queue and len(futs) < ahead:
+                k = queue.popleft()
+                futs[ex.submit(run_chunk, spec, k)] = k
+            if queue:
+                k = queue.pop()
+                finished(k, run_chunk(spec, k))
+            else:
+                wait(futs, return_when=FIRST_COMPLETED)
+            for f in [f for f in futs if f.done()]:
+                finished(futs.pop(f), f.result())
 
 
 THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")

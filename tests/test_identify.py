@@ -12,7 +12,7 @@ TABLE2 = {"paper-case-1": dict(E=0.158, c1=0.172, c2=0.017, gamma=0.023),
           "paper-case-2": dict(E=0.086, c1=0.031, c2=0.063, gamma=0.057)}
 # what rheobatch's default integrator + default windows reach (measured; see README)
 REACHED = {"paper-case-1": dict(E=1e-3, c1=0.025, c2=1e-3, gamma=1e-4),
-           "paper-case-2": dict(E=1e-4, c1=5e-4, c2=1e-5, gamma=1e-6)}
+           "paper-case-2": dict(E=1e-5, c1=5e-5, c2=1e-6, gamma=1e-6)}
 
 
 def truth_of(sc):
