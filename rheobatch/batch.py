@@ -7,6 +7,7 @@ from start to end, so the numbers do not depend on the thread count.
 """
 from __future__ import annotations
 
+import contextlib
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
@@ -74,16 +75,14 @@ def simulate_batch(scene: Scene, params: list[dict], threads: int | None = None)
              for sc, pl in zip(scenes, plans)]
     t_out = np.zeros((B, nt))
     f_out = np.zeros((B, nt, len(bdofs)))
-    old = numba.get_num_threads()
-    if threads is not None:
-        numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
-    try:
+    # threads = 1 never touches numba's thread pool (even asking its size starts it), so a
+    # sweep worker that runs batches one thread each can be forked safely
+    nthreads = 1 if threads == 1 else max(1, min(threads or numba.get_num_threads(), numba.config.NUMBA_NUM_THREADS))
+    with _numba_threads(nthreads):
         if si.resolve_solver(scene, base) == "modal":
-            u = _modal_batch(scenes, base, plans, coefs, inertia, bdofs, t_out, f_out)
+            u = _modal_batch(scenes, base, plans, coefs, inertia, bdofs, t_out, f_out, nthreads)
         else:
-            u = _dense_batch(scenes, plans, coefs, inertia, bdofs, t_out, f_out)
-    finally:
-        numba.set_num_threads(old)
+            u = _dense_batch(scenes, plans, coefs, inertia, bdofs, t_out, f_out, nthreads)
     times = checked_times(t_out[0], output_times(base))
     ok = np.all(np.isfinite(f_out), axis=(1, 2)) & np.all(np.isfinite(u), axis=1)
     errors = [None if o else "non-finite result (unstable run)" for o in ok]
@@ -97,14 +96,26 @@ def simulate_batch(scene: Scene, params: list[dict], threads: int | None = None)
                        errors=errors)
 
 
-def _modal_batch(scenes, base, plans, coefs, inertia, bdofs, t_out, f_out) -> np.ndarray:
+@contextlib.contextmanager
+def _numba_threads(n: int):
+    if n <= 1:
+        yield
+        return
+    old = numba.get_num_threads()
+    numba.set_num_threads(n)
+    try:
+        yield
+    finally:
+        numba.set_num_threads(old)
+
+
+def _modal_batch(scenes, base, plans, coefs, inertia, bdofs, t_out, f_out, nthreads) -> np.ndarray:
     """Every set through modal_kernels._run_modal_batch; returns u_final (B, ndof)."""
     B = len(scenes)
     sc0 = scenes[0]
     # eigendecompositions release the GIL: one per distinct Poisson ratio, spread over the
     # threads.  BLAS is pinned around the pool: the limit is process-wide, so per-thread
     # contexts alone would undo each other.
-    nthreads = numba.get_num_threads()
     with one_blas_thread(), ThreadPoolExecutor(max_workers=nthreads) as pool:
         uniq = {float(sc.material.nu[0]): sc for sc in scenes}
         done = dict(zip(uniq, pool.map(lambda sc: modal.basis(sc, base[0].free, top_y_dofs(sc), bdofs),
@@ -121,10 +132,17 @@ def _modal_batch(scenes, base, plans, coefs, inertia, bdofs, t_out, f_out) -> np
     q, p, om = z((B, nI)), z((B, nI)), z((B, nI))
     uT, vT, wT = z((B, nT)), z((B, nT)), z((B, nT))
     sig, sigT = np.empty((B, nt, nI)), np.empty((B, nt, nT))
-    modal_kernels._run_modal_batch(
-        np.stack([b.lam for b in bases]), np.stack([b.BTt for b in bases]), np.stack([b.KTT for b in bases]), b0.mT,
-        rho, sc0.effects.plastic_flow, *stacked, True, q, p, om, uT, vT, wT, t_out, sig, sigT,
-        z((B, 0, nI)), z((B, 0, nT)))
+    args = (np.stack([b.lam for b in bases]), np.stack([b.BTt for b in bases]), np.stack([b.KTT for b in bases]),
+            b0.mT, rho, sc0.effects.plastic_flow, *stacked, True, q, p, om, uT, vT, wT, t_out, sig, sigT,
+            z((B, 0, nI)), z((B, 0, nT)))
+    if nthreads > 1:
+        modal_kernels._run_modal_batch(*args)
+    else:
+        # one thread (sweep workers): the serial kernel set by set gives the same bits, and a
+        # fresh worker process then never loads the parallel kernel or starts numba's pool
+        shared = {3, 5, 6 + len(stacked)}  # mT, flow, extrap: the rest has the set on axis 0
+        for i in range(B):
+            modal_kernels._run_modal(*(a if k in shared else a[i] for k, a in enumerate(args)))
     u = np.zeros((B, sc0.mesh.n_dof))
     with one_blas_thread():
         for i, b in enumerate(bases):
@@ -147,7 +165,7 @@ def _pad_stack(arrays: list[np.ndarray], fill) -> np.ndarray:
     return out
 
 
-def _dense_batch(scenes, plans, coefs, inertia, bdofs, t_out, f_out) -> np.ndarray:
+def _dense_batch(scenes, plans, coefs, inertia, bdofs, t_out, f_out, nthreads) -> np.ndarray:
     """Sets grouped by their step plan (the graded start depends on c1/E), each group through
     kernels._run_implicit_batch; returns u_final (B, ndof)."""
     sc0 = scenes[0]
@@ -174,11 +192,15 @@ def _dense_batch(scenes, plans, coefs, inertia, bdofs, t_out, f_out) -> np.ndarr
         ug = np.zeros((G, ndof))
         tg = np.zeros((G,) + t_out.shape[1:])
         fg = np.zeros((G,) + f_out.shape[1:])
-        kernels._run_implicit_batch(m.conn, m.grads, m.vol, STRAIN_I[m.dim], STRAIN_J[m.dim],
-                                    np.stack(masses), flow, ph_nsteps, ph_dt, ph_rec, ph_recoff, ph_cont,
-                                    np.stack([coefs[i] for i in idx]), ph_free_ptr, ph_free, np.stack(invs), fidx,
-                                    ph_vc, ph_gc0, ph_omega, True, bdofs, ug, np.zeros((G, ndof)),
-                                    np.zeros((G, ne if flow else 0)), np.zeros((G, ne if flow else 0, ns)),
-                                    tg, fg, np.zeros((G, 0, ndof)))
+        args = (m.conn, m.grads, m.vol, STRAIN_I[m.dim], STRAIN_J[m.dim], np.stack(masses), flow, ph_nsteps, ph_dt,
+                ph_rec, ph_recoff, ph_cont, np.stack([coefs[i] for i in idx]), ph_free_ptr, ph_free, np.stack(invs),
+                fidx, ph_vc, ph_gc0, ph_omega, True, bdofs, ug, np.zeros((G, ndof)),
+                np.zeros((G, ne if flow else 0)), np.zeros((G, ne if flow else 0, ns)), tg, fg, np.zeros((G, 0, ndof)))
+        if nthreads > 1:
+            kernels._run_implicit_batch(*args)
+        else:
+            per_set = {5, 12, 15} | set(range(22, len(args)))  # mass, coef, inverses, state and outputs
+            for g in range(G):
+                kernels._run_implicit(*(a[g] if k in per_set else a for k, a in enumerate(args)))
         u[idx], t_out[idx], f_out[idx] = ug, tg, fg
     return u

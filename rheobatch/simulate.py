@@ -12,7 +12,7 @@ from dataclasses import replace
 import numpy as np
 
 from .errors import InputError, SimulationError
-from .integrators import closed_form, explicit, reference, semi_implicit
+from .integrators import closed_form, semi_implicit
 from .mesh import worst_volume_ratio
 from .result import SimResult
 from .scene import METHODS, Scene
@@ -55,8 +55,10 @@ def simulate(scene: Scene, method: str | None = None) -> SimResult:
     elif method == "semi-implicit":
         res = semi_implicit.run(scene, inertia=True)
     elif method == "explicit":
+        from .integrators import explicit  # scipy.sparse.linalg / scipy.integrate load only when used
         res = explicit.run(scene)
     else:
+        from .integrators import reference
         res = reference.run(scene)
     check_inversion(scene, res)
     if np.max(scene.material.nu) > LOCKING_POISSON:

@@ -397,11 +397,14 @@ def run_sweep(spec: Spec, out: Path, workers: int = 1, executor: str = "local", 
         progress.total = spec.n_chunks
         progress.update(done)
 
-    def finished(k, df):
-        _write_chunk(out, k, df)
+    def counted(k):
         stats["chunks_run"] += 1
         if progress:
             progress.update(1)
+
+    def finished(k, df):
+        _write_chunk(out, k, df)
+        counted(k)
 
     if executor == "dask":
         _run_dask(spec, todo, scheduler, workers, finished)
@@ -409,35 +412,87 @@ def run_sweep(spec: Spec, out: Path, workers: int = 1, executor: str = "local", 
         for k in todo:
             finished(k, run_chunk(spec, k))
     else:
-        _run_local(spec, todo, workers, finished)
+        _run_local(spec, todo, workers, out, finished, counted)
     stats["wall_time_s"] = time.perf_counter() - t0
     return stats
 
 
-def _run_local(spec: Spec, todo: list[int], workers: int, finished):
-    """The calling process is one of the workers: it runs chunks from the back of the queue
-    while workers - 1 spawned processes take them from the front.  A spawned worker needs
-    about a second to import and load the compiled kernels; this way that second is not
-    lost, and no chunk waits for a slower worker at the end by more than one chunk."""
+def _run_local(spec: Spec, todo: list[int], workers: int, out: Path, finished, counted):
+    """The calling process is one of the workers: a thread of it runs chunks from the back
+    of the queue while workers - 1 spawned processes take them from the front, one at a
+    time each, and write their own chunk files (atomically, as the caller does).  A spawned
+    worker needs about 1.5 s to import and load the compiled kernels; this way those seconds
+    are not lost, and at the end nobody waits for a chunk queued behind another."""
     import multiprocessing as mp
+    import threading
     from collections import deque
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     queue = deque(todo)
-    ahead = 2 * (workers - 1)  # one running and one queued per spawned worker
+    lock = threading.Lock()
+    local_error: list = []
+
+    def take(front: bool):
+        with lock:
+            return (queue.popleft() if front else queue.pop()) if queue else None
+
+    def local():
+        try:
+            while (k := take(front=False)) is not None:
+                df = run_chunk(spec, k)
+                with lock:
+                    finished(k, df)
+        except BaseException as e:  # re-raised in the calling thread
+            local_error.append(e)
+
     with _single_threaded_children(), ProcessPoolExecutor(
-            max_workers=workers - 1, mp_context=mp.get_context("spawn"), initializer=_worker_init) as ex:
+            max_workers=workers - 1, mp_context=_start_method(), initializer=_worker_init) as ex:
         futs: dict = {}
-        while queue or futs:
-            while queue and len(futs) < ahead:
-                k = queue.popleft()
-                futs[ex.submit(run_chunk, spec, k)] = k
-            if queue:
-                k = queue.pop()
-                finished(k, run_chunk(spec, k))
-            else:
-                wait(futs, return_when=FIRST_COMPLETED)
-            for f in [f for f in futs if f.done()]:
-                finished(futs.pop(f), f.result())
+        for _ in range(workers - 1):
+            if (k := take(front=True)) is not None:
+                futs[ex.submit(_run_and_write, spec, k, out)] = k
+        th = threading.Thread(target=local, name="rheobatch-local-chunks")
+        th.start()
+        try:
+            while futs:
+                done, _ = wait(futs, return_when=FIRST_COMPLETED)
+                for f in done:
+                    k = futs.pop(f)
+                    f.result()
+                    with lock:
+                        counted(k)
+                    if not local_error and (nk := take(front=True)) is not None:
+                        futs[ex.submit(_run_and_write, spec, nk, out)] = nk
+        finally:
+            if local_error or futs:
+                with lock:
+                    queue.clear()
+            th.join()
+    if local_error:
+        raise local_error[0]
+
+
+def _start_method():
+    """fork where it is safe, spawn otherwise.  A forked worker starts in milliseconds with
+    the kernels loaded; a spawned one needs about 1.5 s (imports, numba's first cache
+    load), which is a sixth of a 1,000-point sweep.  Forking is safe on Linux as long as no
+    thread pool that the child would use exists yet: BLAS re-initialises after a fork, the
+    workers run numba single-threaded (its parallel pool must not have started here), and
+    the chunk threads of this module start only after the workers are forked."""
+    import multiprocessing as mp
+    import sys
+    try:
+        import numba.np.ufunc.parallel as nbp
+        pool_started = bool(getattr(nbp, "_is_initialized", True))
+    except ImportError:  # pragma: no cover
+        pool_started = True
+    if sys.platform == "linux" and not pool_started:
+        return mp.get_context("fork")
+    return mp.get_context("spawn")
+
+
+def _run_and_write(spec: Spec, k: int, out: Path) -> int:
+    _write_chunk(out, k, run_chunk(spec, k))
+    return k
 
 
 THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
@@ -461,8 +516,9 @@ def _single_threaded_children():
 
 
 def _worker_init():
-    import numba
-    numba.set_num_threads(1)
+    # spawned workers have NUMBA_NUM_THREADS = 1 (_single_threaded_children) and forked ones
+    # run every batch with threads = 1; neither may start numba's pool
+    pass
 
 
 def _run_dask(spec, todo, scheduler, workers, finished):

@@ -34,3 +34,26 @@ def test_batch_quasi_static_matches_closed_form():
     cf = simulate(sc.replace(material=dict(E=50.0, c2=800.0)), "closed-form")
     pk = res.times <= 14.0
     np.testing.assert_allclose(res.forces[0][pk], cf.forces[pk], rtol=0, atol=1e-10 * np.abs(cf.forces).max())
+
+
+def test_dense_batch_serial_and_parallel_agree_with_single_runs():
+    sc = small_scene(integrator={"solver": "dense"})
+    params = [dict(E=300.0, c1=200.0), dict(E=80.0, c1=20.0, poisson=0.2), dict(E=120.0, c1=200.0)]
+    a = simulate_batch(sc, params, threads=1)
+    b = simulate_batch(sc, params, threads=2)
+    np.testing.assert_array_equal(a.forces, b.forces)
+    np.testing.assert_array_equal(a.u_final, b.u_final)
+    for i, p in enumerate(params):
+        np.testing.assert_array_equal(a.forces[i], simulate(sc.replace(material=p)).forces)
+
+
+def test_one_thread_batches_leave_numba_pool_unstarted():
+    """Sweep workers are forked only while numba's thread pool has not started; a batch on
+    one thread must not start it (checked in a fresh interpreter)."""
+    import subprocess
+    import sys
+    code = ("import numba.np.ufunc.parallel as p; from rheobatch.batch import simulate_batch; "
+            "from tests.conftest import small_scene; "
+            "simulate_batch(small_scene(), [dict(E=300.0)], threads=1); print(p._is_initialized)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "False"
