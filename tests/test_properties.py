@@ -69,8 +69,9 @@ def test_step_dissipation_is_never_negative(k, k1, k2, dt, e0, eD0, r):
         c = step_coefficients(np.array([k]), np.array([k1]), np.array([k2]), dt, iv_update=iv)[:, 0]
         z0 = e0 - eD0
         s_bar = c[0] * z0 + c[1] * r
-        eD1 = eD0 + c[2] * z0 + c[3] * r
-        z1 = e0 + r * dt - eD1
+        # z1 from the increments: e0 + r dt - eD1 would cancel when e0 ~ eD0 ~ 1 and the step
+        # is tiny (hypothesis found k = k2 = 1, dt = 1e-5, r = 4e-7: z1 lost 5 digits there)
+        z1 = z0 + r * dt - (c[2] * z0 + c[3] * r)
         work = s_bar * r * dt
         dpsi = 0.5 * k * (z1**2 - z0**2)
         scale = abs(work) + 0.5 * k * (z0**2 + z1**2) + 1e-300  # round-off of the energy terms
