@@ -25,8 +25,8 @@ from functools import partial
 from pathlib import Path
 
 import numba
-from threadpoolctl import threadpool_limits
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 import rheobatch as rb
 from rheobatch.batch import simulate_batch

@@ -18,8 +18,8 @@ import numpy as np
 from . import kernels, modal_kernels
 from ._cache import one_blas_thread
 from .errors import InputError
-from .integrators import semi_implicit as si
 from .integrators import modal
+from .integrators import semi_implicit as si
 from .integrators.plan import NEVER, checked_times, output_times, phases, ramped, top_y_dofs
 from .material import ElementMaterial
 from .mesh import STRAIN_I, STRAIN_J, worst_volume_ratio

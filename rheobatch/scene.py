@@ -15,9 +15,9 @@ from importlib import resources
 
 import numpy as np
 
+from ._cache import LRU
 from .errors import InputError
 from .material import Effects, ElementMaterial
-from ._cache import LRU
 from .mesh import Mesh, box3d, rect2d
 
 METHODS = ("auto", "closed-form", "semi-implicit", "quasi-static", "explicit", "reference")

@@ -55,7 +55,8 @@ def simulate(scene: Scene, method: str | None = None) -> SimResult:
     elif method == "semi-implicit":
         res = semi_implicit.run(scene, inertia=True)
     elif method == "explicit":
-        from .integrators import explicit  # scipy.sparse.linalg / scipy.integrate load only when used
+        # imported here: scipy.sparse.linalg and scipy.integrate load only when used
+        from .integrators import explicit
         res = explicit.run(scene)
     else:
         from .integrators import reference

@@ -423,7 +423,6 @@ def _run_local(spec: Spec, todo: list[int], workers: int, out: Path, finished, c
     time each, and write their own chunk files (atomically, as the caller does).  A spawned
     worker needs about 1.5 s to import and load the compiled kernels; this way those seconds
     are not lost, and at the end nobody waits for a chunk queued behind another."""
-    import multiprocessing as mp
     import threading
     from collections import deque
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait

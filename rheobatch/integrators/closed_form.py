@@ -20,7 +20,6 @@ from ..result import SimResult
 from ..scene import Scene
 from .plan import constrained_dofs, output_times, phases, top_y_dofs
 
-
 DENSE_MAX = 3000  # free DOFs up to which a dense Cholesky beats the sparse LU here
 PATTERN_CACHE = LRU(16)
 
