@@ -1,9 +1,11 @@
 """Many forward runs of one scene with different uniform materials, through the batched kernel.
 
 All parameter sets share the mesh, protocol, effects, integrator and output sampling; each
-has its own E, c1, c2, Poisson ratio and density.  Systems are set up per set in numpy, then
-one parallel call (prange over the sets) runs every time loop.  Each set runs on one thread
-from start to end, so the numbers do not depend on the thread count.
+has its own E, c1, c2, Poisson ratio and density.  Systems are set up per set in numpy (the
+modal bases, one per distinct Poisson ratio, in a thread pool), then one parallel call
+(prange over the sets) runs every time loop, or on one thread a loop of the serial kernel.
+Each set runs on one thread from start to end, so the numbers do not depend on the thread
+count, and they equal single runs bit for bit.
 """
 from __future__ import annotations
 

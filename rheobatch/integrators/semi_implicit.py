@@ -3,9 +3,11 @@
 Velocities are implicit: each step solves (M/dt + G_ff) v_f = M v_f^n/dt - F,
 G = sum_e (a2_lambda J_lambda^e + a2_mu J_mu^e), with the internal variables
 updated exactly (model notes section 3).  The model is linear and each phase
-has a fixed step, so the matrix is factored once per phase and parameter set
-(dense Cholesky: the free-DOF count of the meshes this tool targets is a few
-hundred to a few thousand) and each step back-substitutes.
+has a fixed step, so the matrix is factored once per phase and step size.
+Two solvers compute the same steps: "modal" (uniform bodies, modal.py: one
+eigendecomposition diagonalises every step size) and "dense" (any body: element
+kernels and a dense inverse per phase and step size; the free-DOF count of the
+meshes this tool targets is a few hundred to a few thousand).
 """
 from __future__ import annotations
 
