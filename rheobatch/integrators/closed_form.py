@@ -36,18 +36,15 @@ def _unit_pattern(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
     m = scene.mesh
     lam, mu = _lame_unit(scene)
     cons = constrained_dofs(scene, top_y=True)
-    free = np.setdiff1d(np.arange(m.n_dof), cons)
+    free = np.flatnonzero(np.isin(np.arange(m.n_dof), cons, invert=True))
+    ty = top_y_dofs(scene)
     phi = np.zeros(m.n_dof)
-    phi[top_y_dofs(scene)] = -1.0
+    phi[ty] = -1.0
     if len(free) <= DENSE_MAX:
         K = m.assemble_dense(lam, mu)
-        rhs = -K[np.ix_(free, cons)] @ phi[cons]
-        c, info = scipy.linalg.lapack.dpotrf(K[np.ix_(free, free)], lower=1)
-        if info == 0:
-            x, info = scipy.linalg.lapack.dpotrs(c, rhs, lower=1)
-        if info != 0:
-            raise SimulationError("the elastic stiffness is not positive definite (degenerate mesh or material)")
-        phi[free] = x
+        Kf = K[free]
+        rhs = Kf[:, ty].sum(axis=1)  # -K_fc phi_c with phi_c = -1 on the top face, 0 elsewhere
+        phi[free] = _spd_solve(Kf[:, free], rhs, _even_basis(scene, free, ty))
     else:
         K = unit_stiffness(scene)
         rhs = -K[free][:, cons] @ phi[cons]
@@ -56,6 +53,49 @@ def _unit_pattern(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
     Kphi = K @ phi
     Kphi.flags.writeable = False
     return phi, Kphi
+
+
+def _even_basis(scene: Scene, free: np.ndarray, ty: np.ndarray):
+    """(fixed, pair, image) positions in `free` of the x <-> z mirror of square boxes, or
+    None; the pattern is even under it (its load is symmetric).  See modal._mirror."""
+    from . import modal
+    perm = modal.MIRROR_CACHE.get((mesh_key(scene), free.tobytes(), ty.tobytes()),
+                                  lambda: modal._mirror(scene.mesh, modal.unit_mass(scene), free, ty))
+    if perm is None:
+        return None
+    i = np.arange(len(free))
+    pair = i[perm > i]
+    return i[perm == i], pair, perm[pair]
+
+
+def _spd_solve(A: np.ndarray, b: np.ndarray, even) -> np.ndarray:
+    """A x = b by Cholesky; with an even basis (e_d for fixed points, (e_d + e_Pd)/sqrt 2 for
+    pairs) the solve is half-size, a quarter of the work."""
+    if even is None:
+        return _cholesky_solve(A, b)
+    fixed, pair, image = even
+    r = np.sqrt(0.5)
+    i1 = np.concatenate([fixed, pair])
+    i2 = np.concatenate([fixed, image])
+    c = np.concatenate([np.full(len(fixed), 0.5), np.full(len(pair), r)])
+    S = A.take(i1, axis=0) + A.take(i2, axis=0)  # take: a third of the cost of np.ix_ here
+    Ae = c[:, None] * c[None, :] * (S.take(i1, axis=1) + S.take(i2, axis=1))
+    y = _cholesky_solve(Ae, c * (b[i1] + b[i2]))
+    x = np.empty_like(b)
+    nf = len(fixed)
+    x[fixed] = y[:nf]
+    x[pair] = r * y[nf:]
+    x[image] = r * y[nf:]
+    return x
+
+
+def _cholesky_solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    c, info = scipy.linalg.lapack.dpotrf(A, lower=1)
+    if info == 0:
+        x, info = scipy.linalg.lapack.dpotrs(c, b, lower=1)
+    if info != 0:
+        raise SimulationError("the elastic stiffness is not positive definite (degenerate mesh or material)")
+    return x
 
 
 def unit_stiffness(scene: Scene):

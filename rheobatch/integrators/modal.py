@@ -168,8 +168,10 @@ def _eigh_with_mirror(A: np.ndarray, perm: np.ndarray | None):
     i1 = np.concatenate([fixed, pair])
     i2 = np.concatenate([fixed, image])
     ce = np.concatenate([np.full(len(fixed), 0.5), np.full(len(pair), r)])
-    Ae = ce[:, None] * ce[None, :] * (A[np.ix_(i1, i1)] + A[np.ix_(i1, i2)] + A[np.ix_(i2, i1)] + A[np.ix_(i2, i2)])
-    Ao = 0.5 * (A[np.ix_(pair, pair)] - A[np.ix_(pair, image)] - A[np.ix_(image, pair)] + A[np.ix_(image, image)])
+    S = A.take(i1, axis=0) + A.take(i2, axis=0)  # take: a third of the cost of np.ix_ here
+    Ae = ce[:, None] * ce[None, :] * (S.take(i1, axis=1) + S.take(i2, axis=1))
+    D = A.take(pair, axis=0) - A.take(image, axis=0)
+    Ao = 0.5 * (D.take(pair, axis=1) - D.take(image, axis=1))
     le, ve = np.linalg.eigh(Ae)
     lo, vo = np.linalg.eigh(Ao)
     psi = np.zeros((n, n))
