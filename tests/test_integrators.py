@@ -211,7 +211,12 @@ def test_closed_form_pattern_dense_sparse_and_cache(monkeypatch):
     assert closed_form.unit_pattern(sc.replace(material={"E": 3.0, "c2": 9.0}))[0] is closed_form.unit_pattern(sc)[0]
     assert closed_form.unit_pattern(sc.replace(material={"poisson": 0.2}))[0] is not closed_form.unit_pattern(sc)[0]
     closed_form.PATTERN_CACHE.clear()
+    with monkeypatch.context() as mp:  # the square box's mirror halves the solve; without it:
+        mp.setattr(closed_form, "_even_basis", lambda *a: None)
+        plain = simulate(sc, "closed-form")
+    closed_form.PATTERN_CACHE.clear()
     monkeypatch.setattr(closed_form, "DENSE_MAX", 0)
     sparse = simulate(sc, "closed-form")
     closed_form.PATTERN_CACHE.clear()
-    assert rel_err(sparse.forces, dense.forces) < 1e-12 and rel_err(sparse.displacements, dense.displacements) < 1e-12
+    for other in (plain, sparse):
+        assert rel_err(other.forces, dense.forces) < 1e-12 and rel_err(other.displacements, dense.displacements) < 1e-12
