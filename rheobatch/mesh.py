@@ -123,13 +123,22 @@ class Mesh:
         dofs = self.elem_dofs
         return (dofs[:, :, None] * self.n_dof + dofs[:, None, :]).ravel()
 
+    @cached_property
+    def _dense_pattern(self):
+        """(flat index, J_lambda values, J_mu values) of the assembled nonzeros."""
+        jl, jm = self.local_operators
+        idx, inv = np.unique(self._dense_index, return_inverse=True)
+        return _frozen((idx, np.bincount(inv, weights=jl.ravel()), np.bincount(inv, weights=jm.ravel())))
+
     def assemble_dense(self, w_lambda: float, w_mu: float) -> np.ndarray:
         """Dense w_lambda J_lambda + w_mu J_mu (uniform weights), for the few-hundred-DOF
-        meshes where dense slicing beats sparse indexing."""
-        jl, jm = self.local_operators
-        data = (w_lambda * jl + w_mu * jm).ravel()
+        meshes where dense slicing beats sparse indexing.  The element sums are done once
+        per mesh; a new pair of weights only scales two vectors."""
+        idx, vl, vm = self._dense_pattern
         n = self.n_dof
-        return np.bincount(self._dense_index, weights=data, minlength=n * n).reshape(n, n)
+        K = np.zeros(n * n)
+        K[idx] = w_lambda * vl + w_mu * vm
+        return K.reshape(n, n)
 
     @cached_property
     def J_lambda(self) -> sp.csr_matrix:
