@@ -31,6 +31,7 @@ def test_simulate_preset_writes_tables(tmp_path, capsys):
     code, stdout, err = run_cli(capsys, "simulate", "--preset", "paper-case-2", "--out", out)
     assert code == 0, err
     assert "peak total bottom force" in stdout and "wall time" in stdout
+    assert stdout.startswith("semi-implicit (modal solver): 401 samples,")
     f = pd.read_parquet(out / "forces.parquet")
     assert list(f.columns) == ["t", "node", "fx", "fy", "fz"]
     n = pd.read_parquet(out / "nodes.parquet")
@@ -38,7 +39,7 @@ def test_simulate_preset_writes_tables(tmp_path, capsys):
     d = pd.read_parquet(out / "displacements.parquet")
     assert list(d.columns) == ["t", "node", "ux", "uy", "uz"]
     run = json.loads((out / "run.json").read_text())
-    assert run["method"] == "semi-implicit" and run["effects"]["inertia"] is True
+    assert run["method"] == "semi-implicit" and run["effects"]["inertia"] is True and "solver=modal" in run["notes"]
     assert run["scene"]["material"]["E"] == 300.0 and "numba" in run["versions"]
     # the body presses down on the support: positive normal force during push
     tot = f.groupby("t")["fy"].sum()

@@ -51,7 +51,9 @@ def simulate_cmd(scene_file, preset_name, out, overwrite, method, dt, quiet):
         peak = float(np.max(np.abs(res.total_fy)))
         umax = float(np.max(np.linalg.norm(res.u_final, axis=1)))
         eff = ", ".join(k for k, v in res.effects.items() if v is True) or "none"
-        click.echo(f"{res.method}: {len(res.times)} samples, {res.steps} steps; effects: {eff}")
+        solver = next((n.split("=", 1)[1] for n in res.notes if n.startswith("solver=")), None)
+        how = f" ({solver} solver)" if solver else ""
+        click.echo(f"{res.method}{how}: {len(res.times)} samples, {res.steps} steps; effects: {eff}")
         click.echo(f"peak total bottom force {peak:.6g} N; final max displacement {umax:.6g} m; "
                    f"wall time {res.wall_time:.3g} s")
         click.echo(f"wrote {out}/ (forces.parquet, nodes.parquet"
