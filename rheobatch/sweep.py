@@ -444,7 +444,7 @@ def _run_local(spec: Spec, todo: list[int], workers: int, out: Path, finished, c
             local_error.append(e)
 
     with _single_threaded_children(), ProcessPoolExecutor(
-            max_workers=workers - 1, mp_context=_start_method(), initializer=_worker_init) as ex:
+            max_workers=workers - 1, mp_context=_start_method()) as ex:
         futs: dict = {}
         for _ in range(workers - 1):
             if (k := take(front=True)) is not None:
@@ -514,12 +514,6 @@ def _single_threaded_children():
                 os.environ[k] = v
 
 
-def _worker_init():
-    # spawned workers have NUMBA_NUM_THREADS = 1 (_single_threaded_children) and forked ones
-    # run every batch with threads = 1; neither may start numba's pool
-    pass
-
-
 def _run_dask(spec, todo, scheduler, workers, finished):
     try:
         from dask.distributed import Client, LocalCluster, as_completed
@@ -533,7 +527,6 @@ def _run_dask(spec, todo, scheduler, workers, finished):
                                dashboard_address=None)
         client = Client(cluster)
     try:
-        client.run(_worker_init)
         futs = [client.submit(run_chunk, spec, k, key=f"chunk-{spec.digest}-{k}", pure=False) for k in todo]
         keyed = {f.key: k for f, k in zip(futs, todo)}
         for f in as_completed(futs):

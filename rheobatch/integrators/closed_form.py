@@ -18,6 +18,7 @@ from .._cache import LRU, mesh_key, one_blas_thread
 from ..errors import InputError, SimulationError
 from ..result import SimResult
 from ..scene import Scene
+from . import modal
 from .plan import constrained_dofs, output_times, phases, top_y_dofs
 
 DENSE_MAX = 3000  # free DOFs up to which a dense Cholesky beats the sparse LU here
@@ -58,34 +59,23 @@ def _unit_pattern(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
 def _even_basis(scene: Scene, free: np.ndarray, ty: np.ndarray):
     """(fixed, pair, image) positions in `free` of the x <-> z mirror of square boxes, or
     None; the pattern is even under it (its load is symmetric).  See modal._mirror."""
-    from . import modal
     perm = modal.MIRROR_CACHE.get((mesh_key(scene), free.tobytes(), ty.tobytes()),
                                   lambda: modal._mirror(scene.mesh, modal.unit_mass(scene), free, ty))
-    if perm is None:
-        return None
-    i = np.arange(len(free))
-    pair = i[perm > i]
-    return i[perm == i], pair, perm[pair]
+    return None if perm is None else modal.mirror_split(perm)
 
 
 def _spd_solve(A: np.ndarray, b: np.ndarray, even) -> np.ndarray:
-    """A x = b by Cholesky; with an even basis (e_d for fixed points, (e_d + e_Pd)/sqrt 2 for
-    pairs) the solve is half-size, a quarter of the work."""
+    """A x = b by Cholesky; on the even subspace (see modal.even_block) when there is one, a
+    half-size solve and a quarter of the work."""
     if even is None:
         return _cholesky_solve(A, b)
     fixed, pair, image = even
-    r = np.sqrt(0.5)
-    i1 = np.concatenate([fixed, pair])
-    i2 = np.concatenate([fixed, image])
-    c = np.concatenate([np.full(len(fixed), 0.5), np.full(len(pair), r)])
-    S = A.take(i1, axis=0) + A.take(i2, axis=0)  # take: a third of the cost of np.ix_ here
-    Ae = c[:, None] * c[None, :] * (S.take(i1, axis=1) + S.take(i2, axis=1))
+    Ae, i1, i2, c = modal.even_block(A, fixed, pair, image)
     y = _cholesky_solve(Ae, c * (b[i1] + b[i2]))
     x = np.empty_like(b)
-    nf = len(fixed)
-    x[fixed] = y[:nf]
-    x[pair] = r * y[nf:]
-    x[image] = r * y[nf:]
+    x[i1] = c * y  # pairs: y / sqrt 2 at both ends
+    x[i2] = c * y
+    x[fixed] = y[:len(fixed)]  # fixed points: i1 = i2 and c = 1/2, so set them whole
     return x
 
 

@@ -150,6 +150,24 @@ def _mirror(mesh, m1: np.ndarray, I: np.ndarray, T: np.ndarray) -> np.ndarray | 
     return pos[dof[I]]
 
 
+def mirror_split(perm: np.ndarray):
+    """(fixed, pair, image) of a symmetry permutation (an involution): its fixed points, and
+    the pairs d < Pd = image."""
+    i = np.arange(len(perm))
+    pair = i[perm > i]
+    return i[perm == i], pair, perm[pair]
+
+
+def even_block(A: np.ndarray, fixed: np.ndarray, pair: np.ndarray, image: np.ndarray):
+    """(Ae, i1, i2, c): A on the even subspace, basis e_d (fixed points) and (e_d + e_Pd)/sqrt 2
+    (pairs); a vector b projects to c (b[i1] + b[i2])."""
+    i1 = np.concatenate([fixed, pair])
+    i2 = np.concatenate([fixed, image])
+    c = np.concatenate([np.full(len(fixed), 0.5), np.full(len(pair), np.sqrt(0.5))])
+    S = A.take(i1, axis=0) + A.take(i2, axis=0)  # take: a third of the cost of np.ix_ here
+    return c[:, None] * c[None, :] * (S.take(i1, axis=1) + S.take(i2, axis=1)), i1, i2, c
+
+
 def _eigh_with_mirror(A: np.ndarray, perm: np.ndarray | None):
     """(lam, psi, halves) with A psi = psi diag(lam).  With a symmetry permutation (A[perm][:,
     perm] = A, perm an involution) A splits into half-size problems on the even and odd
@@ -160,16 +178,9 @@ def _eigh_with_mirror(A: np.ndarray, perm: np.ndarray | None):
         lam, psi = np.linalg.eigh(A)
         return lam, psi, None
     n = len(A)
-    i = np.arange(n)
-    fixed = i[perm == i]
-    pair = i[perm > i]
-    image = perm[pair]
+    fixed, pair, image = mirror_split(perm)
     r = np.sqrt(0.5)
-    i1 = np.concatenate([fixed, pair])
-    i2 = np.concatenate([fixed, image])
-    ce = np.concatenate([np.full(len(fixed), 0.5), np.full(len(pair), r)])
-    S = A.take(i1, axis=0) + A.take(i2, axis=0)  # take: a third of the cost of np.ix_ here
-    Ae = ce[:, None] * ce[None, :] * (S.take(i1, axis=1) + S.take(i2, axis=1))
+    Ae = even_block(A, fixed, pair, image)[0]
     D = A.take(pair, axis=0) - A.take(image, axis=0)
     Ao = 0.5 * (D.take(pair, axis=1) - D.take(image, axis=1))
     le, ve = np.linalg.eigh(Ae)
