@@ -71,7 +71,7 @@ def simulate_batch(scene: Scene, params: list[dict], threads: int | None = None)
     scenes = [replace(scene, material=mat) for mat in mats]
     nt = 1 + sum(p.n_out for p in base)
     bdofs = (m.bottom_nodes[:, None] * m.dim + np.arange(m.dim)).ravel()
-    plans = [ramped(base, si.RAMP_LEVELS if inertia else 0, *si.start_grading([mat], scene.effects)) for mat in mats]
+    plans = [ramped(base, si.RAMP_LEVELS if inertia else 0, *si.start_grading(mat, scene.effects)) for mat in mats]
     coefs = [si.phase_coefficients(sc, pl, scene.integrator.iv_update,
                                    si.balance_for(sc, inertia, min(ph.dt for ph in base)))
              for sc, pl in zip(scenes, plans)]

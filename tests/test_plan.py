@@ -36,7 +36,7 @@ def test_graded_start_covers_phases_and_keeps_records(dt, fine_step, fine_time):
 
 def test_start_grading_follows_the_voigt_retardation_time():
     sc = rb.preset("paper-case-1")
-    step, span = start_grading([sc.material], sc.effects)
+    step, span = start_grading(sc.material, sc.effects)
     assert step == pytest.approx(5.0 / 8.0 / 8) and span == pytest.approx(6 * 5.0 / 8.0)
     maxwell = sc.replace(effects={"voigt_viscosity": False})
-    assert start_grading([maxwell.material], maxwell.effects) == (np.inf, 0.0)
+    assert start_grading(maxwell.material, maxwell.effects) == (np.inf, 0.0)

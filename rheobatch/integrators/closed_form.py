@@ -19,7 +19,7 @@ from ..errors import InputError, SimulationError
 from ..result import SimResult
 from ..scene import Scene
 from . import modal
-from .plan import constrained_dofs, output_times, phases, top_y_dofs
+from .plan import free_dofs, output_times, phases, top_y_dofs
 
 DENSE_MAX = 3000  # free DOFs up to which a dense Cholesky beats the sparse LU here
 PATTERN_CACHE = LRU(16)
@@ -36,8 +36,7 @@ def unit_pattern(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
 def _unit_pattern(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
     m = scene.mesh
     lam, mu = _lame_unit(scene)
-    cons = constrained_dofs(scene, top_y=True)
-    free = np.flatnonzero(np.isin(np.arange(m.n_dof), cons, invert=True))
+    free = free_dofs(scene, top_y=True)
     ty = top_y_dofs(scene)
     phi = np.zeros(m.n_dof)
     phi[ty] = -1.0
@@ -48,7 +47,7 @@ def _unit_pattern(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
         phi[free] = _spd_solve(Kf[:, free], rhs, _even_basis(scene, free, ty))
     else:
         K = unit_stiffness(scene)
-        rhs = -K[free][:, cons] @ phi[cons]
+        rhs = -K[free][:, ty] @ phi[ty]
         phi[free] = spsolve(K[free][:, free].tocsc(), rhs)
     phi.flags.writeable = False
     Kphi = K @ phi

@@ -240,32 +240,26 @@ def phase_arrays(scene: Scene, plist: list[Phase], c: np.ndarray, b: Basis, rho:
 
 
 def run(scene: Scene, base: list[Phase], plist: list[Phase], coef: np.ndarray, inertia: bool, extrapolate: bool,
-        bdofs: np.ndarray):
-    """(t_out, f_out (nt, nb), u_final (ndof,), u_out (nt, ndof) or None)."""
-    m = scene.mesh
-    b = basis(scene, base[0].free, top_y_dofs(scene), bdofs)
+        a) -> None:
+    """Fill the run arrays `a` (state.RunArrays: t_out, f_out, u and, if it has rows, u_out)."""
+    b = basis(scene, base[0].free, top_y_dofs(scene), a.bdofs)
     rho = float(scene.material.rho[0]) if inertia else 0.0
     args = phase_arrays(scene, plist, scalar_coefficients(scene, coef), b, rho)
     nI, nT = len(b.I), len(b.T)
-    nt = 1 + sum(p.n_out for p in plist)
-    store_u = scene.output.displacements
+    nt = a.t_out.shape[0]
+    store_u = a.u_out.shape[0] > 0
     q, p, om = np.zeros(nI), np.zeros(nI), np.zeros(nI)
     uT, vT, wT = np.zeros(nT), np.zeros(nT), np.zeros(nT)
-    t_out = np.zeros(nt)
     sig = np.empty((nt, nI))
     sigT = np.empty((nt, nT))
     q_out = np.empty((nt if store_u else 0, nI))
     uT_out = np.empty((nt if store_u else 0, nT))
     modal_kernels._run_modal(b.lam, b.BTt, b.KTT, b.mT, rho, scene.effects.plastic_flow, *args,
-                             extrapolate, q, p, om, uT, vT, wT, t_out, sig, sigT, q_out, uT_out)
-    u_final = np.zeros(m.n_dof)
-    u_out = None
+                             extrapolate, q, p, om, uT, vT, wT, a.t_out, sig, sigT, q_out, uT_out)
     with one_blas_thread():
-        b.nodal(q[None], u_final[None])
-        u_final[b.T] = uT
+        b.nodal(q[None], a.u[None])
+        a.u[b.T] = uT
         if store_u:
-            u_out = np.zeros((nt, m.n_dof))
-            b.nodal(q_out, u_out)
-            u_out[:, b.T] = uT_out
-        f_out = b.forces(sig, sigT)
-    return t_out, f_out, u_final, u_out
+            b.nodal(q_out, a.u_out)
+            a.u_out[:, b.T] = uT_out
+        a.f_out[:] = b.forces(sig, sigT)

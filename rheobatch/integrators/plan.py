@@ -85,6 +85,10 @@ def constrained_dofs(scene: Scene, top_y: bool) -> np.ndarray:
     return np.flatnonzero(_constrained_mask(scene, top_y))
 
 
+def free_dofs(scene: Scene, top_y: bool) -> np.ndarray:
+    return np.flatnonzero(~_constrained_mask(scene, top_y))
+
+
 def _constrained_mask(scene: Scene, top_y: bool) -> np.ndarray:
     m = scene.mesh
     d = m.dim
@@ -114,7 +118,7 @@ def phases(scene: Scene, dt: float | None = None) -> list[Phase]:
     ty = top_y_dofs(scene)
 
     def make(name, t0, T, top_y, v_top, g_top):
-        free = np.flatnonzero(~_constrained_mask(scene, top_y))
+        free = free_dofs(scene, top_y)
         vc = np.zeros(ndof)
         gc0 = np.zeros(ndof)
         if top_y:

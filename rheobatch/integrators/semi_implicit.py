@@ -120,12 +120,12 @@ FINE_PER_RETARDATION = 8  # fine start steps <= c1/E / 8
 FINE_RETARDATIONS = 6  # ... for 6 c1/E after each phase start (the lag has decayed to 0.25 %)
 
 
-def start_grading(materials, effects) -> tuple[float, float]:
-    """(fine_step, fine_time) [s] of the graded phase start (plan.ramped) for a run or a batch
-    of runs: resolve the shortest Voigt retardation time c1/E, cover the longest."""
+def start_grading(material, effects) -> tuple[float, float]:
+    """(fine_step, fine_time) [s] of the graded phase start (plan.ramped): resolve the body's
+    shortest Voigt retardation time c1/E, cover its longest."""
     if not effects.voigt_viscosity:
         return math.inf, 0.0
-    tau = np.concatenate([np.asarray(m.c1 / m.E, float).ravel() for m in materials])
+    tau = material.c1 / material.E
     return float(tau.min()) / FINE_PER_RETARDATION, FINE_RETARDATIONS * float(tau.max())
 
 
@@ -134,18 +134,15 @@ def run(scene: Scene, inertia: bool, extrapolate: bool = True, ramp: int | None 
     m = scene.mesh
     base = phases(scene)
     ramp = (RAMP_LEVELS if inertia else 0) if ramp is None else ramp
-    fine_step, fine_time = start_grading([scene.material], scene.effects)
+    fine_step, fine_time = start_grading(scene.material, scene.effects)
     plist = ramped(base, ramp, fine_step, fine_time)
     iv = scene.integrator.iv_update
     balance = balance_for(scene, inertia, min(p.dt for p in base))
     coef = phase_coefficients(scene, plist, iv, balance)
-    a = allocate(scene, plist)
     solver = resolve_solver(scene, base)
+    a = allocate(scene, plist)
     if solver == "modal":
-        t_out, f_out, u_final, u_out = modal.run(scene, base, plist, coef, inertia, extrapolate, a.bdofs)
-        a.t_out[:], a.f_out[:], a.u[:] = t_out, f_out, u_final
-        if u_out is not None:
-            a.u_out[:] = u_out
+        modal.run(scene, base, plist, coef, inertia, extrapolate, a)
     else:
         mass = lumped_mass(scene) if inertia else None
         ops = DenseOperators(scene)
