@@ -1,0 +1,9 @@
+"""Meshes: the Mesh with its named sets (base), structured boxes (box), linear-simplex
+geometry (geometry), set rules (sets) and import from files through meshio (read)."""
+from .base import Mesh, oriented
+from .box import box3d, rect2d
+from .geometry import (STRAIN_I, STRAIN_J, STRAIN_W, element_geometry, local_operators, quality,
+                       worst_volume_ratio)
+
+__all__ = ["Mesh", "oriented", "box3d", "rect2d", "STRAIN_I", "STRAIN_J", "STRAIN_W", "element_geometry",
+           "local_operators", "quality", "worst_volume_ratio"]
