@@ -1,9 +1,7 @@
-"""Per-process caches of mesh-and-Poisson-ratio quantities (modal bases, elastic patterns),
-which do not depend on E, c1, c2 or density, so a sweep over those computes them once;
-and the BLAS thread pinning that keeps them bit-reproducible."""
+"""The LRU used for the caches kept with meshes and scenes, and the BLAS thread pinning that
+keeps dense results bit-reproducible."""
 from __future__ import annotations
 
-import json
 from collections import OrderedDict
 
 
@@ -28,10 +26,8 @@ class LRU:
     def __len__(self):
         return len(self._d)
 
-
-def mesh_key(scene) -> str:
-    """The resolved mesh section: it determines the mesh completely."""
-    return json.dumps(scene.raw["mesh"], sort_keys=True)
+    def __contains__(self, key):
+        return key in self._d
 
 
 _CONTROLLER = None

@@ -1,4 +1,8 @@
-"""The result of one forward run: arrays plus the record of what was simulated."""
+"""Results of forward runs: arrays plus the record of what was simulated and how.
+
+Run metadata travels as fields (integrator, solver, effects, steps, dt_crit, warnings,
+notes), never as strings parsed back.
+"""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -10,11 +14,17 @@ import numpy as np
 class SimResult:
     """Arrays (SI units):
 
-    times (nt,) [s]; bottom_nodes (nb,); forces (nt, nb, dim) [N]: the support's
-    reaction on the body at each bottom node (equal and opposite to the force
-    the body exerts on the support), so the y component is > 0 when the body
-    presses down; u_final (n_nodes, dim) [m]; displacements (nt, n_nodes, dim)
-    [m] or None.
+    times (nt,) [s]; bottom_nodes (nb,) the support's node indices; forces (nt, nb, dim) [N]:
+    the support's reaction on the body at each support node (equal and opposite to the force
+    the body exerts on the support), so along the push axis it is > 0 when the body presses
+    on the support; u_final (n_nodes, dim) [m]; displacements (nt, n_nodes, dim) [m] or None.
+
+    method: the integrator that ran; solver: how its linear systems were solved (modal,
+    sparse backend, ...) or None; effects: the effects simulated (after any the method
+    dropped); dt: the step of each phase's main segment [s]; steps: number of time steps
+    (reference: right-hand-side evaluations); notes: what the run changed about the scene
+    (dropped effects, capped or shortened steps), one line each; warnings: what the user
+    should know about the result (locking, mesh quality), one line each.
     """
 
     times: np.ndarray
@@ -24,21 +34,69 @@ class SimResult:
     displacements: np.ndarray | None
     method: str
     effects: dict
-    dt: list  # step per phase [s]
+    dt: list
     steps: int
     wall_time: float
     phases: list = field(default_factory=list)  # [{name, t0, duration, n_steps}]
+    solver: str | None = None
+    dt_crit: float | None = None
     notes: list = field(default_factory=list)
+    warnings: list = field(default_factory=list)
+    axis: int = 1  # the push axis
+    extra: dict = field(default_factory=dict)  # method-specific record (graded start, balance, ...)
 
     @property
     def fy(self) -> np.ndarray:
-        """(nt, nb) normal bottom force [N], > 0 in compression."""
-        return self.forces[:, :, 1]
+        """(nt, nb) normal support force [N] along the push axis, > 0 in compression."""
+        return self.forces[:, :, self.axis]
+
+    @property
+    def normal(self) -> np.ndarray:
+        return self.fy
 
     @property
     def total_fy(self) -> np.ndarray:
         return self.fy.sum(axis=1)
 
     def meta(self) -> dict:
-        return dict(method=self.method, effects=self.effects, dt=self.dt, steps=self.steps,
-                    wall_time_s=self.wall_time, phases=self.phases, notes=self.notes)
+        return dict(method=self.method, solver=self.solver, effects=self.effects, dt=self.dt, steps=self.steps,
+                    wall_time_s=self.wall_time, phases=self.phases, dt_crit=self.dt_crit, notes=self.notes,
+                    warnings=self.warnings, push_axis="xyz"[self.axis], **self.extra)
+
+
+@dataclass(eq=False)
+class BatchResult:
+    """Runs of one plan with many materials: forces (B, nt, nb, dim) [N], u_final (B, n_nodes,
+    dim) [m], displacements (B, nt, n_nodes, dim) or None; ok (B,) and errors (B,): a set whose
+    run failed (non-finite, inverted element) has ok False and its reason."""
+
+    times: np.ndarray
+    bottom_nodes: np.ndarray
+    forces: np.ndarray
+    u_final: np.ndarray
+    displacements: np.ndarray | None
+    method: str
+    solver: str | None
+    effects: dict
+    wall_time: float
+    ok: np.ndarray
+    errors: list
+    steps: list  # per set
+    dt: list  # per set: the main step of each phase [s]
+    phases: list
+    notes: list = field(default_factory=list)
+    warnings: list = field(default_factory=list)
+    axis: int = 1
+    extra: list = field(default_factory=list)  # per set
+
+    def __len__(self) -> int:
+        return self.forces.shape[0]
+
+    def single(self, i: int) -> SimResult:
+        return SimResult(times=self.times, bottom_nodes=self.bottom_nodes, forces=self.forces[i],
+                         u_final=self.u_final[i],
+                         displacements=None if self.displacements is None else self.displacements[i],
+                         method=self.method, effects=self.effects, dt=self.dt[i], steps=self.steps[i],
+                         wall_time=self.wall_time / len(self), phases=self.phases, solver=self.solver,
+                         notes=list(self.notes), warnings=list(self.warnings), axis=self.axis,
+                         extra=self.extra[i] if self.extra else {})

@@ -1,37 +1,55 @@
 """Scenes: TOML (or dict) -> validated, frozen description of one forward run.
 
-A scene is mesh + material(s) + loading protocol + effects + integrator +
-output sampling.  SCHEMA below is the single source of the keys, their types,
-units, defaults and allowed ranges; unknown keys are rejected.
+A scene is mesh + boundary + material (by region) + loading protocol + effects + integrator +
+output sampling.  SCHEMA below is the single source of the keys, their types, units,
+defaults and allowed ranges; unknown keys are rejected.  `resolve` fills defaults and
+checks types; `from_dict` checks values, builds (or reuses) the mesh, resolves the boundary
+sets and assigns the material to regions.
 """
 from __future__ import annotations
 
 import copy
 import json
 import math
+import os
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
+from pathlib import Path
 
 import numpy as np
 
+from . import config
 from ._cache import LRU
+from .effects import Effects
 from .errors import InputError
-from .material import Effects, ElementMaterial
 from .mesh import Mesh, box3d, rect2d
+from .mesh.sets import AXES, select
+from .models import Branch, Material, RegionMaterial
 
 METHODS = ("auto", "closed-form", "semi-implicit", "quasi-static", "explicit", "reference")
-SOLVERS = ("auto", "modal", "dense")
+SOLVERS = ("auto", "modal", "sparse")
 
 # section -> key -> (python types, default, unit, description)
 SCHEMA: dict[str, dict[str, tuple]] = {
     "mesh": {
-        "dim": ((int,), 3, "-", "2 (triangles, plane strain) or 3 (tetrahedra)"),
-        "nodes": ((list,), None, "-", "nodes per axis [nx, ny(, nz)], each >= 2; default 5 per axis"),
-        "spacing": ((list,), None, "m", "node spacing per axis; default 0.01 per axis"),
-        "diagonal": ((str,), "up", "-", "2D only: square split 'up' (0,0)-(1,1) or 'down'"),
+        "file": ((str,), None, "-", "a mesh file meshio reads (.msh, .vtu, .vtk, .inp, .mesh); relative to the "
+                 "scene file's folder; absent: the built-in box"),
+        "scale": ((int, float), 1.0, "-", "file length unit in m (0.001 for a file in mm)"),
+        "dim": ((int,), 3, "-", "box: 2 (triangles, plane strain) or 3 (tetrahedra); file: picked from the cells"),
+        "nodes": ((list,), None, "-", "box: nodes per axis [nx, ny(, nz)], each >= 2; default 5 per axis"),
+        "spacing": ((list,), None, "m", "box: node spacing per axis; default 0.01 per axis"),
+        "diagonal": ((str,), "up", "-", "2D box only: square split 'up' (0,0)-(1,1) or 'down'"),
         "thickness": ((int, float), 1.0, "m", "2D only: out-of-plane thickness"),
         "hold_z": ((bool,), False, "-", "3D only: fix every node in z (a plane-strain slab)"),
+    },
+    "boundary": {
+        "support": ((str, dict), "bottom", "-", "fixed nodes: a node-set name or a rule "
+                    "{ axis = \"y\", side = \"min\", tol = [m] }"),
+        "plate": ((str, dict), "top", "-", "pushed nodes: a node-set name or a rule; the plate moves along the "
+                  "rule's axis (default y), into the body"),
+        "plate_lateral": ((str,), "bonded", "-", "'bonded' (paper: in-plane motion of plate nodes fixed) or "
+                          "'free' (frictionless plate)"),
     },
     "material": {
         "E": ((int, float), 8.0, "Pa", "Young's modulus of the Voigt spring"),
@@ -41,9 +59,11 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "density": ((int, float), 1000.0, "kg/m^3", "mass density (used only with inertia)"),
         "layers": ((list,), None, "-", "optional layers along y, bottom to top: "
                    "tables with y_top [m] and any of E, c1, c2, poisson, density"),
+        "regions": ((list,), None, "-", "optional parameters by region: tables with name (a cell set of the "
+                    "mesh, e.g. a gmsh physical group) and any of E, c1, c2, poisson, density"),
     },
     "protocol": {
-        "depth": ((int, float), 0.006, "m", "push depth d of the top face, 0 < d < height"),
+        "depth": ((int, float), 0.006, "m", "push depth d of the plate, 0 < d < body extent along the push axis"),
         "t_push": ((int, float), 120.0, "s", "push duration t_p > 0"),
         "t_keep": ((int, float), 120.0, "s", "keep duration t_k >= 0"),
         "t_release": ((int, float), None, "s", "release duration t_r > 0; default t_k"),
@@ -58,32 +78,38 @@ SCHEMA: dict[str, dict[str, tuple]] = {
     },
     "integrator": {
         "method": ((str,), "auto", "-", "auto | " + " | ".join(METHODS[1:])),
-        "dt": ((int, float), 0.1, "s", "time step (explicit: upper bound; it sub-steps below its limit)"),
+        "dt": ((int, float), 0.1, "s", "time step, at most the output interval (explicit: an upper bound; it "
+               "sub-steps below its stability limit)"),
         "iv_update": ((str,), "exact", "-", "internal-variable update: 'exact' exponential or 'backward-euler'"),
         "mass_scaling": ((int, float), 1.0, "-", "explicit only: density multiplier >= 1"),
         "max_steps": ((int,), 20_000_000, "-", "explicit only: refuse runs needing more steps"),
         "rtol": ((int, float), 1e-9, "-", "reference only: relative tolerance"),
         "solver": ((str,), "auto", "-", "semi-implicit and quasi-static only: 'modal' (uniform bodies: one "
-                   "eigendecomposition, O(n) steps), 'dense' (element kernels, a dense inverse per step size) "
-                   "or 'auto' (modal where it applies)"),
+                   "eigendecomposition, O(n) steps), 'sparse' (any body: a sparse factorization per step size) or "
+                   "'auto' (modal where it is faster)"),
     },
     "output": {
-        "dt": ((int, float), 1.0, "s", "sampling interval of forces and displacements"),
+        "dt": ((int, float), 1.0, "s", "sampling interval of forces and displacements, from each phase start; "
+               "each phase end is recorded too"),
         "displacements": ((bool,), True, "-", "write displacement histories of all nodes"),
     },
 }
-LAYER_KEYS = {"y_top", "E", "c1", "c2", "poisson", "density"}
+MATERIAL_KEYS = ("E", "c1", "c2", "poisson", "density")
+LAYER_KEYS = {"y_top", *MATERIAL_KEYS}
+REGION_KEYS = {"name", *MATERIAL_KEYS}
+BOX_KEYS = ("dim", "nodes", "spacing", "diagonal")
 
 
 @dataclass(frozen=True)
 class Protocol:
-    depth: float
-    t_push: float
-    t_keep: float
-    t_release: float
+    depth: float  # [m]
+    t_push: float  # [s]
+    t_keep: float  # [s]
+    t_release: float  # [s]
 
     @property
     def speed(self) -> float:
+        """Plate speed during the push [m/s]."""
         return self.depth / self.t_push
 
 
@@ -105,14 +131,36 @@ class Output:
 
 
 @dataclass(frozen=True, eq=False)
+class Boundary:
+    """Resolved boundary sets: support nodes (fixed in every axis), plate nodes (pushed along
+    `axis` in `direction` (+1/-1); lateral motion fixed when bonded), hold_z."""
+
+    support: np.ndarray
+    plate: np.ndarray
+    axis: int
+    direction: int
+    lateral: str  # "bonded" | "free"
+    hold_z: bool = False
+
+    def key(self) -> str:
+        """Identifies the boundary conditions for caches kept with the mesh."""
+        return json.dumps([self.support.tolist(), self.plate.tolist(), self.axis, self.direction, self.lateral,
+                           self.hold_z])
+
+
+@dataclass(frozen=True, eq=False)
 class Scene:
     raw: dict  # fully resolved nested dict (defaults filled); the record of the scene
     mesh: Mesh = field(repr=False)
-    material: ElementMaterial = field(repr=False)
+    boundary: Boundary = field(repr=False)
+    regions: tuple  # region names, in the order of material.regions
+    elem_region: np.ndarray = field(repr=False)  # (n_elem,) region index of each element
+    material: Material = field(repr=False)
     protocol: Protocol
     effects: Effects
     integrator: Integrator
     output: Output
+    warnings: tuple = ()  # one-line warnings about the input (mesh import, locking)
 
     def to_dict(self) -> dict:
         return copy.deepcopy(self.raw)
@@ -127,9 +175,66 @@ class Scene:
             d.setdefault(sec, {}).update(vals)
         return from_dict(d)
 
+    def with_material(self, material: Material) -> "Scene":
+        """The same scene with another material of the same region layout (no re-validation
+        of the mesh; the material's values are checked)."""
+        if len(material.regions) != len(self.regions):
+            raise InputError("material", f"needs {len(self.regions)} regions (got {len(material.regions)})")
+        for n, r in enumerate(material.regions):
+            check_region(f"material.regions[{n}]." if len(self.regions) > 1 else "material.", r, self.effects)
+        raw = copy.deepcopy(self.raw)
+        if len(self.regions) == 1 and material.is_three_element():
+            b = material.regions[0].branches[0]
+            raw["material"].update(E=b.get("E"), c1=b.get("c1"), c2=b.get("c2"), poisson=b.poisson,
+                                   density=material.regions[0].density)
+        from dataclasses import replace
+        return replace(self, raw=raw, material=material)
 
+    def material_with(self, values: dict) -> Material:
+        """The material with the base values E, c1, c2, poisson, density changed (layers and
+        regions that do not set a value inherit it, as in the scene file); checked."""
+        for k in values:
+            if k not in MATERIAL_KEYS:
+                raise InputError(f"material.{k}", f"unknown key (allowed: {', '.join(MATERIAL_KEYS)})")
+        mat = dict(self.raw["material"])
+        for k, v in values.items():
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)):
+                raise InputError(f"material.{k}", f"must be a number (got {type(v).__name__} {v!r})")
+            mat[k] = float(v)
+        extra = self.raw["material"]["layers"] or self.raw["material"]["regions"] or []
+        base = _region_material(mat)
+        check_region("material.", base, self.effects)
+        out = []
+        for name in self.regions:
+            if name == "body":
+                out.append(base)
+                continue
+            if name.startswith("layer") and self.raw["material"]["layers"]:
+                item = extra[int(name[5:])]
+            else:
+                item = next(r for r in extra if r["name"] == name)
+            merged = {k: item.get(k, mat[k]) for k in MATERIAL_KEYS}
+            rm = _region_material(merged)
+            check_region(f"material.{name}.", rm, self.effects)
+            out.append(rm)
+        return Material(tuple(out))
+
+    @property
+    def height(self) -> float:
+        """Extent of the body along the push axis [m]."""
+        return self.mesh.extent(self.boundary.axis)
+
+    @property
+    def support_dofs(self) -> np.ndarray:
+        """DOFs of the support nodes, node-major (the recorded reaction forces)."""
+        m = self.mesh
+        return (self.boundary.support[:, None] * m.dim + np.arange(m.dim)).ravel()
+
+
+# ------------------------------------------------------------------ types and defaults
 def _type_name(types) -> str:
-    names = {bool: "a boolean", int: "an integer", float: "a number", str: "a string", list: "a list"}
+    names = {bool: "a boolean", int: "an integer", float: "a number", str: "a string", list: "a list",
+             dict: "a table"}
     return " or ".join(dict.fromkeys(names[t] for t in types))
 
 
@@ -167,79 +272,123 @@ def resolve(d: dict) -> dict:
             if k in given and given[k] is not None:
                 _check_type(f"{sec}.{k}", given[k], types)
                 v = given[k]
-                res[k] = float(v) if float in types and not isinstance(v, (list, bool, str)) else v
+                res[k] = float(v) if float in types and not isinstance(v, (list, bool, str, dict)) else v
             else:
                 res[k] = copy.deepcopy(default)
         out[sec] = res
-    dim = out["mesh"]["dim"]
+    ms = out["mesh"]
+    if ms["file"] is not None:
+        for k in BOX_KEYS:
+            if k in d.get("mesh", {}) and k != "dim":
+                raise InputError(f"mesh.{k}", "describes the built-in box; it cannot be combined with mesh.file")
+    dim = ms["dim"]
     if dim not in (2, 3):
         raise InputError("mesh.dim", f"must be 2 or 3 (got {dim})")
-    for key, default, typ in (("nodes", 5, int), ("spacing", 0.01, (int, float))):
-        v = out["mesh"][key]
-        if v is None:
-            v = [default] * dim
-        if len(v) != dim:
-            raise InputError(f"mesh.{key}", f"must have {dim} entries for dim = {dim} (got {len(v)})")
-        for x in v:
-            _check_type(f"mesh.{key}", x, typ if isinstance(typ, tuple) else (typ,))
-        out["mesh"][key] = [float(x) for x in v] if key == "spacing" else list(v)
+    if ms["file"] is None:
+        for key, default, typ in (("nodes", 5, (int,)), ("spacing", 0.01, (int, float))):
+            v = ms[key]
+            if v is None:
+                v = [default] * dim
+            if len(v) != dim:
+                raise InputError(f"mesh.{key}", f"must have {dim} entries for dim = {dim} (got {len(v)})")
+            for x in v:
+                _check_type(f"mesh.{key}", x, typ)
+            ms[key] = [float(x) for x in v] if key == "spacing" else list(v)
     if out["protocol"]["t_release"] is None:
         out["protocol"]["t_release"] = out["protocol"]["t_keep"]
-    layers = out["material"]["layers"]
-    if layers is not None:
-        for n, layer in enumerate(layers):
-            fld = f"material.layers[{n}]"
-            if not isinstance(layer, dict):
+    for key, allowed, tag in (("layers", LAYER_KEYS, "layers"), ("regions", REGION_KEYS, "regions")):
+        items = out["material"][key]
+        if items is None:
+            continue
+        for n, item in enumerate(items):
+            fld = f"material.{tag}[{n}]"
+            if not isinstance(item, dict):
                 raise InputError(fld, "must be a table")
-            for k in layer:
-                if k not in LAYER_KEYS:
-                    raise InputError(f"{fld}.{k}", f"unknown key (allowed: {', '.join(sorted(LAYER_KEYS))})")
-            if "y_top" not in layer:
-                raise InputError(f"{fld}.y_top", "is required (top of the layer, m)")
-            for k, v in layer.items():
-                _check_type(f"{fld}.{k}", v, (int, float))
-            layers[n] = {k: float(v) for k, v in layer.items()}
+            for k in item:
+                if k not in allowed:
+                    raise InputError(f"{fld}.{k}", f"unknown key (allowed: {', '.join(sorted(allowed))})")
+            need = "y_top" if key == "layers" else "name"
+            if need not in item:
+                raise InputError(f"{fld}.{need}", "is required" + (" (top of the layer, m)" if key == "layers"
+                                                                 else " (a cell set of the mesh)"))
+            for k, v in item.items():
+                _check_type(f"{fld}.{k}", v, (str,) if k == "name" else (int, float))
+            items[n] = {k: (v if k == "name" else float(v)) for k, v in item.items()}
+    for k in ("support", "plate"):
+        spec = out["boundary"][k]
+        if isinstance(spec, dict):
+            out["boundary"][k] = {kk: (float(v) if kk == "tol" and isinstance(v, int) and not isinstance(v, bool)
+                                       else v) for kk, v in spec.items()}
     return out
 
 
-def _validate_material(prefix: str, m: dict, eff: dict):
-    _positive(f"{prefix}E", m["E"])
-    if eff["voigt_viscosity"]:
-        _positive(f"{prefix}c1", m["c1"])
-    if eff["plastic_flow"]:
-        _positive(f"{prefix}c2", m["c2"])
-    if not (-1.0 < m["poisson"] < 0.5):
-        raise InputError(f"{prefix}poisson", f"must be in (-1, 0.5) (got {m['poisson']!r})")
-    if eff["inertia"]:
-        _positive(f"{prefix}density", m["density"])
+# ------------------------------------------------------------------ values
+def check_region(prefix: str, r: RegionMaterial, eff: Effects):
+    for b in r.branches:
+        _check_branch(prefix, b, eff)
+    if eff.inertia or r.density != 0:
+        # a negative density is wrong whether or not inertia is simulated
+        _positive(f"{prefix}density", r.density, allow_zero=not eff.inertia)
 
 
-def from_dict(d: dict) -> Scene:
+def _check_branch(prefix: str, b: Branch, eff: Effects):
+    if b.kind == "three-element":
+        _positive(f"{prefix}E", b.get("E"))
+        if eff.voigt_viscosity:
+            _positive(f"{prefix}c1", b.get("c1"))
+        else:
+            _positive(f"{prefix}c1", b.get("c1"), allow_zero=True)
+        if eff.plastic_flow:
+            _positive(f"{prefix}c2", b.get("c2"))
+        else:
+            _positive(f"{prefix}c2", b.get("c2"), allow_zero=True)
+    else:
+        for name, v in zip(_kind_params(b), b.values):
+            _positive(f"{prefix}{name}", v)
+    if not (-1.0 < b.poisson < 0.5):
+        raise InputError(f"{prefix}poisson", f"must be in (-1, 0.5) (got {b.poisson!r})")
+
+
+def _kind_params(b: Branch):
+    from .models import KINDS
+    return KINDS[b.kind]
+
+
+def _region_material(m: dict) -> RegionMaterial:
+    return RegionMaterial((Branch.three_element(m["E"], m["c1"], m["c2"], m["poisson"]),), float(m["density"]))
+
+
+def from_dict(d: dict, base_dir: str | os.PathLike | None = None) -> Scene:
+    """Validate a scene dict and build the Scene.  A relative mesh.file resolves against
+    base_dir (the scene file's folder; default the working folder)."""
     r = resolve(d)
-    ms, mat, pr, eff, it, outp = (r[s] for s in ("mesh", "material", "protocol", "effects", "integrator", "output"))
-    dim = ms["dim"]
-    for n in ms["nodes"]:
-        if n < 2:
-            raise InputError("mesh.nodes", f"every axis needs >= 2 nodes (got {ms['nodes']})")
-    for h in ms["spacing"]:
-        _positive("mesh.spacing", h)
-    if ms["diagonal"] not in ("up", "down"):
-        raise InputError("mesh.diagonal", f"must be 'up' or 'down' (got {ms['diagonal']!r})")
+    ms, bd, mat, pr, eff, it, outp = (r[s] for s in ("mesh", "boundary", "material", "protocol", "effects",
+                                                      "integrator", "output"))
+    if ms["file"] is None:
+        dim = ms["dim"]
+        for n in ms["nodes"]:
+            if n < 2:
+                raise InputError("mesh.nodes", f"every axis needs >= 2 nodes (got {ms['nodes']})")
+        for h in ms["spacing"]:
+            _positive("mesh.spacing", h)
+        if ms["diagonal"] not in ("up", "down"):
+            raise InputError("mesh.diagonal", f"must be 'up' or 'down' (got {ms['diagonal']!r})")
+        config.check_box_size(ms["nodes"], dim)
+    _positive("mesh.scale", ms["scale"])
     _positive("mesh.thickness", ms["thickness"])
-    if ms["hold_z"] and dim != 3:
-        raise InputError("mesh.hold_z", "applies to 3D meshes only")
+    if bd["plate_lateral"] not in ("bonded", "free"):
+        raise InputError("boundary.plate_lateral", f"must be 'bonded' or 'free' (got {bd['plate_lateral']!r})")
     if eff["constraints"] not in ("exact", "lagrange"):
         raise InputError("effects.constraints", f"must be 'exact' or 'lagrange' (got {eff['constraints']!r})")
     if eff["constraints"] == "lagrange":
         _positive("effects.omega", eff["omega"])
         if not eff["inertia"]:
             raise InputError("effects.constraints", "'lagrange' (Eq. 2) needs effects.inertia = true")
-    _validate_material("material.", mat, eff)
-    height = (ms["nodes"][1] - 1) * ms["spacing"][1]
+    effects = Effects(inertia=eff["inertia"], voigt_viscosity=eff["voigt_viscosity"],
+                      plastic_flow=eff["plastic_flow"], release=eff["release"],
+                      constraints=eff["constraints"], omega=eff["omega"] if eff["constraints"] == "lagrange" else 0.0)
+    check_region("material.", _region_material(mat), effects)
     _positive("protocol.depth", pr["depth"])
-    if pr["depth"] >= height:
-        raise InputError("protocol.depth", f"must be < body height {height:g} m (got {pr['depth']!r}); "
-                         "a deeper push inverts elements")
     _positive("protocol.t_push", pr["t_push"])
     _positive("protocol.t_keep", pr["t_keep"], allow_zero=True)
     if eff["release"]:
@@ -258,62 +407,137 @@ def from_dict(d: dict) -> Scene:
         raise InputError("integrator.solver", f"must be one of {', '.join(SOLVERS)} (got {it['solver']!r})")
     _positive("output.dt", outp["dt"])
 
-    mesh = _mesh(ms)
-    material = _element_material(mesh, mat, eff, height)
-    effects = Effects(inertia=eff["inertia"], voigt_viscosity=eff["voigt_viscosity"],
-                      plastic_flow=eff["plastic_flow"], release=eff["release"],
-                      constraints=eff["constraints"], omega=eff["omega"] if eff["constraints"] == "lagrange" else 0.0)
+    mesh, warnings = _mesh(ms, base_dir)
+    if ms["file"] is not None:
+        ms["file"] = str(Path(mesh.source).resolve())
+        ms["dim"] = mesh.dim
+    if ms["hold_z"] and mesh.dim != 3:
+        raise InputError("mesh.hold_z", "applies to 3D meshes only")
+    config.check_mesh_size(mesh)
+    boundary = _boundary(mesh, bd, ms["hold_z"])
+    height = mesh.extent(boundary.axis)
+    if pr["depth"] >= height:
+        raise InputError("protocol.depth", f"must be < body height {height:g} m (got {pr['depth']!r}); "
+                         "a deeper push inverts elements")
+    names, elem_region, material = _regions(mesh, mat, effects, boundary)
     return Scene(
-        raw=r, mesh=mesh, material=material,
+        raw=r, mesh=mesh, boundary=boundary, regions=names, elem_region=elem_region, material=material,
         protocol=Protocol(pr["depth"], pr["t_push"], pr["t_keep"], pr["t_release"]),
         effects=effects,
-        integrator=Integrator(it["method"], it["dt"], it["iv_update"], it["mass_scaling"], it["max_steps"], it["rtol"],
-                              it["solver"]),
-        output=Output(outp["dt"], outp["displacements"]),
-    )
+        integrator=Integrator(it["method"], it["dt"], it["iv_update"], it["mass_scaling"], it["max_steps"],
+                              it["rtol"], it["solver"]),
+        output=Output(outp["dt"], outp["displacements"]), warnings=tuple(warnings))
 
 
 _MESHES = LRU(8)
 
 
-def _mesh(ms: dict) -> Mesh:
-    """The mesh of a resolved mesh section, shared by every scene with the same section
-    (meshes are immutable), so its cached geometry and operators are built once: a sweep
-    builds thousands of scenes on one mesh."""
-    def make():
-        if ms["dim"] == 3:
-            return box3d(*ms["nodes"], *ms["spacing"])
-        return rect2d(*ms["nodes"], *ms["spacing"], diagonal=ms["diagonal"], thickness=ms["thickness"])
-    return _MESHES.get(json.dumps({k: ms[k] for k in ("dim", "nodes", "spacing", "diagonal", "thickness")},
-                                  sort_keys=True), make)
+def _mesh(ms: dict, base_dir) -> tuple[Mesh, list[str]]:
+    """The mesh of a resolved mesh section, shared by every scene with the same section (meshes
+    are immutable), so its cached geometry, operators and factorizations are built once: a
+    sweep builds thousands of scenes on one mesh.  A file's cache key includes its size and
+    modification time."""
+    if ms["file"] is None:
+        key = json.dumps({k: ms[k] for k in ("dim", "nodes", "spacing", "diagonal", "thickness")}, sort_keys=True)
+
+        def make():
+            if ms["dim"] == 3:
+                return box3d(*ms["nodes"], *ms["spacing"]), []
+            return rect2d(*ms["nodes"], *ms["spacing"], diagonal=ms["diagonal"], thickness=ms["thickness"]), []
+        return _MESHES.get(key, make)
+    path = Path(ms["file"]).expanduser()
+    if not path.is_absolute():
+        path = Path(base_dir or ".") / path
+    try:
+        st = path.stat()
+    except OSError:
+        raise InputError("mesh.file", f"{path} not found") from None
+    key = json.dumps([str(path.resolve()), st.st_size, st.st_mtime_ns, ms["scale"], ms["thickness"]])
+
+    def read():
+        from .mesh.read import read_mesh
+        res = read_mesh(path, scale=ms["scale"], thickness=ms["thickness"])
+        return res.mesh, list(res.warnings)
+    return _MESHES.get(key, read)
 
 
-def _element_material(mesh: Mesh, mat: dict, eff: dict, height: float) -> ElementMaterial:
+def _boundary(mesh: Mesh, bd: dict, hold_z: bool) -> Boundary:
+    support, s_axis, s_side = select(mesh, bd["support"], "boundary.support")
+    plate, p_axis, p_side = select(mesh, bd["plate"], "boundary.plate")
+    axis = p_axis if p_axis is not None else (s_axis if s_axis is not None else AXES["y"])
+    both = np.intersect1d(support, plate)
+    if len(both):
+        raise InputError("boundary.plate", f"shares {len(both)} node(s) with boundary.support (first: node "
+                         f"{int(mesh.node_ids[both[0]])}); the plate and the support must be apart")
+    c = mesh.coords[:, axis]
+    gap = float(c[support].mean() - c[plate].mean())
+    if gap == 0.0:
+        raise InputError("boundary.plate", "lies level with the support along the push axis; the plate must face it")
+    direction = 1 if gap > 0 else -1
+    if p_side is not None and (p_side == "max") != (direction < 0):
+        raise InputError("boundary.plate", f"side = {p_side!r} moves the plate away from the support")
+    return Boundary(support=support, plate=plate, axis=axis, direction=direction, lateral=bd["plate_lateral"],
+                    hold_z=hold_z)
+
+
+def _regions(mesh: Mesh, mat: dict, effects: Effects, boundary: Boundary):
+    """(region names, elem_region, Material): the base material everywhere, overridden by
+    layers (along y) or by named regions."""
     ne = mesh.n_elem
-    keys = ("E", "c1", "c2", "poisson", "density")
-    arrays = {k: np.full(ne, mat[k], float) for k in keys}
-    layers = mat["layers"]
+    layers, regions = mat["layers"], mat["regions"]
+    if layers and regions:
+        raise InputError("material.regions", "give material.layers or material.regions, not both")
+    if not layers and not regions:
+        return ("body",), np.zeros(ne, np.int64), Material((_region_material(mat),))
+    elem_region = np.zeros(ne, np.int64)
+    names, mats = ["body"], [_region_material(mat)]
     if layers:
         yc = mesh.coords[mesh.conn][:, :, 1].mean(axis=1)
-        lo = 0.0
+        y0 = float(mesh.coords[:, 1].min())
+        height = mesh.extent(1)
+        lo = y0
         assigned = np.zeros(ne, bool)
         for n, layer in enumerate(layers):
-            top = layer["y_top"]
+            top = y0 + layer["y_top"]
             if top <= lo:
-                raise InputError(f"material.layers[{n}].y_top", f"must increase bottom to top (> {lo:g} m, got {top:g})")
-            merged = {k: layer.get(k, mat[k]) for k in keys}
-            _validate_material(f"material.layers[{n}].", merged, eff)
+                raise InputError(f"material.layers[{n}].y_top",
+                                 f"must increase bottom to top (> {lo - y0:g} m, got {layer['y_top']:g})")
+            merged = {k: layer.get(k, mat[k]) for k in MATERIAL_KEYS}
+            rm = _region_material(merged)
+            check_region(f"material.layers[{n}].", rm, effects)
             sel = (yc > lo) & (yc <= top) & ~assigned
-            for k in keys:
-                arrays[k][sel] = merged[k]
+            names.append(f"layer{n}")
+            mats.append(rm)
+            elem_region[sel] = len(mats) - 1
             assigned |= sel
             lo = top
-        if lo < height - 1e-12 * height:
+        if lo - y0 < height - 1e-12 * height:
             raise InputError(f"material.layers[{len(layers) - 1}].y_top",
-                             f"the last layer must reach the top of the body ({height:g} m, got {lo:g})")
-    return ElementMaterial(E=arrays["E"], c1=arrays["c1"], c2=arrays["c2"], nu=arrays["poisson"], rho=arrays["density"])
+                             f"the last layer must reach the top of the body ({height:g} m, got {lo - y0:g})")
+    else:
+        seen = set()
+        for n, reg in enumerate(regions):
+            name = reg["name"]
+            if name not in mesh.cell_sets:
+                have = ", ".join(sorted(mesh.cell_sets)) or "none"
+                raise InputError(f"material.regions[{n}].name", f"the mesh has no cell set {name!r} (it has: {have})")
+            if name in seen:
+                raise InputError(f"material.regions[{n}].name", f"region {name!r} is listed twice")
+            seen.add(name)
+            merged = {k: reg.get(k, mat[k]) for k in MATERIAL_KEYS}
+            rm = _region_material(merged)
+            check_region(f"material.regions[{n}].", rm, effects)
+            names.append(name)
+            mats.append(rm)
+            elem_region[mesh.cell_sets[name]] = len(mats) - 1
+    used = np.unique(elem_region)
+    keep = [i for i in range(len(names)) if i in set(used.tolist())]
+    remap = np.full(len(names), -1, np.int64)
+    remap[keep] = np.arange(len(keep))
+    return tuple(names[i] for i in keep), remap[elem_region], Material(tuple(mats[i] for i in keep))
 
 
+# ------------------------------------------------------------------ files and presets
 def read_toml(path, what: str = "scene file") -> dict:
     """A TOML file as a dict; malformed or unreadable files are input errors naming the file."""
     try:
@@ -326,8 +550,8 @@ def read_toml(path, what: str = "scene file") -> dict:
 
 
 def load(path) -> Scene:
-    """Read and validate a scene TOML file."""
-    return from_dict(read_toml(path))
+    """Read and validate a scene TOML file (a relative mesh.file is relative to its folder)."""
+    return from_dict(read_toml(path), base_dir=Path(path).parent)
 
 
 def with_preset(base: dict) -> dict:

@@ -1,12 +1,12 @@
-"""Material parameters -> per-element mode constants and per-step update coefficients.
+"""The exact per-step update of one rheological branch, per Lame mode (model notes sections 2-3).
 
-Each element carries E [Pa], c1 [Pa*s], c2 [Pa*s], Poisson ratio and density
-[kg/m^3].  Eq. 1 of the paper maps X in {E, c1, c2} to a Lame pair
-(lambda_X, mu_X).  Per Lame mode the element is a Voigt element (spring k,
-dashpot k1) in series with a dashpot k2 (model notes section 2).
+A branch is a Voigt element (spring k, dashpot k1) in series with a dashpot k2; every
+branch kind of rheobatch.models.branches is this element with some of k, k1 set to 0 or
+k2 to infinity.  Eq. 1 of the paper maps a modulus or viscosity X to a Lame pair
+(lambda_X, mu_X), so each branch acts on both Lame modes.
 
 The state of a mode is its dashpot strain e_D (theta_D for the lambda mode,
-the strain tensor eps_D for the mu mode).  Over a step of length dt with the
+the strain tensor eps_D for the mu mode); a branch with k2 = inf has none.  Over a step of length dt with the
 total strain varying linearly (rate r) the update is exact (notes section 3):
 
     e_D+ = e_D + omx * (e - e_D) + cr * r           omx = 1 - exp(-alpha dt)
@@ -17,30 +17,10 @@ COEF_NAMES fixes the row order of the coefficient arrays the kernels read.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-from functools import cached_property
-
 import numpy as np
 
 COEF_NAMES = ("a1", "a2", "omx", "cr", "kap", "eta")
 N_COEF = len(COEF_NAMES)
-
-
-@dataclass(frozen=True)
-class Effects:
-    """Which physics a scene asks for.  Switched-off effects are not simulated at all."""
-
-    inertia: bool = True
-    voigt_viscosity: bool = True  # c1; off -> Maxwell body
-    plastic_flow: bool = True  # c2; off -> Kelvin-Voigt body, no internal variables
-    release: bool = True
-    constraints: str = "exact"  # "exact" prescribed DOFs or "lagrange" (paper Eq. 2)
-    omega: float = 0.0  # [rad/s] Eq. 2 stabilisation, lagrange only
-
-    def as_dict(self) -> dict:
-        return dict(inertia=self.inertia, voigt_viscosity=self.voigt_viscosity,
-                    plastic_flow=self.plastic_flow, release=self.release,
-                    constraints=self.constraints, omega=self.omega)
 
 
 def lame(X, nu):
@@ -48,42 +28,6 @@ def lame(X, nu):
     X = np.asarray(X, float)
     nu = np.asarray(nu, float)
     return X * nu / ((1 + nu) * (1 - 2 * nu)), X / (2 * (1 + nu))
-
-
-@dataclass(frozen=True, eq=False)
-class ElementMaterial:
-    """Per-element parameter arrays, all shape (n_elem,)."""
-
-    E: np.ndarray
-    c1: np.ndarray
-    c2: np.ndarray
-    nu: np.ndarray
-    rho: np.ndarray
-
-    @cached_property
-    def groups(self) -> tuple[np.ndarray, np.ndarray]:
-        """(first, group): the first element of each distinct (E, c1, c2, nu) and each
-        element's group.  Elements of a group share every step coefficient."""
-        if all(np.all(a == a[0]) for a in (self.E, self.c1, self.c2, self.nu)):
-            return np.zeros(1, np.int64), np.zeros(len(self.E), np.int64)
-        keys = np.stack([self.E, self.c1, self.c2, self.nu], axis=1)
-        _, first, group = np.unique(keys, axis=0, return_index=True, return_inverse=True)
-        return first, group.ravel()
-
-    @property
-    def uniform(self) -> bool:
-        return all(np.all(a == a[0]) for a in (self.E, self.c1, self.c2, self.nu, self.rho))
-
-    def modes(self, effects: Effects):
-        """(k, k1, k2) per mode as arrays of shape (2, n_elem); k2 = inf when flow is off."""
-        kl, km = lame(self.E, self.nu)
-        c1 = self.c1 if effects.voigt_viscosity else np.zeros_like(self.c1)
-        k1l, k1m = lame(c1, self.nu)
-        if effects.plastic_flow:
-            k2l, k2m = lame(self.c2, self.nu)
-        else:
-            k2l = k2m = np.full_like(kl, np.inf)
-        return np.stack([kl, km]), np.stack([k1l, k1m]), np.stack([k2l, k2m])
 
 
 def phi1(x):
@@ -181,3 +125,11 @@ def step_coefficients(k, k1, k2, dt, iv_update: str = "exact", kv_theta: float =
     elif balance != "mean":
         raise ValueError("balance must be 'mean' or 'end'")
     return out
+
+
+def update(eD, e, r, coef):
+    """State in, state out: (e_D at the step end, mean mode stress over the step) of one branch
+    mode for a strain that starts at e and grows at rate r over the step (numpy reference of
+    the kernels' update; coef is one column of step_coefficients)."""
+    a1, a2, omx, cr = coef[0], coef[1], coef[2], coef[3]
+    return eD + omx * (e - eD) + cr * r, a1 * (e - eD) + a2 * r

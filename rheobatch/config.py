@@ -1,0 +1,64 @@
+"""Every tunable limit of rheobatch in one place (numba options live in _jit.py).
+
+Limits that protect the user's machine read an environment variable, so a user with a
+bigger machine raises them without editing code:
+  RHEOBATCH_MAX_MEMORY_GB   refuse a run whose estimated peak memory exceeds this
+                            (default: 75 % of this machine's physical memory)
+"""
+from __future__ import annotations
+
+import math
+import os
+
+from .errors import InputError
+
+# Estimated bytes per element of the mesh, its geometry, operators and CSR pattern and the
+# run state, and per DOF of the sparse factorization; measured on box meshes (README,
+# "Scaling") and rounded up.
+BYTES_PER_ELEMENT = {2: 1500, 3: 5000}
+BYTES_PER_DOF = 4000
+
+
+def physical_memory() -> int:
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):  # pragma: no cover
+        return 8 << 30
+
+
+def max_memory() -> float:
+    """The memory limit [bytes]."""
+    v = os.environ.get("RHEOBATCH_MAX_MEMORY_GB")
+    if v:
+        try:
+            gb = float(v)
+            if gb > 0 and math.isfinite(gb):
+                return gb * 2**30
+        except ValueError:
+            pass
+        raise InputError("RHEOBATCH_MAX_MEMORY_GB", f"must be a number of GiB > 0 (got {v!r})")
+    return 0.75 * physical_memory()
+
+
+def estimate_memory(n_elem: int, n_dof: int, dim: int) -> float:
+    return BYTES_PER_ELEMENT[dim] * n_elem + BYTES_PER_DOF * n_dof
+
+
+def _check(n_elem: int, n_nodes: int, dim: int, what: str):
+    need = estimate_memory(n_elem, n_nodes * dim, dim)
+    limit = max_memory()
+    if need > limit:
+        raise InputError(what, f"{n_elem:,} elements and {n_nodes:,} nodes need about {need / 2**30:.3g} GiB, over "
+                         f"the limit of {limit / 2**30:.3g} GiB (set RHEOBATCH_MAX_MEMORY_GB to change it)")
+
+
+def check_box_size(nodes: list[int], dim: int):
+    """Refuse a built-in box too big for this machine before allocating any of it."""
+    n_nodes = math.prod(nodes)
+    cells = math.prod(n - 1 for n in nodes)
+    _check(cells * (6 if dim == 3 else 2), n_nodes, dim, "mesh.nodes")
+
+
+def check_mesh_size(mesh):
+    _check(mesh.n_elem, mesh.n_nodes, mesh.dim, "mesh.file" if mesh.source != "generated" and
+           not mesh.source.startswith(("box", "rectangle")) else "mesh.nodes")

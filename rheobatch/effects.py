@@ -1,0 +1,21 @@
+"""Which physics a scene asks for.  Switched-off effects are not simulated at all: no mass
+matrix or velocity state without inertia, no internal variables without plastic flow, no
+release steps without release."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Effects:
+    inertia: bool = True
+    voigt_viscosity: bool = True  # c1 of three-element branches; off -> Maxwell branch
+    plastic_flow: bool = True  # c2 of three-element branches; off -> Kelvin-Voigt branch
+    release: bool = True
+    constraints: str = "exact"  # "exact" prescribed DOFs or "lagrange" (paper Eq. 2)
+    omega: float = 0.0  # [rad/s] Eq. 2 stabilisation, lagrange only
+
+    def as_dict(self) -> dict:
+        return dict(inertia=self.inertia, voigt_viscosity=self.voigt_viscosity,
+                    plastic_flow=self.plastic_flow, release=self.release,
+                    constraints=self.constraints, omega=self.omega)

@@ -1,0 +1,148 @@
+"""Sparse LDL^T factorization and solves of symmetric positive definite matrices, in numba.
+
+An up-looking, simplicial factorization (the algorithm of QDLDL: Stellato, Goldberg et al.,
+elimination tree + row-by-row elimination), split into a symbolic phase (the tree and the
+column counts, shared by every matrix of one pattern) and a numeric phase, so that the
+factors of many step sizes on one free-DOF set cost one analysis.  The factors are plain
+CSC arrays, so the whole time loop of a run can solve inside one jitted call.
+
+Input: the upper triangle (including the diagonal) of the already permuted matrix, in CSC
+(column j holds rows <= j).  Output: L (unit lower triangular, strictly-lower part in CSC:
+Lp, Li, Lx) and D.  P A P^T = L D L^T; fill-reducing orderings live in solvers.ordering.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .._jit import njit
+
+
+@njit
+def _etree(n, Ap, Ai, parent, Lnz, work):
+    """Elimination tree and the number of below-diagonal entries of each column of L.
+    Returns the total count, or -1 if the input is not upper triangular."""
+    for i in range(n):
+        work[i] = -1
+        Lnz[i] = 0
+        parent[i] = -1
+    for j in range(n):
+        work[j] = j
+        for p in range(Ap[j], Ap[j + 1]):
+            i = Ai[p]
+            if i > j:
+                return -1
+            while work[i] != j:
+                if parent[i] == -1:
+                    parent[i] = j
+                Lnz[i] += 1
+                work[i] = j
+                i = parent[i]
+    total = 0
+    for i in range(n):
+        total += Lnz[i]
+    return total
+
+
+@njit
+def _factor(n, Ap, Ai, Ax, Lp, Li, Lx, D, Dinv, Lnz, parent):
+    """Numeric LDL^T.  Lp must hold the column pointers from the counts.  Returns the number
+    of positive pivots (n for an SPD matrix), or -1 on a zero pivot."""
+    yIdx = np.empty(n, np.int64)
+    elim = np.empty(n, np.int64)
+    nxt = np.empty(n, np.int64)
+    yVals = np.zeros(n)
+    used = np.zeros(n, np.bool_)
+    for i in range(n):
+        nxt[i] = Lp[i]
+        D[i] = 0.0
+    n_pos = 0
+    for k in range(n):
+        nnzY = 0
+        for p in range(Ap[k], Ap[k + 1]):
+            b = Ai[p]
+            if b == k:
+                D[k] = Ax[p]
+                continue
+            yVals[b] = Ax[p]
+            if not used[b]:
+                used[b] = True
+                elim[0] = b
+                nE = 1
+                j = parent[b]
+                while j != -1 and j < k:
+                    if used[j]:
+                        break
+                    used[j] = True
+                    elim[nE] = j
+                    nE += 1
+                    j = parent[j]
+                while nE > 0:
+                    nE -= 1
+                    yIdx[nnzY] = elim[nE]
+                    nnzY += 1
+        for i in range(nnzY - 1, -1, -1):
+            c = yIdx[i]
+            t = nxt[c]
+            yc = yVals[c]
+            for j in range(Lp[c], t):
+                yVals[Li[j]] -= Lx[j] * yc
+            Li[t] = k
+            lx = yc * Dinv[c]
+            Lx[t] = lx
+            D[k] -= yc * lx
+            nxt[c] = t + 1
+            yVals[c] = 0.0
+            used[c] = False
+        if D[k] == 0.0:
+            return -1
+        if D[k] > 0.0:
+            n_pos += 1
+        Dinv[k] = 1.0 / D[k]
+    return n_pos
+
+
+@njit
+def _solve(Lp, Li, Lx, Dinv, perm, b, x, y):
+    """x = A^-1 b for P A P^T = L D L^T (perm[i] = the original index of row i of P A P^T);
+    y is scratch of length n.  b and x may not alias."""
+    n = Dinv.shape[0]
+    for i in range(n):
+        y[i] = b[perm[i]]
+    for i in range(n):
+        yi = y[i]
+        for j in range(Lp[i], Lp[i + 1]):
+            y[Li[j]] -= Lx[j] * yi
+    for i in range(n):
+        y[i] *= Dinv[i]
+    for i in range(n - 1, -1, -1):
+        s = y[i]
+        for j in range(Lp[i], Lp[i + 1]):
+            s -= Lx[j] * y[Li[j]]
+        y[i] = s
+    for i in range(n):
+        x[perm[i]] = y[i]
+
+
+def symbolic(Ap: np.ndarray, Ai: np.ndarray, n: int):
+    """(parent, Lnz, Lp) of the upper-triangular CSC pattern (Ap, Ai)."""
+    parent = np.empty(n, np.int64)
+    Lnz = np.empty(n, np.int64)
+    work = np.empty(n, np.int64)
+    total = _etree(n, Ap, Ai, parent, Lnz, work)
+    if total < 0:
+        raise ValueError("internal: the matrix given to the LDL factorization is not upper triangular")
+    Lp = np.zeros(n + 1, np.int64)
+    np.cumsum(Lnz, out=Lp[1:])
+    return parent, Lnz, Lp
+
+
+def numeric(Ap, Ai, Ax, parent, Lnz, Lp):
+    """(Li, Lx, D, Dinv, n_positive)."""
+    n = len(Lnz)
+    nnz = int(Lp[-1])
+    Li = np.empty(nnz, np.int64)
+    Lx = np.empty(nnz)
+    D = np.empty(n)
+    Dinv = np.empty(n)
+    npos = _factor(n, Ap, Ai, Ax, Lp, Li, Lx, D, Dinv, Lnz, parent)
+    return Li, Lx, D, Dinv, npos

@@ -1,0 +1,240 @@
+"""Numba time loop of the semi-implicit / quasi-static scheme in the modal basis of a uniform body.
+
+For a body whose branches share one Poisson ratio, every element's mode coefficients are one
+scalar coefficient per branch times that element's Lame pair, and each branch's dashpot
+strains stay the strains of one nodal field w_b (e_D,b = B w_b: the update is linear and
+node-local).  The scheme of kernels.implicit then acts on nodal fields through a single
+stiffness Khat = K(E = 1), and in the basis Phi of the pencil (Khat_II, M1_II) over the
+interior free DOFs I (Phi^T M1 Phi = 1, Phi^T Khat Phi = diag(lam)) every step's system
+matrix is diagonal.
+
+DOF sets: I (free in every phase, in the modal basis), T (the plate's push-axis DOFs:
+prescribed during push and keep, free during release, kept nodal) and the rest (fixed at
+zero in every phase, never stored).  Coupling: BTt = Khat_TI Phi, (nT, nI).
+
+Structures:
+  ModalBasis  lam (nI,), BTt (nT, nI), KTT (nT, nT), mT (nT,) unit-density masses of T
+  ModalSteps  per segment: n_steps, dt, rec, rec_off, cont, tfree (T free), Sidx, omega;
+              c (n_seg, n_branch, 6): a1, a2, omx, cr, kap, eta per branch for a unit Lame
+              pair; Sinv (n_S, nT, nT) release Schur-complement inverses; vcT, gcT (n_seg, nT)
+  ModalState  q, p (nI,), om (n_slot, nI); uT, vT (nT,), wT (n_slot, nT)
+  ModalRecord t_out (nt,), sig (nt, nI), sigT (nt, nT), q_out, uT_out (nt or 0, ...)
+"""
+from __future__ import annotations
+
+from collections import namedtuple
+
+import numpy as np
+
+from .._jit import njit, njit_parallel, njit_reduce, prange
+
+A1, A2, OMX, CR, KAP, ETA = range(6)
+
+ModalBasis = namedtuple("ModalBasis", ["lam", "BTt", "KTT", "mT"])
+ModalSteps = namedtuple("ModalSteps", ["n_steps", "dt", "rec", "rec_off", "cont", "tfree", "Sidx", "omega", "c",
+                                       "Sinv", "vcT", "gcT"])
+ModalState = namedtuple("ModalState", ["q", "p", "om", "uT", "vT", "wT"])
+ModalRecord = namedtuple("ModalRecord", ["t_out", "sig", "sigT", "q_out", "uT_out"])
+
+
+@njit_reduce
+def _matvec(A, x, y):
+    """y = A x (reassociated: vectorised dot products)."""
+    for i in range(A.shape[0]):
+        s = 0.0
+        for k in range(A.shape[1]):
+            s += A[i, k] * x[k]
+        y[i] = s
+
+
+@njit
+def _matvec_t(A, x, y):
+    """y = A^T x as a sum of rows of A, four at a time (contiguous, vectorised, and y
+    travels through memory a quarter as often)."""
+    n = A.shape[1]
+    nk = A.shape[0]
+    for i in range(n):
+        y[i] = 0.0
+    k = 0
+    while k + 4 <= nk:
+        x0 = x[k]
+        x1 = x[k + 1]
+        x2 = x[k + 2]
+        x3 = x[k + 3]
+        for i in range(n):
+            y[i] += A[k, i] * x0 + A[k + 1, i] * x1 + A[k + 2, i] * x2 + A[k + 3, i] * x3
+        k += 4
+    while k < nk:
+        xk = x[k]
+        for i in range(n):
+            y[i] += A[k, i] * xk
+        k += 1
+
+
+@njit
+def _a1_terms(c, slot, lam, q, om, j):
+    """sum_b a1_b lam (q - om_b) and sum_b a1_b (q - om_b) at mode j."""
+    s = 0.0
+    for b in range(slot.shape[0]):
+        k = slot[b]
+        s += c[b, A1] * (q[j] - om[k, j] if k >= 0 else q[j])
+    return s
+
+
+@njit
+def _run_modal(basis, steps, slot, rho, extrap, st, rec):
+    """One run over all segments; rho > 0 with inertia, rho = 0 quasi-static.
+
+    Step (same equations as kernels.implicit, diagonal here), a2 = sum_b a2_b:
+      (rho/dt + a2 lam) p+ = rho p/dt - lam sum_b a1_b (q - om_b) - BTt^T z_T,
+      z_T = sum_b a1_b (u_T - w_T,b) + a2 v_T+ with v_T+ prescribed (push, keep), or
+      v_T+ from the Schur complement Sinv when T is free (release);
+      then om_b += omx_b (q - om_b) + cr_b p+, q += dt p+ (and the same on T).
+    Records the modal and T-DOF instantaneous stresses sig = sum_b kap_b (u - w_b) + eta_b
+    r_hat (the support forces are a fixed linear map of them, applied after the loop as one
+    matrix product) and, when q_out has rows, the modal and T displacements."""
+    lam, BTt, KTT, mT = basis.lam, basis.BTt, basis.KTT, basis.mT
+    q, p, om, uT, vT, wT = st.q, st.p, st.om, st.uT, st.vT, st.wT
+    nI = lam.shape[0]
+    nT = uT.shape[0]
+    nb = slot.shape[0]
+    y = np.empty(nI)
+    rq = np.empty(nI)
+    dinv = np.empty(nI)
+    pp = np.zeros(nI)
+    vTp = np.zeros(nT)
+    zT = np.empty(nT)
+    rT = np.empty(nT)
+    gT = np.empty(nT)
+    vTn = np.empty(nT)
+    store_u = rec.q_out.shape[0] > 0
+
+    c = steps.c[0]
+    rec.t_out[0] = 0.0
+    for j in range(nI):
+        s = 0.0
+        for b in range(nb):
+            k = slot[b]
+            s += c[b, KAP] * (q[j] - om[k, j] if k >= 0 else q[j]) + c[b, ETA] * p[j]
+        rec.sig[0, j] = s
+    for i in range(nT):
+        s = 0.0
+        for b in range(nb):
+            k = slot[b]
+            s += c[b, KAP] * (uT[i] - wT[k, i] if k >= 0 else uT[i]) + c[b, ETA] * vT[i]
+        rec.sigT[0, i] = s
+    if store_u:
+        rec.q_out[0, :] = q
+        rec.uT_out[0, :] = uT
+    t = 0.0
+    dt_prev = 1.0
+    io = 1
+    for ph in range(steps.n_steps.shape[0]):
+        dt = steps.dt[ph]
+        c = steps.c[ph]
+        a2 = 0.0
+        for b in range(nb):
+            a2 += c[b, A2]
+        mdt = rho / dt
+        tfree = steps.tfree[ph]
+        Sinv = steps.Sinv[steps.Sidx[ph]]
+        omega = steps.omega[ph]
+        vc = steps.vcT[ph]
+        gc = steps.gcT[ph]
+        for j in range(nI):
+            dinv[j] = 1.0 / (mdt + a2 * lam[j])
+        for n in range(steps.n_steps[ph]):
+            tau = (n + 1) * dt
+            if extrap:
+                pp[:] = p
+                vTp[:] = vT
+            for i in range(nT):
+                s = 0.0
+                for b in range(nb):
+                    k = slot[b]
+                    s += c[b, A1] * (uT[i] - wT[k, i] if k >= 0 else uT[i])
+                zT[i] = s
+            if not tfree:
+                # prescribed plate: exact, or paper Eq. 2 taken implicitly in v
+                if omega == 0.0:
+                    for i in range(nT):
+                        vTn[i] = vc[i]
+                else:
+                    den = 1.0 + 2.0 * omega * dt + omega * omega * dt * dt
+                    for i in range(nT):
+                        g = gc[i] + vc[i] * tau
+                        vTn[i] = (vT[i] + dt * (2.0 * omega * vc[i] + omega * omega * (g - uT[i]))) / den
+                for i in range(nT):
+                    zT[i] += a2 * vTn[i]
+                _matvec_t(BTt, zT, y)
+                for j in range(nI):
+                    z = _a1_terms(c, slot, lam, q, om, j)
+                    p[j] = (mdt * p[j] - lam[j] * z - y[j]) * dinv[j]
+            else:
+                _matvec_t(BTt, zT, y)
+                for j in range(nI):
+                    z = _a1_terms(c, slot, lam, q, om, j)
+                    rq[j] = (mdt * p[j] - lam[j] * z - y[j]) * dinv[j]  # p+ without the T coupling
+                    y[j] = z + a2 * rq[j]
+                _matvec(BTt, y, gT)
+                _matvec(KTT, zT, rT)
+                for i in range(nT):
+                    rT[i] = rho * mT[i] * vT[i] / dt - rT[i] - gT[i]
+                _matvec(Sinv, rT, vTn)
+                _matvec_t(BTt, vTn, y)
+                for j in range(nI):
+                    p[j] = rq[j] - a2 * y[j] * dinv[j]
+            for b in range(nb):
+                k = slot[b]
+                if k < 0:
+                    continue
+                omx = c[b, OMX]
+                cr = c[b, CR]
+                for j in range(nI):
+                    om[k, j] += omx * (q[j] - om[k, j]) + cr * p[j]
+                for i in range(nT):
+                    wT[k, i] += omx * (uT[i] - wT[k, i]) + cr * vTn[i]
+            for j in range(nI):
+                q[j] += dt * p[j]
+            for i in range(nT):
+                uT[i] += dt * vTn[i]
+                vT[i] = vTn[i]
+            dt_prev_next = dt
+            if (n + 1 + steps.rec_off[ph]) % steps.rec[ph] == 0:
+                w = dt / (dt + dt_prev) if (extrap and (n > 0 or steps.cont[ph])) else 0.0
+                rec.t_out[io] = t + tau
+                for j in range(nI):
+                    s = 0.0
+                    r = p[j] + w * (p[j] - pp[j])
+                    for b in range(nb):
+                        k = slot[b]
+                        s += c[b, KAP] * (q[j] - om[k, j] if k >= 0 else q[j]) + c[b, ETA] * r
+                    rec.sig[io, j] = s
+                for i in range(nT):
+                    s = 0.0
+                    r = vT[i] + w * (vT[i] - vTp[i])
+                    for b in range(nb):
+                        k = slot[b]
+                        s += c[b, KAP] * (uT[i] - wT[k, i] if k >= 0 else uT[i]) + c[b, ETA] * r
+                    rec.sigT[io, i] = s
+                if store_u:
+                    rec.q_out[io, :] = q
+                    rec.uT_out[io, :] = uT
+                io += 1
+            dt_prev = dt_prev_next
+        t += steps.n_steps[ph] * dt
+    return io
+
+
+@njit_parallel
+def _run_modal_batch(lam, BTt, KTT, mT, n_steps, dt, rec_, rec_off, cont, tfree, Sidx, omega, c, Sinv, vcT, gcT,
+                     slot, rho, extrap, q, p, om, uT, vT, wT, t_out, sig, sigT, q_out, uT_out):
+    """Batched _run_modal: axis 0 of every array but mT and slot is the parameter set (segment
+    arrays padded with zero-step segments).  Each set runs on one thread from start to end,
+    so results do not depend on the thread count."""
+    for b in prange(q.shape[0]):
+        _run_modal(ModalBasis(lam[b], BTt[b], KTT[b], mT),
+                   ModalSteps(n_steps[b], dt[b], rec_[b], rec_off[b], cont[b], tfree[b], Sidx[b], omega[b], c[b],
+                              Sinv[b], vcT[b], gcT[b]),
+                   slot, rho[b], extrap, ModalState(q[b], p[b], om[b], uT[b], vT[b], wT[b]),
+                   ModalRecord(t_out[b], sig[b], sigT[b], q_out[b], uT_out[b]))

@@ -1,0 +1,179 @@
+"""run(plan, materials) -> BatchResult: every forward run goes through here; a single run is a
+batch of one.
+
+For each material: its step plan (plan.steps_for), its coefficient table and masses, then the
+plan's integrator with the solver that fits (modal for small uniform bodies, sparse for any
+body, or the closed form, explicit and reference integrators).  Every set passes the same
+checks (finite results, no inverted element at any phase end).  Sets run one per thread
+(the kernels release the GIL), each from start to end, so results do not depend on the
+thread count.
+"""
+from __future__ import annotations
+
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+
+from ._cache import one_blas_thread
+from .errors import InputError, SimulationError
+from .models import Material
+from .result import BatchResult
+from .solvers import common
+
+LOCKING_POISSON = 0.49
+
+
+def solver_for(plan, materials) -> str:
+    """'modal' or 'sparse' for time-stepped runs (integrator.solver; 'auto' takes modal where
+    it applies and is faster)."""
+    from .solvers import modal
+    want = plan.scene.integrator.solver
+    if want == "sparse":
+        return "sparse"
+    why = modal.eligible(plan, materials)
+    if why is None:
+        return "modal"
+    if want == "modal":
+        raise InputError("integrator.solver", f"'modal' needs a uniform body ({why}); use 'sparse' or 'auto'")
+    return "sparse"
+
+
+def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u: bool | None = None,
+        extrapolate: bool = True, fail: str = "raise") -> BatchResult:
+    """Run the plan once per material (default: the scene's).  store_u: keep the displacement
+    history (default: the scene's output.displacements).  fail = "raise" raises the first
+    failed set's reason (SimulationError); "record" marks it not ok in the result."""
+    t0 = time.perf_counter()
+    sc = plan.scene
+    materials = [sc.material] if materials is None else list(materials)
+    if not materials:
+        raise InputError("materials", "need at least one material")
+    for mat in materials:
+        if len(mat.regions) != len(sc.regions):
+            raise InputError("material", f"needs {len(sc.regions)} regions (got {len(mat.regions)})")
+    store_u = sc.output.displacements if store_u is None else store_u
+    method = plan.method
+    m = plan.mesh
+    B, nt, nrec = len(materials), len(plan.times), len(plan.record_dofs)
+    forces = np.zeros((B, nt, nrec))
+    rows = common.u_rows(plan, store_u)
+    n_u = int(rows.max()) + 1
+    disp = np.zeros((B, n_u, m.n_dof))
+    ok = np.ones(B, bool)
+    errors: list = [None] * B
+    steps: list = [0] * B
+    dts: list = [[]] * B
+    extra: list = [{} for _ in range(B)]
+    solver = None
+    if method == "closed-form":
+        from .solvers import closed_form
+        solver = closed_form.SOLVER
+        for i, mat in enumerate(materials):
+            forces[i], disp[i], extra[i] = closed_form.run_set(plan, mat, rows)
+    elif method in ("semi-implicit", "quasi-static"):
+        solver = solver_for(plan, materials)
+        from .solvers import sparse
+        backend = sparse.choose_backend(plan) if solver == "sparse" else None
+
+        def one(i):
+            mat = materials[i]
+            segs = plan.steps_for(mat)
+            bal = common.balance(plan, mat)
+            coef = common.coefficient_table(plan, mat, segs, bal)
+            t_out = _time_step(plan, mat, segs, coef, solver, backend, extrapolate, rows, forces[i], disp[i])
+            common.check_times(plan, t_out)
+            steps[i] = sum(s.n_steps for s in segs)
+            dts[i] = _phase_steps(plan, segs)
+            extra[i] = dict(balance=bal, iv_update=sc.integrator.iv_update, graded_start=_grading(plan, mat, segs))
+
+        _map(one, B, threads)
+        if solver == "sparse":
+            solver = f"sparse ({backend})"
+    elif method == "explicit":
+        from .solvers import explicit
+        solver = "element kernels (symplectic Euler)"
+        for i, mat in enumerate(materials):
+            forces[i], disp[i], steps[i], dts[i], extra[i] = explicit.run_set(plan, mat, rows)
+    elif method == "reference":
+        from .solvers import reference
+        for i, mat in enumerate(materials):
+            forces[i], disp[i], steps[i], extra[i] = reference.run_set(plan, mat, rows)
+        solver = extra[0].get("solver")
+    else:  # pragma: no cover
+        raise InputError("integrator.method", f"unknown method {method!r}")
+
+    for i in range(B):
+        if not (np.all(np.isfinite(forces[i])) and np.all(np.isfinite(disp[i]))):
+            ok[i], errors[i] = False, f"non-finite result ({method}: unstable run)"
+            continue
+        snaps = {int(k): disp[i][r] for k, r in enumerate(rows) if r >= 0}
+        why = common.inversion_error(plan, snaps)
+        if why:
+            ok[i], errors[i] = False, why
+    if fail == "raise" and not ok.all():
+        raise SimulationError(errors[int(np.flatnonzero(~ok)[0])])
+    warnings = []
+    nus = [b.poisson for mat in materials for r in mat.regions for b in r.branches]
+    if max(nus) > LOCKING_POISSON:
+        warnings.append(f"Poisson ratio {max(nus):g} > {LOCKING_POISSON}: linear simplices lock volumetrically; "
+                        "forces are too stiff on coarse meshes")
+    warnings.extend(sc.warnings)
+    d = m.dim
+    u_final = disp[:, rows[-1]].reshape(B, -1, d) if rows[-1] >= 0 else np.zeros((B, m.n_nodes, d))
+    effects = dict(sc.effects.as_dict(), inertia=plan.inertia)
+    return BatchResult(
+        times=plan.times, bottom_nodes=sc.boundary.support, forces=forces.reshape(B, nt, -1, d), u_final=u_final,
+        displacements=disp.reshape(B, nt, -1, d) if store_u else None, method=method, solver=solver,
+        effects=effects, wall_time=time.perf_counter() - t0, ok=ok, errors=errors, steps=steps, dt=dts,
+        phases=[dict(name=p.name, t0=p.t0, duration=p.duration, n_out=len(p.out_times)) for p in plan.phases],
+        notes=list(plan.notes), warnings=warnings, axis=sc.boundary.axis, extra=extra)
+
+
+def _map(fn, n: int, threads: int):
+    """fn(i) for i < n, on up to `threads` threads; BLAS on one thread throughout, so dense
+    results (eigendecompositions, products) are the same whatever the thread count."""
+    with one_blas_thread():
+        if threads <= 1 or n <= 1:
+            for i in range(n):
+                fn(i)
+            return
+        with ThreadPoolExecutor(max_workers=threads) as pool:
+            list(pool.map(fn, range(n)))
+
+
+def _time_step(plan, mat, segs, coef, solver, backend, extrapolate, rows, f_out, u_out) -> np.ndarray:
+    if solver == "modal":
+        from .solvers import modal
+        return modal.run_set(plan, mat, segs, coef, extrapolate, rows, f_out, u_out)
+    from .solvers import sparse
+    mass = common.lumped_mass(plan, mat) if plan.inertia else None
+    rec = common.Record(plan.record_dofs, np.zeros(len(plan.times)), f_out, u_out, rows)
+    sparse.run_set(plan, mat, segs, coef, mass, extrapolate, rec, backend)
+    return rec.t_out
+
+
+def _phase_steps(plan, segs) -> list:
+    """The main (last, longest-running) step of each phase [s]."""
+    out = []
+    for p in plan.phases:
+        mine = [s for s in segs if s.name == p.name]
+        out.append(max(mine, key=lambda s: s.n_steps).dt if mine else None)
+    return out
+
+
+def _grading(plan, mat, segs) -> dict | None:
+    if plan.frozen_steps is None and (not plan.inertia or plan.method != "semi-implicit"):
+        return None
+    from .plan import RAMP_LEVELS, start_grading
+    fine_step, fine_time = start_grading(mat, plan.effects)
+    return dict(levels=RAMP_LEVELS, fine_step_s=fine_step if np.isfinite(fine_step) else None,
+                fine_time_s=fine_time, segments=len(segs))
+
+
+def simulate(scene, method: str | None = None, dt: float | None = None):
+    """One forward run of a scene -> SimResult (method and dt override the scene's integrator)."""
+    from .plan import prepare
+    plan = prepare(scene, method, dt)
+    res = run(plan)
+    return res.single(0)

@@ -1,0 +1,107 @@
+"""What every time-stepping solver shares: lumped masses, per-segment coefficient tables, the
+kernels' structures for a plan, and the checks every run passes (finite results, no
+inverted element at any phase end)."""
+from __future__ import annotations
+
+import numpy as np
+
+from ..kernels.types import Geometry, Model, Record, State, Steps
+from ..mesh import worst_volume_ratio
+from ..models import Material
+
+
+def lumped_mass(plan, material: Material, scaling: float = 1.0) -> np.ndarray:
+    """(ndof,) lumped nodal masses [kg]: rho * V / nen per element, shared by its nodes."""
+    m = plan.mesh
+    rho = material.density()[plan.elem_region] * scaling
+    node = np.bincount(m.conn.ravel(), weights=np.repeat(rho * m.vol / (m.dim + 1), m.dim + 1),
+                       minlength=m.n_nodes)
+    return np.repeat(node, m.dim)
+
+
+def geometry(mesh) -> Geometry:
+    return Geometry(mesh.conn, mesh.grads, mesh.vol)
+
+
+def balance(plan, material: Material) -> str:
+    return material.balance_for(plan.effects, plan.inertia, min(s.dt for s in plan.base))
+
+
+def coefficient_table(plan, material: Material, segs, bal: str) -> np.ndarray:
+    """(n_seg, n_region, n_branch, 2, N_COEF) step coefficients of each segment."""
+    dts = np.array([s.dt for s in segs])
+    return material.coefficients(plan.effects, dts, plan.scene.integrator.iv_update, bal)
+
+
+def model(plan, material: Material, segs, bal: str) -> Model:
+    slot, _ = material.slots(plan.effects)
+    return Model(coefficient_table(plan, material, segs, bal), plan.elem_region, slot)
+
+
+def steps_arrays(plan, segs) -> Steps:
+    eff = plan.effects
+    omega = eff.omega if eff.constraints == "lagrange" else 0.0
+    free_ptr = np.cumsum([0] + [len(f) for f in plan.free_sets]).astype(np.int64)
+    return Steps(n_steps=np.array([s.n_steps for s in segs], np.int64), dt=np.array([s.dt for s in segs]),
+                 rec=np.array([s.rec for s in segs], np.int64), rec_off=np.array([s.rec_off for s in segs], np.int64),
+                 cont=np.array([s.cont for s in segs], np.bool_), free_id=np.array([s.free_id for s in segs], np.int64),
+                 omega=np.full(len(segs), omega), free_ptr=free_ptr,
+                 free=np.concatenate(plan.free_sets).astype(np.int64),
+                 vc=np.stack([s.vc for s in segs]), gc0=np.stack([s.gc0 for s in segs]))
+
+
+def state(plan, material: Material) -> State:
+    m = plan.mesh
+    _, n_slot = material.slots(plan.effects)
+    return State(np.zeros(m.n_dof), np.zeros(m.n_dof), np.zeros((m.n_elem, n_slot)),
+                 np.zeros((m.n_elem, n_slot, m.n_strain)))
+
+
+def u_rows(plan, store_u: bool) -> np.ndarray:
+    """(nt,) row of each record in the stored displacements, -1 for none: every record, or
+    the phase ends only (kept for the inversion check)."""
+    nt = len(plan.times)
+    if store_u:
+        return np.arange(nt, dtype=np.int64)
+    rows = np.full(nt, -1, np.int64)
+    ends = phase_end_indices(plan)
+    rows[ends] = np.arange(len(ends))
+    return rows
+
+
+def record(plan, store_u: bool) -> Record:
+    nt = len(plan.times)
+    rows = u_rows(plan, store_u)
+    return Record(plan.record_dofs, np.zeros(nt), np.zeros((nt, len(plan.record_dofs))),
+                  np.zeros((int(rows.max()) + 1, plan.mesh.n_dof)), rows)
+
+
+def phase_end_snapshots(plan, rec: Record) -> dict:
+    """{record index: u} of the stored displacements."""
+    return {int(i): rec.u_out[r] for i, r in enumerate(rec.u_row) if r >= 0}
+
+
+def check_times(plan, t_out: np.ndarray) -> None:
+    if t_out.shape != plan.times.shape or not np.allclose(t_out, plan.times, rtol=1e-9, atol=1e-9):
+        raise RuntimeError("internal: kernel record times do not match the plan")
+
+
+def inversion_error(plan, snapshots: dict) -> str | None:
+    """The reason a run is meaningless, or None: an element with det(I + grad u) <= 0 at the
+    end of any phase.  The model is small-strain, so nothing in the equations stops a deep
+    push from folding an element.  Each phase loads monotonically (push, hold, free
+    recovery), so its end is where the deformation is largest; checking there keeps the check
+    cheap.  snapshots: {record index: u}, holding at least the phase ends."""
+    times = plan.times
+    for i in phase_end_indices(plan):
+        u = snapshots[i]
+        e, det = worst_volume_ratio(plan.mesh, u)
+        if det <= 0:
+            return (f"element {e} inverted at t = {times[i]:g} s (det(I + grad u) = {det:.3g}); the push is too "
+                    "deep for this small-strain model")
+    return None
+
+
+def phase_end_indices(plan) -> list[int]:
+    ends = [p.t0 + p.duration for p in plan.phases]
+    return sorted({int(np.argmin(np.abs(plan.times - t))) for t in ends})

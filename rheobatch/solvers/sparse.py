@@ -1,0 +1,226 @@
+"""The semi-implicit / quasi-static scheme on element kernels with sparse factorizations: any
+body (layers, regions, imported meshes).
+
+The system matrix of a step, S = M_ff / dt + sum_r (a2_lambda,r J_lambda,r + a2_mu,r J_mu,r)_ff
+(r the regions, a2 summed over a region's branches), has one sparsity pattern per free-DOF
+set.  The pattern, its region-restricted operators and its symbolic analysis are built once
+per mesh, boundary conditions and free set (cached with the mesh); each distinct step size
+then costs one numeric factorization, and each step one solve, O(nnz(L)).
+
+Backends (solver.backend):
+- "ldl": numba LDL^T with a geometric nested-dissection ordering; the whole run, solves
+  included, stays inside one jitted call.  Small and medium meshes.
+- "pardiso": MKL PARDISO through pypardiso (an optional extra), stepped from Python
+  around the library solve; large meshes, where its parallel supernodal factorization is
+  many times faster than a simplicial one.
+- "superlu": scipy's SuperLU, stepped from Python: the fallback when pypardiso is absent.
+Factors are kept only while a later segment still needs them, so at most one set of step
+sizes per free set is in memory.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..errors import SimulationError
+from ..kernels import implicit as ki
+from ..kernels import ldl
+from . import common, ordering
+
+# free DOFs from which a library factorization beats the numba LDL^T on a paper-case run
+# (README, "Scaling": measured crossover)
+LDL_MAX_FREE = 20000
+
+
+@dataclass(frozen=True, eq=False)
+class FreeSystem:
+    """The free-free block of the stiffness pattern for one free set and region layout."""
+
+    free: np.ndarray
+    indptr: np.ndarray  # CSR of the full symmetric block
+    indices: np.ndarray
+    diag: np.ndarray  # positions of the diagonal entries in the data
+    Jl: np.ndarray  # (n_region, nnz) J_lambda restricted to each region, on the pattern
+    Jm: np.ndarray
+    perm: np.ndarray  # nested-dissection ordering (positions in free)
+    Ap: np.ndarray  # upper triangle of the permuted block, CSC
+    Ai: np.ndarray
+    src: np.ndarray  # data position of each upper-triangle entry
+    parent: np.ndarray  # symbolic LDL^T
+    Lnz: np.ndarray
+    Lp: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return len(self.free)
+
+    def data(self, a2: np.ndarray, mass_dt: np.ndarray | None) -> np.ndarray:
+        """CSR data of S for per-region mode coefficients a2 (n_region, 2) and diagonal M/dt."""
+        d = a2[:, 0] @ self.Jl + a2[:, 1] @ self.Jm
+        if mass_dt is not None:
+            d[self.diag] += mass_dt
+        return d
+
+    def csr(self, data: np.ndarray) -> sp.csr_matrix:
+        return sp.csr_matrix((data, self.indices, self.indptr), shape=(self.n, self.n))
+
+
+def free_system(plan, free_id: int) -> FreeSystem:
+    mesh = plan.mesh
+    regions = plan.elem_region
+    key = ("free-system", plan.bc_key(), free_id, regions.tobytes() if regions.max() > 0 else 0)
+    return mesh.cached(key, lambda: _free_system(mesh, plan.free_sets[free_id], regions))
+
+
+def _free_system(mesh, free: np.ndarray, regions: np.ndarray) -> FreeSystem:
+    indptr, indices, _ = mesh.pattern
+    nnz = len(indices)
+    # positions of the full pattern carried through the free-free slicing (1-based: no zeros
+    # to drop)
+    P = sp.csr_matrix((np.arange(1, nnz + 1, dtype=np.float64), indices, indptr), shape=(mesh.n_dof, mesh.n_dof))
+    Pf = P[free][:, free].tocsr()
+    Pf.sort_indices()
+    pos = Pf.data.astype(np.int64) - 1
+    n_reg = int(regions.max()) + 1
+    Jl = np.empty((n_reg, len(pos)))
+    Jm = np.empty((n_reg, len(pos)))
+    for r in range(n_reg):
+        w = 1.0 if n_reg == 1 else (regions == r).astype(float)
+        Jl[r] = mesh.assemble_data(w, 0.0)[pos]
+        Jm[r] = mesh.assemble_data(0.0, w)[pos]
+    rows = np.repeat(np.arange(len(free)), np.diff(Pf.indptr))
+    diag = np.flatnonzero(rows == Pf.indices)
+    if len(diag) != len(free):  # pragma: no cover
+        raise RuntimeError("internal: the free block lacks diagonal entries")
+    perm = ordering.dof_ordering(mesh, free)
+    Q = sp.csr_matrix((np.arange(1, len(pos) + 1, dtype=np.float64), Pf.indices, Pf.indptr), shape=Pf.shape)
+    U = sp.triu(Q[perm][:, perm], format="csc")
+    U.sort_indices()
+    src = U.data.astype(np.int64) - 1
+    Ap, Ai = U.indptr.astype(np.int64), U.indices.astype(np.int64)
+    parent, Lnz, Lp = ldl.symbolic(Ap, Ai, len(free))
+    return FreeSystem(free=free, indptr=Pf.indptr.astype(np.int64), indices=Pf.indices.astype(np.int64), diag=diag,
+                      Jl=Jl, Jm=Jm, perm=perm.astype(np.int64), Ap=Ap, Ai=Ai, src=src, parent=parent, Lnz=Lnz, Lp=Lp)
+
+
+def mode_a2(coef_seg: np.ndarray) -> np.ndarray:
+    """(n_region, 2) a2 summed over branches, from one segment's table."""
+    return coef_seg[:, :, :, 1].sum(axis=1)
+
+
+def ldl_factor(fs: FreeSystem, data: np.ndarray, what: str):
+    Li, Lx, D, Dinv, npos = ldl.numeric(fs.Ap, fs.Ai, data[fs.src], fs.parent, fs.Lnz, fs.Lp)
+    if npos != fs.n:
+        raise SimulationError(f"{what}: system matrix is not positive definite (degenerate mesh or material)")
+    return Li, Lx, Dinv
+
+
+def choose_backend(plan) -> str:
+    n = max(len(f) for f in plan.free_sets)
+    if n <= LDL_MAX_FREE:
+        return "ldl"
+    try:
+        import pypardiso  # noqa: F401
+        return "pardiso"
+    except ImportError:
+        return "superlu"
+
+
+def run_set(plan, material, segs, coef, mass, extrapolate: bool, rec, backend: str):
+    """One material through all segments; fills rec (kernels.types.Record).  Returns the number
+    of records written."""
+    mdl = common.Model(coef, plan.elem_region, material.slots(plan.effects)[0])
+    steps = common.steps_arrays(plan, segs)
+    st = common.state(plan, material)
+    mesh = plan.mesh
+    nmax = max(len(f) for f in plan.free_sets)
+    w = ki.work(mesh.n_elem, mesh.n_dof, mesh.dim, nmax)
+    geo = common.geometry(mesh)
+    m = mass if mass is not None else np.zeros(0)
+    keys = [(s.free_id, s.dt) for s in segs]
+    if backend == "ldl":
+        fac, seg_fac = _ldl_factors(plan, segs, mdl.coef, mass, keys)
+        return ki._run(geo, mdl, steps, fac, seg_fac, m, extrapolate, st, rec, w)
+    return _stepped(plan, segs, mdl, steps, mass, m, extrapolate, st, rec, w, geo, keys, backend)
+
+
+def _ldl_factors(plan, segs, coef, mass, keys):
+    uniq: dict = {}
+    for i, k in enumerate(keys):
+        uniq.setdefault(k, i)
+    parts = []
+    for (fid, dt), i in uniq.items():
+        fs = free_system(plan, fid)
+        data = fs.data(mode_a2(coef[i]), None if mass is None else mass[fs.free] / dt)
+        Li, Lx, Dinv = ldl_factor(fs, data, f"segment {segs[i].name}")
+        parts.append((fs, Li, Lx, Dinv))
+    n = np.array([p[0].n for p in parts], np.int64)
+    perm_ptr = np.concatenate([[0], np.cumsum(n)]).astype(np.int64)
+    Lp_ptr = np.concatenate([[0], np.cumsum(n + 1)]).astype(np.int64)
+    L_ptr = np.concatenate([[0], np.cumsum([len(p[1]) for p in parts])]).astype(np.int64)
+    fac = ki.Factors(n=n, perm_ptr=perm_ptr, perm=np.concatenate([p[0].perm for p in parts]),
+                     Lp_ptr=Lp_ptr, Lp=np.concatenate([p[0].Lp for p in parts]),
+                     L_ptr=L_ptr, Li=np.concatenate([p[1] for p in parts]), Lx=np.concatenate([p[2] for p in parts]),
+                     Dinv=np.concatenate([p[3] for p in parts]))
+    index = {k: j for j, k in enumerate(uniq)}
+    return fac, np.array([index[k] for k in keys], np.int64)
+
+
+class _LibraryFactor:
+    """A factorization by a library, solving one right-hand side at a time."""
+
+    def __init__(self, A: sp.csr_matrix, backend: str, what: str):
+        self.backend = backend
+        if backend == "pardiso":
+            import pypardiso
+            self.solver = s = pypardiso.PyPardisoSolver(mtype=2)  # real symmetric positive definite
+            s.set_iparm(8, 0)  # no iterative refinement: a direct SPD solve needs none
+            self.A = sp.triu(A, format="csr")
+            self.A.sort_indices()
+            s.factorize(self.A)
+            if s.get_iparm(30) != 0 or s.get_iparm(22) + s.get_iparm(23) == 0:  # pragma: no cover
+                raise SimulationError(f"{what}: system matrix is not positive definite")
+            s.set_phase(33)
+        else:
+            from scipy.sparse.linalg import splu
+            try:
+                self.lu = splu(A.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                               options=dict(SymmetricMode=True))
+            except RuntimeError as e:
+                raise SimulationError(f"{what}: system matrix is singular ({e})") from None
+
+    def solve(self, b: np.ndarray, out: np.ndarray) -> None:
+        if self.backend == "pardiso":
+            out[:] = self.solver._call_pardiso(self.A, b)
+        else:
+            out[:] = self.lu.solve(b)
+
+
+def _stepped(plan, segs, mdl, steps, mass, m, extrapolate, st, rec, w, geo, keys, backend):
+    """The run stepped from Python around a library solve; factors live while needed."""
+    last_use = {k: i for i, k in enumerate(keys)}
+    live: dict = {}
+    ki._initial(geo, mdl, st, rec, w)
+    t = 0.0
+    dt_prev = 1.0
+    io = 1
+    for s, seg in enumerate(segs):
+        k = keys[s]
+        if k not in live:
+            fs = free_system(plan, seg.free_id)
+            data = fs.data(mode_a2(mdl.coef[s]), None if mass is None else mass[fs.free] / seg.dt)
+            live[k] = _LibraryFactor(fs.csr(data), backend, f"segment {seg.name}")
+        fac = live[k]
+        nf = len(seg.free)
+        rhs, sol = w.rhs[:nf], w.sol[:nf]
+        for n in range(seg.n_steps):
+            ki._begin(geo, mdl, steps, m, s, n, st, w)
+            fac.solve(rhs, sol)
+            io = ki._end(geo, mdl, steps, s, n, extrapolate, st, rec, w, io, t, dt_prev)
+            dt_prev = seg.dt
+        t += seg.n_steps * seg.dt
+        for kk in [kk for kk in live if last_use[kk] <= s]:
+            del live[kk]
+    return io
