@@ -1,5 +1,42 @@
-"""rheobatch: FE simulation and parameter identification of rheological bodies."""
-__version__ = "0.1.0"
+"""rheobatch: FE simulation and physical-parameter identification of rheological bodies.
 
-from .scene import from_dict, load, preset  # noqa: E402,F401
-from .simulate import simulate  # noqa: E402,F401
+The public API (every name below is imported on first use, so `import rheobatch` and the
+command line's help stay instant):
+
+  scenes     load(path), from_dict(d), preset(name), Scene
+  running    simulate(scene) -> SimResult; prepare(scene) -> RunPlan; run(plan, materials) -> BatchResult;
+             simulate_batch(scene, params)
+  materials  Material, RegionMaterial, Branch
+  meshes     Mesh, box3d, rect2d, read_mesh(path)
+All quantities are SI: Pa, Pa*s, m, s, N, kg/m^3.
+"""
+__version__ = "0.2.0"
+
+_EXPORTS = {
+    "load": "scene", "from_dict": "scene", "preset": "scene", "Scene": "scene",
+    "simulate": "simulate", "prepare": "plan", "RunPlan": "plan", "run": "runner", "simulate_batch": "batch",
+    "SimResult": "result", "BatchResult": "result",
+    "Material": "models", "RegionMaterial": "models", "Branch": "models",
+    "Mesh": "mesh", "box3d": "mesh", "rect2d": "mesh", "read_mesh": "mesh.read",
+    "InputError": "errors", "SimulationError": "errors",
+}
+__all__ = sorted(_EXPORTS)
+
+# the submodule rheobatch.simulate shares the function's name: import it (it is light) and bind
+# the name to the function, so a later `import rheobatch.simulate` does not shadow it
+from . import simulate as _simulate_module  # noqa: E402
+
+simulate = _simulate_module.simulate
+
+
+def __getattr__(name):
+    if name in _EXPORTS:
+        import importlib
+        value = getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'rheobatch' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

@@ -7,7 +7,7 @@ from __future__ import annotations
 from .errors import InputError
 from .models import Material
 from .plan import prepare
-from .run import run
+from .runner import run
 from .scene import MATERIAL_KEYS  # noqa: F401
 
 

@@ -279,7 +279,8 @@ def resolve(d: dict) -> dict:
     ms = out["mesh"]
     if ms["file"] is not None:
         for k in BOX_KEYS:
-            if k in d.get("mesh", {}) and k != "dim":
+            v = d.get("mesh", {}).get(k)
+            if k != "dim" and v is not None and v != SCHEMA["mesh"][k][1]:
                 raise InputError(f"mesh.{k}", "describes the built-in box; it cannot be combined with mesh.file")
     dim = ms["dim"]
     if dim not in (2, 3):

@@ -3,18 +3,18 @@
 Method "auto": the closed form for uniform quasi-static scenes with exact constraints, the
 semi-implicit integrator otherwise.  "quasi-static" and "closed-form" are inertia-free by
 definition: asking for them drops the inertia effect, and the result says so.
+
+This module imports nothing heavy at import time: `rheobatch.simulate` is bound to the
+function below by the package, so the command line's start-up stays instant.
 """
 from __future__ import annotations
-
-from dataclasses import replace
-
-from .plan import prepare
-from .plan import resolve_method as _resolve
-from .run import LOCKING_POISSON, run  # noqa: F401
 
 
 def resolve_method(scene, method: str | None = None):
     """(scene with the effects that will run, method)."""
+    from dataclasses import replace
+
+    from .plan import resolve_method as _resolve
     m, inertia, _ = _resolve(scene, method)
     if inertia != scene.effects.inertia:
         raw = {sec: dict(v) for sec, v in scene.raw.items()}
@@ -25,6 +25,8 @@ def resolve_method(scene, method: str | None = None):
 
 def simulate(scene, method: str | None = None, dt: float | None = None):
     """One forward run -> SimResult (method and dt [s] override the scene's integrator)."""
+    from .plan import prepare
+    from .runner import run
     res = run(prepare(scene, method, dt))
     out = res.single(0)
     out.dt_crit = out.extra.get("dt_crit")

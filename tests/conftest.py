@@ -7,12 +7,13 @@ from rheobatch.simulate import simulate
 
 @pytest.fixture(scope="session")
 def paper_refs():
-    """Reference (Radau) runs of both paper cases, computed once per test session."""
-    out = {}
-    for case in ("paper-case-1", "paper-case-2"):
-        sc = rb.preset(case)
-        out[case] = simulate(sc.replace(integrator={"rtol": 1e-7}), "reference")
-    return out
+    """Reference (Radau, rtol 1e-7) runs of both paper cases, stored in tests/data
+    (regenerate: python -m tests.golden)."""
+    from types import SimpleNamespace
+
+    from .golden import load_paper_reference
+    return {case: SimpleNamespace(times=d["t"], total_fy=d["total_fy"], fy=d["fy"], u_final=d["u_final"])
+            for case, d in load_paper_reference().items()}
 
 
 def small_scene(**over):

@@ -1,42 +1,102 @@
-"""Phase plans: graded starts keep every output time a step end and cover each phase exactly."""
+"""Run plans: segments cover each phase exactly and end on every output time; output intervals
+that do not divide a phase are honoured; what the plan changes is recorded; boundary sets
+become constrained DOFs."""
 import numpy as np
 import pytest
 
 import rheobatch as rb
-from rheobatch.integrators import plan
-from rheobatch.integrators.semi_implicit import start_grading
+from rheobatch import plan
+from rheobatch.errors import InputError
+
+from .conftest import small_scene
 
 
 @pytest.mark.parametrize("fine_step,fine_time", [(np.inf, 0.0), (0.07, 3.75), (1e-3, 0.05), (0.07, 1e4)])
 @pytest.mark.parametrize("dt", [0.5, 0.1])
 def test_graded_start_covers_phases_and_keeps_records(dt, fine_step, fine_time):
     sc = rb.preset("paper-case-1").replace(integrator={"dt": dt})
-    base = plan.phases(sc)
-    pl = plan.ramped(base, 6, fine_step, fine_time)
-    for p in base:
-        parts = [q for q in pl if q.name == p.name]
-        assert sum(q.duration for q in parts) == pytest.approx(p.duration, rel=1e-12)
-        assert sum(q.n_out for q in parts) == p.n_out
-        assert parts[0].dt == pytest.approx(p.dt / 64)
+    p = plan.prepare(sc)
+    pl = plan.ramped(list(p.base), 6, fine_step, fine_time)
+    for ph in p.phases:
+        parts = [q for q in pl if q.name == ph.name]
+        main = [q for q in p.base if q.name == ph.name][0]
+        assert sum(q.duration for q in parts) == pytest.approx(ph.duration, rel=1e-12)
+        assert sum(q.n_out for q in parts) == len(ph.out_times)
+        assert parts[0].dt == pytest.approx(main.dt / 64)
         # steps never shrink after the first two and never exceed the phase step
         dts = [q.dt for q in parts]
-        assert all(b >= a * (1 - 1e-12) for a, b in zip(dts[1:], dts[2:])) and max(dts) <= p.dt * (1 + 1e-12)
-        fine = [q for q in parts if q.n_steps > 1 and q.dt < p.dt * (1 - 1e-12)]
-        if fine_step < p.dt:
-            assert len(fine) == 1 and fine[0].dt <= max(fine_step, p.dt / 64) * (1 + 1e-12)
-            assert fine[0].t0 + fine[0].duration >= min(p.t0 + fine_time, p.t0 + p.duration) - 1e-9
-    # the kernels record at exactly the planned output times: simulate checks it
-    t = []
-    for q in pl:
-        n = np.arange(1, q.n_steps + 1)
-        hit = (n + q.rec_off) % q.rec == 0
-        t.extend(q.t0 + n[hit] * q.dt)
-    np.testing.assert_allclose(t, plan.output_times(base)[1:], rtol=0, atol=1e-9)
+        assert all(b >= a * (1 - 1e-12) for a, b in zip(dts[1:], dts[2:])) and max(dts) <= main.dt * (1 + 1e-12)
+        fine = [q for q in parts if q.n_steps > 1 and q.dt < main.dt * (1 - 1e-12)]
+        if fine_step < main.dt:
+            assert len(fine) == 1 and fine[0].dt <= max(fine_step, main.dt / 64) * (1 + 1e-12)
+            assert fine[0].t0 + fine[0].duration >= min(ph.t0 + fine_time, ph.t0 + ph.duration) - 1e-9
+    np.testing.assert_allclose(plan.record_times(pl), p.times, rtol=0, atol=1e-9)
 
 
 def test_start_grading_follows_the_voigt_retardation_time():
     sc = rb.preset("paper-case-1")
-    step, span = start_grading(sc.material, sc.effects)
+    step, span = plan.start_grading(sc.material, sc.effects)
     assert step == pytest.approx(5.0 / 8.0 / 8) and span == pytest.approx(6 * 5.0 / 8.0)
     maxwell = sc.replace(effects={"voigt_viscosity": False})
-    assert start_grading(maxwell.material, maxwell.effects) == (np.inf, 0.0)
+    assert plan.start_grading(maxwell.material, maxwell.effects) == (np.inf, 0.0)
+
+
+def test_output_interval_that_does_not_divide_a_phase_is_honoured_and_said():
+    sc = rb.preset("paper-case-2").replace(output={"dt": 0.7}, integrator={"dt": 0.3})
+    p = plan.prepare(sc)
+    push = p.phases[0]
+    # every 0.7 s from the phase start, then the phase end (80 s = 114 x 0.7 s + 0.2 s)
+    np.testing.assert_allclose(push.out_times[:3], [0.7, 1.4, 2.1])
+    assert push.out_times[-1] == 80.0 and push.out_times[-2] == pytest.approx(114 * 0.7)
+    np.testing.assert_allclose(plan.record_times(p.base), p.times, rtol=0, atol=1e-9)
+    assert any(n.startswith("output: output.dt = 0.7 s does not divide every phase") for n in p.notes)
+    assert any(n.startswith("step shortened: integrator.dt = 0.3 s does not divide") for n in p.notes)
+    res = rb.simulate(sc)
+    np.testing.assert_array_equal(res.times, p.times)
+
+
+def test_capped_step_and_dropped_inertia_are_said():
+    sc = rb.preset("paper-case-2")
+    p = plan.prepare(sc, dt=1000.0)
+    assert p.notes == ("step capped: integrator.dt = 1000 s exceeds an output interval; steps end on every output "
+                       "time, so the step is the output interval there",)
+    assert all(s.dt == pytest.approx(0.5) for s in p.base)
+    q = plan.prepare(sc, "closed-form")
+    assert not q.inertia and q.notes[0].startswith("dropped effect: inertia (closed-form is inertia-free")
+    assert plan.prepare(sc).notes == ()
+
+
+def test_boundary_sets_become_constrained_dofs():
+    sc = small_scene()
+    m, b = sc.mesh, sc.boundary
+    assert b.axis == 1 and b.direction == -1 and b.lateral == "bonded"
+    held, loose = plan.prepare(sc).free_sets
+    mask = np.zeros((m.n_nodes, 3), bool)
+    mask[b.support] = True
+    mask[b.plate] = True
+    np.testing.assert_array_equal(held, np.flatnonzero(~mask.ravel()))
+    mask[b.plate, 1] = False
+    np.testing.assert_array_equal(loose, np.flatnonzero(~mask.ravel()))
+    free = sc.replace(boundary={"plate_lateral": "free"})
+    held_f = plan.prepare(free).free_sets[0]
+    assert len(held_f) == len(held) + 2 * len(b.plate)
+
+
+def test_rules_name_sets_by_geometry():
+    sc = small_scene(boundary={"support": {"axis": "y", "side": "min"}, "plate": {"axis": "y", "side": "max"}})
+    ref = small_scene()
+    np.testing.assert_array_equal(sc.boundary.support, ref.boundary.support)
+    np.testing.assert_array_equal(sc.boundary.plate, ref.boundary.plate)
+    # pushing along x from the x = max face onto the x = min face
+    side = small_scene(boundary={"support": {"axis": "x", "side": "min"}, "plate": {"axis": "x", "side": "max"}})
+    assert side.boundary.axis == 0 and side.boundary.direction == -1
+    r = rb.simulate(side, "closed-form")
+    assert r.axis == 0 and r.fy.max() > 0  # compression along the push axis is positive
+    with pytest.raises(InputError, match=r"^boundary.support: the mesh has no node set 'floor' \(it has: bottom, top\)"):
+        small_scene(boundary={"support": "floor"})
+
+
+def test_release_frees_only_the_plate_axial_dofs():
+    p = plan.prepare(small_scene())
+    held, loose = p.free_sets
+    np.testing.assert_array_equal(np.setdiff1d(loose, held), np.sort(p.plate_dofs))

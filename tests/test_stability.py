@@ -8,7 +8,7 @@ import pytest
 
 import rheobatch as rb
 from rheobatch.errors import SimulationError
-from rheobatch.material import step_coefficients
+from rheobatch.models import step_coefficients
 from rheobatch.simulate import simulate
 
 POISSON = [0.0, 0.3, 0.45, 0.49, 0.499, 0.4999]
@@ -38,17 +38,16 @@ def force_bound(sc, res):
     """Physical bound on the total bottom force: constrained-modulus response to the imposed
     strain and strain rate (x20 for stress concentration), plus the momentum of the pushed
     mass delivered within the shortest step."""
-    k, k1, k2 = sc.material.modes(sc.effects)
-    c = step_coefficients(k, k1, k2, 1.0)
-    kap = c[4][0, 0] + 2 * c[4][1, 0]
-    eta = c[5][0, 0] + 2 * c[5][1, 0]
+    c = sc.material.coefficients(sc.effects, [1.0])[0, 0, 0]  # (2 modes, N_COEF) of the one branch
+    kap = c[0, 4] + 2 * c[1, 4]
+    eta = c[0, 5] + 2 * c[1, 5]
     m = sc.mesh
     H = m.height
     area = m.vol.sum() / H
     d, V = sc.protocol.depth, sc.protocol.speed
     inertia = 0.0
     if res.effects["inertia"]:
-        mass = float(np.sum(sc.material.rho * m.vol))
+        mass = float(np.sum(sc.material.density()[sc.elem_region] * m.vol))
         inertia = mass * V / (min(res.dt) / 64)
     return 20 * area * (kap * d / H + eta * V / H) + inertia
 
@@ -65,7 +64,7 @@ def check(poisson, material, density, dt, dim, method):
     assert np.all(np.isfinite(res.forces)) and np.all(np.isfinite(res.u_final))
     assert np.max(np.abs(res.total_fy)) <= force_bound(sc, res)
     if poisson > 0.49:
-        assert any("lock volumetrically" in n for n in res.notes)
+        assert any("lock volumetrically" in n for n in res.warnings)
     return res
 
 
@@ -101,7 +100,7 @@ def test_explicit_above_its_limit_substeps():
                                               r"over integrator.max_steps = 200000"):
         simulate(sc, "explicit")
     res = simulate(scene(0.3, (8.0, 5.0, 40.0), 1e6, 100.0, 3), "explicit")
-    dtc = float(res.notes[0].split("=")[1].split()[0])
+    dtc = res.dt_crit
     assert max(res.dt) <= 0.9 * dtc * (1 + 1e-9) < 100.0
     assert np.all(np.isfinite(res.forces))
 

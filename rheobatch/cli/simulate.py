@@ -44,16 +44,18 @@ def simulate_cmd(scene_file, preset_name, out, overwrite, method, dt, quiet):
     res = simulate(sc)
     with io.atomic_dir(out, overwrite) as tmp:
         io.write_simulation(tmp, sc, res)
+    for w in res.warnings:
+        click.echo(f"Warning: {w}", err=True)
     for note in res.notes:
-        if note.startswith("warning: "):
-            click.echo(f"Warning: {note[9:]}", err=True)
+        click.echo(f"Note: {note}", err=True)
     if not quiet:
         peak = float(np.max(np.abs(res.total_fy)))
         umax = float(np.max(np.linalg.norm(res.u_final, axis=1)))
         eff = ", ".join(k for k, v in res.effects.items() if v is True) or "none"
-        solver = next((n.split("=", 1)[1] for n in res.notes if n.startswith("solver=")), None)
-        how = f" ({solver} solver)" if solver else ""
-        click.echo(f"{res.method}{how}: {len(res.times)} samples, {res.steps} steps; effects: {eff}")
+        how = f" ({res.solver})" if res.solver else ""
+        main = sorted({f"{d:g}" for d in res.dt if d})
+        step = f", step {'/'.join(main)} s" if main else ""
+        click.echo(f"{res.method}{how}: {len(res.times)} samples, {res.steps} steps{step}; effects: {eff}")
         click.echo(f"peak total bottom force {peak:.6g} N; final max displacement {umax:.6g} m; "
                    f"wall time {res.wall_time:.3g} s")
         click.echo(f"wrote {out}/ (forces.parquet, nodes.parquet"

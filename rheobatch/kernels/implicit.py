@@ -20,7 +20,7 @@ import numpy as np
 
 from .._jit import njit
 from . import ldl
-from .passes import (_constrained_velocity, _inst_force, _mask_constrained, _mean_force, _record, _strain_state,
+from .passes import (_constrained_velocity, _copy, _copy2, _inst_force, _mask_constrained, _mean_force, _record, _strain_state,
                      _update)
 
 Work = namedtuple("Work", ["th", "ep", "rth", "rep", "rth_p", "rep_p", "H", "smu", "F", "vnew", "cmask", "rhs",
@@ -81,8 +81,8 @@ def _end(geo, mdl, steps, s, n, extrap, st, rec, w, io, t0, dt_prev):
     for k in range(free.shape[0]):
         w.vnew[free[k]] = w.sol[k]
     if extrap:
-        w.rth_p[:] = w.rth
-        w.rep_p[:, :] = w.rep
+        _copy(w.rth, w.rth_p)
+        _copy2(w.rep, w.rep_p)
     coef = mdl.coef[s]
     _update(geo, coef, mdl.region, mdl.slot, w.th, w.ep, st.thD, st.epD, w.vnew, dt, w.rth, w.rep, w.H)
     u, v = st.u, st.v

@@ -26,7 +26,8 @@ from collections import namedtuple
 
 import numpy as np
 
-from .._jit import njit, njit_parallel, njit_reduce, prange
+from .._jit import njit, njit_reduce
+from .passes import _copy
 
 A1, A2, OMX, CR, KAP, ETA = range(6)
 
@@ -124,8 +125,8 @@ def _run_modal(basis, steps, slot, rho, extrap, st, rec):
             s += c[b, KAP] * (uT[i] - wT[k, i] if k >= 0 else uT[i]) + c[b, ETA] * vT[i]
         rec.sigT[0, i] = s
     if store_u:
-        rec.q_out[0, :] = q
-        rec.uT_out[0, :] = uT
+        _copy(q, rec.q_out[0])
+        _copy(uT, rec.uT_out[0])
     t = 0.0
     dt_prev = 1.0
     io = 1
@@ -146,8 +147,8 @@ def _run_modal(basis, steps, slot, rho, extrap, st, rec):
         for n in range(steps.n_steps[ph]):
             tau = (n + 1) * dt
             if extrap:
-                pp[:] = p
-                vTp[:] = vT
+                _copy(p, pp)
+                _copy(vT, vTp)
             for i in range(nT):
                 s = 0.0
                 for b in range(nb):
@@ -218,23 +219,9 @@ def _run_modal(basis, steps, slot, rho, extrap, st, rec):
                         s += c[b, KAP] * (uT[i] - wT[k, i] if k >= 0 else uT[i]) + c[b, ETA] * r
                     rec.sigT[io, i] = s
                 if store_u:
-                    rec.q_out[io, :] = q
-                    rec.uT_out[io, :] = uT
+                    _copy(q, rec.q_out[io])
+                    _copy(uT, rec.uT_out[io])
                 io += 1
             dt_prev = dt_prev_next
         t += steps.n_steps[ph] * dt
     return io
-
-
-@njit_parallel
-def _run_modal_batch(lam, BTt, KTT, mT, n_steps, dt, rec_, rec_off, cont, tfree, Sidx, omega, c, Sinv, vcT, gcT,
-                     slot, rho, extrap, q, p, om, uT, vT, wT, t_out, sig, sigT, q_out, uT_out):
-    """Batched _run_modal: axis 0 of every array but mT and slot is the parameter set (segment
-    arrays padded with zero-step segments).  Each set runs on one thread from start to end,
-    so results do not depend on the thread count."""
-    for b in prange(q.shape[0]):
-        _run_modal(ModalBasis(lam[b], BTt[b], KTT[b], mT),
-                   ModalSteps(n_steps[b], dt[b], rec_[b], rec_off[b], cont[b], tfree[b], Sidx[b], omega[b], c[b],
-                              Sinv[b], vcT[b], gcT[b]),
-                   slot, rho[b], extrap, ModalState(q[b], p[b], om[b], uT[b], vT[b], wT[b]),
-                   ModalRecord(t_out[b], sig[b], sigT[b], q_out[b], uT_out[b]))

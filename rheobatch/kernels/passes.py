@@ -20,6 +20,21 @@ A1, A2, OMX, CR, KAP, ETA = range(N_COEF)
 
 
 @njit
+def _copy(a, out):
+    """out[:] = a as a loop: numba's slice assignment compiles a shape-mismatch error path
+    with string formatting that costs seconds of compile time per caller."""
+    for i in range(a.shape[0]):
+        out[i] = a[i]
+
+
+@njit
+def _copy2(a, out):
+    for i in range(a.shape[0]):
+        for j in range(a.shape[1]):
+            out[i, j] = a[i, j]
+
+
+@njit
 def _strain_state(x, geo, th, ep, H):
     """th, ep = div x, sym grad x per element."""
     ns = ep.shape[1]
@@ -148,7 +163,7 @@ def _record(io, t, F, rec, u):
         rec.f_out[io, k] = F[rec.dofs[k]]
     row = rec.u_row[io]
     if row >= 0:
-        rec.u_out[row, :] = u
+        _copy(u, rec.u_out[row])
 
 
 def n_strain(dim: int) -> int:

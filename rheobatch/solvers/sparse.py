@@ -19,6 +19,7 @@ sizes per free set is in memory.
 """
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -128,9 +129,9 @@ def choose_backend(plan) -> str:
         return "superlu"
 
 
-def run_set(plan, material, segs, coef, mass, extrapolate: bool, rec, backend: str):
-    """One material through all segments; fills rec (kernels.types.Record).  Returns the number
-    of records written."""
+def run_set(plan, material, segs, coef, mass, extrapolate: bool, rec, backend: str) -> dict:
+    """One material through all segments; fills rec (kernels.types.Record).  Returns the
+    factorization record {factorizations, factor_time_s, backend}."""
     mdl = common.Model(coef, plan.elem_region, material.slots(plan.effects)[0])
     steps = common.steps_arrays(plan, segs)
     st = common.state(plan, material)
@@ -140,10 +141,15 @@ def run_set(plan, material, segs, coef, mass, extrapolate: bool, rec, backend: s
     geo = common.geometry(mesh)
     m = mass if mass is not None else np.zeros(0)
     keys = [(s.free_id, s.dt) for s in segs]
+    stats = dict(backend=backend, factorizations=0, factor_time_s=0.0)
     if backend == "ldl":
+        t0 = time.perf_counter()
         fac, seg_fac = _ldl_factors(plan, segs, mdl.coef, mass, keys)
-        return ki._run(geo, mdl, steps, fac, seg_fac, m, extrapolate, st, rec, w)
-    return _stepped(plan, segs, mdl, steps, mass, m, extrapolate, st, rec, w, geo, keys, backend)
+        stats.update(factorizations=len(fac.n), factor_time_s=time.perf_counter() - t0)
+        ki._run(geo, mdl, steps, fac, seg_fac, m, extrapolate, st, rec, w)
+    else:
+        _stepped(plan, segs, mdl, steps, mass, m, extrapolate, st, rec, w, geo, keys, backend, stats)
+    return stats
 
 
 def _ldl_factors(plan, segs, coef, mass, keys):
@@ -198,7 +204,7 @@ class _LibraryFactor:
             out[:] = self.lu.solve(b)
 
 
-def _stepped(plan, segs, mdl, steps, mass, m, extrapolate, st, rec, w, geo, keys, backend):
+def _stepped(plan, segs, mdl, steps, mass, m, extrapolate, st, rec, w, geo, keys, backend, stats):
     """The run stepped from Python around a library solve; factors live while needed."""
     last_use = {k: i for i, k in enumerate(keys)}
     live: dict = {}
@@ -210,8 +216,11 @@ def _stepped(plan, segs, mdl, steps, mass, m, extrapolate, st, rec, w, geo, keys
         k = keys[s]
         if k not in live:
             fs = free_system(plan, seg.free_id)
+            t0 = time.perf_counter()
             data = fs.data(mode_a2(mdl.coef[s]), None if mass is None else mass[fs.free] / seg.dt)
             live[k] = _LibraryFactor(fs.csr(data), backend, f"segment {seg.name}")
+            stats["factorizations"] += 1
+            stats["factor_time_s"] += time.perf_counter() - t0
         fac = live[k]
         nf = len(seg.free)
         rhs, sol = w.rhs[:nf], w.sol[:nf]

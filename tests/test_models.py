@@ -2,7 +2,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from rheobatch.material import COEF_NAMES, lame, one_minus_phi1, step_coefficients
+from rheobatch.models import COEF_NAMES, lame, step_coefficients
+from rheobatch.models.exact import one_minus_phi1
 
 A1, A2, OMX, CR, KAP, ETA = range(len(COEF_NAMES))
 
@@ -60,3 +61,49 @@ def test_backward_euler_rate_bias():
         c = step_coefficients(k, k1, k2, dt, iv_update="backward-euler")[:, 0]
         rate = -np.log(1 - c[OMX]) / dt
         np.testing.assert_allclose((alpha - rate) / alpha, alpha * dt / 2, rtol=0.05)
+
+
+def test_branch_kinds_map_to_the_generic_element():
+    from rheobatch.effects import Effects
+    from rheobatch.models import Branch
+    inf = np.inf
+    cases = {("three-element", (8.0, 5.0, 40.0)): (8.0, 5.0, 40.0), ("spring", (2.0,)): (2.0, 0.0, inf),
+             ("dashpot", (3.0,)): (0.0, 3.0, inf), ("voigt", (2.0, 3.0)): (2.0, 3.0, inf),
+             ("maxwell", (2.0, 3.0)): (2.0, 0.0, 3.0)}
+    for (kind, vals), moduli in cases.items():
+        b = Branch(kind, vals, 0.3)
+        assert b.moduli() == moduli
+        assert b.has_state() == np.isfinite(moduli[2])
+    te = Branch.three_element(8.0, 5.0, 40.0, 0.3)
+    assert te.moduli(Effects(voigt_viscosity=False)) == (8.0, 0.0, 40.0)
+    assert te.moduli(Effects(plastic_flow=False)) == (8.0, 5.0, inf)
+    assert te.replace(E=2.0, poisson=0.1) == Branch.three_element(2.0, 5.0, 40.0, 0.1)
+    with pytest.raises(ValueError, match="unknown branch kind"):
+        Branch("spring-dashpot", (1.0,), 0.3)
+
+
+def test_material_tables_slots_and_null_branches():
+    from rheobatch.effects import Effects
+    from rheobatch.models import Branch, Material, RegionMaterial
+    r0 = RegionMaterial((Branch.three_element(8.0, 5.0, 40.0, 0.3), Branch("spring", (2.0,), 0.3)), 1000.0)
+    r1 = RegionMaterial((Branch("maxwell", (4.0, 9.0), 0.2),), 900.0)
+    mat = Material((r0, r1))
+    slot, n = mat.slots(Effects())
+    np.testing.assert_array_equal(slot, [[0, -1], [0, -1]])
+    assert n == 1 and not mat.uniform and mat.poisson() is None
+    c = mat.coefficients(Effects(), [0.1, 0.5])
+    assert c.shape == (2, 2, 2, 2, len(COEF_NAMES))
+    # a missing branch (region 1 has one) carries no stress
+    assert np.all(c[:, 1, 1] == 0)
+    # each entry is the generic element's coefficients of that branch and mode
+    k, k1, k2 = lame(4.0, 0.2)[1], 0.0, lame(9.0, 0.2)[1]
+    np.testing.assert_array_equal(c[1, 1, 0, 1], step_coefficients(np.array([k]), np.array([k1]), np.array([k2]), 0.5)[:, 0])
+
+
+def test_state_in_state_out_update_matches_the_tables():
+    from rheobatch.models.exact import update
+    k, k1, k2, dt = 3.0, 2.0, 5.0, 0.2
+    c = step_coefficients(np.array([k]), np.array([k1]), np.array([k2]), dt)[:, 0]
+    eD, s_bar = update(0.1, 0.3, -0.02, c)
+    assert eD == pytest.approx(0.1 + c[OMX] * 0.2 + c[CR] * -0.02)
+    assert s_bar == pytest.approx(k2 * (eD - 0.1) / dt)

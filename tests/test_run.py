@@ -1,3 +1,5 @@
+"""run(plan, materials): batches equal single runs, the thread count does not change results,
+every set passes the same checks, and layered bodies batch too."""
 import numpy as np
 
 import rheobatch as rb
@@ -5,6 +7,8 @@ from rheobatch.batch import simulate_batch
 from rheobatch.simulate import simulate
 
 from .conftest import small_scene
+
+LAYERED = {"layers": [{"y_top": 0.02, "E": 150.0, "c1": 100.0}, {"y_top": 0.04, "c2": 900.0, "poisson": 0.3}]}
 
 
 def test_batch_equals_single_runs_bitwise():
@@ -36,24 +40,39 @@ def test_batch_quasi_static_matches_closed_form():
     np.testing.assert_allclose(res.forces[0][pk], cf.forces[pk], rtol=0, atol=1e-10 * np.abs(cf.forces).max())
 
 
-def test_dense_batch_serial_and_parallel_agree_with_single_runs():
-    sc = small_scene(integrator={"solver": "dense"})
-    params = [dict(E=300.0, c1=200.0), dict(E=80.0, c1=20.0, poisson=0.2), dict(E=120.0, c1=200.0)]
-    a = simulate_batch(sc, params, threads=1)
-    b = simulate_batch(sc, params, threads=2)
-    np.testing.assert_array_equal(a.forces, b.forces)
-    np.testing.assert_array_equal(a.u_final, b.u_final)
-    for i, p in enumerate(params):
-        np.testing.assert_array_equal(a.forces[i], simulate(sc.replace(material=p)).forces)
+def test_sparse_and_layered_batches_agree_with_single_runs_on_any_thread_count():
+    for sc in (small_scene(integrator={"solver": "sparse"}), small_scene(material=LAYERED)):
+        params = [dict(E=300.0, c1=200.0), dict(E=80.0, c1=20.0, poisson=0.2), dict(E=120.0, c1=200.0)]
+        a = simulate_batch(sc, params, threads=1)
+        b = simulate_batch(sc, params, threads=2)
+        assert a.ok.all()
+        np.testing.assert_array_equal(a.forces, b.forces)
+        np.testing.assert_array_equal(a.u_final, b.u_final)
+        for i, p in enumerate(params):
+            np.testing.assert_array_equal(a.forces[i], simulate(sc.replace(material=p)).forces)
+
+
+def test_batches_and_single_runs_share_the_inversion_check():
+    """A Kelvin-Voigt push deep enough to fold an element fails in both (it used to pass in
+    batches, which checked only the last state)."""
+    import pytest
+
+    from rheobatch.errors import SimulationError
+    sc = rb.preset("paper-case-1").replace(effects={"plastic_flow": False}, protocol={"depth": 0.039},
+                                           integrator={"dt": 0.5})
+    with pytest.raises(SimulationError, match=r"^element \d+ inverted at t = "):
+        simulate(sc)
+    res = simulate_batch(sc, [dict(E=8.0)])
+    assert not res.ok[0] and res.errors[0].startswith("element ")
 
 
 def test_one_thread_batches_leave_numba_pool_unstarted():
-    """Sweep workers are forked only while numba's thread pool has not started; a batch on
-    one thread must not start it (checked in a fresh interpreter)."""
+    """Sweep workers are forked only while numba's thread pool has not started; a batch must
+    not start it (checked in a fresh interpreter)."""
     import subprocess
     import sys
     code = ("import numba.np.ufunc.parallel as p; from rheobatch.batch import simulate_batch; "
             "from tests.conftest import small_scene; "
-            "simulate_batch(small_scene(), [dict(E=300.0)], threads=1); print(p._is_initialized)")
+            "simulate_batch(small_scene(), [dict(E=300.0), dict(E=200.0)], threads=2); print(p._is_initialized)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False"

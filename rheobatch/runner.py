@@ -81,11 +81,12 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
             segs = plan.steps_for(mat)
             bal = common.balance(plan, mat)
             coef = common.coefficient_table(plan, mat, segs, bal)
-            t_out = _time_step(plan, mat, segs, coef, solver, backend, extrapolate, rows, forces[i], disp[i])
+            t_out, stats = _time_step(plan, mat, segs, coef, solver, backend, extrapolate, rows, forces[i], disp[i])
             common.check_times(plan, t_out)
             steps[i] = sum(s.n_steps for s in segs)
             dts[i] = _phase_steps(plan, segs)
-            extra[i] = dict(balance=bal, iv_update=sc.integrator.iv_update, graded_start=_grading(plan, mat, segs))
+            extra[i] = dict(balance=bal, iv_update=sc.integrator.iv_update, graded_start=_grading(plan, mat, segs),
+                            **stats)
 
         _map(one, B, threads)
         if solver == "sparse":
@@ -145,12 +146,12 @@ def _map(fn, n: int, threads: int):
 def _time_step(plan, mat, segs, coef, solver, backend, extrapolate, rows, f_out, u_out) -> np.ndarray:
     if solver == "modal":
         from .solvers import modal
-        return modal.run_set(plan, mat, segs, coef, extrapolate, rows, f_out, u_out)
+        return modal.run_set(plan, mat, segs, coef, extrapolate, rows, f_out, u_out), {}
     from .solvers import sparse
     mass = common.lumped_mass(plan, mat) if plan.inertia else None
     rec = common.Record(plan.record_dofs, np.zeros(len(plan.times)), f_out, u_out, rows)
-    sparse.run_set(plan, mat, segs, coef, mass, extrapolate, rec, backend)
-    return rec.t_out
+    stats = sparse.run_set(plan, mat, segs, coef, mass, extrapolate, rec, backend)
+    return rec.t_out, stats
 
 
 def _phase_steps(plan, segs) -> list:

@@ -1,13 +1,24 @@
-"""Integrators against the closed form, the reference integrator and each other."""
+"""Solvers against the closed form, the reference integrator and each other."""
 import numpy as np
 import pytest
 
 import rheobatch as rb
 from rheobatch.errors import SimulationError
-from rheobatch.integrators import explicit
+from rheobatch.plan import prepare
 from rheobatch.simulate import simulate
+from rheobatch.solvers import common, explicit
 
 from .conftest import rel_err, small_scene
+
+
+def critical_step(sc):
+    return explicit.critical_step(prepare(sc, "explicit"), sc.material)
+
+
+def run_explicit(sc, dt_crit):
+    plan = prepare(sc, "explicit")
+    f, _, _, _, _ = explicit.run_set(plan, sc.material, common.u_rows(plan, False), dt_crit=dt_crit)
+    return f
 
 LAYERED = {"layers": [{"y_top": 0.02, "E": 150.0, "c1": 100.0}, {"y_top": 0.04, "c2": 900.0, "poisson": 0.3}]}
 
@@ -69,7 +80,7 @@ def test_explicit_matches_reference_where_affordable():
 
 def test_explicit_substeps_below_its_limit_and_refuses_over_max_steps():
     sc = small_scene(material={"density": 1e5}, integrator={"dt": 1.0})
-    dtc = explicit.critical_step(sc)
+    dtc = critical_step(sc)
     ex = simulate(sc, "explicit")
     assert max(ex.dt) <= 0.9 * dtc * (1 + 1e-12)
     assert np.all(np.isfinite(ex.forces))
@@ -81,12 +92,12 @@ def test_explicit_critical_step_is_sharp():
     """Above the computed limit the scheme does blow up (so the limit is not just conservative)."""
     sc = small_scene(material={"density": 1e5}, protocol={"t_push": 2.0, "t_keep": 2.0},
                      effects={"release": False}, output={"dt": 1.0})
-    dtc = explicit.critical_step(sc)
-    stable = explicit.run(sc.replace(integrator={"dt": 0.99 * dtc}), dt_crit=0.99 * dtc / 0.9)
-    blown = explicit.run(sc.replace(integrator={"dt": 1.5 * dtc}), dt_crit=1.5 * dtc / 0.9)
-    peak = np.abs(stable.total_fy).max()
-    assert np.all(np.isfinite(stable.forces)) and peak < 1.0
-    assert np.abs(blown.total_fy).max() > 1e6 * peak
+    dtc = critical_step(sc)
+    stable = run_explicit(sc.replace(integrator={"dt": 0.99 * dtc}), dt_crit=0.99 * dtc / 0.9)
+    blown = run_explicit(sc.replace(integrator={"dt": 1.5 * dtc}), dt_crit=1.5 * dtc / 0.9)
+    peak = np.abs(stable[:, 1::3].sum(axis=1)).max()
+    assert np.all(np.isfinite(stable)) and peak < 1.0
+    assert not np.all(np.isfinite(blown)) or np.abs(blown[:, 1::3].sum(axis=1)).max() > 1e6 * peak
 
 
 def _order(errs, ratio=2.0):
@@ -114,7 +125,7 @@ def test_semi_implicit_and_explicit_orders_with_inertia():
     errs = [rel_err(simulate(sc.replace(integrator={"dt": dt}), "semi-implicit").total_fy, ref.total_fy)
             for dt in (0.02, 0.01, 0.005)]
     assert 0.8 < _order(errs) < 1.3
-    dtc = explicit.critical_step(sc)
+    dtc = critical_step(sc)
     errs = [rel_err(simulate(sc.replace(integrator={"dt": f * dtc}), "explicit").total_fy, ref.total_fy)
             for f in (0.4, 0.2, 0.1)]
     assert 0.8 < _order(errs) < 1.3
@@ -201,22 +212,24 @@ def test_paper_cases_at_the_output_step_match_reference(case, paper_refs):
     assert rel_err(res.total_fy, paper_refs[case].total_fy) < 1e-5
 
 
-def test_closed_form_pattern_dense_sparse_and_cache(monkeypatch):
-    from rheobatch.integrators import closed_form
+def test_closed_form_pattern_is_cached_per_poisson_ratio_and_backends_agree():
+    from rheobatch.solvers import closed_form, sparse
     sc = small_scene(effects={"inertia": False})
-    closed_form.PATTERN_CACHE.clear()
-    dense = simulate(sc, "closed-form")
-    assert len(closed_form.PATTERN_CACHE) == 1
-    # the pattern depends on the mesh and the Poisson ratio only
-    assert closed_form.unit_pattern(sc.replace(material={"E": 3.0, "c2": 9.0}))[0] is closed_form.unit_pattern(sc)[0]
-    assert closed_form.unit_pattern(sc.replace(material={"poisson": 0.2}))[0] is not closed_form.unit_pattern(sc)[0]
-    closed_form.PATTERN_CACHE.clear()
-    with monkeypatch.context() as mp:  # the square box's mirror halves the solve; without it:
-        mp.setattr(closed_form, "_even_basis", lambda *a: None)
-        plain = simulate(sc, "closed-form")
-    closed_form.PATTERN_CACHE.clear()
-    monkeypatch.setattr(closed_form, "DENSE_MAX", 0)
-    sparse = simulate(sc, "closed-form")
-    closed_form.PATTERN_CACHE.clear()
-    for other in (plain, sparse):
-        assert rel_err(other.forces, dense.forces) < 1e-12 and rel_err(other.displacements, dense.displacements) < 1e-12
+    plan = prepare(sc)
+    phi = closed_form.unit_pattern(plan, 0.35)[0]
+    # the pattern depends on the mesh, the boundary conditions and the Poisson ratio only
+    assert closed_form.unit_pattern(prepare(sc.replace(material={"E": 3.0, "c2": 9.0})), 0.35)[0] is phi
+    assert closed_form.unit_pattern(plan, 0.2)[0] is not phi
+    # the LDL^T solve against SuperLU on the same free system
+    fs = sparse.free_system(plan, 0)
+    from rheobatch.models import lame
+    lf, mf = lame(1.0, 0.35)
+    A = fs.csr(fs.data(np.array([[lf, mf]]), None))
+    b = np.random.default_rng(0).normal(size=fs.n)
+    x = np.empty(fs.n)
+    sparse._LibraryFactor(A, "superlu", "test").solve(b, x)
+    Li, Lx, Dinv = sparse.ldl_factor(fs, A.data, "test")
+    from rheobatch.kernels import ldl
+    y = np.empty(fs.n)
+    ldl._solve(fs.Lp, Li, Lx, Dinv, fs.perm, b, y, np.empty(fs.n))
+    assert rel_err(y, x) < 1e-12
