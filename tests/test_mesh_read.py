@@ -451,3 +451,68 @@ def test_node_ids_not_recovered_gmsh40(tmp_path):
     r = read_mesh(p)
     assert r.warnings == ["could not recover the node numbers of v40.msh; node_ids are the file positions 1..125"]
     np.testing.assert_array_equal(r.mesh.node_ids, np.arange(1, 126))
+
+
+# ---------------------------------------------------------------------- the cylinder example
+CYLINDER = __import__("pathlib").Path(__file__).resolve().parents[1] / "examples" / "cylinder" / "cylinder.msh"
+
+
+def test_shipped_cylinder_reads_clean():
+    r = read_mesh(CYLINDER, scale=0.001)
+    m = r.mesh
+    assert r.warnings == [] and r.format == "gmsh 4.1 ascii"
+    assert r.stats["n_flipped"] == 0 and r.stats["n_parts"] == 1 and r.stats["quality_min"] > 0.3
+    assert set(m.node_sets) == {"bottom", "top", "side"} and set(m.cell_sets) == {"gel"}
+    np.testing.assert_array_equal(m.cell_sets["gel"], np.arange(m.n_elem))
+    assert m.extent(0) == pytest.approx(0.02) and m.height == pytest.approx(0.02)
+    assert np.all(m.coords[m.node_sets["bottom"], 1] == 0.0)
+    assert np.all(m.coords[m.node_sets["top"], 1] == pytest.approx(0.02, abs=1e-15))
+    # the polygonal rim loses a little of pi r^2 h
+    assert m.vol.sum() == pytest.approx(np.pi * 0.01 ** 2 * 0.02, rel=0.01)
+    assert CYLINDER.stat().st_size < 1_000_000
+
+
+def test_gmsh_binary_sparse_tags(tmp_path):
+    """gmsh's own binary 4.1 output with renumbered (sparse) node tags: node_ids are gmsh's tags."""
+    gmsh = pytest.importorskip("gmsh")
+    gmsh.initialize(["-noenv"])
+    try:
+        gmsh.option.setNumber("General.Terminal", 0)
+        v = gmsh.model.occ.addCylinder(0, 0, 0, 0, 20, 0, 10)
+        gmsh.model.occ.synchronize()
+        gmsh.model.addPhysicalGroup(3, [v], name="gel")
+        gmsh.option.setNumber("Mesh.MeshSizeMax", 8.0)
+        gmsh.model.mesh.generate(3)
+        old, _, _ = gmsh.model.mesh.getNodes()
+        gmsh.model.mesh.renumberNodes(old, 3 * old + 100)
+        tags, xyz, _ = gmsh.model.mesh.getNodes()
+        gmsh.option.setNumber("Mesh.Binary", 1)
+        p = str(tmp_path / "c.msh")
+        gmsh.write(p)
+    finally:
+        gmsh.finalize()
+    r = read_mesh(p, scale=0.001)
+    assert r.format == "gmsh 4.1 binary" and r.stats["node_ids"] == "file"
+    by_tag = dict(zip(tags.tolist(), xyz.reshape(-1, 3)))
+    np.testing.assert_array_equal(r.mesh.coords, 0.001 * np.array([by_tag[t] for t in r.mesh.node_ids]))
+    assert np.all((r.mesh.node_ids - 100) % 3 == 0)
+
+
+def test_meshio_warnings_become_ours(tmp_path):
+    """meshio prints some findings on stderr; they come back as one-line warnings."""
+    path = write_case(tmp_path / "t", "gmsh22-ascii", BOX.coords, BOX.conn, file_facets(BOX, np.arange(125)), 3)
+    lines = path.read_text().split("\n")
+    a, b = lines.index("$Elements") + 2, lines.index("$EndElements")
+    for k in range(a, b):  # a third tag (a partition count) per element
+        p = lines[k].split()
+        lines[k] = " ".join(p[:2] + ["3"] + p[3:5] + ["7"] + p[5:])
+    path.write_text("\n".join(lines))
+    r = read_mesh(path)
+    assert r.warnings == ["meshio: The file contains tag data that couldn't be processed."]
+    assert r.mesh.n_elem == 384 and len(r.mesh.node_sets["top"]) == 25
+
+
+def test_bad_thickness(tmp_path):
+    with pytest.raises(InputError) as e:
+        read_mesh(tmp_path / "x.msh", thickness=-1.0)
+    assert msg(e) == "mesh.thickness: must be a number > 0 [m] (got -1.0)"

@@ -54,7 +54,6 @@ from __future__ import annotations
 
 import contextlib
 import io
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -115,6 +114,8 @@ def read_mesh(path, scale: float = 1.0, dim: int | None = None, thickness: float
         raise InputError("mesh.scale", f"must be a number > 0 (file length unit -> m; got {scale!r})")
     if dim not in (None, 2, 3):
         raise InputError("mesh.dim", f"must be 2, 3 or absent (got {dim!r})")
+    if isinstance(thickness, bool) or not isinstance(thickness, (int, float)) or not (0 < thickness < np.inf):
+        raise InputError("mesh.thickness", f"must be a number > 0 [m] (got {thickness!r})")
     path = Path(path)
     warnings: list[str] = []
     raw, fmt, fmt_label = _read_raw(path, warnings)
@@ -331,7 +332,8 @@ def _read_raw(path: Path, warnings: list):
         raise InputError(FIELD, "reading mesh files needs meshio (pip install meshio)") from None
     errors = []
     for fmt in fmts:
-        # meshio reports some problems on stderr (rich); keep them as warnings instead
+        # meshio reports some problems on stderr (rich) and some failures on stdout; keep
+        # them as warnings (or in the error) instead of letting them interleave with ours
         err = io.StringIO()
         try:
             with contextlib.redirect_stderr(err), contextlib.redirect_stdout(err):
@@ -339,10 +341,10 @@ def _read_raw(path: Path, warnings: list):
         except Exception as exc:  # meshio raises anything from ReadError to IndexError on bad input
             errors.append(f"{fmt}: {_one_line(exc)}")
             continue
-        for line in err.getvalue().splitlines():
-            line = re.sub(r"^\s*Warning:\s*", "", line).strip()
-            if line:
-                warnings.append(f"meshio: {line}")
+        # rich wraps long messages over several lines: one warning per "Warning:" instead
+        for text in " ".join(err.getvalue().split()).split("Warning:"):
+            if text.strip():
+                warnings.append(f"meshio: {text.strip()}")
         return raw, fmt, _format_label(path, fmt)
     raise InputError(FIELD, f"cannot read {path.name} as {' or '.join(fmts)} ({'; '.join(errors)})")
 
