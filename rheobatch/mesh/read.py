@@ -195,7 +195,8 @@ def read_mesh(path, scale: float = 1.0, dim: int | None = None, thickness: float
     groups = _groups(raw, fmt, path, dim)
     node_sets_f, cell_sets, empty = {}, {}, []
     for gname, (parts_, pnodes, declared_dim) in groups.items():
-        cells_in, nodes_in = [], [] if pnodes is None else [np.asarray(pnodes, np.int64)]
+        cells_in = []
+        nodes_in = [] if pnodes is None else [np.asarray(pnodes, np.int64)]
         for b, idx in parts_:
             block = raw.cells[b]
             if block.type == vol_type:
