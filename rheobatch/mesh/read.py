@@ -326,11 +326,11 @@ def _read_raw(path: Path, warnings: list):
         raise InputError(FIELD, f"file not found: {path}")
     if not path.is_file():
         raise InputError(FIELD, f"{path} is not a file")
-    fmts = _formats_for(path)
     try:
         import meshio  # noqa: F401
     except ImportError:
         raise InputError(FIELD, "reading mesh files needs meshio (pip install meshio)") from None
+    fmts = _formats_for(path)
     errors = []
     for fmt in fmts:
         # meshio reports some problems on stderr (rich) and some failures on stdout; keep
