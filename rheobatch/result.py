@@ -43,12 +43,15 @@ class SimResult:
     notes: list = field(default_factory=list)
     warnings: list = field(default_factory=list)
     axis: int = 1  # the push axis
+    direction: int = -1  # the plate moves along -axis (-1) or +axis (+1)
     extra: dict = field(default_factory=dict)  # method-specific record (graded start, balance, ...)
 
     @property
     def fy(self) -> np.ndarray:
-        """(nt, nb) normal support force [N] along the push axis, > 0 in compression."""
-        return self.forces[:, :, self.axis]
+        """(nt, nb) normal support force [N] along the push axis, > 0 in compression (for the
+        default bottom support and top plate it is the y component of the reaction)."""
+        f = self.forces[:, :, self.axis]
+        return f if self.direction < 0 else -f
 
     @property
     def normal(self) -> np.ndarray:
@@ -61,7 +64,7 @@ class SimResult:
     def meta(self) -> dict:
         return dict(method=self.method, solver=self.solver, effects=self.effects, dt=self.dt, steps=self.steps,
                     wall_time_s=self.wall_time, phases=self.phases, dt_crit=self.dt_crit, notes=self.notes,
-                    warnings=self.warnings, push_axis="xyz"[self.axis], **self.extra)
+                    warnings=self.warnings, push_axis="xyz"[self.axis], push_direction=self.direction, **self.extra)
 
 
 @dataclass(eq=False)
@@ -87,7 +90,14 @@ class BatchResult:
     notes: list = field(default_factory=list)
     warnings: list = field(default_factory=list)
     axis: int = 1
+    direction: int = -1
     extra: list = field(default_factory=list)  # per set
+
+    @property
+    def fy(self) -> np.ndarray:
+        """(B, nt, nb) normal support force [N] along the push axis, > 0 in compression."""
+        f = self.forces[..., self.axis]
+        return f if self.direction < 0 else -f
 
     def __len__(self) -> int:
         return self.forces.shape[0]
@@ -99,4 +109,4 @@ class BatchResult:
                          method=self.method, effects=self.effects, dt=self.dt[i], steps=self.steps[i],
                          wall_time=self.wall_time / len(self), phases=self.phases, solver=self.solver,
                          notes=list(self.notes), warnings=list(self.warnings), axis=self.axis,
-                         extra=self.extra[i] if self.extra else {})
+                         direction=self.direction, extra=self.extra[i] if self.extra else {})

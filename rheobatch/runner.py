@@ -128,7 +128,8 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
         displacements=disp.reshape(B, nt, -1, d) if store_u else None, method=method, solver=solver,
         effects=effects, wall_time=time.perf_counter() - t0, ok=ok, errors=errors, steps=steps, dt=dts,
         phases=[dict(name=p.name, t0=p.t0, duration=p.duration, n_out=len(p.out_times)) for p in plan.phases],
-        notes=list(plan.notes), warnings=warnings, axis=sc.boundary.axis, extra=extra)
+        notes=list(plan.notes), warnings=warnings, axis=sc.boundary.axis,
+        direction=sc.boundary.direction, extra=extra)
 
 
 def _map(fn, n: int, threads: int):

@@ -282,8 +282,10 @@ def resolve(d: dict) -> dict:
             v = d.get("mesh", {}).get(k)
             if k != "dim" and v is not None and v != SCHEMA["mesh"][k][1]:
                 raise InputError(f"mesh.{k}", "describes the built-in box; it cannot be combined with mesh.file")
+    if ms["file"] is not None:
+        ms["dim"] = d.get("mesh", {}).get("dim")  # a file's cells decide unless dim is given
     dim = ms["dim"]
-    if dim not in (2, 3):
+    if dim not in (2, 3) and not (dim is None and ms["file"] is not None):
         raise InputError("mesh.dim", f"must be 2 or 3 (got {dim})")
     if ms["file"] is None:
         for key, default, typ in (("nodes", 5, (int,)), ("spacing", 0.01, (int, float))):
@@ -410,7 +412,7 @@ def from_dict(d: dict, base_dir: str | os.PathLike | None = None) -> Scene:
 
     mesh, warnings = _mesh(ms, base_dir)
     if ms["file"] is not None:
-        ms["file"] = str(Path(mesh.source).resolve())
+        ms["file"] = str(_mesh_path(ms["file"], base_dir).resolve())
         ms["dim"] = mesh.dim
     if ms["hold_z"] and mesh.dim != 3:
         raise InputError("mesh.hold_z", "applies to 3D meshes only")
@@ -446,20 +448,26 @@ def _mesh(ms: dict, base_dir) -> tuple[Mesh, list[str]]:
                 return box3d(*ms["nodes"], *ms["spacing"]), []
             return rect2d(*ms["nodes"], *ms["spacing"], diagonal=ms["diagonal"], thickness=ms["thickness"]), []
         return _MESHES.get(key, make)
-    path = Path(ms["file"]).expanduser()
-    if not path.is_absolute():
-        path = Path(base_dir or ".") / path
+    path = _mesh_path(ms["file"], base_dir)
     try:
         st = path.stat()
     except OSError:
         raise InputError("mesh.file", f"{path} not found") from None
     key = json.dumps([str(path.resolve()), st.st_size, st.st_mtime_ns, ms["scale"], ms["thickness"]])
 
-    def read():
+    def read(dim=None):
         from .mesh.read import read_mesh
-        res = read_mesh(path, scale=ms["scale"], thickness=ms["thickness"])
+        res = read_mesh(path, scale=ms["scale"], dim=dim, thickness=ms["thickness"])
         return res.mesh, list(res.warnings)
-    return _MESHES.get(key, read)
+    mesh, warnings = _MESHES.get(key, read)
+    if ms["dim"] is not None and mesh.dim != ms["dim"]:
+        read(ms["dim"])  # the reader says why the file is not a dim-D mesh
+    return mesh, warnings
+
+
+def _mesh_path(file: str, base_dir) -> Path:
+    path = Path(file).expanduser()
+    return path if path.is_absolute() else Path(base_dir or ".") / path
 
 
 def _boundary(mesh: Mesh, bd: dict, hold_z: bool) -> Boundary:

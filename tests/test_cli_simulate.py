@@ -31,7 +31,7 @@ def test_simulate_preset_writes_tables(tmp_path, capsys):
     code, stdout, err = run_cli(capsys, "simulate", "--preset", "paper-case-2", "--out", out)
     assert code == 0, err
     assert "peak total bottom force" in stdout and "wall time" in stdout
-    assert stdout.startswith("semi-implicit (modal solver): 401 samples,")
+    assert stdout.startswith("semi-implicit (modal): 401 samples, 2135 steps, step 0.1 s;")
     f = pd.read_parquet(out / "forces.parquet")
     assert list(f.columns) == ["t", "node", "fx", "fy", "fz"]
     n = pd.read_parquet(out / "nodes.parquet")
@@ -39,7 +39,7 @@ def test_simulate_preset_writes_tables(tmp_path, capsys):
     d = pd.read_parquet(out / "displacements.parquet")
     assert list(d.columns) == ["t", "node", "ux", "uy", "uz"]
     run = json.loads((out / "run.json").read_text())
-    assert run["method"] == "semi-implicit" and run["effects"]["inertia"] is True and "solver=modal" in run["notes"]
+    assert run["method"] == "semi-implicit" and run["effects"]["inertia"] is True and run["solver"] == "modal"
     assert run["scene"]["material"]["E"] == 300.0 and "numba" in run["versions"]
     # the body presses down on the support: positive normal force during push
     tot = f.groupby("t")["fy"].sum()
@@ -73,8 +73,8 @@ def test_overwrite(tmp_path, capsys):
 
 
 BAD = [
-    ("[mesh]\nnodez = 3\n", "Error: mesh.nodez: unknown key (allowed: dim, nodes, spacing, diagonal, thickness, hold_z)"),
-    ("[meshes]\n", "Error: meshes: unknown section (allowed: mesh, material, protocol, effects, integrator, output)"),
+    ("[mesh]\nnodez = 3\n", "Error: mesh.nodez: unknown key (allowed: file, scale, dim, nodes, spacing, diagonal, thickness, hold_z)"),
+    ("[meshes]\n", "Error: meshes: unknown section (allowed: mesh, boundary, material, protocol, effects, integrator, output)"),
     ("[material]\nE = 'soft'\n", "Error: material.E: must be an integer or a number (got str 'soft')"),
     ("[material]\nE = 0.0\n", "Error: material.E: must be > 0 (got 0.0)"),
     ("[material]\nc1 = -1.0\n", "Error: material.c1: must be > 0 (got -1.0)"),

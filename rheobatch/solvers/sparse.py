@@ -185,9 +185,10 @@ class _LibraryFactor:
             s.set_iparm(8, 0)  # no iterative refinement: a direct SPD solve needs none
             self.A = sp.triu(A, format="csr")
             self.A.sort_indices()
-            s.factorize(self.A)
-            if s.get_iparm(30) != 0 or s.get_iparm(22) + s.get_iparm(23) == 0:  # pragma: no cover
-                raise SimulationError(f"{what}: system matrix is not positive definite")
+            try:
+                s.factorize(self.A)
+            except pypardiso.pardiso_wrapper.PyPardisoError as e:
+                raise SimulationError(f"{what}: system matrix is not positive definite (PARDISO: {e})") from None
             s.set_phase(33)
         else:
             from scipy.sparse.linalg import splu

@@ -1,0 +1,136 @@
+"""Scenes: the new keys (mesh.file, boundary, material.regions) resolve, validate and
+reproduce the built-in box; bad values are one-line errors naming the key."""
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import rheobatch as rb
+from rheobatch.errors import InputError
+from rheobatch.simulate import simulate
+
+from .conftest import rel_err, small_scene
+
+CYL = Path(__file__).resolve().parents[1] / "examples" / "cylinder"
+
+
+def _write_box(tmp_path, name="box.msh", shuffle=True):
+    """The 3 x 3 x 3 box of small_scene written by meshio with shuffled node numbers and
+    physical groups bottom/top as triangles."""
+    meshio = pytest.importorskip("meshio")
+    m = small_scene().mesh
+    rng = np.random.default_rng(3)
+    perm = rng.permutation(m.n_nodes) if shuffle else np.arange(m.n_nodes)
+    new = np.empty_like(perm)
+    new[perm] = np.arange(m.n_nodes)  # old node i is written at position new[i]
+    pts = m.coords[perm]
+    tets = new[m.conn][rng.permutation(m.n_elem)]
+    faces = {}
+    for name_, nodes in (("bottom", m.bottom_nodes), ("top", m.top_nodes)):
+        tri = [new[t] for t in _faces_on(m, nodes)]
+        faces[name_] = np.array(tri)
+    cells = [("tetra", tets), ("triangle", faces["bottom"]), ("triangle", faces["top"])]
+    phys = [np.full(len(tets), 3), np.full(len(faces["bottom"]), 1), np.full(len(faces["top"]), 2)]
+    mesh = meshio.Mesh(pts, cells, cell_data={"gmsh:physical": phys, "gmsh:geometrical": phys},
+                       field_data={"bottom": np.array([1, 2]), "top": np.array([2, 2]), "body": np.array([3, 3])})
+    path = tmp_path / name
+    meshio.write(path, mesh, file_format="gmsh22", binary=False)
+    return path, perm
+
+
+def _faces_on(m, nodes):
+    on = np.zeros(m.n_nodes, bool)
+    on[nodes] = True
+    out = []
+    for tet in m.conn:
+        for skip in range(4):
+            f = np.delete(tet, skip)
+            if on[f].all():
+                out.append(f)
+    return out
+
+
+@pytest.mark.parametrize("case", ["paper-case-1", "paper-case-2"])
+def test_mesh_file_with_shuffled_nodes_reproduces_the_box(tmp_path, case):
+    path, perm = _write_box(tmp_path)
+    base = rb.scene.preset_dict(case)
+    base["mesh"] = {"nodes": [3, 3, 3], "spacing": [0.02] * 3}
+    base["integrator"] = {"dt": 0.5}
+    box = rb.from_dict(base)
+    base["mesh"] = {"file": path.name}
+    filed = rb.from_dict(base, base_dir=tmp_path)
+    assert filed.raw["mesh"]["file"] == str(path.resolve())
+    a, b = simulate(box), simulate(filed)
+    # node i of the box is file node position new[i]; match support nodes by coordinates
+    order_a = np.lexsort(box.mesh.coords[box.boundary.support].T)
+    order_b = np.lexsort(filed.mesh.coords[filed.boundary.support].T)
+    fa = a.forces[:, order_a]
+    fb = b.forces[:, order_b]
+    assert np.abs(fa - fb).max() <= 1e-12 * np.abs(fa).max()
+    ua = a.u_final[np.lexsort(box.mesh.coords.T)]
+    ub = b.u_final[np.lexsort(filed.mesh.coords.T)]
+    assert np.abs(ua - ub).max() <= 1e-12 * np.abs(ua).max()
+
+
+def test_relative_mesh_file_resolves_against_the_scene_folder(tmp_path):
+    d = tmp_path / "specimen"
+    d.mkdir()
+    shutil.copy(CYL / "cylinder.msh", d / "c.msh")
+    (d / "scene.toml").write_text('[mesh]\nfile = "c.msh"\nscale = 0.001\n[protocol]\ndepth = 0.002\n'
+                                  "t_push = 8.0\nt_keep = 6.0\n")
+    sc = rb.load(d / "scene.toml")
+    assert sc.mesh.n_elem == 3979 and sc.height == pytest.approx(0.02)
+    assert set(sc.mesh.node_sets) >= {"bottom", "top", "side"} and "gel" in sc.mesh.cell_sets
+    # the resolved scene names the file absolutely, so run.json rebuilds it from anywhere
+    again = rb.from_dict(sc.to_dict())
+    assert again.mesh is sc.mesh  # read once per process
+
+
+def test_box_keys_cannot_be_combined_with_a_file():
+    with pytest.raises(InputError, match=r"^mesh.nodes: describes the built-in box; it cannot be combined"):
+        rb.from_dict({"mesh": {"file": "x.msh", "nodes": [3, 3, 3]}})
+
+
+def test_regions_by_cell_set_equal_layers(tmp_path):
+    """Two regions named by cell sets give the same body as two layers."""
+    sc = small_scene(effects={"inertia": False})
+    m = sc.mesh
+    yc = m.coords[m.conn][:, :, 1].mean(axis=1)
+    lower = np.flatnonzero(yc <= 0.02)
+    upper = np.flatnonzero(yc > 0.02)
+    import dataclasses
+    mesh2 = m.with_sets(cell_sets={"soft": lower, "hard": upper})
+    lay = sc.replace(material={"layers": [{"y_top": 0.02, "E": 150.0}, {"y_top": 0.04, "c2": 900.0}]})
+    d = sc.to_dict()
+    d["material"]["regions"] = [{"name": "soft", "E": 150.0}, {"name": "hard", "c2": 900.0}]
+    from rheobatch import scene as scn
+    names, elem_region, material = scn._regions(mesh2, scn.resolve(d)["material"], sc.effects, sc.boundary)
+    reg = dataclasses.replace(sc, mesh=mesh2, regions=names, elem_region=elem_region, material=material)
+    a = simulate(lay, "quasi-static")
+    b = simulate(reg, "quasi-static")
+    assert rel_err(a.forces, b.forces) < 1e-13
+    with pytest.raises(InputError, match=r"^material.regions\[0\].name: the mesh has no cell set 'gel'"):
+        small_scene(material={"regions": [{"name": "gel", "E": 3.0}]})
+
+
+@pytest.mark.parametrize("bad,msg", [
+    ({"boundary": {"plate_lateral": "glued"}}, "boundary.plate_lateral: must be 'bonded' or 'free' (got 'glued')"),
+    ({"boundary": {"support": 3}}, "boundary.support: must be a string or a table (got int 3)"),
+    ({"boundary": {"support": {"axis": "w", "side": "min"}}}, "boundary.support.axis: must be one of x, y, z"),
+    ({"boundary": {"support": {"axis": "y", "side": "low"}}}, "boundary.support.side: must be 'min' or 'max'"),
+    ({"boundary": {"support": {"axis": "y", "side": "min", "gap": 1}}}, "boundary.support.gap: unknown key"),
+    ({"boundary": {"support": "top"}}, "boundary.plate: shares 9 node(s) with boundary.support"),
+    ({"boundary": {"plate": {"axis": "y", "side": "min"}, "support": {"axis": "y", "side": "max"}}}, None),
+    ({"material": {"density": -5.0}, "effects": {"inertia": False}}, "material.density: must be >= 0 (got -5.0)"),
+    ({"mesh": {"nodes": [200, 200, 200]}}, "mesh.nodes: 47,283,594 elements and 8,000,000 nodes need about 310 GiB, over the limit of"),
+])
+def test_scene_errors(bad, msg):
+    if msg is None:  # a plate at the bottom pushing up onto a top support is fine
+        sc = small_scene(**bad)
+        assert sc.boundary.direction == 1
+        assert simulate(sc, "closed-form").fy.max() > 0
+        return
+    with pytest.raises(InputError) as e:
+        small_scene(**bad)
+    assert str(e.value).startswith(msg), str(e.value)
