@@ -217,7 +217,7 @@ def resolve_method(scene, method: str | None = None) -> tuple[str, bool, list[st
                      "true)")
     if method == "auto":
         if not inertia and scene.material.uniform and eff.constraints == "exact" and \
-                scene.material.is_three_element():
+                scene.material.poisson() is not None:
             method = "closed-form"
         else:
             method = "semi-implicit" if inertia else "quasi-static"
@@ -228,6 +228,8 @@ def resolve_method(scene, method: str | None = None) -> tuple[str, bool, list[st
     if method == "closed-form":
         if not scene.material.uniform:
             raise InputError("integrator.method", "closed-form needs a uniform material (no layers or regions)")
+        if scene.material.poisson() is None:
+            raise InputError("integrator.method", "closed-form needs branches that share one Poisson ratio")
         if eff.constraints != "exact":
             raise InputError("integrator.method", "closed-form needs effects.constraints = 'exact'")
     if method == "reference" and eff.constraints != "exact":

@@ -60,7 +60,9 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "layers": ((list,), None, "-", "optional layers along y, bottom to top: "
                    "tables with y_top [m] and any of E, c1, c2, poisson, density"),
         "regions": ((list,), None, "-", "optional parameters by region: tables with name (a cell set of the "
-                    "mesh, e.g. a gmsh physical group) and any of E, c1, c2, poisson, density"),
+                    "mesh, e.g. a gmsh physical group) and any of E, c1, c2, poisson, density, branches"),
+        "branches": ((list,), None, "-", "optional parallel branches instead of E, c1, c2: tables with kind "
+                     "(three-element, spring, dashpot, voigt, maxwell), its parameters and optionally poisson"),
     },
     "protocol": {
         "depth": ((int, float), 0.006, "m", "push depth d of the plate, 0 < d < body extent along the push axis"),
@@ -95,8 +97,9 @@ SCHEMA: dict[str, dict[str, tuple]] = {
     },
 }
 MATERIAL_KEYS = ("E", "c1", "c2", "poisson", "density")
-LAYER_KEYS = {"y_top", *MATERIAL_KEYS}
-REGION_KEYS = {"name", *MATERIAL_KEYS}
+LAYER_KEYS = {"y_top", "branches", *MATERIAL_KEYS}
+REGION_KEYS = {"name", "branches", *MATERIAL_KEYS}
+BRANCH_UNITS = {"E": "Pa", "c1": "Pa*s", "c2": "Pa*s", "c": "Pa*s"}
 BOX_KEYS = ("dim", "nodes", "spacing", "diagonal")
 
 
@@ -201,22 +204,19 @@ class Scene:
             if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)):
                 raise InputError(f"material.{k}", f"must be a number (got {type(v).__name__} {v!r})")
             mat[k] = float(v)
+        if mat.get("branches") and any(k in values for k in ("E", "c1", "c2")):
+            raise InputError("material.E", "the body is given by material.branches; its E, c1, c2 are per branch")
         extra = self.raw["material"]["layers"] or self.raw["material"]["regions"] or []
-        base = _region_material(mat)
-        check_region("material.", base, self.effects)
         out = []
         for name in self.regions:
             if name == "body":
-                out.append(base)
+                out.append(_region_material(mat, "material.", self.effects))
                 continue
             if name.startswith("layer") and self.raw["material"]["layers"]:
                 item = extra[int(name[5:])]
             else:
                 item = next(r for r in extra if r["name"] == name)
-            merged = {k: item.get(k, mat[k]) for k in MATERIAL_KEYS}
-            rm = _region_material(merged)
-            check_region(f"material.{name}.", rm, self.effects)
-            out.append(rm)
+            out.append(_region_material(_merged(mat, item), f"material.{name}.", self.effects))
         return Material(tuple(out))
 
     @property
@@ -315,8 +315,17 @@ def resolve(d: dict) -> dict:
                 raise InputError(f"{fld}.{need}", "is required" + (" (top of the layer, m)" if key == "layers"
                                                                  else " (a cell set of the mesh)"))
             for k, v in item.items():
-                _check_type(f"{fld}.{k}", v, (str,) if k == "name" else (int, float))
-            items[n] = {k: (v if k == "name" else float(v)) for k, v in item.items()}
+                _check_type(f"{fld}.{k}", v, (str,) if k == "name" else (list,) if k == "branches" else (int, float))
+            items[n] = {k: (v if k == "name" else _branch_tables(v, f"{fld}.branches") if k == "branches"
+                            else float(v)) for k, v in item.items()}
+    if out["material"]["branches"] is not None:
+        given = d.get("material", {})
+        for k in ("E", "c1", "c2"):
+            if given.get(k) is not None:
+                raise InputError(f"material.{k}", "the body is given by material.branches; put the parameters in "
+                                 "its branch tables")
+            out["material"][k] = None
+        out["material"]["branches"] = _branch_tables(out["material"]["branches"], "material.branches")
     for k in ("support", "plate"):
         spec = out["boundary"][k]
         if isinstance(spec, dict):
@@ -326,39 +335,91 @@ def resolve(d: dict) -> dict:
 
 
 # ------------------------------------------------------------------ values
-def check_region(prefix: str, r: RegionMaterial, eff: Effects):
-    for b in r.branches:
-        _check_branch(prefix, b, eff)
-    if eff.inertia or r.density != 0:
+def _branch_tables(items, fld: str) -> list[dict]:
+    """Check the keys and types of branch tables; values are checked with the material."""
+    from .models import KINDS
+    if not items:
+        raise InputError(fld, "needs at least one branch table")
+    out = []
+    for n, b in enumerate(items):
+        f = f"{fld}[{n}]"
+        if not isinstance(b, dict):
+            raise InputError(f, "must be a table with kind and its parameters")
+        kind = b.get("kind")
+        if kind not in KINDS:
+            raise InputError(f"{f}.kind", f"must be one of {', '.join(KINDS)} (got {kind!r})")
+        allowed = ("kind", *KINDS[kind], "poisson")
+        for k in b:
+            if k not in allowed:
+                raise InputError(f"{f}.{k}", f"unknown key for a {kind} branch (allowed: {', '.join(allowed[1:])})")
+        for k in KINDS[kind]:
+            if k not in b:
+                raise InputError(f"{f}.{k}", f"is required for a {kind} branch [{BRANCH_UNITS[k]}]")
+        res = {"kind": kind}
+        for k in allowed[1:]:
+            if k in b:
+                _check_type(f"{f}.{k}", b[k], (int, float))
+                res[k] = float(b[k])
+        out.append(res)
+    return out
+
+
+def _region_material(m: dict, prefix: str = "material.", effects: Effects | None = None) -> RegionMaterial:
+    """The material of one region from its (merged) keys, checked when effects are given."""
+    from .models import KINDS
+    if m.get("branches"):
+        branches = []
+        for n, b in enumerate(m["branches"]):
+            br = Branch(b["kind"], tuple(b[k] for k in KINDS[b["kind"]]), b.get("poisson", m["poisson"]))
+            if effects is not None:
+                _check_branch(f"{prefix}branches[{n}].", br, effects)
+            branches.append(br)
+        r = RegionMaterial(tuple(branches), float(m["density"]))
+    else:
+        r = RegionMaterial((Branch.three_element(m["E"], m["c1"], m["c2"], m["poisson"]),), float(m["density"]))
+        if effects is not None:
+            _check_branch(prefix, r.branches[0], effects)
+    if effects is not None:
+        _check_density(prefix, r.density, effects)
+    return r
+
+
+def _check_density(prefix: str, rho: float, eff: Effects):
+    if eff.inertia or rho != 0:
         # a negative density is wrong whether or not inertia is simulated
-        _positive(f"{prefix}density", r.density, allow_zero=not eff.inertia)
+        _positive(f"{prefix}density", rho, allow_zero=not eff.inertia)
+
+
+def check_region(prefix: str, r: RegionMaterial, eff: Effects):
+    for n, b in enumerate(r.branches):
+        _check_branch(prefix if len(r.branches) == 1 and b.kind == "three-element" else f"{prefix}branches[{n}].",
+                      b, eff)
+    _check_density(prefix, r.density, eff)
 
 
 def _check_branch(prefix: str, b: Branch, eff: Effects):
+    from .models import KINDS
     if b.kind == "three-element":
         _positive(f"{prefix}E", b.get("E"))
-        if eff.voigt_viscosity:
-            _positive(f"{prefix}c1", b.get("c1"))
-        else:
-            _positive(f"{prefix}c1", b.get("c1"), allow_zero=True)
-        if eff.plastic_flow:
-            _positive(f"{prefix}c2", b.get("c2"))
-        else:
-            _positive(f"{prefix}c2", b.get("c2"), allow_zero=True)
+        _positive(f"{prefix}c1", b.get("c1"), allow_zero=not eff.voigt_viscosity)
+        _positive(f"{prefix}c2", b.get("c2"), allow_zero=not eff.plastic_flow)
     else:
-        for name, v in zip(_kind_params(b), b.values):
+        for name, v in zip(KINDS[b.kind], b.values):
             _positive(f"{prefix}{name}", v)
     if not (-1.0 < b.poisson < 0.5):
         raise InputError(f"{prefix}poisson", f"must be in (-1, 0.5) (got {b.poisson!r})")
 
 
-def _kind_params(b: Branch):
-    from .models import KINDS
-    return KINDS[b.kind]
+MERGED_KEYS = (*MATERIAL_KEYS, "branches")
 
 
-def _region_material(m: dict) -> RegionMaterial:
-    return RegionMaterial((Branch.three_element(m["E"], m["c1"], m["c2"], m["poisson"]),), float(m["density"]))
+def _merged(base: dict, item: dict) -> dict:
+    """A layer's or region's keys over the base material: a layer that gives E, c1 or c2 of a
+    branch body, or branches, replaces what it names."""
+    if base.get("branches") and any(k in item for k in ("E", "c1", "c2")):
+        raise InputError("material.regions", "the body is given by material.branches: give a region or layer its "
+                         "own branches, not E, c1, c2")
+    return {k: item.get(k, base.get(k)) for k in MERGED_KEYS}
 
 
 def from_dict(d: dict, base_dir: str | os.PathLike | None = None) -> Scene:
@@ -390,7 +451,7 @@ def from_dict(d: dict, base_dir: str | os.PathLike | None = None) -> Scene:
     effects = Effects(inertia=eff["inertia"], voigt_viscosity=eff["voigt_viscosity"],
                       plastic_flow=eff["plastic_flow"], release=eff["release"],
                       constraints=eff["constraints"], omega=eff["omega"] if eff["constraints"] == "lagrange" else 0.0)
-    check_region("material.", _region_material(mat), effects)
+    _region_material(mat, "material.", effects)
     _positive("protocol.depth", pr["depth"])
     _positive("protocol.t_push", pr["t_push"])
     _positive("protocol.t_keep", pr["t_keep"], allow_zero=True)
@@ -406,6 +467,9 @@ def from_dict(d: dict, base_dir: str | os.PathLike | None = None) -> Scene:
     _positive("integrator.max_steps", it["max_steps"])
     if not (0 < it["rtol"] < 1):
         raise InputError("integrator.rtol", f"must be in (0, 1) (got {it['rtol']!r})")
+    if it["solver"] == "dense":
+        raise InputError("integrator.solver", "'dense' was replaced by 'sparse' (the same scheme and numbers, "
+                         "with sparse factorizations); use 'sparse' or 'auto'")
     if it["solver"] not in SOLVERS:
         raise InputError("integrator.solver", f"must be one of {', '.join(SOLVERS)} (got {it['solver']!r})")
     _positive("output.dt", outp["dt"])
@@ -497,9 +561,9 @@ def _regions(mesh: Mesh, mat: dict, effects: Effects, boundary: Boundary):
     if layers and regions:
         raise InputError("material.regions", "give material.layers or material.regions, not both")
     if not layers and not regions:
-        return ("body",), np.zeros(ne, np.int64), Material((_region_material(mat),))
+        return ("body",), np.zeros(ne, np.int64), Material((_region_material(mat, "material.", effects),))
     elem_region = np.zeros(ne, np.int64)
-    names, mats = ["body"], [_region_material(mat)]
+    names, mats = ["body"], [_region_material(mat, "material.", effects)]
     if layers:
         yc = mesh.coords[mesh.conn][:, :, 1].mean(axis=1)
         y0 = float(mesh.coords[:, 1].min())
@@ -511,9 +575,7 @@ def _regions(mesh: Mesh, mat: dict, effects: Effects, boundary: Boundary):
             if top <= lo:
                 raise InputError(f"material.layers[{n}].y_top",
                                  f"must increase bottom to top (> {lo - y0:g} m, got {layer['y_top']:g})")
-            merged = {k: layer.get(k, mat[k]) for k in MATERIAL_KEYS}
-            rm = _region_material(merged)
-            check_region(f"material.layers[{n}].", rm, effects)
+            rm = _region_material(_merged(mat, layer), f"material.layers[{n}].", effects)
             sel = (yc > lo) & (yc <= top) & ~assigned
             names.append(f"layer{n}")
             mats.append(rm)
@@ -533,9 +595,7 @@ def _regions(mesh: Mesh, mat: dict, effects: Effects, boundary: Boundary):
             if name in seen:
                 raise InputError(f"material.regions[{n}].name", f"region {name!r} is listed twice")
             seen.add(name)
-            merged = {k: reg.get(k, mat[k]) for k in MATERIAL_KEYS}
-            rm = _region_material(merged)
-            check_region(f"material.regions[{n}].", rm, effects)
+            rm = _region_material(_merged(mat, reg), f"material.regions[{n}].", effects)
             names.append(name)
             mats.append(rm)
             elem_region[mesh.cell_sets[name]] = len(mats) - 1

@@ -56,64 +56,107 @@ def _unit_pattern(plan, nu: float):
     return phi, Kphi
 
 
-def amplitude(plan, material: Material, t: np.ndarray):
-    """(d(t), s(t), s'(t), w(t)): plate displacement, dashpot amplitude, its rate, and the
-    displacement amplitude of the pattern (m or m/s), at times t [s]."""
-    eff = plan.effects
-    pr = plan.scene.protocol
-    b = material.regions[0].branches[0]
-    E, c1, c2 = b.moduli(eff)
-    V, tp, tk, d = pr.speed, pr.t_push, pr.t_keep, pr.depth
+def branch_scalars(material: Material, effects):
+    """Young-type (k, k1, k2) of every branch of a uniform body (k2 = inf: no dashpot strain)."""
+    return [b.moduli(effects) for b in material.regions[0].branches]
+
+
+def response(branches, protocol, t: np.ndarray):
+    """(sigma(t), w(t)): the stress amplitude [Pa] of the 1D parallel model (the sum of its
+    branches' stresses, in units of the unit-modulus pattern K1 phi) and the plate-displacement
+    amplitude w(t) [m] of the pattern, at times t [s] (model notes sections 5 and 8).
+
+    Push and keep prescribe w = d(t), so each branch evolves on its own:
+      dashpot strain s_b' = alpha_b (w - s_b) + beta_b w',  sigma_b = kap_b (w - s_b) + eta_b w'
+      (a branch without one: sigma_b = k_b w + k1_b w').
+    Release frees the plate: the body is stress free, sum_b sigma_b = 0, a linear ODE in
+    (w, s_b) solved exactly by matrix exponentials (an algebraic constraint on w when no
+    branch is viscous at once).  Values at a phase boundary are the left limit."""
+    V, tp, tk, d = protocol.speed, protocol.t_push, protocol.t_keep, protocol.depth
     t = np.asarray(t, float)
     push = t <= tp
     keep = (t > tp) & (t <= tp + tk)
     rel = t > tp + tk
-    dd = np.where(push, V * t, d)
-    w = dd.copy()
+    tau_p = np.minimum(t, tp)
+    tau_k = np.clip(t - tp, 0.0, tk)
+    sigma = np.zeros_like(t)
+    w = np.where(push, V * tau_p, d)
+    iv = []  # (kap, eta, alpha, beta, s at the release start)
+    kap_sum = eta_sum = 0.0
     with np.errstate(over="ignore", under="ignore"):
-        if np.isfinite(c2):
-            a = E / (c1 + c2)
-            ea = -np.expm1(-a * tp)
-            s_p = V * tp - (V / a) * (1 - a * c1 / E) * ea
-            s = np.where(push, V * t - (V / a) * (1 - a * c1 / E) * (-np.expm1(-a * np.minimum(t, tp))), 0.0)
-            ds = np.where(push, V + (a * c1 * V / E - V) * np.exp(-a * np.minimum(t, tp)), 0.0)
-            tau = np.maximum(t - tp, 0.0)
-            s = np.where(keep | rel, d - (d - s_p) * np.exp(-a * np.minimum(tau, tk)), s)
-            ds = np.where(keep, a * (d - s_p) * np.exp(-a * tau), ds)
-            s_r = d - (d - s_p) * np.exp(-a * tk)
-        else:
-            s = np.zeros_like(t)
-            ds = np.zeros_like(t)
-            s_r = 0.0
-        tr = np.maximum(t - tp - tk, 0.0)
-        if c1 > 0:
-            w = np.where(rel, s_r + (d - s_r) * np.exp(-(E / c1) * tr), w)
-        else:
-            w = np.where(rel, s_r, w)
-    return dd, s, ds, w
+        for k, k1, k2 in branches:
+            if np.isfinite(k2):
+                s_ = k1 + k2
+                kap, eta, alpha, beta = k * k2 / s_, k1 * k2 / s_, k / s_, k1 / s_
+                ea = -np.expm1(-alpha * tau_p)
+                s_push = V * tau_p - V * (1 - beta) / alpha * ea
+                s_p = V * tp - V * (1 - beta) / alpha * (-np.expm1(-alpha * tp))
+                s_keep = d - (d - s_p) * np.exp(-alpha * tau_k)
+                sig_push = k2 * V * (1 - (1 - beta) * np.exp(-alpha * tau_p))
+                sig_keep = k2 * alpha * (d - s_p) * np.exp(-alpha * tau_k)
+                sigma += np.where(push, sig_push, np.where(keep, sig_keep, 0.0))
+                iv.append((kap, eta, alpha, beta, float(d - (d - s_p) * np.exp(-alpha * tk))))
+                kap_sum += kap
+                eta_sum += eta
+            else:
+                sigma += np.where(push, k * V * tau_p + k1 * V, np.where(keep, k * d, 0.0))
+                kap_sum += k
+                eta_sum += k1
+    sigma[0] = 0.0  # initial state at rest
+    if rel.any():
+        w[rel] = _release(iv, kap_sum, eta_sum, d, t[rel] - tp - tk)
+    return sigma, w
+
+
+def _release(iv, kap_sum, eta_sum, d, tau):
+    """w(tau) of the stress-free recovery."""
+    n = len(iv)
+    if n == 0:  # no dashpot strains: sum k w + k1 w' = 0
+        return d * np.exp(-(kap_sum / eta_sum) * tau) if eta_sum > 0 else np.zeros_like(tau)
+    kap = np.array([b[0] for b in iv])
+    alpha = np.array([b[2] for b in iv])
+    beta = np.array([b[3] for b in iv])
+    s0 = np.array([b[4] for b in iv])
+    if eta_sum > 0:
+        # x = (w, s_1..s_n): w' = (-K w + kap.s)/Eta, s_b' = alpha_b (w - s_b) + beta_b w'
+        A = np.zeros((n + 1, n + 1))
+        A[0, 0] = -kap_sum / eta_sum
+        A[0, 1:] = kap / eta_sum
+        A[1:, 0] = alpha + beta * A[0, 0]
+        A[1:, 1:] = -np.diag(alpha) + beta[:, None] * A[0, 1:][None, :]
+        x0 = np.concatenate([[d], s0])
+        return _propagate(A, x0, tau)[:, 0]
+    # no instantaneous viscosity: w = kap.s / K at once; s_b' = alpha_b (w - s_b)
+    L = kap / kap_sum
+    A = np.diag(-alpha) + alpha[:, None] * L[None, :]
+    return _propagate(A, s0, tau) @ L
+
+
+def _propagate(A, x0, tau):
+    """x(tau_i) = expm(A tau_i) x0 for increasing tau, one exponential per distinct interval."""
+    from scipy.linalg import expm
+    out = np.empty((len(tau), len(x0)))
+    x, prev, cache = x0, 0.0, {}
+    for i, ti in enumerate(tau):
+        h = float(ti - prev)
+        key = round(h, 12)
+        if key not in cache:
+            cache[key] = expm(A * h)
+        x = cache[key] @ x
+        out[i] = x
+        prev = ti
+    return out
 
 
 def run_set(plan, material: Material, rows: np.ndarray):
-    """(forces (nt, n_rec), displacements (n_u, ndof), extra) of one uniform material."""
-    if not material.is_three_element():
-        raise SimulationError("closed-form: only the three-element model has a closed form here")
-    nu = material.regions[0].branches[0].poisson
+    """(forces (nt, n_rec), displacements (n_u, ndof), extra) of one uniform material whose
+    branches share one Poisson ratio."""
+    nu = material.poisson()
+    if nu is None or not material.uniform:
+        raise SimulationError("closed-form needs a uniform body whose branches share one Poisson ratio")
     phi, K1phi = unit_pattern(plan, nu)
-    b = material.regions[0].branches[0]
-    E, c1, c2 = b.moduli(plan.effects)
-    times = plan.times
-    pr = plan.scene.protocol
-    Kb = K1phi[plan.record_dofs] * E  # K(E) phi at the support
-    dd, s, ds, w = amplitude(plan, material, times)
-    # at a phase boundary the recorded value is the left limit (end of the phase)
-    if np.isfinite(c2):
-        amp = (c2 / E) * ds
-    else:
-        rate = np.where(times <= pr.t_push, pr.speed, 0.0)
-        amp = np.where(times <= pr.t_push + pr.t_keep, dd + (c1 / E) * rate, 0.0)
-    amp = np.where(times > pr.t_push + pr.t_keep, 0.0, amp)
-    amp[0] = 0.0  # initial state at rest
-    forces = amp[:, None] * Kb[None, :]
+    sigma, w = response(branch_scalars(material, plan.effects), plan.scene.protocol, plan.times)
+    forces = sigma[:, None] * K1phi[plan.record_dofs][None, :]
     keep = np.flatnonzero(rows >= 0)
     disp = np.zeros((len(keep), len(phi)))
     disp[rows[keep]] = w[keep, None] * phi[None, :]
