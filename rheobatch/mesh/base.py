@@ -134,6 +134,16 @@ class Mesh:
         tol = 1e-12 * max(1.0, self.extent(axis)) if tol is None else tol
         return np.flatnonzero(np.abs(c - ref) <= tol)
 
+    @cached_property
+    def surface_nodes(self) -> np.ndarray:
+        """Nodes on the outer surface (faces of exactly one element): what a 3D scanner sees."""
+        nen = self.conn.shape[1]
+        faces = np.sort(np.concatenate([np.delete(self.conn, k, axis=1) for k in range(nen)]), axis=1)
+        uniq, counts = np.unique(faces, axis=0, return_counts=True)
+        out = np.unique(uniq[counts == 1])
+        out.flags.writeable = False
+        return out
+
     # ------------------------------------------------------------ geometry
     @cached_property
     def _geometry(self):

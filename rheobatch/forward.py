@@ -1,0 +1,115 @@
+"""The forward map of model updating: named material parameters -> the simulated observables
+(support forces per node or in total, final displacements of all or of the surface nodes,
+displacement histories of tracked nodes), for many parameter sets in one batched run.
+
+The scene's own run plan is used, with its effects (inertia on means inertia is simulated),
+but with the step plan frozen at the start material: the graded phase starts follow c1/E,
+and a step plan that moved with the parameters would make the map jump (a relative change of
+1e-7 in E can add steps and change a finite-difference derivative five-fold).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import InputError
+from .models import Material
+from .models.parameters import Parameter, layout, values, with_values
+
+
+@dataclass(frozen=True, eq=False)
+class Observed:
+    """What was measured, on the plan's record times.
+
+    forces: "nodes" (per support node), "total" (one load cell) or "none"; t_index: the records
+    the force samples are at; disp: "final", "surface" or "none" (final displacements of these
+    nodes); track_nodes / track_index: nodes and records of displacement histories."""
+
+    forces: str = "nodes"
+    t_index: np.ndarray | None = None
+    disp: str = "final"
+    disp_nodes: np.ndarray | None = None
+    track_nodes: np.ndarray | None = None
+    track_index: np.ndarray | None = None
+
+
+@dataclass(eq=False)
+class ForwardModel:
+    scene: object
+    observed: Observed
+    method: str | None = None
+    template: Material | None = None
+    threads: int = 1
+    params: list = field(default_factory=list)
+    n_runs: int = 0
+
+    def __post_init__(self):
+        from .plan import prepare
+        self.template = self.template or self.scene.material
+        self._plan = prepare(self.scene, self.method)
+        self.plan = self._plan.freeze(self.template)
+        self.params = layout(self.template, self.scene.regions)
+
+    def refine_at(self, vals: dict) -> bool:
+        """Re-freeze the step plan at these values if they need finer start steps than the
+        frozen plan has (the fit then resolves the fitted body's Voigt lag); True if it did.
+        A plan that differs only in how long the fine steps last is kept: at 6 c1/E the lag
+        has decayed either way, and moving the plan with the parameters would make the
+        fitted point depend on which side of a step-count boundary it lands."""
+        new = self._plan.freeze(self.material(vals))
+        finest = lambda p: min(s.dt for s in p.frozen_steps if s.n_steps > 1)  # noqa: E731
+        if finest(new) < finest(self.plan) * (1 - 1e-9):
+            self.plan = new
+            return True
+        return False
+
+    @property
+    def names(self) -> list[str]:
+        return [p.name for p in self.params]
+
+    def start(self) -> dict:
+        return values(self.template, self.params)
+
+    def parameter(self, name: str) -> Parameter:
+        for p in self.params:
+            if p.name == name:
+                return p
+        raise InputError("--fix", f"unknown parameter {name!r} (this body has: {', '.join(self.names)})")
+
+    def material(self, vals: dict) -> Material:
+        return with_values(self.template, self.params, vals)
+
+    def simulate(self, sets: list[dict]):
+        """BatchResult of the parameter sets (failed sets have ok False)."""
+        from .runner import run
+        self.n_runs += len(sets)
+        store = self.observed.track_nodes is not None and len(self.observed.track_nodes) > 0
+        return run(self.plan, [self.material(v) for v in sets], threads=self.threads, store_u=store, fail="record")
+
+    def observables(self, res, i: int) -> dict:
+        """The simulated counterparts of the observed quantities for set i."""
+        ob = self.observed
+        out = {}
+        if ob.forces != "none":
+            f = res.fy[i][ob.t_index]
+            out["forces"] = f.sum(axis=1, keepdims=True) if ob.forces == "total" else f
+        if ob.disp != "none":
+            out["disp"] = res.u_final[i][ob.disp_nodes]
+        if ob.track_nodes is not None and len(ob.track_nodes):
+            out["track"] = res.displacements[i][ob.track_index][:, ob.track_nodes]
+        return out
+
+    def record_index(self, times: np.ndarray, what: str) -> np.ndarray:
+        """Indices of the plan's record times at the given sample times (which must be record
+        times: set output.dt to the sampling interval)."""
+        t = self.plan.times
+        idx = np.searchsorted(t, times - 1e-9 * max(1.0, float(t[-1])))
+        idx = np.clip(idx, 0, len(t) - 1)
+        bad = np.abs(t[idx] - times) > 1e-6 * max(1.0, float(t[-1]))
+        if bad.any():
+            k = int(np.flatnonzero(bad)[0])
+            raise InputError(f"{what}:t", f"sample time {times[k]:g} s is not a simulated output time; set the "
+                             "scene's output.dt to the sampling interval (outputs fall every output.dt from each "
+                             "phase start and at each phase end)")
+        return idx

@@ -1,0 +1,532 @@
+"""Model updating (FEMU): fit the simulator itself to measured forces and displacements by
+weighted least squares, with standard errors, correlations and an identifiability verdict.
+
+    fit(scene, data, FitOptions(...)) -> FitResult
+
+The forward map is the scene's own run (rheobatch.forward.ForwardModel: its effects, a step
+plan frozen at the start).  The fit works in log coordinates for moduli and viscosities and
+in the Poisson ratio itself (bounded to (-1, 0.5)), with scipy's trust-region reflective
+least_squares.  Jacobians are forward finite differences: the p perturbed parameter sets run
+as one batch.  The start is the closed-form estimate (Eq. 9 -> 8 -> 14) where its data exist
+(per-node forces and final displacements of a uniform three-element body), otherwise the best
+point of a small Latin-hypercube search around the scene's material.
+
+Residuals: (simulated - measured) / sigma, per force sample (per node or total) and per
+displacement component.  sigma_force [N] and sigma_disp [m] are the noise levels; where not
+given they are estimated from the residuals of a first fit (each group's RMS) and the fit is
+repeated with them, so the weights and the covariance follow the data.  sigma_force_rel adds
+a noise proportional to the reading (a sensor whose error is a fraction of its value).
+
+Uncertainty: cov = (J^T J)^-1 of the weighted residuals at the solution (Gauss-Newton);
+standard errors and correlations follow.  Identifiability: the singular values of J (columns
+in log units for moduli, in units of 0.1 for the Poisson ratio); a direction whose singular
+value is below IDENT_RCOND times the largest is poorly determined, and the parameters it
+mixes are named.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import InputError, SimulationError
+from .forward import ForwardModel, Observed
+from .models.parameters import POISSON_BOUNDS
+
+IDENT_RCOND = 1e-4
+POISSON_SCALE = 0.1  # a change of the Poisson ratio comparable to a 10 % change of a modulus
+FD_STEP = 1e-6  # forward-difference step, in fit coordinates
+MAX_NFEV = 60
+LHS_POINTS = 16
+FLOOR_REL = 1e-12  # an absolute force noise floor under a relative one, so zero forces keep a weight
+LOG_RANGE = 30.0  # the fit stays within e^30 of its start in every log coordinate
+
+
+@dataclass
+class Data:
+    """Measured data on the scene's record times (SI units).
+
+    times (nt,) [s]; forces: (nt, nb) normal support forces per node [N], compression > 0,
+    or (nt, 1) a total force, or None; nodes (nb,) support nodes of the per-node forces;
+    u_final (n_nodes, dim) [m] or None; disp_nodes: the nodes u_final covers (default all);
+    track_times, track_nodes, track_u (n_t, n_track, dim): displacement histories or None."""
+
+    times: np.ndarray | None = None
+    forces: np.ndarray | None = None
+    nodes: np.ndarray | None = None
+    u_final: np.ndarray | None = None
+    disp_nodes: np.ndarray | None = None
+    track_times: np.ndarray | None = None
+    track_nodes: np.ndarray | None = None
+    track_u: np.ndarray | None = None
+    truth: dict | None = None
+
+
+@dataclass
+class FitOptions:
+    forces: str = "nodes"  # nodes | total | none
+    displacements: str = "final"  # final | surface | none
+    sigma_force: float | None = None  # [N]
+    sigma_force_rel: float = 0.0  # fraction of the reading
+    sigma_disp: float | None = None  # [m]
+    fix: dict = field(default_factory=dict)
+    start: dict | None = None
+    method: str | None = None
+    threads: int = 1
+    seed: int = 0
+
+
+@dataclass
+class FitResult:
+    values: dict
+    stderr: dict
+    correlation: np.ndarray
+    names: list
+    identifiable: dict
+    directions: list  # poorly determined directions, one sentence each
+    fixed: dict
+    n_forward_runs: int
+    n_jacobians: int
+    iterations: int
+    cost: float
+    status: str
+    wall_time_s: float
+    start: dict
+    start_from: str
+    sigma_force: float | None
+    sigma_disp: float | None
+    singular_values: list
+    n_residuals: int
+    chi2: float
+    residual_rms: dict  # per data group and phase, in units of sigma
+    units: dict = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return all(self.identifiable.values())
+
+    def aic_bic(self) -> tuple[float, float]:
+        """Akaike and Bayesian information criteria of the weighted fit (Gaussian errors with
+        the sigmas used): chi2 + 2 p and chi2 + p ln n."""
+        p = len(self.names)
+        return self.chi2 + 2 * p, self.chi2 + p * math.log(max(self.n_residuals, 1))
+
+
+class _Problem:
+    """Residuals and Jacobians in fit coordinates, sharing batched forward runs."""
+
+    def __init__(self, fm: ForwardModel, data: Data, opts: FitOptions, free: list, sig_f: float, sig_u: float,
+                 f_scale_rel: np.ndarray | None):
+        self.fm, self.data, self.opts = fm, data, opts
+        self.free = free  # Parameter objects that are fitted
+        self.sig_f, self.sig_u = sig_f, sig_u
+        self.f_rel = f_scale_rel
+        self.fixed = dict(opts.fix)
+        self.cache: dict = {}
+        self.n_jac = 0
+        y = []
+        if data.forces is not None and opts.forces != "none":
+            y.append(self._force_data())
+        if data.u_final is not None and opts.displacements != "none":
+            y.append(np.asarray(data.u_final, float)[self._disp_sel()].ravel())
+        if data.track_u is not None:
+            y.append(np.asarray(data.track_u, float).ravel())
+        self.y = np.concatenate(y) if y else np.zeros(0)
+
+    # ------------------------------------------------------------ coordinates
+    def to_values(self, x: np.ndarray) -> dict:
+        v = dict(self.fixed)
+        for p, xi in zip(self.free, x):
+            v[p.name] = math.exp(xi) if p.positive else xi * POISSON_SCALE
+        return v
+
+    def to_x(self, vals: dict) -> np.ndarray:
+        return np.array([math.log(vals[p.name]) if p.positive else vals[p.name] / POISSON_SCALE for p in self.free])
+
+    def bounds(self):
+        lo = [-np.inf if p.positive else POISSON_BOUNDS[0] / POISSON_SCALE for p in self.free]
+        hi = [np.inf if p.positive else POISSON_BOUNDS[1] / POISSON_SCALE for p in self.free]
+        return np.array(lo), np.array(hi)
+
+    # ------------------------------------------------------------ data and residuals
+    def _force_data(self):
+        f = np.asarray(self.data.forces, float)
+        if self.opts.forces == "total" and f.shape[1] > 1:
+            f = f.sum(axis=1, keepdims=True)
+        return f.ravel()
+
+    def _disp_sel(self):
+        return self.fm.observed.disp_nodes
+
+    def weights(self) -> np.ndarray:
+        w = []
+        if self.data.forces is not None and self.opts.forces != "none":
+            n = self._force_data().size
+            if self.f_rel is not None and self.opts.sigma_force_rel > 0:
+                s = np.sqrt(self.sig_f ** 2 + (self.opts.sigma_force_rel * self.f_rel) ** 2)
+            else:
+                s = np.full(n, self.sig_f)
+            w.append(1.0 / s)
+        if self.data.u_final is not None and self.opts.displacements != "none":
+            w.append(np.full(np.asarray(self.data.u_final)[self._disp_sel()].size, 1.0 / self.sig_u))
+        if self.data.track_u is not None:
+            w.append(np.full(np.asarray(self.data.track_u).size, 1.0 / self.sig_u))
+        return np.concatenate(w) if w else np.zeros(0)
+
+    def predictions(self, sets: list[dict]) -> list[np.ndarray]:
+        res = self.fm.simulate(sets)
+        out = []
+        for i in range(len(sets)):
+            if not res.ok[i]:
+                out.append(None)
+                continue
+            ob = self.fm.observables(res, i)
+            parts = [ob[k].ravel() for k in ("forces", "disp", "track") if k in ob]
+            out.append(np.concatenate(parts))
+        return out
+
+    def residual(self, x: np.ndarray) -> np.ndarray:
+        key = x.tobytes()
+        if key not in self.cache:
+            self.cache = {key: self.predictions([self.to_values(x)])[0]}
+        pred = self.cache[key]
+        if pred is None:  # an unstable or folded run: push the optimizer away
+            return np.full(self.y.size, 1e6)
+        return (pred - self.y) * self.weights()
+
+    def jacobian(self, x: np.ndarray) -> np.ndarray:
+        self.n_jac += 1
+        r0 = self.residual(x)
+        sets = []
+        hs = []
+        lo, hi = self.bounds()
+        for k in range(len(x)):
+            h = FD_STEP * max(1.0, abs(x[k])) if not self.free[k].positive else FD_STEP
+            if x[k] + h > hi[k]:
+                h = -h
+            xp = x.copy()
+            xp[k] += h
+            sets.append(self.to_values(xp))
+            hs.append(h)
+        preds = self.predictions(sets)
+        w = self.weights()
+        J = np.empty((r0.size, len(x)))
+        for k, (p, h) in enumerate(zip(preds, hs)):
+            if p is None:
+                raise SimulationError(f"fit: the forward run failed next to {self.to_values(x)}")
+            J[:, k] = ((p - self.y) * w - r0) / h
+        return J
+
+
+def observed_for(scene, data: Data, opts: FitOptions, fm_plan_times=None) -> Observed:
+    """The Observed layout of the data (validated against the scene)."""
+    if opts.forces not in ("nodes", "total", "none"):
+        raise InputError("--forces", f"must be nodes, total or none (got {opts.forces!r})")
+    if opts.displacements not in ("final", "surface", "none"):
+        raise InputError("--displacements", f"must be final, surface or none (got {opts.displacements!r})")
+    if opts.forces != "none" and data.forces is None:
+        raise InputError("--forces", f"{opts.forces} forces were asked for but the data have none")
+    if opts.displacements != "none" and data.u_final is None:
+        raise InputError("--displacements", f"{opts.displacements} displacements were asked for but the data have "
+                         "no final displacements (nodes file)")
+    if opts.forces == "nodes" and data.forces is not None and data.forces.shape[1] == 1 and \
+            len(scene.boundary.support) > 1:
+        raise InputError("--forces", "the data hold one total force; use --forces total")
+    disp_nodes = None
+    if opts.displacements == "final":
+        disp_nodes = np.arange(scene.mesh.n_nodes) if data.disp_nodes is None else np.asarray(data.disp_nodes)
+    elif opts.displacements == "surface":
+        disp_nodes = scene.mesh.surface_nodes if data.disp_nodes is None else \
+            np.intersect1d(np.asarray(data.disp_nodes), scene.mesh.surface_nodes)
+    return Observed(forces=opts.forces, disp=opts.displacements, disp_nodes=disp_nodes,
+                    track_nodes=None if data.track_nodes is None else np.asarray(data.track_nodes))
+
+
+def fit(scene, data: Data, opts: FitOptions | None = None) -> FitResult:
+    """Fit the scene's material parameters to the data."""
+    t_start = time.perf_counter()
+    opts = opts or FitOptions()
+    ob = observed_for(scene, data, opts)
+    fm = ForwardModel(scene, ob, method=opts.method, threads=opts.threads)
+    if data.forces is not None and opts.forces != "none":
+        if data.times is None:
+            raise InputError("forces:t", "the force samples need their times")
+        ob = Observed(**{**ob.__dict__, "t_index": fm.record_index(np.asarray(data.times, float), "forces")})
+    if data.track_u is not None:
+        ob = Observed(**{**ob.__dict__, "track_index": fm.record_index(np.asarray(data.track_times, float),
+                                                                        "tracks")})
+    fm.observed = ob
+    names = fm.names
+    for k, v in opts.fix.items():
+        p = fm.parameter(k)
+        _check_value(p, v, "--fix")
+    free = [p for p in fm.params if p.name not in opts.fix]
+    if not free:
+        raise InputError("--fix", "every parameter is fixed; nothing to fit")
+    start, start_from = _start(scene, data, opts, fm, free)
+    for k, v in opts.fix.items():
+        start[k] = float(v)
+    res = _fit_free(fm, data, opts, free, start)
+    held, held_dirs = {}, []
+    if not all(res["ident"].values()):
+        # a parameter the data cannot determine is held at its start: the others are fitted
+        # given it, and the result says it was not identified (not a number the data never fixed)
+        held = {k: start[k] for k, ok in res["ident"].items() if not ok}
+        held_dirs = res["directions"]
+        free2 = [p for p in free if p.name not in held]
+        if free2:
+            opts2 = FitOptions(**{**opts.__dict__, "fix": {**opts.fix, **held}})
+            res = _fit_free(fm, data, opts2, free2, {**start, **held}, runs=res)
+            free = free2
+    vals, se, corr, ident, directions, sv = (res[k] for k in ("vals", "se", "corr", "ident", "directions", "sv"))
+    sol, r, prob, n_jac, iterations, sig_f, sig_u = (res[k] for k in ("sol", "r", "prob", "n_jac", "iterations",
+                                                                     "sig_f", "sig_u"))
+    stderr = {p.name: s_ for p, s_ in zip(free, se)}
+    for k in opts.fix:
+        stderr[k] = 0.0
+    for k in held:
+        stderr[k] = math.nan
+        ident[k] = False
+    directions = held_dirs + directions
+    _plausible(vals, fm)
+    return FitResult(
+        values={n: vals[n] for n in names}, stderr={n: stderr[n] for n in names}, correlation=corr,
+        names=[p.name for p in free], identifiable=ident, directions=directions,
+        fixed={k: v for k, v in opts.fix.items() if k not in held},
+        n_forward_runs=fm.n_runs, n_jacobians=n_jac, iterations=iterations, cost=float(0.5 * r @ r),
+        status=sol.message, wall_time_s=time.perf_counter() - t_start, start=start, start_from=start_from,
+        sigma_force=sig_f if data.forces is not None and opts.forces != "none" else None,
+        sigma_disp=sig_u if data.u_final is not None and opts.displacements != "none" else None,
+        singular_values=sv.tolist(), n_residuals=int(r.size), chi2=float(r @ r),
+        residual_rms=_phase_rms(prob, r, fm), units={p.name: p.unit for p in fm.params})
+
+
+def _inside(x, lo, hi):
+    """x moved strictly inside [lo, hi] (least_squares needs a feasible start)."""
+    pad = 1e-9 * np.maximum(1.0, np.abs(x))
+    return np.minimum(np.maximum(x, lo + pad), hi - pad)
+
+
+def _fit_free(fm, data: Data, opts: FitOptions, free: list, start: dict, runs: dict | None = None) -> dict:
+    """Fit the free parameters from start; returns the solution and its uncertainty."""
+    from scipy.optimize import least_squares
+    f_peak = float(np.max(np.abs(data.forces))) if data.forces is not None else 1.0
+    u_peak = float(np.max(np.abs(data.u_final))) if data.u_final is not None else 1.0
+    # provisional noise levels: 1e-3 of each group's peak (also the scale of the
+    # identifiability test, which must not depend on how noisy each group happens to be)
+    unit_f, unit_u = 1e-3 * f_peak, 1e-3 * u_peak
+    sig_f = opts.sigma_force if opts.sigma_force is not None else \
+        (FLOOR_REL * f_peak if opts.sigma_force_rel > 0 else unit_f)
+    sig_u = opts.sigma_disp if opts.sigma_disp is not None else unit_u
+    estimate = (opts.sigma_force is None and data.forces is not None and opts.forces != "none") or \
+        (opts.sigma_disp is None and data.u_final is not None and opts.displacements != "none") or \
+        opts.sigma_force_rel > 0
+    f_rel = None
+    x = None
+    n_jac = iterations = 0
+    sol = None
+    for _ in range(4):
+        prob = _Problem(fm, data, opts, free, sig_f, sig_u, f_rel)
+        if x is None:
+            lo, hi = prob.bounds()
+            xs = prob.to_x(start)
+            lo, hi = np.maximum(lo, xs - LOG_RANGE), np.minimum(hi, xs + LOG_RANGE)
+        x0 = _inside(prob.to_x(start) if x is None else x, lo, hi)
+        sol = least_squares(prob.residual, x0, jac=prob.jacobian, bounds=(lo, hi), method="trf", x_scale="jac",
+                            ftol=1e-14, xtol=1e-14, gtol=1e-14, max_nfev=MAX_NFEV)
+        x = sol.x
+        n_jac += prob.n_jac
+        iterations += int(sol.nfev)
+        vals = prob.to_values(x)
+        replanned = fm.refine_at(vals)
+        if not estimate and not replanned:
+            break
+        if estimate:
+            r = prob.residual(x)
+            if opts.sigma_force_rel > 0:
+                pred = prob.predictions([vals])[0]
+                nf = prob._force_data().size if data.forces is not None and opts.forces != "none" else 0
+                f_rel = np.abs(pred[:nf]) if pred is not None else None
+            groups = _groups(prob)
+            new_f, new_u = sig_f, sig_u
+            if opts.sigma_force is None and opts.sigma_force_rel == 0 and "forces" in groups:
+                g = groups["forces"]
+                new_f = max(float(np.sqrt(np.mean((r[g] * prob.sig_f) ** 2))), 1e-14 * f_peak)
+            if opts.sigma_disp is None and "disp" in groups:
+                g = groups["disp"]
+                new_u = max(float(np.sqrt(np.mean((r[g] * prob.sig_u) ** 2))), 1e-14 * u_peak)
+            settled = abs(new_f / sig_f - 1) < 0.05 and abs(new_u / sig_u - 1) < 0.05
+            sig_f, sig_u = new_f, new_u
+            if settled and not replanned:
+                break
+    prob = _Problem(fm, data, opts, free, sig_f, sig_u, f_rel)
+    r = prob.residual(x)
+    J = prob.jacobian(x)
+    unit = _Problem(fm, data, opts, free, unit_f, unit_u, None)
+    unit.cache = {}
+    J_unit = unit.jacobian(x)
+    n_jac += 2
+    vals = prob.to_values(x)
+    se, corr = _covariance(J, free, vals)
+    ident, directions, sv = _identifiability(J_unit, free)
+    if runs is not None:
+        n_jac += runs["n_jac"]
+        iterations += runs["iterations"]
+    return dict(vals=vals, se=se, corr=corr, ident=ident, directions=directions, sv=sv, sol=sol, r=r, prob=prob,
+                n_jac=n_jac, iterations=iterations, sig_f=sig_f, sig_u=sig_u)
+
+
+def _groups(prob: _Problem) -> dict:
+    out = {}
+    k = 0
+    if prob.data.forces is not None and prob.opts.forces != "none":
+        n = prob._force_data().size
+        out["forces"] = slice(k, k + n)
+        k += n
+    if prob.data.u_final is not None and prob.opts.displacements != "none":
+        n = np.asarray(prob.data.u_final)[prob._disp_sel()].size
+        out["disp"] = slice(k, k + n)
+        k += n
+    if prob.data.track_u is not None:
+        out["track"] = slice(k, k + np.asarray(prob.data.track_u).size)
+    return out
+
+
+def _phase_rms(prob: _Problem, r: np.ndarray, fm: ForwardModel) -> dict:
+    """RMS of the weighted residuals per data group and, for time series, per phase."""
+    out = {}
+    groups = _groups(prob)
+    times = fm.plan.times
+    phase = fm.plan.phase_of_times()
+    names = [p.name for p in fm.plan.phases]
+    for g, sl in groups.items():
+        rg = r[sl]
+        out[g] = float(np.sqrt(np.mean(rg ** 2))) if rg.size else 0.0
+        if g == "forces":
+            idx = fm.observed.t_index
+            per = rg.reshape(len(idx), -1)
+            for i, nm in enumerate(names):
+                sel = phase[idx] == i
+                if sel.any():
+                    out[f"forces/{nm}"] = float(np.sqrt(np.mean(per[sel] ** 2)))
+        if g == "track":
+            idx = fm.observed.track_index
+            per = rg.reshape(len(idx), -1)
+            for i, nm in enumerate(names):
+                sel = phase[idx] == i
+                if sel.any():
+                    out[f"track/{nm}"] = float(np.sqrt(np.mean(per[sel] ** 2)))
+    del times
+    return out
+
+
+def _covariance(J: np.ndarray, free: list, vals: dict):
+    """Standard errors (in the parameters' units) and the correlation matrix from the
+    Gauss-Newton covariance (J^T J)^-1 of the weighted residuals."""
+    U, s, Vt = np.linalg.svd(J, full_matrices=False)
+    smax = s.max() if s.size else 1.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = np.where(s > 1e-300 * max(smax, 1e-300), 1.0 / s**2, np.inf)
+    cov_x = (Vt.T * inv) @ Vt
+    se_x = np.sqrt(np.maximum(np.diag(cov_x), 0.0))
+    se = np.array([vals[p.name] * se_x[i] if p.positive else se_x[i] * POISSON_SCALE for i, p in enumerate(free)])
+    d = np.where((se_x > 0) & np.isfinite(se_x), se_x, 1.0)
+    corr = cov_x / d[:, None] / d[None, :]
+    return se, corr
+
+
+def _identifiability(J: np.ndarray, free: list):
+    """(identifiable by name, the poorly determined directions in words, relative singular
+    values).  J is weighted at 1e-3 of each data group's peak, with columns per log unit of a
+    modulus and per POISSON_SCALE of a Poisson ratio, so the test measures relative
+    sensitivity, not how noisy the data are."""
+    U, s, Vt = np.linalg.svd(J, full_matrices=False)
+    smax = s.max() if s.size else 1.0
+    ident = {p.name: True for p in free}
+    directions = []
+    for k in np.flatnonzero(s < IDENT_RCOND * smax):
+        v = Vt[k]
+        # the parameters that carry the direction are the ones not identified; the rest of it
+        # says what they trade off against
+        involved = [free[i] for i in np.flatnonzero(np.abs(v) > 0.3)]
+        for p in involved:
+            ident[p.name] = False
+        terms = " ".join(f"{v[i]:+.2f} {'log ' if free[i].positive else ''}{free[i].name}"
+                         for i in np.argsort(-np.abs(v)) if abs(v[i]) > 0.05)
+        who = " and ".join(p.name for p in involved)
+        others = [free[i].name for i in np.flatnonzero((np.abs(v) > 0.05) & (np.abs(v) <= 0.3))]
+        against = f": it trades off against {', '.join(others)}" if others else ""
+        directions.append(f"{who} not identifiable from these data{against} (direction {terms}; singular value "
+                          f"{s[k] / smax:.2e} of the largest)")
+    return ident, directions, s / smax
+
+
+def _check_value(p, v, fld: str):
+    try:
+        v = float(v)
+    except (TypeError, ValueError):
+        raise InputError(fld, f"{p.name} must be a number (got {v!r})") from None
+    if not math.isfinite(v):
+        raise InputError(fld, f"{p.name} must be finite (got {v!r})")
+    if p.positive and v <= 0:
+        raise InputError(fld, f"{p.name} must be > 0 [{p.unit}] (got {v:g})")
+    if not p.positive and not (POISSON_BOUNDS[0] <= v <= POISSON_BOUNDS[1]):
+        raise InputError(fld, f"{p.name} must be in (-1, 0.5) (got {v:g})")
+
+
+def _plausible(vals: dict, fm: ForwardModel):
+    for p in fm.params:
+        v = vals[p.name]
+        if (p.positive and not v > 0) or (not p.positive and not (-1 < v < 0.5)) or not math.isfinite(v):
+            raise SimulationError(f"fit: {p.name} = {v:g} lies outside physics")
+
+
+def _start(scene, data: Data, opts: FitOptions, fm: ForwardModel, free: list) -> tuple[dict, str]:
+    """(start values, how they were found)."""
+    if opts.start is not None:
+        return {**fm.start(), **opts.start}, "given"
+    if (data.forces is not None and opts.forces == "nodes" and data.u_final is not None and scene.material.uniform
+            and scene.material.is_three_element() and data.times is not None):
+        try:
+            from .identify import identify
+            pr = scene.protocol
+            est = identify(data.times, data.forces, data.u_final, scene.mesh, pr.t_push, pr.t_keep,
+                           nodes=data.nodes)
+            v = est.values
+            if all(math.isfinite(v[k]) for k in ("E", "c1", "c2", "gamma")) and v["E"] > 0 and v["c1"] > 0 and \
+                    v["c2"] > 0 and -1 < v["gamma"] < 0.5:
+                return dict(E=v["E"], c1=v["c1"], c2=v["c2"], gamma=v["gamma"]), "closed-form estimate"
+        except (InputError, SimulationError, np.linalg.LinAlgError, ValueError):
+            pass
+    return _lhs_start(fm, data, opts, free)
+
+
+def _lhs_start(fm: ForwardModel, data: Data, opts: FitOptions, free: list) -> tuple[dict, str]:
+    """The best of a Latin-hypercube sample: moduli within a factor 10 of the scene's values
+    (log-uniform), Poisson ratios in [0.05, 0.48]; one batched run."""
+    rng = np.random.default_rng(opts.seed)
+    base = fm.start()
+    n = LHS_POINTS
+    sets = []
+    cols = {}
+    for p in free:
+        u = (rng.permutation(n) + rng.random(n)) / n
+        cols[p.name] = base[p.name] * 10 ** (2 * u - 1) if p.positive else 0.05 + 0.43 * u
+    for i in range(n):
+        v = dict(base)
+        v.update({k: float(c[i]) for k, c in cols.items()})
+        v.update(opts.fix)
+        sets.append(v)
+    sets.append({**base, **opts.fix})
+    f_peak = float(np.max(np.abs(data.forces))) if data.forces is not None else 1.0
+    u_peak = float(np.max(np.abs(data.u_final))) if data.u_final is not None else 1.0
+    prob = _Problem(fm, data, opts, free, opts.sigma_force or 1e-3 * f_peak, opts.sigma_disp or 1e-3 * u_peak, None)
+    preds = prob.predictions(sets)
+    w = prob.weights()
+    costs = [np.inf if p is None else float(np.sum(((p - prob.y) * w) ** 2)) for p in preds]
+    best = int(np.argmin(costs))
+    if not np.isfinite(costs[best]):
+        raise SimulationError("fit: every start point of the Latin-hypercube search failed to run")
+    return sets[best], f"best of {len(sets)} Latin-hypercube points"
