@@ -15,6 +15,7 @@ from .._cache import one_blas_thread
 from ..errors import SimulationError
 from ..kernels import ldl
 from ..models import Material, lame
+from ..models.exact import phi1
 from . import sparse
 
 SOLVER = "one sparse elastic solve"
@@ -88,14 +89,13 @@ def response(branches, protocol, t: np.ndarray):
             if np.isfinite(k2):
                 s_ = k1 + k2
                 kap, eta, alpha, beta = k * k2 / s_, k1 * k2 / s_, k / s_, k1 / s_
-                ea = -np.expm1(-alpha * tau_p)
-                s_push = V * tau_p - V * (1 - beta) / alpha * ea
-                s_p = V * tp - V * (1 - beta) / alpha * (-np.expm1(-alpha * tp))
-                s_keep = d - (d - s_p) * np.exp(-alpha * tau_k)
-                sig_push = k2 * V * (1 - (1 - beta) * np.exp(-alpha * tau_p))
-                sig_keep = k2 * alpha * (d - s_p) * np.exp(-alpha * tau_k)
+                # written without differences of nearly equal terms, so a huge c2 (a branch
+                # close to Kelvin-Voigt) keeps its digits: 1 - (1 - beta) e^-x = beta e^-x - expm1(-x)
+                sig_push = V * (eta * np.exp(-alpha * tau_p) - k2 * np.expm1(-alpha * tau_p))
+                gap_p = V * tp * (1 - beta) * float(phi1(np.array([alpha * tp]))[0])  # d - s(t_p)
+                sig_keep = k2 * alpha * gap_p * np.exp(-alpha * tau_k)
                 sigma += np.where(push, sig_push, np.where(keep, sig_keep, 0.0))
-                iv.append((kap, eta, alpha, beta, float(d - (d - s_p) * np.exp(-alpha * tk))))
+                iv.append((kap, eta, alpha, beta, float(d - gap_p * np.exp(-alpha * tk))))
                 kap_sum += kap
                 eta_sum += eta
             else:
