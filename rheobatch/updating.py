@@ -35,7 +35,8 @@ from .errors import InputError, SimulationError
 from .forward import ForwardModel, Observed
 from .models.parameters import POISSON_BOUNDS
 
-IDENT_RCOND = 1e-4
+IDENT_RCOND = 1e-5
+IDENT_SE_LOG = 1.0  # a parameter known only to within a factor e (at the data's noise) is not identified
 POISSON_SCALE = 0.1  # a change of the Poisson ratio comparable to a 10 % change of a modulus
 FD_STEP = 1e-6  # forward-difference step, in fit coordinates
 MAX_NFEV = 60
@@ -102,6 +103,7 @@ class FitResult:
     chi2: float
     residual_rms: dict  # per data group and phase, in units of sigma
     units: dict = field(default_factory=dict)
+    group_rss: dict = field(default_factory=dict)  # per data group: (n, sum of squared raw residuals)
 
     @property
     def ok(self) -> bool:
@@ -300,7 +302,8 @@ def fit(scene, data: Data, opts: FitOptions | None = None) -> FitResult:
         sigma_force=sig_f if data.forces is not None and opts.forces != "none" else None,
         sigma_disp=sig_u if data.u_final is not None and opts.displacements != "none" else None,
         singular_values=sv.tolist(), n_residuals=int(r.size), chi2=float(r @ r),
-        residual_rms=_phase_rms(prob, r, fm), units={p.name: p.unit for p in fm.params})
+        residual_rms=_phase_rms(prob, r, fm), units={p.name: p.unit for p in fm.params},
+        group_rss=_group_rss(prob, r))
 
 
 def _inside(x, lo, hi):
@@ -357,7 +360,11 @@ def _fit_free(fm, data: Data, opts: FitOptions, free: list, start: dict, runs: d
             if opts.sigma_disp is None and "disp" in groups:
                 g = groups["disp"]
                 new_u = max(float(np.sqrt(np.mean((r[g] * prob.sig_u) ** 2))), 1e-14 * u_peak)
-            settled = abs(new_f / sig_f - 1) < 0.05 and abs(new_u / sig_u - 1) < 0.05
+            # only the ratio of the groups' noise levels moves the solution (one common factor
+            # does not); exact data leave both at round-off, where refitting buys nothing
+            two = len(groups) > 1
+            exact = new_f <= 1e-9 * f_peak and new_u <= 1e-9 * u_peak
+            settled = not two or exact or abs((new_f / new_u) / (sig_f / sig_u) - 1) < 0.1
             sig_f, sig_u = new_f, new_u
             if settled and not replanned:
                 break
@@ -371,11 +378,28 @@ def _fit_free(fm, data: Data, opts: FitOptions, free: list, start: dict, runs: d
     vals = prob.to_values(x)
     se, corr = _covariance(J, free, vals)
     ident, directions, sv = _identifiability(J_unit, free)
+    for i, p in enumerate(free):
+        # practical identifiability: at the data's noise the parameter is known only within
+        # a factor e (moduli) or 0.1 (Poisson ratio)
+        rel = se[i] / vals[p.name] if p.positive else se[i] / POISSON_SCALE
+        if ident[p.name] and not rel <= IDENT_SE_LOG:
+            ident[p.name] = False
+            directions.append(f"{p.name} not identifiable at this noise level (standard error {se[i]:.3g} "
+                              f"{p.unit} for {vals[p.name]:.4g})")
     if runs is not None:
         n_jac += runs["n_jac"]
         iterations += runs["iterations"]
     return dict(vals=vals, se=se, corr=corr, ident=ident, directions=directions, sv=sv, sol=sol, r=r, prob=prob,
                 n_jac=n_jac, iterations=iterations, sig_f=sig_f, sig_u=sig_u)
+
+
+def _group_rss(prob: _Problem, r: np.ndarray) -> dict:
+    w = prob.weights()
+    out = {}
+    for g, sl in _groups(prob).items():
+        raw = r[sl] / w[sl]
+        out[g] = (int(raw.size), float(raw @ raw))
+    return out
 
 
 def _groups(prob: _Problem) -> dict:
@@ -530,3 +554,92 @@ def _lhs_start(fm: ForwardModel, data: Data, opts: FitOptions, free: list) -> tu
     if not np.isfinite(costs[best]):
         raise SimulationError("fit: every start point of the Latin-hypercube search failed to run")
     return sets[best], f"best of {len(sets)} Latin-hypercube points"
+
+
+# ------------------------------------------------------------------ model selection
+CANDIDATES = ("three-element", "three-element+spring", "two-three-element", "maxwell+spring", "voigt")
+
+
+def candidate(name: str, scene):
+    """A named candidate model as a Material template (one region), its start values taken from
+    the scene's first three-element branch (or E = 8 Pa, c1 = 5 Pa*s, c2 = 40 Pa*s)."""
+    from .models import Branch, Material, RegionMaterial
+    reg = scene.material.regions[0]
+    te = next((b for b in reg.branches if b.kind == "three-element"), None)
+    E, c1, c2 = (te.values if te is not None else (8.0, 5.0, 40.0))
+    nu = reg.branches[0].poisson
+    kinds = {
+        "three-element": [Branch("three-element", (E, c1, c2), nu)],
+        "three-element+spring": [Branch("three-element", (E, c1, c2), nu), Branch("spring", (E / 4,), nu)],
+        "two-three-element": [Branch("three-element", (E, c1, c2), nu),
+                              Branch("three-element", (E / 2, 4 * c1, 4 * c2), nu)],
+        "maxwell+spring": [Branch("maxwell", (E, c2), nu), Branch("spring", (E / 4,), nu)],
+        "voigt": [Branch("voigt", (E, c1), nu)],
+    }
+    if name not in kinds:
+        raise InputError("--model", f"unknown model {name!r} (built in: {', '.join(CANDIDATES)}; or a TOML file with "
+                         "[[material.branches]])")
+    return Material((RegionMaterial(tuple(kinds[name]), reg.density),) * len(scene.regions))
+
+
+def model_from_file(path, scene):
+    """A Material template from a TOML file's [material] section (branches or E, c1, c2)."""
+    from .scene import read_toml
+    d = read_toml(path, "model file")
+    raw = scene.to_dict()
+    mat = d.get("material")
+    if not isinstance(mat, dict):
+        raise InputError(str(path), "needs a [material] table (with [[material.branches]] or E, c1, c2)")
+    new = {k: v for k, v in raw["material"].items() if k not in ("E", "c1", "c2", "branches")}
+    new.update(mat)
+    raw["material"] = new
+    from .scene import from_dict
+    return from_dict(raw).material
+
+
+@dataclass
+class Comparison:
+    names: list
+    results: list  # FitResult per model (None where the fit failed)
+    errors: list  # reason per model, or None
+    aic: list
+    bic: list
+
+    def ranking(self, by: str = "bic") -> list[int]:
+        crit = self.bic if by == "bic" else self.aic
+        return sorted(range(len(self.names)), key=lambda i: (not math.isfinite(crit[i]), crit[i]))
+
+
+def information(res: FitResult, n_groups: dict, known_sigma: bool) -> tuple[float, float]:
+    """(AIC, BIC).  With the noise levels given, -2 log L = chi2; with estimated levels, the
+    profile likelihood of each data group, sum_g n_g ln(RSS_g / n_g)."""
+    p = len(res.names)
+    n = res.n_residuals
+    if known_sigma:
+        m2ll = res.chi2
+    else:
+        m2ll = sum(ng * math.log(max(rss / ng, 1e-300)) for ng, rss in n_groups.values())
+    return m2ll + 2 * p, m2ll + p * math.log(max(n, 1))
+
+
+def compare(scene, data: Data, models: list, opts: FitOptions | None = None) -> Comparison:
+    """Fit each (name, Material template) to the same data; rank by AIC and BIC."""
+    opts = opts or FitOptions()
+    names, results, errors, aic, bic = [], [], [], [], []
+    known = opts.sigma_force is not None or opts.sigma_force_rel > 0
+    known = known and (opts.sigma_disp is not None or data.u_final is None or opts.displacements == "none")
+    for name, template in models:
+        names.append(name)
+        try:
+            sc = scene.with_material(template)
+            res = fit(sc, data, FitOptions(**{**opts.__dict__, "start": None}))
+            results.append(res)
+            errors.append(None)
+            a, b = information(res, res.group_rss, known)
+        except (InputError, SimulationError) as e:
+            results.append(None)
+            errors.append(str(e))
+            a = b = math.inf
+        aic.append(a)
+        bic.append(b)
+    return Comparison(names, results, errors, aic, bic)

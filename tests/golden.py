@@ -1,13 +1,16 @@
 """Golden reference solutions the tests compare against, stored in tests/data/ so the suite
 does not rerun slow integrators.
 
-Regenerate (about 40 s):  python -m tests.golden
+Regenerate (about 40 s for the paper cases, 10 min for the bias points on a quiet machine):
+    python -m tests.golden [paper] [bias]
 The slow test tests/test_golden.py::test_stored_references_regenerate recomputes them and
 checks them against the stored copies.
 
 - paper_reference.npz: both paper cases (inertia on, rho = 1000 kg/m^3) by the reference
   integrator (Radau, rtol 1e-7): times [s], total normal support force [N], per-node normal
   force [N] and final displacements [m].
+- bias_points_reference.npz: 20 random points of the bias grid (bias_points()), same
+  integrator: times [s] and total normal support force [N]; they validate integrator.dt = "auto".
 - golden_pre_refactor.npz/.json: outputs of the code before the run-plan refactor (commit
   5055b50, made by a script run against that commit), kept to show the refactor reproduces them.
 """
@@ -36,12 +39,58 @@ def compute_paper_reference() -> dict:
     return out
 
 
+BIAS_POINTS = DATA / "bias_points_reference.npz"
+N_BIAS_POINTS = 20
+
+
+def bias_points(n: int = N_BIAS_POINTS, seed: int = 2026) -> list[dict]:
+    """n random points of the bias study's grid (studies/bias.toml ranges; inertia on, samples
+    every 1 s), as material and protocol values."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        out.append(dict(E=float(10 ** rng.uniform(np.log10(4), np.log10(16))),
+                        c1=float(10 ** rng.uniform(np.log10(2), np.log10(20))),
+                        c2=float(10 ** rng.uniform(np.log10(20), np.log10(640))),
+                        poisson=float(rng.uniform(0.3, 0.49)),
+                        t_push=float(rng.choice([30.0, 60.0, 120.0])), t_keep=float(rng.choice([15.0, 30.0, 60.0, 120.0]))))
+    return out
+
+
+def bias_point_scene(p: dict):
+    import rheobatch as rb
+    return rb.preset("paper-case-1").replace(
+        material=dict(E=p["E"], c1=p["c1"], c2=p["c2"], poisson=p["poisson"]),
+        protocol=dict(t_push=p["t_push"], t_keep=p["t_keep"], t_release=p["t_keep"]), output={"dt": 1.0})
+
+
+def compute_bias_points_reference() -> dict:
+    from rheobatch.simulate import simulate
+    out = {}
+    for i, p in enumerate(bias_points()):
+        res = simulate(bias_point_scene(p).replace(integrator={"rtol": RTOL}), "reference")
+        out[f"{i}/t"] = res.times
+        out[f"{i}/total_fy"] = res.total_fy
+    return out
+
+
+def load_bias_points_reference() -> list[dict]:
+    z = np.load(BIAS_POINTS)
+    return [dict(point=p, t=z[f"{i}/t"], total_fy=z[f"{i}/total_fy"]) for i, p in enumerate(bias_points())]
+
+
 def load_paper_reference() -> dict:
     z = np.load(PAPER_REFERENCE)
     return {case: {k: z[f"{case}/{k}"] for k in ("t", "total_fy", "fy", "u_final")} for case in CASES}
 
 
 if __name__ == "__main__":
+    import sys
     DATA.mkdir(exist_ok=True)
-    np.savez_compressed(PAPER_REFERENCE, **compute_paper_reference())
-    print(f"wrote {PAPER_REFERENCE}")
+    which = sys.argv[1:] or ["paper", "bias"]
+    if "paper" in which:
+        np.savez_compressed(PAPER_REFERENCE, **compute_paper_reference())
+        print(f"wrote {PAPER_REFERENCE}")
+    if "bias" in which:
+        np.savez_compressed(BIAS_POINTS, **compute_bias_points_reference())
+        print(f"wrote {BIAS_POINTS}")

@@ -133,7 +133,14 @@ def _release(iv, kap_sum, eta_sum, d, tau):
 
 
 def _propagate(A, x0, tau):
-    """x(tau_i) = expm(A tau_i) x0 for increasing tau, one exponential per distinct interval."""
+    """x(tau_i) = expm(A tau_i) x0 for increasing tau.  A is tiny (one row per branch); through
+    its eigenvectors when they are well conditioned (a few microseconds), else one scipy
+    expm per distinct interval."""
+    lam, V = np.linalg.eig(A)
+    if np.linalg.cond(V) < 1e6:
+        c = np.linalg.solve(V, x0.astype(complex))
+        with np.errstate(under="ignore"):
+            return np.real((np.exp(np.outer(tau, lam)) * c[None, :]) @ V.T)
     from scipy.linalg import expm
     out = np.empty((len(tau), len(x0)))
     x, prev, cache = x0, 0.0, {}
