@@ -31,7 +31,6 @@ from threadpoolctl import threadpool_limits
 import rheobatch as rb
 from rheobatch.batch import simulate_batch
 from rheobatch.identify import identify
-from rheobatch.integrators import closed_form, modal
 from rheobatch.simulate import simulate
 
 TARGET = 1e-4
@@ -72,8 +71,9 @@ def sweep_setting(label, make, settings, ref, reps=3, fresh=None):
 
 
 def clear_caches():
-    modal.BASIS_CACHE.clear()
-    closed_form.PATTERN_CACHE.clear()
+    """Empty the mesh's cache (modal bases, elastic patterns, free systems): the cost of the
+    first run for a new Poisson ratio (a new mesh also rebuilds its geometry)."""
+    rb.preset("paper-case-1").mesh.cache.clear()
 
 
 def compile_times():
@@ -139,13 +139,13 @@ def main():
         s_rows, s_best = sweep_setting("semi-implicit (modal)", lambda dt: run(dt, "semi-implicit", "modal"), steps,
                                        ref, fresh=clear_caches)
         rows += s_rows
-        d_rows, d_best = sweep_setting("semi-implicit (dense)", lambda dt: run(dt, "semi-implicit", "dense"),
+        d_rows, d_best = sweep_setting("semi-implicit (sparse)", lambda dt: run(dt, "semi-implicit", "sparse"),
                                        steps[:3], ref)
         rows += d_rows
         q_rows, _ = sweep_setting("quasi-static (modal)", lambda dt: run(dt, "quasi-static", "modal"), [0.5, 0.1], ref,
                                   fresh=clear_caches)
         rows += q_rows
-        q_rows, _ = sweep_setting("quasi-static (dense)", lambda dt: run(dt, "quasi-static", "dense"), [0.5], ref)
+        q_rows, _ = sweep_setting("quasi-static (sparse)", lambda dt: run(dt, "quasi-static", "sparse"), [0.5], ref)
         rows += q_rows
         cf_wall, cf = warm(lambda: simulate(sc, "closed-form"), reps=10)
         cf_fresh, _ = warm(lambda: (clear_caches(), simulate(sc, "closed-form")), reps=10)
@@ -161,7 +161,7 @@ def main():
         for r in rows:
             r["ratio_to_reference_at_1e-4"] = r["wall_s"] / ref_at_target
         report["cases"][case] = dict(rows=rows, chosen=dict(reference=r_best, semi_implicit=s_best,
-                                                            semi_implicit_dense=d_best))
+                                                            semi_implicit_sparse=d_best))
         print(f"\n{case}: reference (rtol 1e-8) {ref_wall:.1f} s")
         print(f"{'integrator':<24}{'setting':>10}{'error/peak':>12}{'wall [ms]':>11}{'fresh [ms]':>12}{'steps':>9}"
               f"{'x ref@1e-4':>12}")

@@ -18,7 +18,7 @@ from collections import namedtuple
 
 import numpy as np
 
-from .._jit import njit
+from .._jit import njit, njit_inline
 from . import ldl
 from .passes import (_constrained_velocity, _copy, _copy2, _inst_force, _mask_constrained, _mean_force, _record, _strain_state,
                      _update)
@@ -38,7 +38,7 @@ def work(ne: int, ndof: int, dim: int, nmax: int) -> Work:
                 np.empty(nmax), np.empty(nmax), np.empty(nmax))
 
 
-@njit
+@njit_inline
 def _initial(geo, mdl, st, rec, w):
     """Strain and rate of the initial state, and its record at t = 0."""
     _strain_state(st.u, geo, w.th, w.ep, w.H)
@@ -48,13 +48,13 @@ def _initial(geo, mdl, st, rec, w):
     _record(0, 0.0, w.F, rec, st.u)
 
 
-@njit
+@njit_inline
 def _segment_free(steps, s):
     fid = steps.free_id[s]
     return steps.free[steps.free_ptr[fid]:steps.free_ptr[fid + 1]]
 
 
-@njit
+@njit_inline
 def _begin(geo, mdl, steps, mass, s, n, st, w):
     """Right-hand side w.rhs[:nf] of step n of segment s (constrained velocities in w.vnew)."""
     dt = steps.dt[s]
@@ -72,7 +72,7 @@ def _begin(geo, mdl, steps, mass, s, n, st, w):
         w.rhs[k] = r
 
 
-@njit
+@njit_inline
 def _end(geo, mdl, steps, s, n, extrap, st, rec, w, io, t0, dt_prev):
     """Take the solved free velocities w.sol[:nf]; update, advance and record.  Returns the
     next record index."""
@@ -98,7 +98,7 @@ def _end(geo, mdl, steps, s, n, extrap, st, rec, w, io, t0, dt_prev):
     return io
 
 
-@njit
+@njit_inline
 def _factor_solve(fac, f, b, x, y):
     p0, p1 = fac.perm_ptr[f], fac.perm_ptr[f + 1]
     ldl._solve(fac.Lp[fac.Lp_ptr[f]:fac.Lp_ptr[f + 1]], fac.Li[fac.L_ptr[f]:fac.L_ptr[f + 1]],

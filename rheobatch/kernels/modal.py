@@ -26,7 +26,7 @@ from collections import namedtuple
 
 import numpy as np
 
-from .._jit import njit, njit_reduce
+from .._jit import njit, njit_inline, njit_reduce
 from .passes import _copy
 
 A1, A2, OMX, CR, KAP, ETA = range(6)
@@ -72,7 +72,7 @@ def _matvec_t(A, x, y):
         k += 1
 
 
-@njit
+@njit_inline
 def _a1_terms(c, slot, lam, q, om, j):
     """sum_b a1_b lam (q - om_b) and sum_b a1_b (q - om_b) at mode j."""
     s = 0.0

@@ -12,14 +12,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._jit import njit
+from .._jit import njit, njit_inline
 from ..models.exact import N_COEF
 from .element import _grad_local, _scatter
 
 A1, A2, OMX, CR, KAP, ETA = range(N_COEF)
 
 
-@njit
+@njit_inline
 def _copy(a, out):
     """out[:] = a as a loop: numba's slice assignment compiles a shape-mismatch error path
     with string formatting that costs seconds of compile time per caller."""
@@ -27,7 +27,7 @@ def _copy(a, out):
         out[i] = a[i]
 
 
-@njit
+@njit_inline
 def _copy2(a, out):
     for i in range(a.shape[0]):
         for j in range(a.shape[1]):
@@ -127,7 +127,7 @@ def _inst_force(geo, coef, region, slot, th, ep, thD, epD, rth, rep, rth_p, rep_
         _scatter(geo.conn, geo.grads, geo.vol, e, sl, smu, F)
 
 
-@njit
+@njit_inline
 def _constrained_velocity(u, v, vnew, cmask, vc, gc0, omega, dt, tau):
     """Velocities of constrained DOFs at the end of a step (free DOFs set to 0).
 
@@ -149,14 +149,14 @@ def _constrained_velocity(u, v, vnew, cmask, vc, gc0, omega, dt, tau):
                 vnew[k] = 0.0
 
 
-@njit
+@njit_inline
 def _mask_constrained(cmask, free):
     cmask[:] = True
     for k in range(free.shape[0]):
         cmask[free[k]] = False
 
 
-@njit
+@njit_inline
 def _record(io, t, F, rec, u):
     rec.t_out[io] = t
     for k in range(rec.dofs.shape[0]):
