@@ -1,4 +1,4 @@
-"""Parquet/JSON outputs, atomic writes, and readers for simulated or measured data.
+"""Parquet/JSON outputs, safe replacement of earlier outputs, and readers for simulated or measured data.
 
 Simulate output folder (SI units; 2D runs write the same columns with z = uz = fz = 0):
   forces.parquet         t [s], node, fx, fy, fz [N]   support reaction on the body at each
@@ -6,15 +6,23 @@ Simulate output folder (SI units; 2D runs write the same columns with z = uz = f
   nodes.parquet          node, x, y, z [m] initial coordinates; ux, uy, uz [m] at the end
   displacements.parquet  t [s], node, ux, uy, uz [m]
   run.json               resolved scene, effects simulated, integrator, dt, steps, wall time, versions
+
+What rheobatch wrote carries a signature {"rheobatch": {"kind": ..., "version": ...}}: in
+run.json (a simulation), spec.json (a sweep or accuracy study), rheobatch.json (a report or
+a VTU export) or the key-value metadata of a single Parquet file (identify --out).
+--overwrite replaces only such a target, and only when it holds nothing rheobatch did not
+write; an empty folder or file may be replaced too.  New outputs are written beside the
+target and swapped in when complete, with the user's umask.
 """
 from __future__ import annotations
 
 import contextlib
+import fnmatch
 import json
 import os
 import platform
+import secrets
 import shutil
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,6 +34,18 @@ from .errors import InputError
 FORCE_COLUMNS = ("t", "node", "fx", "fy", "fz")
 NODE_COLUMNS = ("node", "x", "y", "z", "ux", "uy", "uz")
 DISP_COLUMNS = ("t", "node", "ux", "uy", "uz")
+
+SIGNATURE = "rheobatch"
+# marker file of each kind of folder, and the entries rheobatch writes at its top level
+FOLDER_KINDS = {
+    "simulation": ("run.json", ("forces.parquet", "nodes.parquet", "displacements.parquet", "run.json",
+                                "report", "vtu")),
+    "sweep": ("spec.json", ("spec.json", "results", "report")),
+    "accuracy": ("spec.json", ("spec.json", "results", "pareto.parquet", "report")),
+    "report": ("rheobatch.json", ("rheobatch.json", "report.md", "*.png")),
+    "vtu": ("rheobatch.json", ("rheobatch.json", "run.pvd", "step_*.vtu")),
+}
+MARKER_FILES = ("run.json", "spec.json", "rheobatch.json")
 
 
 def versions() -> dict:
@@ -39,29 +59,139 @@ def versions() -> dict:
                 pyarrow=pyarrow.__version__)
 
 
-def check_out_dir(out: Path, overwrite: bool) -> None:
-    """Refuse an existing output folder unless overwrite, and a place that cannot hold one.
+def signature(kind: str) -> dict:
+    from . import __version__
+    return {"kind": kind, "version": __version__}
 
-    Missing parent folders are fine (they are made when the results are written, so a
-    failed run leaves nothing behind); the nearest existing ancestor must be a writable folder."""
-    out = Path(out)
-    if out.exists() and not overwrite:
-        raise InputError("--out", f"{out} exists; choose a new folder or pass --overwrite")
-    anc = out.resolve().parent
+
+# ------------------------------------------------------------------ what rheobatch wrote
+def folder_kind(folder: Path) -> str | None:
+    """The kind named by the folder's rheobatch signature, or None."""
+    for name in MARKER_FILES:
+        p = Path(folder) / name
+        if p.is_file():
+            try:
+                sig = json.loads(p.read_text()).get(SIGNATURE)
+            except (OSError, ValueError, AttributeError):
+                continue
+            if isinstance(sig, dict) and sig.get("kind") in FOLDER_KINDS:
+                return sig["kind"]
+    return None
+
+
+def _foreign_entry(folder: Path, kind: str) -> str | None:
+    allowed = FOLDER_KINDS[kind][1]
+    for entry in sorted(os.listdir(folder)):
+        if not any(fnmatch.fnmatchcase(entry, pat) for pat in allowed):
+            return entry
+    return None
+
+
+def _check_replaceable_dir(out: Path, shown: Path) -> None:
+    if not any(out.iterdir()):
+        return
+    kind = folder_kind(out)
+    if kind is None:
+        raise InputError("--out", f"{shown} was not written by rheobatch (no run.json, spec.json or rheobatch.json "
+                         "with a rheobatch signature); refusing to replace it: move it or choose another folder")
+    foreign = _foreign_entry(out, kind)
+    if foreign is not None:
+        raise InputError("--out", f"{shown} holds {foreign}, which rheobatch did not write; refusing to replace it: "
+                         "move that file or choose another folder")
+    for root, dirs, _ in os.walk(out):
+        for d in [root, *(os.path.join(root, x) for x in dirs)]:
+            if not os.access(d, os.W_OK | os.X_OK):
+                raise InputError("--out", f"{d} is not writable, so {shown} cannot be replaced")
+
+
+def parquet_signature(path: Path) -> dict | None:
+    import pyarrow.parquet as pq
+    try:
+        meta = pq.read_schema(path).metadata or {}
+        sig = json.loads(meta.get(SIGNATURE.encode(), b"null"))
+    except Exception:  # not a Parquet file, or damaged: not ours
+        return None
+    return sig if isinstance(sig, dict) else None
+
+
+def _cwd_or_parent(out: Path) -> bool:
+    cwd = Path.cwd().resolve()
+    return out == cwd or out in cwd.parents
+
+
+def resolve_out(out) -> tuple[Path, Path]:
+    """(absolute path, the path as the user gave it); a symbolic link is refused."""
+    shown = Path(out)
+    if shown.is_symlink():
+        raise InputError("--out", f"{shown} is a symbolic link; give the folder it points to")
+    return shown.resolve(), shown
+
+
+def _writable_ancestor(path: Path) -> None:
+    anc = path.parent
     while not anc.exists():
         anc = anc.parent
     if not anc.is_dir():
         raise InputError("--out", f"{anc} is a file, not a folder")
-    if not os.access(anc, os.W_OK):
-        raise InputError("--out", f"folder {anc} is not writable")
+    if not os.access(anc, os.W_OK | os.X_OK):
+        raise InputError("--out", f"folder {anc} is not writable; choose another --out")
+
+
+def check_out_dir(out: Path, overwrite: bool) -> None:
+    """Refuse an output folder that exists (unless overwrite and it is rheobatch's or empty),
+    that is the working folder or one of its parents, or that cannot be created.
+
+    Missing parent folders are fine (they are made when the results are written, so a
+    failed run leaves nothing behind); the nearest existing ancestor must be a writable folder."""
+    res, shown = resolve_out(out)
+    if _cwd_or_parent(res):
+        raise InputError("--out", f"{shown} is the working folder or one of its parents; choose a new folder "
+                         "below or beside it")
+    if res.exists():
+        if not overwrite:
+            raise InputError("--out", f"{shown} exists; choose a new folder or pass --overwrite")
+        if not res.is_dir():
+            raise InputError("--out", f"{shown} is a file, not a folder")
+        _check_replaceable_dir(res, shown)
+    _writable_ancestor(res)
+
+
+def check_out_file(path: Path, overwrite: bool) -> None:
+    """The same for a single output file (identify --out): only a file with rheobatch's
+    Parquet signature, or an empty one, may be replaced.  Its folder must exist."""
+    res, shown = resolve_out(path)
+    if res.is_dir():
+        raise InputError("--out", f"{shown} is a folder; give a file name (est.parquet)")
+    if res.exists():
+        if not overwrite:
+            raise InputError("--out", f"{shown} exists; choose a new file or pass --overwrite")
+        if res.stat().st_size > 0 and parquet_signature(res) is None:
+            raise InputError("--out", f"{shown} was not written by rheobatch (no rheobatch signature in its Parquet "
+                             "metadata); refusing to replace it: choose another file")
+    if not res.parent.is_dir():
+        raise InputError("--out", f"folder {res.parent} does not exist")
+    if not os.access(res.parent, os.W_OK | os.X_OK):
+        raise InputError("--out", f"folder {res.parent} is not writable; choose another --out")
+
+
+def _token() -> str:
+    return f"{os.getpid()}-{secrets.token_hex(4)}"
+
+
+def make_dir(path: Path) -> Path:
+    """mkdir with the user's umask (tempfile.mkdtemp would make it 0700)."""
+    os.mkdir(path, 0o777)
+    return path
 
 
 @contextlib.contextmanager
 def atomic_dir(out: Path, overwrite: bool = False):
-    """Yield a temporary sibling folder; on success it replaces `out`, on error it vanishes."""
-    out = Path(out)
+    """Yield a new sibling folder of `out`; when the block completes it replaces `out`
+    (the previous output is removed only then); on error it vanishes with any parent
+    folders it made."""
     check_out_dir(out, overwrite)
-    parent = out.resolve().parent
+    res, shown = resolve_out(out)
+    parent = res.parent
     made = []
     p = parent
     while not p.exists():
@@ -69,23 +199,34 @@ def atomic_dir(out: Path, overwrite: bool = False):
         p = p.parent
     parent.mkdir(parents=True, exist_ok=True)
     try:
-        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=parent))
+        tmp = make_dir(parent / f".{res.name}.tmp-{_token()}")
     except BaseException:
         _remove_empty(made)
         raise
     try:
         yield tmp
+        swap_in(tmp, res, overwrite)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         _remove_empty(made)
         raise
+
+
+def swap_in(new: Path, out: Path, overwrite: bool) -> None:
+    """Move the complete folder `new` to `out`, replacing a previous rheobatch output."""
+    out = Path(out)
     if out.exists():
-        trash = out.with_name(f".{out.name}.old-{os.getpid()}")
+        check_out_dir(out, overwrite)  # again: it may have changed while the run ran
+        trash = out.with_name(f".{out.name}.old-{_token()}")
         os.replace(out, trash)
-        os.replace(tmp, out)
+        try:
+            os.replace(new, out)
+        except BaseException:
+            os.replace(trash, out)
+            raise
         shutil.rmtree(trash, ignore_errors=True)
     else:
-        os.replace(tmp, out)
+        os.replace(new, out)
 
 
 def _remove_empty(folders):
@@ -94,17 +235,48 @@ def _remove_empty(folders):
             f.rmdir()
 
 
-def write_parquet_atomic(df: pd.DataFrame, path: Path) -> None:
+def _temp_file(path: Path) -> Path:
+    """A new empty file beside `path`, created with the user's umask (mkstemp makes 0600)."""
+    tmp = path.with_name(f".{path.name}.{_token()}.tmp")
+    os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
+    return tmp
+
+
+def write_parquet_atomic(df: pd.DataFrame, path: Path, kind: str | None = None) -> None:
+    """Write beside, then rename; `kind` adds the rheobatch signature to the file's metadata."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
+    tmp = _temp_file(path)
     try:
-        df.to_parquet(tmp, index=False)
+        table = pa.Table.from_pandas(df, preserve_index=False)
+        if kind is not None:
+            meta = dict(table.schema.metadata or {})
+            meta[SIGNATURE.encode()] = json.dumps(signature(kind)).encode()
+            table = table.replace_schema_metadata(meta)
+        pq.write_table(table, tmp)
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+
+
+def write_json_atomic(obj, path: Path) -> None:
+    path = Path(path)
+    tmp = _temp_file(path)
+    try:
+        tmp.write_text(json.dumps(obj, indent=2, sort_keys=True, default=str))
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def write_marker(folder: Path, kind: str, **info) -> None:
+    """rheobatch.json: the signature of a folder without a run.json or spec.json."""
+    write_json_atomic({SIGNATURE: signature(kind), **info}, Path(folder) / "rheobatch.json")
 
 
 def _pad3(a: np.ndarray) -> np.ndarray:
@@ -142,7 +314,7 @@ def write_simulation(folder: Path, scene, result) -> None:
     nodes_frame(scene.mesh.coords, result.u_final).to_parquet(folder / "nodes.parquet", index=False)
     if result.displacements is not None:
         displacements_frame(result).to_parquet(folder / "displacements.parquet", index=False)
-    meta = dict(scene=scene.to_dict(), **result.meta(), versions=versions())
+    meta = {SIGNATURE: signature("simulation"), "scene": scene.to_dict(), **result.meta(), "versions": versions()}
     (folder / "run.json").write_text(json.dumps(meta, indent=2, sort_keys=True))
 
 
@@ -168,11 +340,15 @@ def read_table(path: Path, columns: tuple, name: str) -> pd.DataFrame:
             df = pd.read_csv(path)
         else:
             df = pd.read_parquet(path)
+    except pd.errors.EmptyDataError:
+        raise InputError(name, f"{path.name} is empty (no header, no rows)") from None
     except Exception as e:  # pyarrow/pandas raise many types for a damaged file
         raise InputError(name, f"cannot read {path.name} ({type(e).__name__}: {str(e).splitlines()[0][:120]})") from None
     missing = [c for c in columns if c not in df.columns]
     if missing:
         raise InputError(name, f"missing column(s) {', '.join(missing)} (need {', '.join(columns)})")
+    if len(df) == 0:
+        raise InputError(name, f"{path.name} has a header but no rows")
     for c in columns:
         if not pd.api.types.is_numeric_dtype(df[c]):
             raise InputError(f"{name}:{c}", "must be numeric")
@@ -189,35 +365,49 @@ def _find(folder: Path, stem: str) -> Path:
         p = folder / f"{stem}{ext}"
         if p.exists():
             return p
-    return folder / f"{stem}.parquet"
+    raise InputError(stem, f"no {stem}.csv or {stem}.parquet in {folder}")
+
+
+def _integer_ids(df: pd.DataFrame, name: str) -> np.ndarray:
+    v = df["node"].to_numpy(float)
+    if np.any(v != np.round(v)) or np.any(v < 0):
+        raise InputError(f"{name}:node", "must hold node numbers (integers >= 0)")
+    return v.astype(np.int64)
 
 
 def forces_matrix(df: pd.DataFrame, name: str = "forces"):
-    """Long forces table -> (times, nodes, fy (nt, nb)); checks the time axis."""
-    nodes = np.unique(df["node"].to_numpy(np.int64))
-    piv = df.pivot_table(index="t", columns="node", values="fy", aggfunc="count")
-    if (piv.to_numpy() > 1).any():
-        raise InputError(f"{name}:t", "has duplicated times for a node")
-    if piv.isna().to_numpy().any():
-        raise InputError(f"{name}:t", "every bottom node needs a force at every time")
-    per_node = df.groupby("node", sort=True)["t"]
-    for _, t in per_node:
-        tv = t.to_numpy(float)
-        if np.any(np.diff(tv) <= 0):
-            if np.any(np.diff(tv) == 0):
-                raise InputError(f"{name}:t", "has duplicated times for a node")
-            raise InputError(f"{name}:t", "must increase within each node (rows out of time order)")
-    wide = df.pivot(index="t", columns="node", values="fy").sort_index()
-    return wide.index.to_numpy(float), nodes, np.ascontiguousarray(wide[nodes].to_numpy(float))
+    """Long forces table -> (times, nodes, fy (nt, nb)).  Rows may come in any order; each
+    node needs one force at each time."""
+    node = _integer_ids(df, name)
+    t = df["t"].to_numpy(float)
+    order = np.lexsort((t, node))
+    node, t, fy = node[order], t[order], df["fy"].to_numpy(float)[order]
+    dup = np.flatnonzero((np.diff(node) == 0) & (np.diff(t) == 0))
+    if len(dup):
+        i = dup[0]
+        raise InputError(f"{name}:t", f"has duplicated times for a node (node {node[i]} at t = {t[i]:g} s, "
+                         f"{len(dup)} duplicate row(s))")
+    nodes, start, count = np.unique(node, return_index=True, return_counts=True)
+    times = np.unique(t)
+    if np.any(count != len(times)):
+        k = int(np.flatnonzero(count != len(times))[0])
+        have = set(t[start[k]:start[k] + count[k]].tolist())
+        gap = next(x for x in times if x not in have)
+        raise InputError(f"{name}:t", f"every bottom node needs a force at every time (node {nodes[k]} has none at "
+                         f"t = {gap:g} s)")
+    return times, nodes, np.ascontiguousarray(fy.reshape(len(nodes), len(times)).T)
 
 
 def read_observations(folder: Path, scene_path: Path | None = None) -> Observations:
-    """Read a simulate output folder, or measured data with the same file names.
+    """Read a simulate output folder, or measured data with the same file names, and check
+    them against the scene (rheobatch.identify.checks): node numbers and positions, bottom
+    nodes, units of time and displacement, force sign.
 
     Measured data: forces.{parquet,csv} and nodes.{parquet,csv} with the columns
     above, plus the scene (mesh and protocol) as scene.toml in the folder or
     given with scene_path; a run.json (from simulate) serves as the scene too."""
     from . import scene as scn
+    from .identify import checks
 
     folder = Path(folder)
     if not folder.is_dir():
@@ -229,7 +419,7 @@ def read_observations(folder: Path, scene_path: Path | None = None) -> Observati
         try:
             meta = json.loads((folder / "run.json").read_text())
             raw = meta["scene"]
-        except (json.JSONDecodeError, KeyError) as e:
+        except (json.JSONDecodeError, KeyError, TypeError) as e:
             raise InputError("run.json", f"unreadable ({e})") from None
         sc = scn.from_dict(raw)
         m = raw["material"]
@@ -242,12 +432,25 @@ def read_observations(folder: Path, scene_path: Path | None = None) -> Observati
     fdf = read_table(_find(folder, "forces"), ("t", "node", "fy"), "forces")
     ndf = read_table(_find(folder, "nodes"), ("node", "ux", "uy", "uz"), "nodes")
     times, nodes, fy = forces_matrix(fdf)
-    n_nodes = sc.mesh.n_nodes
-    if len(ndf) != n_nodes or not np.array_equal(np.sort(ndf["node"].to_numpy(np.int64)), np.arange(n_nodes)):
-        raise InputError("nodes:node", f"must list every mesh node 0..{n_nodes - 1} once (got {len(ndf)} rows)")
-    ndf = ndf.sort_values("node")
-    u = ndf[["ux", "uy", "uz"]].to_numpy(float)[:, : sc.mesh.dim]
-    bottom = sc.mesh.bottom_nodes
-    if not np.array_equal(nodes, bottom):
-        raise InputError("forces:node", f"must be the {len(bottom)} bottom nodes of the mesh")
+    mesh = sc.mesh
+    checks.check_force_nodes(nodes, mesh)
+    ids = _integer_ids(ndf, "nodes")
+    n_nodes = mesh.n_nodes
+    if len(ids) != n_nodes or not np.array_equal(np.sort(ids), np.arange(n_nodes)):
+        extra = np.setdiff1d(ids, np.arange(n_nodes))
+        missing = np.setdiff1d(np.arange(n_nodes), ids)
+        what = (f"node {extra[0]} is not in the mesh" if len(extra) else
+                f"node {missing[0]} is missing" if len(missing) else "some nodes are listed twice")
+        raise InputError("nodes:node", f"must list every mesh node 0..{n_nodes - 1} once (got {len(ndf)} rows; {what})")
+    ndf = ndf.iloc[np.argsort(ids, kind="stable")]
+    xyz = None
+    if {"x", "y", "z"} <= set(ndf.columns):
+        read_table_cols = ndf[["x", "y", "z"]]
+        if all(pd.api.types.is_numeric_dtype(read_table_cols[c]) for c in "xyz") and \
+                np.all(np.isfinite(read_table_cols.to_numpy(float))):
+            xyz = read_table_cols.to_numpy(float)
+        else:
+            raise InputError("nodes:x", "x, y, z must be finite numbers [m] when given")
+    u = ndf[["ux", "uy", "uz"]].to_numpy(float)[:, : mesh.dim]
+    checks.check_nodes(np.arange(n_nodes), xyz, u, mesh, sc.protocol.depth)
     return Observations(times=times, nodes=nodes, fy=fy, u_final=u, scene=sc, truth=truth)

@@ -40,23 +40,26 @@ def kind_of_folder(folder: Path) -> str:
     raise InputError("DIR", f"{folder} is not a simulate, sweep or accuracy-study folder")
 
 
-def build_report(folder: Path) -> Path:
-    """Write DIR/report/report.md and its PNG figures; returns the Markdown path."""
+def build_report(folder: Path, out: Path | None = None, overwrite: bool = False) -> Path:
+    """Write report.md and its PNG figures into `out` (default DIR/report); returns the
+    Markdown path.  The folder is built beside `out` and swapped in when complete."""
+    from . import io
     folder = Path(folder)
     kind = kind_of_folder(folder)
-    outdir = folder / "report"
-    outdir.mkdir(exist_ok=True)
-    if kind == "simulation":
-        figs, text = _simulation_figures(folder, outdir)
-    elif kind == "accuracy":
-        figs, text = _accuracy_figures(folder, outdir)
-    else:
-        figs, text = _sweep_figures(folder, outdir)
-    md = outdir / "report.md"
-    body = [f"# rheobatch report: {folder.name}", "", *text, ""]
-    body += [f"![{f.stem}]({f.name})" for f in figs]
-    md.write_text("\n".join(body) + "\n")
-    return md
+    out = Path(out) if out is not None else folder / "report"
+    _plt()  # a missing extra is an input error before anything is made
+    with io.atomic_dir(out, overwrite) as outdir:
+        if kind == "simulation":
+            figs, text = _simulation_figures(folder, outdir)
+        elif kind == "accuracy":
+            figs, text = _accuracy_figures(folder, outdir)
+        else:
+            figs, text = _sweep_figures(folder, outdir)
+        body = [f"# rheobatch report: {folder.resolve().name}", "", *text, ""]
+        body += [f"![{f.stem}]({f.name})" for f in figs]
+        (outdir / "report.md").write_text("\n".join(body) + "\n")
+        io.write_marker(outdir, "report", source=str(folder.resolve()), figures=[f.name for f in figs])
+    return out / "report.md"
 
 
 def _simulation_figures(folder: Path, outdir: Path):
@@ -139,7 +142,8 @@ def _sweep_figures(folder: Path, outdir: Path):
     df = pd.read_parquet(folder / "results")
     figs, text = [], []
     ok = df[df.status == "ok"]
-    text.append(f"{len(df)} rows, {len(ok)} ok, {len(df) - len(ok)} failed.")
+    n_imp = int((df.status == "implausible").sum())
+    text.append(f"{len(df)} rows, {len(ok)} ok, {len(df) - len(ok) - n_imp} failed, {n_imp} implausible.")
     clean = ok[(ok.noise_force_rel == 0) & (ok.noise_force_abs == 0)]
     varying = [c for c in ("E", "c1", "c2", "gamma", "tp", "tk", "d", "dt") if c in clean and clean[c].nunique() > 1]
     if len(varying) >= 1 and len(clean):
@@ -187,12 +191,14 @@ def _save(fig, path: Path, plt) -> Path:
     return path
 
 
-def export_vtu(folder: Path, every: int = 1) -> Path:
-    """Write DIR/vtu/step_NNNNN.vtu (deformed mesh, displacement, bottom forces) and DIR/vtu/run.pvd."""
+def export_vtu(folder: Path, every: int = 1, out: Path | None = None, overwrite: bool = False) -> Path:
+    """Write step_NNNNN.vtu (deformed mesh, displacement, bottom forces) and run.pvd into
+    `out` (default DIR/vtu), built beside it and swapped in when complete."""
     try:
         import meshio
     except ImportError:
         raise InputError("export-vtu", "needs meshio: pip install 'rheobatch[report]'") from None
+    from . import io
     from . import scene as scn
     folder = Path(folder)
     if not (folder / "run.json").exists() or not (folder / "displacements.parquet").exists():
@@ -200,27 +206,29 @@ def export_vtu(folder: Path, every: int = 1) -> Path:
                          "output.displacements = true)")
     if every < 1:
         raise InputError("--every", f"must be >= 1 (got {every})")
+    out = Path(out) if out is not None else folder / "vtu"
+    io.check_out_dir(out, overwrite)
     sc = scn.from_dict(json.loads((folder / "run.json").read_text())["scene"])
     m = sc.mesh
     d = pd.read_parquet(folder / "displacements.parquet")
     f = pd.read_parquet(folder / "forces.parquet")
     times = np.sort(d.t.unique())[::every]
-    out = folder / "vtu"
-    out.mkdir(exist_ok=True)
     cell = "tetra" if m.dim == 3 else "triangle"
     x0 = np.zeros((m.n_nodes, 3))
     x0[:, : m.dim] = m.coords
-    entries = []
-    for i, t in enumerate(times):
-        u = d[d.t == t].sort_values("node")[["ux", "uy", "uz"]].to_numpy()
-        force = np.zeros((m.n_nodes, 3))
-        ft = f[np.isclose(f.t, t)]
-        force[ft.node.to_numpy()] = ft[["fx", "fy", "fz"]].to_numpy()
-        name = f"step_{i:05d}.vtu"
-        meshio.write(out / name, meshio.Mesh(x0 + u, [(cell, m.conn)],
-                                             point_data={"displacement": u, "bottom_force": force}))
-        entries.append(f'    <DataSet timestep="{t:.9g}" group="" part="0" file="{name}"/>')
-    pvd = ['<?xml version="1.0"?>', '<VTKFile type="Collection" version="0.1">', "  <Collection>",
-           *entries, "  </Collection>", "</VTKFile>"]
-    (out / "run.pvd").write_text("\n".join(pvd) + "\n")
+    with io.atomic_dir(out, overwrite) as tmp:
+        entries = []
+        for i, t in enumerate(times):
+            u = d[d.t == t].sort_values("node")[["ux", "uy", "uz"]].to_numpy()
+            force = np.zeros((m.n_nodes, 3))
+            ft = f[np.isclose(f.t, t)]
+            force[ft.node.to_numpy()] = ft[["fx", "fy", "fz"]].to_numpy()
+            name = f"step_{i:05d}.vtu"
+            meshio.write(tmp / name, meshio.Mesh(x0 + u, [(cell, m.conn)],
+                                                 point_data={"displacement": u, "bottom_force": force}))
+            entries.append(f'    <DataSet timestep="{t:.9g}" group="" part="0" file="{name}"/>')
+        pvd = ['<?xml version="1.0"?>', '<VTKFile type="Collection" version="0.1">', "  <Collection>",
+               *entries, "  </Collection>", "</VTKFile>"]
+        (tmp / "run.pvd").write_text("\n".join(pvd) + "\n")
+        io.write_marker(tmp, "vtu", source=str(folder.resolve()), steps=len(times))
     return out / "run.pvd"

@@ -24,7 +24,7 @@ import numpy as np
 import pandas as pd
 
 from . import io
-from .errors import InputError, SimulationError
+from .errors import EstimateError, ImplausibleEstimate, InputError, SimulationError
 from .identify import PARAMS, Settings, identify
 from .scene import from_dict, read_toml, with_preset
 from .simulate import simulate
@@ -123,22 +123,24 @@ def run_accuracy(raw: dict, out: Path, overwrite: bool = False, progress=None) -
                 truth = dict(E=d["material"]["E"], c1=d["material"]["c1"], c2=d["material"]["c2"],
                              gamma=d["material"]["poisson"])
                 for p in PARAMS:
-                    row[f"err_{p}"] = (est.values[p] - truth[p]) / truth[p]
+                    row[f"err_{p}"] = (est.values[p] - truth[p]) / truth[p] if truth[p] != 0 else np.nan
                 row["alpha_hat"] = est.values["alpha"]
                 row["id_error"] = max(abs(row[f"err_{p}"]) for p in PARAMS)
                 row["status"], row["error"] = "ok", ""
-            except (InputError, SimulationError) as e:
+            except ImplausibleEstimate as e:
+                row["status"], row["error"] = "implausible", str(e)
+            except (InputError, SimulationError, EstimateError) as e:
                 row["status"], row["error"] = "failed", str(e)
             rows.append(row)
             if progress:
                 progress.update(1)
         df = pd.DataFrame(rows)
-        (tmp / "results").mkdir()
+        io.make_dir(tmp / "results")
         df.to_parquet(tmp / "results" / "accuracy.parquet", index=False)
         pd.concat([pareto_front(g) for _, g in df.groupby("mesh", sort=False)], ignore_index=True) \
             .to_parquet(tmp / "pareto.parquet", index=False)
-        (tmp / "spec.json").write_text(json.dumps(dict(kind="accuracy", spec=raw, versions=io.versions()),
-                                                  indent=2, default=str))
+        io.write_json_atomic({io.SIGNATURE: io.signature("accuracy"), "kind": "accuracy", "spec": raw,
+                              "versions": io.versions()}, tmp / "spec.json")
     return df
 
 

@@ -27,6 +27,7 @@ import itertools
 import json
 import math
 import os
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,8 +37,9 @@ import pandas as pd
 
 from . import io
 from .batch import simulate_batch
-from .errors import InputError, SimulationError
-from .identify import PARAMS, Settings, identify
+from .errors import EstimateError, ImplausibleEstimate, InputError, Interrupted, SimulationError
+from .identify import PARAMS, Settings, checks, identify
+from . import scene as scene_mod
 from .scene import from_dict, read_toml, with_preset
 from .simulate import resolve_method, simulate
 
@@ -47,8 +49,20 @@ ALIASES = {"E": "material.E", "c1": "material.c1", "c2": "material.c2", "poisson
            "dt": "integrator.dt", "method": "integrator.method", "nodes": "mesh.nodes", "dim": "mesh.dim",
            "iv_update": "integrator.iv_update", "inertia": "effects.inertia"}
 SPEC_SECTIONS = {"study", "base", "grid", "identify", "noise", "output"}
+STUDY_KEYS = ("name", "seed", "chunk", "max_rows")
 NOISE_KEYS = {"replicates": 0, "force_rel": [0.0], "force_abs": 0.0, "disp_abs": 0.0, "sample_every": 1}
-IDENTIFY_KEYS = {"t1", "t2", "keep_end", "keep_fraction", "weights"}
+IDENTIFY_KEYS = {"t1", "t2", "keep_end", "keep_fraction", "weights", "lag_multiple", "max_cond", "sigma_disp"}
+
+# A sweep is refused before anything is allocated when it has more rows (points x noise
+# levels x replicates) than this; [study] max_rows or --max-rows raise it.  At the rates below
+# a million rows is about 1.5 h on one worker.
+DEFAULT_MAX_ROWS = 1_000_000
+# measured per worker on this project's 2-core machine (README, "Sweeps"): paper-mesh points
+# simulated per second, and identifications per second (two passes, with standard errors)
+SIM_RATE = 100.0
+ID_RATE = 250.0
+# peak bytes per grid point held in memory, plus per axis (tracemalloc, 4 axes: 290 B)
+POINT_BYTES, AXIS_BYTES = 120, 45
 
 
 @dataclass(frozen=True)
@@ -72,29 +86,62 @@ class Spec:
         return math.ceil(len(self.points) / self.chunk)
 
 
-def _axis_values(name, ax):
+def _is_number(v) -> bool:
+    return not isinstance(v, bool) and isinstance(v, (int, float))
+
+
+def _axis_form(name, ax):
+    """(kind, payload) of an axis, checked without building it: a grid of 1e9 points must be
+    refused before its values exist."""
+    field = f"grid.axes.{name}"
     if isinstance(ax, list):
-        return ax
+        return "values", ax
     if isinstance(ax, dict) and len(ax) == 1:
         (kind, v), = ax.items()
         if kind == "values" and isinstance(v, list):
-            return v
+            return "values", v
         if kind in ("linspace", "logspace") and isinstance(v, list) and len(v) == 3:
             lo, hi, n = v
-            if not isinstance(n, int) or n < 1:
-                raise InputError(f"grid.axes.{name}", f"{kind} needs [lo, hi, n] with integer n >= 1")
-            return (np.linspace if kind == "linspace" else np.logspace)(lo, hi, n).tolist()
-    raise InputError(f"grid.axes.{name}", "must be a list, {values = [...]}, {linspace = [lo, hi, n]} "
-                     "or {logspace = [lo, hi, n]}")
+            if not (_is_number(lo) and _is_number(hi) and math.isfinite(lo) and math.isfinite(hi)):
+                raise InputError(field, f"{kind} needs numbers lo, hi in [lo, hi, n] (got {lo!r}, {hi!r})")
+            if not isinstance(n, int) or isinstance(n, bool) or n < 1:
+                raise InputError(field, f"{kind} needs [lo, hi, n] with integer n >= 1")
+            return kind, v
+        if kind in ("range", "logrange") and isinstance(v, list) and len(v) == 2:
+            lo, hi = v
+            if not (_is_number(lo) and _is_number(hi) and math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
+                raise InputError(field, f"{kind} needs numbers [lo, hi] with lo <= hi (got {v!r})")
+            if kind == "logrange" and lo <= 0:
+                raise InputError(field, f"logrange needs lo > 0 (got {lo!r})")
+            return kind, v
+    raise InputError(field, "must be a list, {values = [...]}, {linspace = [lo, hi, n]} "
+                     "or {logspace = [lo, hi, n]} (lhs: {range = [lo, hi]} or {logrange = [lo, hi]})")
+
+
+def _axis_len(name, ax) -> int:
+    kind, v = _axis_form(name, ax)
+    if kind in ("range", "logrange"):
+        raise InputError(f"grid.axes.{name}", f"{{{kind} = ...}} is for mode = 'lhs' only")
+    return len(v) if kind == "values" else v[2]
+
+
+def _axis_values(name, ax):
+    kind, v = _axis_form(name, ax)
+    if kind == "values":
+        return v
+    if kind in ("range", "logrange"):
+        raise InputError(f"grid.axes.{name}", f"{{{kind} = ...}} is for mode = 'lhs' only")
+    lo, hi, n = v
+    return (np.linspace if kind == "linspace" else np.logspace)(lo, hi, n).tolist()
 
 
 def _lhs(axes: dict, n: int, seed: int):
     rng = np.random.default_rng(seed)
     cols = {}
     for name, ax in axes.items():
-        if not (isinstance(ax, dict) and len(ax) == 1 and next(iter(ax)) in ("range", "logrange")):
+        kind, (lo, hi) = _axis_form(name, ax)
+        if kind not in ("range", "logrange"):
             raise InputError(f"grid.axes.{name}", "lhs axes must be {range = [lo, hi]} or {logrange = [lo, hi]}")
-        (kind, (lo, hi)), = ax.items()
         u = (rng.permutation(n) + rng.random(n)) / n
         cols[name] = (lo + (hi - lo) * u) if kind == "range" else 10 ** (math.log10(lo) + (math.log10(hi) - math.log10(lo)) * u)
     return [{k: float(cols[k][i]) for k in axes} for i in range(n)]
@@ -104,27 +151,116 @@ def _dotted(name: str) -> str:
     full = ALIASES.get(name, name)
     if full.count(".") != 1:
         raise InputError(f"grid.axes.{name}", f"unknown axis (use section.key or one of {', '.join(ALIASES)})")
+    sec, key = full.split(".")
+    schema = getattr(scene_mod, "SCHEMA", None)
+    if schema and sec in schema and key not in schema[sec]:
+        raise InputError(f"grid.axes.{name}", f"unknown scene key {full} (allowed in [{sec}]: "
+                         f"{', '.join(schema[sec])})")
+    if schema and sec not in schema:
+        raise InputError(f"grid.axes.{name}", f"unknown scene section in {full} (allowed: {', '.join(schema)})")
     return full
 
 
-def load_spec(path) -> Spec:
-    return spec_from_dict(read_toml(path, "study spec"))
+_TYPE_WORDS = {int: "integers", float: "numbers", str: "strings", bool: "booleans (true/false)", list: "lists"}
 
 
-def spec_from_dict(raw: dict) -> Spec:
+def _check_axis_types(name: str, dotted: str, values: list) -> None:
+    """Every value of an axis must have its scene key's type, so that a typo ("100" for 100.0)
+    is one line before anything runs, not a column of mixed types that cannot be stored."""
+    sec, key = dotted.split(".")
+    schema = getattr(scene_mod, "SCHEMA", None) or {}
+    entry = schema.get(sec, {}).get(key)
+    if entry is None:
+        return
+    types = entry[0]
+    numeric = int in types or float in types
+    for i, v in enumerate(values):
+        ok = (_is_number(v) if numeric else isinstance(v, types) and not (bool not in types and isinstance(v, bool)))
+        if ok and isinstance(v, list):
+            ok = all(_is_number(x) for x in v)
+        if not ok:
+            want = " or ".join(dict.fromkeys(_TYPE_WORDS[t] for t in types if t in _TYPE_WORDS))
+            raise InputError(f"grid.axes.{name}", f"must hold {want} (got {type(v).__name__} {v!r} at position {i})")
+
+
+def load_spec(path, max_rows: int | None = None) -> Spec:
+    return spec_from_dict(read_toml(path, "study spec"), max_rows=max_rows)
+
+
+def _parse_noise(raw: dict) -> dict:
+    noise = dict(NOISE_KEYS)
+    for k, v in raw.get("noise", {}).items():
+        if k not in NOISE_KEYS:
+            raise InputError(f"noise.{k}", f"unknown key (allowed: {', '.join(NOISE_KEYS)})")
+        noise[k] = v
+    for k in ("force_rel", "force_abs", "disp_abs"):
+        vals = noise[k] if isinstance(noise[k], list) else [noise[k]]
+        if not vals or any(not _is_number(x) or not math.isfinite(x) or x < 0 for x in vals):
+            raise InputError(f"noise.{k}", "must be numbers >= 0 (a number or a list)")
+    se = noise["sample_every"] if isinstance(noise["sample_every"], list) else [noise["sample_every"]]
+    if not se or any(isinstance(x, bool) or not isinstance(x, int) or x < 1 for x in se):
+        raise InputError("noise.sample_every", "must be integers >= 1 (a number or a list)")
+    r = noise["replicates"]
+    if not isinstance(r, int) or isinstance(r, bool) or r < 0:
+        raise InputError("noise.replicates", f"must be an integer >= 0 (got {r!r})")
+    return noise
+
+
+def rows_per_point(noise: dict) -> int:
+    """Rows each grid point yields: one per noise level and replicate (a noise-free level: one)."""
+    n = 0
+    for lv in noise_levels(noise):
+        noisy = lv["force_rel"] > 0 or lv["force_abs"] > 0 or lv["disp_abs"] > 0
+        n += max(1, noise["replicates"]) if noisy else 1
+    return n
+
+
+def check_size(n_points: int, noise: dict, n_axes: int, limit: int) -> None:
+    """Refuse a sweep whose rows exceed `limit`, with the estimated work and memory."""
+    per = rows_per_point(noise)
+    rows = n_points * per
+    if rows <= limit:
+        return
+    hours = (n_points / SIM_RATE + rows / ID_RATE) / 3600
+    mem = n_points * (POINT_BYTES + AXIS_BYTES * n_axes)
+    raise InputError("grid", f"{n_points:,} points x {per:,} rows per point = {rows:,} rows exceed the limit of "
+                     f"{limit:,} rows (estimated {_human_hours(hours)} on one worker and {_human_bytes(mem)} for the "
+                     "point list); split the grid, or raise [study] max_rows or --max-rows")
+
+
+def _human_hours(h: float) -> str:
+    if h >= 24 * 365:
+        return f"{h / (24 * 365):.3g} years"
+    if h >= 48:
+        return f"{h / 24:.3g} days"
+    return f"{h:.3g} h"
+
+
+def _human_bytes(b: float) -> str:
+    for unit, size in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6)):
+        if b >= size:
+            return f"{b / size:.3g} {unit}"
+    return f"{b / 1e3:.3g} kB"
+
+
+def spec_from_dict(raw: dict, max_rows: int | None = None) -> Spec:
     for k in raw:
         if k not in SPEC_SECTIONS:
             raise InputError(k, f"unknown section (allowed: {', '.join(sorted(SPEC_SECTIONS))})")
     st = raw.get("study", {})
     for k in st:
-        if k not in ("name", "seed", "chunk"):
-            raise InputError(f"study.{k}", "unknown key (allowed: name, seed, chunk)")
+        if k not in STUDY_KEYS:
+            raise InputError(f"study.{k}", f"unknown key (allowed: {', '.join(STUDY_KEYS)})")
     seed = st.get("seed", 0)
     chunk = st.get("chunk", 32)
     if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
         raise InputError("study.seed", f"must be an integer >= 0 (got {seed!r})")
     if not isinstance(chunk, int) or isinstance(chunk, bool) or chunk < 1:
         raise InputError("study.chunk", f"must be an integer >= 1 (got {chunk!r})")
+    limit = st.get("max_rows", DEFAULT_MAX_ROWS) if max_rows is None else max_rows
+    if not isinstance(limit, int) or isinstance(limit, bool) or limit < 1:
+        raise InputError("--max-rows" if max_rows is not None else "study.max_rows",
+                         f"must be an integer >= 1 (got {limit!r})")
     base = with_preset(raw.get("base", {}))
     grid = raw.get("grid", {})
     for k in grid:
@@ -135,43 +271,43 @@ def spec_from_dict(raw: dict) -> Spec:
     if not isinstance(axes, dict):
         raise InputError("grid.axes", "must be a table of axes")
     names = {n: _dotted(n) for n in axes}
+    noise = _parse_noise(raw)
+    # count first, build after: the size check must come before any allocation
+    if mode == "product":
+        n_points = math.prod(_axis_len(n, ax) for n, ax in axes.items())
+    elif mode == "zip":
+        lens = {_axis_len(n, ax) for n, ax in axes.items()}
+        if len(lens) > 1:
+            raise InputError("grid.axes", f"zip needs axes of equal length (got {sorted(lens)})")
+        n_points = max(1, lens.pop()) if lens else 1
+    elif mode == "lhs":
+        n = grid.get("n")
+        if not isinstance(n, int) or isinstance(n, bool) or n < 1:
+            raise InputError("grid.n", f"lhs needs an integer number of samples n >= 1 (got {n!r})")
+        n_points = n
+    else:
+        raise InputError("grid.mode", f"must be product, zip or lhs (got {mode!r})")
+    check_size(n_points, noise, len(axes), limit)
     if mode == "product":
         pts = [{}]
         for n, ax in axes.items():
             vals = _axis_values(n, ax)
+            _check_axis_types(n, names[n], vals)
             pts = [{**p, names[n]: v} for p in pts for v in vals]
     elif mode == "zip":
         cols = {n: _axis_values(n, ax) for n, ax in axes.items()}
-        lens = {len(v) for v in cols.values()}
-        if len(lens) > 1:
-            raise InputError("grid.axes", f"zip needs axes of equal length (got {sorted(lens)})")
-        pts = [{names[n]: cols[n][i] for n in cols} for i in range(lens.pop() if lens else 0)] or [{}]
-    elif mode == "lhs":
-        n = grid.get("n")
-        if not isinstance(n, int) or n < 1:
-            raise InputError("grid.n", f"lhs needs an integer number of samples n >= 1 (got {n!r})")
-        pts = [{names[k]: v for k, v in p.items()} for p in _lhs(axes, n, seed)]
+        for n, vals in cols.items():
+            _check_axis_types(n, names[n], vals)
+        pts = [{names[n]: cols[n][i] for n in cols} for i in range(len(next(iter(cols.values()))) if cols else 0)] or [{}]
     else:
-        raise InputError("grid.mode", f"must be product, zip or lhs (got {mode!r})")
+        for n in axes:
+            _check_axis_types(n, names[n], [0.5])  # lhs values are floats: the key must take numbers
+        pts = [{names[k]: v for k, v in p.items()} for p in _lhs(axes, n_points, seed)]
     ident = raw.get("identify", {})
     for k in ident:
         if k not in IDENTIFY_KEYS:
             raise InputError(f"identify.{k}", f"unknown key (allowed: {', '.join(sorted(IDENTIFY_KEYS))})")
     Settings(**ident)  # validates
-    noise = dict(NOISE_KEYS)
-    for k, v in raw.get("noise", {}).items():
-        if k not in NOISE_KEYS:
-            raise InputError(f"noise.{k}", f"unknown key (allowed: {', '.join(NOISE_KEYS)})")
-        noise[k] = v
-    for k in ("force_rel", "force_abs", "disp_abs"):
-        vals = noise[k] if isinstance(noise[k], list) else [noise[k]]
-        if not vals or any(isinstance(x, bool) or not isinstance(x, (int, float)) or x < 0 for x in vals):
-            raise InputError(f"noise.{k}", "must be numbers >= 0 (a number or a list)")
-    se = noise["sample_every"] if isinstance(noise["sample_every"], list) else [noise["sample_every"]]
-    if not se or any(isinstance(x, bool) or not isinstance(x, int) or x < 1 for x in se):
-        raise InputError("noise.sample_every", "must be integers >= 1 (a number or a list)")
-    if not isinstance(noise["replicates"], int) or noise["replicates"] < 0:
-        raise InputError("noise.replicates", f"must be an integer >= 0 (got {noise['replicates']!r})")
     outp = raw.get("output", {})
     for k in outp:
         if k != "keep_forces":
@@ -279,6 +415,7 @@ def _run_chunk(spec: Spec, k: int) -> pd.DataFrame:
         else:
             times = fy = u = None
             base["wall_time_s"] = 0.0
+        layered = bool(d["material"].get("layers"))
         for li, lv in enumerate(levels):
             rel = lv["force_rel"]
             noisy = lv["force_rel"] > 0 or lv["force_abs"] > 0 or lv["disp_abs"] > 0
@@ -287,13 +424,9 @@ def _run_chunk(spec: Spec, k: int) -> pd.DataFrame:
                 seed = _row_seed(spec.seed, rid, li, rep)
                 row = dict(base, noise_force_rel=float(rel), noise_force_abs=float(lv["force_abs"]),
                            noise_disp_abs=float(lv["disp_abs"]), sample_every=int(lv["sample_every"]),
-                           replicate=rep, seed=seed, status="failed", error=err or "")
+                           replicate=rep, seed=seed, status="failed", error=err or "", warnings="")
                 if err is None:
-                    try:
-                        row.update(_identify_row(sc, times, fy, u, lv, seed, st, d))
-                        row["status"], row["error"] = "ok", ""
-                    except InputError as e:
-                        row["error"] = f"identify: {e}"
+                    row.update(_identify_row_status(sc, times, fy, u, lv, seed, st, d, layered))
                 if spec.keep_forces and err is None and li == 0 and rep == 0:
                     row["t_samples"] = times.tolist()
                     row["fy_total"] = fy.sum(axis=1).tolist()
@@ -308,7 +441,41 @@ def noise_levels(noise: dict) -> list[dict]:
     return [dict(zip(keys, combo)) for combo in itertools.product(*vals)]
 
 
-def _identify_row(sc, times, fy, u, lv, seed, st, d):
+def _identify_row_status(sc, times, fy, u, lv, seed, st, d, layered) -> dict:
+    """The estimate columns and the row status: ok, implausible (an estimate outside the
+    physical domain, kept with its reason) or failed (no estimate, with its reason).  No
+    failure of one row stops the sweep."""
+    truth = _truth(d)
+    try:
+        out = _identify_row(sc, times, fy, u, lv, seed, st, truth)
+    except ImplausibleEstimate as e:
+        return dict(_value_columns(e.values, truth), status="implausible", error=f"identify: {e}")
+    except (InputError, EstimateError) as e:
+        return dict(status="failed", error=f"identify: {e}")
+    except (ArithmeticError, ValueError, np.linalg.LinAlgError) as e:  # a defect, recorded per row
+        return dict(status="failed", error=f"identify: {type(e).__name__}: {e}")
+    if layered:
+        out["warnings"] = "; ".join(filter(None, [out["warnings"], *checks.layered_warning(sc)]))
+    return dict(out, status="ok", error="")
+
+
+def _truth(d: dict) -> dict:
+    m = d["material"]
+    return dict(E=m["E"], c1=m["c1"], c2=m["c2"], gamma=m["poisson"])
+
+
+def _value_columns(values: dict, truth: dict) -> dict:
+    out = {}
+    for p in PARAMS:
+        out[f"{p}_hat"] = values[p]
+        # relative error; undefined for a true value of 0 (a Poisson ratio of 0): NaN
+        out[f"err_{p}"] = (values[p] - truth[p]) / abs(truth[p]) if truth[p] != 0 else float("nan")
+    for key in ("alpha", "lambda2", "mu2", "r"):
+        out[f"{key}_hat"] = values[key]
+    return out
+
+
+def _identify_row(sc, times, fy, u, lv, seed, st, truth):
     rng = np.random.default_rng(seed)
     k = lv["sample_every"]
     t, f = times[::k], fy[::k]
@@ -318,22 +485,19 @@ def _identify_row(sc, times, fy, u, lv, seed, st, d):
         u = u + lv["disp_abs"] * rng.standard_normal(u.shape)
     pr = sc.protocol
     est = identify(t, f, u, sc.mesh, pr.t_push, pr.t_keep, st)
-    truth = dict(E=d["material"]["E"], c1=d["material"]["c1"], c2=d["material"]["c2"], gamma=d["material"]["poisson"])
-    out = {}
+    out = _value_columns(est.values, truth)
     for p in PARAMS:
-        out[f"{p}_hat"] = est.values[p]
         out[f"{p}_se"] = est.stderr[p]
-        out[f"err_{p}"] = (est.values[p] - truth[p]) / truth[p]
-    for key in ("alpha", "lambda2", "mu2", "r"):
-        out[f"{key}_hat"] = est.values[key]
     dg = est.diagnostics
     out.update(cond_split=dg["cond_split"], rms_push=dg["rms_push"], rms_keep=dg["rms_keep"],
-               n_push=dg["n_push"], n_keep=dg["n_keep"], t1=dg["t1"], t2=dg["t2"], keep_end=dg["keep_end"])
+               n_push=dg["n_push"], n_keep=dg["n_keep"], t1=dg["t1"], t2=dg["t2"], keep_end=dg["keep_end"],
+               lag_s=dg["lag_s"], sigma_disp=dg["sigma_disp"], warnings="; ".join(est.warnings))
     return out
 
 
 RESULT_FLOATS = [f"{p}_{s}" for p in PARAMS for s in ("hat", "se")] + [f"err_{p}" for p in PARAMS] + \
-    ["alpha_hat", "lambda2_hat", "mu2_hat", "r_hat", "cond_split", "rms_push", "rms_keep", "t1", "t2", "keep_end"]
+    ["alpha_hat", "lambda2_hat", "mu2_hat", "r_hat", "cond_split", "rms_push", "rms_keep", "t1", "t2", "keep_end",
+     "lag_s", "sigma_disp"]
 
 
 def _frame(rows, spec: Spec) -> pd.DataFrame:
@@ -347,6 +511,8 @@ def _frame(rows, spec: Spec) -> pd.DataFrame:
             df[c] = 0
         df[c] = df[c].fillna(0).astype(np.int64)
     df["seed"] = df["seed"].astype(np.int64)
+    for c in ("status", "error", "warnings"):
+        df[c] = df[c].fillna("").astype(str)
     df["study"] = spec.name
     return df
 
@@ -356,40 +522,98 @@ def chunk_path(out: Path, k: int) -> Path:
     return Path(out) / "results" / f"chunk-{k:05d}.parquet"
 
 
-def prepare_out(spec: Spec, out: Path, overwrite: bool) -> list[int]:
-    """Create or check DIR; return the chunks still to run (resume)."""
-    out = Path(out)
-    manifest = out / "spec.json"
-    if out.exists() and not overwrite:
-        if not manifest.exists():
-            raise InputError("--out", f"{out} exists and is not a sweep folder; choose a new folder or --overwrite")
-        old = json.loads(manifest.read_text())
-        if old.get("digest") != spec.digest:
-            raise InputError("--out", f"{out} holds a sweep of a different spec; choose a new folder or --overwrite")
-    elif out.exists() and overwrite:
-        import shutil
-        shutil.rmtree(out)
-    if not out.exists():
-        io.check_out_dir(out, overwrite=False)
-        out.mkdir(parents=True)
-        (out / "results").mkdir()
-        tmp = manifest.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(dict(name=spec.name, digest=spec.digest, n_points=len(spec.points),
-                                       chunk=spec.chunk, spec=spec.raw, versions=io.versions()), indent=2, default=str))
-        os.replace(tmp, manifest)
-    for stale in (out / "results").glob(".chunk-*.tmp"):  # left by a killed run
+@dataclass
+class Target:
+    """Where a sweep writes: `work` receives the chunks; for an --overwrite of an earlier
+    output it is a staging folder beside `final`, swapped in when every chunk is done."""
+
+    final: Path
+    work: Path
+    staged: bool
+    created: list  # folders this call made (removed again if it fails before any chunk)
+    todo: list
+
+
+def _manifest(spec: Spec) -> dict:
+    return {io.SIGNATURE: io.signature("sweep"), "name": spec.name, "digest": spec.digest,
+            "n_points": len(spec.points), "chunk": spec.chunk, "spec": spec.raw, "versions": io.versions()}
+
+
+def _digest_of(folder: Path) -> str | None:
+    try:
+        return json.loads((Path(folder) / "spec.json").read_text()).get("digest")
+    except (OSError, ValueError, AttributeError):
+        return None
+
+
+def _new_sweep_dir(folder: Path, spec: Spec) -> None:
+    io.make_dir(folder)
+    io.make_dir(folder / "results")
+    io.write_json_atomic(_manifest(spec), folder / "spec.json")
+
+
+def prepare_out(spec: Spec, out: Path, overwrite: bool) -> Target:
+    """Check DIR and decide where the chunks go; a rerun resumes (finished chunks are skipped).
+
+    - DIR missing: it is made, and the chunks go there.
+    - DIR a sweep of the same spec, no --overwrite: resume it.
+    - DIR an earlier rheobatch output (or empty) with --overwrite: the new sweep runs in the
+      staging folder .DIR.overwrite-<digest> beside it, which replaces DIR only when complete,
+      so a failing run leaves DIR as it was.  An interrupted one leaves the staging folder,
+      and the same command resumes it.
+    Anything else is refused before a file is written."""
+    res, shown = io.resolve_out(out)
+    if res.exists() and not overwrite:
+        if not res.is_dir() or not (res / "spec.json").exists():
+            raise InputError("--out", f"{shown} exists and is not a sweep folder; choose a new folder or --overwrite")
+        if _digest_of(res) != spec.digest:
+            raise InputError("--out", f"{shown} holds a sweep of a different spec; choose a new folder or --overwrite")
+        work, staged, created = res, False, []
+        if not os.access(res / "results", os.W_OK | os.X_OK):
+            raise InputError("--out", f"{shown}/results is not writable, so the sweep cannot resume there")
+    elif res.exists():
+        io.check_out_dir(res, overwrite=True)
+        work, staged, created = res.parent / f".{res.name}.overwrite-{spec.digest}", True, []
+        if work.exists() and (io.folder_kind(work) != "sweep" or _digest_of(work) != spec.digest):
+            shutil.rmtree(work)  # a staging folder of ours from another spec
+        if not work.exists():
+            _new_sweep_dir(work, spec)
+            created = [work]
+    else:
+        io.check_out_dir(res, overwrite=False)
+        created = []
+        p = res.parent
+        while not p.exists():
+            created.append(p)
+            p = p.parent
+        res.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            _new_sweep_dir(res, spec)
+        except BaseException:
+            shutil.rmtree(res, ignore_errors=True)
+            io._remove_empty(created)
+            raise
+        work, staged = res, False
+        created = [res, *created]
+    for stale in (work / "results").glob(".chunk-*.tmp"):  # left by a killed run
         stale.unlink()
-    return [k for k in range(spec.n_chunks) if not chunk_path(out, k).exists()]
+    todo = [k for k in range(spec.n_chunks) if not chunk_path(work, k).exists()]
+    return Target(final=res, work=work, staged=staged, created=created, todo=todo)
 
 
 def _write_chunk(out: Path, k: int, df: pd.DataFrame):
-    io.write_parquet_atomic(df, chunk_path(out, k))
+    io.write_parquet_atomic(df, chunk_path(out, k), kind="sweep-chunk")
 
 
 def run_sweep(spec: Spec, out: Path, workers: int = 1, executor: str = "local", scheduler: str | None = None,
               overwrite: bool = False, progress=None) -> dict:
-    """Run every unfinished chunk; results stream to DIR/results as chunks finish."""
-    todo = prepare_out(spec, out, overwrite)
+    """Run every unfinished chunk; results stream to DIR/results as chunks finish.
+
+    A failure leaves no trace of this run (a fresh folder is removed, a staging folder for
+    --overwrite too, and an earlier output is untouched); Ctrl-C raises Interrupted and keeps
+    what is finished, so the same call resumes."""
+    tg = prepare_out(spec, out, overwrite)
+    todo = tg.todo
     done = spec.n_chunks - len(todo)
     stats = dict(chunks_total=spec.n_chunks, chunks_skipped=done, chunks_run=0, points=len(spec.points))
     t0 = time.perf_counter()
@@ -403,53 +627,87 @@ def run_sweep(spec: Spec, out: Path, workers: int = 1, executor: str = "local", 
             progress.update(1)
 
     def finished(k, df):
-        _write_chunk(out, k, df)
+        _write_chunk(tg.work, k, df)
         counted(k)
 
-    if executor == "dask":
-        _run_dask(spec, todo, scheduler, workers, finished)
-    elif workers <= 1 or len(todo) <= 1:
-        for k in todo:
-            finished(k, run_chunk(spec, k))
-    else:
-        _run_local(spec, todo, workers, out, finished, counted)
+    try:
+        if executor == "dask":
+            _run_dask(spec, todo, scheduler, workers, finished)
+        elif workers <= 1 or len(todo) <= 1:
+            for k in todo:
+                finished(k, run_chunk(spec, k))
+        else:
+            _run_local(spec, todo, workers, tg.work, finished, counted)
+        if tg.staged:
+            io.swap_in(tg.work, tg.final, overwrite=True)
+    except KeyboardInterrupt:
+        n = len(list((tg.work / "results").glob("chunk-*.parquet")))
+        where = (f"{n} of {spec.n_chunks} chunks are in the staging folder {tg.work}, and {tg.final} is untouched: "
+                 "rerun the same command (with --overwrite) to resume" if tg.staged else
+                 f"{n} of {spec.n_chunks} chunks are in {tg.final}/results: rerun the same command to resume")
+        raise Interrupted(f"sweep stopped; {where}") from None
+    except BaseException:
+        if tg.staged:
+            shutil.rmtree(tg.work, ignore_errors=True)
+        elif tg.created and stats["chunks_run"] == 0 and done == 0:
+            shutil.rmtree(tg.created[0], ignore_errors=True)
+            io._remove_empty(tg.created[1:])
+        raise
     stats["wall_time_s"] = time.perf_counter() - t0
     return stats
 
 
 def _run_local(spec: Spec, todo: list[int], workers: int, out: Path, finished, counted):
     """The calling process is one of the workers: a thread of it runs chunks from the back
-    of the queue while workers - 1 spawned processes take them from the front, one at a
+    of the queue while workers - 1 worker processes take them from the front, one at a
     time each, and write their own chunk files (atomically, as the caller does).  A spawned
     worker needs about 1.5 s to import and load the compiled kernels; this way those seconds
-    are not lost, and at the end nobody waits for a chunk queued behind another."""
+    are not lost, and at the end nobody waits for a chunk queued behind another.
+
+    Workers die with this process (see _worker_init); on Ctrl-C they are killed at once and
+    the chunk this thread is running is abandoned (the finished ones are kept)."""
     import threading
     from collections import deque
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     queue = deque(todo)
     lock = threading.Lock()
     local_error: list = []
+    stop = threading.Event()
 
     def take(front: bool):
         with lock:
-            return (queue.popleft() if front else queue.pop()) if queue else None
+            return (queue.popleft() if front else queue.pop()) if queue and not stop.is_set() else None
 
     def local():
         try:
             while (k := take(front=False)) is not None:
                 df = run_chunk(spec, k)
                 with lock:
-                    finished(k, df)
+                    if not stop.is_set():
+                        finished(k, df)
         except BaseException as e:  # re-raised in the calling thread
             local_error.append(e)
 
-    with _single_threaded_children(), ProcessPoolExecutor(
-            max_workers=workers - 1, mp_context=_start_method()) as ex:
+    parent = os.getpid()
+    with _single_threaded_children():
+        _pool(spec, out, workers, parent, take, local, local_error, stop, lock, queue, counted)
+    if local_error:
+        raise local_error[0]
+
+
+def _pool(spec, out, workers, parent, take, local, local_error, stop, lock, queue, counted):
+    """The worker pool's loop (processes start on submit, inside _single_threaded_children)."""
+    import threading
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    ex = ProcessPoolExecutor(max_workers=workers - 1, mp_context=_start_method(),
+                             initializer=_worker_init, initargs=(parent,))
+    interrupted = False
+    try:
         futs: dict = {}
         for _ in range(workers - 1):
             if (k := take(front=True)) is not None:
-                futs[ex.submit(_run_and_write, spec, k, out)] = k
-        th = threading.Thread(target=local, name="rheobatch-local-chunks")
+                futs[ex.submit(_run_and_write, spec, k, out, parent)] = k
+        # a daemon: on Ctrl-C the process must not wait for this thread's chunk
+        th = threading.Thread(target=local, name="rheobatch-local-chunks", daemon=True)
         th.start()
         try:
             while futs:
@@ -460,14 +718,58 @@ def _run_local(spec: Spec, todo: list[int], workers: int, out: Path, finished, c
                     with lock:
                         counted(k)
                     if not local_error and (nk := take(front=True)) is not None:
-                        futs[ex.submit(_run_and_write, spec, nk, out)] = nk
+                        futs[ex.submit(_run_and_write, spec, nk, out, parent)] = nk
+        except KeyboardInterrupt:
+            interrupted = True
+            raise
         finally:
-            if local_error or futs:
+            if local_error or futs or interrupted:
                 with lock:
                     queue.clear()
-            th.join()
-    if local_error:
-        raise local_error[0]
+            if interrupted:
+                stop.set()
+            else:
+                th.join()
+    finally:
+        if interrupted:
+            _kill_workers(ex)
+        else:
+            ex.shutdown(wait=True)
+
+
+def _kill_workers(ex) -> None:
+    """End the pool's processes now (Ctrl-C): their unfinished chunks are simply rerun."""
+    procs = list(getattr(ex, "_processes", {}).values())
+    for p in procs:
+        with contextlib.suppress(Exception):
+            p.kill()
+    ex.shutdown(wait=False, cancel_futures=True)
+    for p in procs:
+        with contextlib.suppress(Exception):
+            p.join(timeout=5)
+
+
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def _worker_init(parent_pid: int) -> None:
+    """Workers die with the sweep process: the kernel sends SIGKILL when it dies (Linux
+    prctl PR_SET_PDEATHSIG), and every task first checks that it is still alive (other
+    systems, and a parent that died before prctl took effect).  Ctrl-C reaches the whole
+    process group; only the parent acts on it (it kills the workers), so workers ignore it."""
+    import signal
+    import sys
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if sys.platform.startswith("linux"):
+        import ctypes
+        with contextlib.suppress(OSError, AttributeError):
+            ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+    _exit_if_orphaned(parent_pid)
+
+
+def _exit_if_orphaned(parent_pid: int) -> None:
+    if os.getppid() != parent_pid:
+        os._exit(1)
 
 
 def _start_method():
@@ -489,7 +791,8 @@ def _start_method():
     return mp.get_context("spawn")
 
 
-def _run_and_write(spec: Spec, k: int, out: Path) -> int:
+def _run_and_write(spec: Spec, k: int, out: Path, parent_pid: int) -> int:
+    _exit_if_orphaned(parent_pid)
     _write_chunk(out, k, run_chunk(spec, k))
     return k
 

@@ -22,7 +22,7 @@ def test_identify_table_json_and_parquet(sim_dir, tmp_path, capsys):
     code, out, err = run_cli(capsys, "identify", sim_dir)
     assert code == 0, err
     lines = out.splitlines()
-    assert lines[0].split() == ["parameter", "estimate", "std", "err", "unit", "truth", "error", "%"]
+    assert lines[0].split() == ["parameter", "estimate", "std", "err", "unit", "truth", "error", "%", "meaning"]
     assert lines[1].split()[0] == "E" and float(lines[1].split()[1]) == pytest.approx(300.0, rel=1e-8)
     code, out, err = run_cli(capsys, "identify", sim_dir, "--json")
     d = json.loads(out)
@@ -57,10 +57,8 @@ CASES = [
      "Error: forces: missing column(s) fy (need t, node, fy)"),
     ("nan", lambda df: df.assign(fy=df.fy.where(df.index != 7, np.nan)), (),
      "Error: forces:fy: contains 1 NaN value(s); remove or fill them"),
-    ("unordered", lambda df: pd.concat([df.iloc[100:200], df.iloc[:100], df.iloc[200:]]), (),
-     "Error: forces:t: must increase within each node (rows out of time order)"),
     ("duplicated", lambda df: pd.concat([df, df[df.t == 10.0]]), (),
-     "Error: forces:t: has duplicated times for a node"),
+     "Error: forces:t: has duplicated times for a node (node 0 at t = 10 s, 25 duplicate row(s))"),
     ("few samples", lambda df: df, ("--keep-end", "81"),
      "Error: keep window: needs >= 4 samples in [80.5, 81] s (got 2)"),
     ("never relaxes", lambda df: df.assign(fy=np.where(df.t > 80, 1e-3, df.fy)), (),

@@ -170,8 +170,6 @@ IDENT = [
     ("nan fy", _forces(lambda df: df.assign(fy=df.fy.where(df.index != 11, np.nan))), (), "forces:fy: contains 1 NaN"),
     ("inf fy", _forces(lambda df: df.assign(fy=df.fy.where(df.index != 11, np.inf))), (), "forces:fy: contains infinite"),
     ("text fy", _forces(lambda df: df.assign(fy="x")), (), "forces:fy: must be numeric"),
-    ("unordered", _forces(lambda df: pd.concat([df.iloc[50:100], df.iloc[:50], df.iloc[100:]])), (),
-     "forces:t: must increase within each node"),
     ("duplicated", _forces(lambda df: pd.concat([df, df[df.t == 1.0]])), (), "forces:t: has duplicated times"),
     ("few samples", lambda d: None, ("--keep-end", "8.5"), "keep window: needs >= 4 samples in [8.25, 8.5] s (got 2)"),
     ("t1 outside", lambda d: None, ("--t1", "9"), "t1: must lie in the push phase [0, 8) s (got 9)"),
@@ -180,7 +178,7 @@ IDENT = [
     ("truncated", _truncate, (), "forces: cannot read forces.parquet ("),
     ("nodes column", _nodes(lambda df: df.drop(columns=["uy"])), (), "nodes: missing column(s) uy"),
     ("nodes nan", _nodes(lambda df: df.assign(ux=np.nan)), (), "nodes:ux: contains 27 NaN"),
-    ("nodes rows", _nodes(lambda df: df.iloc[:-1]), (), "nodes:node: must list every mesh node 0..26 once (got 26 rows)"),
+    ("nodes rows", _nodes(lambda df: df.iloc[:-1]), (), "nodes:node: must list every mesh node 0..26 once (got 26 rows; node 26 is missing)"),
     ("weights", lambda d: None, ("--weights", "log"), "Invalid value for '--weights'"),
 ]
 
@@ -200,7 +198,7 @@ SPEC_OK = "[study]\nname = 'x'\n[base]\npreset = 'paper-case-2'\n"
 SWEEP = [
     ("malformed", "[study\n", (), None, "malformed TOML"),
     ("section", SPEC_OK + "[grids]\n", (), "grids: unknown section", None),
-    ("study key", "[study]\nnam = 'x'\n", (), "study.nam: unknown key (allowed: name, seed, chunk)", None),
+    ("study key", "[study]\nnam = 'x'\n", (), "study.nam: unknown key (allowed: name, seed, chunk, max_rows)", None),
     ("seed", "[study]\nseed = -1\n", (), "study.seed: must be an integer >= 0 (got -1)", None),
     ("axis", SPEC_OK + "[grid.axes]\nstiffness = [1.0]\n", (), "grid.axes.stiffness: unknown axis", None),
     ("axis form", SPEC_OK + "[grid.axes]\nE = {between = [1.0, 2.0]}\n", (), "grid.axes.E: must be a list", None),

@@ -1,11 +1,15 @@
-"""Command line: a thin layer that parses, calls the library and maps errors to one line."""
+"""Command line: a thin layer that parses, calls the library and maps errors to one line.
+
+Exit codes: 0 success; 1 a run that cannot proceed (SimulationError) or no memory;
+2 bad input, including an output place that cannot be written; 3 parameters not
+identifiable from the data; 4 an estimate outside the physical domain; 130 interrupted."""
 from __future__ import annotations
 
 import sys
 
 import click
 
-from ..errors import InputError, SimulationError
+from ..errors import EstimateError, InputError, Interrupted, SimulationError
 from .identify import identify_cmd
 from .simulate import simulate_cmd
 
@@ -33,6 +37,10 @@ except ImportError:  # pragma: no cover
     pass
 
 
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
 def main(argv=None) -> int:
     """Entry point: every expected failure is one line on stderr and a non-zero exit."""
     try:
@@ -43,17 +51,31 @@ def main(argv=None) -> int:
         click.echo("Error: aborted", err=True)
         return 1
     except click.UsageError as e:
-        click.echo(f"Error: {e.format_message()}", err=True)
+        click.echo(f"Error: {_one_line(e.format_message())}", err=True)
         return 2
     except InputError as e:
-        click.echo(f"Error: {e}", err=True)
+        click.echo(f"Error: {_one_line(e)}", err=True)
         return 2
+    except EstimateError as e:
+        click.echo(f"Error: {_one_line(e)}", err=True)
+        return e.exit_code
     except SimulationError as e:
-        click.echo(f"Error: {e}", err=True)
+        click.echo(f"Error: {_one_line(e)}", err=True)
         return 1
+    except Interrupted as e:
+        click.echo(f"Error: interrupted: {_one_line(e.message)}", err=True)
+        return 130
     except KeyboardInterrupt:
         click.echo("Error: interrupted", err=True)
         return 130
+    except OSError as e:  # a place that changed under the run (permissions, disk full)
+        where = e.filename or "output"
+        click.echo(f"Error: {where}: {_one_line(e.strerror or e)}", err=True)
+        return 2
+    except MemoryError:
+        click.echo("Error: memory: the run needs more memory than this machine has; use a smaller mesh or grid",
+                   err=True)
+        return 1
     return 0
 
 

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import click
@@ -9,38 +10,56 @@ import pandas as pd
 
 from .. import io
 from ..errors import InputError
-from ..identify import PARAMS, Settings, identify_observations
+from ..identify import INTERMEDIATE, MEANING, PARAMS, UNITS, Settings, identify_observations
+from ..identify.settings import LAG_MULTIPLE, MAX_COND
 
-UNITS = {"E": "Pa", "c1": "Pa*s", "c2": "Pa*s", "gamma": "-", "alpha": "1/s", "lambda2": "Pa*s",
-         "mu2": "Pa*s", "r": "-"}
+
+def _sigma(value: str):
+    if value == "auto":
+        return "auto"
+    try:
+        v = float(value)
+    except ValueError:
+        raise InputError("--sigma-disp", f"must be 'auto' or a number of metres >= 0 (got {value!r})") from None
+    if not (math.isfinite(v) and v >= 0):
+        raise InputError("--sigma-disp", f"must be 'auto' or a number of metres >= 0 (got {value!r})")
+    return v
 
 
 @click.command("identify")
 @click.argument("folder", type=click.Path())
 @click.option("--scene", "scene_path", type=click.Path(dir_okay=False), default=None,
               help="scene TOML with the mesh and protocol (measured data without run.json)")
-@click.option("--t1", type=float, default=None, help="push-fit start [s] (default: first sample after 0)")
-@click.option("--t2", type=float, default=None, help="keep-fit start [s] (default: first sample after t_p)")
+@click.option("--t1", type=float, default=None,
+              help=f"push-fit start [s] (default: the first sample >= {LAG_MULTIPLE:g} c1/E, at most 1/alpha)")
+@click.option("--t2", type=float, default=None,
+              help=f"keep-fit start [s] (default: the first sample >= t_p + {LAG_MULTIPLE:g} c1/E, at most 1/alpha)")
 @click.option("--keep-end", type=float, default=None, help="keep-fit end [s] (default: by --keep-fraction)")
 @click.option("--keep-fraction", type=float, default=0.05, show_default=True,
               help="default keep-fit end: where the total force falls to this fraction of F(t2)")
+@click.option("--lag-multiple", type=float, default=LAG_MULTIPLE, show_default=True,
+              help="default windows start this many c1/E after each phase start (0: at its first sample)")
 @click.option("--weights", type=click.Choice(["relative", "uniform"]), default="relative", show_default=True,
               help="residual weights: relative (sensor error ~ reading) or uniform")
+@click.option("--sigma-disp", default="auto", show_default=True,
+              help="position noise sd [m] of the final displacements, for the standard errors; 'auto' "
+                   "estimates it from the coordinates the protocol holds at zero, 0 leaves it out")
+@click.option("--max-cond", type=float, default=MAX_COND, show_default=True,
+              help="refuse the lambda2/mu2 split above this condition number")
 @click.option("--json", "as_json", is_flag=True, help="print one JSON object instead of the table")
-@click.option("--out", type=click.Path(dir_okay=False), default=None, help="write a one-row Parquet table")
-@click.option("--overwrite", is_flag=True, help="replace an existing --out file")
-def identify_cmd(folder, scene_path, t1, t2, keep_end, keep_fraction, weights, as_json, out, overwrite):
+@click.option("--out", type=click.Path(), default=None, help="write a one-row Parquet table")
+@click.option("--overwrite", is_flag=True, help="replace an --out file that rheobatch wrote")
+def identify_cmd(folder, scene_path, t1, t2, keep_end, keep_fraction, lag_multiple, weights, sigma_disp, max_cond,
+                 as_json, out, overwrite):
     """Identify E [Pa], c1 [Pa*s], c2 [Pa*s] and Poisson ratio from FOLDER.
 
-    FOLDER holds forces.{parquet,csv} (t, node, fy) and nodes.{parquet,csv} (node, ux, uy, uz),
-    plus run.json (from `rheobatch simulate`) or scene.toml (or --scene) for the mesh and protocol."""
+    FOLDER holds forces.{parquet,csv} (t, node, fy) and nodes.{parquet,csv} (node, ux, uy, uz,
+    optionally x, y, z), plus run.json (from `rheobatch simulate`) or scene.toml (or --scene)
+    for the mesh and protocol.  Exit 3: not identifiable; exit 4: a physically impossible estimate."""
     if out is not None:
-        outp = Path(out)
-        if outp.exists() and not overwrite:
-            raise InputError("--out", f"{outp} exists; choose a new file or pass --overwrite")
-        if not outp.resolve().parent.is_dir():
-            raise InputError("--out", f"folder {outp.resolve().parent} does not exist")
-    settings = Settings(t1=t1, t2=t2, keep_end=keep_end, keep_fraction=keep_fraction, weights=weights)
+        io.check_out_file(Path(out), overwrite)
+    settings = Settings(t1=t1, t2=t2, keep_end=keep_end, keep_fraction=keep_fraction, weights=weights,
+                        lag_multiple=lag_multiple, max_cond=max_cond, sigma_disp=_sigma(sigma_disp))
     obs = io.read_observations(Path(folder), Path(scene_path) if scene_path else None)
     est = identify_observations(obs, settings)
     truth = obs.truth
@@ -49,12 +68,14 @@ def identify_cmd(folder, scene_path, t1, t2, keep_end, keep_fraction, weights, a
         row = {"source": str(folder), **est.as_row()}
         if truth:
             row.update({k: v for k, v in truth.items()})
-            row.update({f"err_{k}_pct": v for k, v in errs.items()})
-        io.write_parquet_atomic(pd.DataFrame([row]), Path(out))
+            row.update({f"err_{k}_pct": (v if v is not None else float("nan")) for k, v in errs.items()})
+        io.write_parquet_atomic(pd.DataFrame([row]), Path(out), kind="estimate")
     if as_json:
-        d = {k: est.values[k] for k in (*PARAMS, "alpha", "lambda2", "mu2", "r")}
+        d = {k: est.values[k] for k in (*PARAMS, *INTERMEDIATE)}
         d["stderr"] = est.stderr
+        d["stderr_includes"] = est.diagnostics["stderr_includes"]
         d["diagnostics"] = est.diagnostics
+        d["warnings"] = est.warnings
         if truth:
             d["truth"] = truth
             d["error_pct"] = errs
@@ -63,13 +84,19 @@ def identify_cmd(folder, scene_path, t1, t2, keep_end, keep_fraction, weights, a
     head = f"{'parameter':<10}{'estimate':>14}{'std err':>12}  {'unit':<6}"
     if truth:
         head += f"{'truth':>10}{'error %':>12}"
-    click.echo(head)
-    for k in (*PARAMS, "alpha", "lambda2", "mu2", "r"):
+    click.echo(head + "  meaning")
+    for k in (*PARAMS, *INTERMEDIATE):
         line = f"{k:<10}{est.values[k]:>14.6g}{est.stderr[k]:>12.3g}  {UNITS[k]:<6}"
-        if truth and k in truth:
-            line += f"{truth[k]:>10.6g}{errs[k]:>12.3e}"
-        click.echo(line)
+        if truth:
+            e = errs.get(k)
+            line += f"{truth[k]:>10.6g}{e:>12.3e}" if e is not None else (f"{truth[k]:>10.6g}{'':>12}"
+                                                                          if k in truth else " " * 22)
+        click.echo(f"{line}  {MEANING[k]}")
     dg = est.diagnostics
     click.echo(f"windows: push [{dg['t1']:g}, t_p] s ({dg['n_push']} samples), keep [{dg['t2']:g}, {dg['keep_end']:g}] s "
-               f"({dg['n_keep']} samples); residual rms / peak: push {dg['rms_push']:.2e}, keep {dg['rms_keep']:.2e}; "
-               f"cond(lambda2/mu2 split) {dg['cond_split']:.3g}")
+               f"({dg['n_keep']} samples): {dg['windows']}")
+    click.echo(f"residual rms / peak: push {dg['rms_push']:.2e}, keep {dg['rms_keep']:.2e}; "
+               f"cond(lambda2/mu2 split) {dg['cond_split']:.3g} (limit {dg['max_cond']:g})")
+    click.echo(f"std errors include {dg['stderr_includes']}")
+    for w in est.warnings:
+        click.echo(f"warning: {w}")

@@ -16,7 +16,7 @@ def _progress(quiet: bool):
     return tqdm(total=0, unit="chunk", file=sys.stderr, dynamic_ncols=True)
 
 
-def _run(spec_path, out, workers, chunk, executor, scheduler, quiet, overwrite):
+def _run(spec_path, out, workers, chunk, executor, scheduler, quiet, overwrite, max_rows):
     from ..studies import kind_of, load_study, run_accuracy
     from ..sweep import run_sweep, spec_from_dict
     raw = load_study(spec_path)
@@ -30,18 +30,18 @@ def _run(spec_path, out, workers, chunk, executor, scheduler, quiet, overwrite):
         if not quiet:
             click.echo(f"accuracy study: {len(df)} runs ({int((df.status == 'ok').sum())} ok) -> {out}/results")
         return
+    if workers < 1:
+        raise InputError("--workers", f"must be >= 1 (got {workers})")
     raw = {k: v for k, v in raw.items()}
     if "study" in raw:
         raw["study"] = {k: v for k, v in raw["study"].items() if k != "kind"}
-    spec = spec_from_dict(raw)
+    spec = spec_from_dict(raw, max_rows=max_rows)
     if chunk is not None:
         if chunk < 1:
             raise InputError("--chunk", f"must be >= 1 (got {chunk})")
         from dataclasses import replace
         raw = {**spec.raw, "study": {**spec.raw.get("study", {}), "chunk": chunk}}
         spec = replace(spec, chunk=chunk, raw=raw)
-    if workers < 1:
-        raise InputError("--workers", f"must be >= 1 (got {workers})")
     bar = _progress(quiet)
     try:
         stats = run_sweep(spec, Path(out), workers=workers, executor=executor, scheduler=scheduler,
@@ -53,7 +53,10 @@ def _run(spec_path, out, workers, chunk, executor, scheduler, quiet, overwrite):
         import pandas as pd
         df = pd.read_parquet(Path(out) / "results")
         n_ok = int((df.status == "ok").sum())
-        click.echo(f"{spec.name}: {len(df)} rows ({n_ok} ok, {len(df) - n_ok} failed) from {stats['points']} points; "
+        n_imp = int((df.status == "implausible").sum())
+        imp = f", {n_imp} implausible" if n_imp else ""
+        click.echo(f"{spec.name}: {len(df)} rows ({n_ok} ok, {len(df) - n_ok - n_imp} failed{imp}) from "
+                   f"{stats['points']} points; "
                    f"{stats['chunks_run']} chunks run, {stats['chunks_skipped']} already done; "
                    f"{stats['wall_time_s']:.1f} s -> {out}/results")
 
@@ -65,7 +68,10 @@ _options = [
     click.option("--executor", type=click.Choice(["local", "dask"]), default="local", show_default=True),
     click.option("--scheduler", type=str, default=None, help="dask scheduler address (default: a LocalCluster)"),
     click.option("--quiet", is_flag=True, help="no progress bar or summary"),
-    click.option("--overwrite", is_flag=True, help="discard an existing sweep folder"),
+    click.option("--overwrite", is_flag=True,
+                 help="replace an earlier rheobatch output (only once the new sweep is complete)"),
+    click.option("--max-rows", type=int, default=None,
+                 help="refuse grids with more rows than this (default: the spec's study.max_rows, else 1,000,000)"),
 ]
 
 
@@ -78,18 +84,20 @@ def _with_options(f):
 @click.command("sweep")
 @click.argument("spec", type=click.Path(dir_okay=False))
 @_with_options
-def sweep_cmd(spec, out, workers, chunk, executor, scheduler, quiet, overwrite):
-    """Run the study SPEC (a TOML file): simulate + identify every grid point, into --out/results."""
-    _run(spec, out, workers, chunk, executor, scheduler, quiet, overwrite)
+def sweep_cmd(spec, out, workers, chunk, executor, scheduler, quiet, overwrite, max_rows):
+    """Run the study SPEC (a TOML file): simulate + identify every grid point, into --out/results.
+
+    Rerunning the same command resumes; Ctrl-C (exit 130) keeps every finished chunk."""
+    _run(spec, out, workers, chunk, executor, scheduler, quiet, overwrite, max_rows)
 
 
 @click.command("study")
 @click.argument("name")
 @_with_options
-def study_cmd(name, out, workers, chunk, executor, scheduler, quiet, overwrite):
+def study_cmd(name, out, workers, chunk, executor, scheduler, quiet, overwrite, max_rows):
     """Shortcut: run studies/NAME.toml (from the current folder)."""
     p = Path("studies") / f"{name}.toml"
     if not p.exists():
         have = sorted(x.stem for x in Path("studies").glob("*.toml")) if Path("studies").is_dir() else []
         raise InputError("NAME", f"no studies/{name}.toml (have: {', '.join(have) or 'none'})")
-    _run(p, out, workers, chunk, executor, scheduler, quiet, overwrite)
+    _run(p, out, workers, chunk, executor, scheduler, quiet, overwrite, max_rows)

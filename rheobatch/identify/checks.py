@@ -1,0 +1,203 @@
+"""Checks around the estimator: measured data against the scene before fitting, and the
+estimate against physics after.  Each failure names what is wrong and its likely cause;
+each warning says where the estimate should not be trusted."""
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import ImplausibleEstimate, InputError, NotIdentifiable
+from .settings import PARAMS, UNITS
+
+# where the bias study found the estimator biased beyond 0.1 % (README, "Where the estimator
+# can be trusted"): every such point had alpha t_p < 15 or alpha t_k < 4
+BIAS_ALPHA_TP = 15.0
+BIAS_ALPHA_TK = 4.0
+# node coordinates in a nodes file may differ from the mesh by this fraction of the smallest spacing
+COORD_TOL = 0.01
+# a fixed bottom node that moves more than this fraction of the largest displacement means the
+# file's numbering is not the mesh's (position noise is far smaller: 2 um of 6 mm is 3e-4)
+BOTTOM_MOVE = 0.1
+# a final displacement this many times the push depth means the unit is not metres
+DISP_OVER_DEPTH = 3.0
+NUMBERING = "i + nx (j + ny k), y vertical"
+
+
+def _ids(ids, limit=8) -> str:
+    ids = [int(i) for i in ids]
+    s = ", ".join(map(str, ids[:limit]))
+    return s + (f", ... ({len(ids)} in all)" if len(ids) > limit else "")
+
+
+# ------------------------------------------------------------------ forces
+def check_forces(times, fy, t_push: float, t_keep: float):
+    """The force record must be a push-and-keep record in seconds and newtons, compression > 0."""
+    times = np.asarray(times, float)
+    fy = np.asarray(fy, float)
+    if times.ndim != 1 or fy.ndim != 2 or fy.shape[0] != times.shape[0]:
+        raise InputError("forces", "need one force row per sample time")
+    if len(times) == 0:
+        raise InputError("forces", "no rows")
+    if not np.all(np.isfinite(fy)):
+        raise InputError("forces:fy", "contains NaN or infinite values")
+    if np.any(np.diff(times) <= 0):
+        raise InputError("forces:t", "must be strictly increasing (no duplicated or unordered times)")
+    if t_keep <= 0:
+        raise InputError("protocol.t_keep", "the estimator needs a keep phase (t_k > 0)")
+    if not (times[0] < t_push < times[-1]):
+        raise InputError("protocol.t_push", f"t_p = {t_push:g} s lies outside the data [{times[0]:g}, {times[-1]:g}] s")
+    if not np.any(fy):
+        raise InputError("forces:fy", "all zero; there is nothing to fit")
+    _check_sign(times, fy, t_push)
+    _check_time_unit(times, fy, t_push, t_keep)
+    return times, fy
+
+
+def _check_sign(times, fy, t_push):
+    push = (times > 0) & (times <= t_push)
+    tot = fy[push].sum(axis=1)
+    if tot.size and np.count_nonzero(tot < 0) > 0.75 * tot.size:
+        raise InputError("forces:fy", f"mostly negative during the push ({np.count_nonzero(tot < 0)} of {tot.size} "
+                         "samples of the total force < 0); rheobatch expects compression > 0 (the support's "
+                         "reaction on the body): negate fy if your sensor counts compression as negative")
+
+
+def _check_time_unit(times, fy, t_push, t_keep):
+    """The force peaks at the end of the push (the push velocity stops there): a peak far
+    from t_p means the time axis is not seconds from the start of the push."""
+    tot = fy.sum(axis=1)
+    peak = float(tot.max())
+    if peak <= 0:
+        return
+    dt = float(np.median(np.diff(times)))
+    near = np.abs(times - t_push) <= max(2.5 * dt, 0.02 * t_push)
+    if near.any() and tot[near].max() >= 0.5 * peak:
+        return
+    i = int(np.argmax(tot))
+    span = times[-1] - times[0]
+    hint = ""
+    if span > 100 * (t_push + t_keep):
+        hint = (f"; the samples span {times[0]:g}-{times[-1]:g} s against a {t_push + t_keep:g} s push and keep: "
+                "milliseconds?")
+    raise InputError("forces:t", f"the total force peaks at t = {times[i]:g} s, far from the end of the push "
+                     f"(t_p = {t_push:g} s){hint}; rheobatch expects times in seconds from the start of the push")
+
+
+def check_force_nodes(nodes, mesh) -> None:
+    bottom = mesh.bottom_nodes
+    extra = np.setdiff1d(nodes, bottom)
+    if len(extra):
+        raise InputError("forces:node", f"node(s) {_ids(extra)} are not bottom nodes of the mesh (the forces file "
+                         f"holds the bottom face y = 0: nodes {_ids(bottom)})")
+    missing = np.setdiff1d(bottom, nodes)
+    if len(missing):
+        raise InputError("forces:node", f"bottom node(s) {_ids(missing)} missing; the forces file needs all "
+                         f"{len(bottom)} bottom nodes of the mesh")
+
+
+# ------------------------------------------------------------------ nodes
+def check_nodes(node_ids, xyz, u, mesh, depth: float) -> None:
+    """A nodes table (sorted by node, complete) against the mesh: positions (when given) in
+    the mesh's numbering, displacements in metres, the fixed bottom not moving."""
+    dim = mesh.dim
+    if xyz is not None:
+        x = np.asarray(xyz, float)[:, :dim]
+        dev = np.max(np.abs(x - mesh.coords), axis=1)
+        tol = COORD_TOL * _spacing(mesh)
+        bad = np.flatnonzero(dev > tol)
+        if len(bad):
+            n = int(bad[0])
+            raise InputError("nodes:x", f"node {int(node_ids[n])} is at ({_xyz(x[n])}) m but mesh node {n} is at "
+                             f"({_xyz(mesh.coords[n])}) m (tolerance {tol:g} m; {len(bad)} node(s) differ); "
+                             f"the nodes file must number nodes as the mesh does: {NUMBERING}")
+    u = np.asarray(u, float)[:, :dim]
+    norm = np.linalg.norm(u, axis=1)
+    umax = float(norm.max())
+    if umax > DISP_OVER_DEPTH * depth:
+        raise InputError("nodes:ux", f"the largest final displacement is {umax:g} m, more than "
+                         f"{DISP_OVER_DEPTH:g} x the push depth {depth:g} m; displacements must be in metres")
+    moved = norm[mesh.bottom_nodes]
+    if umax > 0 and moved.max() > BOTTOM_MOVE * umax:
+        n = int(mesh.bottom_nodes[int(np.argmax(moved))])
+        raise InputError("nodes:node", f"bottom node {n} moved {moved.max():.3g} m ({100 * moved.max() / umax:.0f} % "
+                         f"of the largest displacement), but the bottom is fixed; number the nodes as the mesh "
+                         f"does: {NUMBERING}")
+
+
+def _spacing(mesh) -> float:
+    hs = []
+    for k in range(mesh.dim):
+        d = np.diff(np.unique(mesh.coords[:, k]))
+        if len(d):
+            hs.append(d.min())
+    return float(min(hs))
+
+
+def _xyz(p) -> str:
+    return ", ".join(f"{v:.6g}" for v in p)
+
+
+# ------------------------------------------------------------------ estimate
+def split_condition(a, b) -> float:
+    """cond of the column-normalised [a, b]: how far the lambda2 and mu2 force patterns are
+    from collinear (inf when one is zero)."""
+    ab = np.stack([a, b], axis=1)
+    norms = np.linalg.norm(ab, axis=0)
+    if not np.all(np.isfinite(ab)) or np.any(norms == 0):
+        return float("inf")
+    s = np.linalg.svd(ab / norms, compute_uv=False)
+    return float(s[0] / s[-1]) if s[-1] > 0 else float("inf")
+
+
+def check_identifiable(cond: float, max_cond: float) -> None:
+    if not cond <= max_cond:
+        raise NotIdentifiable("gamma", f"Poisson ratio not identifiable from these forces: cond = {cond:.3g}, "
+                              f"limit {max_cond:g} (the lambda2 and mu2 force patterns a and b are nearly "
+                              "collinear, as at Poisson ratio 0)")
+
+
+def check_plausible(values: dict, cause: str) -> None:
+    bad = [k for k in ("E", "c1", "c2") if not values[k] > 0]
+    if not (-1 < values["gamma"] < 0.5):
+        bad.append("gamma")
+    if bad:
+        what = ", ".join(f"{k} = {values[k]:.4g} {UNITS[k]}" for k in bad)
+        raise ImplausibleEstimate(bad[0], f"estimate {what} is physically impossible (need E, c1, c2 > 0 and "
+                                  f"-1 < gamma < 0.5); likely cause: {cause}", values={k: values[k] for k in values})
+
+
+def likely_cause(times, fy, u_final, mesh, t_push) -> str:
+    causes = []
+    push = (times > 0) & (times <= t_push)
+    if push.any() and fy[push].sum() < 0:
+        causes.append("the force sign (rheobatch expects compression > 0)")
+    u = np.asarray(u_final, float).reshape(mesh.n_nodes, mesh.dim)
+    if u[mesh.top_nodes, 1].mean() > 0:
+        causes.append("the displacement sign (the pushed top should end with uy < 0)")
+    norm = np.linalg.norm(u, axis=1)
+    if norm.max() > 0 and norm[mesh.bottom_nodes].max() > BOTTOM_MOVE * norm.max():
+        causes.append(f"the node numbering (bottom nodes move; the mesh numbers {NUMBERING})")
+    return "; ".join(causes) or ("check the force sign (compression > 0), the units (s, m, N), the node numbering "
+                                 "and the protocol (t_p, t_k)")
+
+
+def bias_warnings(alpha: float, t_push: float, t_keep: float) -> list[str]:
+    out = []
+    if alpha * t_push < BIAS_ALPHA_TP:
+        out.append(f"bias regime: alpha t_p = {alpha * t_push:.3g} < {BIAS_ALPHA_TP:g}: the push force has not "
+                   "reached its plateau, so Eq. 14's ratio and with it c1 are biased (the standard errors do not "
+                   "include this)")
+    if alpha * t_keep < BIAS_ALPHA_TK:
+        out.append(f"bias regime: alpha t_k = {alpha * t_keep:.3g} < {BIAS_ALPHA_TK:g}: the keep force has not "
+                   "relaxed, so c1 is biased (the standard errors do not include this)")
+    return out
+
+
+def layered_warning(scene) -> list[str]:
+    if getattr(scene.material, "uniform", True):
+        return []
+    return ["the scene is layered but the estimator assumes a uniform body: the estimates are effective "
+            "values of the whole body, not those of any layer"]
+
+
+__all__ = ["PARAMS", "bias_warnings", "check_force_nodes", "check_forces", "check_identifiable", "check_nodes",
+           "check_plausible", "layered_warning", "likely_cause", "split_condition"]

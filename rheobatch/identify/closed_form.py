@@ -1,0 +1,260 @@
+"""The paper's closed-form estimator (section 3): Eq. 9 -> Eq. 8 -> Eq. 14.
+
+Data: bottom-node normal forces F_i(t) [N] over push and keep, final displacements of
+all nodes [m], the mesh (J_lambda, J_mu) and t_p, t_k [s].
+
+1. Eq. 9 on the keep window [t2, keep_end]: F_i(t) = A_i exp(-alpha (t - t2)).
+   Nonlinear least squares on F itself (not on log F), all nodes jointly with one alpha.
+2. Eq. 8 on the push window [t1, t_p] with alpha fixed:
+   F_i(t) = P_i e + (lambda2 a_i + mu2 b_i)(1 - e), e = exp(-alpha (t - t1)),
+   a = (J_lambda u_final)_bottom,y / t_p, b = (J_mu u_final)_bottom,y / t_p.
+   Linear least squares for P_i, lambda2, mu2.
+3. Eq. 14: F_p,i(t_p) = r F_k,i(t_p) over nodes, with F_p from step 2 at t_p and F_k from
+   step 1 extrapolated back to t_p; r = (lambda1 + lambda2) / lambda2.
+Back to the paper's parameters: gamma = lambda2 / (2 (lambda2 + mu2)), c2 = 2 mu2 (1 + gamma),
+c1 = (r - 1) c2, E = alpha (c1 + c2).
+
+Weights: "relative" (default) weights each residual by 1 / |model force|, the right choice
+for a sensor whose error is a fixed fraction of its reading; "uniform" weights all residuals
+equally (absolute sensor error).  Weights come from a first unweighted fit, never from the
+noisy data themselves.
+
+Windows: rheobatch.identify.windows (lag-aware defaults).  Standard errors:
+rheobatch.identify.uncertainty (force and position noise).  Checks before and after the
+fit: rheobatch.identify.checks.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ..errors import InputError, NotIdentifiable
+from . import checks, uncertainty, windows
+from .settings import PARAMS, Estimate, Settings
+
+MIN_RELAXATION = 0.01  # alpha * window length: the keep force must fall by >= 1 % to be fitted
+
+
+@dataclass
+class Fit:
+    """One pass of the estimator on fixed windows (what the uncertainty stage needs)."""
+
+    win: windows.Windows
+    alpha: float
+    A: np.ndarray  # Eq. 9 amplitudes per node at t2 [N]
+    w1: np.ndarray  # keep-fit weights
+    theta2: np.ndarray  # Eq. 8: P_i per node, lambda2, mu2
+    H2: np.ndarray  # Eq. 8 normal matrix
+    w2: np.ndarray
+    r: float
+    values: dict  # E, c1, c2, gamma, alpha, lambda2, mu2, r
+    tau1: np.ndarray  # keep-window times - t2
+    y1: np.ndarray
+    tau2: np.ndarray  # push-window times - t1
+    y2: np.ndarray
+
+
+def geometry_vectors(mesh, u_final: np.ndarray, t_push: float, nodes: np.ndarray):
+    """a, b of Eq. 8 at the given bottom nodes: (J u_final)_y / t_p for each Lame operator."""
+    u = np.ascontiguousarray(u_final, float).ravel()
+    dof = nodes * mesh.dim + 1
+    return (mesh.J_lambda @ u)[dof] / t_push, (mesh.J_mu @ u)[dof] / t_push
+
+
+def check_data(times, fy, t_push: float, t_keep: float):
+    return checks.check_forces(times, fy, t_push, t_keep)
+
+
+def identify(times, fy, u_final, mesh, t_push: float, t_keep: float, settings: Settings | None = None,
+             nodes: np.ndarray | None = None) -> Estimate:
+    """Identify E, c1, c2 and Poisson ratio.  fy: (nt, nb) normal forces at `nodes`
+    (default: the mesh's bottom nodes), > 0 in compression.
+
+    Raises InputError (bad data or windows), NotIdentifiable (the data do not determine the
+    lambda2 / mu2 split or a fit is singular) or ImplausibleEstimate (an answer outside
+    the physical domain, with its likely cause); never a linear-algebra error."""
+    st = settings or Settings()
+    with np.errstate(all="ignore"):  # every non-finite intermediate is checked and named below
+        try:
+            return _identify(times, fy, u_final, mesh, t_push, t_keep, st, nodes)
+        except (np.linalg.LinAlgError, ZeroDivisionError, FloatingPointError) as e:
+            raise NotIdentifiable("estimate", f"a fit is singular ({e}); the data do not determine the "
+                                  "parameters") from None
+
+
+def _identify(times, fy, u_final, mesh, t_push, t_keep, st, nodes):
+    times, fy = check_data(times, fy, t_push, t_keep)
+    windows.check_settings(st, t_push, t_keep)
+    nodes = mesh.bottom_nodes if nodes is None else np.asarray(nodes)
+    u_final = np.asarray(u_final, float)
+    # nodes that carry no force (none on the paper mesh) would add empty rows
+    keep_nodes = np.max(np.abs(fy), axis=0) > 1e-9 * np.max(np.abs(fy))
+    fy, nodes = fy[:, keep_nodes], nodes[keep_nodes]
+    a, b = geometry_vectors(mesh, u_final, t_push, nodes)
+    cond = checks.split_condition(a, b)
+    checks.check_identifiable(cond, st.max_cond)
+
+    lag, note = 0.0, ""
+    if st.lag_multiple > 0 and (st.t1 is None or st.t2 is None):
+        # the lag needs c1/E to a few %, so the first pass fits once, unweighted
+        first = fit(times, fy, a, b, t_push, windows.choose(times, fy, t_push, t_keep, st),
+                    replace(st, weights="uniform"))
+        tau_v = first.values["c1"] / first.values["E"]  # Voigt retardation time [s]
+        if math.isfinite(tau_v) and tau_v > 0:
+            # capped at 1/alpha: the keep fit keeps >= 1/e of its signal (its noise cost grows
+            # with alpha * lag, while the transient it avoids decays with E / c1)
+            lag, cap = st.lag_multiple * tau_v, 1.0 / first.alpha
+            note = f"{st.lag_multiple:g} c1/E = {lag:.4g} s"
+            if cap < lag:
+                lag, note = cap, f"{note} capped at 1/alpha = {cap:.4g} s"
+    f = fit(times, fy, a, b, t_push, windows.choose(times, fy, t_push, t_keep, st, lag, note), st)
+    checks.check_plausible(f.values, checks.likely_cause(times, fy, u_final, mesh, t_push))
+
+    unc = uncertainty.stderr(f, a, b, mesh, nodes, u_final, t_push, st)
+    peak = float(np.max(np.abs(fy)))
+    res1, res2 = unc.pop("res1"), unc.pop("res2")
+    diag = dict(rms_keep=float(np.sqrt(np.mean(res1**2)) / peak), rms_push=float(np.sqrt(np.mean(res2**2)) / peak),
+                cond_split=cond, max_cond=float(st.max_cond), n_keep=int(len(f.tau1)), n_push=int(len(f.tau2)),
+                n_nodes=int(len(nodes)), t1=f.win.t1, t2=f.win.t2, keep_end=f.win.keep_end, lag_s=f.win.lag,
+                windows=f.win.rule, weights=st.weights, **unc["diagnostics"])
+    warn = checks.bias_warnings(f.alpha, t_push, t_keep)
+    return Estimate(values=dict(f.values), stderr=unc["stderr"], diagnostics=diag, warnings=warn)
+
+
+def fit(times, fy, a, b, t_push, win: windows.Windows, st: Settings) -> Fit:
+    W1 = windows.select(times, win.t2, win.keep_end, "keep window", st.min_samples)
+    W2 = windows.select(times, win.t1, t_push, "push window", st.min_samples)
+    # ---- stage 1: Eq. 9
+    y1, tau1 = fy[W1], times[W1] - win.t2
+    alpha, A, w1 = _fit_keep(tau1, y1, st.weights)
+    if not (np.isfinite(alpha) and alpha * tau1[-1] >= MIN_RELAXATION):
+        raise InputError("forces", f"do not relax during keep (fitted alpha = {alpha:.3g} 1/s, a drop of "
+                         f"{100 * -math.expm1(-alpha * tau1[-1]):.2g} % over the window; need >= 1 %)")
+    # ---- stage 2: Eq. 8
+    y2, tau2 = fy[W2], times[W2] - win.t1
+    theta2, H2, w2 = _fit_push(alpha, tau2, y2, a, b, st.weights)
+    lam2, mu2 = theta2[-2], theta2[-1]
+    # ---- stage 3: Eq. 14
+    r = _ratio(alpha, A, theta2, a, b, t_push, win.t1, win.t2)
+    vals = to_params(alpha, lam2, mu2, r)
+    if not all(np.isfinite(v) for v in vals.values()):
+        raise NotIdentifiable("forces", "the fits gave non-finite parameters (data too noisy or windows wrong)")
+    values = dict(alpha=alpha, lambda2=float(lam2), mu2=float(mu2), r=r, **vals)
+    return Fit(win=win, alpha=alpha, A=A, w1=w1, theta2=theta2, H2=H2, w2=w2, r=r, values=values,
+               tau1=tau1, y1=y1, tau2=tau2, y2=y2)
+
+
+def to_params(alpha, lam2, mu2, r) -> dict:
+    gamma = lam2 / (2 * (lam2 + mu2))
+    c2 = 2 * mu2 * (1 + gamma)
+    c1 = (r - 1) * c2
+    return dict(E=float(alpha * (c1 + c2)), c1=float(c1), c2=float(c2), gamma=float(gamma))
+
+
+def params_jacobian(alpha, lam2, mu2, r) -> np.ndarray:
+    """d(E, c1, c2, gamma) / d(alpha, lambda2, mu2, r), analytic (no difference step that
+    could be zero)."""
+    s = lam2 + mu2
+    gamma = lam2 / (2 * s)
+    c2 = 2 * mu2 * (1 + gamma)
+    dg = np.array([0.0, mu2 / (2 * s * s), -lam2 / (2 * s * s), 0.0])
+    dc2 = 2 * mu2 * dg + np.array([0.0, 0.0, 2 * (1 + gamma), 0.0])
+    dc1 = (r - 1) * dc2 + np.array([0.0, 0.0, 0.0, c2])
+    dE = alpha * r * dc2 + np.array([r * c2, 0.0, 0.0, alpha * c2])
+    return np.vstack([dE, dc1, dc2, dg])
+
+
+def _fit_keep(tau, y, weights, iters=30):
+    """Gauss-Newton for F_i = A_i exp(-alpha tau) (one alpha, one A per node)."""
+    tot = y.sum(axis=1)
+    pos = tot > 0
+    if pos.sum() >= 2:
+        alpha = -np.polyfit(tau[pos], np.log(tot[pos]), 1)[0]
+    else:
+        alpha = 1.0 / max(tau[-1], 1e-300)
+    if not np.isfinite(alpha) or alpha <= 0:
+        alpha = 1.0 / max(tau[-1], 1e-300)
+    w = np.ones(y.size)
+    for stage in range(2 if weights == "relative" else 1):
+        for _ in range(iters):
+            e = np.exp(-alpha * tau)
+            wm = w.reshape(y.shape)
+            A = (wm * y * e[:, None]).sum(0) / (wm * (e**2)[:, None]).sum(0)
+            res = y - A[None, :] * e[:, None]
+            # variable projection: one-dimensional Gauss-Newton in alpha with A eliminated
+            dmodel = -(tau * e)[:, None] * A[None, :]
+            # derivative of the projected model includes dA/dalpha
+            de = -tau * e
+            dA = ((wm * y * de[:, None]).sum(0) - 2 * A * (wm * (e * de)[:, None]).sum(0)) / (wm * (e**2)[:, None]).sum(0)
+            dmodel = dmodel + dA[None, :] * e[:, None]
+            step = (wm * dmodel * res).sum() / (wm * dmodel**2).sum()
+            alpha_new = alpha + step
+            if alpha_new <= 0:
+                alpha_new = alpha / 2
+            if abs(alpha_new - alpha) <= 1e-14 * abs(alpha):
+                alpha = alpha_new
+                break
+            alpha = alpha_new
+        e = np.exp(-alpha * tau)
+        A = (wm * y * e[:, None]).sum(0) / (wm * (e**2)[:, None]).sum(0)
+        if weights == "relative":
+            model = A[None, :] * e[:, None]
+            w = 1.0 / np.maximum(np.abs(model), 1e-300 + 1e-12 * np.abs(model).max()).ravel() ** 2
+    return float(alpha), A, w
+
+
+def push_normal(alpha, tau, y, a, b, w):
+    """Normal equations of the Eq. 8 fit, built from its arrow structure (one P per node,
+    two shared columns) instead of the (nt nb) x (nb + 2) design matrix."""
+    nb = len(a)
+    e = np.exp(-alpha * tau)[:, None]
+    g = 1 - e
+    H = np.zeros((nb + 2, nb + 2))
+    H[np.arange(nb), np.arange(nb)] = (w * e * e).sum(0)
+    weg = (w * e * g).sum(0)
+    H[:nb, nb], H[:nb, nb + 1] = a * weg, b * weg
+    wgg = (w * g * g).sum(0)
+    H[nb, nb], H[nb, nb + 1], H[nb + 1, nb + 1] = (a * a * wgg).sum(), (a * b * wgg).sum(), (b * b * wgg).sum()
+    H = np.triu(H) + np.triu(H, 1).T
+    wgy = (w * g * y).sum(0)
+    rhs = np.concatenate([(w * e * y).sum(0), [(a * wgy).sum(), (b * wgy).sum()]])
+    return H, rhs
+
+
+def push_model(alpha, tau, theta, a, b):
+    nb = len(a)
+    e = np.exp(-alpha * tau)[:, None]
+    return theta[:nb][None, :] * e + (theta[nb] * a + theta[nb + 1] * b)[None, :] * (1 - e)
+
+
+def _fit_push(alpha, tau, y, a, b, weights):
+    w = np.ones_like(y)
+    for stage in range(2 if weights == "relative" else 1):
+        H, rhs = push_normal(alpha, tau, y, a, b, w)
+        theta = np.linalg.solve(H, rhs)
+        if weights == "relative":
+            model = push_model(alpha, tau, theta, a, b)
+            w = 1.0 / np.maximum(np.abs(model), 1e-12 * np.abs(model).max()) ** 2
+    return theta, H, w
+
+
+def _ratio(alpha, A, theta2, a, b, t_push, t1, t2):
+    nb = len(a)
+    ep = math.exp(-alpha * (t_push - t1))
+    Fp = theta2[:nb] * ep + (theta2[nb] * a + theta2[nb + 1] * b) * (1 - ep)
+    Fk = A * math.exp(-alpha * (t_push - t2))
+    return float(Fp @ Fk / (Fk @ Fk))
+
+
+def identify_observations(obs, settings: Settings | None = None) -> Estimate:
+    """identify() on an io.Observations (simulate output folder or measured data)."""
+    pr = obs.scene.protocol
+    est = identify(obs.times, obs.fy, obs.u_final, obs.scene.mesh, pr.t_push, pr.t_keep, settings, nodes=obs.nodes)
+    est.warnings.extend(checks.layered_warning(obs.scene))
+    return est
+
+
+__all__ = ["PARAMS", "Fit", "check_data", "fit", "geometry_vectors", "identify", "identify_observations",
+           "params_jacobian", "push_model", "push_normal", "to_params"]

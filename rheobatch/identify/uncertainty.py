@@ -1,0 +1,188 @@
+"""Standard errors of the estimator by the delta method, from force noise and position noise.
+
+Force noise: every stage is linearised in the force data (each fit's normal equations
+differentiated, the stages chained); its variance is pooled from the weighted residuals of
+both fits.
+
+Position noise: the final displacements enter only through a = (J_lambda u)_bottom,y / t_p
+and b = (J_mu u)_bottom,y / t_p, so an isotropic noise of sd sigma_disp [m] on every
+displacement component gives Cov(a, b) = sigma_disp^2 / t_p^2 G G^T (G: the bottom-y rows of
+J_lambda and J_mu).  The Eq. 8 fit and the Eq. 14 ratio are differentiated in a and b
+(alpha does not depend on them), and the two noise sources, independent, add.
+
+sigma_disp = "auto" estimates it from the coordinates that the protocol holds at zero:
+bottom x, y, z and top x, z.  Their recorded final values are pure position noise.
+"""
+from __future__ import annotations
+
+import math
+import weakref
+
+import numpy as np
+
+from .settings import PARAMS
+
+
+def held_coordinates(mesh, u_final) -> np.ndarray:
+    """Final displacement components that the protocol keeps at zero."""
+    u = np.asarray(u_final, float).reshape(mesh.n_nodes, mesh.dim)
+    lateral = [k for k in range(mesh.dim) if k != 1]
+    return np.concatenate([u[mesh.bottom_nodes].ravel(), u[np.ix_(mesh.top_nodes, lateral)].ravel()])
+
+
+def sigma_disp(mesh, u_final, setting) -> tuple[float, str]:
+    if setting != "auto":
+        s = float(setting)
+        return s, ("given" if s > 0 else "left out (sigma_disp = 0)")
+    held = held_coordinates(mesh, u_final)
+    s = float(np.sqrt(np.mean(held**2))) if held.size else 0.0
+    return s, f"estimated from the {held.size} coordinates the protocol holds at zero"
+
+
+def stderr(fit, a, b, mesh, nodes, u_final, t_push, st) -> dict:
+    from .closed_form import params_jacobian, push_model
+    alpha, A, theta2 = fit.alpha, fit.A, fit.theta2
+    t1, t2 = fit.win.t1, fit.win.t2
+    nb = len(A)
+    res1 = (fit.y1 - A[None, :] * np.exp(-alpha * fit.tau1)[:, None]).ravel()
+    res2 = (fit.y2 - push_model(alpha, fit.tau2, theta2, a, b)).ravel()
+    w1, w2 = fit.w1.ravel(), fit.w2.ravel()
+    n1, n2 = res1.size, res2.size
+    p1, p2 = 1 + nb, nb + 2
+    s2 = (np.sum(w1 * res1**2) + np.sum(w2 * res2**2)) / max(1, n1 + n2 - p1 - p2)
+    H2inv = np.linalg.inv(fit.H2)
+    g_r = _ratio_grad(alpha, A, theta2, a, b, t_push, t1, t2, fit.r)
+    Cq = _force_covariance(fit, a, b, res2, H2inv, s2, g_r)
+    sd, source = sigma_disp(mesh, u_final, st.sigma_disp)
+    if sd > 0:
+        S = _ab_sensitivity(fit, a, b, res2, H2inv, g_r, t_push)
+        Cab = _ab_gram(mesh, nodes) / (t_push * t_push)
+        Cq = Cq + sd * sd * (S @ Cab @ S.T)
+    J = params_jacobian(alpha, theta2[nb], theta2[nb + 1], fit.r)
+    M = np.vstack([np.eye(4), J])
+    cov = M @ Cq @ M.T
+    se = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    names = ("alpha", "lambda2", "mu2", "r") + PARAMS
+    noise = float(math.sqrt(s2)) if st.weights == "relative" else float(math.sqrt(s2)) / float(np.max(np.abs(fit.y2)))
+    force_txt = (f"force noise (sd {noise:.2g} relative, pooled from the fit residuals)" if st.weights == "relative"
+                 else f"force noise (sd {math.sqrt(s2):.3g} N, pooled from the fit residuals)")
+    disp_txt = (f"position noise sigma_disp = {sd:.3g} m ({source})" if sd > 0
+                else f"no position noise ({source})")
+    diag = dict(noise_rel=noise, sigma_disp=sd, sigma_disp_source=source,
+                stderr_includes=f"{force_txt} and {disp_txt}; not model bias")
+    return dict(stderr=dict(zip(names, (float(v) for v in se))), diagnostics=diag, res1=res1, res2=res2)
+
+
+_GRAMS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def _ab_gram(mesh, nodes) -> np.ndarray:
+    """G G^T for G = [bottom-y rows of J_lambda; of J_mu], so that (a; b) = G u / t_p.  It
+    depends only on the mesh (shared and immutable) and the nodes, so it is kept per mesh."""
+    import scipy.sparse as sp
+    nodes = np.asarray(nodes)
+    per_mesh = _GRAMS.setdefault(mesh, {})
+    key = nodes.tobytes()
+    if key not in per_mesh:
+        dof = nodes * mesh.dim + 1
+        G = sp.vstack([sp.csr_matrix(mesh.J_lambda)[dof], sp.csr_matrix(mesh.J_mu)[dof]]).tocsr()
+        gram = (G @ G.T).toarray()
+        gram.flags.writeable = False
+        per_mesh[key] = gram
+    return per_mesh[key]
+
+
+def _ab_sensitivity(fit, a, b, res2, H2inv, g_r, t_push) -> np.ndarray:
+    """d(alpha, lambda2, mu2, r) / d(a, b): (4, 2 nb).
+
+    The Eq. 8 normal equations X^T W (y - X theta) = 0 with X depending on a_i (column
+    lambda2, rows of node i, entries g = 1 - e) give
+    dtheta/da_i = H^-1 [(dX/da_i)^T W res - X^T W (dX/da_i) theta], and likewise for b_i."""
+    nb = len(a)
+    alpha, theta2 = fit.alpha, fit.theta2
+    lam, mu = theta2[nb], theta2[nb + 1]
+    e = np.exp(-alpha * fit.tau2)[:, None]
+    g = 1 - e
+    w = fit.w2.reshape(len(fit.tau2), nb)
+    rm = res2.reshape(len(fit.tau2), nb)
+    S_eg = (w * e * g).sum(0)
+    S_gg = (w * g * g).sum(0)
+    R = (w * g * rm).sum(0)
+    idx = np.arange(nb)
+    V = np.zeros((nb + 2, 2 * nb))
+    # a_i columns
+    V[idx, idx] = -lam * S_eg
+    V[nb, idx] = R - lam * a * S_gg
+    V[nb + 1, idx] = -lam * b * S_gg
+    # b_i columns
+    V[idx, nb + idx] = -mu * S_eg
+    V[nb, nb + idx] = -mu * a * S_gg
+    V[nb + 1, nb + idx] = R - mu * b * S_gg
+    dtheta = H2inv @ V  # (nb + 2, 2 nb)
+    cp = math.exp(-alpha * (t_push - fit.win.t1))
+    ck = math.exp(-alpha * (t_push - fit.win.t2))
+    den = ck * (fit.A @ fit.A)
+    direct = np.concatenate([lam * (1 - cp) * fit.A / den, mu * (1 - cp) * fit.A / den])
+    dr = g_r[1 + nb:] @ dtheta + direct
+    S = np.zeros((4, 2 * nb))
+    S[1], S[2], S[3] = dtheta[nb], dtheta[nb + 1], dr
+    return S
+
+
+def _ratio_grad(alpha, A, theta2, a, b, t_push, t1, t2, r):
+    """d r / d(alpha, A, theta2) for r = (F_p . F_k) / (F_k . F_k)."""
+    nb = len(a)
+    cp = math.exp(-alpha * (t_push - t1))
+    ck = math.exp(-alpha * (t_push - t2))
+    P, l2, m2 = theta2[:nb], theta2[nb], theta2[nb + 1]
+    q = l2 * a + m2 * b
+    Fp = P * cp + q * (1 - cp)
+    AA = A @ A
+    den = ck * AA
+    dFp_da = (P - q) * (-(t_push - t1) * cp)
+    g_alpha = (dFp_da @ A) / den + r * (t_push - t2)
+    g_A = Fp / den - 2 * r * A / AA
+    g_th = np.concatenate([cp * A / den, [(1 - cp) * (a @ A) / den, (1 - cp) * (b @ A) / den]])
+    return np.concatenate([[g_alpha], g_A, g_th])
+
+
+def _force_covariance(fit, a, b, res2, H2inv, s2, g_r):
+    """Covariance of (alpha, lambda2, mu2, r) from force noise.
+
+    The force noise has variance s2 / w (w the fit weights).  y1 and y2 are independent,
+    so: C11 = s2 H1^-1; theta2 depends on y2 and, through alpha, on y1:
+    d theta2 / d alpha = h = H2^-1 (D^T W res - X^T W D theta2)."""
+    alpha, A, theta2, tau1, tau2 = fit.alpha, fit.A, fit.theta2, fit.tau1, fit.tau2
+    nb = len(A)
+    e1 = np.exp(-alpha * tau1)
+    wm1 = fit.w1.reshape(len(tau1), nb)
+    # H1 = J1^T W J1 for theta1 = (alpha, A)
+    dA = -(tau1 * e1)[:, None] * A[None, :]
+    H1 = np.zeros((1 + nb, 1 + nb))
+    H1[0, 0] = (wm1 * dA * dA).sum()
+    H1[0, 1:] = H1[1:, 0] = (wm1 * dA * e1[:, None]).sum(0)
+    H1[1 + np.arange(nb), 1 + np.arange(nb)] = (wm1 * (e1**2)[:, None]).sum(0)
+    C11 = s2 * np.linalg.inv(H1)
+    wm2 = fit.w2.reshape(len(tau2), nb)
+    e2 = np.exp(-alpha * tau2)[:, None]
+    de = -tau2[:, None] * e2
+    q = theta2[:nb] - (theta2[nb] * a + theta2[nb + 1] * b)
+    Dth = de * q[None, :]  # (D theta2)
+    rm = res2.reshape(len(tau2), nb)
+    v = np.concatenate([(wm2 * de * rm).sum(0), [-(a * (wm2 * de * rm).sum(0)).sum(), -(b * (wm2 * de * rm).sum(0)).sum()]])
+    g2 = 1 - e2
+    u = np.concatenate([(wm2 * e2 * Dth).sum(0), [(a * (wm2 * g2 * Dth).sum(0)).sum(), (b * (wm2 * g2 * Dth).sum(0)).sum()]])
+    h = H2inv @ (v - u)
+    p1, p2 = 1 + nb, nb + 2
+    C = np.zeros((p1 + p2, p1 + p2))
+    C[:p1, :p1] = C11
+    C[p1:, :p1] = h[:, None] * C11[0][None, :]
+    C[:p1, p1:] = C[p1:, :p1].T
+    C[p1:, p1:] = s2 * H2inv + np.outer(h, h) * C11[0, 0]
+    # (alpha, lambda2, mu2, r) as linear maps of (theta1, theta2)
+    L = np.zeros((4, p1 + p2))
+    L[0, 0] = 1.0
+    L[1, p1 + nb] = 1.0
+    L[2, p1 + nb + 1] = 1.0
+    L[3] = g_r
+    return L @ C @ L.T
