@@ -114,7 +114,7 @@ def parquet_signature(path: Path) -> dict | None:
     return sig if isinstance(sig, dict) else None
 
 
-def _cwd_or_parent(out: Path) -> bool:
+def is_cwd_or_parent(out: Path) -> bool:
     cwd = Path.cwd().resolve()
     return out == cwd or out in cwd.parents
 
@@ -144,7 +144,7 @@ def check_out_dir(out: Path, overwrite: bool) -> None:
     Missing parent folders are fine (they are made when the results are written, so a
     failed run leaves nothing behind); the nearest existing ancestor must be a writable folder."""
     res, shown = resolve_out(out)
-    if _cwd_or_parent(res):
+    if is_cwd_or_parent(res):
         raise InputError("--out", f"{shown} is the working folder or one of its parents; choose a new folder "
                          "below or beside it")
     if res.exists():
@@ -201,14 +201,14 @@ def atomic_dir(out: Path, overwrite: bool = False):
     try:
         tmp = make_dir(parent / f".{res.name}.tmp-{_token()}")
     except BaseException:
-        _remove_empty(made)
+        remove_empty(made)
         raise
     try:
         yield tmp
         swap_in(tmp, res, overwrite)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
-        _remove_empty(made)
+        remove_empty(made)
         raise
 
 
@@ -229,7 +229,8 @@ def swap_in(new: Path, out: Path, overwrite: bool) -> None:
         os.replace(new, out)
 
 
-def _remove_empty(folders):
+def remove_empty(folders):
+    """Remove the folders given, innermost first, where they are empty."""
     for f in folders:  # innermost first
         with contextlib.suppress(OSError):
             f.rmdir()

@@ -179,7 +179,8 @@ def _check_axis_types(name: str, dotted: str, values: list) -> None:
         if ok and isinstance(v, list):
             ok = all(_is_number(x) for x in v)
         if not ok:
-            want = " or ".join(dict.fromkeys(_TYPE_WORDS[t] for t in types if t in _TYPE_WORDS))
+            want = "numbers" if numeric else " or ".join(dict.fromkeys(_TYPE_WORDS[t] for t in types
+                                                                         if t in _TYPE_WORDS))
             raise InputError(f"grid.axes.{name}", f"must hold {want} (got {type(v).__name__} {v!r} at position {i})")
 
 
@@ -221,26 +222,30 @@ def check_size(n_points: int, noise: dict, n_axes: int, limit: int) -> None:
     rows = n_points * per
     if rows <= limit:
         return
-    hours = (n_points / SIM_RATE + rows / ID_RATE) / 3600
+    seconds = n_points / SIM_RATE + rows / ID_RATE
     mem = n_points * (POINT_BYTES + AXIS_BYTES * n_axes)
-    raise InputError("grid", f"{n_points:,} points x {per:,} rows per point = {rows:,} rows exceed the limit of "
-                     f"{limit:,} rows (estimated {_human_hours(hours)} on one worker and {_human_bytes(mem)} for the "
-                     "point list); split the grid, or raise [study] max_rows or --max-rows")
+    raise InputError("grid", f"{_count(n_points, 'point')} x {_count(per, 'row')} per point = {_count(rows, 'row')} "
+                     f"exceed the limit of {limit:,} rows (estimated {_human_time(seconds)} on one worker and "
+                     f"{_human_bytes(mem)} for the point list); split the grid, or raise [study] max_rows or "
+                     "--max-rows")
 
 
-def _human_hours(h: float) -> str:
-    if h >= 24 * 365:
-        return f"{h / (24 * 365):.3g} years"
-    if h >= 48:
-        return f"{h / 24:.3g} days"
-    return f"{h:.3g} h"
+def _count(n: int, word: str) -> str:
+    return f"{n:,} {word}{'' if n == 1 else 's'}"
+
+
+def _human_time(s: float) -> str:
+    for unit, size, upto in (("s", 1, 120), ("min", 60, 7200), ("h", 3600, 48 * 3600), ("days", 86400, 2 * 3.156e7)):
+        if s < upto:
+            return f"{s / size:.3g} {unit}"
+    return f"{s / 3.156e7:.3g} years"
 
 
 def _human_bytes(b: float) -> str:
-    for unit, size in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6)):
+    for unit, size in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
         if b >= size:
             return f"{b / size:.3g} {unit}"
-    return f"{b / 1e3:.3g} kB"
+    return f"{b:.0f} B"
 
 
 def spec_from_dict(raw: dict, max_rows: int | None = None) -> Spec:
@@ -307,7 +312,10 @@ def spec_from_dict(raw: dict, max_rows: int | None = None) -> Spec:
     for k in ident:
         if k not in IDENTIFY_KEYS:
             raise InputError(f"identify.{k}", f"unknown key (allowed: {', '.join(sorted(IDENTIFY_KEYS))})")
-    Settings(**ident)  # validates
+    try:
+        Settings(**ident)  # validates
+    except InputError as e:
+        raise InputError(f"identify.{e.field}", e.message) from None
     outp = raw.get("output", {})
     for k in outp:
         if k != "keep_forces":
@@ -564,6 +572,8 @@ def prepare_out(spec: Spec, out: Path, overwrite: bool) -> Target:
     Anything else is refused before a file is written."""
     res, shown = io.resolve_out(out)
     if res.exists() and not overwrite:
+        if io.is_cwd_or_parent(res) and _digest_of(res) != spec.digest:
+            io.check_out_dir(out, overwrite=True)  # names the working folder
         if not res.is_dir() or not (res / "spec.json").exists():
             raise InputError("--out", f"{shown} exists and is not a sweep folder; choose a new folder or --overwrite")
         if _digest_of(res) != spec.digest:
@@ -572,7 +582,7 @@ def prepare_out(spec: Spec, out: Path, overwrite: bool) -> Target:
         if not os.access(res / "results", os.W_OK | os.X_OK):
             raise InputError("--out", f"{shown}/results is not writable, so the sweep cannot resume there")
     elif res.exists():
-        io.check_out_dir(res, overwrite=True)
+        io.check_out_dir(out, overwrite=True)
         work, staged, created = res.parent / f".{res.name}.overwrite-{spec.digest}", True, []
         if work.exists() and (io.folder_kind(work) != "sweep" or _digest_of(work) != spec.digest):
             shutil.rmtree(work)  # a staging folder of ours from another spec
@@ -580,7 +590,7 @@ def prepare_out(spec: Spec, out: Path, overwrite: bool) -> Target:
             _new_sweep_dir(work, spec)
             created = [work]
     else:
-        io.check_out_dir(res, overwrite=False)
+        io.check_out_dir(out, overwrite=False)
         created = []
         p = res.parent
         while not p.exists():
@@ -591,7 +601,7 @@ def prepare_out(spec: Spec, out: Path, overwrite: bool) -> Target:
             _new_sweep_dir(res, spec)
         except BaseException:
             shutil.rmtree(res, ignore_errors=True)
-            io._remove_empty(created)
+            io.remove_empty(created)
             raise
         work, staged = res, False
         created = [res, *created]
@@ -651,7 +661,7 @@ def run_sweep(spec: Spec, out: Path, workers: int = 1, executor: str = "local", 
             shutil.rmtree(tg.work, ignore_errors=True)
         elif tg.created and stats["chunks_run"] == 0 and done == 0:
             shutil.rmtree(tg.created[0], ignore_errors=True)
-            io._remove_empty(tg.created[1:])
+            io.remove_empty(tg.created[1:])
         raise
     stats["wall_time_s"] = time.perf_counter() - t0
     return stats

@@ -224,4 +224,346 @@ def test_sweep_corpus(tmp_path, capsys, name, text, extra, prefix, contains):
 
 
 def test_corpus_size():
-    assert len(SIM) + 1 + len(IDENT) + len(SWEEP) >= 30
+    n = len(SIM) + 1 + len(IDENT) + len(SWEEP) + len(DATA) + 1 + len(OUT) + len(READONLY) + len(SWEEP_EXACT)
+    assert n >= 140, n
+
+
+# ------------------------------------------------------------------ data against the scene (issue 10)
+# Every case: the exact line, the exit code (2 bad input, 3 not identifiable, 4 impossible
+# estimate), and nothing written (not even --out).  {d} is the data folder.
+def _renumber(df):
+    """Node ids with x and y swapped in the numbering (i + 3 (j + 3 k) -> j + 3 (i + 3 k))."""
+    i, j, k = df.node % 3, (df.node // 3) % 3, df.node // 9
+    return df.assign(node=j + 3 * (i + 3 * k))
+
+
+def _forces_csv(text):
+    def f(d):
+        (d / "forces.parquet").unlink()
+        (d / "forces.csv").write_text(text)
+    return f
+
+
+def _unlink(name):
+    return lambda d: (d / name).unlink()
+
+
+RENUMBERED = ("nodes:x: node 1 is at (0, 0.02, 0) m but mesh node 1 is at (0.02, 0, 0) m (tolerance 0.0002 m; "
+              "18 node(s) differ); the nodes file must number nodes as the mesh does: i + nx (j + ny k), y vertical")
+DATA = [
+    ("negated forces", _forces(lambda df: df.assign(fy=-df.fy)), (), 2,
+     "forces:fy: mostly negative during the push (32 of 32 samples of the total force < 0); rheobatch expects "
+     "compression > 0 (the support's reaction on the body): negate fy if your sensor counts compression as negative"),
+    ("ms time stamps", _forces(lambda df: df.assign(t=df.t * 1000)), (), 2,
+     "forces:t: the samples span 0-20000 s but the push and keep last 14 s: milliseconds? rheobatch expects times "
+     "in seconds from the start of the push"),
+    ("time offset", _forces(lambda df: df.assign(t=df.t + 5)), (), 2,
+     "forces:t: the first sample is at t = 5 s, but the push starts at t = 0 (t_p = 8 s); rheobatch expects times "
+     "in seconds from the start of the push"),
+    ("early clock", _forces(lambda df: df.assign(t=df.t - 2)), (), 2,
+     "forces:t: the total force peaks at t = 6 s, far from the end of the push (t_p = 8 s); rheobatch expects "
+     "times in seconds from the start of the push"),
+    ("renumbered nodes", _nodes(_renumber), (), 2, RENUMBERED),
+    ("renumbered, no x y z", _nodes(lambda df: _renumber(df).drop(columns=["x", "y", "z"])), (), 2,
+     "nodes:node: bottom node 2 moved 0.00985 m (100 % of the largest displacement), but the bottom is fixed; number "
+     "the nodes as the mesh does: i + nx (j + ny k), y vertical"),
+    ("displacements in mm", _nodes(lambda df: df.assign(ux=df.ux * 1e3, uy=df.uy * 1e3, uz=df.uz * 1e3)), (), 2,
+     "nodes:ux: the largest final displacement is 9.84596 m, more than 3 x the push depth 0.01 m; displacements must be "
+     "in metres"),
+    ("bottom node missing", _forces(lambda df: df[df.node != 10]), (), 2,
+     "forces:node: bottom node(s) 10 missing; the forces file needs all 9 bottom nodes of the mesh"),
+    ("not a bottom node", _forces(lambda df: pd.concat([df, df[df.node == 0].assign(node=13)])), (), 2,
+     "forces:node: node(s) 13 are not bottom nodes of the mesh (the forces file holds the bottom face y = 0: "
+     "nodes 0, 1, 2, 9, 10, 11, 18, 19, ... (9 in all))"),
+    ("a time missing", _forces(lambda df: df[~((df.node == 0) & (df.t == 1.0))]), (), 2,
+     "forces:t: every bottom node needs a force at every time (node 0 has none at t = 1 s)"),
+    ("fractional node", _forces(lambda df: df.assign(node=df.node.astype(float).where(df.index != 0, 0.5))), (), 2,
+     "forces:node: must hold node numbers (integers >= 0)"),
+    ("node twice", _nodes(lambda df: pd.concat([df, df.iloc[[3]]])), (), 2,
+     "nodes:node: must list every mesh node 0..26 once (got 28 rows; some nodes are listed twice)"),
+    ("node not in mesh", _nodes(lambda df: df.assign(node=df.node.where(df.node != 26, 99))), (), 2,
+     "nodes:node: must list every mesh node 0..26 once (got 27 rows; node 99 is not in the mesh)"),
+    ("x not finite", _nodes(lambda df: df.assign(x=df.x.where(df.index != 2, np.nan))), (), 2,
+     "nodes:x: x, y, z must be finite numbers [m] when given"),
+    ("all zero", _forces(lambda df: df.assign(fy=0.0)), (), 2, "forces:fy: all zero; there is nothing to fit"),
+    ("header only", _forces_csv("t,node,fy\n"), (), 2, "forces: forces.csv has a header but no rows"),
+    ("empty csv", _forces_csv(""), (), 2, "forces: forces.csv is empty (no header, no rows)"),
+    ("no nodes file", _unlink("nodes.parquet"), (), 2, "nodes: no nodes.csv or nodes.parquet in {d}"),
+    ("no forces file", _unlink("forces.parquet"), (), 2, "forces: no forces.csv or forces.parquet in {d}"),
+    ("keep-end beyond", lambda d: None, ("--keep-end", "500"), 2,
+     "keep_end: must lie in the keep phase (8, 14] s, after t2 (got 500)"),
+    ("keep-end before t2", lambda d: None, ("--t2", "10", "--keep-end", "9"), 2,
+     "keep_end: must lie in the keep phase (10, 14] s, after t2 (got 9)"),
+    ("t2 in push", lambda d: None, ("--t2", "3"), 2, "t2: must lie in the keep phase [8, 14) s (got 3)"),
+    ("t2 after keep", lambda d: None, ("--t2", "20"), 2, "t2: must lie in the keep phase [8, 14) s (got 20)"),
+    ("t1 negative", lambda d: None, ("--t1", "-1"), 2, "t1: must lie in the push phase [0, 8) s (got -1)"),
+    ("sigma-disp negative", lambda d: None, ("--sigma-disp", "-1"), 2,
+     "--sigma-disp: must be 'auto' or a number of metres >= 0 (got '-1')"),
+    ("sigma-disp text", lambda d: None, ("--sigma-disp", "some"), 2,
+     "--sigma-disp: must be 'auto' or a number of metres >= 0 (got 'some')"),
+    ("lag negative", lambda d: None, ("--lag-multiple", "-1"), 2, "lag_multiple: must be a number >= 0 (got -1.0)"),
+    ("max-cond 1", lambda d: None, ("--max-cond", "1"), 2, "max_cond: must be a number > 1 (got 1.0)"),
+    ("keep-fraction 2", lambda d: None, ("--keep-fraction", "2"), 2, "keep_fraction: must be in (0, 1) (got 2.0)"),
+    ("run.json garbage", lambda d: (d / "run.json").write_text("{"), (), 2,
+     "run.json: unreadable (Expecting property name enclosed in double quotes: line 1 column 2 (char 1))"),
+    ("split limit", lambda d: None, ("--max-cond", "2"), 3,
+     "gamma: Poisson ratio not identifiable from these forces: cond = 5.38, limit 2 (the lambda2 and mu2 force "
+     "patterns a and b are nearly collinear, as at Poisson ratio 0)"),
+    ("displacement sign", _nodes(lambda df: df.assign(ux=-df.ux, uy=-df.uy, uz=-df.uz)), (), 4,
+     "E: estimate E = -307.6 Pa, c1 = -209.9 Pa*s, c2 = -507.8 Pa*s is physically impossible (need E, c1, c2 > 0 and "
+     "-1 < gamma < 0.5); likely cause: the displacement sign (the pushed top should end with uy < 0)"),
+    ("keep forces negated", _forces(lambda df: df.assign(fy=df.fy.where(df.t <= 8, -df.fy))), (), 4,
+     "E: estimate E = -307.6 Pa, c1 = -1226 Pa*s is physically impossible (need E, c1, c2 > 0 and -1 < gamma < 0.5); "
+     "likely cause: check the force sign (compression > 0), the units (s, m, N), the node numbering and the "
+     "protocol (t_p, t_k)"),
+]
+
+
+@pytest.mark.parametrize("name,edit,extra,code,message", DATA, ids=[c[0] for c in DATA])
+def test_identify_data_corpus(sim_dir, tmp_path, capsys, name, edit, extra, code, message):
+    d = tmp_path / "d"
+    shutil.copytree(sim_dir, d)
+    edit(d)
+    before = sorted(str(p) for p in tmp_path.rglob("*"))
+    got, out, err = run_cli(capsys, "identify", d, *extra, "--out", tmp_path / "est.parquet")
+    assert (got, err) == (code, f"Error: {message.format(d=d)}\n")
+    assert out == ""  # never a plausible-looking table
+    assert sorted(str(p) for p in tmp_path.rglob("*")) == before
+
+
+@pytest.fixture(scope="module")
+def sim_nu0(tmp_path_factory):
+    from rheobatch.cli import main
+    out = tmp_path_factory.mktemp("nu0") / "run"
+    p = out.parent / "s.toml"
+    p.write_text(scene_with("material", "poisson = 0.0"))
+    assert main(["simulate", str(p), "--out", str(out), "--quiet"]) == 0
+    return out
+
+
+def test_poisson_zero_is_not_identifiable(sim_nu0, tmp_path, capsys):
+    """At nu = 0 a and b are collinear: exit 3 with the condition number, never a LinAlgError."""
+    code, out, err = run_cli(capsys, "identify", sim_nu0, "--out", tmp_path / "e.parquet")
+    assert code == 3 and out == "" and err.count("\n") == 1
+    assert err.startswith("Error: gamma: Poisson ratio not identifiable from these forces: cond = ")
+    assert err.endswith(", limit 1000 (the lambda2 and mu2 force patterns a and b are nearly collinear, as at "
+                        "Poisson ratio 0)\n")
+    assert float(err.split("cond = ")[1].split(",")[0]) > 1e12
+    assert not (tmp_path / "e.parquet").exists()
+
+
+# ------------------------------------------------------------------ output places (issue 10)
+# Each setup(tmp, sim) makes the place and returns the command; {tmp} is tmp_path.
+def _user_folder(tmp):
+    (tmp / "p").mkdir()
+    (tmp / "p" / "t.txt").write_text("mine\n")
+    return tmp / "p"
+
+
+def _run_with(tmp, sim, extra_name):
+    shutil.copytree(sim, tmp / "run")
+    (tmp / "run" / extra_name).write_text("notes\n")
+    return tmp / "run"
+
+
+def _old_run(tmp, sim):
+    """A simulate folder as an older rheobatch wrote it: run.json without the signature."""
+    import json
+    shutil.copytree(sim, tmp / "run")
+    meta = json.loads((tmp / "run" / "run.json").read_text())
+    meta.pop("rheobatch")
+    (tmp / "run" / "run.json").write_text(json.dumps(meta))
+    return tmp / "run"
+
+
+def _link(tmp):
+    (tmp / "real").mkdir()
+    (tmp / "link").symlink_to(tmp / "real")
+    return tmp / "link"
+
+
+def _foreign_parquet(tmp):
+    pd.DataFrame({"a": [1.0]}).to_parquet(tmp / "est.parquet")
+    return tmp / "est.parquet"
+
+
+def _text_file(tmp):
+    (tmp / "est.parquet").write_text("my notes\n")
+    return tmp / "est.parquet"
+
+
+def _reported(tmp, sim, cmd):
+    from rheobatch.cli import main
+    shutil.copytree(sim, tmp / "run")
+    assert main([cmd, str(tmp / "run")]) == 0
+    return tmp / "run"
+
+
+NOT_OURS = ("was not written by rheobatch (no run.json, spec.json or rheobatch.json with a rheobatch signature); "
+            "refusing to replace it: move it or choose another folder")
+NOT_OUR_FILE = ("was not written by rheobatch (no rheobatch signature in its Parquet metadata); refusing to "
+                "replace it: choose another file")
+CWD = "is the working folder or one of its parents; choose a new folder below or beside it"
+OUT = [
+    ("simulate --out .", lambda t, s: ["simulate", t / "s.toml", "--out", "."], "--out: . " + CWD),
+    ("simulate --out . --overwrite", lambda t, s: ["simulate", t / "s.toml", "--out", ".", "--overwrite"],
+     "--out: . " + CWD),
+    ("simulate --out ..", lambda t, s: ["simulate", t / "s.toml", "--out", "..", "--overwrite"], "--out: .. " + CWD),
+    ("simulate onto a user folder", lambda t, s: ["simulate", t / "s.toml", "--out", _user_folder(t), "--overwrite"],
+     "--out: {tmp}/p " + NOT_OURS),
+    ("simulate onto a run with notes",
+     lambda t, s: ["simulate", t / "s.toml", "--out", _run_with(t, s, "notes.txt"), "--overwrite"],
+     "--out: {tmp}/run holds notes.txt, which rheobatch did not write; refusing to replace it: move that file or "
+     "choose another folder"),
+    ("simulate onto an unsigned run", lambda t, s: ["simulate", t / "s.toml", "--out", _old_run(t, s), "--overwrite"],
+     "--out: {tmp}/run " + NOT_OURS),
+    # click checks simulate's --out (file_okay=False) before rheobatch does
+    ("simulate onto a file", lambda t, s: ["simulate", t / "s.toml", "--out", t / "s.toml", "--overwrite"],
+     "Invalid value for '--out': Directory '{tmp}/s.toml' is a file."),
+    ("simulate onto a link", lambda t, s: ["simulate", t / "s.toml", "--out", _link(t), "--overwrite"],
+     "--out: {tmp}/link is a symbolic link; give the folder it points to"),
+    ("sweep onto a user folder", lambda t, s: ["sweep", t / "spec.toml", "--out", _user_folder(t), "--overwrite"],
+     "--out: {tmp}/p " + NOT_OURS),
+    ("sweep --out .", lambda t, s: ["sweep", t / "spec.toml", "--out", "."], "--out: . " + CWD),
+    ("sweep onto a file", lambda t, s: ["sweep", t / "spec.toml", "--out", t / "s.toml"],
+     "--out: {tmp}/s.toml exists and is not a sweep folder; choose a new folder or --overwrite"),
+    ("identify onto a text file", lambda t, s: ["identify", s, "--out", _text_file(t), "--overwrite"],
+     "--out: {tmp}/est.parquet " + NOT_OUR_FILE),
+    ("identify onto a foreign table", lambda t, s: ["identify", s, "--out", _foreign_parquet(t), "--overwrite"],
+     "--out: {tmp}/est.parquet " + NOT_OUR_FILE),
+    ("identify onto a table, no --overwrite", lambda t, s: ["identify", s, "--out", _foreign_parquet(t)],
+     "--out: {tmp}/est.parquet exists; choose a new file or pass --overwrite"),
+    ("identify --out a folder", lambda t, s: ["identify", s, "--out", t], "--out: {tmp} is a folder; give a file "
+     "name (est.parquet)"),
+    ("identify --out in no folder", lambda t, s: ["identify", s, "--out", t / "nope" / "e.parquet"],
+     "--out: folder {tmp}/nope does not exist"),
+    ("report again", lambda t, s: ["report", _reported(t, s, "report")],
+     "--out: {tmp}/run/report exists; choose a new folder or pass --overwrite"),
+    ("report onto a user folder", lambda t, s: ["report", s, "--out", _user_folder(t), "--overwrite"],
+     "--out: {tmp}/p " + NOT_OURS),
+    ("report --out .", lambda t, s: ["report", s, "--out", "."], "--out: . " + CWD),
+    ("export-vtu again", lambda t, s: ["export-vtu", _reported(t, s, "export-vtu")],
+     "--out: {tmp}/run/vtu exists; choose a new folder or pass --overwrite"),
+    ("export-vtu onto a user folder", lambda t, s: ["export-vtu", s, "--out", _user_folder(t), "--overwrite"],
+     "--out: {tmp}/p " + NOT_OURS),
+    ("export-vtu every 0", lambda t, s: ["export-vtu", s, "--every", "0", "--out", t / "v"],
+     "--every: must be >= 1 (got 0)"),
+    ("export-vtu not a run", lambda t, s: ["export-vtu", t, "--out", t / "v"],
+     "DIR: {tmp} needs run.json and displacements.parquet (simulate with output.displacements = true)"),
+    ("report not a run", lambda t, s: ["report", t, "--out", t / "r"],
+     "DIR: {tmp} is not a simulate, sweep or accuracy-study folder"),
+]
+
+
+@pytest.mark.parametrize("name,setup,message", OUT, ids=[c[0] for c in OUT])
+def test_output_place_corpus(sim_dir, tmp_path, capsys, monkeypatch, name, setup, message):
+    (tmp_path / "s.toml").write_text(SCENE)
+    (tmp_path / "spec.toml").write_text(SPEC_OK)
+    work = tmp_path / "w"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    args = setup(tmp_path, sim_dir)
+    before = {str(p): (p.read_bytes() if p.is_file() else None) for p in tmp_path.rglob("*")}
+    code, out, err = run_cli(capsys, *args)
+    assert (code, err) == (2, f"Error: {message.format(tmp=tmp_path)}\n")
+    after = {str(p): (p.read_bytes() if p.is_file() else None) for p in tmp_path.rglob("*")}
+    assert after == before  # untouched, byte for byte, and nothing new (no ..tmp-* folder)
+
+
+READONLY = [
+    ("simulate", lambda ro, t, s: ["simulate", t / "s.toml", "--out", ro / "out"], "--out: folder {ro} is not "
+     "writable; choose another --out"),
+    ("sweep", lambda ro, t, s: ["sweep", t / "spec.toml", "--out", ro / "out"],
+     "--out: folder {ro} is not writable; choose another --out"),
+    ("identify --out", lambda ro, t, s: ["identify", s, "--out", ro / "e.parquet"],
+     "--out: folder {ro} is not writable; choose another --out"),
+    ("report in a read-only run", lambda ro, t, s: ["report", ro / "run"],
+     "--out: folder {ro}/run is not writable; choose another --out"),
+    ("report --out read-only", lambda ro, t, s: ["report", s, "--out", ro / "rep"],
+     "--out: folder {ro} is not writable; choose another --out"),
+    ("export-vtu in a read-only run", lambda ro, t, s: ["export-vtu", ro / "run"],
+     "--out: folder {ro}/run is not writable; choose another --out"),
+]
+
+
+@pytest.mark.parametrize("name,setup,message", READONLY, ids=[c[0] for c in READONLY])
+def test_readonly_place_corpus(sim_dir, tmp_path, capsys, name, setup, message):
+    from .cli_helpers import copy_into, readonly_place
+    (tmp_path / "s.toml").write_text(SCENE)
+    (tmp_path / "spec.toml").write_text(SPEC_OK)
+    with readonly_place(tmp_path / "ro", copy_into(sim_dir, "run")) as ro:
+        before = sorted(str(p) for p in tmp_path.rglob("*"))
+        code, out, err = run_cli(capsys, *setup(ro, tmp_path, sim_dir))
+        assert (code, err) == (2, f"Error: {message.format(ro=ro)}\n")
+        assert sorted(str(p) for p in tmp_path.rglob("*")) == before
+
+
+# ------------------------------------------------------------------ sweep specs (issue 10): exact lines, no folder
+LIMIT = ("split the grid, or raise [study] max_rows or --max-rows")
+SWEEP_EXACT = [
+    ("string in an axis", SPEC_OK + "[grid.axes]\nE = [\"100\", 200.0]\n", (),
+     "grid.axes.E: must hold numbers (got str '100' at position 0)"),
+    ("bool in a number axis", SPEC_OK + "[grid.axes]\nc1 = [1.0, true]\n", (),
+     "grid.axes.c1: must hold numbers (got bool True at position 1)"),
+    ("number in a bool axis", SPEC_OK + "[grid.axes]\ninertia = [1, 0]\n", (),
+     "grid.axes.inertia: must hold booleans (true/false) (got int 1 at position 0)"),
+    ("number in a string axis", SPEC_OK + "[grid.axes]\nmethod = [3]\n", (),
+     "grid.axes.method: must hold strings (got int 3 at position 0)"),
+    ("string in a list axis", SPEC_OK + "[grid.axes]\nnodes = [[3, 3, \"a\"]]\n", (),
+     "grid.axes.nodes: must hold lists (got list [3, 3, 'a'] at position 0)"),
+    ("unknown scene key", SPEC_OK + "[grid.axes]\n\"material.stiff\" = [1.0]\n", (),
+     "grid.axes.material.stiff: unknown scene key material.stiff (allowed in [material]: E, c1, c2, poisson, "
+     "density, layers)"),
+    ("unknown scene section", SPEC_OK + "[grid.axes]\n\"solver.x\" = [1.0]\n", (),
+     "grid.axes.solver.x: unknown scene section in solver.x (allowed: mesh, material, protocol, effects, "
+     "integrator, output)"),
+    ("linspace text", SPEC_OK + "[grid.axes]\nE = {linspace = [\"a\", 2.0, 3]}\n", (),
+     "grid.axes.E: linspace needs numbers lo, hi in [lo, hi, n] (got 'a', 2.0)"),
+    ("range in product", SPEC_OK + "[grid.axes]\nE = {range = [1.0, 2.0]}\n", (),
+     "grid.axes.E: {range = ...} is for mode = 'lhs' only"),
+    ("logrange at 0", SPEC_OK + "[grid]\nmode = 'lhs'\nn = 4\n[grid.axes]\nE = {logrange = [0.0, 2.0]}\n", (),
+     "grid.axes.E: logrange needs lo > 0 (got 0.0)"),
+    ("a billion points", SPEC_OK + "[grid.axes]\nE = {linspace = [1.0, 2.0, 1000000000]}\n", (),
+     "grid: 1,000,000,000 points x 1 row per point = 1,000,000,000 rows exceed the limit of 1,000,000 rows "
+     "(estimated 162 days on one worker and 165 GB for the point list); " + LIMIT),
+    ("a billion samples", SPEC_OK + "[grid]\nmode = 'lhs'\nn = 1000000000\n[grid.axes]\nE = {range = [1.0, 2.0]}\n",
+     (), "grid: 1,000,000,000 points x 1 row per point = 1,000,000,000 rows exceed the limit of 1,000,000 rows "
+         "(estimated 162 days on one worker and 165 GB for the point list); " + LIMIT),
+    ("a billion by product", SPEC_OK + "[grid.axes]\nE = {linspace = [1.0, 2.0, 1000]}\n"
+     "c1 = {linspace = [1.0, 2.0, 1000]}\nc2 = {linspace = [1.0, 2.0, 1000]}\n", (),
+     "grid: 1,000,000,000 points x 1 row per point = 1,000,000,000 rows exceed the limit of 1,000,000 rows "
+     "(estimated 162 days on one worker and 255 GB for the point list); " + LIMIT),
+    ("ten million replicates", SPEC_OK + "[noise]\nreplicates = 10000000\nforce_rel = [0.0, 0.01]\n", (),
+     "grid: 1 point x 10,000,001 rows per point = 10,000,001 rows exceed the limit of 1,000,000 rows "
+     "(estimated 11.1 h on one worker and 120 B for the point list); " + LIMIT),
+    ("--max-rows below the grid", SPEC_OK + "[grid.axes]\nE = [1.0, 2.0, 3.0]\n", ("--max-rows", "2"),
+     "grid: 3 points x 1 row per point = 3 rows exceed the limit of 2 rows (estimated 0.042 s on one worker "
+     "and 495 B for the point list); " + LIMIT),
+    ("study.max_rows 0", "[study]\nmax_rows = 0\n", (), "study.max_rows: must be an integer >= 1 (got 0)"),
+    ("--max-rows 0", SPEC_OK, ("--max-rows", "0"), "--max-rows: must be an integer >= 1 (got 0)"),
+    ("identify sigma_disp", SPEC_OK + "[identify]\nsigma_disp = -1.0\n", (),
+     "identify.sigma_disp: must be 'auto' or a number of metres >= 0 (got -1.0)"),
+    ("identify weights", SPEC_OK + "[identify]\nweights = 'log'\n", (),
+     "identify.weights: must be 'relative' or 'uniform' (got 'log')"),
+    ("identify lag", SPEC_OK + "[identify]\nlag_multiple = 'long'\n", (),
+     "identify.lag_multiple: must be a number >= 0 (got 'long')"),
+    ("identify t1 text", SPEC_OK + "[identify]\nt1 = 'start'\n", (),
+     "identify.t1: must be a number of seconds (got 'start')"),
+    ("noise text", SPEC_OK + "[noise]\nforce_rel = ['a']\n", (), "noise.force_rel: must be numbers >= 0 (a number "
+     "or a list)"),
+    ("replicates bool", SPEC_OK + "[noise]\nreplicates = true\n", (), "noise.replicates: must be an integer >= 0 "
+     "(got True)"),
+]
+
+
+@pytest.mark.parametrize("name,text,extra,message", SWEEP_EXACT, ids=[c[0] for c in SWEEP_EXACT])
+def test_sweep_exact_corpus(tmp_path, capsys, name, text, extra, message):
+    import time
+    spec = tmp_path / "spec.toml"
+    spec.write_text(text)
+    before = sorted(str(p) for p in tmp_path.rglob("*"))
+    t0 = time.perf_counter()
+    code, _, err = run_cli(capsys, "sweep", spec, "--out", tmp_path / "out", *extra)
+    assert (code, err) == (2, f"Error: {message}\n")
+    assert time.perf_counter() - t0 < 2.0  # refused from the spec, before any allocation or run
+    assert sorted(str(p) for p in tmp_path.rglob("*")) == before  # no partial folder

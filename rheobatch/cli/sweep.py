@@ -62,7 +62,7 @@ def _run(spec_path, out, workers, chunk, executor, scheduler, quiet, overwrite, 
 
 
 _options = [
-    click.option("--out", required=True, type=click.Path(file_okay=False), help="sweep folder (resumes if it exists)"),
+    click.option("--out", required=True, type=click.Path(), help="sweep folder (resumes if it exists)"),
     click.option("--workers", type=int, default=1, show_default=True, help="parallel worker processes"),
     click.option("--chunk", type=int, default=None, help="points per chunk (default: the spec's study.chunk)"),
     click.option("--executor", type=click.Choice(["local", "dask"]), default="local", show_default=True),

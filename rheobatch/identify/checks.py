@@ -20,6 +20,11 @@ BOTTOM_MOVE = 0.1
 # a final displacement this many times the push depth means the unit is not metres
 DISP_OVER_DEPTH = 3.0
 NUMBERING = "i + nx (j + ny k), y vertical"
+# a record this many times longer than push + keep is not in seconds (a release phase, or a
+# sensor left running, is rarely longer than 100 protocols; milliseconds give 1000)
+SPAN_OVER_PROTOCOL = 100.0
+# the record must start within this fraction of t_p of the push start, and peak no later
+START_TOL = 0.05
 
 
 def _ids(ids, limit=8) -> str:
@@ -62,24 +67,30 @@ def _check_sign(times, fy, t_push):
 
 
 def _check_time_unit(times, fy, t_push, t_keep):
-    """The force peaks at the end of the push (the push velocity stops there): a peak far
-    from t_p means the time axis is not seconds from the start of the push."""
+    """Times must be seconds from the start of the push.  Two signs that they are not: the
+    record lasts far longer than the protocol (milliseconds give 1000 x), or the force does
+    not peak at the end of the push, where the push velocity stops."""
+    span = times[-1] - times[0]
+    if span > SPAN_OVER_PROTOCOL * (t_push + t_keep):
+        raise InputError("forces:t", f"the samples span {times[0]:g}-{times[-1]:g} s but the push and keep last "
+                         f"{t_push + t_keep:g} s: milliseconds? rheobatch expects times in seconds from the start "
+                         "of the push")
+    if times[0] > START_TOL * t_push:
+        raise InputError("forces:t", f"the first sample is at t = {times[0]:g} s, but the push starts at t = 0 "
+                         f"(t_p = {t_push:g} s); rheobatch expects times in seconds from the start of the push")
     tot = fy.sum(axis=1)
     peak = float(tot.max())
     if peak <= 0:
         return
     dt = float(np.median(np.diff(times)))
     near = np.abs(times - t_push) <= max(2.5 * dt, 0.02 * t_push)
-    if near.any() and tot[near].max() >= 0.5 * peak:
-        return
     i = int(np.argmax(tot))
-    span = times[-1] - times[0]
-    hint = ""
-    if span > 100 * (t_push + t_keep):
-        hint = (f"; the samples span {times[0]:g}-{times[-1]:g} s against a {t_push + t_keep:g} s push and keep: "
-                "milliseconds?")
+    near_max = tot[near].max() if near.any() else 0.0
+    late = times[i] > t_push + max(3 * dt, START_TOL * t_push) and peak > 1.02 * near_max
+    if near_max >= 0.5 * peak and not late:
+        return
     raise InputError("forces:t", f"the total force peaks at t = {times[i]:g} s, far from the end of the push "
-                     f"(t_p = {t_push:g} s){hint}; rheobatch expects times in seconds from the start of the push")
+                     f"(t_p = {t_push:g} s); rheobatch expects times in seconds from the start of the push")
 
 
 def check_force_nodes(nodes, mesh) -> None:

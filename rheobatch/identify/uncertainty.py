@@ -31,12 +31,15 @@ def held_coordinates(mesh, u_final) -> np.ndarray:
 
 
 def sigma_disp(mesh, u_final, setting) -> tuple[float, str]:
+    """(sd [m], how it was obtained)."""
     if setting != "auto":
         s = float(setting)
-        return s, ("given" if s > 0 else "left out (sigma_disp = 0)")
+        return s, ("given" if s > 0 else "sigma_disp = 0 given")
     held = held_coordinates(mesh, u_final)
     s = float(np.sqrt(np.mean(held**2))) if held.size else 0.0
-    return s, f"estimated from the {held.size} coordinates the protocol holds at zero"
+    if s > 0:
+        return s, f"estimated from the {held.size} coordinates the protocol holds at zero"
+    return s, f"the {held.size} coordinates the protocol holds at zero are exactly zero"
 
 
 def stderr(fit, a, b, mesh, nodes, u_final, t_push, st) -> dict:
