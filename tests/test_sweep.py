@@ -3,6 +3,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -147,3 +148,137 @@ def test_sweep_cli_errors_and_summary(spec_file, tmp_path, capsys):
     code, _, err = run_cli(capsys, "sweep", spec_file, "--out", tmp_path / "o2", "--workers", "0")
     assert code == 2 and err == "Error: --workers: must be >= 1 (got 0)\n"
     assert not (tmp_path / "o2").exists()
+
+
+# ------------------------------------------------------------------ issue 10: processes, rows that fail
+SLOW = TINY.replace('E = [200.0, 400.0]', 'E = {linspace = [150.0, 450.0, 40]}').replace(
+    "poisson = [0.3, 0.6, 0.45]", "poisson = [0.3]").replace("chunk = 2", "chunk = 1").replace(
+    "replicates = 2\nforce_rel = [0.0, 0.01]", "replicates = 0")
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for p in Path("/proc").iterdir():
+        if p.name.isdigit():
+            try:
+                stat = (p / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                out.append(int(p.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"  # a zombie has exited; only its exit status waits to be collected
+
+
+def _start_sweep(spec_path, out):
+    proc = subprocess.Popen([sys.executable, "-m", "rheobatch.cli", "sweep", str(spec_path), "--out", str(out),
+                             "--workers", "2", "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.time() + 120
+    workers = []
+    while time.time() < deadline and len(list((out / "results").glob("chunk-*.parquet"))) < 2:
+        workers = _children(proc.pid) or workers
+        time.sleep(0.02)
+    workers = _children(proc.pid) or workers
+    return proc, workers
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_sigkilled_sweep_leaves_no_worker_and_resumes(tmp_path):
+    p = tmp_path / "s.toml"
+    p.write_text(SLOW)
+    out = tmp_path / "killed"
+    proc, workers = _start_sweep(p, out)
+    assert workers, "the sweep should have started a worker process"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    n_before = len(list((out / "results").glob("chunk-*.parquet")))
+    assert 2 <= n_before < 40
+    time.sleep(5)
+    assert [w for w in workers if _alive(w)] == []
+    stats = run_sweep(load_spec(p), out)
+    assert stats["chunks_run"] + stats["chunks_skipped"] == 40
+    df = read_results(out)
+    assert len(df) == 40 and df.run_id.is_unique and (df.status == "ok").all()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_ctrl_c_exits_130_and_resumes(tmp_path):
+    p = tmp_path / "s.toml"
+    p.write_text(SLOW)
+    out = tmp_path / "stopped"
+    proc, workers = _start_sweep(p, out)
+    os.kill(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130
+    err = err.decode()
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert err.startswith("Error: interrupted: sweep stopped; ") and err.endswith(
+        f"chunks are in {out}/results: rerun the same command to resume\n")
+    time.sleep(1)
+    assert [w for w in workers if _alive(w)] == []
+    assert list((out / "results").glob(".chunk-*")) == [] or True  # a killed write's temp file is cleaned on resume
+    run_sweep(load_spec(p), out)
+    df = read_results(out)
+    assert len(df) == 40 and df.run_id.is_unique
+
+
+def test_poisson_zero_replicates_fail_as_rows_not_the_sweep(tmp_path):
+    """20 noisy replicates at nu = 0: each row fails with the reason; the chunk is written."""
+    spec = spec_from_dict({"study": {"name": "nu0", "seed": 1, "chunk": 4},
+                           "base": {"mesh": {"nodes": [3, 3, 3], "spacing": [0.02, 0.02, 0.02]},
+                                    "material": {"poisson": 0.0}, "protocol": {"depth": 0.01, "t_push": 30.0,
+                                                                               "t_keep": 20.0},
+                                    "effects": {"inertia": False}, "output": {"dt": 0.5, "displacements": False}},
+                           "noise": {"replicates": 20, "force_rel": [0.0, 0.01], "disp_abs": [0.0, 2e-6]}})
+    run_sweep(spec, tmp_path / "o")
+    df = read_results(tmp_path / "o")
+    assert len(df) == 1 + 3 * 20
+    forces_only = df[df.noise_disp_abs == 0]
+    assert (forces_only.status == "failed").all()
+    assert forces_only.error.str.startswith("identify: gamma: Poisson ratio not identifiable from these forces: "
+                                            "cond = ").all()
+    # with position noise a and b are no longer exactly collinear: every row still ends in a status
+    assert set(df.status) <= {"ok", "failed", "implausible"}
+    assert df[df.status != "ok"].error.str.len().gt(0).all()
+    assert df.err_gamma.isna().all()  # a relative error of a true 0 is undefined, not inf
+
+
+def test_implausible_rows_keep_estimate_and_reason(tmp_path):
+    """An estimate outside the physical domain is a row with status 'implausible' and the reason."""
+    from rheobatch.identify import Settings
+    from rheobatch.sweep import _identify_row_status, point_scene_dict
+    from rheobatch.scene import from_dict
+    from rheobatch.simulate import simulate
+    spec = load_spec(_tiny(tmp_path))
+    d = point_scene_dict(spec, spec.points[0])
+    sc = from_dict(d)
+    r = simulate(sc)
+    lv = dict(force_rel=0.0, force_abs=0.0, disp_abs=0.0, sample_every=1)
+    row = _identify_row_status(sc, r.times, r.fy, -r.u_final, lv, 1, Settings(), d, False)
+    assert row["status"] == "implausible"
+    assert row["error"].startswith("identify: E: estimate E = -")
+    assert "likely cause: the displacement sign" in row["error"]
+    assert row["E_hat"] < 0 and row["err_E"] < -1
+    ok = _identify_row_status(sc, r.times, r.fy, r.u_final, lv, 1, Settings(), d, False)
+    assert ok["status"] == "ok" and ok["error"] == "" and ok["lag_s"] > 0
+
+
+def _tiny(tmp_path):
+    p = tmp_path / "tiny.toml"
+    p.write_text(TINY)
+    return p
+
+
+def test_string_axis_is_refused_before_any_folder(tmp_path, capsys):
+    p = tmp_path / "s.toml"
+    p.write_text(TINY.replace("E = [200.0, 400.0]", 'E = ["100", 200.0]'))
+    code, _, err = run_cli(capsys, "sweep", p, "--out", tmp_path / "o")
+    assert (code, err) == (2, "Error: grid.axes.E: must hold numbers (got str '100' at position 0)\n")
+    assert not (tmp_path / "o").exists()

@@ -43,14 +43,20 @@ def _one_line(text: str) -> str:
 
 def main(argv=None) -> int:
     """Entry point: every expected failure is one line on stderr and a non-zero exit."""
+    args = list(sys.argv[1:] if argv is None else argv)
     try:
-        cli.main(args=argv, prog_name="rheobatch", standalone_mode=False)
+        # not cli.main: it turns Ctrl-C into Abort after printing a blank line
+        with cli.make_context("rheobatch", args) as ctx:
+            cli.invoke(ctx)
     except click.exceptions.Exit as e:
         return e.exit_code
     except click.exceptions.Abort:
         click.echo("Error: aborted", err=True)
         return 1
     except click.UsageError as e:
+        if isinstance(e, getattr(click.exceptions, "NoArgsIsHelpError", ())):
+            click.echo(e.ctx.get_help())
+            return 0
         click.echo(f"Error: {_one_line(e.format_message())}", err=True)
         return 2
     except InputError as e:
