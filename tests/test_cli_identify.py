@@ -94,3 +94,54 @@ def test_identify_needs_a_scene(sim_dir, tmp_path, capsys):
     code, _, err = run_cli(capsys, "identify", d)
     assert code == 2
     assert err == f"Error: --scene: no run.json or scene.toml in {d}; give the mesh and protocol with --scene\n"
+
+
+def test_table_explains_every_row_and_what_the_errors_include(sim_dir, capsys):
+    code, out, err = run_cli(capsys, "identify", sim_dir)
+    assert code == 0, err
+    rows = {line.split()[0]: line for line in out.splitlines()[1:9]}
+    assert rows["alpha"].endswith("keep-phase relaxation rate E/(c1+c2) (Eq. 9)")
+    assert rows["lambda2"].endswith("series dashpot, Lame lambda mode (Eq. 8)")
+    assert rows["mu2"].endswith("series dashpot, Lame mu mode (Eq. 8)")
+    assert rows["r"].endswith("force ratio F_p/F_k at t_p = (c1+c2)/c2 (Eq. 14)")
+    assert "std errors include force noise (sd " in out and "no position noise" in out
+    assert "defaults start 8 c1/E = " in out and "warning" not in out
+    d = json.loads(run_cli(capsys, "identify", sim_dir, "--json", "--sigma-disp", "2e-6")[1])
+    assert d["warnings"] == [] and "position noise sigma_disp = 2e-06 m (given)" in d["stderr_includes"]
+    assert d["diagnostics"]["lag_s"] > 0 and d["diagnostics"]["max_cond"] == 1000
+
+
+def test_bias_and_layer_warnings_in_table_and_json(tmp_path, capsys):
+    scene = tmp_path / "s.toml"
+    scene.write_text("[mesh]\nnodes = [3, 3, 3]\nspacing = [0.02, 0.02, 0.02]\n[material]\nE = 300.0\nc1 = 200.0\n"
+                     "c2 = 500.0\n[[material.layers]]\ny_top = 0.02\nE = 330.0\n[[material.layers]]\ny_top = 0.04\n"
+                     "[protocol]\ndepth = 0.01\nt_push = 10.0\nt_keep = 30.0\n[effects]\ninertia = false\n"
+                     "[output]\ndt = 0.5\n")
+    assert run_cli(capsys, "simulate", scene, "--out", tmp_path / "o", "--quiet")[0] == 0
+    code, out, err = run_cli(capsys, "identify", tmp_path / "o")
+    assert code == 0, err
+    warnings = [line for line in out.splitlines() if line.startswith("warning: ")]
+    assert warnings[0].startswith("warning: bias regime: alpha t_p = 4.")
+    assert warnings[1] == ("warning: the scene is layered but the estimator assumes a uniform body: the estimates "
+                           "are effective values of the whole body, not those of any layer")
+    d = json.loads(run_cli(capsys, "identify", tmp_path / "o", "--json")[1])
+    assert [f"warning: {w}" for w in d["warnings"]] == warnings
+
+
+def test_rows_in_any_order_are_sorted(sim_dir, tmp_path, capsys):
+    d = copy(sim_dir, tmp_path / "d")
+    _edit_forces(d, lambda df: df.sample(frac=1.0, random_state=3))
+    a = json.loads(run_cli(capsys, "identify", sim_dir, "--json")[1])
+    b = json.loads(run_cli(capsys, "identify", d, "--json")[1])
+    assert a == b
+
+
+def test_measured_csv_checks_positions(tmp_path, capsys):
+    """examples/measured has x, y, z: renumbering its nodes is caught, not fitted."""
+    d = copy("examples/measured", tmp_path / "m")
+    n = pd.read_csv(d / "nodes.csv")
+    n["node"] = n["node"].to_numpy()[::-1]
+    n.to_csv(d / "nodes.csv", index=False)
+    code, out, err = run_cli(capsys, "identify", d)
+    assert code == 2 and out == ""
+    assert err.startswith("Error: nodes:x: node 0 is at (0.04, 0.04, 0.04) m but mesh node 0 is at (0, 0, 0) m")

@@ -10,9 +10,7 @@ from rheobatch.simulate import simulate
 # Table 2 of the paper: identification error [%]
 TABLE2 = {"paper-case-1": dict(E=0.158, c1=0.172, c2=0.017, gamma=0.023),
           "paper-case-2": dict(E=0.086, c1=0.031, c2=0.063, gamma=0.057)}
-# what rheobatch's default integrator + default windows reach (measured; see README)
-REACHED = {"paper-case-1": dict(E=1e-3, c1=0.025, c2=1e-3, gamma=1e-4),
-           "paper-case-2": dict(E=1e-5, c1=5e-5, c2=1e-6, gamma=1e-6)}
+GOAL_PCT = 1e-4  # issue 10: both paper cases, default integrator, default windows, every parameter
 
 
 def truth_of(sc):
@@ -24,22 +22,39 @@ def run_identify(sc, res, **kw):
     return identify(res.times, res.fy, res.u_final, sc.mesh, sc.protocol.t_push, sc.protocol.t_keep, Settings(**kw))
 
 
+@pytest.fixture(scope="module")
+def default_runs():
+    return {case: (rb.preset(case), simulate(rb.preset(case))) for case in ("paper-case-1", "paper-case-2")}
+
+
 @pytest.mark.parametrize("case", ["paper-case-1", "paper-case-2"])
-def test_paper_cases_beat_table2(case):
-    sc = rb.preset(case)
-    res = simulate(sc)  # default integrator: semi-implicit with inertia
+def test_paper_cases_within_1e4_percent(case, default_runs):
+    """The default integrator (semi-implicit, inertia) and the lag-aware default windows."""
+    sc, res = default_runs[case]
     est = run_identify(sc, res)
     err = est.errors_pct(truth_of(sc))
     for k in PARAMS:
+        assert abs(err[k]) < GOAL_PCT, (k, err[k])
         assert abs(err[k]) < TABLE2[case][k], (k, err[k])
-        assert abs(err[k]) < REACHED[case][k], (k, err[k])
+    d = est.diagnostics
+    tau_v = truth_of(sc)["c1"] / truth_of(sc)["E"]
+    alpha = est.values["alpha"]
+    lag = min(8 * tau_v, 1 / alpha)  # the documented rule, with the true c1/E
+    assert d["lag_s"] == pytest.approx(lag, rel=0.01)
+    assert d["t1"] >= d["lag_s"] - 1e-9 and d["t1"] - d["lag_s"] < 0.5  # the first sample at or after it
+    assert d["t2"] - sc.protocol.t_push >= d["lag_s"] - 1e-9
+    assert "c1/E" in d["windows"]
 
 
-def test_case1_c1_bias_is_inertia():
-    """The one parameter above 0.01 % (case 1 c1, 0.021 %) is biased by inertia, which the
-    estimator ignores: with a light body the same run identifies c1 to < 1e-5 %."""
-    sc = rb.preset("paper-case-1").replace(material={"density": 1.0})
-    err = run_identify(sc, simulate(sc)).errors_pct(truth_of(sc))
+def test_case1_window_start_was_the_c1_error(default_runs):
+    """The 0.021 % c1 error that case 1 showed with the plain windows (first sample after 0 and
+    after t_p) came from fitting inside the transient that decays over c1/E; the lag-aware
+    windows remove it.  The transient is inertia's: a light body has none to remove."""
+    sc, res = default_runs["paper-case-1"]
+    plain = run_identify(sc, res, lag_multiple=0).errors_pct(truth_of(sc))
+    assert 0.015 < plain["c1"] < 0.03
+    light = sc.replace(material={"density": 1.0})
+    err = run_identify(light, simulate(light), lag_multiple=0).errors_pct(truth_of(sc))
     assert max(abs(v) for v in err.values()) < 1e-4
 
 
@@ -65,22 +80,98 @@ def test_uniform_weights_also_exact():
         assert abs(est.values[k] - v) <= 1e-8 * abs(v)
 
 
-@pytest.mark.parametrize("case", ["paper-case-1", "paper-case-2"])
-def test_standard_errors_cover_the_truth(case):
-    """200 replicates with 1 % Gaussian relative force noise: 95 % intervals cover 90-99 %."""
+def _coverage(case, force_rel, disp_sd, sigma_disp, n=200, seed=20261213):
     sc = rb.preset(case)
     res = simulate(sc, "closed-form")
     truth = truth_of(sc)
-    rng = np.random.default_rng(20261213)
+    rng = np.random.default_rng(seed)
     hits = dict.fromkeys(PARAMS, 0)
-    n = 200
+    st = Settings(sigma_disp=sigma_disp)
     for _ in range(n):
-        noisy = res.fy * (1 + 0.01 * rng.standard_normal(res.fy.shape))
-        est = identify(res.times, noisy, res.u_final, sc.mesh, sc.protocol.t_push, sc.protocol.t_keep)
+        f = res.fy * (1 + force_rel * rng.standard_normal(res.fy.shape))
+        u = res.u_final + disp_sd * rng.standard_normal(res.u_final.shape)
+        est = identify(res.times, f, u, sc.mesh, sc.protocol.t_push, sc.protocol.t_keep, st)
         for k in PARAMS:
             hits[k] += abs(est.values[k] - truth[k]) <= 1.96 * est.stderr[k]
-    cover = {k: v / n for k, v in hits.items()}
+    return {k: v / n for k, v in hits.items()}, est
+
+
+@pytest.mark.parametrize("case", ["paper-case-1", "paper-case-2"])
+def test_standard_errors_cover_the_truth(case):
+    """200 replicates with 1 % Gaussian relative force noise: 95 % intervals cover 90-99 %."""
+    cover, _ = _coverage(case, 0.01, 0.0, 0.0)
     assert all(0.90 <= c <= 0.99 for c in cover.values()), cover
+
+
+@pytest.mark.parametrize("case", ["paper-case-1", "paper-case-2"])
+def test_standard_errors_include_position_noise(case):
+    """1 % force noise and 2 um position noise, --sigma-disp set to the truth: 90-99 % for every
+    parameter.  Left out (sigma_disp = 0), the same intervals are far too narrow."""
+    cover, est = _coverage(case, 0.01, 2e-6, 2e-6)
+    assert all(0.90 <= c <= 0.99 for c in cover.values()), cover
+    assert "position noise sigma_disp = 2e-06 m (given)" in est.diagnostics["stderr_includes"]
+    narrow, _ = _coverage(case, 0.01, 2e-6, 0.0, n=60)
+    assert min(narrow.values()) < 0.8, narrow
+
+
+def test_sigma_disp_auto_is_estimated_from_held_coordinates():
+    sc = rb.preset("paper-case-2")
+    res = simulate(sc, "closed-form")
+    rng = np.random.default_rng(3)
+    u = res.u_final + 2e-6 * rng.standard_normal(res.u_final.shape)
+    d = run_identify(sc, res.__class__(**{**res.__dict__, "u_final": u})).diagnostics
+    assert d["sigma_disp"] == pytest.approx(2e-6, rel=0.15)
+    assert d["sigma_disp_source"] == "estimated from the 125 coordinates the protocol holds at zero"
+    clean = run_identify(sc, res).diagnostics
+    assert clean["sigma_disp"] == 0.0 and "exactly zero" in clean["stderr_includes"]
+
+
+def test_position_sensitivity_matches_finite_differences():
+    """d(lambda2, mu2, r)/d(a, b) of the delta method against refits (weights held fixed:
+    uniform), so the position-noise errors rest on the right derivative."""
+    from rheobatch.identify import closed_form as cf, uncertainty as un, windows
+    sc = rb.preset("paper-case-1")
+    res = simulate(sc, "closed-form")
+    fy = res.fy * (1 + 0.01 * np.random.default_rng(1).standard_normal(res.fy.shape))
+    st = Settings(t1=3.0, t2=123.0, weights="uniform")
+    a, b = cf.geometry_vectors(sc.mesh, res.u_final, 120.0, sc.mesh.bottom_nodes)
+    win = windows.choose(res.times, fy, 120.0, 120.0, st)
+    f = cf.fit(res.times, fy, a, b, 120.0, win, st)
+    res2 = (f.y2 - cf.push_model(f.alpha, f.tau2, f.theta2, a, b)).ravel()
+    g_r = un._ratio_grad(f.alpha, f.A, f.theta2, a, b, 120.0, win.t1, win.t2, f.r)
+    S = un._ab_sensitivity(f, a, b, res2, np.linalg.inv(f.H2), g_r, 120.0)
+    nb = len(a)
+    h = 1e-6 * np.abs(np.r_[a, b]).max()
+
+    def q(da):
+        ff = cf.fit(res.times, fy, a + da[:nb], b + da[nb:], 120.0, win, st)
+        return np.array([ff.values[k] for k in ("alpha", "lambda2", "mu2", "r")])
+    num = np.stack([(q(h * e) - q(-h * e)) / (2 * h) for e in np.eye(2 * nb)], axis=1)
+    np.testing.assert_allclose(num[1:], S[1:], rtol=1e-5, atol=1e-7 * np.abs(S[1:]).max())
+    assert np.all(S[0] == 0)  # alpha does not depend on the positions
+
+
+@pytest.mark.parametrize("q", [(0.4, 0.0, 200.0, 1.4), (0.4, 300.0, 200.0, 1.0), (0.4, 300.0, 200.0, 1.4)])
+def test_back_transform_jacobian_is_analytic(q):
+    """d(E, c1, c2, gamma)/d(alpha, lambda2, mu2, r) by central differences with an absolute
+    step: the old step 1e-6 |q| was 0 where lambda2 = 0 (nu = 0) or r - 1 = 0."""
+    from rheobatch.identify.closed_form import params_jacobian, to_params
+    J = params_jacobian(*q)
+    num = np.zeros((4, 4))
+    for k in range(4):
+        dq = np.zeros(4)
+        dq[k] = 1e-6
+        fp, fm = to_params(*(np.array(q) + dq)), to_params(*(np.array(q) - dq))
+        num[:, k] = [(fp[p] - fm[p]) / 2e-6 for p in PARAMS]
+    assert np.all(np.isfinite(J))
+    np.testing.assert_allclose(J, num, rtol=1e-6, atol=1e-8)
+
+
+def test_relative_error_of_a_true_zero_is_undefined():
+    from rheobatch.identify import Estimate
+    e = Estimate(values=dict(E=1.0, c1=1.0, c2=1.0, gamma=0.01), stderr={})
+    err = e.errors_pct(dict(E=2.0, c1=1.0, c2=1.0, gamma=0.0))
+    assert err["E"] == -50.0 and err["gamma"] is None
 
 
 def test_windows_are_reported_and_settable():
@@ -89,6 +180,7 @@ def test_windows_are_reported_and_settable():
     est = run_identify(sc, res, t1=2.0, t2=81.0, keep_end=100.0)
     d = est.diagnostics
     assert (d["t1"], d["t2"], d["keep_end"]) == (2.0, 81.0, 100.0)
+    assert d["windows"] == "t1 given; t2 given; keep_end given" and d["lag_s"] == 0.0
     assert d["n_keep"] == 39 and d["n_push"] == 157
     assert d["cond_split"] > 1
 
@@ -98,7 +190,7 @@ def test_bad_data_errors():
     res = simulate(sc, "closed-form")
     args = (res.u_final, sc.mesh, 80.0, 60.0)
     with pytest.raises(InputError, match=r"keep window: needs >= 4 samples in \[80.5, 81\] s \(got 2\)"):
-        identify(res.times, res.fy, *args, Settings(keep_end=81.0))
+        identify(res.times, res.fy, *args, Settings(t2=80.5, keep_end=81.0))
     flat = res.fy.copy()
     keep = (res.times > 80) & (res.times <= 140)
     flat[keep] = flat[np.flatnonzero(keep)[0]]
@@ -111,3 +203,37 @@ def test_bad_data_errors():
     bad[3, 2] = np.nan
     with pytest.raises(InputError, match="forces:fy: contains NaN"):
         identify(res.times, bad, *args)
+
+
+def test_library_never_raises_linear_algebra_errors():
+    """nu = 0 (a, b collinear), zero displacements, a wrong sign: each a named error."""
+    from rheobatch.errors import ImplausibleEstimate, NotIdentifiable
+    sc = rb.preset("paper-case-2").replace(material={"poisson": 0.0}, effects={"inertia": False})
+    res = simulate(sc)
+    args = (sc.mesh, 80.0, 60.0)
+    with pytest.raises(NotIdentifiable, match=r"gamma: Poisson ratio not identifiable from these forces: cond = "):
+        identify(res.times, res.fy, res.u_final, *args)
+    with pytest.raises(NotIdentifiable, match=r"cond = inf"):
+        identify(res.times, res.fy, 0 * res.u_final, *args)
+    sc = rb.preset("paper-case-2")
+    res = simulate(sc, "closed-form")
+    with pytest.raises(ImplausibleEstimate) as e:
+        identify(res.times, res.fy, -res.u_final, *args)
+    assert e.value.exit_code == 4 and e.value.values["E"] < 0
+    with pytest.raises(InputError, match=r"forces:fy: mostly negative during the push"):
+        identify(res.times, -res.fy, res.u_final, *args)
+
+
+def test_bias_regime_warning_carries_the_numbers():
+    """t_p = 10 s on case 1: alpha t_p = 1.8, c1 far off with a tiny standard error: say so."""
+    sc = rb.preset("paper-case-1").replace(protocol={"t_push": 10.0}, effects={"inertia": False})
+    est = run_identify(sc, simulate(sc))
+    assert abs(est.errors_pct(truth_of(sc))["c1"]) > 10
+    assert est.warnings == ["bias regime: alpha t_p = 1.78 < 15: the push force has not reached its plateau, so "
+                            "Eq. 14's ratio and with it c1 are biased (the standard errors do not include this)"]
+    sc = rb.preset("paper-case-2").replace(protocol={"t_keep": 5.0}, effects={"inertia": False})
+    w = run_identify(sc, simulate(sc)).warnings
+    assert w == ["bias regime: alpha t_k = 2.14 < 4: the keep force has not relaxed, so c1 is biased (the standard "
+                 "errors do not include this)"]
+    sc = rb.preset("paper-case-2")
+    assert run_identify(sc, simulate(sc, "closed-form")).warnings == []
