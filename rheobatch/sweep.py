@@ -1,22 +1,27 @@
 """Parameter sweeps: study specs -> grid points -> batched runs + identification -> Parquet chunks.
 
 A spec (TOML) has sections:
-  [study]     name, seed (int), chunk (points per chunk, default 32)
+  [study]     name, seed (int), chunk (points per chunk, default 32), max_rows (default 1,000,000)
   [base]      a scene (the simulate schema) or `preset = "paper-case-1"` plus overrides
   [grid]      mode = "product" | "zip" | "lhs"; [grid.axes] NAME = axis; lhs: n = samples
               an axis is a list of values, {values = [...]}, {linspace = [lo, hi, n]},
               {logspace = [log10 lo, log10 hi, n]}; for lhs {range = [lo, hi]} or {logrange = [lo, hi]}
               NAME is "section.key" or a short alias (E, c1, c2, poisson, density, depth,
-              t_push, t_keep, t_release, dt, method, nodes, dim)
-  [identify]  t1, t2, keep_end, keep_fraction, weights (rheobatch.identify.Settings)
+              t_push, t_keep, t_release, dt, method, nodes, dim); every value must have the
+              scene key's type
+  [identify]  rheobatch.identify.Settings: t1, t2, keep_end, keep_fraction, weights,
+              lag_multiple, max_cond, sigma_disp
   [noise]     replicates (per noise level); force_rel (relative sd), force_abs [N], disp_abs [m],
               sample_every (keep every k-th force sample): each a value or a list, and the
               levels are their product
   [output]    keep_forces (store each point's noise-free total force history)
 
-Every grid point is simulated once; each noise level gets `replicates` noisy copies of its
-data (level 0 gets one, noise-free), each identified.  One row per (point, level, replicate).
-Chunks are written atomically as DIR/results/chunk-NNNNN.parquet; a rerun skips finished chunks.
+The spec is counted before it is built: more rows (points x levels x replicates) than
+max_rows is refused with the estimated work and memory.  Every grid point is simulated
+once; each noise level gets `replicates` noisy copies of its data (level 0 gets one,
+noise-free), each identified.  One row per (point, level, replicate), with status ok,
+failed or implausible.  Chunks are written atomically as DIR/results/chunk-NNNNN.parquet;
+a rerun skips finished chunks.  DIR/spec.json carries the rheobatch signature.
 """
 from __future__ import annotations
 
@@ -36,10 +41,16 @@ import numpy as np
 import pandas as pd
 
 from . import io
-from .batch import simulate_batch
-from .errors import EstimateError, ImplausibleEstimate, InputError, Interrupted, SimulationError
-from .identify import PARAMS, Settings, checks, identify
 from . import scene as scene_mod
+from .batch import simulate_batch
+from .errors import (
+    EstimateError,
+    ImplausibleEstimate,
+    InputError,
+    Interrupted,
+    SimulationError,
+)
+from .identify import PARAMS, Settings, checks, identify
 from .scene import from_dict, read_toml, with_preset
 from .simulate import resolve_method, simulate
 
@@ -143,7 +154,10 @@ def _lhs(axes: dict, n: int, seed: int):
         if kind not in ("range", "logrange"):
             raise InputError(f"grid.axes.{name}", "lhs axes must be {range = [lo, hi]} or {logrange = [lo, hi]}")
         u = (rng.permutation(n) + rng.random(n)) / n
-        cols[name] = (lo + (hi - lo) * u) if kind == "range" else 10 ** (math.log10(lo) + (math.log10(hi) - math.log10(lo)) * u)
+        if kind == "range":
+            cols[name] = lo + (hi - lo) * u
+        else:
+            cols[name] = 10 ** (math.log10(lo) + (math.log10(hi) - math.log10(lo)) * u)
     return [{k: float(cols[k][i]) for k in axes} for i in range(n)]
 
 
@@ -303,7 +317,8 @@ def spec_from_dict(raw: dict, max_rows: int | None = None) -> Spec:
         cols = {n: _axis_values(n, ax) for n, ax in axes.items()}
         for n, vals in cols.items():
             _check_axis_types(n, names[n], vals)
-        pts = [{names[n]: cols[n][i] for n in cols} for i in range(len(next(iter(cols.values()))) if cols else 0)] or [{}]
+        length = len(next(iter(cols.values()))) if cols else 0
+        pts = [{names[n]: cols[n][i] for n in cols} for i in range(length)] or [{}]
     else:
         for n in axes:
             _check_axis_types(n, names[n], [0.5])  # lhs values are floats: the key must take numbers

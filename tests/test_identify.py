@@ -129,7 +129,9 @@ def test_sigma_disp_auto_is_estimated_from_held_coordinates():
 def test_position_sensitivity_matches_finite_differences():
     """d(lambda2, mu2, r)/d(a, b) of the delta method against refits (weights held fixed:
     uniform), so the position-noise errors rest on the right derivative."""
-    from rheobatch.identify import closed_form as cf, uncertainty as un, windows
+    from rheobatch.identify import closed_form as cf
+    from rheobatch.identify import uncertainty as un
+    from rheobatch.identify import windows
     sc = rb.preset("paper-case-1")
     res = simulate(sc, "closed-form")
     fy = res.fy * (1 + 0.01 * np.random.default_rng(1).standard_normal(res.fy.shape))

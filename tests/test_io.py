@@ -126,8 +126,8 @@ def test_sweep_overwrite_swaps_only_when_complete(tmp_path, monkeypatch):
     # Ctrl-C part-way: the previous sweep is untouched, the staging folder stays to resume
     monkeypatch.undo()
     _runs_then_fails(monkeypatch, KeyboardInterrupt(), after=2)
-    with pytest.raises(Interrupted, match=r"sweep stopped; 2 of 4 chunks are in the staging folder .*, and .* is untouched: rerun the "
-                                          r"same command \(with --overwrite\) to resume"):
+    with pytest.raises(Interrupted, match=r"sweep stopped; 2 of 4 chunks are in the staging folder .*, and .* is "
+                                          r"untouched: rerun the same command \(with --overwrite\) to resume"):
         run_sweep(other, out, overwrite=True)
     assert snapshot(out) == first and len(hidden(tmp_path)) == 1
     monkeypatch.undo()

@@ -253,9 +253,9 @@ def test_poisson_zero_replicates_fail_as_rows_not_the_sweep(tmp_path):
 def test_implausible_rows_keep_estimate_and_reason(tmp_path):
     """An estimate outside the physical domain is a row with status 'implausible' and the reason."""
     from rheobatch.identify import Settings
-    from rheobatch.sweep import _identify_row_status, point_scene_dict
     from rheobatch.scene import from_dict
     from rheobatch.simulate import simulate
+    from rheobatch.sweep import _identify_row_status, point_scene_dict
     spec = load_spec(_tiny(tmp_path))
     d = point_scene_dict(spec, spec.points[0])
     sc = from_dict(d)

@@ -93,8 +93,8 @@ def identify_cmd(folder, scene_path, t1, t2, keep_end, keep_fraction, lag_multip
                                                                           if k in truth else " " * 22)
         click.echo(f"{line}  {MEANING[k]}")
     dg = est.diagnostics
-    click.echo(f"windows: push [{dg['t1']:g}, t_p] s ({dg['n_push']} samples), keep [{dg['t2']:g}, {dg['keep_end']:g}] s "
-               f"({dg['n_keep']} samples): {dg['windows']}")
+    click.echo(f"windows: push [{dg['t1']:g}, t_p] s ({dg['n_push']} samples), "
+               f"keep [{dg['t2']:g}, {dg['keep_end']:g}] s ({dg['n_keep']} samples): {dg['windows']}")
     click.echo(f"residual rms / peak: push {dg['rms_push']:.2e}, keep {dg['rms_keep']:.2e}; "
                f"cond(lambda2/mu2 split) {dg['cond_split']:.3g} (limit {dg['max_cond']:g})")
     click.echo(f"std errors include {dg['stderr_includes']}")
