@@ -10,7 +10,7 @@ A spec (TOML) has sections:
               t_push, t_keep, t_release, dt, method, nodes, dim); every value must have the
               scene key's type
   [identify]  rheobatch.identify.Settings: t1, t2, keep_end, keep_fraction, weights,
-              lag_multiple, max_cond, sigma_disp
+              lag_multiple, lag_max_noise, max_cond, sigma_disp
   [noise]     replicates (per noise level); force_rel (relative sd), force_abs [N], disp_abs [m],
               sample_every (keep every k-th force sample): each a value or a list, and the
               levels are their product
@@ -62,7 +62,8 @@ ALIASES = {"E": "material.E", "c1": "material.c1", "c2": "material.c2", "poisson
 SPEC_SECTIONS = {"study", "base", "grid", "identify", "noise", "output"}
 STUDY_KEYS = ("name", "seed", "chunk", "max_rows")
 NOISE_KEYS = {"replicates": 0, "force_rel": [0.0], "force_abs": 0.0, "disp_abs": 0.0, "sample_every": 1}
-IDENTIFY_KEYS = {"t1", "t2", "keep_end", "keep_fraction", "weights", "lag_multiple", "max_cond", "sigma_disp"}
+IDENTIFY_KEYS = {"t1", "t2", "keep_end", "keep_fraction", "weights", "lag_multiple", "lag_max_noise", "max_cond",
+                 "sigma_disp"}
 
 # A sweep is refused before anything is allocated when it has more rows (points x noise
 # levels x replicates) than this; [study] max_rows or --max-rows raise it.  At the rates below
@@ -689,8 +690,8 @@ def _run_local(spec: Spec, todo: list[int], workers: int, out: Path, finished, c
     worker needs about 1.5 s to import and load the compiled kernels; this way those seconds
     are not lost, and at the end nobody waits for a chunk queued behind another.
 
-    Workers die with this process (see _worker_init); on Ctrl-C they are killed at once and
-    the chunk this thread is running is abandoned (the finished ones are kept)."""
+    Workers die with this process (see _worker_init); on Ctrl-C they are killed at once, and
+    this process finishes (and keeps) the chunk its thread is running before it stops."""
     import threading
     from collections import deque
     queue = deque(todo)
@@ -707,8 +708,7 @@ def _run_local(spec: Spec, todo: list[int], workers: int, out: Path, finished, c
             while (k := take(front=False)) is not None:
                 df = run_chunk(spec, k)
                 with lock:
-                    if not stop.is_set():
-                        finished(k, df)
+                    finished(k, df)  # also after Ctrl-C: a complete chunk is worth keeping
         except BaseException as e:  # re-raised in the calling thread
             local_error.append(e)
 
@@ -731,8 +731,7 @@ def _pool(spec, out, workers, parent, take, local, local_error, stop, lock, queu
         for _ in range(workers - 1):
             if (k := take(front=True)) is not None:
                 futs[ex.submit(_run_and_write, spec, k, out, parent)] = k
-        # a daemon: on Ctrl-C the process must not wait for this thread's chunk
-        th = threading.Thread(target=local, name="rheobatch-local-chunks", daemon=True)
+        th = threading.Thread(target=local, name="rheobatch-local-chunks")
         th.start()
         try:
             while futs:
@@ -753,12 +752,12 @@ def _pool(spec, out, workers, parent, take, local, local_error, stop, lock, queu
                     queue.clear()
             if interrupted:
                 stop.set()
-            else:
-                th.join()
+                _kill_workers(ex)
+            # this thread's current chunk is finished, not abandoned: a thread left running in
+            # native code while the interpreter exits aborts the process
+            th.join()
     finally:
-        if interrupted:
-            _kill_workers(ex)
-        else:
+        if not interrupted:
             ex.shutdown(wait=True)
 
 

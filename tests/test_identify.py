@@ -239,3 +239,18 @@ def test_bias_regime_warning_carries_the_numbers():
                  "errors do not include this)"]
     sc = rb.preset("paper-case-2")
     assert run_identify(sc, simulate(sc, "closed-form")).warnings == []
+
+
+def test_lag_only_where_the_transient_outweighs_the_noise(default_runs):
+    """Clean records get the lag; noisy ones keep the plain windows, which are more precise
+    there (the lag would drop the largest keep samples), unless lag_max_noise allows it."""
+    sc, res = default_runs["paper-case-1"]
+    clean = run_identify(sc, res).diagnostics
+    assert clean["lag_s"] > 0 and clean["first_pass_noise"] < 1e-5
+    noisy = res.fy * (1 + 1e-3 * np.random.default_rng(4).standard_normal(res.fy.shape))
+    d = identify(res.times, noisy, res.u_final, sc.mesh, 120.0, 120.0).diagnostics
+    assert d["lag_s"] == 0.0 and (d["t1"], d["t2"]) == (0.5, 120.5)
+    assert d["windows"].startswith("defaults at the first sample of each phase (no lag: the force noise (residual "
+                                   "rms 0.00062 of the peak) outweighs the transient a lag avoids (limit 0.0001))")
+    forced = identify(res.times, noisy, res.u_final, sc.mesh, 120.0, 120.0, Settings(lag_max_noise=1.0))
+    assert forced.diagnostics["lag_s"] > 0

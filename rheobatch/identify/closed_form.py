@@ -96,13 +96,17 @@ def _identify(times, fy, u_final, mesh, t_push, t_keep, st, nodes):
     cond = checks.split_condition(a, b)
     checks.check_identifiable(cond, st.max_cond)
 
-    lag, note = 0.0, ""
+    lag, note, first_noise = 0.0, "", float("nan")
     if st.lag_multiple > 0 and (st.t1 is None or st.t2 is None):
         # the lag needs c1/E to a few %, so the first pass fits once, unweighted
         first = fit(times, fy, a, b, t_push, windows.choose(times, fy, t_push, t_keep, st),
                     replace(st, weights="uniform"))
+        first_noise = _rms(first, a, b) / float(np.max(np.abs(fy)))
         tau_v = first.values["c1"] / first.values["E"]  # Voigt retardation time [s]
-        if math.isfinite(tau_v) and tau_v > 0:
+        if first_noise > st.lag_max_noise:
+            note = (f"no lag: the force noise (residual rms {first_noise:.2g} of the peak) outweighs the transient "
+                    f"a lag avoids (limit {st.lag_max_noise:g})")
+        elif math.isfinite(tau_v) and tau_v > 0:
             # capped at 1/alpha: the keep fit keeps >= 1/e of its signal (its noise cost grows
             # with alpha * lag, while the transient it avoids decays with E / c1)
             lag, cap = st.lag_multiple * tau_v, 1.0 / first.alpha
@@ -118,9 +122,15 @@ def _identify(times, fy, u_final, mesh, t_push, t_keep, st, nodes):
     diag = dict(rms_keep=float(np.sqrt(np.mean(res1**2)) / peak), rms_push=float(np.sqrt(np.mean(res2**2)) / peak),
                 cond_split=cond, max_cond=float(st.max_cond), n_keep=int(len(f.tau1)), n_push=int(len(f.tau2)),
                 n_nodes=int(len(nodes)), t1=f.win.t1, t2=f.win.t2, keep_end=f.win.keep_end, lag_s=f.win.lag,
-                windows=f.win.rule, weights=st.weights, **unc["diagnostics"])
+                first_pass_noise=first_noise, windows=f.win.rule, weights=st.weights, **unc["diagnostics"])
     warn = checks.bias_warnings(f.alpha, t_push, t_keep)
     return Estimate(values=dict(f.values), stderr=unc["stderr"], diagnostics=diag, warnings=warn)
+
+
+def _rms(f: "Fit", a, b) -> float:
+    r1 = f.y1 - f.A[None, :] * np.exp(-f.alpha * f.tau1)[:, None]
+    r2 = f.y2 - push_model(f.alpha, f.tau2, f.theta2, a, b)
+    return float(np.sqrt((np.sum(r1**2) + np.sum(r2**2)) / (r1.size + r2.size)))
 
 
 def fit(times, fy, a, b, t_push, win: windows.Windows, st: Settings) -> Fit:
@@ -129,7 +139,10 @@ def fit(times, fy, a, b, t_push, win: windows.Windows, st: Settings) -> Fit:
     # ---- stage 1: Eq. 9
     y1, tau1 = fy[W1], times[W1] - win.t2
     alpha, A, w1 = _fit_keep(tau1, y1, st.weights)
-    if not (np.isfinite(alpha) and alpha * tau1[-1] >= MIN_RELAXATION):
+    if not np.isfinite(alpha):
+        raise NotIdentifiable("forces", f"the keep fit (Eq. 9) did not converge on [{win.t2:g}, {win.keep_end:g}] s; "
+                              "the keep forces are too noisy or too few")
+    if not alpha * tau1[-1] >= MIN_RELAXATION:
         raise InputError("forces", f"do not relax during keep (fitted alpha = {alpha:.3g} 1/s, a drop of "
                          f"{100 * -math.expm1(-alpha * tau1[-1]):.2g} % over the window; need >= 1 %)")
     # ---- stage 2: Eq. 8

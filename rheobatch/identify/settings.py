@@ -28,6 +28,12 @@ MEANING = {"E": "Voigt spring modulus",
 LAG_MULTIPLE = 8.0
 # ... but never more than this fraction of the phase, so >= 3/4 of its samples remain
 LAG_CAP = 0.25
+# ... and only on clean data: where the first pass's residual RMS exceeds this fraction of
+# the peak force, noise outweighs the transient and the plain windows are more precise.
+# Case 1: the transient biases c1 by 2.1e-4; the lag costs c1 precision 0.23 x the relative
+# noise sd (RMSE 0.62 % -> 0.85 % at 1 %), and a relative sd s shows as an RMS of 0.65 s; the
+# two balance near an RMS of 2e-4.  Simulated records show 1e-9 .. 4e-6.
+LAG_MAX_NOISE = 1e-4
 # cond of the normalised [a, b] above which the lambda2 / mu2 split is refused.  On the
 # paper mesh cond ~ 5 / nu (nu = 0.01: 505; nu = 0.001: 5,100; nu = 0: 5e15, a and b collinear),
 # and relative errors in a, b reach lambda2 / mu2 amplified by up to cond.
@@ -39,8 +45,9 @@ class Settings:
     """Fit windows [s], weighting and limits.  None means the documented default:
     t1 = the first sample at or after lag; t2 = the first sample at or after t_p + lag,
     with lag = min(lag_multiple * c1/E, 1/alpha) from a first pass on the plain windows
-    (first sample after 0 and after t_p), capped at LAG_CAP of each phase (lag_multiple = 0:
-    the plain windows); keep_end = the last keep sample where
+    (first sample after 0 and after t_p), capped at LAG_CAP of each phase; no lag (the plain
+    windows) when lag_multiple = 0 or the first pass's residual RMS exceeds lag_max_noise of
+    the peak force; keep_end = the last keep sample where
     the total force is still >= keep_fraction of its value at t2.
 
     sigma_disp [m]: the sd of the position noise on each final displacement component, for
@@ -54,6 +61,7 @@ class Settings:
     weights: str = "relative"
     min_samples: int = 4
     lag_multiple: float = LAG_MULTIPLE
+    lag_max_noise: float = LAG_MAX_NOISE
     max_cond: float = MAX_COND
     sigma_disp: float | str = "auto"
 
@@ -68,6 +76,8 @@ class Settings:
                 raise InputError(name, f"must be a number of seconds (got {v!r})")
         if not _number(self.lag_multiple) or self.lag_multiple < 0:
             raise InputError("lag_multiple", f"must be a number >= 0 (got {self.lag_multiple!r})")
+        if not _number(self.lag_max_noise) or self.lag_max_noise < 0:
+            raise InputError("lag_max_noise", f"must be a number >= 0 (got {self.lag_max_noise!r})")
         if not _number(self.max_cond) or self.max_cond <= 1:
             raise InputError("max_cond", f"must be a number > 1 (got {self.max_cond!r})")
         if self.sigma_disp != "auto" and (not _number(self.sigma_disp) or self.sigma_disp < 0):

@@ -100,7 +100,7 @@ def choose(times, fy, t_push, t_keep, st: Settings, lag: float = 0.0, note: str 
                     + (f" (push capped at {lag1:.4g} s)" if st.t1 is None and lag1 < lag else "")
                     + (f" (keep capped at {lag2:.4g} s)" if st.t2 is None and lag2 < lag else ""))
     elif st.t1 is None or st.t2 is None:
-        rule.append("defaults at the first sample of each phase")
+        rule.append("defaults at the first sample of each phase" + (f" ({note})" if note else ""))
     return Windows(t1=t1, t2=t2, keep_end=keep_end, lag=float(lag), rule="; ".join(rule))
 
 
