@@ -77,10 +77,13 @@ SIM = [
     ("output dt 0", scene_with("output", "dt = 0.0"), "output.dt: must be > 0 (got 0.0)", None),
     ("method", scene_with("integrator", "method = 'rk4'"), "integrator.method: must be one of", None),
     ("solver", scene_with("integrator", "solver = 'lu'"),
-     "integrator.solver: must be one of auto, modal, dense (got 'lu')", None),
+     "integrator.solver: must be one of auto, modal, sparse (got 'lu')", None),
+    ("solver dense", scene_with("integrator", "solver = 'dense'"),
+     "integrator.solver: 'dense' was replaced by 'sparse' (the same scheme and numbers, with sparse "
+     "factorizations); use 'sparse' or 'auto'", None),
     ("modal on layers", scene_with("integrator", "solver = 'modal'") + "[[material.layers]]\ny_top = 0.02\nE = 100.0\n"
      "[[material.layers]]\ny_top = 0.04\n",
-     "integrator.solver: 'modal' needs a uniform body (non-uniform material); use 'dense' or 'auto'", None),
+     "integrator.solver: 'modal' needs a uniform body (non-uniform material); use 'sparse' or 'auto'", None),
     ("lagrange quasi-static", scene_with("effects", "constraints = 'lagrange'"),
      "effects.constraints: 'lagrange' (Eq. 2) needs effects.inertia = true", None),
     ("layer key", SCENE + "[[material.layers]]\ny_top = 0.04\nstiffness = 3.0\n",
@@ -513,10 +516,10 @@ SWEEP_EXACT = [
      "grid.axes.nodes: must hold lists (got list [3, 3, 'a'] at position 0)"),
     ("unknown scene key", SPEC_OK + "[grid.axes]\n\"material.stiff\" = [1.0]\n", (),
      "grid.axes.material.stiff: unknown scene key material.stiff (allowed in [material]: E, c1, c2, poisson, "
-     "density, layers)"),
+     "density, layers, regions, branches)"),
     ("unknown scene section", SPEC_OK + "[grid.axes]\n\"solver.x\" = [1.0]\n", (),
-     "grid.axes.solver.x: unknown scene section in solver.x (allowed: mesh, material, protocol, effects, "
-     "integrator, output)"),
+     "grid.axes.solver.x: unknown scene section in solver.x (allowed: mesh, boundary, material, protocol, "
+     "effects, integrator, output)"),
     ("linspace text", SPEC_OK + "[grid.axes]\nE = {linspace = [\"a\", 2.0, 3]}\n", (),
      "grid.axes.E: linspace needs numbers lo, hi in [lo, hi, n] (got 'a', 2.0)"),
     ("range in product", SPEC_OK + "[grid.axes]\nE = {range = [1.0, 2.0]}\n", (),

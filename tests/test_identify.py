@@ -14,8 +14,8 @@ GOAL_PCT = 1e-4  # issue 10: both paper cases, default integrator, default windo
 
 
 def truth_of(sc):
-    m = sc.material
-    return dict(E=m.E[0], c1=m.c1[0], c2=m.c2[0], gamma=m.nu[0])
+    b = sc.material.regions[0].branches[0]
+    return dict(E=b.get("E"), c1=b.get("c1"), c2=b.get("c2"), gamma=b.poisson)
 
 
 def run_identify(sc, res, **kw):
