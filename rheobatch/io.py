@@ -287,34 +287,42 @@ def _pad3(a: np.ndarray) -> np.ndarray:
     return np.concatenate([a, pad], axis=-1)
 
 
-def forces_frame(result) -> pd.DataFrame:
+def _ids(node_ids, n):
+    return np.arange(n, dtype=np.int64) if node_ids is None else np.asarray(node_ids, np.int64)
+
+
+def forces_frame(result, node_ids=None) -> pd.DataFrame:
+    """t [s], node (the mesh file's numbers), fx, fy, fz [N]: the support's reaction on the body
+    (for the default bottom support and top plate, fy > 0 in compression)."""
     nt, nb = result.forces.shape[:2]
     f = _pad3(result.forces)
+    ids = _ids(node_ids, int(np.max(result.bottom_nodes)) + 1)[result.bottom_nodes]
     return pd.DataFrame({
-        "t": np.repeat(result.times, nb), "node": np.tile(result.bottom_nodes, nt).astype(np.int64),
+        "t": np.repeat(result.times, nb), "node": np.tile(ids, nt).astype(np.int64),
         "fx": f[:, :, 0].ravel(), "fy": f[:, :, 1].ravel(), "fz": f[:, :, 2].ravel()})
 
 
-def nodes_frame(coords: np.ndarray, u_final: np.ndarray) -> pd.DataFrame:
+def nodes_frame(coords: np.ndarray, u_final: np.ndarray, node_ids=None) -> pd.DataFrame:
     x = _pad3(coords)
     u = _pad3(u_final)
-    return pd.DataFrame({"node": np.arange(len(x), dtype=np.int64), "x": x[:, 0], "y": x[:, 1], "z": x[:, 2],
+    return pd.DataFrame({"node": _ids(node_ids, len(x)), "x": x[:, 0], "y": x[:, 1], "z": x[:, 2],
                          "ux": u[:, 0], "uy": u[:, 1], "uz": u[:, 2]})
 
 
-def displacements_frame(result) -> pd.DataFrame:
+def displacements_frame(result, node_ids=None) -> pd.DataFrame:
     d = _pad3(result.displacements)
     nt, nn = d.shape[:2]
-    return pd.DataFrame({"t": np.repeat(result.times, nn), "node": np.tile(np.arange(nn), nt).astype(np.int64),
+    return pd.DataFrame({"t": np.repeat(result.times, nn), "node": np.tile(_ids(node_ids, nn), nt).astype(np.int64),
                          "ux": d[:, :, 0].ravel(), "uy": d[:, :, 1].ravel(), "uz": d[:, :, 2].ravel()})
 
 
 def write_simulation(folder: Path, scene, result) -> None:
     folder = Path(folder)
-    forces_frame(result).to_parquet(folder / "forces.parquet", index=False)
-    nodes_frame(scene.mesh.coords, result.u_final).to_parquet(folder / "nodes.parquet", index=False)
+    ids = scene.mesh.node_ids
+    forces_frame(result, ids).to_parquet(folder / "forces.parquet", index=False)
+    nodes_frame(scene.mesh.coords, result.u_final, ids).to_parquet(folder / "nodes.parquet", index=False)
     if result.displacements is not None:
-        displacements_frame(result).to_parquet(folder / "displacements.parquet", index=False)
+        displacements_frame(result, ids).to_parquet(folder / "displacements.parquet", index=False)
     meta = {SIGNATURE: signature("simulation"), "scene": scene.to_dict(), **result.meta(), "versions": versions()}
     (folder / "run.json").write_text(json.dumps(meta, indent=2, sort_keys=True))
 
@@ -376,13 +384,38 @@ def _integer_ids(df: pd.DataFrame, name: str) -> np.ndarray:
     return v.astype(np.int64)
 
 
-def forces_matrix(df: pd.DataFrame, name: str = "forces"):
-    """Long forces table -> (times, nodes, fy (nt, nb)).  Rows may come in any order; each
-    node needs one force at each time."""
+def normal_column(scene) -> str:
+    """The forces table's column along the push axis (the support's reaction component)."""
+    return f"f{'xyz'[scene.boundary.axis]}"
+
+
+def to_index(ids: np.ndarray, mesh, name: str, strict: bool = True) -> np.ndarray:
+    """Node numbers of the mesh file (mesh.node_ids) -> mesh node indices.  Unknown numbers are
+    an error naming the first (strict) or map to -1."""
+    ref = mesh.node_ids
+    if np.array_equal(ref, np.arange(mesh.n_nodes)):
+        out = np.asarray(ids, np.int64).copy()
+        bad = (out < 0) | (out >= mesh.n_nodes)
+    else:
+        order = np.argsort(ref)
+        pos = np.clip(np.searchsorted(ref[order], ids), 0, len(ref) - 1)
+        out = order[pos]
+        bad = ref[out] != ids
+    if bad.any():
+        if strict:
+            raise InputError(name, f"node {int(np.asarray(ids)[np.flatnonzero(bad)[0]])} is not a node of the mesh "
+                             "(nodes are numbered as in the mesh file)")
+        out = np.where(bad, -1, out)
+    return out
+
+
+def forces_matrix(df: pd.DataFrame, name: str = "forces", column: str = "fy"):
+    """Long forces table -> (times, nodes, f (nt, nb)) of one force column.  Rows may come in any
+    order; each node needs one force at each time."""
     node = _integer_ids(df, name)
     t = df["t"].to_numpy(float)
     order = np.lexsort((t, node))
-    node, t, fy = node[order], t[order], df["fy"].to_numpy(float)[order]
+    node, t, fy = node[order], t[order], df[column].to_numpy(float)[order]
     dup = np.flatnonzero((np.diff(node) == 0) & (np.diff(t) == 0))
     if len(dup):
         i = dup[0]
@@ -430,19 +463,24 @@ def read_observations(folder: Path, scene_path: Path | None = None) -> Observati
         sc = scn.load(folder / "scene.toml")
     else:
         raise InputError("--scene", f"no run.json or scene.toml in {folder}; give the mesh and protocol with --scene")
-    fdf = read_table(_find(folder, "forces"), ("t", "node", "fy"), "forces")
-    ndf = read_table(_find(folder, "nodes"), ("node", "ux", "uy", "uz"), "nodes")
-    times, nodes, fy = forces_matrix(fdf)
     mesh = sc.mesh
-    checks.check_force_nodes(nodes, mesh)
-    ids = _integer_ids(ndf, "nodes")
+    fcol = normal_column(sc)
+    fdf = read_table(_find(folder, "forces"), ("t", "node", fcol), "forces")
+    ndf = read_table(_find(folder, "nodes"), ("node", "ux", "uy", "uz"), "nodes")
+    times, nodes, fy = forces_matrix(fdf, column=fcol)
+    fy = -sc.boundary.direction * fy  # the normal force, > 0 in compression
+    nodes = to_index(nodes, mesh, "forces:node")
+    checks.check_force_nodes(nodes, mesh, sc.boundary.support)
+    raw_ids = _integer_ids(ndf, "nodes")
+    ids = to_index(raw_ids, mesh, "nodes:node", strict=False)
     n_nodes = mesh.n_nodes
     if len(ids) != n_nodes or not np.array_equal(np.sort(ids), np.arange(n_nodes)):
-        extra = np.setdiff1d(ids, np.arange(n_nodes))
         missing = np.setdiff1d(np.arange(n_nodes), ids)
-        what = (f"node {extra[0]} is not in the mesh" if len(extra) else
-                f"node {missing[0]} is missing" if len(missing) else "some nodes are listed twice")
-        raise InputError("nodes:node", f"must list every mesh node 0..{n_nodes - 1} once (got {len(ndf)} rows; {what})")
+        what = (f"node {raw_ids[ids < 0][0]} is not in the mesh" if np.any(ids < 0) else
+                f"node {mesh.node_ids[missing[0]]} is missing" if len(missing) else "some nodes are listed twice")
+        span = (f"0..{n_nodes - 1}" if np.array_equal(mesh.node_ids, np.arange(n_nodes))
+                else "of the mesh file")
+        raise InputError("nodes:node", f"must list every mesh node {span} once (got {len(ndf)} rows; {what})")
     ndf = ndf.iloc[np.argsort(ids, kind="stable")]
     xyz = None
     if {"x", "y", "z"} <= set(ndf.columns):
@@ -453,5 +491,5 @@ def read_observations(folder: Path, scene_path: Path | None = None) -> Observati
         else:
             raise InputError("nodes:x", "x, y, z must be finite numbers [m] when given")
     u = ndf[["ux", "uy", "uz"]].to_numpy(float)[:, : mesh.dim]
-    checks.check_nodes(np.arange(n_nodes), xyz, u, mesh, sc.protocol.depth)
+    checks.check_nodes(np.arange(n_nodes), xyz, u, mesh, sc.protocol.depth, sc.boundary.support)
     return Observations(times=times, nodes=nodes, fy=fy, u_final=u, scene=sc, truth=truth)

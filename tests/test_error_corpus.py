@@ -314,7 +314,7 @@ DATA = [
      "patterns a and b are nearly collinear, as at Poisson ratio 0)"),
     ("displacement sign", _nodes(lambda df: df.assign(ux=-df.ux, uy=-df.uy, uz=-df.uz)), (), 4,
      "E: estimate E = -307.6 Pa, c1 = -209.9 Pa*s, c2 = -507.8 Pa*s is physically impossible (need E, c1, c2 > 0 and "
-     "-1 < gamma < 0.5); likely cause: the displacement sign (the pushed top should end with uy < 0)"),
+     "-1 < gamma < 0.5); likely cause: the displacement sign (the pushed plate should end with uy < 0)"),
     ("keep forces negated", _forces(lambda df: df.assign(fy=df.fy.where(df.t <= 8, -df.fy))), (), 4,
      "E: estimate E = -307.6 Pa, c1 = -1226 Pa*s is physically impossible (need E, c1, c2 > 0 and -1 < gamma < 0.5); "
      "likely cause: check the force sign (compression > 0), the units (s, m, N), the node numbering and the "

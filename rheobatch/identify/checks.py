@@ -3,6 +3,8 @@ estimate against physics after.  Each failure names what is wrong and its likely
 each warning says where the estimate should not be trusted."""
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from ..errors import ImplausibleEstimate, InputError, NotIdentifiable
@@ -93,8 +95,29 @@ def _check_time_unit(times, fy, t_push, t_keep):
                      f"(t_p = {t_push:g} s); rheobatch expects times in seconds from the start of the push")
 
 
-def check_force_nodes(nodes, mesh) -> None:
-    bottom = mesh.bottom_nodes
+@dataclass(frozen=True, eq=False)
+class Sides:
+    """What the estimator needs of the boundary conditions: the support's nodes (held in every
+    axis, their reactions measured), the plate's nodes, the push axis, the sign that makes the
+    normal force positive in compression, and whether the plate holds its nodes laterally."""
+
+    support: np.ndarray
+    plate: np.ndarray
+    axis: int = 1
+    sign: float = 1.0
+    lateral_held: bool = True
+
+
+def sides_of(mesh, boundary=None) -> Sides:
+    """From a scene's Boundary, or the mesh's bottom and top sets (the paper's box)."""
+    if boundary is None:
+        return Sides(mesh.bottom_nodes, mesh.top_nodes)
+    return Sides(np.asarray(boundary.support), np.asarray(boundary.plate), int(boundary.axis),
+                 float(-boundary.direction), boundary.lateral == "bonded")
+
+
+def check_force_nodes(nodes, mesh, support=None) -> None:
+    bottom = mesh.bottom_nodes if support is None else np.asarray(support)
     extra = np.setdiff1d(nodes, bottom)
     if len(extra):
         raise InputError("forces:node", f"node(s) {_ids(extra)} are not bottom nodes of the mesh (the forces file "
@@ -106,7 +129,7 @@ def check_force_nodes(nodes, mesh) -> None:
 
 
 # ------------------------------------------------------------------ nodes
-def check_nodes(node_ids, xyz, u, mesh, depth: float) -> None:
+def check_nodes(node_ids, xyz, u, mesh, depth: float, support=None) -> None:
     """A nodes table (sorted by node, complete) against the mesh: positions (when given) in
     the mesh's numbering, displacements in metres, the fixed bottom not moving."""
     dim = mesh.dim
@@ -126,9 +149,10 @@ def check_nodes(node_ids, xyz, u, mesh, depth: float) -> None:
     if umax > DISP_OVER_DEPTH * depth:
         raise InputError("nodes:ux", f"the largest final displacement is {umax:g} m, more than "
                          f"{DISP_OVER_DEPTH:g} x the push depth {depth:g} m; displacements must be in metres")
-    moved = norm[mesh.bottom_nodes]
+    bottom = mesh.bottom_nodes if support is None else np.asarray(support)
+    moved = norm[bottom]
     if umax > 0 and moved.max() > BOTTOM_MOVE * umax:
-        n = int(mesh.bottom_nodes[int(np.argmax(moved))])
+        n = int(bottom[int(np.argmax(moved))])
         raise InputError("nodes:node", f"bottom node {n} moved {moved.max():.3g} m ({100 * moved.max() / umax:.0f} % "
                          f"of the largest displacement), but the bottom is fixed; number the nodes as the mesh "
                          f"does: {NUMBERING}")
@@ -176,16 +200,19 @@ def check_plausible(values: dict, cause: str) -> None:
                                   f"-1 < gamma < 0.5); likely cause: {cause}", values={k: values[k] for k in values})
 
 
-def likely_cause(times, fy, u_final, mesh, t_push) -> str:
+def likely_cause(times, fy, u_final, mesh, t_push, sides: Sides | None = None) -> str:
+    sides = sides or sides_of(mesh)
     causes = []
     push = (times > 0) & (times <= t_push)
     if push.any() and fy[push].sum() < 0:
         causes.append("the force sign (rheobatch expects compression > 0)")
     u = np.asarray(u_final, float).reshape(mesh.n_nodes, mesh.dim)
-    if u[mesh.top_nodes, 1].mean() > 0:
-        causes.append("the displacement sign (the pushed top should end with uy < 0)")
+    if sides.sign * u[sides.plate, sides.axis].mean() > 0:
+        ax = "xyz"[sides.axis]
+        causes.append(f"the displacement sign (the pushed plate should end with u{ax} "
+                      f"{'<' if sides.sign > 0 else '>'} 0)")
     norm = np.linalg.norm(u, axis=1)
-    if norm.max() > 0 and norm[mesh.bottom_nodes].max() > BOTTOM_MOVE * norm.max():
+    if norm.max() > 0 and norm[sides.support].max() > BOTTOM_MOVE * norm.max():
         causes.append(f"the node numbering (bottom nodes move; the mesh numbers {NUMBERING})")
     return "; ".join(causes) or ("check the force sign (compression > 0), the units (s, m, N), the node numbering "
                                  "and the protocol (t_p, t_k)")

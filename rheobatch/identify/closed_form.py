@@ -56,11 +56,12 @@ class Fit:
     y2: np.ndarray
 
 
-def geometry_vectors(mesh, u_final: np.ndarray, t_push: float, nodes: np.ndarray):
-    """a, b of Eq. 8 at the given bottom nodes: (J u_final)_y / t_p for each Lame operator."""
+def geometry_vectors(mesh, u_final: np.ndarray, t_push: float, nodes: np.ndarray, axis: int = 1, sign: float = 1.0):
+    """a, b of Eq. 8 at the given support nodes: (J u_final) along the push axis / t_p for each
+    Lame operator (sign: positive in compression, as the normal forces)."""
     u = np.ascontiguousarray(u_final, float).ravel()
-    dof = nodes * mesh.dim + 1
-    return (mesh.J_lambda @ u)[dof] / t_push, (mesh.J_mu @ u)[dof] / t_push
+    dof = nodes * mesh.dim + axis
+    return sign * (mesh.J_lambda @ u)[dof] / t_push, sign * (mesh.J_mu @ u)[dof] / t_push
 
 
 def check_data(times, fy, t_push: float, t_keep: float):
@@ -68,9 +69,10 @@ def check_data(times, fy, t_push: float, t_keep: float):
 
 
 def identify(times, fy, u_final, mesh, t_push: float, t_keep: float, settings: Settings | None = None,
-             nodes: np.ndarray | None = None) -> Estimate:
+             nodes: np.ndarray | None = None, boundary=None) -> Estimate:
     """Identify E, c1, c2 and Poisson ratio.  fy: (nt, nb) normal forces at `nodes`
-    (default: the mesh's bottom nodes), > 0 in compression.
+    (default: the support's nodes), > 0 in compression.  boundary: the scene's Boundary
+    (support, plate, push axis); default the mesh's bottom and top sets, pushed along y.
 
     Raises InputError (bad data or windows), NotIdentifiable (the data do not determine the
     lambda2 / mu2 split or a fit is singular) or ImplausibleEstimate (an answer outside
@@ -78,21 +80,21 @@ def identify(times, fy, u_final, mesh, t_push: float, t_keep: float, settings: S
     st = settings or Settings()
     with np.errstate(all="ignore"):  # every non-finite intermediate is checked and named below
         try:
-            return _identify(times, fy, u_final, mesh, t_push, t_keep, st, nodes)
+            return _identify(times, fy, u_final, mesh, t_push, t_keep, st, nodes, checks.sides_of(mesh, boundary))
         except (np.linalg.LinAlgError, ZeroDivisionError, FloatingPointError) as e:
             raise NotIdentifiable("estimate", f"a fit is singular ({e}); the data do not determine the "
                                   "parameters") from None
 
 
-def _identify(times, fy, u_final, mesh, t_push, t_keep, st, nodes):
+def _identify(times, fy, u_final, mesh, t_push, t_keep, st, nodes, sides):
     times, fy = check_data(times, fy, t_push, t_keep)
     windows.check_settings(st, t_push, t_keep)
-    nodes = mesh.bottom_nodes if nodes is None else np.asarray(nodes)
+    nodes = sides.support if nodes is None else np.asarray(nodes)
     u_final = np.asarray(u_final, float)
     # nodes that carry no force (none on the paper mesh) would add empty rows
     keep_nodes = np.max(np.abs(fy), axis=0) > 1e-9 * np.max(np.abs(fy))
     fy, nodes = fy[:, keep_nodes], nodes[keep_nodes]
-    a, b = geometry_vectors(mesh, u_final, t_push, nodes)
+    a, b = geometry_vectors(mesh, u_final, t_push, nodes, sides.axis, sides.sign)
     cond = checks.split_condition(a, b)
     checks.check_identifiable(cond, st.max_cond)
 
@@ -114,9 +116,9 @@ def _identify(times, fy, u_final, mesh, t_push, t_keep, st, nodes):
             if cap < lag:
                 lag, note = cap, f"{note} capped at 1/alpha = {cap:.4g} s"
     f = fit(times, fy, a, b, t_push, windows.choose(times, fy, t_push, t_keep, st, lag, note), st)
-    checks.check_plausible(f.values, checks.likely_cause(times, fy, u_final, mesh, t_push))
+    checks.check_plausible(f.values, checks.likely_cause(times, fy, u_final, mesh, t_push, sides))
 
-    unc = uncertainty.stderr(f, a, b, mesh, nodes, u_final, t_push, st)
+    unc = uncertainty.stderr(f, a, b, mesh, nodes, u_final, t_push, st, sides)
     peak = float(np.max(np.abs(fy)))
     res1, res2 = unc.pop("res1"), unc.pop("res2")
     diag = dict(rms_keep=float(np.sqrt(np.mean(res1**2)) / peak), rms_push=float(np.sqrt(np.mean(res2**2)) / peak),
@@ -264,7 +266,8 @@ def _ratio(alpha, A, theta2, a, b, t_push, t1, t2):
 def identify_observations(obs, settings: Settings | None = None) -> Estimate:
     """identify() on an io.Observations (simulate output folder or measured data)."""
     pr = obs.scene.protocol
-    est = identify(obs.times, obs.fy, obs.u_final, obs.scene.mesh, pr.t_push, pr.t_keep, settings, nodes=obs.nodes)
+    est = identify(obs.times, obs.fy, obs.u_final, obs.scene.mesh, pr.t_push, pr.t_keep, settings, nodes=obs.nodes,
+                   boundary=obs.scene.boundary)
     est.warnings.extend(checks.layered_warning(obs.scene))
     return est
 

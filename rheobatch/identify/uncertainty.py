@@ -23,26 +23,32 @@ import numpy as np
 from .settings import PARAMS
 
 
-def held_coordinates(mesh, u_final) -> np.ndarray:
-    """Final displacement components that the protocol keeps at zero."""
+def held_coordinates(mesh, u_final, sides=None) -> np.ndarray:
+    """Final displacement components that the protocol keeps at zero: every component of the
+    support's nodes, and the plate's lateral components when it is bonded."""
+    from .checks import sides_of
+    sides = sides or sides_of(mesh)
     u = np.asarray(u_final, float).reshape(mesh.n_nodes, mesh.dim)
-    lateral = [k for k in range(mesh.dim) if k != 1]
-    return np.concatenate([u[mesh.bottom_nodes].ravel(), u[np.ix_(mesh.top_nodes, lateral)].ravel()])
+    parts = [u[sides.support].ravel()]
+    if sides.lateral_held:
+        lateral = [k for k in range(mesh.dim) if k != sides.axis]
+        parts.append(u[np.ix_(sides.plate, lateral)].ravel())
+    return np.concatenate(parts)
 
 
-def sigma_disp(mesh, u_final, setting) -> tuple[float, str]:
+def sigma_disp(mesh, u_final, setting, sides=None) -> tuple[float, str]:
     """(sd [m], how it was obtained)."""
     if setting != "auto":
         s = float(setting)
         return s, ("given" if s > 0 else "sigma_disp = 0 given")
-    held = held_coordinates(mesh, u_final)
+    held = held_coordinates(mesh, u_final, sides)
     s = float(np.sqrt(np.mean(held**2))) if held.size else 0.0
     if s > 0:
         return s, f"estimated from the {held.size} coordinates the protocol holds at zero"
     return s, f"the {held.size} coordinates the protocol holds at zero are exactly zero"
 
 
-def stderr(fit, a, b, mesh, nodes, u_final, t_push, st) -> dict:
+def stderr(fit, a, b, mesh, nodes, u_final, t_push, st, sides=None) -> dict:
     from .closed_form import params_jacobian, push_model
     alpha, A, theta2 = fit.alpha, fit.A, fit.theta2
     t1, t2 = fit.win.t1, fit.win.t2
@@ -56,10 +62,10 @@ def stderr(fit, a, b, mesh, nodes, u_final, t_push, st) -> dict:
     H2inv = np.linalg.inv(fit.H2)
     g_r = _ratio_grad(alpha, A, theta2, a, b, t_push, t1, t2, fit.r)
     Cq = _force_covariance(fit, a, b, res2, H2inv, s2, g_r)
-    sd, source = sigma_disp(mesh, u_final, st.sigma_disp)
+    sd, source = sigma_disp(mesh, u_final, st.sigma_disp, sides)
     if sd > 0:
         S = _ab_sensitivity(fit, a, b, res2, H2inv, g_r, t_push)
-        Cab = _ab_gram(mesh, nodes) / (t_push * t_push)
+        Cab = _ab_gram(mesh, nodes, 1 if sides is None else sides.axis) / (t_push * t_push)
         Cq = Cq + sd * sd * (S @ Cab @ S.T)
     J = params_jacobian(alpha, theta2[nb], theta2[nb + 1], fit.r)
     M = np.vstack([np.eye(4), J])
@@ -79,15 +85,15 @@ def stderr(fit, a, b, mesh, nodes, u_final, t_push, st) -> dict:
 _GRAMS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 
-def _ab_gram(mesh, nodes) -> np.ndarray:
+def _ab_gram(mesh, nodes, axis: int = 1) -> np.ndarray:
     """G G^T for G = [bottom-y rows of J_lambda; of J_mu], so that (a; b) = G u / t_p.  It
     depends only on the mesh (shared and immutable) and the nodes, so it is kept per mesh."""
     import scipy.sparse as sp
     nodes = np.asarray(nodes)
     per_mesh = _GRAMS.setdefault(mesh, {})
-    key = nodes.tobytes()
+    key = (nodes.tobytes(), axis)
     if key not in per_mesh:
-        dof = nodes * mesh.dim + 1
+        dof = nodes * mesh.dim + axis
         G = sp.vstack([sp.csr_matrix(mesh.J_lambda)[dof], sp.csr_matrix(mesh.J_mu)[dof]]).tocsr()
         gram = (G @ G.T).toarray()
         gram.flags.writeable = False
