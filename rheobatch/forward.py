@@ -30,6 +30,7 @@ class Observed:
     t_index: np.ndarray | None = None
     disp: str = "final"
     disp_nodes: np.ndarray | None = None
+    disp_rows: np.ndarray | None = None  # the data rows that disp_nodes come from
     track_nodes: np.ndarray | None = None
     track_index: np.ndarray | None = None
 

@@ -457,7 +457,7 @@ def read_observations(folder: Path, scene_path: Path | None = None) -> Observati
             raise InputError("run.json", f"unreadable ({e})") from None
         sc = scn.from_dict(raw)
         m = raw["material"]
-        if not m.get("layers"):
+        if not m.get("layers") and not m.get("regions") and not m.get("branches"):
             truth = dict(E=m["E"], c1=m["c1"], c2=m["c2"], gamma=m["poisson"])
     elif (folder / "scene.toml").exists():
         sc = scn.load(folder / "scene.toml")
@@ -493,3 +493,100 @@ def read_observations(folder: Path, scene_path: Path | None = None) -> Observati
     u = ndf[["ux", "uy", "uz"]].to_numpy(float)[:, : mesh.dim]
     checks.check_nodes(np.arange(n_nodes), xyz, u, mesh, sc.protocol.depth, sc.boundary.support)
     return Observations(times=times, nodes=nodes, fy=fy, u_final=u, scene=sc, truth=truth)
+
+
+# ------------------------------------------------------------------ model-updating data
+def read_scene_of(folder: Path, scene_path: Path | None = None):
+    """(scene, from simulate) of a data folder: --scene, run.json or scene.toml."""
+    from . import scene as scn
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise InputError("DIR", f"{folder} is not a folder")
+    if scene_path is not None:
+        return scn.load(scene_path), False
+    if (folder / "run.json").exists():
+        try:
+            raw = json.loads((folder / "run.json").read_text())["scene"]
+        except (json.JSONDecodeError, KeyError, TypeError) as e:
+            raise InputError("run.json", f"unreadable ({e})") from None
+        return scn.from_dict(raw), True
+    if (folder / "scene.toml").exists():
+        return scn.load(folder / "scene.toml"), False
+    raise InputError("--scene", f"no run.json or scene.toml in {folder}; give the mesh and protocol with --scene")
+
+
+def read_fit_data(folder: Path, scene_path: Path | None = None, forces: str = "nodes", displacements: str = "final"):
+    """(scene, updating.Data, truth) for model updating.
+
+    forces.{csv,parquet}: t [s], node, f<push axis> [N] per support node (the reaction, as
+    simulate writes it), or t, F [N]: one load-cell series (compression > 0), for --forces total.
+    nodes.{csv,parquet}: node, ux, uy, uz [m] final displacements: every node (final) or any
+    subset, such as the surface a scanner sees (surface).  tracks.{csv,parquet} (optional):
+    t, node, ux, uy, uz [m] histories of tracked nodes."""
+    from .models.parameters import layout, values
+    from .updating import Data
+    folder = Path(folder)
+    sc, simulated = read_scene_of(folder, scene_path)
+    mesh = sc.mesh
+    times = f = nodes = None
+    if forces != "none":
+        path = _find(folder, "forces")
+        cols = _table_columns(path)
+        if forces == "total" and "F" in cols and "node" not in cols:
+            df = read_table(path, ("t", "F"), "forces")
+            df = df.sort_values("t")
+            t = df["t"].to_numpy(float)
+            if np.any(np.diff(t) <= 0):
+                raise InputError("forces:t", "has duplicated times")
+            times, f = t, df["F"].to_numpy(float)[:, None]
+        else:
+            col = normal_column(sc)
+            df = read_table(path, ("t", "node", col), "forces")
+            times, ids, fy = forces_matrix(df, column=col)
+            nodes = to_index(ids, mesh, "forces:node")
+            from .identify import checks
+            checks.check_force_nodes(nodes, mesh, sc.boundary.support)
+            f = -sc.boundary.direction * fy
+            if forces == "total":
+                f = f.sum(axis=1, keepdims=True)
+    u = disp_nodes = None
+    if displacements != "none":
+        ndf = read_table(_find(folder, "nodes"), ("node", "ux", "uy", "uz"), "nodes")
+        idx = to_index(_integer_ids(ndf, "nodes"), mesh, "nodes:node")
+        if len(np.unique(idx)) != len(idx):
+            raise InputError("nodes:node", "lists a node twice")
+        if displacements == "final" and len(idx) != mesh.n_nodes:
+            raise InputError("nodes:node", f"--displacements final needs every mesh node ({mesh.n_nodes}; got "
+                             f"{len(idx)}); use --displacements surface for a partial scan")
+        order = np.argsort(idx)
+        disp_nodes = idx[order]
+        u = ndf[["ux", "uy", "uz"]].to_numpy(float)[order][:, : mesh.dim]
+    track = {}
+    tpath = next((folder / f"tracks{e}" for e in (".parquet", ".csv") if (folder / f"tracks{e}").exists()), None)
+    if tpath is not None:
+        tdf = read_table(tpath, ("t", "node", "ux", "uy", "uz"), "tracks")
+        tid = to_index(_integer_ids(tdf, "tracks"), mesh, "tracks:node")
+        tt = tdf["t"].to_numpy(float)
+        tn = np.unique(tid)
+        tts = np.unique(tt)
+        if len(tdf) != len(tn) * len(tts):
+            raise InputError("tracks:t", "every tracked node needs a displacement at every time")
+        order = np.lexsort((tid, tt))
+        U = tdf[["ux", "uy", "uz"]].to_numpy(float)[order].reshape(len(tts), len(tn), 3)[:, :, : mesh.dim]
+        track = dict(track_times=tts, track_nodes=tn, track_u=U)
+    truth = None
+    if simulated:
+        truth = values(sc.material, layout(sc.material, sc.regions))
+    data = Data(times=times, forces=f, nodes=nodes, u_final=u, disp_nodes=disp_nodes,
+                full_u=displacements == "final", truth=truth, **track)
+    return sc, data, truth
+
+
+def _table_columns(path: Path) -> list:
+    try:
+        if path.suffix.lower() == ".csv":
+            return list(pd.read_csv(path, nrows=0).columns)
+        import pyarrow.parquet as pq
+        return list(pq.read_schema(path).names)
+    except Exception:  # an unreadable file is reported by read_table with its reason
+        return []

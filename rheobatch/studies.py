@@ -118,7 +118,8 @@ def run_accuracy(raw: dict, out: Path, overwrite: bool = False, progress=None) -
                 row["wall_s"] = time.perf_counter() - t0
                 row["steps"] = res.steps
                 row["force_error"] = float(np.max(np.abs(res.total_fy - ref.total_fy)) / np.max(np.abs(ref.total_fy)))
-                est = identify(res.times, res.fy, res.u_final, sc.mesh, sc.protocol.t_push, sc.protocol.t_keep, st)
+                est = identify(res.times, res.fy, res.u_final, sc.mesh, sc.protocol.t_push, sc.protocol.t_keep, st,
+                               boundary=sc.boundary)
                 truth = dict(E=d["material"]["E"], c1=d["material"]["c1"], c2=d["material"]["c2"],
                              gamma=d["material"]["poisson"])
                 for p in PARAMS:
@@ -194,7 +195,7 @@ def sensitivity(scene_dict: dict, inputs=("E", "c1", "c2", "poisson", "t_push", 
     def est_at(d):
         sc = from_dict(d)
         r = simulate(sc)
-        e = identify(r.times, r.fy, r.u_final, sc.mesh, sc.protocol.t_push, sc.protocol.t_keep, st)
+        e = identify(r.times, r.fy, r.u_final, sc.mesh, sc.protocol.t_push, sc.protocol.t_keep, st, boundary=sc.boundary)
         return {p: e.values[p] for p in PARAMS}, e.diagnostics["cond_split"]
 
     base_vals, cond = est_at(scene_dict)

@@ -400,7 +400,9 @@ def _run_chunk(spec: Spec, k: int) -> pd.DataFrame:
     for e in entries:
         if e[2] is None:
             continue
-        batchable = e[3] in ("semi-implicit", "quasi-static", "closed-form") and not e[1]["material"]["layers"]
+        # points that differ only in material values share a run plan: one batch (layered and
+        # region-wise bodies too; bodies given by branches vary per point through their scene)
+        batchable = e[3] in ("semi-implicit", "quasi-static", "closed-form") and not e[1]["material"].get("branches")
         if batchable:
             groups.setdefault(_batch_key(e[1]), []).append(e)
         else:
@@ -419,7 +421,7 @@ def _run_chunk(spec: Spec, k: int) -> pd.DataFrame:
             per = br.wall_time / len(members)
             for j, m in enumerate(members):
                 if br.ok[j]:
-                    sims[m[0]] = (br.times, br.forces[j][:, :, 1], br.u_final[j], br.method, per, None)
+                    sims[m[0]] = (br.times, br.fy[j], br.u_final[j], br.method, per, None)
                 else:
                     sims[m[0]] = (None, None, None, br.method, per, br.errors[j])
         except (SimulationError, InputError) as err:
@@ -508,7 +510,7 @@ def _identify_row(sc, times, fy, u, lv, seed, st, truth):
     if lv["disp_abs"] > 0:
         u = u + lv["disp_abs"] * rng.standard_normal(u.shape)
     pr = sc.protocol
-    est = identify(t, f, u, sc.mesh, pr.t_push, pr.t_keep, st)
+    est = identify(t, f, u, sc.mesh, pr.t_push, pr.t_keep, st, boundary=sc.boundary)
     out = _value_columns(est.values, truth)
     for p in PARAMS:
         out[f"{p}_se"] = est.stderr[p]

@@ -63,6 +63,7 @@ class Data:
     track_nodes: np.ndarray | None = None
     track_u: np.ndarray | None = None
     truth: dict | None = None
+    full_u: bool = True  # u_final covers every node (disp_nodes None or all)
 
 
 @dataclass
@@ -132,7 +133,7 @@ class _Problem:
         if data.forces is not None and opts.forces != "none":
             y.append(self._force_data())
         if data.u_final is not None and opts.displacements != "none":
-            y.append(np.asarray(data.u_final, float)[self._disp_sel()].ravel())
+            y.append(np.asarray(data.u_final, float)[self.fm.observed.disp_rows].ravel())
         if data.track_u is not None:
             y.append(np.asarray(data.track_u, float).ravel())
         self.y = np.concatenate(y) if y else np.zeros(0)
@@ -172,7 +173,7 @@ class _Problem:
                 s = np.full(n, self.sig_f)
             w.append(1.0 / s)
         if self.data.u_final is not None and self.opts.displacements != "none":
-            w.append(np.full(np.asarray(self.data.u_final)[self._disp_sel()].size, 1.0 / self.sig_u))
+            w.append(np.full(len(self.fm.observed.disp_rows) * np.asarray(self.data.u_final).shape[1], 1.0 / self.sig_u))
         if self.data.track_u is not None:
             w.append(np.full(np.asarray(self.data.track_u).size, 1.0 / self.sig_u))
         return np.concatenate(w) if w else np.zeros(0)
@@ -236,13 +237,17 @@ def observed_for(scene, data: Data, opts: FitOptions, fm_plan_times=None) -> Obs
     if opts.forces == "nodes" and data.forces is not None and data.forces.shape[1] == 1 and \
             len(scene.boundary.support) > 1:
         raise InputError("--forces", "the data hold one total force; use --forces total")
-    disp_nodes = None
-    if opts.displacements == "final":
-        disp_nodes = np.arange(scene.mesh.n_nodes) if data.disp_nodes is None else np.asarray(data.disp_nodes)
-    elif opts.displacements == "surface":
-        disp_nodes = scene.mesh.surface_nodes if data.disp_nodes is None else \
-            np.intersect1d(np.asarray(data.disp_nodes), scene.mesh.surface_nodes)
-    return Observed(forces=opts.forces, disp=opts.displacements, disp_nodes=disp_nodes,
+    disp_nodes = disp_rows = None
+    if opts.displacements != "none":
+        # u_final's rows are the nodes data.disp_nodes (default every node); "surface" keeps
+        # those on the outer surface, as a 3D scanner sees them
+        have = np.arange(scene.mesh.n_nodes) if data.disp_nodes is None else np.asarray(data.disp_nodes)
+        disp_rows = np.arange(len(have)) if opts.displacements == "final" else \
+            np.flatnonzero(np.isin(have, scene.mesh.surface_nodes))
+        if len(disp_rows) == 0:
+            raise InputError("--displacements", "none of the displaced nodes lies on the surface")
+        disp_nodes = have[disp_rows]
+    return Observed(forces=opts.forces, disp=opts.displacements, disp_nodes=disp_nodes, disp_rows=disp_rows,
                     track_nodes=None if data.track_nodes is None else np.asarray(data.track_nodes))
 
 
@@ -410,7 +415,7 @@ def _groups(prob: _Problem) -> dict:
         out["forces"] = slice(k, k + n)
         k += n
     if prob.data.u_final is not None and prob.opts.displacements != "none":
-        n = np.asarray(prob.data.u_final)[prob._disp_sel()].size
+        n = len(prob.fm.observed.disp_rows) * np.asarray(prob.data.u_final).shape[1]
         out["disp"] = slice(k, k + n)
         k += n
     if prob.data.track_u is not None:
@@ -511,13 +516,14 @@ def _start(scene, data: Data, opts: FitOptions, fm: ForwardModel, free: list) ->
     """(start values, how they were found)."""
     if opts.start is not None:
         return {**fm.start(), **opts.start}, "given"
-    if (data.forces is not None and opts.forces == "nodes" and data.u_final is not None and scene.material.uniform
+    if (data.forces is not None and opts.forces == "nodes" and data.u_final is not None and data.full_u
+            and (data.disp_nodes is None or len(data.disp_nodes) == scene.mesh.n_nodes) and scene.material.uniform
             and scene.material.is_three_element() and data.times is not None):
         try:
             from .identify import identify
             pr = scene.protocol
             est = identify(data.times, data.forces, data.u_final, scene.mesh, pr.t_push, pr.t_keep,
-                           nodes=data.nodes)
+                           nodes=data.nodes, boundary=scene.boundary)
             v = est.values
             if all(math.isfinite(v[k]) for k in ("E", "c1", "c2", "gamma")) and v["E"] > 0 and v["c1"] > 0 and \
                     v["c2"] > 0 and -1 < v["gamma"] < 0.5:

@@ -10,6 +10,7 @@ import sys
 import click
 
 from ..errors import EstimateError, InputError, Interrupted, SimulationError
+from .fit import fit_cmd
 from .identify import identify_cmd
 from .simulate import simulate_cmd
 
@@ -22,6 +23,7 @@ def cli():
 
 cli.add_command(simulate_cmd)
 cli.add_command(identify_cmd)
+cli.add_command(fit_cmd)
 
 try:  # command groups that need optional extras register themselves only when importable
     from .sweep import study_cmd, sweep_cmd
