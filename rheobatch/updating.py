@@ -36,6 +36,7 @@ from .forward import ForwardModel, Observed
 from .models.parameters import POISSON_BOUNDS
 
 IDENT_RCOND = 1e-5
+START_RCOND = 1e-4  # looser at the start: a direction nearly flat there is held while the others converge
 IDENT_SE_LOG = 1.0  # a parameter known only to within a factor e (at the data's noise) is not identified
 POISSON_SCALE = 0.1  # a change of the Poisson ratio comparable to a 10 % change of a modulus
 FD_STEP = 1e-6  # forward-difference step, in fit coordinates
@@ -275,18 +276,29 @@ def fit(scene, data: Data, opts: FitOptions | None = None) -> FitResult:
     start, start_from = _start(scene, data, opts, fm, free)
     for k, v in opts.fix.items():
         start[k] = float(v)
-    res = _fit_free(fm, data, opts, free, start)
-    held, held_dirs = {}, []
-    if not all(res["ident"].values()):
-        # a parameter the data cannot determine is held at its start: the others are fitted
-        # given it, and the result says it was not identified (not a number the data never fixed)
-        held = {k: start[k] for k, ok in res["ident"].items() if not ok}
-        held_dirs = res["directions"]
-        free2 = [p for p in free if p.name not in held]
-        if free2:
-            opts2 = FitOptions(**{**opts.__dict__, "fix": {**opts.fix, **held}})
-            res = _fit_free(fm, data, opts2, free2, {**start, **held}, runs=res)
-            free = free2
+    # a parameter the data cannot determine is held at its start: the others are fitted given
+    # it, and the result says it was not identified (not a number the data never fixed).  A
+    # direction that is flat at the start is held from the first pass (a fit along it only
+    # wanders); the verdict at the solution decides, and a held parameter that turns out to
+    # be determined there is freed and fitted.
+    all_free = list(free)
+    held_dirs: list = []
+    weak0 = _weak_at(fm, data, opts, free, start, rcond=START_RCOND)
+    held = {k: start[k] for k in weak0}
+    res = None
+    for _ in range(3):
+        free = [p for p in all_free if p.name not in held]
+        if not free:
+            raise InputError("--fix", "no parameter is identifiable from these data")
+        opts2 = FitOptions(**{**opts.__dict__, "fix": {**opts.fix, **held}})
+        res = _fit_free(fm, data, opts2, free, {**(start if res is None else res["vals"]), **held}, runs=res)
+        check = _weak_at(fm, data, opts, all_free, res["vals"], with_directions=True)
+        now_weak = {k for k in check[0]}
+        if now_weak == set(held):
+            held_dirs = check[1]
+            break
+        held = {k: start[k] for k in now_weak}
+        held_dirs = check[1]
     vals, se, corr, ident, directions, sv = (res[k] for k in ("vals", "se", "corr", "ident", "directions", "sv"))
     sol, r, prob, n_jac, iterations, sig_f, sig_u = (res[k] for k in ("sol", "r", "prob", "n_jac", "iterations",
                                                                      "sig_f", "sig_u"))
@@ -309,6 +321,16 @@ def fit(scene, data: Data, opts: FitOptions | None = None) -> FitResult:
         singular_values=sv.tolist(), n_residuals=int(r.size), chi2=float(r @ r),
         residual_rms=_phase_rms(prob, r, fm), units={p.name: p.unit for p in fm.params},
         group_rss=_group_rss(prob, r))
+
+
+def _weak_at(fm, data, opts, free, vals, with_directions=False, rcond=None):
+    """Names (and the directions in words) of the parameters the data do not determine at vals."""
+    f_peak = float(np.max(np.abs(data.forces))) if data.forces is not None else 1.0
+    u_peak = float(np.max(np.abs(data.u_final))) if data.u_final is not None else 1.0
+    prob = _Problem(fm, data, opts, free, 1e-3 * f_peak, 1e-3 * u_peak, None)
+    ident, directions, _ = _identifiability(prob.jacobian(prob.to_x(vals)), free, rcond or IDENT_RCOND)
+    weak = [k for k, ok in ident.items() if not ok]
+    return (weak, directions) if with_directions else weak
 
 
 def _inside(x, lo, hi):
@@ -335,7 +357,9 @@ def _fit_free(fm, data: Data, opts: FitOptions, free: list, start: dict, runs: d
     x = None
     n_jac = iterations = 0
     sol = None
-    for _ in range(4):
+    if opts.sigma_force_rel > 0 and data.forces is not None and opts.forces != "none":
+        f_rel = np.abs(_Problem(fm, data, opts, free, sig_f, sig_u, None)._force_data())  # the readings, to start
+    for _ in range(6):
         prob = _Problem(fm, data, opts, free, sig_f, sig_u, f_rel)
         if x is None:
             lo, hi = prob.bounds()
@@ -353,10 +377,17 @@ def _fit_free(fm, data: Data, opts: FitOptions, free: list, start: dict, runs: d
             break
         if estimate:
             r = prob.residual(x)
+            rel_moved = False
             if opts.sigma_force_rel > 0:
+                # iteratively reweighted: the noise of a reading is a fraction of the model's value
                 pred = prob.predictions([vals])[0]
                 nf = prob._force_data().size if data.forces is not None and opts.forces != "none" else 0
-                f_rel = np.abs(pred[:nf]) if pred is not None else None
+                new_rel = np.abs(pred[:nf]) if pred is not None else f_rel
+                if f_rel is not None and new_rel is not None:
+                    w_old = 1 / np.sqrt(sig_f**2 + (opts.sigma_force_rel * f_rel) ** 2)
+                    w_new = 1 / np.sqrt(sig_f**2 + (opts.sigma_force_rel * new_rel) ** 2)
+                    rel_moved = bool(np.max(np.abs(w_new / w_old - 1)) > 0.01)
+                f_rel = new_rel
             groups = _groups(prob)
             new_f, new_u = sig_f, sig_u
             if opts.sigma_force is None and opts.sigma_force_rel == 0 and "forces" in groups:
@@ -369,7 +400,7 @@ def _fit_free(fm, data: Data, opts: FitOptions, free: list, start: dict, runs: d
             # does not); exact data leave both at round-off, where refitting buys nothing
             two = len(groups) > 1
             exact = new_f <= 1e-9 * f_peak and new_u <= 1e-9 * u_peak
-            settled = not two or exact or abs((new_f / new_u) / (sig_f / sig_u) - 1) < 0.1
+            settled = (not two or exact or abs((new_f / new_u) / (sig_f / sig_u) - 1) < 0.1) and not rel_moved
             sig_f, sig_u = new_f, new_u
             if settled and not replanned:
                 break
@@ -466,7 +497,7 @@ def _covariance(J: np.ndarray, free: list, vals: dict):
     return se, corr
 
 
-def _identifiability(J: np.ndarray, free: list):
+def _identifiability(J: np.ndarray, free: list, rcond: float = None):
     """(identifiable by name, the poorly determined directions in words, relative singular
     values).  J is weighted at 1e-3 of each data group's peak, with columns per log unit of a
     modulus and per POISSON_SCALE of a Poisson ratio, so the test measures relative
@@ -475,7 +506,7 @@ def _identifiability(J: np.ndarray, free: list):
     smax = s.max() if s.size else 1.0
     ident = {p.name: True for p in free}
     directions = []
-    for k in np.flatnonzero(s < IDENT_RCOND * smax):
+    for k in np.flatnonzero(s < (rcond or IDENT_RCOND) * smax):
         v = Vt[k]
         # the parameters that carry the direction are the ones not identified; the rest of it
         # says what they trade off against

@@ -109,7 +109,7 @@ def run_set(plan, material: Material, rows: np.ndarray, rtol: float | None = Non
     for p in plan.phases:
         f = plan.free_sets[p.free_id]
         c = np.setdiff1d(np.arange(ndof), f)
-        nf, ni = len(f), ops.n_iv
+        nf = len(f)
         uc0, vc = u[c].copy(), p.vc[c]
         t_eval = p.out_times
         if inertia:

@@ -1,0 +1,145 @@
+"""Model updating (rheobatch.updating.fit): the simulator fitted to its own output recovers the
+parameters from per-node forces, from one load cell plus displacements, from a scanned surface,
+and says when the data cannot determine one."""
+import numpy as np
+import pytest
+
+import rheobatch as rb
+from rheobatch.errors import InputError
+from rheobatch.simulate import simulate
+from rheobatch.updating import Data, FitOptions, compare, candidate, fit
+
+TRUTH = {"paper-case-1": dict(E=8.0, c1=5.0, c2=40.0, gamma=0.43),
+         "paper-case-2": dict(E=300.0, c1=200.0, c2=500.0, gamma=0.35)}
+OFF = dict(E=2.0, c1=0.5, c2=1.5, gamma=0.7)  # a start far from the truth
+
+
+@pytest.fixture(scope="module")
+def runs():
+    """Both paper cases, simulated with inertia by the default integrator."""
+    return {case: (rb.preset(case), simulate(rb.preset(case))) for case in TRUTH}
+
+
+def _err(res, truth):
+    return {k: abs(res.values[k] / v - 1) for k, v in truth.items()}
+
+
+@pytest.mark.parametrize("case", list(TRUTH))
+def test_per_node_forces_and_final_displacements(runs, case):
+    """The whole force history, transients included: nothing but round-off remains (1e-5 %)."""
+    sc, r = runs[case]
+    res = fit(sc, Data(times=r.times, forces=r.fy, nodes=r.bottom_nodes, u_final=r.u_final))
+    assert res.start_from == "closed-form estimate" and res.ok
+    assert max(_err(res, TRUTH[case]).values()) < 1e-7
+    assert res.n_forward_runs < 80
+
+
+@pytest.mark.parametrize("case", list(TRUTH))
+@pytest.mark.parametrize("disp", ["final", "surface"])
+def test_one_load_cell_and_displacements(runs, case, disp):
+    sc, r = runs[case]
+    start = {k: v * OFF[k] for k, v in TRUTH[case].items()}
+    res = fit(sc, Data(times=r.times, forces=r.total_fy[:, None], u_final=r.u_final),
+              FitOptions(forces="total", displacements=disp, start=start))
+    assert res.ok and max(_err(res, TRUTH[case]).values()) < 1e-5
+
+
+def test_one_load_cell_alone_cannot_give_the_poisson_ratio(runs):
+    sc, r = runs["paper-case-1"]
+    start = {k: v * OFF[k] for k, v in TRUTH["paper-case-1"].items()}
+    d = Data(times=r.times, forces=r.total_fy[:, None])
+    res = fit(sc, d, FitOptions(forces="total", displacements="none", start=start))
+    assert not res.identifiable["gamma"] and np.isnan(res.stderr["gamma"])
+    assert res.directions[0].startswith("gamma not identifiable from these data: it trades off against")
+    fixed = fit(sc, d, FitOptions(forces="total", displacements="none", start=start, fix={"gamma": 0.43}))
+    assert fixed.ok and fixed.fixed == {"gamma": 0.43}
+    assert max(v for k, v in _err(fixed, TRUTH["paper-case-1"]).items() if k != "gamma") < 1e-5
+
+
+def test_two_layer_body_is_fitted_where_the_estimator_is_biased():
+    layers = [{"y_top": 0.02, "E": 150.0, "c1": 100.0, "c2": 400.0, "poisson": 0.3},
+              {"y_top": 0.04, "E": 300.0, "c1": 250.0, "c2": 700.0, "poisson": 0.4}]
+    sc = rb.preset("paper-case-2").replace(material={"layers": layers}, integrator={"dt": 0.5}, output={"dt": 1.0},
+                                           effects={"inertia": False})
+    r = simulate(sc)
+    truth = {f"layer{i}.{k}": (L[k] if k != "gamma" else L["poisson"]) for i, L in enumerate(layers)
+             for k in ("E", "c1", "c2", "gamma")}
+    start = {k: v * (1.2 if not k.endswith("gamma") else 0.9) for k, v in truth.items()}
+    res = fit(sc, Data(times=r.times, forces=r.fy, nodes=r.bottom_nodes, u_final=r.u_final), FitOptions(start=start))
+    assert res.ok and max(abs(res.values[k] / v - 1) for k, v in truth.items()) < 1e-5
+    from rheobatch.identify import identify
+    est = identify(r.times, r.fy, r.u_final, sc.mesh, 80.0, 60.0)  # one uniform body: biased
+    assert min(abs(est.values["E"] / L["E"] - 1) for L in layers) > 0.01
+
+
+def test_three_element_plus_spring_from_one_load_cell_and_displacements():
+    body = {"poisson": 0.35, "branches": [{"kind": "three-element", "E": 300.0, "c1": 200.0, "c2": 500.0},
+                                          {"kind": "spring", "E": 100.0}]}
+    proto = dict(protocol={"depth": 0.01, "t_push": 80.0, "t_keep": 60.0, "t_release": 60.0},
+                 effects={"inertia": False}, output={"dt": 1.0})
+    sc = rb.from_dict({"material": body, **proto})
+    r = simulate(sc)
+    truth = {"b0.E": 300.0, "b0.c1": 200.0, "b0.c2": 500.0, "b1.E": 100.0, "gamma": 0.35}
+    base = rb.preset("paper-case-2").replace(**proto)
+    res = fit(base.with_material(candidate("three-element+spring", base)),
+              Data(times=r.times, forces=r.total_fy[:, None], u_final=r.u_final),
+              FitOptions(forces="total", displacements="final"))
+    assert res.ok and max(abs(res.values[k] / v - 1) for k, v in truth.items()) < 1e-5
+
+
+def test_model_selection_ranks_the_true_model_first():
+    body = {"poisson": 0.35, "branches": [{"kind": "three-element", "E": 300.0, "c1": 200.0, "c2": 500.0},
+                                          {"kind": "spring", "E": 100.0}]}
+    proto = dict(protocol={"depth": 0.01, "t_push": 80.0, "t_keep": 60.0, "t_release": 60.0},
+                 effects={"inertia": False}, output={"dt": 1.0})
+    r = simulate(rb.from_dict({"material": body, **proto}))
+    base = rb.preset("paper-case-2").replace(**proto)
+    rng = np.random.default_rng(1)
+    F = r.total_fy * (1 + 0.01 * rng.standard_normal(r.total_fy.shape))
+    u = r.u_final + 2e-6 * rng.standard_normal(r.u_final.shape)
+    c = compare(base, Data(times=r.times, forces=F[:, None], u_final=u),
+                [(n, candidate(n, base)) for n in ("three-element", "three-element+spring")],
+                FitOptions(forces="total", displacements="final", sigma_force_rel=0.01, sigma_disp=2e-6))
+    assert c.names[c.ranking()[0]] == "three-element+spring"
+    # the three-element fit cannot follow the release: its residuals there show it
+    three = c.results[c.names.index("three-element")]
+    assert three.residual_rms["forces/release"] > 3 * c.results[1].residual_rms["forces/release"] or \
+        three.residual_rms["disp"] > 3 * c.results[1].residual_rms["disp"]
+
+
+def test_bad_options(runs):
+    sc, r = runs["paper-case-2"]
+    d = Data(times=r.times, forces=r.fy, nodes=r.bottom_nodes, u_final=r.u_final)
+    with pytest.raises(InputError, match=r"^--fix: unknown parameter 'E2' \(this body has: E, c1, c2, gamma\)"):
+        fit(sc, d, FitOptions(fix={"E2": 3.0}))
+    with pytest.raises(InputError, match=r"^--fix: gamma must be in \(-1, 0.5\) \(got 0.7\)"):
+        fit(sc, d, FitOptions(fix={"gamma": 0.7}))
+    with pytest.raises(InputError, match=r"^--fix: E must be > 0 \[Pa\] \(got -1\)"):
+        fit(sc, d, FitOptions(fix={"E": -1.0}))
+    with pytest.raises(InputError, match=r"^--displacements: final displacements were asked for but the data have"):
+        fit(sc, Data(times=r.times, forces=r.fy, nodes=r.bottom_nodes), FitOptions())
+
+
+def test_standard_errors_cover_the_truth_with_force_and_position_noise():
+    """200 replicates, 1 % force noise (relative) and 2 um position noise, the noise levels
+    given: the 95 % intervals cover the truth in 90-99 % of them for every parameter.  The
+    data are closed-form data of a small body, so the 200 fits stay cheap."""
+    sc = rb.from_dict({"mesh": {"nodes": [3, 3, 3], "spacing": [0.02] * 3},
+                       "material": {"E": 300.0, "c1": 200.0, "c2": 500.0, "poisson": 0.35},
+                       "protocol": {"depth": 0.01, "t_push": 80.0, "t_keep": 60.0, "t_release": 60.0},
+                       "effects": {"inertia": False}, "output": {"dt": 2.0}})
+    r = simulate(sc)
+    truth = np.array([300.0, 200.0, 500.0, 0.35])
+    rng = np.random.default_rng(7)
+    hits = np.zeros(4)
+    n = 200
+    for _ in range(n):
+        F = r.fy * (1 + 0.01 * rng.standard_normal(r.fy.shape))
+        u = r.u_final + 2e-6 * rng.standard_normal(r.u_final.shape)
+        f = fit(sc, Data(times=r.times, forces=F, nodes=r.bottom_nodes, u_final=u),
+                FitOptions(sigma_force_rel=0.01, sigma_disp=2e-6))
+        est = np.array([f.values[k] for k in ("E", "c1", "c2", "gamma")])
+        se = np.array([f.stderr[k] for k in ("E", "c1", "c2", "gamma")])
+        hits += np.abs(est - truth) <= 1.96 * se
+    cover = hits / n
+    assert np.all((cover >= 0.90) & (cover <= 0.99)), cover
