@@ -30,11 +30,16 @@ simulate = _simulate_module.simulate
 
 
 def __getattr__(name):
+    import importlib
     if name in _EXPORTS:
-        import importlib
         value = getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
         globals()[name] = value
         return value
+    try:  # a submodule (rheobatch.scene, rheobatch.models, ...) on first use
+        return importlib.import_module(f".{name}", __name__)
+    except ModuleNotFoundError as e:
+        if e.name != f"{__name__}.{name}":
+            raise
     raise AttributeError(f"module 'rheobatch' has no attribute {name!r}")
 
 
