@@ -17,6 +17,9 @@ from .errors import InputError
 # "Scaling") and rounded up.
 BYTES_PER_ELEMENT = {2: 1500, 3: 5000}
 BYTES_PER_DOF = 4000
+# Memory the numeric factors of one run may hold at once (PARDISO): more step sizes than fit
+# are refactored when needed again instead of kept
+MAX_FACTOR_BYTES = 1.5 * 2**30
 
 
 def physical_memory() -> int:

@@ -542,6 +542,7 @@ def _boundary(mesh: Mesh, bd: dict, hold_z: bool) -> Boundary:
     if len(both):
         raise InputError("boundary.plate", f"shares {len(both)} node(s) with boundary.support (first: node "
                          f"{int(mesh.node_ids[both[0]])}); the plate and the support must be apart")
+    _check_parts_supported(mesh, support)
     c = mesh.coords[:, axis]
     gap = float(c[support].mean() - c[plate].mean())
     if gap == 0.0:
@@ -551,6 +552,22 @@ def _boundary(mesh: Mesh, bd: dict, hold_z: bool) -> Boundary:
         raise InputError("boundary.plate", f"side = {p_side!r} moves the plate away from the support")
     return Boundary(support=support, plate=plate, axis=axis, direction=direction, lateral=bd["plate_lateral"],
                     hold_z=hold_z)
+
+
+def _check_parts_supported(mesh: Mesh, support: np.ndarray):
+    """A part of the body that no support node holds floats: its stiffness is singular."""
+    from .mesh.read import parts
+    n, label = mesh.cached(("parts",), lambda: parts(mesh))
+    if n <= 1:
+        return
+    node_part = np.full(mesh.n_nodes, -1)
+    node_part[mesh.conn.ravel()] = np.repeat(label, mesh.conn.shape[1])
+    held = set(np.unique(node_part[support]).tolist())
+    for k in range(n):
+        if k not in held:
+            ne = int(np.sum(label == k))
+            raise InputError("boundary.support", f"part {k + 1} of {n} of the body ({ne} elements) touches no support "
+                             "node; every part needs its own support")
 
 
 def _regions(mesh: Mesh, mat: dict, effects: Effects, boundary: Boundary):

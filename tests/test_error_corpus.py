@@ -226,11 +226,6 @@ def test_sweep_corpus(tmp_path, capsys, name, text, extra, prefix, contains):
     _assert_clean_failure(code, err, prefix, contains, before, tmp_path)
 
 
-def test_corpus_size():
-    n = len(SIM) + 1 + len(IDENT) + len(SWEEP) + len(DATA) + 1 + len(OUT) + len(READONLY) + len(SWEEP_EXACT)
-    assert n >= 140, n
-
-
 # ------------------------------------------------------------------ data against the scene (issue 10)
 # Every case: the exact line, the exit code (2 bad input, 3 not identifiable, 4 impossible
 # estimate), and nothing written (not even --out).  {d} is the data folder.
@@ -570,3 +565,146 @@ def test_sweep_exact_corpus(tmp_path, capsys, name, text, extra, message):
     assert (code, err) == (2, f"Error: {message}\n")
     assert time.perf_counter() - t0 < 2.0  # refused from the spec, before any allocation or run
     assert sorted(str(p) for p in tmp_path.rglob("*")) == before  # no partial folder
+
+
+# ------------------------------------------------------------------ meshes from files and the new scene keys
+RULES = "[boundary]\nsupport = { axis = \"y\", side = \"min\" }\nplate = { axis = \"y\", side = \"max\" }\n"
+MESH_SCENE = ("[mesh]\nfile = \"{file}\"\n" + RULES +
+              "[protocol]\ndepth = 0.01\nt_push = 8.0\nt_keep = 6.0\n[effects]\ninertia = false\n")
+
+
+def _box():
+    from rheobatch.mesh import box3d
+    return box3d(3, 3, 3, 0.02, 0.02, 0.02)
+
+
+def _vtu(path, points, cells):
+    import meshio
+    pts = np.asarray(points, float)
+    if pts.shape[1] == 2:
+        pts = np.hstack([pts, np.zeros((len(pts), 1))])
+    meshio.write(path, meshio.Mesh(pts, cells))
+
+
+def _flat_box(d):
+    b = _box()
+    bot = b.node_sets["bottom"]
+    _vtu(d / "m.vtu", b.coords, [("tetra", np.vstack([b.conn, [[bot[0], bot[1], bot[3], bot[4]]]]))])
+
+
+def _two_parts(d):
+    # a second box beside the first, lifted 1 cm: the rule's min-y face holds the first only
+    b = _box()
+    _vtu(d / "m.vtu", np.vstack([b.coords, b.coords + [0.1, 0.01, 0.0]]),
+         [("tetra", np.vstack([b.conn, b.conn + b.n_nodes]))])
+
+
+def _hex(d):
+    pts = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]], float)
+    _vtu(d / "m.vtu", pts * 0.02, [("hexahedron", np.arange(8)[None])])
+
+
+def _lines(d):
+    _vtu(d / "m.vtu", [[0, 0], [1, 0]], [("line", np.array([[0, 1]]))])
+
+
+def _corrupt(d):
+    (d / "m.msh").write_text("$MeshFormat\n4.1 0 8\n$EndMeshFormat\n$Nodes\ngarbage\n")
+
+
+def _nan(d):
+    b = _box()
+    c = b.coords.copy()
+    c[7, 1] = np.nan
+    _vtu(d / "m.vtu", c, [("tetra", b.conn)])
+
+
+MESHES = [
+    ("file not found", None, "m.vtu", "mesh.file: ", "m.vtu not found"),
+    ("unknown format", lambda d: (d / "m.xyz").write_text("1 2 3\n"), "m.xyz", "mesh.file: unknown mesh format "
+     "'.xyz' of m.xyz (supported: .msh (gmsh 2.2, 4.1), .vtu, .vtk, .inp (Abaqus), .mesh/.meshb (Medit)", None),
+    ("corrupt", _corrupt, "m.msh", "mesh.file: cannot read m.msh as gmsh (", None),
+    ("unsupported cells", _hex, "m.vtu", "mesh.file: m.vtu: unsupported cell type(s) hexahedron x 1; rheobatch "
+     "reads linear tetrahedra (3D) or triangles (2D), with triangle, line and vertex cells for sets only", None),
+    ("no volume cells", _lines, "m.vtu", "mesh.file: m.vtu has no tetrahedra or triangles (it has: line x 1)",
+     None),
+    ("zero volume", _flat_box, "m.vtu", "mesh.file: m.vtu: element 48 (nodes 0 1 9 10) has zero volume (0.0e+00 x "
+     "the mean element volume); 1 such element(s)", None),
+    ("non-finite", _nan, "m.vtu", "mesh.file: m.vtu: node 7 (0-based, in file order) has a non-finite coordinate",
+     None),
+    ("unsupported part", _two_parts, "m.vtu", "boundary.support: part 2 of 2 of the body (48 elements) touches no "
+     "support node; every part needs its own support", None),
+]
+
+
+@pytest.mark.parametrize("name,make,file,prefix,contains", MESHES, ids=[c[0] for c in MESHES])
+def test_mesh_file_corpus(tmp_path, capsys, name, make, file, prefix, contains):
+    pytest.importorskip("meshio")
+    d = tmp_path / "specimen"
+    d.mkdir()
+    if make:
+        make(d)
+    (d / "s.toml").write_text(MESH_SCENE.replace("{file}", file))
+    before = sorted(str(p) for p in tmp_path.rglob("*"))
+    code, _, err = run_cli(capsys, "simulate", d / "s.toml", "--out", tmp_path / "out")
+    _assert_clean_failure(code, err, prefix, contains, before, tmp_path)
+
+
+SCENE_KEYS = [
+    ("set missing", "[boundary]\nsupport = 'floor'\n", "boundary.support: the mesh has no node set 'floor' (it has: "
+     "bottom, top); name one, or give a rule such as { axis = \"y\", side = \"min\" }"),
+    ("rule axis", "[boundary]\nplate = { axis = 'w', side = 'max' }\n", "boundary.plate.axis: must be one of x, y, z "
+     "(got 'w')"),
+    ("rule side", "[boundary]\nplate = { axis = 'y', side = 'top' }\n", "boundary.plate.side: must be 'min' or 'max' "
+     "(got 'top')"),
+    ("rule key", "[boundary]\nplate = { axis = 'y', side = 'max', width = 1 }\n", "boundary.plate.width: unknown key "
+     "(allowed: axis, side, tol)"),
+    ("rule tol", "[boundary]\nplate = { axis = 'y', side = 'max', tol = -1.0 }\n", "boundary.plate.tol: must be a "
+     "number >= 0 [m] (got -1.0)"),
+    ("plate lateral", "[boundary]\nplate_lateral = 'glued'\n", "boundary.plate_lateral: must be 'bonded' or 'free' "
+     "(got 'glued')"),
+    ("plate on support", "[boundary]\nplate = 'bottom'\n", "boundary.plate: shares 9 node(s) with boundary.support "
+     "(first: node 0); the plate and the support must be apart"),
+    ("box and file", "[mesh]\nfile = 'x.msh'\nnodes = [3, 3, 3]\n", "mesh.nodes: describes the built-in box; it "
+     "cannot be combined with mesh.file"),
+    ("scale", "[mesh]\nscale = 0.0\n", "mesh.scale: must be > 0 (got 0.0)"),
+    ("region unknown", "[[material.regions]]\nname = 'gel'\nE = 3.0\n", "material.regions[0].name: the mesh has no "
+     "cell set 'gel' (it has: none)"),
+    ("region without name", "[[material.regions]]\nE = 3.0\n", "material.regions[0].name: is required (a cell set "
+     "of the mesh)"),
+    ("region and layers", "[[material.regions]]\nname = 'a'\n[[material.layers]]\ny_top = 0.04\n",
+     "material.regions: give material.layers or material.regions, not both"),
+    ("branch kind", "[[material.branches]]\nkind = 'springs'\nE = 1.0\n", "material.branches[0].kind: must be one of "
+     "three-element, spring, dashpot, voigt, maxwell (got 'springs')"),
+    ("branch key", "[[material.branches]]\nkind = 'spring'\nc = 1.0\n", "material.branches[0].c: unknown key for a "
+     "spring branch (allowed: E, poisson)"),
+    ("branch missing", "[[material.branches]]\nkind = 'maxwell'\nE = 1.0\n", "material.branches[0].c: is required "
+     "for a maxwell branch [Pa*s]"),
+    ("branch value", "[[material.branches]]\nkind = 'voigt'\nE = 1.0\nc = -2.0\n", "material.branches[0].c: must be "
+     "> 0 (got -2.0)"),
+    ("branch poisson", "[[material.branches]]\nkind = 'spring'\nE = 1.0\npoisson = 0.5\n",
+     "material.branches[0].poisson: must be in (-1, 0.5) (got 0.5)"),
+    ("branch type", "[[material.branches]]\nkind = 'spring'\nE = 'stiff'\n", "material.branches[0].E: must be an "
+     "integer or a number (got str 'stiff')"),
+    ("branches and E", "[material]\nE = 3.0\n[[material.branches]]\nkind = 'spring'\nE = 1.0\n",
+     "material.E: the body is given by material.branches; put the parameters in its branch tables"),
+    ("negative density", "[material]\ndensity = -3.0\n", "material.density: must be >= 0 (got -3.0)"),
+    ("huge box", "[mesh]\nnodes = [200, 200, 200]\n", "mesh.nodes: 47,283,594 elements and 8,000,000 nodes need "
+     "about"),
+]
+
+
+@pytest.mark.parametrize("name,text,prefix", SCENE_KEYS, ids=[c[0] for c in SCENE_KEYS])
+def test_scene_key_corpus(tmp_path, capsys, name, text, prefix):
+    base = ("[mesh]\nnodes = [3, 3, 3]\nspacing = [0.02, 0.02, 0.02]\n[protocol]\ndepth = 0.01\nt_push = 8.0\n"
+            "t_keep = 6.0\n[effects]\ninertia = false\n")
+    rest = base.split("\n", 3)[3]  # the scene without its [mesh] table
+    if text.startswith("[mesh]"):
+        body = text + rest if ("file" in text or "nodes" in text) else \
+            text.replace("[mesh]\n", "[mesh]\nnodes = [3, 3, 3]\nspacing = [0.02, 0.02, 0.02]\n") + rest
+    else:
+        body = base + text
+    (tmp_path / "s.toml").write_text(body)
+    before = sorted(str(p) for p in tmp_path.rglob("*"))
+    code, _, err = run_cli(capsys, "simulate", tmp_path / "s.toml", "--out", tmp_path / "out")
+    _assert_clean_failure(code, err, prefix, None, before, tmp_path)

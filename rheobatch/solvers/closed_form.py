@@ -45,9 +45,16 @@ def _unit_pattern(plan, nu: float):
     if fs.n <= sparse.LDL_MAX_FREE:
         Li, Lx, Dinv = sparse.ldl_factor(fs, data, "closed form")
         ldl._solve(fs.Lp, Li, Lx, Dinv, fs.perm, rhs, x, np.empty(fs.n))
+    elif sparse.choose_backend(plan) == "pardiso":
+        from . import pardiso
+        pat = pardiso.PardisoPattern(fs.indptr, fs.indices, "closed form")
+        try:
+            pat.factor("elastic", data)
+            pat.solve("elastic", rhs, x)
+        finally:
+            pat.close()
     else:
-        f = sparse._LibraryFactor(fs.csr(data), sparse.choose_backend(plan), "closed form")
-        f.solve(rhs, x)
+        sparse._LibraryFactor(fs.csr(data), "superlu", "closed form").solve(rhs, x)
     if not np.all(np.isfinite(x)):  # pragma: no cover
         raise SimulationError("closed form: the elastic solve failed (degenerate mesh or material)")
     phi[fs.free] = x

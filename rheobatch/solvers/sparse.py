@@ -122,11 +122,8 @@ def choose_backend(plan) -> str:
     n = max(len(f) for f in plan.free_sets)
     if n <= LDL_MAX_FREE:
         return "ldl"
-    try:
-        import pypardiso  # noqa: F401
-        return "pardiso"
-    except ImportError:
-        return "superlu"
+    from . import pardiso
+    return "pardiso" if pardiso.available() else "superlu"
 
 
 def run_set(plan, material, segs, coef, mass, extrapolate: bool, rec, backend: str) -> dict:
@@ -175,62 +172,108 @@ def _ldl_factors(plan, segs, coef, mass, keys):
 
 
 class _LibraryFactor:
-    """A factorization by a library, solving one right-hand side at a time."""
+    """A factorization by a library, solving one right-hand side at a time (SuperLU here;
+    PARDISO through solvers.pardiso)."""
 
     def __init__(self, A: sp.csr_matrix, backend: str, what: str):
+        from scipy.sparse.linalg import splu
         self.backend = backend
-        if backend == "pardiso":
-            import pypardiso
-            self.solver = s = pypardiso.PyPardisoSolver(mtype=2)  # real symmetric positive definite
-            s.set_iparm(8, 0)  # no iterative refinement: a direct SPD solve needs none
-            self.A = sp.triu(A, format="csr")
-            self.A.sort_indices()
-            try:
-                s.factorize(self.A)
-            except pypardiso.pardiso_wrapper.PyPardisoError as e:
-                raise SimulationError(f"{what}: system matrix is not positive definite (PARDISO: {e})") from None
-            s.set_phase(33)
-        else:
-            from scipy.sparse.linalg import splu
-            try:
-                self.lu = splu(A.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                               options=dict(SymmetricMode=True))
-            except RuntimeError as e:
-                raise SimulationError(f"{what}: system matrix is singular ({e})") from None
+        try:
+            self.lu = splu(A.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                           options=dict(SymmetricMode=True))
+        except RuntimeError as e:
+            raise SimulationError(f"{what}: system matrix is singular ({e})") from None
 
     def solve(self, b: np.ndarray, out: np.ndarray) -> None:
-        if self.backend == "pardiso":
-            out[:] = self.solver._call_pardiso(self.A, b)
-        else:
-            out[:] = self.lu.solve(b)
+        out[:] = self.lu.solve(b)
+
+
+class _PardisoFactors:
+    """PARDISO factors of a run, one analysis per free set (kept with the mesh), at most as
+    many numeric factors alive as config.MAX_FACTOR_BYTES allows: when a new one would pass it,
+    the one needed farthest in the future is dropped (and refactored if it is needed again)."""
+
+    def __init__(self, plan, keys):
+        self.plan = plan
+        self.keys = keys
+        self.patterns = {}
+        self.alive = []
+
+    def pattern(self, fid):
+        from . import pardiso
+        if fid not in self.patterns:
+            fs = free_system(self.plan, fid)
+            self.patterns[fid] = pardiso.PardisoPattern(fs.indptr, fs.indices, f"free set {fid}")
+        return self.patterns[fid]
+
+    def ensure(self, s, key, data):
+        from .. import config
+        pat = self.pattern(key[0])
+        if key in pat.slots:
+            return False
+        nnz = pat.factor_nonzeros()
+        if nnz > 0:
+            limit = max(1, int(config.MAX_FACTOR_BYTES // (12 * nnz)))
+            while len(self.alive) >= limit:
+                future = {k: next((i for i in range(s, len(self.keys)) if self.keys[i] == k), 10**9)
+                          for k in self.alive}
+                victim = max(future, key=future.get)
+                self.patterns[victim[0]].drop(victim)
+                self.alive.remove(victim)
+        pat.factor(key, data)
+        self.alive.append(key)
+        return True
+
+    def solve(self, key, b, x):
+        self.patterns[key[0]].solve(key, b, x)
+
+    def close(self):
+        for p in self.patterns.values():
+            p.close()
 
 
 def _stepped(plan, segs, mdl, steps, mass, m, extrapolate, st, rec, w, geo, keys, backend, stats):
     """The run stepped from Python around a library solve; factors live while needed."""
     last_use = {k: i for i, k in enumerate(keys)}
     live: dict = {}
+    par = _PardisoFactors(plan, keys) if backend == "pardiso" else None
     ki._initial(geo, mdl, st, rec, w)
     t = 0.0
     dt_prev = 1.0
     io = 1
-    for s, seg in enumerate(segs):
-        k = keys[s]
-        if k not in live:
+    try:
+        for s, seg in enumerate(segs):
+            k = keys[s]
             fs = free_system(plan, seg.free_id)
             t0 = time.perf_counter()
-            data = fs.data(mode_a2(mdl.coef[s]), None if mass is None else mass[fs.free] / seg.dt)
-            live[k] = _LibraryFactor(fs.csr(data), backend, f"segment {seg.name}")
-            stats["factorizations"] += 1
-            stats["factor_time_s"] += time.perf_counter() - t0
-        fac = live[k]
-        nf = len(seg.free)
-        rhs, sol = w.rhs[:nf], w.sol[:nf]
-        for n in range(seg.n_steps):
-            ki._begin(geo, mdl, steps, m, s, n, st, w)
-            fac.solve(rhs, sol)
-            io = ki._end(geo, mdl, steps, s, n, extrapolate, st, rec, w, io, t, dt_prev)
-            dt_prev = seg.dt
-        t += seg.n_steps * seg.dt
-        for kk in [kk for kk in live if last_use[kk] <= s]:
-            del live[kk]
+            made = False
+            if par is not None:
+                if k not in par.patterns.get(k[0], _NoSlots).slots:
+                    data = fs.data(mode_a2(mdl.coef[s]), None if mass is None else mass[fs.free] / seg.dt)
+                    made = par.ensure(s, k, data)
+            elif k not in live:
+                data = fs.data(mode_a2(mdl.coef[s]), None if mass is None else mass[fs.free] / seg.dt)
+                live[k] = _LibraryFactor(fs.csr(data), backend, f"segment {seg.name}")
+                made = True
+            if made:
+                stats["factorizations"] += 1
+                stats["factor_time_s"] += time.perf_counter() - t0
+            nf = len(seg.free)
+            rhs, sol = w.rhs[:nf], w.sol[:nf]
+            solve = (lambda b, x, k=k: par.solve(k, b, x)) if par is not None else live[k].solve
+            for n in range(seg.n_steps):
+                ki._begin(geo, mdl, steps, m, s, n, st, w)
+                solve(rhs, sol)
+                io = ki._end(geo, mdl, steps, s, n, extrapolate, st, rec, w, io, t, dt_prev)
+                dt_prev = seg.dt
+            t += seg.n_steps * seg.dt
+            for kk in [kk for kk in live if last_use[kk] <= s]:
+                del live[kk]
+    finally:
+        if par is not None:
+            par.close()
     return io
+
+
+class _NoSlots:
+    slots: dict = {}

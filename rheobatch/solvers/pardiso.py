@@ -1,0 +1,129 @@
+"""MKL PARDISO for large sparse systems, called through ctypes with arrays built once.
+
+pypardiso (an optional extra) finds and loads MKL; its own solve converts and checks the
+matrix on every call, which costs about a third of a solve at 83k tetrahedra, so the library
+is called directly here.  The matrix is real symmetric positive definite (mtype 2, upper
+triangle, 0-based indices), ordered by METIS, with no iterative refinement (a direct SPD
+solve needs none).  One analysis per free-DOF pattern serves every step size: each numeric
+factor of the pattern lives in its own slot (PARDISO's maxfct / mnum).
+"""
+from __future__ import annotations
+
+import ctypes
+
+import numpy as np
+
+from ..errors import SimulationError
+
+MAX_SLOTS = 16
+_LIB = None
+
+
+def available() -> bool:
+    try:
+        _mkl()
+        return True
+    except ImportError:
+        return False
+
+
+def _mkl():
+    global _LIB
+    if _LIB is None:
+        import pypardiso  # noqa: F401  (ImportError when the extra is absent)
+        from pypardiso.pardiso_wrapper import PyPardisoSolver
+        lib = PyPardisoSolver().libmkl
+        f = lib.pardiso
+        p_i32 = ctypes.POINTER(ctypes.c_int32)
+        f.argtypes = [ctypes.POINTER(ctypes.c_int64), p_i32, p_i32, p_i32, p_i32, p_i32, ctypes.c_void_p, p_i32, p_i32,
+                      p_i32, p_i32, p_i32, p_i32, ctypes.c_void_p, ctypes.c_void_p, p_i32]
+        f.restype = None
+        _LIB = f
+    return _LIB
+
+
+class PardisoPattern:
+    """One SPD sparsity pattern (the upper triangle of a FreeSystem's block), its analysis,
+    and numeric factors in slots."""
+
+    def __init__(self, indptr: np.ndarray, indices: np.ndarray, what: str = "system"):
+        self.f = _mkl()
+        n = len(indptr) - 1
+        rows = np.repeat(np.arange(n), np.diff(indptr))
+        upper = indices >= rows
+        self.src = np.flatnonzero(upper)  # positions of the upper triangle in the full CSR data
+        self.ia = np.zeros(n + 1, np.int32)
+        np.cumsum(np.bincount(rows[upper], minlength=n), out=self.ia[1:])
+        self.ja = np.ascontiguousarray(indices[upper], np.int32)
+        self.n = n
+        self.what = what
+        self.pt = np.zeros(64, np.int64)
+        self.iparm = np.zeros(64, np.int32)
+        ip = self.iparm
+        ip[0] = 1  # our settings, not the defaults
+        ip[1] = 2  # nested dissection (METIS)
+        ip[7] = 0  # no iterative refinement
+        ip[9] = 8  # pivot perturbation 1e-8 (not used for SPD, set as documented)
+        ip[17] = -1  # report the factor's nonzeros
+        ip[34] = 1  # 0-based indices
+        self.slots = {}  # key -> mnum
+        self.free_slots = list(range(1, MAX_SLOTS + 1))
+        self._b = np.zeros(n)
+        self._x = np.zeros(n)
+        self._analysed = False
+        self._data = None
+
+    def _call(self, phase: int, mnum: int, a: np.ndarray, b=None, x=None):
+        err = ctypes.c_int32(0)
+        i32 = ctypes.c_int32
+        b = self._b if b is None else b
+        x = self._x if x is None else x
+        self.f(self.pt.ctypes.data_as(ctypes.POINTER(ctypes.c_int64)), ctypes.byref(i32(MAX_SLOTS)),
+               ctypes.byref(i32(mnum)), ctypes.byref(i32(2)), ctypes.byref(i32(phase)), ctypes.byref(i32(self.n)),
+               a.ctypes.data, self.ia.ctypes.data_as(ctypes.POINTER(i32)), self.ja.ctypes.data_as(ctypes.POINTER(i32)),
+               None, ctypes.byref(i32(1)), self.iparm.ctypes.data_as(ctypes.POINTER(i32)), ctypes.byref(i32(0)),
+               b.ctypes.data, x.ctypes.data, ctypes.byref(err))
+        return err.value
+
+    def factor(self, key, data_full: np.ndarray) -> int:
+        """Numeric factorization of the matrix with these (full CSR) values into a slot."""
+        a = np.ascontiguousarray(data_full[self.src])
+        if not self._analysed:
+            e = self._call(11, 1, a)
+            if e != 0:
+                raise SimulationError(f"{self.what}: PARDISO analysis failed (error {e})")
+            self._analysed = True
+        if not self.free_slots:
+            raise RuntimeError("internal: no free PARDISO slot")
+        mnum = self.free_slots.pop(0)
+        e = self._call(22, mnum, a)
+        if e != 0:
+            self.free_slots.insert(0, mnum)
+            raise SimulationError(f"{self.what}: system matrix is not positive definite (PARDISO error {e})")
+        self.slots[key] = (mnum, a)
+        return mnum
+
+    def solve(self, key, b: np.ndarray, x: np.ndarray) -> None:
+        mnum, a = self.slots[key]
+        e = self._call(33, mnum, a, np.ascontiguousarray(b), x)
+        if e != 0:  # pragma: no cover
+            raise SimulationError(f"{self.what}: PARDISO solve failed (error {e})")
+
+    def drop(self, key) -> None:
+        mnum, a = self.slots.pop(key)
+        self._call(0, mnum, a)  # release this factor's memory
+        self.free_slots.insert(0, mnum)
+
+    def factor_nonzeros(self) -> int:
+        return int(self.iparm[17])
+
+    def close(self) -> None:
+        if self._analysed:
+            self._call(-1, 1, np.zeros(len(self.ja)))
+            self._analysed = False
+
+    def __del__(self):  # pragma: no cover
+        try:
+            self.close()
+        except Exception:
+            pass
