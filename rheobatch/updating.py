@@ -286,19 +286,21 @@ def fit(scene, data: Data, opts: FitOptions | None = None) -> FitResult:
     weak0 = _weak_at(fm, data, opts, free, start, rcond=START_RCOND)
     held = {k: start[k] for k in weak0}
     res = None
+    weak_now: set = set()
     for _ in range(3):
+        held_fit = dict(held)
         free = [p for p in all_free if p.name not in held]
         if not free:
             raise InputError("--fix", "no parameter is identifiable from these data")
         opts2 = FitOptions(**{**opts.__dict__, "fix": {**opts.fix, **held}})
         res = _fit_free(fm, data, opts2, free, {**(start if res is None else res["vals"]), **held}, runs=res)
         check = _weak_at(fm, data, opts, all_free, res["vals"], with_directions=True)
-        now_weak = {k for k in check[0]}
-        if now_weak == set(held):
-            held_dirs = check[1]
-            break
-        held = {k: start[k] for k in now_weak}
+        weak_now = set(check[0])
         held_dirs = check[1]
+        if weak_now == set(held):
+            break
+        held = {k: start[k] for k in weak_now}
+    held = held_fit
     vals, se, corr, ident, directions, sv = (res[k] for k in ("vals", "se", "corr", "ident", "directions", "sv"))
     sol, r, prob, n_jac, iterations, sig_f, sig_u = (res[k] for k in ("sol", "r", "prob", "n_jac", "iterations",
                                                                      "sig_f", "sig_u"))
@@ -307,6 +309,8 @@ def fit(scene, data: Data, opts: FitOptions | None = None) -> FitResult:
         stderr[k] = 0.0
     for k in held:
         stderr[k] = math.nan
+        ident[k] = False
+    for k in weak_now - set(held):  # fitted, but weakly determined at the solution
         ident[k] = False
     directions = held_dirs + directions
     _plausible(vals, fm)

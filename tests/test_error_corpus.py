@@ -417,7 +417,7 @@ OUT = [
      "--out: {tmp}/run " + NOT_OURS),
     # click checks simulate's --out (file_okay=False) before rheobatch does
     ("simulate onto a file", lambda t, s: ["simulate", t / "s.toml", "--out", t / "s.toml", "--overwrite"],
-     "Invalid value for '--out': Directory '{tmp}/s.toml' is a file."),
+     "--out: {tmp}/s.toml is a file, not a folder"),
     ("simulate onto a link", lambda t, s: ["simulate", t / "s.toml", "--out", _link(t), "--overwrite"],
      "--out: {tmp}/link is a symbolic link; give the folder it points to"),
     ("sweep onto a user folder", lambda t, s: ["sweep", t / "spec.toml", "--out", _user_folder(t), "--overwrite"],

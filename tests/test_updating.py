@@ -88,23 +88,29 @@ def test_three_element_plus_spring_from_one_load_cell_and_displacements():
 
 
 def test_model_selection_ranks_the_true_model_first():
+    """Data of a three-element + spring body with 1 % force and 2 um position noise, the plate's
+    displacement tracked through the release: the true model ranks first, and the
+    three-element fit's release residuals show that it cannot recover."""
     body = {"poisson": 0.35, "branches": [{"kind": "three-element", "E": 300.0, "c1": 200.0, "c2": 500.0},
                                           {"kind": "spring", "E": 100.0}]}
     proto = dict(protocol={"depth": 0.01, "t_push": 80.0, "t_keep": 60.0, "t_release": 60.0},
                  effects={"inertia": False}, output={"dt": 1.0})
-    r = simulate(rb.from_dict({"material": body, **proto}))
+    sc = rb.from_dict({"material": body, **proto})
+    r = simulate(sc)
     base = rb.preset("paper-case-2").replace(**proto)
     rng = np.random.default_rng(1)
     F = r.total_fy * (1 + 0.01 * rng.standard_normal(r.total_fy.shape))
     u = r.u_final + 2e-6 * rng.standard_normal(r.u_final.shape)
-    c = compare(base, Data(times=r.times, forces=F[:, None], u_final=u),
+    top = sc.boundary.plate[:3]
+    track = r.displacements[:, top] + 2e-6 * rng.standard_normal((len(r.times), 3, 3))
+    c = compare(base, Data(times=r.times, forces=F[:, None], u_final=u, track_times=r.times, track_nodes=top,
+                           track_u=track),
                 [(n, candidate(n, base)) for n in ("three-element", "three-element+spring")],
                 FitOptions(forces="total", displacements="final", sigma_force_rel=0.01, sigma_disp=2e-6))
     assert c.names[c.ranking()[0]] == "three-element+spring"
-    # the three-element fit cannot follow the release: its residuals there show it
-    three = c.results[c.names.index("three-element")]
-    assert three.residual_rms["forces/release"] > 3 * c.results[1].residual_rms["forces/release"] or \
-        three.residual_rms["disp"] > 3 * c.results[1].residual_rms["disp"]
+    three, true = c.results
+    assert three.residual_rms["track/release"] > 10 * true.residual_rms["track/release"]
+    assert true.residual_rms["track/release"] < 2  # the true model fits the recovery to the noise
 
 
 def test_bad_options(runs):

@@ -31,7 +31,7 @@ def build_scene(scene_file, preset_name, overrides: dict):
 @click.argument("scene_file", required=False, type=click.Path(dir_okay=False))
 @click.option("--preset", "preset_name", type=str, default=None,
               help=f"built-in scene ({', '.join(PRESETS)}); default paper-case-1 when no SCENE_FILE")
-@click.option("--out", "out", required=True, type=click.Path(file_okay=False), help="output folder (must not exist)")
+@click.option("--out", "out", required=True, type=click.Path(), help="output folder (new, or one rheobatch wrote with --overwrite)")
 @click.option("--overwrite", is_flag=True, help="replace an existing output folder")
 @click.option("--integrator", "method", type=click.Choice(METHODS), default=None, help="override integrator.method")
 @click.option("--dt", type=float, default=None, help="override integrator.dt [s]")
