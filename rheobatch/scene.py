@@ -27,8 +27,7 @@ from .mesh import Mesh, box3d, rect2d
 from .mesh.sets import AXES, select
 from .models import Branch, Material, RegionMaterial
 
-METHODS = ("auto", "closed-form", "semi-implicit", "quasi-static", "explicit", "reference")
-SOLVERS = ("auto", "modal", "sparse")
+from .catalog import METHODS, PRESETS, SOLVERS  # noqa: E402,F401
 
 # section -> key -> (python types, default, unit, description)
 SCHEMA: dict[str, dict[str, tuple]] = {
@@ -651,9 +650,6 @@ def with_preset(base: dict) -> dict:
             b.setdefault(sec, {}).update(vals)
         base = b
     return resolve(base)
-
-
-PRESETS = ("paper-case-1", "paper-case-2")
 
 
 def preset_dict(name: str) -> dict:

@@ -63,7 +63,10 @@ SPEC_SECTIONS = {"study", "base", "grid", "identify", "noise", "output"}
 STUDY_KEYS = ("name", "seed", "chunk", "max_rows")
 NOISE_KEYS = {"replicates": 0, "force_rel": [0.0], "force_abs": 0.0, "disp_abs": 0.0, "sample_every": 1}
 IDENTIFY_KEYS = {"t1", "t2", "keep_end", "keep_fraction", "weights", "lag_multiple", "lag_max_noise", "max_cond",
-                 "sigma_disp"}
+                 "sigma_disp", "methods", "fit_forces", "fit_displacements"}
+# keys of [identify] that configure model updating, not the closed-form estimator's Settings
+FIT_KEYS = {"methods", "fit_forces", "fit_displacements"}
+METHOD_NAMES = ("closed-form", "fit")
 
 # A sweep is refused before anything is allocated when it has more rows (points x noise
 # levels x replicates) than this; [study] max_rows or --max-rows raise it.  At the rates below
@@ -328,8 +331,16 @@ def spec_from_dict(raw: dict, max_rows: int | None = None) -> Spec:
     for k in ident:
         if k not in IDENTIFY_KEYS:
             raise InputError(f"identify.{k}", f"unknown key (allowed: {', '.join(sorted(IDENTIFY_KEYS))})")
+    methods = ident.get("methods", ["closed-form"])
+    if not isinstance(methods, list) or not methods or any(m not in METHOD_NAMES for m in methods):
+        raise InputError("identify.methods", f"must be a list of {', '.join(METHOD_NAMES)} (got {methods!r})")
+    if ident.get("fit_forces", "nodes") not in ("nodes", "total"):
+        raise InputError("identify.fit_forces", f"must be 'nodes' or 'total' (got {ident.get('fit_forces')!r})")
+    if ident.get("fit_displacements", "final") not in ("final", "surface", "none"):
+        raise InputError("identify.fit_displacements",
+                         f"must be 'final', 'surface' or 'none' (got {ident.get('fit_displacements')!r})")
     try:
-        Settings(**ident)  # validates
+        Settings(**{k: v for k, v in ident.items() if k not in FIT_KEYS})  # validates
     except InputError as e:
         raise InputError(f"identify.{e.field}", e.message) from None
     outp = raw.get("output", {})
@@ -428,7 +439,8 @@ def _run_chunk(spec: Spec, k: int) -> pd.DataFrame:
             for m in members:
                 sims[m[0]] = (None, None, None, m[3], 0.0, str(err))
     rows = []
-    st = Settings(**spec.identify)
+    st = Settings(**{k: v for k, v in spec.identify.items() if k not in FIT_KEYS})
+    methods = spec.identify.get("methods", ["closed-form"])
     levels = noise_levels(spec.noise)
     for i, d, sc, method, err in entries:
         rid = run_id(d, spec.seed)
@@ -452,7 +464,13 @@ def _run_chunk(spec: Spec, k: int) -> pd.DataFrame:
                            noise_disp_abs=float(lv["disp_abs"]), sample_every=int(lv["sample_every"]),
                            replicate=rep, seed=seed, status="failed", error=err or "", warnings="")
                 if err is None:
-                    row.update(_identify_row_status(sc, times, fy, u, lv, seed, st, d, layered))
+                    data = _noisy(times, fy, u, lv, seed)
+                    if "closed-form" in methods:
+                        row.update(_identify_row_status(sc, *data, st, d, layered))
+                    if "fit" in methods:
+                        row.update(_fit_row(sc, *data, spec.identify))
+                        if "closed-form" not in methods:
+                            row["status"], row["error"] = row["fit_status"], row["fit_error"]
                 if spec.keep_forces and err is None and li == 0 and rep == 0:
                     row["t_samples"] = times.tolist()
                     row["fy_total"] = fy.sum(axis=1).tolist()
@@ -467,13 +485,57 @@ def noise_levels(noise: dict) -> list[dict]:
     return [dict(zip(keys, combo)) for combo in itertools.product(*vals)]
 
 
-def _identify_row_status(sc, times, fy, u, lv, seed, st, d, layered) -> dict:
+def _noisy(times, fy, u, lv, seed):
+    """The data of one row: every sample_every-th sample, with the level's noise drawn from the
+    row's seed (the closed-form estimator and the fit see the same realisation)."""
+    rng = np.random.default_rng(seed)
+    k = lv["sample_every"]
+    t, f = times[::k], fy[::k]
+    if lv["force_rel"] > 0 or lv["force_abs"] > 0:
+        f = f * (1 + lv["force_rel"] * rng.standard_normal(f.shape)) + lv["force_abs"] * rng.standard_normal(f.shape)
+    if lv["disp_abs"] > 0:
+        u = u + lv["disp_abs"] * rng.standard_normal(u.shape)
+    return t, f, u, lv
+
+
+def _fit_row(sc, t, f, u, lv, ident: dict) -> dict:
+    """fit_* columns: model updating of the point's own scene on the row's data (the step plan
+    frozen at the point's material; the start from the data: closed-form estimate or search)."""
+    from .models.parameters import layout, values
+    from .updating import Data, FitOptions, fit
+    forces = ident.get("fit_forces", "nodes")
+    disp = ident.get("fit_displacements", "final")
+    opts = FitOptions(forces=forces, displacements=disp,
+                      sigma_force_rel=float(lv["force_rel"]), sigma_force=float(lv["force_abs"]) or None,
+                      sigma_disp=float(lv["disp_abs"]) or None)
+    d = Data(times=t, forces=f if forces == "nodes" else f.sum(axis=1, keepdims=True),
+             nodes=sc.boundary.support, u_final=None if disp == "none" else u)
+    truth = values(sc.material, layout(sc.material, sc.regions))
+    out = {}
+    t0 = time.perf_counter()
+    try:
+        res = fit(sc, d, opts)
+    except (InputError, SimulationError, EstimateError, ArithmeticError, ValueError, np.linalg.LinAlgError) as e:
+        return dict(fit_status="failed", fit_error=f"fit: {e}", fit_wall_time_s=time.perf_counter() - t0)
+    for k, v in res.values.items():
+        out[f"fit_{k}_hat"] = v
+        out[f"fit_{k}_se"] = res.stderr[k]
+        out[f"fit_err_{k}"] = (v - truth[k]) / abs(truth[k]) if truth.get(k) else float("nan")
+    bad = [k for k, ok in res.identifiable.items() if not ok]
+    out.update(fit_status="ok" if not bad else "not identifiable", fit_error="; ".join(res.directions),
+               fit_n_forward_runs=res.n_forward_runs, fit_iterations=res.iterations,
+               fit_wall_time_s=time.perf_counter() - t0, fit_start=res.start_from)
+    return out
+
+
+def _identify_row_status(sc, times, fy, u, lv, st, d, layered) -> dict:
     """The estimate columns and the row status: ok, implausible (an estimate outside the
     physical domain, kept with its reason) or failed (no estimate, with its reason).  No
     failure of one row stops the sweep."""
     truth = _truth(d)
     try:
-        out = _identify_row(sc, times, fy, u, lv, seed, st, truth)
+        checks.three_element_only(sc)
+        out = _identify_row(sc, times, fy, u, st, truth)
     except ImplausibleEstimate as e:
         return dict(_value_columns(e.values, truth), status="implausible", error=f"identify: {e}")
     except (InputError, EstimateError) as e:
@@ -487,7 +549,9 @@ def _identify_row_status(sc, times, fy, u, lv, seed, st, d, layered) -> dict:
 
 def _truth(d: dict) -> dict:
     m = d["material"]
-    return dict(E=m["E"], c1=m["c1"], c2=m["c2"], gamma=m["poisson"])
+    nan = float("nan")
+    return dict(E=m["E"] if m["E"] is not None else nan, c1=m["c1"] if m["c1"] is not None else nan,
+                c2=m["c2"] if m["c2"] is not None else nan, gamma=m["poisson"])
 
 
 def _value_columns(values: dict, truth: dict) -> dict:
@@ -501,14 +565,7 @@ def _value_columns(values: dict, truth: dict) -> dict:
     return out
 
 
-def _identify_row(sc, times, fy, u, lv, seed, st, truth):
-    rng = np.random.default_rng(seed)
-    k = lv["sample_every"]
-    t, f = times[::k], fy[::k]
-    if lv["force_rel"] > 0 or lv["force_abs"] > 0:
-        f = f * (1 + lv["force_rel"] * rng.standard_normal(f.shape)) + lv["force_abs"] * rng.standard_normal(f.shape)
-    if lv["disp_abs"] > 0:
-        u = u + lv["disp_abs"] * rng.standard_normal(u.shape)
+def _identify_row(sc, t, f, u, st, truth):
     pr = sc.protocol
     est = identify(t, f, u, sc.mesh, pr.t_push, pr.t_keep, st, boundary=sc.boundary)
     out = _value_columns(est.values, truth)
@@ -537,8 +594,11 @@ def _frame(rows, spec: Spec) -> pd.DataFrame:
             df[c] = 0
         df[c] = df[c].fillna(0).astype(np.int64)
     df["seed"] = df["seed"].astype(np.int64)
-    for c in ("status", "error", "warnings"):
-        df[c] = df[c].fillna("").astype(str)
+    for c in ("status", "error", "warnings", "fit_status", "fit_error", "fit_start"):
+        if c in df:
+            df[c] = df[c].fillna("").astype(str)
+    for c in [c for c in df.columns if c.startswith("fit_") and c not in ("fit_status", "fit_error", "fit_start")]:
+        df[c] = df[c].astype(float)
     df["study"] = spec.name
     return df
 

@@ -41,8 +41,10 @@ IDENT_SE_LOG = 1.0  # a parameter known only to within a factor e (at the data's
 POISSON_SCALE = 0.1  # a change of the Poisson ratio comparable to a 10 % change of a modulus
 FD_STEP = 1e-6  # forward-difference step, in fit coordinates
 MAX_NFEV = 60
+LSQ_TOL = 1e-10  # relative: far below any noise, and 1e-10 in log coordinates is 1e-8 % of a modulus
 LHS_POINTS = 16
-FLOOR_REL = 1e-12  # an absolute force noise floor under a relative one, so zero forces keep a weight
+FLOOR_REL = 1e-6  # an absolute force noise floor under a relative one [of the peak]: readings near zero (the
+# release, t = 0) would otherwise get weights that let their round-off steer the fit
 LOG_RANGE = 30.0  # the fit stays within e^30 of its start in every log coordinate
 
 
@@ -371,7 +373,7 @@ def _fit_free(fm, data: Data, opts: FitOptions, free: list, start: dict, runs: d
             lo, hi = np.maximum(lo, xs - LOG_RANGE), np.minimum(hi, xs + LOG_RANGE)
         x0 = _inside(prob.to_x(start) if x is None else x, lo, hi)
         sol = least_squares(prob.residual, x0, jac=prob.jacobian, bounds=(lo, hi), method="trf", x_scale="jac",
-                            ftol=1e-14, xtol=1e-14, gtol=1e-14, max_nfev=MAX_NFEV)
+                            ftol=LSQ_TOL, xtol=LSQ_TOL, gtol=LSQ_TOL, max_nfev=MAX_NFEV)
         x = sol.x
         n_jac += prob.n_jac
         iterations += int(sol.nfev)
@@ -552,8 +554,9 @@ def _start(scene, data: Data, opts: FitOptions, fm: ForwardModel, free: list) ->
     if opts.start is not None:
         return {**fm.start(), **opts.start}, "given"
     if (data.forces is not None and opts.forces == "nodes" and data.u_final is not None and data.full_u
-            and (data.disp_nodes is None or len(data.disp_nodes) == scene.mesh.n_nodes) and scene.material.uniform
+            and (data.disp_nodes is None or len(data.disp_nodes) == scene.mesh.n_nodes)
             and scene.material.is_three_element() and data.times is not None):
+        # the closed-form estimate of the body as if it were uniform: the start of every region
         try:
             from .identify import identify
             pr = scene.protocol
@@ -562,7 +565,10 @@ def _start(scene, data: Data, opts: FitOptions, fm: ForwardModel, free: list) ->
             v = est.values
             if all(math.isfinite(v[k]) for k in ("E", "c1", "c2", "gamma")) and v["E"] > 0 and v["c1"] > 0 and \
                     v["c2"] > 0 and -1 < v["gamma"] < 0.5:
-                return dict(E=v["E"], c1=v["c1"], c2=v["c2"], gamma=v["gamma"]), "closed-form estimate"
+                key = {"E": "E", "c1": "c1", "c2": "c2", "poisson": "gamma"}
+                start = {p.name: v[key[p.key]] for p in fm.params}
+                how = "closed-form estimate" + ("" if scene.material.uniform else " (of the body as uniform)")
+                return start, how
         except (InputError, SimulationError, np.linalg.LinAlgError, ValueError):
             pass
     return _lhs_start(fm, data, opts, free)

@@ -12,6 +12,7 @@ from rheobatch.simulate import simulate
 from .conftest import rel_err
 
 SCENE = Path(__file__).resolve().parents[1] / "examples" / "cylinder" / "scene.toml"
+COARSE = Path(__file__).resolve().parent / "data" / "cylinder-coarse.msh"  # 447 tets, make_mesh.py --size 5
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +59,8 @@ def test_semi_implicit_time_convergence_orders(cylinder):
     """Observed orders from three halvings of the step (differences, no reference needed):
     the implicit velocity step is backward Euler in the momentum, first order where inertia
     matters (the free recovery of a heavy body); the quasi-static mean-stress balance is
-    second order on a body that is not proportional (two layers)."""
+    second order on a body that is not proportional (two layers).  On the coarse cylinder."""
+    cylinder = cylinder.replace(mesh={"file": str(COARSE)})
     heavy = cylinder.replace(material={"density": 1e5}, protocol={"t_push": 2.0, "t_keep": 1.0, "t_release": 1.0},
                              output={"dt": 0.1, "displacements": False})
     rs = [simulate(heavy.replace(integrator={"dt": dt}), "semi-implicit") for dt in (0.025, 0.0125, 0.00625)]

@@ -190,7 +190,7 @@ def test_layers_with_equal_parameters_equal_uniform_body():
 
 def test_layered_semi_implicit_matches_reference():
     sc = small_scene(material=LAYERED)
-    ref = simulate(sc.replace(integrator={"rtol": 1e-9}), "reference")
+    ref = simulate(sc.replace(integrator={"rtol": 1e-6}), "reference")  # 1e-6 suffices for a 2e-3 check
     si = simulate(sc.replace(integrator={"dt": 0.02}))
     assert rel_err(si.total_fy, ref.total_fy) < 2e-3
 

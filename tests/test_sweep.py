@@ -261,12 +261,12 @@ def test_implausible_rows_keep_estimate_and_reason(tmp_path):
     sc = from_dict(d)
     r = simulate(sc)
     lv = dict(force_rel=0.0, force_abs=0.0, disp_abs=0.0, sample_every=1)
-    row = _identify_row_status(sc, r.times, r.fy, -r.u_final, lv, 1, Settings(), d, False)
+    row = _identify_row_status(sc, r.times, r.fy, -r.u_final, lv, Settings(), d, False)
     assert row["status"] == "implausible"
     assert row["error"].startswith("identify: E: estimate E = -")
     assert "likely cause: the displacement sign" in row["error"]
     assert row["E_hat"] < 0 and row["err_E"] < -1
-    ok = _identify_row_status(sc, r.times, r.fy, r.u_final, lv, 1, Settings(), d, False)
+    ok = _identify_row_status(sc, r.times, r.fy, r.u_final, lv, Settings(), d, False)
     assert ok["status"] == "ok" and ok["error"] == "" and ok["lag_s"] > 0
 
 
@@ -282,3 +282,21 @@ def test_string_axis_is_refused_before_any_folder(tmp_path, capsys):
     code, _, err = run_cli(capsys, "sweep", p, "--out", tmp_path / "o")
     assert (code, err) == (2, "Error: grid.axes.E: must hold numbers (got str '100' at position 0)\n")
     assert not (tmp_path / "o").exists()
+
+
+def test_sweeps_run_both_estimators_on_the_same_noise(tmp_path):
+    """[identify] methods = ["closed-form", "fit"]: fit_* columns beside the closed-form ones,
+    from the same noisy realisation of each row; on exact data the fit removes the
+    estimator's window and inertia error."""
+    spec = tmp_path / "both.toml"
+    spec.write_text(TINY.replace("poisson = [0.3, 0.6, 0.45]", "poisson = [0.3]") +
+                    '\n[identify]\nmethods = ["closed-form", "fit"]\n')
+    out = tmp_path / "out"
+    run_sweep(load_spec(spec), out)
+    df = read_results(out)
+    assert {"fit_E_hat", "fit_E_se", "fit_err_c1", "fit_status", "fit_n_forward_runs"} <= set(df.columns)
+    assert (df.fit_status == "ok").all() and (df.status == "ok").all()
+    exact = df[df.noise_force_rel == 0]
+    assert (exact.fit_err_E.abs() < 1e-7).all() and (exact.fit_err_c1.abs() < exact.err_c1.abs()).all()
+    noisy = df[df.noise_force_rel > 0]
+    assert (noisy.fit_E_se > 0).all() and noisy.fit_err_E.abs().max() < 0.05

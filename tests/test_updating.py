@@ -60,7 +60,8 @@ def test_two_layer_body_is_fitted_where_the_estimator_is_biased():
     layers = [{"y_top": 0.02, "E": 150.0, "c1": 100.0, "c2": 400.0, "poisson": 0.3},
               {"y_top": 0.04, "E": 300.0, "c1": 250.0, "c2": 700.0, "poisson": 0.4}]
     sc = rb.preset("paper-case-2").replace(material={"layers": layers}, integrator={"dt": 0.5}, output={"dt": 1.0},
-                                           effects={"inertia": False})
+                                           effects={"inertia": False},
+                                           mesh={"nodes": [3, 5, 3], "spacing": [0.02, 0.01, 0.02]})
     r = simulate(sc)
     truth = {f"layer{i}.{k}": (L[k] if k != "gamma" else L["poisson"]) for i, L in enumerate(layers)
              for k in ("E", "c1", "c2", "gamma")}

@@ -9,6 +9,7 @@ import sys
 
 import click
 
+from .. import __version__
 from ..errors import EstimateError, InputError, Interrupted, SimulationError
 from .fit import fit_cmd
 from .identify import identify_cmd
@@ -16,7 +17,7 @@ from .simulate import simulate_cmd
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
-@click.version_option(package_name="rheobatch")
+@click.version_option(version=__version__, prog_name="rheobatch")
 def cli():
     """Simulate rheological bodies and identify their physical parameters (SI units)."""
 

@@ -6,12 +6,9 @@ import math
 from pathlib import Path
 
 import click
-import pandas as pd
 
-from .. import io
+from ..catalog import LAG_MULTIPLE, MAX_COND
 from ..errors import InputError
-from ..identify import INTERMEDIATE, MEANING, PARAMS, UNITS, Settings, identify_observations
-from ..identify.settings import LAG_MULTIPLE, MAX_COND
 
 
 def _sigma(value: str):
@@ -56,6 +53,10 @@ def identify_cmd(folder, scene_path, t1, t2, keep_end, keep_fraction, lag_multip
     FOLDER holds forces.{parquet,csv} (t, node, fy) and nodes.{parquet,csv} (node, ux, uy, uz,
     optionally x, y, z), plus run.json (from `rheobatch simulate`) or scene.toml (or --scene)
     for the mesh and protocol.  Exit 3: not identifiable; exit 4: a physically impossible estimate."""
+    import pandas as pd
+
+    from .. import io
+    from ..identify import INTERMEDIATE, MEANING, PARAMS, UNITS, Settings, identify_observations
     if out is not None:
         io.check_out_file(Path(out), overwrite)
     settings = Settings(t1=t1, t2=t2, keep_end=keep_end, keep_fraction=keep_fraction, weights=weights,

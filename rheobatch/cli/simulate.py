@@ -4,15 +4,13 @@ from __future__ import annotations
 from pathlib import Path
 
 import click
-import numpy as np
 
-from .. import io
+from ..catalog import METHODS, PRESETS
 from ..errors import InputError
-from ..scene import METHODS, PRESETS, from_dict, load, preset_dict
-from ..simulate import simulate
 
 
 def build_scene(scene_file, preset_name, overrides: dict):
+    from ..scene import from_dict, load, preset_dict
     if scene_file and preset_name:
         raise InputError("--preset", "give a scene file or --preset, not both")
     if scene_file:
@@ -38,6 +36,10 @@ def build_scene(scene_file, preset_name, overrides: dict):
 @click.option("--quiet", is_flag=True, help="print nothing on success")
 def simulate_cmd(scene_file, preset_name, out, overwrite, method, dt, quiet):
     """Run one forward simulation (SCENE_FILE is a TOML scene) and write Parquet tables to --out."""
+    import numpy as np
+
+    from .. import io
+    from ..simulate import simulate
     sc = build_scene(scene_file, preset_name, {"integrator": {"method": method, "dt": dt}})
     out = Path(out)
     io.check_out_dir(out, overwrite)

@@ -239,3 +239,11 @@ def layered_warning(scene) -> list[str]:
 
 __all__ = ["PARAMS", "bias_warnings", "check_force_nodes", "check_forces", "check_identifiable", "check_nodes",
            "check_plausible", "layered_warning", "likely_cause", "split_condition"]
+
+
+def three_element_only(scene) -> None:
+    """The closed-form estimator models one three-element body; any other refuses clearly."""
+    if not scene.material.is_three_element():
+        kinds = sorted({b.kind for r in scene.material.regions for b in r.branches})
+        raise InputError("material.branches", f"the closed-form estimator (Eq. 9 -> 8 -> 14) models the three-element "
+                         f"body only (this one has {', '.join(kinds)} branches); fit it with `rheobatch fit`")

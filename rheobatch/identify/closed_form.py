@@ -265,6 +265,7 @@ def _ratio(alpha, A, theta2, a, b, t_push, t1, t2):
 
 def identify_observations(obs, settings: Settings | None = None) -> Estimate:
     """identify() on an io.Observations (simulate output folder or measured data)."""
+    checks.three_element_only(obs.scene)
     pr = obs.scene.protocol
     est = identify(obs.times, obs.fy, obs.u_final, obs.scene.mesh, pr.t_push, pr.t_keep, settings, nodes=obs.nodes,
                    boundary=obs.scene.boundary)

@@ -25,7 +25,7 @@ MEANING = {"E": "Voigt spring modulus",
 # retardation time c1/E; the fits start LAG_MULTIPLE c1/E after the phase start (at most
 # 1/alpha).  Measured on case 1 with the default integrator: c1 is 2.1e-2 % off with no lag,
 # 1.6e-4 % at 6 c1/E, 1.8e-5 % at 8 c1/E; 8 is the smallest multiple meeting 1e-4 %.
-LAG_MULTIPLE = 8.0
+from ..catalog import LAG_MULTIPLE  # noqa: E402
 # ... but never more than this fraction of the phase, so >= 3/4 of its samples remain
 LAG_CAP = 0.25
 # ... and only on clean data: where the first pass's residual RMS exceeds this fraction of
@@ -37,7 +37,7 @@ LAG_MAX_NOISE = 1e-4
 # cond of the normalised [a, b] above which the lambda2 / mu2 split is refused.  On the
 # paper mesh cond ~ 5 / nu (nu = 0.01: 505; nu = 0.001: 5,100; nu = 0: 5e15, a and b collinear),
 # and relative errors in a, b reach lambda2 / mu2 amplified by up to cond.
-MAX_COND = 1e3
+from ..catalog import MAX_COND  # noqa: E402
 
 
 @dataclass(frozen=True)
