@@ -79,6 +79,7 @@ class RunPlan:
     dt_requested: float
     notes: tuple = ()  # what the plan changed (dropped effects, capped steps): one line each
     frozen_steps: tuple | None = None  # a step plan shared by every material (fit), else per material
+    tolerance: float | None = None  # dt = "auto": the relative force error the steps aim at
     cache: dict = field(default_factory=dict, repr=False)
 
     @property
@@ -101,10 +102,22 @@ class RunPlan:
         phase starts from this material's Voigt retardation times (with inertia)."""
         if self.frozen_steps is not None:
             return self.frozen_steps
+        if self.tolerance is not None and self.method in ("semi-implicit", "quasi-static"):
+            fine_step, fine_time = auto_grading(material, self.effects, self.inertia, self.tolerance)
+            if self.inertia:
+                return tuple(ramped(list(self.base), RAMP_LEVELS, fine_step, fine_time))
+            return tuple(fine_start(list(self.base), fine_step, fine_time))
         if not self.inertia or self.method not in ("semi-implicit",):
             return self.base
         fine_step, fine_time = start_grading(material, self.effects)
         return tuple(ramped(list(self.base), RAMP_LEVELS, fine_step, fine_time))
+
+    def error_estimate(self, material: Material) -> float | None:
+        """dt = "auto": the relative force error the step rule predicts (validated against the
+        reference integrator on the paper cases and 20 bias-grid points, tests/test_auto_dt.py)."""
+        if self.tolerance is None:
+            return None
+        return predicted_error(material, self.effects, self.inertia, self)
 
     def freeze(self, material: Material) -> "RunPlan":
         """The same plan with the step plan of `material` used for every material, so a
@@ -118,6 +131,106 @@ class RunPlan:
         for i, p in enumerate(self.phases):
             idx[self.times > p.t0 + 1e-12 * max(1.0, p.t0)] = i
         return idx
+
+
+# The step rule of dt = "auto" (tolerance tau).  Measured against Radau (README, "Accuracy as
+# an input"): with inertia, the error after a phase start is the first-order momentum lag,
+# about LAG_ERROR / N for fine steps of c1/E / N; quasi-static, the error is that of the
+# exponential Voigt recovery, about RECOVERY_ERROR (h E / c1)^2 for a step h; a body that is
+# not proportional (regions) adds about SPLIT_ERROR (alpha h)^2 on the coarse steps.
+LAG_ERROR = 2.5e-4
+RECOVERY_ERROR = 8e-4
+SPLIT_ERROR = 3e-4
+COARSE_ERROR = 6e-5  # with inertia, a uniform body's coarse steps: about COARSE_ERROR (alpha h)^2
+SAFETY = 2.0
+
+
+def auto_grading(material: Material, effects, inertia: bool, tol: float) -> tuple[float, float]:
+    """(fine_step, fine_time) [s] of the start of every phase for a tolerance."""
+    taus = material.retardation_times(effects)
+    if not taus:
+        return math.inf, 0.0
+    if inertia:
+        n = max(FINE_PER_RETARDATION, math.ceil(SAFETY * LAG_ERROR / tol))
+    else:
+        n = max(2, math.ceil(math.sqrt(SAFETY * RECOVERY_ERROR / tol)))
+    return min(taus) / n, auto_fine_retardations(tol) * max(taus)
+
+
+def auto_fine_retardations(tol: float) -> int:
+    """How many Voigt retardation times the fine start steps last with dt = "auto": the lag
+    they resolve decays as exp(-t E / c1), and what is left of it when the coarse steps take
+    over is what those steps get wrong (measured: 10 c1/E puts the paper cases' estimates
+    within 1e-5 %, where 6 left case 1's c1 at 1.8e-4 %); one more per factor e below 1e-4."""
+    return max(10, 10 + math.ceil(math.log(1e-4 / tol)))
+
+
+def auto_step(material: Material, effects, tol: float, out_dt: float, inertia: bool = True) -> float:
+    """The coarse step [s] of dt = "auto": the output interval, shortened where the body's
+    relaxation needs it (with inertia, or a body that is not proportional)."""
+    if material.uniform:
+        rate = _fastest_rate(material, effects, voigt=False)
+        if not inertia or rate == 0:
+            return out_dt
+        return min(out_dt, math.sqrt(tol / (SAFETY * COARSE_ERROR)) / rate)
+    rate = _fastest_rate(material, effects)
+    if rate == 0:
+        return out_dt
+    return min(out_dt, math.sqrt(tol / (SAFETY * SPLIT_ERROR)) / rate)
+
+
+def _fastest_rate(material: Material, effects, voigt: bool = True) -> float:
+    """The fastest relaxation (E / (c1 + c2)) or, with voigt, Voigt recovery (E / c1) rate of
+    any branch [1/s]."""
+    rates = [0.0]
+    for r in material.regions:
+        for b in r.branches:
+            k, k1, k2 = b.moduli(effects)
+            if math.isfinite(k2) and k > 0:
+                rates.append(k / (k1 + k2))
+            if voigt and k > 0 and k1 > 0:
+                rates.append(k / k1)
+    return max(rates)
+
+
+def predicted_error(material: Material, effects, inertia: bool, plan) -> float:
+    taus = material.retardation_times(effects)
+    segs = plan.steps_for(material)
+    h = max(s.dt for s in segs)
+    fine = min(s.dt for s in segs if s.n_steps > 1) if any(s.n_steps > 1 for s in segs) else h
+    err = 0.0
+    if taus:
+        ratio = fine / min(taus)
+        err += LAG_ERROR * ratio if inertia else RECOVERY_ERROR * ratio**2
+    if not material.uniform:
+        err += SPLIT_ERROR * (_fastest_rate(material, effects) * h) ** 2
+    elif inertia:
+        err += COARSE_ERROR * (_fastest_rate(material, effects, voigt=False) * h) ** 2
+    return float(err)
+
+
+def fine_start(segs: list[Segment], fine_step: float, fine_time: float) -> list[Segment]:
+    """Quasi-static phases start with steps h/q <= fine_step for fine_time (no graded levels:
+    without inertia there is no transient to absorb), then continue at h."""
+    if not math.isfinite(fine_step):
+        return segs
+    out = []
+    for p in segs:
+        h = p.dt
+        j = 0
+        while h / 2**j > fine_step * (1 + 1e-12) and j < 20:
+            j += 1
+        if p.cont or j == 0:
+            out.append(p)
+            continue
+        q = 2**j
+        n_full = max(1, min(p.n_steps, int(math.ceil(fine_time / h - 1e-9))))
+        out.append(Segment(p.name, p.t0, n_full * h, p.free, p.vc, p.gc0, n_full * q, p.rec * q, 0, False, p.free_id))
+        if p.n_steps > n_full:
+            t = p.t0 + n_full * h
+            out.append(Segment(p.name, t, p.duration - n_full * h, p.free, p.vc, p.gc0 + p.vc * (t - p.t0),
+                               p.n_steps - n_full, p.rec, n_full, True, p.free_id))
+    return out
 
 
 def start_grading(material: Material, effects) -> tuple[float, float]:
@@ -241,7 +354,16 @@ def resolve_method(scene, method: str | None = None) -> tuple[str, bool, list[st
 def prepare(scene, method: str | None = None, dt: float | None = None) -> RunPlan:
     """The run plan of a scene (method and dt override the scene's integrator)."""
     method, inertia, notes = resolve_method(scene, method)
-    dt = scene.integrator.dt if dt is None else float(dt)
+    dt = scene.integrator.dt if dt is None else dt
+    tolerance = None
+    if dt == "auto":
+        # the coarse step is the output interval (shorter for bodies that are not
+        # proportional); the accuracy comes from the fine start steps (auto_grading)
+        tolerance = scene.integrator.tolerance
+        dt = auto_step(scene.material, scene.effects, tolerance, scene.output.dt, inertia)
+        if method in ("explicit", "reference", "closed-form"):
+            dt = scene.output.dt
+    dt = float(dt)
     if not (dt > 0 and math.isfinite(dt)):
         raise InputError("integrator.dt", f"must be > 0 (got {dt!r})")
     m = scene.mesh
@@ -302,7 +424,7 @@ def prepare(scene, method: str | None = None, dt: float | None = None) -> RunPla
             base.append(Segment(p.name, t0, span, free, p.vc, p.gc0 + p.vc * (t0 - p.t0), n_int * sub, sub, 0,
                                 t0 > p.t0, p.free_id))
             t0 += span
-    if method in ("semi-implicit", "quasi-static", "explicit"):
+    if method in ("semi-implicit", "quasi-static", "explicit") and tolerance is None:
         if capped:
             notes.append(f"step capped: integrator.dt = {dt:g} s exceeds an output interval; steps end on every "
                          f"output time, so the step is the output interval there")
@@ -314,9 +436,13 @@ def prepare(scene, method: str | None = None, dt: float | None = None) -> RunPla
         notes.append(f"output: output.dt = {out_dt:g} s does not divide every phase; each phase end is recorded "
                      "too (a shorter last interval)")
     times = np.concatenate([[0.0]] + [p.t0 + p.out_times for p in specs])
+    if tolerance is not None and method in ("semi-implicit", "quasi-static"):
+        notes.append(f"step: dt = auto for tolerance {tolerance:g}: coarse steps of {max(s.dt for s in base):g} s "
+                     "(the output interval" + ("" if scene.material.uniform else ", shortened for the regions") +
+                     "), fine steps after each phase start")
     return RunPlan(scene=scene, method=method, inertia=inertia, free_sets=free_sets, phases=tuple(specs),
                    base=tuple(base), times=times, record_dofs=scene.support_dofs, plate_dofs=pd,
-                   dt_requested=dt, notes=tuple(notes))
+                   dt_requested=dt, notes=tuple(notes), tolerance=tolerance)
 
 
 def record_times(segs) -> np.ndarray:

@@ -165,12 +165,14 @@ def _phase_steps(plan, segs) -> list:
 
 
 def _grading(plan, mat, segs) -> dict | None:
-    if plan.frozen_steps is None and (not plan.inertia or plan.method != "semi-implicit"):
-        return None
-    from .plan import RAMP_LEVELS, start_grading
-    fine_step, fine_time = start_grading(mat, plan.effects)
-    return dict(levels=RAMP_LEVELS, fine_step_s=fine_step if np.isfinite(fine_step) else None,
-                fine_time_s=fine_time, segments=len(segs))
+    """The step plan's record: its finest and coarsest steps, and with dt = auto the tolerance
+    and the rule's error estimate."""
+    multi = [s for s in segs if s.n_steps > 1]
+    out = dict(segments=len(segs), coarse_step_s=max(s.dt for s in segs),
+               fine_step_s=min(s.dt for s in multi) if multi else None)
+    if plan.tolerance is not None:
+        out.update(tolerance=plan.tolerance, error_estimate=plan.error_estimate(mat))
+    return out
 
 
 def simulate(scene, method: str | None = None, dt: float | None = None):

@@ -79,8 +79,11 @@ SCHEMA: dict[str, dict[str, tuple]] = {
     },
     "integrator": {
         "method": ((str,), "auto", "-", "auto | " + " | ".join(METHODS[1:])),
-        "dt": ((int, float), 0.1, "s", "time step, at most the output interval (explicit: an upper bound; it "
+        "dt": ((int, float, str), 0.1, "s", "time step, at most the output interval, or 'auto': the steps that reach "
+               "integrator.tolerance (explicit: an upper bound; it "
                "sub-steps below its stability limit)"),
+        "tolerance": ((int, float), 1e-4, "-", "with dt = 'auto': the relative error of the support-force history "
+                      "(of its peak) the steps aim at, in [1e-7, 1e-2]"),
         "iv_update": ((str,), "exact", "-", "internal-variable update: 'exact' exponential or 'backward-euler'"),
         "mass_scaling": ((int, float), 1.0, "-", "explicit only: density multiplier >= 1"),
         "max_steps": ((int,), 20_000_000, "-", "explicit only: refuse runs needing more steps"),
@@ -118,12 +121,13 @@ class Protocol:
 @dataclass(frozen=True)
 class Integrator:
     method: str
-    dt: float
+    dt: float | str  # [s] or "auto"
     iv_update: str
     mass_scaling: float
     max_steps: int
     rtol: float
     solver: str = "auto"
+    tolerance: float = 1e-4
 
 
 @dataclass(frozen=True)
@@ -458,7 +462,13 @@ def from_dict(d: dict, base_dir: str | os.PathLike | None = None) -> Scene:
         _positive("protocol.t_release", pr["t_release"])
     if it["method"] not in METHODS:
         raise InputError("integrator.method", f"must be one of {', '.join(METHODS)} (got {it['method']!r})")
-    _positive("integrator.dt", it["dt"])
+    if isinstance(it["dt"], str):
+        if it["dt"] != "auto":
+            raise InputError("integrator.dt", f"must be a step [s] > 0 or 'auto' (got {it['dt']!r})")
+    else:
+        _positive("integrator.dt", it["dt"])
+    if not (1e-7 <= it["tolerance"] <= 1e-2):
+        raise InputError("integrator.tolerance", f"must be in [1e-7, 1e-2] (got {it['tolerance']!r})")
     if it["iv_update"] not in ("exact", "backward-euler"):
         raise InputError("integrator.iv_update", f"must be 'exact' or 'backward-euler' (got {it['iv_update']!r})")
     if it["mass_scaling"] < 1:
@@ -491,7 +501,7 @@ def from_dict(d: dict, base_dir: str | os.PathLike | None = None) -> Scene:
         protocol=Protocol(pr["depth"], pr["t_push"], pr["t_keep"], pr["t_release"]),
         effects=effects,
         integrator=Integrator(it["method"], it["dt"], it["iv_update"], it["mass_scaling"], it["max_steps"],
-                              it["rtol"], it["solver"]),
+                              it["rtol"], it["solver"], it["tolerance"]),
         output=Output(outp["dt"], outp["displacements"]), warnings=tuple(warnings))
 
 

@@ -107,8 +107,10 @@ def run_accuracy(raw: dict, out: Path, overwrite: bool = False, progress=None) -
             if "omega" in setting:
                 dd["effects"]["omega"] = setting["omega"]
             label = s.get("label") or _label(s)
+            dt_set = setting.get("dt", dd["integrator"]["dt"])
             row = dict(mesh=mlabel, dim=d["mesh"]["dim"], scheme=label, method=s["method"],
-                       dt=setting.get("dt", dd["integrator"]["dt"]), mass_scaling=setting.get("mass_scaling", 1.0),
+                       dt=np.nan if isinstance(dt_set, str) else float(dt_set), dt_auto=isinstance(dt_set, str),
+                       mass_scaling=setting.get("mass_scaling", 1.0),
                        omega=setting.get("omega", np.nan), reference_wall_s=ref_wall)
             try:
                 sc = from_dict(dd)

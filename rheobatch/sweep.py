@@ -381,7 +381,9 @@ def _input_columns(d: dict) -> dict:
     m, p = d["material"], d["protocol"]
     return dict(E=m["E"], c1=m["c1"], c2=m["c2"], gamma=m["poisson"], density=m["density"], d=p["depth"],
                 tp=p["t_push"], tk=p["t_keep"], tr=p["t_release"], dim=d["mesh"]["dim"],
-                nodes="x".join(str(n) for n in (d["mesh"]["nodes"] or [])), dt=d["integrator"]["dt"])
+                nodes="x".join(str(n) for n in (d["mesh"]["nodes"] or [])),
+                dt=float("nan") if isinstance(d["integrator"]["dt"], str) else d["integrator"]["dt"],
+                tolerance=d["integrator"]["tolerance"] if isinstance(d["integrator"]["dt"], str) else float("nan"))
 
 
 def run_chunk(spec: Spec, k: int) -> pd.DataFrame:

@@ -31,7 +31,8 @@ def test_simulate_preset_writes_tables(tmp_path, capsys):
     code, stdout, err = run_cli(capsys, "simulate", "--preset", "paper-case-2", "--out", out)
     assert code == 0, err
     assert "peak total bottom force" in stdout and "wall time" in stdout
-    assert stdout.startswith("semi-implicit (modal): 401 samples, 2135 steps, step 0.1 s;")
+    assert stdout.startswith("semi-implicit (modal): 401 samples, 703 steps, dt auto for tolerance 0.0001: steps of "
+                              "0.5 s, 0.0625 s after each phase start (error estimate 2.6e-05);")
     f = pd.read_parquet(out / "forces.parquet")
     assert list(f.columns) == ["t", "node", "fx", "fy", "fz"]
     n = pd.read_parquet(out / "nodes.parquet")

@@ -63,7 +63,9 @@ def test_capped_step_and_dropped_inertia_are_said():
     assert all(s.dt == pytest.approx(0.5) for s in p.base)
     q = plan.prepare(sc, "closed-form")
     assert not q.inertia and q.notes[0].startswith("dropped effect: inertia (closed-form is inertia-free")
-    assert plan.prepare(sc).notes == ()
+    assert plan.prepare(sc, dt=0.5).notes == ()
+    auto = plan.prepare(sc)  # the presets' dt = "auto" says what it chose
+    assert auto.tolerance == 1e-4 and auto.notes[0].startswith("step: dt = auto for tolerance 0.0001: coarse steps")
 
 
 def test_boundary_sets_become_constrained_dofs():

@@ -55,8 +55,17 @@ def simulate_cmd(scene_file, preset_name, out, overwrite, method, dt, quiet):
         umax = float(np.max(np.linalg.norm(res.u_final, axis=1)))
         eff = ", ".join(k for k, v in res.effects.items() if v is True) or "none"
         how = f" ({res.solver})" if res.solver else ""
-        main = sorted({f"{d:g}" for d in res.dt if d})
-        step = f", step {'/'.join(main)} s" if main else ""
+        g = res.extra.get("graded_start") or {}
+        if g.get("tolerance") is not None:
+            step = (f", dt auto for tolerance {g['tolerance']:g}: steps of {g['coarse_step_s']:.4g} s, "
+                    f"{g['fine_step_s']:.3g} s after each phase start (error estimate {g['error_estimate']:.2g})")
+        elif g:
+            step = f", steps of {g['coarse_step_s']:.4g} s" + (f", {g['fine_step_s']:.3g} s after each phase start"
+                                                              if g.get("fine_step_s") and g["fine_step_s"] <
+                                                              g["coarse_step_s"] else "")
+        else:
+            main = sorted({f"{d:g}" for d in res.dt if d})
+            step = f", step {'/'.join(main)} s" if main else ""
         click.echo(f"{res.method}{how}: {len(res.times)} samples, {res.steps} steps{step}; effects: {eff}")
         click.echo(f"peak total bottom force {peak:.6g} N; final max displacement {umax:.6g} m; "
                    f"wall time {res.wall_time:.3g} s")
