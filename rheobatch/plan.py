@@ -151,7 +151,9 @@ def auto_grading(material: Material, effects, inertia: bool, tol: float) -> tupl
     if not taus:
         return math.inf, 0.0
     if inertia:
-        n = max(FINE_PER_RETARDATION, math.ceil(SAFETY * LAG_ERROR / tol))
+        # FINE_PER_RETARDATION at the default tolerance and below (the paper cases' estimates
+        # then sit within 1e-5 %); a looser tolerance buys coarser start steps
+        n = max(4, math.ceil(SAFETY * LAG_ERROR / tol), min(FINE_PER_RETARDATION, math.ceil(8e-4 / tol)))
     else:
         n = max(2, math.ceil(math.sqrt(SAFETY * RECOVERY_ERROR / tol)))
     return min(taus) / n, auto_fine_retardations(tol) * max(taus)
@@ -161,8 +163,9 @@ def auto_fine_retardations(tol: float) -> int:
     """How many Voigt retardation times the fine start steps last with dt = "auto": the lag
     they resolve decays as exp(-t E / c1), and what is left of it when the coarse steps take
     over is what those steps get wrong (measured: 10 c1/E puts the paper cases' estimates
-    within 1e-5 %, where 6 left case 1's c1 at 1.8e-4 %); one more per factor e below 1e-4."""
-    return max(10, 10 + math.ceil(math.log(1e-4 / tol)))
+    within 1e-5 %, where 6 left case 1's c1 at 1.8e-4 %); one more per factor e below 1e-4,
+    one fewer per factor e above."""
+    return max(4, 10 + math.ceil(math.log(1e-4 / tol)))
 
 
 def auto_step(material: Material, effects, tol: float, out_dt: float, inertia: bool = True) -> float:
@@ -207,6 +210,25 @@ def predicted_error(material: Material, effects, inertia: bool, plan) -> float:
     elif inertia:
         err += COARSE_ERROR * (_fastest_rate(material, effects, voigt=False) * h) ** 2
     return float(err)
+
+
+# A quasi-static body that is not proportional (regions) has a recovery error whose size the
+# step rule cannot know: measured on three two-layer bodies its coefficient spans 4e-5 to 2e-2
+# (RECOVERY_ERROR fits uniform bodies).  Such runs check themselves by step doubling instead.
+MAX_DOUBLINGS = 4
+
+
+def needs_doubling(plan, material: Material) -> bool:
+    """dt = "auto" runs whose error the rule cannot predict, checked by step doubling."""
+    return (plan.tolerance is not None and plan.frozen_steps is None and plan.method == "quasi-static"
+            and not material.uniform and bool(material.retardation_times(plan.effects)))
+
+
+def halved(segs) -> tuple:
+    """The same step plan with every step halved (records at the same times)."""
+    from dataclasses import replace
+    return tuple(replace(s, n_steps=2 * s.n_steps, rec=s.rec if s.rec >= NEVER else 2 * s.rec,
+                         rec_off=2 * s.rec_off) for s in segs)
 
 
 def fine_start(segs: list[Segment], fine_step: float, fine_time: float) -> list[Segment]:

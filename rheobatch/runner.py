@@ -10,6 +10,7 @@ thread count.
 """
 from __future__ import annotations
 
+import math
 import time
 from concurrent.futures import ThreadPoolExecutor
 
@@ -18,6 +19,7 @@ import numpy as np
 from ._cache import one_blas_thread
 from .errors import InputError, SimulationError
 from .models import Material
+from .plan import MAX_DOUBLINGS, halved, needs_doubling
 from .result import BatchResult
 from .solvers import common
 
@@ -76,17 +78,23 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
         from .solvers import sparse
         backend = sparse.choose_backend(plan) if solver == "sparse" else None
 
+        def stepped(mat, segs, bal, f_out, u_out):
+            coef = common.coefficient_table(plan, mat, segs, bal)
+            t_out, stats = _time_step(plan, mat, segs, coef, solver, backend, extrapolate, rows, f_out, u_out)
+            common.check_times(plan, t_out)
+            return stats
+
         def one(i):
             mat = materials[i]
             segs = plan.steps_for(mat)
             bal = common.balance(plan, mat)
-            coef = common.coefficient_table(plan, mat, segs, bal)
-            t_out, stats = _time_step(plan, mat, segs, coef, solver, backend, extrapolate, rows, forces[i], disp[i])
-            common.check_times(plan, t_out)
+            stats = stepped(mat, segs, bal, forces[i], disp[i])
+            grading = _grading(plan, mat, segs)
+            if needs_doubling(plan, mat):
+                segs, stats, grading = _doubled(plan, mat, segs, bal, stepped, stats, forces[i], disp[i])
             steps[i] = sum(s.n_steps for s in segs)
             dts[i] = _phase_steps(plan, segs)
-            extra[i] = dict(balance=bal, iv_update=sc.integrator.iv_update, graded_start=_grading(plan, mat, segs),
-                            **stats)
+            extra[i] = dict(balance=bal, iv_update=sc.integrator.iv_update, graded_start=grading, **stats)
 
         _map(one, B, threads)
         if solver == "sparse":
@@ -120,6 +128,11 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
         warnings.append(f"Poisson ratio {max(nus):g} > {LOCKING_POISSON}: linear simplices lock volumetrically; "
                         "forces are too stiff on coarse meshes")
     warnings.extend(sc.warnings)
+    for i, ex in enumerate(extra):
+        g = ex.get("graded_start") or {}
+        if g.get("doublings") and g["error_estimate"] > g["tolerance"]:
+            warnings.append(f"set {i}: dt = auto reached an estimated force error of {g['error_estimate']:.2g} after "
+                            f"{g['doublings']} step doublings, above integrator.tolerance {g['tolerance']:g}")
     d = m.dim
     u_final = disp[:, rows[-1]].reshape(B, -1, d) if rows[-1] >= 0 else np.zeros((B, m.n_nodes, d))
     effects = dict(sc.effects.as_dict(), inertia=plan.inertia)
@@ -130,6 +143,28 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
         phases=[dict(name=p.name, t0=p.t0, duration=p.duration, n_out=len(p.out_times)) for p in plan.phases],
         notes=list(plan.notes), warnings=warnings, axis=sc.boundary.axis,
         direction=sc.boundary.direction, extra=extra)
+
+
+def _doubled(plan, mat, segs, bal, stepped, stats, f_out, u_out):
+    """Halve every step until the force history moves by less than 3 x the tolerance (the
+    scheme is second order there, so the finer run's error is a third of the change; measured
+    on two-layer bodies).  Keeps the finest run in f_out, u_out."""
+    axis = plan.scene.boundary.axis
+    d = plan.mesh.dim
+    total = lambda f: f.reshape(len(f), -1, d)[:, :, axis].sum(axis=1)  # noqa: E731
+    est = math.inf
+    for k in range(1, MAX_DOUBLINGS + 1):
+        segs = halved(segs)
+        f2, u2 = np.zeros_like(f_out), np.zeros_like(u_out)
+        stats = stepped(mat, segs, bal, f2, u2)
+        a, b = total(f_out), total(f2)
+        est = float(np.max(np.abs(b - a)) / max(np.max(np.abs(b)), 1e-300) / 3.0)
+        f_out[...], u_out[...] = f2, u2
+        if est <= plan.tolerance:
+            break
+    grading = dict(_grading(plan, mat, segs), error_estimate=est, doublings=k,
+                   error_check="step doubling (Richardson, second order)")
+    return segs, stats, grading
 
 
 def _map(fn, n: int, threads: int):

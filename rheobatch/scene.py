@@ -83,7 +83,8 @@ SCHEMA: dict[str, dict[str, tuple]] = {
                "integrator.tolerance (explicit: an upper bound; it "
                "sub-steps below its stability limit)"),
         "tolerance": ((int, float), 1e-4, "-", "with dt = 'auto': the relative error of the support-force history "
-                      "(of its peak) the steps aim at, in [1e-7, 1e-2]"),
+                      "(of its peak) the steps aim at, in [1e-5, 1e-2] (the range validated against the "
+                      "reference integrator)"),
         "iv_update": ((str,), "exact", "-", "internal-variable update: 'exact' exponential or 'backward-euler'"),
         "mass_scaling": ((int, float), 1.0, "-", "explicit only: density multiplier >= 1"),
         "max_steps": ((int,), 20_000_000, "-", "explicit only: refuse runs needing more steps"),
@@ -467,8 +468,8 @@ def from_dict(d: dict, base_dir: str | os.PathLike | None = None) -> Scene:
             raise InputError("integrator.dt", f"must be a step [s] > 0 or 'auto' (got {it['dt']!r})")
     else:
         _positive("integrator.dt", it["dt"])
-    if not (1e-7 <= it["tolerance"] <= 1e-2):
-        raise InputError("integrator.tolerance", f"must be in [1e-7, 1e-2] (got {it['tolerance']!r})")
+    if not (1e-5 <= it["tolerance"] <= 1e-2):
+        raise InputError("integrator.tolerance", f"must be in [1e-5, 1e-2] (got {it['tolerance']!r})")
     if it["iv_update"] not in ("exact", "backward-euler"):
         raise InputError("integrator.iv_update", f"must be 'exact' or 'backward-euler' (got {it['iv_update']!r})")
     if it["mass_scaling"] < 1:

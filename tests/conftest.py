@@ -2,7 +2,6 @@ import numpy as np
 import pytest
 
 import rheobatch as rb
-from rheobatch.simulate import simulate
 
 
 @pytest.fixture(scope="session")

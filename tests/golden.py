@@ -2,7 +2,7 @@
 does not rerun slow integrators.
 
 Regenerate (about 40 s for the paper cases, 10 min for the bias points on a quiet machine):
-    python -m tests.golden [paper] [bias]
+    python -m tests.golden [paper] [bias] [layered]
 The slow test tests/test_golden.py::test_stored_references_regenerate recomputes them and
 checks them against the stored copies.
 
@@ -11,6 +11,8 @@ checks them against the stored copies.
   force [N] and final displacements [m].
 - bias_points_reference.npz: 20 random points of the bias grid (bias_points()), same
   integrator: times [s] and total normal support force [N]; they validate integrator.dt = "auto".
+- layered_reference.npz: two two-layer bodies (LAYERS) of the small test body, with and without
+  inertia, Radau rtol 1e-10: times [s] and total normal support force [N].
 - golden_pre_refactor.npz/.json: outputs of the code before the run-plan refactor (commit
   5055b50, made by a script run against that commit), kept to show the refactor reproduces them.
 """
@@ -79,6 +81,33 @@ def load_bias_points_reference() -> list[dict]:
     return [dict(point=p, t=z[f"{i}/t"], total_fy=z[f"{i}/total_fy"]) for i, p in enumerate(bias_points())]
 
 
+LAYERED = DATA / "layered_reference.npz"
+LAYERS = {"A": [{"E": 200.0, "c1": 100.0, "y_top": 0.02}, {"c2": 900.0, "poisson": 0.3, "y_top": 0.04}],
+          "B": [{"E": 30.0, "c1": 100.0, "y_top": 0.02}, {"E": 600.0, "c1": 50.0, "poisson": 0.45, "y_top": 0.04}]}
+LAYERED_RTOL = 1e-10
+
+
+def layered_scene(body: str, inertia: bool):
+    from .conftest import small_scene
+    return small_scene(material={"layers": LAYERS[body]}, effects={"inertia": inertia})
+
+
+def compute_layered_reference() -> dict:
+    from rheobatch.simulate import simulate
+    out = {}
+    for body in sorted(LAYERS):
+        for inertia in (True, False):
+            res = simulate(layered_scene(body, inertia).replace(integrator={"rtol": LAYERED_RTOL}), "reference")
+            out[f"{body}/{int(inertia)}/t"] = res.times
+            out[f"{body}/{int(inertia)}/total_fy"] = res.total_fy
+    return out
+
+
+def load_layered_reference(body: str, inertia: bool) -> tuple:
+    z = np.load(LAYERED)
+    return z[f"{body}/{int(inertia)}/t"], z[f"{body}/{int(inertia)}/total_fy"]
+
+
 def load_paper_reference() -> dict:
     z = np.load(PAPER_REFERENCE)
     return {case: {k: z[f"{case}/{k}"] for k in ("t", "total_fy", "fy", "u_final")} for case in CASES}
@@ -87,10 +116,13 @@ def load_paper_reference() -> dict:
 if __name__ == "__main__":
     import sys
     DATA.mkdir(exist_ok=True)
-    which = sys.argv[1:] or ["paper", "bias"]
+    which = sys.argv[1:] or ["paper", "bias", "layered"]
     if "paper" in which:
         np.savez_compressed(PAPER_REFERENCE, **compute_paper_reference())
         print(f"wrote {PAPER_REFERENCE}")
+    if "layered" in which:
+        np.savez_compressed(LAYERED, **compute_layered_reference())
+        print(f"wrote {LAYERED}")
     if "bias" in which:
         np.savez_compressed(BIAS_POINTS, **compute_bias_points_reference())
         print(f"wrote {BIAS_POINTS}")

@@ -26,12 +26,16 @@ def test_identify_table_json_and_parquet(sim_dir, tmp_path, capsys):
     assert lines[1].split()[0] == "E" and float(lines[1].split()[1]) == pytest.approx(300.0, rel=1e-8)
     code, out, err = run_cli(capsys, "identify", sim_dir, "--json")
     d = json.loads(out)
-    assert {"E", "c1", "c2", "gamma", "stderr", "diagnostics", "truth", "error_pct"} <= set(d)
-    assert abs(d["error_pct"]["c1"]) < 1e-6
+    assert {"E", "c1", "c2", "gamma", "stderr", "diagnostics", "truth", "error"} <= set(d)
+    assert abs(d["error"]["c1"]) < 1e-8
     pq = tmp_path / "est.parquet"
     assert run_cli(capsys, "identify", sim_dir, "--out", pq)[0] == 0
     row = pd.read_parquet(pq)
     assert len(row) == 1 and row["E_hat"].iloc[0] == pytest.approx(300.0, rel=1e-8)
+    # the sweep tables' conventions: errors as fractions, diagnostics under the same names
+    assert row["err_c1"].iloc[0] == pytest.approx(d["error"]["c1"], abs=1e-15) and abs(row["err_c1"].iloc[0]) < 1e-8
+    assert row["cond_split"].iloc[0] == d["diagnostics"]["cond_split"]
+    assert not any(c.endswith("_pct") or c.startswith("diag_") for c in row.columns)
     code, _, err = run_cli(capsys, "identify", sim_dir, "--out", pq)
     assert code == 2 and err == f"Error: --out: {pq} exists; choose a new file or pass --overwrite\n"
 

@@ -151,9 +151,20 @@ def test_effects_off_equal_negligible_effects():
     assert rel_err(a.total_fy, b.total_fy[:n]) < 1e-12
 
 
-def test_switched_off_effects_allocate_no_state():
+def test_switched_off_effects_allocate_no_state(monkeypatch):
     """Kelvin-Voigt runs carry no internal variables; quasi-static runs no mass."""
+    from rheobatch import plan as plan_mod
+    from rheobatch.solvers import common
     sc = small_scene(effects={"inertia": False, "plastic_flow": False})
+    p = plan_mod.prepare(sc, "quasi-static")
+    st = common.state(p, sc.material)
+    assert st.thD.shape == (sc.mesh.n_elem, 0) and st.epD.shape == (sc.mesh.n_elem, 0, 6)
+    full = plan_mod.prepare(small_scene(), "semi-implicit")
+    assert common.state(full, full.scene.material).thD.shape == (sc.mesh.n_elem, 1)
+
+    def no_mass(*a, **k):
+        raise AssertionError("a quasi-static run built a mass matrix")
+    monkeypatch.setattr(common, "lumped_mass", no_mass)
     res = simulate(sc, "quasi-static")
     assert res.effects == {**res.effects, "plastic_flow": False, "inertia": False}
     # closed form of the Kelvin-Voigt body: F = (d + (c1/E) d') K phi

@@ -8,7 +8,6 @@ import pytest
 
 import rheobatch as rb
 from rheobatch.errors import SimulationError
-from rheobatch.models import step_coefficients
 from rheobatch.simulate import simulate
 
 POISSON = [0.0, 0.3, 0.45, 0.49, 0.499, 0.4999]

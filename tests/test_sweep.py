@@ -177,6 +177,17 @@ def _alive(pid: int) -> bool:
     return state != "Z"  # a zombie has exited; only its exit status waits to be collected
 
 
+def _all_exit(pids, within: float) -> list[int]:
+    """Pids still alive after waiting up to `within` seconds (the parent-death watch polls)."""
+    deadline = time.time() + within
+    while time.time() < deadline:
+        alive = [w for w in pids if _alive(w)]
+        if not alive:
+            return []
+        time.sleep(0.05)
+    return [w for w in pids if _alive(w)]
+
+
 def _start_sweep(spec_path, out):
     proc = subprocess.Popen([sys.executable, "-m", "rheobatch.cli", "sweep", str(spec_path), "--out", str(out),
                              "--workers", "2", "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
@@ -200,8 +211,7 @@ def test_sigkilled_sweep_leaves_no_worker_and_resumes(tmp_path):
     proc.wait()
     n_before = len(list((out / "results").glob("chunk-*.parquet")))
     assert 2 <= n_before < 40
-    time.sleep(5)
-    assert [w for w in workers if _alive(w)] == []
+    assert _all_exit(workers, within=10.0) == []
     stats = run_sweep(load_spec(p), out)
     assert stats["chunks_run"] + stats["chunks_skipped"] == 40
     df = read_results(out)
@@ -221,10 +231,9 @@ def test_ctrl_c_exits_130_and_resumes(tmp_path):
     assert err.count("\n") == 1 and "Traceback" not in err
     assert err.startswith("Error: interrupted: sweep stopped; ") and err.endswith(
         f"chunks are in {out}/results: rerun the same command to resume\n")
-    time.sleep(1)
-    assert [w for w in workers if _alive(w)] == []
-    assert list((out / "results").glob(".chunk-*")) == [] or True  # a killed write's temp file is cleaned on resume
+    assert _all_exit(workers, within=10.0) == []
     run_sweep(load_spec(p), out)
+    assert list((out / "results").glob(".chunk-*")) == []  # an interrupted write's temp file is gone after resume
     df = read_results(out)
     assert len(df) == 40 and df.run_id.is_unique
 

@@ -127,26 +127,39 @@ def test_bad_options(runs):
         fit(sc, Data(times=r.times, forces=r.fy, nodes=r.bottom_nodes), FitOptions())
 
 
-def test_standard_errors_cover_the_truth_with_force_and_position_noise():
-    """200 replicates, 1 % force noise (relative) and 2 um position noise, the noise levels
-    given: the 95 % intervals cover the truth in 90-99 % of them for every parameter.  The
-    data are closed-form data of a small body, so the 200 fits stay cheap."""
+def _coverage_replicates(n: int, seed: int = 7):
+    """n fits of one small body's closed-form data with 1 % relative force noise and 2 um
+    position noise (the noise levels given): estimates and standard errors, rows E, c1, c2,
+    gamma."""
     sc = rb.from_dict({"mesh": {"nodes": [3, 3, 3], "spacing": [0.02] * 3},
                        "material": {"E": 300.0, "c1": 200.0, "c2": 500.0, "poisson": 0.35},
                        "protocol": {"depth": 0.01, "t_push": 80.0, "t_keep": 60.0, "t_release": 60.0},
                        "effects": {"inertia": False}, "output": {"dt": 2.0}})
     r = simulate(sc)
-    truth = np.array([300.0, 200.0, 500.0, 0.35])
-    rng = np.random.default_rng(7)
-    hits = np.zeros(4)
-    n = 200
-    for _ in range(n):
+    rng = np.random.default_rng(seed)
+    est, se = np.zeros((n, 4)), np.zeros((n, 4))
+    for i in range(n):
         F = r.fy * (1 + 0.01 * rng.standard_normal(r.fy.shape))
         u = r.u_final + 2e-6 * rng.standard_normal(r.u_final.shape)
         f = fit(sc, Data(times=r.times, forces=F, nodes=r.bottom_nodes, u_final=u),
                 FitOptions(sigma_force_rel=0.01, sigma_disp=2e-6))
-        est = np.array([f.values[k] for k in ("E", "c1", "c2", "gamma")])
-        se = np.array([f.stderr[k] for k in ("E", "c1", "c2", "gamma")])
-        hits += np.abs(est - truth) <= 1.96 * se
-    cover = hits / n
+        est[i] = [f.values[k] for k in ("E", "c1", "c2", "gamma")]
+        se[i] = [f.stderr[k] for k in ("E", "c1", "c2", "gamma")]
+    return est, se, np.array([300.0, 200.0, 500.0, 0.35])
+
+
+def test_standard_errors_match_the_scatter_of_the_estimates():
+    """60 replicates: the z-scores (estimate - truth) / stderr have unit spread (0.75-1.3;
+    the spread of 60 draws is known to about 9 %) and no bias (|mean| < 0.5)."""
+    est, se, truth = _coverage_replicates(60)
+    z = (est - truth) / se
+    assert np.all((z.std(axis=0) > 0.75) & (z.std(axis=0) < 1.3)), z.std(axis=0)
+    assert np.all(np.abs(z.mean(axis=0)) < 0.5), z.mean(axis=0)
+
+
+@pytest.mark.slow
+def test_standard_errors_cover_the_truth_with_force_and_position_noise():
+    """200 replicates: the 95 % intervals cover the truth in 90-99 % of them for every parameter."""
+    est, se, truth = _coverage_replicates(200)
+    cover = (np.abs(est - truth) <= 1.96 * se).mean(axis=0)
     assert np.all((cover >= 0.90) & (cover <= 0.99)), cover

@@ -101,8 +101,8 @@ def fit_cmd(folder, scene_path, forces, displacements, sigma_force, sigma_force_
                **{f"{k}_identifiable": v for k, v in res.identifiable.items()},
                "n_forward_runs": res.n_forward_runs, "wall_time_s": res.wall_time_s, "cost": res.cost}
         if truth:
-            row.update({f"{k}_true": v for k, v in truth.items()})
-            row.update({f"err_{k}_pct": v for k, v in errs.items()})
+            row.update({k: v for k, v in truth.items() if k not in row})
+            row.update({f"err_{k}": v / 100.0 for k, v in errs.items()})
         io.write_parquet_atomic(pd.DataFrame([row]), Path(out), kind="fit")
     if as_json:
         click.echo(json.dumps(_json(res, sc, truth, errs), sort_keys=True, default=float))
@@ -111,8 +111,9 @@ def fit_cmd(folder, scene_path, forces, displacements, sigma_force, sigma_force_
     bad = [k for k, ok in res.identifiable.items() if not ok]
     if bad:
         from ..errors import NotIdentifiable
-        raise NotIdentifiable(bad[0], res.directions[0] + "; hold it with --fix NAME=VALUE or add data "
-                              "(per-node forces or displacements)")
+        who, _, rest = res.directions[0].partition(" not identifiable")  # "gamma", "E and c1", ...
+        raise NotIdentifiable(who if rest else bad[0], "not identifiable" + rest + "; hold it with --fix NAME=VALUE "
+                              "or add data (per-node forces or displacements)")
 
 
 def _names(sc):
@@ -138,7 +139,7 @@ def _json(res, sc, truth, errs) -> dict:
              residual_rms=res.residual_rms, singular_values=res.singular_values)
     if truth:
         d["truth"] = truth
-        d["error_pct"] = errs
+        d["error"] = {k: v / 100.0 for k, v in errs.items()}
     return d
 
 

@@ -69,7 +69,7 @@ def identify_cmd(folder, scene_path, t1, t2, keep_end, keep_fraction, lag_multip
         row = {"source": str(folder), **est.as_row()}
         if truth:
             row.update({k: v for k, v in truth.items()})
-            row.update({f"err_{k}_pct": (v if v is not None else float("nan")) for k, v in errs.items()})
+            row.update({f"err_{k}": (v / 100.0 if v is not None else float("nan")) for k, v in errs.items()})
         io.write_parquet_atomic(pd.DataFrame([row]), Path(out), kind="estimate")
     if as_json:
         d = {k: est.values[k] for k in (*PARAMS, *INTERMEDIATE)}
@@ -79,7 +79,7 @@ def identify_cmd(folder, scene_path, t1, t2, keep_end, keep_fraction, lag_multip
         d["warnings"] = est.warnings
         if truth:
             d["truth"] = truth
-            d["error_pct"] = errs
+            d["error"] = {k: (None if v is None else v / 100.0) for k, v in errs.items()}
         click.echo(json.dumps(d, sort_keys=True))
         return
     head = f"{'parameter':<10}{'estimate':>14}{'std err':>12}  {'unit':<6}"

@@ -95,14 +95,20 @@ class Estimate:
     diagnostics: dict = field(default_factory=dict)
     warnings: list = field(default_factory=list)
 
-    def errors_pct(self, truth: dict) -> dict:
-        """Relative errors [%]; None where the truth is 0 (a relative error is undefined)."""
-        return {k: (100.0 * (self.values[k] - truth[k]) / abs(truth[k]) if truth[k] != 0 else None)
+    def errors(self, truth: dict) -> dict:
+        """Relative errors (fractions, as in every table rheobatch writes); None where the
+        truth is 0 (a relative error is undefined)."""
+        return {k: ((self.values[k] - truth[k]) / abs(truth[k]) if truth[k] != 0 else None)
                 for k in PARAMS if k in truth}
+
+    def errors_pct(self, truth: dict) -> dict:
+        """Relative errors [%] (for display)."""
+        return {k: (None if v is None else 100.0 * v) for k, v in self.errors(truth).items()}
 
     def as_row(self) -> dict:
         row = {f"{k}_hat": v for k, v in self.values.items()}
         row.update({f"{k}_se": v for k, v in self.stderr.items()})
-        row.update({f"diag_{k}": v for k, v in self.diagnostics.items() if np.isscalar(v)})
+        # the same names as the sweep tables' diagnostics columns
+        row.update({k: v for k, v in self.diagnostics.items() if np.isscalar(v) and k not in row})
         row["warnings"] = "; ".join(self.warnings)
         return row

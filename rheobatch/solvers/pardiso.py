@@ -65,6 +65,9 @@ class PardisoPattern:
         ip[7] = 0  # no iterative refinement
         ip[9] = 8  # pivot perturbation 1e-8 (not used for SPD, set as documented)
         ip[17] = -1  # report the factor's nonzeros
+        # Conditional numerical reproducibility: without it two solves in one process, or 1 vs 2
+        # threads, differ in the last bits (measured); its cost is not measurable from 17^3 on.
+        ip[33] = 2
         ip[34] = 1  # 0-based indices
         self.slots = {}  # key -> mnum
         self.free_slots = list(range(1, MAX_SLOTS + 1))

@@ -1,0 +1,117 @@
+"""`rheobatch fit`: the command line over rheobatch.updating (tables, JSON, Parquet, exit codes,
+a load-cell file, held parameters, a model file and model comparison)."""
+import json
+import shutil
+
+import pandas as pd
+import pytest
+
+from .cli_helpers import run_cli
+
+SCENE = """
+[mesh]
+nodes = [3, 3, 3]
+spacing = [0.02, 0.02, 0.02]
+[material]
+E = 300.0
+c1 = 200.0
+c2 = 500.0
+poisson = 0.35
+[protocol]
+depth = 0.01
+t_push = 40.0
+t_keep = 30.0
+t_release = 30.0
+[effects]
+inertia = false
+[integrator]
+dt = 1.0
+[output]
+dt = 1.0
+"""
+TRUTH = {"E": 300.0, "c1": 200.0, "c2": 500.0, "gamma": 0.35}
+
+
+@pytest.fixture(scope="module")
+def sim(tmp_path_factory):
+    from rheobatch.cli import main
+    base = tmp_path_factory.mktemp("fitcli")
+    (base / "scene.toml").write_text(SCENE)
+    assert main(["simulate", str(base / "scene.toml"), "--out", str(base / "sim"), "--quiet"]) == 0
+    return base / "sim"
+
+
+def test_table_json_and_parquet(sim, tmp_path, capsys):
+    code, out, err = run_cli(capsys, "fit", sim)
+    assert code == 0, err
+    lines = out.splitlines()
+    assert lines[0].split() == ["parameter", "estimate", "std", "err", "unit", "truth", "error", "%"]
+    rows = {ln.split()[0]: ln.split() for ln in lines[1:5]}
+    assert set(rows) == set(TRUTH)
+    for k, v in TRUTH.items():
+        assert float(rows[k][1]) == pytest.approx(v, rel=1e-6)
+    assert lines[5].startswith("fit: ") and "stopped: " in lines[5]
+    code, out, _ = run_cli(capsys, "fit", sim, "--json")
+    d = json.loads(out)
+    assert code == 0 and set(TRUTH) <= set(d["values"]) and d["truth"] == TRUTH
+    assert max(abs(v) for v in d["error"].values()) < 1e-6  # fractions, as in the tables
+    pq = tmp_path / "fit.parquet"
+    assert run_cli(capsys, "fit", sim, "--out", pq)[0] == 0
+    row = pd.read_parquet(pq).iloc[0]
+    assert row["E_hat"] == pytest.approx(300.0, rel=1e-6) and row["E"] == 300.0
+    assert row["err_E"] == pytest.approx(d["error"]["E"], abs=1e-9) and abs(row["err_E"]) < 1e-6
+    assert not any(c.endswith("_pct") for c in row.index)
+    code, _, err = run_cli(capsys, "fit", sim, "--out", pq)
+    assert code == 2 and err == f"Error: --out: {pq} exists; choose a new file or pass --overwrite\n"
+
+
+def test_one_load_cell_needs_the_poisson_ratio_held(sim, tmp_path, capsys):
+    """A load-cell file (t, F) alone cannot give the Poisson ratio: exit 3 naming it; held
+    with --fix, the other three are recovered."""
+    d = tmp_path / "cell"
+    shutil.copytree(sim, d)
+    f = pd.read_parquet(d / "forces.parquet")
+    (d / "forces.parquet").unlink()
+    f.groupby("t", as_index=False)["fy"].sum().rename(columns={"fy": "F"}).to_csv(d / "forces.csv", index=False)
+    code, out, err = run_cli(capsys, "fit", d, "--forces", "total", "--displacements", "none")
+    assert code == 3
+    assert err.startswith("Error: gamma: not identifiable from these data: it trades off against ")
+    assert err.endswith("; hold it with --fix NAME=VALUE or add data (per-node forces or displacements)\n")
+    assert err.count("\n") == 1 and "not identifiable" in out  # the table says which one
+    code, out, err = run_cli(capsys, "fit", d, "--forces", "total", "--displacements", "none", "--fix", "gamma=0.35")
+    assert code == 0, err
+    rows = {ln.split()[0]: ln.split() for ln in out.splitlines()[1:5]}
+    assert rows["gamma"][1:3] == ["0.35", "fixed"]
+    for k in ("E", "c1", "c2"):
+        assert float(rows[k][1]) == pytest.approx(TRUTH[k], rel=1e-5)
+
+
+def test_model_file_and_comparison(sim, tmp_path, capsys):
+    model = tmp_path / "voigt.toml"
+    model.write_text('[[material.branches]]\nkind = "voigt"\nE = 250.0\nc = 150.0\n')
+    code, out, err = run_cli(capsys, "fit", sim, "--model", model, "--json")
+    assert code == 0, err
+    d = json.loads(out)
+    assert set(d["values"]) == {"E", "c", "gamma"}
+    assert "truth" not in d  # the data's truth is of another model
+    assert d["values"]["gamma"] == pytest.approx(0.35, abs=1e-3)  # the shape still gives the Poisson ratio
+    code, out, err = run_cli(capsys, "fit", sim, "--compare", "three-element,voigt", "--json")
+    assert code == 0, err
+    d = json.loads(out)
+    assert d["ranking"][0] == "three-element"
+    assert d["models"]["three-element"]["bic"] < d["models"]["voigt"]["bic"]
+
+
+@pytest.mark.parametrize("args,message", [
+    (("--sigma-force", "-1"), "--sigma-force: must be a number > 0 (got -1.0)"),
+    (("--sigma-force-rel", "nan"), "--sigma-force-rel: must be a number >= 0 (got nan)"),
+    (("--fix", "gamma"), "--fix: must be NAME=VALUE (got 'gamma')"),
+    (("--fix", "gamma=half"), "--fix: gamma must be a number (got 'half')"),
+    (("--threads", "0"), "--threads: must be >= 1 (got 0)"),
+    (("--forces", "none", "--displacements", "none"), "--forces: with --displacements none there are no data to fit"),
+    (("--compare", "voigt"), "--compare: needs at least two models, comma-separated"),
+])
+def test_bad_options_are_one_line(sim, tmp_path, capsys, args, message):
+    code, out, err = run_cli(capsys, "fit", sim, *args, "--out", tmp_path / "f.parquet")
+    assert (code, out, err) == (2, "", f"Error: {message}\n")
+    assert not (tmp_path / "f.parquet").exists()
