@@ -212,16 +212,26 @@ def predicted_error(material: Material, effects, inertia: bool, plan) -> float:
     return float(err)
 
 
-# A quasi-static body that is not proportional (regions) has a recovery error whose size the
-# step rule cannot know: measured on three two-layer bodies its coefficient spans 4e-5 to 2e-2
-# (RECOVERY_ERROR fits uniform bodies).  Such runs check themselves by step doubling instead.
-MAX_DOUBLINGS = 4
+# The step rule alone does not hold everywhere: a quasi-static body that is not proportional
+# (regions) has a recovery error whose coefficient spans 4e-5 to 2e-2 on three two-layer
+# bodies, and with inertia a soft, lightly damped body rings after the release (periods of
+# about 2 s on the bias grid), which the first-order momentum step damps: 4.6e-3 at the rule's
+# steps on one bias-grid point.  So every dt = "auto" run checks itself by step doubling: the
+# rule's plan, then halved steps until the change is within the tolerance.
+MAX_DOUBLINGS = 8
 
 
 def needs_doubling(plan, material: Material) -> bool:
-    """dt = "auto" runs whose error the rule cannot predict, checked by step doubling."""
-    return (plan.tolerance is not None and plan.frozen_steps is None and plan.method == "quasi-static"
-            and not material.uniform and bool(material.retardation_times(plan.effects)))
+    """dt = "auto" runs, checked by step doubling (not frozen plans: a fit's forward map must
+    keep one step plan)."""
+    return plan.tolerance is not None and plan.frozen_steps is None and plan.method in ("semi-implicit",
+                                                                                         "quasi-static")
+
+
+def doubling_order(plan) -> int:
+    """Convergence order the step-doubling estimate assumes: 2 quasi-static (measured on two-layer
+    bodies), 1 with inertia (the momentum step; measured on the bias grid)."""
+    return 1 if plan.inertia else 2
 
 
 def halved(segs) -> tuple:

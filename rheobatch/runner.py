@@ -19,7 +19,7 @@ import numpy as np
 from ._cache import one_blas_thread
 from .errors import InputError, SimulationError
 from .models import Material
-from .plan import MAX_DOUBLINGS, halved, needs_doubling
+from .plan import MAX_DOUBLINGS, doubling_order, halved, needs_doubling
 from .result import BatchResult
 from .solvers import common
 
@@ -146,24 +146,30 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
 
 
 def _doubled(plan, mat, segs, bal, stepped, stats, f_out, u_out):
-    """Halve every step until the force history moves by less than 3 x the tolerance (the
-    scheme is second order there, so the finer run's error is a third of the change; measured
-    on two-layer bodies).  Keeps the finest run in f_out, u_out."""
+    """Halve every step until the support-force history moves by at most the tolerance times
+    (2^p - 1) (the finer run's error for a scheme of order p).  Keeps the finest run in f_out,
+    u_out and returns its steps, stats and record."""
     axis = plan.scene.boundary.axis
     d = plan.mesh.dim
     total = lambda f: f.reshape(len(f), -1, d)[:, :, axis].sum(axis=1)  # noqa: E731
-    est = math.inf
+    p = doubling_order(plan)
+    tol = plan.tolerance
+    est, prev = math.inf, 0.0  # no shrink can be seen after the first halving
     for k in range(1, MAX_DOUBLINGS + 1):
         segs = halved(segs)
         f2, u2 = np.zeros_like(f_out), np.zeros_like(u_out)
         stats = stepped(mat, segs, bal, f2, u2)
         a, b = total(f_out), total(f2)
-        est = float(np.max(np.abs(b - a)) / max(np.max(np.abs(b)), 1e-300) / 3.0)
+        est = float(np.max(np.abs(b - a)) / max(np.max(np.abs(b)), 1e-300) / (2**p - 1))
         f_out[...], u_out[...] = f2, u2
-        if est <= plan.tolerance:
+        # Richardson holds only once the runs converge: a change that did not shrink since the
+        # last halving is pre-asymptotic (the graded start's and the coarse steps' errors can
+        # cancel; measured 5 x underestimates on the bias grid), unless it is far below tol
+        if est <= tol and (est <= tol / 10 or est <= 0.75 * prev):
             break
+        prev = est
     grading = dict(_grading(plan, mat, segs), error_estimate=est, doublings=k,
-                   error_check="step doubling (Richardson, second order)")
+                   error_check=f"step doubling (order {p})")
     return segs, stats, grading
 
 

@@ -9,7 +9,7 @@ from rheobatch import plan
 from rheobatch.simulate import simulate
 
 from .conftest import rel_err
-from .golden import (BIAS_POINTS, LAYERS, bias_point_scene, layered_scene, load_bias_points_reference,
+from .golden import (LAYERS, bias_point_scene, layered_scene, load_bias_points_reference,
                      load_layered_reference)
 
 
@@ -31,10 +31,12 @@ def test_paper_cases_reach_the_tolerance(case, tol, paper_refs):
     ref = paper_refs[case]
     err = force_error(res, ref.times, ref.total_fy)
     assert err <= tol, err
-    # the estimate written to run.json is of the right size: neither far below the error
-    # (it would hide it) nor far above (it would make users ask for needless steps)
-    est = plan.prepare(sc).error_estimate(sc.material)
-    assert err / 10 <= est <= tol, (err, est)
+    # the step-doubling estimate written to run.json is of the right size: neither far below
+    # the error (it would hide it) nor far above (it would make users ask for needless steps)
+    g = res.extra["graded_start"]
+    assert g["doublings"] >= 1 and g["error_check"] == "step doubling (order 1)"
+    # (below 2e-6 the reference's own error, rtol 1e-7, dominates the measured one)
+    assert g["error_estimate"] <= tol and (err < 2e-6 or g["error_estimate"] >= err / 10), (err, g["error_estimate"])
 
 
 def test_a_looser_tolerance_takes_fewer_steps():
@@ -43,15 +45,23 @@ def test_a_looser_tolerance_takes_fewer_steps():
     assert steps[0] > steps[1] > steps[2], steps
 
 
-@pytest.mark.skipif(not BIAS_POINTS.exists(), reason="python -m tests.golden bias makes the reference")
-def test_bias_grid_points_reach_the_tolerance():
+@pytest.mark.parametrize("tol", [1e-3, 1e-4])
+def test_bias_grid_points_reach_the_tolerance(tol):
     """20 random points of the bias study's grid (E 4-16 Pa, c1 2-20 Pa*s, c2 20-640 Pa*s,
-    nu 0.3-0.49, all three phase lengths): the default tolerance 1e-4 holds at every one."""
-    errs = []
+    nu 0.3-0.49, all three phase lengths): the tolerance holds at every one.  The step rule
+    alone misses it by up to 46 x here (a soft body rings after the release); the step
+    doubling that checks every auto run catches that."""
+    errs, ests = [], []
     for ref in load_bias_points_reference():
-        sc = bias_point_scene(ref["point"]).replace(integrator={"dt": "auto", "tolerance": 1e-4})
-        errs.append(force_error(simulate(sc), ref["t"], ref["total_fy"]))
-    assert max(errs) <= 1e-4, np.round(np.array(errs) / 1e-4, 2)
+        sc = bias_point_scene(ref["point"]).replace(integrator={"dt": "auto", "tolerance": tol})
+        res = simulate(sc)
+        errs.append(force_error(res, ref["t"], ref["total_fy"]))
+        ests.append(res.extra["graded_start"]["error_estimate"])
+    assert max(errs) <= tol, np.round(np.array(errs) / tol, 2)
+    # the estimate follows the error where the error matters: within 6 x (measured 4.8 x at
+    # tolerance 1e-3, 1.1 x at 1e-4)
+    big = np.array(errs) > tol / 10
+    assert np.all(np.array(ests)[big] >= np.array(errs)[big] / 6), (errs, ests)
 
 
 @pytest.mark.parametrize("inertia", [True, False], ids=["inertia", "quasi-static"])
@@ -67,11 +77,8 @@ def test_layered_bodies_reach_the_tolerance(body, inertia):
     err = force_error(res, ref_t, ref_f)
     assert err <= 1e-4, err
     g = res.extra["graded_start"]
-    if inertia:
-        assert "doublings" not in g
-    else:
-        assert g["doublings"] >= 1 and g["error_check"].startswith("step doubling")
-        assert err / 10 <= g["error_estimate"] <= 1e-4, (err, g["error_estimate"])
+    assert g["doublings"] >= 1 and g["error_check"] == f"step doubling (order {1 if inertia else 2})"
+    assert g["error_estimate"] <= 1e-4 and (err <= 1e-5 or g["error_estimate"] >= err / 3), (err, g["error_estimate"])
 
 
 def test_tolerance_outside_the_validated_range_is_refused():
