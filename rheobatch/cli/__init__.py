@@ -14,6 +14,7 @@ from ..errors import EstimateError, InputError, Interrupted, SimulationError
 from .fit import fit_cmd
 from .identify import identify_cmd
 from .simulate import simulate_cmd
+from .summary import summary_cmd
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -25,6 +26,7 @@ def cli():
 cli.add_command(simulate_cmd)
 cli.add_command(identify_cmd)
 cli.add_command(fit_cmd)
+cli.add_command(summary_cmd)
 
 try:  # command groups that need optional extras register themselves only when importable
     from .sweep import study_cmd, sweep_cmd
