@@ -12,9 +12,10 @@ from .scene import MATERIAL_KEYS  # noqa: F401
 
 
 def simulate_batch(scene, params: list, threads: int | None = 1, store_u: bool = False):
-    """Run `scene` once per parameter set: a dict of base material values (E, c1, c2, poisson,
-    density; layers and regions inherit what they do not set) or a models.Material.  Failed
-    sets (unstable, inverted element) are marked in the result's ok / errors."""
+    """Run `scene` once per parameter set: a dict of base material values (E [Pa], c1 [Pa*s],
+    c2 [Pa*s], poisson, density [kg/m^3]; layers and regions inherit what they do not set) or a
+    models.Material -> BatchResult (times [s], forces [N], u_final [m]).  Failed sets
+    (unstable, inverted element) are marked in the result's ok / errors."""
     if not params:
         raise InputError("params", "need at least one parameter set")
     mats = [p if isinstance(p, Material) else scene.material_with(p) for p in params]

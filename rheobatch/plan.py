@@ -67,6 +67,11 @@ class PhaseSpec:
 
 @dataclass(frozen=True, eq=False)
 class RunPlan:
+    """What a run of a scene does, prepared once for any number of materials: the integrator
+    (method), the phases and their steps [s], the record times `times` [s] (0 first), the
+    support and plate DOFs, the coarse step dt_requested [s] (under dt = "auto" the one chosen
+    for `tolerance`, the relative force error the steps aim at) and notes on what was changed."""
+
     scene: object  # rheobatch.scene.Scene
     method: str  # closed-form | semi-implicit | quasi-static | explicit | reference
     inertia: bool
@@ -84,17 +89,21 @@ class RunPlan:
 
     @property
     def mesh(self):
+        """The scene's mesh (coordinates [m])."""
         return self.scene.mesh
 
     @property
     def effects(self):
+        """The effects the scene simulates (inertia, dashpots, constraints)."""
         return self.scene.effects
 
     @property
     def elem_region(self) -> np.ndarray:
+        """(n_elem,) region index of each element."""
         return self.scene.elem_region
 
     def bc_key(self) -> str:
+        """Identifies the boundary conditions, for caches kept with the mesh."""
         return self.scene.boundary.key()
 
     def steps_for(self, material: Material) -> tuple:
@@ -352,7 +361,7 @@ def resolve_method(scene, method: str | None = None) -> tuple[str, bool, list[st
 
 # ------------------------------------------------------------------ the plan
 def prepare(scene, method: str | None = None, dt: float | None = None) -> RunPlan:
-    """The run plan of a scene (method and dt override the scene's integrator)."""
+    """The run plan of a scene (method and dt [s] override the scene's integrator)."""
     method, inertia, notes = resolve_method(scene, method)
     dt = scene.integrator.dt if dt is None else dt
     tolerance = None

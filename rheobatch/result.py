@@ -55,13 +55,17 @@ class SimResult:
 
     @property
     def normal(self) -> np.ndarray:
+        """The same as fy: (nt, nb) normal support force [N], > 0 in compression."""
         return self.fy
 
     @property
     def total_fy(self) -> np.ndarray:
+        """(nt,) total normal support force [N] (the sum of fy over the support nodes)."""
         return self.fy.sum(axis=1)
 
     def meta(self) -> dict:
+        """The run's record for run.json: method, solver, effects, dt [s], steps, wall_time_s [s],
+        phases, notes, warnings, push axis and direction."""
         return dict(method=self.method, solver=self.solver, effects=self.effects, dt=self.dt, steps=self.steps,
                     wall_time_s=self.wall_time, phases=self.phases, dt_crit=self.dt_crit, notes=self.notes,
                     warnings=self.warnings, push_axis="xyz"[self.axis], push_direction=self.direction, **self.extra)
@@ -103,6 +107,7 @@ class BatchResult:
         return self.forces.shape[0]
 
     def single(self, i: int) -> SimResult:
+        """Set i as a SimResult (forces [N], u_final [m]); wall_time is the batch's mean per set."""
         return SimResult(times=self.times, bottom_nodes=self.bottom_nodes, forces=self.forces[i],
                          u_final=self.u_final[i],
                          displacements=None if self.displacements is None else self.displacements[i],

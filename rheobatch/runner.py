@@ -41,9 +41,10 @@ def solver_for(plan, materials) -> str:
 
 def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u: bool | None = None,
         extrapolate: bool = True, fail: str = "raise") -> BatchResult:
-    """Run the plan once per material (default: the scene's).  store_u: keep the displacement
-    history (default: the scene's output.displacements).  fail = "raise" raises the first
-    failed set's reason (SimulationError); "record" marks it not ok in the result."""
+    """Run the plan once per material (default: the scene's) -> BatchResult (times [s],
+    forces [N], u_final [m]).  store_u: keep the displacement history [m] (default: the
+    scene's output.displacements).  fail = "raise" raises the first failed set's reason
+    (SimulationError); "record" marks it not ok in the result."""
     t0 = time.perf_counter()
     sc = plan.scene
     materials = [sc.material] if materials is None else list(materials)

@@ -156,6 +156,11 @@ class Boundary:
 
 @dataclass(frozen=True, eq=False)
 class Scene:
+    """A validated scene, in SI units: mesh (coordinates [m]), boundary, regions and material
+    (moduli [Pa], viscosities [Pa*s], density [kg/m^3]), protocol (depth [m], t_push, t_keep,
+    t_release [s]), effects, integrator (dt [s] or "auto"), output (dt [s]).  `raw` is the
+    resolved scene dict (defaults filled), the record written to run.json."""
+
     raw: dict  # fully resolved nested dict (defaults filled); the record of the scene
     mesh: Mesh = field(repr=False)
     boundary: Boundary = field(repr=False)
@@ -169,9 +174,11 @@ class Scene:
     warnings: tuple = ()  # one-line warnings about the input (mesh import, locking)
 
     def to_dict(self) -> dict:
+        """A copy of the resolved scene dict (SI units), which from_dict accepts."""
         return copy.deepcopy(self.raw)
 
     def to_json(self) -> str:
+        """The resolved scene dict as JSON (sorted keys)."""
         return json.dumps(self.raw, sort_keys=True)
 
     def replace(self, **sections) -> "Scene":
@@ -427,7 +434,8 @@ def _merged(base: dict, item: dict) -> dict:
 
 def from_dict(d: dict, base_dir: str | os.PathLike | None = None) -> Scene:
     """Validate a scene dict and build the Scene.  A relative mesh.file resolves against
-    base_dir (the scene file's folder; default the working folder)."""
+    base_dir (the scene file's folder; default the working folder).  Values are SI: lengths
+    [m], times [s], moduli [Pa], viscosities [Pa*s], density [kg/m^3]."""
     r = resolve(d)
     ms, bd, mat, pr, eff, it, outp = (r[s] for s in ("mesh", "boundary", "material", "protocol", "effects",
                                                       "integrator", "output"))
@@ -645,7 +653,8 @@ def read_toml(path, what: str = "scene file") -> dict:
 
 
 def load(path) -> Scene:
-    """Read and validate a scene TOML file (a relative mesh.file is relative to its folder)."""
+    """Read and validate a scene TOML file (a relative mesh.file is relative to its folder).
+    Values are SI: lengths [m], times [s], moduli [Pa], viscosities [Pa*s], density [kg/m^3]."""
     return from_dict(read_toml(path), base_dir=Path(path).parent)
 
 
@@ -670,5 +679,6 @@ def preset_dict(name: str) -> dict:
 
 
 def preset(name: str) -> Scene:
-    """The paper's Table 1 cases (t_r = t_k, rho = 1000 kg/m^3, inertia on)."""
+    """The paper's Table 1 cases, "paper-case-1" and "paper-case-2" (t_r = t_k, density
+    1000 [kg/m^3], inertia on); case 1: E = 8 [Pa], c1 = 5 [Pa*s], c2 = 40 [Pa*s]."""
     return from_dict(preset_dict(name))

@@ -228,9 +228,9 @@ def test_more_reasons_than_shown_are_counted(tmp_path):
         .to_parquet(d / "results" / "chunk-00000.parquet", index=False)
     lines = format_summary(summarize(d))
     assert lines[3] == "closed-form failure reasons (28 rows, 7 distinct):"
-    assert lines[4:10] == ["      7  failed: alpha broke", "      6  failed: beta broke", "      5  failed: gamma broke",
-                           "      4  failed: delta broke", "      3  failed: epsilon broke",
-                           "         ... and 2 more reasons (3 rows)"]
+    assert lines[4:10] == ["      7  failed: alpha broke", "      6  failed: beta broke",
+                           "      5  failed: gamma broke", "      4  failed: delta broke",
+                           "      3  failed: epsilon broke", "         ... and 2 more reasons (3 rows)"]
     assert "fit" not in summarize(d)["methods"]
 
 

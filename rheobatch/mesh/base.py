@@ -62,22 +62,27 @@ class Mesh:
     # ------------------------------------------------------------ sizes
     @property
     def dim(self) -> int:
+        """2 (triangles, plane strain) or 3 (tetrahedra)."""
         return self.coords.shape[1]
 
     @property
     def n_nodes(self) -> int:
+        """Number of nodes."""
         return self.coords.shape[0]
 
     @property
     def n_elem(self) -> int:
+        """Number of elements."""
         return self.conn.shape[0]
 
     @property
     def n_dof(self) -> int:
+        """Number of degrees of freedom (n_nodes * dim), node-major."""
         return self.n_nodes * self.dim
 
     @property
     def n_strain(self) -> int:
+        """Number of strain components per element (3 in 2D, 6 in 3D)."""
         return len(STRAIN_W[self.dim])
 
     def extent(self, axis: int = 1) -> float:
@@ -110,6 +115,7 @@ class Mesh:
 
     # ------------------------------------------------------------ sets
     def node_set(self, name: str) -> np.ndarray:
+        """Sorted node indices of a named set; KeyError naming the sets the mesh has."""
         if name not in self.node_sets:
             have = ", ".join(sorted(self.node_sets)) or "none"
             raise KeyError(f"no node set {name!r} (the mesh has: {have})")
@@ -124,6 +130,7 @@ class Mesh:
 
     @property
     def top_nodes(self) -> np.ndarray:
+        """The "top" node set (or the nodes at maximum y when the mesh has none)."""
         if "top" in self.node_sets:
             return self.node_sets["top"]
         return self._side(1, "max")

@@ -42,7 +42,8 @@ def box3d(nx: int, ny: int, nz: int, hx: float, hy: float, hz: float) -> Mesh:
 
 
 def rect2d(nx: int, ny: int, hx: float, hy: float, diagonal: str = "up", thickness: float = 1.0) -> Mesh:
-    """nx x ny nodes, every square cut into 2 triangles (diagonal 'up' = (0,0)-(1,1), 'down' = (1,0)-(0,1))."""
+    """nx x ny nodes at spacing (hx, hy) [m], every square cut into 2 triangles (diagonal 'up' =
+    (0,0)-(1,1), 'down' = (1,0)-(0,1)); thickness [m] for plane strain."""
     i, j = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
     coords = np.zeros((nx * ny, 2))
     ids = (i + nx * j).ravel()

@@ -29,6 +29,10 @@ UNITS = {"E": "Pa", "c1": "Pa*s", "c2": "Pa*s", "c": "Pa*s", "poisson": "-"}
 
 @dataclass(frozen=True)
 class Branch:
+    """One parallel branch of a body: `kind` (three-element, spring, dashpot, voigt, maxwell),
+    its `values` in the order of KINDS[kind] (moduli E [Pa], viscosities c1, c2, c [Pa*s]) and
+    its Poisson ratio (dimensionless; it splits each parameter into the two Lame modes)."""
+
     kind: str
     values: tuple  # in the order of KINDS[kind]
     poisson: float
@@ -42,12 +46,17 @@ class Branch:
 
     @classmethod
     def three_element(cls, E: float, c1: float, c2: float, poisson: float) -> "Branch":
+        """The paper's element: spring E [Pa] and dashpot c1 [Pa*s] in parallel, in series with
+        dashpot c2 [Pa*s]."""
         return cls("three-element", (E, c1, c2), poisson)
 
     def get(self, name: str) -> float:
+        """The value of one parameter by name (E [Pa]; c1, c2, c [Pa*s])."""
         return self.values[KINDS[self.kind].index(name)]
 
     def replace(self, **values) -> "Branch":
+        """A copy with some parameters (or the Poisson ratio) changed; KeyError for a name the
+        kind does not have."""
         poisson = values.pop("poisson", self.poisson)
         v = dict(zip(KINDS[self.kind], self.values))
         for k, x in values.items():
@@ -77,6 +86,7 @@ class Branch:
         return v[0], 0.0, v[1]  # maxwell
 
     def has_state(self, effects: Effects | None = None) -> bool:
+        """Whether the branch carries internal variables (it has a series dashpot under `effects`)."""
         return math.isfinite(self.moduli(effects)[2])
 
     def retardation_time(self, effects: Effects | None = None) -> float | None:

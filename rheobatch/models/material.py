@@ -21,6 +21,9 @@ from .exact import N_COEF, lame, step_coefficients
 
 @dataclass(frozen=True)
 class RegionMaterial:
+    """The material of one region: its parallel branches (Branch, moduli [Pa], viscosities
+    [Pa*s]) and its density [kg/m^3]."""
+
     branches: tuple  # of Branch
     density: float  # [kg/m^3]
 
@@ -33,20 +36,27 @@ class RegionMaterial:
 
 @dataclass(frozen=True)
 class Material:
+    """The material of a body: one RegionMaterial per region (branches with moduli [Pa] and
+    viscosities [Pa*s], density [kg/m^3]), in the order of the scene's regions."""
+
     regions: tuple  # of RegionMaterial, in the order of the plan's regions
 
     @classmethod
     def three_element(cls, E: float, c1: float, c2: float, poisson: float, density: float = 1000.0,
                       n_regions: int = 1) -> "Material":
+        """A body of one three-element branch: E [Pa], c1 [Pa*s], c2 [Pa*s], Poisson ratio,
+        density [kg/m^3], the same in each of n_regions regions."""
         r = RegionMaterial((Branch.three_element(E, c1, c2, poisson),), float(density))
         return cls((r,) * n_regions)
 
     @property
     def uniform(self) -> bool:
+        """Whether every region has the same material."""
         return all(r == self.regions[0] for r in self.regions)
 
     @property
     def n_branches(self) -> int:
+        """The most branches any region has."""
         return max(len(r.branches) for r in self.regions)
 
     def poisson(self) -> float | None:
@@ -55,9 +65,11 @@ class Material:
         return nus.pop() if len(nus) == 1 else None
 
     def is_three_element(self) -> bool:
+        """Whether every region is one three-element branch (the closed-form estimator's model)."""
         return all(len(r.branches) == 1 and r.branches[0].kind == "three-element" for r in self.regions)
 
     def density(self) -> np.ndarray:
+        """(n_region,) density of each region [kg/m^3]."""
         return np.array([r.density for r in self.regions])
 
     def slots(self, effects: Effects) -> tuple[np.ndarray, int]:
@@ -94,6 +106,7 @@ class Material:
         return np.ascontiguousarray(np.moveaxis(c, 0, -1))
 
     def retardation_times(self, effects: Effects) -> list[float]:
+        """The Voigt retardation times [s] (c1 / E of a three-element branch) of every branch that has one."""
         return [t for r in self.regions for b in r.branches if (t := b.retardation_time(effects)) is not None]
 
     def balance_for(self, effects: Effects, inertia: bool, dt: float) -> str:
