@@ -82,6 +82,10 @@ POINT_BYTES, AXIS_BYTES = 120, 45
 
 @dataclass(frozen=True)
 class Spec:
+    """A checked study spec: name, seed, chunk (points per chunk), the base scene dict (SI
+    units), the grid points ({"section.key": value}), the [identify] and [noise] settings
+    and the raw spec (for the digest and spec.json)."""
+
     name: str
     seed: int
     chunk: int
@@ -94,10 +98,12 @@ class Spec:
 
     @property
     def digest(self) -> str:
+        """Hash of the raw spec: a rerun resumes only a sweep of the same digest."""
         return hashlib.sha256(json.dumps(self.raw, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
     @property
     def n_chunks(self) -> int:
+        """Number of chunks (ceil(points / chunk))."""
         return math.ceil(len(self.points) / self.chunk)
 
 
@@ -203,6 +209,7 @@ def _check_axis_types(name: str, dotted: str, values: list) -> None:
 
 
 def load_spec(path, max_rows: int | None = None) -> Spec:
+    """Read and check a study spec TOML (see the module docstring); InputError names the key."""
     return spec_from_dict(read_toml(path, "study spec"), max_rows=max_rows)
 
 
@@ -267,6 +274,8 @@ def _human_bytes(b: float) -> str:
 
 
 def spec_from_dict(raw: dict, max_rows: int | None = None) -> Spec:
+    """Check a study spec dict and build its grid points; a spec with more rows than
+    max_rows (default: [study] max_rows, else 1,000,000) is refused before it is built."""
     for k in raw:
         if k not in SPEC_SECTIONS:
             raise InputError(k, f"unknown section (allowed: {', '.join(sorted(SPEC_SECTIONS))})")
@@ -929,4 +938,5 @@ def _run_dask(spec, todo, scheduler, workers, finished):
 
 
 def read_results(out: Path) -> pd.DataFrame:
+    """Every finished chunk of the sweep in `out` as one table (relative errors err_* as fractions)."""
     return pd.read_parquet(Path(out) / "results")

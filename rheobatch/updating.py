@@ -71,6 +71,12 @@ class Data:
 
 @dataclass
 class FitOptions:
+    """What the fit uses and how: forces (nodes, total or none), displacements (final,
+    surface or none), noise levels sigma_force [N], sigma_force_rel (fraction of the
+    reading), sigma_disp [m] (None: estimated from the residuals), parameters to fix and
+    a start (by name, in their units: [Pa], [Pa*s]), the integrator, threads and the seed
+    of the start search."""
+
     forces: str = "nodes"  # nodes | total | none
     displacements: str = "final"  # final | surface | none
     sigma_force: float | None = None  # [N]
@@ -85,6 +91,11 @@ class FitOptions:
 
 @dataclass
 class FitResult:
+    """The fitted parameters by name (values, stderr: moduli [Pa], viscosities [Pa*s],
+    Poisson ratios; `units` gives each), their correlation, the identifiability verdict and
+    poorly determined directions, the noise levels used (sigma_force [N], sigma_disp [m]),
+    chi2, residual RMS per data group and phase, cost and wall_time_s [s]."""
+
     values: dict
     stderr: dict
     correlation: np.ndarray
@@ -111,6 +122,7 @@ class FitResult:
 
     @property
     def ok(self) -> bool:
+        """Whether every fitted parameter is identifiable from the data."""
         return all(self.identifiable.values())
 
     def aic_bic(self) -> tuple[float, float]:
@@ -255,7 +267,8 @@ def observed_for(scene, data: Data, opts: FitOptions, fm_plan_times=None) -> Obs
 
 
 def fit(scene, data: Data, opts: FitOptions | None = None) -> FitResult:
-    """Fit the scene's material parameters to the data."""
+    """Fit the scene's material parameters to the data (times [s], forces [N], displacements
+    [m]) -> FitResult: moduli [Pa], viscosities [Pa*s] and Poisson ratios, by name."""
     t_start = time.perf_counter()
     opts = opts or FitOptions()
     ob = observed_for(scene, data, opts)

@@ -70,9 +70,11 @@ def check_data(times, fy, t_push: float, t_keep: float):
 
 def identify(times, fy, u_final, mesh, t_push: float, t_keep: float, settings: Settings | None = None,
              nodes: np.ndarray | None = None, boundary=None) -> Estimate:
-    """Identify E, c1, c2 and Poisson ratio.  fy: (nt, nb) normal forces at `nodes`
-    (default: the support's nodes), > 0 in compression.  boundary: the scene's Boundary
-    (support, plate, push axis); default the mesh's bottom and top sets, pushed along y.
+    """Identify E [Pa], c1 [Pa*s], c2 [Pa*s] and Poisson ratio -> Estimate.  times (nt,) [s];
+    fy: (nt, nb) normal forces [N] at `nodes` (default: the support's nodes), > 0 in
+    compression; u_final (n_nodes, dim) [m]; t_push, t_keep: phase durations [s].
+    boundary: the scene's Boundary (support, plate, push axis); default the mesh's bottom
+    and top sets, pushed along y.
 
     Raises InputError (bad data or windows), NotIdentifiable (the data do not determine the
     lambda2 / mu2 split or a fit is singular) or ImplausibleEstimate (an answer outside
@@ -264,7 +266,8 @@ def _ratio(alpha, A, theta2, a, b, t_push, t1, t2):
 
 
 def identify_observations(obs, settings: Settings | None = None) -> Estimate:
-    """identify() on an io.Observations (simulate output folder or measured data)."""
+    """identify() on an io.Observations (simulate output folder or measured data) -> Estimate
+    of E [Pa], c1 [Pa*s], c2 [Pa*s] and Poisson ratio."""
     checks.three_element_only(obs.scene)
     pr = obs.scene.protocol
     est = identify(obs.times, obs.fy, obs.u_final, obs.scene.mesh, pr.t_push, pr.t_keep, settings, nodes=obs.nodes,

@@ -90,6 +90,10 @@ def _number(v) -> bool:
 
 @dataclass
 class Estimate:
+    """The closed-form estimator's answer: values and stderr by name (E [Pa], c1 [Pa*s],
+    c2 [Pa*s], gamma, alpha [1/s], lambda2 [Pa*s], mu2 [Pa*s], r), diagnostics (fit windows
+    [s], residual RMS, condition number of the lambda2 / mu2 split) and warnings."""
+
     values: dict  # E [Pa], c1 [Pa*s], c2 [Pa*s], gamma [-], alpha [1/s], lambda2, mu2 [Pa*s], r [-]
     stderr: dict
     diagnostics: dict = field(default_factory=dict)
@@ -101,6 +105,7 @@ class Estimate:
                 for k in PARAMS if k in truth}
 
     def as_row(self) -> dict:
+        """One flat row: <name>_hat, <name>_se (units as in values), diag_<key>, warnings."""
         row = {f"{k}_hat": v for k, v in self.values.items()}
         row.update({f"{k}_se": v for k, v in self.stderr.items()})
         row.update({f"diag_{k}": v for k, v in self.diagnostics.items() if np.isscalar(v)})
