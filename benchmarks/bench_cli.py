@@ -41,7 +41,7 @@ def rheobatch_exe() -> list[str]:
 
 
 def run_once(argv: list[str]) -> tuple[float, float, int]:
-    """(wall seconds, peak RSS in MB, exit code) of one process."""
+    """(wall seconds, peak RSS in MiB, exit code) of one process."""
     t0 = time.perf_counter()
     p = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     if hasattr(os, "wait4"):
@@ -73,7 +73,7 @@ def import_profile(argv: list[str], top: int = 12) -> tuple[list[tuple[str, floa
     """([(top-level package, seconds, modules)], total seconds) of the imports of a run under
     python -X importtime.  Each module's own time (without the modules it imports) goes to its
     top-level package, so the numbers add up and nothing is counted twice."""
-    r = subprocess.run(argv, capture_output=True, text=True)
+    r = subprocess.run(argv, capture_output=True, text=True, check=False)  # a failing run still shows its imports
     cost: dict[str, list] = {}
     for line in r.stderr.splitlines():
         if not line.startswith("import time:") or line.count("|") != 2:
@@ -125,13 +125,13 @@ def main() -> int:
     load1 = os.getloadavg() if hasattr(os, "getloadavg") else None
 
     base = rows[0]["best"]
-    lines = [f"# rheobatch CLI start-up: whole processes, best of {a.n} after a warm-up "
-             f"(python benchmarks/bench_cli.py -n {a.n})",
-             f"# {platform.python_implementation()} {platform.python_version()}, {platform.machine()}, "
-             f"{os.cpu_count()} CPUs" + (f", load average {load0[0]:.2f} before, {load1[0]:.2f} after"
-                                         if load0 else ""),
-             f"# {'command':<58} {'best [s]':>9} {'median [s]':>11} {'ratio':>6} {'+ [s]':>7} {'RSS [MB]':>9}"
-             f"  exit  target"]
+    load = f", load average {load0[0]:.2f} before, {load1[0]:.2f} after" if load0 else ""
+    lines = [(f"# rheobatch CLI start-up: whole processes, best of {a.n} after a warm-up "
+              f"(python benchmarks/bench_cli.py -n {a.n})"),
+             (f"# {platform.python_implementation()} {platform.python_version()}, {platform.machine()}, "
+              f"{os.cpu_count()} CPUs{load}"),
+             (f"# {'command':<58} {'best [s]':>9} {'median [s]':>11} {'ratio':>6} {'+ [s]':>7} {'RSS [MiB]':>9}"
+              "  exit  target")]
     for r in rows:
         over = r["best"] - base
         target = ""
