@@ -1,53 +1,267 @@
-import xml.etree.ElementTree as ET
+"""Reports: every figure readable (no text outside the figure or on top of another), the
+content each figure claims (normal forces along the push axis, phase boundaries, heat-map
+cells, Pareto legend), the identification table, and the fit report's residuals."""
+import json
+import re
+import shutil
 
+import numpy as np
+import pandas as pd
 import pytest
 
-from rheobatch.studies import load_study, run_accuracy
+from rheobatch import figures as fg
+from rheobatch import io
 from rheobatch.sweep import run_sweep, spec_from_dict
 
 from .cli_helpers import run_cli
-from .test_studies import SPECS, TINY_BASE
+from .test_studies import TINY_BASE
 
-PNG = b"\x89PNG\r\n\x1a\n"
+SMALL = """[mesh]
+nodes = [3, 3, 3]
+spacing = [0.02, 0.02, 0.02]
+[material]
+E = 300.0
+c1 = 200.0
+c2 = 500.0
+poisson = 0.35
+[protocol]
+depth = 0.01
+t_push = 4.0
+t_keep = 3.0
+t_release = 3.0
+[effects]
+inertia = false
+[output]
+dt = 0.5
+"""
+# pushed along x, and a body the closed-form estimator refuses (not three-element)
+SIDEWAYS = """[mesh]
+nodes = [3, 3, 3]
+spacing = [0.02, 0.02, 0.02]
+[boundary]
+support = { axis = "x", side = "min" }
+plate = { axis = "x", side = "max" }
+[material]
+poisson = 0.3
+[[material.branches]]
+kind = "maxwell"
+E = 300.0
+c = 500.0
+[[material.branches]]
+kind = "spring"
+E = 100.0
+[protocol]
+depth = 0.005
+t_push = 4.0
+t_keep = 3.0
+t_release = 3.0
+[effects]
+inertia = false
+[output]
+dt = 0.5
+"""
 
 
-def assert_png(path):
-    assert path.exists(), path
-    data = path.read_bytes()
-    assert data[:8] == PNG and len(data) > 1000
-    import matplotlib.image as mpimg
-    img = mpimg.imread(path)
-    assert img.shape[0] > 100 and img.shape[1] > 100
+def _collector(saved: dict):
+    def hook(fig, path):
+        # the report is written into a sibling .NAME.tmp-* folder and swapped in as NAME
+        m = re.match(r"\.(.+)\.tmp-", path.parent.name)
+        fig.layout_checked = fg.layout_problems(fig, draw=False)  # on the drawing just written
+        saved[(m.group(1) if m else path.parent.name, path.name)] = fig
+    return hook
+
+
+@pytest.fixture
+def figs(monkeypatch):
+    """{(report folder name, figure file name): figure} of every figure saved while the test runs."""
+    saved = {}
+    monkeypatch.setattr(fg, "SAVE_HOOKS", [_collector(saved)])
+    return saved
+
+
+def _simulate(capsys, tmp, name, text):
+    (tmp / f"{name}.toml").write_text(text)
+    code, _, err = run_cli(capsys, "simulate", tmp / f"{name}.toml", "--out", tmp / name)
+    assert code == 0, err
+    return tmp / name
 
 
 @pytest.fixture(scope="module")
-def sim(case2_dir, tmp_path_factory):
-    import shutil
-    out = tmp_path_factory.mktemp("r") / "sim"
-    shutil.copytree(case2_dir, out)  # the report writes into the folder
+def case1_dir(tmp_path_factory):
+    from rheobatch.cli import main
+    out = tmp_path_factory.mktemp("sim") / "case1"
+    assert main(["simulate", "--preset", "paper-case-1", "--out", str(out)]) == 0
     return out
 
 
-def test_simulation_report(sim, capsys):
-    code, out, err = run_cli(capsys, "report", sim)
-    assert code == 0, err
-    for name in ("fig4_deformed.png", "fig5_displacements.png", "fig6_bottom_forces.png"):
-        assert_png(sim / "report" / name)
-    md = (sim / "report" / "report.md").read_text()
-    assert "fig6_bottom_forces.png" in md and "Peak total bottom force" in md
-
-
-def test_sweep_and_accuracy_reports(tmp_path, capsys):
-    spec = spec_from_dict({"study": {"name": "r", "seed": 1, "chunk": 4}, "base": TINY_BASE,
-                           "grid": {"axes": {"E": [200.0, 300.0], "c2": [400.0, 500.0]}},
+@pytest.fixture(scope="module")
+def sweep_dir(tmp_path_factory):
+    """Three grid axes (the third is aggregated) and two noise levels."""
+    out = tmp_path_factory.mktemp("sw") / "s"
+    spec = spec_from_dict({"study": {"name": "r", "seed": 1, "chunk": 8}, "base": TINY_BASE,
+                           "grid": {"axes": {"E": [200.0, 300.0, 400.0], "c2": [400.0, 500.0],
+                                             "t_keep": [4.0, 60.0]}},
                            "noise": {"replicates": 3, "force_rel": [0.0, 0.01]}})
-    run_sweep(spec, tmp_path / "s")
-    assert run_cli(capsys, "report", tmp_path / "s")[0] == 0
-    assert_png(tmp_path / "s" / "report" / "bias_heatmap.png")
-    assert_png(tmp_path / "s" / "report" / "noise_box.png")
-    run_accuracy(load_study(SPECS / "accuracy-tiny.toml"), tmp_path / "a")
-    assert run_cli(capsys, "report", tmp_path / "a")[0] == 0
-    assert_png(tmp_path / "a" / "report" / "pareto.png")
+    run_sweep(spec, out)
+    return out
+
+
+@pytest.fixture(scope="module")
+def reports(case1_dir, case2_dir, sweep_dir, tmp_path_factory):
+    """The reports of both paper cases and of a sweep (made once: figures are the slow part),
+    with every figure they saved: (report root, {(name, figure file): figure})."""
+    from rheobatch.cli import main
+    root = tmp_path_factory.mktemp("rep")
+    saved = {}
+    old = fg.SAVE_HOOKS
+    fg.SAVE_HOOKS = [_collector(saved)]
+    try:
+        for src, name in ((case1_dir, "case1"), (case2_dir, "case2"), (sweep_dir, "sweep")):
+            assert main(["report", str(src), "--out", str(root / name)]) == 0
+    finally:
+        fg.SAVE_HOOKS = old
+    return root, saved
+
+
+def _scale(label: str) -> float:
+    """The factor of an axis label's SI-prefixed unit: "total [mN]" -> 1e-3."""
+    unit = label[label.index("[") + 1:label.index("]")]
+    return {"N": 1.0, "mN": 1e-3, "µN": 1e-6, "nN": 1e-9}[unit]
+
+
+def _vlines(ax):
+    """x positions of the vertical lines drawn on ax."""
+    out = []
+    for ln in ax.lines:
+        x = np.asarray(ln.get_xdata(), float)
+        if len(x) == 2 and x[0] == x[1] and ln.get_transform() != ax.transData:
+            out.append(float(x[0]))
+    return sorted(out)
+
+
+def test_layout_check_finds_clipped_and_overlapping_text():
+    fig, ax = fg.figure(size=(3, 2))
+    ax = ax[0, 0]
+    ax.set_title("a title")
+    assert fg.layout_problems(fig) == []
+    ax.text(1.3, 0.5, "beyond the right edge", transform=ax.transAxes)
+    ax.text(0.5, 1.0, "on the title", transform=ax.transAxes, ha="center", va="bottom")
+    problems = fg.layout_problems(fig)
+    assert any("'beyond the right edge' lies outside the figure" in p for p in problems)
+    assert any("'a title' overlaps 'on the title'" in p or "'on the title' overlaps 'a title'" in p
+               for p in problems)
+    fg.pyplot().close(fig)
+
+
+def test_every_figure_keeps_its_text_inside_and_apart(reports):
+    root, figs = reports
+    for name in ("case1", "case2", "sweep"):
+        # the report records its own check (none here), and the figures agree
+        assert "layout_problems" not in json.loads((root / name / "rheobatch.json").read_text())
+    assert set(figs) == {(c, f) for c in ("case1", "case2") for f in ("fig4_deformed.png", "fig5_displacements.png",
+                                                                      "fig6_bottom_forces.png")} | \
+        {("sweep", "bias_heatmap.png"), ("sweep", "noise_box.png")}
+    for key, fig in figs.items():
+        assert fig.layout_checked == [], key
+        for ax in fig.axes:  # every axis of a plot says what it shows and in which unit
+            for lab in (ax.get_xlabel(), ax.get_ylabel()):
+                if lab:
+                    assert re.search(r"\[.+\]", lab), (key, lab)
+        assert f"]({key[1]})" in (root / key[0] / "report.md").read_text()
+
+
+def test_simulation_report_plots_normal_forces_with_phase_marks(reports, case2_dir):
+    root, figs = reports
+    run = json.loads((case2_dir / "run.json").read_text())
+    fig = figs[("case2", "fig6_bottom_forces.png")]
+    per_node, total = fig.axes[:2]
+    t0s = [p["t0"] for p in run["phases"][1:]]
+    for ax in (per_node, total):
+        assert _vlines(ax) == t0s  # keep and release start
+        assert [t.get_text() for t in ax.texts] == ["push", "keep", "release"]
+    f = pd.read_parquet(case2_dir / "forces.parquet")
+    tot = f.groupby("t").fy.sum().to_numpy()
+    np.testing.assert_allclose(total.lines[0].get_ydata() * _scale(total.get_ylabel()), tot, rtol=1e-12)
+    md = (root / "case2" / "report.md").read_text()
+    # the identification table, from the closed-form estimator on the run's own data
+    row = re.search(r"\| E \| ([0-9.e+-]+) \| [^|]+ \| Pa \| 300 \|", md)
+    assert row and float(row.group(1)) == pytest.approx(300.0, rel=1e-8)
+    assert "| gamma |" in md and "Peak total normal support force (along y" in md
+    assert "| E |" in (root / "case1" / "report.md").read_text()  # with inertia too
+
+
+def test_forces_follow_the_push_axis_and_refusals_are_explained(tmp_path, capsys, figs):
+    d = _simulate(capsys, tmp_path, "side", SIDEWAYS)
+    assert run_cli(capsys, "report", d)[0] == 0
+    fig = figs[("report", "fig6_bottom_forces.png")]
+    f = pd.read_parquet(d / "forces.parquet")
+    _, _, fx = io.forces_matrix(f, column="fx")
+    scale = _scale(fig.axes[0].get_ylabel())
+    # the plate moves along -x, so the reaction along +x is the compression (fy is ~0 here)
+    got = np.array([ln.get_ydata() for ln in fig.axes[0].lines if len(ln.get_ydata()) > 2]).T * scale
+    np.testing.assert_allclose(got, fx, rtol=1e-12)
+    fy = io.forces_matrix(f, column="fy")[2]
+    assert np.abs(fx - fy).max() > 0.5 * fx.max()  # so a plot of fy would have failed above
+    md = (d / "report" / "report.md").read_text()
+    assert "The closed-form estimator refuses these data: material.branches: the closed-form estimator" in md
+    assert "along x" in md
+    assert fig.layout_checked == []
+
+
+def test_heatmap_names_axes_prints_cells_and_says_how_it_aggregates(reports, sweep_dir):
+    root, figs = reports
+    fig = figs[("sweep", "bias_heatmap.png")]
+    df = pd.read_parquet(sweep_dir / "results")
+    clean = df[(df.noise_force_rel == 0) & (df.status == "ok")]
+    ax = fig.axes[0]  # bias in E
+    assert (ax.get_xlabel(), ax.get_ylabel()) == ("E [Pa]", "c2 [Pa*s]")
+    cells = {(round(t.get_position()[0]), round(t.get_position()[1])): t.get_text() for t in ax.texts}
+    want = clean.groupby(["c2", "E"]).err_E.apply(lambda s: np.abs(s).max()).unstack()
+    assert len(cells) == want.size == 6
+    for i, c2 in enumerate(want.index):
+        for j, E in enumerate(want.columns):
+            assert cells[(j, i)] == f"{want.loc[c2, E]:.1e}"
+    title = fig._suptitle.get_text()
+    assert "max over t_keep [s] (2 values)" in title
+    md = (root / "sweep" / "report.md").read_text()
+    assert "the other axes (t_keep [s]: 2 values) are aggregated by the maximum" in md
+    # no coverage at zero noise; a number where there is noise
+    rows = [ln for ln in md.splitlines() if re.match(r"\| 0(\.01)? \| (E|c1|c2|gamma) \|", ln)]
+    assert len(rows) == 8
+    for ln in rows:
+        cov = ln.rstrip("| ").split("|")[-1].strip()
+        assert (cov == "-") == ln.startswith("| 0 |"), ln
+
+
+def _accuracy_folder(path, pareto_rows, errors=(1e-6, 1e-4, 1e-3)):
+    """An accuracy-study folder of three runs and their Pareto table (the report reads only these)."""
+    (path / "results").mkdir(parents=True)
+    # the columns of rheobatch.studies.run_accuracy (the plot and the table read these)
+    rows = [dict(mesh="3D 3x3x3", dim=3, scheme=s, method=s, dt=dt, dt_auto=False, mass_scaling=1.0, omega=np.nan,
+                 reference_wall_s=1.0, wall_s=w, steps=10, force_error=e, err_E=e, err_c1=e, err_c2=e, err_gamma=e,
+                 alpha_hat=0.4, id_error=e, status="ok", error="")
+            for s, dt, w, e in zip(("a", "cf", "c"), (0.1, np.nan, 1.0), (1.0, 0.1, 2.0), errors)]
+    pd.DataFrame(rows).to_parquet(path / "results" / "accuracy.parquet")
+    pd.DataFrame([rows[i] for i in pareto_rows]).to_parquet(path / "pareto.parquet")
+    (path / "spec.json").write_text(json.dumps({"rheobatch": io.signature("accuracy")}))
+    return path
+
+
+def test_pareto_legend_lists_a_front_only_when_one_is_drawn(tmp_path, capsys, figs):
+    one = _accuracy_folder(tmp_path / "one_run", [1], errors=(1e-6, 1e-8, 1e-3))  # cf: fastest and most accurate
+    two = _accuracy_folder(tmp_path / "two", [1, 0])
+    for d, name in ((one, "one"), (two, "rep_two")):
+        code, _, err = run_cli(capsys, "report", d, "--out", tmp_path / name)
+        assert code == 0, err
+    legend = {k[0]: [t.get_text() for t in fig.legends[0].get_texts()] for k, fig in figs.items()}
+    assert "Pareto front (per mesh)" not in legend["one"]
+    assert "fastest and most accurate run (no front)" in legend["one"]
+    assert "Pareto front (per mesh)" in legend["rep_two"] and "fastest and most accurate run (no front)" not in legend["rep_two"]
+    front = [ln for ln in figs[("rep_two", "pareto.png")].axes[0].lines if ln.get_label() == "Pareto front (per mesh)"]
+    np.testing.assert_allclose(front[0].get_xdata(), [0.1, 1.0])  # through both front runs, in time order
+    md_one = (tmp_path / "one" / "report.md").read_text()
+    assert md_one.count("| 3D 3x3x3 |") == 1 and "| cf | 3D 3x3x3 | - |" in md_one  # a closed form has no dt
+    assert (tmp_path / "rep_two" / "report.md").read_text().count("| 3D 3x3x3 |") == 2
 
 
 def test_report_rejects_other_folders(tmp_path, capsys):
@@ -55,13 +269,75 @@ def test_report_rejects_other_folders(tmp_path, capsys):
     assert code == 2 and err == f"Error: DIR: {tmp_path} is not a simulate, sweep or accuracy-study folder\n"
 
 
-def test_export_vtu(sim, capsys):
-    import meshio
-    code, out, err = run_cli(capsys, "export-vtu", sim, "--every", "20")
+# ------------------------------------------------------------------ fits
+@pytest.fixture(scope="module")
+def fitted(tmp_path_factory):
+    """A small simulate folder and `rheobatch fit --out` on it."""
+    from rheobatch.cli import main
+    root = tmp_path_factory.mktemp("fit")
+    (root / "s.toml").write_text(SMALL)
+    assert main(["simulate", str(root / "s.toml"), "--out", str(root / "run")]) == 0
+    assert main(["fit", str(root / "run"), "--out", str(root / "fit.parquet")]) == 0
+    return root
+
+
+def _phase_rows(md: str) -> dict:
+    """{phase: (samples, rms [N], rms / peak)} from the fit report's force table."""
+    out = {}
+    for m in re.finditer(r"^\| (push|keep|release) \| (\d+) \| ([0-9.e+-]+) \| ([0-9.e+-]+) \|", md, re.M):
+        out[m.group(1)] = (int(m.group(2)), float(m.group(3)), float(m.group(4)))
+    return out
+
+
+def test_fit_report_shows_data_fitted_curves_and_residuals_per_phase(fitted, tmp_path, capsys, figs):
+    code, out, err = run_cli(capsys, "report", fitted / "run", "--fit", fitted / "fit.parquet", "--out", tmp_path / "r")
     assert code == 0, err
-    pvd = ET.parse(sim / "vtu" / "run.pvd").getroot()
-    sets = pvd.findall("./Collection/DataSet")
-    assert len(sets) == 21  # 401 output times, every 20th
-    m = meshio.read(sim / "vtu" / sets[-1].get("file"))
-    assert m.points.shape == (125, 3) and m.cells[0].data.shape == (384, 4)
-    assert m.point_data["displacement"][:, 1].min() == pytest.approx(-0.01)
+    md = (tmp_path / "r" / "report.md").read_text()
+    rows = _phase_rows(md)
+    assert set(rows) == {"push", "keep", "release"}
+    assert sum(n for n, _, _ in rows.values()) == 21  # every sample, each in one phase
+    for n, rms, rel in rows.values():
+        assert rel < 1e-9  # the fitted model is the simulator itself, on exact data
+    assert re.search(r"\| E \| 300 \| [^|]+ \| yes \| Pa \| 300 \|", md)
+    fig = figs[("r", "fit_forces.png")]
+    data_ax, res_ax = fig.axes[:2]
+    f = pd.read_parquet(fitted / "run" / "forces.parquet")
+    tot = f.groupby("t").fy.sum().to_numpy()
+    lines = {ln.get_label(): ln for ln in data_ax.lines}
+    np.testing.assert_allclose(lines["measured"].get_ydata() * _scale(data_ax.get_ylabel()), tot, rtol=1e-12)
+    np.testing.assert_allclose(lines["fitted"].get_ydata() * _scale(data_ax.get_ylabel()), tot, rtol=1e-9)
+    assert _vlines(data_ax) == _vlines(res_ax) == [4.0, 7.0]
+    assert fig.layout_checked == [] and figs[("r", "fit_displacements.png")].layout_checked == []
+    assert "fit_displacements.png" in md and "### Final displacements (27 nodes)" in md
+
+
+def test_fit_residuals_follow_the_table_and_the_data(fitted, tmp_path):
+    from rheobatch.report import fitted_curves, read_fit_table
+    row = read_fit_table(fitted / "fit.parquet")
+    off = dict(row, E_hat=row["E_hat"] * 1.05)  # a worse fit shows as residuals
+    c = fitted_curves(fitted / "run", off)
+    r = c["F_data"].sum(axis=1) - c["F_fit"].sum(axis=1)
+    assert np.sqrt(np.mean(r[c["phase"] == 0] ** 2)) > 1e-3 * np.abs(c["F_data"].sum(axis=1)).max()
+    assert np.abs(c["u_data"] - c["u_fit"]).max() > 1e-6
+    # measured data: one load cell (t, F) and a scan of the top surface, with scene.toml
+    meas = tmp_path / "lab"
+    meas.mkdir()
+    shutil.copy(fitted / "s.toml", meas / "scene.toml")
+    f = pd.read_parquet(fitted / "run" / "forces.parquet")
+    f.groupby("t", as_index=False).fy.sum().rename(columns={"fy": "F"}).to_csv(meas / "forces.csv", index=False)
+    nd = pd.read_parquet(fitted / "run" / "nodes.parquet")
+    nd[nd.y == nd.y.max()][["node", "ux", "uy", "uz"]].to_csv(meas / "nodes.csv", index=False)
+    c = fitted_curves(meas, row)
+    assert not c["per_node"] and c["F_data"].shape == (21, 1) and len(c["u_nodes"]) == 9
+    np.testing.assert_allclose(c["F_fit"], c["F_data"], rtol=1e-9, atol=1e-12 * c["F_data"].max())
+    np.testing.assert_allclose(c["u_fit"], c["u_data"], atol=1e-12)
+
+
+def test_fit_report_refuses_what_is_not_a_fit(fitted, tmp_path, capsys):
+    run = fitted / "run"
+    code, _, err = run_cli(capsys, "report", run, "--fit", run / "nodes.parquet", "--out", tmp_path / "r")
+    assert (code, err) == (2, f"Error: --fit: {run / 'nodes.parquet'} is not a table written by `rheobatch fit --out` "
+                              "(no fit signature in its Parquet metadata)\n")
+    code, _, err = run_cli(capsys, "report", run, "--scene", fitted / "s.toml", "--out", tmp_path / "r")
+    assert (code, err) == (2, "Error: --scene: is for --fit (the scene of measured data)\n")
+    assert not (tmp_path / "r").exists()
