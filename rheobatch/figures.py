@@ -108,15 +108,16 @@ def tick_text(v) -> str:
     return str(v)
 
 
-def heatmap(ax, fig, table, xlabel: str, ylabel: str, clabel: str, floor: float = 1e-16):
+def heatmap(ax, fig, table, xlabel: str, ylabel: str, clabel: str, floor: float = 1e-16, vrange=None):
     """log10 colour map of a (rows = y values, columns = x values) table with each cell's value
-    printed in it (a colour scale alone cannot be read to a digit)."""
+    printed in it (a colour scale alone cannot be read to a digit).  vrange: (lo, hi) of the
+    colour scale in log10, shared by panels that are to be compared."""
     a = table.to_numpy(float)
     shown = np.log10(np.maximum(np.abs(a), floor))
-    im = ax.imshow(shown, origin="lower", aspect="auto", cmap="viridis")
+    lo, hi = vrange if vrange is not None else (np.nanmin(shown), np.nanmax(shown))
+    im = ax.imshow(shown, origin="lower", aspect="auto", cmap="viridis", vmin=lo, vmax=hi)
     ny, nx = a.shape
     size = 7 if max(nx, ny) <= 6 else 6 if max(nx, ny) <= 10 else 5
-    lo, hi = np.nanmin(shown), np.nanmax(shown)
     mid = 0.5 * (lo + hi)
     for i in range(ny):
         for j in range(nx):

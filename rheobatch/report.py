@@ -135,7 +135,7 @@ def _simulation(folder: Path, doc: _Doc):
     run = json.loads((folder / "run.json").read_text())
     sc = scn.from_dict(run["scene"])
     phases = run.get("phases", [])
-    t, nodes, F, axis = _normal_forces(folder, run, sc)
+    t, _, F, axis = _normal_forces(folder, run, sc)
     tot = F.sum(axis=1)
     ax_i = "xyz".index(axis)
     doc.add("## Run", "",
@@ -192,7 +192,7 @@ def _simulation(folder: Path, doc: _Doc):
         doc.add("## Displacements", "")
         doc.figure(fig, "fig5_displacements.png", "displacements of the centre column")
     # Fig. 4: the final shape, projected on the plane of the push axis and the first lateral axis
-    h = "xyz"[[a for a in range(3) if a != ax_i][0]]
+    h = "xyz"[next(a for a in range(3) if a != ax_i)]
     fig, ax = fg.figure(size=(6.0, 5.0))
     ax = ax[0, 0]
     xs, xu = fg.si_scale(np.concatenate([nd[h], nd[axis]]), "m")
@@ -320,6 +320,7 @@ def _sweep(folder: Path, doc: _Doc):
     varying = _grid_columns(folder, df)
     estimators = [("closed-form", "err_", "status", "bias_heatmap.png"),
                   ("fit", "fit_err_", "fit_status", "bias_heatmap_fit.png")]
+    drawn = []
     for name, prefix, status, fname in estimators:
         cols = [f"{prefix}{p}" for p in PARAMS]
         if not all(c in df for c in cols) or status not in df:
@@ -327,11 +328,20 @@ def _sweep(folder: Path, doc: _Doc):
         rows = _clean(df[df[status] == "ok"])
         if not len(rows) or rows[cols].isna().all().all():
             continue
-        _bias_figure(rows, varying, prefix, name, fname, doc)
+        drawn.append((rows, prefix, name, fname))
+    # one colour scale for every panel of both estimators, so their biases compare by colour too
+    logs = [np.log10(np.maximum(np.abs(r[[f"{pr}{p}" for p in PARAMS]].to_numpy(float)), 1e-16))
+            for r, pr, _, _ in drawn]
+    vrange = (float(np.nanmin([np.nanmin(v) for v in logs])), float(np.nanmax([np.nanmax(v) for v in logs]))) \
+        if logs else None
+    if vrange is not None and vrange[0] == vrange[1]:
+        vrange = (vrange[0] - 1, vrange[1] + 1)
+    for rows, prefix, name, fname in drawn:
+        _bias_figure(rows, varying, prefix, name, fname, doc, vrange)
     _noise(df, ok, doc)
 
 
-def _bias_figure(clean: pd.DataFrame, varying: list, prefix: str, name: str, fname: str, doc: _Doc):
+def _bias_figure(clean: pd.DataFrame, varying: list, prefix: str, name: str, fname: str, doc: _Doc, vrange=None):
     import itertools
     a = varying[0] if varying else None
     b = varying[1] if len(varying) > 1 else None
@@ -353,7 +363,7 @@ def _bias_figure(clean: pd.DataFrame, varying: list, prefix: str, name: str, fna
         for ax, p in zip(itertools.chain(*axes), PARAMS):
             piv = clean.groupby([b, a])[f"{prefix}{p}"].apply(lambda s: np.nanmax(np.abs(s)) if s.notna().any()
                                                               else np.nan).unstack()
-            fg.heatmap(ax, fig, piv, fg.axis_label(a), fg.axis_label(b), "log10 max |rel. error| [-]")
+            fg.heatmap(ax, fig, piv, fg.axis_label(a), fg.axis_label(b), "log10 max |rel. error| [-]", vrange=vrange)
             ax.set_title(f"bias in {p}", fontsize=10)
     else:
         fig, axes = fg.figure(1, len(PARAMS), size=(3.6 * len(PARAMS), 3.6))
@@ -410,7 +420,8 @@ def _noise(df: pd.DataFrame, ok: pd.DataFrame, doc: _Doc):
     s = noise_summary(df)
     if not len(s):
         return
-    heads = {"noise_force_rel": "force sd [rel]", "noise_force_abs": "force sd [N]", "noise_disp_abs": "position sd [m]",
+    heads = {"noise_force_rel": "force sd [rel]", "noise_force_abs": "force sd [N]",
+             "noise_disp_abs": "position sd [m]",
              "sample_every": "every k-th sample"}
     shown = varying or ["noise_force_rel"]
     doc.add("Coverage: the fraction of replicates whose 95 % interval (estimate +- 1.96 std err) holds the "
@@ -615,8 +626,9 @@ def _fit_displacements(c: dict, doc: _Doc):
     a1.set_title(f"final u{axis} per node", fontsize=10)
     rs, ru = fg.si_scale(norm, "m")
     h = sc.mesh.coords[c["u_nodes"], ax_i]
-    a2.plot(h, norm / rs, "o", ms=3, color="C1")
-    a2.set_xlabel(f"initial {axis} of the node [m]")
+    hs, hu = fg.si_scale(h, "m")
+    a2.plot(h / hs, norm / rs, "o", ms=3, color="C1")
+    a2.set_xlabel(f"initial {axis} of the node [{hu}]")
     a2.set_ylabel(f"|measured - fitted| [{ru}]")
     a2.set_title("residual per node", fontsize=10)
     doc.figure(fig, "fit_displacements.png", "final displacements: data against the fitted model")

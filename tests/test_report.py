@@ -256,7 +256,8 @@ def test_pareto_legend_lists_a_front_only_when_one_is_drawn(tmp_path, capsys, fi
     legend = {k[0]: [t.get_text() for t in fig.legends[0].get_texts()] for k, fig in figs.items()}
     assert "Pareto front (per mesh)" not in legend["one"]
     assert "fastest and most accurate run (no front)" in legend["one"]
-    assert "Pareto front (per mesh)" in legend["rep_two"] and "fastest and most accurate run (no front)" not in legend["rep_two"]
+    assert "Pareto front (per mesh)" in legend["rep_two"]
+    assert "fastest and most accurate run (no front)" not in legend["rep_two"]
     front = [ln for ln in figs[("rep_two", "pareto.png")].axes[0].lines if ln.get_label() == "Pareto front (per mesh)"]
     np.testing.assert_allclose(front[0].get_xdata(), [0.1, 1.0])  # through both front runs, in time order
     md_one = (tmp_path / "one" / "report.md").read_text()
@@ -284,13 +285,13 @@ def fitted(tmp_path_factory):
 def _phase_rows(md: str) -> dict:
     """{phase: (samples, rms [N], rms / peak)} from the fit report's force table."""
     out = {}
-    for m in re.finditer(r"^\| (push|keep|release) \| (\d+) \| ([0-9.e+-]+) \| ([0-9.e+-]+) \|", md, re.M):
+    for m in re.finditer(r"^\| (push|keep|release) \| (\d+) \| ([0-9.e+-]+) \| ([0-9.e+-]+) \|", md, re.MULTILINE):
         out[m.group(1)] = (int(m.group(2)), float(m.group(3)), float(m.group(4)))
     return out
 
 
 def test_fit_report_shows_data_fitted_curves_and_residuals_per_phase(fitted, tmp_path, capsys, figs):
-    code, out, err = run_cli(capsys, "report", fitted / "run", "--fit", fitted / "fit.parquet", "--out", tmp_path / "r")
+    code, _, err = run_cli(capsys, "report", fitted / "run", "--fit", fitted / "fit.parquet", "--out", tmp_path / "r")
     assert code == 0, err
     md = (tmp_path / "r" / "report.md").read_text()
     rows = _phase_rows(md)
@@ -336,8 +337,8 @@ def test_fit_residuals_follow_the_table_and_the_data(fitted, tmp_path):
 def test_fit_report_refuses_what_is_not_a_fit(fitted, tmp_path, capsys):
     run = fitted / "run"
     code, _, err = run_cli(capsys, "report", run, "--fit", run / "nodes.parquet", "--out", tmp_path / "r")
-    assert (code, err) == (2, f"Error: --fit: {run / 'nodes.parquet'} is not a table written by `rheobatch fit --out` "
-                              "(no fit signature in its Parquet metadata)\n")
+    assert (code, err) == (2, (f"Error: --fit: {run / 'nodes.parquet'} is not a table written by `rheobatch fit "
+                               "--out` (no fit signature in its Parquet metadata)\n"))
     code, _, err = run_cli(capsys, "report", run, "--scene", fitted / "s.toml", "--out", tmp_path / "r")
     assert (code, err) == (2, "Error: --scene: is for --fit (the scene of measured data)\n")
     assert not (tmp_path / "r").exists()
