@@ -29,7 +29,10 @@ the strain taken linear in time between outputs.  That is exact where the strain
 piecewise linear between outputs (quasi-static push and keep, and the closed form) and
 second order in the output interval elsewhere (inertia, the release).  The stress at an
 output time is the instantaneous kap (e - e_D) + eta r with the rate r of the interval that
-ends there, extrapolated to its end within a phase as the solvers do.
+ends there, extrapolated to its end within a phase as the solvers do.  rheobatch.json
+records, per exported time, how far the stress field is from equilibrium ("out_of_balance":
+the largest internal force on DOFs no boundary condition holds, over the peak support force);
+export-vtu prints a note above 1 %.
 """
 from __future__ import annotations
 
@@ -172,6 +175,15 @@ def _tensor9(a: np.ndarray) -> np.ndarray:
     return out.reshape(n, 9)
 
 
+def out_of_balance(mesh, stress: np.ndarray, free_dofs: np.ndarray) -> float:
+    """The largest internal force |sum_e V sigma g_a| [N] on the given DOFs (stresses (ne, dim,
+    dim)).  DOFs that no boundary condition holds carry none in a quasi-static body, so there
+    this measures the recomputed stress's error (with inertia it also holds m a)."""
+    f = np.zeros((mesh.n_nodes, mesh.dim))
+    np.add.at(f, mesh.conn, mesh.vol[:, None, None] * np.einsum("eij,eaj->eai", stress, mesh.grads))
+    return float(np.abs(f.ravel()[free_dofs]).max()) if len(free_dofs) else 0.0
+
+
 def cell_fields(f: dict, region: np.ndarray, dim: int, n_slots: int) -> dict:
     """The VTU cell data (names as FIELD_DOC) of one time of element_history."""
     stress = _tensor9(f["stress"])
@@ -213,15 +225,24 @@ def export_vtu(folder: Path, every: int = 1, out: Path | None = None, overwrite:
     ft, fnodes, _ = io.forces_matrix(f, column="fx")
     fidx = io.to_index(fnodes, m, "forces:node")
     F = np.stack([io.forces_matrix(f, column=c)[2] for c in ("fx", "fy", "fz")], axis=-1)  # (nt_f, nb, 3)
-    effects = Effects(**run.get("effects", sc.effects.as_dict()))
+    # the effects that ran (a method may drop one), not the scene's request
+    ran = run.get("effects") or sc.effects.as_dict()
+    effects = Effects(**{k: v for k, v in ran.items() if k in Effects.__dataclass_fields__})
     _, n_slots = sc.material.slots(effects)
     cell = "tetra" if m.dim == 3 else "triangle"
     x0 = np.zeros((m.n_nodes, 3))
     x0[:, : m.dim] = m.coords
     region = np.asarray(sc.elem_region)
+    from .plan import free_dofs
+    # the plate holds its axial DOFs in push and keep and lets them go in the release
+    free = {"held": free_dofs(sc, plate_axial=True), "release": free_dofs(sc, plate_axial=False)}
+    phases = run.get("phases", [])
+    t0s = np.array([float(p["t0"]) for p in phases] or [0.0])
+    f_peak = float(np.abs(F[..., sc.boundary.axis].sum(axis=1)).max()) or 1.0
+    balance = []
     with io.atomic_dir(out, overwrite) as tmp:
         entries = []
-        for n, (i, fields) in enumerate(element_history(sc, effects, times, U, run.get("phases", []), keep)):
+        for n, (i, fields) in enumerate(element_history(sc, effects, times, U, phases, keep)):
             t = times[i]
             u = np.zeros((m.n_nodes, 3))
             u[:, : m.dim] = U[i]
@@ -229,6 +250,9 @@ def export_vtu(folder: Path, every: int = 1, out: Path | None = None, overwrite:
             j = np.flatnonzero(np.isclose(ft, t, rtol=0, atol=1e-9 * max(1.0, float(times[-1]))))
             if len(j):
                 reaction[fidx] = F[j[0]]
+            k = max(int(np.searchsorted(t0s + 1e-12 * max(1.0, float(times[-1])), t, side="left")) - 1, 0)
+            release = bool(phases) and phases[k]["name"] == "release"
+            balance.append(out_of_balance(m, fields["stress"], free["release" if release else "held"]) / f_peak)
             name = f"step_{n:05d}.vtu"
             cd = {k: [v] for k, v in cell_fields(fields, region, m.dim, n_slots).items()}
             meshio.write(tmp / name, meshio.Mesh(x0, [(cell, m.conn)], point_data={
@@ -243,7 +267,26 @@ def export_vtu(folder: Path, every: int = 1, out: Path | None = None, overwrite:
                 doc = fields.pop(base)
                 for k in range(n_slots):
                     fields[f"{base}_{k}"] = doc + f" (stateful branch {k})"
+        worst = int(np.argmax(balance))
+        check = dict(max=balance[worst], at_t=float(times[keep[worst]]), per_frame=balance,
+                     meaning="largest internal force of the recomputed stress on DOFs no boundary condition holds, "
+                             "over the peak total support force: 0 for stresses in equilibrium (quasi-static); with "
+                             "inertia it includes the inertial forces")
         io.write_marker(tmp, "vtu", source=str(folder.resolve()), steps=len(entries), every=every,
                         times=[float(times[i]) for i in keep], regions=list(sc.regions), fields=fields,
-                        internal_variables=STATE_METHOD)
+                        internal_variables=STATE_METHOD, out_of_balance=check)
     return out / "run.pvd"
+
+
+def stress_note(vtu_dir: Path, limit: float = 1e-2) -> str | None:
+    """One line when the exported stresses are out of balance by more than `limit` of the peak
+    support force (rheobatch.json "out_of_balance"), else None."""
+    try:
+        c = json.loads((Path(vtu_dir) / "rheobatch.json").read_text())["out_of_balance"]
+    except (OSError, ValueError, KeyError):
+        return None
+    if c["max"] <= limit:
+        return None
+    return (f"the exported stresses are out of balance by up to {100 * c['max']:.2g} % of the peak support force "
+            f"(t = {c['at_t']:g} s): they are recomputed from displacements sampled every output.dt, and the strain "
+            "is not linear between samples there; a smaller output.dt brings them closer")

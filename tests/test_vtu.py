@@ -185,3 +185,22 @@ def test_reexport_leaves_no_stale_file_and_only_replaces_ours(exported, capsys):
     assert code == 2 and "holds notes.txt, which rheobatch did not write" in err
     assert {p.name: p.read_bytes() for p in vtu.iterdir()} == before
     (vtu / "notes.txt").unlink()
+
+
+def test_stresses_out_of_balance_are_reported(exported, tmp_path, capsys):
+    """A Kelvin-Voigt body creeps back in the release with c1/E = 0.67 s, close to the output
+    interval: the recomputed stresses are visibly out of balance there, and the export says so."""
+    meta = json.loads((exported / "vtu" / "rheobatch.json").read_text())
+    assert meta["out_of_balance"]["max"] < 1e-12  # the closed form, where the recomputation is exact
+    d = dict(LAYERS_2D, mesh={"nodes": [3, 3, 3], "spacing": [0.02, 0.02, 0.02]},
+             material={"E": 300.0, "c1": 200.0, "c2": 500.0, "poisson": 0.35},
+             effects={"inertia": False, "plastic_flow": False}, integrator={})
+    sc = rb.from_dict(d)
+    run = tmp_path / "kv"
+    run.mkdir()
+    io.write_simulation(run, sc, rb.simulate(sc))
+    code, _, err = run_cli(capsys, "export-vtu", run)
+    assert code == 0
+    c = json.loads((run / "vtu" / "rheobatch.json").read_text())["out_of_balance"]
+    assert c["max"] > 1e-2 and c["at_t"] > 7.0  # in the release (from t = 7 s)
+    assert err.startswith("Note: the exported stresses are out of balance by up to ")

@@ -48,6 +48,9 @@ def export_vtu_cmd(folder, every, out, overwrite):
     [N]; cell fields region_id, volumetric_strain, strain, stress_lambda, stress_mu, stress [Pa]
     and the dashpot strains (internal variables, recomputed from the displacement history).
     rheobatch.json in the folder describes every field."""
-    from ..vtu import export_vtu
+    from ..vtu import export_vtu, stress_note
     pvd = export_vtu(Path(folder), every, Path(out) if out else None, overwrite=overwrite)
     click.echo(f"wrote {pvd}")
+    note = stress_note(pvd.parent)
+    if note:
+        click.echo(f"Note: {note}", err=True)
