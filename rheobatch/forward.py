@@ -49,8 +49,26 @@ class ForwardModel:
         from .plan import prepare
         self.template = self.template or self.scene.material
         self._plan = prepare(self.scene, self.method)
-        self.plan = self._plan.freeze(self.template)
+        self.plan = self._freeze(self.template)
         self.params = layout(self.template, self.scene.regions)
+
+    def _freeze(self, material: Material):
+        """The step plan for these values, frozen; with dt = "auto" as many step halvings as a
+        run of this material needs to pass its step-doubling check (the forward map then has
+        the accuracy the data run had, and stays smooth between re-freezes)."""
+        from dataclasses import replace
+
+        from .plan import halved, needs_doubling
+        frozen = self._plan.freeze(material)
+        if not needs_doubling(self._plan, material):
+            return frozen
+        from .runner import run
+        res = run(self._plan, [material], fail="record")
+        k = (res.extra[0].get("graded_start") or {}).get("doublings", 0) if res.ok[0] else 0
+        segs = frozen.frozen_steps
+        for _ in range(k):
+            segs = halved(segs)
+        return replace(frozen, frozen_steps=segs, cache={})
 
     def refine_at(self, vals: dict) -> bool:
         """Re-freeze the step plan at these values if they need finer start steps than the
@@ -58,7 +76,7 @@ class ForwardModel:
         A plan that differs only in how long the fine steps last is kept: at 6 c1/E the lag
         has decayed either way, and moving the plan with the parameters would make the
         fitted point depend on which side of a step-count boundary it lands."""
-        new = self._plan.freeze(self.material(vals))
+        new = self._freeze(self.material(vals))
         finest = lambda p: min(s.dt for s in p.frozen_steps if s.n_steps > 1)  # noqa: E731
         if finest(new) < finest(self.plan) * (1 - 1e-9):
             self.plan = new

@@ -480,7 +480,8 @@ def prepare(scene, method: str | None = None, dt: float | None = None) -> RunPla
     if tolerance is not None and method in ("semi-implicit", "quasi-static"):
         notes.append(f"step: dt = auto for tolerance {tolerance:g}: coarse steps of {max(s.dt for s in base):g} s "
                      "(the output interval" + ("" if scene.material.uniform else ", shortened for the regions") +
-                     "), fine steps after each phase start")
+                     "), fine steps after each phase start, then all steps halved until a step doubling shows "
+                     "the tolerance is met")
     return RunPlan(scene=scene, method=method, inertia=inertia, free_sets=free_sets, phases=tuple(specs),
                    base=tuple(base), times=times, record_dofs=scene.support_dofs, plate_dofs=pd,
                    dt_requested=dt, notes=tuple(notes), tolerance=tolerance)

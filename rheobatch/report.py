@@ -540,7 +540,7 @@ def _fit(folder: Path, fit_path: Path, row: dict, scene_path: Path | None, doc: 
     c = fitted_curves(folder, row, scene_path)
     sc = c["scene"]
     units = {p.name: p.unit for p in layout(sc.material, sc.regions)}
-    truth = any(f"{n}_true" in row for n in c["names"])
+    truth = any(n in row for n in c["names"])  # the fit table's truth columns (simulated data)
     doc.add("", f"## Fit ({fit_path.name}, model: {c['model']})", "",
             f"Fitted on `{row.get('source', '?')}`: {_fmt(row.get('n_forward_runs'), 'g')} forward runs, cost "
             f"{_fmt(row.get('cost'), '.4g')}, {_fmt(row.get('wall_time_s'), '.3g')} s.  The curves below are the "
@@ -553,7 +553,8 @@ def _fit(folder: Path, fit_path: Path, row: dict, scene_path: Path | None, doc: 
         line = (f"| {n} | {_fmt(c['values'][n])} | {_fmt(row.get(f'{n}_se'), '.3g')} | "
                 f"{'-' if ident is None else ('yes' if bool(ident) else 'no')} | {units.get(n, '-')} |")
         if truth:
-            line += f" {_fmt(row.get(f'{n}_true'))} | {_fmt(row.get(f'err_{n}_pct'), '.3e')} |"
+            err = row.get(f"err_{n}")
+            line += f" {_fmt(row.get(n))} | {_fmt(None if err is None else 100.0 * err, '.3e')} |"
         doc.add(line)
     phases = [dict(name=p.name, t0=p.t0, duration=p.duration) for p in c["phases"]]
     if c["F_data"] is not None:

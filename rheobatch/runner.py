@@ -156,10 +156,12 @@ def _doubled(plan, mat, segs, bal, stepped, stats, f_out, u_out):
     p = doubling_order(plan)
     tol = plan.tolerance
     est, prev = math.inf, 0.0  # no shrink can be seen after the first halving
+    steps_all = sum(s.n_steps for s in segs)
     for k in range(1, MAX_DOUBLINGS + 1):
         segs = halved(segs)
         f2, u2 = np.zeros_like(f_out), np.zeros_like(u_out)
         stats = stepped(mat, segs, bal, f2, u2)
+        steps_all += sum(s.n_steps for s in segs)
         a, b = total(f_out), total(f2)
         est = float(np.max(np.abs(b - a)) / max(np.max(np.abs(b)), 1e-300) / (2**p - 1))
         f_out[...], u_out[...] = f2, u2
@@ -169,7 +171,7 @@ def _doubled(plan, mat, segs, bal, stepped, stats, f_out, u_out):
         if est <= tol and (est <= tol / 10 or est <= 0.75 * prev):
             break
         prev = est
-    grading = dict(_grading(plan, mat, segs), error_estimate=est, doublings=k,
+    grading = dict(_grading(plan, mat, segs), error_estimate=est, doublings=k, steps_all_runs=steps_all,
                    error_check=f"step doubling (order {p})")
     return segs, stats, grading
 

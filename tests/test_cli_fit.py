@@ -61,6 +61,7 @@ def test_table_json_and_parquet(sim, tmp_path, capsys):
     assert row["E_hat"] == pytest.approx(300.0, rel=1e-6) and row["E"] == 300.0
     assert row["err_E"] == pytest.approx(d["error"]["E"], abs=1e-9) and abs(row["err_E"]) < 1e-6
     assert not any(c.endswith("_pct") for c in row.index)
+    assert (row["forces"], row["displacements"], row["integrator"]) == ("nodes", "final", "auto")
     code, _, err = run_cli(capsys, "fit", sim, "--out", pq)
     assert code == 2 and err == f"Error: --out: {pq} exists; choose a new file or pass --overwrite\n"
 

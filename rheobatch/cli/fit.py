@@ -99,7 +99,10 @@ def fit_cmd(folder, scene_path, forces, displacements, sigma_force, sigma_force_
         row = {"source": str(folder), "model": model or "scene", **{f"{k}_hat": v for k, v in res.values.items()},
                **{f"{k}_se": v for k, v in res.stderr.items()},
                **{f"{k}_identifiable": v for k, v in res.identifiable.items()},
-               "n_forward_runs": res.n_forward_runs, "wall_time_s": res.wall_time_s, "cost": res.cost}
+               "n_forward_runs": res.n_forward_runs, "wall_time_s": res.wall_time_s, "cost": res.cost,
+               # what was fitted, so `rheobatch report --fit` re-runs the same forward model
+               "forces": forces, "displacements": displacements, "integrator": method or sc.integrator.method,
+               "sigma_force_rel": sigma_force_rel}
         if truth:
             row.update({k: v for k, v in truth.items() if k not in row})
             row.update({f"err_{k}": v / 100.0 for k, v in errs.items()})

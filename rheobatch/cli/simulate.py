@@ -48,17 +48,20 @@ def simulate_cmd(scene_file, preset_name, out, overwrite, method, dt, quiet):
         io.write_simulation(tmp, sc, res)
     for w in res.warnings:
         click.echo(f"Warning: {w}", err=True)
-    for note in res.notes:
-        click.echo(f"Note: {note}", err=True)
     if not quiet:
+        for note in res.notes:
+            click.echo(f"Note: {note}", err=True)
         peak = float(np.max(np.abs(res.total_fy)))
         umax = float(np.max(np.linalg.norm(res.u_final, axis=1)))
         eff = ", ".join(k for k, v in res.effects.items() if v is True) or "none"
         how = f" ({res.solver})" if res.solver else ""
         g = res.extra.get("graded_start") or {}
         if g.get("tolerance") is not None:
+            check = (f"checked by {g['doublings']} step doubling{'s' if g['doublings'] > 1 else ''}, "
+                     f"{g['steps_all_runs']} steps in all; " if g.get("doublings") else "")
             step = (f", dt auto for tolerance {g['tolerance']:g}: steps of {g['coarse_step_s']:.4g} s, "
-                    f"{g['fine_step_s']:.3g} s after each phase start (error estimate {g['error_estimate']:.2g})")
+                    f"{g['fine_step_s']:.3g} s after each phase start ({check}error estimate "
+                    f"{g['error_estimate']:.2g})")
         elif g:
             step = f", steps of {g['coarse_step_s']:.4g} s" + (f", {g['fine_step_s']:.3g} s after each phase start"
                                                               if g.get("fine_step_s") and g["fine_step_s"] <
