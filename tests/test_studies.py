@@ -110,4 +110,19 @@ def test_study_shortcut_and_accuracy_cli(tmp_path, capsys, monkeypatch):
     assert code == 0, err
     assert out.startswith("accuracy study: 3 runs (3 ok)")
     code, _, err = run_cli(capsys, "study", "nope", "--out", tmp_path / "b")
-    assert code == 2 and err.startswith("Error: NAME: no studies/nope.toml")
+    assert code == 2 and err.startswith("Error: NAME: no study 'nope': not studies/nope.toml here, nor built in "
+                                        "(have: accuracy, bias, bias-discretization, ")
+
+
+def test_studies_run_outside_the_checkout(tmp_path, monkeypatch):
+    """`rheobatch study NAME` finds the packaged spec from any folder; a local studies/NAME.toml
+    comes first; the top-level studies/ of the checkout is the packaged folder itself."""
+    from rheobatch.cli.sweep import study_path
+    root = Path(__file__).resolve().parent.parent
+    assert (root / "studies").resolve() == (root / "rheobatch" / "study_specs").resolve()
+    monkeypatch.chdir(tmp_path)
+    p = study_path("bias")
+    assert p.is_file() and p.parent.name == "study_specs"
+    (tmp_path / "studies").mkdir()
+    (tmp_path / "studies" / "bias.toml").write_text("[study]\nname = 'mine'\n")
+    assert study_path("bias") == Path("studies") / "bias.toml"

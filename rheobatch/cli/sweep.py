@@ -95,9 +95,20 @@ def sweep_cmd(spec, out, workers, chunk, executor, scheduler, quiet, overwrite, 
 @click.argument("name")
 @_with_options
 def study_cmd(name, out, workers, chunk, executor, scheduler, quiet, overwrite, max_rows):
-    """Shortcut: run studies/NAME.toml (from the current folder)."""
-    p = Path("studies") / f"{name}.toml"
-    if not p.exists():
-        have = sorted(x.stem for x in Path("studies").glob("*.toml")) if Path("studies").is_dir() else []
-        raise InputError("NAME", f"no studies/{name}.toml (have: {', '.join(have) or 'none'})")
+    """Shortcut: run the study NAME: studies/NAME.toml in the current folder if there is one,
+    else the built-in spec of that name (rheobatch/study_specs, installed with the package)."""
+    p = study_path(name)
     _run(p, out, workers, chunk, executor, scheduler, quiet, overwrite, max_rows)
+
+
+def study_path(name: str) -> Path:
+    """studies/NAME.toml of the current folder, else the packaged spec."""
+    local = Path("studies") / f"{name}.toml"
+    if local.is_file():
+        return local
+    packaged = Path(__file__).resolve().parent.parent / "study_specs" / f"{name}.toml"
+    if packaged.is_file():
+        return packaged
+    have = sorted({x.stem for d in (Path("studies"), packaged.parent) if d.is_dir() for x in d.glob("*.toml")})
+    raise InputError("NAME", f"no study {name!r}: not studies/{name}.toml here, nor built in (have: "
+                             f"{', '.join(have) or 'none'})")
