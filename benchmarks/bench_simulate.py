@@ -1,6 +1,6 @@
 """What accuracy costs in time, for every integrator, on both paper cases.
 
-Run:  python benchmarks/bench_simulate.py [--quick] [--out benchmarks/results/simulate.json]
+Run:  python benchmarks/bench_simulate.py [--quick] [--out benchmarks/results/simulate.json] | tee benchmarks/results/simulate.txt
 
 For each integrator it finds the coarsest setting (step, or tolerance for the reference)
 whose total-bottom-force history is within 1e-4 of the peak of a tight reference
@@ -9,6 +9,8 @@ ratios to the reference at equal accuracy, measured in the same process.  "fresh
 empty the per-process caches (modal basis, elastic pattern) before every call: the cost of
 the first run on a new mesh or Poisson ratio.  The semi-implicit step is capped by the
 output interval (0.5 s), so 0.5 s is its coarsest setting.
+dt = "auto" rows: the tolerance asked for, the error reached and the cost (the rule's plan
+plus its step-doubling check).
 Also: first-call compile time with a cold and a warm numba cache (fresh subprocesses),
 batch throughput for 64 parameter sets on 1 and 2 threads, and the estimator's cost.
 """
@@ -139,6 +141,11 @@ def main():
         s_rows, s_best = sweep_setting("semi-implicit (modal)", lambda dt: run(dt, "semi-implicit", "modal"), steps,
                                        ref, fresh=clear_caches)
         rows += s_rows
+        a_rows, _ = sweep_setting("dt auto, tolerance (modal)",
+                                  lambda tol: partial(simulate, sc.replace(integrator={"dt": "auto", "tolerance": tol,
+                                                                                       "solver": "modal"})),
+                                  [1e-2, 1e-3, 1e-4, 1e-5], ref, fresh=clear_caches)
+        rows += a_rows
         d_rows, d_best = sweep_setting("semi-implicit (sparse)", lambda dt: run(dt, "semi-implicit", "sparse"),
                                        steps[:3], ref)
         rows += d_rows

@@ -8,6 +8,9 @@ command line's help stay instant):
              simulate_batch(scene, params)
   materials  Material, RegionMaterial, Branch
   meshes     Mesh, box3d, rect2d, read_mesh(path)
+  identify   estimate(scene, result) -> Estimate (the paper's closed form); Settings
+  fit        fit(scene, Data, FitOptions) -> FitResult (model updating); Data.from_result(result)
+  sweeps     load_spec(path), spec_from_dict(d), run_sweep(spec, out), read_results(out), summarize(out)
 All quantities are SI: Pa, Pa*s, m, s, N, kg/m^3.
 """
 __version__ = "0.2.0"
@@ -18,7 +21,12 @@ _EXPORTS = {
     "SimResult": "result", "BatchResult": "result",
     "Material": "models", "RegionMaterial": "models", "Branch": "models",
     "Mesh": "mesh", "box3d": "mesh", "rect2d": "mesh", "read_mesh": "mesh.read",
-    "InputError": "errors", "SimulationError": "errors",
+    "InputError": "errors", "SimulationError": "errors", "EstimateError": "errors", "NotIdentifiable": "errors",
+    "ImplausibleEstimate": "errors",
+    "estimate": "identify", "Estimate": "identify", "Settings": "identify",
+    "fit": "updating", "Data": "updating", "FitOptions": "updating", "FitResult": "updating",
+    "load_spec": "sweep", "spec_from_dict": "sweep", "run_sweep": "sweep", "read_results": "sweep", "Spec": "sweep",
+    "summarize": "summary",
 }
 __all__ = sorted(_EXPORTS)
 

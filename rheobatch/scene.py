@@ -79,7 +79,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
     },
     "integrator": {
         "method": ((str,), "auto", "-", "auto | " + " | ".join(METHODS[1:])),
-        "dt": ((int, float, str), 0.1, "s", "time step, at most the output interval, or 'auto': the steps that reach "
+        "dt": ((int, float, str), "auto", "s", "time step, at most the output interval, or 'auto': the steps that reach "
                "integrator.tolerance (explicit: an upper bound; it "
                "sub-steps below its stability limit)"),
         "tolerance": ((int, float), 1e-4, "-", "with dt = 'auto': the relative error of the support-force history "

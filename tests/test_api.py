@@ -23,7 +23,7 @@ PHYSICAL = {
     "BatchResult", "Branch", "Material", "Mesh", "RegionMaterial", "RunPlan", "Scene", "SimResult",
     "box3d", "rect2d", "read_mesh", "from_dict", "load", "preset", "prepare", "run", "simulate", "simulate_batch",
     # expected exports (identification, model updating, sweeps)
-    "identify", "identify_observations", "Estimate", "Settings", "fit", "FitOptions", "FitResult", "Data",
+    "estimate", "identify", "identify_observations", "Estimate", "Settings", "fit", "FitOptions", "FitResult", "Data",
     "summarize",
 }
 # exported names with no physical quantity of their own (errors, spec files, ...)

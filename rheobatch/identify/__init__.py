@@ -6,8 +6,8 @@ uncertainty  standard errors (force and position noise, delta method)
 checks       data against the scene before the fit, the estimate against physics after
 settings     Settings (the question) and Estimate (the answer)
 """
-from .closed_form import check_data, geometry_vectors, identify, identify_observations
+from .closed_form import check_data, estimate, geometry_vectors, identify, identify_observations
 from .settings import INTERMEDIATE, MEANING, PARAMS, UNITS, Estimate, Settings
 
-__all__ = ["INTERMEDIATE", "MEANING", "PARAMS", "UNITS", "Estimate", "Settings", "check_data", "geometry_vectors",
+__all__ = ["INTERMEDIATE", "MEANING", "PARAMS", "UNITS", "Estimate", "Settings", "check_data", "estimate", "geometry_vectors",
            "identify", "identify_observations"]

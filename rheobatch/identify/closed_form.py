@@ -265,6 +265,18 @@ def _ratio(alpha, A, theta2, a, b, t_push, t1, t2):
     return float(Fp @ Fk / (Fk @ Fk))
 
 
+def estimate(scene, result, settings: Settings | None = None) -> Estimate:
+    """The paper's closed-form estimate (Eq. 9 -> 8 -> 14) of E [Pa], c1 [Pa*s], c2 [Pa*s] and
+    the Poisson ratio from a SimResult of the scene: its normal support forces [N] and final
+    displacements [m].  Three-element bodies only (InputError otherwise)."""
+    checks.three_element_only(scene)
+    pr = scene.protocol
+    est = identify(result.times, result.fy, result.u_final, scene.mesh, pr.t_push, pr.t_keep, settings,
+                   nodes=result.bottom_nodes, boundary=scene.boundary)
+    est.warnings.extend(checks.layered_warning(scene))
+    return est
+
+
 def identify_observations(obs, settings: Settings | None = None) -> Estimate:
     """identify() on an io.Observations (simulate output folder or measured data) -> Estimate
     of E [Pa], c1 [Pa*s], c2 [Pa*s] and Poisson ratio."""
@@ -276,5 +288,5 @@ def identify_observations(obs, settings: Settings | None = None) -> Estimate:
     return est
 
 
-__all__ = ["PARAMS", "Fit", "check_data", "fit", "geometry_vectors", "identify", "identify_observations",
+__all__ = ["PARAMS", "Fit", "check_data", "estimate", "fit", "geometry_vectors", "identify", "identify_observations",
            "params_jacobian", "push_model", "push_normal", "to_params"]

@@ -1,0 +1,89 @@
+"""The README is exactly true where it can be checked mechanically (as sqlite-utils does with
+its docs): the scene table is the schema's, every command and every option of every command is
+in the commands table, and the README's shell commands name real commands and options.
+
+Regenerate the scene table after a schema change:  python -m tests.test_docs > /tmp/t.md
+and paste it between the <!-- scene-table --> markers.
+"""
+import re
+from pathlib import Path
+
+import click
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+def _default(key, default) -> str:
+    if default is None:
+        return "-"
+    if isinstance(default, bool):
+        return str(default).lower()
+    if isinstance(default, str):
+        return f'"{default}"'
+    return f"{default:g}" if isinstance(default, float) else str(default)
+
+
+def scene_table() -> str:
+    from rheobatch.scene import SCHEMA
+    rows = ["| key | unit | default | meaning |", "|---|---|---|---|"]
+    for sec, keys in SCHEMA.items():
+        for key, (_types, default, unit, doc) in keys.items():
+            rows.append(f"| `{sec}.{key}` | {unit} | {_default(key, default)} | {doc.replace('|', '/')} |")
+    return "\n".join(rows)
+
+
+def _section(text: str, start: str, end: str) -> str:
+    a = text.index(start)
+    return text[a + len(start):text.index(end, a)]
+
+
+def test_scene_table_is_the_schema():
+    text = README.read_text()
+    got = _section(text, "<!-- scene-table -->", "<!-- /scene-table -->").strip()
+    assert got == scene_table(), "README scene table differs from SCHEMA: python -m tests.test_docs"
+
+
+def _commands():
+    from rheobatch.cli import cli
+    ctx = click.Context(cli)
+    return {name: cli.get_command(ctx, name) for name in cli.list_commands(ctx)}
+
+
+def test_every_command_and_option_is_in_the_commands_table():
+    table = _section(README.read_text(), "<!-- commands -->", "<!-- /commands -->")
+    rows = {}
+    for line in table.splitlines():
+        m = re.match(r"\| `rheobatch ([a-z-]+)", line)
+        if m:
+            rows[m.group(1)] = rows.get(m.group(1), "") + line
+    cmds = _commands()
+    assert set(rows) == set(cmds), (set(cmds) ^ set(rows))
+    for name, cmd in cmds.items():
+        for p in cmd.params:
+            if isinstance(p, click.Option):
+                opt = max(p.opts, key=len)
+                if opt in ("--help",):
+                    continue
+                assert opt in rows[name], f"README commands table: rheobatch {name} lacks {opt}"
+
+
+def test_readme_shell_commands_use_real_options():
+    """Every `rheobatch CMD ... --opt` in a README code block names a real command and option."""
+    cmds = _commands()
+    text = README.read_text()
+    blocks = re.findall(r"```(?:bash|sh)?\n(.*?)```", text, re.S)
+    seen = 0
+    for block in blocks:
+        for m in re.finditer(r"rheobatch ([a-z-]+)([^\n&|;]*)", block):
+            name, rest = m.group(1), m.group(2)
+            if name not in cmds:
+                continue
+            seen += 1
+            opts = {o for p in cmds[name].params if isinstance(p, click.Option) for o in p.opts}
+            for used in re.findall(r"(?<![\w-])(--[a-z][a-z0-9-]*)", rest):
+                assert used in opts, f"README: rheobatch {name} has no option {used}"
+    assert seen >= 5
+
+
+if __name__ == "__main__":
+    print(scene_table())
