@@ -113,7 +113,7 @@ def test_near_incompressible_drift_from_refined_mesh(poisson, record_property):
                                                material={"poisson": poisson}, effects={"inertia": False})
         return np.max(simulate(sc).total_fy)
     drift = peak(5) / peak(9) - 1
-    record_property("drift", drift)
+    record_property("drift", float(drift))
     print(f"nu = {poisson}: peak force drift 5^3 vs 9^3 nodes = {drift:.3%}")
     assert drift > 0  # coarse linear elements are too stiff
     assert drift < (0.05 if poisson < 0.49 else 2.0)
