@@ -23,13 +23,18 @@ import os
 import platform
 import secrets
 import shutil
+import sys
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
 
 from .errors import InputError
+
+if TYPE_CHECKING:  # pandas is imported where a function needs it: it costs ~0.15 s of start-up,
+    import pandas as pd  # and simulate writes its tables with pyarrow alone
+    import pyarrow as pa
 
 FORCE_COLUMNS = ("t", "node", "fx", "fy", "fz")
 NODE_COLUMNS = ("node", "x", "y", "z", "ux", "uy", "uz")
@@ -48,15 +53,23 @@ FOLDER_KINDS = {
 MARKER_FILES = ("run.json", "spec.json", "rheobatch.json")
 
 
-def versions() -> dict:
-    import numba
-    import pyarrow
-    import scipy
+def _version(name: str) -> str | None:
+    """A package's version without importing it: the imported module's own __version__ when
+    the run has imported it anyway, else the installed distribution's metadata."""
+    v = getattr(sys.modules.get(name), "__version__", None)
+    if v is not None:
+        return str(v)
+    from importlib import metadata
+    try:
+        return metadata.version(name)
+    except metadata.PackageNotFoundError:
+        return None
 
+
+def versions() -> dict:
     from . import __version__
     return dict(rheobatch=__version__, python=platform.python_version(), numpy=np.__version__,
-                scipy=scipy.__version__, numba=numba.__version__, pandas=pd.__version__,
-                pyarrow=pyarrow.__version__)
+                **{k: _version(k) for k in ("scipy", "numba", "pandas", "pyarrow")})
 
 
 def signature(kind: str) -> dict:
@@ -243,14 +256,15 @@ def _temp_file(path: Path) -> Path:
     return tmp
 
 
-def write_parquet_atomic(df: pd.DataFrame, path: Path, kind: str | None = None) -> None:
-    """Write beside, then rename; `kind` adds the rheobatch signature to the file's metadata."""
+def write_parquet_atomic(df: pd.DataFrame | pa.Table, path: Path, kind: str | None = None) -> None:
+    """Write a DataFrame (without its index) or a pyarrow Table beside, then rename; `kind` adds
+    the rheobatch signature to the file's metadata."""
     import pyarrow as pa
     import pyarrow.parquet as pq
     path = Path(path)
     tmp = _temp_file(path)
     try:
-        table = pa.Table.from_pandas(df, preserve_index=False)
+        table = df if isinstance(df, pa.Table) else pa.Table.from_pandas(df, preserve_index=False)
         if kind is not None:
             meta = dict(table.schema.metadata or {})
             meta[SIGNATURE.encode()] = json.dumps(signature(kind)).encode()
@@ -291,38 +305,76 @@ def _ids(node_ids, n):
     return np.arange(n, dtype=np.int64) if node_ids is None else np.asarray(node_ids, np.int64)
 
 
-def forces_frame(result, node_ids=None) -> pd.DataFrame:
+# The simulate tables are built as {column: 1-D numpy array}; the *_frame functions give them
+# as DataFrames, write_simulation writes them through pyarrow alone (arrow_table).
+def forces_columns(result, node_ids=None) -> dict:
     """t [s], node (the mesh file's numbers), fx, fy, fz [N]: the support's reaction on the body
     (for the default bottom support and top plate, fy > 0 in compression)."""
     nt, nb = result.forces.shape[:2]
     f = _pad3(result.forces)
     ids = _ids(node_ids, int(np.max(result.bottom_nodes)) + 1)[result.bottom_nodes]
-    return pd.DataFrame({
-        "t": np.repeat(result.times, nb), "node": np.tile(ids, nt).astype(np.int64),
-        "fx": f[:, :, 0].ravel(), "fy": f[:, :, 1].ravel(), "fz": f[:, :, 2].ravel()})
+    return {"t": np.repeat(result.times, nb), "node": np.tile(ids, nt).astype(np.int64),
+            "fx": f[:, :, 0].ravel(), "fy": f[:, :, 1].ravel(), "fz": f[:, :, 2].ravel()}
+
+
+def nodes_columns(coords: np.ndarray, u_final: np.ndarray, node_ids=None) -> dict:
+    """node, x, y, z [m] initial coordinates; ux, uy, uz [m] final displacements."""
+    x = _pad3(coords)
+    u = _pad3(u_final)
+    return {"node": _ids(node_ids, len(x)), "x": x[:, 0], "y": x[:, 1], "z": x[:, 2],
+            "ux": u[:, 0], "uy": u[:, 1], "uz": u[:, 2]}
+
+
+def displacements_columns(result, node_ids=None) -> dict:
+    """t [s], node, ux, uy, uz [m] at every output time."""
+    d = _pad3(result.displacements)
+    nt, nn = d.shape[:2]
+    return {"t": np.repeat(result.times, nn), "node": np.tile(_ids(node_ids, nn), nt).astype(np.int64),
+            "ux": d[:, :, 0].ravel(), "uy": d[:, :, 1].ravel(), "uz": d[:, :, 2].ravel()}
+
+
+def forces_frame(result, node_ids=None) -> pd.DataFrame:
+    import pandas as pd
+    return pd.DataFrame(forces_columns(result, node_ids))
 
 
 def nodes_frame(coords: np.ndarray, u_final: np.ndarray, node_ids=None) -> pd.DataFrame:
-    x = _pad3(coords)
-    u = _pad3(u_final)
-    return pd.DataFrame({"node": _ids(node_ids, len(x)), "x": x[:, 0], "y": x[:, 1], "z": x[:, 2],
-                         "ux": u[:, 0], "uy": u[:, 1], "uz": u[:, 2]})
+    import pandas as pd
+    return pd.DataFrame(nodes_columns(coords, u_final, node_ids))
 
 
 def displacements_frame(result, node_ids=None) -> pd.DataFrame:
-    d = _pad3(result.displacements)
-    nt, nn = d.shape[:2]
-    return pd.DataFrame({"t": np.repeat(result.times, nn), "node": np.tile(_ids(node_ids, nn), nt).astype(np.int64),
-                         "ux": d[:, :, 0].ravel(), "uy": d[:, :, 1].ravel(), "uz": d[:, :, 2].ravel()})
+    import pandas as pd
+    return pd.DataFrame(displacements_columns(result, node_ids))
+
+
+def _arrow_array(values: np.ndarray) -> pa.Array:
+    """A pyarrow array of a 1-D numeric numpy array (no nulls), made from its buffer.
+    pa.array(ndarray) would do the same but imports pandas (it checks for pandas types)."""
+    import pyarrow as pa
+    a = np.asarray(values)
+    if a.ndim != 1 or a.dtype.kind not in "iuf":
+        return pa.array(a)  # not met by the simulate tables
+    a = np.ascontiguousarray(a, dtype=a.dtype.newbyteorder("="))
+    return pa.Array.from_buffers(pa.from_numpy_dtype(a.dtype), len(a), [None, pa.py_buffer(a)])
+
+
+def arrow_table(columns: dict) -> pa.Table:
+    """{name: 1-D numpy array} -> pyarrow Table with the same column order and dtypes as
+    pandas.DataFrame(columns) written with to_parquet(index=False) (without the pandas
+    metadata), built without importing pandas."""
+    import pyarrow as pa
+    return pa.Table.from_arrays([_arrow_array(v) for v in columns.values()], names=list(columns))
 
 
 def write_simulation(folder: Path, scene, result) -> None:
+    import pyarrow.parquet as pq
     folder = Path(folder)
     ids = scene.mesh.node_ids
-    forces_frame(result, ids).to_parquet(folder / "forces.parquet", index=False)
-    nodes_frame(scene.mesh.coords, result.u_final, ids).to_parquet(folder / "nodes.parquet", index=False)
+    pq.write_table(arrow_table(forces_columns(result, ids)), folder / "forces.parquet")
+    pq.write_table(arrow_table(nodes_columns(scene.mesh.coords, result.u_final, ids)), folder / "nodes.parquet")
     if result.displacements is not None:
-        displacements_frame(result, ids).to_parquet(folder / "displacements.parquet", index=False)
+        pq.write_table(arrow_table(displacements_columns(result, ids)), folder / "displacements.parquet")
     meta = {SIGNATURE: signature("simulation"), "scene": scene.to_dict(), **result.meta(), "versions": versions()}
     (folder / "run.json").write_text(json.dumps(meta, indent=2, sort_keys=True))
 
@@ -341,6 +393,7 @@ class Observations:
 
 
 def read_table(path: Path, columns: tuple, name: str) -> pd.DataFrame:
+    import pandas as pd
     path = Path(path)
     if not path.exists():
         raise InputError(name, f"{path} not found")
@@ -482,6 +535,7 @@ def read_observations(folder: Path, scene_path: Path | None = None) -> Observati
                 else "of the mesh file")
         raise InputError("nodes:node", f"must list every mesh node {span} once (got {len(ndf)} rows; {what})")
     ndf = ndf.iloc[np.argsort(ids, kind="stable")]
+    import pandas as pd
     xyz = None
     if {"x", "y", "z"} <= set(ndf.columns):
         read_table_cols = ndf[["x", "y", "z"]]
@@ -585,6 +639,7 @@ def read_fit_data(folder: Path, scene_path: Path | None = None, forces: str = "n
 def _table_columns(path: Path) -> list:
     try:
         if path.suffix.lower() == ".csv":
+            import pandas as pd
             return list(pd.read_csv(path, nrows=0).columns)
         import pyarrow.parquet as pq
         return list(pq.read_schema(path).names)
