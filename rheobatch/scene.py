@@ -572,10 +572,34 @@ def _boundary(mesh: Mesh, bd: dict, hold_z: bool) -> Boundary:
                     hold_z=hold_z)
 
 
+def _parts(mesh: Mesh) -> tuple[int, np.ndarray]:
+    """(number of connected parts, (n_elem,) part index of each element), the same numbers as
+    rheobatch.mesh.read.parts (parts in the order of their lowest node; a node no element
+    uses is a part of its own), by union-find in numpy: a generated box does not import
+    scipy.sparse.csgraph (and with it scipy.sparse.linalg and scipy.linalg) for this check."""
+    conn = np.asarray(mesh.conn, np.int64)
+    a = np.repeat(conn[:, :1], conn.shape[1] - 1, axis=1).ravel()  # elements link their first node to the others
+    b = conn[:, 1:].ravel()
+    root = np.arange(mesh.n_nodes)
+    while True:
+        ra, rb = root[a], root[b]
+        apart = ra != rb
+        if not apart.any():
+            break
+        # hook each root onto the smallest root it links to (pointers only decrease: no cycles)
+        np.minimum.at(root, np.maximum(ra, rb)[apart], np.minimum(ra, rb)[apart])
+        while True:  # pointer jumping: every node to its tree's root
+            up = root[root]
+            if np.array_equal(up, root):
+                break
+            root = up
+    roots, node_label = np.unique(root, return_inverse=True)  # each root is its part's lowest node
+    return len(roots), node_label[conn[:, 0]]
+
+
 def _check_parts_supported(mesh: Mesh, support: np.ndarray):
     """A part of the body that no support node holds floats: its stiffness is singular."""
-    from .mesh.read import parts
-    n, label = mesh.cached(("parts",), lambda: parts(mesh))
+    n, label = mesh.cached(("parts",), lambda: _parts(mesh))
     if n <= 1:
         return
     node_part = np.full(mesh.n_nodes, -1)
