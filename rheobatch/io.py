@@ -21,7 +21,6 @@ import fnmatch
 import json
 import os
 import platform
-import secrets
 import shutil
 import sys
 from dataclasses import dataclass
@@ -188,7 +187,7 @@ def check_out_file(path: Path, overwrite: bool) -> None:
 
 
 def _token() -> str:
-    return f"{os.getpid()}-{secrets.token_hex(4)}"
+    return f"{os.getpid()}-{os.urandom(4).hex()}"  # secrets.token_hex(4), without importing secrets/hmac
 
 
 def make_dir(path: Path) -> Path:

@@ -12,13 +12,16 @@ import hashlib
 from dataclasses import dataclass, field
 from functools import cached_property
 from types import MappingProxyType
+from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.sparse as sp
 
 from .._cache import LRU
 from . import geometry
 from .geometry import STRAIN_W
+
+if TYPE_CHECKING:  # for the annotations; imported where used: a modal run needs no sparse matrix
+    import scipy.sparse as sp
 
 
 def _readonly(a: np.ndarray, dtype) -> np.ndarray:
@@ -226,6 +229,7 @@ class Mesh:
 
     def assemble(self, w_lambda, w_mu) -> sp.csr_matrix:
         """Assembled sum_e (w_lambda_e J_lambda^e + w_mu_e J_mu^e) as a sparse matrix."""
+        import scipy.sparse as sp  # here, not at the top: a modal run needs no sparse matrix
         indptr, indices, _ = self.pattern
         return sp.csr_matrix((self.assemble_data(w_lambda, w_mu), indices.copy(), indptr.copy()),
                              shape=(self.n_dof, self.n_dof))

@@ -10,7 +10,6 @@ Conventions (used everywhere in rheobatch):
 from __future__ import annotations
 
 import numpy as np
-import scipy.sparse as sp
 
 STRAIN_I = {2: np.array([0, 1, 0]), 3: np.array([0, 1, 2, 0, 1, 0])}
 STRAIN_J = {2: np.array([0, 1, 1]), 3: np.array([0, 1, 2, 1, 2, 2])}
@@ -76,6 +75,7 @@ def strain_operators(grads: np.ndarray, elem_dofs: np.ndarray, n_dof: int):
     theta_e = (B_theta u)_e, eps_e,c = (B_eps u)_{e*n_strain + c}.  Built from the same
     gradients but independently of the kernels, so the reference integrator is a second
     method for the tests."""
+    import scipy.sparse as sp
     ne, nen, d = grads.shape
     ns = len(STRAIN_W[d])
     rows_t = np.repeat(np.arange(ne), nen * d)

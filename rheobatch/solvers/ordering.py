@@ -8,14 +8,19 @@ the node coordinates.  The DOFs of a node stay together.
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import scipy.sparse as sp
+
+if TYPE_CHECKING:  # for the annotations; imported where used: a modal run needs no sparse matrix
+    import scipy.sparse as sp
 
 LEAF = 16
 
 
 def node_graph(conn: np.ndarray, n_nodes: int) -> sp.csr_matrix:
     """Node adjacency of the element connectivity (no self loops)."""
+    import scipy.sparse as sp
     nen = conn.shape[1]
     rows = np.repeat(conn, nen, axis=1).ravel()
     cols = np.tile(conn, (1, nen)).ravel()

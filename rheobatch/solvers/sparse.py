@@ -21,14 +21,17 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.sparse as sp
 
 from ..errors import SimulationError
 from ..kernels import implicit as ki
 from ..kernels import ldl
 from . import common, ordering
+
+if TYPE_CHECKING:  # for the annotations; imported where used: a modal run needs no sparse matrix
+    import scipy.sparse as sp
 
 # free DOFs from which a library factorization beats the numba LDL^T on a paper-case run
 # (README, "Scaling": measured crossover)
@@ -65,6 +68,7 @@ class FreeSystem:
         return d
 
     def csr(self, data: np.ndarray) -> sp.csr_matrix:
+        import scipy.sparse as sp
         return sp.csr_matrix((data, self.indices, self.indptr), shape=(self.n, self.n))
 
 
@@ -76,6 +80,7 @@ def free_system(plan, free_id: int) -> FreeSystem:
 
 
 def _free_system(mesh, free: np.ndarray, regions: np.ndarray) -> FreeSystem:
+    import scipy.sparse as sp
     indptr, indices, _ = mesh.pattern
     nnz = len(indices)
     # positions of the full pattern carried through the free-free slicing (1-based: no zeros
