@@ -492,6 +492,8 @@ def read_observations(folder: Path, scene_path: Path | None = None) -> Observati
     Measured data: forces.{parquet,csv} and nodes.{parquet,csv} with the columns
     above, plus the scene (mesh and protocol) as scene.toml in the folder or
     given with scene_path; a run.json (from simulate) serves as the scene too."""
+    import pandas as pd
+
     from . import scene as scn
     from .identify import checks
 
@@ -534,7 +536,6 @@ def read_observations(folder: Path, scene_path: Path | None = None) -> Observati
                 else "of the mesh file")
         raise InputError("nodes:node", f"must list every mesh node {span} once (got {len(ndf)} rows; {what})")
     ndf = ndf.iloc[np.argsort(ids, kind="stable")]
-    import pandas as pd
     xyz = None
     if {"x", "y", "z"} <= set(ndf.columns):
         read_table_cols = ndf[["x", "y", "z"]]
