@@ -114,6 +114,33 @@ def test_model_selection_ranks_the_true_model_first():
     assert true.residual_rms["track/release"] < 2  # the true model fits the recovery to the noise
 
 
+@pytest.mark.slow
+def test_model_selection_over_100_replicates():
+    """Issue 14: on data of a three-element + spring body with 1 % force noise (and 2 um
+    position noise, the plate tracked through the release), BIC ranks the true model first in
+    at least 95 of 100 replicates."""
+    body = {"poisson": 0.35, "branches": [{"kind": "three-element", "E": 300.0, "c1": 200.0, "c2": 500.0},
+                                          {"kind": "spring", "E": 100.0}]}
+    proto = dict(protocol={"depth": 0.01, "t_push": 80.0, "t_keep": 60.0, "t_release": 60.0},
+                 effects={"inertia": False}, output={"dt": 1.0})
+    sc = rb.from_dict({"material": body, **proto})
+    r = simulate(sc)
+    base = rb.preset("paper-case-2").replace(**proto)
+    top = sc.boundary.plate[:3]
+    models = [(n, candidate(n, base)) for n in ("three-element", "three-element+spring")]
+    first = 0
+    for seed in range(100):
+        rng = np.random.default_rng(seed)
+        F = r.total_fy * (1 + 0.01 * rng.standard_normal(r.total_fy.shape))
+        u = r.u_final + 2e-6 * rng.standard_normal(r.u_final.shape)
+        track = r.displacements[:, top] + 2e-6 * rng.standard_normal((len(r.times), 3, 3))
+        c = compare(base, Data(times=r.times, forces=F[:, None], u_final=u, track_times=r.times, track_nodes=top,
+                               track_u=track), models,
+                    FitOptions(forces="total", displacements="final", sigma_force_rel=0.01, sigma_disp=2e-6))
+        first += c.names[c.ranking("bic")[0]] == "three-element+spring"
+    assert first >= 95, first
+
+
 def test_bad_options(runs):
     sc, r = runs["paper-case-2"]
     d = Data(times=r.times, forces=r.fy, nodes=r.bottom_nodes, u_final=r.u_final)

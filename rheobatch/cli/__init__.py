@@ -48,6 +48,17 @@ def _one_line(text: str) -> str:
 
 def main(argv=None) -> int:
     """Entry point: every expected failure is one line on stderr and a non-zero exit."""
+    code = _main(argv)
+    if argv is None:
+        # the console script is about to exit: spare the interpreter's final collection a walk
+        # over numba's ~10^5 objects (measured 0.11 s of a 0.8 s simulate); tests call main()
+        # with argv and keep their collector as it was
+        import gc
+        gc.freeze()
+    return code
+
+
+def _main(argv) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     try:
         # not cli.main: it turns Ctrl-C into Abort after printing a blank line
