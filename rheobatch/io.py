@@ -525,28 +525,48 @@ def read_observations(folder: Path, scene_path: Path | None = None) -> Observati
     fy = -sc.boundary.direction * fy  # the normal force, > 0 in compression
     nodes = to_index(nodes, mesh, "forces:node")
     checks.check_force_nodes(nodes, mesh, sc.boundary.support)
+    _, u = node_table(ndf, sc, full=True)
+    return Observations(times=times, nodes=nodes, fy=fy, u_final=u, scene=sc, truth=truth)
+
+
+def node_table(ndf, sc, full: bool):
+    """(mesh node indices, sorted; final displacements (n, dim) [m]) of a nodes table, checked
+    against the scene (rheobatch.identify.checks): every mesh node once (full) or any subset
+    of them (a surface scan), positions in the mesh's numbering when x, y, z are given,
+    displacements in metres, the support not moving."""
+    import pandas as pd
+
+    from .identify import checks
+    mesh = sc.mesh
     raw_ids = _integer_ids(ndf, "nodes")
     ids = to_index(raw_ids, mesh, "nodes:node", strict=False)
     n_nodes = mesh.n_nodes
-    if len(ids) != n_nodes or not np.array_equal(np.sort(ids), np.arange(n_nodes)):
+    span = "0.." + str(n_nodes - 1) if np.array_equal(mesh.node_ids, np.arange(n_nodes)) else "of the mesh file"
+    if full and (len(ids) != n_nodes or not np.array_equal(np.sort(ids), np.arange(n_nodes))):
         missing = np.setdiff1d(np.arange(n_nodes), ids)
         what = (f"node {raw_ids[ids < 0][0]} is not in the mesh" if np.any(ids < 0) else
                 f"node {mesh.node_ids[missing[0]]} is missing" if len(missing) else "some nodes are listed twice")
-        span = (f"0..{n_nodes - 1}" if np.array_equal(mesh.node_ids, np.arange(n_nodes))
-                else "of the mesh file")
         raise InputError("nodes:node", f"must list every mesh node {span} once (got {len(ndf)} rows; {what})")
-    ndf = ndf.iloc[np.argsort(ids, kind="stable")]
+    if not full:
+        if np.any(ids < 0):
+            raise InputError("nodes:node", f"node {raw_ids[ids < 0][0]} is not in the mesh (nodes {span})")
+        if len(np.unique(ids)) != len(ids):
+            raise InputError("nodes:node", "lists a node twice")
+    order = np.argsort(ids, kind="stable")
+    ndf = ndf.iloc[order]
+    ids = ids[order]
     xyz = None
     if {"x", "y", "z"} <= set(ndf.columns):
-        read_table_cols = ndf[["x", "y", "z"]]
-        if all(pd.api.types.is_numeric_dtype(read_table_cols[c]) for c in "xyz") and \
-                np.all(np.isfinite(read_table_cols.to_numpy(float))):
-            xyz = read_table_cols.to_numpy(float)
-        else:
+        cols = ndf[["x", "y", "z"]]
+        if not (all(pd.api.types.is_numeric_dtype(cols[c]) for c in "xyz") and np.all(np.isfinite(cols.to_numpy(float)))):
             raise InputError("nodes:x", "x, y, z must be finite numbers [m] when given")
+        xyz = cols.to_numpy(float)
     u = ndf[["ux", "uy", "uz"]].to_numpy(float)[:, : mesh.dim]
-    checks.check_nodes(np.arange(n_nodes), xyz, u, mesh, sc.protocol.depth, sc.boundary.support)
-    return Observations(times=times, nodes=nodes, fy=fy, u_final=u, scene=sc, truth=truth)
+    if not np.all(np.isfinite(u)):
+        raise InputError("nodes:ux", "ux, uy, uz must be finite numbers [m]")
+    checks.check_nodes(mesh.node_ids[ids] if not full else np.arange(n_nodes), xyz, u, mesh, sc.protocol.depth,
+                       sc.boundary.support, rows=None if full else ids)
+    return ids, u
 
 
 # ------------------------------------------------------------------ model-updating data
@@ -603,18 +623,15 @@ def read_fit_data(folder: Path, scene_path: Path | None = None, forces: str = "n
             f = -sc.boundary.direction * fy
             if forces == "total":
                 f = f.sum(axis=1, keepdims=True)
+    if times is not None:
+        _check_fit_forces(times, f, sc)
     u = disp_nodes = None
     if displacements != "none":
         ndf = read_table(_find(folder, "nodes"), ("node", "ux", "uy", "uz"), "nodes")
-        idx = to_index(_integer_ids(ndf, "nodes"), mesh, "nodes:node")
-        if len(np.unique(idx)) != len(idx):
-            raise InputError("nodes:node", "lists a node twice")
-        if displacements == "final" and len(idx) != mesh.n_nodes:
+        if displacements == "final" and len(ndf) < mesh.n_nodes and len(np.unique(ndf["node"])) == len(ndf):
             raise InputError("nodes:node", f"--displacements final needs every mesh node ({mesh.n_nodes}; got "
-                             f"{len(idx)}); use --displacements surface for a partial scan")
-        order = np.argsort(idx)
-        disp_nodes = idx[order]
-        u = ndf[["ux", "uy", "uz"]].to_numpy(float)[order][:, : mesh.dim]
+                             f"{len(ndf)}); use --displacements surface for a partial scan")
+        disp_nodes, u = node_table(ndf, sc, full=displacements == "final")
     track = {}
     tpath = next((folder / f"tracks{e}" for e in (".parquet", ".csv") if (folder / f"tracks{e}").exists()), None)
     if tpath is not None:
@@ -634,6 +651,20 @@ def read_fit_data(folder: Path, scene_path: Path | None = None, forces: str = "n
     data = Data(times=times, forces=f, nodes=nodes, u_final=u, disp_nodes=disp_nodes,
                 full_u=displacements == "final", truth=truth, **track)
     return sc, data, truth
+
+
+def _check_fit_forces(times, f, sc) -> None:
+    """The same checks of a force record as the closed-form estimator's (units, sign, clock),
+    where the record covers push and keep; else the ones any record must pass."""
+    from .identify import checks
+    pr = sc.protocol
+    if pr.t_keep > 0 and len(times) and times[0] < pr.t_push < times[-1]:
+        checks.check_forces(times, f, pr.t_push, pr.t_keep)
+        return
+    if not np.all(np.isfinite(f)):
+        raise InputError("forces:fy", "contains NaN or infinite values")
+    if not np.any(f):
+        raise InputError("forces:fy", "all zero; there is nothing to fit")
 
 
 def _table_columns(path: Path) -> list:

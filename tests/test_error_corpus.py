@@ -708,3 +708,19 @@ def test_scene_key_corpus(tmp_path, capsys, name, text, prefix):
     before = sorted(str(p) for p in tmp_path.rglob("*"))
     code, _, err = run_cli(capsys, "simulate", tmp_path / "s.toml", "--out", tmp_path / "out")
     _assert_clean_failure(code, err, prefix, None, before, tmp_path)
+
+
+FIT_DATA = [c for c in DATA if c[3] == 2 and c[2] == ()]
+
+
+@pytest.mark.parametrize("name,edit,extra,code,message", FIT_DATA, ids=[c[0] for c in FIT_DATA])
+def test_fit_refuses_the_same_data(sim_dir, tmp_path, capsys, name, edit, extra, code, message):
+    """Issue 12: everything identify refuses for its data, fit refuses with the same line."""
+    d = tmp_path / "d"
+    shutil.copytree(sim_dir, d)
+    edit(d)
+    before = sorted(str(p) for p in tmp_path.rglob("*"))
+    got, out, err = run_cli(capsys, "fit", d, "--out", tmp_path / "fit.parquet")
+    assert (got, err) == (code, f"Error: {message.format(d=d)}\n")
+    assert out == ""
+    assert sorted(str(p) for p in tmp_path.rglob("*")) == before

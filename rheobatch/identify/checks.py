@@ -129,19 +129,23 @@ def check_force_nodes(nodes, mesh, support=None) -> None:
 
 
 # ------------------------------------------------------------------ nodes
-def check_nodes(node_ids, xyz, u, mesh, depth: float, support=None) -> None:
-    """A nodes table (sorted by node, complete) against the mesh: positions (when given) in
-    the mesh's numbering, displacements in metres, the fixed bottom not moving."""
+def check_nodes(node_ids, xyz, u, mesh, depth: float, support=None, rows=None) -> None:
+    """A nodes table (sorted by node) against the mesh: positions (when given) in the mesh's
+    numbering, displacements in metres, the fixed bottom not moving.  rows: the mesh nodes
+    the table holds (default: all, in order)."""
     dim = mesh.dim
+    rows = np.arange(mesh.n_nodes) if rows is None else np.asarray(rows)
+    coords = mesh.coords[rows]
     if xyz is not None:
         x = np.asarray(xyz, float)[:, :dim]
-        dev = np.max(np.abs(x - mesh.coords), axis=1)
+        dev = np.max(np.abs(x - coords), axis=1)
         tol = COORD_TOL * _spacing(mesh)
         bad = np.flatnonzero(dev > tol)
         if len(bad):
             n = int(bad[0])
-            raise InputError("nodes:x", f"node {int(node_ids[n])} is at ({_xyz(x[n])}) m but mesh node {n} is at "
-                             f"({_xyz(mesh.coords[n])}) m (tolerance {tol:g} m; {len(bad)} node(s) differ); "
+            raise InputError("nodes:x", f"node {int(node_ids[n])} is at ({_xyz(x[n])}) m but mesh node "
+                             f"{int(mesh.node_ids[rows[n]])} is at ({_xyz(coords[n])}) m (tolerance {tol:g} m; "
+                             f"{len(bad)} node(s) differ); "
                              f"the nodes file must number nodes as the mesh does: {NUMBERING}")
     u = np.asarray(u, float)[:, :dim]
     norm = np.linalg.norm(u, axis=1)
@@ -150,9 +154,12 @@ def check_nodes(node_ids, xyz, u, mesh, depth: float, support=None) -> None:
         raise InputError("nodes:ux", f"the largest final displacement is {umax:g} m, more than "
                          f"{DISP_OVER_DEPTH:g} x the push depth {depth:g} m; displacements must be in metres")
     bottom = mesh.bottom_nodes if support is None else np.asarray(support)
-    moved = norm[bottom]
-    if umax > 0 and moved.max() > BOTTOM_MOVE * umax:
-        n = int(bottom[int(np.argmax(moved))])
+    pos = np.full(mesh.n_nodes, -1)
+    pos[rows] = np.arange(len(rows))
+    held = pos[bottom]
+    bottom, moved = bottom[held >= 0], norm[held[held >= 0]]
+    if umax > 0 and moved.size and moved.max() > BOTTOM_MOVE * umax:
+        n = int(mesh.node_ids[bottom[int(np.argmax(moved))]])
         raise InputError("nodes:node", f"bottom node {n} moved {moved.max():.3g} m ({100 * moved.max() / umax:.0f} % "
                          f"of the largest displacement), but the bottom is fixed; number the nodes as the mesh "
                          f"does: {NUMBERING}")
