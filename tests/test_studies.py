@@ -3,6 +3,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+import pytest
 import pandas as pd
 
 import rheobatch as rb
@@ -126,3 +127,18 @@ def test_studies_run_outside_the_checkout(tmp_path, monkeypatch):
     (tmp_path / "studies").mkdir()
     (tmp_path / "studies" / "bias.toml").write_text("[study]\nname = 'mine'\n")
     assert study_path("bias") == Path("studies") / "bias.toml"
+
+
+@pytest.mark.parametrize("name", sorted(p.stem for p in (Path(__file__).resolve().parent.parent / "studies")
+                                        .glob("*.toml")))
+def test_every_built_in_spec_loads(name):
+    """A shipped spec that no longer matches the schema would fail only when someone runs it."""
+    from rheobatch.cli.sweep import study_path
+    from rheobatch.studies import accuracy_runs, kind_of, load_study
+    from rheobatch.sweep import spec_from_dict
+    raw = load_study(study_path(name))
+    if kind_of(raw) == "sweep":
+        assert len(spec_from_dict(raw).points) > 0
+    else:
+        runs = list(accuracy_runs(raw))
+        assert runs and all(rb.from_dict(scene) for _, scene, _, _ in runs)
