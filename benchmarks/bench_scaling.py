@@ -1,20 +1,39 @@
 """How the cost of a run grows with the mesh (issue 11): cubes of 0.04 m with 5^3 ... 25^3 nodes
 and the gel cylinder at three refinements, paper-case-1 protocol and material, inertia on,
-semi-implicit with the default solver choice, at a step that reaches 1e-4 force accuracy.
+semi-implicit.
 
-Each mesh runs in a fresh subprocess (so its peak RSS is its own), after a warm-up run on the
-paper cube (numba cache warm, compile excluded).  Reported per mesh: free DOFs, solver, wall
-time of the run, number and time of factorizations, closed-form time (first call on the mesh:
-it includes the factorization of the elastic pattern), peak RSS; then the fitted exponent of
-time against element count.
+Every (mesh, backend, step) case runs in its own subprocess, once per repetition, so its peak
+RSS is its own (the parent reads it with os.wait4; the child also reports its own maximum right
+after the run, before the closed form).  Each child first warms the kernels on the paper cube
+with the backends the case may use (numba compile and MKL loading excluded), then builds the
+mesh afresh and times prepare + run: the pattern, ordering, symbolic analysis and every
+factorization are inside the run time, as for a user's first run on a mesh.  The closed form is
+timed on another fresh copy of the mesh (scene._MESHES cleared; cold: pattern and factorization included) and then
+again on the same plan (warm: cached elastic pattern).  Small runs (< 0.5 s) are also repeated
+on the same plan (warm caches), which is how the README's paper-cube times are measured.
 
-    python benchmarks/bench_scaling.py [--sizes 5 9 13 17 25] [--cylinders coarse medium fine]
-                                       [--dt 0.5] [--out benchmarks/results/scaling.txt]
+Reported per case: nodes, tets, free DOFs (push set), solver/backend, steps (and for dt = auto
+the steps of all doubling runs), wall and CPU time of the run, number and time of
+factorizations (ldl: pattern build, ordering and symbolic analysis included; pardiso: its
+analysis included, the pattern build not), pattern build time, closed-form times, peak RSS,
+the 1-minute load average at the start and end of the child.  Summary: log-log slopes of
+the run time against free DOFs and against tets.
+
+Backends (--backends): "auto" (sparse.choose_backend, i.e. LDL_MAX_FREE), or forced "ldl",
+"pardiso", "superlu" (by overriding sparse.LDL_MAX_FREE, and pardiso.available for superlu).
+
+    python benchmarks/bench_scaling.py [--sizes 5 9 13 17 21 25] [--cylinders coarse medium fine]
+        [--dt 0.5 | auto] [--solver auto|sparse] [--backends auto | ldl pardiso ...]
+        [--repeat 3] [--repeat-below 60] [--no-closed-form] [--out benchmarks/results/scaling-table]
+
+writes <out>.json (every repetition) and <out>.md (best-of-N tables).
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import platform
 import subprocess
 import sys
 import tempfile
@@ -27,54 +46,132 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 CYL = ROOT / "examples" / "cylinder"
 CYL_SIZES = {"coarse": 5.0, "medium": 2.0, "fine": 1.0}  # gmsh characteristic length [mm]
+FORCED = {"ldl": 10**12, "pardiso": -1, "superlu": -1}  # sparse.LDL_MAX_FREE override per backend
 
 
-def _child(spec: dict) -> dict:
-    """Runs in the subprocess: one mesh, warm kernels, timings and peak RSS."""
-    import resource
+def _rss_now_mb() -> float:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 
+
+def _force(backend: str):
+    from rheobatch.solvers import pardiso, sparse
+    if backend == "superlu":
+        pardiso.available = lambda: False
+    if backend in FORCED:
+        sparse.LDL_MAX_FREE = FORCED[backend]
+
+
+def _scene_dict(spec: dict) -> dict:
     import rheobatch as rb
-    from rheobatch.plan import prepare
-    from rheobatch.runner import run
-    from rheobatch.solvers import closed_form
-
-    warm = rb.preset("paper-case-1").replace(integrator={"dt": spec["dt"], "solver": "sparse"},
-                                             output={"dt": spec["out_dt"]})
-    rb.simulate(warm)
-    rb.simulate(warm.replace(integrator={"solver": "auto"}))
-    base = rb.scene.preset_dict("paper-case-1")
-    base["integrator"] = {"dt": spec["dt"], "solver": spec.get("solver", "auto")}
-    base["output"] = {"dt": spec["out_dt"], "displacements": True}
+    base = rb.scene.preset_dict("paper-case-1")  # output every 0.5 s, displacements on
+    dt = spec["dt"] if spec["dt"] == "auto" else float(spec["dt"])
+    base["integrator"] = {"dt": dt, "solver": spec["solver"]}
     if spec["kind"] == "cube":
         n = spec["n"]
         base["mesh"] = {"nodes": [n] * 3, "spacing": [0.04 / (n - 1)] * 3}
     else:
         base["mesh"] = {"file": spec["file"], "scale": 0.001}
         base["protocol"]["depth"] = 0.003  # 15 % of the 20 mm height, as the cube's 0.006 m of 0.04 m
+    return base
+
+
+def _child(spec: dict) -> dict:
+    """Runs in the subprocess: warm-up, one cold-mesh run, closed form; times and RSS."""
+    import resource
+
+    la0 = os.getloadavg()[0]
+    import rheobatch as rb
+    from rheobatch.plan import prepare
+    from rheobatch.runner import run
+    from rheobatch.solvers import pardiso, sparse
+
+    backend = spec["backend"]
+    t = time.perf_counter()
+    mkl = pardiso.available() if backend in ("auto", "pardiso") else False
+    mkl_load_s = time.perf_counter() - t
+    if backend == "pardiso" and not mkl:
+        raise SystemExit("pardiso forced but pypardiso/MKL is not available")
+    # warm-up on the paper cube: every backend this case may take, time-stepped and closed form
+    warm_dt = spec["dt"] if spec["dt"] == "auto" else float(spec["dt"])
+    default_max = sparse.LDL_MAX_FREE
+    warm_backends = [backend] if backend != "auto" else (["ldl", "pardiso"] if mkl else ["ldl", "superlu"])
+    for b in warm_backends:
+        _force(b)
+        warm = rb.preset("paper-case-1").replace(integrator={"dt": warm_dt, "solver": "sparse"})
+        rb.simulate(warm)
+        rb.simulate(warm, "closed-form")
+    if backend == "auto":
+        sparse.LDL_MAX_FREE = default_max  # pardiso.available untouched: the module's own choice
+    else:
+        _force(backend)
+    rb.simulate(rb.preset("paper-case-1").replace(integrator={"dt": warm_dt, "solver": "auto"}))
+
+    # pattern build time (FreeSystem: slicing, region operators, ordering, symbolic LDL^T)
+    pattern_s = [0.0]
+    orig = sparse._free_system
+
+    def timed(*a, **k):
+        t0 = time.perf_counter()
+        try:
+            return orig(*a, **k)
+        finally:
+            pattern_s[0] += time.perf_counter() - t0
+
+    sparse._free_system = timed
+    base = _scene_dict(spec)
+    rb.scene._MESHES.clear()  # scenes share meshes (and their caches) by mesh section: start cold
+    rss_before = _rss_now_mb()
     t0 = time.perf_counter()
     sc = rb.from_dict(base)
-    plan = prepare(sc)
     t1 = time.perf_counter()
+    ru0 = resource.getrusage(resource.RUSAGE_SELF)
+    plan = prepare(sc)
     res = run(plan)
     t2 = time.perf_counter()
-    cf_plan = prepare(sc, "closed-form")
-    t3 = time.perf_counter()
-    closed_form.unit_pattern(cf_plan, 0.43)
-    run(cf_plan)
-    t4 = time.perf_counter()
-    run(cf_plan)
-    t5 = time.perf_counter()
+    ru1 = resource.getrusage(resource.RUSAGE_SELF)
+    run_rss = ru1.ru_maxrss / 1024
     e = res.extra[0]
-    return dict(mesh=spec["label"], elements=sc.mesh.n_elem, nodes=sc.mesh.n_nodes,
-                free_dofs=int(len(plan.free_sets[0])), solver=res.solver, steps=int(res.steps[0]),
-                setup_s=t1 - t0, run_s=t2 - t1, factorizations=int(e.get("factorizations", 0)),
-                factor_s=float(e.get("factor_time_s", 0.0)), closed_form_s=t4 - t3, closed_form_warm_s=t5 - t4,
-                peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+    g = e.get("graded_start") or {}
+    row = dict(mesh=spec["label"], kind=spec["kind"], backend_forced=backend, dt_setting=spec["dt"],
+               solver_setting=spec["solver"], elements=int(sc.mesh.n_elem), nodes=int(sc.mesh.n_nodes),
+               free_dofs=int(len(plan.free_sets[0])), free_dofs_release=int(len(plan.free_sets[-1])),
+               solver=res.solver, steps=int(res.steps[0]), dt_main=[float(x) for x in res.dt[0] if x is not None],
+               doublings=g.get("doublings"), steps_all_runs=g.get("steps_all_runs", int(res.steps[0])),
+               error_estimate=g.get("error_estimate"),
+               mesh_s=t1 - t0, run_s=t2 - t1, run_cpu_s=(ru1.ru_utime + ru1.ru_stime) - (ru0.ru_utime + ru0.ru_stime),
+               factorizations=int(e.get("factorizations", 0)), factor_s=float(e.get("factor_time_s", 0.0)),
+               pattern_s=pattern_s[0], mkl_load_s=mkl_load_s, rss_before_run_mb=rss_before, run_peak_rss_mb=run_rss)
+    if row["run_s"] < 0.5:  # warm repeats on the same plan (caches full), as the README's paper-cube times
+        best = np.inf
+        for _ in range(20):
+            ta = time.perf_counter()
+            run(prepare(sc))
+            best = min(best, time.perf_counter() - ta)
+        row["run_warm_s"] = best
+    del res, plan
+    if spec["closed_form"]:
+        rb.scene._MESHES.clear()
+        sc2 = rb.from_dict(base)  # a fresh mesh: nothing cached from the time-stepped run
+        assert sc2.mesh is not sc.mesh
+        ta = time.perf_counter()
+        cf = prepare(sc2, "closed-form")
+        run(cf)
+        tb = time.perf_counter()
+        best = np.inf
+        for _ in range(3):
+            tc = time.perf_counter()
+            run(prepare(sc2, "closed-form"))
+            best = min(best, time.perf_counter() - tc)
+        row.update(closed_form_s=tb - ta, closed_form_warm_s=best)
+    row["load_start"] = la0
+    row["load_end"] = os.getloadavg()[0]
+    return row
 
 
 def _cylinder(label: str, tmp: Path) -> Path | None:
     if label == "medium":
-        return CYL / "cylinder.msh"
+        return CYL / "cylinder.msh"  # the shipped mesh (make_mesh.py --size 2, seed 1)
     out = tmp / f"cylinder-{label}.msh"
     try:
         subprocess.run([sys.executable, str(CYL / "make_mesh.py"), "--size", str(CYL_SIZES[label]), "-o", str(out)],
@@ -85,56 +182,155 @@ def _cylinder(label: str, tmp: Path) -> Path | None:
     return out
 
 
+def _run_child(spec: dict, tmp: Path) -> dict | None:
+    """One subprocess; its peak RSS from os.wait4 (the whole process: imports, warm-up, run,
+    closed form)."""
+    out = tmp / "child.json"
+    err = tmp / "child.err"
+    with open(err, "w") as ferr:
+        p = subprocess.Popen([sys.executable, __file__, "--child", json.dumps(spec), "--child-out", str(out)],
+                             stdout=subprocess.DEVNULL, stderr=ferr)
+        t0 = time.perf_counter()
+        _, status, ru = os.wait4(p.pid, 0)
+        p.returncode = os.waitstatus_to_exitcode(status)
+    if p.returncode != 0:
+        print(f"{spec['label']} ({spec['backend']}): failed\n{err.read_text()[-2000:]}", file=sys.stderr)
+        return None
+    r = json.loads(out.read_text())
+    r.update(process_peak_rss_mb=ru.ru_maxrss / 1024, process_wall_s=time.perf_counter() - t0,
+             process_cpu_s=ru.ru_utime + ru.ru_stime)
+    return r
+
+
+def _slope(rows, xkey):
+    if len(rows) < 2:
+        return None
+    return float(np.polyfit(np.log([r[xkey] for r in rows]), np.log([r["run_s"] for r in rows]), 1)[0])
+
+
+def _best(reps: list[dict]) -> dict:
+    b = dict(min(reps, key=lambda r: r["run_s"]))
+    b["n_rep"] = len(reps)
+    b["run_s_all"] = [r["run_s"] for r in reps]
+    b["run_peak_rss_mb"] = max(r["run_peak_rss_mb"] for r in reps)
+    b["process_peak_rss_mb"] = max(r["process_peak_rss_mb"] for r in reps)
+    for k in ("closed_form_s", "closed_form_warm_s", "run_warm_s"):
+        if k in b:
+            b[k] = min(r[k] for r in reps)
+    b["load_max"] = max(max(r["load_start"], r["load_end"]) for r in reps)
+    return b
+
+
+def _uptime() -> str:
+    try:
+        return subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
+    except FileNotFoundError:  # pragma: no cover
+        return "load average %.2f, %.2f, %.2f" % os.getloadavg()
+
+
+def _table(best: list[dict], closed_form: bool) -> list[str]:
+    head = ("| mesh | nodes | tets | free DOFs | solver | steps (all runs) | run [s] (all reps) | CPU [s] | "
+            "factorizations | factor [s] | pattern [s] |")
+    sep = "|---|---|---|---|---|---|---|---|---|---|---|"
+    if closed_form:
+        head += " closed form cold / warm [s] |"
+        sep += "---|"
+    head += " peak RSS run / process [MB] | load |"
+    sep += "---|---|"
+    lines = [head, sep]
+    for r in best:
+        steps = f"{r['steps']}" + (f" ({r['steps_all_runs']})" if r.get("doublings") else "")
+        reps = " / ".join(f"{x:.3g}" for x in r["run_s_all"])
+        run_s = f"**{r['run_s']:.3g}** ({reps})" if r["n_rep"] > 1 else f"**{r['run_s']:.3g}**"
+        if "run_warm_s" in r:
+            run_s += f", warm {r['run_warm_s'] * 1e3:.1f} ms"
+        line = (f"| {r['mesh']} | {r['nodes']:,} | {r['elements']:,} | {r['free_dofs']:,} | {r['solver']} | {steps} | "
+                f"{run_s} | {r['run_cpu_s']:.3g} | {r['factorizations']} | {r['factor_s']:.3g} | {r['pattern_s']:.3g} |")
+        if closed_form:
+            line += f" {r['closed_form_s']:.3g} / {r['closed_form_warm_s']:.2g} |"
+        line += f" {r['run_peak_rss_mb']:.0f} / {r['process_peak_rss_mb']:.0f} | {r['load_max']:.1f} |"
+        lines.append(line)
+    return lines
+
+
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--sizes", type=int, nargs="*", default=[5, 9, 13, 17, 25])
+    ap.add_argument("--sizes", type=int, nargs="*", default=[5, 9, 13, 17, 21, 25])
     ap.add_argument("--cylinders", nargs="*", default=["coarse", "medium", "fine"])
-    ap.add_argument("--dt", type=float, default=0.5)
-    ap.add_argument("--out-dt", type=float, default=None)
-    ap.add_argument("--solver", default="auto")
-    ap.add_argument("--out", default=str(HERE / "results" / "scaling.txt"))
+    ap.add_argument("--dt", default="0.5", help="fixed step [s] or 'auto'")
+    ap.add_argument("--solver", default="auto", choices=["auto", "sparse"])
+    ap.add_argument("--backends", nargs="+", default=["auto"], choices=["auto", "ldl", "pardiso", "superlu"])
+    ap.add_argument("--repeat", type=int, default=3, help="best of N (fresh subprocess each)")
+    ap.add_argument("--repeat-below", type=float, default=60.0,
+                    help="repeat a case only while its runs take less than this [s]")
+    ap.add_argument("--no-closed-form", dest="closed_form", action="store_false")
+    ap.add_argument("--out", default=str(HERE / "results" / "scaling-table"))
     ap.add_argument("--child", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--child-out", default=None, help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.child:
-        print(json.dumps(_child(json.loads(a.child))))
+        Path(a.child_out).write_text(json.dumps(_child(json.loads(a.child))))
         return
-    out_dt = a.out_dt or a.dt
-    specs = [dict(kind="cube", n=n, label=f"cube {n}^3") for n in a.sizes]
+    if a.dt != "auto":
+        float(a.dt)
+    cmd = "python benchmarks/bench_scaling.py " + " ".join(sys.argv[1:])
+    up0 = _uptime()
+    t_start = time.perf_counter()
+    print(f"$ {cmd}\n{up0}", flush=True)
     tmp = Path(tempfile.mkdtemp(prefix="rheobatch-scaling-"))
+    meshes = [dict(kind="cube", n=n, label=f"cube {n}^3") for n in a.sizes]
     for c in a.cylinders:
         f = _cylinder(c, tmp)
         if f is not None:
-            specs.append(dict(kind="cylinder", file=str(f), label=f"cylinder {c}"))
-    rows = []
-    for s in specs:
-        s.update(dt=a.dt, out_dt=out_dt, solver=a.solver)
-        p = subprocess.run([sys.executable, __file__, "--child", json.dumps(s)], capture_output=True, text=True)
-        if p.returncode != 0:
-            print(f"{s['label']}: failed\n{p.stderr[-2000:]}", file=sys.stderr)
-            continue
-        r = json.loads(p.stdout.strip().splitlines()[-1])
-        rows.append(r)
-        print(f"{r['mesh']:18s} {r['elements']:7d} tets {r['free_dofs']:6d} free DOFs  {r['solver']:16s} "
-              f"run {r['run_s']:7.2f} s  ({r['factorizations']} factorizations {r['factor_s']:6.2f} s)  "
-              f"closed form {r['closed_form_s']:6.3f} s  peak {r['peak_rss_mb']:6.0f} MB", flush=True)
-    cubes = [r for r in rows if r["mesh"].startswith("cube") and r["elements"] >= 3000]
-    lines = [f"# bench_scaling: paper-case-1 protocol, inertia on, dt {a.dt} s, output every {out_dt} s",
-             "| mesh | tets | free DOFs | solver | steps | run [s] | factorizations | factor [s] | closed form [s] "
-             "| peak RSS [MB] |", "|---|---|---|---|---|---|---|---|---|---|"]
-    for r in rows:
-        lines.append(f"| {r['mesh']} | {r['elements']:,} | {r['free_dofs']:,} | {r['solver']} | {r['steps']} | "
-                     f"{r['run_s']:.3g} | {r['factorizations']} | {r['factor_s']:.3g} | {r['closed_form_s']:.3g} | "
-                     f"{r['peak_rss_mb']:.0f} |")
-    if len(cubes) >= 2:
-        x = np.log([r["elements"] for r in cubes])
-        y = np.log([r["run_s"] for r in cubes])
-        slope = np.polyfit(x, y, 1)[0]
-        lines.append(f"\nfitted exponent of run time against element count (cubes >= 9^3): {slope:.2f}")
+            meshes.append(dict(kind="cylinder", file=str(f), label=f"cylinder {c}"))
+    allrows, best = [], []
+    for m in meshes:
+        # repetitions interleave the backends, so a change in the machine load hits them alike
+        reps: dict = {b: [] for b in a.backends}
+        for i in range(a.repeat):
+            for b in a.backends:
+                if i > 0 and (not reps[b] or reps[b][-1]["run_s"] >= a.repeat_below):
+                    continue
+                spec = dict(m, dt=a.dt, solver=a.solver, backend=b, closed_form=a.closed_form)
+                r = _run_child(spec, tmp)
+                if r is None:
+                    continue
+                reps[b].append(r)
+                allrows.append(r)
+                print(f"  {r['mesh']:18s} {b:8s} {r['free_dofs']:6d} free DOFs {r['solver']:18s} run {r['run_s']:8.3f} s "
+                      f"(cpu {r['run_cpu_s']:.3g}, {r['factorizations']} fact. {r['factor_s']:.3g} s) "
+                      f"peak {r['run_peak_rss_mb']:.0f}/{r['process_peak_rss_mb']:.0f} MB load {r['load_end']:.2f}",
+                      flush=True)
+        best += [_best(reps[b]) for b in a.backends if reps[b]]
+    up1 = _uptime()
+    total = time.perf_counter() - t_start
+    lines = [f"# bench_scaling: paper-case-1 protocol and material, inertia on, dt {a.dt}, "
+             f"solver {a.solver}, backends {' '.join(a.backends)}", "",
+             f"    $ {cmd}", "",
+             f"- machine: {platform.node()}, {os.cpu_count()} cores, Python {platform.python_version()}",
+             f"- uptime before: `{up0}`", f"- uptime after:  `{up1}`",
+             f"- benchmark wall time {total / 60:.1f} min; best of {a.repeat} fresh processes "
+             f"(one when a run takes >= {a.repeat_below:g} s); 'load' = highest 1-min load average seen by the "
+             "case's children", ""]
+    for b in a.backends:
+        rows = [r for r in best if r["backend_forced"] == b]
+        lines += [f"## backend {b}", ""] + _table(rows, a.closed_form) + [""]
+        cubes = [r for r in rows if r["kind"] == "cube" and r["solver"].startswith("sparse")]
+        if len(cubes) >= 2:
+            lines.append(f"- log-log slope of run time, sparse cubes {cubes[0]['mesh']} ... {cubes[-1]['mesh']}: "
+                         f"{_slope(cubes, 'free_dofs'):.2f} against free DOFs, "
+                         f"{_slope(cubes, 'elements'):.2f} against tets")
+            local = ", ".join(f"{p['mesh'].split()[1]}->{q['mesh'].split()[1]}: {_slope([p, q], 'free_dofs'):.2f}"
+                              for p, q in zip(cubes, cubes[1:]))
+            lines.append(f"- local slopes against free DOFs: {local}")
+            lines.append("")
     text = "\n".join(lines)
     print(text)
-    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(a.out).write_text(text + "\n")
-    Path(a.out).with_suffix(".json").write_text(json.dumps(rows, indent=1))
+    out = Path(a.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.with_suffix(".md").write_text(text + "\n")
+    out.with_suffix(".json").write_text(json.dumps(dict(command=cmd, uptime_before=up0, uptime_after=up1,
+                                                        total_s=total, best=best, runs=allrows), indent=1))
 
 
 if __name__ == "__main__":
