@@ -215,8 +215,9 @@ def _best(reps: list[dict]) -> dict:
     b["run_peak_rss_mb"] = max(r["run_peak_rss_mb"] for r in reps)
     b["process_peak_rss_mb"] = max(r["process_peak_rss_mb"] for r in reps)
     for k in ("closed_form_s", "closed_form_warm_s", "run_warm_s"):
-        if k in b:
-            b[k] = min(r[k] for r in reps)
+        have = [r[k] for r in reps if k in r]
+        if have:
+            b[k] = min(have)
     b["load_max"] = max(max(r["load_start"], r["load_end"]) for r in reps)
     return b
 
@@ -297,6 +298,7 @@ def main():
                     continue
                 reps[b].append(r)
                 allrows.append(r)
+                Path(a.out).with_suffix(".partial.json").write_text(json.dumps(allrows, indent=1))
                 print(f"  {r['mesh']:18s} {b:8s} {r['free_dofs']:6d} free DOFs {r['solver']:18s} run {r['run_s']:8.3f} s "
                       f"(cpu {r['run_cpu_s']:.3g}, {r['factorizations']} fact. {r['factor_s']:.3g} s) "
                       f"peak {r['run_peak_rss_mb']:.0f}/{r['process_peak_rss_mb']:.0f} MB load {r['load_end']:.2f}",
@@ -324,11 +326,34 @@ def main():
                               for p, q in zip(cubes, cubes[1:]))
             lines.append(f"- local slopes against free DOFs: {local}")
             lines.append("")
+    if len(a.backends) > 1:  # side by side: the crossover
+        bs = a.backends
+        head = "| mesh | free DOFs | " + " | ".join(f"{b} run [s]" for b in bs) + f" | {bs[0]} / {bs[1]} |"
+        sep = "|---|---|" + "---|" * len(bs) + "---|"
+        if a.closed_form:
+            head += " " + " | ".join(f"{b} closed form [s]" for b in bs) + " |"
+            sep += "---|" * len(bs)
+        head += " " + " | ".join(f"{b} peak RSS [MB]" for b in bs) + " |"
+        sep += "---|" * len(bs)
+        lines += ["## side by side (best run times)", "", head, sep]
+        for m in meshes:
+            by = {r["backend_forced"]: r for r in best if r["mesh"] == m["label"]}
+            if not all(b in by for b in bs):
+                continue
+            r0 = by[bs[0]]
+            line = (f"| {m['label']} | {r0['free_dofs']:,} | " + " | ".join(f"{by[b]['run_s']:.3g}" for b in bs)
+                    + f" | {by[bs[0]]['run_s'] / by[bs[1]]['run_s']:.2f} |")
+            if a.closed_form:
+                line += " " + " | ".join(f"{by[b]['closed_form_s']:.3g}" for b in bs) + " |"
+            line += " " + " | ".join(f"{by[b]['run_peak_rss_mb']:.0f}" for b in bs) + " |"
+            lines.append(line)
+        lines.append("")
     text = "\n".join(lines)
     print(text)
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.with_suffix(".md").write_text(text + "\n")
+    out.with_suffix(".partial.json").unlink(missing_ok=True)
     out.with_suffix(".json").write_text(json.dumps(dict(command=cmd, uptime_before=up0, uptime_after=up1,
                                                         total_s=total, best=best, runs=allrows), indent=1))
 
