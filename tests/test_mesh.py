@@ -126,3 +126,19 @@ def test_worst_volume_ratio_matches_numpy_determinants(mesh):
     det = np.linalg.det(np.eye(mesh.dim)[None] + np.einsum("eai,eaj->eij", ue, mesh.grads))
     e, d = worst_volume_ratio(mesh, u)
     assert e == int(np.argmin(det)) and d == pytest.approx(det.min(), rel=1e-12)
+
+
+def test_local_operators_match_the_strain_operator_product():
+    """The written-out element matrices against 2 V Bs^T W Bs and V b b^T built from Bs."""
+    from rheobatch.mesh.box import box3d, rect2d
+    from rheobatch.mesh.geometry import STRAIN_W, local_operators, symmetric_gradient_operator
+    for m in (rect2d(4, 3, 0.01, 0.02), box3d(3, 4, 3, 0.01, 0.02, 0.015)):
+        ne, nen, d = m.grads.shape
+        b = m.grads.reshape(ne, nen * d)
+        Bs = symmetric_gradient_operator(m.grads)
+        jl_ref = m.vol[:, None, None] * b[:, :, None] * b[:, None, :]
+        jm_ref = 2.0 * m.vol[:, None, None] * np.einsum("eci,c,ecj->eij", Bs, STRAIN_W[d], Bs)
+        jl, jm = local_operators(m.grads, m.vol)
+        scale = np.abs(jm_ref).max()
+        np.testing.assert_allclose(jl, jl_ref, rtol=0, atol=1e-14 * scale)
+        np.testing.assert_allclose(jm, jm_ref, rtol=0, atol=1e-14 * scale)

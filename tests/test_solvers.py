@@ -242,5 +242,5 @@ def test_closed_form_pattern_is_cached_per_poisson_ratio_and_backends_agree():
     Li, Lx, Dinv = sparse.ldl_factor(fs, A.data, "test")
     from rheobatch.kernels import ldl
     y = np.empty(fs.n)
-    ldl._solve(fs.Lp, Li, Lx, Dinv, fs.perm, b, y, np.empty(fs.n))
+    ldl._solve(fs.ldl.Lp, Li, Lx, Dinv, fs.ldl.perm, b, y, np.empty(fs.n))
     assert rel_err(y, x) < 1e-12

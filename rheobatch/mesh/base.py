@@ -202,20 +202,11 @@ class Mesh:
         """(indptr, indices, emap): the CSR pattern of the assembled DOF graph, and for every
         element-matrix entry (n_elem * nloc * nloc, element-major) its position in the CSR
         data, so any weighted sum of element matrices assembles by one bincount."""
-        dofs = self.elem_dofs
-        nloc = dofs.shape[1]
-        rows = np.repeat(dofs, nloc, axis=1).ravel()
-        cols = np.tile(dofs, (1, nloc)).ravel()
-        key = rows * self.n_dof + cols
-        uniq, emap = np.unique(key, return_inverse=True)
-        r = uniq // self.n_dof
-        indptr = np.zeros(self.n_dof + 1, np.int64)
-        np.add.at(indptr, r + 1, 1)
-        indptr = np.cumsum(indptr)
-        indices = (uniq % self.n_dof).astype(np.int64)
-        for a in (indptr, indices, emap):
+        from ..kernels.assembly import _pattern
+        out = _pattern(np.ascontiguousarray(self.conn, dtype=np.int64), self.n_nodes, self.dim)
+        for a in out:
             a.flags.writeable = False
-        return indptr, indices, emap.astype(np.int64)
+        return out
 
     def assemble_data(self, w_lambda, w_mu) -> np.ndarray:
         """CSR data (on `pattern`) of sum_e (w_lambda_e J_lambda^e + w_mu_e J_mu^e); the weights
@@ -224,8 +215,9 @@ class Mesh:
         ne = self.n_elem
         wl = np.broadcast_to(np.asarray(w_lambda, float), (ne,))
         wm = np.broadcast_to(np.asarray(w_mu, float), (ne,))
-        vals = wl[:, None, None] * jl + wm[:, None, None] * jm
-        return np.bincount(self.pattern[2], weights=vals.ravel(), minlength=len(self.pattern[1]))
+        from ..kernels.assembly import _assemble
+        return _assemble(self.pattern[2], jl.reshape(-1), jm.reshape(-1), np.ascontiguousarray(wl),
+                         np.ascontiguousarray(wm), len(self.pattern[1]))
 
     def assemble(self, w_lambda, w_mu) -> sp.csr_matrix:
         """Assembled sum_e (w_lambda_e J_lambda^e + w_mu_e J_mu^e) as a sparse matrix."""

@@ -61,13 +61,14 @@ def symmetric_gradient_operator(grads: np.ndarray) -> np.ndarray:
 
 def local_operators(grads: np.ndarray, vol: np.ndarray):
     """Per-element J_lambda^e = V b b^T and J_mu^e = 2 V Bs^T W Bs, each (n_elem, nloc, nloc), so
-    that (1/2) u^T (lambda J_lambda + mu J_mu) u is the element's strain energy."""
-    ne, nen, d = grads.shape
-    b = grads.reshape(ne, nen * d)
-    jl = vol[:, None, None] * b[:, :, None] * b[:, None, :]
-    Bs = symmetric_gradient_operator(grads)
-    jm = 2.0 * vol[:, None, None] * np.einsum("eci,c,ecj->eij", Bs, STRAIN_W[d], Bs)
-    return jl, jm
+    that (1/2) u^T (lambda J_lambda + mu J_mu) u is the element's strain energy.
+
+    With b_a the gradient of node a's shape function, entry (a i, b k) is V b_a,i b_b,k for
+    J_lambda and V (delta_ik b_a.b_b + b_a,k b_b,i) for J_mu (the Hessian of V eps:eps), written
+    out in a kernel rather than as the Bs product: on large meshes the product was most of
+    the set-up time."""
+    from ..kernels.assembly import _local_operators
+    return _local_operators(np.ascontiguousarray(grads, float), np.ascontiguousarray(vol, float))
 
 
 def strain_operators(grads: np.ndarray, elem_dofs: np.ndarray, n_dof: int):

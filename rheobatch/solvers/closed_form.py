@@ -44,7 +44,7 @@ def _unit_pattern(plan, nu: float):
     x = np.empty(fs.n)
     if fs.n <= sparse.LDL_MAX_FREE:
         Li, Lx, Dinv = sparse.ldl_factor(fs, data, "closed form")
-        ldl._solve(fs.Lp, Li, Lx, Dinv, fs.perm, rhs, x, np.empty(fs.n))
+        ldl._solve(fs.ldl.Lp, Li, Lx, Dinv, fs.ldl.perm, rhs, x, np.empty(fs.n))
     elif sparse.choose_backend(plan) == "pardiso":
         from . import pardiso
         pat = pardiso.PardisoPattern(fs.indptr, fs.indices, "closed form")
@@ -172,6 +172,7 @@ def run_set(plan, material: Material, rows: np.ndarray):
     sigma, w = response(branch_scalars(material, plan.effects), plan.scene.protocol, plan.times)
     forces = sigma[:, None] * K1phi[plan.record_dofs][None, :]
     keep = np.flatnonzero(rows >= 0)
-    disp = np.zeros((len(keep), len(phi)))
-    disp[rows[keep]] = w[keep, None] * phi[None, :]
+    wk = np.empty(len(keep))
+    wk[rows[keep]] = w[keep]
+    disp = np.multiply.outer(wk, phi)  # one pass over what can be the largest output array
     return forces, disp, dict(note="one elastic solve; exact for uniform quasi-static scenes")

@@ -20,7 +20,8 @@ sizes per free set is in memory.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import cached_property
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -39,6 +40,19 @@ LDL_MAX_FREE = 20000
 
 
 @dataclass(frozen=True, eq=False)
+class LdlSymbolic:
+    """The numba LDL^T's ordering and symbolic analysis of one free block."""
+
+    perm: np.ndarray  # nested-dissection ordering (positions in free)
+    Ap: np.ndarray  # upper triangle of the permuted block, CSC
+    Ai: np.ndarray
+    src: np.ndarray  # data position of each upper-triangle entry
+    parent: np.ndarray
+    Lnz: np.ndarray
+    Lp: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
 class FreeSystem:
     """The free-free block of the stiffness pattern for one free set and region layout."""
 
@@ -48,17 +62,26 @@ class FreeSystem:
     diag: np.ndarray  # positions of the diagonal entries in the data
     Jl: np.ndarray  # (n_region, nnz) J_lambda restricted to each region, on the pattern
     Jm: np.ndarray
-    perm: np.ndarray  # nested-dissection ordering (positions in free)
-    Ap: np.ndarray  # upper triangle of the permuted block, CSC
-    Ai: np.ndarray
-    src: np.ndarray  # data position of each upper-triangle entry
-    parent: np.ndarray  # symbolic LDL^T
-    Lnz: np.ndarray
-    Lp: np.ndarray
+    mesh: object = field(repr=False)
 
     @property
     def n(self) -> int:
         return len(self.free)
+
+    @cached_property
+    def ldl(self) -> LdlSymbolic:
+        """Built on first use: a library backend (PARDISO, SuperLU) orders the block itself, and
+        on large meshes the ordering and symbolic analysis cost as much as its factorization."""
+        import scipy.sparse as sp
+        perm = ordering.dof_ordering(self.mesh, self.free)
+        nnz = len(self.indices)
+        Q = sp.csr_matrix((np.arange(1, nnz + 1, dtype=np.float64), self.indices, self.indptr), shape=(self.n, self.n))
+        U = sp.triu(Q[perm][:, perm], format="csc")
+        U.sort_indices()
+        Ap, Ai = U.indptr.astype(np.int64), U.indices.astype(np.int64)
+        parent, Lnz, Lp = ldl.symbolic(Ap, Ai, self.n)
+        return LdlSymbolic(perm=perm.astype(np.int64), Ap=Ap, Ai=Ai, src=U.data.astype(np.int64) - 1,
+                           parent=parent, Lnz=Lnz, Lp=Lp)
 
     def data(self, a2: np.ndarray, mass_dt: np.ndarray | None) -> np.ndarray:
         """CSR data of S for per-region mode coefficients a2 (n_region, 2) and diagonal M/dt."""
@@ -100,15 +123,8 @@ def _free_system(mesh, free: np.ndarray, regions: np.ndarray) -> FreeSystem:
     diag = np.flatnonzero(rows == Pf.indices)
     if len(diag) != len(free):  # pragma: no cover
         raise RuntimeError("internal: the free block lacks diagonal entries")
-    perm = ordering.dof_ordering(mesh, free)
-    Q = sp.csr_matrix((np.arange(1, len(pos) + 1, dtype=np.float64), Pf.indices, Pf.indptr), shape=Pf.shape)
-    U = sp.triu(Q[perm][:, perm], format="csc")
-    U.sort_indices()
-    src = U.data.astype(np.int64) - 1
-    Ap, Ai = U.indptr.astype(np.int64), U.indices.astype(np.int64)
-    parent, Lnz, Lp = ldl.symbolic(Ap, Ai, len(free))
     return FreeSystem(free=free, indptr=Pf.indptr.astype(np.int64), indices=Pf.indices.astype(np.int64), diag=diag,
-                      Jl=Jl, Jm=Jm, perm=perm.astype(np.int64), Ap=Ap, Ai=Ai, src=src, parent=parent, Lnz=Lnz, Lp=Lp)
+                      Jl=Jl, Jm=Jm, mesh=mesh)
 
 
 def mode_a2(coef_seg: np.ndarray) -> np.ndarray:
@@ -117,7 +133,8 @@ def mode_a2(coef_seg: np.ndarray) -> np.ndarray:
 
 
 def ldl_factor(fs: FreeSystem, data: np.ndarray, what: str):
-    Li, Lx, D, Dinv, npos = ldl.numeric(fs.Ap, fs.Ai, data[fs.src], fs.parent, fs.Lnz, fs.Lp)
+    sy = fs.ldl
+    Li, Lx, D, Dinv, npos = ldl.numeric(sy.Ap, sy.Ai, data[sy.src], sy.parent, sy.Lnz, sy.Lp)
     if npos != fs.n:
         raise SimulationError(f"{what}: system matrix is not positive definite (degenerate mesh or material)")
     return Li, Lx, Dinv
@@ -168,8 +185,8 @@ def _ldl_factors(plan, segs, coef, mass, keys):
     perm_ptr = np.concatenate([[0], np.cumsum(n)]).astype(np.int64)
     Lp_ptr = np.concatenate([[0], np.cumsum(n + 1)]).astype(np.int64)
     L_ptr = np.concatenate([[0], np.cumsum([len(p[1]) for p in parts])]).astype(np.int64)
-    fac = ki.Factors(n=n, perm_ptr=perm_ptr, perm=np.concatenate([p[0].perm for p in parts]),
-                     Lp_ptr=Lp_ptr, Lp=np.concatenate([p[0].Lp for p in parts]),
+    fac = ki.Factors(n=n, perm_ptr=perm_ptr, perm=np.concatenate([p[0].ldl.perm for p in parts]),
+                     Lp_ptr=Lp_ptr, Lp=np.concatenate([p[0].ldl.Lp for p in parts]),
                      L_ptr=L_ptr, Li=np.concatenate([p[1] for p in parts]), Lx=np.concatenate([p[2] for p in parts]),
                      Dinv=np.concatenate([p[3] for p in parts]))
     index = {k: j for j, k in enumerate(uniq)}

@@ -1,0 +1,49 @@
+"""The node-adjacency pattern kernel against the sorted-unique construction it replaced."""
+import numpy as np
+import pytest
+
+from rheobatch.kernels.assembly import _pattern
+from rheobatch.mesh.box import box3d, rect2d
+
+
+def _naive(conn, n_nodes, dim):
+    nen = conn.shape[1]
+    dofs = (conn[:, :, None] * dim + np.arange(dim)[None, None, :]).reshape(len(conn), -1)
+    nloc = nen * dim
+    n_dof = n_nodes * dim
+    rows = np.repeat(dofs, nloc, axis=1).ravel()
+    cols = np.tile(dofs, (1, nloc)).ravel()
+    uniq, emap = np.unique(rows * n_dof + cols, return_inverse=True)
+    indptr = np.zeros(n_dof + 1, np.int64)
+    np.add.at(indptr, uniq // n_dof + 1, 1)
+    return np.cumsum(indptr), uniq % n_dof, emap.ravel()
+
+
+@pytest.mark.parametrize("make", [lambda: rect2d(4, 3, 0.01, 0.01), lambda: box3d(3, 4, 5, 0.01, 0.01, 0.01)])
+def test_pattern_matches_sorted_unique_construction(make):
+    m = make()
+    rng = np.random.default_rng(0)
+    perm = rng.permutation(m.n_nodes)  # a file's numbering: no locality to lean on
+    conn = perm[m.conn]
+    got = _pattern(np.ascontiguousarray(conn, np.int64), m.n_nodes, m.dim)
+    for g, w in zip(got, _naive(conn, m.n_nodes, m.dim)):
+        np.testing.assert_array_equal(g, w)
+
+
+def test_node_without_elements_has_an_empty_row():
+    conn = np.array([[0, 1, 3]], np.int64)  # node 2 unreferenced
+    indptr, indices, emap = _pattern(conn, 4, 2)
+    assert indptr[5] - indptr[4] == 0 and indptr[6] - indptr[5] == 0
+    assert len(indices) == 36 and sorted(set(emap)) == list(range(36))
+
+
+def test_assemble_matches_bincount_of_weighted_element_matrices():
+    from rheobatch.kernels.assembly import _assemble
+    m = box3d(3, 3, 4, 0.01, 0.01, 0.01)
+    jl, jm = m.local_operators
+    rng = np.random.default_rng(1)
+    wl, wm = rng.uniform(0.5, 2.0, m.n_elem), rng.uniform(0.5, 2.0, m.n_elem)
+    _, indices, emap = m.pattern
+    want = np.bincount(emap, weights=(wl[:, None, None] * jl + wm[:, None, None] * jm).ravel(), minlength=len(indices))
+    got = _assemble(emap, jl.reshape(-1), jm.reshape(-1), wl, wm, len(indices))
+    np.testing.assert_allclose(got, want, rtol=1e-14, atol=1e-14 * np.abs(want).max())
