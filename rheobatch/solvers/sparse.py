@@ -34,9 +34,12 @@ from . import common, ordering
 if TYPE_CHECKING:  # for the annotations; imported where used: a modal run needs no sparse matrix
     import scipy.sparse as sp
 
-# free DOFs from which a library factorization beats the numba LDL^T on a paper-case run
-# (README, "Scaling": measured crossover)
-LDL_MAX_FREE = 20000
+# free DOFs up to which the numba LDL^T (the whole run in one jitted call) beats a library
+# factorization stepped from Python, on a paper-case-1 run at dt 0.5 s (bench_scaling.py,
+# forced backends): 225 free DOFs ldl 0.075 s / PARDISO 0.115 s; 735: 0.32 / 0.31;
+# 1701: 1.13 / 0.80 / SuperLU 1.05 (3267: 3.06 / 1.80 / 2.36).  The simplicial
+# factorization is ~10x slower than PARDISO's supernodal one, so the crossover is low.
+LDL_MAX_FREE = 1000
 
 
 @dataclass(frozen=True, eq=False)
