@@ -73,7 +73,7 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
         from .solvers import closed_form
         solver = closed_form.SOLVER
         for i, mat in enumerate(materials):
-            forces[i], disp[i], extra[i] = closed_form.run_set(plan, mat, rows)
+            extra[i] = closed_form.run_set(plan, mat, rows, forces[i], disp[i])
     elif method in ("semi-implicit", "quasi-static"):
         solver = solver_for(plan, materials)
         from .solvers import sparse

@@ -162,17 +162,18 @@ def _propagate(A, x0, tau):
     return out
 
 
-def run_set(plan, material: Material, rows: np.ndarray):
-    """(forces (nt, n_rec), displacements (n_u, ndof), extra) of one uniform material whose
-    branches share one Poisson ratio."""
+def run_set(plan, material: Material, rows: np.ndarray, f_out: np.ndarray, u_out: np.ndarray) -> dict:
+    """One uniform material whose branches share one Poisson ratio: fills f_out (nt, n_rec)
+    [N] and u_out (n_u, ndof) [m] in place (on large meshes the displacement history is the
+    biggest array of the run; writing it once is a good part of the cost); returns extras."""
     nu = material.poisson()
     if nu is None or not material.uniform:
         raise SimulationError("closed-form needs a uniform body whose branches share one Poisson ratio")
     phi, K1phi = unit_pattern(plan, nu)
     sigma, w = response(branch_scalars(material, plan.effects), plan.scene.protocol, plan.times)
-    forces = sigma[:, None] * K1phi[plan.record_dofs][None, :]
+    np.multiply.outer(sigma, K1phi[plan.record_dofs], out=f_out)
     keep = np.flatnonzero(rows >= 0)
     wk = np.empty(len(keep))
     wk[rows[keep]] = w[keep]
-    disp = np.multiply.outer(wk, phi)  # one pass over what can be the largest output array
-    return forces, disp, dict(note="one elastic solve; exact for uniform quasi-static scenes")
+    np.multiply.outer(wk, phi, out=u_out)
+    return dict(note="one elastic solve; exact for uniform quasi-static scenes")
