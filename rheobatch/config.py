@@ -20,6 +20,13 @@ BYTES_PER_DOF = 4000
 # Memory the numeric factors of one run may hold at once (PARDISO): more step sizes than fit
 # are refactored when needed again instead of kept
 MAX_FACTOR_BYTES = 1.5 * 2**30
+# Element-matrix entries (elements x (DOFs per element)^2) from which the CSR pattern, the
+# element matrices and their assembly use the numba kernels (kernels/assembly.py) rather than
+# numpy.  Below it numpy is fast enough (5 ms on the paper cube) and a command that runs no
+# kernel (identify, report) does not pay numba's ~0.5 s import; above it the sort-based
+# numpy pattern alone costs seconds (25^3 cube: 2.4 s against 0.07 s).  The choice depends
+# only on the mesh, so a mesh always gets the same numbers.
+KERNEL_ASSEMBLY_MIN_ENTRIES = 2_000_000
 
 
 def physical_memory() -> int:

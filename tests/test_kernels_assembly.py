@@ -47,3 +47,19 @@ def test_assemble_matches_bincount_of_weighted_element_matrices():
     want = np.bincount(emap, weights=(wl[:, None, None] * jl + wm[:, None, None] * jm).ravel(), minlength=len(indices))
     got = _assemble(emap, jl.reshape(-1), jm.reshape(-1), wl, wm, len(indices))
     np.testing.assert_allclose(got, want, rtol=1e-14, atol=1e-14 * np.abs(want).max())
+
+
+def test_large_mesh_path_gives_the_small_mesh_numbers(monkeypatch):
+    """Meshes past config.KERNEL_ASSEMBLY_MIN_ENTRIES assemble with the kernels: same pattern,
+    and the same stiffness to round-off."""
+    from rheobatch import config
+    small = box3d(4, 3, 4, 0.01, 0.01, 0.01)
+    assert not small._kernel_assembly
+    K_numpy = small.assemble(2.0, 3.0)
+    monkeypatch.setattr(config, "KERNEL_ASSEMBLY_MIN_ENTRIES", 1)
+    large = box3d(4, 3, 4, 0.01, 0.01, 0.01)
+    assert large._kernel_assembly
+    K_kernel = large.assemble(2.0, 3.0)
+    for a, b in zip(small.pattern, large.pattern):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_allclose(K_kernel.data, K_numpy.data, rtol=0, atol=1e-15 * np.abs(K_numpy.data).max())

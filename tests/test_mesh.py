@@ -138,7 +138,8 @@ def test_local_operators_match_the_strain_operator_product():
         Bs = symmetric_gradient_operator(m.grads)
         jl_ref = m.vol[:, None, None] * b[:, :, None] * b[:, None, :]
         jm_ref = 2.0 * m.vol[:, None, None] * np.einsum("eci,c,ecj->eij", Bs, STRAIN_W[d], Bs)
-        jl, jm = local_operators(m.grads, m.vol)
         scale = np.abs(jm_ref).max()
-        np.testing.assert_allclose(jl, jl_ref, rtol=0, atol=1e-14 * scale)
-        np.testing.assert_allclose(jm, jm_ref, rtol=0, atol=1e-14 * scale)
+        for kernel in (False, True):
+            jl, jm = local_operators(m.grads, m.vol, kernel=kernel)
+            np.testing.assert_allclose(jl, jl_ref, rtol=0, atol=1e-14 * scale)
+            np.testing.assert_allclose(jm, jm_ref, rtol=0, atol=1e-14 * scale)

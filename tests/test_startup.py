@@ -17,6 +17,7 @@ import pyarrow.parquet as pq
 import pytest
 
 import rheobatch
+import rheobatch.cli
 from rheobatch import io
 from rheobatch.mesh import box3d
 from rheobatch.mesh.read import parts
@@ -64,6 +65,19 @@ def test_simulate_paper_preset_imports_neither_pandas_nor_csgraph(tmp_path):
     run = json.loads((out / "run.json").read_text())
     assert set(run["versions"]) == {"rheobatch", "python", "numpy", "scipy", "numba", "pandas", "pyarrow"}
     assert all(run["versions"].values())
+
+
+def test_identify_of_the_paper_cube_loads_no_numba(tmp_path):
+    """The estimator needs the mesh's operators, not its kernels: a small mesh assembles with
+    numpy (config.KERNEL_ASSEMBLY_MIN_ENTRIES), so identify does not pay numba's import."""
+    out = tmp_path / "o"
+    assert rheobatch.cli.main(["simulate", "--preset", "paper-case-1", "--out", str(out), "--quiet"]) == 0
+    code = ("import json, sys\nfrom rheobatch.cli import main\n"
+            f"rc = main(['identify', {str(out)!r}, '--json'])\n"
+            "assert rc == 0, rc\n"
+            f"print(json.dumps({LOADED % ['numba', 'rheobatch.kernels']}))")
+    got = run_py(code, tmp_path)
+    assert not any(got.values()), got
 
 
 def test_versions_import_nothing(tmp_path):

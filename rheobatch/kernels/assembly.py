@@ -118,8 +118,9 @@ def _local_operators(grads, vol):
                 for i in range(d):
                     for k in range(d):
                         jl[e, a * d + i, b * d + k] = v * grads[e, a, i] * grads[e, b, k]
-                        m = v * grads[e, a, k] * grads[e, b, i]
+                        # rounded as the numpy version: V (delta_ik dot + b_a,k b_b,i)
+                        m = grads[e, a, k] * grads[e, b, i]
                         if i == k:
-                            m += v * dot
-                        jm[e, a * d + i, b * d + k] = m
+                            m = dot + m
+                        jm[e, a * d + i, b * d + k] = v * m
     return jl, jm

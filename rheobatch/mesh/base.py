@@ -183,7 +183,7 @@ class Mesh:
     @cached_property
     def local_operators(self):
         """Per-element J_lambda^e = V b b^T and J_mu^e = 2 V Bs^T W Bs, shape (n_elem, nloc, nloc)."""
-        jl, jm = geometry.local_operators(self.grads, self.vol)
+        jl, jm = geometry.local_operators(self.grads, self.vol, kernel=self._kernel_assembly)
         jl.flags.writeable = False
         jm.flags.writeable = False
         return jl, jm
@@ -202,11 +202,19 @@ class Mesh:
         """(indptr, indices, emap): the CSR pattern of the assembled DOF graph, and for every
         element-matrix entry (n_elem * nloc * nloc, element-major) its position in the CSR
         data, so any weighted sum of element matrices assembles by one bincount."""
-        from ..kernels.assembly import _pattern
-        out = _pattern(np.ascontiguousarray(self.conn, dtype=np.int64), self.n_nodes, self.dim)
+        if self._kernel_assembly:
+            from ..kernels.assembly import _pattern
+            out = _pattern(np.ascontiguousarray(self.conn, dtype=np.int64), self.n_nodes, self.dim)
+        else:
+            out = _sorted_pattern(self.elem_dofs, self.n_dof)
         for a in out:
             a.flags.writeable = False
         return out
+
+    @property
+    def _kernel_assembly(self) -> bool:
+        from ..config import KERNEL_ASSEMBLY_MIN_ENTRIES
+        return self.n_elem * (self.conn.shape[1] * self.dim) ** 2 >= KERNEL_ASSEMBLY_MIN_ENTRIES
 
     def assemble_data(self, w_lambda, w_mu) -> np.ndarray:
         """CSR data (on `pattern`) of sum_e (w_lambda_e J_lambda^e + w_mu_e J_mu^e); the weights
@@ -215,9 +223,12 @@ class Mesh:
         ne = self.n_elem
         wl = np.broadcast_to(np.asarray(w_lambda, float), (ne,))
         wm = np.broadcast_to(np.asarray(w_mu, float), (ne,))
-        from ..kernels.assembly import _assemble
-        return _assemble(self.pattern[2], jl.reshape(-1), jm.reshape(-1), np.ascontiguousarray(wl),
-                         np.ascontiguousarray(wm), len(self.pattern[1]))
+        if self._kernel_assembly:
+            from ..kernels.assembly import _assemble
+            return _assemble(self.pattern[2], jl.reshape(-1), jm.reshape(-1), np.ascontiguousarray(wl),
+                             np.ascontiguousarray(wm), len(self.pattern[1]))
+        vals = wl[:, None, None] * jl + wm[:, None, None] * jm
+        return np.bincount(self.pattern[2], weights=vals.ravel(), minlength=len(self.pattern[1]))
 
     def assemble(self, w_lambda, w_mu) -> sp.csr_matrix:
         """Assembled sum_e (w_lambda_e J_lambda^e + w_mu_e J_mu^e) as a sparse matrix."""
@@ -277,3 +288,15 @@ def oriented(coords: np.ndarray, conn: np.ndarray) -> tuple[np.ndarray, int]:
     out = np.array(conn, dtype=np.int64, copy=True)
     out[neg, 1], out[neg, 2] = conn[neg, 2], conn[neg, 1]
     return out, int(neg.sum())
+
+
+def _sorted_pattern(dofs: np.ndarray, n_dof: int):
+    """The pattern by sorting every element-matrix entry's (row, column) key: numpy only, for
+    small meshes (kernels/assembly.py builds the same arrays from the node adjacency)."""
+    nloc = dofs.shape[1]
+    rows = np.repeat(dofs, nloc, axis=1).ravel()
+    cols = np.tile(dofs, (1, nloc)).ravel()
+    uniq, emap = np.unique(rows * n_dof + cols, return_inverse=True)
+    indptr = np.zeros(n_dof + 1, np.int64)
+    np.add.at(indptr, uniq // n_dof + 1, 1)
+    return np.cumsum(indptr), (uniq % n_dof).astype(np.int64), emap.ravel().astype(np.int64)

@@ -59,16 +59,24 @@ def symmetric_gradient_operator(grads: np.ndarray) -> np.ndarray:
     return Bs
 
 
-def local_operators(grads: np.ndarray, vol: np.ndarray):
+def local_operators(grads: np.ndarray, vol: np.ndarray, kernel: bool = False):
     """Per-element J_lambda^e = V b b^T and J_mu^e = 2 V Bs^T W Bs, each (n_elem, nloc, nloc), so
     that (1/2) u^T (lambda J_lambda + mu J_mu) u is the element's strain energy.
 
     With b_a the gradient of node a's shape function, entry (a i, b k) is V b_a,i b_b,k for
     J_lambda and V (delta_ik b_a.b_b + b_a,k b_b,i) for J_mu (the Hessian of V eps:eps), written
-    out in a kernel rather than as the Bs product: on large meshes the product was most of
-    the set-up time."""
-    from ..kernels.assembly import _local_operators
-    return _local_operators(np.ascontiguousarray(grads, float), np.ascontiguousarray(vol, float))
+    out rather than as the Bs product, which was most of the set-up time on large meshes.
+    kernel: the numba version (kernels/assembly.py, no temporaries), for large meshes."""
+    if kernel:
+        from ..kernels.assembly import _local_operators
+        return _local_operators(np.ascontiguousarray(grads, float), np.ascontiguousarray(vol, float))
+    ne, nen, d = grads.shape
+    v = vol[:, None, None, None, None]
+    jl = (v * grads[:, :, :, None, None] * grads[:, None, None, :, :]).reshape(ne, nen * d, nen * d)
+    dot = np.einsum("eai,ebi->eab", grads, grads)
+    jm = v * (dot[:, :, None, :, None] * np.eye(d)[None, None, :, None, :]
+              + grads[:, :, None, None, :] * np.swapaxes(grads, 1, 2)[:, None, :, :, None])
+    return jl, jm.reshape(ne, nen * d, nen * d)
 
 
 def strain_operators(grads: np.ndarray, elem_dofs: np.ndarray, n_dof: int):
