@@ -138,6 +138,7 @@ def test_model_selection_over_100_replicates():
                                track_u=track), models,
                     FitOptions(forces="total", displacements="final", sigma_force_rel=0.01, sigma_disp=2e-6))
         first += c.names[c.ranking("bic")[0]] == "three-element+spring"
+    print(f"\nBIC ranks the true model first in {first} of 100 replicates")  # shown with -s
     assert first >= 95, first
 
 
@@ -189,4 +190,5 @@ def test_standard_errors_cover_the_truth_with_force_and_position_noise():
     """200 replicates: the 95 % intervals cover the truth in 90-99 % of them for every parameter."""
     est, se, truth = _coverage_replicates(200)
     cover = (np.abs(est - truth) <= 1.96 * se).mean(axis=0)
+    print(f"\n95 % coverage over 200 replicates (E, c1, c2, gamma): {cover}")  # shown with -s
     assert np.all((cover >= 0.90) & (cover <= 0.99)), cover
