@@ -12,11 +12,14 @@ import os
 
 from .errors import InputError
 
-# Estimated bytes per element of the mesh, its geometry, operators and CSR pattern and the
-# run state, and per DOF of the sparse factorization; measured on box meshes (README,
-# "Scaling") and rounded up.
-BYTES_PER_ELEMENT = {2: 1500, 3: 5000}
-BYTES_PER_DOF = 4000
+# Estimated bytes per element of the mesh, its geometry, operators and CSR pattern, the run
+# state and the sparse factors, and per DOF of the result histories; from the peak RSS of
+# bench_scaling.py runs above the ~210 MB of an idle process (paper-case-1 protocol,
+# outputs every 0.5 s): 13^3 cube 218 MB for 10,368 tets, 17^3 633 MB for 24,576, 25^3
+# 2,021 MB for 82,944, the fine cylinder 710 MB for 26,613, i.e. 21-27 kB per tet, mostly
+# PARDISO's factors; rounded up so the estimate is 15-40 % above what was measured.
+BYTES_PER_ELEMENT = {2: 6000, 3: 24000}
+BYTES_PER_DOF = 8000
 # Memory the numeric factors of one run may hold at once (PARDISO): more step sizes than fit
 # are refactored when needed again instead of kept
 MAX_FACTOR_BYTES = 1.5 * 2**30
@@ -58,8 +61,13 @@ def _check(n_elem: int, n_nodes: int, dim: int, what: str):
     need = estimate_memory(n_elem, n_nodes * dim, dim)
     limit = max_memory()
     if need > limit:
-        raise InputError(what, f"{n_elem:,} elements and {n_nodes:,} nodes need about {need / 2**30:.3g} GiB, over "
-                         f"the limit of {limit / 2**30:.3g} GiB (set RHEOBATCH_MAX_MEMORY_GB to change it)")
+        raise InputError(what, f"{n_elem:,} elements and {n_nodes:,} nodes need about {_gib(need)} GiB, over "
+                         f"the limit of {_gib(limit)} GiB (set RHEOBATCH_MAX_MEMORY_GB to change it)")
+
+
+def _gib(b: float) -> str:
+    g = b / 2**30
+    return f"{g:,.0f}" if g >= 100 else f"{g:.3g}"
 
 
 def check_box_size(nodes: list[int], dim: int):
