@@ -399,25 +399,36 @@ def _noise(df: pd.DataFrame, ok: pd.DataFrame, doc: _Doc):
     if len(levels) < 2:
         return
     varying = [c for c in cols if levels[c].nunique() > 1]
-    fig, axes = fg.figure(1, len(PARAMS), size=(max(3.6, 0.5 * len(levels) + 1.8) * len(PARAMS), 3.9))
-    for ax, p in zip(axes[0], PARAMS):
-        data = []
-        for _, lv in levels.iterrows():
-            sel = np.ones(len(ok), bool)
-            for c in cols:
-                sel &= (ok[c] == lv[c]).to_numpy()
-            v = ok[sel][f"err_{p}"].to_numpy(float)
-            data.append(v[np.isfinite(v)])
-        ax.boxplot(data)
-        ax.set_xticks(range(1, len(levels) + 1), [_level_label(lv, varying) for _, lv in levels.iterrows()],
-                      fontsize=7)
-        ax.set_xlabel(", ".join(f"{NOISE_AXES[c][0]} [{NOISE_AXES[c][1]}]" for c in varying))
-        ax.set_ylabel(f"relative error of {p} [-]")
-        ax.set_title(f"{p}: closed-form estimate", fontsize=10)
     doc.add("", "## Noise", "")
-    doc.figure(fig, "noise_box.png", "relative errors per noise level")
     from .studies import noise_summary
-    s = noise_summary(df)
+    for name, pre, status, fname in (("closed-form", "", "status", "noise_box.png"),
+                                     ("fit", "fit_", "fit_status", "noise_box_fit.png")):
+        if status not in df or f"{pre}err_{PARAMS[0]}" not in df:
+            continue
+        rows = df[df[status] == "ok"]
+        if not len(rows):
+            continue
+        fig, axes = fg.figure(1, len(PARAMS), size=(max(3.6, 0.5 * len(levels) + 1.8) * len(PARAMS), 3.9))
+        for ax, p in zip(axes[0], PARAMS):
+            data = []
+            for _, lv in levels.iterrows():
+                sel = np.ones(len(rows), bool)
+                for c in cols:
+                    sel &= (rows[c] == lv[c]).to_numpy()
+                v = rows[sel][f"{pre}err_{p}"].to_numpy(float)
+                data.append(v[np.isfinite(v)])
+            ax.boxplot(data)
+            ax.set_xticks(range(1, len(levels) + 1), [_level_label(lv, varying) for _, lv in levels.iterrows()],
+                          fontsize=7)
+            ax.set_xlabel(", ".join(f"{NOISE_AXES[c][0]} [{NOISE_AXES[c][1]}]" for c in varying))
+            ax.set_ylabel(f"relative error of {p} [-]")
+            ax.set_title(f"{p}: {name} estimate", fontsize=10)
+        doc.add("", f"### {name} estimator", "")
+        doc.figure(fig, fname, f"relative errors per noise level, {name} estimator")
+        _noise_table(noise_summary(df, name), varying, doc)
+
+
+def _noise_table(s: pd.DataFrame, varying: list, doc: _Doc):
     if not len(s):
         return
     heads = {"noise_force_rel": "force sd [rel]", "noise_force_abs": "force sd [N]",

@@ -218,16 +218,21 @@ def sensitivity(scene_dict: dict, inputs=("E", "c1", "c2", "poisson", "t_push", 
     return pd.DataFrame(rows)
 
 
-def noise_summary(df: pd.DataFrame) -> pd.DataFrame:
+def noise_summary(df: pd.DataFrame, estimator: str = "closed-form") -> pd.DataFrame:
     """Per noise level and parameter: bias, sd, RMSE of the relative error, and the coverage
-    of the 95 % interval (|error| <= 1.96 se)."""
-    ok = df[df.status == "ok"]
+    of the 95 % interval (|error| <= 1.96 se), of the closed-form estimator's columns (err_E,
+    E_hat, E_se) or, with estimator="fit", of model updating's (fit_err_E, ...; rows whose fit
+    succeeded)."""
+    pre, status = ("fit_", "fit_status") if estimator == "fit" else ("", "status")
+    if status not in df:
+        return pd.DataFrame()
+    ok = df[df[status] == "ok"]
     rows = []
     for (rel, ab, dn, every), g in ok.groupby(["noise_force_rel", "noise_force_abs", "noise_disp_abs", "sample_every"]):
         for p in PARAMS:
-            e = g[f"err_{p}"].to_numpy()
+            e = g[f"{pre}err_{p}"].to_numpy()
             truth = g[p].to_numpy()
-            cover = np.abs(g[f"{p}_hat"] - truth) <= 1.96 * g[f"{p}_se"]
+            cover = np.abs(g[f"{pre}{p}_hat"] - truth) <= 1.96 * g[f"{pre}{p}_se"]
             rows.append(dict(noise_force_rel=rel, noise_force_abs=ab, noise_disp_abs=dn, sample_every=every,
                              param=p, n=len(g), bias=float(e.mean()), sd=float(e.std(ddof=1)) if len(e) > 1 else np.nan,
                              rmse=float(np.sqrt(np.mean(e**2))), coverage=float(cover.mean())))

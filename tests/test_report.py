@@ -11,7 +11,7 @@ import pytest
 
 from rheobatch import figures as fg
 from rheobatch import io
-from rheobatch.sweep import run_sweep, spec_from_dict
+from rheobatch.sweep import read_results, run_sweep, spec_from_dict
 
 from .cli_helpers import run_cli
 from .test_studies import TINY_BASE
@@ -342,3 +342,27 @@ def test_fit_report_refuses_what_is_not_a_fit(fitted, tmp_path, capsys):
     code, _, err = run_cli(capsys, "report", run, "--scene", fitted / "s.toml", "--out", tmp_path / "r")
     assert (code, err) == (2, "Error: --scene: is for --fit (the scene of measured data)\n")
     assert not (tmp_path / "r").exists()
+
+
+def test_noise_section_for_each_estimator_of_a_sweep(tmp_path, figs):
+    """[identify] methods = ["closed-form", "fit"] with noise: one box plot and one coverage
+    table per estimator, the fit's from its own fit_* columns."""
+    from rheobatch.cli import main
+    from rheobatch.studies import noise_summary
+    spec = spec_from_dict({"study": {"name": "nf", "seed": 2, "chunk": 8}, "base": TINY_BASE,
+                           "grid": {"axes": {"E": [300.0]}}, "identify": {"methods": ["closed-form", "fit"]},
+                           "noise": {"replicates": 4, "force_rel": [0.0, 0.01]}})
+    out = tmp_path / "s"
+    run_sweep(spec, out)
+    df = read_results(out)
+    assert main(["report", str(out), "--out", str(tmp_path / "r")]) == 0
+    md = (tmp_path / "r" / "report.md").read_text()
+    assert "### closed-form estimator" in md and "### fit estimator" in md
+    assert {("r", "noise_box.png"), ("r", "noise_box_fit.png")} <= set(figs)
+    fit = noise_summary(df, "fit").set_index(["noise_force_rel", "param"])
+    cf = noise_summary(df).set_index(["noise_force_rel", "param"])
+    noisy = df[df.noise_force_rel == 0.01]
+    assert fit.loc[(0.01, "E"), "rmse"] == pytest.approx(float(np.sqrt(np.mean(noisy.fit_err_E ** 2))), rel=1e-12)
+    assert fit.loc[(0.01, "E"), "rmse"] != cf.loc[(0.01, "E"), "rmse"]  # two estimators, two rows
+    row = f"| 0.01 | E | 4 | {fit.loc[(0.01, 'E'), 'bias']:.2e} |"
+    assert row in md.split("### fit estimator")[1]
