@@ -1,8 +1,13 @@
 """Make examples/measured: a CSV file set as a lab would bring it (noisy forces, CT positions)."""
-import numpy as np, pandas as pd, rheobatch as rb, shutil
+import shutil
 from pathlib import Path
-from rheobatch.simulate import simulate
+
+import numpy as np
+
+import rheobatch as rb
 from rheobatch import io
+from rheobatch.simulate import simulate
+
 out = Path("examples/measured"); out.mkdir(parents=True, exist_ok=True)
 sc = rb.preset("paper-case-2").replace(output={"dt": 1.0, "displacements": False})
 r = simulate(sc)

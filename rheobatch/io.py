@@ -492,7 +492,6 @@ def read_observations(folder: Path, scene_path: Path | None = None) -> Observati
     Measured data: forces.{parquet,csv} and nodes.{parquet,csv} with the columns
     above, plus the scene (mesh and protocol) as scene.toml in the folder or
     given with scene_path; a run.json (from simulate) serves as the scene too."""
-    import pandas as pd
 
     from . import scene as scn
     from .identify import checks

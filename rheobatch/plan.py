@@ -128,7 +128,7 @@ class RunPlan:
             return None
         return predicted_error(material, self.effects, self.inertia, self)
 
-    def freeze(self, material: Material) -> "RunPlan":
+    def freeze(self, material: Material) -> RunPlan:
         """The same plan with the step plan of `material` used for every material, so a
         forward map over parameters is smooth (model updating)."""
         from dataclasses import replace

@@ -21,13 +21,12 @@ import numpy as np
 
 from . import config
 from ._cache import LRU
+from .catalog import METHODS, PRESETS, SOLVERS  # noqa: E402,F401
 from .effects import Effects
 from .errors import InputError
 from .mesh import Mesh, box3d, rect2d
 from .mesh.sets import AXES, select
 from .models import Branch, Material, RegionMaterial
-
-from .catalog import METHODS, PRESETS, SOLVERS  # noqa: E402,F401
 
 # section -> key -> (python types, default, unit, description)
 SCHEMA: dict[str, dict[str, tuple]] = {
@@ -182,14 +181,14 @@ class Scene:
         """The resolved scene dict as JSON (sorted keys)."""
         return json.dumps(self.raw, sort_keys=True)
 
-    def replace(self, **sections) -> "Scene":
+    def replace(self, **sections) -> Scene:
         """A new scene with some keys changed: replace(material={"E": 10.0})."""
         d = self.to_dict()
         for sec, vals in sections.items():
             d.setdefault(sec, {}).update(vals)
         return from_dict(d)
 
-    def with_material(self, material: Material) -> "Scene":
+    def with_material(self, material: Material) -> Scene:
         """The same scene with another material of the same region layout (no re-validation
         of the mesh; the material's values are checked)."""
         if len(material.regions) != len(self.regions):

@@ -69,7 +69,7 @@ class Data:
     full_u: bool = True  # u_final covers every node (disp_nodes None or all)
 
     @classmethod
-    def from_result(cls, result) -> "Data":
+    def from_result(cls, result) -> Data:
         """The per-node support forces [N] and final displacements [m] of a SimResult (a
         simulated experiment, e.g. to test what a fit recovers)."""
         return cls(times=result.times, forces=result.fy, nodes=result.bottom_nodes, u_final=result.u_final)

@@ -9,8 +9,7 @@ from rheobatch import plan
 from rheobatch.simulate import simulate
 
 from .conftest import rel_err
-from .golden import (LAYERS, bias_point_scene, layered_scene, load_bias_points_reference,
-                     load_layered_reference)
+from .golden import LAYERS, bias_point_scene, layered_scene, load_bias_points_reference, load_layered_reference
 
 
 def force_error(res, ref_t, ref_f) -> float:

@@ -7,8 +7,8 @@ from scipy.integrate import solve_ivp
 
 import rheobatch as rb
 from rheobatch.models import Branch, step_coefficients
-from rheobatch.models.parameters import layout, with_values
 from rheobatch.models.exact import update
+from rheobatch.models.parameters import layout, with_values
 from rheobatch.simulate import simulate
 
 from .conftest import rel_err

@@ -71,7 +71,7 @@ def test_readme_shell_commands_use_real_options():
     """Every `rheobatch CMD ... --opt` in a README code block names a real command and option."""
     cmds = _commands()
     text = README.read_text()
-    blocks = re.findall(r"```(?:bash|sh)?\n(.*?)```", text, re.S)
+    blocks = re.findall(r"```(?:bash|sh)?\n(.*?)```", text, re.DOTALL)
     seen = 0
     for block in blocks:
         for m in re.finditer(r"rheobatch ([a-z-]+)([^\n&|;]*)", block):

@@ -93,10 +93,9 @@ def test_empty_folder_may_be_overwritten(tmp_path, scene, capsys):
 
 def test_atomic_dir_leaves_nothing_when_the_block_fails(tmp_path):
     out = tmp_path / "a" / "b" / "out"
-    with pytest.raises(RuntimeError):
-        with io.atomic_dir(out) as tmp:
-            (tmp / "x").write_text("half")
-            raise RuntimeError("boom")
+    with pytest.raises(RuntimeError), io.atomic_dir(out) as tmp:
+        (tmp / "x").write_text("half")
+        raise RuntimeError("boom")
     assert list(tmp_path.iterdir()) == []  # neither the temporary folder nor the parents it made
 
 

@@ -5,8 +5,8 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from rheobatch import kernels
-from rheobatch.models import step_coefficients
 from rheobatch.mesh import STRAIN_I, STRAIN_J, STRAIN_W, box3d, rect2d
+from rheobatch.models import step_coefficients
 
 MESHES = {3: box3d(3, 3, 2, 0.01, 0.02, 0.015), 2: rect2d(4, 3, 0.01, 0.02, thickness=0.3)}
 finite = st.floats(-1e3, 1e3, allow_nan=False, allow_infinity=False)

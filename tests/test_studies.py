@@ -3,8 +3,8 @@ import math
 from pathlib import Path
 
 import numpy as np
-import pytest
 import pandas as pd
+import pytest
 
 import rheobatch as rb
 from rheobatch.identify import identify

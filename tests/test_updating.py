@@ -7,7 +7,7 @@ import pytest
 import rheobatch as rb
 from rheobatch.errors import InputError
 from rheobatch.simulate import simulate
-from rheobatch.updating import Data, FitOptions, compare, candidate, fit
+from rheobatch.updating import Data, FitOptions, candidate, compare, fit
 
 TRUTH = {"paper-case-1": dict(E=8.0, c1=5.0, c2=40.0, gamma=0.43),
          "paper-case-2": dict(E=300.0, c1=200.0, c2=500.0, gamma=0.35)}

@@ -131,7 +131,7 @@ def _identify(times, fy, u_final, mesh, t_push, t_keep, st, nodes, sides):
     return Estimate(values=dict(f.values), stderr=unc["stderr"], diagnostics=diag, warnings=warn)
 
 
-def _rms(f: "Fit", a, b) -> float:
+def _rms(f: Fit, a, b) -> float:
     r1 = f.y1 - f.A[None, :] * np.exp(-f.alpha * f.tau1)[:, None]
     r2 = f.y2 - push_model(f.alpha, f.tau2, f.theta2, a, b)
     return float(np.sqrt((np.sum(r1**2) + np.sum(r2**2)) / (r1.size + r2.size)))

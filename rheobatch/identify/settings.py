@@ -26,6 +26,7 @@ MEANING = {"E": "Voigt spring modulus",
 # 1/alpha).  Measured on case 1 with the default integrator: c1 is 2.1e-2 % off with no lag,
 # 1.6e-4 % at 6 c1/E, 1.8e-5 % at 8 c1/E; 8 is the smallest multiple meeting 1e-4 %.
 from ..catalog import LAG_MULTIPLE  # noqa: E402
+
 # ... but never more than this fraction of the phase, so >= 3/4 of its samples remain
 LAG_CAP = 0.25
 # ... and only on clean data: where the first pass's residual RMS exceeds this fraction of

@@ -82,7 +82,7 @@ def stderr(fit, a, b, mesh, nodes, u_final, t_push, st, sides=None) -> dict:
     return dict(stderr=dict(zip(names, (float(v) for v in se))), diagnostics=diag, res1=res1, res2=res2)
 
 
-_GRAMS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+_GRAMS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def _ab_gram(mesh, nodes, axis: int = 1) -> np.ndarray:

@@ -20,8 +20,17 @@ import numpy as np
 
 from .._jit import njit, njit_inline
 from . import ldl
-from .passes import (_constrained_velocity, _copy, _copy2, _inst_force, _mask_constrained, _mean_force, _record, _strain_state,
-                     _update)
+from .passes import (
+    _constrained_velocity,
+    _copy,
+    _copy2,
+    _inst_force,
+    _mask_constrained,
+    _mean_force,
+    _record,
+    _strain_state,
+    _update,
+)
 
 Work = namedtuple("Work", ["th", "ep", "rth", "rep", "rth_p", "rep_p", "H", "smu", "F", "vnew", "cmask", "rhs",
                            "sol", "y"])

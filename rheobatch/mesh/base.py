@@ -275,7 +275,7 @@ class Mesh:
         """(n_elem,) shape quality in [0, 1] (geometry.quality)."""
         return geometry.quality(self.coords, self.conn)
 
-    def with_sets(self, node_sets: dict | None = None, cell_sets: dict | None = None) -> "Mesh":
+    def with_sets(self, node_sets: dict | None = None, cell_sets: dict | None = None) -> Mesh:
         """A copy with more named sets (same coordinates and connectivity)."""
         return Mesh(self.coords, self.conn, self.thickness, {**self.node_sets, **(node_sets or {})},
                     {**self.cell_sets, **(cell_sets or {})}, self.node_ids, self.source)

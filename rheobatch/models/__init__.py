@@ -4,5 +4,14 @@ from .branches import KINDS, UNITS, Branch
 from .exact import COEF_NAMES, N_COEF, lame, step_coefficients
 from .material import Material, RegionMaterial
 
-__all__ = ["KINDS", "UNITS", "Branch", "COEF_NAMES", "N_COEF", "lame", "step_coefficients", "Material",
-           "RegionMaterial"]
+__all__ = [
+           "COEF_NAMES",
+           "KINDS",
+           "N_COEF",
+           "UNITS",
+           "Branch",
+           "Material",
+           "RegionMaterial",
+           "lame",
+           "step_coefficients",
+]

@@ -45,7 +45,7 @@ class Branch:
         object.__setattr__(self, "values", tuple(float(v) for v in self.values))
 
     @classmethod
-    def three_element(cls, E: float, c1: float, c2: float, poisson: float) -> "Branch":
+    def three_element(cls, E: float, c1: float, c2: float, poisson: float) -> Branch:
         """The paper's element: spring E [Pa] and dashpot c1 [Pa*s] in parallel, in series with
         dashpot c2 [Pa*s]."""
         return cls("three-element", (E, c1, c2), poisson)
@@ -54,7 +54,7 @@ class Branch:
         """The value of one parameter by name (E [Pa]; c1, c2, c [Pa*s])."""
         return self.values[KINDS[self.kind].index(name)]
 
-    def replace(self, **values) -> "Branch":
+    def replace(self, **values) -> Branch:
         """A copy with some parameters (or the Poisson ratio) changed; KeyError for a name the
         kind does not have."""
         poisson = values.pop("poisson", self.poisson)

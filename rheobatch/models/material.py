@@ -43,7 +43,7 @@ class Material:
 
     @classmethod
     def three_element(cls, E: float, c1: float, c2: float, poisson: float, density: float = 1000.0,
-                      n_regions: int = 1) -> "Material":
+                      n_regions: int = 1) -> Material:
         """A body of one three-element branch: E [Pa], c1 [Pa*s], c2 [Pa*s], Poisson ratio,
         density [kg/m^3], the same in each of n_regions regions."""
         r = RegionMaterial((Branch.three_element(E, c1, c2, poisson),), float(density))
@@ -123,4 +123,4 @@ class Material:
         return "end" if np.any(x > 2) else "mean"
 
 
-__all__ = ["Material", "RegionMaterial", "Branch", "N_COEF"]
+__all__ = ["N_COEF", "Branch", "Material", "RegionMaterial"]
