@@ -563,7 +563,7 @@ def node_table(ndf, sc, full: bool):
     u = ndf[["ux", "uy", "uz"]].to_numpy(float)[:, : mesh.dim]
     if not np.all(np.isfinite(u)):
         raise InputError("nodes:ux", "ux, uy, uz must be finite numbers [m]")
-    checks.check_nodes(mesh.node_ids[ids] if not full else np.arange(n_nodes), xyz, u, mesh, sc.protocol.depth,
+    checks.check_nodes(mesh.node_ids[ids], xyz, u, mesh, sc.protocol.depth,
                        sc.boundary.support, rows=None if full else ids)
     return ids, u
 

@@ -635,6 +635,11 @@ def _regions(mesh: Mesh, mat: dict, effects: Effects, boundary: Boundary):
                                  f"must increase bottom to top (> {lo - y0:g} m, got {layer['y_top']:g})")
             rm = _region_material(_merged(mat, layer), f"material.layers[{n}].", effects)
             sel = (yc > lo) & (yc <= top) & ~assigned
+            if not sel.any():
+                raise InputError(f"material.layers[{n}].y_top",
+                                 f"layer {n} holds no element: no element centre lies between {lo - y0:g} and "
+                                 f"{layer['y_top']:g} m above the bottom of the body, which is {height:g} m tall "
+                                 "(y_top is in metres, after mesh.scale)")
             names.append(f"layer{n}")
             mats.append(rm)
             elem_region[sel] = len(mats) - 1

@@ -1,5 +1,6 @@
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -149,3 +150,44 @@ def test_measured_csv_checks_positions(tmp_path, capsys):
     code, out, err = run_cli(capsys, "identify", d)
     assert code == 2 and out == ""
     assert err.startswith("Error: nodes:x: node 0 is at (0.04, 0.04, 0.04) m but mesh node 0 is at (0, 0, 0) m")
+
+
+def _cylinder_measured(tmp_path, fmt):
+    """Measured-data folder of the shipped gmsh cylinder (closed-form data), its nodes file
+    with the file's node ids and positions printed with `fmt`, as a lab script writes them."""
+    import rheobatch as rb
+    sc = rb.load("examples/cylinder/scene.toml")
+    r = rb.simulate(sc.replace(effects={"inertia": False}), "closed-form")
+    d = tmp_path / "cyl"
+    d.mkdir()
+    ids = sc.mesh.node_ids
+    T, N = len(r.times), len(r.bottom_nodes)
+    pd.DataFrame({"t": np.repeat(r.times, N), "node": np.tile(ids[r.bottom_nodes], T),
+                  "fy": r.fy.ravel()}).to_csv(d / "forces.csv", index=False)
+    xyz = sc.mesh.coords
+    pd.DataFrame({"node": ids, "x": xyz[:, 0], "y": xyz[:, 1], "z": xyz[:, 2], "ux": r.u_final[:, 0],
+                  "uy": r.u_final[:, 1], "uz": r.u_final[:, 2]}).to_csv(d / "nodes.csv", index=False,
+                                                                         float_format=fmt)
+    text = Path("examples/cylinder/scene.toml").read_text().replace('"cylinder.msh"', repr(str(
+        Path("examples/cylinder/cylinder.msh").resolve())).replace("'", '"'))
+    (d / "scene.toml").write_text(text + "\n[effects]\ninertia = false\n")
+    return d
+
+
+@pytest.mark.parametrize("fmt", ["%.6f", "%.9g"])
+def test_file_mesh_positions_at_printed_precision_are_accepted(tmp_path, capsys, fmt):
+    """On an unstructured mesh the position tolerance is 1 % of the shortest edge, not the
+    gap between coordinate values (rounding noise), and node ids are the file's."""
+    d = _cylinder_measured(tmp_path, fmt)
+    code, out, err = run_cli(capsys, "identify", d, "--json")
+    assert code == 0, err
+    est = json.loads(out)
+    assert abs(est["E"] / 300.0 - 1) < 1e-4 and abs(est["gamma"] / 0.35 - 1) < 1e-4
+    n = pd.read_csv(d / "nodes.csv")
+    n["node"] = np.roll(n["node"].to_numpy(), 1)
+    n.to_csv(d / "nodes.csv", index=False)
+    code, out, err = run_cli(capsys, "identify", d)
+    first = int(n["node"].min())
+    assert code == 2 and err.startswith(f"Error: nodes:x: node {first} is at (")
+    assert err.rstrip().endswith("the nodes file must use the mesh file's node ids, and positions in metres "
+                                 "(the mesh file's units times mesh.scale)")

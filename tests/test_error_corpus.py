@@ -91,6 +91,9 @@ SIM = [
     ("layer y_top", SCENE + "[[material.layers]]\nE = 3.0\n", "material.layers[0].y_top: is required", None),
     ("layer short", SCENE + "[[material.layers]]\ny_top = 0.02\n",
      "material.layers[0].y_top: the last layer must reach the top of the body (0.04 m, got 0.02)", None),
+    ("layer in mm", SCENE + "[[material.layers]]\ny_top = 20.0\n[[material.layers]]\ny_top = 40.0\nE = 3.0\n",
+     "material.layers[1].y_top: layer 1 holds no element: no element centre lies between 20 and 40 m above the "
+     "bottom of the body, which is 0.04 m tall (y_top is in metres, after mesh.scale)", None),
 ]
 
 
@@ -263,8 +266,8 @@ DATA = [
      "times in seconds from the start of the push"),
     ("renumbered nodes", _nodes(_renumber), (), 2, RENUMBERED),
     ("renumbered, no x y z", _nodes(lambda df: _renumber(df).drop(columns=["x", "y", "z"])), (), 2,
-     "nodes:node: bottom node 2 moved 0.00985 m (100 % of the largest displacement), but the bottom is fixed; number "
-     "the nodes as the mesh does: i + nx (j + ny k), y vertical"),
+     "nodes:node: bottom node 2 moved 0.00985 m (100 % of the largest displacement), but the bottom is fixed; the nodes "
+     "file must number nodes as the mesh does: i + nx (j + ny k), y vertical"),
     ("displacements in mm", _nodes(lambda df: df.assign(ux=df.ux * 1e3, uy=df.uy * 1e3, uz=df.uz * 1e3)), (), 2,
      "nodes:ux: the largest final displacement is 9.84596 m, more than 3 x the push depth 0.01 m; displacements must be "
      "in metres"),

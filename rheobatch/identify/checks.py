@@ -139,14 +139,13 @@ def check_nodes(node_ids, xyz, u, mesh, depth: float, support=None, rows=None) -
     if xyz is not None:
         x = np.asarray(xyz, float)[:, :dim]
         dev = np.max(np.abs(x - coords), axis=1)
-        tol = COORD_TOL * _spacing(mesh)
+        tol = COORD_TOL * _shortest_edge(mesh)
         bad = np.flatnonzero(dev > tol)
         if len(bad):
             n = int(bad[0])
             raise InputError("nodes:x", f"node {int(node_ids[n])} is at ({_xyz(x[n])}) m but mesh node "
-                             f"{int(mesh.node_ids[rows[n]])} is at ({_xyz(coords[n])}) m (tolerance {tol:g} m; "
-                             f"{len(bad)} node(s) differ); "
-                             f"the nodes file must number nodes as the mesh does: {NUMBERING}")
+                             f"{int(mesh.node_ids[rows[n]])} is at ({_xyz(coords[n])}) m (tolerance {tol:.3g} m; "
+                             f"{len(bad)} node(s) differ); {numbering_hint(mesh)}")
     u = np.asarray(u, float)[:, :dim]
     norm = np.linalg.norm(u, axis=1)
     umax = float(norm.max())
@@ -161,17 +160,23 @@ def check_nodes(node_ids, xyz, u, mesh, depth: float, support=None, rows=None) -
     if umax > 0 and moved.size and moved.max() > BOTTOM_MOVE * umax:
         n = int(mesh.node_ids[bottom[int(np.argmax(moved))]])
         raise InputError("nodes:node", f"bottom node {n} moved {moved.max():.3g} m ({100 * moved.max() / umax:.0f} % "
-                         f"of the largest displacement), but the bottom is fixed; number the nodes as the mesh "
-                         f"does: {NUMBERING}")
+                         f"of the largest displacement), but the bottom is fixed; {numbering_hint(mesh)}")
 
 
-def _spacing(mesh) -> float:
-    hs = []
-    for k in range(mesh.dim):
-        d = np.diff(np.unique(mesh.coords[:, k]))
-        if len(d):
-            hs.append(d.min())
-    return float(min(hs))
+def _shortest_edge(mesh) -> float:
+    """The shortest element edge [m]: the scale below which two node positions are the same
+    node (on a box, the smallest spacing; on a file mesh, not the gaps between coordinate
+    values, which are rounding noise)."""
+    x = mesh.coords[mesh.conn]
+    nen = x.shape[1]
+    return float(min(np.linalg.norm(x[:, i] - x[:, j], axis=1).min() for i in range(nen) for j in range(i + 1, nen)))
+
+
+def numbering_hint(mesh) -> str:
+    if mesh.source.startswith(("box", "rectangle")):
+        return f"the nodes file must number nodes as the mesh does: {NUMBERING}"
+    return ("the nodes file must use the mesh file's node ids, and positions in metres (the mesh file's units "
+            "times mesh.scale)")
 
 
 def _xyz(p) -> str:
@@ -220,7 +225,9 @@ def likely_cause(times, fy, u_final, mesh, t_push, sides: Sides | None = None) -
                       f"{'<' if sides.sign > 0 else '>'} 0)")
     norm = np.linalg.norm(u, axis=1)
     if norm.max() > 0 and norm[sides.support].max() > BOTTOM_MOVE * norm.max():
-        causes.append(f"the node numbering (bottom nodes move; the mesh numbers {NUMBERING})")
+        causes.append("the node numbering (bottom nodes move; " +
+                      (f"the mesh numbers {NUMBERING})" if mesh.source.startswith(("box", "rectangle"))
+                       else "the nodes must carry the mesh file's node ids)"))
     return "; ".join(causes) or ("check the force sign (compression > 0), the units (s, m, N), the node numbering "
                                  "and the protocol (t_p, t_k)")
 
