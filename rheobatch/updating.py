@@ -305,14 +305,17 @@ def fit(scene, data: Data, opts: FitOptions | None = None) -> FitResult:
     all_free = list(free)
     held_dirs: list = []
     weak0 = _weak_at(fm, data, opts, free, start, rcond=START_RCOND)
-    held = {k: start[k] for k in weak0}
+    # a start far from the data (a Latin-hypercube point) can look flat in every direction:
+    # then nothing is held, and the verdict at the solution decides
+    held = {k: start[k] for k in weak0} if len(weak0) < len(all_free) else {}
     res = None
     weak_now: set = set()
+    held_fit: dict = {}
     for _ in range(3):
+        if res is not None and not [p for p in all_free if p.name not in held]:
+            break  # every parameter is weak at the solution: keep that fit, none of them identified
         held_fit = dict(held)
         free = [p for p in all_free if p.name not in held]
-        if not free:
-            raise InputError("--fix", "no parameter is identifiable from these data")
         opts2 = FitOptions(**{**opts.__dict__, "fix": {**opts.fix, **held}})
         res = _fit_free(fm, data, opts2, free, {**(start if res is None else res["vals"]), **held}, runs=res)
         check = _weak_at(fm, data, opts, all_free, res["vals"], with_directions=True)
@@ -333,7 +336,7 @@ def fit(scene, data: Data, opts: FitOptions | None = None) -> FitResult:
         ident[k] = False
     for k in weak_now - set(held):  # fitted, but weakly determined at the solution
         ident[k] = False
-    directions = held_dirs + directions
+    directions = list(dict.fromkeys(held_dirs + directions))  # a held direction is also found at the solution
     _plausible(vals, fm)
     return FitResult(
         values={n: vals[n] for n in names}, stderr={n: stderr[n] for n in names}, correlation=corr,
@@ -540,7 +543,8 @@ def _identifiability(J: np.ndarray, free: list, rcond: float = None):
             ident[p.name] = False
         terms = " ".join(f"{v[i]:+.2f} {'log ' if free[i].positive else ''}{free[i].name}"
                          for i in np.argsort(-np.abs(v)) if abs(v[i]) > 0.05)
-        who = " and ".join(p.name for p in involved)
+        names_ = [p.name for p in involved]
+        who = names_[0] if len(names_) == 1 else ", ".join(names_[:-1]) + " and " + names_[-1]
         others = [free[i].name for i in np.flatnonzero((np.abs(v) > 0.05) & (np.abs(v) <= 0.3))]
         against = f": it trades off against {', '.join(others)}" if others else ""
         directions.append(f"{who} not identifiable from these data{against} (direction {terms}; singular value "

@@ -115,8 +115,9 @@ def fit_cmd(folder, scene_path, forces, displacements, sigma_force, sigma_force_
     if bad:
         from ..errors import NotIdentifiable
         who, _, rest = res.directions[0].partition(" not identifiable")  # "gamma", "E and c1", ...
-        raise NotIdentifiable(who if rest else bad[0], "not identifiable" + rest + "; hold it with --fix NAME=VALUE "
-                              "or add data (per-node forces or displacements)")
+        one = "it" if (not rest or " and " not in who) else "one of them"
+        raise NotIdentifiable(who if rest else bad[0], "not identifiable" + rest + f"; hold {one} with --fix "
+                              "NAME=VALUE or add data (per-node forces or displacements)")
 
 
 def _names(sc):
