@@ -518,7 +518,10 @@ def read_observations(folder: Path, scene_path: Path | None = None) -> Observati
         raise InputError("--scene", f"no run.json or scene.toml in {folder}; give the mesh and protocol with --scene")
     mesh = sc.mesh
     fcol = normal_column(sc)
-    fdf = read_table(_find(folder, "forces"), ("t", "node", fcol), "forces")
+    fpath = _find(folder, "forces")
+    _refuse_load_cell(fpath, fcol, "the closed-form estimator needs one force per support node; "
+                      "fit one load cell with `rheobatch fit DIR --forces total`")
+    fdf = read_table(fpath, ("t", "node", fcol), "forces")
     ndf = read_table(_find(folder, "nodes"), ("node", "ux", "uy", "uz"), "nodes")
     times, nodes, fy = forces_matrix(fdf, column=fcol)
     fy = -sc.boundary.direction * fy  # the normal force, > 0 in compression
@@ -605,6 +608,11 @@ def read_fit_data(folder: Path, scene_path: Path | None = None, forces: str = "n
     if forces != "none":
         path = _find(folder, "forces")
         cols = _table_columns(path)
+        if forces == "nodes":
+            _refuse_load_cell(path, normal_column(sc), "fit it with --forces total")
+        if forces == "total" and "node" not in cols and not {"t", "F"} <= set(cols):
+            raise InputError("forces", f"missing column(s) {', '.join(c for c in ('t', 'F') if c not in cols)} "
+                             f"(need t, F for one load cell, or t, node, {normal_column(sc)} per support node)")
         if forces == "total" and "F" in cols and "node" not in cols:
             df = read_table(path, ("t", "F"), "forces")
             df = df.sort_values("t")
@@ -626,7 +634,11 @@ def read_fit_data(folder: Path, scene_path: Path | None = None, forces: str = "n
         _check_fit_forces(times, f, sc)
     u = disp_nodes = None
     if displacements != "none":
-        ndf = read_table(_find(folder, "nodes"), ("node", "ux", "uy", "uz"), "nodes")
+        try:
+            npath = _find(folder, "nodes")
+        except InputError as e:
+            raise InputError("nodes", f"{e.message}; without displacements, fit with --displacements none") from None
+        ndf = read_table(npath, ("node", "ux", "uy", "uz"), "nodes")
         if displacements == "final" and len(ndf) < mesh.n_nodes and len(np.unique(ndf["node"])) == len(ndf):
             raise InputError("nodes:node", f"--displacements final needs every mesh node ({mesh.n_nodes}; got "
                              f"{len(ndf)}); use --displacements surface for a partial scan")
@@ -664,6 +676,15 @@ def _check_fit_forces(times, f, sc) -> None:
         raise InputError("forces:fy", "contains NaN or infinite values")
     if not np.any(f):
         raise InputError("forces:fy", "all zero; there is nothing to fit")
+
+
+def _refuse_load_cell(path: Path, col: str, advice: str) -> None:
+    """A t, F table given where per-node forces are needed: say what it is, not which columns
+    it lacks."""
+    cols = _table_columns(path)
+    if "node" not in cols and "F" in cols:
+        raise InputError("forces", f"{path.name} holds one load-cell series (t, F); {advice} "
+                         f"(per-node forces are t, node, {col})")
 
 
 def _table_columns(path: Path) -> list:

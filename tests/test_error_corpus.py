@@ -727,3 +727,41 @@ def test_fit_refuses_the_same_data(sim_dir, tmp_path, capsys, name, edit, extra,
     assert (got, err) == (code, f"Error: {message.format(d=d)}\n")
     assert out == ""
     assert sorted(str(p) for p in tmp_path.rglob("*")) == before
+
+
+def _load_cell(col="F"):
+    """forces.csv as one load cell: t and the total normal force, in column `col`."""
+    def f(d):
+        p = d / "forces.parquet"
+        df = pd.read_parquet(p)
+        p.unlink()
+        tot = df.groupby("t", as_index=False).fy.sum().rename(columns={"fy": col})
+        tot.to_csv(d / "forces.csv", index=False)
+    return f
+
+
+LOAD_CELL = [
+    ("load cell to identify", _load_cell(), ("identify",), 2,
+     "forces: forces.csv holds one load-cell series (t, F); the closed-form estimator needs one force per support "
+     "node; fit one load cell with `rheobatch fit DIR --forces total` (per-node forces are t, node, fy)"),
+    ("load cell, per-node fit", _load_cell(), ("fit",), 2,
+     "forces: forces.csv holds one load-cell series (t, F); fit it with --forces total (per-node forces are t, "
+     "node, fy)"),
+    ("load cell, column misnamed", _load_cell("Fy"), ("fit", "--forces", "total"), 2,
+     "forces: missing column(s) F (need t, F for one load cell, or t, node, fy per support node)"),
+    ("load cell, no nodes file", lambda d: (_load_cell()(d), _unlink("nodes.parquet")(d)), ("fit", "--forces", "total"),
+     2, "nodes: no nodes.csv or nodes.parquet in {d}; without displacements, fit with --displacements none"),
+]
+
+
+@pytest.mark.parametrize("name,edit,args,code,message", LOAD_CELL, ids=[c[0] for c in LOAD_CELL])
+def test_load_cell_data_are_named(sim_dir, tmp_path, capsys, name, edit, args, code, message):
+    """A single load cell's table where per-node forces are needed is said to be one, with the
+    command that fits it; a missing nodes file points at --displacements none."""
+    d = tmp_path / "d"
+    shutil.copytree(sim_dir, d)
+    edit(d)
+    before = sorted(str(p) for p in tmp_path.rglob("*"))
+    got, out, err = run_cli(capsys, args[0], d, *args[1:])
+    assert (got, err) == (code, f"Error: {message.format(d=d)}\n")
+    assert out == "" and sorted(str(p) for p in tmp_path.rglob("*")) == before
