@@ -713,7 +713,8 @@ def test_scene_key_corpus(tmp_path, capsys, name, text, prefix):
     _assert_clean_failure(code, err, prefix, None, before, tmp_path)
 
 
-FIT_DATA = [c for c in DATA if c[3] == 2 and c[2] == ()]
+# fit can do without displacements, so its line for a missing nodes file adds how (LOAD_CELL)
+FIT_DATA = [c for c in DATA if c[3] == 2 and c[2] == () and c[0] != "no nodes file"]
 
 
 @pytest.mark.parametrize("name,edit,extra,code,message", FIT_DATA, ids=[c[0] for c in FIT_DATA])
