@@ -234,9 +234,13 @@ def test_bias_regime_warning_carries_the_numbers():
     assert est.warnings == ["bias regime: alpha t_p = 1.78 < 15: the push force has not reached its plateau, so "
                             "Eq. 14's ratio and with it c1 are biased (the standard errors do not include this)"]
     sc = rb.preset("paper-case-2").replace(protocol={"t_keep": 5.0}, effects={"inertia": False})
-    w = run_identify(sc, simulate(sc)).warnings
-    assert w == ["bias regime: alpha t_k = 2.14 < 4: the keep force has not relaxed, so c1 is biased (the standard "
-                 "errors do not include this)"]
+    est = run_identify(sc, simulate(sc))
+    assert est.warnings == ["bias regime: alpha t_k = 2.14 < 4: the keep force has not relaxed, so E, c1 and c2 are "
+                            "biased, by one common factor on exact data (alpha and r are not; the standard errors do "
+                            "not include this)"]
+    err = est.errors_pct(truth_of(sc))  # what the warning says: one common factor, alpha and r exact
+    assert abs(err["E"]) > 0.01 and max(abs(err[k] / err["E"] - 1) for k in ("c1", "c2")) < 1e-6
+    assert abs(est.values["alpha"] / (300.0 / 700.0) - 1) < 1e-9 and abs(est.values["r"] / 1.4 - 1) < 1e-9
     sc = rb.preset("paper-case-2")
     assert run_identify(sc, simulate(sc, "closed-form")).warnings == []
 

@@ -240,7 +240,8 @@ def bias_warnings(alpha: float, t_push: float, t_keep: float) -> list[str]:
                    "include this)")
     if alpha * t_keep < BIAS_ALPHA_TK:
         out.append(f"bias regime: alpha t_k = {alpha * t_keep:.3g} < {BIAS_ALPHA_TK:g}: the keep force has not "
-                   "relaxed, so c1 is biased (the standard errors do not include this)")
+                   "relaxed, so E, c1 and c2 are biased, by one common factor on exact data (alpha and r are not; the "
+                   "standard errors do not include this)")
     return out
 
 
