@@ -132,7 +132,7 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
     for i, ex in enumerate(extra):
         g = ex.get("graded_start") or {}
         if g.get("doublings") and g["error_estimate"] > g["tolerance"]:
-            warnings.append(f"set {i}: dt = auto reached an estimated force error of {g['error_estimate']:.2g} after "
+            warnings.append(f"{f'set {i}: ' if B > 1 else ''}dt = auto reached an estimated force error of {g['error_estimate']:.2g} after "
                             f"{g['doublings']} step doublings, above integrator.tolerance {g['tolerance']:g}")
     d = m.dim
     u_final = disp[:, rows[-1]].reshape(B, -1, d) if rows[-1] >= 0 else np.zeros((B, m.n_nodes, d))

@@ -543,7 +543,15 @@ def _mesh(ms: dict, base_dir) -> tuple[Mesh, list[str]]:
     mesh, warnings = _MESHES.get(key, read)
     if ms["dim"] is not None and mesh.dim != ms["dim"]:
         read(ms["dim"])  # the reader says why the file is not a dim-D mesh
+    size = max(mesh.extent(k) for k in range(mesh.dim))
+    if size > LARGE_SPECIMEN_M:
+        warnings = [*warnings, f"the body is {size:g} m across after mesh.scale = {ms['scale']:g}: if the file's "
+                    f"lengths are in mm, set mesh.scale = 0.001"]
     return mesh, warnings
+
+
+# a soft-tissue or food specimen larger than this is more likely a file in mm read as metres
+LARGE_SPECIMEN_M = 1.0
 
 
 def _mesh_path(file: str, base_dir) -> Path:

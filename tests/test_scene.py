@@ -134,3 +134,17 @@ def test_scene_errors(bad, msg):
     with pytest.raises(InputError) as e:
         small_scene(**bad)
     assert str(e.value).startswith(msg), str(e.value)
+
+
+def test_a_file_mesh_in_mm_read_as_metres_is_flagged():
+    from pathlib import Path
+
+    import rheobatch as rb
+    msh = str(Path("examples/cylinder/cylinder.msh").resolve())
+    base = {"mesh": {"file": msh}, "boundary": {"support": "bottom", "plate": "top"},
+            "protocol": {"depth": 0.002}}
+    sc = rb.from_dict(base)
+    assert "the body is 20 m across after mesh.scale = 1: if the file's lengths are in mm, set mesh.scale = 0.001" \
+        in sc.warnings
+    sc = rb.from_dict({**base, "mesh": {"file": msh, "scale": 0.001}})
+    assert not [w for w in sc.warnings if "across after mesh.scale" in w]
