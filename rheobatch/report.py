@@ -431,9 +431,8 @@ def _noise(df: pd.DataFrame, ok: pd.DataFrame, doc: _Doc):
 def _noise_table(s: pd.DataFrame, varying: list, doc: _Doc):
     if not len(s):
         return
-    heads = {"noise_force_rel": "force sd [rel]", "noise_force_abs": "force sd [N]",
-             "noise_disp_abs": "position sd [m]",
-             "sample_every": "every k-th sample"}
+    # the box plots' axis names and units (relative force noise in %)
+    heads = {c: f"{name} [{unit}]" for c, (name, unit, _) in NOISE_AXES.items()}
     shown = varying or ["noise_force_rel"]
     doc.add("Coverage: the fraction of replicates whose 95 % interval (estimate +- 1.96 std err) holds the "
             "truth; not shown without noise, where the interval has zero width and coverage means nothing.", "",
@@ -443,7 +442,7 @@ def _noise_table(s: pd.DataFrame, varying: list, doc: _Doc):
         noiseless = r.noise_force_rel == 0 and r.noise_force_abs == 0 and r.noise_disp_abs == 0
         cov = "-" if noiseless or not np.isfinite(r.coverage) else f"{r.coverage:.2f}"
         sd = "-" if not np.isfinite(r.sd) else f"{r.sd:.2e}"
-        doc.add("| " + " | ".join(f"{r[c]:g}" for c in shown) +
+        doc.add("| " + " | ".join(f"{r[c] * NOISE_AXES[c][2]:g}" for c in shown) +
                 f" | {r.param} | {int(r.n)} | {r.bias:.2e} | {sd} | {r.rmse:.2e} | {cov} |")
 
 

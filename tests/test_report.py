@@ -226,7 +226,7 @@ def test_heatmap_names_axes_prints_cells_and_says_how_it_aggregates(reports, swe
     md = (root / "sweep" / "report.md").read_text()
     assert "the other axes (t_keep [s]: 2 values) are aggregated by the maximum" in md
     # no coverage at zero noise; a number where there is noise
-    rows = [ln for ln in md.splitlines() if re.match(r"\| 0(\.01)? \| (E|c1|c2|gamma) \|", ln)]
+    rows = [ln for ln in md.splitlines() if re.match(r"\| (0|1) \| (E|c1|c2|gamma) \|", ln)]
     assert len(rows) == 8
     for ln in rows:
         cov = ln.rstrip("| ").split("|")[-1].strip()
@@ -364,5 +364,6 @@ def test_noise_section_for_each_estimator_of_a_sweep(tmp_path, figs):
     noisy = df[df.noise_force_rel == 0.01]
     assert fit.loc[(0.01, "E"), "rmse"] == pytest.approx(float(np.sqrt(np.mean(noisy.fit_err_E ** 2))), rel=1e-12)
     assert fit.loc[(0.01, "E"), "rmse"] != cf.loc[(0.01, "E"), "rmse"]  # two estimators, two rows
-    row = f"| 0.01 | E | 4 | {fit.loc[(0.01, 'E'), 'bias']:.2e} |"
+    assert "| relative force sd [%] | param |" in md  # the units of the box plots' axis
+    row = f"| 1 | E | 4 | {fit.loc[(0.01, 'E'), 'bias']:.2e} |"
     assert row in md.split("### fit estimator")[1]

@@ -42,6 +42,12 @@ def _run(spec_path, out, workers, chunk, executor, scheduler, quiet, overwrite, 
         from dataclasses import replace
         raw = {**spec.raw, "study": {**spec.raw.get("study", {}), "chunk": chunk}}
         spec = replace(spec, chunk=chunk, raw=raw)
+    if workers > spec.n_chunks and not quiet:
+        n = len(spec.points)
+        share = max(1, n // workers)
+        click.echo(f"Note: {n} points in chunks of {spec.chunk} make {spec.n_chunks} chunk(s), so only "
+                   f"{spec.n_chunks} of the {workers} workers have work; --chunk {share} (or [study] chunk) shares "
+                   "them out (a different chunk size is a different sweep: it does not resume this one)", err=True)
     bar = _progress(quiet)
     try:
         stats = run_sweep(spec, Path(out), workers=workers, executor=executor, scheduler=scheduler,
