@@ -72,6 +72,11 @@ def test_overwrite(tmp_path, capsys):
     assert err == f"Error: --out: {out} exists; choose a new folder or pass --overwrite\n"
     assert run_cli(capsys, "simulate", scene, "--out", out, "--overwrite", "--integrator", "quasi-static")[0] == 0
     assert json.loads((out / "run.json").read_text())["method"] == "quasi-static"
+    # a VTU export of the old run goes with it, and simulate says so
+    assert run_cli(capsys, "export-vtu", out)[0] == 0
+    code, _, err = run_cli(capsys, "simulate", scene, "--out", out, "--overwrite", "--quiet")
+    assert code == 0 and not (out / "vtu").exists()
+    assert err == f"Note: --overwrite also replaced vtu/ of the previous run in {out}\n"
 
 
 BAD = [
