@@ -339,7 +339,7 @@ def fit(scene, data: Data, opts: FitOptions | None = None) -> FitResult:
     directions = list(dict.fromkeys(held_dirs + directions))  # a held direction is also found at the solution
     _plausible(vals, fm)
     return FitResult(
-        values={n: vals[n] for n in names}, stderr={n: stderr[n] for n in names}, correlation=corr,
+        values={n: float(vals[n]) for n in names}, stderr={n: float(stderr[n]) for n in names}, correlation=corr,
         names=[p.name for p in free], identifiable=ident, directions=directions,
         fixed={k: v for k, v in opts.fix.items() if k not in held},
         n_forward_runs=fm.n_runs, n_jacobians=n_jac, iterations=iterations, cost=float(0.5 * r @ r),

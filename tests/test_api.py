@@ -208,3 +208,11 @@ def test_readme_library_example_runs(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     # blank lines keep the traceback's line numbers those of README.md
     exec(compile("\n" * (first - 1) + code, str(README), "exec"), {"__name__": "__readme__"})
+
+
+def test_fit_values_are_plain_floats():
+    """Notebook users print and serialise these: no numpy scalars in the public result."""
+    import rheobatch as rb
+    sc = rb.preset("paper-case-2").replace(effects={"inertia": False})
+    f = rb.fit(sc, rb.Data.from_result(rb.simulate(sc)))
+    assert all(type(v) is float for v in [*f.values.values(), *f.stderr.values()])
