@@ -104,7 +104,10 @@ class ForwardModel:
         from .runner import run
         self.n_runs += len(sets)
         store = self.observed.track_nodes is not None and len(self.observed.track_nodes) > 0
-        return run(self.plan, [self.material(v) for v in sets], threads=self.threads, store_u=store, fail="record")
+        res = run(self.plan, [self.material(v) for v in sets], threads=self.threads, store_u=store, fail="record")
+        if getattr(self, "progress", None) is not None:
+            self.progress(self.n_runs)
+        return res
 
     def observables(self, res, i: int) -> dict:
         """The simulated counterparts of the observed quantities for set i."""

@@ -93,6 +93,7 @@ class FitOptions:
     method: str | None = None
     threads: int = 1
     seed: int = 0
+    progress: object = None  # called as progress(forward runs so far) after every batch of runs
 
 
 @dataclass
@@ -279,6 +280,7 @@ def fit(scene, data: Data, opts: FitOptions | None = None) -> FitResult:
     opts = opts or FitOptions()
     ob = observed_for(scene, data, opts)
     fm = ForwardModel(scene, ob, method=opts.method, threads=opts.threads)
+    fm.progress = opts.progress
     if data.forces is not None and opts.forces != "none":
         if data.times is None:
             raise InputError("forces:t", "the force samples need their times")

@@ -116,3 +116,19 @@ def test_bad_options_are_one_line(sim, tmp_path, capsys, args, message):
     code, out, err = run_cli(capsys, "fit", sim, *args, "--out", tmp_path / "f.parquet")
     assert (code, out, err) == (2, "", f"Error: {message}\n")
     assert not (tmp_path / "f.parquet").exists()
+
+
+def test_progress_shows_on_a_terminal_only(monkeypatch, capsys):
+    """A long fit shows forward runs and elapsed time on a terminal; captured stderr stays clean."""
+    from rheobatch.cli import fit as cli_fit
+    p = cli_fit._Progress(every_s=0.0)
+    assert p.on is False  # pytest captures stderr
+    p(10)
+    p.done()
+    assert capsys.readouterr().err == ""
+    p.on = True
+    p(12)
+    p(20)
+    p.done()
+    err = capsys.readouterr().err
+    assert err.startswith("\rfit: 12 forward runs, 0 s\rfit: 20 forward runs, 0 s") and err.endswith("\n")

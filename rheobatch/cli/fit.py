@@ -80,7 +80,7 @@ def fit_cmd(folder, scene_path, forces, displacements, sigma_force, sigma_force_
     sc, data, truth = io.read_fit_data(Path(folder), Path(scene_path) if scene_path else None, forces, displacements)
     opts = FitOptions(forces=forces, displacements=displacements, sigma_force=sigma_force,
                       sigma_force_rel=sigma_force_rel, sigma_disp=sigma_disp, fix=_fix(fix), method=method,
-                      threads=threads)
+                      threads=threads, progress=_Progress())
 
     def template(name):
         return model_from_file(name, sc) if name.endswith(".toml") or Path(name).is_file() else candidate(name, sc)
@@ -92,7 +92,10 @@ def fit_cmd(folder, scene_path, forces, displacements, sigma_force, sigma_force_
         sc = sc.with_material(template(model))
         truth = None if truth is None or set(truth) != set(_names(sc)) else truth
     from ..updating import fit
-    res = fit(sc, data, opts)
+    try:
+        res = fit(sc, data, opts)
+    finally:
+        opts.progress.done()
     errs = {k: 100.0 * (res.values[k] - v) / v for k, v in (truth or {}).items() if v and k in res.values}
     if out is not None:
         import pandas as pd
@@ -118,6 +121,30 @@ def fit_cmd(folder, scene_path, forces, displacements, sigma_force, sigma_force_
         one = "it" if (not rest or " and " not in who) else "one of them"
         raise NotIdentifiable(who if rest else bad[0], "not identifiable" + rest + f"; hold {one} with --fix "
                               "NAME=VALUE or add data (per-node forces or displacements)")
+
+
+class _Progress:
+    """On a terminal, a line on stderr every few seconds of a long fit (forward runs so far,
+    elapsed time), so a minute-long fit does not look hung; silent when stderr is captured."""
+
+    def __init__(self, every_s: float = 5.0):
+        import sys
+        import time
+        self.clock = time.perf_counter
+        self.on = sys.stderr.isatty()
+        self.t0 = self.last = self.clock()
+        self.every = every_s
+        self.shown = False
+
+    def __call__(self, n_runs: int):
+        now = self.clock()
+        if self.on and now - self.last >= self.every:
+            self.last, self.shown = now, True
+            click.echo(f"\rfit: {n_runs} forward runs, {now - self.t0:.0f} s", err=True, nl=False)
+
+    def done(self):
+        if self.shown:
+            click.echo("", err=True)
 
 
 def _names(sc):
@@ -177,7 +204,10 @@ def _compare(sc, data, names, template, opts, as_json):
     from ..updating import compare
     if len(names) < 2:
         raise InputError("--compare", "needs at least two models, comma-separated")
-    c = compare(sc, data, [(n, template(n)) for n in names], opts)
+    try:
+        c = compare(sc, data, [(n, template(n)) for n in names], opts)
+    finally:
+        opts.progress.done()
     order = c.ranking("bic")
     if as_json:
         click.echo(json.dumps(dict(ranking=[c.names[i] for i in order], models={
