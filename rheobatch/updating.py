@@ -126,6 +126,8 @@ class FitResult:
     residual_rms: dict  # per data group and phase, in units of sigma
     units: dict = field(default_factory=dict)
     group_rss: dict = field(default_factory=dict)  # per data group: (n, sum of squared raw residuals)
+    residual_lag1: float | None = None  # lag-1 autocorrelation of the force residuals in time
+    warnings: list = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
@@ -350,7 +352,7 @@ def fit(scene, data: Data, opts: FitOptions | None = None) -> FitResult:
         sigma_disp=sig_u if data.u_final is not None and opts.displacements != "none" else None,
         singular_values=sv.tolist(), n_residuals=int(r.size), chi2=float(r @ r),
         residual_rms=_phase_rms(prob, r, fm), units={p.name: p.unit for p in fm.params},
-        group_rss=_group_rss(prob, r))
+        group_rss=_group_rss(prob, r), **_misfit(prob, r, data, opts))
 
 
 def _weak_at(fm, data, opts, free, vals, with_directions=False, rcond=None):
@@ -457,6 +459,34 @@ def _fit_free(fm, data: Data, opts: FitOptions, free: list, start: dict, runs: d
         iterations += runs["iterations"]
     return dict(vals=vals, se=se, corr=corr, ident=ident, directions=directions, sv=sv, sol=sol, r=r, prob=prob,
                 n_jac=n_jac, iterations=iterations, sig_f=sig_f, sig_u=sig_u)
+
+
+MISFIT_LAG1 = 0.5  # white noise gives ~0 (+-2/sqrt(n)); a model that cannot follow the data, ~1
+EXACT_REL = 1e-6  # raw force residuals below this fraction of the peak: exact data, no noise to test
+
+
+def _misfit(prob: _Problem, r: np.ndarray, data: Data, opts: FitOptions) -> dict:
+    """{residual_lag1, warnings}: where the noise level is estimated from the residuals, a
+    wrong model still reaches rms / noise = 1; what gives it away is that its residuals are
+    not noise but a smooth curve, correlated from one sample to the next."""
+    groups = _groups(prob)
+    if "forces" not in groups:
+        return {}
+    w = prob.weights()
+    sl = groups["forces"]
+    raw = (r[sl] / w[sl]).reshape(len(prob.fm.observed.t_index), -1)
+    rr = r[sl].reshape(raw.shape)
+    den = float(np.sum(rr ** 2))
+    if den == 0 or len(rr) < 3:
+        return {}
+    lag1 = float(np.sum(rr[1:] * rr[:-1]) / den)
+    out = {"residual_lag1": lag1, "warnings": []}
+    peak = float(np.max(np.abs(data.forces)))
+    if lag1 > MISFIT_LAG1 and np.sqrt(np.mean(raw ** 2)) > EXACT_REL * peak:
+        out["warnings"].append(f"the force residuals are correlated in time (lag-1 autocorrelation {lag1:.2f}; "
+                               "noise gives about 0): the model does not describe these data; compare models "
+                               "with --compare")
+    return out
 
 
 def _group_rss(prob: _Problem, r: np.ndarray) -> dict:

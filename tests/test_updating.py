@@ -192,3 +192,22 @@ def test_standard_errors_cover_the_truth_with_force_and_position_noise():
     cover = (np.abs(est - truth) <= 1.96 * se).mean(axis=0)
     print(f"\n95 % coverage over 200 replicates (E, c1, c2, gamma): {cover}")  # shown with -s
     assert np.all((cover >= 0.90) & (cover <= 0.99)), cover
+
+
+def test_a_wrong_model_is_flagged_by_its_correlated_residuals():
+    """With the noise level estimated or given, a model that cannot follow the data leaves a
+    smooth residual curve (lag-1 autocorrelation near 1); the right one leaves noise (near 0).
+    Exact data are not tested (their residuals are round-off)."""
+    import dataclasses
+    sc = rb.preset("paper-case-2").replace(effects={"inertia": False})
+    r = simulate(sc)
+    rng = np.random.default_rng(0)
+    d = dataclasses.replace(Data.from_result(r), forces=r.fy * (1 + 0.01 * rng.standard_normal(r.fy.shape)))
+    right = fit(sc, d, FitOptions(sigma_force_rel=0.01))
+    wrong = fit(sc.with_material(candidate("voigt", sc)), d)
+    assert abs(right.residual_lag1) < 0.2 and right.warnings == []
+    assert wrong.residual_lag1 > 0.5
+    assert wrong.warnings == [f"the force residuals are correlated in time (lag-1 autocorrelation "
+                              f"{wrong.residual_lag1:.2f}; noise gives about 0): the model does not describe these "
+                              "data; compare models with --compare"]
+    assert fit(sc, Data.from_result(r)).warnings == []

@@ -167,7 +167,8 @@ def _json(res, sc, truth, errs) -> dict:
              n_forward_runs=res.n_forward_runs, n_jacobians=res.n_jacobians, iterations=res.iterations,
              cost=res.cost, status=res.status, wall_time_s=res.wall_time_s, start=res.start,
              start_from=res.start_from, sigma_force_N=res.sigma_force, sigma_disp_m=res.sigma_disp,
-             residual_rms=res.residual_rms, singular_values=res.singular_values)
+             residual_rms=res.residual_rms, singular_values=res.singular_values, residual_lag1=res.residual_lag1,
+             warnings=res.warnings)
     if truth:
         d["truth"] = truth
         d["error"] = {k: v / 100.0 for k, v in errs.items()}
@@ -198,6 +199,8 @@ def _table(res, truth, errs):
                ", ".join(f"{k} {v:.3g}" for k, v in res.residual_rms.items()))
     for d in res.directions:
         click.echo(f"not identified: {d}")
+    for w in res.warnings:
+        click.echo(f"Warning: {w}", err=True)
 
 
 def _compare(sc, data, names, template, opts, as_json):
