@@ -113,7 +113,7 @@ def fit_cmd(folder, scene_path, forces, displacements, sigma_force, sigma_force_
     if as_json:
         click.echo(json.dumps(_json(res, sc, truth, errs), sort_keys=True, default=float))
     else:
-        _table(res, truth, errs)
+        _table(res, truth, errs, sigma_force_rel)
     bad = [k for k, ok in res.identifiable.items() if not ok]
     if bad:
         from ..errors import NotIdentifiable
@@ -175,7 +175,7 @@ def _json(res, sc, truth, errs) -> dict:
     return d
 
 
-def _table(res, truth, errs):
+def _table(res, truth, errs, sigma_force_rel: float = 0.0):
     head = f"{'parameter':<14}{'estimate':>14}{'std err':>12}  {'unit':<6}"
     if truth:
         head += f"{'truth':>12}{'error %':>12}"
@@ -192,6 +192,8 @@ def _table(res, truth, errs):
             line += f"{truth[k]:>12.6g}" + (f"{errs[k]:>12.3e}" if ident and k in errs else "")
         click.echo(line)
     sf = f"{res.sigma_force:.3g} N" if res.sigma_force is not None else "-"
+    if res.sigma_force is not None and sigma_force_rel > 0:
+        sf = f"{100 * sigma_force_rel:g} % of each reading, with a floor of {res.sigma_force:.3g} N in quadrature"
     sd = f"{res.sigma_disp:.3g} m" if res.sigma_disp is not None else "-"
     click.echo(f"fit: {res.iterations} iterations, {res.n_forward_runs} forward runs, {res.n_jacobians} Jacobians, "
                f"cost {res.cost:.4g}, {res.wall_time_s:.3g} s; start: {res.start_from}; stopped: {res.status}")
