@@ -176,21 +176,32 @@ def _simulation(folder: Path, doc: _Doc):
         centre = x[:, lateral].mean(axis=0)
         dist = np.linalg.norm(x[:, lateral] - centre, axis=1)
         col = np.flatnonzero(dist <= dist.min() + 1e-9 * max(sc.height, 1e-300))
+        what = "the centre column"
+        if len(col) < 3:  # an unstructured mesh has no column of nodes: those nearest the axis at 8 heights
+            width = min(sc.mesh.extent(a) for a in lateral)
+            near = np.flatnonzero(dist <= dist.min() + 0.1 * width)
+            y = x[near, ax_i]
+            span = max(float(np.ptp(y)), 1e-300)
+            col = np.unique([near[np.argmin(np.abs(y - h) / span + 0.1 * dist[near] / width)]
+                             for h in np.linspace(y.min(), y.max(), 8)])
+            what = "nodes near the centre axis"
         col = col[np.argsort(x[col, ax_i])]
         if len(col) > 8:  # a legend of eight heights stays readable
             col = col[np.unique(np.linspace(0, len(col) - 1, 8).round().astype(int))]
         us, uu = fg.si_scale(U[:, col, ax_i], "m")
+        ps, pu = fg.si_scale(x[col, ax_i], "m")
         fig, ax = fg.figure(size=(7.5, 4.0))
         ax = ax[0, 0]
         for n in col:
-            ax.plot(times, U[:, n, ax_i] / us, label=f"{axis} = {x[n, ax_i]:.3g} m (node {sc.mesh.node_ids[n]})")
+            ax.plot(times, U[:, n, ax_i] / us,
+                    label=f"{axis} = {x[n, ax_i] / ps:.3g} {pu} (node {sc.mesh.node_ids[n]})")
         fg.mark_phases(ax, phases, float(times[-1]))
         ax.set_xlabel("t [s]")
         ax.set_ylabel(f"u{axis} [{uu}]")
-        ax.set_title(f"displacement along {axis} of the centre column", fontsize=10)
+        ax.set_title(f"displacement along {axis} of {what}", fontsize=10)
         fig.legend(loc="outside right upper", fontsize=7, title="initial position", title_fontsize=7)
         doc.add("## Displacements", "")
-        doc.figure(fig, "fig5_displacements.png", "displacements of the centre column")
+        doc.figure(fig, "fig5_displacements.png", f"displacements of {what}")
     # Fig. 4: the final shape, projected on the plane of the push axis and the first lateral axis
     h = "xyz"[next(a for a in range(3) if a != ax_i)]
     fig, ax = fg.figure(size=(6.0, 5.0))

@@ -367,3 +367,18 @@ def test_noise_section_for_each_estimator_of_a_sweep(tmp_path, figs):
     assert "| relative force sd [%] | param |" in md  # the units of the box plots' axis
     row = f"| 1 | E | 4 | {fit.loc[(0.01, 'E'), 'bias']:.2e} |"
     assert row in md.split("### fit estimator")[1]
+
+
+def test_displacement_figure_of_an_unstructured_mesh(tmp_path, capsys, figs):
+    """A gmsh cylinder has no column of nodes: fig5 shows the nodes nearest its axis at
+    distinct heights, positions in the axis' unit."""
+    code, _, err = run_cli(capsys, "simulate", "examples/cylinder/scene.toml", "--out", tmp_path / "cyl",
+                           "--integrator", "closed-form", "--quiet")
+    assert code == 0, err
+    assert run_cli(capsys, "report", tmp_path / "cyl")[0] == 0
+    ax = figs[("report", "fig5_displacements.png")].axes[0]
+    labels = [ln.get_label() for ln in ax.lines if ln.get_label().startswith("y = ")]
+    heights = [float(lab.split()[2]) for lab in labels]
+    assert len(labels) >= 6 and len(set(heights)) == len(heights) and all(" mm (node " in lab for lab in labels)
+    assert heights == sorted(heights) and heights[0] == 0 and heights[-1] == 20
+    assert ax.get_title() == "displacement along y of nodes near the centre axis"
