@@ -148,3 +148,28 @@ def test_a_file_mesh_in_mm_read_as_metres_is_flagged():
         in sc.warnings
     sc = rb.from_dict({**base, "mesh": {"file": msh, "scale": 0.001}})
     assert not [w for w in sc.warnings if "across after mesh.scale" in w]
+
+
+def test_a_rule_on_an_uneven_face_is_refused_not_a_point_support(tmp_path):
+    """A CT face is not flat: with the default tolerance a rule would catch one node, and the
+    support would be a point (forces off by orders of magnitude).  Refused, with a tol that works."""
+    meshio = pytest.importorskip("meshio")
+    from rheobatch.mesh.box import box3d
+    m = box3d(5, 5, 5, 0.01, 0.005, 0.01)
+    x = m.coords.copy()
+    rng = np.random.default_rng(0)
+    for face in (x[:, 1] == 0.0, x[:, 1] == x[:, 1].max()):
+        x[face, 1] += rng.uniform(0.0, 5e-5, face.sum()) * (1 if x[face, 1].mean() == 0 else -1)
+    meshio.write(tmp_path / "rough.vtu", meshio.Mesh(x, [("tetra", m.conn)]))
+    base = {"mesh": {"file": str(tmp_path / "rough.vtu")},
+            "boundary": {"support": {"axis": "y", "side": "min"}, "plate": {"axis": "y", "side": "max"}},
+            "protocol": {"depth": 0.002}}
+    with pytest.raises(InputError) as e:
+        rb.from_dict(base)
+    assert str(e.value).startswith("boundary.support.tol: the rule picks 1 node(s) within tol = ")
+    assert str(e.value).endswith("lie within 0.0002 m (1 % of the body's extent): the face is uneven; give a "
+                                 "tolerance, e.g. tol = 0.0002")
+    ok = {**base, "boundary": {"support": {"axis": "y", "side": "min", "tol": 2e-4},
+                               "plate": {"axis": "y", "side": "max", "tol": 2e-4}}}
+    sc = rb.from_dict(ok)
+    assert len(sc.boundary.support) == 25 and len(sc.boundary.plate) == 25

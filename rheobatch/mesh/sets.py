@@ -41,4 +41,15 @@ def select(mesh, spec, fld: str) -> tuple[np.ndarray, int | None, str | None]:
     c = mesh.coords[:, a]
     ref = c.min() if side == "min" else c.max()
     nodes = np.flatnonzero(np.abs(c - ref) <= tol)
+    # a face of a segmented (CT) mesh is rarely flat: the default tolerance then catches a node
+    # or two and the support is a point, which gives forces off by orders of magnitude
+    band = int(np.count_nonzero(np.abs(c - ref) <= BAND * ext))
+    if len(nodes) < mesh.dim or ("tol" not in spec and len(nodes) < FEW * band):
+        raise InputError(f"{fld}.tol", f"the rule picks {len(nodes)} node(s) within tol = {tol:.3g} m of {axis} "
+                         f"{side}, but {band} lie within {BAND * ext:.3g} m ({100 * BAND:g} % of the body's "
+                         f"extent): the face is uneven; give a tolerance, e.g. tol = {BAND * ext:.3g}")
     return nodes, a, side
+
+
+BAND = 0.01  # of the extent: the layer a face's nodes are compared with
+FEW = 0.2  # a rule with the default tol that picks fewer than this share of the layer is refused
