@@ -210,7 +210,7 @@ def _check_axis_types(name: str, dotted: str, values: list) -> None:
 
 def load_spec(path, max_rows: int | None = None) -> Spec:
     """Read and check a study spec TOML (see the module docstring); InputError names the key."""
-    return spec_from_dict(read_toml(path, "study spec"), max_rows=max_rows)
+    return spec_from_dict(with_spec_folder(read_toml(path, "study spec"), Path(path).parent), max_rows=max_rows)
 
 
 def _parse_noise(raw: dict) -> dict:
@@ -356,8 +356,31 @@ def spec_from_dict(raw: dict, max_rows: int | None = None) -> Spec:
     for k in outp:
         if k != "keep_forces":
             raise InputError(f"output.{k}", "unknown key (allowed: keep_forces)")
+    _check_base(base)
     return Spec(name=st.get("name", "study"), seed=seed, chunk=chunk, base=base, points=pts, identify=ident,
                 noise=noise, keep_forces=bool(outp.get("keep_forces", False)), raw=raw)
+
+
+def _check_base(base: dict) -> None:
+    """The base scene must stand on its own (a missing mesh file, a typo in a key): every row
+    would fail for the same reason, so the sweep is refused before it starts.  Grid values
+    out of range stay failed rows."""
+    try:
+        from_dict(base)
+    except InputError as e:
+        raise InputError(f"base.{e.field}", e.message) from None
+
+
+def with_spec_folder(raw: dict, folder) -> dict:
+    """The spec with a relative base.mesh.file made absolute against the spec file's folder, as a
+    scene file's is against its own folder."""
+    mesh = (raw.get("base") or {}).get("mesh")
+    if not isinstance(mesh, dict) or not isinstance(mesh.get("file"), str):
+        return raw
+    f = Path(mesh["file"]).expanduser()
+    if f.is_absolute():
+        return raw
+    return {**raw, "base": {**raw["base"], "mesh": {**mesh, "file": str((Path(folder) / f).resolve())}}}
 
 
 # ------------------------------------------------------------------ one chunk

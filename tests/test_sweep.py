@@ -313,3 +313,27 @@ def test_sweeps_run_both_estimators_on_the_same_noise(tmp_path):
     assert (exact.fit_err_E.abs() < 1e-7).all() and (exact.fit_err_c1.abs() < exact.err_c1.abs()).all()
     noisy = df[df.noise_force_rel > 0]
     assert (noisy.fit_E_se > 0).all() and noisy.fit_err_E.abs().max() < 0.05
+
+
+def test_spec_mesh_file_is_relative_to_the_spec_and_a_broken_base_is_refused(tmp_path, capsys, monkeypatch):
+    """A spec's base.mesh.file resolves against the spec's folder (as a scene file's does), and
+    a base scene that cannot stand (the file missing) is refused before anything is written,
+    not run as a sweep of failed rows."""
+    import shutil as sh
+    spec_dir = tmp_path / "specimen"
+    spec_dir.mkdir()
+    sh.copy("examples/cylinder/cylinder.msh", spec_dir / "cyl.msh")
+    text = ('[study]\nname = "cyl"\n[base.mesh]\nfile = "cyl.msh"\nscale = 0.001\n[base.boundary]\n'
+            'support = "bottom"\nplate = "top"\n[base.protocol]\ndepth = 0.002\nt_push = 40.0\nt_keep = 30.0\n'
+            't_release = 0.0\n[base.material]\nc1 = 200.0\nc2 = 500.0\npoisson = 0.35\n[base.effects]\ninertia = false\nrelease = false\n[grid.axes]\nE = [200.0, 300.0]\n')
+    (spec_dir / "spec.toml").write_text(text)
+    elsewhere = tmp_path / "work"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    code, out, err = run_cli(capsys, "sweep", spec_dir / "spec.toml", "--out", "o", "--quiet")
+    assert code == 0, err
+    assert (read_results(elsewhere / "o").status == "ok").all()
+    (spec_dir / "spec.toml").write_text(text.replace('"cyl.msh"', '"gone.msh"'))
+    code, out, err = run_cli(capsys, "sweep", spec_dir / "spec.toml", "--out", "o2")
+    assert code == 2 and err == f"Error: base.mesh.file: {(spec_dir / 'gone.msh').resolve()} not found\n"
+    assert not (elsewhere / "o2").exists()

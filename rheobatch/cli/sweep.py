@@ -18,8 +18,8 @@ def _progress(quiet: bool):
 
 def _run(spec_path, out, workers, chunk, executor, scheduler, quiet, overwrite, max_rows):
     from ..studies import kind_of, load_study, run_accuracy
-    from ..sweep import run_sweep, spec_from_dict
-    raw = load_study(spec_path)
+    from ..sweep import run_sweep, spec_from_dict, with_spec_folder
+    raw = with_spec_folder(load_study(spec_path), Path(spec_path).parent)
     if kind_of(raw) == "accuracy":
         bar = _progress(quiet)
         try:
