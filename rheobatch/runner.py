@@ -200,11 +200,12 @@ def _time_step(plan, mat, segs, coef, solver, backend, extrapolate, rows, f_out,
 
 
 def _phase_steps(plan, segs) -> list:
-    """The main (last, longest-running) step of each phase [s]."""
+    """The main step of each phase [s]: that of the segment covering the most of its time (the
+    graded start can hold more steps, of a fraction of the length, than the rest of a phase)."""
     out = []
     for p in plan.phases:
         mine = [s for s in segs if s.name == p.name]
-        out.append(max(mine, key=lambda s: s.n_steps).dt if mine else None)
+        out.append(max(mine, key=lambda s: s.n_steps * s.dt).dt if mine else None)
     return out
 
 

@@ -102,3 +102,12 @@ def test_release_frees_only_the_plate_axial_dofs():
     p = plan.prepare(small_scene())
     held, loose = p.free_sets
     np.testing.assert_array_equal(np.setdiff1d(loose, held), np.sort(p.plate_dofs))
+
+
+def test_the_step_reported_per_phase_is_the_one_covering_most_of_it():
+    """run.json's dt per phase: with dt = auto the graded start can hold more (and much shorter)
+    steps than the rest of the phase; the step reported is the one most of the phase ran at."""
+    import rheobatch as rb
+    r = rb.simulate(rb.load("examples/cylinder/scene.toml"))
+    g = r.extra["graded_start"]
+    assert r.dt == [g["coarse_step_s"]] * 3 and g["coarse_step_s"] > 10 * g["fine_step_s"]
