@@ -631,7 +631,7 @@ MESHES = [
      "reads linear tetrahedra (3D) or triangles (2D), with triangle, line and vertex cells for sets only", None),
     ("no volume cells", _lines, "m.vtu", "mesh.file: m.vtu has no tetrahedra or triangles (it has: line x 1)",
      None),
-    ("zero volume", _flat_box, "m.vtu", "mesh.file: m.vtu: element 48 (nodes 0 1 9 10) has zero volume (0.0e+00 x "
+    ("zero volume", _flat_box, "m.vtu", "mesh.file: m.vtu: element 48 (counted from 0 among the file's tetra cells; nodes 0 1 9 10) has zero volume (0.0e+00 x "
      "the mean element volume); 1 such element(s)", None),
     ("non-finite", _nan, "m.vtu", "mesh.file: m.vtu: node 7 (0-based, in file order) has a non-finite coordinate",
      None),

@@ -341,7 +341,7 @@ def test_zero_volume_element(tmp_path):
     p = write_vtu(tmp_path / "zero.vtu", BOX.coords, [("tetra", np.vstack([BOX.conn, flat]))])
     with pytest.raises(InputError) as e:
         read_mesh(p)
-    assert msg(e) == ("mesh.file: zero.vtu: element 384 (nodes 0 1 25 26) has zero volume (0.0e+00 x the mean "
+    assert msg(e) == ("mesh.file: zero.vtu: element 384 (counted from 0 among the file's tetra cells; nodes 0 1 25 26) has zero volume (0.0e+00 x the mean "
                       "element volume); 1 such element(s)")
 
 
@@ -359,7 +359,7 @@ def test_flat_element_is_an_error(tmp_path):
     p = write_vtu(tmp_path / "flat.vtu", pts, [("tetra", conn)])
     with pytest.raises(InputError) as e:
         read_mesh(p)
-    assert msg(e) == ("mesh.file: flat.vtu: element 1 (nodes 0 2 1 4) is flat: quality 2.2e-08 < 1e-06 "
+    assert msg(e) == ("mesh.file: flat.vtu: element 1 (counted from 0 among the file's tetra cells; nodes 0 2 1 4) is flat: quality 2.2e-08 < 1e-06 "
                       "(1 = regular, 0 = flat); remesh")
 
 
@@ -368,7 +368,7 @@ def test_sliver_warning(tmp_path):
     pts, conn = two_tets(0.01)
     r = read_mesh(write_vtu(tmp_path / "sliver.vtu", pts, [("tetra", conn)]))
     assert r.warnings == ["1 element(s) have quality < 0.05 (1 = regular, 0 = flat); worst: element 1 "
-                          "(nodes 0 2 1 4) at 0.0225"]
+                          "(counted from 0 among the file's tetra cells; nodes 0 2 1 4) at 0.0225"]
     assert r.stats["quality_min"] == pytest.approx(2.25 * 0.01, rel=1e-3)
 
 

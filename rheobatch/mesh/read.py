@@ -182,14 +182,16 @@ def read_mesh(path, scale: float = 1.0, dim: int | None = None, thickness: float
     _, first, elem_map = np.unique(np.sort(conn, axis=1), axis=0, return_index=True, return_inverse=True)
     elem_map = elem_map.ravel()
     n_dup = len(conn) - len(first)
+    file_index = np.sort(first) if n_dup else np.arange(len(conn))  # of each kept element among the file's
     if n_dup:
         order = np.argsort(first)  # keep the file order of first occurrences
         rank = np.empty_like(order)
         rank[order] = np.arange(len(order))
         elem_map = rank[elem_map]
         conn = conn[np.sort(first)]
-        warnings.append(f"{n_dup} duplicate element(s) (same nodes) merged into one each; gmsh 2.2 files repeat "
-                        "an element for every physical group it belongs to")
+        warnings.append(f"{n_dup} duplicate element(s) (same nodes) merged into one each" +
+                        ("; gmsh 2.2 files repeat an element for every physical group it belongs to"
+                         if fmt == "gmsh" else ""))
 
     # ------------------------------------------------------------ sets (in file node indices)
     groups = _groups(raw, fmt, path, dim)
@@ -236,7 +238,10 @@ def read_mesh(path, scale: float = 1.0, dim: int | None = None, thickness: float
 
     # ------------------------------------------------------------ volumes and orientation
     def nodes_of(e):
-        return " ".join(str(int(i)) for i in node_ids[conn[e]])
+        # file formats number elements differently (gmsh tags count every cell type), so an
+        # element is named by its place among the file's volume cells and by its nodes' ids
+        return (f"element {int(file_index[e])} (counted from 0 among the file's {vol_type} cells; nodes "
+                + " ".join(str(int(i)) for i in node_ids[conn[e]]) + ")")
 
     sv = geometry.signed_volumes(coords, conn)
     av = np.abs(sv)
@@ -246,7 +251,7 @@ def read_mesh(path, scale: float = 1.0, dim: int | None = None, thickness: float
     zero = np.flatnonzero(av <= ZERO_VOLUME * mean)
     if len(zero):
         e = int(zero[0])
-        raise InputError(FIELD, f"{name}: element {e} (nodes {nodes_of(e)}) has zero volume "
+        raise InputError(FIELD, f"{name}: {nodes_of(e)} has zero volume "
                          f"({av[e] / mean:.1e} x the mean element volume); {len(zero)} such element(s)")
     neg = sv < 0
     n_flipped = int(neg.sum())
@@ -258,12 +263,12 @@ def read_mesh(path, scale: float = 1.0, dim: int | None = None, thickness: float
     q = geometry.quality(coords, conn)
     worst = int(np.argmin(q))
     if q[worst] < QUALITY_ERROR:
-        raise InputError(FIELD, f"{name}: element {worst} (nodes {nodes_of(worst)}) is flat: quality "
+        raise InputError(FIELD, f"{name}: {nodes_of(worst)} is flat: quality "
                          f"{q[worst]:.1e} < {QUALITY_ERROR:g} (1 = regular, 0 = flat); remesh")
     n_sliver = int((q < QUALITY_WARN).sum())
     if n_sliver:
         warnings.append(f"{n_sliver} element(s) have quality < {QUALITY_WARN:g} (1 = regular, 0 = flat); worst: "
-                        f"element {worst} (nodes {nodes_of(worst)}) at {q[worst]:.3g}")
+                        f"{nodes_of(worst)} at {q[worst]:.3g}")
 
     # ------------------------------------------------------------ connectivity and seams
     n_parts, labels = _components(len(coords), conn)
