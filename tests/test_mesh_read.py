@@ -516,3 +516,14 @@ def test_bad_thickness(tmp_path):
     with pytest.raises(InputError) as e:
         read_mesh(tmp_path / "x.msh", thickness=-1.0)
     assert msg(e) == "mesh.thickness: must be a number > 0 [m] (got -1.0)"
+
+
+def test_an_ansys_msh_as_meshio_writes_by_default_is_read(tmp_path):
+    """meshio.write("x.msh", ...) writes ANSYS, not gmsh: such a file reads as the same mesh."""
+    from rheobatch.mesh.box import box3d
+    m = box3d(3, 3, 3, 0.01, 0.01, 0.01)
+    meshio.write(tmp_path / "a.msh", meshio.Mesh(m.coords, [("tetra", m.conn)]))
+    assert not (tmp_path / "a.msh").read_bytes().lstrip().startswith(b"$MeshFormat")  # not gmsh
+    r = read_mesh(tmp_path / "a.msh")
+    np.testing.assert_array_equal(r.mesh.coords, m.coords)
+    assert r.mesh.n_elem == m.n_elem

@@ -90,6 +90,11 @@ def _main(argv) -> int:
     except KeyboardInterrupt:
         click.echo("Error: interrupted", err=True)
         return 130
+    except BrokenPipeError:  # `rheobatch identify DIR | head`: the reader left; say nothing, as cat does
+        import os
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # so the interpreter's final flush does not raise again
+        return 141  # 128 + SIGPIPE, what a shell reports for a tool the pipe closed
     except OSError as e:  # a place that changed under the run (permissions, disk full)
         where = e.filename or "output"
         click.echo(f"Error: {where}: {_one_line(e.strerror or e)}", err=True)

@@ -312,7 +312,8 @@ def _formats_for(path: Path) -> list[str]:
     for k in range(len(suffixes)):  # longest compound suffix first, as meshio does (".vol.gz")
         ext = "".join(suffixes[k:])
         if ext in MAIN_FORMATS:
-            return [MAIN_FORMATS[ext]]
+            # meshio writes ANSYS .msh unless told file_format="gmsh": read those too
+            return [MAIN_FORMATS[ext]] + (["ansys"] if ext == ".msh" else [])
         if ext in meshio.extension_to_filetypes:
             return list(meshio.extension_to_filetypes[ext])
     others = ", ".join(e for e in supported_extensions() if e not in MAIN_FORMATS)
