@@ -312,14 +312,25 @@ def _formats_for(path: Path) -> list[str]:
     for k in range(len(suffixes)):  # longest compound suffix first, as meshio does (".vol.gz")
         ext = "".join(suffixes[k:])
         if ext in MAIN_FORMATS:
-            # meshio writes ANSYS .msh unless told file_format="gmsh": read those too
-            return [MAIN_FORMATS[ext]] + (["ansys"] if ext == ".msh" else [])
+            # meshio writes ANSYS .msh unless told file_format="gmsh": a .msh that does not
+            # start as gmsh files do is read as ANSYS
+            if ext == ".msh" and not _starts_as_gmsh(path):
+                return ["ansys"]
+            return [MAIN_FORMATS[ext]]
         if ext in meshio.extension_to_filetypes:
             return list(meshio.extension_to_filetypes[ext])
     others = ", ".join(e for e in supported_extensions() if e not in MAIN_FORMATS)
     ext = path.suffix or "(none)"
     raise InputError(FIELD, f"unknown mesh format {ext!r} of {path.name} (supported: {MAIN_LABEL}; also read "
                      f"through meshio: {others})")
+
+
+def _starts_as_gmsh(path: Path) -> bool:
+    try:
+        with open(path, "rb") as f:
+            return f.read(64).lstrip().startswith(b"$MeshFormat")
+    except OSError:
+        return True  # the gmsh reader reports it
 
 
 def _reader(fmt: str):
