@@ -47,6 +47,7 @@ from .errors import InputError
 FIELD_DOC = {
     "displacement": "point: displacement u [m] (points are undeformed: Warp By Vector, scale 1, shows the body)",
     "support_reaction": "point: the support's reaction on the body [N] at the support nodes, 0 elsewhere",
+    "node_id": "point: the node's id in the mesh file (as in nodes.parquet), to join back to the mesh",
     "region_id": "cell: region index (see regions)",
     "volumetric_strain": "cell: theta = tr(eps) = div u [-], the lambda channel's strain",
     "strain": "cell: eps = sym grad u [-], 3x3 row-major, the mu channel's strain",
@@ -231,6 +232,7 @@ def export_vtu(folder: Path, every: int = 1, out: Path | None = None, overwrite:
     _, n_slots = sc.material.slots(effects)
     cell = "tetra" if m.dim == 3 else "triangle"
     x0 = np.zeros((m.n_nodes, 3))
+    node_ids = np.asarray(m.node_ids, np.int64)
     x0[:, : m.dim] = m.coords
     region = np.asarray(sc.elem_region)
     from .plan import free_dofs
@@ -256,7 +258,7 @@ def export_vtu(folder: Path, every: int = 1, out: Path | None = None, overwrite:
             name = f"step_{n:05d}.vtu"
             cd = {k: [v] for k, v in cell_fields(fields, region, m.dim, n_slots).items()}
             meshio.write(tmp / name, meshio.Mesh(x0, [(cell, m.conn)], point_data={
-                "displacement": u, "support_reaction": reaction}, cell_data=cd))
+                "displacement": u, "support_reaction": reaction, "node_id": node_ids}, cell_data=cd))
             entries.append(f'    <DataSet timestep="{t:.9g}" group="" part="0" file="{name}"/>')
         pvd = ['<?xml version="1.0"?>', '<VTKFile type="Collection" version="0.1">', "  <Collection>",
                *entries, "  </Collection>", "</VTKFile>"]

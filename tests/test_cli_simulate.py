@@ -30,7 +30,7 @@ def test_simulate_preset_writes_tables(tmp_path, capsys):
     out = tmp_path / "case2"
     code, stdout, err = run_cli(capsys, "simulate", "--preset", "paper-case-2", "--out", out)
     assert code == 0, err
-    assert "peak total bottom force" in stdout and "wall time" in stdout
+    assert "peak total support force" in stdout and "N (normal, along y)" in stdout and "wall time" in stdout
     assert stdout.startswith("semi-implicit (modal): 401 samples, 1406 steps, dt auto for tolerance 0.0001: steps of "
                               "0.25 s, 0.00391 s after each phase start (checked by 1 step doubling, 2109 steps in "
                               "all; error estimate 3.7e-07);")

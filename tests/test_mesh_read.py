@@ -527,3 +527,15 @@ def test_an_ansys_msh_as_meshio_writes_by_default_is_read(tmp_path):
     r = read_mesh(tmp_path / "a.msh")
     np.testing.assert_array_equal(r.mesh.coords, m.coords)
     assert r.mesh.n_elem == m.n_elem
+
+
+def test_quadratic_elements_are_refused_with_the_mesher_setting():
+    import tempfile
+    from pathlib import Path
+    pts = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float)
+    mids = np.array([(pts[a] + pts[b]) / 2 for a, b in [(0, 1), (1, 2), (0, 2), (0, 3), (1, 3), (2, 3)]])
+    with tempfile.TemporaryDirectory() as d:
+        p = write_vtu(Path(d) / "q.vtu", np.vstack([pts, mids]), [("tetra10", np.arange(10)[None])])
+        with pytest.raises(InputError) as e:
+            read_mesh(p)
+    assert msg(e).endswith("vertex cells for sets only; mesh with linear elements (gmsh: Mesh.ElementOrder = 1)")

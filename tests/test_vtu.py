@@ -68,6 +68,7 @@ def test_points_plus_displacement_are_the_deformed_positions(exported):
     for t, m in frames:
         assert m.points.shape == (125, 3) and m.cells[0].type == "tetra" and m.cells[0].data.shape == (384, 4)
         np.testing.assert_array_equal(m.points, x0)  # undeformed: Warp By Vector adds the motion once
+        np.testing.assert_array_equal(m.point_data["node_id"], nodes["node"].to_numpy())  # joins to nodes.parquet
         u = disp[disp.t == t].sort_values("node")[["ux", "uy", "uz"]].to_numpy()
         np.testing.assert_allclose(m.points + m.point_data["displacement"], x0 + u, rtol=0, atol=1e-15)
     final = frames[-1][1]

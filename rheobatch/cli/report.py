@@ -42,7 +42,8 @@ def report_cmd(folder, fit_path, scene_path, out, overwrite):
 @click.option("--out", type=click.Path(file_okay=False), default=None,
               help="VTU folder (default: FOLDER/vtu); use it when FOLDER is read-only")
 @click.option("--overwrite", is_flag=True, help="replace an earlier export (none of its files remain)")
-def export_vtu_cmd(folder, every, out, overwrite):
+@click.option("--quiet", is_flag=True, help="print nothing but errors")
+def export_vtu_cmd(folder, every, out, overwrite, quiet):
     """Write step_NNNNN.vtu and run.pvd for ParaView: the undeformed mesh with the point field
     `displacement` [m] (Warp By Vector, scale 1, shows the deformed body) and `support_reaction`
     [N]; cell fields region_id, volumetric_strain, strain, stress_lambda, stress_mu, stress [Pa]
@@ -50,6 +51,8 @@ def export_vtu_cmd(folder, every, out, overwrite):
     rheobatch.json in the folder describes every field."""
     from ..vtu import export_vtu, stress_note
     pvd = export_vtu(Path(folder), every, Path(out) if out else None, overwrite=overwrite)
+    if quiet:
+        return
     click.echo(f"wrote {pvd}")
     note = stress_note(pvd.parent)
     if note:

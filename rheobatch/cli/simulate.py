@@ -76,7 +76,7 @@ def simulate_cmd(scene_file, preset_name, out, overwrite, method, dt, quiet):
             main = sorted({f"{d:g}" for d in res.dt if d})
             step = f", step {'/'.join(main)} s" if main else ""
         click.echo(f"{res.method}{how}: {len(res.times)} samples, {res.steps} steps{step}; effects: {eff}")
-        click.echo(f"peak total bottom force {peak:.6g} N; final max displacement {umax:.6g} m; "
+        click.echo(f"peak total support force {peak:.6g} N (normal, along {'xyz'[sc.boundary.axis]}); final max displacement {umax:.6g} m; "
                    f"wall time {res.wall_time:.3g} s")
         click.echo(f"wrote {out}/ (forces.parquet, nodes.parquet"
                    f"{', displacements.parquet' if res.displacements is not None else ''}, run.json)")

@@ -90,6 +90,7 @@ MAIN_FORMATS = {".msh": "gmsh", ".vtu": "vtu", ".vtk": "vtk", ".inp": "abaqus", 
                 ".meshb": "medit"}
 MAIN_LABEL = ".msh (gmsh 2.2, 4.1), .vtu, .vtk, .inp (Abaqus), .mesh/.meshb (Medit)"
 ONE_BASED = {"gmsh", "abaqus", "medit"}
+QUADRATIC = {"tetra10", "triangle6", "line3", "tetra20", "triangle10"}
 
 
 @dataclass(frozen=True)
@@ -130,7 +131,9 @@ def read_mesh(path, scale: float = 1.0, dim: int | None = None, thickness: float
     if bad:
         raise InputError(FIELD, f"{name}: unsupported cell type(s) {', '.join(f'{t} x {counts[t]}' for t in bad)}; "
                          "rheobatch reads linear tetrahedra (3D) or triangles (2D), with triangle, line and "
-                         "vertex cells for sets only")
+                         "vertex cells for sets only" +
+                         ("; mesh with linear elements (gmsh: Mesh.ElementOrder = 1)"
+                          if any(t in QUADRATIC for t in bad) else ""))
     hint = ("; gmsh saves only the elements of physical groups when there are any: add a physical "
             "volume (or surface in 2D), or set Mesh.SaveAll = 1") if fmt == "gmsh" else ""
     asked = dim
