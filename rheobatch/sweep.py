@@ -209,7 +209,14 @@ def _check_axis_types(name: str, dotted: str, values: list) -> None:
 
 
 def load_spec(path, max_rows: int | None = None) -> Spec:
-    """Read and check a study spec TOML (see the module docstring); InputError names the key."""
+    """Read and check a study spec TOML -> Spec; InputError names the key.
+
+    Sections: [study] name, seed, chunk (points per chunk, default 32), max_rows; [base] a
+    scene (or preset = NAME plus overrides; a relative mesh.file is relative to the spec's
+    folder); [grid] mode = product | zip | lhs, axes {name: list | {linspace|logspace = [lo, hi,
+    n]} | {range|logrange = [lo, hi]}}, n (lhs); [identify] methods and estimator settings;
+    [noise] replicates, force_rel, force_abs [N], disp_abs [m], sample_every; [output]
+    keep_forces.  The README's "Sweeps and studies" lists every key."""
     return spec_from_dict(with_spec_folder(read_toml(path, "study spec"), Path(path).parent), max_rows=max_rows)
 
 
@@ -729,11 +736,17 @@ def _write_chunk(out: Path, k: int, df: pd.DataFrame):
 
 def run_sweep(spec: Spec, out: Path, workers: int = 1, executor: str = "local", scheduler: str | None = None,
               overwrite: bool = False, progress=None) -> dict:
-    """Run every unfinished chunk; results stream to DIR/results as chunks finish.
+    """Simulate and identify every grid point of `spec` into the folder `out`, one Parquet
+    chunk at a time (out/results/chunk-NNNNN.parquet; read them with read_results).
 
-    A failure leaves no trace of this run (a fresh folder is removed, a staging folder for
-    --overwrite too, and an earlier output is untouched); Ctrl-C raises Interrupted and keeps
-    what is finished, so the same call resumes."""
+    workers: processes (the calling one included); executor "local" or "dask" (scheduler: a
+    dask scheduler address); overwrite: replace an earlier rheobatch output in `out` once the
+    new one is complete; progress: a tqdm-like object (total, update(n)) or None.  Returns
+    {chunks_total, chunks_skipped, chunks_run, points, wall_time_s [s]}.
+
+    An existing `out` of the same spec resumes: finished chunks are skipped.  A failure leaves
+    no trace of this call (a fresh folder is removed, a staging folder for overwrite too, and an
+    earlier output is untouched); Ctrl-C raises Interrupted and keeps what is finished."""
     tg = prepare_out(spec, out, overwrite)
     todo = tg.todo
     done = spec.n_chunks - len(todo)
