@@ -29,7 +29,7 @@ MAX_FACTOR_BYTES = 1.5 * 2**30
 # kernel (identify, report) does not pay numba's ~0.5 s import; above it the sort-based
 # numpy pattern alone costs seconds (25^3 cube: 2.4 s against 0.07 s).  The choice depends
 # only on the mesh, so a mesh always gets the same numbers.
-KERNEL_ASSEMBLY_MIN_ENTRIES = 2_000_000
+KERNEL_ASSEMBLY_MIN_ENTRIES = 200_000  # ~1,400 tets: the paper cube (55,296) stays numpy
 
 
 def physical_memory() -> int:
