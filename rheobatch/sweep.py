@@ -565,7 +565,9 @@ def _fit_row(sc, t, f, u, lv, ident: dict) -> dict:
     bad = [k for k, ok in res.identifiable.items() if not ok]
     out.update(fit_status="ok" if not bad else "not identifiable", fit_error="; ".join(res.directions),
                fit_n_forward_runs=res.n_forward_runs, fit_iterations=res.iterations,
-               fit_wall_time_s=time.perf_counter() - t0, fit_start=res.start_from)
+               fit_wall_time_s=time.perf_counter() - t0, fit_start=res.start_from,
+               fit_residual_lag1=res.residual_lag1 if res.residual_lag1 is not None else float("nan"),
+               fit_warnings="; ".join(res.warnings))
     return out
 
 
@@ -635,10 +637,11 @@ def _frame(rows, spec: Spec) -> pd.DataFrame:
             df[c] = 0
         df[c] = df[c].fillna(0).astype(np.int64)
     df["seed"] = df["seed"].astype(np.int64)
-    for c in ("status", "error", "warnings", "fit_status", "fit_error", "fit_start"):
+    text = ("status", "error", "warnings", "fit_status", "fit_error", "fit_start", "fit_warnings")
+    for c in text:
         if c in df:
             df[c] = df[c].fillna("").astype(str)
-    for c in [c for c in df.columns if c.startswith("fit_") and c not in ("fit_status", "fit_error", "fit_start")]:
+    for c in [c for c in df.columns if c.startswith("fit_") and c not in text]:
         df[c] = df[c].astype(float)
     df["study"] = spec.name
     return df

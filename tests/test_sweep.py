@@ -313,6 +313,8 @@ def test_sweeps_run_both_estimators_on_the_same_noise(tmp_path):
     assert (exact.fit_err_E.abs() < 1e-7).all() and (exact.fit_err_c1.abs() < exact.err_c1.abs()).all()
     noisy = df[df.noise_force_rel > 0]
     assert (noisy.fit_E_se > 0).all() and noisy.fit_err_E.abs().max() < 0.05
+    # the right model leaves noise, not a curve: no misfit warning in any row
+    assert (noisy.fit_residual_lag1.abs() < 0.5).all() and (df.fit_warnings == "").all()
 
 
 def test_spec_mesh_file_is_relative_to_the_spec_and_a_broken_base_is_refused(tmp_path, capsys, monkeypatch):
