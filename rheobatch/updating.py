@@ -634,6 +634,22 @@ def _lhs_start(fm: ForwardModel, data: Data, opts: FitOptions, free: list) -> tu
     (log-uniform), Poisson ratios in [0.05, 0.48]; one batched run."""
     rng = np.random.default_rng(opts.seed)
     base = fm.start()
+    f_peak = float(np.max(np.abs(data.forces))) if data.forces is not None else 1.0
+    u_peak = float(np.max(np.abs(data.u_final))) if data.u_final is not None else 1.0
+    prob = _Problem(fm, data, opts, free, opts.sigma_force or 1e-3 * f_peak, opts.sigma_disp or 1e-3 * u_peak, None)
+    scaled = ""
+    if data.forces is not None and opts.forces != "none":
+        # the forces of a linear body scale with all its moduli and viscosities together: one
+        # run sets the level, so a record in other units or of a much stiffer body starts right
+        nf = prob._force_data().size
+        pred = prob.predictions([{**base, **opts.fix}])[0]
+        if pred is not None:
+            pf, yf = pred[:nf], prob.y[:nf]
+            k = float(pf @ yf / (pf @ pf)) if pf @ pf > 0 else float("nan")
+            if math.isfinite(k) and k > 0 and not 1 / 3 < k < 3:
+                base = {name: v * k if fm.parameter(name).positive and name not in opts.fix else v
+                        for name, v in base.items()}
+                scaled = f", around the scene's moduli and viscosities x {k:.3g} (the force level)"
     n = LHS_POINTS
     sets = []
     cols = {}
@@ -646,16 +662,13 @@ def _lhs_start(fm: ForwardModel, data: Data, opts: FitOptions, free: list) -> tu
         v.update(opts.fix)
         sets.append(v)
     sets.append({**base, **opts.fix})
-    f_peak = float(np.max(np.abs(data.forces))) if data.forces is not None else 1.0
-    u_peak = float(np.max(np.abs(data.u_final))) if data.u_final is not None else 1.0
-    prob = _Problem(fm, data, opts, free, opts.sigma_force or 1e-3 * f_peak, opts.sigma_disp or 1e-3 * u_peak, None)
     preds = prob.predictions(sets)
     w = prob.weights()
     costs = [np.inf if p is None else float(np.sum(((p - prob.y) * w) ** 2)) for p in preds]
     best = int(np.argmin(costs))
     if not np.isfinite(costs[best]):
         raise SimulationError("fit: every start point of the Latin-hypercube search failed to run")
-    return sets[best], f"best of {len(sets)} Latin-hypercube points"
+    return sets[best], f"best of {len(sets)} Latin-hypercube points{scaled}"
 
 
 # ------------------------------------------------------------------ model selection

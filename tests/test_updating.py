@@ -211,3 +211,19 @@ def test_a_wrong_model_is_flagged_by_its_correlated_residuals():
                               f"{wrong.residual_lag1:.2f}; noise gives about 0): the model does not describe these "
                               "data; compare models with --compare"]
     assert fit(sc, Data.from_result(r)).warnings == []
+
+
+def test_a_start_far_from_the_force_level_is_rescaled_first():
+    """Forces of a linear body scale with all its moduli and viscosities: a record 1000x the
+    scene's level (a stiffer body, or kN read as N) starts the search around the scaled values
+    and is fitted, instead of ending 'not identifiable' at the edge of the search box."""
+    import dataclasses
+    sc = rb.preset("paper-case-2").replace(effects={"inertia": False})
+    r = simulate(sc)
+    d = Data.from_result(r)
+    d = dataclasses.replace(d, forces=1000.0 * r.total_fy[:, None], nodes=None)
+    res = fit(sc, d, FitOptions(forces="total", displacements="final"))
+    assert "x 1e+03 (the force level)" in res.start_from
+    assert res.ok and all(abs(res.values[k] / (1000.0 * v) - 1) < 1e-6 for k, v in
+                          {"E": 300.0, "c1": 200.0, "c2": 500.0}.items())
+    assert abs(res.values["gamma"] / 0.35 - 1) < 1e-6
