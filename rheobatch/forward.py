@@ -44,6 +44,7 @@ class ForwardModel:
     threads: int = 1
     params: list = field(default_factory=list)
     n_runs: int = 0
+    progress: object = None  # called as progress(n_runs) after every batch of runs
 
     def __post_init__(self):
         from .plan import prepare
@@ -105,7 +106,7 @@ class ForwardModel:
         self.n_runs += len(sets)
         store = self.observed.track_nodes is not None and len(self.observed.track_nodes) > 0
         res = run(self.plan, [self.material(v) for v in sets], threads=self.threads, store_u=store, fail="record")
-        if getattr(self, "progress", None) is not None:
+        if self.progress is not None:
             self.progress(self.n_runs)
         return res
 

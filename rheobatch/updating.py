@@ -281,8 +281,7 @@ def fit(scene, data: Data, opts: FitOptions | None = None) -> FitResult:
     t_start = time.perf_counter()
     opts = opts or FitOptions()
     ob = observed_for(scene, data, opts)
-    fm = ForwardModel(scene, ob, method=opts.method, threads=opts.threads)
-    fm.progress = opts.progress
+    fm = ForwardModel(scene, ob, method=opts.method, threads=opts.threads, progress=opts.progress)
     if data.forces is not None and opts.forces != "none":
         if data.times is None:
             raise InputError("forces:t", "the force samples need their times")
