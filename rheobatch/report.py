@@ -389,9 +389,12 @@ def _bias_figure(clean: pd.DataFrame, varying: list, prefix: str, name: str, fna
             ax.set_ylabel("max |relative error| [-]")
             ax.set_title(f"bias in {p}", fontsize=10)
     over = ", ".join(f"{fg.axis_label(c)} ({clean[c].nunique()} values)" for c in rest)
-    fig.suptitle(f"{name} estimator, zero noise; " + (f"each {'cell' if b else 'point'}: max over {over}" if rest
-                                                      else f"one grid point per {'cell' if b else 'point'}"),
-                 fontsize=10)
+    import textwrap
+    title = f"{name} estimator, zero noise; " + (f"each {'cell' if b else 'point'}: max over {over}" if rest
+                                                  else f"one grid point per {'cell' if b else 'point'}")
+    # wrapped to the figure's width (about 15 characters per inch at 10 pt): many aggregated
+    # axes make a title wider than the figure
+    fig.suptitle(textwrap.fill(title, width=max(30, int(15 * fig.get_figwidth()))), fontsize=10)
     doc.figure(fig, fname, f"bias of the {name} estimator")
 
 

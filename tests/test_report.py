@@ -382,3 +382,15 @@ def test_displacement_figure_of_an_unstructured_mesh(tmp_path, capsys, figs):
     assert len(labels) >= 6 and len(set(heights)) == len(heights) and all(" mm (node " in lab for lab in labels)
     assert heights == sorted(heights) and heights[0] == 0 and heights[-1] == 20
     assert ax.get_title() == "displacement along y of nodes near the centre axis"
+
+
+def test_a_title_over_many_aggregated_axes_is_wrapped_inside_the_figure(tmp_path):
+    """The paper-cases study varies seven inputs at once: the heat map's title names five
+    aggregated axes and must still fit (the report records any text that does not)."""
+    from rheobatch.cli import main
+    from rheobatch.sweep import load_spec
+    from rheobatch.cli.sweep import study_path
+    run_sweep(load_spec(study_path("paper-cases")), tmp_path / "pc")
+    assert main(["report", str(tmp_path / "pc"), "--out", str(tmp_path / "r")]) == 0
+    meta = json.loads((tmp_path / "r" / "rheobatch.json").read_text())
+    assert "layout_problems" not in meta, meta.get("layout_problems")
