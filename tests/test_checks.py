@@ -83,3 +83,21 @@ def test_likely_causes(case):
     perm = np.roll(np.arange(m.n_nodes), 7)
     assert "the node numbering" in checks.likely_cause(r.times, r.fy, r.u_final[perm], m, 80.0)
     assert checks.likely_cause(r.times, r.fy, r.u_final, m, 80.0).startswith("check the force sign")
+
+
+def test_a_nearly_recovered_body_with_scanner_noise_is_not_blamed_on_the_numbering():
+    """Final displacements at the level of position noise (a body that recovered) make the
+    support look as if it moved; that says nothing about the numbering, so it is not raised.
+    The same noise on a body that kept its deformation still is."""
+    from rheobatch.errors import InputError
+    from rheobatch.identify.checks import check_nodes
+    from rheobatch.mesh import box3d
+    m = box3d(3, 3, 3, 0.01, 0.01, 0.01)
+    rng = np.random.default_rng(0)
+    noise = 2e-6 * rng.standard_normal((m.n_nodes, 3))
+    ids = np.arange(m.n_nodes)
+    check_nodes(ids, None, noise, m, depth=0.002)  # recovered: u ~ noise everywhere
+    u = noise.copy()
+    u[m.bottom_nodes] += 1e-4  # a real motion of the support
+    with pytest.raises(InputError, match="bottom node .* moved"):
+        check_nodes(ids, None, u, m, depth=0.002)

@@ -22,6 +22,7 @@ BOTTOM_MOVE = 0.1
 # a final displacement this many times the push depth means the unit is not metres
 DISP_OVER_DEPTH = 3.0
 NUMBERING = "i + nx (j + ny k), y vertical"
+RECOVERED = 0.02  # final displacements below this fraction of the push depth: too small to check numbering
 # a record this many times longer than push + keep is not in seconds (a release phase, or a
 # sensor left running, is rarely longer than 100 protocols; milliseconds give 1000)
 SPAN_OVER_PROTOCOL = 100.0
@@ -157,7 +158,9 @@ def check_nodes(node_ids, xyz, u, mesh, depth: float, support=None, rows=None) -
     pos[rows] = np.arange(len(rows))
     held = pos[bottom]
     bottom, moved = bottom[held >= 0], norm[held[held >= 0]]
-    if umax > 0 and moved.size and moved.max() > BOTTOM_MOVE * umax:
+    # a body that recovered nearly fully ends with displacements at the level of a scanner's
+    # noise, where a "moving" support says nothing about the numbering
+    if umax > RECOVERED * depth and moved.size and moved.max() > BOTTOM_MOVE * umax:
         n = int(mesh.node_ids[bottom[int(np.argmax(moved))]])
         raise InputError("nodes:node", f"bottom node {n} moved {moved.max():.3g} m ({100 * moved.max() / umax:.0f} % "
                          f"of the largest displacement), but the bottom is fixed; {numbering_hint(mesh)}")
