@@ -407,7 +407,13 @@ def read_table(path: Path, columns: tuple, name: str) -> pd.DataFrame:
         raise InputError(name, f"cannot read {path.name} ({type(e).__name__}: {str(e).splitlines()[0][:120]})") from None
     missing = [c for c in columns if c not in df.columns]
     if missing:
-        raise InputError(name, f"missing column(s) {', '.join(missing)} (need {', '.join(columns)})")
+        found = [str(c) for c in df.columns]
+        hint = ""
+        if len(found) == 1 and any(sep in found[0] for sep in (";", "\t")):
+            hint = "; the file seems separated by ';' or tabs: rheobatch reads comma-separated files with '.' decimals"
+        shown = ", ".join(found[:8]) + (", ..." if len(found) > 8 else "")
+        raise InputError(name, f"missing column(s) {', '.join(missing)} (need {', '.join(columns)}; found: "
+                         f"{shown}){hint}")
     if len(df) == 0:
         raise InputError(name, f"{path.name} has a header but no rows")
     for c in columns:

@@ -59,7 +59,7 @@ def _edit_forces(folder, fn):
 
 CASES = [
     ("missing column", lambda df: df.drop(columns=["fy"]), (),
-     "Error: forces: missing column(s) fy (need t, node, fy)"),
+     "Error: forces: missing column(s) fy (need t, node, fy; found: t, node, fx, fz)"),
     ("nan", lambda df: df.assign(fy=df.fy.where(df.index != 7, np.nan)), (),
      "Error: forces:fy: contains 1 NaN value(s); remove or fill them"),
     ("duplicated", lambda df: pd.concat([df, df[df.t == 10.0]]), (),

@@ -766,3 +766,17 @@ def test_load_cell_data_are_named(sim_dir, tmp_path, capsys, name, edit, args, c
     got, out, err = run_cli(capsys, args[0], d, *args[1:])
     assert (got, err) == (code, f"Error: {message.format(d=d)}\n")
     assert out == "" and sorted(str(p) for p in tmp_path.rglob("*")) == before
+
+
+def test_a_semicolon_csv_is_named(sim_dir, tmp_path, capsys):
+    """European spreadsheets write ';' and ',' decimals: say so instead of only 'missing columns'."""
+    d = tmp_path / "d"
+    shutil.copytree(sim_dir, d)
+    p = d / "forces.parquet"
+    df = pd.read_parquet(p)
+    p.unlink()
+    df.to_csv(d / "forces.csv", sep=";", decimal=",", index=False)
+    code, out, err = run_cli(capsys, "identify", d)
+    assert code == 2 and out == ""
+    assert err == ("Error: forces: missing column(s) t, node, fy (need t, node, fy; found: t;node;fx;fy;fz); the "
+                   "file seems separated by ';' or tabs: rheobatch reads comma-separated files with '.' decimals\n")
