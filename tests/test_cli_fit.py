@@ -3,6 +3,7 @@ a load-cell file, held parameters, a model file and model comparison)."""
 import json
 import shutil
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -62,6 +63,8 @@ def test_table_json_and_parquet(sim, tmp_path, capsys):
     assert row["err_E"] == pytest.approx(d["error"]["E"], abs=1e-9) and abs(row["err_E"]) < 1e-6
     assert not any(c.endswith("_pct") for c in row.index)
     assert (row["forces"], row["displacements"], row["integrator"]) == ("nodes", "final", "auto")
+    assert row["sigma_force_N"] == pytest.approx(d["sigma_force_N"]) and row["rms_forces_push"] >= 0
+    assert row["residual_lag1"] == pytest.approx(d["residual_lag1"]) and row["warnings"] == ""
     code, _, err = run_cli(capsys, "fit", sim, "--out", pq)
     assert code == 2 and err == f"Error: --out: {pq} exists; choose a new file or pass --overwrite\n"
 
@@ -101,6 +104,14 @@ def test_model_file_and_comparison(sim, tmp_path, capsys):
     d = json.loads(out)
     assert d["ranking"][0] == "three-element"
     assert d["models"]["three-element"]["bic"] < d["models"]["voigt"]["bic"]
+    assert set(d["models"]["voigt"]["stderr"]) == {"E", "c", "gamma"} and d["models"]["voigt"]["warnings"]
+    assert all(d["models"]["three-element"]["identifiable"].values())
+    # --out: one row per model, ranked
+    code, out, err = run_cli(capsys, "fit", sim, "--compare", "three-element,voigt", "--out", sim.parent / "cmp.parquet")
+    assert code == 0, err
+    t = pd.read_parquet(sim.parent / "cmp.parquet").set_index("model")
+    assert t.loc["three-element", "rank_bic"] == 1 and t.loc["voigt", "rank_bic"] == 2
+    assert t.loc["voigt", "c_hat"] > 0 and np.isnan(t.loc["voigt", "c1_hat"]) and t.loc["voigt", "warnings"]
 
 
 @pytest.mark.parametrize("args,message", [

@@ -86,7 +86,7 @@ def fit_cmd(folder, scene_path, forces, displacements, sigma_force, sigma_force_
         return model_from_file(name, sc) if name.endswith(".toml") or Path(name).is_file() else candidate(name, sc)
 
     if compare:
-        _compare(sc, data, [m.strip() for m in compare.split(",") if m.strip()], template, opts, as_json)
+        _compare(sc, data, [m.strip() for m in compare.split(",") if m.strip()], template, opts, as_json, out)
         return
     if model:
         sc = sc.with_material(template(model))
@@ -105,7 +105,13 @@ def fit_cmd(folder, scene_path, forces, displacements, sigma_force, sigma_force_
                "n_forward_runs": res.n_forward_runs, "wall_time_s": res.wall_time_s, "cost": res.cost,
                # what was fitted, so `rheobatch report --fit` re-runs the same forward model
                "forces": forces, "displacements": displacements, "integrator": method or sc.integrator.method,
-               "sigma_force_rel": sigma_force_rel}
+               "sigma_force_rel": sigma_force_rel,
+               # the noise levels used and the goodness of fit (residual rms in units of the noise)
+               "sigma_force_N": res.sigma_force if res.sigma_force is not None else math.nan,
+               "sigma_disp_m": res.sigma_disp if res.sigma_disp is not None else math.nan,
+               **{f"rms_{k.replace('/', '_')}": v for k, v in res.residual_rms.items()},
+               "residual_lag1": res.residual_lag1 if res.residual_lag1 is not None else math.nan,
+               "warnings": "; ".join(res.warnings)}
         if truth:
             row.update({k: v for k, v in truth.items() if k not in row})
             row.update({f"err_{k}": v / 100.0 for k, v in errs.items()})
@@ -205,7 +211,7 @@ def _table(res, truth, errs, sigma_force_rel: float = 0.0):
         click.echo(f"Warning: {w}", err=True)
 
 
-def _compare(sc, data, names, template, opts, as_json):
+def _compare(sc, data, names, template, opts, as_json, out=None):
     from ..updating import compare
     if len(names) < 2:
         raise InputError("--compare", "needs at least two models, comma-separated")
@@ -214,10 +220,33 @@ def _compare(sc, data, names, template, opts, as_json):
     finally:
         opts.progress.done()
     order = c.ranking("bic")
+    rank_of = {i: k for k, i in enumerate(order, 1)}
+
+    def weak(r):
+        return [] if r is None else [k for k, ok in r.identifiable.items() if not ok]
+
+    if out is not None:
+        import pandas as pd
+
+        from .. import io
+        rows = []
+        for i, n in enumerate(c.names):
+            r = c.results[i]
+            row = {"model": n, "rank_bic": rank_of[i], "aic": c.aic[i], "bic": c.bic[i], "error": c.errors[i] or ""}
+            if r is not None:
+                row.update({f"{k}_hat": v for k, v in r.values.items()})
+                row.update({f"{k}_se": v for k, v in r.stderr.items()})
+                row.update(not_identifiable=", ".join(weak(r)), warnings="; ".join(r.warnings),
+                           residual_lag1=r.residual_lag1, n_forward_runs=r.n_forward_runs)
+            rows.append(row)
+        io.write_parquet_atomic(pd.DataFrame(rows), Path(out), kind="fit-compare")
     if as_json:
         click.echo(json.dumps(dict(ranking=[c.names[i] for i in order], models={
             n: dict(aic=c.aic[i], bic=c.bic[i], error=c.errors[i],
                     values=None if c.results[i] is None else c.results[i].values,
+                    stderr=None if c.results[i] is None else c.results[i].stderr,
+                    identifiable=None if c.results[i] is None else c.results[i].identifiable,
+                    warnings=None if c.results[i] is None else c.results[i].warnings,
                     residual_rms=None if c.results[i] is None else c.results[i].residual_rms)
             for i, n in enumerate(c.names)}), sort_keys=True, default=float))
         return
@@ -226,4 +255,6 @@ def _compare(sc, data, names, template, opts, as_json):
         r = c.results[i]
         rms = "failed: " + c.errors[i] if r is None else ", ".join(f"{k} {v:.3g}" for k, v in r.residual_rms.items()
                                                                    if "/" in k)
+        if weak(r):
+            rms += f"; not identifiable: {', '.join(weak(r))}"
         click.echo(f"{rank:<6}{c.names[i]:<24}{c.aic[i]:>14.6g}{c.bic[i]:>14.6g}  {rms}")
