@@ -275,11 +275,52 @@ def observed_for(scene, data: Data, opts: FitOptions, fm_plan_times=None) -> Obs
                     track_nodes=None if data.track_nodes is None else np.asarray(data.track_nodes))
 
 
+RESTARTS = 2  # Latin-hypercube points tried again when a fit leaves correlated residuals
+
+
 def fit(scene, data: Data, opts: FitOptions | None = None) -> FitResult:
     """Fit the scene's material parameters to the data (times [s], forces [N], displacements
-    [m]) -> FitResult: moduli [Pa], viscosities [Pa*s] and Poisson ratios, by name."""
-    t_start = time.perf_counter()
+    [m]) -> FitResult: moduli [Pa], viscosities [Pa*s] and Poisson ratios, by name.
+
+    A fit whose residuals are a smooth curve (the misfit warning) may have stopped short or sit
+    in a local minimum of a many-branch model: it is refitted from its own solution and from
+    the next best Latin-hypercube points, and the fit of lowest cost is kept (start_from says
+    which; n_forward_runs counts them all)."""
+    from dataclasses import replace
     opts = opts or FitOptions()
+    t0 = time.perf_counter()
+    res, others = _fit_once(scene, data, opts)
+    if not res.warnings or opts.start is not None:
+        return res
+    # first from its own solution (the forward model's step plan is then frozen for values near
+    # it, not near the start), then from the next best Latin-hypercube points
+    starts = [("its own solution", res.values)] + [(f"Latin-hypercube point {i + 2}", alt)
+                                                  for i, alt in enumerate(others[:RESTARTS])]
+    best, runs = res, res.n_forward_runs
+    for label, alt in starts:
+        try:
+            r2, _ = _fit_once(scene, data, replace(opts, start={k: v for k, v in alt.items() if k not in opts.fix}))
+        except (SimulationError, np.linalg.LinAlgError, ValueError):
+            continue
+        runs += r2.n_forward_runs
+        if _comparable_cost(r2, res) < _comparable_cost(best, res):
+            best = replace(r2, start_from=f"{res.start_from}; refitted from {label} (lower cost)")
+    return replace(best, wall_time_s=time.perf_counter() - t0, n_forward_runs=runs)
+
+
+def _comparable_cost(r: FitResult, ref: FitResult) -> float:
+    """Sum of squared raw residuals per data group over the reference fit's noise levels: each
+    fit estimates its own noise from its own residuals, so their costs do not compare."""
+    total = 0.0
+    for g, (_, rss) in r.group_rss.items():
+        sig = ref.sigma_force if g == "forces" else ref.sigma_disp
+        total += rss / (sig * sig) if sig else rss
+    return total
+
+
+def _fit_once(scene, data: Data, opts: FitOptions) -> tuple[FitResult, list]:
+    """One fit from the start _start picks -> (result, the other start points worth trying)."""
+    t_start = time.perf_counter()
     ob = observed_for(scene, data, opts)
     fm = ForwardModel(scene, ob, method=opts.method, threads=opts.threads, progress=opts.progress)
     if data.forces is not None and opts.forces != "none":
@@ -297,7 +338,7 @@ def fit(scene, data: Data, opts: FitOptions | None = None) -> FitResult:
     free = [p for p in fm.params if p.name not in opts.fix]
     if not free:
         raise InputError("--fix", "every parameter is fixed; nothing to fit")
-    start, start_from = _start(scene, data, opts, fm, free)
+    start, start_from, others = _start(scene, data, opts, fm, free)
     for k, v in opts.fix.items():
         start[k] = float(v)
     # a parameter the data cannot determine is held at its start: the others are fitted given
@@ -351,7 +392,7 @@ def fit(scene, data: Data, opts: FitOptions | None = None) -> FitResult:
         sigma_disp=sig_u if data.u_final is not None and opts.displacements != "none" else None,
         singular_values=sv.tolist(), n_residuals=int(r.size), chi2=float(r @ r),
         residual_rms=_phase_rms(prob, r, fm), units={p.name: p.unit for p in fm.params},
-        group_rss=_group_rss(prob, r), **_misfit(prob, r, data, opts))
+        group_rss=_group_rss(prob, r), **_misfit(prob, r, data, opts)), others
 
 
 def _weak_at(fm, data, opts, free, vals, with_directions=False, rcond=None):
@@ -460,7 +501,8 @@ def _fit_free(fm, data: Data, opts: FitOptions, free: list, start: dict, runs: d
                 n_jac=n_jac, iterations=iterations, sig_f=sig_f, sig_u=sig_u)
 
 
-MISFIT_LAG1 = 0.5  # white noise gives ~0 (+-2/sqrt(n)); a model that cannot follow the data, ~1
+MISFIT_LAG1 = 0.3  # white noise gives ~0 (+-1/sqrt(n)); a model that cannot follow the data, towards 1
+MISFIT_RMS = 2.0  # residual rms over a noise level the user gave
 EXACT_REL = 1e-6  # raw force residuals below this fraction of the peak: exact data, no noise to test
 
 
@@ -473,18 +515,33 @@ def _misfit(prob: _Problem, r: np.ndarray, data: Data, opts: FitOptions) -> dict
         return {}
     w = prob.weights()
     sl = groups["forces"]
-    raw = (r[sl] / w[sl]).reshape(len(prob.fm.observed.t_index), -1)
+    idx = prob.fm.observed.t_index
+    raw = (r[sl] / w[sl]).reshape(len(idx), -1)
     rr = r[sl].reshape(raw.shape)
+    # push and keep only: in the release the support force of a free body is about zero, and
+    # its residuals are the noise floor's, whatever the model
+    names = [p.name for p in prob.fm.plan.phases]
+    loaded = np.isin(prob.fm.plan.phase_of_times()[idx], [i for i, n in enumerate(names) if n != "release"])
+    raw, rr = raw[loaded], rr[loaded]
     den = float(np.sum(rr ** 2))
     if den == 0 or len(rr) < 3:
         return {}
     lag1 = float(np.sum(rr[1:] * rr[:-1]) / den)
     out = {"residual_lag1": lag1, "warnings": []}
     peak = float(np.max(np.abs(data.forces)))
-    if lag1 > MISFIT_LAG1 and np.sqrt(np.mean(raw ** 2)) > EXACT_REL * peak:
+    if np.sqrt(np.mean(raw ** 2)) <= EXACT_REL * peak:
+        return out
+    limit = max(MISFIT_LAG1, 3.0 / np.sqrt(rr.size))  # white noise: 0 +- 1/sqrt(n)
+    if lag1 > limit:
         out["warnings"].append(f"the force residuals are correlated in time (lag-1 autocorrelation {lag1:.2f}; "
                                "noise gives about 0): the model does not describe these data; compare models "
                                "with --compare")
+    elif opts.sigma_force is not None or opts.sigma_force_rel > 0:
+        ratio = float(np.sqrt(den / rr.size))
+        if ratio > MISFIT_RMS:
+            out["warnings"].append(f"the force residuals during push and keep are {ratio:.2g} x the noise level "
+                                   "given: the model does not describe these data, or the noise is larger; compare "
+                                   "models with --compare")
     return out
 
 
@@ -606,7 +663,7 @@ def _plausible(vals: dict, fm: ForwardModel):
 def _start(scene, data: Data, opts: FitOptions, fm: ForwardModel, free: list) -> tuple[dict, str]:
     """(start values, how they were found)."""
     if opts.start is not None:
-        return {**fm.start(), **opts.start}, "given"
+        return {**fm.start(), **opts.start}, "given", []
     if (data.forces is not None and opts.forces == "nodes" and data.u_final is not None and data.full_u
             and (data.disp_nodes is None or len(data.disp_nodes) == scene.mesh.n_nodes)
             and scene.material.is_three_element() and data.times is not None):
@@ -622,15 +679,16 @@ def _start(scene, data: Data, opts: FitOptions, fm: ForwardModel, free: list) ->
                 key = {"E": "E", "c1": "c1", "c2": "c2", "poisson": "gamma"}
                 start = {p.name: v[key[p.key]] for p in fm.params}
                 how = "closed-form estimate" + ("" if scene.material.uniform else " (of the body as uniform)")
-                return start, how
+                return start, how, []
         except (InputError, SimulationError, np.linalg.LinAlgError, ValueError):
             pass
     return _lhs_start(fm, data, opts, free)
 
 
-def _lhs_start(fm: ForwardModel, data: Data, opts: FitOptions, free: list) -> tuple[dict, str]:
+def _lhs_start(fm: ForwardModel, data: Data, opts: FitOptions, free: list) -> tuple[dict, str, list]:
     """The best of a Latin-hypercube sample: moduli within a factor 10 of the scene's values
-    (log-uniform), Poisson ratios in [0.05, 0.48]; one batched run."""
+    (log-uniform), Poisson ratios in [0.05, 0.48]; one batched run.  Also returns the next
+    best points (best first), for a restart."""
     rng = np.random.default_rng(opts.seed)
     base = fm.start()
     f_peak = float(np.max(np.abs(data.forces))) if data.forces is not None else 1.0
@@ -664,10 +722,10 @@ def _lhs_start(fm: ForwardModel, data: Data, opts: FitOptions, free: list) -> tu
     preds = prob.predictions(sets)
     w = prob.weights()
     costs = [np.inf if p is None else float(np.sum(((p - prob.y) * w) ** 2)) for p in preds]
-    best = int(np.argmin(costs))
-    if not np.isfinite(costs[best]):
+    order = [int(i) for i in np.argsort(costs) if np.isfinite(costs[i])]
+    if not order:
         raise SimulationError("fit: every start point of the Latin-hypercube search failed to run")
-    return sets[best], f"best of {len(sets)} Latin-hypercube points{scaled}"
+    return sets[order[0]], f"best of {len(sets)} Latin-hypercube points{scaled}", [sets[i] for i in order[1:]]
 
 
 # ------------------------------------------------------------------ model selection
