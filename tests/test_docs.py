@@ -87,3 +87,15 @@ def test_readme_shell_commands_use_real_options():
 
 if __name__ == "__main__":
     print(scene_table())
+
+
+def test_every_grid_axis_alias_is_in_the_readme():
+    import re
+    from pathlib import Path
+
+    from rheobatch.sweep import ALIASES
+    text = Path(__file__).resolve().parents[1].joinpath("README.md").read_text()
+    m = re.search(r"aliases: (.+?)\.\n\s*Out-of-range", text, re.S)
+    assert m, "README lost its list of grid-axis aliases"
+    listed = {w for w in re.findall(r"[A-Za-z_][A-Za-z0-9_]*", m.group(1)) if w != "or"}
+    assert set(ALIASES) <= listed, set(ALIASES) - listed
