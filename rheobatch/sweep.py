@@ -546,8 +546,17 @@ def _fit_row(sc, t, f, u, lv, ident: dict) -> dict:
     from .updating import Data, FitOptions, fit
     forces = ident.get("fit_forces", "nodes")
     disp = ident.get("fit_displacements", "final")
-    opts = FitOptions(forces=forces, displacements=disp,
-                      sigma_force_rel=float(lv["force_rel"]), sigma_force=float(lv["force_abs"]) or None,
+    rel, ab = float(lv["force_rel"]), float(lv["force_abs"])
+    if forces == "total":
+        # the noise was added per support node: the load cell's sum carries sqrt(sum f_i^2) of
+        # it, a fraction sqrt(sum f_i^2) / |sum f_i| of the total (about 1/sqrt(n) for n
+        # similar nodes), and sqrt(n) times an absolute level
+        tot = f.sum(axis=1)
+        big = np.abs(tot) > 1e-3 * np.abs(tot).max() if np.any(tot) else np.zeros(len(tot), bool)
+        if rel and big.any():
+            rel *= float(np.median(np.sqrt((f[big] ** 2).sum(axis=1)) / np.abs(tot[big])))
+        ab *= math.sqrt(f.shape[1])
+    opts = FitOptions(forces=forces, displacements=disp, sigma_force_rel=rel, sigma_force=ab or None,
                       sigma_disp=float(lv["disp_abs"]) or None)
     d = Data(times=t, forces=f if forces == "nodes" else f.sum(axis=1, keepdims=True),
              nodes=sc.boundary.support, u_final=None if disp == "none" else u)

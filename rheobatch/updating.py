@@ -464,10 +464,10 @@ def _fit_free(fm, data: Data, opts: FitOptions, free: list, start: dict, runs: d
             new_f, new_u = sig_f, sig_u
             if opts.sigma_force is None and opts.sigma_force_rel == 0 and "forces" in groups:
                 g = groups["forces"]
-                new_f = max(float(np.sqrt(np.mean((r[g] * prob.sig_f) ** 2))), 1e-14 * f_peak)
+                new_f = max(float(np.sqrt(np.mean((r[g] * prob.sig_f) ** 2))), EST_FLOOR_REL * f_peak)
             if opts.sigma_disp is None and "disp" in groups:
                 g = groups["disp"]
-                new_u = max(float(np.sqrt(np.mean((r[g] * prob.sig_u) ** 2))), 1e-14 * u_peak)
+                new_u = max(float(np.sqrt(np.mean((r[g] * prob.sig_u) ** 2))), EST_FLOOR_REL * u_peak)
             # only the ratio of the groups' noise levels moves the solution (one common factor
             # does not); exact data leave both at round-off, where refitting buys nothing
             two = len(groups) > 1
@@ -501,6 +501,11 @@ def _fit_free(fm, data: Data, opts: FitOptions, free: list, start: dict, runs: d
                 n_jac=n_jac, iterations=iterations, sig_f=sig_f, sig_u=sig_u)
 
 
+# a noise level estimated from residuals is not taken below this fraction of the group's peak:
+# "exact" data still carry the forward model's discretisation error (~1e-7 here), and weights
+# of 1e14 would make the standard errors of the directions those data fix claim a precision
+# the optimiser never reaches
+EST_FLOOR_REL = 1e-6
 MISFIT_LAG1 = 0.3  # white noise gives ~0 (+-1/sqrt(n)); a model that cannot follow the data, towards 1
 MISFIT_RMS = 2.0  # residual rms over a noise level the user gave
 EXACT_REL = 1e-6  # raw force residuals below this fraction of the peak: exact data, no noise to test

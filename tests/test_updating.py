@@ -227,3 +227,22 @@ def test_a_start_far_from_the_force_level_is_rescaled_first():
     assert res.ok and all(abs(res.values[k] / (1000.0 * v) - 1) < 1e-6 for k, v in
                           {"E": 300.0, "c1": 200.0, "c2": 500.0}.items())
     assert abs(res.values["gamma"] / 0.35 - 1) < 1e-6
+
+
+def test_standard_errors_hold_with_exact_displacements_and_a_noisy_load_cell():
+    """Exact final displacements used to get a noise level of 1e-16 m from their own residuals,
+    weights of 1e16, and standard errors 10-200x smaller than the scatter (a sweep's fit
+    coverage was 0).  With the estimate floored the z-scores have about unit spread."""
+    sc = rb.preset("paper-case-2").replace(effects={"inertia": False})
+    r = simulate(sc)
+    z = []
+    for seed in range(16):
+        rng = np.random.default_rng(seed)
+        F = (r.fy * (1 + 0.005 * rng.standard_normal(r.fy.shape))).sum(axis=1)
+        loaded = np.abs(r.total_fy) > 1e-3 * np.abs(r.total_fy).max()  # the load cell's share of the noise
+        rel = 0.005 * float(np.median(np.sqrt((r.fy[loaded] ** 2).sum(axis=1)) / np.abs(r.total_fy[loaded])))
+        f = fit(sc, Data(times=r.times, forces=F[:, None], u_final=r.u_final),
+                FitOptions(forces="total", displacements="final", sigma_force_rel=rel))
+        z.append([(f.values[k] - v) / f.stderr[k] for k, v in dict(E=300.0, c1=200.0, c2=500.0).items()])
+    spread = np.std(z, axis=0)
+    assert np.all((spread > 0.4) & (spread < 1.7)), spread
