@@ -35,6 +35,9 @@ class Observed:
     track_index: np.ndarray | None = None
 
 
+SNAP = 0.01  # of the output interval: sample times this close to an output time are taken as it
+
+
 @dataclass(eq=False)
 class ForwardModel:
     scene: object
@@ -45,6 +48,7 @@ class ForwardModel:
     params: list = field(default_factory=list)
     n_runs: int = 0
     progress: object = None  # called as progress(n_runs) after every batch of runs
+    time_shift_s: float = 0.0  # the largest move of a data time onto an output time [s]
 
     def __post_init__(self):
         from .plan import prepare
@@ -127,9 +131,16 @@ class ForwardModel:
         """Indices of the plan's record times at the given sample times (which must be record
         times: set output.dt to the sampling interval)."""
         t = self.plan.times
-        idx = np.searchsorted(t, times - 1e-9 * max(1.0, float(t[-1])))
-        idx = np.clip(idx, 0, len(t) - 1)
-        bad = np.abs(t[idx] - times) > 1e-6 * max(1.0, float(t[-1]))
+        # the nearest record time; a logger's clock jitter of up to SNAP of the local output
+        # interval is accepted (the model's force moves by F' dt there, far below any noise)
+        # and the largest shift is reported with the result
+        hi = np.clip(np.searchsorted(t, times), 1, len(t) - 1)
+        idx = np.where(np.abs(t[hi - 1] - times) <= np.abs(t[hi] - times), hi - 1, hi)
+        gap = np.diff(t)[np.clip(np.minimum(idx, len(t) - 2), 0, None)] if len(t) > 1 else np.ones(len(idx))
+        shift = np.abs(t[idx] - times)
+        bad = shift > np.maximum(SNAP * gap, 1e-6 * max(1.0, float(t[-1])))
+        if not bad.any():
+            self.time_shift_s = max(self.time_shift_s, float(shift.max(initial=0.0)))
         if bad.any():
             k = int(np.flatnonzero(bad)[0])
             raise InputError(f"{what}:t", f"sample time {times[k]:g} s is not a simulated output time; set the "

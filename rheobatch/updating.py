@@ -290,7 +290,7 @@ def fit(scene, data: Data, opts: FitOptions | None = None) -> FitResult:
     opts = opts or FitOptions()
     t0 = time.perf_counter()
     res, others = _fit_once(scene, data, opts)
-    if not res.warnings or opts.start is not None:
+    if not any("does not describe these data" in w for w in res.warnings) or opts.start is not None:
         return res
     # first from its own solution (the forward model's step plan is then frozen for values near
     # it, not near the start), then from the next best Latin-hypercube points
@@ -306,6 +306,13 @@ def fit(scene, data: Data, opts: FitOptions | None = None) -> FitResult:
         if _comparable_cost(r2, res) < _comparable_cost(best, res):
             best = replace(r2, start_from=f"{res.start_from}; refitted from {label} (lower cost)")
     return replace(best, wall_time_s=time.perf_counter() - t0, n_forward_runs=runs)
+
+
+def _with_time_note(m: dict, fm: ForwardModel) -> dict:
+    if fm.time_shift_s > 1e-9 * max(1.0, float(fm.plan.times[-1])):
+        m = {**m, "warnings": [*m.get("warnings", []), f"sample times were moved onto the nearest simulated output "
+                               f"time, by up to {fm.time_shift_s:.3g} s"]}
+    return m
 
 
 def _comparable_cost(r: FitResult, ref: FitResult) -> float:
@@ -392,7 +399,7 @@ def _fit_once(scene, data: Data, opts: FitOptions) -> tuple[FitResult, list]:
         sigma_disp=sig_u if data.u_final is not None and opts.displacements != "none" else None,
         singular_values=sv.tolist(), n_residuals=int(r.size), chi2=float(r @ r),
         residual_rms=_phase_rms(prob, r, fm), units={p.name: p.unit for p in fm.params},
-        group_rss=_group_rss(prob, r), **_misfit(prob, r, data, opts)), others
+        group_rss=_group_rss(prob, r), **_with_time_note(_misfit(prob, r, data, opts), fm)), others
 
 
 def _weak_at(fm, data, opts, free, vals, with_directions=False, rcond=None):

@@ -246,3 +246,20 @@ def test_standard_errors_hold_with_exact_displacements_and_a_noisy_load_cell():
         z.append([(f.values[k] - v) / f.stderr[k] for k, v in dict(E=300.0, c1=200.0, c2=500.0).items()])
     spread = np.std(z, axis=0)
     assert np.all((spread > 0.4) & (spread < 1.7)), spread
+
+
+def test_a_logger_clock_jitter_is_taken_onto_the_output_times():
+    """Sample times within 1 % of the output interval of an output time are that time (the
+    result says by how much they moved); farther off is refused, naming output.dt."""
+    import dataclasses
+    sc = rb.preset("paper-case-2").replace(effects={"inertia": False})
+    r = simulate(sc)
+    d = Data.from_result(r)
+    rng = np.random.default_rng(0)
+    jitter = d.times + np.r_[0.0, rng.uniform(-0.001, 0.001, len(d.times) - 1)]  # 0.5 s outputs
+    res = fit(sc, dataclasses.replace(d, times=jitter))
+    assert res.ok and abs(res.values["E"] / 300.0 - 1) < 1e-9
+    assert len(res.warnings) == 1 and res.warnings[0].startswith(
+        "sample times were moved onto the nearest simulated output time, by up to 0.00")
+    with pytest.raises(InputError, match="is not a simulated output time; set the scene's output.dt"):
+        fit(sc, dataclasses.replace(d, times=d.times + np.r_[0.0, np.full(len(d.times) - 1, 0.05)]))
