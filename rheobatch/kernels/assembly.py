@@ -55,7 +55,14 @@ def _pattern(conn, n_nodes, dim):
                     mark[j] = i
                     adj[c] = j
                     c += 1
-        adj[aptr[i]:aptr[i + 1]].sort()
+        # insertion sort: a row holds a few dozen nodes, and numba's sort costs seconds to compile
+        for a in range(aptr[i] + 1, aptr[i + 1]):
+            v = adj[a]
+            b = a - 1
+            while b >= aptr[i] and adj[b] > v:
+                adj[b + 1] = adj[b]
+                b -= 1
+            adj[b + 1] = v
     # DOF rows: node row i expanded to its dim components, columns j*dim + b
     n_dof = n_nodes * dim
     indptr = np.zeros(n_dof + 1, np.int64)
@@ -80,7 +87,9 @@ def _pattern(conn, n_nodes, dim):
             lo, hi = aptr[i], aptr[i + 1]
             for B in range(nen):
                 j = conn[e, B]
-                rank = np.searchsorted(adj[lo:hi], j)
+                rank = 0
+                while adj[lo + rank] != j:  # j is in node i's row: it shares element e
+                    rank += 1
                 for a in range(dim):
                     row0 = indptr[i * dim + a] + rank * dim
                     for b in range(dim):
