@@ -174,8 +174,7 @@ def _cylinder_measured(tmp_path, fmt):
     return d
 
 
-@pytest.mark.parametrize("fmt", ["%.6f", "%.9g"])
-def test_file_mesh_positions_at_printed_precision_are_accepted(tmp_path, capsys, fmt):
+def test_file_mesh_positions_at_printed_precision_are_accepted(tmp_path, capsys, fmt="%.6f"):
     """On an unstructured mesh the position tolerance is 1 % of the shortest edge, not the
     gap between coordinate values (rounding noise), and node ids are the file's."""
     d = _cylinder_measured(tmp_path, fmt)

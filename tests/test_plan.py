@@ -108,6 +108,10 @@ def test_the_step_reported_per_phase_is_the_one_covering_most_of_it():
     """run.json's dt per phase: with dt = auto the graded start can hold more (and much shorter)
     steps than the rest of the phase; the step reported is the one most of the phase ran at."""
     import rheobatch as rb
-    r = rb.simulate(rb.load("examples/cylinder/scene.toml"))
+    # the gel of examples/cylinder on a 3 x 3 x 3 box: 0.5 s steps, 0.0078 s after each phase
+    # start, where the fine segment holds more steps than the rest of the phase
+    r = rb.simulate(rb.from_dict({"mesh": {"nodes": [3, 3, 3], "spacing": [0.01, 0.01, 0.01]},
+                                  "material": {"E": 300.0, "c1": 200.0, "c2": 500.0, "poisson": 0.35},
+                                  "protocol": {"depth": 0.002, "t_push": 80.0, "t_keep": 60.0, "t_release": 60.0}}))
     g = r.extra["graded_start"]
     assert r.dt == [g["coarse_step_s"]] * 3 and g["coarse_step_s"] > 10 * g["fine_step_s"]
