@@ -580,6 +580,16 @@ def _fit(folder: Path, fit_path: Path, row: dict, scene_path: Path | None, doc: 
             err = row.get(f"err_{n}")
             line += f" {_fmt(row.get(n))} | {_fmt(None if err is None else 100.0 * err, '.3e')} |"
         doc.add(line)
+    rms = {k[4:].replace("_", "/", 1): row[k] for k in sorted(row) if k.startswith("rms_") and row[k] == row[k]}
+    if rms:
+        doc.add("", "Residual rms in units of the noise level the fit used (about 1 where the model follows "
+                "the data to its noise): " + ", ".join(f"{k} {v:.3g}" for k, v in rms.items()) + ".")
+    lag = row.get("residual_lag1")
+    if lag is not None and lag == lag:
+        doc.add(f"Lag-1 autocorrelation of the force residuals over push and keep: {lag:.2f} (noise gives "
+                "about 0; a model that cannot follow the data, towards 1).")
+    for w in filter(None, str(row.get("warnings") or "").split("; ")):
+        doc.add("", f"**Warning:** {w}")
     phases = [dict(name=p.name, t0=p.t0, duration=p.duration) for p in c["phases"]]
     if c["F_data"] is not None:
         _fit_forces(c, phases, doc)

@@ -300,6 +300,9 @@ def test_fit_report_shows_data_fitted_curves_and_residuals_per_phase(fitted, tmp
     for n, rms, rel in rows.values():
         assert rel < 1e-9  # the fitted model is the simulator itself, on exact data
     assert re.search(r"\| E \| 300 \| [^|]+ \| yes \| Pa \| 300 \|", md)
+    row = pd.read_parquet(fitted / "fit.parquet").iloc[0]
+    assert f"forces/push {row['rms_forces_push']:.3g}" in md and "Lag-1 autocorrelation" in md
+    assert "**Warning:**" not in md  # the right model on its own data
     fig = figs[("r", "fit_forces.png")]
     data_ax, res_ax = fig.axes[:2]
     f = pd.read_parquet(fitted / "run" / "forces.parquet")
