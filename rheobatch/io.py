@@ -675,6 +675,7 @@ def _check_fit_forces(times, f, sc) -> None:
     where the record covers push and keep; else the ones any record must pass."""
     from .identify import checks
     pr = sc.protocol
+    checks.check_not_minutes(np.asarray(times, float), pr.t_push)
     if pr.t_keep > 0 and len(times) and times[0] < pr.t_push < times[-1]:
         checks.check_forces(times, f, pr.t_push, pr.t_keep)
         return

@@ -258,6 +258,9 @@ DATA = [
     ("ms time stamps", _forces(lambda df: df.assign(t=df.t * 1000)), (), 2,
      "forces:t: the samples span 0-20000 s but the push and keep last 14 s: milliseconds? rheobatch expects times "
      "in seconds from the start of the push"),
+    ("minute time stamps", _forces(lambda df: df.assign(t=df.t / 60)), (), 2,
+     "forces:t: the samples end at t = 0.333333 s, before the push does (t_p = 8 s): minutes? rheobatch expects "
+     "times in seconds from the start of the push"),
     ("time offset", _forces(lambda df: df.assign(t=df.t + 5)), (), 2,
      "forces:t: the first sample is at t = 5 s, but the push starts at t = 0 (t_p = 8 s); rheobatch expects times "
      "in seconds from the start of the push"),

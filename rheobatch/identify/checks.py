@@ -51,6 +51,7 @@ def check_forces(times, fy, t_push: float, t_keep: float):
         raise InputError("forces:t", "must be strictly increasing (no duplicated or unordered times)")
     if t_keep <= 0:
         raise InputError("protocol.t_keep", "the estimator needs a keep phase (t_k > 0)")
+    check_not_minutes(times, t_push)
     if not (times[0] < t_push < times[-1]):
         raise InputError("protocol.t_push", f"t_p = {t_push:g} s lies outside the data [{times[0]:g}, {times[-1]:g}] s")
     if not np.any(fy):
@@ -67,6 +68,14 @@ def _check_sign(times, fy, t_push):
         raise InputError("forces:fy", f"mostly negative during the push ({np.count_nonzero(tot < 0)} of {tot.size} "
                          "samples of the total force < 0); rheobatch expects compression > 0 (the support's "
                          "reaction on the body): negate fy if your sensor counts compression as negative")
+
+
+def check_not_minutes(times, t_push: float) -> None:
+    """A record that ends within the first tenth of the push, but would cover the push were
+    its times minutes (a record merely cut short is left to the window checks)."""
+    if len(times) and times[-1] < 0.1 * t_push and t_push <= 60.0 * times[-1] * (1 + START_TOL):
+        raise InputError("forces:t", f"the samples end at t = {times[-1]:g} s, before the push does (t_p = "
+                         f"{t_push:g} s): minutes? rheobatch expects times in seconds from the start of the push")
 
 
 def _check_time_unit(times, fy, t_push, t_keep):
