@@ -84,7 +84,7 @@ def _pattern(conn, n_nodes, dim):
         base = e * nloc * nloc
         for A in range(nen):
             i = conn[e, A]
-            lo, hi = aptr[i], aptr[i + 1]
+            lo = aptr[i]
             for B in range(nen):
                 j = conn[e, B]
                 rank = 0
