@@ -73,8 +73,12 @@ def stderr(fit, a, b, mesh, nodes, u_final, t_push, st, sides=None) -> dict:
     se = np.sqrt(np.maximum(np.diag(cov), 0.0))
     names = ("alpha", "lambda2", "mu2", "r") + PARAMS
     noise = float(math.sqrt(s2)) if st.weights == "relative" else float(math.sqrt(s2)) / float(np.max(np.abs(fit.y2)))
-    force_txt = (f"force noise (sd {noise:.2g} relative, pooled from the fit residuals)" if st.weights == "relative"
-                 else f"force noise (sd {math.sqrt(s2):.3g} N, pooled from the fit residuals)")
+    # the Eq. 8 residuals also carry what position noise does to the operators, so with a
+    # scanner's noise this level is above the load cell's own
+    force_txt = (f"force noise (sd {noise:.2g} relative, pooled from the fit residuals, which also carry position "
+                 "noise)" if st.weights == "relative"
+                 else f"force noise (sd {math.sqrt(s2):.3g} N, pooled from the fit residuals, which also carry "
+                 "position noise)")
     disp_txt = (f"position noise sigma_disp = {sd:.3g} m ({source})" if sd > 0
                 else f"no position noise ({source})")
     diag = dict(noise_rel=noise, sigma_disp=sd, sigma_disp_source=source,
