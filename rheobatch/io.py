@@ -255,18 +255,45 @@ def _temp_file(path: Path) -> Path:
     return tmp
 
 
-def write_parquet_atomic(df: pd.DataFrame | pa.Table, path: Path, kind: str | None = None) -> None:
+def column_units(columns, units: dict) -> dict:
+    """{column: SI unit} of a result table: parameter columns (NAME, NAME_hat, NAME_se) take the
+    parameter's unit from `units`; relative errors err_* are fractions ("-"); the rest by
+    their suffix ([s], [N], [m]) or "-"."""
+    out = {}
+    for c in columns:
+        base = c[4:] if c.startswith("fit_") else c
+        for suffix in ("_hat", "_se"):
+            if base.endswith(suffix):
+                base = base[: -len(suffix)]
+        if c.startswith(("err_", "fit_err_")):
+            out[c] = "-"
+        elif base in units:
+            out[c] = units[base]
+        elif c.endswith("_s"):
+            out[c] = "s"
+        elif c.endswith("_N"):
+            out[c] = "N"
+        elif c.endswith("_m"):
+            out[c] = "m"
+    return out
+
+
+def write_parquet_atomic(df: pd.DataFrame | pa.Table, path: Path, kind: str | None = None,
+                         units: dict | None = None) -> None:
     """Write a DataFrame (without its index) or a pyarrow Table beside, then rename; `kind` adds
-    the rheobatch signature to the file's metadata."""
+    the rheobatch signature to the file's metadata, `units` ({column: unit}) a "units" entry."""
     import pyarrow as pa
     import pyarrow.parquet as pq
     path = Path(path)
     tmp = _temp_file(path)
     try:
         table = df if isinstance(df, pa.Table) else pa.Table.from_pandas(df, preserve_index=False)
-        if kind is not None:
+        if kind is not None or units:
             meta = dict(table.schema.metadata or {})
-            meta[SIGNATURE.encode()] = json.dumps(signature(kind)).encode()
+            if kind is not None:
+                meta[SIGNATURE.encode()] = json.dumps(signature(kind)).encode()
+            if units:
+                meta[b"units"] = json.dumps(units, sort_keys=True).encode()
             table = table.replace_schema_metadata(meta)
         pq.write_table(table, tmp)
         os.replace(tmp, path)

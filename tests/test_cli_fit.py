@@ -65,6 +65,10 @@ def test_table_json_and_parquet(sim, tmp_path, capsys):
     assert (row["forces"], row["displacements"], row["integrator"]) == ("nodes", "final", "auto")
     assert row["sigma_force_N"] == pytest.approx(d["sigma_force_N"]) and row["rms_forces_push"] >= 0
     assert row["residual_lag1"] == pytest.approx(d["residual_lag1"]) and row["warnings"] == ""
+    import pyarrow.parquet
+    units = json.loads(pyarrow.parquet.read_schema(pq).metadata[b"units"])  # SI units, by column
+    assert (units["E_hat"], units["c1_se"], units["gamma_hat"], units["err_E"]) == ("Pa", "Pa*s", "-", "-")
+    assert (units["sigma_force_N"], units["wall_time_s"], units["E"]) == ("N", "s", "Pa")
     code, _, err = run_cli(capsys, "fit", sim, "--out", pq)
     assert code == 2 and err == f"Error: --out: {pq} exists; choose a new file or pass --overwrite\n"
 

@@ -37,6 +37,10 @@ def test_identify_table_json_and_parquet(sim_dir, tmp_path, capsys):
     assert row["err_c1"].iloc[0] == pytest.approx(d["error"]["c1"], abs=1e-15) and abs(row["err_c1"].iloc[0]) < 1e-8
     assert row["cond_split"].iloc[0] == d["diagnostics"]["cond_split"]
     assert not any(c.endswith("_pct") or c.startswith("diag_") for c in row.columns)
+    import pyarrow.parquet
+    units = json.loads(pyarrow.parquet.read_schema(pq).metadata[b"units"])  # SI units, by column
+    assert (units["E_hat"], units["c2_se"], units["alpha_hat"], units["gamma"], units["err_c1"]) == \
+        ("Pa", "Pa*s", "1/s", "-", "-")
     code, _, err = run_cli(capsys, "identify", sim_dir, "--out", pq)
     assert code == 2 and err == f"Error: --out: {pq} exists; choose a new file or pass --overwrite\n"
 

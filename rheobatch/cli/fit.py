@@ -115,7 +115,7 @@ def fit_cmd(folder, scene_path, forces, displacements, sigma_force, sigma_force_
         if truth:
             row.update({k: v for k, v in truth.items() if k not in row})
             row.update({f"err_{k}": v / 100.0 for k, v in errs.items()})
-        io.write_parquet_atomic(pd.DataFrame([row]), Path(out), kind="fit")
+        io.write_parquet_atomic(pd.DataFrame([row]), Path(out), kind="fit", units=io.column_units(row, res.units))
     if as_json:
         click.echo(json.dumps(_json(res, sc, truth, errs), sort_keys=True, default=float))
     else:
@@ -239,7 +239,9 @@ def _compare(sc, data, names, template, opts, as_json, out=None):
                 row.update(not_identifiable=", ".join(weak(r)), warnings="; ".join(r.warnings),
                            residual_lag1=r.residual_lag1, n_forward_runs=r.n_forward_runs)
             rows.append(row)
-        io.write_parquet_atomic(pd.DataFrame(rows), Path(out), kind="fit-compare")
+        units = {k: v for r in c.results if r is not None for k, v in r.units.items()}
+        io.write_parquet_atomic(pd.DataFrame(rows), Path(out), kind="fit-compare",
+                                units=io.column_units([k for row in rows for k in row], units))
     if as_json:
         click.echo(json.dumps(dict(ranking=[c.names[i] for i in order], models={
             n: dict(aic=c.aic[i], bic=c.bic[i], error=c.errors[i],

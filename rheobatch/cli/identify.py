@@ -70,7 +70,7 @@ def identify_cmd(folder, scene_path, t1, t2, keep_end, keep_fraction, lag_multip
         if truth:
             row.update({k: v for k, v in truth.items()})
             row.update({f"err_{k}": (v / 100.0 if v is not None else float("nan")) for k, v in errs.items()})
-        io.write_parquet_atomic(pd.DataFrame([row]), Path(out), kind="estimate")
+        io.write_parquet_atomic(pd.DataFrame([row]), Path(out), kind="estimate", units=io.column_units(row, UNITS))
     if as_json:
         d = {k: est.values[k] for k in (*PARAMS, *INTERMEDIATE)}
         d["stderr"] = est.stderr
