@@ -134,16 +134,14 @@ class ForwardModel:
         # the nearest record time; a logger's clock jitter of up to SNAP of the local output
         # interval is accepted (the model's force moves by F' dt there, far below any noise)
         # and the largest shift is reported with the result
-        hi = np.clip(np.searchsorted(t, times), 1, len(t) - 1)
+        hi = np.clip(np.searchsorted(t, times), 1, len(t) - 1)  # a plan records t = 0 and its end
         idx = np.where(np.abs(t[hi - 1] - times) <= np.abs(t[hi] - times), hi - 1, hi)
-        gap = np.diff(t)[np.clip(np.minimum(idx, len(t) - 2), 0, None)] if len(t) > 1 else np.ones(len(idx))
         shift = np.abs(t[idx] - times)
-        bad = shift > np.maximum(SNAP * gap, 1e-6 * max(1.0, float(t[-1])))
-        if not bad.any():
-            self.time_shift_s = max(self.time_shift_s, float(shift.max(initial=0.0)))
+        bad = shift > np.maximum(SNAP * np.diff(t)[hi - 1], 1e-6 * max(1.0, float(t[-1])))
         if bad.any():
             k = int(np.flatnonzero(bad)[0])
             raise InputError(f"{what}:t", f"sample time {times[k]:g} s is not a simulated output time; set the "
                              "scene's output.dt to the sampling interval (outputs fall every output.dt from each "
                              "phase start and at each phase end)")
+        self.time_shift_s = max(self.time_shift_s, float(shift.max(initial=0.0)))
         return idx

@@ -552,8 +552,8 @@ def read_observations(folder: Path, scene_path: Path | None = None) -> Observati
     mesh = sc.mesh
     fcol = normal_column(sc)
     fpath = _find(folder, "forces")
-    _refuse_load_cell(fpath, fcol, "the closed-form estimator needs one force per support node; "
-                      "fit one load cell with `rheobatch fit DIR --forces total`")
+    _refuse_load_cell(fpath, _table_columns(fpath), fcol, "the closed-form estimator needs one force per support "
+                      "node; fit one load cell with `rheobatch fit DIR --forces total`")
     fdf = read_table(fpath, ("t", "node", fcol), "forces")
     ndf = read_table(_find(folder, "nodes"), ("node", "ux", "uy", "uz"), "nodes")
     times, nodes, fy = forces_matrix(fdf, column=fcol)
@@ -642,7 +642,7 @@ def read_fit_data(folder: Path, scene_path: Path | None = None, forces: str = "n
         path = _find(folder, "forces")
         cols = _table_columns(path)
         if forces == "nodes":
-            _refuse_load_cell(path, normal_column(sc), "fit it with --forces total")
+            _refuse_load_cell(path, cols, normal_column(sc), "fit it with --forces total")
         if forces == "total" and "node" not in cols and not {"t", "F"} <= set(cols):
             raise InputError("forces", f"missing column(s) {', '.join(c for c in ('t', 'F') if c not in cols)} "
                              f"(need t, F for one load cell, or t, node, {normal_column(sc)} per support node)")
@@ -712,10 +712,9 @@ def _check_fit_forces(times, f, sc) -> None:
         raise InputError("forces:fy", "all zero; there is nothing to fit")
 
 
-def _refuse_load_cell(path: Path, col: str, advice: str) -> None:
-    """A t, F table given where per-node forces are needed: say what it is, not which columns
-    it lacks."""
-    cols = _table_columns(path)
+def _refuse_load_cell(path: Path, cols: list, col: str, advice: str) -> None:
+    """A t, F table (its columns `cols`) given where per-node forces are needed: say what it
+    is, not which columns it lacks."""
     if "node" not in cols and "F" in cols:
         raise InputError("forces", f"{path.name} holds one load-cell series (t, F); {advice} "
                          f"(per-node forces are t, node, {col})")

@@ -127,6 +127,7 @@ class FitResult:
     units: dict = field(default_factory=dict)
     group_rss: dict = field(default_factory=dict)  # per data group: (n, sum of squared raw residuals)
     residual_lag1: float | None = None  # lag-1 autocorrelation of the force residuals in time
+    misfit: bool = False  # the force residuals say the model does not describe the data (a warning says why)
     warnings: list = field(default_factory=list)
 
     @property
@@ -290,10 +291,10 @@ def fit(scene, data: Data, opts: FitOptions | None = None) -> FitResult:
     opts = opts or FitOptions()
     t0 = time.perf_counter()
     res, others = _fit_once(scene, data, opts)
-    if not any("does not describe these data" in w for w in res.warnings) or opts.start is not None:
+    if not res.misfit or opts.start is not None:
         return res
-    # first from its own solution (the forward model's step plan is then frozen for values near
-    # it, not near the start), then from the next best Latin-hypercube points
+    # first from its own solution (a fresh trust region, noise estimate and set of held
+    # parameters), then from the next best Latin-hypercube points
     starts = [("its own solution", res.values)] + [(f"Latin-hypercube point {i + 2}", alt)
                                                   for i, alt in enumerate(others[:RESTARTS])]
     best, runs = res, res.n_forward_runs
@@ -539,18 +540,20 @@ def _misfit(prob: _Problem, r: np.ndarray, data: Data, opts: FitOptions) -> dict
     if den == 0 or len(rr) < 3:
         return {}
     lag1 = float(np.sum(rr[1:] * rr[:-1]) / den)
-    out = {"residual_lag1": lag1, "warnings": []}
+    out = {"residual_lag1": lag1, "misfit": False, "warnings": []}
     peak = float(np.max(np.abs(data.forces)))
     if np.sqrt(np.mean(raw ** 2)) <= EXACT_REL * peak:
         return out
     limit = max(MISFIT_LAG1, 3.0 / np.sqrt(rr.size))  # white noise: 0 +- 1/sqrt(n)
     if lag1 > limit:
+        out["misfit"] = True
         out["warnings"].append(f"the force residuals are correlated in time (lag-1 autocorrelation {lag1:.2f}; "
                                "noise gives about 0): the model does not describe these data; compare models "
                                "with --compare")
     elif opts.sigma_force is not None or opts.sigma_force_rel > 0:
         ratio = float(np.sqrt(den / rr.size))
         if ratio > MISFIT_RMS:
+            out["misfit"] = True
             out["warnings"].append(f"the force residuals during push and keep are {ratio:.2g} x the noise level "
                                    "given: the model does not describe these data, or the noise is larger; compare "
                                    "models with --compare")

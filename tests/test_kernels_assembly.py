@@ -1,22 +1,11 @@
-"""The node-adjacency pattern kernel against the sorted-unique construction it replaced."""
+"""The node-adjacency pattern kernel against the sorted-unique construction (mesh.base, the
+small-mesh path), and the assembly kernel against a weighted bincount."""
 import numpy as np
 import pytest
 
 from rheobatch.kernels.assembly import _pattern
+from rheobatch.mesh.base import _sorted_pattern
 from rheobatch.mesh.box import box3d, rect2d
-
-
-def _naive(conn, n_nodes, dim):
-    nen = conn.shape[1]
-    dofs = (conn[:, :, None] * dim + np.arange(dim)[None, None, :]).reshape(len(conn), -1)
-    nloc = nen * dim
-    n_dof = n_nodes * dim
-    rows = np.repeat(dofs, nloc, axis=1).ravel()
-    cols = np.tile(dofs, (1, nloc)).ravel()
-    uniq, emap = np.unique(rows * n_dof + cols, return_inverse=True)
-    indptr = np.zeros(n_dof + 1, np.int64)
-    np.add.at(indptr, uniq // n_dof + 1, 1)
-    return np.cumsum(indptr), uniq % n_dof, emap.ravel()
 
 
 @pytest.mark.parametrize("make", [lambda: rect2d(4, 3, 0.01, 0.01), lambda: box3d(3, 4, 5, 0.01, 0.01, 0.01)])
@@ -26,7 +15,8 @@ def test_pattern_matches_sorted_unique_construction(make):
     perm = rng.permutation(m.n_nodes)  # a file's numbering: no locality to lean on
     conn = perm[m.conn]
     got = _pattern(np.ascontiguousarray(conn, np.int64), m.n_nodes, m.dim)
-    for g, w in zip(got, _naive(conn, m.n_nodes, m.dim)):
+    dofs = (conn[:, :, None] * m.dim + np.arange(m.dim)[None, None, :]).reshape(len(conn), -1)
+    for g, w in zip(got, _sorted_pattern(dofs, m.n_dof)):
         np.testing.assert_array_equal(g, w)
 
 

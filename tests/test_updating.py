@@ -88,26 +88,35 @@ def test_three_element_plus_spring_from_one_load_cell_and_displacements():
     assert res.ok and max(abs(res.values[k] / v - 1) for k, v in truth.items()) < 1e-5
 
 
-def test_model_selection_ranks_the_true_model_first():
-    """Data of a three-element + spring body with 1 % force and 2 um position noise, the plate's
-    displacement tracked through the release: the true model ranks first, and the
-    three-element fit's release residuals show that it cannot recover."""
+def _spring_experiment():
+    """A three-element + spring body (partial recovery), simulated; the paper-case-2 scene the
+    candidates are fitted on; the first three plate nodes, tracked through the release."""
     body = {"poisson": 0.35, "branches": [{"kind": "three-element", "E": 300.0, "c1": 200.0, "c2": 500.0},
                                           {"kind": "spring", "E": 100.0}]}
     proto = dict(protocol={"depth": 0.01, "t_push": 80.0, "t_keep": 60.0, "t_release": 60.0},
                  effects={"inertia": False}, output={"dt": 1.0})
     sc = rb.from_dict({"material": body, **proto})
-    r = simulate(sc)
-    base = rb.preset("paper-case-2").replace(**proto)
-    rng = np.random.default_rng(1)
+    return simulate(sc), rb.preset("paper-case-2").replace(**proto), sc.boundary.plate[:3]
+
+
+def _spring_compare(r, base, top, rng):
+    """compare() of three-element and three-element+spring on one noisy replicate: 1 % load-cell
+    noise, 2 um position noise on the final shape and the tracks."""
     F = r.total_fy * (1 + 0.01 * rng.standard_normal(r.total_fy.shape))
     u = r.u_final + 2e-6 * rng.standard_normal(r.u_final.shape)
-    top = sc.boundary.plate[:3]
     track = r.displacements[:, top] + 2e-6 * rng.standard_normal((len(r.times), 3, 3))
-    c = compare(base, Data(times=r.times, forces=F[:, None], u_final=u, track_times=r.times, track_nodes=top,
-                           track_u=track),
-                [(n, candidate(n, base)) for n in ("three-element", "three-element+spring")],
-                FitOptions(forces="total", displacements="final", sigma_force_rel=0.01, sigma_disp=2e-6))
+    return compare(base, Data(times=r.times, forces=F[:, None], u_final=u, track_times=r.times, track_nodes=top,
+                              track_u=track),
+                   [(n, candidate(n, base)) for n in ("three-element", "three-element+spring")],
+                   FitOptions(forces="total", displacements="final", sigma_force_rel=0.01, sigma_disp=2e-6))
+
+
+def test_model_selection_ranks_the_true_model_first():
+    """Data of a three-element + spring body with 1 % force and 2 um position noise, the plate's
+    displacement tracked through the release: the true model ranks first, and the
+    three-element fit's release residuals show that it cannot recover."""
+    r, base, top = _spring_experiment()
+    c = _spring_compare(r, base, top, np.random.default_rng(1))
     assert c.names[c.ranking()[0]] == "three-element+spring"
     three, true = c.results
     assert three.residual_rms["track/release"] > 10 * true.residual_rms["track/release"]
@@ -119,24 +128,10 @@ def test_model_selection_over_100_replicates():
     """Issue 14: on data of a three-element + spring body with 1 % force noise (and 2 um
     position noise, the plate tracked through the release), BIC ranks the true model first in
     at least 95 of 100 replicates."""
-    body = {"poisson": 0.35, "branches": [{"kind": "three-element", "E": 300.0, "c1": 200.0, "c2": 500.0},
-                                          {"kind": "spring", "E": 100.0}]}
-    proto = dict(protocol={"depth": 0.01, "t_push": 80.0, "t_keep": 60.0, "t_release": 60.0},
-                 effects={"inertia": False}, output={"dt": 1.0})
-    sc = rb.from_dict({"material": body, **proto})
-    r = simulate(sc)
-    base = rb.preset("paper-case-2").replace(**proto)
-    top = sc.boundary.plate[:3]
-    models = [(n, candidate(n, base)) for n in ("three-element", "three-element+spring")]
+    r, base, top = _spring_experiment()
     first = 0
     for seed in range(100):
-        rng = np.random.default_rng(seed)
-        F = r.total_fy * (1 + 0.01 * rng.standard_normal(r.total_fy.shape))
-        u = r.u_final + 2e-6 * rng.standard_normal(r.u_final.shape)
-        track = r.displacements[:, top] + 2e-6 * rng.standard_normal((len(r.times), 3, 3))
-        c = compare(base, Data(times=r.times, forces=F[:, None], u_final=u, track_times=r.times, track_nodes=top,
-                               track_u=track), models,
-                    FitOptions(forces="total", displacements="final", sigma_force_rel=0.01, sigma_disp=2e-6))
+        c = _spring_compare(r, base, top, np.random.default_rng(seed))
         first += c.names[c.ranking("bic")[0]] == "three-element+spring"
     print(f"\nBIC ranks the true model first in {first} of 100 replicates")  # shown with -s
     assert first >= 95, first
@@ -205,8 +200,8 @@ def test_a_wrong_model_is_flagged_by_its_correlated_residuals():
     d = dataclasses.replace(Data.from_result(r), forces=r.fy * (1 + 0.01 * rng.standard_normal(r.fy.shape)))
     right = fit(sc, d, FitOptions(sigma_force_rel=0.01))
     wrong = fit(sc.with_material(candidate("voigt", sc)), d)
-    assert abs(right.residual_lag1) < 0.2 and right.warnings == []
-    assert wrong.residual_lag1 > 0.5
+    assert abs(right.residual_lag1) < 0.2 and right.warnings == [] and not right.misfit
+    assert wrong.residual_lag1 > 0.5 and wrong.misfit
     assert wrong.warnings == [f"the force residuals are correlated in time (lag-1 autocorrelation "
                               f"{wrong.residual_lag1:.2f}; noise gives about 0): the model does not describe these "
                               "data; compare models with --compare"]

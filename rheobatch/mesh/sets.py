@@ -8,6 +8,8 @@ from ..errors import InputError
 
 AXES = {"x": 0, "y": 1, "z": 2}
 RULE_KEYS = {"axis", "side", "tol"}
+BAND = 0.01  # of the extent: the layer a face's nodes are compared with
+FEW = 0.2  # a rule with the default tol that picks fewer than this share of the layer is refused
 
 
 def select(mesh, spec, fld: str) -> tuple[np.ndarray, int | None, str | None]:
@@ -49,7 +51,3 @@ def select(mesh, spec, fld: str) -> tuple[np.ndarray, int | None, str | None]:
                          f"{side}, but {band} lie within {BAND * ext:.3g} m ({100 * BAND:g} % of the body's "
                          f"extent): the face is uneven; give a tolerance, e.g. tol = {BAND * ext:.3g}")
     return nodes, a, side
-
-
-BAND = 0.01  # of the extent: the layer a face's nodes are compared with
-FEW = 0.2  # a rule with the default tol that picks fewer than this share of the layer is refused
