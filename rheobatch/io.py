@@ -397,10 +397,13 @@ def write_simulation(folder: Path, scene, result) -> None:
     import pyarrow.parquet as pq
     folder = Path(folder)
     ids = scene.mesh.node_ids
-    pq.write_table(arrow_table(forces_columns(result, ids)), folder / "forces.parquet")
-    pq.write_table(arrow_table(nodes_columns(scene.mesh.coords, result.u_final, ids)), folder / "nodes.parquet")
+    # dictionary pages only for the repeating key columns: on the float columns they cost more
+    # than half the write and do not shrink the file
+    keys = dict(use_dictionary=["t", "node"])
+    pq.write_table(arrow_table(forces_columns(result, ids)), folder / "forces.parquet", **keys)
+    pq.write_table(arrow_table(nodes_columns(scene.mesh.coords, result.u_final, ids)), folder / "nodes.parquet", **keys)
     if result.displacements is not None:
-        pq.write_table(arrow_table(displacements_columns(result, ids)), folder / "displacements.parquet")
+        pq.write_table(arrow_table(displacements_columns(result, ids)), folder / "displacements.parquet", **keys)
     meta = {SIGNATURE: signature("simulation"), "scene": scene.to_dict(), **result.meta(), "versions": versions()}
     (folder / "run.json").write_text(json.dumps(meta, indent=2, sort_keys=True))
 

@@ -42,11 +42,13 @@ def solver_for(plan, materials) -> str:
 
 
 def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u: bool | None = None,
-        extrapolate: bool = True, fail: str = "raise") -> BatchResult:
+        extrapolate: bool = True, fail: str = "raise", loop: str = "numba") -> BatchResult:
     """Run the plan once per material (default: the scene's) -> BatchResult (times [s],
     forces [N], u_final [m]).  store_u: keep the displacement history [m] (default: the
     scene's output.displacements).  fail = "raise" raises the first failed set's reason
-    (SimulationError); "record" marks it not ok in the result."""
+    (SimulationError); "record" marks it not ok in the result.  loop: the modal solver's time
+    loop, "numba" (batches: it releases the GIL, so sets run on parallel threads), "numpy" or
+    "auto" (numpy for small runs, which end before numba has started: simulate() uses it)."""
     t0 = time.perf_counter()
     sc = plan.scene
     materials = [sc.material] if materials is None else list(materials)
@@ -76,12 +78,14 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
             extra[i] = closed_form.run_set(plan, mat, rows, forces[i], disp[i])
     elif method in ("semi-implicit", "quasi-static"):
         solver = solver_for(plan, materials)
-        from .solvers import sparse
-        backend = sparse.choose_backend(plan) if solver == "sparse" else None
+        backend = None
+        if solver == "sparse":
+            from .solvers import sparse
+            backend = sparse.choose_backend(plan)
 
         def stepped(mat, segs, bal, f_out, u_out):
             coef = common.coefficient_table(plan, mat, segs, bal)
-            t_out, stats = _time_step(plan, mat, segs, coef, solver, backend, extrapolate, rows, f_out, u_out)
+            t_out, stats = _time_step(plan, mat, segs, coef, solver, backend, extrapolate, rows, f_out, u_out, loop)
             common.check_times(plan, t_out)
             return stats
 
@@ -188,10 +192,11 @@ def _map(fn, n: int, threads: int):
             list(pool.map(fn, range(n)))
 
 
-def _time_step(plan, mat, segs, coef, solver, backend, extrapolate, rows, f_out, u_out) -> np.ndarray:
+def _time_step(plan, mat, segs, coef, solver, backend, extrapolate, rows, f_out, u_out, loop) -> np.ndarray:
     if solver == "modal":
         from .solvers import modal
-        return modal.run_set(plan, mat, segs, coef, extrapolate, rows, f_out, u_out), {}
+        t_out, ran = modal.run_set(plan, mat, segs, coef, extrapolate, rows, f_out, u_out, loop)
+        return t_out, {"time_loop": ran}
     from .solvers import sparse
     mass = common.lumped_mass(plan, mat) if plan.inertia else None
     rec = common.Record(plan.record_dofs, np.zeros(len(plan.times)), f_out, u_out, rows)
@@ -224,5 +229,5 @@ def simulate(scene, method: str | None = None, dt: float | None = None):
     """One forward run of a scene -> SimResult (method and dt override the scene's integrator)."""
     from .plan import prepare
     plan = prepare(scene, method, dt)
-    res = run(plan)
+    res = run(plan, loop="auto")
     return res.single(0)

@@ -9,6 +9,8 @@ function below by the package, so the command line's start-up stays instant.
 """
 from __future__ import annotations
 
+LOOPS = ("auto", "numba", "numpy")
+
 
 def resolve_method(scene, method: str | None = None):
     """(scene with the effects that will run, method)."""
@@ -23,11 +25,19 @@ def resolve_method(scene, method: str | None = None):
     return scene, m
 
 
-def simulate(scene, method: str | None = None, dt: float | None = None):
-    """One forward run -> SimResult (method and dt [s] override the scene's integrator)."""
+def simulate(scene, method: str | None = None, dt: float | None = None, loop: str = "auto"):
+    """One forward run -> SimResult (method and dt [s] override the scene's integrator).
+
+    loop: the modal solver's time loop.  "auto" steps a small run in numpy while this process
+    has not started numba (its start-up takes longer than the run; the loops agree to rounding,
+    about 1e-14 of the peak force), and in numba otherwise; "numba" gives the bits of
+    simulate_batch, which always uses it.  The result's extra["time_loop"] says which ran."""
+    from .errors import InputError
     from .plan import prepare
     from .runner import run
-    res = run(prepare(scene, method, dt))
+    if loop not in LOOPS:
+        raise InputError("loop", f"must be one of {', '.join(LOOPS)} (got {loop!r})")
+    res = run(prepare(scene, method, dt), loop=loop)
     out = res.single(0)
     out.dt_crit = out.extra.get("dt_crit")
     return out

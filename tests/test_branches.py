@@ -81,7 +81,7 @@ def test_batched_runs_of_branch_bodies_equal_single_runs():
     mats = [sc.material, with_values(sc.material, layout(sc.material, sc.regions), {"b1.E": 5.0, "gamma": 0.2})]
     res = rb.simulate_batch(sc.replace(effects={"inertia": True}), mats, threads=2)
     for i, m in enumerate(mats):
-        one = simulate(sc.replace(effects={"inertia": True}).with_material(m))
+        one = simulate(sc.replace(effects={"inertia": True}).with_material(m), loop="numba")
         np.testing.assert_array_equal(res.forces[i], one.forces)
 
 

@@ -31,7 +31,8 @@ def test_simulate_preset_writes_tables(tmp_path, capsys):
     code, stdout, err = run_cli(capsys, "simulate", "--preset", "paper-case-2", "--out", out)
     assert code == 0, err
     assert "peak total support force" in stdout and "N (normal, along y)" in stdout and "wall time" in stdout
-    assert stdout.startswith("semi-implicit (modal): 401 samples, 1406 steps, dt auto for tolerance 0.0001: steps of "
+    loop = json.loads((out / "run.json").read_text())["time_loop"]  # numba: this process has started it
+    assert stdout.startswith(f"semi-implicit (modal, {loop} loop): 401 samples, 1406 steps, dt auto for tolerance 0.0001: steps of "
                               "0.25 s, 0.00391 s after each phase start (checked by 1 step doubling, 2109 steps in "
                               "all; error estimate 3.7e-07);")
     f = pd.read_parquet(out / "forces.parquet")

@@ -119,8 +119,11 @@ def test_dense_assembly_equals_sparse(mesh):
     np.testing.assert_allclose(mesh.assemble_dense(1.7, 0.3), mesh.assemble(1.7, 0.3).toarray(), rtol=0, atol=1e-14)
 
 
-def test_worst_volume_ratio_matches_numpy_determinants(mesh):
-    from rheobatch.mesh import worst_volume_ratio
+@pytest.mark.parametrize("path", ["numpy", "kernel"])
+def test_worst_volume_ratio_matches_numpy_determinants(mesh, path, monkeypatch):
+    from rheobatch.mesh import geometry, worst_volume_ratio
+    if path == "kernel":  # the numba kernel that large meshes take
+        monkeypatch.setattr(geometry, "SMALL_MESH_ELEMENTS", 0)
     u = np.random.default_rng(3).normal(0.0, 0.3 * mesh.height, mesh.n_dof)
     ue = u.reshape(-1, mesh.dim)[mesh.conn]
     det = np.linalg.det(np.eye(mesh.dim)[None] + np.einsum("eai,eaj->eij", ue, mesh.grads))

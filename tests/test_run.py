@@ -18,7 +18,7 @@ def test_batch_equals_single_runs_bitwise():
     res = simulate_batch(sc, params)
     assert res.ok.all() and res.method == "semi-implicit"
     for i, p in enumerate(params):
-        single = simulate(sc.replace(material=p))
+        single = simulate(sc.replace(material=p), loop="numba")
         np.testing.assert_array_equal(res.forces[i], single.forces)
         np.testing.assert_array_equal(res.u_final[i], single.u_final)
         np.testing.assert_array_equal(res.times, single.times)

@@ -2,8 +2,8 @@
 
 `rheobatch --help` imports none of the numerical stack; a `simulate` of the paper preset
 writes its Parquet tables with pyarrow alone (no pandas), checks the body's parts without
-scipy.sparse.csgraph, and a small modal run needs no scipy.sparse at all (scipy.linalg is
-imported by numba itself).  No timing asserts: benchmarks/bench_cli.py measures the time."""
+scipy.sparse.csgraph, and a small modal run needs neither scipy.sparse nor numba (it steps in
+numpy: solvers/modal_numpy.py).  No timing asserts: benchmarks/bench_cli.py measures the time."""
 import json
 import os
 import subprocess
@@ -51,7 +51,8 @@ def test_simulate_paper_preset_imports_neither_pandas_nor_csgraph(tmp_path):
             "assert rc == 0, rc\n"
             f"print(json.dumps({LOADED % mods}))")
     got = run_py(code, tmp_path)
-    assert got["pyarrow"] and got["numba"]  # the probe works: the run did write and simulate
+    assert got["pyarrow"]  # the probe works: the run did write
+    assert not got["numba"], "a small single run loaded numba (its start-up is longer than the run)"
     assert not got["pandas"], "simulate imported pandas (io must write its tables with pyarrow alone)"
     assert not got["scipy.sparse.csgraph"] and not got["scipy.sparse.linalg"] and not got["rheobatch.mesh.read"], \
         "a generated box's parts check imported mesh.read / scipy.sparse.csgraph"
@@ -65,6 +66,7 @@ def test_simulate_paper_preset_imports_neither_pandas_nor_csgraph(tmp_path):
     run = json.loads((out / "run.json").read_text())
     assert set(run["versions"]) == {"rheobatch", "python", "numpy", "scipy", "numba", "pandas", "pyarrow"}
     assert all(run["versions"].values())
+    assert run["solver"] == "modal" and run["time_loop"] == "numpy"
 
 
 def test_identify_of_the_paper_cube_loads_no_numba(tmp_path):

@@ -60,7 +60,8 @@ def simulate_cmd(scene_file, preset_name, out, overwrite, method, dt, quiet):
         peak = float(np.max(np.abs(res.total_fy)))
         umax = float(np.max(np.linalg.norm(res.u_final, axis=1)))
         eff = ", ".join(k for k, v in res.effects.items() if v is True) or "none"
-        how = f" ({res.solver})" if res.solver else ""
+        loop = res.extra.get("time_loop")
+        how = f" ({res.solver}{f', {loop} loop' if loop else ''})" if res.solver else ""
         g = res.extra.get("graded_start") or {}
         if g.get("tolerance") is not None:
             check = (f"checked by {g['doublings']} step doubling{'s' if g['doublings'] > 1 else ''}, "

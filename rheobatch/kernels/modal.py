@@ -22,20 +22,11 @@ Structures:
 """
 from __future__ import annotations
 
-from collections import namedtuple
-
 import numpy as np
 
 from .._jit import njit, njit_inline, njit_reduce
 from .passes import _copy
-
-A1, A2, OMX, CR, KAP, ETA = range(6)
-
-ModalBasis = namedtuple("ModalBasis", ["lam", "BTt", "KTT", "mT"])
-ModalSteps = namedtuple("ModalSteps", ["n_steps", "dt", "rec", "rec_off", "cont", "tfree", "Sidx", "omega", "c",
-                                       "Sinv", "vcT", "gcT"])
-ModalState = namedtuple("ModalState", ["q", "p", "om", "uT", "vT", "wT"])
-ModalRecord = namedtuple("ModalRecord", ["t_out", "sig", "sigT", "q_out", "uT_out"])
+from .types import A1, A2, CR, ETA, KAP, OMX, ModalBasis, ModalRecord, ModalState, ModalSteps  # noqa: F401
 
 
 @njit_reduce

@@ -11,6 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 
+# Elements up to which worst_volume_ratio runs in numpy (its temporaries are 9 doubles per tet)
+SMALL_MESH_ELEMENTS = 50_000
+
 STRAIN_I = {2: np.array([0, 1, 0]), 3: np.array([0, 1, 2, 0, 1, 0])}
 STRAIN_J = {2: np.array([0, 1, 1]), 3: np.array([0, 1, 2, 1, 2, 2])}
 STRAIN_W = {2: np.array([1.0, 1.0, 2.0]), 3: np.array([1.0, 1.0, 1.0, 2.0, 2.0, 2.0])}
@@ -118,7 +121,20 @@ def quality(coords: np.ndarray, conn: np.ndarray) -> np.ndarray:
 def worst_volume_ratio(mesh, u: np.ndarray) -> tuple[int, float]:
     """(element, det(I + grad u)) of the element whose deformed volume ratio is smallest.
 
-    The model is small-strain; a ratio <= 0 means the displacement folds that element."""
-    from ..kernels import _worst_volume_ratio
-    e, det = _worst_volume_ratio(np.ascontiguousarray(u, float).ravel(), mesh.conn, mesh.grads)
-    return int(e), float(det)
+    The model is small-strain; a ratio <= 0 means the displacement folds that element.
+    Small meshes take numpy (a numba kernel's first call costs more than a small run)."""
+    u = np.ascontiguousarray(u, float).ravel()
+    if mesh.n_elem > SMALL_MESH_ELEMENTS:
+        from ..kernels import _worst_volume_ratio
+        e, det = _worst_volume_ratio(u, mesh.conn, mesh.grads)
+        return int(e), float(det)
+    d = mesh.dim
+    F = np.einsum("eai,eaj->eij", u.reshape(-1, d)[mesh.conn], mesh.grads) + np.eye(d)
+    if d == 3:
+        det = (F[:, 0, 0] * (F[:, 1, 1] * F[:, 2, 2] - F[:, 1, 2] * F[:, 2, 1])
+               - F[:, 0, 1] * (F[:, 1, 0] * F[:, 2, 2] - F[:, 1, 2] * F[:, 2, 0])
+               + F[:, 0, 2] * (F[:, 1, 0] * F[:, 2, 1] - F[:, 1, 1] * F[:, 2, 0]))
+    else:
+        det = F[:, 0, 0] * F[:, 1, 1] - F[:, 0, 1] * F[:, 1, 0]
+    e = int(np.argmin(det))
+    return e, float(det[e])

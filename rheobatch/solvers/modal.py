@@ -19,8 +19,9 @@ import numpy as np
 
 from .._cache import one_blas_thread
 from ..errors import SimulationError
-from ..kernels import modal as mk
+from ..kernels.types import ModalBasis, ModalRecord, ModalState, ModalSteps
 from ..models import Material, lame
+from . import modal_numpy
 
 # Past this many interior free DOFs the sparse path is faster for a paper-case run (README,
 # "Scaling": measured crossover)
@@ -205,7 +206,7 @@ def scalar_coefficients(coef: np.ndarray, nu: float) -> np.ndarray:
     return np.ascontiguousarray(c)
 
 
-def steps_arrays(plan, segs, c: np.ndarray, b: Basis, slot: np.ndarray, rho: float) -> mk.ModalSteps:
+def steps_arrays(plan, segs, c: np.ndarray, b: Basis, slot: np.ndarray, rho: float) -> ModalSteps:
     """The kernel's per-segment arrays, with the Schur complements of the release segments."""
     nT = len(b.T)
     tfree = np.array([s.free_id == 1 for s in segs], np.bool_)
@@ -224,7 +225,7 @@ def steps_arrays(plan, segs, c: np.ndarray, b: Basis, slot: np.ndarray, rho: flo
         sidx.append(seen[key])
     eff = plan.effects
     omega = eff.omega if eff.constraints == "lagrange" else 0.0
-    return mk.ModalSteps(n_steps=np.array([s.n_steps for s in segs], np.int64), dt=np.array([s.dt for s in segs]),
+    return ModalSteps(n_steps=np.array([s.n_steps for s in segs], np.int64), dt=np.array([s.dt for s in segs]),
                          rec=np.array([s.rec for s in segs], np.int64),
                          rec_off=np.array([s.rec_off for s in segs], np.int64),
                          cont=np.array([s.cont for s in segs], np.bool_), tfree=tfree,
@@ -242,19 +243,27 @@ def prepare_set(plan, material: Material, segs, coef: np.ndarray):
 
 
 def run_set(plan, material: Material, segs, coef: np.ndarray, extrapolate: bool, rec_rows: np.ndarray,
-            f_out: np.ndarray, u_out: np.ndarray) -> np.ndarray:
+            f_out: np.ndarray, u_out: np.ndarray, loop: str = "numba") -> tuple[np.ndarray, str]:
     """One material: fills f_out (nt, n_rec) and u_out (rows, ndof) for the records with
-    rec_rows >= 0; returns the record times."""
+    rec_rows >= 0; returns (record times, the time loop that ran).  loop: "numba", "numpy"
+    or "auto" (modal_numpy.choose: numpy for a small run in a process that has not started
+    numba, which would take longer to start than the run)."""
     b, steps, slot, rho = prepare_set(plan, material, segs, coef)
     nI, nT = len(b.I), len(b.T)
     n_slot = max(0, int(slot.max()) + 1) if len(slot) else 0
     nt = len(plan.times)
     keep = np.flatnonzero(rec_rows >= 0)
-    st = mk.ModalState(np.zeros(nI), np.zeros(nI), np.zeros((n_slot, nI)), np.zeros(nT), np.zeros(nT),
+    st = ModalState(np.zeros(nI), np.zeros(nI), np.zeros((n_slot, nI)), np.zeros(nT), np.zeros(nT),
                        np.zeros((n_slot, nT)))
-    rec = mk.ModalRecord(np.zeros(nt), np.empty((nt, nI)), np.empty((nt, nT)), np.empty((nt, nI)),
+    rec = ModalRecord(np.zeros(nt), np.empty((nt, nI)), np.empty((nt, nT)), np.empty((nt, nI)),
                          np.empty((nt, nT)))
-    mk._run_modal(mk.ModalBasis(b.lam, b.BTt, b.KTT, b.mT), steps, slot, rho, extrapolate, st, rec)
+    if loop == "auto":
+        loop = modal_numpy.choose(int(steps.n_steps.sum()), nI)
+    if loop == "numpy":
+        modal_numpy.run_modal(ModalBasis(b.lam, b.BTt, b.KTT, b.mT), steps, slot, rho, extrapolate, st, rec)
+    else:
+        from ..kernels import modal as mk
+        mk._run_modal(ModalBasis(b.lam, b.BTt, b.KTT, b.mT), steps, slot, rho, extrapolate, st, rec)
     rows = rec_rows[keep]
     with one_blas_thread():
         if len(keep) == nt and np.array_equal(rows, np.arange(nt)):
@@ -266,4 +275,4 @@ def run_set(plan, material: Material, segs, coef: np.ndarray, extrapolate: bool,
             tmp[:, b.T] = rec.uT_out[keep]
             u_out[rows] = tmp
         f_out[:] = b.forces(rec.sig, rec.sigT)
-    return rec.t_out
+    return rec.t_out, loop

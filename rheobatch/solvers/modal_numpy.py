@@ -1,0 +1,160 @@
+"""The modal time loop of kernels.modal in numpy, for one small run in a fresh process.
+
+numba's first call in a process costs about 0.4 s even when every kernel comes from the disk
+cache (the CPU target installs its typing and lowering registries; benchmarks/bench_cli.py
+measures it as the "numba floor"), while the whole paper-case run steps in tens of
+milliseconds.  A single small run (`simulate`, `rheobatch simulate`) in a process that has not
+started numba therefore steps here; once numba runs, and for batches, sweeps and fits, the
+numba loop steps (3-4x faster warm, and it releases the GIL, so sets run on parallel threads).  The equations, the order of the updates and the records are those
+of kernels.modal._run_modal (see its docstring); the two agree to rounding (tests).
+
+Where the plate is prescribed (push, keep) the plate DOFs do not depend on the interior, so a
+segment steps the plate first and its coupling into the interior becomes one matrix product;
+the interior modes are then independent recurrences, stepped as whole vectors.
+"""
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+
+from ..kernels.types import A1, A2, CR, ETA, KAP, OMX
+
+# (steps of all segments) x (interior DOFs) up to which a single run steps here: about 30 us a
+# step at the paper case's size against numba's 0.4 s start-up (benchmarks/bench_cli.py)
+MAX_WORK = 2_000_000
+
+
+def numba_started() -> bool:
+    """Whether this process has imported numba (rheobatch imports it only to run a kernel):
+    then the numba loop costs no start-up and is the faster one."""
+    return "numba" in sys.modules
+
+
+def choose(n_steps: int, n_interior: int) -> str:
+    """The loop "auto" takes for a run of n_steps steps over n_interior modal DOFs."""
+    return "numpy" if n_steps * n_interior <= MAX_WORK and not numba_started() else "numba"
+
+
+def _branches(c: np.ndarray, slot: np.ndarray):
+    """([(k, a1, kap, omx, cr)] of the branches with a dashpot slot k, and the sums of a1, a2,
+    kap and eta over all branches)."""
+    live = [(int(slot[b]), c[b, A1], c[b, KAP], c[b, OMX], c[b, CR]) for b in range(len(slot)) if slot[b] >= 0]
+    return live, c[:, A1].sum(), c[:, A2].sum(), c[:, KAP].sum(), c[:, ETA].sum()
+
+
+def _spring(x: np.ndarray, w: np.ndarray, live, total: float, which: int) -> np.ndarray:
+    """sum_b coef_b (x - w_b) with coef = a1 (which = 1) or kap (which = 2); branches without
+    a dashpot contribute coef_b x."""
+    out = total * x
+    for br in live:
+        out -= br[which] * w[br[0]]
+    return out
+
+
+def _relax(w: np.ndarray, x: np.ndarray, rate: np.ndarray, live) -> None:
+    """The exact dashpot update w_b += omx_b (x - w_b) + cr_b rate, in place."""
+    for k, _, _, omx, cr in live:
+        w[k] += omx * (x - w[k]) + cr * rate
+
+
+def _prescribed(b, steps, ph, live, a1s, a2, mdt, dinv, st, rec_at):
+    """Steps one segment with the plate prescribed; returns the state at the record steps."""
+    n_steps, dt, omega = int(steps.n_steps[ph]), float(steps.dt[ph]), float(steps.omega[ph])
+    vc, gc = steps.vcT[ph], steps.gcT[ph]
+    q, p, om, uT, vT, wT = st
+    ZT = np.empty((n_steps, len(uT)))
+    plate = []
+    for n in range(n_steps):
+        vTp = vT
+        zT = _spring(uT, wT, live, a1s, 1)
+        if omega == 0.0:
+            vTn = vc.copy()
+        else:  # paper Eq. 2 taken implicitly in v
+            den = 1.0 + 2.0 * omega * dt + omega * omega * dt * dt
+            g = gc + vc * ((n + 1) * dt)
+            vTn = (vT + dt * (2.0 * omega * vc + omega * omega * (g - uT))) / den
+        ZT[n] = zT + a2 * vTn
+        _relax(wT, uT, vTn, live)
+        uT = uT + dt * vTn
+        vT = vTn
+        if rec_at[n]:
+            plate.append((uT, vT, vTp, wT.copy()))
+    Y = ZT @ b.BTt
+    inner = []
+    lam = b.lam
+    for n in range(n_steps):
+        pp = p
+        p = (mdt * p - lam * _spring(q, om, live, a1s, 1) - Y[n]) * dinv
+        _relax(om, q, p, live)
+        q = q + dt * p
+        if rec_at[n]:
+            inner.append((q, p, pp, om.copy()))
+    return [a + c for a, c in zip(inner, plate)], (q, p, om, uT, vT, wT)
+
+
+def _free(b, steps, ph, live, a1s, a2, mdt, dinv, st, rec_at, rho):
+    """Steps one segment with the plate free (release, through the Schur complement Sinv)."""
+    n_steps, dt = int(steps.n_steps[ph]), float(steps.dt[ph])
+    Sinv = steps.Sinv[steps.Sidx[ph]]
+    BTt, KTT, lam = b.BTt, b.KTT, b.lam
+    mv = rho * b.mT / dt
+    q, p, om, uT, vT, wT = st
+    out = []
+    for n in range(n_steps):
+        pp, vTp = p, vT
+        zT = _spring(uT, wT, live, a1s, 1)
+        z = _spring(q, om, live, a1s, 1)
+        rq = (mdt * p - lam * z - zT @ BTt) * dinv  # p+ without the plate's coupling
+        rT = mv * vT - KTT @ zT - BTt @ (z + a2 * rq)
+        vTn = Sinv @ rT
+        p = rq - a2 * (vTn @ BTt) * dinv
+        _relax(om, q, p, live)
+        _relax(wT, uT, vTn, live)
+        q = q + dt * p
+        uT = uT + dt * vTn
+        vT = vTn
+        if rec_at[n]:
+            out.append((q, p, pp, om.copy(), uT, vT, vTp, wT.copy()))
+    return out, (q, p, om, uT, vT, wT)
+
+
+def run_modal(basis, steps, slot, rho: float, extrap: bool, st, rec) -> int:
+    """Same arguments and results as kernels.modal._run_modal (st's arrays end as the final
+    state, the records are written into rec); returns the number of records."""
+    store_u = rec.q_out.shape[0] > 0
+    state = tuple(a.copy() for a in st)
+    live, _, _, kaps, etas = _branches(steps.c[0], slot)
+    rec.t_out[0] = 0.0
+    q, p, om, uT, vT, wT = state
+    rec.sig[0] = _spring(q, om, live, kaps, 2) + etas * p
+    rec.sigT[0] = _spring(uT, wT, live, kaps, 2) + etas * vT
+    if store_u:
+        rec.q_out[0], rec.uT_out[0] = q, uT
+    t, dt_prev, io = 0.0, 1.0, 1
+    for ph in range(len(steps.n_steps)):
+        n_steps, dt = int(steps.n_steps[ph]), float(steps.dt[ph])
+        live, a1s, a2, kaps, etas = _branches(steps.c[ph], slot)
+        mdt = rho / dt
+        dinv = 1.0 / (mdt + a2 * basis.lam)
+        rec_at = (np.arange(1, n_steps + 1) + steps.rec_off[ph]) % steps.rec[ph] == 0
+        if steps.tfree[ph]:
+            snaps, state = _free(basis, steps, ph, live, a1s, a2, mdt, dinv, state, rec_at, rho)
+        else:
+            snaps, state = _prescribed(basis, steps, ph, live, a1s, a2, mdt, dinv, state, rec_at)
+        for n, (q, p, pp, om, uT, vT, vTp, wT) in zip(np.flatnonzero(rec_at), snaps):
+            # velocity extrapolated to the record time: w = dt / (dt + previous step)
+            prev = dt if n > 0 else dt_prev
+            w = dt / (dt + prev) if (extrap and (n > 0 or steps.cont[ph])) else 0.0
+            rec.t_out[io] = t + (n + 1) * dt
+            rec.sig[io] = _spring(q, om, live, kaps, 2) + etas * (p + w * (p - pp))
+            rec.sigT[io] = _spring(uT, wT, live, kaps, 2) + etas * (vT + w * (vT - vTp))
+            if store_u:
+                rec.q_out[io], rec.uT_out[io] = q, uT
+            io += 1
+        if n_steps > 0:
+            dt_prev = dt
+        t += n_steps * dt
+    for a, final in zip(st, state):
+        a[...] = final
+    return io
