@@ -80,13 +80,18 @@ def _prescribed(b, steps, ph, live, a1s, a2, mdt, dinv, st, rec_at):
         vT = vTn
         if rec_at[n]:
             plate.append((uT, vT, vTp, wT.copy()))
-    Y = ZT @ b.BTt
+    # p+ = (mdt p - lam sum_b a1_b (q - om_b) - y) dinv with its factors folded per mode
+    D = (ZT @ b.BTt) * dinv
+    alpha, beta = mdt * dinv, (a1s * b.lam) * dinv
+    gam = [(k, (a1 * b.lam) * dinv, omx, cr) for k, a1, _, omx, cr in live]
     inner = []
-    lam = b.lam
     for n in range(n_steps):
         pp = p
-        p = (mdt * p - lam * _spring(q, om, live, a1s, 1) - Y[n]) * dinv
-        _relax(om, q, p, live)
+        p = alpha * p - beta * q - D[n]
+        for k, g, _, _ in gam:
+            p += g * om[k]
+        for k, _, omx, cr in gam:
+            om[k] += omx * (q - om[k]) + cr * p
         q = q + dt * p
         if rec_at[n]:
             inner.append((q, p, pp, om.copy()))
@@ -142,16 +147,21 @@ def run_modal(basis, steps, slot, rho: float, extrap: bool, st, rec) -> int:
             snaps, state = _free(basis, steps, ph, live, a1s, a2, mdt, dinv, state, rec_at, rho)
         else:
             snaps, state = _prescribed(basis, steps, ph, live, a1s, a2, mdt, dinv, state, rec_at)
-        for n, (q, p, pp, om, uT, vT, vTp, wT) in zip(np.flatnonzero(rec_at), snaps):
+        at = np.flatnonzero(rec_at)
+        if len(at):  # all records of the segment at once: rows are records, the slot axis second
+            q, p, pp, om, uT, vT, vTp, wT = (np.array(x) for x in zip(*snaps))
             # velocity extrapolated to the record time: w = dt / (dt + previous step)
-            prev = dt if n > 0 else dt_prev
-            w = dt / (dt + prev) if (extrap and (n > 0 or steps.cont[ph])) else 0.0
-            rec.t_out[io] = t + (n + 1) * dt
-            rec.sig[io] = _spring(q, om, live, kaps, 2) + etas * (p + w * (p - pp))
-            rec.sigT[io] = _spring(uT, wT, live, kaps, 2) + etas * (vT + w * (vT - vTp))
+            w = np.where(at > 0, 0.5, dt / (dt + dt_prev)) if extrap else np.zeros(len(at))
+            if extrap and not steps.cont[ph]:
+                w[at == 0] = 0.0
+            rows = slice(io, io + len(at))
+            rec.t_out[rows] = t + (at + 1) * dt
+            w = w[:, None]
+            rec.sig[rows] = _spring(q, om.swapaxes(0, 1), live, kaps, 2) + etas * (p + w * (p - pp))
+            rec.sigT[rows] = _spring(uT, wT.swapaxes(0, 1), live, kaps, 2) + etas * (vT + w * (vT - vTp))
             if store_u:
-                rec.q_out[io], rec.uT_out[io] = q, uT
-            io += 1
+                rec.q_out[rows], rec.uT_out[rows] = q, uT
+            io += len(at)
         if n_steps > 0:
             dt_prev = dt
         t += n_steps * dt
