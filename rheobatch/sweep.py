@@ -35,6 +35,7 @@ import os
 import shutil
 import time
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -96,10 +97,17 @@ class Spec:
     keep_forces: bool
     raw: dict
 
-    @property
+    @cached_property
     def digest(self) -> str:
-        """Hash of the raw spec: a rerun resumes only a sweep of the same digest."""
-        return hashlib.sha256(json.dumps(self.raw, sort_keys=True, default=str).encode()).hexdigest()[:16]
+        """Hash of the raw spec: a rerun resumes only a sweep of the same digest.  A mesh file
+        enters by its contents, not its path: a study folder moved with its mesh still
+        resumes, and an edited mesh does not."""
+        raw = self.raw
+        mesh = (raw.get("base") or {}).get("mesh")
+        if isinstance(mesh, dict) and isinstance(mesh.get("file"), str) and Path(mesh["file"]).is_file():
+            content = hashlib.sha256(Path(mesh["file"]).read_bytes()).hexdigest()
+            raw = {**raw, "base": {**raw["base"], "mesh": {**mesh, "file": f"sha256:{content}"}}}
+        return hashlib.sha256(json.dumps(raw, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
     @property
     def n_chunks(self) -> int:

@@ -335,6 +335,17 @@ def test_spec_mesh_file_is_relative_to_the_spec_and_a_broken_base_is_refused(tmp
     code, out, err = run_cli(capsys, "sweep", spec_dir / "spec.toml", "--out", "o", "--quiet")
     assert code == 0, err
     assert (read_results(elsewhere / "o").status == "ok").all()
+    # the study moved with its mesh still resumes (the digest holds the mesh's contents, not
+    # its path); the same path with an edited mesh is another spec
+    moved = tmp_path / "moved"
+    spec_dir.rename(moved)
+    code, out, err = run_cli(capsys, "sweep", moved / "spec.toml", "--out", "o", "--quiet")
+    assert code == 0, err
+    with open(moved / "cyl.msh", "a") as f:
+        f.write("\n")
+    code, out, err = run_cli(capsys, "sweep", moved / "spec.toml", "--out", "o")
+    assert code == 2 and err == "Error: --out: o holds a sweep of a different spec; choose a new folder or --overwrite\n"
+    moved.rename(spec_dir)
     (spec_dir / "spec.toml").write_text(text.replace('"cyl.msh"', '"gone.msh"'))
     code, out, err = run_cli(capsys, "sweep", spec_dir / "spec.toml", "--out", "o2")
     assert code == 2 and err == f"Error: base.mesh.file: {(spec_dir / 'gone.msh').resolve()} not found\n"
