@@ -42,3 +42,18 @@ def case2_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("sim") / "case2"
     assert main(["simulate", "--preset", "paper-case-2", "--integrator", "closed-form", "--out", str(out)]) == 0
     return out
+
+
+@pytest.hookimpl(hookwrapper=True, tryfirst=True)
+def pytest_runtestloop(session):
+    """Under pytest-xdist, each worker first compiles its own share of the numba kernels
+    (tests/_warmup.py), so a cold cache is compiled once instead of once per worker."""
+    wi = getattr(session.config, "workerinput", None)
+    if wi is not None and not session.config.option.collectonly:
+        from . import _warmup
+        worker, n = int(wi["workerid"].lstrip("gw")), int(wi["workercount"])
+        _warmup.run(worker, n, wi["testrunuid"])
+        yield
+        _warmup.cleanup(worker, n, wi["testrunuid"])
+        return
+    yield

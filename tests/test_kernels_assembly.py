@@ -14,6 +14,7 @@ def test_pattern_matches_sorted_unique_construction(make):
     rng = np.random.default_rng(0)
     perm = rng.permutation(m.n_nodes)  # a file's numbering: no locality to lean on
     conn = perm[m.conn]
+    conn.flags.writeable = False  # as Mesh.pattern passes it: one numba specialization, not two
     got = _pattern(np.ascontiguousarray(conn, np.int64), m.n_nodes, m.dim)
     dofs = (conn[:, :, None] * m.dim + np.arange(m.dim)[None, None, :]).reshape(len(conn), -1)
     for g, w in zip(got, _sorted_pattern(dofs, m.n_dof)):
@@ -22,6 +23,7 @@ def test_pattern_matches_sorted_unique_construction(make):
 
 def test_node_without_elements_has_an_empty_row():
     conn = np.array([[0, 1, 3]], np.int64)  # node 2 unreferenced
+    conn.flags.writeable = False  # as Mesh.pattern passes it (read-only mesh arrays)
     indptr, indices, emap = _pattern(conn, 4, 2)
     assert indptr[5] - indptr[4] == 0 and indptr[6] - indptr[5] == 0
     assert len(indices) == 36 and sorted(set(emap)) == list(range(36))

@@ -1,0 +1,116 @@
+"""Cold-cache warm-up for pytest-xdist runs: each worker compiles a disjoint share of the numba
+kernels right after collection, so two workers never compile the same kernel at the same time
+(cache=True: the other worker then loads it from disk).  Only a speed-up: any error is ignored
+and the tests compile whatever is missing themselves.  Shares are ordered so a kernel's
+nested kernels are compiled by the share that reaches them first."""
+import numpy as np
+
+
+def _scene(**over):
+    from .conftest import small_scene
+    return small_scene(**over)
+
+
+def _explicit():
+    from rheobatch.simulate import simulate
+    simulate(_scene(), "explicit")
+
+
+def _sparse_ldl():
+    from rheobatch.simulate import simulate
+    simulate(_scene(integrator={"solver": "sparse"}))          # semi-implicit, inertia: implicit._run
+
+
+def _sparse_stepped():
+    """The large-mesh path (a library factor, steps from Python: implicit._begin/_end)."""
+    from rheobatch.simulate import simulate
+    from rheobatch.solvers import sparse
+    old = sparse.LDL_MAX_FREE
+    sparse.LDL_MAX_FREE = 0
+    try:
+        simulate(_scene(integrator={"solver": "sparse"}), "quasi-static")
+    finally:
+        sparse.LDL_MAX_FREE = old
+
+
+def _ldl():
+    """Symbolic and numeric LDL^T of a small SPD matrix (upper triangle, CSC), as solvers.sparse calls them."""
+    import scipy.sparse as sp
+    from rheobatch.kernels import ldl
+    n = 6
+    A = sp.triu(sp.diags([np.full(n - 1, -1.0), np.full(n, 4.0), np.full(n - 1, -1.0)], [-1, 0, 1]), format="csc")
+    Ap, Ai = A.indptr.astype(np.int64), A.indices.astype(np.int64)
+    parent, Lnz, Lp = ldl.symbolic(Ap, Ai, n)
+    ldl.numeric(Ap, Ai, A.data.astype(np.float64), parent, Lnz, Lp)
+
+
+def _modal():
+    from rheobatch.simulate import simulate
+    simulate(_scene(integrator={"solver": "modal"}), loop="numba")
+
+
+def _element():
+    from rheobatch import kernels
+    from rheobatch.mesh import STRAIN_I, STRAIN_J, box3d
+    m = box3d(2, 2, 2, 0.01, 0.01, 0.01)
+    kernels.element_strain(np.zeros(m.n_dof), m.conn, m.grads, STRAIN_I[3], STRAIN_J[3])
+    ns = STRAIN_I[3].shape[0]
+    kernels.element_force(m.conn, m.grads, m.vol, STRAIN_I[3], STRAIN_J[3], np.zeros(m.n_elem),
+                          np.zeros((m.n_elem, ns)), m.n_dof)
+
+
+def _assembly():
+    from rheobatch import config
+    from rheobatch.mesh import box3d
+    old = config.KERNEL_ASSEMBLY_MIN_ENTRIES
+    config.KERNEL_ASSEMBLY_MIN_ENTRIES = 1
+    try:
+        box3d(2, 2, 2, 0.01, 0.01, 0.01).assemble(1.0, 1.0)
+    finally:
+        config.KERNEL_ASSEMBLY_MIN_ENTRIES = old
+
+
+SHARES = [[_explicit, _sparse_ldl],
+          [_ldl, _modal, _element, _assembly, _sparse_stepped]]
+
+
+def marker_dir(run_id: str) -> str:
+    import os
+    import tempfile
+    return os.path.join(tempfile.gettempdir(), f"rheobatch-warmup-{run_id}")
+
+
+def run(worker: int, n_workers: int, run_id: str, wait_s: float = 20.0):
+    """Compile this worker's share, then wait (at most wait_s) for the workers holding the other
+    shares, so that the first tests load every kernel from the cache instead of compiling it
+    again."""
+    import os
+    import time
+    for i, share in enumerate(SHARES):
+        if i % n_workers != worker:
+            continue
+        for f in share:
+            try:
+                f()
+            except Exception:  # pragma: no cover - a warm-up never fails the suite
+                pass
+    d = marker_dir(run_id)
+    os.makedirs(d, exist_ok=True)
+    open(os.path.join(d, f"done-{worker}"), "w").close()
+    want = {f"done-{i}" for i in range(min(n_workers, len(SHARES)))}
+    deadline = time.monotonic() + wait_s
+    while time.monotonic() < deadline and not want <= set(os.listdir(d)):
+        time.sleep(0.05)
+
+
+def cleanup(worker: int, n_workers: int, run_id: str) -> None:
+    """At a worker's end: the last worker out removes the markers (no worker is waiting then:
+    each one ends its wait before its tests)."""
+    import os
+    import shutil
+    d = marker_dir(run_id)
+    if not os.path.isdir(d):
+        return
+    open(os.path.join(d, f"end-{worker}"), "w").close()
+    if {f"end-{i}" for i in range(n_workers)} <= set(os.listdir(d)):
+        shutil.rmtree(d, ignore_errors=True)
