@@ -1,7 +1,18 @@
-import numpy as np
-import pytest
+import os
+from pathlib import Path
 
-import rheobatch as rb
+# Before anything imports numba: the suite compiles its kernels at LLVM -O1 into a cache of
+# its own.  Measured on a fresh clone (2 cores): the cold suite 45 s at numba's default -O3,
+# 41 s at -O1, the warm suite 35 s at both (its runs are short; -O0 makes them 4x slower).
+# The separate cache keeps -O1 kernels out of the package's own __pycache__, which the
+# command line and benchmarks load.  NUMBA_OPT=3 in the environment tests the shipped level.
+os.environ.setdefault("NUMBA_OPT", "1")
+os.environ.setdefault("NUMBA_CACHE_DIR", str(Path(__file__).resolve().parents[1] / ".pytest_cache" / "numba"))
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+import rheobatch as rb  # noqa: E402
 
 
 @pytest.fixture(scope="session")
