@@ -33,17 +33,6 @@ def _sparse_stepped():
         sparse.LDL_MAX_FREE = old
 
 
-def _ldl():
-    """Symbolic and numeric LDL^T of a small SPD matrix (upper triangle, CSC), as solvers.sparse calls them."""
-    import scipy.sparse as sp
-    from rheobatch.kernels import ldl
-    n = 6
-    A = sp.triu(sp.diags([np.full(n - 1, -1.0), np.full(n, 4.0), np.full(n - 1, -1.0)], [-1, 0, 1]), format="csc")
-    Ap, Ai = A.indptr.astype(np.int64), A.indices.astype(np.int64)
-    parent, Lnz, Lp = ldl.symbolic(Ap, Ai, n)
-    ldl.numeric(Ap, Ai, A.data.astype(np.float64), parent, Lnz, Lp)
-
-
 def _modal():
     from rheobatch.simulate import simulate
     simulate(_scene(integrator={"solver": "modal"}), loop="numba")
@@ -70,8 +59,11 @@ def _assembly():
         config.KERNEL_ASSEMBLY_MIN_ENTRIES = old
 
 
-SHARES = [[_explicit, _sparse_ldl],
-          [_ldl, _modal, _element, _assembly, _sparse_stepped]]
+# measured alone at -O1 (cold cache, numba's start-up in the first): sparse LDL 9.5 s, then the
+# stepped path 0.3 s (it shares _begin/_end); modal 3.3, element 0.7, assembly 1.6, then
+# explicit about 2 s once the passes it shares with the implicit loop are cached
+SHARES = [[_sparse_ldl, _sparse_stepped],
+          [_modal, _element, _assembly, _explicit]]
 
 
 def marker_dir(run_id: str) -> str:

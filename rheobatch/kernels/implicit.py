@@ -7,7 +7,9 @@ right-hand side), a solve with the factor of the segment's system matrix, and `_
 (update, advance, record).  Small and medium meshes run the whole history inside one
 jitted call (`_run`, solving with numba LDL^T factors); large meshes step from Python around
 a library factorization (solvers.sparse), where the per-step overhead is small beside the
-solve.  Both call the same `_begin` / `_end`.
+solve.  Both call the same compiled `_begin` / `_end`: they are calls, not inlined, because a
+step's O(n) work dwarfs a call, and one compilation serves both paths (inlined, each path
+compiled its own copy: 2.4 s more of a cold test run).
 
 The step's mean rate belongs to its midpoint, so with extrap the recorded force uses the
 rate extrapolated half a step (second order), never across a phase change.
@@ -47,7 +49,7 @@ def work(ne: int, ndof: int, dim: int, nmax: int) -> Work:
                 np.empty(nmax), np.empty(nmax), np.empty(nmax))
 
 
-@njit_inline
+@njit
 def _initial(geo, mdl, st, rec, w):
     """Strain and rate of the initial state, and its record at t = 0."""
     _strain_state(st.u, geo, w.th, w.ep, w.H)
@@ -63,7 +65,7 @@ def _segment_free(steps, s):
     return steps.free[steps.free_ptr[fid]:steps.free_ptr[fid + 1]]
 
 
-@njit_inline
+@njit
 def _begin(geo, mdl, steps, mass, s, n, st, w):
     """Right-hand side w.rhs[:nf] of step n of segment s (constrained velocities in w.vnew)."""
     dt = steps.dt[s]
@@ -81,7 +83,7 @@ def _begin(geo, mdl, steps, mass, s, n, st, w):
         w.rhs[k] = r
 
 
-@njit_inline
+@njit
 def _end(geo, mdl, steps, s, n, extrap, st, rec, w, io, t0, dt_prev):
     """Take the solved free velocities w.sol[:nf]; update, advance and record.  Returns the
     next record index."""
@@ -120,7 +122,7 @@ def _run(geo, mdl, steps, fac, seg_fac, mass, extrap, st, rec, w):
     _initial(geo, mdl, st, rec, w)
     t = 0.0
     dt_prev = 1.0
-    io = 1
+    io = np.int64(1)  # not the literal 1: _end would compile once for Literal[int](1), once for int64
     for s in range(steps.n_steps.shape[0]):
         nf = _segment_free(steps, s).shape[0]
         f = seg_fac[s]
