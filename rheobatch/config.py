@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 
 from .errors import InputError
 
@@ -30,6 +31,18 @@ MAX_FACTOR_BYTES = 1.5 * 2**30
 # numpy pattern alone costs seconds (25^3 cube: 2.4 s against 0.07 s).  The choice depends
 # only on the mesh, so a mesh always gets the same numbers.
 KERNEL_ASSEMBLY_MIN_ENTRIES = 200_000  # ~1,400 tets: the paper cube (55,296) stays numpy
+# Small jobs that run numpy twins of numba kernels while numba has not started in the process
+# (its first call costs ~0.4 s even from the disk cache, longer than a small run): the modal
+# time loop up to this many steps x interior DOFs (solvers/modal_numpy.py: ~30 us a step on
+# the paper cube), and the inversion check up to this many elements (mesh/geometry.py)
+NUMPY_LOOP_MAX_WORK = 2_000_000
+NUMPY_CHECK_MAX_ELEMENTS = 50_000
+
+
+def numba_started() -> bool:
+    """Whether this process has imported numba (rheobatch imports it only to run a kernel):
+    then a kernel costs no start-up and beats its numpy twin."""
+    return "numba" in sys.modules
 
 
 def physical_memory() -> int:

@@ -121,7 +121,7 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
         if not (np.all(np.isfinite(forces[i])) and np.all(np.isfinite(disp[i]))):
             ok[i], errors[i] = False, f"non-finite result ({method}: unstable run)"
             continue
-        snaps = {int(k): disp[i][r] for k, r in enumerate(rows) if r >= 0}
+        snaps = {k: disp[i][rows[k]] for k in common.phase_end_indices(plan)}  # rows keep every phase end
         why = common.inversion_error(plan, snaps)
         if why:
             ok[i], errors[i] = False, why

@@ -121,9 +121,10 @@ def test_dense_assembly_equals_sparse(mesh):
 
 @pytest.mark.parametrize("path", ["numpy", "kernel"])
 def test_worst_volume_ratio_matches_numpy_determinants(mesh, path, monkeypatch):
-    from rheobatch.mesh import geometry, worst_volume_ratio
-    if path == "kernel":  # the numba kernel that large meshes take
-        monkeypatch.setattr(geometry, "SMALL_MESH_ELEMENTS", 0)
+    from rheobatch import config
+    from rheobatch.mesh import worst_volume_ratio
+    # the numba kernel (large meshes, or once numba has started), or its numpy twin
+    monkeypatch.setattr(config, "numba_started", lambda: path == "kernel")
     u = np.random.default_rng(3).normal(0.0, 0.3 * mesh.height, mesh.n_dof)
     ue = u.reshape(-1, mesh.dim)[mesh.conn]
     det = np.linalg.det(np.eye(mesh.dim)[None] + np.einsum("eai,eaj->eij", ue, mesh.grads))

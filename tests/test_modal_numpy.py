@@ -8,7 +8,7 @@ import rheobatch as rb
 from rheobatch.plan import prepare
 from rheobatch.runner import run
 from rheobatch.simulate import simulate
-from rheobatch.solvers import modal_numpy
+from rheobatch import config
 
 from .conftest import small_scene
 from .test_branches import body
@@ -53,11 +53,11 @@ def test_numpy_loop_without_extrapolation_and_with_auto_steps():
 def test_auto_loop_is_numpy_only_for_small_single_runs_before_numba_starts(monkeypatch):
     sc = small_scene()
     assert simulate(sc).extra["time_loop"] == "numba"  # this process has started numba
-    monkeypatch.setattr(modal_numpy, "numba_started", lambda: False)
+    monkeypatch.setattr(config, "numba_started", lambda: False)
     assert simulate(sc).extra["time_loop"] == "numpy"
     assert simulate(sc, loop="numba").extra["time_loop"] == "numba"
     assert rb.simulate_batch(sc, [{}]).extra[0]["time_loop"] == "numba"  # batches: parallel threads
-    monkeypatch.setattr(modal_numpy, "MAX_WORK", 10)
+    monkeypatch.setattr(config, "NUMPY_LOOP_MAX_WORK", 10)
     assert simulate(sc).extra["time_loop"] == "numba"
 
 

@@ -14,26 +14,15 @@ the interior modes are then independent recurrences, stepped as whole vectors.
 """
 from __future__ import annotations
 
-import sys
-
 import numpy as np
 
+from .. import config
 from ..kernels.types import A1, A2, CR, ETA, KAP, OMX
-
-# (steps of all segments) x (interior DOFs) up to which a single run steps here: about 30 us a
-# step at the paper case's size against numba's 0.4 s start-up (benchmarks/bench_cli.py)
-MAX_WORK = 2_000_000
-
-
-def numba_started() -> bool:
-    """Whether this process has imported numba (rheobatch imports it only to run a kernel):
-    then the numba loop costs no start-up and is the faster one."""
-    return "numba" in sys.modules
-
 
 def choose(n_steps: int, n_interior: int) -> str:
     """The loop "auto" takes for a run of n_steps steps over n_interior modal DOFs."""
-    return "numpy" if n_steps * n_interior <= MAX_WORK and not numba_started() else "numba"
+    small = n_steps * n_interior <= config.NUMPY_LOOP_MAX_WORK
+    return "numpy" if small and not config.numba_started() else "numba"
 
 
 def _branches(c: np.ndarray, slot: np.ndarray):
