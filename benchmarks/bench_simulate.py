@@ -79,15 +79,22 @@ def clear_caches():
 
 
 def compile_times():
-    code = ("import time; t=time.perf_counter(); import rheobatch as rb; from rheobatch.simulate import simulate; "
-            "simulate(rb.preset('paper-case-2').replace(integrator={'dt': 1.0})); print(time.perf_counter()-t)")
+    """The first single run in a fresh process: by default (the numpy modal loop, no numba),
+    and with loop="numba" against a cold and a warm numba cache."""
+    def code(loop):
+        return ("import time; t=time.perf_counter(); import rheobatch as rb; from rheobatch.simulate import simulate; "
+                f"simulate(rb.preset('paper-case-2').replace(integrator={{'dt': 1.0}}), loop={loop!r}); "
+                "print(time.perf_counter()-t)")
+
+    def once(loop, env):
+        return float(subprocess.run([sys.executable, "-c", code(loop)], env=env, capture_output=True, text=True,
+                                    check=True).stdout.split()[-1])
     with tempfile.TemporaryDirectory() as d:
         env = {**os.environ, "NUMBA_CACHE_DIR": d}
-        cold = float(subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
-                                    check=True).stdout.split()[-1])
-        cached = float(subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
-                                      check=True).stdout.split()[-1])
-    return dict(first_call_cold_cache_s=cold, first_call_warm_cache_s=cached)
+        default = once("auto", env)
+        cold = once("numba", env)
+        cached = once("numba", env)
+    return dict(first_call_default_s=default, first_call_cold_cache_s=cold, first_call_warm_cache_s=cached)
 
 
 def batch_throughput(n=64):
