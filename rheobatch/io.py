@@ -91,11 +91,35 @@ def folder_kind(folder: Path) -> str | None:
     return None
 
 
-def _foreign_entry(folder: Path, kind: str) -> str | None:
+# What the subfolders of rheobatch's folders may hold: a folder of its own kind (the report
+# and VTU folders carry their own marker) or files of these names.  Replacing a run folder
+# replaces its subfolders too, so a file a user added inside them must stop it as well.
+NESTED = {"report": "report", "vtu": "vtu", "results": ("chunk-*.parquet", ".chunk-*.tmp", "accuracy.parquet")}
+
+
+def _foreign_entry(folder: Path, kind: str, prefix: str = "") -> str | None:
+    """The first entry (as a path below folder) that a folder of this kind would not hold."""
     allowed = FOLDER_KINDS[kind][1]
     for entry in sorted(os.listdir(folder)):
+        name = prefix + entry
         if not any(fnmatch.fnmatchcase(entry, pat) for pat in allowed):
-            return entry
+            return name
+        path = os.path.join(folder, entry)
+        if not os.path.isdir(path) or os.path.islink(path):
+            continue
+        rule = NESTED.get(entry)
+        if isinstance(rule, str):  # a report or VTU folder: ours only with its marker
+            if os.listdir(path) and folder_kind(Path(path)) != rule:
+                return name + "/ (no rheobatch marker)"
+            inner = _foreign_entry(Path(path), rule, name + "/")
+            if inner is not None:
+                return inner
+        elif isinstance(rule, tuple):
+            for sub in sorted(os.listdir(path)):
+                if not any(fnmatch.fnmatchcase(sub, pat) for pat in rule) or os.path.isdir(os.path.join(path, sub)):
+                    return f"{name}/{sub}"
+        else:  # a name rheobatch writes as a file
+            return name
     return None
 
 

@@ -80,6 +80,25 @@ def test_overwrite(tmp_path, capsys):
     assert err == f"Note: --overwrite also replaced vtu/ of the previous run in {out}\n"
 
 
+def test_overwrite_keeps_a_users_file_inside_the_runs_vtu_and_report_folders(tmp_path, capsys):
+    """Replacing a run replaces its report/ and vtu/ too: a file the user put inside them must
+    stop it, as it stops `report --overwrite` and `export-vtu --overwrite` (it was deleted)."""
+    scene = tmp_path / "s.toml"
+    scene.write_text(SMALL)
+    out = tmp_path / "o"
+    assert run_cli(capsys, "simulate", scene, "--out", out, "--quiet")[0] == 0
+    assert run_cli(capsys, "export-vtu", out, "--quiet")[0] == 0
+    (out / "vtu" / "my_state.pvsm").write_text("keep")
+    code, _, err = run_cli(capsys, "simulate", scene, "--out", out, "--overwrite", "--quiet")
+    assert code == 2 and err == (f"Error: --out: {out} holds vtu/my_state.pvsm, which rheobatch did not write; "
+                                 "refusing to replace it: move that file or choose another folder\n")
+    assert (out / "vtu" / "my_state.pvsm").read_text() == "keep" and (out / "vtu" / "run.pvd").exists()
+    (out / "vtu" / "my_state.pvsm").unlink()
+    (out / "vtu" / "rheobatch.json").unlink()  # a vtu/ that is not rheobatch's own is not replaced either
+    code, _, err = run_cli(capsys, "simulate", scene, "--out", out, "--overwrite", "--quiet")
+    assert code == 2 and err.startswith(f"Error: --out: {out} holds vtu/ (no rheobatch marker), which rheobatch")
+
+
 BAD = [
     ("[mesh]\nnodez = 3\n", "Error: mesh.nodez: unknown key (allowed: file, scale, dim, nodes, spacing, diagonal, thickness, hold_z)"),
     ("[meshes]\n", "Error: meshes: unknown section (allowed: mesh, boundary, material, protocol, effects, integrator, output)"),
