@@ -233,9 +233,12 @@ def atomic_dir(out: Path, overwrite: bool = False):
     while not p.exists():
         made.append(p)
         p = p.parent
-    parent.mkdir(parents=True, exist_ok=True)
     try:
+        parent.mkdir(parents=True, exist_ok=True)
         tmp = make_dir(parent / f".{res.name}.tmp-{_token()}")
+    except OSError as e:  # a folder that passed the checks but the system will not write (/proc, quota)
+        remove_empty(made)
+        raise InputError("--out", f"{shown} cannot be written ({e.strerror or type(e).__name__})") from None
     except BaseException:
         remove_empty(made)
         raise
@@ -275,7 +278,10 @@ def remove_empty(folders):
 def _temp_file(path: Path) -> Path:
     """A new empty file beside `path`, created with the user's umask (mkstemp makes 0600)."""
     tmp = path.with_name(f".{path.name}.{_token()}.tmp")
-    os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
+    try:
+        os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
+    except OSError as e:
+        raise InputError("--out", f"{path} cannot be written ({e.strerror or type(e).__name__})") from None
     return tmp
 
 

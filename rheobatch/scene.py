@@ -695,13 +695,17 @@ def load(path) -> Scene:
     return from_dict(read_toml(path), base_dir=Path(path).parent)
 
 
-def with_preset(base: dict) -> dict:
-    """A scene dict that may name `preset = ...`: the preset with the other keys laid over it,
-    resolved (checked, defaults filled)."""
+def with_preset(base: dict, field: str = "base.preset") -> dict:
+    """A scene dict that may name `preset = ...` (a study spec's [base]): the preset with the
+    other keys laid over it, resolved (checked, defaults filled).  field names the key in
+    errors."""
     base = copy.deepcopy(base)
     name = base.pop("preset", None)
     if name is not None:
-        b = preset_dict(name)
+        try:
+            b = preset_dict(name)
+        except InputError as e:
+            raise InputError(field, e.message) from None
         for sec, vals in base.items():
             b.setdefault(sec, {}).update(vals)
         base = b

@@ -796,6 +796,9 @@ def run_sweep(spec: Spec, out: Path, workers: int = 1, executor: str = "local", 
         if tg.staged:
             io.swap_in(tg.work, tg.final, overwrite=True)
     except KeyboardInterrupt:
+        for stale in (tg.work / "results").glob(".chunk-*.tmp"):  # the killed workers' unfinished writes
+            with contextlib.suppress(OSError):
+                stale.unlink()
         n = len(list((tg.work / "results").glob("chunk-*.parquet")))
         where = (f"{n} of {spec.n_chunks} chunks are in the staging folder {tg.work}, and {tg.final} is untouched: "
                  "rerun the same command (with --overwrite) to resume" if tg.staged else

@@ -214,7 +214,8 @@ SWEEP = [
     ("noise level", SPEC_OK + "[noise]\nforce_rel = [-0.1]\n", (), "noise.force_rel: must be numbers >= 0 (a number or a list)", None),
     ("identify key", SPEC_OK + "[identify]\nwindow = 3\n", (), "identify.window: unknown key", None),
     ("base key", SPEC_OK + "[base.material]\nEE = 3.0\n", (), "material.EE: unknown key", None),
-    ("preset", "[base]\npreset = 'case-9'\n", (), "--preset: unknown preset 'case-9'", None),
+    ("preset", "[base]\npreset = 'case-9'\n", (), "base.preset: unknown preset 'case-9' (allowed: paper-case-1, "
+     "paper-case-2)", None),
     ("workers", SPEC_OK, ("--workers", "0"), "--workers: must be >= 1 (got 0)", None),
     ("chunk", SPEC_OK, ("--chunk", "0"), "--chunk: must be >= 1 (got 0)", None),
 ]
@@ -456,6 +457,11 @@ OUT = [
      "DIR: {tmp} needs run.json and displacements.parquet (simulate with output.displacements = true)"),
     ("report not a run", lambda t, s: ["report", t, "--out", t / "r"],
      "DIR: {tmp} is not a simulate, sweep or accuracy-study folder"),
+    # folders that pass the checks but the system will not write: the field, not a temp path
+    ("simulate --out in /proc", lambda t, s: ["simulate", t / "s.toml", "--out", "/proc/rheobatch-out"],
+     "--out: /proc/rheobatch-out cannot be written (No such file or directory)"),
+    ("identify --out in /proc", lambda t, s: ["identify", s, "--out", "/proc/rheobatch-e.parquet"],
+     "--out: /proc/rheobatch-e.parquet cannot be written (No such file or directory)"),
 ]
 
 

@@ -192,9 +192,10 @@ def _all_exit(pids, within: float) -> list[int]:
     return [w for w in pids if _alive(w)]
 
 
-def _start_sweep(spec_path, out):
+def _start_sweep(spec_path, out, own_group=False):
     proc = subprocess.Popen([sys.executable, "-m", "rheobatch.cli", "sweep", str(spec_path), "--out", str(out),
-                             "--workers", "2", "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                             "--workers", "2", "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            start_new_session=own_group)
     deadline = time.time() + 120
     workers = []
     while time.time() < deadline and len(list((out / "results").glob("chunk-*.parquet"))) < 2:
@@ -227,8 +228,8 @@ def test_ctrl_c_exits_130_and_resumes(tmp_path):
     p = tmp_path / "s.toml"
     p.write_text(SLOW)
     out = tmp_path / "stopped"
-    proc, workers = _start_sweep(p, out)
-    os.kill(proc.pid, signal.SIGINT)
+    proc, workers = _start_sweep(p, out, own_group=True)
+    os.killpg(proc.pid, signal.SIGINT)  # as a terminal's Ctrl-C: the whole process group
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130
     err = err.decode()
@@ -236,10 +237,28 @@ def test_ctrl_c_exits_130_and_resumes(tmp_path):
     assert err.startswith("Error: interrupted: sweep stopped; ") and err.endswith(
         f"chunks are in {out}/results: rerun the same command to resume\n")
     assert _all_exit(workers, within=10.0) == []
+    assert list((out / "results").glob(".chunk-*")) == []  # no killed worker's unfinished write is left
     run_sweep(load_spec(p), out)
-    assert list((out / "results").glob(".chunk-*")) == []  # an interrupted write's temp file is gone after resume
     df = read_results(out)
     assert len(df) == 40 and df.run_id.is_unique
+
+
+def test_an_interrupt_removes_unfinished_chunk_writes(tmp_path, spec_file, monkeypatch):
+    """A Ctrl-C that reaches a worker in the middle of a chunk's write leaves its temp file
+    (timing-dependent with real workers); the interrupted sweep removes it before it exits."""
+    import rheobatch.sweep as sw
+    from rheobatch.errors import Interrupted
+    real = sw.run_chunk
+
+    def interrupted_in_a_write(spec, k):
+        if k == 1:
+            (tmp_path / "o" / "results" / f".chunk-{k:05d}.parquet.123-abcd.tmp").write_bytes(b"half")
+            raise KeyboardInterrupt
+        return real(spec, k)
+    monkeypatch.setattr(sw, "run_chunk", interrupted_in_a_write)
+    with pytest.raises(Interrupted, match=r"sweep stopped; 1 of \d+ chunks are in .*/o/results: rerun"):
+        run_sweep(load_spec(spec_file), tmp_path / "o", workers=1)
+    assert sorted(p.name for p in (tmp_path / "o" / "results").iterdir()) == ["chunk-00000.parquet"]
 
 
 def test_poisson_zero_replicates_fail_as_rows_not_the_sweep(tmp_path):
