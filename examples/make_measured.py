@@ -1,5 +1,4 @@
 """Make examples/measured: a CSV file set as a lab would bring it (noisy forces, CT positions)."""
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -19,4 +18,9 @@ f[["t", "node", "fy"]].to_csv(out / "forces.csv", index=False, float_format="%.9
 n = io.nodes_frame(sc.mesh.coords, r.u_final)
 n[["ux", "uy", "uz"]] += 2e-6 * rng.standard_normal((len(n), 3))  # ~2 um CT position noise
 n[["node", "x", "y", "z", "ux", "uy", "uz"]].to_csv(out / "nodes.csv", index=False, float_format="%.9g")
-shutil.copy("rheobatch/presets/paper-case-2.toml", out / "scene.toml")
+# the scene as simulated: the preset with its output interval set to the data's sampling
+# interval, as the README asks of a measured set
+text = Path("rheobatch/presets/paper-case-2.toml").read_text()
+out_section = "[output]\ndt = 0.5\n"
+assert out_section in text, "the preset's [output] section changed: update this script"
+(out / "scene.toml").write_text(text.replace(out_section, "[output]\ndt = 1.0\n"))
