@@ -98,15 +98,22 @@ class Spec:
     raw: dict
 
     @cached_property
+    def mesh_sha256(self) -> str | None:
+        """sha256 of the base scene's mesh file (None for a built-in box)."""
+        mesh = (self.raw.get("base") or {}).get("mesh")
+        if isinstance(mesh, dict) and isinstance(mesh.get("file"), str) and Path(mesh["file"]).is_file():
+            return hashlib.sha256(Path(mesh["file"]).read_bytes()).hexdigest()
+        return None
+
+    @cached_property
     def digest(self) -> str:
         """Hash of the raw spec: a rerun resumes only a sweep of the same digest.  A mesh file
         enters by its contents, not its path: a study folder moved with its mesh still
         resumes, and an edited mesh does not."""
         raw = self.raw
-        mesh = (raw.get("base") or {}).get("mesh")
-        if isinstance(mesh, dict) and isinstance(mesh.get("file"), str) and Path(mesh["file"]).is_file():
-            content = hashlib.sha256(Path(mesh["file"]).read_bytes()).hexdigest()
-            raw = {**raw, "base": {**raw["base"], "mesh": {**mesh, "file": f"sha256:{content}"}}}
+        if self.mesh_sha256 is not None:
+            mesh = raw["base"]["mesh"]
+            raw = {**raw, "base": {**raw["base"], "mesh": {**mesh, "file": f"sha256:{self.mesh_sha256}"}}}
         return hashlib.sha256(json.dumps(raw, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
     @property
@@ -682,8 +689,11 @@ class Target:
 
 
 def _manifest(spec: Spec) -> dict:
-    return {io.SIGNATURE: io.signature("sweep"), "name": spec.name, "digest": spec.digest,
-            "n_points": len(spec.points), "chunk": spec.chunk, "spec": spec.raw, "versions": io.versions()}
+    out = {io.SIGNATURE: io.signature("sweep"), "name": spec.name, "digest": spec.digest,
+           "n_points": len(spec.points), "chunk": spec.chunk, "spec": spec.raw, "versions": io.versions()}
+    if spec.mesh_sha256 is not None:  # the mesh as run: the path in "spec" is where it was then
+        out["mesh_file_sha256"] = spec.mesh_sha256
+    return out
 
 
 def _digest_of(folder: Path) -> str | None:

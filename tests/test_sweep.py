@@ -354,6 +354,10 @@ def test_spec_mesh_file_is_relative_to_the_spec_and_a_broken_base_is_refused(tmp
     code, out, err = run_cli(capsys, "sweep", spec_dir / "spec.toml", "--out", "o", "--quiet")
     assert code == 0, err
     assert (read_results(elsewhere / "o").status == "ok").all()
+    import hashlib
+    import json
+    manifest = json.loads((elsewhere / "o" / "spec.json").read_text())
+    assert manifest["mesh_file_sha256"] == hashlib.sha256((spec_dir / "cyl.msh").read_bytes()).hexdigest()
     # the study moved with its mesh still resumes (the digest holds the mesh's contents, not
     # its path); the same path with an edited mesh is another spec
     moved = tmp_path / "moved"
