@@ -116,6 +116,13 @@ class Spec:
             raw = {**raw, "base": {**raw["base"], "mesh": {**mesh, "file": f"sha256:{self.mesh_sha256}"}}}
         return hashlib.sha256(json.dumps(raw, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
+    def matches(self, digest: str | None) -> bool:
+        """Whether a sweep folder's digest is this spec's: today's, or the one rheobatch 0.2
+        wrote before a mesh file entered by its contents (the file's path then), so an
+        earlier sweep of the same spec still resumes."""
+        old = hashlib.sha256(json.dumps(self.raw, sort_keys=True, default=str).encode()).hexdigest()[:16]
+        return digest is not None and digest in (self.digest, old)
+
     @property
     def n_chunks(self) -> int:
         """Number of chunks (ceil(points / chunk))."""
@@ -721,11 +728,11 @@ def prepare_out(spec: Spec, out: Path, overwrite: bool) -> Target:
     Anything else is refused before a file is written."""
     res, shown = io.resolve_out(out)
     if res.exists() and not overwrite:
-        if io.is_cwd_or_parent(res) and _digest_of(res) != spec.digest:
+        if io.is_cwd_or_parent(res) and not spec.matches(_digest_of(res)):
             io.check_out_dir(out, overwrite=True)  # names the working folder
         if not res.is_dir() or not (res / "spec.json").exists():
             raise InputError("--out", f"{shown} exists and is not a sweep folder; choose a new folder or --overwrite")
-        if _digest_of(res) != spec.digest:
+        if not spec.matches(_digest_of(res)):
             raise InputError("--out", f"{shown} holds a sweep of a different spec; choose a new folder or --overwrite")
         work, staged, created = res, False, []
         if not os.access(res / "results", os.W_OK | os.X_OK):
@@ -733,7 +740,7 @@ def prepare_out(spec: Spec, out: Path, overwrite: bool) -> Target:
     elif res.exists():
         io.check_out_dir(out, overwrite=True)
         work, staged, created = res.parent / f".{res.name}.overwrite-{spec.digest}", True, []
-        if work.exists() and (io.folder_kind(work) != "sweep" or _digest_of(work) != spec.digest):
+        if work.exists() and (io.folder_kind(work) != "sweep" or not spec.matches(_digest_of(work))):
             shutil.rmtree(work)  # a staging folder of ours from another spec
         if not work.exists():
             _new_sweep_dir(work, spec)

@@ -1,3 +1,5 @@
+import hashlib
+import json
 import os
 import signal
 import subprocess
@@ -354,8 +356,6 @@ def test_spec_mesh_file_is_relative_to_the_spec_and_a_broken_base_is_refused(tmp
     code, out, err = run_cli(capsys, "sweep", spec_dir / "spec.toml", "--out", "o", "--quiet")
     assert code == 0, err
     assert (read_results(elsewhere / "o").status == "ok").all()
-    import hashlib
-    import json
     manifest = json.loads((elsewhere / "o" / "spec.json").read_text())
     assert manifest["mesh_file_sha256"] == hashlib.sha256((spec_dir / "cyl.msh").read_bytes()).hexdigest()
     # the study moved with its mesh still resumes (the digest holds the mesh's contents, not
@@ -369,6 +369,16 @@ def test_spec_mesh_file_is_relative_to_the_spec_and_a_broken_base_is_refused(tmp
     code, out, err = run_cli(capsys, "sweep", moved / "spec.toml", "--out", "o")
     assert code == 2 and err == "Error: --out: o holds a sweep of a different spec; choose a new folder or --overwrite\n"
     moved.rename(spec_dir)
+    # a sweep made before the digest held the mesh's contents (it held the path) still resumes
+    spec = load_spec(spec_dir / "spec.toml")
+    manifest = json.loads((elsewhere / "o" / "spec.json").read_text())
+    manifest["digest"] = hashlib.sha256(json.dumps(spec.raw, sort_keys=True, default=str).encode()).hexdigest()[:16]
+    (elsewhere / "o" / "spec.json").write_text(json.dumps(manifest))
+    with open(spec_dir / "cyl.msh", "rb+") as f:  # the mesh as that sweep ran it
+        f.truncate(f.seek(0, 2) - 1)
+    assert spec.matches(manifest["digest"]) and manifest["digest"] != load_spec(spec_dir / "spec.toml").digest
+    code, out, err = run_cli(capsys, "sweep", spec_dir / "spec.toml", "--out", "o", "--quiet")
+    assert code == 0, err
     (spec_dir / "spec.toml").write_text(text.replace('"cyl.msh"', '"gone.msh"'))
     code, out, err = run_cli(capsys, "sweep", spec_dir / "spec.toml", "--out", "o2")
     assert code == 2 and err == f"Error: base.mesh.file: {(spec_dir / 'gone.msh').resolve()} not found\n"
