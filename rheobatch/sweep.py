@@ -114,19 +114,22 @@ class Spec:
         if self.mesh_sha256 is not None:
             mesh = raw["base"]["mesh"]
             raw = {**raw, "base": {**raw["base"], "mesh": {**mesh, "file": f"sha256:{self.mesh_sha256}"}}}
-        return hashlib.sha256(json.dumps(raw, sort_keys=True, default=str).encode()).hexdigest()[:16]
+        return _hash(raw)
 
     def matches(self, digest: str | None) -> bool:
         """Whether a sweep folder's digest is this spec's: today's, or the one rheobatch 0.2
         wrote before a mesh file entered by its contents (the file's path then), so an
         earlier sweep of the same spec still resumes."""
-        old = hashlib.sha256(json.dumps(self.raw, sort_keys=True, default=str).encode()).hexdigest()[:16]
-        return digest is not None and digest in (self.digest, old)
+        return digest is not None and digest in (self.digest, _hash(self.raw))
 
     @property
     def n_chunks(self) -> int:
         """Number of chunks (ceil(points / chunk))."""
         return math.ceil(len(self.points) / self.chunk)
+
+
+def _hash(raw: dict) -> str:
+    return hashlib.sha256(json.dumps(raw, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
 def _is_number(v) -> bool:

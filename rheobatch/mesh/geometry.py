@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import config
+
 STRAIN_I = {2: np.array([0, 1, 0]), 3: np.array([0, 1, 2, 0, 1, 0])}
 STRAIN_J = {2: np.array([0, 1, 1]), 3: np.array([0, 1, 2, 1, 2, 2])}
 STRAIN_W = {2: np.array([1.0, 1.0, 2.0]), 3: np.array([1.0, 1.0, 1.0, 2.0, 2.0, 2.0])}
@@ -121,7 +123,6 @@ def worst_volume_ratio(mesh, u: np.ndarray) -> tuple[int, float]:
     The model is small-strain; a ratio <= 0 means the displacement folds that element.
     Small meshes take numpy until numba has started (config.NUMPY_CHECK_MAX_ELEMENTS): the
     kernel's first call costs more than a small run, and after it the kernel is 10x faster."""
-    from .. import config
     u = np.ascontiguousarray(u, float).ravel()
     if mesh.n_elem > config.NUMPY_CHECK_MAX_ELEMENTS or config.numba_started():
         from ..kernels import _worst_volume_ratio

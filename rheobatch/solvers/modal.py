@@ -226,11 +226,11 @@ def steps_arrays(plan, segs, c: np.ndarray, b: Basis, slot: np.ndarray, rho: flo
     eff = plan.effects
     omega = eff.omega if eff.constraints == "lagrange" else 0.0
     return ModalSteps(n_steps=np.array([s.n_steps for s in segs], np.int64), dt=np.array([s.dt for s in segs]),
-                         rec=np.array([s.rec for s in segs], np.int64),
-                         rec_off=np.array([s.rec_off for s in segs], np.int64),
-                         cont=np.array([s.cont for s in segs], np.bool_), tfree=tfree,
-                         Sidx=np.array(sidx, np.int64), omega=np.full(len(segs), omega), c=c, Sinv=np.stack(S),
-                         vcT=np.stack([s.vc[b.T] for s in segs]), gcT=np.stack([s.gc0[b.T] for s in segs]))
+                      rec=np.array([s.rec for s in segs], np.int64),
+                      rec_off=np.array([s.rec_off for s in segs], np.int64),
+                      cont=np.array([s.cont for s in segs], np.bool_), tfree=tfree,
+                      Sidx=np.array(sidx, np.int64), omega=np.full(len(segs), omega), c=c, Sinv=np.stack(S),
+                      vcT=np.stack([s.vc[b.T] for s in segs]), gcT=np.stack([s.gc0[b.T] for s in segs]))
 
 
 def prepare_set(plan, material: Material, segs, coef: np.ndarray):
@@ -254,16 +254,17 @@ def run_set(plan, material: Material, segs, coef: np.ndarray, extrapolate: bool,
     nt = len(plan.times)
     keep = np.flatnonzero(rec_rows >= 0)
     st = ModalState(np.zeros(nI), np.zeros(nI), np.zeros((n_slot, nI)), np.zeros(nT), np.zeros(nT),
-                       np.zeros((n_slot, nT)))
+                    np.zeros((n_slot, nT)))
     rec = ModalRecord(np.zeros(nt), np.empty((nt, nI)), np.empty((nt, nT)), np.empty((nt, nI)),
-                         np.empty((nt, nT)))
+                      np.empty((nt, nT)))
     if loop == "auto":
         loop = modal_numpy.choose(int(steps.n_steps.sum()), nI)
     if loop == "numpy":
-        modal_numpy.run_modal(ModalBasis(b.lam, b.BTt, b.KTT, b.mT), steps, slot, rho, extrapolate, st, rec)
+        step = modal_numpy.run_modal
     else:
         from ..kernels import modal as mk
-        mk._run_modal(ModalBasis(b.lam, b.BTt, b.KTT, b.mT), steps, slot, rho, extrapolate, st, rec)
+        step = mk._run_modal
+    step(ModalBasis(b.lam, b.BTt, b.KTT, b.mT), steps, slot, rho, extrapolate, st, rec)
     rows = rec_rows[keep]
     with one_blas_thread():
         if len(keep) == nt and np.array_equal(rows, np.arange(nt)):

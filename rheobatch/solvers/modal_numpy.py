@@ -5,8 +5,9 @@ cache (the CPU target installs its typing and lowering registries; benchmarks/be
 measures it as the "numba floor"), while the whole paper-case run steps in tens of
 milliseconds.  A single small run (`simulate`, `rheobatch simulate`) in a process that has not
 started numba therefore steps here; once numba runs, and for batches, sweeps and fits, the
-numba loop steps (3-4x faster warm, and it releases the GIL, so sets run on parallel threads).  The equations, the order of the updates and the records are those
-of kernels.modal._run_modal (see its docstring); the two agree to rounding (tests).
+numba loop steps (3-4x faster warm, and it releases the GIL, so sets run on parallel
+threads).  The equations, the order of the updates and the records are those of
+kernels.modal._run_modal (see its docstring); the two agree to rounding (tests).
 
 Where the plate is prescribed (push, keep) the plate DOFs do not depend on the interior, so a
 segment steps the plate first and its coupling into the interior becomes one matrix product;
@@ -18,6 +19,7 @@ import numpy as np
 
 from .. import config
 from ..kernels.types import A1, A2, CR, ETA, KAP, OMX
+
 
 def choose(n_steps: int, n_interior: int) -> str:
     """The loop "auto" takes for a run of n_steps steps over n_interior modal DOFs."""
@@ -58,7 +60,7 @@ def _prescribed(b, steps, ph, live, a1s, a2, mdt, dinv, st, rec_at):
         vTp = vT
         zT = _spring(uT, wT, live, a1s, 1)
         if omega == 0.0:
-            vTn = vc.copy()
+            vTn = vc  # never changed in place: the plate's arrays are rebound each step
         else:  # paper Eq. 2 taken implicitly in v
             den = 1.0 + 2.0 * omega * dt + omega * omega * dt * dt
             g = gc + vc * ((n + 1) * dt)
