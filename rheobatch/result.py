@@ -66,9 +66,12 @@ class SimResult:
     def meta(self) -> dict:
         """The run's record for run.json: method, solver, effects, dt [s], steps, wall_time_s [s],
         phases, notes, warnings, push axis and direction."""
-        return dict(method=self.method, solver=self.solver, effects=self.effects, dt=self.dt, steps=self.steps,
-                    wall_time_s=self.wall_time, phases=self.phases, dt_crit=self.dt_crit, notes=self.notes,
-                    warnings=self.warnings, push_axis="xyz"[self.axis], push_direction=self.direction, **self.extra)
+        out = dict(method=self.method, solver=self.solver, effects=self.effects, dt=self.dt, steps=self.steps,
+                   wall_time_s=self.wall_time, phases=self.phases, dt_crit=self.dt_crit, notes=self.notes,
+                   warnings=self.warnings, push_axis="xyz"[self.axis], push_direction=self.direction)
+        for k, v in self.extra.items():  # the solver's record; a field of the result wins (dt_crit is both)
+            out.setdefault(k, v)
+        return out
 
 
 @dataclass(eq=False)

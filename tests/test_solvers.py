@@ -6,7 +6,8 @@ import rheobatch as rb
 from rheobatch.errors import SimulationError
 from rheobatch.plan import prepare
 from rheobatch.simulate import simulate
-from rheobatch.solvers import common, explicit
+from rheobatch.solvers import explicit
+from rheobatch.solvers.base import SetOutput
 
 from .conftest import rel_err, small_scene
 
@@ -17,8 +18,9 @@ def critical_step(sc):
 
 def run_explicit(sc, dt_crit):
     plan = prepare(sc, "explicit")
-    f, _, _, _, _ = explicit.run_set(plan, sc.material, common.u_rows(plan, False), dt_crit=dt_crit)
-    return f
+    out = SetOutput.for_plan(plan)
+    explicit.run_set(plan, sc.material, out, dt_crit=dt_crit)
+    return out.forces
 
 LAYERED = {"layers": [{"y_top": 0.02, "E": 150.0, "c1": 100.0}, {"y_top": 0.04, "c2": 900.0, "poisson": 0.3}]}
 

@@ -17,8 +17,10 @@ from ..kernels import ldl
 from ..models import Material, lame
 from ..models.exact import phi1
 from . import sparse
+from .base import SetOutput, SetStats
 
-SOLVER = "one sparse elastic solve"
+NAME = "closed-form"
+LABEL = "one sparse elastic solve"
 
 
 def unit_pattern(plan, nu: float) -> tuple[np.ndarray, np.ndarray]:
@@ -162,18 +164,28 @@ def _propagate(A, x0, tau):
     return out
 
 
-def run_set(plan, material: Material, rows: np.ndarray, f_out: np.ndarray, u_out: np.ndarray) -> dict:
-    """One uniform material whose branches share one Poisson ratio: fills f_out (nt, n_rec)
-    [N] and u_out (n_u, ndof) [m] in place (on large meshes the displacement history is the
-    biggest array of the run; writing it once is a good part of the cost); returns extras."""
+def applies(plan, materials) -> str | None:
+    """None for uniform bodies whose branches share one Poisson ratio (prepare refuses
+    closed-form for any other scene; a batch can still bring other materials)."""
+    for mat in materials:
+        if not mat.uniform or mat.poisson() is None:
+            return "needs a uniform body whose branches share one Poisson ratio"
+    return None
+
+
+def run_set(plan, material: Material, out: SetOutput) -> SetStats:
+    """One uniform material whose branches share one Poisson ratio: fills out.forces (nt, n_rec)
+    [N] and out.disp (n_u, ndof) [m] in place (on large meshes the displacement history is the
+    biggest array of the run; writing it once is a good part of the cost)."""
     nu = material.poisson()
     if nu is None or not material.uniform:
         raise SimulationError("closed-form needs a uniform body whose branches share one Poisson ratio")
     phi, K1phi = unit_pattern(plan, nu)
     sigma, w = response(branch_scalars(material, plan.effects), plan.scene.protocol, plan.times)
-    np.multiply.outer(sigma, K1phi[plan.record_dofs], out=f_out)
+    np.multiply.outer(sigma, K1phi[plan.record_dofs], out=out.forces)
+    rows = out.rows
     keep = np.flatnonzero(rows >= 0)
     wk = np.empty(len(keep))
     wk[rows[keep]] = w[keep]
-    np.multiply.outer(wk, phi, out=u_out)
-    return dict(note="one elastic solve; exact for uniform quasi-static scenes")
+    np.multiply.outer(wk, phi, out=out.disp)
+    return SetStats(label=LABEL, extra=dict(note="one elastic solve; exact for uniform quasi-static scenes"))

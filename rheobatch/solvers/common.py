@@ -1,6 +1,6 @@
 """What every time-stepping solver shares: lumped masses, per-segment coefficient tables, the
-kernels' structures for a plan, and the checks every run passes (finite results, no
-inverted element at any phase end)."""
+kernels' structures for a plan, the step-doubling driver (run_stepped), and the checks every
+run passes (finite results, no inverted element at any phase end)."""
 from __future__ import annotations
 
 import numpy as np
@@ -8,6 +8,24 @@ import numpy as np
 from ..kernels.types import Geometry, Model, Record, State, Steps
 from ..mesh import worst_volume_ratio
 from ..models import Material
+from .base import SetStats
+
+
+def run_stepped(plan, material: Material, out, run_segments, label: str | None = None) -> SetStats:
+    """run_set of a time-stepping solver: its own loop run_segments(segs, coef, f_out, u_out) ->
+    (record times, stats dict) on the step plan of rheobatch.steps (checked by step doubling
+    where dt = "auto" asks for it), with this material's coefficient tables."""
+    from .. import steps
+    bal = balance(plan, material)
+
+    def once(segs, f_out, u_out):
+        t_out, stats = run_segments(segs, coefficient_table(plan, material, segs, bal), f_out, u_out)
+        check_times(plan, t_out)
+        return stats
+
+    segs, stats, record = steps.run_checked(plan, material, once, out.forces, out.disp)
+    return SetStats(steps=sum(s.n_steps for s in segs), dt=steps.phase_steps(plan, segs), label=label,
+                    extra=dict(balance=bal, iv_update=plan.scene.integrator.iv_update, graded_start=record, **stats))
 
 
 def lumped_mass(plan, material: Material, scaling: float = 1.0) -> np.ndarray:

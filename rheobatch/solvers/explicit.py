@@ -20,7 +20,10 @@ from ..kernels import explicit as ke
 from ..kernels import implicit as ki
 from ..models import Material
 from . import common
+from .base import SetOutput, SetStats
 
+NAME = "explicit"
+LABEL = "element kernels (symplectic Euler)"
 SAFETY = 0.9
 
 
@@ -58,8 +61,13 @@ def critical_step(plan, material: Material, mass_scaling: float | None = None) -
     return out
 
 
-def run_set(plan0, material: Material, rows: np.ndarray, dt_crit: float | None = None):
-    """(forces, displacements, steps, phase steps, extra) of one material."""
+def applies(plan, materials) -> str | None:
+    """Any body (prepare refuses explicit without inertia)."""
+    return None
+
+
+def run_set(plan0, material: Material, out: SetOutput, dt_crit: float | None = None) -> SetStats:
+    """One material (see solvers.base); dt_crit [s] overrides the computed critical step."""
     from ..plan import prepare
     it = plan0.scene.integrator
     dtc = critical_step(plan0, material) if dt_crit is None else dt_crit
@@ -75,12 +83,11 @@ def run_set(plan0, material: Material, rows: np.ndarray, dt_crit: float | None =
     mdl = common.model(plan, material, segs, "mean")
     mass = common.lumped_mass(plan, material, it.mass_scaling)
     st = common.state(plan, material)
-    nt = len(plan.times)
-    rec = common.Record(plan.record_dofs, np.zeros(nt), np.zeros((nt, len(plan.record_dofs))),
-                        np.zeros((int(rows.max()) + 1, m.n_dof)), rows)
+    rec = common.Record(plan.record_dofs, np.zeros(len(plan.times)), out.forces, out.disp, out.rows)
     w = ki.work(m.n_elem, m.n_dof, m.dim, max(len(f) for f in plan.free_sets))
     rc = ke._run(common.geometry(m), mdl, common.steps_arrays(plan, segs), mass, st, rec, w)
     if rc < 0:
         raise SimulationError(f"explicit: non-finite state at step {-rc} (dt {dt:.3g} s, critical {dtc:.3g} s)")
     common.check_times(plan, rec.t_out)
-    return rec.f_out, rec.u_out, steps, [s.dt for s in segs], dict(dt_crit=dtc, mass_scaling=it.mass_scaling)
+    return SetStats(steps=steps, dt=[s.dt for s in segs], label=LABEL,
+                    extra=dict(dt_crit=dtc, mass_scaling=it.mass_scaling))

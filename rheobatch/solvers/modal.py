@@ -21,8 +21,10 @@ from .._cache import one_blas_thread
 from ..errors import SimulationError
 from ..kernels.types import ModalBasis, ModalRecord, ModalState, ModalSteps
 from ..models import Material, lame
-from . import modal_numpy
+from . import common, modal_numpy
+from .base import SetOutput, SetStats
 
+NAME = "modal"
 # Past this many interior free DOFs the sparse path is faster for a paper-case run (README,
 # "Scaling": measured crossover)
 MAX_MODAL_FREE = 1500
@@ -75,18 +77,18 @@ def unit_mass(mesh) -> np.ndarray:
     return np.repeat(mesh.lumped_volume, mesh.dim)
 
 
-def eligible(plan, materials) -> str | None:
-    """None if the modal path applies to these runs, else the reason it does not."""
+def applies(plan, materials) -> str | None:
+    """None if the modal path can run the plan for these materials, else the reason it cannot."""
     for mat in materials:
         if not mat.uniform:
-            return "non-uniform material"
+            return "needs a uniform body (non-uniform material)"
         if mat.poisson() is None:
-            return "branches with different Poisson ratios"
+            return "needs a uniform body (branches with different Poisson ratios)"
     I = plan.free_sets[0]
     if len(I) > MAX_MODAL_FREE:
-        return f"{len(I)} free DOFs > {MAX_MODAL_FREE}"
+        return f"needs a uniform body ({len(I)} free DOFs > {MAX_MODAL_FREE})"
     if not np.array_equal(np.union1d(I, plan.plate_dofs), plan.free_sets[1]):  # pragma: no cover
-        return "release frees more than the plate's push-axis DOFs"
+        return "needs a uniform body (release frees more than the plate's push-axis DOFs)"
     return None
 
 
@@ -242,13 +244,20 @@ def prepare_set(plan, material: Material, segs, coef: np.ndarray):
     return b, steps_arrays(plan, segs, scalar_coefficients(coef, nu), b, slot, rho), slot, rho
 
 
-def run_set(plan, material: Material, segs, coef: np.ndarray, extrapolate: bool, rec_rows: np.ndarray,
-            f_out: np.ndarray, u_out: np.ndarray, loop: str = "numba") -> tuple[np.ndarray, str]:
-    """One material: fills f_out (nt, n_rec) and u_out (rows, ndof) for the records with
-    rec_rows >= 0; returns (record times, the time loop that ran).  loop: "numba", "numpy"
-    or "auto" (modal_numpy.choose: numpy for a small run in a process that has not started
-    numba, which would take longer to start than the run)."""
+def run_set(plan, material: Material, out: SetOutput) -> SetStats:
+    """One material on the step plan of rheobatch.steps (see solvers.base)."""
+    return common.run_stepped(plan, material, out, lambda segs, coef, f_out, u_out: _run_segments(
+        plan, material, segs, coef, out, f_out, u_out))
+
+
+def _run_segments(plan, material: Material, segs, coef: np.ndarray, out: SetOutput, f_out: np.ndarray,
+                  u_out: np.ndarray) -> tuple[np.ndarray, dict]:
+    """Steps the segments: fills f_out (nt, n_rec) and u_out (rows, ndof) for the records with
+    out.rows >= 0; returns (record times, {"time_loop": the loop that ran}).  out.loop:
+    "numba", "numpy" or "auto" (modal_numpy.choose: numpy for a small run, which ends before
+    numba would have started)."""
     b, steps, slot, rho = prepare_set(plan, material, segs, coef)
+    rec_rows = out.rows
     nI, nT = len(b.I), len(b.T)
     n_slot = max(0, int(slot.max()) + 1) if len(slot) else 0
     nt = len(plan.times)
@@ -257,6 +266,7 @@ def run_set(plan, material: Material, segs, coef: np.ndarray, extrapolate: bool,
                     np.zeros((n_slot, nT)))
     rec = ModalRecord(np.zeros(nt), np.empty((nt, nI)), np.empty((nt, nT)), np.empty((nt, nI)),
                       np.empty((nt, nT)))
+    loop = out.loop
     if loop == "auto":
         loop = modal_numpy.choose(int(steps.n_steps.sum()), nI)
     if loop == "numpy":
@@ -264,7 +274,7 @@ def run_set(plan, material: Material, segs, coef: np.ndarray, extrapolate: bool,
     else:
         from ..kernels import modal as mk
         step = mk._run_modal
-    step(ModalBasis(b.lam, b.BTt, b.KTT, b.mT), steps, slot, rho, extrapolate, st, rec)
+    step(ModalBasis(b.lam, b.BTt, b.KTT, b.mT), steps, slot, rho, out.extrapolate, st, rec)
     rows = rec_rows[keep]
     with one_blas_thread():
         if len(keep) == nt and np.array_equal(rows, np.arange(nt)):
@@ -276,4 +286,4 @@ def run_set(plan, material: Material, segs, coef: np.ndarray, extrapolate: bool,
             tmp[:, b.T] = rec.uT_out[keep]
             u_out[rows] = tmp
         f_out[:] = b.forces(rec.sig, rec.sigT)
-    return rec.t_out, loop
+    return rec.t_out, {"time_loop": loop}

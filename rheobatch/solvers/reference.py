@@ -21,6 +21,9 @@ from ..errors import InputError, SimulationError
 from ..mesh import STRAIN_W
 from ..models import Material
 from . import common
+from .base import SetOutput, SetStats
+
+NAME = "reference"
 
 
 class _Operators:
@@ -76,8 +79,13 @@ class _Operators:
         return f
 
 
-def run_set(plan, material: Material, rows: np.ndarray, rtol: float | None = None):
-    """(forces, displacements, steps = rhs evaluations, extra) of one material."""
+def applies(plan, materials) -> str | None:
+    """Any body with exact constraints (prepare refuses the others)."""
+    return None
+
+
+def run_set(plan, material: Material, out: SetOutput, rtol: float | None = None) -> SetStats:
+    """One material (see solvers.base); steps are right-hand-side evaluations."""
     from scipy.integrate import solve_ivp
     from scipy.sparse.linalg import splu
     sc = plan.scene
@@ -95,10 +103,7 @@ def run_set(plan, material: Material, rows: np.ndarray, rtol: float | None = Non
     v = np.zeros(ndof)
     eD = np.zeros(ops.n_iv)
     bd = plan.record_dofs
-    nt = len(plan.times)
-    forces = np.zeros((nt, len(bd)))
-    keep = int(rows.max()) + 1
-    disp = np.zeros((keep, ndof))
+    forces, disp, rows = out.forces, out.disp, out.rows
     io = 1
     nfev = 0
     flow = ops.n_b > 0
@@ -182,8 +187,8 @@ def run_set(plan, material: Material, rows: np.ndarray, rtol: float | None = Non
                 disp[rows[io]] = u
             io += 1
         v, eD = vv, e
-    return forces, disp, int(nfev), dict(solver=f"solve_ivp {'Radau' if inertia else 'DOP853'} rtol={rtol:g}",
-                                         steps_are="rhs evaluations")
+    return SetStats(steps=int(nfev), label=f"solve_ivp {'Radau' if inertia else 'DOP853'} rtol={rtol:g}",
+                    extra=dict(steps_are="rhs evaluations"))
 
 
 def _atol(rtol, scene, n, nf, quasi=False):

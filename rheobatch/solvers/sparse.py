@@ -30,6 +30,7 @@ from ..errors import SimulationError
 from ..kernels import implicit as ki
 from ..kernels import ldl
 from . import common, ordering
+from .base import SetOutput, SetStats
 
 if TYPE_CHECKING:  # for the annotations; imported where used: a modal run needs no sparse matrix
     import scipy.sparse as sp
@@ -40,6 +41,7 @@ if TYPE_CHECKING:  # for the annotations; imported where used: a modal run needs
 # 1701: 1.13 / 0.80 / SuperLU 1.05 (3267: 3.06 / 1.80 / 2.36).  The simplicial
 # factorization is ~10x slower than PARDISO's supernodal one, so the crossover is low.
 LDL_MAX_FREE = 1000
+NAME = "sparse"
 
 
 @dataclass(frozen=True, eq=False)
@@ -151,7 +153,26 @@ def choose_backend(plan) -> str:
     return "pardiso" if pardiso.available() else "superlu"
 
 
-def run_set(plan, material, segs, coef, mass, extrapolate: bool, rec, backend: str) -> dict:
+def applies(plan, materials) -> str | None:
+    """Any body: element kernels take every region and branch layout."""
+    return None
+
+
+def run_set(plan, material, out: SetOutput) -> SetStats:
+    """One material on the step plan of rheobatch.steps (see solvers.base); the backend
+    (choose_backend) depends only on the plan, so every set of a batch takes the same."""
+    backend = choose_backend(plan)
+    mass = common.lumped_mass(plan, material) if plan.inertia else None
+
+    def segments(segs, coef, f_out, u_out):
+        rec = common.Record(plan.record_dofs, np.zeros(len(plan.times)), f_out, u_out, out.rows)
+        stats = _run_segments(plan, material, segs, coef, mass, out.extrapolate, rec, backend)
+        return rec.t_out, stats
+
+    return common.run_stepped(plan, material, out, segments, label=f"{NAME} ({backend})")
+
+
+def _run_segments(plan, material, segs, coef, mass, extrapolate: bool, rec, backend: str) -> dict:
     """One material through all segments; fills rec (kernels.types.Record).  Returns the
     factorization record {factorizations, factor_time_s, backend}."""
     mdl = common.Model(coef, plan.elem_region, material.slots(plan.effects)[0])
