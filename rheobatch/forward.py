@@ -58,22 +58,10 @@ class ForwardModel:
         self.params = layout(self.template, self.scene.regions)
 
     def _freeze(self, material: Material):
-        """The step plan for these values, frozen; with dt = "auto" as many step halvings as a
-        run of this material needs to pass its step-doubling check (the forward map then has
-        the accuracy the data run had, and stays smooth between re-freezes)."""
-        from dataclasses import replace
-
-        from .plan import halved, needs_doubling
-        frozen = self._plan.freeze(material)
-        if not needs_doubling(self._plan, material):
-            return frozen
-        from .runner import run
-        res = run(self._plan, [material], fail="record")
-        k = (res.extra[0].get("graded_start") or {}).get("doublings", 0) if res.ok[0] else 0
-        segs = frozen.frozen_steps
-        for _ in range(k):
-            segs = halved(segs)
-        return replace(frozen, frozen_steps=segs, cache={})
+        """The step plan for these values, frozen, with the step halvings its step-doubling
+        check takes (steps.freeze)."""
+        from .steps import freeze
+        return freeze(self._plan, material)
 
     def refine_at(self, vals: dict) -> bool:
         """Re-freeze the step plan at these values if they need finer start steps than the

@@ -10,8 +10,9 @@ scene does not ask for (release off, zero-length keep) are dropped.
 
 Outputs: every output.dt from each phase start, and each phase end (so an output.dt that
 does not divide a phase is honoured exactly, with one shorter interval at the phase end).
-Steps: each output interval is cut into equal steps no longer than integrator.dt, so the
-step is capped at the output interval; the plan records where it capped or shortened it.
+Steps (rheobatch.steps): each output interval is cut into equal steps no longer than
+integrator.dt, so the step is capped at the output interval; the plan records where it capped
+or shortened it.
 """
 from __future__ import annotations
 
@@ -20,38 +21,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import steps
 from .errors import InputError
 from .models import Material
-
-NEVER = 2**62
-RAMP_LEVELS = 6
-FINE_PER_RETARDATION = 8  # fine start steps <= c1/E / 8
-FINE_RETARDATIONS = 6  # ... for 6 c1/E after each phase start (the lag has decayed to 0.25 %)
-
-
-@dataclass(frozen=True, eq=False)
-class Segment:
-    """A run of equal steps within one phase (the kernels' unit of work)."""
-
-    name: str  # the phase's name
-    t0: float  # [s] start
-    duration: float  # [s]
-    free: np.ndarray  # free DOF ids (sorted)
-    vc: np.ndarray  # (ndof,) prescribed velocity of constrained DOFs [m/s]
-    gc0: np.ndarray  # (ndof,) prescribed position of constrained DOFs at t0 [m]
-    n_steps: int
-    rec: int  # record after step n when (n + 1 + rec_off) % rec == 0
-    rec_off: int = 0
-    cont: bool = False  # continues the previous segment of the same phase
-    free_id: int = 0  # index of the free set (plan.free_sets)
-
-    @property
-    def dt(self) -> float:
-        return self.duration / self.n_steps
-
-    @property
-    def n_out(self) -> int:
-        return (self.n_steps + self.rec_off) // self.rec - self.rec_off // self.rec
 
 
 @dataclass(frozen=True, eq=False)
@@ -107,32 +79,16 @@ class RunPlan:
         return self.scene.boundary.key()
 
     def steps_for(self, material: Material) -> tuple:
-        """The step plan (segments) for one material: the frozen plan if set, else graded
-        phase starts from this material's Voigt retardation times (with inertia)."""
-        if self.frozen_steps is not None:
-            return self.frozen_steps
-        if self.tolerance is not None and self.method in ("semi-implicit", "quasi-static"):
-            fine_step, fine_time = auto_grading(material, self.effects, self.inertia, self.tolerance)
-            if self.inertia:
-                return tuple(ramped(list(self.base), RAMP_LEVELS, fine_step, fine_time))
-            return tuple(fine_start(list(self.base), fine_step, fine_time))
-        if not self.inertia or self.method not in ("semi-implicit",):
-            return self.base
-        fine_step, fine_time = start_grading(material, self.effects)
-        return tuple(ramped(list(self.base), RAMP_LEVELS, fine_step, fine_time))
+        """The step plan (segments) for one material (steps.for_material)."""
+        return steps.for_material(self, material)
 
     def error_estimate(self, material: Material) -> float | None:
-        """dt = "auto": the relative force error the step rule predicts (validated against the
-        reference integrator on the paper cases and 20 bias-grid points, tests/test_auto_dt.py)."""
-        if self.tolerance is None:
-            return None
-        return predicted_error(material, self.effects, self.inertia, self)
+        """dt = "auto": the relative force error the step rule predicts (steps.error_estimate)."""
+        return steps.error_estimate(self, material)
 
     def freeze(self, material: Material) -> RunPlan:
-        """The same plan with the step plan of `material` used for every material, so a
-        forward map over parameters is smooth (model updating)."""
-        from dataclasses import replace
-        return replace(self, frozen_steps=self.steps_for(material), cache={})
+        """This plan with the checked step plan of `material` for every material (steps.freeze)."""
+        return steps.freeze(self, material)
 
     def phase_of_times(self) -> np.ndarray:
         """Index of the phase each record time belongs to (t = 0 belongs to the first)."""
@@ -140,190 +96,6 @@ class RunPlan:
         for i, p in enumerate(self.phases):
             idx[self.times > p.t0 + 1e-12 * max(1.0, p.t0)] = i
         return idx
-
-
-# The step rule of dt = "auto" (tolerance tau).  Measured against Radau (README, "Accuracy as
-# an input"): with inertia, the error after a phase start is the first-order momentum lag,
-# about LAG_ERROR / N for fine steps of c1/E / N; quasi-static, the error is that of the
-# exponential Voigt recovery, about RECOVERY_ERROR (h E / c1)^2 for a step h; a body that is
-# not proportional (regions) adds about SPLIT_ERROR (alpha h)^2 on the coarse steps.
-LAG_ERROR = 2.5e-4
-RECOVERY_ERROR = 8e-4
-SPLIT_ERROR = 3e-4
-COARSE_ERROR = 6e-5  # with inertia, a uniform body's coarse steps: about COARSE_ERROR (alpha h)^2
-SAFETY = 2.0
-
-
-def auto_grading(material: Material, effects, inertia: bool, tol: float) -> tuple[float, float]:
-    """(fine_step, fine_time) [s] of the start of every phase for a tolerance."""
-    taus = material.retardation_times(effects)
-    if not taus:
-        return math.inf, 0.0
-    if inertia:
-        # FINE_PER_RETARDATION at the default tolerance and below (the paper cases' estimates
-        # then sit within 1e-5 %); a looser tolerance buys coarser start steps
-        n = max(4, math.ceil(SAFETY * LAG_ERROR / tol), min(FINE_PER_RETARDATION, math.ceil(8e-4 / tol)))
-    else:
-        n = max(2, math.ceil(math.sqrt(SAFETY * RECOVERY_ERROR / tol)))
-    return min(taus) / n, auto_fine_retardations(tol) * max(taus)
-
-
-def auto_fine_retardations(tol: float) -> int:
-    """How many Voigt retardation times the fine start steps last with dt = "auto": the lag
-    they resolve decays as exp(-t E / c1), and what is left of it when the coarse steps take
-    over is what those steps get wrong (measured: 10 c1/E puts the paper cases' estimates
-    within 1e-5 %, where 6 left case 1's c1 at 1.8e-4 %); one more per factor e below 1e-4,
-    one fewer per factor e above."""
-    return max(4, 10 + math.ceil(math.log(1e-4 / tol)))
-
-
-def auto_step(material: Material, effects, tol: float, out_dt: float, inertia: bool = True) -> float:
-    """The coarse step [s] of dt = "auto": the output interval, shortened where the body's
-    relaxation needs it (with inertia, or a body that is not proportional)."""
-    if material.uniform:
-        rate = _fastest_rate(material, effects, voigt=False)
-        if not inertia or rate == 0:
-            return out_dt
-        return min(out_dt, math.sqrt(tol / (SAFETY * COARSE_ERROR)) / rate)
-    rate = _fastest_rate(material, effects)
-    if rate == 0:
-        return out_dt
-    return min(out_dt, math.sqrt(tol / (SAFETY * SPLIT_ERROR)) / rate)
-
-
-def _fastest_rate(material: Material, effects, voigt: bool = True) -> float:
-    """The fastest relaxation (E / (c1 + c2)) or, with voigt, Voigt recovery (E / c1) rate of
-    any branch [1/s]."""
-    rates = [0.0]
-    for r in material.regions:
-        for b in r.branches:
-            k, k1, k2 = b.moduli(effects)
-            if math.isfinite(k2) and k > 0:
-                rates.append(k / (k1 + k2))
-            if voigt and k > 0 and k1 > 0:
-                rates.append(k / k1)
-    return max(rates)
-
-
-def predicted_error(material: Material, effects, inertia: bool, plan) -> float:
-    taus = material.retardation_times(effects)
-    segs = plan.steps_for(material)
-    h = max(s.dt for s in segs)
-    fine = min(s.dt for s in segs if s.n_steps > 1) if any(s.n_steps > 1 for s in segs) else h
-    err = 0.0
-    if taus:
-        ratio = fine / min(taus)
-        err += LAG_ERROR * ratio if inertia else RECOVERY_ERROR * ratio**2
-    if not material.uniform:
-        err += SPLIT_ERROR * (_fastest_rate(material, effects) * h) ** 2
-    elif inertia:
-        err += COARSE_ERROR * (_fastest_rate(material, effects, voigt=False) * h) ** 2
-    return float(err)
-
-
-# The step rule alone does not hold everywhere: a quasi-static body that is not proportional
-# (regions) has a recovery error whose coefficient spans 4e-5 to 2e-2 on three two-layer
-# bodies, and with inertia a soft, lightly damped body rings after the release (periods of
-# about 2 s on the bias grid), which the first-order momentum step damps: 4.6e-3 at the rule's
-# steps on one bias-grid point.  So every dt = "auto" run checks itself by step doubling: the
-# rule's plan, then halved steps until the change is within the tolerance.
-MAX_DOUBLINGS = 8
-
-
-def needs_doubling(plan, material: Material) -> bool:
-    """dt = "auto" runs, checked by step doubling (not frozen plans: a fit's forward map must
-    keep one step plan)."""
-    return plan.tolerance is not None and plan.frozen_steps is None and plan.method in ("semi-implicit",
-                                                                                         "quasi-static")
-
-
-def doubling_order(plan) -> int:
-    """Convergence order the step-doubling estimate assumes: 2 quasi-static (measured on two-layer
-    bodies), 1 with inertia (the momentum step; measured on the bias grid)."""
-    return 1 if plan.inertia else 2
-
-
-def halved(segs) -> tuple:
-    """The same step plan with every step halved (records at the same times)."""
-    from dataclasses import replace
-    return tuple(replace(s, n_steps=2 * s.n_steps, rec=s.rec if s.rec >= NEVER else 2 * s.rec,
-                         rec_off=2 * s.rec_off) for s in segs)
-
-
-def fine_start(segs: list[Segment], fine_step: float, fine_time: float) -> list[Segment]:
-    """Quasi-static phases start with steps h/q <= fine_step for fine_time (no graded levels:
-    without inertia there is no transient to absorb), then continue at h."""
-    if not math.isfinite(fine_step):
-        return segs
-    out = []
-    for p in segs:
-        h = p.dt
-        j = 0
-        while h / 2**j > fine_step * (1 + 1e-12) and j < 20:
-            j += 1
-        if p.cont or j == 0:
-            out.append(p)
-            continue
-        q = 2**j
-        n_full = max(1, min(p.n_steps, int(math.ceil(fine_time / h - 1e-9))))
-        out.append(Segment(p.name, p.t0, n_full * h, p.free, p.vc, p.gc0, n_full * q, p.rec * q, 0, False, p.free_id))
-        if p.n_steps > n_full:
-            t = p.t0 + n_full * h
-            out.append(Segment(p.name, t, p.duration - n_full * h, p.free, p.vc, p.gc0 + p.vc * (t - p.t0),
-                               p.n_steps - n_full, p.rec, n_full, True, p.free_id))
-    return out
-
-
-def start_grading(material: Material, effects) -> tuple[float, float]:
-    """(fine_step, fine_time) [s] of the graded phase start: resolve the body's shortest Voigt
-    retardation time c1/E, cover its longest."""
-    taus = material.retardation_times(effects)
-    if not taus:
-        return math.inf, 0.0
-    return min(taus) / FINE_PER_RETARDATION, FINE_RETARDATIONS * max(taus)
-
-
-def ramped(segs: list[Segment], levels: int, fine_step: float = math.inf, fine_time: float = 0.0) -> list[Segment]:
-    """Graded start of every phase: steps h/2^m, h/2^m, h/2^(m-1), ..., h/(2 q), then steps
-    h/q until the first step end at or after fine_time from the phase start, where q is the
-    smallest power of two (<= 2^m) with h/q <= fine_step (q = 1: grade up to h/2 only).
-
-    With inertia a jump of the prescribed velocity is absorbed by the body within the
-    viscous-inertial time 1/c (milliseconds here); a single implicit step of length h spreads
-    that momentum over h and spoils the first recorded force, so the steps grow
-    geometrically from h/2^m.  The body is then left lagging the quasi-static motion by
-    about V/c, and the lag decays over the Voigt retardation time c1/E (0.6 s in the paper
-    cases): the first-order momentum step needs steps well below c1/E while it lasts, hence
-    the fine segment.  Only a phase's first segment is graded."""
-    if levels <= 0:
-        return segs
-    out = []
-    for p in segs:
-        if p.cont:
-            out.append(p)
-            continue
-        h = p.dt
-        j = 0
-        while j < levels and h / 2**j > fine_step * (1 + 1e-12):
-            j += 1
-        fine_div = 2**j
-        lengths = [h / 2**levels] + [h / 2**k for k in range(levels, j, -1)]
-        t = p.t0
-        for i, L in enumerate(lengths):
-            rec = 1 if (j == 0 and i == len(lengths) - 1 and p.rec == 1) else NEVER
-            out.append(Segment(p.name, t, L, p.free, p.vc, p.gc0 + p.vc * (t - p.t0), 1, rec, 0, i > 0, p.free_id))
-            t += L
-        n_full = 1
-        if j > 0:
-            n_full = max(1, min(p.n_steps, int(math.ceil(fine_time / h - 1e-9))))
-            hf = h / fine_div
-            out.append(Segment(p.name, t, n_full * h - hf, p.free, p.vc, p.gc0 + p.vc * (t - p.t0),
-                               n_full * fine_div - 1, p.rec * fine_div, 1, True, p.free_id))
-            t = p.t0 + n_full * h
-        if p.n_steps > n_full:
-            out.append(Segment(p.name, t, p.duration - n_full * h, p.free, p.vc, p.gc0 + p.vc * (t - p.t0),
-                               p.n_steps - n_full, p.rec, n_full, True, p.free_id))
-    return out
 
 
 # ------------------------------------------------------------------ DOF sets
@@ -395,15 +167,7 @@ def resolve_method(scene, method: str | None = None) -> tuple[str, bool, list[st
 def prepare(scene, method: str | None = None, dt: float | None = None) -> RunPlan:
     """The run plan of a scene (method and dt [s] override the scene's integrator)."""
     method, inertia, notes = resolve_method(scene, method)
-    dt = scene.integrator.dt if dt is None else dt
-    tolerance = None
-    if dt == "auto":
-        # the coarse step is the output interval (shorter for bodies that are not
-        # proportional); the accuracy comes from the fine start steps (auto_grading)
-        tolerance = scene.integrator.tolerance
-        dt = auto_step(scene.material, scene.effects, tolerance, scene.output.dt, inertia)
-        if method in ("explicit", "reference", "closed-form"):
-            dt = scene.output.dt
+    dt, tolerance = steps.requested_step(scene, method, inertia, scene.integrator.dt if dt is None else dt)
     dt = float(dt)
     if not (dt > 0 and math.isfinite(dt)):
         raise InputError("integrator.dt", f"must be > 0 (got {dt!r})")
@@ -442,37 +206,15 @@ def prepare(scene, method: str | None = None, dt: float | None = None) -> RunPla
     if scene.effects.release:
         add("release", t, pr.t_release, 1, 0.0, 0.0)
 
-    base = []
-    capped = shortened = uneven = False
-    for p in specs:
-        rel = p.out_times
-        intervals = np.diff(np.concatenate([[0.0], rel]))
-        even = np.allclose(intervals, out_dt, rtol=1e-9, atol=0)
-        uneven |= not even
-        n_main = len(rel) if even else len(rel) - 1
-        parts = [(len(rel), p.duration / len(rel), p.duration)] if even else \
-            [(n_main, out_dt, n_main * out_dt), (1, p.duration - n_main * out_dt, p.duration - n_main * out_dt)]
-        free = free_sets[p.free_id]
-        t0 = p.t0
-        for n_int, length, span in parts:
-            if n_int == 0:
-                continue
-            sub = max(1, int(math.ceil(length / dt * (1 - 1e-12))))
-            if dt > length * (1 + 1e-12):
-                capped = True
-            elif abs(length / sub - dt) > 1e-9 * dt:
-                shortened = True
-            base.append(Segment(p.name, t0, span, free, p.vc, p.gc0 + p.vc * (t0 - p.t0), n_int * sub, sub, 0,
-                                t0 > p.t0, p.free_id))
-            t0 += span
+    base, capped, shortened, uneven = steps.base_segments(specs, free_sets, dt, out_dt)
     if method in ("semi-implicit", "quasi-static", "explicit") and tolerance is None:
         if capped:
             notes.append(f"step capped: integrator.dt = {dt:g} s exceeds an output interval; steps end on every "
                          f"output time, so the step is the output interval there")
         if shortened:
-            steps = sorted({float(f"{s.dt:.6g}") for s in base})
+            sizes = sorted({float(f"{s.dt:.6g}") for s in base})
             notes.append(f"step shortened: integrator.dt = {dt:g} s does not divide the output intervals; "
-                         f"steps of {', '.join(f'{x:g}' for x in steps)} s")
+                         f"steps of {', '.join(f'{x:g}' for x in sizes)} s")
     if uneven:
         notes.append(f"output: output.dt = {out_dt:g} s does not divide every phase; each phase end is recorded "
                      "too (a shorter last interval)")
@@ -485,13 +227,3 @@ def prepare(scene, method: str | None = None, dt: float | None = None) -> RunPla
     return RunPlan(scene=scene, method=method, inertia=inertia, free_sets=free_sets, phases=tuple(specs),
                    base=tuple(base), times=times, record_dofs=scene.support_dofs, plate_dofs=pd,
                    dt_requested=dt, notes=tuple(notes), tolerance=tolerance)
-
-
-def record_times(segs) -> np.ndarray:
-    """Record times [s] of a segment list, computed from the counts (for checking kernels)."""
-    t = [0.0]
-    for q in segs:
-        n = np.arange(1, q.n_steps + 1)
-        hit = (n + q.rec_off) % q.rec == 0
-        t.extend(q.t0 + n[hit] * q.dt)
-    return np.array(t)

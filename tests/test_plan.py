@@ -5,40 +5,10 @@ import numpy as np
 import pytest
 
 import rheobatch as rb
-from rheobatch import plan
+from rheobatch import plan, steps
 from rheobatch.errors import InputError
 
 from .conftest import small_scene
-
-
-@pytest.mark.parametrize("fine_step,fine_time", [(np.inf, 0.0), (0.07, 3.75), (1e-3, 0.05), (0.07, 1e4)])
-@pytest.mark.parametrize("dt", [0.5, 0.1])
-def test_graded_start_covers_phases_and_keeps_records(dt, fine_step, fine_time):
-    sc = rb.preset("paper-case-1").replace(integrator={"dt": dt})
-    p = plan.prepare(sc)
-    pl = plan.ramped(list(p.base), 6, fine_step, fine_time)
-    for ph in p.phases:
-        parts = [q for q in pl if q.name == ph.name]
-        main = [q for q in p.base if q.name == ph.name][0]
-        assert sum(q.duration for q in parts) == pytest.approx(ph.duration, rel=1e-12)
-        assert sum(q.n_out for q in parts) == len(ph.out_times)
-        assert parts[0].dt == pytest.approx(main.dt / 64)
-        # steps never shrink after the first two and never exceed the phase step
-        dts = [q.dt for q in parts]
-        assert all(b >= a * (1 - 1e-12) for a, b in zip(dts[1:], dts[2:])) and max(dts) <= main.dt * (1 + 1e-12)
-        fine = [q for q in parts if q.n_steps > 1 and q.dt < main.dt * (1 - 1e-12)]
-        if fine_step < main.dt:
-            assert len(fine) == 1 and fine[0].dt <= max(fine_step, main.dt / 64) * (1 + 1e-12)
-            assert fine[0].t0 + fine[0].duration >= min(ph.t0 + fine_time, ph.t0 + ph.duration) - 1e-9
-    np.testing.assert_allclose(plan.record_times(pl), p.times, rtol=0, atol=1e-9)
-
-
-def test_start_grading_follows_the_voigt_retardation_time():
-    sc = rb.preset("paper-case-1")
-    step, span = plan.start_grading(sc.material, sc.effects)
-    assert step == pytest.approx(5.0 / 8.0 / 8) and span == pytest.approx(6 * 5.0 / 8.0)
-    maxwell = sc.replace(effects={"voigt_viscosity": False})
-    assert plan.start_grading(maxwell.material, maxwell.effects) == (np.inf, 0.0)
 
 
 def test_output_interval_that_does_not_divide_a_phase_is_honoured_and_said():
@@ -48,7 +18,7 @@ def test_output_interval_that_does_not_divide_a_phase_is_honoured_and_said():
     # every 0.7 s from the phase start, then the phase end (80 s = 114 x 0.7 s + 0.2 s)
     np.testing.assert_allclose(push.out_times[:3], [0.7, 1.4, 2.1])
     assert push.out_times[-1] == 80.0 and push.out_times[-2] == pytest.approx(114 * 0.7)
-    np.testing.assert_allclose(plan.record_times(p.base), p.times, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(steps.record_times(p.base), p.times, rtol=0, atol=1e-9)
     assert any(n.startswith("output: output.dt = 0.7 s does not divide every phase") for n in p.notes)
     assert any(n.startswith("step shortened: integrator.dt = 0.3 s does not divide") for n in p.notes)
     res = rb.simulate(sc)

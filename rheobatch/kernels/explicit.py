@@ -6,7 +6,7 @@ import numpy as np
 
 from .._jit import njit
 from .implicit import _initial, _segment_free
-from .passes import _constrained_velocity, _inst_force, _mask_constrained, _record, _update
+from .passes import _constrained_velocity, _inst_force, _is_record, _mask_constrained, _record, _update
 
 
 @njit
@@ -41,7 +41,7 @@ def _run(geo, mdl, steps, mass, st, rec, w):
             step += 1
             if bad:
                 return -step
-            if (n + 1 + steps.rec_off[s]) % steps.rec[s] == 0:
+            if _is_record(n, steps.rec[s], steps.rec_off[s]):
                 _inst_force(geo, coef, mdl.region, mdl.slot, w.th, w.ep, st.thD, st.epD, w.rth, w.rep, w.rth, w.rep,
                             0.0, w.F, w.smu)
                 _record(io, t + tau, w.F, rec, u)

@@ -27,6 +27,7 @@ from .passes import (
     _copy,
     _copy2,
     _inst_force,
+    _is_record,
     _mask_constrained,
     _mean_force,
     _record,
@@ -100,7 +101,7 @@ def _end(geo, mdl, steps, s, n, extrap, st, rec, w, io, t0, dt_prev):
     for k in range(u.shape[0]):
         u[k] += dt * w.vnew[k]
         v[k] = w.vnew[k]
-    if (n + 1 + steps.rec_off[s]) % steps.rec[s] == 0:
+    if _is_record(n, steps.rec[s], steps.rec_off[s]):
         wx = dt / (dt + dt_prev) if (extrap and (n > 0 or steps.cont[s])) else 0.0
         _inst_force(geo, coef, mdl.region, mdl.slot, w.th, w.ep, st.thD, st.epD, w.rth, w.rep, w.rth_p, w.rep_p,
                     wx, w.F, w.smu)

@@ -25,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 
 from .._jit import njit, njit_inline, njit_reduce
-from .passes import _copy
+from .passes import _copy, _is_record
 from .types import A1, A2, CR, ETA, KAP, OMX, ModalBasis, ModalRecord, ModalState, ModalSteps  # noqa: F401
 
 
@@ -192,7 +192,7 @@ def _run_modal(basis, steps, slot, rho, extrap, st, rec):
                 uT[i] += dt * vTn[i]
                 vT[i] = vTn[i]
             dt_prev_next = dt
-            if (n + 1 + steps.rec_off[ph]) % steps.rec[ph] == 0:
+            if _is_record(n, steps.rec[ph], steps.rec_off[ph]):
                 w = dt / (dt + dt_prev) if (extrap and (n > 0 or steps.cont[ph])) else 0.0
                 rec.t_out[io] = t + tau
                 for j in range(nI):

@@ -14,7 +14,11 @@ import numpy as np
 
 from .._jit import njit, njit_inline
 from ..models.exact import N_COEF
+from ..steps import is_record
 from .element import _grad_local, _scatter
+
+# the record rule of rheobatch.steps, compiled for the time loops (one definition of it)
+_is_record = njit_inline(is_record)
 
 A1, A2, OMX, CR, KAP, ETA = range(N_COEF)
 

@@ -8,6 +8,7 @@ import numpy as np
 from ..kernels.types import Geometry, Model, Record, State, Steps
 from ..mesh import worst_volume_ratio
 from ..models import Material
+from ..steps import record_arrays
 from .base import SetStats
 
 
@@ -60,8 +61,9 @@ def steps_arrays(plan, segs) -> Steps:
     eff = plan.effects
     omega = eff.omega if eff.constraints == "lagrange" else 0.0
     free_ptr = np.cumsum([0] + [len(f) for f in plan.free_sets]).astype(np.int64)
+    rec, rec_off = record_arrays(segs)
     return Steps(n_steps=np.array([s.n_steps for s in segs], np.int64), dt=np.array([s.dt for s in segs]),
-                 rec=np.array([s.rec for s in segs], np.int64), rec_off=np.array([s.rec_off for s in segs], np.int64),
+                 rec=rec, rec_off=rec_off,
                  cont=np.array([s.cont for s in segs], np.bool_), free_id=np.array([s.free_id for s in segs], np.int64),
                  omega=np.full(len(segs), omega), free_ptr=free_ptr,
                  free=np.concatenate(plan.free_sets).astype(np.int64),

@@ -66,14 +66,13 @@ def applies(plan, materials) -> str | None:
     return None
 
 
-def run_set(plan0, material: Material, out: SetOutput, dt_crit: float | None = None) -> SetStats:
+def run_set(plan, material: Material, out: SetOutput, dt_crit: float | None = None) -> SetStats:
     """One material (see solvers.base); dt_crit [s] overrides the computed critical step."""
-    from ..plan import prepare
-    it = plan0.scene.integrator
-    dtc = critical_step(plan0, material) if dt_crit is None else dt_crit
-    dt = min(plan0.dt_requested, SAFETY * dtc)
-    plan = prepare(plan0.scene, "explicit", dt)
-    segs = plan.base
+    from ..steps import base_segments
+    it = plan.scene.integrator
+    dtc = critical_step(plan, material) if dt_crit is None else dt_crit
+    dt = min(plan.dt_requested, SAFETY * dtc)
+    segs = base_segments(plan.phases, plan.free_sets, dt, plan.scene.output.dt)[0]
     steps = sum(s.n_steps for s in segs)
     if steps > it.max_steps:
         raise SimulationError(

@@ -21,6 +21,7 @@ from .._cache import one_blas_thread
 from ..errors import SimulationError
 from ..kernels.types import ModalBasis, ModalRecord, ModalState, ModalSteps
 from ..models import Material, lame
+from ..steps import record_arrays
 from . import common, modal_numpy
 from .base import SetOutput, SetStats
 
@@ -227,9 +228,9 @@ def steps_arrays(plan, segs, c: np.ndarray, b: Basis, slot: np.ndarray, rho: flo
         sidx.append(seen[key])
     eff = plan.effects
     omega = eff.omega if eff.constraints == "lagrange" else 0.0
+    rec, rec_off = record_arrays(segs)
     return ModalSteps(n_steps=np.array([s.n_steps for s in segs], np.int64), dt=np.array([s.dt for s in segs]),
-                      rec=np.array([s.rec for s in segs], np.int64),
-                      rec_off=np.array([s.rec_off for s in segs], np.int64),
+                      rec=rec, rec_off=rec_off,
                       cont=np.array([s.cont for s in segs], np.bool_), tfree=tfree,
                       Sidx=np.array(sidx, np.int64), omega=np.full(len(segs), omega), c=c, Sinv=np.stack(S),
                       vcT=np.stack([s.vc[b.T] for s in segs]), gcT=np.stack([s.gc0[b.T] for s in segs]))

@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import config
+from ..steps import is_record
 from ..kernels.types import A1, A2, CR, ETA, KAP, OMX
 
 
@@ -133,7 +134,7 @@ def run_modal(basis, steps, slot, rho: float, extrap: bool, st, rec) -> int:
         live, a1s, a2, kaps, etas = _branches(steps.c[ph], slot)
         mdt = rho / dt
         dinv = 1.0 / (mdt + a2 * basis.lam)
-        rec_at = (np.arange(1, n_steps + 1) + steps.rec_off[ph]) % steps.rec[ph] == 0
+        rec_at = is_record(np.arange(n_steps), steps.rec[ph], steps.rec_off[ph])
         if steps.tfree[ph]:
             snaps, state = _free(basis, steps, ph, live, a1s, a2, mdt, dinv, state, rec_at, rho)
         else:
