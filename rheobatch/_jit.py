@@ -17,5 +17,3 @@ njit_reduce = numba.njit(**{**JIT_OPTIONS, "fastmath": {"reassoc", "contract"}})
 # Small per-element helpers are inlined at the numba-IR level: called from the
 # element loops as separate functions they cost several times their own work.
 njit_inline = numba.njit(inline="always", **JIT_OPTIONS)
-njit_parallel = numba.njit(parallel=True, **JIT_OPTIONS)
-prange = numba.prange

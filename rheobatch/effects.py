@@ -3,7 +3,7 @@ matrix or velocity state without inertia, no internal variables without plastic 
 release steps without release."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 
 @dataclass(frozen=True)
@@ -16,6 +16,5 @@ class Effects:
     omega: float = 0.0  # [rad/s] Eq. 2 stabilisation, lagrange only
 
     def as_dict(self) -> dict:
-        return dict(inertia=self.inertia, voigt_viscosity=self.voigt_viscosity,
-                    plastic_flow=self.plastic_flow, release=self.release,
-                    constraints=self.constraints, omega=self.omega)
+        """Every effect by name, in field order (a new effect is a new field, nothing else)."""
+        return asdict(self)

@@ -17,11 +17,12 @@ or shortened it.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from . import steps
+from .effects import Effects
 from .errors import InputError
 from .models import Material
 
@@ -46,7 +47,7 @@ class RunPlan:
 
     scene: object  # rheobatch.scene.Scene
     method: str  # closed-form | semi-implicit | quasi-static | explicit | reference
-    inertia: bool
+    effects: Effects  # the effects that run: the scene's, without inertia where the method has none
     free_sets: tuple  # distinct free-DOF arrays
     phases: tuple  # PhaseSpec
     base: tuple  # Segment: the phases cut at output intervals (no graded start)
@@ -57,7 +58,6 @@ class RunPlan:
     notes: tuple = ()  # what the plan changed (dropped effects, capped steps): one line each
     frozen_steps: tuple | None = None  # a step plan shared by every material (fit), else per material
     tolerance: float | None = None  # dt = "auto": the relative force error the steps aim at
-    cache: dict = field(default_factory=dict, repr=False)
 
     @property
     def mesh(self):
@@ -65,9 +65,9 @@ class RunPlan:
         return self.scene.mesh
 
     @property
-    def effects(self):
-        """The effects the scene simulates (inertia, dashpots, constraints)."""
-        return self.scene.effects
+    def inertia(self) -> bool:
+        """Whether the run simulates inertia (effects.inertia)."""
+        return self.effects.inertia
 
     @property
     def elem_region(self) -> np.ndarray:
@@ -125,9 +125,10 @@ def plate_dofs(scene) -> np.ndarray:
 
 
 # ------------------------------------------------------------------ method
-def resolve_method(scene, method: str | None = None) -> tuple[str, bool, list[str]]:
-    """(method, inertia, notes): the integrator that runs, whether it simulates inertia, and
-    what that changed about the scene."""
+def resolve_method(scene, method: str | None = None) -> tuple[str, Effects, list[str]]:
+    """(method, effects, notes): the integrator that runs, the effects it simulates (the
+    scene's, without inertia where the method has none: RunPlan.effects), and what that
+    changed about the scene."""
     from .scene import METHODS
     method = method or scene.integrator.method
     if method not in METHODS:
@@ -160,13 +161,14 @@ def resolve_method(scene, method: str | None = None) -> tuple[str, bool, list[st
             raise InputError("integrator.method", "closed-form needs effects.constraints = 'exact'")
     if method == "reference" and eff.constraints != "exact":
         raise InputError("integrator.method", "reference supports effects.constraints = 'exact' only")
-    return method, inertia, notes
+    return method, replace(eff, inertia=inertia), notes
 
 
 # ------------------------------------------------------------------ the plan
 def prepare(scene, method: str | None = None, dt: float | None = None) -> RunPlan:
     """The run plan of a scene (method and dt [s] override the scene's integrator)."""
-    method, inertia, notes = resolve_method(scene, method)
+    method, effects, notes = resolve_method(scene, method)
+    inertia = effects.inertia
     dt, tolerance = steps.requested_step(scene, method, inertia, scene.integrator.dt if dt is None else dt)
     dt = float(dt)
     if not (dt > 0 and math.isfinite(dt)):
@@ -203,7 +205,7 @@ def prepare(scene, method: str | None = None, dt: float | None = None) -> RunPla
     if pr.t_keep > 0:
         add("keep", t, pr.t_keep, 0, 0.0, b.direction * pr.depth)
         t += pr.t_keep
-    if scene.effects.release:
+    if effects.release:
         add("release", t, pr.t_release, 1, 0.0, 0.0)
 
     base, capped, shortened, uneven = steps.base_segments(specs, free_sets, dt, out_dt)
@@ -224,6 +226,6 @@ def prepare(scene, method: str | None = None, dt: float | None = None) -> RunPla
                      "(the output interval" + ("" if scene.material.uniform else ", shortened for the regions") +
                      "), fine steps after each phase start, then all steps halved until a step doubling shows "
                      "the tolerance is met")
-    return RunPlan(scene=scene, method=method, inertia=inertia, free_sets=free_sets, phases=tuple(specs),
+    return RunPlan(scene=scene, method=method, effects=effects, free_sets=free_sets, phases=tuple(specs),
                    base=tuple(base), times=times, record_dofs=scene.support_dofs, plate_dofs=pd,
                    dt_requested=dt, notes=tuple(notes), tolerance=tolerance)

@@ -121,11 +121,10 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
                             f"{g['doublings']} step doublings, above integrator.tolerance {g['tolerance']:g}")
     d = m.dim
     u_final = disp[:, rows[-1]].reshape(B, -1, d) if rows[-1] >= 0 else np.zeros((B, m.n_nodes, d))
-    effects = dict(sc.effects.as_dict(), inertia=plan.inertia)
     return BatchResult(
         times=plan.times, bottom_nodes=sc.boundary.support, forces=forces.reshape(B, nt, -1, d), u_final=u_final,
         displacements=disp.reshape(B, nt, -1, d) if store_u else None, method=method,
-        solver=stats[0].label or solver.NAME, effects=effects, wall_time=time.perf_counter() - t0, ok=ok,
+        solver=stats[0].label or solver.NAME, effects=plan.effects.as_dict(), wall_time=time.perf_counter() - t0, ok=ok,
         errors=errors, steps=[st.steps for st in stats], dt=[st.dt for st in stats],
         phases=[dict(name=p.name, t0=p.t0, duration=p.duration, n_out=len(p.out_times)) for p in plan.phases],
         notes=list(plan.notes), warnings=warnings, axis=sc.boundary.axis,

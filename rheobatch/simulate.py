@@ -12,19 +12,6 @@ from __future__ import annotations
 LOOPS = ("auto", "numba", "numpy")
 
 
-def resolve_method(scene, method: str | None = None):
-    """(scene with the effects that will run, method)."""
-    from dataclasses import replace
-
-    from .plan import resolve_method as _resolve
-    m, inertia, _ = _resolve(scene, method)
-    if inertia != scene.effects.inertia:
-        raw = {sec: dict(v) for sec, v in scene.raw.items()}
-        raw["effects"]["inertia"] = inertia
-        scene = replace(scene, raw=raw, effects=replace(scene.effects, inertia=inertia))
-    return scene, m
-
-
 def simulate(scene, method: str | None = None, dt: float | None = None, loop: str = "auto"):
     """One forward run -> SimResult (method and dt [s] override the scene's integrator).
 

@@ -52,8 +52,9 @@ from .errors import (
     SimulationError,
 )
 from .identify import PARAMS, Settings, checks, identify
+from .plan import resolve_method
 from .scene import from_dict, read_toml, with_preset
-from .simulate import resolve_method, simulate
+from .simulate import simulate
 
 ALIASES = {"E": "material.E", "c1": "material.c1", "c2": "material.c2", "poisson": "material.poisson",
            "gamma": "material.poisson", "density": "material.density", "depth": "protocol.depth",
@@ -468,8 +469,10 @@ def _run_chunk(spec: Spec, k: int) -> pd.DataFrame:
         d = point_scene_dict(spec, spec.points[i])
         try:
             sc = from_dict(d)
-            sc, method = resolve_method(sc)
-            entries.append([i, sc.to_dict(), sc, method, None])
+            method, effects, _ = resolve_method(sc)
+            ran = sc.to_dict()
+            ran["effects"]["inertia"] = effects.inertia  # the effects that run (plan.RunPlan.effects)
+            entries.append([i, ran, sc, method, None])
         except InputError as e:
             entries.append([i, d, None, None, str(e)])
     sims: dict[int, tuple] = {}

@@ -40,12 +40,10 @@ def _modal():
 
 def _element():
     from rheobatch import kernels
-    from rheobatch.mesh import STRAIN_I, STRAIN_J, box3d
+    from rheobatch.mesh import box3d
     m = box3d(2, 2, 2, 0.01, 0.01, 0.01)
-    kernels.element_strain(np.zeros(m.n_dof), m.conn, m.grads, STRAIN_I[3], STRAIN_J[3])
-    ns = STRAIN_I[3].shape[0]
-    kernels.element_force(m.conn, m.grads, m.vol, STRAIN_I[3], STRAIN_J[3], np.zeros(m.n_elem),
-                          np.zeros((m.n_elem, ns)), m.n_dof)
+    kernels.element_strain(np.zeros(m.n_dof), m.conn, m.grads)
+    kernels.element_force(m.conn, m.grads, m.vol, np.zeros(m.n_elem), np.zeros((m.n_elem, m.n_strain)), m.n_dof)
 
 
 def _assembly():

@@ -49,14 +49,14 @@ def test_patch_test_homogeneous_strain(mesh):
     d = mesh.dim
     G = rng.normal(size=(d, d))
     u = (mesh.coords @ G.T).ravel()
-    th, ep = kernels.element_strain(u, mesh.conn, mesh.grads, STRAIN_I[d], STRAIN_J[d])
+    th, ep = kernels.element_strain(u, mesh.conn, mesh.grads)
     S = 0.5 * (G + G.T)
     np.testing.assert_allclose(th, np.trace(G), rtol=0, atol=1e-12)
     np.testing.assert_allclose(ep, np.broadcast_to(S[STRAIN_I[d], STRAIN_J[d]], ep.shape), rtol=0, atol=1e-12)
     # a homogeneous stress gives zero force at every interior node
     s_lam = np.full(mesh.n_elem, 1.3)
     s_mu = np.broadcast_to(S[STRAIN_I[d], STRAIN_J[d]], ep.shape).copy()
-    f = kernels.element_force(mesh.conn, mesh.grads, mesh.vol, STRAIN_I[d], STRAIN_J[d], s_lam, s_mu, mesh.n_dof)
+    f = kernels.element_force(mesh.conn, mesh.grads, mesh.vol, s_lam, s_mu, mesh.n_dof)
     x = mesh.coords
     interior = np.all((x > x.min(0) + 1e-9) & (x < x.max(0) - 1e-9), axis=1)
     if interior.any():
@@ -67,13 +67,13 @@ def test_kernels_match_numpy_reference(mesh):
     rng = np.random.default_rng(1)
     d = mesh.dim
     u = rng.normal(size=mesh.n_dof)
-    th, ep = kernels.element_strain(u, mesh.conn, mesh.grads, STRAIN_I[d], STRAIN_J[d])
+    th, ep = kernels.element_strain(u, mesh.conn, mesh.grads)
     th_r, ep_r = ref_strain(u, mesh.coords, mesh.conn)
     np.testing.assert_allclose(th, th_r, rtol=1e-11, atol=1e-11 * np.abs(th_r).max())
     np.testing.assert_allclose(ep, ep_r, rtol=1e-11, atol=1e-11 * np.abs(ep_r).max())
     s_lam = rng.normal(size=mesh.n_elem)
     s_mu = rng.normal(size=(mesh.n_elem, len(STRAIN_W[d])))
-    f = kernels.element_force(mesh.conn, mesh.grads, mesh.vol, STRAIN_I[d], STRAIN_J[d], s_lam, s_mu, mesh.n_dof)
+    f = kernels.element_force(mesh.conn, mesh.grads, mesh.vol, s_lam, s_mu, mesh.n_dof)
     f_r = ref_force(mesh.coords, mesh.conn, mesh.thickness, s_lam, s_mu)
     np.testing.assert_allclose(f, f_r, rtol=1e-11, atol=1e-12 * np.abs(f_r).max())
 
@@ -83,7 +83,7 @@ def test_zero_net_force_and_rigid_invariance(mesh):
     d = mesh.dim
     s_lam = rng.normal(size=mesh.n_elem)
     s_mu = rng.normal(size=(mesh.n_elem, len(STRAIN_W[d])))
-    f = kernels.element_force(mesh.conn, mesh.grads, mesh.vol, STRAIN_I[d], STRAIN_J[d], s_lam, s_mu, mesh.n_dof)
+    f = kernels.element_force(mesh.conn, mesh.grads, mesh.vol, s_lam, s_mu, mesh.n_dof)
     fn = f.reshape(-1, d)
     scale = np.abs(fn).max()
     np.testing.assert_allclose(fn.sum(axis=0), 0.0, atol=1e-12 * scale)
@@ -98,7 +98,7 @@ def test_zero_net_force_and_rigid_invariance(mesh):
     W = rng.normal(size=(d, d))
     W = W - W.T
     u = (x @ W.T + rng.normal(size=d)).ravel()
-    th, ep = kernels.element_strain(u, mesh.conn, mesh.grads, STRAIN_I[d], STRAIN_J[d])
+    th, ep = kernels.element_strain(u, mesh.conn, mesh.grads)
     assert np.max(np.abs(th)) < 1e-12 and np.max(np.abs(ep)) < 1e-12
 
 
@@ -109,7 +109,7 @@ def test_assembled_operators_energy(mesh):
     u = rng.normal(size=mesh.n_dof)
     lam, mu = 2.7, 1.1
     K = mesh.assemble(lam, mu)
-    th, ep = kernels.element_strain(u, mesh.conn, mesh.grads, STRAIN_I[d], STRAIN_J[d])
+    th, ep = kernels.element_strain(u, mesh.conn, mesh.grads)
     energy = np.sum(mesh.vol * (lam / 2 * th**2 + mu * (ep**2 @ STRAIN_W[d])))
     np.testing.assert_allclose(0.5 * u @ (K @ u), energy, rtol=1e-12)
     assert abs(K - K.T).max() < 1e-12 * abs(K).max()

@@ -1,6 +1,8 @@
 """Run plans: segments cover each phase exactly and end on every output time; output intervals
 that do not divide a phase are honoured; what the plan changes is recorded; boundary sets
 become constrained DOFs."""
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -36,6 +38,17 @@ def test_capped_step_and_dropped_inertia_are_said():
     assert plan.prepare(sc, dt=0.5).notes == ()
     auto = plan.prepare(sc)  # the presets' dt = "auto" says what it chose
     assert auto.tolerance == 1e-4 and auto.notes[0].startswith("step: dt = auto for tolerance 0.0001: coarse steps")
+    assert p.effects == sc.effects and p.effects.inertia
+
+
+@pytest.mark.parametrize("method", ["closed-form", "quasi-static"])
+def test_the_plan_effects_are_the_effects_that_run(method):
+    """One source of truth: an inertia-free method's plan, and its result, say inertia = false."""
+    sc = small_scene()
+    q = plan.prepare(sc, method)
+    assert q.effects == dataclasses.replace(sc.effects, inertia=False) and not q.inertia
+    assert rb.simulate(sc, method).effects == q.effects.as_dict()
+    assert plan.resolve_method(sc, method)[:2] == (method, q.effects)
 
 
 def test_boundary_sets_become_constrained_dofs():

@@ -5,7 +5,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from rheobatch import kernels
-from rheobatch.mesh import STRAIN_I, STRAIN_J, STRAIN_W, box3d, rect2d
+from rheobatch.mesh import STRAIN_W, box3d, rect2d
 from rheobatch.models import step_coefficients
 
 MESHES = {3: box3d(3, 3, 2, 0.01, 0.02, 0.015), 2: rect2d(4, 3, 0.01, 0.02, thickness=0.3)}
@@ -25,7 +25,7 @@ def stresses(draw, dim):
 def test_zero_net_force_and_moment(dim, data):
     m = MESHES[dim]
     sl, sm = data.draw(stresses(dim))
-    f = kernels.element_force(m.conn, m.grads, m.vol, STRAIN_I[dim], STRAIN_J[dim], sl, sm, m.n_dof).reshape(-1, dim)
+    f = kernels.element_force(m.conn, m.grads, m.vol, sl, sm, m.n_dof).reshape(-1, dim)
     scale = max(1.0, np.abs(sl).max(), np.abs(sm).max()) * m.vol.max() * np.abs(m.grads).max() * 10
     np.testing.assert_allclose(f.sum(axis=0), 0.0, atol=1e-12 * scale)
     x = m.coords
@@ -43,7 +43,7 @@ def test_rigid_motion_gives_no_strain(dim, w, shift):
     else:
         W = np.array([[0, -w[0]], [w[0], 0]])
     u = (m.coords @ W.T + shift[:dim]).ravel()
-    th, ep = kernels.element_strain(u, m.conn, m.grads, STRAIN_I[dim], STRAIN_J[dim])
+    th, ep = kernels.element_strain(u, m.conn, m.grads)
     assert np.abs(th).max() < 1e-10 and np.abs(ep).max() < 1e-10
 
 

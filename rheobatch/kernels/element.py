@@ -96,10 +96,10 @@ def _scatter(conn, grads, vol, e, sl, smu, f):
 
 
 @njit
-def _strain(x, conn, grads, sI, sJ, theta, eps):
+def _strain(x, conn, grads, theta, eps):
     """theta = div x and eps = sym grad x per element, for a nodal field x (ndof,)."""
     ne = grads.shape[0]
-    ns = sI.shape[0]
+    ns = eps.shape[1]
     H = np.empty(1 + ns)
     for e in range(ne):
         _grad_local(x, conn, grads, e, H)
@@ -109,30 +109,28 @@ def _strain(x, conn, grads, sI, sJ, theta, eps):
 
 
 @njit
-def _force(conn, grads, vol, sI, sJ, s_lam, s_mu, f):
+def _force(conn, grads, vol, s_lam, s_mu, f):
     """Assembled nodal force of per-element mode stresses (overwrites f)."""
     f[:] = 0.0
     for e in range(grads.shape[0]):
         _scatter(conn, grads, vol, e, s_lam[e], s_mu[e], f)
 
 
-def element_strain(x, conn, grads, sI, sJ):
-    """Public wrapper: (theta (ne,), eps (ne, ns)) of a nodal field x."""
+def element_strain(x, conn, grads):
+    """Public wrapper: (theta (ne,), eps (ne, ns)) of a nodal field x (ns = 6 in 3D, 3 in 2D)."""
     x = np.ascontiguousarray(x, dtype=np.float64)
-    ne = conn.shape[0]
+    ne, _, dim = grads.shape
     theta = np.empty(ne)
-    eps = np.empty((ne, sI.shape[0]))
-    _strain(x, np.ascontiguousarray(conn, np.int64), np.ascontiguousarray(grads, np.float64),
-            np.ascontiguousarray(sI, np.int64), np.ascontiguousarray(sJ, np.int64), theta, eps)
+    eps = np.empty((ne, 6 if dim == 3 else 3))
+    _strain(x, np.ascontiguousarray(conn, np.int64), np.ascontiguousarray(grads, np.float64), theta, eps)
     return theta, eps
 
 
-def element_force(conn, grads, vol, sI, sJ, s_lam, s_mu, n_dof):
+def element_force(conn, grads, vol, s_lam, s_mu, n_dof):
     """Public wrapper: assembled nodal force of per-element mode stresses."""
     f = np.empty(n_dof)
     _force(np.ascontiguousarray(conn, np.int64), np.ascontiguousarray(grads, np.float64),
-           np.ascontiguousarray(vol, np.float64), np.ascontiguousarray(sI, np.int64),
-           np.ascontiguousarray(sJ, np.int64), np.ascontiguousarray(s_lam, np.float64),
+           np.ascontiguousarray(vol, np.float64), np.ascontiguousarray(s_lam, np.float64),
            np.ascontiguousarray(s_mu, np.float64), f)
     return f
 

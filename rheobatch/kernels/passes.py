@@ -168,14 +168,3 @@ def _record(io, t, F, rec, u):
     row = rec.u_row[io]
     if row >= 0:
         _copy(u, rec.u_out[row])
-
-
-def n_strain(dim: int) -> int:
-    return 6 if dim == 3 else 3
-
-
-def scratch(ne: int, ndof: int, dim: int):
-    """Per-run work arrays of the passes."""
-    ns = n_strain(dim)
-    return (np.empty(ne), np.empty((ne, ns)), np.zeros(ne), np.zeros((ne, ns)), np.zeros(ne), np.zeros((ne, ns)),
-            np.empty(1 + ns), np.empty(ns), np.empty(ndof), np.empty(ndof), np.empty(ndof, np.bool_))

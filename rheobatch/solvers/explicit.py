@@ -53,7 +53,7 @@ def critical_step(plan, material: Material, mass_scaling: float | None = None) -
     we = element_weights(plan, material, 5)
     Ke = m.assemble(*we)
     out = math.inf
-    for f in plan.free_sets[:2 if plan.scene.effects.release else 1]:
+    for f in plan.free_sets[:2 if plan.effects.release else 1]:
         s = 1.0 / np.sqrt(mass[f])
         w2 = _lam_max(Kk[f][:, f], s)
         cc = _lam_max(Ke[f][:, f], s) if np.any(we[0] > 0) or np.any(we[1] > 0) else 0.0
