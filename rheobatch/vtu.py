@@ -101,14 +101,13 @@ def element_history(scene, effects, times: np.ndarray, U: np.ndarray, phases: li
 
     The state is carried over every output interval; only the kept times are returned, so the
     memory stays that of one time."""
-    from .models.exact import COEF_NAMES
+    from .models.exact import CR, ETA, KAP, OMX
     m = scene.mesh
     conn, grads = m.conn, m.grads
     ne, dim = conn.shape[0], m.dim
     region = np.asarray(scene.elem_region, np.int64)
     mat = scene.material
     slot, n_slots = mat.slots(effects)
-    OMX, CR, KAP, ETA = (COEF_NAMES.index(k) for k in ("omx", "cr", "kap", "eta"))
     keep = set(range(len(times))) if keep is None else set(int(k) for k in keep)
     dts = np.diff(times)
     # the coefficients of every interval at once: (n_int, n_region, n_branch, 2 modes, N_COEF)

@@ -15,7 +15,6 @@ from .conftest import rel_err
 
 KINDS = {"three-element": (8.0, 5.0, 40.0), "spring": (2.0,), "dashpot": (3.0,), "voigt": (2.0, 3.0),
          "maxwell": (2.0, 3.0)}
-A1, A2, OMX, CR, KAP, ETA = range(6)
 
 
 def body(*branches, poisson=0.3, **over):

@@ -25,8 +25,9 @@ from __future__ import annotations
 import numpy as np
 
 from .._jit import njit, njit_inline, njit_reduce
+from ..models.exact import A1, A2, CR, ETA, KAP, OMX
 from .passes import _copy, _is_record
-from .types import A1, A2, CR, ETA, KAP, OMX, ModalBasis, ModalRecord, ModalState, ModalSteps  # noqa: F401
+from .types import ModalBasis, ModalRecord, ModalState, ModalSteps  # noqa: F401
 
 
 @njit_reduce

@@ -13,14 +13,13 @@ from __future__ import annotations
 import numpy as np
 
 from .._jit import njit, njit_inline
-from ..models.exact import N_COEF
+from ..models.exact import A1, A2, CR, ETA, KAP, OMX
 from ..steps import is_record
 from .element import _grad_local, _scatter
 
 # the record rule of rheobatch.steps, compiled for the time loops (one definition of it)
 _is_record = njit_inline(is_record)
 
-A1, A2, OMX, CR, KAP, ETA = range(N_COEF)
 
 
 @njit_inline

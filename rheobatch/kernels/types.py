@@ -14,8 +14,8 @@ Record    dofs (n_rec,) recorded DOFs; t_out (nt,) [s]; f_out (nt, n_rec) [N]; u
           holds the displacements of the records whose u_row (nt,) is >= 0 (all of them, or
           only the phase ends, which every run keeps for the inversion check)
 ModalBasis, ModalSteps, ModalState, ModalRecord: the modal loop's (kernels.modal), here so
-          that its numpy twin (solvers.modal_numpy) needs no numba; A1..ETA index their
-          per-branch coefficient rows
+          that its numpy twin (solvers.modal_numpy) needs no numba; A1..ETA (models.exact) index
+          their per-branch coefficient rows
 """
 from collections import namedtuple
 
@@ -26,7 +26,6 @@ Steps = namedtuple("Steps", ["n_steps", "dt", "rec", "rec_off", "cont", "free_id
 State = namedtuple("State", ["u", "v", "thD", "epD"])
 Record = namedtuple("Record", ["dofs", "t_out", "f_out", "u_out", "u_row"])
 
-A1, A2, OMX, CR, KAP, ETA = range(6)
 ModalBasis = namedtuple("ModalBasis", ["lam", "BTt", "KTT", "mT"])
 ModalSteps = namedtuple("ModalSteps", ["n_steps", "dt", "rec", "rec_off", "cont", "tfree", "Sidx", "omega", "c",
                                        "Sinv", "vcT", "gcT"])

@@ -13,7 +13,8 @@ total strain varying linearly (rate r) the update is exact (notes section 3):
     s_bar = a1 * (e - e_D) + a2 * r                  mean mode stress over the step
     s(t)  = kap * (e - e_D) + eta * de/dt            instantaneous mode stress
 
-COEF_NAMES fixes the row order of the coefficient arrays the kernels read.
+COEF_NAMES fixes the row order of the coefficient arrays the kernels read, and A1 .. ETA name
+the rows (the one definition: kernels, solvers and vtu import them).
 """
 from __future__ import annotations
 
@@ -21,6 +22,7 @@ import numpy as np
 
 COEF_NAMES = ("a1", "a2", "omx", "cr", "kap", "eta")
 N_COEF = len(COEF_NAMES)
+A1, A2, OMX, CR, KAP, ETA = range(N_COEF)
 
 
 def lame(X, nu):
@@ -76,10 +78,10 @@ def step_coefficients(k, k1, k2, dt, iv_update: str = "exact", kv_theta: float =
     flow = np.isfinite(k2) & live
     kv = ~np.isfinite(k2) & live
     # Kelvin-Voigt / elastic modes
-    out[0][kv] = k[kv]
-    out[1][kv] = k1[kv] + kv_theta * k[kv] * dt[kv]
-    out[4][kv] = k[kv]
-    out[5][kv] = k1[kv]
+    out[A1][kv] = k[kv]
+    out[A2][kv] = k1[kv] + kv_theta * k[kv] * dt[kv]
+    out[KAP][kv] = k[kv]
+    out[ETA][kv] = k1[kv]
     if np.any(flow):
         kf, k1f, k2f, dtf = k[flow], k1[flow], k2[flow], dt[flow]
         s = k1f + k2f
@@ -106,22 +108,22 @@ def step_coefficients(k, k1, k2, dt, iv_update: str = "exact", kv_theta: float =
             keep = 1 / (1 + x)
         else:
             raise ValueError("integrator.iv_update: must be 'exact' or 'backward-euler'")
-        out[0][flow] = a1
-        out[1][flow] = a2
-        out[2][flow] = omx
-        out[3][flow] = dtf * a2 / k2f
-        out[4][flow] = kap
-        out[5][flow] = eta
+        out[A1][flow] = a1
+        out[A2][flow] = a2
+        out[OMX][flow] = omx
+        out[CR][flow] = dtf * a2 / k2f
+        out[KAP][flow] = kap
+        out[ETA][flow] = eta
     if balance == "end":
         # s(t_n+1) = kap (z (1 - omx) + r (dt - cr)) + eta r
         dt_minus_cr = dt.copy()
-        one_minus_omx = 1 - out[2]
+        one_minus_omx = 1 - out[OMX]
         if np.any(flow):
             dt_minus_cr[flow] = rest
             one_minus_omx[flow] = keep
-        out[0] = out[4] * one_minus_omx
-        out[1] = out[4] * dt_minus_cr + out[5]
-        out[1][kv] = k1[kv] + k[kv] * dt[kv]
+        out[A1] = out[KAP] * one_minus_omx
+        out[A2] = out[KAP] * dt_minus_cr + out[ETA]
+        out[A2][kv] = k1[kv] + k[kv] * dt[kv]
     elif balance != "mean":
         raise ValueError("balance must be 'mean' or 'end'")
     return out
@@ -131,5 +133,5 @@ def update(eD, e, r, coef):
     """State in, state out: (e_D at the step end, mean mode stress over the step) of one branch
     mode for a strain that starts at e and grows at rate r over the step (numpy reference of
     the kernels' update; coef is one column of step_coefficients)."""
-    a1, a2, omx, cr = coef[0], coef[1], coef[2], coef[3]
+    a1, a2, omx, cr = coef[A1], coef[A2], coef[OMX], coef[CR]
     return eD + omx * (e - eD) + cr * r, a1 * (e - eD) + a2 * r

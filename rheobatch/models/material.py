@@ -16,7 +16,7 @@ import numpy as np
 
 from ..effects import Effects
 from .branches import Branch
-from .exact import N_COEF, lame, step_coefficients
+from .exact import ETA, KAP, N_COEF, lame, step_coefficients
 
 
 @dataclass(frozen=True)
@@ -117,7 +117,7 @@ class Material:
         if inertia:
             return "mean"
         c = self.coefficients(effects, [dt])[0]  # (nr, nb, 2, N_COEF)
-        kap, eta = c[..., 4].sum(axis=1), c[..., 5].sum(axis=1)
+        kap, eta = c[..., KAP].sum(axis=1), c[..., ETA].sum(axis=1)
         with np.errstate(divide="ignore", invalid="ignore"):
             x = np.where(kap > 0, kap * dt / eta, 0.0)
         return "end" if np.any(x > 2) else "mean"

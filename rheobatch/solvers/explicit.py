@@ -19,6 +19,7 @@ from ..errors import SimulationError
 from ..kernels import explicit as ke
 from ..kernels import implicit as ki
 from ..models import Material
+from ..models.exact import ETA, KAP
 from . import common
 from .base import SetOutput, SetStats
 
@@ -36,8 +37,8 @@ def _lam_max(A, minv_sqrt):
 
 
 def element_weights(plan, material: Material, which: int) -> tuple[np.ndarray, np.ndarray]:
-    """Per-element (lambda, mu) weights of the summed instantaneous stiffness (which = 4: kap)
-    or damping (which = 5: eta) over branches."""
+    """Per-element (lambda, mu) weights of the summed instantaneous stiffness (which = KAP)
+    or damping (which = ETA) over branches."""
     c = material.coefficients(plan.effects, [1.0])[0]  # (n_region, n_branch, 2, N_COEF)
     per_region = c[..., which].sum(axis=1)  # (n_region, 2)
     r = plan.elem_region
@@ -49,8 +50,8 @@ def critical_step(plan, material: Material, mass_scaling: float | None = None) -
     ms = plan.scene.integrator.mass_scaling if mass_scaling is None else mass_scaling
     mass = common.lumped_mass(plan, material, ms)
     m = plan.mesh
-    Kk = m.assemble(*element_weights(plan, material, 4))
-    we = element_weights(plan, material, 5)
+    Kk = m.assemble(*element_weights(plan, material, KAP))
+    we = element_weights(plan, material, ETA)
     Ke = m.assemble(*we)
     out = math.inf
     for f in plan.free_sets[:2 if plan.effects.release else 1]:

@@ -21,6 +21,7 @@ from .._cache import one_blas_thread
 from ..errors import SimulationError
 from ..kernels.types import ModalBasis, ModalRecord, ModalState, ModalSteps
 from ..models import Material, lame
+from ..models.exact import A1, A2, ETA, KAP, N_COEF
 from ..steps import record_arrays
 from . import common, modal_numpy
 from .base import SetOutput, SetStats
@@ -29,7 +30,8 @@ NAME = "modal"
 # Past this many interior free DOFs the sparse path is faster for a paper-case run (README,
 # "Scaling": measured crossover)
 MAX_MODAL_FREE = 1500
-SCALED = np.array([1.0, 1.0, 0.0, 0.0, 1.0, 1.0])  # a1, a2, kap, eta carry the Lame factor; omx, cr do not
+SCALED = np.zeros(N_COEF)  # the rows that carry the Lame factor (omx and cr do not)
+SCALED[[A1, A2, KAP, ETA]] = 1.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -220,7 +222,7 @@ def steps_arrays(plan, segs, c: np.ndarray, b: Basis, slot: np.ndarray, rho: flo
             continue
         key = (s.dt, tuple(c[i].ravel()))
         if key not in seen:
-            a2 = c[i, :, 1].sum()
+            a2 = c[i, :, A2].sum()
             d = rho / s.dt + a2 * b.lam
             A = np.diag(rho * b.mT / s.dt) + a2 * b.KTT - a2 * a2 * (b.BTt / d) @ b.BTt.T
             seen[key] = len(S)

@@ -19,7 +19,7 @@ import numpy as np
 
 from .. import config
 from ..steps import is_record
-from ..kernels.types import A1, A2, CR, ETA, KAP, OMX
+from ..models.exact import A1, A2, CR, ETA, KAP, OMX
 
 
 def choose(n_steps: int, n_interior: int) -> str:

@@ -29,6 +29,7 @@ import numpy as np
 from ..errors import SimulationError
 from ..kernels import implicit as ki
 from ..kernels import ldl
+from ..models.exact import A2
 from . import common, ordering
 from .base import SetOutput, SetStats
 
@@ -134,7 +135,7 @@ def _free_system(mesh, free: np.ndarray, regions: np.ndarray) -> FreeSystem:
 
 def mode_a2(coef_seg: np.ndarray) -> np.ndarray:
     """(n_region, 2) a2 summed over branches, from one segment's table."""
-    return coef_seg[:, :, :, 1].sum(axis=1)
+    return coef_seg[:, :, :, A2].sum(axis=1)
 
 
 def ldl_factor(fs: FreeSystem, data: np.ndarray, what: str):
