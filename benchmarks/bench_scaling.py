@@ -19,8 +19,8 @@ analysis included, the pattern build not), pattern build time, closed-form times
 the 1-minute load average at the start and end of the child.  Summary: log-log slopes of
 the run time against free DOFs and against tets.
 
-Backends (--backends): "auto" (sparse.choose_backend, i.e. LDL_MAX_FREE), or forced "ldl",
-"pardiso", "superlu" (by overriding sparse.LDL_MAX_FREE, and pardiso.available for superlu).
+Backends (--backends): "auto" (sparse.choose_backend, i.e. config.LDL_MAX_FREE), or forced "ldl",
+"pardiso", "superlu" (by overriding config.LDL_MAX_FREE, and pardiso.available for superlu).
 
     python benchmarks/bench_scaling.py [--sizes 5 9 13 17 21 25] [--cylinders coarse medium fine]
         [--dt 0.5 | auto] [--solver auto|sparse] [--backends auto | ldl pardiso ...]
@@ -46,7 +46,7 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 CYL = ROOT / "examples" / "cylinder"
 CYL_SIZES = {"coarse": 5.0, "medium": 2.0, "fine": 1.0}  # gmsh characteristic length [mm]
-FORCED = {"ldl": 10**12, "pardiso": -1, "superlu": -1}  # sparse.LDL_MAX_FREE override per backend
+FORCED = {"ldl": 10**12, "pardiso": -1, "superlu": -1}  # config.LDL_MAX_FREE override per backend
 
 
 def _rss_now_mb() -> float:
@@ -55,11 +55,12 @@ def _rss_now_mb() -> float:
 
 
 def _force(backend: str):
-    from rheobatch.solvers import pardiso, sparse
+    from rheobatch import config
+    from rheobatch.solvers import pardiso
     if backend == "superlu":
         pardiso.available = lambda: False
     if backend in FORCED:
-        sparse.LDL_MAX_FREE = FORCED[backend]
+        config.LDL_MAX_FREE = FORCED[backend]
 
 
 def _scene_dict(spec: dict) -> dict:
@@ -94,7 +95,8 @@ def _child(spec: dict) -> dict:
         raise SystemExit("pardiso forced but pypardiso/MKL is not available")
     # warm-up on the paper cube: every backend this case may take, time-stepped and closed form
     warm_dt = spec["dt"] if spec["dt"] == "auto" else float(spec["dt"])
-    default_max = sparse.LDL_MAX_FREE
+    from rheobatch import config
+    default_max = config.LDL_MAX_FREE
     warm_backends = [backend] if backend != "auto" else (["ldl", "pardiso"] if mkl else ["ldl", "superlu"])
     for b in warm_backends:
         _force(b)
@@ -102,7 +104,7 @@ def _child(spec: dict) -> dict:
         rb.simulate(warm)
         rb.simulate(warm, "closed-form")
     if backend == "auto":
-        sparse.LDL_MAX_FREE = default_max  # pardiso.available untouched: the module's own choice
+        config.LDL_MAX_FREE = default_max  # pardiso.available untouched: the module's own choice
     else:
         _force(backend)
     rb.simulate(rb.preset("paper-case-1").replace(integrator={"dt": warm_dt, "solver": "auto"}))

@@ -1,4 +1,17 @@
-"""Every tunable limit of rheobatch in one place (numba options live in _jit.py).
+"""The crossovers and limits of rheobatch's run path, and its machine limits, in one place
+(numba options live in _jit.py).
+
+What lives here: the size crossovers between two ways of doing the same thing (numpy or
+numba, modal or sparse, LDL^T or a library factorization: measured on this project's bench
+machines, so a faster or slower machine may want others), the limits that protect the machine
+(memory, PARDISO factors), and the run path's numeric thresholds (the explicit step's safety
+factor, step doublings, the locking warning).  What does not: the calibrated coefficients of
+the dt = "auto" step rule (steps.py: measured against the reference integrator, they move the
+results and the golden files), the bounds of scene keys (the scene schema) and the bounds of
+fitted parameters (models.parameters).
+
+Every module reads these as `config.NAME` when it runs, so a test or a user can change one
+(`monkeypatch.setattr(config, "LDL_MAX_FREE", 0)`); reset() restores every default.
 
 Limits that protect the user's machine read an environment variable, so a user with a
 bigger machine raises them without editing code:
@@ -7,6 +20,7 @@ bigger machine raises them without editing code:
 """
 from __future__ import annotations
 
+import copy
 import math
 import os
 import sys
@@ -37,6 +51,42 @@ KERNEL_ASSEMBLY_MIN_ENTRIES = 200_000  # ~1,400 tets: the paper cube (55,296) st
 # the paper cube), and the inversion check up to this many elements (mesh/geometry.py)
 NUMPY_LOOP_MAX_WORK = 2_000_000
 NUMPY_CHECK_MAX_ELEMENTS = 50_000
+# Interior free DOFs past which the sparse path is faster than the modal one for a paper-case
+# run (README, "Scaling": measured crossover; the modal basis costs an eigendecomposition,
+# cubic in these DOFs)
+MAX_MODAL_FREE = 1500
+# Free DOFs up to which the numba LDL^T (the whole run in one jitted call) beats a library
+# factorization stepped from Python, on a paper-case-1 run at dt 0.5 s (bench_scaling.py,
+# forced backends): 225 free DOFs ldl 0.075 s / PARDISO 0.115 s; 735: 0.32 / 0.31;
+# 1701: 1.13 / 0.80 / SuperLU 1.05 (3267: 3.06 / 1.80 / 2.36).  The simplicial
+# factorization is ~10x slower than PARDISO's supernodal one, so the crossover is low.
+LDL_MAX_FREE = 1000
+# Nodes per leaf of the geometric nested-dissection ordering (solvers/ordering.py)
+ORDERING_LEAF = 16
+# Numeric factors PARDISO holds per pattern (its maxfct): at most this many step sizes of one
+# free set live at once (MAX_FACTOR_BYTES usually binds first)
+PARDISO_MAX_SLOTS = 16
+# The explicit integrator steps at EXPLICIT_SAFETY x its critical step; the largest
+# eigenvalues behind that step come from a dense eigensolver up to EXPLICIT_DENSE_EIGEN_MAX
+# free DOFs, else from ARPACK at relative tolerance EXPLICIT_EIGEN_TOL
+EXPLICIT_SAFETY = 0.9
+EXPLICIT_DENSE_EIGEN_MAX = 400
+EXPLICIT_EIGEN_TOL = 1e-6
+# The closed form's release phase propagates through the eigenvectors of a tiny matrix when
+# their condition number is below this, else through one scipy expm per interval
+CLOSED_FORM_EIGEN_COND_MAX = 1e6
+# dt = "auto": at most this many step halvings in the step-doubling check (a run that has not
+# met the tolerance by then says so in a warning)
+MAX_STEP_DOUBLINGS = 8
+# Poisson ratios above this get a warning: linear simplices lock volumetrically
+LOCKING_POISSON = 0.49
+
+_DEFAULTS = {k: copy.deepcopy(v) for k, v in list(globals().items()) if k.isupper() and not k.startswith("_")}
+
+
+def reset() -> None:
+    """Restore every value above to its default (for tests that change them)."""
+    globals().update(copy.deepcopy(_DEFAULTS))
 
 
 def numba_started() -> bool:

@@ -15,14 +15,13 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
+from . import config
 from ._cache import one_blas_thread
 from .errors import InputError, SimulationError
 from .models import Material
 from .result import BatchResult
 from .solvers import common
 from .solvers.base import SetOutput, SetStats
-
-LOCKING_POISSON = 0.49
 
 # The solvers of each integrator method, in order of preference: the NAME of a module of
 # rheobatch.solvers (imported when considered: a modal run loads no sparse kernels)
@@ -109,8 +108,8 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
         raise SimulationError(errors[int(np.flatnonzero(~ok)[0])])
     warnings = []
     nus = [b.poisson for mat in materials for r in mat.regions for b in r.branches]
-    if max(nus) > LOCKING_POISSON:
-        warnings.append(f"Poisson ratio {max(nus):g} > {LOCKING_POISSON}: linear simplices lock volumetrically; "
+    if max(nus) > config.LOCKING_POISSON:
+        warnings.append(f"Poisson ratio {max(nus):g} > {config.LOCKING_POISSON}: linear simplices lock volumetrically; "
                         "forces are too stiff on coarse meshes")
     warnings.extend(sc.warnings)
     extra = [st.extra for st in stats]

@@ -22,6 +22,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from . import config
 from .models import Material
 
 NEVER = 2**62
@@ -250,7 +251,6 @@ def predicted_error(material: Material, effects, inertia: bool, plan) -> float:
 # about 2 s on the bias grid), which the first-order momentum step damps: 4.6e-3 at the rule's
 # steps on one bias-grid point.  So every dt = "auto" run checks itself by step doubling: the
 # rule's plan, then halved steps until the change is within the tolerance.
-MAX_DOUBLINGS = 8
 
 
 def needs_doubling(plan, material: Material) -> bool:
@@ -373,7 +373,7 @@ def _doubled(plan, mat, segs, run, stats, f_out, u_out):
     tol = plan.tolerance
     est, prev = math.inf, 0.0  # no shrink can be seen after the first halving
     steps_all = sum(s.n_steps for s in segs)
-    for k in range(1, MAX_DOUBLINGS + 1):
+    for k in range(1, config.MAX_STEP_DOUBLINGS + 1):
         segs = halved(segs)
         f2, u2 = np.zeros_like(f_out), np.zeros_like(u_out)
         stats = run(segs, f2, u2)

@@ -23,14 +23,13 @@ def _sparse_ldl():
 
 def _sparse_stepped():
     """The large-mesh path (a library factor, steps from Python: implicit._begin/_end)."""
+    from rheobatch import config
     from rheobatch.simulate import simulate
-    from rheobatch.solvers import sparse
-    old = sparse.LDL_MAX_FREE
-    sparse.LDL_MAX_FREE = 0
+    config.LDL_MAX_FREE = 0
     try:
         simulate(_scene(integrator={"solver": "sparse"}), "quasi-static")
     finally:
-        sparse.LDL_MAX_FREE = old
+        config.reset()
 
 
 def _modal():
@@ -49,12 +48,11 @@ def _element():
 def _assembly():
     from rheobatch import config
     from rheobatch.mesh import box3d
-    old = config.KERNEL_ASSEMBLY_MIN_ENTRIES
     config.KERNEL_ASSEMBLY_MIN_ENTRIES = 1
     try:
         box3d(2, 2, 2, 0.01, 0.01, 0.01).assemble(1.0, 1.0)
     finally:
-        config.KERNEL_ASSEMBLY_MIN_ENTRIES = old
+        config.reset()
 
 
 # measured alone at -O1 (cold cache, numba's start-up in the first): sparse LDL 9.5 s, then the

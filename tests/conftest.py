@@ -15,6 +15,14 @@ import pytest  # noqa: E402
 import rheobatch as rb  # noqa: E402
 
 
+@pytest.fixture(autouse=True)
+def _config_defaults():
+    """Every test starts from config's defaults, whatever an earlier one changed."""
+    yield
+    from rheobatch import config
+    config.reset()
+
+
 @pytest.fixture(scope="session")
 def paper_refs():
     """Reference (Radau, rtol 1e-7) runs of both paper cases, stored in tests/data

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import config
 from .._cache import one_blas_thread
 from ..errors import SimulationError
 from ..kernels import ldl
@@ -44,7 +45,7 @@ def _unit_pattern(plan, nu: float):
     phi[plan.plate_dofs] = plan.scene.boundary.direction * 1.0
     rhs = -(K @ phi)[fs.free]
     x = np.empty(fs.n)
-    if fs.n <= sparse.LDL_MAX_FREE:
+    if fs.n <= config.LDL_MAX_FREE:
         Li, Lx, Dinv = sparse.ldl_factor(fs, data, "closed form")
         ldl._solve(fs.ldl.Lp, Li, Lx, Dinv, fs.ldl.perm, rhs, x, np.empty(fs.n))
     elif sparse.choose_backend(plan) == "pardiso":
@@ -146,7 +147,7 @@ def _propagate(A, x0, tau):
     its eigenvectors when they are well conditioned (a few microseconds), else one scipy
     expm per distinct interval."""
     lam, V = np.linalg.eig(A)
-    if np.linalg.cond(V) < 1e6:
+    if np.linalg.cond(V) < config.CLOSED_FORM_EIGEN_COND_MAX:
         c = np.linalg.solve(V, x0.astype(complex))
         with np.errstate(under="ignore"):
             return np.real((np.exp(np.outer(tau, lam)) * c[None, :]) @ V.T)

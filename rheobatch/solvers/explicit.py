@@ -6,7 +6,7 @@ lambda_max(M^-1 K_kap) and c = lambda_max(M^-1 K_eta), a damped oscillator stepp
 is stable for
     dt < dt_crit = 4 / (c + sqrt(c^2 + 4 omega^2))
 (-> 2/c when damping dominates, 2/omega without damping).  The integrator sub-steps below
-safety * dt_crit, or refuses when that needs more than integrator.max_steps steps.  Mass
+config.EXPLICIT_SAFETY * dt_crit, or refuses when that needs more than integrator.max_steps steps.  Mass
 scaling multiplies the density.
 """
 from __future__ import annotations
@@ -15,6 +15,7 @@ import math
 
 import numpy as np
 
+from .. import config
 from ..errors import SimulationError
 from ..kernels import explicit as ke
 from ..kernels import implicit as ki
@@ -25,15 +26,14 @@ from .base import SetOutput, SetStats
 
 NAME = "explicit"
 LABEL = "element kernels (symplectic Euler)"
-SAFETY = 0.9
 
 
 def _lam_max(A, minv_sqrt):
     from scipy.sparse.linalg import eigsh
     S = A.multiply(minv_sqrt[:, None]).multiply(minv_sqrt[None, :]).tocsr()
-    if S.shape[0] <= 400:
+    if S.shape[0] <= config.EXPLICIT_DENSE_EIGEN_MAX:
         return float(np.linalg.eigvalsh(S.toarray())[-1])
-    return float(eigsh(S, k=1, which="LA", return_eigenvectors=False, tol=1e-6)[0])
+    return float(eigsh(S, k=1, which="LA", return_eigenvectors=False, tol=config.EXPLICIT_EIGEN_TOL)[0])
 
 
 def element_weights(plan, material: Material, which: int) -> tuple[np.ndarray, np.ndarray]:
@@ -72,7 +72,7 @@ def run_set(plan, material: Material, out: SetOutput, dt_crit: float | None = No
     from ..steps import base_segments
     it = plan.scene.integrator
     dtc = critical_step(plan, material) if dt_crit is None else dt_crit
-    dt = min(plan.dt_requested, SAFETY * dtc)
+    dt = min(plan.dt_requested, config.EXPLICIT_SAFETY * dtc)
     segs = base_segments(plan.phases, plan.free_sets, dt, plan.scene.output.dt)[0]
     steps = sum(s.n_steps for s in segs)
     if steps > it.max_steps:

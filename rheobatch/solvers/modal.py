@@ -9,7 +9,7 @@ system matrix of every step size at once: one eigendecomposition replaces one
 factorisation per step size, and a step costs O(n) instead of O(nnz(L)).  The basis depends
 only on the mesh, the boundary conditions and the Poisson ratio, so it is cached with the
 mesh (sweeps over E, c1, c2 and density reuse it).  Its cost is cubic in the interior DOFs,
-so `auto` takes it only for small meshes (MAX_MODAL_FREE, a measured crossover).
+so `auto` takes it only for small meshes (config.MAX_MODAL_FREE, a measured crossover).
 """
 from __future__ import annotations
 
@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import config
 from .._cache import one_blas_thread
 from ..errors import SimulationError
 from ..kernels.types import ModalBasis, ModalRecord, ModalState, ModalSteps
@@ -27,9 +28,6 @@ from . import common, modal_numpy
 from .base import SetOutput, SetStats
 
 NAME = "modal"
-# Past this many interior free DOFs the sparse path is faster for a paper-case run (README,
-# "Scaling": measured crossover)
-MAX_MODAL_FREE = 1500
 SCALED = np.zeros(N_COEF)  # the rows that carry the Lame factor (omx and cr do not)
 SCALED[[A1, A2, KAP, ETA]] = 1.0
 
@@ -88,8 +86,8 @@ def applies(plan, materials) -> str | None:
         if mat.poisson() is None:
             return "needs a uniform body (branches with different Poisson ratios)"
     I = plan.free_sets[0]
-    if len(I) > MAX_MODAL_FREE:
-        return f"needs a uniform body ({len(I)} free DOFs > {MAX_MODAL_FREE})"
+    if len(I) > config.MAX_MODAL_FREE:
+        return f"needs a uniform body ({len(I)} free DOFs > {config.MAX_MODAL_FREE})"
     if not np.array_equal(np.union1d(I, plan.plate_dofs), plan.free_sets[1]):  # pragma: no cover
         return "needs a uniform body (release frees more than the plate's push-axis DOFs)"
     return None

@@ -12,10 +12,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .. import config
+
 if TYPE_CHECKING:  # for the annotations; imported where used: a modal run needs no sparse matrix
     import scipy.sparse as sp
-
-LEAF = 16
 
 
 def node_graph(conn: np.ndarray, n_nodes: int) -> sp.csr_matrix:
@@ -39,10 +39,11 @@ def nested_dissection(coords: np.ndarray, G: sp.csr_matrix, nodes: np.ndarray | 
     side = np.zeros(n, np.int8)
     out: list[np.ndarray] = []
     stack = [(nodes, 0)]
+    leaf = config.ORDERING_LEAF
     # iterative post-order: a task is (nodes, 0) to split, or (separator, 1) to emit
     while stack:
         part, emit = stack.pop()
-        if emit or len(part) <= LEAF:
+        if emit or len(part) <= leaf:
             out.append(part)
             continue
         x = coords[part]

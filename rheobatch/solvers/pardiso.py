@@ -13,9 +13,9 @@ import ctypes
 
 import numpy as np
 
+from .. import config
 from ..errors import SimulationError
 
-MAX_SLOTS = 16
 _LIB = None
 
 
@@ -70,7 +70,8 @@ class PardisoPattern:
         ip[33] = 2
         ip[34] = 1  # 0-based indices
         self.slots = {}  # key -> mnum
-        self.free_slots = list(range(1, MAX_SLOTS + 1))
+        self.max_slots = config.PARDISO_MAX_SLOTS
+        self.free_slots = list(range(1, self.max_slots + 1))
         self._b = np.zeros(n)
         self._x = np.zeros(n)
         self._analysed = False
@@ -81,7 +82,7 @@ class PardisoPattern:
         i32 = ctypes.c_int32
         b = self._b if b is None else b
         x = self._x if x is None else x
-        self.f(self.pt.ctypes.data_as(ctypes.POINTER(ctypes.c_int64)), ctypes.byref(i32(MAX_SLOTS)),
+        self.f(self.pt.ctypes.data_as(ctypes.POINTER(ctypes.c_int64)), ctypes.byref(i32(self.max_slots)),
                ctypes.byref(i32(mnum)), ctypes.byref(i32(2)), ctypes.byref(i32(phase)), ctypes.byref(i32(self.n)),
                a.ctypes.data, self.ia.ctypes.data_as(ctypes.POINTER(i32)), self.ja.ctypes.data_as(ctypes.POINTER(i32)),
                None, ctypes.byref(i32(1)), self.iparm.ctypes.data_as(ctypes.POINTER(i32)), ctypes.byref(i32(0)),

@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .. import config
 from ..errors import SimulationError
 from ..kernels import implicit as ki
 from ..kernels import ldl
@@ -36,12 +37,6 @@ from .base import SetOutput, SetStats
 if TYPE_CHECKING:  # for the annotations; imported where used: a modal run needs no sparse matrix
     import scipy.sparse as sp
 
-# free DOFs up to which the numba LDL^T (the whole run in one jitted call) beats a library
-# factorization stepped from Python, on a paper-case-1 run at dt 0.5 s (bench_scaling.py,
-# forced backends): 225 free DOFs ldl 0.075 s / PARDISO 0.115 s; 735: 0.32 / 0.31;
-# 1701: 1.13 / 0.80 / SuperLU 1.05 (3267: 3.06 / 1.80 / 2.36).  The simplicial
-# factorization is ~10x slower than PARDISO's supernodal one, so the crossover is low.
-LDL_MAX_FREE = 1000
 NAME = "sparse"
 
 
@@ -148,7 +143,7 @@ def ldl_factor(fs: FreeSystem, data: np.ndarray, what: str):
 
 def choose_backend(plan) -> str:
     n = max(len(f) for f in plan.free_sets)
-    if n <= LDL_MAX_FREE:
+    if n <= config.LDL_MAX_FREE:
         return "ldl"
     from . import pardiso
     return "pardiso" if pardiso.available() else "superlu"
@@ -254,7 +249,6 @@ class _PardisoFactors:
         return self.patterns[fid]
 
     def ensure(self, s, key, data):
-        from .. import config
         pat = self.pattern(key[0])
         if key in pat.slots:
             return False
