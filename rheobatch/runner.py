@@ -68,7 +68,7 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
     (SimulationError); "record" marks it not ok in the result.  loop: the modal solver's time
     loop, "numba" (the default: the same bits in every process; it releases the GIL, so sets
     run on parallel threads), "numpy" or "auto" (numpy for small runs, which end before numba
-    would have started: the command line's single run asks for it)."""
+    would have started: the command line's single run asks for it; modal_numpy.choose)."""
     t0 = time.perf_counter()
     sc = plan.scene
     materials = [sc.material] if materials is None else list(materials)

@@ -12,13 +12,15 @@ from __future__ import annotations
 LOOPS = ("auto", "numba", "numpy")
 
 
-def simulate(scene, method: str | None = None, dt: float | None = None, loop: str = "auto"):
+def simulate(scene, method: str | None = None, dt: float | None = None, loop: str = "numba"):
     """One forward run -> SimResult (method and dt [s] override the scene's integrator).
 
-    loop: the modal solver's time loop.  "auto" steps a small run in numpy while this process
-    has not started numba (its start-up takes longer than the run; the loops agree to rounding,
-    about 1e-14 of the peak force), and in numba otherwise; "numba" gives the bits of
-    simulate_batch, which always uses it.  The result's extra["time_loop"] says which ran."""
+    loop: the modal solver's time loop.  "numba" (the default) gives the bits of
+    simulate_batch in every process, whatever it imported before; "auto" steps a small run in
+    numpy (config.NUMPY_LOOP_MAX_WORK), which ends before numba would have started (the
+    command line's single run asks for it; the loops agree to rounding, about 1e-14 of the
+    peak force); "numpy" always steps in numpy.  The result's extra["time_loop"] says which
+    ran."""
     from .errors import InputError
     from .plan import prepare
     from .runner import run

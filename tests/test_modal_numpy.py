@@ -50,15 +50,19 @@ def test_numpy_loop_without_extrapolation_and_with_auto_steps():
     assert_same_run(prepare(rb.preset("paper-case-2")))  # dt = auto: graded starts, step doubling
 
 
-def test_auto_loop_is_numpy_only_for_small_single_runs_before_numba_starts(monkeypatch):
+def test_the_loop_is_the_callers_choice_never_the_processs(monkeypatch):
+    """Determinism: the library's default loop is numba whatever the process imported before;
+    "auto" (the command line's single run) takes numpy by the run's size alone."""
     sc = small_scene()
-    assert simulate(sc).extra["time_loop"] == "numba"  # this process has started numba
-    monkeypatch.setattr(config, "numba_started", lambda: False)
-    assert simulate(sc).extra["time_loop"] == "numpy"
+    for started in (True, False):
+        monkeypatch.setattr(config, "numba_started", lambda: started)
+        assert simulate(sc).extra["time_loop"] == "numba"
+        assert simulate(sc, loop="auto").extra["time_loop"] == "numpy"
     assert simulate(sc, loop="numba").extra["time_loop"] == "numba"
     assert rb.simulate_batch(sc, [{}]).extra[0]["time_loop"] == "numba"  # batches: parallel threads
+    np.testing.assert_array_equal(simulate(sc).forces, rb.simulate_batch(sc, [{}]).forces[0])
     monkeypatch.setattr(config, "NUMPY_LOOP_MAX_WORK", 10)
-    assert simulate(sc).extra["time_loop"] == "numba"
+    assert simulate(sc, loop="auto").extra["time_loop"] == "numba"
 
 
 def test_unknown_loop_is_refused():

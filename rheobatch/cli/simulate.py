@@ -46,7 +46,7 @@ def simulate_cmd(scene_file, preset_name, out, overwrite, method, dt, quiet):
     derived = sorted(p.name + "/" for p in out.iterdir() if p.is_dir()) if overwrite and out.is_dir() else []
     for w in sc.warnings:  # before the run: a mesh in mm read as metres can make it a long one
         click.echo(f"Warning: {w}", err=True)
-    res = simulate(sc)
+    res = simulate(sc, loop="auto")  # a small run steps in numpy: it ends before numba would start
     with io.atomic_dir(out, overwrite) as tmp:
         io.write_simulation(tmp, sc, res)
     if derived:  # rheobatch's own (check_out_dir refused anything else), but the user should know

@@ -3,11 +3,12 @@
 numba's first call in a process costs about 0.4 s even when every kernel comes from the disk
 cache (the CPU target installs its typing and lowering registries; benchmarks/bench_cli.py
 measures it as the "numba floor"), while the whole paper-case run steps in tens of
-milliseconds.  A single small run (`simulate`, `rheobatch simulate`) in a process that has not
-started numba therefore steps here; once numba runs, and for batches, sweeps and fits, the
-numba loop steps (3-4x faster warm, and it releases the GIL, so sets run on parallel
-threads).  The equations, the order of the updates and the records are those of
-kernels.modal._run_modal (see its docstring); the two agree to rounding (tests).
+milliseconds.  So the command line's single run (`rheobatch simulate`) asks for loop="auto",
+which steps a small run here; the library's default is the numba loop (3-4x faster warm, it
+releases the GIL so sets run on parallel threads, and its bits do not depend on what the
+process imported before).  The equations, the order of the updates and the records are those
+of kernels.modal._run_modal (see its docstring); the two agree to rounding (tests), not to
+the bit, so the choice is always the caller's, never the process's state.
 
 Where the plate is prescribed (push, keep) the plate DOFs do not depend on the interior, so a
 segment steps the plate first and its coupling into the interior becomes one matrix product;
@@ -23,9 +24,10 @@ from ..models.exact import A1, A2, CR, ETA, KAP, OMX
 
 
 def choose(n_steps: int, n_interior: int) -> str:
-    """The loop "auto" takes for a run of n_steps steps over n_interior modal DOFs."""
-    small = n_steps * n_interior <= config.NUMPY_LOOP_MAX_WORK
-    return "numpy" if small and not config.numba_started() else "numba"
+    """The loop "auto" takes for a run of n_steps steps over n_interior modal DOFs: numpy up to
+    config.NUMPY_LOOP_MAX_WORK steps x DOFs, numba past it (by the run's size alone, so a
+    scene always gets the same bits)."""
+    return "numpy" if n_steps * n_interior <= config.NUMPY_LOOP_MAX_WORK else "numba"
 
 
 def _branches(c: np.ndarray, slot: np.ndarray):
