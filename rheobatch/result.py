@@ -5,16 +5,56 @@ notes), never as strings parsed back.
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 
 
+def _deprecated(old: str, new: str) -> None:
+    warnings.warn(f"{old} is deprecated (it will be removed after rheobatch 0.3); use {new}", DeprecationWarning,
+                  stacklevel=3)
+
+
+class _SupportForces:
+    """The support's normal force, for one run (SimResult) or a batch (BatchResult): the
+    forces' leading axes are kept, the last two are (support node, axis)."""
+
+    @property
+    def normal(self) -> np.ndarray:
+        """(..., nt, nb) normal support force [N] along the push axis, > 0 in compression (for
+        the default bottom support and top plate it is the y component of the reaction)."""
+        f = self.forces[..., self.axis]
+        return f if self.direction < 0 else -f
+
+    @property
+    def total_normal(self) -> np.ndarray:
+        """(..., nt) total normal support force [N] (normal summed over the support nodes)."""
+        return self.normal.sum(axis=-1)
+
+    @property
+    def total_fy(self) -> np.ndarray:
+        """The same as total_normal (its first name)."""
+        return self.total_normal
+
+    @property
+    def fy(self) -> np.ndarray:
+        """Deprecated name of `normal` (it is along the push axis, whichever that is)."""
+        _deprecated("fy", "normal")
+        return self.normal
+
+    @property
+    def bottom_nodes(self) -> np.ndarray:
+        """Deprecated name of `support_nodes` (the support need not be the bottom face)."""
+        _deprecated("bottom_nodes", "support_nodes")
+        return self.support_nodes
+
+
 @dataclass(eq=False)
-class SimResult:
+class SimResult(_SupportForces):
     """Arrays (SI units):
 
-    times (nt,) [s]; bottom_nodes (nb,) the support's node indices; forces (nt, nb, dim) [N]:
+    times (nt,) [s]; support_nodes (nb,) the support's node indices; forces (nt, nb, dim) [N]:
     the support's reaction on the body at each support node (equal and opposite to the force
     the body exerts on the support), so along the push axis it is > 0 when the body presses
     on the support; u_final (n_nodes, dim) [m]; displacements (nt, n_nodes, dim) [m] or None.
@@ -28,7 +68,7 @@ class SimResult:
     """
 
     times: np.ndarray
-    bottom_nodes: np.ndarray
+    support_nodes: np.ndarray
     forces: np.ndarray
     u_final: np.ndarray
     displacements: np.ndarray | None
@@ -46,23 +86,6 @@ class SimResult:
     direction: int = -1  # the plate moves along -axis (-1) or +axis (+1)
     extra: dict = field(default_factory=dict)  # method-specific record (graded start, balance, ...)
 
-    @property
-    def fy(self) -> np.ndarray:
-        """(nt, nb) normal support force [N] along the push axis, > 0 in compression (for the
-        default bottom support and top plate it is the y component of the reaction)."""
-        f = self.forces[:, :, self.axis]
-        return f if self.direction < 0 else -f
-
-    @property
-    def normal(self) -> np.ndarray:
-        """The same as fy: (nt, nb) normal support force [N], > 0 in compression."""
-        return self.fy
-
-    @property
-    def total_fy(self) -> np.ndarray:
-        """(nt,) total normal support force [N] (the sum of fy over the support nodes)."""
-        return self.fy.sum(axis=1)
-
     def meta(self) -> dict:
         """The run's record for run.json: method, solver, effects, dt [s], steps, wall_time_s [s],
         phases, notes, warnings, push axis and direction."""
@@ -75,13 +98,13 @@ class SimResult:
 
 
 @dataclass(eq=False)
-class BatchResult:
+class BatchResult(_SupportForces):
     """Runs of one plan with many materials: forces (B, nt, nb, dim) [N], u_final (B, n_nodes,
     dim) [m], displacements (B, nt, n_nodes, dim) or None; ok (B,) and errors (B,): a set whose
     run failed (non-finite, inverted element) has ok False and its reason."""
 
     times: np.ndarray
-    bottom_nodes: np.ndarray
+    support_nodes: np.ndarray
     forces: np.ndarray
     u_final: np.ndarray
     displacements: np.ndarray | None
@@ -100,18 +123,12 @@ class BatchResult:
     direction: int = -1
     extra: list = field(default_factory=list)  # per set
 
-    @property
-    def fy(self) -> np.ndarray:
-        """(B, nt, nb) normal support force [N] along the push axis, > 0 in compression."""
-        f = self.forces[..., self.axis]
-        return f if self.direction < 0 else -f
-
     def __len__(self) -> int:
         return self.forces.shape[0]
 
     def single(self, i: int) -> SimResult:
         """Set i as a SimResult (forces [N], u_final [m]); wall_time is the batch's mean per set."""
-        return SimResult(times=self.times, bottom_nodes=self.bottom_nodes, forces=self.forces[i],
+        return SimResult(times=self.times, support_nodes=self.support_nodes, forces=self.forces[i],
                          u_final=self.u_final[i],
                          displacements=None if self.displacements is None else self.displacements[i],
                          method=self.method, effects=self.effects, dt=self.dt[i], steps=self.steps[i],

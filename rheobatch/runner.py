@@ -121,7 +121,7 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
     d = m.dim
     u_final = disp[:, rows[-1]].reshape(B, -1, d) if rows[-1] >= 0 else np.zeros((B, m.n_nodes, d))
     return BatchResult(
-        times=plan.times, bottom_nodes=sc.boundary.support, forces=forces.reshape(B, nt, -1, d), u_final=u_final,
+        times=plan.times, support_nodes=sc.boundary.support, forces=forces.reshape(B, nt, -1, d), u_final=u_final,
         displacements=disp.reshape(B, nt, -1, d) if store_u else None, method=method,
         solver=stats[0].label or solver.NAME, effects=plan.effects.as_dict(), wall_time=time.perf_counter() - t0, ok=ok,
         errors=errors, steps=[st.steps for st in stats], dt=[st.dt for st in stats],

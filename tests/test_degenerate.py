@@ -59,7 +59,7 @@ def test_zero_length_keep():
     cf = simulate(sc, "closed-form")
     assert rel_err(res.total_fy[res.times <= 8.0], cf.total_fy[cf.times <= 8.0]) < 1e-9
     with pytest.raises(InputError, match=r"protocol.t_keep: the estimator needs a keep phase"):
-        identify(res.times, res.fy, res.u_final, sc.mesh, 8.0, 0.0)
+        identify(res.times, res.normal, res.u_final, sc.mesh, 8.0, 0.0)
 
 
 def test_no_release_ends_after_keep():

@@ -99,8 +99,9 @@ def test_arrow_tables_match_what_pandas_wrote():
     """io.arrow_table == pa.Table.from_pandas(DataFrame(columns)) but for pandas' schema metadata."""
     import pandas as pd
     rng = np.random.default_rng(3)
+    nodes = np.array([0, 2, 5])  # under both names: io may read either while it moves to support_nodes
     res = SimpleNamespace(times=np.linspace(0, 1, 4), forces=rng.normal(size=(4, 3, 2)),
-                          bottom_nodes=np.array([0, 2, 5]), displacements=rng.normal(size=(4, 6, 3)))
+                          bottom_nodes=nodes, support_nodes=nodes, displacements=rng.normal(size=(4, 6, 3)))
     ids = np.array([10, 11, 12, 13, 14, 15])
     for cols in (io.forces_columns(res, ids), io.forces_columns(res), io.displacements_columns(res, ids),
                  io.nodes_columns(rng.normal(size=(6, 2)), rng.normal(size=(6, 2)), ids)):
