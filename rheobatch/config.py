@@ -80,6 +80,9 @@ CLOSED_FORM_EIGEN_COND_MAX = 1e6
 MAX_STEP_DOUBLINGS = 8
 # Poisson ratios above this get a warning: linear simplices lock volumetrically
 LOCKING_POISSON = 0.49
+# A step plan with more steps than this is refused (a stiff body under dt = "auto" with inertia
+# can ask for steps no run could take: 1e12 steps of the smallest mesh would take days)
+MAX_RUN_STEPS = 1e12
 
 _DEFAULTS = {k: copy.deepcopy(v) for k, v in list(globals().items()) if k.isupper() and not k.startswith("_")}
 

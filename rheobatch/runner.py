@@ -85,18 +85,23 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
     rows = common.u_rows(plan, store_u)
     n_u = int(rows.max()) + 1
     disp = np.zeros((B, n_u, m.n_dof))
+    errors: list = [common.material_error(plan, mat) for mat in materials]
+    if fail == "raise" and any(errors):
+        raise SimulationError(next(e for e in errors if e))
     solver = solver_for(plan, materials)
     stats: list[SetStats] = [SetStats()] * B
 
     def one(i):
-        out = SetOutput(forces[i], disp[i], rows, extrapolate=extrapolate, loop=loop)
-        stats[i] = solver.run_set(plan, materials[i], out)
+        if errors[i] is None:
+            out = SetOutput(forces[i], disp[i], rows, extrapolate=extrapolate, loop=loop)
+            stats[i] = solver.run_set(plan, materials[i], out)
 
     _map(one, B, threads)
 
-    ok = np.ones(B, bool)
-    errors: list = [None] * B
+    ok = np.array([e is None for e in errors])
     for i in range(B):
+        if not ok[i]:
+            continue
         if not (np.all(np.isfinite(forces[i])) and np.all(np.isfinite(disp[i]))):
             ok[i], errors[i] = False, f"non-finite result ({method}: unstable run)"
             continue
@@ -123,7 +128,7 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
     return BatchResult(
         times=plan.times, support_nodes=sc.boundary.support, forces=forces.reshape(B, nt, -1, d), u_final=u_final,
         displacements=disp.reshape(B, nt, -1, d) if store_u else None, method=method,
-        solver=stats[0].label or solver.NAME, effects=plan.effects.as_dict(), wall_time=time.perf_counter() - t0, ok=ok,
+        solver=next((st.label for st in stats if st.label), solver.NAME), effects=plan.effects.as_dict(), wall_time=time.perf_counter() - t0, ok=ok,
         errors=errors, steps=[st.steps for st in stats], dt=[st.dt for st in stats],
         phases=[dict(name=p.name, t0=p.t0, duration=p.duration, n_out=len(p.out_times)) for p in plan.phases],
         notes=list(plan.notes), warnings=warnings, axis=sc.boundary.axis,

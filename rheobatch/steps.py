@@ -23,6 +23,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from . import config
+from .errors import SimulationError
 from .models import Material
 
 NEVER = 2**62
@@ -91,6 +92,11 @@ def base_segments(phases, free_sets, dt: float, out_dt: float) -> tuple[list, bo
     divide a phase (its last interval is shorter)."""
     base = []
     capped = shortened = uneven = False
+    total = sum(p.duration for p in phases) / dt
+    if not total <= config.MAX_RUN_STEPS:
+        raise SimulationError(f"a step of {dt:.3g} s needs {total:.3g} steps over the run, more than any run can take "
+                              f"(at most {config.MAX_RUN_STEPS:g}); with dt = auto the body relaxes too fast for "
+                              "its protocol: check the material values, or set integrator.dt")
     for p in phases:
         rel = p.out_times
         intervals = np.diff(np.concatenate([[0.0], rel]))

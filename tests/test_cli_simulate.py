@@ -31,7 +31,7 @@ def test_simulate_preset_writes_tables(tmp_path, capsys):
     code, stdout, err = run_cli(capsys, "simulate", "--preset", "paper-case-2", "--out", out)
     assert code == 0, err
     assert "peak total support force" in stdout and "N (normal, along y)" in stdout and "wall time" in stdout
-    loop = json.loads((out / "run.json").read_text())["time_loop"]  # numba: this process has started it
+    loop = json.loads((out / "run.json").read_text())["time_loop"]  # numpy: the command line asks for loop="auto"
     assert stdout.startswith(f"semi-implicit (modal, {loop} loop): 401 samples, 1406 steps, dt auto for tolerance 0.0001: steps of "
                               "0.25 s, 0.00391 s after each phase start (checked by 1 step doubling, 2109 steps in "
                               "all; error estimate 3.7e-07);")
@@ -152,4 +152,35 @@ def test_explicit_refusal_is_one_line(tmp_path, capsys):
     code, _, err = run_cli(capsys, "simulate", scene, "--out", tmp_path / "o", "--integrator", "explicit")
     assert code == 1
     assert err.startswith("Error: explicit: critical step ") and err.count("\n") == 1
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("method", ["auto", "closed-form", "semi-implicit", "quasi-static", "explicit", "reference"])
+def test_every_integrator_runs_through_the_command_line(tmp_path, capsys, method):
+    """Issue 20: `--integrator explicit` used to fail after the run (run.json's record took
+    dt_crit twice); every integrator writes its folder and says what ran."""
+    inertia = method != "reference"  # Radau with inertia takes seconds even here; quasi-static, DOP853 is quick
+    scene = tmp_path / "s.toml"
+    scene.write_text(SMALL.replace("inertia = false", f"inertia = {str(inertia).lower()}")
+                     .replace("t_push = 8.0", "t_push = 2.0").replace("t_keep = 6.0", "t_keep = 1.0")
+                     .replace("dt = 1.0", "dt = 0.5"))
+    code, out, err = run_cli(capsys, "simulate", scene, "--out", tmp_path / "o", "--integrator", method)
+    assert code == 0, err
+    run = json.loads((tmp_path / "o" / "run.json").read_text())
+    ran = "semi-implicit" if method == "auto" else method
+    assert run["method"] == ran and out.startswith(f"{ran} ({run['solver']}")
+    assert run["effects"]["inertia"] is (inertia and ran not in ("quasi-static", "closed-form"))
+    assert (run["dt_crit"] > 0) if ran == "explicit" else run["dt_crit"] is None
+    f = pd.read_parquet(tmp_path / "o" / "forces.parquet")
+    assert f.groupby("t")["fy"].sum().max() > 0
+
+
+def test_material_values_that_overflow_are_one_line(tmp_path, capsys):
+    """Issue 20: E = c1 = 1e308 was a RuntimeError traceback from the modal solver."""
+    scene = tmp_path / "s.toml"
+    scene.write_text(SMALL.replace("E = 300.0", "E = 1e308").replace("c1 = 200.0", "c1 = 1e308"))
+    code, _, err = run_cli(capsys, "simulate", scene, "--out", tmp_path / "o", "--integrator", "semi-implicit")
+    assert code == 1
+    assert err == ("Error: material values out of range: three-element E = 1e+308, c1 = 1e+308, c2 = 500, density = "
+                   "1000 overflow double precision in the step coefficients (products of two moduli or viscosities)\n")
     assert not (tmp_path / "o").exists()

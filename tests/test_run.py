@@ -66,6 +66,24 @@ def test_batches_and_single_runs_share_the_inversion_check():
     assert not res.ok[0] and res.errors[0].startswith("element ")
 
 
+def test_a_material_that_overflows_fails_alone_in_a_batch_and_raises_alone():
+    """Issue 20: E = c1 = 1e308 overflows the step coefficients; every solver used to fail its own
+    way (a RuntimeError from the modal solver, LinAlgError in the closed form)."""
+    import pytest
+
+    from rheobatch.errors import SimulationError
+    sc = small_scene()
+    bad = dict(E=1e308, c1=1e308)
+    res = simulate_batch(sc, [dict(E=300.0), bad])
+    assert res.ok.tolist() == [True, False] and res.errors[1].startswith("material values out of range: three-element "
+                                                                          "E = 1e+308, c1 = 1e+308")
+    np.testing.assert_array_equal(res.forces[0], simulate(sc.replace(material=dict(E=300.0))).forces)
+    assert not res.forces[1].any() and res.solver == "modal"
+    for method in ("closed-form", "semi-implicit", "quasi-static", "explicit", "reference"):
+        with pytest.raises(SimulationError, match=r"^material values out of range: "):
+            simulate(sc.replace(material=bad), method)
+
+
 def test_one_thread_batches_leave_numba_pool_unstarted():
     """Sweep workers are forked only while numba's thread pool has not started; a batch must
     not start it (checked in a fresh interpreter)."""

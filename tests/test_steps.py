@@ -50,3 +50,14 @@ def test_record_rule_its_count_and_halving_agree(rec, rec_off):
     assert [s.n_steps for s in twice] == [4 * s.n_steps for s in segs]
     np.testing.assert_allclose(steps.record_times(twice), steps.record_times(segs), rtol=0, atol=1e-9)
     np.testing.assert_allclose(steps.record_times(segs), p.times, rtol=0, atol=1e-9)
+
+
+def test_a_step_plan_no_run_could_take_is_refused():
+    """A body this stiff under dt = auto with inertia asks for ~1e31 steps: one line, not an
+    OverflowError from the step count."""
+    from rheobatch.errors import SimulationError
+    sc = rb.preset("paper-case-1").replace(material={"E": 1e30})
+    with pytest.raises(SimulationError, match=r"^a step of 4.1\de-29 s needs 8.\d+e\+30 steps over the run, more than "
+                                              r"any run can take \(at most 1e\+12\)"):
+        plan.prepare(sc)
+    assert plan.prepare(sc, dt=0.5).base  # a given step is taken as asked

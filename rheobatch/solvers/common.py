@@ -7,7 +7,7 @@ import numpy as np
 
 from ..kernels.types import Geometry, Model, Record, State, Steps
 from ..mesh import worst_volume_ratio
-from ..models import Material
+from ..models import KINDS, Material
 from ..steps import record_arrays
 from .base import SetStats
 
@@ -27,6 +27,23 @@ def run_stepped(plan, material: Material, out, run_segments, label: str | None =
     segs, stats, record = steps.run_checked(plan, material, once, out.forces, out.disp)
     return SetStats(steps=sum(s.n_steps for s in segs), dt=steps.phase_steps(plan, segs), label=label,
                     extra=dict(balance=bal, iv_update=plan.scene.integrator.iv_update, graded_start=record, **stats))
+
+
+def material_error(plan, material: Material) -> str | None:
+    """Why a material cannot run in double precision, or None: every step coefficient (at the
+    plan's coarsest and finest base steps) and the density must be finite.  Values near the
+    largest double (E = c1 = 1e308) overflow in products of two moduli or viscosities."""
+    dts = [s.dt for s in plan.base]
+    with np.errstate(over="ignore", invalid="ignore"):  # the overflow is what this reports
+        c = material.coefficients(plan.effects, [min(dts), max(dts)])
+    for i, r in enumerate(material.regions):
+        if not (np.all(np.isfinite(c[:, i])) and np.isfinite(r.density)):
+            where = f"region {plan.scene.regions[i]!r}: " if len(material.regions) > 1 else ""
+            vals = "; ".join(f"{b.kind} " + ", ".join(f"{k} = {v:g}" for k, v in zip(KINDS[b.kind], b.values))
+                             for b in r.branches)
+            return (f"{where}material values out of range: {vals}, density = {r.density:g} overflow double "
+                    "precision in the step coefficients (products of two moduli or viscosities)")
+    return None
 
 
 def lumped_mass(plan, material: Material, scaling: float = 1.0) -> np.ndarray:
