@@ -80,6 +80,10 @@ CLOSED_FORM_EIGEN_COND_MAX = 1e6
 MAX_STEP_DOUBLINGS = 8
 # Poisson ratios above this get a warning: linear simplices lock volumetrically
 LOCKING_POISSON = 0.49
+# Moduli [Pa], viscosities [Pa*s] and densities [kg/m^3] above this are refused: the step
+# coefficients multiply two of them and a Lame factor (up to ~5e3 at Poisson ratio 0.4999), and
+# below 1e150 every product stays finite in double precision (no material comes near it)
+MAX_MATERIAL_VALUE = 1e150
 # A step plan with more steps than this is refused (a stiff body under dt = "auto" with inertia
 # can ask for steps no run could take: 1e12 steps of the smallest mesh would take days)
 MAX_RUN_STEPS = 1e12

@@ -182,5 +182,6 @@ def test_material_values_that_overflow_are_one_line(tmp_path, capsys):
     code, _, err = run_cli(capsys, "simulate", scene, "--out", tmp_path / "o", "--integrator", "semi-implicit")
     assert code == 1
     assert err == ("Error: material values out of range: three-element E = 1e+308, c1 = 1e+308, c2 = 500, density = "
-                   "1000 overflow double precision in the step coefficients (products of two moduli or viscosities)\n")
+                   "1000; moduli, viscosities and densities must be at most 1e+150 (products of two would overflow "
+                   "double precision)\n")
     assert not (tmp_path / "o").exists()

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import config
 from ..kernels.types import Geometry, Model, Record, State, Steps
 from ..mesh import worst_volume_ratio
 from ..models import KINDS, Material
@@ -30,19 +31,18 @@ def run_stepped(plan, material: Material, out, run_segments, label: str | None =
 
 
 def material_error(plan, material: Material) -> str | None:
-    """Why a material cannot run in double precision, or None: every step coefficient (at the
-    plan's coarsest and finest base steps) and the density must be finite.  Values near the
-    largest double (E = c1 = 1e308) overflow in products of two moduli or viscosities."""
-    dts = [s.dt for s in plan.base]
-    with np.errstate(over="ignore", invalid="ignore"):  # the overflow is what this reports
-        c = material.coefficients(plan.effects, [min(dts), max(dts)])
+    """Why a material cannot run in double precision, or None.  The step coefficients multiply
+    two moduli or viscosities (and a Lame factor of up to ~5e3), so values up to
+    config.MAX_MATERIAL_VALUE keep every coefficient finite; E = c1 = 1e308 does not."""
+    top = config.MAX_MATERIAL_VALUE
     for i, r in enumerate(material.regions):
-        if not (np.all(np.isfinite(c[:, i])) and np.isfinite(r.density)):
-            where = f"region {plan.scene.regions[i]!r}: " if len(material.regions) > 1 else ""
-            vals = "; ".join(f"{b.kind} " + ", ".join(f"{k} = {v:g}" for k, v in zip(KINDS[b.kind], b.values))
-                             for b in r.branches)
-            return (f"{where}material values out of range: {vals}, density = {r.density:g} overflow double "
-                    "precision in the step coefficients (products of two moduli or viscosities)")
+        if all(abs(v) <= top for b in r.branches for v in b.values) and abs(r.density) <= top:
+            continue
+        where = f"region {plan.scene.regions[i]!r}: " if len(material.regions) > 1 else ""
+        vals = "; ".join(f"{b.kind} " + ", ".join(f"{k} = {v:g}" for k, v in zip(KINDS[b.kind], b.values))
+                         for b in r.branches)
+        return (f"{where}material values out of range: {vals}, density = {r.density:g}; moduli, viscosities and "
+                f"densities must be at most {top:g} (products of two would overflow double precision)")
     return None
 
 
