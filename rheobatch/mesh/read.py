@@ -182,16 +182,10 @@ def read_mesh(path, scale: float = 1.0, dim: int | None = None, thickness: float
 
     # gmsh 2.2 writes an element once per physical group it belongs to; doubled elements
     # would double the stiffness, so they are merged and their set memberships united.
-    _, first, elem_map = np.unique(np.sort(conn, axis=1), axis=0, return_index=True, return_inverse=True)
-    elem_map = elem_map.ravel()
-    n_dup = len(conn) - len(first)
-    file_index = np.sort(first) if n_dup else np.arange(len(conn))  # of each kept element among the file's
+    file_index, elem_map = _merge_duplicates(conn)
+    n_dup = len(conn) - len(file_index)
+    conn = conn[file_index]
     if n_dup:
-        order = np.argsort(first)  # keep the file order of first occurrences
-        rank = np.empty_like(order)
-        rank[order] = np.arange(len(order))
-        elem_map = rank[elem_map]
-        conn = conn[np.sort(first)]
         warnings.append(f"{n_dup} duplicate element(s) (same nodes) merged into one each" +
                         ("; gmsh 2.2 files repeat an element for every physical group it belongs to"
                          if fmt == "gmsh" else ""))
@@ -591,6 +585,20 @@ def _abaqus_node_ids(path: Path, points) -> np.ndarray | None:
 
 
 # ---------------------------------------------------------------------- topology
+def _merge_duplicates(conn: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(kept, elem_map): the file positions of the first occurrence of each distinct element
+    (same node set), ascending, and for every file element the index of its kept element.
+
+    np.unique's inverse is each element's rank in *sorted* order, not its place in the file:
+    it is mapped through the rank of the first occurrences, with or without duplicates, so
+    the sets index the elements in the order they are kept."""
+    _, first, inverse = np.unique(np.sort(conn, axis=1), axis=0, return_index=True, return_inverse=True)
+    order = np.argsort(first)
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    return first[order], rank[inverse.ravel()]
+
+
 def _components(n_nodes: int, conn: np.ndarray) -> tuple[int, np.ndarray]:
     """Connected parts of the node graph (elements link their nodes); per-element labels."""
     rows = np.repeat(conn[:, :1], conn.shape[1] - 1, axis=1).ravel()
