@@ -1,8 +1,11 @@
-"""Meshes: the Mesh with its named sets (base), structured boxes (box), linear-simplex
-geometry (geometry), set rules (sets) and import from files through meshio (read)."""
+"""Meshes: the Mesh with its named sets (base), structured boxes (box), built-in cylinders
+(cylinder), linear-simplex geometry (geometry), set rules (sets) and import from files
+through meshio (read)."""
 from .base import Mesh, oriented
 from .box import box3d, rect2d
-from .geometry import STRAIN_I, STRAIN_J, STRAIN_W, element_geometry, local_operators, quality, worst_volume_ratio
+from .cylinder import cylinder
+from .geometry import (STRAIN_I, STRAIN_J, STRAIN_W, element_geometry, local_operators, quality, scaled_jacobian,
+                       worst_volume_ratio)
 
 __all__ = [
                        "STRAIN_I",
@@ -10,10 +13,12 @@ __all__ = [
                        "STRAIN_W",
                        "Mesh",
                        "box3d",
+                       "cylinder",
                        "element_geometry",
                        "local_operators",
                        "oriented",
                        "quality",
                        "rect2d",
+                       "scaled_jacobian",
                        "worst_volume_ratio",
 ]

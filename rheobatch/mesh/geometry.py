@@ -117,6 +117,24 @@ def quality(coords: np.ndarray, conn: np.ndarray) -> np.ndarray:
     return np.nan_to_num(q, nan=0.0)
 
 
+def scaled_jacobian(coords: np.ndarray, conn: np.ndarray) -> np.ndarray:
+    """(n_elem,) the scaled Jacobian of each simplex: at each corner, the determinant of its
+    edge vectors over the product of their lengths, the smallest over the corners, scaled to
+    1 for the equilateral simplex (the Verdict library's definition; < 0: inverted, -> 0: a
+    sliver or needle; the 6-tet cube split has 0.577)."""
+    d = coords.shape[1]
+    x = coords[conn]
+    nen = d + 1
+    worst = np.zeros(len(conn))
+    for i in range(nen):
+        lengths = np.prod([np.linalg.norm(x[:, j] - x[:, i], axis=1) for j in range(nen) if j != i], axis=0)
+        worst = np.maximum(worst, lengths)
+    det = signed_volumes(coords, conn) * (6.0 if d == 3 else 2.0)  # the same at every corner
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = det / worst * (np.sqrt(2.0) if d == 3 else 2.0 / np.sqrt(3.0))
+    return np.nan_to_num(out, nan=0.0)
+
+
 def worst_volume_ratio(mesh, u: np.ndarray) -> tuple[int, float]:
     """(element, det(I + grad u)) of the element whose deformed volume ratio is smallest.
 
