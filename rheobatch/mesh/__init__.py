@@ -3,7 +3,6 @@
 through meshio (read)."""
 from .base import Mesh, oriented
 from .box import box3d, rect2d
-from .cylinder import cylinder
 from .geometry import (STRAIN_I, STRAIN_J, STRAIN_W, element_geometry, local_operators, quality, scaled_jacobian,
                        worst_volume_ratio)
 
@@ -13,7 +12,6 @@ __all__ = [
                        "STRAIN_W",
                        "Mesh",
                        "box3d",
-                       "cylinder",
                        "element_geometry",
                        "local_operators",
                        "oriented",
