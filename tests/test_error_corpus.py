@@ -270,16 +270,17 @@ DATA = [
      "times in seconds from the start of the push"),
     ("renumbered nodes", _nodes(_renumber), (), 2, RENUMBERED),
     ("renumbered, no x y z", _nodes(lambda df: _renumber(df).drop(columns=["x", "y", "z"])), (), 2,
-     "nodes:node: bottom node 2 moved 0.00985 m (100 % of the largest displacement), but the bottom is fixed; the nodes "
+     "nodes:node: support node 2 moved 0.00985 m (100 % of the largest displacement), but the support is fixed; the "
+     "nodes "
      "file must number nodes as the mesh does: i + nx (j + ny k), y vertical"),
     ("displacements in mm", _nodes(lambda df: df.assign(ux=df.ux * 1e3, uy=df.uy * 1e3, uz=df.uz * 1e3)), (), 2,
      "nodes:ux: the largest final displacement is 9.84596 m, more than 3 x the push depth 0.01 m; displacements must be "
      "in metres"),
     ("bottom node missing", _forces(lambda df: df[df.node != 10]), (), 2,
-     "forces:node: bottom node(s) 10 missing; the forces file needs all 9 bottom nodes of the mesh"),
+     "forces:node: support node(s) 10 missing; the forces file needs all 9 support nodes of the mesh"),
     ("not a bottom node", _forces(lambda df: pd.concat([df, df[df.node == 0].assign(node=13)])), (), 2,
-     "forces:node: node(s) 13 are not bottom nodes of the mesh (the forces file holds the bottom face y = 0: "
-     "nodes 0, 1, 2, 9, 10, 11, 18, 19, ... (9 in all))"),
+     "forces:node: node(s) 13 are not support nodes of the mesh (the forces file holds the reactions of the 9 "
+     "support nodes: 0, 1, 2, 9, 10, 11, 18, 19, ... (9 in all))"),
     ("a time missing", _forces(lambda df: df[~((df.node == 0) & (df.t == 1.0))]), (), 2,
      "forces:t: every bottom node needs a force at every time (node 0 has none at t = 1 s)"),
     ("fractional node", _forces(lambda df: df.assign(node=df.node.astype(float).where(df.index != 0, 0.5))), (), 2,

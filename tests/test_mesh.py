@@ -147,3 +147,9 @@ def test_local_operators_match_the_strain_operator_product():
             jl, jm = local_operators(m.grads, m.vol, kernel=kernel)
             np.testing.assert_allclose(jl, jl_ref, rtol=0, atol=1e-14 * scale)
             np.testing.assert_allclose(jm, jm_ref, rtol=0, atol=1e-14 * scale)
+
+
+def test_describe_states_dimension_and_thickness():
+    assert box3d(3, 3, 3, 0.01, 0.01, 0.01).describe() == "mesh: 3D, 48 tetrahedra, 27 nodes (box 3x3x3)"
+    assert rect2d(3, 2, 0.01, 0.01, thickness=0.005).describe() == (
+        "mesh: 2D plane strain, 0.005 m thick (mesh.thickness), 4 triangles, 6 nodes (rectangle 3x2)")

@@ -7,7 +7,8 @@ meshio = pytest.importorskip("meshio")
 
 from rheobatch.errors import InputError  # noqa: E402
 from rheobatch.mesh import box3d, rect2d  # noqa: E402
-from rheobatch.mesh.read import parts, read_mesh  # noqa: E402
+from rheobatch.mesh.read import read_mesh  # noqa: E402
+from rheobatch.mesh.topology import parts  # noqa: E402
 
 # ---------------------------------------------------------------------- helpers
 BOX = box3d(5, 5, 5, 0.01, 0.01, 0.01)
@@ -113,7 +114,7 @@ def test_round_trip_shuffled(tmp_path, kind, body):
     ref = BOX if body == "3d" else RECT
     perm, coords, conn = shuffled(ref, seed=len(kind))
     path = write_case(tmp_path / "body", kind, coords, conn, file_facets(ref, perm), ref.dim)
-    r = read_mesh(path)
+    r = read_mesh(path, dim=2 if body == "2d" else None)
     assert r.warnings == []
     base = WRITERS[kind][3]
     bottom, top, body_name = WRITERS[kind][4]

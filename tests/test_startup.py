@@ -20,7 +20,7 @@ import rheobatch
 import rheobatch.cli
 from rheobatch import io
 from rheobatch.mesh import box3d
-from rheobatch.mesh.read import parts
+from rheobatch.mesh.topology import parts
 from rheobatch.scene import _parts
 
 PACKAGE_ROOT = str(Path(rheobatch.__file__).resolve().parents[1])

@@ -127,15 +127,18 @@ def sides_of(mesh, boundary=None) -> Sides:
 
 
 def check_force_nodes(nodes, mesh, support=None) -> None:
+    """The forces file's nodes (mesh indices) must be the support's nodes; messages name the
+    nodes by the mesh file's numbers (mesh.node_ids)."""
     bottom = mesh.bottom_nodes if support is None else np.asarray(support)
+    ids = mesh.node_ids
     extra = np.setdiff1d(nodes, bottom)
     if len(extra):
-        raise InputError("forces:node", f"node(s) {_ids(extra)} are not bottom nodes of the mesh (the forces file "
-                         f"holds the bottom face y = 0: nodes {_ids(bottom)})")
+        raise InputError("forces:node", f"node(s) {_ids(ids[extra])} are not support nodes of the mesh (the forces "
+                         f"file holds the reactions of the {len(bottom)} support nodes: {_ids(np.sort(ids[bottom]))})")
     missing = np.setdiff1d(bottom, nodes)
     if len(missing):
-        raise InputError("forces:node", f"bottom node(s) {_ids(missing)} missing; the forces file needs all "
-                         f"{len(bottom)} bottom nodes of the mesh")
+        raise InputError("forces:node", f"support node(s) {_ids(np.sort(ids[missing]))} missing; the forces file needs "
+                         f"all {len(bottom)} support nodes of the mesh")
 
 
 # ------------------------------------------------------------------ nodes
@@ -171,8 +174,8 @@ def check_nodes(node_ids, xyz, u, mesh, depth: float, support=None, rows=None) -
     # noise, where a "moving" support says nothing about the numbering
     if umax > RECOVERED * depth and moved.size and moved.max() > BOTTOM_MOVE * umax:
         n = int(mesh.node_ids[bottom[int(np.argmax(moved))]])
-        raise InputError("nodes:node", f"bottom node {n} moved {moved.max():.3g} m ({100 * moved.max() / umax:.0f} % "
-                         f"of the largest displacement), but the bottom is fixed; {numbering_hint(mesh)}")
+        raise InputError("nodes:node", f"support node {n} moved {moved.max():.3g} m ({100 * moved.max() / umax:.0f} % "
+                         f"of the largest displacement), but the support is fixed; {numbering_hint(mesh)}")
 
 
 def _shortest_edge(mesh) -> float:

@@ -275,6 +275,15 @@ class Mesh:
         """(n_elem,) shape quality in [0, 1] (geometry.quality)."""
         return geometry.quality(self.coords, self.conn)
 
+    def describe(self) -> str:
+        """One line for a run's summary: the dimension (and a 2D mesh's plane-strain thickness,
+        which scales every force), the element and node counts and the source."""
+        if self.dim == 2:
+            kind = f"2D plane strain, {self.thickness:g} m thick (mesh.thickness), {self.n_elem} triangles"
+        else:
+            kind = f"3D, {self.n_elem} tetrahedra"
+        return f"mesh: {kind}, {self.n_nodes} nodes ({self.source})"
+
     def with_sets(self, node_sets: dict | None = None, cell_sets: dict | None = None) -> Mesh:
         """A copy with more named sets (same coordinates and connectivity)."""
         return Mesh(self.coords, self.conn, self.thickness, {**self.node_sets, **(node_sets or {})},

@@ -43,12 +43,14 @@ ReadResult.warnings:
   (merged, e.g. gmsh 2.2 repeats an element once per physical group), unreferenced nodes
   (dropped);
 - warning: slivers (quality < QUALITY_WARN, naming the worst), disconnected parts,
-  coincident nodes (a non-conforming seam), empty sets, set nodes that lie on no element.
+  non-manifold nodes (parts touching at an edge or a vertex only), coincident nodes (a
+  non-conforming seam), empty sets, set nodes that lie on no element.
 
 Disconnected parts are a warning, not an error: several specimens between the same plates
 are a legitimate body as long as every part touches the support, which only the scene
-knows.  `parts(mesh)` gives each element's part so the run plan can check that (a part with
-no supported node makes the stiffness singular).
+knows.  `topology.parts(mesh)` gives each element's part so the scene can check that (a part
+with no supported node makes the stiffness singular).  Parts that touch only at an edge or a
+vertex (a non-manifold joint) are a warning naming the nodes (topology.non_manifold).
 """
 from __future__ import annotations
 
@@ -58,11 +60,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
 
 from ..errors import InputError
-from . import geometry
+from . import geometry, topology
 from .base import Mesh
 
 FIELD = "mesh.file"
@@ -141,6 +141,10 @@ def read_mesh(path, scale: float = 1.0, dim: int | None = None, thickness: float
         dim = 3 if counts.get("tetra") else 2 if counts.get("triangle") else 0
     if dim == 2 and counts.get("tetra"):
         raise InputError(FIELD, f"{name} has tetrahedra but dim = 2 was asked for (triangles)")
+    if dim == 3 and not counts.get("tetra") and counts.get("triangle") and _planar(raw.points):
+        raise InputError(FIELD, f"{name} is a 2D mesh (triangle x {counts['triangle']} in a plane, no tetrahedra), "
+                         "but mesh.dim = 3 asks for a 3D body of tetrahedra; set mesh.dim = 2 to read it as a "
+                         "plane-strain slab mesh.thickness thick, or mesh the volume")
     if dim == 0 or not counts.get(VOLUME_CELL[dim]):
         what = {0: "tetrahedra or triangles", 3: "tetrahedra (dim = 3)", 2: "triangles (dim = 2)"}[dim]
         raise InputError(FIELD, f"{name} has no {what} (it has: {have}){hint}")
@@ -152,22 +156,26 @@ def read_mesh(path, scale: float = 1.0, dim: int | None = None, thickness: float
         raise InputError(FIELD, f"{name}: expected 2 or 3 coordinates per node (got array of shape {pts.shape})")
     if dim == 3 and pts.shape[1] != 3:
         raise InputError(FIELD, f"{name} has tetrahedra but only {pts.shape[1]} coordinates per node")
+    file_ids, id_source = _node_ids(path, fmt, raw, warnings)
     if not np.all(np.isfinite(pts)):
         bad_node = int(np.flatnonzero(~np.isfinite(pts).all(axis=1))[0])
-        raise InputError(FIELD, f"{name}: node {bad_node} (0-based, in file order) has a non-finite coordinate")
+        where = "" if id_source == "file" else f" ({int(file_ids[0])}-based, in file order)"
+        raise InputError(FIELD, f"{name}: node {int(file_ids[bad_node])}{where} has a non-finite coordinate")
     if dim == 2 and pts.shape[1] == 3:
         z = pts[:, 2]
-        span = float(np.ptp(pts[:, :2], axis=0).max())
-        if np.ptp(z) > 1e-12 * max(span, np.abs(z).max(), 1e-300):
+        if not _planar(pts):
             if asked is None:  # most likely a 3D surface mesh whose volume was not saved
                 raise InputError(FIELD, f"{name} has no tetrahedra (it has: {have}), and its triangles do not lie "
                                  f"in a plane z = constant, so it is no 2D mesh either{hint}")
             raise InputError(FIELD, f"{name}: a 2D mesh must lie in a plane z = constant (z ranges from "
                              f"{z.min():.6g} to {z.max():.6g})")
         pts = pts[:, :2]
+    if dim == 2 and asked is None:
+        warnings.append(f"{name} is a 2D mesh (triangles, no tetrahedra): it is read as a plane-strain slab "
+                        f"{thickness:g} m thick (mesh.thickness); set mesh.dim = 2 to say so, or mesh the volume "
+                        "for a 3D body")
     coords = pts * float(scale)
     n_file = len(coords)
-    file_ids, id_source = _node_ids(path, fmt, raw, warnings)
 
     # ------------------------------------------------------------ volume cells
     vol_blocks, offsets, n_vol = [], {}, 0
@@ -268,13 +276,17 @@ def read_mesh(path, scale: float = 1.0, dim: int | None = None, thickness: float
                         f"{nodes_of(worst)} at {q[worst]:.3g}")
 
     # ------------------------------------------------------------ connectivity and seams
-    n_parts, labels = _components(len(coords), conn)
+    n_parts, labels = topology.parts_of(len(coords), conn)
     if n_parts > 1:
         sizes = np.bincount(labels, minlength=n_parts)
         sizes = sorted(sizes.tolist(), reverse=True)
         shown = ", ".join(map(str, sizes[:6])) + (", ..." if n_parts > 6 else "")
         warnings.append(f"the body has {n_parts} disconnected parts ({shown} elements); each part needs its own "
                         "support")
+    mesh = Mesh(coords, conn, thickness if dim == 2 else 1.0, node_sets, cell_sets, node_ids, str(path))
+    joint = topology.non_manifold_warning(mesh)
+    if joint:
+        warnings.append(joint)
     diag = float(np.linalg.norm(np.ptp(coords, axis=0)))
     pairs = _coincident(coords, DUPLICATE_TOL * diag)
     if len(pairs):
@@ -284,17 +296,10 @@ def read_mesh(path, scale: float = 1.0, dim: int | None = None, thickness: float
                         f"body's size), e.g. nodes {node_ids[a]} and {node_ids[b]} at ({where}) m: the mesh is not "
                         "conforming there; merge duplicate nodes in the mesher")
 
-    mesh = Mesh(coords, conn, thickness if dim == 2 else 1.0, node_sets, cell_sets, node_ids, str(path))
     stats = {"n_flipped": n_flipped, "n_dropped_nodes": n_dropped, "n_duplicate_elements": n_dup,
              "n_parts": n_parts, "quality_min": float(q.min()), "quality_mean": float(q.mean()),
              "node_ids": id_source}
     return ReadResult(mesh, warnings, fmt_label, stats)
-
-
-def parts(mesh: Mesh) -> tuple[int, np.ndarray]:
-    """(number of connected parts, (n_elem,) part index of each element); elements are
-    connected when they share a node."""
-    return _components(mesh.n_nodes, mesh.conn)
 
 
 # ====================================================================== helpers
@@ -506,7 +511,8 @@ def _gmsh_node_tags(path: Path, points) -> np.ndarray | None:
             tags, xyz = _scan_gmsh_nodes(f)
     except Exception:
         return None
-    if tags is None or len(tags) != len(points) or not np.array_equal(xyz[:, :points.shape[1]], points):
+    if tags is None or len(tags) != len(points) or not np.array_equal(xyz[:, :points.shape[1]], points,
+                                                                      equal_nan=True):
         return None
     return tags
 
@@ -599,13 +605,17 @@ def _merge_duplicates(conn: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return first[order], rank[inverse.ravel()]
 
 
-def _components(n_nodes: int, conn: np.ndarray) -> tuple[int, np.ndarray]:
-    """Connected parts of the node graph (elements link their nodes); per-element labels."""
-    rows = np.repeat(conn[:, :1], conn.shape[1] - 1, axis=1).ravel()
-    cols = conn[:, 1:].ravel()
-    g = sp.coo_matrix((np.ones(len(rows), np.int8), (rows, cols)), shape=(n_nodes, n_nodes))
-    n, node_label = connected_components(g, directed=False)
-    return int(n), node_label[conn[:, 0]]
+def _planar(points) -> bool:
+    """Whether nodes given with 2 coordinates, or 3 with z constant (to rounding), lie in a plane
+    z = constant."""
+    pts = np.asarray(points, dtype=float)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        return True
+    z = pts[:, 2]
+    if not np.all(np.isfinite(pts)):
+        return False
+    span = float(np.ptp(pts[:, :2], axis=0).max()) if len(pts) else 0.0
+    return bool(np.ptp(z) <= 1e-12 * max(span, np.abs(z).max(), 1e-300)) if len(pts) else True
 
 
 def _coincident(coords: np.ndarray, tol: float) -> np.ndarray:
