@@ -6,105 +6,12 @@ import pytest
 meshio = pytest.importorskip("meshio")
 
 from rheobatch.errors import InputError  # noqa: E402
-from rheobatch.mesh import box3d, rect2d  # noqa: E402
+from rheobatch.mesh import box3d  # noqa: E402
 from rheobatch.mesh.read import read_mesh  # noqa: E402
 from rheobatch.mesh.topology import parts  # noqa: E402
 
-# ---------------------------------------------------------------------- helpers
-BOX = box3d(5, 5, 5, 0.01, 0.01, 0.01)
-RECT = rect2d(5, 4, 0.01, 0.015)
-
-
-def facets_on(mesh, nodes):
-    """Boundary facets (triangles in 3D, edges in 2D) whose nodes all lie in `nodes`."""
-    inside = np.zeros(mesh.n_nodes, bool)
-    inside[nodes] = True
-    nen = mesh.conn.shape[1]
-    out = [np.delete(mesh.conn, k, axis=1) for k in range(nen)]
-    f = np.concatenate(out)
-    f = f[inside[f].all(axis=1)]
-    return np.unique(np.sort(f, axis=1), axis=0)
-
-
-def shuffled(mesh, seed=0):
-    """(perm, coords, conn): file node k is mesh node perm[k]; elements in random order, each
-    with its vertices evenly permuted (orientation kept)."""
-    rng = np.random.default_rng(seed)
-    perm = rng.permutation(mesh.n_nodes)
-    inv = np.empty_like(perm)
-    inv[perm] = np.arange(len(perm))
-    conn = inv[mesh.conn][rng.permutation(mesh.n_elem)]
-    even = [0, 1, 2, 3] if mesh.dim == 3 else [0, 1, 2]
-    conn = conn[:, [1, 0, 3, 2] if mesh.dim == 3 else [1, 2, 0]] if seed % 2 else conn[:, even]
-    return perm, mesh.coords[perm], conn
-
-
-def pad3(coords):
-    return np.column_stack([coords, np.zeros(len(coords))]) if coords.shape[1] == 2 else coords
-
-
-WRITERS = {  # name -> (extension, meshio file_format, kwargs, base of node ids, set names)
-    "gmsh22-ascii": (".msh", "gmsh22", {"binary": False}, 1, ("bottom", "top", "body")),
-    "gmsh22-binary": (".msh", "gmsh22", {"binary": True}, 1, ("bottom", "top", "body")),
-    "gmsh41-ascii": (".msh", "gmsh", {"binary": False}, 1, ("bottom", "top", "body")),
-    "gmsh41-binary": (".msh", "gmsh", {"binary": True}, 1, ("bottom", "top", "body")),
-    "vtu": (".vtu", "vtu", {}, 0, ("1", "2", "3")),
-    "vtk": (".vtk", "vtk", {}, 0, ("1", "2", "3")),
-    "abaqus": (".inp", "abaqus", {}, 1, ("bottom", "top", "body")),
-    "medit": (".mesh", "medit", {}, 1, ("1", "2", "3")),
-}
-
-
-def write_case(path, kind, coords, conn, facets, dim):
-    """Write a body with facet groups bottom (tag 1) and top (tag 2) and the volume group
-    body (tag 3) the way each format carries named sets."""
-    ext, fmt, kw, _, _ = WRITERS[kind]
-    vol, fac = ("tetra", "triangle") if dim == 3 else ("triangle", "line")
-    cells = [(vol, conn), (fac, facets[0]), (fac, facets[1])]
-    pts = pad3(coords)
-    if fmt in ("gmsh22", "gmsh", "vtu", "vtk"):
-        cd = {"gmsh:physical": [np.full(len(c), t) for (_, c), t in zip(cells, (3, 1, 2))],
-              "gmsh:geometrical": [np.full(len(c), t) for (_, c), t in zip(cells, (1, 1, 2))]}
-        fd = {"bottom": np.array([1, dim - 1]), "top": np.array([2, dim - 1]), "body": np.array([3, dim])}
-        pd = {}
-        if fmt == "gmsh":  # meshio's 4.1 writer needs each node's entity (dim, tag)
-            dt = np.tile([dim, 1], (len(pts), 1))
-            dt[np.unique(facets[0])] = [dim - 1, 1]
-            dt[np.unique(facets[1])] = [dim - 1, 2]
-            pd = {"gmsh:dim_tags": dt}
-        m = meshio.Mesh(pts, cells, point_data=pd, cell_data=cd, field_data=fd if "gmsh" in fmt else None)
-    elif fmt == "abaqus":
-        m = meshio.Mesh(pts, cells, point_sets={"bottom": np.unique(facets[0]), "top": np.unique(facets[1])},
-                        cell_sets={"body": [np.arange(len(conn)), np.zeros(0, int), np.zeros(0, int)]})
-    else:
-        m = meshio.Mesh(pts, cells, cell_data={"medit:ref": [np.full(len(c), t)
-                                                             for (_, c), t in zip(cells, (3, 1, 2))]})
-    path = path.with_suffix(ext)
-    meshio.write(path, m, file_format=fmt, **kw)
-    return path
-
-
-def file_facets(mesh, perm):
-    inv = np.empty_like(perm)
-    inv[perm] = np.arange(len(perm))
-    return [inv[facets_on(mesh, mesh.node_sets[s])] for s in ("bottom", "top")]
-
-
-def check_same_body(r, ref, orig):
-    """r.mesh is ref with node i of r being node orig[i] of ref (elements in any order)."""
-    m = r.mesh
-    assert (m.n_nodes, m.n_elem, m.dim) == (ref.n_nodes, ref.n_elem, ref.dim)
-    np.testing.assert_array_equal(m.coords, ref.coords[orig])
-    key = {tuple(row): e for e, row in enumerate(np.sort(ref.conn, axis=1))}
-    match = np.array([key[tuple(row)] for row in np.sort(orig[m.conn], axis=1)])
-    assert sorted(match) == list(range(ref.n_elem))
-    np.testing.assert_allclose(m.vol, ref.vol[match], rtol=1e-12, atol=0)
-    dofs = (orig[:, None] * ref.dim + np.arange(ref.dim)).ravel()
-    J = ref.J_lambda.toarray()[np.ix_(dofs, dofs)]
-    assert np.max(np.abs(m.J_lambda.toarray() - J)) <= 1e-12 * np.max(np.abs(J))
-    Jm = ref.J_mu.toarray()[np.ix_(dofs, dofs)]
-    assert np.max(np.abs(m.J_mu.toarray() - Jm)) <= 1e-12 * np.max(np.abs(Jm))
-    return match
+from .mesh_files import (BOX, RECT, WRITERS, check_same_body, facets_on, file_facets, msg, shuffled,  # noqa: E402
+                         write_case, write_vtu)
 
 
 # ---------------------------------------------------------------------- round trips
@@ -129,83 +36,6 @@ def test_round_trip_shuffled(tmp_path, kind, body):
     assert r.stats["n_parts"] == 1 and r.stats["node_ids"] == ("file" if kind in ("abaqus",) or "gmsh" in kind
                                                                else "position")
 
-
-def test_gmsh41_node_order_differs_from_tags(tmp_path):
-    """meshio's 4.1 writer groups nodes by entity, so the file order is not the tag order:
-    node_ids must come from the tags, not the positions."""
-    perm, coords, conn = shuffled(BOX, seed=3)
-    path = write_case(tmp_path / "b", "gmsh41-ascii", coords, conn, file_facets(BOX, perm), 3)
-    r = read_mesh(path)
-    assert not np.array_equal(r.mesh.node_ids, np.arange(1, BOX.n_nodes + 1))
-    np.testing.assert_array_equal(np.sort(r.mesh.node_ids), np.arange(1, BOX.n_nodes + 1))
-
-
-def write_msh_sparse(path, version, coords, tags, conn, groups, extra_nodes=()):
-    """Hand-written ASCII gmsh file with arbitrary node tags.  groups: name -> (dim, tag,
-    cell type, connectivity in tags)."""
-    gtype = {"tetra": 4, "triangle": 2, "line": 1, "vertex": 15}
-    dim = {"tetra": 3, "triangle": 2, "line": 1, "vertex": 0}
-    nodes = [(int(t), x) for t, x in zip(tags, coords)] + list(extra_nodes)
-    lines = ["$MeshFormat", f"{version} 0 8", "$EndMeshFormat", "$PhysicalNames", str(len(groups))]
-    lines += [f'{d} {t} "{n}"' for n, (d, t, _, _) in groups.items()]
-    lines += ["$EndPhysicalNames"]
-    blocks = [(d, t, ct, c) for d, t, ct, c in groups.values()]
-    if version == "2.2":
-        lines += ["$Nodes", str(len(nodes))] + [f"{t} {float(x[0])!r} {float(x[1])!r} {float(x[2])!r}" for t, x in nodes] + ["$EndNodes"]
-        rows, k = [], 1
-        for d, t, ct, c in blocks:
-            for row in c:
-                rows.append(f"{k} {gtype[ct]} 2 {t} {t} " + " ".join(map(str, row)))
-                k += 1
-        lines += ["$Elements", str(len(rows))] + rows + ["$EndElements"]
-    else:
-        ents = {0: [], 1: [], 2: [], 3: []}
-        for d, t, ct, c in blocks:
-            ents[dim[ct]].append(t)
-        lines += ["$Entities", " ".join(str(len(ents[d])) for d in range(4))]
-        for d in range(4):
-            for t in ents[d]:
-                box = "0 0 0" if d == 0 else "0 0 0 1 1 1"
-                lines.append(f"{t} {box} 1 {t}" + ("" if d == 0 else " 0"))
-        lines += ["$EndEntities"]
-        # all nodes in one volume entity, deliberately not in tag order
-        lines += ["$Nodes", f"1 {len(nodes)} {min(t for t, _ in nodes)} {max(t for t, _ in nodes)}",
-                  f"3 {ents[3][0]} 0 {len(nodes)}"]
-        lines += [str(t) for t, _ in nodes] + [f"{float(x[0])!r} {float(x[1])!r} {float(x[2])!r}" for _, x in nodes] + ["$EndNodes"]
-        n_el = sum(len(c) for *_, c in blocks)
-        lines += ["$Elements", f"{len(blocks)} {n_el} 1 {n_el}"]
-        k = 1
-        for d, t, ct, c in blocks:
-            lines.append(f"{dim[ct]} {t} {gtype[ct]} {len(c)}")
-            for row in c:
-                lines.append(f"{k} " + " ".join(map(str, row)))
-                k += 1
-        lines += ["$EndElements"]
-    path.write_text("\n".join(lines) + "\n")
-    return path
-
-
-@pytest.mark.parametrize("version", ["2.2", "4.1"])
-def test_sparse_gmsh_tags_and_unreferenced_nodes(tmp_path, version):
-    perm, coords, conn = shuffled(BOX, seed=5)
-    rng = np.random.default_rng(1)
-    tags = 1000 + 7 * rng.permutation(BOX.n_nodes)  # sparse and unordered
-    fb, ft = file_facets(BOX, perm)
-    groups = {"bottom": (2, 1, "triangle", tags[fb]), "top": (2, 2, "triangle", tags[ft]),
-              "gel": (3, 5, "tetra", tags[conn])}
-    stray = [(5, (9.0, 9.0, 9.0)), (6, (8.0, 8.0, 8.0))]
-    path = write_msh_sparse(tmp_path / f"sparse{version}.msh", version, coords, tags, conn, groups, stray)
-    r = read_mesh(path)
-    assert r.warnings == ["2 node(s) not used by any tetrahedron were dropped; node_ids keep the file's numbering"]
-    assert r.stats["node_ids"] == "file" and r.stats["n_dropped_nodes"] == 2
-    tag_to_orig = dict(zip(tags.tolist(), perm.tolist()))
-    orig = np.array([tag_to_orig[t] for t in r.mesh.node_ids])
-    check_same_body(r, BOX, orig)
-    np.testing.assert_array_equal(np.sort(orig[r.mesh.node_sets["bottom"]]), BOX.node_sets["bottom"])
-    np.testing.assert_array_equal(np.sort(orig[r.mesh.node_sets["top"]]), BOX.node_sets["top"])
-    np.testing.assert_array_equal(r.mesh.cell_sets["gel"], np.arange(BOX.n_elem))
-
-
 def test_scale_mm_to_m(tmp_path):
     perm, coords, conn = shuffled(BOX)
     path = write_case(tmp_path / "mm", "gmsh41-binary", coords * 1000.0, conn, file_facets(BOX, perm), 3)
@@ -215,14 +45,12 @@ def test_scale_mm_to_m(tmp_path):
     np.testing.assert_allclose(r.mesh.vol.sum(), 0.04 ** 3, rtol=1e-12)
     assert r.mesh.height == pytest.approx(0.04, rel=1e-14)
 
-
 def test_2d_z_dropped_and_thickness(tmp_path):
     perm, coords, conn = shuffled(RECT)
     path = write_case(tmp_path / "r", "vtu", coords, conn, file_facets(RECT, perm), 2)
     r = read_mesh(path, dim=2, thickness=0.2)
     assert r.mesh.dim == 2 and r.mesh.thickness == 0.2
     np.testing.assert_allclose(r.mesh.vol.sum(), 0.04 * 0.045 * 0.2, rtol=1e-13)
-
 
 def test_medit_and_abaqus_element_sets(tmp_path):
     """*ELEMENT, ELSET= on the second block only: meshio alone attaches it to the first."""
@@ -238,36 +66,6 @@ def test_medit_and_abaqus_element_sets(tmp_path):
 
 
 # ---------------------------------------------------------------------- defects: errors
-def msg(excinfo):
-    return str(excinfo.value)
-
-
-def test_file_not_found(tmp_path):
-    with pytest.raises(InputError) as e:
-        read_mesh(tmp_path / "nope.msh")
-    assert msg(e) == f"mesh.file: file not found: {tmp_path / 'nope.msh'}"
-    assert e.value.field == "mesh.file"
-
-
-def test_unknown_format(tmp_path):
-    p = tmp_path / "body.xyz"
-    p.write_text("1 2 3\n")
-    with pytest.raises(InputError) as e:
-        read_mesh(p)
-    assert msg(e).startswith("mesh.file: unknown mesh format '.xyz' of body.xyz (supported: .msh (gmsh 2.2, 4.1), "
-                             ".vtu, .vtk, .inp (Abaqus), .mesh/.meshb (Medit); also read through meshio: .avs, ")
-    assert "\n" not in msg(e)
-
-
-def test_corrupt_file(tmp_path):
-    p = tmp_path / "bad.msh"
-    p.write_bytes(b"$MeshFormat\n4.1 0 8\n$EndMeshFormat\n$Nodes\n1 2 1 2\n3 1 0 2\n1\n")
-    with pytest.raises(InputError) as e:
-        read_mesh(p)
-    assert msg(e).startswith("mesh.file: cannot read bad.msh as gmsh (gmsh: ")
-    assert "\n" not in msg(e)
-
-
 def test_bad_scale_and_dim(tmp_path):
     with pytest.raises(InputError) as e:
         read_mesh(tmp_path / "x.msh", scale=0)
@@ -275,12 +73,6 @@ def test_bad_scale_and_dim(tmp_path):
     with pytest.raises(InputError) as e:
         read_mesh(tmp_path / "x.msh", dim=1)
     assert msg(e) == "mesh.dim: must be 2, 3 or absent (got 1)"
-
-
-def write_vtu(path, points, cells):
-    meshio.write(path, meshio.Mesh(pad3(np.asarray(points, float)), cells))
-    return path
-
 
 def test_unsupported_cell_types(tmp_path):
     pts = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]], float)
@@ -293,7 +85,6 @@ def test_unsupported_cell_types(tmp_path):
     p = write_vtu(tmp_path / "t10.vtu", pts10, [("tetra10", np.arange(10)[None]), ("tetra", np.array([[0, 1, 3, 4]]))])
     with pytest.raises(InputError, match=r"unsupported cell type\(s\) tetra10 x 1;"):
         read_mesh(p)
-
 
 def test_no_volume_cells(tmp_path):
     p = write_vtu(tmp_path / "lines.vtu", [[0, 0], [1, 0]], [("line", np.array([[0, 1]]))])
@@ -318,14 +109,12 @@ def test_no_volume_cells(tmp_path):
         read_mesh(p, dim=2)
     assert msg(e) == "mesh.file: tet.vtu has tetrahedra but dim = 2 was asked for (triangles)"
 
-
 def test_2d_not_planar(tmp_path):
     pts = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0.5]])
     p = write_vtu(tmp_path / "tilt.vtu", pts, [("triangle", np.array([[0, 1, 2]]))])
     with pytest.raises(InputError) as e:
         read_mesh(p, dim=2)
     assert msg(e) == "mesh.file: tilt.vtu: a 2D mesh must lie in a plane z = constant (z ranges from 0 to 0.5)"
-
 
 def test_non_finite_coordinate(tmp_path):
     pts = BOX.coords.copy()
@@ -334,7 +123,6 @@ def test_non_finite_coordinate(tmp_path):
     with pytest.raises(InputError) as e:
         read_mesh(p)
     assert msg(e) == "mesh.file: nan.vtu: node 7 (0-based, in file order) has a non-finite coordinate"
-
 
 def test_zero_volume_element(tmp_path):
     b = BOX.node_sets["bottom"]
@@ -345,7 +133,6 @@ def test_zero_volume_element(tmp_path):
     assert msg(e) == ("mesh.file: zero.vtu: element 384 (counted from 0 among the file's tetra cells; nodes 0 1 25 26) has zero volume (0.0e+00 x the mean "
                       "element volume); 1 such element(s)")
 
-
 def two_tets(h):
     """A regular tetrahedron and, on its face (0, 1, 2), a second one of height h: volume
     sqrt(3) h / 12, rms edge sqrt(2/3) (to O(h^2)), so quality 6 sqrt(2) V / l^3 = 2.25 h."""
@@ -353,7 +140,6 @@ def two_tets(h):
     pts = np.array([[0, 0, 0], [1, 0, 0], [0.5, s / 2, 0], [0.5, s / 6, np.sqrt(2 / 3)],
                     [0.5, s / 6, -h]])
     return pts, np.array([[0, 1, 2, 3], [0, 2, 1, 4]])
-
 
 def test_flat_element_is_an_error(tmp_path):
     pts, conn = two_tets(1e-8)
@@ -372,7 +158,6 @@ def test_sliver_warning(tmp_path):
                           "(counted from 0 among the file's tetra cells; nodes 0 2 1 4) at 0.0225"]
     assert r.stats["quality_min"] == pytest.approx(2.25 * 0.01, rel=1e-3)
 
-
 def test_inverted_elements_reoriented(tmp_path):
     conn = BOX.conn.copy()
     conn[::3, [1, 2]] = conn[::3, [2, 1]]
@@ -383,7 +168,6 @@ def test_inverted_elements_reoriented(tmp_path):
     np.testing.assert_allclose(r.mesh.vol, BOX.vol, rtol=1e-12)
     np.testing.assert_allclose(r.mesh.J_mu.toarray(), BOX.J_mu.toarray(), rtol=0, atol=1e-12 * abs(BOX.J_mu).max())
 
-
 def test_disconnected_parts_warning(tmp_path):
     small = box3d(2, 3, 2, 0.01, 0.01, 0.01)
     coords = np.vstack([BOX.coords, small.coords + [0.1, 0, 0]])
@@ -392,7 +176,6 @@ def test_disconnected_parts_warning(tmp_path):
     assert r.warnings == ["the body has 2 disconnected parts (384, 12 elements); each part needs its own support"]
     n, labels = parts(r.mesh)
     assert n == 2 and np.bincount(labels).tolist() == [384, 12]
-
 
 def test_duplicate_nodes_warning(tmp_path):
     """The box cut at x = 0.02 with the cut's nodes doubled: two halves, a seam."""
@@ -412,7 +195,6 @@ def test_duplicate_nodes_warning(tmp_path):
         "25 pair(s) of distinct nodes share coordinates (within 1e-09 x the body's size), e.g. nodes 2 and 125 at "
         "(0.02, 0, 0) m: the mesh is not conforming there; merge duplicate nodes in the mesher"]
 
-
 def test_duplicate_elements_merged_with_both_groups(tmp_path):
     """gmsh 2.2 writes an element once per physical group: one element, two cell sets."""
     cells = [("tetra", BOX.conn), ("tetra", BOX.conn[:10])]
@@ -427,7 +209,6 @@ def test_duplicate_elements_merged_with_both_groups(tmp_path):
     np.testing.assert_array_equal(r.mesh.conn, BOX.conn)
     np.testing.assert_array_equal(r.mesh.cell_sets["gel"], np.arange(384))
     np.testing.assert_array_equal(r.mesh.cell_sets["core"], np.arange(10))
-
 
 def test_empty_set_and_set_off_the_body(tmp_path):
     """A named group without elements is kept empty (the scene check names it); a group
@@ -446,17 +227,8 @@ def test_empty_set_and_set_off_the_body(tmp_path):
     assert len(r.mesh.node_sets["side"]) == 0 and len(r.mesh.node_sets["tip"]) == 0
 
 
-def test_node_ids_not_recovered_gmsh40(tmp_path):
-    p = tmp_path / "v40.msh"
-    meshio.gmsh.write(p, meshio.Mesh(BOX.coords, [("tetra", BOX.conn)]), fmt_version="4.0", binary=False)
-    r = read_mesh(p)
-    assert r.warnings == ["could not recover the node numbers of v40.msh; node_ids are the file positions 1..125"]
-    np.testing.assert_array_equal(r.mesh.node_ids, np.arange(1, 126))
-
-
 # ---------------------------------------------------------------------- the cylinder example
 CYLINDER = __import__("pathlib").Path(__file__).resolve().parents[1] / "examples" / "cylinder" / "cylinder.msh"
-
 
 def test_shipped_cylinder_reads_clean():
     r = read_mesh(CYLINDER, scale=0.001)
@@ -472,63 +244,10 @@ def test_shipped_cylinder_reads_clean():
     assert m.vol.sum() == pytest.approx(np.pi * 0.01 ** 2 * 0.02, rel=0.01)
     assert CYLINDER.stat().st_size < 1_000_000
 
-
-def test_gmsh_binary_sparse_tags(tmp_path):
-    """gmsh's own binary 4.1 output with renumbered (sparse) node tags: node_ids are gmsh's tags."""
-    gmsh = pytest.importorskip("gmsh")
-    gmsh.initialize(["-noenv"])
-    try:
-        gmsh.option.setNumber("General.Terminal", 0)
-        v = gmsh.model.occ.addCylinder(0, 0, 0, 0, 20, 0, 10)
-        gmsh.model.occ.synchronize()
-        gmsh.model.addPhysicalGroup(3, [v], name="gel")
-        gmsh.option.setNumber("Mesh.MeshSizeMax", 8.0)
-        gmsh.model.mesh.generate(3)
-        old, _, _ = gmsh.model.mesh.getNodes()
-        gmsh.model.mesh.renumberNodes(old, 3 * old + 100)
-        tags, xyz, _ = gmsh.model.mesh.getNodes()
-        gmsh.option.setNumber("Mesh.Binary", 1)
-        p = str(tmp_path / "c.msh")
-        gmsh.write(p)
-    finally:
-        gmsh.finalize()
-    r = read_mesh(p, scale=0.001)
-    assert r.format == "gmsh 4.1 binary" and r.stats["node_ids"] == "file"
-    by_tag = dict(zip(tags.tolist(), xyz.reshape(-1, 3)))
-    np.testing.assert_array_equal(r.mesh.coords, 0.001 * np.array([by_tag[t] for t in r.mesh.node_ids]))
-    assert np.all((r.mesh.node_ids - 100) % 3 == 0)
-
-
-def test_meshio_warnings_become_ours(tmp_path):
-    """meshio prints some findings on stderr; they come back as one-line warnings."""
-    path = write_case(tmp_path / "t", "gmsh22-ascii", BOX.coords, BOX.conn, file_facets(BOX, np.arange(125)), 3)
-    lines = path.read_text().split("\n")
-    a, b = lines.index("$Elements") + 2, lines.index("$EndElements")
-    for k in range(a, b):  # a third tag (a partition count) per element
-        p = lines[k].split()
-        lines[k] = " ".join(p[:2] + ["3"] + p[3:5] + ["7"] + p[5:])
-    path.write_text("\n".join(lines))
-    r = read_mesh(path)
-    assert r.warnings == ["meshio: The file contains tag data that couldn't be processed."]
-    assert r.mesh.n_elem == 384 and len(r.mesh.node_sets["top"]) == 25
-
-
 def test_bad_thickness(tmp_path):
     with pytest.raises(InputError) as e:
         read_mesh(tmp_path / "x.msh", thickness=-1.0)
     assert msg(e) == "mesh.thickness: must be a number > 0 [m] (got -1.0)"
-
-
-def test_an_ansys_msh_as_meshio_writes_by_default_is_read(tmp_path):
-    """meshio.write("x.msh", ...) writes ANSYS, not gmsh: such a file reads as the same mesh."""
-    from rheobatch.mesh.box import box3d
-    m = box3d(3, 3, 3, 0.01, 0.01, 0.01)
-    meshio.write(tmp_path / "a.msh", meshio.Mesh(m.coords, [("tetra", m.conn)]))
-    assert not (tmp_path / "a.msh").read_bytes().lstrip().startswith(b"$MeshFormat")  # not gmsh
-    r = read_mesh(tmp_path / "a.msh")
-    np.testing.assert_array_equal(r.mesh.coords, m.coords)
-    assert r.mesh.n_elem == m.n_elem
-
 
 def test_quadratic_elements_are_refused_with_the_mesher_setting():
     import tempfile

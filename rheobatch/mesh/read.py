@@ -54,18 +54,16 @@ vertex (a non-manifold joint) are a warning naming the nodes (topology.non_manif
 """
 from __future__ import annotations
 
-import contextlib
-import io
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import InputError
-from . import geometry, topology
+from . import formats, geometry, groups, topology
 from .base import Mesh
-
-FIELD = "mesh.file"
+from .formats import FIELD
+from .groups import CELL_DIM
 
 #: element quality (geometry.quality: 1 = regular simplex, 0 = flat) below which a warning
 #: names the worst element.  Good tetrahedral meshers keep every element above ~0.1; 0.05 is
@@ -84,12 +82,6 @@ DUPLICATE_TOL = 1e-9
 
 VOLUME_CELL = {3: "tetra", 2: "triangle"}
 SET_CELLS = {3: ("triangle", "line", "vertex"), 2: ("line", "vertex")}
-CELL_DIM = {"vertex": 0, "line": 1, "triangle": 2, "tetra": 3}
-LABEL_ARRAYS = ("gmsh:physical", "medit:ref")
-MAIN_FORMATS = {".msh": "gmsh", ".vtu": "vtu", ".vtk": "vtk", ".inp": "abaqus", ".mesh": "medit",
-                ".meshb": "medit"}
-MAIN_LABEL = ".msh (gmsh 2.2, 4.1), .vtu, .vtk, .inp (Abaqus), .mesh/.meshb (Medit)"
-ONE_BASED = {"gmsh", "abaqus", "medit"}
 QUADRATIC = {"tetra10", "triangle6", "line3", "tetra20", "triangle10"}
 
 
@@ -119,7 +111,7 @@ def read_mesh(path, scale: float = 1.0, dim: int | None = None, thickness: float
         raise InputError("mesh.thickness", f"must be a number > 0 [m] (got {thickness!r})")
     path = Path(path)
     warnings: list[str] = []
-    raw, fmt, fmt_label = _read_raw(path, warnings)
+    raw, fmt, fmt_label = formats.read_raw(path, warnings)
     name = path.name
 
     # ------------------------------------------------------------ cell types and dimension
@@ -156,7 +148,7 @@ def read_mesh(path, scale: float = 1.0, dim: int | None = None, thickness: float
         raise InputError(FIELD, f"{name}: expected 2 or 3 coordinates per node (got array of shape {pts.shape})")
     if dim == 3 and pts.shape[1] != 3:
         raise InputError(FIELD, f"{name} has tetrahedra but only {pts.shape[1]} coordinates per node")
-    file_ids, id_source = _node_ids(path, fmt, raw, warnings)
+    file_ids, id_source = formats.node_ids(path, fmt, raw, warnings)
     if not np.all(np.isfinite(pts)):
         bad_node = int(np.flatnonzero(~np.isfinite(pts).all(axis=1))[0])
         where = "" if id_source == "file" else f" ({int(file_ids[0])}-based, in file order)"
@@ -199,25 +191,7 @@ def read_mesh(path, scale: float = 1.0, dim: int | None = None, thickness: float
                          if fmt == "gmsh" else ""))
 
     # ------------------------------------------------------------ sets (in file node indices)
-    groups = _groups(raw, fmt, path, dim)
-    node_sets_f, cell_sets, empty = {}, {}, []
-    for gname, (parts_, pnodes, declared_dim) in groups.items():
-        cells_in = []
-        nodes_in = [] if pnodes is None else [np.asarray(pnodes, np.int64)]
-        for b, idx in parts_:
-            block = raw.cells[b]
-            if block.type == vol_type:
-                cells_in.append(elem_map[offsets[b] + idx])
-            elif block.type in set_types:
-                nodes_in.append(np.asarray(block.data, np.int64)[idx].ravel())
-        if sum(map(len, cells_in + nodes_in)) == 0:
-            empty.append(gname)
-            (cell_sets if declared_dim == dim else node_sets_f)[gname] = np.zeros(0, np.int64)
-            continue
-        if cells_in:
-            cell_sets[gname] = np.unique(np.concatenate(cells_in))
-        if any(len(x) for x in nodes_in):
-            node_sets_f[gname] = np.unique(np.concatenate(nodes_in))
+    node_sets_f, cell_sets, empty = groups.file_sets(raw, fmt, path, dim, vol_type, set_types, offsets, elem_map)
     for gname in empty:
         warnings.append(f"set {gname!r} has no cells or nodes in {name} (kept as an empty set)")
 
@@ -302,295 +276,7 @@ def read_mesh(path, scale: float = 1.0, dim: int | None = None, thickness: float
     return ReadResult(mesh, warnings, fmt_label, stats)
 
 
-# ====================================================================== helpers
-def supported_extensions() -> list[str]:
-    import meshio
-    return sorted(set(meshio.extension_to_filetypes) | set(MAIN_FORMATS))
-
-
-def _formats_for(path: Path) -> list[str]:
-    import meshio
-    suffixes = [s.lower() for s in path.suffixes]
-    for k in range(len(suffixes)):  # longest compound suffix first, as meshio does (".vol.gz")
-        ext = "".join(suffixes[k:])
-        if ext in MAIN_FORMATS:
-            # meshio writes ANSYS .msh unless told file_format="gmsh": a .msh that does not
-            # start as gmsh files do is read as ANSYS
-            if ext == ".msh" and not _starts_as_gmsh(path):
-                return ["ansys"]
-            return [MAIN_FORMATS[ext]]
-        if ext in meshio.extension_to_filetypes:
-            return list(meshio.extension_to_filetypes[ext])
-    others = ", ".join(e for e in supported_extensions() if e not in MAIN_FORMATS)
-    ext = path.suffix or "(none)"
-    raise InputError(FIELD, f"unknown mesh format {ext!r} of {path.name} (supported: {MAIN_LABEL}; also read "
-                     f"through meshio: {others})")
-
-
-def _starts_as_gmsh(path: Path) -> bool:
-    try:
-        with open(path, "rb") as f:
-            return f.read(64).lstrip().startswith(b"$MeshFormat")
-    except OSError:
-        return True  # the gmsh reader reports it
-
-
-def _reader(fmt: str):
-    import meshio
-    return getattr(meshio, fmt.split("-")[0]).read
-
-
-def _read_raw(path: Path, warnings: list):
-    if not path.exists():
-        raise InputError(FIELD, f"file not found: {path}")
-    if not path.is_file():
-        raise InputError(FIELD, f"{path} is not a file")
-    try:
-        import meshio  # noqa: F401
-    except ImportError:
-        raise InputError(FIELD, "reading mesh files needs meshio (pip install meshio)") from None
-    fmts = _formats_for(path)
-    errors = []
-    for fmt in fmts:
-        # meshio reports some problems on stderr (rich) and some failures on stdout; keep
-        # them as warnings (or in the error) instead of letting them interleave with ours
-        err = io.StringIO()
-        try:
-            with contextlib.redirect_stderr(err), contextlib.redirect_stdout(err):
-                raw = _reader(fmt)(str(path))
-        except Exception as exc:  # meshio raises anything from ReadError to IndexError on bad input
-            errors.append(f"{fmt}: {_one_line(exc)}")
-            continue
-        # rich wraps long messages over several lines: one warning per "Warning:" instead
-        for text in " ".join(err.getvalue().split()).split("Warning:"):
-            if text.strip():
-                warnings.append(f"meshio: {text.strip()}")
-        return raw, fmt, _format_label(path, fmt)
-    raise InputError(FIELD, f"cannot read {path.name} as {' or '.join(fmts)} ({'; '.join(errors)})")
-
-
-def _one_line(exc: Exception) -> str:
-    text = " ".join(str(exc).split())
-    if len(text) > 160:
-        text = text[:157] + "..."
-    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
-
-
-def _format_label(path: Path, fmt: str) -> str:
-    if fmt != "gmsh":
-        return fmt
-    head = _gmsh_header(path)
-    if head is None:
-        return "gmsh"
-    version, ascii_, _ = head
-    return f"gmsh {version} {'ascii' if ascii_ else 'binary'}"
-
-
-# ---------------------------------------------------------------------- sets
-def _groups(raw, fmt: str, path: Path, dim: int) -> dict:
-    """name -> ([(block index, cell indices)], node indices or None, declared dim or None)."""
-    out: dict = {}
-
-    def add(name, b=None, idx=None, nodes=None, ddim=None):
-        cells, pn, dd = out.get(name, ([], None, None))
-        if b is not None and len(idx):
-            cells.append((b, np.asarray(idx, np.int64)))
-        if nodes is not None:
-            pn = np.asarray(nodes, np.int64) if pn is None else np.union1d(pn, nodes)
-        out[name] = (cells, pn, dd if ddim is None else ddim)
-
-    n_blocks = len(raw.cells)
-    field_data = {k: np.asarray(v).ravel() for k, v in (raw.field_data or {}).items()}
-    for name, per_block in (raw.cell_sets or {}).items():
-        if name.startswith("gmsh:"):
-            continue
-        ddim = int(field_data[name][1]) if name in field_data and len(field_data[name]) > 1 else None
-        add(name, ddim=ddim)
-        for b, idx in enumerate(list(per_block)[:n_blocks]):
-            if idx is not None:
-                add(name, b, np.asarray(idx).ravel())
-    for name, nodes in (raw.point_sets or {}).items():
-        add(name, nodes=np.asarray(nodes).ravel())
-    if fmt == "abaqus":
-        _abaqus_element_sets(raw, path, out)
-
-    # labels per cell: gmsh physical tags (named by field_data when it has (tag, dim)) and
-    # Medit references.  gmsh 4.1 files already gave their named groups as cell_sets (which
-    # keep entities in several groups); the labels then only add unnamed groups.
-    names = {(int(v[0]), int(v[1])): k for k, v in field_data.items() if len(v) > 1}
-    from_sets = set(raw.cell_sets or {})
-    for key in LABEL_ARRAYS:
-        per_block = (raw.cell_data or {}).get(key)
-        if per_block is None:
-            continue
-        for b, tags in enumerate(per_block):
-            tags = np.asarray(tags).ravel()
-            cdim = CELL_DIM.get(raw.cells[b].type)
-            if cdim is None or len(tags) != len(raw.cells[b].data) or tags.dtype.kind not in "iu":
-                continue
-            for t in np.unique(tags):
-                if t == 0:
-                    continue
-                name = names.get((int(t), cdim), str(int(t))) if key == "gmsh:physical" else str(int(t))
-                if name in from_sets:
-                    continue
-                add(name, b, np.flatnonzero(tags == t))
-    # declared but never used (gmsh $PhysicalNames without elements)
-    for name, v in field_data.items() if fmt == "gmsh" else ():
-        if len(v) == 2 and name not in out:
-            add(name, ddim=int(v[1]))
-    return out
-
-
-def _abaqus_element_sets(raw, path: Path, out: dict) -> None:
-    """*ELEMENT, ELSET=name puts the whole block in the set.  meshio pairs those names with
-    blocks by position among the named ones, which is wrong as soon as one block has no
-    ELSET; the blocks are named here from the file's own headers."""
-    try:
-        text = path.read_text(errors="replace")
-    except OSError:
-        return
-    headers = [ln for ln in text.splitlines() if ln.lstrip().startswith("*") and not ln.lstrip().startswith("**")]
-    block_sets = []
-    for ln in headers:
-        parts_ = [p.strip() for p in ln.split(",")]
-        if parts_[0].replace("*", "").strip().upper() != "ELEMENT":
-            continue
-        params = dict(p.split("=", 1) if "=" in p else (p, "") for p in parts_[1:])
-        params = {k.strip().upper(): v.strip() for k, v in params.items()}
-        block_sets.append(params.get("ELSET"))
-    if len(block_sets) != len(raw.cells):
-        return
-    explicit = {ln.split("=", 1)[1].split(",")[0].strip() for ln in headers
-                if ln.replace(" ", "").upper().startswith("*ELSET,ELSET=")}
-    # meshio may have put a block's set on the wrong block: rebuild those from scratch
-    for name in {n for n in block_sets if n is not None and n not in explicit}:
-        cells = [(b, np.arange(len(raw.cells[b].data))) for b, n in enumerate(block_sets) if n == name]
-        _, pn, dd = out.get(name, ([], None, None))
-        out[name] = (cells, pn, dd)
-
-
-# ---------------------------------------------------------------------- node ids
-def _node_ids(path: Path, fmt: str, raw, warnings: list) -> tuple[np.ndarray, str]:
-    n = len(raw.points)
-    ids = None
-    if fmt == "gmsh":
-        ids = _gmsh_node_tags(path, raw.points)
-    elif fmt == "abaqus":
-        ids = _abaqus_node_ids(path, raw.points)
-    if ids is not None:
-        return ids, "file"
-    base = 1 if fmt in ONE_BASED else 0
-    if fmt in ("gmsh", "abaqus"):
-        warnings.append(f"could not recover the node numbers of {path.name}; node_ids are the file positions "
-                        f"{base}..{n - 1 + base}")
-    return np.arange(base, n + base, dtype=np.int64), "position"
-
-
-def _gmsh_header(path: Path):
-    """(version, is_ascii, size_t bytes) of a gmsh file, or None."""
-    try:
-        with open(path, "rb") as f:
-            for _ in range(10000):
-                line = f.readline()
-                if not line:
-                    return None
-                if line.strip() == b"$MeshFormat":
-                    p = f.readline().split()
-                    return p[0].decode(), p[1] == b"0", int(p[2])
-    except (OSError, IndexError, ValueError):
-        return None
-    return None
-
-
-def _gmsh_node_tags(path: Path, points) -> np.ndarray | None:
-    """The node tags of a gmsh 2.2 / 4.1 file in file order (meshio's point order), or None.
-    Cross-checked against meshio's coordinates, so a misread never passes silently."""
-    try:
-        with open(path, "rb") as f:
-            tags, xyz = _scan_gmsh_nodes(f)
-    except Exception:
-        return None
-    if tags is None or len(tags) != len(points) or not np.array_equal(xyz[:, :points.shape[1]], points,
-                                                                      equal_nan=True):
-        return None
-    return tags
-
-
-def _scan_gmsh_nodes(f):
-    version, is_ascii, size = None, True, 8
-    while True:
-        line = f.readline()
-        if not line:
-            return None, None
-        s = line.strip()
-        if s == b"$MeshFormat":
-            p = f.readline().split()
-            version, is_ascii, size = p[0].decode(), p[1] == b"0", int(p[2])
-            if not is_ascii:
-                f.read(4)
-            _skip_to(f, b"$EndMeshFormat")
-        elif s == b"$Nodes":
-            break
-        elif s.startswith(b"$") and not s.startswith(b"$End"):
-            _skip_to(f, b"$End" + s[1:])
-    sep = " " if is_ascii else ""
-    size_t = {4: np.uint32, 8: np.uint64}[size]
-    if version in ("2", "2.2"):
-        n = int(f.readline())
-        if is_ascii:
-            a = np.fromfile(f, count=4 * n, sep=" ").reshape(n, 4)
-            return a[:, 0].astype(np.int64), a[:, 1:]
-        rec = np.fromfile(f, count=n, dtype=[("tag", np.int32), ("x", np.float64, (3,))])
-        return rec["tag"].astype(np.int64), np.ascontiguousarray(rec["x"])
-    if version in ("4", "4.1"):
-        n_blocks, n, _, _ = np.fromfile(f, size_t, 4, sep=sep)
-        tags = np.empty(int(n), np.int64)
-        xyz = np.empty((int(n), 3))
-        k = 0
-        for _ in range(int(n_blocks)):
-            _, _, parametric = np.fromfile(f, np.int32, 3, sep=sep)
-            m = int(np.fromfile(f, size_t, 1, sep=sep)[0])
-            if parametric:
-                return None, None
-            tags[k:k + m] = np.fromfile(f, size_t, m, sep=sep)
-            xyz[k:k + m] = np.fromfile(f, np.float64, 3 * m, sep=sep).reshape(m, 3)
-            k += m
-        return tags, xyz
-    return None, None
-
-
-def _skip_to(f, end: bytes):
-    for line in f:
-        if line.strip() == end:
-            return
-
-
-def _abaqus_node_ids(path: Path, points) -> np.ndarray | None:
-    """Node numbers of the *NODE block meshio keeps (the last one), or None."""
-    try:
-        lines = path.read_text(errors="replace").splitlines()
-    except OSError:
-        return None
-    blocks, cur = [], None
-    for ln in lines:
-        if ln.startswith("*"):
-            cur = None
-            if ln.partition(",")[0].strip().replace("*", "").upper() == "NODE":
-                cur = []
-                blocks.append(cur)
-        elif cur is not None and ln.strip():
-            cur.append(ln.split(",", 1)[0])
-    if not blocks:
-        return None
-    try:
-        ids = np.array([int(x) for x in blocks[-1]], np.int64)
-    except ValueError:
-        return None
-    return ids if len(ids) == len(points) else None
-
-
-# ---------------------------------------------------------------------- topology
+# ---------------------------------------------------------------------- helpers
 def _merge_duplicates(conn: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(kept, elem_map): the file positions of the first occurrence of each distinct element
     (same node set), ascending, and for every file element the index of its kept element.
