@@ -10,12 +10,10 @@ from pathlib import Path
 
 import numpy as np
 
+from .columns import INPUT_UNITS as COLUMN_UNITS
 from .errors import InputError
 
 DPI = 110
-# units of the sweep's input columns (rheobatch.sweep._input_columns) for axis labels
-COLUMN_UNITS = {"E": "Pa", "c1": "Pa*s", "c2": "Pa*s", "gamma": "-", "density": "kg/m^3", "d": "m", "tp": "s",
-                "tk": "s", "tr": "s", "dt": "s", "tolerance": "-", "dim": "-", "nodes": "nodes per axis"}
 COLUMN_MEANING = {"E": "E", "c1": "c1", "c2": "c2", "gamma": "Poisson ratio", "density": "density",
                   "d": "depth", "tp": "t_push", "tk": "t_keep", "tr": "t_release", "dt": "dt",
                   "tolerance": "integrator tolerance", "dim": "dim", "nodes": "mesh", "integrator": "integrator",

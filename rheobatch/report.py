@@ -26,17 +26,9 @@ import pandas as pd
 
 from . import figures as fg
 from .errors import InputError
-from .identify import PARAMS
+from .columns import AXIS_COLUMNS, INPUT_COLUMNS, NOISE_COLUMNS, PARAMS
+from .columns import NOISE_LABELS as NOISE_AXES
 from .vtu import export_vtu  # noqa: F401  (rheobatch.report.export_vtu: the name before the split)
-
-NOISE_COLUMNS = ("noise_force_rel", "noise_force_abs", "noise_disp_abs", "sample_every")
-# grid-axis names (sweep aliases or the last part of a dotted key) -> the result column
-AXIS_COLUMNS = {"E": "E", "c1": "c1", "c2": "c2", "poisson": "gamma", "gamma": "gamma", "density": "density",
-                "depth": "d", "t_push": "tp", "t_keep": "tk", "t_release": "tr", "dt": "dt", "tolerance": "tolerance",
-                "method": "integrator", "nodes": "nodes", "dim": "dim", "inertia": "effects",
-                "voigt_viscosity": "effects", "plastic_flow": "effects", "release": "effects"}
-INPUT_COLUMNS = ("E", "c1", "c2", "gamma", "density", "d", "tp", "tk", "tr", "dt", "tolerance", "nodes", "dim",
-                 "effects")
 
 
 def kind_of_folder(folder: Path) -> str:
@@ -396,10 +388,6 @@ def _bias_figure(clean: pd.DataFrame, varying: list, prefix: str, name: str, fna
     # axes make a title wider than the figure
     fig.suptitle(textwrap.fill(title, width=max(30, int(15 * fig.get_figwidth()))), fontsize=10)
     doc.figure(fig, fname, f"bias of the {name} estimator")
-
-
-NOISE_AXES = {"noise_force_rel": ("relative force sd", "%", 100.0), "noise_force_abs": ("force sd", "N", 1.0),
-              "noise_disp_abs": ("position sd", "m", 1.0), "sample_every": ("every k-th sample", "-", 1.0)}
 
 
 def _level_label(row, varying: list) -> str:

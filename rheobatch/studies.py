@@ -23,6 +23,7 @@ import numpy as np
 import pandas as pd
 
 from . import io
+from .columns import NOISE_COLUMNS, relative_error
 from .errors import EstimateError, ImplausibleEstimate, InputError, SimulationError
 from .identify import PARAMS, Settings, identify
 from .scene import from_dict, read_toml, with_preset
@@ -125,7 +126,7 @@ def run_accuracy(raw: dict, out: Path, overwrite: bool = False, progress=None) -
                 truth = dict(E=d["material"]["E"], c1=d["material"]["c1"], c2=d["material"]["c2"],
                              gamma=d["material"]["poisson"])
                 for p in PARAMS:
-                    row[f"err_{p}"] = (est.values[p] - truth[p]) / truth[p] if truth[p] != 0 else np.nan
+                    row[f"err_{p}"] = relative_error(est.values[p], truth[p])
                 row["alpha_hat"] = est.values["alpha"]
                 row["id_error"] = max(abs(row[f"err_{p}"]) for p in PARAMS)
                 row["status"], row["error"] = "ok", ""
@@ -228,7 +229,7 @@ def noise_summary(df: pd.DataFrame, estimator: str = "closed-form") -> pd.DataFr
         return pd.DataFrame()
     ok = df[df[status] == "ok"]
     rows = []
-    for (rel, ab, dn, every), g in ok.groupby(["noise_force_rel", "noise_force_abs", "noise_disp_abs", "sample_every"]):
+    for (rel, ab, dn, every), g in ok.groupby(list(NOISE_COLUMNS)):
         for p in PARAMS:
             e = g[f"{pre}err_{p}"].to_numpy()
             truth = g[p].to_numpy()

@@ -17,11 +17,8 @@ import math
 import re
 from pathlib import Path
 
+from .columns import NOISE_COLUMNS, NOISE_DEFAULTS, PARAMS
 from .errors import InputError
-
-NOISE_COLUMNS = ("noise_force_rel", "noise_force_abs", "noise_disp_abs", "sample_every")
-NOISE_DEFAULTS = {"noise_force_rel": 0.0, "noise_force_abs": 0.0, "noise_disp_abs": 0.0, "sample_every": 1}
-PARAMS = ("E", "c1", "c2", "gamma")
 # statuses in the order a reader expects them; any other status follows, alphabetically
 STATUS_ORDER = ("ok", "implausible", "not identifiable", "failed")
 QUANTILES = {"p05": 0.05, "median": 0.5, "p95": 0.95}

@@ -51,15 +51,11 @@ from .errors import (
     Interrupted,
     SimulationError,
 )
-from .identify import PARAMS, Settings, checks, identify
+from .columns import ALIASES, PARAMS, RESULT_FLOATS, TEXT_COLUMNS, relative_error
+from .identify import Settings, checks, identify
 from .scene import from_dict, read_toml, with_preset
 from .simulate import resolve_method, simulate
 
-ALIASES = {"E": "material.E", "c1": "material.c1", "c2": "material.c2", "poisson": "material.poisson",
-           "gamma": "material.poisson", "density": "material.density", "depth": "protocol.depth",
-           "t_push": "protocol.t_push", "t_keep": "protocol.t_keep", "t_release": "protocol.t_release",
-           "dt": "integrator.dt", "method": "integrator.method", "nodes": "mesh.nodes", "dim": "mesh.dim",
-           "iv_update": "integrator.iv_update", "inertia": "effects.inertia"}
 SPEC_SECTIONS = {"study", "base", "grid", "identify", "noise", "output"}
 STUDY_KEYS = ("name", "seed", "chunk", "max_rows")
 NOISE_KEYS = {"replicates": 0, "force_rel": [0.0], "force_abs": 0.0, "disp_abs": 0.0, "sample_every": 1}
@@ -595,7 +591,7 @@ def _fit_row(sc, t, f, u, lv, ident: dict) -> dict:
     for k, v in res.values.items():
         out[f"fit_{k}_hat"] = v
         out[f"fit_{k}_se"] = res.stderr[k]
-        out[f"fit_err_{k}"] = (v - truth[k]) / abs(truth[k]) if truth.get(k) else float("nan")
+        out[f"fit_err_{k}"] = relative_error(v, truth.get(k))
     bad = [k for k, ok in res.identifiable.items() if not ok]
     out.update(fit_status="ok" if not bad else "not identifiable", fit_error="; ".join(res.directions),
                fit_n_forward_runs=res.n_forward_runs, fit_iterations=res.iterations,
@@ -635,8 +631,7 @@ def _value_columns(values: dict, truth: dict) -> dict:
     out = {}
     for p in PARAMS:
         out[f"{p}_hat"] = values[p]
-        # relative error; undefined for a true value of 0 (a Poisson ratio of 0): NaN
-        out[f"err_{p}"] = (values[p] - truth[p]) / abs(truth[p]) if truth[p] != 0 else float("nan")
+        out[f"err_{p}"] = relative_error(values[p], truth[p])
     for key in ("alpha", "lambda2", "mu2", "r"):
         out[f"{key}_hat"] = values[key]
     return out
@@ -655,11 +650,6 @@ def _identify_row(sc, t, f, u, st, truth):
     return out
 
 
-RESULT_FLOATS = [f"{p}_{s}" for p in PARAMS for s in ("hat", "se")] + [f"err_{p}" for p in PARAMS] + \
-    ["alpha_hat", "lambda2_hat", "mu2_hat", "r_hat", "cond_split", "rms_push", "rms_keep", "t1", "t2", "keep_end",
-     "lag_s", "sigma_disp"]
-
-
 def _frame(rows, spec: Spec) -> pd.DataFrame:
     df = pd.DataFrame(rows)
     for c in RESULT_FLOATS:
@@ -671,7 +661,7 @@ def _frame(rows, spec: Spec) -> pd.DataFrame:
             df[c] = 0
         df[c] = df[c].fillna(0).astype(np.int64)
     df["seed"] = df["seed"].astype(np.int64)
-    text = ("status", "error", "warnings", "fit_status", "fit_error", "fit_start", "fit_warnings")
+    text = TEXT_COLUMNS
     for c in text:
         if c in df:
             df[c] = df[c].fillna("").astype(str)

@@ -74,22 +74,16 @@ def _main(argv) -> int:
             click.echo(e.ctx.get_help())
             return 0
         click.echo(f"Error: {_one_line(e.format_message())}", err=True)
-        return 2
-    except InputError as e:
-        click.echo(f"Error: {_one_line(e)}", err=True)
-        return 2
-    except EstimateError as e:
+        return InputError.exit_code
+    except (InputError, EstimateError, SimulationError) as e:  # each class carries its exit code (errors.py)
         click.echo(f"Error: {_one_line(e)}", err=True)
         return e.exit_code
-    except SimulationError as e:
-        click.echo(f"Error: {_one_line(e)}", err=True)
-        return 1
     except Interrupted as e:
         click.echo(f"Error: interrupted: {_one_line(e.message)}", err=True)
-        return 130
+        return e.exit_code
     except KeyboardInterrupt:
         click.echo("Error: interrupted", err=True)
-        return 130
+        return Interrupted.exit_code
     except BrokenPipeError:  # `rheobatch identify DIR | head`: the reader left; say nothing, as cat does
         import os
         devnull = os.open(os.devnull, os.O_WRONLY)
@@ -98,11 +92,11 @@ def _main(argv) -> int:
     except OSError as e:  # a place that changed under the run (permissions, disk full)
         where = e.filename or "output"
         click.echo(f"Error: {where}: {_one_line(e.strerror or e)}", err=True)
-        return 2
+        return InputError.exit_code
     except MemoryError:
         click.echo("Error: memory: the run needs more memory than this machine has; use a smaller mesh or grid",
                    err=True)
-        return 1
+        return SimulationError.exit_code
     return 0
 
 

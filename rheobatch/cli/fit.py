@@ -96,7 +96,8 @@ def fit_cmd(folder, scene_path, forces, displacements, sigma_force, sigma_force_
         res = fit(sc, data, opts)
     finally:
         opts.progress.done()
-    errs = {k: 100.0 * (res.values[k] - v) / v for k, v in (truth or {}).items() if v and k in res.values}
+    from ..columns import relative_error
+    errs = {k: 100.0 * relative_error(res.values[k], v) for k, v in (truth or {}).items() if v and k in res.values}
     if out is not None:
         import pandas as pd
         row = {"source": str(folder), "model": model or "scene", **{f"{k}_hat": v for k, v in res.values.items()},

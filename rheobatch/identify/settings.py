@@ -8,10 +8,7 @@ import numpy as np
 
 from ..errors import InputError
 
-PARAMS = ("E", "c1", "c2", "gamma")
-INTERMEDIATE = ("alpha", "lambda2", "mu2", "r")
-UNITS = {"E": "Pa", "c1": "Pa*s", "c2": "Pa*s", "gamma": "-", "alpha": "1/s", "lambda2": "Pa*s",
-         "mu2": "Pa*s", "r": "-"}
+from ..columns import INTERMEDIATE, PARAMS, UNITS, relative_error  # noqa: F401  (re-exported)
 MEANING = {"E": "Voigt spring modulus",
            "c1": "Voigt dashpot viscosity",
            "c2": "series (plastic) dashpot viscosity",
@@ -103,7 +100,7 @@ class Estimate:
     def errors(self, truth: dict) -> dict:
         """Relative errors (fractions, as in every table rheobatch writes); None where the
         truth is 0 (a relative error is undefined)."""
-        return {k: ((self.values[k] - truth[k]) / abs(truth[k]) if truth[k] != 0 else None)
+        return {k: (relative_error(self.values[k], truth[k]) if truth[k] != 0 else None)
                 for k in PARAMS if k in truth}
 
     def errors_pct(self, truth: dict) -> dict:
