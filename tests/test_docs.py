@@ -27,8 +27,8 @@ def scene_table() -> str:
     from rheobatch.scene import SCHEMA
     rows = ["| key | unit | default | meaning |", "|---|---|---|---|"]
     for sec, keys in SCHEMA.items():
-        for key, (_types, default, unit, doc) in keys.items():
-            rows.append(f"| `{sec}.{key}` | {unit} | {_default(key, default)} | {doc.replace('|', '/')} |")
+        for key, k in keys.items():
+            rows.append(f"| `{sec}.{key}` | {k.unit} | {_default(key, k.default)} | {k.doc.replace('|', '/')} |")
     return "\n".join(rows)
 
 

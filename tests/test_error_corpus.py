@@ -94,7 +94,21 @@ SIM = [
     ("layer in mm", SCENE + "[[material.layers]]\ny_top = 20.0\n[[material.layers]]\ny_top = 40.0\nE = 3.0\n",
      "material.layers[1].y_top: layer 1 holds no element: no element centre lies between 20 and 40 m above the "
      "bottom of the body, which is 0.04 m tall (y_top is in metres, after mesh.scale)", None),
+    ("nested 5000 deep", "a = " + "[" * 5000 + "]" * 5000 + "\n", None,
+     "malformed TOML (tables and arrays nested more than 32 levels deep; a scene file needs a few)"),
+    ("output dt 1e-300", scene_with("output", "dt = 1e-300"),
+     "output.dt: 1e-300 s gives 2e+301 output samples over the 20 s run, which need about ", None),
 ]
+
+
+def test_error_lines_are_bounded(tmp_path, capsys):
+    """A 2 MB boundary.support string gave a 2 MB error line: quoted values are cut."""
+    scene = tmp_path / "s.toml"
+    scene.write_text(scene_with("boundary", f"support = '{'x' * 2_000_000}'"))
+    code, _, err = run_cli(capsys, "simulate", scene, "--out", tmp_path / "out")
+    assert code == 2 and err.count("\n") == 1 and len(err) < 300, err[:300]
+    assert err.startswith("Error: boundary.support: the mesh has no node set 'xxxxxxxxxx")
+    assert "...' (2,000,000 characters) (it has: " in err
 
 
 def _assert_clean_failure(code, err, prefix, contains, before, tmp_path):

@@ -173,3 +173,113 @@ def test_a_rule_on_an_uneven_face_is_refused_not_a_point_support(tmp_path):
                                "plate": {"axis": "y", "side": "max", "tol": 2e-4}}}
     sc = rb.from_dict(ok)
     assert len(sc.boundary.support) == 25 and len(sc.boundary.plate) == 25
+
+
+# ------------------------------------------------------------------ the schema holds the checks
+BOX = {"mesh": {"nodes": [3, 3, 3], "spacing": [0.02, 0.02, 0.02]}, "protocol": {"depth": 0.01, "t_push": 8.0,
+                                                                                  "t_keep": 6.0}}
+
+
+def _outside(bound: str, ints: bool):
+    """A value just outside a schema bound ("> 0", ">= 1", "(0, 1)", "[1e-5, 1e-2]")."""
+    if bound.startswith(">="):
+        v = float(bound[2:]) - 1
+    elif bound.startswith(">"):
+        v = float(bound[1:])
+    else:
+        v = float(bound[1:-1].split(",")[1]) * (1 if bound[-1] == ")" else 10)
+    return int(v) if ints else v
+
+
+def _with(sec, key, value, extra=None):
+    import copy
+    d = copy.deepcopy(BOX)
+    d.setdefault(sec, {})[key] = value
+    for s, vals in (extra or {}).items():
+        d.setdefault(s, {}).update(vals)
+    return d
+
+
+def _cases():
+    from rheobatch.scene import SCHEMA
+    for sec, keys in SCHEMA.items():
+        for k, key in keys.items():
+            # the condition under which the bound applies, made true
+            when = {}
+            if key.when is not None:
+                s, kk = key.when[0].split(".")
+                when = {s: {kk: key.when[1]}}
+                if key.when == ("effects.constraints", "lagrange"):
+                    when["effects"]["inertia"] = True
+            if key.bound:
+                ints = key.types == (int,) or k == "nodes"
+                bad = _outside(key.bound, ints)
+                yield f"{sec}.{k} bound", sec, k, ([bad] * 3 if key.each else bad), when, key
+            if key.choices:
+                bad = 4 if key.types == (int,) else "nope"
+                yield f"{sec}.{k} choice", sec, k, bad, when, key
+
+
+@pytest.mark.parametrize("name,sec,key,bad,when,entry", list(_cases()), ids=[c[0] for c in _cases()])
+def test_from_dict_enforces_every_bound_and_choice_the_schema_states(name, sec, key, bad, when, entry):
+    """SCHEMA holds each key's allowed values and bounds, and from_dict checks them from there:
+    a value just outside is refused in the schema's own words."""
+    from rheobatch.scene.schema import bound_text
+    with pytest.raises(InputError) as e:
+        rb.from_dict(_with(sec, key, bad, when))
+    assert e.value.field == f"{sec}.{key}"
+    if name.endswith("bound") and not isinstance(bad, str):
+        want = entry.message.format(value=bad) if entry.message else \
+            f"must be {bound_text(entry.bound)} (got {bad[0] if entry.each else bad!r})"
+        assert e.value.message == want
+    else:
+        assert e.value.message.endswith(f"(got {bad!r})") and e.value.message.startswith("must be ")
+
+
+def test_a_bound_that_depends_on_an_effect_follows_it():
+    """c1 > 0 with the Voigt dashpot, >= 0 without it; t_release only with a release."""
+    assert rb.from_dict(_with("material", "c1", 0.0, {"effects": {"voigt_viscosity": False}}))
+    with pytest.raises(InputError, match=r"^material\.c1: must be >= 0 \(got -1\.0\)$"):
+        rb.from_dict(_with("material", "c1", -1.0, {"effects": {"voigt_viscosity": False}}))
+    assert rb.from_dict(_with("protocol", "t_release", 0.0, {"effects": {"release": False}}))
+    with pytest.raises(InputError, match=r"^integrator\.dt: must be a step \[s\] > 0 or 'auto' \(got 'soon'\)$"):
+        rb.from_dict(_with("integrator", "dt", "soon"))
+
+
+def test_output_samples_are_counted_before_the_run(monkeypatch):
+    """output.dt = 1e-6 allocated 9.2 GB before a memory error, and 1e-300 raised a ValueError:
+    the sample count is estimated up front, as a mesh's size is."""
+    monkeypatch.setenv("RHEOBATCH_MAX_MEMORY_GB", "8")
+    with pytest.raises(InputError, match=r"^output\.dt: 1e-06 s gives 20,000,004 output samples over the 20 s run, "
+                       r"which need about 43\.1 GiB, over the limit of 8 GiB; choose a larger output\.dt"):
+        rb.from_dict(_with("output", "dt", 1e-6))
+    with pytest.raises(InputError, match=r"^output\.dt: 1e-300 s gives 2e\+301 output samples"):
+        rb.from_dict(_with("output", "dt", 1e-300))
+    assert rb.from_dict(_with("output", "dt", 1e-3)).output.dt == 1e-3
+
+
+def test_a_mesh_file_too_big_for_memory_is_refused_before_reading(tmp_path, monkeypatch):
+    """A 2 GB file given as .msh was read (4.2 GB) before "cannot read": its size is checked
+    against the memory limit first.  The file is sparse: it takes no disk space."""
+    big = tmp_path / "big.msh"
+    with open(big, "wb") as f:
+        f.truncate(2 * 2**30)
+    monkeypatch.setenv("RHEOBATCH_MAX_MEMORY_GB", "1")
+    with pytest.raises(InputError, match=r"^mesh\.file: .*big\.msh is 2 GiB; reading it needs about 6 GiB, over the "
+                       r"limit of 1 GiB \(set RHEOBATCH_MAX_MEMORY_GB to change it\)$"):
+        rb.from_dict({"mesh": {"file": str(big)}})
+
+
+def test_a_toml_nested_thousands_deep_is_one_error(tmp_path):
+    """tomllib recursed into RecursionError on a file nested 5,000 deep; a file nested 40 deep
+    parses but is no scene."""
+    from rheobatch.scene import read_toml
+    for depth in (5000, 40):
+        p = tmp_path / f"deep{depth}.toml"
+        p.write_text("a = " + "[" * depth + "]" * depth + "\n")
+        with pytest.raises(InputError, match=r"malformed TOML \(tables and arrays nested more than 32 levels deep; "
+                           r"a scene file needs a few\)$"):
+            read_toml(p)
+    ok = tmp_path / "ok.toml"
+    ok.write_text("a = " + "[" * 10 + "]" * 10 + "\n")
+    assert read_toml(ok)

@@ -42,8 +42,21 @@ except ImportError:  # pragma: no cover
     pass
 
 
+# an error line quotes what the user gave; a quoted value longer than this is cut (a 20 MB
+# node-set name must not become a 20 MB line), and no line is longer than MAX_LINE
+QUOTED_CHARS = 80
+MAX_LINE = 2000
+
+
 def _one_line(text: str) -> str:
-    return " ".join(str(text).split())
+    import re
+    line = " ".join(str(text).split())
+    if len(line) <= QUOTED_CHARS:
+        return line
+    quoted = re.compile("'[^']{%d,}'|\"[^\"]{%d,}\"" % (QUOTED_CHARS, QUOTED_CHARS))
+    line = quoted.sub(lambda m: f"{m.group(0)[:QUOTED_CHARS - 4]}...{m.group(0)[0]} "
+                                f"({len(m.group(0)) - 2:,} characters)", line)
+    return line if len(line) <= MAX_LINE else line[:MAX_LINE - 3] + "..."
 
 
 def main(argv=None) -> int:
