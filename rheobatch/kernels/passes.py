@@ -13,10 +13,13 @@ from __future__ import annotations
 import numpy as np
 
 from .._jit import njit, njit_inline
-from ..models.exact import N_COEF
+from ..models.exact import A1, A2, CR, ETA, KAP, OMX
+from ..steps import is_record
 from .element import _grad_local, _scatter
 
-A1, A2, OMX, CR, KAP, ETA = range(N_COEF)
+# the record rule of rheobatch.steps, compiled for the time loops (one definition of it)
+_is_record = njit_inline(is_record)
+
 
 
 @njit_inline
@@ -164,14 +167,3 @@ def _record(io, t, F, rec, u):
     row = rec.u_row[io]
     if row >= 0:
         _copy(u, rec.u_out[row])
-
-
-def n_strain(dim: int) -> int:
-    return 6 if dim == 3 else 3
-
-
-def scratch(ne: int, ndof: int, dim: int):
-    """Per-run work arrays of the passes."""
-    ns = n_strain(dim)
-    return (np.empty(ne), np.empty((ne, ns)), np.zeros(ne), np.zeros((ne, ns)), np.zeros(ne), np.zeros((ne, ns)),
-            np.empty(1 + ns), np.empty(ns), np.empty(ndof), np.empty(ndof), np.empty(ndof, np.bool_))
