@@ -111,6 +111,8 @@ def constrained_mask(scene, plate_axial: bool) -> np.ndarray:
         mask[b.plate[:, None], lateral] = True
     if d == 3 and b.hold_z:
         mask[:, 2] = True
+    for nodes, axis in b.held:  # symmetry planes: the normal displacement
+        mask[nodes, axis] = True
     if plate_axial:
         mask[b.plate, b.axis] = True
     return mask.ravel()

@@ -100,7 +100,8 @@ def test_overwrite_keeps_a_users_file_inside_the_runs_vtu_and_report_folders(tmp
 
 
 BAD = [
-    ("[mesh]\nnodez = 3\n", "Error: mesh.nodez: unknown key (allowed: file, scale, dim, nodes, spacing, diagonal, thickness, hold_z)"),
+    ("[mesh]\nnodez = 3\n", "Error: mesh.nodez: unknown key (allowed: file, scale, dim, nodes, spacing, diagonal, "
+     "thickness, hold_z, shape, diameter, height, resolution, size, symmetry)"),
     ("[meshes]\n", "Error: meshes: unknown section (allowed: mesh, boundary, material, protocol, effects, integrator, output)"),
     ("[material]\nE = 'soft'\n", "Error: material.E: must be an integer or a number (got str 'soft')"),
     ("[material]\nE = 0.0\n", "Error: material.E: must be > 0 (got 0.0)"),

@@ -718,6 +718,20 @@ SCENE_KEYS = [
     ("negative density", "[material]\ndensity = -3.0\n", "material.density: must be >= 0 (got -3.0)"),
     ("huge box", "[mesh]\nnodes = [200, 200, 200]\n", "mesh.nodes: 47,283,594 elements and 8,000,000 nodes need "
      "about"),
+    ("cylinder shape", "[mesh]\nshape = 'disc'\ndiameter = 0.02\nheight = 0.02\n", "mesh.shape: must be one of "
+     "cylinder (got 'disc'); a disc is a cylinder with a small height"),
+    ("cylinder height", "[mesh]\nshape = 'cylinder'\ndiameter = 0.02\n", "mesh.height: is required with mesh.shape = "
+     "'cylinder' (the specimen's height, m)"),
+    ("cylinder and box", "[mesh]\nshape = 'cylinder'\ndiameter = 0.02\nheight = 0.02\nnodes = [3, 3, 3]\n", "mesh.nodes: describes the built-in box; it cannot be "
+     "combined with mesh.shape"),
+    ("cylinder resolution", "[mesh]\nshape = 'cylinder'\ndiameter = 0.02\nheight = 0.02\nresolution = 0\n", "mesh.resolution: must be >= 1 (got 0)"),
+    ("cylinder size and resolution", "[mesh]\nshape = 'cylinder'\ndiameter = 0.02\nheight = 0.02\nresolution = 2\nsize = 0.001\n", "mesh.size: give mesh.resolution or "
+     "mesh.size, not both"),
+    ("cylinder symmetry", "[mesh]\nshape = 'cylinder'\ndiameter = 0.02\nheight = 0.02\nsymmetry = 'half'\n", "mesh.symmetry: must be 'full' or 'quarter' (got 'half')"),
+    ("cylinder key on the box", "[mesh]\ndiameter = 0.02\n", "mesh.diameter: describes a built-in specimen; set "
+     "mesh.shape = 'cylinder'"),
+    ("huge cylinder", "[mesh]\nshape = 'cylinder'\ndiameter = 0.02\nheight = 0.02\nresolution = 400\n", "mesh.resolution: 13,824,000,000 elements and 2,307,842,801 nodes "
+     "need about"),
 ]
 
 
@@ -727,7 +741,7 @@ def test_scene_key_corpus(tmp_path, capsys, name, text, prefix):
             "t_keep = 6.0\n[effects]\ninertia = false\n")
     rest = base.split("\n", 3)[3]  # the scene without its [mesh] table
     if text.startswith("[mesh]"):
-        body = text + rest if ("file" in text or "nodes" in text) else \
+        body = text + rest if ("file" in text or "nodes" in text or "shape" in text) else \
             text.replace("[mesh]\n", "[mesh]\nnodes = [3, 3, 3]\nspacing = [0.02, 0.02, 0.02]\n") + rest
     else:
         body = base + text

@@ -19,9 +19,6 @@ import pytest
 import rheobatch
 import rheobatch.cli
 from rheobatch import io
-from rheobatch.mesh import box3d
-from rheobatch.mesh.topology import parts
-from rheobatch.scene import _parts
 
 PACKAGE_ROOT = str(Path(rheobatch.__file__).resolve().parents[1])
 
@@ -113,22 +110,3 @@ def test_arrow_tables_match_what_pandas_wrote():
     assert [str(x) for x in t.schema.types] == ["double", "int64", "float"]
     for k, v in odd.items():
         np.testing.assert_array_equal(t.column(k).to_numpy(), v)
-
-
-@pytest.mark.parametrize("seed", range(5))
-def test_union_find_parts_match_the_mesh_reader(seed):
-    rng = np.random.default_rng(seed)
-    for _ in range(200):
-        n = int(rng.integers(1, 50))
-        conn = rng.integers(0, n, size=(int(rng.integers(1, 30)), int(rng.integers(2, 5))))
-        mesh = SimpleNamespace(conn=conn, n_nodes=n)  # nodes no element uses are parts of their own, as in scipy
-        got, want = _parts(mesh), parts(mesh)
-        assert got[0] == want[0] and np.array_equal(got[1], want[1])
-
-
-def test_union_find_parts_of_boxes():
-    b = box3d(4, 3, 3, 0.01, 0.01, 0.01)
-    assert _parts(b)[0] == 1
-    two = SimpleNamespace(conn=np.vstack([b.conn + b.n_nodes, b.conn]), n_nodes=2 * b.n_nodes)  # numbered backwards
-    n, label = _parts(two)
-    assert n == 2 and label.tolist() == [1] * b.n_elem + [0] * b.n_elem

@@ -39,6 +39,7 @@ def simulate_cmd(scene_file, preset_name, out, overwrite, method, dt, quiet):
     import numpy as np
 
     from .. import io
+    from ..mesh import specimens
     from ..simulate import simulate
     sc = build_scene(scene_file, preset_name, {"integrator": {"method": method, "dt": dt}})
     out = Path(out)
@@ -77,6 +78,7 @@ def simulate_cmd(scene_file, preset_name, out, overwrite, method, dt, quiet):
             main = sorted({f"{d:g}" for d in res.dt if d})
             step = f", step {'/'.join(main)} s" if main else ""
         click.echo(f"{res.method}{how}: {len(res.times)} samples, {res.steps} steps{step}; effects: {eff}")
+        click.echo(specimens.summary_line(sc.mesh, sc.raw["mesh"]))
         click.echo(f"peak total support force {peak:.6g} N (normal, along {'xyz'[sc.boundary.axis]}); final max displacement {umax:.6g} m; "
                    f"wall time {res.wall_time:.3g} s")
         click.echo(f"wrote {out}/ (forces.parquet, nodes.parquet"

@@ -83,7 +83,7 @@ def cylinder(diameter: float, height: float, resolution: int, symmetry: str = "f
     coords, conn = _layer_major(coords, conn)
     conn, _ = oriented(coords, conn)
     sets = _sets(coords, r, float(height), symmetry)
-    label = f"cylinder d={diameter:g} m h={height:g} m resolution={n}" + (" (quarter)" if symmetry == "quarter" else "")
+    label = f"cylinder d={diameter:g} m h={height:g} m resolution {n}" + (", quarter" if symmetry == "quarter" else "")
     return Mesh(coords, conn, 1.0, sets, {"body": np.arange(len(conn))}, source=label)
 
 

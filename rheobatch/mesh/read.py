@@ -163,9 +163,7 @@ def read_mesh(path, scale: float = 1.0, dim: int | None = None, thickness: float
                              f"{z.min():.6g} to {z.max():.6g})")
         pts = pts[:, :2]
     if dim == 2 and asked is None:
-        warnings.append(f"{name} is a 2D mesh (triangles, no tetrahedra): it is read as a plane-strain slab "
-                        f"{thickness:g} m thick (mesh.thickness); set mesh.dim = 2 to say so, or mesh the volume "
-                        "for a 3D body")
+        warnings.append(flat_warning(name, thickness))
     coords = pts * float(scale)
     n_file = len(coords)
 
@@ -277,6 +275,12 @@ def read_mesh(path, scale: float = 1.0, dim: int | None = None, thickness: float
 
 
 # ---------------------------------------------------------------------- helpers
+def flat_warning(name: str, thickness: float) -> str:
+    """The warning for a 2D file read without dim = 2."""
+    return (f"{name} is a 2D mesh (triangles, no tetrahedra): it is read as a plane-strain slab {thickness:g} m "
+            "thick (mesh.thickness); set mesh.dim = 2 to say so, or mesh the volume for a 3D body")
+
+
 def _merge_duplicates(conn: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(kept, elem_map): the file positions of the first occurrence of each distinct element
     (same node set), ascending, and for every file element the index of its kept element.

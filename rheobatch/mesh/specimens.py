@@ -89,6 +89,15 @@ def whole_specimen_factor(ms: dict) -> float:
     return 4.0 if ms.get("shape") is not None and ms.get("symmetry") == "quarter" else 1.0
 
 
+def summary_line(mesh, ms: dict) -> str:
+    """The run summary's mesh line: dimension, a 2D mesh's thickness, counts, and what a
+    quarter model's forces are."""
+    line = mesh.describe()
+    if whole_specimen_factor(ms) != 1.0:
+        line += f"; a quarter model: its forces are the quarter's (x {whole_specimen_factor(ms):g} for the whole specimen)"
+    return line
+
+
 def finer_section(ms: dict, ratio: float = 2.0) -> dict:
     """The mesh section of the next finer mesh of a built-in specimen: the cylinder at
     `finer(resolution, ratio)`, or the box with `ratio` times as many cells per axis (rounded

@@ -26,9 +26,9 @@ from .. import config
 from ..catalog import METHODS, PRESETS, SOLVERS  # noqa: F401  (rheobatch.scene.METHODS: the names before the split)
 from ..effects import Effects
 from ..errors import InputError
-from ..mesh import Mesh
+from ..mesh import Mesh, specimens
 from ..models import Material
-from .body import _MESHES, LARGE_SPECIMEN_M, Boundary, _parts, boundary_of, mesh_of, mesh_path  # noqa: F401
+from .body import _MESHES, LARGE_SPECIMEN_M, Boundary, boundary_of, mesh_of, mesh_path  # noqa: F401
 from .files import MAX_TOML_DEPTH, load, preset, preset_dict, read_toml, with_preset  # noqa: F401
 from .materials import check_region, merged, region_material, regions
 from .schema import (  # noqa: F401
@@ -39,6 +39,7 @@ from .schema import (  # noqa: F401
     REGION_KEYS,
     SCHEMA,
     Key,
+    check_shape,
     check_values,
     resolve,
     shown,
@@ -175,7 +176,8 @@ def from_dict(d: dict, base_dir: str | os.PathLike | None = None) -> Scene:
     ms, bd, mat, pr, eff, it, outp = (r[s] for s in ("mesh", "boundary", "material", "protocol", "effects",
                                                       "integrator", "output"))
     check_values(r, ("mesh", "boundary", "effects"))
-    if ms["file"] is None:
+    check_shape(ms)
+    if ms["file"] is None and ms["shape"] is None:
         config.check_box_size(ms["nodes"], ms["dim"])
     if eff["constraints"] == "lagrange" and not eff["inertia"]:
         raise InputError("effects.constraints", "'lagrange' (Eq. 2) needs effects.inertia = true")
@@ -192,7 +194,7 @@ def from_dict(d: dict, base_dir: str | os.PathLike | None = None) -> Scene:
     if ms["hold_z"] and mesh.dim != 3:
         raise InputError("mesh.hold_z", "applies to 3D meshes only")
     config.check_mesh_size(mesh)
-    boundary = boundary_of(mesh, bd, ms["hold_z"])
+    boundary = boundary_of(mesh, bd, ms["hold_z"], specimens.symmetry_holds(mesh, ms))
     _check_samples(pr, eff, outp, mesh, len(boundary.support))
     height = mesh.extent(boundary.axis)
     if pr["depth"] >= height:

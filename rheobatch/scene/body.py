@@ -1,5 +1,6 @@
-"""The body of a scene: its mesh (built-in box or file, shared by every scene with the same
-mesh section) and its boundary sets (support, plate, push axis and direction)."""
+"""The body of a scene: its mesh (built-in box or cylinder, or a file, shared by every scene
+with the same mesh section) and its boundary sets (support, plate, push axis and direction,
+a quarter model's symmetry planes)."""
 from __future__ import annotations
 
 import json
@@ -11,8 +12,10 @@ import numpy as np
 from .. import config
 from .._cache import LRU
 from ..errors import InputError
-from ..mesh import Mesh, box3d, rect2d
+from ..mesh import Mesh, box3d, rect2d, specimens
 from ..mesh.sets import AXES, select
+from ..mesh.topology import parts
+from .schema import SHAPE_KEYS
 
 # a soft-tissue or food specimen larger than this is more likely a file in mm read as metres
 LARGE_SPECIMEN_M = 1.0
@@ -34,11 +37,12 @@ class Boundary:
     direction: int
     lateral: str  # "bonded" | "free"
     hold_z: bool = False
+    held: tuple = ()  # ((node indices, axis), ...) held along the axis: a quarter model's symmetry planes
 
     def key(self) -> str:
         """Identifies the boundary conditions for caches kept with the mesh."""
         return json.dumps([self.support.tolist(), self.plate.tolist(), self.axis, self.direction, self.lateral,
-                           self.hold_z])
+                           self.hold_z, [[n.tolist(), a] for n, a in self.held]])
 
 
 def mesh_of(ms: dict, base_dir) -> tuple[Mesh, list[str]]:
@@ -46,6 +50,9 @@ def mesh_of(ms: dict, base_dir) -> tuple[Mesh, list[str]]:
     are immutable), so its cached geometry, operators and factorizations are built once: a
     sweep builds thousands of scenes on one mesh.  A file's cache key includes its size and
     modification time."""
+    if ms["shape"] is not None:
+        key = json.dumps({k: ms[k] for k in ("shape", *SHAPE_KEYS)}, sort_keys=True)
+        return _MESHES.get(key, lambda: specimens.build(ms))
     if ms["file"] is None:
         key = json.dumps({k: ms[k] for k in ("dim", "nodes", "spacing", "diagonal", "thickness")}, sort_keys=True)
 
@@ -69,6 +76,9 @@ def mesh_of(ms: dict, base_dir) -> tuple[Mesh, list[str]]:
     mesh, warnings = _MESHES.get(key, read)
     if ms["dim"] is not None and mesh.dim != ms["dim"]:
         read(ms["dim"])  # the reader says why the file is not a dim-D mesh
+    if ms["dim"] == 2:  # said so: no warning that a 2D file becomes a plane-strain slab
+        from ..mesh.read import flat_warning
+        warnings = [w for w in warnings if w != flat_warning(path.name, ms["thickness"])]
     size = max(mesh.extent(k) for k in range(mesh.dim))
     if size > LARGE_SPECIMEN_M:
         warnings = [*warnings, f"the body is {size:g} m across after mesh.scale = {ms['scale']:g}: if the file's "
@@ -91,7 +101,7 @@ def mesh_path(file: str, base_dir) -> Path:
     return path if path.is_absolute() else Path(base_dir or ".") / path
 
 
-def boundary_of(mesh: Mesh, bd: dict, hold_z: bool) -> Boundary:
+def boundary_of(mesh: Mesh, bd: dict, hold_z: bool, held: tuple = ()) -> Boundary:
     support, s_axis, s_side = select(mesh, bd["support"], "boundary.support")
     plate, p_axis, p_side = select(mesh, bd["plate"], "boundary.plate")
     axis = p_axis if p_axis is not None else (s_axis if s_axis is not None else AXES["y"])
@@ -108,37 +118,12 @@ def boundary_of(mesh: Mesh, bd: dict, hold_z: bool) -> Boundary:
     if p_side is not None and (p_side == "max") != (direction < 0):
         raise InputError("boundary.plate", f"side = {p_side!r} moves the plate away from the support")
     return Boundary(support=support, plate=plate, axis=axis, direction=direction, lateral=bd["plate_lateral"],
-                    hold_z=hold_z)
-
-
-def _parts(mesh: Mesh) -> tuple[int, np.ndarray]:
-    """(number of connected parts, (n_elem,) part index of each element), the same numbers as
-    rheobatch.mesh.read.parts (parts in the order of their lowest node; a node no element
-    uses is a part of its own), by union-find in numpy: a generated box does not import
-    scipy.sparse.csgraph (and with it scipy.sparse.linalg and scipy.linalg) for this check."""
-    conn = np.asarray(mesh.conn, np.int64)
-    a = np.repeat(conn[:, :1], conn.shape[1] - 1, axis=1).ravel()  # elements link their first node to the others
-    b = conn[:, 1:].ravel()
-    root = np.arange(mesh.n_nodes)
-    while True:
-        ra, rb = root[a], root[b]
-        apart = ra != rb
-        if not apart.any():
-            break
-        # hook each root onto the smallest root it links to (pointers only decrease: no cycles)
-        np.minimum.at(root, np.maximum(ra, rb)[apart], np.minimum(ra, rb)[apart])
-        while True:  # pointer jumping: every node to its tree's root
-            up = root[root]
-            if np.array_equal(up, root):
-                break
-            root = up
-    roots, node_label = np.unique(root, return_inverse=True)  # each root is its part's lowest node
-    return len(roots), node_label[conn[:, 0]]
+                    hold_z=hold_z, held=held)
 
 
 def _check_parts_supported(mesh: Mesh, support: np.ndarray):
     """A part of the body that no support node holds floats: its stiffness is singular."""
-    n, label = mesh.cached(("parts",), lambda: _parts(mesh))
+    n, label = mesh.cached(("parts",), lambda: parts(mesh))
     if n <= 1:
         return
     node_part = np.full(mesh.n_nodes, -1)

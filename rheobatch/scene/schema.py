@@ -53,6 +53,16 @@ SCHEMA: dict[str, dict[str, Key]] = {
                         choices=("up", "down")),
         "thickness": Key(NUMBER, 1.0, "m", "2D only: out-of-plane thickness", bound="> 0"),
         "hold_z": Key((bool,), False, "-", "3D only: fix every node in z (a plane-strain slab)"),
+        "shape": Key((str,), None, "-", "a built-in specimen instead of the box: 'cylinder' (axis y; a disc is a "
+                     "short cylinder; docs/specimens.md)"),
+        "diameter": Key(NUMBER, None, "m", "cylinder: diameter", bound="> 0"),
+        "height": Key(NUMBER, None, "m", "cylinder: height along y (the support face at y = 0)", bound="> 0"),
+        "resolution": Key((int,), None, "-", "cylinder: 2 x resolution element edges along a radius (default 2, "
+                          "or from mesh.size)", bound=">= 1"),
+        "size": Key(NUMBER, None, "m", "cylinder: instead of resolution, the longest element edge along a radius",
+                    bound="> 0"),
+        "symmetry": Key((str,), "full", "-", "cylinder: 'full' or 'quarter' (x, z >= 0, the planes x = 0 and z = 0 "
+                        "held normally; forces are the quarter's)", choices=("full", "quarter")),
     },
     "boundary": {
         "support": Key((str, dict), "bottom", "-", "fixed nodes: a node-set name or a rule "
@@ -126,6 +136,7 @@ LAYER_KEYS = {"y_top", "branches", *MATERIAL_KEYS}
 REGION_KEYS = {"name", "branches", *MATERIAL_KEYS}
 BRANCH_UNITS = {"E": "Pa", "c1": "Pa*s", "c2": "Pa*s", "c": "Pa*s"}
 BOX_KEYS = ("dim", "nodes", "spacing", "diagonal")
+SHAPE_KEYS = ("diameter", "height", "resolution", "size", "symmetry")
 
 # a quoted value in an error line is cut to this many characters (a 20 MB string given as a
 # node-set name must not become a 20 MB error line)
@@ -191,7 +202,7 @@ def resolve(d: dict) -> dict:
     dim = ms["dim"]
     if not (dim is None and ms["file"] is not None):
         check_choice("mesh.dim", dim, SCHEMA["mesh"]["dim"])
-    if ms["file"] is None:
+    if ms["file"] is None and ms["shape"] is None:
         for key, default, typ in (("nodes", 5, (int,)), ("spacing", 0.01, NUMBER)):
             v = ms[key]
             if v is None:
@@ -205,6 +216,23 @@ def resolve(d: dict) -> dict:
         out["protocol"]["t_release"] = out["protocol"]["t_keep"]
     _resolve_tables(out, d)
     return out
+
+
+def check_shape(ms: dict) -> None:
+    """A resolved mesh section: a built-in shape excludes a file and the box's keys, and its
+    own keys need the shape (after check_values: a bad value is named first)."""
+    if ms["shape"] is None:
+        for k in SHAPE_KEYS:
+            if ms[k] is not None and ms[k] != SCHEMA["mesh"][k].default:
+                raise InputError(f"mesh.{k}", "describes a built-in specimen; set mesh.shape = 'cylinder'")
+        return
+    if ms["file"] is not None:
+        raise InputError("mesh.shape", "a built-in specimen cannot be combined with mesh.file")
+    for k in ("nodes", "spacing", "diagonal"):
+        if ms[k] is not None and ms[k] != SCHEMA["mesh"][k].default:
+            raise InputError(f"mesh.{k}", "describes the built-in box; it cannot be combined with mesh.shape")
+    if ms["dim"] != 3:
+        raise InputError("mesh.dim", f"a cylinder is 3D (got dim = {ms['dim']})")
 
 
 def _resolve_tables(out: dict, d: dict) -> None:
