@@ -151,3 +151,30 @@ def test_2d_mesh_file_in_a_scene(tmp_path):
     with pytest.raises(InputError, match=r"^mesh.file: flat.msh is a 2D mesh \(triangle x 12 in a plane, no "
                        r"tetrahedra\), but mesh.dim = 3 asks for a 3D body of tetrahedra"):
         rb.from_dict({**base, "mesh": {**base["mesh"], "dim": 3}})
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("lateral,order", [("bonded", 1.37), ("free", 1.25)])
+def test_refinement_of_the_support_force(lateral, order):
+    """Quarter models at resolutions 2, 4, 8 (432 to 27,648 tets), Poisson 0.35, closed form.
+    The force per polygon area (the section's area deficit, O(1/n^2), taken out) falls
+    monotonically; its observed order is 1.37 bonded and 1.25 with a frictionless plate, not
+    2: the stress is singular where the bonded support meets the free side.  The gmsh
+    cylinder of examples/cylinder (3,979 tets, 2 mm elements) agrees with resolution 4
+    (1.25 mm along a radius) to 0.02 %, far inside the 0.5 % that resolution 8 moves."""
+    f = []
+    for n in (2, 4, 8):
+        sc = scene(lateral=lateral, resolution=n, symmetry="quarter")
+        k = 8 * n
+        area = 0.5 * k * (D / 2) ** 2 * math.sin(2 * math.pi / k)
+        f.append(4 * float(np.abs(simulate(sc, "closed-form").total_fy).max()) / area)
+    steps = -np.diff(f)
+    assert np.all(steps > 0)
+    assert math.log2(steps[0] / steps[1]) == pytest.approx(order, abs=0.02)
+    if lateral == "bonded":
+        from pathlib import Path
+        cyl = rb.load(Path(__file__).resolve().parents[1] / "examples" / "cylinder" / "scene.toml").replace(
+            protocol={"depth": DEPTH, "t_push": TP, "t_keep": TK}, effects={"inertia": False}, output={"dt": 0.5})
+        gmsh_force = float(np.abs(simulate(cyl, "closed-form").total_fy).max())
+        fine4 = f[1] * 0.5 * 32 * (D / 2) ** 2 * math.sin(2 * math.pi / 32)
+        assert abs(gmsh_force / fine4 - 1) < 3e-4
