@@ -316,7 +316,8 @@ def test_fit_report_shows_data_fitted_curves_and_residuals_per_phase(fitted, tmp
 
 
 def test_fit_residuals_follow_the_table_and_the_data(fitted, tmp_path):
-    from rheobatch.report import fitted_curves, read_fit_table
+    from rheobatch.report import read_fit_table
+    from rheobatch.updating import fitted_curves
     row = read_fit_table(fitted / "fit.parquet")
     off = dict(row, E_hat=row["E_hat"] * 1.05)  # a worse fit shows as residuals
     c = fitted_curves(fitted / "run", off)

@@ -1,0 +1,168 @@
+"""What a fit's residuals and Jacobian say: residual groups and their rms per phase, the
+misfit test (correlated residuals), the Gauss-Newton covariance, the identifiability verdict
+and the information criteria."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..forward import ForwardModel
+from .problem import POISSON_SCALE, _Problem
+from .types import Data, FitOptions, FitResult
+
+IDENT_RCOND = 1e-5
+EST_FLOOR_REL = 1e-6
+MISFIT_LAG1 = 0.3  # white noise gives ~0 (+-1/sqrt(n)); a model that cannot follow the data, towards 1
+MISFIT_RMS = 2.0  # residual rms over a noise level the user gave
+EXACT_REL = 1e-6  # raw force residuals below this fraction of the peak: exact data, no noise to test
+
+
+def _misfit(prob: _Problem, r: np.ndarray, data: Data, opts: FitOptions) -> dict:
+    """{residual_lag1, warnings}: where the noise level is estimated from the residuals, a
+    wrong model still reaches rms / noise = 1; what gives it away is that its residuals are
+    not noise but a smooth curve, correlated from one sample to the next."""
+    groups = _groups(prob)
+    if "forces" not in groups:
+        return {}
+    w = prob.weights()
+    sl = groups["forces"]
+    idx = prob.fm.observed.t_index
+    raw = (r[sl] / w[sl]).reshape(len(idx), -1)
+    rr = r[sl].reshape(raw.shape)
+    # push and keep only: in the release the support force of a free body is about zero, and
+    # its residuals are the noise floor's, whatever the model
+    names = [p.name for p in prob.fm.plan.phases]
+    loaded = np.isin(prob.fm.plan.phase_of_times()[idx], [i for i, n in enumerate(names) if n != "release"])
+    raw, rr = raw[loaded], rr[loaded]
+    den = float(np.sum(rr ** 2))
+    if den == 0 or len(rr) < 3:
+        return {}
+    lag1 = float(np.sum(rr[1:] * rr[:-1]) / den)
+    out = {"residual_lag1": lag1, "misfit": False, "warnings": []}
+    peak = float(np.max(np.abs(data.forces)))
+    if np.sqrt(np.mean(raw ** 2)) <= EXACT_REL * peak:
+        return out
+    limit = max(MISFIT_LAG1, 3.0 / np.sqrt(rr.size))  # white noise: 0 +- 1/sqrt(n)
+    if lag1 > limit:
+        out["misfit"] = True
+        out["warnings"].append(f"the force residuals are correlated in time (lag-1 autocorrelation {lag1:.2f}; "
+                               "noise gives about 0): the model does not describe these data; compare models "
+                               "with --compare")
+    elif opts.sigma_force is not None or opts.sigma_force_rel > 0:
+        ratio = float(np.sqrt(den / rr.size))
+        if ratio > MISFIT_RMS:
+            out["misfit"] = True
+            out["warnings"].append(f"the force residuals during push and keep are {ratio:.2g} x the noise level "
+                                   "given: the model does not describe these data, or the noise is larger; compare "
+                                   "models with --compare")
+    return out
+
+
+def _group_rss(prob: _Problem, r: np.ndarray) -> dict:
+    w = prob.weights()
+    out = {}
+    for g, sl in _groups(prob).items():
+        raw = r[sl] / w[sl]
+        out[g] = (int(raw.size), float(raw @ raw))
+    return out
+
+
+def _groups(prob: _Problem) -> dict:
+    out = {}
+    k = 0
+    if prob.data.forces is not None and prob.opts.forces != "none":
+        n = prob._force_data().size
+        out["forces"] = slice(k, k + n)
+        k += n
+    if prob.data.u_final is not None and prob.opts.displacements != "none":
+        n = len(prob.fm.observed.disp_rows) * np.asarray(prob.data.u_final).shape[1]
+        out["disp"] = slice(k, k + n)
+        k += n
+    if prob.data.track_u is not None:
+        out["track"] = slice(k, k + np.asarray(prob.data.track_u).size)
+    return out
+
+
+def _phase_rms(prob: _Problem, r: np.ndarray, fm: ForwardModel) -> dict:
+    """RMS of the weighted residuals per data group and, for time series, per phase."""
+    out = {}
+    groups = _groups(prob)
+    times = fm.plan.times
+    phase = fm.plan.phase_of_times()
+    names = [p.name for p in fm.plan.phases]
+    for g, sl in groups.items():
+        rg = r[sl]
+        out[g] = float(np.sqrt(np.mean(rg ** 2))) if rg.size else 0.0
+        if g == "forces":
+            idx = fm.observed.t_index
+            per = rg.reshape(len(idx), -1)
+            for i, nm in enumerate(names):
+                sel = phase[idx] == i
+                if sel.any():
+                    out[f"forces/{nm}"] = float(np.sqrt(np.mean(per[sel] ** 2)))
+        if g == "track":
+            idx = fm.observed.track_index
+            per = rg.reshape(len(idx), -1)
+            for i, nm in enumerate(names):
+                sel = phase[idx] == i
+                if sel.any():
+                    out[f"track/{nm}"] = float(np.sqrt(np.mean(per[sel] ** 2)))
+    del times
+    return out
+
+
+def _covariance(J: np.ndarray, free: list, vals: dict):
+    """Standard errors (in the parameters' units) and the correlation matrix from the
+    Gauss-Newton covariance (J^T J)^-1 of the weighted residuals."""
+    U, s, Vt = np.linalg.svd(J, full_matrices=False)
+    smax = s.max() if s.size else 1.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = np.where(s > 1e-300 * max(smax, 1e-300), 1.0 / s**2, np.inf)
+    cov_x = (Vt.T * inv) @ Vt
+    se_x = np.sqrt(np.maximum(np.diag(cov_x), 0.0))
+    se = np.array([vals[p.name] * se_x[i] if p.positive else se_x[i] * POISSON_SCALE for i, p in enumerate(free)])
+    d = np.where((se_x > 0) & np.isfinite(se_x), se_x, 1.0)
+    corr = cov_x / d[:, None] / d[None, :]
+    return se, corr
+
+
+def _identifiability(J: np.ndarray, free: list, rcond: float = None):
+    """(identifiable by name, the poorly determined directions in words, relative singular
+    values).  J is weighted at 1e-3 of each data group's peak, with columns per log unit of a
+    modulus and per POISSON_SCALE of a Poisson ratio, so the test measures relative
+    sensitivity, not how noisy the data are."""
+    U, s, Vt = np.linalg.svd(J, full_matrices=False)
+    smax = s.max() if s.size else 1.0
+    ident = {p.name: True for p in free}
+    directions = []
+    for k in np.flatnonzero(s < (rcond or IDENT_RCOND) * smax):
+        v = Vt[k]
+        # the parameters that carry the direction are the ones not identified; the rest of it
+        # says what they trade off against
+        involved = [free[i] for i in np.flatnonzero(np.abs(v) > 0.3)]
+        for p in involved:
+            ident[p.name] = False
+        terms = " ".join(f"{v[i]:+.2f} {'log ' if free[i].positive else ''}{free[i].name}"
+                         for i in np.argsort(-np.abs(v)) if abs(v[i]) > 0.05)
+        names_ = [p.name for p in involved]
+        who = names_[0] if len(names_) == 1 else ", ".join(names_[:-1]) + " and " + names_[-1]
+        others = [free[i].name for i in np.flatnonzero((np.abs(v) > 0.05) & (np.abs(v) <= 0.3))]
+        against = f": it trades off against {', '.join(others)}" if others else ""
+        directions.append(f"{who} not identifiable from these data{against} (direction {terms}; singular value "
+                          f"{s[k] / smax:.2e} of the largest)")
+    return ident, directions, s / smax
+
+
+
+def information(res: FitResult, n_groups: dict, known_sigma: bool) -> tuple[float, float]:
+    """(AIC, BIC).  With the noise levels given, -2 log L = chi2; with estimated levels, the
+    profile likelihood of each data group, sum_g n_g ln(RSS_g / n_g)."""
+    p = len(res.names)
+    n = res.n_residuals
+    if known_sigma:
+        m2ll = res.chi2
+    else:
+        m2ll = sum(ng * math.log(max(rss / ng, 1e-300)) for ng, rss in n_groups.values())
+    return m2ll + 2 * p, m2ll + p * math.log(max(n, 1))
+
