@@ -126,6 +126,10 @@ def test_model_file_and_comparison(sim, tmp_path, capsys):
     (("--threads", "0"), "--threads: must be >= 1 (got 0)"),
     (("--forces", "none", "--displacements", "none"), "--forces: with --displacements none there are no data to fit"),
     (("--compare", "voigt"), "--compare: needs at least two models, comma-separated"),
+    (("--compare", "voigt,foo"), "--compare: unknown model 'foo' (built in: three-element, three-element+spring, "
+     "two-three-element, maxwell+spring, voigt; or a TOML file with [[material.branches]])"),
+    (("--model", "foo"), "--model: unknown model 'foo' (built in: three-element, three-element+spring, "
+     "two-three-element, maxwell+spring, voigt; or a TOML file with [[material.branches]])"),
 ])
 def test_bad_options_are_one_line(sim, tmp_path, capsys, args, message):
     code, out, err = run_cli(capsys, "fit", sim, *args, "--out", tmp_path / "f.parquet")

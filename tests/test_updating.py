@@ -1,6 +1,8 @@
 """Model updating (rheobatch.updating.fit): the simulator fitted to its own output recovers the
 parameters from per-node forces, from one load cell plus displacements, from a scanned surface,
 and says when the data cannot determine one."""
+import math
+
 import numpy as np
 import pytest
 
@@ -51,6 +53,8 @@ def test_one_load_cell_alone_cannot_give_the_poisson_ratio(runs):
     res = fit(sc, d, FitOptions(forces="total", displacements="none", start=start))
     assert not res.identifiable["gamma"] and np.isnan(res.stderr["gamma"])
     assert res.directions[0].startswith("gamma not identifiable from these data: it trades off against")
+    u = res.unidentified[0]
+    assert (u.params, u.reason) == (("gamma",), "flat") and "E" in u.against and u.singular_value < 1e-5
     fixed = fit(sc, d, FitOptions(forces="total", displacements="none", start=start, fix={"gamma": 0.43}))
     assert fixed.ok and fixed.fixed == {"gamma": 0.43}
     assert max(v for k, v in _err(fixed, TRUTH["paper-case-1"]).items() if k != "gamma") < 1e-5
@@ -258,3 +262,66 @@ def test_a_logger_clock_jitter_is_taken_onto_the_output_times():
         "sample times were moved onto the nearest simulated output time, by up to 0.00")
     with pytest.raises(InputError, match="is not a simulated output time; set the scene's output.dt"):
         fit(sc, dataclasses.replace(d, times=d.times + np.r_[0.0, np.full(len(d.times) - 1, 0.05)]))
+
+
+@pytest.mark.parametrize("kw,message", [
+    (dict(sigma_force=-1.0), "--sigma-force: must be a number > 0 (got -1.0)"),
+    (dict(sigma_force_rel=-0.5), "--sigma-force-rel: must be a number >= 0 (got -0.5)"),
+    (dict(sigma_disp=float("nan")), "--sigma-disp: must be a number > 0 (got nan)"),
+    (dict(threads=0), "--threads: must be >= 1 (got 0)"),
+    (dict(threads=1.5), "--threads: must be >= 1 (got 1.5)"),
+    (dict(forces="sum"), "--forces: must be nodes, total or none (got 'sum')"),
+    (dict(displacements="all"), "--displacements: must be final, surface or none (got 'all')"),
+])
+def test_fit_options_check_themselves(kw, message):
+    """Issue 19 §3: the library refuses what the command line refuses, with the same line."""
+    with pytest.raises(InputError) as e:
+        FitOptions(**kw)
+    assert str(e.value) == message
+
+
+def _result(**over):
+    from rheobatch.updating import FitResult
+    d = dict(values={"E": 310.0, "c1": 190.0, "c2": 500.0, "gamma": -0.22}, stderr={"E": 3.0, "c1": 2.0, "c2": 0.0,
+             "gamma": 0.01}, correlation=np.eye(3), names=["E", "c1", "gamma"],
+             identifiable={"E": True, "c1": True, "gamma": True}, unidentified=[], fixed={"c2": 500.0},
+             n_forward_runs=40, n_jacobians=5, iterations=7, cost=12.5, status="ok", wall_time_s=1.5,
+             start={}, start_from="given", sigma_force=1e-3, sigma_disp=None, singular_values=[1.0, 0.1, 0.01],
+             n_residuals=100, chi2=25.0, residual_rms={"forces": 1.0, "forces/push": 0.9},
+             units={"E": "Pa", "c1": "Pa*s", "c2": "Pa*s", "gamma": "-"}, forces="total", displacements="none")
+    d.update(over)
+    return FitResult(**d)
+
+
+def test_fit_result_writes_its_own_row_and_json():
+    """Issue 19 §3: as_row() and as_json() instead of the command line building them; the
+    relative error divides by |truth| (a negative Poisson ratio estimated too high is a
+    positive error, as in the sweep tables)."""
+    res = _result()
+    truth = {"E": 300.0, "c1": 200.0, "c2": 500.0, "gamma": -0.2}
+    row = res.as_row(source="data", model="three-element", truth=truth)
+    assert (row["source"], row["model"], row["forces"], row["displacements"]) == ("data", "three-element", "total",
+                                                                                   "none")
+    assert (row["E_hat"], row["c2_se"], row["E"], row["rms_forces_push"]) == (310.0, 0.0, 300.0, 0.9)
+    assert row["err_E"] == pytest.approx(10 / 300) and row["err_gamma"] == pytest.approx(-0.1)
+    assert math.isnan(row["sigma_disp_m"]) and row["sigma_force_N"] == 1e-3 and row["warnings"] == ""
+    assert "err_E" not in res.as_row(truth={"E": 300.0, "c": 1.0})  # another body's truth: no errors
+    j = res.as_json(truth)
+    assert j["E"] == 310.0 and j["error"]["gamma"] == pytest.approx(-0.1) and j["truth"] == truth
+    assert j["directions"] == [] and j["unidentified"] == [] and j["fixed"] == {"c2": 500.0}
+    two = _result(values={"top.E": 1.0, "bottom.E": 2.0}, n_regions=2).as_json()
+    assert two["regions"] == {"top": {"E": 1.0}, "bottom": {"E": 2.0}} and "top.E" not in two
+
+
+def test_not_identified_directions_are_data():
+    from rheobatch.updating import Direction
+    d = Direction(params=("E", "c1"), reason="flat", against=("gamma",), components={"E": 0.7, "c1": -0.7,
+                                                                                   "gamma": 0.1},
+                  singular_value=2e-7)
+    res = _result(unidentified=[d, Direction(params=("c2",), reason="noise", stderr=900.0, value=500.0,
+                                             unit="Pa*s")])
+    assert res.directions == [
+        "E and c1 not identifiable from these data: it trades off against gamma (direction +0.70 log E -0.70 log c1 "
+        "+0.10 gamma; singular value 2.00e-07 of the largest)",
+        "c2 not identifiable at this noise level (standard error 900 Pa*s for 500)"]
+    assert res.as_json()["unidentified"][0]["params"] == ["E", "c1"]

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import click
@@ -33,11 +32,6 @@ def _fix(items) -> dict:
     return out
 
 
-def _positive(name: str, v):
-    if v is not None and not (math.isfinite(v) and v > 0):
-        raise InputError(name, f"must be a number > 0 (got {v!r})")
-
-
 @click.command("fit", help=FIT_HELP)
 @click.argument("folder", type=click.Path())
 @click.option("--scene", "scene_path", type=click.Path(dir_okay=False), default=None,
@@ -66,67 +60,37 @@ def _positive(name: str, v):
 def fit_cmd(folder, scene_path, forces, displacements, sigma_force, sigma_force_rel, sigma_disp, fix, model, compare,
             method, threads, as_json, out, overwrite):
     from .. import io
-    from ..updating import FitOptions, candidate, model_from_file
-    _positive("--sigma-force", sigma_force)
-    _positive("--sigma-disp", sigma_disp)
-    if not (math.isfinite(sigma_force_rel) and sigma_force_rel >= 0):
-        raise InputError("--sigma-force-rel", f"must be a number >= 0 (got {sigma_force_rel!r})")
-    if threads < 1:
-        raise InputError("--threads", f"must be >= 1 (got {threads})")
-    if forces == "none" and displacements == "none":
-        raise InputError("--forces", "with --displacements none there are no data to fit")
-    if out is not None:
-        io.check_out_file(Path(out), overwrite)
-    sc, data, truth = io.read_fit_data(Path(folder), Path(scene_path) if scene_path else None, forces, displacements)
+    from ..updating import FitOptions, fit, model_template
     opts = FitOptions(forces=forces, displacements=displacements, sigma_force=sigma_force,
                       sigma_force_rel=sigma_force_rel, sigma_disp=sigma_disp, fix=_fix(fix), method=method,
                       threads=threads, progress=_Progress())
-
-    def template(name):
-        return model_from_file(name, sc) if name.endswith(".toml") or Path(name).is_file() else candidate(name, sc)
-
+    if out is not None:
+        io.check_out_file(Path(out), overwrite)
+    sc, data, truth = io.read_fit_data(Path(folder), Path(scene_path) if scene_path else None, forces, displacements)
     if compare:
-        _compare(sc, data, [m.strip() for m in compare.split(",") if m.strip()], template, opts, as_json, out)
+        names = [m.strip() for m in compare.split(",") if m.strip()]
+        _compare(sc, data, names, lambda n: model_template(n, sc, "--compare"), opts, as_json, out)
         return
     if model:
-        sc = sc.with_material(template(model))
-        truth = None if truth is None or set(truth) != set(_names(sc)) else truth
-    from ..updating import fit
+        sc = sc.with_material(model_template(model, sc))
     try:
         res = fit(sc, data, opts)
     finally:
         opts.progress.done()
-    errs = {k: 100.0 * (res.values[k] - v) / v for k, v in (truth or {}).items() if v and k in res.values}
     if out is not None:
         import pandas as pd
-        row = {"source": str(folder), "model": model or "scene", **{f"{k}_hat": v for k, v in res.values.items()},
-               **{f"{k}_se": v for k, v in res.stderr.items()},
-               **{f"{k}_identifiable": v for k, v in res.identifiable.items()},
-               "n_forward_runs": res.n_forward_runs, "wall_time_s": res.wall_time_s, "cost": res.cost,
-               # what was fitted, so `rheobatch report --fit` re-runs the same forward model
-               "forces": forces, "displacements": displacements, "integrator": method or sc.integrator.method,
-               "sigma_force_rel": sigma_force_rel,
-               # the noise levels used and the goodness of fit (residual rms in units of the noise)
-               "sigma_force_N": res.sigma_force if res.sigma_force is not None else math.nan,
-               "sigma_disp_m": res.sigma_disp if res.sigma_disp is not None else math.nan,
-               **{f"rms_{k.replace('/', '_')}": v for k, v in res.residual_rms.items()},
-               "residual_lag1": res.residual_lag1 if res.residual_lag1 is not None else math.nan,
-               "warnings": "; ".join(res.warnings)}
-        if truth:
-            row.update({k: v for k, v in truth.items() if k not in row})
-            row.update({f"err_{k}": v / 100.0 for k, v in errs.items()})
+        row = res.as_row(source=folder, model=model or "scene", truth=truth)
         io.write_parquet_atomic(pd.DataFrame([row]), Path(out), kind="fit", units=io.column_units(row, res.units))
     if as_json:
-        click.echo(json.dumps(_json(res, sc, truth, errs), sort_keys=True, default=float))
+        click.echo(json.dumps(res.as_json(truth), sort_keys=True, default=float))
     else:
-        _table(res, truth, errs, sigma_force_rel)
-    bad = [k for k, ok in res.identifiable.items() if not ok]
-    if bad:
+        _table(res, truth)
+    if res.unidentified:
         from ..errors import NotIdentifiable
-        who, _, rest = res.directions[0].partition(" not identifiable")  # "gamma", "E and c1", ...
-        one = "it" if (not rest or " and " not in who) else "one of them"
-        raise NotIdentifiable(who if rest else bad[0], "not identifiable" + rest + f"; hold {one} with --fix "
-                              "NAME=VALUE or add data (per-node forces or displacements)")
+        d = res.unidentified[0]
+        one = "it" if len(d.params) == 1 else "one of them"
+        raise NotIdentifiable(d.who, f"not identifiable{d.detail}; hold {one} with --fix NAME=VALUE or add data "
+                              "(per-node forces or displacements)")
 
 
 class _Progress:
@@ -153,35 +117,9 @@ class _Progress:
             click.echo("", err=True)
 
 
-def _names(sc):
-    from ..models.parameters import layout
-    return [p.name for p in layout(sc.material, sc.regions)]
-
-
-def _json(res, sc, truth, errs) -> dict:
-    d = {}
-    if len(sc.regions) == 1:
-        d.update(res.values)
-    else:
-        regions: dict = {}
-        for k, v in res.values.items():
-            reg, key = k.split(".", 1)
-            regions.setdefault(reg, {})[key] = v
-        d["regions"] = regions
-    d.update(values=res.values, stderr=res.stderr, identifiable=res.identifiable, fixed=res.fixed,
-             correlation=dict(names=res.names, matrix=res.correlation.tolist()), directions=res.directions,
-             n_forward_runs=res.n_forward_runs, n_jacobians=res.n_jacobians, iterations=res.iterations,
-             cost=res.cost, status=res.status, wall_time_s=res.wall_time_s, start=res.start,
-             start_from=res.start_from, sigma_force_N=res.sigma_force, sigma_disp_m=res.sigma_disp,
-             residual_rms=res.residual_rms, singular_values=res.singular_values, residual_lag1=res.residual_lag1,
-             warnings=res.warnings)
-    if truth:
-        d["truth"] = truth
-        d["error"] = {k: v / 100.0 for k, v in errs.items()}
-    return d
-
-
-def _table(res, truth, errs, sigma_force_rel: float = 0.0):
+def _table(res, truth):
+    errs = {k: 100.0 * v for k, v in res.errors(truth).items()}
+    truth = truth if errs else None
     head = f"{'parameter':<14}{'estimate':>14}{'std err':>12}  {'unit':<6}"
     if truth:
         head += f"{'truth':>12}{'error %':>12}"
@@ -198,8 +136,8 @@ def _table(res, truth, errs, sigma_force_rel: float = 0.0):
             line += f"{truth[k]:>12.6g}" + (f"{errs[k]:>12.3e}" if ident and k in errs else "")
         click.echo(line)
     sf = f"{res.sigma_force:.3g} N" if res.sigma_force is not None else "-"
-    if res.sigma_force is not None and sigma_force_rel > 0:
-        sf = f"{100 * sigma_force_rel:g} % of each reading, with a floor of {res.sigma_force:.3g} N in quadrature"
+    if res.sigma_force is not None and res.sigma_force_rel > 0:
+        sf = f"{100 * res.sigma_force_rel:g} % of each reading, with a floor of {res.sigma_force:.3g} N in quadrature"
     sd = f"{res.sigma_disp:.3g} m" if res.sigma_disp is not None else "-"
     click.echo(f"fit: {res.iterations} iterations, {res.n_forward_runs} forward runs, {res.n_jacobians} Jacobians, "
                f"cost {res.cost:.4g}, {res.wall_time_s:.3g} s; start: {res.start_from}; stopped: {res.status}")

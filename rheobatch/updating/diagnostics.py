@@ -9,7 +9,7 @@ import numpy as np
 
 from ..forward import ForwardModel
 from .problem import POISSON_SCALE, _Problem
-from .types import Data, FitOptions, FitResult
+from .types import Data, Direction, FitOptions, FitResult
 
 IDENT_RCOND = 1e-5
 EST_FLOOR_REL = 1e-6
@@ -34,13 +34,18 @@ def _misfit(prob: _Problem, r: np.ndarray, data: Data, opts: FitOptions) -> dict
     # its residuals are the noise floor's, whatever the model
     names = [p.name for p in prob.fm.plan.phases]
     loaded = np.isin(prob.fm.plan.phase_of_times()[idx], [i for i, n in enumerate(names) if n != "release"])
-    raw, rr = raw[loaded], rr[loaded]
+    return misfit_verdict(rr[loaded], raw[loaded], float(np.max(np.abs(data.forces))),
+                          opts.sigma_force is not None or opts.sigma_force_rel > 0)
+
+
+def misfit_verdict(rr: np.ndarray, raw: np.ndarray, peak: float, noise_given: bool) -> dict:
+    """{residual_lag1, misfit, warnings} of force residuals in time order (rows: samples):
+    rr weighted (in units of the noise), raw [N]; peak [N] the largest reading."""
     den = float(np.sum(rr ** 2))
     if den == 0 or len(rr) < 3:
         return {}
     lag1 = float(np.sum(rr[1:] * rr[:-1]) / den)
     out = {"residual_lag1": lag1, "misfit": False, "warnings": []}
-    peak = float(np.max(np.abs(data.forces)))
     if np.sqrt(np.mean(raw ** 2)) <= EXACT_REL * peak:
         return out
     limit = max(MISFIT_LAG1, 3.0 / np.sqrt(rr.size))  # white noise: 0 +- 1/sqrt(n)
@@ -49,7 +54,7 @@ def _misfit(prob: _Problem, r: np.ndarray, data: Data, opts: FitOptions) -> dict
         out["warnings"].append(f"the force residuals are correlated in time (lag-1 autocorrelation {lag1:.2f}; "
                                "noise gives about 0): the model does not describe these data; compare models "
                                "with --compare")
-    elif opts.sigma_force is not None or opts.sigma_force_rel > 0:
+    elif noise_given:
         ratio = float(np.sqrt(den / rr.size))
         if ratio > MISFIT_RMS:
             out["misfit"] = True
@@ -114,21 +119,24 @@ def _phase_rms(prob: _Problem, r: np.ndarray, fm: ForwardModel) -> dict:
 
 def _covariance(J: np.ndarray, free: list, vals: dict):
     """Standard errors (in the parameters' units) and the correlation matrix from the
-    Gauss-Newton covariance (J^T J)^-1 of the weighted residuals."""
+    Gauss-Newton covariance (J^T J)^-1 of the weighted residuals.  A direction the data do not
+    see at all (a zero singular value) gives the parameters in it an infinite standard error
+    and leaves the correlations to the rest."""
     U, s, Vt = np.linalg.svd(J, full_matrices=False)
     smax = s.max() if s.size else 1.0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv = np.where(s > 1e-300 * max(smax, 1e-300), 1.0 / s**2, np.inf)
-    cov_x = (Vt.T * inv) @ Vt
-    se_x = np.sqrt(np.maximum(np.diag(cov_x), 0.0))
+    seen = s > 1e-300 * max(smax, 1e-300)
+    cov_x = (Vt[seen].T / s[seen] ** 2) @ Vt[seen]
+    blind = np.any(np.abs(Vt[~seen]) > 0, axis=0) if (~seen).any() else np.zeros(len(free), bool)
+    se_x = np.where(blind, np.inf, np.sqrt(np.maximum(np.diag(cov_x), 0.0)))
     se = np.array([vals[p.name] * se_x[i] if p.positive else se_x[i] * POISSON_SCALE for i, p in enumerate(free)])
-    d = np.where((se_x > 0) & np.isfinite(se_x), se_x, 1.0)
+    d = np.sqrt(np.maximum(np.diag(cov_x), 0.0))
+    d = np.where(d > 0, d, 1.0)
     corr = cov_x / d[:, None] / d[None, :]
     return se, corr
 
 
 def _identifiability(J: np.ndarray, free: list, rcond: float = None):
-    """(identifiable by name, the poorly determined directions in words, relative singular
+    """(identifiable by name, the poorly determined directions (Direction), relative singular
     values).  J is weighted at 1e-3 of each data group's peak, with columns per log unit of a
     modulus and per POISSON_SCALE of a Poisson ratio, so the test measures relative
     sensitivity, not how noisy the data are."""
@@ -143,16 +151,11 @@ def _identifiability(J: np.ndarray, free: list, rcond: float = None):
         involved = [free[i] for i in np.flatnonzero(np.abs(v) > 0.3)]
         for p in involved:
             ident[p.name] = False
-        terms = " ".join(f"{v[i]:+.2f} {'log ' if free[i].positive else ''}{free[i].name}"
-                         for i in np.argsort(-np.abs(v)) if abs(v[i]) > 0.05)
-        names_ = [p.name for p in involved]
-        who = names_[0] if len(names_) == 1 else ", ".join(names_[:-1]) + " and " + names_[-1]
-        others = [free[i].name for i in np.flatnonzero((np.abs(v) > 0.05) & (np.abs(v) <= 0.3))]
-        against = f": it trades off against {', '.join(others)}" if others else ""
-        directions.append(f"{who} not identifiable from these data{against} (direction {terms}; singular value "
-                          f"{s[k] / smax:.2e} of the largest)")
+        components = {free[i].name: float(v[i]) for i in np.argsort(-np.abs(v)) if abs(v[i]) > 0.05}
+        others = tuple(free[i].name for i in np.flatnonzero((np.abs(v) > 0.05) & (np.abs(v) <= 0.3)))
+        directions.append(Direction(params=tuple(p.name for p in involved), reason="flat", against=others,
+                                    components=components, singular_value=float(s[k] / smax)))
     return ident, directions, s / smax
-
 
 
 def information(res: FitResult, n_groups: dict, known_sigma: bool) -> tuple[float, float]:

@@ -15,7 +15,7 @@ from .diagnostics import (EST_FLOOR_REL, IDENT_RCOND, _covariance, _group_rss, _
                           _phase_rms)
 from .problem import POISSON_SCALE, _Problem, observed_for
 from .start import START_RCOND, _start
-from .types import Data, FitOptions, FitResult
+from .types import Data, Direction, FitOptions, FitResult
 
 IDENT_SE_LOG = 1.0  # a parameter known only to within a factor e (at the data's noise) is not identified
 MAX_NFEV = 60
@@ -135,11 +135,12 @@ def _fit_once(scene, data: Data, opts: FitOptions) -> tuple[FitResult, list]:
         ident[k] = False
     for k in weak_now - set(held):  # fitted, but weakly determined at the solution
         ident[k] = False
-    directions = list(dict.fromkeys(held_dirs + directions))  # a held direction is also found at the solution
+    # a held direction is also found at the solution
+    directions = list({str(d): d for d in held_dirs + directions}.values())
     _plausible(vals, fm)
     return FitResult(
         values={n: float(vals[n]) for n in names}, stderr={n: float(stderr[n]) for n in names}, correlation=corr,
-        names=[p.name for p in free], identifiable=ident, directions=directions,
+        names=[p.name for p in free], identifiable=ident, unidentified=directions,
         fixed={k: v for k, v in opts.fix.items() if k not in held},
         n_forward_runs=fm.n_runs, n_jacobians=n_jac, iterations=iterations, cost=float(0.5 * r @ r),
         status=sol.message, wall_time_s=time.perf_counter() - t_start, start=start, start_from=start_from,
@@ -147,7 +148,9 @@ def _fit_once(scene, data: Data, opts: FitOptions) -> tuple[FitResult, list]:
         sigma_disp=sig_u if data.u_final is not None and opts.displacements != "none" else None,
         singular_values=sv.tolist(), n_residuals=int(r.size), chi2=float(r @ r),
         residual_rms=_phase_rms(prob, r, fm), units={p.name: p.unit for p in fm.params},
-        group_rss=_group_rss(prob, r), **_with_time_note(_misfit(prob, r, data, opts), fm)), others
+        group_rss=_group_rss(prob, r), forces=fm.observed.forces, displacements=fm.observed.disp,
+        integrator=opts.method or scene.integrator.method, sigma_force_rel=opts.sigma_force_rel,
+        n_regions=len(scene.regions), **_with_time_note(_misfit(prob, r, data, opts), fm)), others
 
 
 def _weak_at(fm, data, opts, free, vals, with_directions=False, rcond=None):
@@ -247,8 +250,8 @@ def _fit_free(fm, data: Data, opts: FitOptions, free: list, start: dict, runs: d
         rel = se[i] / vals[p.name] if p.positive else se[i] / POISSON_SCALE
         if ident[p.name] and not rel <= IDENT_SE_LOG:
             ident[p.name] = False
-            directions.append(f"{p.name} not identifiable at this noise level (standard error {se[i]:.3g} "
-                              f"{p.unit} for {vals[p.name]:.4g})")
+            directions.append(Direction(params=(p.name,), reason="noise", stderr=float(se[i]),
+                                        value=float(vals[p.name]), unit=p.unit))
     if runs is not None:
         n_jac += runs["n_jac"]
         iterations += runs["iterations"]

@@ -125,10 +125,8 @@ class _Problem:
 
 def observed_for(scene, data: Data, opts: FitOptions, fm_plan_times=None) -> Observed:
     """The Observed layout of the data (validated against the scene)."""
-    if opts.forces not in ("nodes", "total", "none"):
-        raise InputError("--forces", f"must be nodes, total or none (got {opts.forces!r})")
-    if opts.displacements not in ("final", "surface", "none"):
-        raise InputError("--displacements", f"must be final, surface or none (got {opts.displacements!r})")
+    if opts.forces == "none" and opts.displacements == "none" and data.track_u is None:
+        raise InputError("--forces", "with --displacements none there are no data to fit")
     if opts.forces != "none" and data.forces is None:
         raise InputError("--forces", f"{opts.forces} forces were asked for but the data have none")
     if opts.displacements != "none" and data.u_final is None:

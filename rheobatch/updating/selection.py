@@ -16,7 +16,16 @@ from .types import Data, FitOptions
 CANDIDATES = ("three-element", "three-element+spring", "two-three-element", "maxwell+spring", "voigt")
 
 
-def candidate(name: str, scene):
+def model_template(name: str, scene, field: str = "--model"):
+    """The one rule for naming a model: a `.toml` path or an existing file is a model file
+    (model_from_file), anything else a built-in candidate."""
+    name = str(name)
+    if name.endswith(".toml") or Path(name).is_file():
+        return model_from_file(name, scene)
+    return candidate(name, scene, field)
+
+
+def candidate(name: str, scene, field: str = "--model"):
     """A named candidate model as a Material template (one region), its start values taken from
     the scene's first three-element branch (or E = 8 Pa, c1 = 5 Pa*s, c2 = 40 Pa*s)."""
     from ..models import Branch, Material, RegionMaterial
@@ -33,7 +42,7 @@ def candidate(name: str, scene):
         "voigt": [Branch("voigt", (E, c1), nu)],
     }
     if name not in kinds:
-        raise InputError("--model", f"unknown model {name!r} (built in: {', '.join(CANDIDATES)}; or a TOML file with "
+        raise InputError(field, f"unknown model {name!r} (built in: {', '.join(CANDIDATES)}; or a TOML file with "
                          "[[material.branches]])")
     return Material((RegionMaterial(tuple(kinds[name]), reg.density),) * len(scene.regions))
 
@@ -96,8 +105,7 @@ def _fit_template(row: dict, sc):
     model = str(row.get("model", "scene") or "scene")
     if model == "scene":
         return sc, model
-    tpl = model_from_file(model, sc) if model.endswith(".toml") or Path(model).is_file() else candidate(model, sc)
-    return sc.with_material(tpl), model
+    return sc.with_material(model_template(model, sc)), model
 
 
 def _data_modes(folder: Path) -> tuple[str, str]:

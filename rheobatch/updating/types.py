@@ -1,10 +1,20 @@
-"""The data, options and result of a fit (model updating)."""
+"""The data, options and result of a fit (model updating).
+
+FitOptions checks itself when made (one line naming the option, as the command line shows
+it); FitResult knows how it is written: as_row() (one row of a `fit --out` table, which
+`report --fit` reads back) and as_json() (the `fit --json` object).
+"""
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from ..errors import InputError
+
+FORCES = ("nodes", "total", "none")
+DISPLACEMENTS = ("final", "surface", "none")
 
 
 @dataclass
@@ -34,13 +44,25 @@ class Data:
         return cls(times=result.times, forces=result.fy, nodes=result.bottom_nodes, u_final=result.u_final)
 
 
+def _positive_or_none(name: str, v):
+    if v is None:
+        return None
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        raise InputError(name, f"must be a number > 0 (got {v!r})") from None
+    if not (math.isfinite(f) and f > 0):
+        raise InputError(name, f"must be a number > 0 (got {v!r})")
+    return f
+
+
 @dataclass
 class FitOptions:
     """What the fit uses and how: forces (nodes, total or none), displacements (final,
     surface or none), noise levels sigma_force [N], sigma_force_rel (fraction of the
     reading), sigma_disp [m] (None: estimated from the residuals), parameters to fix and
     a start (by name, in their units: [Pa], [Pa*s]), the integrator, threads and the seed
-    of the start search."""
+    of the start search.  Checked when made: a bad value is an InputError naming the option."""
 
     forces: str = "nodes"  # nodes | total | none
     displacements: str = "final"  # final | surface | none
@@ -54,20 +76,89 @@ class FitOptions:
     seed: int = 0
     progress: object = None  # called as progress(forward runs so far) after every batch of runs
 
+    def __post_init__(self):
+        if self.forces not in FORCES:
+            raise InputError("--forces", f"must be nodes, total or none (got {self.forces!r})")
+        if self.displacements not in DISPLACEMENTS:
+            raise InputError("--displacements", f"must be final, surface or none (got {self.displacements!r})")
+        self.sigma_force = _positive_or_none("--sigma-force", self.sigma_force)
+        self.sigma_disp = _positive_or_none("--sigma-disp", self.sigma_disp)
+        rel = self.sigma_force_rel
+        try:
+            ok = math.isfinite(float(rel)) and float(rel) >= 0
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            raise InputError("--sigma-force-rel", f"must be a number >= 0 (got {rel!r})")
+        self.sigma_force_rel = float(rel)
+        if isinstance(self.threads, bool) or not isinstance(self.threads, (int, np.integer)) or self.threads < 1:
+            raise InputError("--threads", f"must be >= 1 (got {self.threads})")
+        if not isinstance(self.fix, dict):
+            raise InputError("--fix", f"must map parameter names to values (got {type(self.fix).__name__})")
+        if self.start is not None and not isinstance(self.start, dict):
+            raise InputError("start", f"must map parameter names to values (got {type(self.start).__name__})")
+        if self.progress is not None and not callable(self.progress):
+            raise InputError("progress", "must be a function of the number of forward runs, or None")
+
+
+@dataclass(frozen=True)
+class Direction:
+    """A poorly determined direction of the fit: the parameters it carries (not identifiable),
+    what they trade off against, and why.
+
+    reason "flat": a singular value of the relative-sensitivity matrix below the limit (the data
+    cannot tell these parameters from the others; `components` is the singular vector over the
+    free parameters, per log unit of a modulus and per POISSON_SCALE of a Poisson ratio);
+    "noise": determined in principle, but at the data's noise only within a factor e (0.1
+    for a Poisson ratio); "held": held at its start, where the data determined it no better."""
+
+    params: tuple
+    reason: str  # flat | noise
+    against: tuple = ()
+    components: dict = field(default_factory=dict)
+    singular_value: float | None = None  # relative to the largest
+    stderr: float | None = None  # "noise": the standard error [the parameter's unit]
+    value: float | None = None  # "noise": the value it belongs to
+    unit: str = ""
+
+    @property
+    def who(self) -> str:
+        p = list(self.params)
+        return p[0] if len(p) == 1 else ", ".join(p[:-1]) + " and " + p[-1]
+
+    @property
+    def detail(self) -> str:
+        """The sentence after '<who> not identifiable'."""
+        if self.reason == "noise":
+            return f" at this noise level (standard error {self.stderr:.3g} {self.unit} for {self.value:.4g})"
+        against = f": it trades off against {', '.join(self.against)}" if self.against else ""
+        terms = " ".join(f"{v:+.2f} {'' if k.endswith('gamma') else 'log '}{k}" for k, v in self.components.items())
+        return f" from these data{against} (direction {terms}; singular value {self.singular_value:.2e} of the largest)"
+
+    def __str__(self) -> str:
+        return f"{self.who} not identifiable{self.detail}"
+
+    def as_dict(self) -> dict:
+        return dict(params=list(self.params), reason=self.reason, against=list(self.against),
+                    components=dict(self.components), singular_value=self.singular_value, stderr=self.stderr,
+                    text=str(self))
+
 
 @dataclass
 class FitResult:
     """The fitted parameters by name (values, stderr: moduli [Pa], viscosities [Pa*s],
     Poisson ratios; `units` gives each), their correlation, the identifiability verdict and
-    poorly determined directions, the noise levels used (sigma_force [N], sigma_disp [m]),
-    chi2, residual RMS per data group and phase, cost and wall_time_s [s]."""
+    poorly determined directions (`unidentified`, structured; `directions`, as sentences),
+    the noise levels used (sigma_force [N], sigma_disp [m]), chi2, residual RMS per data
+    group and phase, cost and wall_time_s [s], and what was fitted (forces, displacements,
+    integrator)."""
 
     values: dict
     stderr: dict
     correlation: np.ndarray
     names: list
     identifiable: dict
-    directions: list  # poorly determined directions, one sentence each
+    unidentified: list  # Direction per poorly determined direction
     fixed: dict
     n_forward_runs: int
     n_jacobians: int
@@ -88,15 +179,73 @@ class FitResult:
     residual_lag1: float | None = None  # lag-1 autocorrelation of the force residuals in time
     misfit: bool = False  # the force residuals say the model does not describe the data (a warning says why)
     warnings: list = field(default_factory=list)
+    forces: str = "nodes"
+    displacements: str = "final"
+    integrator: str = "auto"
+    sigma_force_rel: float = 0.0
+    n_regions: int = 1
 
     @property
     def ok(self) -> bool:
         """Whether every fitted parameter is identifiable from the data."""
         return all(self.identifiable.values())
 
-    def aic_bic(self) -> tuple[float, float]:
-        """Akaike and Bayesian information criteria of the weighted fit (Gaussian errors with
-        the sigmas used): chi2 + 2 p and chi2 + p ln n."""
-        p = len(self.names)
-        return self.chi2 + 2 * p, self.chi2 + p * math.log(max(self.n_residuals, 1))
+    @property
+    def directions(self) -> list[str]:
+        """The poorly determined directions, one sentence each."""
+        return [str(d) for d in self.unidentified]
 
+    def errors(self, truth: dict | None) -> dict:
+        """Relative errors (fractions) against a truth that names this body's parameters
+        (the truth of another body, e.g. data simulated with another model, gives none)."""
+        if not truth or set(truth) != set(self.values):
+            return {}
+        return {k: (self.values[k] - v) / abs(v) for k, v in truth.items() if v}
+
+    def as_row(self, source: str | None = None, model: str = "scene", truth: dict | None = None) -> dict:
+        """One row of a `fit --out` table: NAME_hat, NAME_se, NAME_identifiable, what was
+        fitted (so `report --fit` re-runs the same forward model), the noise levels and the
+        goodness of fit, and with a truth of this body, the truth (NAME) and err_NAME."""
+        row = {"source": "" if source is None else str(source), "model": model,
+               **{f"{k}_hat": v for k, v in self.values.items()},
+               **{f"{k}_se": v for k, v in self.stderr.items()},
+               **{f"{k}_identifiable": v for k, v in self.identifiable.items()},
+               "n_forward_runs": self.n_forward_runs, "wall_time_s": self.wall_time_s, "cost": self.cost,
+               "forces": self.forces, "displacements": self.displacements, "integrator": self.integrator,
+               "sigma_force_rel": self.sigma_force_rel,
+               "sigma_force_N": self.sigma_force if self.sigma_force is not None else math.nan,
+               "sigma_disp_m": self.sigma_disp if self.sigma_disp is not None else math.nan,
+               **{f"rms_{k.replace('/', '_')}": v for k, v in self.residual_rms.items()},
+               "residual_lag1": self.residual_lag1 if self.residual_lag1 is not None else math.nan,
+               "warnings": "; ".join(self.warnings)}
+        errs = self.errors(truth)
+        if errs:
+            row.update({k: v for k, v in truth.items() if k not in row})
+            row.update({f"err_{k}": v for k, v in errs.items()})
+        return row
+
+    def as_json(self, truth: dict | None = None) -> dict:
+        """The `fit --json` object: values (also at the top level for one body, or per region
+        under "regions"), standard errors, the verdict and directions, the noise levels."""
+        d: dict = {}
+        if self.n_regions == 1:
+            d.update(self.values)
+        else:
+            regions: dict = {}
+            for k, v in self.values.items():
+                reg, key = k.split(".", 1)
+                regions.setdefault(reg, {})[key] = v
+            d["regions"] = regions
+        d.update(values=self.values, stderr=self.stderr, identifiable=self.identifiable, fixed=self.fixed,
+                 correlation=dict(names=self.names, matrix=np.asarray(self.correlation).tolist()),
+                 directions=self.directions, unidentified=[u.as_dict() for u in self.unidentified],
+                 n_forward_runs=self.n_forward_runs, n_jacobians=self.n_jacobians, iterations=self.iterations,
+                 cost=self.cost, status=self.status, wall_time_s=self.wall_time_s, start=self.start,
+                 start_from=self.start_from, sigma_force_N=self.sigma_force, sigma_disp_m=self.sigma_disp,
+                 residual_rms=self.residual_rms, singular_values=self.singular_values,
+                 residual_lag1=self.residual_lag1, warnings=self.warnings)
+        errs = self.errors(truth)
+        if errs:
+            d["truth"] = truth
+            d["error"] = errs
+        return d
