@@ -84,7 +84,8 @@ def test_one_load_cell_needs_the_poisson_ratio_held(sim, tmp_path, capsys):
     code, out, err = run_cli(capsys, "fit", d, "--forces", "total", "--displacements", "none")
     assert code == 3
     assert err.startswith("Error: gamma: not identifiable from these data: it trades off against ")
-    assert err.endswith("; hold it with --fix NAME=VALUE or add data (per-node forces or displacements)\n")
+    assert err.endswith("; hold it with --fix NAME=VALUE (or NAME=VALUE+-SD, an assumption with its uncertainty) or "
+                        "add data (per-node forces or displacements)\n")
     assert err.count("\n") == 1 and "not identifiable" in out  # the table says which one
     code, out, err = run_cli(capsys, "fit", d, "--forces", "total", "--displacements", "none", "--fix", "gamma=0.35")
     assert code == 0, err

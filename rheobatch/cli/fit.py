@@ -19,17 +19,33 @@ plus run.json or scene.toml (or --scene).  Exit 3: a parameter is not identifiab
 (named, unless held with --fix)."""
 
 
-def _fix(items) -> dict:
-    out = {}
+def _number(opt: str, name: str, v: str) -> float:
+    try:
+        return float(v)
+    except ValueError:
+        raise InputError(opt, f"{name} must be a number (got {v!r})") from None
+
+
+def _fix(items, priors=()) -> tuple[dict, dict]:
+    """--fix NAME=VALUE or NAME=VALUE+-SD (an assumed value with its uncertainty) and
+    --prior NAME=SD -> (fixed values, prior sds)."""
+    fix, prior = {}, {}
     for it in items:
         if "=" not in it:
             raise InputError("--fix", f"must be NAME=VALUE (got {it!r})")
-        k, v = it.split("=", 1)
-        try:
-            out[k.strip()] = float(v)
-        except ValueError:
-            raise InputError("--fix", f"{k.strip()} must be a number (got {v!r})") from None
-    return out
+        k, v = (x.strip() for x in it.split("=", 1))
+        for sep in ("+-", "±", "+/-"):
+            if sep in v:
+                v, sd = v.split(sep, 1)
+                prior[k] = _number("--fix", f"{k}'s uncertainty", sd.strip())
+                break
+        fix[k] = _number("--fix", k, v.strip())
+    for it in priors:
+        if "=" not in it:
+            raise InputError("--prior", f"must be NAME=SD (got {it!r})")
+        k, v = (x.strip() for x in it.split("=", 1))
+        prior[k] = _number("--prior", k, v)
+    return fix, prior
 
 
 @click.command("fit", help=FIT_HELP)
@@ -46,7 +62,13 @@ def _fix(items) -> dict:
               help="force noise as a fraction of the reading (a sensor whose error scales with its value)")
 @click.option("--sigma-disp", type=float, default=None,
               help="displacement noise sd [m] (default: estimated from the residuals)")
-@click.option("--fix", "fix", multiple=True, metavar="NAME=VALUE", help="hold a parameter (repeatable)")
+@click.option("--sigma-track", type=float, default=None,
+              help="noise sd of the tracked positions [m] (default: --sigma-disp if given, else estimated)")
+@click.option("--fix", "fix", multiple=True, metavar="NAME=VALUE[+-SD]",
+              help="hold a parameter (repeatable); VALUE+-SD: an assumed value whose uncertainty SD is carried "
+                   "into the other parameters' standard errors")
+@click.option("--prior", "prior", multiple=True, metavar="NAME=SD",
+              help="the uncertainty of a --fix value (same as --fix NAME=VALUE+-SD)")
 @click.option("--model", default=None,
               help="the body to fit: a built-in model (three-element, three-element+spring, two-three-element, "
                    "maxwell+spring, voigt) or a TOML file with [[material.branches]] (default: the scene's)")
@@ -57,13 +79,14 @@ def _fix(items) -> dict:
 @click.option("--json", "as_json", is_flag=True, help="print one JSON object instead of the table")
 @click.option("--out", type=click.Path(), default=None, help="write a one-row Parquet table")
 @click.option("--overwrite", is_flag=True, help="replace an --out file that rheobatch wrote")
-def fit_cmd(folder, scene_path, forces, displacements, sigma_force, sigma_force_rel, sigma_disp, fix, model, compare,
-            method, threads, as_json, out, overwrite):
+def fit_cmd(folder, scene_path, forces, displacements, sigma_force, sigma_force_rel, sigma_disp, sigma_track, fix,
+            prior, model, compare, method, threads, as_json, out, overwrite):
     from .. import io
     from ..updating import FitOptions, fit, model_template
+    fixed, priors = _fix(fix, prior)
     opts = FitOptions(forces=forces, displacements=displacements, sigma_force=sigma_force,
-                      sigma_force_rel=sigma_force_rel, sigma_disp=sigma_disp, fix=_fix(fix), method=method,
-                      threads=threads, progress=_Progress())
+                      sigma_force_rel=sigma_force_rel, sigma_disp=sigma_disp, sigma_track=sigma_track, fix=fixed,
+                      prior=priors, method=method, threads=threads, progress=_Progress())
     if out is not None:
         io.check_out_file(Path(out), overwrite)
     sc, data, truth = io.read_fit_data(Path(folder), Path(scene_path) if scene_path else None, forces, displacements)
@@ -89,8 +112,9 @@ def fit_cmd(folder, scene_path, forces, displacements, sigma_force, sigma_force_
         from ..errors import NotIdentifiable
         d = res.unidentified[0]
         one = "it" if len(d.params) == 1 else "one of them"
-        raise NotIdentifiable(d.who, f"not identifiable{d.detail}; hold {one} with --fix NAME=VALUE or add data "
-                              "(per-node forces or displacements)")
+        raise NotIdentifiable(d.who, f"not identifiable{d.detail}; hold {one} with --fix NAME=VALUE (or "
+                              "NAME=VALUE+-SD, an assumption with its uncertainty) or add data (per-node forces or "
+                              "displacements)")
 
 
 class _Progress:
@@ -124,27 +148,37 @@ def _table(res, truth):
     if truth:
         head += f"{'truth':>12}{'error %':>12}"
     click.echo(head)
+    cond = res.conditional_text()
     for k, v in res.values.items():
         ident = res.identifiable.get(k, True)
+        unit = res.units.get(k, "-")
+        note = ""
         if k in res.fixed:
-            line = f"{k:<14}{v:>14.6g}{'fixed':>12}  {res.units.get(k, '-'):<6}"
+            line = f"{k:<14}{v:>14.6g}{'fixed':>12}  {unit:<6}"
+        elif k in res.held:
+            line = f"{k:<14}{'not identifiable':>26}  {unit:<6}"
+            note = f"held at {v:.4g} (a start value, not an estimate)"
         elif not ident:
-            line = f"{k:<14}{'not identifiable':>26}  {res.units.get(k, '-'):<6}"
+            line = f"{k:<14}{'not identifiable':>26}  {unit:<6}"
         else:
-            line = f"{k:<14}{v:>14.6g}{res.stderr[k]:>12.3g}  {res.units.get(k, '-'):<6}"
+            line = f"{k:<14}{v:>14.6g}{res.stderr[k]:>12.3g}  {unit:<6}"
+            if k in res.priors:
+                m, sd = res.priors[k]
+                note = f"assumed {m:g} +- {sd:g}"
+            elif cond:
+                note = cond
         if truth and k in truth:
-            line += f"{truth[k]:>12.6g}" + (f"{errs[k]:>12.3e}" if ident and k in errs else "")
-        click.echo(line)
-    sf = f"{res.sigma_force:.3g} N" if res.sigma_force is not None else "-"
-    if res.sigma_force is not None and res.sigma_force_rel > 0:
-        sf = f"{100 * res.sigma_force_rel:g} % of each reading, with a floor of {res.sigma_force:.3g} N in quadrature"
-    sd = f"{res.sigma_disp:.3g} m" if res.sigma_disp is not None else "-"
+            line += f"{truth[k]:>12.6g}" + (f"{errs[k]:>12.3e}" if ident and k in errs and k not in res.held
+                                            else " " * 12)
+        click.echo(line + (f"  {note}" if note else ""))
     click.echo(f"fit: {res.iterations} iterations, {res.n_forward_runs} forward runs, {res.n_jacobians} Jacobians, "
                f"cost {res.cost:.4g}, {res.wall_time_s:.3g} s; start: {res.start_from}; stopped: {res.status}")
-    click.echo(f"noise levels used: force {sf}, displacement {sd}; residual rms / noise: " +
+    click.echo(f"noise levels used: {res.noise_text()}; residual rms / noise: " +
                ", ".join(f"{k} {v:.3g}" for k, v in res.residual_rms.items()))
     for d in res.directions:
         click.echo(f"not identified: {d}")
+    for n in res.notes:
+        click.echo(f"Note: {n}", err=True)
     for w in res.warnings:
         click.echo(f"Warning: {w}", err=True)
 

@@ -12,6 +12,10 @@ from .problem import POISSON_SCALE, _Problem
 from .types import Data, Direction, FitOptions, FitResult
 
 IDENT_RCOND = 1e-5
+# a noise level estimated from residuals is not taken below this fraction of the group's peak:
+# "exact" data still carry the forward model's discretisation error (~1e-7 here), and weights
+# of 1e14 would make the standard errors of the directions those data fix claim a precision
+# the optimiser never reaches
 EST_FLOOR_REL = 1e-6
 MISFIT_LAG1 = 0.3  # white noise gives ~0 (+-1/sqrt(n)); a model that cannot follow the data, towards 1
 MISFIT_RMS = 2.0  # residual rms over a noise level the user gave
@@ -22,11 +26,10 @@ def _misfit(prob: _Problem, r: np.ndarray, data: Data, opts: FitOptions) -> dict
     """{residual_lag1, warnings}: where the noise level is estimated from the residuals, a
     wrong model still reaches rms / noise = 1; what gives it away is that its residuals are
     not noise but a smooth curve, correlated from one sample to the next."""
-    groups = _groups(prob)
-    if "forces" not in groups:
+    if "forces" not in prob.groups:
         return {}
     w = prob.weights()
-    sl = groups["forces"]
+    sl = prob.groups["forces"]
     idx = prob.fm.observed.t_index
     raw = (r[sl] / w[sl]).reshape(len(idx), -1)
     rr = r[sl].reshape(raw.shape)
@@ -67,53 +70,33 @@ def misfit_verdict(rr: np.ndarray, raw: np.ndarray, peak: float, noise_given: bo
 def _group_rss(prob: _Problem, r: np.ndarray) -> dict:
     w = prob.weights()
     out = {}
-    for g, sl in _groups(prob).items():
+    for g, sl in prob.groups.items():
         raw = r[sl] / w[sl]
         out[g] = (int(raw.size), float(raw @ raw))
-    return out
-
-
-def _groups(prob: _Problem) -> dict:
-    out = {}
-    k = 0
-    if prob.data.forces is not None and prob.opts.forces != "none":
-        n = prob._force_data().size
-        out["forces"] = slice(k, k + n)
-        k += n
-    if prob.data.u_final is not None and prob.opts.displacements != "none":
-        n = len(prob.fm.observed.disp_rows) * np.asarray(prob.data.u_final).shape[1]
-        out["disp"] = slice(k, k + n)
-        k += n
-    if prob.data.track_u is not None:
-        out["track"] = slice(k, k + np.asarray(prob.data.track_u).size)
     return out
 
 
 def _phase_rms(prob: _Problem, r: np.ndarray, fm: ForwardModel) -> dict:
     """RMS of the weighted residuals per data group and, for time series, per phase."""
     out = {}
-    groups = _groups(prob)
-    times = fm.plan.times
     phase = fm.plan.phase_of_times()
     names = [p.name for p in fm.plan.phases]
-    for g, sl in groups.items():
+    for g, sl in prob.groups.items():
         rg = r[sl]
         out[g] = float(np.sqrt(np.mean(rg ** 2))) if rg.size else 0.0
         if g == "forces":
             idx = fm.observed.t_index
             per = rg.reshape(len(idx), -1)
-            for i, nm in enumerate(names):
-                sel = phase[idx] == i
-                if sel.any():
-                    out[f"forces/{nm}"] = float(np.sqrt(np.mean(per[sel] ** 2)))
-        if g == "track":
-            idx = fm.observed.track_index
-            per = rg.reshape(len(idx), -1)
-            for i, nm in enumerate(names):
-                sel = phase[idx] == i
-                if sel.any():
-                    out[f"track/{nm}"] = float(np.sqrt(np.mean(per[sel] ** 2)))
-    del times
+            ph = phase[idx]
+        elif g == "track":  # the samples measured, each with its record's phase
+            per = rg
+            ph = phase[fm.observed.track_index][prob.track_t]
+        else:
+            continue
+        for i, nm in enumerate(names):
+            sel = ph == i
+            if sel.any():
+                out[f"{g}/{nm}"] = float(np.sqrt(np.mean(per[sel] ** 2)))
     return out
 
 

@@ -1,19 +1,28 @@
 """fit(scene, data, options) -> FitResult: the scene's own run fitted to measured data by
-weighted least squares (scipy's trust-region reflective least_squares), the noise levels
-estimated where not given, with standard errors and an identifiability verdict."""
+weighted least squares (scipy's trust-region reflective least_squares), the noise level of
+every data group estimated where not given, with standard errors and an identifiability
+verdict.
+
+A value assumed with an uncertainty (options.prior: `--fix gamma=0.45+-0.03`) is fitted with
+a prior row (value - assumed) / sd in the residuals: Gauss-Newton with a prior term, so the
+other parameters' standard errors carry the assumption.  A bare fixed Poisson ratio whose
+plausible range (+-NU_RANGE) moves another estimate by more than its standard error is named
+in a warning, with the sensitivity.
+"""
 from __future__ import annotations
 
 import math
 import time
+from dataclasses import replace
 
 import numpy as np
 
 from ..errors import InputError, SimulationError
 from ..forward import ForwardModel, Observed
 from ..models.parameters import POISSON_BOUNDS
-from .diagnostics import (EST_FLOOR_REL, IDENT_RCOND, _covariance, _group_rss, _groups, _identifiability, _misfit,
+from .diagnostics import (EST_FLOOR_REL, IDENT_RCOND, _covariance, _group_rss, _identifiability, _misfit,
                           _phase_rms)
-from .problem import POISSON_SCALE, _Problem, observed_for
+from .problem import POISSON_SCALE, _Problem, given_sigma, observed_for, peaks
 from .start import START_RCOND, _start
 from .types import Data, Direction, FitOptions, FitResult
 
@@ -24,6 +33,7 @@ FLOOR_REL = 1e-6  # an absolute force noise floor under a relative one [of the p
 # release, t = 0) would otherwise get weights that let their round-off steer the fit
 LOG_RANGE = 30.0  # the fit stays within e^30 of its start in every log coordinate
 RESTARTS = 2  # Latin-hypercube points tried again when a fit leaves correlated residuals
+NU_RANGE = 0.03  # the plausible uncertainty of an assumed Poisson ratio, for the sensitivity warning
 
 
 def fit(scene, data: Data, opts: FitOptions | None = None) -> FitResult:
@@ -34,7 +44,6 @@ def fit(scene, data: Data, opts: FitOptions | None = None) -> FitResult:
     in a local minimum of a many-branch model: it is refitted from its own solution and from
     the next best Latin-hypercube points, and the fit of lowest cost is kept (start_from says
     which; n_forward_runs counts them all)."""
-    from dataclasses import replace
     opts = opts or FitOptions()
     t0 = time.perf_counter()
     res, others = _fit_once(scene, data, opts)
@@ -68,9 +77,22 @@ def _comparable_cost(r: FitResult, ref: FitResult) -> float:
     fit estimates its own noise from its own residuals, so their costs do not compare."""
     total = 0.0
     for g, (_, rss) in r.group_rss.items():
-        sig = ref.sigma_force if g == "forces" else ref.sigma_disp
+        sig = ref.sigma.get(g)
         total += rss / (sig * sig) if sig else rss
     return total
+
+
+def _track_note(data: Data, dim: int) -> list:
+    if data.track_u is None:
+        return []
+    tu = np.asarray(data.track_u, float)
+    used = [c for c in range(tu.shape[2]) if np.isfinite(tu[:, :, c]).any()]
+    lost = int(np.isnan(tu[:, :, used]).sum())
+    comps = ", ".join("u" + "xyz"[c] for c in used)
+    return [f"tracks: {comps} of {tu.shape[1]} node(s) at {tu.shape[0]} times" +
+            (f" ({lost} lost sample(s) left out)" if lost else "") +
+            ("" if len(used) == dim else f"; {', '.join('u' + 'xyz'[c] for c in range(dim) if c not in used)} "
+             "not measured")]
 
 
 def _fit_once(scene, data: Data, opts: FitOptions) -> tuple[FitResult, list]:
@@ -90,10 +112,18 @@ def _fit_once(scene, data: Data, opts: FitOptions) -> tuple[FitResult, list]:
     for k, v in opts.fix.items():
         p = fm.parameter(k)
         _check_value(p, v, "--fix")
-    free = [p for p in fm.params if p.name not in opts.fix]
+    priors = {k: (float(opts.fix[k]), sd) for k, sd in opts.prior.items()}
+    # the parameters fixed outright; one with a prior is fitted, its prior a residual row
+    core = replace(opts, fix={k: v for k, v in opts.fix.items() if k not in priors}, prior={})
+    free = [p for p in fm.params if p.name not in core.fix]
     if not free:
         raise InputError("--fix", "every parameter is fixed; nothing to fit")
-    start, start_from, others = _start(scene, data, opts, fm, free)
+    # the identifiability test and the start search look at the others: a prior decides these
+    tested = [p for p in free if p.name not in priors]
+    if tested:
+        start, start_from, others = _start(scene, data, opts, fm, tested)
+    else:
+        start, start_from, others = {**fm.start()}, "the assumed values", []
     for k, v in opts.fix.items():
         start[k] = float(v)
     # a parameter the data cannot determine is held at its start: the others are fitted given
@@ -103,32 +133,30 @@ def _fit_once(scene, data: Data, opts: FitOptions) -> tuple[FitResult, list]:
     # be determined there is freed and fitted.
     all_free = list(free)
     held_dirs: list = []
-    weak0 = _weak_at(fm, data, opts, free, start, rcond=START_RCOND)
+    weak0 = _weak_at(fm, data, core, tested, start, priors, rcond=START_RCOND)
     # a start far from the data (a Latin-hypercube point) can look flat in every direction:
     # then nothing is held, and the verdict at the solution decides
-    held = {k: start[k] for k in weak0} if len(weak0) < len(all_free) else {}
+    held = {k: start[k] for k in weak0} if len(weak0) < len(tested) else {}
     res = None
     weak_now: set = set()
     held_fit: dict = {}
     for _ in range(3):
-        if res is not None and not [p for p in all_free if p.name not in held]:
+        if res is not None and not [p for p in tested if p.name not in held]:
             break  # every parameter is weak at the solution: keep that fit, none of them identified
         held_fit = dict(held)
         free = [p for p in all_free if p.name not in held]
-        opts2 = FitOptions(**{**opts.__dict__, "fix": {**opts.fix, **held}})
-        res = _fit_free(fm, data, opts2, free, {**(start if res is None else res["vals"]), **held}, runs=res)
-        check = _weak_at(fm, data, opts, all_free, res["vals"], with_directions=True)
-        weak_now = set(check[0])
-        held_dirs = check[1]
+        opts2 = replace(core, fix={**core.fix, **held})
+        res = _fit_free(fm, data, opts2, free, {**(start if res is None else res["vals"]), **held}, priors, runs=res)
+        weak, held_dirs = _weak_at(fm, data, core, tested, res["vals"], priors, with_directions=True)
+        weak_now = set(weak)
         if weak_now == set(held):
             break
         held = {k: start[k] for k in weak_now}
     held = held_fit
     vals, se, corr, ident, directions, sv = (res[k] for k in ("vals", "se", "corr", "ident", "directions", "sv"))
-    sol, r, prob, n_jac, iterations, sig_f, sig_u = (res[k] for k in ("sol", "r", "prob", "n_jac", "iterations",
-                                                                     "sig_f", "sig_u"))
+    sol, r, prob, n_jac, iterations = (res[k] for k in ("sol", "r", "prob", "n_jac", "iterations"))
     stderr = {p.name: s_ for p, s_ in zip(free, se)}
-    for k in opts.fix:
+    for k in core.fix:
         stderr[k] = 0.0
     for k in held:
         stderr[k] = math.nan
@@ -138,27 +166,33 @@ def _fit_once(scene, data: Data, opts: FitOptions) -> tuple[FitResult, list]:
     # a held direction is also found at the solution
     directions = list({str(d): d for d in held_dirs + directions}.values())
     _plausible(vals, fm)
+    warnings = _assumed_poisson(fm, data, prob, res["J"], free, vals, stderr, core, held)
+    sigma = {g: prob.sigma[g] for g in prob.groups}
+    misfit = _with_time_note(_misfit(prob, r[: prob.n_data], data, opts), fm)
+    misfit["warnings"] = misfit.get("warnings", []) + warnings
+    rd = r[: prob.n_data]
     return FitResult(
         values={n: float(vals[n]) for n in names}, stderr={n: float(stderr[n]) for n in names}, correlation=corr,
         names=[p.name for p in free], identifiable=ident, unidentified=directions,
-        fixed={k: v for k, v in opts.fix.items() if k not in held},
+        fixed={k: v for k, v in core.fix.items() if k not in held},
         n_forward_runs=fm.n_runs, n_jacobians=n_jac, iterations=iterations, cost=float(0.5 * r @ r),
         status=sol.message, wall_time_s=time.perf_counter() - t_start, start=start, start_from=start_from,
-        sigma_force=sig_f if data.forces is not None and opts.forces != "none" else None,
-        sigma_disp=sig_u if data.u_final is not None and opts.displacements != "none" else None,
-        singular_values=sv.tolist(), n_residuals=int(r.size), chi2=float(r @ r),
-        residual_rms=_phase_rms(prob, r, fm), units={p.name: p.unit for p in fm.params},
-        group_rss=_group_rss(prob, r), forces=fm.observed.forces, displacements=fm.observed.disp,
+        sigma_force=sigma.get("forces"), sigma_disp=sigma.get("disp", sigma.get("track")),
+        singular_values=sv.tolist(), n_residuals=int(rd.size), chi2=float(rd @ rd),
+        residual_rms=_phase_rms(prob, rd, fm), units={p.name: p.unit for p in fm.params},
+        group_rss=_group_rss(prob, rd), forces=fm.observed.forces, displacements=fm.observed.disp,
         integrator=opts.method or scene.integrator.method, sigma_force_rel=opts.sigma_force_rel,
-        n_regions=len(scene.regions), **_with_time_note(_misfit(prob, r, data, opts), fm)), others
+        n_regions=len(scene.regions), sigma=sigma, sigma_estimated={g: g in res["estimated"] for g in sigma},
+        held={k: float(v) for k, v in held.items()}, priors=priors, notes=_track_note(data, scene.mesh.dim),
+        **misfit), others
 
 
-def _weak_at(fm, data, opts, free, vals, with_directions=False, rcond=None):
-    """Names (and the directions in words) of the parameters the data do not determine at vals."""
-    f_peak = float(np.max(np.abs(data.forces))) if data.forces is not None else 1.0
-    u_peak = float(np.max(np.abs(data.u_final))) if data.u_final is not None else 1.0
-    prob = _Problem(fm, data, opts, free, 1e-3 * f_peak, 1e-3 * u_peak, None)
-    ident, directions, _ = _identifiability(prob.jacobian(prob.to_x(vals)), free, rcond or IDENT_RCOND)
+def _weak_at(fm, data, opts, tested, vals, priors, with_directions=False, rcond=None):
+    """Names (and the directions) of the tested parameters the data do not determine at vals
+    (parameters with a prior are held at their values for the test)."""
+    o = replace(opts, fix={**opts.fix, **{k: vals[k] for k in priors}})
+    prob = _Problem(fm, data, o, tested, {g: 1e-3 * p for g, p in peaks(data, opts).items()})
+    ident, directions, _ = _identifiability(prob.jacobian(prob.to_x(vals)), tested, rcond or IDENT_RCOND)
     weak = [k for k, ok in ident.items() if not ok]
     return (weak, directions) if with_directions else weak
 
@@ -169,28 +203,26 @@ def _inside(x, lo, hi):
     return np.minimum(np.maximum(x, lo + pad), hi - pad)
 
 
-def _fit_free(fm, data: Data, opts: FitOptions, free: list, start: dict, runs: dict | None = None) -> dict:
+def _fit_free(fm, data: Data, opts: FitOptions, free: list, start: dict, priors: dict,
+              runs: dict | None = None) -> dict:
     """Fit the free parameters from start; returns the solution and its uncertainty."""
     from scipy.optimize import least_squares
-    f_peak = float(np.max(np.abs(data.forces))) if data.forces is not None else 1.0
-    u_peak = float(np.max(np.abs(data.u_final))) if data.u_final is not None else 1.0
+    pk = peaks(data, opts)
+    given = given_sigma(opts)
     # provisional noise levels: 1e-3 of each group's peak (also the scale of the
     # identifiability test, which must not depend on how noisy each group happens to be)
-    unit_f, unit_u = 1e-3 * f_peak, 1e-3 * u_peak
-    sig_f = opts.sigma_force if opts.sigma_force is not None else \
-        (FLOOR_REL * f_peak if opts.sigma_force_rel > 0 else unit_f)
-    sig_u = opts.sigma_disp if opts.sigma_disp is not None else unit_u
-    estimate = (opts.sigma_force is None and data.forces is not None and opts.forces != "none") or \
-        (opts.sigma_disp is None and data.u_final is not None and opts.displacements != "none") or \
-        opts.sigma_force_rel > 0
+    unit = {g: 1e-3 * p for g, p in pk.items()}
+    rel = opts.sigma_force_rel > 0 and "forces" in pk
+    sigma = {g: given.get(g, FLOOR_REL * pk[g] if g == "forces" and rel else unit[g]) for g in pk}
+    estimated = {g for g in pk if g not in given and not (g == "forces" and rel)}
     f_rel = None
     x = None
     n_jac = iterations = 0
     sol = None
-    if opts.sigma_force_rel > 0 and data.forces is not None and opts.forces != "none":
-        f_rel = np.abs(_Problem(fm, data, opts, free, sig_f, sig_u, None)._force_data())  # the readings, to start
+    if rel:
+        f_rel = np.abs(_Problem(fm, data, opts, free, sigma)._force_data())  # the readings, to start
     for _ in range(6):
-        prob = _Problem(fm, data, opts, free, sig_f, sig_u, f_rel)
+        prob = _Problem(fm, data, opts, free, sigma, f_rel, priors)
         if x is None:
             lo, hi = prob.bounds()
             xs = prob.to_x(start)
@@ -203,52 +235,51 @@ def _fit_free(fm, data: Data, opts: FitOptions, free: list, start: dict, runs: d
         iterations += int(sol.nfev)
         vals = prob.to_values(x)
         replanned = fm.refine_at(vals)
-        if not estimate and not replanned:
+        if not (estimated or rel) and not replanned:
             break
-        if estimate:
-            r = prob.residual(x)
-            rel_moved = False
-            if opts.sigma_force_rel > 0:
-                # iteratively reweighted: the noise of a reading is a fraction of the model's value
-                pred = prob.predictions([vals])[0]
-                nf = prob._force_data().size if data.forces is not None and opts.forces != "none" else 0
-                new_rel = np.abs(pred[:nf]) if pred is not None else f_rel
-                if f_rel is not None and new_rel is not None:
-                    w_old = 1 / np.sqrt(sig_f**2 + (opts.sigma_force_rel * f_rel) ** 2)
-                    w_new = 1 / np.sqrt(sig_f**2 + (opts.sigma_force_rel * new_rel) ** 2)
-                    rel_moved = bool(np.max(np.abs(w_new / w_old - 1)) > 0.01)
-                f_rel = new_rel
-            groups = _groups(prob)
-            new_f, new_u = sig_f, sig_u
-            if opts.sigma_force is None and opts.sigma_force_rel == 0 and "forces" in groups:
-                g = groups["forces"]
-                new_f = max(float(np.sqrt(np.mean((r[g] * prob.sig_f) ** 2))), EST_FLOOR_REL * f_peak)
-            if opts.sigma_disp is None and "disp" in groups:
-                g = groups["disp"]
-                new_u = max(float(np.sqrt(np.mean((r[g] * prob.sig_u) ** 2))), EST_FLOOR_REL * u_peak)
-            # only the ratio of the groups' noise levels moves the solution (one common factor
-            # does not); exact data leave both at round-off, where refitting buys nothing
-            two = len(groups) > 1
-            exact = new_f <= 1e-9 * f_peak and new_u <= 1e-9 * u_peak
-            settled = (not two or exact or abs((new_f / new_u) / (sig_f / sig_u) - 1) < 0.1) and not rel_moved
-            sig_f, sig_u = new_f, new_u
-            if settled and not replanned:
-                break
-    prob = _Problem(fm, data, opts, free, sig_f, sig_u, f_rel)
+        r = prob.residual(x)
+        rel_moved = False
+        if rel:
+            # iteratively reweighted: the noise of a reading is a fraction of the model's value
+            pred = prob.predictions([vals])[0]
+            new_rel = np.abs(pred[prob.groups["forces"]]) if pred is not None else f_rel
+            w_old = 1 / np.sqrt(sigma["forces"] ** 2 + (opts.sigma_force_rel * f_rel) ** 2)
+            w_new = 1 / np.sqrt(sigma["forces"] ** 2 + (opts.sigma_force_rel * new_rel) ** 2)
+            rel_moved = bool(np.max(np.abs(w_new / w_old - 1)) > 0.01)
+            f_rel = new_rel
+        new = dict(sigma)
+        for g in estimated:
+            sl = prob.groups[g]
+            new[g] = max(float(np.sqrt(np.mean((r[sl] * sigma[g]) ** 2))), EST_FLOOR_REL * pk[g])
+        # only the ratios of the groups' noise levels move the solution (one common factor
+        # does not); exact data leave them all at round-off, where refitting buys nothing
+        ratio = {g: new[g] / sigma[g] for g in pk}
+        last = list(pk)[-1]
+        exact = all(new[g] <= 1e-9 * pk[g] for g in pk)
+        settled = (len(pk) < 2 or exact or all(abs(ratio[g] / ratio[last] - 1) < 0.1 for g in pk)) and not rel_moved
+        sigma = new
+        if settled and not replanned:
+            break
+    prob = _Problem(fm, data, opts, free, sigma, f_rel, priors)
     r = prob.residual(x)
     J = prob.jacobian(x)
-    unit = _Problem(fm, data, opts, free, unit_f, unit_u, None)
-    unit.cache = {}
-    J_unit = unit.jacobian(x)
-    n_jac += 2
+    n_jac += 1
+    # the identifiability test's Jacobian: the same derivatives at 1e-3 of each group's peak
+    # (a row scaling of J: no more runs), over the parameters without a prior
+    w_unit = np.concatenate([np.full(sl.stop - sl.start, 1.0 / unit[g]) for g, sl in prob.groups.items()])
+    tested = [i for i, p in enumerate(free) if p.name not in priors]
+    J_unit = J[: prob.n_data][:, tested] * (w_unit / prob.weights())[:, None]
     vals = prob.to_values(x)
     se, corr = _covariance(J, free, vals)
-    ident, directions, sv = _identifiability(J_unit, free)
+    ident, directions, sv = _identifiability(J_unit, [free[i] for i in tested])
+    for k in priors:  # determined by the data and the assumption together
+        if any(p.name == k for p in free):
+            ident[k] = True
     for i, p in enumerate(free):
         # practical identifiability: at the data's noise the parameter is known only within
         # a factor e (moduli) or 0.1 (Poisson ratio)
-        rel = se[i] / vals[p.name] if p.positive else se[i] / POISSON_SCALE
-        if ident[p.name] and not rel <= IDENT_SE_LOG:
+        rel_se = se[i] / vals[p.name] if p.positive else se[i] / POISSON_SCALE
+        if p.name not in priors and ident[p.name] and not rel_se <= IDENT_SE_LOG:
             ident[p.name] = False
             directions.append(Direction(params=(p.name,), reason="noise", stderr=float(se[i]),
                                         value=float(vals[p.name]), unit=p.unit))
@@ -256,12 +287,41 @@ def _fit_free(fm, data: Data, opts: FitOptions, free: list, start: dict, runs: d
         n_jac += runs["n_jac"]
         iterations += runs["iterations"]
     return dict(vals=vals, se=se, corr=corr, ident=ident, directions=directions, sv=sv, sol=sol, r=r, prob=prob,
-                n_jac=n_jac, iterations=iterations, sig_f=sig_f, sig_u=sig_u)
+                n_jac=n_jac, iterations=iterations, estimated=estimated, J=J)
 
 
-# a noise level estimated from residuals is not taken below this fraction of the group's peak:
-# "exact" data still carry the forward model's discretisation error (~1e-7 here), and weights
-# of 1e14 would make the standard errors of the directions those data fix claim a precision
+def _assumed_poisson(fm, data, prob: _Problem, J: np.ndarray, free: list, vals: dict, stderr: dict,
+                     opts: FitOptions, held: dict) -> list:
+    """A warning per fixed Poisson ratio whose plausible range (+-NU_RANGE) moves another
+    estimate by more than its standard error: d(estimate)/d(nu) at the solution, from the
+    implicit function theorem on the weighted least-squares problem (one more run)."""
+    fixed_nu = [fm.parameter(k) for k in opts.fix if not fm.parameter(k).positive and k not in held]
+    if not fixed_nu or not free:
+        return []
+    out = []
+    for nu in fixed_nu:
+        # the final problem's data (its fix holds the held parameters too), nu freed
+        col = _Problem(fm, data, replace(prob.opts, fix={k: v for k, v in prob.opts.fix.items() if k != nu.name}),
+                       free + [nu], prob.sigma, prob.f_rel, prob.priors)
+        xn = col.to_x(vals)
+        h = -1e-6 / POISSON_SCALE if xn[-1] * POISSON_SCALE > 0.49 else 1e-6 / POISSON_SCALE
+        xp = xn.copy()
+        xp[-1] += h
+        j_nu = (col.residual(xp) - col.residual(xn)) / h  # per POISSON_SCALE of nu (prior rows: 0)
+        dx = -np.linalg.lstsq(J, j_nu, rcond=None)[0] / POISSON_SCALE  # d x_free / d nu
+        parts = []
+        for i, p in enumerate(free):
+            d = vals[p.name] * dx[i] if p.positive else POISSON_SCALE * dx[i] / POISSON_SCALE
+            shift = abs(d) * NU_RANGE
+            if math.isfinite(stderr.get(p.name, math.nan)) and shift > stderr[p.name]:
+                pct = f"{100 * shift / abs(vals[p.name]):.3g} %" if p.positive else f"{shift:.3g}"
+                parts.append(f"d{p.name}/d{nu.name} = {d:.3g} {p.unit}; a +- {NU_RANGE:g} range moves {p.name} "
+                             f"by +- {pct}")
+        if parts:
+            v = float(opts.fix[nu.name])
+            out.append(f"the estimates depend on the assumed Poisson ratio {nu.name} = {v:g}: " + "; ".join(parts) +
+                       f"; carry its uncertainty into the standard errors with --fix {nu.name}={v:g}+-{NU_RANGE:g}")
+    return out
 
 
 def _check_value(p, v, fld: str):
@@ -282,4 +342,3 @@ def _plausible(vals: dict, fm: ForwardModel):
         v = vals[p.name]
         if (p.positive and not v > 0) or (not p.positive and not (-1 < v < 0.5)) or not math.isfinite(v):
             raise SimulationError(f"fit: {p.name} = {v:g} lies outside physics")
-

@@ -1,6 +1,13 @@
 """The least-squares problem of a fit: residuals and Jacobians in fit coordinates (log units
 for moduli and viscosities, units of POISSON_SCALE for a Poisson ratio), sharing batched
-forward runs, and the observed layout of the data."""
+forward runs, and the observed layout of the data.
+
+The residual vector holds the data groups in a fixed order, each weighted by its own noise
+level: "forces" (per node or one load cell) [N], "disp" (final displacements) [m], "track"
+(displacement histories of tracked points, only the samples measured: a component a camera
+does not see, or a sample a tracker lost, is NaN in the data and has no residual) [m]; then
+one row per prior, (value - mean) / sd.
+"""
 from __future__ import annotations
 
 import math
@@ -14,28 +21,93 @@ from .types import Data, FitOptions
 
 POISSON_SCALE = 0.1  # a change of the Poisson ratio comparable to a 10 % change of a modulus
 FD_STEP = 1e-6  # forward-difference step, in fit coordinates
+GROUPS = ("forces", "disp", "track")
+GROUP_UNITS = {"forces": "N", "disp": "m", "track": "m"}
+
+
+def force_data(data: Data, opts: FitOptions) -> np.ndarray | None:
+    """The force samples the fit uses, (nt, nb) or (nt, 1) [N], or None."""
+    if data.forces is None or opts.forces == "none":
+        return None
+    f = np.asarray(data.forces, float)
+    return f.sum(axis=1, keepdims=True) if opts.forces == "total" and f.shape[1] > 1 else f
+
+
+def group_data(data: Data, opts: FitOptions, disp_rows=None) -> dict:
+    """{group: the measured array} of the groups the fit uses (tracks with NaN where not measured)."""
+    out = {}
+    f = force_data(data, opts)
+    if f is not None:
+        out["forces"] = f
+    if data.u_final is not None and opts.displacements != "none":
+        u = np.asarray(data.u_final, float)
+        out["disp"] = u if disp_rows is None else u[disp_rows]
+    if data.track_u is not None:
+        out["track"] = np.asarray(data.track_u, float)
+    return out
+
+
+def peaks(data: Data, opts: FitOptions) -> dict:
+    """The largest |reading| of each group (1 where a group is all zero), the scale of its
+    provisional noise level and of the identifiability test."""
+    out = {}
+    for g, a in group_data(data, opts).items():
+        v = float(np.nanmax(np.abs(a))) if np.isfinite(a).any() else 0.0
+        out[g] = v if v > 0 else 1.0
+    return out
+
+
+def unit_sigma(data: Data, opts: FitOptions) -> dict:
+    """1e-3 of each group's peak: the weights of the identifiability test, which must not
+    depend on how noisy each group happens to be."""
+    return {g: 1e-3 * p for g, p in peaks(data, opts).items()}
+
+
+def given_sigma(opts: FitOptions) -> dict:
+    """The noise levels the user gave, by group (tracks take a given sigma_disp: both are
+    position noise, unless sigma_track says otherwise)."""
+    out = {"forces": opts.sigma_force, "disp": opts.sigma_disp,
+           "track": opts.sigma_track if opts.sigma_track is not None else opts.sigma_disp}
+    return {g: v for g, v in out.items() if v is not None}
 
 
 class _Problem:
-    """Residuals and Jacobians in fit coordinates, sharing batched forward runs."""
+    """Residuals and Jacobians in fit coordinates, sharing batched forward runs.
 
-    def __init__(self, fm: ForwardModel, data: Data, opts: FitOptions, free: list, sig_f: float, sig_u: float,
-                 f_scale_rel: np.ndarray | None):
+    sigma: {group: noise sd}; f_rel: the readings a relative force noise scales with (or
+    None); priors: {name: (mean, sd)} of free parameters, appended as residual rows."""
+
+    def __init__(self, fm: ForwardModel, data: Data, opts: FitOptions, free: list, sigma: dict,
+                 f_rel: np.ndarray | None = None, priors: dict | None = None):
         self.fm, self.data, self.opts = fm, data, opts
         self.free = free  # Parameter objects that are fitted
-        self.sig_f, self.sig_u = sig_f, sig_u
-        self.f_rel = f_scale_rel
+        self.sigma = dict(sigma)
+        self.f_rel = f_rel
         self.fixed = dict(opts.fix)
+        self.priors = {k: v for k, v in (priors or {}).items() if any(p.name == k for p in free)}
         self.cache: dict = {}
         self.n_jac = 0
+        parts = group_data(data, opts, fm.observed.disp_rows)
+        self.groups: dict = {}
         y = []
-        if data.forces is not None and opts.forces != "none":
-            y.append(self._force_data())
-        if data.u_final is not None and opts.displacements != "none":
-            y.append(np.asarray(data.u_final, float)[self.fm.observed.disp_rows].ravel())
-        if data.track_u is not None:
-            y.append(np.asarray(data.track_u, float).ravel())
+        k = 0
+        self.track_mask = None
+        for g in GROUPS:
+            if g not in parts:
+                continue
+            a = parts[g].ravel()
+            if g == "track":
+                self.track_mask = np.isfinite(a)
+                a = a[self.track_mask]
+                # the record (time) index of each tracked sample kept, for per-phase summaries
+                n_t = parts[g].shape[0]
+                self.track_t = np.repeat(np.arange(n_t), parts[g][0].size)[self.track_mask]
+            self.groups[g] = slice(k, k + a.size)
+            k += a.size
+            y.append(a)
+        self.n_data = k
         self.y = np.concatenate(y) if y else np.zeros(0)
+        self._w = self._weights()
 
     # ------------------------------------------------------------ coordinates
     def to_values(self, x: np.ndarray) -> dict:
@@ -54,29 +126,20 @@ class _Problem:
 
     # ------------------------------------------------------------ data and residuals
     def _force_data(self):
-        f = np.asarray(self.data.forces, float)
-        if self.opts.forces == "total" and f.shape[1] > 1:
-            f = f.sum(axis=1, keepdims=True)
-        return f.ravel()
+        return force_data(self.data, self.opts).ravel()
 
-    def _disp_sel(self):
-        return self.fm.observed.disp_nodes
+    def _weights(self) -> np.ndarray:
+        w = np.empty(self.n_data)
+        for g, sl in self.groups.items():
+            s = self.sigma[g]
+            if g == "forces" and self.f_rel is not None and self.opts.sigma_force_rel > 0:
+                w[sl] = 1.0 / np.sqrt(s ** 2 + (self.opts.sigma_force_rel * self.f_rel) ** 2)
+            else:
+                w[sl] = 1.0 / s
+        return w
 
     def weights(self) -> np.ndarray:
-        w = []
-        if self.data.forces is not None and self.opts.forces != "none":
-            n = self._force_data().size
-            if self.f_rel is not None and self.opts.sigma_force_rel > 0:
-                s = np.sqrt(self.sig_f ** 2 + (self.opts.sigma_force_rel * self.f_rel) ** 2)
-            else:
-                s = np.full(n, self.sig_f)
-            w.append(1.0 / s)
-        if self.data.u_final is not None and self.opts.displacements != "none":
-            n = len(self.fm.observed.disp_rows) * np.asarray(self.data.u_final).shape[1]
-            w.append(np.full(n, 1.0 / self.sig_u))
-        if self.data.track_u is not None:
-            w.append(np.full(np.asarray(self.data.track_u).size, 1.0 / self.sig_u))
-        return np.concatenate(w) if w else np.zeros(0)
+        return self._w
 
     def predictions(self, sets: list[dict]) -> list[np.ndarray]:
         res = self.fm.simulate(sets)
@@ -86,9 +149,21 @@ class _Problem:
                 out.append(None)
                 continue
             ob = self.fm.observables(res, i)
-            parts = [ob[k].ravel() for k in ("forces", "disp", "track") if k in ob]
+            parts = [ob[k].ravel() for k in ("forces", "disp") if k in ob]
+            if "track" in ob and self.track_mask is not None:
+                parts.append(ob["track"].ravel()[self.track_mask])
             out.append(np.concatenate(parts))
         return out
+
+    def _prior_rows(self, vals: dict) -> np.ndarray:
+        return np.array([(vals[k] - m) / s for k, (m, s) in self.priors.items()])
+
+    def _prior_jac(self, x: np.ndarray) -> np.ndarray:
+        J = np.zeros((len(self.priors), len(x)))
+        for i, (k, (_, s)) in enumerate(self.priors.items()):
+            j = next(j for j, p in enumerate(self.free) if p.name == k)
+            J[i, j] = (math.exp(x[j]) if self.free[j].positive else POISSON_SCALE) / s
+        return J
 
     def residual(self, x: np.ndarray) -> np.ndarray:
         key = x.tobytes()
@@ -96,12 +171,13 @@ class _Problem:
             self.cache = {key: self.predictions([self.to_values(x)])[0]}
         pred = self.cache[key]
         if pred is None:  # an unstable or folded run: push the optimizer away
-            return np.full(self.y.size, 1e6)
-        return (pred - self.y) * self.weights()
+            return np.full(self.y.size + len(self.priors), 1e6)
+        r = (pred - self.y) * self._w
+        return np.concatenate([r, self._prior_rows(self.to_values(x))]) if self.priors else r
 
     def jacobian(self, x: np.ndarray) -> np.ndarray:
         self.n_jac += 1
-        r0 = self.residual(x)
+        r0 = self.residual(x)[: self.n_data]
         sets = []
         hs = []
         lo, hi = self.bounds()
@@ -114,13 +190,12 @@ class _Problem:
             sets.append(self.to_values(xp))
             hs.append(h)
         preds = self.predictions(sets)
-        w = self.weights()
         J = np.empty((r0.size, len(x)))
         for k, (p, h) in enumerate(zip(preds, hs)):
             if p is None:
                 raise SimulationError(f"fit: the forward run failed next to {self.to_values(x)}")
-            J[:, k] = ((p - self.y) * w - r0) / h
-        return J
+            J[:, k] = ((p - self.y) * self._w - r0) / h
+        return np.vstack([J, self._prior_jac(x)]) if self.priors else J
 
 
 def observed_for(scene, data: Data, opts: FitOptions, fm_plan_times=None) -> Observed:
@@ -135,6 +210,10 @@ def observed_for(scene, data: Data, opts: FitOptions, fm_plan_times=None) -> Obs
     if opts.forces == "nodes" and data.forces is not None and data.forces.shape[1] == 1 and \
             len(scene.boundary.support) > 1:
         raise InputError("--forces", "the data hold one total force; use --forces total")
+    if data.track_u is not None:
+        tu = np.asarray(data.track_u, float)
+        if tu.ndim != 3 or not np.isfinite(tu).any():
+            raise InputError("tracks", "hold no measured sample (every ux, uy, uz is NaN)")
     disp_nodes = disp_rows = None
     if opts.displacements != "none":
         # u_final's rows are the nodes data.disp_nodes (default every node); "surface" keeps
@@ -147,4 +226,3 @@ def observed_for(scene, data: Data, opts: FitOptions, fm_plan_times=None) -> Obs
         disp_nodes = have[disp_rows]
     return Observed(forces=opts.forces, disp=opts.displacements, disp_nodes=disp_nodes, disp_rows=disp_rows,
                     track_nodes=None if data.track_nodes is None else np.asarray(data.track_nodes))
-

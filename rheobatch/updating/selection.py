@@ -80,8 +80,6 @@ def compare(scene, data: Data, models: list, opts: FitOptions | None = None) -> 
     """Fit each (name, Material template) to the same data; rank by AIC and BIC."""
     opts = opts or FitOptions()
     names, results, errors, aic, bic = [], [], [], [], []
-    known = opts.sigma_force is not None or opts.sigma_force_rel > 0
-    known = known and (opts.sigma_disp is not None or data.u_final is None or opts.displacements == "none")
     for name, template in models:
         names.append(name)
         try:
@@ -89,7 +87,8 @@ def compare(scene, data: Data, models: list, opts: FitOptions | None = None) -> 
             res = fit(sc, data, FitOptions(**{**opts.__dict__, "start": None}))
             results.append(res)
             errors.append(None)
-            a, b = information(res, res.group_rss, known)
+            # the likelihood with every group's noise given, else the profile over the estimated ones
+            a, b = information(res, res.group_rss, not any(res.sigma_estimated.values()))
         except (InputError, SimulationError) as e:
             results.append(None)
             errors.append(str(e))

@@ -8,7 +8,7 @@ import numpy as np
 
 from ..errors import InputError, SimulationError
 from ..forward import ForwardModel
-from .problem import _Problem
+from .problem import _Problem, given_sigma, unit_sigma
 from .types import Data, FitOptions
 
 START_RCOND = 1e-4  # looser at the start: a direction nearly flat there is held while the others converge
@@ -46,9 +46,9 @@ def _lhs_start(fm: ForwardModel, data: Data, opts: FitOptions, free: list) -> tu
     best points (best first), for a restart."""
     rng = np.random.default_rng(opts.seed)
     base = fm.start()
-    f_peak = float(np.max(np.abs(data.forces))) if data.forces is not None else 1.0
-    u_peak = float(np.max(np.abs(data.u_final))) if data.u_final is not None else 1.0
-    prob = _Problem(fm, data, opts, free, opts.sigma_force or 1e-3 * f_peak, opts.sigma_disp or 1e-3 * u_peak, None)
+    # each group weighted by its given noise or 1e-3 of its own peak (tracks too: not the
+    # final displacements' scale, which a record without a nodes file does not have)
+    prob = _Problem(fm, data, opts, free, {**unit_sigma(data, opts), **given_sigma(opts)})
     scaled = ""
     if data.forces is not None and opts.forces != "none":
         # the forces of a linear body scale with all its moduli and viscosities together: one

@@ -60,16 +60,21 @@ def _positive_or_none(name: str, v):
 class FitOptions:
     """What the fit uses and how: forces (nodes, total or none), displacements (final,
     surface or none), noise levels sigma_force [N], sigma_force_rel (fraction of the
-    reading), sigma_disp [m] (None: estimated from the residuals), parameters to fix and
-    a start (by name, in their units: [Pa], [Pa*s]), the integrator, threads and the seed
-    of the start search.  Checked when made: a bad value is an InputError naming the option."""
+    reading), sigma_disp [m] and sigma_track [m] (None: estimated from the residuals; tracks
+    take a given sigma_disp), parameters to fix and a start (by name, in their units: [Pa],
+    [Pa*s]), priors (name -> sd: the value in `fix` is an assumption with this standard
+    deviation, carried into the other parameters' standard errors), the integrator, threads
+    and the seed of the start search.  Checked when made: a bad value is an InputError naming
+    the option."""
 
     forces: str = "nodes"  # nodes | total | none
     displacements: str = "final"  # final | surface | none
     sigma_force: float | None = None  # [N]
     sigma_force_rel: float = 0.0  # fraction of the reading
     sigma_disp: float | None = None  # [m]
+    sigma_track: float | None = None  # [m] (None: sigma_disp if given, else estimated)
     fix: dict = field(default_factory=dict)
+    prior: dict = field(default_factory=dict)  # name -> sd: the fixed value is an assumption with this uncertainty
     start: dict | None = None
     method: str | None = None
     threads: int = 1
@@ -83,6 +88,7 @@ class FitOptions:
             raise InputError("--displacements", f"must be final, surface or none (got {self.displacements!r})")
         self.sigma_force = _positive_or_none("--sigma-force", self.sigma_force)
         self.sigma_disp = _positive_or_none("--sigma-disp", self.sigma_disp)
+        self.sigma_track = _positive_or_none("--sigma-track", self.sigma_track)
         rel = self.sigma_force_rel
         try:
             ok = math.isfinite(float(rel)) and float(rel) >= 0
@@ -95,6 +101,20 @@ class FitOptions:
             raise InputError("--threads", f"must be >= 1 (got {self.threads})")
         if not isinstance(self.fix, dict):
             raise InputError("--fix", f"must map parameter names to values (got {type(self.fix).__name__})")
+        if not isinstance(self.prior, dict):
+            raise InputError("--prior", f"must map parameter names to standard deviations (got "
+                             f"{type(self.prior).__name__})")
+        prior = {}
+        for k, sd in self.prior.items():
+            if k not in self.fix:
+                raise InputError("--prior", f"{k} needs its assumed value: --fix {k}=VALUE (or {k}=VALUE+-SD)")
+            try:
+                prior[k] = float(sd)
+            except (TypeError, ValueError):
+                prior[k] = math.nan
+            if not (math.isfinite(prior[k]) and prior[k] > 0):
+                raise InputError("--prior", f"{k} must be a standard deviation > 0 (got {sd!r})")
+        self.prior = prior
         if self.start is not None and not isinstance(self.start, dict):
             raise InputError("start", f"must map parameter names to values (got {type(self.start).__name__})")
         if self.progress is not None and not callable(self.progress):
@@ -184,6 +204,11 @@ class FitResult:
     integrator: str = "auto"
     sigma_force_rel: float = 0.0
     n_regions: int = 1
+    sigma: dict = field(default_factory=dict)  # noise sd used per data group: forces [N], disp [m], track [m]
+    sigma_estimated: dict = field(default_factory=dict)  # per group: estimated from the residuals (else given)
+    held: dict = field(default_factory=dict)  # not identified, held at these values: the others are conditional
+    priors: dict = field(default_factory=dict)  # name -> (assumed value, sd) carried into the standard errors
+    notes: list = field(default_factory=list)  # what the fit used (track components, ...), one sentence each
 
     @property
     def ok(self) -> bool:
@@ -194,6 +219,26 @@ class FitResult:
     def directions(self) -> list[str]:
         """The poorly determined directions, one sentence each."""
         return [str(d) for d in self.unidentified]
+
+    def noise_text(self) -> str:
+        """The noise level used for every data group, and whether it was given or estimated."""
+        label = {"forces": "force", "disp": "final displacements", "track": "tracks"}
+        parts = []
+        for g, v in self.sigma.items():
+            how = "estimated" if self.sigma_estimated.get(g) else "given"
+            if g == "forces" and self.sigma_force_rel > 0:
+                text = f"{100 * self.sigma_force_rel:g} % of each reading, with a floor of {v:.3g} N in quadrature " \
+                    "(given)"
+            else:
+                text = f"{v:.3g} {'N' if g == 'forces' else 'm'} ({how})"
+            parts.append(f"{label[g]} {text}")
+        return ", ".join(parts) or "-"
+
+    def conditional_text(self) -> str:
+        """'' or what the fitted values are conditional on: the parameters held at start values."""
+        if not self.held:
+            return ""
+        return "conditional on " + ", ".join(f"{k} = {v:.4g}" for k, v in self.held.items()) + " (held: not identified)"
 
     def errors(self, truth: dict | None) -> dict:
         """Relative errors (fractions) against a truth that names this body's parameters
@@ -215,6 +260,10 @@ class FitResult:
                "sigma_force_rel": self.sigma_force_rel,
                "sigma_force_N": self.sigma_force if self.sigma_force is not None else math.nan,
                "sigma_disp_m": self.sigma_disp if self.sigma_disp is not None else math.nan,
+               "sigma_track_m": self.sigma.get("track", math.nan),
+               "noise_estimated": ", ".join(g for g, e in self.sigma_estimated.items() if e),
+               "fixed": ", ".join(self.fixed), "held": ", ".join(f"{k}={v:.6g}" for k, v in self.held.items()),
+               "priors": ", ".join(f"{k}={m:.6g}+-{sd:.3g}" for k, (m, sd) in self.priors.items()),
                **{f"rms_{k.replace('/', '_')}": v for k, v in self.residual_rms.items()},
                "residual_lag1": self.residual_lag1 if self.residual_lag1 is not None else math.nan,
                "warnings": "; ".join(self.warnings)}
@@ -242,6 +291,10 @@ class FitResult:
                  n_forward_runs=self.n_forward_runs, n_jacobians=self.n_jacobians, iterations=self.iterations,
                  cost=self.cost, status=self.status, wall_time_s=self.wall_time_s, start=self.start,
                  start_from=self.start_from, sigma_force_N=self.sigma_force, sigma_disp_m=self.sigma_disp,
+                 sigma_track_m=self.sigma.get("track"), held=self.held,
+                 priors={k: dict(value=m, sd=sd) for k, (m, sd) in self.priors.items()},
+                 noise={g: dict(sigma=v, unit="N" if g == "forces" else "m", estimated=self.sigma_estimated.get(g))
+                        for g, v in self.sigma.items()}, notes=self.notes,
                  residual_rms=self.residual_rms, singular_values=self.singular_values,
                  residual_lag1=self.residual_lag1, warnings=self.warnings)
         errs = self.errors(truth)
