@@ -1,0 +1,228 @@
+"""The least-squares problem of a fit: residuals and Jacobians in fit coordinates (log units
+for moduli and viscosities, units of POISSON_SCALE for a Poisson ratio), sharing batched
+forward runs, and the observed layout of the data.
+
+The residual vector holds the data groups in a fixed order, each weighted by its own noise
+level: "forces" (per node or one load cell) [N], "disp" (final displacements) [m], "track"
+(displacement histories of tracked points, only the samples measured: a component a camera
+does not see, or a sample a tracker lost, is NaN in the data and has no residual) [m]; then
+one row per prior, (value - mean) / sd.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..errors import InputError, SimulationError
+from ..forward import ForwardModel, Observed
+from ..models.parameters import POISSON_BOUNDS
+from .types import Data, FitOptions
+
+POISSON_SCALE = 0.1  # a change of the Poisson ratio comparable to a 10 % change of a modulus
+FD_STEP = 1e-6  # forward-difference step, in fit coordinates
+GROUPS = ("forces", "disp", "track")
+GROUP_UNITS = {"forces": "N", "disp": "m", "track": "m"}
+
+
+def force_data(data: Data, opts: FitOptions) -> np.ndarray | None:
+    """The force samples the fit uses, (nt, nb) or (nt, 1) [N], or None."""
+    if data.forces is None or opts.forces == "none":
+        return None
+    f = np.asarray(data.forces, float)
+    return f.sum(axis=1, keepdims=True) if opts.forces == "total" and f.shape[1] > 1 else f
+
+
+def group_data(data: Data, opts: FitOptions, disp_rows=None) -> dict:
+    """{group: the measured array} of the groups the fit uses (tracks with NaN where not measured)."""
+    out = {}
+    f = force_data(data, opts)
+    if f is not None:
+        out["forces"] = f
+    if data.u_final is not None and opts.displacements != "none":
+        u = np.asarray(data.u_final, float)
+        out["disp"] = u if disp_rows is None else u[disp_rows]
+    if data.track_u is not None:
+        out["track"] = np.asarray(data.track_u, float)
+    return out
+
+
+def peaks(data: Data, opts: FitOptions) -> dict:
+    """The largest |reading| of each group (1 where a group is all zero), the scale of its
+    provisional noise level and of the identifiability test."""
+    out = {}
+    for g, a in group_data(data, opts).items():
+        v = float(np.nanmax(np.abs(a))) if np.isfinite(a).any() else 0.0
+        out[g] = v if v > 0 else 1.0
+    return out
+
+
+def unit_sigma(data: Data, opts: FitOptions) -> dict:
+    """1e-3 of each group's peak: the weights of the identifiability test, which must not
+    depend on how noisy each group happens to be."""
+    return {g: 1e-3 * p for g, p in peaks(data, opts).items()}
+
+
+def given_sigma(opts: FitOptions) -> dict:
+    """The noise levels the user gave, by group (tracks take a given sigma_disp: both are
+    position noise, unless sigma_track says otherwise)."""
+    out = {"forces": opts.sigma_force, "disp": opts.sigma_disp,
+           "track": opts.sigma_track if opts.sigma_track is not None else opts.sigma_disp}
+    return {g: v for g, v in out.items() if v is not None}
+
+
+class _Problem:
+    """Residuals and Jacobians in fit coordinates, sharing batched forward runs.
+
+    sigma: {group: noise sd}; f_rel: the readings a relative force noise scales with (or
+    None); priors: {name: (mean, sd)} of free parameters, appended as residual rows."""
+
+    def __init__(self, fm: ForwardModel, data: Data, opts: FitOptions, free: list, sigma: dict,
+                 f_rel: np.ndarray | None = None, priors: dict | None = None):
+        self.fm, self.data, self.opts = fm, data, opts
+        self.free = free  # Parameter objects that are fitted
+        self.sigma = dict(sigma)
+        self.f_rel = f_rel
+        self.fixed = dict(opts.fix)
+        self.priors = {k: v for k, v in (priors or {}).items() if any(p.name == k for p in free)}
+        self.cache: dict = {}
+        self.n_jac = 0
+        parts = group_data(data, opts, fm.observed.disp_rows)
+        self.groups: dict = {}
+        y = []
+        k = 0
+        self.track_mask = None
+        for g in GROUPS:
+            if g not in parts:
+                continue
+            a = parts[g].ravel()
+            if g == "track":
+                self.track_mask = np.isfinite(a)
+                a = a[self.track_mask]
+                # the record (time) index of each tracked sample kept, for per-phase summaries
+                n_t = parts[g].shape[0]
+                self.track_t = np.repeat(np.arange(n_t), parts[g][0].size)[self.track_mask]
+            self.groups[g] = slice(k, k + a.size)
+            k += a.size
+            y.append(a)
+        self.n_data = k
+        self.y = np.concatenate(y) if y else np.zeros(0)
+        self._w = self._weights()
+
+    # ------------------------------------------------------------ coordinates
+    def to_values(self, x: np.ndarray) -> dict:
+        v = dict(self.fixed)
+        for p, xi in zip(self.free, x):
+            v[p.name] = math.exp(xi) if p.positive else xi * POISSON_SCALE
+        return v
+
+    def to_x(self, vals: dict) -> np.ndarray:
+        return np.array([math.log(vals[p.name]) if p.positive else vals[p.name] / POISSON_SCALE for p in self.free])
+
+    def bounds(self):
+        lo = [-np.inf if p.positive else POISSON_BOUNDS[0] / POISSON_SCALE for p in self.free]
+        hi = [np.inf if p.positive else POISSON_BOUNDS[1] / POISSON_SCALE for p in self.free]
+        return np.array(lo), np.array(hi)
+
+    # ------------------------------------------------------------ data and residuals
+    def _force_data(self):
+        return force_data(self.data, self.opts).ravel()
+
+    def _weights(self) -> np.ndarray:
+        w = np.empty(self.n_data)
+        for g, sl in self.groups.items():
+            s = self.sigma[g]
+            if g == "forces" and self.f_rel is not None and self.opts.sigma_force_rel > 0:
+                w[sl] = 1.0 / np.sqrt(s ** 2 + (self.opts.sigma_force_rel * self.f_rel) ** 2)
+            else:
+                w[sl] = 1.0 / s
+        return w
+
+    def weights(self) -> np.ndarray:
+        return self._w
+
+    def predictions(self, sets: list[dict]) -> list[np.ndarray]:
+        res = self.fm.simulate(sets)
+        out = []
+        for i in range(len(sets)):
+            if not res.ok[i]:
+                out.append(None)
+                continue
+            ob = self.fm.observables(res, i)
+            parts = [ob[k].ravel() for k in ("forces", "disp") if k in ob]
+            if "track" in ob and self.track_mask is not None:
+                parts.append(ob["track"].ravel()[self.track_mask])
+            out.append(np.concatenate(parts))
+        return out
+
+    def _prior_rows(self, vals: dict) -> np.ndarray:
+        return np.array([(vals[k] - m) / s for k, (m, s) in self.priors.items()])
+
+    def _prior_jac(self, x: np.ndarray) -> np.ndarray:
+        J = np.zeros((len(self.priors), len(x)))
+        for i, (k, (_, s)) in enumerate(self.priors.items()):
+            j = next(j for j, p in enumerate(self.free) if p.name == k)
+            J[i, j] = (math.exp(x[j]) if self.free[j].positive else POISSON_SCALE) / s
+        return J
+
+    def residual(self, x: np.ndarray) -> np.ndarray:
+        key = x.tobytes()
+        if key not in self.cache:
+            self.cache = {key: self.predictions([self.to_values(x)])[0]}
+        pred = self.cache[key]
+        if pred is None:  # an unstable or folded run: push the optimizer away
+            return np.full(self.y.size + len(self.priors), 1e6)
+        r = (pred - self.y) * self._w
+        return np.concatenate([r, self._prior_rows(self.to_values(x))]) if self.priors else r
+
+    def jacobian(self, x: np.ndarray) -> np.ndarray:
+        self.n_jac += 1
+        r0 = self.residual(x)[: self.n_data]
+        sets = []
+        hs = []
+        lo, hi = self.bounds()
+        for k in range(len(x)):
+            h = FD_STEP * max(1.0, abs(x[k])) if not self.free[k].positive else FD_STEP
+            if x[k] + h > hi[k]:
+                h = -h
+            xp = x.copy()
+            xp[k] += h
+            sets.append(self.to_values(xp))
+            hs.append(h)
+        preds = self.predictions(sets)
+        J = np.empty((r0.size, len(x)))
+        for k, (p, h) in enumerate(zip(preds, hs)):
+            if p is None:
+                raise SimulationError(f"fit: the forward run failed next to {self.to_values(x)}")
+            J[:, k] = ((p - self.y) * self._w - r0) / h
+        return np.vstack([J, self._prior_jac(x)]) if self.priors else J
+
+
+def observed_for(scene, data: Data, opts: FitOptions, fm_plan_times=None) -> Observed:
+    """The Observed layout of the data (validated against the scene)."""
+    if opts.forces == "none" and opts.displacements == "none" and data.track_u is None:
+        raise InputError("--forces", "with --displacements none there are no data to fit")
+    if opts.forces != "none" and data.forces is None:
+        raise InputError("--forces", f"{opts.forces} forces were asked for but the data have none")
+    if opts.displacements != "none" and data.u_final is None:
+        raise InputError("--displacements", f"{opts.displacements} displacements were asked for but the data have "
+                         "no final displacements (nodes file)")
+    if opts.forces == "nodes" and data.forces is not None and data.forces.shape[1] == 1 and \
+            len(scene.boundary.support) > 1:
+        raise InputError("--forces", "the data hold one total force; use --forces total")
+    if data.track_u is not None:
+        tu = np.asarray(data.track_u, float)
+        if tu.ndim != 3 or not np.isfinite(tu).any():
+            raise InputError("tracks", "hold no measured sample (every ux, uy, uz is NaN)")
+    disp_nodes = disp_rows = None
+    if opts.displacements != "none":
+        # u_final's rows are the nodes data.disp_nodes (default every node); "surface" keeps
+        # those on the outer surface, as a 3D scanner sees them
+        have = np.arange(scene.mesh.n_nodes) if data.disp_nodes is None else np.asarray(data.disp_nodes)
+        disp_rows = np.arange(len(have)) if opts.displacements == "final" else \
+            np.flatnonzero(np.isin(have, scene.mesh.surface_nodes))
+        if len(disp_rows) == 0:
+            raise InputError("--displacements", "none of the displaced nodes lies on the surface")
+        disp_nodes = have[disp_rows]
+    return Observed(forces=opts.forces, disp=opts.displacements, disp_nodes=disp_nodes, disp_rows=disp_rows,
+                    track_nodes=None if data.track_nodes is None else np.asarray(data.track_nodes))
