@@ -11,17 +11,18 @@ Phases.  From the plate's displacement (compression positive): velocity by centr
   5 x the velocity noise implied by the displacement noise), else it is held; runs shorter
   than 3 samples join their neighbour.  Phase ends are found to within 2 samples.
 Contact.  Baseline b and noise sigma of the force before contact (median and 1.4826 x MAD, so a
-  meniscus dip does not set them; with >= 50 pre-contact readings b is a fitted line, so a
-  drifting load cell is followed); contact is the first run of `sustain` samples above
-  b + k sigma, walked back to the last sample at or below b + sigma (a threshold crossing lags
-  contact by k sigma / stiffness; the walk-back leaves about sigma / stiffness) but not before
-  the advancing phase it lies in.  The line is a Theil-Sen fit (median of pairwise slopes), so
-  a dip just before contact does not tilt it.  The force dips below b at a meniscus: a one-sided threshold ignores that.  k = 5 by
-  default: a false start needs `sustain` samples in a row above 5 sigma (p = 2.9e-7 for one
-  Gaussian sample, so < 1 % over a 38,000-sample record even if the noise is so correlated
-  that a run counts as one sample), while k = 3 (p = 1.3e-3) would trigger several times on
-  such a record.  Baseline and noise are found from the record's first samples, then again (up to three
-  times) from all the samples before the contact estimate, clipped at 4 sigma (the dip).
+  meniscus dip does not set them; with >= 50 pre-contact readings b is a line, a Theil-Sen fit
+  (median of pairwise slopes) that follows a drifting load cell and that a dip just before
+  contact does not tilt).  Contact is the first run of `sustain` samples above b + k sigma,
+  walked back to the last sample at or below b + sigma (a threshold crossing lags contact by
+  k sigma / stiffness; after the walk-back about sigma / stiffness is left), but not before the
+  advancing phase it lies in.  The force dips below b at a meniscus: a one-sided threshold
+  ignores that.  Baseline and noise come from the record's first samples, then again (up to
+  three times) from all the samples before the contact estimate, clipped at 4 sigma (the dip).
+Why k = 5: one Gaussian sample exceeds 5 sigma with p = 2.9e-7.  Even if the noise were so
+  correlated that each run of 5 samples acted as one sample, a 38,000-sample record holds 7,600
+  such runs: a false start with probability 0.2 %.  With k = 3 (p = 1.35e-3) the same record
+  would give about 10 false starts.  The cost of a high k, the lag, is what the walk-back removes.
 """
 from __future__ import annotations
 

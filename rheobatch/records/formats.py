@@ -77,8 +77,9 @@ def detect(names: list[str], fmt: str, file: str) -> Format:
         if all(_matches(f, r, names) for r in ROLES):
             return f
         if fmt != "auto":
-            need = "; ".join(f"{r}: {' or '.join(repr(c.rstrip('*') + ('...' if c.endswith('*') else '')) for c in f.roles[r])}"
-                             for r in ROLES if not _matches(f, r, names))
+            def alts(r):
+                return " or ".join(repr(c[:-1] + "...") if c.endswith("*") else repr(c) for c in f.roles[r])
+            need = "; ".join(f"{r}: {alts(r)}" for r in ROLES if not _matches(f, r, names))
             raise InputError("record.format", f"{file} is not a {f.label}: its header ({', '.join(names)}) has no "
                                               f"column for {need}")
     return GENERIC

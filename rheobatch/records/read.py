@@ -238,7 +238,8 @@ def _condition(t, d, F, raw, raw_units, plist, fmt, col_names, unit_names, compr
         notes.append(f"contact: at {t[ic]:.6g} s on the record's clock (sample {ic}): the force first stays above "
                      f"{cinfo.baseline + k * cinfo.noise:.4g} N (the pre-contact level {cinfo.baseline:.4g} N + k = "
                      f"{k:g} x its noise {cinfo.noise:.3g} N, {sustain} samples in a row) at "
-                     f"{t[cinfo.threshold_index]:.6g} s, walked back to the last sample within one sd of the pre-contact level")
+                     f"{t[cinfo.threshold_index]:.6g} s, walked back to the last sample within one sd of the "
+                     "pre-contact level")
         drift = cinfo.slope * t[ic]
         if cinfo.n_pre >= cond.LINE_MIN and abs(drift) > cinfo.noise:
             notes.append(f"contact: the pre-contact readings drift by {cinfo.slope:+.3g} N/s ({drift:+.3g} N over "
@@ -319,8 +320,9 @@ def _tare(tare, pre_level, n_pre, end_level, ic, hold, t, file, notes, drift):
         return end_level
     if tare == "fit":
         start = f"{pre_level:+.4g} N (the pre-contact level)" if pre_level is not None else "0 N"
-        notes.append(f"tare: fit, no offset subtracted; the fit makes the offset{' and a linear drift' if drift else ''}"
-                     f" nuisance parameter(s), starting from {start}")
+        what = "the offset and a linear drift" if drift else "the offset"
+        notes.append(f"tare: fit, no offset subtracted; the fit makes {what} nuisance parameter(s), starting from "
+                     f"{start}")
         return 0.0
     notes.append("tare: none, the file's zero is kept")
     return 0.0
