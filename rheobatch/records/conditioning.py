@@ -183,7 +183,7 @@ class Contact:
     k: float
     sustain: int
     n_pre: int  # pre-contact samples the baseline rests on (after clipping)
-    dip: tuple | None  # (depth [N] below the baseline, time [s], samples) of a dip before contact
+    dip: tuple | None  # (depth [N] below the baseline, time [s], (first, end) samples) of a dip before contact
 
 
 LINE_MIN = 50  # pre-contact readings from which the baseline is a line (drift), not a constant
@@ -207,12 +207,16 @@ def find_contact(t, F, phases_, k=K_CONTACT, sustain=SUSTAIN, file="the record")
     s = _floor_noise(s, F[:n0])
     i_thr, i_c = _crossing(t, F, line, s, k, sustain, phases_, file)
     n_keep = n0
+    span = None
     for _ in range(3):  # re-estimate from all the samples before contact
         if i_c < 10:
             break
         tp, pre = t[:i_c], F[:i_c]
         r = pre - (line[0] + line[1] * tp)
         keep = np.abs(r - np.median(r)) <= 4 * s
+        span = dip_span(r, s)
+        if span:
+            keep[span[0]:span[1]] = False
         if np.sum(keep) < 10:
             break
         if np.sum(keep) >= LINE_MIN:
@@ -223,12 +227,30 @@ def find_contact(t, F, phases_, k=K_CONTACT, sustain=SUSTAIN, file="the record")
         n_keep = int(np.sum(keep))
         i_thr, i_c = _crossing(t, F, line, s, k, sustain, phases_, file)
     base = line[0] + line[1] * t[:i_c]
-    low = F[:i_c] < base - 4 * s
+    span = dip_span(F[:i_c] - base, s) if i_c >= 10 else None
     dip = None
-    if np.any(low):
-        j = int(np.argmin(F[:i_c] - base))
-        dip = (float(base[j] - F[j]), float(t[j]), int(np.sum(low)))
+    if span:
+        j = span[0] + int(np.argmin(F[span[0]:span[1]] - base[span[0]:span[1]]))
+        dip = (float(base[j] - F[j]), float(t[j]), span)
     return Contact(i_c, i_thr, float(line[0] + line[1] * t[i_c]), line[1], s, k, sustain, n_keep, dip)
+
+
+def dip_span(r: np.ndarray, s: float, w: int = 5):
+    """(first, end) samples of a dip in the pre-contact residual r: the stretch around its
+    deepest point where the w-sample running mean stays below -sigma, if that point is below
+    -4 sigma (a meniscus); None where there is none."""
+    if len(r) < w or s <= 0:
+        return None
+    j = int(np.argmin(r))
+    if r[j] >= -4 * s:
+        return None
+    avg = np.convolve(r, np.ones(w) / w, mode="same")
+    a = b = j
+    while a > 0 and avg[a - 1] < -s:
+        a -= 1
+    while b < len(r) - 1 and avg[b + 1] < -s:
+        b += 1
+    return a, b + 1
 
 
 def _crossing(t, F, line, s, k, sustain, phases_, file):

@@ -147,21 +147,20 @@ def _is_numeric_row(cells: list[str], dec: str) -> bool:
 
 
 def _sniff(lines, name) -> tuple[str, str, int]:
-    """(separator, decimal mark, column count) from the file's last 40 non-blank lines."""
+    """(separator, decimal mark, column count): of the file's last 40 non-blank lines, the
+    reading that makes the most of them rows of >= 2 numbers (ties: tab, ';', ',', spaces)."""
     sample = [ln for ln in lines[-40:] if ln.strip()]
+    best, score = None, 0
     for sep in SEPARATORS:
-        if sep != " " and not all(sep in ln for ln in sample):
-            continue
         rows = [_cells(ln, sep) for ln in sample]
-        counts = [len(r) for r in rows]
-        if max(counts) < 2:
-            continue
         for dec in ((".",) if sep == "," else (".", ",")):
-            good = [len(r) for r in rows if _is_numeric_row(r, dec)]
-            if len(good) >= 0.8 * len(rows):
-                return sep, dec, max(set(good), key=good.count)
-    raise InputError(FIELD, f"{name} has no data rows (its last lines are not rows of numbers separated by "
-                            "tabs, ';', ',' or spaces)")
+            good = [len(r) for r in rows if len(r) >= 2 and _is_numeric_row(r, dec)]
+            if len(good) > score:
+                best, score = (sep, dec, max(set(good), key=good.count)), len(good)
+    if best is None:
+        raise InputError(FIELD, f"{name} has no data rows (its last lines are not rows of numbers separated by "
+                                "tabs, ';', ',' or spaces)")
+    return best
 
 
 def _table_start(lines, sep, dec, ncols, name) -> int:

@@ -246,8 +246,10 @@ def _condition(t, d, F, raw, raw_units, plist, fmt, col_names, unit_names, compr
                          f"the {t[ic] - t[0]:.4g} s before contact, {abs(drift) / cinfo.noise:.2g} x their noise); "
                          "the contact threshold follows the drift")
         if cinfo.dip:
+            a, b = cinfo.dip[2]
             notes.append(f"contact: a dip {cinfo.dip[0]:.3g} N below the pre-contact level at {cinfo.dip[1]:.6g} s "
-                         f"({cinfo.dip[2]} samples), as a meniscus makes: not contact, and left out of the baseline")
+                         f"({t[a]:.6g}..{t[b - 1]:.6g} s, {b - a} samples), as a meniscus makes: not contact, and "
+                         "left out of the baseline and the tare")
     elif contact == "start":
         ic = 0
         notes.append("contact: the first sample (given)")
@@ -295,7 +297,10 @@ def _pre_level(t, Fc, ic, cinfo):
     else:
         b, s = cond.level(pre)
         base = np.full(ic, b)
-    keep = pre[np.abs(pre - base) <= 4 * s] if s > 0 else pre
+    mask = np.abs(pre - base) <= 4 * s if s > 0 else np.ones(ic, bool)
+    if cinfo and cinfo.dip:
+        mask[cinfo.dip[2][0]:cinfo.dip[2][1]] = False
+    keep = pre[mask]
     if len(keep) < MIN_PRE:
         keep = pre
     return float(np.mean(keep)), len(keep), float(s if cinfo else cond.level(keep)[1])
@@ -308,7 +313,7 @@ def _tare(tare, pre_level, n_pre, end_level, ic, hold, t, file, notes, drift):
                                             f"{ic}); use tare = 'end', 'fit' or 'none'")
         which = f"{n_pre} of the {ic}" if n_pre < ic else f"the {ic}"
         notes.append(f"tare: pre, the mean of {which} readings before contact ({pre_level:+.4g} N), subtracted"
-                     + (f" (the {ic - n_pre} more than 4 sigma off their level left out)" if n_pre < ic else ""))
+                     + (f" (the {ic - n_pre} in a dip or more than 4 sigma off their level left out)" if n_pre < ic else ""))
         return pre_level
     if tare == "end":
         if end_level is None:

@@ -35,6 +35,7 @@ class Synthetic:
     drift: float  # N/s
     noise_F: float
     dip: float  # N, depth of the meniscus dip (0: none)
+    F_dip: np.ndarray  # N, the dip's force (in F_read, not in F)
 
     @property
     def i_contact(self) -> int:
@@ -83,10 +84,10 @@ def make(rate=100.0, t_pre=1.0, depth=0.195e-3, t_ramp=2.0, t_hold=10.0, t_retra
     # that outruns the body would lose contact; the synthetic tests keep it pressed)
     F = np.where(t > tc, sls_force(t, kt[1:], kd[1:], K_inf, K1, tau), 0.0)
     w = dip_width if dip_width is not None else 10 * dt
-    dip_f = -dip * np.exp(-(((t - (tc - 3 * w)) / w) ** 2)) if dip else 0.0
+    dip_f = -dip * np.exp(-(((t - (tc - 3 * w)) / w) ** 2)) if dip else np.zeros(n)
     F_read = F + dip_f + noise_F * rng.standard_normal(n) + offset + drift * t
     d_read = d + noise_d * rng.standard_normal(n)
-    return Synthetic(t, d, F, F_read, d_read, tc, tr, offset, drift, noise_F, dip)
+    return Synthetic(t, d, F, F_read, d_read, tc, tr, offset, drift, noise_F, dip, dip_f)
 
 
 def _scale(unit, role):
@@ -135,7 +136,7 @@ def write_bose(path, s: Synthetic, force_unit="g", disp_unit="mm", compression=-
 
 
 def write_mts(path, s: Synthetic, force_unit="N", disp_unit="mm", time_unit="sec", compression=-1, advance=-1,
-              split=False, restart=True, position=12.5e-3) -> list[Path]:
+              preamble=True, split=False, restart=True, position=12.5e-3) -> list[Path]:
     """An MTS TestSuite DAQ export: UTF-8 with a byte-order mark, CRLF, tab-separated, four
     description lines and two blank ones, a header with trailing blanks, a units row."""
     fF, fd = _scale(force_unit, "force"), _scale(disp_unit, "displacement")
@@ -146,8 +147,8 @@ def write_mts(path, s: Synthetic, force_unit="N", disp_unit="mm", time_unit="sec
         load = compression * s.F_read[rows] * fF
         tt = (s.t[rows] - t0) * ft
         head = [f"File Path: C:\\MTS TestSuite\\Projects\\Alginate\\Tests\\Relaxation\\{p.name}",
-                "Test: Alginate relaxation", "Test Run: Test Run 3", "Date: 3/14/2024 10:21:07 AM", "", "",
-                "Crosshead \tLoad \tTime ", f"{disp_unit} \t{force_unit} \t{time_unit} "]
+                "Test: Alginate relaxation", "Test Run: Test Run 3", "Date: 3/14/2024 10:21:07 AM", "", ""]
+        head = (head if preamble else []) + ["Crosshead \tLoad \tTime ", f"{disp_unit} \t{force_unit} \t{time_unit} "]
         body = [f"{a:.6f}\t{b:.7f}\t{c:.4f}" for a, b, c in zip(cross, load, tt)]
         p.write_bytes(b"\xef\xbb\xbf" + ("\r\n".join(head + body) + "\r\n").encode("utf-8"))
         out.append(p)
