@@ -170,7 +170,7 @@ def _unit(tab, k, role, units):
 
 def _join(pieces, joint, notes):
     ts, ds, Fs = [], [], []
-    end = None
+    end = start = None
     for label, tab, rows, t, d, F in pieces:
         back = np.flatnonzero(np.diff(t) < 0)
         if back.size:
@@ -182,6 +182,11 @@ def _join(pieces, joint, notes):
             dt = float(np.median(np.diff(t))) if len(t) > 1 else float(np.median(np.diff(ts[-1])))
             t0 = float(t[0])
             restart = joint == "restart" or (joint == "auto" and t0 <= end and abs(t0) <= 2 * dt)
+            if restart and joint == "auto" and abs(start) > 2 * dt:
+                raise InputError("record.time", f"{label} starts at {t0:.6g} s, before the record so far "
+                                                f"({start:.6g}..{end:.6g} s, which does not start at zero): the "
+                                                "files are out of order, or the clock restarts; give them in time "
+                                                "order, or joint = 'restart'")
             if restart:
                 shift = end + dt - t0
                 t = t + shift
@@ -196,6 +201,7 @@ def _join(pieces, joint, notes):
                 gap = t0 - end
                 notes.append(f"joint: {label} continues the clock (a gap of {gap:.6g} s at the joint)")
         ts.append(t), ds.append(d), Fs.append(F)
+        start = float(ts[0][0]) if start is None and len(ts[0]) else start
         end = float(t[-1]) if len(t) else end
     t, d, F = np.concatenate(ts), np.concatenate(ds), np.concatenate(Fs)
     if len(t) < 2 * MIN_PRE:
