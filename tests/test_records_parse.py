@@ -31,8 +31,8 @@ def test_decimal_comma(tmp_path, sep):
 
 
 def test_preamble_units_row_bom_and_trailing_column(tmp_path):
-    text = ("Test: gel 4\nOperator: A. N. Other\n\nSpecimen,10 mm,\n\n\"Time\",\"Disp\",\"Load\",\n\"Sec\",\"mm\",\"g\",\n"
-            + _rows(",", ".", ","))
+    text = ("Test: gel 4\nOperator: A. N. Other\n\nSpecimen,10 mm,\n\n"
+            "\"Time\",\"Disp\",\"Load\",\n\"Sec\",\"mm\",\"g\",\n" + _rows(",", ".", ","))
     t = read_table(_write(tmp_path, "\ufeff" + text))
     assert t.encoding == "UTF-8 with a byte-order mark"
     assert t.preamble == ["Test: gel 4", "Operator: A. N. Other", "Specimen,10 mm,"]

@@ -29,7 +29,8 @@ def test_generic_csv_with_a_decimal_comma_and_german_names(gel, tmp_path):
     p = syn.write_csv(tmp_path / "g.csv", gel, preamble=["Probe: Gel 3", "Datum: 2024-03-01"])
     r = read_record(p)
     assert r.format == "csv" and r.columns == {"time": "Zeit [s]", "displacement": "Weg [mm]", "force": "Kraft [N]"}
-    assert "g.csv: UTF-8, ';'-separated, decimal comma, 141 rows; a preamble of 2 line(s) (first: 'Probe: Gel 3')" in r.notes
+    assert ("g.csv: UTF-8, ';'-separated, decimal comma, 141 rows; a preamble of 2 line(s) (first: 'Probe: Gel 3')"
+            in r.notes)
     ic = r.contact_index
     assert_allclose(r.d, gel.d_read[ic:] - gel.d_read[ic], atol=1e-9)
 
@@ -103,7 +104,7 @@ OPTIONS = [
 ]
 
 
-@pytest.mark.parametrize("kw,message", OPTIONS, ids=[m.split(":")[0] + "-" + str(i) for i, (k, m) in enumerate(OPTIONS)])
+@pytest.mark.parametrize("kw,message", OPTIONS, ids=[f"{m.split(':')[0]}-{i}" for i, (k, m) in enumerate(OPTIONS)])
 def test_options_are_checked(bose, kw, message):
     assert _err(bose, **kw) == message
 
@@ -231,8 +232,8 @@ def _err_uniform(r):
 def test_large_records_read(tmp_path):
     """A 38,000-row MTS record (10 Hz, an hour's hold) and a 6,000-row Bose record (100 Hz): read
     in full (benchmarks/bench_records.py times them against pandas.read_csv)."""
-    mts = syn.make(rate=10.0, t_pre=26.8, depth=1.3e-3, t_ramp=1.3 / 0.033, t_hold=3799.9 - 26.8 - 1.3 / 0.033, approach=True, K_inf=50.0,
-                   K1=80.0, tau=200.0, noise_F=2e-4, jitter=0.13, seed=1)
+    mts = syn.make(rate=10.0, t_pre=26.8, depth=1.3e-3, t_ramp=1.3 / 0.033, t_hold=3799.9 - 26.8 - 1.3 / 0.033,
+                   approach=True, K_inf=50.0, K1=80.0, tau=200.0, noise_F=2e-4, jitter=0.13, seed=1)
     bose = syn.make(rate=100.0, t_pre=0.5, t_ramp=2.0, t_hold=57.5, noise_F=1e-4, seed=2)
     rm = read_record(syn.write_mts(tmp_path / "m.txt", mts))
     rb = read_record(syn.write_bose(tmp_path / "b.csv", bose))

@@ -110,7 +110,8 @@ def test_all_faults_together(tmp_path, fmt):
     assert f.contact.dip[2][0] < np.argmin(s.F_dip) < f.contact.dip[2][1]
     truth = np.mean((s.offset + s.drift * s.t + s.F_dip)[:ic][kept])
     assert f.tare_pre == pytest.approx(truth, abs=4 * NOISE_F / np.sqrt(kept.sum()))
-    assert "the fit makes the offset and a linear drift nuisance parameter(s), starting from +0.004" in "\n".join(f.notes)
+    fit_note = "the fit makes the offset and a linear drift nuisance parameter(s), starting from +0.004"
+    assert fit_note in "\n".join(f.notes)
 
 
 @pytest.mark.parametrize("fmt", ["bose", "mts"])

@@ -27,7 +27,8 @@ def test_gram_force_is_standard_gravity():
 
 @pytest.mark.parametrize("head,name,unit", [
     ("Load (N)", "Load", "N"), ("Load [N]", "Load", "N"), ("Disp [mm]", "Disp", "mm"), ("Load N", "Load", "N"),
-    ("Load_N", "Load", "N"), ("Kraft / N", "Kraft", "N"), ("Zeit [s]", "Zeit", "s"), ("Elapsed Time", "Elapsed Time", None),
+    ("Load_N", "Load", "N"), ("Kraft / N", "Kraft", "N"), ("Zeit [s]", "Zeit", "s"),
+    ("Elapsed Time", "Elapsed Time", None),
     ("Load 1", "Load 1", None), ("Crosshead ", "Crosshead", None), ("Position (um)", "Position", "um"),
 ])
 def test_split_header(head, name, unit):

@@ -80,7 +80,8 @@ def detect(names: list[str], fmt: str, file: str) -> Format:
             def alts(r):
                 return " or ".join(repr(c[:-1] + "...") if c.endswith("*") else repr(c) for c in f.roles[r])
             need = "; ".join(f"{r}: {alts(r)}" for r in ROLES if not _matches(f, r, names))
-            raise InputError("record.format", f"{file} is not {'an' if f.label[0] in 'AEIMO' else 'a'} {f.label}: its header ({', '.join(names)}) has no "
+            an = "an" if f.label[0] in "AEIMO" else "a"
+            raise InputError("record.format", f"{file} is not {an} {f.label}: its header ({', '.join(names)}) has no "
                                               f"column for {need}")
     return GENERIC
 

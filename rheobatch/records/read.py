@@ -319,7 +319,8 @@ def _tare(tare, pre_level, n_pre, end_level, ic, hold, t, file, notes, drift):
                                             f"{ic}); use tare = 'end', 'fit' or 'none'")
         which = f"{n_pre} of the {ic}" if n_pre < ic else f"the {ic}"
         notes.append(f"tare: pre, the mean of {which} readings before contact ({pre_level:+.4g} N), subtracted"
-                     + (f" (the {ic - n_pre} in a dip or more than 4 sigma off their level left out)" if n_pre < ic else ""))
+                     + (f" (the {ic - n_pre} in a dip or more than 4 sigma off their level left out)"
+                        if n_pre < ic else ""))
         return pre_level
     if tare == "end":
         if end_level is None:
