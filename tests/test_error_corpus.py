@@ -789,3 +789,99 @@ def test_a_semicolon_csv_is_named(sim_dir, tmp_path, capsys):
     assert code == 2 and out == ""
     assert err == ("Error: forces: missing column(s) t, node, fy (need t, node, fy; found: t;node;fx;fy;fz); the "
                    "file seems separated by ';' or tabs: rheobatch reads comma-separated files with '.' decimals\n")
+
+
+# ------------------------------------------------------------------ instrument records (rheobatch.records)
+# Not wired into a command yet (issue 21: `fit --record` comes with the fit engineer's work), so
+# these call read_record and check its one line as the command line will print it after "Error: ".
+def _rec_rows(n=60, force=True, nan_at=None, swap_at=None, rise=True):
+    rows = []
+    for i in range(n):
+        t, d = 0.1 * i, 0.01 * max(i - 10, 0)
+        f = (2e-3 * max(i - 12, 0) if rise else 0.0) + 1e-5 * ((i * 7919) % 13 - 6)
+        rows.append([f"{t:.1f}", f"{d:.3f}"] + ([f"{f:.6f}"] if force else []))
+    if nan_at is not None:
+        rows[nan_at][2] = ""
+    if swap_at is not None:
+        rows[swap_at], rows[swap_at + 1] = rows[swap_at + 1], rows[swap_at]
+    return rows
+
+
+def _rec_csv(name, head="Time (s),Disp (mm),Load (N)", **kw):
+    def make(d):
+        (d / name).write_text(head + "\n" + "\n".join(",".join(r) for r in _rec_rows(**kw)) + "\n")
+        return [d / name]
+    return make
+
+
+def _rec_bytes(name, data):
+    def make(d):
+        (d / name).write_bytes(data)
+        return [d / name]
+    return make
+
+
+def _rec_split_out_of_order(d):
+    rows = _rec_rows()
+    head = "Time (s),Disp (mm),Load (N)\n"
+    (d / "ramp.csv").write_text(head + "\n".join(",".join(r) for r in rows[:30]) + "\n")
+    (d / "hold.csv").write_text(head + "\n".join(",".join(r) for r in rows[30:]) + "\n")
+    return [d / "hold.csv", d / "ramp.csv"]
+
+
+RECORDS = [
+    ("unknown unit", _rec_csv("r.csv", head="Time (s),Disp (furlong),Load (N)"), {},
+     "record.units.displacement: unknown displacement unit 'furlong' of column 'Disp (furlong)' (header of r.csv); "
+     "allowed: m, mm, µm (or um, micron), cm, in"),
+    ("unknown unit given", _rec_csv("r.csv"), {"units": {"force": "stone"}},
+     "record.units.force: unknown force unit 'stone' of column 'Load (N)' (given); allowed: N, mN, kN, gf (or g), kgf, "
+     "lbf"),
+    ("no unit", _rec_csv("r.csv", head="Time (s),Disp,Load (N)"), {},
+     "record.units.displacement: column 'Disp' of r.csv names no unit (none in the header, no units row); give one, "
+     "e.g. units = {displacement = \"...\"}"),
+    ("no force column", _rec_csv("r.csv", head="Time (s),Disp (mm)", force=False), {},
+     "record.columns.force: r.csv has no force column that rheobatch recognises (columns: Time (s), Disp (mm)); name "
+     "it, e.g. columns = {force = \"...\"}"),
+    ("no contact", _rec_csv("r.csv", rise=False), {"compression": "positive"},
+     "record.contact: the force in r.csv never rises above the contact threshold 0.0002074 N (the pre-contact level "
+     "-1.5e-05 N + k = 5 x its noise 4.45e-05 N, for 5 samples in a row); give the contact time, or check the force "
+     "column and compression sign"),
+    ("no contact, sign auto", _rec_csv("r.csv", rise=False), {},
+     "record.contact: the force in r.csv never rises above the contact threshold (k = 5 x the pre-contact noise "
+     "4.45e-05 N) while the plate advances; give the contact time and the compression sign, or check the force "
+     "column"),
+    ("time backwards", _rec_csv("r.csv", swap_at=20), {},
+     "record.time: time goes backwards at line 23 of r.csv (2 s after 2.1 s); a record's time must not decrease (the "
+     "files of a split record go in time order)"),
+    ("files out of order", _rec_split_out_of_order, {},
+     "record.time: ramp.csv starts at 0 s, before the record so far (3..5.9 s, which does not start at zero): the "
+     "files are out of order, or the clock restarts; give them in time order, or joint = 'restart'"),
+    ("NaN row", _rec_csv("r.csv", nan_at=30), {},
+     "record: r.csv line 32 has no number for the force (column 'Load (N)'); remove the row, or read with nan = "
+     "'drop'"),
+    ("empty file", _rec_bytes("r.csv", b""), {}, "record: r.csv is empty"),
+    ("header only", _rec_bytes("r.csv", b"Time (s),Disp (mm),Load (N)\n"), {},
+     "record: r.csv has no data rows (its last lines are not rows of numbers separated by tabs, ';', ',' or spaces)"),
+    ("not text", _rec_bytes("r.csv", b"\x7fELF\x02\x01\x01\x00" + bytes(range(64))), {},
+     "record: r.csv is not a text file (binary byte at offset 22); export the test as text (CSV or TXT)"),
+    ("workbook", _rec_bytes("r.xlsx", b"PK\x03\x04" + bytes(64)), {},
+     "record: r.xlsx is not a text file (it is a zip archive, as an .xlsx workbook is); export the test as text "
+     "(CSV or TXT)"),
+    ("wrong format", _rec_csv("r.csv"), {"format": "bose-wintest"},
+     "record.format: r.csv is not a Bose ElectroForce WinTest export: its header (Time (s), Disp (mm), Load (N)) has "
+     "no column for time: 'elapsed time'"),
+    ("bad option", _rec_csv("r.csv"), {"tare": "zero"}, "record.tare: must be one of pre, end, fit, none (got 'zero')"),
+]
+
+
+@pytest.mark.parametrize("name,make,kw,message", RECORDS, ids=[c[0] for c in RECORDS])
+def test_record_corpus(tmp_path, name, make, kw, message):
+    from rheobatch.errors import InputError
+    from rheobatch.records import read_record
+    paths = make(tmp_path)
+    before = sorted(str(p) for p in tmp_path.rglob("*"))
+    with pytest.raises(InputError) as e:
+        read_record(paths, **kw)
+    assert str(e.value) == message
+    assert "\n" not in message and message.startswith(e.value.field + ": ")
+    assert sorted(str(p) for p in tmp_path.rglob("*")) == before
