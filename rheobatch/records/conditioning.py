@@ -111,10 +111,12 @@ def noise_of_second_difference(y: np.ndarray) -> float:
     return float(1.4826 * np.median(np.abs(d2 - np.median(d2))) / np.sqrt(6.0))
 
 
-def phases(t: np.ndarray, d: np.ndarray) -> tuple[list[Phase], float]:
-    """(phases, speed threshold [m/s]) of a displacement trace d(t), compression positive."""
+def phases(t: np.ndarray, d: np.ndarray, dt: float | None = None) -> tuple[list[Phase], float]:
+    """(phases, speed threshold [m/s]) of a displacement trace d(t), compression positive
+    (dt: the median sample interval [s], if known)."""
     v = velocity(t, d)
-    dt = float(np.median(np.diff(t))) if len(t) > 1 else 1.0
+    if dt is None:
+        dt = float(np.median(np.diff(t))) if len(t) > 1 else 1.0
     v_noise = noise_of_second_difference(d) * np.sqrt(2.0) / (2 * H_VEL * dt) if dt > 0 else 0.0
     peak = float(np.max(np.abs(v))) if len(v) else 0.0
     thr = max(SPEED_FRACTION * peak, 5.0 * v_noise)
@@ -122,6 +124,16 @@ def phases(t: np.ndarray, d: np.ndarray) -> tuple[list[Phase], float]:
     if peak > 0:
         lab[v > thr] = 1
         lab[v < -thr] = -1
+    return _phases_of(lab, t, d), thr
+
+
+def flipped(phases_: list[Phase]) -> list[Phase]:
+    """The phases of -d: the same runs, advancing and retracting swapped (the rule is symmetric)."""
+    swap = {"advancing": "retracting", "retracting": "advancing", "held": "held"}
+    return [Phase(swap[p.kind], p.i0, p.i1, p.t0, p.t1, -p.d0, -p.d1) for p in phases_]
+
+
+def _phases_of(lab, t, d) -> list[Phase]:
     runs = _runs(lab)
     changed = True
     while changed and len(runs) > 1:
@@ -135,7 +147,7 @@ def phases(t: np.ndarray, d: np.ndarray) -> tuple[list[Phase], float]:
                 changed = True
                 break
     kinds = {1: "advancing", 0: "held", -1: "retracting"}
-    return [Phase(kinds[val], a, b, float(t[a]), float(t[b]), float(d[a]), float(d[b])) for val, a, b in runs], thr
+    return [Phase(kinds[val], a, b, float(t[a]), float(t[b]), float(d[a]), float(d[b])) for val, a, b in runs]
 
 
 def _runs(lab):
@@ -208,9 +220,10 @@ def find_contact(t, F, phases_, k=K_CONTACT, sustain=SUSTAIN, file="the record")
     i_thr, i_c = _crossing(t, F, line, s, k, sustain, phases_, file)
     n_keep = n0
     span = None
-    for _ in range(3):  # re-estimate from all the samples before contact
+    for _ in range(3):  # re-estimate from all the samples before contact, until contact stays put
         if i_c < 10:
             break
+        i_was = i_c
         tp, pre = t[:i_c], F[:i_c]
         r = pre - (line[0] + line[1] * tp)
         keep = np.abs(r - np.median(r)) <= 4 * s
@@ -226,6 +239,8 @@ def find_contact(t, F, phases_, k=K_CONTACT, sustain=SUSTAIN, file="the record")
         s = _floor_noise(level(pre[keep] - line[0] - line[1] * tp[keep])[1], pre[keep])
         n_keep = int(np.sum(keep))
         i_thr, i_c = _crossing(t, F, line, s, k, sustain, phases_, file)
+        if i_c == i_was:
+            break
     base = line[0] + line[1] * t[:i_c]
     span = dip_span(F[:i_c] - base, s) if i_c >= 10 else None
     dip = None
@@ -254,11 +269,13 @@ def dip_span(r: np.ndarray, s: float, w: int = 5):
 
 
 def _crossing(t, F, line, s, k, sustain, phases_, file):
-    base = line[0] + line[1] * t
-    above = F > base + k * s
     m = min(max(1, int(sustain)), len(F))
-    run = np.convolve(above.astype(np.int32), np.ones(m, dtype=np.int32), mode="valid")
-    hits = np.flatnonzero(run == m)
+    hits, n = np.array([], int), 0
+    while hits.size == 0 and n < len(F):  # in growing blocks: contact is usually early in a record
+        n = min(len(F), max(4 * n, 4096))
+        above = F[:n] > line[0] + line[1] * t[:n] + k * s
+        run = np.convolve(above.astype(np.int32), np.ones(m, dtype=np.int32), mode="valid")
+        hits = np.flatnonzero(run == m)
     if hits.size == 0:
         raise InputError("record.contact", f"the force in {file} never rises above the contact threshold "
                                            f"{line[0] + k * s:.4g} N (the pre-contact level {line[0]:.4g} N + k = "
@@ -271,6 +288,7 @@ def _crossing(t, F, line, s, k, sustain, phases_, file):
             lo = p.i0 if p.kind == "advancing" else i_thr
             break
     i = i_thr
+    base = line[0] + line[1] * t[:i_thr + 1]
     while i > lo and F[i - 1] > base[i - 1] + s:
         i -= 1
     if i > lo:
@@ -278,7 +296,7 @@ def _crossing(t, F, line, s, k, sustain, phases_, file):
     return i_thr, i
 
 
-def theil_sen(x, y, n_max=400) -> tuple[float, float]:
+def theil_sen(x, y, n_max=150) -> tuple[float, float]:
     """(intercept, slope): the median of the pairwise slopes (on <= n_max evenly spread points),
     robust to a dip that covers up to a quarter of the readings, unlike least squares."""
     if len(x) > n_max:

@@ -33,6 +33,10 @@ _NUM = {".": re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$"),
         ",": re.compile(r"^[+-]?(\d+,?\d*|,\d+)([eE][+-]?\d+)?$")}
 _NAN = {"", "nan", "NaN", "NAN", "-nan", "N/A", "n/a", "NA", "-", "--"}
 SEPARATORS = ("\t", ";", ",", " ")
+# bytes a text file holds: tab, line feed, vertical tab, form feed, carriage return, ESC, and 0x20
+# on; a NUL or another control byte past the first line means a binary file (a DOS end-of-file
+# mark, 0x1a, is allowed at the very end)
+_TEXT_BYTES = bytes([9, 10, 11, 12, 13, 27] + list(range(32, 256)))
 SEP_NAME = {"\t": "tab", ";": "';'", ",": "','", " ": "spaces"}
 FIELD = "record"
 
@@ -50,7 +54,7 @@ class Table:
     preamble: list[str] = field(default_factory=list)
     segments: list[int] = field(default_factory=lambda: [0])  # first row of each segment
     notes: list[str] = field(default_factory=list)
-    _lines: list[str] = field(default_factory=list, repr=False)
+    _text: str = field(default="", repr=False)
     _start: int = 0  # line index of the first data row
 
     @property
@@ -58,14 +62,35 @@ class Table:
         return Path(self.path).name
 
     def line_of_row(self, row: int) -> int:
-        """1-based line number of data row `row` (for error messages; rescans the lines)."""
+        """1-based line number of data row `row` (for error messages; splits and rescans the lines)."""
+        lines = self._text.split("\n")
         k = -1
-        for i in range(self._start, len(self._lines)):
-            if _is_numeric_row(_cells(self._lines[i], self.sep), self.decimal):
+        for i in range(self._start, len(lines)):
+            if _is_numeric_row(_cells(lines[i], self.sep), self.decimal):
                 k += 1
                 if k == row:
                     return i + 1
-        return len(self._lines)
+        return len(lines)
+
+
+HEAD = 400  # lines split off the top to find the preamble, header and units row (more only if needed)
+
+
+def _head(text: str, n: int) -> list[str]:
+    """The first n lines, and the rest of the text as one last item (no copy of every line)."""
+    return text.split("\n", n)
+
+
+def _tail(text: str, n: int) -> list[str]:
+    """The last n non-blank lines."""
+    out, end = [], len(text)
+    while len(out) < n and end > 0:
+        i = text.rfind("\n", 0, end)
+        ln = text[i + 1:end]
+        if ln.strip():
+            out.append(ln)
+        end = i if i >= 0 else 0
+    return out[::-1]
 
 
 def read_table(path) -> Table:
@@ -80,18 +105,23 @@ def read_table(path) -> Table:
     except OSError as e:
         raise InputError(FIELD, f"cannot read {p}: {e.strerror or e}") from None
     text, encoding = decode(raw, p.name)
-    lines = text.splitlines()
-    while lines and not lines[-1].strip():
-        lines.pop()
-    if not any(ln.strip() for ln in lines):
+    if not text or text.isspace():
         raise InputError(FIELD, f"{p.name} is empty")
-    sep, dec, ncols = _sniff(lines, p.name)
-    start = _table_start(lines, sep, dec, ncols, p.name)
+    if "\n" not in text and "\r" in text:
+        text = text.replace("\r", "\n")  # old Mac line ends
+    sep, dec, ncols = _sniff(_tail(text, 40), p.name)
+    lines = _head(text, HEAD)
+    start = _table_start(lines[:-1], sep, dec, ncols)
+    if start is None:
+        lines = text.split("\n")
+        start = _table_start(lines, sep, dec, ncols)
+    if start is None:  # pragma: no cover - the sniff found rows of numbers at the end
+        raise InputError(FIELD, f"{p.name} has no data rows")
     header_i, units_i = _header(lines, start, sep, dec)
     names = _cells(lines[header_i], sep) if header_i is not None else []
     row_units = _cells(lines[units_i], sep) if units_i is not None else None
     preamble = [ln.strip() for ln in lines[:header_i if header_i is not None else start] if ln.strip()]
-    t = Table(str(p), names, row_units, np.empty((0, 0)), sep, dec, encoding, preamble, _lines=lines, _start=start)
+    t = Table(str(p), names, row_units, np.empty((0, 0)), sep, dec, encoding, preamble, _text=text, _start=start)
     t.data, t.segments = _numbers(t, lines, start, ncols, header_i, units_i)
     _trailing_empty(t)
     _name_columns(t)
@@ -107,17 +137,16 @@ def decode(raw: bytes, name: str) -> tuple[str, str]:
     if raw[:4] == b"PK\x03\x04":
         raise InputError(FIELD, f"{name} is not a text file (it is a zip archive, as an .xlsx workbook is); "
                                 "export the test as text (CSV or TXT)")
+    raw = raw.rstrip(b"\x1a")
     first = raw.find(b"\n")
     first = len(raw) if first < 0 else first
-    body = raw[first:]
-    bad = body.find(b"\x00")
-    if bad < 0:
-        ctrl = re.search(rb"[\x01-\x08\x0e-\x1a\x1c-\x1f]", body)
-        bad = ctrl.start() if ctrl else -1
-    if bad >= 0:
-        raise InputError(FIELD, f"{name} is not a text file (binary byte at offset {first + bad}); export the test "
-                                "as text (CSV or TXT)")
-    raw = raw[:first].replace(b"\x00", b"") + body
+    odd = raw.translate(None, _TEXT_BYTES)  # what is left once every text byte is deleted (fast, in C)
+    if odd:
+        bad = min((i for i in (raw.find(bytes([c]), first) for c in set(odd)) if i >= 0), default=-1)
+        if bad >= 0:
+            raise InputError(FIELD, f"{name} is not a text file (binary byte at offset {bad}); export the test as "
+                                    "text (CSV or TXT)")
+        raw = raw[:first].replace(b"\x00", b"") + raw[first:]
     if raw.startswith(b"\xef\xbb\xbf"):
         return raw[3:].decode("utf-8", errors="replace"), "UTF-8 with a byte-order mark"
     try:
@@ -146,10 +175,9 @@ def _is_numeric_row(cells: list[str], dec: str) -> bool:
     return got
 
 
-def _sniff(lines, name) -> tuple[str, str, int]:
+def _sniff(sample, name) -> tuple[str, str, int]:
     """(separator, decimal mark, column count): of the file's last 40 non-blank lines, the
     reading that makes the most of them rows of >= 2 numbers (ties: tab, ';', ',', spaces)."""
-    sample = [ln for ln in lines[-40:] if ln.strip()]
     best, score = None, 0
     for sep in SEPARATORS:
         rows = [_cells(ln, sep) for ln in sample]
@@ -163,7 +191,8 @@ def _sniff(lines, name) -> tuple[str, str, int]:
     return best
 
 
-def _table_start(lines, sep, dec, ncols, name) -> int:
+def _table_start(lines, sep, dec, ncols) -> int | None:
+    """The first of three consecutive rows of ncols numbers (or of the last rows), or None."""
     run = 0
     for i, ln in enumerate(lines):
         if not ln.strip():
@@ -177,9 +206,7 @@ def _table_start(lines, sep, dec, ncols, name) -> int:
                 return first
         else:
             run = 0
-    if run:
-        return first
-    raise InputError(FIELD, f"{name} has no data rows")
+    return first if run else None
 
 
 def _header(lines, start, sep, dec) -> tuple[int | None, int | None]:
@@ -209,9 +236,10 @@ def _looks_like_units(cells) -> bool:
 
 def _parse_block(text: str, sep: str, dec: str, ncols: int) -> np.ndarray:
     import pandas as pd
-    df = pd.read_csv(io.StringIO(text), sep=r"\s+" if sep == " " else sep, header=None, names=range(ncols),
-                     decimal=dec, quotechar='"', dtype=float, skip_blank_lines=True, engine="c",
-                     na_values=sorted(_NAN), keep_default_na=True)
+    data = io.BytesIO(text.encode("utf-8", "surrogatepass"))  # the C parser reads bytes faster than text
+    df = pd.read_csv(data, sep=r"\s+" if sep == " " else sep, header=None, names=range(ncols), decimal=dec,
+                     quotechar='"', dtype=float, skip_blank_lines=True, engine="c", na_values=sorted(_NAN),
+                     keep_default_na=True)
     return df.to_numpy(dtype=float)
 
 
@@ -222,6 +250,7 @@ def _numbers(t: Table, lines, start, ncols, header_i, units_i):
         return _parse_block("\n".join(lines[start:]), t.sep, t.decimal, ncols), [0]
     except (ValueError, IndexError):
         pass
+    lines = t._text.split("\n")  # the line scan needs every line apart
     header = lines[header_i].strip() if header_i is not None else None
     units = lines[units_i].strip() if units_i is not None else None
     blocks, cur, footer = [], [], 0
@@ -248,7 +277,8 @@ def _numbers(t: Table, lines, start, ncols, header_i, units_i):
     if cur:
         blocks.append(cur)
     if footer:
-        t.notes.append(f"{t.name}: {len(lines) - footer + 1} line(s) of text after the table ignored "
+        n_text = sum(1 for ln in lines[footer - 1:] if ln.strip())
+        t.notes.append(f"{t.name}: {n_text} line(s) of text after the table ignored "
                        f"(from line {footer}: {lines[footer - 1].strip()[:40]!r})")
     arrays, firsts, n = [], [], 0
     for b in blocks:

@@ -215,8 +215,8 @@ def _condition(t, d, F, raw, raw_units, plist, fmt, col_names, unit_names, compr
     file = Path(plist[0]).name if len(plist) == 1 else f"{Path(plist[0]).name} (+{len(plist) - 1})"
     samp = cond.sampling(t)
     notes.append(samp.text())
+    ph0, _ = cond.phases(t, d, samp.dt_median)
     if advance == "auto":
-        ph0, _ = cond.phases(t, d)
         adv = cond.direction(ph0)
         if adv == 0:
             raise InputError("record.columns.displacement", f"the displacement of {file} "
@@ -228,7 +228,7 @@ def _condition(t, d, F, raw, raw_units, plist, fmt, col_names, unit_names, compr
     notes.append(f"displacement: the plate advances as {col_names['displacement']!r} "
                  f"{'grows' if adv > 0 else 'falls'} ({how})")
     dc = adv * d
-    ph, _ = cond.phases(t, dc)
+    ph = ph0 if adv > 0 else cond.flipped(ph0)
     if compression == "auto":
         sgn, exc, at = cond.force_sign(F, ph, k, file)
         notes.append(f"compression: {'positive' if sgn > 0 else 'negative'} in the file (auto: the force's largest "
