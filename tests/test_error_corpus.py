@@ -835,7 +835,7 @@ RECORDS = [
      "allowed: m, mm, µm (or um, micron), cm, in"),
     ("unknown unit given", _rec_csv("r.csv"), {"units": {"force": "stone"}},
      "record.units.force: unknown force unit 'stone' of column 'Load (N)' (given); allowed: N, mN, kN, gf (or g), kgf, "
-     "lbf"),
+     "lbf, kip"),
     ("no unit", _rec_csv("r.csv", head="Time (s),Disp,Load (N)"), {},
      "record.units.displacement: column 'Disp' of r.csv names no unit (none in the header, no units row); give one, "
      "e.g. units = {displacement = \"...\"}"),

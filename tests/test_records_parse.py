@@ -106,6 +106,11 @@ def test_empty_and_header_only(tmp_path, text, message):
     assert str(e.value) == message
 
 
+def test_old_mac_line_ends_and_a_dos_end_mark(tmp_path):
+    t = read_table(_write(tmp_path, ("t,d,F\n" + _rows()).replace("\n", "\r").encode() + b"\x1a"))
+    assert t.names == ["t", "d", "F"] and np.array_equal(t.data, ROWS)
+
+
 def test_missing_file(tmp_path):
     with pytest.raises(InputError, match=r"^record: .*nope.csv not found$"):
         read_table(tmp_path / "nope.csv")

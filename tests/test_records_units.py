@@ -8,6 +8,7 @@ from rheobatch.records.units import G0, LBF, factor, split_header
 CASES = [
     ("force", "N", 1.0), ("force", "mN", 1e-3), ("force", "kN", 1e3), ("force", "KN", 1e3), ("force", "gf", 9.80665e-3),
     ("force", "g", 9.80665e-3), ("force", "kgf", 9.80665), ("force", "lbf", 4.4482216152605), ("force", "lb", LBF),
+    ("force", "kip", 1e3 * LBF),
     ("displacement", "m", 1.0), ("displacement", "mm", 1e-3), ("displacement", "µm", 1e-6),
     ("displacement", "\u03bcm", 1e-6), ("displacement", "um", 1e-6), ("displacement", "micron", 1e-6),
     ("displacement", "in", 0.0254), ("displacement", "(mm)", 1e-3),

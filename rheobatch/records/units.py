@@ -23,14 +23,14 @@ G0 = 9.80665  # standard gravity [m/s^2]: 1 gf = 1e-3 kg x G0
 LBF = 4.4482216152605  # N (avoirdupois pound-force)
 
 # canonical name -> factor to SI; aliases below map onto a canonical name
-FORCE = {"N": 1.0, "mN": 1e-3, "kN": 1e3, "gf": 1e-3 * G0, "kgf": G0, "lbf": LBF}
+FORCE = {"N": 1.0, "mN": 1e-3, "kN": 1e3, "gf": 1e-3 * G0, "kgf": G0, "lbf": LBF, "kip": 1e3 * LBF}
 DISPLACEMENT = {"m": 1.0, "mm": 1e-3, "µm": 1e-6, "cm": 1e-2, "in": 0.0254}
 TIME = {"s": 1.0, "ms": 1e-3, "min": 60.0, "h": 3600.0}
 
 _ALIASES = {
     "force": {"n": "N", "newton": "N", "newtons": "N", "mn": "mN", "kn": "kN", "gf": "gf", "g": "gf",
               "gram": "gf", "grams": "gf", "gram-force": "gf", "grams-force": "gf", "kgf": "kgf", "kg": "kgf",
-              "kp": "kgf", "lbf": "lbf", "lb": "lbf", "lbs": "lbf"},
+              "kp": "kgf", "lbf": "lbf", "lb": "lbf", "lbs": "lbf", "kip": "kip", "kips": "kip"},
     "displacement": {"m": "m", "mm": "mm", "µm": "µm", "μm": "µm", "um": "µm", "micron": "µm", "microns": "µm",
                      "micrometre": "µm", "micrometer": "µm", "cm": "cm", "in": "in", "inch": "in", "inches": "in"},
     "time": {"s": "s", "sec": "s", "secs": "s", "second": "s", "seconds": "s", "ms": "ms", "msec": "ms",
@@ -39,7 +39,7 @@ _ALIASES = {
 }
 _TABLES = {"force": FORCE, "displacement": DISPLACEMENT, "time": TIME}
 # what an error names as allowed, per quantity (the aliases are in docs/records.md)
-ALLOWED = {"force": "N, mN, kN, gf (or g), kgf, lbf", "displacement": "m, mm, µm (or um, micron), cm, in",
+ALLOWED = {"force": "N, mN, kN, gf (or g), kgf, lbf, kip", "displacement": "m, mm, µm (or um, micron), cm, in",
            "time": "s (or sec), ms, min, h"}
 ROLES = ("time", "displacement", "force")
 
