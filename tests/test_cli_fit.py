@@ -84,7 +84,8 @@ def test_one_load_cell_needs_the_poisson_ratio_held(sim, tmp_path, capsys):
     code, out, err = run_cli(capsys, "fit", d, "--forces", "total", "--displacements", "none")
     assert code == 3
     assert err.startswith("Error: gamma: not identifiable from these data: it trades off against ")
-    assert err.endswith("; hold it with --fix NAME=VALUE or add data (per-node forces or displacements)\n")
+    assert err.endswith("; hold it with --fix NAME=VALUE (or NAME=VALUE+-SD, an assumption with its uncertainty) or "
+                        "add data (per-node forces or displacements)\n")
     assert err.count("\n") == 1 and "not identifiable" in out  # the table says which one
     code, out, err = run_cli(capsys, "fit", d, "--forces", "total", "--displacements", "none", "--fix", "gamma=0.35")
     assert code == 0, err
@@ -126,6 +127,10 @@ def test_model_file_and_comparison(sim, tmp_path, capsys):
     (("--threads", "0"), "--threads: must be >= 1 (got 0)"),
     (("--forces", "none", "--displacements", "none"), "--forces: with --displacements none there are no data to fit"),
     (("--compare", "voigt"), "--compare: needs at least two models, comma-separated"),
+    (("--compare", "voigt,foo"), "--compare: unknown model 'foo' (built in: three-element, three-element+spring, "
+     "two-three-element, maxwell+spring, voigt; or a TOML file with [[material.branches]])"),
+    (("--model", "foo"), "--model: unknown model 'foo' (built in: three-element, three-element+spring, "
+     "two-three-element, maxwell+spring, voigt; or a TOML file with [[material.branches]])"),
 ])
 def test_bad_options_are_one_line(sim, tmp_path, capsys, args, message):
     code, out, err = run_cli(capsys, "fit", sim, *args, "--out", tmp_path / "f.parquet")
