@@ -99,5 +99,5 @@ def test_a_nearly_recovered_body_with_scanner_noise_is_not_blamed_on_the_numberi
     check_nodes(ids, None, noise, m, depth=0.002)  # recovered: u ~ noise everywhere
     u = noise.copy()
     u[m.bottom_nodes] += 1e-4  # a real motion of the support
-    with pytest.raises(InputError, match="bottom node .* moved"):
+    with pytest.raises(InputError, match="support node .* moved"):
         check_nodes(ids, None, u, m, depth=0.002)
