@@ -98,7 +98,10 @@ def test_noise_study_rmse_scales_linearly(tmp_path):
     s = noise_summary(read_results(tmp_path / "n")).set_index(["noise_force_rel", "param"])
     for p in ("E", "c1", "c2", "gamma"):
         ratio = s.loc[(0.02, p), "rmse"] / s.loc[(0.01, p), "rmse"]
-        assert 1.6 < ratio < 2.4, (p, ratio)  # first-order error propagation: linear in the noise
+        # first-order error propagation: linear in the noise, so 2; two rmse from 150 independent
+        # replicates each make the ratio's standard error 2 / sqrt(150) = 0.16 (measured over
+        # seeds 1-8: 1.71-2.53): 4 standard errors either side
+        assert 1.35 < ratio < 2.65, (p, ratio)
         assert s.loc[(0.0, p), "rmse"] < 1e-8
     assert 0.85 <= s.loc[(0.01, "E"), "coverage"] <= 1.0
     thresholds = noise_at_one_percent(noise_summary(read_results(tmp_path / "n")))
