@@ -677,6 +677,7 @@ def test_mesh_file_corpus(tmp_path, capsys, name, make, file, prefix, contains):
     _assert_clean_failure(code, err, prefix, contains, before, tmp_path)
 
 
+CYL = "[mesh]\nshape = 'cylinder'\ndiameter = 0.02\nheight = 0.02\n"
 SCENE_KEYS = [
     ("set missing", "[boundary]\nsupport = 'floor'\n", "boundary.support: the mesh has no node set 'floor' (it has: "
      "bottom, top); name one, or give a rule such as { axis = \"y\", side = \"min\" }"),
@@ -722,15 +723,15 @@ SCENE_KEYS = [
      "cylinder (got 'disc'); a disc is a cylinder with a small height"),
     ("cylinder height", "[mesh]\nshape = 'cylinder'\ndiameter = 0.02\n", "mesh.height: is required with mesh.shape = "
      "'cylinder' (the specimen's height, m)"),
-    ("cylinder and box", "[mesh]\nshape = 'cylinder'\ndiameter = 0.02\nheight = 0.02\nnodes = [3, 3, 3]\n", "mesh.nodes: describes the built-in box; it cannot be "
+    ("cylinder and box", CYL + "nodes = [3, 3, 3]\n", "mesh.nodes: describes the built-in box; it cannot be "
      "combined with mesh.shape"),
-    ("cylinder resolution", "[mesh]\nshape = 'cylinder'\ndiameter = 0.02\nheight = 0.02\nresolution = 0\n", "mesh.resolution: must be >= 1 (got 0)"),
-    ("cylinder size and resolution", "[mesh]\nshape = 'cylinder'\ndiameter = 0.02\nheight = 0.02\nresolution = 2\nsize = 0.001\n", "mesh.size: give mesh.resolution or "
+    ("cylinder resolution", CYL + "resolution = 0\n", "mesh.resolution: must be >= 1 (got 0)"),
+    ("cylinder size and resolution", CYL + "resolution = 2\nsize = 0.001\n", "mesh.size: give mesh.resolution or "
      "mesh.size, not both"),
-    ("cylinder symmetry", "[mesh]\nshape = 'cylinder'\ndiameter = 0.02\nheight = 0.02\nsymmetry = 'half'\n", "mesh.symmetry: must be 'full' or 'quarter' (got 'half')"),
+    ("cylinder symmetry", CYL + "symmetry = 'half'\n", "mesh.symmetry: must be 'full' or 'quarter' (got 'half')"),
     ("cylinder key on the box", "[mesh]\ndiameter = 0.02\n", "mesh.diameter: describes a built-in specimen; set "
      "mesh.shape = 'cylinder'"),
-    ("huge cylinder", "[mesh]\nshape = 'cylinder'\ndiameter = 0.02\nheight = 0.02\nresolution = 400\n", "mesh.resolution: 13,824,000,000 elements and 2,307,842,801 nodes "
+    ("huge cylinder", CYL + "resolution = 400\n", "mesh.resolution: 13,824,000,000 elements and 2,307,842,801 nodes "
      "need about"),
 ]
 

@@ -14,7 +14,6 @@ from types import SimpleNamespace
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
-import pytest
 
 import rheobatch
 import rheobatch.cli

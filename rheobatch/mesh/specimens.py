@@ -93,8 +93,9 @@ def summary_line(mesh, ms: dict) -> str:
     """The run summary's mesh line: dimension, a 2D mesh's thickness, counts, and what a
     quarter model's forces are."""
     line = mesh.describe()
-    if whole_specimen_factor(ms) != 1.0:
-        line += f"; a quarter model: its forces are the quarter's (x {whole_specimen_factor(ms):g} for the whole specimen)"
+    factor = whole_specimen_factor(ms)
+    if factor != 1.0:
+        line += f"; a quarter model: its forces are the quarter's (x {factor:g} for the whole specimen)"
     return line
 
 
