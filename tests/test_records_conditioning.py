@@ -77,6 +77,14 @@ def test_a_spike_needs_sustain():
     assert cond.find_contact(t, F, ph, sustain=1).index == 99  # a single sample would have triggered
 
 
+@pytest.mark.slow
+def test_contact_error_over_many_seeds():
+    """The spread that TOL and docs/records.md state: 300 seeds, errors in -4..+3 samples and
+    at least 99 % in -2..+3."""
+    err = np.array([cond.find_contact(*_contact_trace(seed=s)[:3]).index - 300 for s in range(300)])
+    assert err.min() >= -TOL and err.max() <= 3 and np.mean((err >= -2) & (err <= 3)) >= 0.99
+
+
 def test_a_drifting_load_cell_is_followed():
     t, F, ph, n = _contact_trace()
     F = F + 4e-4 * t  # 12 sd over the pre-contact segment

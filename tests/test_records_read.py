@@ -122,6 +122,14 @@ def test_given_contact_signs_and_tare(bose, gel):
     assert "compression: positive in the file (given)" in wrong.notes
 
 
+@pytest.mark.parametrize("compression,advance", [(1, 1), (1, -1), (-1, 1), (-1, -1)])
+def test_both_signs_are_found_in_every_combination(gel, tmp_path, compression, advance):
+    p = syn.write_mts(tmp_path / "m.txt", gel, compression=compression, advance=advance)[0]
+    r = read_record(p)
+    assert (r.compression, r.advance) == (compression, advance)
+    assert r.peak_force > 0 and r.d.max() == pytest.approx(0.195e-3, rel=0.02)
+
+
 def test_nan_rows(bose, tmp_path):
     lines = bose.read_text(encoding="cp1252").splitlines()
     lines[40] = "31,,,,,,"

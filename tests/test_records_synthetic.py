@@ -126,6 +126,19 @@ def test_end_tare_reads_the_end_of_the_hold(tmp_path, fmt):
     assert "this assumes the body relaxes fully" in "\n".join(r.notes)
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("fmt", ["bose", "mts"])
+def test_all_faults_together_over_seeds(tmp_path, fmt):
+    """The all-faults record recovers the truth within the stated tolerances for 40 seeds."""
+    errs = []
+    for seed in range(40):
+        s = syn.make(**{**BASE, **ALL[0], "seed": seed})
+        kw = {**CLEAN, **ALL[1]}
+        paths = (syn.write_bose if fmt == "bose" else syn.write_mts)(tmp_path / f"g{seed}.txt", s, **kw)
+        errs.append(recovered(read_record(paths), s, t_tol=ALL[0]["jitter"] / 2 / ALL[0]["rate"] + 6e-5))
+    assert max(map(abs, errs)) <= CONTACT_SAMPLES
+
+
 def test_the_closed_form_is_the_convolution():
     """The synthetic truth is the standard linear solid: its closed form equals a direct
     numerical convolution of the relaxation modulus with the displacement rate."""

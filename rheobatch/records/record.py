@@ -95,6 +95,7 @@ def as_arrays(rec: Record) -> dict:
     t, d, F      float arrays [s], [m], [N] from contact on (F tared as rec.tare says)
     F_raw        the force before the tare [N] (tare = "fit": offset (+ drift) fitted to this)
     phases       [(kind, t_start, t_end)], kind advancing | held | retracting, times from contact
+                 (a phase before contact has negative times; the fit uses t >= 0)
     tare         pre | end | fit | none; tare_offset [N]; tare_pre, tare_end [N] or None; tare_drift
     noise_F      pre-contact force noise sd [N] (the residuals' natural unit)
     dt_median    the median sample interval [s]; jitter: (max - min) / median interval
