@@ -87,7 +87,7 @@ def run_accuracy(raw: dict, out: Path, overwrite: bool = False, progress=None) -
     out = Path(out)
     with io.atomic_dir(out, overwrite) as tmp:
         rows, refs = [], {}
-        if progress:
+        if progress is not None:  # a fresh tqdm(total=0) is falsy
             progress.total = len(runs)
         for mlabel, d, s, setting in runs:
             if mlabel not in refs:
@@ -135,7 +135,7 @@ def run_accuracy(raw: dict, out: Path, overwrite: bool = False, progress=None) -
             except (InputError, SimulationError, EstimateError) as e:
                 row["status"], row["error"] = "failed", str(e)
             rows.append(row)
-            if progress:
+            if progress is not None:
                 progress.update(1)
         df = pd.DataFrame(rows)
         io.make_dir(tmp / "results")

@@ -100,7 +100,7 @@ def test_atomic_dir_leaves_nothing_when_the_block_fails(tmp_path):
 
 
 def _runs_then_fails(monkeypatch, exc, after=1):
-    real = sweep.run_chunk
+    real = sweep.rows.run_chunk
     calls = []
 
     def flaky(spec, k):
@@ -108,7 +108,7 @@ def _runs_then_fails(monkeypatch, exc, after=1):
         if len(calls) > after:
             raise exc
         return real(spec, k)
-    monkeypatch.setattr(sweep, "run_chunk", flaky)
+    monkeypatch.setattr(sweep.rows, "run_chunk", flaky)
 
 
 def test_sweep_overwrite_swaps_only_when_complete(tmp_path, monkeypatch):

@@ -257,7 +257,7 @@ def test_an_interrupt_removes_unfinished_chunk_writes(tmp_path, spec_file, monke
             (tmp_path / "o" / "results" / f".chunk-{k:05d}.parquet.123-abcd.tmp").write_bytes(b"half")
             raise KeyboardInterrupt
         return real(spec, k)
-    monkeypatch.setattr(sw, "run_chunk", interrupted_in_a_write)
+    monkeypatch.setattr(sw.rows, "run_chunk", interrupted_in_a_write)
     with pytest.raises(Interrupted, match=r"sweep stopped; 1 of \d+ chunks are in .*/o/results: rerun"):
         run_sweep(load_spec(spec_file), tmp_path / "o", workers=1)
     assert sorted(p.name for p in (tmp_path / "o" / "results").iterdir()) == ["chunk-00000.parquet"]
@@ -383,3 +383,57 @@ def test_spec_mesh_file_is_relative_to_the_spec_and_a_broken_base_is_refused(tmp
     code, out, err = run_cli(capsys, "sweep", spec_dir / "spec.toml", "--out", "o2")
     assert code == 2 and err == f"Error: base.mesh.file: {(spec_dir / 'gone.msh').resolve()} not found\n"
     assert not (elsewhere / "o2").exists()
+
+
+# ------------------------------------------------------------------ issue 22: progress, a scene file as the base
+def test_the_progress_bar_reaches_its_total(spec_file, tmp_path):
+    """The CLI passes tqdm(total=0), which is falsy: `if progress:` never set its total."""
+    import io as _io
+
+    from tqdm import tqdm
+    bar = tqdm(total=0, file=_io.StringIO())
+    assert not bar  # the trap
+    stats = run_sweep(load_spec(spec_file), tmp_path / "o", progress=bar)
+    assert bar.total == stats["chunks_total"] == 3 and bar.n == 3
+    again = tqdm(total=0, file=_io.StringIO())
+    run_sweep(load_spec(spec_file), tmp_path / "o", progress=again)  # all done: skipped chunks count
+    assert (again.total, again.n) == (3, 3)
+
+
+def test_a_spec_names_a_scene_file_relative_to_itself_with_overrides(tmp_path, monkeypatch):
+    folder = tmp_path / "study"
+    folder.mkdir()
+    scene = TINY.split("[grid]")[0].split("[base.mesh]")[1]
+    (folder / "cyl.toml").write_text("[mesh]" + scene.replace("[base.", "["))
+    (folder / "spec.toml").write_text('[study]\nname = "s"\n[base]\nscene = "cyl.toml"\n[base.material]\n'
+                                      'E = 250.0\n[grid.axes]\nc1 = [100.0, 200.0]\n')
+    monkeypatch.chdir(tmp_path)
+    spec = load_spec(folder / "spec.toml")
+    assert spec.base["material"]["E"] == 250.0 and spec.base["material"]["c2"] == 500.0
+    assert spec.base["mesh"]["nodes"] == [3, 3, 3] and spec.base["integrator"]["dt"] == 0.25
+    assert [p["material.c1"] for p in spec.points] == [100.0, 200.0]
+    (folder / "spec.toml").write_text('[base]\nscene = "gone.toml"\n')
+    with pytest.raises(InputError, match=r"^base\.scene: .*study/gone\.toml not found$"):
+        load_spec(folder / "spec.toml")
+    with pytest.raises(InputError, match=r"^base\.scene: give base\.scene or base\.preset, not both$"):
+        spec_from_dict({"base": {"scene": "cyl.toml", "preset": "paper-case-1"}})
+
+
+def test_a_defect_in_a_row_stops_the_sweep_instead_of_failing_the_row(tmp_path, monkeypatch):
+    """Only the library's own errors make a failed row: a ZeroDivisionError was a row with
+    status failed that no test saw."""
+    import rheobatch.sweep.rows as rows
+    from rheobatch.identify import Settings
+    from rheobatch.scene import from_dict
+    from rheobatch.simulate import simulate
+    spec = load_spec(_tiny(tmp_path))
+    d = rows.point_scene_dict(spec, spec.points[0])
+    sc = from_dict(d)
+    r = simulate(sc)
+    lv = dict(force_rel=0.0, force_abs=0.0, disp_abs=0.0, sample_every=1)
+
+    def defect(*a):
+        raise ZeroDivisionError("a bug")
+    monkeypatch.setattr(rows, "_identify_row", defect)
+    with pytest.raises(ZeroDivisionError, match="a bug"):
+        rows._identify_row_status(sc, r.times, r.fy, r.u_final, lv, Settings(), d, False)

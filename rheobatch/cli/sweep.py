@@ -56,8 +56,8 @@ def _run(spec_path, out, workers, chunk, executor, scheduler, quiet, overwrite, 
         if bar is not None:
             bar.close()
     if not quiet:
-        import pandas as pd
-        df = pd.read_parquet(Path(out) / "results")
+        from ..sweep import read_results
+        df = read_results(Path(out))
         n_ok = int((df.status == "ok").sum())
         n_imp = int((df.status == "implausible").sum())
         imp = f", {n_imp} implausible" if n_imp else ""
