@@ -1,6 +1,6 @@
 """What every time-stepping solver shares: lumped masses, per-segment coefficient tables, the
-kernels' structures for a plan, and the checks every run passes (finite results, no
-inverted element at any phase end)."""
+kernels' structures for a plan, the step-doubling driver (run_stepped), and the checks every
+run passes (finite results, no inverted element at any phase end)."""
 from __future__ import annotations
 
 import numpy as np
@@ -8,6 +8,25 @@ import numpy as np
 from ..kernels.types import Geometry, Model, Record, State, Steps
 from ..mesh import worst_volume_ratio
 from ..models import Material
+from ..steps import record_arrays
+from .base import SetStats
+
+
+def run_stepped(plan, material: Material, out, run_segments, label: str | None = None) -> SetStats:
+    """run_set of a time-stepping solver: its own loop run_segments(segs, coef, f_out, u_out) ->
+    (record times, stats dict) on the step plan of rheobatch.steps (checked by step doubling
+    where dt = "auto" asks for it), with this material's coefficient tables."""
+    from .. import steps
+    bal = balance(plan, material)
+
+    def once(segs, f_out, u_out):
+        t_out, stats = run_segments(segs, coefficient_table(plan, material, segs, bal), f_out, u_out)
+        check_times(plan, t_out)
+        return stats
+
+    segs, stats, record = steps.run_checked(plan, material, once, out.forces, out.disp)
+    return SetStats(steps=sum(s.n_steps for s in segs), dt=steps.phase_steps(plan, segs), label=label,
+                    extra=dict(balance=bal, iv_update=plan.scene.integrator.iv_update, graded_start=record, **stats))
 
 
 def lumped_mass(plan, material: Material, scaling: float = 1.0) -> np.ndarray:
@@ -42,8 +61,9 @@ def steps_arrays(plan, segs) -> Steps:
     eff = plan.effects
     omega = eff.omega if eff.constraints == "lagrange" else 0.0
     free_ptr = np.cumsum([0] + [len(f) for f in plan.free_sets]).astype(np.int64)
+    rec, rec_off = record_arrays(segs)
     return Steps(n_steps=np.array([s.n_steps for s in segs], np.int64), dt=np.array([s.dt for s in segs]),
-                 rec=np.array([s.rec for s in segs], np.int64), rec_off=np.array([s.rec_off for s in segs], np.int64),
+                 rec=rec, rec_off=rec_off,
                  cont=np.array([s.cont for s in segs], np.bool_), free_id=np.array([s.free_id for s in segs], np.int64),
                  omega=np.full(len(segs), omega), free_ptr=free_ptr,
                  free=np.concatenate(plan.free_sets).astype(np.int64),
