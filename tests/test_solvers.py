@@ -246,3 +246,13 @@ def test_closed_form_pattern_is_cached_per_poisson_ratio_and_backends_agree():
     y = np.empty(fs.n)
     ldl._solve(fs.ldl.Lp, Li, Lx, Dinv, fs.ldl.perm, b, y, np.empty(fs.n))
     assert rel_err(y, x) < 1e-12
+
+
+def test_mkl_is_located_by_rheobatch_and_a_wrong_path_is_one_clear_import_error(monkeypatch):
+    """solvers.pardiso finds mkl_rt itself (no pypardiso internals); RHEOBATCH_MKL_RT overrides
+    the search, and a path that is not MKL's runtime says how to fix it."""
+    from rheobatch.solvers import pardiso
+    monkeypatch.setenv("RHEOBATCH_MKL_RT", "/nonexistent/libmkl_rt.so")
+    with pytest.raises(ImportError, match=r"^MKL's runtime library \(mkl_rt\) was not found: install the pardiso "
+                                          r"extra .* or set RHEOBATCH_MKL_RT to its path$"):
+        pardiso._find_mkl_rt()

@@ -1,7 +1,8 @@
 """Sparse LDL^T factorization and solves of symmetric positive definite matrices, in numba.
 
-An up-looking, simplicial factorization (the algorithm of QDLDL: Stellato, Goldberg et al.,
-elimination tree + row-by-row elimination), split into a symbolic phase (the tree and the
+An up-looking, simplicial factorization (the algorithm of QDLDL, https://github.com/osqp/qdldl,
+Apache-2.0, which this module follows closely: see NOTICE; elimination tree + row-by-row
+elimination), split into a symbolic phase (the tree and the
 column counts, shared by every matrix of one pattern) and a numeric phase, so that the
 factors of many step sizes on one free-DOF set cost one analysis.  The factors are plain
 CSC arrays, so the whole time loop of a run can solve inside one jitted call.

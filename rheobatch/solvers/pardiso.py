@@ -1,8 +1,9 @@
 """MKL PARDISO for large sparse systems, called through ctypes with arrays built once.
 
-pypardiso (an optional extra) finds and loads MKL; its own solve converts and checks the
-matrix on every call, which costs about a third of a solve at 83k tetrahedra, so the library
-is called directly here.  The matrix is real symmetric positive definite (mtype 2, upper
+MKL's runtime library (mkl_rt, from the `mkl` wheel that the `pardiso` extra installs with
+pypardiso) is located here (_find_mkl_rt) and called directly: pypardiso's own solve converts
+and checks the matrix on every call, which costs about a third of a solve at 83k tetrahedra,
+and its way of finding MKL is an internal of that package.  The matrix is real symmetric positive definite (mtype 2, upper
 triangle, 0-based indices), ordered by METIS, with no iterative refinement (a direct SPD
 solve needs none).  One analysis per free-DOF pattern serves every step size: each numeric
 factor of the pattern lives in its own slot (PARDISO's maxfct / mnum).
@@ -27,13 +28,38 @@ def available() -> bool:
         return False
 
 
+def _find_mkl_rt() -> ctypes.CDLL:
+    """MKL's runtime library: RHEOBATCH_MKL_RT (or pypardiso's PYPARDISO_MKL_RT) if set, else the
+    environment's own lib folder (where the mkl wheel puts it), else the system's loader path,
+    else anywhere below the environment or the user site.  ImportError when there is none."""
+    import glob
+    import os
+    import site
+    import sys
+    from ctypes.util import find_library
+    given = os.environ.get("RHEOBATCH_MKL_RT") or os.environ.get("PYPARDISO_MKL_RT")
+    tried = [given] if given else []
+    if not given:
+        for base in (sys.prefix, site.USER_BASE):
+            tried += sorted(glob.glob(f"{base}/[Ll]ib*/*mkl_rt*"), key=len)
+        tried += [x for x in (find_library("mkl_rt"), find_library("mkl_rt.1")) if x]
+        for base in (sys.prefix, site.USER_BASE):
+            tried += sorted(glob.glob(f"{base}/[Ll]ib*/**/*mkl_rt*", recursive=True), key=len)
+    for path in tried:
+        try:
+            lib = ctypes.CDLL(path)
+            lib.pardiso  # noqa: B018  (AttributeError: not MKL's runtime)
+            return lib
+        except (OSError, AttributeError):
+            continue
+    raise ImportError("MKL's runtime library (mkl_rt) was not found: install the pardiso extra "
+                      "(pip install 'rheobatch[pardiso]') or set RHEOBATCH_MKL_RT to its path")
+
+
 def _mkl():
     global _LIB
     if _LIB is None:
-        import pypardiso  # noqa: F401  (ImportError when the extra is absent)
-        from pypardiso.pardiso_wrapper import PyPardisoSolver
-        lib = PyPardisoSolver().libmkl
-        f = lib.pardiso
+        f = _find_mkl_rt().pardiso
         p_i32 = ctypes.POINTER(ctypes.c_int32)
         f.argtypes = [ctypes.POINTER(ctypes.c_int64), p_i32, p_i32, p_i32, p_i32, p_i32, ctypes.c_void_p, p_i32, p_i32,
                       p_i32, p_i32, p_i32, p_i32, ctypes.c_void_p, ctypes.c_void_p, p_i32]

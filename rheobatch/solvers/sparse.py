@@ -10,10 +10,10 @@ then costs one numeric factorization, and each step one solve, O(nnz(L)).
 Backends (solver.backend):
 - "ldl": numba LDL^T with a geometric nested-dissection ordering; the whole run, solves
   included, stays inside one jitted call.  Small and medium meshes.
-- "pardiso": MKL PARDISO through pypardiso (an optional extra), stepped from Python
+- "pardiso": MKL PARDISO (the pardiso extra installs MKL; solvers.pardiso calls it), stepped from Python
   around the library solve; large meshes, where its parallel supernodal factorization is
   many times faster than a simplicial one.
-- "superlu": scipy's SuperLU, stepped from Python: the fallback when pypardiso is absent.
+- "superlu": scipy's SuperLU, stepped from Python: the fallback when MKL is absent.
 Factors are kept only while a later segment still needs them, so at most one set of step
 sizes per free set is in memory.
 """
