@@ -73,9 +73,14 @@ def run_set(plan, material: Material, out: SetOutput, dt_crit: float | None = No
     it = plan.scene.integrator
     dtc = critical_step(plan, material) if dt_crit is None else dt_crit
     dt = min(plan.dt_requested, config.EXPLICIT_SAFETY * dtc)
-    segs = base_segments(plan.phases, plan.free_sets, dt, plan.scene.output.dt)[0]
-    steps = sum(s.n_steps for s in segs)
-    if steps > it.max_steps:
+    approx = sum(p.duration for p in plan.phases) / dt
+    if not approx <= config.MAX_RUN_STEPS:  # too many to cut into segments (base_segments refuses them)
+        steps = f"about {approx:.3g}"
+    else:
+        segs = base_segments(plan.phases, plan.free_sets, dt, plan.scene.output.dt)[0]
+        n = sum(s.n_steps for s in segs)
+        steps = n if n > it.max_steps else None
+    if steps is not None:
         raise SimulationError(
             f"explicit: critical step {dtc:.3g} s (mass scaling {it.mass_scaling:g}) needs {steps} steps, "
             f"over integrator.max_steps = {it.max_steps}; raise max_steps or mass_scaling, or use semi-implicit")
@@ -89,5 +94,5 @@ def run_set(plan, material: Material, out: SetOutput, dt_crit: float | None = No
     if rc < 0:
         raise SimulationError(f"explicit: non-finite state at step {-rc} (dt {dt:.3g} s, critical {dtc:.3g} s)")
     common.check_times(plan, rec.t_out)
-    return SetStats(steps=steps, dt=[s.dt for s in segs], label=LABEL,
+    return SetStats(steps=n, dt=[s.dt for s in segs], label=LABEL,
                     extra=dict(dt_crit=dtc, mass_scaling=it.mass_scaling))
