@@ -1,0 +1,350 @@
+"""The large-strain path (effects.large_strain): Total Lagrangian steps on the sparse system,
+solved by Newton iterations (docs/models.md section 7).
+
+A step mirrors the linear semi-implicit / quasi-static step (kernels.implicit) with the strain
+measures of the finite-strain model in place of the small strain, so at small strain it is that
+step to round-off.  Unknown: the end-of-step displacement u+ = u + dt v+ of the free DOFs,
+    R(u+) = M (u+ - u - dt v) / dt^2 + f(u+) = 0,       tangent  M / dt^2 + K(u+),
+with f and K from kernels.finite (mean or end balance, the linear path's choice).  Constrained
+DOFs move at their prescribed velocity.  After convergence the exact internal-variable update
+runs and the record takes the instantaneous force.
+
+Newton: the tangent is factored when a step starts without a factor for its step size and free
+set, and again whenever an iteration reduces the residual by less than REFACTOR_RATIO (modified
+Newton: the factor is kept across iterations and steps while it converges).  `newton =
+"full"` refactors every iteration.  A step that does not converge in MAX_ITERATIONS, or whose
+iterate inverts an element, is halved (up to MAX_HALVINGS times, each noted); past that the run
+fails with one line naming the time.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import SimulationError
+from ..kernels import finite as kf
+from ..mesh import STRAIN_I, STRAIN_J
+from . import common, sparse
+
+RTOL = 1e-10  # residual, relative to the largest internal (or inertial) nodal force of the run so far
+MAX_ITERATIONS = 25
+REFACTOR_RATIO = 0.1  # modified Newton refactors when |R_k| > REFACTOR_RATIO |R_k-1|
+MAX_HALVINGS = 8
+MODEL = "neo-Hookean base, Simo branches"
+
+
+@dataclass
+class Stats:
+    """What the Newton iterations did over a run."""
+
+    iterations: int = 0
+    steps: int = 0
+    max_iterations: int = 0
+    factorizations: int = 0
+    factor_time_s: float = 0.0
+    assembly_time_s: float = 0.0
+    solve_time_s: float = 0.0
+    halvings: int = 0
+    peak_strain: float = 0.0  # largest nominal principal strain magnitude of any element
+
+    def as_dict(self, backend: str, newton: str, notes: list) -> dict:
+        return dict(backend=backend, newton=newton, model=MODEL, factorizations=self.factorizations,
+                    factor_time_s=self.factor_time_s, assembly_time_s=self.assembly_time_s,
+                    solve_time_s=self.solve_time_s, newton_iterations=self.iterations, newton_steps=self.steps,
+                    iterations_per_step=self.iterations / max(self.steps, 1), max_iterations_per_step=self.max_iterations,
+                    halved_steps=self.halvings, peak_strain=self.peak_strain, large_strain_notes=notes)
+
+
+def free_block(plan, free_id: int):
+    """(FreeSystem, emap): the free-free block of the pattern (sparse.free_system) and, for every
+    element-matrix entry, its position in that block's data (-1 where its row or column is
+    constrained).  Cached with the mesh."""
+    fs = sparse.free_system(plan, free_id)
+    mesh = plan.mesh
+    key = ("finite-emap", plan.bc_key(), free_id)
+    return fs, mesh.cached(key, lambda: _free_emap(mesh, fs.free))
+
+
+def _free_emap(mesh, free: np.ndarray) -> np.ndarray:
+    import scipy.sparse as sp
+    indptr, indices, emap = mesh.pattern
+    nnz = len(indices)
+    # the free block's data positions, in the order sparse.free_system builds it
+    P = sp.csr_matrix((np.arange(1, nnz + 1, dtype=np.float64), indices, indptr), shape=(mesh.n_dof, mesh.n_dof))
+    Pf = P[free][:, free].tocsr()
+    Pf.sort_indices()
+    inv = np.full(nnz, -1, np.int64)
+    inv[Pf.data.astype(np.int64) - 1] = np.arange(len(Pf.data))
+    return inv[emap]
+
+
+class _Factor:
+    """One factorization of a free block by the run's backend, solving one right-hand side."""
+
+    def __init__(self, fs, backend: str, data: np.ndarray, what: str):
+        self.backend = backend
+        self.fs = fs
+        if backend == "ldl":
+            self.f = sparse.ldl_factor(fs, data, what)
+            self.y = np.empty(fs.n)
+        elif backend == "pardiso":
+            from . import pardiso
+            self.f = pardiso.PardisoPattern(fs.indptr, fs.indices, what)
+            self.f.factor(0, data)
+        else:
+            self.f = sparse._LibraryFactor(fs.csr(data), backend, what)
+
+    def solve(self, b: np.ndarray, x: np.ndarray) -> None:
+        if self.backend == "ldl":
+            from ..kernels import ldl
+            sy = self.fs.ldl
+            Li, Lx, Dinv = self.f
+            ldl._solve(sy.Lp, Li, Lx, Dinv, sy.perm, b, x, self.y)
+        elif self.backend == "pardiso":
+            self.f.solve(0, b, x)
+        else:
+            self.f.solve(b, x)
+
+    def close(self) -> None:
+        if self.backend == "pardiso":
+            self.f.close()
+
+
+class _Run:
+    """The state of one material's run and its step."""
+
+    def __init__(self, plan, material, mass, backend: str, newton: str):
+        m = plan.mesh
+        self.plan, self.material, self.mesh = plan, material, m
+        self.sI, self.sJ = STRAIN_I[m.dim], STRAIN_J[m.dim]
+        self.region = np.ascontiguousarray(plan.elem_region, np.int64)
+        self.slot = material.slots(plan.effects)[0]
+        st = common.state(plan, material)
+        self.u, self.v, self.thD, self.epD = st.u, st.v, st.thD, st.epD
+        ne, ns = m.n_elem, m.n_strain
+        self.th, self.ep = np.zeros(ne), np.zeros((ne, ns))
+        self.rth, self.rep = np.zeros(ne), np.zeros((ne, ns))
+        self.rth_p, self.rep_p = np.zeros(ne), np.zeros((ne, ns))
+        self.f = np.zeros(m.n_dof)
+        self.mass = mass
+        self.backend, self.newton = backend, newton
+        self.factors: dict = {}  # (free_id, dt) -> _Factor, the latest tangent of that system
+        self.stats = Stats()
+        self.notes: list = []
+        self.coef_cache: dict = {}
+        self.force_scale = 1e-300
+
+    # ------------------------------------------------------------ one step
+    def coefficients(self, dt: float, seg_coef: np.ndarray, seg_dt: float, bal: str) -> np.ndarray:
+        if dt == seg_dt:
+            return seg_coef
+        key = (dt, bal)
+        if key not in self.coef_cache:
+            sc = self.plan.scene
+            self.coef_cache[key] = self.material.coefficients(self.plan.effects, [dt], sc.integrator.iv_update,
+                                                              bal)[0]
+        return self.coef_cache[key]
+
+    def step(self, seg, coef, dt: float, tau: float, mean: bool) -> int | None:
+        """Advance u, v and the state by one step of dt ending tau after the segment start.
+        Returns the iterations, or None when the step failed (state untouched)."""
+        fs, emap = free_block(self.plan, seg.free_id)
+        free = fs.free
+        m = self.mesh
+        u, v = self.u, self.v
+        u1 = u + dt * v
+        vc = self._constrained_velocity(seg, dt, tau)
+        cons = np.ones(m.n_dof, bool)
+        cons[free] = False
+        u1[cons] = u[cons] + dt * vc[cons]
+        data = np.zeros(len(fs.indices))
+        mdt2 = None if self.mass is None else self.mass[free] / dt**2
+        key = (seg.free_id, dt)
+        fac = self.factors.get(key)
+        r_prev = np.inf
+        du = np.zeros(len(free))
+        res = np.zeros(len(free))
+        for it in range(1, MAX_ITERATIONS + 1):
+            want_k = fac is None or self.newton == "full"
+            t0 = time.perf_counter()
+            if want_k:
+                data[:] = 0.0
+            bad = kf._step_system(m.conn, m.grads, m.vol, self.sI, self.sJ, coef, self.region, self.slot, u, u1,
+                                  self.th, self.ep, self.thD, self.epD, dt, mean, want_k, emap, data, self.f)
+            self.stats.assembly_time_s += time.perf_counter() - t0
+            if bad >= 0 or not np.all(np.isfinite(self.f)):
+                if it == 1:
+                    return None
+                # the Newton update overshot into an inverted element: go back halfway
+                u1[free] -= 0.5 * du
+                du *= 0.5
+                continue
+            res[:] = self.f[free]
+            scale = np.max(np.abs(self.f))
+            if mdt2 is not None:
+                inert = mdt2 * (u1[free] - u[free] - dt * v[free])
+                res += inert
+                scale = max(scale, np.max(np.abs(inert)))
+            rn = np.max(np.abs(res)) if len(res) else 0.0
+            # relative to the largest force of the run so far: in a release the net nodal
+            # forces fall to round-off of element forces that do not
+            self.force_scale = max(self.force_scale, scale)
+            if rn <= RTOL * self.force_scale or rn == 0.0:
+                self._accept(u1, dt)
+                return it
+            if it == MAX_ITERATIONS:
+                return None
+            if not want_k and rn > REFACTOR_RATIO * r_prev:
+                # the kept factor no longer converges: refactor at this iterate
+                data[:] = 0.0
+                kf._step_system(m.conn, m.grads, m.vol, self.sI, self.sJ, coef, self.region, self.slot, u, u1,
+                                self.th, self.ep, self.thD, self.epD, dt, mean, True, emap, data, self.f)
+                want_k = True
+            if want_k:
+                if mdt2 is not None:
+                    data[fs.diag] += mdt2
+                t0 = time.perf_counter()
+                old = self.factors.pop(key, None)
+                if old is not None:
+                    old.close()
+                try:
+                    fac = _Factor(fs, self.backend, data, f"large strain at t = {seg.t0 + tau:g} s")
+                except SimulationError:
+                    return None
+                self.factors[key] = fac
+                self.stats.factorizations += 1
+                self.stats.factor_time_s += time.perf_counter() - t0
+            r_prev = rn
+            t0 = time.perf_counter()
+            fac.solve(-res, du)
+            self.stats.solve_time_s += time.perf_counter() - t0
+            u1[free] += du
+        return None  # pragma: no cover
+
+    def _constrained_velocity(self, seg, dt: float, tau: float) -> np.ndarray:
+        """End-of-step velocity of the constrained DOFs (kernels.passes._constrained_velocity)."""
+        eff = self.plan.effects
+        omega = eff.omega if eff.constraints == "lagrange" else 0.0
+        if omega == 0.0:
+            return seg.vc
+        den = 1.0 + 2.0 * omega * dt + (omega * dt) ** 2
+        g = seg.gc0 + seg.vc * tau
+        return (self.v + dt * (2.0 * omega * seg.vc + omega**2 * (g - self.u))) / den
+
+    def _accept(self, u1: np.ndarray, dt: float) -> None:
+        m = self.mesh
+        np.copyto(self.rth_p, self.rth)
+        np.copyto(self.rep_p, self.rep)
+        # coef of the step is needed for the update: kept by the caller in self._coef
+        bad = kf._advance(m.conn, m.grads, self.sI, self.sJ, self._coef, self.region, self.slot, u1, self.th, self.ep,
+                          self.thD, self.epD, self.rth, self.rep, dt)
+        if bad >= 0:  # pragma: no cover (the step's own assembly saw every element upright)
+            raise SimulationError(f"large strain: element {bad} inverted")
+        self.v[:] = (u1 - self.u) / dt
+        self.u[:] = u1
+
+    def advance(self, seg, seg_coef, bal: str, n: int) -> float:
+        """Step n of segment seg, halved where it does not converge.  Returns the last sub-step
+        length (for the rate extrapolation of the record)."""
+        mean = bal == "mean"
+        t_start = n * seg.dt
+        pieces = [(t_start, seg.dt, 0)]
+        last = seg.dt
+        while pieces:
+            t0, dt, depth = pieces.pop(0)
+            self._coef = self.coefficients(dt, seg_coef, seg.dt, bal)
+            it = self.step(seg, self._coef, dt, t0 + dt, mean)
+            if it is None:
+                if depth >= MAX_HALVINGS:
+                    raise SimulationError(f"large strain: Newton iterations did not converge at t = "
+                                          f"{seg.t0 + t0 + dt:g} s (the step was halved {depth} times)")
+                self.stats.halvings += 1
+                if len(self.notes) < 20:
+                    self.notes.append(f"large strain: step at t = {seg.t0 + t0:g} s halved to {dt / 2:g} s "
+                                      "(Newton did not converge)")
+                pieces[:0] = [(t0, dt / 2, depth + 1), (t0 + dt / 2, dt / 2, depth + 1)]
+                continue
+            self.stats.iterations += it
+            self.stats.steps += 1
+            self.stats.max_iterations = max(self.stats.max_iterations, it)
+            last = dt
+        return last
+
+    def record(self, seg_coef, w: float) -> np.ndarray:
+        m = self.mesh
+        kf._inst_force(m.conn, m.grads, m.vol, self.sI, self.sJ, seg_coef, self.region, self.slot, self.u, self.th,
+                       self.ep, self.thD, self.epD, self.rth, self.rep, self.rth_p, self.rep_p, w, self.f)
+        return self.f
+
+    def close(self):
+        for f in self.factors.values():
+            f.close()
+        self.factors.clear()
+
+
+def choose_backend(plan) -> str:
+    """The linear path's choice (sparse.choose_backend)."""
+    return sparse.choose_backend(plan)
+
+
+def run_set(plan, material, segs, coef, mass, extrapolate: bool, rec, backend: str, newton: str = "modified") -> dict:
+    """One material through all segments on the large-strain path; fills rec (kernels.types.Record)
+    as sparse.run_set does.  coef: the segments' coefficient table (solvers.common), whose
+    balance (mean or end) the step takes.  Returns the run's record (backend, factorizations,
+    Newton iterations per step, halved steps, peak strain)."""
+    bal = common.balance(plan, material)
+    run = _Run(plan, material, mass, backend, newton)
+    try:
+        f = run.record(coef[0], 0.0)
+        rec.t_out[0] = 0.0
+        rec.f_out[0] = f[rec.dofs]
+        if rec.u_row[0] >= 0:
+            rec.u_out[rec.u_row[0]] = run.u
+        io = 1
+        t = 0.0
+        dt_prev = 1.0
+        for s, seg in enumerate(segs):
+            for n in range(seg.n_steps):
+                last = run.advance(seg, coef[s], bal, n)
+                if (n + 1 + seg.rec_off) % seg.rec == 0:
+                    w = last / (last + dt_prev) if (extrapolate and (n > 0 or seg.cont)) else 0.0
+                    f = run.record(run._coef, w)
+                    rec.t_out[io] = t + (n + 1) * seg.dt
+                    rec.f_out[io] = f[rec.dofs]
+                    if rec.u_row[io] >= 0:
+                        rec.u_out[rec.u_row[io]] = run.u
+                    io += 1
+                dt_prev = last
+            t += seg.n_steps * seg.dt
+    finally:
+        run.close()
+    # each phase loads monotonically, so its end holds its largest strain (phase ends are stored)
+    ends = [rec.u_out[rec.u_row[i]] for i in common.phase_end_indices(plan)]
+    run.stats.peak_strain = max(peak_nominal_strain(plan.mesh, u) for u in ends)
+    return run.stats.as_dict(backend, newton, run.notes)
+
+
+def run(plan, material=None, store_u: bool = True, newton: str = "modified", backend: str | None = None,
+        extrapolate: bool = True):
+    """One material (default: the scene's) on the large-strain path, outside the runner:
+    (times [s], support forces (nt, n_rec) [N], displacements (n_u, ndof) [m], record)."""
+    material = plan.scene.material if material is None else material
+    segs = plan.steps_for(material)
+    bal = common.balance(plan, material)
+    coef = common.coefficient_table(plan, material, segs, bal)
+    mass = common.lumped_mass(plan, material) if plan.inertia else None
+    rec = common.record(plan, store_u)
+    stats = run_set(plan, material, segs, coef, mass, extrapolate, rec, backend or choose_backend(plan), newton)
+    common.check_times(plan, rec.t_out)
+    return rec.t_out, rec.f_out, rec.u_out, stats
+
+
+def peak_nominal_strain(mesh, u: np.ndarray) -> float:
+    """The largest |stretch - 1| of any principal stretch of any element (nominal strain)."""
+    d = mesh.dim
+    H = np.einsum("eai,eaj->eij", u.reshape(-1, d)[mesh.conn], mesh.grads)
+    F = H + np.eye(d)
+    lam = np.sqrt(np.clip(np.linalg.eigvalsh(np.einsum("eki,ekj->eij", F, F)), 0.0, None))
+    return float(np.max(np.abs(lam - 1.0))) if len(lam) else 0.0
