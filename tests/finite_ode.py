@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 from scipy.integrate import solve_ivp
-from scipy.optimize import brentq, fsolve
+from scipy.optimize import brentq
 
 KIND_MODULI = {  # (k, k1, k2) of each branch kind from its parameters
     "three-element": lambda p: (p["E"], p["c1"], p["c2"]),
@@ -195,5 +195,109 @@ def _project(body, y, phase, t):
         y[0] = brentq(f, 0.2, 5.0, xtol=1e-15, rtol=1e-15)
     else:
         g = lambda v: body.tau(body.stretches(v[0], v[1]), zero, xs)[:2]  # noqa: E731
-        y[0], y[1] = fsolve(g, y[:2], xtol=1e-15)
+        y[0], y[1] = _newton2(g, y[:2])
     return y
+
+
+def _newton2(g, x):
+    """Newton on two unknowns with a central-difference Jacobian, to round-off."""
+    x = np.array(x, float)
+    for _ in range(50):
+        r = g(x)
+        J = np.empty((2, 2))
+        for j in range(2):
+            h = 1e-7 * max(1.0, abs(x[j]))
+            xp, xm = x.copy(), x.copy()
+            xp[j] += h
+            xm[j] -= h
+            J[:, j] = (g(xp) - g(xm)) / (2 * h)
+        dx = np.linalg.solve(J, -r)
+        x += dx
+        if np.max(np.abs(dx)) < 1e-15:
+            break
+    return x
+
+
+# ---------------------------------------------------------------- the discrete 0-D step
+def discrete_history(branches, strain: float, phases, dt: float, balance: str, dim: int = 3,
+                     extrapolate: bool = True):
+    """The large-strain solver's time scheme on the same homogeneous block, written out per step
+    (the FE solution of a homogeneous problem must be this to round-off).  phases: (t_push,
+    t_keep, t_release) [s], each a whole number of steps dt [s]; balance "mean" (impulse balance,
+    mean mode stress pushed forward by the midpoint stretch) or "end".  Returns (times, P_yy)."""
+    from rheobatch.models.exact import step_coefficients
+    body = Body(branches, dim)
+    kinds = [[(m.kap, m.eta) for m in modes] for modes in body.modes]
+    raw = [_modes(kind, p, nu) for kind, p, nu in branches]
+    lx = ly = 1.0
+    nb = len(raw)
+    has = [body.modes[b][0].state for b in range(nb)]
+    xl, xm = np.zeros(nb), np.zeros((nb, 3))
+    mask = np.array([1.0, 1.0, 1.0 if dim == 3 else 0.0])
+
+    def meas(lx_, ly_):
+        l = body.stretches(lx_, ly_)
+        return l, math.log(l.prod()), 0.5 * (1 - l**-2) * mask
+
+    l, el, em = meas(lx, ly)
+    rl = rl_p = 0.0
+    rm, rm_p = np.zeros(3), np.zeros(3)
+    ts, P = [0.0], [0.0]
+    t = 0.0
+    dt_prev = 1.0
+    for ip, T in enumerate(phases):
+        if T <= 0:
+            continue
+        n_steps = int(round(T / dt))
+        C = [[step_coefficients(*(np.array([x]) for x in raw[b][m]), np.array([dt]), balance=balance)[:, 0]
+              for m in (0, 1)] for b in range(nb)]
+        rate = -strain / phases[0] if ip == 0 else 0.0
+        for n in range(n_steps):
+            def tau_step(lxn, lyn):
+                ln, eln, emn = meas(lxn, lyn)
+                rln, rmn = (eln - el) / dt, (emn - em) / dt
+                lp = 0.5 * (ln + l) if balance == "mean" else ln
+                out = np.zeros(3)
+                for b in range(nb):
+                    cl, cm = C[b]
+                    zl = el - xl[b] if has[b] else el
+                    zm = em - xm[b] if has[b] else em
+                    out += cl[0] * zl + cl[1] * rln + 2 * lp**2 * (cm[0] * zm + cm[1] * rmn)
+                return out
+            if ip < 2:
+                lyn = ly + rate * dt
+                lxn = _newton1(lambda x: tau_step(x, lyn)[0], lx)
+            else:
+                lxn, lyn = _newton2(lambda v: tau_step(v[0], v[1])[:2], [lx, ly])
+            ln, eln, emn = meas(lxn, lyn)
+            rl_p, rm_p = rl, rm
+            rl, rm = (eln - el) / dt, (emn - em) / dt
+            for b in range(nb):
+                if has[b]:
+                    cl, cm = C[b]
+                    xl[b] += cl[2] * (el - xl[b]) + cl[3] * rl
+                    xm[b] += cm[2] * (em - xm[b]) + cm[3] * rm
+            lx, ly, l, el, em = lxn, lyn, ln, eln, emn
+            t += dt
+            w = dt / (dt + dt_prev) if (extrapolate and n > 0) else 0.0
+            dt_prev = dt
+            tau = np.zeros(3)
+            for b in range(nb):
+                (kl, hl), (km, hm) = kinds[b]
+                zl = el - xl[b] if has[b] else el
+                zm = em - xm[b] if has[b] else em
+                tau += kl * zl + hl * (rl + w * (rl - rl_p)) + 2 * l**2 * (km * zm + hm * (rm + w * (rm - rm_p)))
+            ts.append(t)
+            P.append(tau[1] / ly)
+    return np.array(ts), np.array(P)
+
+
+def _newton1(g, x):
+    for _ in range(50):
+        h = 1e-7
+        d = (g(x + h) - g(x - h)) / (2 * h)
+        dx = -g(x) / d
+        x += dx
+        if abs(dx) < 1e-15:
+            break
+    return x

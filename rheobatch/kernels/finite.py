@@ -15,328 +15,283 @@ takes Fp for F_n+1 in its two k terms (an O(|F_n+1 - F_n|) approximation that ke
 symmetric).  J - 1 and I - C^-1 are formed without cancellation (invariants of H and C^-1 2E),
 so a strain of 1e-8 keeps its digits.
 
+Every element is worked in 3D scalars: a triangle (plane strain) is the same element with
+H_i2 = H_2j = 0, so F_zz = 1, its e_mu,zz = 0 and its z forces drop.  Voigt components are the
+3D ones (xx, yy, zz, xy, yz, xz); a 2D state stores (xx, yy, xy), components VOIGT2 of them.
+Scalars, not small arrays: numba allocates arrays on the heap, and the element math through
+them ran 4-6x slower (measured).
+
 Layout as kernels.element: conn (ne, nen), grads (ne, nen, dim), vol (ne,), DOF = node*dim + axis.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from .._jit import njit
+from .._jit import njit, njit_inline
 from ..models.exact import N_COEF
 
 A1, A2, OMX, CR, KAP, ETA = range(N_COEF)
+# what one pass over the elements does
+FORCE, TANGENT, MATERIAL, ADVANCE, RECORD, MEASURE = range(6)
 
 
-@njit
-def _grad(x, conn, grads, e, H):
-    """H = grad_X x on element e (H[i, j] = d x_i / d X_j)."""
+@njit_inline
+def _hgrad(x, conn, grads, e):
+    """H = grad_X x on element e as 9 scalars (row-major; zero outside the plane in 2D)."""
     nen, d = grads.shape[1], grads.shape[2]
-    for i in range(d):
-        for j in range(d):
-            H[i, j] = 0.0
-    for a in range(nen):
-        b = conn[e, a] * d
-        for i in range(d):
-            xi = x[b + i]
-            for j in range(d):
-                H[i, j] += xi * grads[e, a, j]
-
-
-@njit
-def _det_minus_one(H):
-    """det(I + H) - 1 from the invariants of H (no cancellation at small H)."""
-    if H.shape[0] == 3:
-        tr = H[0, 0] + H[1, 1] + H[2, 2]
-        i2 = (H[0, 0] * H[1, 1] - H[0, 1] * H[1, 0] + H[1, 1] * H[2, 2] - H[1, 2] * H[2, 1]
-              + H[0, 0] * H[2, 2] - H[0, 2] * H[2, 0])
-        i3 = (H[0, 0] * (H[1, 1] * H[2, 2] - H[1, 2] * H[2, 1]) - H[0, 1] * (H[1, 0] * H[2, 2] - H[1, 2] * H[2, 0])
-              + H[0, 2] * (H[1, 0] * H[2, 1] - H[1, 1] * H[2, 0]))
-        return tr + i2 + i3
-    return H[0, 0] + H[1, 1] + H[0, 0] * H[1, 1] - H[0, 1] * H[1, 0]
-
-
-@njit
-def _inverse(H, J, Finv):
-    """Finv = (I + H)^-1 given J = det(I + H)."""
-    if H.shape[0] == 3:
-        a, b, c = 1.0 + H[0, 0], H[0, 1], H[0, 2]
-        d, e, f = H[1, 0], 1.0 + H[1, 1], H[1, 2]
-        g, h, k = H[2, 0], H[2, 1], 1.0 + H[2, 2]
-        Finv[0, 0] = (e * k - f * h) / J
-        Finv[0, 1] = (c * h - b * k) / J
-        Finv[0, 2] = (b * f - c * e) / J
-        Finv[1, 0] = (f * g - d * k) / J
-        Finv[1, 1] = (a * k - c * g) / J
-        Finv[1, 2] = (c * d - a * f) / J
-        Finv[2, 0] = (d * h - e * g) / J
-        Finv[2, 1] = (b * g - a * h) / J
-        Finv[2, 2] = (a * e - b * d) / J
+    h00 = h01 = h02 = h10 = h11 = h12 = h20 = h21 = h22 = 0.0
+    if d == 3:
+        for a in range(nen):
+            b = conn[e, a] * 3
+            x0, x1, x2 = x[b], x[b + 1], x[b + 2]
+            g0, g1, g2 = grads[e, a, 0], grads[e, a, 1], grads[e, a, 2]
+            h00 += x0 * g0
+            h01 += x0 * g1
+            h02 += x0 * g2
+            h10 += x1 * g0
+            h11 += x1 * g1
+            h12 += x1 * g2
+            h20 += x2 * g0
+            h21 += x2 * g1
+            h22 += x2 * g2
     else:
-        Finv[0, 0] = (1.0 + H[1, 1]) / J
-        Finv[0, 1] = -H[0, 1] / J
-        Finv[1, 0] = -H[1, 0] / J
-        Finv[1, 1] = (1.0 + H[0, 0]) / J
+        for a in range(nen):
+            b = conn[e, a] * 2
+            x0, x1 = x[b], x[b + 1]
+            g0, g1 = grads[e, a, 0], grads[e, a, 1]
+            h00 += x0 * g0
+            h01 += x0 * g1
+            h10 += x1 * g0
+            h11 += x1 * g1
+    return h00, h01, h02, h10, h11, h12, h20, h21, h22
 
 
 @njit
-def _mu_measure(H, Finv, sI, sJ, em):
-    """em = (I - C^-1) / 2 = C^-1 E in Voigt order, E = (H + H^T + H^T H) / 2, symmetrised
-    (C^-1 and E commute)."""
-    d = H.shape[0]
-    for c in range(sI.shape[0]):
-        i, j = sI[c], sJ[c]
-        s = 0.0
-        for k in range(d):
-            cik = 0.0
-            cjk = 0.0
-            for m in range(d):
-                cik += Finv[i, m] * Finv[k, m]
-                cjk += Finv[j, m] * Finv[k, m]
-            ekj = H[k, j] + H[j, k]
-            eki = H[k, i] + H[i, k]
-            for m in range(d):
-                ekj += H[m, k] * H[m, j]
-                eki += H[m, k] * H[m, i]
-            s += cik * ekj + cjk * eki
-        em[c] = 0.25 * s
-
-
-@njit
-def _measures(x, conn, grads, sI, sJ, e, H, Finv, em):
-    """(J, ln J) of element e for the nodal field x, with H, Finv and em filled; J <= 0: an
-    inverted element (ln J = nan, em untouched)."""
-    _grad(x, conn, grads, e, H)
-    jm1 = _det_minus_one(H)
+def _det_inv(h00, h01, h02, h10, h11, h12, h20, h21, h22):
+    """(det(I + H) - 1, then (I + H)^-1 row-major): the determinant from the invariants of H,
+    without cancellation at small H."""
+    tr = h00 + h11 + h22
+    i2 = h00 * h11 - h01 * h10 + h11 * h22 - h12 * h21 + h00 * h22 - h02 * h20
+    i3 = h00 * (h11 * h22 - h12 * h21) - h01 * (h10 * h22 - h12 * h20) + h02 * (h10 * h21 - h11 * h20)
+    jm1 = tr + i2 + i3
     J = 1.0 + jm1
-    if not J > 0.0:
-        return J, np.nan
-    _inverse(H, J, Finv)
-    _mu_measure(H, Finv, sI, sJ, em)
-    return J, np.log1p(jm1)
+    a, b, c = 1.0 + h00, h01, h02
+    d, e, f = h10, 1.0 + h11, h12
+    g, h, k = h20, h21, 1.0 + h22
+    return (jm1, (e * k - f * h) / J, (c * h - b * k) / J, (b * f - c * e) / J,
+            (f * g - d * k) / J, (a * k - c * g) / J, (c * d - a * f) / J,
+            (d * h - e * g) / J, (b * g - a * h) / J, (a * e - b * d) / J)
 
 
 @njit
-def _force_tangent(conn, grads, vol, e, sl, sm, kl, km, h, Fp, Fpinv, sI, sJ, B, S, fe, Ke, want_k):
-    """fe (nloc,) and, with want_k, Ke (nloc, nloc) of element e for mode stresses sl (scalar), sm
-    (Voigt), stiffnesses kl, km and the push-forward Fp (inverse Fpinv)."""
+def _mu_measure(h00, h01, h02, h10, h11, h12, h20, h21, h22, i00, i01, i02, i10, i11, i12, i20, i21, i22):
+    """e_mu = (I - C^-1) / 2 = C^-1 E (Voigt xx, yy, zz, xy, yz, xz), E = (H + H^T + H^T H) / 2
+    formed without cancellation; C^-1 = F^-1 F^-T.  C^-1 and E commute: the product is
+    symmetrised."""
+    c00 = i00 * i00 + i01 * i01 + i02 * i02
+    c11 = i10 * i10 + i11 * i11 + i12 * i12
+    c22 = i20 * i20 + i21 * i21 + i22 * i22
+    c01 = i00 * i10 + i01 * i11 + i02 * i12
+    c12 = i10 * i20 + i11 * i21 + i12 * i22
+    c02 = i00 * i20 + i01 * i21 + i02 * i22
+    # 2E = H + H^T + H^T H
+    g00 = 2.0 * h00 + h00 * h00 + h10 * h10 + h20 * h20
+    g11 = 2.0 * h11 + h01 * h01 + h11 * h11 + h21 * h21
+    g22 = 2.0 * h22 + h02 * h02 + h12 * h12 + h22 * h22
+    g01 = h01 + h10 + h00 * h01 + h10 * h11 + h20 * h21
+    g12 = h12 + h21 + h01 * h02 + h11 * h12 + h21 * h22
+    g02 = h02 + h20 + h00 * h02 + h10 * h12 + h20 * h22
+    # (C^-1 2E)_ij, symmetrised: ((C^-1 2E)_ij + (C^-1 2E)_ji) / 4 = (C^-1 E + E C^-1)_ij / 2
+    p00 = c00 * g00 + c01 * g01 + c02 * g02
+    p11 = c01 * g01 + c11 * g11 + c12 * g12
+    p22 = c02 * g02 + c12 * g12 + c22 * g22
+    p01 = c00 * g01 + c01 * g11 + c02 * g12
+    p10 = c01 * g00 + c11 * g01 + c12 * g02
+    p12 = c01 * g02 + c11 * g12 + c12 * g22
+    p21 = c02 * g01 + c12 * g11 + c22 * g12
+    p02 = c00 * g02 + c01 * g12 + c02 * g22
+    p20 = c02 * g00 + c12 * g01 + c22 * g02
+    return 0.5 * p00, 0.5 * p11, 0.5 * p22, 0.25 * (p01 + p10), 0.25 * (p12 + p21), 0.25 * (p02 + p20)
+
+
+@njit_inline
+def _kinematics(x, conn, grads, e):
+    """(ok, ln J, H (9), F^-1 (9), e_mu (6, Voigt 3D)) of element e for the nodal field x; ok is
+    False for an inverted element (det F <= 0)."""
+    h = _hgrad(x, conn, grads, e)
+    r = _det_inv(h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7], h[8])
+    jm1 = r[0]
+    if not 1.0 + jm1 > 0.0:
+        z = (0.0,) * 9
+        return False, 0.0, h, z, (0.0,) * 6
+    i = (r[1], r[2], r[3], r[4], r[5], r[6], r[7], r[8], r[9])
+    em = _mu_measure(h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7], h[8],
+                     i[0], i[1], i[2], i[3], i[4], i[5], i[6], i[7], i[8])
+    return True, np.log1p(jm1), h, i, em
+
+
+@njit_inline
+def _force(conn, grads, vol, e, f, sl, s, fp, fi, B):
+    """f_a += V (s_lambda b_a + 2 Fp s_mu G_a), b_a = Fp^-T G_a (fp, fi: Fp and its inverse,
+    row-major; s: s_mu, Voigt 3D); B (nen, 6) keeps b_a and s_mu G_a for the tangent."""
     nen, d = grads.shape[1], grads.shape[2]
     V = vol[e]
-    for c in range(sI.shape[0]):
-        S[sI[c], sJ[c]] = sm[c]
-        S[sJ[c], sI[c]] = sm[c]
     for a in range(nen):
-        for i in range(d):
-            s = 0.0
-            for j in range(d):
-                s += Fpinv[j, i] * grads[e, a, j]
-            B[a, i] = s
+        g0 = grads[e, a, 0]
+        g1 = grads[e, a, 1]
+        g2 = grads[e, a, 2] if d == 3 else 0.0
+        b0 = fi[0] * g0 + fi[3] * g1 + fi[6] * g2
+        b1 = fi[1] * g0 + fi[4] * g1 + fi[7] * g2
+        b2 = fi[2] * g0 + fi[5] * g1 + fi[8] * g2
+        q0 = s[0] * g0 + s[3] * g1 + s[5] * g2
+        q1 = s[3] * g0 + s[1] * g1 + s[4] * g2
+        q2 = s[5] * g0 + s[4] * g1 + s[2] * g2
+        B[a, 0], B[a, 1], B[a, 2], B[a, 3], B[a, 4], B[a, 5] = b0, b1, b2, q0, q1, q2
+        base = conn[e, a] * d
+        f[base] += V * (sl * b0 + 2.0 * (fp[0] * q0 + fp[1] * q1 + fp[2] * q2))
+        f[base + 1] += V * (sl * b1 + 2.0 * (fp[3] * q0 + fp[4] * q1 + fp[5] * q2))
+        if d == 3:
+            f[base + 2] += V * (sl * b2 + 2.0 * (fp[6] * q0 + fp[7] * q1 + fp[8] * q2))
+
+
+@njit_inline
+def _tangent(grads, vol, e, sl, kl, km, h, geo, B, emap, data):
+    """K_(ai)(bk) = V [geo (2h d_ik G_a.s_mu G_b - h s_lambda b_ak b_bi) + k_lambda b_ai b_bk
+    + k_mu (d_ik b_a.b_b + b_ak b_bi)] added to data at emap (B from _force; a constrained entry
+    points at the spare last slot of data); geo = 0 keeps the material part only (positive
+    definite: the fallback where the stress terms make the tangent indefinite)."""
+    nen, d = grads.shape[1], grads.shape[2]
+    nloc = nen * d
+    V = vol[e]
+    off = e * nloc * nloc
+    c_bb = V * (km - geo * h * sl)  # on b_ak b_bi
+    c_ab = V * kl  # on b_ai b_bk
+    c_g = V * geo * 2.0 * h
+    c_d = V * km
     for a in range(nen):
-        for i in range(d):
-            s = 0.0
-            for j in range(d):
-                sg = 0.0
-                for k in range(d):
-                    sg += S[j, k] * grads[e, a, k]
-                s += Fp[i, j] * sg
-            fe[a * d + i] = V * (sl * B[a, i] + 2.0 * s)
-    if not want_k:
-        return
-    for a in range(nen):
+        a0, a1, a2 = B[a, 0], B[a, 1], B[a, 2]
+        ga0, ga1 = grads[e, a, 0], grads[e, a, 1]
+        ga2 = grads[e, a, 2] if d == 3 else 0.0
         for b in range(nen):
-            g = 0.0
-            bb = 0.0
-            for j in range(d):
-                sg = 0.0
-                for k in range(d):
-                    sg += S[j, k] * grads[e, b, k]
-                g += grads[e, a, j] * sg
-                bb += B[a, j] * B[b, j]
-            for i in range(d):
-                for k in range(d):
-                    v = kl * B[a, i] * B[b, k] + km * B[a, k] * B[b, i] - h * sl * B[a, k] * B[b, i]
-                    if i == k:
-                        v += 2.0 * h * g + km * bb
-                    Ke[a * d + i, b * d + k] = V * v
+            b0, b1, b2 = B[b, 0], B[b, 1], B[b, 2]
+            diag = c_g * (ga0 * B[b, 3] + ga1 * B[b, 4] + ga2 * B[b, 5]) + c_d * (a0 * b0 + a1 * b1 + a2 * b2)
+            r0 = off + a * d * nloc + b * d
+            if d == 3:
+                r1 = r0 + nloc
+                r2 = r1 + nloc
+                data[emap[r0]] += c_ab * a0 * b0 + c_bb * a0 * b0 + diag
+                data[emap[r0 + 1]] += c_ab * a0 * b1 + c_bb * a1 * b0
+                data[emap[r0 + 2]] += c_ab * a0 * b2 + c_bb * a2 * b0
+                data[emap[r1]] += c_ab * a1 * b0 + c_bb * a0 * b1
+                data[emap[r1 + 1]] += c_ab * a1 * b1 + c_bb * a1 * b1 + diag
+                data[emap[r1 + 2]] += c_ab * a1 * b2 + c_bb * a2 * b1
+                data[emap[r2]] += c_ab * a2 * b0 + c_bb * a0 * b2
+                data[emap[r2 + 1]] += c_ab * a2 * b1 + c_bb * a1 * b2
+                data[emap[r2 + 2]] += c_ab * a2 * b2 + c_bb * a2 * b2 + diag
+            else:
+                r1 = r0 + nloc
+                data[emap[r0]] += c_ab * a0 * b0 + c_bb * a0 * b0 + diag
+                data[emap[r0 + 1]] += c_ab * a0 * b1 + c_bb * a1 * b0
+                data[emap[r1]] += c_ab * a1 * b0 + c_bb * a0 * b1
+                data[emap[r1 + 1]] += c_ab * a1 * b1 + c_bb * a1 * b1 + diag
+
+
+@njit_inline
+def _push_forward(un, conn, grads, e, h, i, mean):
+    """(ok, Fp, Fp^-1), row-major: F_n+1 (end balance) or the midpoint F_m = I + (H_n + H_n+1) / 2
+    (mean balance; ok False where it is inverted)."""
+    if not mean:
+        return True, (1.0 + h[0], h[1], h[2], h[3], 1.0 + h[4], h[5], h[6], h[7], 1.0 + h[8]), i
+    n = _hgrad(un, conn, grads, e)
+    m = (0.5 * (n[0] + h[0]), 0.5 * (n[1] + h[1]), 0.5 * (n[2] + h[2]), 0.5 * (n[3] + h[3]),
+         0.5 * (n[4] + h[4]), 0.5 * (n[5] + h[5]), 0.5 * (n[6] + h[6]), 0.5 * (n[7] + h[7]), 0.5 * (n[8] + h[8]))
+    r = _det_inv(m[0], m[1], m[2], m[3], m[4], m[5], m[6], m[7], m[8])
+    fp = (1.0 + m[0], m[1], m[2], m[3], 1.0 + m[4], m[5], m[6], m[7], 1.0 + m[8])
+    return 1.0 + r[0] > 0.0, fp, (r[1], r[2], r[3], r[4], r[5], r[6], r[7], r[8], r[9])
 
 
 @njit
-def _step_system(conn, grads, vol, sI, sJ, coef, region, slot, un, u1, th, ep, thD, epD, dt, mean, want_k,
-                 emap, data, f):
-    """The step's element forces f (all DOFs, overwritten) and, with want_k, its tangent added to
-    data at emap (the CSR position of each element-matrix entry in the free block, -1 for a
-    constrained row or column).  Returns the first inverted element (det F <= 0 at the step end
-    or, with the mean balance, at its midpoint), or -1."""
+def _pass(what, conn, grads, vol, coef, region, slot, un, u1, th, ep, thD, epD, rth, rep, rth_p, rep_p,
+          dt, w, mean, emap, data, f):
+    """One pass over the elements; returns the first inverted element (det F <= 0) or -1.
+
+    FORCE, TANGENT, MATERIAL: the step's element forces at u1 into f (all DOFs, overwritten)
+      and (TANGENT: the tangent; MATERIAL: its material part) added to data at emap, the CSR
+      position of each element-matrix entry in the free block (len(data) - 1, a spare slot, for
+      a constrained row or column).  The mean balance (mean) pushes forward by the step's midpoint.
+    ADVANCE: the end of a converged step: rates r = (e(C(u1)) - e_n) / dt into rth, rep, the
+      exact update e_D,b += omx_b (e_n - e_D,b) + cr_b r, then e_n <- e(C(u1)) in th, ep.
+    RECORD: f = the force of the instantaneous stress kap (e - e_D) + eta r_hat at u1 (e = th,
+      ep), r_hat = r + w (r - r_prev) (w extrapolates the step's mean rate to its end, as the
+      linear kernels do), pushed forward by F(u1).
+    MEASURE: th = ln J, ep = (I - C^-1) / 2 of u1.
+    """
     ne, nen, d = grads.shape
-    ns = sI.shape[0]
-    nloc = nen * d
+    ns = ep.shape[1]
     nb = slot.shape[1]
-    H = np.empty((d, d))
-    Finv = np.empty((d, d))
-    Hm = np.empty((d, d))
-    Fp = np.empty((d, d))
-    Fpinv = np.empty((d, d))
-    S = np.empty((d, d))
-    B = np.empty((nen, d))
-    em = np.empty(ns)
-    sm = np.empty(ns)
-    fe = np.empty(nloc)
-    Ke = np.empty((nloc, nloc))
+    B = np.empty((nen, 6))
+    s = np.empty(6)
+    cmap = np.array([0, 1, 3]) if ns == 3 else np.arange(6)  # stored component -> 3D Voigt
+    if what <= MATERIAL or what == RECORD:
+        for k in range(f.shape[0]):
+            f[k] = 0.0
     h = 0.5 if mean else 1.0
-    for k in range(f.shape[0]):
-        f[k] = 0.0
+    geo = 1.0 if what == TANGENT else 0.0
     for e in range(ne):
-        J, lnJ = _measures(u1, conn, grads, sI, sJ, e, H, Finv, em)
-        if not J > 0.0:
+        ok, lnJ, H, Fi, em = _kinematics(u1, conn, grads, e)
+        if not ok:
             return e
         r = region[e]
-        rl = (lnJ - th[e]) / dt
+        if what == MEASURE or what == ADVANCE:
+            if what == ADVANCE:
+                rl = (lnJ - th[e]) / dt
+                rth[e] = rl
+                for c in range(ns):
+                    rep[e, c] = (em[cmap[c]] - ep[e, c]) / dt
+                for b in range(nb):
+                    sl_ = slot[r, b]
+                    if sl_ < 0:
+                        continue
+                    cl = coef[r, b, 0]
+                    cm = coef[r, b, 1]
+                    thD[e, sl_] += cl[OMX] * (th[e] - thD[e, sl_]) + cl[CR] * rl
+                    for c in range(ns):
+                        epD[e, sl_, c] += cm[OMX] * (ep[e, c] - epD[e, sl_, c]) + cm[CR] * rep[e, c]
+            th[e] = lnJ
+            for c in range(ns):
+                ep[e, c] = em[cmap[c]]
+            continue
+        # the mode stresses: instantaneous (RECORD) or of the step
         sl = 0.0
         kl = 0.0
         km = 0.0
-        for c in range(ns):
-            sm[c] = 0.0
-        for b in range(nb):
-            s = slot[r, b]
-            cl = coef[r, b, 0]
-            cm = coef[r, b, 1]
-            zl = th[e] - thD[e, s] if s >= 0 else th[e]
-            sl += cl[A1] * zl + cl[A2] * rl
-            kl += cl[A2]
-            km += cm[A2]
-            for c in range(ns):
-                zm = ep[e, c] - epD[e, s, c] if s >= 0 else ep[e, c]
-                sm[c] += cm[A1] * zm + cm[A2] * (em[c] - ep[e, c]) / dt
-        kl /= dt
-        km /= dt
-        if mean:
-            _grad(un, conn, grads, e, Hm)
-            for i in range(d):
-                for j in range(d):
-                    Hm[i, j] = 0.5 * (Hm[i, j] + H[i, j])
-            Jm = 1.0 + _det_minus_one(Hm)
-            if not Jm > 0.0:
-                return e
-            _inverse(Hm, Jm, Fpinv)
-            for i in range(d):
-                for j in range(d):
-                    Fp[i, j] = Hm[i, j] + (1.0 if i == j else 0.0)
+        for c in range(6):
+            s[c] = 0.0
+        if what == RECORD:
+            rl = rth[e] + w * (rth[e] - rth_p[e])
         else:
-            for i in range(d):
-                for j in range(d):
-                    Fp[i, j] = H[i, j] + (1.0 if i == j else 0.0)
-                    Fpinv[i, j] = Finv[i, j]
-        _force_tangent(conn, grads, vol, e, sl, sm, kl, km, h, Fp, Fpinv, sI, sJ, B, S, fe, Ke, want_k)
-        for a in range(nen):
-            base = conn[e, a] * d
-            for i in range(d):
-                f[base + i] += fe[a * d + i]
-        if want_k:
-            off = e * nloc * nloc
-            for p in range(nloc):
-                for q in range(nloc):
-                    pos = emap[off + p * nloc + q]
-                    if pos >= 0:
-                        data[pos] += Ke[p, q]
-    return -1
-
-
-@njit
-def _advance(conn, grads, sI, sJ, coef, region, slot, u1, th, ep, thD, epD, rth, rep, dt):
-    """End of a converged step: rates r = (e(C_n+1) - e_n) / dt into rth, rep, the exact update
-    e_D,b += omx_b (e_n - e_D,b) + cr_b r, then e_n <- e(C_n+1).  Returns the first inverted
-    element or -1."""
-    ne, nen, d = grads.shape
-    ns = sI.shape[0]
-    nb = slot.shape[1]
-    H = np.empty((d, d))
-    Finv = np.empty((d, d))
-    em = np.empty(ns)
-    for e in range(ne):
-        J, lnJ = _measures(u1, conn, grads, sI, sJ, e, H, Finv, em)
-        if not J > 0.0:
-            return e
-        r = region[e]
-        rl = (lnJ - th[e]) / dt
-        rth[e] = rl
-        for c in range(ns):
-            rep[e, c] = (em[c] - ep[e, c]) / dt
+            rl = (lnJ - th[e]) / dt
         for b in range(nb):
-            s = slot[r, b]
-            if s < 0:
-                continue
+            sb = slot[r, b]
             cl = coef[r, b, 0]
             cm = coef[r, b, 1]
-            thD[e, s] += cl[OMX] * (th[e] - thD[e, s]) + cl[CR] * rl
-            for c in range(ns):
-                epD[e, s, c] += cm[OMX] * (ep[e, c] - epD[e, s, c]) + cm[CR] * rep[e, c]
-        th[e] = lnJ
-        for c in range(ns):
-            ep[e, c] = em[c]
-    return -1
-
-
-@njit
-def _inst_force(conn, grads, vol, sI, sJ, coef, region, slot, u, th, ep, thD, epD, rth, rep, rth_p, rep_p, w, f):
-    """f = the force of the instantaneous stress kap (e - e_D) + eta r_hat at the state u (e = th,
-    ep), r_hat = r + w (r - r_prev) (w extrapolates the step's mean rate to its end, as the
-    linear kernels do), pushed forward by F(u).  Returns the first inverted element or -1."""
-    ne, nen, d = grads.shape
-    ns = sI.shape[0]
-    nloc = nen * d
-    nb = slot.shape[1]
-    H = np.empty((d, d))
-    Finv = np.empty((d, d))
-    Fp = np.empty((d, d))
-    S = np.empty((d, d))
-    B = np.empty((nen, d))
-    em = np.empty(ns)
-    sm = np.empty(ns)
-    fe = np.empty(nloc)
-    Ke = np.empty((1, 1))
-    for k in range(f.shape[0]):
-        f[k] = 0.0
-    for e in range(ne):
-        J, lnJ = _measures(u, conn, grads, sI, sJ, e, H, Finv, em)
-        if not J > 0.0:
+            zl = th[e] - thD[e, sb] if sb >= 0 else th[e]
+            if what == RECORD:
+                sl += cl[KAP] * zl + cl[ETA] * rl
+                for c in range(ns):
+                    z = ep[e, c] - epD[e, sb, c] if sb >= 0 else ep[e, c]
+                    s[cmap[c]] += cm[KAP] * z + cm[ETA] * (rep[e, c] + w * (rep[e, c] - rep_p[e, c]))
+            else:
+                sl += cl[A1] * zl + cl[A2] * rl
+                kl += cl[A2]
+                km += cm[A2]
+                for c in range(ns):
+                    z = ep[e, c] - epD[e, sb, c] if sb >= 0 else ep[e, c]
+                    s[cmap[c]] += cm[A1] * z + cm[A2] * (em[cmap[c]] - ep[e, c]) / dt
+        ok, fp, fi = _push_forward(un, conn, grads, e, H, Fi, mean and what != RECORD)
+        if not ok:
             return e
-        r = region[e]
-        rl = rth[e] + w * (rth[e] - rth_p[e])
-        sl = 0.0
-        for c in range(ns):
-            sm[c] = 0.0
-        for b in range(nb):
-            s = slot[r, b]
-            cl = coef[r, b, 0]
-            cm = coef[r, b, 1]
-            zl = th[e] - thD[e, s] if s >= 0 else th[e]
-            sl += cl[KAP] * zl + cl[ETA] * rl
-            for c in range(ns):
-                zm = ep[e, c] - epD[e, s, c] if s >= 0 else ep[e, c]
-                sm[c] += cm[KAP] * zm + cm[ETA] * (rep[e, c] + w * (rep[e, c] - rep_p[e, c]))
-        for i in range(d):
-            for j in range(d):
-                Fp[i, j] = H[i, j] + (1.0 if i == j else 0.0)
-        _force_tangent(conn, grads, vol, e, sl, sm, 0.0, 0.0, 1.0, Fp, Finv, sI, sJ, B, S, fe, Ke, False)
-        for a in range(nen):
-            base = conn[e, a] * d
-            for i in range(d):
-                f[base + i] += fe[a * d + i]
-    return -1
-
-
-@njit
-def _measures_all(conn, grads, sI, sJ, u, th, ep):
-    """th = ln J, ep = (I - C^-1) / 2 per element for the field u; returns the first inverted
-    element or -1."""
-    ne, nen, d = grads.shape
-    H = np.empty((d, d))
-    Finv = np.empty((d, d))
-    em = np.empty(sI.shape[0])
-    for e in range(ne):
-        J, lnJ = _measures(u, conn, grads, sI, sJ, e, H, Finv, em)
-        if not J > 0.0:
-            return e
-        th[e] = lnJ
-        for c in range(sI.shape[0]):
-            ep[e, c] = em[c]
+        _force(conn, grads, vol, e, f, sl, s, fp, fi, B)
+        if what == TANGENT or what == MATERIAL:
+            _tangent(grads, vol, e, sl, kl / dt, km / dt, h, geo, B, emap, data)
     return -1

@@ -25,14 +25,16 @@ import numpy as np
 
 from ..errors import SimulationError
 from ..kernels import finite as kf
-from ..mesh import STRAIN_I, STRAIN_J
 from . import common, sparse
 
 RTOL = 1e-10  # residual, relative to the largest internal (or inertial) nodal force of the run so far
 MAX_ITERATIONS = 25
 REFACTOR_RATIO = 0.1  # modified Newton refactors when |R_k| > REFACTOR_RATIO |R_k-1|
 MAX_HALVINGS = 8
+MAX_BACKTRACKS = 6  # halvings of a Newton update that raised the residual or inverted an element
 MODEL = "neo-Hookean base, Simo branches"
+_NO_EMAP = np.zeros(0, np.int64)
+_NO_DATA = np.zeros(0)
 
 
 @dataclass
@@ -47,6 +49,7 @@ class Stats:
     assembly_time_s: float = 0.0
     solve_time_s: float = 0.0
     halvings: int = 0
+    material_tangents: int = 0  # factorizations of the material part only (indefinite tangent)
     peak_strain: float = 0.0  # largest nominal principal strain magnitude of any element
 
     def as_dict(self, backend: str, newton: str, notes: list) -> dict:
@@ -54,13 +57,13 @@ class Stats:
                     factor_time_s=self.factor_time_s, assembly_time_s=self.assembly_time_s,
                     solve_time_s=self.solve_time_s, newton_iterations=self.iterations, newton_steps=self.steps,
                     iterations_per_step=self.iterations / max(self.steps, 1), max_iterations_per_step=self.max_iterations,
-                    halved_steps=self.halvings, peak_strain=self.peak_strain, large_strain_notes=notes)
+                    halved_steps=self.halvings, material_tangents=self.material_tangents, peak_strain=self.peak_strain, large_strain_notes=notes)
 
 
 def free_block(plan, free_id: int):
     """(FreeSystem, emap): the free-free block of the pattern (sparse.free_system) and, for every
-    element-matrix entry, its position in that block's data (-1 where its row or column is
-    constrained).  Cached with the mesh."""
+    element-matrix entry, its position in that block's data (nnz, one past the block, where its
+    row or column is constrained: the kernel adds those to a spare slot).  Cached with the mesh."""
     fs = sparse.free_system(plan, free_id)
     mesh = plan.mesh
     key = ("finite-emap", plan.bc_key(), free_id)
@@ -75,7 +78,7 @@ def _free_emap(mesh, free: np.ndarray) -> np.ndarray:
     P = sp.csr_matrix((np.arange(1, nnz + 1, dtype=np.float64), indices, indptr), shape=(mesh.n_dof, mesh.n_dof))
     Pf = P[free][:, free].tocsr()
     Pf.sort_indices()
-    inv = np.full(nnz, -1, np.int64)
+    inv = np.full(nnz, len(Pf.data), np.int64)
     inv[Pf.data.astype(np.int64) - 1] = np.arange(len(Pf.data))
     return inv[emap]
 
@@ -118,7 +121,6 @@ class _Run:
     def __init__(self, plan, material, mass, backend: str, newton: str):
         m = plan.mesh
         self.plan, self.material, self.mesh = plan, material, m
-        self.sI, self.sJ = STRAIN_I[m.dim], STRAIN_J[m.dim]
         self.region = np.ascontiguousarray(plan.elem_region, np.int64)
         self.slot = material.slots(plan.effects)[0]
         st = common.state(plan, material)
@@ -159,27 +161,24 @@ class _Run:
         cons = np.ones(m.n_dof, bool)
         cons[free] = False
         u1[cons] = u[cons] + dt * vc[cons]
-        data = np.zeros(len(fs.indices))
+        data = np.zeros(len(fs.indices) + 1)  # the last: a spare slot for constrained entries
         mdt2 = None if self.mass is None else self.mass[free] / dt**2
         key = (seg.free_id, dt)
         fac = self.factors.get(key)
         r_prev = np.inf
         du = np.zeros(len(free))
         res = np.zeros(len(free))
+        backtracks = 0
         for it in range(1, MAX_ITERATIONS + 1):
-            want_k = fac is None or self.newton == "full"
-            t0 = time.perf_counter()
-            if want_k:
-                data[:] = 0.0
-            bad = kf._step_system(m.conn, m.grads, m.vol, self.sI, self.sJ, coef, self.region, self.slot, u, u1,
-                                  self.th, self.ep, self.thD, self.epD, dt, mean, want_k, emap, data, self.f)
-            self.stats.assembly_time_s += time.perf_counter() - t0
-            if bad >= 0 or not np.all(np.isfinite(self.f)):
-                if it == 1:
+            tangent = 1 if (fac is None or self.newton == "full") else 0
+            bad = self._assemble(coef, u1, dt, mean, tangent, emap, data)
+            if bad:
+                if it == 1 or backtracks >= MAX_BACKTRACKS:
                     return None
-                # the Newton update overshot into an inverted element: go back halfway
+                # the update overshot into an inverted element: go back halfway
                 u1[free] -= 0.5 * du
                 du *= 0.5
+                backtracks += 1
                 continue
             res[:] = self.f[free]
             scale = np.max(np.abs(self.f))
@@ -196,32 +195,63 @@ class _Run:
                 return it
             if it == MAX_ITERATIONS:
                 return None
-            if not want_k and rn > REFACTOR_RATIO * r_prev:
+            if rn > r_prev and backtracks < MAX_BACKTRACKS:
+                u1[free] -= 0.5 * du
+                du *= 0.5
+                backtracks += 1
+                continue
+            backtracks = 0
+            if tangent == 0 and rn > REFACTOR_RATIO * r_prev:
                 # the kept factor no longer converges: refactor at this iterate
-                data[:] = 0.0
-                kf._step_system(m.conn, m.grads, m.vol, self.sI, self.sJ, coef, self.region, self.slot, u, u1,
-                                self.th, self.ep, self.thD, self.epD, dt, mean, True, emap, data, self.f)
-                want_k = True
-            if want_k:
-                if mdt2 is not None:
-                    data[fs.diag] += mdt2
-                t0 = time.perf_counter()
-                old = self.factors.pop(key, None)
-                if old is not None:
-                    old.close()
-                try:
-                    fac = _Factor(fs, self.backend, data, f"large strain at t = {seg.t0 + tau:g} s")
-                except SimulationError:
+                tangent = 1
+                self._assemble(coef, u1, dt, mean, tangent, emap, data)
+            if tangent:
+                fac = self._factor(fs, key, data, mdt2, seg.t0 + tau, (coef, u1, dt, mean, emap))
+                if fac is None:
                     return None
-                self.factors[key] = fac
-                self.stats.factorizations += 1
-                self.stats.factor_time_s += time.perf_counter() - t0
             r_prev = rn
             t0 = time.perf_counter()
             fac.solve(-res, du)
             self.stats.solve_time_s += time.perf_counter() - t0
             u1[free] += du
         return None  # pragma: no cover
+
+    def _assemble(self, coef, u1, dt, mean, tangent, emap, data) -> bool:
+        """Forces (self.f) and, with tangent > 0, the tangent (data) at u1; True where an element
+        inverts or a value is not finite."""
+        t0 = time.perf_counter()
+        if tangent:
+            data[:] = 0.0
+        what = (kf.FORCE, kf.TANGENT, kf.MATERIAL)[tangent]
+        bad = self._pass(what, coef, u1, dt, 0.0, mean, emap, data)
+        self.stats.assembly_time_s += time.perf_counter() - t0
+        return bad >= 0 or not np.all(np.isfinite(self.f))
+
+    def _factor(self, fs, key, data, mdt2, t: float, again):
+        """Factor the assembled tangent (plus M / dt^2); where it is not positive definite (the
+        compressive stress terms of a state far from equilibrium, as in the first step of a
+        release), its material part instead.  None when neither factors."""
+        t0 = time.perf_counter()
+        old = self.factors.pop(key, None)
+        if old is not None:
+            old.close()
+        fac = None
+        for tangent in (1, 2):
+            if tangent == 2:
+                self._assemble(*again[:4], 2, again[4], data)
+            if mdt2 is not None:
+                data[fs.diag] += mdt2
+            try:
+                fac = _Factor(fs, self.backend, data[:-1], f"large strain at t = {t:g} s")
+                break
+            except SimulationError:
+                continue
+        self.stats.factor_time_s += time.perf_counter() - t0
+        if fac is not None:
+            self.factors[key] = fac
+            self.stats.factorizations += 1
+            self.stats.material_tangents += tangent == 2
+        return fac
 
     def _constrained_velocity(self, seg, dt: float, tau: float) -> np.ndarray:
         """End-of-step velocity of the constrained DOFs (kernels.passes._constrained_velocity)."""
@@ -234,12 +264,10 @@ class _Run:
         return (self.v + dt * (2.0 * omega * seg.vc + omega**2 * (g - self.u))) / den
 
     def _accept(self, u1: np.ndarray, dt: float) -> None:
-        m = self.mesh
         np.copyto(self.rth_p, self.rth)
         np.copyto(self.rep_p, self.rep)
         # coef of the step is needed for the update: kept by the caller in self._coef
-        bad = kf._advance(m.conn, m.grads, self.sI, self.sJ, self._coef, self.region, self.slot, u1, self.th, self.ep,
-                          self.thD, self.epD, self.rth, self.rep, dt)
+        bad = self._pass(kf.ADVANCE, self._coef, u1, dt, 0.0, False)
         if bad >= 0:  # pragma: no cover (the step's own assembly saw every element upright)
             raise SimulationError(f"large strain: element {bad} inverted")
         self.v[:] = (u1 - self.u) / dt
@@ -273,10 +301,14 @@ class _Run:
         return last
 
     def record(self, seg_coef, w: float) -> np.ndarray:
-        m = self.mesh
-        kf._inst_force(m.conn, m.grads, m.vol, self.sI, self.sJ, seg_coef, self.region, self.slot, self.u, self.th,
-                       self.ep, self.thD, self.epD, self.rth, self.rep, self.rth_p, self.rep_p, w, self.f)
+        self._pass(kf.RECORD, seg_coef, self.u, 1.0, w, False)
         return self.f
+
+    def _pass(self, what, coef, u1, dt, w, mean, emap=None, data=None) -> int:
+        m = self.mesh
+        return kf._pass(what, m.conn, m.grads, m.vol, coef, self.region, self.slot, self.u, u1,
+                        self.th, self.ep, self.thD, self.epD, self.rth, self.rep, self.rth_p, self.rep_p, dt, w, mean,
+                        _NO_EMAP if emap is None else emap, _NO_DATA if data is None else data, self.f)
 
     def close(self):
         for f in self.factors.values():

@@ -1,0 +1,86 @@
+"""The large-strain solver (solvers/large_strain.py) against the 0-D stress-stretch ODE of the same
+model (tests/finite_ode.py), against the linear path at small strain, and its Newton record."""
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+import rheobatch as rb
+from rheobatch import runner
+from rheobatch.plan import prepare
+from rheobatch.solvers import large_strain as ls
+
+from . import finite_ode
+from .conftest import small_scene
+
+KINDS = {
+    "spring": [("spring", dict(E=300.0), 0.35)],
+    "dashpot": [("dashpot", dict(c=200.0), 0.35)],
+    "voigt": [("voigt", dict(E=300.0, c=600.0), 0.35)],
+    "maxwell": [("maxwell", dict(E=300.0, c=500.0), 0.35)],
+    "three-element": [("three-element", dict(E=300.0, c1=200.0, c2=500.0), 0.35)],
+    "parallel": [("spring", dict(E=100.0), 0.3), ("three-element", dict(E=300.0, c1=600.0, c2=500.0), 0.4)],
+}
+PHASES = (8.0, 6.0, 6.0)
+
+
+def homogeneous_plan(branches, strain, n_steps, dim=3, nodes=3, phases=PHASES):
+    """A box between frictionless plates (support and plate free laterally, one corner pinned,
+    one more node against rotation): its deformation under the push is homogeneous."""
+    h = 0.02
+    table = [dict(kind=k, poisson=nu, **p) for k, p, nu in branches]
+    sc = rb.from_dict({
+        "mesh": {"dim": dim, "nodes": [nodes] * dim, "spacing": [h] * dim},
+        "boundary": {"plate_lateral": "free"},
+        "material": {"branches": table, "density": 1000.0},
+        "protocol": {"depth": strain * h * (nodes - 1), "t_push": phases[0], "t_keep": phases[1],
+                     "t_release": phases[2]},
+        "effects": {"inertia": False, "release": phases[2] > 0},
+        "integrator": {"method": "quasi-static", "solver": "sparse", "dt": phases[0] / n_steps},
+        "output": {"dt": phases[0] / n_steps},
+    })
+    plan = prepare(sc)
+    m = sc.mesh
+    d = m.dim
+    b = sc.boundary
+    mask = np.zeros((m.n_nodes, d), bool)
+    mask[b.support, b.axis] = True
+    origin = int(np.argmin(np.linalg.norm(m.coords, axis=1)))
+    lateral = [a for a in range(d) if a != b.axis]
+    mask[origin, lateral] = True
+    if d == 3:
+        # the support node farthest along x on the line y = z = 0 holds z (no spin about y)
+        line = b.support[(np.abs(m.coords[b.support, 2]) < 1e-12)]
+        far = int(line[np.argmax(m.coords[line, 0])])
+        mask[far, 2] = True
+    held = mask.copy()
+    held[b.plate, b.axis] = True
+    free_sets = (np.flatnonzero(~held.ravel()), np.flatnonzero(~mask.ravel()))
+    segs = tuple(replace(s, free=free_sets[s.free_id]) for s in plan.base)
+    # a mesh of its own: the free-system caches are keyed by the scene's boundary
+    sc2 = replace(sc, mesh=m.with_sets())
+    return replace(plan, scene=sc2, free_sets=free_sets, base=segs, cache={})
+
+
+def total_plate_stress(plan, f):
+    """Nominal stress on the support [Pa], from the recorded support forces (signed like P_yy)."""
+    m = plan.mesh
+    area = m.extent(0) * (m.extent(2) if m.dim == 3 else m.thickness)
+    return f.reshape(len(f), -1, m.dim)[:, :, plan.scene.boundary.axis].sum(axis=1) / area
+
+
+@pytest.mark.parametrize("kind", list(KINDS))
+@pytest.mark.parametrize("strain", [0.1, 0.3, 0.5])
+def test_homogeneous_block_is_the_discrete_0d_step(kind, strain):
+    """On a homogeneous deformation the FE step is the 0-D step: every element carries the same
+    stretch, so the support stress equals the scheme written out for one material point (to
+    round-off of the Newton tolerance), at 10, 30 and 50 % compression."""
+    n = 8  # steps of 1 s: 8 push, 6 keep, 6 release
+    plan = homogeneous_plan(KINDS[kind], strain, n)
+    t, f, u, stats = ls.run(plan)
+    bal = rb.solvers.common.balance(plan, plan.scene.material)
+    td, P = finite_ode.discrete_history(KINDS[kind], strain, PHASES, PHASES[0] / n, bal)
+    np.testing.assert_allclose(t, td, rtol=0, atol=1e-12)
+    got = -total_plate_stress(plan, f)  # the support's reaction is minus the body's stress on it
+    assert np.max(np.abs(got - P)) < 1e-9 * np.max(np.abs(P)), (kind, strain)
+    assert stats["halved_steps"] == 0
