@@ -24,7 +24,7 @@ KINDS = {
 PHASES = (8.0, 6.0, 6.0)
 
 
-def homogeneous_plan(branches, strain, n_steps, dim=3, nodes=3, phases=PHASES):
+def homogeneous_plan(branches, strain, n_steps, dim=3, nodes=3, phases=PHASES, record_every=1):
     """A box between frictionless plates (support and plate free laterally, one corner pinned,
     one more node against rotation): its deformation under the push is homogeneous."""
     h = 0.02
@@ -37,7 +37,7 @@ def homogeneous_plan(branches, strain, n_steps, dim=3, nodes=3, phases=PHASES):
                      "t_release": phases[2]},
         "effects": {"inertia": False, "release": phases[2] > 0},
         "integrator": {"method": "quasi-static", "solver": "sparse", "dt": phases[0] / n_steps},
-        "output": {"dt": phases[0] / n_steps},
+        "output": {"dt": record_every * phases[0] / n_steps},
     })
     plan = prepare(sc)
     m = sc.mesh
@@ -84,3 +84,61 @@ def test_homogeneous_block_is_the_discrete_0d_step(kind, strain):
     got = -total_plate_stress(plan, f)  # the support's reaction is minus the body's stress on it
     assert np.max(np.abs(got - P)) < 1e-9 * np.max(np.abs(P)), (kind, strain)
     assert stats["halved_steps"] == 0
+
+
+@pytest.mark.parametrize("dim", [2])
+@pytest.mark.parametrize("kind", ["spring", "three-element"])
+def test_homogeneous_plane_strain_block_is_the_discrete_0d_step(kind, dim):
+    n = 8
+    plan = homogeneous_plan(KINDS[kind], 0.3, n, dim=dim)
+    t, f, u, stats = ls.run(plan)
+    bal = rb.solvers.common.balance(plan, plan.scene.material)
+    _, P = finite_ode.discrete_history(KINDS[kind], 0.3, PHASES, PHASES[0] / n, bal, dim=dim)
+    got = -total_plate_stress(plan, f)
+    assert np.max(np.abs(got - P)) < 1e-9 * np.max(np.abs(P))
+
+
+def test_elastic_base_matches_the_ode_at_any_step():
+    """The spring's stress depends on the stretch alone, so any step gives the ODE's answer."""
+    plan = homogeneous_plan(KINDS["spring"], 0.5, 4)
+    t, f, u, stats = ls.run(plan)
+    P, _, _ = finite_ode.history(KINDS["spring"], 0.5, *PHASES, t)
+    got = -total_plate_stress(plan, f)
+    assert np.max(np.abs(got[1:] - P[1:])) < 1e-9 * np.max(np.abs(P))  # the Newton tolerance
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", list(KINDS))
+@pytest.mark.parametrize("strain", [0.1, 0.3, 0.5])
+def test_homogeneous_block_matches_the_ode(kind, strain):
+    """Issue 23: the FE force history equals the 0-D stress-stretch ODE (Radau, rtol 1e-12) to
+    1e-6 of the peak at 10, 30 and 50 % compression, for the elastic base, every branch kind and
+    a two-branch body (push 8 s, keep 6 s, release 6 s).  Steps of 2.5 ms, recorded every fourth
+    step: the scheme is second order except at the first step of a phase, where the recorded
+    rate cannot be extrapolated across the phase start (as in the linear path)."""
+    plan = homogeneous_plan(KINDS[kind], strain, 3200, nodes=2, record_every=4)
+    t, f, u, stats = ls.run(plan, store_u=False)
+    P, _, _ = finite_ode.history(KINDS[kind], strain, *PHASES, t)
+    got = -total_plate_stress(plan, f)
+    err = np.max(np.abs(got[1:] - P[1:])) / np.max(np.abs(P))
+    assert err < 1e-6, err
+
+
+@pytest.mark.parametrize("inertia", [False, True])
+def test_small_strain_limit_is_the_linear_run(inertia):
+    """Issue 23: a push of 1e-4 of the height gives the linear run's support forces (every node,
+    push, keep and release) to a relative 1.4e-4, and the difference is proportional to the
+    strain (slope 1 in log-log between pushes of 1e-5 and 1e-4): what is left is the geometric
+    nonlinearity of the strain, not the scheme, which at small strain is the linear one."""
+    diffs = []
+    for push in (1e-5, 1e-4):
+        sc = small_scene(effects={"inertia": inertia}, protocol={"depth": push * 0.04},
+                         integrator={"solver": "sparse", "dt": 0.5, "method": "semi-implicit" if inertia else
+                                     "quasi-static"})
+        plan = prepare(sc)
+        t, f, u, stats = ls.run(plan)
+        lin = runner.run(plan).forces[0].reshape(len(t), -1)
+        diffs.append(np.max(np.abs(f - lin)) / np.max(np.abs(lin)))
+    slope = np.log(diffs[1] / diffs[0]) / np.log(10.0)
+    assert abs(slope - 1) < 0.01, (slope, diffs)
+    assert 1e-4 < diffs[1] < 1.4e-4

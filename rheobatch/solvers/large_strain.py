@@ -29,7 +29,7 @@ from . import common, sparse
 
 RTOL = 1e-10  # residual, relative to the largest internal (or inertial) nodal force of the run so far
 MAX_ITERATIONS = 25
-REFACTOR_RATIO = 0.1  # modified Newton refactors when |R_k| > REFACTOR_RATIO |R_k-1|
+REFACTOR_RATIO = 0.5  # modified Newton refactors at least when |R_k| > REFACTOR_RATIO |R_k-1|
 MAX_HALVINGS = 8
 MAX_BACKTRACKS = 6  # halvings of a Newton update that raised the residual or inverted an element
 MODEL = "neo-Hookean base, Simo branches"
@@ -137,6 +137,12 @@ class _Run:
         self.notes: list = []
         self.coef_cache: dict = {}
         self.force_scale = 1e-300
+        self.blocks: dict = {}
+        self.prev = None  # (phase, dt) of the last step
+        self.v_prev = np.zeros(m.n_dof)
+        self.rho_last: dict = {}
+        self.t_iter = 0.0  # seconds per kept-factor iteration, and per refactorization (running)
+        self.t_factor = 0.0
 
     # ------------------------------------------------------------ one step
     def coefficients(self, dt: float, seg_coef: np.ndarray, seg_dt: float, bal: str) -> np.ndarray:
@@ -149,28 +155,38 @@ class _Run:
                                                               bal)[0]
         return self.coef_cache[key]
 
-    def step(self, seg, coef, dt: float, tau: float, mean: bool) -> int | None:
+    def block(self, free_id: int):
+        """(FreeSystem, emap, constrained mask, tangent buffer) of a free set, kept for the run."""
+        if free_id not in self.blocks:
+            fs, emap = free_block(self.plan, free_id)
+            cons = np.ones(self.mesh.n_dof, bool)
+            cons[fs.free] = False
+            # the last entry: a spare slot for the entries of constrained rows and columns
+            self.blocks[free_id] = (fs, emap, cons, np.zeros(len(fs.indices) + 1))
+        return self.blocks[free_id]
+
+    def step(self, seg, coef, dt: float, tau: float, mean: bool, smooth: bool) -> int | None:
         """Advance u, v and the state by one step of dt ending tau after the segment start.
-        Returns the iterations, or None when the step failed (state untouched)."""
-        fs, emap = free_block(self.plan, seg.free_id)
+        smooth: the previous step had this length in this phase, so the predictor extrapolates
+        the velocity (2 v - v_prev) instead of keeping it.  Returns the iterations, or None
+        when the step failed (state untouched)."""
+        fs, emap, cons, data = self.block(seg.free_id)
         free = fs.free
-        m = self.mesh
         u, v = self.u, self.v
-        u1 = u + dt * v
+        u1 = u + dt * (2.0 * v - self.v_prev) if smooth else u + dt * v
         vc = self._constrained_velocity(seg, dt, tau)
-        cons = np.ones(m.n_dof, bool)
-        cons[free] = False
         u1[cons] = u[cons] + dt * vc[cons]
-        data = np.zeros(len(fs.indices) + 1)  # the last: a spare slot for constrained entries
         mdt2 = None if self.mass is None else self.mass[free] / dt**2
         key = (seg.free_id, dt)
         fac = self.factors.get(key)
         r_prev = np.inf
+        rho = self.rho_last.get(key, 0.0)  # the kept factor's last contraction
         du = np.zeros(len(free))
         res = np.zeros(len(free))
         backtracks = 0
         for it in range(1, MAX_ITERATIONS + 1):
             tangent = 1 if (fac is None or self.newton == "full") else 0
+            t0 = time.perf_counter()
             bad = self._assemble(coef, u1, dt, mean, tangent, emap, data)
             if bad:
                 if it == 1 or backtracks >= MAX_BACKTRACKS:
@@ -187,11 +203,15 @@ class _Run:
                 res += inert
                 scale = max(scale, np.max(np.abs(inert)))
             rn = np.max(np.abs(res)) if len(res) else 0.0
+            if not np.isfinite(rn):
+                return None
             # relative to the largest force of the run so far: in a release the net nodal
             # forces fall to round-off of element forces that do not
             self.force_scale = max(self.force_scale, scale)
-            if rn <= RTOL * self.force_scale or rn == 0.0:
+            target = RTOL * self.force_scale
+            if rn <= target:
                 self._accept(u1, dt)
+                self.rho_last[key] = rho
                 return it
             if it == MAX_ITERATIONS:
                 return None
@@ -201,20 +221,34 @@ class _Run:
                 backtracks += 1
                 continue
             backtracks = 0
-            if tangent == 0 and rn > REFACTOR_RATIO * r_prev:
-                # the kept factor no longer converges: refactor at this iterate
+            if np.isfinite(r_prev):
+                rho = rn / r_prev
+            if tangent == 0 and self._refactor_pays(rn, target, rho):
                 tangent = 1
                 self._assemble(coef, u1, dt, mean, tangent, emap, data)
             if tangent:
                 fac = self._factor(fs, key, data, mdt2, seg.t0 + tau, (coef, u1, dt, mean, emap))
                 if fac is None:
                     return None
+                rho = 0.0
             r_prev = rn
-            t0 = time.perf_counter()
+            t1 = time.perf_counter()
             fac.solve(-res, du)
-            self.stats.solve_time_s += time.perf_counter() - t0
+            self.stats.solve_time_s += time.perf_counter() - t1
             u1[free] += du
+            if tangent == 0:
+                self.t_iter = 0.8 * self.t_iter + 0.2 * (time.perf_counter() - t0)
         return None  # pragma: no cover
+
+    def _refactor_pays(self, rn: float, target: float, rho: float) -> bool:
+        """Modified Newton: refactor when the iterations the kept factor still needs at its
+        contraction rho cost more than a new factor and two iterations (both timed in this run)."""
+        if rho >= REFACTOR_RATIO:
+            return True
+        if rho <= 0.0:
+            return False
+        left = np.log(rn / target) / -np.log(rho)
+        return left * self.t_iter > self.t_factor + 2.0 * self.t_iter
 
     def _assemble(self, coef, u1, dt, mean, tangent, emap, data) -> bool:
         """Forces (self.f) and, with tangent > 0, the tangent (data) at u1; True where an element
@@ -225,7 +259,7 @@ class _Run:
         what = (kf.FORCE, kf.TANGENT, kf.MATERIAL)[tangent]
         bad = self._pass(what, coef, u1, dt, 0.0, mean, emap, data)
         self.stats.assembly_time_s += time.perf_counter() - t0
-        return bad >= 0 or not np.all(np.isfinite(self.f))
+        return bad >= 0
 
     def _factor(self, fs, key, data, mdt2, t: float, again):
         """Factor the assembled tangent (plus M / dt^2); where it is not positive definite (the
@@ -246,7 +280,9 @@ class _Run:
                 break
             except SimulationError:
                 continue
-        self.stats.factor_time_s += time.perf_counter() - t0
+        took = time.perf_counter() - t0
+        self.stats.factor_time_s += took
+        self.t_factor = took if self.t_factor == 0.0 else 0.8 * self.t_factor + 0.2 * took
         if fac is not None:
             self.factors[key] = fac
             self.stats.factorizations += 1
@@ -270,6 +306,7 @@ class _Run:
         bad = self._pass(kf.ADVANCE, self._coef, u1, dt, 0.0, False)
         if bad >= 0:  # pragma: no cover (the step's own assembly saw every element upright)
             raise SimulationError(f"large strain: element {bad} inverted")
+        np.copyto(self.v_prev, self.v)
         self.v[:] = (u1 - self.u) / dt
         self.u[:] = u1
 
@@ -280,10 +317,12 @@ class _Run:
         t_start = n * seg.dt
         pieces = [(t_start, seg.dt, 0)]
         last = seg.dt
+        if n == 0 and not seg.cont:
+            self.prev = None  # a phase start: the velocity jumps
         while pieces:
             t0, dt, depth = pieces.pop(0)
             self._coef = self.coefficients(dt, seg_coef, seg.dt, bal)
-            it = self.step(seg, self._coef, dt, t0 + dt, mean)
+            it = self.step(seg, self._coef, dt, t0 + dt, mean, self.prev == (seg.name, dt))
             if it is None:
                 if depth >= MAX_HALVINGS:
                     raise SimulationError(f"large strain: Newton iterations did not converge at t = "
@@ -294,6 +333,7 @@ class _Run:
                                       "(Newton did not converge)")
                 pieces[:0] = [(t0, dt / 2, depth + 1), (t0 + dt / 2, dt / 2, depth + 1)]
                 continue
+            self.prev = (seg.name, dt)
             self.stats.iterations += it
             self.stats.steps += 1
             self.stats.max_iterations = max(self.stats.max_iterations, it)
