@@ -42,8 +42,21 @@ except ImportError:  # pragma: no cover
     pass
 
 
+# an error line quotes what the user gave; a quoted value longer than this is cut (a 20 MB
+# node-set name must not become a 20 MB line), and no line is longer than MAX_LINE
+QUOTED_CHARS = 80
+MAX_LINE = 2000
+
+
 def _one_line(text: str) -> str:
-    return " ".join(str(text).split())
+    import re
+    line = " ".join(str(text).split())
+    if len(line) <= QUOTED_CHARS:
+        return line
+    quoted = re.compile("'[^']{%d,}'|\"[^\"]{%d,}\"" % (QUOTED_CHARS, QUOTED_CHARS))
+    line = quoted.sub(lambda m: f"{m.group(0)[:QUOTED_CHARS - 4]}...{m.group(0)[0]} "
+                                f"({len(m.group(0)) - 2:,} characters)", line)
+    return line if len(line) <= MAX_LINE else line[:MAX_LINE - 3] + "..."
 
 
 def main(argv=None) -> int:
@@ -74,22 +87,16 @@ def _main(argv) -> int:
             click.echo(e.ctx.get_help())
             return 0
         click.echo(f"Error: {_one_line(e.format_message())}", err=True)
-        return 2
-    except InputError as e:
-        click.echo(f"Error: {_one_line(e)}", err=True)
-        return 2
-    except EstimateError as e:
+        return InputError.exit_code
+    except (InputError, EstimateError, SimulationError) as e:  # each class carries its exit code (errors.py)
         click.echo(f"Error: {_one_line(e)}", err=True)
         return e.exit_code
-    except SimulationError as e:
-        click.echo(f"Error: {_one_line(e)}", err=True)
-        return 1
     except Interrupted as e:
         click.echo(f"Error: interrupted: {_one_line(e.message)}", err=True)
-        return 130
+        return e.exit_code
     except KeyboardInterrupt:
         click.echo("Error: interrupted", err=True)
-        return 130
+        return Interrupted.exit_code
     except BrokenPipeError:  # `rheobatch identify DIR | head`: the reader left; say nothing, as cat does
         import os
         devnull = os.open(os.devnull, os.O_WRONLY)
@@ -98,11 +105,11 @@ def _main(argv) -> int:
     except OSError as e:  # a place that changed under the run (permissions, disk full)
         where = e.filename or "output"
         click.echo(f"Error: {where}: {_one_line(e.strerror or e)}", err=True)
-        return 2
+        return InputError.exit_code
     except MemoryError:
         click.echo("Error: memory: the run needs more memory than this machine has; use a smaller mesh or grid",
                    err=True)
-        return 1
+        return SimulationError.exit_code
     return 0
 
 

@@ -19,8 +19,12 @@ from ..errors import SimulationError
 from ..kernels import explicit as ke
 from ..kernels import implicit as ki
 from ..models import Material
+from ..models.exact import ETA, KAP
 from . import common
+from .base import SetOutput, SetStats
 
+NAME = "explicit"
+LABEL = "element kernels (symplectic Euler)"
 SAFETY = 0.9
 
 
@@ -33,8 +37,8 @@ def _lam_max(A, minv_sqrt):
 
 
 def element_weights(plan, material: Material, which: int) -> tuple[np.ndarray, np.ndarray]:
-    """Per-element (lambda, mu) weights of the summed instantaneous stiffness (which = 4: kap)
-    or damping (which = 5: eta) over branches."""
+    """Per-element (lambda, mu) weights of the summed instantaneous stiffness (which = KAP)
+    or damping (which = ETA) over branches."""
     c = material.coefficients(plan.effects, [1.0])[0]  # (n_region, n_branch, 2, N_COEF)
     per_region = c[..., which].sum(axis=1)  # (n_region, 2)
     r = plan.elem_region
@@ -46,11 +50,11 @@ def critical_step(plan, material: Material, mass_scaling: float | None = None) -
     ms = plan.scene.integrator.mass_scaling if mass_scaling is None else mass_scaling
     mass = common.lumped_mass(plan, material, ms)
     m = plan.mesh
-    Kk = m.assemble(*element_weights(plan, material, 4))
-    we = element_weights(plan, material, 5)
+    Kk = m.assemble(*element_weights(plan, material, KAP))
+    we = element_weights(plan, material, ETA)
     Ke = m.assemble(*we)
     out = math.inf
-    for f in plan.free_sets[:2 if plan.scene.effects.release else 1]:
+    for f in plan.free_sets[:2 if plan.effects.release else 1]:
         s = 1.0 / np.sqrt(mass[f])
         w2 = _lam_max(Kk[f][:, f], s)
         cc = _lam_max(Ke[f][:, f], s) if np.any(we[0] > 0) or np.any(we[1] > 0) else 0.0
@@ -58,14 +62,18 @@ def critical_step(plan, material: Material, mass_scaling: float | None = None) -
     return out
 
 
-def run_set(plan0, material: Material, rows: np.ndarray, dt_crit: float | None = None):
-    """(forces, displacements, steps, phase steps, extra) of one material."""
-    from ..plan import prepare
-    it = plan0.scene.integrator
-    dtc = critical_step(plan0, material) if dt_crit is None else dt_crit
-    dt = min(plan0.dt_requested, SAFETY * dtc)
-    plan = prepare(plan0.scene, "explicit", dt)
-    segs = plan.base
+def applies(plan, materials) -> str | None:
+    """Any body (prepare refuses explicit without inertia)."""
+    return None
+
+
+def run_set(plan, material: Material, out: SetOutput, dt_crit: float | None = None) -> SetStats:
+    """One material (see solvers.base); dt_crit [s] overrides the computed critical step."""
+    from ..steps import base_segments
+    it = plan.scene.integrator
+    dtc = critical_step(plan, material) if dt_crit is None else dt_crit
+    dt = min(plan.dt_requested, SAFETY * dtc)
+    segs = base_segments(plan.phases, plan.free_sets, dt, plan.scene.output.dt)[0]
     steps = sum(s.n_steps for s in segs)
     if steps > it.max_steps:
         raise SimulationError(
@@ -75,12 +83,11 @@ def run_set(plan0, material: Material, rows: np.ndarray, dt_crit: float | None =
     mdl = common.model(plan, material, segs, "mean")
     mass = common.lumped_mass(plan, material, it.mass_scaling)
     st = common.state(plan, material)
-    nt = len(plan.times)
-    rec = common.Record(plan.record_dofs, np.zeros(nt), np.zeros((nt, len(plan.record_dofs))),
-                        np.zeros((int(rows.max()) + 1, m.n_dof)), rows)
+    rec = common.Record(plan.record_dofs, np.zeros(len(plan.times)), out.forces, out.disp, out.rows)
     w = ki.work(m.n_elem, m.n_dof, m.dim, max(len(f) for f in plan.free_sets))
     rc = ke._run(common.geometry(m), mdl, common.steps_arrays(plan, segs), mass, st, rec, w)
     if rc < 0:
         raise SimulationError(f"explicit: non-finite state at step {-rc} (dt {dt:.3g} s, critical {dtc:.3g} s)")
     common.check_times(plan, rec.t_out)
-    return rec.f_out, rec.u_out, steps, [s.dt for s in segs], dict(dt_crit=dtc, mass_scaling=it.mass_scaling)
+    return SetStats(steps=steps, dt=[s.dt for s in segs], label=LABEL,
+                    extra=dict(dt_crit=dtc, mass_scaling=it.mass_scaling))

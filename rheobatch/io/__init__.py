@@ -1,0 +1,79 @@
+"""Parquet/JSON outputs, safe replacement of earlier outputs, and readers for simulated or measured data.
+
+  outputs   signatures and markers, output checks, atomic writes and swaps
+  tables    the simulate tables: column builders, pyarrow tables, the simulate folder
+  measured  readers of simulated or measured data for identify and fit
+
+Simulate output folder (SI units; 2D runs write the same columns with z = uz = fz = 0):
+  forces.parquet         t [s], node, fx, fy, fz [N]   support reaction on the body at each
+                         bottom node (fy > 0 when the body presses down on the support)
+  nodes.parquet          node, x, y, z [m] initial coordinates; ux, uy, uz [m] at the end
+  displacements.parquet  t [s], node, ux, uy, uz [m]
+  run.json               resolved scene, effects simulated, integrator, dt, steps, wall time, versions
+
+What rheobatch wrote carries a signature {"rheobatch": {"kind": ..., "version": ...}}: in
+run.json (a simulation), spec.json (a sweep or accuracy study), rheobatch.json (a report or
+a VTU export) or the key-value metadata of a single Parquet file (identify --out).
+--overwrite replaces only such a target, and only when it holds nothing rheobatch did not
+write; an empty folder or file may be replaced too.  New outputs are written beside the
+target and swapped in when complete, with the user's umask.
+"""
+from __future__ import annotations
+
+from .measured import (  # noqa: F401
+    Observations,
+    _check_fit_forces,
+    _find,
+    _integer_ids,
+    _refuse_load_cell,
+    _table_columns,
+    forces_matrix,
+    node_table,
+    normal_column,
+    read_fit_data,
+    read_observations,
+    read_scene_of,
+    read_table,
+    to_index,
+)
+from .outputs import (  # noqa: F401
+    FOLDER_KINDS,
+    MARKER_FILES,
+    NESTED,
+    SIGNATURE,
+    _check_replaceable_dir,
+    _foreign_entry,
+    _temp_file,
+    _token,
+    _version,
+    _writable_ancestor,
+    atomic_dir,
+    check_out_dir,
+    check_out_file,
+    folder_kind,
+    is_cwd_or_parent,
+    make_dir,
+    parquet_signature,
+    remove_empty,
+    resolve_out,
+    signature,
+    swap_in,
+    versions,
+    write_json_atomic,
+    write_marker,
+    write_parquet_atomic,
+)
+from .tables import (  # noqa: F401
+    DISP_COLUMNS,
+    FORCE_COLUMNS,
+    NODE_COLUMNS,
+    arrow_table,
+    column_units,
+    displacements_columns,
+    displacements_frame,
+    forces_columns,
+    forces_frame,
+    nodes_columns,
+    nodes_frame,
+    write_simulation,
+)
