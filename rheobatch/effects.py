@@ -14,6 +14,7 @@ class Effects:
     release: bool = True
     constraints: str = "exact"  # "exact" prescribed DOFs or "lagrange" (paper Eq. 2)
     omega: float = 0.0  # [rad/s] Eq. 2 stabilisation, lagrange only
+    large_strain: bool = False  # finite-strain kinematics and model (docs/models.md section 7)
 
     def as_dict(self) -> dict:
         """Every effect by name, in field order (a new effect is a new field, nothing else)."""

@@ -105,7 +105,11 @@ def constrained_mask(scene, plate_axial: bool) -> np.ndarray:
     b = scene.boundary
     d = m.dim
     mask = np.zeros((m.n_nodes, d), bool)
-    mask[b.support] = True
+    if b.support_lateral == "free":
+        mask[b.support, b.axis] = True
+        mask[support_pins(m, b)] = True
+    else:
+        mask[b.support] = True
     if b.lateral == "bonded":
         lateral = [a for a in range(d) if a != b.axis]
         mask[b.plate[:, None], lateral] = True
@@ -114,6 +118,33 @@ def constrained_mask(scene, plate_axial: bool) -> np.ndarray:
     if plate_axial:
         mask[b.plate, b.axis] = True
     return mask.ravel()
+
+
+def support_pins(mesh, b) -> tuple[np.ndarray, np.ndarray]:
+    """(nodes, axes) a frictionless support also holds, against rigid motion across the push
+    axis: its node nearest its centre in every lateral axis and, in 3D, one more node against
+    spin about the push axis, on the line through the first along a lateral axis where the mesh
+    has one (then a homogeneous deformation about the first node leaves the pins unloaded)."""
+    lat = [a for a in range(mesh.dim) if a != b.axis]
+    x = mesh.coords[b.support]
+    p = int(np.argmin(np.linalg.norm(x[:, lat] - x[:, lat].mean(axis=0), axis=1)))
+    nodes, axes = [b.support[p]] * len(lat), list(lat)
+    if mesh.dim == 3:
+        tol = 1e-9 * max(mesh.extent(a) for a in lat)
+        best = None
+        for hold, along in ((lat[1], lat[0]), (lat[0], lat[1])):
+            on = np.flatnonzero(np.abs(x[:, hold] - x[p, hold]) <= tol)
+            if len(on) > 1:
+                q = on[np.argmax(np.abs(x[on, along] - x[p, along]))]
+                if best is None or abs(x[q, along] - x[p, along]) > best[2]:
+                    best = (q, hold, abs(x[q, along] - x[p, along]))
+        if best is None:  # no such line: the farthest node, held along its offset's smaller lateral part
+            q = int(np.argmax(np.linalg.norm(x[:, lat] - x[p, lat], axis=1)))
+            off = np.abs(x[q, lat] - x[p, lat])
+            best = (q, lat[int(np.argmin(off))], 0.0)
+        nodes.append(b.support[best[0]])
+        axes.append(best[1])
+    return np.array(nodes, np.int64), np.array(axes, np.int64)
 
 
 def free_dofs(scene, plate_axial: bool) -> np.ndarray:
@@ -142,9 +173,12 @@ def resolve_method(scene, method: str | None = None) -> tuple[str, Effects, list
         inertia = False
         notes.append(f"dropped effect: inertia ({method} is inertia-free; the scene asked for effects.inertia = "
                      "true)")
+    if eff.large_strain and method in ("closed-form", "explicit", "reference"):
+        raise InputError("integrator.method", f"{method} is small-strain; effects.large_strain = true needs "
+                         "semi-implicit, quasi-static or auto")
     if method == "auto":
         if not inertia and scene.material.uniform and eff.constraints == "exact" and \
-                scene.material.poisson() is not None:
+                scene.material.poisson() is not None and not eff.large_strain:
             method = "closed-form"
         else:
             method = "semi-implicit" if inertia else "quasi-static"

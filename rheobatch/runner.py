@@ -28,8 +28,8 @@ LOCKING_POISSON = 0.49
 # rheobatch.solvers (imported when considered: a modal run loads no sparse kernels)
 SOLVERS = {
     "closed-form": ("closed-form",),
-    "semi-implicit": ("modal", "sparse"),
-    "quasi-static": ("modal", "sparse"),
+    "semi-implicit": ("modal", "sparse", "large-strain"),
+    "quasi-static": ("modal", "sparse", "large-strain"),
     "explicit": ("explicit",),
     "reference": ("reference",),
 }
@@ -50,7 +50,8 @@ def solver_for(plan, materials):
     if want in names:
         why = solver_module(want).applies(plan, materials)
         if why is not None:
-            others = " or ".join(f"'{n}'" for n in (*names, "auto") if n != want)
+            others = " or ".join(f"'{n}'" for n in (*names, "auto")
+                                 if n != want and (n == "auto" or solver_module(n).applies(plan, materials) is None))
             raise InputError("integrator.solver", f"'{want}' {why}; use {others}")
         return solver_module(want)
     for name in names:

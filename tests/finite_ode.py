@@ -61,12 +61,12 @@ class Body:
     def stretches(self, lx, ly):
         return np.array([lx, ly, lx if self.dim == 3 else 1.0])
 
-    def tau(self, l, ldot, xs):
-        """Kirchhoff stress (tau_xx, tau_yy, tau_zz) for stretches l, their rates and the states
+    def tau(self, st, ldot, xs):
+        """Kirchhoff stress (tau_xx, tau_yy, tau_zz) for stretches st, their rates and the states
         xs = [(x_lambda, x_mu (3,))] of the branches with one."""
-        J = l.prod()
-        el, elr = math.log(J), float(np.sum(ldot / l))
-        em, emr = 0.5 * (1 - l**-2), ldot * l**-3
+        J = st.prod()
+        el, elr = math.log(J), float(np.sum(ldot / st))
+        em, emr = 0.5 * (1 - st**-2), ldot * st**-3
         out = np.zeros(3)
         i = 0
         for lam, mu in self.modes:
@@ -78,12 +78,12 @@ class Body:
             else:
                 sl = lam.kap * el + lam.eta * elr
                 sm = mu.kap * em + mu.eta * emr
-            out += sl + 2 * l**2 * sm
+            out += sl + 2 * st**2 * sm
         return out
 
-    def state_rates(self, l, ldot, xs):
-        el, elr = math.log(l.prod()), float(np.sum(ldot / l))
-        em, emr = 0.5 * (1 - l**-2), ldot * l**-3
+    def state_rates(self, st, ldot, xs):
+        el, elr = math.log(st.prod()), float(np.sum(ldot / st))
+        em, emr = 0.5 * (1 - st**-2), ldot * st**-3
         out = []
         i = 0
         for lam, mu in self.modes:
@@ -109,12 +109,12 @@ def history(branches, strain: float, t_push: float, t_keep: float, t_release: fl
 
     def rates(t, y, phase):
         lx, ly, xs = unpack(y)
-        l = body.stretches(lx, ly)
+        st = body.stretches(lx, ly)
         free_y = phase == 2
         if body.viscous:
             # tau is affine in the stretch rates: solve the traction-free conditions for them
             def tau_of(dlx, dly):
-                return body.tau(l, body.stretches(dlx, dly) * np.array([1, 1, 1 if dim == 3 else 0]), xs)
+                return body.tau(st, body.stretches(dlx, dly) * np.array([1, 1, 1 if dim == 3 else 0]), xs)
             ly_dot = 0.0 if phase == 1 else rate
             if not free_y:
                 t0, t1 = tau_of(0.0, ly_dot)[0], tau_of(1.0, ly_dot)[0]
@@ -128,9 +128,9 @@ def history(branches, strain: float, t_push: float, t_keep: float, t_release: fl
             # the states' rates need no stretch rate (beta = 0 without a Voigt dashpot)
             yy = _project(body, y, phase, t)
             lx, ly = yy[0], yy[1]
-            l = body.stretches(lx, ly)
+            st = body.stretches(lx, ly)
             lx_dot, ly_dot = 0.0, (0.0 if phase == 1 else rate) if not free_y else 0.0
-            dx = body.state_rates(l, np.zeros(3), xs)
+            dx = body.state_rates(st, np.zeros(3), xs)
             out = np.zeros_like(y)
             out[1] = ly_dot
             for i, (a, b) in enumerate(dx):
@@ -138,7 +138,7 @@ def history(branches, strain: float, t_push: float, t_keep: float, t_release: fl
                 out[3 + 4 * i:6 + 4 * i] = b
             return out
         ldot = body.stretches(lx_dot, ly_dot) * np.array([1, 1, 1 if dim == 3 else 0])
-        dx = body.state_rates(l, ldot, xs)
+        dx = body.state_rates(st, ldot, xs)
         out = np.zeros_like(y)
         out[0], out[1] = lx_dot, ly_dot
         for i, (a, b) in enumerate(dx):
@@ -178,9 +178,9 @@ def history(branches, strain: float, t_push: float, t_keep: float, t_release: fl
 def _plate_stress(body, rates, t, y, phase, unpack):
     lx, ly, xs = unpack(y)
     d = rates(t, y, phase)
-    l = body.stretches(lx, ly)
+    st = body.stretches(lx, ly)
     ldot = body.stretches(d[0], d[1]) * np.array([1, 1, 1 if body.dim == 3 else 0])
-    return body.tau(l, ldot, xs)[1] / ly
+    return body.tau(st, ldot, xs)[1] / ly
 
 
 def _project(body, y, phase, t):
@@ -236,10 +236,10 @@ def discrete_history(branches, strain: float, phases, dt: float, balance: str, d
     mask = np.array([1.0, 1.0, 1.0 if dim == 3 else 0.0])
 
     def meas(lx_, ly_):
-        l = body.stretches(lx_, ly_)
-        return l, math.log(l.prod()), 0.5 * (1 - l**-2) * mask
+        st = body.stretches(lx_, ly_)
+        return st, math.log(st.prod()), 0.5 * (1 - st**-2) * mask
 
-    l, el, em = meas(lx, ly)
+    st, el, em = meas(lx, ly)
     rl = rl_p = 0.0
     rm, rm_p = np.zeros(3), np.zeros(3)
     ts, P = [0.0], [0.0]
@@ -256,7 +256,7 @@ def discrete_history(branches, strain: float, phases, dt: float, balance: str, d
             def tau_step(lxn, lyn):
                 ln, eln, emn = meas(lxn, lyn)
                 rln, rmn = (eln - el) / dt, (emn - em) / dt
-                lp = 0.5 * (ln + l) if balance == "mean" else ln
+                lp = 0.5 * (ln + st) if balance == "mean" else ln
                 out = np.zeros(3)
                 for b in range(nb):
                     cl, cm = C[b]
@@ -277,7 +277,7 @@ def discrete_history(branches, strain: float, phases, dt: float, balance: str, d
                     cl, cm = C[b]
                     xl[b] += cl[2] * (el - xl[b]) + cl[3] * rl
                     xm[b] += cm[2] * (em - xm[b]) + cm[3] * rm
-            lx, ly, l, el, em = lxn, lyn, ln, eln, emn
+            lx, ly, st, el, em = lxn, lyn, ln, eln, emn
             t += dt
             w = dt / (dt + dt_prev) if (extrapolate and n > 0) else 0.0
             dt_prev = dt
@@ -286,7 +286,7 @@ def discrete_history(branches, strain: float, phases, dt: float, balance: str, d
                 (kl, hl), (km, hm) = kinds[b]
                 zl = el - xl[b] if has[b] else el
                 zm = em - xm[b] if has[b] else em
-                tau += kl * zl + hl * (rl + w * (rl - rl_p)) + 2 * l**2 * (km * zm + hm * (rm + w * (rm - rm_p)))
+                tau += kl * zl + hl * (rl + w * (rl - rl_p)) + 2 * st**2 * (km * zm + hm * (rm + w * (rm - rm_p)))
             ts.append(t)
             P.append(tau[1] / ly)
     return np.array(ts), np.array(P)

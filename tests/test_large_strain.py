@@ -1,12 +1,10 @@
 """The large-strain solver (solvers/large_strain.py) against the 0-D stress-stretch ODE of the same
 model (tests/finite_ode.py), against the linear path at small strain, and its Newton record."""
-from dataclasses import replace
-
 import numpy as np
 import pytest
 
 import rheobatch as rb
-from rheobatch import runner
+from rheobatch.simulate import simulate
 from rheobatch.plan import prepare
 from rheobatch.solvers import large_strain as ls
 
@@ -25,41 +23,21 @@ PHASES = (8.0, 6.0, 6.0)
 
 
 def homogeneous_plan(branches, strain, n_steps, dim=3, nodes=3, phases=PHASES, record_every=1):
-    """A box between frictionless plates (support and plate free laterally, one corner pinned,
-    one more node against rotation): its deformation under the push is homogeneous."""
+    """A box between frictionless plates (support and plate free laterally: boundary.
+    support_lateral and plate_lateral = "free"): its deformation under the push is homogeneous."""
     h = 0.02
     table = [dict(kind=k, poisson=nu, **p) for k, p, nu in branches]
     sc = rb.from_dict({
         "mesh": {"dim": dim, "nodes": [nodes] * dim, "spacing": [h] * dim},
-        "boundary": {"plate_lateral": "free"},
+        "boundary": {"plate_lateral": "free", "support_lateral": "free"},
         "material": {"branches": table, "density": 1000.0},
         "protocol": {"depth": strain * h * (nodes - 1), "t_push": phases[0], "t_keep": phases[1],
                      "t_release": phases[2]},
-        "effects": {"inertia": False, "release": phases[2] > 0},
-        "integrator": {"method": "quasi-static", "solver": "sparse", "dt": phases[0] / n_steps},
+        "effects": {"inertia": False, "release": phases[2] > 0, "large_strain": True},
+        "integrator": {"method": "quasi-static", "dt": phases[0] / n_steps},
         "output": {"dt": record_every * phases[0] / n_steps},
     })
-    plan = prepare(sc)
-    m = sc.mesh
-    d = m.dim
-    b = sc.boundary
-    mask = np.zeros((m.n_nodes, d), bool)
-    mask[b.support, b.axis] = True
-    origin = int(np.argmin(np.linalg.norm(m.coords, axis=1)))
-    lateral = [a for a in range(d) if a != b.axis]
-    mask[origin, lateral] = True
-    if d == 3:
-        # the support node farthest along x on the line y = z = 0 holds z (no spin about y)
-        line = b.support[(np.abs(m.coords[b.support, 2]) < 1e-12)]
-        far = int(line[np.argmax(m.coords[line, 0])])
-        mask[far, 2] = True
-    held = mask.copy()
-    held[b.plate, b.axis] = True
-    free_sets = (np.flatnonzero(~held.ravel()), np.flatnonzero(~mask.ravel()))
-    segs = tuple(replace(s, free=free_sets[s.free_id]) for s in plan.base)
-    # a mesh of its own: the free-system caches are keyed by the scene's boundary
-    sc2 = replace(sc, mesh=m.with_sets())
-    return replace(plan, scene=sc2, free_sets=free_sets, base=segs, cache={})
+    return prepare(sc)
 
 
 def total_plate_stress(plan, f):
@@ -82,7 +60,7 @@ def test_homogeneous_block_is_the_discrete_0d_step(kind, strain):
     td, P = finite_ode.discrete_history(KINDS[kind], strain, PHASES, PHASES[0] / n, bal)
     np.testing.assert_allclose(t, td, rtol=0, atol=1e-12)
     got = -total_plate_stress(plan, f)  # the support's reaction is minus the body's stress on it
-    assert np.max(np.abs(got - P)) < 1e-9 * np.max(np.abs(P)), (kind, strain)
+    assert np.max(np.abs(got - P)) < 1e-8 * np.max(np.abs(P)), (kind, strain)  # Newton: RTOL 1e-10 per node
     assert stats["halved_steps"] == 0
 
 
@@ -132,13 +110,13 @@ def test_small_strain_limit_is_the_linear_run(inertia):
     nonlinearity of the strain, not the scheme, which at small strain is the linear one."""
     diffs = []
     for push in (1e-5, 1e-4):
-        sc = small_scene(effects={"inertia": inertia}, protocol={"depth": push * 0.04},
-                         integrator={"solver": "sparse", "dt": 0.5, "method": "semi-implicit" if inertia else
-                                     "quasi-static"})
-        plan = prepare(sc)
-        t, f, u, stats = ls.run(plan)
-        lin = runner.run(plan).forces[0].reshape(len(t), -1)
-        diffs.append(np.max(np.abs(f - lin)) / np.max(np.abs(lin)))
+        over = dict(protocol={"depth": push * 0.04}, integrator={"solver": "sparse", "dt": 0.5, "method":
+                                                                 "semi-implicit" if inertia else "quasi-static"})
+        lin = simulate(small_scene(effects={"inertia": inertia}, **over))
+        big = simulate(small_scene(effects={"inertia": inertia, "large_strain": True},
+                                   **{**over, "integrator": {**over["integrator"], "solver": "auto"}}))
+        assert big.solver.startswith("large-strain") and lin.solver.startswith("sparse")
+        diffs.append(np.max(np.abs(big.forces - lin.forces)) / np.max(np.abs(lin.forces)))
     slope = np.log(diffs[1] / diffs[0]) / np.log(10.0)
     assert abs(slope - 1) < 0.01, (slope, diffs)
     assert 1e-4 < diffs[1] < 1.4e-4

@@ -181,7 +181,8 @@ def from_dict(d: dict, base_dir: str | os.PathLike | None = None) -> Scene:
         raise InputError("effects.constraints", "'lagrange' (Eq. 2) needs effects.inertia = true")
     effects = Effects(inertia=eff["inertia"], voigt_viscosity=eff["voigt_viscosity"],
                       plastic_flow=eff["plastic_flow"], release=eff["release"],
-                      constraints=eff["constraints"], omega=eff["omega"] if eff["constraints"] == "lagrange" else 0.0)
+                      constraints=eff["constraints"], omega=eff["omega"] if eff["constraints"] == "lagrange" else 0.0,
+                      large_strain=eff["large_strain"])
     region_material(mat, "material.", effects)
     check_values(r, ("protocol", "integrator", "output"))
 

@@ -61,6 +61,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
                      "rule's axis (default y), into the body"),
         "plate_lateral": Key((str,), "bonded", "-", "'bonded' (paper: in-plane motion of plate nodes fixed) or "
                              "'free' (frictionless plate)", choices=("bonded", "free")),
+        "support_lateral": Key((str,), "bonded", "-", "'bonded' (paper: support nodes fixed in every axis) or "
+                               "'free' (frictionless support: fixed along the push axis, one node pinned "
+                               "laterally and one against spin)", choices=("bonded", "free")),
     },
     "material": {
         "E": Key(NUMBER, 8.0, "Pa", "Young's modulus of the Voigt spring", bound="> 0"),
@@ -95,6 +98,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
                            choices=("exact", "lagrange")),
         "omega": Key(NUMBER, 50.0, "rad/s", "Eq. 2 stabilisation frequency (lagrange only)", bound="> 0",
                      when=("effects.constraints", "lagrange")),
+        "large_strain": Key((bool,), False, "-", "finite strain: neo-Hookean base, Simo branches, Newton "
+                            "iterations per step (docs/models.md section 7)"),
     },
     "integrator": {
         "method": Key((str,), "auto", "-", "auto | " + " | ".join(METHODS[1:]), choices=METHODS),
@@ -110,7 +115,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "max_steps": Key((int,), 20_000_000, "-", "explicit only: refuse runs needing more steps", bound="> 0"),
         "rtol": Key(NUMBER, 1e-9, "-", "reference only: relative tolerance", bound="(0, 1)"),
         "solver": Key((str,), "auto", "-", "semi-implicit and quasi-static only: 'modal' (uniform bodies: one "
-                      "eigendecomposition, O(n) steps), 'sparse' (any body: a sparse factorization per step size) "
+                      "eigendecomposition, O(n) steps), 'sparse' (any body: a sparse factorization per step size), "
+                      "'large-strain' (effects.large_strain: Newton iterations on the sparse system) "
                       "or 'auto' (modal where it is faster)", choices=SOLVERS,
                       retired={"dense": "'dense' was replaced by 'sparse' (the same scheme and numbers, with sparse "
                                "factorizations); use 'sparse' or 'auto'"}),

@@ -23,13 +23,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import steps
 from ..errors import SimulationError
 from ..kernels import finite as kf
+from ..steps import is_record
 from . import common, sparse
+from .base import SetOutput, SetStats
+
+NAME = "large-strain"
 
 RTOL = 1e-10  # residual, relative to the largest internal (or inertial) nodal force of the run so far
 MAX_ITERATIONS = 25
 REFACTOR_RATIO = 0.5  # modified Newton refactors at least when |R_k| > REFACTOR_RATIO |R_k-1|
+# ... and when the kept factor would need more iterations than these to converge: a numba LDL^T
+# factor of a small mesh costs a few iterations, a library factor of a large one many more
+KEPT_ITERATIONS = {"ldl": 3, "pardiso": 8, "superlu": 8}
 MAX_HALVINGS = 8
 MAX_BACKTRACKS = 6  # halvings of a Newton update that raised the residual or inverted an element
 MODEL = "neo-Hookean base, Simo branches"
@@ -56,8 +64,10 @@ class Stats:
         return dict(backend=backend, newton=newton, model=MODEL, factorizations=self.factorizations,
                     factor_time_s=self.factor_time_s, assembly_time_s=self.assembly_time_s,
                     solve_time_s=self.solve_time_s, newton_iterations=self.iterations, newton_steps=self.steps,
-                    iterations_per_step=self.iterations / max(self.steps, 1), max_iterations_per_step=self.max_iterations,
-                    halved_steps=self.halvings, material_tangents=self.material_tangents, peak_strain=self.peak_strain, large_strain_notes=notes)
+                    iterations_per_step=self.iterations / max(self.steps, 1),
+                    max_iterations_per_step=self.max_iterations, halved_steps=self.halvings,
+                    material_tangents=self.material_tangents, peak_strain=self.peak_strain,
+                    large_strain_notes=notes)
 
 
 def free_block(plan, free_id: int):
@@ -141,8 +151,6 @@ class _Run:
         self.prev = None  # (phase, dt) of the last step
         self.v_prev = np.zeros(m.n_dof)
         self.rho_last: dict = {}
-        self.t_iter = 0.0  # seconds per kept-factor iteration, and per refactorization (running)
-        self.t_factor = 0.0
 
     # ------------------------------------------------------------ one step
     def coefficients(self, dt: float, seg_coef: np.ndarray, seg_dt: float, bal: str) -> np.ndarray:
@@ -186,7 +194,6 @@ class _Run:
         backtracks = 0
         for it in range(1, MAX_ITERATIONS + 1):
             tangent = 1 if (fac is None or self.newton == "full") else 0
-            t0 = time.perf_counter()
             bad = self._assemble(coef, u1, dt, mean, tangent, emap, data)
             if bad:
                 if it == 1 or backtracks >= MAX_BACKTRACKS:
@@ -236,19 +243,17 @@ class _Run:
             fac.solve(-res, du)
             self.stats.solve_time_s += time.perf_counter() - t1
             u1[free] += du
-            if tangent == 0:
-                self.t_iter = 0.8 * self.t_iter + 0.2 * (time.perf_counter() - t0)
         return None  # pragma: no cover
 
     def _refactor_pays(self, rn: float, target: float, rho: float) -> bool:
-        """Modified Newton: refactor when the iterations the kept factor still needs at its
-        contraction rho cost more than a new factor and two iterations (both timed in this run)."""
+        """Modified Newton: refactor when the kept factor, at its contraction rho, still needs more
+        iterations than a factorization is worth (KEPT_ITERATIONS of the backend).  Counts, not
+        timings: the iterates, and so the last bits of the result, must not depend on the load."""
         if rho >= REFACTOR_RATIO:
             return True
         if rho <= 0.0:
             return False
-        left = np.log(rn / target) / -np.log(rho)
-        return left * self.t_iter > self.t_factor + 2.0 * self.t_iter
+        return np.log(rn / target) / -np.log(rho) > KEPT_ITERATIONS[self.backend]
 
     def _assemble(self, coef, u1, dt, mean, tangent, emap, data) -> bool:
         """Forces (self.f) and, with tangent > 0, the tangent (data) at u1; True where an element
@@ -280,9 +285,7 @@ class _Run:
                 break
             except SimulationError:
                 continue
-        took = time.perf_counter() - t0
-        self.stats.factor_time_s += took
-        self.t_factor = took if self.t_factor == 0.0 else 0.8 * self.t_factor + 0.2 * took
+        self.stats.factor_time_s += time.perf_counter() - t0
         if fac is not None:
             self.factors[key] = fac
             self.stats.factorizations += 1
@@ -356,16 +359,31 @@ class _Run:
         self.factors.clear()
 
 
-def choose_backend(plan) -> str:
-    """The linear path's choice (sparse.choose_backend)."""
-    return sparse.choose_backend(plan)
+def applies(plan, materials) -> str | None:
+    """Any body, with effects.large_strain (the small-strain solvers refuse it)."""
+    return None if plan.effects.large_strain else "needs effects.large_strain = true"
 
 
-def run_set(plan, material, segs, coef, mass, extrapolate: bool, rec, backend: str, newton: str = "modified") -> dict:
-    """One material through all segments on the large-strain path; fills rec (kernels.types.Record)
-    as sparse.run_set does.  coef: the segments' coefficient table (solvers.common), whose
-    balance (mean or end) the step takes.  Returns the run's record (backend, factorizations,
-    Newton iterations per step, halved steps, peak strain)."""
+def run_set(plan, material, out: SetOutput, newton: str = "modified") -> SetStats:
+    """One material on the step plan of rheobatch.steps (solvers.base), with the linear path's
+    backend choice (sparse.choose_backend)."""
+    backend = sparse.choose_backend(plan)
+    mass = common.lumped_mass(plan, material) if plan.inertia else None
+
+    def segments(segs, coef, f_out, u_out):
+        rec = common.Record(plan.record_dofs, np.zeros(len(plan.times)), f_out, u_out, out.rows)
+        stats = run_segments(plan, material, segs, coef, mass, out.extrapolate, rec, backend, newton)
+        return rec.t_out, stats
+
+    return common.run_stepped(plan, material, out, segments, label=f"{NAME} ({backend})")
+
+
+def run_segments(plan, material, segs, coef, mass, extrapolate: bool, rec, backend: str,
+                 newton: str = "modified") -> dict:
+    """One material through the segments segs with their coefficient table coef (whose balance,
+    mean or end, the step takes); fills rec (kernels.types.Record) as the linear path does.
+    Returns the run's record (backend, factorizations, Newton iterations per step, halved
+    steps, peak strain)."""
     bal = common.balance(plan, material)
     run = _Run(plan, material, mass, backend, newton)
     try:
@@ -380,7 +398,7 @@ def run_set(plan, material, segs, coef, mass, extrapolate: bool, rec, backend: s
         for s, seg in enumerate(segs):
             for n in range(seg.n_steps):
                 last = run.advance(seg, coef[s], bal, n)
-                if (n + 1 + seg.rec_off) % seg.rec == 0:
+                if is_record(n, seg.rec, seg.rec_off):
                     w = last / (last + dt_prev) if (extrapolate and (n > 0 or seg.cont)) else 0.0
                     f = run.record(run._coef, w)
                     rec.t_out[io] = t + (n + 1) * seg.dt
@@ -400,15 +418,16 @@ def run_set(plan, material, segs, coef, mass, extrapolate: bool, rec, backend: s
 
 def run(plan, material=None, store_u: bool = True, newton: str = "modified", backend: str | None = None,
         extrapolate: bool = True):
-    """One material (default: the scene's) on the large-strain path, outside the runner:
-    (times [s], support forces (nt, n_rec) [N], displacements (n_u, ndof) [m], record)."""
+    """One material (default: the scene's) on its step plan, outside the runner (no step
+    doubling): (times [s], support forces (nt, n_rec) [N], displacements (n_u, ndof) [m],
+    record)."""
     material = plan.scene.material if material is None else material
-    segs = plan.steps_for(material)
-    bal = common.balance(plan, material)
-    coef = common.coefficient_table(plan, material, segs, bal)
+    segs = steps.for_material(plan, material)
+    coef = common.coefficient_table(plan, material, segs, common.balance(plan, material))
     mass = common.lumped_mass(plan, material) if plan.inertia else None
     rec = common.record(plan, store_u)
-    stats = run_set(plan, material, segs, coef, mass, extrapolate, rec, backend or choose_backend(plan), newton)
+    stats = run_segments(plan, material, segs, coef, mass, extrapolate, rec, backend or sparse.choose_backend(plan),
+                         newton)
     common.check_times(plan, rec.t_out)
     return rec.t_out, rec.f_out, rec.u_out, stats
 

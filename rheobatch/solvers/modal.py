@@ -82,6 +82,8 @@ def unit_mass(mesh) -> np.ndarray:
 
 def applies(plan, materials) -> str | None:
     """None if the modal path can run the plan for these materials, else the reason it cannot."""
+    if plan.effects.large_strain:
+        return "is small-strain (effects.large_strain = true)"
     for mat in materials:
         if not mat.uniform:
             return "needs a uniform body (non-uniform material)"

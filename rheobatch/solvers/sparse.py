@@ -155,8 +155,8 @@ def choose_backend(plan) -> str:
 
 
 def applies(plan, materials) -> str | None:
-    """Any body: element kernels take every region and branch layout."""
-    return None
+    """Any body: element kernels take every region and branch layout (small strain)."""
+    return "is small-strain (effects.large_strain = true)" if plan.effects.large_strain else None
 
 
 def run_set(plan, material, out: SetOutput) -> SetStats:
