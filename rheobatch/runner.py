@@ -17,7 +17,7 @@ import numpy as np
 
 from ._cache import one_blas_thread
 from .errors import InputError, SimulationError
-from .models import Material
+from .models import Material, finite
 from .result import BatchResult
 from .solvers import common
 from .solvers.base import SetOutput, SetStats
@@ -98,6 +98,7 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
 
     ok = np.ones(B, bool)
     errors: list = [None] * B
+    strain = 0.0  # the peak nominal strain of the small-strain sets
     for i in range(B):
         if not (np.all(np.isfinite(forces[i])) and np.all(np.isfinite(disp[i]))):
             ok[i], errors[i] = False, f"non-finite result ({method}: unstable run)"
@@ -106,6 +107,8 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
         why = common.inversion_error(plan, snaps)
         if why:
             ok[i], errors[i] = False, why
+        elif not plan.effects.large_strain:
+            strain = max(strain, max(finite.peak_nominal_strain(m, u) for u in snaps.values()))
     if fail == "raise" and not ok.all():
         raise SimulationError(errors[int(np.flatnonzero(~ok)[0])])
     warnings = []
@@ -114,6 +117,8 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
         warnings.append(f"Poisson ratio {max(nus):g} > {LOCKING_POISSON}: linear simplices lock volumetrically; "
                         "forces are too stiff on coarse meshes")
     warnings.extend(sc.warnings)
+    if finite.strain_warning(strain):
+        warnings.append(finite.strain_warning(strain))
     extra = [st.extra for st in stats]
     for i, ex in enumerate(extra):
         g = ex.get("graded_start") or {}

@@ -1,11 +1,13 @@
 """The large-strain solver (solvers/large_strain.py) against the 0-D stress-stretch ODE of the same
 model (tests/finite_ode.py), against the linear path at small strain, and its Newton record."""
+import json
+
 import numpy as np
 import pytest
 
 import rheobatch as rb
-from rheobatch.simulate import simulate
 from rheobatch.plan import prepare
+from rheobatch.simulate import simulate
 from rheobatch.solvers import large_strain as ls
 
 from . import finite_ode
@@ -120,3 +122,29 @@ def test_small_strain_limit_is_the_linear_run(inertia):
     slope = np.log(diffs[1] / diffs[0]) / np.log(10.0)
     assert abs(slope - 1) < 0.01, (slope, diffs)
     assert 1e-4 < diffs[1] < 1.4e-4
+
+
+def test_a_small_strain_run_warns_past_5_percent_strain():
+    quiet = simulate(small_scene(protocol={"depth": 0.001}))  # 2.5 % push
+    assert not any("peak nominal strain" in w for w in quiet.warnings)
+    res = simulate(small_scene(protocol={"depth": 0.004}))  # 10 % push, about 12 % peak
+    w = [w for w in res.warnings if "peak nominal strain" in w]
+    assert len(w) == 1 and "effects.large_strain = true" in w[0] and "> 5 %" in w[0]
+    big = simulate(small_scene(protocol={"depth": 0.004}, effects={"large_strain": True}, integrator={"dt": 0.5}))
+    assert not any("peak nominal strain" in w for w in big.warnings)
+    assert 0.1 < big.extra["peak_strain"] < 0.15
+
+
+def test_simulate_states_the_model_peak_strain_and_iterations(tmp_path, capsys):
+    from .cli_helpers import run_cli
+    from .test_error_corpus import scene_with
+    scene = tmp_path / "s.toml"
+    scene.write_text(scene_with("effects", "large_strain = true"))
+    code, out, err = run_cli(capsys, "simulate", scene, "--out", tmp_path / "o", "--dt", "0.5")
+    assert code == 0, err
+    line = next(ln for ln in out.splitlines() if ln.startswith("large strain:"))
+    assert line.startswith("large strain: neo-Hookean base, Simo branches; peak nominal strain ")
+    assert "iterations per step" in line
+    run = json.loads((tmp_path / "o" / "run.json").read_text())
+    assert run["solver"] == "large-strain (ldl)" and run["effects"]["large_strain"] is True
+    assert run["newton_iterations"] >= run["newton_steps"] > 0 and run["peak_strain"] > 0.25

@@ -77,6 +77,13 @@ def simulate_cmd(scene_file, preset_name, out, overwrite, method, dt, quiet):
             main = sorted({f"{d:g}" for d in res.dt if d})
             step = f", step {'/'.join(main)} s" if main else ""
         click.echo(f"{res.method}{how}: {len(res.times)} samples, {res.steps} steps{step}; effects: {eff}")
+        if res.extra.get("model"):  # large strain (solvers/large_strain.py)
+            x = res.extra
+            for note in x["large_strain_notes"]:
+                click.echo(f"Note: {note}", err=True)
+            click.echo(f"large strain: {x['model']}; peak nominal strain {100 * x['peak_strain']:.3g} %; Newton: "
+                       f"{x['iterations_per_step']:.3g} iterations per step (max {x['max_iterations_per_step']}), "
+                       f"{x['factorizations']} factorizations, {x['halved_steps']} steps halved")
         click.echo(f"peak total support force {peak:.6g} N (normal, along {'xyz'[sc.boundary.axis]}); final max displacement {umax:.6g} m; "
                    f"wall time {res.wall_time:.3g} s")
         click.echo(f"wrote {out}/ (forces.parquet, nodes.parquet"

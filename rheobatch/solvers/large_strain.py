@@ -26,6 +26,7 @@ import numpy as np
 from .. import steps
 from ..errors import SimulationError
 from ..kernels import finite as kf
+from ..models.finite import MODEL, peak_nominal_strain
 from ..steps import is_record
 from . import common, sparse
 from .base import SetOutput, SetStats
@@ -40,7 +41,6 @@ REFACTOR_RATIO = 0.5  # modified Newton refactors at least when |R_k| > REFACTOR
 KEPT_ITERATIONS = {"ldl": 3, "pardiso": 8, "superlu": 8}
 MAX_HALVINGS = 8
 MAX_BACKTRACKS = 6  # halvings of a Newton update that raised the residual or inverted an element
-MODEL = "neo-Hookean base, Simo branches"
 _NO_EMAP = np.zeros(0, np.int64)
 _NO_DATA = np.zeros(0)
 
@@ -431,11 +431,3 @@ def run(plan, material=None, store_u: bool = True, newton: str = "modified", bac
     common.check_times(plan, rec.t_out)
     return rec.t_out, rec.f_out, rec.u_out, stats
 
-
-def peak_nominal_strain(mesh, u: np.ndarray) -> float:
-    """The largest |stretch - 1| of any principal stretch of any element (nominal strain)."""
-    d = mesh.dim
-    H = np.einsum("eai,eaj->eij", u.reshape(-1, d)[mesh.conn], mesh.grads)
-    F = H + np.eye(d)
-    lam = np.sqrt(np.clip(np.linalg.eigvalsh(np.einsum("eki,ekj->eij", F, F)), 0.0, None))
-    return float(np.max(np.abs(lam - 1.0))) if len(lam) else 0.0
