@@ -78,7 +78,8 @@ def test_overwrite(tmp_path, capsys):
     code, _, err = run_cli(capsys, "simulate", scene, "--out", out, "--overwrite", "--quiet")
     assert code == 0 and not (out / "vtu").exists()
     # (the small scene's 30 % peak strain adds the small-strain warning after it)
-    assert err.splitlines()[0] == f"Note: --overwrite also replaced vtu/ of the previous run in {out}"
+    first = err.splitlines()[0]
+    assert first == f"Note: --overwrite also replaced vtu/ of the previous run in {out}"
 
 
 def test_overwrite_keeps_a_users_file_inside_the_runs_vtu_and_report_folders(tmp_path, capsys):

@@ -84,7 +84,8 @@ SIM = [
     ("modal on layers", scene_with("integrator", "solver = 'modal'") + "[[material.layers]]\ny_top = 0.02\nE = 100.0\n"
      "[[material.layers]]\ny_top = 0.04\n",
      "integrator.solver: 'modal' needs a uniform body (non-uniform material); use 'sparse' or 'auto'", None),
-    ("large strain closed form", scene_with("effects", "large_strain = true") + "[integrator]\nmethod = 'closed-form'\n",
+    ("large strain closed form",
+     scene_with("effects", "large_strain = true") + "[integrator]\nmethod = 'closed-form'\n",
      "integrator.method: closed-form is small-strain; effects.large_strain = true needs semi-implicit, quasi-static "
      "or auto", None),
     ("large strain modal", scene_with("effects", "large_strain = true") + "[integrator]\nsolver = 'modal'\n",
