@@ -107,7 +107,8 @@ def constrained_mask(scene, plate_axial: bool) -> np.ndarray:
     mask = np.zeros((m.n_nodes, d), bool)
     if b.support_lateral == "free":
         mask[b.support, b.axis] = True
-        mask[support_pins(m, b)] = True
+        if not b.held:  # a quarter model's symmetry planes already hold the rigid motions
+            mask[support_pins(m, b)] = True
     else:
         mask[b.support] = True
     if b.lateral == "bonded":
@@ -115,6 +116,8 @@ def constrained_mask(scene, plate_axial: bool) -> np.ndarray:
         mask[b.plate[:, None], lateral] = True
     if d == 3 and b.hold_z:
         mask[:, 2] = True
+    for nodes, axis in b.held:  # symmetry planes: the normal displacement
+        mask[nodes, axis] = True
     if plate_axial:
         mask[b.plate, b.axis] = True
     return mask.ravel()

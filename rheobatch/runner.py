@@ -15,14 +15,13 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
+from . import config
 from ._cache import one_blas_thread
 from .errors import InputError, SimulationError
 from .models import Material, finite
 from .result import BatchResult
 from .solvers import common
 from .solvers.base import SetOutput, SetStats
-
-LOCKING_POISSON = 0.49
 
 # The solvers of each integrator method, in order of preference: the NAME of a module of
 # rheobatch.solvers (imported when considered: a modal run loads no sparse kernels)
@@ -70,7 +69,7 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
     (SimulationError); "record" marks it not ok in the result.  loop: the modal solver's time
     loop, "numba" (the default: the same bits in every process; it releases the GIL, so sets
     run on parallel threads), "numpy" or "auto" (numpy for small runs, which end before numba
-    would have started: the command line's single run asks for it)."""
+    would have started: the command line's single run asks for it; modal_numpy.choose)."""
     t0 = time.perf_counter()
     sc = plan.scene
     materials = [sc.material] if materials is None else list(materials)
@@ -113,8 +112,8 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
         raise SimulationError(errors[int(np.flatnonzero(~ok)[0])])
     warnings = []
     nus = [b.poisson for mat in materials for r in mat.regions for b in r.branches]
-    if max(nus) > LOCKING_POISSON:
-        warnings.append(f"Poisson ratio {max(nus):g} > {LOCKING_POISSON}: linear simplices lock volumetrically; "
+    if max(nus) > config.LOCKING_POISSON:
+        warnings.append(f"Poisson ratio {max(nus):g} > {config.LOCKING_POISSON}: linear simplices lock volumetrically; "
                         "forces are too stiff on coarse meshes")
     warnings.extend(sc.warnings)
     if finite.strain_warning(strain):
@@ -128,7 +127,7 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
     d = m.dim
     u_final = disp[:, rows[-1]].reshape(B, -1, d) if rows[-1] >= 0 else np.zeros((B, m.n_nodes, d))
     return BatchResult(
-        times=plan.times, bottom_nodes=sc.boundary.support, forces=forces.reshape(B, nt, -1, d), u_final=u_final,
+        times=plan.times, support_nodes=sc.boundary.support, forces=forces.reshape(B, nt, -1, d), u_final=u_final,
         displacements=disp.reshape(B, nt, -1, d) if store_u else None, method=method,
         solver=stats[0].label or solver.NAME, effects=plan.effects.as_dict(), wall_time=time.perf_counter() - t0, ok=ok,
         errors=errors, steps=[st.steps for st in stats], dt=[st.dt for st in stats],
