@@ -34,7 +34,7 @@ class _SupportForces:
 
     @property
     def total_fy(self) -> np.ndarray:
-        """The same as total_normal (its first name)."""
+        """(..., nt) total normal support force [N]: the same as total_normal (its first name)."""
         return self.total_normal
 
     @property

@@ -32,7 +32,7 @@ UNITLESS = {"InputError", "SimulationError", "EstimateError", "NotIdentifiable",
 
 # public members (of exported classes) that return physical quantities
 MEMBER_UNITS = {
-    "SimResult": ("fy", "total_fy", "normal"), "BatchResult": ("fy",),
+    "SimResult": ("normal", "total_normal", "total_fy"), "BatchResult": ("normal", "total_normal"),
     "Mesh": ("extent", "height", "grads", "vol"), "Scene": ("height",),
     "Branch": ("three_element", "moduli", "retardation_time"),
     "Material": ("three_element", "density", "retardation_times", "coefficients"),
@@ -58,8 +58,13 @@ def _own_doc(obj) -> str:
 
 
 def _members(cls):
-    """Public functions, class methods and properties defined in the class itself."""
-    for name, v in vars(cls).items():
+    """Public functions, class methods and properties defined in the class itself or a
+    private base of rheobatch's (a mixin such as result._SupportForces)."""
+    own = {}
+    for base in reversed(cls.__mro__):
+        if base is cls or (base.__name__.startswith("_") and base.__module__.startswith("rheobatch")):
+            own.update(vars(base))
+    for name, v in own.items():
         if name.startswith("_"):
             continue
         if isinstance(v, property):

@@ -126,7 +126,7 @@ def test_finer_mesh_of_a_built_in_specimen():
 def test_cli_simulate_states_the_mesh_and_the_quarter(tmp_path, capsys):
     p = tmp_path / "q.toml"
     p.write_text("[mesh]\nshape = 'cylinder'\ndiameter = 0.02\nheight = 0.02\nresolution = 1\nsymmetry = 'quarter'\n"
-                 "[material]\nE = 300.0\nc1 = 200.0\nc2 = 500.0\n[protocol]\ndepth = 0.002\nt_push = 8.0\n"
+                 "[material]\nE = 300.0\nc1 = 200.0\nc2 = 500.0\n[protocol]\ndepth = 0.0005\nt_push = 8.0\n"
                  "t_keep = 6.0\n[effects]\ninertia = false\n")
     code, out, err = run_cli(capsys, "simulate", p, "--out", tmp_path / "run", "--integrator", "closed-form")
     assert (code, err) == (0, "")
