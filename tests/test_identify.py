@@ -258,3 +258,53 @@ def test_lag_only_where_the_transient_outweighs_the_noise(default_runs):
                                    "rms 0.00062 of the peak) outweighs the transient a lag avoids (limit 0.0001))")
     forced = identify(res.times, noisy, res.u_final, sc.mesh, 120.0, 120.0, Settings(lag_max_noise=1.0))
     assert forced.diagnostics["lag_s"] > 0
+
+
+def test_default_weights_on_per_node_noise_over_five_seeds():
+    """Issue 22 §3: per-node sensors with an absolute noise (0.81 % of the peak total force on
+    each node, as a 2.7e-4 N sensor under a 0.334 N body) and the default weights.  Relative
+    weights (1 / model^2) let the noise of the near-zero readings at the end of keep steer the
+    fit: 'do not relax during keep (alpha = 3e-10)' on 4 of these 5 seeds.  The default now
+    fits the noise model to the first pass's residuals: an absolute error gives the weights of
+    --weights uniform, and every seed is estimated within 4 standard errors."""
+    sc = rb.preset("paper-case-2")
+    res = simulate(sc, "closed-form")
+    sd = 0.0081 * float(np.abs(res.total_fy).max())
+    truth = truth_of(sc)
+    for seed in range(5):
+        rng = np.random.default_rng(seed)
+        f = res.fy + sd * rng.standard_normal(res.fy.shape)
+        args = (res.times, f, res.u_final, sc.mesh, sc.protocol.t_push, sc.protocol.t_keep)
+        est = identify(*args, Settings(sigma_disp=0.0))
+        uni = identify(*args, Settings(sigma_disp=0.0, weights="uniform"))
+        for k in PARAMS:
+            assert abs(est.values[k] - truth[k]) < 4 * est.stderr[k], (seed, k, est.values[k], est.stderr[k])
+            assert est.values[k] == pytest.approx(uni.values[k], rel=1e-9)
+        assert est.imprecise() == [] and not any("standard error" in w for w in est.warnings)
+
+
+def test_relative_noise_keeps_relative_weights():
+    """The noise model drops a term the residuals do not show: 1 % relative noise gets the
+    relative weights 1 / model^2 (an absolute floor only where an absolute error is there)."""
+    from rheobatch.identify.closed_form import noise_model
+    rng = np.random.default_rng(0)
+    m = np.linspace(1e-4, 1.0, 2000)
+    s_abs2, s_rel2 = noise_model(m, 0.01 * m * rng.standard_normal(m.size))
+    assert s_abs2 == 0.0 and np.sqrt(s_rel2) == pytest.approx(0.01, rel=0.1)
+    s_abs2, s_rel2 = noise_model(m, 0.01 * rng.standard_normal(m.size))  # absolute only
+    assert s_rel2 == 0.0 and np.sqrt(s_abs2) == pytest.approx(0.01, rel=0.1)
+    both = np.sqrt(9e-6 + (0.02 * m) ** 2) * rng.standard_normal(m.size)
+    s_abs2, s_rel2 = noise_model(m, both)
+    assert np.sqrt(s_abs2) == pytest.approx(3e-3, rel=0.25) and np.sqrt(s_rel2) == pytest.approx(0.02, rel=0.1)
+
+
+def test_a_standard_error_over_half_the_value_is_a_verdict():
+    """Issue 22 §3: c1 = 147,233 +- 4.79e6 was printed with exit 0; such a number is a verdict."""
+    from rheobatch.identify import Estimate
+    est = Estimate(values=dict(E=300.0, c1=147233.0, c2=500.0, gamma=0.35),
+                   stderr=dict(E=3.0, c1=4.79e6, c2=2.0, gamma=1.95))
+    assert est.imprecise() == ["c1", "gamma"]
+    assert est.imprecise_text("c1") == ("standard error 4.79e+06 Pa*s for c1 = 1.472e+05, over 50 % of the value: "
+                                        "these data do not determine it (more samples, less noise, or a longer push "
+                                        "and keep)")
+    assert "over 0.1:" in est.imprecise_text("gamma")

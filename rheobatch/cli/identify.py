@@ -81,6 +81,7 @@ def identify_cmd(folder, scene_path, t1, t2, keep_end, keep_fraction, lag_multip
             d["truth"] = truth
             d["error"] = {k: (None if v is None else v / 100.0) for k, v in errs.items()}
         click.echo(json.dumps(d, sort_keys=True))
+        _verdict(est)
         return
     head = f"{'parameter':<10}{'estimate':>14}{'std err':>12}  {'unit':<6}"
     if truth:
@@ -101,3 +102,12 @@ def identify_cmd(folder, scene_path, t1, t2, keep_end, keep_fraction, lag_multip
     click.echo(f"std errors include {dg['stderr_includes']}")
     for w in est.warnings:
         click.echo(f"warning: {w}")
+    _verdict(est)
+
+
+def _verdict(est):
+    """Exit 3 after the table when a standard error says the data do not determine a value."""
+    bad = est.imprecise()
+    if bad:
+        from ..errors import NotIdentifiable
+        raise NotIdentifiable(bad[0], est.imprecise_text(bad[0]))

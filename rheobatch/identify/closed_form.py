@@ -128,7 +128,9 @@ def _identify(times, fy, u_final, mesh, t_push, t_keep, st, nodes, sides):
                 n_nodes=int(len(nodes)), t1=f.win.t1, t2=f.win.t2, keep_end=f.win.keep_end, lag_s=f.win.lag,
                 first_pass_noise=first_noise, windows=f.win.rule, weights=st.weights, **unc["diagnostics"])
     warn = checks.bias_warnings(f.alpha, t_push, t_keep)
-    return Estimate(values=dict(f.values), stderr=unc["stderr"], diagnostics=diag, warnings=warn)
+    est = Estimate(values=dict(f.values), stderr=unc["stderr"], diagnostics=diag, warnings=warn)
+    est.warnings.extend(f"{k}: {est.imprecise_text(k)}" for k in est.imprecise())
+    return est
 
 
 def _rms(f: Fit, a, b) -> float:
@@ -218,7 +220,8 @@ def _fit_keep(tau, y, weights, iters=30):
         A = (wm * y * e[:, None]).sum(0) / (wm * (e**2)[:, None]).sum(0)
         if weights == "relative":
             model = A[None, :] * e[:, None]
-            w = 1.0 / np.maximum(np.abs(model), 1e-300 + 1e-12 * np.abs(model).max()).ravel() ** 2
+            noise = noise_model(model, y - model) if stage == 0 else noise
+            w = noise_weights(model, noise).ravel()
     return float(alpha), A, w
 
 
@@ -253,7 +256,8 @@ def _fit_push(alpha, tau, y, a, b, weights):
         theta = np.linalg.solve(H, rhs)
         if weights == "relative":
             model = push_model(alpha, tau, theta, a, b)
-            w = 1.0 / np.maximum(np.abs(model), 1e-12 * np.abs(model).max()) ** 2
+            noise = noise_model(model, y - model) if stage == 0 else noise
+            w = noise_weights(model, noise)
     return theta, H, w
 
 
@@ -290,3 +294,51 @@ def identify_observations(obs, settings: Settings | None = None) -> Estimate:
 
 __all__ = ["PARAMS", "Fit", "check_data", "estimate", "fit", "geometry_vectors", "identify", "identify_observations",
            "params_jacobian", "push_model", "push_normal", "to_params"]
+
+
+# ------------------------------------------------------------------ weights
+NOISE_T = 3.0  # a noise-model term is kept only where the residuals show it (t-statistic)
+NOISE_MIN = 1e-4  # of the peak force: residual rms below it is no sensor's noise (as LAG_MAX_NOISE)
+
+
+def noise_weights(model: np.ndarray, noise: tuple) -> np.ndarray:
+    """Inverse-variance weights 1 / (s_abs^2 + (s_rel m)^2) at the model forces m, with the
+    noise model (s_abs^2, s_rel^2) fitted to the first (unweighted) pass's residuals.  A
+    sensor whose error is a fraction of its reading gets relative weights; one with an
+    absolute error (per-node sensors near zero force at the end of keep) gets weights that
+    flatten where the readings approach its noise, instead of letting those readings' noise
+    steer the fit.  Both stages' weights are inverse variances, so their residuals pool into
+    one noise scale (about 1 where the noise model holds)."""
+    s_abs2, s_rel2 = noise
+    floor = (1e-12 * float(np.max(np.abs(model)))) ** 2 * s_rel2 + 1e-300
+    return 1.0 / np.maximum(s_abs2 + s_rel2 * model * model, floor)
+
+
+def noise_model(model: np.ndarray, res: np.ndarray) -> tuple[float, float]:
+    """(s_abs^2 [N^2], s_rel^2) of var = s_abs^2 + (s_rel m)^2 fitted to squared residuals:
+    non-negative least squares, then reweighted by 1 / var^2 (a squared Gaussian residual
+    has variance 2 var^2), whose standard errors decide: a term the residuals do not
+    show at NOISE_T standard errors is dropped, so relative noise stays relative (and exact
+    data get relative weights) and an absolute error is a floor only where it is there."""
+    from scipy.optimize import nnls
+    m2 = (model * model).ravel()
+    r2 = (res * res).ravel()
+    if float(np.mean(r2)) <= (NOISE_MIN * float(np.sqrt(m2.max()))) ** 2:
+        # clean data: the residuals are the model's (a transient, the discretisation), not
+        # a sensor's: relative weights
+        return 0.0, max(float(np.sum(r2) / max(float(np.sum(m2)), 1e-300)), 1e-300)
+    X = np.column_stack([np.ones_like(m2), m2])
+    coef, _ = nnls(X, r2)
+    for _ in range(4):  # iteratively reweighted: the weights follow the fitted variance
+        var = X @ coef
+        sw = 1.0 / np.maximum(var, 1e-12 * max(float(var.max()), 1e-300))  # sqrt of the weights 1 / var^2
+        coef, _ = nnls(X * sw[:, None], r2 * sw)
+    try:
+        se = np.sqrt(2.0 * np.maximum(np.diag(np.linalg.inv((X * sw[:, None]).T @ (X * sw[:, None]))), 0.0))
+    except np.linalg.LinAlgError:
+        se = np.full(2, np.inf)
+    coef = np.where(coef > NOISE_T * se, coef, 0.0)
+    s_abs2, s_rel2 = (float(c) for c in coef)
+    if s_rel2 == 0 and s_abs2 == 0:  # nothing stands out: relative, as for exact data
+        s_rel2 = max(float(np.sum(r2) / max(float(np.sum(m2)), 1e-300)), 1e-300)
+    return s_abs2, s_rel2

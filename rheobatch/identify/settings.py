@@ -41,6 +41,11 @@ LAG_MAX_NOISE = 1e-4
 from ..catalog import MAX_COND  # noqa: E402
 
 
+# a standard error above these is a verdict (exit 3), not a number to report
+MAX_REL_SE = 0.5  # of the value, for E, c1, c2
+MAX_POISSON_SE = 0.1  # absolute, for the Poisson ratio (the fit's practical limit)
+
+
 @dataclass(frozen=True)
 class Settings:
     """Fit windows [s], weighting and limits.  None means the documented default:
@@ -99,6 +104,24 @@ class Estimate:
     stderr: dict
     diagnostics: dict = field(default_factory=dict)
     warnings: list = field(default_factory=list)
+
+    def imprecise(self) -> list[str]:
+        """The parameters the data do not determine to better than MAX_REL_SE of their value
+        (MAX_POISSON_SE for the Poisson ratio, whose value can be near 0): a verdict, not a
+        number to report."""
+        out = []
+        for k in PARAMS:
+            v, se = self.values[k], self.stderr[k]
+            limit = MAX_POISSON_SE if k == "gamma" else MAX_REL_SE * abs(v)
+            if not se <= limit:
+                out.append(k)
+        return out
+
+    def imprecise_text(self, k: str) -> str:
+        v, se = self.values[k], self.stderr[k]
+        limit = f"{MAX_POISSON_SE:g}" if k == "gamma" else f"{100 * MAX_REL_SE:g} % of the value"
+        return (f"standard error {se:.3g} {UNITS[k]} for {k} = {v:.4g}, over {limit}: these data do not determine "
+                "it (more samples, less noise, or a longer push and keep)")
 
     def errors(self, truth: dict) -> dict:
         """Relative errors (fractions, as in every table rheobatch writes); None where the

@@ -58,10 +58,15 @@ def stderr(fit, a, b, mesh, nodes, u_final, t_push, st, sides=None) -> dict:
     w1, w2 = fit.w1.ravel(), fit.w2.ravel()
     n1, n2 = res1.size, res2.size
     p1, p2 = 1 + nb, nb + 2
+    # each fit's noise scale from its own residuals: the weights are relative within a stage
+    # (the noise model of each is fitted separately), and the Eq. 8 residuals also carry
+    # position noise, so one pooled scale would misstate one of the two
+    s2_1 = np.sum(w1 * res1**2) / max(1, n1 - p1)
+    s2_2 = np.sum(w2 * res2**2) / max(1, n2 - p2)
     s2 = (np.sum(w1 * res1**2) + np.sum(w2 * res2**2)) / max(1, n1 + n2 - p1 - p2)
     H2inv = np.linalg.inv(fit.H2)
     g_r = _ratio_grad(alpha, A, theta2, a, b, t_push, t1, t2, fit.r)
-    Cq = _force_covariance(fit, a, b, res2, H2inv, s2, g_r)
+    Cq = _force_covariance(fit, a, b, res2, H2inv, (s2_1, s2_2), g_r)
     sd, source = sigma_disp(mesh, u_final, st.sigma_disp, sides)
     if sd > 0:
         S = _ab_sensitivity(fit, a, b, res2, H2inv, g_r, t_push)
@@ -72,13 +77,18 @@ def stderr(fit, a, b, mesh, nodes, u_final, t_push, st, sides=None) -> dict:
     cov = M @ Cq @ M.T
     se = np.sqrt(np.maximum(np.diag(cov), 0.0))
     names = ("alpha", "lambda2", "mu2", "r") + PARAMS
-    noise = float(math.sqrt(s2)) if st.weights == "relative" else float(math.sqrt(s2)) / float(np.max(np.abs(fit.y2)))
     # the Eq. 8 residuals also carry what position noise does to the operators, so with a
     # scanner's noise this level is above the load cell's own
-    force_txt = (f"force noise (sd {noise:.2g} relative, pooled from the fit residuals, which also carry position "
-                 "noise)" if st.weights == "relative"
-                 else f"force noise (sd {math.sqrt(s2):.3g} N, pooled from the fit residuals, which also carry "
-                 "position noise)")
+    if st.weights == "relative":
+        from .closed_form import noise_model
+        s_abs2, s_rel2 = noise_model(fit.y2 - res2.reshape(fit.y2.shape), res2.reshape(fit.y2.shape))
+        noise = math.sqrt(s_rel2)
+        force_txt = (f"force noise (sd {noise:.2g} of the reading in quadrature with {math.sqrt(s_abs2):.2g} N, "
+                     "fitted to the push residuals, which also carry position noise)")
+    else:
+        noise = float(math.sqrt(s2)) / float(np.max(np.abs(fit.y2)))
+        force_txt = (f"force noise (sd {math.sqrt(s2):.3g} N, pooled from the fit residuals, which also carry "
+                     "position noise)")
     disp_txt = (f"position noise sigma_disp = {sd:.3g} m ({source})" if sd > 0
                 else f"no position noise ({source})")
     diag = dict(noise_rel=noise, sigma_disp=sd, sigma_disp_source=source,
@@ -162,9 +172,10 @@ def _ratio_grad(alpha, A, theta2, a, b, t_push, t1, t2, r):
 def _force_covariance(fit, a, b, res2, H2inv, s2, g_r):
     """Covariance of (alpha, lambda2, mu2, r) from force noise.
 
-    The force noise has variance s2 / w (w the fit weights).  y1 and y2 are independent,
-    so: C11 = s2 H1^-1; theta2 depends on y2 and, through alpha, on y1:
-    d theta2 / d alpha = h = H2^-1 (D^T W res - X^T W D theta2)."""
+    The force noise has variance s2_k / w (w the fit weights, s2 = (s2_1, s2_2) the scale of
+    each stage).  y1 and y2 are independent, so: C11 = s2_1 H1^-1; theta2 depends on y2 and,
+    through alpha, on y1: d theta2 / d alpha = h = H2^-1 (D^T W res - X^T W D theta2)."""
+    s2_1, s2_2 = s2
     alpha, A, theta2, tau1, tau2 = fit.alpha, fit.A, fit.theta2, fit.tau1, fit.tau2
     nb = len(A)
     e1 = np.exp(-alpha * tau1)
@@ -175,7 +186,7 @@ def _force_covariance(fit, a, b, res2, H2inv, s2, g_r):
     H1[0, 0] = (wm1 * dA * dA).sum()
     H1[0, 1:] = H1[1:, 0] = (wm1 * dA * e1[:, None]).sum(0)
     H1[1 + np.arange(nb), 1 + np.arange(nb)] = (wm1 * (e1**2)[:, None]).sum(0)
-    C11 = s2 * np.linalg.inv(H1)
+    C11 = s2_1 * np.linalg.inv(H1)
     wm2 = fit.w2.reshape(len(tau2), nb)
     e2 = np.exp(-alpha * tau2)[:, None]
     de = -tau2[:, None] * e2
@@ -191,7 +202,7 @@ def _force_covariance(fit, a, b, res2, H2inv, s2, g_r):
     C[:p1, :p1] = C11
     C[p1:, :p1] = h[:, None] * C11[0][None, :]
     C[:p1, p1:] = C[p1:, :p1].T
-    C[p1:, p1:] = s2 * H2inv + np.outer(h, h) * C11[0, 0]
+    C[p1:, p1:] = s2_2 * H2inv + np.outer(h, h) * C11[0, 0]
     # (alpha, lambda2, mu2, r) as linear maps of (theta1, theta2)
     L = np.zeros((4, p1 + p2))
     L[0, 0] = 1.0
