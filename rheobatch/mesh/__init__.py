@@ -1,8 +1,10 @@
-"""Meshes: the Mesh with its named sets (base), structured boxes (box), linear-simplex
-geometry (geometry), set rules (sets) and import from files through meshio (read)."""
+"""Meshes: the Mesh with its named sets (base), structured boxes (box), built-in cylinders
+(cylinder), linear-simplex geometry (geometry), set rules (sets) and import from files
+through meshio (read)."""
 from .base import Mesh, oriented
 from .box import box3d, rect2d
-from .geometry import STRAIN_I, STRAIN_J, STRAIN_W, element_geometry, local_operators, quality, worst_volume_ratio
+from .geometry import (STRAIN_I, STRAIN_J, STRAIN_W, element_geometry, local_operators, quality, scaled_jacobian,
+                       worst_volume_ratio)
 
 __all__ = [
                        "STRAIN_I",
@@ -15,5 +17,6 @@ __all__ = [
                        "oriented",
                        "quality",
                        "rect2d",
+                       "scaled_jacobian",
                        "worst_volume_ratio",
 ]

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..identify import PARAMS
+from ..columns import PARAMS
 from ..errors import InputError
 from .doc import _Doc
 

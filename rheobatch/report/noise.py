@@ -6,12 +6,10 @@ import numpy as np
 import pandas as pd
 
 from .. import figures as fg
-from ..identify import PARAMS
+from ..columns import NOISE_COLUMNS, PARAMS
+from ..columns import NOISE_LABELS as NOISE_AXES
 from .doc import _Doc
 
-NOISE_COLUMNS = ("noise_force_rel", "noise_force_abs", "noise_disp_abs", "sample_every")
-NOISE_AXES = {"noise_force_rel": ("relative force sd", "%", 100.0), "noise_force_abs": ("force sd", "N", 1.0),
-              "noise_disp_abs": ("position sd", "m", 1.0), "sample_every": ("every k-th sample", "-", 1.0)}
 
 
 def _level_label(row, varying: list) -> str:

@@ -8,17 +8,10 @@ import numpy as np
 import pandas as pd
 
 from .. import figures as fg
-from ..identify import PARAMS
+from ..columns import AXIS_COLUMNS, INPUT_COLUMNS, NOISE_COLUMNS, PARAMS
 from .doc import _Doc
-from .noise import NOISE_COLUMNS, _noise
+from .noise import _noise
 
-# grid-axis names (sweep aliases or the last part of a dotted key) -> the result column
-AXIS_COLUMNS = {"E": "E", "c1": "c1", "c2": "c2", "poisson": "gamma", "gamma": "gamma", "density": "density",
-                "depth": "d", "t_push": "tp", "t_keep": "tk", "t_release": "tr", "dt": "dt", "tolerance": "tolerance",
-                "method": "integrator", "nodes": "nodes", "dim": "dim", "inertia": "effects",
-                "voigt_viscosity": "effects", "plastic_flow": "effects", "release": "effects"}
-INPUT_COLUMNS = ("E", "c1", "c2", "gamma", "density", "d", "tp", "tk", "tr", "dt", "tolerance", "nodes", "dim",
-                 "effects")
 
 
 def _grid_columns(folder: Path, df: pd.DataFrame) -> list[str]:

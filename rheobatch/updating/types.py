@@ -245,7 +245,8 @@ class FitResult:
         (the truth of another body, e.g. data simulated with another model, gives none)."""
         if not truth or set(truth) != set(self.values):
             return {}
-        return {k: (self.values[k] - v) / abs(v) for k, v in truth.items() if v}
+        from ..columns import relative_error
+        return {k: relative_error(self.values[k], v) for k, v in truth.items() if v}
 
     def as_row(self, source: str | None = None, model: str = "scene", truth: dict | None = None) -> dict:
         """One row of a `fit --out` table: NAME_hat, NAME_se, NAME_identifiable, what was
