@@ -9,7 +9,8 @@ command line's help stay instant):
   materials  Material, RegionMaterial, Branch
   meshes     Mesh, box3d, rect2d, read_mesh(path)
   identify   estimate(scene, result) -> Estimate (the paper's closed form); Settings
-  fit        fit(scene, Data, FitOptions) -> FitResult (model updating); Data.from_result(result)
+  fit        fit(scene, Measurements, FitOptions) -> FitResult (model updating); Measurements.from_result(result)
+             (Data: the deprecated name of Measurements)
   sweeps     load_spec(path), spec_from_dict(d), run_sweep(spec, out), read_results(out), summarize(out)
 All quantities are SI: Pa, Pa*s, m, s, N, kg/m^3.
 """
@@ -24,11 +25,12 @@ _EXPORTS = {
     "InputError": "errors", "SimulationError": "errors", "EstimateError": "errors", "NotIdentifiable": "errors",
     "ImplausibleEstimate": "errors",
     "estimate": "identify", "Estimate": "identify", "Settings": "identify",
-    "fit": "updating", "Data": "updating", "FitOptions": "updating", "FitResult": "updating",
+    "fit": "updating", "Measurements": "data", "FitOptions": "updating", "FitResult": "updating",
     "load_spec": "sweep", "spec_from_dict": "sweep", "run_sweep": "sweep", "read_results": "sweep", "Spec": "sweep",
     "summarize": "summary",
 }
 __all__ = sorted(_EXPORTS)
+_DEPRECATED = {"Data": "data"}  # old names, resolved (with a DeprecationWarning) but not exported
 
 # the submodule rheobatch.simulate shares the function's name: import it (it is light) and bind
 # the name to the function, so a later `import rheobatch.simulate` does not shadow it
@@ -39,6 +41,8 @@ simulate = _simulate_module.simulate
 
 def __getattr__(name):
     import importlib
+    if name in _DEPRECATED:
+        return getattr(importlib.import_module(f".{_DEPRECATED[name]}", __name__), name)
     if name in _EXPORTS:
         value = getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
         globals()[name] = value

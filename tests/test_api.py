@@ -23,7 +23,7 @@ PHYSICAL = {
     "BatchResult", "Branch", "Material", "Mesh", "RegionMaterial", "RunPlan", "Scene", "SimResult",
     "box3d", "rect2d", "read_mesh", "from_dict", "load", "preset", "prepare", "run", "simulate", "simulate_batch",
     # expected exports (identification, model updating, sweeps)
-    "estimate", "identify", "identify_observations", "Estimate", "Settings", "fit", "FitOptions", "FitResult", "Data",
+    "estimate", "identify", "identify_observations", "Estimate", "Settings", "fit", "FitOptions", "FitResult", "Data", "Measurements",
     "summarize",
 }
 # exported names with no physical quantity of their own (errors, spec files, ...)
@@ -214,5 +214,5 @@ def test_fit_values_are_plain_floats():
     """Notebook users print and serialise these: no numpy scalars in the public result."""
     import rheobatch as rb
     sc = rb.preset("paper-case-2").replace(effects={"inertia": False})
-    f = rb.fit(sc, rb.Data.from_result(rb.simulate(sc)))
+    f = rb.fit(sc, rb.Measurements.from_result(rb.simulate(sc)))
     assert all(type(v) is float for v in [*f.values.values(), *f.stderr.values()])

@@ -152,3 +152,67 @@ def test_progress_shows_on_a_terminal_only(monkeypatch, capsys):
     p.done()
     err = capsys.readouterr().err
     assert err.startswith("\rfit: 12 forward runs, 0 s\rfit: 20 forward runs, 0 s") and err.endswith("\n")
+
+
+def _load_cell_folder(sim, d, noise=0.0, edit=None):
+    """sim's data as a texture analyser gives them: one load cell (t, F) in forces.csv."""
+    shutil.copytree(sim, d)
+    f = pd.read_parquet(d / "forces.parquet")
+    (d / "forces.parquet").unlink()
+    (d / "nodes.parquet").unlink()
+    cell = f.groupby("t", as_index=False)["fy"].sum().rename(columns={"fy": "F"})
+    if noise:
+        cell["F"] += noise * cell["F"].abs().max() * np.random.default_rng(0).standard_normal(len(cell))
+    (edit or (lambda c: c))(cell).to_csv(d / "forces.csv", index=False)
+    return d
+
+
+def _side_tracks(d, columns=("ux", "uy"), lost=0.05, scale=1.0):
+    """tracks.csv of the side nodes at mid-height, as one camera sees them (columns), with a
+    share of lost samples left empty."""
+    u = pd.read_parquet(d / "displacements.parquet")
+    side = [5, 14, 21, 22, 23]
+    t = u[u.node.isin(side)].copy()
+    rng = np.random.default_rng(1)
+    for c in columns:
+        t[c] = scale * (t[c] + 3e-6 * rng.standard_normal(len(t)))
+        t.loc[rng.random(len(t)) < lost, c] = np.nan
+    t[["t", "node", *columns]].to_csv(d / "tracks.csv", index=False)
+    return int(t[list(columns)].isna().sum().sum())
+
+
+def test_tracks_from_one_camera_give_the_poisson_ratio(sim, tmp_path, capsys):
+    """Issue 22 §1: a load cell plus a camera's two components, with lost samples (empty
+    cells): the fit says which components it used, estimates the tracks' noise and names it."""
+    d = _load_cell_folder(sim, tmp_path / "cam", noise=0.0075)
+    lost = _side_tracks(d)
+    code, out, err = run_cli(capsys, "fit", d, "--forces", "total", "--displacements", "none")
+    assert code == 0, err
+    rows = {ln.split()[0]: ln.split() for ln in out.splitlines()[1:5]}
+    assert float(rows["gamma"][1]) == pytest.approx(0.35, abs=0.01)
+    assert f"Note: tracks: ux, uy of 5 node(s) at 101 times ({lost} lost sample(s) left out); uz not measured\n" in err
+    noise = next(ln for ln in out.splitlines() if ln.startswith("noise levels used: "))
+    track_sd = float(noise.split(", tracks ")[1].split(" m (estimated)")[0])
+    assert noise.startswith("noise levels used: force ") and track_sd == pytest.approx(3e-6, rel=0.15)
+    d2 = json.loads(run_cli(capsys, "fit", d, "--forces", "total", "--displacements", "none", "--sigma-disp", "3e-6",
+                            "--json")[1])
+    assert d2["sigma_disp_m"] == 3e-6 and d2["noise"]["track"] == {"sigma": 3e-6, "unit": "m", "estimated": False}
+
+
+def test_an_assumed_poisson_ratio_with_its_uncertainty(sim, tmp_path, capsys):
+    """Issue 22 §2 on the command line: --fix gamma=0.35+-0.03 (or --prior gamma=0.03) widens
+    the other standard errors; a bare --fix warns with the sensitivity."""
+    d = _load_cell_folder(sim, tmp_path / "cell", noise=0.0075)
+    args = ("fit", d, "--forces", "total", "--displacements", "none")
+    code, out, err = run_cli(capsys, *args, "--fix", "gamma=0.35")
+    assert code == 0 and err.startswith("Warning: the estimates depend on the assumed Poisson ratio gamma = 0.35: "
+                                        "dE/dgamma = ")
+    bare = {ln.split()[0]: ln.split() for ln in out.splitlines()[1:5]}
+    code, out, err = run_cli(capsys, *args, "--fix", "gamma=0.35+-0.03")
+    assert code == 0 and "Warning" not in err
+    rows = {ln.split()[0]: ln for ln in out.splitlines()[1:5]}
+    assert float(rows["gamma"].split()[1]) == pytest.approx(0.35, abs=1e-4) and rows["gamma"].split()[2] == "0.03"
+    assert rows["gamma"].endswith("assumed 0.35 +- 0.03")
+    assert float(rows["E"].split()[2]) > 5 * float(bare["E"][2])
+    same = run_cli(capsys, *args, "--fix", "gamma=0.35", "--prior", "gamma=0.03")[1]
+    assert same.splitlines()[:5] == out.splitlines()[:5]  # the same fit

@@ -900,3 +900,86 @@ def test_record_corpus(tmp_path, name, make, kw, message):
     assert str(e.value) == message
     assert "\n" not in message and message.startswith(e.value.field + ": ")
     assert sorted(str(p) for p in tmp_path.rglob("*")) == before
+
+
+# ------------------------------------------------------------------ fit and identify data (issue 22)
+def _text(name, text):
+    """Write `text` as the file `name` (removing the Parquet table of the same stem)."""
+    def f(d):
+        stem = name.split(".")[0]
+        for p in d.glob(f"{stem}.*"):
+            p.unlink()
+        (d / name).write_text(text)
+    return f
+
+
+def _then(*edits):
+    return lambda d: [e(d) for e in edits]
+
+
+def _sweep_folder(d):
+    for p in list(d.iterdir()):
+        p.unlink()
+    (d / "spec.json").write_text("{}")
+    (d / "results").mkdir()
+
+
+CELL = ("fit", "--forces", "total", "--displacements", "none")
+FIT_MESSAGES = [
+    ("tracks in mm", _then(_load_cell(), _text("tracks.csv", "t,node,ux,uy\n0,5,0.0,0.0\n1,5,0.1,-5.0\n")), CELL, 2,
+     "tracks:uy: the largest tracked displacement is 5 m (node 5 at t = 1 s), more than 3 x the push depth 0.01 m; "
+     "displacements must be in metres"),
+    ("tracks without a component", _then(_load_cell(), _text("tracks.csv", "t,node,x\n0,5,0.0\n")), CELL, 2,
+     "tracks: tracks.csv needs at least one of the columns ux, uy, uz (found: t, node, x)"),
+    ("tracks never measured", _then(_load_cell(), _text("tracks.csv", "t,node,ux\n0,5,\n1,5,\n")), CELL, 2,
+     "tracks: tracks.csv holds no measured sample (every ux is empty)"),
+    ("t and F swapped", _text("forces.csv", "t,F\n0.0,0\n0.5,1\n0.3,2\n"), CELL, 2,
+     "forces:t: is not increasing (row 3: 0.3 s after 0.5 s): a load cell's rows are samples in time order (are the "
+     "t and F columns swapped?)"),
+    ("negative load-cell time", _text("forces.csv", "t,F\n-0.5,0\n0.5,1\n"), CELL, 2,
+     "forces:t: holds negative times (-0.5 s in row 1); times are seconds from the start of the push (are the t and "
+     "F columns swapped?)"),
+    ("load cell negated", _then(_load_cell(), lambda d: pd.read_csv(d / "forces.csv").assign(
+        F=lambda df: -df.F).to_csv(d / "forces.csv", index=False)), CELL, 2,
+     "forces:F: mostly negative during the push (32 of 32 samples of the total force < 0); rheobatch expects "
+     "compression > 0 (the load cell's reading): negate F if your sensor counts compression as "
+     "negative"),
+    ("load cell ';'", _text("forces.csv", "t;F\n0;0\n1;0,5\n"), CELL, 2,
+     "forces: missing column(s) t, F (need t, F for one load cell, or t, node, fy per support node); the file seems "
+     "separated by ';' or tabs: rheobatch reads comma-separated files with '.' decimals"),
+    ("decimal commas", _text("forces.csv", "t,F\n0,0,0,0\n0,5,0,12\n"), CELL, 2,
+     "forces: forces.csv: line 2 has 4 fields but the header 2 ('0,0,0,0'): decimal commas? rheobatch reads "
+     "comma-separated files with '.' decimals"),
+    ("quoted decimal commas", _text("forces.csv", 't,F\n0,"0,0"\n1,"0,5"\n'), CELL, 2,
+     "forces:F: must be numeric (found '0,0'; decimal commas? rheobatch reads '.' decimals)"),
+    ("identify on a sweep", _sweep_folder, ("identify",), 2,
+     "DIR: {d} is a sweep folder, not one run's data: `rheobatch summary {d}` tabulates its estimates, `rheobatch "
+     "report {d}` draws them"),
+    ("fit on a sweep", _sweep_folder, ("fit",), 2,
+     "DIR: {d} is a sweep folder, not one run's data: `rheobatch summary {d}` tabulates its estimates, `rheobatch "
+     "report {d}` draws them"),
+    ("--compare unknown", lambda d: None, ("fit", "--compare", "three-element,foo"), 2,
+     "--compare: unknown model 'foo' (built in: three-element, three-element+spring, two-three-element, "
+     "maxwell+spring, voigt; or a TOML file with [[material.branches]])"),
+    ("--prior without --fix", lambda d: None, ("fit", "--prior", "gamma=0.03"), 2,
+     "--prior: gamma needs its assumed value: --fix gamma=VALUE (or gamma=VALUE+-SD)"),
+    ("--prior negative", lambda d: None, ("fit", "--fix", "gamma=0.35", "--prior", "gamma=-0.03"), 2,
+     "--prior: gamma must be a standard deviation > 0 (got -0.03)"),
+    ("--fix uncertainty text", lambda d: None, ("fit", "--fix", "gamma=0.35+-wide"), 2,
+     "--fix: gamma's uncertainty must be a number (got 'wide')"),
+    ("--sigma-track", lambda d: None, ("fit", "--sigma-track", "0"), 2, "--sigma-track: must be a number > 0 (got 0.0)"),
+]
+
+
+@pytest.mark.parametrize("name,edit,args,code,message", FIT_MESSAGES, ids=[c[0] for c in FIT_MESSAGES])
+def test_fit_and_identify_messages_point_the_right_way(sim_dir, tmp_path, capsys, name, edit, args, code, message):
+    """Issue 22 §4-5: tracks checked as nodes are, a time column that goes back named, the
+    file's own force column named, separators and decimal commas named, a sweep folder said
+    to be one (with the command for it), --compare named."""
+    d = tmp_path / "d"
+    shutil.copytree(sim_dir, d)
+    edit(d)
+    before = sorted(str(p) for p in tmp_path.rglob("*"))
+    got, out, err = run_cli(capsys, args[0], d, *args[1:])
+    assert (got, err) == (code, f"Error: {message.format(d=d)}\n")
+    assert out == "" and sorted(str(p) for p in tmp_path.rglob("*")) == before

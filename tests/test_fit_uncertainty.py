@@ -11,7 +11,8 @@ import pytest
 
 import rheobatch as rb
 from rheobatch.simulate import simulate
-from rheobatch.updating import Data, FitOptions, fit
+from rheobatch.data import Measurements as Data
+from rheobatch.updating import FitOptions, fit
 
 BODY = {"mesh": {"nodes": [3, 3, 3], "spacing": [0.02] * 3},
         "material": {"E": 300.0, "c1": 200.0, "c2": 500.0, "poisson": 0.35},

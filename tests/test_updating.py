@@ -9,7 +9,8 @@ import pytest
 import rheobatch as rb
 from rheobatch.errors import InputError
 from rheobatch.simulate import simulate
-from rheobatch.updating import Data, FitOptions, candidate, compare, fit
+from rheobatch.data import Measurements as Data
+from rheobatch.updating import FitOptions, candidate, compare, fit
 
 TRUTH = {"paper-case-1": dict(E=8.0, c1=5.0, c2=40.0, gamma=0.43),
          "paper-case-2": dict(E=300.0, c1=200.0, c2=500.0, gamma=0.35)}
@@ -325,3 +326,12 @@ def test_not_identified_directions_are_data():
         "+0.10 gamma; singular value 2.00e-07 of the largest)",
         "c2 not identifiable at this noise level (standard error 900 Pa*s for 500)"]
     assert res.as_json()["unidentified"][0]["params"] == ["E", "c1"]
+
+
+def test_data_is_the_deprecated_name_of_measurements():
+    """Issue 19 §2: one measurements type for the estimators, the readers and the sweeps."""
+    import rheobatch.io as io
+    from rheobatch.data import Measurements
+    with pytest.deprecated_call(match="rheobatch.Data is deprecated; use rheobatch.Measurements"):
+        assert rb.Data is Measurements
+    assert "Data" not in rb.__all__ and rb.Measurements is Measurements and io.Observations is Measurements

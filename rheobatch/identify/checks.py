@@ -37,8 +37,9 @@ def _ids(ids, limit=8) -> str:
 
 
 # ------------------------------------------------------------------ forces
-def check_forces(times, fy, t_push: float, t_keep: float):
-    """The force record must be a push-and-keep record in seconds and newtons, compression > 0."""
+def check_forces(times, fy, t_push: float, t_keep: float, column: str = "fy"):
+    """The force record must be a push-and-keep record in seconds and newtons, compression > 0
+    (column: the file's force column, which the messages name)."""
     times = np.asarray(times, float)
     fy = np.asarray(fy, float)
     if times.ndim != 1 or fy.ndim != 2 or fy.shape[0] != times.shape[0]:
@@ -46,7 +47,7 @@ def check_forces(times, fy, t_push: float, t_keep: float):
     if len(times) == 0:
         raise InputError("forces", "no rows")
     if not np.all(np.isfinite(fy)):
-        raise InputError("forces:fy", "contains NaN or infinite values")
+        raise InputError(f"forces:{column}", "contains NaN or infinite values")
     if np.any(np.diff(times) <= 0):
         raise InputError("forces:t", "must be strictly increasing (no duplicated or unordered times)")
     if t_keep <= 0:
@@ -55,19 +56,21 @@ def check_forces(times, fy, t_push: float, t_keep: float):
     if not (times[0] < t_push < times[-1]):
         raise InputError("protocol.t_push", f"t_p = {t_push:g} s lies outside the data [{times[0]:g}, {times[-1]:g}] s")
     if not np.any(fy):
-        raise InputError("forces:fy", "all zero; there is nothing to fit")
-    _check_sign(times, fy, t_push)
+        raise InputError(f"forces:{column}", "all zero; there is nothing to fit")
+    _check_sign(times, fy, t_push, column)
     _check_time_unit(times, fy, t_push, t_keep)
     return times, fy
 
 
-def _check_sign(times, fy, t_push):
+def _check_sign(times, fy, t_push, column="fy"):
     push = (times > 0) & (times <= t_push)
     tot = fy[push].sum(axis=1)
     if tot.size and np.count_nonzero(tot < 0) > 0.75 * tot.size:
-        raise InputError("forces:fy", f"mostly negative during the push ({np.count_nonzero(tot < 0)} of {tot.size} "
-                         "samples of the total force < 0); rheobatch expects compression > 0 (the support's "
-                         "reaction on the body): negate fy if your sensor counts compression as negative")
+        what = ("the load cell's reading" if column == "F" else
+                "the support's reaction on the body")
+        raise InputError(f"forces:{column}", f"mostly negative during the push ({np.count_nonzero(tot < 0)} of "
+                         f"{tot.size} samples of the total force < 0); rheobatch expects compression > 0 ({what}): "
+                         f"negate {column} if your sensor counts compression as negative")
 
 
 def check_not_minutes(times, t_push: float) -> None:

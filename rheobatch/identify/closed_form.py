@@ -196,6 +196,7 @@ def _fit_keep(tau, y, weights, iters=30):
     if not np.isfinite(alpha) or alpha <= 0:
         alpha = 1.0 / max(tau[-1], 1e-300)
     w = np.ones(y.size)
+    noise = None  # the noise model, from the first (unweighted) pass
     for stage in range(2 if weights == "relative" else 1):
         for _ in range(iters):
             e = np.exp(-alpha * tau)
@@ -220,7 +221,7 @@ def _fit_keep(tau, y, weights, iters=30):
         A = (wm * y * e[:, None]).sum(0) / (wm * (e**2)[:, None]).sum(0)
         if weights == "relative":
             model = A[None, :] * e[:, None]
-            noise = noise_model(model, y - model) if stage == 0 else noise
+            noise = noise or noise_model(model, y - model)
             w = noise_weights(model, noise).ravel()
     return float(alpha), A, w
 
@@ -251,12 +252,13 @@ def push_model(alpha, tau, theta, a, b):
 
 def _fit_push(alpha, tau, y, a, b, weights):
     w = np.ones_like(y)
+    noise = None  # the noise model, from the first (unweighted) pass
     for stage in range(2 if weights == "relative" else 1):
         H, rhs = push_normal(alpha, tau, y, a, b, w)
         theta = np.linalg.solve(H, rhs)
         if weights == "relative":
             model = push_model(alpha, tau, theta, a, b)
-            noise = noise_model(model, y - model) if stage == 0 else noise
+            noise = noise or noise_model(model, y - model)
             w = noise_weights(model, noise)
     return theta, H, w
 
@@ -271,25 +273,27 @@ def _ratio(alpha, A, theta2, a, b, t_push, t1, t2):
 
 def estimate(scene, result, settings: Settings | None = None) -> Estimate:
     """The paper's closed-form estimate (Eq. 9 -> 8 -> 14) of E [Pa], c1 [Pa*s], c2 [Pa*s] and
-    the Poisson ratio from a SimResult of the scene: its normal support forces [N] and final
-    displacements [m].  Three-element bodies only (InputError otherwise)."""
+    the Poisson ratio from a SimResult of the scene or rheobatch.Measurements: its normal
+    support forces [N] per node and final displacements [m].  Three-element bodies only
+    (InputError otherwise)."""
+    from ..data import Measurements
     checks.three_element_only(scene)
+    m = result if isinstance(result, Measurements) else Measurements.from_result(result, scene)
+    if m.forces is None or m.nodes is None or m.u_final is None:
+        raise InputError("forces", "the closed-form estimator needs per-node support forces and the final "
+                         "displacements of every node; fit one load cell with rheobatch.fit")
     pr = scene.protocol
-    est = identify(result.times, result.fy, result.u_final, scene.mesh, pr.t_push, pr.t_keep, settings,
-                   nodes=result.bottom_nodes, boundary=scene.boundary)
+    est = identify(m.times, m.forces, m.u_final, scene.mesh, pr.t_push, pr.t_keep, settings, nodes=m.nodes,
+                   boundary=scene.boundary)
     est.warnings.extend(checks.layered_warning(scene))
     return est
 
 
 def identify_observations(obs, settings: Settings | None = None) -> Estimate:
-    """identify() on an io.Observations (simulate output folder or measured data) -> Estimate
-    of E [Pa], c1 [Pa*s], c2 [Pa*s] and Poisson ratio."""
-    checks.three_element_only(obs.scene)
-    pr = obs.scene.protocol
-    est = identify(obs.times, obs.fy, obs.u_final, obs.scene.mesh, pr.t_push, pr.t_keep, settings, nodes=obs.nodes,
-                   boundary=obs.scene.boundary)
-    est.warnings.extend(checks.layered_warning(obs.scene))
-    return est
+    """estimate() on rheobatch.Measurements that carry their scene (a reader's: a simulate
+    output folder or measured data) -> Estimate of E [Pa], c1 [Pa*s], c2 [Pa*s] and Poisson
+    ratio."""
+    return estimate(obs.scene, obs, settings)
 
 
 __all__ = ["PARAMS", "Fit", "check_data", "estimate", "fit", "geometry_vectors", "identify", "identify_observations",

@@ -115,6 +115,7 @@ class Estimate:
         return out
 
     def imprecise_text(self, k: str) -> str:
+        """Why parameter k's value is not reported: its standard error [its unit] against the limit."""
         v, se = self.values[k], self.stderr[k]
         limit = f"{MAX_POISSON_SE:g}" if k == "gamma" else f"{100 * MAX_REL_SE:g} % of the value"
         return (f"standard error {se:.3g} {UNITS[k]} for {k} = {v:.4g}, over {limit}: these data do not determine "

@@ -1,39 +1,36 @@
 """Readers of simulated or measured data: forces, nodes and tracks tables (CSV or Parquet)
-checked against the scene, for the closed-form estimator (Observations) and for model
-updating (read_fit_data)."""
+checked against the scene, into rheobatch.data.Measurements, for the closed-form estimator
+(read_observations) and for model updating (read_fit_data)."""
 from __future__ import annotations
 
-import json
-from dataclasses import dataclass
+import re
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ..data import Measurements, scene_of
 from ..errors import InputError
 
 if TYPE_CHECKING:
     import pandas as pd
 
-@dataclass
-class Observations:
-    """What the estimator needs: bottom normal forces, final displacements, the mesh, t_p and t_k."""
-
-    times: np.ndarray  # (nt,) [s]
-    nodes: np.ndarray  # (nb,) bottom node ids
-    fy: np.ndarray  # (nt, nb) [N]
-    u_final: np.ndarray  # (n_nodes, dim) [m]
-    scene: object  # rheobatch.scene.Scene (mesh, protocol, and the truth if simulated)
-    truth: dict | None = None  # E, c1, c2, gamma when known
+# the old names: the estimator's Observations is the one measurements type, and the scene
+# finder is rheobatch.data.scene_of
+Observations = Measurements
+read_scene_of = scene_of
 
 
-def read_table(path: Path, columns: tuple, name: str) -> pd.DataFrame:
+def read_table(path: Path, columns: tuple, name: str, nan_ok: tuple = ()) -> pd.DataFrame:
     import pandas as pd
     path = Path(path)
     if not path.exists():
         raise InputError(name, f"{path} not found")
+    csv = path.suffix.lower() == ".csv"
+    if csv:
+        _check_csv_fields(path, name)
     try:
-        if path.suffix.lower() == ".csv":
+        if csv:
             df = pd.read_csv(path)
         else:
             df = pd.read_parquet(path)
@@ -44,9 +41,7 @@ def read_table(path: Path, columns: tuple, name: str) -> pd.DataFrame:
     missing = [c for c in columns if c not in df.columns]
     if missing:
         found = [str(c) for c in df.columns]
-        hint = ""
-        if len(found) == 1 and any(sep in found[0] for sep in (";", "\t")):
-            hint = "; the file seems separated by ';' or tabs: rheobatch reads comma-separated files with '.' decimals"
+        hint = _separator_hint(found)
         shown = ", ".join(found[:8]) + (", ..." if len(found) > 8 else "")
         raise InputError(name, f"missing column(s) {', '.join(missing)} (need {', '.join(columns)}; found: "
                          f"{shown}){hint}")
@@ -54,13 +49,52 @@ def read_table(path: Path, columns: tuple, name: str) -> pd.DataFrame:
         raise InputError(name, f"{path.name} has a header but no rows")
     for c in columns:
         if not pd.api.types.is_numeric_dtype(df[c]):
-            raise InputError(f"{name}:{c}", "must be numeric")
-        if df[c].isna().any():
+            bad = next((str(v) for v in df[c] if not _is_number(v)), "")
+            hint = f" (found {bad!r}" + ("; decimal commas? rheobatch reads '.' decimals)" if _DECIMAL_COMMA.fullmatch(
+                bad.strip()) else ")") if bad else ""
+            raise InputError(f"{name}:{c}", f"must be numeric{hint}")
+        if df[c].isna().any() and c not in nan_ok:
             n = int(df[c].isna().sum())
             raise InputError(f"{name}:{c}", f"contains {n} NaN value(s); remove or fill them")
-        if not np.all(np.isfinite(df[c].to_numpy(float))):
+        if np.any(np.isinf(df[c].to_numpy(float))):
             raise InputError(f"{name}:{c}", "contains infinite values")
     return df
+
+
+_DECIMAL_COMMA = re.compile(r"[-+]?\d+,\d+([eE][-+]?\d+)?")
+
+
+def _separator_hint(found: list) -> str:
+    if len(found) == 1 and any(sep in found[0] for sep in (";", "\t")):
+        return "; the file seems separated by ';' or tabs: rheobatch reads comma-separated files with '.' decimals"
+    return ""
+
+
+def _is_number(v) -> bool:
+    try:
+        float(v)
+        return True
+    except (TypeError, ValueError):
+        return False
+
+
+def _check_csv_fields(path: Path, name: str) -> None:
+    """A comma-separated file written with decimal commas has more fields per row than its
+    header: name that instead of whatever pandas makes of it."""
+    try:
+        with open(path, encoding="utf-8", errors="replace") as fh:
+            lines = [ln.rstrip("\r\n") for _, ln in zip(range(6), fh)]
+    except OSError:
+        return  # read_table reports it
+    if len(lines) < 2 or ";" in lines[0] or "\t" in lines[0]:
+        return
+    import csv
+    rows = list(csv.reader(lines))
+    k = len(rows[0])
+    for i, (ln, row) in enumerate(zip(lines[1:], rows[1:]), 2):
+        if len(row) > k:
+            raise InputError(name, f"{path.name}: line {i} has {len(row)} fields but the header {k} ({ln[:40]!r}): "
+                             "decimal commas? rheobatch reads comma-separated files with '.' decimals")
 
 
 def _find(folder: Path, stem: str) -> Path:
@@ -126,7 +160,7 @@ def forces_matrix(df: pd.DataFrame, name: str = "forces", column: str = "fy"):
     return times, nodes, np.ascontiguousarray(fy.reshape(len(nodes), len(times)).T)
 
 
-def read_observations(folder: Path, scene_path: Path | None = None) -> Observations:
+def read_observations(folder: Path, scene_path: Path | None = None) -> Measurements:
     """Read a simulate output folder, or measured data with the same file names, and check
     them against the scene (rheobatch.identify.checks): node numbers and positions, bottom
     nodes, units of time and displacement, force sign.
@@ -135,29 +169,15 @@ def read_observations(folder: Path, scene_path: Path | None = None) -> Observati
     above, plus the scene (mesh and protocol) as scene.toml in the folder or
     given with scene_path; a run.json (from simulate) serves as the scene too."""
 
-    from .. import scene as scn
+    from ..data import truth_of
     from ..identify import checks
 
-    folder = Path(folder)
-    if not folder.is_dir():
-        raise InputError("DIR", f"{folder} is not a folder")
+    sc, simulated = scene_of(folder, scene_path)
     truth = None
-    if scene_path is not None:
-        sc = scn.load(scene_path)
-    elif (folder / "run.json").exists():
-        try:
-            meta = json.loads((folder / "run.json").read_text())
-            raw = meta["scene"]
-        except (json.JSONDecodeError, KeyError, TypeError) as e:
-            raise InputError("run.json", f"unreadable ({e})") from None
-        sc = scn.from_dict(raw)
-        m = raw["material"]
-        if not m.get("layers") and not m.get("regions") and not m.get("branches"):
-            truth = dict(E=m["E"], c1=m["c1"], c2=m["c2"], gamma=m["poisson"])
-    elif (folder / "scene.toml").exists():
-        sc = scn.load(folder / "scene.toml")
-    else:
-        raise InputError("--scene", f"no run.json or scene.toml in {folder}; give the mesh and protocol with --scene")
+    if simulated:
+        # the closed form's truth: a one-branch three-element body (E, c1, c2, gamma)
+        t = truth_of(sc)
+        truth = t if set(t) == {"E", "c1", "c2", "gamma"} else None
     mesh = sc.mesh
     fcol = normal_column(sc)
     fpath = _find(folder, "forces")
@@ -170,7 +190,7 @@ def read_observations(folder: Path, scene_path: Path | None = None) -> Observati
     nodes = to_index(nodes, mesh, "forces:node")
     checks.check_force_nodes(nodes, mesh, sc.boundary.support)
     _, u = node_table(ndf, sc, full=True)
-    return Observations(times=times, nodes=nodes, fy=fy, u_final=u, scene=sc, truth=truth)
+    return Measurements(times=times, forces=fy, nodes=nodes, u_final=u, scene=sc, truth=truth)
 
 
 def node_table(ndf, sc, full: bool):
@@ -214,58 +234,38 @@ def node_table(ndf, sc, full: bool):
 
 
 # ------------------------------------------------------------------ model-updating data
-def read_scene_of(folder: Path, scene_path: Path | None = None):
-    """(scene, from simulate) of a data folder: --scene, run.json or scene.toml."""
-    from .. import scene as scn
-    folder = Path(folder)
-    if not folder.is_dir():
-        raise InputError("DIR", f"{folder} is not a folder")
-    if scene_path is not None:
-        return scn.load(scene_path), False
-    if (folder / "run.json").exists():
-        try:
-            raw = json.loads((folder / "run.json").read_text())["scene"]
-        except (json.JSONDecodeError, KeyError, TypeError) as e:
-            raise InputError("run.json", f"unreadable ({e})") from None
-        return scn.from_dict(raw), True
-    if (folder / "scene.toml").exists():
-        return scn.load(folder / "scene.toml"), False
-    raise InputError("--scene", f"no run.json or scene.toml in {folder}; give the mesh and protocol with --scene")
-
-
 def read_fit_data(folder: Path, scene_path: Path | None = None, forces: str = "nodes", displacements: str = "final"):
-    """(scene, updating.Data, truth) for model updating.
+    """(scene, Measurements, truth) for model updating.
 
     forces.{csv,parquet}: t [s], node, f<push axis> [N] per support node (the reaction, as
-    simulate writes it), or t, F [N]: one load-cell series (compression > 0), for --forces total.
-    nodes.{csv,parquet}: node, ux, uy, uz [m] final displacements: every node (final) or any
-    subset, such as the surface a scanner sees (surface).  tracks.{csv,parquet} (optional):
-    t, node, ux, uy, uz [m] histories of tracked nodes."""
-    from ..models.parameters import layout, values
-    from ..updating import Data
+    simulate writes it), or t, F [N]: one load-cell series (compression > 0, rows in time
+    order), for --forces total.  nodes.{csv,parquet}: node, ux, uy, uz [m] final
+    displacements: every node (final) or any subset, such as the surface a scanner sees
+    (surface).  tracks.{csv,parquet} (optional): t, node and any of ux, uy, uz [m]: histories
+    of tracked nodes (one camera sees two components); an empty cell or a missing row is a
+    sample the tracker lost."""
+    from ..data import truth_of
     folder = Path(folder)
-    sc, simulated = read_scene_of(folder, scene_path)
+    sc, simulated = scene_of(folder, scene_path)
     mesh = sc.mesh
     times = f = nodes = None
+    fcol = normal_column(sc)
     if forces != "none":
         path = _find(folder, "forces")
         cols = _table_columns(path)
         if forces == "nodes":
-            _refuse_load_cell(path, cols, normal_column(sc), "fit it with --forces total")
+            _refuse_load_cell(path, cols, fcol, "fit it with --forces total")
         if forces == "total" and "node" not in cols and not {"t", "F"} <= set(cols):
             raise InputError("forces", f"missing column(s) {', '.join(c for c in ('t', 'F') if c not in cols)} "
-                             f"(need t, F for one load cell, or t, node, {normal_column(sc)} per support node)")
+                             f"(need t, F for one load cell, or t, node, {fcol} per support node)"
+                             f"{_separator_hint([str(c) for c in cols])}")
         if forces == "total" and "F" in cols and "node" not in cols:
             df = read_table(path, ("t", "F"), "forces")
-            df = df.sort_values("t")
-            t = df["t"].to_numpy(float)
-            if np.any(np.diff(t) <= 0):
-                raise InputError("forces:t", "has duplicated times")
-            times, f = t, df["F"].to_numpy(float)[:, None]
+            times, f = _load_cell_series(df["t"].to_numpy(float), df["F"].to_numpy(float))
+            fcol = "F"
         else:
-            col = normal_column(sc)
-            df = read_table(path, ("t", "node", col), "forces")
-            times, ids, fy = forces_matrix(df, column=col)
+            df = read_table(path, ("t", "node", fcol), "forces")
+            times, ids, fy = forces_matrix(df, column=fcol)
             nodes = to_index(ids, mesh, "forces:node")
             from ..identify import checks
             checks.check_force_nodes(nodes, mesh, sc.boundary.support)
@@ -273,7 +273,7 @@ def read_fit_data(folder: Path, scene_path: Path | None = None, forces: str = "n
             if forces == "total":
                 f = f.sum(axis=1, keepdims=True)
     if times is not None:
-        _check_fit_forces(times, f, sc)
+        _check_fit_forces(times, f, sc, fcol)
     u = disp_nodes = None
     if displacements != "none":
         try:
@@ -288,37 +288,82 @@ def read_fit_data(folder: Path, scene_path: Path | None = None, forces: str = "n
     track = {}
     tpath = next((folder / f"tracks{e}" for e in (".parquet", ".csv") if (folder / f"tracks{e}").exists()), None)
     if tpath is not None:
-        tdf = read_table(tpath, ("t", "node", "ux", "uy", "uz"), "tracks")
-        tid = to_index(_integer_ids(tdf, "tracks"), mesh, "tracks:node")
-        tt = tdf["t"].to_numpy(float)
-        tn = np.unique(tid)
-        tts = np.unique(tt)
-        if len(tdf) != len(tn) * len(tts):
-            raise InputError("tracks:t", "every tracked node needs a displacement at every time")
-        order = np.lexsort((tid, tt))
-        U = tdf[["ux", "uy", "uz"]].to_numpy(float)[order].reshape(len(tts), len(tn), 3)[:, :, : mesh.dim]
-        track = dict(track_times=tts, track_nodes=tn, track_u=U)
-    truth = None
-    if simulated:
-        truth = values(sc.material, layout(sc.material, sc.regions))
-    data = Data(times=times, forces=f, nodes=nodes, u_final=u, disp_nodes=disp_nodes,
-                full_u=displacements == "final", truth=truth, **track)
+        track = read_tracks(tpath, sc)
+    truth = truth_of(sc) if simulated else None
+    data = Measurements(times=times, forces=f, nodes=nodes, u_final=u, disp_nodes=disp_nodes,
+                        full_u=displacements == "final", truth=truth, scene=sc, **track)
     return sc, data, truth
 
 
-def _check_fit_forces(times, f, sc) -> None:
+def _load_cell_series(t: np.ndarray, F: np.ndarray):
+    """(times, forces (nt, 1)) of a load-cell table, its rows in time order: a time column
+    that goes back or below zero is named as such (t and F swapped is the usual cause)."""
+    if np.any(t < 0):
+        k = int(np.flatnonzero(t < 0)[0])
+        raise InputError("forces:t", f"holds negative times ({t[k]:g} s in row {k + 1}); times are seconds from the "
+                         "start of the push (are the t and F columns swapped?)")
+    back = np.flatnonzero(np.diff(t) < 0)
+    if len(back):
+        k = int(back[0]) + 1
+        raise InputError("forces:t", f"is not increasing (row {k + 1}: {t[k]:g} s after {t[k - 1]:g} s): a load cell's "
+                         "rows are samples in time order (are the t and F columns swapped?)")
+    if np.any(np.diff(t) == 0):
+        raise InputError("forces:t", "has duplicated times")
+    return t, F[:, None]
+
+
+def read_tracks(path: Path, sc) -> dict:
+    """{track_times, track_nodes, track_u (n_t, n_track, dim) [m]} of a tracks table: t, node
+    and any of ux, uy, uz; a component not given, an empty cell and a missing (t, node) row
+    are NaN (not measured).  Checked as the nodes table is: node numbers of the mesh,
+    metres (no more than 3 x the push depth)."""
+    from ..identify import checks
+    mesh = sc.mesh
+    cols = _table_columns(path)
+    comps = [c for c in ("ux", "uy", "uz")[: mesh.dim] if c in cols]
+    if not comps:
+        want = ", ".join(("ux", "uy", "uz")[: mesh.dim])
+        raise InputError("tracks", f"{path.name} needs at least one of the columns {want} (found: "
+                         f"{', '.join(map(str, cols[:8]))})")
+    tdf = read_table(path, ("t", "node", *comps), "tracks", nan_ok=tuple(comps))
+    tid = to_index(_integer_ids(tdf, "tracks"), mesh, "tracks:node")
+    tt = tdf["t"].to_numpy(float)
+    if np.any(tt < 0):
+        raise InputError("tracks:t", f"holds negative times ({tt[tt < 0][0]:g} s); times are seconds from the start of "
+                         "the push")
+    tn, ni = np.unique(tid, return_inverse=True)
+    tts, ti = np.unique(tt, return_inverse=True)
+    if len(np.unique(ti * len(tn) + ni)) != len(tdf):
+        raise InputError("tracks:t", "lists a tracked node twice at one time")
+    U = np.full((len(tts), len(tn), mesh.dim), np.nan)
+    for c in comps:
+        U[ti, ni, "xyz".index(c[1])] = tdf[c].to_numpy(float)
+    if not np.isfinite(U).any():
+        raise InputError("tracks", f"{path.name} holds no measured sample (every {', '.join(comps)} is empty)")
+    big = float(np.nanmax(np.abs(U)))
+    if big > checks.DISP_OVER_DEPTH * sc.protocol.depth:
+        k = np.unravel_index(int(np.nanargmax(np.abs(U))), U.shape)
+        raise InputError(f"tracks:u{'xyz'[k[2]]}", f"the largest tracked displacement is {big:g} m (node "
+                         f"{int(mesh.node_ids[tn[k[1]]])} at t = {tts[k[0]]:g} s), more than "
+                         f"{checks.DISP_OVER_DEPTH:g} x the push depth {sc.protocol.depth:g} m; displacements must be "
+                         "in metres")
+    return dict(track_times=tts, track_nodes=tn, track_u=U)
+
+
+def _check_fit_forces(times, f, sc, column: str = "fy") -> None:
     """The same checks of a force record as the closed-form estimator's (units, sign, clock),
-    where the record covers push and keep; else the ones any record must pass."""
+    where the record covers push and keep; else the ones any record must pass (column: the
+    file's force column, which the messages name)."""
     from ..identify import checks
     pr = sc.protocol
     checks.check_not_minutes(np.asarray(times, float), pr.t_push)
     if pr.t_keep > 0 and len(times) and times[0] < pr.t_push < times[-1]:
-        checks.check_forces(times, f, pr.t_push, pr.t_keep)
+        checks.check_forces(times, f, pr.t_push, pr.t_keep, column)
         return
     if not np.all(np.isfinite(f)):
-        raise InputError("forces:fy", "contains NaN or infinite values")
+        raise InputError(f"forces:{column}", "contains NaN or infinite values")
     if not np.any(f):
-        raise InputError("forces:fy", "all zero; there is nothing to fit")
+        raise InputError(f"forces:{column}", "all zero; there is nothing to fit")
 
 
 def _refuse_load_cell(path: Path, cols: list, col: str, advice: str) -> None:

@@ -11,37 +11,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..data import Measurements
 from ..errors import InputError
 
 FORCES = ("nodes", "total", "none")
 DISPLACEMENTS = ("final", "surface", "none")
 
 
-@dataclass
-class Data:
-    """Measured data on the scene's record times (SI units).
-
-    times (nt,) [s]; forces: (nt, nb) normal support forces per node [N], compression > 0,
-    or (nt, 1) a total force, or None; nodes (nb,) support nodes of the per-node forces;
-    u_final (n_nodes, dim) [m] or None; disp_nodes: the nodes u_final covers (default all);
-    track_times, track_nodes, track_u (n_t, n_track, dim): displacement histories or None."""
-
-    times: np.ndarray | None = None
-    forces: np.ndarray | None = None
-    nodes: np.ndarray | None = None
-    u_final: np.ndarray | None = None
-    disp_nodes: np.ndarray | None = None
-    track_times: np.ndarray | None = None
-    track_nodes: np.ndarray | None = None
-    track_u: np.ndarray | None = None
-    truth: dict | None = None
-    full_u: bool = True  # u_final covers every node (disp_nodes None or all)
-
-    @classmethod
-    def from_result(cls, result) -> Data:
-        """The per-node support forces [N] and final displacements [m] of a SimResult (a
-        simulated experiment, e.g. to test what a fit recovers)."""
-        return cls(times=result.times, forces=result.fy, nodes=result.bottom_nodes, u_final=result.u_final)
+# the data a fit takes: the one measurements type (Data is its name before rheobatch.data)
+Data = Measurements
 
 
 def _positive_or_none(name: str, v):
