@@ -86,6 +86,18 @@ def scene_of(folder: Path, scene_path: Path | None = None):
     raise InputError("--scene", f"no run.json or scene.toml in {folder}; give the mesh and protocol with --scene")
 
 
+def scene_digest(scene) -> tuple[str, str]:
+    """(mesh digest, setup digest) of a scene: its mesh's content, and everything but the
+    material (boundary, protocol, effects, integrator, output) - what a fit of one scene's
+    data must share with the scene a report re-runs it on."""
+    import hashlib
+    raw = scene.to_dict()
+    raw.pop("material", None)
+    raw.get("mesh", {}).pop("file", None)  # where the file is says nothing of what it holds
+    setup = hashlib.sha256(json.dumps(raw, sort_keys=True, default=str).encode()).hexdigest()
+    return scene.mesh.fingerprint, setup
+
+
 def truth_of(scene) -> dict:
     """The scene material's parameter values by name (E, c1, c2, gamma for one body): the
     truth of data it simulated."""

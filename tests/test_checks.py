@@ -101,3 +101,14 @@ def test_a_nearly_recovered_body_with_scanner_noise_is_not_blamed_on_the_numberi
     u[m.bottom_nodes] += 1e-4  # a real motion of the support
     with pytest.raises(InputError, match="support node .* moved"):
         check_nodes(ids, None, u, m, depth=0.002)
+
+
+def test_protocol_times_that_look_like_milliseconds_are_said_before_running():
+    """Issue 22 §4: t_push = 60,000 ran 600 s in silence.  The scene carries the warning, which
+    simulate and fit print before they start."""
+    import rheobatch as rb
+    from rheobatch.identify.checks import protocol_warnings
+    assert protocol_warnings(80.0, 3600.0, 60.0) == []  # an hour's hold is a real test
+    sc = rb.preset("paper-case-2").replace(protocol={"t_push": 60000.0})
+    assert sc.warnings == ("protocol.t_push = 60000 s (16.7 h): milliseconds? protocol times are in seconds (60 s if "
+                           "it was meant in ms)",)

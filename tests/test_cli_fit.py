@@ -216,3 +216,21 @@ def test_an_assumed_poisson_ratio_with_its_uncertainty(sim, tmp_path, capsys):
     assert float(rows["E"].split()[2]) > 5 * float(bare["E"][2])
     same = run_cli(capsys, *args, "--fix", "gamma=0.35", "--prior", "gamma=0.03")[1]
     assert same.splitlines()[:5] == out.splitlines()[:5]  # the same fit
+
+
+def test_a_long_fit_says_how_long_before_and_while_it_runs(capsys):
+    """Issue 22 §4: a fit estimated past 30 s says so once its first runs are timed, and its
+    progress line gives the time left."""
+    from rheobatch.cli import fit as cli_fit
+    p = cli_fit._Progress(every_s=0.0, expected=cli_fit.expected_runs(4))
+    p.on = True
+    t = iter([2.0, 60.0])  # the clock after the first run and after 30 runs
+    p.t0 = p.last = 0.0
+    p.clock = lambda: next(t)
+    p(1)
+    p(30)
+    p.done()
+    err = capsys.readouterr().err
+    assert cli_fit.expected_runs(4) == 57
+    assert err.startswith("fit: a forward run takes 2 s; this fit will take about 114 s (about 57 runs)\n")
+    assert "\rfit: 30 forward runs, 60 s, about 54 s left" in err and err.endswith("\n")

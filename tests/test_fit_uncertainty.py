@@ -112,7 +112,9 @@ def test_an_assumed_poisson_ratio_is_carried_into_the_standard_errors(experiment
     assert bare.ok and bare.fixed == {"gamma": 0.35} and bare.stderr["gamma"] == 0.0
     (w,) = [w for w in bare.warnings if "assumed Poisson ratio" in w]
     assert w.startswith("the estimates depend on the assumed Poisson ratio gamma = 0.35: dE/dgamma = ")
-    assert w.endswith("; carry its uncertainty into the standard errors with --fix gamma=0.35+-0.03")
+    assert w.endswith(". Carry its uncertainty into the standard errors with --fix gamma=0.35+-0.03")
+    assert ";" not in w  # a table's warnings cell joins warnings with '; '
+    assert "(a +- 0.03 range moves E by +- " in w
     d_e = float(w.split("dE/dgamma = ")[1].split(" Pa")[0])
     prior = fit(sc, data, FitOptions(**{**opts.__dict__, "prior": {"gamma": 0.03}}))
     assert prior.ok and prior.priors == {"gamma": (0.35, 0.03)} and prior.fixed == {}

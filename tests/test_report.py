@@ -398,3 +398,48 @@ def test_a_title_over_many_aggregated_axes_is_wrapped_inside_the_figure(tmp_path
     assert main(["report", str(tmp_path / "pc"), "--out", str(tmp_path / "r")]) == 0
     meta = json.loads((tmp_path / "r" / "rheobatch.json").read_text())
     assert "layout_problems" not in meta, meta.get("layout_problems")
+
+
+def test_a_report_of_an_incomplete_sweep_says_so(sweep_dir, reports, tmp_path):
+    """Issue 22 §4: a report of a sweep that stopped early says how far it got."""
+    from rheobatch.report.sweep import expected_rows
+    root, _ = reports
+    assert expected_rows(sweep_dir) == 48  # 12 points x (1 clean + 3 noisy replicates)
+    assert "incomplete" not in (root / "sweep" / "report.md").read_text()
+    d = tmp_path / "s"
+    shutil.copytree(sweep_dir, d)
+    first = sorted((d / "results").glob("*.parquet"))[0]
+    n = len(pd.read_parquet(first))
+    first.unlink()
+    from rheobatch.report import build_report
+    md = build_report(d, tmp_path / "rep").read_text()
+    assert f"**This sweep is incomplete ({48 - n} of 48 rows)**: rerun the same command to finish it" in md
+
+
+def test_a_fit_report_checks_the_scene_and_says_fixed(fitted, tmp_path, capsys):
+    """Issue 22 §4: `report RUN --fit FIT` refuses a folder whose mesh is not the fit's and
+    warns when the rest of its scene differs (their digests); a fixed parameter's standard
+    error is printed as 'fixed', not 0."""
+    import json as js
+    run = fitted / "run"
+    d = tmp_path / "other"
+    shutil.copytree(run, d)
+    meta = js.loads((d / "run.json").read_text())
+    meta["scene"]["mesh"]["spacing"] = [0.02, 0.02, 0.03]
+    (d / "run.json").write_text(js.dumps(meta))
+    code, _, err = run_cli(capsys, "report", d, "--fit", fitted / "fit.parquet", "--out", tmp_path / "r")
+    assert (code, err) == (2, f"Error: --fit: the fit was made on another mesh than the scene of {d} (their digests "
+                              "differ): give the data folder (and --scene) the fit was run on\n")
+    meta["scene"]["mesh"]["spacing"] = [0.02, 0.02, 0.02]
+    meta["scene"]["output"]["displacements"] = not meta["scene"]["output"]["displacements"]
+    (d / "run.json").write_text(js.dumps(meta))
+    assert run_cli(capsys, "report", d, "--fit", fitted / "fit.parquet", "--out", tmp_path / "r")[0] == 0
+    md = (tmp_path / "r" / "report.md").read_text()
+    assert f"**Warning:** the fit was made on a scene whose boundary, protocol, effects, integrator or output " \
+           f"differ from the scene of {d}" in md
+    assert run_cli(capsys, "fit", run, "--fix", "gamma=0.35", "--out", tmp_path / "fixed.parquet")[0] == 0
+    assert run_cli(capsys, "report", run, "--fit", tmp_path / "fixed.parquet", "--out", tmp_path / "r2")[0] == 0
+    md = (tmp_path / "r2" / "report.md").read_text()
+    assert "| gamma | 0.35 | fixed | - | - | 0.35 | - |" in md
+    (w,) = [ln for ln in md.splitlines() if ln.startswith("**Warning:**")]
+    assert w.startswith("**Warning:** the estimates depend on the assumed Poisson ratio gamma = 0.35: dE/dgamma = ")

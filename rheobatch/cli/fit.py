@@ -90,12 +90,16 @@ def fit_cmd(folder, scene_path, forces, displacements, sigma_force, sigma_force_
     if out is not None:
         io.check_out_file(Path(out), overwrite)
     sc, data, truth = io.read_fit_data(Path(folder), Path(scene_path) if scene_path else None, forces, displacements)
+    for w in sc.warnings:  # before the fit: a protocol in ms or a mesh in mm makes it a long one
+        click.echo(f"Warning: {w}", err=True)
     if compare:
         names = [m.strip() for m in compare.split(",") if m.strip()]
         _compare(sc, data, names, lambda n: model_template(n, sc, "--compare"), opts, as_json, out)
         return
     if model:
         sc = sc.with_material(model_template(model, sc))
+    from ..models.parameters import layout
+    opts.progress.expected = expected_runs(len([p for p in layout(sc.material, sc.regions) if p.name not in fixed]))
     try:
         res = fit(sc, data, opts)
     finally:
@@ -117,28 +121,58 @@ def fit_cmd(folder, scene_path, forces, displacements, sigma_force, sigma_force_
                               "displacements)")
 
 
+LONG_S = 30.0  # a fit expected to take longer says so before it gets going
+
+
+def expected_runs(n_free: int) -> int:
+    """About how many forward runs a fit of n_free parameters takes: the start search (17),
+    about eight forward-difference Jacobians (n_free + 1 runs each) and their line searches
+    (measured on the tests' fits: 52-76 runs for four parameters)."""
+    return 17 + 8 * (n_free + 1)
+
+
 class _Progress:
     """On a terminal, a line on stderr every few seconds of a long fit (forward runs so far,
-    elapsed time), so a minute-long fit does not look hung; silent when stderr is captured."""
+    elapsed time and, with the expected number of runs, the time left), so a minute-long fit
+    does not look hung; once the first runs are timed, a fit expected past LONG_S says how
+    long it will take.  Silent when stderr is captured."""
 
-    def __init__(self, every_s: float = 5.0):
+    def __init__(self, every_s: float = 5.0, expected: int | None = None):
         import sys
         import time
         self.clock = time.perf_counter
         self.on = sys.stderr.isatty()
         self.t0 = self.last = self.clock()
         self.every = every_s
+        self.expected = expected
         self.shown = False
+        self.said = False
 
     def __call__(self, n_runs: int):
         now = self.clock()
-        if self.on and now - self.last >= self.every:
+        if not self.on or n_runs <= 0:
+            return
+        per = (now - self.t0) / n_runs
+        if self.expected and not self.said:
+            self.said = True
+            if per * self.expected > LONG_S:
+                click.echo(f"fit: a forward run takes {per:.2g} s; this fit will take about "
+                           f"{_duration(per * self.expected)} (about {self.expected} runs)", err=True)
+        if now - self.last >= self.every:
             self.last, self.shown = now, True
-            click.echo(f"\rfit: {n_runs} forward runs, {now - self.t0:.0f} s", err=True, nl=False)
+            eta = ""
+            if self.expected:
+                left = max(self.expected - n_runs, 0) * per
+                eta = f", about {_duration(left)} left" if left > 0 else ", nearly done"
+            click.echo(f"\rfit: {n_runs} forward runs, {now - self.t0:.0f} s{eta}", err=True, nl=False)
 
     def done(self):
         if self.shown:
             click.echo("", err=True)
+
+
+def _duration(s: float) -> str:
+    return f"{s:.0f} s" if s < 120 else f"{s / 60:.0f} min" if s < 7200 else f"{s / 3600:.1f} h"
 
 
 def _table(res, truth):

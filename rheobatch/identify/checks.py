@@ -30,6 +30,21 @@ SPAN_OVER_PROTOCOL = 100.0
 START_TOL = 0.05
 
 
+# a protocol phase this long [s] looks like milliseconds typed as seconds (60,000 for a minute):
+# a run of 16 h of simulated time can take many minutes, so it is said before running
+PROTOCOL_MS = 1e4
+
+
+def protocol_warnings(t_push: float, t_keep: float, t_release: float) -> list[str]:
+    """One line per protocol time that looks like milliseconds, said before a run starts."""
+    out = []
+    for name, v in (("t_push", t_push), ("t_keep", t_keep), ("t_release", t_release)):
+        if v is not None and v >= PROTOCOL_MS:
+            out.append(f"protocol.{name} = {v:g} s ({v / 3600:.3g} h): milliseconds? protocol times are in seconds "
+                       f"({v / 1000:g} s if it was meant in ms)")
+    return out
+
+
 def _ids(ids, limit=8) -> str:
     ids = [int(i) for i in ids]
     s = ", ".join(map(str, ids[:limit]))

@@ -30,11 +30,18 @@ def read_fit_table(path: Path) -> dict:
 
 
 def _fmt(v, spec=".6g") -> str:
+    if v is None:
+        return "-"
     try:
         v = float(v)
     except (TypeError, ValueError):
         return str(v)
     return "-" if not math.isfinite(v) else format(v, spec)
+
+
+def _names(cell) -> list[str]:
+    """The names in a comma-separated table cell ('' or NaN: none)."""
+    return [x.strip() for x in cell.split(",") if x.strip()] if isinstance(cell, str) else []
 
 
 def _fit(folder: Path, fit_path: Path, row: dict, scene_path: Path | None, doc: _Doc):
@@ -51,12 +58,15 @@ def _fit(folder: Path, fit_path: Path, row: dict, scene_path: Path | None, doc: 
             "measured - fitted.", "")
     head = "| parameter | fitted | std err | identifiable | unit |" + (" truth | error % |" if truth else "")
     doc.add(head, "|" + "---|" * (head.count("|") - 1))
+    fixed = set(_names(row.get("fixed")))
+    held = {k.split("=")[0] for k in _names(row.get("held"))}
     for n in c["names"]:
         ident = row.get(f"{n}_identifiable")
-        line = (f"| {n} | {_fmt(c['values'][n])} | {_fmt(row.get(f'{n}_se'), '.3g')} | "
-                f"{'-' if ident is None else ('yes' if bool(ident) else 'no')} | {units.get(n, '-')} |")
+        se = "fixed" if n in fixed else "held" if n in held else _fmt(row.get(f"{n}_se"), ".3g")
+        verdict = "-" if ident is None or n in fixed else ("yes" if bool(ident) else "no")
+        line = f"| {n} | {_fmt(c['values'][n])} | {se} | {verdict} | {units.get(n, '-')} |"
         if truth:
-            err = row.get(f"err_{n}")
+            err = None if n in fixed | held else row.get(f"err_{n}")
             line += f" {_fmt(row.get(n))} | {_fmt(None if err is None else 100.0 * err, '.3e')} |"
         doc.add(line)
     rms = {k[4:].replace("_", "/", 1): row[k] for k in sorted(row) if k.startswith("rms_") and row[k] == row[k]}
@@ -67,7 +77,10 @@ def _fit(folder: Path, fit_path: Path, row: dict, scene_path: Path | None, doc: 
     if lag is not None and lag == lag:
         doc.add(f"Lag-1 autocorrelation of the force residuals over push and keep: {lag:.2f} (noise gives "
                 "about 0; a model that cannot follow the data, towards 1).")
-    for w in filter(None, str(row.get("warnings") or "").split("; ")):
+    if held:
+        doc.add("", f"The fitted values are conditional on {row.get('held')} (held at a start value: not "
+                "identified from these data).")
+    for w in [*filter(None, str(row.get("warnings") or "").split("; ")), *c.get("warnings", [])]:
         doc.add("", f"**Warning:** {w}")
     phases = [dict(name=p.name, t0=p.t0, duration=p.duration) for p in c["phases"]]
     if c["F_data"] is not None:

@@ -43,6 +43,10 @@ def _sweep(folder: Path, doc: _Doc):
     df = pd.read_parquet(folder / "results")
     ok = df[df.status == "ok"]
     n_imp = int((df.status == "implausible").sum())
+    expected = expected_rows(folder)
+    if expected is not None and len(df) < expected:
+        doc.add(f"**This sweep is incomplete ({len(df)} of {expected} rows)**: rerun the same command to finish it; "
+                "the figures below show the rows so far.", "")
     doc.add(f"{len(df)} rows, {len(ok)} ok, {len(df) - len(ok) - n_imp} failed, {n_imp} implausible.")
     varying = _grid_columns(folder, df)
     estimators = [("closed-form", "err_", "status", "bias_heatmap.png"),
@@ -112,3 +116,14 @@ def _bias_figure(clean: pd.DataFrame, varying: list, prefix: str, name: str, fna
     # axes make a title wider than the figure
     fig.suptitle(textwrap.fill(title, width=max(30, int(15 * fig.get_figwidth()))), fontsize=10)
     doc.figure(fig, fname, f"bias of the {name} estimator")
+
+
+def expected_rows(folder: Path) -> int | None:
+    """The rows the sweep's spec asks for (grid points x noise levels and replicates), from
+    spec.json; None where spec.json does not say."""
+    try:
+        man = json.loads((folder / "spec.json").read_text())
+        from ..sweep import _parse_noise, rows_per_point
+        return int(man["n_points"]) * rows_per_point(_parse_noise(man["spec"]))
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):  # an old spec.json: nothing said
+        return None

@@ -199,6 +199,8 @@ def from_dict(d: dict, base_dir: str | os.PathLike | None = None) -> Scene:
         raise InputError("protocol.depth", f"must be < body height {height:g} m (got {pr['depth']!r}); "
                          "a deeper push inverts elements")
     names, elem_region, material = regions(mesh, mat, effects, boundary)
+    from ..identify.checks import protocol_warnings
+    warnings = [*warnings, *protocol_warnings(pr["t_push"], pr["t_keep"], pr["t_release"])]
     return Scene(
         raw=r, mesh=mesh, boundary=boundary, regions=names, elem_region=elem_region, material=material,
         protocol=Protocol(pr["depth"], pr["t_push"], pr["t_keep"], pr["t_release"]),

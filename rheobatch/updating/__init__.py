@@ -25,13 +25,13 @@ mixes are named.
 """
 from __future__ import annotations
 
+from ..data import Measurements
 from .diagnostics import IDENT_RCOND, information
 from .fit import IDENT_SE_LOG, fit
 from .problem import FD_STEP, POISSON_SCALE, observed_for
 from .selection import CANDIDATES, Comparison, candidate, compare, fitted_curves, model_from_file, model_template
-from ..data import Measurements
 from .types import Data, Direction, FitOptions, FitResult
 
-__all__ = ["CANDIDATES", "Comparison", "Data", "Direction", "FD_STEP", "FitOptions", "FitResult", "IDENT_RCOND", "Measurements",
-           "IDENT_SE_LOG", "POISSON_SCALE", "candidate", "compare", "fit", "fitted_curves", "information",
-           "model_from_file", "model_template", "observed_for"]
+__all__ = ["CANDIDATES", "Comparison", "Data", "Direction", "FD_STEP", "FitOptions", "FitResult", "IDENT_RCOND",
+           "IDENT_SE_LOG", "Measurements", "POISSON_SCALE", "candidate", "compare", "fit", "fitted_curves",
+           "information", "model_from_file", "model_template", "observed_for"]

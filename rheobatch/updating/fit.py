@@ -17,6 +17,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from ..data import scene_digest
 from ..errors import InputError, SimulationError
 from ..forward import ForwardModel, Observed
 from ..models.parameters import POISSON_BOUNDS
@@ -184,7 +185,7 @@ def _fit_once(scene, data: Data, opts: FitOptions) -> tuple[FitResult, list]:
         integrator=opts.method or scene.integrator.method, sigma_force_rel=opts.sigma_force_rel,
         n_regions=len(scene.regions), sigma=sigma, sigma_estimated={g: g in res["estimated"] for g in sigma},
         held={k: float(v) for k, v in held.items()}, priors=priors, notes=_track_note(data, scene.mesh.dim),
-        **misfit), others
+        **dict(zip(("mesh_sha256", "setup_sha256"), scene_digest(scene))), **misfit), others
 
 
 def _weak_at(fm, data, opts, tested, vals, priors, with_directions=False, rcond=None):
@@ -315,12 +316,12 @@ def _assumed_poisson(fm, data, prob: _Problem, J: np.ndarray, free: list, vals: 
             shift = abs(d) * NU_RANGE
             if math.isfinite(stderr.get(p.name, math.nan)) and shift > stderr[p.name]:
                 pct = f"{100 * shift / abs(vals[p.name]):.3g} %" if p.positive else f"{shift:.3g}"
-                parts.append(f"d{p.name}/d{nu.name} = {d:.3g} {p.unit}; a +- {NU_RANGE:g} range moves {p.name} "
-                             f"by +- {pct}")
-        if parts:
+                parts.append(f"d{p.name}/d{nu.name} = {d:.3g} {p.unit} (a +- {NU_RANGE:g} range moves {p.name} "
+                             f"by +- {pct})")
+        if parts:  # one sentence, no ';': a table's warnings cell joins warnings with '; '
             v = float(opts.fix[nu.name])
-            out.append(f"the estimates depend on the assumed Poisson ratio {nu.name} = {v:g}: " + "; ".join(parts) +
-                       f"; carry its uncertainty into the standard errors with --fix {nu.name}={v:g}+-{NU_RANGE:g}")
+            out.append(f"the estimates depend on the assumed Poisson ratio {nu.name} = {v:g}: " + ", ".join(parts) +
+                       f". Carry its uncertainty into the standard errors with --fix {nu.name}={v:g}+-{NU_RANGE:g}")
     return out
 
 

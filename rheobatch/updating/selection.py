@@ -130,8 +130,17 @@ def fitted_curves(folder: Path, row: dict, scene_path: Path | None = None) -> di
     from ..forward import ForwardModel, Observed
     from ..models.parameters import layout
     from ..runner import run
-    sc, _ = io.read_scene_of(folder, scene_path)
+    from ..data import scene_digest, scene_of
+    sc, _ = scene_of(folder, scene_path)
     sc, model = _fit_template(row, sc)
+    mesh_d, setup_d = scene_digest(sc)
+    notes = []
+    if isinstance(row.get("mesh_sha256"), str) and row["mesh_sha256"] and row["mesh_sha256"] != mesh_d:
+        raise InputError("--fit", f"the fit was made on another mesh than the scene of {folder} (their digests "
+                         "differ): give the data folder (and --scene) the fit was run on")
+    if isinstance(row.get("setup_sha256"), str) and row["setup_sha256"] and row["setup_sha256"] != setup_d:
+        notes.append(f"the fit was made on a scene whose boundary, protocol, effects, integrator or output differ "
+                     f"from the scene of {folder}: the curves below re-run the fitted values on this one")
     names = [p.name for p in layout(sc.material, sc.regions)]
     missing = [n for n in names if f"{n}_hat" not in row]
     if missing:
@@ -150,7 +159,7 @@ def fitted_curves(folder: Path, row: dict, scene_path: Path | None = None) -> di
     if not res.ok[0]:
         raise InputError("--fit", f"the fitted model's run failed: {res.errors[0]}")
     out = dict(scene=sc, model=model, names=names, values=values, phases=fm.plan.phases,
-               axis="xyz"[sc.boundary.axis], t=None, F_data=None, u_data=None)
+               axis="xyz"[sc.boundary.axis], t=None, F_data=None, u_data=None, warnings=notes)
     if data.forces is not None:
         ti = fm.record_index(np.asarray(data.times, float), "forces")
         fy = res.fy[0][ti]

@@ -187,6 +187,8 @@ class FitResult:
     held: dict = field(default_factory=dict)  # not identified, held at these values: the others are conditional
     priors: dict = field(default_factory=dict)  # name -> (assumed value, sd) carried into the standard errors
     notes: list = field(default_factory=list)  # what the fit used (track components, ...), one sentence each
+    mesh_sha256: str = ""  # the fitted scene's mesh and setup (rheobatch.data.scene_digest)
+    setup_sha256: str = ""
 
     @property
     def ok(self) -> bool:
@@ -245,7 +247,8 @@ class FitResult:
                "priors": ", ".join(f"{k}={m:.6g}+-{sd:.3g}" for k, (m, sd) in self.priors.items()),
                **{f"rms_{k.replace('/', '_')}": v for k, v in self.residual_rms.items()},
                "residual_lag1": self.residual_lag1 if self.residual_lag1 is not None else math.nan,
-               "warnings": "; ".join(self.warnings)}
+               "warnings": "; ".join(self.warnings), "mesh_sha256": self.mesh_sha256,
+               "setup_sha256": self.setup_sha256}
         errs = self.errors(truth)
         if errs:
             row.update({k: v for k, v in truth.items() if k not in row})
