@@ -87,6 +87,11 @@ def test_one_load_cell_needs_the_poisson_ratio_held(sim, tmp_path, capsys):
     assert err.endswith("; hold it with --fix NAME=VALUE (or NAME=VALUE+-SD, an assumption with its uncertainty) or "
                         "add data (per-node forces or displacements)\n")
     assert err.count("\n") == 1 and "not identifiable" in out  # the table says which one
+    # issue 22 §2: values fitted while gamma is held say so, with the held value, on their line
+    rows = {ln.split()[0]: ln for ln in out.splitlines()[1:5]}
+    held = rows["gamma"].split("held at ")[1].split()[0]
+    for k in ("E", "c1", "c2"):
+        assert rows[k].endswith(f"conditional on gamma = {held} (held: not identified)")
     code, out, err = run_cli(capsys, "fit", d, "--forces", "total", "--displacements", "none", "--fix", "gamma=0.35")
     assert code == 0, err
     rows = {ln.split()[0]: ln.split() for ln in out.splitlines()[1:5]}

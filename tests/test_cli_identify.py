@@ -194,3 +194,16 @@ def test_file_mesh_positions_at_printed_precision_are_accepted(tmp_path, capsys,
     assert code == 2 and err.startswith(f"Error: nodes:x: node {first} is at (")
     assert err.rstrip().endswith("the nodes file must use the mesh file's node ids, and positions in metres "
                                  "(the mesh file's units times mesh.scale)")
+
+
+def test_a_standard_error_over_half_the_value_exits_3_after_the_table():
+    """Issue 22 §3: identify never returns such a number with exit 0."""
+    from rheobatch.cli.identify import _verdict
+    from rheobatch.errors import NotIdentifiable
+    from rheobatch.identify import Estimate
+    est = Estimate(values=dict(E=300.0, c1=147233.0, c2=500.0, gamma=0.35), stderr=dict(E=3.0, c1=4.79e6, c2=2.0,
+                                                                                      gamma=0.01))
+    with pytest.raises(NotIdentifiable) as e:
+        _verdict(est)
+    assert e.value.exit_code == 3 and str(e.value) == f"c1: {est.imprecise_text('c1')}"
+    _verdict(Estimate(values=est.values, stderr={**est.stderr, "c1": 20.0}))  # a precise estimate passes
