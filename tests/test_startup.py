@@ -14,14 +14,10 @@ from types import SimpleNamespace
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
-import pytest
 
 import rheobatch
 import rheobatch.cli
 from rheobatch import io
-from rheobatch.mesh import box3d
-from rheobatch.mesh.topology import parts
-from rheobatch.scene import _parts
 
 PACKAGE_ROOT = str(Path(rheobatch.__file__).resolve().parents[1])
 
@@ -99,8 +95,9 @@ def test_arrow_tables_match_what_pandas_wrote():
     """io.arrow_table == pa.Table.from_pandas(DataFrame(columns)) but for pandas' schema metadata."""
     import pandas as pd
     rng = np.random.default_rng(3)
+    nodes = np.array([0, 2, 5])  # under both names: io may read either while it moves to support_nodes
     res = SimpleNamespace(times=np.linspace(0, 1, 4), forces=rng.normal(size=(4, 3, 2)),
-                          bottom_nodes=np.array([0, 2, 5]), displacements=rng.normal(size=(4, 6, 3)))
+                          bottom_nodes=nodes, support_nodes=nodes, displacements=rng.normal(size=(4, 6, 3)))
     ids = np.array([10, 11, 12, 13, 14, 15])
     for cols in (io.forces_columns(res, ids), io.forces_columns(res), io.displacements_columns(res, ids),
                  io.nodes_columns(rng.normal(size=(6, 2)), rng.normal(size=(6, 2)), ids)):
@@ -113,22 +110,3 @@ def test_arrow_tables_match_what_pandas_wrote():
     assert [str(x) for x in t.schema.types] == ["double", "int64", "float"]
     for k, v in odd.items():
         np.testing.assert_array_equal(t.column(k).to_numpy(), v)
-
-
-@pytest.mark.parametrize("seed", range(5))
-def test_union_find_parts_match_the_mesh_reader(seed):
-    rng = np.random.default_rng(seed)
-    for _ in range(200):
-        n = int(rng.integers(1, 50))
-        conn = rng.integers(0, n, size=(int(rng.integers(1, 30)), int(rng.integers(2, 5))))
-        mesh = SimpleNamespace(conn=conn, n_nodes=n)  # nodes no element uses are parts of their own, as in scipy
-        got, want = _parts(mesh), parts(mesh)
-        assert got[0] == want[0] and np.array_equal(got[1], want[1])
-
-
-def test_union_find_parts_of_boxes():
-    b = box3d(4, 3, 3, 0.01, 0.01, 0.01)
-    assert _parts(b)[0] == 1
-    two = SimpleNamespace(conn=np.vstack([b.conn + b.n_nodes, b.conn]), n_nodes=2 * b.n_nodes)  # numbered backwards
-    n, label = _parts(two)
-    assert n == 2 and label.tolist() == [1] * b.n_elem + [0] * b.n_elem

@@ -39,6 +39,7 @@ def simulate_cmd(scene_file, preset_name, out, overwrite, method, dt, quiet):
     import numpy as np
 
     from .. import io
+    from ..mesh import specimens
     from ..simulate import simulate
     sc = build_scene(scene_file, preset_name, {"integrator": {"method": method, "dt": dt}})
     out = Path(out)
@@ -46,7 +47,7 @@ def simulate_cmd(scene_file, preset_name, out, overwrite, method, dt, quiet):
     derived = sorted(p.name + "/" for p in out.iterdir() if p.is_dir()) if overwrite and out.is_dir() else []
     for w in sc.warnings:  # before the run: a mesh in mm read as metres can make it a long one
         click.echo(f"Warning: {w}", err=True)
-    res = simulate(sc)
+    res = simulate(sc, loop="auto")  # a small run steps in numpy: it ends before numba would start
     with io.atomic_dir(out, overwrite) as tmp:
         io.write_simulation(tmp, sc, res)
     if derived:  # rheobatch's own (check_out_dir refused anything else), but the user should know
@@ -77,6 +78,7 @@ def simulate_cmd(scene_file, preset_name, out, overwrite, method, dt, quiet):
             main = sorted({f"{d:g}" for d in res.dt if d})
             step = f", step {'/'.join(main)} s" if main else ""
         click.echo(f"{res.method}{how}: {len(res.times)} samples, {res.steps} steps{step}; effects: {eff}")
+        click.echo(specimens.summary_line(sc.mesh, sc.raw["mesh"]))
         click.echo(f"peak total support force {peak:.6g} N (normal, along {'xyz'[sc.boundary.axis]}); final max displacement {umax:.6g} m; "
                    f"wall time {res.wall_time:.3g} s")
         click.echo(f"wrote {out}/ (forces.parquet, nodes.parquet"
