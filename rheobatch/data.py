@@ -49,7 +49,7 @@ class Measurements:
     def from_result(cls, result, scene=None) -> Measurements:
         """The per-node support forces [N] and final displacements [m] of a SimResult (a
         simulated experiment, e.g. to test what an estimator recovers)."""
-        return cls(times=result.times, forces=result.fy, nodes=result.bottom_nodes, u_final=result.u_final,
+        return cls(times=result.times, forces=result.normal, nodes=result.support_nodes, u_final=result.u_final,
                    scene=scene)
 
     @property

@@ -107,7 +107,7 @@ class ForwardModel:
         ob = self.observed
         out = {}
         if ob.forces != "none":
-            f = res.fy[i][ob.t_index]
+            f = res.normal[i][ob.t_index]
             out["forces"] = f.sum(axis=1, keepdims=True) if ob.forces == "total" else f
         if ob.disp != "none":
             out["disp"] = res.u_final[i][ob.disp_nodes]

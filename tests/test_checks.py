@@ -23,7 +23,7 @@ def case(request):
 def test_no_false_alarm_on_noisy_or_coarse_records(case, name, rel, absolute, every):
     sc, r = case[name]
     rng = np.random.default_rng(7)
-    t, f = r.times[::every], r.fy[::every]
+    t, f = r.times[::every], r.normal[::every]
     f = f * (1 + rel * rng.standard_normal(f.shape)) + absolute * rng.standard_normal(f.shape)
     checks.check_forces(t, f, sc.protocol.t_push, sc.protocol.t_keep)
     u = r.u_final + 50e-6 * rng.standard_normal(r.u_final.shape)  # 50 um: the worst CT noise studied
@@ -34,7 +34,7 @@ def test_push_and_keep_only_record_passes(case):
     """A sensor log without the release phase (examples/measured) is fine."""
     sc, r = case["paper-case-2"]
     keep = r.times <= 140.0
-    checks.check_forces(r.times[keep], r.fy[keep], 80.0, 60.0)
+    checks.check_forces(r.times[keep], r.normal[keep], 80.0, 60.0)
 
 
 def test_coordinates_within_tolerance(case):
@@ -50,7 +50,7 @@ def test_coordinates_within_tolerance(case):
 
 def test_sign_needs_most_of_the_push_negative(case):
     sc, r = case["paper-case-2"]
-    f = r.fy.copy()
+    f = r.normal.copy()
     push = (r.times > 0) & (r.times <= 80)
     idx = np.flatnonzero(push)
     f[idx[: int(0.7 * len(idx))]] *= -1  # 70 %: an odd sensor, not a sign convention
@@ -78,11 +78,11 @@ def test_bias_thresholds_are_the_study_thresholds():
 def test_likely_causes(case):
     sc, r = case["paper-case-2"]
     m = sc.mesh
-    assert checks.likely_cause(r.times, -r.fy, r.u_final, m, 80.0).startswith("the force sign")
-    assert checks.likely_cause(r.times, r.fy, -r.u_final, m, 80.0).startswith("the displacement sign")
+    assert checks.likely_cause(r.times, -r.normal, r.u_final, m, 80.0).startswith("the force sign")
+    assert checks.likely_cause(r.times, r.normal, -r.u_final, m, 80.0).startswith("the displacement sign")
     perm = np.roll(np.arange(m.n_nodes), 7)
-    assert "the node numbering" in checks.likely_cause(r.times, r.fy, r.u_final[perm], m, 80.0)
-    assert checks.likely_cause(r.times, r.fy, r.u_final, m, 80.0).startswith("check the force sign")
+    assert "the node numbering" in checks.likely_cause(r.times, r.normal, r.u_final[perm], m, 80.0)
+    assert checks.likely_cause(r.times, r.normal, r.u_final, m, 80.0).startswith("check the force sign")
 
 
 def test_a_nearly_recovered_body_with_scanner_noise_is_not_blamed_on_the_numbering():

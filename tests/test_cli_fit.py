@@ -133,9 +133,11 @@ def test_model_file_and_comparison(sim, tmp_path, capsys):
     (("--forces", "none", "--displacements", "none"), "--forces: with --displacements none there are no data to fit"),
     (("--compare", "voigt"), "--compare: needs at least two models, comma-separated"),
     (("--compare", "voigt,foo"), "--compare: unknown model 'foo' (built in: three-element, three-element+spring, "
-     "two-three-element, maxwell+spring, voigt; or a TOML file with [[material.branches]])"),
+     "two-three-element, maxwell+spring, voigt, prony-1, prony-2, prony-3, prony-4; or a TOML file with "
+     "[[material.branches]])"),
     (("--model", "foo"), "--model: unknown model 'foo' (built in: three-element, three-element+spring, "
-     "two-three-element, maxwell+spring, voigt; or a TOML file with [[material.branches]])"),
+     "two-three-element, maxwell+spring, voigt, prony-1, prony-2, prony-3, prony-4; or a TOML file with "
+     "[[material.branches]])"),
 ])
 def test_bad_options_are_one_line(sim, tmp_path, capsys, args, message):
     code, out, err = run_cli(capsys, "fit", sim, *args, "--out", tmp_path / "f.parquet")
@@ -239,3 +241,15 @@ def test_a_long_fit_says_how_long_before_and_while_it_runs(capsys):
     assert cli_fit.expected_runs(4) == 57
     assert err.startswith("fit: a forward run takes 2 s; this fit will take about 114 s (about 57 runs)\n")
     assert "\rfit: 30 forward runs, 60 s, about 54 s left" in err and err.endswith("\n")
+
+
+def test_compare_prints_each_models_parameters_and_adequacy(sim, capsys):
+    """Issue 21 §4: the text table gives every model's parameters, not only --json and --out."""
+    code, out, err = run_cli(capsys, "fit", sim, "--compare", "three-element,voigt")
+    assert code == 0, err
+    lines = out.splitlines()
+    assert lines[1].split()[:2] == ["1", "three-element"] and lines[4].split()[:2] == ["2", "voigt"]
+    assert lines[2].startswith("      E 300 +- ") and ", gamma 0.35 +- " in lines[2]
+    assert lines[3].startswith("      adequacy: the model follows the data")
+    assert lines[5].startswith("      E ") and ", c " in lines[5]
+    assert lines[6].startswith("      adequacy: the model misses ")

@@ -165,9 +165,9 @@ def _cylinder_measured(tmp_path, fmt):
     d = tmp_path / "cyl"
     d.mkdir()
     ids = sc.mesh.node_ids
-    T, N = len(r.times), len(r.bottom_nodes)
-    pd.DataFrame({"t": np.repeat(r.times, N), "node": np.tile(ids[r.bottom_nodes], T),
-                  "fy": r.fy.ravel()}).to_csv(d / "forces.csv", index=False)
+    T, N = len(r.times), len(r.support_nodes)
+    pd.DataFrame({"t": np.repeat(r.times, N), "node": np.tile(ids[r.support_nodes], T),
+                  "fy": r.normal.ravel()}).to_csv(d / "forces.csv", index=False)
     xyz = sc.mesh.coords
     pd.DataFrame({"node": ids, "x": xyz[:, 0], "y": xyz[:, 1], "z": xyz[:, 2], "ux": r.u_final[:, 0],
                   "uy": r.u_final[:, 1], "uz": r.u_final[:, 2]}).to_csv(d / "nodes.csv", index=False,

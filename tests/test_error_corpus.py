@@ -975,7 +975,7 @@ FIT_MESSAGES = [
      "report {d}` draws them"),
     ("--compare unknown", lambda d: None, ("fit", "--compare", "three-element,foo"), 2,
      "--compare: unknown model 'foo' (built in: three-element, three-element+spring, two-three-element, "
-     "maxwell+spring, voigt; or a TOML file with [[material.branches]])"),
+     "maxwell+spring, voigt, prony-1, prony-2, prony-3, prony-4; or a TOML file with [[material.branches]])"),
     ("--prior without --fix", lambda d: None, ("fit", "--prior", "gamma=0.03"), 2,
      "--prior: gamma needs its assumed value: --fix gamma=VALUE (or gamma=VALUE+-SD)"),
     ("--prior negative", lambda d: None, ("fit", "--fix", "gamma=0.35", "--prior", "gamma=-0.03"), 2,

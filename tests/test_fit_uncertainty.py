@@ -39,14 +39,14 @@ def replicate(experiment, combo: str, given: bool, rng) -> tuple:
     """(Data, FitOptions) of one noisy replicate of a data combination, the noise levels
     given to the fit or left to it to estimate."""
     sc, r, side = experiment
-    sf = FORCE_REL * float(np.abs(r.total_fy).max())
+    sf = FORCE_REL * float(np.abs(r.total_normal).max())
     if combo == "nodes+final":  # a sensor array: the total's noise spread over the nodes
-        nb = r.fy.shape[1]
-        f = r.fy + sf / np.sqrt(nb) * rng.standard_normal(r.fy.shape)
+        nb = r.normal.shape[1]
+        f = r.normal + sf / np.sqrt(nb) * rng.standard_normal(r.normal.shape)
         u = r.u_final + POSITION * rng.standard_normal(r.u_final.shape)
-        return (Data(times=r.times, forces=f, nodes=r.bottom_nodes, u_final=u),
+        return (Data(times=r.times, forces=f, nodes=r.support_nodes, u_final=u),
                 FitOptions(sigma_force=sf / np.sqrt(nb) if given else None, sigma_disp=POSITION if given else None))
-    f = (r.total_fy + sf * rng.standard_normal(r.total_fy.shape))[:, None]
+    f = (r.total_normal + sf * rng.standard_normal(r.total_normal.shape))[:, None]
     cell = dict(forces="total", sigma_force=sf if given else None)
     if combo in ("cell+final", "cell+surface"):
         u = r.u_final + POSITION * rng.standard_normal(r.u_final.shape)
@@ -168,8 +168,8 @@ def test_a_load_cell_fitted_at_a_poisson_ratio_drawn_from_its_prior_covers_the_t
     for _ in range(200):
         nu = 0.35 + 0.03 * rng.standard_normal()
         r = simulate(rb.from_dict({**BODY, "material": {**BODY["material"], "poisson": float(nu)}}))
-        sf = FORCE_REL * float(np.abs(r.total_fy).max())
-        f = (r.total_fy + sf * rng.standard_normal(r.total_fy.shape))[:, None]
+        sf = FORCE_REL * float(np.abs(r.total_normal).max())
+        f = (r.total_normal + sf * rng.standard_normal(r.total_normal.shape))[:, None]
         res = fit(sc, Data(times=r.times, forces=f),
                   FitOptions(forces="total", displacements="none", fix={"gamma": 0.35}, prior={"gamma": 0.03},
                              sigma_force=sf if given else None))

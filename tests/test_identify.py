@@ -19,7 +19,7 @@ def truth_of(sc):
 
 
 def run_identify(sc, res, **kw):
-    return identify(res.times, res.fy, res.u_final, sc.mesh, sc.protocol.t_push, sc.protocol.t_keep, Settings(**kw))
+    return identify(res.times, res.normal, res.u_final, sc.mesh, sc.protocol.t_push, sc.protocol.t_keep, Settings(**kw))
 
 
 @pytest.fixture(scope="module")
@@ -88,7 +88,7 @@ def _coverage(case, force_rel, disp_sd, sigma_disp, n=200, seed=20261213):
     hits = dict.fromkeys(PARAMS, 0)
     st = Settings(sigma_disp=sigma_disp)
     for _ in range(n):
-        f = res.fy * (1 + force_rel * rng.standard_normal(res.fy.shape))
+        f = res.normal * (1 + force_rel * rng.standard_normal(res.normal.shape))
         u = res.u_final + disp_sd * rng.standard_normal(res.u_final.shape)
         est = identify(res.times, f, u, sc.mesh, sc.protocol.t_push, sc.protocol.t_keep, st)
         for k in PARAMS:
@@ -134,7 +134,7 @@ def test_position_sensitivity_matches_finite_differences():
     from rheobatch.identify import windows
     sc = rb.preset("paper-case-1")
     res = simulate(sc, "closed-form")
-    fy = res.fy * (1 + 0.01 * np.random.default_rng(1).standard_normal(res.fy.shape))
+    fy = res.normal * (1 + 0.01 * np.random.default_rng(1).standard_normal(res.normal.shape))
     st = Settings(t1=3.0, t2=123.0, weights="uniform")
     a, b = cf.geometry_vectors(sc.mesh, res.u_final, 120.0, sc.mesh.bottom_nodes)
     win = windows.choose(res.times, fy, 120.0, 120.0, st)
@@ -192,16 +192,16 @@ def test_bad_data_errors():
     res = simulate(sc, "closed-form")
     args = (res.u_final, sc.mesh, 80.0, 60.0)
     with pytest.raises(InputError, match=r"keep window: needs >= 4 samples in \[80.5, 81\] s \(got 2\)"):
-        identify(res.times, res.fy, *args, Settings(t2=80.5, keep_end=81.0))
-    flat = res.fy.copy()
+        identify(res.times, res.normal, *args, Settings(t2=80.5, keep_end=81.0))
+    flat = res.normal.copy()
     keep = (res.times > 80) & (res.times <= 140)
     flat[keep] = flat[np.flatnonzero(keep)[0]]
     with pytest.raises(InputError, match=r"forces: do not relax during keep"):
         identify(res.times, flat, *args)
     cut = res.times < 70
     with pytest.raises(InputError, match=r"protocol.t_push: t_p = 80 s lies outside the data \[0, 69.5\] s"):
-        identify(res.times[cut], res.fy[cut], *args)
-    bad = res.fy.copy()
+        identify(res.times[cut], res.normal[cut], *args)
+    bad = res.normal.copy()
     bad[3, 2] = np.nan
     with pytest.raises(InputError, match="forces:fy: contains NaN"):
         identify(res.times, bad, *args)
@@ -214,16 +214,16 @@ def test_library_never_raises_linear_algebra_errors():
     res = simulate(sc)
     args = (sc.mesh, 80.0, 60.0)
     with pytest.raises(NotIdentifiable, match=r"gamma: Poisson ratio not identifiable from these forces: cond = "):
-        identify(res.times, res.fy, res.u_final, *args)
+        identify(res.times, res.normal, res.u_final, *args)
     with pytest.raises(NotIdentifiable, match=r"cond = inf"):
-        identify(res.times, res.fy, 0 * res.u_final, *args)
+        identify(res.times, res.normal, 0 * res.u_final, *args)
     sc = rb.preset("paper-case-2")
     res = simulate(sc, "closed-form")
     with pytest.raises(ImplausibleEstimate) as e:
-        identify(res.times, res.fy, -res.u_final, *args)
+        identify(res.times, res.normal, -res.u_final, *args)
     assert e.value.exit_code == 4 and e.value.values["E"] < 0
     with pytest.raises(InputError, match=r"forces:fy: mostly negative during the push"):
-        identify(res.times, -res.fy, res.u_final, *args)
+        identify(res.times, -res.normal, res.u_final, *args)
 
 
 def test_bias_regime_warning_carries_the_numbers():
@@ -251,7 +251,7 @@ def test_lag_only_where_the_transient_outweighs_the_noise(default_runs):
     sc, res = default_runs["paper-case-1"]
     clean = run_identify(sc, res).diagnostics
     assert clean["lag_s"] > 0 and clean["first_pass_noise"] < 1e-5
-    noisy = res.fy * (1 + 1e-3 * np.random.default_rng(4).standard_normal(res.fy.shape))
+    noisy = res.normal * (1 + 1e-3 * np.random.default_rng(4).standard_normal(res.normal.shape))
     d = identify(res.times, noisy, res.u_final, sc.mesh, 120.0, 120.0).diagnostics
     assert d["lag_s"] == 0.0 and (d["t1"], d["t2"]) == (0.5, 120.5)
     assert d["windows"].startswith("defaults at the first sample of each phase (no lag: the force noise (residual "
@@ -269,11 +269,11 @@ def test_default_weights_on_per_node_noise_over_five_seeds():
     --weights uniform, and every seed is estimated within 4 standard errors."""
     sc = rb.preset("paper-case-2")
     res = simulate(sc, "closed-form")
-    sd = 0.0081 * float(np.abs(res.total_fy).max())
+    sd = 0.0081 * float(np.abs(res.total_normal).max())
     truth = truth_of(sc)
     for seed in range(5):
         rng = np.random.default_rng(seed)
-        f = res.fy + sd * rng.standard_normal(res.fy.shape)
+        f = res.normal + sd * rng.standard_normal(res.normal.shape)
         args = (res.times, f, res.u_final, sc.mesh, sc.protocol.t_push, sc.protocol.t_keep)
         est = identify(*args, Settings(sigma_disp=0.0))
         uni = identify(*args, Settings(sigma_disp=0.0, weights="uniform"))

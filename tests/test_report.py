@@ -313,6 +313,13 @@ def test_fit_report_shows_data_fitted_curves_and_residuals_per_phase(fitted, tmp
     assert _vlines(data_ax) == _vlines(res_ax) == [4.0, 7.0]
     assert fig.layout_checked == [] and figs[("r", "fit_displacements.png")].layout_checked == []
     assert "fit_displacements.png" in md and "### Final displacements (27 nodes)" in md
+    # issue 21: adequacy in numbers, and data, model and residuals per phase (a zoom on the ramp)
+    assert "**Adequacy:** the model follows the data to their noise" in md and "fit_phases.png" in md
+    per = figs[("r", "fit_phases.png")]
+    assert per.layout_checked == [] and [a.get_title() for a in per.axes[:3]] == [
+        "push (the loading ramp)", "keep (the hold)", "release"]
+    ramp = per.axes[0].lines[0].get_xdata()
+    assert ramp.min() >= 0 and ramp.max() <= 4.0  # the push only
 
 
 def test_fit_residuals_follow_the_table_and_the_data(fitted, tmp_path):

@@ -31,7 +31,7 @@ def _err(res, truth):
 def test_per_node_forces_and_final_displacements(runs, case):
     """The whole force history, transients included: nothing but round-off remains (1e-5 %)."""
     sc, r = runs[case]
-    res = fit(sc, Data(times=r.times, forces=r.fy, nodes=r.bottom_nodes, u_final=r.u_final))
+    res = fit(sc, Data(times=r.times, forces=r.normal, nodes=r.support_nodes, u_final=r.u_final))
     assert res.start_from == "closed-form estimate" and res.ok
     assert max(_err(res, TRUTH[case]).values()) < 1e-7
     assert res.n_forward_runs < 80
@@ -42,7 +42,7 @@ def test_per_node_forces_and_final_displacements(runs, case):
 def test_one_load_cell_and_displacements(runs, case, disp):
     sc, r = runs[case]
     start = {k: v * OFF[k] for k, v in TRUTH[case].items()}
-    res = fit(sc, Data(times=r.times, forces=r.total_fy[:, None], u_final=r.u_final),
+    res = fit(sc, Data(times=r.times, forces=r.total_normal[:, None], u_final=r.u_final),
               FitOptions(forces="total", displacements=disp, start=start))
     assert res.ok and max(_err(res, TRUTH[case]).values()) < 1e-5
 
@@ -50,7 +50,7 @@ def test_one_load_cell_and_displacements(runs, case, disp):
 def test_one_load_cell_alone_cannot_give_the_poisson_ratio(runs):
     sc, r = runs["paper-case-1"]
     start = {k: v * OFF[k] for k, v in TRUTH["paper-case-1"].items()}
-    d = Data(times=r.times, forces=r.total_fy[:, None])
+    d = Data(times=r.times, forces=r.total_normal[:, None])
     res = fit(sc, d, FitOptions(forces="total", displacements="none", start=start))
     assert not res.identifiable["gamma"] and np.isnan(res.stderr["gamma"])
     assert res.directions[0].startswith("gamma not identifiable from these data: it trades off against")
@@ -71,10 +71,10 @@ def test_two_layer_body_is_fitted_where_the_estimator_is_biased():
     truth = {f"layer{i}.{k}": (L[k] if k != "gamma" else L["poisson"]) for i, L in enumerate(layers)
              for k in ("E", "c1", "c2", "gamma")}
     start = {k: v * (1.2 if not k.endswith("gamma") else 0.9) for k, v in truth.items()}
-    res = fit(sc, Data(times=r.times, forces=r.fy, nodes=r.bottom_nodes, u_final=r.u_final), FitOptions(start=start))
+    res = fit(sc, Data(times=r.times, forces=r.normal, nodes=r.support_nodes, u_final=r.u_final), FitOptions(start=start))
     assert res.ok and max(abs(res.values[k] / v - 1) for k, v in truth.items()) < 1e-5
     from rheobatch.identify import identify
-    est = identify(r.times, r.fy, r.u_final, sc.mesh, 80.0, 60.0)  # one uniform body: biased
+    est = identify(r.times, r.normal, r.u_final, sc.mesh, 80.0, 60.0)  # one uniform body: biased
     assert min(abs(est.values["E"] / L["E"] - 1) for L in layers) > 0.01
 
 
@@ -88,7 +88,7 @@ def test_three_element_plus_spring_from_one_load_cell_and_displacements():
     truth = {"b0.E": 300.0, "b0.c1": 200.0, "b0.c2": 500.0, "b1.E": 100.0, "gamma": 0.35}
     base = rb.preset("paper-case-2").replace(**proto)
     res = fit(base.with_material(candidate("three-element+spring", base)),
-              Data(times=r.times, forces=r.total_fy[:, None], u_final=r.u_final),
+              Data(times=r.times, forces=r.total_normal[:, None], u_final=r.u_final),
               FitOptions(forces="total", displacements="final"))
     assert res.ok and max(abs(res.values[k] / v - 1) for k, v in truth.items()) < 1e-5
 
@@ -107,7 +107,7 @@ def _spring_experiment():
 def _spring_compare(r, base, top, rng):
     """compare() of three-element and three-element+spring on one noisy replicate: 1 % load-cell
     noise, 2 um position noise on the final shape and the tracks."""
-    F = r.total_fy * (1 + 0.01 * rng.standard_normal(r.total_fy.shape))
+    F = r.total_normal * (1 + 0.01 * rng.standard_normal(r.total_normal.shape))
     u = r.u_final + 2e-6 * rng.standard_normal(r.u_final.shape)
     track = r.displacements[:, top] + 2e-6 * rng.standard_normal((len(r.times), 3, 3))
     return compare(base, Data(times=r.times, forces=F[:, None], u_final=u, track_times=r.times, track_nodes=top,
@@ -144,7 +144,7 @@ def test_model_selection_over_100_replicates():
 
 def test_bad_options(runs):
     sc, r = runs["paper-case-2"]
-    d = Data(times=r.times, forces=r.fy, nodes=r.bottom_nodes, u_final=r.u_final)
+    d = Data(times=r.times, forces=r.normal, nodes=r.support_nodes, u_final=r.u_final)
     with pytest.raises(InputError, match=r"^--fix: unknown parameter 'E2' \(this body has: E, c1, c2, gamma\)"):
         fit(sc, d, FitOptions(fix={"E2": 3.0}))
     with pytest.raises(InputError, match=r"^--fix: gamma must be in \(-1, 0.5\) \(got 0.7\)"):
@@ -152,7 +152,7 @@ def test_bad_options(runs):
     with pytest.raises(InputError, match=r"^--fix: E must be > 0 \[Pa\] \(got -1\)"):
         fit(sc, d, FitOptions(fix={"E": -1.0}))
     with pytest.raises(InputError, match=r"^--displacements: final displacements were asked for but the data have"):
-        fit(sc, Data(times=r.times, forces=r.fy, nodes=r.bottom_nodes), FitOptions())
+        fit(sc, Data(times=r.times, forces=r.normal, nodes=r.support_nodes), FitOptions())
 
 
 def _coverage_replicates(n: int, seed: int = 7):
@@ -167,9 +167,9 @@ def _coverage_replicates(n: int, seed: int = 7):
     rng = np.random.default_rng(seed)
     est, se = np.zeros((n, 4)), np.zeros((n, 4))
     for i in range(n):
-        F = r.fy * (1 + 0.01 * rng.standard_normal(r.fy.shape))
+        F = r.normal * (1 + 0.01 * rng.standard_normal(r.normal.shape))
         u = r.u_final + 2e-6 * rng.standard_normal(r.u_final.shape)
-        f = fit(sc, Data(times=r.times, forces=F, nodes=r.bottom_nodes, u_final=u),
+        f = fit(sc, Data(times=r.times, forces=F, nodes=r.support_nodes, u_final=u),
                 FitOptions(sigma_force_rel=0.01, sigma_disp=2e-6))
         est[i] = [f.values[k] for k in ("E", "c1", "c2", "gamma")]
         se[i] = [f.stderr[k] for k in ("E", "c1", "c2", "gamma")]
@@ -202,7 +202,7 @@ def test_a_wrong_model_is_flagged_by_its_correlated_residuals():
     sc = rb.preset("paper-case-2").replace(effects={"inertia": False})
     r = simulate(sc)
     rng = np.random.default_rng(0)
-    d = dataclasses.replace(Data.from_result(r), forces=r.fy * (1 + 0.01 * rng.standard_normal(r.fy.shape)))
+    d = dataclasses.replace(Data.from_result(r), forces=r.normal * (1 + 0.01 * rng.standard_normal(r.normal.shape)))
     right = fit(sc, d, FitOptions(sigma_force_rel=0.01))
     wrong = fit(sc.with_material(candidate("voigt", sc)), d)
     assert abs(right.residual_lag1) < 0.2 and right.warnings == [] and not right.misfit
@@ -221,7 +221,7 @@ def test_a_start_far_from_the_force_level_is_rescaled_first():
     sc = rb.preset("paper-case-2").replace(effects={"inertia": False})
     r = simulate(sc)
     d = Data.from_result(r)
-    d = dataclasses.replace(d, forces=1000.0 * r.total_fy[:, None], nodes=None)
+    d = dataclasses.replace(d, forces=1000.0 * r.total_normal[:, None], nodes=None)
     res = fit(sc, d, FitOptions(forces="total", displacements="final"))
     assert "x 1e+03 (the force level)" in res.start_from
     assert res.ok and all(abs(res.values[k] / (1000.0 * v) - 1) < 1e-6 for k, v in
@@ -238,9 +238,9 @@ def test_standard_errors_hold_with_exact_displacements_and_a_noisy_load_cell():
     z = []
     for seed in range(16):
         rng = np.random.default_rng(seed)
-        F = (r.fy * (1 + 0.005 * rng.standard_normal(r.fy.shape))).sum(axis=1)
-        loaded = np.abs(r.total_fy) > 1e-3 * np.abs(r.total_fy).max()  # the load cell's share of the noise
-        rel = 0.005 * float(np.median(np.sqrt((r.fy[loaded] ** 2).sum(axis=1)) / np.abs(r.total_fy[loaded])))
+        F = (r.normal * (1 + 0.005 * rng.standard_normal(r.normal.shape))).sum(axis=1)
+        loaded = np.abs(r.total_normal) > 1e-3 * np.abs(r.total_normal).max()  # the load cell's share of the noise
+        rel = 0.005 * float(np.median(np.sqrt((r.normal[loaded] ** 2).sum(axis=1)) / np.abs(r.total_normal[loaded])))
         f = fit(sc, Data(times=r.times, forces=F[:, None], u_final=r.u_final),
                 FitOptions(forces="total", displacements="final", sigma_force_rel=rel))
         z.append([(f.values[k] - v) / f.stderr[k] for k, v in dict(E=300.0, c1=200.0, c2=500.0).items()])

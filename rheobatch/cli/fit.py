@@ -71,9 +71,10 @@ def _fix(items, priors=()) -> tuple[dict, dict]:
               help="the uncertainty of a --fix value (same as --fix NAME=VALUE+-SD)")
 @click.option("--model", default=None,
               help="the body to fit: a built-in model (three-element, three-element+spring, two-three-element, "
-                   "maxwell+spring, voigt) or a TOML file with [[material.branches]] (default: the scene's)")
+                   "maxwell+spring, voigt, prony-1 .. prony-4: a spring and N Maxwell branches) or a TOML file with "
+                   "[[material.branches]] (default: the scene's)")
 @click.option("--compare", default=None, metavar="M1,M2,...",
-              help="fit several models to the same data and rank them by AIC and BIC")
+              help="fit several models to the same data and rank them by AIC and BIC ('prony': prony-1 .. prony-4)")
 @click.option("--integrator", "method", default=None, help="override the scene's integrator.method")
 @click.option("--threads", type=int, default=1, show_default=True, help="threads for the batched forward runs")
 @click.option("--json", "as_json", is_flag=True, help="print one JSON object instead of the table")
@@ -93,7 +94,8 @@ def fit_cmd(folder, scene_path, forces, displacements, sigma_force, sigma_force_
     for w in sc.warnings:  # before the fit: a protocol in ms or a mesh in mm makes it a long one
         click.echo(f"Warning: {w}", err=True)
     if compare:
-        names = [m.strip() for m in compare.split(",") if m.strip()]
+        from ..updating import expand
+        names = expand([m.strip() for m in compare.split(",") if m.strip()])
         _compare(sc, data, names, lambda n: model_template(n, sc, "--compare"), opts, as_json, out)
         return
     if model:
@@ -209,12 +211,31 @@ def _table(res, truth):
                f"cost {res.cost:.4g}, {res.wall_time_s:.3g} s; start: {res.start_from}; stopped: {res.status}")
     click.echo(f"noise levels used: {res.noise_text()}; residual rms / noise: " +
                ", ".join(f"{k} {v:.3g}" for k, v in res.residual_rms.items()))
+    if res.adequacy.get("verdict"):
+        click.echo(f"adequacy: {res.adequacy['verdict']}")
+    if res.adequacy.get("strain"):
+        click.echo(f"strain: {res.adequacy['strain']}")
     for d in res.directions:
         click.echo(f"not identified: {d}")
     for n in res.notes:
         click.echo(f"Note: {n}", err=True)
     for w in res.warnings:
         click.echo(f"Warning: {w}", err=True)
+
+
+def _values_line(r) -> str:
+    """NAME value +- stderr unit, ... of one fit (fixed and not identified said so)."""
+    parts = []
+    for k, v in r.values.items():
+        u = r.units.get(k, "-")
+        u = "" if u == "-" else f" {u}"
+        if k in r.fixed:
+            parts.append(f"{k} {v:.4g}{u} (fixed)")
+        elif not r.identifiable.get(k, True):
+            parts.append(f"{k} not identifiable")
+        else:
+            parts.append(f"{k} {v:.4g} +- {r.stderr[k]:.2g}{u}")
+    return ", ".join(parts)
 
 
 def _compare(sc, data, names, template, opts, as_json, out=None):
@@ -255,6 +276,7 @@ def _compare(sc, data, names, template, opts, as_json, out=None):
                     stderr=None if c.results[i] is None else c.results[i].stderr,
                     identifiable=None if c.results[i] is None else c.results[i].identifiable,
                     warnings=None if c.results[i] is None else c.results[i].warnings,
+                    adequacy=None if c.results[i] is None else c.results[i].adequacy,
                     residual_rms=None if c.results[i] is None else c.results[i].residual_rms)
             for i, n in enumerate(c.names)}), sort_keys=True, default=float))
         return
@@ -266,3 +288,7 @@ def _compare(sc, data, names, template, opts, as_json, out=None):
         if weak(r):
             rms += f"; not identifiable: {', '.join(weak(r))}"
         click.echo(f"{rank:<6}{c.names[i]:<24}{c.aic[i]:>14.6g}{c.bic[i]:>14.6g}  {rms}")
+        if r is not None:  # issue 21: each model's parameters in the text table too
+            click.echo(" " * 6 + _values_line(r))
+            if r.adequacy.get("verdict"):
+                click.echo(" " * 6 + f"adequacy: {r.adequacy['verdict']}")

@@ -45,6 +45,27 @@ def protocol_warnings(t_push: float, t_keep: float, t_release: float) -> list[st
     return out
 
 
+SMALL_STRAIN = 0.05  # the linear (small-strain) model's stiffness error stays within about 5 % up to here
+
+
+def large_strain_error(strain: float) -> float:
+    """The small-strain model's stiffness error at a compressive strain (a fraction): how much
+    stiffer a neo-Hookean incompressible body is in uniaxial compression than the linear model,
+    P / P_lin - 1 with P ~ lambda - lambda^-2 and P_lin ~ 3 (lambda - 1), lambda = 1 - strain."""
+    lam = 1.0 - strain
+    return (lam - lam ** -2) / (3.0 * (lam - 1.0)) - 1.0 if strain > 0 else 0.0
+
+
+def strain_note(depth: float, height: float) -> list[str]:
+    """A note naming the small-strain model's error when the push strains the body past SMALL_STRAIN."""
+    eps = depth / height if height > 0 else 0.0
+    if eps <= SMALL_STRAIN:
+        return []
+    return [f"{100 * eps:.3g} % strain (push depth / body height): the small-strain model's stiffness error at this "
+            f"strain is about {100 * large_strain_error(eps):.0f} % (a neo-Hookean body in uniaxial compression is "
+            f"that much stiffer; the linear model holds to about {100 * SMALL_STRAIN:g} %)"]
+
+
 def _ids(ids, limit=8) -> str:
     ids = [int(i) for i in ids]
     s = ", ".join(map(str, ids[:limit]))

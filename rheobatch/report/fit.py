@@ -46,7 +46,7 @@ def _names(cell) -> list[str]:
 
 def _fit(folder: Path, fit_path: Path, row: dict, scene_path: Path | None, doc: _Doc):
     from ..models.parameters import layout
-    from ..updating.selection import fitted_curves
+    from ..updating.curves import fitted_curves
     c = fitted_curves(folder, row, scene_path)
     sc = c["scene"]
     units = {p.name: p.unit for p in layout(sc.material, sc.regions)}
@@ -73,6 +73,13 @@ def _fit(folder: Path, fit_path: Path, row: dict, scene_path: Path | None, doc: 
     if rms:
         doc.add("", "Residual rms in units of the noise level the fit used (about 1 where the model follows "
                 "the data to its noise): " + ", ".join(f"{k} {v:.3g}" for k, v in rms.items()) + ".")
+    verdict = row.get("verdict")
+    if isinstance(verdict, str) and verdict:
+        pk = row.get("peak_misfit")
+        doc.add("", f"**Adequacy:** {verdict} (peak force misfit {_fmt(None if pk is None else 100 * pk, '.3g')} %, "
+                "model - data near the peak).")
+    if isinstance(row.get("strain_note"), str) and row["strain_note"]:
+        doc.add("", f"**Strain:** {row['strain_note']}.")
     lag = row.get("residual_lag1")
     if lag is not None and lag == lag:
         doc.add(f"Lag-1 autocorrelation of the force residuals over push and keep: {lag:.2f} (noise gives "
@@ -129,6 +136,36 @@ def _fit_forces(c: dict, phases: list, doc: _Doc):
         fg.mark_phases(a, phases, float(t[-1]))
     fig.legend(loc="outside right upper", fontsize=8)
     doc.figure(fig, "fit_forces.png", "forces: data, fitted model and residuals")
+    _fit_phases(c, t, td, tf, doc)
+
+
+PHASE_TITLES = {"push": "push (the loading ramp)", "keep": "keep (the hold)", "release": "release"}
+
+
+def _fit_phases(c: dict, t, td, tf, doc: _Doc):
+    """Data, model and residuals of the total force phase by phase, each on its own time axis:
+    the push panel is a zoom on the loading ramp, where a linear model misses a convex one."""
+    present = [(k, p) for k, p in enumerate(c["phases"]) if (c["phase"] == k).sum() >= 2]
+    if not present:
+        return
+    fig, axs = fg.figure(2, len(present), size=(3.4 * len(present) + 1.0, 5.2), sharex="col")
+    fs, fu = fg.si_scale(td, "N")
+    rs, ru = fg.si_scale(td - tf, "N")
+    for j, (k, p) in enumerate(present):
+        sel = c["phase"] == k
+        top, bottom = axs[0, j], axs[1, j]
+        top.plot(t[sel], td[sel] / fs, "o", ms=2.5, mfc="none", color="0.2", label="measured" if j == 0 else None)
+        top.plot(t[sel], tf[sel] / fs, "-", color="C3", lw=1.1, label="fitted" if j == 0 else None)
+        bottom.plot(t[sel], (td[sel] - tf[sel]) / rs, "k", lw=0.9)
+        bottom.axhline(0, color="C3", lw=0.6)
+        top.set_title(PHASE_TITLES.get(p.name, p.name), fontsize=9)
+        bottom.set_xlabel("t [s]")
+        if j == 0:
+            top.set_ylabel(f"total force [{fu}]")
+            bottom.set_ylabel(f"measured - fitted [{ru}]")
+    fig.legend(loc="outside right upper", fontsize=8)
+    doc.add("", "Per phase (the push panel is a zoom on the loading ramp):", "")
+    doc.figure(fig, "fit_phases.png", "forces per phase: data, fitted model and residuals")
 
 
 def _fit_displacements(c: dict, doc: _Doc):

@@ -29,9 +29,10 @@ from ..data import Measurements
 from .diagnostics import IDENT_RCOND, information
 from .fit import IDENT_SE_LOG, fit
 from .problem import FD_STEP, POISSON_SCALE, observed_for
-from .selection import CANDIDATES, Comparison, candidate, compare, fitted_curves, model_from_file, model_template
+from .curves import fitted_curves
+from .selection import CANDIDATES, Comparison, candidate, compare, expand, model_from_file, model_template
 from .types import Data, Direction, FitOptions, FitResult
 
 __all__ = ["CANDIDATES", "Comparison", "Data", "Direction", "FD_STEP", "FitOptions", "FitResult", "IDENT_RCOND",
-           "IDENT_SE_LOG", "Measurements", "POISSON_SCALE", "candidate", "compare", "fit", "fitted_curves",
+           "IDENT_SE_LOG", "Measurements", "POISSON_SCALE", "candidate", "compare", "expand", "fit", "fitted_curves",
            "information", "model_from_file", "model_template", "observed_for"]

@@ -67,6 +67,49 @@ def misfit_verdict(rr: np.ndarray, raw: np.ndarray, peak: float, noise_given: bo
     return out
 
 
+PHASE_WORDS = {"push": "the loading ramp", "keep": "the hold", "release": "the release"}
+ADEQUATE_RMS = MISFIT_RMS  # with the noise given: a phase's residual rms above this many noise sd is missed
+
+
+def adequacy(prob: _Problem, r: np.ndarray, rms: dict, lag1: float | None, misfit: bool, strain: float,
+             noise_given: bool = False) -> dict:
+    """Where the model fails, in numbers: the residual rms per phase in units of the noise
+    (rms), the peak force misfit (model - data near the peak, a fraction of the peak total force), the lag-1
+    autocorrelation of the force residuals, and a one-line verdict.  The model misses the
+    data where its residuals are correlated (the misfit test), or, with the noise given, where
+    a phase's rms exceeds ADEQUATE_RMS (an estimated noise level is an average over the phases:
+    a reading-proportional noise alone makes their rms differ)."""
+    out: dict = {"lag1": lag1}
+    if "forces" in prob.groups:
+        sl = prob.groups["forces"]
+        y = prob.y[sl].reshape(len(prob.fm.observed.t_index), -1).sum(axis=1)
+        pred = y + (r[sl] / prob.weights()[sl]).reshape(len(y), -1).sum(axis=1)
+        # model - data near the peak (the samples within 5 % of it, so one noisy maximum does
+        # not decide), over the peak
+        peak = float(np.max(np.abs(y)))
+        near = np.abs(y) >= 0.95 * peak
+        gap = float(np.mean(np.abs(pred[near]) - np.abs(y[near]))) if near.any() else 0.0
+        out["peak_misfit"] = gap / peak if peak > 0 else 0.0
+    phases = {k.split("/", 1)[1]: v for k, v in rms.items() if k.startswith("forces/")} or \
+        {k.split("/", 1)[1]: v for k, v in rms.items() if k.startswith("track/")}
+    worst = max(phases, key=phases.get) if phases else None
+    out["worst_phase"] = worst
+    pk = out.get("peak_misfit")
+    peak_txt = "" if pk is None else f", peak {100 * abs(pk):.2g} % {'low' if pk < 0 else 'high'}"
+    if misfit or (noise_given and worst is not None and phases[worst] > ADEQUATE_RMS):
+        where = PHASE_WORDS.get(worst, f"the {worst} phase") if worst else "the data"
+        corr = f"residuals correlated ({lag1:.2f})" if lag1 is not None else "residuals large"
+        more = " or large-strain effects" if strain > 0.05 else ""
+        out["verdict"] = (f"the model misses {where}: {corr}, rms {phases.get(worst, float('nan')):.2g} x the noise "
+                          f"there{peak_txt}; consider more branches (--compare prony){more}")
+    else:
+        top = max(phases.values()) if phases else max(rms.values(), default=0.0)
+        lag = "" if lag1 is None else f", lag-1 autocorrelation {lag1:.2f}"
+        out["verdict"] = f"the model follows the data to their noise (residual rms {top:.2g} x the noise or less " \
+                         f"in every phase{lag}{peak_txt.replace(', peak', '; peak')})"
+    return out
+
+
 def _group_rss(prob: _Problem, r: np.ndarray) -> dict:
     w = prob.weights()
     out = {}

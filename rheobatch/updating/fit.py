@@ -21,9 +21,11 @@ from ..data import scene_digest
 from ..errors import InputError, SimulationError
 from ..forward import ForwardModel, Observed
 from ..models.parameters import POISSON_BOUNDS
+from ..identify import checks
 from .diagnostics import (EST_FLOOR_REL, IDENT_RCOND, _covariance, _group_rss, _identifiability, _misfit,
-                          _phase_rms)
+                          _phase_rms, adequacy)
 from .problem import POISSON_SCALE, _Problem, given_sigma, observed_for, peaks
+from .labels import relabel
 from .start import START_RCOND, _start
 from .types import Data, Direction, FitOptions, FitResult
 
@@ -49,7 +51,7 @@ def fit(scene, data: Data, opts: FitOptions | None = None) -> FitResult:
     t0 = time.perf_counter()
     res, others = _fit_once(scene, data, opts)
     if not res.misfit or opts.start is not None:
-        return res
+        return relabel(res, scene.material, scene.regions)
     # first from its own solution (a fresh trust region, noise estimate and set of held
     # parameters), then from the next best Latin-hypercube points
     starts = [("its own solution", res.values)] + [(f"Latin-hypercube point {i + 2}", alt)
@@ -63,7 +65,8 @@ def fit(scene, data: Data, opts: FitOptions | None = None) -> FitResult:
         runs += r2.n_forward_runs
         if _comparable_cost(r2, res) < _comparable_cost(best, res):
             best = replace(r2, start_from=f"{res.start_from}; refitted from {label} (lower cost)")
-    return replace(best, wall_time_s=time.perf_counter() - t0, n_forward_runs=runs)
+    return relabel(replace(best, wall_time_s=time.perf_counter() - t0, n_forward_runs=runs), scene.material,
+                   scene.regions)
 
 
 def _with_time_note(m: dict, fm: ForwardModel) -> dict:
@@ -164,6 +167,13 @@ def _fit_once(scene, data: Data, opts: FitOptions) -> tuple[FitResult, list]:
         ident[k] = False
     for k in weak_now - set(held):  # fitted, but weakly determined at the solution
         ident[k] = False
+    # a parameter the fit never moved while it moved others was not determined by the data,
+    # whatever its standard error says (a start already at the optimum moves none of them)
+    moved = [p for p in free if vals[p.name] != start[p.name]]
+    for p in free if moved else []:
+        if p.name not in priors and vals[p.name] == start[p.name] and ident.get(p.name, True):
+            ident[p.name] = False
+            directions.append(Direction(params=(p.name,), reason="stuck", value=float(vals[p.name]), unit=p.unit))
     # a held direction is also found at the solution
     directions = list({str(d): d for d in held_dirs + directions}.values())
     _plausible(vals, fm)
@@ -172,6 +182,11 @@ def _fit_once(scene, data: Data, opts: FitOptions) -> tuple[FitResult, list]:
     misfit = _with_time_note(_misfit(prob, r[: prob.n_data], data, opts), fm)
     misfit["warnings"] = misfit.get("warnings", []) + warnings
     rd = r[: prob.n_data]
+    rms = _phase_rms(prob, rd, fm)
+    strain = scene.protocol.depth / scene.height if scene.height > 0 else 0.0
+    fit_adequacy = adequacy(prob, rd, rms, misfit.get("residual_lag1"), misfit.get("misfit", False), strain,
+                            noise_given=not res["estimated"] or opts.sigma_force_rel > 0)
+    fit_adequacy["strain"] = " ".join(checks.strain_note(scene.protocol.depth, scene.height))
     return FitResult(
         values={n: float(vals[n]) for n in names}, stderr={n: float(stderr[n]) for n in names}, correlation=corr,
         names=[p.name for p in free], identifiable=ident, unidentified=directions,
@@ -180,7 +195,7 @@ def _fit_once(scene, data: Data, opts: FitOptions) -> tuple[FitResult, list]:
         status=sol.message, wall_time_s=time.perf_counter() - t_start, start=start, start_from=start_from,
         sigma_force=sigma.get("forces"), sigma_disp=sigma.get("disp", sigma.get("track")),
         singular_values=sv.tolist(), n_residuals=int(rd.size), chi2=float(rd @ rd),
-        residual_rms=_phase_rms(prob, rd, fm), units={p.name: p.unit for p in fm.params},
+        residual_rms=rms, units={p.name: p.unit for p in fm.params}, adequacy=fit_adequacy,
         group_rss=_group_rss(prob, rd), forces=fm.observed.forces, displacements=fm.observed.disp,
         integrator=opts.method or scene.integrator.method, sigma_force_rel=opts.sigma_force_rel,
         n_regions=len(scene.regions), sigma=sigma, sigma_estimated={g: g in res["estimated"] for g in sigma},

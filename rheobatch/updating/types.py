@@ -108,10 +108,10 @@ class Direction:
     cannot tell these parameters from the others; `components` is the singular vector over the
     free parameters, per log unit of a modulus and per POISSON_SCALE of a Poisson ratio);
     "noise": determined in principle, but at the data's noise only within a factor e (0.1
-    for a Poisson ratio); "held": held at its start, where the data determined it no better."""
+    for a Poisson ratio); "stuck": the fit never moved it from its start value."""
 
     params: tuple
-    reason: str  # flat | noise
+    reason: str  # flat | noise | stuck
     against: tuple = ()
     components: dict = field(default_factory=dict)
     singular_value: float | None = None  # relative to the largest
@@ -129,6 +129,8 @@ class Direction:
         """The sentence after '<who> not identifiable'."""
         if self.reason == "noise":
             return f" at this noise level (standard error {self.stderr:.3g} {self.unit} for {self.value:.4g})"
+        if self.reason == "stuck":
+            return f" from these data (it stayed exactly at its start value {self.value:.4g} {self.unit})"
         against = f": it trades off against {', '.join(self.against)}" if self.against else ""
         terms = " ".join(f"{v:+.2f} {'' if k.endswith('gamma') else 'log '}{k}" for k, v in self.components.items())
         return f" from these data{against} (direction {terms}; singular value {self.singular_value:.2e} of the largest)"
@@ -187,6 +189,7 @@ class FitResult:
     held: dict = field(default_factory=dict)  # not identified, held at these values: the others are conditional
     priors: dict = field(default_factory=dict)  # name -> (assumed value, sd) carried into the standard errors
     notes: list = field(default_factory=list)  # what the fit used (track components, ...), one sentence each
+    adequacy: dict = field(default_factory=dict)  # peak_misfit (fraction), lag1, worst_phase, verdict, strain
     mesh_sha256: str = ""  # the fitted scene's mesh and setup (rheobatch.data.scene_digest)
     setup_sha256: str = ""
 
@@ -247,6 +250,8 @@ class FitResult:
                "priors": ", ".join(f"{k}={m:.6g}+-{sd:.3g}" for k, (m, sd) in self.priors.items()),
                **{f"rms_{k.replace('/', '_')}": v for k, v in self.residual_rms.items()},
                "residual_lag1": self.residual_lag1 if self.residual_lag1 is not None else math.nan,
+               "peak_misfit": self.adequacy.get("peak_misfit", math.nan),
+               "verdict": self.adequacy.get("verdict", ""), "strain_note": self.adequacy.get("strain", ""),
                "warnings": "; ".join(self.warnings), "mesh_sha256": self.mesh_sha256,
                "setup_sha256": self.setup_sha256}
         errs = self.errors(truth)
@@ -276,7 +281,7 @@ class FitResult:
                  sigma_track_m=self.sigma.get("track"), held=self.held,
                  priors={k: dict(value=m, sd=sd) for k, (m, sd) in self.priors.items()},
                  noise={g: dict(sigma=v, unit="N" if g == "forces" else "m", estimated=self.sigma_estimated.get(g))
-                        for g, v in self.sigma.items()}, notes=self.notes,
+                        for g, v in self.sigma.items()}, notes=self.notes, adequacy=self.adequacy,
                  residual_rms=self.residual_rms, singular_values=self.singular_values,
                  residual_lag1=self.residual_lag1, warnings=self.warnings)
         errs = self.errors(truth)
