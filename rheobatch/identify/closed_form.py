@@ -128,7 +128,9 @@ def _identify(times, fy, u_final, mesh, t_push, t_keep, st, nodes, sides):
                 n_nodes=int(len(nodes)), t1=f.win.t1, t2=f.win.t2, keep_end=f.win.keep_end, lag_s=f.win.lag,
                 first_pass_noise=first_noise, windows=f.win.rule, weights=st.weights, **unc["diagnostics"])
     warn = checks.bias_warnings(f.alpha, t_push, t_keep)
-    return Estimate(values=dict(f.values), stderr=unc["stderr"], diagnostics=diag, warnings=warn)
+    est = Estimate(values=dict(f.values), stderr=unc["stderr"], diagnostics=diag, warnings=warn)
+    est.warnings.extend(f"{k}: {est.imprecise_text(k)}" for k in est.imprecise())
+    return est
 
 
 def _rms(f: Fit, a, b) -> float:
@@ -194,6 +196,7 @@ def _fit_keep(tau, y, weights, iters=30):
     if not np.isfinite(alpha) or alpha <= 0:
         alpha = 1.0 / max(tau[-1], 1e-300)
     w = np.ones(y.size)
+    noise = None  # the noise model, from the first (unweighted) pass
     for stage in range(2 if weights == "relative" else 1):
         for _ in range(iters):
             e = np.exp(-alpha * tau)
@@ -218,7 +221,8 @@ def _fit_keep(tau, y, weights, iters=30):
         A = (wm * y * e[:, None]).sum(0) / (wm * (e**2)[:, None]).sum(0)
         if weights == "relative":
             model = A[None, :] * e[:, None]
-            w = 1.0 / np.maximum(np.abs(model), 1e-300 + 1e-12 * np.abs(model).max()).ravel() ** 2
+            noise = noise or noise_model(model, y - model)
+            w = noise_weights(model, noise).ravel()
     return float(alpha), A, w
 
 
@@ -248,12 +252,14 @@ def push_model(alpha, tau, theta, a, b):
 
 def _fit_push(alpha, tau, y, a, b, weights):
     w = np.ones_like(y)
+    noise = None  # the noise model, from the first (unweighted) pass
     for stage in range(2 if weights == "relative" else 1):
         H, rhs = push_normal(alpha, tau, y, a, b, w)
         theta = np.linalg.solve(H, rhs)
         if weights == "relative":
             model = push_model(alpha, tau, theta, a, b)
-            w = 1.0 / np.maximum(np.abs(model), 1e-12 * np.abs(model).max()) ** 2
+            noise = noise or noise_model(model, y - model)
+            w = noise_weights(model, noise)
     return theta, H, w
 
 
@@ -267,26 +273,76 @@ def _ratio(alpha, A, theta2, a, b, t_push, t1, t2):
 
 def estimate(scene, result, settings: Settings | None = None) -> Estimate:
     """The paper's closed-form estimate (Eq. 9 -> 8 -> 14) of E [Pa], c1 [Pa*s], c2 [Pa*s] and
-    the Poisson ratio from a SimResult of the scene: its normal support forces [N] and final
-    displacements [m].  Three-element bodies only (InputError otherwise)."""
+    the Poisson ratio from a SimResult of the scene or rheobatch.Measurements: its normal
+    support forces [N] per node and final displacements [m].  Three-element bodies only
+    (InputError otherwise)."""
+    from ..data import Measurements
     checks.three_element_only(scene)
+    m = result if isinstance(result, Measurements) else Measurements.from_result(result, scene)
+    if m.forces is None or m.nodes is None or m.u_final is None:
+        raise InputError("forces", "the closed-form estimator needs per-node support forces and the final "
+                         "displacements of every node; fit one load cell with rheobatch.fit")
     pr = scene.protocol
-    est = identify(result.times, result.fy, result.u_final, scene.mesh, pr.t_push, pr.t_keep, settings,
-                   nodes=result.bottom_nodes, boundary=scene.boundary)
+    est = identify(m.times, m.forces, m.u_final, scene.mesh, pr.t_push, pr.t_keep, settings, nodes=m.nodes,
+                   boundary=scene.boundary)
     est.warnings.extend(checks.layered_warning(scene))
     return est
 
 
 def identify_observations(obs, settings: Settings | None = None) -> Estimate:
-    """identify() on an io.Observations (simulate output folder or measured data) -> Estimate
-    of E [Pa], c1 [Pa*s], c2 [Pa*s] and Poisson ratio."""
-    checks.three_element_only(obs.scene)
-    pr = obs.scene.protocol
-    est = identify(obs.times, obs.fy, obs.u_final, obs.scene.mesh, pr.t_push, pr.t_keep, settings, nodes=obs.nodes,
-                   boundary=obs.scene.boundary)
-    est.warnings.extend(checks.layered_warning(obs.scene))
-    return est
+    """estimate() on rheobatch.Measurements that carry their scene (a reader's: a simulate
+    output folder or measured data) -> Estimate of E [Pa], c1 [Pa*s], c2 [Pa*s] and Poisson
+    ratio."""
+    return estimate(obs.scene, obs, settings)
 
 
 __all__ = ["PARAMS", "Fit", "check_data", "estimate", "fit", "geometry_vectors", "identify", "identify_observations",
            "params_jacobian", "push_model", "push_normal", "to_params"]
+
+
+# ------------------------------------------------------------------ weights
+NOISE_T = 3.0  # a noise-model term is kept only where the residuals show it (t-statistic)
+NOISE_MIN = 1e-4  # of the peak force: residual rms below it is no sensor's noise (as LAG_MAX_NOISE)
+
+
+def noise_weights(model: np.ndarray, noise: tuple) -> np.ndarray:
+    """Inverse-variance weights 1 / (s_abs^2 + (s_rel m)^2) at the model forces m, with the
+    noise model (s_abs^2, s_rel^2) fitted to the first (unweighted) pass's residuals.  A
+    sensor whose error is a fraction of its reading gets relative weights; one with an
+    absolute error (per-node sensors near zero force at the end of keep) gets weights that
+    flatten where the readings approach its noise, instead of letting those readings' noise
+    steer the fit.  Both stages' weights are inverse variances, so their residuals pool into
+    one noise scale (about 1 where the noise model holds)."""
+    s_abs2, s_rel2 = noise
+    floor = (1e-12 * float(np.max(np.abs(model)))) ** 2 * s_rel2 + 1e-300
+    return 1.0 / np.maximum(s_abs2 + s_rel2 * model * model, floor)
+
+
+def noise_model(model: np.ndarray, res: np.ndarray) -> tuple[float, float]:
+    """(s_abs^2 [N^2], s_rel^2) of var = s_abs^2 + (s_rel m)^2 fitted to squared residuals:
+    non-negative least squares, then reweighted by 1 / var^2 (a squared Gaussian residual
+    has variance 2 var^2), whose standard errors decide: a term the residuals do not
+    show at NOISE_T standard errors is dropped, so relative noise stays relative (and exact
+    data get relative weights) and an absolute error is a floor only where it is there."""
+    from scipy.optimize import nnls
+    m2 = (model * model).ravel()
+    r2 = (res * res).ravel()
+    if float(np.mean(r2)) <= (NOISE_MIN * float(np.sqrt(m2.max()))) ** 2:
+        # clean data: the residuals are the model's (a transient, the discretisation), not
+        # a sensor's: relative weights
+        return 0.0, max(float(np.sum(r2) / max(float(np.sum(m2)), 1e-300)), 1e-300)
+    X = np.column_stack([np.ones_like(m2), m2])
+    coef, _ = nnls(X, r2)
+    for _ in range(4):  # iteratively reweighted: the weights follow the fitted variance
+        var = X @ coef
+        sw = 1.0 / np.maximum(var, 1e-12 * max(float(var.max()), 1e-300))  # sqrt of the weights 1 / var^2
+        coef, _ = nnls(X * sw[:, None], r2 * sw)
+    try:
+        se = np.sqrt(2.0 * np.maximum(np.diag(np.linalg.inv((X * sw[:, None]).T @ (X * sw[:, None]))), 0.0))
+    except np.linalg.LinAlgError:
+        se = np.full(2, np.inf)
+    coef = np.where(coef > NOISE_T * se, coef, 0.0)
+    s_abs2, s_rel2 = (float(c) for c in coef)
+    if s_rel2 == 0 and s_abs2 == 0:  # nothing stands out: relative, as for exact data
+        s_rel2 = max(float(np.sum(r2) / max(float(np.sum(m2)), 1e-300)), 1e-300)
+    return s_abs2, s_rel2
