@@ -73,12 +73,18 @@ def run_set(plan, material: Material, out: SetOutput, dt_crit: float | None = No
     it = plan.scene.integrator
     dtc = critical_step(plan, material) if dt_crit is None else dt_crit
     dt = min(plan.dt_requested, config.EXPLICIT_SAFETY * dtc)
+    def refuse_over(steps):
+        if steps > it.max_steps:
+            raise SimulationError(
+                f"explicit: critical step {dtc:.3g} s (mass scaling {it.mass_scaling:g}) needs {steps:.0f} steps, "
+                f"over integrator.max_steps = {it.max_steps}; raise max_steps or mass_scaling, or use semi-implicit")
+
+    # first from the run's length, before the steps are cut: a critical step far below
+    # max_steps' reach is refused with this limit, not the step planner's generic one
+    refuse_over(sum(p.duration for p in plan.phases) / dt)
     segs = base_segments(plan.phases, plan.free_sets, dt, plan.scene.output.dt)[0]
     steps = sum(s.n_steps for s in segs)
-    if steps > it.max_steps:
-        raise SimulationError(
-            f"explicit: critical step {dtc:.3g} s (mass scaling {it.mass_scaling:g}) needs {steps} steps, "
-            f"over integrator.max_steps = {it.max_steps}; raise max_steps or mass_scaling, or use semi-implicit")
+    refuse_over(steps)
     m = plan.mesh
     mdl = common.model(plan, material, segs, "mean")
     mass = common.lumped_mass(plan, material, it.mass_scaling)
