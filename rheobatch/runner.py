@@ -18,7 +18,7 @@ import numpy as np
 from . import config
 from ._cache import one_blas_thread
 from .errors import InputError, SimulationError
-from .models import Material
+from .models import Material, finite
 from .result import BatchResult
 from .solvers import common
 from .solvers.base import SetOutput, SetStats
@@ -27,8 +27,8 @@ from .solvers.base import SetOutput, SetStats
 # rheobatch.solvers (imported when considered: a modal run loads no sparse kernels)
 SOLVERS = {
     "closed-form": ("closed-form",),
-    "semi-implicit": ("modal", "sparse"),
-    "quasi-static": ("modal", "sparse"),
+    "semi-implicit": ("modal", "sparse", "large-strain"),
+    "quasi-static": ("modal", "sparse", "large-strain"),
     "explicit": ("explicit",),
     "reference": ("reference",),
 }
@@ -49,7 +49,8 @@ def solver_for(plan, materials):
     if want in names:
         why = solver_module(want).applies(plan, materials)
         if why is not None:
-            others = " or ".join(f"'{n}'" for n in (*names, "auto") if n != want)
+            others = " or ".join(f"'{n}'" for n in (*names, "auto")
+                                 if n != want and (n == "auto" or solver_module(n).applies(plan, materials) is None))
             raise InputError("integrator.solver", f"'{want}' {why}; use {others}")
         return solver_module(want)
     for name in names:
@@ -99,6 +100,7 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
     _map(one, B, threads)
 
     ok = np.array([e is None for e in errors])
+    strain = 0.0  # the peak nominal strain of the small-strain sets
     for i in range(B):
         if not ok[i]:
             continue
@@ -109,6 +111,8 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
         why = common.inversion_error(plan, snaps)
         if why:
             ok[i], errors[i] = False, why
+        elif not plan.effects.large_strain:
+            strain = max(strain, max(finite.peak_nominal_strain(m, u) for u in snaps.values()))
     if fail == "raise" and not ok.all():
         raise SimulationError(errors[int(np.flatnonzero(~ok)[0])])
     warnings = []
@@ -117,6 +121,8 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
         warnings.append(f"Poisson ratio {max(nus):g} > {config.LOCKING_POISSON}: linear simplices lock volumetrically; "
                         "forces are too stiff on coarse meshes")
     warnings.extend(sc.warnings)
+    if finite.strain_warning(strain):
+        warnings.append(finite.strain_warning(strain))
     extra = [st.extra for st in stats]
     for i, ex in enumerate(extra):
         g = ex.get("graded_start") or {}
