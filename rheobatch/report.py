@@ -83,7 +83,7 @@ def build_report(folder: Path, out: Path | None = None, overwrite: bool = False,
         kind = "fit"
     out = Path(out) if out is not None else folder / "report"
     fg.pyplot()  # a missing extra is an input error before anything is made
-    with io.atomic_dir(out, overwrite) as outdir:
+    with io.atomic_dir(out, overwrite, inputs=[folder, *([fit] if fit is not None else [])]) as outdir:
         doc = _Doc(outdir)
         doc.add(f"# rheobatch report: {folder.resolve().name}", "")
         if kind == "simulation":
@@ -117,14 +117,15 @@ def _normal_forces(folder: Path, run: dict, scene):
     from . import io
     axis = run.get("push_axis", "xyz"[scene.boundary.axis])
     direction = run.get("push_direction", scene.boundary.direction)
-    f = pd.read_parquet(folder / "forces.parquet")
+    f = io.read_output_table(folder / "forces.parquet")
     t, nodes, F = io.forces_matrix(f, column=f"f{axis}")
     return t, nodes, -direction * F, axis
 
 
 def _simulation(folder: Path, doc: _Doc):
+    from . import io
     from . import scene as scn
-    run = json.loads((folder / "run.json").read_text())
+    run = io.read_run_json(folder)
     sc = scn.from_dict(run["scene"])
     phases = run.get("phases", [])
     t, _, F, axis = _normal_forces(folder, run, sc)
@@ -159,10 +160,10 @@ def _simulation(folder: Path, doc: _Doc):
     doc.add("## Forces", "")
     doc.figure(fig, "fig6_bottom_forces.png", "normal support forces")
     # Fig. 5: displacement along the push axis of the column of nodes nearest the body's centre
-    nd = pd.read_parquet(folder / "nodes.parquet")
+    nd = io.read_output_table(folder / "nodes.parquet")
     if (folder / "displacements.parquet").exists():
         from .vtu import displacement_history
-        times, U = displacement_history(pd.read_parquet(folder / "displacements.parquet"), sc.mesh)
+        times, U = displacement_history(io.read_output_table(folder / "displacements.parquet"), sc.mesh)
         x = sc.mesh.coords
         lateral = [a for a in range(sc.mesh.dim) if a != ax_i]
         centre = x[:, lateral].mean(axis=0)
@@ -316,10 +317,16 @@ def _clean(df: pd.DataFrame) -> pd.DataFrame:
 
 
 def _sweep(folder: Path, doc: _Doc):
-    df = pd.read_parquet(folder / "results")
+    from .sweep.chunks import read_results
+    df = read_results(folder)  # only the chunks the sweep's manifest vouches for
+    if "status" not in df:
+        raise InputError("DIR", f"{folder} holds no finished chunk of its sweep yet")
     ok = df[df.status == "ok"]
     n_imp = int((df.status == "implausible").sum())
     doc.add(f"{len(df)} rows, {len(ok)} ok, {len(df) - len(ok) - n_imp} failed, {n_imp} implausible.")
+    if df.attrs.get("skipped"):
+        doc.add("", f"{df.attrs['skipped']} entries in results/ were not read: not chunks this sweep's manifest "
+                "vouches for.")
     varying = _grid_columns(folder, df)
     estimators = [("closed-form", "err_", "status", "bias_heatmap.png"),
                   ("fit", "fit_err_", "fit_status", "bias_heatmap_fit.png")]

@@ -143,7 +143,7 @@ def run_accuracy(raw: dict, out: Path, overwrite: bool = False, progress=None) -
         pd.concat([pareto_front(g) for _, g in df.groupby("mesh", sort=False)], ignore_index=True) \
             .to_parquet(tmp / "pareto.parquet", index=False)
         io.write_json_atomic({io.SIGNATURE: io.signature("accuracy"), "kind": "accuracy", "spec": raw,
-                              "versions": io.versions()}, tmp / "spec.json")
+                              "versions": io.versions(), io.RECORD_KEY: io.record_files(tmp)}, tmp / "spec.json")
     return df
 
 

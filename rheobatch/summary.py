@@ -1,9 +1,10 @@
 """The state of a sweep folder: chunks done, rows by status, failure reasons, error quantiles.
 
 `summarize(DIR)` reads DIR/spec.json and the finished chunks DIR/results/chunk-NNNNN.parquet
-(each written atomically, so every such file is complete; the temp files of a chunk being
-written start with a dot and are never read).  It therefore works while the sweep runs,
-and on an interrupted one.  `format_summary(s)` renders the result as terminal lines.
+that the sweep's manifest vouches for (each written atomically and recorded with its size and
+sha256; any other file in results/ is counted as skipped, not read).  It therefore works
+while the sweep runs, and on an interrupted one.  A spec.json whose counts do not match its
+digest (edited by hand) is refused.  `format_summary(s)` renders the result as terminal lines.
 
 Errors are the sweep's relative errors, as fractions: err_E, err_c1, err_c2, err_gamma for
 the closed-form estimator (rows with status ok) and fit_err_* for model updating (rows with
@@ -23,7 +24,6 @@ from .errors import InputError
 STATUS_ORDER = ("ok", "implausible", "not identifiable", "failed")
 QUANTILES = {"p05": 0.05, "median": 0.5, "p95": 0.95}
 TOP_REASONS = 5
-CHUNK_NAME = re.compile(r"chunk-(\d+)\.parquet")
 # numbers inside a reason ("got 0.6", "alpha t_p = 8.57"): reasons that differ only in them are one
 # reason.  Digits inside a name (c1, lambda2, chunk-00001) are part of the name, not a number.
 _NUMBER = re.compile(r"(?<![\w.])[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?(?!\w)")
@@ -54,18 +54,20 @@ def _spec_of(folder: Path) -> dict:
         v = spec.get(key)
         if not isinstance(v, int) or isinstance(v, bool) or v < (0 if key == "n_points" else 1):
             raise InputError("DIR", f"{folder}/spec.json: {key} must be an integer (got {v!r})")
+    rec = spec.get("resolved")
+    if isinstance(rec, dict):  # what the sweep ran: its counts must be the ones its digest vouches for
+        from .sweep.spec import _hash
+        grid, study = rec.get("grid") or {}, rec.get("study") or {}
+        if _hash(rec) != spec.get("digest") or grid.get("n_points") != spec["n_points"] or \
+                study.get("chunk") != spec["chunk"]:
+            raise InputError("DIR", f"{folder}/spec.json does not match its digest (n_points, chunk or the spec were "
+                             "edited by hand); rheobatch reads only what it wrote: rerun the sweep")
     return spec
 
 
-def _finished_chunks(results: Path, n_chunks: int) -> list[tuple[int, Path]]:
-    if not results.is_dir():
-        return []
-    found = []
-    for p in results.iterdir():
-        m = CHUNK_NAME.fullmatch(p.name)
-        if m and int(m.group(1)) < n_chunks:
-            found.append((int(m.group(1)), p))
-    return sorted(found)
+def _finished_chunks(folder: Path, n_chunks: int, digest: str | None, read: bool = True):
+    from .sweep.chunks import trusted_chunks
+    return trusted_chunks(folder, n_chunks, digest, read=read)
 
 
 def _wanted(names: list[str]) -> list[str]:
@@ -73,17 +75,16 @@ def _wanted(names: list[str]) -> list[str]:
     return [c for c in names if c in keep or c.startswith(("err_", "fit_err_"))]
 
 
-def _read_chunks(chunks: list[tuple[int, Path]], folder: Path):
+def _read_chunks(chunks: list[tuple[int, bytes]], folder: Path):
     import pandas as pd
+    import pyarrow as pa
     import pyarrow.parquet as pq
     frames = []
-    for _, p in chunks:
+    for _, p, data in chunks:  # checked against the manifest (rheobatch 0.2's folders have none)
         try:
-            f = pq.ParquetFile(p)
+            f = pq.ParquetFile(pa.BufferReader(data))
             frames.append(f.read(columns=_wanted(f.schema_arrow.names)).to_pandas())
-        except FileNotFoundError:  # the folder was swapped by a finishing sweep --overwrite
-            raise InputError("DIR", f"{folder} changed while it was read; run summary again") from None
-        except (OSError, ValueError) as e:  # chunks are written atomically: a damaged one is not rheobatch's
+        except (OSError, ValueError) as e:
             first = str(e).splitlines()[0][:120] if str(e) else ""
             raise InputError("DIR", f"{p} cannot be read ({type(e).__name__}: {first})") from None
     if not frames:
@@ -167,7 +168,7 @@ def _staging(folder: Path, digest: str | None) -> dict | None:
             n_chunks = math.ceil(spec["n_points"] / spec["chunk"])
         except (OSError, ValueError, KeyError, TypeError, ZeroDivisionError):
             continue
-        return {"folder": str(p), "chunks_done": len(_finished_chunks(p / "results", n_chunks)),
+        return {"folder": str(p), "chunks_done": len(_finished_chunks(p, n_chunks, None, read=False)[0]),
                 "chunks_total": n_chunks, "same_spec": spec.get("digest") == digest}
     return None
 
@@ -175,7 +176,7 @@ def _staging(folder: Path, digest: str | None) -> dict | None:
 def summarize(folder) -> dict:
     """The state of the sweep in `folder` (also while it runs), as a JSON-ready dict.
 
-    Keys: folder, name, chunks_done, chunks_total, points_done, points_total, rows, complete,
+    Keys: folder, name, chunks_done, chunks_total, points_done, points_total, rows, complete, skipped,
     methods ({"closed-form": ..., "fit": ...}, each with rows, status counts, grouped failure
     reasons and error quantiles per noise level), staging (a replacement sweep in progress).
     Errors are relative, as fractions (dimensionless); noise levels are noise_force_rel
@@ -185,14 +186,17 @@ def summarize(folder) -> dict:
     spec = _spec_of(folder)
     n_points, chunk = spec["n_points"], spec["chunk"]
     n_chunks = math.ceil(n_points / chunk)
-    chunks = _finished_chunks(folder / "results", n_chunks)
+    try:
+        chunks, skipped = _finished_chunks(folder, n_chunks, spec.get("digest"))
+    except FileNotFoundError:  # the folder was swapped by a finishing sweep --overwrite
+        raise InputError("DIR", f"{folder} changed while it was read; run summary again") from None
     df = _read_chunks(chunks, folder)
     for c, v in NOISE_DEFAULTS.items():
         if c not in df:
             df[c] = v
     for c in ("status", "error"):
         df[c] = df[c].fillna("").astype(str) if c in df else ""
-    points_done = sum(min(n_points, (k + 1) * chunk) - k * chunk for k, _ in chunks)
+    points_done = sum(min(n_points, (k + 1) * chunk) - k * chunk for k, _, _ in chunks)
     methods_run = (spec.get("spec", {}).get("identify", {}) or {}).get("methods", ["closed-form"])
     methods = {}
     if "closed-form" in methods_run or "fit_status" not in df:
@@ -208,7 +212,8 @@ def summarize(folder) -> dict:
         methods["fit"] = _method(df, "_fit_status", "_fit_reason", err)
     return {"folder": str(folder), "name": spec.get("name", ""), "chunks_done": len(chunks),
             "chunks_total": n_chunks, "points_done": points_done, "points_total": n_points, "rows": len(df),
-            "complete": len(chunks) == n_chunks, "methods": methods, "staging": _staging(folder, spec.get("digest"))}
+            "complete": len(chunks) == n_chunks, "methods": methods, "staging": _staging(folder, spec.get("digest")),
+            "skipped": skipped}
 
 
 # ------------------------------------------------------------------ terminal lines
@@ -232,6 +237,10 @@ def format_summary(s: dict, width: int = 100) -> list[str]:
     lines.append(f"sweep {s['name']}: {s['chunks_done']} of {s['chunks_total']} chunks done "
                  f"({s['points_done']} of {s['points_total']} points), "
                  f"{s['rows']} rows; {state}")
+    if s.get("skipped"):
+        n = s["skipped"]
+        lines.append(f"{n} entr{'y' if n == 1 else 'ies'} in results/ not read: not a chunk this sweep's manifest "
+                     "vouches for (a stray, damaged or replaced file)")
     st = s.get("staging")
     if st:
         which = "this spec" if st["same_spec"] else "another spec"

@@ -213,15 +213,15 @@ def export_vtu(folder: Path, every: int = 1, out: Path | None = None, overwrite:
     if every < 1:
         raise InputError("--every", f"must be >= 1 (got {every})")
     out = Path(out) if out is not None else folder / "vtu"
-    io.check_out_dir(out, overwrite)
-    run = json.loads((folder / "run.json").read_text())
+    io.check_out_dir(out, overwrite, inputs=[folder])
+    run = io.read_run_json(folder)
     sc = scn.from_dict(run["scene"])
     m = sc.mesh
-    times, U = displacement_history(pd.read_parquet(folder / "displacements.parquet"), m)
+    times, U = displacement_history(io.read_output_table(folder / "displacements.parquet"), m)
     keep = list(range(0, len(times), every))
     if keep[-1] != len(times) - 1:
         keep.append(len(times) - 1)  # the final state is the frame most looked at
-    f = pd.read_parquet(folder / "forces.parquet")
+    f = io.read_output_table(folder / "forces.parquet")
     ft, fnodes, _ = io.forces_matrix(f, column="fx")
     fidx = io.to_index(fnodes, m, "forces:node")
     F = np.stack([io.forces_matrix(f, column=c)[2] for c in ("fx", "fy", "fz")], axis=-1)  # (nt_f, nb, 3)
@@ -241,7 +241,7 @@ def export_vtu(folder: Path, every: int = 1, out: Path | None = None, overwrite:
     t0s = np.array([float(p["t0"]) for p in phases] or [0.0])
     f_peak = float(np.abs(F[..., sc.boundary.axis].sum(axis=1)).max()) or 1.0
     balance = []
-    with io.atomic_dir(out, overwrite) as tmp:
+    with io.atomic_dir(out, overwrite, inputs=[folder]) as tmp:
         entries = []
         for n, (i, fields) in enumerate(element_history(sc, effects, times, U, phases, keep)):
             t = times[i]

@@ -150,7 +150,9 @@ def test_sweep_cli_errors_and_summary(spec_file, tmp_path, capsys):
     other.write_text(TINY.replace("seed = 3", "seed = 4"))
     code, _, err = run_cli(capsys, "sweep", other, "--out", tmp_path / "o")
     assert code == 2
-    assert err == f"Error: --out: {tmp_path / 'o'} holds a sweep of a different spec; choose a new folder or --overwrite\n"
+    # the differing keys are named (issue 20: a resume never mixes two specs)
+    assert err == (f"Error: --out: {tmp_path / 'o'} holds a sweep of a different spec (it differs in study.seed); "
+                   "choose a new folder or --overwrite\n")
     code, _, err = run_cli(capsys, "sweep", spec_file, "--out", tmp_path / "o2", "--workers", "0")
     assert code == 2 and err == "Error: --workers: must be >= 1 (got 0)\n"
     assert not (tmp_path / "o2").exists()
@@ -254,7 +256,7 @@ def test_an_interrupt_removes_unfinished_chunk_writes(tmp_path, spec_file, monke
 
     def interrupted_in_a_write(spec, k):
         if k == 1:
-            (tmp_path / "o" / "results" / f".chunk-{k:05d}.parquet.123-abcd.tmp").write_bytes(b"half")
+            (tmp_path / "o" / "results" / f".chunk-{k:05d}.parquet.{os.getpid()}-abcd0123.tmp").write_bytes(b"half")
             raise KeyboardInterrupt
         return real(spec, k)
     monkeypatch.setattr(sw.rows, "run_chunk", interrupted_in_a_write)
@@ -367,7 +369,8 @@ def test_spec_mesh_file_is_relative_to_the_spec_and_a_broken_base_is_refused(tmp
     with open(moved / "cyl.msh", "a") as f:
         f.write("\n")
     code, out, err = run_cli(capsys, "sweep", moved / "spec.toml", "--out", "o")
-    assert code == 2 and err == "Error: --out: o holds a sweep of a different spec; choose a new folder or --overwrite\n"
+    assert code == 2 and err == ("Error: --out: o holds a sweep of a different spec (it differs in base.mesh.file "
+                                 "(its contents)); choose a new folder or --overwrite\n")
     moved.rename(spec_dir)
     # a sweep made before the digest held the mesh's contents (it held the path) still resumes
     spec = load_spec(spec_dir / "spec.toml")

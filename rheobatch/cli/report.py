@@ -1,6 +1,7 @@
 """`rheobatch report` and `rheobatch export-vtu`."""
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 
 import click
@@ -30,9 +31,22 @@ The report goes to FOLDER/report unless --out says where; --overwrite replaces a
 @click.option("--overwrite", is_flag=True, help="replace an earlier report")
 def report_cmd(folder, fit_path, scene_path, out, overwrite):
     from ..report import build_report
-    md = build_report(Path(folder), Path(out) if out else None, overwrite=overwrite,
-                      fit=Path(fit_path) if fit_path else None, scene_path=Path(scene_path) if scene_path else None)
+    target = Path(out) if out else Path(folder) / "report"
+    with _held(target):  # one run on the report folder at a time, for the whole run
+        md = build_report(Path(folder), Path(out) if out else None, overwrite=overwrite,
+                          fit=Path(fit_path) if fit_path else None,
+                          scene_path=Path(scene_path) if scene_path else None)
     click.echo(f"wrote {md}")
+
+
+@contextlib.contextmanager
+def _held(target: Path):
+    """io.holding(target), saying what it removed of killed runs."""
+    from .. import io
+    with io.holding(target) as notes:
+        for note in notes:
+            click.echo(f"Note: {note}", err=True)
+        yield
 
 
 @click.command("export-vtu")
@@ -50,7 +64,8 @@ def export_vtu_cmd(folder, every, out, overwrite, quiet):
     and the dashpot strains (internal variables, recomputed from the displacement history).
     rheobatch.json in the folder describes every field."""
     from ..vtu import export_vtu, stress_note
-    pvd = export_vtu(Path(folder), every, Path(out) if out else None, overwrite=overwrite)
+    with _held(Path(out) if out else Path(folder) / "vtu"):
+        pvd = export_vtu(Path(folder), every, Path(out) if out else None, overwrite=overwrite)
     if quiet:
         return
     click.echo(f"wrote {pvd}")

@@ -42,13 +42,16 @@ def simulate_cmd(scene_file, preset_name, out, overwrite, method, dt, quiet):
     from ..simulate import simulate
     sc = build_scene(scene_file, preset_name, {"integrator": {"method": method, "dt": dt}})
     out = Path(out)
-    io.check_out_dir(out, overwrite)
-    derived = sorted(p.name + "/" for p in out.iterdir() if p.is_dir()) if overwrite and out.is_dir() else []
-    for w in sc.warnings:  # before the run: a mesh in mm read as metres can make it a long one
-        click.echo(f"Warning: {w}", err=True)
-    res = simulate(sc)
-    with io.atomic_dir(out, overwrite) as tmp:
-        io.write_simulation(tmp, sc, res)
+    with io.holding(out) as notes:  # one run on --out at a time, for the whole run
+        for note in notes:
+            click.echo(f"Note: {note}", err=True)
+        io.check_out_dir(out, overwrite)
+        derived = sorted(p.name + "/" for p in out.iterdir() if p.is_dir()) if overwrite and out.is_dir() else []
+        for w in sc.warnings:  # before the run: a mesh in mm read as metres can make it a long one
+            click.echo(f"Warning: {w}", err=True)
+        res = simulate(sc)
+        with io.atomic_dir(out, overwrite) as tmp:
+            io.write_simulation(tmp, sc, res)
     if derived:  # rheobatch's own (check_out_dir refused anything else), but the user should know
         click.echo(f"Note: --overwrite also replaced {', '.join(derived)} of the previous run in {out}", err=True)
     for w in res.warnings:

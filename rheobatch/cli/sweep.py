@@ -16,14 +16,22 @@ def _progress(quiet: bool):
     return tqdm(total=0, unit="chunk", file=sys.stderr, dynamic_ncols=True)
 
 
-def _run(spec_path, out, workers, chunk, executor, scheduler, quiet, overwrite, max_rows):
+def _notes(lines) -> None:
+    for line in lines:
+        click.echo(f"Note: {line}", err=True)
+
+
+def _run(spec_path, out, workers, chunk, executor, scheduler, quiet, overwrite, max_rows, dask_wait):
+    from .. import io
     from ..studies import kind_of, load_study, run_accuracy
     from ..sweep import run_sweep, spec_from_dict, with_spec_folder
     raw = with_spec_folder(load_study(spec_path), Path(spec_path).parent)
     if kind_of(raw) == "accuracy":
         bar = _progress(quiet)
         try:
-            df = run_accuracy(raw, Path(out), overwrite=overwrite, progress=bar)
+            with io.holding(Path(out)) as notes:
+                _notes(notes)
+                df = run_accuracy(raw, Path(out), overwrite=overwrite, progress=bar)
         finally:
             if bar is not None:
                 bar.close()
@@ -51,10 +59,11 @@ def _run(spec_path, out, workers, chunk, executor, scheduler, quiet, overwrite, 
     bar = _progress(quiet)
     try:
         stats = run_sweep(spec, Path(out), workers=workers, executor=executor, scheduler=scheduler,
-                          overwrite=overwrite, progress=bar)
+                          overwrite=overwrite, progress=bar, dask_wait=dask_wait)
     finally:
         if bar is not None:
             bar.close()
+    _notes(stats["notes"])
     if not quiet:
         from ..sweep import read_results
         df = read_results(Path(out))
@@ -73,6 +82,8 @@ _options = [
     click.option("--chunk", type=int, default=None, help="points per chunk (default: the spec's study.chunk)"),
     click.option("--executor", type=click.Choice(["local", "dask"]), default="local", show_default=True),
     click.option("--scheduler", type=str, default=None, help="dask scheduler address (default: a LocalCluster)"),
+    click.option("--dask-wait", type=float, default=60.0, show_default=True,
+                 help="seconds to wait for the dask scheduler, or for a worker when none is left"),
     click.option("--quiet", is_flag=True, help="no progress bar or summary"),
     click.option("--overwrite", is_flag=True,
                  help="replace an earlier rheobatch output (only once the new sweep is complete)"),
@@ -90,21 +101,21 @@ def _with_options(f):
 @click.command("sweep")
 @click.argument("spec", type=click.Path(dir_okay=False))
 @_with_options
-def sweep_cmd(spec, out, workers, chunk, executor, scheduler, quiet, overwrite, max_rows):
+def sweep_cmd(spec, out, workers, chunk, executor, scheduler, quiet, overwrite, max_rows, dask_wait):
     """Run the study SPEC (a TOML file): simulate + identify every grid point, into --out/results.
 
     Rerunning the same command resumes; Ctrl-C (exit 130) keeps every finished chunk."""
-    _run(spec, out, workers, chunk, executor, scheduler, quiet, overwrite, max_rows)
+    _run(spec, out, workers, chunk, executor, scheduler, quiet, overwrite, max_rows, dask_wait)
 
 
 @click.command("study")
 @click.argument("name")
 @_with_options
-def study_cmd(name, out, workers, chunk, executor, scheduler, quiet, overwrite, max_rows):
+def study_cmd(name, out, workers, chunk, executor, scheduler, quiet, overwrite, max_rows, dask_wait):
     """Shortcut: run the study NAME: studies/NAME.toml in the current folder if there is one,
     else the built-in spec of that name (rheobatch/study_specs, installed with the package)."""
     p = study_path(name)
-    _run(p, out, workers, chunk, executor, scheduler, quiet, overwrite, max_rows)
+    _run(p, out, workers, chunk, executor, scheduler, quiet, overwrite, max_rows, dask_wait)
 
 
 def study_path(name: str) -> Path:

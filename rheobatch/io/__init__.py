@@ -1,6 +1,9 @@
 """Parquet/JSON outputs, safe replacement of earlier outputs, and readers for simulated or measured data.
 
-  outputs   signatures and markers, output checks, atomic writes and swaps
+  outputs   output checks, atomic writes, staging folders and swaps, repair of killed runs
+  records   signatures, markers and the files they record, leftovers of killed runs
+  locks     one run per output place (flock)
+  durable   fsync, the atomic exchange of two folders, pids of temp names
   tables    the simulate tables: column builders, pyarrow tables, the simulate folder
   measured  readers of simulated or measured data for identify and fit
 
@@ -36,32 +39,48 @@ from .measured import (  # noqa: F401
     read_table,
     to_index,
 )
+from .durable import alive, exchange, fsync_dir, fsync_file, fsync_tree  # noqa: F401
+from .locks import LOCK_NAME, locked  # noqa: F401
 from .outputs import (  # noqa: F401
-    FOLDER_KINDS,
-    MARKER_FILES,
-    NESTED,
-    SIGNATURE,
-    _check_replaceable_dir,
-    _foreign_entry,
     _temp_file,
     _token,
-    _version,
     _writable_ancestor,
     atomic_dir,
+    check_inputs,
     check_out_dir,
     check_out_file,
-    folder_kind,
+    holding,
     is_cwd_or_parent,
     make_dir,
+    make_staging,
     parquet_signature,
     remove_empty,
     resolve_out,
-    signature,
     swap_in,
-    versions,
+    tidy,
     write_json_atomic,
     write_marker,
     write_parquet_atomic,
+)
+from .records import (  # noqa: F401
+    FOLDER_KINDS,
+    MANIFEST,
+    MARKER_FILES,
+    NESTED,
+    RECORD_KEY,
+    SIGNATURE,
+    STAGING_MARKER,
+    _version,
+    file_record,
+    folder_kind,
+    foreign_entry,
+    read_manifest,
+    read_marker,
+    record_files,
+    remove_recorded,
+    sha256_of,
+    signature,
+    versions,
 )
 from .tables import (  # noqa: F401
     DISP_COLUMNS,
@@ -75,5 +94,7 @@ from .tables import (  # noqa: F401
     forces_frame,
     nodes_columns,
     nodes_frame,
+    read_output_table,
+    read_run_json,
     write_simulation,
 )

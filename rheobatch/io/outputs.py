@@ -1,125 +1,52 @@
-"""Outputs that never lose or mix data: rheobatch's signatures and markers, the checks before
-an output place is used or replaced, atomic writes and folder swaps.
+"""Outputs that never lose or mix data: the checks before an output place is used or
+replaced, one run per output place (io.locks), atomic writes that are on the disk before
+they are renamed into place (io.durable), folders built beside their place and swapped in
+when complete, and the repair of what a killed run left.
 
-What rheobatch wrote carries a signature {"rheobatch": {"kind": ..., "version": ...}}: in
-run.json (a simulation), spec.json (a sweep or accuracy study), rheobatch.json (a report or
-a VTU export) or the key-value metadata of a single Parquet file (identify --out).
---overwrite replaces only such a target, and only when it holds nothing rheobatch did not
-write; an empty folder or file may be replaced too.  New outputs are written beside the
-target and swapped in when complete, with the user's umask.
+--overwrite replaces only a rheobatch output, and only when it holds nothing but the files its
+marker records (io.records); an empty folder or file may be replaced too.  New outputs are
+written beside the target and swapped in when complete, with the user's umask.
 """
 from __future__ import annotations
 
 import contextlib
-import fnmatch
 import json
 import os
-import platform
 import shutil
-import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import numpy as np
-
 from ..errors import InputError
+from . import durable
+from .locks import lock_into, locked
+from .records import (
+    SIGNATURE,
+    STAGING_MARKER,
+    file_record,
+    folder_kind,
+    foreign_entry,
+    holds_nothing,
+    leftover_pid,
+    read_marker,
+    record_files,
+    remove_recorded,
+    signature,
+)
 
 if TYPE_CHECKING:  # pandas is imported where a function needs it: it costs ~0.15 s of start-up,
     import pandas as pd  # and simulate writes its tables with pyarrow alone
     import pyarrow as pa
 
-SIGNATURE = "rheobatch"
-# marker file of each kind of folder, and the entries rheobatch writes at its top level
-FOLDER_KINDS = {
-    "simulation": ("run.json", ("forces.parquet", "nodes.parquet", "displacements.parquet", "run.json",
-                                "report", "vtu")),
-    "sweep": ("spec.json", ("spec.json", "results", "report")),
-    "accuracy": ("spec.json", ("spec.json", "results", "pareto.parquet", "report")),
-    "report": ("rheobatch.json", ("rheobatch.json", "report.md", "*.png")),
-    "vtu": ("rheobatch.json", ("rheobatch.json", "run.pvd", "step_*.vtu")),
-}
-MARKER_FILES = ("run.json", "spec.json", "rheobatch.json")
-
-
-def _version(name: str) -> str | None:
-    """A package's version without importing it: the imported module's own __version__ when
-    the run has imported it anyway, else the installed distribution's metadata."""
-    v = getattr(sys.modules.get(name), "__version__", None)
-    if v is not None:
-        return str(v)
-    from importlib import metadata
-    try:
-        return metadata.version(name)
-    except metadata.PackageNotFoundError:
-        return None
-
-
-def versions() -> dict:
-    from .. import __version__
-    return dict(rheobatch=__version__, python=platform.python_version(), numpy=np.__version__,
-                **{k: _version(k) for k in ("scipy", "numba", "pandas", "pyarrow")})
-
-
-def signature(kind: str) -> dict:
-    from .. import __version__
-    return {"kind": kind, "version": __version__}
-
-
-# ------------------------------------------------------------------ what rheobatch wrote
-def folder_kind(folder: Path) -> str | None:
-    """The kind named by the folder's rheobatch signature, or None."""
-    for name in MARKER_FILES:
-        p = Path(folder) / name
-        if p.is_file():
-            try:
-                sig = json.loads(p.read_text()).get(SIGNATURE)
-            except (OSError, ValueError, AttributeError):
-                continue
-            if isinstance(sig, dict) and sig.get("kind") in FOLDER_KINDS:
-                return sig["kind"]
-    return None
-
-
-# What the subfolders of rheobatch's folders may hold: a folder of its own kind (the report
-# and VTU folders carry their own marker) or files of these names.  Replacing a run folder
-# replaces its subfolders too, so a file a user added inside them must stop it as well.
-NESTED = {"report": "report", "vtu": "vtu", "results": ("chunk-*.parquet", ".chunk-*.tmp", "accuracy.parquet")}
-
-
-def _foreign_entry(folder: Path, kind: str, prefix: str = "") -> str | None:
-    """The first entry (as a path below folder) that a folder of this kind would not hold."""
-    allowed = FOLDER_KINDS[kind][1]
-    for entry in sorted(os.listdir(folder)):
-        name = prefix + entry
-        if not any(fnmatch.fnmatchcase(entry, pat) for pat in allowed):
-            return name
-        path = os.path.join(folder, entry)
-        if not os.path.isdir(path) or os.path.islink(path):
-            continue
-        rule = NESTED.get(entry)
-        if isinstance(rule, str):  # a report or VTU folder: ours only with its marker
-            if os.listdir(path) and folder_kind(Path(path)) != rule:
-                return name + "/ (no rheobatch marker)"
-            inner = _foreign_entry(Path(path), rule, name + "/")
-            if inner is not None:
-                return inner
-        elif isinstance(rule, tuple):
-            for sub in sorted(os.listdir(path)):
-                if not any(fnmatch.fnmatchcase(sub, pat) for pat in rule) or os.path.isdir(os.path.join(path, sub)):
-                    return f"{name}/{sub}"
-        else:  # a name rheobatch writes as a file
-            return name
-    return None
+_token = durable.token
 
 
 def _check_replaceable_dir(out: Path, shown: Path) -> None:
-    if not any(out.iterdir()):
+    if holds_nothing(out):
         return
-    kind = folder_kind(out)
-    if kind is None:
+    if folder_kind(out) is None:
         raise InputError("--out", f"{shown} was not written by rheobatch (no run.json, spec.json or rheobatch.json "
                          "with a rheobatch signature); refusing to replace it: move it or choose another folder")
-    foreign = _foreign_entry(out, kind)
+    foreign = foreign_entry(out)
     if foreign is not None:
         raise InputError("--out", f"{shown} holds {foreign}, which rheobatch did not write; refusing to replace it: "
                          "move that file or choose another folder")
@@ -145,8 +72,12 @@ def is_cwd_or_parent(out: Path) -> bool:
 
 
 def resolve_out(out) -> tuple[Path, Path]:
-    """(absolute path, the path as the user gave it); a symbolic link is refused."""
+    """(absolute path, the path as the user gave it); a symbolic link is refused, and so is a
+    path starting with "~" (a quoted ~ the shell did not expand: rheobatch does not either)."""
     shown = Path(out)
+    if str(out).startswith("~"):
+        raise InputError("--out", f"{shown} starts with '~', which the shell expands only when it is not quoted; "
+                         f"rheobatch does not expand it: write {shown.expanduser()} for the folder in your home")
     if shown.is_symlink():
         raise InputError("--out", f"{shown} is a symbolic link; give the folder it points to")
     return shown.resolve(), shown
@@ -162,9 +93,21 @@ def _writable_ancestor(path: Path) -> None:
         raise InputError("--out", f"folder {anc} is not writable; choose another --out")
 
 
-def check_out_dir(out: Path, overwrite: bool) -> None:
-    """Refuse an output folder that exists (unless overwrite and it is rheobatch's or empty),
-    that is the working folder or one of its parents, or that cannot be created.
+def check_inputs(res: Path, shown: Path, inputs) -> None:
+    """--out may not be a command's input, nor a folder holding it: replacing it would
+    destroy what the command reads."""
+    for inp in inputs:
+        inp = Path(inp).resolve()
+        if res == inp or res in inp.parents:
+            what = "the input" if res == inp else "a folder holding the input"
+            raise InputError("--out", f"{shown} is {what} {inp}; writing there would replace what this command "
+                             "reads: choose another --out")
+
+
+def check_out_dir(out: Path, overwrite: bool, inputs=()) -> None:
+    """Refuse an output folder that exists (unless overwrite and it holds only what rheobatch
+    recorded writing there, or nothing), that is the working folder or one of its parents,
+    the command's input or a folder holding it, or that cannot be created.
 
     Missing parent folders are fine (they are made when the results are written, so a
     failed run leaves nothing behind); the nearest existing ancestor must be a writable folder."""
@@ -172,6 +115,7 @@ def check_out_dir(out: Path, overwrite: bool) -> None:
     if is_cwd_or_parent(res):
         raise InputError("--out", f"{shown} is the working folder or one of its parents; choose a new folder "
                          "below or beside it")
+    check_inputs(res, shown, inputs)
     if res.exists():
         if not overwrite:
             raise InputError("--out", f"{shown} exists; choose a new folder or pass --overwrite")
@@ -199,62 +143,130 @@ def check_out_file(path: Path, overwrite: bool) -> None:
         raise InputError("--out", f"folder {res.parent} is not writable; choose another --out")
 
 
-def _token() -> str:
-    return f"{os.getpid()}-{os.urandom(4).hex()}"  # secrets.token_hex(4), without importing secrets/hmac
-
-
 def make_dir(path: Path) -> Path:
     """mkdir with the user's umask (tempfile.mkdtemp would make it 0700)."""
     os.mkdir(path, 0o777)
     return path
 
 
-@contextlib.contextmanager
-def atomic_dir(out: Path, overwrite: bool = False):
-    """Yield a new sibling folder of `out`; when the block completes it replaces `out`
-    (the previous output is removed only then); on error it vanishes with any parent
-    folders it made."""
-    check_out_dir(out, overwrite)
-    res, shown = resolve_out(out)
-    parent = res.parent
-    made = []
-    p = parent
-    while not p.exists():
-        made.append(p)
-        p = p.parent
+def make_staging(parent: Path, name: str, shown) -> Path:
+    """A new folder .NAME.tmp-PID-HEX in parent, marked as rheobatch's staging folder."""
     try:
-        parent.mkdir(parents=True, exist_ok=True)
-        tmp = make_dir(parent / f".{res.name}.tmp-{_token()}")
+        tmp = make_dir(Path(parent) / f".{name}.tmp-{_token()}")
     except OSError as e:  # a folder that passed the checks but the system will not write (/proc, quota)
-        remove_empty(made)
         raise InputError("--out", f"{shown} cannot be written ({e.strerror or type(e).__name__})") from None
-    except BaseException:
-        remove_empty(made)
-        raise
-    try:
-        yield tmp
-        swap_in(tmp, res, overwrite)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        remove_empty(made)
-        raise
+    (tmp / STAGING_MARKER).write_text(json.dumps({"pid": os.getpid(), "target": str(Path(parent) / name)}))
+    return tmp
+
+
+@contextlib.contextmanager
+def holding(out):
+    """This process's exclusive hold on the output place `out` (io.locks) for the block, with
+    the leftovers of killed runs on it repaired or removed first; yields the notes saying what
+    was removed (empty for a hold this process already has)."""
+    from .locks import holds
+    res = Path(os.path.abspath(out))
+    first = not holds(res)
+    with locked(out):
+        yield tidy(res, Path(out)) if first else []
+
+
+@contextlib.contextmanager
+def atomic_dir(out: Path, overwrite: bool = False, inputs=()):
+    """Yield a new sibling folder of `out`; when the block completes it replaces `out`
+    (the previous output is removed only then, and only what rheobatch recorded writing
+    there); on error it vanishes with any parent folders it made.  `out` is held for the
+    block (io.locks); `inputs` are places the block reads, which `out` may not replace."""
+    with holding(out):
+        check_out_dir(out, overwrite, inputs)
+        res, shown = resolve_out(out)
+        tmp = make_staging(res.parent, res.name, shown)
+        try:
+            yield tmp
+            lock_into(tmp, res)  # the lock goes with the folder into its place
+            durable.fsync_tree(tmp)
+            swap_in(tmp, res, overwrite)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
 
 
 def swap_in(new: Path, out: Path, overwrite: bool) -> None:
-    """Move the complete folder `new` to `out`, replacing a previous rheobatch output."""
-    out = Path(out)
+    """Move the complete folder `new` to `out`, replacing a previous rheobatch output: in one
+    step where the platform exchanges folders, else by two renames (a kill between them is
+    repaired by the next run on `out`: tidy).  The previous output's recorded files are
+    deleted; anything else in it is left where it is."""
+    out, new = Path(out), Path(new)
+    if not durable.TOKEN_RE.search(new.name):  # a swapped-out output must carry a pid in its name
+        named = new.with_name(f".{out.name}.tmp-{_token()}")
+        os.replace(new, named)
+        new = named
     if out.exists():
         check_out_dir(out, overwrite)  # again: it may have changed while the run ran
-        trash = out.with_name(f".{out.name}.old-{_token()}")
-        os.replace(out, trash)
-        try:
-            os.replace(new, out)
-        except BaseException:
-            os.replace(trash, out)
-            raise
-        shutil.rmtree(trash, ignore_errors=True)
+        if durable.exchange(new, out):
+            old = new
+        else:
+            old = out.with_name(f".{out.name}.old-{_token()}")
+            os.replace(out, old)
+            try:
+                os.replace(new, out)
+            except BaseException:
+                os.replace(old, out)
+                raise
+        durable.fsync_dir(out.parent)
+        _unstage(out)
+        remove_recorded(old)
     else:
         os.replace(new, out)
+        durable.fsync_dir(out.parent)
+        _unstage(out)
+
+
+def _unstage(folder: Path) -> None:
+    with contextlib.suppress(FileNotFoundError):
+        (folder / STAGING_MARKER).unlink()
+
+
+def tidy(res: Path, shown: Path) -> list[str]:
+    """Repair or remove what killed rheobatch runs left on the output place `res`: a swap cut
+    between its two renames is completed (the new output is whole) or rolled back; staging
+    and swapped-out folders, temp files and unheld locks of runs no longer alive, beside it
+    and inside it, are removed.  Returns one note for each."""
+    notes = []
+    parent = res.parent
+    if not parent.is_dir():
+        return notes
+    mine = [p for p in parent.iterdir() if p.name.startswith(f".{res.name}.") and leftover_pid(p) is not None]
+    if not res.exists():
+        for old in [p for p in mine if p.name.startswith(f".{res.name}.old-")]:
+            pid = durable.pid_of(old.name)
+            done = [p for p in mine if p.name.startswith(f".{res.name}.tmp-{pid}-") and read_marker(p) is not None]
+            back = done[0] if done else old
+            os.replace(back, res)
+            _unstage(res)
+            mine.remove(back)
+            notes.append(f"{'completed' if done else 'rolled back'} the replacement of {shown} that a killed "
+                         f"rheobatch run (pid {pid}) left half done")
+            break
+    if res.is_dir() and not res.is_symlink() and read_marker(res) is not None:
+        for root, dirs, files in os.walk(res):
+            here = Path(root)
+            for name in [*dirs, *files]:
+                if leftover_pid(here / name) is not None:
+                    mine.append(here / name)
+            dirs[:] = [d for d in dirs if (here / d) not in mine and not (here / d).is_symlink()]
+    for p in mine:
+        pid = leftover_pid(p)
+        if pid is None:
+            continue
+        if p.is_dir():
+            remove_recorded(p)
+        else:
+            with contextlib.suppress(OSError):
+                p.unlink()
+        if pid and not p.exists():  # unheld locks (pid 0) go without a note
+            notes.append(f"removed {p}, left by a killed rheobatch run (pid {pid})")
+    return notes
 
 
 def remove_empty(folders):
@@ -274,25 +286,37 @@ def _temp_file(path: Path) -> Path:
     return tmp
 
 
+def _place(tmp: Path, path: Path) -> dict:
+    """Rename a written temp file into place, on the disk before and after; its record."""
+    durable.fsync_file(tmp)
+    rec = file_record(tmp)
+    os.replace(tmp, path)
+    durable.fsync_dir(path.parent)
+    return rec
+
+
 def write_parquet_atomic(df: pd.DataFrame | pa.Table, path: Path, kind: str | None = None,
-                         units: dict | None = None) -> None:
+                         units: dict | None = None, meta: dict | None = None) -> dict:
     """Write a DataFrame (without its index) or a pyarrow Table beside, then rename; `kind` adds
-    the rheobatch signature to the file's metadata, `units` ({column: unit}) a "units" entry."""
+    the rheobatch signature to the file's metadata, `units` ({column: unit}) a "units" entry,
+    `meta` more entries (JSON).  Returns the file's record (bytes, sha256)."""
     import pyarrow as pa
     import pyarrow.parquet as pq
     path = Path(path)
     tmp = _temp_file(path)
     try:
         table = df if isinstance(df, pa.Table) else pa.Table.from_pandas(df, preserve_index=False)
-        if kind is not None or units:
-            meta = dict(table.schema.metadata or {})
+        if kind is not None or units or meta:
+            kv = dict(table.schema.metadata or {})
             if kind is not None:
-                meta[SIGNATURE.encode()] = json.dumps(signature(kind)).encode()
+                kv[SIGNATURE.encode()] = json.dumps(signature(kind)).encode()
             if units:
-                meta[b"units"] = json.dumps(units, sort_keys=True).encode()
-            table = table.replace_schema_metadata(meta)
+                kv[b"units"] = json.dumps(units, sort_keys=True).encode()
+            for k, v in (meta or {}).items():
+                kv[k.encode()] = json.dumps(v, sort_keys=True).encode()
+            table = table.replace_schema_metadata(kv)
         pq.write_table(table, tmp)
-        os.replace(tmp, path)
+        return _place(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
@@ -304,7 +328,7 @@ def write_json_atomic(obj, path: Path) -> None:
     tmp = _temp_file(path)
     try:
         tmp.write_text(json.dumps(obj, indent=2, sort_keys=True, default=str))
-        os.replace(tmp, path)
+        _place(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
@@ -312,7 +336,7 @@ def write_json_atomic(obj, path: Path) -> None:
 
 
 def write_marker(folder: Path, kind: str, **info) -> None:
-    """rheobatch.json: the signature of a folder without a run.json or spec.json."""
-    write_json_atomic({SIGNATURE: signature(kind), **info}, Path(folder) / "rheobatch.json")
-
-
+    """rheobatch.json: the signature of a folder without a run.json or spec.json, with the
+    files rheobatch wrote in it (written last, so the record is complete)."""
+    write_json_atomic({SIGNATURE: signature(kind), **info, "files": record_files(folder)},
+                      Path(folder) / "rheobatch.json")

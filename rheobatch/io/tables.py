@@ -16,7 +16,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .outputs import SIGNATURE, signature, versions
+from ..errors import InputError
+from .records import SIGNATURE, record_files, signature, versions
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -133,7 +134,39 @@ def write_simulation(folder: Path, scene, result) -> None:
     pq.write_table(arrow_table(nodes_columns(scene.mesh.coords, result.u_final, ids)), folder / "nodes.parquet", **keys)
     if result.displacements is not None:
         pq.write_table(arrow_table(displacements_columns(result, ids)), folder / "displacements.parquet", **keys)
-    meta = {SIGNATURE: signature("simulation"), "scene": scene.to_dict(), **result.meta(), "versions": versions()}
+    meta = {SIGNATURE: signature("simulation"), "scene": scene.to_dict(), **result.meta(), "versions": versions(),
+            "files": record_files(folder)}  # run.json last: the record of everything written before it
     (folder / "run.json").write_text(json.dumps(meta, indent=2, sort_keys=True))
 
 
+
+
+# ------------------------------------------------------------------ reading an output back
+def _damaged(path: Path, e: Exception) -> InputError:
+    first = str(e).splitlines()[0][:120] if str(e) else ""
+    return InputError("DIR", f"{path} cannot be read ({type(e).__name__}{': ' + first if first else ''}); it is "
+                      "damaged or cut short: simulate again")
+
+
+def read_run_json(folder: Path) -> dict:
+    """A simulate folder's run.json; a damaged one is one InputError naming it."""
+    path = Path(folder) / "run.json"
+    try:
+        meta = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        raise _damaged(path, e) from None
+    if not isinstance(meta, dict) or not isinstance(meta.get("scene"), dict):
+        raise InputError("DIR", f"{path} holds no scene; it is not a simulate folder's run.json")
+    return meta
+
+
+def read_output_table(path: Path) -> pd.DataFrame:
+    """A Parquet table rheobatch wrote (forces, nodes, displacements); a damaged one is one
+    InputError naming it."""
+    import pandas as pd
+    try:
+        return pd.read_parquet(path)
+    except FileNotFoundError:
+        raise InputError("DIR", f"{path} not found") from None
+    except Exception as e:  # pyarrow raises many types for a damaged file
+        raise _damaged(Path(path), e) from None

@@ -21,15 +21,17 @@ The spec is counted before it is built: more rows (points x levels x replicates)
 max_rows is refused with the estimated work and memory.  Every grid point is simulated
 once; each noise level gets `replicates` noisy copies of its data (level 0 gets one,
 noise-free), each identified.  One row per (point, level, replicate), with status ok,
-failed or implausible.  Chunks are written atomically as DIR/results/chunk-NNNNN.parquet;
-a rerun skips finished chunks.  DIR/spec.json carries the rheobatch signature.
+failed or implausible.  Chunks are written atomically as DIR/results/chunk-NNNNN.parquet and
+recorded (size, sha256) in DIR/manifest.jsonl; a rerun checks them and skips finished
+chunks.  DIR/spec.json carries the rheobatch signature and the resolved spec a resume must
+match.  One run at a time holds DIR.
 
 The package's parts: spec (the spec, its noise levels and digest), grid (axes -> points),
 rows (one chunk's rows), chunks (chunk files, read_results), driver (the output folder,
 resume, run_sweep), executors (local worker processes, dask).
 """
 from ..columns import ALIASES  # noqa: F401
-from .chunks import chunk_path, read_results, write_chunk  # noqa: F401
+from .chunks import chunk_path, read_results, trusted_chunks, write_chunk  # noqa: F401
 from .driver import Target, prepare_out, run_sweep  # noqa: F401
 from .executors import WorkerDied  # noqa: F401
 from .rows import (  # noqa: F401
@@ -44,6 +46,7 @@ from .rows import (  # noqa: F401
 from .spec import (  # noqa: F401
     DEFAULT_MAX_ROWS,
     FIT_KEYS,
+    RESULTS_FORMAT,
     Spec,
     check_size,
     load_spec,

@@ -6,6 +6,7 @@ import contextlib
 import os
 import pickle
 import threading
+import time
 from collections import deque
 from pathlib import Path
 
@@ -52,8 +53,9 @@ class LocalPool:
         self.conns[i].send(k)
         self.busy[i] = k
 
-    def next_done(self) -> tuple[int, int]:
-        """(worker, chunk) of the next chunk finished; raises a worker's error, or WorkerDied."""
+    def next_done(self) -> tuple[int, int, dict]:
+        """(worker, chunk, its manifest record) of the next chunk finished; raises a worker's
+        error, or WorkerDied."""
         from multiprocessing.connection import wait
         waiting = {self.conns[i]: i for i in self.busy}
         sentinels = {self.procs[i].sentinel: i for i in self.busy}
@@ -72,7 +74,7 @@ class LocalPool:
             k = self.busy.pop(i)
             if status == "error":
                 raise payload
-            return i, k
+            return i, k, payload
         self.procs[dead].join(timeout=5)
         raise WorkerDied(self.procs[dead].exitcode)
 
@@ -104,8 +106,7 @@ def _worker_main(conn, spec, out: Path, parent_pid: int) -> None:
             return
         _exit_if_orphaned(parent_pid)
         try:
-            write_chunk(out, k, rows.run_chunk(spec, k))
-            conn.send(("done", k))
+            conn.send(("done", write_chunk(out, k, rows.run_chunk(spec, k), spec)))
         except BaseException as e:  # sent to the parent, which raises it
             conn.send(("error", _picklable(e)))
 
@@ -120,10 +121,11 @@ def _picklable(e: BaseException) -> BaseException:
         return RuntimeError("in a worker process:\n" + "".join(traceback.format_exception(e)))
 
 
-def run_local(spec, todo: list[int], workers: int, out: Path, finished, counted) -> None:
+def run_local(spec, todo: list[int], workers: int, out: Path, finished, recorded) -> None:
     """The calling process is one of the workers: a thread of it runs chunks from the back
     of the queue while workers - 1 worker processes take them from the front, one at a
-    time each, and write their own chunk files.  A spawned worker needs about 1.5 s to import
+    time each, and write their own chunk files (`recorded(k, record)` is called for each, in
+    this thread; `finished(k, df)` for this process's own).  A spawned worker needs about 1.5 s to import
     and load the compiled kernels; this way those seconds are not lost, and at the end
     nobody waits for a chunk queued behind another.
 
@@ -156,9 +158,9 @@ def run_local(spec, todo: list[int], workers: int, out: Path, finished, counted)
                 pool.give(i, k)
         th.start()
         while pool.busy:
-            i, k = pool.next_done()
+            i, k, rec = pool.next_done()
             with lock:
-                counted(k)
+                recorded(k, rec)
             if not local_error and (nk := take(front=True)) is not None:
                 pool.give(i, nk)
         ok = True
@@ -232,24 +234,72 @@ def _single_threaded_children():
                 os.environ[k] = v
 
 
-def run_dask(spec, todo, scheduler, workers, finished) -> None:
+def run_dask(spec, todo, scheduler, workers, finished, wait_s: float = 60.0) -> None:
+    """Chunks on a dask cluster: the scheduler at `scheduler`, or a LocalCluster of `workers`
+    processes.  The scheduler must answer within wait_s seconds, and a cluster left without
+    workers for wait_s seconds stops the sweep (finished chunks are kept).  The cluster's
+    processes ignore Ctrl-C: this process stops them, so no worker prints a traceback."""
     try:
-        from dask.distributed import Client, LocalCluster, as_completed
+        from dask.distributed import Client, LocalCluster, wait
     except ImportError:
         raise InputError("--executor", "dask needs the optional extra: pip install 'rheobatch[dask]'") from None
     cluster = None
     if scheduler:
-        client = Client(scheduler)
+        try:
+            client = Client(scheduler, timeout=f"{wait_s}s")
+        except (OSError, TimeoutError, ValueError) as e:
+            reason = " ".join(str(e).split()) or type(e).__name__
+            raise InputError("--scheduler", f"cannot reach the dask scheduler at {scheduler} within {wait_s:g} s "
+                             f"({reason[:160]})") from None
     else:
-        cluster = LocalCluster(n_workers=max(1, workers), threads_per_worker=1, processes=True,
-                               dashboard_address=None)
+        with _ignoring_ctrl_c():  # the cluster's processes inherit it
+            cluster = LocalCluster(n_workers=max(1, workers), threads_per_worker=1, processes=True,
+                                   dashboard_address=None)
         client = Client(cluster)
     try:
-        futs = [client.submit(rows.run_chunk, spec, k, key=f"chunk-{spec.digest}-{k}", pure=False) for k in todo]
-        keyed = {f.key: k for f, k in zip(futs, todo)}
-        for f in as_completed(futs):
-            finished(keyed[f.key], f.result())
+        futs = {client.submit(rows.run_chunk, spec, k, key=f"chunk-{spec.digest}-{k}", pure=False): k for k in todo}
+        no_worker_since = None
+        while futs:
+            try:
+                done, _ = wait(list(futs), timeout=min(wait_s, 1.0), return_when="FIRST_COMPLETED")
+            except TimeoutError:  # nothing finished within the second: are there workers at all?
+                done = set()
+            for f in done:
+                finished(futs.pop(f), f.result())
+            if done:
+                no_worker_since = None
+                continue
+            if client.scheduler_info(n_workers=-1).get("workers"):
+                no_worker_since = None
+            elif no_worker_since is None:
+                no_worker_since = time.monotonic()
+            elif time.monotonic() - no_worker_since >= wait_s:
+                raise SimulationError(f"--scheduler: no dask worker for {wait_s:g} s; finished chunks are kept; "
+                                      "rerun to resume")
+    except BaseException:
+        _quiet_dask()
+        raise
     finally:
         client.close()
         if cluster is not None:
             cluster.close()
+
+
+@contextlib.contextmanager
+def _ignoring_ctrl_c():
+    import signal
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
+def _quiet_dask() -> None:
+    """A stopped sweep's cluster goes down without a page of log lines."""
+    import logging
+    for name in ("distributed", "tornado", "asyncio"):
+        logging.getLogger(name).setLevel(logging.CRITICAL)

@@ -89,15 +89,17 @@ def run_chunk(spec: Spec, k: int) -> pd.DataFrame:
 
 
 def _entries(spec: Spec, lo: int, hi: int) -> list[Entry]:
+    from ..plan import resolve_method
     from ..scene import from_dict
-    from ..simulate import resolve_method
     out = []
     for i in range(lo, hi):
         d = point_scene_dict(spec, spec.points[i])
         try:
             sc = from_dict(d)
-            sc, method = resolve_method(sc)
-            out.append(Entry(i, sc.to_dict(), sc, method, None))
+            method, effects, _ = resolve_method(sc)
+            ran = sc.to_dict()
+            ran["effects"]["inertia"] = effects.inertia  # the effects that run (plan.RunPlan.effects)
+            out.append(Entry(i, ran, sc, method, None))
         except InputError as e:
             out.append(Entry(i, d, None, None, str(e)))
     return out

@@ -34,6 +34,9 @@ SIM_RATE = 100.0
 ID_RATE = 250.0
 # peak bytes per grid point held in memory, plus per axis (tracemalloc, 4 axes: 290 B)
 POINT_BYTES, AXIS_BYTES = 120, 45
+# the version of what a row holds: bump it when a release changes a row's numbers for the
+# same spec, so that a sweep is not resumed with rows of two versions
+RESULTS_FORMAT = 2
 
 
 @dataclass(frozen=True)
@@ -55,27 +58,56 @@ class Spec:
     @cached_property
     def mesh_sha256(self) -> str | None:
         """sha256 of the base scene's mesh file (None for a built-in box)."""
-        mesh = (self.raw.get("base") or {}).get("mesh")
-        if isinstance(mesh, dict) and isinstance(mesh.get("file"), str) and Path(mesh["file"]).is_file():
-            return hashlib.sha256(Path(mesh["file"]).read_bytes()).hexdigest()
+        file = (self.base.get("mesh") or {}).get("file")
+        if isinstance(file, str) and Path(file).is_file():
+            return hashlib.sha256(Path(file).read_bytes()).hexdigest()
         return None
 
     @cached_property
+    def record(self) -> dict:
+        """Everything a row's numbers depend on, resolved: the base scene with every default
+        filled (a preset or a default that changes between runs changes it) and its mesh file
+        by its contents, the grid's points, the noise and identification settings, the seed,
+        the chunk size and the results format.  spec.json keeps it; a resume must match it."""
+        base = copy.deepcopy(self.base)
+        if self.mesh_sha256 is not None:  # by contents: a study moved with its mesh still resumes
+            base["mesh"]["file"] = f"sha256:{self.mesh_sha256}"
+        points = json.dumps(self.points, sort_keys=True, default=str).encode()
+        return {"results_format": RESULTS_FORMAT,
+                "study": {"name": self.name, "seed": self.seed, "chunk": self.chunk},
+                "base": base,
+                "grid": {"n_points": len(self.points), "points_sha256": hashlib.sha256(points).hexdigest()},
+                "noise": self.noise, "identify": self.identify, "output": {"keep_forces": self.keep_forces}}
+
+    @cached_property
     def digest(self) -> str:
-        """Hash of the raw spec: a rerun resumes only a sweep of the same digest.  A mesh file
-        enters by its contents, not its path: a study folder moved with its mesh still
-        resumes, and an edited mesh does not."""
+        """Hash of the resolved record: a rerun resumes only a sweep of the same digest."""
+        return _hash(self.record)
+
+    def legacy_digests(self) -> tuple[str, ...]:
+        """The digests rheobatch 0.2 wrote for this spec (of the raw spec: with the mesh file
+        by its path, and later by its contents), which a folder without a record carries."""
         raw = self.raw
-        if self.mesh_sha256 is not None:
-            mesh = raw["base"]["mesh"]
-            raw = {**raw, "base": {**raw["base"], "mesh": {**mesh, "file": f"sha256:{self.mesh_sha256}"}}}
-        return _hash(raw)
+        out = [_hash(raw)]
+        mesh = (raw.get("base") or {}).get("mesh")
+        if self.mesh_sha256 is not None and isinstance(mesh, dict):
+            out.append(_hash({**raw, "base": {**raw["base"], "mesh": {**mesh, "file": f"sha256:{self.mesh_sha256}"}}}))
+        return tuple(out)
 
     def matches(self, digest: str | None) -> bool:
-        """Whether a sweep folder's digest is this spec's: today's, or the one rheobatch 0.2
-        wrote before a mesh file entered by its contents (the file's path then), so an
-        earlier sweep of the same spec still resumes."""
-        return digest is not None and digest in (self.digest, _hash(self.raw))
+        """Whether a sweep folder's digest is this spec's: today's, or one rheobatch 0.2 wrote
+        for the same spec, so an earlier sweep of it still resumes."""
+        return digest is not None and (digest == self.digest or digest in self.legacy_digests())
+
+    def differences(self, meta: dict) -> list[str] | None:
+        """The keys in which the sweep that wrote spec.json `meta` differs from this spec ([]:
+        none, it resumes); None for a folder of rheobatch 0.2 (no record) of another digest."""
+        rec = meta.get("resolved") if isinstance(meta, dict) else None
+        if not isinstance(rec, dict):
+            return [] if self.matches(meta.get("digest") if isinstance(meta, dict) else None) else None
+        mine, theirs = _flat(json.loads(json.dumps(self.record, default=str))), _flat(rec)
+        keys = sorted(k for k in mine.keys() | theirs.keys() if mine.get(k, _MISSING) != theirs.get(k, _MISSING))
+        return [_KEY_NAMES.get(k, k) for k in keys]
 
     @property
     def n_chunks(self) -> int:
@@ -85,6 +117,24 @@ class Spec:
 
 def _hash(raw: dict) -> str:
     return hashlib.sha256(json.dumps(raw, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+_MISSING = object()
+# keys of the record as a user knows them
+_KEY_NAMES = {"grid.points_sha256": "grid (its points)", "base.mesh.file": "base.mesh.file (its contents)",
+              "results_format": "the results format (rheobatch was upgraded: its numbers changed)"}
+
+
+def _flat(d, prefix: str = "") -> dict:
+    """{"a.b.c": value} of a nested dict (lists are values)."""
+    out = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict) and v:
+            out.update(_flat(v, key + "."))
+        else:
+            out[key] = v
+    return out
 
 
 def load_spec(path, max_rows: int | None = None) -> Spec:
