@@ -1,6 +1,7 @@
 """Input-error corpus: every bad input gives exit code 2, one line naming the field and what
 is allowed, no traceback, and no new files."""
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -200,6 +201,7 @@ IDENT = [
     ("nodes nan", _nodes(lambda df: df.assign(ux=np.nan)), (), "nodes:ux: contains 27 NaN"),
     ("nodes rows", _nodes(lambda df: df.iloc[:-1]), (), "nodes:node: must list every mesh node 0..26 once (got 26 rows; node 26 is missing)"),
     ("weights", lambda d: None, ("--weights", "log"), "Invalid value for '--weights'"),
+    ("bool fy", _forces(lambda df: df.assign(fy=df.fy > 0)), (), "forces:fy: must be numeric (got true/false values)"),
 ]
 
 
@@ -476,7 +478,29 @@ OUT = [
      "--out: /proc/rheobatch-out cannot be written (No such file or directory)"),
     ("identify --out in /proc", lambda t, s: ["identify", s, "--out", "/proc/rheobatch-e.parquet"],
      "--out: /proc/rheobatch-e.parquet cannot be written (No such file or directory)"),
+    # a quoted ~ reaches rheobatch unexpanded: refused, not made into a folder named ~
+    ("simulate --out '~'", lambda t, s: ["simulate", t / "s.toml", "--out", "~/rheobatch-out"],
+     "--out: ~/rheobatch-out starts with '~', which the shell expands only when it is not quoted; rheobatch "
+     "does not expand it: write " + str(Path("~/rheobatch-out").expanduser()).replace("{", "{{").replace("}", "}}") +
+     " for the folder in your home"),
+    # a command never replaces its own input
+    ("report --out its input", lambda t, s: ["report", _copied(t, s, "run"), "--out", t / "run", "--overwrite"],
+     "--out: {tmp}/run is the input {tmp}/run; writing there would replace what this command reads: choose "
+     "another --out"),
+    ("export-vtu --out its input", lambda t, s: ["export-vtu", _copied(t, s, "run"), "--out", t / "run",
+                                                 "--overwrite"],
+     "--out: {tmp}/run is the input {tmp}/run; writing there would replace what this command reads: choose "
+     "another --out"),
+    ("export-vtu --out holding its input", lambda t, s: ["export-vtu", _copied(t, s, "a/run"), "--out", t / "a",
+                                                         "--overwrite"],
+     "--out: {tmp}/a is a folder holding the input {tmp}/a/run; writing there would replace what this command "
+     "reads: choose another --out"),
 ]
+
+
+def _copied(tmp, sim, name):
+    shutil.copytree(sim, tmp / name)
+    return tmp / name
 
 
 @pytest.mark.parametrize("name,setup,message", OUT, ids=[c[0] for c in OUT])
@@ -803,3 +827,57 @@ def test_a_semicolon_csv_is_named(sim_dir, tmp_path, capsys):
     assert code == 2 and out == ""
     assert err == ("Error: forces: missing column(s) t, node, fy (need t, node, fy; found: t;node;fx;fy;fz); the "
                    "file seems separated by ';' or tabs: rheobatch reads comma-separated files with '.' decimals\n")
+
+
+def _cut(name):
+    def cut(d):
+        p = d / name
+        p.write_bytes(p.read_bytes()[: len(p.read_bytes()) // 2])
+    return cut
+
+
+DAMAGED = [(cmd, name) for cmd in ("report", "export-vtu") for name in ("run.json", "forces.parquet",
+                                                                         "displacements.parquet")]
+
+
+@pytest.mark.parametrize("cmd,name", DAMAGED, ids=[f"{c} {n}" for c, n in DAMAGED])
+def test_report_and_export_vtu_of_a_cut_file_are_one_line(sim_dir, tmp_path, capsys, cmd, name):
+    """A truncated Parquet table or run.json gave ArrowInvalid and JSONDecodeError tracebacks."""
+    d = tmp_path / "run"
+    shutil.copytree(sim_dir, d)
+    _cut(name)(d)
+    code, _, err = run_cli(capsys, cmd, d, "--out", tmp_path / "o")
+    assert code == 2 and err.count("\n") == 1 and "Traceback" not in err, err
+    assert err.startswith(f"Error: DIR: {d / name} cannot be read (") and err.endswith(
+        "; it is damaged or cut short: simulate again\n"), err
+    assert not (tmp_path / "o").exists()
+
+
+def _sparse_msh(tmp):
+    big = tmp / "big.msh"
+    with open(big, "wb") as f:
+        f.truncate(2 * 2**30)  # 2 GB that take no disk space
+    return big
+
+
+MEMORY = [
+    ("output dt 1e-6", "8", lambda t: scene_with("output", "dt = 1e-6"),
+     "output.dt: 1e-06 s gives 20,000,004 output samples over the 20 s run, which need about 43.1 GiB, over the "
+     "limit of 8 GiB; choose a larger output.dt (or set RHEOBATCH_MAX_MEMORY_GB)"),
+    ("a 2 GB .msh", "4", lambda t: f"[mesh]\nfile = '{_sparse_msh(t)}'\n",
+     "mesh.file: {tmp}/big.msh is 2 GiB; reading it needs about 6 GiB, over the limit of 4 GiB (set "
+     "RHEOBATCH_MAX_MEMORY_GB to change it)"),
+]
+
+
+@pytest.mark.parametrize("name,limit,text,message", MEMORY, ids=[c[0] for c in MEMORY])
+def test_what_would_not_fit_in_memory_is_refused_before_it_is_allocated(tmp_path, capsys, monkeypatch, name, limit,
+                                                                        text, message):
+    """output.dt = 1e-6 allocated 9.2 GB before a memory error; a 2 GB file given as .msh was
+    read (4.2 GB) before "cannot read"."""
+    monkeypatch.setenv("RHEOBATCH_MAX_MEMORY_GB", limit)
+    scene = tmp_path / "s.toml"
+    scene.write_text(text(tmp_path))
+    code, _, err = run_cli(capsys, "simulate", scene, "--out", tmp_path / "out")
+    assert (code, err) == (2, f"Error: {message.format(tmp=tmp_path)}\n")
+    assert not (tmp_path / "out").exists()

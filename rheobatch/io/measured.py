@@ -53,6 +53,8 @@ def read_table(path: Path, columns: tuple, name: str) -> pd.DataFrame:
     if len(df) == 0:
         raise InputError(name, f"{path.name} has a header but no rows")
     for c in columns:
+        if pd.api.types.is_bool_dtype(df[c]):  # pandas counts true/false as numbers
+            raise InputError(f"{name}:{c}", "must be numeric (got true/false values)")
         if not pd.api.types.is_numeric_dtype(df[c]):
             raise InputError(f"{name}:{c}", "must be numeric")
         if df[c].isna().any():

@@ -149,7 +149,7 @@ def _verified_todo(spec: Spec, work: Path) -> tuple[list[int], list[str]]:
             ok.add(k)
             continue
         dest = reject(p)
-        notes.append(f"{p} {why}; moved to {dest.relative_to(work)}" +
+        notes.append(f"{p} failed its check ({why}); moved to {dest.relative_to(work)}" +
                      ("" if k >= spec.n_chunks else " and run again"))
     return [k for k in range(spec.n_chunks) if k not in ok], notes
 

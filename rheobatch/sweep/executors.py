@@ -217,21 +217,11 @@ def _start_method():
     return mp.get_context("spawn")
 
 
-@contextlib.contextmanager
 def _single_threaded_children():
     """Workers are the parallelism: each must use one thread for BLAS and numba, or two
     workers on two cores oversubscribe them (measured: 2 workers slower than 1).  Spawned
     children read these variables at import, so they are set around the pool's start."""
-    old = {k: os.environ.get(k) for k in THREAD_VARS}
-    os.environ.update({k: "1" for k in THREAD_VARS})
-    try:
-        yield
-    finally:
-        for k, v in old.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
+    return _env(**{k: "1" for k in THREAD_VARS})
 
 
 def run_dask(spec, todo, scheduler, workers, finished, wait_s: float = 60.0) -> None:
@@ -240,9 +230,15 @@ def run_dask(spec, todo, scheduler, workers, finished, wait_s: float = 60.0) -> 
     workers for wait_s seconds stops the sweep (finished chunks are kept).  The cluster's
     processes ignore Ctrl-C: this process stops them, so no worker prints a traceback."""
     try:
-        from dask.distributed import Client, LocalCluster, wait
+        from dask.distributed import Client, LocalCluster
     except ImportError:
         raise InputError("--executor", "dask needs the optional extra: pip install 'rheobatch[dask]'") from None
+    import logging
+    # a Ctrl-C that lands in a wait inside dask makes its event loop thread log an error page
+    # about the interrupted call; the line this sweep prints says what happened
+    loop_log = logging.getLogger("tornado.application")
+    level = loop_log.level
+    loop_log.setLevel(logging.CRITICAL)
     cluster = None
     if scheduler:
         try:
@@ -252,33 +248,40 @@ def run_dask(spec, todo, scheduler, workers, finished, wait_s: float = 60.0) -> 
             raise InputError("--scheduler", f"cannot reach the dask scheduler at {scheduler} within {wait_s:g} s "
                              f"({reason[:160]})") from None
     else:
-        with _ignoring_ctrl_c():  # the cluster's processes inherit it
+        # the cluster's processes inherit both: Ctrl-C is this process's to act on, and a
+        # stopped sweep's workers would log each cancelled task
+        with _ignoring_ctrl_c(), _env(DASK_LOGGING__DISTRIBUTED="error"):
             cluster = LocalCluster(n_workers=max(1, workers), threads_per_worker=1, processes=True,
                                    dashboard_address=None)
         client = Client(cluster)
     try:
         futs = {client.submit(rows.run_chunk, spec, k, key=f"chunk-{spec.digest}-{k}", pure=False): k for k in todo}
-        no_worker_since = None
+        no_worker_since, checked = None, time.monotonic()
         while futs:
-            try:
-                done, _ = wait(list(futs), timeout=min(wait_s, 1.0), return_when="FIRST_COMPLETED")
-            except TimeoutError:  # nothing finished within the second: are there workers at all?
-                done = set()
+            # polled here, not waited for in dask's event loop: a Ctrl-C then lands in this
+            # loop, not in a callback of the loop (which logs it as an error)
+            done = [f for f in futs if f.done()]
             for f in done:
                 finished(futs.pop(f), f.result())
             if done:
                 no_worker_since = None
                 continue
+            time.sleep(0.02)
+            if time.monotonic() - checked < 1.0:
+                continue
+            checked = time.monotonic()
             if client.scheduler_info(n_workers=-1).get("workers"):
                 no_worker_since = None
             elif no_worker_since is None:
-                no_worker_since = time.monotonic()
-            elif time.monotonic() - no_worker_since >= wait_s:
+                no_worker_since = checked
+            elif checked - no_worker_since >= wait_s:
                 raise SimulationError(f"--scheduler: no dask worker for {wait_s:g} s; finished chunks are kept; "
                                       "rerun to resume")
     except BaseException:
         _quiet_dask()
         raise
+    else:
+        loop_log.setLevel(level)
     finally:
         client.close()
         if cluster is not None:
@@ -296,6 +299,20 @@ def _ignoring_ctrl_c():
         yield
     finally:
         signal.signal(signal.SIGINT, old)
+
+
+@contextlib.contextmanager
+def _env(**values):
+    old = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def _quiet_dask() -> None:
