@@ -42,16 +42,14 @@ def test_a_second_sweep_on_a_running_sweeps_folder_is_refused_and_no_chunk_is_lo
 
 
 def _resumes_with_every_finished_chunk(p, out):
-    """Every chunk the killed sweep finished and recorded is whole and trusted by a resume
-    (which runs only the others; a chunk killed between its rename and its manifest line is
-    moved aside and run again); checked without running them."""
+    """Every chunk the killed sweep put in place is whole and trusted by a resume (which runs
+    only the others); checked without running them."""
     from rheobatch.sweep import load_spec, prepare_out
-    done = sorted(io.read_manifest(out))
+    done = sorted(k for k in io.read_manifest(out) if (out / "results" / f"chunk-{k:05d}.parquet").exists())
     assert len(done) >= 2
     with io.holding(out):
         tg = prepare_out(load_spec(p), out, overwrite=False)
-    assert all("failed its check (the manifest does not list it)" in n for n in tg.notes), tg.notes
-    assert len(tg.notes) <= 2 and sorted(set(range(40)) - set(tg.todo)) == done
+    assert tg.notes == [] and sorted(set(range(40)) - set(tg.todo)) == done
     df = read_results(out)
     assert len(df) == len(done) and df.run_id.is_unique and df.attrs["skipped"] == 0
 

@@ -85,6 +85,24 @@ def test_a_second_run_on_a_held_place_is_refused_at_once(tmp_path, capsys, run, 
     assert hidden(tmp_path) == [] and ".rheobatch.lock" not in os.listdir(out)
 
 
+def test_a_forked_child_does_not_keep_its_parents_lock(tmp_path):
+    """A sweep's forked worker inherited the lock's descriptor, so the lock outlived the sweep
+    that took it while the worker was dying (seen once in 18 killed sweeps)."""
+    out = tmp_path / "o"
+    r, w = os.pipe()
+    with io.locked(out):
+        pid = os.fork()
+        if pid == 0:  # a worker that outlives the lock holder's run
+            os.read(r, 1)
+            os._exit(0)
+    try:
+        with io.locked(out):  # a new run while the child lives
+            pass
+    finally:
+        os.write(w, b"x")
+        os.waitpid(pid, 0)
+
+
 def test_locks_nest_within_a_process(tmp_path):
     out = tmp_path / "o"
     with io.locked(out), io.locked(out), io.atomic_dir(out) as tmp:

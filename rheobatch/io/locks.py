@@ -126,3 +126,17 @@ def is_stale_lock(path: Path) -> bool:
     finally:
         os.close(fd)
     return True
+
+
+def _forget_in_child() -> None:
+    """A forked child (a sweep's worker) does not hold its parent's locks: its copies of the
+    lock files' descriptors are closed, so a lock dies with the process that took it."""
+    for held in _HELD.values():
+        for fd, _ in held:
+            with contextlib.suppress(OSError):
+                os.close(fd)
+    _HELD.clear()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_in_child)

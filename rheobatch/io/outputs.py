@@ -286,20 +286,24 @@ def _temp_file(path: Path) -> Path:
     return tmp
 
 
-def _place(tmp: Path, path: Path) -> dict:
-    """Rename a written temp file into place, on the disk before and after; its record."""
+def _place(tmp: Path, path: Path, before=None) -> dict:
+    """Rename a written temp file into place, on the disk before and after; its record
+    (`before(record)` runs after the file is on the disk and before it is renamed)."""
     durable.fsync_file(tmp)
     rec = file_record(tmp)
+    if before is not None:
+        before(rec)
     os.replace(tmp, path)
     durable.fsync_dir(path.parent)
     return rec
 
 
 def write_parquet_atomic(df: pd.DataFrame | pa.Table, path: Path, kind: str | None = None,
-                         units: dict | None = None, meta: dict | None = None) -> dict:
+                         units: dict | None = None, meta: dict | None = None, before_rename=None) -> dict:
     """Write a DataFrame (without its index) or a pyarrow Table beside, then rename; `kind` adds
     the rheobatch signature to the file's metadata, `units` ({column: unit}) a "units" entry,
-    `meta` more entries (JSON).  Returns the file's record (bytes, sha256)."""
+    `meta` more entries (JSON).  Returns the file's record (bytes, sha256), which is given to
+    `before_rename` first."""
     import pyarrow as pa
     import pyarrow.parquet as pq
     path = Path(path)
@@ -316,7 +320,7 @@ def write_parquet_atomic(df: pd.DataFrame | pa.Table, path: Path, kind: str | No
                 kv[k.encode()] = json.dumps(v, sort_keys=True).encode()
             table = table.replace_schema_metadata(kv)
         pq.write_table(table, tmp)
-        return _place(tmp, path)
+        return _place(tmp, path, before_rename)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)

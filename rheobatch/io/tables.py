@@ -68,7 +68,7 @@ def forces_columns(result, node_ids=None) -> dict:
     (for the default bottom support and top plate, fy > 0 in compression)."""
     nt, nb = result.forces.shape[:2]
     f = _pad3(result.forces)
-    ids = _ids(node_ids, int(np.max(result.bottom_nodes)) + 1)[result.bottom_nodes]
+    ids = _ids(node_ids, int(np.max(result.support_nodes)) + 1)[result.support_nodes]
     return {"t": np.repeat(result.times, nb), "node": np.tile(ids, nt).astype(np.int64),
             "fx": f[:, :, 0].ravel(), "fy": f[:, :, 1].ravel(), "fz": f[:, :, 2].ravel()}
 

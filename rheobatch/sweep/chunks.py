@@ -2,10 +2,13 @@
 
 DIR/results/chunk-NNNNN.parquet is written atomically (its temp file starts with a dot and is
 never read) and records what it is in its Parquet metadata ("rheobatch_chunk": index, spec
-digest, point range, rows).  After its rename, the process holding the sweep's lock appends
-its record (file, bytes, sha256, rows) to DIR/manifest.jsonl, one line, on the disk before
-the next chunk is counted.  A line cut short by a crash is ignored; its chunk is then not
-trusted and is run again.  Readers read only the chunks the manifest vouches for."""
+digest, point range, rows).  Its record (file, bytes, sha256, rows) is appended to
+DIR/manifest.jsonl, one line on the disk, between the temp file reaching the disk and its
+rename: every chunk file in place is vouched for, and a kill in between leaves a record
+without its file (the chunk is run again; a later record of it wins).  The run that holds
+the sweep's lock, and its worker processes, append; one write per line keeps lines whole, and
+a line a crash cut short is ignored and closed before the next run appends.  Readers read
+only the chunks the manifest vouches for."""
 from __future__ import annotations
 
 import json
@@ -27,27 +30,42 @@ def chunk_path(out: Path, k: int) -> Path:
 
 
 def write_chunk(out: Path, k: int, df: pd.DataFrame, spec) -> dict:
-    """Write chunk k atomically with its identity in its metadata; its manifest record."""
+    """Write chunk k atomically with its identity in its metadata, recorded in the manifest
+    before its rename; its record."""
     lo, hi = k * spec.chunk, min(len(spec.points), (k + 1) * spec.chunk)
     info = {"index": k, "digest": spec.digest, "points": [lo, hi], "rows": len(df)}
-    rec = io.write_parquet_atomic(df, chunk_path(out, k), kind="sweep-chunk", meta={CHUNK_META: info})
-    return {"chunk": k, "file": chunk_path(out, k).name, **rec, "rows": len(df)}
+    name = chunk_path(out, k).name
+    recorded = {}
+
+    def record(file_rec):
+        recorded.update(chunk=k, file=name, **file_rec, rows=len(df))
+        append_record(out, recorded)
+    io.write_parquet_atomic(df, chunk_path(out, k), kind="sweep-chunk", meta={CHUNK_META: info},
+                            before_rename=record)
+    return recorded
 
 
 def append_record(folder: Path, rec: dict) -> None:
-    """One manifest line, appended and on the disk (only the lock holder appends)."""
-    path = Path(folder) / io.MANIFEST
-    fd = os.open(path, os.O_RDWR | os.O_APPEND | os.O_CREAT, 0o666)
+    """One manifest line, appended in one write and on the disk."""
+    fd = os.open(Path(folder) / io.MANIFEST, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)
     try:
-        size = os.fstat(fd).st_size
-        lead = b""
-        if size and os.pread(fd, 1, size - 1) != b"\n":  # a line a crash cut short
-            lead = b"\n"
-        os.write(fd, lead + (json.dumps(rec, sort_keys=True) + "\n").encode())
+        os.write(fd, (json.dumps(rec, sort_keys=True) + "\n").encode())
         if io.durable.fsync_on():
             os.fsync(fd)
     finally:
         os.close(fd)
+
+
+def close_cut_line(folder: Path) -> None:
+    """End a manifest line a crash cut short, so the next record starts a line of its own
+    (before a run appends)."""
+    path = Path(folder) / io.MANIFEST
+    try:
+        with open(path, "rb+") as f:
+            if f.seek(0, 2) and (f.seek(-1, 2), f.read(1))[1] != b"\n":
+                f.write(b"\n")
+    except FileNotFoundError:
+        pass
 
 
 def check_chunk(path: Path, k: int, rec: dict | None, digest: str | None, data: bytes | None = None) -> str | None:

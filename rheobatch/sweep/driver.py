@@ -13,7 +13,15 @@ from pathlib import Path
 from .. import io
 from ..errors import InputError, Interrupted
 from . import executors, rows
-from .chunks import CHUNK_NAME, append_record, check_chunk, reject, write_chunk
+from .chunks import (
+    CHUNK_NAME,
+    append_record,
+    check_chunk,
+    close_cut_line,
+    reject,
+    trusted_chunks,
+    write_chunk,
+)
 from .spec import RESULTS_FORMAT, Spec
 
 
@@ -135,6 +143,7 @@ def _verified_todo(spec: Spec, work: Path) -> tuple[list[int], list[str]]:
     for p in results.iterdir():
         if io.records.leftover_pid(p) is not None:
             p.unlink()
+    close_cut_line(work)
     manifest = io.read_manifest(work)
     if not (work / io.MANIFEST).exists():  # rheobatch 0.2 kept no manifest: its chunks are adopted
         manifest = _adopt(work, spec)
@@ -208,8 +217,7 @@ def _run(spec: Spec, tg: Target, workers, executor, scheduler, progress, dask_wa
         progress.total = spec.n_chunks
         progress.update(done)
 
-    def recorded(k, rec):
-        append_record(tg.work, rec)
+    def recorded(k, rec):  # the chunk and its manifest record are written
         stats["chunks_run"] += 1
         if progress is not None:
             progress.update(1)
@@ -229,7 +237,7 @@ def _run(spec: Spec, tg: Target, workers, executor, scheduler, progress, dask_wa
             io.swap_in(tg.work, tg.final, overwrite=True)
     except KeyboardInterrupt:
         _drop_unfinished(tg.work)
-        n = len(io.read_manifest(tg.work))
+        n = len(trusted_chunks(tg.work, spec.n_chunks, read=False)[0])
         where = (f"{n} of {spec.n_chunks} chunks are in the staging folder {tg.work}, and {tg.final} is untouched: "
                  "rerun the same command (with --overwrite) to resume" if tg.staged else
                  f"{n} of {spec.n_chunks} chunks are in {tg.final}/results: rerun the same command to resume")
