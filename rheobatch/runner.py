@@ -18,7 +18,7 @@ import numpy as np
 from . import config
 from ._cache import one_blas_thread
 from .errors import InputError, SimulationError
-from .models import Material
+from .models import Material, finite
 from .result import BatchResult
 from .solvers import common
 from .solvers.base import SetOutput, SetStats
@@ -27,8 +27,8 @@ from .solvers.base import SetOutput, SetStats
 # rheobatch.solvers (imported when considered: a modal run loads no sparse kernels)
 SOLVERS = {
     "closed-form": ("closed-form",),
-    "semi-implicit": ("modal", "sparse"),
-    "quasi-static": ("modal", "sparse"),
+    "semi-implicit": ("modal", "sparse", "large-strain"),
+    "quasi-static": ("modal", "sparse", "large-strain"),
     "explicit": ("explicit",),
     "reference": ("reference",),
 }
@@ -49,7 +49,8 @@ def solver_for(plan, materials):
     if want in names:
         why = solver_module(want).applies(plan, materials)
         if why is not None:
-            others = " or ".join(f"'{n}'" for n in (*names, "auto") if n != want)
+            others = " or ".join(f"'{n}'" for n in (*names, "auto")
+                                 if n != want and (n == "auto" or solver_module(n).applies(plan, materials) is None))
             raise InputError("integrator.solver", f"'{want}' {why}; use {others}")
         return solver_module(want)
     for name in names:
@@ -85,18 +86,24 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
     rows = common.u_rows(plan, store_u)
     n_u = int(rows.max()) + 1
     disp = np.zeros((B, n_u, m.n_dof))
+    errors: list = [common.material_error(plan, mat) for mat in materials]
+    if fail == "raise" and any(errors):
+        raise SimulationError(next(e for e in errors if e))
     solver = solver_for(plan, materials)
     stats: list[SetStats] = [SetStats()] * B
 
     def one(i):
-        out = SetOutput(forces[i], disp[i], rows, extrapolate=extrapolate, loop=loop)
-        stats[i] = solver.run_set(plan, materials[i], out)
+        if errors[i] is None:
+            out = SetOutput(forces[i], disp[i], rows, extrapolate=extrapolate, loop=loop)
+            stats[i] = solver.run_set(plan, materials[i], out)
 
     _map(one, B, threads)
 
-    ok = np.ones(B, bool)
-    errors: list = [None] * B
+    ok = np.array([e is None for e in errors])
+    strain = 0.0  # the peak nominal strain of the small-strain sets
     for i in range(B):
+        if not ok[i]:
+            continue
         if not (np.all(np.isfinite(forces[i])) and np.all(np.isfinite(disp[i]))):
             ok[i], errors[i] = False, f"non-finite result ({method}: unstable run)"
             continue
@@ -104,6 +111,8 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
         why = common.inversion_error(plan, snaps)
         if why:
             ok[i], errors[i] = False, why
+        elif not plan.effects.large_strain:
+            strain = max(strain, max(finite.peak_nominal_strain(m, u) for u in snaps.values()))
     if fail == "raise" and not ok.all():
         raise SimulationError(errors[int(np.flatnonzero(~ok)[0])])
     warnings = []
@@ -112,6 +121,8 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
         warnings.append(f"Poisson ratio {max(nus):g} > {config.LOCKING_POISSON}: linear simplices lock volumetrically; "
                         "forces are too stiff on coarse meshes")
     warnings.extend(sc.warnings)
+    if finite.strain_warning(strain):
+        warnings.append(finite.strain_warning(strain))
     extra = [st.extra for st in stats]
     for i, ex in enumerate(extra):
         g = ex.get("graded_start") or {}
@@ -123,7 +134,7 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
     return BatchResult(
         times=plan.times, support_nodes=sc.boundary.support, forces=forces.reshape(B, nt, -1, d), u_final=u_final,
         displacements=disp.reshape(B, nt, -1, d) if store_u else None, method=method,
-        solver=stats[0].label or solver.NAME, effects=plan.effects.as_dict(), wall_time=time.perf_counter() - t0, ok=ok,
+        solver=next((st.label for st in stats if st.label), solver.NAME), effects=plan.effects.as_dict(), wall_time=time.perf_counter() - t0, ok=ok,
         errors=errors, steps=[st.steps for st in stats], dt=[st.dt for st in stats],
         phases=[dict(name=p.name, t0=p.t0, duration=p.duration, n_out=len(p.out_times)) for p in plan.phases],
         notes=list(plan.notes), warnings=warnings, axis=sc.boundary.axis,

@@ -87,6 +87,11 @@ def test_one_load_cell_needs_the_poisson_ratio_held(sim, tmp_path, capsys):
     assert err.endswith("; hold it with --fix NAME=VALUE (or NAME=VALUE+-SD, an assumption with its uncertainty) or "
                         "add data (per-node forces or displacements)\n")
     assert err.count("\n") == 1 and "not identifiable" in out  # the table says which one
+    # issue 22 §2: values fitted while gamma is held say so, with the held value, on their line
+    rows = {ln.split()[0]: ln for ln in out.splitlines()[1:5]}
+    held = rows["gamma"].split("held at ")[1].split()[0]
+    for k in ("E", "c1", "c2"):
+        assert rows[k].endswith(f"conditional on gamma = {held} (held: not identified)")
     code, out, err = run_cli(capsys, "fit", d, "--forces", "total", "--displacements", "none", "--fix", "gamma=0.35")
     assert code == 0, err
     rows = {ln.split()[0]: ln.split() for ln in out.splitlines()[1:5]}
@@ -128,9 +133,11 @@ def test_model_file_and_comparison(sim, tmp_path, capsys):
     (("--forces", "none", "--displacements", "none"), "--forces: with --displacements none there are no data to fit"),
     (("--compare", "voigt"), "--compare: needs at least two models, comma-separated"),
     (("--compare", "voigt,foo"), "--compare: unknown model 'foo' (built in: three-element, three-element+spring, "
-     "two-three-element, maxwell+spring, voigt; or a TOML file with [[material.branches]])"),
+     "two-three-element, maxwell+spring, voigt, prony-1, prony-2, prony-3, prony-4; or a TOML file with "
+     "[[material.branches]])"),
     (("--model", "foo"), "--model: unknown model 'foo' (built in: three-element, three-element+spring, "
-     "two-three-element, maxwell+spring, voigt; or a TOML file with [[material.branches]])"),
+     "two-three-element, maxwell+spring, voigt, prony-1, prony-2, prony-3, prony-4; or a TOML file with "
+     "[[material.branches]])"),
 ])
 def test_bad_options_are_one_line(sim, tmp_path, capsys, args, message):
     code, out, err = run_cli(capsys, "fit", sim, *args, "--out", tmp_path / "f.parquet")
@@ -152,3 +159,97 @@ def test_progress_shows_on_a_terminal_only(monkeypatch, capsys):
     p.done()
     err = capsys.readouterr().err
     assert err.startswith("\rfit: 12 forward runs, 0 s\rfit: 20 forward runs, 0 s") and err.endswith("\n")
+
+
+def _load_cell_folder(sim, d, noise=0.0, edit=None):
+    """sim's data as a texture analyser gives them: one load cell (t, F) in forces.csv."""
+    shutil.copytree(sim, d)
+    f = pd.read_parquet(d / "forces.parquet")
+    (d / "forces.parquet").unlink()
+    (d / "nodes.parquet").unlink()
+    cell = f.groupby("t", as_index=False)["fy"].sum().rename(columns={"fy": "F"})
+    if noise:
+        cell["F"] += noise * cell["F"].abs().max() * np.random.default_rng(0).standard_normal(len(cell))
+    (edit or (lambda c: c))(cell).to_csv(d / "forces.csv", index=False)
+    return d
+
+
+def _side_tracks(d, columns=("ux", "uy"), lost=0.05, scale=1.0):
+    """tracks.csv of the side nodes at mid-height, as one camera sees them (columns), with a
+    share of lost samples left empty."""
+    u = pd.read_parquet(d / "displacements.parquet")
+    side = [5, 14, 21, 22, 23]
+    t = u[u.node.isin(side)].copy()
+    rng = np.random.default_rng(1)
+    for c in columns:
+        t[c] = scale * (t[c] + 3e-6 * rng.standard_normal(len(t)))
+        t.loc[rng.random(len(t)) < lost, c] = np.nan
+    t[["t", "node", *columns]].to_csv(d / "tracks.csv", index=False)
+    return int(t[list(columns)].isna().sum().sum())
+
+
+def test_tracks_from_one_camera_give_the_poisson_ratio(sim, tmp_path, capsys):
+    """Issue 22 §1: a load cell plus a camera's two components, with lost samples (empty
+    cells): the fit says which components it used, estimates the tracks' noise and names it."""
+    d = _load_cell_folder(sim, tmp_path / "cam", noise=0.0075)
+    lost = _side_tracks(d)
+    code, out, err = run_cli(capsys, "fit", d, "--forces", "total", "--displacements", "none")
+    assert code == 0, err
+    rows = {ln.split()[0]: ln.split() for ln in out.splitlines()[1:5]}
+    assert float(rows["gamma"][1]) == pytest.approx(0.35, abs=0.01)
+    assert f"Note: tracks: ux, uy of 5 node(s) at 101 times ({lost} lost sample(s) left out); uz not measured\n" in err
+    noise = next(ln for ln in out.splitlines() if ln.startswith("noise levels used: "))
+    track_sd = float(noise.split(", tracks ")[1].split(" m (estimated)")[0])
+    assert noise.startswith("noise levels used: force ") and track_sd == pytest.approx(3e-6, rel=0.15)
+    d2 = json.loads(run_cli(capsys, "fit", d, "--forces", "total", "--displacements", "none", "--sigma-disp", "3e-6",
+                            "--json")[1])
+    assert d2["sigma_disp_m"] == 3e-6 and d2["noise"]["track"] == {"sigma": 3e-6, "unit": "m", "estimated": False}
+
+
+def test_an_assumed_poisson_ratio_with_its_uncertainty(sim, tmp_path, capsys):
+    """Issue 22 §2 on the command line: --fix gamma=0.35+-0.03 (or --prior gamma=0.03) widens
+    the other standard errors; a bare --fix warns with the sensitivity."""
+    d = _load_cell_folder(sim, tmp_path / "cell", noise=0.0075)
+    args = ("fit", d, "--forces", "total", "--displacements", "none")
+    code, out, err = run_cli(capsys, *args, "--fix", "gamma=0.35")
+    assert code == 0 and err.startswith("Warning: the estimates depend on the assumed Poisson ratio gamma = 0.35: "
+                                        "dE/dgamma = ")
+    bare = {ln.split()[0]: ln.split() for ln in out.splitlines()[1:5]}
+    code, out, err = run_cli(capsys, *args, "--fix", "gamma=0.35+-0.03")
+    assert code == 0 and "Warning" not in err
+    rows = {ln.split()[0]: ln for ln in out.splitlines()[1:5]}
+    assert float(rows["gamma"].split()[1]) == pytest.approx(0.35, abs=1e-4) and rows["gamma"].split()[2] == "0.03"
+    assert rows["gamma"].endswith("assumed 0.35 +- 0.03")
+    assert float(rows["E"].split()[2]) > 5 * float(bare["E"][2])
+    same = run_cli(capsys, *args, "--fix", "gamma=0.35", "--prior", "gamma=0.03")[1]
+    assert same.splitlines()[:5] == out.splitlines()[:5]  # the same fit
+
+
+def test_a_long_fit_says_how_long_before_and_while_it_runs(capsys):
+    """Issue 22 §4: a fit estimated past 30 s says so once its first runs are timed, and its
+    progress line gives the time left."""
+    from rheobatch.cli import fit as cli_fit
+    p = cli_fit._Progress(every_s=0.0, expected=cli_fit.expected_runs(4))
+    p.on = True
+    t = iter([2.0, 60.0])  # the clock after the first run and after 30 runs
+    p.t0 = p.last = 0.0
+    p.clock = lambda: next(t)
+    p(1)
+    p(30)
+    p.done()
+    err = capsys.readouterr().err
+    assert cli_fit.expected_runs(4) == 57
+    assert err.startswith("fit: a forward run takes 2 s; this fit will take about 114 s (about 57 runs)\n")
+    assert "\rfit: 30 forward runs, 60 s, about 54 s left" in err and err.endswith("\n")
+
+
+def test_compare_prints_each_models_parameters_and_adequacy(sim, capsys):
+    """Issue 21 §4: the text table gives every model's parameters, not only --json and --out."""
+    code, out, err = run_cli(capsys, "fit", sim, "--compare", "three-element,voigt")
+    assert code == 0, err
+    lines = out.splitlines()
+    assert lines[1].split()[:2] == ["1", "three-element"] and lines[4].split()[:2] == ["2", "voigt"]
+    assert lines[2].startswith("      E 300 +- ") and ", gamma 0.35 +- " in lines[2]
+    assert lines[3].startswith("      adequacy: the model follows the data")
+    assert lines[5].startswith("      E ") and ", c " in lines[5]
+    assert lines[6].startswith("      adequacy: the model misses ")

@@ -71,9 +71,10 @@ def _fix(items, priors=()) -> tuple[dict, dict]:
               help="the uncertainty of a --fix value (same as --fix NAME=VALUE+-SD)")
 @click.option("--model", default=None,
               help="the body to fit: a built-in model (three-element, three-element+spring, two-three-element, "
-                   "maxwell+spring, voigt) or a TOML file with [[material.branches]] (default: the scene's)")
+                   "maxwell+spring, voigt, prony-1 .. prony-4: a spring and N Maxwell branches) or a TOML file with "
+                   "[[material.branches]] (default: the scene's)")
 @click.option("--compare", default=None, metavar="M1,M2,...",
-              help="fit several models to the same data and rank them by AIC and BIC")
+              help="fit several models to the same data and rank them by AIC and BIC ('prony': prony-1 .. prony-4)")
 @click.option("--integrator", "method", default=None, help="override the scene's integrator.method")
 @click.option("--threads", type=int, default=1, show_default=True, help="threads for the batched forward runs")
 @click.option("--json", "as_json", is_flag=True, help="print one JSON object instead of the table")
@@ -90,12 +91,17 @@ def fit_cmd(folder, scene_path, forces, displacements, sigma_force, sigma_force_
     if out is not None:
         io.check_out_file(Path(out), overwrite)
     sc, data, truth = io.read_fit_data(Path(folder), Path(scene_path) if scene_path else None, forces, displacements)
+    for w in sc.warnings:  # before the fit: a protocol in ms or a mesh in mm makes it a long one
+        click.echo(f"Warning: {w}", err=True)
     if compare:
-        names = [m.strip() for m in compare.split(",") if m.strip()]
+        from ..updating import expand
+        names = expand([m.strip() for m in compare.split(",") if m.strip()])
         _compare(sc, data, names, lambda n: model_template(n, sc, "--compare"), opts, as_json, out)
         return
     if model:
         sc = sc.with_material(model_template(model, sc))
+    from ..models.parameters import layout
+    opts.progress.expected = expected_runs(len([p for p in layout(sc.material, sc.regions) if p.name not in fixed]))
     try:
         res = fit(sc, data, opts)
     finally:
@@ -117,28 +123,58 @@ def fit_cmd(folder, scene_path, forces, displacements, sigma_force, sigma_force_
                               "displacements)")
 
 
+LONG_S = 30.0  # a fit expected to take longer says so before it gets going
+
+
+def expected_runs(n_free: int) -> int:
+    """About how many forward runs a fit of n_free parameters takes: the start search (17),
+    about eight forward-difference Jacobians (n_free + 1 runs each) and their line searches
+    (measured on the tests' fits: 52-76 runs for four parameters)."""
+    return 17 + 8 * (n_free + 1)
+
+
 class _Progress:
     """On a terminal, a line on stderr every few seconds of a long fit (forward runs so far,
-    elapsed time), so a minute-long fit does not look hung; silent when stderr is captured."""
+    elapsed time and, with the expected number of runs, the time left), so a minute-long fit
+    does not look hung; once the first runs are timed, a fit expected past LONG_S says how
+    long it will take.  Silent when stderr is captured."""
 
-    def __init__(self, every_s: float = 5.0):
+    def __init__(self, every_s: float = 5.0, expected: int | None = None):
         import sys
         import time
         self.clock = time.perf_counter
         self.on = sys.stderr.isatty()
         self.t0 = self.last = self.clock()
         self.every = every_s
+        self.expected = expected
         self.shown = False
+        self.said = False
 
     def __call__(self, n_runs: int):
         now = self.clock()
-        if self.on and now - self.last >= self.every:
+        if not self.on or n_runs <= 0:
+            return
+        per = (now - self.t0) / n_runs
+        if self.expected and not self.said:
+            self.said = True
+            if per * self.expected > LONG_S:
+                click.echo(f"fit: a forward run takes {per:.2g} s; this fit will take about "
+                           f"{_duration(per * self.expected)} (about {self.expected} runs)", err=True)
+        if now - self.last >= self.every:
             self.last, self.shown = now, True
-            click.echo(f"\rfit: {n_runs} forward runs, {now - self.t0:.0f} s", err=True, nl=False)
+            eta = ""
+            if self.expected:
+                left = max(self.expected - n_runs, 0) * per
+                eta = f", about {_duration(left)} left" if left > 0 else ", nearly done"
+            click.echo(f"\rfit: {n_runs} forward runs, {now - self.t0:.0f} s{eta}", err=True, nl=False)
 
     def done(self):
         if self.shown:
             click.echo("", err=True)
+
+
+def _duration(s: float) -> str:
+    return f"{s:.0f} s" if s < 120 else f"{s / 60:.0f} min" if s < 7200 else f"{s / 3600:.1f} h"
 
 
 def _table(res, truth):
@@ -175,12 +211,31 @@ def _table(res, truth):
                f"cost {res.cost:.4g}, {res.wall_time_s:.3g} s; start: {res.start_from}; stopped: {res.status}")
     click.echo(f"noise levels used: {res.noise_text()}; residual rms / noise: " +
                ", ".join(f"{k} {v:.3g}" for k, v in res.residual_rms.items()))
+    if res.adequacy.get("verdict"):
+        click.echo(f"adequacy: {res.adequacy['verdict']}")
+    if res.adequacy.get("strain"):
+        click.echo(f"strain: {res.adequacy['strain']}")
     for d in res.directions:
         click.echo(f"not identified: {d}")
     for n in res.notes:
         click.echo(f"Note: {n}", err=True)
     for w in res.warnings:
         click.echo(f"Warning: {w}", err=True)
+
+
+def _values_line(r) -> str:
+    """NAME value +- stderr unit, ... of one fit (fixed and not identified said so)."""
+    parts = []
+    for k, v in r.values.items():
+        u = r.units.get(k, "-")
+        u = "" if u == "-" else f" {u}"
+        if k in r.fixed:
+            parts.append(f"{k} {v:.4g}{u} (fixed)")
+        elif not r.identifiable.get(k, True):
+            parts.append(f"{k} not identifiable")
+        else:
+            parts.append(f"{k} {v:.4g} +- {r.stderr[k]:.2g}{u}")
+    return ", ".join(parts)
 
 
 def _compare(sc, data, names, template, opts, as_json, out=None):
@@ -221,6 +276,7 @@ def _compare(sc, data, names, template, opts, as_json, out=None):
                     stderr=None if c.results[i] is None else c.results[i].stderr,
                     identifiable=None if c.results[i] is None else c.results[i].identifiable,
                     warnings=None if c.results[i] is None else c.results[i].warnings,
+                    adequacy=None if c.results[i] is None else c.results[i].adequacy,
                     residual_rms=None if c.results[i] is None else c.results[i].residual_rms)
             for i, n in enumerate(c.names)}), sort_keys=True, default=float))
         return
@@ -232,3 +288,7 @@ def _compare(sc, data, names, template, opts, as_json, out=None):
         if weak(r):
             rms += f"; not identifiable: {', '.join(weak(r))}"
         click.echo(f"{rank:<6}{c.names[i]:<24}{c.aic[i]:>14.6g}{c.bic[i]:>14.6g}  {rms}")
+        if r is not None:  # issue 21: each model's parameters in the text table too
+            click.echo(" " * 6 + _values_line(r))
+            if r.adequacy.get("verdict"):
+                click.echo(" " * 6 + f"adequacy: {r.adequacy['verdict']}")

@@ -182,7 +182,8 @@ def from_dict(d: dict, base_dir: str | os.PathLike | None = None) -> Scene:
         raise InputError("effects.constraints", "'lagrange' (Eq. 2) needs effects.inertia = true")
     effects = Effects(inertia=eff["inertia"], voigt_viscosity=eff["voigt_viscosity"],
                       plastic_flow=eff["plastic_flow"], release=eff["release"],
-                      constraints=eff["constraints"], omega=eff["omega"] if eff["constraints"] == "lagrange" else 0.0)
+                      constraints=eff["constraints"], omega=eff["omega"] if eff["constraints"] == "lagrange" else 0.0,
+                      large_strain=eff["large_strain"])
     region_material(mat, "material.", effects)
     check_values(r, ("protocol", "integrator", "output"))
 
@@ -200,6 +201,8 @@ def from_dict(d: dict, base_dir: str | os.PathLike | None = None) -> Scene:
         raise InputError("protocol.depth", f"must be < body height {height:g} m (got {pr['depth']!r}); "
                          "a deeper push inverts elements")
     names, elem_region, material = regions(mesh, mat, effects, boundary)
+    from ..identify.checks import protocol_warnings
+    warnings = [*warnings, *protocol_warnings(pr["t_push"], pr["t_keep"], pr["t_release"])]
     return Scene(
         raw=r, mesh=mesh, boundary=boundary, regions=names, elem_region=elem_region, material=material,
         protocol=Protocol(pr["depth"], pr["t_push"], pr["t_keep"], pr["t_release"]),

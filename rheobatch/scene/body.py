@@ -38,11 +38,12 @@ class Boundary:
     lateral: str  # "bonded" | "free"
     hold_z: bool = False
     held: tuple = ()  # ((node indices, axis), ...) held along the axis: a quarter model's symmetry planes
+    support_lateral: str = "bonded"  # "bonded" | "free"
 
     def key(self) -> str:
         """Identifies the boundary conditions for caches kept with the mesh."""
         return json.dumps([self.support.tolist(), self.plate.tolist(), self.axis, self.direction, self.lateral,
-                           self.hold_z, [[n.tolist(), a] for n, a in self.held]])
+                           self.hold_z, [[n.tolist(), a] for n, a in self.held], self.support_lateral])
 
 
 def mesh_of(ms: dict, base_dir) -> tuple[Mesh, list[str]]:
@@ -118,7 +119,7 @@ def boundary_of(mesh: Mesh, bd: dict, hold_z: bool, held: tuple = ()) -> Boundar
     if p_side is not None and (p_side == "max") != (direction < 0):
         raise InputError("boundary.plate", f"side = {p_side!r} moves the plate away from the support")
     return Boundary(support=support, plate=plate, axis=axis, direction=direction, lateral=bd["plate_lateral"],
-                    hold_z=hold_z, held=held)
+                    hold_z=hold_z, held=held, support_lateral=bd["support_lateral"])
 
 
 def _check_parts_supported(mesh: Mesh, support: np.ndarray):
