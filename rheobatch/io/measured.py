@@ -48,6 +48,8 @@ def read_table(path: Path, columns: tuple, name: str, nan_ok: tuple = ()) -> pd.
     if len(df) == 0:
         raise InputError(name, f"{path.name} has a header but no rows")
     for c in columns:
+        if pd.api.types.is_bool_dtype(df[c]):  # pandas counts true/false as numbers
+            raise InputError(f"{name}:{c}", "must be numeric (got true/false values)")
         if not pd.api.types.is_numeric_dtype(df[c]):
             bad = next((str(v) for v in df[c] if not _is_number(v)), "")
             hint = f" (found {bad!r}" + ("; decimal commas? rheobatch reads '.' decimals)" if _DECIMAL_COMMA.fullmatch(

@@ -124,7 +124,7 @@ def _simulate(entries: list[Entry]) -> dict[int, Outcome]:
         t0 = time.perf_counter()
         try:
             r = simulate(e.scene)
-            sims[e.index] = Outcome(r.times, r.fy, r.u_final, r.method, time.perf_counter() - t0, None)
+            sims[e.index] = Outcome(r.times, r.normal, r.u_final, r.method, time.perf_counter() - t0, None)
         except (SimulationError, InputError) as err:
             sims[e.index] = Outcome(None, None, None, e.method, time.perf_counter() - t0, str(err))
     for members in groups.values():
@@ -133,7 +133,8 @@ def _simulate(entries: list[Entry]) -> dict[int, Outcome]:
             br = simulate_batch(members[0].scene, params, threads=1)
             per = br.wall_time / len(members)
             for j, m in enumerate(members):
-                sims[m.index] = (Outcome(br.times, br.fy[j], br.u_final[j], br.method, per, None) if br.ok[j] else
+                sims[m.index] = (Outcome(br.times, br.normal[j], br.u_final[j], br.method, per, None)
+                                 if br.ok[j] else
                                  Outcome(None, None, None, br.method, per, br.errors[j]))
         except (SimulationError, InputError) as err:
             for m in members:
