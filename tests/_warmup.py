@@ -55,11 +55,18 @@ def _assembly():
         config.reset()
 
 
+def _large_strain():
+    from rheobatch.simulate import simulate
+    simulate(_scene(effects={"inertia": False, "large_strain": True}, integrator={"dt": 1.0},
+                    protocol={"t_push": 2.0, "t_keep": 1.0, "t_release": 1.0}, output={"dt": 1.0}))
+
+
 # measured alone at -O1 (cold cache, numba's start-up in the first): sparse LDL 9.5 s, then the
 # stepped path 0.3 s (it shares _begin/_end); modal 3.3, element 0.7, assembly 1.6, then
-# explicit about 2 s once the passes it shares with the implicit loop are cached
+# explicit about 2 s once the passes it shares with the implicit loop are cached; the large-strain
+# element pass about 4 s (loaded machine: 23 s at a load of 12 on 2 cores)
 SHARES = [[_sparse_ldl, _sparse_stepped],
-          [_modal, _element, _assembly, _explicit]]
+          [_modal, _element, _assembly, _explicit, _large_strain]]
 
 
 def marker_dir(run_id: str) -> str:

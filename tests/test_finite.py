@@ -43,7 +43,8 @@ class Kernel:
         self.epD = np.zeros((ne, n_slot, ns)) if state is None else rng.normal(size=(ne, n_slot, ns)) * state
         self.th, self.ep = np.zeros(ne), np.zeros((ne, ns))
         self.rate = (np.zeros(ne), np.zeros((ne, ns)))
-        self.indptr, self.indices, self.emap = mesh.pattern
+        self.indptr, self.indices, emap = mesh.pattern
+        self.emap = np.array(emap)  # writable, as the solver passes it: one compiled specialization
         self.un = np.zeros(mesh.n_dof)
 
     def at(self, un):

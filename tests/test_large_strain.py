@@ -50,7 +50,8 @@ def total_plate_stress(plan, f):
 
 
 @pytest.mark.parametrize("kind", list(KINDS))
-@pytest.mark.parametrize("strain", [0.1, 0.3, 0.5])
+@pytest.mark.parametrize("strain", [pytest.param(0.1, marks=pytest.mark.slow), pytest.param(0.3, marks=pytest.mark.slow),
+                                    0.5])
 def test_homogeneous_block_is_the_discrete_0d_step(kind, strain):
     """On a homogeneous deformation the FE step is the 0-D step: every element carries the same
     stretch, so the support stress equals the scheme written out for one material point (to

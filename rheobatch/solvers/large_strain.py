@@ -131,7 +131,7 @@ class _Run:
     def __init__(self, plan, material, mass, backend: str, newton: str):
         m = plan.mesh
         self.plan, self.material, self.mesh = plan, material, m
-        self.region = np.ascontiguousarray(plan.elem_region, np.int64)
+        self.region = np.array(plan.elem_region, np.int64)  # writable, as every caller passes it (one specialization)
         self.slot = material.slots(plan.effects)[0]
         st = common.state(plan, material)
         self.u, self.v, self.thD, self.epD = st.u, st.v, st.thD, st.epD
