@@ -114,9 +114,12 @@ def test_table_explains_every_row_and_what_the_errors_include(sim_dir, capsys):
     assert rows["mu2"].endswith("series dashpot, Lame mu mode (Eq. 8)")
     assert rows["r"].endswith("force ratio F_p/F_k at t_p = (c1+c2)/c2 (Eq. 14)")
     assert "std errors include force noise (sd " in out and "no position noise" in out
-    assert "defaults start 8 c1/E = " in out and "warning" not in out
+    # the paper case's 25 % push draws the small-strain model's warning, and nothing else
+    assert "defaults start 8 c1/E = " in out
+    assert [w[:24] for w in out.splitlines() if "warning" in w] == ["warning: large strain: t"]
     d = json.loads(run_cli(capsys, "identify", sim_dir, "--json", "--sigma-disp", "2e-6")[1])
-    assert d["warnings"] == [] and "position noise sigma_disp = 2e-06 m (given)" in d["stderr_includes"]
+    assert [w[:14] for w in d["warnings"]] == ["large strain: "]
+    assert "position noise sigma_disp = 2e-06 m (given)" in d["stderr_includes"]
     assert d["diagnostics"]["lag_s"] > 0 and d["diagnostics"]["max_cond"] == 1000
 
 

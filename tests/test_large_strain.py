@@ -149,3 +149,17 @@ def test_simulate_states_the_model_peak_strain_and_iterations(tmp_path, capsys):
     run = json.loads((tmp_path / "o" / "run.json").read_text())
     assert run["solver"] == "large-strain (ldl)" and run["effects"]["large_strain"] is True
     assert run["newton_iterations"] >= run["newton_steps"] > 0 and run["peak_strain"] > 0.25
+
+
+def test_closed_form_estimator_warns_with_the_strain_and_the_bias_to_expect():
+    from rheobatch.identify import closed_form
+    from rheobatch.models import finite
+    assert finite.expected_bias(0.1)["E"] == pytest.approx(0.105)
+    assert finite.expected_bias(0.025)["c2"] == pytest.approx(0.094 / 2)
+    sc = small_scene(effects={"inertia": False}, protocol={"depth": 0.004})  # 10 % of 0.04 m
+    est = closed_form.estimate(sc, simulate(sc, "closed-form"))
+    w = [w for w in est.warnings if w.startswith("large strain:")]
+    assert len(w) == 1 and "reaches 10 % nominal strain" in w[0] and "E +10.5 %" in w[0] and "c1 -223 %" in w[0]
+    low = small_scene(effects={"inertia": False}, protocol={"depth": 0.001})
+    assert not closed_form.estimate(low, simulate(low, "closed-form")).warnings
+    assert finite.estimator_warnings(low.replace(effects={"large_strain": True}))  # large-strain data: always

@@ -31,6 +31,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..errors import InputError, NotIdentifiable
+from ..models import finite
 from . import checks, uncertainty, windows
 from .settings import PARAMS, Estimate, Settings
 
@@ -274,6 +275,7 @@ def estimate(scene, result, settings: Settings | None = None) -> Estimate:
     est = identify(result.times, result.fy, result.u_final, scene.mesh, pr.t_push, pr.t_keep, settings,
                    nodes=result.bottom_nodes, boundary=scene.boundary)
     est.warnings.extend(checks.layered_warning(scene))
+    est.warnings.extend(finite.estimator_warnings(scene))
     return est
 
 
@@ -285,6 +287,7 @@ def identify_observations(obs, settings: Settings | None = None) -> Estimate:
     est = identify(obs.times, obs.fy, obs.u_final, obs.scene.mesh, pr.t_push, pr.t_keep, settings, nodes=obs.nodes,
                    boundary=obs.scene.boundary)
     est.warnings.extend(checks.layered_warning(obs.scene))
+    est.warnings.extend(finite.estimator_warnings(obs.scene))
     return est
 
 

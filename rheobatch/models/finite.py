@@ -27,3 +27,40 @@ def strain_warning(peak: float) -> str | None:
         return None
     return (f"peak nominal strain {100 * peak:.3g} % > {100 * WARN_STRAIN:g} %: the model is small-strain and its "
             f"forces are off by the order of the strain; effects.large_strain = true simulates it ({MODEL})")
+
+
+# The bias large strain adds to the closed-form (small-strain) estimator's answers: its error on
+# large-strain data minus its error on small-strain data, median over the 16 materials of
+# studies/strain.toml (the bias grid's corners; the paper cube, bonded, quasi-static), at three
+# nominal strains (benchmarks/plot_strain_study.py; README "Large strain")
+CLOSED_FORM_BIAS = ((0.05, {"E": 0.053, "c1": -0.98, "c2": 0.094, "gamma": -0.022}),
+                    (0.10, {"E": 0.105, "c1": -2.23, "c2": 0.197, "gamma": -0.045}),
+                    (0.20, {"E": 0.197, "c1": -5.83, "c2": 0.432, "gamma": -0.096}))
+
+
+def expected_bias(strain: float) -> dict:
+    """The closed-form estimates' relative bias at a nominal strain (CLOSED_FORM_BIAS; in
+    proportion to the strain below 5 %, linear between the measured points, held past 20 %)."""
+    pts = CLOSED_FORM_BIAS
+    if strain <= pts[0][0]:
+        return {k: v * strain / pts[0][0] for k, v in pts[0][1].items()}
+    for (s0, b0), (s1, b1) in zip(pts, pts[1:]):
+        if strain <= s1:
+            w = (strain - s0) / (s1 - s0)
+            return {k: b0[k] + w * (b1[k] - b0[k]) for k in b0}
+    return dict(pts[-1][1])
+
+
+def estimator_warnings(scene) -> list[str]:
+    """The closed-form estimator is small-strain by derivation: past WARN_STRAIN nominal strain
+    (depth / height) of the scene's push, or for a scene simulated with large strain, a warning
+    with the strain and the bias to expect."""
+    strain = scene.protocol.depth / scene.height
+    if strain <= WARN_STRAIN and not scene.effects.large_strain:
+        return []
+    b = expected_bias(strain)
+    past = " (or more)" if strain > CLOSED_FORM_BIAS[-1][0] else ""
+    return [f"large strain: the push reaches {100 * strain:.3g} % nominal strain (depth / height) and the closed-form "
+            f"estimator is small-strain; expect biases of about E {100 * b['E']:+.3g} %, c2 {100 * b['c2']:+.3g} %, "
+            f"gamma {100 * b['gamma']:+.3g} % and c1 {100 * b['c1']:+.3g} %{past} (c1 worst where c1 << c2; median "
+            "over 16 materials, studies/strain.toml); `rheobatch fit` with effects.large_strain = true has none"]
