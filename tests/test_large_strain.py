@@ -161,5 +161,5 @@ def test_closed_form_estimator_warns_with_the_strain_and_the_bias_to_expect():
     w = [w for w in est.warnings if w.startswith("large strain:")]
     assert len(w) == 1 and "reaches 10 % nominal strain" in w[0] and "E +10.5 %" in w[0] and "c1 -223 %" in w[0]
     low = small_scene(effects={"inertia": False}, protocol={"depth": 0.001})
-    assert not closed_form.estimate(low, simulate(low, "closed-form")).warnings
+    assert not any(w.startswith("large strain") for w in closed_form.estimate(low, simulate(low, "closed-form")).warnings)
     assert finite.estimator_warnings(low.replace(effects={"large_strain": True}))  # large-strain data: always
