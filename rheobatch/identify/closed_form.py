@@ -31,6 +31,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..errors import InputError, NotIdentifiable
+from ..models import finite
 from . import checks, uncertainty, windows
 from .settings import PARAMS, Estimate, Settings
 
@@ -286,6 +287,7 @@ def estimate(scene, result, settings: Settings | None = None) -> Estimate:
     est = identify(m.times, m.forces, m.u_final, scene.mesh, pr.t_push, pr.t_keep, settings, nodes=m.nodes,
                    boundary=scene.boundary)
     est.warnings.extend(checks.layered_warning(scene))
+    est.warnings.extend(finite.estimator_warnings(scene))
     return est
 
 
