@@ -1,6 +1,8 @@
-"""What model updating costs (issue 12), against the closed-form estimator in the same run.
+"""What model updating costs (issue 12), against the closed-form estimator in the same run;
+and (issue 21) a fit and a five-model comparison of a real-record-sized fit, against one
+forward run in the same process.
 
-    python benchmarks/bench_fit.py [--out benchmarks/results/fit.txt]
+    python benchmarks/bench_fit.py [--out benchmarks/results/fit.txt] [--specimen-only]
 
 Warm (kernels compiled, one fit done first), one core (numba and BLAS on one thread), best
 of 3.  Cases:
@@ -8,7 +10,14 @@ of 3.  Cases:
   forces and final displacements (closed-form start) and from one load cell plus final
   displacements (a start 2x / 0.5x / 1.5x / 0.7x off);
 - a two-layer paper cube (different E, c1, c2, Poisson ratio per layer), quasi-static, fitted
-  from per-node forces and final displacements (8 parameters).
+  from per-node forces and final displacements (8 parameters);
+- the specimen (issue 21 §5): the built-in disc, 10 mm x 1 mm at resolution 6 (5,184 tetrahedra,
+  more than the 4,142 of the trial's gmsh disc), quasi-static, the Bose record's protocol (a 2 s
+  ramp to 19.5 % strain, a 60 s hold, 100 Hz: 6,201 samples), one load cell with 0.75 % of the
+  peak as noise, data of a spring + two Maxwell branches (a gel that keeps a residual force),
+  the Poisson ratio assumed (0.45).  Timed: one forward run of the runner (the baseline, the
+  same model simulate runs), one fit of the true model, and a five-model --compare
+  (three-element, prony-1 .. prony-4); the targets are 10 s and 60 s.
 """
 from __future__ import annotations
 
@@ -17,11 +26,13 @@ import time
 from pathlib import Path
 
 import numba
+import numpy as np
 from threadpoolctl import threadpool_limits
 
 import rheobatch as rb
 from rheobatch.identify import identify
-from rheobatch.updating import Data, FitOptions, fit
+from rheobatch.data import Measurements as Data
+from rheobatch.updating import FitOptions, candidate, compare, fit
 
 OFF = dict(E=2.0, c1=0.5, c2=1.5, gamma=0.7)
 LAYERS = [{"y_top": 0.02, "E": 150.0, "c1": 100.0, "c2": 400.0, "poisson": 0.3},
@@ -37,11 +48,62 @@ def best(f, reps=3):
     return tb, out
 
 
+DISC = {"shape": "cylinder", "diameter": 0.01, "height": 0.001, "resolution": 6}
+GEL = {"poisson": 0.45, "branches": [{"kind": "spring", "E": 4000.0}, {"kind": "maxwell", "E": 12000.0, "c": 6000.0},
+                                     {"kind": "maxwell", "E": 8000.0, "c": 160000.0}]}
+
+
+def specimen() -> list[str]:
+    """The issue-21 case: a fit and a five-model comparison against one forward run."""
+    from rheobatch.forward import ForwardModel, Observed
+    from rheobatch.runner import run
+    proto = dict(mesh=DISC, protocol={"depth": 0.000195, "t_push": 2.0, "t_keep": 60.0, "t_release": 1.0},
+                 effects={"inertia": False}, output={"dt": 0.01, "displacements": False})
+    truth_sc = rb.from_dict({"material": GEL, **proto})
+    r = rb.simulate(truth_sc)
+    keep = r.times <= 62.0 + 1e-9
+    f = r.total_normal[keep]
+    f = f + 0.0075 * f.max() * np.random.default_rng(0).standard_normal(f.shape)
+    data = Data(times=r.times[keep], forces=f[:, None])
+    base = rb.from_dict({"material": {"E": 20000.0, "c1": 5000.0, "c2": 100000.0, "poisson": 0.45}, **proto})
+    opts = FitOptions(forces="total", displacements="none", fix={"gamma": 0.45})
+    prony2 = base.with_material(candidate("prony-2", base))
+    fm = ForwardModel(prony2, Observed(forces="none", disp="none"))
+    forward, _ = best(lambda: run(fm.plan, [fm.material(fm.start())], store_u=False), reps=3)
+    fit(prony2, data, opts)  # warm: the elastic pattern, scipy and the kernels
+    t_fit, res = best(lambda: fit(prony2, data, opts), reps=2)
+    models = [("three-element", base.material)] + [(f"prony-{n}", candidate(f"prony-{n}", base)) for n in range(1, 5)]
+    t_cmp, cmp = best(lambda: compare(base, data, models, opts), reps=1)
+    rank = [cmp.names[i] for i in cmp.ranking("bic")]
+    err = max(abs(res.values[k] / v - 1) * 100 for k, v in {"b0.E": 4000.0, "b1.E": 12000.0, "b1.c": 6000.0,
+                                                            "b2.E": 8000.0, "b2.c": 160000.0}.items())
+    n_tet = len(base.mesh.conn)
+    return ["", f"# specimen (issue 21 §5): disc 10 x 1 mm, {n_tet} tetrahedra, {base.mesh.n_nodes} nodes, "
+            f"{len(data.times)} samples, quasi-static, one load cell",
+            "| what | wall [s] | x one forward run | forward runs | target |", "|---|---|---|---|---|",
+            f"| one forward run (runner, force histories) | {forward:.3g} | 1 | 1 | - |",
+            f"| fit of prony-2 (5 parameters, gamma assumed) | {t_fit:.3g} | {t_fit / forward:.3g} | "
+            f"{res.n_forward_runs} | <= 10 s |",
+            f"| --compare three-element, prony-1 .. prony-4 | {t_cmp:.3g} | {t_cmp / forward:.3g} | "
+            f"{sum(x.n_forward_runs for x in cmp.results if x is not None)} | <= 60 s |",
+            "", f"prony-2 max error {err:.2g} % of the truth; BIC ranking: {', '.join(rank)}"]
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "fit.txt"))
+    ap.add_argument("--specimen-only", action="store_true", help="only the issue-21 specimen case")
     a = ap.parse_args()
     numba.set_num_threads(1)
+    if a.specimen_only:
+        with threadpool_limits(1):
+            lines = specimen()
+        text = "\n".join(lines)
+        print(text)
+        out = Path(a.out).with_name(Path(a.out).stem + "-specimen.txt")
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text.lstrip() + "\n")
+        return
     lines = ["# bench_fit: warm, one core, best of 3",
              "| case | data | start | wall [s] | forward runs | Jacobians | max error [%] | closed-form estimator [s] |",
              "|---|---|---|---|---|---|---|---|"]
@@ -51,13 +113,13 @@ def main():
             r = rb.simulate(sc)
             m = sc.raw["material"]
             truth = dict(E=m["E"], c1=m["c1"], c2=m["c2"], gamma=m["poisson"])
-            t_cf, _ = best(lambda: identify(r.times, r.fy, r.u_final, sc.mesh, sc.protocol.t_push,
+            t_cf, _ = best(lambda: identify(r.times, r.normal, r.u_final, sc.mesh, sc.protocol.t_push,
                                             sc.protocol.t_keep), reps=5)
             for label, d, opts in (
                     ("per-node forces + final displacements",
-                     Data(times=r.times, forces=r.fy, nodes=r.bottom_nodes, u_final=r.u_final), FitOptions()),
+                     Data(times=r.times, forces=r.normal, nodes=r.support_nodes, u_final=r.u_final), FitOptions()),
                     ("one load cell + final displacements",
-                     Data(times=r.times, forces=r.total_fy[:, None], u_final=r.u_final),
+                     Data(times=r.times, forces=r.total_normal[:, None], u_final=r.u_final),
                      FitOptions(forces="total", start={k: v * OFF[k] for k, v in truth.items()}))):
                 fit(sc, d, opts)
                 wall, res = best(lambda: fit(sc, d, opts))
@@ -71,13 +133,14 @@ def main():
         truth = {f"layer{i}.{k}": (L[k] if k != "gamma" else L["poisson"]) for i, L in enumerate(LAYERS)
                  for k in ("E", "c1", "c2", "gamma")}
         start = {k: v * (1.2 if not k.endswith("gamma") else 0.9) for k, v in truth.items()}
-        d = Data(times=r.times, forces=r.fy, nodes=r.bottom_nodes, u_final=r.u_final)
+        d = Data(times=r.times, forces=r.normal, nodes=r.support_nodes, u_final=r.u_final)
         wall, res = best(lambda: fit(sc, d, FitOptions(start=start)), reps=2)
         err = max(abs(res.values[k] / v - 1) * 100 for k, v in truth.items())
-        t_cf, _ = best(lambda: identify(r.times, r.fy, r.u_final, sc.mesh, 80.0, 60.0), reps=5)
+        t_cf, _ = best(lambda: identify(r.times, r.normal, r.u_final, sc.mesh, 80.0, 60.0), reps=5)
         lines.append(f"| two-layer cube (8 parameters) | per-node forces + final displacements | 20 % off | {wall:.3g} | "
                      f"{res.n_forward_runs} | {res.n_jacobians} | {err:.1e} | {t_cf:.3g} (biased) |")
         print(lines[-1], flush=True)
+        lines += specimen()
     text = "\n".join(lines)
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     Path(a.out).write_text(text + "\n")

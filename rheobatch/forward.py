@@ -49,6 +49,9 @@ class ForwardModel:
     n_runs: int = 0
     progress: object = None  # called as progress(n_runs) after every batch of runs
     time_shift_s: float = 0.0  # the largest move of a data time onto an output time [s]
+    _cf_checked: dict = field(default_factory=dict)  # Poisson ratio -> inversion verdict (closed form)
+    _cf_index: tuple | None = None  # the record indices the closed-form observables need
+    _cf_pattern: dict = field(default_factory=dict)  # Poisson ratio -> (phi, K1 phi) of this plan
 
     def __post_init__(self):
         from .plan import prepare
@@ -101,6 +104,80 @@ class ForwardModel:
         if self.progress is not None:
             self.progress(self.n_runs)
         return res
+
+    def predict(self, sets: list[dict]) -> list[dict | None]:
+        """The simulated observables of each parameter set (None where its run failed).  A
+        closed-form plan (a uniform quasi-static body whose branches share a Poisson ratio)
+        evaluates them directly: the elastic pattern phi of the Poisson ratio (one sparse solve,
+        cached with the mesh) scaled by the body's 1D response at the sample times, without
+        filling the force and displacement histories of every support DOF (a fit of a
+        thousands-sample record on a specimen mesh spent most of its time there)."""
+        if self.plan.method != "closed-form":
+            res = self.simulate(sets)
+            return [self.observables(res, i) if res.ok[i] else None for i in range(len(sets))]
+        from .solvers import closed_form as cf
+        out: list = []
+        for v in sets:
+            mat = self.material(v)
+            if cf.applies(self.plan, [mat]) is not None:  # a set the closed form cannot take: the runner
+                res = self.simulate([v])
+                self.n_runs -= 1
+                out.append(self.observables(res, 0) if res.ok[0] else None)
+                continue
+            out.append(self._closed_form(cf, mat))
+        self.n_runs += len(sets)
+        if self.progress is not None:
+            self.progress(self.n_runs)
+        return out
+
+    def _closed_form(self, cf, material: Material) -> dict | None:
+        nu = float(material.poisson())
+        if nu not in self._cf_pattern:  # (a fit's Jacobians come back to the same few ratios)
+            self._cf_pattern[nu] = cf.unit_pattern(self.plan, nu)
+        phi, K1phi = self._cf_pattern[nu]
+        if nu not in self._cf_checked:
+            # the field is w(t) phi with |w| <= depth: the run's inversion check at the push end
+            # holds for every material of this Poisson ratio
+            from .solvers import common
+            self._cf_checked[nu] = common.inversion_error(
+                self.plan, {k: self.scene.protocol.depth * phi for k in common.phase_end_indices(self.plan)})
+        if self._cf_checked[nu]:
+            return None
+        ob = self.observed
+        idx, pos = self._cf_times()
+        sigma, w = cf.response(cf.branch_scalars(material, self.plan.effects), self.scene.protocol,
+                               self.plan.times[idx])
+        dim = self.scene.mesh.dim
+        out = {}
+        if ob.forces != "none":
+            sign = 1.0 if self.scene.boundary.direction < 0 else -1.0
+            kn = sign * K1phi[self.plan.record_dofs].reshape(-1, dim)[:, self.scene.boundary.axis]
+            s = sigma[pos["forces"]]
+            out["forces"] = (s * kn.sum())[:, None] if ob.forces == "total" else s[:, None] * kn[None, :]
+        pattern = phi.reshape(-1, dim)
+        if ob.disp != "none":
+            out["disp"] = w[pos["disp"]] * pattern[ob.disp_nodes]
+        if ob.track_nodes is not None and len(ob.track_nodes):
+            out["track"] = w[pos["track"]][:, None, None] * pattern[ob.track_nodes][None]
+        if not all(np.all(np.isfinite(a)) for a in out.values()):
+            return None
+        return out
+
+    def _cf_times(self):
+        """(record indices the observables need, with t = 0 first: the 1D response starts at
+        rest; {observable: positions in them}).  A record of push and keep never evaluates
+        the release's recovery."""
+        ob = self.observed
+        key = (id(ob), len(self.plan.times))
+        if self._cf_index is None or self._cf_index[0] != key:
+            need = {"forces": ob.t_index if ob.forces != "none" else None,
+                    "disp": np.array([len(self.plan.times) - 1]) if ob.disp != "none" else None,
+                    "track": ob.track_index if ob.track_nodes is not None and len(ob.track_nodes) else None}
+            idx = np.unique(np.concatenate([[0], *[v for v in need.values() if v is not None]]).astype(np.int64))
+            pos = {k: np.searchsorted(idx, v) for k, v in need.items() if v is not None}
+            pos["disp"] = pos["disp"][0] if "disp" in pos else None
+            self._cf_index = (key, idx, pos)
+        return self._cf_index[1], self._cf_index[2]
 
     def observables(self, res, i: int) -> dict:
         """The simulated counterparts of the observed quantities for set i."""

@@ -142,13 +142,11 @@ class _Problem:
         return self._w
 
     def predictions(self, sets: list[dict]) -> list[np.ndarray]:
-        res = self.fm.simulate(sets)
         out = []
-        for i in range(len(sets)):
-            if not res.ok[i]:
+        for ob in self.fm.predict(sets):
+            if ob is None:
                 out.append(None)
                 continue
-            ob = self.fm.observables(res, i)
             parts = [ob[k].ravel() for k in ("forces", "disp") if k in ob]
             if "track" in ob and self.track_mask is not None:
                 parts.append(ob["track"].ravel()[self.track_mask])

@@ -1,0 +1,33 @@
+"""The forward map of model updating (rheobatch.forward): the closed-form shortcut a fit takes
+on a uniform quasi-static body gives the runner's observables."""
+import numpy as np
+import pytest
+
+import rheobatch as rb
+from rheobatch.forward import ForwardModel, Observed
+
+
+@pytest.mark.parametrize("forces,disp", [("nodes", "final"), ("total", "surface"), ("total", "none")])
+def test_closed_form_observables_equal_the_runners(forces, disp):
+    """Per-node and total forces, final and surface displacements, tracks with a lost sample's
+    rows: the direct evaluation (the elastic pattern scaled by the 1D response at the sample
+    times) against the full run, for a three-element body and a generalized Maxwell one."""
+    sc = rb.from_dict({"mesh": {"nodes": [3, 3, 3], "spacing": [0.02] * 3},
+                       "material": {"poisson": 0.3, "branches": [{"kind": "spring", "E": 50.0},
+                                                                {"kind": "maxwell", "E": 200.0, "c": 400.0},
+                                                                {"kind": "maxwell", "E": 100.0, "c": 3000.0}]},
+                       "protocol": {"depth": 0.004, "t_push": 20.0, "t_keep": 30.0, "t_release": 10.0},
+                       "effects": {"inertia": False}, "output": {"dt": 1.0}})
+    ob = Observed(forces=forces, disp=disp, disp_nodes=None if disp == "none" else np.arange(27),
+                  disp_rows=None if disp == "none" else np.arange(27), track_nodes=np.array([5, 14, 23]))
+    fm = ForwardModel(sc, ob)
+    assert fm.plan.method == "closed-form"
+    fm.observed = Observed(**{**ob.__dict__, "t_index": np.arange(3, 50, 2), "track_index": np.arange(0, 61, 5)})
+    for v in (fm.start(), {**fm.start(), "b1.E": 300.0, "gamma": 0.42}):
+        fast = fm.predict([v])[0]
+        full = fm.observables(fm.simulate([v]), 0)
+        assert set(fast) == set(full)
+        for k in full:
+            scale = np.abs(full[k]).max()
+            np.testing.assert_allclose(fast[k], full[k], rtol=0, atol=1e-12 * scale, err_msg=k)
+    assert fm.n_runs == 4
