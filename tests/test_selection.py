@@ -100,7 +100,7 @@ def test_adequacy_names_where_a_model_fails(gel):
     assert res.misfit and a["lag1"] > 0.5 and a["worst_phase"] in ("push", "keep")
     assert a["verdict"].startswith("the model misses the ") and "residuals correlated (" in a["verdict"]
     assert f"peak {100 * abs(a['peak_misfit']):.2g} % " in a["verdict"] and "--compare prony" in a["verdict"]
-    assert "or large-strain effects" in a["verdict"]  # at 10 % strain
+    assert "or effects.large_strain = true" in a["verdict"]  # at 10 % strain
     assert a["strain"].startswith("10 % strain (push depth / body height): the small-strain model's stiffness "
                                   "error at this strain is about 12 %")
     row = res.as_row()

@@ -45,9 +45,6 @@ def protocol_warnings(t_push: float, t_keep: float, t_release: float) -> list[st
     return out
 
 
-SMALL_STRAIN = 0.05  # the linear (small-strain) model's stiffness error stays within about 5 % up to here
-
-
 def large_strain_error(strain: float) -> float:
     """The small-strain model's stiffness error at a compressive strain (a fraction): how much
     stiffer a neo-Hookean incompressible body is in uniaxial compression than the linear model,
@@ -56,14 +53,17 @@ def large_strain_error(strain: float) -> float:
     return (lam - lam ** -2) / (3.0 * (lam - 1.0)) - 1.0 if strain > 0 else 0.0
 
 
-def strain_note(depth: float, height: float) -> list[str]:
-    """A note naming the small-strain model's error when the push strains the body past SMALL_STRAIN."""
+def strain_note(depth: float, height: float, large_strain: bool = False) -> list[str]:
+    """A note naming the small-strain model's error when the push strains the body past the
+    small-strain limit (models.finite.WARN_STRAIN, the runs' own warning's); none for a
+    large-strain model."""
+    from ..models.finite import WARN_STRAIN
     eps = depth / height if height > 0 else 0.0
-    if eps <= SMALL_STRAIN:
+    if eps <= WARN_STRAIN or large_strain:
         return []
     return [f"{100 * eps:.3g} % strain (push depth / body height): the small-strain model's stiffness error at this "
             f"strain is about {100 * large_strain_error(eps):.0f} % (a neo-Hookean body in uniaxial compression is "
-            f"that much stiffer; the linear model holds to about {100 * SMALL_STRAIN:g} %)"]
+            f"that much stiffer); effects.large_strain = true fits it with finite strain"]
 
 
 def _ids(ids, limit=8) -> str:

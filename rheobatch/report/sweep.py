@@ -123,7 +123,7 @@ def expected_rows(folder: Path) -> int | None:
     spec.json; None where spec.json does not say."""
     try:
         man = json.loads((folder / "spec.json").read_text())
-        from ..sweep import _parse_noise, rows_per_point
+        from ..sweep.spec import _parse_noise, rows_per_point
         return int(man["n_points"]) * rows_per_point(_parse_noise(man["spec"]))
     except (OSError, ValueError, KeyError, TypeError, AttributeError):  # an old spec.json: nothing said
         return None

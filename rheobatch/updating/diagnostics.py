@@ -99,7 +99,7 @@ def adequacy(prob: _Problem, r: np.ndarray, rms: dict, lag1: float | None, misfi
     if misfit or (noise_given and worst is not None and phases[worst] > ADEQUATE_RMS):
         where = PHASE_WORDS.get(worst, f"the {worst} phase") if worst else "the data"
         corr = f"residuals correlated ({lag1:.2f})" if lag1 is not None else "residuals large"
-        more = " or large-strain effects" if strain > 0.05 else ""
+        more = " or effects.large_strain = true" if strain > 0.05 else ""
         out["verdict"] = (f"the model misses {where}: {corr}, rms {phases.get(worst, float('nan')):.2g} x the noise "
                           f"there{peak_txt}; consider more branches (--compare prony){more}")
     else:

@@ -183,10 +183,12 @@ def _fit_once(scene, data: Data, opts: FitOptions) -> tuple[FitResult, list]:
     misfit["warnings"] = misfit.get("warnings", []) + warnings
     rd = r[: prob.n_data]
     rms = _phase_rms(prob, rd, fm)
-    strain = scene.protocol.depth / scene.height if scene.height > 0 else 0.0
+    strain = 0.0 if getattr(scene.effects, "large_strain", False) else \
+        scene.protocol.depth / scene.height if scene.height > 0 else 0.0
     fit_adequacy = adequacy(prob, rd, rms, misfit.get("residual_lag1"), misfit.get("misfit", False), strain,
                             noise_given=not res["estimated"] or opts.sigma_force_rel > 0)
-    fit_adequacy["strain"] = " ".join(checks.strain_note(scene.protocol.depth, scene.height))
+    large = bool(getattr(scene.effects, "large_strain", False))
+    fit_adequacy["strain"] = " ".join(checks.strain_note(scene.protocol.depth, scene.height, large))
     return FitResult(
         values={n: float(vals[n]) for n in names}, stderr={n: float(stderr[n]) for n in names}, correlation=corr,
         names=[p.name for p in free], identifiable=ident, unidentified=directions,
