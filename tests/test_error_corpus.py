@@ -952,6 +952,8 @@ def _sweep_folder(d):
 
 
 CELL = ("fit", "--forces", "total", "--displacements", "none")
+SWEEP_FOLDER = ("DIR: {d} is a sweep folder, not one run's data: `rheobatch summary {d}` tabulates its estimates, "
+                "`rheobatch report {d}` draws them")
 FIT_MESSAGES = [
     ("tracks in mm", _then(_load_cell(), _text("tracks.csv", "t,node,ux,uy\n0,5,0.0,0.0\n1,5,0.1,-5.0\n")), CELL, 2,
      "tracks:uy: the largest tracked displacement is 5 m (node 5 at t = 1 s), more than 3 x the push depth 0.01 m; "
@@ -979,12 +981,8 @@ FIT_MESSAGES = [
      "comma-separated files with '.' decimals"),
     ("quoted decimal commas", _text("forces.csv", 't,F\n0,"0,0"\n1,"0,5"\n'), CELL, 2,
      "forces:F: must be numeric (found '0,0'; decimal commas? rheobatch reads '.' decimals)"),
-    ("identify on a sweep", _sweep_folder, ("identify",), 2,
-     "DIR: {d} is a sweep folder, not one run's data: `rheobatch summary {d}` tabulates its estimates, `rheobatch "
-     "report {d}` draws them"),
-    ("fit on a sweep", _sweep_folder, ("fit",), 2,
-     "DIR: {d} is a sweep folder, not one run's data: `rheobatch summary {d}` tabulates its estimates, `rheobatch "
-     "report {d}` draws them"),
+    ("identify on a sweep", _sweep_folder, ("identify",), 2, SWEEP_FOLDER),
+    ("fit on a sweep", _sweep_folder, ("fit",), 2, SWEEP_FOLDER),
     ("--compare unknown", lambda d: None, ("fit", "--compare", "three-element,foo"), 2,
      "--compare: unknown model 'foo' (built in: three-element, three-element+spring, two-three-element, "
      "maxwell+spring, voigt, prony-1, prony-2, prony-3, prony-4; or a TOML file with [[material.branches]])"),
