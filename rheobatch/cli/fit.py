@@ -264,7 +264,8 @@ def _compare(sc, data, names, template, opts, as_json, out=None):
                 row.update({f"{k}_hat": v for k, v in r.values.items()})
                 row.update({f"{k}_se": v for k, v in r.stderr.items()})
                 row.update(not_identifiable=", ".join(weak(r)), warnings="; ".join(r.warnings),
-                           residual_lag1=r.residual_lag1, n_forward_runs=r.n_forward_runs)
+                           residual_lag1=r.residual_lag1, n_forward_runs=r.n_forward_runs,
+                           peak_misfit=r.adequacy.get("peak_misfit"), verdict=r.adequacy.get("verdict", ""))
             rows.append(row)
         units = {k: v for r in c.results if r is not None for k, v in r.units.items()}
         io.write_parquet_atomic(pd.DataFrame(rows), Path(out), kind="fit-compare",
