@@ -36,6 +36,8 @@ class PhaseSpec:
     vc: np.ndarray
     gc0: np.ndarray
     out_times: np.ndarray  # record times after t0 [s], the phase end last
+    control: str = "displacement"  # "force": a rigid plate whose total force follows `force` (protocols)
+    force: tuple = (0.0, 0.0)  # control = "force": (total plate force at t0 [N], its rate [N/s])
 
 
 @dataclass(frozen=True, eq=False)
@@ -200,13 +202,18 @@ def prepare(scene, method: str | None = None, dt: float | None = None) -> RunPla
             rel[-1] = T
         specs.append(PhaseSpec(name, t0, T, free_id, vc, gc0, rel))
 
-    add("push", 0.0, pr.t_push, 0, push_v, 0.0)
-    t = pr.t_push
-    if pr.t_keep > 0:
-        add("keep", t, pr.t_keep, 0, 0.0, b.direction * pr.depth)
-        t += pr.t_keep
-    if effects.release:
-        add("release", t, pr.t_release, 1, 0.0, 0.0)
+    if pr.table is not None:  # a measured protocol: one phase per linear piece (rheobatch.protocols)
+        from .protocols.phases import table_phases
+        specs, free_sets, more = table_phases(scene, method, free_sets, out_dt, PhaseSpec)
+        notes.extend(more)
+    else:
+        add("push", 0.0, pr.t_push, 0, push_v, 0.0)
+        t = pr.t_push
+        if pr.t_keep > 0:
+            add("keep", t, pr.t_keep, 0, 0.0, b.direction * pr.depth)
+            t += pr.t_keep
+        if effects.release:
+            add("release", t, pr.t_release, 1, 0.0, 0.0)
 
     base, capped, shortened, uneven = steps.base_segments(specs, free_sets, dt, out_dt)
     if method in ("semi-implicit", "quasi-static", "explicit") and tolerance is None:

@@ -98,6 +98,8 @@ def base_segments(phases, free_sets, dt: float, out_dt: float) -> tuple[list, bo
         n_main = len(rel) if even else len(rel) - 1
         parts = [(len(rel), p.duration / len(rel), p.duration)] if even else \
             [(n_main, out_dt, n_main * out_dt), (1, p.duration - n_main * out_dt, p.duration - n_main * out_dt)]
+        if not even and not np.allclose(intervals[:-1], out_dt, rtol=1e-9, atol=0):
+            parts = _runs(intervals)  # record times of a table's own samples (rheobatch.protocols)
         free = free_sets[p.free_id]
         t0 = p.t0
         for n_int, length, span in parts:
@@ -112,6 +114,20 @@ def base_segments(phases, free_sets, dt: float, out_dt: float) -> tuple[list, bo
                                 t0 > p.t0, p.free_id))
             t0 += span
     return base, capped, shortened, uneven
+
+
+def _runs(intervals: np.ndarray) -> list:
+    """[(intervals, length, span)] of runs of equal output intervals [s]."""
+    out = []
+    i = 0
+    while i < len(intervals):
+        j = i + 1
+        while j < len(intervals) and abs(intervals[j] - intervals[i]) <= 1e-9 * intervals[i]:
+            j += 1
+        span = float(np.sum(intervals[i:j]))
+        out.append((j - i, span / (j - i), span))
+        i = j
+    return out
 
 
 def requested_step(scene, method: str, inertia: bool, dt) -> tuple[float, float | None]:

@@ -51,14 +51,17 @@ _region_material = region_material
 
 @dataclass(frozen=True)
 class Protocol:
-    depth: float  # [m]
+    depth: float  # [m]; with a table, the largest displacement it prescribes
     t_push: float  # [s]
     t_keep: float  # [s]
     t_release: float  # [s]
+    table: object = None  # rheobatch.protocols.Table: protocol.displacement / protocol.force, else None
 
     @property
     def speed(self) -> float:
-        """Plate speed during the push [m/s]."""
+        """Plate speed during the push [m/s] (with a table: its largest)."""
+        if self.table is not None:
+            return self.table.speed
         return self.depth / self.t_push
 
 
@@ -193,22 +196,39 @@ def from_dict(d: dict, base_dir: str | os.PathLike | None = None) -> Scene:
         raise InputError("mesh.hold_z", "applies to 3D meshes only")
     config.check_mesh_size(mesh)
     boundary = boundary_of(mesh, bd, ms["hold_z"])
-    _check_samples(pr, eff, outp, mesh, len(boundary.support))
     height = mesh.extent(boundary.axis)
-    if pr["depth"] >= height:
+    table = _table(pr, d, base_dir, mesh, boundary)
+    _check_samples(pr, eff, outp, mesh, len(boundary.support), table)
+    if table is None and pr["depth"] >= height:
         raise InputError("protocol.depth", f"must be < body height {height:g} m (got {pr['depth']!r}); "
                          "a deeper push inverts elements")
     names, elem_region, material = regions(mesh, mat, effects, boundary)
     return Scene(
         raw=r, mesh=mesh, boundary=boundary, regions=names, elem_region=elem_region, material=material,
-        protocol=Protocol(pr["depth"], pr["t_push"], pr["t_keep"], pr["t_release"]),
+        protocol=Protocol(pr["depth"] if table is None else table.depth, pr["t_push"],
+                          pr["t_keep"], pr["t_release"], table),
         effects=effects,
         integrator=Integrator(it["method"], it["dt"], it["iv_update"], it["mass_scaling"], it["max_steps"],
                               it["rtol"], it["solver"], it["tolerance"]),
         output=Output(outp["dt"], outp["displacements"]), warnings=tuple(warnings))
 
 
-def _check_samples(pr: dict, eff: dict, outp: dict, mesh: Mesh, n_support: int) -> None:
+def _table(pr: dict, d: dict, base_dir, mesh: Mesh, boundary):
+    """The protocol's Table (rheobatch.protocols), or None for push / keep / release."""
+    if pr["displacement"] is None and pr["force"] is None and pr["contact"] == "unilateral" and \
+            pr["path_tolerance"] == "auto":
+        return None
+    from ..protocols import path, table
+    tab = path.from_protocol(pr, d.get("protocol", {}), base_dir)
+    if tab is not None:
+        table.check_depth(tab, mesh.extent(boundary.axis))
+        for k in ("displacement", "force"):
+            if isinstance(pr[k], str) and pr[k] != "record":  # the file, absolute (run.json re-reads it)
+                pr[k] = str(table.file_path(pr[k], base_dir))
+    return tab
+
+
+def _check_samples(pr: dict, eff: dict, outp: dict, mesh: Mesh, n_support: int, table=None) -> None:
     """Refuse an output interval whose histories would not fit in memory, before the run
     allocates them (output.dt = 1e-6 on the paper cube: 3.6e8 samples).  Each sample holds
     the time, dim force components per support node and, with displacements, dim components
@@ -216,6 +236,9 @@ def _check_samples(pr: dict, eff: dict, outp: dict, mesh: Mesh, n_support: int) 
     components: 5 x 8 B per node)."""
     duration = pr["t_push"] + pr["t_keep"] + (pr["t_release"] if eff["release"] else 0.0)
     samples = duration / outp["dt"] + 4  # from each phase start, and each phase end
+    if table is not None:
+        from ..protocols.phases import n_samples
+        duration, samples = table.duration, n_samples(table, outp["dt"])
     per_node = 8 * (mesh.dim + 5)
     need = samples * (8 + per_node * (n_support + (mesh.n_nodes if outp["displacements"] else 0)))
     limit = config.max_memory()

@@ -61,6 +61,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
                      "rule's axis (default y), into the body"),
         "plate_lateral": Key((str,), "bonded", "-", "'bonded' (paper: in-plane motion of plate nodes fixed) or "
                              "'free' (frictionless plate)", choices=("bonded", "free")),
+        "support_lateral": Key((str,), "bonded", "-", "'bonded' (support nodes fixed in every axis) or 'free' "
+                               "(frictionless support: only the normal DOF, and what removes rigid-body motion)",
+                               choices=("bonded", "free")),
     },
     "material": {
         "E": Key(NUMBER, 8.0, "Pa", "Young's modulus of the Voigt spring", bound="> 0"),
@@ -85,6 +88,18 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "t_keep": Key(NUMBER, 120.0, "s", "keep duration t_k >= 0", bound=">= 0"),
         "t_release": Key(NUMBER, None, "s", "release duration t_r > 0; default t_k", bound="> 0",
                          when=("effects.release", True)),
+        "displacement": Key((list, dict, str), None, "s, m", "instead of push / keep / release: the plate's "
+                            "displacement into the body, linear between rows [t, d] from contact (t = 0, d = 0): "
+                            "rows, { t = [...], d = [...] }, a CSV file or 'record' (docs/protocols.md)"),
+        "force": Key((list, dict, str), None, "s, N", "the plate's total force on the body (compression > 0), "
+                     "linear between rows [t, F]: rows, { t = [...], F = [...] } or a CSV file; alone, or after "
+                     "protocol.displacement (creep)"),
+        "contact": Key((str,), "unilateral", "-", "with a table: 'unilateral' (the plate only pushes; it lifts off "
+                       "where the body recovers slower than it retracts) or 'bilateral' (it holds on)",
+                       choices=("unilateral", "bilateral")),
+        "path_tolerance": Key((int, float, str), "auto", "m", "a noisy displacement table or record is followed "
+                              "within this distance by the fewest linear pieces; 'auto': 3 x its noise (none for "
+                              "fewer than 50 rows)", choices=("auto",), bound=">= 0", noun="a distance"),
     },
     "effects": {
         "inertia": Key((bool,), True, "-", "lumped-mass inertia"),

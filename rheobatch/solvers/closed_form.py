@@ -181,11 +181,18 @@ def run_set(plan, material: Material, out: SetOutput) -> SetStats:
     if nu is None or not material.uniform:
         raise SimulationError("closed-form needs a uniform body whose branches share one Poisson ratio")
     phi, K1phi = unit_pattern(plan, nu)
-    sigma, w = response(branch_scalars(material, plan.effects), plan.scene.protocol, plan.times)
+    extra = dict(note="one elastic solve; exact for uniform quasi-static scenes")
+    if plan.scene.protocol.table is not None:  # a measured protocol (rheobatch.protocols)
+        from ..protocols import closed
+        sigma, w, events = closed.history(closed.Body(branch_scalars(material, plan.effects)),
+                                          plan.scene.protocol.table, plan.times, closed.plate_stiffness(K1phi, plan))
+        extra["contact_events"] = events
+    else:
+        sigma, w = response(branch_scalars(material, plan.effects), plan.scene.protocol, plan.times)
     np.multiply.outer(sigma, K1phi[plan.record_dofs], out=out.forces)
     rows = out.rows
     keep = np.flatnonzero(rows >= 0)
     wk = np.empty(len(keep))
     wk[rows[keep]] = w[keep]
     np.multiply.outer(wk, phi, out=out.disp)
-    return SetStats(label=LABEL, extra=dict(note="one elastic solve; exact for uniform quasi-static scenes"))
+    return SetStats(label=LABEL, extra=extra)

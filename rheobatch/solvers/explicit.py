@@ -63,8 +63,9 @@ def critical_step(plan, material: Material, mass_scaling: float | None = None) -
 
 
 def applies(plan, materials) -> str | None:
-    """Any body (prepare refuses explicit without inertia)."""
-    return None
+    """Any body (prepare refuses explicit without inertia), on a prescribed plate."""
+    from ..protocols import unsupported
+    return unsupported(plan, NAME)
 
 
 def run_set(plan, material: Material, out: SetOutput, dt_crit: float | None = None) -> SetStats:

@@ -82,6 +82,10 @@ def unit_mass(mesh) -> np.ndarray:
 
 def applies(plan, materials) -> str | None:
     """None if the modal path can run the plan for these materials, else the reason it cannot."""
+    from ..protocols import unsupported
+    why = unsupported(plan, NAME)
+    if why:
+        return why
     for mat in materials:
         if not mat.uniform:
             return "needs a uniform body (non-uniform material)"

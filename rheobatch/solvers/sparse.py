@@ -162,6 +162,10 @@ def applies(plan, materials) -> str | None:
 def run_set(plan, material, out: SetOutput) -> SetStats:
     """One material on the step plan of rheobatch.steps (see solvers.base); the backend
     (choose_backend) depends only on the plan, so every set of a batch takes the same."""
+    from .. import protocols
+    if protocols.needs_rigid(plan):  # a force-controlled or unilateral plate (rheobatch.protocols.rigid)
+        from ..protocols import rigid
+        return rigid.run_set(plan, material, out)
     backend = choose_backend(plan)
     mass = common.lumped_mass(plan, material) if plan.inertia else None
 
