@@ -107,12 +107,19 @@ def constrained_mask(scene, plate_axial: bool) -> np.ndarray:
     b = scene.boundary
     d = m.dim
     mask = np.zeros((m.n_nodes, d), bool)
-    mask[b.support] = True
+    if b.support_lateral == "free":  # a frictionless support: the normal DOF (and no rigid motion)
+        mask[b.support, b.axis] = True
+    else:
+        mask[b.support] = True
     if b.lateral == "bonded":
         lateral = [a for a in range(d) if a != b.axis]
         mask[b.plate[:, None], lateral] = True
     if d == 3 and b.hold_z:
         mask[:, 2] = True
+    if b.support_lateral == "free":
+        from .protocols.support import rigid_holds
+        for node, axis in rigid_holds(m.coords, b.support, b.axis, mask):
+            mask[node, axis] = True
     if plate_axial:
         mask[b.plate, b.axis] = True
     return mask.ravel()

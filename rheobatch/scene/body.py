@@ -34,11 +34,12 @@ class Boundary:
     direction: int
     lateral: str  # "bonded" | "free"
     hold_z: bool = False
+    support_lateral: str = "bonded"  # "bonded" | "free" (a frictionless support: protocols.support)
 
     def key(self) -> str:
         """Identifies the boundary conditions for caches kept with the mesh."""
         return json.dumps([self.support.tolist(), self.plate.tolist(), self.axis, self.direction, self.lateral,
-                           self.hold_z])
+                           self.hold_z] + ([self.support_lateral] if self.support_lateral != "bonded" else []))
 
 
 def mesh_of(ms: dict, base_dir) -> tuple[Mesh, list[str]]:
@@ -108,7 +109,7 @@ def boundary_of(mesh: Mesh, bd: dict, hold_z: bool) -> Boundary:
     if p_side is not None and (p_side == "max") != (direction < 0):
         raise InputError("boundary.plate", f"side = {p_side!r} moves the plate away from the support")
     return Boundary(support=support, plate=plate, axis=axis, direction=direction, lateral=bd["plate_lateral"],
-                    hold_z=hold_z)
+                    hold_z=hold_z, support_lateral=bd["support_lateral"])
 
 
 def _parts(mesh: Mesh) -> tuple[int, np.ndarray]:

@@ -91,6 +91,10 @@ def run_set(plan, material: Material, out: SetOutput, rtol: float | None = None)
     sc = plan.scene
     if sc.effects.constraints != "exact":
         raise InputError("integrator.method", "reference supports effects.constraints = 'exact' only")
+    from .. import protocols
+    if protocols.needs_rigid(plan):  # a force-controlled or unilateral plate (rheobatch.protocols.reference)
+        from ..protocols import reference
+        return reference.run_set(plan, material, out, rtol)
     rtol = sc.integrator.rtol if rtol is None else rtol
     m = plan.mesh
     ops = _Operators(plan, material)
