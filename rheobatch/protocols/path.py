@@ -7,7 +7,8 @@ velocity of 1.4e-4 m/s, as fast as a typical ramp), which a body with any viscos
 into force spikes.  So a noisy path is replaced by the fewest linear pieces, with vertices at
 sample times, that stay within `tolerance` of every sample (greedy: each piece is extended
 while a line from its first vertex can pass within the tolerance of every sample so far).
-tolerance = "auto": 3 x the channel's white-noise level (from its second differences), none for
+tolerance = "auto": noise_factor(n) x the channel's white-noise level (from its second
+differences; about 5 for a thousand samples), none for
 a table of fewer than MIN_NOISE_ROWS rows (a designed protocol: every row is a vertex).
 
 Phases.  Named by rheobatch.records.conditioning.phases (advancing, held, retracting), run on
@@ -25,7 +26,15 @@ from ..errors import InputError
 from ..records import conditioning as cond
 from .table import CONTACT, Table, check_rows, rows_of
 
-NOISE_FACTOR = 3.0
+
+
+def noise_factor(n: int) -> float:
+    """The tolerance of "auto" in units of the noise sd: the largest of n Gaussian samples is
+    about sqrt(2 ln n) sd from the mean (3.8 for 1,200 samples, 4.6 for 38,000), so a band
+    narrower than that breaks at every outlier; 1.5 sd more leaves room for the line itself."""
+    return math.sqrt(2 * math.log(max(n, 2))) + 1.5
+
+
 MIN_NOISE_ROWS = 50  # fewer rows: a designed table, followed exactly
 DENSE = 2000  # points the path of a short table is sampled at to name its phases
 
@@ -55,14 +64,17 @@ def from_protocol(pr: dict, given: dict, base_dir=None, record=None) -> Table | 
     t_end = 0.0
     if disp is not None:
         t, d, source, samp = _displacement_rows(disp, record, base_dir, notes)
+        samp_d = d
         tol = _tolerance(pr.get("path_tolerance", "auto"), d, "protocol.path_tolerance")
-        keep = simplify(t, d, tol)
+        keep, dv = simplify(t, d, tol)
         if len(keep) < len(t):
             exact = False
-            dev = float(np.max(np.abs(np.interp(t, t[keep], d[keep]) - d)))
+            d = d.copy()
+            d[keep] = dv
+            dev = float(np.max(np.abs(np.interp(t, t[keep], dv) - samp_d)))
             notes.append(f"plate path: the {len(t):,} samples of the displacement followed by {len(keep) - 1} linear "
-                         f"piece(s) within {1e6 * tol:.3g} um ({NOISE_FACTOR:g} x its noise; largest deviation "
-                         f"{1e6 * dev:.3g} um), so the plate does not move at the noise's velocity")
+                         f"piece(s) within {1e6 * tol:.3g} um ({noise_factor(len(t)):.2g} x its noise; largest "
+                         f"deviation {1e6 * dev:.3g} um), so the plate does not move at the noise's velocity")
         for a, b in zip(keep[:-1], keep[1:]):
             pieces.append((t[a], t[b], "d", d[a], d[b]))
         samples.append(samp)
@@ -72,11 +84,13 @@ def from_protocol(pr: dict, given: dict, base_dir=None, record=None) -> Table | 
         t, F, source = rows_of(force, "protocol.force", "force", base_dir)
         check_rows(t, F, "protocol.force", "force", t_end)
         tol = _tolerance("auto", F, "protocol.force")
-        keep = simplify(t, F, tol)
+        keep, fv = simplify(t, F, tol)
         if len(keep) < len(t):
             exact = False
+            F = F.copy()
+            F[keep] = fv
             notes.append(f"force path: {len(t):,} rows followed by {len(keep) - 1} linear piece(s) within {tol:.3g} N "
-                         f"({NOISE_FACTOR:g} x its noise)")
+                         f"({noise_factor(len(t)):.2g} x its noise)")
         if F[0] > 0:
             notes.append(f"force control from t = {t[0]:g} s: a step to {F[0]:g} N there")
         for a, b in zip(keep[:-1], keep[1:]):
@@ -113,38 +127,42 @@ def _tolerance(value, y: np.ndarray, fld: str) -> float:
     if value == "auto" or value is None:
         if len(y) < MIN_NOISE_ROWS:
             return 0.0
-        return NOISE_FACTOR * cond.noise_of_second_difference(y)
+        return noise_factor(len(y)) * cond.noise_of_second_difference(y)
     v = float(value)
     if not (math.isfinite(v) and v >= 0):  # pragma: no cover - the schema checks the bound
         raise InputError(fld, f"must be 'auto' or a number >= 0 (got {value!r})")
     return v
 
 
-def simplify(t: np.ndarray, y: np.ndarray, tol: float) -> np.ndarray:
-    """Indices of the vertices (first and last sample included) of the fewest-pieces greedy
-    linear path through samples that stays within tol of every sample; tol = 0: every row."""
+def simplify(t: np.ndarray, y: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """(vertex indices, vertex values) of a greedy linear path through noisy samples that stays
+    within tol of every sample: each piece starts at the previous vertex and is extended while
+    some line from there passes within tol of every sample so far; its slope is the middle of
+    the lines that do, so a vertex lies on the band's centre line, not on a noisy sample.  The
+    first vertex is the first sample; tol = 0: every row, as given."""
     n = len(t)
     if tol <= 0 or n <= 2:
-        return np.arange(n)
-    keep = [0]
-    i = 0
+        return np.arange(n), np.asarray(y, float).copy()
+    keep, vals = [0], [float(y[0])]
+    i, yi = 0, float(y[0])
     while i < n - 1:
         lo, hi = -math.inf, math.inf
         j = i + 1
-        best = j
-        ti, yi = t[i], y[i]
+        best, blo, bhi = j, lo, hi
+        ti = t[i]
         while j < n:
             h = t[j] - ti
-            s = (y[j] - yi) / h
-            if s < lo or s > hi:
+            a, b = (y[j] - tol - yi) / h, (y[j] + tol - yi) / h
+            if a > hi or b < lo:
                 break
-            best = j
-            lo = max(lo, (y[j] - tol - yi) / h)
-            hi = min(hi, (y[j] + tol - yi) / h)
+            lo, hi = max(lo, a), min(hi, b)
+            best, blo, bhi = j, lo, hi
             j += 1
+        yi = yi + 0.5 * (blo + bhi) * (t[best] - ti)
         keep.append(best)
+        vals.append(yi)
         i = best
-    return np.array(keep)
+    return np.array(keep), np.array(vals)
 
 
 def _names(t, control, start, end, disp, samples, record) -> tuple:

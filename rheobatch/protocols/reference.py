@@ -34,12 +34,12 @@ def run_set(plan, material, out: SetOutput, rtol: float | None = None) -> SetSta
     ops = _Operators(plan, material)
     m = plan.mesh
     ndof = m.n_dof
-    I = plan.free_sets[0]
-    nI = len(I)
+    held = plan.free_sets[0]
+    nI = len(held)
     nq = nI + 1
     direction = float(sc.boundary.direction)
     P = sp.lil_matrix((ndof, nq))
-    P[I, np.arange(nI)] = 1.0
+    P[held, np.arange(nI)] = 1.0
     P[plan.plate_dofs, nI] = direction
     P = P.tocsr()
     Kq = (P.T @ ops.Kk @ P).tocsr()
@@ -54,7 +54,7 @@ def run_set(plan, material, out: SetOutput, rtol: float | None = None) -> SetSta
     mq = None
     if inertia:
         mass = common.lumped_mass(plan, material)
-        mq = np.concatenate([mass[I], [float(mass[plan.plate_dofs].sum())]])
+        mq = np.concatenate([mass[held], [float(mass[plan.plate_dofs].sum())]])
     else:
         luF = splu(Keq)
         luD = splu(Keq[:nI, :nI].tocsc())

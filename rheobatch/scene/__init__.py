@@ -205,8 +205,8 @@ def from_dict(d: dict, base_dir: str | os.PathLike | None = None) -> Scene:
     names, elem_region, material = regions(mesh, mat, effects, boundary)
     return Scene(
         raw=r, mesh=mesh, boundary=boundary, regions=names, elem_region=elem_region, material=material,
-        protocol=Protocol(pr["depth"] if table is None else table.depth, pr["t_push"],
-                          pr["t_keep"], pr["t_release"], table),
+        protocol=Protocol(pr["depth"], pr["t_push"], pr["t_keep"], pr["t_release"]) if table is None else
+        Protocol(table.depth, math.nan, math.nan, math.nan, table),
         effects=effects,
         integrator=Integrator(it["method"], it["dt"], it["iv_update"], it["mass_scaling"], it["max_steps"],
                               it["rtol"], it["solver"], it["tolerance"]),
@@ -222,6 +222,8 @@ def _table(pr: dict, d: dict, base_dir, mesh: Mesh, boundary):
     tab = path.from_protocol(pr, d.get("protocol", {}), base_dir)
     if tab is not None:
         table.check_depth(tab, mesh.extent(boundary.axis))
+        for k in ("depth", "t_push", "t_keep", "t_release"):  # not used; the record says so
+            pr[k] = None
         for k in ("displacement", "force"):
             if isinstance(pr[k], str) and pr[k] != "record":  # the file, absolute (run.json re-reads it)
                 pr[k] = str(table.file_path(pr[k], base_dir))
@@ -234,11 +236,12 @@ def _check_samples(pr: dict, eff: dict, outp: dict, mesh: Mesh, n_support: int, 
     the time, dim force components per support node and, with displacements, dim components
     per node, as arrays [8 B each] and then as the long tables' rows (t, node and three
     components: 5 x 8 B per node)."""
-    duration = pr["t_push"] + pr["t_keep"] + (pr["t_release"] if eff["release"] else 0.0)
-    samples = duration / outp["dt"] + 4  # from each phase start, and each phase end
     if table is not None:
         from ..protocols.phases import n_samples
         duration, samples = table.duration, n_samples(table, outp["dt"])
+    else:
+        duration = pr["t_push"] + pr["t_keep"] + (pr["t_release"] if eff["release"] else 0.0)
+        samples = duration / outp["dt"] + 4  # from each phase start, and each phase end
     per_node = 8 * (mesh.dim + 5)
     need = samples * (8 + per_node * (n_support + (mesh.n_nodes if outp["displacements"] else 0)))
     limit = config.max_memory()
