@@ -22,6 +22,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from . import config
+from .errors import SimulationError
 from .models import Material
 
 NEVER = 2**62
@@ -90,6 +92,11 @@ def base_segments(phases, free_sets, dt: float, out_dt: float) -> tuple[list, bo
     divide a phase (its last interval is shorter)."""
     base = []
     capped = shortened = uneven = False
+    total = sum(p.duration for p in phases) / dt
+    if not total <= config.MAX_RUN_STEPS:
+        raise SimulationError(f"a step of {dt:.3g} s needs {total:.3g} steps over the run, more than any run can take "
+                              f"(at most {config.MAX_RUN_STEPS:g}); with dt = auto the body relaxes too fast for "
+                              "its protocol: check the material values, or set integrator.dt")
     for p in phases:
         rel = p.out_times
         intervals = np.diff(np.concatenate([[0.0], rel]))
@@ -266,7 +273,6 @@ def predicted_error(material: Material, effects, inertia: bool, plan) -> float:
 # about 2 s on the bias grid), which the first-order momentum step damps: 4.6e-3 at the rule's
 # steps on one bias-grid point.  So every dt = "auto" run checks itself by step doubling: the
 # rule's plan, then halved steps until the change is within the tolerance.
-MAX_DOUBLINGS = 8
 
 
 def needs_doubling(plan, material: Material) -> bool:
@@ -389,7 +395,7 @@ def _doubled(plan, mat, segs, run, stats, f_out, u_out):
     tol = plan.tolerance
     est, prev = math.inf, 0.0  # no shrink can be seen after the first halving
     steps_all = sum(s.n_steps for s in segs)
-    for k in range(1, MAX_DOUBLINGS + 1):
+    for k in range(1, config.MAX_STEP_DOUBLINGS + 1):
         segs = halved(segs)
         f2, u2 = np.zeros_like(f_out), np.zeros_like(u_out)
         stats = run(segs, f2, u2)

@@ -23,7 +23,7 @@ PHYSICAL = {
     "BatchResult", "Branch", "Material", "Mesh", "RegionMaterial", "RunPlan", "Scene", "SimResult",
     "box3d", "rect2d", "read_mesh", "from_dict", "load", "preset", "prepare", "run", "simulate", "simulate_batch",
     # expected exports (identification, model updating, sweeps)
-    "estimate", "identify", "identify_observations", "Estimate", "Settings", "fit", "FitOptions", "FitResult", "Data",
+    "estimate", "identify", "identify_observations", "Estimate", "Settings", "fit", "FitOptions", "FitResult", "Data", "Measurements",
     "summarize",
 }
 # exported names with no physical quantity of their own (errors, spec files, ...)
@@ -32,7 +32,7 @@ UNITLESS = {"InputError", "SimulationError", "EstimateError", "NotIdentifiable",
 
 # public members (of exported classes) that return physical quantities
 MEMBER_UNITS = {
-    "SimResult": ("fy", "total_fy", "normal"), "BatchResult": ("fy",),
+    "SimResult": ("normal", "total_normal", "total_fy"), "BatchResult": ("normal", "total_normal"),
     "Mesh": ("extent", "height", "grads", "vol"), "Scene": ("height",),
     "Branch": ("three_element", "moduli", "retardation_time"),
     "Material": ("three_element", "density", "retardation_times", "coefficients"),
@@ -58,8 +58,13 @@ def _own_doc(obj) -> str:
 
 
 def _members(cls):
-    """Public functions, class methods and properties defined in the class itself."""
-    for name, v in vars(cls).items():
+    """Public functions, class methods and properties defined in the class itself or a
+    private base of rheobatch's (a mixin such as result._SupportForces)."""
+    own = {}
+    for base in reversed(cls.__mro__):
+        if base is cls or (base.__name__.startswith("_") and base.__module__.startswith("rheobatch")):
+            own.update(vars(base))
+    for name, v in own.items():
         if name.startswith("_"):
             continue
         if isinstance(v, property):
@@ -214,5 +219,5 @@ def test_fit_values_are_plain_floats():
     """Notebook users print and serialise these: no numpy scalars in the public result."""
     import rheobatch as rb
     sc = rb.preset("paper-case-2").replace(effects={"inertia": False})
-    f = rb.fit(sc, rb.Data.from_result(rb.simulate(sc)))
+    f = rb.fit(sc, rb.Measurements.from_result(rb.simulate(sc)))
     assert all(type(v) is float for v in [*f.values.values(), *f.stderr.values()])

@@ -7,7 +7,7 @@ import pytest
 import rheobatch as rb
 from rheobatch.errors import InputError
 from rheobatch.plan import constrained_mask, prepare
-from rheobatch.protocols import closed, path, support
+from rheobatch.protocols import closed, path
 from rheobatch.protocols.table import Table
 from rheobatch.records.synthetic import sls_force
 from rheobatch.runner import run
@@ -32,7 +32,7 @@ def scene(protocol, boundary=None, material=None, effects=None, nodes=(3, 3, 3),
 
 
 def total(res):
-    return res.fy[0].sum(axis=1)
+    return res.normal[0].sum(axis=1)
 
 
 def plate_w(res, sc):
@@ -225,36 +225,31 @@ def test_solvers_that_cannot_refuse_in_one_line():
 
 
 # ------------------------------------------------------------------ the frictionless support
-def test_free_support_holds_only_rigid_modes():
-    sc = scene({"displacement": [[0, 0], [2, 2e-4]]}, boundary=FREE, nodes=(4, 3, 5))
-    mask = constrained_mask(sc, False).reshape(-1, 3)
-    sup = sc.boundary.support
-    assert mask[sup, 1].all()
-    lateral = [(int(n), a) for n in sup for a in (0, 2) if mask[n, a]]
-    assert len(lateral) == 3  # two translations and the rotation about the push axis
-    bonded_plate = constrained_mask(scene({"displacement": [[0, 0], [2, 2e-4]]}, nodes=(4, 3, 5),
-                                          boundary={"support_lateral": "free"}), False).reshape(-1, 3)
-    assert not bonded_plate[sup][:, [0, 2]].any()  # a bonded plate already holds them
-
-
 def held_lateral(sc):
     mask = constrained_mask(sc, False).reshape(-1, 3)
     return [(int(n), a) for n in sc.boundary.support for a in (0, 2) if mask[n, a]]
 
 
 def test_free_support_forces_do_not_depend_on_the_held_nodes(monkeypatch):
+    """A frictionless support holds only what removes rigid motion (plan.support_pins): those
+    DOFs carry no load, so another choice gives the same forces."""
+    import rheobatch.plan as plan_mod
     mat = {"E": 300.0, "c1": 200.0, "c2": 500.0, "poisson": 0.3}
     prot = {"displacement": [[0, 0], [2, 2e-4], [6, 2e-4]]}
     sc = scene(prot, boundary=FREE, material=mat, nodes=(4, 3, 5))
+    first = held_lateral(sc)
+    assert len(first) == 3  # two translations and the spin about the push axis
     res = run(prepare(sc, "quasi-static"))
-    # the held lateral reactions are zero: the choice carries no load
-    assert np.max(np.abs(res.forces[0][:, :, [0, 2]])) < 1e-12 * np.max(np.abs(res.fy))
-    orig = support.rigid_holds
-    monkeypatch.setattr(support, "rigid_holds", lambda c, s, ax, m: orig(c, s[::-1].copy(), ax, m))
-    # another mesh object (a new spacing): the patterns cached with the first mesh are its holds'
+    assert np.max(np.abs(res.forces[0][:, :, [0, 2]])) < 1e-12 * np.max(np.abs(res.normal))
+    sup = sc.boundary.support
+    x = sc.mesh.coords[sup]
+    a, b = int(np.argmin(x[:, 0] + x[:, 2])), int(np.argmax(x[:, 0] - x[:, 2]))  # two corners instead
+    monkeypatch.setattr(plan_mod, "support_pins", lambda mesh, bd: (np.array([sup[a], sup[a], sup[b]]),
+                                                                    np.array([0, 2, 2])))
+    # another mesh object (a new spacing): the patterns cached with the first mesh are its pins'
     sc2 = scene(prot, boundary=FREE, material=mat, nodes=(4, 3, 5), mesh={"spacing": [0.01, 0.01, 0.0100000001]})
-    assert held_lateral(sc2) != held_lateral(sc)
-    assert rel_err(run(prepare(sc2, "quasi-static")).fy, res.fy) < 1e-7  # the spacing moved it by 1e-8
+    assert held_lateral(sc2) != first
+    assert rel_err(run(prepare(sc2, "quasi-static")).normal, res.normal) < 1e-7  # the spacing moved it by 1e-8
 
 
 def test_homogeneous_box_pattern():

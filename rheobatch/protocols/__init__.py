@@ -8,7 +8,6 @@ forces, from a scene, a CSV file or a test record (docs/protocols.md).
            creep under a force history, and a unilateral plate that loses and regains contact
   rigid    the sparse solver's step with a rigid plate: force control and the unilateral plate
   reference  the reference integrator (solve_ivp) with a rigid plate
-  support  boundary.support_lateral = "free": the DOFs held against rigid-body motion
 
 What each solver runs: `unsupported(plan, solver)` is the one place that says which solver can
 run which protocol (each solver's applies() asks it).

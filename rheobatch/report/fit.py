@@ -30,6 +30,8 @@ def read_fit_table(path: Path) -> dict:
 
 
 def _fmt(v, spec=".6g") -> str:
+    if v is None:
+        return "-"
     try:
         v = float(v)
     except (TypeError, ValueError):
@@ -37,9 +39,14 @@ def _fmt(v, spec=".6g") -> str:
     return "-" if not math.isfinite(v) else format(v, spec)
 
 
+def _names(cell) -> list[str]:
+    """The names in a comma-separated table cell ('' or NaN: none)."""
+    return [x.strip() for x in cell.split(",") if x.strip()] if isinstance(cell, str) else []
+
+
 def _fit(folder: Path, fit_path: Path, row: dict, scene_path: Path | None, doc: _Doc):
     from ..models.parameters import layout
-    from ..updating.selection import fitted_curves
+    from ..updating.curves import fitted_curves
     c = fitted_curves(folder, row, scene_path)
     sc = c["scene"]
     units = {p.name: p.unit for p in layout(sc.material, sc.regions)}
@@ -51,23 +58,36 @@ def _fit(folder: Path, fit_path: Path, row: dict, scene_path: Path | None, doc: 
             "measured - fitted.", "")
     head = "| parameter | fitted | std err | identifiable | unit |" + (" truth | error % |" if truth else "")
     doc.add(head, "|" + "---|" * (head.count("|") - 1))
+    fixed = set(_names(row.get("fixed")))
+    held = {k.split("=")[0] for k in _names(row.get("held"))}
     for n in c["names"]:
         ident = row.get(f"{n}_identifiable")
-        line = (f"| {n} | {_fmt(c['values'][n])} | {_fmt(row.get(f'{n}_se'), '.3g')} | "
-                f"{'-' if ident is None else ('yes' if bool(ident) else 'no')} | {units.get(n, '-')} |")
+        se = "fixed" if n in fixed else "held" if n in held else _fmt(row.get(f"{n}_se"), ".3g")
+        verdict = "-" if ident is None or n in fixed else ("yes" if bool(ident) else "no")
+        line = f"| {n} | {_fmt(c['values'][n])} | {se} | {verdict} | {units.get(n, '-')} |"
         if truth:
-            err = row.get(f"err_{n}")
+            err = None if n in fixed | held else row.get(f"err_{n}")
             line += f" {_fmt(row.get(n))} | {_fmt(None if err is None else 100.0 * err, '.3e')} |"
         doc.add(line)
     rms = {k[4:].replace("_", "/", 1): row[k] for k in sorted(row) if k.startswith("rms_") and row[k] == row[k]}
     if rms:
         doc.add("", "Residual rms in units of the noise level the fit used (about 1 where the model follows "
                 "the data to its noise): " + ", ".join(f"{k} {v:.3g}" for k, v in rms.items()) + ".")
+    verdict = row.get("verdict")
+    if isinstance(verdict, str) and verdict:
+        pk = row.get("peak_misfit")
+        doc.add("", f"**Adequacy:** {verdict} (peak force misfit {_fmt(None if pk is None else 100 * pk, '.3g')} %, "
+                "model - data near the peak).")
+    if isinstance(row.get("strain_note"), str) and row["strain_note"]:
+        doc.add("", f"**Strain:** {row['strain_note']}.")
     lag = row.get("residual_lag1")
     if lag is not None and lag == lag:
         doc.add(f"Lag-1 autocorrelation of the force residuals over push and keep: {lag:.2f} (noise gives "
                 "about 0; a model that cannot follow the data, towards 1).")
-    for w in filter(None, str(row.get("warnings") or "").split("; ")):
+    if held:
+        doc.add("", f"The fitted values are conditional on {row.get('held')} (held at a start value: not "
+                "identified from these data).")
+    for w in [*filter(None, str(row.get("warnings") or "").split("; ")), *c.get("warnings", [])]:
         doc.add("", f"**Warning:** {w}")
     phases = [dict(name=p.name, t0=p.t0, duration=p.duration) for p in c["phases"]]
     if c["F_data"] is not None:
@@ -116,6 +136,36 @@ def _fit_forces(c: dict, phases: list, doc: _Doc):
         fg.mark_phases(a, phases, float(t[-1]))
     fig.legend(loc="outside right upper", fontsize=8)
     doc.figure(fig, "fit_forces.png", "forces: data, fitted model and residuals")
+    _fit_phases(c, t, td, tf, doc)
+
+
+PHASE_TITLES = {"push": "push (the loading ramp)", "keep": "keep (the hold)", "release": "release"}
+
+
+def _fit_phases(c: dict, t, td, tf, doc: _Doc):
+    """Data, model and residuals of the total force phase by phase, each on its own time axis:
+    the push panel is a zoom on the loading ramp, where a linear model misses a convex one."""
+    present = [(k, p) for k, p in enumerate(c["phases"]) if (c["phase"] == k).sum() >= 2]
+    if not present:
+        return
+    fig, axs = fg.figure(2, len(present), size=(3.4 * len(present) + 1.0, 5.2), sharex="col")
+    fs, fu = fg.si_scale(td, "N")
+    rs, ru = fg.si_scale(td - tf, "N")
+    for j, (k, p) in enumerate(present):
+        sel = c["phase"] == k
+        top, bottom = axs[0, j], axs[1, j]
+        top.plot(t[sel], td[sel] / fs, "o", ms=2.5, mfc="none", color="0.2", label="measured" if j == 0 else None)
+        top.plot(t[sel], tf[sel] / fs, "-", color="C3", lw=1.1, label="fitted" if j == 0 else None)
+        bottom.plot(t[sel], (td[sel] - tf[sel]) / rs, "k", lw=0.9)
+        bottom.axhline(0, color="C3", lw=0.6)
+        top.set_title(PHASE_TITLES.get(p.name, p.name), fontsize=9)
+        bottom.set_xlabel("t [s]")
+        if j == 0:
+            top.set_ylabel(f"total force [{fu}]")
+            bottom.set_ylabel(f"measured - fitted [{ru}]")
+    fig.legend(loc="outside right upper", fontsize=8)
+    doc.add("", "Per phase (the push panel is a zoom on the loading ramp):", "")
+    doc.figure(fig, "fit_phases.png", "forces per phase: data, fitted model and residuals")
 
 
 def _fit_displacements(c: dict, doc: _Doc):

@@ -26,9 +26,9 @@ from .. import config
 from ..catalog import METHODS, PRESETS, SOLVERS  # noqa: F401  (rheobatch.scene.METHODS: the names before the split)
 from ..effects import Effects
 from ..errors import InputError
-from ..mesh import Mesh
+from ..mesh import Mesh, specimens
 from ..models import Material
-from .body import _MESHES, LARGE_SPECIMEN_M, Boundary, _parts, boundary_of, mesh_of, mesh_path  # noqa: F401
+from .body import _MESHES, LARGE_SPECIMEN_M, Boundary, boundary_of, mesh_of, mesh_path  # noqa: F401
 from .files import MAX_TOML_DEPTH, load, preset, preset_dict, read_toml, with_preset  # noqa: F401
 from .materials import check_region, merged, region_material, regions
 from .schema import (  # noqa: F401
@@ -39,6 +39,7 @@ from .schema import (  # noqa: F401
     REGION_KEYS,
     SCHEMA,
     Key,
+    check_shape,
     check_values,
     resolve,
     shown,
@@ -178,13 +179,15 @@ def from_dict(d: dict, base_dir: str | os.PathLike | None = None) -> Scene:
     ms, bd, mat, pr, eff, it, outp = (r[s] for s in ("mesh", "boundary", "material", "protocol", "effects",
                                                       "integrator", "output"))
     check_values(r, ("mesh", "boundary", "effects"))
-    if ms["file"] is None:
+    check_shape(ms)
+    if ms["file"] is None and ms["shape"] is None:
         config.check_box_size(ms["nodes"], ms["dim"])
     if eff["constraints"] == "lagrange" and not eff["inertia"]:
         raise InputError("effects.constraints", "'lagrange' (Eq. 2) needs effects.inertia = true")
     effects = Effects(inertia=eff["inertia"], voigt_viscosity=eff["voigt_viscosity"],
                       plastic_flow=eff["plastic_flow"], release=eff["release"],
-                      constraints=eff["constraints"], omega=eff["omega"] if eff["constraints"] == "lagrange" else 0.0)
+                      constraints=eff["constraints"], omega=eff["omega"] if eff["constraints"] == "lagrange" else 0.0,
+                      large_strain=eff["large_strain"])
     region_material(mat, "material.", effects)
     check_values(r, ("protocol", "integrator", "output"))
 
@@ -195,7 +198,7 @@ def from_dict(d: dict, base_dir: str | os.PathLike | None = None) -> Scene:
     if ms["hold_z"] and mesh.dim != 3:
         raise InputError("mesh.hold_z", "applies to 3D meshes only")
     config.check_mesh_size(mesh)
-    boundary = boundary_of(mesh, bd, ms["hold_z"])
+    boundary = boundary_of(mesh, bd, ms["hold_z"], specimens.symmetry_holds(mesh, ms))
     height = mesh.extent(boundary.axis)
     table = _table(pr, d, base_dir, mesh, boundary)
     _check_samples(pr, eff, outp, mesh, len(boundary.support), table)
@@ -203,6 +206,9 @@ def from_dict(d: dict, base_dir: str | os.PathLike | None = None) -> Scene:
         raise InputError("protocol.depth", f"must be < body height {height:g} m (got {pr['depth']!r}); "
                          "a deeper push inverts elements")
     names, elem_region, material = regions(mesh, mat, effects, boundary)
+    from ..identify.checks import protocol_warnings
+    if table is None:
+        warnings = [*warnings, *protocol_warnings(pr["t_push"], pr["t_keep"], pr["t_release"])]
     return Scene(
         raw=r, mesh=mesh, boundary=boundary, regions=names, elem_region=elem_region, material=material,
         protocol=Protocol(pr["depth"], pr["t_push"], pr["t_keep"], pr["t_release"]) if table is None else

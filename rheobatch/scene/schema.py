@@ -53,6 +53,16 @@ SCHEMA: dict[str, dict[str, Key]] = {
                         choices=("up", "down")),
         "thickness": Key(NUMBER, 1.0, "m", "2D only: out-of-plane thickness", bound="> 0"),
         "hold_z": Key((bool,), False, "-", "3D only: fix every node in z (a plane-strain slab)"),
+        "shape": Key((str,), None, "-", "a built-in specimen instead of the box: 'cylinder' (axis y; a disc is a "
+                     "short cylinder; docs/specimens.md)"),
+        "diameter": Key(NUMBER, None, "m", "cylinder: diameter", bound="> 0"),
+        "height": Key(NUMBER, None, "m", "cylinder: height along y (the support face at y = 0)", bound="> 0"),
+        "resolution": Key((int,), None, "-", "cylinder: 2 x resolution element edges along a radius (default 2, "
+                          "or from mesh.size)", bound=">= 1"),
+        "size": Key(NUMBER, None, "m", "cylinder: instead of resolution, the longest element edge along a radius",
+                    bound="> 0"),
+        "symmetry": Key((str,), "full", "-", "cylinder: 'full' or 'quarter' (x, z >= 0, the planes x = 0 and z = 0 "
+                        "held normally; forces are the quarter's)", choices=("full", "quarter")),
     },
     "boundary": {
         "support": Key((str, dict), "bottom", "-", "fixed nodes: a node-set name or a rule "
@@ -61,9 +71,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
                      "rule's axis (default y), into the body"),
         "plate_lateral": Key((str,), "bonded", "-", "'bonded' (paper: in-plane motion of plate nodes fixed) or "
                              "'free' (frictionless plate)", choices=("bonded", "free")),
-        "support_lateral": Key((str,), "bonded", "-", "'bonded' (support nodes fixed in every axis) or 'free' "
-                               "(frictionless support: only the normal DOF, and what removes rigid-body motion)",
-                               choices=("bonded", "free")),
+        "support_lateral": Key((str,), "bonded", "-", "'bonded' (paper: support nodes fixed in every axis) or "
+                               "'free' (frictionless support: fixed along the push axis, one node pinned "
+                               "laterally and one against spin)", choices=("bonded", "free")),
     },
     "material": {
         "E": Key(NUMBER, 8.0, "Pa", "Young's modulus of the Voigt spring", bound="> 0"),
@@ -110,6 +120,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
                            choices=("exact", "lagrange")),
         "omega": Key(NUMBER, 50.0, "rad/s", "Eq. 2 stabilisation frequency (lagrange only)", bound="> 0",
                      when=("effects.constraints", "lagrange")),
+        "large_strain": Key((bool,), False, "-", "finite strain: neo-Hookean base, Simo branches, Newton "
+                            "iterations per step (docs/models.md section 7)"),
     },
     "integrator": {
         "method": Key((str,), "auto", "-", "auto | " + " | ".join(METHODS[1:]), choices=METHODS),
@@ -125,7 +137,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "max_steps": Key((int,), 20_000_000, "-", "explicit only: refuse runs needing more steps", bound="> 0"),
         "rtol": Key(NUMBER, 1e-9, "-", "reference only: relative tolerance", bound="(0, 1)"),
         "solver": Key((str,), "auto", "-", "semi-implicit and quasi-static only: 'modal' (uniform bodies: one "
-                      "eigendecomposition, O(n) steps), 'sparse' (any body: a sparse factorization per step size) "
+                      "eigendecomposition, O(n) steps), 'sparse' (any body: a sparse factorization per step size), "
+                      "'large-strain' (effects.large_strain: Newton iterations on the sparse system) "
                       "or 'auto' (modal where it is faster)", choices=SOLVERS,
                       retired={"dense": "'dense' was replaced by 'sparse' (the same scheme and numbers, with sparse "
                                "factorizations); use 'sparse' or 'auto'"}),
@@ -141,6 +154,7 @@ LAYER_KEYS = {"y_top", "branches", *MATERIAL_KEYS}
 REGION_KEYS = {"name", "branches", *MATERIAL_KEYS}
 BRANCH_UNITS = {"E": "Pa", "c1": "Pa*s", "c2": "Pa*s", "c": "Pa*s"}
 BOX_KEYS = ("dim", "nodes", "spacing", "diagonal")
+SHAPE_KEYS = ("diameter", "height", "resolution", "size", "symmetry")
 
 # a quoted value in an error line is cut to this many characters (a 20 MB string given as a
 # node-set name must not become a 20 MB error line)
@@ -206,7 +220,7 @@ def resolve(d: dict) -> dict:
     dim = ms["dim"]
     if not (dim is None and ms["file"] is not None):
         check_choice("mesh.dim", dim, SCHEMA["mesh"]["dim"])
-    if ms["file"] is None:
+    if ms["file"] is None and ms["shape"] is None:
         for key, default, typ in (("nodes", 5, (int,)), ("spacing", 0.01, NUMBER)):
             v = ms[key]
             if v is None:
@@ -220,6 +234,23 @@ def resolve(d: dict) -> dict:
         out["protocol"]["t_release"] = out["protocol"]["t_keep"]
     _resolve_tables(out, d)
     return out
+
+
+def check_shape(ms: dict) -> None:
+    """A resolved mesh section: a built-in shape excludes a file and the box's keys, and its
+    own keys need the shape (after check_values: a bad value is named first)."""
+    if ms["shape"] is None:
+        for k in SHAPE_KEYS:
+            if ms[k] is not None and ms[k] != SCHEMA["mesh"][k].default:
+                raise InputError(f"mesh.{k}", "describes a built-in specimen; set mesh.shape = 'cylinder'")
+        return
+    if ms["file"] is not None:
+        raise InputError("mesh.shape", "a built-in specimen cannot be combined with mesh.file")
+    for k in ("nodes", "spacing", "diagonal"):
+        if ms[k] is not None and ms[k] != SCHEMA["mesh"][k].default:
+            raise InputError(f"mesh.{k}", "describes the built-in box; it cannot be combined with mesh.shape")
+    if ms["dim"] != 3:
+        raise InputError("mesh.dim", f"a cylinder is 3D (got dim = {ms['dim']})")
 
 
 def _resolve_tables(out: dict, d: dict) -> None:

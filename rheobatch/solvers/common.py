@@ -5,9 +5,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import config
 from ..kernels.types import Geometry, Model, Record, State, Steps
 from ..mesh import worst_volume_ratio
-from ..models import Material
+from ..models import KINDS, Material
 from ..steps import record_arrays
 from .base import SetStats
 
@@ -27,6 +28,22 @@ def run_stepped(plan, material: Material, out, run_segments, label: str | None =
     segs, stats, record = steps.run_checked(plan, material, once, out.forces, out.disp)
     return SetStats(steps=sum(s.n_steps for s in segs), dt=steps.phase_steps(plan, segs), label=label,
                     extra=dict(balance=bal, iv_update=plan.scene.integrator.iv_update, graded_start=record, **stats))
+
+
+def material_error(plan, material: Material) -> str | None:
+    """Why a material cannot run in double precision, or None.  The step coefficients multiply
+    two moduli or viscosities (and a Lame factor of up to ~5e3), so values up to
+    config.MAX_MATERIAL_VALUE keep every coefficient finite; E = c1 = 1e308 does not."""
+    top = config.MAX_MATERIAL_VALUE
+    for i, r in enumerate(material.regions):
+        if all(abs(v) <= top for b in r.branches for v in b.values) and abs(r.density) <= top:
+            continue
+        where = f"region {plan.scene.regions[i]!r}: " if len(material.regions) > 1 else ""
+        vals = "; ".join(f"{b.kind} " + ", ".join(f"{k} = {v:g}" for k, v in zip(KINDS[b.kind], b.values))
+                         for b in r.branches)
+        return (f"{where}material values out of range: {vals}, density = {r.density:g}; moduli, viscosities and "
+                f"densities must be at most {top:g} (products of two would overflow double precision)")
+    return None
 
 
 def lumped_mass(plan, material: Material, scaling: float = 1.0) -> np.ndarray:
