@@ -16,6 +16,7 @@ import numpy as np
 from .errors import InputError
 from .models import Material
 from .models.parameters import Parameter, layout, values, with_values
+from .protocols.sampling import at, interpolation
 
 
 @dataclass(frozen=True, eq=False)
@@ -49,6 +50,8 @@ class ForwardModel:
     n_runs: int = 0
     progress: object = None  # called as progress(n_runs) after every batch of runs
     time_shift_s: float = 0.0  # the largest move of a data time onto an output time [s]
+    interp: dict = field(default_factory=dict)  # {what: (i0, i1, w)}: the model at a record's times
+    tare: object = None  # experiment.Tare: a fitted load-cell offset (and drift), [record] tare = "fit"
 
     def __post_init__(self):
         from .plan import prepare
@@ -107,8 +110,10 @@ class ForwardModel:
         ob = self.observed
         out = {}
         if ob.forces != "none":
-            f = res.normal[i][ob.t_index]
+            f = res.normal[i][ob.t_index] if "forces" not in self.interp else at(res.normal[i], self.interp["forces"])
             out["forces"] = f.sum(axis=1, keepdims=True) if ob.forces == "total" else f
+            if self.tare is not None:
+                out["forces"] = self.tare.apply(out["forces"])
         if ob.disp != "none":
             out["disp"] = res.u_final[i][ob.disp_nodes]
         if ob.track_nodes is not None and len(ob.track_nodes):
@@ -126,6 +131,13 @@ class ForwardModel:
         idx = np.where(np.abs(t[hi - 1] - times) <= np.abs(t[hi] - times), hi - 1, hi)
         shift = np.abs(t[idx] - times)
         bad = shift > np.maximum(SNAP * np.diff(t)[hi - 1], 1e-6 * max(1.0, float(t[-1])))
+        if what == "forces":
+            from .experiment import tare_for
+            self.tare = tare_for(self.scene, times)
+        interp = interpolation(self.plan, times) if bad.any() else None  # a record's own times (protocols)
+        if interp is not None:
+            self.interp[what] = interp
+            return idx
         if bad.any():
             k = int(np.flatnonzero(bad)[0])
             raise InputError(f"{what}:t", f"sample time {times[k]:g} s is not a simulated output time; set the "

@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 
 from ..errors import InputError
+from . import record_options
 
 FIT_HELP = """Fit the simulator itself to the data in FOLDER (model updating) and report E [Pa], c1 [Pa*s],
 c2 [Pa*s] and the Poisson ratio of the body, or of each region, layer or branch, with standard
@@ -49,7 +50,7 @@ def _fix(items, priors=()) -> tuple[dict, dict]:
 
 
 @click.command("fit", help=FIT_HELP)
-@click.argument("folder", type=click.Path())
+@click.argument("folder", type=click.Path(), required=False)
 @click.option("--scene", "scene_path", type=click.Path(dir_okay=False), default=None,
               help="scene TOML with the mesh, boundary, protocol and the start material (measured data)")
 @click.option("--forces", type=click.Choice(["nodes", "total", "none"]), default="nodes", show_default=True,
@@ -80,17 +81,26 @@ def _fix(items, priors=()) -> tuple[dict, dict]:
 @click.option("--json", "as_json", is_flag=True, help="print one JSON object instead of the table")
 @click.option("--out", type=click.Path(), default=None, help="write a one-row Parquet table")
 @click.option("--overwrite", is_flag=True, help="replace an --out file that rheobatch wrote")
+@record_options.record_options
 def fit_cmd(folder, scene_path, forces, displacements, sigma_force, sigma_force_rel, sigma_disp, sigma_track, fix,
-            prior, model, compare, method, threads, as_json, out, overwrite):
+            prior, model, compare, method, threads, as_json, out, overwrite, **record):
     from .. import io
     from ..updating import FitOptions, fit, model_template
     fixed, priors = _fix(fix, prior)
+    forces, displacements = record_options.data_kinds(record, forces, displacements)  # a record: one load cell
     opts = FitOptions(forces=forces, displacements=displacements, sigma_force=sigma_force,
                       sigma_force_rel=sigma_force_rel, sigma_disp=sigma_disp, sigma_track=sigma_track, fix=fixed,
                       prior=priors, method=method, threads=threads, progress=_Progress())
     if out is not None:
         io.check_out_file(Path(out), overwrite)
-    sc, data, truth = io.read_fit_data(Path(folder), Path(scene_path) if scene_path else None, forces, displacements)
+    ex = None
+    if record_options.given(record):  # a test record (cli.record_options, rheobatch.experiment)
+        sc, data, truth, ex = record_options.load(record, folder, scene_path, quiet=as_json)
+    elif folder is None:
+        raise InputError("FOLDER", "give the fit's data folder, or a test record with --record FILE")
+    else:
+        sc, data, truth = io.read_fit_data(Path(folder), Path(scene_path) if scene_path else None, forces,
+                                           displacements)
     for w in sc.warnings:  # before the fit: a protocol in ms or a mesh in mm makes it a long one
         click.echo(f"Warning: {w}", err=True)
     if compare:
@@ -108,12 +118,14 @@ def fit_cmd(folder, scene_path, forces, displacements, sigma_force, sigma_force_
         opts.progress.done()
     if out is not None:
         import pandas as pd
-        row = res.as_row(source=folder, model=model or "scene", truth=truth)
+        row = res.as_row(source=folder or ",".join(record["record"]), model=model or "scene", truth=truth)
         io.write_parquet_atomic(pd.DataFrame([row]), Path(out), kind="fit", units=io.column_units(row, res.units))
     if as_json:
         click.echo(json.dumps(res.as_json(truth), sort_keys=True, default=float))
     else:
         _table(res, truth)
+    if ex is not None:
+        record_options.report(ex, res, sc, fit, opts, record, quiet=as_json)
     if res.unidentified:
         from ..errors import NotIdentifiable
         d = res.unidentified[0]

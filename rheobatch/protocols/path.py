@@ -64,17 +64,22 @@ def from_protocol(pr: dict, given: dict, base_dir=None, record=None) -> Table | 
     t_end = 0.0
     if disp is not None:
         t, d, source, samp = _displacement_rows(disp, record, base_dir, notes)
-        samp_d = d
         tol = _tolerance(pr.get("path_tolerance", "auto"), d, "protocol.path_tolerance")
-        keep, dv = simplify(t, d, tol)
+        keep, _ = simplify(t, d, tol)
         if len(keep) < len(t):
             exact = False
-            d = d.copy()
-            d[keep] = dv
-            dev = float(np.max(np.abs(np.interp(t, t[keep], dv) - samp_d)))
+            dv = refit(t, d, keep)
+            d0 = float(dv[0])
+            notes.append(f"contact displacement: the path's least-squares start, {1e6 * d0:+.3g} um from the "
+                         "reading at contact (one noisy sample); displacements are from there")
+            samp_d = d - d0
+            dev = float(np.max(np.abs(np.interp(t, t[keep], dv - d0) - samp_d)))
             notes.append(f"plate path: the {len(t):,} samples of the displacement followed by {len(keep) - 1} linear "
-                         f"piece(s) within {1e6 * tol:.3g} um ({noise_factor(len(t)):.2g} x its noise; largest "
-                         f"deviation {1e6 * dev:.3g} um), so the plate does not move at the noise's velocity")
+                         f"piece(s) (tolerance {1e6 * tol:.3g} um, {noise_factor(len(t)):.2g} x its noise; the "
+                         f"least-squares vertices lie within {1e6 * dev:.3g} um of every sample), so the plate does "
+                         "not move at the noise's velocity")
+            d = samp_d.copy()
+            d[keep] = dv - d0
         for a, b in zip(keep[:-1], keep[1:]):
             pieces.append((t[a], t[b], "d", d[a], d[b]))
         samples.append(samp)
@@ -103,7 +108,7 @@ def from_protocol(pr: dict, given: dict, base_dir=None, record=None) -> Table | 
     end = np.array([p[4] for p in pieces])
     names = _names(tt, control, start, end, disp, samples[0] if disp is not None else None, record)
     tab = Table(t=tt, control=control, start=start, end=end, names=names, samples=np.concatenate(samples),
-                contact=contact, source=" + ".join(sources), exact=exact, notes=tuple(notes))
+                contact=contact, source=" + ".join(sources), exact=exact, notes=tuple(notes), record=record)
     return tab
 
 
@@ -163,6 +168,23 @@ def simplify(t: np.ndarray, y: np.ndarray, tol: float) -> tuple[np.ndarray, np.n
         vals.append(yi)
         i = best
     return np.array(keep), np.array(vals)
+
+
+def refit(t: np.ndarray, y: np.ndarray, keep: np.ndarray) -> np.ndarray:
+    """The vertex values of the linear spline with knots t[keep] that fits the samples best
+    (least squares).  The greedy path's vertices lie within the tolerance; these lie within
+    the noise / sqrt(samples per piece) of the truth, so a long hold's level carries no bias of
+    the size of the tolerance.  The first vertex is fitted too: the record's displacement at
+    contact is one noisy reading, and the path's own start is the better estimate of it."""
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import spsolve
+    knots = t[keep]
+    j = np.clip(np.searchsorted(knots, t, side="right") - 1, 0, len(knots) - 2)
+    w = (t - knots[j]) / (knots[j + 1] - knots[j])
+    n, K = len(t), len(knots)
+    rows = np.concatenate([np.arange(n), np.arange(n)])
+    A = sp.csr_matrix((np.concatenate([1 - w, w]), (rows, np.concatenate([j, j + 1]))), shape=(n, K))
+    return np.atleast_1d(spsolve((A.T @ A).tocsc(), A.T @ y))
 
 
 def _names(t, control, start, end, disp, samples, record) -> tuple:

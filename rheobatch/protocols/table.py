@@ -50,6 +50,7 @@ class Table:
     source: str = "inline"
     exact: bool = True  # the pieces pass through every row (a record's path is simplified)
     notes: tuple = field(default=())
+    record: object = field(default=None, repr=False)  # the rheobatch.records.Record it came from
 
     @property
     def duration(self) -> float:

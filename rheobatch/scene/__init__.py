@@ -189,7 +189,13 @@ def from_dict(d: dict, base_dir: str | os.PathLike | None = None) -> Scene:
                       constraints=eff["constraints"], omega=eff["omega"] if eff["constraints"] == "lagrange" else 0.0,
                       large_strain=eff["large_strain"])
     region_material(mat, "material.", effects)
-    check_values(r, ("protocol", "integrator", "output"))
+    check_values(r, ("protocol", "integrator", "output", "record"))
+    record = None
+    if r["record"]["files"] is not None:  # a test record: the plate follows it (rheobatch.experiment)
+        from ..experiment import record_of
+        record = record_of(r["record"], base_dir)
+        if pr["displacement"] is None and pr["force"] is None:
+            pr["displacement"] = "record"
 
     mesh, warnings = mesh_of(ms, base_dir)
     if ms["file"] is not None:
@@ -200,7 +206,7 @@ def from_dict(d: dict, base_dir: str | os.PathLike | None = None) -> Scene:
     config.check_mesh_size(mesh)
     boundary = boundary_of(mesh, bd, ms["hold_z"], specimens.symmetry_holds(mesh, ms))
     height = mesh.extent(boundary.axis)
-    table = _table(pr, d, base_dir, mesh, boundary)
+    table = _table(pr, d, base_dir, mesh, boundary, record)
     _check_samples(pr, eff, outp, mesh, len(boundary.support), table)
     if table is None and pr["depth"] >= height:
         raise InputError("protocol.depth", f"must be < body height {height:g} m (got {pr['depth']!r}); "
@@ -219,13 +225,13 @@ def from_dict(d: dict, base_dir: str | os.PathLike | None = None) -> Scene:
         output=Output(outp["dt"], outp["displacements"]), warnings=tuple(warnings))
 
 
-def _table(pr: dict, d: dict, base_dir, mesh: Mesh, boundary):
+def _table(pr: dict, d: dict, base_dir, mesh: Mesh, boundary, record=None):
     """The protocol's Table (rheobatch.protocols), or None for push / keep / release."""
     if pr["displacement"] is None and pr["force"] is None and pr["contact"] == "unilateral" and \
             pr["path_tolerance"] == "auto":
         return None
     from ..protocols import path, table
-    tab = path.from_protocol(pr, d.get("protocol", {}), base_dir)
+    tab = path.from_protocol(pr, d.get("protocol", {}), base_dir, record)
     if tab is not None:
         table.check_depth(tab, mesh.extent(boundary.axis))
         for k in ("depth", "t_push", "t_keep", "t_release"):  # not used; the record says so

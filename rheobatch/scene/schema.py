@@ -143,6 +143,22 @@ SCHEMA: dict[str, dict[str, Key]] = {
                       retired={"dense": "'dense' was replaced by 'sparse' (the same scheme and numbers, with sparse "
                                "factorizations); use 'sparse' or 'auto'"}),
     },
+    "record": {
+        "files": Key((str, list), None, "-", "a test record (file, or the files of a split record in time order, "
+                     "relative to the scene file): the plate follows its displacement, the fit uses its force "
+                     "(docs/protocols.md, docs/records.md)"),
+        "format": Key((str,), "auto", "-", "auto | bose-wintest | mts-testsuite | csv"),
+        "columns": Key((dict,), None, "-", "{ time = ..., displacement = ..., force = ... }: a column's header name "
+                       "or 0-based number"),
+        "units": Key((dict,), None, "-", "{ role = unit }: overrides the file's units row and header"),
+        "compression": Key((str,), "auto", "-", "the force's sign in compression: auto | negative | positive"),
+        "tare": Key((str,), "pre", "-", "the load cell's zero: pre (pre-contact mean) | end (end of hold) | fit "
+                    "(a fitted offset, with its standard error) | none"),
+        "tare_drift": Key((bool,), False, "-", "with tare = 'fit': a linear drift of the load cell, fitted too"),
+        "contact": Key((str, int, float), "auto", "s", "auto | start | a time on the record's clock [s]"),
+        "contact_k": Key(NUMBER, 5.0, "-", "contact: the first sustained force above k x the pre-contact noise",
+                         bound="> 0"),
+    },
     "output": {
         "dt": Key(NUMBER, 1.0, "s", "sampling interval of forces and displacements, from each phase start; "
                   "each phase end is recorded too", bound="> 0"),
@@ -385,7 +401,7 @@ def check_value(fld: str, v, key: Key, values: dict) -> None:
 
 # the order in which sections are checked: the effects decide which bounds the material and
 # the protocol have; the material is checked per region (scene.materials), not here
-CHECK_ORDER = ("mesh", "boundary", "effects", "protocol", "integrator", "output")
+CHECK_ORDER = ("mesh", "boundary", "effects", "protocol", "integrator", "output", "record")
 
 
 def check_values(r: dict, sections=CHECK_ORDER) -> None:
