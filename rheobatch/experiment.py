@@ -232,25 +232,27 @@ def _jacobian(scene, data, res, names: list[str]):
     return preds[0], J, fm, out
 
 
-def tare_report(ex: Experiment, res, scene=None) -> list[str]:
-    """What the tare did, one line each: with tare = "fit" the fitted offset (and drift) with
-    their standard errors (the full Gauss-Newton covariance with the material's parameters),
-    their difference from the pre-contact level, and how far taring at the pre-contact level
-    would move each estimate (linearised); with "pre" or "end", how far the other level would
-    move them.  Also the model's interpolation error onto the record's times, where there is one.
+def tare_numbers(ex: Experiment, res, scene=None) -> dict:
+    """The tare's numbers (whole-specimen forces [N]), from one Jacobian of the fit's map at its
+    values (p + 1 runs): interp_error [N] (the model's interpolation onto the record's times, 0
+    where none); with tare = "fit" offset, offset_se [N] (drift, drift_se [N/s]) from the full
+    Gauss-Newton covariance with the material's parameters, and moves {name: change of the
+    estimate} if the offset were the pre-contact level instead; with "pre" / "end" the level's
+    own standard error level_se [N] (noise / sqrt(readings)), tare_se {name: the standard error
+    it adds to each estimate}, and moves {name: change} if the other level were taken.
     scene: the scene fitted (ex.scene with another model's material, for --model)."""
     rec = ex.record
     names = [n for n in res.names if n in res.values and n not in res.held]
     F0, J, fm, out = _jacobian(scene or ex.scene, ex.data, res, names)
-    lines = []
-    err = sample_error(out, 0, fm)
-    if err > 0:
-        lines.append(f"the model was interpolated onto the record's {len(ex.data.times):,} sample times (the solver "
-                     f"records every output.dt = {ex.scene.output.dt:g} s): error at most {err:.3g} N "
-                     f"({err / max(res.sigma.get('forces', err), 1e-300):.2g} x the force noise)")
     y = np.asarray(ex.data.forces, float)
     sigma = float(res.sigma.get("forces") or 1.0)
-    scale = ex.factor
+    f = ex.factor
+    num = dict(names=names, interp_error=sample_error(out, 0, fm) * f, tare=rec.tare, moves={}, tare_se={})
+
+    def moves(dy):
+        dx = np.linalg.lstsq(J, np.broadcast_to(dy, (len(y),)).ravel(), rcond=None)[0]
+        return {n: (res.values[n] * np.expm1(d) if not n.endswith("gamma") else float(d)) for n, d in zip(names, dx)}
+
     if rec.tare == "fit":
         tare = Tare(rec.t, y[:, 0], rec.tare_drift)
         c = tare.coefficients(F0)
@@ -258,39 +260,91 @@ def tare_report(ex: Experiment, res, scene=None) -> list[str]:
         cov = np.linalg.pinv(Jf.T @ Jf)
         se = np.sqrt(np.maximum(np.diag(cov), 0.0))
         p = len(names)
-        text = f"tare: fitted offset {1e3 * c[0] * scale:.4g} +- {1e3 * se[p] * scale:.2g} mN"
+        num.update(offset=c[0] * f, offset_se=se[p] * f, material_se=dict(zip(names, _se_of(res, names, se))))
         if rec.tare_drift:
-            text += f", drift {1e3 * c[1] * scale:.4g} +- {1e3 * se[p + 1] * scale:.2g} mN/s"
-        if rec.tare_pre is not None:
-            text += f"; the pre-contact level was {1e3 * rec.tare_pre:.4g} mN"
-        lines.append(text + " (whole-specimen values)")
+            num.update(drift=c[1] * f, drift_se=se[p + 1] * f)
         if rec.tare_pre is not None:
             dc = np.zeros(tare.N.shape[1])
-            dc[0] = rec.tare_pre / scale - c[0]
+            dc[0] = rec.tare_pre / f - c[0]
             if rec.tare_drift:
                 dc[1] = -c[1]
-            lines.append("tare: taring at the pre-contact level instead would move " +
-                         _moves(J, tare.N @ dc, names, res, sigma))
-    elif rec.tare in ("pre", "end") and rec.tare_pre is not None and rec.tare_end is not None:
-        other = "end" if rec.tare == "pre" else "pre"
-        shift = (rec.tare_end - rec.tare_pre) if rec.tare == "pre" else (rec.tare_pre - rec.tare_end)
-        # taring at the other level subtracts `shift` more from every reading
-        lines.append(f"tare: {rec.tare} ({1e3 * rec.tare_offset:.4g} mN); the {other} level differs by "
-                     f"{1e3 * shift:+.4g} mN: taring there would move " +
-                     _moves(J, np.full(len(y), -shift / scale), names, res, sigma))
+            num["moves"] = moves(-(tare.N @ dc))
+    elif rec.tare in ("pre", "end"):
+        n_level = _level_readings(rec)
+        if n_level:
+            num["level_se"] = rec.noise_F / np.sqrt(n_level)
+            one = moves(np.full(len(y), num["level_se"] / f))  # the level off by its standard error
+            num["tare_se"] = {n: abs(v) for n, v in one.items()}
+        if rec.tare_pre is not None and rec.tare_end is not None:
+            shift = (rec.tare_end - rec.tare_pre) if rec.tare == "pre" else (rec.tare_pre - rec.tare_end)
+            num["other_shift"] = shift
+            num["moves"] = moves(np.full(len(y), -shift / f))  # the other level subtracts `shift` more
+    return num
+
+
+def _se_of(res, names, se_x):
+    return [res.values[n] * s if not n.endswith("gamma") else s for n, s in zip(names, se_x)]
+
+
+def _level_readings(rec) -> int:
+    """How many readings the tare level averaged."""
+    if rec.tare == "pre":
+        return int(rec.contact.n_pre) if rec.contact is not None else 0
+    from .records.conditioning import end_of_hold, hold_tail
+    try:
+        hold = end_of_hold(rec.phases, 0)
+    except Exception:  # pragma: no cover - read_record found one
+        return 0
+    if hold is None:
+        return 0
+    a, b = hold_tail(hold)
+    return b - a
+
+
+def tare_report(ex: Experiment, res, scene=None) -> list[str]:
+    """tare_numbers as lines."""
+    rec = ex.record
+    num = tare_numbers(ex, res, scene)
+    lines = []
+    sig = float(res.sigma.get("forces") or 0.0) * ex.factor
+    if num["interp_error"] > 0:
+        lines.append(f"the model was interpolated onto the record's {len(ex.data.times):,} sample times (the solver "
+                     f"records every output.dt = {ex.scene.output.dt:g} s): error at most {num['interp_error']:.3g} N"
+                     + (f" ({num['interp_error'] / sig:.2g} x the force noise)" if sig > 0 else ""))
+    if rec.tare == "fit":
+        text = f"tare: fitted offset {1e3 * num['offset']:.4g} +- {1e3 * num['offset_se']:.2g} mN"
+        if rec.tare_drift:
+            text += f", drift {1e3 * num['drift']:.4g} +- {1e3 * num['drift_se']:.2g} mN/s"
+        if rec.tare_pre is not None:
+            text += f"; the pre-contact level was {1e3 * rec.tare_pre:.4g} mN"
+        lines.append(text + " (whole specimen)")
+        if num["moves"]:
+            lines.append("tare: taring at the pre-contact level instead would move " + _moves(num["moves"], res))
+    elif rec.tare in ("pre", "end"):
+        text = f"tare: {rec.tare} ({1e3 * rec.tare_offset:.4g} mN)"
+        if "level_se" in num:
+            text += (f"; the level's own standard error +- {1e3 * num['level_se']:.2g} mN adds " +
+                     ", ".join(f"+- {_amount(n, v, res)}" for n, v in num["tare_se"].items()) +
+                     " (not in the table's standard errors)")
+        lines.append(text)
+        if "other_shift" in num:
+            other = "end" if rec.tare == "pre" else "pre"
+            lines.append(f"tare: the {other} level differs by {1e3 * num['other_shift']:+.4g} mN: taring there would "
+                         "move " + _moves(num["moves"], res))
     return lines
 
 
-def _moves(J, dy, names, res, sigma) -> str:
-    """The linearised change of each estimate when the data move by dy (n,)."""
-    dx = np.linalg.lstsq(J, dy.ravel(), rcond=None)[0]
+def _amount(n, v, res) -> str:
+    return f"{100 * v / res.values[n]:.2g} % on {n}" if not n.endswith("gamma") else f"{v:.2g} on {n}"
+
+
+def _moves(moves: dict, res) -> str:
+    """{name: change} as text, in % and in standard errors."""
     parts = []
-    for n, d in zip(names, dx):
+    for n, dv in moves.items():
         v = res.values[n]
-        positive = not n.endswith("gamma")
-        dv = v * np.expm1(d) if positive else d
         se = res.stderr.get(n, np.nan)
-        rel = f"{100 * dv / v:+.3g} %" if positive else f"{dv:+.3g}"
+        rel = f"{100 * dv / v:+.3g} %" if not n.endswith("gamma") else f"{dv:+.3g}"
         parts.append(f"{n} by {rel} ({abs(dv) / se:.2g} standard errors)" if np.isfinite(se) and se > 0
                      else f"{n} by {rel}")
     return ", ".join(parts) + " (linearised)"
