@@ -68,9 +68,103 @@ def record_of(section: dict, base_dir=None):
     def read():
         from .records import read_record
         return read_record([str(p) for p in paths], **opts, **kw)
-    rec = _RECORDS.get(key, read)
+    rec = _RECORDS.get(key, lambda: refined(read()) if opts.get("contact", "auto") == "auto" else read())
     section["files"] = [s[0] for s in stamp]
     return rec
+
+
+# ------------------------------------------------------------------ contact, to a part of a sample
+HINGE_STEPS = 50  # candidate contact times per sample interval
+HINGE_SPAN = 6  # samples either side of the detected contact searched
+HINGE_RISE = 0.8  # the window ends where the force reaches this part of its peak (or the ramp ends)
+HINGE_MAX = 200  # samples after contact at most
+JUMP_SIGMA = 3.0  # a viscous jump at contact is fitted only where it lowers the residuals by 3 sd
+
+
+def _hinge_rss(tt, yy, grid, jump: bool) -> np.ndarray:
+    """Residual sums of squares of the hinge at every candidate contact time (one batched
+    least-squares solve); with jump, a candidate whose jump comes out negative (a pull) takes
+    the fit without it."""
+    u = np.maximum(tt[None, :] - grid[:, None], 0.0)
+    cols = [u, u * u, u ** 3] + ([(u > 0).astype(float)] if jump else [])
+    X = np.stack(cols, axis=2)  # (G, n, k)
+    scale = np.sqrt(np.einsum("gnk,gnk->gk", X, X)) + 1e-300  # columns scaled: u^3 is tiny in seconds
+    Xs = X / scale[:, None, :]
+    G = np.einsum("gnk,gnl->gkl", Xs, Xs) + 1e-12 * np.eye(X.shape[2])
+    coef = np.linalg.solve(G, np.einsum("gnk,n->gk", Xs, yy)[:, :, None])[:, :, 0] / scale
+    r = yy[None, :] - np.einsum("gnk,gk->gn", X, coef)
+    rss = np.einsum("gn,gn->g", r, r)
+    if jump:
+        rss = np.where(coef[:, -1] < 0, _hinge_rss(tt, yy, grid, False), rss)
+    return rss
+
+
+def contact_hinge(rec):
+    """(t_c [s] on the record's clock, its standard error [s]) from the force around the
+    detected contact: after the pre-contact level line (records.conditioning) is subtracted,
+    F = a u + b u^2 + c u^3 (+ j, a viscous jump, where it is significant) with u = (t - t_c)_+,
+    least squares for every candidate t_c on a grid of 1/HINGE_STEPS of a sample within
+    HINGE_SPAN samples of the detected one, over the rise (to HINGE_RISE of the peak or the
+    ramp's end); the best kept.  The standard error is the half-width of the candidates whose
+    residual sum of squares is within one noise variance of the best (a profile likelihood).
+    None where the record has no pre-contact readings to see the contact against."""
+    c = rec.contact
+    if c is None or rec.F_record is None or rec.contact_index < 3:
+        return None
+    t, F = rec.t_record, rec.F_record
+    ic = rec.contact_index
+    y = F - (c.baseline + c.slope * (t - t[ic]))
+    peak = float(np.max(y[ic:]))
+    lo = max(0, ic - 20) if not c.dip else max(c.dip[2][1], ic - 20)
+    above = np.flatnonzero(y[ic:] > HINGE_RISE * peak)
+    n_up = _advance_samples(rec)
+    hi = min(len(t), ic + max(8, min(int(above[0]) if len(above) else HINGE_MAX, n_up, HINGE_MAX)))
+    tt, yy = t[lo:hi], y[lo:hi]
+    a_, b_ = max(ic - HINGE_SPAN, lo), min(ic + HINGE_SPAN, hi - 4)
+    grid = np.concatenate([np.linspace(t[k], t[k + 1], HINGE_STEPS, endpoint=False) for k in range(a_, b_)])
+    var = c.noise ** 2
+    rss0, rss1 = _hinge_rss(tt, yy, grid, False), _hinge_rss(tt, yy, grid, True)
+    rss = rss1 if rss0.min() - rss1.min() > JUMP_SIGMA ** 2 * var else rss0
+    best = int(np.argmin(rss))
+    var = max(float(rss[best]) / max(len(tt) - 5, 1), var)
+    within = grid[rss <= rss[best] + var]
+    return float(grid[best]), float(max(within.max() - grid[best], grid[best] - within.min(), 1e-12))
+
+
+def refined(rec, t_c: float | None = None, se: float | None = None):
+    """The record with its contact at t_c on the record's clock (default: contact_hinge): times
+    from there (the samples after it), displacements from the plate's position there (the
+    least-squares line through the next samples, extended to t_c).  A sample is too coarse a
+    unit: at 10 Hz one sample of a 25 um/s ramp is 2.5 um, 5 % of a 50 um push."""
+    from dataclasses import replace
+    if t_c is None:
+        h = contact_hinge(rec)
+        if h is None:
+            return rec
+        t_c, se = h
+    t, d, F = rec.t_record, rec.d_record, rec.F_record
+    keep = t > t_c
+    i0 = int(np.flatnonzero(keep)[0])
+    m = min(max(5, int(0.2 * _advance_samples(rec))), len(t) - i0)
+    line = np.polyfit(t[i0:i0 + m] - t_c, d[i0:i0 + m], 1)
+    d_c = float(line[1])
+    Fr = F[keep]
+    out = replace(rec, t=t[keep] - t_c, d=d[keep] - d_c, F=Fr - rec.tare_offset, F_raw=Fr.copy(),
+                  contact_index=i0, t_contact=float(t_c), d_contact=d_c,
+                  notes=[*rec.notes, f"contact: refined to {t_c:.6g} s (+- {se:.2g} s, {se / rec.sampling.dt_median:.2g}"
+                         f" samples) by a hinge fit of the force around it, {t_c - rec.t_contact:+.3g} s from the "
+                         f"sample found; displacement from {d_c:.6g} m, the plate's position there"])
+    out._unrefined = getattr(rec, "_unrefined", rec)
+    out._contact_se = se
+    return out
+
+
+def _advance_samples(rec) -> int:
+    """Samples in the first advancing phase after contact."""
+    for p in rec.phases:
+        if p.kind == "advancing" and p.t1 > 0:
+            return p.i1 - max(p.i0, 0) + 1
+    return 10
 
 
 @dataclass
@@ -145,20 +239,12 @@ def load(scene=None, record: dict | None = None, base_dir=None) -> Experiment:
 
 def sample_error(res, i: int, fm) -> float:
     """A bound on the model's interpolation onto the record's times [N] (0 where the plan
-    records at them): h^2 / 8 |F''| from the model's own records, within each phase."""
-    from .records.conditioning import interpolation_bound
-    w = fm.interp.get("forces") if hasattr(fm, "interp") else None
+    records at them; protocols.sampling.bound)."""
+    from .protocols.sampling import bound
+    w = fm.interp.get("forces")
     if w is None:
         return 0.0
-    t = fm.plan.times
-    F = res.normal[i].sum(axis=1)
-    phase = fm.plan.phase_of_times()
-    out = 0.0
-    for k in range(len(fm.plan.phases)):
-        sel = np.flatnonzero(phase == k)
-        if len(sel) >= 3:
-            out = max(out, interpolation_bound(t[sel], F[sel]))
-    return out
+    return bound(fm.plan.times, res.normal[i].sum(axis=1), fm.plan.phase_of_times(), w)
 
 
 # ------------------------------------------------------------------ the load cell's fitted zero
@@ -211,10 +297,9 @@ def _jacobian(scene, data, res, names: list[str]):
     viscosity, the Poisson ratio itself) from p + 1 forward runs (the fit's own map, without
     the tare)."""
     from .forward import ForwardModel, Observed
-    fm = ForwardModel(scene, Observed(forces="total", disp="none"), template=scene.material)
+    fm = ForwardModel(scene, Observed(forces="total", disp="none"), template=scene.material, tare=False)
     fm.observed = Observed(forces="total", disp="none", t_index=fm.record_index(np.asarray(data.times, float),
                                                                                  "forces"))
-    fm.tare = None
     base = dict(res.values)
     fm.plan = fm._freeze(fm.material(base))
     sets = [base]
@@ -269,7 +354,22 @@ def tare_numbers(ex: Experiment, res, scene=None) -> dict:
             if rec.tare_drift:
                 dc[1] = -c[1]
             num["moves"] = moves(-(tare.N @ dc))
-    elif rec.tare in ("pre", "end"):
+    se_c = getattr(rec, "_contact_se", None)
+    if se_c:  # the refined contact's own error, through the model (one more run)
+        shifted = refined(rec._unrefined, rec.t_contact + se_c, se_c)
+        from dataclasses import replace as _replace
+
+        from .protocols.path import from_protocol
+        from .scene import Protocol
+        sc0 = scene or ex.scene
+        pr = dict(sc0.raw["protocol"])
+        tab = from_protocol(pr, {}, None, shifted)
+        sc1 = _replace(sc0, protocol=Protocol(tab.depth, np.nan, np.nan, np.nan, tab))
+        tau = np.maximum(rec.t + rec.t_contact - shifted.t_contact, 0.0)
+        F1 = _model_at(sc1, tau, res.values)
+        num["contact_se"] = se_c
+        num["contact_moves"] = {n: abs(v) for n, v in moves((F1 - F0).ravel()).items()}
+    if rec.tare in ("pre", "end"):
         n_level = _level_readings(rec)
         if n_level:
             num["level_se"] = rec.noise_F / np.sqrt(n_level)
@@ -280,6 +380,15 @@ def tare_numbers(ex: Experiment, res, scene=None) -> dict:
             num["other_shift"] = shift
             num["moves"] = moves(np.full(len(y), -shift / f))  # the other level subtracts `shift` more
     return num
+
+
+def _model_at(scene, times, values) -> np.ndarray:
+    """The model's total support force (n, 1) [N] at times [s] for parameter values."""
+    from .forward import ForwardModel, Observed
+    fm = ForwardModel(scene, Observed(forces="total", disp="none"), tare=False)
+    fm.observed = Observed(forces="total", disp="none", t_index=fm.record_index(np.asarray(times, float), "forces"))
+    fm.plan = fm._freeze(fm.material(values))
+    return fm.observables(fm.simulate([values]), 0)["forces"]
 
 
 def _se_of(res, names, se_x):
@@ -320,7 +429,11 @@ def tare_report(ex: Experiment, res, scene=None) -> list[str]:
         lines.append(text + " (whole specimen)")
         if num["moves"]:
             lines.append("tare: taring at the pre-contact level instead would move " + _moves(num["moves"], res))
-    elif rec.tare in ("pre", "end"):
+    if "contact_se" in num:
+        lines.append(f"contact: its own standard error +- {num['contact_se']:.2g} s adds " +
+                     ", ".join(f"+- {_amount(n, v, res)}" for n, v in num["contact_moves"].items()) +
+                     " (not in the table's standard errors)")
+    if rec.tare in ("pre", "end"):
         text = f"tare: {rec.tare} ({1e3 * rec.tare_offset:.4g} mN)"
         if "level_se" in num:
             text += (f"; the level's own standard error +- {1e3 * num['level_se']:.2g} mN adds " +

@@ -51,7 +51,7 @@ class ForwardModel:
     progress: object = None  # called as progress(n_runs) after every batch of runs
     time_shift_s: float = 0.0  # the largest move of a data time onto an output time [s]
     interp: dict = field(default_factory=dict)  # {what: (i0, i1, w)}: the model at a record's times
-    tare: object = None  # experiment.Tare: a fitted load-cell offset (and drift), [record] tare = "fit"
+    tare: object = None  # experiment.Tare: a fitted load-cell offset (and drift), [record] tare = "fit"; False: none
 
     def __post_init__(self):
         from .plan import prepare
@@ -112,7 +112,7 @@ class ForwardModel:
         if ob.forces != "none":
             f = res.normal[i][ob.t_index] if "forces" not in self.interp else at(res.normal[i], self.interp["forces"])
             out["forces"] = f.sum(axis=1, keepdims=True) if ob.forces == "total" else f
-            if self.tare is not None:
+            if self.tare:
                 out["forces"] = self.tare.apply(out["forces"])
         if ob.disp != "none":
             out["disp"] = res.u_final[i][ob.disp_nodes]
@@ -131,7 +131,7 @@ class ForwardModel:
         idx = np.where(np.abs(t[hi - 1] - times) <= np.abs(t[hi] - times), hi - 1, hi)
         shift = np.abs(t[idx] - times)
         bad = shift > np.maximum(SNAP * np.diff(t)[hi - 1], 1e-6 * max(1.0, float(t[-1])))
-        if what == "forces":
+        if what == "forces" and self.tare is None:  # False: the model without the tare (experiment)
             from .experiment import tare_for
             self.tare = tare_for(self.scene, times)
         interp = interpolation(self.plan, times) if bad.any() else None  # a record's own times (protocols)

@@ -68,10 +68,11 @@ def from_protocol(pr: dict, given: dict, base_dir=None, record=None) -> Table | 
         keep, _ = simplify(t, d, tol)
         if len(keep) < len(t):
             exact = False
-            dv = refit(t, d, keep)
+            dv = refit(t, d, keep, fixed_start=record is not None and record.t[0] > 0)
             d0 = float(dv[0])
-            notes.append(f"contact displacement: the path's least-squares start, {1e6 * d0:+.3g} um from the "
-                         "reading at contact (one noisy sample); displacements are from there")
+            if d0 != 0.0:
+                notes.append(f"contact displacement: the path's least-squares start, {1e6 * d0:+.3g} um from the "
+                             "reading at contact (one noisy sample); displacements are from there")
             samp_d = d - d0
             dev = float(np.max(np.abs(np.interp(t, t[keep], dv - d0) - samp_d)))
             notes.append(f"plate path: the {len(t):,} samples of the displacement followed by {len(keep) - 1} linear "
@@ -117,6 +118,8 @@ def _displacement_rows(disp, record, base_dir, notes):
         if record is None:
             raise InputError("protocol.displacement", "'record' needs a [record] table with the record's files")
         t, d = np.asarray(record.t, float), np.asarray(record.d, float)
+        if t[0] > 0:  # the contact refined between samples (experiment.refined): it is t = 0, d = 0
+            t, d = np.concatenate([[0.0], t]), np.concatenate([[0.0], d])
         keep = np.concatenate([[True], np.diff(t) > 0])
         if not keep.all():
             notes.append(f"plate path: {int((~keep).sum())} sample(s) at a repeated time left out")
@@ -170,7 +173,7 @@ def simplify(t: np.ndarray, y: np.ndarray, tol: float) -> tuple[np.ndarray, np.n
     return np.array(keep), np.array(vals)
 
 
-def refit(t: np.ndarray, y: np.ndarray, keep: np.ndarray) -> np.ndarray:
+def refit(t: np.ndarray, y: np.ndarray, keep: np.ndarray, fixed_start: bool = False) -> np.ndarray:
     """The vertex values of the linear spline with knots t[keep] that fits the samples best
     (least squares).  The greedy path's vertices lie within the tolerance; these lie within
     the noise / sqrt(samples per piece) of the truth, so a long hold's level carries no bias of
@@ -184,6 +187,9 @@ def refit(t: np.ndarray, y: np.ndarray, keep: np.ndarray) -> np.ndarray:
     n, K = len(t), len(knots)
     rows = np.concatenate([np.arange(n), np.arange(n)])
     A = sp.csr_matrix((np.concatenate([1 - w, w]), (rows, np.concatenate([j, j + 1]))), shape=(n, K))
+    if fixed_start:  # a contact placed between samples: its displacement is 0 by construction
+        B = A[:, 1:]
+        return np.concatenate([[0.0], np.atleast_1d(spsolve((B.T @ B).tocsc(), B.T @ y))])
     return np.atleast_1d(spsolve((A.T @ A).tocsc(), A.T @ y))
 
 

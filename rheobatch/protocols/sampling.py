@@ -54,3 +54,21 @@ def at(y: np.ndarray, interp) -> np.ndarray:
     i0, i1, w = interp
     shape = (-1,) + (1,) * (y.ndim - 1)
     return (1 - w).reshape(shape) * y[i0] + w.reshape(shape) * y[i1]
+
+
+def bound(t: np.ndarray, y: np.ndarray, phase: np.ndarray, interp) -> float:
+    """The largest error of `at` over the samples: |(t - t_a)(t - t_b)| / 2 |y''| (the Taylor
+    remainder of the line through the records a, b; for a sample between them it is at most
+    h^2 / 8 |y''|, more where it extrapolates), with |y''| the largest second divided
+    difference of y over the records of the sample's phase.  t, y: the plan's record times and
+    values; phase: plan.phase_of_times()."""
+    i0, i1, w = interp
+    curv = np.zeros(int(phase.max()) + 1)
+    for k in range(len(curv)):
+        sel = np.flatnonzero(phase == k)
+        if len(sel) >= 3:
+            tt, yy = t[sel], y[sel]
+            s1 = np.diff(yy) / np.diff(tt)
+            curv[k] = float(np.max(np.abs(2 * np.diff(s1) / (tt[2:] - tt[:-2]))))
+    ts = t[i0] + w * (t[i1] - t[i0])
+    return float(np.max(np.abs((ts - t[i0]) * (ts - t[i1])) / 2 * curv[phase[i1]], initial=0.0))

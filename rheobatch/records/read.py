@@ -288,7 +288,7 @@ def _condition(t, d, F, raw, raw_units, plist, fmt, col_names, unit_names, compr
                   units=unit_names, compression=sgn, advance=adv, tare=tare, tare_offset=offset, tare_pre=pre_level,
                   tare_end=end_level, tare_drift=bool(tare_drift), contact=cinfo, contact_index=ic,
                   t_contact=float(t[ic]), d_contact=float(dc[ic]), noise_F=noise, sampling=samp, phases=phases_c,
-                  notes=notes)
+                  notes=notes, d_record=dc, F_record=Fc)
 
 
 def _pre_level(t, Fc, ic, cinfo):

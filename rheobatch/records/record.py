@@ -62,6 +62,8 @@ class Record:
     sampling: Sampling
     phases: list  # [Phase], times from contact
     notes: list = field(default_factory=list)
+    d_record: np.ndarray | None = field(default=None, repr=False)  # m, every sample (as t_record), advancing > 0
+    F_record: np.ndarray | None = field(default=None, repr=False)  # N, every sample, compression > 0, not tared
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return self.t, self.d, self.F

@@ -36,6 +36,7 @@ class Synthetic:
     noise_F: float
     dip: float  # N, depth of the meniscus dip (0: none)
     F_dip: np.ndarray  # N, the dip's force (in F_read, not in F)
+    knots: tuple = ()  # ((t [s], d [m]) ...): the true plate path from contact, the truth's protocol table
 
     @property
     def i_contact(self) -> int:
@@ -87,7 +88,39 @@ def make(rate=100.0, t_pre=1.0, depth=0.195e-3, t_ramp=2.0, t_hold=10.0, t_retra
     dip_f = -dip * np.exp(-(((t - (tc - 3 * w)) / w) ** 2)) if dip else np.zeros(n)
     F_read = F + dip_f + noise_F * rng.standard_normal(n) + offset + drift * t
     d_read = d + noise_d * rng.standard_normal(n)
-    return Synthetic(t, d, F, F_read, d_read, tc, tr, offset, drift, noise_F, dip, dip_f)
+    knots = {}
+    for a, b in zip(kt, kd):
+        if a >= tc:
+            knots[float(a - tc)] = float(b)  # t_pre = 0: the contact knot once
+    knots = tuple(knots.items())
+    return Synthetic(t, d, F, F_read, d_read, tc, tr, offset, drift, noise_F, dip, dip_f, knots)
+
+
+def with_model_force(s: Synthetic, scene: dict, factor: float | None = None) -> Synthetic:
+    """The same test with its force from the rheobatch closed form of a uniform specimen (the
+    scene dict: mesh, boundary, material; quasi-static) along the true plate path, at the
+    record's own (jittered) sample times; its readings keep the same noise, offset, drift
+    and dip.  factor: whole specimen / model (default: 4 for a quarter model)."""
+    from dataclasses import replace
+
+    from .. import scene as S
+    from ..mesh.specimens import whole_specimen_factor
+    from ..plan import prepare
+    from ..protocols import closed
+    from ..solvers.closed_form import branch_scalars, unit_pattern
+    d = {k: v for k, v in scene.items() if k not in ("protocol", "record")}
+    d["protocol"] = {"displacement": [list(k) for k in s.knots], "contact": "bilateral"}
+    d["effects"] = {**d.get("effects", {}), "inertia": False, "release": False}
+    sc = S.from_dict(d)
+    plan = prepare(sc, "closed-form")
+    _, K1phi = unit_pattern(plan, sc.material.poisson())
+    after = s.t > s.t_contact
+    sigma, _, _ = closed.history(closed.Body(branch_scalars(sc.material, plan.effects)), sc.protocol.table,
+                                 s.t[after] - s.t_contact, closed.plate_stiffness(K1phi, plan))
+    f = whole_specimen_factor(sc.raw["mesh"]) if factor is None else factor
+    F = np.zeros(len(s.t))
+    F[after] = sigma * closed.plate_stiffness(K1phi, plan) * f
+    return replace(s, F=F, F_read=s.F_read - s.F + F)
 
 
 def _scale(unit, role):
