@@ -151,8 +151,8 @@ def refined(rec, t_c: float | None = None, se: float | None = None):
     Fr = F[keep]
     out = replace(rec, t=t[keep] - t_c, d=d[keep] - d_c, F=Fr - rec.tare_offset, F_raw=Fr.copy(),
                   contact_index=i0, t_contact=float(t_c), d_contact=d_c,
-                  notes=[*rec.notes, f"contact: refined to {t_c:.6g} s (+- {se:.2g} s, {se / rec.sampling.dt_median:.2g}"
-                         f" samples) by a hinge fit of the force around it, {t_c - rec.t_contact:+.3g} s from the "
+                  notes=[*rec.notes, f"contact: refined to {t_c:.6g} s (+- {se:.2g} s, "
+                         f"{se / rec.sampling.dt_median:.2g} samples) by a hinge fit of the force around it, {t_c - rec.t_contact:+.3g} s from the "
                          f"sample found; displacement from {d_c:.6g} m, the plate's position there"])
     out._unrefined = getattr(rec, "_unrefined", rec)
     out._contact_se = se
@@ -466,11 +466,11 @@ def _moves(moves: dict, res) -> str:
 def mesh_check(ex: Experiment, res, fit, opts, scene=None, ratio: float = 2.0) -> list[str]:
     """The fit again on the next finer mesh of the built-in specimen (mesh.specimens.finer):
     how far each estimate moved, in % and in standard errors."""
-    from .mesh.specimens import finer
     scene = scene or ex.scene
     if scene.raw["mesh"].get("file") is not None:
         raise InputError("--mesh-check", "needs a built-in specimen (mesh.shape = 'cylinder' or the box); a mesh "
                          "file cannot be refined here: fit it again on a finer file")
+    from .mesh.specimens import finer
     fine = finer(scene, ratio)
     from dataclasses import replace
     res2 = fit(fine, ex.data, replace(opts, start={k: v for k, v in res.values.items() if k not in opts.fix}))

@@ -1010,3 +1010,90 @@ def test_fit_and_identify_messages_point_the_right_way(sim_dir, tmp_path, capsys
     got, out, err = run_cli(capsys, args[0], d, *args[1:])
     assert (got, err) == (code, f"Error: {message.format(d=d)}\n")
     assert out == "" and sorted(str(p) for p in tmp_path.rglob("*")) == before
+
+
+# ------------------------------------------------------------------ measured protocols and fit --record (issue 21)
+TABLE_SCENE = """[mesh]
+nodes = [3, 3, 3]
+spacing = [0.02, 0.02, 0.02]
+[material]
+E = 300.0
+c1 = 200.0
+c2 = 500.0
+[effects]
+inertia = false
+[protocol]
+"""
+PROTOCOLS = [
+    ("a protocol with no contact", "displacement = [[0, 0], [2, -0.001], [4, 0]]",
+     "protocol.displacement: never presses on the body (d <= 0 throughout): no contact, nothing to simulate"),
+    ("a displacement table backwards in time", "displacement = [[0, 0], [2, 0.001], [1.5, 0.002]]",
+     "protocol.displacement: time goes backwards at row 2 (t = 1.5 s after 2 s); times must increase"),
+    ("a force table that pulls", "force = [[0, 0], [2, -0.001]]",
+     "protocol.force: must be >= 0 N (compression; a plate cannot pull): -0.001 N at t = 2 s"),
+    ("push keys with a table", "displacement = [[0, 0], [2, 0.001]]\nt_push = 2.0",
+     "protocol.t_push: describes push / keep / release; it cannot be combined with protocol.displacement"),
+    ("a force table on the modal solver",
+     "force = [[0, 0], [2, 0.001]]\n[integrator]\nmethod = \"quasi-static\"\nsolver = \"modal\"",
+     "integrator.solver: 'modal' cannot prescribe the plate's force (protocol.force); use 'sparse' or 'auto'"),
+    ("a bad contact", "displacement = [[0, 0], [2, 0.001]]\ncontact = \"sticky\"",
+     "protocol.contact: must be 'unilateral' or 'bilateral' (got 'sticky')"),
+]
+
+
+@pytest.mark.parametrize("name,protocol,message", PROTOCOLS, ids=[c[0] for c in PROTOCOLS])
+def test_protocol_corpus(tmp_path, capsys, name, protocol, message):
+    scene = tmp_path / "s.toml"
+    scene.write_text(TABLE_SCENE + protocol + "\n")
+    before = sorted(str(p) for p in tmp_path.rglob("*"))
+    code, _, err = run_cli(capsys, "simulate", scene, "--out", tmp_path / "out")
+    assert err == f"Error: {message}\n"
+    _assert_clean_failure(code, err, None, None, before, tmp_path)
+
+
+DISC = """[mesh]
+shape = "cylinder"
+diameter = 0.01
+height = 0.001
+resolution = 1
+[material]
+E = 3000.0
+c1 = 100.0
+c2 = 30000.0
+"""
+FIT_RECORDS = [
+    ("a record without a force column", _rec_csv("r.csv", head="Time (s),Disp (mm)", force=False), [],
+     "record.columns.force: r.csv has no force column that rheobatch recognises (columns: Time (s), Disp (mm)); name "
+     "it, e.g. columns = {force = \"...\"}"),
+    ("a record with no contact", _rec_csv("r.csv", rise=False), ["--compression", "positive"],
+     "record.contact: the force in r.csv never rises above the contact threshold 0.0002074 N (the pre-contact level "
+     "-1.5e-05 N + k = 5 x its noise 4.45e-05 N, for 5 samples in a row); give the contact time, or check the force "
+     "column and compression sign"),
+    ("a record's time going backwards", _rec_csv("r.csv", swap_at=20), [],
+     "record.time: time goes backwards at line 23 of r.csv (2 s after 2.1 s); a record's time must not decrease (the "
+     "files of a split record go in time order)"),
+    ("a record option without a record", None, ["--tare", "fit"],
+     "--tare: describes a test record; give it with --record FILE"),
+    ("neither a folder nor a record", None, [],
+     "FOLDER: give the fit's data folder, or a test record with --record FILE"),
+    ("a record without a scene", _rec_csv("r.csv"), ["--no-scene"],
+     "--scene: a record needs the specimen's scene (--scene FILE: its mesh, boundary and the material to start from)"),
+    ("a record and push keys", _rec_csv("r.csv"), ["--push-keys"],
+     "protocol.t_push: describes push / keep / release; with a record the plate follows the record's displacement "
+     "(leave the scene's protocol out)"),
+]
+
+
+@pytest.mark.parametrize("name,make,args,message", FIT_RECORDS, ids=[c[0] for c in FIT_RECORDS])
+def test_fit_record_corpus(tmp_path, capsys, name, make, args, message):
+    """fit --record: the record's bad inputs reach the command line as one line, exit 2."""
+    scene = tmp_path / "disc.toml"
+    scene.write_text(DISC + ("[protocol]\nt_push = 2.0\n" if "--push-keys" in args else ""))
+    cli = ["fit"]
+    if make is not None:
+        cli += ["--record", make(tmp_path)[0]] + ([] if "--no-scene" in args else ["--scene", scene])
+    cli += [a for a in args if a not in ("--no-scene", "--push-keys")]
+    before = sorted(str(p) for p in tmp_path.rglob("*"))
+    code, _, err = run_cli(capsys, *cli)
+    assert err == f"Error: {message}\n"
+    _assert_clean_failure(code, err, None, None, before, tmp_path)

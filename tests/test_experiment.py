@@ -71,7 +71,8 @@ def recover(tmp_path, fmt, faults, seed=0, method=None):
     z = {}
     for k, v in TRUTH.items():
         # the table's standard error, and what the tare level's and the contact's own errors add
-        se = np.sqrt(res.stderr[k] ** 2 + num["tare_se"].get(k, 0.0) ** 2 + num.get("contact_moves", {}).get(k, 0) ** 2)
+        extra = num["tare_se"].get(k, 0.0) ** 2 + num.get("contact_moves", {}).get(k, 0.0) ** 2
+        se = np.sqrt(res.stderr[k] ** 2 + extra)
         z[k] = (res.values[k] - v) / se
     return z, ex, res, num
 
@@ -234,3 +235,34 @@ def test_stepping_solver_on_a_jittered_record(tmp_path):
     assert b[3]["interp_error"] > 0 and b[3]["interp_error"] < 0.1 * b[2].sigma["forces"] * 4
     for k in TRUTH:
         assert abs(a[2].values[k] - b[2].values[k]) < 0.3 * a[2].stderr[k]
+
+
+# ------------------------------------------------------------------ mesh convergence (issue 21, section 3)
+def test_mesh_check_needs_a_builtin_specimen(tmp_path):
+    from types import SimpleNamespace
+    sc = SimpleNamespace(raw={"mesh": {"file": "disc.msh", "shape": None}})
+    with pytest.raises(InputError, match="--mesh-check: needs a built-in specimen"):
+        X.mesh_check(SimpleNamespace(scene=sc), None, fit, FitOptions())
+
+
+@pytest.mark.slow
+def test_mesh_check_says_how_far_the_estimates_move(tmp_path, capsys):
+    """Data from a resolution-4 disc; fitted on resolution 1, the check re-fits on resolution 2
+    and reports how far each estimate moved; the finer fit is nearer the truth."""
+    fine = {"mesh": {**SPEC["mesh"], "resolution": 4}}
+    s = syn.make(**dict(CLEAN_MAKE, t_pre=1.5, seed=5))
+    s = syn.with_model_force(s, {**fine, "material": MATERIAL})
+    files = syn.write_bose(tmp_path / "gel.csv", s)
+    ex = X.load({**SPEC, "material": START}, {"files": [str(f) for f in files]})
+    opts = FitOptions(forces="total", displacements="none", fix={"gamma": 0.45})
+    res = fit(ex.scene, ex.data, opts)
+    line = X.mesh_check(ex, res, fit, opts)[0]
+    from rheobatch.mesh.specimens import finer
+    assert line.startswith(f"mesh check: {ex.scene.mesh.n_elem} -> {finer(ex.scene).mesh.n_elem} elements: b0.E ")
+    assert line.endswith("not converged: an estimate moved by more than its standard error; refine the mesh")
+    res2 = fit(finer(ex.scene), ex.data, opts)
+    err1 = abs(res.values["b0.E"] / TRUTH["b0.E"] - 1)
+    err2 = abs(res2.values["b0.E"] / TRUTH["b0.E"] - 1)
+    assert err2 < err1
+    moved = 100 * (res2.values["b0.E"] / res.values["b0.E"] - 1)
+    assert f"b0.E {moved:+.3g} %" in line
