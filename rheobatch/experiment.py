@@ -152,8 +152,9 @@ def refined(rec, t_c: float | None = None, se: float | None = None):
     out = replace(rec, t=t[keep] - t_c, d=d[keep] - d_c, F=Fr - rec.tare_offset, F_raw=Fr.copy(),
                   contact_index=i0, t_contact=float(t_c), d_contact=d_c,
                   notes=[*rec.notes, f"contact: refined to {t_c:.6g} s (+- {se:.2g} s, "
-                         f"{se / rec.sampling.dt_median:.2g} samples) by a hinge fit of the force around it, {t_c - rec.t_contact:+.3g} s from the "
-                         f"sample found; displacement from {d_c:.6g} m, the plate's position there"])
+                         f"{se / rec.sampling.dt_median:.2g} samples) by a hinge fit of the force around it, "
+                         f"{t_c - rec.t_contact:+.3g} s from the sample found; displacement from {d_c:.6g} m, "
+                         "the plate's position there"])
     out._unrefined = getattr(rec, "_unrefined", rec)
     out._contact_se = se
     return out

@@ -84,7 +84,8 @@ def test_load_states_every_choice(tmp_path):
     text = ex.summary()
     for part in ("format: Bose ElectroForce WinTest export", "[gf, units row", "compression: negative in the file",
                  "contact: at", "plate path:", "contact: refined to",
-                 "quasi-static: effects.inertia = false", "a quarter model: its force is compared with the record's / 4",
+                 "quasi-static: effects.inertia = false",
+                 "a quarter model: its force is compared with the record's / 4",
                  "tare: fitted (the load cell's offset and drift", "protocol (the record's displacement"):
         assert part in text, part
     tab = ex.scene.protocol.table
