@@ -16,6 +16,7 @@ import numpy as np
 from .errors import InputError
 from .models import Material
 from .models.parameters import Parameter, layout, values, with_values
+from .protocols.sampling import at, interpolation
 
 
 @dataclass(frozen=True, eq=False)
@@ -52,6 +53,8 @@ class ForwardModel:
     _cf_checked: dict = field(default_factory=dict)  # Poisson ratio -> inversion verdict (closed form)
     _cf_index: tuple | None = None  # the record indices the closed-form observables need
     _cf_pattern: dict = field(default_factory=dict)  # Poisson ratio -> (phi, K1 phi) of this plan
+    interp: dict = field(default_factory=dict)  # {what: (i0, i1, w)}: the model at a record's times
+    tare: object = None  # experiment.Tare: a fitted load-cell offset (and drift), [record] tare = "fit"; False: none
 
     def __post_init__(self):
         from .plan import prepare
@@ -184,8 +187,10 @@ class ForwardModel:
         ob = self.observed
         out = {}
         if ob.forces != "none":
-            f = res.normal[i][ob.t_index]
+            f = res.normal[i][ob.t_index] if "forces" not in self.interp else at(res.normal[i], self.interp["forces"])
             out["forces"] = f.sum(axis=1, keepdims=True) if ob.forces == "total" else f
+            if self.tare:
+                out["forces"] = self.tare.apply(out["forces"])
         if ob.disp != "none":
             out["disp"] = res.u_final[i][ob.disp_nodes]
         if ob.track_nodes is not None and len(ob.track_nodes):
@@ -203,6 +208,13 @@ class ForwardModel:
         idx = np.where(np.abs(t[hi - 1] - times) <= np.abs(t[hi] - times), hi - 1, hi)
         shift = np.abs(t[idx] - times)
         bad = shift > np.maximum(SNAP * np.diff(t)[hi - 1], 1e-6 * max(1.0, float(t[-1])))
+        if what == "forces" and self.tare is None:  # False: the model without the tare (experiment)
+            from .experiment import tare_for
+            self.tare = tare_for(self.scene, times)
+        interp = interpolation(self.plan, times) if bad.any() else None  # a record's own times (protocols)
+        if interp is not None:
+            self.interp[what] = interp
+            return idx
         if bad.any():
             k = int(np.flatnonzero(bad)[0])
             raise InputError(f"{what}:t", f"sample time {times[k]:g} s is not a simulated output time; set the "
