@@ -147,16 +147,26 @@ class ForwardModel:
         if self._cf_checked[nu]:
             return None
         ob = self.observed
-        idx, pos = self._cf_times()
-        sigma, w = cf.response(cf.branch_scalars(material, self.plan.effects), self.scene.protocol,
-                               self.plan.times[idx])
+        branches = cf.branch_scalars(material, self.plan.effects)
+        tab = getattr(self.scene.protocol, "table", None)
+        if tab is None:
+            idx, pos = self._cf_times()
+            sigma, w = cf.response(branches, self.scene.protocol, self.plan.times[idx])
+        else:  # a measured protocol: its 1D history over every record (contact is decided in order)
+            from .protocols import closed
+            sigma, w, _ = closed.history(closed.Body(branches), tab, self.plan.times,
+                                         closed.plate_stiffness(K1phi, self.plan))
+            pos = {"forces": ob.t_index, "disp": len(self.plan.times) - 1, "track": ob.track_index}
         dim = self.scene.mesh.dim
         out = {}
         if ob.forces != "none":
             sign = 1.0 if self.scene.boundary.direction < 0 else -1.0
             kn = sign * K1phi[self.plan.record_dofs].reshape(-1, dim)[:, self.scene.boundary.axis]
-            s = sigma[pos["forces"]]
+            # the model at a record's own times (the runner's observables interpolate the same way)
+            s = at(sigma, self.interp["forces"]) if "forces" in self.interp else sigma[pos["forces"]]
             out["forces"] = (s * kn.sum())[:, None] if ob.forces == "total" else s[:, None] * kn[None, :]
+            if self.tare:
+                out["forces"] = self.tare.apply(out["forces"])
         pattern = phi.reshape(-1, dim)
         if ob.disp != "none":
             out["disp"] = w[pos["disp"]] * pattern[ob.disp_nodes]
@@ -171,8 +181,8 @@ class ForwardModel:
         rest; {observable: positions in them}).  A record of push and keep never evaluates
         the release's recovery."""
         ob = self.observed
-        key = (id(ob), len(self.plan.times))
-        if self._cf_index is None or self._cf_index[0] != key:
+        key = (ob, len(self.plan.times))  # the Observed itself (held here, so never another's id)
+        if self._cf_index is None or self._cf_index[0][0] is not ob or self._cf_index[0][1] != key[1]:
             need = {"forces": ob.t_index if ob.forces != "none" else None,
                     "disp": np.array([len(self.plan.times) - 1]) if ob.disp != "none" else None,
                     "track": ob.track_index if ob.track_nodes is not None and len(ob.track_nodes) else None}

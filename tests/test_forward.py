@@ -31,3 +31,22 @@ def test_closed_form_observables_equal_the_runners(forces, disp):
             scale = np.abs(full[k]).max()
             np.testing.assert_allclose(fast[k], full[k], rtol=0, atol=1e-12 * scale, err_msg=k)
     assert fm.n_runs == 4
+
+
+def test_closed_form_observables_of_a_measured_protocol_at_a_records_own_times():
+    """A plate that follows a displacement table (rheobatch.protocols), sampled at times that are
+    not output times (the model interpolated onto them): the shortcut's 1D history equals the
+    runner's observables."""
+    rows = [[0.0, 0.0], [2.0, 4e-4], [12.0, 4e-4], [14.0, 2e-4], [20.0, 2e-4]]
+    sc = rb.from_dict({"mesh": {"nodes": [3, 3, 3], "spacing": [0.02] * 3},
+                       "material": {"poisson": 0.3, "branches": [{"kind": "spring", "E": 50.0},
+                                                                {"kind": "maxwell", "E": 200.0, "c": 400.0}]},
+                       "protocol": {"displacement": rows}, "effects": {"inertia": False}, "output": {"dt": 0.5}})
+    fm = ForwardModel(sc, Observed(forces="total", disp="none"))
+    assert fm.plan.method == "closed-form" and sc.protocol.table is not None
+    times = np.linspace(0.13, 19.7, 57)
+    fm.observed = Observed(forces="total", disp="none", t_index=fm.record_index(times, "forces"))
+    assert "forces" in fm.interp  # the record's own times
+    v = {**fm.start(), "b1.c": 900.0}
+    fast, full = fm.predict([v])[0]["forces"], fm.observables(fm.simulate([v]), 0)["forces"]
+    np.testing.assert_allclose(fast, full, rtol=0, atol=1e-12 * np.abs(full).max())
