@@ -71,7 +71,8 @@ def test_two_layer_body_is_fitted_where_the_estimator_is_biased():
     truth = {f"layer{i}.{k}": (L[k] if k != "gamma" else L["poisson"]) for i, L in enumerate(layers)
              for k in ("E", "c1", "c2", "gamma")}
     start = {k: v * (1.2 if not k.endswith("gamma") else 0.9) for k, v in truth.items()}
-    res = fit(sc, Data(times=r.times, forces=r.normal, nodes=r.support_nodes, u_final=r.u_final), FitOptions(start=start))
+    res = fit(sc, Data(times=r.times, forces=r.normal, nodes=r.support_nodes, u_final=r.u_final),
+              FitOptions(start=start))
     assert res.ok and max(abs(res.values[k] / v - 1) for k, v in truth.items()) < 1e-5
     from rheobatch.identify import identify
     est = identify(r.times, r.normal, r.u_final, sc.mesh, 80.0, 60.0)  # one uniform body: biased
