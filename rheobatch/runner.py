@@ -127,14 +127,16 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
     for i, ex in enumerate(extra):
         g = ex.get("graded_start") or {}
         if g.get("doublings") and g["error_estimate"] > g["tolerance"]:
-            warnings.append(f"{f'set {i}: ' if B > 1 else ''}dt = auto reached an estimated force error of {g['error_estimate']:.2g} after "
+            warnings.append(f"{f'set {i}: ' if B > 1 else ''}dt = auto reached an estimated force error of "
+                            f"{g['error_estimate']:.2g} after "
                             f"{g['doublings']} step doublings, above integrator.tolerance {g['tolerance']:g}")
     d = m.dim
     u_final = disp[:, rows[-1]].reshape(B, -1, d) if rows[-1] >= 0 else np.zeros((B, m.n_nodes, d))
     return BatchResult(
         times=plan.times, support_nodes=sc.boundary.support, forces=forces.reshape(B, nt, -1, d), u_final=u_final,
         displacements=disp.reshape(B, nt, -1, d) if store_u else None, method=method,
-        solver=next((st.label for st in stats if st.label), solver.NAME), effects=plan.effects.as_dict(), wall_time=time.perf_counter() - t0, ok=ok,
+        solver=next((st.label for st in stats if st.label), solver.NAME), effects=plan.effects.as_dict(),
+        wall_time=time.perf_counter() - t0, ok=ok,
         errors=errors, steps=[st.steps for st in stats], dt=[st.dt for st in stats],
         phases=[dict(name=p.name, t0=p.t0, duration=p.duration, n_out=len(p.out_times)) for p in plan.phases],
         notes=list(plan.notes), warnings=warnings, axis=sc.boundary.axis,

@@ -198,7 +198,8 @@ def sensitivity(scene_dict: dict, inputs=("E", "c1", "c2", "poisson", "t_push", 
     def est_at(d):
         sc = from_dict(d)
         r = simulate(sc)
-        e = identify(r.times, r.fy, r.u_final, sc.mesh, sc.protocol.t_push, sc.protocol.t_keep, st, boundary=sc.boundary)
+        e = identify(r.times, r.fy, r.u_final, sc.mesh, sc.protocol.t_push, sc.protocol.t_keep, st,
+                     boundary=sc.boundary)
         return {p: e.values[p] for p in PARAMS}, e.diagnostics["cond_split"]
 
     base_vals, cond = est_at(scene_dict)

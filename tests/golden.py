@@ -55,7 +55,8 @@ def bias_points(n: int = N_BIAS_POINTS, seed: int = 2026) -> list[dict]:
                         c1=float(10 ** rng.uniform(np.log10(2), np.log10(20))),
                         c2=float(10 ** rng.uniform(np.log10(20), np.log10(640))),
                         poisson=float(rng.uniform(0.3, 0.49)),
-                        t_push=float(rng.choice([30.0, 60.0, 120.0])), t_keep=float(rng.choice([15.0, 30.0, 60.0, 120.0]))))
+                        t_push=float(rng.choice([30.0, 60.0, 120.0])),
+                        t_keep=float(rng.choice([15.0, 30.0, 60.0, 120.0]))))
     return out
 
 

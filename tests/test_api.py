@@ -23,7 +23,8 @@ PHYSICAL = {
     "BatchResult", "Branch", "Material", "Mesh", "RegionMaterial", "RunPlan", "Scene", "SimResult",
     "box3d", "rect2d", "read_mesh", "from_dict", "load", "preset", "prepare", "run", "simulate", "simulate_batch",
     # expected exports (identification, model updating, sweeps)
-    "estimate", "identify", "identify_observations", "Estimate", "Settings", "fit", "FitOptions", "FitResult", "Data", "Measurements",
+    "estimate", "identify", "identify_observations", "Estimate", "Settings", "fit", "FitOptions", "FitResult", "Data",
+    "Measurements",
     "summarize",
 }
 # exported names with no physical quantity of their own (errors, spec files, ...)
@@ -75,6 +76,7 @@ def _members(cls):
             yield name, v
 
 
+@pytest.mark.procs
 def test_every_name_in_all_resolves_in_a_fresh_interpreter():
     # the names are imported lazily: `from rheobatch import *` resolves each through __getattr__
     code = ("import rheobatch; from rheobatch import *; "

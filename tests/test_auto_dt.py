@@ -44,6 +44,7 @@ def test_a_looser_tolerance_takes_fewer_steps():
     assert steps[0] > steps[1] > steps[2], steps
 
 
+@pytest.mark.stats
 @pytest.mark.parametrize("tol", [1e-3, 1e-4])
 def test_bias_grid_points_reach_the_tolerance(tol):
     """20 random points of the bias study's grid (E 4-16 Pa, c1 2-20 Pa*s, c2 20-640 Pa*s,

@@ -117,7 +117,8 @@ def test_model_file_and_comparison(sim, tmp_path, capsys):
     assert set(d["models"]["voigt"]["stderr"]) == {"E", "c", "gamma"} and d["models"]["voigt"]["warnings"]
     assert all(d["models"]["three-element"]["identifiable"].values())
     # --out: one row per model, ranked
-    code, out, err = run_cli(capsys, "fit", sim, "--compare", "three-element,voigt", "--out", sim.parent / "cmp.parquet")
+    code, out, err = run_cli(capsys, "fit", sim, "--compare", "three-element,voigt", "--out",
+                             sim.parent / "cmp.parquet")
     assert code == 0, err
     t = pd.read_parquet(sim.parent / "cmp.parquet").set_index("model")
     assert t.loc["three-element", "rank_bic"] == 1 and t.loc["voigt", "rank_bic"] == 2

@@ -32,9 +32,9 @@ def test_simulate_preset_writes_tables(tmp_path, capsys):
     assert code == 0, err
     assert "peak total support force" in stdout and "N (normal, along y)" in stdout and "wall time" in stdout
     loop = json.loads((out / "run.json").read_text())["time_loop"]  # numpy: the command line asks for loop="auto"
-    assert stdout.startswith(f"semi-implicit (modal, {loop} loop): 401 samples, 1406 steps, dt auto for tolerance 0.0001: steps of "
-                              "0.25 s, 0.00391 s after each phase start (checked by 1 step doubling, 2109 steps in "
-                              "all; error estimate 3.7e-07);")
+    assert stdout.startswith(f"semi-implicit (modal, {loop} loop): 401 samples, 1406 steps, dt auto for tolerance "
+                              "0.0001: steps of 0.25 s, 0.00391 s after each phase start (checked by 1 step doubling, "
+                              "2109 steps in all; error estimate 3.7e-07);")
     f = pd.read_parquet(out / "forces.parquet")
     assert list(f.columns) == ["t", "node", "fx", "fy", "fz"]
     n = pd.read_parquet(out / "nodes.parquet")
@@ -104,7 +104,8 @@ def test_overwrite_keeps_a_users_file_inside_the_runs_vtu_and_report_folders(tmp
 BAD = [
     ("[mesh]\nnodez = 3\n", "Error: mesh.nodez: unknown key (allowed: file, scale, dim, nodes, spacing, diagonal, "
      "thickness, hold_z, shape, diameter, height, resolution, size, symmetry)"),
-    ("[meshes]\n", "Error: meshes: unknown section (allowed: mesh, boundary, material, protocol, effects, integrator, output)"),
+    ("[meshes]\n",
+     "Error: meshes: unknown section (allowed: mesh, boundary, material, protocol, effects, integrator, output)"),
     ("[material]\nE = 'soft'\n", "Error: material.E: must be an integer or a number (got str 'soft')"),
     ("[material]\nE = 0.0\n", "Error: material.E: must be > 0 (got 0.0)"),
     ("[material]\nc1 = -1.0\n", "Error: material.c1: must be > 0 (got -1.0)"),

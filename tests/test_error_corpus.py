@@ -53,11 +53,13 @@ SIM = [
     ("malformed", "[mesh\nnodes = 3", None, "malformed TOML"),
     ("unknown key", scene_with("mesh", "nodez = 3"), "mesh.nodez: unknown key", None),
     ("unknown section", SCENE + "[solver]\n", "solver: unknown section", None),
-    ("E string", scene_with("material", "E = 'soft'"), "material.E: must be an integer or a number (got str 'soft')", None),
+    ("E string", scene_with("material", "E = 'soft'"), "material.E: must be an integer or a number (got str 'soft')",
+     None),
     ("E bool", scene_with("material", "E = true"), "material.E: must be an integer or a number (got True)", None),
     ("nodes scalar", scene_with("mesh", "nodes = 3"), "mesh.nodes: must be a list (got int 3)", None),
     ("nodes length", scene_with("mesh", "nodes = [3, 3]"), "mesh.nodes: must have 3 entries for dim = 3 (got 2)", None),
-    ("nodes < 2", scene_with("mesh", "nodes = [3, 1, 3]"), "mesh.nodes: every axis needs >= 2 nodes (got [3, 1, 3])", None),
+    ("nodes < 2", scene_with("mesh", "nodes = [3, 1, 3]"), "mesh.nodes: every axis needs >= 2 nodes (got [3, 1, 3])",
+     None),
     ("E zero", scene_with("material", "E = 0.0"), "material.E: must be > 0 (got 0.0)", None),
     ("E negative", scene_with("material", "E = -5.0"), "material.E: must be > 0 (got -5.0)", None),
     ("c1 zero", scene_with("material", "c1 = 0.0"), "material.c1: must be > 0 (got 0.0)", None),
@@ -67,7 +69,8 @@ SIM = [
     ("poisson 0.7", scene_with("material", "poisson = 0.7"), "material.poisson: must be in (-1, 0.5) (got 0.7)", None),
     ("density 0", scene_with("effects", "inertia = true") .replace("E = 300.0", "E = 300.0\ndensity = 0.0"),
      "material.density: must be > 0 (got 0.0)", None),
-    ("depth = height", scene_with("protocol", "depth = 0.04"), "protocol.depth: must be < body height 0.04 m (got 0.04)", None),
+    ("depth = height", scene_with("protocol", "depth = 0.04"),
+     "protocol.depth: must be < body height 0.04 m (got 0.04)", None),
     ("depth 0", scene_with("protocol", "depth = 0.0"), "protocol.depth: must be > 0 (got 0.0)", None),
     ("t_push 0", scene_with("protocol", "t_push = 0.0"), "protocol.t_push: must be > 0 (got 0.0)", None),
     ("t_push negative", scene_with("protocol", "t_push = -3.0"), "protocol.t_push: must be > 0 (got -3.0)", None),
@@ -200,7 +203,8 @@ IDENT = [
     ("missing fy", _forces(lambda df: df.drop(columns=["fy"])), (), "forces: missing column(s) fy"),
     ("missing t", _forces(lambda df: df.drop(columns=["t"])), (), "forces: missing column(s) t"),
     ("nan fy", _forces(lambda df: df.assign(fy=df.fy.where(df.index != 11, np.nan))), (), "forces:fy: contains 1 NaN"),
-    ("inf fy", _forces(lambda df: df.assign(fy=df.fy.where(df.index != 11, np.inf))), (), "forces:fy: contains infinite"),
+    ("inf fy", _forces(lambda df: df.assign(fy=df.fy.where(df.index != 11, np.inf))), (),
+     "forces:fy: contains infinite"),
     ("text fy", _forces(lambda df: df.assign(fy="x")), (), "forces:fy: must be numeric"),
     ("duplicated", _forces(lambda df: pd.concat([df, df[df.t == 1.0]])), (), "forces:t: has duplicated times"),
     ("few samples", lambda d: None, ("--keep-end", "8.5"), "keep window: needs >= 4 samples in [8.25, 8.5] s (got 2)"),
@@ -210,7 +214,8 @@ IDENT = [
     ("truncated", _truncate, (), "forces: cannot read forces.parquet ("),
     ("nodes column", _nodes(lambda df: df.drop(columns=["uy"])), (), "nodes: missing column(s) uy"),
     ("nodes nan", _nodes(lambda df: df.assign(ux=np.nan)), (), "nodes:ux: contains 27 NaN"),
-    ("nodes rows", _nodes(lambda df: df.iloc[:-1]), (), "nodes:node: must list every mesh node 0..26 once (got 26 rows; node 26 is missing)"),
+    ("nodes rows", _nodes(lambda df: df.iloc[:-1]), (),
+     "nodes:node: must list every mesh node 0..26 once (got 26 rows; node 26 is missing)"),
     ("weights", lambda d: None, ("--weights", "log"), "Invalid value for '--weights'"),
 ]
 
@@ -237,7 +242,8 @@ SWEEP = [
     ("mode", SPEC_OK + "[grid]\nmode = 'random'\n", (), "grid.mode: must be product, zip or lhs (got 'random')", None),
     ("lhs n", SPEC_OK + "[grid]\nmode = 'lhs'\n", (), "grid.n: lhs needs an integer number of samples", None),
     ("noise key", SPEC_OK + "[noise]\nsigma = 0.1\n", (), "noise.sigma: unknown key", None),
-    ("noise level", SPEC_OK + "[noise]\nforce_rel = [-0.1]\n", (), "noise.force_rel: must be numbers >= 0 (a number or a list)", None),
+    ("noise level", SPEC_OK + "[noise]\nforce_rel = [-0.1]\n", (),
+     "noise.force_rel: must be numbers >= 0 (a number or a list)", None),
     ("identify key", SPEC_OK + "[identify]\nwindow = 3\n", (), "identify.window: unknown key", None),
     ("base key", SPEC_OK + "[base.material]\nEE = 3.0\n", (), "material.EE: unknown key", None),
     ("preset", "[base]\npreset = 'case-9'\n", (), "base.preset: unknown preset 'case-9' (allowed: paper-case-1, "
@@ -300,8 +306,8 @@ DATA = [
      "nodes "
      "file must number nodes as the mesh does: i + nx (j + ny k), y vertical"),
     ("displacements in mm", _nodes(lambda df: df.assign(ux=df.ux * 1e3, uy=df.uy * 1e3, uz=df.uz * 1e3)), (), 2,
-     "nodes:ux: the largest final displacement is 9.84596 m, more than 3 x the push depth 0.01 m; displacements must be "
-     "in metres"),
+     "nodes:ux: the largest final displacement is 9.84596 m, more than 3 x the push depth 0.01 m; displacements "
+     "must be in metres"),
     ("bottom node missing", _forces(lambda df: df[df.node != 10]), (), 2,
      "forces:node: support node(s) 10 missing; the forces file needs all 9 support nodes of the mesh"),
     ("not a bottom node", _forces(lambda df: pd.concat([df, df[df.node == 0].assign(node=13)])), (), 2,
@@ -667,8 +673,8 @@ MESHES = [
      "reads linear tetrahedra (3D) or triangles (2D), with triangle, line and vertex cells for sets only", None),
     ("no volume cells", _lines, "m.vtu", "mesh.file: m.vtu has no tetrahedra or triangles (it has: line x 1)",
      None),
-    ("zero volume", _flat_box, "m.vtu", "mesh.file: m.vtu: element 48 (counted from 0 among the file's tetra cells; nodes 0 1 9 10) has zero volume (0.0e+00 x "
-     "the mean element volume); 1 such element(s)", None),
+    ("zero volume", _flat_box, "m.vtu", "mesh.file: m.vtu: element 48 (counted from 0 among the file's tetra cells; "
+     "nodes 0 1 9 10) has zero volume (0.0e+00 x the mean element volume); 1 such element(s)", None),
     ("non-finite", _nan, "m.vtu", "mesh.file: m.vtu: node 7 (0-based, in file order) has a non-finite coordinate",
      None),
     ("unsupported part", _two_parts, "m.vtu", "boundary.support: part 2 of 2 of the body (48 elements) touches no "
@@ -994,7 +1000,8 @@ FIT_MESSAGES = [
      "--prior: gamma must be a standard deviation > 0 (got -0.03)"),
     ("--fix uncertainty text", lambda d: None, ("fit", "--fix", "gamma=0.35+-wide"), 2,
      "--fix: gamma's uncertainty must be a number (got 'wide')"),
-    ("--sigma-track", lambda d: None, ("fit", "--sigma-track", "0"), 2, "--sigma-track: must be a number > 0 (got 0.0)"),
+    ("--sigma-track", lambda d: None, ("fit", "--sigma-track", "0"), 2,
+     "--sigma-track: must be a number > 0 (got 0.0)"),
 ]
 
 

@@ -96,6 +96,7 @@ def _coverage(case, force_rel, disp_sd, sigma_disp, n=200, seed=20261213):
     return {k: v / n for k, v in hits.items()}, est
 
 
+@pytest.mark.stats
 @pytest.mark.parametrize("case", ["paper-case-1", "paper-case-2"])
 def test_standard_errors_cover_the_truth(case):
     """200 replicates with 1 % Gaussian relative force noise: 95 % intervals cover 90-99 %."""
@@ -103,6 +104,7 @@ def test_standard_errors_cover_the_truth(case):
     assert all(0.90 <= c <= 0.99 for c in cover.values()), cover
 
 
+@pytest.mark.stats
 @pytest.mark.parametrize("case", ["paper-case-1", "paper-case-2"])
 def test_standard_errors_include_position_noise(case):
     """1 % force noise and 2 um position noise, --sigma-disp set to the truth: 90-99 % for every

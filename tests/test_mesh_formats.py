@@ -54,7 +54,8 @@ def write_msh_sparse(path, version, coords, tags, conn, groups, extra_nodes=()):
     lines += ["$EndPhysicalNames"]
     blocks = [(d, t, ct, c) for d, t, ct, c in groups.values()]
     if version == "2.2":
-        lines += ["$Nodes", str(len(nodes))] + [f"{t} {float(x[0])!r} {float(x[1])!r} {float(x[2])!r}" for t, x in nodes] + ["$EndNodes"]
+        lines += ["$Nodes", str(len(nodes))]
+        lines += [f"{t} {float(x[0])!r} {float(x[1])!r} {float(x[2])!r}" for t, x in nodes] + ["$EndNodes"]
         rows, k = [], 1
         for d, t, ct, c in blocks:
             for row in c:
@@ -74,7 +75,8 @@ def write_msh_sparse(path, version, coords, tags, conn, groups, extra_nodes=()):
         # all nodes in one volume entity, deliberately not in tag order
         lines += ["$Nodes", f"1 {len(nodes)} {min(t for t, _ in nodes)} {max(t for t, _ in nodes)}",
                   f"3 {ents[3][0]} 0 {len(nodes)}"]
-        lines += [str(t) for t, _ in nodes] + [f"{float(x[0])!r} {float(x[1])!r} {float(x[2])!r}" for _, x in nodes] + ["$EndNodes"]
+        lines += [str(t) for t, _ in nodes]
+        lines += [f"{float(x[0])!r} {float(x[1])!r} {float(x[2])!r}" for _, x in nodes] + ["$EndNodes"]
         n_el = sum(len(c) for *_, c in blocks)
         lines += ["$Elements", f"{len(blocks)} {n_el} 1 {n_el}"]
         k = 1

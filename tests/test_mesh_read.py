@@ -130,8 +130,8 @@ def test_zero_volume_element(tmp_path):
     p = write_vtu(tmp_path / "zero.vtu", BOX.coords, [("tetra", np.vstack([BOX.conn, flat]))])
     with pytest.raises(InputError) as e:
         read_mesh(p)
-    assert msg(e) == ("mesh.file: zero.vtu: element 384 (counted from 0 among the file's tetra cells; nodes 0 1 25 26) has zero volume (0.0e+00 x the mean "
-                      "element volume); 1 such element(s)")
+    assert msg(e) == ("mesh.file: zero.vtu: element 384 (counted from 0 among the file's tetra cells; nodes 0 1 25 26) "
+                      "has zero volume (0.0e+00 x the mean element volume); 1 such element(s)")
 
 def two_tets(h):
     """A regular tetrahedron and, on its face (0, 1, 2), a second one of height h: volume
@@ -146,8 +146,8 @@ def test_flat_element_is_an_error(tmp_path):
     p = write_vtu(tmp_path / "flat.vtu", pts, [("tetra", conn)])
     with pytest.raises(InputError) as e:
         read_mesh(p)
-    assert msg(e) == ("mesh.file: flat.vtu: element 1 (counted from 0 among the file's tetra cells; nodes 0 2 1 4) is flat: quality 2.2e-08 < 1e-06 "
-                      "(1 = regular, 0 = flat); remesh")
+    assert msg(e) == ("mesh.file: flat.vtu: element 1 (counted from 0 among the file's tetra cells; nodes 0 2 1 4) "
+                      "is flat: quality 2.2e-08 < 1e-06 (1 = regular, 0 = flat); remesh")
 
 
 # ---------------------------------------------------------------------- defects: warnings

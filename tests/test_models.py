@@ -97,7 +97,8 @@ def test_material_tables_slots_and_null_branches():
     assert np.all(c[:, 1, 1] == 0)
     # each entry is the generic element's coefficients of that branch and mode
     k, k1, k2 = lame(4.0, 0.2)[1], 0.0, lame(9.0, 0.2)[1]
-    np.testing.assert_array_equal(c[1, 1, 0, 1], step_coefficients(np.array([k]), np.array([k1]), np.array([k2]), 0.5)[:, 0])
+    np.testing.assert_array_equal(c[1, 1, 0, 1],
+                                  step_coefficients(np.array([k]), np.array([k1]), np.array([k2]), 0.5)[:, 0])
 
 
 def test_state_in_state_out_update_matches_the_tables():

@@ -77,7 +77,8 @@ def test_rules_name_sets_by_geometry():
     assert side.boundary.axis == 0 and side.boundary.direction == -1
     r = rb.simulate(side, "closed-form")
     assert r.axis == 0 and r.normal.max() > 0  # compression along the push axis is positive
-    with pytest.raises(InputError, match=r"^boundary.support: the mesh has no node set 'floor' \(it has: bottom, top\)"):
+    with pytest.raises(InputError,
+                       match=r"^boundary.support: the mesh has no node set 'floor' \(it has: bottom, top\)"):
         small_scene(boundary={"support": "floor"})
 
 

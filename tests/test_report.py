@@ -355,6 +355,7 @@ def test_fit_report_refuses_what_is_not_a_fit(fitted, tmp_path, capsys):
     assert not (tmp_path / "r").exists()
 
 
+@pytest.mark.stats
 def test_noise_section_for_each_estimator_of_a_sweep(tmp_path, figs):
     """[identify] methods = ["closed-form", "fit"] with noise: one box plot and one coverage
     table per estimator, the fit's from its own fit_* columns."""

@@ -1,6 +1,7 @@
 """run(plan, materials): batches equal single runs, the thread count does not change results,
 every set passes the same checks, and layered bodies batch too."""
 import numpy as np
+import pytest
 
 import rheobatch as rb
 from rheobatch.batch import simulate_batch
@@ -55,8 +56,6 @@ def test_sparse_and_layered_batches_agree_with_single_runs_on_any_thread_count()
 def test_batches_and_single_runs_share_the_inversion_check():
     """A Kelvin-Voigt push deep enough to fold an element fails in both (it used to pass in
     batches, which checked only the last state)."""
-    import pytest
-
     from rheobatch.errors import SimulationError
     sc = rb.preset("paper-case-1").replace(effects={"plastic_flow": False}, protocol={"depth": 0.039},
                                            integrator={"dt": 0.5})
@@ -69,8 +68,6 @@ def test_batches_and_single_runs_share_the_inversion_check():
 def test_a_material_that_overflows_fails_alone_in_a_batch_and_raises_alone():
     """Issue 20: E = c1 = 1e308 overflows the step coefficients; every solver used to fail its own
     way (a RuntimeError from the modal solver, LinAlgError in the closed form)."""
-    import pytest
-
     from rheobatch.errors import SimulationError
     sc = small_scene()
     bad = dict(E=1e308, c1=1e308)
@@ -84,6 +81,7 @@ def test_a_material_that_overflows_fails_alone_in_a_batch_and_raises_alone():
             simulate(sc.replace(material=bad), method)
 
 
+@pytest.mark.procs
 def test_one_thread_batches_leave_numba_pool_unstarted():
     """Sweep workers are forked only while numba's thread pool has not started; a batch must
     not start it (checked in a fresh interpreter)."""

@@ -123,7 +123,8 @@ def test_regions_by_cell_set_equal_layers(tmp_path):
     ({"boundary": {"support": "top"}}, "boundary.plate: shares 9 node(s) with boundary.support"),
     ({"boundary": {"plate": {"axis": "y", "side": "min"}, "support": {"axis": "y", "side": "max"}}}, None),
     ({"material": {"density": -5.0}, "effects": {"inertia": False}}, "material.density: must be >= 0 (got -5.0)"),
-    ({"mesh": {"nodes": [200, 200, 200]}}, "mesh.nodes: 47,283,594 elements and 8,000,000 nodes need about 1,236 GiB, over the limit of"),
+    ({"mesh": {"nodes": [200, 200, 200]}},
+     "mesh.nodes: 47,283,594 elements and 8,000,000 nodes need about 1,236 GiB, over the limit of"),
 ])
 def test_scene_errors(bad, msg):
     if msg is None:  # a plate at the bottom pushing up onto a top support is fine

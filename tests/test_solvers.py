@@ -72,11 +72,18 @@ def test_paper_cases_default_integrator_matches_reference(case, paper_refs):
     assert rel_err(res.total_fy, ref.total_fy) < 1e-4
 
 
-def test_explicit_matches_reference_where_affordable():
+@pytest.fixture(scope="module")
+def dense_reference():
+    """The reference run (Radau, rtol 1e-10) of the heavy small body, shared: it is the slow part
+    of the tests below (its steps do not depend on integrator.dt)."""
+    return simulate(small_scene(material={"density": 1e5}, integrator={"rtol": 1e-10}), "reference")
+
+
+def test_explicit_matches_reference_where_affordable(dense_reference):
     sc = small_scene(material={"density": 1e5}, integrator={"dt": 0.01})
     ex = simulate(sc, "explicit")
     assert ex.method == "explicit"
-    ref = simulate(sc.replace(integrator={"rtol": 1e-10}), "reference")
+    ref = dense_reference
     assert rel_err(ex.total_fy, ref.total_fy) < 1e-3
 
 
@@ -106,6 +113,7 @@ def _order(errs, ratio=2.0):
     return np.log(errs[-2] / errs[-1]) / np.log(ratio)
 
 
+@pytest.mark.stats
 def test_convergence_orders():
     """Observed orders from three steps on a layered (non-proportional) quasi-static body."""
     sc = small_scene(effects={"inertia": False}, material=LAYERED)
@@ -119,11 +127,12 @@ def test_convergence_orders():
     assert 0.8 < orders["backward-euler"] < 1.3, orders
 
 
-def test_semi_implicit_and_explicit_orders_with_inertia():
+@pytest.mark.stats
+def test_semi_implicit_and_explicit_orders_with_inertia(dense_reference):
     """With inertia the implicit velocity step is backward Euler in the momentum: first order;
     symplectic Euler is first order too."""
     sc = small_scene(material={"density": 1e5})
-    ref = simulate(sc.replace(integrator={"rtol": 1e-10}), "reference")
+    ref = dense_reference
     errs = [rel_err(simulate(sc.replace(integrator={"dt": dt}), "semi-implicit").total_fy, ref.total_fy)
             for dt in (0.02, 0.01, 0.005)]
     assert 0.8 < _order(errs) < 1.3

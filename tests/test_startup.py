@@ -14,6 +14,7 @@ from types import SimpleNamespace
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
+import pytest
 
 import rheobatch
 import rheobatch.cli
@@ -33,12 +34,14 @@ def run_py(code: str, cwd: Path) -> dict:
 LOADED = "{m: m in sys.modules for m in %r}"  # an expression the child evaluates
 
 
+@pytest.mark.procs
 def test_import_cli_loads_no_numerical_stack(tmp_path):
     mods = ["numpy", "numba", "scipy", "pandas", "pyarrow"]
     got = run_py(f"import json, sys\nimport rheobatch.cli\nprint(json.dumps({LOADED % mods}))", tmp_path)
     assert not any(got.values()), got
 
 
+@pytest.mark.procs
 def test_simulate_paper_preset_imports_neither_pandas_nor_csgraph(tmp_path):
     mods = ["pandas", "scipy.sparse.csgraph", "scipy.sparse.linalg", "rheobatch.mesh.read", "scipy.sparse",
             "pyarrow", "numba"]
@@ -65,6 +68,7 @@ def test_simulate_paper_preset_imports_neither_pandas_nor_csgraph(tmp_path):
     assert run["solver"] == "modal" and run["time_loop"] == "numpy"
 
 
+@pytest.mark.procs
 def test_identify_of_the_paper_cube_loads_no_numba(tmp_path):
     """The estimator needs the mesh's operators, not its kernels: a small mesh assembles with
     numpy (config.KERNEL_ASSEMBLY_MIN_ENTRIES), so identify does not pay numba's import."""
@@ -78,6 +82,7 @@ def test_identify_of_the_paper_cube_loads_no_numba(tmp_path):
     assert not any(got.values()), got
 
 
+@pytest.mark.procs
 def test_versions_import_nothing(tmp_path):
     mods = ["scipy", "numba", "pandas", "pyarrow"]
     v, loaded = run_py(f"import json, sys\nfrom rheobatch import io\nv = io.versions()\n"

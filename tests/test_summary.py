@@ -273,6 +273,7 @@ def test_a_damaged_chunk_is_one_line(tmp_path):
         summarize(d)
 
 
+@pytest.mark.procs
 def test_the_command_module_is_import_light():
     # `rheobatch --help` imports every command module: this one must not bring pandas or the library
     code = ("import sys, rheobatch.cli.summary; "

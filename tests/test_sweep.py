@@ -83,6 +83,7 @@ def test_rows_columns_and_failed_points(spec_file, tmp_path):
     assert list(again.run_id) == list(df.run_id)
 
 
+@pytest.mark.procs
 def test_serial_parallel_and_dask_agree(spec_file, tmp_path):
     spec = load_spec(spec_file)
     run_sweep(spec, tmp_path / "serial", workers=1)
@@ -93,6 +94,7 @@ def test_serial_parallel_and_dask_agree(spec_file, tmp_path):
     pd.testing.assert_frame_equal(a, norm(read_results(tmp_path / "dask")), check_exact=True)
 
 
+@pytest.mark.procs
 def test_killed_sweep_resumes_to_the_same_table(tmp_path):
     spec = TINY.replace('E = [200.0, 400.0]', 'E = [150.0, 200.0, 300.0, 400.0, 500.0]').replace(
         "chunk = 2", "chunk = 1")
@@ -130,14 +132,16 @@ def test_grid_modes():
     s = spec_from_dict({"grid": {"axes": {"E": {"linspace": [1.0, 3.0, 3]}, "c1": {"logspace": [0.0, 1.0, 2]}}}})
     assert [p["material.E"] for p in s.points] == [1.0, 1.0, 2.0, 2.0, 3.0, 3.0]
     assert [p["material.c1"] for p in s.points][:2] == [1.0, 10.0]
-    lhs = spec_from_dict({"study": {"seed": 5}, "grid": {"mode": "lhs", "n": 10,
-                                                          "axes": {"E": {"range": [1.0, 2.0]}, "c2": {"logrange": [1.0, 100.0]}}}})
+    lhs = spec_from_dict({"study": {"seed": 5},
+                          "grid": {"mode": "lhs", "n": 10,
+                                   "axes": {"E": {"range": [1.0, 2.0]}, "c2": {"logrange": [1.0, 100.0]}}}})
     e = np.sort([p["material.E"] for p in lhs.points])
     # one sample per stratum
     assert np.array_equal(np.floor((e - 1.0) * 10).astype(int), np.arange(10))
     assert spec_from_dict({"study": {"seed": 5}, "grid": lhs.raw["grid"]}).points == lhs.points
 
 
+@pytest.mark.procs
 def test_sweep_cli_errors_and_summary(spec_file, tmp_path, capsys):
     code, out, err = run_cli(capsys, "sweep", spec_file, "--out", tmp_path / "o")
     assert code == 0, err
@@ -150,7 +154,8 @@ def test_sweep_cli_errors_and_summary(spec_file, tmp_path, capsys):
     other.write_text(TINY.replace("seed = 3", "seed = 4"))
     code, _, err = run_cli(capsys, "sweep", other, "--out", tmp_path / "o")
     assert code == 2
-    assert err == f"Error: --out: {tmp_path / 'o'} holds a sweep of a different spec; choose a new folder or --overwrite\n"
+    assert err == (f"Error: --out: {tmp_path / 'o'} holds a sweep of a different spec; choose a new folder or "
+                   "--overwrite\n")
     code, _, err = run_cli(capsys, "sweep", spec_file, "--out", tmp_path / "o2", "--workers", "0")
     assert code == 2 and err == "Error: --workers: must be >= 1 (got 0)\n"
     assert not (tmp_path / "o2").exists()
@@ -207,6 +212,7 @@ def _start_sweep(spec_path, out, own_group=False):
     return proc, workers
 
 
+@pytest.mark.procs
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_sigkilled_sweep_leaves_no_worker_and_resumes(tmp_path):
     p = tmp_path / "s.toml"
@@ -225,6 +231,7 @@ def test_sigkilled_sweep_leaves_no_worker_and_resumes(tmp_path):
     assert len(df) == 40 and df.run_id.is_unique and (df.status == "ok").all()
 
 
+@pytest.mark.procs
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_ctrl_c_exits_130_and_resumes(tmp_path):
     p = tmp_path / "s.toml"
@@ -318,6 +325,7 @@ def test_string_axis_is_refused_before_any_folder(tmp_path, capsys):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.stats
 def test_sweeps_run_both_estimators_on_the_same_noise(tmp_path):
     """[identify] methods = ["closed-form", "fit"]: fit_* columns beside the closed-form ones,
     from the same noisy realisation of each row; on exact data the fit removes the
@@ -348,7 +356,8 @@ def test_spec_mesh_file_is_relative_to_the_spec_and_a_broken_base_is_refused(tmp
     sh.copy("examples/cylinder/cylinder.msh", spec_dir / "cyl.msh")
     text = ('[study]\nname = "cyl"\n[base.mesh]\nfile = "cyl.msh"\nscale = 0.001\n[base.boundary]\n'
             'support = "bottom"\nplate = "top"\n[base.protocol]\ndepth = 0.002\nt_push = 40.0\nt_keep = 30.0\n'
-            't_release = 0.0\n[base.material]\nc1 = 200.0\nc2 = 500.0\npoisson = 0.35\n[base.effects]\ninertia = false\nrelease = false\n[grid.axes]\nE = [200.0, 300.0]\n')
+            't_release = 0.0\n[base.material]\nc1 = 200.0\nc2 = 500.0\npoisson = 0.35\n[base.effects]\n'
+            'inertia = false\nrelease = false\n[grid.axes]\nE = [200.0, 300.0]\n')
     (spec_dir / "spec.toml").write_text(text)
     elsewhere = tmp_path / "work"
     elsewhere.mkdir()
@@ -367,7 +376,8 @@ def test_spec_mesh_file_is_relative_to_the_spec_and_a_broken_base_is_refused(tmp
     with open(moved / "cyl.msh", "a") as f:
         f.write("\n")
     code, out, err = run_cli(capsys, "sweep", moved / "spec.toml", "--out", "o")
-    assert code == 2 and err == "Error: --out: o holds a sweep of a different spec; choose a new folder or --overwrite\n"
+    assert code == 2 and err == ("Error: --out: o holds a sweep of a different spec; choose a new folder or "
+                                 "--overwrite\n")
     moved.rename(spec_dir)
     # a sweep made before the digest held the mesh's contents (it held the path) still resumes
     spec = load_spec(spec_dir / "spec.toml")

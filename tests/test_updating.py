@@ -47,6 +47,7 @@ def test_one_load_cell_and_displacements(runs, case, disp):
     assert res.ok and max(_err(res, TRUTH[case]).values()) < 1e-5
 
 
+@pytest.mark.stats
 def test_one_load_cell_alone_cannot_give_the_poisson_ratio(runs):
     sc, r = runs["paper-case-1"]
     start = {k: v * OFF[k] for k, v in TRUTH["paper-case-1"].items()}
@@ -71,7 +72,8 @@ def test_two_layer_body_is_fitted_where_the_estimator_is_biased():
     truth = {f"layer{i}.{k}": (L[k] if k != "gamma" else L["poisson"]) for i, L in enumerate(layers)
              for k in ("E", "c1", "c2", "gamma")}
     start = {k: v * (1.2 if not k.endswith("gamma") else 0.9) for k, v in truth.items()}
-    res = fit(sc, Data(times=r.times, forces=r.normal, nodes=r.support_nodes, u_final=r.u_final), FitOptions(start=start))
+    res = fit(sc, Data(times=r.times, forces=r.normal, nodes=r.support_nodes, u_final=r.u_final),
+              FitOptions(start=start))
     assert res.ok and max(abs(res.values[k] / v - 1) for k, v in truth.items()) < 1e-5
     from rheobatch.identify import identify
     est = identify(r.times, r.normal, r.u_final, sc.mesh, 80.0, 60.0)  # one uniform body: biased
@@ -116,6 +118,7 @@ def _spring_compare(r, base, top, rng):
                    FitOptions(forces="total", displacements="final", sigma_force_rel=0.01, sigma_disp=2e-6))
 
 
+@pytest.mark.stats
 def test_model_selection_ranks_the_true_model_first():
     """Data of a three-element + spring body with 1 % force and 2 um position noise, the plate's
     displacement tracked through the release: the true model ranks first, and the
@@ -176,6 +179,7 @@ def _coverage_replicates(n: int, seed: int = 7):
     return est, se, np.array([300.0, 200.0, 500.0, 0.35])
 
 
+@pytest.mark.stats
 def test_standard_errors_match_the_scatter_of_the_estimates():
     """60 replicates: the z-scores (estimate - truth) / stderr have unit spread (0.75-1.3;
     the spread of 60 draws is known to about 9 %) and no bias (|mean| < 0.5)."""
@@ -194,6 +198,7 @@ def test_standard_errors_cover_the_truth_with_force_and_position_noise():
     assert np.all((cover >= 0.90) & (cover <= 0.99)), cover
 
 
+@pytest.mark.stats
 def test_a_wrong_model_is_flagged_by_its_correlated_residuals():
     """With the noise level estimated or given, a model that cannot follow the data leaves a
     smooth residual curve (lag-1 autocorrelation near 1); the right one leaves noise (near 0).
@@ -229,6 +234,7 @@ def test_a_start_far_from_the_force_level_is_rescaled_first():
     assert abs(res.values["gamma"] / 0.35 - 1) < 1e-6
 
 
+@pytest.mark.stats
 def test_standard_errors_hold_with_exact_displacements_and_a_noisy_load_cell():
     """Exact final displacements used to get a noise level of 1e-16 m from their own residuals,
     weights of 1e16, and standard errors 10-200x smaller than the scatter (a sweep's fit

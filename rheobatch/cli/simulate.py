@@ -29,7 +29,8 @@ def build_scene(scene_file, preset_name, overrides: dict):
 @click.argument("scene_file", required=False, type=click.Path(dir_okay=False))
 @click.option("--preset", "preset_name", type=str, default=None,
               help=f"built-in scene ({', '.join(PRESETS)}); default paper-case-1 when no SCENE_FILE")
-@click.option("--out", "out", required=True, type=click.Path(), help="output folder (new, or one rheobatch wrote with --overwrite)")
+@click.option("--out", "out", required=True, type=click.Path(),
+              help="output folder (new, or one rheobatch wrote with --overwrite)")
 @click.option("--overwrite", is_flag=True, help="replace an existing output folder")
 @click.option("--integrator", "method", type=click.Choice(METHODS), default=None, help="override integrator.method")
 @click.option("--dt", type=float, default=None, help="override integrator.dt [s]")
@@ -86,7 +87,8 @@ def simulate_cmd(scene_file, preset_name, out, overwrite, method, dt, quiet):
             click.echo(f"large strain: {x['model']}; peak nominal strain {100 * x['peak_strain']:.3g} %; Newton: "
                        f"{x['iterations_per_step']:.3g} iterations per step (max {x['max_iterations_per_step']}), "
                        f"{x['factorizations']} factorizations, {x['halved_steps']} steps halved")
-        click.echo(f"peak total support force {peak:.6g} N (normal, along {'xyz'[sc.boundary.axis]}); final max displacement {umax:.6g} m; "
+        click.echo(f"peak total support force {peak:.6g} N (normal, along {'xyz'[sc.boundary.axis]}); "
+                   f"final max displacement {umax:.6g} m; "
                    f"wall time {res.wall_time:.3g} s")
         click.echo(f"wrote {out}/ (forces.parquet, nodes.parquet"
                    f"{', displacements.parquet' if res.displacements is not None else ''}, run.json)")

@@ -9,5 +9,5 @@ settings     Settings (the question) and Estimate (the answer)
 from .closed_form import check_data, estimate, geometry_vectors, identify, identify_observations
 from .settings import INTERMEDIATE, MEANING, PARAMS, UNITS, Estimate, Settings
 
-__all__ = ["INTERMEDIATE", "MEANING", "PARAMS", "UNITS", "Estimate", "Settings", "check_data", "estimate", "geometry_vectors",
-           "identify", "identify_observations"]
+__all__ = ["INTERMEDIATE", "MEANING", "PARAMS", "UNITS", "Estimate", "Settings", "check_data", "estimate",
+           "geometry_vectors", "identify", "identify_observations"]

@@ -207,7 +207,8 @@ def _fit_keep(tau, y, weights, iters=30):
             dmodel = -(tau * e)[:, None] * A[None, :]
             # derivative of the projected model includes dA/dalpha
             de = -tau * e
-            dA = ((wm * y * de[:, None]).sum(0) - 2 * A * (wm * (e * de)[:, None]).sum(0)) / (wm * (e**2)[:, None]).sum(0)
+            dA = (((wm * y * de[:, None]).sum(0) - 2 * A * (wm * (e * de)[:, None]).sum(0))
+                  / (wm * (e**2)[:, None]).sum(0))
             dmodel = dmodel + dA[None, :] * e[:, None]
             step = (wm * dmodel * res).sum() / (wm * dmodel**2).sum()
             alpha_new = alpha + step

@@ -193,9 +193,11 @@ def _force_covariance(fit, a, b, res2, H2inv, s2, g_r):
     q = theta2[:nb] - (theta2[nb] * a + theta2[nb + 1] * b)
     Dth = de * q[None, :]  # (D theta2)
     rm = res2.reshape(len(tau2), nb)
-    v = np.concatenate([(wm2 * de * rm).sum(0), [-(a * (wm2 * de * rm).sum(0)).sum(), -(b * (wm2 * de * rm).sum(0)).sum()]])
+    v = np.concatenate([(wm2 * de * rm).sum(0),
+                        [-(a * (wm2 * de * rm).sum(0)).sum(), -(b * (wm2 * de * rm).sum(0)).sum()]])
     g2 = 1 - e2
-    u = np.concatenate([(wm2 * e2 * Dth).sum(0), [(a * (wm2 * g2 * Dth).sum(0)).sum(), (b * (wm2 * g2 * Dth).sum(0)).sum()]])
+    u = np.concatenate([(wm2 * e2 * Dth).sum(0),
+                        [(a * (wm2 * g2 * Dth).sum(0)).sum(), (b * (wm2 * g2 * Dth).sum(0)).sum()]])
     h = H2inv @ (v - u)
     p1, p2 = 1 + nb, nb + 2
     C = np.zeros((p1 + p2, p1 + p2))

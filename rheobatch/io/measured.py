@@ -37,7 +37,8 @@ def read_table(path: Path, columns: tuple, name: str, nan_ok: tuple = ()) -> pd.
     except pd.errors.EmptyDataError:
         raise InputError(name, f"{path.name} is empty (no header, no rows)") from None
     except Exception as e:  # pyarrow/pandas raise many types for a damaged file
-        raise InputError(name, f"cannot read {path.name} ({type(e).__name__}: {str(e).splitlines()[0][:120]})") from None
+        first = str(e).splitlines()[0][:120]
+        raise InputError(name, f"cannot read {path.name} ({type(e).__name__}: {first})") from None
     missing = [c for c in columns if c not in df.columns]
     if missing:
         found = [str(c) for c in df.columns]
@@ -222,7 +223,8 @@ def node_table(ndf, sc, full: bool):
     xyz = None
     if {"x", "y", "z"} <= set(ndf.columns):
         cols = ndf[["x", "y", "z"]]
-        if not (all(pd.api.types.is_numeric_dtype(cols[c]) for c in "xyz") and np.all(np.isfinite(cols.to_numpy(float)))):
+        numeric = all(pd.api.types.is_numeric_dtype(cols[c]) for c in "xyz")
+        if not (numeric and np.all(np.isfinite(cols.to_numpy(float)))):
             raise InputError("nodes:x", "x, y, z must be finite numbers [m] when given")
         xyz = cols.to_numpy(float)
     u = ndf[["ux", "uy", "uz"]].to_numpy(float)[:, : mesh.dim]

@@ -10,8 +10,6 @@ segment's table (n_region, n_branch, 2, N_COEF).
 """
 from __future__ import annotations
 
-import numpy as np
-
 from .._jit import njit, njit_inline
 from ..models.exact import A1, A2, CR, ETA, KAP, OMX
 from ..steps import is_record

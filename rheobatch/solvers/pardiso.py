@@ -3,10 +3,11 @@
 MKL's runtime library (mkl_rt, from the `mkl` wheel that the `pardiso` extra installs with
 pypardiso) is located here (_find_mkl_rt) and called directly: pypardiso's own solve converts
 and checks the matrix on every call, which costs about a third of a solve at 83k tetrahedra,
-and its way of finding MKL is an internal of that package.  The matrix is real symmetric positive definite (mtype 2, upper
-triangle, 0-based indices), ordered by METIS, with no iterative refinement (a direct SPD
-solve needs none).  One analysis per free-DOF pattern serves every step size: each numeric
-factor of the pattern lives in its own slot (PARDISO's maxfct / mnum).
+and its way of finding MKL is an internal of that package.  The matrix is real symmetric
+positive definite (mtype 2, upper triangle, 0-based indices), ordered by METIS, with no
+iterative refinement (a direct SPD solve needs none).  One analysis per free-DOF pattern
+serves every step size: each numeric factor of the pattern lives in its own slot (PARDISO's
+maxfct / mnum).
 """
 from __future__ import annotations
 
