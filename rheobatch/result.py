@@ -16,9 +16,19 @@ def _deprecated(old: str, new: str) -> None:
                   stacklevel=3)
 
 
+@dataclass(eq=False)
 class _SupportForces:
-    """The support's normal force, for one run (SimResult) or a batch (BatchResult): the
-    forces' leading axes are kept, the last two are (support node, axis)."""
+    """What one run (SimResult) and a batch (BatchResult) both hold first: times [s], the
+    support's nodes, the support forces [N] (leading axes: the set of a batch, then the time;
+    the last two are (support node, axis)), the final and stored displacements [m] and the
+    integrator that ran; and the support's normal force under its names."""
+
+    times: np.ndarray
+    support_nodes: np.ndarray
+    forces: np.ndarray
+    u_final: np.ndarray
+    displacements: np.ndarray | None
+    method: str
 
     @property
     def normal(self) -> np.ndarray:
@@ -67,12 +77,6 @@ class SimResult(_SupportForces):
     should know about the result (locking, mesh quality), one line each.
     """
 
-    times: np.ndarray
-    support_nodes: np.ndarray
-    forces: np.ndarray
-    u_final: np.ndarray
-    displacements: np.ndarray | None
-    method: str
     effects: dict
     dt: list
     steps: int
@@ -103,12 +107,6 @@ class BatchResult(_SupportForces):
     dim) [m], displacements (B, nt, n_nodes, dim) or None; ok (B,) and errors (B,): a set whose
     run failed (non-finite, inverted element) has ok False and its reason."""
 
-    times: np.ndarray
-    support_nodes: np.ndarray
-    forces: np.ndarray
-    u_final: np.ndarray
-    displacements: np.ndarray | None
-    method: str
     solver: str | None
     effects: dict
     wall_time: float
