@@ -112,7 +112,7 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
         if why:
             ok[i], errors[i] = False, why
         elif not plan.effects.large_strain:
-            strain = max(strain, max(finite.peak_nominal_strain(m, u) for u in snaps.values()))
+            strain = max(strain, finite.peak_nominal_strain(m, *snaps.values()))
     if fail == "raise" and not ok.all():
         raise SimulationError(errors[int(np.flatnonzero(~ok)[0])])
     warnings = []

@@ -108,3 +108,30 @@ def test_state_in_state_out_update_matches_the_tables():
     eD, s_bar = update(0.1, 0.3, -0.02, c)
     assert eD == pytest.approx(0.1 + c[OMX] * 0.2 + c[CR] * -0.02)
     assert s_bar == pytest.approx(k2 * (eD - 0.1) / dt)
+
+
+def test_peak_nominal_strain_in_closed_form_equals_the_eigenvalues():
+    """models.finite takes the principal stretches in closed form (every small-strain run checks
+    its phase ends): the same peak as numpy's eigvalsh, in 2D and 3D, at rest, under a rigid
+    rotation (none), a uniform stretch (exact) and random fields."""
+    import rheobatch as rb
+    from rheobatch.models import finite
+
+    def by_eigvalsh(mesh, u):
+        d = mesh.dim
+        F = np.einsum("eai,eaj->eij", u.reshape(-1, d)[mesh.conn], mesh.grads) + np.eye(d)
+        lam = np.sqrt(np.clip(np.linalg.eigvalsh(np.einsum("eki,ekj->eij", F, F)), 0.0, None))
+        return float(np.max(np.abs(lam - 1.0)))
+
+    rng = np.random.default_rng(4)
+    for mesh in (rb.mesh.box3d(3, 4, 3, 0.01, 0.01, 0.01), rb.mesh.rect2d(4, 3, 0.01, 0.01)):
+        x, d = mesh.coords, mesh.dim
+        R = np.eye(d)
+        R[:2, :2] = [[np.cos(0.4), -np.sin(0.4)], [np.sin(0.4), np.cos(0.4)]]
+        assert finite.peak_nominal_strain(mesh, np.zeros(mesh.n_dof)) == 0.0
+        assert abs(finite.peak_nominal_strain(mesh, (x @ R.T - x).ravel())) < 1e-13
+        assert abs(finite.peak_nominal_strain(mesh, (0.1 * x).ravel()) - 0.1) < 1e-13
+        fields = [rng.normal(size=mesh.n_dof) * s for s in (1e-6, 1e-3, 1e-2, 0.1)]
+        for u in fields:
+            assert abs(finite.peak_nominal_strain(mesh, u) - by_eigvalsh(mesh, u)) < 1e-13
+        assert finite.peak_nominal_strain(mesh, *fields) == max(finite.peak_nominal_strain(mesh, u) for u in fields)

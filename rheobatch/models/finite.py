@@ -11,14 +11,37 @@ MODEL = "neo-Hookean base, Simo branches"
 WARN_STRAIN = 0.05
 
 
-def peak_nominal_strain(mesh, u: np.ndarray) -> float:
-    """The largest |principal stretch - 1| of any element for the displacement u [m]
-    (dimensionless: 0.1 is 10 % compression or extension)."""
+def peak_nominal_strain(mesh, *us: np.ndarray) -> float:
+    """The largest |principal stretch - 1| of any element for the displacement u [m], or for any
+    of several (dimensionless: 0.1 is 10 % compression or extension).  Every small-strain run
+    checks its phase ends with this, so the principal stretches come in closed form (the
+    extreme eigenvalues of C = F^T F), a few array operations instead of one LAPACK call per
+    element (within 1e-13 of numpy's eigvalsh)."""
     d = mesh.dim
-    H = np.einsum("eai,eaj->eij", u.reshape(-1, d)[mesh.conn], mesh.grads)
-    F = H + np.eye(d)
-    lam = np.sqrt(np.clip(np.linalg.eigvalsh(np.einsum("eki,ekj->eij", F, F)), 0.0, None))
-    return float(np.max(np.abs(lam - 1.0))) if lam.size else 0.0
+    U = np.stack([np.asarray(u).reshape(-1, d) for u in us])[:, mesh.conn]  # (k, ne, nen, d)
+    F = np.matmul(U.swapaxes(-1, -2), mesh.grads).reshape(-1, d, d) + np.eye(d)
+    if not len(F):
+        return 0.0
+    lo, hi = _extreme_eigenvalues(np.matmul(F.swapaxes(1, 2), F))
+    return float(max(np.max(np.sqrt(np.clip(hi, 0.0, None))) - 1.0, 1.0 - np.min(np.sqrt(np.clip(lo, 0.0, None)))))
+
+
+def _extreme_eigenvalues(C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(smallest, largest) eigenvalue of each symmetric (n, d, d) matrix, d = 2 or 3: in 2D the
+    quadratic's roots, in 3D the trigonometric solution of the characteristic cubic."""
+    if C.shape[1] == 2:
+        m = 0.5 * (C[:, 0, 0] + C[:, 1, 1])
+        r = np.hypot(0.5 * (C[:, 0, 0] - C[:, 1, 1]), C[:, 0, 1])
+        return m - r, m + r
+    a01, a02, a12 = C[:, 0, 1], C[:, 0, 2], C[:, 1, 2]
+    q = (C[:, 0, 0] + C[:, 1, 1] + C[:, 2, 2]) / 3.0
+    b00, b11, b22 = C[:, 0, 0] - q, C[:, 1, 1] - q, C[:, 2, 2] - q
+    p2 = (b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * (a01 * a01 + a02 * a02 + a12 * a12)) / 6.0
+    p = np.sqrt(p2)
+    det = b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02) + a02 * (a01 * a12 - b11 * a02)
+    r = np.divide(det, 2.0 * p * p2, out=np.zeros_like(det), where=p > 0)  # an isotropic C: any angle
+    phi = np.arccos(np.clip(r, -1.0, 1.0)) / 3.0
+    return q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0), q + 2.0 * p * np.cos(phi)
 
 
 def strain_warning(peak: float) -> str | None:
