@@ -50,7 +50,8 @@ def total_plate_stress(plan, f):
 
 
 @pytest.mark.parametrize("kind", list(KINDS))
-@pytest.mark.parametrize("strain", [pytest.param(0.1, marks=pytest.mark.slow), pytest.param(0.3, marks=pytest.mark.slow),
+@pytest.mark.parametrize("strain", [pytest.param(0.1, marks=pytest.mark.slow),
+                                    pytest.param(0.3, marks=pytest.mark.slow),
                                     0.5])
 def test_homogeneous_block_is_the_discrete_0d_step(kind, strain):
     """On a homogeneous deformation the FE step is the 0-D step: every element carries the same
@@ -161,5 +162,6 @@ def test_closed_form_estimator_warns_with_the_strain_and_the_bias_to_expect():
     w = [w for w in est.warnings if w.startswith("large strain:")]
     assert len(w) == 1 and "reaches 10 % nominal strain" in w[0] and "E +10.5 %" in w[0] and "c1 -223 %" in w[0]
     low = small_scene(effects={"inertia": False}, protocol={"depth": 0.001})
-    assert not any(w.startswith("large strain") for w in closed_form.estimate(low, simulate(low, "closed-form")).warnings)
+    warned = closed_form.estimate(low, simulate(low, "closed-form")).warnings
+    assert not any(w.startswith("large strain") for w in warned)
     assert finite.estimator_warnings(low.replace(effects={"large_strain": True}))  # large-strain data: always

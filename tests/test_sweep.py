@@ -130,8 +130,8 @@ def test_grid_modes():
     s = spec_from_dict({"grid": {"axes": {"E": {"linspace": [1.0, 3.0, 3]}, "c1": {"logspace": [0.0, 1.0, 2]}}}})
     assert [p["material.E"] for p in s.points] == [1.0, 1.0, 2.0, 2.0, 3.0, 3.0]
     assert [p["material.c1"] for p in s.points][:2] == [1.0, 10.0]
-    lhs = spec_from_dict({"study": {"seed": 5}, "grid": {"mode": "lhs", "n": 10,
-                                                          "axes": {"E": {"range": [1.0, 2.0]}, "c2": {"logrange": [1.0, 100.0]}}}})
+    axes = {"E": {"range": [1.0, 2.0]}, "c2": {"logrange": [1.0, 100.0]}}
+    lhs = spec_from_dict({"study": {"seed": 5}, "grid": {"mode": "lhs", "n": 10, "axes": axes}})
     e = np.sort([p["material.E"] for p in lhs.points])
     # one sample per stratum
     assert np.array_equal(np.floor((e - 1.0) * 10).astype(int), np.arange(10))
@@ -350,7 +350,8 @@ def test_spec_mesh_file_is_relative_to_the_spec_and_a_broken_base_is_refused(tmp
     sh.copy("examples/cylinder/cylinder.msh", spec_dir / "cyl.msh")
     text = ('[study]\nname = "cyl"\n[base.mesh]\nfile = "cyl.msh"\nscale = 0.001\n[base.boundary]\n'
             'support = "bottom"\nplate = "top"\n[base.protocol]\ndepth = 0.002\nt_push = 40.0\nt_keep = 30.0\n'
-            't_release = 0.0\n[base.material]\nc1 = 200.0\nc2 = 500.0\npoisson = 0.35\n[base.effects]\ninertia = false\nrelease = false\n[grid.axes]\nE = [200.0, 300.0]\n')
+            't_release = 0.0\n[base.material]\nc1 = 200.0\nc2 = 500.0\npoisson = 0.35\n'
+            '[base.effects]\ninertia = false\nrelease = false\n[grid.axes]\nE = [200.0, 300.0]\n')
     (spec_dir / "spec.toml").write_text(text)
     elsewhere = tmp_path / "work"
     elsewhere.mkdir()
