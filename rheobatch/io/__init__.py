@@ -7,12 +7,7 @@
   tables    the simulate tables: column builders, pyarrow tables, the simulate folder
   measured  readers of simulated or measured data for identify and fit
 
-Simulate output folder (SI units; 2D runs write the same columns with z = uz = fz = 0):
-  forces.parquet         t [s], node, fx, fy, fz [N]   support reaction on the body at each
-                         bottom node (fy > 0 when the body presses down on the support)
-  nodes.parquet          node, x, y, z [m] initial coordinates; ux, uy, uz [m] at the end
-  displacements.parquet  t [s], node, ux, uy, uz [m]
-  run.json               resolved scene, effects simulated, integrator, dt, steps, wall time, versions
+The simulate folder's tables are described in io.tables.
 
 What rheobatch wrote carries a signature {"rheobatch": {"kind": ..., "version": ...}}: in
 run.json (a simulation), spec.json (a sweep or accuracy study), rheobatch.json (a report or
