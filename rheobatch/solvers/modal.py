@@ -80,6 +80,10 @@ def unit_mass(mesh) -> np.ndarray:
 
 def applies(plan, materials) -> str | None:
     """None if the modal path can run the plan for these materials, else the reason it cannot."""
+    from ..protocols import unsupported
+    why = unsupported(plan, NAME)
+    if why:
+        return why
     if plan.effects.large_strain:
         return "is small-strain (effects.large_strain = true)"
     for mat in materials:
