@@ -32,8 +32,11 @@ FINE_SIZE = 1.0  # mm: make_mesh.py --size 1 gives the 26,613-tet cylinder of be
 
 
 def paper(large: bool, inertia: bool):
+    # the linear path on the sparse solver (not the closed form or the modal basis, which
+    # the large-strain path has no counterpart of)
     return rb.preset("paper-case-1").replace(effects={"inertia": inertia, "large_strain": large},
-                                             integrator={"solver": "auto" if large else "sparse"},
+                                             integrator={"solver": "auto" if large else "sparse",
+                                                         "method": "semi-implicit" if inertia else "quasi-static"},
                                              output={"displacements": False})
 
 

@@ -63,7 +63,7 @@ def test_homogeneous_block_is_the_discrete_0d_step(kind, strain):
     td, P = finite_ode.discrete_history(KINDS[kind], strain, PHASES, PHASES[0] / n, bal)
     np.testing.assert_allclose(t, td, rtol=0, atol=1e-12)
     got = -total_plate_stress(plan, f)  # the support's reaction is minus the body's stress on it
-    assert np.max(np.abs(got - P)) < 1e-8 * np.max(np.abs(P)), (kind, strain)  # Newton: RTOL 1e-10 per node
+    assert np.max(np.abs(got - P)) < 1e-8 * np.max(np.abs(P)), (kind, strain)  # Newton: RTOL 1e-9 per node
     assert stats["halved_steps"] == 0
 
 
@@ -76,7 +76,7 @@ def test_homogeneous_plane_strain_block_is_the_discrete_0d_step(kind, dim):
     bal = rb.solvers.common.balance(plan, plan.scene.material)
     _, P = finite_ode.discrete_history(KINDS[kind], 0.3, PHASES, PHASES[0] / n, bal, dim=dim)
     got = -total_plate_stress(plan, f)
-    assert np.max(np.abs(got - P)) < 1e-9 * np.max(np.abs(P))
+    assert np.max(np.abs(got - P)) < 1e-8 * np.max(np.abs(P))  # Newton: RTOL 1e-9 per node
 
 
 def test_elastic_base_matches_the_ode_at_any_step():
@@ -85,7 +85,7 @@ def test_elastic_base_matches_the_ode_at_any_step():
     t, f, u, stats = ls.run(plan)
     P, _, _ = finite_ode.history(KINDS["spring"], 0.5, *PHASES, t)
     got = -total_plate_stress(plan, f)
-    assert np.max(np.abs(got[1:] - P[1:])) < 1e-9 * np.max(np.abs(P))  # the Newton tolerance
+    assert np.max(np.abs(got[1:] - P[1:])) < 1e-8 * np.max(np.abs(P))  # the Newton tolerance
 
 
 @pytest.mark.slow

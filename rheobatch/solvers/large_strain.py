@@ -33,7 +33,9 @@ from .base import SetOutput, SetStats
 
 NAME = "large-strain"
 
-RTOL = 1e-10  # residual, relative to the largest internal (or inertial) nodal force of the run so far
+# the residual, relative to the largest internal (or inertial) nodal force of the run so far:
+# the forces then carry a relative error of about 1e-9, far below the time discretisation's
+RTOL = 1e-9
 MAX_ITERATIONS = 25
 REFACTOR_RATIO = 0.5  # modified Newton refactors at least when |R_k| > REFACTOR_RATIO |R_k-1|
 # ... and when the kept factor would need more iterations than these to converge: a numba LDL^T
@@ -94,18 +96,20 @@ def _free_emap(mesh, free: np.ndarray) -> np.ndarray:
 
 
 class _Factor:
-    """One factorization of a free block by the run's backend, solving one right-hand side."""
+    """One factorization of a free block by the run's backend, solving one right-hand side.
+    PARDISO factors go into slots of the free set's one PardisoPattern (pattern): its analysis
+    (the METIS ordering, most of a factorization's cost) is done once per run."""
 
-    def __init__(self, fs, backend: str, data: np.ndarray, what: str):
+    def __init__(self, fs, backend: str, data: np.ndarray, what: str, pattern=None):
         self.backend = backend
         self.fs = fs
         if backend == "ldl":
             self.f = sparse.ldl_factor(fs, data, what)
             self.y = np.empty(fs.n)
         elif backend == "pardiso":
-            from . import pardiso
-            self.f = pardiso.PardisoPattern(fs.indptr, fs.indices, what)
-            self.f.factor(0, data)
+            self.f = pattern
+            self.key = id(self)
+            pattern.factor(self.key, data)
         else:
             self.f = sparse._LibraryFactor(fs.csr(data), backend, what)
 
@@ -116,13 +120,13 @@ class _Factor:
             Li, Lx, Dinv = self.f
             ldl._solve(sy.Lp, Li, Lx, Dinv, sy.perm, b, x, self.y)
         elif self.backend == "pardiso":
-            self.f.solve(0, b, x)
+            self.f.solve(self.key, b, x)
         else:
             self.f.solve(b, x)
 
     def close(self) -> None:
-        if self.backend == "pardiso":
-            self.f.close()
+        if self.backend == "pardiso" and self.key in self.f.slots:
+            self.f.drop(self.key)
 
 
 class _Run:
@@ -148,6 +152,7 @@ class _Run:
         self.coef_cache: dict = {}
         self.force_scale = 1e-300
         self.blocks: dict = {}
+        self.patterns: dict = {}  # free set -> PardisoPattern (one analysis each)
         self.prev = None  # (phase, dt) of the last step
         self.v_prev = np.zeros(m.n_dof)
         self.rho_last: dict = {}
@@ -281,7 +286,7 @@ class _Run:
             if mdt2 is not None:
                 data[fs.diag] += mdt2
             try:
-                fac = _Factor(fs, self.backend, data[:-1], f"large strain at t = {t:g} s")
+                fac = _Factor(fs, self.backend, data[:-1], f"large strain at t = {t:g} s", self._pattern(key[0], fs))
                 break
             except SimulationError:
                 continue
@@ -353,10 +358,22 @@ class _Run:
                         self.th, self.ep, self.thD, self.epD, self.rth, self.rep, self.rth_p, self.rep_p, dt, w, mean,
                         _NO_EMAP if emap is None else emap, _NO_DATA if data is None else data, self.f)
 
+    def _pattern(self, free_id: int, fs):
+        """The free set's PARDISO pattern (None for the other backends)."""
+        if self.backend != "pardiso":
+            return None
+        if free_id not in self.patterns:
+            from . import pardiso
+            self.patterns[free_id] = pardiso.PardisoPattern(fs.indptr, fs.indices, f"large strain, free set {free_id}")
+        return self.patterns[free_id]
+
     def close(self):
         for f in self.factors.values():
             f.close()
         self.factors.clear()
+        for p in self.patterns.values():
+            p.close()
+        self.patterns.clear()
 
 
 def applies(plan, materials) -> str | None:
