@@ -163,3 +163,33 @@ def test_closed_form_estimator_warns_with_the_strain_and_the_bias_to_expect():
     low = small_scene(effects={"inertia": False}, protocol={"depth": 0.001})
     assert not any(w.startswith("large strain") for w in closed_form.estimate(low, simulate(low, "closed-form")).warnings)
     assert finite.estimator_warnings(low.replace(effects={"large_strain": True}))  # large-strain data: always
+
+
+LAYERS = {"layers": [{"y_top": 0.02, "E": 150.0, "c1": 100.0}, {"y_top": 0.04, "c2": 900.0, "poisson": 0.3}]}
+
+
+@pytest.mark.parametrize("case", ["layers", "branches", "plane strain", "lagrange", "free plate"])
+def test_small_strain_limit_holds_for_every_body_and_protocol(case):
+    """Layers (regions), parallel branches of several kinds, plane strain, the paper's Eq. 2
+    constraints and a frictionless plate: at a push of 1e-5 the large-strain run is the linear
+    run (sparse solver, the same steps) to a relative 3e-5, i.e. the geometric term alone."""
+    over = dict(protocol={"depth": 1e-5 * 0.04}, integrator={"dt": 0.5, "solver": "sparse", "method": "quasi-static"},
+                effects={"inertia": False})
+    if case == "layers":
+        over["material"] = LAYERS
+    elif case == "branches":
+        over["material"] = {"E": None, "c1": None, "c2": None, "branches": [
+            {"kind": "spring", "E": 50.0}, {"kind": "maxwell", "E": 100.0, "c": 300.0, "poisson": 0.3},
+            {"kind": "three-element", "E": 300.0, "c1": 200.0, "c2": 500.0}]}
+    elif case == "plane strain":
+        over["mesh"] = {"dim": 2, "nodes": [4, 4], "spacing": [0.04 / 3, 0.04 / 3]}
+    elif case == "lagrange":
+        over["effects"] = {"inertia": True, "constraints": "lagrange", "omega": 50.0}
+        over["integrator"]["method"] = "semi-implicit"
+    else:
+        over["boundary"] = {"plate_lateral": "free"}
+    lin = simulate(small_scene(**over))
+    eff = {**over["effects"], "large_strain": True}
+    big = simulate(small_scene(**{**over, "effects": eff, "integrator": {**over["integrator"], "solver": "auto"}}))
+    assert big.solver.startswith("large-strain") and big.method == lin.method
+    assert np.max(np.abs(big.forces - lin.forces)) < 3e-5 * np.max(np.abs(lin.forces))
