@@ -58,7 +58,8 @@ class Kernel:
         data = np.zeros(len(self.indices) + 1)
         f = np.zeros(m.n_dof)
         bad = kf._pass(what, m.conn, m.grads, m.vol, self.coef, self.region, self.slot, self.un, u1, self.th,
-                       self.ep, self.thD, self.epD, *self.rate, *self.rate, self.dt, w, self.mean, self.emap, data, f)
+                       self.ep, self.thD, self.epD, *self.rate, *self.rate, *self.rate, self.dt, w, self.mean,
+                       self.emap, data, f)
         assert bad == -1
         return f, sp.csr_matrix((data[:-1], self.indices, self.indptr), shape=(m.n_dof, m.n_dof))
 

@@ -211,16 +211,18 @@ def _push_forward(un, conn, grads, e, h, i, mean):
 
 
 @njit
-def _pass(what, conn, grads, vol, coef, region, slot, un, u1, th, ep, thD, epD, rth, rep, rth_p, rep_p,
+def _pass(what, conn, grads, vol, coef, region, slot, un, u1, th, ep, thD, epD, rth, rep, rth_p, rep_p, th1, ep1,
           dt, w, mean, emap, data, f):
     """One pass over the elements; returns the first inverted element (det F <= 0) or -1.
 
     FORCE, TANGENT, MATERIAL: the step's element forces at u1 into f (all DOFs, overwritten)
       and (TANGENT: the tangent; MATERIAL: its material part) added to data at emap, the CSR
       position of each element-matrix entry in the free block (len(data) - 1, a spare slot, for
-      a constrained row or column).  The mean balance (mean) pushes forward by the step's midpoint.
-    ADVANCE: the end of a converged step: rates r = (e(C(u1)) - e_n) / dt into rth, rep, the
-      exact update e_D,b += omx_b (e_n - e_D,b) + cr_b r, then e_n <- e(C(u1)) in th, ep.
+      a constrained row or column); the measures of u1 into th1, ep1.  The mean balance (mean)
+      pushes forward by the step's midpoint.
+    ADVANCE: the end of a converged step, from the measures th1, ep1 its last FORCE pass left:
+      rates r = (e(C(u1)) - e_n) / dt into rth, rep, the exact update e_D,b += omx_b (e_n -
+      e_D,b) + cr_b r, then e_n <- e(C(u1)) in th, ep (no kinematics: a fraction of a pass).
     RECORD: f = the force of the instantaneous stress kap (e - e_D) + eta r_hat at u1 (e = th,
       ep), r_hat = r + w (r - r_prev) (w extrapolates the step's mean rate to its end, as the
       linear kernels do), pushed forward by F(u1).
@@ -237,26 +239,32 @@ def _pass(what, conn, grads, vol, coef, region, slot, un, u1, th, ep, thD, epD, 
             f[k] = 0.0
     h = 0.5 if mean else 1.0
     geo = 1.0 if what == TANGENT else 0.0
+    if what == ADVANCE:
+        for e in range(ne):
+            r = region[e]
+            rl = (th1[e] - th[e]) / dt
+            rth[e] = rl
+            for c in range(ns):
+                rep[e, c] = (ep1[e, c] - ep[e, c]) / dt
+            for b in range(nb):
+                sl_ = slot[r, b]
+                if sl_ < 0:
+                    continue
+                cl = coef[r, b, 0]
+                cm = coef[r, b, 1]
+                thD[e, sl_] += cl[OMX] * (th[e] - thD[e, sl_]) + cl[CR] * rl
+                for c in range(ns):
+                    epD[e, sl_, c] += cm[OMX] * (ep[e, c] - epD[e, sl_, c]) + cm[CR] * rep[e, c]
+            th[e] = th1[e]
+            for c in range(ns):
+                ep[e, c] = ep1[e, c]
+        return -1
     for e in range(ne):
         ok, lnJ, H, Fi, em = _kinematics(u1, conn, grads, e)
         if not ok:
             return e
         r = region[e]
-        if what == MEASURE or what == ADVANCE:
-            if what == ADVANCE:
-                rl = (lnJ - th[e]) / dt
-                rth[e] = rl
-                for c in range(ns):
-                    rep[e, c] = (em[cmap[c]] - ep[e, c]) / dt
-                for b in range(nb):
-                    sl_ = slot[r, b]
-                    if sl_ < 0:
-                        continue
-                    cl = coef[r, b, 0]
-                    cm = coef[r, b, 1]
-                    thD[e, sl_] += cl[OMX] * (th[e] - thD[e, sl_]) + cl[CR] * rl
-                    for c in range(ns):
-                        epD[e, sl_, c] += cm[OMX] * (ep[e, c] - epD[e, sl_, c]) + cm[CR] * rep[e, c]
+        if what == MEASURE:
             th[e] = lnJ
             for c in range(ns):
                 ep[e, c] = em[cmap[c]]
@@ -271,6 +279,9 @@ def _pass(what, conn, grads, vol, coef, region, slot, un, u1, th, ep, thD, epD, 
             rl = rth[e] + w * (rth[e] - rth_p[e])
         else:
             rl = (lnJ - th[e]) / dt
+            th1[e] = lnJ
+            for c in range(ns):
+                ep1[e, c] = em[cmap[c]]
         for b in range(nb):
             sb = slot[r, b]
             cl = coef[r, b, 0]

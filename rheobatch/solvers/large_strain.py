@@ -143,6 +143,7 @@ class _Run:
         self.th, self.ep = np.zeros(ne), np.zeros((ne, ns))
         self.rth, self.rep = np.zeros(ne), np.zeros((ne, ns))
         self.rth_p, self.rep_p = np.zeros(ne), np.zeros((ne, ns))
+        self.th1, self.ep1 = np.zeros(ne), np.zeros((ne, ns))  # the measures of the last iterate
         self.f = np.zeros(m.n_dof)
         self.mass = mass
         self.backend, self.newton = backend, newton
@@ -310,10 +311,9 @@ class _Run:
     def _accept(self, u1: np.ndarray, dt: float) -> None:
         np.copyto(self.rth_p, self.rth)
         np.copyto(self.rep_p, self.rep)
-        # coef of the step is needed for the update: kept by the caller in self._coef
-        bad = self._pass(kf.ADVANCE, self._coef, u1, dt, 0.0, False)
-        if bad >= 0:  # pragma: no cover (the step's own assembly saw every element upright)
-            raise SimulationError(f"large strain: element {bad} inverted")
+        # the update from the measures of the step's last force pass (at u1); coef of the step
+        # is kept by the caller in self._coef
+        self._pass(kf.ADVANCE, self._coef, u1, dt, 0.0, False)
         np.copyto(self.v_prev, self.v)
         self.v[:] = (u1 - self.u) / dt
         self.u[:] = u1
@@ -355,8 +355,9 @@ class _Run:
     def _pass(self, what, coef, u1, dt, w, mean, emap=None, data=None) -> int:
         m = self.mesh
         return kf._pass(what, m.conn, m.grads, m.vol, coef, self.region, self.slot, self.u, u1,
-                        self.th, self.ep, self.thD, self.epD, self.rth, self.rep, self.rth_p, self.rep_p, dt, w, mean,
-                        _NO_EMAP if emap is None else emap, _NO_DATA if data is None else data, self.f)
+                        self.th, self.ep, self.thD, self.epD, self.rth, self.rep, self.rth_p, self.rep_p, self.th1,
+                        self.ep1, dt, w, mean, _NO_EMAP if emap is None else emap, _NO_DATA if data is None else data,
+                        self.f)
 
     def _pattern(self, free_id: int, fs):
         """The free set's PARDISO pattern (None for the other backends)."""
