@@ -29,6 +29,7 @@ import numpy as np
 
 from .._jit import njit, njit_inline
 from ..models.exact import N_COEF
+from .passes import _dashpot_update
 
 A1, A2, OMX, CR, KAP, ETA = range(N_COEF)
 # what one pass over the elements does
@@ -241,20 +242,11 @@ def _pass(what, conn, grads, vol, coef, region, slot, un, u1, th, ep, thD, epD, 
     geo = 1.0 if what == TANGENT else 0.0
     if what == ADVANCE:
         for e in range(ne):
-            r = region[e]
             rl = (th1[e] - th[e]) / dt
             rth[e] = rl
             for c in range(ns):
                 rep[e, c] = (ep1[e, c] - ep[e, c]) / dt
-            for b in range(nb):
-                sl_ = slot[r, b]
-                if sl_ < 0:
-                    continue
-                cl = coef[r, b, 0]
-                cm = coef[r, b, 1]
-                thD[e, sl_] += cl[OMX] * (th[e] - thD[e, sl_]) + cl[CR] * rl
-                for c in range(ns):
-                    epD[e, sl_, c] += cm[OMX] * (ep[e, c] - epD[e, sl_, c]) + cm[CR] * rep[e, c]
+            _dashpot_update(coef, region, slot, e, th, ep, thD, epD, rl, rep)
             th[e] = th1[e]
             for c in range(ns):
                 ep[e, c] = ep1[e, c]

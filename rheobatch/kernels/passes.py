@@ -74,30 +74,38 @@ def _mean_force(geo, coef, region, slot, th, ep, thD, epD, vtrial, F, H, smu):
         _scatter(geo.conn, geo.grads, geo.vol, e, sl, smu, F)
 
 
+@njit_inline
+def _dashpot_update(coef, region, slot, e, th, ep, thD, epD, rt, rep):
+    """The exact update of every branch's dashpot strains at element e over a step (model notes
+    section 3), e_D += omx (e_n - e_D) + cr r, from the start-of-step measures th, ep and the
+    step's rates: rt (lambda mode) and rep[e] (mu mode).  The large-strain kernels
+    (kernels/finite.py) run the same update on their measures."""
+    r = region[e]
+    for b in range(slot.shape[1]):
+        s = slot[r, b]
+        if s < 0:
+            continue
+        cl = coef[r, b, 0]
+        cm = coef[r, b, 1]
+        thD[e, s] += cl[OMX] * (th[e] - thD[e, s]) + cl[CR] * rt
+        om = cm[OMX]
+        cr = cm[CR]
+        for c in range(ep.shape[1]):
+            epD[e, s, c] += om * (ep[e, c] - epD[e, s, c]) + cr * rep[e, c]
+
+
 @njit
 def _update(geo, coef, region, slot, th, ep, thD, epD, vnew, dt, rth, rep, H):
     """Step rates from the final velocity, exact dashpot update from the start-of-step strain,
     then advance the strain."""
     ns = ep.shape[1]
-    nb = slot.shape[1]
     for e in range(geo.conn.shape[0]):
         _grad_local(vnew, geo.conn, geo.grads, e, H)
-        r = region[e]
         rt = H[0]
         rth[e] = rt
         for c in range(ns):
             rep[e, c] = H[1 + c]
-        for b in range(nb):
-            s = slot[r, b]
-            if s < 0:
-                continue
-            cl = coef[r, b, 0]
-            cm = coef[r, b, 1]
-            thD[e, s] += cl[OMX] * (th[e] - thD[e, s]) + cl[CR] * rt
-            om = cm[OMX]
-            cr = cm[CR]
-            for c in range(ns):
-                epD[e, s, c] += om * (ep[e, c] - epD[e, s, c]) + cr * H[1 + c]
+        _dashpot_update(coef, region, slot, e, th, ep, thD, epD, rt, rep)
         th[e] += dt * rt
         for c in range(ns):
             ep[e, c] += dt * H[1 + c]
