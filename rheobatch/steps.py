@@ -23,6 +23,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from . import config
+from .errors import SimulationError
 from .models import Material
 
 NEVER = 2**62
@@ -91,6 +92,11 @@ def base_segments(phases, free_sets, dt: float, out_dt: float) -> tuple[list, bo
     divide a phase (its last interval is shorter)."""
     base = []
     capped = shortened = uneven = False
+    total = sum(p.duration for p in phases) / dt
+    if not total <= config.MAX_RUN_STEPS:
+        raise SimulationError(f"a step of {dt:.3g} s needs {total:.3g} steps over the run, more than any run can take "
+                              f"(at most {config.MAX_RUN_STEPS:g}); with dt = auto the body relaxes too fast for "
+                              "its protocol: check the material values, or set integrator.dt")
     for p in phases:
         rel = p.out_times
         intervals = np.diff(np.concatenate([[0.0], rel]))
@@ -99,6 +105,8 @@ def base_segments(phases, free_sets, dt: float, out_dt: float) -> tuple[list, bo
         n_main = len(rel) if even else len(rel) - 1
         parts = [(len(rel), p.duration / len(rel), p.duration)] if even else \
             [(n_main, out_dt, n_main * out_dt), (1, p.duration - n_main * out_dt, p.duration - n_main * out_dt)]
+        if not even and not np.allclose(intervals[:-1], out_dt, rtol=1e-9, atol=0):
+            parts = _runs(intervals)  # record times of a table's own samples (rheobatch.protocols)
         free = free_sets[p.free_id]
         t0 = p.t0
         for n_int, length, span in parts:
@@ -113,6 +121,20 @@ def base_segments(phases, free_sets, dt: float, out_dt: float) -> tuple[list, bo
                                 t0 > p.t0, p.free_id))
             t0 += span
     return base, capped, shortened, uneven
+
+
+def _runs(intervals: np.ndarray) -> list:
+    """[(intervals, length, span)] of runs of equal output intervals [s]."""
+    out = []
+    i = 0
+    while i < len(intervals):
+        j = i + 1
+        while j < len(intervals) and abs(intervals[j] - intervals[i]) <= 1e-9 * intervals[i]:
+            j += 1
+        span = float(np.sum(intervals[i:j]))
+        out.append((j - i, span / (j - i), span))
+        i = j
+    return out
 
 
 def requested_step(scene, method: str, inertia: bool, dt) -> tuple[float, float | None]:

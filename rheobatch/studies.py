@@ -120,8 +120,9 @@ def run_accuracy(raw: dict, out: Path, overwrite: bool = False, progress=None) -
                 res = simulate(sc)
                 row["wall_s"] = time.perf_counter() - t0
                 row["steps"] = res.steps
-                row["force_error"] = float(np.max(np.abs(res.total_fy - ref.total_fy)) / np.max(np.abs(ref.total_fy)))
-                est = identify(res.times, res.fy, res.u_final, sc.mesh, sc.protocol.t_push, sc.protocol.t_keep, st,
+                row["force_error"] = float(np.max(np.abs(res.total_normal - ref.total_normal)) /
+                                           np.max(np.abs(ref.total_normal)))
+                est = identify(res.times, res.normal, res.u_final, sc.mesh, sc.protocol.t_push, sc.protocol.t_keep, st,
                                boundary=sc.boundary)
                 truth = dict(E=d["material"]["E"], c1=d["material"]["c1"], c2=d["material"]["c2"],
                              gamma=d["material"]["poisson"])
@@ -143,7 +144,7 @@ def run_accuracy(raw: dict, out: Path, overwrite: bool = False, progress=None) -
         pd.concat([pareto_front(g) for _, g in df.groupby("mesh", sort=False)], ignore_index=True) \
             .to_parquet(tmp / "pareto.parquet", index=False)
         io.write_json_atomic({io.SIGNATURE: io.signature("accuracy"), "kind": "accuracy", "spec": raw,
-                              "versions": io.versions()}, tmp / "spec.json")
+                              "versions": io.versions(), io.RECORD_KEY: io.record_files(tmp)}, tmp / "spec.json")
     return df
 
 
@@ -198,7 +199,8 @@ def sensitivity(scene_dict: dict, inputs=("E", "c1", "c2", "poisson", "t_push", 
     def est_at(d):
         sc = from_dict(d)
         r = simulate(sc)
-        e = identify(r.times, r.fy, r.u_final, sc.mesh, sc.protocol.t_push, sc.protocol.t_keep, st, boundary=sc.boundary)
+        e = identify(r.times, r.normal, r.u_final, sc.mesh, sc.protocol.t_push, sc.protocol.t_keep, st,
+                     boundary=sc.boundary)
         return {p: e.values[p] for p in PARAMS}, e.diagnostics["cond_split"]
 
     base_vals, cond = est_at(scene_dict)

@@ -1,6 +1,7 @@
 """Input-error corpus: every bad input gives exit code 2, one line naming the field and what
 is allowed, no traceback, and no new files."""
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -212,6 +213,7 @@ IDENT = [
     ("nodes nan", _nodes(lambda df: df.assign(ux=np.nan)), (), "nodes:ux: contains 27 NaN"),
     ("nodes rows", _nodes(lambda df: df.iloc[:-1]), (), "nodes:node: must list every mesh node 0..26 once (got 26 rows; node 26 is missing)"),
     ("weights", lambda d: None, ("--weights", "log"), "Invalid value for '--weights'"),
+    ("bool fy", _forces(lambda df: df.assign(fy=df.fy > 0)), (), "forces:fy: must be numeric (got true/false values)"),
 ]
 
 
@@ -489,7 +491,29 @@ OUT = [
      "--out: /proc/rheobatch-out cannot be written (No such file or directory)"),
     ("identify --out in /proc", lambda t, s: ["identify", s, "--out", "/proc/rheobatch-e.parquet"],
      "--out: /proc/rheobatch-e.parquet cannot be written (No such file or directory)"),
+    # a quoted ~ reaches rheobatch unexpanded: refused, not made into a folder named ~
+    ("simulate --out '~'", lambda t, s: ["simulate", t / "s.toml", "--out", "~/rheobatch-out"],
+     "--out: ~/rheobatch-out starts with '~', which the shell expands only when it is not quoted; rheobatch "
+     "does not expand it: write " + str(Path("~/rheobatch-out").expanduser()).replace("{", "{{").replace("}", "}}") +
+     " for the folder in your home"),
+    # a command never replaces its own input
+    ("report --out its input", lambda t, s: ["report", _copied(t, s, "run"), "--out", t / "run", "--overwrite"],
+     "--out: {tmp}/run is the input {tmp}/run; writing there would replace what this command reads: choose "
+     "another --out"),
+    ("export-vtu --out its input", lambda t, s: ["export-vtu", _copied(t, s, "run"), "--out", t / "run",
+                                                 "--overwrite"],
+     "--out: {tmp}/run is the input {tmp}/run; writing there would replace what this command reads: choose "
+     "another --out"),
+    ("export-vtu --out holding its input", lambda t, s: ["export-vtu", _copied(t, s, "a/run"), "--out", t / "a",
+                                                         "--overwrite"],
+     "--out: {tmp}/a is a folder holding the input {tmp}/a/run; writing there would replace what this command "
+     "reads: choose another --out"),
 ]
+
+
+def _copied(tmp, sim, name):
+    shutil.copytree(sim, tmp / name)
+    return tmp / name
 
 
 @pytest.mark.parametrize("name,setup,message", OUT, ids=[c[0] for c in OUT])
@@ -553,7 +577,7 @@ SWEEP_EXACT = [
      "density, layers, regions, branches)"),
     ("unknown scene section", SPEC_OK + "[grid.axes]\n\"solver.x\" = [1.0]\n", (),
      "grid.axes.solver.x: unknown scene section in solver.x (allowed: mesh, boundary, material, protocol, "
-     "effects, integrator, output)"),
+     "effects, integrator, record, output)"),
     ("linspace text", SPEC_OK + "[grid.axes]\nE = {linspace = [\"a\", 2.0, 3]}\n", (),
      "grid.axes.E: linspace needs numbers lo, hi in [lo, hi, n] (got 'a', 2.0)"),
     ("range in product", SPEC_OK + "[grid.axes]\nE = {range = [1.0, 2.0]}\n", (),
@@ -833,6 +857,60 @@ def test_a_semicolon_csv_is_named(sim_dir, tmp_path, capsys):
                    "file seems separated by ';' or tabs: rheobatch reads comma-separated files with '.' decimals\n")
 
 
+def _cut(name):
+    def cut(d):
+        p = d / name
+        p.write_bytes(p.read_bytes()[: len(p.read_bytes()) // 2])
+    return cut
+
+
+DAMAGED = [(cmd, name) for cmd in ("report", "export-vtu") for name in ("run.json", "forces.parquet",
+                                                                         "displacements.parquet")]
+
+
+@pytest.mark.parametrize("cmd,name", DAMAGED, ids=[f"{c} {n}" for c, n in DAMAGED])
+def test_report_and_export_vtu_of_a_cut_file_are_one_line(sim_dir, tmp_path, capsys, cmd, name):
+    """A truncated Parquet table or run.json gave ArrowInvalid and JSONDecodeError tracebacks."""
+    d = tmp_path / "run"
+    shutil.copytree(sim_dir, d)
+    _cut(name)(d)
+    code, _, err = run_cli(capsys, cmd, d, "--out", tmp_path / "o")
+    assert code == 2 and err.count("\n") == 1 and "Traceback" not in err, err
+    assert err.startswith(f"Error: DIR: {d / name} cannot be read (") and err.endswith(
+        "; it is damaged or cut short: simulate again\n"), err
+    assert not (tmp_path / "o").exists()
+
+
+def _sparse_msh(tmp):
+    big = tmp / "big.msh"
+    with open(big, "wb") as f:
+        f.truncate(2 * 2**30)  # 2 GB that take no disk space
+    return big
+
+
+MEMORY = [
+    ("output dt 1e-6", "8", lambda t: scene_with("output", "dt = 1e-6"),
+     "output.dt: 1e-06 s gives 20,000,004 output samples over the 20 s run, which need about 43.1 GiB, over the "
+     "limit of 8 GiB; choose a larger output.dt (or set RHEOBATCH_MAX_MEMORY_GB)"),
+    ("a 2 GB .msh", "4", lambda t: f"[mesh]\nfile = '{_sparse_msh(t)}'\n",
+     "mesh.file: {tmp}/big.msh is 2 GiB; reading it needs about 6 GiB, over the limit of 4 GiB (set "
+     "RHEOBATCH_MAX_MEMORY_GB to change it)"),
+]
+
+
+@pytest.mark.parametrize("name,limit,text,message", MEMORY, ids=[c[0] for c in MEMORY])
+def test_what_would_not_fit_in_memory_is_refused_before_it_is_allocated(tmp_path, capsys, monkeypatch, name, limit,
+                                                                        text, message):
+    """output.dt = 1e-6 allocated 9.2 GB before a memory error; a 2 GB file given as .msh was
+    read (4.2 GB) before "cannot read"."""
+    monkeypatch.setenv("RHEOBATCH_MAX_MEMORY_GB", limit)
+    scene = tmp_path / "s.toml"
+    scene.write_text(text(tmp_path))
+    code, _, err = run_cli(capsys, "simulate", scene, "--out", tmp_path / "out")
+    assert (code, err) == (2, f"Error: {message.format(tmp=tmp_path)}\n")
+    assert not (tmp_path / "out").exists()
+
+
 # ------------------------------------------------------------------ instrument records (rheobatch.records)
 # Not wired into a command yet (issue 21: `fit --record` comes with the fit engineer's work), so
 # these call read_record and check its one line as the command line will print it after "Error: ".
@@ -927,3 +1005,171 @@ def test_record_corpus(tmp_path, name, make, kw, message):
     assert str(e.value) == message
     assert "\n" not in message and message.startswith(e.value.field + ": ")
     assert sorted(str(p) for p in tmp_path.rglob("*")) == before
+
+
+# ------------------------------------------------------------------ fit and identify data (issue 22)
+def _text(name, text):
+    """Write `text` as the file `name` (removing the Parquet table of the same stem)."""
+    def f(d):
+        stem = name.split(".")[0]
+        for p in d.glob(f"{stem}.*"):
+            p.unlink()
+        (d / name).write_text(text)
+    return f
+
+
+def _then(*edits):
+    return lambda d: [e(d) for e in edits]
+
+
+def _sweep_folder(d):
+    for p in list(d.iterdir()):
+        p.unlink()
+    (d / "spec.json").write_text("{}")
+    (d / "results").mkdir()
+
+
+CELL = ("fit", "--forces", "total", "--displacements", "none")
+SWEEP_FOLDER = ("DIR: {d} is a sweep folder, not one run's data: `rheobatch summary {d}` tabulates its estimates, "
+                "`rheobatch report {d}` draws them")
+FIT_MESSAGES = [
+    ("tracks in mm", _then(_load_cell(), _text("tracks.csv", "t,node,ux,uy\n0,5,0.0,0.0\n1,5,0.1,-5.0\n")), CELL, 2,
+     "tracks:uy: the largest tracked displacement is 5 m (node 5 at t = 1 s), more than 3 x the push depth 0.01 m; "
+     "displacements must be in metres"),
+    ("tracks without a component", _then(_load_cell(), _text("tracks.csv", "t,node,x\n0,5,0.0\n")), CELL, 2,
+     "tracks: tracks.csv needs at least one of the columns ux, uy, uz (found: t, node, x)"),
+    ("tracks never measured", _then(_load_cell(), _text("tracks.csv", "t,node,ux\n0,5,\n1,5,\n")), CELL, 2,
+     "tracks: tracks.csv holds no measured sample (every ux is empty)"),
+    ("t and F swapped", _text("forces.csv", "t,F\n0.0,0\n0.5,1\n0.3,2\n"), CELL, 2,
+     "forces:t: is not increasing (row 3: 0.3 s after 0.5 s): a load cell's rows are samples in time order (are the "
+     "t and F columns swapped?)"),
+    ("negative load-cell time", _text("forces.csv", "t,F\n-0.5,0\n0.5,1\n"), CELL, 2,
+     "forces:t: holds negative times (-0.5 s in row 1); times are seconds from the start of the push (are the t and "
+     "F columns swapped?)"),
+    ("load cell negated", _then(_load_cell(), lambda d: pd.read_csv(d / "forces.csv").assign(
+        F=lambda df: -df.F).to_csv(d / "forces.csv", index=False)), CELL, 2,
+     "forces:F: mostly negative during the push (32 of 32 samples of the total force < 0); rheobatch expects "
+     "compression > 0 (the load cell's reading): negate F if your sensor counts compression as "
+     "negative"),
+    ("load cell ';'", _text("forces.csv", "t;F\n0;0\n1;0,5\n"), CELL, 2,
+     "forces: missing column(s) t, F (need t, F for one load cell, or t, node, fy per support node); the file seems "
+     "separated by ';' or tabs: rheobatch reads comma-separated files with '.' decimals"),
+    ("decimal commas", _text("forces.csv", "t,F\n0,0,0,0\n0,5,0,12\n"), CELL, 2,
+     "forces: forces.csv: line 2 has 4 fields but the header 2 ('0,0,0,0'): decimal commas? rheobatch reads "
+     "comma-separated files with '.' decimals"),
+    ("quoted decimal commas", _text("forces.csv", 't,F\n0,"0,0"\n1,"0,5"\n'), CELL, 2,
+     "forces:F: must be numeric (found '0,0'; decimal commas? rheobatch reads '.' decimals)"),
+    ("identify on a sweep", _sweep_folder, ("identify",), 2, SWEEP_FOLDER),
+    ("fit on a sweep", _sweep_folder, ("fit",), 2, SWEEP_FOLDER),
+    ("--compare unknown", lambda d: None, ("fit", "--compare", "three-element,foo"), 2,
+     "--compare: unknown model 'foo' (built in: three-element, three-element+spring, two-three-element, "
+     "maxwell+spring, voigt, prony-1, prony-2, prony-3, prony-4; or a TOML file with [[material.branches]])"),
+    ("--prior without --fix", lambda d: None, ("fit", "--prior", "gamma=0.03"), 2,
+     "--prior: gamma needs its assumed value: --fix gamma=VALUE (or gamma=VALUE+-SD)"),
+    ("--prior negative", lambda d: None, ("fit", "--fix", "gamma=0.35", "--prior", "gamma=-0.03"), 2,
+     "--prior: gamma must be a standard deviation > 0 (got -0.03)"),
+    ("--fix uncertainty text", lambda d: None, ("fit", "--fix", "gamma=0.35+-wide"), 2,
+     "--fix: gamma's uncertainty must be a number (got 'wide')"),
+    ("--sigma-track", lambda d: None, ("fit", "--sigma-track", "0"), 2, "--sigma-track: must be a number > 0 (got 0.0)"),
+]
+
+
+@pytest.mark.parametrize("name,edit,args,code,message", FIT_MESSAGES, ids=[c[0] for c in FIT_MESSAGES])
+def test_fit_and_identify_messages_point_the_right_way(sim_dir, tmp_path, capsys, name, edit, args, code, message):
+    """Issue 22 §4-5: tracks checked as nodes are, a time column that goes back named, the
+    file's own force column named, separators and decimal commas named, a sweep folder said
+    to be one (with the command for it), --compare named."""
+    d = tmp_path / "d"
+    shutil.copytree(sim_dir, d)
+    edit(d)
+    before = sorted(str(p) for p in tmp_path.rglob("*"))
+    got, out, err = run_cli(capsys, args[0], d, *args[1:])
+    assert (got, err) == (code, f"Error: {message.format(d=d)}\n")
+    assert out == "" and sorted(str(p) for p in tmp_path.rglob("*")) == before
+
+
+# ------------------------------------------------------------------ measured protocols and fit --record (issue 21)
+TABLE_SCENE = """[mesh]
+nodes = [3, 3, 3]
+spacing = [0.02, 0.02, 0.02]
+[material]
+E = 300.0
+c1 = 200.0
+c2 = 500.0
+[effects]
+inertia = false
+[protocol]
+"""
+PROTOCOLS = [
+    ("a protocol with no contact", "displacement = [[0, 0], [2, -0.001], [4, 0]]",
+     "protocol.displacement: never presses on the body (d <= 0 throughout): no contact, nothing to simulate"),
+    ("a displacement table backwards in time", "displacement = [[0, 0], [2, 0.001], [1.5, 0.002]]",
+     "protocol.displacement: time goes backwards at row 2 (t = 1.5 s after 2 s); times must increase"),
+    ("a force table that pulls", "force = [[0, 0], [2, -0.001]]",
+     "protocol.force: must be >= 0 N (compression; a plate cannot pull): -0.001 N at t = 2 s"),
+    ("push keys with a table", "displacement = [[0, 0], [2, 0.001]]\nt_push = 2.0",
+     "protocol.t_push: describes push / keep / release; it cannot be combined with protocol.displacement"),
+    ("a force table on the modal solver",
+     "force = [[0, 0], [2, 0.001]]\n[integrator]\nmethod = \"quasi-static\"\nsolver = \"modal\"",
+     "integrator.solver: 'modal' cannot prescribe the plate's force (protocol.force); use 'sparse' or 'auto'"),
+    ("a bad contact", "displacement = [[0, 0], [2, 0.001]]\ncontact = \"sticky\"",
+     "protocol.contact: must be 'unilateral' or 'bilateral' (got 'sticky')"),
+]
+
+
+@pytest.mark.parametrize("name,protocol,message", PROTOCOLS, ids=[c[0] for c in PROTOCOLS])
+def test_protocol_corpus(tmp_path, capsys, name, protocol, message):
+    scene = tmp_path / "s.toml"
+    scene.write_text(TABLE_SCENE + protocol + "\n")
+    before = sorted(str(p) for p in tmp_path.rglob("*"))
+    code, _, err = run_cli(capsys, "simulate", scene, "--out", tmp_path / "out")
+    assert err == f"Error: {message}\n"
+    _assert_clean_failure(code, err, None, None, before, tmp_path)
+
+
+DISC = """[mesh]
+shape = "cylinder"
+diameter = 0.01
+height = 0.001
+resolution = 1
+[material]
+E = 3000.0
+c1 = 100.0
+c2 = 30000.0
+"""
+FIT_RECORDS = [
+    ("a record without a force column", _rec_csv("r.csv", head="Time (s),Disp (mm)", force=False), [],
+     "record.columns.force: r.csv has no force column that rheobatch recognises (columns: Time (s), Disp (mm)); name "
+     "it, e.g. columns = {force = \"...\"}"),
+    ("a record with no contact", _rec_csv("r.csv", rise=False), ["--compression", "positive"],
+     "record.contact: the force in r.csv never rises above the contact threshold 0.0002074 N (the pre-contact level "
+     "-1.5e-05 N + k = 5 x its noise 4.45e-05 N, for 5 samples in a row); give the contact time, or check the force "
+     "column and compression sign"),
+    ("a record's time going backwards", _rec_csv("r.csv", swap_at=20), [],
+     "record.time: time goes backwards at line 23 of r.csv (2 s after 2.1 s); a record's time must not decrease (the "
+     "files of a split record go in time order)"),
+    ("a record option without a record", None, ["--tare", "fit"],
+     "--tare: describes a test record; give it with --record FILE"),
+    ("neither a folder nor a record", None, [],
+     "FOLDER: give the fit's data folder, or a test record with --record FILE"),
+    ("a record without a scene", _rec_csv("r.csv"), ["--no-scene"],
+     "--scene: a record needs the specimen's scene (--scene FILE: its mesh, boundary and the material to start from)"),
+    ("a record and push keys", _rec_csv("r.csv"), ["--push-keys"],
+     "protocol.t_push: describes push / keep / release; with a record the plate follows the record's displacement "
+     "(leave the scene's protocol out)"),
+]
+
+
+@pytest.mark.parametrize("name,make,args,message", FIT_RECORDS, ids=[c[0] for c in FIT_RECORDS])
+def test_fit_record_corpus(tmp_path, capsys, name, make, args, message):
+    """fit --record: the record's bad inputs reach the command line as one line, exit 2."""
+    scene = tmp_path / "disc.toml"
+    scene.write_text(DISC + ("[protocol]\nt_push = 2.0\n" if "--push-keys" in args else ""))
+    cli = ["fit"]
+    if make is not None:
+        cli += ["--record", make(tmp_path)[0]] + ([] if "--no-scene" in args else ["--scene", scene])
+    cli += [a for a in args if a not in ("--no-scene", "--push-keys")]
+    before = sorted(str(p) for p in tmp_path.rglob("*"))
+    code, _, err = run_cli(capsys, *cli)
+    assert err == f"Error: {message}\n"
+    _assert_clean_failure(code, err, None, None, before, tmp_path)

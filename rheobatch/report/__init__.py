@@ -60,7 +60,7 @@ def build_report(folder: Path, out: Path | None = None, overwrite: bool = False,
         kind = "fit"
     out = Path(out) if out is not None else folder / "report"
     fg.pyplot()  # a missing extra is an input error before anything is made
-    with io.atomic_dir(out, overwrite) as outdir:
+    with io.atomic_dir(out, overwrite, inputs=[folder, *([fit] if fit is not None else [])]) as outdir:
         doc = _Doc(outdir)
         doc.add(f"# rheobatch report: {folder.resolve().name}", "")
         if kind == "simulation":

@@ -378,8 +378,9 @@ class _Run:
 
 
 def applies(plan, materials) -> str | None:
-    """Any body, with effects.large_strain (the small-strain solvers refuse it)."""
-    return None if plan.effects.large_strain else "needs effects.large_strain = true"
+    """Any body, with effects.large_strain (the small-strain solvers refuse it), on a prescribed plate."""
+    from ..protocols import unsupported
+    return ("needs effects.large_strain = true" if not plan.effects.large_strain else unsupported(plan, NAME))
 
 
 def run_set(plan, material, out: SetOutput, newton: str = "modified") -> SetStats:
