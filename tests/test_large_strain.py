@@ -193,3 +193,18 @@ def test_small_strain_limit_holds_for_every_body_and_protocol(case):
     big = simulate(small_scene(**{**over, "effects": eff, "integrator": {**over["integrator"], "solver": "auto"}}))
     assert big.solver.startswith("large-strain") and big.method == lin.method
     assert np.max(np.abs(big.forces - lin.forces)) < 3e-5 * np.max(np.abs(lin.forces))
+
+
+def test_small_strain_limit_holds_on_a_measured_displacement_table():
+    """A protocol given as a displacement table (ramp, hold, partial unload; bilateral plate)."""
+    def scene(large):
+        return rb.from_dict({"mesh": {"nodes": [3, 3, 3], "spacing": [0.02] * 3},
+                             "material": {"E": 300.0, "c1": 200.0, "c2": 500.0, "poisson": 0.35},
+                             "protocol": {"displacement": [[0, 0], [4, 4e-7], [8, 4e-7], [12, 2e-7]],
+                                          "contact": "bilateral"},
+                             "effects": {"inertia": False, "large_strain": large},
+                             "integrator": {"solver": "auto" if large else "sparse", "dt": 0.5,
+                                            "method": "quasi-static"}, "output": {"dt": 0.5}})
+    lin, big = simulate(scene(False)), simulate(scene(True))
+    assert big.solver.startswith("large-strain")
+    assert np.max(np.abs(big.forces - lin.forces)) < 3e-5 * np.max(np.abs(lin.forces))
