@@ -64,7 +64,7 @@ def test_homogeneous_block_is_the_discrete_0d_step(kind, strain):
     td, P = finite_ode.discrete_history(KINDS[kind], strain, PHASES, PHASES[0] / n, bal)
     np.testing.assert_allclose(t, td, rtol=0, atol=1e-12)
     got = -total_plate_stress(plan, f)  # the support's reaction is minus the body's stress on it
-    assert np.max(np.abs(got - P)) < 1e-8 * np.max(np.abs(P)), (kind, strain)  # Newton: RTOL 1e-10 per node
+    assert np.max(np.abs(got - P)) < 1e-8 * np.max(np.abs(P)), (kind, strain)  # Newton: RTOL 1e-9 per node
     assert stats["halved_steps"] == 0
 
 
@@ -77,7 +77,7 @@ def test_homogeneous_plane_strain_block_is_the_discrete_0d_step(kind, dim):
     bal = rb.solvers.common.balance(plan, plan.scene.material)
     _, P = finite_ode.discrete_history(KINDS[kind], 0.3, PHASES, PHASES[0] / n, bal, dim=dim)
     got = -total_plate_stress(plan, f)
-    assert np.max(np.abs(got - P)) < 1e-9 * np.max(np.abs(P))
+    assert np.max(np.abs(got - P)) < 1e-8 * np.max(np.abs(P))  # Newton: RTOL 1e-9 per node
 
 
 def test_elastic_base_matches_the_ode_at_any_step():
@@ -86,7 +86,7 @@ def test_elastic_base_matches_the_ode_at_any_step():
     t, f, u, stats = ls.run(plan)
     P, _, _ = finite_ode.history(KINDS["spring"], 0.5, *PHASES, t)
     got = -total_plate_stress(plan, f)
-    assert np.max(np.abs(got[1:] - P[1:])) < 1e-9 * np.max(np.abs(P))  # the Newton tolerance
+    assert np.max(np.abs(got[1:] - P[1:])) < 1e-8 * np.max(np.abs(P))  # the Newton tolerance
 
 
 @pytest.mark.slow
@@ -165,3 +165,48 @@ def test_closed_form_estimator_warns_with_the_strain_and_the_bias_to_expect():
     warned = closed_form.estimate(low, simulate(low, "closed-form")).warnings
     assert not any(w.startswith("large strain") for w in warned)
     assert finite.estimator_warnings(low.replace(effects={"large_strain": True}))  # large-strain data: always
+
+
+LAYERS = {"layers": [{"y_top": 0.02, "E": 150.0, "c1": 100.0}, {"y_top": 0.04, "c2": 900.0, "poisson": 0.3}]}
+
+
+@pytest.mark.parametrize("case", ["layers", "branches", "plane strain", "lagrange", "free plate"])
+def test_small_strain_limit_holds_for_every_body_and_protocol(case):
+    """Layers (regions), parallel branches of several kinds, plane strain, the paper's Eq. 2
+    constraints and a frictionless plate: at a push of 1e-5 the large-strain run is the linear
+    run (sparse solver, the same steps) to a relative 3e-5, i.e. the geometric term alone."""
+    over = dict(protocol={"depth": 1e-5 * 0.04}, integrator={"dt": 0.5, "solver": "sparse", "method": "quasi-static"},
+                effects={"inertia": False})
+    if case == "layers":
+        over["material"] = LAYERS
+    elif case == "branches":
+        over["material"] = {"E": None, "c1": None, "c2": None, "branches": [
+            {"kind": "spring", "E": 50.0}, {"kind": "maxwell", "E": 100.0, "c": 300.0, "poisson": 0.3},
+            {"kind": "three-element", "E": 300.0, "c1": 200.0, "c2": 500.0}]}
+    elif case == "plane strain":
+        over["mesh"] = {"dim": 2, "nodes": [4, 4], "spacing": [0.04 / 3, 0.04 / 3]}
+    elif case == "lagrange":
+        over["effects"] = {"inertia": True, "constraints": "lagrange", "omega": 50.0}
+        over["integrator"]["method"] = "semi-implicit"
+    else:
+        over["boundary"] = {"plate_lateral": "free"}
+    lin = simulate(small_scene(**over))
+    eff = {**over["effects"], "large_strain": True}
+    big = simulate(small_scene(**{**over, "effects": eff, "integrator": {**over["integrator"], "solver": "auto"}}))
+    assert big.solver.startswith("large-strain") and big.method == lin.method
+    assert np.max(np.abs(big.forces - lin.forces)) < 3e-5 * np.max(np.abs(lin.forces))
+
+
+def test_small_strain_limit_holds_on_a_measured_displacement_table():
+    """A protocol given as a displacement table (ramp, hold, partial unload; bilateral plate)."""
+    def scene(large):
+        return rb.from_dict({"mesh": {"nodes": [3, 3, 3], "spacing": [0.02] * 3},
+                             "material": {"E": 300.0, "c1": 200.0, "c2": 500.0, "poisson": 0.35},
+                             "protocol": {"displacement": [[0, 0], [4, 4e-7], [8, 4e-7], [12, 2e-7]],
+                                          "contact": "bilateral"},
+                             "effects": {"inertia": False, "large_strain": large},
+                             "integrator": {"solver": "auto" if large else "sparse", "dt": 0.5,
+                                            "method": "quasi-static"}, "output": {"dt": 0.5}})
+    lin, big = simulate(scene(False)), simulate(scene(True))
+    assert big.solver.startswith("large-strain")
+    assert np.max(np.abs(big.forces - lin.forces)) < 3e-5 * np.max(np.abs(lin.forces))
