@@ -65,6 +65,9 @@ def data_kinds(kw: dict, forces: str, displacements: str) -> tuple[str, str]:
 
 
 def _keys(kw: dict) -> dict:
+    """The [record] keys of the options (files relative to the working folder, as typed)."""
+    from pathlib import Path
+
     from ..records import parse_pairs
     contact = kw.get("record_contact")
     if contact is not None and contact not in ("auto", "start"):
@@ -72,7 +75,7 @@ def _keys(kw: dict) -> dict:
             contact = float(contact)
         except ValueError:
             raise InputError("--contact", f"must be auto, start or a time in seconds (got {contact!r})") from None
-    return {"files": [str(p) for p in kw["record"]], "format": kw.get("record_format"),
+    return {"files": [str(Path(p).resolve()) for p in kw["record"]], "format": kw.get("record_format"),
             "columns": parse_pairs(kw["record_columns"], "columns") if kw.get("record_columns") else None,
             "units": parse_pairs(kw["record_units"], "units") if kw.get("record_units") else None,
             "compression": kw.get("record_compression"), "tare": kw.get("record_tare"),

@@ -4,9 +4,9 @@ where it is noisy), the force table after it, and the phases named.
 Simplification.  A record's displacement channel carries sensor noise, and a plate that
 followed it sample by sample would move at a noise velocity (at 100 Hz, 1 um of noise is a
 velocity of 1.4e-4 m/s, as fast as a typical ramp), which a body with any viscosity turns
-into force spikes.  So a noisy path is replaced by the fewest linear pieces, with vertices at
-sample times, that stay within `tolerance` of every sample (greedy: each piece is extended
-while a line from its first vertex can pass within the tolerance of every sample so far).
+into force spikes.  So a noisy path is replaced by few linear pieces with knots at sample
+times, within `tolerance` of every sample (top-down: the farthest sample from the least-squares
+spline becomes a knot, until none is farther than the tolerance; simplify).
 tolerance = "auto": noise_factor(n) x the channel's white-noise level (from its second
 differences; about 5 for a thousand samples), none for
 a table of fewer than MIN_NOISE_ROWS rows (a designed protocol: every row is a vertex).
@@ -65,10 +65,9 @@ def from_protocol(pr: dict, given: dict, base_dir=None, record=None) -> Table | 
     if disp is not None:
         t, d, source, samp = _displacement_rows(disp, record, base_dir, notes)
         tol = _tolerance(pr.get("path_tolerance", "auto"), d, "protocol.path_tolerance")
-        keep, _ = simplify(t, d, tol)
+        keep, dv = simplify(t, d, tol, fixed_start=record is not None and record.t[0] > 0)
         if len(keep) < len(t):
             exact = False
-            dv = refit(t, d, keep, fixed_start=record is not None and record.t[0] > 0)
             d0 = float(dv[0])
             if d0 != 0.0:
                 notes.append(f"contact displacement: the path's least-squares start, {1e6 * d0:+.3g} um from the "
@@ -142,43 +141,39 @@ def _tolerance(value, y: np.ndarray, fld: str) -> float:
     return v
 
 
-def simplify(t: np.ndarray, y: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
-    """(vertex indices, vertex values) of a greedy linear path through noisy samples that stays
-    within tol of every sample: each piece starts at the previous vertex and is extended while
-    some line from there passes within tol of every sample so far; its slope is the middle of
-    the lines that do, so a vertex lies on the band's centre line, not on a noisy sample.  The
-    first vertex is the first sample; tol = 0: every row, as given."""
+def simplify(t: np.ndarray, y: np.ndarray, tol: float, fixed_start: bool = False) -> tuple:
+    """(vertex indices, vertex values) of a linear path through noisy samples: the knots by
+    Ramer-Douglas-Peucker (a piece whose chord passes farther than tol from one of its samples
+    is split at the farthest: a kink, such as a ramp's end, is the farthest point of the chord
+    that spans it, so the knots fall on the kinks, to a sample), the values by least squares
+    (refit: a hold's level carries the noise / sqrt(its samples), not the tolerance).  The
+    first and last samples are knots; fixed_start: the first value stays y[0]; tol = 0: every
+    row, as given."""
     n = len(t)
     if tol <= 0 or n <= 2:
         return np.arange(n), np.asarray(y, float).copy()
-    keep, vals = [0], [float(y[0])]
-    i, yi = 0, float(y[0])
-    while i < n - 1:
-        lo, hi = -math.inf, math.inf
-        j = i + 1
-        best, blo, bhi = j, lo, hi
-        ti = t[i]
-        while j < n:
-            h = t[j] - ti
-            a, b = (y[j] - tol - yi) / h, (y[j] + tol - yi) / h
-            if a > hi or b < lo:
-                break
-            lo, hi = max(lo, a), min(hi, b)
-            best, blo, bhi = j, lo, hi
-            j += 1
-        yi = yi + 0.5 * (blo + bhi) * (t[best] - ti)
-        keep.append(best)
-        vals.append(yi)
-        i = best
-    return np.array(keep), np.array(vals)
+    keep = [0, n - 1]
+    stack = [(0, n - 1)]
+    while stack:
+        a, b = stack.pop()
+        if b - a < 2:
+            continue
+        chord = y[a] + (y[b] - y[a]) * (t[a + 1:b] - t[a]) / (t[b] - t[a])
+        r = np.abs(y[a + 1:b] - chord)
+        j = int(np.argmax(r))
+        if r[j] > tol:
+            m = a + 1 + j
+            keep.append(m)
+            stack += [(a, m), (m, b)]
+    keep = np.array(sorted(keep))
+    return keep, refit(t, y, keep, fixed_start)
 
 
 def refit(t: np.ndarray, y: np.ndarray, keep: np.ndarray, fixed_start: bool = False) -> np.ndarray:
     """The vertex values of the linear spline with knots t[keep] that fits the samples best
-    (least squares).  The greedy path's vertices lie within the tolerance; these lie within
-    the noise / sqrt(samples per piece) of the truth, so a long hold's level carries no bias of
-    the size of the tolerance.  The first vertex is fitted too: the record's displacement at
-    contact is one noisy reading, and the path's own start is the better estimate of it."""
+    (least squares): within the noise / sqrt(samples per piece) of the truth.  The first
+    vertex is fitted too (the record's displacement at contact is one noisy reading, and the
+    path's own start is the better estimate of it), unless fixed_start."""
     import scipy.sparse as sp
     from scipy.sparse.linalg import spsolve
     knots = t[keep]

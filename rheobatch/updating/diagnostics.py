@@ -136,8 +136,8 @@ def _phase_rms(prob: _Problem, r: np.ndarray, fm: ForwardModel) -> dict:
             ph = phase[fm.observed.track_index][prob.track_t]
         else:
             continue
-        for i, nm in enumerate(names):
-            sel = ph == i
+        for nm in dict.fromkeys(names):  # a measured protocol's phase can span several pieces
+            sel = np.isin(ph, [i for i, n in enumerate(names) if n == nm])
             if sel.any():
                 out[f"{g}/{nm}"] = float(np.sqrt(np.mean(per[sel] ** 2)))
     return out
