@@ -54,6 +54,7 @@ class ForwardModel:
     _cf_index: tuple | None = None  # the record indices the closed-form observables need
     _cf_pattern: dict = field(default_factory=dict)  # Poisson ratio -> (phi, K1 phi) of this plan
     interp: dict = field(default_factory=dict)  # {what: (i0, i1, w)}: the model at a record's times
+    _times: dict = field(default_factory=dict)  # {what: those times [s]} (the closed form evaluates there)
     tare: object = None  # experiment.Tare: a fitted load-cell offset (and drift), [record] tare = "fit"; False: none
 
     def __post_init__(self):
@@ -115,7 +116,8 @@ class ForwardModel:
         cached with the mesh) scaled by the body's 1D response at the sample times, without
         filling the force and displacement histories of every support DOF (a fit of a
         thousands-sample record on a specimen mesh spent most of its time there)."""
-        if self.plan.method != "closed-form":
+        tab = self.scene.protocol.table
+        if self.plan.method != "closed-form" or (tab is not None and tab.has_force):  # creep: the runner
             res = self.simulate(sets)
             return [self.observables(res, i) if res.ok[i] else None for i in range(len(sets))]
         from .solvers import closed_form as cf
@@ -148,15 +150,26 @@ class ForwardModel:
             return None
         ob = self.observed
         idx, pos = self._cf_times()
-        sigma, w = cf.response(cf.branch_scalars(material, self.plan.effects), self.scene.protocol,
-                               self.plan.times[idx])
+        tab = self.scene.protocol.table
+        if tab is None:
+            sigma, w = cf.response(cf.branch_scalars(material, self.plan.effects), self.scene.protocol,
+                                   self.plan.times[idx])
+        else:  # a measured protocol (rheobatch.protocols.closed), at the data's own times where they are others
+            from .protocols import closed
+            body = closed.Body(cf.branch_scalars(material, self.plan.effects))
+            Kp = closed.plate_stiffness(K1phi, self.plan)
+            sigma, w, _ = closed.history(body, tab, self.plan.times[idx], Kp)
+            if "forces" in self.interp:
+                sigma_f = closed.history(body, tab, self._times["forces"], Kp)[0]
         dim = self.scene.mesh.dim
         out = {}
         if ob.forces != "none":
             sign = 1.0 if self.scene.boundary.direction < 0 else -1.0
             kn = sign * K1phi[self.plan.record_dofs].reshape(-1, dim)[:, self.scene.boundary.axis]
-            s = sigma[pos["forces"]]
+            s = sigma[pos["forces"]] if tab is None or "forces" not in self.interp else sigma_f
             out["forces"] = (s * kn.sum())[:, None] if ob.forces == "total" else s[:, None] * kn[None, :]
+            if self.tare:
+                out["forces"] = self.tare.apply(out["forces"])
         pattern = phi.reshape(-1, dim)
         if ob.disp != "none":
             out["disp"] = w[pos["disp"]] * pattern[ob.disp_nodes]
@@ -214,6 +227,7 @@ class ForwardModel:
         interp = interpolation(self.plan, times) if bad.any() else None  # a record's own times (protocols)
         if interp is not None:
             self.interp[what] = interp
+            self._times[what] = np.asarray(times, float)
             return idx
         if bad.any():
             k = int(np.flatnonzero(bad)[0])

@@ -267,3 +267,18 @@ def test_mesh_check_says_how_far_the_estimates_move(tmp_path, capsys):
     assert err2 < err1
     moved = 100 * (res2.values["b0.E"] / res.values["b0.E"] - 1)
     assert f"b0.E {moved:+.3g} %" in line
+
+
+def test_closed_form_shortcut_is_the_runner(tmp_path):
+    """A fit's closed-form observables (forward.predict, evaluated at the record's times) equal
+    the runner's, with a measured protocol and a fitted tare."""
+    from rheobatch.forward import ForwardModel, Observed
+    s, files = record(tmp_path, "mts", ["pre-contact", "tare drift", "clock jitter"], seed=3)
+    ex = X.load({**SPEC, "material": START}, keys_for(["pre-contact", "tare drift", "clock jitter"], files))
+    fm = ForwardModel(ex.scene, Observed(forces="total", disp="none"))
+    fm.observed = Observed(forces="total", disp="none", t_index=fm.record_index(ex.data.times, "forces"))
+    assert fm.plan.method == "closed-form" and fm.tare
+    vals = {**fm.start(), "b0.E": 2100.0}
+    fast = fm.predict([vals])[0]["forces"]
+    slow = fm.observables(fm.simulate([vals]), 0)["forces"]
+    assert np.max(np.abs(fast - slow)) < 1e-12 * np.max(np.abs(slow))

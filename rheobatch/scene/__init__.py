@@ -217,7 +217,7 @@ def from_dict(d: dict, base_dir: str | os.PathLike | None = None) -> Scene:
     return Scene(
         raw=r, mesh=mesh, boundary=boundary, regions=names, elem_region=elem_region, material=material,
         protocol=Protocol(pr["depth"], pr["t_push"], pr["t_keep"], pr["t_release"]) if table is None else
-        Protocol(table.depth, math.nan, math.nan, math.nan, table),
+        Protocol(table.depth, np.nan, np.nan, np.nan, table),
         effects=effects,
         integrator=Integrator(it["method"], it["dt"], it["iv_update"], it["mass_scaling"], it["max_steps"],
                               it["rtol"], it["solver"], it["tolerance"]),
