@@ -204,6 +204,17 @@ def resolve_method(scene, method: str | None = None) -> tuple[str, Effects, list
 
 
 # ------------------------------------------------------------------ the plan
+def record_grid(T: float, out_dt: float) -> np.ndarray:
+    """Record times after a phase start [s]: every out_dt, and the phase end T."""
+    n_full = int(math.floor(T / out_dt * (1 + 1e-12)))
+    rel = out_dt * np.arange(1, n_full + 1)
+    if n_full == 0 or T - rel[-1] > 1e-9 * max(1.0, T):
+        rel = np.append(rel, T)
+    else:
+        rel[-1] = T
+    return rel
+
+
 def prepare(scene, method: str | None = None, dt: float | None = None) -> RunPlan:
     """The run plan of a scene (method and dt [s] override the scene's integrator)."""
     method, effects, notes = resolve_method(scene, method)
@@ -231,13 +242,7 @@ def prepare(scene, method: str | None = None, dt: float | None = None) -> RunPla
         if free_id == 0:
             vc[pd] = v_plate
             gc0[pd] = g_plate
-        n_full = int(math.floor(T / out_dt * (1 + 1e-12)))
-        rel = out_dt * np.arange(1, n_full + 1)
-        if n_full == 0 or T - rel[-1] > 1e-9 * max(1.0, T):
-            rel = np.append(rel, T)
-        else:
-            rel[-1] = T
-        specs.append(PhaseSpec(name, t0, T, free_id, vc, gc0, rel))
+        specs.append(PhaseSpec(name, t0, T, free_id, vc, gc0, record_grid(T, out_dt)))
 
     if pr.table is not None:  # a measured protocol: one phase per linear piece (rheobatch.protocols)
         from .protocols.phases import table_phases

@@ -14,8 +14,6 @@ reference), the record's own sample times instead.
 """
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 SAMPLED = ("closed-form", "reference")  # methods whose record times can be any times
@@ -24,6 +22,7 @@ SAMPLED = ("closed-form", "reference")  # methods whose record times can be any 
 def table_phases(scene, method: str, free_sets: tuple, out_dt: float, make) -> tuple[list, tuple, list]:
     """(phase specs, free sets, notes) of the scene's Table; make(name, t0, duration, free_id,
     vc, gc0, out_times, control, force) builds one PhaseSpec."""
+    from ..plan import record_grid
     tab = scene.protocol.table
     b = scene.boundary
     ndof = scene.mesh.n_dof
@@ -39,7 +38,7 @@ def table_phases(scene, method: str, free_sets: tuple, out_dt: float, make) -> t
             rel = s[(s > t0 + 1e-12 * max(1.0, t0)) & (s < t1 - 1e-12 * max(1.0, t1))] - t0
             rel = np.append(rel, T)
         else:
-            rel = _grid(T, out_dt)
+            rel = record_grid(T, out_dt)
         vc = np.zeros(ndof)
         gc0 = np.zeros(ndof)
         if tab.control[k] == "d":
@@ -53,17 +52,6 @@ def table_phases(scene, method: str, free_sets: tuple, out_dt: float, make) -> t
     if sampled:
         notes.append(f"output: the record's own {len(tab.samples):,} sample times ({method} evaluates at any time)")
     return specs, free_sets, notes
-
-
-def _grid(T: float, out_dt: float) -> np.ndarray:
-    """Record times after a phase start: every out_dt, and the phase end (as plan.prepare)."""
-    n_full = int(math.floor(T / out_dt * (1 + 1e-12)))
-    rel = out_dt * np.arange(1, n_full + 1)
-    if n_full == 0 or T - rel[-1] > 1e-9 * max(1.0, T):
-        rel = np.append(rel, T)
-    else:
-        rel[-1] = T
-    return rel
 
 
 def n_samples(tab, out_dt: float) -> float:
