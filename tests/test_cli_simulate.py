@@ -104,7 +104,8 @@ def test_overwrite_keeps_a_users_file_inside_the_runs_vtu_and_report_folders(tmp
 BAD = [
     ("[mesh]\nnodez = 3\n", "Error: mesh.nodez: unknown key (allowed: file, scale, dim, nodes, spacing, diagonal, "
      "thickness, hold_z, shape, diameter, height, resolution, size, symmetry)"),
-    ("[meshes]\n", "Error: meshes: unknown section (allowed: mesh, boundary, material, protocol, effects, integrator, output)"),
+    ("[meshes]\n", "Error: meshes: unknown section (allowed: mesh, boundary, material, protocol, effects, integrator, "
+                    "record, output)"),
     ("[material]\nE = 'soft'\n", "Error: material.E: must be an integer or a number (got str 'soft')"),
     ("[material]\nE = 0.0\n", "Error: material.E: must be > 0 (got 0.0)"),
     ("[material]\nc1 = -1.0\n", "Error: material.c1: must be > 0 (got -1.0)"),

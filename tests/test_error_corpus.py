@@ -577,7 +577,7 @@ SWEEP_EXACT = [
      "density, layers, regions, branches)"),
     ("unknown scene section", SPEC_OK + "[grid.axes]\n\"solver.x\" = [1.0]\n", (),
      "grid.axes.solver.x: unknown scene section in solver.x (allowed: mesh, boundary, material, protocol, "
-     "effects, integrator, output)"),
+     "effects, integrator, record, output)"),
     ("linspace text", SPEC_OK + "[grid.axes]\nE = {linspace = [\"a\", 2.0, 3]}\n", (),
      "grid.axes.E: linspace needs numbers lo, hi in [lo, hi, n] (got 'a', 2.0)"),
     ("range in product", SPEC_OK + "[grid.axes]\nE = {range = [1.0, 2.0]}\n", (),
