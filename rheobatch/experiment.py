@@ -241,9 +241,15 @@ def tare_numbers(ex: Experiment, res, scene=None) -> dict:
     f = ex.factor
     num = dict(names=names, interp_error=sample_error(out, 0, fm) * f, tare=rec.tare, moves={}, tare_se={})
 
-    def moves(dy):
-        dx = np.linalg.lstsq(J, np.broadcast_to(dy, (len(y),)).ravel(), rcond=None)[0]
-        return {n: (res.values[n] * np.expm1(d) if not n.endswith("gamma") else float(d)) for n, d in zip(names, dx)}
+    N = Tare(rec.t, y[:, 0], rec.tare_drift).N if rec.tare == "fit" else np.zeros((len(y), 0))
+
+    def moves(dy, nuisance=False):
+        """The estimates' change when the data move by dy; nuisance: with the tare's offset
+        (and drift) free as well (also returned, whole specimen)."""
+        A = np.hstack([J, N]) if nuisance else J
+        dx = np.linalg.lstsq(A, np.broadcast_to(dy, (len(y),)).ravel(), rcond=None)[0]
+        m = {n: (res.values[n] * np.expm1(d) if not n.endswith("gamma") else float(d)) for n, d in zip(names, dx)}
+        return (m, -dx[len(names):] * f) if nuisance else m
 
     if rec.tare == "fit":
         tare = Tare(rec.t, y[:, 0], rec.tare_drift)
@@ -276,7 +282,10 @@ def tare_numbers(ex: Experiment, res, scene=None) -> dict:
         tau = np.maximum(rec.t + rec.t_contact - shifted.t_contact, 0.0)
         F1 = _model_at(sc1, tau, res.values)
         num["contact_se"] = se_c
-        num["contact_moves"] = {n: abs(v) for n, v in moves((F1 - F0).ravel()).items()}
+        m, dn = moves((F1 - F0).ravel(), nuisance=True)  # a fitted tare moves with the contact too
+        num["contact_moves"] = {n: abs(v) for n, v in m.items()}
+        if len(dn):
+            num["contact_offset"] = float(abs(dn[0]))
     if rec.tare in ("pre", "end"):
         n_level = _level_readings(rec)
         if n_level:
@@ -340,7 +349,8 @@ def tare_report(ex: Experiment, res, scene=None) -> list[str]:
     if "contact_se" in num:
         lines.append(f"contact: its own standard error +- {num['contact_se']:.2g} s adds " +
                      ", ".join(f"+- {_amount(n, v, res)}" for n, v in num["contact_moves"].items()) +
-                     " (not in the table's standard errors)")
+                     (f", +- {1e3 * num['contact_offset']:.2g} mN on the fitted offset" if "contact_offset" in num
+                      else "") + " (not in the table's standard errors)")
     if rec.tare in ("pre", "end"):
         text = f"tare: {rec.tare} ({1e3 * rec.tare_offset:.4g} mN)"
         if "level_se" in num:

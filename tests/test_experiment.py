@@ -168,7 +168,8 @@ def test_all_faults_recovered(tmp_path):
     faults = [f for f in FAULTS if f != "100 Hz"]
     z, ex, res, num = recover(tmp_path, "mts", faults, seed=4)
     assert all(abs(v) < 3.5 for v in z.values()), z
-    assert abs(num["offset"] - 3e-3) < 3.5 * num["offset_se"] and abs(num["drift"] - 2e-5) < 3.5 * num["drift_se"]
+    se_off = np.hypot(num["offset_se"], num.get("contact_offset", 0.0))
+    assert abs(num["offset"] - 3e-3) < 3.5 * se_off and abs(num["drift"] - 2e-5) < 3.5 * num["drift_se"]
     for k in TRUTH:
         assert num["material_se"][k] == pytest.approx(res.stderr[k], rel=0.02)
 
@@ -224,7 +225,7 @@ def test_each_fault_recovered(tmp_path, fmt, faults):
     z, ex, res, num = recover(tmp_path, fmt, faults, seed=sum(map(ord, fmt + "".join(faults))) % 1000)
     assert all(abs(v) < 3.5 for v in z.values()), z
     if "tare drift" in faults:
-        assert abs(num["offset"] - 3e-3) < 3.5 * num["offset_se"]
+        assert abs(num["offset"] - 3e-3) < 3.5 * np.hypot(num["offset_se"], num.get("contact_offset", 0.0))
 
 
 @pytest.mark.slow
