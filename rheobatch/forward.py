@@ -54,6 +54,7 @@ class ForwardModel:
     _cf_index: tuple | None = None  # the record indices the closed-form observables need
     _cf_pattern: dict = field(default_factory=dict)  # Poisson ratio -> (phi, K1 phi) of this plan
     interp: dict = field(default_factory=dict)  # {what: (i0, i1, w)}: the model at a record's times
+    _times: dict = field(default_factory=dict)  # {what: those times [s]} (the closed form evaluates there)
     tare: object = None  # experiment.Tare: a fitted load-cell offset (and drift), [record] tare = "fit"; False: none
 
     def __post_init__(self):
@@ -115,7 +116,8 @@ class ForwardModel:
         cached with the mesh) scaled by the body's 1D response at the sample times, without
         filling the force and displacement histories of every support DOF (a fit of a
         thousands-sample record on a specimen mesh spent most of its time there)."""
-        if self.plan.method != "closed-form":
+        tab = self.scene.protocol.table
+        if self.plan.method != "closed-form" or (tab is not None and tab.has_force):  # creep: the runner
             res = self.simulate(sets)
             return [self.observables(res, i) if res.ok[i] else None for i in range(len(sets))]
         from .solvers import closed_form as cf
@@ -224,6 +226,7 @@ class ForwardModel:
         interp = interpolation(self.plan, times) if bad.any() else None  # a record's own times (protocols)
         if interp is not None:
             self.interp[what] = interp
+            self._times[what] = np.asarray(times, float)
             return idx
         if bad.any():
             k = int(np.flatnonzero(bad)[0])

@@ -168,7 +168,8 @@ def test_all_faults_recovered(tmp_path):
     faults = [f for f in FAULTS if f != "100 Hz"]
     z, ex, res, num = recover(tmp_path, "mts", faults, seed=4)
     assert all(abs(v) < 3.5 for v in z.values()), z
-    assert abs(num["offset"] - 3e-3) < 3.5 * num["offset_se"] and abs(num["drift"] - 2e-5) < 3.5 * num["drift_se"]
+    se_off = np.hypot(num["offset_se"], num.get("contact_offset", 0.0))
+    assert abs(num["offset"] - 3e-3) < 3.5 * se_off and abs(num["drift"] - 2e-5) < 3.5 * num["drift_se"]
     for k in TRUTH:
         assert num["material_se"][k] == pytest.approx(res.stderr[k], rel=0.02)
 
@@ -224,7 +225,7 @@ def test_each_fault_recovered(tmp_path, fmt, faults):
     z, ex, res, num = recover(tmp_path, fmt, faults, seed=sum(map(ord, fmt + "".join(faults))) % 1000)
     assert all(abs(v) < 3.5 for v in z.values()), z
     if "tare drift" in faults:
-        assert abs(num["offset"] - 3e-3) < 3.5 * num["offset_se"]
+        assert abs(num["offset"] - 3e-3) < 3.5 * np.hypot(num["offset_se"], num.get("contact_offset", 0.0))
 
 
 @pytest.mark.slow
@@ -267,3 +268,18 @@ def test_mesh_check_says_how_far_the_estimates_move(tmp_path, capsys):
     assert err2 < err1
     moved = 100 * (res2.values["b0.E"] / res.values["b0.E"] - 1)
     assert f"b0.E {moved:+.3g} %" in line
+
+
+def test_closed_form_shortcut_is_the_runner(tmp_path):
+    """A fit's closed-form observables (forward.predict, evaluated at the record's times) equal
+    the runner's, with a measured protocol and a fitted tare."""
+    from rheobatch.forward import ForwardModel, Observed
+    s, files = record(tmp_path, "mts", ["pre-contact", "tare drift", "clock jitter"], seed=3)
+    ex = X.load({**SPEC, "material": START}, keys_for(["pre-contact", "tare drift", "clock jitter"], files))
+    fm = ForwardModel(ex.scene, Observed(forces="total", disp="none"))
+    fm.observed = Observed(forces="total", disp="none", t_index=fm.record_index(ex.data.times, "forces"))
+    assert fm.plan.method == "closed-form" and fm.tare
+    vals = {**fm.start(), "b0.E": 2100.0}
+    fast = fm.predict([vals])[0]["forces"]
+    slow = fm.observables(fm.simulate([vals]), 0)["forces"]
+    assert np.max(np.abs(fast - slow)) < 1e-12 * np.max(np.abs(slow))
