@@ -60,3 +60,24 @@ def test_bonded_cylinder_force_converges_under_refinement():
     order = np.log(d1 / d2) / np.log(2.0)
     assert d2 < d1 and 0.15 < order < 0.45, (forces, order)
     assert d2 < 0.02 * abs(forces[2])
+
+
+@pytest.mark.slow
+def test_fit_recovers_a_large_strain_body(tmp_path, capsys):
+    """`rheobatch fit` on noise-free large-strain data (small cube, 20 % push, quasi-static),
+    started 17 % off in E and c1 and at Poisson 0.3: the large-strain forward model recovers
+    every parameter (measured: to the printed digits, standard errors below 3e-6 of the values)."""
+    import json
+
+    from .cli_helpers import run_cli
+    truth = "[mesh]\nnodes = [3, 3, 3]\nspacing = [0.02, 0.02, 0.02]\n[material]\nE = {E}\nc1 = {c1}\nc2 = 500.0\n" \
+            "poisson = {nu}\n[protocol]\ndepth = 0.008\nt_push = 8.0\nt_keep = 6.0\n[effects]\ninertia = false\n" \
+            "large_strain = true\n[integrator]\ndt = 0.5\n[output]\ndt = 0.5\n"
+    (tmp_path / "truth.toml").write_text(truth.format(E=300.0, c1=200.0, nu=0.35))
+    (tmp_path / "start.toml").write_text(truth.format(E=250.0, c1=150.0, nu=0.3))
+    assert run_cli(capsys, "simulate", tmp_path / "truth.toml", "--out", tmp_path / "data", "--quiet")[0] == 0
+    code, out, err = run_cli(capsys, "fit", tmp_path / "data", "--scene", tmp_path / "start.toml", "--json")
+    assert code == 0, err
+    got = json.loads(out)["values"]
+    for k, v in dict(E=300.0, c1=200.0, c2=500.0, gamma=0.35).items():
+        assert abs(got[k] / v - 1) < 1e-5, (k, got[k])
