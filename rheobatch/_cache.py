@@ -2,7 +2,9 @@
 keeps dense results bit-reproducible."""
 from __future__ import annotations
 
+import threading
 from collections import OrderedDict
+from contextlib import contextmanager
 
 
 class LRU:
@@ -31,14 +33,32 @@ class LRU:
 
 
 _CONTROLLER = None
+_LOCK = threading.Lock()
+_DEPTH = 0  # one_blas_thread contexts open in this process (BLAS limits are process-wide)
+_LIMITER = None
 
 
+@contextmanager
 def one_blas_thread():
     """Context manager: BLAS/LAPACK on one thread.  Dense results (eigh, Cholesky, products)
     can depend on the thread count at round-off, so everything whose bits must not depend
-    on the machine load or on the executor (single runs vs batches vs sweeps) runs inside."""
-    global _CONTROLLER
-    if _CONTROLLER is None:
-        from threadpoolctl import ThreadpoolController
-        _CONTROLLER = ThreadpoolController()
-    return _CONTROLLER.limit(limits=1, user_api="blas")
+    on the machine load or on the executor (single runs vs batches vs sweeps) runs inside.
+    The limit is process-wide, so nested and concurrent contexts share one: the first sets it,
+    the last out restores it (a context inside a run costs nothing, and one thread's exit never
+    lifts the limit under another that is still inside)."""
+    global _CONTROLLER, _DEPTH, _LIMITER
+    with _LOCK:
+        if _DEPTH == 0:
+            if _CONTROLLER is None:
+                from threadpoolctl import ThreadpoolController
+                _CONTROLLER = ThreadpoolController()
+            _LIMITER = _CONTROLLER.limit(limits=1, user_api="blas")
+        _DEPTH += 1
+    try:
+        yield
+    finally:
+        with _LOCK:
+            _DEPTH -= 1
+            if _DEPTH == 0:
+                _LIMITER.restore_original_limits()
+                _LIMITER = None

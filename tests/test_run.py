@@ -92,3 +92,35 @@ def test_one_thread_batches_leave_numba_pool_unstarted():
             "simulate_batch(small_scene(), [dict(E=300.0), dict(E=200.0)], threads=2); print(p._is_initialized)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False"
+
+
+def test_blas_limit_is_shared_by_nested_and_concurrent_contexts():
+    """_cache.one_blas_thread: contexts inside a run cost nothing, and the limit is lifted only
+    when the last one (in any thread) exits."""
+    import threading
+
+    import threadpoolctl
+
+    from rheobatch import _cache
+
+    def blas():
+        return {lib["num_threads"] for lib in threadpoolctl.threadpool_info() if lib["user_api"] == "blas"}
+
+    before = blas()
+    inside, release = threading.Event(), threading.Event()
+
+    def other():
+        with _cache.one_blas_thread():
+            inside.set()
+            release.wait(10)
+
+    t = threading.Thread(target=other)
+    with _cache.one_blas_thread():
+        with _cache.one_blas_thread():
+            assert blas() == {1} and _cache._DEPTH == 2
+        t.start()
+        inside.wait(10)
+    assert blas() == {1} and _cache._DEPTH == 1  # the other thread is still inside
+    release.set()
+    t.join()
+    assert blas() == before and _cache._DEPTH == 0
