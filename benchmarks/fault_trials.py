@@ -15,7 +15,8 @@ Kinds (each trial in a fresh temp folder):
                  use"), the other completes, and the table is the reference
   damage         one chunk truncated, bit-flipped, copied over another or a stray added; the
                  resume moves it to results/rejected/ and gives the reference table
-Prints one JSON line per kind: trials, held, and what failed.
+Prints one JSON line per kind: trials, how many hit a run in progress (the others found it
+finished), held, and what failed.
 """
 from __future__ import annotations
 
@@ -101,7 +102,8 @@ def children(pid: int) -> list[int]:
     return out
 
 
-def kill_after(proc, seconds: float) -> None:
+def kill_after(proc, seconds: float) -> bool:
+    """SIGKILL proc (and wait for its workers); whether it was still running."""
     time.sleep(seconds)
     with_children = children(proc.pid)
     os.kill(proc.pid, signal.SIGKILL)
@@ -111,12 +113,17 @@ def kill_after(proc, seconds: float) -> None:
             if not Path(f"/proc/{c}").exists() or "Z" in Path(f"/proc/{c}/stat").read_text().rsplit(")", 1)[1][:3]:
                 break
             time.sleep(0.02)
+    return proc.returncode == -signal.SIGKILL
+
+
+HITS = []  # per trial: whether the fault hit the run in progress
 
 
 def kill_simulate(d: Path, rng, ref) -> str | None:
     out = d / "o"
     assert cli("simulate", d / "s.toml", "--out", out, "--quiet").returncode == 0
-    kill_after(cli("simulate", d / "s.toml", "--out", out, "--overwrite", "--quiet", wait=False), rng.uniform(0, 3))
+    HITS.append(kill_after(cli("simulate", d / "s.toml", "--out", out, "--overwrite", "--quiet", wait=False),
+                           rng.uniform(0, 3)))
     r = cli("simulate", d / "s.toml", "--out", out, "--overwrite", "--quiet")
     if r.returncode != 0:
         return f"next run exit {r.returncode}: {r.stderr.strip()}"
@@ -128,7 +135,7 @@ def kill_simulate(d: Path, rng, ref) -> str | None:
 def kill_report(d: Path, rng, ref) -> str | None:
     out = d / "o"
     assert cli("simulate", d / "s.toml", "--out", out, "--quiet").returncode == 0
-    kill_after(cli("report", out, wait=False), rng.uniform(0, 4))
+    HITS.append(kill_after(cli("report", out, wait=False), rng.uniform(0, 4)))
     r = cli("simulate", d / "s.toml", "--out", out, "--overwrite", "--quiet")
     if r.returncode != 0:
         return f"simulate --overwrite exit {r.returncode}: {r.stderr.strip()}"
@@ -137,8 +144,8 @@ def kill_report(d: Path, rng, ref) -> str | None:
 
 def kill_sweep(d: Path, rng, ref) -> str | None:
     out = d / "o"
-    kill_after(cli("sweep", d / "spec.toml", "--out", out, "--workers", "2", "--quiet", wait=False),
-               rng.uniform(0.5, 4))
+    HITS.append(kill_after(cli("sweep", d / "spec.toml", "--out", out, "--workers", "2", "--quiet", wait=False),
+                           rng.uniform(0.5, 4)))
     r = cli("sweep", d / "spec.toml", "--out", out, "--quiet")
     if r.returncode != 0:
         return f"resume exit {r.returncode}: {r.stderr.strip()}"
@@ -158,6 +165,7 @@ def kill_worker(d: Path, rng, ref) -> str | None:
         os.kill(workers[0], signal.SIGKILL)
     _, err = proc.communicate(timeout=120)
     err = err.decode()
+    HITS.append(proc.returncode == 1)
     if proc.returncode == 0:
         pass  # the sweep had finished before the kill
     elif proc.returncode != 1 or err != ("Error: a worker process died (signal 9); finished chunks are kept; rerun "
@@ -176,6 +184,7 @@ def two_sweeps(d: Path, rng, ref) -> str | None:
     b = cli("sweep", d / "spec.toml", "--out", out, "--quiet", wait=False)
     ra, rb = (p.communicate(timeout=300) for p in (a, b))
     codes = sorted([a.returncode, b.returncode])
+    HITS.append(True)
     errs = [e.decode() for _, e in (ra, rb)]
     if codes != [0, 2] or not any("is in use by another rheobatch run" in e for e in errs):
         return f"exits {codes}: {[e.strip()[:160] for e in errs]}"
@@ -199,6 +208,7 @@ def damage(d: Path, rng, ref) -> str | None:
         shutil.copy(out / "results" / f"chunk-{(k + 1) % 16:05d}.parquet", p)
     else:
         shutil.copy(p, out / "results" / "chunk-00099.parquet")
+    HITS.append(True)
     r = cli("sweep", d / "spec.toml", "--out", out, "--quiet")
     if r.returncode != 0:
         return f"{how}: resume exit {r.returncode}: {r.stderr.strip()}"
@@ -227,6 +237,7 @@ def main():
         ref = table(base / "reference")
         for kind in kinds:
             failed = []
+            HITS.clear()
             t0 = time.perf_counter()
             for n in range(a.trials):
                 d = base / f"{kind}-{n}"
@@ -237,7 +248,8 @@ def main():
                 if why:
                     failed.append(why)
                 shutil.rmtree(d, ignore_errors=True)
-            print(json.dumps({"kind": kind, "trials": a.trials, "held": a.trials - len(failed), "failed": failed,
+            print(json.dumps({"kind": kind, "trials": a.trials, "hit_a_run_in_progress": sum(HITS),
+                              "held": a.trials - len(failed), "failed": failed,
                               "wall_s": round(time.perf_counter() - t0, 1)}), flush=True)
 
 
