@@ -258,7 +258,8 @@ def test_ctrl_c_of_a_dask_sweep_prints_one_line(tmp_path):
                              "dask", "--workers", "2", "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             start_new_session=True)
     deadline = time.time() + 120
-    while time.time() < deadline and len(io.read_manifest(out)) < 2:
+    from rheobatch.sweep import trusted_chunks
+    while time.time() < deadline and len(trusted_chunks(out, 40, read=False)[0]) < 2:
         time.sleep(0.05)
     os.killpg(proc.pid, signal.SIGINT)
     _, err = proc.communicate(timeout=60)
