@@ -351,36 +351,35 @@ def ramped(segs: list[Segment], levels: int, fine_step: float = math.inf, fine_t
 
 
 def run_checked(plan, material, run, f_out: np.ndarray, u_out: np.ndarray):
-    """(segments, stats, record) of one material: run(segs, f_out, u_out) -> stats on its step
-    plan, checked by step doubling where dt = "auto" asks for it (the finest run is kept in
-    f_out, u_out)."""
+    """(segments, stats, record) of one material: run(segs) -> (stats, records) on its step
+    plan, checked by step doubling where dt = "auto" asks for it.  The kept (finest) run's
+    records fill f_out and u_out (records.fill); the other runs of the check only compare
+    their total forces (records.total())."""
     segs = for_material(plan, material)
-    stats = run(segs, f_out, u_out)
+    stats, records = run(segs)
     record = grading(plan, material, segs)
     if needs_doubling(plan, material):
-        segs, stats, record = _doubled(plan, material, segs, run, stats, f_out, u_out)
+        segs, stats, record, records = _doubled(plan, material, segs, run, records)
+    records.fill(f_out, u_out)
     return segs, stats, record
 
 
-def _doubled(plan, mat, segs, run, stats, f_out, u_out):
-    """Halve every step until the support-force history moves by at most the tolerance times
-    (2^p - 1) (the finer run's error for a scheme of order p).  Keeps the finest run in f_out,
-    u_out and returns its steps, stats and record."""
-    axis = plan.scene.boundary.axis
-    d = plan.mesh.dim
-    total = lambda f: f.reshape(len(f), -1, d)[:, :, axis].sum(axis=1)  # noqa: E731
+def _doubled(plan, mat, segs, run, records):
+    """Halve every step until the total support force history moves by at most the tolerance
+    times (2^p - 1) (the finer run's error for a scheme of order p).  Returns the finest run's
+    steps, stats, record and records."""
     p = doubling_order(plan)
     tol = plan.tolerance
     est, prev = math.inf, 0.0  # no shrink can be seen after the first halving
     steps_all = sum(s.n_steps for s in segs)
+    a = records.total()
     for k in range(1, config.MAX_STEP_DOUBLINGS + 1):
         segs = halved(segs)
-        f2, u2 = np.zeros_like(f_out), np.zeros_like(u_out)
-        stats = run(segs, f2, u2)
+        stats, records = run(segs)
         steps_all += sum(s.n_steps for s in segs)
-        a, b = total(f_out), total(f2)
+        b = records.total()
         est = float(np.max(np.abs(b - a)) / max(np.max(np.abs(b)), 1e-300) / (2**p - 1))
-        f_out[...], u_out[...] = f2, u2
+        a = b
         # Richardson holds only once the runs converge: a change that did not shrink since the
         # last halving is pre-asymptotic (the graded start's and the coarse steps' errors can
         # cancel; measured 5 x underestimates on the bias grid), unless it is far below tol
@@ -389,7 +388,7 @@ def _doubled(plan, mat, segs, run, stats, f_out, u_out):
         prev = est
     record = dict(grading(plan, mat, segs), error_estimate=est, doublings=k, steps_all_runs=steps_all,
                   error_check=f"step doubling (order {p})")
-    return segs, stats, record
+    return segs, stats, record, records
 
 
 def phase_steps(plan, segs) -> list:

@@ -9,7 +9,13 @@ from rheobatch.simulate import simulate
 from rheobatch.solvers import explicit
 from rheobatch.solvers.base import SetOutput
 
+from . import speed_golden
 from .conftest import rel_err, small_scene
+
+
+@pytest.fixture(scope="module")
+def speed_base():
+    return np.load(speed_golden.FILE)
 
 
 def critical_step(sc):
@@ -246,3 +252,24 @@ def test_closed_form_pattern_is_cached_per_poisson_ratio_and_backends_agree():
     y = np.empty(fs.n)
     ldl._solve(fs.ldl.Lp, Li, Lx, Dinv, fs.ldl.perm, b, y, np.empty(fs.n))
     assert rel_err(y, x) < 1e-12
+
+
+SLOW_BASE = {"bias0-modal-auto", "small-layers-auto-ldl"}  # tens of thousands of steps
+
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in SLOW_BASE else n
+                                  for n in speed_golden.cases()])
+def test_faster_paths_reproduce_the_code_before_them(name, speed_base):
+    """Issue 24: every time-stepping path (modal numba loop, sparse LDL^T, PARDISO and SuperLU
+    loops), model kind and dt setting gives the forces and displacements of the code before the
+    speed work (commit 519a917, tests/speed_golden.py) to 1e-12 of the peak, at the same steps."""
+    r = speed_golden.run_case(name)
+    old = lambda k: speed_base[f"{name}/{k}"]  # noqa: E731
+    assert r.steps == int(old("steps"))
+    np.testing.assert_array_equal(r.times, old("t"))
+    f = r.forces[::speed_golden.STRIDE]
+    assert np.abs(f - old("f")).max() <= 1e-12 * np.abs(old("f")).max()
+    assert np.abs(r.u_final - old("u")).max() <= 1e-12 * np.abs(old("u")).max()
+    if f"{name}/disp" in speed_base:
+        d = r.displacements[::speed_golden.DISP_STRIDE]
+        assert np.abs(d - old("disp")).max() <= 1e-12 * np.abs(old("disp")).max()

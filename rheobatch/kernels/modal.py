@@ -8,15 +8,17 @@ stiffness Khat = K(E = 1), and in the basis Phi of the pencil (Khat_II, M1_II) o
 interior free DOFs I (Phi^T M1 Phi = 1, Phi^T Khat Phi = diag(lam)) every step's system
 matrix is diagonal.
 
-DOF sets: I (free in every phase, in the modal basis), T (the plate's push-axis DOFs:
-prescribed during push and keep, free during release, kept nodal) and the rest (fixed at
-zero in every phase, never stored).  Coupling: BTt = Khat_TI Phi, (nT, nI).
+DOF sets: the modal DOFs (in the modal basis) and T (prescribed DOFs that move, kept nodal:
+the plate's push-axis DOFs while the plate is prescribed) and the rest (fixed at zero, never
+stored).  Coupling: BTt = Khat_TI Phi, (nT, nI).  A run whose plate is released steps the
+release in the basis of the release's free DOFs, where T is part of the modal set and nT = 0
+(solvers.modal: every segment's system is then diagonal).
 
 Structures:
   ModalBasis  lam (nI,), BTt (nT, nI), KTT (nT, nT), mT (nT,) unit-density masses of T
-  ModalSteps  per segment: n_steps, dt, rec, rec_off, cont, tfree (T free), Sidx, omega;
+  ModalSteps  per segment: n_steps, dt, rec, rec_off, cont, omega;
               c (n_seg, n_branch, 6): a1, a2, omx, cr, kap, eta per branch for a unit Lame
-              pair; Sinv (n_S, nT, nT) release Schur-complement inverses; vcT, gcT (n_seg, nT)
+              pair; vcT, gcT (n_seg, nT) prescribed velocity and start position of T
   ModalState  q, p (nI,), om (n_slot, nI); uT, vT (nT,), wT (n_slot, nT)
   ModalRecord t_out (nt,), sig (nt, nI), sigT (nt, nT), q_out, uT_out (nt or 0, ...)
 """
@@ -24,20 +26,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._jit import njit, njit_inline, njit_reduce
+from .._jit import njit, njit_inline
 from ..models.exact import A1, A2, CR, ETA, KAP, OMX
 from .passes import _copy, _is_record
 from .types import ModalBasis, ModalRecord, ModalState, ModalSteps  # noqa: F401
-
-
-@njit_reduce
-def _matvec(A, x, y):
-    """y = A x (reassociated: vectorised dot products)."""
-    for i in range(A.shape[0]):
-        s = 0.0
-        for k in range(A.shape[1]):
-            s += A[i, k] * x[k]
-        y[i] = s
 
 
 @njit
@@ -65,6 +57,14 @@ def _matvec_t(A, x, y):
 
 
 @njit_inline
+def _all_equal(x):
+    for i in range(1, x.shape[0]):
+        if x[i] != x[0]:
+            return False
+    return True
+
+
+@njit_inline
 def _a1_terms(c, slot, lam, q, om, j):
     """sum_b a1_b lam (q - om_b) and sum_b a1_b (q - om_b) at mode j."""
     s = 0.0
@@ -75,35 +75,39 @@ def _a1_terms(c, slot, lam, q, om, j):
 
 
 @njit
-def _run_modal(basis, steps, slot, rho, extrap, st, rec):
+def _run_modal(basis, steps, slot, rho, extrap, st, rec, t0):
     """One run over all segments; rho > 0 with inertia, rho = 0 quasi-static.
 
     Step (same equations as kernels.implicit, diagonal here), a2 = sum_b a2_b:
       (rho/dt + a2 lam) p+ = rho p/dt - lam sum_b a1_b (q - om_b) - BTt^T z_T,
-      z_T = sum_b a1_b (u_T - w_T,b) + a2 v_T+ with v_T+ prescribed (push, keep), or
-      v_T+ from the Schur complement Sinv when T is free (release);
+      z_T = sum_b a1_b (u_T - w_T,b) + a2 v_T+ with v_T+ prescribed;
       then om_b += omx_b (q - om_b) + cr_b p+, q += dt p+ (and the same on T).
+    A prescribed plate moves every T DOF alike (one velocity per segment), so z_T is then one
+    value z at every DOF and BTt^T z_T = z BTt^T 1 (a column sum formed once), which costs nI
+    where the product costs nT nI (it agrees to rounding).
     Records the modal and T-DOF instantaneous stresses sig = sum_b kap_b (u - w_b) + eta_b
     r_hat (the support forces are a fixed linear map of them, applied after the loop as one
-    matrix product) and, when q_out has rows, the modal and T displacements."""
-    lam, BTt, KTT, mT = basis.lam, basis.BTt, basis.KTT, basis.mT
+    matrix product) and, when q_out has rows, the modal and T displacements.  t0: the time of
+    the state st [s] (records are at t0 + the time stepped)."""
+    lam, BTt = basis.lam, basis.BTt
     q, p, om, uT, vT, wT = st.q, st.p, st.om, st.uT, st.vT, st.wT
     nI = lam.shape[0]
     nT = uT.shape[0]
     nb = slot.shape[0]
     y = np.empty(nI)
-    rq = np.empty(nI)
     dinv = np.empty(nI)
     pp = np.zeros(nI)
     vTp = np.zeros(nT)
     zT = np.empty(nT)
-    rT = np.empty(nT)
-    gT = np.empty(nT)
     vTn = np.empty(nT)
     store_u = rec.q_out.shape[0] > 0
+    bsum = np.zeros(nI)  # BTt^T 1: the coupling of a plate whose DOFs all carry one value
+    for i in range(nT):
+        for j in range(nI):
+            bsum[j] += BTt[i, j]
 
     c = steps.c[0]
-    rec.t_out[0] = 0.0
+    rec.t_out[0] = t0
     for j in range(nI):
         s = 0.0
         for b in range(nb):
@@ -119,7 +123,7 @@ def _run_modal(basis, steps, slot, rho, extrap, st, rec):
     if store_u:
         _copy(q, rec.q_out[0])
         _copy(uT, rec.uT_out[0])
-    t = 0.0
+    t = t0
     dt_prev = 1.0
     io = 1
     for ph in range(steps.n_steps.shape[0]):
@@ -129,8 +133,6 @@ def _run_modal(basis, steps, slot, rho, extrap, st, rec):
         for b in range(nb):
             a2 += c[b, A2]
         mdt = rho / dt
-        tfree = steps.tfree[ph]
-        Sinv = steps.Sinv[steps.Sidx[ph]]
         omega = steps.omega[ph]
         vc = steps.vcT[ph]
         gc = steps.gcT[ph]
@@ -147,36 +149,26 @@ def _run_modal(basis, steps, slot, rho, extrap, st, rec):
                     k = slot[b]
                     s += c[b, A1] * (uT[i] - wT[k, i] if k >= 0 else uT[i])
                 zT[i] = s
-            if not tfree:
-                # prescribed plate: exact, or paper Eq. 2 taken implicitly in v
-                if omega == 0.0:
-                    for i in range(nT):
-                        vTn[i] = vc[i]
-                else:
-                    den = 1.0 + 2.0 * omega * dt + omega * omega * dt * dt
-                    for i in range(nT):
-                        g = gc[i] + vc[i] * tau
-                        vTn[i] = (vT[i] + dt * (2.0 * omega * vc[i] + omega * omega * (g - uT[i]))) / den
+            # prescribed plate: exact, or paper Eq. 2 taken implicitly in v
+            if omega == 0.0:
                 for i in range(nT):
-                    zT[i] += a2 * vTn[i]
-                _matvec_t(BTt, zT, y)
+                    vTn[i] = vc[i]
+            else:
+                den = 1.0 + 2.0 * omega * dt + omega * omega * dt * dt
+                for i in range(nT):
+                    g = gc[i] + vc[i] * tau
+                    vTn[i] = (vT[i] + dt * (2.0 * omega * vc[i] + omega * omega * (g - uT[i]))) / den
+            for i in range(nT):
+                zT[i] += a2 * vTn[i]
+            if _all_equal(zT):  # a plate prescribed alike at every DOF: one column sum
+                z0 = zT[0] if nT > 0 else 0.0
                 for j in range(nI):
-                    z = _a1_terms(c, slot, lam, q, om, j)
-                    p[j] = (mdt * p[j] - lam[j] * z - y[j]) * dinv[j]
+                    y[j] = z0 * bsum[j]
             else:
                 _matvec_t(BTt, zT, y)
-                for j in range(nI):
-                    z = _a1_terms(c, slot, lam, q, om, j)
-                    rq[j] = (mdt * p[j] - lam[j] * z - y[j]) * dinv[j]  # p+ without the T coupling
-                    y[j] = z + a2 * rq[j]
-                _matvec(BTt, y, gT)
-                _matvec(KTT, zT, rT)
-                for i in range(nT):
-                    rT[i] = rho * mT[i] * vT[i] / dt - rT[i] - gT[i]
-                _matvec(Sinv, rT, vTn)
-                _matvec_t(BTt, vTn, y)
-                for j in range(nI):
-                    p[j] = rq[j] - a2 * y[j] * dinv[j]
+            for j in range(nI):
+                z = _a1_terms(c, slot, lam, q, om, j)
+                p[j] = (mdt * p[j] - lam[j] * z - y[j]) * dinv[j]
             for b in range(nb):
                 k = slot[b]
                 if k < 0:
@@ -217,3 +209,20 @@ def _run_modal(basis, steps, slot, rho, extrap, st, rec):
             dt_prev = dt_prev_next
         t += steps.n_steps[ph] * dt
     return io
+
+
+@njit
+def _even_nodal(Ue, nf, cols_f, s_f, cols_p, s_p, cols_i, s_i, out):
+    """Nodal values of a symmetric state from its even-block coordinates Ue (rows, ne): the
+    fixed points out[:, cols_f] = Ue[:, :nf] s_f, each pair out[:, cols_p] = Ue[:, nf:] s_p and
+    its image out[:, cols_i] = Ue[:, nf:] s_i (numpy's fancy column writes cost as much as
+    the product that makes Ue)."""
+    for t in range(Ue.shape[0]):
+        u = Ue[t]
+        row = out[t]
+        for k in range(nf):
+            row[cols_f[k]] = u[k] * s_f[k]
+        for k in range(cols_p.shape[0]):
+            e = u[nf + k]
+            row[cols_p[k]] = e * s_p[k]
+            row[cols_i[k]] = e * s_i[k]

@@ -26,8 +26,7 @@ Steps = namedtuple("Steps", ["n_steps", "dt", "rec", "rec_off", "cont", "free_id
 State = namedtuple("State", ["u", "v", "thD", "epD"])
 Record = namedtuple("Record", ["dofs", "t_out", "f_out", "u_out", "u_row"])
 
-ModalBasis = namedtuple("ModalBasis", ["lam", "BTt", "KTT", "mT"])
-ModalSteps = namedtuple("ModalSteps", ["n_steps", "dt", "rec", "rec_off", "cont", "tfree", "Sidx", "omega", "c",
-                                       "Sinv", "vcT", "gcT"])
+ModalBasis = namedtuple("ModalBasis", ["lam", "BTt"])
+ModalSteps = namedtuple("ModalSteps", ["n_steps", "dt", "rec", "rec_off", "cont", "omega", "c", "vcT", "gcT"])
 ModalState = namedtuple("ModalState", ["q", "p", "om", "uT", "vT", "wT"])
 ModalRecord = namedtuple("ModalRecord", ["t_out", "sig", "sigT", "q_out", "uT_out"])

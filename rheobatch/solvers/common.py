@@ -13,16 +13,19 @@ from .base import SetStats
 
 
 def run_stepped(plan, material: Material, out, run_segments, label: str | None = None) -> SetStats:
-    """run_set of a time-stepping solver: its own loop run_segments(segs, coef, f_out, u_out) ->
-    (record times, stats dict) on the step plan of rheobatch.steps (checked by step doubling
-    where dt = "auto" asks for it), with this material's coefficient tables."""
+    """run_set of a time-stepping solver: its own loop run_segments(segs, coef) -> (record
+    times, stats dict, records) on the step plan of rheobatch.steps (checked by step doubling
+    where dt = "auto" asks for it), with this material's coefficient tables.  records has
+    total() -> (nt,) the total support force along the push axis [N], and fill(f_out, u_out),
+    which writes the run's support forces and displacements (out.rows) and is called for the
+    run that is kept only: a doubling check's other runs compare their totals."""
     from .. import steps
     bal = balance(plan, material)
 
-    def once(segs, f_out, u_out):
-        t_out, stats = run_segments(segs, coefficient_table(plan, material, segs, bal), f_out, u_out)
+    def once(segs):
+        t_out, stats, records = run_segments(segs, coefficient_table(plan, material, segs, bal))
         check_times(plan, t_out)
-        return stats
+        return stats, records
 
     segs, stats, record = steps.run_checked(plan, material, once, out.forces, out.disp)
     return SetStats(steps=sum(s.n_steps for s in segs), dt=steps.phase_steps(plan, segs), label=label,

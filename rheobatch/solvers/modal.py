@@ -6,14 +6,24 @@ starts.  For a uniform body whose branches share one Poisson ratio they reduce t
 stiffness pattern Khat = K(E = 1 Pa) and one lumped mass pattern M1 (rho = 1), so the
 generalised eigenvectors of (Khat_II, M1_II) over the interior free DOFs diagonalise the
 system matrix of every step size at once: one eigendecomposition replaces one
-factorisation per step size, and a step costs O(n) instead of O(nnz(L)).  The basis depends
-only on the mesh, the boundary conditions and the Poisson ratio, so it is cached with the
-mesh (sweeps over E, c1, c2 and density reuse it).  Its cost is cubic in the interior DOFs,
-so `auto` takes it only for small meshes (config.MAX_MODAL_FREE, a measured crossover).
+factorisation per step size, and a step costs O(n) instead of O(nnz(L)).  While the plate is
+prescribed it drives the modes through the coupling Khat_TI; the release steps in a second
+basis, that of the release's free DOFs (interior and plate, Khat_FF and M1_FF), where the
+plate's DOFs are modal too and nothing couples: the state is carried across by one
+M1-projection at the release start (exact: both bases are complete on their DOF sets).  The
+bases depend only on the mesh, the boundary conditions and the Poisson ratio, so they are
+cached with the mesh (sweeps over E, c1, c2 and density reuse them).  Their cost is cubic in
+the free DOFs, so `auto` takes this path only for small meshes (config.MAX_MODAL_FREE, a
+measured crossover).
+
+A mirror symmetry of the mesh, the boundary conditions and the load (Basis.mirror, symmetric)
+splits each basis into even and odd modes; the load drives the even ones only, so a
+symmetric run steps those alone.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -25,6 +35,7 @@ from ..models import Material, lame
 from ..models.exact import A1, A2, ETA, KAP, N_COEF
 from ..steps import record_arrays
 from . import common, modal_numpy
+from .common import phase_end_indices
 from .base import SetOutput, SetStats
 
 NAME = "modal"
@@ -34,23 +45,25 @@ SCALED[[A1, A2, KAP, ETA]] = 1.0
 
 @dataclass(frozen=True, eq=False)
 class Basis:
-    """Everything a modal run needs that depends only on mesh, BCs and Poisson ratio."""
+    """Everything a modal run needs that depends only on mesh, BCs and Poisson ratio: the modes
+    of one set of modal DOFs I, and their coupling to the prescribed DOFs T that move."""
 
-    I: np.ndarray  # interior free DOFs (free in every phase)
-    T: np.ndarray  # plate push-axis DOFs
+    I: np.ndarray  # modal DOFs: the interior free DOFs, or the release's free DOFs
+    T: np.ndarray  # plate push-axis DOFs while prescribed (none for the release basis)
     lam: np.ndarray  # (nI,) eigenvalues of (Khat_II, M1_II) (unit E and density)
     Phi: np.ndarray  # (nI, nI) M1-orthonormal eigenvectors
     BTt: np.ndarray  # (nT, nI) Khat_TI Phi
-    KTT: np.ndarray  # (nT, nT)
-    mT: np.ndarray  # (nT,) unit-density lumped masses of T
     R_I: np.ndarray  # (nb, nI) Khat_bI Phi: support forces of modal stresses
     R_T: np.ndarray  # (nb, nT) Khat_bT
     mirror: tuple | None = None  # (fixed, pair, image, s, ve, vo): Phi in its even/odd blocks
+    rec_images: np.ndarray | None = None  # the mirror image of each recorded DOF (positions)
 
-    def nodal(self, Q: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    def nodal(self, Q: np.ndarray, out: np.ndarray | None = None, compiled: bool = False) -> np.ndarray:
         """Interior nodal values Q Phi^T (rows, nI) of modal coordinates Q (rows, nI), written
         into out[:, I] when out (rows, ndof) is given; with a mirror symmetry as two
-        half-size products (Phi is block-structured)."""
+        half-size products (Phi is block-structured).  Q with only the even modes' columns
+        (Q.shape[1] == n_even: a symmetric run) takes the even product alone, its columns
+        written by a numba kernel when `compiled` (the numba time loop ran: numba is loaded)."""
         cols = self.I if out is not None else np.arange(len(self.I))
         if out is None:
             out = np.empty((Q.shape[0], len(self.I)))
@@ -60,17 +73,56 @@ class Basis:
         fixed, pair, image, s, ve, vo = self.mirror
         ne, nf = ve.shape[1], len(fixed)
         Ue = Q[:, :ne] @ ve.T
-        Uo = Q[:, ne:] @ vo.T
         r = np.sqrt(0.5)
+        if Q.shape[1] == ne and compiled and out.strides[1] == out.itemsize:
+            from ..kernels.modal import _even_nodal
+            _even_nodal(Ue, nf, cols[fixed], s[fixed], cols[pair], r * s[pair], cols[image], r * s[image], out)
+            return out
         E = Ue[:, nf:]
         out[:, cols[fixed]] = Ue[:, :nf] * s[fixed]
+        if Q.shape[1] == ne:
+            out[:, cols[pair]] = E * (r * s[pair])
+            out[:, cols[image]] = E * (r * s[image])
+            return out
+        Uo = Q[:, ne:] @ vo.T
         out[:, cols[pair]] = (E + Uo) * (r * s[pair])
         out[:, cols[image]] = (E - Uo) * (r * s[image])
         return out
 
+    @property
+    def n_even(self) -> int | None:
+        """The number of even modes (the first columns of Phi) under the mirror symmetry, or None."""
+        return None if self.mirror is None else self.mirror[4].shape[1]
+
+    @cached_property
+    def even(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(lam, BTt, R_I) of the even modes alone, contiguous (a symmetric run's basis)."""
+        n = self.n_even
+        return (np.ascontiguousarray(self.lam[:n]), np.ascontiguousarray(self.BTt[:, :n]),
+                np.ascontiguousarray(self.R_I[:, :n]))
+
     def forces(self, sig: np.ndarray, sigT: np.ndarray) -> np.ndarray:
-        """(rows, nb) support forces of modal and plate-DOF stresses."""
-        return sig @ self.R_I.T + sigT @ self.R_T.T
+        """(rows, nb) support forces of modal and plate-DOF stresses (sig of all modes, or of
+        the even ones alone: a symmetric state, whose force at a recorded DOF equals that at
+        its mirror image, so only one of each pair is formed)."""
+        if sig.shape[1] == len(self.lam):
+            return sig @ self.R_I.T + sigT @ self.R_T.T
+        if self.rec_images is None:
+            return sig @ self.even[2].T + sigT @ self.R_T.T
+        own, rest, R_own, RT_own = self.even_records
+        out = np.empty((sig.shape[0], len(self.rec_images)))
+        out[:, own] = sig @ R_own.T + sigT @ RT_own.T
+        out[:, rest] = out[:, self.rec_images[rest]]
+        return out
+
+    @cached_property
+    def even_records(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(own, rest, R_I, R_T): the recorded DOFs that are their own image or the first of a
+        pair, the others (second of a pair), and the rows of the even modes' and the plate's
+        force maps for the first."""
+        i = np.arange(len(self.rec_images))
+        own, rest = np.flatnonzero(self.rec_images >= i), np.flatnonzero(self.rec_images < i)
+        return own, rest, np.ascontiguousarray(self.even[2][own]), np.ascontiguousarray(self.R_T[own])
 
 
 def unit_mass(mesh) -> np.ndarray:
@@ -94,36 +146,63 @@ def applies(plan, materials) -> str | None:
 
 
 def basis(plan, nu: float) -> Basis:
-    mesh = plan.mesh
+    """The basis of the interior free DOFs (push and keep), coupled to the plate."""
     key = ("modal-basis", plan.bc_key(), float(nu))
     with one_blas_thread():
-        return mesh.cached(key, lambda: _basis(plan, nu))
+        return plan.mesh.cached(key, lambda: _basis(plan, nu, plan.free_sets[0], plan.plate_dofs))
 
 
-def _basis(plan, nu: float) -> Basis:
+def release_basis(plan, nu: float) -> Basis:
+    """The basis of the release's free DOFs (interior and plate), coupled to nothing."""
+    key = ("modal-release-basis", plan.bc_key(), float(nu))
+    with one_blas_thread():
+        return plan.mesh.cached(key, lambda: _basis(plan, nu, plan.free_sets[1], np.zeros(0, np.int64)))
+
+
+def transfer(plan, nu: float) -> tuple[np.ndarray, np.ndarray]:
+    """(G, C): a state of the push basis b (modal q, nodal plate uT) in the release basis f,
+    q_f = G q + C uT: the M1-projection of the nodal field, G = Phi_f^T M1 Phi_b on the
+    interior rows, C = Phi_f^T M1 on the plate rows (with a mirror both are ordered even
+    modes first, and the even ones map to even ones)."""
+    def make():
+        b, f = basis(plan, nu), release_basis(plan, nu)
+        m1 = unit_mass(plan.mesh)
+        pos = np.searchsorted(f.I, b.I)
+        pos_T = np.searchsorted(f.I, b.T)
+        G = (f.Phi[pos] * m1[b.I, None]).T @ b.Phi
+        C = (f.Phi[pos_T] * m1[b.T, None]).T
+        return np.ascontiguousarray(G), np.ascontiguousarray(C)
+    with one_blas_thread():
+        return plan.mesh.cached(("modal-transfer", plan.bc_key(), float(nu)), make)
+
+
+def _basis(plan, nu: float, I: np.ndarray, T: np.ndarray) -> Basis:
     m = plan.mesh
-    I, T, bdofs = plan.free_sets[0], plan.plate_dofs, plan.record_dofs
+    bdofs = plan.record_dofs
     lf, mf = lame(1.0, nu)
     K = m.assemble_dense(float(lf), float(mf))  # a few hundred DOFs: dense slicing is cheapest
     m1 = unit_mass(m)
     s = 1.0 / np.sqrt(m1[I])
-    perm = m.cached(("mirror", plan.bc_key()), lambda: _mirror(m, m1, I, T, plan.scene.boundary.axis))
+    sym = m.cached(("mirror", plan.bc_key(), len(I)),
+                   lambda: _mirror(m, m1, I, T, plan.scene.boundary.axis, bdofs))
+    perm, images = sym if sym is not None else (None, None)
     lam, psi, halves = _eigh_with_mirror(s[:, None] * K[np.ix_(I, I)] * s[None, :], perm)
     if lam.min() <= 0:
         raise SimulationError("the interior stiffness is not positive definite (degenerate mesh or material)")
     Phi = s[:, None] * psi
     Kb = K[bdofs]
-    return Basis(I=I, T=T, lam=lam, Phi=Phi, BTt=np.ascontiguousarray(K[np.ix_(T, I)] @ Phi), KTT=K[np.ix_(T, T)],
-                 mT=m1[T], R_I=np.ascontiguousarray(Kb[:, I] @ Phi), R_T=np.ascontiguousarray(Kb[:, T]),
-                 mirror=None if halves is None else (*halves[:3], s, *halves[3:]))
+    return Basis(I=I, T=T, lam=lam, Phi=Phi, BTt=np.ascontiguousarray(K[np.ix_(T, I)] @ Phi),
+                 R_I=np.ascontiguousarray(Kb[:, I] @ Phi), R_T=np.ascontiguousarray(Kb[:, T]),
+                 mirror=None if halves is None else (*halves[:3], s, *halves[3:]), rec_images=images)
 
 
-def _mirror(mesh, m1: np.ndarray, I: np.ndarray, T: np.ndarray, axis: int) -> np.ndarray | None:
-    """The reflection that swaps the two lateral axes, as a permutation of the interior DOFs
-    (positions within I), if it maps the mesh, both stiffness operators, the masses and the
-    DOF sets onto themselves (3D boxes with a square cross-section: the main-diagonal
-    tetrahedra are symmetric under x <-> z).  It holds for every Poisson ratio when it holds
-    for J_lambda and J_mu."""
+def _mirror(mesh, m1: np.ndarray, I: np.ndarray, T: np.ndarray, axis: int, rec: np.ndarray):
+    """The reflection that swaps the two lateral axes, as (a permutation of the modal DOFs
+    (positions within I), the image of each recorded DOF (positions within rec, or None when
+    the support is not symmetric)), if it maps the mesh, both stiffness operators, the masses
+    and the DOF sets onto themselves (3D boxes with a square cross-section: the main-diagonal
+    tetrahedra are symmetric under x <-> z); else None.  It holds for every Poisson ratio when
+    it holds for J_lambda and J_mu."""
     if mesh.dim != 3 or axis != 1:
         return None
     c = mesh.coords
@@ -144,7 +223,10 @@ def _mirror(mesh, m1: np.ndarray, I: np.ndarray, T: np.ndarray, axis: int) -> np
             return None
     if not np.allclose(m1[dof], m1, rtol=1e-12, atol=0):
         return None
-    return pos[dof[I]]
+    at = np.full(len(dof), -1)
+    at[rec] = np.arange(len(rec))
+    images = at[dof[rec]]
+    return pos[dof[I]], (images if np.all(images >= 0) else None)
 
 
 def mirror_split(perm: np.ndarray):
@@ -209,82 +291,149 @@ def scalar_coefficients(coef: np.ndarray, nu: float) -> np.ndarray:
     return np.ascontiguousarray(c)
 
 
-def steps_arrays(plan, segs, c: np.ndarray, b: Basis, slot: np.ndarray, rho: float) -> ModalSteps:
-    """The kernel's per-segment arrays, with the Schur complements of the release segments."""
-    nT = len(b.T)
-    tfree = np.array([s.free_id == 1 for s in segs], np.bool_)
-    S, sidx, seen = [np.zeros((nT, nT))], [], {}
-    for i, s in enumerate(segs):
-        if not tfree[i]:
-            sidx.append(0)
-            continue
-        key = (s.dt, tuple(c[i].ravel()))
-        if key not in seen:
-            a2 = c[i, :, A2].sum()
-            d = rho / s.dt + a2 * b.lam
-            A = np.diag(rho * b.mT / s.dt) + a2 * b.KTT - a2 * a2 * (b.BTt / d) @ b.BTt.T
-            seen[key] = len(S)
-            S.append(np.linalg.inv(A))
-        sidx.append(seen[key])
+def steps_arrays(plan, segs, c: np.ndarray, T: np.ndarray) -> ModalSteps:
+    """The kernel's per-segment arrays (c: the segments' scalar coefficients; T: the prescribed
+    DOFs that move)."""
     eff = plan.effects
     omega = eff.omega if eff.constraints == "lagrange" else 0.0
     rec, rec_off = record_arrays(segs)
+    n = len(segs)
     return ModalSteps(n_steps=np.array([s.n_steps for s in segs], np.int64), dt=np.array([s.dt for s in segs]),
-                      rec=rec, rec_off=rec_off,
-                      cont=np.array([s.cont for s in segs], np.bool_), tfree=tfree,
-                      Sidx=np.array(sidx, np.int64), omega=np.full(len(segs), omega), c=c, Sinv=np.stack(S),
-                      vcT=np.stack([s.vc[b.T] for s in segs]), gcT=np.stack([s.gc0[b.T] for s in segs]))
+                      rec=rec, rec_off=rec_off, cont=np.array([s.cont for s in segs], np.bool_),
+                      omega=np.full(n, omega), c=c, vcT=np.stack([s.vc[T] for s in segs]).reshape(n, len(T)),
+                      gcT=np.stack([s.gc0[T] for s in segs]).reshape(n, len(T)))
 
 
-def prepare_set(plan, material: Material, segs, coef: np.ndarray):
-    """(basis, steps, slot, rho) of one material."""
+def parts(plan, material: Material, segs) -> list:
+    """[(basis, first segment, end segment)]: the push basis while the plate is prescribed,
+    the release basis from the release on."""
     nu = material.poisson()
-    b = basis(plan, nu)
-    slot = material.slots(plan.effects)[0][0]
-    rho = float(material.regions[0].density) if plan.inertia else 0.0
-    return b, steps_arrays(plan, segs, scalar_coefficients(coef, nu), b, slot, rho), slot, rho
+    n_held = next((i for i, s in enumerate(segs) if s.free_id != 0), len(segs))
+    if any(s.free_id == 0 for s in segs[n_held:]):  # pragma: no cover
+        raise RuntimeError("internal: the modal path steps a prescribed plate after a release")
+    out = [(basis(plan, nu), 0, n_held)] if n_held else []
+    if n_held < len(segs):
+        out.append((release_basis(plan, nu), n_held, len(segs)))
+    return out
+
+
+def symmetric(plan, segs, bases) -> bool:
+    """Whether the run stays in the even modes: a mirror symmetry maps the mesh, the operators
+    and the DOF sets onto themselves (Basis.mirror), and the load is invariant under it (every
+    plate DOF is prescribed alike, as the plan does: one velocity and position per segment).
+    The state starts at rest, so the odd modes are never driven (their forcing BTt^T z_T
+    vanishes for a symmetric z_T, and the even modes of the push basis carry over to even
+    modes of the release basis); stepping them would only carry round-off, about 1e-16 of the
+    response."""
+    if any(b.mirror is None for b in bases):
+        return False
+    T = plan.plate_dofs
+    return all(np.all(s.vc[T] == s.vc[T[0]]) and np.all(s.gc0[T] == s.gc0[T[0]]) for s in segs)
+
+
+def carried(plan, nu: float, st: ModalState, even: bool) -> ModalState:
+    """The push basis's state (modal q, p, om; nodal plate uT, vT, wT) in the release basis."""
+    G, C = transfer(plan, nu)
+    if even:
+        nf, nb = release_basis(plan, nu).n_even, basis(plan, nu).n_even
+        G, C = G[:nf, :nb], C[:nf]
+    return ModalState(G @ st.q + C @ st.uT, G @ st.p + C @ st.vT, st.om @ G.T + st.wT @ C.T, np.zeros(0), np.zeros(0),
+                      np.zeros((st.om.shape[0], 0)))
 
 
 def run_set(plan, material: Material, out: SetOutput) -> SetStats:
     """One material on the step plan of rheobatch.steps (see solvers.base)."""
-    return common.run_stepped(plan, material, out, lambda segs, coef, f_out, u_out: _run_segments(
-        plan, material, segs, coef, out, f_out, u_out))
+    return common.run_stepped(plan, material, out, lambda segs, coef: _run_segments(plan, material, segs, coef, out))
 
 
-def _run_segments(plan, material: Material, segs, coef: np.ndarray, out: SetOutput, f_out: np.ndarray,
-                  u_out: np.ndarray) -> tuple[np.ndarray, dict]:
-    """Steps the segments: fills f_out (nt, n_rec) and u_out (rows, ndof) for the records with
-    out.rows >= 0; returns (record times, {"time_loop": the loop that ran}).  out.loop:
-    "numba", "numpy" or "auto" (modal_numpy.choose: numpy for a small run, which ends before
-    numba would have started)."""
-    b, steps, slot, rho = prepare_set(plan, material, segs, coef)
-    rec_rows = out.rows
-    nI, nT = len(b.I), len(b.T)
+def _run_segments(plan, material: Material, segs, coef: np.ndarray, out: SetOutput):
+    """Steps the segments; returns (record times, {"time_loop": the loop that ran, "modes":
+    which}, the run's _Records).  out.loop: "numba", "numpy" or "auto" (modal_numpy.choose:
+    numpy for a small run, which ends before numba would have started).  Called with BLAS on
+    one thread (runner.run)."""
+    nu = material.poisson()
+    slot = material.slots(plan.effects)[0][0]
+    rho = float(material.regions[0].density) if plan.inertia else 0.0
+    c = scalar_coefficients(coef, nu)
+    stretches = parts(plan, material, segs)
+    even = symmetric(plan, segs, [b for b, _, _ in stretches])
     n_slot = max(0, int(slot.max()) + 1) if len(slot) else 0
-    nt = len(plan.times)
-    keep = np.flatnonzero(rec_rows >= 0)
-    st = ModalState(np.zeros(nI), np.zeros(nI), np.zeros((n_slot, nI)), np.zeros(nT), np.zeros(nT),
-                    np.zeros((n_slot, nT)))
-    rec = ModalRecord(np.zeros(nt), np.empty((nt, nI)), np.empty((nt, nT)), np.empty((nt, nI)),
-                      np.empty((nt, nT)))
     loop = out.loop
     if loop == "auto":
-        loop = modal_numpy.choose(int(steps.n_steps.sum()), nI)
+        loop = modal_numpy.choose(int(sum(s.n_steps for s in segs)), len(stretches[0][0].lam))
     if loop == "numpy":
         step = modal_numpy.run_modal
     else:
         from ..kernels import modal as mk
         step = mk._run_modal
-    step(ModalBasis(b.lam, b.BTt, b.KTT, b.mT), steps, slot, rho, out.extrapolate, st, rec)
-    rows = rec_rows[keep]
-    with one_blas_thread():
-        if len(keep) == nt and np.array_equal(rows, np.arange(nt)):
-            b.nodal(rec.q_out, u_out)  # straight into the output: no second copy of the history
-            u_out[:, b.T] = rec.uT_out
+    t_out = np.empty(len(plan.times))
+    done = _Records(plan, out.rows, loop == "numba")
+    st, t, g = None, 0.0, 0
+    for k, (b, i0, i1) in enumerate(stretches):
+        lam, BTt = (b.even[0], b.even[1]) if even else (b.lam, b.BTt)
+        n, nT = len(lam), len(b.T)
+        sub = segs[i0:i1]
+        n_rec = 1 + sum(s.n_out for s in sub)  # row 0: the state at the start
+        rec = ModalRecord(np.empty(n_rec), np.empty((n_rec, n)), np.empty((n_rec, nT)), np.empty((n_rec, n)),
+                          np.empty((n_rec, nT)))
+        if st is None:
+            st = ModalState(np.zeros(n), np.zeros(n), np.zeros((n_slot, n)), np.zeros(nT), np.zeros(nT),
+                            np.zeros((n_slot, nT)))
         else:
-            tmp = np.zeros((len(keep), u_out.shape[1]))
-            b.nodal(rec.q_out[keep], tmp)
-            tmp[:, b.T] = rec.uT_out[keep]
-            u_out[rows] = tmp
-        f_out[:] = b.forces(rec.sig, rec.sigT)
-    return rec.t_out, {"time_loop": loop}
+            st = carried(plan, nu, st, even)
+        step(ModalBasis(lam, BTt), steps_arrays(plan, sub, c[i0:i1], b.T), slot, rho, out.extrapolate, st, rec, t)
+        t += sum(s.n_steps * s.dt for s in sub)
+        first = 0 if k == 0 else 1  # a later stretch's start is the previous stretch's last record
+        t_out[g:g + n_rec - first] = rec.t_out[first:]
+        done.parts.append((b, rec, first, g))
+        g += n_rec - first
+    return t_out, {"time_loop": loop, "modes": "even (mirror symmetry)" if even else "all"}, done
+
+
+class _Records:
+    """A modal run's records per basis: the support forces and displacements are linear maps of
+    them, formed only for the run that is kept (a step-doubling check compares the other runs'
+    total forces alone)."""
+
+    def __init__(self, plan, rows: np.ndarray, compiled: bool):
+        self.plan, self.rows, self.compiled = plan, rows, compiled
+        self.parts = []  # (basis, record, first local row, first global record)
+
+    def total(self) -> np.ndarray:
+        """(nt,) the support force along the push axis, summed over the support [N]."""
+        b0 = self.plan.scene.boundary
+        d = self.plan.mesh.dim
+        out = np.empty(len(self.plan.times))
+        for b, rec, first, g in self.parts:
+            n = rec.sig.shape[1]
+            R_I = b.R_I[:, :n] if n < len(b.lam) else b.R_I
+            w = R_I[b0.axis::d].sum(axis=0), b.R_T[b0.axis::d].sum(axis=0)
+            out[g:g + len(rec.t_out) - first] = rec.sig[first:] @ w[0] + rec.sigT[first:] @ w[1]
+        return out
+
+    def fill(self, f_out: np.ndarray, u_out: np.ndarray) -> None:
+        """The support forces (nt, n_rec) and the displacements (rows, ndof) of the records whose
+        rows >= 0.  The phase ends (u_final among them) are projected on their own, so their
+        bits do not depend on whether the history is kept (a product's rounding depends on
+        how many rows it has)."""
+        rows = self.rows
+        ends = np.array(phase_end_indices(self.plan), np.int64)
+        for b, rec, first, g0 in self.parts:
+            n = len(rec.t_out) - first
+            f_out[g0:g0 + n] = b.forces(rec.sig[first:], rec.sigT[first:])
+            idx = np.arange(g0, g0 + n)
+            if np.count_nonzero(rows[idx] >= 0) == n and np.array_equal(rows[idx], idx):
+                view = u_out[g0:g0 + n]  # straight into the output: no second copy of the history
+                b.nodal(rec.q_out[first:], view, self.compiled)
+                view[:, b.T] = rec.uT_out[first:]
+            elif np.any(~np.isin(idx[rows[idx] >= 0], ends)):
+                keep = idx[rows[idx] >= 0]
+                self._project(b, rec, keep - g0 + first, rows[keep], u_out)
+            mine = ends[(ends >= g0) & (ends < g0 + n)]
+            self._project(b, rec, mine - g0 + first, rows[mine], u_out)
+
+    def _project(self, b: Basis, rec, local: np.ndarray, to: np.ndarray, u_out: np.ndarray) -> None:
+        tmp = np.zeros((len(local), u_out.shape[1]))
+        b.nodal(rec.q_out[local], tmp, self.compiled)
+        tmp[:, b.T] = rec.uT_out[local]
+        u_out[to] = tmp

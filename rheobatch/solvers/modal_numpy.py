@@ -92,55 +92,26 @@ def _prescribed(b, steps, ph, live, a1s, a2, mdt, dinv, st, rec_at):
     return [a + c for a, c in zip(inner, plate)], (q, p, om, uT, vT, wT)
 
 
-def _free(b, steps, ph, live, a1s, a2, mdt, dinv, st, rec_at, rho):
-    """Steps one segment with the plate free (release, through the Schur complement Sinv)."""
-    n_steps, dt = int(steps.n_steps[ph]), float(steps.dt[ph])
-    Sinv = steps.Sinv[steps.Sidx[ph]]
-    BTt, KTT, lam = b.BTt, b.KTT, b.lam
-    mv = rho * b.mT / dt
-    q, p, om, uT, vT, wT = st
-    out = []
-    for n in range(n_steps):
-        pp, vTp = p, vT
-        zT = _spring(uT, wT, live, a1s, 1)
-        z = _spring(q, om, live, a1s, 1)
-        rq = (mdt * p - lam * z - zT @ BTt) * dinv  # p+ without the plate's coupling
-        rT = mv * vT - KTT @ zT - BTt @ (z + a2 * rq)
-        vTn = Sinv @ rT
-        p = rq - a2 * (vTn @ BTt) * dinv
-        _relax(om, q, p, live)
-        _relax(wT, uT, vTn, live)
-        q = q + dt * p
-        uT = uT + dt * vTn
-        vT = vTn
-        if rec_at[n]:
-            out.append((q, p, pp, om.copy(), uT, vT, vTp, wT.copy()))
-    return out, (q, p, om, uT, vT, wT)
-
-
-def run_modal(basis, steps, slot, rho: float, extrap: bool, st, rec) -> int:
+def run_modal(basis, steps, slot, rho: float, extrap: bool, st, rec, t0: float) -> int:
     """Same arguments and results as kernels.modal._run_modal (st's arrays end as the final
     state, the records are written into rec); returns the number of records."""
     store_u = rec.q_out.shape[0] > 0
     state = tuple(a.copy() for a in st)
     live, _, _, kaps, etas = _branches(steps.c[0], slot)
-    rec.t_out[0] = 0.0
+    rec.t_out[0] = t0
     q, p, om, uT, vT, wT = state
     rec.sig[0] = _spring(q, om, live, kaps, 2) + etas * p
     rec.sigT[0] = _spring(uT, wT, live, kaps, 2) + etas * vT
     if store_u:
         rec.q_out[0], rec.uT_out[0] = q, uT
-    t, dt_prev, io = 0.0, 1.0, 1
+    t, dt_prev, io = t0, 1.0, 1
     for ph in range(len(steps.n_steps)):
         n_steps, dt = int(steps.n_steps[ph]), float(steps.dt[ph])
         live, a1s, a2, kaps, etas = _branches(steps.c[ph], slot)
         mdt = rho / dt
         dinv = 1.0 / (mdt + a2 * basis.lam)
         rec_at = is_record(np.arange(n_steps), steps.rec[ph], steps.rec_off[ph])
-        if steps.tfree[ph]:
-            snaps, state = _free(basis, steps, ph, live, a1s, a2, mdt, dinv, state, rec_at, rho)
-        else:
-            snaps, state = _prescribed(basis, steps, ph, live, a1s, a2, mdt, dinv, state, rec_at)
+        snaps, state = _prescribed(basis, steps, ph, live, a1s, a2, mdt, dinv, state, rec_at)
         at = np.flatnonzero(rec_at)
         if len(at):  # all records of the segment at once: rows are records, the slot axis second
             q, p, pp, om, uT, vT, vTp, wT = (np.array(x) for x in zip(*snaps))

@@ -160,10 +160,13 @@ def run_set(plan, material, out: SetOutput) -> SetStats:
     backend = choose_backend(plan)
     mass = common.lumped_mass(plan, material) if plan.inertia else None
 
-    def segments(segs, coef, f_out, u_out):
-        rec = common.Record(plan.record_dofs, np.zeros(len(plan.times)), f_out, u_out, out.rows)
+    def segments(segs, coef):
+        # every run of a doubling check writes its displacements straight into out.disp (the
+        # kept run is the last one): no second history in memory on a large mesh
+        rec = common.Record(plan.record_dofs, np.zeros(len(plan.times)), np.zeros_like(out.forces), out.disp,
+                            out.rows)
         stats = _run_segments(plan, material, segs, coef, mass, out.extrapolate, rec, backend)
-        return rec.t_out, stats
+        return rec.t_out, stats, _Written(plan, rec.f_out)
 
     return common.run_stepped(plan, material, out, segments, label=f"{NAME} ({backend})")
 
@@ -314,6 +317,21 @@ def _stepped(plan, segs, mdl, steps, mass, m, extrapolate, st, rec, w, geo, keys
         if par is not None:
             par.close()
     return io
+
+
+class _Written:
+    """A sparse run's records (solvers.common.run_stepped): its forces, and its displacements
+    already in place."""
+
+    def __init__(self, plan, forces: np.ndarray):
+        self.plan, self.forces = plan, forces
+
+    def total(self) -> np.ndarray:
+        d = self.plan.mesh.dim
+        return self.forces.reshape(len(self.forces), -1, d)[:, :, self.plan.scene.boundary.axis].sum(axis=1)
+
+    def fill(self, f_out: np.ndarray, u_out: np.ndarray) -> None:
+        f_out[...] = self.forces
 
 
 class _NoSlots:
