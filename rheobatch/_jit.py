@@ -10,10 +10,10 @@ import numba
 JIT_OPTIONS = dict(cache=True, nogil=True, fastmath=False, error_model="numpy")
 
 njit = numba.njit(**JIT_OPTIONS)
-# Dense triangular solves are dot products; letting LLVM reassociate them is
-# what vectorises the loop.  The order is still fixed per build, so a run is
-# bit-for-bit repeatable and serial and parallel batches agree.
-njit_reduce = numba.njit(**{**JIT_OPTIONS, "fastmath": {"reassoc", "contract"}})
 # Small per-element helpers are inlined at the numba-IR level: called from the
 # element loops as separate functions they cost several times their own work.
 njit_inline = numba.njit(inline="always", **JIT_OPTIONS)
+# Element passes of single large runs over the elements in parallel (prange); only kernels
+# whose results do not depend on the thread count (kernels.fused: per-element work, then
+# per-node sums in a fixed order) take it.
+njit_parallel = numba.njit(parallel=True, **JIT_OPTIONS)

@@ -61,6 +61,10 @@ MAX_MODAL_FREE = 1500
 # 1701: 1.13 / 0.80 / SuperLU 1.05 (3267: 3.06 / 1.80 / 2.36).  The simplicial
 # factorization is ~10x slower than PARDISO's supernodal one, so the crossover is low.
 LDL_MAX_FREE = 1000
+# Elements from which a single sparse run takes the element passes over numba's threads
+# (kernels.fused; the same bits as serially).  Below it the threads' start-up per step costs
+# more than they save (measured in benchmarks/bench_scaling.py --threads 1 2)
+PARALLEL_MIN_ELEMENTS = 20_000
 # Nodes per leaf of the geometric nested-dissection ordering (solvers/ordering.py)
 ORDERING_LEAF = 16
 # Numeric factors PARDISO holds per pattern (its maxfct): at most this many step sizes of one

@@ -138,6 +138,9 @@ def _map(fn, n: int, threads: int):
             for i in range(n):
                 fn(i)
             return
+        def in_batch(i):
+            with common.batch_thread():
+                fn(i)
         with ThreadPoolExecutor(max_workers=threads) as pool:
-            list(pool.map(fn, range(n)))
+            list(pool.map(in_batch, range(n)))
 

@@ -22,7 +22,8 @@ def _sparse_ldl():
 
 
 def _sparse_stepped():
-    """The large-mesh path (a library factor, steps from Python: implicit._begin/_end)."""
+    """The large-mesh path (a library factor solved from the compiled loop: implicit._run with
+    kind PARDISO or LU)."""
     from rheobatch import config
     from rheobatch.simulate import simulate
     config.LDL_MAX_FREE = 0
@@ -56,7 +57,7 @@ def _assembly():
 
 
 # measured alone at -O1 (cold cache, numba's start-up in the first): sparse LDL 9.5 s, then the
-# stepped path 0.3 s (it shares _begin/_end); modal 3.3, element 0.7, assembly 1.6, then
+# library path 0.3 s (it shares implicit._run); modal 3.3, element 0.7, assembly 1.6, then
 # explicit about 2 s once the passes it shares with the implicit loop are cached
 SHARES = [[_sparse_ldl, _sparse_stepped],
           [_modal, _element, _assembly, _explicit]]

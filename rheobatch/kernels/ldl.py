@@ -4,7 +4,8 @@ An up-looking, simplicial factorization (the algorithm of QDLDL: Stellato, Goldb
 elimination tree + row-by-row elimination), split into a symbolic phase (the tree and the
 column counts, shared by every matrix of one pattern) and a numeric phase, so that the
 factors of many step sizes on one free-DOF set cost one analysis.  The factors are plain
-CSC arrays, so the whole time loop of a run can solve inside one jitted call.
+CSC arrays, so the whole time loop of a run can solve inside one jitted call; _lu_solve does
+the same with the triangular factors of a library's LU (SuperLU's).
 
 Input: the upper triangle (including the diagonal) of the already permuted matrix, in CSC
 (column j holds rows <= j).  Output: L (unit lower triangular, strictly-lower part in CSC:
@@ -121,6 +122,27 @@ def _solve(Lp, Li, Lx, Dinv, perm, b, x, y):
         y[i] = s
     for i in range(n):
         x[perm[i]] = y[i]
+
+
+@njit
+def _lu_solve(Lp, Li, Lx, Up, Ui, Ux, Udinv, perm_r, perm_c, b, x, y):
+    """x = A^-1 b for Pr A Pc = L U (SuperLU's factors: L unit lower and U upper triangular,
+    their off-diagonal parts in CSC, 1/diag(U) in Udinv; (Pr b)[perm_r[i]] = b[i] and
+    x[i] = z[perm_c[i]] for z = U^-1 L^-1 Pr b); y is scratch of length n."""
+    n = Udinv.shape[0]
+    for i in range(n):
+        y[perm_r[i]] = b[i]
+    for j in range(n):
+        yj = y[j]
+        for p in range(Lp[j], Lp[j + 1]):
+            y[Li[p]] -= Lx[p] * yj
+    for j in range(n - 1, -1, -1):
+        yj = y[j] * Udinv[j]
+        y[j] = yj
+        for p in range(Up[j], Up[j + 1]):
+            y[Ui[p]] -= Ux[p] * yj
+    for i in range(n):
+        x[i] = y[perm_c[i]]
 
 
 def symbolic(Ap: np.ndarray, Ai: np.ndarray, n: int):

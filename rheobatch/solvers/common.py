@@ -3,8 +3,13 @@ kernels' structures for a plan, the step-doubling driver (run_stepped), and the 
 run passes (finite results, no inverted element at any phase end)."""
 from __future__ import annotations
 
+import contextlib
+import threading
+import weakref
+
 import numpy as np
 
+from .. import config
 from ..kernels.types import Geometry, Model, Record, State, Steps
 from ..mesh import worst_volume_ratio
 from ..models import Material
@@ -30,6 +35,45 @@ def run_stepped(plan, material: Material, out, run_segments, label: str | None =
     segs, stats, record = steps.run_checked(plan, material, once, out.forces, out.disp)
     return SetStats(steps=sum(s.n_steps for s in segs), dt=steps.phase_steps(plan, segs), label=label,
                     extra=dict(balance=bal, iv_update=plan.scene.integrator.iv_update, graded_start=record, **stats))
+
+
+_LOCAL = threading.local()
+
+
+@contextlib.contextmanager
+def batch_thread():
+    """Marks the calling thread as one of a batch's threads (runner._map): its sets take the
+    serial element passes (a parallel pass per set would oversubscribe the cores, and numba's
+    workqueue layer refuses concurrent parallel calls)."""
+    _LOCAL.batch = True
+    try:
+        yield
+    finally:
+        _LOCAL.batch = False
+
+
+def pass_mode(mesh):
+    """kernels.implicit.Parallel for the element passes of a single run on a large mesh
+    (config.PARALLEL_MIN_ELEMENTS) when numba has more than one thread, else Serial (both
+    give the same bits: kernels.fused)."""
+    import numba
+
+    from ..kernels import implicit as ki
+    if (mesh.n_elem >= config.PARALLEL_MIN_ELEMENTS and numba.get_num_threads() > 1
+            and not getattr(_LOCAL, "batch", False)):
+        return ki.Parallel(0)
+    return ki.Serial(0)
+
+
+_BC_KEYS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def bc_key(plan) -> str:
+    """plan.bc_key(), formed once per plan (it serialises the boundary's node sets)."""
+    key = _BC_KEYS.get(plan)
+    if key is None:
+        key = _BC_KEYS[plan] = plan.bc_key()
+    return key
 
 
 def lumped_mass(plan, material: Material, scaling: float = 1.0) -> np.ndarray:

@@ -147,23 +147,21 @@ def applies(plan, materials) -> str | None:
 
 def basis(plan, nu: float) -> Basis:
     """The basis of the interior free DOFs (push and keep), coupled to the plate."""
-    key = ("modal-basis", plan.bc_key(), float(nu))
-    with one_blas_thread():
-        return plan.mesh.cached(key, lambda: _basis(plan, nu, plan.free_sets[0], plan.plate_dofs))
+    return plan.mesh.cached(("modal-basis", common.bc_key(plan), float(nu)),
+                            lambda: _pinned(_basis, plan, nu, plan.free_sets[0], plan.plate_dofs))
 
 
 def release_basis(plan, nu: float) -> Basis:
     """The basis of the release's free DOFs (interior and plate), coupled to nothing."""
-    key = ("modal-release-basis", plan.bc_key(), float(nu))
-    with one_blas_thread():
-        return plan.mesh.cached(key, lambda: _basis(plan, nu, plan.free_sets[1], np.zeros(0, np.int64)))
+    return plan.mesh.cached(("modal-release-basis", common.bc_key(plan), float(nu)),
+                            lambda: _pinned(_basis, plan, nu, plan.free_sets[1], np.zeros(0, np.int64)))
 
 
-def transfer(plan, nu: float) -> tuple[np.ndarray, np.ndarray]:
+def transfer(plan, nu: float, even: bool) -> tuple[np.ndarray, np.ndarray]:
     """(G, C): a state of the push basis b (modal q, nodal plate uT) in the release basis f,
     q_f = G q + C uT: the M1-projection of the nodal field, G = Phi_f^T M1 Phi_b on the
-    interior rows, C = Phi_f^T M1 on the plate rows (with a mirror both are ordered even
-    modes first, and the even ones map to even ones)."""
+    interior rows, C = Phi_f^T M1 on the plate rows; with `even`, between the even modes
+    alone (both bases order them first, and they map to each other)."""
     def make():
         b, f = basis(plan, nu), release_basis(plan, nu)
         m1 = unit_mass(plan.mesh)
@@ -171,9 +169,16 @@ def transfer(plan, nu: float) -> tuple[np.ndarray, np.ndarray]:
         pos_T = np.searchsorted(f.I, b.T)
         G = (f.Phi[pos] * m1[b.I, None]).T @ b.Phi
         C = (f.Phi[pos_T] * m1[b.T, None]).T
+        if even:
+            G, C = G[:f.n_even, :b.n_even], C[:f.n_even]
         return np.ascontiguousarray(G), np.ascontiguousarray(C)
+    return plan.mesh.cached(("modal-transfer", common.bc_key(plan), float(nu), even), lambda: _pinned(make))
+
+
+def _pinned(fn, *args):
+    """fn(*args) with BLAS on one thread (a basis's bits must not depend on the caller)."""
     with one_blas_thread():
-        return plan.mesh.cached(("modal-transfer", plan.bc_key(), float(nu)), make)
+        return fn(*args)
 
 
 def _basis(plan, nu: float, I: np.ndarray, T: np.ndarray) -> Basis:
@@ -317,26 +322,23 @@ def parts(plan, material: Material, segs) -> list:
     return out
 
 
-def symmetric(plan, segs, bases) -> bool:
+def symmetric(plan, bases) -> bool:
     """Whether the run stays in the even modes: a mirror symmetry maps the mesh, the operators
     and the DOF sets onto themselves (Basis.mirror), and the load is invariant under it (every
-    plate DOF is prescribed alike, as the plan does: one velocity and position per segment).
-    The state starts at rest, so the odd modes are never driven (their forcing BTt^T z_T
-    vanishes for a symmetric z_T, and the even modes of the push basis carry over to even
-    modes of the release basis); stepping them would only carry round-off, about 1e-16 of the
-    response."""
+    plate DOF is prescribed alike in every phase, as the plan does: one velocity and position
+    per phase, from which the segments' follow).  The state starts at rest, so the odd modes
+    are never driven (their forcing BTt^T z_T vanishes for a symmetric z_T, and the even modes
+    of the push basis carry over to even modes of the release basis); stepping them would only
+    carry round-off, about 1e-16 of the response."""
     if any(b.mirror is None for b in bases):
         return False
     T = plan.plate_dofs
-    return all(np.all(s.vc[T] == s.vc[T[0]]) and np.all(s.gc0[T] == s.gc0[T[0]]) for s in segs)
+    return all(np.all(p.vc[T] == p.vc[T[0]]) and np.all(p.gc0[T] == p.gc0[T[0]]) for p in plan.phases)
 
 
 def carried(plan, nu: float, st: ModalState, even: bool) -> ModalState:
     """The push basis's state (modal q, p, om; nodal plate uT, vT, wT) in the release basis."""
-    G, C = transfer(plan, nu)
-    if even:
-        nf, nb = release_basis(plan, nu).n_even, basis(plan, nu).n_even
-        G, C = G[:nf, :nb], C[:nf]
+    G, C = transfer(plan, nu, even)
     return ModalState(G @ st.q + C @ st.uT, G @ st.p + C @ st.vT, st.om @ G.T + st.wT @ C.T, np.zeros(0), np.zeros(0),
                       np.zeros((st.om.shape[0], 0)))
 
@@ -356,7 +358,7 @@ def _run_segments(plan, material: Material, segs, coef: np.ndarray, out: SetOutp
     rho = float(material.regions[0].density) if plan.inertia else 0.0
     c = scalar_coefficients(coef, nu)
     stretches = parts(plan, material, segs)
-    even = symmetric(plan, segs, [b for b, _, _ in stretches])
+    even = symmetric(plan, [b for b, _, _ in stretches])
     n_slot = max(0, int(slot.max()) + 1) if len(slot) else 0
     loop = out.loop
     if loop == "auto":

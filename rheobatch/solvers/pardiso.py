@@ -5,7 +5,14 @@ matrix on every call, which costs about a third of a solve at 83k tetrahedra, so
 is called directly here.  The matrix is real symmetric positive definite (mtype 2, upper
 triangle, 0-based indices), ordered by METIS, with no iterative refinement (a direct SPD
 solve needs none).  One analysis per free-DOF pattern serves every step size: each numeric
-factor of the pattern lives in its own slot (PARDISO's maxfct / mnum).
+factor of the pattern lives in its own slot (PARDISO's maxfct / mnum).  The time loop solves
+from compiled code (kernels.implicit, kind PARDISO) through function_address(), with the
+handle memory pt, the arrays ia, ja and the solve's iparm of the patterns here.
+
+The factorization runs in conditional numerical reproducibility mode (iparm[33] = 2: the
+same bits on 1 or 2 threads and in every call); the solve with iparm[33] = 0 gives the same
+bits in half the time on 9^3 (measured: identical solutions on 1 and 2 threads, repeated,
+against solves in CNR mode), so solve_iparm has it off.
 """
 from __future__ import annotations
 
@@ -27,6 +34,11 @@ def available() -> bool:
         return False
 
 
+def function_address() -> int:
+    """The address of MKL's pardiso, for compiled code (kernels.implicit.FunctionAddress)."""
+    return ctypes.cast(_mkl(), ctypes.c_void_p).value
+
+
 def _mkl():
     global _LIB
     if _LIB is None:
@@ -46,7 +58,7 @@ class PardisoPattern:
     """One SPD sparsity pattern (the upper triangle of a FreeSystem's block), its analysis,
     and numeric factors in slots."""
 
-    def __init__(self, indptr: np.ndarray, indices: np.ndarray, what: str = "system"):
+    def __init__(self, indptr: np.ndarray, indices: np.ndarray, what: str = "system", pt: np.ndarray | None = None):
         self.f = _mkl()
         n = len(indptr) - 1
         rows = np.repeat(np.arange(n), np.diff(indptr))
@@ -57,7 +69,8 @@ class PardisoPattern:
         self.ja = np.ascontiguousarray(indices[upper], np.int32)
         self.n = n
         self.what = what
-        self.pt = np.zeros(64, np.int64)
+        self.pt = np.zeros(64, np.int64) if pt is None else pt  # PARDISO's handle: must not move
+        self.pt[:] = 0
         self.iparm = np.zeros(64, np.int32)
         ip = self.iparm
         ip[0] = 1  # our settings, not the defaults
@@ -77,6 +90,21 @@ class PardisoPattern:
         self._analysed = False
         self._data = None
 
+    @property
+    def solve_iparm(self) -> np.ndarray:
+        """iparm for solves from compiled code: as the factorization's, CNR off (see the module)."""
+        ip = self.iparm.copy()
+        ip[33] = 0
+        return ip
+
+    def analyse(self, data_full: np.ndarray) -> None:
+        """The symbolic analysis (once): after it factor_nonzeros() is the factor's size."""
+        if not self._analysed:
+            e = self._call(11, 1, np.ascontiguousarray(data_full[self.src]))
+            if e != 0:
+                raise SimulationError(f"{self.what}: PARDISO analysis failed (error {e})")
+            self._analysed = True
+
     def _call(self, phase: int, mnum: int, a: np.ndarray, b=None, x=None):
         err = ctypes.c_int32(0)
         i32 = ctypes.c_int32
@@ -92,11 +120,7 @@ class PardisoPattern:
     def factor(self, key, data_full: np.ndarray) -> int:
         """Numeric factorization of the matrix with these (full CSR) values into a slot."""
         a = np.ascontiguousarray(data_full[self.src])
-        if not self._analysed:
-            e = self._call(11, 1, a)
-            if e != 0:
-                raise SimulationError(f"{self.what}: PARDISO analysis failed (error {e})")
-            self._analysed = True
+        self.analyse(data_full)
         if not self.free_slots:
             raise RuntimeError("internal: no free PARDISO slot")
         mnum = self.free_slots.pop(0)

@@ -7,15 +7,17 @@ set.  The pattern, its region-restricted operators and its symbolic analysis are
 per mesh, boundary conditions and free set (cached with the mesh); each distinct step size
 then costs one numeric factorization, and each step one solve, O(nnz(L)).
 
-Backends (solver.backend):
-- "ldl": numba LDL^T with a geometric nested-dissection ordering; the whole run, solves
-  included, stays inside one jitted call.  Small and medium meshes.
-- "pardiso": MKL PARDISO through pypardiso (an optional extra), stepped from Python
-  around the library solve; large meshes, where its parallel supernodal factorization is
-  many times faster than a simplicial one.
-- "superlu": scipy's SuperLU, stepped from Python: the fallback when pypardiso is absent.
-Factors are kept only while a later segment still needs them, so at most one set of step
-sizes per free set is in memory.
+Backends (solver.backend); with each the whole run, solves included, is one jitted call
+(kernels.implicit._run), unless its factors do not fit in config.MAX_FACTOR_BYTES at once
+(solvers.factors: then one call per stretch of segments whose factors do):
+- "ldl": numba LDL^T with a geometric nested-dissection ordering.  Small and medium meshes.
+- "pardiso": MKL PARDISO through pypardiso (an optional extra), its solve called from
+  compiled code; large meshes, where its parallel supernodal factorization is many times
+  faster than a simplicial one.
+- "superlu": scipy's SuperLU, its triangular factors solved in numba: the fallback when
+  pypardiso is absent.
+The element passes of a step are fused into one (kernels.fused), over the elements in
+parallel for a single large run (solvers.common.pass_mode).
 """
 from __future__ import annotations
 
@@ -28,10 +30,10 @@ import numpy as np
 
 from .. import config
 from ..errors import SimulationError
+from ..kernels import fused, ldl
 from ..kernels import implicit as ki
-from ..kernels import ldl
 from ..models.exact import A2
-from . import common, ordering
+from . import common, factors, ordering
 from .base import SetOutput, SetStats
 
 if TYPE_CHECKING:  # for the annotations; imported where used: a modal run needs no sparse matrix
@@ -172,8 +174,9 @@ def run_set(plan, material, out: SetOutput) -> SetStats:
 
 
 def _run_segments(plan, material, segs, coef, mass, extrapolate: bool, rec, backend: str) -> dict:
-    """One material through all segments; fills rec (kernels.types.Record).  Returns the
-    factorization record {factorizations, factor_time_s, backend}."""
+    """One material through all segments in compiled calls (kernels.implicit._run: one, unless
+    the run's factors do not fit in memory at once); fills rec (kernels.types.Record).  Returns
+    the factorization record {factorizations, factor_time_s, backend, element_passes}."""
     mdl = common.Model(coef, plan.elem_region, material.slots(plan.effects)[0])
     steps = common.steps_arrays(plan, segs)
     st = common.state(plan, material)
@@ -183,15 +186,76 @@ def _run_segments(plan, material, segs, coef, mass, extrapolate: bool, rec, back
     geo = common.geometry(mesh)
     m = mass if mass is not None else np.zeros(0)
     keys = [(s.free_id, s.dt) for s in segs]
-    stats = dict(backend=backend, factorizations=0, factor_time_s=0.0)
+    ax = _aux(plan)
+    mode = common.pass_mode(mesh)
+    stats = dict(backend=backend, factorizations=0, factor_time_s=0.0,
+                 element_passes="parallel" if isinstance(mode, ki.Parallel) else "serial")
+    ki._initial(geo, mdl, st, rec, w)
+    ax.rth[:] = w.rth[ax.sup_e]
+    ax.rep[:] = w.rep[ax.sup_e]
     if backend == "ldl":
         t0 = time.perf_counter()
         fac, seg_fac = _ldl_factors(plan, segs, mdl.coef, mass, keys)
         stats.update(factorizations=len(fac.n), factor_time_s=time.perf_counter() - t0)
-        ki._run(geo, mdl, steps, fac, seg_fac, m, extrapolate, st, rec, w)
+        sol, fn = factors.ldl_solve(fac, seg_fac)
+        _check(ki._run(geo, mdl, steps, sol, fn, m, extrapolate, st, rec, w, ax, mode, 0, len(segs), 1, 0.0, 1.0),
+               "LDL")
+        return stats
+    data = _SegmentData(plan, segs, mdl.coef, mass)
+    if backend == "pardiso":
+        store = factors.PardisoStore(plan, keys, lambda fid: (free_system(plan, fid).indptr,
+                                                             free_system(plan, fid).indices))
     else:
-        _stepped(plan, segs, mdl, steps, mass, m, extrapolate, st, rec, w, geo, keys, backend, stats)
+        store = factors.LuStore(keys, lambda key, values: free_system(plan, key[0]).csr(values))
+    io, t, dt_prev = 1, 0.0, 1.0
+    s = 0
+    try:
+        while s < len(segs):
+            e = s
+            while e < len(segs) and store.ensure(e, lambda e=e: data(e), set(keys[s:e])):
+                e += 1
+            sol, fn = store.tables(keys[s:e], len(segs), s)
+            io, t, dt_prev = _check(ki._run(geo, mdl, steps, sol, fn, m, extrapolate, st, rec, w, ax, mode, s, e, io,
+                                            t, dt_prev), backend)
+            s = e
+    finally:
+        store.close()
+    stats.update(factorizations=store.factorizations, factor_time_s=store.factor_time_s)
     return stats
+
+
+def _check(result, backend: str):
+    io, t, dt_prev, err = result
+    if err != 0:  # pragma: no cover - a factored SPD system solves
+        raise SimulationError(f"{backend} solve failed (error {err})")
+    return io, t, dt_prev
+
+
+class _SegmentData:
+    """The system values (full CSR data of the segment's free block) of segment s, formed once
+    per call of a stretch (a store asks for them twice: analysis and factorization)."""
+
+    def __init__(self, plan, segs, coef, mass):
+        self.plan, self.segs, self.coef, self.mass = plan, segs, coef, mass
+        self._last = (None, None)
+
+    def __call__(self, s: int) -> np.ndarray:
+        if self._last[0] != s:
+            seg = self.segs[s]
+            fs = free_system(self.plan, seg.free_id)
+            self._last = (s, fs.data(mode_a2(self.coef[s]), None if self.mass is None else self.mass[fs.free] / seg.dt))
+        return self._last[1]
+
+
+def _aux(plan):
+    """The fused passes' arrays (kernels.fused.aux), their mesh part cached with the mesh."""
+    base = plan.mesh.cached(("fused-aux", common.bc_key(plan)),
+                            lambda: fused.aux(plan.mesh, plan.free_sets, plan.record_dofs))
+    n_sup = len(base.sup_e)
+    ns = plan.mesh.n_strain
+    return base._replace(rth=np.zeros(n_sup), rep=np.zeros((n_sup, ns)), rth_p=np.zeros(n_sup),
+                         rep_p=np.zeros((n_sup, ns)), cm=np.empty_like(base.cm), cr=np.empty_like(base.cr),
+                         Hs=np.empty_like(base.Hs), Ms=np.empty_like(base.Ms))
 
 
 def _ldl_factors(plan, segs, coef, mass, keys):
@@ -217,8 +281,8 @@ def _ldl_factors(plan, segs, coef, mass, keys):
 
 
 class _LibraryFactor:
-    """A factorization by a library, solving one right-hand side at a time (SuperLU here;
-    PARDISO through solvers.pardiso)."""
+    """A SuperLU factorization solving one right-hand side (the closed form's elastic solve
+    when PARDISO is absent)."""
 
     def __init__(self, A: sp.csr_matrix, backend: str, what: str):
         from scipy.sparse.linalg import splu
@@ -231,92 +295,6 @@ class _LibraryFactor:
 
     def solve(self, b: np.ndarray, out: np.ndarray) -> None:
         out[:] = self.lu.solve(b)
-
-
-class _PardisoFactors:
-    """PARDISO factors of a run, one analysis per free set (kept with the mesh), at most as
-    many numeric factors alive as config.MAX_FACTOR_BYTES allows: when a new one would pass it,
-    the one needed farthest in the future is dropped (and refactored if it is needed again)."""
-
-    def __init__(self, plan, keys):
-        self.plan = plan
-        self.keys = keys
-        self.patterns = {}
-        self.alive = []
-
-    def pattern(self, fid):
-        from . import pardiso
-        if fid not in self.patterns:
-            fs = free_system(self.plan, fid)
-            self.patterns[fid] = pardiso.PardisoPattern(fs.indptr, fs.indices, f"free set {fid}")
-        return self.patterns[fid]
-
-    def ensure(self, s, key, data):
-        pat = self.pattern(key[0])
-        if key in pat.slots:
-            return False
-        nnz = pat.factor_nonzeros()
-        if nnz > 0:
-            limit = max(1, int(config.MAX_FACTOR_BYTES // (12 * nnz)))
-            while len(self.alive) >= limit:
-                future = {k: next((i for i in range(s, len(self.keys)) if self.keys[i] == k), 10**9)
-                          for k in self.alive}
-                victim = max(future, key=future.get)
-                self.patterns[victim[0]].drop(victim)
-                self.alive.remove(victim)
-        pat.factor(key, data)
-        self.alive.append(key)
-        return True
-
-    def solve(self, key, b, x):
-        self.patterns[key[0]].solve(key, b, x)
-
-    def close(self):
-        for p in self.patterns.values():
-            p.close()
-
-
-def _stepped(plan, segs, mdl, steps, mass, m, extrapolate, st, rec, w, geo, keys, backend, stats):
-    """The run stepped from Python around a library solve; factors live while needed."""
-    last_use = {k: i for i, k in enumerate(keys)}
-    live: dict = {}
-    par = _PardisoFactors(plan, keys) if backend == "pardiso" else None
-    ki._initial(geo, mdl, st, rec, w)
-    t = 0.0
-    dt_prev = 1.0
-    io = 1
-    try:
-        for s, seg in enumerate(segs):
-            k = keys[s]
-            fs = free_system(plan, seg.free_id)
-            t0 = time.perf_counter()
-            made = False
-            if par is not None:
-                if k not in par.patterns.get(k[0], _NoSlots).slots:
-                    data = fs.data(mode_a2(mdl.coef[s]), None if mass is None else mass[fs.free] / seg.dt)
-                    made = par.ensure(s, k, data)
-            elif k not in live:
-                data = fs.data(mode_a2(mdl.coef[s]), None if mass is None else mass[fs.free] / seg.dt)
-                live[k] = _LibraryFactor(fs.csr(data), backend, f"segment {seg.name}")
-                made = True
-            if made:
-                stats["factorizations"] += 1
-                stats["factor_time_s"] += time.perf_counter() - t0
-            nf = len(seg.free)
-            rhs, sol = w.rhs[:nf], w.sol[:nf]
-            solve = (lambda b, x, k=k: par.solve(k, b, x)) if par is not None else live[k].solve
-            for n in range(seg.n_steps):
-                ki._begin(geo, mdl, steps, m, s, n, st, w)
-                solve(rhs, sol)
-                io = ki._end(geo, mdl, steps, s, n, extrapolate, st, rec, w, io, t, dt_prev)
-                dt_prev = seg.dt
-            t += seg.n_steps * seg.dt
-            for kk in [kk for kk in live if last_use[kk] <= s]:
-                del live[kk]
-    finally:
-        if par is not None:
-            par.close()
-    return io
 
 
 class _Written:
@@ -332,7 +310,3 @@ class _Written:
 
     def fill(self, f_out: np.ndarray, u_out: np.ndarray) -> None:
         f_out[...] = self.forces
-
-
-class _NoSlots:
-    slots: dict = {}
