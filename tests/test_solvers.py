@@ -273,3 +273,57 @@ def test_faster_paths_reproduce_the_code_before_them(name, speed_base):
     if f"{name}/disp" in speed_base:
         d = r.displacements[::speed_golden.DISP_STRIDE]
         assert np.abs(d - old("disp")).max() <= 1e-12 * np.abs(old("disp")).max()
+
+
+def _library_run(sc, backend, monkeypatch, **cfg):
+    from rheobatch import config
+    from rheobatch.solvers import pardiso
+    monkeypatch.setattr(config, "LDL_MAX_FREE", -1)
+    if backend == "superlu":
+        monkeypatch.setattr(pardiso, "available", lambda: False)
+    for k, v in cfg.items():
+        monkeypatch.setattr(config, k, v)
+    return simulate(sc)
+
+
+@pytest.mark.parametrize("backend", ["pardiso", "superlu"])
+def test_factors_that_do_not_fit_run_in_stretches_with_the_same_bits(backend, monkeypatch):
+    """A memory budget below one factor: each segment is its own stretch of the compiled loop,
+    factors are dropped and made again when needed; the numbers are those of one call."""
+    sc = small_scene(integrator={"dt": "auto", "solver": "sparse"})
+    one = _library_run(sc, backend, monkeypatch)
+    many = _library_run(sc, backend, monkeypatch, MAX_FACTOR_BYTES=1)
+    assert one.solver == many.solver == f"sparse ({backend})"
+    assert many.extra["factorizations"] > one.extra["factorizations"]
+    np.testing.assert_array_equal(one.forces, many.forces)
+    np.testing.assert_array_equal(one.u_final, many.u_final)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("backend", ["ldl", "pardiso"])
+def test_parallel_element_passes_give_the_serial_bits(backend, monkeypatch):
+    """kernels.fused: the parallel pass (prange over elements, per-node sums in element order)
+    equals the serial one bit for bit, on 1 and 2 threads, with inertia and dt = auto (every
+    pass kind: update, record, mean force), and a batch on 2 threads takes the serial pass."""
+    import numba
+
+    from rheobatch import config
+    from rheobatch.batch import simulate_batch
+    sc = rb.preset("paper-case-1").replace(integrator={"dt": "auto", "solver": "sparse"})
+    if backend == "pardiso":
+        monkeypatch.setattr(config, "LDL_MAX_FREE", -1)
+    serial = simulate(sc)
+    assert serial.extra["element_passes"] == "serial"
+    monkeypatch.setattr(config, "PARALLEL_MIN_ELEMENTS", 0)
+    for threads in (1, 2):
+        numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+        try:
+            par = simulate(sc)
+        finally:
+            numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+        assert par.extra["element_passes"] == ("parallel" if threads > 1 else "serial")
+        np.testing.assert_array_equal(serial.forces, par.forces)
+        np.testing.assert_array_equal(serial.displacements, par.displacements)
+    batch = simulate_batch(sc, [{}, {"E": 9.0}], threads=2)
+    assert [e["element_passes"] for e in batch.extra] == ["serial", "serial"]
+    np.testing.assert_array_equal(batch.forces[0], serial.forces)

@@ -21,7 +21,7 @@ and the node's position in each), the support elements (sup_of: position in the 
 list or -1; sup_e: the list; sup_dofs: the DOFs they touch), the elements that touch a
 constrained DOF per free set (touch, (n_free_sets, ne)), and the support elements' rates of
 this and the previous step (rth, rep, rth_p, rep_p), cm (ne, nen * dim), cr (n_sup, nen *
-dim) and per-thread scratch Hs (n_threads, 7), Ms (n_threads, 6).
+dim) and scratch per chunk of elements Hs (CHUNKS, 7), Ms (CHUNKS, 6).
 """
 from __future__ import annotations
 
@@ -35,7 +35,8 @@ from ..models.exact import A1, A2, CR, ETA, KAP, OMX
 from .element import _grad_local
 
 Aux = namedtuple("Aux", ["inc_ptr", "inc_e", "inc_a", "sup_of", "sup_e", "sup_dofs", "touch", "rth", "rep", "rth_p",
-                         "rep_p", "cm", "cr", "Hs", "Ms", "zero"])
+                         "rep_p", "cm", "cr", "Hs", "Ms"])
+CHUNKS = 64  # the parallel pass's chunks of elements (the bits do not depend on them)
 
 
 def aux(mesh, free_sets, record_dofs: np.ndarray) -> Aux:
@@ -59,13 +60,12 @@ def aux(mesh, free_sets, record_dofs: np.ndarray) -> Aux:
         fixed = np.ones(mesh.n_dof, bool)
         fixed[free] = False
         touch[i] = fixed.reshape(-1, dim)[conn].any(axis=(1, 2))
-    nth = numba.config.NUMBA_NUM_THREADS
     n_sup = len(sup_e)
     return Aux(inc_ptr=inc_ptr, inc_e=(order // nen).astype(np.int64), inc_a=(order % nen).astype(np.int64),
                sup_of=sup_of, sup_e=sup_e, sup_dofs=sup_dofs, touch=touch, rth=np.zeros(n_sup),
                rep=np.zeros((n_sup, ns)), rth_p=np.zeros(n_sup), rep_p=np.zeros((n_sup, ns)),
-               cm=np.empty((ne, nen * dim)), cr=np.empty((max(n_sup, 1), nen * dim)), Hs=np.empty((nth, 7)),
-               Ms=np.empty((nth, 6)), zero=np.zeros(7))
+               cm=np.empty((ne, nen * dim)), cr=np.empty((max(n_sup, 1), nen * dim)), Hs=np.empty((CHUNKS, 7)),
+               Ms=np.empty((CHUNKS, 6)))
 
 
 @njit_inline
@@ -203,12 +203,11 @@ def _pass_parallel(geo, coef, region, slot, th, ep, thD, epD, vnew, vt, dt, rec,
     node (in element order) and the recorded force added over the support's elements (in
     order)."""
     ne = geo.conn.shape[0]
-    n_chunks = 8 * numba.get_num_threads()
+    n_chunks = ax.Hs.shape[0]  # chunks of elements, each with its scratch row
     for i in numba.prange(n_chunks):
-        t = numba.get_thread_id()
         _range(i * ne // n_chunks, (i + 1) * ne // n_chunks, False, geo.conn, geo.grads, geo.vol, coef, region, slot,
                th, ep, thD, epD, vnew, vt, dt, rec, wx, nxt, touch, ax.sup_of, ax.rth, ax.rep, ax.rth_p, ax.rep_p,
-               ax.cm, ax.cr, ax.Hs[t], ax.Ms[t], F, Fr)
+               ax.cm, ax.cr, ax.Hs[i], ax.Ms[i], F, Fr)
     if nxt:
         dim = geo.grads.shape[2]
         nn = ax.inc_ptr.shape[0] - 1
