@@ -144,6 +144,11 @@ def _child(spec: dict) -> dict:
                mesh_s=t1 - t0, run_s=t2 - t1, run_cpu_s=(ru1.ru_utime + ru1.ru_stime) - (ru0.ru_utime + ru0.ru_stime),
                factorizations=int(e.get("factorizations", 0)), factor_s=float(e.get("factor_time_s", 0.0)),
                pattern_s=pattern_s[0], mkl_load_s=mkl_load_s, rss_before_run_mb=rss_before, run_peak_rss_mb=run_rss)
+    if spec.get("shares") and res.solver.startswith("sparse"):
+        sys.path.insert(0, str(HERE))
+        import _shares
+        b = res.solver.split("(")[-1].rstrip(")")
+        row.update(_shares.shares(plan, res, b))
     if row["run_s"] < 0.5:  # warm repeats on the same plan (caches full), as the README's paper-cube times
         best = np.inf
         for _ in range(20):
@@ -184,14 +189,20 @@ def _cylinder(label: str, tmp: Path) -> Path | None:
     return out
 
 
-def _run_child(spec: dict, tmp: Path) -> dict | None:
+def _run_child(spec: dict, tmp: Path, tree: Path | None = None) -> dict | None:
     """One subprocess; its peak RSS from os.wait4 (the whole process: imports, warm-up, run,
-    closed form)."""
+    closed form).  tree: the rheobatch to import (default this one); spec["threads"]: numba's
+    thread count."""
     out = tmp / "child.json"
     err = tmp / "child.err"
+    env = dict(os.environ)
+    if tree is not None:
+        env["PYTHONPATH"] = str(tree)
+    if spec.get("threads"):
+        env["NUMBA_NUM_THREADS"] = str(spec["threads"])
     with open(err, "w") as ferr:
         p = subprocess.Popen([sys.executable, __file__, "--child", json.dumps(spec), "--child-out", str(out)],
-                             stdout=subprocess.DEVNULL, stderr=ferr)
+                             stdout=subprocess.DEVNULL, stderr=ferr, env=env, cwd=str(tree or ROOT))
         t0 = time.perf_counter()
         _, status, ru = os.wait4(p.pid, 0)
         p.returncode = os.waitstatus_to_exitcode(status)
@@ -268,6 +279,9 @@ def main():
                     help="repeat a case only while its runs take less than this [s]")
     ap.add_argument("--no-closed-form", dest="closed_form", action="store_false")
     ap.add_argument("--out", default=str(HERE / "results" / "scaling-table"))
+    ap.add_argument("--base", default=None, help="also run a worktree of this commit (before/after ratios)")
+    ap.add_argument("--threads", type=int, nargs="*", default=[None], help="numba threads of the runs (one run each)")
+    ap.add_argument("--shares", action="store_true", help="time the solves and element passes on their own")
     ap.add_argument("--child", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--child-out", default=None, help=argparse.SUPPRESS)
     a = ap.parse_args()
@@ -276,6 +290,8 @@ def main():
         return
     if a.dt != "auto":
         float(a.dt)
+    if a.base:
+        return _compare_main(a)
     cmd = "python benchmarks/bench_scaling.py " + " ".join(sys.argv[1:])
     up0 = _uptime()
     t_start = time.perf_counter()
@@ -358,6 +374,76 @@ def main():
     out.with_suffix(".partial.json").unlink(missing_ok=True)
     out.with_suffix(".json").write_text(json.dumps(dict(command=cmd, uptime_before=up0, uptime_after=up1,
                                                         total_s=total, best=best, runs=allrows), indent=1))
+
+
+def _share_text(r: dict) -> str:
+    if "solves_s" not in r:
+        return ""
+    total = r["run_cpu_s"]
+    parts = dict(factor=r["factor_s"], solves=r["solves_s"], passes=r["passes_s"])
+    rest = total - sum(parts.values())
+    return ", ".join(f"{k} {v / total * 100:.0f} %" for k, v in parts.items()) + f", dispatch and rest {rest / total * 100:.0f} %"
+
+
+def _compare_main(a):
+    """Before (a worktree of a.base) and after (this tree), alternating per repetition."""
+    sys.path.insert(0, str(HERE))
+    import _compare
+    cmd = "python benchmarks/bench_scaling.py " + " ".join(sys.argv[1:])
+    up0 = _uptime()
+    print(f"$ {cmd}\n{up0}", flush=True)
+    trees = {"before": _compare.base_tree(a.base), "after": ROOT}
+    tmp = Path(tempfile.mkdtemp(prefix="rheobatch-scaling-"))
+    meshes = [dict(kind="cube", n=n, label=f"cube {n}^3") for n in a.sizes]
+    for c in a.cylinders:
+        f = _cylinder(c, tmp)
+        if f is not None:
+            meshes.append(dict(kind="cylinder", file=str(f), label=f"cylinder {c}"))
+    rows = []
+    for m in meshes:
+        for th in a.threads:
+            reps = {k: [] for k in trees}
+            for i in range(a.repeat):
+                for k, tree in trees.items():
+                    if i > 0 and reps[k] and reps[k][-1]["run_s"] >= a.repeat_below:
+                        continue
+                    spec = dict(m, dt=a.dt, solver=a.solver, backend=a.backends[0], closed_form=False, threads=th,
+                                shares=a.shares)
+                    r = _run_child(spec, tmp, tree)
+                    if r is not None:
+                        reps[k].append(r)
+                        print(f"  {m['label']:16s} threads {th or 'default'} {k:6s} run {r['run_s']:8.3f} s "
+                              f"cpu {r['run_cpu_s']:8.3f} s  {r['solver']}  load {r['load_end']:.1f}  {_share_text(r)}",
+                              flush=True)
+            if reps["before"] and reps["after"]:
+                rows.append((m["label"], th, reps))
+    up1 = _uptime()
+    lines = [f"# bench_scaling, before ({a.base}) and after: paper-case-1 protocol and material, inertia on, "
+             f"dt {a.dt}", "", f"    $ {cmd}", "", f"- machine: {platform.node()}, {os.cpu_count()} cores",
+             f"- uptime before: `{up0}`", f"- uptime after:  `{up1}`",
+             f"- best of up to {a.repeat} fresh processes per tree, alternating; run = prepare + run on a fresh mesh "
+             "(pattern, ordering, factorizations inside); CPU = user + system time of every thread", "",
+             "| mesh | free DOFs | numba threads | solver (after) | before run [s] | after run [s] | after / before | "
+             "before CPU [s] | after CPU [s] | CPU after / before | shares of CPU before | shares of CPU after |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for label, th, reps in rows:
+        b = min(reps["before"], key=lambda r: r["run_s"])
+        f = min(reps["after"], key=lambda r: r["run_s"])
+        bc = min(r["run_cpu_s"] for r in reps["before"])
+        fc = min(r["run_cpu_s"] for r in reps["after"])
+        allb = " / ".join(f"{r['run_s']:.3g}" for r in reps["before"])
+        allf = " / ".join(f"{r['run_s']:.3g}" for r in reps["after"])
+        lines.append(f"| {label} | {f['free_dofs']:,} | {th or 'default'} | {f['solver']} | {b['run_s']:.3g} ({allb}) | "
+                     f"{f['run_s']:.3g} ({allf}) | **{f['run_s'] / b['run_s']:.2f}** | {bc:.3g} | {fc:.3g} | "
+                     f"**{fc / bc:.2f}** | {_share_text(b)} | {_share_text(f)} |")
+    text = "\n".join(lines)
+    print(text)
+    out = Path(a.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.with_suffix(".md").write_text(text + "\n")
+    out.with_suffix(".json").write_text(json.dumps(dict(command=cmd, uptime_before=up0, uptime_after=up1,
+                                                        rows=[dict(mesh=l, threads=t, **r) for l, t, r in rows]),
+                                                   indent=1))
 
 
 if __name__ == "__main__":

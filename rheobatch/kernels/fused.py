@@ -101,8 +101,8 @@ def _contrib(grads, vol, e, sl, smu, out, row):
 def _range(e0, e1, scatter, conn, grads, vol, coef, region, slot, th, ep, thD, epD, vnew, vt, dt, rec, wx, nxt, touch,
            sup_of, rth, rep, rth_p, rep_p, cm, cr, H, smu, F, Fr):
     """The fused pass over elements e0 <= e < e1 (see the module docstring): contributions into
-    cm (mean, when nxt) and cr (recorded, support elements, when rec), added to F and Fr as
-    they come when `scatter`.  One loop body written out (numba's IR inlining of a per-element
+    cm (mean, when nxt) and cr (recorded, support elements, when rec), or, when `scatter`,
+    into their first row and added to F and Fr right away.  One loop body written out (numba's IR inlining of a per-element
     function with this many arrays costs 3-6 x the work: reference counts per call)."""
     ns = ep.shape[1]
     nb = slot.shape[1]
@@ -146,12 +146,13 @@ def _range(e0, e1, scatter, conn, grads, vol, coef, region, slot, th, ep, thD, e
                     rc = rep[k, c] + wx * (rep[k, c] - rep_p[k, c])
                     z = ep[e, c] - epD[e, s, c] if s >= 0 else ep[e, c]
                     smu[c] += kap * z + eta * rc
-            _contrib(grads, vol, e, sl, smu, cr, k)
+            row = 0 if scatter else k
+            _contrib(grads, vol, e, sl, smu, cr, row)
             if scatter:
                 for a in range(nen):
                     bb = conn[e, a] * dim
                     for i in range(dim):
-                        Fr[bb + i] += cr[k, a * dim + i]
+                        Fr[bb + i] += cr[0, a * dim + i]
         if nxt:
             if touch[e]:
                 _grad_local(vt, conn, grads, e, H)
@@ -170,12 +171,13 @@ def _range(e0, e1, scatter, conn, grads, vol, coef, region, slot, th, ep, thD, e
                 for c in range(ns):
                     z = ep[e, c] - epD[e, s, c] if s >= 0 else ep[e, c]
                     smu[c] += a1 * z + a2 * H[1 + c]
-            _contrib(grads, vol, e, sl, smu, cm, e)
+            row = 0 if scatter else e
+            _contrib(grads, vol, e, sl, smu, cm, row)
             if scatter:
                 for a in range(nen):
                     bb = conn[e, a] * dim
                     for i in range(dim):
-                        F[bb + i] += cm[e, a * dim + i]
+                        F[bb + i] += cm[0, a * dim + i]
 
 
 @njit_inline
