@@ -114,9 +114,12 @@ def test_table_explains_every_row_and_what_the_errors_include(sim_dir, capsys):
     assert rows["mu2"].endswith("series dashpot, Lame mu mode (Eq. 8)")
     assert rows["r"].endswith("force ratio F_p/F_k at t_p = (c1+c2)/c2 (Eq. 14)")
     assert "std errors include force noise (sd " in out and "no position noise" in out
-    assert "defaults start 8 c1/E = " in out and "warning" not in out
+    # the paper case's 25 % push draws the small-strain model's warning, and nothing else
+    assert "defaults start 8 c1/E = " in out
+    assert [w[:24] for w in out.splitlines() if "warning" in w] == ["warning: large strain: t"]
     d = json.loads(run_cli(capsys, "identify", sim_dir, "--json", "--sigma-disp", "2e-6")[1])
-    assert d["warnings"] == [] and "position noise sigma_disp = 2e-06 m (given)" in d["stderr_includes"]
+    assert [w[:14] for w in d["warnings"]] == ["large strain: "]
+    assert "position noise sigma_disp = 2e-06 m (given)" in d["stderr_includes"]
     assert d["diagnostics"]["lag_s"] > 0 and d["diagnostics"]["max_cond"] == 1000
 
 
@@ -165,9 +168,9 @@ def _cylinder_measured(tmp_path, fmt):
     d = tmp_path / "cyl"
     d.mkdir()
     ids = sc.mesh.node_ids
-    T, N = len(r.times), len(r.bottom_nodes)
-    pd.DataFrame({"t": np.repeat(r.times, N), "node": np.tile(ids[r.bottom_nodes], T),
-                  "fy": r.fy.ravel()}).to_csv(d / "forces.csv", index=False)
+    T, N = len(r.times), len(r.support_nodes)
+    pd.DataFrame({"t": np.repeat(r.times, N), "node": np.tile(ids[r.support_nodes], T),
+                  "fy": r.normal.ravel()}).to_csv(d / "forces.csv", index=False)
     xyz = sc.mesh.coords
     pd.DataFrame({"node": ids, "x": xyz[:, 0], "y": xyz[:, 1], "z": xyz[:, 2], "ux": r.u_final[:, 0],
                   "uy": r.u_final[:, 1], "uz": r.u_final[:, 2]}).to_csv(d / "nodes.csv", index=False,
@@ -194,3 +197,16 @@ def test_file_mesh_positions_at_printed_precision_are_accepted(tmp_path, capsys,
     assert code == 2 and err.startswith(f"Error: nodes:x: node {first} is at (")
     assert err.rstrip().endswith("the nodes file must use the mesh file's node ids, and positions in metres "
                                  "(the mesh file's units times mesh.scale)")
+
+
+def test_a_standard_error_over_half_the_value_exits_3_after_the_table():
+    """Issue 22 §3: identify never returns such a number with exit 0."""
+    from rheobatch.cli.identify import _verdict
+    from rheobatch.errors import NotIdentifiable
+    from rheobatch.identify import Estimate
+    est = Estimate(values=dict(E=300.0, c1=147233.0, c2=500.0, gamma=0.35), stderr=dict(E=3.0, c1=4.79e6, c2=2.0,
+                                                                                      gamma=0.01))
+    with pytest.raises(NotIdentifiable) as e:
+        _verdict(est)
+    assert e.value.exit_code == 3 and str(e.value) == f"c1: {est.imprecise_text('c1')}"
+    _verdict(Estimate(values=est.values, stderr={**est.stderr, "c1": 20.0}))  # a precise estimate passes

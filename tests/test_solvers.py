@@ -78,11 +78,18 @@ def test_paper_cases_default_integrator_matches_reference(case, paper_refs):
     assert rel_err(res.total_fy, ref.total_fy) < 1e-4
 
 
-def test_explicit_matches_reference_where_affordable():
+@pytest.fixture(scope="module")
+def dense_reference():
+    """The reference run (Radau, rtol 1e-10) of the heavy small body, shared: it is the slow part
+    of the tests below (its steps do not depend on integrator.dt)."""
+    return simulate(small_scene(material={"density": 1e5}, integrator={"rtol": 1e-10}), "reference")
+
+
+def test_explicit_matches_reference_where_affordable(dense_reference):
     sc = small_scene(material={"density": 1e5}, integrator={"dt": 0.01})
     ex = simulate(sc, "explicit")
     assert ex.method == "explicit"
-    ref = simulate(sc.replace(integrator={"rtol": 1e-10}), "reference")
+    ref = dense_reference
     assert rel_err(ex.total_fy, ref.total_fy) < 1e-3
 
 
@@ -112,6 +119,7 @@ def _order(errs, ratio=2.0):
     return np.log(errs[-2] / errs[-1]) / np.log(ratio)
 
 
+@pytest.mark.stats
 def test_convergence_orders():
     """Observed orders from three steps on a layered (non-proportional) quasi-static body."""
     sc = small_scene(effects={"inertia": False}, material=LAYERED)
@@ -125,11 +133,12 @@ def test_convergence_orders():
     assert 0.8 < orders["backward-euler"] < 1.3, orders
 
 
-def test_semi_implicit_and_explicit_orders_with_inertia():
+@pytest.mark.stats
+def test_semi_implicit_and_explicit_orders_with_inertia(dense_reference):
     """With inertia the implicit velocity step is backward Euler in the momentum: first order;
     symplectic Euler is first order too."""
     sc = small_scene(material={"density": 1e5})
-    ref = simulate(sc.replace(integrator={"rtol": 1e-10}), "reference")
+    ref = dense_reference
     errs = [rel_err(simulate(sc.replace(integrator={"dt": dt}), "semi-implicit").total_fy, ref.total_fy)
             for dt in (0.02, 0.01, 0.005)]
     assert 0.8 < _order(errs) < 1.3
@@ -327,3 +336,13 @@ def test_parallel_element_passes_give_the_serial_bits(backend, monkeypatch):
     batch = simulate_batch(sc, [{}, {"E": 9.0}], threads=2)
     assert [e["element_passes"] for e in batch.extra] == ["serial", "serial"]
     np.testing.assert_array_equal(batch.forces[0], serial.forces)
+
+
+def test_mkl_is_located_by_rheobatch_and_a_wrong_path_is_one_clear_import_error(monkeypatch):
+    """solvers.pardiso finds mkl_rt itself (no pypardiso internals); RHEOBATCH_MKL_RT overrides
+    the search, and a path that is not MKL's runtime says how to fix it."""
+    from rheobatch.solvers import pardiso
+    monkeypatch.setenv("RHEOBATCH_MKL_RT", "/nonexistent/libmkl_rt.so")
+    with pytest.raises(ImportError, match=r"^MKL's runtime library \(mkl_rt\) was not found: install the pardiso "
+                                          r"extra .* or set RHEOBATCH_MKL_RT to its path$"):
+        pardiso._find_mkl_rt()

@@ -130,8 +130,8 @@ def test_grid_modes():
     s = spec_from_dict({"grid": {"axes": {"E": {"linspace": [1.0, 3.0, 3]}, "c1": {"logspace": [0.0, 1.0, 2]}}}})
     assert [p["material.E"] for p in s.points] == [1.0, 1.0, 2.0, 2.0, 3.0, 3.0]
     assert [p["material.c1"] for p in s.points][:2] == [1.0, 10.0]
-    lhs = spec_from_dict({"study": {"seed": 5}, "grid": {"mode": "lhs", "n": 10,
-                                                          "axes": {"E": {"range": [1.0, 2.0]}, "c2": {"logrange": [1.0, 100.0]}}}})
+    axes = {"E": {"range": [1.0, 2.0]}, "c2": {"logrange": [1.0, 100.0]}}
+    lhs = spec_from_dict({"study": {"seed": 5}, "grid": {"mode": "lhs", "n": 10, "axes": axes}})
     e = np.sort([p["material.E"] for p in lhs.points])
     # one sample per stratum
     assert np.array_equal(np.floor((e - 1.0) * 10).astype(int), np.arange(10))
@@ -150,7 +150,9 @@ def test_sweep_cli_errors_and_summary(spec_file, tmp_path, capsys):
     other.write_text(TINY.replace("seed = 3", "seed = 4"))
     code, _, err = run_cli(capsys, "sweep", other, "--out", tmp_path / "o")
     assert code == 2
-    assert err == f"Error: --out: {tmp_path / 'o'} holds a sweep of a different spec; choose a new folder or --overwrite\n"
+    # the differing keys are named (issue 20: a resume never mixes two specs)
+    assert err == (f"Error: --out: {tmp_path / 'o'} holds a sweep of a different spec (it differs in study.seed); "
+                   "choose a new folder or --overwrite\n")
     code, _, err = run_cli(capsys, "sweep", spec_file, "--out", tmp_path / "o2", "--workers", "0")
     assert code == 2 and err == "Error: --workers: must be >= 1 (got 0)\n"
     assert not (tmp_path / "o2").exists()
@@ -254,7 +256,7 @@ def test_an_interrupt_removes_unfinished_chunk_writes(tmp_path, spec_file, monke
 
     def interrupted_in_a_write(spec, k):
         if k == 1:
-            (tmp_path / "o" / "results" / f".chunk-{k:05d}.parquet.123-abcd.tmp").write_bytes(b"half")
+            (tmp_path / "o" / "results" / f".chunk-{k:05d}.parquet.{os.getpid()}-abcd0123.tmp").write_bytes(b"half")
             raise KeyboardInterrupt
         return real(spec, k)
     monkeypatch.setattr(sw.rows, "run_chunk", interrupted_in_a_write)
@@ -348,7 +350,8 @@ def test_spec_mesh_file_is_relative_to_the_spec_and_a_broken_base_is_refused(tmp
     sh.copy("examples/cylinder/cylinder.msh", spec_dir / "cyl.msh")
     text = ('[study]\nname = "cyl"\n[base.mesh]\nfile = "cyl.msh"\nscale = 0.001\n[base.boundary]\n'
             'support = "bottom"\nplate = "top"\n[base.protocol]\ndepth = 0.002\nt_push = 40.0\nt_keep = 30.0\n'
-            't_release = 0.0\n[base.material]\nc1 = 200.0\nc2 = 500.0\npoisson = 0.35\n[base.effects]\ninertia = false\nrelease = false\n[grid.axes]\nE = [200.0, 300.0]\n')
+            't_release = 0.0\n[base.material]\nc1 = 200.0\nc2 = 500.0\npoisson = 0.35\n'
+            '[base.effects]\ninertia = false\nrelease = false\n[grid.axes]\nE = [200.0, 300.0]\n')
     (spec_dir / "spec.toml").write_text(text)
     elsewhere = tmp_path / "work"
     elsewhere.mkdir()
@@ -367,7 +370,8 @@ def test_spec_mesh_file_is_relative_to_the_spec_and_a_broken_base_is_refused(tmp
     with open(moved / "cyl.msh", "a") as f:
         f.write("\n")
     code, out, err = run_cli(capsys, "sweep", moved / "spec.toml", "--out", "o")
-    assert code == 2 and err == "Error: --out: o holds a sweep of a different spec; choose a new folder or --overwrite\n"
+    assert code == 2 and err == ("Error: --out: o holds a sweep of a different spec (it differs in base.mesh.file "
+                                 "(its contents)); choose a new folder or --overwrite\n")
     moved.rename(spec_dir)
     # a sweep made before the digest held the mesh's contents (it held the path) still resumes
     spec = load_spec(spec_dir / "spec.toml")

@@ -29,7 +29,8 @@ def build_scene(scene_file, preset_name, overrides: dict):
 @click.argument("scene_file", required=False, type=click.Path(dir_okay=False))
 @click.option("--preset", "preset_name", type=str, default=None,
               help=f"built-in scene ({', '.join(PRESETS)}); default paper-case-1 when no SCENE_FILE")
-@click.option("--out", "out", required=True, type=click.Path(), help="output folder (new, or one rheobatch wrote with --overwrite)")
+@click.option("--out", "out", required=True, type=click.Path(),
+              help="output folder (new, or one rheobatch wrote with --overwrite)")
 @click.option("--overwrite", is_flag=True, help="replace an existing output folder")
 @click.option("--integrator", "method", type=click.Choice(METHODS), default=None, help="override integrator.method")
 @click.option("--dt", type=float, default=None, help="override integrator.dt [s]")
@@ -43,13 +44,16 @@ def simulate_cmd(scene_file, preset_name, out, overwrite, method, dt, quiet):
     from ..simulate import simulate
     sc = build_scene(scene_file, preset_name, {"integrator": {"method": method, "dt": dt}})
     out = Path(out)
-    io.check_out_dir(out, overwrite)
-    derived = sorted(p.name + "/" for p in out.iterdir() if p.is_dir()) if overwrite and out.is_dir() else []
-    for w in sc.warnings:  # before the run: a mesh in mm read as metres can make it a long one
-        click.echo(f"Warning: {w}", err=True)
-    res = simulate(sc, loop="auto")  # a small run steps in numpy: it ends before numba would start
-    with io.atomic_dir(out, overwrite) as tmp:
-        io.write_simulation(tmp, sc, res)
+    with io.holding(out) as notes:  # one run on --out at a time, for the whole run
+        for note in notes:
+            click.echo(f"Note: {note}", err=True)
+        io.check_out_dir(out, overwrite)
+        derived = sorted(p.name + "/" for p in out.iterdir() if p.is_dir()) if overwrite and out.is_dir() else []
+        for w in sc.warnings:  # before the run: a mesh in mm read as metres can make it a long one
+            click.echo(f"Warning: {w}", err=True)
+        res = simulate(sc, loop="auto")  # a small run steps in numpy: it ends before numba would start
+        with io.atomic_dir(out, overwrite) as tmp:
+            io.write_simulation(tmp, sc, res)
     if derived:  # rheobatch's own (check_out_dir refused anything else), but the user should know
         click.echo(f"Note: --overwrite also replaced {', '.join(derived)} of the previous run in {out}", err=True)
     for w in res.warnings:
@@ -58,7 +62,7 @@ def simulate_cmd(scene_file, preset_name, out, overwrite, method, dt, quiet):
     if not quiet:
         for note in res.notes:
             click.echo(f"Note: {note}", err=True)
-        peak = float(np.max(np.abs(res.total_fy)))
+        peak = float(np.max(np.abs(res.total_normal)))
         umax = float(np.max(np.linalg.norm(res.u_final, axis=1)))
         eff = ", ".join(k for k, v in res.effects.items() if v is True) or "none"
         loop = res.extra.get("time_loop")
@@ -79,7 +83,15 @@ def simulate_cmd(scene_file, preset_name, out, overwrite, method, dt, quiet):
             step = f", step {'/'.join(main)} s" if main else ""
         click.echo(f"{res.method}{how}: {len(res.times)} samples, {res.steps} steps{step}; effects: {eff}")
         click.echo(specimens.summary_line(sc.mesh, sc.raw["mesh"]))
-        click.echo(f"peak total support force {peak:.6g} N (normal, along {'xyz'[sc.boundary.axis]}); final max displacement {umax:.6g} m; "
+        if res.extra.get("model"):  # large strain (solvers/large_strain.py)
+            x = res.extra
+            for note in x["large_strain_notes"]:
+                click.echo(f"Note: {note}", err=True)
+            click.echo(f"large strain: {x['model']}; peak nominal strain {100 * x['peak_strain']:.3g} %; Newton: "
+                       f"{x['iterations_per_step']:.3g} iterations per step (max {x['max_iterations_per_step']}), "
+                       f"{x['factorizations']} factorizations, {x['halved_steps']} steps halved")
+        click.echo(f"peak total support force {peak:.6g} N (normal, along {'xyz'[sc.boundary.axis]}); "
+                   f"final max displacement {umax:.6g} m; "
                    f"wall time {res.wall_time:.3g} s")
         click.echo(f"wrote {out}/ (forces.parquet, nodes.parquet"
                    f"{', displacements.parquet' if res.displacements is not None else ''}, run.json)")

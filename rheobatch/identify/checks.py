@@ -30,6 +30,42 @@ SPAN_OVER_PROTOCOL = 100.0
 START_TOL = 0.05
 
 
+# a protocol phase this long [s] looks like milliseconds typed as seconds (60,000 for a minute):
+# a run of 16 h of simulated time can take many minutes, so it is said before running
+PROTOCOL_MS = 1e4
+
+
+def protocol_warnings(t_push: float, t_keep: float, t_release: float) -> list[str]:
+    """One line per protocol time that looks like milliseconds, said before a run starts."""
+    out = []
+    for name, v in (("t_push", t_push), ("t_keep", t_keep), ("t_release", t_release)):
+        if v is not None and v >= PROTOCOL_MS:
+            out.append(f"protocol.{name} = {v:g} s ({v / 3600:.3g} h): milliseconds? protocol times are in seconds "
+                       f"({v / 1000:g} s if it was meant in ms)")
+    return out
+
+
+def large_strain_error(strain: float) -> float:
+    """The small-strain model's stiffness error at a compressive strain (a fraction): how much
+    stiffer a neo-Hookean incompressible body is in uniaxial compression than the linear model,
+    P / P_lin - 1 with P ~ lambda - lambda^-2 and P_lin ~ 3 (lambda - 1), lambda = 1 - strain."""
+    lam = 1.0 - strain
+    return (lam - lam ** -2) / (3.0 * (lam - 1.0)) - 1.0 if strain > 0 else 0.0
+
+
+def strain_note(depth: float, height: float, large_strain: bool = False) -> list[str]:
+    """A note naming the small-strain model's error when the push strains the body past the
+    small-strain limit (models.finite.WARN_STRAIN, the runs' own warning's); none for a
+    large-strain model."""
+    from ..models.finite import WARN_STRAIN
+    eps = depth / height if height > 0 else 0.0
+    if eps <= WARN_STRAIN or large_strain:
+        return []
+    return [f"{100 * eps:.3g} % strain (push depth / body height): the small-strain model's stiffness error at this "
+            f"strain is about {100 * large_strain_error(eps):.0f} % (a neo-Hookean body in uniaxial compression is "
+            f"that much stiffer); effects.large_strain = true fits it with finite strain"]
+
+
 def _ids(ids, limit=8) -> str:
     ids = [int(i) for i in ids]
     s = ", ".join(map(str, ids[:limit]))
@@ -37,8 +73,9 @@ def _ids(ids, limit=8) -> str:
 
 
 # ------------------------------------------------------------------ forces
-def check_forces(times, fy, t_push: float, t_keep: float):
-    """The force record must be a push-and-keep record in seconds and newtons, compression > 0."""
+def check_forces(times, fy, t_push: float, t_keep: float, column: str = "fy"):
+    """The force record must be a push-and-keep record in seconds and newtons, compression > 0
+    (column: the file's force column, which the messages name)."""
     times = np.asarray(times, float)
     fy = np.asarray(fy, float)
     if times.ndim != 1 or fy.ndim != 2 or fy.shape[0] != times.shape[0]:
@@ -46,7 +83,7 @@ def check_forces(times, fy, t_push: float, t_keep: float):
     if len(times) == 0:
         raise InputError("forces", "no rows")
     if not np.all(np.isfinite(fy)):
-        raise InputError("forces:fy", "contains NaN or infinite values")
+        raise InputError(f"forces:{column}", "contains NaN or infinite values")
     if np.any(np.diff(times) <= 0):
         raise InputError("forces:t", "must be strictly increasing (no duplicated or unordered times)")
     if t_keep <= 0:
@@ -55,19 +92,21 @@ def check_forces(times, fy, t_push: float, t_keep: float):
     if not (times[0] < t_push < times[-1]):
         raise InputError("protocol.t_push", f"t_p = {t_push:g} s lies outside the data [{times[0]:g}, {times[-1]:g}] s")
     if not np.any(fy):
-        raise InputError("forces:fy", "all zero; there is nothing to fit")
-    _check_sign(times, fy, t_push)
+        raise InputError(f"forces:{column}", "all zero; there is nothing to fit")
+    _check_sign(times, fy, t_push, column)
     _check_time_unit(times, fy, t_push, t_keep)
     return times, fy
 
 
-def _check_sign(times, fy, t_push):
+def _check_sign(times, fy, t_push, column="fy"):
     push = (times > 0) & (times <= t_push)
     tot = fy[push].sum(axis=1)
     if tot.size and np.count_nonzero(tot < 0) > 0.75 * tot.size:
-        raise InputError("forces:fy", f"mostly negative during the push ({np.count_nonzero(tot < 0)} of {tot.size} "
-                         "samples of the total force < 0); rheobatch expects compression > 0 (the support's "
-                         "reaction on the body): negate fy if your sensor counts compression as negative")
+        what = ("the load cell's reading" if column == "F" else
+                "the support's reaction on the body")
+        raise InputError(f"forces:{column}", f"mostly negative during the push ({np.count_nonzero(tot < 0)} of "
+                         f"{tot.size} samples of the total force < 0); rheobatch expects compression > 0 ({what}): "
+                         f"negate {column} if your sensor counts compression as negative")
 
 
 def check_not_minutes(times, t_push: float) -> None:

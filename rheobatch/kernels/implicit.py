@@ -9,7 +9,9 @@ matrix, and one fused element pass (kernels.fused: update, advance, record, and 
 step's mean force), serial or over the elements in parallel.  The solve is a numba LDL^T
 (kind LDL), the triangular factors of SuperLU (kind LU) or MKL PARDISO's own solve, called
 through a function pointer from compiled code (kind PARDISO; solvers.pardiso): no step
-returns to Python, and nothing is allocated per step.
+returns to Python, and nothing is allocated per step.  `_begin` / `_end` (the right-hand side;
+the update, advance and record) are one step of the separate passes, for loops stepped from
+Python around another solve (protocols.rigid).
 
 The step's mean rate belongs to its midpoint, so with extrap the recorded force uses the
 rate extrapolated half a step (second order), never across a phase change.
@@ -24,7 +26,18 @@ from numba.extending import overload
 
 from .._jit import njit, njit_inline
 from . import fused, ldl
-from .passes import _constrained_velocity, _inst_force, _is_record, _mask_constrained, _mean_force, _record, _strain_state
+from .passes import (
+    _constrained_velocity,
+    _copy,
+    _copy2,
+    _inst_force,
+    _is_record,
+    _mask_constrained,
+    _mean_force,
+    _record,
+    _strain_state,
+    _update,
+)
 
 # LDL^T factors of several matrices, concatenated: factor f has n[f] rows, its permutation in
 # perm[perm_ptr[f]:perm_ptr[f+1]], column pointers Lp[Lp_ptr[f]:Lp_ptr[f+1]] (local to the
@@ -93,6 +106,50 @@ def _initial(geo, mdl, st, rec, w):
 def _segment_free(steps, s):
     fid = steps.free_id[s]
     return steps.free[steps.free_ptr[fid]:steps.free_ptr[fid + 1]]
+
+
+@njit
+def _begin(geo, mdl, steps, mass, s, n, st, w):
+    """Right-hand side w.rhs[:nf] of step n of segment s (constrained velocities in w.vnew)."""
+    dt = steps.dt[s]
+    free = _segment_free(steps, s)
+    if n == 0:
+        _mask_constrained(w.cmask, free)
+    _constrained_velocity(st.u, st.v, w.vnew, w.cmask, steps.vc[s], steps.gc0[s], steps.omega[s], dt, (n + 1) * dt)
+    _mean_force(geo, mdl.coef[s], mdl.region, mdl.slot, w.th, w.ep, st.thD, st.epD, w.vnew, w.F, w.H, w.smu)
+    inertia = mass.shape[0] > 0
+    for k in range(free.shape[0]):
+        d = free[k]
+        r = -w.F[d]
+        if inertia:
+            r += mass[d] * st.v[d] / dt
+        w.rhs[k] = r
+
+
+@njit
+def _end(geo, mdl, steps, s, n, extrap, st, rec, w, io, t0, dt_prev):
+    """Take the solved free velocities w.sol[:nf]; update, advance and record.  Returns the
+    next record index."""
+    dt = steps.dt[s]
+    free = _segment_free(steps, s)
+    for k in range(free.shape[0]):
+        w.vnew[free[k]] = w.sol[k]
+    if extrap:
+        _copy(w.rth, w.rth_p)
+        _copy2(w.rep, w.rep_p)
+    coef = mdl.coef[s]
+    _update(geo, coef, mdl.region, mdl.slot, w.th, w.ep, st.thD, st.epD, w.vnew, dt, w.rth, w.rep, w.H)
+    u, v = st.u, st.v
+    for k in range(u.shape[0]):
+        u[k] += dt * w.vnew[k]
+        v[k] = w.vnew[k]
+    if _is_record(n, steps.rec[s], steps.rec_off[s]):
+        wx = dt / (dt + dt_prev) if (extrap and (n > 0 or steps.cont[s])) else 0.0
+        _inst_force(geo, coef, mdl.region, mdl.slot, w.th, w.ep, st.thD, st.epD, w.rth, w.rep, w.rth_p, w.rep_p,
+                    wx, w.F, w.smu)
+        _record(io, t0 + (n + 1) * dt, w.F, rec, u)
+        io += 1
+    return io
 
 
 @njit_inline

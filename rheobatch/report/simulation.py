@@ -2,11 +2,9 @@
 of the centre column) and Fig. 4 (the final shape), then the closed-form identification."""
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
 from .. import figures as fg
 from .doc import _Doc
@@ -18,14 +16,15 @@ def _normal_forces(folder: Path, run: dict, scene):
     from .. import io
     axis = run.get("push_axis", "xyz"[scene.boundary.axis])
     direction = run.get("push_direction", scene.boundary.direction)
-    f = pd.read_parquet(folder / "forces.parquet")
+    f = io.read_output_table(folder / "forces.parquet")
     t, nodes, F = io.forces_matrix(f, column=f"f{axis}")
     return t, nodes, -direction * F, axis
 
 
 def _simulation(folder: Path, doc: _Doc):
+    from .. import io
     from .. import scene as scn
-    run = json.loads((folder / "run.json").read_text())
+    run = io.read_run_json(folder)
     sc = scn.from_dict(run["scene"])
     phases = run.get("phases", [])
     t, _, F, axis = _normal_forces(folder, run, sc)
@@ -60,10 +59,10 @@ def _simulation(folder: Path, doc: _Doc):
     doc.add("## Forces", "")
     doc.figure(fig, "fig6_bottom_forces.png", "normal support forces")
     # Fig. 5: displacement along the push axis of the column of nodes nearest the body's centre
-    nd = pd.read_parquet(folder / "nodes.parquet")
+    nd = io.read_output_table(folder / "nodes.parquet")
     if (folder / "displacements.parquet").exists():
         from ..vtu import displacement_history
-        times, U = displacement_history(pd.read_parquet(folder / "displacements.parquet"), sc.mesh)
+        times, U = displacement_history(io.read_output_table(folder / "displacements.parquet"), sc.mesh)
         x = sc.mesh.coords
         lateral = [a for a in range(sc.mesh.dim) if a != ax_i]
         centre = x[:, lateral].mean(axis=0)

@@ -52,14 +52,17 @@ _region_material = region_material
 
 @dataclass(frozen=True)
 class Protocol:
-    depth: float  # [m]
+    depth: float  # [m]; with a table, the largest displacement it prescribes
     t_push: float  # [s]
     t_keep: float  # [s]
     t_release: float  # [s]
+    table: object = None  # rheobatch.protocols.Table: protocol.displacement / protocol.force, else None
 
     @property
     def speed(self) -> float:
-        """Plate speed during the push [m/s]."""
+        """Plate speed during the push [m/s] (with a table: its largest)."""
+        if self.table is not None:
+            return self.table.speed
         return self.depth / self.t_push
 
 
@@ -183,9 +186,16 @@ def from_dict(d: dict, base_dir: str | os.PathLike | None = None) -> Scene:
         raise InputError("effects.constraints", "'lagrange' (Eq. 2) needs effects.inertia = true")
     effects = Effects(inertia=eff["inertia"], voigt_viscosity=eff["voigt_viscosity"],
                       plastic_flow=eff["plastic_flow"], release=eff["release"],
-                      constraints=eff["constraints"], omega=eff["omega"] if eff["constraints"] == "lagrange" else 0.0)
+                      constraints=eff["constraints"], omega=eff["omega"] if eff["constraints"] == "lagrange" else 0.0,
+                      large_strain=eff["large_strain"])
     region_material(mat, "material.", effects)
-    check_values(r, ("protocol", "integrator", "output"))
+    check_values(r, ("protocol", "integrator", "output", "record"))
+    record = None
+    if r["record"]["files"] is not None:  # a test record: the plate follows it (rheobatch.experiment)
+        from ..experiment import record_of
+        record = record_of(r["record"], base_dir)
+        if pr["displacement"] is None and pr["force"] is None:
+            pr["displacement"] = "record"
 
     mesh, warnings = mesh_of(ms, base_dir)
     if ms["file"] is not None:
@@ -195,29 +205,55 @@ def from_dict(d: dict, base_dir: str | os.PathLike | None = None) -> Scene:
         raise InputError("mesh.hold_z", "applies to 3D meshes only")
     config.check_mesh_size(mesh)
     boundary = boundary_of(mesh, bd, ms["hold_z"], specimens.symmetry_holds(mesh, ms))
-    _check_samples(pr, eff, outp, mesh, len(boundary.support))
     height = mesh.extent(boundary.axis)
-    if pr["depth"] >= height:
+    table = _table(pr, d, base_dir, mesh, boundary, record)
+    _check_samples(pr, eff, outp, mesh, len(boundary.support), table)
+    if table is None and pr["depth"] >= height:
         raise InputError("protocol.depth", f"must be < body height {height:g} m (got {pr['depth']!r}); "
                          "a deeper push inverts elements")
     names, elem_region, material = regions(mesh, mat, effects, boundary)
+    from ..identify.checks import protocol_warnings
+    if table is None:
+        warnings = [*warnings, *protocol_warnings(pr["t_push"], pr["t_keep"], pr["t_release"])]
     return Scene(
         raw=r, mesh=mesh, boundary=boundary, regions=names, elem_region=elem_region, material=material,
-        protocol=Protocol(pr["depth"], pr["t_push"], pr["t_keep"], pr["t_release"]),
+        protocol=Protocol(pr["depth"], pr["t_push"], pr["t_keep"], pr["t_release"]) if table is None else
+        Protocol(table.depth, np.nan, np.nan, np.nan, table),
         effects=effects,
         integrator=Integrator(it["method"], it["dt"], it["iv_update"], it["mass_scaling"], it["max_steps"],
                               it["rtol"], it["solver"], it["tolerance"]),
         output=Output(outp["dt"], outp["displacements"]), warnings=tuple(warnings))
 
 
-def _check_samples(pr: dict, eff: dict, outp: dict, mesh: Mesh, n_support: int) -> None:
+def _table(pr: dict, d: dict, base_dir, mesh: Mesh, boundary, record=None):
+    """The protocol's Table (rheobatch.protocols), or None for push / keep / release."""
+    if pr["displacement"] is None and pr["force"] is None and pr["contact"] == "unilateral" and \
+            pr["path_tolerance"] == "auto":
+        return None
+    from ..protocols import path, table
+    tab = path.from_protocol(pr, d.get("protocol", {}), base_dir, record)
+    if tab is not None:
+        table.check_depth(tab, mesh.extent(boundary.axis))
+        for k in ("depth", "t_push", "t_keep", "t_release"):  # not used; the record says so
+            pr[k] = None
+        for k in ("displacement", "force"):
+            if isinstance(pr[k], str) and pr[k] != "record":  # the file, absolute (run.json re-reads it)
+                pr[k] = str(table.file_path(pr[k], base_dir))
+    return tab
+
+
+def _check_samples(pr: dict, eff: dict, outp: dict, mesh: Mesh, n_support: int, table=None) -> None:
     """Refuse an output interval whose histories would not fit in memory, before the run
     allocates them (output.dt = 1e-6 on the paper cube: 3.6e8 samples).  Each sample holds
     the time, dim force components per support node and, with displacements, dim components
     per node, as arrays [8 B each] and then as the long tables' rows (t, node and three
     components: 5 x 8 B per node)."""
-    duration = pr["t_push"] + pr["t_keep"] + (pr["t_release"] if eff["release"] else 0.0)
-    samples = duration / outp["dt"] + 4  # from each phase start, and each phase end
+    if table is not None:
+        from ..protocols.phases import n_samples
+        duration, samples = table.duration, n_samples(table, outp["dt"])
+    else:
+        duration = pr["t_push"] + pr["t_keep"] + (pr["t_release"] if eff["release"] else 0.0)
+        samples = duration / outp["dt"] + 4  # from each phase start, and each phase end
     per_node = 8 * (mesh.dim + 5)
     need = samples * (8 + per_node * (n_support + (mesh.n_nodes if outp["displacements"] else 0)))
     limit = config.max_memory()

@@ -12,12 +12,24 @@ import numpy as np
 from .. import config
 from ..kernels.types import Geometry, Model, Record, State, Steps
 from ..mesh import worst_volume_ratio
-from ..models import Material
+from ..models import KINDS, Material
 from ..steps import record_arrays
 from .base import SetStats
 
 
 def run_stepped(plan, material: Material, out, run_segments, label: str | None = None) -> SetStats:
+    """run_set of a time-stepping solver whose loop writes straight into arrays:
+    run_segments(segs, coef, f_out, u_out) -> (record times, stats dict), on the step plan of
+    rheobatch.steps (run_stepped_records, every run of a doubling check writing its
+    displacements into out.disp: the last one is kept)."""
+    def records(segs, coef):
+        f = np.zeros_like(out.forces)
+        t_out, stats = run_segments(segs, coef, f, out.disp)
+        return t_out, stats, Written(plan, f)
+    return run_stepped_records(plan, material, out, records, label)
+
+
+def run_stepped_records(plan, material: Material, out, run_segments, label: str | None = None) -> SetStats:
     """run_set of a time-stepping solver: its own loop run_segments(segs, coef) -> (record
     times, stats dict, records) on the step plan of rheobatch.steps (checked by step doubling
     where dt = "auto" asks for it), with this material's coefficient tables.  records has
@@ -35,6 +47,21 @@ def run_stepped(plan, material: Material, out, run_segments, label: str | None =
     segs, stats, record = steps.run_checked(plan, material, once, out.forces, out.disp)
     return SetStats(steps=sum(s.n_steps for s in segs), dt=steps.phase_steps(plan, segs), label=label,
                     extra=dict(balance=bal, iv_update=plan.scene.integrator.iv_update, graded_start=record, **stats))
+
+
+class Written:
+    """The records of a run that wrote its forces into `forces` and its displacements straight
+    into the set's output (the last run of a doubling check is the one kept)."""
+
+    def __init__(self, plan, forces: np.ndarray):
+        self.plan, self.forces = plan, forces
+
+    def total(self) -> np.ndarray:
+        d = self.plan.mesh.dim
+        return self.forces.reshape(len(self.forces), -1, d)[:, :, self.plan.scene.boundary.axis].sum(axis=1)
+
+    def fill(self, f_out: np.ndarray, u_out: np.ndarray) -> None:
+        f_out[...] = self.forces
 
 
 _LOCAL = threading.local()
@@ -74,6 +101,22 @@ def bc_key(plan) -> str:
     if key is None:
         key = _BC_KEYS[plan] = plan.bc_key()
     return key
+
+
+def material_error(plan, material: Material) -> str | None:
+    """Why a material cannot run in double precision, or None.  The step coefficients multiply
+    two moduli or viscosities (and a Lame factor of up to ~5e3), so values up to
+    config.MAX_MATERIAL_VALUE keep every coefficient finite; E = c1 = 1e308 does not."""
+    top = config.MAX_MATERIAL_VALUE
+    for i, r in enumerate(material.regions):
+        if all(abs(v) <= top for b in r.branches for v in b.values) and abs(r.density) <= top:
+            continue
+        where = f"region {plan.scene.regions[i]!r}: " if len(material.regions) > 1 else ""
+        vals = "; ".join(f"{b.kind} " + ", ".join(f"{k} = {v:g}" for k, v in zip(KINDS[b.kind], b.values))
+                         for b in r.branches)
+        return (f"{where}material values out of range: {vals}, density = {r.density:g}; moduli, viscosities and "
+                f"densities must be at most {top:g} (products of two would overflow double precision)")
+    return None
 
 
 def lumped_mass(plan, material: Material, scaling: float = 1.0) -> np.ndarray:

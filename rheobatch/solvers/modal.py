@@ -132,6 +132,12 @@ def unit_mass(mesh) -> np.ndarray:
 
 def applies(plan, materials) -> str | None:
     """None if the modal path can run the plan for these materials, else the reason it cannot."""
+    from ..protocols import unsupported
+    why = unsupported(plan, NAME)
+    if why:
+        return why
+    if plan.effects.large_strain:
+        return "is small-strain (effects.large_strain = true)"
     for mat in materials:
         if not mat.uniform:
             return "needs a uniform body (non-uniform material)"
@@ -345,7 +351,8 @@ def carried(plan, nu: float, st: ModalState, even: bool) -> ModalState:
 
 def run_set(plan, material: Material, out: SetOutput) -> SetStats:
     """One material on the step plan of rheobatch.steps (see solvers.base)."""
-    return common.run_stepped(plan, material, out, lambda segs, coef: _run_segments(plan, material, segs, coef, out))
+    return common.run_stepped_records(plan, material, out,
+                                      lambda segs, coef: _run_segments(plan, material, segs, coef, out))
 
 
 def _run_segments(plan, material: Material, segs, coef: np.ndarray, out: SetOutput):

@@ -11,11 +11,11 @@ Backends (solver.backend); with each the whole run, solves included, is one jitt
 (kernels.implicit._run), unless its factors do not fit in config.MAX_FACTOR_BYTES at once
 (solvers.factors: then one call per stretch of segments whose factors do):
 - "ldl": numba LDL^T with a geometric nested-dissection ordering.  Small and medium meshes.
-- "pardiso": MKL PARDISO through pypardiso (an optional extra), its solve called from
-  compiled code; large meshes, where its parallel supernodal factorization is many times
-  faster than a simplicial one.
+- "pardiso": MKL PARDISO (the pardiso extra installs MKL; solvers.pardiso calls it), its
+  solve called from compiled code; large meshes, where its parallel supernodal
+  factorization is many times faster than a simplicial one.
 - "superlu": scipy's SuperLU, its triangular factors solved in numba: the fallback when
-  pypardiso is absent.
+  MKL is absent.
 The element passes of a step are fused into one (kernels.fused), over the elements in
 parallel for a single large run (solvers.common.pass_mode).
 """
@@ -152,13 +152,17 @@ def choose_backend(plan) -> str:
 
 
 def applies(plan, materials) -> str | None:
-    """Any body: element kernels take every region and branch layout."""
-    return None
+    """Any body: element kernels take every region and branch layout (small strain)."""
+    return "is small-strain (effects.large_strain = true)" if plan.effects.large_strain else None
 
 
 def run_set(plan, material, out: SetOutput) -> SetStats:
     """One material on the step plan of rheobatch.steps (see solvers.base); the backend
     (choose_backend) depends only on the plan, so every set of a batch takes the same."""
+    from .. import protocols
+    if protocols.needs_rigid(plan):  # a force-controlled or unilateral plate (rheobatch.protocols.rigid)
+        from ..protocols import rigid
+        return rigid.run_set(plan, material, out)
     backend = choose_backend(plan)
     mass = common.lumped_mass(plan, material) if plan.inertia else None
 
@@ -168,9 +172,9 @@ def run_set(plan, material, out: SetOutput) -> SetStats:
         rec = common.Record(plan.record_dofs, np.zeros(len(plan.times)), np.zeros_like(out.forces), out.disp,
                             out.rows)
         stats = _run_segments(plan, material, segs, coef, mass, out.extrapolate, rec, backend)
-        return rec.t_out, stats, _Written(plan, rec.f_out)
+        return rec.t_out, stats, common.Written(plan, rec.f_out)
 
-    return common.run_stepped(plan, material, out, segments, label=f"{NAME} ({backend})")
+    return common.run_stepped_records(plan, material, out, segments, label=f"{NAME} ({backend})")
 
 
 def _run_segments(plan, material, segs, coef, mass, extrapolate: bool, rec, backend: str) -> dict:
@@ -295,18 +299,3 @@ class _LibraryFactor:
 
     def solve(self, b: np.ndarray, out: np.ndarray) -> None:
         out[:] = self.lu.solve(b)
-
-
-class _Written:
-    """A sparse run's records (solvers.common.run_stepped): its forces, and its displacements
-    already in place."""
-
-    def __init__(self, plan, forces: np.ndarray):
-        self.plan, self.forces = plan, forces
-
-    def total(self) -> np.ndarray:
-        d = self.plan.mesh.dim
-        return self.forces.reshape(len(self.forces), -1, d)[:, :, self.plan.scene.boundary.axis].sum(axis=1)
-
-    def fill(self, f_out: np.ndarray, u_out: np.ndarray) -> None:
-        f_out[...] = self.forces

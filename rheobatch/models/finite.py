@@ -1,0 +1,89 @@
+"""The large-strain model as users see it (docs/models.md section 7): its name, the strain it is
+needed from, and the strain measure runs report.  numpy only: the small-strain path checks its
+strain with it without loading the finite-strain kernels."""
+from __future__ import annotations
+
+import numpy as np
+
+MODEL = "neo-Hookean base, Simo branches"
+# Above this peak nominal strain the small-strain model's force is off by about the strain times
+# 1.4 (tests/test_large_strain.py: 1.36 x the push on the small cube), so a run warns
+WARN_STRAIN = 0.05
+
+
+def peak_nominal_strain(mesh, *us: np.ndarray) -> float:
+    """The largest |principal stretch - 1| of any element for the displacement u [m], or for any
+    of several (dimensionless: 0.1 is 10 % compression or extension).  Every small-strain run
+    checks its phase ends with this, so the principal stretches come in closed form (the
+    extreme eigenvalues of C = F^T F), a few array operations instead of one LAPACK call per
+    element (within 1e-13 of numpy's eigvalsh)."""
+    d = mesh.dim
+    U = np.stack([np.asarray(u).reshape(-1, d) for u in us])[:, mesh.conn]  # (k, ne, nen, d)
+    F = np.matmul(U.swapaxes(-1, -2), mesh.grads).reshape(-1, d, d) + np.eye(d)
+    if not len(F):
+        return 0.0
+    lo, hi = _extreme_eigenvalues(np.matmul(F.swapaxes(1, 2), F))
+    return float(max(np.max(np.sqrt(np.clip(hi, 0.0, None))) - 1.0, 1.0 - np.min(np.sqrt(np.clip(lo, 0.0, None)))))
+
+
+def _extreme_eigenvalues(C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(smallest, largest) eigenvalue of each symmetric (n, d, d) matrix, d = 2 or 3: in 2D the
+    quadratic's roots, in 3D the trigonometric solution of the characteristic cubic."""
+    if C.shape[1] == 2:
+        m = 0.5 * (C[:, 0, 0] + C[:, 1, 1])
+        r = np.hypot(0.5 * (C[:, 0, 0] - C[:, 1, 1]), C[:, 0, 1])
+        return m - r, m + r
+    a01, a02, a12 = C[:, 0, 1], C[:, 0, 2], C[:, 1, 2]
+    q = (C[:, 0, 0] + C[:, 1, 1] + C[:, 2, 2]) / 3.0
+    b00, b11, b22 = C[:, 0, 0] - q, C[:, 1, 1] - q, C[:, 2, 2] - q
+    p2 = (b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * (a01 * a01 + a02 * a02 + a12 * a12)) / 6.0
+    p = np.sqrt(p2)
+    det = b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02) + a02 * (a01 * a12 - b11 * a02)
+    r = np.divide(det, 2.0 * p * p2, out=np.zeros_like(det), where=p > 0)  # an isotropic C: any angle
+    phi = np.arccos(np.clip(r, -1.0, 1.0)) / 3.0
+    return q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0), q + 2.0 * p * np.cos(phi)
+
+
+def strain_warning(peak: float) -> str | None:
+    """The warning of a small-strain run whose peak nominal strain is past WARN_STRAIN, or None."""
+    if peak <= WARN_STRAIN:
+        return None
+    return (f"peak nominal strain {100 * peak:.3g} % > {100 * WARN_STRAIN:g} %: the model is small-strain and its "
+            f"forces are off by the order of the strain; effects.large_strain = true simulates it ({MODEL})")
+
+
+# The bias large strain adds to the closed-form (small-strain) estimator's answers: its error on
+# large-strain data minus its error on small-strain data, median over the 16 materials of
+# studies/strain.toml (the bias grid's corners; the paper cube, bonded, quasi-static), at three
+# nominal strains (benchmarks/plot_strain_study.py; README "Large strain")
+CLOSED_FORM_BIAS = ((0.05, {"E": 0.053, "c1": -0.98, "c2": 0.094, "gamma": -0.022}),
+                    (0.10, {"E": 0.105, "c1": -2.23, "c2": 0.197, "gamma": -0.045}),
+                    (0.20, {"E": 0.197, "c1": -5.83, "c2": 0.432, "gamma": -0.096}))
+
+
+def expected_bias(strain: float) -> dict:
+    """The closed-form estimates' relative bias at a nominal strain (CLOSED_FORM_BIAS; in
+    proportion to the strain below 5 %, linear between the measured points, held past 20 %)."""
+    pts = CLOSED_FORM_BIAS
+    if strain <= pts[0][0]:
+        return {k: v * strain / pts[0][0] for k, v in pts[0][1].items()}
+    for (s0, b0), (s1, b1) in zip(pts, pts[1:]):
+        if strain <= s1:
+            w = (strain - s0) / (s1 - s0)
+            return {k: b0[k] + w * (b1[k] - b0[k]) for k in b0}
+    return dict(pts[-1][1])
+
+
+def estimator_warnings(scene) -> list[str]:
+    """The closed-form estimator is small-strain by derivation: past WARN_STRAIN nominal strain
+    (depth / height) of the scene's push, or for a scene simulated with large strain, a warning
+    with the strain and the bias to expect."""
+    strain = scene.protocol.depth / scene.height
+    if strain <= WARN_STRAIN and not scene.effects.large_strain:
+        return []
+    b = expected_bias(strain)
+    past = " (or more)" if strain > CLOSED_FORM_BIAS[-1][0] else ""
+    return [f"large strain: the push reaches {100 * strain:.3g} % nominal strain (depth / height) and the closed-form "
+            f"estimator is small-strain; expect biases of about E {100 * b['E']:+.3g} %, c2 {100 * b['c2']:+.3g} %, "
+            f"gamma {100 * b['gamma']:+.3g} % and c1 {100 * b['c1']:+.3g} %{past} (c1 worst where c1 << c2; median "
+            "over 16 materials, studies/strain.toml); `rheobatch fit` with effects.large_strain = true has none"]
