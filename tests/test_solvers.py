@@ -9,7 +9,13 @@ from rheobatch.simulate import simulate
 from rheobatch.solvers import explicit
 from rheobatch.solvers.base import SetOutput
 
+from . import speed_golden
 from .conftest import rel_err, small_scene
+
+
+@pytest.fixture(scope="module")
+def speed_base():
+    return np.load(speed_golden.FILE)
 
 
 def critical_step(sc):
@@ -255,6 +261,81 @@ def test_closed_form_pattern_is_cached_per_poisson_ratio_and_backends_agree():
     y = np.empty(fs.n)
     ldl._solve(fs.ldl.Lp, Li, Lx, Dinv, fs.ldl.perm, b, y, np.empty(fs.n))
     assert rel_err(y, x) < 1e-12
+
+
+SLOW_BASE = {"bias0-modal-auto", "small-layers-auto-ldl"}  # tens of thousands of steps
+
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in SLOW_BASE else n
+                                  for n in speed_golden.cases()])
+def test_faster_paths_reproduce_the_code_before_them(name, speed_base):
+    """Issue 24: every time-stepping path (modal numba loop, sparse LDL^T, PARDISO and SuperLU
+    loops), model kind and dt setting gives the forces and displacements of the code before the
+    speed work (commit 519a917, tests/speed_golden.py) to 1e-12 of the peak, at the same steps."""
+    r = speed_golden.run_case(name)
+    old = lambda k: speed_base[f"{name}/{k}"]  # noqa: E731
+    assert r.steps == int(old("steps"))
+    np.testing.assert_array_equal(r.times, old("t"))
+    f = r.forces[::speed_golden.STRIDE]
+    assert np.abs(f - old("f")).max() <= 1e-12 * np.abs(old("f")).max()
+    assert np.abs(r.u_final - old("u")).max() <= 1e-12 * np.abs(old("u")).max()
+    if f"{name}/disp" in speed_base:
+        d = r.displacements[::speed_golden.DISP_STRIDE]
+        assert np.abs(d - old("disp")).max() <= 1e-12 * np.abs(old("disp")).max()
+
+
+def _library_run(sc, backend, monkeypatch, **cfg):
+    from rheobatch import config
+    from rheobatch.solvers import pardiso
+    monkeypatch.setattr(config, "LDL_MAX_FREE", -1)
+    if backend == "superlu":
+        monkeypatch.setattr(pardiso, "available", lambda: False)
+    for k, v in cfg.items():
+        monkeypatch.setattr(config, k, v)
+    return simulate(sc)
+
+
+@pytest.mark.parametrize("backend", ["pardiso", "superlu"])
+def test_factors_that_do_not_fit_run_in_stretches_with_the_same_bits(backend, monkeypatch):
+    """A memory budget below one factor: each segment is its own stretch of the compiled loop,
+    factors are dropped and made again when needed; the numbers are those of one call."""
+    sc = small_scene(integrator={"dt": "auto", "solver": "sparse"})
+    one = _library_run(sc, backend, monkeypatch)
+    many = _library_run(sc, backend, monkeypatch, MAX_FACTOR_BYTES=1)
+    assert one.solver == many.solver == f"sparse ({backend})"
+    assert many.extra["factorizations"] > one.extra["factorizations"]
+    np.testing.assert_array_equal(one.forces, many.forces)
+    np.testing.assert_array_equal(one.u_final, many.u_final)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("backend", ["ldl", "pardiso"])
+def test_parallel_element_passes_give_the_serial_bits(backend, monkeypatch):
+    """kernels.fused: the parallel pass (prange over elements, per-node sums in element order)
+    equals the serial one bit for bit, on 1 and 2 threads, with inertia and dt = auto (every
+    pass kind: update, record, mean force), and a batch on 2 threads takes the serial pass."""
+    import numba
+
+    from rheobatch import config
+    from rheobatch.batch import simulate_batch
+    sc = rb.preset("paper-case-1").replace(integrator={"dt": "auto", "solver": "sparse"})
+    if backend == "pardiso":
+        monkeypatch.setattr(config, "LDL_MAX_FREE", -1)
+    serial = simulate(sc)
+    assert serial.extra["element_passes"] == "serial"
+    monkeypatch.setattr(config, "PARALLEL_MIN_ELEMENTS", 0)
+    for threads in (1, 2):
+        numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+        try:
+            par = simulate(sc)
+        finally:
+            numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+        assert par.extra["element_passes"] == ("parallel" if threads > 1 else "serial")
+        np.testing.assert_array_equal(serial.forces, par.forces)
+        np.testing.assert_array_equal(serial.displacements, par.displacements)
+    batch = simulate_batch(sc, [{}, {"E": 9.0}], threads=2)
+    assert [e["element_passes"] for e in batch.extra] == ["serial", "serial"]
+    np.testing.assert_array_equal(batch.forces[0], serial.forces)
 
 
 def test_mkl_is_located_by_rheobatch_and_a_wrong_path_is_one_clear_import_error(monkeypatch):

@@ -3,6 +3,10 @@ kernels' structures for a plan, the step-doubling driver (run_stepped), and the 
 run passes (finite results, no inverted element at any phase end)."""
 from __future__ import annotations
 
+import contextlib
+import threading
+import weakref
+
 import numpy as np
 
 from .. import config
@@ -14,20 +18,89 @@ from .base import SetStats
 
 
 def run_stepped(plan, material: Material, out, run_segments, label: str | None = None) -> SetStats:
-    """run_set of a time-stepping solver: its own loop run_segments(segs, coef, f_out, u_out) ->
-    (record times, stats dict) on the step plan of rheobatch.steps (checked by step doubling
-    where dt = "auto" asks for it), with this material's coefficient tables."""
+    """run_set of a time-stepping solver whose loop writes straight into arrays:
+    run_segments(segs, coef, f_out, u_out) -> (record times, stats dict), on the step plan of
+    rheobatch.steps (run_stepped_records, every run of a doubling check writing its
+    displacements into out.disp: the last one is kept)."""
+    def records(segs, coef):
+        f = np.zeros_like(out.forces)
+        t_out, stats = run_segments(segs, coef, f, out.disp)
+        return t_out, stats, Written(plan, f)
+    return run_stepped_records(plan, material, out, records, label)
+
+
+def run_stepped_records(plan, material: Material, out, run_segments, label: str | None = None) -> SetStats:
+    """run_set of a time-stepping solver: its own loop run_segments(segs, coef) -> (record
+    times, stats dict, records) on the step plan of rheobatch.steps (checked by step doubling
+    where dt = "auto" asks for it), with this material's coefficient tables.  records has
+    total() -> (nt,) the total support force along the push axis [N], and fill(f_out, u_out),
+    which writes the run's support forces and displacements (out.rows) and is called for the
+    run that is kept only: a doubling check's other runs compare their totals."""
     from .. import steps
     bal = balance(plan, material)
 
-    def once(segs, f_out, u_out):
-        t_out, stats = run_segments(segs, coefficient_table(plan, material, segs, bal), f_out, u_out)
+    def once(segs):
+        t_out, stats, records = run_segments(segs, coefficient_table(plan, material, segs, bal))
         check_times(plan, t_out)
-        return stats
+        return stats, records
 
     segs, stats, record = steps.run_checked(plan, material, once, out.forces, out.disp)
     return SetStats(steps=sum(s.n_steps for s in segs), dt=steps.phase_steps(plan, segs), label=label,
                     extra=dict(balance=bal, iv_update=plan.scene.integrator.iv_update, graded_start=record, **stats))
+
+
+class Written:
+    """The records of a run that wrote its forces into `forces` and its displacements straight
+    into the set's output (the last run of a doubling check is the one kept)."""
+
+    def __init__(self, plan, forces: np.ndarray):
+        self.plan, self.forces = plan, forces
+
+    def total(self) -> np.ndarray:
+        d = self.plan.mesh.dim
+        return self.forces.reshape(len(self.forces), -1, d)[:, :, self.plan.scene.boundary.axis].sum(axis=1)
+
+    def fill(self, f_out: np.ndarray, u_out: np.ndarray) -> None:
+        f_out[...] = self.forces
+
+
+_LOCAL = threading.local()
+
+
+@contextlib.contextmanager
+def batch_thread():
+    """Marks the calling thread as one of a batch's threads (runner._map): its sets take the
+    serial element passes (a parallel pass per set would oversubscribe the cores, and numba's
+    workqueue layer refuses concurrent parallel calls)."""
+    _LOCAL.batch = True
+    try:
+        yield
+    finally:
+        _LOCAL.batch = False
+
+
+def pass_mode(mesh):
+    """kernels.implicit.Parallel for the element passes of a single run on a large mesh
+    (config.PARALLEL_MIN_ELEMENTS) when numba has more than one thread, else Serial (both
+    give the same bits: kernels.fused)."""
+    import numba
+
+    from ..kernels import implicit as ki
+    if (mesh.n_elem >= config.PARALLEL_MIN_ELEMENTS and numba.get_num_threads() > 1
+            and not getattr(_LOCAL, "batch", False)):
+        return ki.Parallel(0)
+    return ki.Serial(0)
+
+
+_BC_KEYS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def bc_key(plan) -> str:
+    """plan.bc_key(), formed once per plan (it serialises the boundary's node sets)."""
+    key = _BC_KEYS.get(plan)
+    if key is None:
+        key = _BC_KEYS[plan] = plan.bc_key()
+    return key
 
 
 def material_error(plan, material: Material) -> str | None:
