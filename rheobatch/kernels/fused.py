@@ -102,8 +102,9 @@ def _range(e0, e1, scatter, conn, grads, vol, coef, region, slot, th, ep, thD, e
            sup_of, rth, rep, rth_p, rep_p, cm, cr, H, smu, F, Fr):
     """The fused pass over elements e0 <= e < e1 (see the module docstring): contributions into
     cm (mean, when nxt) and cr (recorded, support elements, when rec), or, when `scatter`,
-    into their first row and added to F and Fr right away.  One loop body written out (numba's IR inlining of a per-element
-    function with this many arrays costs 3-6 x the work: reference counts per call)."""
+    into their first row and added to F and Fr right away.  One loop body written out (numba's
+    IR inlining of a per-element function with this many arrays costs 3-6 x the work: reference
+    counts per call)."""
     ns = ep.shape[1]
     nb = slot.shape[1]
     nen = conn.shape[1]

@@ -131,7 +131,8 @@ class PardisoStore(_Store):
                 iparm[fid] = p.solve_iparm
         vals = [self.patterns[k[0]].slots[k][1] for k in live]
         a_ptr = np.concatenate([[0], np.cumsum([len(v) for v in vals])]).astype(np.int64)
-        pds = ki.Pardiso(pt=self.pt, iparm=iparm, ia=np.concatenate(ia).astype(np.int32), ia_ptr=np.array(ia_ptr, np.int64),
+        pds = ki.Pardiso(pt=self.pt, iparm=iparm, ia=np.concatenate(ia).astype(np.int32),
+                         ia_ptr=np.array(ia_ptr, np.int64),
                          ja=np.concatenate(ja).astype(np.int32), ja_ptr=np.array(ja_ptr, np.int64),
                          a=np.concatenate(vals), a_ptr=a_ptr, set_of=np.array([k[0] for k in live], np.int64),
                          mnum=np.array([self.patterns[k[0]].slots[k][0] for k in live], np.int32),
