@@ -2,7 +2,7 @@
 does not rerun slow integrators.
 
 Regenerate (about 40 s for the paper cases, 10 min for the bias points on a quiet machine):
-    python -m tests.golden [paper] [bias] [layered]
+    python -m tests.golden [paper] [bias] [layered] [dense]
 The slow test tests/test_golden.py::test_stored_references_regenerate recomputes them and
 checks them against the stored copies.
 
@@ -13,6 +13,9 @@ checks them against the stored copies.
   integrator: times [s] and total normal support force [N]; they validate integrator.dt = "auto".
 - layered_reference.npz: two two-layer bodies (LAYERS) of the small test body, with and without
   inertia, Radau rtol 1e-10: times [s] and total normal support force [N].
+- dense_reference.npz: the heavy small body (small test body, rho = 1e5 kg/m^3, inertia on),
+  Radau rtol 1e-10: times [s] and total normal support force [N] (the explicit and the
+  semi-implicit convergence tests with inertia).
 - golden_pre_refactor.npz/.json: outputs of the code before the run-plan refactor (commit
   5055b50, made by a script run against that commit), kept to show the refactor reproduces them.
 """
@@ -109,6 +112,25 @@ def load_layered_reference(body: str, inertia: bool) -> tuple:
     return z[f"{body}/{int(inertia)}/t"], z[f"{body}/{int(inertia)}/total_fy"]
 
 
+DENSE = DATA / "dense_reference.npz"
+
+
+def dense_scene():
+    from .conftest import small_scene
+    return small_scene(material={"density": 1e5}, integrator={"rtol": LAYERED_RTOL})
+
+
+def compute_dense_reference() -> dict:
+    from rheobatch.simulate import simulate
+    res = simulate(dense_scene(), "reference")
+    return {"t": res.times, "total_fy": res.total_fy}
+
+
+def load_dense_reference() -> dict:
+    z = np.load(DENSE)
+    return {"t": z["t"], "total_fy": z["total_fy"]}
+
+
 def load_paper_reference() -> dict:
     z = np.load(PAPER_REFERENCE)
     return {case: {k: z[f"{case}/{k}"] for k in ("t", "total_fy", "fy", "u_final")} for case in CASES}
@@ -117,13 +139,16 @@ def load_paper_reference() -> dict:
 if __name__ == "__main__":
     import sys
     DATA.mkdir(exist_ok=True)
-    which = sys.argv[1:] or ["paper", "bias", "layered"]
+    which = sys.argv[1:] or ["paper", "bias", "layered", "dense"]
     if "paper" in which:
         np.savez_compressed(PAPER_REFERENCE, **compute_paper_reference())
         print(f"wrote {PAPER_REFERENCE}")
     if "layered" in which:
         np.savez_compressed(LAYERED, **compute_layered_reference())
         print(f"wrote {LAYERED}")
+    if "dense" in which:
+        np.savez_compressed(DENSE, **compute_dense_reference())
+        print(f"wrote {DENSE}")
     if "bias" in which:
         np.savez_compressed(BIAS_POINTS, **compute_bias_points_reference())
         print(f"wrote {BIAS_POINTS}")

@@ -88,3 +88,12 @@ def test_stored_references_regenerate():
         case, what = key.split("/")
         b = stored[case][what]
         assert np.abs(a - b).max() <= 1e-9 * max(np.abs(b).max(), 1e-300), key
+
+
+@pytest.mark.slow
+def test_stored_dense_reference_regenerates():
+    from .golden import compute_dense_reference, load_dense_reference
+    fresh, stored = compute_dense_reference(), load_dense_reference()
+    np.testing.assert_array_equal(fresh["t"], stored["t"])
+    b = stored["total_fy"]
+    assert np.abs(fresh["total_fy"] - b).max() <= 1e-9 * np.abs(b).max()

@@ -97,7 +97,7 @@ def _coverage(case, force_rel, disp_sd, sigma_disp, n=200, seed=20261213):
 
 
 @pytest.mark.stats
-@pytest.mark.parametrize("case", ["paper-case-1", "paper-case-2"])
+@pytest.mark.parametrize("case", [pytest.param("paper-case-1", marks=pytest.mark.slow), "paper-case-2"])
 def test_standard_errors_cover_the_truth(case):
     """200 replicates with 1 % Gaussian relative force noise: 95 % intervals cover 90-99 %."""
     cover, _ = _coverage(case, 0.01, 0.0, 0.0)
@@ -105,7 +105,7 @@ def test_standard_errors_cover_the_truth(case):
 
 
 @pytest.mark.stats
-@pytest.mark.parametrize("case", ["paper-case-1", "paper-case-2"])
+@pytest.mark.parametrize("case", [pytest.param("paper-case-1", marks=pytest.mark.slow), "paper-case-2"])
 def test_standard_errors_include_position_noise(case):
     """1 % force noise and 2 um position noise, --sigma-disp set to the truth: 90-99 % for every
     parameter.  Left out (sigma_disp = 0), the same intervals are far too narrow."""

@@ -172,7 +172,7 @@ def test_implausible_estimate_writes_no_out(tmp_path, case2_dir, capsys):
     assert not (tmp_path / "e.parquet").exists()
 
 
-@pytest.mark.parametrize("mask", [0o022, 0o027])
+@pytest.mark.parametrize("mask", [pytest.param(0o022, marks=pytest.mark.slow), 0o027])
 def test_outputs_follow_the_umask(tmp_path, scene, capsys, mask, case2_dir):
     old = os.umask(mask)
     try:
@@ -189,6 +189,7 @@ def test_outputs_follow_the_umask(tmp_path, scene, capsys, mask, case2_dir):
         assert stat.S_IMODE(p.stat().st_mode) == want, (p, oct(p.stat().st_mode))
 
 
+@pytest.mark.slow  # the slow tier (budget: the default suite stays under a minute)
 def test_report_of_a_readonly_run_goes_to_out(tmp_path, case2_dir, capsys):
     from .cli_helpers import copy_into, readonly_place
     with readonly_place(tmp_path / "ro", copy_into(case2_dir, "run")) as ro:

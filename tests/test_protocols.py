@@ -176,6 +176,7 @@ def test_displacement_table_on_every_solver(method):
         assert sp.solver == "sparse (ldl)" and rel_err(sp.forces, ref.forces) < 1e-12
 
 
+@pytest.mark.slow  # the slow tier (budget: the default suite stays under a minute)
 def test_force_table_on_the_rigid_plate():
     """Creep under a force ramp, hold and unload: the sparse solver's rigid plate (second order
     in the step) and the reference against the closed form."""

@@ -247,6 +247,7 @@ def _accuracy_folder(path, pareto_rows, errors=(1e-6, 1e-4, 1e-3)):
     return path
 
 
+@pytest.mark.slow  # the slow tier (budget: the default suite stays under a minute)
 def test_pareto_legend_lists_a_front_only_when_one_is_drawn(tmp_path, capsys, figs):
     one = _accuracy_folder(tmp_path / "one_run", [1], errors=(1e-6, 1e-8, 1e-3))  # cf: fastest and most accurate
     two = _accuracy_folder(tmp_path / "two", [1, 0])
@@ -355,6 +356,7 @@ def test_fit_report_refuses_what_is_not_a_fit(fitted, tmp_path, capsys):
     assert not (tmp_path / "r").exists()
 
 
+@pytest.mark.slow  # the slow tier (budget: the default suite stays under a minute)
 @pytest.mark.stats
 def test_noise_section_for_each_estimator_of_a_sweep(tmp_path, figs):
     """[identify] methods = ["closed-form", "fit"] with noise: one box plot and one coverage
@@ -381,6 +383,7 @@ def test_noise_section_for_each_estimator_of_a_sweep(tmp_path, figs):
     assert row in md.split("### fit estimator")[1]
 
 
+@pytest.mark.slow  # the slow tier (budget: the default suite stays under a minute)
 def test_displacement_figure_of_an_unstructured_mesh(tmp_path, capsys, figs):
     """A gmsh cylinder has no column of nodes: fig5 shows the nodes nearest its axis at
     distinct heights, positions in the axis' unit."""
@@ -396,6 +399,7 @@ def test_displacement_figure_of_an_unstructured_mesh(tmp_path, capsys, figs):
     assert ax.get_title() == "displacement along y of nodes near the centre axis"
 
 
+@pytest.mark.slow  # the slow tier (budget: the default suite stays under a minute)
 def test_a_title_over_many_aggregated_axes_is_wrapped_inside_the_figure(tmp_path):
     """The paper-cases study varies seven inputs at once: the heat map's title names five
     aggregated axes and must still fit (the report records any text that does not)."""
@@ -408,6 +412,7 @@ def test_a_title_over_many_aggregated_axes_is_wrapped_inside_the_figure(tmp_path
     assert "layout_problems" not in meta, meta.get("layout_problems")
 
 
+@pytest.mark.slow  # the slow tier (budget: the default suite stays under a minute)
 def test_a_report_of_an_incomplete_sweep_says_so(sweep_dir, reports, tmp_path):
     """Issue 22 §4: a report of a sweep that stopped early says how far it got."""
     from rheobatch.report.sweep import expected_rows
@@ -424,20 +429,32 @@ def test_a_report_of_an_incomplete_sweep_says_so(sweep_dir, reports, tmp_path):
     assert f"**This sweep is incomplete ({48 - n} of 48 rows)**: rerun the same command to finish it" in md
 
 
-def test_a_fit_report_checks_the_scene_and_says_fixed(fitted, tmp_path, capsys):
-    """Issue 22 §4: `report RUN --fit FIT` refuses a folder whose mesh is not the fit's and
-    warns when the rest of its scene differs (their digests); a fixed parameter's standard
-    error is printed as 'fixed', not 0."""
+def _other_scene(fitted, tmp_path, **mesh):
     import json as js
-    run = fitted / "run"
     d = tmp_path / "other"
-    shutil.copytree(run, d)
+    shutil.copytree(fitted / "run", d)
     meta = js.loads((d / "run.json").read_text())
-    meta["scene"]["mesh"]["spacing"] = [0.02, 0.02, 0.03]
+    meta["scene"]["mesh"].update(mesh)
     (d / "run.json").write_text(js.dumps(meta))
+    return d, meta
+
+
+def test_a_fit_report_refuses_another_mesh(fitted, tmp_path, capsys):
+    """Issue 22 §4: `report RUN --fit FIT` refuses a folder whose mesh is not the fit's."""
+    d, _ = _other_scene(fitted, tmp_path, spacing=[0.02, 0.02, 0.03])
     code, _, err = run_cli(capsys, "report", d, "--fit", fitted / "fit.parquet", "--out", tmp_path / "r")
     assert (code, err) == (2, f"Error: --fit: the fit was made on another mesh than the scene of {d} (their digests "
                               "differ): give the data folder (and --scene) the fit was run on\n")
+    assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.slow  # the slow tier (budget: the default suite stays under a minute): two whole fit reports
+def test_a_fit_report_checks_the_scene_and_says_fixed(fitted, tmp_path, capsys):
+    """Issue 22 §4: `report RUN --fit FIT` warns when the scene differs from the fit's other than
+    in the mesh (their digests); a fixed parameter's standard error is printed as 'fixed', not 0."""
+    import json as js
+    run = fitted / "run"
+    d, meta = _other_scene(fitted, tmp_path)
     meta["scene"]["mesh"]["spacing"] = [0.02, 0.02, 0.02]
     meta["scene"]["output"]["displacements"] = not meta["scene"]["output"]["displacements"]
     (d / "run.json").write_text(js.dumps(meta))

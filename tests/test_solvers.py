@@ -80,9 +80,14 @@ def test_paper_cases_default_integrator_matches_reference(case, paper_refs):
 
 @pytest.fixture(scope="module")
 def dense_reference():
-    """The reference run (Radau, rtol 1e-10) of the heavy small body, shared: it is the slow part
-    of the tests below (its steps do not depend on integrator.dt)."""
-    return simulate(small_scene(material={"density": 1e5}, integrator={"rtol": 1e-10}), "reference")
+    """The reference run (Radau, rtol 1e-10) of the heavy small body, stored in tests/data
+    (tests.golden; test_golden regenerates it in the slow tier): its steps do not depend on
+    integrator.dt."""
+    from types import SimpleNamespace
+
+    from .golden import load_dense_reference
+    d = load_dense_reference()
+    return SimpleNamespace(times=d["t"], total_fy=d["total_fy"])
 
 
 def test_explicit_matches_reference_where_affordable(dense_reference):

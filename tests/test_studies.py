@@ -91,6 +91,7 @@ def test_sensitivity_elasticities_on_exact_data():
     assert (s.cond_split > 1).all()
 
 
+@pytest.mark.slow  # the slow tier (budget: the default suite stays under a minute)
 @pytest.mark.stats
 def test_noise_study_rmse_scales_linearly(tmp_path):
     spec = spec_from_dict({"study": {"name": "n", "seed": 4, "chunk": 1}, "base": TINY_BASE,

@@ -83,16 +83,24 @@ def test_rows_columns_and_failed_points(spec_file, tmp_path):
     assert list(again.run_id) == list(df.run_id)
 
 
-def test_serial_parallel_and_dask_agree(spec_file, tmp_path):
+def test_serial_and_parallel_agree(spec_file, tmp_path):
     spec = load_spec(spec_file)
     run_sweep(spec, tmp_path / "serial", workers=1)
     run_sweep(spec, tmp_path / "par", workers=2)
-    run_sweep(spec, tmp_path / "dask", workers=2, executor="dask")
     a = norm(read_results(tmp_path / "serial"))
     pd.testing.assert_frame_equal(a, norm(read_results(tmp_path / "par")), check_exact=True)
-    pd.testing.assert_frame_equal(a, norm(read_results(tmp_path / "dask")), check_exact=True)
 
 
+@pytest.mark.slow  # a local Dask cluster costs ~10 s of CPU; the default suite keeps the Dask error paths
+def test_dask_agrees_with_serial(spec_file, tmp_path):
+    spec = load_spec(spec_file)
+    run_sweep(spec, tmp_path / "serial", workers=1)
+    run_sweep(spec, tmp_path / "dask", workers=2, executor="dask")
+    pd.testing.assert_frame_equal(norm(read_results(tmp_path / "serial")), norm(read_results(tmp_path / "dask")),
+                                  check_exact=True)
+
+
+@pytest.mark.slow  # the slow tier (budget: the default suite stays under a minute)
 def test_killed_sweep_resumes_to_the_same_table(tmp_path):
     spec = TINY.replace('E = [200.0, 400.0]', 'E = [150.0, 200.0, 300.0, 400.0, 500.0]').replace(
         "chunk = 2", "chunk = 1")
@@ -196,13 +204,13 @@ def _all_exit(pids, within: float) -> list[int]:
     return [w for w in pids if _alive(w)]
 
 
-def _start_sweep(spec_path, out, own_group=False):
+def _start_sweep(spec_path, out, own_group=False, chunks=2):
     proc = subprocess.Popen([sys.executable, "-m", "rheobatch.cli", "sweep", str(spec_path), "--out", str(out),
                              "--workers", "2", "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             start_new_session=own_group)
     deadline = time.time() + 120
     workers = []
-    while time.time() < deadline and len(list((out / "results").glob("chunk-*.parquet"))) < 2:
+    while time.time() < deadline and len(list((out / "results").glob("chunk-*.parquet"))) < chunks:
         workers = _children(proc.pid) or workers
         time.sleep(0.02)
     workers = _children(proc.pid) or workers
@@ -230,9 +238,11 @@ def test_sigkilled_sweep_leaves_no_worker_and_resumes(tmp_path):
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_ctrl_c_exits_130_and_resumes(tmp_path):
     p = tmp_path / "s.toml"
-    p.write_text(SLOW)
+    # 400 points (about 7 s of work on 2 workers): stopped after its first chunk, it cannot
+    # finish before the signal arrives, however loaded the machine (40 points could)
+    p.write_text(SLOW.replace("linspace = [150.0, 450.0, 40]", "linspace = [150.0, 450.0, 400]"))
     out = tmp_path / "stopped"
-    proc, workers = _start_sweep(p, out, own_group=True)
+    proc, workers = _start_sweep(p, out, own_group=True, chunks=1)
     os.killpg(proc.pid, signal.SIGINT)  # as a terminal's Ctrl-C: the whole process group
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130
@@ -242,9 +252,10 @@ def test_ctrl_c_exits_130_and_resumes(tmp_path):
         f"chunks are in {out}/results: rerun the same command to resume\n")
     assert _all_exit(workers, within=10.0) == []
     assert list((out / "results").glob(".chunk-*")) == []  # no killed worker's unfinished write is left
-    run_sweep(load_spec(p), out)
-    df = read_results(out)
-    assert len(df) == 40 and df.run_id.is_unique
+    # what the line says is kept is what a resume trusts (resuming itself: the SIGKILL test)
+    n = int(err.split("sweep stopped; ")[1].split(" of ")[0])
+    assert n == len(list((out / "results").glob("chunk-*.parquet"))) >= 1
+    assert len(read_results(out)) == n
 
 
 def test_an_interrupt_removes_unfinished_chunk_writes(tmp_path, spec_file, monkeypatch):
@@ -320,6 +331,7 @@ def test_string_axis_is_refused_before_any_folder(tmp_path, capsys):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow  # the slow tier (budget: the default suite stays under a minute)
 def test_sweeps_run_both_estimators_on_the_same_noise(tmp_path):
     """[identify] methods = ["closed-form", "fit"]: fit_* columns beside the closed-form ones,
     from the same noisy realisation of each row; on exact data the fit removes the

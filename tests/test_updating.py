@@ -118,6 +118,7 @@ def _spring_compare(r, base, top, rng):
                    FitOptions(forces="total", displacements="final", sigma_force_rel=0.01, sigma_disp=2e-6))
 
 
+@pytest.mark.slow  # the slow tier (budget: the default suite stays under a minute)
 @pytest.mark.stats
 def test_model_selection_ranks_the_true_model_first():
     """Data of a three-element + spring body with 1 % force and 2 um position noise, the plate's
@@ -179,6 +180,7 @@ def _coverage_replicates(n: int, seed: int = 7):
     return est, se, np.array([300.0, 200.0, 500.0, 0.35])
 
 
+@pytest.mark.slow  # the slow tier (budget: the default suite stays under a minute)
 @pytest.mark.stats
 def test_standard_errors_match_the_scatter_of_the_estimates():
     """60 replicates: the z-scores (estimate - truth) / stderr have unit spread (0.75-1.3;
@@ -198,6 +200,7 @@ def test_standard_errors_cover_the_truth_with_force_and_position_noise():
     assert np.all((cover >= 0.90) & (cover <= 0.99)), cover
 
 
+@pytest.mark.slow  # the slow tier (budget: the default suite stays under a minute)
 @pytest.mark.stats
 def test_a_wrong_model_is_flagged_by_its_correlated_residuals():
     """With the noise level estimated or given, a model that cannot follow the data leaves a
@@ -234,6 +237,7 @@ def test_a_start_far_from_the_force_level_is_rescaled_first():
     assert abs(res.values["gamma"] / 0.35 - 1) < 1e-6
 
 
+@pytest.mark.slow  # the slow tier (budget: the default suite stays under a minute)
 @pytest.mark.stats
 def test_standard_errors_hold_with_exact_displacements_and_a_noisy_load_cell():
     """Exact final displacements used to get a noise level of 1e-16 m from their own residuals,
