@@ -105,7 +105,8 @@ def test_standard_errors_cover_the_truth(case):
 
 
 @pytest.mark.stats
-@pytest.mark.parametrize("case", [pytest.param("paper-case-1", marks=pytest.mark.slow), "paper-case-2"])
+@pytest.mark.slow  # the slow tier (budget): coverage over replicates; test_standard_errors_cover_the_truth stays
+@pytest.mark.parametrize("case", ["paper-case-1", "paper-case-2"])
 def test_standard_errors_include_position_noise(case):
     """1 % force noise and 2 um position noise, --sigma-disp set to the truth: 90-99 % for every
     parameter.  Left out (sigma_disp = 0), the same intervals are far too narrow."""

@@ -217,6 +217,7 @@ def _start_sweep(spec_path, out, own_group=False, chunks=2):
     return proc, workers
 
 
+@pytest.mark.slow  # the slow tier (budget): test_driver's second-sweep test SIGKILLs a sweep with workers too
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_sigkilled_sweep_leaves_no_worker_and_resumes(tmp_path):
     p = tmp_path / "s.toml"

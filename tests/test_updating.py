@@ -15,19 +15,26 @@ from rheobatch.updating import FitOptions, candidate, compare, fit
 TRUTH = {"paper-case-1": dict(E=8.0, c1=5.0, c2=40.0, gamma=0.43),
          "paper-case-2": dict(E=300.0, c1=200.0, c2=500.0, gamma=0.35)}
 OFF = dict(E=2.0, c1=0.5, c2=1.5, gamma=0.7)  # a start far from the truth
+# paper case 1 in the slow tier (budget: the default suite stays under a minute): case 2
+# exercises the same paths
+CASES = [pytest.param(c, marks=pytest.mark.slow) if c == "paper-case-1" else c for c in TRUTH]
 
 
 @pytest.fixture(scope="module")
 def runs():
-    """Both paper cases, simulated with inertia by the default integrator."""
-    return {case: (rb.preset(case), simulate(rb.preset(case))) for case in TRUTH}
+    """Both paper cases, simulated with inertia by the default integrator (each when first used)."""
+    class Runs(dict):
+        def __missing__(self, case):
+            self[case] = (rb.preset(case), simulate(rb.preset(case)))
+            return self[case]
+    return Runs()
 
 
 def _err(res, truth):
     return {k: abs(res.values[k] / v - 1) for k, v in truth.items()}
 
 
-@pytest.mark.parametrize("case", list(TRUTH))
+@pytest.mark.parametrize("case", CASES)
 def test_per_node_forces_and_final_displacements(runs, case):
     """The whole force history, transients included: nothing but round-off remains (1e-5 %)."""
     sc, r = runs[case]
@@ -37,7 +44,7 @@ def test_per_node_forces_and_final_displacements(runs, case):
     assert res.n_forward_runs < 80
 
 
-@pytest.mark.parametrize("case", list(TRUTH))
+@pytest.mark.parametrize("case", CASES)
 @pytest.mark.parametrize("disp", ["final", "surface"])
 def test_one_load_cell_and_displacements(runs, case, disp):
     sc, r = runs[case]
