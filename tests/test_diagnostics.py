@@ -107,3 +107,10 @@ def test_information_criteria_with_given_and_estimated_noise():
     groups = {"forces": (100, 2.5e-4), "disp": (20, 8e-10)}
     m2ll = 100 * math.log(2.5e-4 / 100) + 20 * math.log(8e-10 / 20)  # the profile likelihood per group
     assert information(res, groups, known_sigma=False) == pytest.approx((m2ll + 6, m2ll + 3 * math.log(120)))
+
+
+def test_held_parameters_count_in_the_information_criteria():
+    """A parameter the data did not determine (held at its start) is still the model's: an
+    over-parameterised model must not gain from the parameters it could not use."""
+    fitted = SimpleNamespace(names=["E", "c1"], held={"c2": 500.0}, n_residuals=120, chi2=130.0)
+    assert information(fitted, {}, known_sigma=True) == pytest.approx((130.0 + 6, 130.0 + 3 * math.log(120)))

@@ -186,8 +186,12 @@ def _identifiability(J: np.ndarray, free: list, rcond: float = None):
 
 def information(res: FitResult, n_groups: dict, known_sigma: bool) -> tuple[float, float]:
     """(AIC, BIC).  With the noise levels given, -2 log L = chi2; with estimated levels, the
-    profile likelihood of each data group, sum_g n_g ln(RSS_g / n_g)."""
-    p = len(res.names)
+    profile likelihood of each data group, sum_g n_g ln(RSS_g / n_g).  A parameter held at its
+    start because the data did not determine it still counts: it belongs to the model that was
+    offered, and leaving it out would rank an over-parameterised model above the true one (a
+    third Prony branch whose extra terms are held costs nothing otherwise).  Values the user
+    fixed do not count."""
+    p = len(res.names) + len(getattr(res, "held", {}) or {})
     n = res.n_residuals
     if known_sigma:
         m2ll = res.chi2
