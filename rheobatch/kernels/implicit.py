@@ -25,7 +25,7 @@ from numba import types
 from numba.extending import overload
 
 from .._jit import njit, njit_inline
-from . import fused, ldl
+from . import fused, ldl, tangent
 from .passes import (
     _constrained_velocity,
     _copy,
@@ -170,13 +170,15 @@ def _lu_solve(lu, f, b, x, y):
 
 
 @njit_inline
-def _pardiso_solve(p, fn, f, b, x):
-    """PARDISO's solve (phase 33) with live factor f; returns its error code."""
+def _pardiso_solve(p, fn, f, b, x, n=-1, nrhs=1):
+    """PARDISO's solve (phase 33) with live factor f of n rows (default b's length) for nrhs
+    right-hand sides packed in b (x alike); returns its error code."""
     i = p.set_of[f]
     q = p.ints
     q[1] = p.mnum[f]
     q[3] = 33
-    q[4] = b.shape[0]
+    q[4] = b.shape[0] if n < 0 else n
+    q[5] = nrhs
     q[7] = 0
     fn(p.pt[i].ctypes, q[0:].ctypes, q[1:].ctypes, q[2:].ctypes, q[3:].ctypes, q[4:].ctypes, p.a[p.a_ptr[f]:].ctypes,
        p.ia[p.ia_ptr[i]:].ctypes, p.ja[p.ja_ptr[i]:].ctypes, q[8:].ctypes, q[5:].ctypes, p.iparm[i].ctypes,
@@ -197,11 +199,77 @@ def _elem_pass(mode, geo, coef, region, slot, th, ep, thD, epD, vnew, vt, dt, re
     return impl
 
 
+def tangent_step(tg, geo, mdl, s, coef, free, cur, dt, mass, sol, fn, f, ax, w, st):
+    """The tangents' step (kernels.tangent) after the primal solve; nothing for NoTangent."""
+
+
+@overload(tangent_step)
+def _tangent_step(tg, geo, mdl, s, coef, free, cur, dt, mass, sol, fn, f, ax, w, st):
+    if getattr(tg, "instance_class", None) is tangent.NoTangent:
+        return lambda tg, geo, mdl, s, coef, free, cur, dt, mass, sol, fn, f, ax, w, st: 0
+
+    def impl(tg, geo, mdl, s, coef, free, cur, dt, mass, sol, fn, f, ax, w, st):
+        dc = tg.dcoef[:, s]
+        tangent._tangent_rhs(geo, coef, dc, mdl.region, mdl.slot, w.th, w.ep, st.thD, st.epD, cur, tg)
+        nf = free.shape[0]
+        p = dc.shape[0]
+        inertia = mass.shape[0] > 0
+        for k in range(p):
+            for i in range(nf):
+                d = free[i]
+                r = -tg.dF[k, d]
+                if inertia:
+                    r += mass[d] * tg.dv[k, d] / dt
+                tg.rhs[k * nf + i] = r
+        if sol.kind == PARDISO:
+            err = _pardiso_solve(sol.pds, fn, f, tg.rhs, tg.sol, nf, p)
+            if err != 0:
+                return err
+        else:
+            y = tg.y[:nf]
+            for k in range(p):
+                b = tg.rhs[k * nf:(k + 1) * nf]
+                x = tg.sol[k * nf:(k + 1) * nf]
+                if sol.kind == LDL:
+                    _factor_solve(sol.ldl, f, b, x, y)
+                else:
+                    _lu_solve(sol.lu, f, b, x, y)
+        for k in range(p):
+            for i in range(tg.dvn.shape[1]):
+                tg.dvn[k, i] = 0.0
+            for i in range(nf):
+                tg.dvn[k, free[i]] = tg.sol[k * nf + i]
+        tangent._tangent_update(geo, coef, dc, mdl.region, mdl.slot, w.th, w.ep, st.thD, st.epD, cur, dt, ax.sup_of,
+                                tg)
+        for k in range(p):
+            for i in range(tg.du.shape[1]):
+                tg.du[k, i] += dt * tg.dvn[k, i]
+                tg.dv[k, i] = tg.dvn[k, i]
+        return 0
+    return impl
+
+
+def tangent_record(tg, geo, mdl, s, coef, wx, ax, w, st, rec, io):
+    """The tangents' record io (kernels.tangent); nothing for NoTangent."""
+
+
+@overload(tangent_record)
+def _tangent_record(tg, geo, mdl, s, coef, wx, ax, w, st, rec, io):
+    if getattr(tg, "instance_class", None) is tangent.NoTangent:
+        return lambda tg, geo, mdl, s, coef, wx, ax, w, st, rec, io: None
+
+    def impl(tg, geo, mdl, s, coef, wx, ax, w, st, rec, io):
+        tangent._tangent_record(geo, coef, tg.dcoef[:, s], mdl.region, mdl.slot, w.th, w.ep, st.thD, st.epD, wx, ax,
+                                tg, rec, io)
+    return impl
+
+
 @njit
-def _run(geo, mdl, steps, sol, fn, mass, extrap, st, rec, w, ax, mode, s0, s1, io, t, dt_prev):
+def _run(geo, mdl, steps, sol, fn, mass, extrap, st, rec, w, ax, mode, s0, s1, io, t, dt_prev, tg):
     """Segments s0 <= s < s1 in one call, from record io at time t [s] after a step of dt_prev
-    [s]; solves with sol (fn: PARDISO, when sol.kind is PARDISO).  Returns (io, t, dt_prev,
-    error): error is a solver's nonzero code, where the run stopped."""
+    [s]; solves with sol (fn: PARDISO, when sol.kind is PARDISO), and steps the tangents tg
+    with it (kernels.tangent; NoTangent: none).  Returns (io, t, dt_prev, error): error is a
+    solver's nonzero code, where the run stopped."""
     inertia = mass.shape[0] > 0
     region, slot = mdl.region, mdl.slot
     for s in range(s0, s1):
@@ -238,6 +306,9 @@ def _run(geo, mdl, steps, sol, fn, mass, extrap, st, rec, w, ax, mode, s0, s1, i
                     return io, t, dt_prev, err
             for k in range(nf):
                 cur[free[k]] = x[k]
+            err = tangent_step(tg, geo, mdl, s, coef, free, cur, dt, mass, sol, fn, f, ax, w, st)
+            if err != 0:
+                return io, t, dt_prev, err
             u, v = st.u, st.v
             for k in range(u.shape[0]):
                 u[k] += dt * cur[k]
@@ -252,6 +323,7 @@ def _run(geo, mdl, steps, sol, fn, mass, extrap, st, rec, w, ax, mode, s0, s1, i
                       touch, ax, w.F, w.Fr)
             if is_rec:
                 _record(io, t + (n + 1) * dt, w.Fr, rec, u)
+                tangent_record(tg, geo, mdl, s, coef, wx, ax, w, st, rec, io)
                 io += 1
             cur, nxt_v = nxt_v, cur
             dt_prev = dt

@@ -30,7 +30,7 @@ import numpy as np
 
 from .. import config
 from ..errors import SimulationError
-from ..kernels import fused, ldl
+from ..kernels import fused, ldl, tangent
 from ..kernels import implicit as ki
 from ..models.exact import A2
 from . import common, factors, ordering
@@ -177,10 +177,12 @@ def run_set(plan, material, out: SetOutput) -> SetStats:
     return common.run_stepped_records(plan, material, out, segments, label=f"{NAME} ({backend})")
 
 
-def _run_segments(plan, material, segs, coef, mass, extrapolate: bool, rec, backend: str) -> dict:
+def _run_segments(plan, material, segs, coef, mass, extrapolate: bool, rec, backend: str, tangents=None) -> dict:
     """One material through all segments in compiled calls (kernels.implicit._run: one, unless
-    the run's factors do not fit in memory at once); fills rec (kernels.types.Record).  Returns
-    the factorization record {factorizations, factor_time_s, backend, element_passes}."""
+    the run's factors do not fit in memory at once); fills rec (kernels.types.Record) and, with
+    `tangents` (a kernels.tangent.Tan), their records.  Returns the factorization record
+    {factorizations, factor_time_s, backend, element_passes}."""
+    tg = tangent.NoTangent(0) if tangents is None else tangents
     mdl = common.Model(coef, plan.elem_region, material.slots(plan.effects)[0])
     steps = common.steps_arrays(plan, segs)
     st = common.state(plan, material)
@@ -202,7 +204,7 @@ def _run_segments(plan, material, segs, coef, mass, extrapolate: bool, rec, back
         fac, seg_fac = _ldl_factors(plan, segs, mdl.coef, mass, keys)
         stats.update(factorizations=len(fac.n), factor_time_s=time.perf_counter() - t0)
         sol, fn = factors.ldl_solve(fac, seg_fac)
-        _check(ki._run(geo, mdl, steps, sol, fn, m, extrapolate, st, rec, w, ax, mode, 0, len(segs), 1, 0.0, 1.0),
+        _check(ki._run(geo, mdl, steps, sol, fn, m, extrapolate, st, rec, w, ax, mode, 0, len(segs), 1, 0.0, 1.0, tg),
                "LDL")
         return stats
     data = _SegmentData(plan, segs, mdl.coef, mass)
@@ -220,7 +222,7 @@ def _run_segments(plan, material, segs, coef, mass, extrapolate: bool, rec, back
                 e += 1
             sol, fn = store.tables(keys[s:e], len(segs), s)
             io, t, dt_prev = _check(ki._run(geo, mdl, steps, sol, fn, m, extrapolate, st, rec, w, ax, mode, s, e, io,
-                                            t, dt_prev), backend)
+                                            t, dt_prev, tg), backend)
             s = e
     finally:
         store.close()

@@ -1,0 +1,111 @@
+"""Jacobians of a run from tangent sensitivities (issue 24), not finite differences of runs.
+
+A step of the semi-implicit / quasi-static scheme is linear in the state, A(p) x_n+1 = b_n(p),
+so dx/dp_k solves A dx_k = db_k - (dA/dp_k) x_n+1 with the same matrix: the p parameters of a
+Jacobian cost p more right-hand sides per step on the step's own factor (sparse path,
+kernels.tangent), p more recurrences per mode (modal path, kernels.modal_tangent), or the
+derivative of the 1D response and one more solve with the elastic pattern's factor (closed
+form).  The parameters enter the step only through its coefficient tables (moduli,
+viscosities and the Poisson ratio through Eq. 1; models.exact.step_coefficients), whose
+derivatives are taken here from the tables themselves: fourth-order central differences of a
+handful of numbers per segment (Richardson: truncation below 1e-12 relative, rounding about
+1e-13), where the runs' finite differences were whole runs.
+
+sensitivities(plan, material, params) -> Sensitivity, or None for a plan no tangent path
+covers (explicit, reference, large strain, measured protocols): the fit then differences.
+The step plan is the plan's frozen one (model updating) or, with dt = "auto", the one its
+step-doubling check keeps (steps.freeze), as for any fixed step plan the tangents are exact
+derivatives of the discrete map.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..models.parameters import values, with_values
+
+POISSON_STEP = 1e-4  # the coefficient tables' difference step in the Poisson ratio
+RELATIVE_STEP = 1e-3  # ... and, relative, in a modulus or viscosity
+
+
+@dataclass(frozen=True, eq=False)
+class Sensitivity:
+    """One run and its derivatives: forces (nt, n_rec) [N] at plan.record_dofs, u (n_u, ndof)
+    [m] at the records whose rows (nt,) are >= 0; dforces (p, nt, n_rec) [N / unit of each
+    parameter], du (p, n_u, ndof); solver: the path that ran."""
+
+    forces: np.ndarray
+    u: np.ndarray
+    rows: np.ndarray
+    dforces: np.ndarray
+    du: np.ndarray
+    solver: str
+
+
+def step_of(param, value: float) -> float:
+    return POISSON_STEP * min(1.0, 0.5 - value) if param.key == "poisson" else RELATIVE_STEP * abs(value)
+
+
+def derivative(f, material, params) -> np.ndarray:
+    """(p, *f(material).shape): d f / d p_k of a smooth array function of the material by
+    fourth-order central differences (f: the step coefficient table of fixed steps)."""
+    out = []
+    for prm in params:
+        v = values(material, [prm])[prm.name]
+        h = step_of(prm, v)
+        at = lambda x: f(with_values(material, [prm], {prm.name: v + x}))  # noqa: E731
+        out.append((8.0 * (at(h) - at(-h)) - (at(2 * h) - at(-2 * h))) / (12.0 * h))
+    return np.array(out)
+
+
+def fixed_steps(plan, material):
+    """(plan, segments) with the step plan the run takes for material, frozen."""
+    from .. import steps
+    if plan.frozen_steps is None and steps.needs_doubling(plan, material):
+        plan = steps.freeze(plan, material)
+    return plan, steps.for_material(plan, material)
+
+
+def sensitivities(plan, material, params, store_u: bool = False) -> Sensitivity | None:
+    """The run of material on plan and its derivatives with respect to params (Parameter
+    objects of models.parameters), by the plan's solver; None where no tangent path applies."""
+    from ..runner import solver_for
+    if getattr(plan.scene.effects, "large_strain", False) or getattr(plan.scene.protocol, "table", None) is not None:
+        return None
+    if plan.method not in ("closed-form", "semi-implicit", "quasi-static"):
+        return None
+    solver = solver_for(plan, [material])
+    if solver.NAME == "closed-form":
+        from . import closed_form
+        return closed_form.sensitivities(plan, material, params, store_u)
+    if solver.NAME == "modal":
+        from . import modal_tangent
+        return modal_tangent.sensitivities(plan, material, params, store_u)
+    if solver.NAME == "sparse":
+        return sparse_sensitivities(plan, material, params, store_u)
+    return None
+
+
+def sparse_sensitivities(plan, material, params, store_u: bool = False) -> Sensitivity:
+    """The sparse path with its tangents (kernels.tangent through kernels.implicit._run)."""
+    from ..kernels import tangent as kt
+    from . import common, sparse
+    plan, segs = fixed_steps(plan, material)
+    backend = sparse.choose_backend(plan)
+    mass = common.lumped_mass(plan, material) if plan.inertia else None
+    bal = common.balance(plan, material)
+    coef = common.coefficient_table(plan, material, segs, bal)
+    dcoef = derivative(lambda m: common.coefficient_table(plan, m, segs, bal), material, params)
+    m = plan.mesh
+    nt, n_rec = len(plan.times), len(plan.record_dofs)
+    rows = common.u_rows(plan, store_u)
+    n_u = int(rows.max()) + 1
+    rec = common.Record(plan.record_dofs, np.zeros(nt), np.zeros((nt, n_rec)), np.zeros((n_u, m.n_dof)), rows)
+    n_slot = material.slots(plan.effects)[1]
+    n_sup = len(sparse._aux(plan).sup_e)
+    tg = kt.tan(np.ascontiguousarray(dcoef), m.n_elem, m.n_dof, m.n_strain, n_slot, n_sup,
+                max(len(f) for f in plan.free_sets), nt, n_rec, n_u)
+    sparse._run_segments(plan, material, segs, coef, mass, True, rec, backend, tg)
+    return Sensitivity(forces=rec.f_out, u=rec.u_out, rows=rows, dforces=tg.f_out, du=tg.u_out,
+                       solver=f"sparse ({backend})")
