@@ -91,8 +91,9 @@ def sensitivities(plan, material, params, store_u: bool = False) -> Sensitivity:
         first = 0 if k_part == 0 else 1
         m = n_r - first
         forces[g:g + m] = b.forces(rec.sig[first:], rec.sigT[first:])
+        dforces[:, g:g + m] = b.forces(tg.dsig[:, first:].reshape(npar * m, n),
+                                       tg.dsigT[:, first:].reshape(npar * m, nT)).reshape(npar, m, -1)
         for k in range(npar):
-            dforces[k, g:g + m] = b.forces(tg.dsig[k, first:], tg.dsigT[k, first:])
             if kind[k] == 1:
                 dforces[k, g:g + m] += rec.sig[first:] @ dR_I.T + rec.sigT[first:] @ dR_T.T
         idx = np.arange(g, g + m)

@@ -70,15 +70,18 @@ def fixed_steps(plan, material):
 def sensitivities(plan, material, params, store_u: bool = False) -> Sensitivity | None:
     """The run of material on plan and its derivatives with respect to params (Parameter
     objects of models.parameters), by the plan's solver; None where no tangent path applies."""
+    from .._cache import one_blas_thread
+    with one_blas_thread():  # as runner.run: the same bits whatever the caller's BLAS threads
+        return _sensitivities(plan, material, params, store_u)
+
+
+def _sensitivities(plan, material, params, store_u: bool) -> Sensitivity | None:
     from ..runner import solver_for
     if getattr(plan.scene.effects, "large_strain", False) or getattr(plan.scene.protocol, "table", None) is not None:
         return None
-    if plan.method not in ("closed-form", "semi-implicit", "quasi-static"):
+    if plan.method not in ("semi-implicit", "quasi-static"):
         return None
     solver = solver_for(plan, [material])
-    if solver.NAME == "closed-form":
-        from . import closed_form
-        return closed_form.sensitivities(plan, material, params, store_u)
     if solver.NAME == "modal":
         from . import modal_tangent
         return modal_tangent.sensitivities(plan, material, params, store_u)

@@ -24,7 +24,7 @@ from ..models.parameters import POISSON_BOUNDS
 from ..identify import checks
 from .diagnostics import (EST_FLOOR_REL, IDENT_RCOND, _covariance, _group_rss, _identifiability, _misfit,
                           _phase_rms, adequacy)
-from .problem import POISSON_SCALE, _Problem, given_sigma, observed_for, peaks
+from .problem import POISSON_SCALE, _Problem, given_sigma, jacobian_kinds, observed_for, peaks
 from .labels import relabel
 from .start import START_RCOND, _start
 from .types import Data, Direction, FitOptions, FitResult
@@ -202,7 +202,8 @@ def _fit_once(scene, data: Data, opts: FitOptions) -> tuple[FitResult, list]:
         integrator=opts.method or scene.integrator.method, sigma_force_rel=opts.sigma_force_rel,
         n_regions=len(scene.regions), sigma=sigma, sigma_estimated={g: g in res["estimated"] for g in sigma},
         held={k: float(v) for k, v in held.items()}, priors=priors, notes=_track_note(data, scene.mesh.dim),
-        **dict(zip(("mesh_sha256", "setup_sha256"), scene_digest(scene))), **misfit), others
+        **dict(zip(("mesh_sha256", "setup_sha256"), scene_digest(scene))), jacobian=jacobian_kinds(fm),
+        **misfit), others
 
 
 def _weak_at(fm, data, opts, tested, vals, priors, with_directions=False, rcond=None):

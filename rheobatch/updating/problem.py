@@ -11,6 +11,8 @@ one row per prior, (value - mean) / sd.
 from __future__ import annotations
 
 import math
+import weakref
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -21,6 +23,7 @@ from .types import Data, FitOptions
 
 POISSON_SCALE = 0.1  # a change of the Poisson ratio comparable to a 10 % change of a modulus
 FD_STEP = 1e-6  # forward-difference step, in fit coordinates
+FD_KIND = "finite differences"
 GROUPS = ("forces", "disp", "track")
 GROUP_UNITS = {"forces": "N", "disp": "m", "track": "m"}
 
@@ -174,7 +177,16 @@ class _Problem:
         return np.concatenate([r, self._prior_rows(self.to_values(x))]) if self.priors else r
 
     def jacobian(self, x: np.ndarray) -> np.ndarray:
+        """d residual / d x: from the run's tangent sensitivities where the solver has them
+        (FitOptions.jacobian "auto"; solvers.tangent: one run with p more right-hand sides per
+        step), else forward differences of p more runs."""
         self.n_jac += 1
+        if self.opts.jacobian == "auto":
+            kind, J = self._tangent_jacobian(x)
+            if J is not None:
+                _count(self.fm, kind)
+                return np.vstack([J, self._prior_jac(x)]) if self.priors else J
+        _count(self.fm, FD_KIND)
         r0 = self.residual(x)[: self.n_data]
         sets = []
         hs = []
@@ -194,6 +206,85 @@ class _Problem:
                 raise SimulationError(f"fit: the forward run failed next to {self.to_values(x)}")
             J[:, k] = ((p - self.y) * self._w - r0) / h
         return np.vstack([J, self._prior_jac(x)]) if self.priors else J
+
+    def _tangent_jacobian(self, x: np.ndarray) -> tuple:
+        """(how, the weighted data rows of the Jacobian) from tangent sensitivities, or (None,
+        None) where the forward model has none (another solver, a closed-form plan, a run that
+        failed)."""
+        kind, sens = tangent_observables(self.fm, self.to_values(x), self.free)
+        if sens is None:
+            return None, None
+        parts = [sens[k].reshape(len(self.free), -1) for k in ("forces", "disp") if k in sens]
+        if "track" in sens and self.track_mask is not None:
+            parts.append(sens["track"].reshape(len(self.free), -1)[:, self.track_mask])
+        D = np.concatenate(parts, axis=1).T  # (n_data, p): d prediction / d value
+        vals = self.to_values(x)
+        dv = np.array([vals[p.name] if p.positive else POISSON_SCALE for p in self.free])  # d value / d x
+        return kind, D * dv[None, :] * self._w[:, None]
+
+
+def tangent_observables(fm: ForwardModel, vals: dict, params: list) -> tuple:
+    """(how, {group: (p, ...) d observable / d value of each parameter}) at vals, from one run
+    with tangents (solvers.tangent), or (None, None) where no tangent path applies (the fit
+    then takes finite differences)."""
+    from ..solvers import tangent
+    if fm in _NO_TANGENT or fm.plan.method == "closed-form":
+        return None, None
+    ob = fm.observed
+    store = ob.track_nodes is not None and len(ob.track_nodes) > 0
+    mat = fm.material(vals)
+    sens = tangent.sensitivities(fm.plan, mat, params, store_u=store)
+    if sens is None:
+        _NO_TANGENT.add(fm)
+        return None, None
+    fm.n_runs += 1
+    if fm.progress is not None:
+        fm.progress(fm.n_runs)
+    if not (np.all(np.isfinite(sens.dforces)) and np.all(np.isfinite(sens.du))):
+        return None, None
+    p = len(params)
+    plan = fm.plan
+    d = plan.mesh.dim
+    nt = len(plan.times)
+    bnd = plan.scene.boundary
+    f = sens.dforces.reshape(p, nt, -1, d)[..., bnd.axis]
+    u = sens.du[:, sens.rows[-1]].reshape(p, -1, d)
+    hist = sens.du.reshape(p, nt, -1, d) if store else None
+    res = _Runs(normal=f if bnd.direction < 0 else -f, u_final=u, displacements=hist)
+    tare, fm.tare = fm.tare, None  # a tare adds an offset the data fix, not the model: its linear part below
+    try:
+        out = [fm.observables(res, k) for k in range(p)]
+    finally:
+        fm.tare = tare
+    if tare and "forces" in out[0]:
+        for o in out:
+            o["forces"] = tare.apply(o["forces"]) - tare.apply(np.zeros_like(o["forces"]))
+    return f"tangent ({sens.solver})", {g: np.stack([o[g] for o in out]) for g in out[0]}
+
+
+_NO_TANGENT: weakref.WeakSet = weakref.WeakSet()  # forward models whose plan no tangent path covers
+_KINDS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # forward model -> {how: Jacobians}
+
+
+def _count(fm: ForwardModel, kind: str) -> None:
+    n = _KINDS.setdefault(fm, {})
+    n[kind] = n.get(kind, 0) + 1
+
+
+def jacobian_kinds(fm: ForwardModel) -> str:
+    """How the fit's Jacobians on fm were formed: "tangent (modal)", "finite differences", or
+    each with its count where they were mixed."""
+    n = _KINDS.get(fm, {})
+    return next(iter(n)) if len(n) == 1 else ", ".join(f"{k} ({v})" for k, v in n.items())
+
+
+@dataclass(frozen=True)
+class _Runs:
+    """The arrays of a BatchResult that ForwardModel.observables reads (here: derivatives)."""
+
+    normal: np.ndarray
+    u_final: np.ndarray
+    displacements: np.ndarray | None
 
 
 def observed_for(scene, data: Data, opts: FitOptions, fm_plan_times=None) -> Observed:

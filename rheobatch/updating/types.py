@@ -16,6 +16,7 @@ from ..errors import InputError
 
 FORCES = ("nodes", "total", "none")
 DISPLACEMENTS = ("final", "surface", "none")
+JACOBIANS = ("auto", "fd")
 
 
 # the data a fit takes: the one measurements type (Data is its name before rheobatch.data)
@@ -42,7 +43,9 @@ class FitOptions:
     take a given sigma_disp), parameters to fix and a start (by name, in their units: [Pa],
     [Pa*s]), priors (name -> sd: the value in `fix` is an assumption with this standard
     deviation, carried into the other parameters' standard errors), the integrator, threads
-    and the seed of the start search.  Checked when made: a bad value is an InputError naming
+    and the seed of the start search, and how Jacobians are formed (jacobian "auto": from the
+    run's tangent sensitivities where its solver has them, else finite differences; "fd":
+    finite differences always).  Checked when made: a bad value is an InputError naming
     the option."""
 
     forces: str = "nodes"  # nodes | total | none
@@ -58,6 +61,7 @@ class FitOptions:
     threads: int = 1
     seed: int = 0
     progress: object = None  # called as progress(forward runs so far) after every batch of runs
+    jacobian: str = "auto"  # auto: tangent sensitivities where the solver has them, else finite differences; fd
 
     def __post_init__(self):
         if self.forces not in FORCES:
@@ -95,6 +99,8 @@ class FitOptions:
         self.prior = prior
         if self.start is not None and not isinstance(self.start, dict):
             raise InputError("start", f"must map parameter names to values (got {type(self.start).__name__})")
+        if self.jacobian not in JACOBIANS:
+            raise InputError("jacobian", f"must be auto or fd (got {self.jacobian!r})")
         if self.progress is not None and not callable(self.progress):
             raise InputError("progress", "must be a function of the number of forward runs, or None")
 
@@ -192,6 +198,7 @@ class FitResult:
     adequacy: dict = field(default_factory=dict)  # peak_misfit (fraction), lag1, worst_phase, verdict, strain
     mesh_sha256: str = ""  # the fitted scene's mesh and setup (rheobatch.data.scene_digest)
     setup_sha256: str = ""
+    jacobian: str = ""  # how the Jacobians were formed: "tangent (modal)", "finite differences", ...
 
     @property
     def ok(self) -> bool:
@@ -253,7 +260,7 @@ class FitResult:
                "peak_misfit": self.adequacy.get("peak_misfit", math.nan),
                "verdict": self.adequacy.get("verdict", ""), "strain_note": self.adequacy.get("strain", ""),
                "warnings": "; ".join(self.warnings), "mesh_sha256": self.mesh_sha256,
-               "setup_sha256": self.setup_sha256}
+               "setup_sha256": self.setup_sha256, "jacobian": self.jacobian}
         errs = self.errors(truth)
         if errs:
             row.update({k: v for k, v in truth.items() if k not in row})
@@ -283,7 +290,7 @@ class FitResult:
                  noise={g: dict(sigma=v, unit="N" if g == "forces" else "m", estimated=self.sigma_estimated.get(g))
                         for g, v in self.sigma.items()}, notes=self.notes, adequacy=self.adequacy,
                  residual_rms=self.residual_rms, singular_values=self.singular_values,
-                 residual_lag1=self.residual_lag1, warnings=self.warnings)
+                 residual_lag1=self.residual_lag1, warnings=self.warnings, jacobian=self.jacobian)
         errs = self.errors(truth)
         if errs:
             d["truth"] = truth
