@@ -132,7 +132,12 @@ def _run_modal_tangent(basis, steps, slot, rho, extrap, st, rec, t0, tg):
                         if kk >= 0:
                             s -= c[b, A1] * tg.dwT[k, kk, i]
                     dzT[i] = s
-                _matvec_t(BTt, dzT, dy)
+                if _all_equal(dzT):  # a plate moved as one (as the primal's y)
+                    z0 = dzT[0] if nT > 0 else 0.0
+                    for j in range(nI):
+                        dy[j] = z0 * bsum[j]
+                else:
+                    _matvec_t(BTt, dzT, dy)
                 if tg.kind[k] == 1:
                     for j in range(nI):
                         ex[j] = zz[j] + a2 * p[j]

@@ -16,7 +16,8 @@ import numpy as np
 from ..kernels.modal_tangent import ModalTangent
 from ..kernels.types import ModalBasis, ModalRecord, ModalState
 from . import common, modal
-from .tangent import Sensitivity, derivative, fixed_steps
+from ..models import lame
+from .tangent import Sensitivity, fixed_steps, table_derivative
 
 
 def lame_derivative(nu: float) -> tuple[float, float]:
@@ -46,14 +47,16 @@ def sensitivities(plan, material, params, store_u: bool = False) -> Sensitivity:
     slot = material.slots(plan.effects)[0][0]
     rho = float(material.regions[0].density) if plan.inertia else 0.0
     bal = common.balance(plan, material)
-    scalar = lambda m: modal.scalar_coefficients(common.coefficient_table(plan, m, segs, bal), nu)  # noqa: E731
-    c = scalar(material)
+    c = modal.scalar_coefficients(common.coefficient_table(plan, material, segs, bal), nu)
     npar = len(params)
     kind = np.array([1 if prm.key == "poisson" else 0 for prm in params], np.int64)
+    # per unit Lame factor the coefficients do not depend on the Poisson ratio (omx and cr
+    # follow E / (c1 + c2); a1, a2, kap, eta carry the Lame factor): its dc is zero
     dc = np.zeros((npar,) + c.shape)
     coefs = [k for k in range(npar) if kind[k] == 0]
     if coefs:
-        dc[coefs] = derivative(scalar, material, [params[k] for k in coefs])
+        dt = table_derivative(plan, material, [params[k] for k in coefs], segs, bal)
+        dc[coefs] = dt[:, :, 0, :, 1, :] / np.where(modal.SCALED > 0, float(lame(1.0, nu)[1]), 1.0)
     stretches = modal.parts(plan, material, segs)
     even = modal.symmetric(plan, [b for b, _, _ in stretches])
     n_slot = max(0, int(slot.max()) + 1) if len(slot) else 0

@@ -59,6 +59,26 @@ def derivative(f, material, params) -> np.ndarray:
     return np.array(out)
 
 
+def table_derivative(plan, material, params, segs, bal: str) -> np.ndarray:
+    """(p, n_seg, n_region, n_branch, 2, N_COEF): d coefficient_table / d p_k, as derivative()
+    but with the 4 p perturbed materials' tables in one step_coefficients call (the tables
+    are elementwise in the moduli: the same numbers, without 4 p calls' overhead)."""
+    from ..models.exact import step_coefficients
+    ks, hs = [], []
+    for prm in params:
+        v = values(material, [prm])[prm.name]
+        h = step_of(prm, v)
+        hs.append(h)
+        for x in (h, -h, 2 * h, -2 * h):
+            ks.append(with_values(material, [prm], {prm.name: v + x}).mode_moduli(plan.effects))
+    k, k1, k2 = (np.stack([m[i] for m in ks])[:, None] for i in range(3))
+    dts = np.array([s.dt for s in segs]).reshape(1, -1, 1, 1, 1)
+    c = np.moveaxis(step_coefficients(k, k1, k2, dts, plan.scene.integrator.iv_update, balance=bal), 0, -1)
+    c = c.reshape(len(params), 4, *c.shape[1:])
+    h = np.array(hs).reshape(-1, *([1] * (c.ndim - 2)))
+    return np.ascontiguousarray((8.0 * (c[:, 0] - c[:, 1]) - (c[:, 2] - c[:, 3])) / (12.0 * h))
+
+
 def fixed_steps(plan, material):
     """(plan, segments) with the step plan the run takes for material, frozen."""
     from .. import steps
@@ -99,7 +119,7 @@ def sparse_sensitivities(plan, material, params, store_u: bool = False) -> Sensi
     mass = common.lumped_mass(plan, material) if plan.inertia else None
     bal = common.balance(plan, material)
     coef = common.coefficient_table(plan, material, segs, bal)
-    dcoef = derivative(lambda m: common.coefficient_table(plan, m, segs, bal), material, params)
+    dcoef = table_derivative(plan, material, params, segs, bal)
     m = plan.mesh
     nt, n_rec = len(plan.times), len(plan.record_dofs)
     rows = common.u_rows(plan, store_u)

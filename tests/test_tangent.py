@@ -1,0 +1,142 @@
+"""Tangent sensitivities (solvers.tangent, issue 24 section 2): the Jacobian of a run's forces and
+displacements with respect to the material's parameters equals fourth-order central differences
+of whole runs, on the modal and the sparse path; a fit driven by it reaches today's solution."""
+import numpy as np
+import pytest
+
+import rheobatch as rb
+from rheobatch.data import Measurements as Data
+from rheobatch.errors import InputError
+from rheobatch.models.parameters import layout, values, with_values
+from rheobatch.plan import prepare
+from rheobatch.runner import run
+from rheobatch.simulate import simulate
+from rheobatch.solvers import tangent
+from rheobatch.steps import freeze
+from rheobatch.updating import FitOptions, fit
+
+from .conftest import small_scene
+
+SHORT = {"protocol": {"t_push": 2.0, "t_keep": 1.5, "t_release": 1.5}, "integrator": {"dt": 0.1}}
+BRANCHES = {"poisson": 0.3, "density": 1000.0,
+            "branches": [{"kind": "spring", "E": 100.0}, {"kind": "maxwell", "E": 200.0, "c": 150.0},
+                         {"kind": "three-element", "E": 300.0, "c1": 200.0, "c2": 500.0}]}
+LAYERS = [{"y_top": 0.02, "E": 150.0, "c1": 100.0, "c2": 400.0, "poisson": 0.3},
+          {"y_top": 0.04, "E": 300.0, "c1": 250.0, "c2": 700.0, "poisson": 0.4}]
+VARIANTS = {
+    "case-2 parameters": {},
+    "quasi-static": {"effects": {"inertia": False}},
+    "kelvin-voigt": {"effects": {"plastic_flow": False}},
+    "maxwell, quasi-static (balance end)": {"effects": {"voigt_viscosity": False, "inertia": False}},
+    "no release": {"effects": {"release": False}},
+    "lagrange": {"effects": {"constraints": "lagrange", "omega": 30.0}},
+    "2D": {"mesh": {"dim": 2, "nodes": [4, 3], "spacing": [0.02, 0.02]}},
+    "three branch kinds": {"material": BRANCHES},
+}
+
+
+def _scene(over, solver, material=None):
+    """small_scene, shorter, on `solver`; `material` replaces its material table outright."""
+    over = {**SHORT, **over, "integrator": {**SHORT["integrator"], "solver": solver}}
+    material = material or over.pop("material", None)
+    sc = small_scene(**over)
+    if material is None:
+        return sc
+    raw = {k: v for k, v in sc.raw.items() if k != "material"}
+    return rb.from_dict({**raw, "material": material})
+
+
+def _fd(plan, mat, params, k, rel=1e-2):
+    """Fourth-order central differences of the forces and displacement history in params[k]."""
+    v = values(mat, params)[params[k].name]
+    h = tangent.step_of(params[k], v) * rel / tangent.RELATIVE_STEP
+    out = []
+    for x in (h, -h, 2 * h, -2 * h):
+        r = run(plan, [with_values(mat, params, {params[k].name: v + x})], store_u=True)
+        out.append((r.forces[0].reshape(len(r.times), -1), r.displacements[0].reshape(len(r.times), -1)))
+    return [(8 * (a[i] - b[i]) - (c[i] - d[i])) / (12 * h) for i in range(2) for a, b, c, d in [out]]
+
+
+def _check(sc, solver_label, method=None):
+    plan = freeze(prepare(sc, method), sc.material)
+    mat = sc.material
+    params = layout(mat, sc.regions)
+    s = tangent.sensitivities(plan, mat, params, store_u=True)
+    assert s.solver == solver_label
+    r = run(plan, [mat], store_u=True)
+    np.testing.assert_array_equal(s.forces, r.forces[0].reshape(len(r.times), -1))  # the same run, same bits
+    v0 = values(mat, params)
+    for k, p in enumerate(params):
+        dF, du = _fd(plan, mat, params, k)
+        for got, want, x in ((s.dforces[k], dF, s.forces), (s.du[k], du, s.u)):
+            # relative to the derivative, or where the output barely moves with the parameter
+            # (a final shape set by the plate moves with E by 1e-9 of itself) to 1e-8 of the
+            # output per relative change of it: below that the differences are round-off
+            floor = 1e-8 * np.abs(x).max() / (abs(v0[p.name]) if p.positive else 1.0)
+            scale = max(np.abs(want).max(), floor) if np.abs(want).max() > 0 else 0.0
+            if scale == 0:  # a parameter the model does not use (c2 without plastic flow)
+                assert np.abs(got).max() == 0, p.name
+                continue
+            assert np.abs(got - want).max() <= 1e-6 * scale, (p.name, np.abs(got - want).max() / scale)
+
+
+@pytest.mark.parametrize("name", list(VARIANTS))
+def test_modal_tangents_equal_central_differences(name):
+    sc = _scene(VARIANTS[name], "modal")
+    _check(sc, "modal", "quasi-static" if not sc.effects.inertia else "semi-implicit")
+
+
+@pytest.mark.parametrize("name", ["case-2 parameters", "maxwell, quasi-static (balance end)", "lagrange",
+                                  "three branch kinds"])
+def test_sparse_tangents_equal_central_differences(name):
+    sc = _scene(VARIANTS[name], "sparse")
+    _check(sc, "sparse (ldl)", "quasi-static" if not sc.effects.inertia else "semi-implicit")
+
+
+def test_sparse_tangents_of_a_two_region_body():
+    """Region-wise parameters (the modal path needs a uniform body)."""
+    sc = _scene({}, "sparse", {"layers": LAYERS})
+    _check(sc, "sparse (ldl)")
+
+
+def test_sparse_tangents_of_per_branch_poisson_ratios():
+    m = {**BRANCHES, "poisson": None,
+         "branches": [{**b, "poisson": nu} for b, nu in zip(BRANCHES["branches"], (0.25, 0.3, 0.35))]}
+    m = {k: v for k, v in m.items() if v is not None}
+    sc = _scene({}, "sparse", m)
+    assert any(p.name == "b1.gamma" for p in layout(sc.material, sc.regions))
+    _check(sc, "sparse (ldl)")
+
+
+def test_no_tangent_path_for_the_explicit_method():
+    sc = _scene({}, "auto")
+    plan = freeze(prepare(sc, "explicit"), sc.material)
+    assert tangent.sensitivities(plan, sc.material, layout(sc.material, sc.regions)) is None
+
+
+@pytest.mark.parametrize("solver", ["modal", pytest.param("sparse", marks=pytest.mark.slow)])
+def test_fit_with_tangent_jacobians_reaches_the_finite_difference_solution(solver):
+    sc = _scene({}, solver)
+    r = simulate(sc)
+    d = Data(times=r.times, forces=r.total_normal[:, None], u_final=r.u_final)
+    start = {"E": 400.0, "c1": 150.0, "c2": 600.0, "gamma": 0.3}
+    res = {j: fit(sc, d, FitOptions(forces="total", start=start, jacobian=j)) for j in ("auto", "fd")}
+    assert res["auto"].jacobian.startswith(f"tangent ({solver}") and res["fd"].jacobian == "finite differences"
+    assert res["auto"].as_row()["jacobian"] == res["auto"].jacobian
+    for k, v in res["fd"].values.items():
+        assert abs(res["auto"].values[k] / v - 1) < 1e-10, k
+    assert res["auto"].n_forward_runs < res["fd"].n_forward_runs
+
+
+def test_jacobian_option_is_checked():
+    with pytest.raises(InputError, match=r"jacobian: must be auto or fd \(got 'exact'\)"):
+        FitOptions(jacobian="exact")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", ["paper-case-1", "paper-case-2"])
+def test_paper_case_tangents_equal_central_differences(case):
+    """The paper cubes at their default integrator (dt = auto, frozen: a fit's plan)."""
+    sc = rb.preset(case)
+    _check(sc.replace(integrator={"dt": 0.5}), "modal")
+    _check(sc.replace(integrator={"dt": 0.5, "solver": "sparse"}), "sparse (ldl)")
