@@ -86,6 +86,9 @@ def test_modal_tangents_equal_central_differences(name):
     _check(sc, "modal", "quasi-static" if not sc.effects.inertia else "semi-implicit")
 
 
+# the sparse path's tangents (implicit._run with a Tan: a second specialization that compiles
+# for 15-40 s cold) are the slow set's
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["case-2 parameters", "maxwell, quasi-static (balance end)", "lagrange",
                                   "three branch kinds"])
 def test_sparse_tangents_equal_central_differences(name):
@@ -93,12 +96,14 @@ def test_sparse_tangents_equal_central_differences(name):
     _check(sc, "sparse (ldl)", "quasi-static" if not sc.effects.inertia else "semi-implicit")
 
 
+@pytest.mark.slow
 def test_sparse_tangents_of_a_two_region_body():
     """Region-wise parameters (the modal path needs a uniform body)."""
     sc = _scene({}, "sparse", {"layers": LAYERS})
     _check(sc, "sparse (ldl)")
 
 
+@pytest.mark.slow
 def test_sparse_tangents_of_per_branch_poisson_ratios():
     m = {**BRANCHES, "poisson": None,
          "branches": [{**b, "poisson": nu} for b, nu in zip(BRANCHES["branches"], (0.25, 0.3, 0.35))]}
@@ -120,16 +125,16 @@ def test_fit_with_tangent_jacobians_reaches_the_finite_difference_solution(solve
     r = simulate(sc)
     d = Data(times=r.times, forces=r.total_normal[:, None], u_final=r.u_final)
     start = {"E": 400.0, "c1": 150.0, "c2": 600.0, "gamma": 0.3}
-    res = {j: fit(sc, d, FitOptions(forces="total", start=start, jacobian=j)) for j in ("auto", "fd")}
-    assert res["auto"].jacobian.startswith(f"tangent ({solver}") and res["fd"].jacobian == "finite differences"
-    assert res["auto"].as_row()["jacobian"] == res["auto"].jacobian
+    res = {j: fit(sc, d, FitOptions(forces="total", start=start, jacobian=j)) for j in ("tangent", "fd")}
+    assert res["tangent"].jacobian.startswith(f"tangent ({solver}") and res["fd"].jacobian == "finite differences"
+    assert res["tangent"].as_row()["jacobian"] == res["tangent"].jacobian
     for k, v in res["fd"].values.items():
-        assert abs(res["auto"].values[k] / v - 1) < 1e-10, k
-    assert res["auto"].n_forward_runs < res["fd"].n_forward_runs
+        assert abs(res["tangent"].values[k] / v - 1) < 1e-10, k
+    assert res["tangent"].n_forward_runs < res["fd"].n_forward_runs
 
 
 def test_jacobian_option_is_checked():
-    with pytest.raises(InputError, match=r"jacobian: must be auto or fd \(got 'exact'\)"):
+    with pytest.raises(InputError, match=r"jacobian: must be fd or tangent \(got 'exact'\)"):
         FitOptions(jacobian="exact")
 
 

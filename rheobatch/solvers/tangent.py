@@ -87,6 +87,29 @@ def fixed_steps(plan, material):
     return plan, steps.for_material(plan, material)
 
 
+def covered(plan, material, params) -> list[int]:
+    """The positions in params whose tangents the plan's solver forms at less than a run each
+    (a fit differences the others): every parameter on the sparse path; on the modal path the
+    moduli and viscosities, not a Poisson ratio (its tangent couples every mode to every other
+    at each step, n^2 work against the run's n: a difference is cheaper); none where no
+    tangent path applies."""
+    if not _applies(plan):
+        return []
+    from ..runner import solver_for
+    name = solver_for(plan, [material]).NAME
+    if name == "sparse":
+        return list(range(len(params)))
+    if name == "modal":
+        return [k for k, p in enumerate(params) if p.key != "poisson"]
+    return []
+
+
+def _applies(plan) -> bool:
+    return not (getattr(plan.scene.effects, "large_strain", False)
+                or getattr(plan.scene.protocol, "table", None) is not None
+                or plan.method not in ("semi-implicit", "quasi-static"))
+
+
 def sensitivities(plan, material, params, store_u: bool = False) -> Sensitivity | None:
     """The run of material on plan and its derivatives with respect to params (Parameter
     objects of models.parameters), by the plan's solver; None where no tangent path applies."""
@@ -97,9 +120,7 @@ def sensitivities(plan, material, params, store_u: bool = False) -> Sensitivity 
 
 def _sensitivities(plan, material, params, store_u: bool) -> Sensitivity | None:
     from ..runner import solver_for
-    if getattr(plan.scene.effects, "large_strain", False) or getattr(plan.scene.protocol, "table", None) is not None:
-        return None
-    if plan.method not in ("semi-implicit", "quasi-static"):
+    if not _applies(plan):
         return None
     solver = solver_for(plan, [material])
     if solver.NAME == "modal":

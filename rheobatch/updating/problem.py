@@ -177,21 +177,30 @@ class _Problem:
         return np.concatenate([r, self._prior_rows(self.to_values(x))]) if self.priors else r
 
     def jacobian(self, x: np.ndarray) -> np.ndarray:
-        """d residual / d x: from the run's tangent sensitivities where the solver has them
-        (FitOptions.jacobian "auto"; solvers.tangent: one run with p more right-hand sides per
-        step), else forward differences of p more runs."""
+        """d residual / d x: forward differences of p more runs, or (FitOptions.jacobian
+        "tangent") the run's tangent sensitivities for the parameters its solver differentiates
+        cheaply (solvers.tangent.covered), forward differences for the others."""
         self.n_jac += 1
-        if self.opts.jacobian == "auto":
-            kind, J = self._tangent_jacobian(x)
+        cols = list(range(len(x)))
+        J = None
+        if self.opts.jacobian == "tangent":
+            kind, J, cols = self._tangent_jacobian(x)
             if J is not None:
-                _count(self.fm, kind)
-                return np.vstack([J, self._prior_jac(x)]) if self.priors else J
-        _count(self.fm, FD_KIND)
+                _count(self.fm, kind if not cols else f"{kind} + finite differences")
+        if J is None:
+            _count(self.fm, FD_KIND)
+            J = np.empty((self.n_data, len(x)))
+        if cols:
+            J[:, cols] = self._fd_columns(x, cols)
+        return np.vstack([J, self._prior_jac(x)]) if self.priors else J
+
+    def _fd_columns(self, x: np.ndarray, cols: list) -> np.ndarray:
+        """Forward differences of the data rows in the fit coordinates `cols` (a run each)."""
         r0 = self.residual(x)[: self.n_data]
         sets = []
         hs = []
         lo, hi = self.bounds()
-        for k in range(len(x)):
+        for k in cols:
             h = FD_STEP * max(1.0, abs(x[k])) if not self.free[k].positive else FD_STEP
             if x[k] + h > hi[k]:
                 h = -h
@@ -200,27 +209,37 @@ class _Problem:
             sets.append(self.to_values(xp))
             hs.append(h)
         preds = self.predictions(sets)
-        J = np.empty((r0.size, len(x)))
+        J = np.empty((r0.size, len(cols)))
         for k, (p, h) in enumerate(zip(preds, hs)):
             if p is None:
                 raise SimulationError(f"fit: the forward run failed next to {self.to_values(x)}")
             J[:, k] = ((p - self.y) * self._w - r0) / h
-        return np.vstack([J, self._prior_jac(x)]) if self.priors else J
+        return J
 
     def _tangent_jacobian(self, x: np.ndarray) -> tuple:
-        """(how, the weighted data rows of the Jacobian) from tangent sensitivities, or (None,
-        None) where the forward model has none (another solver, a closed-form plan, a run that
-        failed)."""
-        kind, sens = tangent_observables(self.fm, self.to_values(x), self.free)
-        if sens is None:
-            return None, None
-        parts = [sens[k].reshape(len(self.free), -1) for k in ("forces", "disp") if k in sens]
-        if "track" in sens and self.track_mask is not None:
-            parts.append(sens["track"].reshape(len(self.free), -1)[:, self.track_mask])
-        D = np.concatenate(parts, axis=1).T  # (n_data, p): d prediction / d value
+        """(how, the weighted data rows of the Jacobian with the tangents' columns filled, the
+        columns left to differences) from tangent sensitivities, or (None, None, all columns)
+        where the forward model has none (another solver, a closed-form plan, a failed run)."""
+        from ..solvers import tangent
+        every = list(range(len(x)))
+        if self.fm in _NO_TANGENT or self.fm.plan.method == "closed-form":
+            return None, None, every
         vals = self.to_values(x)
-        dv = np.array([vals[p.name] if p.positive else POISSON_SCALE for p in self.free])  # d value / d x
-        return kind, D * dv[None, :] * self._w[:, None]
+        on = tangent.covered(self.fm.plan, self.fm.material(vals), self.free)
+        if not on:
+            return None, None, every
+        params = [self.free[k] for k in on]
+        kind, sens = tangent_observables(self.fm, vals, params)
+        if sens is None:
+            return None, None, every
+        parts = [sens[k].reshape(len(params), -1) for k in ("forces", "disp") if k in sens]
+        if "track" in sens and self.track_mask is not None:
+            parts.append(sens["track"].reshape(len(params), -1)[:, self.track_mask])
+        D = np.concatenate(parts, axis=1).T  # (n_data, len(on)): d prediction / d value
+        dv = np.array([vals[p.name] if p.positive else POISSON_SCALE for p in params])  # d value / d x
+        J = np.empty((self.n_data, len(x)))
+        J[:, on] = D * dv[None, :] * self._w[:, None]
+        return kind, J, [k for k in every if k not in on]
 
 
 def tangent_observables(fm: ForwardModel, vals: dict, params: list) -> tuple:
@@ -228,8 +247,6 @@ def tangent_observables(fm: ForwardModel, vals: dict, params: list) -> tuple:
     with tangents (solvers.tangent), or (None, None) where no tangent path applies (the fit
     then takes finite differences)."""
     from ..solvers import tangent
-    if fm in _NO_TANGENT or fm.plan.method == "closed-form":
-        return None, None
     ob = fm.observed
     store = ob.track_nodes is not None and len(ob.track_nodes) > 0
     mat = fm.material(vals)
