@@ -3,6 +3,7 @@ and (issue 21) a fit and a five-model comparison of a real-record-sized fit, aga
 forward run in the same process.
 
     python benchmarks/bench_fit.py [--out benchmarks/results/fit.txt] [--specimen-only]
+                                   [--jacobians-only [--cylinder]]
 
 Warm (kernels compiled, one fit done first), one core (numba and BLAS on one thread), best
 of 3.  Cases:
@@ -17,7 +18,11 @@ of 3.  Cases:
   peak as noise, data of a spring + two Maxwell branches (a gel that keeps a residual force),
   the Poisson ratio assumed (0.45).  Timed: one forward run of the runner (the baseline, the
   same model simulate runs), one fit of the true model, and a five-model --compare
-  (three-element, prony-1 .. prony-4); the targets are 10 s and 60 s.
+  (three-element, prony-1 .. prony-4); the targets are 10 s and 60 s;
+- (issue 24 §2) Jacobians: one forward run of a fit's plan against its tangent Jacobian
+  (solvers.tangent) and the fit's Jacobian (tangent columns + differences for the rest), on
+  the paper cases (modal, and sparse), the 13^3 cube and (--cylinder) the 26k-tet cylinder;
+  and the paper-case fits with FD and with tangent Jacobians, interleaved in one run.
 """
 from __future__ import annotations
 
@@ -37,6 +42,11 @@ from rheobatch.updating import FitOptions, candidate, compare, fit
 OFF = dict(E=2.0, c1=0.5, c2=1.5, gamma=0.7)
 LAYERS = [{"y_top": 0.02, "E": 150.0, "c1": 100.0, "c2": 400.0, "poisson": 0.3},
           {"y_top": 0.04, "E": 300.0, "c1": 250.0, "c2": 700.0, "poisson": 0.4}]
+
+
+def _load() -> str:
+    import os
+    return " ".join(f"{x:.2f}" for x in os.getloadavg()) + f" on {os.cpu_count()} cores"
 
 
 def best(f, reps=3):
@@ -89,12 +99,94 @@ def specimen() -> list[str]:
             "", f"prony-2 max error {err:.2g} % of the truth; BIC ranking: {', '.join(rank)}"]
 
 
+def _jacobian_case(label: str, sc, reps: int) -> str:
+    """One row: a forward run of the fit's plan, its tangent Jacobian (solvers.tangent, every
+    parameter) and a finite-difference Jacobian of the fit (p runs), best of reps, interleaved."""
+    from rheobatch.forward import ForwardModel, Observed
+    from rheobatch.runner import run
+    from rheobatch.solvers import tangent
+    fm = ForwardModel(sc, Observed())
+    plan, mat, params = fm.plan, fm.material(fm.start()), fm.params
+    s = tangent.sensitivities(plan, mat, params)  # warm
+    on = tangent.covered(plan, mat, params)
+    sub = [params[k] for k in on]
+    t_run = t_all = t_fit = float("inf")
+    for _ in range(reps):
+        t_run = min(t_run, best(lambda: run(plan, [mat], store_u=False), reps=1)[0])
+        t_all = min(t_all, best(lambda: tangent.sensitivities(plan, mat, params), reps=1)[0])
+        t_fit = min(t_fit, best(lambda: tangent.sensitivities(plan, mat, sub), reps=1)[0])
+    p = len(params)
+    n_fd = p - len(on)
+    fit_j = t_fit + n_fd * t_run
+    return (f"| {label} | {s.solver} | {len(plan.free_sets[0])} | {sum(x.n_steps for x in plan.frozen_steps)} | "
+            f"{t_run:.3g} | {p} | {t_all / t_run:.2f} | {fit_j / t_run:.2f} ({len(on)} tangent + {n_fd} FD) | {p} |")
+
+
+def jacobians(cylinder: bool) -> list[str]:
+    """Issue 24 §2: a Jacobian against one forward run of the same plan, in the same process."""
+    cube = rb.scene.preset_dict("paper-case-1")
+    cube["integrator"] = {"dt": 0.5, "solver": "sparse"}
+    cube["mesh"] = {"nodes": [13] * 3, "spacing": [0.04 / 12] * 3}
+    cases = [("paper-case-1 (dt auto)", rb.preset("paper-case-1"), 5),
+             ("paper-case-2 (dt auto)", rb.preset("paper-case-2"), 5),
+             ("paper-case-2, sparse (dt auto)", rb.preset("paper-case-2").replace(integrator={"solver": "sparse"}), 3),
+             ("13^3 cube, dt 0.5 s", rb.from_dict(cube), 1)]
+    if cylinder:
+        cyl = rb.scene.preset_dict("paper-case-1")
+        cyl["integrator"] = {"dt": 0.5, "solver": "sparse"}
+        msh = Path(__file__).parents[1] / "examples" / "cylinder" / "cylinder.msh"
+        cyl["mesh"] = {"file": str(msh), "scale": 0.001}
+        cyl["protocol"]["depth"] = 0.003
+        cases.append(("26k-tet cylinder, dt 0.5 s", rb.from_dict(cyl), 1))
+    lines = ["", "# Jacobians (issue 24 §2): one forward run of the fit's plan against its Jacobian, same process",
+             "| case | solver | free DOFs | steps | forward run [s] | p | tangent J, all p [x run] | "
+             "fit's J: tangent + FD [x run] | FD J: p runs [x run] |", "|---|---|---|---|---|---|---|---|---|"]
+    for label, sc, reps in cases:
+        lines.append(_jacobian_case(label, sc, reps))
+        print(lines[-1], flush=True)
+    lines += ["", "| case | data | fit, FD Jacobians [s] | fit, tangent Jacobians [s] | ratio | max rel. difference |",
+              "|---|---|---|---|---|---|"]
+    for case in ("paper-case-1", "paper-case-2"):
+        sc = rb.preset(case)
+        r = rb.simulate(sc)
+        for label, d, o in (("per-node forces + final displacements",
+                             Data(times=r.times, forces=r.normal, nodes=r.support_nodes, u_final=r.u_final), {}),
+                            ("one load cell + final displacements",
+                             Data(times=r.times, forces=r.total_normal[:, None], u_final=r.u_final),
+                             dict(forces="total", start={k: v * OFF[k] for k, v in dict(
+                                 E=sc.raw["material"]["E"], c1=sc.raw["material"]["c1"], c2=sc.raw["material"]["c2"],
+                                 gamma=sc.raw["material"]["poisson"]).items()}))):
+            out = {}
+            for j in ("fd", "tangent"):
+                fit(sc, d, FitOptions(jacobian=j, **o))
+            for j in ("fd", "tangent", "fd", "tangent", "fd", "tangent"):  # interleaved: the load drifts
+                t, res = best(lambda: fit(sc, d, FitOptions(jacobian=j, **o)), reps=1)
+                out[j] = (min(t, out.get(j, (t,))[0]), res)
+            diff = max(abs(out["tangent"][1].values[k] / v - 1) for k, v in out["fd"][1].values.items())
+            lines.append(f"| {case} | {label} | {out['fd'][0]:.3g} | {out['tangent'][0]:.3g} | "
+                         f"{out['tangent'][0] / out['fd'][0]:.2f} | {diff:.1e} |")
+            print(lines[-1], flush=True)
+    return lines
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "fit.txt"))
     ap.add_argument("--specimen-only", action="store_true", help="only the issue-21 specimen case")
+    ap.add_argument("--jacobians-only", action="store_true", help="only the issue-24 Jacobian section")
+    ap.add_argument("--cylinder", action="store_true", help="the Jacobian section on the 26k-tet cylinder too")
     a = ap.parse_args()
     numba.set_num_threads(1)
+    if a.jacobians_only:
+        with threadpool_limits(1):
+            lines = [f"# bench_fit --jacobians-only: warm, one core; load average at start: {_load()}"]
+            lines += jacobians(a.cylinder)
+        text = "\n".join(lines)
+        print(text)
+        out = Path(a.out).with_name(Path(a.out).stem + "-jacobians.txt")
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text + "\n")
+        return
     if a.specimen_only:
         with threadpool_limits(1):
             lines = specimen()
@@ -141,6 +233,7 @@ def main():
                      f"{res.n_forward_runs} | {res.n_jacobians} | {err:.1e} | {t_cf:.3g} (biased) |")
         print(lines[-1], flush=True)
         lines += specimen()
+        lines += jacobians(False)
     text = "\n".join(lines)
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     Path(a.out).write_text(text + "\n")
