@@ -55,6 +55,7 @@ def _run_modal_tangent(basis, steps, slot, rho, extrap, st, rec, t0, tg):
     zz = np.empty(nI)
     dzT = np.empty(nT)
     dy = np.empty(nI)
+    dzv = np.empty(nI)
     ex = np.empty(nI)
     dpp = np.zeros((npar, nI))
     bsum = np.zeros(nI)
@@ -148,27 +149,34 @@ def _run_modal_tangent(basis, steps, slot, rho, extrap, st, rec, t0, tg):
                         for i in range(nT):
                             s += tg.DT[i, j] * zT[i]
                         dy[j] += s
+                # branch by branch over all modes (loops the compiler vectorises)
+                dqk, dpk = tg.dq[k], tg.dp[k]
                 for j in range(nI):
-                    dz = 0.0
-                    for b in range(nb):
-                        kk = slot[b]
-                        if kk >= 0:
-                            dz += dc[k, b, A1] * (q[j] - om[kk, j]) + c[b, A1] * (tg.dq[k, j] - tg.dom[k, kk, j])
-                        else:
-                            dz += dc[k, b, A1] * q[j] + c[b, A1] * tg.dq[k, j]
-                    tg.dp[k, j] = (mdt * tg.dp[k, j] - lam[j] * dz - dy[j] - lam[j] * da2 * p[j]) * dinv[j]
+                    dzv[j] = da2 * p[j]
+                for b in range(nb):
+                    kk = slot[b]
+                    a, da = c[b, A1], dc[k, b, A1]
+                    if kk >= 0:
+                        omk, domk = om[kk], tg.dom[k, kk]
+                        for j in range(nI):
+                            dzv[j] += da * (q[j] - omk[j]) + a * (dqk[j] - domk[j])
+                    else:
+                        for j in range(nI):
+                            dzv[j] += da * q[j] + a * dqk[j]
+                for j in range(nI):
+                    dpk[j] = (mdt * dpk[j] - lam[j] * dzv[j] - dy[j]) * dinv[j]
                 for b in range(nb):
                     kk = slot[b]
                     if kk < 0:
                         continue
                     omx, cr, domx, dcr = c[b, OMX], c[b, CR], dc[k, b, OMX], dc[k, b, CR]
+                    omk, domk = om[kk], tg.dom[k, kk]
                     for j in range(nI):
-                        tg.dom[k, kk, j] += (domx * (q[j] - om[kk, j]) + omx * (tg.dq[k, j] - tg.dom[k, kk, j])
-                                             + dcr * p[j] + cr * tg.dp[k, j])
+                        domk[j] += domx * (q[j] - omk[j]) + omx * (dqk[j] - domk[j]) + dcr * p[j] + cr * dpk[j]
                     for i in range(nT):
                         tg.dwT[k, kk, i] += domx * (uT[i] - wT[kk, i]) - omx * tg.dwT[k, kk, i] + dcr * vTn[i]
                 for j in range(nI):
-                    tg.dq[k, j] += dt * tg.dp[k, j]
+                    dqk[j] += dt * dpk[j]
             for b in range(nb):
                 kk = slot[b]
                 if kk < 0:
@@ -190,17 +198,25 @@ def _run_modal_tangent(basis, steps, slot, rho, extrap, st, rec, t0, tg):
                 rec.t_out[io] = t + tau
                 _record(io, q, p, pp, om, uT, vT, vTp, wT, c, slot, w, rec)
                 for k in range(npar):
+                    dqk, dpk, dpp_k, out = tg.dq[k], tg.dp[k], dpp[k], tg.dsig[k, io]
+                    deta = 0.0
+                    eta = 0.0
+                    for b in range(nb):
+                        deta += dc[k, b, ETA]
+                        eta += c[b, ETA]
                     for j in range(nI):
-                        s = 0.0
-                        r = p[j] + w * (p[j] - pp[j])
-                        dr = tg.dp[k, j] + w * (tg.dp[k, j] - dpp[k, j])
-                        for b in range(nb):
-                            kk = slot[b]
-                            z = q[j] - om[kk, j] if kk >= 0 else q[j]
-                            dz = tg.dq[k, j] - tg.dom[k, kk, j] if kk >= 0 else tg.dq[k, j]
-                            s += dc[k, b, KAP] * z + c[b, KAP] * dz + dc[k, b, ETA] * r + c[b, ETA] * dr
-                        tg.dsig[k, io, j] = s
-                        tg.dq_out[k, io, j] = tg.dq[k, j]
+                        out[j] = deta * (p[j] + w * (p[j] - pp[j])) + eta * (dpk[j] + w * (dpk[j] - dpp_k[j]))
+                    for b in range(nb):
+                        kk = slot[b]
+                        kap, dkap = c[b, KAP], dc[k, b, KAP]
+                        if kk >= 0:
+                            omk, domk = om[kk], tg.dom[k, kk]
+                            for j in range(nI):
+                                out[j] += dkap * (q[j] - omk[j]) + kap * (dqk[j] - domk[j])
+                        else:
+                            for j in range(nI):
+                                out[j] += dkap * q[j] + kap * dqk[j]
+                    _copy(dqk, tg.dq_out[k, io])
                     for i in range(nT):
                         s = 0.0
                         r = vT[i] + w * (vT[i] - vTp[i])

@@ -87,7 +87,8 @@ def sensitivities(plan, material, params, store_u: bool = False) -> Sensitivity:
             st = modal.carried(plan, nu, st, even)
         tg = ModalTangent(dc=np.ascontiguousarray(dc[:, i0:i1]), kind=kind, D=D, DT=DT, dq=np.ascontiguousarray(dq),
                           dp=np.ascontiguousarray(dp), dom=np.ascontiguousarray(dom), dwT=np.zeros((npar, n_slot, nT)),
-                          dsig=np.zeros((npar, n_r, n)), dsigT=np.zeros((npar, n_r, nT)), dq_out=np.zeros((npar, n_r, n)))
+                          dsig=np.zeros((npar, n_r, n)), dsigT=np.zeros((npar, n_r, nT)),
+                          dq_out=np.zeros((npar, n_r, n)))
         _run_modal_tangent(ModalBasis(lam, BTt), modal.steps_arrays(plan, sub, c[i0:i1], b.T), slot, rho, True, st,
                            rec, t, tg)
         t += sum(s.n_steps * s.dt for s in sub)

@@ -45,8 +45,8 @@ class FitOptions:
     deviation, carried into the other parameters' standard errors), the integrator, threads
     and the seed of the start search, and how Jacobians are formed (jacobian "fd": forward
     differences, p more runs; "tangent": one run with tangent sensitivities, solvers.tangent,
-    for what its solver differentiates, differences for the rest).  Checked when made: a bad value is an InputError naming
-    the option."""
+    for what its solver differentiates, differences for the rest).  Checked when made: a bad
+    value is an InputError naming the option."""
 
     forces: str = "nodes"  # nodes | total | none
     displacements: str = "final"  # final | surface | none
