@@ -3,16 +3,23 @@
 A step of the semi-implicit / quasi-static scheme is linear in the state, A(p) x_n+1 = b_n(p),
 so dx/dp_k solves A dx_k = db_k - (dA/dp_k) x_n+1 with the same matrix: the p parameters of a
 Jacobian cost p more right-hand sides per step on the step's own factor (sparse path,
-kernels.tangent), p more recurrences per mode (modal path, kernels.modal_tangent), or the
-derivative of the 1D response and one more solve with the elastic pattern's factor (closed
-form).  The parameters enter the step only through its coefficient tables (moduli,
+kernels.tangent), p more recurrences per mode (modal path, kernels.modal_tangent).  (The
+closed-form path has none yet: a fit there differences its cheap 1D response.)  On the modal
+path the Poisson ratio moves the operator, not the coefficients, and its tangent couples every
+mode to every other at each step (n^2 work against the run's n): covered() leaves it to a
+difference in a fit.  Measured (benchmarks/bench_fit.py --jacobians-only): the tangents are
+exact to 1e-6 and more (tests/test_tangent.py) but each costs about as much per step as the
+primal step, so a Jacobian costs about what p runs of differences cost; what it buys is
+accuracy (forward differences of the final displacements are round-off at 1e-2 of their
+column on the paper cases) and one factorization per step size.  The parameters enter the step only through its coefficient tables (moduli,
 viscosities and the Poisson ratio through Eq. 1; models.exact.step_coefficients), whose
 derivatives are taken here from the tables themselves: fourth-order central differences of a
 handful of numbers per segment (Richardson: truncation below 1e-12 relative, rounding about
 1e-13), where the runs' finite differences were whole runs.
 
 sensitivities(plan, material, params) -> Sensitivity, or None for a plan no tangent path
-covers (explicit, reference, large strain, measured protocols): the fit then differences.
+covers (closed form, explicit, reference, large strain, measured protocols): the fit then
+differences.
 The step plan is the plan's frozen one (model updating) or, with dt = "auto", the one its
 step-doubling check keeps (steps.freeze), as for any fixed step plan the tangents are exact
 derivatives of the discrete map.
@@ -47,22 +54,10 @@ def step_of(param, value: float) -> float:
     return POISSON_STEP * min(1.0, 0.5 - value) if param.key == "poisson" else RELATIVE_STEP * abs(value)
 
 
-def derivative(f, material, params) -> np.ndarray:
-    """(p, *f(material).shape): d f / d p_k of a smooth array function of the material by
-    fourth-order central differences (f: the step coefficient table of fixed steps)."""
-    out = []
-    for prm in params:
-        v = values(material, [prm])[prm.name]
-        h = step_of(prm, v)
-        at = lambda x: f(with_values(material, [prm], {prm.name: v + x}))  # noqa: E731
-        out.append((8.0 * (at(h) - at(-h)) - (at(2 * h) - at(-2 * h))) / (12.0 * h))
-    return np.array(out)
-
-
 def table_derivative(plan, material, params, segs, bal: str) -> np.ndarray:
-    """(p, n_seg, n_region, n_branch, 2, N_COEF): d coefficient_table / d p_k, as derivative()
-    but with the 4 p perturbed materials' tables in one step_coefficients call (the tables
-    are elementwise in the moduli: the same numbers, without 4 p calls' overhead)."""
+    """(p, n_seg, n_region, n_branch, 2, N_COEF): d coefficient_table / d p_k by fourth-order
+    central differences of the table (steps step_of), the 4 p perturbed materials' tables in
+    one step_coefficients call (elementwise in the moduli: the same numbers as 4 p calls)."""
     from ..models.exact import step_coefficients
     ks, hs = [], []
     for prm in params:
