@@ -11,7 +11,9 @@ difference in a fit.  Measured (benchmarks/bench_fit.py --jacobians-only): the t
 exact to 1e-6 and more (tests/test_tangent.py) but each costs about as much per step as the
 primal step, so a Jacobian costs about what p runs of differences cost; what it buys is
 accuracy (forward differences of the final displacements are round-off at 1e-2 of their
-column on the paper cases) and one factorization per step size.  The parameters enter the step only through its coefficient tables (moduli,
+column on the paper cases) and one factorization per step size.
+
+The parameters enter the step only through its coefficient tables (moduli,
 viscosities and the Poisson ratio through Eq. 1; models.exact.step_coefficients), whose
 derivatives are taken here from the tables themselves: fourth-order central differences of a
 handful of numbers per segment (Richardson: truncation below 1e-12 relative, rounding about

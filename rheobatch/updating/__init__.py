@@ -7,7 +7,8 @@ The forward map is the scene's own run (rheobatch.forward.ForwardModel: its effe
 plan frozen at the start).  The fit works in log coordinates for moduli and viscosities and
 in the Poisson ratio itself (bounded to (-1, 0.5)), with scipy's trust-region reflective
 least_squares.  Jacobians are forward finite differences: the p perturbed parameter sets run
-as one batch (FitOptions(jacobian="tangent"): tangent sensitivities, solvers.tangent).  The start is the closed-form estimate (Eq. 9 -> 8 -> 14) where its data exist
+as one batch (FitOptions(jacobian="tangent"): tangent sensitivities, solvers.tangent).
+The start is the closed-form estimate (Eq. 9 -> 8 -> 14) where its data exist
 (per-node forces and final displacements of a uniform three-element body), otherwise the best
 point of a small Latin-hypercube search around the scene's material.
 
