@@ -21,7 +21,8 @@ of 3.  Cases:
   (three-element, prony-1 .. prony-4); the targets are 10 s and 60 s;
 - (issue 24 §2) Jacobians: one forward run of a fit's plan against its tangent Jacobian
   (solvers.tangent) and the fit's Jacobian (tangent columns + differences for the rest), on
-  the paper cases (modal, and sparse), the 13^3 cube and (--cylinder) the 26k-tet cylinder;
+  the paper cases (modal, and sparse), the 13^3 cube and (--cylinder) the shipped cylinder
+  mesh (3,979 tets; not the 26k one);
   and the paper-case fits with FD and with tangent Jacobians, interleaved in one run.
 """
 from __future__ import annotations
@@ -137,7 +138,7 @@ def jacobians(cylinder: bool) -> list[str]:
         msh = Path(__file__).parents[1] / "examples" / "cylinder" / "cylinder.msh"
         cyl["mesh"] = {"file": str(msh), "scale": 0.001}
         cyl["protocol"]["depth"] = 0.003
-        cases.append(("26k-tet cylinder, dt 0.5 s", rb.from_dict(cyl), 1))
+        cases.append(("cylinder.msh (3,979 tets), dt 0.5 s", rb.from_dict(cyl), 1))
     lines = ["", "# Jacobians (issue 24 §2): one forward run of the fit's plan against its Jacobian, same process",
              "| case | solver | free DOFs | steps | forward run [s] | p | tangent J, all p [x run] | "
              "fit's J: tangent + FD [x run] | FD J: p runs [x run] |", "|---|---|---|---|---|---|---|---|---|"]
@@ -174,7 +175,7 @@ def main():
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "fit.txt"))
     ap.add_argument("--specimen-only", action="store_true", help="only the issue-21 specimen case")
     ap.add_argument("--jacobians-only", action="store_true", help="only the issue-24 Jacobian section")
-    ap.add_argument("--cylinder", action="store_true", help="the Jacobian section on the 26k-tet cylinder too")
+    ap.add_argument("--cylinder", action="store_true", help="the Jacobian section on examples/cylinder/cylinder.msh too")
     a = ap.parse_args()
     numba.set_num_threads(1)
     if a.jacobians_only:
