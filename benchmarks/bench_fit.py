@@ -175,7 +175,7 @@ def main():
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "fit.txt"))
     ap.add_argument("--specimen-only", action="store_true", help="only the issue-21 specimen case")
     ap.add_argument("--jacobians-only", action="store_true", help="only the issue-24 Jacobian section")
-    ap.add_argument("--cylinder", action="store_true", help="the Jacobian section on examples/cylinder/cylinder.msh too")
+    ap.add_argument("--cylinder", action="store_true", help="the Jacobian section on examples/cylinder too")
     a = ap.parse_args()
     numba.set_num_threads(1)
     if a.jacobians_only:
