@@ -1,0 +1,152 @@
+"""Jacobians of a run from tangent sensitivities (issue 24), not finite differences of runs.
+
+A step of the semi-implicit / quasi-static scheme is linear in the state, A(p) x_n+1 = b_n(p),
+so dx/dp_k solves A dx_k = db_k - (dA/dp_k) x_n+1 with the same matrix: the p parameters of a
+Jacobian cost p more right-hand sides per step on the step's own factor (sparse path,
+kernels.tangent), p more recurrences per mode (modal path, kernels.modal_tangent).  (The
+closed-form path has none yet: a fit there differences its cheap 1D response.)  On the modal
+path the Poisson ratio moves the operator, not the coefficients, and its tangent couples every
+mode to every other at each step (n^2 work against the run's n): covered() leaves it to a
+difference in a fit.  Measured (benchmarks/bench_fit.py --jacobians-only): the tangents are
+exact to 1e-6 and more (tests/test_tangent.py) but each costs about as much per step as the
+primal step, so a Jacobian costs about what p runs of differences cost; what it buys is
+accuracy (forward differences of the final displacements are round-off at 1e-2 of their
+column on the paper cases) and one factorization per step size.
+
+The parameters enter the step only through its coefficient tables (moduli,
+viscosities and the Poisson ratio through Eq. 1; models.exact.step_coefficients), whose
+derivatives are taken here from the tables themselves: fourth-order central differences of a
+handful of numbers per segment (Richardson: truncation below 1e-12 relative, rounding about
+1e-13), where the runs' finite differences were whole runs.
+
+sensitivities(plan, material, params) -> Sensitivity, or None for a plan no tangent path
+covers (closed form, explicit, reference, large strain, measured protocols): the fit then
+differences.
+The step plan is the plan's frozen one (model updating) or, with dt = "auto", the one its
+step-doubling check keeps (steps.freeze), as for any fixed step plan the tangents are exact
+derivatives of the discrete map.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..models.parameters import values, with_values
+
+POISSON_STEP = 1e-4  # the coefficient tables' difference step in the Poisson ratio
+RELATIVE_STEP = 1e-3  # ... and, relative, in a modulus or viscosity
+
+
+@dataclass(frozen=True, eq=False)
+class Sensitivity:
+    """One run and its derivatives: forces (nt, n_rec) [N] at plan.record_dofs, u (n_u, ndof)
+    [m] at the records whose rows (nt,) are >= 0; dforces (p, nt, n_rec) [N / unit of each
+    parameter], du (p, n_u, ndof); solver: the path that ran."""
+
+    forces: np.ndarray
+    u: np.ndarray
+    rows: np.ndarray
+    dforces: np.ndarray
+    du: np.ndarray
+    solver: str
+
+
+def step_of(param, value: float) -> float:
+    return POISSON_STEP * min(1.0, 0.5 - value) if param.key == "poisson" else RELATIVE_STEP * abs(value)
+
+
+def table_derivative(plan, material, params, segs, bal: str) -> np.ndarray:
+    """(p, n_seg, n_region, n_branch, 2, N_COEF): d coefficient_table / d p_k by fourth-order
+    central differences of the table (steps step_of), the 4 p perturbed materials' tables in
+    one step_coefficients call (elementwise in the moduli: the same numbers as 4 p calls)."""
+    from ..models.exact import step_coefficients
+    ks, hs = [], []
+    for prm in params:
+        v = values(material, [prm])[prm.name]
+        h = step_of(prm, v)
+        hs.append(h)
+        for x in (h, -h, 2 * h, -2 * h):
+            ks.append(with_values(material, [prm], {prm.name: v + x}).mode_moduli(plan.effects))
+    k, k1, k2 = (np.stack([m[i] for m in ks])[:, None] for i in range(3))
+    dts = np.array([s.dt for s in segs]).reshape(1, -1, 1, 1, 1)
+    c = np.moveaxis(step_coefficients(k, k1, k2, dts, plan.scene.integrator.iv_update, balance=bal), 0, -1)
+    c = c.reshape(len(params), 4, *c.shape[1:])
+    h = np.array(hs).reshape(-1, *([1] * (c.ndim - 2)))
+    return np.ascontiguousarray((8.0 * (c[:, 0] - c[:, 1]) - (c[:, 2] - c[:, 3])) / (12.0 * h))
+
+
+def fixed_steps(plan, material):
+    """(plan, segments) with the step plan the run takes for material, frozen."""
+    from .. import steps
+    if plan.frozen_steps is None and steps.needs_doubling(plan, material):
+        plan = steps.freeze(plan, material)
+    return plan, steps.for_material(plan, material)
+
+
+def covered(plan, material, params) -> list[int]:
+    """The positions in params whose tangents the plan's solver forms at less than a run each
+    (a fit differences the others): every parameter on the sparse path; on the modal path the
+    moduli and viscosities, not a Poisson ratio (its tangent couples every mode to every other
+    at each step, n^2 work against the run's n: a difference is cheaper); none where no
+    tangent path applies."""
+    if not _applies(plan):
+        return []
+    from ..runner import solver_for
+    name = solver_for(plan, [material]).NAME
+    if name == "sparse":
+        return list(range(len(params)))
+    if name == "modal":
+        return [k for k, p in enumerate(params) if p.key != "poisson"]
+    return []
+
+
+def _applies(plan) -> bool:
+    return not (getattr(plan.scene.effects, "large_strain", False)
+                or getattr(plan.scene.protocol, "table", None) is not None
+                or plan.method not in ("semi-implicit", "quasi-static"))
+
+
+def sensitivities(plan, material, params, store_u: bool = False) -> Sensitivity | None:
+    """The run of material on plan and its derivatives with respect to params (Parameter
+    objects of models.parameters), by the plan's solver; None where no tangent path applies."""
+    from .._cache import one_blas_thread
+    with one_blas_thread():  # as runner.run: the same bits whatever the caller's BLAS threads
+        return _sensitivities(plan, material, params, store_u)
+
+
+def _sensitivities(plan, material, params, store_u: bool) -> Sensitivity | None:
+    from ..runner import solver_for
+    if not _applies(plan):
+        return None
+    solver = solver_for(plan, [material])
+    if solver.NAME == "modal":
+        from . import modal_tangent
+        return modal_tangent.sensitivities(plan, material, params, store_u)
+    if solver.NAME == "sparse":
+        return sparse_sensitivities(plan, material, params, store_u)
+    return None
+
+
+def sparse_sensitivities(plan, material, params, store_u: bool = False) -> Sensitivity:
+    """The sparse path with its tangents (kernels.tangent through kernels.implicit._run)."""
+    from ..kernels import tangent as kt
+    from . import common, sparse
+    plan, segs = fixed_steps(plan, material)
+    backend = sparse.choose_backend(plan)
+    mass = common.lumped_mass(plan, material) if plan.inertia else None
+    bal = common.balance(plan, material)
+    coef = common.coefficient_table(plan, material, segs, bal)
+    dcoef = table_derivative(plan, material, params, segs, bal)
+    m = plan.mesh
+    nt, n_rec = len(plan.times), len(plan.record_dofs)
+    rows = common.u_rows(plan, store_u)
+    n_u = int(rows.max()) + 1
+    rec = common.Record(plan.record_dofs, np.zeros(nt), np.zeros((nt, n_rec)), np.zeros((n_u, m.n_dof)), rows)
+    n_slot = material.slots(plan.effects)[1]
+    n_sup = len(sparse._aux(plan).sup_e)
+    tg = kt.tan(np.ascontiguousarray(dcoef), m.n_elem, m.n_dof, m.n_strain, n_slot, n_sup,
+                max(len(f) for f in plan.free_sets), nt, n_rec, n_u)
+    sparse._run_segments(plan, material, segs, coef, mass, True, rec, backend, tg)
+    return Sensitivity(forces=rec.f_out, u=rec.u_out, rows=rows, dforces=tg.f_out, du=tg.u_out,
+                       solver=f"sparse ({backend})")
