@@ -62,21 +62,13 @@ def _large_strain():
                     protocol={"t_push": 2.0, "t_keep": 1.0, "t_release": 1.0}, output={"dt": 1.0}))
 
 
-def _tangent():
-    """The modal path's tangent loop (kernels.modal_tangent, 16 s cold at a load of 3.5)."""
-    from rheobatch.models.parameters import layout
-    from rheobatch.plan import prepare
-    from rheobatch.solvers import tangent
-    sc = _scene(integrator={"solver": "modal"})
-    tangent.sensitivities(prepare(sc), sc.material, layout(sc.material, sc.regions))
-
 
 # measured alone at -O1 (cold cache, numba's start-up in the first): sparse LDL 9.5 s, then the
 # library path 0.3 s (it shares implicit._run); modal 3.3, element 0.7, assembly 1.6, then
 # explicit about 2 s once the passes it shares with the implicit loop are cached; the large-strain
 # element pass about 4 s (loaded machine: 23 s at a load of 12 on 2 cores)
 SHARES = [[_sparse_ldl, _sparse_stepped],
-          [_modal, _tangent, _element, _assembly, _explicit, _large_strain]]
+          [_modal, _element, _assembly, _explicit, _large_strain]]
 
 
 def marker_dir(run_id: str) -> str:

@@ -204,10 +204,27 @@ def _all_exit(pids, within: float) -> list[int]:
     return [w for w in pids if _alive(w)]
 
 
+def _as_from_a_terminal():
+    """In the child before exec: Ctrl-C delivered and acted on, as from an interactive shell,
+    whatever the test process inherited (a process started with SIGINT ignored or blocked, as
+    under nohup or from some runners, keeps it so across exec, and Python then installs no
+    KeyboardInterrupt handler)."""
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, [signal.SIGINT])
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def _sig_state(pid: int) -> str:
+    try:
+        return " ".join(ln for ln in Path(f"/proc/{pid}/status").read_text().splitlines()
+                        if ln.startswith(("SigBlk", "SigIgn", "SigCgt")))
+    except OSError:
+        return "gone"
+
+
 def _start_sweep(spec_path, out, own_group=False, chunks=2):
     proc = subprocess.Popen([sys.executable, "-m", "rheobatch.cli", "sweep", str(spec_path), "--out", str(out),
                              "--workers", "2", "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            start_new_session=own_group)
+                            start_new_session=own_group, preexec_fn=_as_from_a_terminal)
     deadline = time.time() + 120
     workers = []
     while time.time() < deadline and len(list((out / "results").glob("chunk-*.parquet"))) < chunks:
@@ -244,9 +261,10 @@ def test_ctrl_c_exits_130_and_resumes(tmp_path):
     p.write_text(SLOW.replace("linspace = [150.0, 450.0, 40]", "linspace = [150.0, 450.0, 400]"))
     out = tmp_path / "stopped"
     proc, workers = _start_sweep(p, out, own_group=True, chunks=1)
+    state = _sig_state(proc.pid)
     os.killpg(proc.pid, signal.SIGINT)  # as a terminal's Ctrl-C: the whole process group
     _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130
+    assert proc.returncode == 130, f"{state}; {err.decode()[-300:]}"
     err = err.decode()
     assert err.count("\n") == 1 and "Traceback" not in err
     assert err.startswith("Error: interrupted: sweep stopped; ") and err.endswith(

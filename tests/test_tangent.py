@@ -80,6 +80,10 @@ def _check(sc, solver_label, method=None):
             assert np.abs(got - want).max() <= 1e-6 * scale, (p.name, np.abs(got - want).max() / scale)
 
 
+# The tangent loops compile for ~15 s cold and the tangent Jacobian is opt-in
+# (FitOptions(jacobian="tangent")): their checks are the slow tier; the default suite keeps
+# the option's and the fallback's
+@pytest.mark.slow
 @pytest.mark.parametrize("name", list(VARIANTS))
 def test_modal_tangents_equal_central_differences(name):
     sc = _scene(VARIANTS[name], "modal")
@@ -119,7 +123,8 @@ def test_no_tangent_path_for_the_explicit_method():
     assert tangent.sensitivities(plan, sc.material, layout(sc.material, sc.regions)) is None
 
 
-@pytest.mark.parametrize("solver", ["modal", pytest.param("sparse", marks=pytest.mark.slow)])
+@pytest.mark.slow
+@pytest.mark.parametrize("solver", ["modal", "sparse"])
 def test_fit_with_tangent_jacobians_reaches_the_finite_difference_solution(solver):
     sc = _scene({}, solver)
     r = simulate(sc)
