@@ -62,7 +62,6 @@ def _large_strain():
                     protocol={"t_push": 2.0, "t_keep": 1.0, "t_release": 1.0}, output={"dt": 1.0}))
 
 
-
 # measured alone at -O1 (cold cache, numba's start-up in the first): sparse LDL 9.5 s, then the
 # library path 0.3 s (it shares implicit._run); modal 3.3, element 0.7, assembly 1.6, then
 # explicit about 2 s once the passes it shares with the implicit loop are cached; the large-strain
