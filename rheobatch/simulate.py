@@ -12,7 +12,7 @@ from __future__ import annotations
 LOOPS = ("auto", "numba", "numpy")
 
 
-def simulate(scene, method: str | None = None, dt: float | None = None, loop: str = "numba"):
+def simulate(scene, method: str | None = None, dt: float | None = None, loop: str = "numba", plan=None):
     """One forward run -> SimResult (method and dt [s] override the scene's integrator).
 
     loop: the modal solver's time loop.  "numba" (the default) gives the bits of
@@ -20,13 +20,14 @@ def simulate(scene, method: str | None = None, dt: float | None = None, loop: st
     numpy (config.NUMPY_LOOP_MAX_WORK), which ends before numba would have started (the
     command line's single run asks for it; the loops agree to rounding, about 1e-14 of the
     peak force); "numpy" always steps in numpy.  The result's extra["time_loop"] says which
-    ran."""
+    ran.  plan: the scene's plan when the caller prepared it already (the command line, to
+    estimate the run's time: rheobatch.progress)."""
     from .errors import InputError
     from .plan import prepare
     from .runner import run
     if loop not in LOOPS:
         raise InputError("loop", f"must be one of {', '.join(LOOPS)} (got {loop!r})")
-    res = run(prepare(scene, method, dt), loop=loop)
+    res = run(plan if plan is not None else prepare(scene, method, dt), loop=loop)
     out = res.single(0)
     out.dt_crit = out.extra.get("dt_crit")
     return out

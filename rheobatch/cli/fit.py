@@ -135,7 +135,9 @@ def fit_cmd(folder, scene_path, forces, displacements, sigma_force, sigma_force_
                               "displacements)")
 
 
-LONG_S = 30.0  # a fit expected to take longer says so before it gets going
+def _duration(s: float) -> str:
+    from ..progress import duration
+    return duration(s)
 
 
 def expected_runs(n_free: int) -> int:
@@ -148,14 +150,15 @@ def expected_runs(n_free: int) -> int:
 class _Progress:
     """On a terminal, a line on stderr every few seconds of a long fit (forward runs so far,
     elapsed time and, with the expected number of runs, the time left), so a minute-long fit
-    does not look hung; once the first runs are timed, a fit expected past LONG_S says how
-    long it will take.  Silent when stderr is captured."""
+    does not look hung; once the first runs are timed, a fit expected past ETA_LONG_S says how
+    long it will take (config.ETA_LONG_S, as `simulate`).  Silent when stderr is captured."""
 
     def __init__(self, every_s: float = 5.0, expected: int | None = None):
-        import sys
         import time
+
+        from ..progress import tty
         self.clock = time.perf_counter
-        self.on = sys.stderr.isatty()
+        self.on = tty()
         self.t0 = self.last = self.clock()
         self.every = every_s
         self.expected = expected
@@ -163,13 +166,14 @@ class _Progress:
         self.said = False
 
     def __call__(self, n_runs: int):
+        from .. import config
         now = self.clock()
         if not self.on or n_runs <= 0:
             return
         per = (now - self.t0) / n_runs
         if self.expected and not self.said:
             self.said = True
-            if per * self.expected > LONG_S:
+            if per * self.expected > config.ETA_LONG_S:
                 click.echo(f"fit: a forward run takes {per:.2g} s; this fit will take about "
                            f"{_duration(per * self.expected)} (about {self.expected} runs)", err=True)
         if now - self.last >= self.every:
@@ -183,10 +187,6 @@ class _Progress:
     def done(self):
         if self.shown:
             click.echo("", err=True)
-
-
-def _duration(s: float) -> str:
-    return f"{s:.0f} s" if s < 120 else f"{s / 60:.0f} min" if s < 7200 else f"{s / 3600:.1f} h"
 
 
 def _table(res, truth):

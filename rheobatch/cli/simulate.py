@@ -25,6 +25,25 @@ def build_scene(scene_file, preset_name, overrides: dict):
     return from_dict(raw)
 
 
+def _run(sc, quiet: bool):
+    """simulate(sc), a small run stepping in numpy (it ends before numba would start).  On a
+    terminal, a run estimated past config.ETA_LONG_S says how long it will take before it
+    starts and shows a progress line (rheobatch.progress: timed by a probe of a few steps)."""
+    from .. import progress
+    from ..plan import prepare
+    from ..simulate import simulate
+    if quiet or not progress.tty():
+        return simulate(sc, loop="auto")
+    from .. import config
+    plan = prepare(sc)
+    est = progress.estimate(plan, sc.material, loop="auto")
+    long = est is not None and est.seconds > config.ETA_LONG_S
+    if long:
+        click.echo(est.text(), err=True)
+    with progress.Ticker(est, on=long):
+        return simulate(sc, loop="auto", plan=plan)
+
+
 @click.command("simulate")
 @click.argument("scene_file", required=False, type=click.Path(dir_okay=False))
 @click.option("--preset", "preset_name", type=str, default=None,
@@ -41,7 +60,6 @@ def simulate_cmd(scene_file, preset_name, out, overwrite, method, dt, quiet):
 
     from .. import io
     from ..mesh import specimens
-    from ..simulate import simulate
     sc = build_scene(scene_file, preset_name, {"integrator": {"method": method, "dt": dt}})
     out = Path(out)
     with io.holding(out) as notes:  # one run on --out at a time, for the whole run
@@ -51,7 +69,7 @@ def simulate_cmd(scene_file, preset_name, out, overwrite, method, dt, quiet):
         derived = sorted(p.name + "/" for p in out.iterdir() if p.is_dir()) if overwrite and out.is_dir() else []
         for w in sc.warnings:  # before the run: a mesh in mm read as metres can make it a long one
             click.echo(f"Warning: {w}", err=True)
-        res = simulate(sc, loop="auto")  # a small run steps in numpy: it ends before numba would start
+        res = _run(sc, quiet)
         with io.atomic_dir(out, overwrite) as tmp:
             io.write_simulation(tmp, sc, res)
     if derived:  # rheobatch's own (check_out_dir refused anything else), but the user should know
