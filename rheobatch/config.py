@@ -94,17 +94,17 @@ MAX_RUN_STEPS = 1e12
 
 # Run-time estimates (rheobatch.progress): a run estimated past ETA_LONG_S seconds says how
 # long it will take before it starts, and shows a progress line on a terminal.  Runs whose
-# steps x DOFs x ETA_BOUND_S_PER_DOF_STEP (x ETA_LARGE_STRAIN_FACTOR with large strain) stay
-# below ETA_LONG_S are not probed: the bound is about 5x the slowest small-strain cost per
-# DOF-step measured (benchmarks/bench_eta.py: 2-4 us on a loaded 2-core machine, sparse
-# PARDISO on a 41k-tet box), so a run it lets through unprobed ends well within ETA_LONG_S.
-# The probe: a warm-up run of N / 4 steps, then two timed runs of N / 4 and N
-# steps, N from ETA_PROBE_STEPS up by 4x until the longer takes ETA_PROBE_MIN_S (the machine's
-# noise is then a small part of it) or N reaches 1 / ETA_PROBE_MAX_PART of the run's steps
-# (explicit, reference: of its simulated time, from 1/16 of that part).
+# steps x DOFs x ETA_BOUND_S_PER_DOF_STEP stay below ETA_LONG_S are not probed: the bound is
+# about 6x the slowest cost per DOF-step measured on a loaded 2-core machine (0.8-2.5 us on
+# 2k-13k-tet boxes, sparse, quasi-static and large strain, benchmarks/bench_eta.py; 3.2 us on
+# a 41k-tet box: 230 s for 3,006 steps of 24,000 DOFs), so a run it lets through unprobed
+# ends well within ETA_LONG_S.
+# The probe: a warm-up run of N / 4 steps, then timed runs of N / 4 and N steps (each the
+# faster of two), N from ETA_PROBE_STEPS up by 4x until the longer takes ETA_PROBE_MIN_S (the
+# machine's noise is then a small part of it) or N reaches 1 / ETA_PROBE_MAX_PART of the
+# run's steps (explicit, reference: of its simulated time, from 1/16 of that part).
 ETA_LONG_S = 30.0
 ETA_BOUND_S_PER_DOF_STEP = 2e-5
-ETA_LARGE_STRAIN_FACTOR = 10.0
 ETA_PROBE_STEPS = 16
 ETA_PROBE_MIN_S = 0.5
 ETA_PROBE_MAX_PART = 25

@@ -98,8 +98,7 @@ def bound(plan, w: Work) -> float:
     methods pick their own steps: no bound, they are always probed)."""
     if plan.method not in STEP_PLAN_METHODS:
         return math.inf
-    per = config.ETA_BOUND_S_PER_DOF_STEP * (config.ETA_LARGE_STRAIN_FACTOR if plan.effects.large_strain else 1.0)
-    return w.steps * plan.mesh.n_dof * per
+    return w.steps * plan.mesh.n_dof * config.ETA_BOUND_S_PER_DOF_STEP
 
 
 def probe_plan(plan, n_steps: int, span: float | None = None):
