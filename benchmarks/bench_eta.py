@@ -39,7 +39,7 @@ def main(argv=None):
     a = ap.parse_args(argv)
     config.ETA_LONG_S = 0.0  # estimate every case, however short
     print(f"{'case':<18}{'elements':>9}{'solver':>24}{'probe s':>9}{'estimate s':>11}{'actual s':>10}"
-          f"{'actual/est':>11}{'us/DOF-step':>12}")
+          f"{'actual/est':>11}{'probe/run':>10}{'us/DOF-step':>12}")
     for name in a.cases:
         sc = scene(name)
         plan = prepare(sc)
@@ -51,7 +51,7 @@ def main(argv=None):
         t = time.perf_counter() - t0
         steps = (res.extra.get("graded_start") or {}).get("steps_all_runs") or res.steps
         print(f"{name:<18}{sc.mesh.n_elem:>9}{res.solver:>24}{tp:>9.2f}{est.seconds:>11.2f}{t:>10.2f}"
-              f"{t / est.seconds:>11.2f}{1e6 * t / (steps * sc.mesh.n_dof):>12.3g}", flush=True)
+              f"{t / est.seconds:>11.2f}{tp / t:>10.2f}{1e6 * t / (steps * sc.mesh.n_dof):>12.3g}", flush=True)
 
 
 if __name__ == "__main__":

@@ -102,12 +102,13 @@ MAX_RUN_STEPS = 1e12
 # The probe: a warm-up run of N / 4 steps, then timed runs of N / 4 and N steps (each the
 # faster of two), N from ETA_PROBE_STEPS up by 4x until the longer takes ETA_PROBE_MIN_S (the
 # machine's noise is then a small part of it) or N reaches 1 / ETA_PROBE_MAX_PART of the
-# run's steps (explicit, reference: of its simulated time, from 1/16 of that part).
+# run's steps (explicit, reference: of its simulated time, from 1/16 of that part).  At 1/25
+# the probe cost 13 % of a 41 s run (14^3 box); at 1/100, 6-10 % of runs of 15-35 s.
 ETA_LONG_S = 30.0
 ETA_BOUND_S_PER_DOF_STEP = 2e-5
 ETA_PROBE_STEPS = 16
 ETA_PROBE_MIN_S = 0.5
-ETA_PROBE_MAX_PART = 25
+ETA_PROBE_MAX_PART = 100
 ETA_EVERY_S = 2.0  # seconds between progress lines
 
 _DEFAULTS = {k: copy.deepcopy(v) for k, v in list(globals().items()) if k.isupper() and not k.startswith("_")}

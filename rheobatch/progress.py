@@ -6,7 +6,8 @@ estimated at all: that costs nothing, and most runs end in seconds.  Otherwise a
 the real solver on the same mesh, material and coarse step, cut to the first steps of the
 first phase: a warm-up run pays the one-time costs the real run then reuses (numba's start,
 the mesh's caches of its pattern and ordering), then timed runs of N / 4 and N steps (N from
-config.ETA_PROBE_STEPS; each the faster of two) tell the cost of a step from that of a run.  The estimate is
+config.ETA_PROBE_STEPS; each the faster of two) tell the cost of a step (between half and all
+of B's time per step) from that of a run.  The estimate is
     runs x cost of a run + steps x cost of a step + factorizations x cost of a factorization
 for the step-plan methods (semi-implicit, quasi-static: every step costs about the same whatever
 its size), and the probe's time per simulated second x the run's duration for the methods that
@@ -162,11 +163,11 @@ def estimate(plan, material, loop: str = "auto", threads: int = 1) -> Estimate |
         return CLOCK() - t0 - f_time, units, f_time, n_fact
 
     try:
-        warm = timed(cut(size / 4))  # pays what a process pays once (numba, the mesh's caches)
+        timed(cut(size / 4))  # the warm-up: what a process pays once (numba, the mesh's caches)
         while True:  # until the timed run is long enough to tell from the machine's noise
             # each the faster of two: another process's burst slows one, not both
-            a, b = min(warm, timed(cut(size / 4))), min(timed(cut(size)), timed(cut(size)))
-            warm = (math.inf,)
+            a = min(timed(cut(size / 4)), timed(cut(size / 4)))
+            b = min(timed(cut(size)), timed(cut(size)))
             if b[0] >= config.ETA_PROBE_MIN_S or size * 4 > cap:
                 break
             size *= 4
@@ -175,9 +176,9 @@ def estimate(plan, material, loop: str = "auto", threads: int = 1) -> Estimate |
     except Exception:  # noqa: BLE001 - the real run reports whatever stopped the probe
         return None
     (ta, ua, _, _), (tb, ub, fb, nb) = a, b
-    per = (tb - ta) / (ub - ua) if ub > ua else 0.0
-    if not per > 0:  # a noisy machine: no fixed cost can be told apart
-        per = tb / ub
+    # a step costs at most B's time per step (its fixed cost is >= 0); at least half of it:
+    # on a loaded machine one slow A would otherwise make the steps look free
+    per = min(max((tb - ta) / (ub - ua) if ub > ua else 0.0, 0.5 * tb / ub), tb / ub)
     once = max(ta - ua * per, 0.0)
     per_fact = fb / nb if nb else 0.0
     runs = 2 if w.doubling else 1

@@ -69,7 +69,7 @@ def test_estimate_from_the_probe_leaves_the_run_unchanged(monkeypatch):
     plan = prepare(sc)
     est = progress.estimate(plan, sc.material)
     assert est is not None and est.seconds > 0 and est.per_step > 0
-    assert est.probe_steps == 1 + 1 + 4 + 4  # the warm-up and N/4 steps, then N twice
+    assert est.probe_steps == 1 + 1 + 1 + 4 + 4  # the warm-up, N/4 steps twice, then N twice
     w = est.work
     assert est.seconds >= w.steps * est.per_step + w.factorizations * est.per_factorization
     assert est.per_factorization > 0 and w.factorizations == 2 * len({(s.free_id, s.dt) for s in
@@ -169,5 +169,6 @@ def test_estimate_within_a_factor_of_two(monkeypatch, case):
          "protocol": {"depth": 0.004, "t_push": 120.0, "t_keep": 120.0, "t_release": 120.0},
          "effects": {"large_strain": case.startswith("large")}, "output": {"dt": 0.5}}
     est, actual = _timed(rb.from_dict(d), time.process_time)
+    print(f"{case}: run {actual:.3g} CPU s, estimate {est.seconds:.3g} CPU s, ratio {actual / est.seconds:.2f}")
     assert est is not None and actual > 3.0
     assert 0.5 <= actual / est.seconds <= 2.0, (est.text(), actual)
