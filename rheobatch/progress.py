@@ -34,7 +34,6 @@ import numpy as np
 from . import config
 
 STEP_PLAN_METHODS = ("semi-implicit", "quasi-static")
-CLOCK = time.perf_counter  # the probe's clock (a test times CPU instead, which other processes do not move)
 
 
 def tty() -> bool:
@@ -82,7 +81,7 @@ class Estimate:
 
 
 def _secs(s: float) -> str:
-    return f"{s * 1e3:.2g} ms" if s < 1 else f"{s:.2g} s"
+    return f"{s * 1e3:.2g} ms" if s < 0.1 else f"{s * 1e3:.0f} ms" if s < 1 else f"{s:.2g} s"
 
 
 def work(plan, material) -> Work:
@@ -146,12 +145,12 @@ def estimate(plan, material, loop: str = "auto", threads: int = 1) -> Estimate |
 
         def cut(T):
             return probe_plan(plan, 1, T)
-    t_start = CLOCK()
+    t_start = time.perf_counter()
     steps_probed = 0
 
     def timed(p):
         nonlocal steps_probed
-        t0 = CLOCK()
+        t0 = time.perf_counter()
         res = run(p, [material], threads=threads, store_u=False, fail="record", loop=loop)
         if not res.ok[0]:
             raise _ProbeFailed
@@ -160,7 +159,7 @@ def estimate(plan, material, loop: str = "auto", threads: int = 1) -> Estimate |
         f_time = float(ex.get("factor_time_s") or 0.0) if n_fact else 0.0
         steps_probed += int(res.steps[0])
         units = float(max(int(res.steps[0]), 1)) if stepped else float(p.phases[0].duration)
-        return CLOCK() - t0 - f_time, units, f_time, n_fact
+        return time.perf_counter() - t0 - f_time, units, f_time, n_fact
 
     try:
         timed(cut(size / 4))  # the warm-up: what a process pays once (numba, the mesh's caches)
@@ -188,7 +187,7 @@ def estimate(plan, material, loop: str = "auto", threads: int = 1) -> Estimate |
         seconds = once + w.duration * per
         w = replace(w, steps=0)
     return Estimate(seconds=seconds, work=w, per_step=per, per_factorization=per_fact,
-                    probe_steps=steps_probed, probe_seconds=CLOCK() - t_start)
+                    probe_steps=steps_probed, probe_seconds=time.perf_counter() - t_start)
 
 
 class _ProbeFailed(Exception):

@@ -144,31 +144,30 @@ def test_cli_says_how_long_on_a_terminal_only(monkeypatch, capsys, tmp_path, tty
     pd.testing.assert_frame_equal(a, b)
 
 
-def _timed(sc, clock):
+def _timed(sc):
     plan = prepare(sc)
     est = progress.estimate(plan, sc.material)
-    t0 = clock()
+    t0 = time.perf_counter()
     simulate(sc, loop="auto", plan=plan)
-    return est, clock() - t0
+    return est, time.perf_counter() - t0
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("case", ["sparse-14", "large-strain-8"])
 def test_estimate_within_a_factor_of_two(monkeypatch, case):
-    """The estimate against the run it predicts, on runs of several seconds (the default
-    threshold lowered so they are estimated): within a factor of 2.  Timed in CPU seconds of
-    this process (probe and run alike), so that the load other processes put on the shared
-    machine, which no estimate can foresee, does not decide the test (in wall time, measured
-    0.92-1.45 on a loaded 2-core machine, benchmarks/bench_eta.py)."""
+    """The estimate against the run it predicts, in wall time, on runs of 5-40 s (the default
+    threshold lowered so they are estimated): within a factor of 2.  Other processes' load on
+    the machine moves the run and the probe apart (measured 0.5-1.7 over five cases at a load
+    of 6-7 on 2 cores, benchmarks/bench_eta.py); CPU time is no steadier, as MKL's threads
+    spin between the solves of a long run (a 14^3 box: 2.2 x its probe's CPU per step)."""
     monkeypatch.setattr(config, "ETA_LONG_S", 1.0)
-    monkeypatch.setattr(progress, "CLOCK", time.process_time)
     import rheobatch as rb
     n = 14 if case.startswith("sparse") else 8
     d = {"mesh": {"nodes": [n, n, n], "spacing": [0.04 / (n - 1)] * 3},
          "material": {"E": 8.0, "c1": 5.0, "c2": 40.0, "poisson": 0.43, "density": 1000.0},
          "protocol": {"depth": 0.004, "t_push": 120.0, "t_keep": 120.0, "t_release": 120.0},
          "effects": {"large_strain": case.startswith("large")}, "output": {"dt": 0.5}}
-    est, actual = _timed(rb.from_dict(d), time.process_time)
-    print(f"{case}: run {actual:.3g} CPU s, estimate {est.seconds:.3g} CPU s, ratio {actual / est.seconds:.2f}")
+    est, actual = _timed(rb.from_dict(d))
+    print(f"{case}: run {actual:.3g} s, estimate {est.seconds:.3g} s, ratio {actual / est.seconds:.2f}")
     assert est is not None and actual > 3.0
     assert 0.5 <= actual / est.seconds <= 2.0, (est.text(), actual)
