@@ -192,6 +192,7 @@ def test_force_table_on_the_rigid_plate():
     assert rel_err(total(fe)[1:], total(ref)[1:]) < 3e-3  # the recorded force: rates extrapolated to the step end
 
 
+@pytest.mark.slow  # the slow tier (budget): the Python-stepped rigid plate compiles its own passes (~4 s)
 def test_unilateral_plate_lifts_off_and_lands():
     """A retraction faster than the body recovers: the closed form finds lift-off at the start
     of the retraction and contact again during the second push; the sparse rigid plate finds
