@@ -124,3 +124,32 @@ def test_blas_limit_is_shared_by_nested_and_concurrent_contexts():
     release.set()
     t.join()
     assert blas() == before and _cache._DEPTH == 0
+
+
+def test_blas_limit_applies_in_a_worker_thread_after_the_main_thread_set_one():
+    """threadpoolctl lets only its "controlling" thread change OpenBLAS's process-wide pool:
+    once the main thread had set and restored a limit, a worker thread's context (the sweep's
+    local chunk thread, a user's thread pool) was silently ignored and its BLAS ran threaded."""
+    import threading
+
+    import threadpoolctl
+
+    from rheobatch import _cache
+
+    def blas():
+        return {lib["num_threads"] for lib in threadpoolctl.threadpool_info() if lib["user_api"] == "blas"}
+
+    before = blas()
+    with _cache.one_blas_thread():
+        pass
+    seen = []
+
+    def worker():
+        with _cache.one_blas_thread():
+            seen.append(blas())
+        seen.append(blas())
+
+    t = threading.Thread(target=worker)
+    t.start()
+    t.join()
+    assert seen == [{1}, before] and blas() == before
