@@ -119,7 +119,7 @@ def identify_cost():
     for case in ("paper-case-1", "paper-case-2"):
         sc = rb.preset(case)
         r = simulate(sc)
-        args = (r.times, r.fy, r.u_final, sc.mesh, sc.protocol.t_push, sc.protocol.t_keep)
+        args = (r.times, r.normal, r.u_final, sc.mesh, sc.protocol.t_push, sc.protocol.t_keep)
         wall, _ = warm(lambda: identify(*args), reps=20)
         out[case] = wall
     return out

@@ -215,7 +215,7 @@ def fit_profile(lines, reps):
     from rheobatch import runner
     sc = rb.preset("paper-case-1")
     r = rb.simulate(sc)
-    d = Data(times=r.times, forces=r.fy, nodes=r.support_nodes if hasattr(r, "support_nodes") else r.bottom_nodes,
+    d = Data(times=r.times, forces=r.normal, nodes=r.support_nodes,
              u_final=r.u_final)
     fit(sc, d, FitOptions())
     saved = []

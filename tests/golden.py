@@ -36,7 +36,7 @@ def compute_paper_reference() -> dict:
         res = simulate(rb.preset(case).replace(integrator={"rtol": RTOL}), "reference")
         out[f"{case}/t"] = res.times
         out[f"{case}/total_fy"] = res.total_fy
-        out[f"{case}/fy"] = res.fy
+        out[f"{case}/fy"] = res.normal
         out[f"{case}/u_final"] = res.u_final
     return out
 

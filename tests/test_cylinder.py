@@ -44,7 +44,7 @@ def test_closed_form_equals_quasi_static(cylinder):
 def test_estimator_recovers_closed_form_cylinder_data():
     sc = rb.load(SCENE).replace(effects={"inertia": False})  # t_p = 80 s, t_k = 60 s: well relaxed
     res = simulate(sc, "closed-form")
-    est = identify(res.times, res.fy, res.u_final, sc.mesh, 80.0, 60.0, nodes=sc.boundary.support)
+    est = identify(res.times, res.normal, res.u_final, sc.mesh, 80.0, 60.0, nodes=sc.boundary.support)
     truth = dict(E=300.0, c1=200.0, c2=500.0, gamma=0.35)
     for k, v in truth.items():
         assert abs(est.values[k] / v - 1) < 1e-8, (k, est.values[k])

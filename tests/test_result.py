@@ -28,3 +28,29 @@ def test_meta_keeps_the_solvers_record_without_colliding_with_the_results_fields
     m = r.meta()
     assert m["solver"] == r.solver and m["dt_crit"] is None and m["mine"] == 3
     assert list(m)[:3] == ["method", "solver", "effects"]
+
+
+def test_the_main_paths_use_no_deprecated_name(tmp_path, capsys, case2_dir):
+    """rheobatch's own code reads the normal force and support nodes by their new names: the
+    library runs, a batch, the closed-form estimate, a fit, a sweep's rows and the command
+    line raise no DeprecationWarning when it is an error."""
+    import warnings
+
+    import rheobatch as rb
+    from rheobatch.sweep import rows, spec_from_dict
+
+    from .cli_helpers import run_cli
+    sc = small_scene()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DeprecationWarning)
+        for method in ("closed-form", "semi-implicit", "quasi-static"):
+            r = rb.simulate(sc, method)
+        rb.simulate_batch(sc, [dict(E=300.0), dict(E=200.0)])
+        rb.estimate(sc, r)
+        rb.fit(sc, rb.Measurements.from_result(r), rb.FitOptions(fix={"c1": 200.0, "c2": 500.0}))
+        spec = spec_from_dict({"study": {"name": "w", "seed": 1, "chunk": 1}, "base": {"preset": "paper-case-2"},
+                               "grid": {"mode": "product", "axes": {"E": [300.0]}}})
+        assert rows.run_chunk(spec, 0).status.tolist() == ["ok"]
+        assert run_cli(capsys, "simulate", "--preset", "paper-case-2", "--integrator", "closed-form",
+                       "--out", tmp_path / "o")[0] == 0
+        assert run_cli(capsys, "identify", case2_dir)[0] == 0

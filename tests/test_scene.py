@@ -130,7 +130,7 @@ def test_scene_errors(bad, msg):
     if msg is None:  # a plate at the bottom pushing up onto a top support is fine
         sc = small_scene(**bad)
         assert sc.boundary.direction == 1
-        assert simulate(sc, "closed-form").fy.max() > 0
+        assert simulate(sc, "closed-form").normal.max() > 0
         return
     with pytest.raises(InputError) as e:
         small_scene(**bad)

@@ -64,7 +64,7 @@ def test_bias_from_short_push_matches_closed_form_prediction():
     tp = 1.0 / a
     sc = rb.from_dict({**TINY_BASE, "protocol": {**TINY_BASE["protocol"], "t_push": tp}})
     res = simulate(sc)
-    est = identify(res.times, res.fy, res.u_final, sc.mesh, tp, 60.0)
+    est = identify(res.times, res.normal, res.u_final, sc.mesh, tp, 60.0)
     q = 1 - a * c1 / E
     r_pred = (1 - q * math.exp(-a * tp)) / (q * (1 - math.exp(-a * tp)))
     np.testing.assert_allclose(est.values["r"], r_pred, rtol=1e-8)

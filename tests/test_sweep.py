@@ -297,12 +297,12 @@ def test_implausible_rows_keep_estimate_and_reason(tmp_path):
     sc = from_dict(d)
     r = simulate(sc)
     lv = dict(force_rel=0.0, force_abs=0.0, disp_abs=0.0, sample_every=1)
-    row = _identify_row_status(sc, r.times, r.fy, -r.u_final, lv, Settings(), d, False)
+    row = _identify_row_status(sc, r.times, r.normal, -r.u_final, lv, Settings(), d, False)
     assert row["status"] == "implausible"
     assert row["error"].startswith("identify: E: estimate E = -")
     assert "likely cause: the displacement sign" in row["error"]
     assert row["E_hat"] < 0 and row["err_E"] < -1
-    ok = _identify_row_status(sc, r.times, r.fy, r.u_final, lv, Settings(), d, False)
+    ok = _identify_row_status(sc, r.times, r.normal, r.u_final, lv, Settings(), d, False)
     assert ok["status"] == "ok" and ok["error"] == "" and ok["lag_s"] > 0
 
 
@@ -440,4 +440,4 @@ def test_a_defect_in_a_row_stops_the_sweep_instead_of_failing_the_row(tmp_path, 
         raise ZeroDivisionError("a bug")
     monkeypatch.setattr(rows, "_identify_row", defect)
     with pytest.raises(ZeroDivisionError, match="a bug"):
-        rows._identify_row_status(sc, r.times, r.fy, r.u_final, lv, Settings(), d, False)
+        rows._identify_row_status(sc, r.times, r.normal, r.u_final, lv, Settings(), d, False)

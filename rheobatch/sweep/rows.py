@@ -36,7 +36,7 @@ class Outcome(NamedTuple):
     """A point's simulation: its records, or why there are none."""
 
     times: np.ndarray | None  # [s]
-    fy: np.ndarray | None  # (nt, n_support) normal support forces [N]
+    normal: np.ndarray | None  # (nt, n_support) normal support forces [N]
     u_final: np.ndarray | None  # (n_nodes, dim) [m]
     method: str | None
     wall_s: float  # [s]
@@ -172,7 +172,7 @@ def _run_chunk(spec: Spec, k: int) -> pd.DataFrame:
                            noise_disp_abs=float(lv["disp_abs"]), sample_every=int(lv["sample_every"]),
                            replicate=rep, seed=seed, status="failed", error=err or "", warnings="")
                 if err is None:
-                    data = _noisy(sim.times, sim.fy, sim.u_final, lv, seed)
+                    data = _noisy(sim.times, sim.normal, sim.u_final, lv, seed)
                     if "closed-form" in methods:
                         row.update(_identify_row_status(sc, *data, st, d, layered))
                     if "fit" in methods:
@@ -181,7 +181,7 @@ def _run_chunk(spec: Spec, k: int) -> pd.DataFrame:
                             row["status"], row["error"] = row["fit_status"], row["fit_error"]
                 if spec.keep_forces and err is None and li == 0 and rep == 0:
                     row["t_samples"] = sim.times.tolist()
-                    row["fy_total"] = sim.fy.sum(axis=1).tolist()
+                    row["fy_total"] = sim.normal.sum(axis=1).tolist()
                 rows.append(row)
     return _frame(rows, spec)
 
