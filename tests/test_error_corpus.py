@@ -112,8 +112,6 @@ SIM = [
      "bottom of the body, which is 0.04 m tall (y_top is in metres, after mesh.scale)", None),
     ("nested 5000 deep", "a = " + "[" * 5000 + "]" * 5000 + "\n", None,
      "malformed TOML (tables and arrays nested more than 32 levels deep; a scene file needs a few)"),
-    ("output dt 1e-300", scene_with("output", "dt = 1e-300"),
-     "output.dt: 1e-300 s gives 2e+301 output samples over the 20 s run, which need about ", None),
 ]
 
 
@@ -502,6 +500,15 @@ OUT = [
      "--out: ~/rheobatch-out starts with '~', which the shell expands only when it is not quoted; rheobatch "
      "does not expand it: write " + str(Path("~/rheobatch-out").expanduser()).replace("{", "{{").replace("}", "}}") +
      " for the folder in your home"),
+    ("simulate --out '~' itself", lambda t, s: ["simulate", t / "s.toml", "--out", "~"],
+     "--out: ~ starts with '~', which the shell expands only when it is not quoted; rheobatch does not expand it: "
+     "give a folder below " + str(Path("~").expanduser()).replace("{", "{{").replace("}", "}}") + " for one in your home"),
+    ("sweep --out '~'", lambda t, s: ["sweep", t / "spec.toml", "--out", "~"],
+     "--out: ~ starts with '~', which the shell expands only when it is not quoted; rheobatch does not expand it: "
+     "give a folder below " + str(Path("~").expanduser()).replace("{", "{{").replace("}", "}}") + " for one in your home"),
+    ("simulate --out '~nobody-known/x'", lambda t, s: ["simulate", t / "s.toml", "--out", "~nobody-known/x"],
+     "--out: ~nobody-known/x starts with '~', which the shell expands only when it is not quoted; rheobatch does "
+     "not expand it: give the full path of the folder"),  # was a RuntimeError traceback (no such user)
     # a command never replaces its own input
     ("report --out its input", lambda t, s: ["report", _copied(t, s, "run"), "--out", t / "run", "--overwrite"],
      "--out: {tmp}/run is the input {tmp}/run; writing there would replace what this command reads: choose "
@@ -898,6 +905,9 @@ MEMORY = [
     ("output dt 1e-6", "8", lambda t: scene_with("output", "dt = 1e-6"),
      "output.dt: 1e-06 s gives 20,000,004 output samples over the 20 s run, which need about 43.1 GiB, over the "
      "limit of 8 GiB; choose a larger output.dt (or set RHEOBATCH_MAX_MEMORY_GB)"),
+    ("output dt 1e-300", "8", lambda t: scene_with("output", "dt = 1e-300"),  # was a ValueError traceback
+     "output.dt: 1e-300 s gives 2e+301 output samples over the 20 s run, which need about 4.31e+295 GiB, over the "
+     "limit of 8 GiB; choose a larger output.dt (or set RHEOBATCH_MAX_MEMORY_GB)"),
     ("a 2 GB .msh", "4", lambda t: f"[mesh]\nfile = '{_sparse_msh(t)}'\n",
      "mesh.file: {tmp}/big.msh is 2 GiB; reading it needs about 6 GiB, over the limit of 4 GiB (set "
      "RHEOBATCH_MAX_MEMORY_GB to change it)"),
@@ -914,6 +924,19 @@ def test_what_would_not_fit_in_memory_is_refused_before_it_is_allocated(tmp_path
     scene.write_text(text(tmp_path))
     code, _, err = run_cli(capsys, "simulate", scene, "--out", tmp_path / "out")
     assert (code, err) == (2, f"Error: {message.format(tmp=tmp_path)}\n")
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("integrator", ["semi-implicit", "closed-form"])
+def test_material_values_that_overflow_are_one_line(tmp_path, capsys, integrator):
+    """E = c1 = 1e308 was a RuntimeError traceback from solvers/modal.py (a run-time refusal:
+    exit 1, as a batch or sweep fails that point alone)."""
+    scene = tmp_path / "s.toml"
+    scene.write_text(SCENE.replace("E = 300.0\nc1 = 200.0\n", "E = 1e308\nc1 = 1e308\n"))
+    code, _, err = run_cli(capsys, "simulate", scene, "--out", tmp_path / "out", "--integrator", integrator)
+    assert (code, err) == (1, "Error: material values out of range: three-element E = 1e+308, c1 = 1e+308, c2 = 500, "
+                              "density = 1000; moduli, viscosities and densities must be at most 1e+150 (products of "
+                              "two would overflow double precision)\n")
     assert not (tmp_path / "out").exists()
 
 

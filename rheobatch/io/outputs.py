@@ -76,8 +76,14 @@ def resolve_out(out) -> tuple[Path, Path]:
     path starting with "~" (a quoted ~ the shell did not expand: rheobatch does not either)."""
     shown = Path(out)
     if str(out).startswith("~"):
-        raise InputError("--out", f"{shown} starts with '~', which the shell expands only when it is not quoted; "
-                         f"rheobatch does not expand it: write {shown.expanduser()} for the folder in your home")
+        said = f"{shown} starts with '~', which the shell expands only when it is not quoted; rheobatch does not expand it"
+        try:
+            home = shown.expanduser()
+        except RuntimeError:  # ~name of no known user
+            raise InputError("--out", f"{said}: give the full path of the folder") from None
+        if len(shown.parts) == 1:  # ~ or ~name alone: a home folder itself
+            raise InputError("--out", f"{said}: give a folder below {home} for one in your home")
+        raise InputError("--out", f"{said}: write {home} for the folder in your home")
     if shown.is_symlink():
         raise InputError("--out", f"{shown} is a symbolic link; give the folder it points to")
     return shown.resolve(), shown
