@@ -79,6 +79,23 @@ def test_a_resume_checks_every_chunk_and_reruns_the_ones_that_fail(sweep, done):
     assert s["complete"] and s["rows"] == 4 and s["skipped"] == 0
 
 
+def test_overwrite_names_the_chunks_a_resume_set_aside(sweep):
+    """After a resume moved a damaged chunk to results/rejected/, --overwrite refused the sweep
+    "holds results/rejected/, which rheobatch did not write"; it names what they are, and an
+    empty rejected/ is no obstacle."""
+    b = bytearray(chunk(sweep, 1).read_bytes())
+    b[len(b) // 3] ^= 0x01
+    chunk(sweep, 1).write_bytes(bytes(b))
+    run_sweep(spec_from_dict(SPEC), sweep)
+    with pytest.raises(InputError, match=r"^--out: .*/s holds results/rejected/ \(1 chunk file a resume set aside "
+                       r"because it failed the check; rheobatch never deletes them\); refusing to replace it: move "
+                       r"results/rejected/ out of it \(or delete it\) first, or choose another folder$"):
+        run_sweep(spec_from_dict(SPEC), sweep, overwrite=True)
+    (sweep / "results" / "rejected" / "chunk-00001.parquet").unlink()
+    run_sweep(spec_from_dict(SPEC), sweep, overwrite=True)
+    assert sorted(p.name for p in (sweep / "results").iterdir()) == [f"chunk-{k:05d}.parquet" for k in range(4)]
+
+
 def test_a_manifest_line_cut_by_a_crash_costs_one_chunk(sweep, done):
     """A kill in the middle of an append: that chunk is not trusted, and the next line is whole."""
     text = (sweep / io.MANIFEST).read_text().splitlines()

@@ -20,6 +20,7 @@ from ..errors import InputError
 from . import durable
 from .locks import lock_into, locked
 from .records import (
+    REJECTED,
     SIGNATURE,
     STAGING_MARKER,
     file_record,
@@ -47,6 +48,9 @@ def _check_replaceable_dir(out: Path, shown: Path) -> None:
         raise InputError("--out", f"{shown} was not written by rheobatch (no run.json, spec.json or rheobatch.json "
                          "with a rheobatch signature); refusing to replace it: move it or choose another folder")
     foreign = foreign_entry(out)
+    if foreign is not None and foreign.startswith(f"results/{REJECTED}/ ("):
+        raise InputError("--out", f"{shown} holds {foreign}; refusing to replace it: move results/{REJECTED}/ out "
+                         "of it (or delete it) first, or choose another folder")
     if foreign is not None:
         raise InputError("--out", f"{shown} holds {foreign}, which rheobatch did not write; refusing to replace it: "
                          "move that file or choose another folder")

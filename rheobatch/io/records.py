@@ -28,6 +28,7 @@ from .locks import LOCK_NAME, is_stale_lock
 SIGNATURE = "rheobatch"
 RECORD_KEY = "files"
 MANIFEST = "manifest.jsonl"
+REJECTED = "rejected"  # results/rejected/: chunks a resume set aside (sweep.chunks.reject)
 STAGING_MARKER = ".rheobatch-staging"  # {"pid", "target"}: in a folder rheobatch is building
 HASH_MAX_BYTES = 64 << 20
 # marker file of each kind of folder, and the entries rheobatch 0.2 wrote at its top level
@@ -213,6 +214,12 @@ def _results_entry(results: Path, base: Path, prefix: str) -> str | None:
             return f"{shown} (a symbolic link: rheobatch never follows or removes one)"
         if leftover_pid(path) is not None:
             continue
+        if entry == REJECTED and path.is_dir():
+            held = sorted(os.listdir(path))
+            if not held:
+                continue  # an empty folder holds nothing to lose
+            return (f"{shown}/ ({len(held)} chunk file{'s' * (len(held) > 1)} a resume set aside because "
+                    f"{'they' if len(held) > 1 else 'it'} failed the check; rheobatch never deletes them)")
         rec = listed.get(entry)
         if rec is None or path.is_dir():
             return shown + ("/" if path.is_dir() else "")

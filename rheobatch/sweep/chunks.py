@@ -22,7 +22,7 @@ from .. import io
 
 CHUNK_NAME = re.compile(r"chunk-(\d+)\.parquet")
 CHUNK_META = "rheobatch_chunk"
-REJECTED = "rejected"
+REJECTED = io.records.REJECTED  # results/rejected/
 
 
 def chunk_path(out: Path, k: int) -> Path:
