@@ -442,6 +442,7 @@ NOT_OURS = ("was not written by rheobatch (no run.json, spec.json or rheobatch.j
 NOT_OUR_FILE = ("was not written by rheobatch (no rheobatch signature in its Parquet metadata); refusing to "
                 "replace it: choose another file")
 CWD = "is the working folder or one of its parents; choose a new folder below or beside it"
+HOME = str(Path("~").expanduser()).replace("{", "{{").replace("}", "}}")  # as a message template holds it
 OUT = [
     ("simulate --out .", lambda t, s: ["simulate", t / "s.toml", "--out", "."], "--out: . " + CWD),
     ("simulate --out . --overwrite", lambda t, s: ["simulate", t / "s.toml", "--out", ".", "--overwrite"],
@@ -502,10 +503,10 @@ OUT = [
      " for the folder in your home"),
     ("simulate --out '~' itself", lambda t, s: ["simulate", t / "s.toml", "--out", "~"],
      "--out: ~ starts with '~', which the shell expands only when it is not quoted; rheobatch does not expand it: "
-     "give a folder below " + str(Path("~").expanduser()).replace("{", "{{").replace("}", "}}") + " for one in your home"),
+     "give a folder below " + HOME + " for one in your home"),
     ("sweep --out '~'", lambda t, s: ["sweep", t / "spec.toml", "--out", "~"],
      "--out: ~ starts with '~', which the shell expands only when it is not quoted; rheobatch does not expand it: "
-     "give a folder below " + str(Path("~").expanduser()).replace("{", "{{").replace("}", "}}") + " for one in your home"),
+     "give a folder below " + HOME + " for one in your home"),
     ("simulate --out '~nobody-known/x'", lambda t, s: ["simulate", t / "s.toml", "--out", "~nobody-known/x"],
      "--out: ~nobody-known/x starts with '~', which the shell expands only when it is not quoted; rheobatch does "
      "not expand it: give the full path of the folder"),  # was a RuntimeError traceback (no such user)

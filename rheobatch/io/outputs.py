@@ -80,7 +80,8 @@ def resolve_out(out) -> tuple[Path, Path]:
     path starting with "~" (a quoted ~ the shell did not expand: rheobatch does not either)."""
     shown = Path(out)
     if str(out).startswith("~"):
-        said = f"{shown} starts with '~', which the shell expands only when it is not quoted; rheobatch does not expand it"
+        said = (f"{shown} starts with '~', which the shell expands only when it is not quoted; rheobatch does not "
+                "expand it")
         try:
             home = shown.expanduser()
         except RuntimeError:  # ~name of no known user
