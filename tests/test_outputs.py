@@ -85,6 +85,23 @@ def test_a_second_run_on_a_held_place_is_refused_at_once(tmp_path, capsys, run, 
     assert hidden(tmp_path) == [] and ".rheobatch.lock" not in os.listdir(out)
 
 
+@pytest.mark.procs
+@pytest.mark.parametrize("cmd", ["report", "export-vtu"])
+def test_report_and_export_vtu_on_a_held_place_are_refused_at_once(tmp_path, capsys, run, cmd):
+    """The lock covers every command that writes an output folder, not only simulate and sweep."""
+    out = tmp_path / "new"
+    child = subprocess.Popen([sys.executable, "-c", _HOLD, str(out)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                             env={**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])})
+    try:
+        assert child.stdout.readline() == b"held\n"
+        code, _, err = run_cli(capsys, cmd, run, "--out", out)
+        assert (code, err) == (2, f"Error: --out: {out} is in use by another rheobatch run (pid {child.pid})\n")
+        assert not out.exists()
+    finally:
+        child.stdin.close()
+        child.wait()
+
+
 def test_a_forked_child_does_not_keep_its_parents_lock(tmp_path):
     """A sweep's forked worker inherited the lock's descriptor, so the lock outlived the sweep
     that took it while the worker was dying (seen once in 18 killed sweeps)."""
