@@ -127,6 +127,23 @@ def test_a_resume_never_mixes_two_specs(tmp_path, monkeypatch):
     assert run_sweep(spec_from_dict(SPEC), tmp_path / "again")["chunks_run"] == 4
 
 
+def test_a_sweep_of_rheobatch_0_2_is_not_resumed_with_rows_of_today(tmp_path):
+    """A 0.2 folder carries only the digest of the spec as written (no resolved record): it was
+    resumed when that digest matched, mixing its rows with rows of today's numbers."""
+    spec = spec_from_dict(SPEC)
+    out = tmp_path / "o"
+    run_sweep(spec, out)
+    meta = json.loads((out / "spec.json").read_text())
+    meta.pop("resolved")
+    meta["digest"] = spec.legacy_digests()[0]
+    (out / "spec.json").write_text(json.dumps(meta))
+    with pytest.raises(InputError, match=r"holds a sweep of a different spec \(it differs in the results format "
+                                         r"\(rheobatch was upgraded: its numbers changed\)\); choose a new folder "
+                                         r"or --overwrite$"):
+        run_sweep(spec, out)
+    assert run_sweep(spec, out, overwrite=True)["chunks_run"] == 4
+
+
 # ------------------------------------------------------------------ §4, §5 staging and stuck folders
 def test_a_new_sweep_folder_appears_whole(tmp_path, monkeypatch):
     """A sweep killed between mkdir and spec.json left a folder neither resume nor --overwrite

@@ -101,10 +101,13 @@ class Spec:
 
     def differences(self, meta: dict) -> list[str] | None:
         """The keys in which the sweep that wrote spec.json `meta` differs from this spec ([]:
-        none, it resumes); None for a folder of rheobatch 0.2 (no record) of another digest."""
+        none, it resumes); None for a folder of rheobatch 0.2 (no record) of another digest.  A
+        0.2 folder of this spec differs in the results format: its rows hold 0.2's numbers."""
         rec = meta.get("resolved") if isinstance(meta, dict) else None
-        if not isinstance(rec, dict):
-            return [] if self.matches(meta.get("digest") if isinstance(meta, dict) else None) else None
+        if not isinstance(rec, dict):  # rheobatch 0.2 recorded no resolved spec; its rows are of format 1
+            if not self.matches(meta.get("digest") if isinstance(meta, dict) else None):
+                return None
+            return [] if RESULTS_FORMAT == 1 else [_KEY_NAMES["results_format"]]
         mine, theirs = _flat(json.loads(json.dumps(self.record, default=str))), _flat(rec)
         keys = sorted(k for k in mine.keys() | theirs.keys() if mine.get(k, _MISSING) != theirs.get(k, _MISSING))
         return [_KEY_NAMES.get(k, k) for k in keys]
