@@ -28,10 +28,9 @@ from __future__ import annotations
 import numpy as np
 
 from .._jit import njit, njit_inline
-from ..models.exact import N_COEF
+from ..models.exact import A1, A2, ETA, KAP  # the coefficient rows, defined once
 from .passes import _dashpot_update
 
-A1, A2, OMX, CR, KAP, ETA = range(N_COEF)
 # what one pass over the elements does
 FORCE, TANGENT, MATERIAL, ADVANCE, RECORD, MEASURE = range(6)
 
