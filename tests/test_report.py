@@ -419,9 +419,11 @@ def test_a_report_of_an_incomplete_sweep_says_so(sweep_dir, reports, tmp_path):
     first = sorted((d / "results").glob("*.parquet"))[0]
     n = len(pd.read_parquet(first))
     first.unlink()
+    shutil.copy(sorted((d / "results").glob("*.parquet"))[0], d / "results" / "chunk-mine.parquet")  # a stray
     from rheobatch.report import build_report
     md = build_report(d, tmp_path / "rep").read_text()
     assert f"**This sweep is incomplete ({48 - n} of 48 rows)**: rerun the same command to finish it" in md
+    assert "1 entry in results/ was not read: not a chunk this sweep's manifest vouches for." in md  # issue 20 §2
 
 
 def test_a_fit_report_checks_the_scene_and_says_fixed(fitted, tmp_path, capsys):

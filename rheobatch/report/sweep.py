@@ -53,8 +53,9 @@ def _sweep(folder: Path, doc: _Doc):
                 "the figures below show the rows so far.", "")
     doc.add(f"{len(df)} rows, {len(ok)} ok, {len(df) - len(ok) - n_imp} failed, {n_imp} implausible.")
     if df.attrs.get("skipped"):
-        doc.add("", f"{df.attrs['skipped']} entries in results/ were not read: not chunks this sweep's manifest "
-                "vouches for.")
+        n = df.attrs["skipped"]
+        doc.add("", f"{n} entr{'y' if n == 1 else 'ies'} in results/ {'was' if n == 1 else 'were'} not read: not "
+                f"{'a chunk' if n == 1 else 'chunks'} this sweep's manifest vouches for.")
     varying = _grid_columns(folder, df)
     estimators = [("closed-form", "err_", "status", "bias_heatmap.png"),
                   ("fit", "fit_err_", "fit_status", "bias_heatmap_fit.png")]
