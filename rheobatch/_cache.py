@@ -36,14 +36,16 @@ class LRU:
 _CONTROLLER = None
 _MODULES = 0  # len(sys.modules) when _CONTROLLER was built
 _LOCK = threading.Lock()
-_DEPTH = 0  # one_blas_thread contexts open in this process (BLAS limits are process-wide)
-_LIMITER = None
+_DEPTH = 0  # one_blas_thread contexts open in this process
+_SAVED: list = []  # [(library controller, its thread count before)] of the process-wide limit
+_THREAD = threading.local()  # .depth, .saved: the same for the libraries whose limit is per thread
 
 
 def _controller():
     """The threadpoolctl controller of the BLAS libraries loaded now.  A BLAS library loads
-    with an extension module (scipy's own OpenBLAS comes with scipy.linalg), so it is rebuilt
-    when modules were imported since (building one scans the loaded libraries: ~1 ms)."""
+    with an extension module (scipy's own OpenBLAS comes with scipy.linalg, MKL with PARDISO),
+    so it is rebuilt when modules were imported since (building one scans the loaded libraries:
+    ~1 ms)."""
     global _CONTROLLER, _MODULES
     if _CONTROLLER is None or len(sys.modules) != _MODULES:
         from threadpoolctl import ThreadpoolController
@@ -51,11 +53,23 @@ def _controller():
     return _CONTROLLER
 
 
-def _from_this_thread(act):
-    """Run act (a set or a restore of the limit) so that it applies whichever thread runs it.
+def _per_thread(lib) -> bool:
+    """Whether a BLAS library keeps its thread count per calling thread: MKL (measured with its
+    Intel OpenMP layer: a limit set in one thread is not seen by another, nor by a thread started
+    after it) and any BLAS on an OpenMP layer; OpenBLAS and BLIS on their own threads keep one
+    count for the process."""
+    return lib.internal_api == "mkl" or getattr(lib, "threading_layer", None) == "openmp"
+
+
+def _blas(per_thread: bool) -> list:
+    return [lib for lib in _controller().lib_controllers if lib.user_api == "blas" and _per_thread(lib) == per_thread]
+
+
+def _set_from_this_thread(libs_counts) -> None:
+    """Set each library's thread count so that it applies whichever thread runs this.
     threadpoolctl (3.6+) lets only one "controlling" thread change a process-wide OpenBLAS
     pool and silently ignores the others; the first thread ever to set a limit keeps that role
-    unless it used the limiter as a context manager.  So a worker thread's limit (the sweep's
+    unless it used a limiter as a context manager.  So a worker thread's limit (the sweep's
     local chunk thread, a user's thread pool) or its restore would be dropped.  All changes
     made here are serialised by _LOCK, so the role is cleared before and after."""
     import threadpoolctl
@@ -63,10 +77,21 @@ def _from_this_thread(act):
     if clear is not None:
         clear(force=True)
     try:
-        return act()
+        for lib, n in libs_counts:
+            lib.set_num_threads(n)
     finally:
         if clear is not None:
             clear(force=True)
+
+
+def _limit(libs) -> list:
+    saved = [(lib, lib.get_num_threads()) for lib in libs]
+    _set_from_this_thread([(lib, 1) for lib, n in saved if n is not None])
+    return saved
+
+
+def _restore(saved) -> None:
+    _set_from_this_thread([(lib, n) for lib, n in saved if n is not None])
 
 
 @contextmanager
@@ -74,20 +99,28 @@ def one_blas_thread():
     """Context manager: BLAS/LAPACK on one thread.  Dense results (eigh, Cholesky, products)
     can depend on the thread count at round-off, so everything whose bits must not depend
     on the machine load or on the executor (single runs vs batches vs sweeps) runs inside.
-    The limit is process-wide, so nested and concurrent contexts share one: the first sets it,
-    the last out restores it (a context inside a run costs nothing, and one thread's exit never
-    lifts the limit under another that is still inside), whichever threads those are."""
-    global _DEPTH, _LIMITER
+    A process-wide limit (OpenBLAS) is shared by nested and concurrent contexts: the first
+    sets it, the last out restores it, whichever threads those are (a context inside a run
+    costs nothing, and one thread's exit never lifts the limit under another that is still
+    inside).  A per-thread limit (MKL) is set by each thread's first context and restored
+    by its last."""
+    global _DEPTH, _SAVED
     with _LOCK:
         if _DEPTH == 0:
-            ctl = _controller()
-            _LIMITER = _from_this_thread(lambda: ctl.limit(limits=1, user_api="blas"))
+            _SAVED = _limit(_blas(per_thread=False))
         _DEPTH += 1
+        if getattr(_THREAD, "depth", 0) == 0:
+            _THREAD.saved = _limit(_blas(per_thread=True))
+        _THREAD.depth = getattr(_THREAD, "depth", 0) + 1
     try:
         yield
     finally:
         with _LOCK:
+            _THREAD.depth -= 1
+            if _THREAD.depth == 0:
+                _restore(_THREAD.saved)
+                _THREAD.saved = []
             _DEPTH -= 1
             if _DEPTH == 0:
-                _from_this_thread(_LIMITER.restore_original_limits)
-                _LIMITER = None
+                _restore(_SAVED)
+                _SAVED = []

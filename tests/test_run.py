@@ -94,19 +94,21 @@ def test_one_thread_batches_leave_numba_pool_unstarted():
     assert out.strip() == "False"
 
 
-def test_blas_limit_is_shared_by_nested_and_concurrent_contexts():
-    """_cache.one_blas_thread: contexts inside a run cost nothing, and the limit is lifted only
-    when the last one (in any thread) exits."""
-    import threading
+def _blas_threads(per_thread: bool) -> set:
+    """The thread counts, as this thread sees them, of the loaded BLAS libraries whose limit is
+    process-wide (OpenBLAS) or per thread (MKL)."""
+    from rheobatch import _cache
+    return {lib.get_num_threads() for lib in _cache._blas(per_thread)}
 
-    import threadpoolctl
+
+def test_blas_limit_is_shared_by_nested_and_concurrent_contexts():
+    """_cache.one_blas_thread: contexts inside a run cost nothing, and a process-wide limit is
+    lifted only when the last context (in any thread) exits."""
+    import threading
 
     from rheobatch import _cache
 
-    def blas():
-        return {lib["num_threads"] for lib in threadpoolctl.threadpool_info() if lib["user_api"] == "blas"}
-
-    before = blas()
+    before = _blas_threads(False)
     inside, release = threading.Event(), threading.Event()
 
     def other():
@@ -117,39 +119,70 @@ def test_blas_limit_is_shared_by_nested_and_concurrent_contexts():
     t = threading.Thread(target=other)
     with _cache.one_blas_thread():
         with _cache.one_blas_thread():
-            assert blas() == {1} and _cache._DEPTH == 2
+            assert _blas_threads(False) == {1} and _cache._DEPTH == 2
         t.start()
         inside.wait(10)
-    assert blas() == {1} and _cache._DEPTH == 1  # the other thread is still inside
+    assert _blas_threads(False) == {1} and _cache._DEPTH == 1  # the other thread is still inside
     release.set()
     t.join()
-    assert blas() == before and _cache._DEPTH == 0
+    assert _blas_threads(False) == before and _cache._DEPTH == 0
 
 
 def test_blas_limit_applies_in_a_worker_thread_after_the_main_thread_set_one():
     """threadpoolctl lets only its "controlling" thread change OpenBLAS's process-wide pool:
     once the main thread had set and restored a limit, a worker thread's context (the sweep's
-    local chunk thread, a user's thread pool) was silently ignored and its BLAS ran threaded."""
+    local chunk thread, a user's thread pool) was silently ignored and its BLAS ran threaded;
+    and the restore of the last context out, in a worker thread, was dropped (BLAS stayed on
+    one thread)."""
     import threading
-
-    import threadpoolctl
 
     from rheobatch import _cache
 
-    def blas():
-        return {lib["num_threads"] for lib in threadpoolctl.threadpool_info() if lib["user_api"] == "blas"}
-
-    before = blas()
+    before = _blas_threads(False)
     with _cache.one_blas_thread():
         pass
     seen = []
 
     def worker():
         with _cache.one_blas_thread():
-            seen.append(blas())
-        seen.append(blas())
+            seen.append(_blas_threads(False))
+        seen.append(_blas_threads(False))
 
     t = threading.Thread(target=worker)
     t.start()
     t.join()
-    assert seen == [{1}, before] and blas() == before
+    assert seen == [{1}, before] and _blas_threads(False) == before
+
+
+def test_a_per_thread_blas_is_limited_in_each_thread_that_enters():
+    """MKL (PARDISO's) keeps its thread count per calling thread: a limit set by the main
+    thread's context did not reach a worker thread's BLAS, and a worker's restore did not
+    restore the main thread's (which then stayed on one thread)."""
+    import threading
+
+    from rheobatch import _cache
+    from rheobatch.solvers import pardiso
+    if not pardiso.available():
+        pytest.skip("MKL is not installed (the pardiso extra)")
+    if not _cache._blas(per_thread=True):
+        pytest.skip("no BLAS with a per-thread limit is loaded")
+    before = _blas_threads(True)
+    inside, release, seen = threading.Event(), threading.Event(), []
+
+    def other():
+        seen.append(_blas_threads(True))
+        with _cache.one_blas_thread():
+            seen.append(_blas_threads(True))
+            inside.set()
+            release.wait(10)
+        seen.append(_blas_threads(True))
+
+    t = threading.Thread(target=other)
+    with _cache.one_blas_thread():
+        assert _blas_threads(True) == {1}
+        t.start()
+        inside.wait(10)
+    assert _blas_threads(True) == before  # this thread's last context is out; the other's is in
+    release.set()
+    t.join()
+    assert seen == [before, {1}, before] and _blas_threads(True) == before
