@@ -151,8 +151,8 @@ def _map(fn, n: int, threads: int):
             for i in range(n):
                 fn(i)
             return
-        def in_batch(i):
-            with common.batch_thread():
+        def in_batch(i):  # a per-thread BLAS limit (MKL) is this thread's own to set
+            with common.batch_thread(), one_blas_thread():
                 fn(i)
         with ThreadPoolExecutor(max_workers=threads) as pool:
             list(pool.map(in_batch, range(n)))
