@@ -21,6 +21,7 @@ from .test_sweep import SLOW, _all_exit, _start_sweep
 
 
 # ------------------------------------------------------------------ §1 two runs on one folder
+@pytest.mark.procs
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_a_second_sweep_on_a_running_sweeps_folder_is_refused_and_no_chunk_is_lost(tmp_path, capsys):
     p = tmp_path / "s.toml"
@@ -200,6 +201,7 @@ def test_a_results_link_is_not_followed_on_resume(tmp_path):
 
 
 # ------------------------------------------------------------------ §6 a dead worker, a lost cluster
+@pytest.mark.procs
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_a_killed_worker_stops_the_sweep_with_one_line(tmp_path):
     """A BrokenProcessPool traceback, exit 1, after the parent ran every remaining chunk serially."""

@@ -65,6 +65,7 @@ _HOLD = ("import sys\nfrom rheobatch import io\nhold = io.locked(sys.argv[1])\nh
          "print('held', flush=True)\nsys.stdin.read()\n")
 
 
+@pytest.mark.procs
 @pytest.mark.parametrize("exists", [False, True], ids=["new folder", "existing folder"])
 def test_a_second_run_on_a_held_place_is_refused_at_once(tmp_path, capsys, run, exists):
     """A real process holds the place (the lock beside a new folder, inside an existing one)."""

@@ -217,6 +217,7 @@ def _start_sweep(spec_path, out, own_group=False, chunks=2):
     return proc, workers
 
 
+@pytest.mark.procs
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_sigkilled_sweep_leaves_no_worker_and_resumes(tmp_path):
     p = tmp_path / "s.toml"
@@ -235,6 +236,7 @@ def test_sigkilled_sweep_leaves_no_worker_and_resumes(tmp_path):
     assert len(df) == 40 and df.run_id.is_unique and (df.status == "ok").all()
 
 
+@pytest.mark.procs
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_ctrl_c_exits_130_and_resumes(tmp_path):
     p = tmp_path / "s.toml"
