@@ -518,6 +518,14 @@ OUT = [
                                                  "--overwrite"],
      "--out: {tmp}/run is the input {tmp}/run; writing there would replace what this command reads: choose "
      "another --out"),
+    ("identify --out a file of its input", lambda t, s: ["identify", _copied(t, s, "run"), "--out",
+                                                         t / "run" / "forces.parquet", "--overwrite"],
+     "--out: {tmp}/run/forces.parquet is a file of the input {tmp}/run; writing there would replace what this "
+     "command reads: choose another --out"),  # it said the run's own table was "not written by rheobatch"
+    ("fit --out a file of its input", lambda t, s: ["fit", _copied(t, s, "run"), "--out", t / "run" / "run.json",
+                                                    "--overwrite"],
+     "--out: {tmp}/run/run.json is a file of the input {tmp}/run; writing there would replace what this command "
+     "reads: choose another --out"),
     ("export-vtu --out holding its input", lambda t, s: ["export-vtu", _copied(t, s, "a/run"), "--out", t / "a",
                                                          "--overwrite"],
      "--out: {tmp}/a is a folder holding the input {tmp}/a/run; writing there would replace what this command "

@@ -92,7 +92,8 @@ def fit_cmd(folder, scene_path, forces, displacements, sigma_force, sigma_force_
                       sigma_force_rel=sigma_force_rel, sigma_disp=sigma_disp, sigma_track=sigma_track, fix=fixed,
                       prior=priors, method=method, threads=threads, progress=_Progress())
     if out is not None:
-        io.check_out_file(Path(out), overwrite)
+        io.check_out_file(Path(out), overwrite,
+                          inputs=[p for p in (folder, scene_path, model, *(record.get("record") or ())) if p])
     ex = None
     if record_options.given(record):  # a test record (cli.record_options, rheobatch.experiment)
         sc, data, truth, ex = record_options.load(record, folder, scene_path, quiet=as_json)

@@ -58,7 +58,7 @@ def identify_cmd(folder, scene_path, t1, t2, keep_end, keep_fraction, lag_multip
     from .. import io
     from ..identify import INTERMEDIATE, MEANING, PARAMS, UNITS, Settings, identify_observations
     if out is not None:
-        io.check_out_file(Path(out), overwrite)
+        io.check_out_file(Path(out), overwrite, inputs=[p for p in (folder, scene_path) if p])
     settings = Settings(t1=t1, t2=t2, keep_end=keep_end, keep_fraction=keep_fraction, weights=weights,
                         lag_multiple=lag_multiple, max_cond=max_cond, sigma_disp=_sigma(sigma_disp))
     obs = io.read_observations(Path(folder), Path(scene_path) if scene_path else None)

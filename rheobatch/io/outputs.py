@@ -136,10 +136,18 @@ def check_out_dir(out: Path, overwrite: bool, inputs=()) -> None:
     _writable_ancestor(res)
 
 
-def check_out_file(path: Path, overwrite: bool) -> None:
+def check_out_file(path: Path, overwrite: bool, inputs=()) -> None:
     """The same for a single output file (identify --out): only a file with rheobatch's
-    Parquet signature, or an empty one, may be replaced.  Its folder must exist."""
+    Parquet signature, or an empty one, may be replaced, and never one the command reads (an
+    input file, or a file of an input folder: a new file beside them is fine).  Its folder
+    must exist."""
     res, shown = resolve_out(path)
+    for inp in inputs:
+        inp = Path(inp).resolve()
+        if res == inp or (res.exists() and inp.is_dir() and inp in res.parents):
+            what = "the input" if res == inp else "a file of the input"
+            raise InputError("--out", f"{shown} is {what} {inp}; writing there would replace what this command "
+                             "reads: choose another --out")
     if res.is_dir():
         raise InputError("--out", f"{shown} is a folder; give a file name (est.parquet)")
     if res.exists():
