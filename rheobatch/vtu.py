@@ -214,6 +214,7 @@ def export_vtu(folder: Path, every: int = 1, out: Path | None = None, overwrite:
         raise InputError("--every", f"must be >= 1 (got {every})")
     out = Path(out) if out is not None else folder / "vtu"
     io.check_out_dir(out, overwrite, inputs=[folder])
+    read_from = io.identities([folder])  # before the first read: a swap meanwhile is caught
     run = io.read_run_json(folder)
     sc = scn.from_dict(run["scene"])
     m = sc.mesh
@@ -241,7 +242,7 @@ def export_vtu(folder: Path, every: int = 1, out: Path | None = None, overwrite:
     t0s = np.array([float(p["t0"]) for p in phases] or [0.0])
     f_peak = float(np.abs(F[..., sc.boundary.axis].sum(axis=1)).max()) or 1.0
     balance = []
-    with io.atomic_dir(out, overwrite, inputs=[folder]) as tmp:
+    with io.atomic_dir(out, overwrite, inputs=[folder], read_from=read_from) as tmp:
         entries = []
         for n, (i, fields) in enumerate(element_history(sc, effects, times, U, phases, keep)):
             t = times[i]

@@ -103,6 +103,32 @@ def test_report_and_export_vtu_on_a_held_place_are_refused_at_once(tmp_path, cap
         child.wait()
 
 
+def test_an_output_made_from_an_input_that_was_replaced_meanwhile_is_not_written(tmp_path):
+    """report and export-vtu hold their output, not their input: a `simulate --overwrite` of
+    the input while they read it swapped a new run in, and the output mixed the two runs."""
+    import shutil
+    inp, out = tmp_path / "run", tmp_path / "run-report"
+    inp.mkdir()
+    (inp / "run.json").write_text("{}")
+    with pytest.raises(InputError, match=f"^input: {re.escape(str(inp))} was replaced by another run while this "
+                                         "command read it; nothing was written: run the command again$"):
+        with io.atomic_dir(out, inputs=[inp]) as d:
+            (d / "report.md").write_text("half of one run")
+            os.rename(inp, tmp_path / "old")  # what a swap does to the path
+            shutil.copytree(tmp_path / "old", inp)
+    assert not out.exists() and hidden(tmp_path) == []
+    with io.atomic_dir(out, inputs=[inp]) as d:  # unchanged: written
+        (d / "report.md").write_text("one run")
+    assert (out / "report.md").read_text() == "one run"
+    before = io.identities([inp])  # export-vtu reads its input before the block
+    os.rename(inp, tmp_path / "older")
+    shutil.copytree(tmp_path / "older", inp)
+    with pytest.raises(InputError, match="was replaced by another run while this command read it"):
+        with io.atomic_dir(tmp_path / "vtu", inputs=[inp], read_from=before) as d:
+            (d / "step_00000.vtu").write_text("the other run")
+    assert not (tmp_path / "vtu").exists()
+
+
 def test_a_forked_child_does_not_keep_its_parents_lock(tmp_path):
     """A sweep's forked worker inherited the lock's descriptor, so the lock outlived the sweep
     that took it while the worker was dying (seen once in 18 killed sweeps)."""

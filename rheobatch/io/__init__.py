@@ -45,6 +45,7 @@ from .outputs import (  # noqa: F401
     check_out_dir,
     check_out_file,
     holding,
+    identities,
     is_cwd_or_parent,
     make_dir,
     make_staging,

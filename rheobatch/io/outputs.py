@@ -191,23 +191,50 @@ def holding(out):
 
 
 @contextlib.contextmanager
-def atomic_dir(out: Path, overwrite: bool = False, inputs=()):
+def atomic_dir(out: Path, overwrite: bool = False, inputs=(), read_from: dict | None = None):
     """Yield a new sibling folder of `out`; when the block completes it replaces `out`
     (the previous output is removed only then, and only what rheobatch recorded writing
     there); on error it vanishes with any parent folders it made.  `out` is held for the
-    block (io.locks); `inputs` are places the block reads, which `out` may not replace."""
+    block (io.locks); `inputs` are places the block reads, which `out` may not replace, and
+    which must still be the same folders and files when it ends (read_from: their
+    identities() from before the block, for a caller that reads them first)."""
     with holding(out):
         check_out_dir(out, overwrite, inputs)
         res, shown = resolve_out(out)
+        read_from = identities(inputs) if read_from is None else read_from
         tmp = make_staging(res.parent, res.name, shown)
         try:
             yield tmp
+            _unchanged(read_from)
             lock_into(tmp, res)  # the lock goes with the folder into its place
             durable.fsync_tree(tmp)
             swap_in(tmp, res, overwrite)
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
+
+
+def _identity(path) -> tuple | None:
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return st.st_dev, st.st_ino
+
+
+def identities(paths) -> dict:
+    """{path: its (device, inode)}: what atomic_dir checks its inputs against."""
+    return {Path(p): _identity(p) for p in paths}
+
+
+def _unchanged(read_from: dict) -> None:
+    """A command's inputs are the same folders and files as when it started: another run's
+    --overwrite swaps a whole new folder into the input's place, and an output made from
+    both (run.json of one run, forces of the next) would mix two runs."""
+    for path, ident in read_from.items():
+        if _identity(path) != ident:
+            raise InputError("input", f"{path} was replaced by another run while this command read it; nothing "
+                             "was written: run the command again")
 
 
 def swap_in(new: Path, out: Path, overwrite: bool) -> None:

@@ -47,6 +47,7 @@ def build_report(folder: Path, out: Path | None = None, overwrite: bool = False,
     when complete."""
     from .. import io
     folder = Path(folder)
+    read_from = io.identities([folder, *([fit] if fit is not None else [])])  # before the first read
     if fit is None:
         if scene_path is not None:
             raise InputError("--scene", "is for --fit (the scene of measured data)")
@@ -60,7 +61,8 @@ def build_report(folder: Path, out: Path | None = None, overwrite: bool = False,
         kind = "fit"
     out = Path(out) if out is not None else folder / "report"
     fg.pyplot()  # a missing extra is an input error before anything is made
-    with io.atomic_dir(out, overwrite, inputs=[folder, *([fit] if fit is not None else [])]) as outdir:
+    with io.atomic_dir(out, overwrite, inputs=[folder, *([fit] if fit is not None else [])],
+                       read_from=read_from) as outdir:
         doc = _Doc(outdir)
         doc.add(f"# rheobatch report: {folder.resolve().name}", "")
         if kind == "simulation":
