@@ -128,6 +128,19 @@ def test_a_resume_never_mixes_two_specs(tmp_path, monkeypatch):
     assert run_sweep(spec_from_dict(SPEC), tmp_path / "again")["chunks_run"] == 4
 
 
+def test_a_resume_never_mixes_two_schema_defaults(tmp_path, monkeypatch):
+    """A package upgrade that changes a default the spec does not set (here the Poisson ratio)
+    changes the resolved base scene, so the resume is refused naming the key."""
+    from rheobatch.scene import schema
+    out = tmp_path / "o"
+    run_sweep(spec_from_dict(SPEC), out)  # SPEC gives no poisson: the default
+    key = schema.SCHEMA["material"]["poisson"]
+    monkeypatch.setitem(schema.SCHEMA["material"], "poisson", key._replace(default=0.40))
+    with pytest.raises(InputError, match=r"holds a sweep of a different spec \(it differs in "
+                                         r"base\.material\.poisson\); choose a new folder or --overwrite$"):
+        run_sweep(spec_from_dict(SPEC), out)
+
+
 def test_a_sweep_of_rheobatch_0_2_is_not_resumed_with_rows_of_today(tmp_path):
     """A 0.2 folder carries only the digest of the spec as written (no resolved record): it was
     resumed when that digest matched, mixing its rows with rows of today's numbers."""
