@@ -8,28 +8,11 @@ import pandas as pd
 import pytest
 
 from .cli_helpers import run_cli
+from .scenes import small
 
-SCENE = """
-[mesh]
-nodes = [3, 3, 3]
-spacing = [0.02, 0.02, 0.02]
-[material]
-E = 300.0
-c1 = 200.0
-c2 = 500.0
-poisson = 0.35
-[protocol]
-depth = 0.01
-t_push = 40.0
-t_keep = 30.0
-t_release = 30.0
-[effects]
-inertia = false
-[integrator]
-dt = 1.0
-[output]
-dt = 1.0
-"""
+SCENE = small("\n", material={"poisson": 0.35},
+              protocol={"depth": 0.01, "t_push": 40.0, "t_keep": 30.0, "t_release": 30.0},
+              effects={"inertia": False}, integrator={"dt": 1.0}, output={"dt": 1.0})
 TRUTH = {"E": 300.0, "c1": 200.0, "c2": 500.0, "gamma": 0.35}
 
 

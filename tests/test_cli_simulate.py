@@ -5,25 +5,10 @@ import pandas as pd
 import pytest
 
 from .cli_helpers import run_cli
+from .scenes import small
 
-SMALL = """
-[mesh]
-nodes = [3, 3, 3]
-spacing = [0.02, 0.02, 0.02]
-[material]
-E = 300.0
-c1 = 200.0
-c2 = 500.0
-poisson = 0.35
-[protocol]
-depth = 0.01
-t_push = 8.0
-t_keep = 6.0
-[effects]
-inertia = false
-[output]
-dt = 1.0
-"""
+SMALL = small("\n", material={"poisson": 0.35}, protocol={"depth": 0.01, "t_push": 8.0, "t_keep": 6.0},
+        effects={"inertia": False}, output={"dt": 1.0})
 
 
 def test_simulate_preset_writes_tables(tmp_path, capsys):

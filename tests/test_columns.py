@@ -7,32 +7,14 @@ import pytest
 from rheobatch.columns import relative_error
 
 from .cli_helpers import run_cli
+from .scenes import small
 
 # a negative Poisson ratio (an auxetic foam): the case where dividing by the signed truth and
 # by its absolute value give opposite signs
-SCENE = """
-[mesh]
-nodes = [3, 3, 3]
-spacing = [0.02, 0.02, 0.02]
-[material]
-E = 300.0
-c1 = 200.0
-c2 = 500.0
-poisson = -0.3
-[protocol]
-depth = 0.01
-t_push = 30.0
-t_keep = 20.0
-t_release = 5.0
-[effects]
-inertia = false
-[integrator]
-method = "quasi-static"
-dt = 1.0
-[output]
-dt = 1.0
-displacements = false
-"""
+SCENE = small("\n", material={"poisson": -0.3},
+              protocol={"depth": 0.01, "t_push": 30.0, "t_keep": 20.0, "t_release": 5.0},
+              effects={"inertia": False}, integrator={"method": "quasi-static", "dt": 1.0},
+              output={"dt": 1.0, "displacements": False})
 GAMMA = -0.3
 
 

@@ -8,21 +8,9 @@ import pandas as pd
 import pytest
 
 from .cli_helpers import run_cli
+from .scenes import small
 
-SCENE = """[mesh]
-nodes = [3, 3, 3]
-spacing = [0.02, 0.02, 0.02]
-[material]
-E = 300.0
-c1 = 200.0
-c2 = 500.0
-[protocol]
-depth = 0.01
-t_push = 8.0
-t_keep = 6.0
-[effects]
-inertia = false
-"""
+SCENE = small(protocol={"depth": 0.01, "t_push": 8.0, "t_keep": 6.0}, effects={"inertia": False})
 
 
 def scene_with(section, line):

@@ -14,23 +14,9 @@ from rheobatch.errors import InputError, Interrupted
 from rheobatch.sweep import read_results, run_sweep, spec_from_dict
 
 from .cli_helpers import run_cli
+from .scenes import small
 
-SCENE = """[mesh]
-nodes = [3, 3, 3]
-spacing = [0.02, 0.02, 0.02]
-[material]
-E = 300.0
-c1 = 200.0
-c2 = 500.0
-[protocol]
-depth = 0.01
-t_push = 8.0
-t_keep = 6.0
-[effects]
-inertia = false
-[output]
-dt = 0.5
-"""
+SCENE = small(protocol={"depth": 0.01, "t_push": 8.0, "t_keep": 6.0}, effects={"inertia": False}, output={"dt": 0.5})
 SPEC = {"study": {"name": "io", "seed": 2, "chunk": 1},
         "base": {"mesh": {"nodes": [3, 3, 3], "spacing": [0.02, 0.02, 0.02]},
                  "protocol": {"depth": 0.01, "t_push": 8.0, "t_keep": 6.0},

@@ -15,19 +15,10 @@ from rheobatch import io
 from rheobatch.errors import InputError
 
 from .cli_helpers import run_cli
+from .scenes import BODY_MESH, toml
 
-SCENE = """[mesh]
-nodes = [3, 3, 3]
-spacing = [0.02, 0.02, 0.02]
-[protocol]
-depth = 0.01
-t_push = 8.0
-t_keep = 6.0
-[effects]
-inertia = false
-[output]
-dt = 1.0
-"""
+SCENE = toml(mesh=BODY_MESH, protocol={"depth": 0.01, "t_push": 8.0, "t_keep": 6.0}, effects={"inertia": False},
+        output={"dt": 1.0})
 
 
 def dead_pid() -> int:

@@ -14,26 +14,11 @@ from rheobatch import io
 from rheobatch.sweep import read_results, run_sweep, spec_from_dict
 
 from .cli_helpers import run_cli
+from .scenes import small
 from .test_studies import TINY_BASE
 
-SMALL = """[mesh]
-nodes = [3, 3, 3]
-spacing = [0.02, 0.02, 0.02]
-[material]
-E = 300.0
-c1 = 200.0
-c2 = 500.0
-poisson = 0.35
-[protocol]
-depth = 0.01
-t_push = 4.0
-t_keep = 3.0
-t_release = 3.0
-[effects]
-inertia = false
-[output]
-dt = 0.5
-"""
+SMALL = small(material={"poisson": 0.35}, protocol={"depth": 0.01, "t_push": 4.0, "t_keep": 3.0, "t_release": 3.0},
+        effects={"inertia": False}, output={"dt": 0.5})
 # pushed along x, and a body the closed-form estimator refuses (not three-element)
 SIDEWAYS = """[mesh]
 nodes = [3, 3, 3]

@@ -1,0 +1,34 @@
+"""The small scenes the tests write as TOML files, built in one place.
+
+Most command-line tests run the same 3 x 3 x 3 node body (2 cm cube, case-2 material) with
+their own protocol, effects and output; `toml(...)` writes its file text, section by section
+in the order given, so each test file states only what it changes."""
+from __future__ import annotations
+
+BODY_MESH = {"nodes": [3, 3, 3], "spacing": [0.02, 0.02, 0.02]}
+CASE2 = {"E": 300.0, "c1": 200.0, "c2": 500.0}
+
+
+def _value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return f'"{v}"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_value(x) for x in v) + "]"
+    return repr(v)
+
+
+def toml(lead: str = "", **sections) -> str:
+    """TOML text of `sections` ({section: {key: value}}), each a [section] table in the order
+    given; `lead` is put first as it is (a leading newline, as some tests' strings have)."""
+    lines = []
+    for name, keys in sections.items():
+        lines.append(f"[{name}]")
+        lines += [f"{k} = {_value(v)}" for k, v in keys.items()]
+    return lead + "\n".join(lines) + "\n"
+
+
+def small(lead: str = "", material=None, **sections) -> str:
+    """The small body's scene: its mesh, the case-2 material (plus `material`), then `sections`."""
+    return toml(lead, mesh=BODY_MESH, material={**CASE2, **(material or {})}, **sections)
