@@ -574,6 +574,10 @@ LIMIT = ("split the grid, or raise [study] max_rows or --max-rows")
 SWEEP_EXACT = [
     ("string in an axis", SPEC_OK + "[grid.axes]\nE = [\"100\", 200.0]\n", (),
      "grid.axes.E: must hold numbers (got str '100' at position 0)"),
+    ("empty axis", SPEC_OK + "[grid.axes]\nc1 = []\n", (),  # was 0 points, "complete", then a traceback
+     "grid.axes.c1: is empty: give at least one value"),
+    ("empty values axis", SPEC_OK + "[grid]\nmode = 'zip'\n[grid.axes]\nc1 = {values = []}\n", (),
+     "grid.axes.c1: is empty: give at least one value"),
     ("bool in a number axis", SPEC_OK + "[grid.axes]\nc1 = [1.0, true]\n", (),
      "grid.axes.c1: must hold numbers (got bool True at position 1)"),
     ("number in a bool axis", SPEC_OK + "[grid.axes]\ninertia = [1, 0]\n", (),

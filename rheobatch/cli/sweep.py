@@ -67,8 +67,8 @@ def _run(spec_path, out, workers, chunk, executor, scheduler, quiet, overwrite, 
     if not quiet:
         from ..sweep import read_results
         df = read_results(Path(out))
-        n_ok = int((df.status == "ok").sum())
-        n_imp = int((df.status == "implausible").sum())
+        has = "status" in df  # a table without rows has no columns
+        n_ok, n_imp = (int((df["status"] == s).sum()) if has else 0 for s in ("ok", "implausible"))
         imp = f", {n_imp} implausible" if n_imp else ""
         click.echo(f"{spec.name}: {len(df)} rows ({n_ok} ok, {len(df) - n_ok - n_imp} failed{imp}) from "
                    f"{stats['points']} points; "

@@ -20,12 +20,14 @@ def is_number(v) -> bool:
 def _axis_form(name, ax):
     """(kind, payload) of an axis, checked without building it."""
     field = f"grid.axes.{name}"
+    if isinstance(ax, dict) and len(ax) == 1 and isinstance(ax.get("values"), list):
+        ax = ax["values"]
     if isinstance(ax, list):
+        if not ax:  # a grid with no point: the sweep would write nothing and call it complete
+            raise InputError(field, "is empty: give at least one value")
         return "values", ax
     if isinstance(ax, dict) and len(ax) == 1:
         (kind, v), = ax.items()
-        if kind == "values" and isinstance(v, list):
-            return "values", v
         if kind in ("linspace", "logspace") and isinstance(v, list) and len(v) == 3:
             lo, hi, n = v
             if not (is_number(lo) and is_number(hi) and math.isfinite(lo) and math.isfinite(hi)):
