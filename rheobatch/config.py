@@ -92,6 +92,25 @@ MAX_MATERIAL_VALUE = 1e150
 # can ask for steps no run could take: 1e12 steps of the smallest mesh would take days)
 MAX_RUN_STEPS = 1e12
 
+# Run-time estimates (rheobatch.progress): a run estimated past ETA_LONG_S seconds says how
+# long it will take before it starts, and shows a progress line on a terminal.  Runs whose
+# steps x DOFs x ETA_BOUND_S_PER_DOF_STEP stay below ETA_LONG_S are not probed: the bound is
+# about 6x the slowest cost per DOF-step measured on a loaded 2-core machine (0.8-2.5 us on
+# 2k-13k-tet boxes, sparse, quasi-static and large strain, benchmarks/bench_eta.py; 3.2 us on
+# a 41k-tet box: 230 s for 3,006 steps of 24,000 DOFs), so a run it lets through unprobed
+# ends well within ETA_LONG_S.
+# The probe: a warm-up run of N / 4 steps, then timed runs of N / 4 and N steps (each the
+# faster of two), N from ETA_PROBE_STEPS up by 4x until the longer takes ETA_PROBE_MIN_S (the
+# machine's noise is then a small part of it) or N reaches 1 / ETA_PROBE_MAX_PART of the
+# run's steps (explicit, reference: of its simulated time, from 1/16 of that part).  At 1/25
+# the probe cost 13 % of a 41 s run (14^3 box); at 1/100, 6-10 % of runs of 15-35 s.
+ETA_LONG_S = 30.0
+ETA_BOUND_S_PER_DOF_STEP = 2e-5
+ETA_PROBE_STEPS = 16
+ETA_PROBE_MIN_S = 0.5
+ETA_PROBE_MAX_PART = 100
+ETA_EVERY_S = 2.0  # seconds between progress lines
+
 _DEFAULTS = {k: copy.deepcopy(v) for k, v in list(globals().items()) if k.isupper() and not k.startswith("_")}
 
 
