@@ -21,6 +21,7 @@ from .test_sweep import SLOW, _all_exit, _start_sweep
 
 
 # ------------------------------------------------------------------ §1 two runs on one folder
+@pytest.mark.procs
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_a_second_sweep_on_a_running_sweeps_folder_is_refused_and_no_chunk_is_lost(tmp_path, capsys):
     p = tmp_path / "s.toml"
@@ -127,6 +128,36 @@ def test_a_resume_never_mixes_two_specs(tmp_path, monkeypatch):
     assert run_sweep(spec_from_dict(SPEC), tmp_path / "again")["chunks_run"] == 4
 
 
+def test_a_resume_never_mixes_two_schema_defaults(tmp_path, monkeypatch):
+    """A package upgrade that changes a default the spec does not set (here the Poisson ratio)
+    changes the resolved base scene, so the resume is refused naming the key."""
+    from rheobatch.scene import schema
+    out = tmp_path / "o"
+    run_sweep(spec_from_dict(SPEC), out)  # SPEC gives no poisson: the default
+    key = schema.SCHEMA["material"]["poisson"]
+    monkeypatch.setitem(schema.SCHEMA["material"], "poisson", key._replace(default=0.40))
+    with pytest.raises(InputError, match=r"holds a sweep of a different spec \(it differs in "
+                                         r"base\.material\.poisson\); choose a new folder or --overwrite$"):
+        run_sweep(spec_from_dict(SPEC), out)
+
+
+def test_a_sweep_of_rheobatch_0_2_is_not_resumed_with_rows_of_today(tmp_path):
+    """A 0.2 folder carries only the digest of the spec as written (no resolved record): it was
+    resumed when that digest matched, mixing its rows with rows of today's numbers."""
+    spec = spec_from_dict(SPEC)
+    out = tmp_path / "o"
+    run_sweep(spec, out)
+    meta = json.loads((out / "spec.json").read_text())
+    meta.pop("resolved")
+    meta["digest"] = spec.legacy_digests()[0]
+    (out / "spec.json").write_text(json.dumps(meta))
+    with pytest.raises(InputError, match=r"holds a sweep of a different spec \(it differs in the results format "
+                                         r"\(rheobatch was upgraded: its numbers changed\)\); choose a new folder "
+                                         r"or --overwrite$"):
+        run_sweep(spec, out)
+    assert run_sweep(spec, out, overwrite=True)["chunks_run"] == 4
+
+
 # ------------------------------------------------------------------ §4, §5 staging and stuck folders
 def test_a_new_sweep_folder_appears_whole(tmp_path, monkeypatch):
     """A sweep killed between mkdir and spec.json left a folder neither resume nor --overwrite
@@ -183,6 +214,7 @@ def test_a_results_link_is_not_followed_on_resume(tmp_path):
 
 
 # ------------------------------------------------------------------ §6 a dead worker, a lost cluster
+@pytest.mark.procs
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_a_killed_worker_stops_the_sweep_with_one_line(tmp_path):
     """A BrokenProcessPool traceback, exit 1, after the parent ran every remaining chunk serially."""

@@ -8,21 +8,9 @@ import pandas as pd
 import pytest
 
 from .cli_helpers import run_cli
+from .scenes import small
 
-SCENE = """[mesh]
-nodes = [3, 3, 3]
-spacing = [0.02, 0.02, 0.02]
-[material]
-E = 300.0
-c1 = 200.0
-c2 = 500.0
-[protocol]
-depth = 0.01
-t_push = 8.0
-t_keep = 6.0
-[effects]
-inertia = false
-"""
+SCENE = small(protocol={"depth": 0.01, "t_push": 8.0, "t_keep": 6.0}, effects={"inertia": False})
 
 
 def scene_with(section, line):
@@ -112,8 +100,6 @@ SIM = [
      "bottom of the body, which is 0.04 m tall (y_top is in metres, after mesh.scale)", None),
     ("nested 5000 deep", "a = " + "[" * 5000 + "]" * 5000 + "\n", None,
      "malformed TOML (tables and arrays nested more than 32 levels deep; a scene file needs a few)"),
-    ("output dt 1e-300", scene_with("output", "dt = 1e-300"),
-     "output.dt: 1e-300 s gives 2e+301 output samples over the 20 s run, which need about ", None),
 ]
 
 
@@ -444,6 +430,7 @@ NOT_OURS = ("was not written by rheobatch (no run.json, spec.json or rheobatch.j
 NOT_OUR_FILE = ("was not written by rheobatch (no rheobatch signature in its Parquet metadata); refusing to "
                 "replace it: choose another file")
 CWD = "is the working folder or one of its parents; choose a new folder below or beside it"
+HOME = str(Path("~").expanduser()).replace("{", "{{").replace("}", "}}")  # as a message template holds it
 OUT = [
     ("simulate --out .", lambda t, s: ["simulate", t / "s.toml", "--out", "."], "--out: . " + CWD),
     ("simulate --out . --overwrite", lambda t, s: ["simulate", t / "s.toml", "--out", ".", "--overwrite"],
@@ -502,6 +489,15 @@ OUT = [
      "--out: ~/rheobatch-out starts with '~', which the shell expands only when it is not quoted; rheobatch "
      "does not expand it: write " + str(Path("~/rheobatch-out").expanduser()).replace("{", "{{").replace("}", "}}") +
      " for the folder in your home"),
+    ("simulate --out '~' itself", lambda t, s: ["simulate", t / "s.toml", "--out", "~"],
+     "--out: ~ starts with '~', which the shell expands only when it is not quoted; rheobatch does not expand it: "
+     "give a folder below " + HOME + " for one in your home"),
+    ("sweep --out '~'", lambda t, s: ["sweep", t / "spec.toml", "--out", "~"],
+     "--out: ~ starts with '~', which the shell expands only when it is not quoted; rheobatch does not expand it: "
+     "give a folder below " + HOME + " for one in your home"),
+    ("simulate --out '~nobody-known/x'", lambda t, s: ["simulate", t / "s.toml", "--out", "~nobody-known/x"],
+     "--out: ~nobody-known/x starts with '~', which the shell expands only when it is not quoted; rheobatch does "
+     "not expand it: give the full path of the folder"),  # was a RuntimeError traceback (no such user)
     # a command never replaces its own input
     ("report --out its input", lambda t, s: ["report", _copied(t, s, "run"), "--out", t / "run", "--overwrite"],
      "--out: {tmp}/run is the input {tmp}/run; writing there would replace what this command reads: choose "
@@ -510,6 +506,14 @@ OUT = [
                                                  "--overwrite"],
      "--out: {tmp}/run is the input {tmp}/run; writing there would replace what this command reads: choose "
      "another --out"),
+    ("identify --out a file of its input", lambda t, s: ["identify", _copied(t, s, "run"), "--out",
+                                                         t / "run" / "forces.parquet", "--overwrite"],
+     "--out: {tmp}/run/forces.parquet is a file of the input {tmp}/run; writing there would replace what this "
+     "command reads: choose another --out"),  # it said the run's own table was "not written by rheobatch"
+    ("fit --out a file of its input", lambda t, s: ["fit", _copied(t, s, "run"), "--out", t / "run" / "run.json",
+                                                    "--overwrite"],
+     "--out: {tmp}/run/run.json is a file of the input {tmp}/run; writing there would replace what this command "
+     "reads: choose another --out"),
     ("export-vtu --out holding its input", lambda t, s: ["export-vtu", _copied(t, s, "a/run"), "--out", t / "a",
                                                          "--overwrite"],
      "--out: {tmp}/a is a folder holding the input {tmp}/a/run; writing there would replace what this command "
@@ -570,6 +574,10 @@ LIMIT = ("split the grid, or raise [study] max_rows or --max-rows")
 SWEEP_EXACT = [
     ("string in an axis", SPEC_OK + "[grid.axes]\nE = [\"100\", 200.0]\n", (),
      "grid.axes.E: must hold numbers (got str '100' at position 0)"),
+    ("empty axis", SPEC_OK + "[grid.axes]\nc1 = []\n", (),  # was 0 points, "complete", then a traceback
+     "grid.axes.c1: is empty: give at least one value"),
+    ("empty values axis", SPEC_OK + "[grid]\nmode = 'zip'\n[grid.axes]\nc1 = {values = []}\n", (),
+     "grid.axes.c1: is empty: give at least one value"),
     ("bool in a number axis", SPEC_OK + "[grid.axes]\nc1 = [1.0, true]\n", (),
      "grid.axes.c1: must hold numbers (got bool True at position 1)"),
     ("number in a bool axis", SPEC_OK + "[grid.axes]\ninertia = [1, 0]\n", (),
@@ -898,6 +906,9 @@ MEMORY = [
     ("output dt 1e-6", "8", lambda t: scene_with("output", "dt = 1e-6"),
      "output.dt: 1e-06 s gives 20,000,004 output samples over the 20 s run, which need about 43.1 GiB, over the "
      "limit of 8 GiB; choose a larger output.dt (or set RHEOBATCH_MAX_MEMORY_GB)"),
+    ("output dt 1e-300", "8", lambda t: scene_with("output", "dt = 1e-300"),  # was a ValueError traceback
+     "output.dt: 1e-300 s gives 2e+301 output samples over the 20 s run, which need about 4.31e+295 GiB, over the "
+     "limit of 8 GiB; choose a larger output.dt (or set RHEOBATCH_MAX_MEMORY_GB)"),
     ("a 2 GB .msh", "4", lambda t: f"[mesh]\nfile = '{_sparse_msh(t)}'\n",
      "mesh.file: {tmp}/big.msh is 2 GiB; reading it needs about 6 GiB, over the limit of 4 GiB (set "
      "RHEOBATCH_MAX_MEMORY_GB to change it)"),
@@ -914,6 +925,19 @@ def test_what_would_not_fit_in_memory_is_refused_before_it_is_allocated(tmp_path
     scene.write_text(text(tmp_path))
     code, _, err = run_cli(capsys, "simulate", scene, "--out", tmp_path / "out")
     assert (code, err) == (2, f"Error: {message.format(tmp=tmp_path)}\n")
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("integrator", ["semi-implicit", "closed-form"])
+def test_material_values_that_overflow_are_one_line(tmp_path, capsys, integrator):
+    """E = c1 = 1e308 was a RuntimeError traceback from solvers/modal.py (a run-time refusal:
+    exit 1, as a batch or sweep fails that point alone)."""
+    scene = tmp_path / "s.toml"
+    scene.write_text(SCENE.replace("E = 300.0\nc1 = 200.0\n", "E = 1e308\nc1 = 1e308\n"))
+    code, _, err = run_cli(capsys, "simulate", scene, "--out", tmp_path / "out", "--integrator", integrator)
+    assert (code, err) == (1, "Error: material values out of range: three-element E = 1e+308, c1 = 1e+308, c2 = 500, "
+                              "density = 1000; moduli, viscosities and densities must be at most 1e+150 (products of "
+                              "two would overflow double precision)\n")
     assert not (tmp_path / "out").exists()
 
 

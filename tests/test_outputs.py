@@ -15,19 +15,10 @@ from rheobatch import io
 from rheobatch.errors import InputError
 
 from .cli_helpers import run_cli
+from .scenes import BODY_MESH, toml
 
-SCENE = """[mesh]
-nodes = [3, 3, 3]
-spacing = [0.02, 0.02, 0.02]
-[protocol]
-depth = 0.01
-t_push = 8.0
-t_keep = 6.0
-[effects]
-inertia = false
-[output]
-dt = 1.0
-"""
+SCENE = toml(mesh=BODY_MESH, protocol={"depth": 0.01, "t_push": 8.0, "t_keep": 6.0}, effects={"inertia": False},
+        output={"dt": 1.0})
 
 
 def dead_pid() -> int:
@@ -65,6 +56,7 @@ _HOLD = ("import sys\nfrom rheobatch import io\nhold = io.locked(sys.argv[1])\nh
          "print('held', flush=True)\nsys.stdin.read()\n")
 
 
+@pytest.mark.procs
 @pytest.mark.parametrize("exists", [False, True], ids=["new folder", "existing folder"])
 def test_a_second_run_on_a_held_place_is_refused_at_once(tmp_path, capsys, run, exists):
     """A real process holds the place (the lock beside a new folder, inside an existing one)."""
@@ -83,6 +75,49 @@ def test_a_second_run_on_a_held_place_is_refused_at_once(tmp_path, capsys, run, 
         child.wait()
     assert _simulate_over(tmp_path, capsys, out)[0] == 0  # its lock died with it
     assert hidden(tmp_path) == [] and ".rheobatch.lock" not in os.listdir(out)
+
+
+@pytest.mark.procs
+@pytest.mark.parametrize("cmd", ["report", "export-vtu"])
+def test_report_and_export_vtu_on_a_held_place_are_refused_at_once(tmp_path, capsys, run, cmd):
+    """The lock covers every command that writes an output folder, not only simulate and sweep."""
+    out = tmp_path / "new"
+    child = subprocess.Popen([sys.executable, "-c", _HOLD, str(out)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                             env={**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])})
+    try:
+        assert child.stdout.readline() == b"held\n"
+        code, _, err = run_cli(capsys, cmd, run, "--out", out)
+        assert (code, err) == (2, f"Error: --out: {out} is in use by another rheobatch run (pid {child.pid})\n")
+        assert not out.exists()
+    finally:
+        child.stdin.close()
+        child.wait()
+
+
+def test_an_output_made_from_an_input_that_was_replaced_meanwhile_is_not_written(tmp_path):
+    """report and export-vtu hold their output, not their input: a `simulate --overwrite` of
+    the input while they read it swapped a new run in, and the output mixed the two runs."""
+    import shutil
+    inp, out = tmp_path / "run", tmp_path / "run-report"
+    inp.mkdir()
+    (inp / "run.json").write_text("{}")
+    with pytest.raises(InputError, match=f"^input: {re.escape(str(inp))} was replaced by another run while this "
+                                         "command read it; nothing was written: run the command again$"):
+        with io.atomic_dir(out, inputs=[inp]) as d:
+            (d / "report.md").write_text("half of one run")
+            os.rename(inp, tmp_path / "old")  # what a swap does to the path
+            shutil.copytree(tmp_path / "old", inp)
+    assert not out.exists() and hidden(tmp_path) == []
+    with io.atomic_dir(out, inputs=[inp]) as d:  # unchanged: written
+        (d / "report.md").write_text("one run")
+    assert (out / "report.md").read_text() == "one run"
+    before = io.identities([inp])  # export-vtu reads its input before the block
+    os.rename(inp, tmp_path / "older")
+    shutil.copytree(tmp_path / "older", inp)
+    with pytest.raises(InputError, match="was replaced by another run while this command read it"):
+        with io.atomic_dir(tmp_path / "vtu", inputs=[inp], read_from=before) as d:
+            (d / "step_00000.vtu").write_text("the other run")
+    assert not (tmp_path / "vtu").exists()
 
 
 def test_a_forked_child_does_not_keep_its_parents_lock(tmp_path):

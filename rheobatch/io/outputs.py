@@ -20,6 +20,7 @@ from ..errors import InputError
 from . import durable
 from .locks import lock_into, locked
 from .records import (
+    REJECTED,
     SIGNATURE,
     STAGING_MARKER,
     file_record,
@@ -47,6 +48,9 @@ def _check_replaceable_dir(out: Path, shown: Path) -> None:
         raise InputError("--out", f"{shown} was not written by rheobatch (no run.json, spec.json or rheobatch.json "
                          "with a rheobatch signature); refusing to replace it: move it or choose another folder")
     foreign = foreign_entry(out)
+    if foreign is not None and foreign.startswith(f"results/{REJECTED}/ ("):
+        raise InputError("--out", f"{shown} holds {foreign}; refusing to replace it: move results/{REJECTED}/ out "
+                         "of it (or delete it) first, or choose another folder")
     if foreign is not None:
         raise InputError("--out", f"{shown} holds {foreign}, which rheobatch did not write; refusing to replace it: "
                          "move that file or choose another folder")
@@ -76,8 +80,15 @@ def resolve_out(out) -> tuple[Path, Path]:
     path starting with "~" (a quoted ~ the shell did not expand: rheobatch does not either)."""
     shown = Path(out)
     if str(out).startswith("~"):
-        raise InputError("--out", f"{shown} starts with '~', which the shell expands only when it is not quoted; "
-                         f"rheobatch does not expand it: write {shown.expanduser()} for the folder in your home")
+        said = (f"{shown} starts with '~', which the shell expands only when it is not quoted; rheobatch does not "
+                "expand it")
+        try:
+            home = shown.expanduser()
+        except RuntimeError:  # ~name of no known user
+            raise InputError("--out", f"{said}: give the full path of the folder") from None
+        if len(shown.parts) == 1:  # ~ or ~name alone: a home folder itself
+            raise InputError("--out", f"{said}: give a folder below {home} for one in your home")
+        raise InputError("--out", f"{said}: write {home} for the folder in your home")
     if shown.is_symlink():
         raise InputError("--out", f"{shown} is a symbolic link; give the folder it points to")
     return shown.resolve(), shown
@@ -125,10 +136,18 @@ def check_out_dir(out: Path, overwrite: bool, inputs=()) -> None:
     _writable_ancestor(res)
 
 
-def check_out_file(path: Path, overwrite: bool) -> None:
+def check_out_file(path: Path, overwrite: bool, inputs=()) -> None:
     """The same for a single output file (identify --out): only a file with rheobatch's
-    Parquet signature, or an empty one, may be replaced.  Its folder must exist."""
+    Parquet signature, or an empty one, may be replaced, and never one the command reads (an
+    input file, or a file of an input folder: a new file beside them is fine).  Its folder
+    must exist."""
     res, shown = resolve_out(path)
+    for inp in inputs:
+        inp = Path(inp).resolve()
+        if res == inp or (res.exists() and inp.is_dir() and inp in res.parents):
+            what = "the input" if res == inp else "a file of the input"
+            raise InputError("--out", f"{shown} is {what} {inp}; writing there would replace what this command "
+                             "reads: choose another --out")
     if res.is_dir():
         raise InputError("--out", f"{shown} is a folder; give a file name (est.parquet)")
     if res.exists():
@@ -172,23 +191,50 @@ def holding(out):
 
 
 @contextlib.contextmanager
-def atomic_dir(out: Path, overwrite: bool = False, inputs=()):
+def atomic_dir(out: Path, overwrite: bool = False, inputs=(), read_from: dict | None = None):
     """Yield a new sibling folder of `out`; when the block completes it replaces `out`
     (the previous output is removed only then, and only what rheobatch recorded writing
     there); on error it vanishes with any parent folders it made.  `out` is held for the
-    block (io.locks); `inputs` are places the block reads, which `out` may not replace."""
+    block (io.locks); `inputs` are places the block reads, which `out` may not replace, and
+    which must still be the same folders and files when it ends (read_from: their
+    identities() from before the block, for a caller that reads them first)."""
     with holding(out):
         check_out_dir(out, overwrite, inputs)
         res, shown = resolve_out(out)
+        read_from = identities(inputs) if read_from is None else read_from
         tmp = make_staging(res.parent, res.name, shown)
         try:
             yield tmp
+            _unchanged(read_from)
             lock_into(tmp, res)  # the lock goes with the folder into its place
             durable.fsync_tree(tmp)
             swap_in(tmp, res, overwrite)
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
+
+
+def _identity(path) -> tuple | None:
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return st.st_dev, st.st_ino
+
+
+def identities(paths) -> dict:
+    """{path: its (device, inode)}: what atomic_dir checks its inputs against."""
+    return {Path(p): _identity(p) for p in paths}
+
+
+def _unchanged(read_from: dict) -> None:
+    """A command's inputs are the same folders and files as when it started: another run's
+    --overwrite swaps a whole new folder into the input's place, and an output made from
+    both (run.json of one run, forces of the next) would mix two runs."""
+    for path, ident in read_from.items():
+        if _identity(path) != ident:
+            raise InputError("input", f"{path} was replaced by another run while this command read it; nothing "
+                             "was written: run the command again")
 
 
 def swap_in(new: Path, out: Path, overwrite: bool) -> None:
