@@ -23,6 +23,34 @@ from .test_sweep import SLOW, _all_exit, _start_sweep
 # ------------------------------------------------------------------ §1 two runs on one folder
 @pytest.mark.procs
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_a_running_sweep_refuses_a_second_and_a_killed_worker_stops_it_with_one_line(tmp_path, capsys):
+    """The default suite's one real sweep process (issue 20 §1 and §6): a second sweep on its
+    folder is refused at once; SIGKILL of one of its workers stops it with one line, the other
+    workers exit, and every chunk it put in place is trusted by a resume.  The slow tier keeps
+    each case on its own process (and SIGKILL of the sweep itself)."""
+    p = tmp_path / "s.toml"
+    p.write_text(SLOW)
+    out = tmp_path / "o"
+    proc, workers = _start_sweep(p, out)
+    try:
+        code, _, err = run_cli(capsys, "sweep", p, "--out", out, "--quiet")
+        assert (code, err) == (2, f"Error: --out: {out} is in use by another rheobatch run (pid {proc.pid})\n")
+        assert workers
+        os.kill(workers[0], signal.SIGKILL)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.kill(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 1
+    assert err.decode() == "Error: a worker process died (signal 9); finished chunks are kept; rerun to resume\n"
+    assert _all_exit(workers, within=10.0) == []
+    _resumes_with_every_finished_chunk(p, out)
+
+
+@pytest.mark.slow  # the slow tier (budget): the combined test above keeps both cases in the default suite
+@pytest.mark.procs
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_a_second_sweep_on_a_running_sweeps_folder_is_refused_and_no_chunk_is_lost(tmp_path, capsys):
     p = tmp_path / "s.toml"
     p.write_text(SLOW)
@@ -214,6 +242,7 @@ def test_a_results_link_is_not_followed_on_resume(tmp_path):
 
 
 # ------------------------------------------------------------------ §6 a dead worker, a lost cluster
+@pytest.mark.slow  # the slow tier (budget): see the combined test above
 @pytest.mark.procs
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_a_killed_worker_stops_the_sweep_with_one_line(tmp_path):

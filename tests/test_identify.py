@@ -96,8 +96,9 @@ def _coverage(case, force_rel, disp_sd, sigma_disp, n=200, seed=20261213):
     return {k: v / n for k, v in hits.items()}, est
 
 
+@pytest.mark.slow  # the slow tier (budget): coverage over replicates
 @pytest.mark.stats
-@pytest.mark.parametrize("case", [pytest.param("paper-case-1", marks=pytest.mark.slow), "paper-case-2"])
+@pytest.mark.parametrize("case", ["paper-case-1", "paper-case-2"])
 def test_standard_errors_cover_the_truth(case):
     """200 replicates with 1 % Gaussian relative force noise: 95 % intervals cover 90-99 %."""
     cover, _ = _coverage(case, 0.01, 0.0, 0.0)

@@ -175,6 +175,7 @@ def test_simulation_report_plots_normal_forces_with_phase_marks(reports, case2_d
     assert "| E |" in (root / "case1" / "report.md").read_text()  # with inertia too
 
 
+@pytest.mark.slow  # the slow tier (budget): three more reports
 def test_forces_follow_the_push_axis_and_refusals_are_explained(tmp_path, capsys, figs):
     d = _simulate(capsys, tmp_path, "side", SIDEWAYS)
     assert run_cli(capsys, "report", d)[0] == 0
