@@ -709,8 +709,8 @@ MESHES = [
      "nodes 0 1 9 10) has zero volume (0.0e+00 x the mean element volume); 1 such element(s)", None),
     ("non-finite", _nan, "m.vtu", "mesh.file: m.vtu: node 7 (0-based, in file order) has a non-finite coordinate",
      None),
-    ("unsupported part", _two_parts, "m.vtu", "boundary.support: part 2 of 2 of the body (48 elements) touches no "
-     "support node; every part needs its own support", None),
+    ("unsupported part", _two_parts, "m.vtu", "boundary.support: part 2 of 2 of the body (48 elements, among them "
+     "the ones of node 27) touches no support node; every part needs its own support", None),
 ]
 
 

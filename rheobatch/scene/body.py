@@ -133,5 +133,6 @@ def _check_parts_supported(mesh: Mesh, support: np.ndarray):
     for k in range(n):
         if k not in held:
             ne = int(np.sum(label == k))
-            raise InputError("boundary.support", f"part {k + 1} of {n} of the body ({ne} elements) touches no support "
-                             "node; every part needs its own support")
+            first = int(mesh.node_ids[int(np.flatnonzero(node_part == k)[0])])  # the file's own node number
+            raise InputError("boundary.support", f"part {k + 1} of {n} of the body ({ne} elements, among them the "
+                             f"ones of node {first}) touches no support node; every part needs its own support")
