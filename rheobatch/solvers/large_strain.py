@@ -41,6 +41,7 @@ REFACTOR_RATIO = 0.5  # modified Newton refactors at least when |R_k| > REFACTOR
 # ... and when the kept factor would need more iterations than these to converge: a numba LDL^T
 # factor of a small mesh costs a few iterations, a library factor of a large one many more
 KEPT_ITERATIONS = {"ldl": 3, "pardiso": 8, "superlu": 8}
+ANDERSON_DEPTH = 4  # differences kept by the acceleration of the kept factor's iterations
 MAX_HALVINGS = 8
 MAX_BACKTRACKS = 6  # halvings of a Newton update that raised the residual or inverted an element
 _NO_EMAP = np.zeros(0, np.int64)
@@ -129,6 +130,43 @@ class _Factor:
             self.f.drop(self.key)
 
 
+class _Anderson:
+    """Anderson acceleration (type II, Walker & Ni 2011) of the modified Newton iteration
+    x <- x + d, d = -K0^-1 R(x) with the kept factor K0: the update is d minus the combination
+    of the last steps that best cancels d (least squares over the differences of d).  On a
+    linear R it is GMRES preconditioned by K0; the kept factor's slow contraction (a tangent
+    that drifted from K0) is what it removes.  Sums by einsum, not BLAS: the same bits on any
+    number of threads."""
+
+    def __init__(self, depth: int):
+        self.depth = depth
+        self.reset()
+
+    def reset(self) -> None:
+        self.dx: list = []
+        self.dd: list = []
+        self.d_last = None
+        self.dx_last = None
+
+    def new_step(self) -> None:
+        """Keep the differences, not the last point: a new step is a new residual function."""
+        self.d_last = None
+
+    def update(self, d: np.ndarray, du: np.ndarray) -> None:
+        """du = the accelerated update for the preconditioned residual d at the current x."""
+        if self.d_last is not None and self.depth > 0:
+            self.dd.append(d - self.d_last)
+            self.dx.append(self.dx_last)
+            del self.dd[:-self.depth], self.dx[:-self.depth]
+        self.d_last = d.copy()
+        du[:] = d
+        if self.dd:
+            D = np.array(self.dd)
+            g = np.linalg.lstsq(np.einsum("ij,kj->ik", D, D), np.einsum("ij,j->i", D, d), rcond=1e-12)[0]
+            du -= np.einsum("i,ij->j", g, D + np.array(self.dx))
+        self.dx_last = du.copy()
+
+
 class _Run:
     """The state of one material's run and its step."""
 
@@ -155,8 +193,11 @@ class _Run:
         self.blocks: dict = {}
         self.patterns: dict = {}  # free set -> PardisoPattern (one analysis each)
         self.prev = None  # (phase, dt) of the last step
+        self.same_steps = 0  # how many steps in a row, up to 3, had the last step's (phase, dt)
         self.v_prev = np.zeros(m.n_dof)
+        self.v_prev2 = np.zeros(m.n_dof)
         self.rho_last: dict = {}
+        self.accel: dict = {}  # (free_id, dt) -> _Anderson of its kept factor
 
     # ------------------------------------------------------------ one step
     def coefficients(self, dt: float, seg_coef: np.ndarray, seg_dt: float, bal: str) -> np.ndarray:
@@ -187,7 +228,12 @@ class _Run:
         fs, emap, cons, data = self.block(seg.free_id)
         free = fs.free
         u, v = self.u, self.v
-        u1 = u + dt * (2.0 * v - self.v_prev) if smooth else u + dt * v
+        if smooth >= 2:
+            u1 = u + dt * (3.0 * (v - self.v_prev) + self.v_prev2)
+        elif smooth == 1:
+            u1 = u + dt * (2.0 * v - self.v_prev)
+        else:
+            u1 = u + dt * v
         vc = self._constrained_velocity(seg, dt, tau)
         u1[cons] = u[cons] + dt * vc[cons]
         mdt2 = None if self.mass is None else self.mass[free] / dt**2
@@ -196,7 +242,12 @@ class _Run:
         r_prev = np.inf
         rho = self.rho_last.get(key, 0.0)  # the kept factor's last contraction
         du = np.zeros(len(free))
+        d = np.zeros(len(free))
         res = np.zeros(len(free))
+        # the last differences of the kept factor's iterations carry over from step to step: the
+        # tangent, and so the factor's error they capture, moves little in one step
+        acc = self.accel.setdefault(key, _Anderson(ANDERSON_DEPTH))
+        acc.new_step()
         backtracks = 0
         for it in range(1, MAX_ITERATIONS + 1):
             tangent = 1 if (fac is None or self.newton == "full") else 0
@@ -208,6 +259,7 @@ class _Run:
                 u1[free] -= 0.5 * du
                 du *= 0.5
                 backtracks += 1
+                acc.reset()
                 continue
             res[:] = self.f[free]
             scale = np.max(np.abs(self.f))
@@ -232,6 +284,7 @@ class _Run:
                 u1[free] -= 0.5 * du
                 du *= 0.5
                 backtracks += 1
+                acc.reset()
                 continue
             backtracks = 0
             if np.isfinite(r_prev):
@@ -244,10 +297,12 @@ class _Run:
                 if fac is None:
                     return None
                 rho = 0.0
+                acc.reset()
             r_prev = rn
             t1 = time.perf_counter()
-            fac.solve(-res, du)
+            fac.solve(-res, d)
             self.stats.solve_time_s += time.perf_counter() - t1
+            acc.update(d, du)
             u1[free] += du
         return None  # pragma: no cover
 
@@ -314,6 +369,7 @@ class _Run:
         # the update from the measures of the step's last force pass (at u1); coef of the step
         # is kept by the caller in self._coef
         self._pass(kf.ADVANCE, self._coef, u1, dt, 0.0, False)
+        np.copyto(self.v_prev2, self.v_prev)
         np.copyto(self.v_prev, self.v)
         self.v[:] = (u1 - self.u) / dt
         self.u[:] = u1
@@ -327,10 +383,13 @@ class _Run:
         last = seg.dt
         if n == 0 and not seg.cont:
             self.prev = None  # a phase start: the velocity jumps
+            self.same_steps = 0
         while pieces:
             t0, dt, depth = pieces.pop(0)
             self._coef = self.coefficients(dt, seg_coef, seg.dt, bal)
-            it = self.step(seg, self._coef, dt, t0 + dt, mean, self.prev == (seg.name, dt))
+            same = self.prev == (seg.name, dt)
+            # the predictor's order: the velocities of the same step length that are known
+            it = self.step(seg, self._coef, dt, t0 + dt, mean, (2 if self.same_steps >= 3 else 1) if same else 0)
             if it is None:
                 if depth >= MAX_HALVINGS:
                     raise SimulationError(f"large strain: Newton iterations did not converge at t = "
@@ -341,6 +400,7 @@ class _Run:
                                       "(Newton did not converge)")
                 pieces[:0] = [(t0, dt / 2, depth + 1), (t0 + dt / 2, dt / 2, depth + 1)]
                 continue
+            self.same_steps = min(self.same_steps + 1, 3) if self.prev == (seg.name, dt) else 1
             self.prev = (seg.name, dt)
             self.stats.iterations += it
             self.stats.steps += 1
