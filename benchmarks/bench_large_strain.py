@@ -6,10 +6,19 @@ best of --repeat; the ratio is large / linear.  Steps: the scene's integrator.dt
 paper cube (what a user gets: step doubling included, on both paths), and 100 load steps for the
 cylinder's push (dt = t_push / 100, keep and release off).
 
-    python benchmarks/bench_large_strain.py [--cylinder PATH] [--repeat 3] [--out benchmarks/results/large_strain.md]
+    python benchmarks/bench_large_strain.py [--cylinder PATH] [--repeat 3] [--before] [--cases a,b]
+        [--out benchmarks/results/large_strain.md]
 
 Targets: the cylinder quasi-static, 100 load steps, <= 30 s; the paper cube with inertia <= 10x
 the linear run.
+
+--before also runs the large-strain path with the Newton iteration of commit 5ae9d47 (before
+the predictor and acceleration changes: the velocity extrapolated linearly after any step of the
+same length, no Anderson acceleration, a refactorization at every contraction slower than
+REFACTOR_RATIO, the last contraction carried to the next step), in the same process, and gives its time, its ratio to the linear run, and the largest difference of the
+two large-strain force records relative to the peak force.  Each large-strain run's time is
+split into its parts (numeric factorizations, element passes for the residual and tangent,
+solves, the rest: Python per iteration, records, the internal-variable update).
 """
 from __future__ import annotations
 
@@ -22,10 +31,12 @@ import time
 from pathlib import Path
 
 import numba
+import numpy as np
 from threadpoolctl import threadpool_limits
 
 import rheobatch as rb
 from rheobatch.simulate import simulate
+from rheobatch.solvers import large_strain as ls
 
 CYL = Path(__file__).resolve().parents[1] / "examples" / "cylinder"
 FINE_SIZE = 1.0  # mm: make_mesh.py --size 1 gives the 26,613-tet cylinder of bench_scaling.py
@@ -62,6 +73,33 @@ def timed(sc, repeat: int):
     return best, res
 
 
+def _order_before(run, phase: str, dt: float) -> int:
+    return 1 if run.prev == (phase, dt) else 0  # 2 v - v_prev after any step of this length
+
+
+def _refactor_before(run, rn: float, target: float, rho: float) -> bool:
+    if rho >= ls.REFACTOR_RATIO:
+        return True
+    return rho > 0.0 and np.log(rn / target) / -np.log(rho) > ls.KEPT_ITERATIONS[run.backend]
+
+
+def timed_before(sc, repeat: int):
+    """timed() with the Newton iteration of before (see the module)."""
+    keep = ls.ANDERSON_DEPTH, ls.MEAN_CONTRACTION, ls._Run._predictor_order, ls._Run._refactor_pays
+    ls.ANDERSON_DEPTH, ls.MEAN_CONTRACTION = 0, False
+    ls._Run._predictor_order, ls._Run._refactor_pays = _order_before, _refactor_before
+    try:
+        return timed(sc, repeat)
+    finally:
+        ls.ANDERSON_DEPTH, ls.MEAN_CONTRACTION, ls._Run._predictor_order, ls._Run._refactor_pays = keep
+
+
+def parts(t: float, x: dict) -> str:
+    """The shares of a large-strain run's time: factor / element passes / solves / rest."""
+    f, a, s = x["factor_time_s"], x["assembly_time_s"], x["solve_time_s"]
+    return " / ".join(f"{100 * v / t:.0f}" for v in (f, a, s, t - f - a - s))
+
+
 def fine_cylinder(path: str | None) -> Path:
     if path:
         return Path(path)
@@ -72,35 +110,54 @@ def fine_cylinder(path: str | None) -> Path:
     return out
 
 
+CASES = {"cube-qs": "paper cube, quasi-static", "cube-inertia": "paper cube, inertia",
+         "cyl-qs": "cylinder {}, quasi-static, 30 %", "cyl-inertia": "cylinder {}, inertia, 30 %"}
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cylinder", default=None, help="a mesh file (mm) instead of make_mesh.py --size 1")
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--before", action="store_true", help="also time the Newton iteration of before")
+    ap.add_argument("--cases", default=",".join(CASES), help=f"comma-separated, of {', '.join(CASES)}")
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "large_strain.md"))
     a = ap.parse_args()
+    chosen = a.cases.split(",")
+    if not set(chosen) <= set(CASES):
+        ap.error(f"--cases: unknown {sorted(set(chosen) - set(CASES))}; allowed: {', '.join(CASES)}")
     numba.set_num_threads(1)
-    cyl = fine_cylinder(a.cylinder)
+    cyl = fine_cylinder(a.cylinder) if any(c.startswith("cyl") for c in chosen) else None
+    cmd = " ".join(["python benchmarks/bench_large_strain.py"] + sys.argv[1:])
     lines = ["# bench_large_strain: large strain against the linear path, same process, warm, best of "
-             f"{a.repeat}", "", f"    $ python benchmarks/bench_large_strain.py --repeat {a.repeat}", "",
+             f"{a.repeat} (cube) or 1 (cylinder)", "", f"    $ {cmd}", "",
              f"- load average before: {os.getloadavg()[0]:.2f} (2 cores)", "",
              "| case | steps linear / large | linear [s] | large strain [s] | ratio | Newton iterations per step "
-             "| factorizations | peak strain | peak force linear / large [N] |",
-             "|---|---|---|---|---|---|---|---|---|"]
-    cases = [("paper cube, quasi-static", lambda big: paper(big, False)),
-             ("paper cube, inertia", lambda big: paper(big, True)),
-             (f"cylinder {cyl.name}, quasi-static, 30 %", lambda big: cylinder(cyl, big, False)),
-             (f"cylinder {cyl.name}, inertia, 30 %", lambda big: cylinder(cyl, big, True))]
+             "| factorizations | time: factor / passes / solves / rest [%] | peak strain "
+             "| peak force linear / large [N] |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    makes = {"cube-qs": lambda big: paper(big, False), "cube-inertia": lambda big: paper(big, True),
+             "cyl-qs": lambda big: cylinder(cyl, big, False), "cyl-inertia": lambda big: cylinder(cyl, big, True)}
     with threadpool_limits(1):
-        for label, make in cases:
-            t_lin, lin = timed(make(False), a.repeat if "paper" in label else 1)
-            t_big, big = timed(make(True), a.repeat if "paper" in label else 1)
-            x = big.extra
-            n = lin.forces.shape[1]
-            lines.append(f"| {label} ({n} support nodes, {big.solver}) | {lin.steps} / {big.steps} | {t_lin:.3g} | "
-                         f"{t_big:.3g} | {t_big / t_lin:.2f} | {x['iterations_per_step']:.2f} (max "
-                         f"{x['max_iterations_per_step']}) | {x['factorizations']} | {100 * x['peak_strain']:.3g} % | "
-                         f"{abs(lin.total_fy).max():.4g} / {abs(big.total_fy).max():.4g} |")
-            print(lines[-1], flush=True)
+        for name in chosen:
+            label, make = CASES[name].format(cyl.name if cyl else ""), makes[name]
+            rep = a.repeat if name.startswith("cube") else 1
+            t_lin, lin = timed(make(False), rep)
+            runs = [("", *timed(make(True), rep))]
+            if a.before:
+                runs.append((" **before**", *timed_before(make(True), rep)))
+            for tag, t_big, big in runs:
+                x = big.extra
+                n = lin.forces.shape[1]
+                diff = ""
+                if tag:
+                    d = np.max(np.abs(big.total_fy - runs[0][2].total_fy)) / np.max(np.abs(big.total_fy))
+                    diff = f"; after - before: {d:.1e} of the peak"
+                lines.append(f"| {label}{tag} ({n} support nodes, {big.solver}) | {lin.steps} / {big.steps} | "
+                             f"{t_lin:.3g} | {t_big:.3g} | {t_big / t_lin:.2f} | {x['iterations_per_step']:.2f} (max "
+                             f"{x['max_iterations_per_step']}) | {x['factorizations']} | {parts(t_big, x)} | "
+                             f"{100 * x['peak_strain']:.3g} % | {abs(lin.total_fy).max():.4g} / "
+                             f"{abs(big.total_fy).max():.4g}{diff} |")
+                print(lines[-1], flush=True)
     lines += ["", f"- load average after: {os.getloadavg()[0]:.2f}"]
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     Path(a.out).write_text("\n".join(lines) + "\n")

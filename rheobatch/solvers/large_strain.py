@@ -11,8 +11,12 @@ runs and the record takes the instantaneous force.
 
 Newton: the tangent is factored when a step starts without a factor for its step size and free
 set, and again whenever an iteration reduces the residual by less than REFACTOR_RATIO (modified
-Newton: the factor is kept across iterations and steps while it converges).  `newton =
-"full"` refactors every iteration.  A step that does not converge in MAX_ITERATIONS, or whose
+Newton: the factor is kept across iterations and steps while it converges).  The kept
+factor's iterations are Anderson-accelerated (_Anderson), with the differences of earlier
+steps, and a smooth run of steps starts from a quadratic extrapolation of the velocity: on
+the 26k-tet cylinder at 30 % that took 5.4 iterations per step down to 3
+(benchmarks/bench_large_strain.py --before).  The converged state satisfies the same residual
+criterion (RTOL) either way.  `newton = "full"` refactors every iteration.  A step that does not converge in MAX_ITERATIONS, or whose
 iterate inverts an element, is halved (up to MAX_HALVINGS times, each noted); past that the run
 fails with one line naming the time.
 """
@@ -42,6 +46,8 @@ REFACTOR_RATIO = 0.5  # modified Newton refactors at least when |R_k| > REFACTOR
 # factor of a small mesh costs a few iterations, a library factor of a large one many more
 KEPT_ITERATIONS = {"ldl": 3, "pardiso": 8, "superlu": 8}
 ANDERSON_DEPTH = 4  # differences kept by the acceleration of the kept factor's iterations
+PREDICTOR_ORDER = 2  # of the velocity extrapolation
+MEAN_CONTRACTION = True  # the next step's refactorization rule takes this step's mean contraction
 MAX_HALVINGS = 8
 MAX_BACKTRACKS = 6  # halvings of a Newton update that raised the residual or inverted an element
 _NO_EMAP = np.zeros(0, np.int64)
@@ -220,11 +226,12 @@ class _Run:
             self.blocks[free_id] = (fs, emap, cons, np.zeros(len(fs.indices) + 1))
         return self.blocks[free_id]
 
-    def step(self, seg, coef, dt: float, tau: float, mean: bool, smooth: bool) -> int | None:
+    def step(self, seg, coef, dt: float, tau: float, mean: bool, smooth: int) -> int | None:
         """Advance u, v and the state by one step of dt ending tau after the segment start.
-        smooth: the previous step had this length in this phase, so the predictor extrapolates
-        the velocity (2 v - v_prev) instead of keeping it.  Returns the iterations, or None
-        when the step failed (state untouched)."""
+        smooth: the predictor's order, 0 (keep the velocity), 1 (extrapolate it linearly, 2 v -
+        v_prev: the previous step had this length in this phase) or 2 (quadratically: the last
+        three had), so that u1 starts within O(dt^4) of the end of a smooth step.  Returns the
+        iterations, or None when the step failed (state untouched)."""
         fs, emap, cons, data = self.block(seg.free_id)
         free = fs.free
         u, v = self.u, self.v
@@ -240,7 +247,8 @@ class _Run:
         key = (seg.free_id, dt)
         fac = self.factors.get(key)
         r_prev = np.inf
-        rho = self.rho_last.get(key, 0.0)  # the kept factor's last contraction
+        rho = self.rho_last.get(key, 0.0)  # the kept factor's mean contraction in the last step
+        r0, it0 = 0.0, 0  # the residual and iteration where the step's factor started
         du = np.zeros(len(free))
         d = np.zeros(len(free))
         res = np.zeros(len(free))
@@ -249,6 +257,7 @@ class _Run:
         acc = self.accel.setdefault(key, _Anderson(ANDERSON_DEPTH))
         acc.new_step()
         backtracks = 0
+        dropped = False
         for it in range(1, MAX_ITERATIONS + 1):
             tangent = 1 if (fac is None or self.newton == "full") else 0
             bad = self._assemble(coef, u1, dt, mean, tangent, emap, data)
@@ -276,7 +285,10 @@ class _Run:
             target = RTOL * self.force_scale
             if rn <= target:
                 self._accept(u1, dt)
-                self.rho_last[key] = rho
+                # the mean over the step, not the last contraction: the last iterations are
+                # near round-off and contract at random
+                mean_rho = MEAN_CONTRACTION and it > it0 > 0
+                self.rho_last[key] = (rn / r0) ** (1.0 / (it - it0)) if mean_rho else rho
                 return it
             if it == MAX_ITERATIONS:
                 return None
@@ -290,14 +302,22 @@ class _Run:
             if np.isfinite(r_prev):
                 rho = rn / r_prev
             if tangent == 0 and self._refactor_pays(rn, target, rho):
-                tangent = 1
-                self._assemble(coef, u1, dt, mean, tangent, emap, data)
+                if it > 1 and acc.dd and not dropped:
+                    # first drop the differences of earlier steps, which can stall the iteration
+                    acc.reset()
+                    dropped = True
+                else:
+                    tangent = 1
+                    self._assemble(coef, u1, dt, mean, tangent, emap, data)
             if tangent:
                 fac = self._factor(fs, key, data, mdt2, seg.t0 + tau, (coef, u1, dt, mean, emap))
                 if fac is None:
                     return None
                 rho = 0.0
+                r0, it0 = rn, it
                 acc.reset()
+            if it0 == 0:
+                r0, it0 = rn, it
             r_prev = rn
             t1 = time.perf_counter()
             fac.solve(-res, d)
@@ -306,15 +326,26 @@ class _Run:
             u1[free] += du
         return None  # pragma: no cover
 
+    def _predictor_order(self, phase: str, dt: float) -> int:
+        """The velocity extrapolation's order for the next step: the number of velocities of this
+        phase and step length known, less one (a phase start from rest has one, whose
+        extrapolation against the velocity before the phase would double it)."""
+        if self.prev != (phase, dt):
+            return 0
+        return min(PREDICTOR_ORDER, self.same_steps - 1)
+
     def _refactor_pays(self, rn: float, target: float, rho: float) -> bool:
         """Modified Newton: refactor when the kept factor, at its contraction rho, still needs more
         iterations than a factorization is worth (KEPT_ITERATIONS of the backend).  Counts, not
         timings: the iterates, and so the last bits of the result, must not depend on the load."""
-        if rho >= REFACTOR_RATIO:
-            return True
         if rho <= 0.0:
             return False
-        return np.log(rn / target) / -np.log(rho) > KEPT_ITERATIONS[self.backend]
+        if rho >= 1.0:
+            return True
+        needed = np.log(rn / target) / -np.log(rho)
+        # a slow contraction refactors, unless one more iteration at it reaches the target: near
+        # the tolerance the residual is a few ulps of the element forces and contracts slowly
+        return needed > (1.0 if rho >= REFACTOR_RATIO else KEPT_ITERATIONS[self.backend])
 
     def _assemble(self, coef, u1, dt, mean, tangent, emap, data) -> bool:
         """Forces (self.f) and, with tangent > 0, the tangent (data) at u1; True where an element
@@ -387,9 +418,7 @@ class _Run:
         while pieces:
             t0, dt, depth = pieces.pop(0)
             self._coef = self.coefficients(dt, seg_coef, seg.dt, bal)
-            same = self.prev == (seg.name, dt)
-            # the predictor's order: the velocities of the same step length that are known
-            it = self.step(seg, self._coef, dt, t0 + dt, mean, (2 if self.same_steps >= 3 else 1) if same else 0)
+            it = self.step(seg, self._coef, dt, t0 + dt, mean, self._predictor_order(seg.name, dt))
             if it is None:
                 if depth >= MAX_HALVINGS:
                     raise SimulationError(f"large strain: Newton iterations did not converge at t = "
