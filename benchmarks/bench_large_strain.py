@@ -6,7 +6,7 @@ best of --repeat; the ratio is large / linear.  Steps: the scene's integrator.dt
 paper cube (what a user gets: step doubling included, on both paths), and 100 load steps for the
 cylinder's push (dt = t_push / 100, keep and release off).
 
-    python benchmarks/bench_large_strain.py [--cylinder PATH] [--repeat 3] [--before] [--cases a,b]
+    python benchmarks/bench_large_strain.py [--cylinder PATH] [--repeat 3] [--before] [--reference] [--cases a,b]
         [--out benchmarks/results/large_strain.md]
 
 Targets: the cylinder quasi-static, 100 load steps, <= 30 s; the paper cube with inertia <= 10x
@@ -15,10 +15,12 @@ the linear run.
 --before also runs the large-strain path with the Newton iteration of commit 5ae9d47 (before
 the predictor and acceleration changes: the velocity extrapolated linearly after any step of the
 same length, no Anderson acceleration, a refactorization at every contraction slower than
-REFACTOR_RATIO, the last contraction carried to the next step), in the same process, and gives its time, its ratio to the linear run, and the largest difference of the
-two large-strain force records relative to the peak force.  Each large-strain run's time is
+REFACTOR_RATIO, the last contraction carried to the next step), in the same process, and
+gives its time, its ratio to the linear run, and the largest difference of the two
+large-strain force records relative to the peak force.  Each large-strain run's time is
 split into its parts (numeric factorizations, element passes for the residual and tangent,
-solves, the rest: Python per iteration, records, the internal-variable update).
+solves, the rest: Python per iteration, records, the internal-variable update).  --reference
+also gives each large-strain record's largest deviation from one converged to a tighter RTOL.
 """
 from __future__ import annotations
 
@@ -94,6 +96,17 @@ def timed_before(sc, repeat: int):
         ls.ANDERSON_DEPTH, ls.MEAN_CONTRACTION, ls._Run._predictor_order, ls._Run._refactor_pays = keep
 
 
+def reference(sc, rtol: float):
+    """The force record converged to rtol instead of RTOL (the release of the cube reaches
+    round-off before 1e-12)."""
+    keep = ls.RTOL
+    ls.RTOL = rtol
+    try:
+        return simulate(sc).total_fy
+    finally:
+        ls.RTOL = keep
+
+
 def parts(t: float, x: dict) -> str:
     """The shares of a large-strain run's time: factor / element passes / solves / rest."""
     f, a, s = x["factor_time_s"], x["assembly_time_s"], x["solve_time_s"]
@@ -119,6 +132,8 @@ def main():
     ap.add_argument("--cylinder", default=None, help="a mesh file (mm) instead of make_mesh.py --size 1")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--before", action="store_true", help="also time the Newton iteration of before")
+    ap.add_argument("--reference", action="store_true",
+                    help="also run at RTOL 1e-12 (cylinder) or 1e-11 (cube) and give each record's deviation from it")
     ap.add_argument("--cases", default=",".join(CASES), help=f"comma-separated, of {', '.join(CASES)}")
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "large_strain.md"))
     a = ap.parse_args()
@@ -145,13 +160,17 @@ def main():
             runs = [("", *timed(make(True), rep))]
             if a.before:
                 runs.append((" **before**", *timed_before(make(True), rep)))
+            ref = reference(make(True), 1e-12 if name.startswith("cyl") else 1e-11) if a.reference else None
             for tag, t_big, big in runs:
                 x = big.extra
                 n = lin.forces.shape[1]
+                peak = np.max(np.abs(big.total_fy))
                 diff = ""
                 if tag:
-                    d = np.max(np.abs(big.total_fy - runs[0][2].total_fy)) / np.max(np.abs(big.total_fy))
+                    d = np.max(np.abs(big.total_fy - runs[0][2].total_fy)) / peak
                     diff = f"; after - before: {d:.1e} of the peak"
+                if ref is not None:
+                    diff += f"; - tight RTOL: {np.max(np.abs(big.total_fy - ref)) / peak:.1e}"
                 lines.append(f"| {label}{tag} ({n} support nodes, {big.solver}) | {lin.steps} / {big.steps} | "
                              f"{t_lin:.3g} | {t_big:.3g} | {t_big / t_lin:.2f} | {x['iterations_per_step']:.2f} (max "
                              f"{x['max_iterations_per_step']}) | {x['factorizations']} | {parts(t_big, x)} | "

@@ -16,9 +16,9 @@ factor's iterations are Anderson-accelerated (_Anderson), with the differences o
 steps, and a smooth run of steps starts from a quadratic extrapolation of the velocity: on
 the 26k-tet cylinder at 30 % that took 5.4 iterations per step down to 3
 (benchmarks/bench_large_strain.py --before).  The converged state satisfies the same residual
-criterion (RTOL) either way.  `newton = "full"` refactors every iteration.  A step that does not converge in MAX_ITERATIONS, or whose
-iterate inverts an element, is halved (up to MAX_HALVINGS times, each noted); past that the run
-fails with one line naming the time.
+criterion (RTOL) either way.  `newton = "full"` refactors every iteration.  A step that does
+not converge in MAX_ITERATIONS, or whose iterate inverts an element, is halved (up to
+MAX_HALVINGS times, each noted); past that the run fails with one line naming the time.
 """
 from __future__ import annotations
 
@@ -136,6 +136,17 @@ class _Factor:
             self.f.drop(self.key)
 
 
+def predict(u: np.ndarray, v: np.ndarray, v_prev: np.ndarray, v_prev2: np.ndarray, dt: float,
+            order: int) -> np.ndarray:
+    """The step's first iterate from the last velocities (v = (u_n - u_n-1) / dt, ...) extrapolated
+    to order 0, 1 or 2: exact for a displacement polynomial in time of degree order + 1."""
+    if order >= 2:
+        return u + dt * (3.0 * (v - v_prev) + v_prev2)
+    if order == 1:
+        return u + dt * (2.0 * v - v_prev)
+    return u + dt * v
+
+
 class _Anderson:
     """Anderson acceleration (type II, Walker & Ni 2011) of the modified Newton iteration
     x <- x + d, d = -K0^-1 R(x) with the kept factor K0: the update is d minus the combination
@@ -235,12 +246,7 @@ class _Run:
         fs, emap, cons, data = self.block(seg.free_id)
         free = fs.free
         u, v = self.u, self.v
-        if smooth >= 2:
-            u1 = u + dt * (3.0 * (v - self.v_prev) + self.v_prev2)
-        elif smooth == 1:
-            u1 = u + dt * (2.0 * v - self.v_prev)
-        else:
-            u1 = u + dt * v
+        u1 = predict(u, v, self.v_prev, self.v_prev2, dt, smooth)
         vc = self._constrained_velocity(seg, dt, tau)
         u1[cons] = u[cons] + dt * vc[cons]
         mdt2 = None if self.mass is None else self.mass[free] / dt**2
