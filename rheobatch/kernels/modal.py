@@ -106,6 +106,7 @@ def _run_modal(basis, steps, slot, rho, extrap, st, rec, t0):
         for j in range(nI):
             bsum[j] += BTt[i, j]
 
+    ko = slot[0] if nb == 1 else -1  # the one branch's dashpot slot, or -1: the general loops
     c = steps.c[0]
     rec.t_out[0] = t0
     for j in range(nI):
@@ -166,29 +167,62 @@ def _run_modal(basis, steps, slot, rho, extrap, st, rec, t0):
                     y[j] = z0 * bsum[j]
             else:
                 _matvec_t(BTt, zT, y)
-            for j in range(nI):
-                z = _a1_terms(c, slot, lam, q, om, j)
-                p[j] = (mdt * p[j] - lam[j] * z - y[j]) * dinv[j]
-            for b in range(nb):
-                k = slot[b]
-                if k < 0:
-                    continue
-                omx = c[b, OMX]
-                cr = c[b, CR]
-                for j in range(nI):
-                    om[k, j] += omx * (q[j] - om[k, j]) + cr * p[j]
+            record = _is_record(n, steps.rec[ph], steps.rec_off[ph])
+            w = dt / (dt + dt_prev) if (extrap and (n > 0 or steps.cont[ph])) else 0.0
+            if ko >= 0:
+                # one branch with a dashpot (the three-element model): each mode's update and
+                # record in one pass, the same operations in the same order as below
+                a1 = c[0, A1]
+                omx = c[0, OMX]
+                cr = c[0, CR]
+                kap = c[0, KAP]
+                eta = c[0, ETA]
+                omk = om[ko]
+                if record:
+                    sig = rec.sig[io]
+                    for j in range(nI):
+                        qj = q[j]
+                        oj = omk[j]
+                        pj = (mdt * p[j] - lam[j] * (a1 * (qj - oj)) - y[j]) * dinv[j]
+                        oj += omx * (qj - oj) + cr * pj
+                        qj += dt * pj
+                        p[j] = pj
+                        omk[j] = oj
+                        q[j] = qj
+                        sig[j] = kap * (qj - oj) + eta * (pj + w * (pj - pp[j]))
+                else:
+                    for j in range(nI):
+                        qj = q[j]
+                        oj = omk[j]
+                        pj = (mdt * p[j] - lam[j] * (a1 * (qj - oj)) - y[j]) * dinv[j]
+                        p[j] = pj
+                        omk[j] = oj + (omx * (qj - oj) + cr * pj)
+                        q[j] = qj + dt * pj
                 for i in range(nT):
-                    wT[k, i] += omx * (uT[i] - wT[k, i]) + cr * vTn[i]
-            for j in range(nI):
-                q[j] += dt * p[j]
+                    wT[ko, i] += omx * (uT[i] - wT[ko, i]) + cr * vTn[i]
+            else:
+                for j in range(nI):
+                    z = _a1_terms(c, slot, lam, q, om, j)
+                    p[j] = (mdt * p[j] - lam[j] * z - y[j]) * dinv[j]
+                for b in range(nb):
+                    k = slot[b]
+                    if k < 0:
+                        continue
+                    omx = c[b, OMX]
+                    cr = c[b, CR]
+                    for j in range(nI):
+                        om[k, j] += omx * (q[j] - om[k, j]) + cr * p[j]
+                    for i in range(nT):
+                        wT[k, i] += omx * (uT[i] - wT[k, i]) + cr * vTn[i]
+                for j in range(nI):
+                    q[j] += dt * p[j]
             for i in range(nT):
                 uT[i] += dt * vTn[i]
                 vT[i] = vTn[i]
             dt_prev_next = dt
-            if _is_record(n, steps.rec[ph], steps.rec_off[ph]):
-                w = dt / (dt + dt_prev) if (extrap and (n > 0 or steps.cont[ph])) else 0.0
+            if record:
                 rec.t_out[io] = t + tau
-                for j in range(nI):
+                for j in range(nI if ko < 0 else 0):
                     s = 0.0
                     r = p[j] + w * (p[j] - pp[j])
                     for b in range(nb):
