@@ -14,28 +14,57 @@ WARN_STRAIN = 0.05
 def peak_nominal_strain(mesh, *us: np.ndarray) -> float:
     """The largest |principal stretch - 1| of any element for the displacement u [m], or for any
     of several (dimensionless: 0.1 is 10 % compression or extension).  Every small-strain run
-    checks its phase ends with this, so the principal stretches come in closed form (the
-    extreme eigenvalues of C = F^T F), a few array operations instead of one LAPACK call per
-    element (within 1e-13 of numpy's eigvalsh)."""
+    checks its phase ends with this, so it costs one sparse product (the displacement
+    gradients of every element, an operator kept with the mesh) and the principal stretches in
+    closed form (the extreme eigenvalues of C = F^T F, component by component), a few array
+    operations instead of one LAPACK call per element (within 1e-13 of numpy's eigvalsh)."""
     d = mesh.dim
-    U = np.stack([np.asarray(u).reshape(-1, d) for u in us])[:, mesh.conn]  # (k, ne, nen, d)
-    F = np.matmul(U.swapaxes(-1, -2), mesh.grads).reshape(-1, d, d) + np.eye(d)
-    if not len(F):
+    if not mesh.n_elem or not us:
         return 0.0
-    lo, hi = _extreme_eigenvalues(np.matmul(F.swapaxes(1, 2), F))
-    return float(max(np.max(np.sqrt(np.clip(hi, 0.0, None))) - 1.0, 1.0 - np.min(np.sqrt(np.clip(lo, 0.0, None)))))
+    U = np.stack([np.asarray(u, dtype=float).reshape(-1) for u in us], axis=1)  # (ndof, k)
+    G = (mesh.cached(("displacement-gradient-operator",), lambda: _gradient_operator(mesh)) @ U).reshape(d, d, -1)
+    F = [[G[i, j] + 1.0 if i == j else G[i, j] for j in range(d)] for i in range(d)]
+    C = {(a, b): sum(F[i][a] * F[i][b] for i in range(d)) for a in range(d) for b in range(a, d)}
+    if d == 2:
+        lo, hi = _extreme_2(C[0, 0], C[1, 1], C[0, 1])
+    else:
+        lo, hi = _extreme_3(C[0, 0], C[1, 1], C[2, 2], C[0, 1], C[0, 2], C[1, 2])
+    return float(max(np.sqrt(max(float(hi.max()), 0.0)) - 1.0, 1.0 - np.sqrt(max(float(lo.min()), 0.0))))
+
+
+def _gradient_operator(mesh):
+    """The sparse (d * d * n_elem, n_dof) map of a displacement to every element's gradient
+    grad u, rows ordered (i, j, element): (grad u)_ij = sum_a u_(a, i) dN_a/dx_j."""
+    import scipy.sparse as sp
+    d = mesh.dim
+    ne, nen = mesh.conn.shape
+    i = np.arange(d)[None, None, :, None]
+    j = np.arange(d)[None, None, None, :]
+    shape = (ne, nen, d, d)
+    rows = np.broadcast_to((i * d + j) * ne + np.arange(ne)[:, None, None, None], shape)
+    cols = np.broadcast_to(mesh.conn[:, :, None, None] * d + i, shape)
+    vals = np.broadcast_to(mesh.grads[:, :, None, :], shape)
+    return sp.csr_matrix((vals.ravel(), (rows.ravel(), cols.ravel())), shape=(d * d * ne, mesh.n_dof))
 
 
 def _extreme_eigenvalues(C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(smallest, largest) eigenvalue of each symmetric (n, d, d) matrix, d = 2 or 3: in 2D the
-    quadratic's roots, in 3D the trigonometric solution of the characteristic cubic."""
+    """(smallest, largest) eigenvalue of each symmetric (n, d, d) matrix, d = 2 or 3."""
     if C.shape[1] == 2:
-        m = 0.5 * (C[:, 0, 0] + C[:, 1, 1])
-        r = np.hypot(0.5 * (C[:, 0, 0] - C[:, 1, 1]), C[:, 0, 1])
-        return m - r, m + r
-    a01, a02, a12 = C[:, 0, 1], C[:, 0, 2], C[:, 1, 2]
-    q = (C[:, 0, 0] + C[:, 1, 1] + C[:, 2, 2]) / 3.0
-    b00, b11, b22 = C[:, 0, 0] - q, C[:, 1, 1] - q, C[:, 2, 2] - q
+        return _extreme_2(C[:, 0, 0], C[:, 1, 1], C[:, 0, 1])
+    return _extreme_3(C[:, 0, 0], C[:, 1, 1], C[:, 2, 2], C[:, 0, 1], C[:, 0, 2], C[:, 1, 2])
+
+
+def _extreme_2(c00, c11, c01):
+    """The quadratic's roots: (smallest, largest) eigenvalue of [[c00, c01], [c01, c11]]."""
+    m = 0.5 * (c00 + c11)
+    r = np.hypot(0.5 * (c00 - c11), c01)
+    return m - r, m + r
+
+
+def _extreme_3(c00, c11, c22, a01, a02, a12):
+    """The trigonometric solution of the characteristic cubic of a symmetric 3 x 3 matrix."""
+    q = (c00 + c11 + c22) / 3.0
+    b00, b11, b22 = c00 - q, c11 - q, c22 - q
     p2 = (b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * (a01 * a01 + a02 * a02 + a12 * a12)) / 6.0
     p = np.sqrt(p2)
     det = b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02) + a02 * (a01 * a12 - b11 * a02)
