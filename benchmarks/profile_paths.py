@@ -73,6 +73,8 @@ def modal_profile(lines, reps):
     from rheobatch.solvers import common, modal
     from rheobatch import steps as st
     from rheobatch.kernels import modal as km
+    from rheobatch.models import finite
+    import rheobatch.runner as runner_mod
     sc = rb.preset("paper-case-1")
     for dt in (0.5, "auto"):
         s = sc.replace(integrator={"dt": dt})
@@ -95,26 +97,42 @@ def modal_profile(lines, reps):
                              (common, "inversion_error", "inversion check (phase ends)"),
                              (common, "coefficient_table", "coefficient tables"),
                              (st, "for_material", "step plan"),
-                             (st, "_doubled", "doubling check: halved re-run(s) + compare")):
+                             (st, "_doubled", "doubling check: halved re-run(s) + compare"),
+                             (modal, "_run_segments", "one run's set-up + kernel (per run of a check)"),
+                             (modal, "_Records", None),
+                             (km, "_even_nodal", "  nodal columns written (numba)"),
+                             (modal, "carried", "release start: state carried to the release basis"),
+                             (finite, "peak_nominal_strain", "strain check (phase ends)"),
+                             (runner_mod, "solver_for", "solver choice"),
+                             (runner_mod, "run", "runner.run (all of the run but prepare)")):
+        if label is None:  # a class: its methods
+            for meth, lab in (("fill", "records -> forces + displacements (kept run)"),
+                              ("total", "records -> total force (each run of a check)")):
+                f = getattr(getattr(mod, name, None), meth, None)
+                if f is not None:
+                    saved.append((getattr(mod, name), meth, f))
+                    wrap(getattr(mod, name), meth, lab)
+            continue
         f = getattr(mod, name, None)
         if f is None:
             continue
         saved.append((mod, name, f))
         wrap(mod, name, label)
     import rheobatch.plan as plan_mod
+    run_mod = runner_mod
     f = plan_mod.prepare
     saved.append((plan_mod, "prepare", f))
     wrap(plan_mod, "prepare", "prepare (plan)")
     # the solver's own modules import run functions by attribute, so the wrappers are seen
-    for dt in (0.5, "auto"):
-        s = sc.replace(integrator={"dt": dt})
-        run(plan_mod.prepare(s))
+    for dt, disp in ((0.5, True), ("auto", True), (0.5, False), ("auto", False)):
+        s = sc.replace(integrator={"dt": dt}, output={"displacements": disp})
+        run_mod.run(plan_mod.prepare(s))
         ACC.clear()
         t = CLOCK()
         for _ in range(reps):
-            run(plan_mod.prepare(s))
+            run_mod.run(plan_mod.prepare(s))
         total = CLOCK() - t
-        report(f"paper-case-1 modal, dt = {dt} (wrapped)", total, reps, lines)
+        report(f"paper-case-1 modal, dt = {dt}, displacements {disp} (wrapped)", total, reps, lines)
     for mod, name, f in saved:
         setattr(mod, name, f)
 

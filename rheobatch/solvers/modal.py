@@ -22,6 +22,7 @@ symmetric run steps those alone.
 """
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -383,8 +384,7 @@ def _run_segments(plan, material: Material, segs, coef: np.ndarray, out: SetOutp
         n, nT = len(lam), len(b.T)
         sub = segs[i0:i1]
         n_rec = 1 + sum(s.n_out for s in sub)  # row 0: the state at the start
-        rec = ModalRecord(np.empty(n_rec), np.empty((n_rec, n)), np.empty((n_rec, nT)), np.empty((n_rec, n)),
-                          np.empty((n_rec, nT)))
+        rec = _record_buffers(k, n_rec, n, nT)
         if st is None:
             st = ModalState(np.zeros(n), np.zeros(n), np.zeros((n_slot, n)), np.zeros(nT), np.zeros(nT),
                             np.zeros((n_slot, nT)))
@@ -397,6 +397,34 @@ def _run_segments(plan, material: Material, segs, coef: np.ndarray, out: SetOutp
         done.parts.append((b, rec, first, g))
         g += n_rec - first
     return t_out, {"time_loop": loop, "modes": "even (mirror symmetry)" if even else "all"}, done
+
+
+_SCRATCH = threading.local()
+SCRATCH_MAX_BYTES = 32 * 2**20  # per thread: a paper cube's records take 1.4 MB
+
+
+def _record_buffers(k: int, n_rec: int, n: int, nT: int) -> ModalRecord:
+    """The kernel's record arrays of stretch k, this thread's own and reused by its next run
+    (fresh arrays of this size cost more in the allocator and page faults than the time loop
+    that fills them).  Safe because a run's records live only until the next run of the
+    thread: a step-doubling check takes each run's total force before the next run starts and
+    fills the outputs from the last run alone (steps.run_checked), and the sets of a batch run
+    one after another on each thread."""
+    key = (k, n_rec, n, nT)
+    pool = getattr(_SCRATCH, "pool", None)
+    if pool is None:
+        pool = _SCRATCH.pool = {}
+    rec = pool.get(key)
+    if rec is None:
+        rec = ModalRecord(np.empty(n_rec), np.empty((n_rec, n)), np.empty((n_rec, nT)), np.empty((n_rec, n)),
+                          np.empty((n_rec, nT)))
+        size = 8 * n_rec * (1 + 2 * n + 2 * nT)
+        if size <= SCRATCH_MAX_BYTES:
+            if sum(8 * r.t_out.shape[0] * (1 + 2 * r.sig.shape[1] + 2 * r.sigT.shape[1]) for r in pool.values()) + size \
+                    > SCRATCH_MAX_BYTES:
+                pool.clear()
+            pool[key] = rec
+    return rec
 
 
 class _Records:
