@@ -100,12 +100,15 @@ def base_segments(phases, free_sets, dt: float, out_dt: float) -> tuple[list, bo
     for p in phases:
         rel = p.out_times
         intervals = np.diff(np.concatenate([[0.0], rel]))
-        even = np.allclose(intervals, out_dt, rtol=1e-9, atol=0)
+        # np.allclose(intervals, out_dt, rtol=1e-9, atol=0) as one comparison (allclose costs
+        # ~30 us a call, and this runs per phase of every run's set-up)
+        dev = np.abs(intervals - out_dt) <= 1e-9 * abs(out_dt)
+        even = bool(dev.all())
         uneven |= not even
         n_main = len(rel) if even else len(rel) - 1
         parts = [(len(rel), p.duration / len(rel), p.duration)] if even else \
             [(n_main, out_dt, n_main * out_dt), (1, p.duration - n_main * out_dt, p.duration - n_main * out_dt)]
-        if not even and not np.allclose(intervals[:-1], out_dt, rtol=1e-9, atol=0):
+        if not even and not dev[:-1].all():
             parts = _runs(intervals)  # record times of a table's own samples (rheobatch.protocols)
         free = free_sets[p.free_id]
         t0 = p.t0

@@ -112,7 +112,10 @@ class Basis:
             return sig @ self.even[2].T + sigT @ self.R_T.T
         own, rest, R_own, RT_own = self.even_records
         out = np.empty((sig.shape[0], len(self.rec_images)))
-        out[:, own] = sig @ R_own.T + sigT @ RT_own.T
+        if RT_own is None:  # the support does not touch the plate's DOFs: their map is zero
+            out[:, own] = sig @ R_own.T
+        else:
+            out[:, own] = sig @ R_own.T + sigT @ RT_own.T
         out[:, rest] = out[:, self.rec_images[rest]]
         return out
 
@@ -120,10 +123,12 @@ class Basis:
     def even_records(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(own, rest, R_I, R_T): the recorded DOFs that are their own image or the first of a
         pair, the others (second of a pair), and the rows of the even modes' and the plate's
-        force maps for the first."""
+        force maps for the first (R_T None where it is zero: a support away from the plate;
+        the product it skips adds exact zeros)."""
         i = np.arange(len(self.rec_images))
         own, rest = np.flatnonzero(self.rec_images >= i), np.flatnonzero(self.rec_images < i)
-        return own, rest, np.ascontiguousarray(self.even[2][own]), np.ascontiguousarray(self.R_T[own])
+        RT = np.ascontiguousarray(self.R_T[own])
+        return own, rest, np.ascontiguousarray(self.even[2][own]), (RT if np.any(RT != 0) else None)
 
 
 def unit_mass(mesh) -> np.ndarray:
