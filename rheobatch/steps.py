@@ -18,6 +18,7 @@
 from __future__ import annotations
 
 import math
+import weakref
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -153,11 +154,29 @@ def requested_step(scene, method: str, inertia: bool, dt) -> tuple[float, float 
     return dt, tolerance
 
 
+_LAST: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # plan -> (material, its step plan)
+
+
 def for_material(plan, material) -> tuple:
     """The step plan (segments) for one material: the frozen plan if set, else graded
-    phase starts from this material's Voigt retardation times (with inertia)."""
+    phase starts from this material's Voigt retardation times (with inertia).  A run asks for
+    it several times (its steps, the grading record, the error estimate), so the last
+    material's plan is kept with the plan (materials are frozen values; segments are never
+    written to)."""
     if plan.frozen_steps is not None:
         return plan.frozen_steps
+    last = _LAST.get(plan)
+    if last is not None and last[0] == material:
+        return last[1]
+    segs = _for_material(plan, material)
+    try:
+        _LAST[plan] = (material, segs)
+    except TypeError:  # pragma: no cover - a plan that cannot be weakly referenced
+        pass
+    return segs
+
+
+def _for_material(plan, material) -> tuple:
     if plan.tolerance is not None and plan.method in ("semi-implicit", "quasi-static"):
         fine_step, fine_time = auto_grading(material, plan.effects, plan.inertia, plan.tolerance)
         if plan.inertia:
@@ -293,9 +312,9 @@ def doubling_order(plan) -> int:
 
 def halved(segs, times: int = 1) -> tuple:
     """The same step plan with every step halved `times` times (records at the same times)."""
-    for _ in range(times):
-        segs = tuple(replace(s, n_steps=2 * s.n_steps, rec=s.rec if s.rec >= NEVER else 2 * s.rec,
-                             rec_off=2 * s.rec_off) for s in segs)
+    for _ in range(times):  # the constructor, not dataclasses.replace (a third of its cost)
+        segs = tuple(Segment(s.name, s.t0, s.duration, s.free, s.vc, s.gc0, 2 * s.n_steps,
+                             s.rec if s.rec >= NEVER else 2 * s.rec, 2 * s.rec_off, s.cont, s.free_id) for s in segs)
     return tuple(segs)
 
 
