@@ -9,6 +9,7 @@ thread count.
 """
 from __future__ import annotations
 
+import functools
 import importlib
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -135,12 +136,19 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
     return BatchResult(
         times=plan.times, support_nodes=sc.boundary.support, forces=forces.reshape(B, nt, -1, d), u_final=u_final,
         displacements=disp.reshape(B, nt, -1, d) if store_u else None, method=method,
-        solver=next((st.label for st in stats if st.label), solver.NAME), effects=plan.effects.as_dict(),
+        solver=next((st.label for st in stats if st.label), solver.NAME), effects=dict(_effects_dict(plan.effects)),
         wall_time=time.perf_counter() - t0, ok=ok,
         errors=errors, steps=[st.steps for st in stats], dt=[st.dt for st in stats],
         phases=[dict(name=p.name, t0=p.t0, duration=p.duration, n_out=len(p.out_times)) for p in plan.phases],
         notes=list(plan.notes), warnings=warnings, axis=sc.boundary.axis,
         direction=sc.boundary.direction, extra=extra)
+
+
+@functools.lru_cache(maxsize=64)
+def _effects_dict(effects) -> dict:
+    """effects.as_dict() of a frozen Effects, formed once (dataclasses.asdict costs ~0.1 ms a
+    run); callers take a copy."""
+    return effects.as_dict()
 
 
 def _map(fn, n: int, threads: int):

@@ -23,6 +23,7 @@ symmetric run steps those alone.
 from __future__ import annotations
 
 import threading
+import weakref
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -344,8 +345,15 @@ def symmetric(plan, bases) -> bool:
     carry round-off, about 1e-16 of the response."""
     if any(b.mirror is None for b in bases):
         return False
-    T = plan.plate_dofs
-    return all(np.all(p.vc[T] == p.vc[T[0]]) and np.all(p.gc0[T] == p.gc0[T[0]]) for p in plan.phases)
+    alike = _PLATE_ALIKE.get(plan)
+    if alike is None:
+        T = plan.plate_dofs
+        alike = _PLATE_ALIKE[plan] = all(np.all(p.vc[T] == p.vc[T[0]]) and np.all(p.gc0[T] == p.gc0[T[0]])
+                                         for p in plan.phases)
+    return alike
+
+
+_PLATE_ALIKE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # plan -> every plate DOF prescribed alike
 
 
 def carried(plan, nu: float, st: ModalState, even: bool) -> ModalState:
@@ -463,15 +471,15 @@ class _Records:
         for b, rec, first, g0 in self.parts:
             n = len(rec.t_out) - first
             f_out[g0:g0 + n] = b.forces(rec.sig[first:], rec.sigT[first:])
-            idx = np.arange(g0, g0 + n)
-            if np.count_nonzero(rows[idx] >= 0) == n and np.array_equal(rows[idx], idx):
+            mine = ends[(ends >= g0) & (ends < g0 + n)]
+            mine_rows = rows[g0:g0 + n]
+            keep = np.flatnonzero(mine_rows >= 0) + g0  # every phase end among them (common.u_rows)
+            if len(keep) == n and np.array_equal(mine_rows, keep):  # the whole history, in order
                 view = u_out[g0:g0 + n]  # straight into the output: no second copy of the history
                 b.nodal(rec.q_out[first:], view, self.compiled)
                 view[:, b.T] = rec.uT_out[first:]
-            elif np.any(~np.isin(idx[rows[idx] >= 0], ends)):
-                keep = idx[rows[idx] >= 0]
+            elif len(keep) > len(mine):  # records kept besides the phase ends
                 self._project(b, rec, keep - g0 + first, rows[keep], u_out)
-            mine = ends[(ends >= g0) & (ends < g0 + n)]
             self._project(b, rec, mine - g0 + first, rows[mine], u_out)
 
     def _project(self, b: Basis, rec, local: np.ndarray, to: np.ndarray, u_out: np.ndarray) -> None:
