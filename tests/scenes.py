@@ -32,3 +32,14 @@ def toml(lead: str = "", **sections) -> str:
 def small(lead: str = "", material=None, **sections) -> str:
     """The small body's scene: its mesh, the case-2 material (plus `material`), then `sections`."""
     return toml(lead, mesh=BODY_MESH, material={**CASE2, **(material or {})}, **sections)
+
+
+def sweep(name: str, seed: int, chunk: int, axes: dict, replicates: int, force_rel=(0.0, 0.01)) -> str:
+    """The small body's sweep spec (test_sweep, test_summary): a quick, dynamic push, hold and
+    release at dt 0.25 s, the grid `axes` (product) and `replicates` noisy copies per level."""
+    return toml("\n", study={"name": name, "seed": seed, "chunk": chunk}, **{
+        "base.mesh": BODY_MESH, "base.material": {**CASE2, "poisson": 0.35},
+        "base.protocol": {"depth": 0.01, "t_push": 30.0, "t_keep": 20.0, "t_release": 5.0},
+        "base.integrator": {"dt": 0.25}, "base.output": {"dt": 0.5},
+        "grid": {"mode": "product"}, "grid.axes": axes,
+        "noise": {"replicates": replicates, "force_rel": list(force_rel)}})

@@ -13,8 +13,10 @@ from rheobatch.errors import InputError
 from rheobatch.summary import format_summary, summarize
 from rheobatch.sweep import read_results, run_sweep, spec_from_dict
 
+from . import scenes
+
 SPEC = {"study": {"name": "chunks", "seed": 2, "chunk": 1},
-        "base": {"mesh": {"nodes": [3, 3, 3], "spacing": [0.02, 0.02, 0.02]},
+        "base": {"mesh": scenes.BODY_MESH,
                  "protocol": {"depth": 0.01, "t_push": 8.0, "t_keep": 6.0},
                  "effects": {"inertia": False}, "output": {"dt": 0.5, "displacements": False}},
         "grid": {"axes": {"E": [200.0, 300.0, 400.0, 500.0]}}}

@@ -21,11 +21,11 @@ from rheobatch.studies import (
 )
 from rheobatch.sweep import read_results, run_sweep, spec_from_dict
 
+from . import scenes
 from .cli_helpers import run_cli
 
 SPECS = Path(__file__).parent / "specs"
-TINY_BASE = {"mesh": {"nodes": [3, 3, 3], "spacing": [0.02, 0.02, 0.02]},
-             "material": {"E": 300.0, "c1": 200.0, "c2": 500.0, "poisson": 0.35},
+TINY_BASE = {"mesh": scenes.BODY_MESH, "material": {**scenes.CASE2, "poisson": 0.35},
              "protocol": {"depth": 0.01, "t_push": 80.0, "t_keep": 60.0, "t_release": 10.0},
              "effects": {"inertia": False}, "output": {"dt": 0.5, "displacements": False}}
 

@@ -12,40 +12,11 @@ from rheobatch.errors import InputError
 from rheobatch.summary import format_summary, summarize
 from rheobatch.sweep import load_spec, read_results, run_sweep
 
+from . import scenes
 from .cli_helpers import run_cli
 
 # 2 x 2 points, one per chunk; poisson 0.6 fails at the scene check, so statuses are known exactly
-SMALL = """
-[study]
-name = "small"
-seed = 5
-chunk = 1
-[base.mesh]
-nodes = [3, 3, 3]
-spacing = [0.02, 0.02, 0.02]
-[base.material]
-E = 300.0
-c1 = 200.0
-c2 = 500.0
-poisson = 0.35
-[base.protocol]
-depth = 0.01
-t_push = 30.0
-t_keep = 20.0
-t_release = 5.0
-[base.integrator]
-dt = 0.25
-[base.output]
-dt = 0.5
-[grid]
-mode = "product"
-[grid.axes]
-E = [200.0, 400.0]
-poisson = [0.3, 0.6]
-[noise]
-replicates = 1
-force_rel = [0.0, 0.01]
-"""
+SMALL = scenes.sweep("small", seed=5, chunk=1, axes={"E": [200.0, 400.0], "poisson": [0.3, 0.6]}, replicates=1)
 
 HEADER = ("force_rel force_abs[N] disp_abs[m] every  param         n        p05     median        p95   max|err|")
 

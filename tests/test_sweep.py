@@ -14,39 +14,11 @@ import pytest
 from rheobatch.errors import InputError
 from rheobatch.sweep import load_spec, read_results, run_sweep, spec_from_dict
 
+from . import scenes
 from .cli_helpers import run_cli
 
-TINY = """
-[study]
-name = "tiny"
-seed = 3
-chunk = 2
-[base.mesh]
-nodes = [3, 3, 3]
-spacing = [0.02, 0.02, 0.02]
-[base.material]
-E = 300.0
-c1 = 200.0
-c2 = 500.0
-poisson = 0.35
-[base.protocol]
-depth = 0.01
-t_push = 30.0
-t_keep = 20.0
-t_release = 5.0
-[base.integrator]
-dt = 0.25
-[base.output]
-dt = 0.5
-[grid]
-mode = "product"
-[grid.axes]
-E = [200.0, 400.0]
-poisson = [0.3, 0.6, 0.45]
-[noise]
-replicates = 2
-force_rel = [0.0, 0.01]
-"""
+TINY = scenes.sweep("tiny", seed=3, chunk=2, axes={"E": [200.0, 400.0], "poisson": [0.3, 0.6, 0.45]},
+                     replicates=2)
 
 KEY = ["point", "noise_force_rel", "replicate"]
 
