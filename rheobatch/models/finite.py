@@ -14,37 +14,31 @@ WARN_STRAIN = 0.05
 def peak_nominal_strain(mesh, *us: np.ndarray) -> float:
     """The largest |principal stretch - 1| of any element for the displacement u [m], or for any
     of several (dimensionless: 0.1 is 10 % compression or extension).  Every small-strain run
-    checks its phase ends with this, so it costs one sparse product (the displacement
-    gradients of every element, an operator kept with the mesh) and the principal stretches in
-    closed form (the extreme eigenvalues of C = F^T F, component by component), a few array
-    operations instead of one LAPACK call per element (within 1e-13 of numpy's eigvalsh)."""
+    checks its phase ends with this, so the gradients are formed component by component over
+    all elements and fields at once (no per-element matrices, no scipy.sparse: a modal run
+    does not load it) and the principal stretches come in closed form (the extreme
+    eigenvalues of C = F^T F), a few array operations instead of one LAPACK call per element
+    (within 1e-13 of numpy's eigvalsh)."""
     d = mesh.dim
     if not mesh.n_elem or not us:
         return 0.0
     U = np.stack([np.asarray(u, dtype=float).reshape(-1) for u in us], axis=1)  # (ndof, k)
-    G = (mesh.cached(("displacement-gradient-operator",), lambda: _gradient_operator(mesh)) @ U).reshape(d, d, -1)
-    F = [[G[i, j] + 1.0 if i == j else G[i, j] for j in range(d)] for i in range(d)]
+    base = mesh.conn * d  # (ne, nen): each node's first DOF
+    grads = mesh.grads  # (ne, nen, d)
+    F = [[None] * d for _ in range(d)]
+    for i in range(d):
+        Ui = [U[base[:, a] + i] for a in range(base.shape[1])]  # (ne, k) per element node
+        for j in range(d):
+            g = Ui[0] * grads[:, 0, j, None]
+            for a in range(1, len(Ui)):
+                g += Ui[a] * grads[:, a, j, None]
+            F[i][j] = g + 1.0 if i == j else g
     C = {(a, b): sum(F[i][a] * F[i][b] for i in range(d)) for a in range(d) for b in range(a, d)}
     if d == 2:
         lo, hi = _extreme_2(C[0, 0], C[1, 1], C[0, 1])
     else:
         lo, hi = _extreme_3(C[0, 0], C[1, 1], C[2, 2], C[0, 1], C[0, 2], C[1, 2])
     return float(max(np.sqrt(max(float(hi.max()), 0.0)) - 1.0, 1.0 - np.sqrt(max(float(lo.min()), 0.0))))
-
-
-def _gradient_operator(mesh):
-    """The sparse (d * d * n_elem, n_dof) map of a displacement to every element's gradient
-    grad u, rows ordered (i, j, element): (grad u)_ij = sum_a u_(a, i) dN_a/dx_j."""
-    import scipy.sparse as sp
-    d = mesh.dim
-    ne, nen = mesh.conn.shape
-    i = np.arange(d)[None, None, :, None]
-    j = np.arange(d)[None, None, None, :]
-    shape = (ne, nen, d, d)
-    rows = np.broadcast_to((i * d + j) * ne + np.arange(ne)[:, None, None, None], shape)
-    cols = np.broadcast_to(mesh.conn[:, :, None, None] * d + i, shape)
-    vals = np.broadcast_to(mesh.grads[:, :, None, :], shape)
-    return sp.csr_matrix((vals.ravel(), (rows.ravel(), cols.ravel())), shape=(d * d * ne, mesh.n_dof))
 
 
 def _extreme_eigenvalues(C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
