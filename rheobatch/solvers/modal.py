@@ -433,8 +433,8 @@ def _record_buffers(k: int, n_rec: int, n: int, nT: int) -> ModalRecord:
                           np.empty((n_rec, nT)))
         size = 8 * n_rec * (1 + 2 * n + 2 * nT)
         if size <= SCRATCH_MAX_BYTES:
-            if sum(8 * r.t_out.shape[0] * (1 + 2 * r.sig.shape[1] + 2 * r.sigT.shape[1]) for r in pool.values()) + size \
-                    > SCRATCH_MAX_BYTES:
+            held = sum(8 * r.t_out.shape[0] * (1 + 2 * r.sig.shape[1] + 2 * r.sigT.shape[1]) for r in pool.values())
+            if held + size > SCRATCH_MAX_BYTES:
                 pool.clear()
             pool[key] = rec
     return rec
