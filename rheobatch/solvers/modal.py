@@ -22,6 +22,8 @@ symmetric run steps those alone.
 """
 from __future__ import annotations
 
+import threading
+import weakref
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -111,7 +113,10 @@ class Basis:
             return sig @ self.even[2].T + sigT @ self.R_T.T
         own, rest, R_own, RT_own = self.even_records
         out = np.empty((sig.shape[0], len(self.rec_images)))
-        out[:, own] = sig @ R_own.T + sigT @ RT_own.T
+        if RT_own is None:  # the support does not touch the plate's DOFs: their map is zero
+            out[:, own] = sig @ R_own.T
+        else:
+            out[:, own] = sig @ R_own.T + sigT @ RT_own.T
         out[:, rest] = out[:, self.rec_images[rest]]
         return out
 
@@ -119,10 +124,12 @@ class Basis:
     def even_records(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(own, rest, R_I, R_T): the recorded DOFs that are their own image or the first of a
         pair, the others (second of a pair), and the rows of the even modes' and the plate's
-        force maps for the first."""
+        force maps for the first (R_T None where it is zero: a support away from the plate;
+        the product it skips adds exact zeros)."""
         i = np.arange(len(self.rec_images))
         own, rest = np.flatnonzero(self.rec_images >= i), np.flatnonzero(self.rec_images < i)
-        return own, rest, np.ascontiguousarray(self.even[2][own]), np.ascontiguousarray(self.R_T[own])
+        RT = np.ascontiguousarray(self.R_T[own])
+        return own, rest, np.ascontiguousarray(self.even[2][own]), (RT if np.any(RT != 0) else None)
 
 
 def unit_mass(mesh) -> np.ndarray:
@@ -338,8 +345,15 @@ def symmetric(plan, bases) -> bool:
     carry round-off, about 1e-16 of the response."""
     if any(b.mirror is None for b in bases):
         return False
-    T = plan.plate_dofs
-    return all(np.all(p.vc[T] == p.vc[T[0]]) and np.all(p.gc0[T] == p.gc0[T[0]]) for p in plan.phases)
+    alike = _PLATE_ALIKE.get(plan)
+    if alike is None:
+        T = plan.plate_dofs
+        alike = _PLATE_ALIKE[plan] = all(np.all(p.vc[T] == p.vc[T[0]]) and np.all(p.gc0[T] == p.gc0[T[0]])
+                                         for p in plan.phases)
+    return alike
+
+
+_PLATE_ALIKE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # plan -> every plate DOF prescribed alike
 
 
 def carried(plan, nu: float, st: ModalState, even: bool) -> ModalState:
@@ -383,8 +397,7 @@ def _run_segments(plan, material: Material, segs, coef: np.ndarray, out: SetOutp
         n, nT = len(lam), len(b.T)
         sub = segs[i0:i1]
         n_rec = 1 + sum(s.n_out for s in sub)  # row 0: the state at the start
-        rec = ModalRecord(np.empty(n_rec), np.empty((n_rec, n)), np.empty((n_rec, nT)), np.empty((n_rec, n)),
-                          np.empty((n_rec, nT)))
+        rec = _record_buffers(k, n_rec, n, nT)
         if st is None:
             st = ModalState(np.zeros(n), np.zeros(n), np.zeros((n_slot, n)), np.zeros(nT), np.zeros(nT),
                             np.zeros((n_slot, nT)))
@@ -397,6 +410,34 @@ def _run_segments(plan, material: Material, segs, coef: np.ndarray, out: SetOutp
         done.parts.append((b, rec, first, g))
         g += n_rec - first
     return t_out, {"time_loop": loop, "modes": "even (mirror symmetry)" if even else "all"}, done
+
+
+_SCRATCH = threading.local()
+SCRATCH_MAX_BYTES = 32 * 2**20  # per thread: a paper cube's records take 1.4 MB
+
+
+def _record_buffers(k: int, n_rec: int, n: int, nT: int) -> ModalRecord:
+    """The kernel's record arrays of stretch k, this thread's own and reused by its next run
+    (fresh arrays of this size cost more in the allocator and page faults than the time loop
+    that fills them).  Safe because a run's records live only until the next run of the
+    thread: a step-doubling check takes each run's total force before the next run starts and
+    fills the outputs from the last run alone (steps.run_checked), and the sets of a batch run
+    one after another on each thread."""
+    key = (k, n_rec, n, nT)
+    pool = getattr(_SCRATCH, "pool", None)
+    if pool is None:
+        pool = _SCRATCH.pool = {}
+    rec = pool.get(key)
+    if rec is None:
+        rec = ModalRecord(np.empty(n_rec), np.empty((n_rec, n)), np.empty((n_rec, nT)), np.empty((n_rec, n)),
+                          np.empty((n_rec, nT)))
+        size = 8 * n_rec * (1 + 2 * n + 2 * nT)
+        if size <= SCRATCH_MAX_BYTES:
+            held = sum(8 * r.t_out.shape[0] * (1 + 2 * r.sig.shape[1] + 2 * r.sigT.shape[1]) for r in pool.values())
+            if held + size > SCRATCH_MAX_BYTES:
+                pool.clear()
+            pool[key] = rec
+    return rec
 
 
 class _Records:
@@ -430,15 +471,15 @@ class _Records:
         for b, rec, first, g0 in self.parts:
             n = len(rec.t_out) - first
             f_out[g0:g0 + n] = b.forces(rec.sig[first:], rec.sigT[first:])
-            idx = np.arange(g0, g0 + n)
-            if np.count_nonzero(rows[idx] >= 0) == n and np.array_equal(rows[idx], idx):
+            mine = ends[(ends >= g0) & (ends < g0 + n)]
+            mine_rows = rows[g0:g0 + n]
+            keep = np.flatnonzero(mine_rows >= 0) + g0  # every phase end among them (common.u_rows)
+            if len(keep) == n and np.array_equal(mine_rows, keep):  # the whole history, in order
                 view = u_out[g0:g0 + n]  # straight into the output: no second copy of the history
                 b.nodal(rec.q_out[first:], view, self.compiled)
                 view[:, b.T] = rec.uT_out[first:]
-            elif np.any(~np.isin(idx[rows[idx] >= 0], ends)):
-                keep = idx[rows[idx] >= 0]
+            elif len(keep) > len(mine):  # records kept besides the phase ends
                 self._project(b, rec, keep - g0 + first, rows[keep], u_out)
-            mine = ends[(ends >= g0) & (ends < g0 + n)]
             self._project(b, rec, mine - g0 + first, rows[mine], u_out)
 
     def _project(self, b: Basis, rec, local: np.ndarray, to: np.ndarray, u_out: np.ndarray) -> None:
