@@ -88,7 +88,7 @@ def _refactor_before(run, rn: float, target: float, rho: float) -> bool:
 def timed_before(sc, repeat: int):
     """timed() with the Newton iteration of before (see the module)."""
     keep = ls.ANDERSON_DEPTH, ls.MEAN_CONTRACTION, ls._Run._predictor_order, ls._Run._refactor_pays
-    ls.ANDERSON_DEPTH, ls.MEAN_CONTRACTION = 0, False
+    ls.ANDERSON_DEPTH, ls.MEAN_CONTRACTION = dict.fromkeys(ls.ANDERSON_DEPTH, 0), False
     ls._Run._predictor_order, ls._Run._refactor_pays = _order_before, _refactor_before
     try:
         return timed(sc, repeat)

@@ -261,3 +261,23 @@ def test_anderson_acceleration_solves_a_linear_system_as_gmres_would():
     assert iterate(acc, b1, n + 1) < 1e-10
     assert iterate(acc, b2, 1) < 1e-10  # the carried differences: one update
     assert iterate(plain, b2, 1) > 1e-2
+
+
+def test_accelerated_library_backend_gives_the_ldl_forces_in_fewer_iterations(monkeypatch):
+    """The Anderson-accelerated kept factor (the library backends' path) on a 3 x 3 plane-strain body through
+    push, keep and release: the forces of the unaccelerated LDL^T run to the tolerance, in fewer
+    Newton iterations than the same backend without acceleration."""
+    sc = small_scene(mesh={"dim": 2, "nodes": [3, 3], "spacing": [0.02, 0.02]},
+                     effects={"large_strain": True, "inertia": False},
+                     protocol={"depth": 0.012, "t_push": 2.0, "t_keep": 1.0, "t_release": 1.0},
+                     integrator={"method": "quasi-static", "dt": 0.5})
+    plan = prepare(sc)
+    _, f_ldl, _, st_ldl = ls.run(plan, store_u=False, backend="ldl")
+    _, f_acc, _, st_acc = ls.run(plan, store_u=False, backend="superlu")
+    monkeypatch.setitem(ls.ANDERSON_DEPTH, "superlu", 0)
+    _, f_plain, _, st_plain = ls.run(plan, store_u=False, backend="superlu")
+    peak = np.max(np.abs(f_ldl))
+    assert st_ldl["newton_steps"] == st_acc["newton_steps"] == st_plain["newton_steps"]  # no halving
+    assert np.max(np.abs(f_acc - f_ldl)) < 1e-8 * peak
+    assert np.max(np.abs(f_plain - f_ldl)) < 1e-8 * peak
+    assert st_acc["iterations_per_step"] < st_plain["iterations_per_step"] - 0.5

@@ -45,7 +45,10 @@ REFACTOR_RATIO = 0.5  # modified Newton refactors at least when |R_k| > REFACTOR
 # ... and when the kept factor would need more iterations than these to converge: a numba LDL^T
 # factor of a small mesh costs a few iterations, a library factor of a large one many more
 KEPT_ITERATIONS = {"ldl": 3, "pardiso": 8, "superlu": 8}
-ANDERSON_DEPTH = 4  # differences kept by the acceleration of the kept factor's iterations
+# differences kept by the acceleration of the kept factor's iterations: none for the numba
+# LDL^T of small meshes, where a solve costs less than the acceleration's Python (the paper
+# cube: 1.78 against 1.73 iterations per step, 12 % faster without; bench_large_strain.py)
+ANDERSON_DEPTH = {"ldl": 0, "pardiso": 4, "superlu": 4}
 PREDICTOR_ORDER = 2  # of the velocity extrapolation
 MEAN_CONTRACTION = True  # the next step's refactorization rule takes this step's mean contraction
 MAX_HALVINGS = 8
@@ -260,7 +263,7 @@ class _Run:
         res = np.zeros(len(free))
         # the last differences of the kept factor's iterations carry over from step to step: the
         # tangent, and so the factor's error they capture, moves little in one step
-        acc = self.accel.setdefault(key, _Anderson(ANDERSON_DEPTH))
+        acc = self.accel.setdefault(key, _Anderson(ANDERSON_DEPTH[self.backend]))
         acc.new_step()
         backtracks = 0
         dropped = False
