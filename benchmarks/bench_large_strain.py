@@ -79,6 +79,10 @@ def _order_before(run, phase: str, dt: float) -> int:
     return 1 if run.prev == (phase, dt) else 0  # 2 v - v_prev after any step of this length
 
 
+def _choose_before(run, u1, dt: float, available: int) -> None:
+    pass  # one order: the velocity extrapolated linearly
+
+
 def _refactor_before(run, rn: float, target: float, rho: float) -> bool:
     if rho >= ls.REFACTOR_RATIO:
         return True
@@ -87,13 +91,14 @@ def _refactor_before(run, rn: float, target: float, rho: float) -> bool:
 
 def timed_before(sc, repeat: int):
     """timed() with the Newton iteration of before (see the module)."""
-    keep = ls.ANDERSON_DEPTH, ls.MEAN_CONTRACTION, ls._Run._predictor_order, ls._Run._refactor_pays
+    R = ls._Run
+    keep = ls.ANDERSON_DEPTH, ls.MEAN_CONTRACTION, R._predictor_order, R._refactor_pays, R._choose_order
     ls.ANDERSON_DEPTH, ls.MEAN_CONTRACTION = dict.fromkeys(ls.ANDERSON_DEPTH, 0), False
-    ls._Run._predictor_order, ls._Run._refactor_pays = _order_before, _refactor_before
+    R._predictor_order, R._refactor_pays, R._choose_order = _order_before, _refactor_before, _choose_before
     try:
         return timed(sc, repeat)
     finally:
-        ls.ANDERSON_DEPTH, ls.MEAN_CONTRACTION, ls._Run._predictor_order, ls._Run._refactor_pays = keep
+        ls.ANDERSON_DEPTH, ls.MEAN_CONTRACTION, R._predictor_order, R._refactor_pays, R._choose_order = keep
 
 
 def reference(sc, rtol: float):

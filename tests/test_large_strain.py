@@ -212,55 +212,13 @@ def test_small_strain_limit_holds_on_a_measured_displacement_table():
     assert np.max(np.abs(big.forces - lin.forces)) < 3e-5 * np.max(np.abs(lin.forces))
 
 
-@pytest.mark.parametrize("order", [0, 1, 2])
-def test_the_predictor_is_exact_for_a_polynomial_of_its_order_plus_one(order):
-    dt, n = 0.3, 5
-    coef = np.array([0.2, -1.1, 0.7, 0.4])[:order + 2]  # degree order + 1
-
-    def u(k):
-        return np.array([np.polyval(coef[::-1], k * dt)])
-
-    v = [(u(k) - u(k - 1)) / dt for k in (n, n - 1, n - 2)]
-    got = ls.predict(u(n), *v, dt, order)
-    assert abs(got[0] - u(n + 1)[0]) < 1e-13
-    # one degree more is not exact: the check can fail
-    assert abs(ls.predict(u(n) + (n * dt) ** (order + 2), *v, dt, order)[0] - u(n + 1)[0]) > 1e-6
-
-
 def test_predictor_order_counts_the_velocities_of_the_run():
     from types import SimpleNamespace
     run = SimpleNamespace(prev=("push", 0.5), same_steps=1)
     assert [ls._Run._predictor_order(SimpleNamespace(prev=("push", 0.5), same_steps=k), "push", 0.5)
-            for k in (1, 2, 3)] == [0, 1, 2]
+            for k in (1, 2, 3, 4, 5)] == [0, 1, 2, 3, 3]
     assert ls._Run._predictor_order(run, "push", 0.25) == 0  # a halved step
     assert ls._Run._predictor_order(run, "keep", 0.5) == 0  # another phase
-
-
-def test_anderson_acceleration_solves_a_linear_system_as_gmres_would():
-    """On R(x) = A x - b with a kept factor K0 != A, depth >= n reaches the solution in n + 1
-    updates (the Krylov space is full), where the plain kept-factor iteration is still far off;
-    the differences carried into a new step (another b) solve it in one update."""
-    rng = np.random.default_rng(4)
-    n = 4
-    A = np.eye(n) * 3 + 0.4 * rng.standard_normal((n, n))
-    A = A @ A.T
-    K0 = np.diag(np.diag(A)) * 1.3
-
-    def iterate(acc, b, updates):
-        acc.new_step()
-        x, du = np.zeros(n), np.zeros(n)
-        for _ in range(updates):
-            acc.update(np.linalg.solve(K0, b - A @ x), du)
-            x += du
-        xs = np.linalg.solve(A, b)
-        return np.max(np.abs(x - xs)) / np.max(np.abs(xs))
-
-    b1, b2 = rng.standard_normal(n), rng.standard_normal(n)
-    plain, acc = ls._Anderson(0), ls._Anderson(n)
-    assert iterate(plain, b1, n + 1) > 1e-3
-    assert iterate(acc, b1, n + 1) < 1e-10
-    assert iterate(acc, b2, 1) < 1e-10  # the carried differences: one update
-    assert iterate(plain, b2, 1) > 1e-2
 
 
 def test_accelerated_library_backend_gives_the_ldl_forces_in_fewer_iterations(monkeypatch):
@@ -281,3 +239,23 @@ def test_accelerated_library_backend_gives_the_ldl_forces_in_fewer_iterations(mo
     assert np.max(np.abs(f_acc - f_ldl)) < 1e-8 * peak
     assert np.max(np.abs(f_plain - f_ldl)) < 1e-8 * peak
     assert st_acc["iterations_per_step"] < st_plain["iterations_per_step"] - 0.5
+
+
+@pytest.mark.parametrize("smooth, jitter, best", [(0.0, 1.0, 0), (1.0, 1e-4, 1), (2.0, 0.0, ls.PREDICTOR_ORDER)])
+def test_the_next_step_takes_the_order_that_predicted_this_one_best(smooth, jitter, best):
+    """A step-to-step jitter (period 2 dt: every extrapolation order doubles it) favours order 0;
+    a quadratic history with a little jitter order 1 (exact for the quadratic); a quartic one
+    the highest order (exact only there), after which the next step may go higher."""
+    from types import SimpleNamespace
+    dt, n = 0.3, 6
+
+    def u(k):
+        t = k * dt
+        quad = t**2 if smooth == 1.0 else 0.0
+        quart = t**4 if smooth == 2.0 else 0.0
+        return np.array([quad + quart + jitter * (-1) ** k])
+
+    v = [(u(k) - u(k - 1)) / dt for k in (n, n - 1, n - 2, n - 3)]
+    run = SimpleNamespace(u=u(n), v=v[0], v_old=v[1:], best_order=None)
+    ls._Run._choose_order(run, u(n + 1), dt, 3)
+    assert run.best_order == best

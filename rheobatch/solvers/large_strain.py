@@ -12,9 +12,10 @@ runs and the record takes the instantaneous force.
 Newton: the tangent is factored when a step starts without a factor for its step size and free
 set, and again whenever an iteration reduces the residual by less than REFACTOR_RATIO (modified
 Newton: the factor is kept across iterations and steps while it converges).  The kept
-factor's iterations are Anderson-accelerated (_Anderson), with the differences of earlier
-steps, and a smooth run of steps starts from a quadratic extrapolation of the velocity: on
-the 26k-tet cylinder at 30 % that took 5.4 iterations per step down to 3
+factor's iterations are Anderson-accelerated (large_strain_newton.Anderson) on the library backends, with the
+differences of earlier steps, and a run of steps of one length starts from an extrapolation of
+the velocity (predict: up to PREDICTOR_ORDER, the order that predicted the last step best): on
+the 26k-tet cylinder at 30 % that took 5.4 iterations per step down to 2.7
 (benchmarks/bench_large_strain.py --before).  The converged state satisfies the same residual
 criterion (RTOL) either way.  `newton = "full"` refactors every iteration.  A step that does
 not converge in MAX_ITERATIONS, or whose iterate inverts an element, is halved (up to
@@ -33,6 +34,7 @@ from ..kernels import finite as kf
 from ..models.finite import MODEL, peak_nominal_strain
 from ..steps import is_record
 from . import common, sparse
+from .large_strain_newton import Anderson, Factor, predict
 from .base import SetOutput, SetStats
 
 NAME = "large-strain"
@@ -49,7 +51,7 @@ KEPT_ITERATIONS = {"ldl": 3, "pardiso": 8, "superlu": 8}
 # LDL^T of small meshes, where a solve costs less than the acceleration's Python (the paper
 # cube: 1.78 against 1.73 iterations per step, 12 % faster without; bench_large_strain.py)
 ANDERSON_DEPTH = {"ldl": 0, "pardiso": 4, "superlu": 4}
-PREDICTOR_ORDER = 2  # of the velocity extrapolation
+PREDICTOR_ORDER = 3  # of the velocity extrapolation (the cylinder: 3.07 iterations per step at 2, 2.69 at 3, 2.73 at 4)
 MEAN_CONTRACTION = True  # the next step's refactorization rule takes this step's mean contraction
 MAX_HALVINGS = 8
 MAX_BACKTRACKS = 6  # halvings of a Newton update that raised the residual or inverted an element
@@ -105,88 +107,6 @@ def _free_emap(mesh, free: np.ndarray) -> np.ndarray:
     return inv[emap]
 
 
-class _Factor:
-    """One factorization of a free block by the run's backend, solving one right-hand side.
-    PARDISO factors go into slots of the free set's one PardisoPattern (pattern): its analysis
-    (the METIS ordering, most of a factorization's cost) is done once per run."""
-
-    def __init__(self, fs, backend: str, data: np.ndarray, what: str, pattern=None):
-        self.backend = backend
-        self.fs = fs
-        if backend == "ldl":
-            self.f = sparse.ldl_factor(fs, data, what)
-            self.y = np.empty(fs.n)
-        elif backend == "pardiso":
-            self.f = pattern
-            self.key = id(self)
-            pattern.factor(self.key, data)
-        else:
-            self.f = sparse._LibraryFactor(fs.csr(data), backend, what)
-
-    def solve(self, b: np.ndarray, x: np.ndarray) -> None:
-        if self.backend == "ldl":
-            from ..kernels import ldl
-            sy = self.fs.ldl
-            Li, Lx, Dinv = self.f
-            ldl._solve(sy.Lp, Li, Lx, Dinv, sy.perm, b, x, self.y)
-        elif self.backend == "pardiso":
-            self.f.solve(self.key, b, x)
-        else:
-            self.f.solve(b, x)
-
-    def close(self) -> None:
-        if self.backend == "pardiso" and self.key in self.f.slots:
-            self.f.drop(self.key)
-
-
-def predict(u: np.ndarray, v: np.ndarray, v_prev: np.ndarray, v_prev2: np.ndarray, dt: float,
-            order: int) -> np.ndarray:
-    """The step's first iterate from the last velocities (v = (u_n - u_n-1) / dt, ...) extrapolated
-    to order 0, 1 or 2: exact for a displacement polynomial in time of degree order + 1."""
-    if order >= 2:
-        return u + dt * (3.0 * (v - v_prev) + v_prev2)
-    if order == 1:
-        return u + dt * (2.0 * v - v_prev)
-    return u + dt * v
-
-
-class _Anderson:
-    """Anderson acceleration (type II, Walker & Ni 2011) of the modified Newton iteration
-    x <- x + d, d = -K0^-1 R(x) with the kept factor K0: the update is d minus the combination
-    of the last steps that best cancels d (least squares over the differences of d).  On a
-    linear R it is GMRES preconditioned by K0; the kept factor's slow contraction (a tangent
-    that drifted from K0) is what it removes.  Sums by einsum, not BLAS: the same bits on any
-    number of threads."""
-
-    def __init__(self, depth: int):
-        self.depth = depth
-        self.reset()
-
-    def reset(self) -> None:
-        self.dx: list = []
-        self.dd: list = []
-        self.d_last = None
-        self.dx_last = None
-
-    def new_step(self) -> None:
-        """Keep the differences, not the last point: a new step is a new residual function."""
-        self.d_last = None
-
-    def update(self, d: np.ndarray, du: np.ndarray) -> None:
-        """du = the accelerated update for the preconditioned residual d at the current x."""
-        if self.d_last is not None and self.depth > 0:
-            self.dd.append(d - self.d_last)
-            self.dx.append(self.dx_last)
-            del self.dd[:-self.depth], self.dx[:-self.depth]
-        self.d_last = d.copy()
-        du[:] = d
-        if self.dd:
-            D = np.array(self.dd)
-            g = np.linalg.lstsq(np.einsum("ij,kj->ik", D, D), np.einsum("ij,j->i", D, d), rcond=1e-12)[0]
-            du -= np.einsum("i,ij->j", g, D + np.array(self.dx))
-        self.dx_last = du.copy()
-
-
 class _Run:
     """The state of one material's run and its step."""
 
@@ -205,7 +125,7 @@ class _Run:
         self.f = np.zeros(m.n_dof)
         self.mass = mass
         self.backend, self.newton = backend, newton
-        self.factors: dict = {}  # (free_id, dt) -> _Factor, the latest tangent of that system
+        self.factors: dict = {}  # (free_id, dt) -> Factor, the latest tangent of that system
         self.stats = Stats()
         self.notes: list = []
         self.coef_cache: dict = {}
@@ -213,11 +133,11 @@ class _Run:
         self.blocks: dict = {}
         self.patterns: dict = {}  # free set -> PardisoPattern (one analysis each)
         self.prev = None  # (phase, dt) of the last step
-        self.same_steps = 0  # how many steps in a row, up to 3, had the last step's (phase, dt)
-        self.v_prev = np.zeros(m.n_dof)
-        self.v_prev2 = np.zeros(m.n_dof)
+        self.same_steps = 0  # how many steps in a row (up to PREDICTOR_ORDER + 1) had the last step's (phase, dt)
+        self.best_order = PREDICTOR_ORDER  # the predictor order that did best on the last step
+        self.v_old = [np.zeros(m.n_dof) for _ in range(PREDICTOR_ORDER)]  # velocities before v
         self.rho_last: dict = {}
-        self.accel: dict = {}  # (free_id, dt) -> _Anderson of its kept factor
+        self.accel: dict = {}  # (free_id, dt) -> Anderson of its kept factor
 
     # ------------------------------------------------------------ one step
     def coefficients(self, dt: float, seg_coef: np.ndarray, seg_dt: float, bal: str) -> np.ndarray:
@@ -242,14 +162,13 @@ class _Run:
 
     def step(self, seg, coef, dt: float, tau: float, mean: bool, smooth: int) -> int | None:
         """Advance u, v and the state by one step of dt ending tau after the segment start.
-        smooth: the predictor's order, 0 (keep the velocity), 1 (extrapolate it linearly, 2 v -
-        v_prev: the previous step had this length in this phase) or 2 (quadratically: the last
-        three had), so that u1 starts within O(dt^4) of the end of a smooth step.  Returns the
+        smooth: the highest predictor order the velocities of this phase and step length allow
+        (_predictor_order); the step takes it or the order that did best on the last step.  Returns the
         iterations, or None when the step failed (state untouched)."""
         fs, emap, cons, data = self.block(seg.free_id)
         free = fs.free
         u, v = self.u, self.v
-        u1 = predict(u, v, self.v_prev, self.v_prev2, dt, smooth)
+        u1 = predict(u, v, self.v_old, dt, min(smooth, self.best_order))
         vc = self._constrained_velocity(seg, dt, tau)
         u1[cons] = u[cons] + dt * vc[cons]
         mdt2 = None if self.mass is None else self.mass[free] / dt**2
@@ -263,7 +182,7 @@ class _Run:
         res = np.zeros(len(free))
         # the last differences of the kept factor's iterations carry over from step to step: the
         # tangent, and so the factor's error they capture, moves little in one step
-        acc = self.accel.setdefault(key, _Anderson(ANDERSON_DEPTH[self.backend]))
+        acc = self.accel.setdefault(key, Anderson(ANDERSON_DEPTH[self.backend]))
         acc.new_step()
         backtracks = 0
         dropped = False
@@ -293,6 +212,8 @@ class _Run:
             self.force_scale = max(self.force_scale, scale)
             target = RTOL * self.force_scale
             if rn <= target:
+                if smooth > 0:
+                    self._choose_order(u1, dt, smooth)
                 self._accept(u1, dt)
                 # the mean over the step, not the last contraction: the last iterations are
                 # near round-off and contract at random
@@ -335,9 +256,18 @@ class _Run:
             u1[free] += du
         return None  # pragma: no cover
 
+    def _choose_order(self, u1: np.ndarray, dt: float, available: int) -> None:
+        """The order (up to available) whose prediction came closest to the converged u1 is the
+        next step's; where that is the highest, the next may go one higher.  Where the steps are
+        long against the material's time scales, a high order extrapolates a fast transient
+        (the paper cube: 1.70 iterations per step at order 2, 1.93 at 3)."""
+        errs = [np.max(np.abs(predict(self.u, self.v, self.v_old, dt, k) - u1)) for k in range(available + 1)]
+        k = int(np.argmin(errs))
+        self.best_order = PREDICTOR_ORDER if k == available else k
+
     def _predictor_order(self, phase: str, dt: float) -> int:
-        """The velocity extrapolation's order for the next step: the number of velocities of this
-        phase and step length known, less one (a phase start from rest has one, whose
+        """The highest velocity extrapolation order for the next step: the number of velocities
+        of this phase and step length known, less one (a phase start from rest has one, whose
         extrapolation against the velocity before the phase would double it)."""
         if self.prev != (phase, dt):
             return 0
@@ -382,7 +312,7 @@ class _Run:
             if mdt2 is not None:
                 data[fs.diag] += mdt2
             try:
-                fac = _Factor(fs, self.backend, data[:-1], f"large strain at t = {t:g} s", self._pattern(key[0], fs))
+                fac = Factor(fs, self.backend, data[:-1], f"large strain at t = {t:g} s", self._pattern(key[0], fs))
                 break
             except SimulationError:
                 continue
@@ -409,8 +339,9 @@ class _Run:
         # the update from the measures of the step's last force pass (at u1); coef of the step
         # is kept by the caller in self._coef
         self._pass(kf.ADVANCE, self._coef, u1, dt, 0.0, False)
-        np.copyto(self.v_prev2, self.v_prev)
-        np.copyto(self.v_prev, self.v)
+        if self.v_old:
+            self.v_old.insert(0, self.v_old.pop())
+            np.copyto(self.v_old[0], self.v)
         self.v[:] = (u1 - self.u) / dt
         self.u[:] = u1
 
@@ -438,7 +369,7 @@ class _Run:
                                       "(Newton did not converge)")
                 pieces[:0] = [(t0, dt / 2, depth + 1), (t0 + dt / 2, dt / 2, depth + 1)]
                 continue
-            self.same_steps = min(self.same_steps + 1, 3) if self.prev == (seg.name, dt) else 1
+            self.same_steps = min(self.same_steps + 1, PREDICTOR_ORDER + 1) if self.prev == (seg.name, dt) else 1
             self.prev = (seg.name, dt)
             self.stats.iterations += it
             self.stats.steps += 1
