@@ -155,12 +155,13 @@ def test_simulate_states_the_model_peak_strain_and_iterations(tmp_path, capsys):
 def test_closed_form_estimator_warns_with_the_strain_and_the_bias_to_expect():
     from rheobatch.identify import closed_form
     from rheobatch.models import finite
-    assert finite.expected_bias(0.1)["E"] == pytest.approx(0.105)
-    assert finite.expected_bias(0.025)["c2"] == pytest.approx(0.094 / 2)
+    assert finite.expected_bias(0.1)["E"] == pytest.approx(0.200)
+    assert finite.expected_bias(0.025)["c2"] == pytest.approx(0.146 / 2)  # in proportion below 5 %
+    assert finite.expected_bias(0.15)["E"] == pytest.approx((0.200 + 0.395) / 2)  # linear between points
     sc = small_scene(effects={"inertia": False}, protocol={"depth": 0.004})  # 10 % of 0.04 m
     est = closed_form.estimate(sc, simulate(sc, "closed-form"))
     w = [w for w in est.warnings if w.startswith("large strain:")]
-    assert len(w) == 1 and "reaches 10 % nominal strain" in w[0] and "E +10.5 %" in w[0] and "c1 -223 %" in w[0]
+    assert len(w) == 1 and "reaches 10 % nominal strain" in w[0] and "E +20 %" in w[0] and "c1 -116 %" in w[0]
     low = small_scene(effects={"inertia": False}, protocol={"depth": 0.001})
     warned = closed_form.estimate(low, simulate(low, "closed-form")).warnings
     assert not any(w.startswith("large strain") for w in warned)

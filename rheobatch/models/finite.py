@@ -76,12 +76,14 @@ def strain_warning(peak: float) -> str | None:
 
 
 # The bias large strain adds to the closed-form (small-strain) estimator's answers: its error on
-# large-strain data minus its error on small-strain data, median over the 16 materials of
-# studies/strain.toml (the bias grid's corners; the paper cube, bonded, quasi-static), at three
-# nominal strains (benchmarks/plot_strain_study.py; README "Large strain")
-CLOSED_FORM_BIAS = ((0.05, {"E": 0.053, "c1": -0.98, "c2": 0.094, "gamma": -0.022}),
-                    (0.10, {"E": 0.105, "c1": -2.23, "c2": 0.197, "gamma": -0.045}),
-                    (0.20, {"E": 0.197, "c1": -5.83, "c2": 0.432, "gamma": -0.096}))
+# large-strain data minus its error on small-strain data, signed median over the 108 materials of
+# the bias grid (studies/bias.toml's E, c1, c2 and Poisson axes; studies/strain-grid.toml: the
+# paper cube, bonded, quasi-static), at three nominal strains (benchmarks/plot_strain_study.py;
+# docs/studies.md).  The grid's 16 corners alone (studies/strain.toml) give about half the E and
+# c2 bias: the nearly incompressible materials take the most.
+CLOSED_FORM_BIAS = ((0.05, {"E": 0.101, "c1": -0.43, "c2": 0.146, "gamma": -0.0216}),
+                    (0.10, {"E": 0.200, "c1": -1.16, "c2": 0.304, "gamma": -0.0444}),
+                    (0.20, {"E": 0.395, "c1": -4.85, "c2": 0.665, "gamma": -0.0942}))
 
 
 def expected_bias(strain: float) -> dict:
@@ -109,4 +111,5 @@ def estimator_warnings(scene) -> list[str]:
     return [f"large strain: the push reaches {100 * strain:.3g} % nominal strain (depth / height) and the closed-form "
             f"estimator is small-strain; expect biases of about E {100 * b['E']:+.3g} %, c2 {100 * b['c2']:+.3g} %, "
             f"gamma {100 * b['gamma']:+.3g} % and c1 {100 * b['c1']:+.3g} %{past} (c1 worst where c1 << c2; median "
-            "over 16 materials, studies/strain.toml); `rheobatch fit` with effects.large_strain = true has none"]
+            "over the bias grid's 108 materials, studies/strain-grid.toml); `rheobatch fit` with "
+            "effects.large_strain = true has none"]
