@@ -1,6 +1,7 @@
 """Sweep throughput: simulations (+ identification) per second on this machine.
 
-Run:  python benchmarks/bench_sweep.py [--points 1000]
+Run:  python benchmarks/bench_sweep.py
+      python benchmarks/bench_sweep.py --large   (issue 24 §4: the 10,000-point dynamic sweep)
 
 A grid around paper case 1 (E x c1 x c2 x poisson), quasi-static and semi-implicit
 (inertia on, dt 0.5 s, outputs every 1 s), each with 1 and 2 worker processes, in the same
@@ -43,10 +44,71 @@ def timed(sp, workers):
     return wall, df
 
 
+def shares(sp, n_chunks: int) -> dict:
+    """Where a chunk's time goes, in this process, serially over the first n_chunks chunks:
+    simulation, closed-form identification, the rest of the row loop, and writing the chunk
+    (Parquet, sha256, fsync, rename), as fractions of their sum, and the whole per point."""
+    from rheobatch.sweep import chunks, rows
+    spent = dict(simulate=0.0, identify=0.0)
+
+    def timing(name, fn):
+        def wrapped(*a, **k):
+            t = time.perf_counter()
+            try:
+                return fn(*a, **k)
+            finally:
+                spent[name] += time.perf_counter() - t
+        return wrapped
+
+    sim0, idf0 = rows._simulate, rows._identify_row_status
+    rows._simulate, rows._identify_row_status = timing("simulate", sim0), timing("identify", idf0)
+    try:
+        with tempfile.TemporaryDirectory() as d:
+            out = Path(d)
+            (out / "results").mkdir()
+            t_rows = t_write = 0.0
+            for k in range(n_chunks):
+                t = time.perf_counter()
+                df = rows.run_chunk(sp, k)
+                t_rows += time.perf_counter() - t
+                t = time.perf_counter()
+                chunks.write_chunk(out, k, df, sp)
+                t_write += time.perf_counter() - t
+    finally:
+        rows._simulate, rows._identify_row_status = sim0, idf0
+    total = t_rows + t_write
+    points = n_chunks * sp.chunk
+    rest = t_rows - spent["simulate"] - spent["identify"]
+    return dict(points=points, per_point_ms=1e3 * total / points, simulate=spent["simulate"] / total,
+                identify=spent["identify"] / total, rest_of_rows=rest / total, write=t_write / total)
+
+
+def large(out: str) -> None:
+    """The 10,000-point dynamic sweep with identification on 2 workers (target <= 20 s), against
+    1,000 points of the same grid on 1 worker in the same process, with the shares."""
+    sp = spec((10, 10, 10, 10), True, chunk=100)
+    timed(spec((2, 1, 1, 1), True, 2), 1)  # compile and warm the cache
+    sh = shares(sp, 5)
+    w2, d2 = timed(sp, 2)
+    n = len(sp.points)
+    serial = n * sh["per_point_ms"] / 1e3
+    report = dict(points=n, wall_2_workers_s=w2, sims_per_s=n / w2, serial_estimate_s=serial,
+                  overhead_share=max(0.0, 1 - serial / (2 * w2)), shares_of_a_chunk=sh,
+                  median_err_E=float(np.median(np.abs(d2.err_E))))
+    print(json.dumps(report, indent=2), flush=True)
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    Path(out).write_text(json.dumps(report, indent=2))
+
+
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--out", default="benchmarks/results/sweep.json")
+    ap.add_argument("--out", default=None)
+    ap.add_argument("--large", action="store_true", help="the 10,000-point dynamic sweep on 2 workers (issue 24 §4)")
     a = ap.parse_args()
+    if a.large:
+        large(a.out or "benchmarks/results/sweep-10k.json")
+        return
+    a.out = a.out or "benchmarks/results/sweep.json"
     report = {}
     for label, inertia, grid in (("quasi-static", False, (10, 10, 5, 2)), ("semi-implicit", True, (10, 10, 5, 2))):
         sp = spec(grid, inertia, chunk=50)
