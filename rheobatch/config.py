@@ -62,9 +62,13 @@ MAX_MODAL_FREE = 1500
 # factorization is ~10x slower than PARDISO's supernodal one, so the crossover is low.
 LDL_MAX_FREE = 1000
 # Elements from which a single sparse run takes the element passes over numba's threads
-# (kernels.fused; the same bits as serially).  Below it the threads' start-up per step costs
-# more than they save (measured in benchmarks/bench_scaling.py --threads 1 2)
-PARALLEL_MIN_ELEMENTS = 20_000
+# (kernels.fused; the same bits as serially).  Off by default: on this 2-core machine the
+# threads cost more than they save even on the largest meshes, where PARDISO's solve and the
+# passes compete for the same cores (bench_scaling.py --dt 0.5 --base 519a917, 2026-12-21, load
+# ~1: the 25^3 cube 66.5 s on 2 threads against 52.3 s on 1 (CPU 99 s against 52 s); the
+# 14,463-DOF cylinder 12.4-12.7 s against 11.4 s).  Set it (e.g. 20_000) on a machine with
+# cores to spare, and measure there.
+PARALLEL_MIN_ELEMENTS = 2**62
 # Nodes per leaf of the geometric nested-dissection ordering (solvers/ordering.py)
 ORDERING_LEAF = 16
 # Numeric factors PARDISO holds per pattern (its maxfct): at most this many step sizes of one
