@@ -102,7 +102,7 @@ def test_misfit_with_a_given_noise_level_flags_residuals_larger_than_it():
 
 
 def test_information_criteria_with_given_and_estimated_noise():
-    res = SimpleNamespace(names=["E", "c1", "c2"], n_residuals=120, chi2=130.0)
+    res = SimpleNamespace(names=["E", "c1", "c2"], held={}, n_residuals=120, chi2=130.0)
     assert information(res, {}, known_sigma=True) == pytest.approx((130.0 + 6, 130.0 + 3 * math.log(120)))
     groups = {"forces": (100, 2.5e-4), "disp": (20, 8e-10)}
     m2ll = 100 * math.log(2.5e-4 / 100) + 20 * math.log(8e-10 / 20)  # the profile likelihood per group

@@ -54,6 +54,16 @@ class _Store:
     def _bytes(self, key) -> int:  # pragma: no cover - each store defines it
         raise NotImplementedError
 
+    @staticmethod
+    def _live(stretch: list, n_seg: int, s0: int) -> tuple[list, np.ndarray]:
+        """(the distinct keys of segments s0 .. s0 + len(stretch) - 1 in first-use order, each
+        segment's index into them; 0 outside the stretch)."""
+        live = list(dict.fromkeys(stretch))
+        index = {k: i for i, k in enumerate(live)}
+        seg = np.zeros(n_seg, np.int64)
+        seg[s0:s0 + len(stretch)] = [index[k] for k in stretch]
+        return live, seg
+
     def ensure(self, s: int, data, keep) -> bool:
         """Factor the key of segment s (data(): the system's CSR values) unless it is live;
         False (nothing done) if it cannot fit without dropping a key of `keep`."""
@@ -114,10 +124,7 @@ class PardisoStore(_Store):
 
     def tables(self, stretch: list, n_seg: int, s0: int):
         """(Solve, function) for segments s0 .. s0 + len(stretch) - 1 (their keys: stretch)."""
-        live = list(dict.fromkeys(stretch))
-        index = {k: i for i, k in enumerate(live)}
-        seg = np.zeros(n_seg, np.int64)
-        seg[s0:s0 + len(stretch)] = [index[k] for k in stretch]
+        live, seg = self._live(stretch, n_seg, s0)
         ia, ja, ia_ptr, ja_ptr = [], [], [0], [0]
         iparm = np.zeros((self.n_sets, 64), np.int32)
         for fid in range(self.n_sets):
@@ -175,10 +182,7 @@ class LuStore(_Store):
         del self.alive[key]
 
     def tables(self, stretch: list, n_seg: int, s0: int):
-        live = list(dict.fromkeys(stretch))
-        index = {k: i for i, k in enumerate(live)}
-        seg = np.zeros(n_seg, np.int64)
-        seg[s0:s0 + len(stretch)] = [index[k] for k in stretch]
+        live, seg = self._live(stretch, n_seg, s0)
         f = [self.alive[k] for k in live]
         cat = lambda j: np.concatenate([x[j] for x in f])  # noqa: E731
         ptr = lambda j: np.concatenate([[0], np.cumsum([len(x[j]) for x in f])]).astype(np.int64)  # noqa: E731

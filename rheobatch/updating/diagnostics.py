@@ -191,7 +191,7 @@ def information(res: FitResult, n_groups: dict, known_sigma: bool) -> tuple[floa
     offered, and leaving it out would rank an over-parameterised model above the true one (a
     third Prony branch whose extra terms are held costs nothing otherwise).  Values the user
     fixed do not count."""
-    p = len(res.names) + len(getattr(res, "held", {}) or {})
+    p = len(res.names) + len(res.held)
     n = res.n_residuals
     if known_sigma:
         m2ll = res.chi2
