@@ -74,6 +74,85 @@ def _a1_terms(c, slot, lam, q, om, j):
     return s
 
 
+# One step's pieces that the modal loop and its tangent loop (kernels.modal_tangent) share,
+# inlined at the numba-IR level: the same operations in the same order in both loops.
+@njit_inline
+def _plate_load(c, slot, uT, wT, zT):
+    """zT = sum_b a1_b (u_T - w_T,b): the springs' part of the plate's load."""
+    for i in range(uT.shape[0]):
+        s = 0.0
+        for b in range(slot.shape[0]):
+            k = slot[b]
+            s += c[b, A1] * (uT[i] - wT[k, i] if k >= 0 else uT[i])
+        zT[i] = s
+
+
+@njit_inline
+def _plate_velocity(vT, uT, vc, gc, omega, dt, tau, vTn):
+    """The prescribed plate's new velocity: exact (omega = 0), or the paper's Eq. 2 taken
+    implicitly in v."""
+    if omega == 0.0:
+        for i in range(vT.shape[0]):
+            vTn[i] = vc[i]
+    else:
+        den = 1.0 + 2.0 * omega * dt + omega * omega * dt * dt
+        for i in range(vT.shape[0]):
+            g = gc[i] + vc[i] * tau
+            vTn[i] = (vT[i] + dt * (2.0 * omega * vc[i] + omega * omega * (g - uT[i]))) / den
+
+
+@njit_inline
+def _to_modes(zT, bsum, BTt, y):
+    """y = BTt^T zT; a plate whose DOFs all carry one value takes the column sum bsum."""
+    if _all_equal(zT):
+        z0 = zT[0] if zT.shape[0] > 0 else 0.0
+        for j in range(y.shape[0]):
+            y[j] = z0 * bsum[j]
+    else:
+        _matvec_t(BTt, zT, y)
+
+
+@njit_inline
+def _advance_branches(c, slot, q, p, om, uT, wT, vTn, dt):
+    """Each dashpot's exact update on the modes and on T, then q += dt p+."""
+    for b in range(slot.shape[0]):
+        k = slot[b]
+        if k < 0:
+            continue
+        omx = c[b, OMX]
+        cr = c[b, CR]
+        for j in range(q.shape[0]):
+            om[k, j] += omx * (q[j] - om[k, j]) + cr * p[j]
+        for i in range(uT.shape[0]):
+            wT[k, i] += omx * (uT[i] - wT[k, i]) + cr * vTn[i]
+    for j in range(q.shape[0]):
+        q[j] += dt * p[j]
+
+
+@njit_inline
+def _record_modes(io, q, p, pp, om, c, slot, w, rec):
+    """Record io of the modal stresses, the rate extrapolated by w."""
+    for j in range(q.shape[0]):
+        s = 0.0
+        r = p[j] + w * (p[j] - pp[j])
+        for b in range(slot.shape[0]):
+            k = slot[b]
+            s += c[b, KAP] * (q[j] - om[k, j] if k >= 0 else q[j]) + c[b, ETA] * r
+        rec.sig[io, j] = s
+
+
+@njit_inline
+def _record_plate(io, uT, vT, vTp, wT, c, slot, w, rec):
+    """Record io of the T-DOF stresses, the rate extrapolated by w."""
+    for i in range(uT.shape[0]):
+        s = 0.0
+        r = vT[i] + w * (vT[i] - vTp[i])
+        for b in range(slot.shape[0]):
+            k = slot[b]
+            s += c[b, KAP] * (uT[i] - wT[k, i] if k >= 0 else uT[i]) + c[b, ETA] * r
+        rec.sigT[io, i] = s
+
+
 @njit
 def _run_modal(basis, steps, slot, rho, extrap, st, rec, t0):
     """One run over all segments; rho > 0 with inertia, rho = 0 quasi-static.
@@ -144,29 +223,11 @@ def _run_modal(basis, steps, slot, rho, extrap, st, rec, t0):
             if extrap:
                 _copy(p, pp)
                 _copy(vT, vTp)
-            for i in range(nT):
-                s = 0.0
-                for b in range(nb):
-                    k = slot[b]
-                    s += c[b, A1] * (uT[i] - wT[k, i] if k >= 0 else uT[i])
-                zT[i] = s
-            # prescribed plate: exact, or paper Eq. 2 taken implicitly in v
-            if omega == 0.0:
-                for i in range(nT):
-                    vTn[i] = vc[i]
-            else:
-                den = 1.0 + 2.0 * omega * dt + omega * omega * dt * dt
-                for i in range(nT):
-                    g = gc[i] + vc[i] * tau
-                    vTn[i] = (vT[i] + dt * (2.0 * omega * vc[i] + omega * omega * (g - uT[i]))) / den
+            _plate_load(c, slot, uT, wT, zT)
+            _plate_velocity(vT, uT, vc, gc, omega, dt, tau, vTn)
             for i in range(nT):
                 zT[i] += a2 * vTn[i]
-            if _all_equal(zT):  # a plate prescribed alike at every DOF: one column sum
-                z0 = zT[0] if nT > 0 else 0.0
-                for j in range(nI):
-                    y[j] = z0 * bsum[j]
-            else:
-                _matvec_t(BTt, zT, y)
+            _to_modes(zT, bsum, BTt, y)
             record = _is_record(n, steps.rec[ph], steps.rec_off[ph])
             w = dt / (dt + dt_prev) if (extrap and (n > 0 or steps.cont[ph])) else 0.0
             if ko >= 0:
@@ -204,38 +265,16 @@ def _run_modal(basis, steps, slot, rho, extrap, st, rec, t0):
                 for j in range(nI):
                     z = _a1_terms(c, slot, lam, q, om, j)
                     p[j] = (mdt * p[j] - lam[j] * z - y[j]) * dinv[j]
-                for b in range(nb):
-                    k = slot[b]
-                    if k < 0:
-                        continue
-                    omx = c[b, OMX]
-                    cr = c[b, CR]
-                    for j in range(nI):
-                        om[k, j] += omx * (q[j] - om[k, j]) + cr * p[j]
-                    for i in range(nT):
-                        wT[k, i] += omx * (uT[i] - wT[k, i]) + cr * vTn[i]
-                for j in range(nI):
-                    q[j] += dt * p[j]
+                _advance_branches(c, slot, q, p, om, uT, wT, vTn, dt)
             for i in range(nT):
                 uT[i] += dt * vTn[i]
                 vT[i] = vTn[i]
             dt_prev_next = dt
             if record:
                 rec.t_out[io] = t + tau
-                for j in range(nI if ko < 0 else 0):
-                    s = 0.0
-                    r = p[j] + w * (p[j] - pp[j])
-                    for b in range(nb):
-                        k = slot[b]
-                        s += c[b, KAP] * (q[j] - om[k, j] if k >= 0 else q[j]) + c[b, ETA] * r
-                    rec.sig[io, j] = s
-                for i in range(nT):
-                    s = 0.0
-                    r = vT[i] + w * (vT[i] - vTp[i])
-                    for b in range(nb):
-                        k = slot[b]
-                        s += c[b, KAP] * (uT[i] - wT[k, i] if k >= 0 else uT[i]) + c[b, ETA] * r
-                    rec.sigT[io, i] = s
+                if ko < 0:  # the fused loop above recorded the modes
+                    _record_modes(io, q, p, pp, om, c, slot, w, rec)
+                _record_plate(io, uT, vT, vTp, wT, c, slot, w, rec)
                 if store_u:
                     _copy(q, rec.q_out[io])
                     _copy(uT, rec.uT_out[io])

@@ -27,7 +27,15 @@ import numpy as np
 
 from .._jit import njit
 from ..models.exact import A1, A2, CR, ETA, KAP, OMX
-from .modal import _a1_terms, _all_equal, _matvec_t
+from .modal import (
+    _a1_terms,
+    _advance_branches,
+    _plate_load,
+    _plate_velocity,
+    _record_modes,
+    _record_plate,
+    _to_modes,
+)
 from .passes import _copy, _is_record
 
 # dc (p, n_seg, n_branch, 6); kind (p,) 0: coefficients, 1: the operator (D, DT); tangent state
@@ -94,28 +102,11 @@ def _run_modal_tangent(basis, steps, slot, rho, extrap, st, rec, t0, tg):
                 _copy(vT, vTp)
                 for k in range(npar):
                     _copy(tg.dp[k], dpp[k])
-            for i in range(nT):
-                s = 0.0
-                for b in range(nb):
-                    kk = slot[b]
-                    s += c[b, A1] * (uT[i] - wT[kk, i] if kk >= 0 else uT[i])
-                zT[i] = s
-            if omega == 0.0:
-                for i in range(nT):
-                    vTn[i] = vc[i]
-            else:
-                den = 1.0 + 2.0 * omega * dt + omega * omega * dt * dt
-                for i in range(nT):
-                    g = gc[i] + vc[i] * tau
-                    vTn[i] = (vT[i] + dt * (2.0 * omega * vc[i] + omega * omega * (g - uT[i]))) / den
+            _plate_load(c, slot, uT, wT, zT)
+            _plate_velocity(vT, uT, vc, gc, omega, dt, tau, vTn)
             for i in range(nT):
                 zT[i] += a2 * vTn[i]
-            if _all_equal(zT):
-                z0 = zT[0] if nT > 0 else 0.0
-                for j in range(nI):
-                    y[j] = z0 * bsum[j]
-            else:
-                _matvec_t(BTt, zT, y)
+            _to_modes(zT, bsum, BTt, y)
             for j in range(nI):
                 z = _a1_terms(c, slot, lam, q, om, j)
                 zz[j] = z
@@ -133,12 +124,7 @@ def _run_modal_tangent(basis, steps, slot, rho, extrap, st, rec, t0, tg):
                         if kk >= 0:
                             s -= c[b, A1] * tg.dwT[k, kk, i]
                     dzT[i] = s
-                if _all_equal(dzT):  # a plate moved as one (as the primal's y)
-                    z0 = dzT[0] if nT > 0 else 0.0
-                    for j in range(nI):
-                        dy[j] = z0 * bsum[j]
-                else:
-                    _matvec_t(BTt, dzT, dy)
+                _to_modes(dzT, bsum, BTt, dy)  # a plate moved as one: as the primal's y
                 if tg.kind[k] == 1:
                     for j in range(nI):
                         ex[j] = zz[j] + a2 * p[j]
@@ -177,18 +163,7 @@ def _run_modal_tangent(basis, steps, slot, rho, extrap, st, rec, t0, tg):
                         tg.dwT[k, kk, i] += domx * (uT[i] - wT[kk, i]) - omx * tg.dwT[k, kk, i] + dcr * vTn[i]
                 for j in range(nI):
                     dqk[j] += dt * dpk[j]
-            for b in range(nb):
-                kk = slot[b]
-                if kk < 0:
-                    continue
-                omx = c[b, OMX]
-                cr = c[b, CR]
-                for j in range(nI):
-                    om[kk, j] += omx * (q[j] - om[kk, j]) + cr * p[j]
-                for i in range(nT):
-                    wT[kk, i] += omx * (uT[i] - wT[kk, i]) + cr * vTn[i]
-            for j in range(nI):
-                q[j] += dt * p[j]
+            _advance_branches(c, slot, q, p, om, uT, wT, vTn, dt)
             for i in range(nT):
                 uT[i] += dt * vTn[i]
                 vT[i] = vTn[i]
@@ -236,21 +211,8 @@ def _run_modal_tangent(basis, steps, slot, rho, extrap, st, rec, t0, tg):
 @njit
 def _record(io, q, p, pp, om, uT, vT, vTp, wT, c, slot, w, rec):
     """Record io of the primal state (kernels.modal._run_modal's records)."""
-    nb = slot.shape[0]
-    for j in range(q.shape[0]):
-        s = 0.0
-        r = p[j] + w * (p[j] - pp[j])
-        for b in range(nb):
-            k = slot[b]
-            s += c[b, KAP] * (q[j] - om[k, j] if k >= 0 else q[j]) + c[b, ETA] * r
-        rec.sig[io, j] = s
-    for i in range(uT.shape[0]):
-        s = 0.0
-        r = vT[i] + w * (vT[i] - vTp[i])
-        for b in range(nb):
-            k = slot[b]
-            s += c[b, KAP] * (uT[i] - wT[k, i] if k >= 0 else uT[i]) + c[b, ETA] * r
-        rec.sigT[io, i] = s
+    _record_modes(io, q, p, pp, om, c, slot, w, rec)
+    _record_plate(io, uT, vT, vTp, wT, c, slot, w, rec)
     if rec.q_out.shape[0] > 0:
         _copy(q, rec.q_out[io])
         _copy(uT, rec.uT_out[io])
