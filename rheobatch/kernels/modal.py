@@ -77,6 +77,18 @@ def _a1_terms(c, slot, lam, q, om, j):
 # One step's pieces that the modal loop and its tangent loop (kernels.modal_tangent) share,
 # inlined at the numba-IR level: the same operations in the same order in both loops.
 @njit_inline
+def _segment_diagonal(c, lam, rho, dt, dinv):
+    """A segment's diagonal system: dinv = 1 / (rho/dt + a2 lam); returns (a2, rho/dt)."""
+    a2 = 0.0
+    for b in range(c.shape[0]):
+        a2 += c[b, A2]
+    mdt = rho / dt
+    for j in range(lam.shape[0]):
+        dinv[j] = 1.0 / (mdt + a2 * lam[j])
+    return a2, mdt
+
+
+@njit_inline
 def _plate_load(c, slot, uT, wT, zT):
     """zT = sum_b a1_b (u_T - w_T,b): the springs' part of the plate's load."""
     for i in range(uT.shape[0]):
@@ -209,15 +221,10 @@ def _run_modal(basis, steps, slot, rho, extrap, st, rec, t0):
     for ph in range(steps.n_steps.shape[0]):
         dt = steps.dt[ph]
         c = steps.c[ph]
-        a2 = 0.0
-        for b in range(nb):
-            a2 += c[b, A2]
-        mdt = rho / dt
+        a2, mdt = _segment_diagonal(c, lam, rho, dt, dinv)
         omega = steps.omega[ph]
         vc = steps.vcT[ph]
         gc = steps.gcT[ph]
-        for j in range(nI):
-            dinv[j] = 1.0 / (mdt + a2 * lam[j])
         for n in range(steps.n_steps[ph]):
             tau = (n + 1) * dt
             if extrap:

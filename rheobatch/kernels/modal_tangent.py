@@ -34,6 +34,7 @@ from .modal import (
     _plate_velocity,
     _record_modes,
     _record_plate,
+    _segment_diagonal,
     _to_modes,
 )
 from .passes import _copy, _is_record
@@ -86,15 +87,10 @@ def _run_modal_tangent(basis, steps, slot, rho, extrap, st, rec, t0, tg):
         dt = steps.dt[ph]
         c = steps.c[ph]
         dc = tg.dc[:, ph]
-        a2 = 0.0
-        for b in range(nb):
-            a2 += c[b, A2]
-        mdt = rho / dt
+        a2, mdt = _segment_diagonal(c, lam, rho, dt, dinv)
         omega = steps.omega[ph]
         vc = steps.vcT[ph]
         gc = steps.gcT[ph]
-        for j in range(nI):
-            dinv[j] = 1.0 / (mdt + a2 * lam[j])
         for n in range(steps.n_steps[ph]):
             tau = (n + 1) * dt
             if extrap:
