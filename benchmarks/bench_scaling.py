@@ -310,7 +310,7 @@ def main():
             for b in a.backends:
                 if i > 0 and (not reps[b] or reps[b][-1]["run_s"] >= a.repeat_below):
                     continue
-                spec = dict(m, dt=a.dt, solver=a.solver, backend=b, closed_form=a.closed_form)
+                spec = dict(m, dt=a.dt, solver=a.solver, backend=b, closed_form=a.closed_form, shares=a.shares)
                 r = _run_child(spec, tmp)
                 if r is None:
                     continue
@@ -319,7 +319,8 @@ def main():
                 Path(a.out).with_suffix(".partial.json").write_text(json.dumps(allrows, indent=1))
                 print(f"  {r['mesh']:18s} {b:8s} {r['free_dofs']:6d} free DOFs {r['solver']:18s} run {r['run_s']:8.3f} s "
                       f"(cpu {r['run_cpu_s']:.3g}, {r['factorizations']} fact. {r['factor_s']:.3g} s) "
-                      f"peak {r['run_peak_rss_mb']:.0f}/{r['process_peak_rss_mb']:.0f} MB load {r['load_end']:.2f}",
+                      f"peak {r['run_peak_rss_mb']:.0f}/{r['process_peak_rss_mb']:.0f} MB load {r['load_end']:.2f} "
+                      f"{_share_text(r)}",
                       flush=True)
         best += [_best(reps[b]) for b in a.backends if reps[b]]
     up1 = _uptime()
