@@ -54,7 +54,8 @@ def _solves(plan, n: int, backend: str) -> float:
     if backend == "pardiso":
         if new:
             from rheobatch.solvers import factors
-            store = factors.PardisoStore(plan, [key], lambda fid: (fs.indptr, fs.indices))
+            own = getattr(sparse, "_pardiso_pattern", None)  # this tree: (indptr, indices, ordering)
+            store = factors.PardisoStore(plan, [key], lambda fid: own(fs) if own else (fs.indptr, fs.indices))
         else:
             from rheobatch.solvers import pardiso
             pat = pardiso.PardisoPattern(fs.indptr, fs.indices)

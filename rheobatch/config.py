@@ -61,6 +61,9 @@ MAX_MODAL_FREE = 1500
 # 1701: 1.13 / 0.80 / SuperLU 1.05 (3267: 3.06 / 1.80 / 2.36).  The simplicial
 # factorization is ~10x slower than PARDISO's supernodal one, so the crossover is low.
 LDL_MAX_FREE = 1000
+# Free DOFs from which PARDISO factors with the geometric nested-dissection ordering
+# (solvers.ordering, as the LDL^T) instead of its own METIS: fewer nonzeros in the factor
+PARDISO_OWN_ORDERING = 1
 # Elements from which a single sparse run takes the element passes over numba's threads
 # (kernels.fused; the same bits as serially).  Off by default: on this 2-core machine the
 # threads cost more than they save even on the largest meshes, where PARDISO's solve and the

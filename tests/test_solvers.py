@@ -313,6 +313,23 @@ def test_factors_that_do_not_fit_run_in_stretches_with_the_same_bits(backend, mo
     np.testing.assert_array_equal(one.u_final, many.u_final)
 
 
+def test_pardiso_with_the_nested_dissection_ordering_equals_its_metis_run_and_the_ldl(monkeypatch):
+    """PARDISO factors with solvers.ordering's nested dissection (config.PARDISO_OWN_ORDERING)
+    or with its own METIS: the same forces to 1e-12, and those of the numba LDL^T; the
+    ordering PARDISO was given is a permutation of the block."""
+    from rheobatch.solvers import sparse
+    sc = small_scene(integrator={"dt": 0.5, "solver": "sparse"})
+    own = _library_run(sc, "pardiso", monkeypatch)
+    metis = _library_run(sc, "pardiso", monkeypatch, PARDISO_OWN_ORDERING=2**62)
+    monkeypatch.undo()
+    ldl = simulate(sc)
+    assert own.solver == metis.solver == "sparse (pardiso)" and ldl.solver == "sparse (ldl)"
+    assert rel_err(own.forces, metis.forces) < 1e-12 and rel_err(own.forces, ldl.forces) < 1e-12
+    fs = sparse.free_system(prepare(sc), 0)
+    assert sparse._pardiso_pattern(fs)[2] is fs.perm
+    np.testing.assert_array_equal(np.sort(fs.perm), np.arange(fs.n))
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("backend", ["ldl", "pardiso"])
 def test_parallel_element_passes_give_the_serial_bits(backend, monkeypatch):

@@ -95,14 +95,14 @@ class PardisoStore(_Store):
         n_sets = len(plan.free_sets)
         self.pt = np.zeros((n_sets, 64), np.int64)
         self.patterns: dict = {}
-        self.patterns_of = patterns_of  # free set -> (indptr, indices) of its full CSR block
+        self.patterns_of = patterns_of  # free set -> (indptr, indices, ordering or None) of its full CSR block
         self.n_sets = n_sets
 
     def pattern(self, fid: int):
         from . import pardiso
         if fid not in self.patterns:
-            indptr, indices = self.patterns_of(fid)
-            self.patterns[fid] = pardiso.PardisoPattern(indptr, indices, f"free set {fid}", pt=self.pt[fid])
+            indptr, indices, perm = self.patterns_of(fid)
+            self.patterns[fid] = pardiso.PardisoPattern(indptr, indices, f"free set {fid}", pt=self.pt[fid], perm=perm)
         return self.patterns[fid]
 
     def _bytes(self, key) -> int:

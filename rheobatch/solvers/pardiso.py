@@ -85,7 +85,8 @@ class PardisoPattern:
     """One SPD sparsity pattern (the upper triangle of a FreeSystem's block), its analysis,
     and numeric factors in slots."""
 
-    def __init__(self, indptr: np.ndarray, indices: np.ndarray, what: str = "system", pt: np.ndarray | None = None):
+    def __init__(self, indptr: np.ndarray, indices: np.ndarray, what: str = "system", pt: np.ndarray | None = None,
+                 perm: np.ndarray | None = None):
         self.f = _mkl()
         n = len(indptr) - 1
         rows = np.repeat(np.arange(n), np.diff(indptr))
@@ -101,7 +102,10 @@ class PardisoPattern:
         self.iparm = np.zeros(64, np.int32)
         ip = self.iparm
         ip[0] = 1  # our settings, not the defaults
-        ip[1] = 2  # nested dissection (METIS)
+        ip[1] = 2  # nested dissection (METIS), unless the caller gives its ordering
+        # perm[k]: the row of the block that comes k-th (PARDISO's user permutation, iparm[4] = 1)
+        self.perm = None if perm is None else np.ascontiguousarray(perm, np.int32)
+        ip[4] = 0 if perm is None else 1
         ip[7] = 0  # no iterative refinement
         ip[9] = 8  # pivot perturbation 1e-8 (not used for SPD, set as documented)
         ip[17] = -1  # report the factor's nonzeros
@@ -122,6 +126,7 @@ class PardisoPattern:
         """iparm for solves from compiled code: as the factorization's, CNR off (see the module)."""
         ip = self.iparm.copy()
         ip[33] = 0
+        ip[4] = 0  # the ordering is the analysis's: a solve neither reads nor writes perm
         return ip
 
     def analyse(self, data_full: np.ndarray) -> None:
@@ -140,7 +145,8 @@ class PardisoPattern:
         self.f(self.pt.ctypes.data_as(ctypes.POINTER(ctypes.c_int64)), ctypes.byref(i32(self.max_slots)),
                ctypes.byref(i32(mnum)), ctypes.byref(i32(2)), ctypes.byref(i32(phase)), ctypes.byref(i32(self.n)),
                a.ctypes.data, self.ia.ctypes.data_as(ctypes.POINTER(i32)), self.ja.ctypes.data_as(ctypes.POINTER(i32)),
-               None, ctypes.byref(i32(1)), self.iparm.ctypes.data_as(ctypes.POINTER(i32)), ctypes.byref(i32(0)),
+               None if self.perm is None else self.perm.ctypes.data_as(ctypes.POINTER(i32)), ctypes.byref(i32(1)),
+               self.iparm.ctypes.data_as(ctypes.POINTER(i32)), ctypes.byref(i32(0)),
                b.ctypes.data, x.ctypes.data, ctypes.byref(err))
         return err.value
 

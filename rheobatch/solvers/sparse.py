@@ -72,18 +72,25 @@ class FreeSystem:
         return len(self.free)
 
     @cached_property
+    def perm(self) -> np.ndarray:
+        """The geometric nested-dissection ordering of the block (positions in free): the LDL^T's,
+        and PARDISO's in place of its METIS (fewer nonzeros in the factor: 229,090 -> 214,000 on
+        the 9^3 cube, 26.0 M -> 25.2 M on 25^3)."""
+        return ordering.dof_ordering(self.mesh, self.free).astype(np.int64)
+
+    @cached_property
     def ldl(self) -> LdlSymbolic:
-        """Built on first use: a library backend (PARDISO, SuperLU) orders the block itself, and
-        on large meshes the ordering and symbolic analysis cost as much as its factorization."""
+        """Built on first use (SuperLU orders the block itself), and on large meshes the symbolic
+        analysis costs as much as a library's factorization."""
         import scipy.sparse as sp
-        perm = ordering.dof_ordering(self.mesh, self.free)
+        perm = self.perm
         nnz = len(self.indices)
         Q = sp.csr_matrix((np.arange(1, nnz + 1, dtype=np.float64), self.indices, self.indptr), shape=(self.n, self.n))
         U = sp.triu(Q[perm][:, perm], format="csc")
         U.sort_indices()
         Ap, Ai = U.indptr.astype(np.int64), U.indices.astype(np.int64)
         parent, Lnz, Lp = ldl.symbolic(Ap, Ai, self.n)
-        return LdlSymbolic(perm=perm.astype(np.int64), Ap=Ap, Ai=Ai, src=U.data.astype(np.int64) - 1,
+        return LdlSymbolic(perm=perm, Ap=Ap, Ai=Ai, src=U.data.astype(np.int64) - 1,
                            parent=parent, Lnz=Lnz, Lp=Lp)
 
     def data(self, a2: np.ndarray, mass_dt: np.ndarray | None) -> np.ndarray:
@@ -209,8 +216,7 @@ def _run_segments(plan, material, segs, coef, mass, extrapolate: bool, rec, back
         return stats
     data = _SegmentData(plan, segs, mdl.coef, mass)
     if backend == "pardiso":
-        store = factors.PardisoStore(plan, keys, lambda fid: (free_system(plan, fid).indptr,
-                                                             free_system(plan, fid).indices))
+        store = factors.PardisoStore(plan, keys, lambda fid: _pardiso_pattern(free_system(plan, fid)))
     else:
         store = factors.LuStore(keys, lambda key, values: free_system(plan, key[0]).csr(values))
     io, t, dt_prev = 1, 0.0, 1.0
@@ -228,6 +234,11 @@ def _run_segments(plan, material, segs, coef, mass, extrapolate: bool, rec, back
         store.close()
     stats.update(factorizations=store.factorizations, factor_time_s=store.factor_time_s)
     return stats
+
+
+def _pardiso_pattern(fs: FreeSystem):
+    """(indptr, indices, ordering or None) of a free block for PARDISO (config.PARDISO_OWN_ORDERING)."""
+    return fs.indptr, fs.indices, fs.perm if fs.n >= config.PARDISO_OWN_ORDERING else None
 
 
 def _check(result, backend: str):
