@@ -317,15 +317,18 @@ def test_pardiso_with_the_nested_dissection_ordering_equals_its_metis_run_and_th
     """PARDISO factors with solvers.ordering's nested dissection (config.PARDISO_OWN_ORDERING)
     or with its own METIS: the same forces to 1e-12, and those of the numba LDL^T; the
     ordering PARDISO was given is a permutation of the block."""
+    from rheobatch import config
     from rheobatch.solvers import sparse
     sc = small_scene(integrator={"dt": 0.5, "solver": "sparse"})
-    own = _library_run(sc, "pardiso", monkeypatch)
+    own = _library_run(sc, "pardiso", monkeypatch, PARDISO_OWN_ORDERING=1)
     metis = _library_run(sc, "pardiso", monkeypatch, PARDISO_OWN_ORDERING=2**62)
     monkeypatch.undo()
     ldl = simulate(sc)
     assert own.solver == metis.solver == "sparse (pardiso)" and ldl.solver == "sparse (ldl)"
     assert rel_err(own.forces, metis.forces) < 1e-12 and rel_err(own.forces, ldl.forces) < 1e-12
     fs = sparse.free_system(prepare(sc), 0)
+    assert sparse._pardiso_pattern(fs)[2] is None  # below the crossover: METIS
+    monkeypatch.setattr(config, "PARDISO_OWN_ORDERING", 1)
     assert sparse._pardiso_pattern(fs)[2] is fs.perm
     np.testing.assert_array_equal(np.sort(fs.perm), np.arange(fs.n))
 

@@ -74,8 +74,7 @@ class FreeSystem:
     @cached_property
     def perm(self) -> np.ndarray:
         """The geometric nested-dissection ordering of the block (positions in free): the LDL^T's,
-        and PARDISO's in place of its METIS (fewer nonzeros in the factor: 229,090 -> 214,000 on
-        the 9^3 cube, 26.0 M -> 25.2 M on 25^3)."""
+        and on large blocks PARDISO's in place of its METIS (config.PARDISO_OWN_ORDERING)."""
         return ordering.dof_ordering(self.mesh, self.free).astype(np.int64)
 
     @cached_property
