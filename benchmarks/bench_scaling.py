@@ -5,7 +5,8 @@ semi-implicit.
 Every (mesh, backend, step) case runs in its own subprocess, once per repetition, so its peak
 RSS is its own (the parent reads it with os.wait4; the child also reports its own maximum right
 after the run, before the closed form).  Each child first warms the kernels on the paper cube
-with the backends the case may use (numba compile and MKL loading excluded), then builds the
+with the backends the case may use, and on an 8^3 cube (numba compile and cache loads and MKL
+loading excluded), then builds the
 mesh afresh and times prepare + run: the pattern, ordering, symbolic analysis and every
 factorization are inside the run time, as for a user's first run on a mesh.  The closed form is
 timed on another fresh copy of the mesh (scene._MESHES cleared; cold: pattern and factorization included) and then
@@ -108,6 +109,14 @@ def _child(spec: dict) -> dict:
     else:
         _force(backend)
     rb.simulate(rb.preset("paper-case-1").replace(integrator={"dt": warm_dt, "solver": "auto"}))
+    # and on a cube above config.KERNEL_ASSEMBLY_MIN_ENTRIES (the paper cube is below it): the
+    # pattern and assembly kernels, and the case's backend on such a mesh, load here, not inside the
+    # timed run (loading them from numba's cache took ~30 ms of a 0.6 s run of the 9^3 cube)
+    warm_big = rb.scene.preset_dict("paper-case-1")
+    warm_big["integrator"] = {"dt": warm_dt, "solver": spec["solver"]}
+    warm_big["mesh"] = {"nodes": [8] * 3, "spacing": [0.04 / 7] * 3}
+    warm_big["protocol"].update(t_push=2.0, t_keep=1.0, t_release=1.0)
+    rb.simulate(rb.from_dict(warm_big))
 
     # pattern build time (FreeSystem: slicing, region operators, ordering, symbolic LDL^T)
     pattern_s = [0.0]
