@@ -152,6 +152,7 @@ def _child(spec: dict) -> dict:
                error_estimate=g.get("error_estimate"),
                mesh_s=t1 - t0, run_s=t2 - t1, run_cpu_s=(ru1.ru_utime + ru1.ru_stime) - (ru0.ru_utime + ru0.ru_stime),
                factorizations=int(e.get("factorizations", 0)), factor_s=float(e.get("factor_time_s", 0.0)),
+               factor_cpu_s=e.get("factor_cpu_s"),
                pattern_s=pattern_s[0], mkl_load_s=mkl_load_s, rss_before_run_mb=rss_before, run_peak_rss_mb=run_rss)
     if spec.get("shares") and res.solver.startswith("sparse"):
         sys.path.insert(0, str(HERE))
@@ -389,10 +390,14 @@ def main():
 def _share_text(r: dict) -> str:
     if "solves_s" not in r:
         return ""
+    # shares of the run's CPU time: the factorizations' CPU where the tree records it (else their
+    # wall time), the solves' and passes' CPU timed on their own (benchmarks/_shares.py)
     total = r["run_cpu_s"]
-    parts = dict(factor=r["factor_s"], solves=r["solves_s"], passes=r["passes_s"])
+    fac = r.get("factor_cpu_s")
+    parts = dict(factor=r["factor_s"] if fac is None else fac, solves=r["solves_s"], passes=r["passes_s"])
     rest = total - sum(parts.values())
-    return ", ".join(f"{k} {v / total * 100:.0f} %" for k, v in parts.items()) + f", dispatch and rest {rest / total * 100:.0f} %"
+    return (", ".join(f"{k} {v / total * 100:.0f} %" for k, v in parts.items())
+            + f", dispatch and rest {rest / total * 100:.0f} %")
 
 
 def _compare_main(a):

@@ -50,6 +50,7 @@ class _Store:
         self.alive: dict = {}  # key -> factor (backend's own record)
         self.factorizations = 0
         self.factor_time_s = 0.0
+        self.factor_cpu_s = 0.0  # CPU of every thread (a library's factorization may take two)
 
     def _bytes(self, key) -> int:  # pragma: no cover - each store defines it
         raise NotImplementedError
@@ -77,10 +78,11 @@ class _Store:
                 return False
             future = {k: next((i for i in range(s, len(self.keys)) if self.keys[i] == k), 10**9) for k in drop}
             self._drop(max(future, key=future.get))
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         self._factor(key, data())
         self.factorizations += 1
         self.factor_time_s += time.perf_counter() - t0
+        self.factor_cpu_s += time.process_time() - c0
         return True
 
 

@@ -187,7 +187,7 @@ def _run_segments(plan, material, segs, coef, mass, extrapolate: bool, rec, back
     """One material through all segments in compiled calls (kernels.implicit._run: one, unless
     the run's factors do not fit in memory at once); fills rec (kernels.types.Record) and, with
     `tangents` (a kernels.tangent.Tan), their records.  Returns the factorization record
-    {factorizations, factor_time_s, backend, element_passes}."""
+    {factorizations, factor_time_s, factor_cpu_s, backend, element_passes}."""
     tg = tangent.NoTangent(0) if tangents is None else tangents
     mdl = common.Model(coef, plan.elem_region, material.slots(plan.effects)[0])
     steps = common.steps_arrays(plan, segs)
@@ -200,15 +200,16 @@ def _run_segments(plan, material, segs, coef, mass, extrapolate: bool, rec, back
     keys = [(s.free_id, s.dt) for s in segs]
     ax = _aux(plan)
     mode = common.pass_mode(mesh)
-    stats = dict(backend=backend, factorizations=0, factor_time_s=0.0,
+    stats = dict(backend=backend, factorizations=0, factor_time_s=0.0, factor_cpu_s=0.0,
                  element_passes="parallel" if isinstance(mode, ki.Parallel) else "serial")
     ki._initial(geo, mdl, st, rec, w)
     ax.rth[:] = w.rth[ax.sup_e]
     ax.rep[:] = w.rep[ax.sup_e]
     if backend == "ldl":
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fac, seg_fac = _ldl_factors(plan, segs, mdl.coef, mass, keys)
-        stats.update(factorizations=len(fac.n), factor_time_s=time.perf_counter() - t0)
+        stats.update(factorizations=len(fac.n), factor_time_s=time.perf_counter() - t0,
+                     factor_cpu_s=time.process_time() - c0)
         sol, fn = factors.ldl_solve(fac, seg_fac)
         _check(ki._run(geo, mdl, steps, sol, fn, m, extrapolate, st, rec, w, ax, mode, 0, len(segs), 1, 0.0, 1.0, tg),
                "LDL")
@@ -231,7 +232,8 @@ def _run_segments(plan, material, segs, coef, mass, extrapolate: bool, rec, back
             s = e
     finally:
         store.close()
-    stats.update(factorizations=store.factorizations, factor_time_s=store.factor_time_s)
+    stats.update(factorizations=store.factorizations, factor_time_s=store.factor_time_s,
+                 factor_cpu_s=store.factor_cpu_s)
     return stats
 
 
