@@ -65,8 +65,10 @@ LDL_MAX_FREE = 1000
 # (solvers.ordering, as the LDL^T) instead of its own METIS: nonzeros of PARDISO's factor
 # (iparm[17]) on the paper-case cubes, METIS -> this ordering: 9^3 (1,701 free DOFs) 229,090 ->
 # 231,468 (no gain); 13^3 (5,577) 1,358,138 -> 1,301,536 (-4 %); 25^3 (43,125) 26.01 M ->
-# 25.17 M (-3 %), with solves and factorizations about as much faster
-PARDISO_OWN_ORDERING = 3000
+# 25.17 M (-3 %), with solves and factorizations about as much faster.  The ordering costs
+# 0.05-0.07 s per free set on 13^3 (numpy), more than the 4 % saves there; 0.24 s on 25^3,
+# where the 3 % of its ~37 s of solves and factorizations is ~1 s
+PARDISO_OWN_ORDERING = 20000
 # Elements from which a single sparse run takes the element passes over numba's threads
 # (kernels.fused; the same bits as serially).  Off by default: on this 2-core machine the
 # threads cost more than they save even on the largest meshes, where PARDISO's solve and the

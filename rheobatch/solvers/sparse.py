@@ -125,15 +125,26 @@ def _free_system(mesh, free: np.ndarray, regions: np.ndarray) -> FreeSystem:
     Jl = np.empty((n_reg, len(pos)))
     Jm = np.empty((n_reg, len(pos)))
     for r in range(n_reg):
-        w = 1.0 if n_reg == 1 else (regions == r).astype(float)
-        Jl[r] = mesh.assemble_data(w, 0.0)[pos]
-        Jm[r] = mesh.assemble_data(0.0, w)[pos]
+        jl, jm = _region_operators(mesh, regions, r)
+        Jl[r] = jl[pos]
+        Jm[r] = jm[pos]
     rows = np.repeat(np.arange(len(free)), np.diff(Pf.indptr))
     diag = np.flatnonzero(rows == Pf.indices)
     if len(diag) != len(free):  # pragma: no cover
         raise RuntimeError("internal: the free block lacks diagonal entries")
     return FreeSystem(free=free, indptr=Pf.indptr.astype(np.int64), indices=Pf.indices.astype(np.int64), diag=diag,
                       Jl=Jl, Jm=Jm, mesh=mesh)
+
+
+def _region_operators(mesh, regions: np.ndarray, r: int):
+    """(J_lambda, J_mu) of region r assembled on the mesh's full pattern: kept with the mesh, so
+    the free sets of a run (push, release) assemble them once."""
+    n_reg = int(regions.max()) + 1
+
+    def make():
+        w = 1.0 if n_reg == 1 else (regions == r).astype(float)
+        return mesh.assemble_data(w, 0.0), mesh.assemble_data(0.0, w)
+    return mesh.cached(("region-operators", regions.tobytes() if n_reg > 1 else 0, r), make)
 
 
 def mode_a2(coef_seg: np.ndarray) -> np.ndarray:
