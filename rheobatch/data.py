@@ -73,11 +73,8 @@ def scene_of(folder: Path, scene_path: Path | None = None):
     if scene_path is not None:
         return scn.load(scene_path), False
     if (folder / "run.json").exists():
-        try:
-            raw = json.loads((folder / "run.json").read_text())["scene"]
-        except (json.JSONDecodeError, KeyError, TypeError) as e:
-            raise InputError("run.json", f"unreadable ({e})") from None
-        return scn.from_dict(raw), True
+        from .io.tables import read_run_json  # the one reader of run.json, with its messages
+        return scn.from_dict(read_run_json(folder)["scene"]), True
     if (folder / "scene.toml").exists():
         return scn.load(folder / "scene.toml"), False
     if (folder / "spec.json").exists() and (folder / "results").is_dir():

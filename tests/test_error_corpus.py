@@ -331,7 +331,12 @@ DATA = [
     ("max-cond 1", lambda d: None, ("--max-cond", "1"), 2, "max_cond: must be a number > 1 (got 1.0)"),
     ("keep-fraction 2", lambda d: None, ("--keep-fraction", "2"), 2, "keep_fraction: must be in (0, 1) (got 2.0)"),
     ("run.json garbage", lambda d: (d / "run.json").write_text("{"), (), 2,
-     "run.json: unreadable (Expecting property name enclosed in double quotes: line 1 column 2 (char 1))"),
+     "DIR: {d}/run.json cannot be read (JSONDecodeError: Expecting property name enclosed in double quotes: "
+     "line 1 column 2 (char 1)); it is damaged or cut short: simulate again"),
+    ("run.json without scene", lambda d: (d / "run.json").write_text('{"E": 1}'), (), 2,
+     "DIR: {d}/run.json holds no scene; it is not a simulate folder's run.json"),
+    ("run.json a list", lambda d: (d / "run.json").write_text('[1, 2]'), (), 2,
+     "DIR: {d}/run.json holds no scene; it is not a simulate folder's run.json"),
     ("split limit", lambda d: None, ("--max-cond", "2"), 3,
      "gamma: Poisson ratio not identifiable from these forces: cond = 5.38, limit 2 (the lambda2 and mu2 force "
      "patterns a and b are nearly collinear, as at Poisson ratio 0)"),
