@@ -99,3 +99,29 @@ def test_every_grid_axis_alias_is_in_the_readme():
     assert m, "README lost its list of grid-axis aliases"
     listed = {w for w in re.findall(r"[A-Za-z_][A-Za-z0-9_]*", m.group(1)) if w != "or"}
     assert set(ALIASES) <= listed, set(ALIASES) - listed
+
+
+def test_layout_table_names_every_module():
+    """The README's layout section matches the tree: every top-level module and package is a
+    row, and every file of a package is named in its row (a new module gets documented)."""
+    pkg = README.parent / "rheobatch"
+    rows = {}
+    for line in _section(README.read_text(), "## Layout", "`tests/` mirrors").splitlines():
+        if line.startswith("| `"):
+            first = line.split("|")[1]
+            for name in re.findall(r"`([\w./]+)`", first):
+                rows[name.rstrip("/")] = line
+    missing = []
+    for p in sorted(pkg.iterdir()):
+        if p.name.startswith("__") or p.name in ("presets", "study_specs"):  # data folders, not code
+            continue
+        if p.suffix == ".py":
+            missing += [] if p.stem in {n.removesuffix(".py") for n in rows} else [p.name]
+        elif p.is_dir():
+            if p.name not in rows:
+                missing.append(f"{p.name}/")
+                continue
+            named = set(re.findall(r"\w+", rows[p.name]))
+            missing += [f"{p.name}/{f.name}" for f in sorted(p.glob("*.py"))
+                        if not f.name.startswith("__") and f.stem not in named and p.name not in ("cli", "kernels")]
+    assert missing == [], f"README layout section does not name: {missing}"
