@@ -56,11 +56,12 @@ NUMPY_CHECK_MAX_ELEMENTS = 50_000
 # cubic in these DOFs)
 MAX_MODAL_FREE = 1500
 # Free DOFs up to which the numba LDL^T (the whole run in one jitted call) beats a library
-# factorization stepped from Python, on a paper-case-1 run at dt 0.5 s (bench_scaling.py,
-# forced backends): 225 free DOFs ldl 0.075 s / PARDISO 0.115 s; 735: 0.32 / 0.31;
-# 1701: 1.13 / 0.80 / SuperLU 1.05 (3267: 3.06 / 1.80 / 2.36).  The simplicial
-# factorization is ~10x slower than PARDISO's supernodal one, so the crossover is low.
-LDL_MAX_FREE = 1000
+# factorization, on a paper-case-1 run at dt 0.5 s (bench_scaling.py --solver sparse --backends
+# ldl pardiso superlu, fresh mesh, CPU of the run; 2026-12-21, load 4-5 on 2 cores): 735 free
+# DOFs ldl 0.31 s / PARDISO 0.31-0.33 / SuperLU 0.33; 1152: 0.56 / 0.39 / 0.60; 1701: 0.99 /
+# 0.60 / 1.15; 3267: 3.0 / 1.46 / 3.4.  The simplicial LDL^T factors 4-7x slower than PARDISO's
+# supernodal one (its solve is as fast at 735 free DOFs: 0.25 against 0.32 ms), so the crossover is low.
+LDL_MAX_FREE = 750
 # Free DOFs from which PARDISO factors with the geometric nested-dissection ordering
 # (solvers.ordering, as the LDL^T) instead of its own METIS: nonzeros of PARDISO's factor
 # (iparm[17]) on the paper-case cubes, METIS -> this ordering: 9^3 (1,701 free DOFs) 229,090 ->
