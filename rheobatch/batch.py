@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from .errors import InputError
 from .models import Material
-from .plan import prepare
+from .plan import plan_for
 from .runner import run
 from .scene import MATERIAL_KEYS  # noqa: F401
 
@@ -19,5 +19,5 @@ def simulate_batch(scene, params: list, threads: int | None = 1, store_u: bool =
     if not params:
         raise InputError("params", "need at least one parameter set")
     mats = [p if isinstance(p, Material) else scene.material_with(p) for p in params]
-    plan = prepare(scene)
+    plan = plan_for(scene)
     return run(plan, mats, threads=threads or 1, store_u=store_u, fail="record")

@@ -17,11 +17,13 @@ or shortened it.
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass, replace
 
 import numpy as np
 
 from . import steps
+from ._cache import LRU
 from .effects import Effects
 from .errors import InputError
 from .models import Material
@@ -278,3 +280,35 @@ def prepare(scene, method: str | None = None, dt: float | None = None) -> RunPla
     return RunPlan(scene=scene, method=method, effects=effects, free_sets=free_sets, phases=tuple(specs),
                    base=tuple(base), times=times, record_dofs=scene.support_dofs, plate_dofs=pd,
                    dt_requested=dt, notes=tuple(notes), tolerance=tolerance)
+
+
+# ------------------------------------------------------------------ plans kept for a scene's next run
+_PLANS = LRU(16)  # (id(scene), method, dt) -> (scene, its plan); the scene held, so its id stays its own
+_PLANS_LOCK = threading.RLock()
+
+
+def plan_for(scene, method: str | None = None, dt: float | None = None) -> RunPlan:
+    """prepare(scene, method, dt), kept for the scene's next run (simulate, simulate_batch): the
+    plan's own caches (its step plan, record rows, solver checks) then serve every run of the
+    same scene.  Only for a scene nothing can change: a Scene is frozen, its mesh read-only, its
+    material, effects, integrator and output frozen values; the boundary's arrays must be
+    read-only too, and a measured protocol (a table) is prepared afresh every time."""
+    if not _frozen(scene):
+        return prepare(scene, method, dt)
+    key = (id(scene), method, dt)
+    try:
+        hash(key)
+    except TypeError:  # an unhashable override (prepare says what is wrong with it)
+        return prepare(scene, method, dt)
+    with _PLANS_LOCK:  # an InputError of prepare raises before anything is kept
+        held, plan = _PLANS.get(key, lambda: (scene, prepare(scene, method, dt)))
+    return plan if held is scene else prepare(scene, method, dt)
+
+
+def _frozen(scene) -> bool:
+    """Whether everything prepare() reads from the scene is immutable (a changed scene can then
+    only be a new Scene object)."""
+    b = scene.boundary
+    if scene.protocol.table is not None:
+        return False
+    return all(not a.flags.writeable for a in (b.support, b.plate, *(n for n, _ in b.held)))

@@ -102,18 +102,18 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
 
     ok = np.array([e is None for e in errors])
     strain = 0.0  # the peak nominal strain of the small-strain sets
+    end_rows = rows[common.phase_end_indices(plan)]  # rows keep every phase end
     for i in range(B):
         if not ok[i]:
             continue
-        if not (np.all(np.isfinite(forces[i])) and np.all(np.isfinite(disp[i]))):
+        if not (np.isfinite(forces[i]).all() and np.isfinite(disp[i]).all()):
             ok[i], errors[i] = False, f"non-finite result ({method}: unstable run)"
             continue
-        snaps = {k: disp[i][rows[k]] for k in common.phase_end_indices(plan)}  # rows keep every phase end
-        why = common.inversion_error(plan, snaps)
+        why, peak = common.phase_end_checks(plan, disp[i][end_rows], not plan.effects.large_strain)
         if why:
             ok[i], errors[i] = False, why
-        elif not plan.effects.large_strain:
-            strain = max(strain, finite.peak_nominal_strain(m, *snaps.values()))
+        else:
+            strain = max(strain, peak)
     if fail == "raise" and not ok.all():
         raise SimulationError(errors[int(np.flatnonzero(~ok)[0])])
     warnings = []

@@ -21,13 +21,14 @@ def simulate(scene, method: str | None = None, dt: float | None = None, loop: st
     command line's single run asks for it; the loops agree to rounding, about 1e-14 of the
     peak force); "numpy" always steps in numpy.  The result's extra["time_loop"] says which
     ran.  plan: the scene's plan when the caller prepared it already (the command line, to
-    estimate the run's time: rheobatch.progress)."""
+    estimate the run's time: rheobatch.progress); else the scene's plan is prepared once and
+    kept for its next run (plan.plan_for)."""
     from .errors import InputError
-    from .plan import prepare
+    from .plan import plan_for
     from .runner import run
     if loop not in LOOPS:
         raise InputError("loop", f"must be one of {', '.join(LOOPS)} (got {loop!r})")
-    res = run(plan if plan is not None else prepare(scene, method, dt), loop=loop)
+    res = run(plan if plan is not None else plan_for(scene, method, dt), loop=loop)
     out = res.single(0)
     out.dt_crit = out.extra.get("dt_crit")
     return out

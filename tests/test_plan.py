@@ -99,3 +99,22 @@ def test_the_step_reported_per_phase_is_the_one_covering_most_of_it():
                                   "protocol": {"depth": 0.002, "t_push": 80.0, "t_keep": 60.0, "t_release": 60.0}}))
     g = r.extra["graded_start"]
     assert r.dt == [g["coarse_step_s"]] * 3 and g["coarse_step_s"] > 10 * g["fine_step_s"]
+
+
+def test_a_scene_plan_is_kept_only_for_that_unchanged_scene():
+    """plan_for keeps the plan of a scene for its next run; another scene (even an equal one),
+    another method or dt, or a scene whose boundary arrays could change gets its own."""
+    from dataclasses import replace
+
+    from rheobatch.plan import plan_for
+    sc = small_scene()
+    p = plan_for(sc)
+    assert plan_for(sc) is p and p.scene is sc
+    assert plan_for(sc, dt=0.1) is not p and plan_for(sc, dt=0.1).dt_requested == 0.1
+    assert plan_for(sc, "quasi-static").method == "quasi-static"
+    assert plan_for(small_scene()) is not p
+    support = sc.boundary.support.copy()  # writeable: such a scene is never kept
+    loose = replace(sc, boundary=replace(sc.boundary, support=support))
+    assert plan_for(loose) is not plan_for(loose)
+    with pytest.raises(InputError, match="integrator.dt"):
+        plan_for(sc, dt=-1.0)

@@ -170,13 +170,24 @@ def state(plan, material: Material) -> State:
 def u_rows(plan, store_u: bool) -> np.ndarray:
     """(nt,) row of each record in the stored displacements, -1 for none: every record, or
     the phase ends only (kept for the inversion check)."""
-    nt = len(plan.times)
-    if store_u:
-        return np.arange(nt, dtype=np.int64)
-    rows = np.full(nt, -1, np.int64)
-    ends = phase_end_indices(plan)
-    rows[ends] = np.arange(len(ends))
+    held = _U_ROWS.get(plan)
+    if held is None:
+        held = _U_ROWS[plan] = [None, None]
+    rows = held[bool(store_u)]
+    if rows is None:
+        nt = len(plan.times)
+        if store_u:
+            rows = np.arange(nt, dtype=np.int64)
+        else:
+            rows = np.full(nt, -1, np.int64)
+            ends = phase_end_indices(plan)
+            rows[ends] = np.arange(len(ends))
+        rows.flags.writeable = False  # shared by every run of the plan
+        held[bool(store_u)] = rows
     return rows
+
+
+_U_ROWS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # plan -> [rows without, with the history]
 
 
 def record(plan, store_u: bool) -> Record:
@@ -202,16 +213,40 @@ def inversion_error(plan, snapshots: dict) -> str | None:
     push from folding an element.  Each phase loads monotonically (push, hold, free
     recovery), so its end is where the deformation is largest; checking there keeps the check
     cheap.  snapshots: {record index: u}, holding at least the phase ends."""
-    times = plan.times
-    for i in phase_end_indices(plan):
-        u = snapshots[i]
-        e, det = worst_volume_ratio(plan.mesh, u)
+    ends = phase_end_indices(plan)
+    return phase_end_checks(plan, np.stack([np.asarray(snapshots[i], float).ravel() for i in ends]), False)[0]
+
+
+def phase_end_checks(plan, U: np.ndarray, strain: bool) -> tuple[str | None, float]:
+    """(inversion_error's reason or None, the peak nominal strain (0 unless `strain`)) of the
+    displacements U (k, ndof) [m] at the phase ends (phase_end_indices, in order).  With numba
+    loaded, one compiled pass over the elements (kernels.checks: the numpy forms' arithmetic);
+    else the numpy forms (mesh.worst_volume_ratio, models.finite)."""
+    m = plan.mesh
+    U = np.ascontiguousarray(U, dtype=np.float64)
+    if config.numba_started():
+        from ..kernels.checks import _phase_end_checks
+        at, det, lo, hi = _phase_end_checks(U, m.conn, m.grads, strain)
+        peak = max(np.sqrt(max(hi, 0.0)) - 1.0, 1.0 - np.sqrt(max(lo, 0.0))) if strain and m.n_elem else 0.0
+        worst = [(int(e), float(x)) for e, x in zip(at, det)]
+    else:
+        from ..models.finite import peak_nominal_strain
+        worst = [worst_volume_ratio(m, u) for u in U]
+        peak = peak_nominal_strain(m, *U) if strain else 0.0
+    for i, (e, det) in zip(phase_end_indices(plan), worst):
         if det <= 0:
-            return (f"element {e} inverted at t = {times[i]:g} s (det(I + grad u) = {det:.3g}); the push is too "
-                    "deep for this small-strain model")
-    return None
+            return (f"element {e} inverted at t = {plan.times[i]:g} s (det(I + grad u) = {det:.3g}); the push is "
+                    "too deep for this small-strain model"), float(peak)
+    return None, float(peak)
 
 
 def phase_end_indices(plan) -> list[int]:
-    ends = [p.t0 + p.duration for p in plan.phases]
-    return sorted({int(np.argmin(np.abs(plan.times - t))) for t in ends})
+    """The record index of each phase end, sorted (formed once per plan)."""
+    out = _PHASE_ENDS.get(plan)
+    if out is None:
+        ends = [p.t0 + p.duration for p in plan.phases]
+        out = _PHASE_ENDS[plan] = sorted({int(np.argmin(np.abs(plan.times - t))) for t in ends})
+    return list(out)
+
+
+_PHASE_ENDS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # plan -> its phase ends' record indices
