@@ -203,7 +203,10 @@ def phase_end_snapshots(plan, rec: Record) -> dict:
 
 
 def check_times(plan, t_out: np.ndarray) -> None:
-    if t_out.shape != plan.times.shape or not np.allclose(t_out, plan.times, rtol=1e-9, atol=1e-9):
+    """The kernel's record times are the plan's (np.allclose(rtol=1e-9, atol=1e-9) as one
+    comparison: allclose costs ~30 us, and this runs for every run of a doubling check)."""
+    times = plan.times
+    if t_out.shape != times.shape or not (np.abs(t_out - times) <= 1e-9 + 1e-9 * np.abs(times)).all():
         raise RuntimeError("internal: kernel record times do not match the plan")
 
 

@@ -103,33 +103,42 @@ class Basis:
         return (np.ascontiguousarray(self.lam[:n]), np.ascontiguousarray(self.BTt[:, :n]),
                 np.ascontiguousarray(self.R_I[:, :n]))
 
-    def forces(self, sig: np.ndarray, sigT: np.ndarray) -> np.ndarray:
+    def forces(self, sig: np.ndarray, sigT: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """(rows, nb) support forces of modal and plate-DOF stresses (sig of all modes, or of
         the even ones alone: a symmetric state, whose force at a recorded DOF equals that at
-        its mirror image, so only one of each pair is formed)."""
+        its mirror image, so only one of each pair is formed), written into out (rows, nb,
+        C-contiguous) when given."""
         if sig.shape[1] == len(self.lam):
-            return sig @ self.R_I.T + sigT @ self.R_T.T
-        if self.rec_images is None:
-            return sig @ self.even[2].T + sigT @ self.R_T.T
-        own, rest, R_own, RT_own = self.even_records
-        out = np.empty((sig.shape[0], len(self.rec_images)))
-        if RT_own is None:  # the support does not touch the plate's DOFs: their map is zero
-            out[:, own] = sig @ R_own.T
+            f = sig @ self.R_I.T + sigT @ self.R_T.T
+        elif self.rec_images is None:
+            f = sig @ self.even[2].T + sigT @ self.R_T.T
         else:
-            out[:, own] = sig @ R_own.T + sigT @ RT_own.T
-        out[:, rest] = out[:, self.rec_images[rest]]
+            own, rest, R_own, RT_own, source = self.even_records
+            if RT_own is None:  # the support does not touch the plate's DOFs: their map is zero
+                f = np.matmul(sig, R_own.T, out=_scratch("forces", (sig.shape[0], len(own))))
+            else:
+                f = sig @ R_own.T + sigT @ RT_own.T
+            # each recorded DOF's column: its own, or its mirror image's (one gather, no scatter)
+            return np.take(f, source, axis=1, out=out)
+        if out is None:
+            return f
+        out[...] = f
         return out
 
     @cached_property
-    def even_records(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(own, rest, R_I, R_T): the recorded DOFs that are their own image or the first of a
-        pair, the others (second of a pair), and the rows of the even modes' and the plate's
+    def even_records(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(own, rest, R_I, R_T, source): the recorded DOFs that are their own image or the first
+        of a pair, the others (second of a pair), the rows of the even modes' and the plate's
         force maps for the first (R_T None where it is zero: a support away from the plate;
-        the product it skips adds exact zeros)."""
+        the product it skips adds exact zeros), and for every recorded DOF the position
+        within `own` of its force (its own, or its image's)."""
         i = np.arange(len(self.rec_images))
         own, rest = np.flatnonzero(self.rec_images >= i), np.flatnonzero(self.rec_images < i)
         RT = np.ascontiguousarray(self.R_T[own])
-        return own, rest, np.ascontiguousarray(self.even[2][own]), (RT if np.any(RT != 0) else None)
+        at = np.full(len(i), -1, np.int64)
+        at[own] = np.arange(len(own))
+        source = np.where(self.rec_images >= i, at, at[self.rec_images])
+        return (own, rest, np.ascontiguousarray(self.even[2][own]), (RT if np.any(RT != 0) else None), source)
 
 
 def unit_mass(mesh) -> np.ndarray:
@@ -139,23 +148,37 @@ def unit_mass(mesh) -> np.ndarray:
 
 def applies(plan, materials) -> str | None:
     """None if the modal path can run the plan for these materials, else the reason it cannot."""
-    from ..protocols import unsupported
-    why = unsupported(plan, NAME)
-    if why:
-        return why
-    if plan.effects.large_strain:
-        return "is small-strain (effects.large_strain = true)"
+    held = _APPLIES.get(plan, False)
+    if held is False:
+        held = _APPLIES[plan] = _applies_to_plan(plan)
+    if held is not None and held[0]:  # the plan's reasons come before the materials'
+        return held[1]
     for mat in materials:
         if not mat.uniform:
             return "needs a uniform body (non-uniform material)"
         if mat.poisson() is None:
             return "needs a uniform body (branches with different Poisson ratios)"
+    return None if held is None else held[1]
+
+
+def _applies_to_plan(plan) -> tuple[bool, str] | None:
+    """(whether it comes before the materials' reasons, why the modal path cannot run the plan)
+    for any material, or None (applies(): formed once per plan)."""
+    from ..protocols import unsupported
+    why = unsupported(plan, NAME)
+    if why:
+        return True, why
+    if plan.effects.large_strain:
+        return True, "is small-strain (effects.large_strain = true)"
     I = plan.free_sets[0]
     if len(I) > config.MAX_MODAL_FREE:
-        return f"needs a uniform body ({len(I)} free DOFs > {config.MAX_MODAL_FREE})"
+        return False, f"needs a uniform body ({len(I)} free DOFs > {config.MAX_MODAL_FREE})"
     if not np.array_equal(np.union1d(I, plan.plate_dofs), plan.free_sets[1]):  # pragma: no cover
-        return "needs a uniform body (release frees more than the plate's push-axis DOFs)"
+        return False, "needs a uniform body (release frees more than the plate's push-axis DOFs)"
     return None
+
+
+_APPLIES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # plan -> _applies_to_plan(plan)
 
 
 def basis(plan, nu: float) -> Basis:
@@ -416,6 +439,20 @@ _SCRATCH = threading.local()
 SCRATCH_MAX_BYTES = 32 * 2**20  # per thread: a paper cube's records take 1.4 MB
 
 
+def _scratch(name: str, shape: tuple) -> np.ndarray:
+    """This thread's work array `name` of `shape`, reused by its next run (a fresh one of a few
+    hundred kB costs page faults); its content lives until the thread asks for it again."""
+    pool = getattr(_SCRATCH, "work", None)
+    if pool is None:
+        pool = _SCRATCH.work = {}
+    a = pool.get((name, shape))
+    if a is None:
+        if len(pool) >= 16:  # a thread running many plans keeps the last few shapes
+            pool.clear()
+        a = pool[name, shape] = np.empty(shape)
+    return a
+
+
 def _record_buffers(k: int, n_rec: int, n: int, nT: int) -> ModalRecord:
     """The kernel's record arrays of stretch k, this thread's own and reused by its next run
     (fresh arrays of this size cost more in the allocator and page faults than the time loop
@@ -470,7 +507,7 @@ class _Records:
         ends = np.array(phase_end_indices(self.plan), np.int64)
         for b, rec, first, g0 in self.parts:
             n = len(rec.t_out) - first
-            f_out[g0:g0 + n] = b.forces(rec.sig[first:], rec.sigT[first:])
+            b.forces(rec.sig[first:], rec.sigT[first:], f_out[g0:g0 + n])
             mine = ends[(ends >= g0) & (ends < g0 + n)]
             mine_rows = rows[g0:g0 + n]
             keep = np.flatnonzero(mine_rows >= 0) + g0  # every phase end among them (common.u_rows)
