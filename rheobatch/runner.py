@@ -4,7 +4,8 @@ batch of one.
 The plan's integrator method picks its solvers from SOLVERS (solvers.base describes the
 protocol they follow); the first that applies runs every material.  Every set then passes the
 same checks (finite results, no inverted element at any phase end).  Sets run one per thread
-(the kernels release the GIL), each from start to end, so results do not depend on the
+(the kernels release the GIL), or for a large modal batch in forked processes (rheobatch.forked:
+its Python set-up holds the GIL), each from start to end, so results do not depend on the
 thread count.
 """
 from __future__ import annotations
@@ -16,7 +17,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from . import config
+from . import config, forked
 from ._cache import one_blas_thread
 from .errors import InputError, SimulationError
 from .models import Material, finite
@@ -83,22 +84,24 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
     method = plan.method
     m = plan.mesh
     B, nt, nrec = len(materials), len(plan.times), len(plan.record_dofs)
-    forces = np.zeros((B, nt, nrec))
     rows = common.u_rows(plan, store_u)
     n_u = int(rows.max()) + 1
-    disp = np.zeros((B, n_u, m.n_dof))
     errors: list = [common.material_error(plan, mat) for mat in materials]
     if fail == "raise" and any(errors):
         raise SimulationError(next(e for e in errors if e))
     solver = solver_for(plan, materials)
-    stats: list[SetStats] = [SetStats()] * B
+    procs = forked.usable(solver.NAME, B, threads)
+    zeros = forked.zeros if procs else np.zeros  # forked workers write into shared memory
+    forces = zeros((B, nt, nrec))
+    disp = zeros((B, n_u, m.n_dof))
 
-    def one(i):
-        if errors[i] is None:
-            out = SetOutput(forces[i], disp[i], rows, extrapolate=extrapolate, loop=loop)
-            stats[i] = solver.run_set(plan, materials[i], out)
+    def one(i) -> SetStats:
+        if errors[i] is not None:
+            return SetStats()
+        out = SetOutput(forces[i], disp[i], rows, extrapolate=extrapolate, loop=loop)
+        return solver.run_set(plan, materials[i], out)
 
-    _map(one, B, threads)
+    stats: list[SetStats] = _map(one, B, threads, procs)
 
     ok = np.array([e is None for e in errors])
     strain = 0.0  # the peak nominal strain of the small-strain sets
@@ -151,17 +154,18 @@ def _effects_dict(effects) -> dict:
     return effects.as_dict()
 
 
-def _map(fn, n: int, threads: int):
-    """fn(i) for i < n, on up to `threads` threads; BLAS on one thread throughout, so dense
-    results (eigendecompositions, products) are the same whatever the thread count."""
+def _map(fn, n: int, threads: int, procs: bool = False) -> list:
+    """[fn(i) for i < n], on up to `threads` threads (or forked processes: forked.map_sets);
+    BLAS on one thread throughout, so dense results (eigendecompositions, products) are the
+    same whatever the thread count."""
     with one_blas_thread():
         if threads <= 1 or n <= 1:
-            for i in range(n):
-                fn(i)
-            return
+            return [fn(i) for i in range(n)]
         def in_batch(i):  # a per-thread BLAS limit (MKL) is this thread's own to set
             with common.batch_thread(), one_blas_thread():
-                fn(i)
-        with ThreadPoolExecutor(max_workers=threads) as pool:
-            list(pool.map(in_batch, range(n)))
+                return fn(i)
 
+        def on_threads(first: int = 0) -> list:
+            with ThreadPoolExecutor(max_workers=threads) as pool:
+                return list(pool.map(in_batch, range(first, n)))
+        return forked.map_sets(fn, n, threads, on_threads) if procs else on_threads()

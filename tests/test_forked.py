@@ -1,0 +1,51 @@
+"""rheobatch.forked: a batch's sets in forked processes give the serial numbers bit for bit
+(shared and per-set Poisson ratios), write into the parent's arrays, and raise a worker's
+exception as it was (the lowest failing set's)."""
+import numpy as np
+import pytest
+
+from rheobatch import forked
+from rheobatch.batch import simulate_batch
+from rheobatch.errors import InputError
+from rheobatch.solvers import modal
+
+from .conftest import small_scene
+
+PARAMS = [dict(E=300.0 * (1 + 0.1 * k), c1=200.0 + 10 * k) for k in range(5)]
+
+
+@pytest.fixture
+def always_fork(monkeypatch):
+    """Fork for any batch of two or more sets, whatever ran in this process before."""
+    monkeypatch.setattr(forked, "MIN_SETS", 2)
+    monkeypatch.setattr(forked, "MIN_WORK_S", 0.0)
+    monkeypatch.setattr(forked, "numba_pool_started", lambda: False)
+
+
+@pytest.mark.procs
+@pytest.mark.parametrize("shared", [True, False])
+def test_forked_sets_equal_serial_ones(always_fork, shared):
+    # per-set ratios: the worker builds the bases of 0.3 itself, this process those of 0.4
+    params = [dict(p, poisson=0.35 if shared else (0.3 if k % 2 else 0.4)) for k, p in enumerate(PARAMS)]
+    sc = small_scene()
+    a = simulate_batch(sc, params, threads=1, store_u=True)
+    assert forked.usable("modal", len(params), 2)
+    b = simulate_batch(sc, params, threads=2, store_u=True)  # sets 1 and 3 in the worker
+    assert a.ok.all() and b.ok.all() and b.solver == "modal"
+    np.testing.assert_array_equal(a.forces, b.forces)
+    np.testing.assert_array_equal(a.displacements, b.displacements)
+    assert a.steps == b.steps and [e["modes"] for e in a.extra] == [e["modes"] for e in b.extra]
+
+
+@pytest.mark.procs
+def test_a_worker_exception_is_raised_as_it_was(always_fork, monkeypatch):
+    run_set = modal.run_set
+
+    def failing(plan, material, out):
+        if material.regions[0].branches[0].get("E") > 380.0:  # sets 3 and 5 (the worker), 4 (here)
+            raise InputError("material.E", f"refused {material.regions[0].branches[0].get('E'):g}")
+        return run_set(plan, material, out)
+    monkeypatch.setattr(modal, "run_set", failing)
+    with pytest.raises(InputError, match=r"^material.E: refused 390$") as e:
+        simulate_batch(small_scene(), PARAMS + [dict(E=900.0)], threads=2)
+    assert e.value.field == "material.E"
