@@ -38,9 +38,10 @@ def run_stepped_records(plan, material: Material, out, run_segments, label: str 
     run that is kept only: a doubling check's other runs compare their totals."""
     from .. import steps
     bal = balance(plan, material)
+    tables = _Tables(plan, material, bal, steps.needs_doubling(plan, material))
 
     def once(segs):
-        t_out, stats, records = run_segments(segs, coefficient_table(plan, material, segs, bal))
+        t_out, stats, records = run_segments(segs, tables(segs))
         check_times(plan, t_out)
         return stats, records
 
@@ -134,6 +135,29 @@ def geometry(mesh) -> Geometry:
 
 def balance(plan, material: Material) -> str:
     return material.balance_for(plan.effects, plan.inertia, min(s.dt for s in plan.base))
+
+
+class _Tables:
+    """The coefficient tables of one material's runs (coefficient_table), each step size's row
+    formed once: a doubling check's halved steps are formed with the first run's in one call
+    (a call costs ~0.1 ms whatever its size; each row is the same elementwise arithmetic)."""
+
+    def __init__(self, plan, material: Material, bal: str, doubling: bool):
+        self.plan, self.material, self.bal, self.doubling = plan, material, bal, doubling
+        self.rows: dict = {}  # step [s] -> (n_region, n_branch, 2, N_COEF)
+
+    def __call__(self, segs) -> np.ndarray:
+        if not self.doubling:
+            return coefficient_table(self.plan, self.material, segs, self.bal)
+        dts = [s.dt for s in segs]
+        new = [d for d in dict.fromkeys(dts) if d not in self.rows]
+        if not self.rows:  # the first halving's steps (steps.halved: Segment.dt of 2 n_steps)
+            new += [d for d in dict.fromkeys(s.duration / (2 * s.n_steps) for s in segs) if d not in new]
+        if new:
+            c = self.material.coefficients(self.plan.effects, np.array(new), self.plan.scene.integrator.iv_update,
+                                           self.bal)
+            self.rows.update(zip(new, c))
+        return np.stack([self.rows[d] for d in dts])
 
 
 def coefficient_table(plan, material: Material, segs, bal: str) -> np.ndarray:
