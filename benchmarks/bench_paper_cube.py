@@ -9,8 +9,9 @@ alternating), one core (numba and BLAS on one thread), warm: the kernels compile
 modal basis cached, best of --runs calls of simulate().  Cases: both paper cases at dt 0.5 s
 and at the default dt = auto (tolerance 1e-4, with its step-doubling check), with their
 preset outputs (every displacement recorded), and paper case 1 without the displacement
-history (a sweep's or a force-only run).  Batch throughput: 64 parameter sets of paper case 2
-at dt 0.5 s on 1 and 2 threads (numba's pool), sims/s and the 2-thread speed-up.  Targets:
+history (a sweep's or a force-only run).  Batch throughput: 64 and 256 parameter sets of paper
+case 2 at dt 0.5 s sharing one Poisson ratio, and 64 with one each, on 1 and 2 threads: sims/s,
+the 2-thread speed-up and the machine's own (a GIL-free reference in the same interpreter).  Targets:
 2 ms at dt 0.5 s and 5 ms at dt = auto, from 7.4 and 17 ms at the base commit on a quiet
 machine: ratios 0.27 and 0.29.
 """
@@ -55,28 +56,61 @@ def child_runs(spec: dict) -> dict:
     return out
 
 
+BATCHES = (("shared", 64), ("shared", 256), ("random", 64))  # (Poisson ratio, sets)
+
+
 def child_batch(spec: dict) -> dict:
-    """sims/s of 64 sets on 1 and 2 threads (best of 3 batches each)."""
-    import numba
+    """sims/s of batches of paper case 2 (dt 0.5 s; random E, c1, c2; one Poisson ratio for all
+    sets or one each) on 1 and 2 threads (best of 3 batches each, alternating), whether the
+    2-thread batch equals the 1-thread one bit for bit, and the machine's own 2-thread speed-up
+    at the moment (a GIL-free reference: the same count of 200 x 200 products on 1 and 2
+    threads), so a loaded machine's limit is visible; and the CPU time of the 1-thread batch over
+    the most CPU time any one process spent on the 2-thread batch (this one, or a forked worker):
+    the speed-up two free cores would give when the processes share no lock (with threads, both
+    count in this process, so the figure says nothing about the GIL).  numba's thread pool is left unstarted
+    (a batch's sets run serial kernels), as a sweep worker's."""
+    import resource
+    from concurrent.futures import ThreadPoolExecutor
+
+    from threadpoolctl import threadpool_limits
 
     import rheobatch as rb
     from rheobatch.batch import simulate_batch
-    n = 64
     sc = rb.preset("paper-case-2").replace(integrator={"dt": 0.5})
-    rng = np.random.default_rng(0)
-    params = [dict(E=float(e), c1=float(c1), c2=float(c2), poisson=float(nu)) for e, c1, c2, nu in
-              zip(rng.uniform(100, 500, n), rng.uniform(50, 400, n), rng.uniform(200, 900, n), rng.uniform(0.2, 0.45, n))]
-    simulate_batch(sc, params[:4], threads=2)
     out = {}
-    for th in (1, 2):
-        numba.set_num_threads(min(th, numba.config.NUMBA_NUM_THREADS))
-        best = np.inf
+    A = np.random.default_rng(1).standard_normal((200, 200))
+
+    def products(k):
+        for _ in range(40):
+            A @ A
+
+    for nu, n in BATCHES:
+        rng = np.random.default_rng(0)
+        params = [dict(E=float(e), c1=float(c1), c2=float(c2), poisson=0.35 if nu == "shared" else float(p))
+                  for e, c1, c2, p in zip(rng.uniform(100, 500, n), rng.uniform(50, 400, n), rng.uniform(200, 900, n),
+                                          rng.uniform(0.2, 0.45, n))]
+        ref = simulate_batch(sc, params, threads=1)
+        same = bool(np.array_equal(ref.forces, simulate_batch(sc, params, threads=2).forces))
+        best = {1: np.inf, 2: np.inf}
+        machine = {1: np.inf, 2: np.inf}
+        cpu = {1: np.inf, 2: np.inf}  # CPU seconds of this process, and (2) the most any worker process took
         for _ in range(3):
-            t = time.perf_counter()
-            simulate_batch(sc, params, threads=th)
-            best = min(best, time.perf_counter() - t)
-        out[th] = n / best
-    return {"sims_per_s_1": out[1], "sims_per_s_2": out[2], "speedup_2": out[2] / out[1]}
+            for th in (1, 2):
+                t, c, kids = time.perf_counter(), time.process_time(), resource.getrusage(resource.RUSAGE_CHILDREN)
+                simulate_batch(sc, params, threads=th)
+                best[th] = min(best[th], time.perf_counter() - t)
+                k1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+                cpu[th] = min(cpu[th], max(time.process_time() - c, k1.ru_utime + k1.ru_stime - kids.ru_utime
+                                           - kids.ru_stime))
+                with threadpool_limits(1):
+                    t = time.perf_counter()
+                    with ThreadPoolExecutor(th) as pool:
+                        list(pool.map(products, range(8)))
+                    machine[th] = min(machine[th], time.perf_counter() - t)
+        out[f"{nu} {n}"] = {"sims_per_s_1": n / best[1], "sims_per_s_2": n / best[2], "speedup_2": best[1] / best[2],
+                            "machine_2": machine[1] / machine[2], "bit_identical": same,
+                            "cpu_bound_2": cpu[1] / cpu[2]}
+    return out
 
 
 def main():
@@ -103,11 +137,18 @@ def main():
             print(lines[-1], flush=True)
         lines.append("")
     bat = _compare.alternate("bench_paper_cube:child_batch", {}, reps=max(1, a.reps // 2), base=a.base)
-    lines += ["", "| batch of 64 (paper case 2, dt 0.5 s) | sims/s 1 thread | sims/s 2 threads | 2-thread speed-up |",
-              "|---|---|---|---|"]
-    for k in ("before", "after"):
-        for r in bat[k]:
-            lines.append(f"| {k} | {r['sims_per_s_1']:.0f} | {r['sims_per_s_2']:.0f} | {r['speedup_2']:.2f} |")
+    lines += ["", "| batch (paper case 2, dt 0.5 s), Poisson ratio, sets | tree | sims/s 1 thread | sims/s 2 threads | "
+              "2-thread speed-up | the machine's 2-thread speed-up then | CPU of 1 thread / most CPU of one process on 2 | "
+              "2 threads = 1 thread bit for bit |",
+              "|---|---|---|---|---|---|---|---|"]
+    for key in bat["after"][0]:
+        for k in ("before", "after"):
+            for r in bat[k]:
+                if key not in r:
+                    continue
+                x = r[key]
+                lines.append(f"| {key} | {k} | {x['sims_per_s_1']:.0f} | {x['sims_per_s_2']:.0f} | {x['speedup_2']:.2f} | "
+                             f"{x['machine_2']:.2f} | {x.get('cpu_bound_2', float('nan')):.2f} | {x['bit_identical']} |")
     lines.append(f"\n{_compare.load()} at end (a loaded machine inflates both sides; the ratios are what counts)")
     text = "\n".join(lines)
     print(text)

@@ -1,7 +1,7 @@
 """Many forward runs of one scene with different materials: the run plan is prepared once and
 every material runs through it (rheobatch.run.run).  Each set runs on one thread from start
-to end, so the numbers do not depend on the thread count, and they equal single runs bit for
-bit."""
+to end (a large modal batch on threads >= 2: in forked processes, rheobatch.forked), so the
+numbers do not depend on the thread count, and they equal single runs bit for bit."""
 from __future__ import annotations
 
 from .errors import InputError
@@ -15,7 +15,8 @@ def simulate_batch(scene, params: list, threads: int | None = 1, store_u: bool =
     """Run `scene` once per parameter set: a dict of base material values (E [Pa], c1 [Pa*s],
     c2 [Pa*s], poisson, density [kg/m^3]; layers and regions inherit what they do not set) or a
     models.Material -> BatchResult (times [s], forces [N], u_final [m]).  Failed sets
-    (unstable, inverted element) are marked in the result's ok / errors."""
+    (unstable, inverted element) are marked in the result's ok / errors.  threads: how many
+    sets run at once (threads, or forked processes for a large modal batch)."""
     if not params:
         raise InputError("params", "need at least one parameter set")
     mats = [p if isinstance(p, Material) else scene.material_with(p) for p in params]

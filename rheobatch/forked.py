@@ -3,10 +3,11 @@
 A modal set of the paper cube costs about 2 ms, most of it Python set-up that holds the GIL
 (the time loop and the products release it), so a batch on two threads ran at 0.95-1.7 times
 the speed of one; a set with its own Poisson ratio also builds its modal bases.  Processes
-share no GIL: the batch's output arrays live in memory shared with the workers (an anonymous
-mmap made before the fork), each process (this one and workers - 1 forked ones) runs every
-`workers`-th set from start to end and writes straight into them, and the workers send back
-only the small per-set records.  The first set runs here before the fork, so the kernels are
+share no GIL: each process (this one and workers - 1 forked ones) runs every `workers`-th set
+from start to end into its own copy of the batch's output arrays, and a worker sends back its
+sets' records and rows, which land straight in this process's arrays (shared memory would
+take no huge pages here: faulting a 256-set batch's 60 MB of forces in 4 kB pages cost more
+than the sets' time loops).  The first set runs here before the fork, so the kernels are
 loaded and the caches its material fills (the modal basis of its Poisson ratio, shared by
 every set with the same ratio) are inherited; its time decides whether forking pays.  A set
 runs the same code on one BLAS thread wherever it runs, so the numbers equal a serial run's
@@ -20,7 +21,8 @@ OpenBLAS; the sparse path may hold MKL's OpenMP threads).  Otherwise the sets ru
 """
 from __future__ import annotations
 
-import mmap
+import io
+import os
 import pickle
 import sys
 import threading
@@ -54,18 +56,13 @@ def numba_pool_started() -> bool:
     return bool(getattr(nbp, "_is_initialized", True))
 
 
-def zeros(shape: tuple) -> np.ndarray:
-    """A zeroed float64 array in memory shared with the processes forked after it."""
-    count = int(np.prod(shape))
-    return np.frombuffer(mmap.mmap(-1, max(8 * count, 8)), dtype=np.float64, count=count).reshape(shape)
-
-
-def map_sets(fn, n: int, workers: int, rest) -> list:
+def map_sets(fn, n: int, workers: int, arrays: list, rest) -> list:
     """[fn(i) for i < n]: set 0 here, timed; if the other sets would take less than
-    MIN_WORK_S at its pace, rest(first) runs them (on threads: runner._map), else `workers`
-    - 1 forked processes and this one share them (process w takes i = w mod workers).  fn
-    writes its arrays into memory from zeros() and returns a small picklable value.  Raises
-    the exception of the lowest failing set, as a thread pool's map does."""
+    MIN_WORK_S at its pace, rest(1) runs them (on threads: runner._map), else `workers` - 1
+    forked processes and this one share them (process w takes i = w mod workers).  fn(i)
+    writes row i of each of `arrays` (C-contiguous) and returns a small picklable value; a
+    worker writes into its own copy and sends its rows back, straight into these arrays.
+    Raises the exception of the lowest failing set, as a thread pool's map does."""
     import multiprocessing as mp
 
     from .solvers import common
@@ -79,7 +76,7 @@ def map_sets(fn, n: int, workers: int, rest) -> list:
     procs = []
     for w in range(1, workers):
         recv, send = ctx.Pipe(duplex=False)
-        p = ctx.Process(target=_work, args=(fn, range(w, n, workers), send), daemon=True)
+        p = ctx.Process(target=_work, args=(fn, range(w, n, workers), arrays, send), daemon=True)
         p.start()
         send.close()
         procs.append((p, recv))
@@ -90,16 +87,19 @@ def map_sets(fn, n: int, workers: int, rest) -> list:
         for p, recv in procs:
             try:
                 got = recv.recv()
+                pipe = io.FileIO(recv.fileno(), closefd=False)
+                for i, ok, value in got:
+                    if ok:
+                        out[i] = value
+                        for a in arrays:
+                            _read_into(pipe, _bytes(a[i]))
+                    else:
+                        failed[i] = _received(value)
             except EOFError:
-                got = None
+                p.join()
+                raise RuntimeError(f"a batch worker process ended without its results (exit code {p.exitcode})") \
+                    from None
             p.join()
-            if got is None:
-                raise RuntimeError(f"a batch worker process ended without its results (exit code {p.exitcode})")
-            for i, ok, value in got:
-                if ok:
-                    out[i] = value
-                else:
-                    failed[i] = _received(value)
     finally:
         for p, _ in procs:
             if p.is_alive():  # pragma: no cover - only after an interrupt
@@ -108,6 +108,26 @@ def map_sets(fn, n: int, workers: int, rest) -> list:
     if failed:
         raise failed[min(failed)]
     return out
+
+
+def _bytes(row: np.ndarray) -> memoryview:
+    return memoryview(row).cast("B")
+
+
+def _read_into(pipe, view: memoryview) -> None:
+    """Fill view from the pipe (raw reads: Connection.recv_bytes_into copies twice)."""
+    pos = 0
+    while pos < len(view):
+        got = pipe.readinto(view[pos:])
+        if not got:
+            raise EOFError
+        pos += got
+
+
+def _write(fd: int, view: memoryview) -> None:
+    pos = 0
+    while pos < len(view):
+        pos += os.write(fd, view[pos:])
 
 
 def _sets(fn, idx) -> list:
@@ -123,9 +143,15 @@ def _sets(fn, idx) -> list:
     return res
 
 
-def _work(fn, idx, conn) -> None:
-    """A worker process's sets, in order; a failed one's exception is sent back."""
-    conn.send([(i, ok, v if ok else _sendable(v)) for i, ok, v in _sets(fn, idx)])
+def _work(fn, idx, arrays, conn) -> None:
+    """A worker process's sets, in order: their records (a failed set's exception), then the
+    rows each wrote."""
+    done = _sets(fn, idx)
+    conn.send([(i, ok, v if ok else _sendable(v)) for i, ok, v in done])
+    for i, ok, _ in done:
+        if ok:
+            for a in arrays:
+                _write(conn.fileno(), _bytes(a[i]))
     conn.close()
 
 

@@ -71,7 +71,9 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
     (SimulationError); "record" marks it not ok in the result.  loop: the modal solver's time
     loop, "numba" (the default: the same bits in every process; it releases the GIL, so sets
     run on parallel threads), "numpy" or "auto" (numpy for small runs, which end before numba
-    would have started: the command line's single run asks for it; modal_numpy.choose)."""
+    would have started: the command line's single run asks for it; modal_numpy.choose).
+    threads: how many sets run at once, on threads, or for a large modal batch in forked
+    processes where that is safe (rheobatch.forked: the sets' Python set-up holds the GIL)."""
     t0 = time.perf_counter()
     sc = plan.scene
     materials = [sc.material] if materials is None else list(materials)
@@ -90,10 +92,8 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
     if fail == "raise" and any(errors):
         raise SimulationError(next(e for e in errors if e))
     solver = solver_for(plan, materials)
-    procs = forked.usable(solver.NAME, B, threads)
-    zeros = forked.zeros if procs else np.zeros  # forked workers write into shared memory
-    forces = zeros((B, nt, nrec))
-    disp = zeros((B, n_u, m.n_dof))
+    forces = np.zeros((B, nt, nrec))
+    disp = np.zeros((B, n_u, m.n_dof))
 
     def one(i) -> SetStats:
         if errors[i] is not None:
@@ -101,7 +101,7 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
         out = SetOutput(forces[i], disp[i], rows, extrapolate=extrapolate, loop=loop)
         return solver.run_set(plan, materials[i], out)
 
-    stats: list[SetStats] = _map(one, B, threads, procs)
+    stats: list[SetStats] = _map(one, B, threads, [forces, disp] if forked.usable(solver.NAME, B, threads) else None)
 
     ok = np.array([e is None for e in errors])
     strain = 0.0  # the peak nominal strain of the small-strain sets
@@ -154,10 +154,10 @@ def _effects_dict(effects) -> dict:
     return effects.as_dict()
 
 
-def _map(fn, n: int, threads: int, procs: bool = False) -> list:
-    """[fn(i) for i < n], on up to `threads` threads (or forked processes: forked.map_sets);
-    BLAS on one thread throughout, so dense results (eigendecompositions, products) are the
-    same whatever the thread count."""
+def _map(fn, n: int, threads: int, forked_rows: list | None = None) -> list:
+    """[fn(i) for i < n], on up to `threads` threads, or processes (forked.map_sets) when
+    forked_rows names the arrays whose row i fn(i) writes; BLAS on one thread throughout, so
+    dense results (eigendecompositions, products) are the same whatever the thread count."""
     with one_blas_thread():
         if threads <= 1 or n <= 1:
             return [fn(i) for i in range(n)]
@@ -168,4 +168,4 @@ def _map(fn, n: int, threads: int, procs: bool = False) -> list:
         def on_threads(first: int = 0) -> list:
             with ThreadPoolExecutor(max_workers=threads) as pool:
                 return list(pool.map(in_batch, range(first, n)))
-        return forked.map_sets(fn, n, threads, on_threads) if procs else on_threads()
+        return on_threads() if forked_rows is None else forked.map_sets(fn, n, threads, forked_rows, on_threads)
