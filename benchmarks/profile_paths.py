@@ -69,6 +69,13 @@ def report(title, total, n, lines, extra=()):
     return inner
 
 
+def plan_of(scene):
+    """The plan simulate() runs: the scene's kept plan where the tree has plan.plan_for (a
+    scene's next run reuses it), else a fresh one."""
+    import rheobatch.plan as plan_mod
+    return getattr(plan_mod, "plan_for", plan_mod.prepare)(scene)
+
+
 def modal_profile(lines, reps):
     from rheobatch.solvers import common, modal
     from rheobatch import steps as st
@@ -79,11 +86,11 @@ def modal_profile(lines, reps):
     for dt in (0.5, "auto"):
         s = sc.replace(integrator={"dt": dt})
         for _ in range(3):
-            run(prepare(s))
+            run(plan_of(s))
         wall = []
         for _ in range(reps):
             t = CLOCK()
-            run(prepare(s))
+            run(plan_of(s))
             wall.append(CLOCK() - t)
         lines.append(f"\npaper-case-1 dt={dt}: warm run min {min(wall) * 1e3:.2f} ms, median "
                      f"{np.median(wall) * 1e3:.2f} ms, max {max(wall) * 1e3:.2f} ms over {reps} runs (unwrapped, CPU time)")
@@ -95,6 +102,7 @@ def modal_profile(lines, reps):
                              (modal, "steps_arrays", "per-set arrays (Schur inverses)"),
                              (modal, "basis", "modal basis lookup (cached)"),
                              (common, "inversion_error", "inversion check (phase ends)"),
+                             (common, "phase_end_checks", "phase-end checks: inversion + strain (compiled)"),
                              (common, "coefficient_table", "coefficient tables"),
                              (st, "for_material", "step plan"),
                              (st, "_doubled", "doubling check: halved re-run(s) + compare"),
@@ -126,11 +134,11 @@ def modal_profile(lines, reps):
     # the solver's own modules import run functions by attribute, so the wrappers are seen
     for dt, disp in ((0.5, True), ("auto", True), (0.5, False), ("auto", False)):
         s = sc.replace(integrator={"dt": dt}, output={"displacements": disp})
-        run_mod.run(plan_mod.prepare(s))
+        run_mod.run(plan_of(s))
         ACC.clear()
         t = CLOCK()
         for _ in range(reps):
-            run_mod.run(plan_mod.prepare(s))
+            run_mod.run(plan_of(s))
         total = CLOCK() - t
         report(f"paper-case-1 modal, dt = {dt}, displacements {disp} (wrapped)", total, reps, lines)
     for mod, name, f in saved:

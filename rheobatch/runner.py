@@ -94,29 +94,26 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
     solver = solver_for(plan, materials)
     forces = np.zeros((B, nt, nrec))
     disp = np.zeros((B, n_u, m.n_dof))
-
-    def one(i) -> SetStats:
-        if errors[i] is not None:
-            return SetStats()
-        out = SetOutput(forces[i], disp[i], rows, extrapolate=extrapolate, loop=loop)
-        return solver.run_set(plan, materials[i], out)
-
-    stats: list[SetStats] = _map(one, B, threads, [forces, disp] if forked.usable(solver.NAME, B, threads) else None)
-
-    ok = np.array([e is None for e in errors])
-    strain = 0.0  # the peak nominal strain of the small-strain sets
     end_rows = rows[common.phase_end_indices(plan)]  # rows keep every phase end
-    for i in range(B):
-        if not ok[i]:
-            continue
+
+    def one(i) -> tuple:
+        """(stats, why the set failed or None, its peak nominal strain): the set and its checks
+        (finite results, no inverted element at a phase end), on the set's own thread or
+        process."""
+        if errors[i] is not None:
+            return SetStats(), errors[i], 0.0
+        out = SetOutput(forces[i], disp[i], rows, extrapolate=extrapolate, loop=loop)
+        st = solver.run_set(plan, materials[i], out)
         if not (np.isfinite(forces[i]).all() and np.isfinite(disp[i]).all()):
-            ok[i], errors[i] = False, f"non-finite result ({method}: unstable run)"
-            continue
+            return st, f"non-finite result ({method}: unstable run)", 0.0
         why, peak = common.phase_end_checks(plan, disp[i][end_rows], not plan.effects.large_strain)
-        if why:
-            ok[i], errors[i] = False, why
-        else:
-            strain = max(strain, peak)
+        return st, why, peak
+
+    done = _map(one, B, threads, [forces, disp] if forked.usable(solver.NAME, B, threads) else None)
+    stats: list[SetStats] = [st for st, _, _ in done]
+    errors = [why for _, why, _ in done]
+    ok = np.array([e is None for e in errors])
+    strain = max([0.0] + [peak for _, why, peak in done if why is None])  # the small-strain sets' peak
     if fail == "raise" and not ok.all():
         raise SimulationError(errors[int(np.flatnonzero(~ok)[0])])
     warnings = []
