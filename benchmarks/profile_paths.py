@@ -81,6 +81,7 @@ def modal_profile(lines, reps):
     from rheobatch import steps as st
     from rheobatch.kernels import modal as km
     from rheobatch.models import finite
+    from rheobatch.models.material import Material
     import rheobatch.runner as runner_mod
     sc = rb.preset("paper-case-1")
     for dt in (0.5, "auto"):
@@ -103,7 +104,7 @@ def modal_profile(lines, reps):
                              (modal, "basis", "modal basis lookup (cached)"),
                              (common, "inversion_error", "inversion check (phase ends)"),
                              (common, "phase_end_checks", "phase-end checks: inversion + strain (compiled)"),
-                             (common, "coefficient_table", "coefficient tables"),
+                             (Material, "coefficients", "coefficient tables (Material.coefficients)"),
                              (st, "for_material", "step plan"),
                              (st, "_doubled", "doubling check: halved re-run(s) + compare"),
                              (modal, "_run_segments", "one run's set-up + kernel (per run of a check)"),

@@ -12,7 +12,8 @@ import math
 
 import numpy as np
 
-from .._jit import njit, njit_inline
+from .._jit import njit
+from .finite import _hgrad
 
 
 @njit
@@ -21,27 +22,23 @@ def _phase_end_checks(U, conn, grads, strain):
     the smallest det(I + grad u) of each field and that det, and (with `strain`) the smallest and
     largest eigenvalue of C = F^T F over every element and field (else lo = hi = 1)."""
     k = U.shape[0]
-    ne, nen, dim = grads.shape
+    ne, _, dim = grads.shape
     at = np.zeros(k, np.int64)
     worst = np.full(k, np.inf)
-    F = np.empty((dim, dim))
     lo, hi = np.inf, -np.inf
     third = 2.0 * np.pi / 3.0
     for f in range(k):
         u = U[f]
         for e in range(ne):
+            # grad u summed over the nodes in order, then the identity added (as models.finite)
+            h00, h01, h02, h10, h11, h12, h20, h21, h22 = _hgrad(u, conn, grads, e)
+            F00, F01, F02, F10, F11, F12, F20, F21, F22 = h00 + 1.0, h01, h02, h10, h11 + 1.0, h12, h20, h21, h22
             if dim == 3:
-                F00, F01, F02, F10, F11, F12, F20, F21, F22 = _gradient_3(u, conn[e], grads[e])
+                F22 += 1.0
                 det = (F00 * (F11 * F22 - F12 * F21) - F01 * (F10 * F22 - F12 * F20)
                        + F02 * (F10 * F21 - F11 * F20))
             else:
-                for i in range(dim):
-                    for j in range(dim):
-                        g = u[conn[e, 0] * dim + i] * grads[e, 0, j]
-                        for a in range(1, nen):
-                            g += u[conn[e, a] * dim + i] * grads[e, a, j]
-                        F[i, j] = g + 1.0 if i == j else g
-                det = F[0, 0] * F[1, 1] - F[0, 1] * F[1, 0]
+                det = F00 * F11 - F01 * F10
             if det < worst[f]:
                 worst[f] = det
                 at[f] = e
@@ -69,9 +66,9 @@ def _phase_end_checks(U, conn, grads, strain):
                 small = q + 2.0 * p * math.cos(phi + third)
                 large = q + 2.0 * p * math.cos(phi)
             else:
-                c00 = F[0, 0] * F[0, 0] + F[1, 0] * F[1, 0]
-                c11 = F[0, 1] * F[0, 1] + F[1, 1] * F[1, 1]
-                c01 = F[0, 0] * F[0, 1] + F[1, 0] * F[1, 1]
+                c00 = F00 * F00 + F10 * F10
+                c11 = F01 * F01 + F11 * F11
+                c01 = F00 * F01 + F10 * F11
                 m = 0.5 * (c00 + c11)
                 rr = math.hypot(0.5 * (c00 - c11), c01)
                 small, large = m - rr, m + rr
@@ -81,31 +78,3 @@ def _phase_end_checks(U, conn, grads, strain):
         lo = hi = 1.0
     return at, worst, lo, hi
 
-
-@njit_inline
-def _gradient_3(u, nodes, g):
-    """F = I + grad u of a tetrahedron (u nodal, node-major; g (4, 3) shape-function
-    gradients), each entry summed over the nodes in order, then the identity added."""
-    b0, b1, b2, b3 = nodes[0] * 3, nodes[1] * 3, nodes[2] * 3, nodes[3] * 3
-    F00, F01, F02 = _row(u[b0], u[b1], u[b2], u[b3], g)
-    F10, F11, F12 = _row(u[b0 + 1], u[b1 + 1], u[b2 + 1], u[b3 + 1], g)
-    F20, F21, F22 = _row(u[b0 + 2], u[b1 + 2], u[b2 + 2], u[b3 + 2], g)
-    return F00 + 1.0, F01, F02, F10, F11 + 1.0, F12, F20, F21, F22 + 1.0
-
-
-@njit_inline
-def _row(x0, x1, x2, x3, g):
-    """One row of grad u: sum over the nodes a of x_a g[a, j], in node order."""
-    r0 = x0 * g[0, 0]
-    r0 += x1 * g[1, 0]
-    r0 += x2 * g[2, 0]
-    r0 += x3 * g[3, 0]
-    r1 = x0 * g[0, 1]
-    r1 += x1 * g[1, 1]
-    r1 += x2 * g[2, 1]
-    r1 += x3 * g[3, 1]
-    r2 = x0 * g[0, 2]
-    r2 += x1 * g[1, 2]
-    r2 += x2 * g[2, 2]
-    r2 += x3 * g[3, 2]
-    return r0, r1, r2
