@@ -22,7 +22,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from . import steps
+from . import config, steps
 from ._cache import LRU
 from .effects import Effects
 from .errors import InputError
@@ -283,7 +283,7 @@ def prepare(scene, method: str | None = None, dt: float | None = None) -> RunPla
 
 
 # ------------------------------------------------------------------ plans kept for a scene's next run
-_PLANS = LRU(16)  # (id(scene), method, dt) -> (scene, its plan); the scene held, so its id stays its own
+_PLANS = LRU(16)  # (id(scene), method, dt, ...) -> (scene, its plan); the scene held, so its id stays its own
 _PLANS_LOCK = threading.RLock()
 
 
@@ -295,7 +295,7 @@ def plan_for(scene, method: str | None = None, dt: float | None = None) -> RunPl
     read-only too, and a measured protocol (a table) is prepared afresh every time."""
     if not _frozen(scene):
         return prepare(scene, method, dt)
-    key = (id(scene), method, dt)
+    key = (id(scene), method, dt, config.MAX_RUN_STEPS)  # the one crossover prepare() reads
     try:
         hash(key)
     except TypeError:  # an unhashable override (prepare says what is wrong with it)

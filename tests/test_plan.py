@@ -118,3 +118,18 @@ def test_a_scene_plan_is_kept_only_for_that_unchanged_scene():
     assert plan_for(loose) is not plan_for(loose)
     with pytest.raises(InputError, match="integrator.dt"):
         plan_for(sc, dt=-1.0)
+
+
+def test_a_kept_plan_follows_the_step_limit_it_was_checked_against():
+    from rheobatch import config
+    from rheobatch.errors import SimulationError
+    from rheobatch.plan import plan_for
+    sc = small_scene()
+    plan_for(sc)
+    try:
+        config.MAX_RUN_STEPS = 10
+        with pytest.raises(SimulationError, match="more than any run can take"):
+            plan_for(sc)
+    finally:
+        config.reset()
+    assert plan_for(sc).scene is sc

@@ -148,34 +148,35 @@ def unit_mass(mesh) -> np.ndarray:
 
 def applies(plan, materials) -> str | None:
     """None if the modal path can run the plan for these materials, else the reason it cannot."""
-    held = _APPLIES.get(plan, False)
-    if held is False:
+    held = _APPLIES.get(plan)
+    if held is None:
         held = _APPLIES[plan] = _applies_to_plan(plan)
-    if held is not None and held[0]:  # the plan's reasons come before the materials'
-        return held[1]
+    first, released = held
+    if first:  # the plan's reasons come before the materials'
+        return first
     for mat in materials:
         if not mat.uniform:
             return "needs a uniform body (non-uniform material)"
         if mat.poisson() is None:
             return "needs a uniform body (branches with different Poisson ratios)"
-    return None if held is None else held[1]
+    I = plan.free_sets[0]
+    if len(I) > config.MAX_MODAL_FREE:  # read at every call: config's crossovers can change
+        return f"needs a uniform body ({len(I)} free DOFs > {config.MAX_MODAL_FREE})"
+    return released
 
 
-def _applies_to_plan(plan) -> tuple[bool, str] | None:
-    """(whether it comes before the materials' reasons, why the modal path cannot run the plan)
-    for any material, or None (applies(): formed once per plan)."""
+def _applies_to_plan(plan) -> tuple[str | None, str | None]:
+    """(why the modal path cannot run the plan at all, why it cannot step its release) for any
+    material (applies(): formed once per plan)."""
     from ..protocols import unsupported
     why = unsupported(plan, NAME)
     if why:
-        return True, why
+        return why, None
     if plan.effects.large_strain:
-        return True, "is small-strain (effects.large_strain = true)"
-    I = plan.free_sets[0]
-    if len(I) > config.MAX_MODAL_FREE:
-        return False, f"needs a uniform body ({len(I)} free DOFs > {config.MAX_MODAL_FREE})"
-    if not np.array_equal(np.union1d(I, plan.plate_dofs), plan.free_sets[1]):  # pragma: no cover
-        return False, "needs a uniform body (release frees more than the plate's push-axis DOFs)"
-    return None
+        return "is small-strain (effects.large_strain = true)", None
+    if not np.array_equal(np.union1d(plan.free_sets[0], plan.plate_dofs), plan.free_sets[1]):  # pragma: no cover
+        return None, "needs a uniform body (release frees more than the plate's push-axis DOFs)"
+    return None, None
 
 
 _APPLIES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # plan -> _applies_to_plan(plan)
