@@ -21,6 +21,7 @@ OpenBLAS; the sparse path may hold MKL's OpenMP threads).  Otherwise the sets ru
 """
 from __future__ import annotations
 
+import gc
 import io
 import os
 import pickle
@@ -74,6 +75,9 @@ def map_sets(fn, n: int, workers: int, arrays: list, rest) -> list:
         return [out[0], *rest(1)]
     ctx = mp.get_context("fork")
     procs = []
+    frozen = gc.get_freeze_count() == 0  # a caller's own frozen objects are left as they are
+    if frozen:
+        gc.freeze()  # the collector then leaves the objects of the fork alone: fewer pages copied on write
     for w in range(1, workers):
         recv, send = ctx.Pipe(duplex=False)
         p = ctx.Process(target=_work, args=(fn, range(w, n, workers), arrays, send), daemon=True)
@@ -101,6 +105,8 @@ def map_sets(fn, n: int, workers: int, arrays: list, rest) -> list:
                     from None
             p.join()
     finally:
+        if frozen:
+            gc.unfreeze()
         for p, _ in procs:
             if p.is_alive():  # pragma: no cover - only after an interrupt
                 p.terminate()
