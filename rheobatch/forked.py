@@ -25,6 +25,7 @@ import gc
 import io
 import os
 import pickle
+import signal
 import sys
 import threading
 import time
@@ -144,14 +145,15 @@ def _sets(fn, idx) -> list:
         for i in idx:
             try:
                 res.append((i, True, fn(i)))
-            except BaseException as e:  # noqa: BLE001 - raised by map_sets
+            except Exception as e:  # noqa: BLE001 - raised by map_sets (an interrupt stops the batch)
                 res.append((i, False, e))
     return res
 
 
 def _work(fn, idx, arrays, conn) -> None:
     """A worker process's sets, in order: their records (a failed set's exception), then the
-    rows each wrote."""
+    rows each wrote.  Ctrl-C is the parent's to handle: it stops the workers."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     done = _sets(fn, idx)
     conn.send([(i, ok, v if ok else _sendable(v)) for i, ok, v in done])
     for i, ok, _ in done:
