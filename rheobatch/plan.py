@@ -283,7 +283,9 @@ def prepare(scene, method: str | None = None, dt: float | None = None) -> RunPla
 
 
 # ------------------------------------------------------------------ plans kept for a scene's next run
-_PLANS = LRU(16)  # (id(scene), method, dt, ...) -> (scene, its plan); the scene held, so its id stays its own
+# (id(scene), method, dt, ...) -> (scene, its plan); the scene is held, so its id stays its own.
+# Few: a kept scene keeps its mesh and the mesh's caches (factorizations) alive
+_PLANS = LRU(4)
 _PLANS_LOCK = threading.RLock()
 
 
