@@ -110,8 +110,11 @@ def batch_throughput(n=64):
         out[th] = time.perf_counter() - t
     one = simulate(sc.replace(material=params[0]))
     assert np.array_equal(res.forces[0], one.forces)
+    from rheobatch import forked
+    # main() starts numba's pool (set_num_threads), so these batches take threads, never forked
+    # processes; bench_paper_cube measures both trees' batches with the pool unstarted
     return dict(n_sets=n, dt_s=0.5, sims_per_s_1_thread=n / out[1], sims_per_s_2_threads=n / out[2],
-                speedup_2_threads=out[1] / out[2])
+                speedup_2_threads=out[1] / out[2], forked_processes=forked.usable("modal", n, 2))
 
 
 def identify_cost():
