@@ -43,8 +43,7 @@ def test_the_written_out_passes_give_the_generic_pass_bits(dim, rec, nxt):
                  np.empty((ne, nl)), np.empty((max(n_sup, 1), nl)), np.empty(1 + ns), np.empty(ns), a["F"], a["Fr"])
     run = fused_serial._tets if dim == 3 else fused_serial._tris
     run(0, ne, mesh.conn, mesh.grads, mesh.vol, coef, region, slot, b["th"], b["ep"], b["thD"], b["epD"], vnew, vt,
-        0.5, rec, 0.3, nxt, touch, sup_of, b["rth"], b["rep"], b["rth_p"], b["rep_p"], np.empty((max(n_sup, 1), nl)),
-        np.empty(ns), b["F"], b["Fr"])
+        0.5, rec, 0.3, nxt, touch, sup_of, b["rth"], b["rep"], b["rth_p"], b["rep_p"], b["F"], b["Fr"])
     for k in a:
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
     assert np.abs(a["F"]).max() > 0 if nxt else np.abs(a["Fr"]).max() > 0

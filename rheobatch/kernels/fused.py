@@ -33,7 +33,7 @@ import numpy as np
 from .._jit import njit, njit_inline, njit_parallel
 from ..models.exact import A1, A2, CR, ETA, KAP, OMX
 from .element import _grad_local
-from .fused_serial import _contrib, _tets, _tris
+from .fused_serial import _tets, _tris
 
 Aux = namedtuple("Aux", ["inc_ptr", "inc_e", "inc_a", "sup_of", "sup_e", "sup_dofs", "touch", "rth", "rep", "rth_p",
                          "rep_p", "cm", "cr", "Hs", "Ms"])
@@ -67,6 +67,35 @@ def aux(mesh, free_sets, record_dofs: np.ndarray) -> Aux:
                rep=np.zeros((n_sup, ns)), rth_p=np.zeros(n_sup), rep_p=np.zeros((n_sup, ns)),
                cm=np.empty((ne, nen * dim)), cr=np.empty((max(n_sup, 1), nen * dim)), Hs=np.empty((CHUNKS, 7)),
                Ms=np.empty((CHUNKS, 6)))
+
+
+@njit_inline
+def _contrib(grads, vol, e, sl, smu, out, row):
+    """out[row, a * dim + i] = (V sigma g_a)_i with sigma = sl I + 2 smu: passes._scatter's terms."""
+    V = vol[e]
+    if grads.shape[2] == 3:
+        s00 = V * (sl + 2.0 * smu[0])
+        s11 = V * (sl + 2.0 * smu[1])
+        s22 = V * (sl + 2.0 * smu[2])
+        s01 = V * 2.0 * smu[3]
+        s12 = V * 2.0 * smu[4]
+        s02 = V * 2.0 * smu[5]
+        for a in range(4):
+            g0 = grads[e, a, 0]
+            g1 = grads[e, a, 1]
+            g2 = grads[e, a, 2]
+            out[row, 3 * a] = s00 * g0 + s01 * g1 + s02 * g2
+            out[row, 3 * a + 1] = s01 * g0 + s11 * g1 + s12 * g2
+            out[row, 3 * a + 2] = s02 * g0 + s12 * g1 + s22 * g2
+    else:
+        s00 = V * (sl + 2.0 * smu[0])
+        s11 = V * (sl + 2.0 * smu[1])
+        s01 = V * 2.0 * smu[2]
+        for a in range(3):
+            g0 = grads[e, a, 0]
+            g1 = grads[e, a, 1]
+            out[row, 2 * a] = s00 * g0 + s01 * g1
+            out[row, 2 * a + 1] = s01 * g0 + s11 * g1
 
 
 @njit
@@ -172,10 +201,10 @@ def _pass_serial(geo, coef, region, slot, th, ep, thD, epD, vnew, vt, dt, rec, w
     # the parallel pass compiles
     if geo.grads.shape[2] == 3:
         _tets(0, geo.conn.shape[0], geo.conn, geo.grads, geo.vol, coef, region, slot, th, ep, thD, epD, vnew, vt, dt,
-              rec, wx, nxt, touch, ax.sup_of, ax.rth, ax.rep, ax.rth_p, ax.rep_p, ax.cr, ax.Ms[0], F, Fr)
+              rec, wx, nxt, touch, ax.sup_of, ax.rth, ax.rep, ax.rth_p, ax.rep_p, F, Fr)
     else:
         _tris(0, geo.conn.shape[0], geo.conn, geo.grads, geo.vol, coef, region, slot, th, ep, thD, epD, vnew, vt, dt,
-              rec, wx, nxt, touch, ax.sup_of, ax.rth, ax.rep, ax.rth_p, ax.rep_p, ax.cr, ax.Ms[0], F, Fr)
+              rec, wx, nxt, touch, ax.sup_of, ax.rth, ax.rep, ax.rth_p, ax.rep_p, F, Fr)
 
 
 @njit_parallel

@@ -4,75 +4,19 @@ same bits, with an element's rates, strains and stresses in scalars rather than 
 (they stay in registers: the pass takes 0.53 instead of 0.83 ms a step on the 13^3 cube), and
 without the trial-velocity terms on elements away from the constrained DOFs (their trial rate
 is exactly zero, and a2 * 0 added to a sum that starts at +0 changes nothing).  The support's
-elements record through one shared helper (_support_record).  The serial pass compiles only
+elements' record is written out too: a call per element to a shared helper with this many
+arrays cost 0.2-0.3 ms a step on 13^3 (reference counts).  The serial pass compiles only
 these; fused._range stays the parallel pass's.
 """
 from __future__ import annotations
 
-from .._jit import njit, njit_inline
+from .._jit import njit
 from ..models.exact import A1, A2, CR, ETA, KAP, OMX
-
-
-@njit_inline
-def _contrib(grads, vol, e, sl, smu, out, row):
-    """out[row, a * dim + i] = (V sigma g_a)_i with sigma = sl I + 2 smu: passes._scatter's terms."""
-    V = vol[e]
-    if grads.shape[2] == 3:
-        s00 = V * (sl + 2.0 * smu[0])
-        s11 = V * (sl + 2.0 * smu[1])
-        s22 = V * (sl + 2.0 * smu[2])
-        s01 = V * 2.0 * smu[3]
-        s12 = V * 2.0 * smu[4]
-        s02 = V * 2.0 * smu[5]
-        for a in range(4):
-            g0 = grads[e, a, 0]
-            g1 = grads[e, a, 1]
-            g2 = grads[e, a, 2]
-            out[row, 3 * a] = s00 * g0 + s01 * g1 + s02 * g2
-            out[row, 3 * a + 1] = s01 * g0 + s11 * g1 + s12 * g2
-            out[row, 3 * a + 2] = s02 * g0 + s12 * g1 + s22 * g2
-    else:
-        s00 = V * (sl + 2.0 * smu[0])
-        s11 = V * (sl + 2.0 * smu[1])
-        s01 = V * 2.0 * smu[2]
-        for a in range(3):
-            g0 = grads[e, a, 0]
-            g1 = grads[e, a, 1]
-            out[row, 2 * a] = s00 * g0 + s01 * g1
-            out[row, 2 * a + 1] = s01 * g0 + s11 * g1
-
-
-@njit
-def _support_record(e, k, r, conn, grads, vol, coef, slot, th, ep, thD, epD, wx, rth, rep, rth_p, rep_p, cr, smu, Fr):
-    """The recorded force of support element e (k its position in the support), added to Fr:
-    fused._range's record, for the support's few elements."""
-    ns = ep.shape[1]
-    nen = conn.shape[1]
-    dim = grads.shape[2]
-    rr = rth[k] + wx * (rth[k] - rth_p[k])
-    sl = 0.0
-    for c in range(ns):
-        smu[c] = 0.0
-    for b in range(slot.shape[1]):
-        s = slot[r, b]
-        z = th[e] - thD[e, s] if s >= 0 else th[e]
-        sl += coef[r, b, 0, KAP] * z + coef[r, b, 0, ETA] * rr
-        kap = coef[r, b, 1, KAP]
-        eta = coef[r, b, 1, ETA]
-        for c in range(ns):
-            rc = rep[k, c] + wx * (rep[k, c] - rep_p[k, c])
-            z = ep[e, c] - epD[e, s, c] if s >= 0 else ep[e, c]
-            smu[c] += kap * z + eta * rc
-    _contrib(grads, vol, e, sl, smu, cr, 0)
-    for a in range(nen):
-        bb = conn[e, a] * dim
-        for i in range(dim):
-            Fr[bb + i] += cr[0, a * dim + i]
 
 
 @njit
 def _tets(e0, e1, conn, grads, vol, coef, region, slot, th, ep, thD, epD, vnew, vt, dt, rec, wx, nxt, touch, sup_of,
-            rth, rep, rth_p, rep_p, cr, smu, F, Fr):
+            rth, rep, rth_p, rep_p, F, Fr):
     """fused._range for tetrahedra, serially (scatter)."""
     nb = slot.shape[1]
     for e in range(e0, e1):
@@ -148,9 +92,57 @@ def _tets(e0, e1, conn, grads, vol, coef, region, slot, th, ep, thD, epD, vnew, 
         ep[e, 3] = x3
         ep[e, 4] = x4
         ep[e, 5] = x5
-        if rec and k >= 0:
-            _support_record(e, k, r, conn, grads, vol, coef, slot, th, ep, thD, epD, wx, rth, rep, rth_p, rep_p, cr,
-                            smu, Fr)
+        if rec and k >= 0:  # the recorded force: stress kap (e - e_D) + eta r_hat, r_hat extrapolated
+            rr = rt + wx * (rt - rth_p[k])
+            w0 = q0 + wx * (q0 - rep_p[k, 0])
+            w1 = q1 + wx * (q1 - rep_p[k, 1])
+            w2 = q2 + wx * (q2 - rep_p[k, 2])
+            w3 = q3 + wx * (q3 - rep_p[k, 3])
+            w4 = q4 + wx * (q4 - rep_p[k, 4])
+            w5 = q5 + wx * (q5 - rep_p[k, 5])
+            sl = m0 = m1 = m2 = m3 = m4 = m5 = 0.0
+            for b in range(nb):
+                s = slot[r, b]
+                if s >= 0:
+                    z = te - thD[e, s]
+                    z0 = x0 - epD[e, s, 0]
+                    z1 = x1 - epD[e, s, 1]
+                    z2 = x2 - epD[e, s, 2]
+                    z3 = x3 - epD[e, s, 3]
+                    z4 = x4 - epD[e, s, 4]
+                    z5 = x5 - epD[e, s, 5]
+                else:
+                    z = te
+                    z0 = x0
+                    z1 = x1
+                    z2 = x2
+                    z3 = x3
+                    z4 = x4
+                    z5 = x5
+                sl += coef[r, b, 0, KAP] * z + coef[r, b, 0, ETA] * rr
+                kap = coef[r, b, 1, KAP]
+                eta = coef[r, b, 1, ETA]
+                m0 += kap * z0 + eta * w0
+                m1 += kap * z1 + eta * w1
+                m2 += kap * z2 + eta * w2
+                m3 += kap * z3 + eta * w3
+                m4 += kap * z4 + eta * w4
+                m5 += kap * z5 + eta * w5
+            V = vol[e]
+            s00 = V * (sl + 2.0 * m0)
+            s11 = V * (sl + 2.0 * m1)
+            s22 = V * (sl + 2.0 * m2)
+            s01 = V * 2.0 * m3
+            s12 = V * 2.0 * m4
+            s02 = V * 2.0 * m5
+            for a in range(4):
+                bb = conn[e, a] * 3
+                g0 = grads[e, a, 0]
+                g1 = grads[e, a, 1]
+                g2 = grads[e, a, 2]
+                Fr[bb] += s00 * g0 + s01 * g1 + s02 * g2
+                Fr[bb + 1] += s01 * g0 + s11 * g1 + s12 * g2
+                Fr[bb + 2] += s02 * g0 + s12 * g1 + s22 * g2
         if nxt:
             tch = touch[e]
             p0 = p1 = p2 = p3 = p4 = p5 = pt = 0.0
@@ -236,7 +228,7 @@ def _tets(e0, e1, conn, grads, vol, coef, region, slot, th, ep, thD, epD, vnew, 
 
 @njit
 def _tris(e0, e1, conn, grads, vol, coef, region, slot, th, ep, thD, epD, vnew, vt, dt, rec, wx, nxt, touch, sup_of,
-          rth, rep, rth_p, rep_p, cr, smu, F, Fr):
+          rth, rep, rth_p, rep_p, F, Fr):
     """fused._range for triangles (plane strain), serially (scatter)."""
     nb = slot.shape[1]
     for e in range(e0, e1):
@@ -287,9 +279,40 @@ def _tris(e0, e1, conn, grads, vol, coef, region, slot, th, ep, thD, epD, vnew, 
         ep[e, 0] = x0
         ep[e, 1] = x1
         ep[e, 2] = x2
-        if rec and k >= 0:
-            _support_record(e, k, r, conn, grads, vol, coef, slot, th, ep, thD, epD, wx, rth, rep, rth_p, rep_p, cr,
-                            smu, Fr)
+        if rec and k >= 0:  # the recorded force: stress kap (e - e_D) + eta r_hat, r_hat extrapolated
+            rr = rt + wx * (rt - rth_p[k])
+            w0 = q0 + wx * (q0 - rep_p[k, 0])
+            w1 = q1 + wx * (q1 - rep_p[k, 1])
+            w2 = q2 + wx * (q2 - rep_p[k, 2])
+            sl = m0 = m1 = m2 = 0.0
+            for b in range(nb):
+                s = slot[r, b]
+                if s >= 0:
+                    z = te - thD[e, s]
+                    z0 = x0 - epD[e, s, 0]
+                    z1 = x1 - epD[e, s, 1]
+                    z2 = x2 - epD[e, s, 2]
+                else:
+                    z = te
+                    z0 = x0
+                    z1 = x1
+                    z2 = x2
+                sl += coef[r, b, 0, KAP] * z + coef[r, b, 0, ETA] * rr
+                kap = coef[r, b, 1, KAP]
+                eta = coef[r, b, 1, ETA]
+                m0 += kap * z0 + eta * w0
+                m1 += kap * z1 + eta * w1
+                m2 += kap * z2 + eta * w2
+            V = vol[e]
+            s00 = V * (sl + 2.0 * m0)
+            s11 = V * (sl + 2.0 * m1)
+            s01 = V * 2.0 * m2
+            for a in range(3):
+                bb = conn[e, a] * 2
+                g0 = grads[e, a, 0]
+                g1 = grads[e, a, 1]
+                Fr[bb] += s00 * g0 + s01 * g1
+                Fr[bb + 1] += s01 * g0 + s11 * g1
         if nxt:
             tch = touch[e]
             p0 = p1 = p2 = pt = 0.0
