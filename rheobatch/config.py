@@ -63,13 +63,14 @@ MAX_MODAL_FREE = 1500
 # supernodal one (its solve is as fast at 735 free DOFs: 0.25 against 0.32 ms), so the crossover is low.
 LDL_MAX_FREE = 750
 # Free DOFs from which PARDISO factors with the geometric nested-dissection ordering
-# (solvers.ordering, as the LDL^T) instead of its own METIS: nonzeros of PARDISO's factor
-# (iparm[17]) on the paper-case cubes, METIS -> this ordering: 9^3 (1,701 free DOFs) 229,090 ->
-# 231,468 (no gain); 13^3 (5,577) 1,358,138 -> 1,301,536 (-4 %); 25^3 (43,125) 26.01 M ->
-# 25.17 M (-3 %), with solves and factorizations about as much faster.  The ordering costs
-# 0.05-0.07 s per free set on 13^3 (numpy), more than the 4 % saves there; 0.24 s on 25^3,
-# where the 3 % of its ~37 s of solves and factorizations is ~1 s
-PARDISO_OWN_ORDERING = 20000
+# (solvers.ordering, as the LDL^T) instead of its own METIS: off by default.  Nonzeros of
+# PARDISO's factor (iparm[17]), METIS -> this ordering: 9^3 (1,701 free DOFs) 229,090 ->
+# 231,468; 13^3 (5,577) 1,358,138 -> 1,301,536 (-4 %); 25^3 (43,125) 26.01 M -> 25.17 M
+# (-3 %).  But on 25^3 PARDISO's solve took 58.7 against 30.2 ms of wall time with it (load
+# ~2.4), and whole runs 1.3-1.5x their CPU time against ~1.0 with METIS (bench_scaling
+# --base 519a917, 2026-12-21: 74.5 s wall for 48.8 s CPU), and below ~20,000 free DOFs the
+# numpy ordering costs more than the 4 % save.
+PARDISO_OWN_ORDERING = 2**62
 # Elements from which a single sparse run takes the element passes over numba's threads
 # (kernels.fused; the same bits as serially).  Off by default: on this 2-core machine the
 # threads cost more than they save even on the largest meshes, where PARDISO's solve and the
