@@ -3,6 +3,7 @@ estimate against physics after.  Each failure names what is wrong and its likely
 each warning says where the estimate should not be trusted."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -82,7 +83,9 @@ def check_forces(times, fy, t_push: float, t_keep: float, column: str = "fy"):
         raise InputError("forces", "need one force row per sample time")
     if len(times) == 0:
         raise InputError("forces", "no rows")
-    if not np.all(np.isfinite(fy)):
+    tot = fy.sum(axis=1)
+    # finite totals mean finite forces (a NaN or infinity in a row makes its sum one)
+    if not np.all(np.isfinite(tot)) and not np.all(np.isfinite(fy)):
         raise InputError(f"forces:{column}", "contains NaN or infinite values")
     if np.any(np.diff(times) <= 0):
         raise InputError("forces:t", "must be strictly increasing (no duplicated or unordered times)")
@@ -93,14 +96,14 @@ def check_forces(times, fy, t_push: float, t_keep: float, column: str = "fy"):
         raise InputError("protocol.t_push", f"t_p = {t_push:g} s lies outside the data [{times[0]:g}, {times[-1]:g}] s")
     if not np.any(fy):
         raise InputError(f"forces:{column}", "all zero; there is nothing to fit")
-    _check_sign(times, fy, t_push, column)
-    _check_time_unit(times, fy, t_push, t_keep)
+    _check_sign(times, fy, t_push, column, tot)
+    _check_time_unit(times, fy, t_push, t_keep, tot)
     return times, fy
 
 
-def _check_sign(times, fy, t_push, column="fy"):
+def _check_sign(times, fy, t_push, column="fy", tot=None):
     push = (times > 0) & (times <= t_push)
-    tot = fy[push].sum(axis=1)
+    tot = fy[push].sum(axis=1) if tot is None else tot[push]
     if tot.size and np.count_nonzero(tot < 0) > 0.75 * tot.size:
         what = ("the load cell's reading" if column == "F" else
                 "the support's reaction on the body")
@@ -117,7 +120,7 @@ def check_not_minutes(times, t_push: float) -> None:
                          f"{t_push:g} s): minutes? rheobatch expects times in seconds from the start of the push")
 
 
-def _check_time_unit(times, fy, t_push, t_keep):
+def _check_time_unit(times, fy, t_push, t_keep, tot=None):
     """Times must be seconds from the start of the push.  Two signs that they are not: the
     record lasts far longer than the protocol (milliseconds give 1000 x), or the force does
     not peak at the end of the push, where the push velocity stops."""
@@ -129,11 +132,11 @@ def _check_time_unit(times, fy, t_push, t_keep):
     if times[0] > START_TOL * t_push:
         raise InputError("forces:t", f"the first sample is at t = {times[0]:g} s, but the push starts at t = 0 "
                          f"(t_p = {t_push:g} s); rheobatch expects times in seconds from the start of the push")
-    tot = fy.sum(axis=1)
+    tot = fy.sum(axis=1) if tot is None else tot
     peak = float(tot.max())
     if peak <= 0:
         return
-    dt = float(np.median(np.diff(times)))
+    dt = _median(np.diff(times))
     near = np.abs(times - t_push) <= max(2.5 * dt, 0.02 * t_push)
     i = int(np.argmax(tot))
     near_max = tot[near].max() if near.any() else 0.0
@@ -142,6 +145,13 @@ def _check_time_unit(times, fy, t_push, t_keep):
         return
     raise InputError("forces:t", f"the total force peaks at t = {times[i]:g} s, far from the end of the push "
                      f"(t_p = {t_push:g} s); rheobatch expects times in seconds from the start of the push")
+
+
+def _median(x) -> float:
+    """np.median of a non-empty 1-D array (the same value), without its overhead."""
+    s = np.sort(x)
+    n = len(s)
+    return float(s[n // 2]) if n % 2 else float((s[n // 2 - 1] + s[n // 2]) / 2)
 
 
 @dataclass(frozen=True, eq=False)
@@ -241,12 +251,15 @@ def _xyz(p) -> str:
 def split_condition(a, b) -> float:
     """cond of the column-normalised [a, b]: how far the lambda2 and mu2 force patterns are
     from collinear (inf when one is zero)."""
-    ab = np.stack([a, b], axis=1)
-    norms = np.linalg.norm(ab, axis=0)
-    if not np.all(np.isfinite(ab)) or np.any(norms == 0):
+    na, nb = math.sqrt(a @ a), math.sqrt(b @ b)
+    if not (math.isfinite(na) and math.isfinite(nb)) or na == 0 or nb == 0:
         return float("inf")
-    s = np.linalg.svd(ab / norms, compute_uv=False)
-    return float(s[0] / s[-1]) if s[-1] > 0 else float("inf")
+    # two unit columns u, v have singular values |u + v| / sqrt 2 and |u - v| / sqrt 2 (their
+    # sum and difference are orthogonal), computed without the cancellation of 1 - u.v
+    u, v = a / na, b / nb
+    p, m = np.linalg.norm(u + v), np.linalg.norm(u - v)
+    lo = min(p, m)
+    return float(max(p, m) / lo) if lo > 0 else float("inf")
 
 
 def check_identifiable(cond: float, max_cond: float) -> None:
@@ -256,11 +269,14 @@ def check_identifiable(cond: float, max_cond: float) -> None:
                               "collinear, as at Poisson ratio 0)")
 
 
-def check_plausible(values: dict, cause: str) -> None:
+def check_plausible(values: dict, cause) -> None:
+    """cause: the likely cause named in the error, or a function giving it (called only for
+    an implausible estimate)."""
     bad = [k for k in ("E", "c1", "c2") if not values[k] > 0]
     if not (-1 < values["gamma"] < 0.5):
         bad.append("gamma")
     if bad:
+        cause = cause() if callable(cause) else cause
         what = ", ".join(f"{k} = {values[k]:.4g} {UNITS[k]}" for k in bad)
         raise ImplausibleEstimate(bad[0], f"estimate {what} is physically impossible (need E, c1, c2 > 0 and "
                                   f"-1 < gamma < 0.5); likely cause: {cause}", values={k: values[k] for k in values})

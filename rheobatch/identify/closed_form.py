@@ -61,8 +61,18 @@ def geometry_vectors(mesh, u_final: np.ndarray, t_push: float, nodes: np.ndarray
     """a, b of Eq. 8 at the given support nodes: (J u_final) along the push axis / t_p for each
     Lame operator (sign: positive in compression, as the normal forces)."""
     u = np.ascontiguousarray(u_final, float).ravel()
+    nodes = np.asarray(nodes)
+    G = mesh.cached(("support-rows", nodes.tobytes(), int(axis)), lambda: _support_rows(mesh, nodes, axis))
+    ab = G @ u  # the rows of J_lambda and J_mu, each sum in the order of the full products
+    n = len(nodes)
+    return sign * ab[:n] / t_push, sign * ab[n:] / t_push
+
+
+def _support_rows(mesh, nodes, axis):
+    """[J_lambda; J_mu] at the support's push-axis DOFs (CSR rows keep their entries' order)."""
+    import scipy.sparse as sp
     dof = nodes * mesh.dim + axis
-    return sign * (mesh.J_lambda @ u)[dof] / t_push, sign * (mesh.J_mu @ u)[dof] / t_push
+    return sp.vstack([mesh.J_lambda[dof], mesh.J_mu[dof]], format="csr")
 
 
 def check_data(times, fy, t_push: float, t_keep: float):
@@ -119,7 +129,7 @@ def _identify(times, fy, u_final, mesh, t_push, t_keep, st, nodes, sides):
             if cap < lag:
                 lag, note = cap, f"{note} capped at 1/alpha = {cap:.4g} s"
     f = fit(times, fy, a, b, t_push, windows.choose(times, fy, t_push, t_keep, st, lag, note), st)
-    checks.check_plausible(f.values, checks.likely_cause(times, fy, u_final, mesh, t_push, sides))
+    checks.check_plausible(f.values, lambda: checks.likely_cause(times, fy, u_final, mesh, t_push, sides))
 
     unc = uncertainty.stderr(f, a, b, mesh, nodes, u_final, t_push, st, sides)
     peak = float(np.max(np.abs(fy)))
@@ -186,83 +196,109 @@ def params_jacobian(alpha, lam2, mu2, r) -> np.ndarray:
     return np.vstack([dE, dc1, dc2, dg])
 
 
-def _fit_keep(tau, y, weights, iters=30):
-    """Gauss-Newton for F_i = A_i exp(-alpha tau) (one alpha, one A per node)."""
-    tot = y.sum(axis=1)
-    pos = tot > 0
-    if pos.sum() >= 2:
-        alpha = -np.polyfit(tau[pos], np.log(tot[pos]), 1)[0]
-    else:
-        alpha = 1.0 / max(tau[-1], 1e-300)
+def _fit_keep(tau, y, weights, iters=30, alpha0=None):
+    """Gauss-Newton for F_i = A_i exp(-alpha tau) (one alpha, one A per node), by variable
+    projection: A eliminated, a one-dimensional step in alpha.  Every sum over the samples
+    is a per-node sum, of w e^2 (1, -tau, tau^2) and w y e (1, -tau) (e = exp(-alpha tau)),
+    so an iteration is two small matrix products instead of a dozen passes over the
+    (samples x nodes) arrays: the estimator's cost in a sweep.  alpha0: a start (a previous
+    pass's alpha); default the slope of log(total force), the model's linear part."""
+    alpha = _log_slope(tau, y.sum(axis=1)) if alpha0 is None else float(alpha0)
     if not np.isfinite(alpha) or alpha <= 0:
         alpha = 1.0 / max(tau[-1], 1e-300)
-    w = np.ones(y.size)
-    noise = None  # the noise model, from the first (unweighted) pass
+    nb = y.shape[1]
+    powers = np.stack((np.ones_like(tau), -tau, tau * tau), axis=1)  # e^2 times these: e^2, e de, de^2
+    w = None  # uniform weights; then inverse variances from the noise model of the first pass
+    noise = None
+    A = np.full(nb, np.nan)
     for stage in range(2 if weights == "relative" else 1):
+        wy = y if w is None else w * y
         for _ in range(iters):
             e = np.exp(-alpha * tau)
-            wm = w.reshape(y.shape)
-            A = (wm * y * e[:, None]).sum(0) / (wm * (e**2)[:, None]).sum(0)
-            res = y - A[None, :] * e[:, None]
-            # variable projection: one-dimensional Gauss-Newton in alpha with A eliminated
-            dmodel = -(tau * e)[:, None] * A[None, :]
-            # derivative of the projected model includes dA/dalpha
-            de = -tau * e
-            den = (wm * (e**2)[:, None]).sum(0)
-            dA = ((wm * y * de[:, None]).sum(0) - 2 * A * (wm * (e * de)[:, None]).sum(0)) / den
-            dmodel = dmodel + dA[None, :] * e[:, None]
-            step = (wm * dmodel * res).sum() / (wm * dmodel**2).sum()
-            alpha_new = alpha + step
+            S0, Sed, Sdd = _weighted_sums(w, powers * (e * e)[:, None], nb)
+            Sye, Syd = (wy.T @ (powers[:, :2] * e[:, None])).T
+            A = Sye / S0
+            # d A / d alpha (A is the projection, so the model's derivative includes it); the
+            # residual's correlation with the model itself, sum w e (y - A e) = 0 by A's
+            # definition, drops out of the step
+            AS = A * Sed
+            dA = (Syd - 2 * AS) / S0
+            alpha_new = alpha + (A @ (Syd - AS)) / (A @ (A * Sdd) + 2 * (dA @ AS) + (dA * dA) @ S0)
             if alpha_new <= 0:
                 alpha_new = alpha / 2
             if abs(alpha_new - alpha) <= 1e-14 * abs(alpha):
                 alpha = alpha_new
                 break
             alpha = alpha_new
+        if not math.isfinite(alpha):  # diverged: fit() says so (no noise model of NaN forces)
+            break
         e = np.exp(-alpha * tau)
-        A = (wm * y * e[:, None]).sum(0) / (wm * (e**2)[:, None]).sum(0)
+        A = (wy.T @ e) / _weighted_sums(w, (e * e)[:, None], nb)[0]
         if weights == "relative":
-            model = A[None, :] * e[:, None]
+            model = np.outer(e, A)
             noise = noise or noise_model(model, y - model)
-            w = noise_weights(model, noise).ravel()
-    return float(alpha), A, w
+            w = noise_weights(model, noise)
+    return float(alpha), A, np.ones_like(y) if w is None else w
 
 
-def push_normal(alpha, tau, y, a, b, w):
+def _weighted_sums(w, C, nb: int) -> np.ndarray:
+    """Per node, sum_t w_ti C_tk for each column k of C, as rows (k, nb); w None: uniform."""
+    if w is None:
+        return np.repeat(C.sum(axis=0)[:, None], nb, axis=1)
+    return (w.T @ C).T
+
+
+def _log_slope(tau, tot) -> float:
+    """-slope of log(total force) over tau, fitted where the total is positive (nan if fewer
+    than two such samples): the start of the keep fit."""
+    pos = tot > 0
+    n = np.count_nonzero(pos)
+    if n < 2:
+        return float("nan")
+    x, z = tau[pos], np.log(tot[pos])
+    x = x - x.sum() / n
+    return -float(x @ z) / float(x @ x)
+
+
+def push_normal(alpha, tau, y, a, b, w=None):
     """Normal equations of the Eq. 8 fit, built from its arrow structure (one P per node,
-    two shared columns) instead of the (nt nb) x (nb + 2) design matrix."""
+    two shared columns) instead of the (nt nb) x (nb + 2) design matrix: every entry is a
+    per-node sum of w (e^2, e g, g^2) or w y (e, g).  w None: uniform weights."""
     nb = len(a)
-    e = np.exp(-alpha * tau)[:, None]
+    e = np.exp(-alpha * tau)
     g = 1 - e
+    S_ee, S_eg, S_gg = _weighted_sums(w, np.stack((e * e, e * g, g * g), axis=1), nb)
+    Y_e, Y_g = ((y if w is None else w * y).T @ np.stack((e, g), axis=1)).T
     H = np.zeros((nb + 2, nb + 2))
-    H[np.arange(nb), np.arange(nb)] = (w * e * e).sum(0)
-    weg = (w * e * g).sum(0)
-    H[:nb, nb], H[:nb, nb + 1] = a * weg, b * weg
-    wgg = (w * g * g).sum(0)
-    H[nb, nb], H[nb, nb + 1], H[nb + 1, nb + 1] = (a * a * wgg).sum(), (a * b * wgg).sum(), (b * b * wgg).sum()
-    H = np.triu(H) + np.triu(H, 1).T
-    wgy = (w * g * y).sum(0)
-    rhs = np.concatenate([(w * e * y).sum(0), [(a * wgy).sum(), (b * wgy).sum()]])
+    H.flat[:nb * (nb + 3):nb + 3] = S_ee
+    H[:nb, nb] = H[nb, :nb] = a * S_eg
+    H[:nb, nb + 1] = H[nb + 1, :nb] = b * S_eg
+    aw = a * S_gg
+    H[nb, nb], H[nb + 1, nb + 1] = a @ aw, b @ (b * S_gg)
+    H[nb, nb + 1] = H[nb + 1, nb] = b @ aw
+    rhs = np.concatenate([Y_e, [a @ Y_g, b @ Y_g]])
     return H, rhs
 
 
 def push_model(alpha, tau, theta, a, b):
     nb = len(a)
-    e = np.exp(-alpha * tau)[:, None]
-    return theta[:nb][None, :] * e + (theta[nb] * a + theta[nb + 1] * b)[None, :] * (1 - e)
+    e = np.exp(-alpha * tau)
+    return np.outer(e, theta[:nb]) + np.outer(1 - e, theta[nb] * a + theta[nb + 1] * b)
 
 
 def _fit_push(alpha, tau, y, a, b, weights):
-    w = np.ones_like(y)
+    w = None
     noise = None  # the noise model, from the first (unweighted) pass
     for stage in range(2 if weights == "relative" else 1):
         H, rhs = push_normal(alpha, tau, y, a, b, w)
         theta = np.linalg.solve(H, rhs)
+        if not np.all(np.isfinite(theta)):  # fit() names it (no noise model of NaN forces)
+            break
         if weights == "relative":
             model = push_model(alpha, tau, theta, a, b)
             noise = noise or noise_model(model, y - model)
             w = noise_weights(model, noise)
-    return theta, H, w
+    return theta, H, np.ones_like(y) if w is None else w
 
 
 def _ratio(alpha, A, theta2, a, b, t_push, t1, t2):

@@ -53,9 +53,10 @@ def stderr(fit, a, b, mesh, nodes, u_final, t_push, st, sides=None) -> dict:
     alpha, A, theta2 = fit.alpha, fit.A, fit.theta2
     t1, t2 = fit.win.t1, fit.win.t2
     nb = len(A)
-    res1 = (fit.y1 - A[None, :] * np.exp(-alpha * fit.tau1)[:, None]).ravel()
+    res1 = (fit.y1 - np.outer(np.exp(-alpha * fit.tau1), A)).ravel()
     res2 = (fit.y2 - push_model(alpha, fit.tau2, theta2, a, b)).ravel()
     w1, w2 = fit.w1.ravel(), fit.w2.ravel()
+    sums = _push_sums(fit, res2)
     n1, n2 = res1.size, res2.size
     p1, p2 = 1 + nb, nb + 2
     # each fit's noise scale from its own residuals: the weights are relative within a stage
@@ -66,10 +67,10 @@ def stderr(fit, a, b, mesh, nodes, u_final, t_push, st, sides=None) -> dict:
     s2 = (np.sum(w1 * res1**2) + np.sum(w2 * res2**2)) / max(1, n1 + n2 - p1 - p2)
     H2inv = np.linalg.inv(fit.H2)
     g_r = _ratio_grad(alpha, A, theta2, a, b, t_push, t1, t2, fit.r)
-    Cq = _force_covariance(fit, a, b, res2, H2inv, (s2_1, s2_2), g_r)
+    Cq = _force_covariance(fit, a, b, res2, H2inv, (s2_1, s2_2), g_r, sums)
     sd, source = sigma_disp(mesh, u_final, st.sigma_disp, sides)
     if sd > 0:
-        S = _ab_sensitivity(fit, a, b, res2, H2inv, g_r, t_push)
+        S = _ab_sensitivity(fit, a, b, res2, H2inv, g_r, t_push, sums)
         Cab = _ab_gram(mesh, nodes, 1 if sides is None else sides.axis) / (t_push * t_push)
         Cq = Cq + sd * sd * (S @ Cab @ S.T)
     J = params_jacobian(alpha, theta2[nb], theta2[nb + 1], fit.r)
@@ -115,7 +116,21 @@ def _ab_gram(mesh, nodes, axis: int = 1) -> np.ndarray:
     return per_mesh[key]
 
 
-def _ab_sensitivity(fit, a, b, res2, H2inv, g_r, t_push) -> np.ndarray:
+def _push_sums(fit, res2) -> dict:
+    """The per-node weighted sums over the push window that both derivatives need (e =
+    exp(-alpha tau), g = 1 - e, de = d e / d alpha, the weights w2 and residuals of Eq. 8),
+    each a matrix product instead of a pass over the (samples x nodes) arrays."""
+    nt, nb = len(fit.tau2), len(fit.A)
+    e = np.exp(-fit.alpha * fit.tau2)
+    g = 1 - e
+    de = -fit.tau2 * e
+    w = fit.w2.reshape(nt, nb)
+    S_eg, S_gg, S_ede, S_gde = (w.T @ np.stack((e * g, g * g, e * de, g * de), axis=1)).T
+    R_de, R_g = ((w * res2.reshape(nt, nb)).T @ np.stack((de, g), axis=1)).T
+    return dict(S_eg=S_eg, S_gg=S_gg, S_ede=S_ede, S_gde=S_gde, R_de=R_de, R_g=R_g)
+
+
+def _ab_sensitivity(fit, a, b, res2, H2inv, g_r, t_push, sums=None) -> np.ndarray:
     """d(alpha, lambda2, mu2, r) / d(a, b): (4, 2 nb).
 
     The Eq. 8 normal equations X^T W (y - X theta) = 0 with X depending on a_i (column
@@ -124,13 +139,8 @@ def _ab_sensitivity(fit, a, b, res2, H2inv, g_r, t_push) -> np.ndarray:
     nb = len(a)
     alpha, theta2 = fit.alpha, fit.theta2
     lam, mu = theta2[nb], theta2[nb + 1]
-    e = np.exp(-alpha * fit.tau2)[:, None]
-    g = 1 - e
-    w = fit.w2.reshape(len(fit.tau2), nb)
-    rm = res2.reshape(len(fit.tau2), nb)
-    S_eg = (w * e * g).sum(0)
-    S_gg = (w * g * g).sum(0)
-    R = (w * g * rm).sum(0)
+    sums = sums or _push_sums(fit, res2)
+    S_eg, S_gg, R = sums["S_eg"], sums["S_gg"], sums["R_g"]
     idx = np.arange(nb)
     V = np.zeros((nb + 2, 2 * nb))
     # a_i columns
@@ -169,35 +179,30 @@ def _ratio_grad(alpha, A, theta2, a, b, t_push, t1, t2, r):
     return np.concatenate([[g_alpha], g_A, g_th])
 
 
-def _force_covariance(fit, a, b, res2, H2inv, s2, g_r):
+def _force_covariance(fit, a, b, res2, H2inv, s2, g_r, sums=None):
     """Covariance of (alpha, lambda2, mu2, r) from force noise.
 
     The force noise has variance s2_k / w (w the fit weights, s2 = (s2_1, s2_2) the scale of
     each stage).  y1 and y2 are independent, so: C11 = s2_1 H1^-1; theta2 depends on y2 and,
     through alpha, on y1: d theta2 / d alpha = h = H2^-1 (D^T W res - X^T W D theta2)."""
     s2_1, s2_2 = s2
-    alpha, A, theta2, tau1, tau2 = fit.alpha, fit.A, fit.theta2, fit.tau1, fit.tau2
+    alpha, A, theta2, tau1 = fit.alpha, fit.A, fit.theta2, fit.tau1
     nb = len(A)
+    sums = sums or _push_sums(fit, res2)
+    # H1 = J1^T W J1 for theta1 = (alpha, A): per node, sums of w e^2 (1, -tau, tau^2)
     e1 = np.exp(-alpha * tau1)
-    wm1 = fit.w1.reshape(len(tau1), nb)
-    # H1 = J1^T W J1 for theta1 = (alpha, A)
-    dA = -(tau1 * e1)[:, None] * A[None, :]
+    K0, K1, K2 = (fit.w1.reshape(len(tau1), nb).T @ (np.stack((np.ones_like(tau1), -tau1, tau1 * tau1), axis=1)
+                                                     * (e1 * e1)[:, None])).T
     H1 = np.zeros((1 + nb, 1 + nb))
-    H1[0, 0] = (wm1 * dA * dA).sum()
-    H1[0, 1:] = H1[1:, 0] = (wm1 * dA * e1[:, None]).sum(0)
-    H1[1 + np.arange(nb), 1 + np.arange(nb)] = (wm1 * (e1**2)[:, None]).sum(0)
+    H1[0, 0] = (A * A) @ K2
+    H1[0, 1:] = H1[1:, 0] = A * K1
+    H1.flat[nb + 2::nb + 2] = K0
     C11 = s2_1 * np.linalg.inv(H1)
-    wm2 = fit.w2.reshape(len(tau2), nb)
-    e2 = np.exp(-alpha * tau2)[:, None]
-    de = -tau2[:, None] * e2
     q = theta2[:nb] - (theta2[nb] * a + theta2[nb + 1] * b)
-    Dth = de * q[None, :]  # (D theta2)
-    rm = res2.reshape(len(tau2), nb)
-    wdr = (wm2 * de * rm).sum(0)
-    v = np.concatenate([wdr, [-(a * wdr).sum(), -(b * wdr).sum()]])
-    g2 = 1 - e2
-    wgd = (wm2 * g2 * Dth).sum(0)
-    u = np.concatenate([(wm2 * e2 * Dth).sum(0), [(a * wgd).sum(), (b * wgd).sum()]])
+    wdr = sums["R_de"]
+    v = np.concatenate([wdr, [-(a @ wdr), -(b @ wdr)]])
+    wgd = q * sums["S_gde"]
+    u = np.concatenate([q * sums["S_ede"], [a @ wgd, b @ wgd]])
     h = H2inv @ (v - u)
     p1, p2 = 1 + nb, nb + 2
     C = np.zeros((p1 + p2, p1 + p2))

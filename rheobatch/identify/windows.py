@@ -61,10 +61,10 @@ def _first(times, t, strictly_after: float):
 def _keep_end(times, fy, t2, t_end, fraction):
     tot = np.abs(fy.sum(axis=1))
     i2 = int(np.searchsorted(times, t2 - _eps(t2)))
-    i = i2
-    while i + 1 < len(times) and times[i + 1] <= t_end + _eps(t_end) and tot[i + 1] >= fraction * tot[i2]:
-        i += 1
-    return float(times[i])
+    # the last sample of the unbroken run after i2 still in the keep phase and above the fraction
+    stop = ~((times[i2 + 1:] <= t_end + _eps(t_end)) & (tot[i2 + 1:] >= fraction * tot[i2]))
+    run = int(np.argmax(stop)) if stop.any() else len(stop)
+    return float(times[i2 + run])
 
 
 def choose(times, fy, t_push, t_keep, st: Settings, lag: float = 0.0, note: str = "") -> Windows:
