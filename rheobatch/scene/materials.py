@@ -2,6 +2,8 @@
 schema's bounds, and the elements given to each region (layers along y, or cell sets)."""
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from ..effects import Effects
@@ -34,7 +36,10 @@ def region_material(m: dict, prefix: str = "material.", effects: Effects | None 
     return r
 
 
+@functools.lru_cache(maxsize=256)
 def _bound(key: str, eff: Effects) -> str:
+    # kept per (key, effects): Effects is frozen, and its as_dict is most of a check's cost
+    # where a sweep builds thousands of materials
     return applicable_bound(SCHEMA["material"][key], {"effects": eff.as_dict()})
 
 

@@ -4,7 +4,6 @@ implausible.  A row that fails keeps its reason; only the library's own errors m
 row, so a defect in rheobatch stops the sweep instead of hiding in a table."""
 from __future__ import annotations
 
-import copy
 import hashlib
 import json
 import math
@@ -16,20 +15,11 @@ import pandas as pd
 
 from ..columns import PARAMS, RESULT_FLOATS, TEXT_COLUMNS, relative_error
 from ..errors import EstimateError, ImplausibleEstimate, InputError, SimulationError
+from .points import Entry, batch_key, entries, point_scene_dict  # noqa: F401  (rows.point_scene_dict: its old home)
 from .spec import Spec, estimator_settings, is_noisy, noise_levels
 
 # what a row's simulation or identification may fail with: the library's own errors
 ROW_ERRORS = (InputError, SimulationError, EstimateError)
-
-
-class Entry(NamedTuple):
-    """A grid point of the chunk: its scene, or why it has none."""
-
-    index: int  # the point's index in the spec
-    scene_dict: dict  # resolved when the scene is valid, as given otherwise
-    scene: object  # rheobatch.scene.Scene, or None
-    method: str | None  # the integrator the point runs
-    error: str | None  # why the point has no scene
 
 
 class Outcome(NamedTuple):
@@ -43,14 +33,6 @@ class Outcome(NamedTuple):
     error: str | None
 
 
-def point_scene_dict(spec: Spec, point: dict) -> dict:
-    d = copy.deepcopy(spec.base)
-    for k, v in point.items():
-        sec, key = k.split(".")
-        d.setdefault(sec, {})[key] = v
-    return d
-
-
 def run_id(scene_dict: dict, seed: int) -> str:
     return hashlib.sha256(json.dumps([scene_dict, seed], sort_keys=True, default=str).encode()).hexdigest()[:16]
 
@@ -58,14 +40,6 @@ def run_id(scene_dict: dict, seed: int) -> str:
 def _row_seed(spec_seed: int, rid: str, level: int, rep: int) -> int:
     h = hashlib.sha256(f"{spec_seed}:{rid}:{level}:{rep}".encode()).digest()
     return int.from_bytes(h[:8], "little") >> 1
-
-
-def _batch_key(d: dict) -> str:
-    """Everything but the uniform material values: points sharing it run in one batch."""
-    k = copy.deepcopy(d)
-    for key in ("E", "c1", "c2", "poisson", "density"):
-        k["material"].pop(key, None)
-    return json.dumps(k, sort_keys=True, default=str)
 
 
 def _input_columns(d: dict) -> dict:
@@ -89,20 +63,7 @@ def run_chunk(spec: Spec, k: int) -> pd.DataFrame:
 
 
 def _entries(spec: Spec, lo: int, hi: int) -> list[Entry]:
-    from ..plan import resolve_method
-    from ..scene import from_dict
-    out = []
-    for i in range(lo, hi):
-        d = point_scene_dict(spec, spec.points[i])
-        try:
-            sc = from_dict(d)
-            method, effects, _ = resolve_method(sc)
-            ran = sc.to_dict()
-            ran["effects"]["inertia"] = effects.inertia  # the effects that run (plan.RunPlan.effects)
-            out.append(Entry(i, ran, sc, method, None))
-        except InputError as e:
-            out.append(Entry(i, d, None, None, str(e)))
-    return out
+    return entries(spec, lo, hi)
 
 
 def _simulate(entries: list[Entry]) -> dict[int, Outcome]:
@@ -119,7 +80,7 @@ def _simulate(entries: list[Entry]) -> dict[int, Outcome]:
         batchable = e.method in ("semi-implicit", "quasi-static", "closed-form") and \
             not e.scene_dict["material"].get("branches")
         if batchable:
-            groups.setdefault(_batch_key(e.scene_dict), []).append(e)
+            groups.setdefault(e.batch or batch_key(e.scene_dict), []).append(e)
             continue
         t0 = time.perf_counter()
         try:
