@@ -196,14 +196,14 @@ def params_jacobian(alpha, lam2, mu2, r) -> np.ndarray:
     return np.vstack([dE, dc1, dc2, dg])
 
 
-def _fit_keep(tau, y, weights, iters=30, alpha0=None):
+def _fit_keep(tau, y, weights, iters=30):
     """Gauss-Newton for F_i = A_i exp(-alpha tau) (one alpha, one A per node), by variable
     projection: A eliminated, a one-dimensional step in alpha.  Every sum over the samples
     is a per-node sum, of w e^2 (1, -tau, tau^2) and w y e (1, -tau) (e = exp(-alpha tau)),
     so an iteration is two small matrix products instead of a dozen passes over the
-    (samples x nodes) arrays: the estimator's cost in a sweep.  alpha0: a start (a previous
-    pass's alpha); default the slope of log(total force), the model's linear part."""
-    alpha = _log_slope(tau, y.sum(axis=1)) if alpha0 is None else float(alpha0)
+    (samples x nodes) arrays: the estimator's cost in a sweep.  The start: the slope of
+    log(total force), the model's linear part."""
+    alpha = _log_slope(tau, y.sum(axis=1))
     if not np.isfinite(alpha) or alpha <= 0:
         alpha = 1.0 / max(tau[-1], 1e-300)
     nb = y.shape[1]
@@ -364,12 +364,13 @@ def noise_model(model: np.ndarray, res: np.ndarray) -> tuple[float, float]:
     show at NOISE_T standard errors is dropped, so relative noise stays relative (and exact
     data get relative weights) and an absolute error is a floor only where it is there."""
     from scipy.optimize import nnls
-    m2 = (model * model).ravel()
-    r2 = (res * res).ravel()
-    if float(np.mean(r2)) <= (NOISE_MIN * float(np.sqrt(m2.max()))) ** 2:
+    model, res = np.ravel(model), np.ravel(res)
+    rr, mm = float(res @ res), float(model @ model)
+    if rr / res.size <= (NOISE_MIN * float(np.max(np.abs(model)))) ** 2:
         # clean data: the residuals are the model's (a transient, the discretisation), not
         # a sensor's: relative weights
-        return 0.0, max(float(np.sum(r2) / max(float(np.sum(m2)), 1e-300)), 1e-300)
+        return 0.0, max(rr / max(mm, 1e-300), 1e-300)
+    m2, r2 = model * model, res * res
     X = np.column_stack([np.ones_like(m2), m2])
     coef, _ = nnls(X, r2)
     for _ in range(4):  # iteratively reweighted: the weights follow the fitted variance
@@ -383,5 +384,5 @@ def noise_model(model: np.ndarray, res: np.ndarray) -> tuple[float, float]:
     coef = np.where(coef > NOISE_T * se, coef, 0.0)
     s_abs2, s_rel2 = (float(c) for c in coef)
     if s_rel2 == 0 and s_abs2 == 0:  # nothing stands out: relative, as for exact data
-        s_rel2 = max(float(np.sum(r2) / max(float(np.sum(m2)), 1e-300)), 1e-300)
+        s_rel2 = max(rr / max(mm, 1e-300), 1e-300)
     return s_abs2, s_rel2
