@@ -2,6 +2,9 @@
 
 Run:  python benchmarks/bench_sweep.py
       python benchmarks/bench_sweep.py --large   (issue 24 §4: the 10,000-point dynamic sweep)
+      python benchmarks/bench_sweep.py --large --baseline DIR   (and the same on the rheobatch
+          of another checkout, DIR, e.g. `git worktree add /tmp/base <commit>`, run right after
+          in a subprocess: the ratio of the two is the figure on a shared machine)
 
 A grid around paper case 1 (E x c1 x c2 x poisson), quasi-static and semi-implicit
 (inertia on, dt 0.5 s, outputs every 1 s), each with 1 and 2 worker processes, in the same
@@ -12,7 +15,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -83,19 +89,56 @@ def shares(sp, n_chunks: int) -> dict:
                 identify=spent["identify"] / total, rest_of_rows=rest / total, write=t_write / total)
 
 
-def large(out: str) -> None:
-    """The 10,000-point dynamic sweep with identification on 2 workers (target <= 20 s), against
-    1,000 points of the same grid on 1 worker in the same process, with the shares."""
+def large_run(table: str | None = None) -> dict:
+    """The 10,000-point dynamic sweep with identification on 2 workers (target <= 20 s), with
+    the shares of a chunk measured serially in this process; table: where to keep its rows
+    (Parquet), for a comparison with another checkout's."""
+    import rheobatch
     sp = spec((10, 10, 10, 10), True, chunk=100)
     timed(spec((2, 1, 1, 1), True, 2), 1)  # compile and warm the cache
     sh = shares(sp, 5)
     w2, d2 = timed(sp, 2)
+    if table:
+        d2.drop(columns=["wall_time_s"]).sort_values("point").reset_index(drop=True).to_parquet(table)
     n = len(sp.points)
     serial = n * sh["per_point_ms"] / 1e3
-    report = dict(points=n, wall_2_workers_s=w2, sims_per_s=n / w2, serial_estimate_s=serial,
-                  overhead_share=max(0.0, 1 - serial / (2 * w2)), shares_of_a_chunk=sh,
-                  median_err_E=float(np.median(np.abs(d2.err_E))))
-    print(json.dumps(report, indent=2), flush=True)
+    return dict(points=n, wall_2_workers_s=w2, sims_per_s=n / w2, serial_estimate_s=serial,
+                overhead_share=max(0.0, 1 - serial / (2 * w2)), shares_of_a_chunk=sh,
+                median_err_E=float(np.median(np.abs(d2.err_E))), rheobatch=str(Path(rheobatch.__file__).parent.parent),
+                load_before=os.getloadavg()[0])
+
+
+def _same_rows(a: str, b: str) -> dict:
+    """The two sweeps' tables: the same rows and columns, and how far their floats differ."""
+    import pandas as pd
+    x, y = pd.read_parquet(a), pd.read_parquet(b)
+    out = dict(same_columns=list(x.columns) == list(y.columns), same_rows=len(x) == len(y))
+    if not (out["same_columns"] and out["same_rows"]):
+        return out
+    floats = [c for c in x.columns if x[c].dtype == float and not c.startswith("err_")]
+    rel = {c: float(np.nanmax(np.abs(x[c] - y[c]) / np.maximum(np.abs(x[c]).to_numpy(), 1e-300), initial=0.0))
+           for c in floats}
+    out.update(same_text=all(x[c].equals(y[c]) for c in x.columns if x[c].dtype != float),
+               same_nan=all(np.array_equal(x[c].isna(), y[c].isna()) for c in floats),
+               max_rel_diff={k: v for k, v in sorted(rel.items(), key=lambda kv: -kv[1])[:8]})
+    return out
+
+
+def large(out: str, baseline: str | None) -> None:
+    with tempfile.TemporaryDirectory() as d:
+        report = large_run(str(Path(d) / "new.parquet") if baseline else None)
+        print(json.dumps(report, indent=2), flush=True)
+        if baseline:
+            env = dict(os.environ, PYTHONPATH=str(Path(baseline).resolve()))
+            old = Path(d) / "old.json"
+            subprocess.run([sys.executable, __file__, "--one-large", str(old), "--table", str(Path(d) / "old.parquet")],
+                           env=env, check=True)
+            base = json.loads(old.read_text())
+            report = dict(report, baseline=base, ratio_wall=report["wall_2_workers_s"] / base["wall_2_workers_s"],
+                          ratio_per_point=report["shares_of_a_chunk"]["per_point_ms"]
+                          / base["shares_of_a_chunk"]["per_point_ms"],
+                          tables=_same_rows(str(Path(d) / "new.parquet"), str(Path(d) / "old.parquet")))
+            print(json.dumps({k: report[k] for k in ("ratio_wall", "ratio_per_point", "tables")}, indent=2))
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     Path(out).write_text(json.dumps(report, indent=2))
 
@@ -104,9 +147,15 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default=None)
     ap.add_argument("--large", action="store_true", help="the 10,000-point dynamic sweep on 2 workers (issue 24 §4)")
+    ap.add_argument("--baseline", default=None, help="with --large: a checkout whose rheobatch runs the sweep after")
+    ap.add_argument("--one-large", default=None, help=argparse.SUPPRESS)  # the baseline's run: its report here
+    ap.add_argument("--table", default=None, help=argparse.SUPPRESS)
     a = ap.parse_args()
+    if a.one_large:
+        Path(a.one_large).write_text(json.dumps(large_run(a.table)))
+        return
     if a.large:
-        large(a.out or "benchmarks/results/sweep-10k.json")
+        large(a.out or "benchmarks/results/sweep-10k.json", a.baseline)
         return
     a.out = a.out or "benchmarks/results/sweep.json"
     report = {}
