@@ -40,11 +40,20 @@ def spec(n_side: tuple, inertia: bool, chunk: int):
     })
 
 
-def timed(sp, workers):
+def _cpu() -> float:
+    """CPU seconds of this process and of its finished children (the sweep's workers)."""
+    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def timed(sp, workers, cpu: list | None = None):
+    """(wall [s], table) of the sweep; cpu: gets the CPU seconds it took (all processes)."""
     with tempfile.TemporaryDirectory() as d:
-        t = time.perf_counter()
+        c, t = _cpu(), time.perf_counter()
         run_sweep(sp, Path(d) / "o", workers=workers)
         wall = time.perf_counter() - t
+        if cpu is not None:
+            cpu.append(_cpu() - c)
         df = read_results(Path(d) / "o")
     assert (df.status == "ok").all()
     return wall, df
@@ -53,17 +62,18 @@ def timed(sp, workers):
 def shares(sp, n_chunks: int) -> dict:
     """Where a chunk's time goes, in this process, serially over the first n_chunks chunks:
     simulation, closed-form identification, the rest of the row loop, and writing the chunk
-    (Parquet, sha256, fsync, rename), as fractions of their sum, and the whole per point."""
+    (Parquet, sha256, fsync, rename), as fractions of their sum, and the whole per point.
+    Times are this process's CPU time: on a machine others load, wall times measure them."""
     from rheobatch.sweep import chunks, rows
     spent = dict(simulate=0.0, identify=0.0)
 
     def timing(name, fn):
         def wrapped(*a, **k):
-            t = time.perf_counter()
+            t = time.process_time()
             try:
                 return fn(*a, **k)
             finally:
-                spent[name] += time.perf_counter() - t
+                spent[name] += time.process_time() - t
         return wrapped
 
     sim0, idf0 = rows._simulate, rows._identify_row_status
@@ -74,12 +84,12 @@ def shares(sp, n_chunks: int) -> dict:
             (out / "results").mkdir()
             t_rows = t_write = 0.0
             for k in range(n_chunks):
-                t = time.perf_counter()
+                t = time.process_time()
                 df = rows.run_chunk(sp, k)
-                t_rows += time.perf_counter() - t
-                t = time.perf_counter()
+                t_rows += time.process_time() - t
+                t = time.process_time()
                 chunks.write_chunk(out, k, df, sp)
-                t_write += time.perf_counter() - t
+                t_write += time.process_time() - t
     finally:
         rows._simulate, rows._identify_row_status = sim0, idf0
     total = t_rows + t_write
@@ -97,13 +107,15 @@ def large_run(table: str | None = None) -> dict:
     sp = spec((10, 10, 10, 10), True, chunk=100)
     timed(spec((2, 1, 1, 1), True, 2), 1)  # compile and warm the cache
     sh = shares(sp, 5)
-    w2, d2 = timed(sp, 2)
+    cpu = []
+    w2, d2 = timed(sp, 2, cpu)
     if table:
         d2.drop(columns=["wall_time_s"]).sort_values("point").reset_index(drop=True).to_parquet(table)
     n = len(sp.points)
     serial = n * sh["per_point_ms"] / 1e3
-    return dict(points=n, wall_2_workers_s=w2, sims_per_s=n / w2, serial_estimate_s=serial,
-                overhead_share=max(0.0, 1 - serial / (2 * w2)), shares_of_a_chunk=sh,
+    # the sweep's CPU seconds over two cores: its wall time on a machine it has to itself
+    return dict(points=n, wall_2_workers_s=w2, sims_per_s=n / w2, cpu_s=cpu[0], cpu_over_2_cores_s=cpu[0] / 2,
+                serial_estimate_s=serial, overhead_share=max(0.0, 1 - serial / cpu[0]), shares_of_a_chunk=sh,
                 median_err_E=float(np.median(np.abs(d2.err_E))), rheobatch=str(Path(rheobatch.__file__).parent.parent),
                 load_before=os.getloadavg()[0])
 
@@ -116,8 +128,8 @@ def _same_rows(a: str, b: str) -> dict:
     if not (out["same_columns"] and out["same_rows"]):
         return out
     floats = [c for c in x.columns if x[c].dtype == float and not c.startswith("err_")]
-    rel = {c: float(np.nanmax(np.abs(x[c] - y[c]) / np.maximum(np.abs(x[c]).to_numpy(), 1e-300), initial=0.0))
-           for c in floats}
+    rel = {c: float(np.max(np.abs(x[c] - y[c]).fillna(0.0) / np.maximum(np.abs(x[c]).fillna(1.0), 1e-300),
+                           initial=0.0)) for c in floats}
     out.update(same_text=all(x[c].equals(y[c]) for c in x.columns if x[c].dtype != float),
                same_nan=all(np.array_equal(x[c].isna(), y[c].isna()) for c in floats),
                max_rel_diff={k: v for k, v in sorted(rel.items(), key=lambda kv: -kv[1])[:8]})
@@ -135,10 +147,11 @@ def large(out: str, baseline: str | None) -> None:
                            env=env, check=True)
             base = json.loads(old.read_text())
             report = dict(report, baseline=base, ratio_wall=report["wall_2_workers_s"] / base["wall_2_workers_s"],
+                          ratio_cpu=report["cpu_s"] / base["cpu_s"],
                           ratio_per_point=report["shares_of_a_chunk"]["per_point_ms"]
                           / base["shares_of_a_chunk"]["per_point_ms"],
                           tables=_same_rows(str(Path(d) / "new.parquet"), str(Path(d) / "old.parquet")))
-            print(json.dumps({k: report[k] for k in ("ratio_wall", "ratio_per_point", "tables")}, indent=2))
+    ap.add_argument("--baseline", default=None, help="with --large: another checkout, run after (the ratio)")
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     Path(out).write_text(json.dumps(report, indent=2))
 

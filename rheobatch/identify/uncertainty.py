@@ -54,17 +54,18 @@ def stderr(fit, a, b, mesh, nodes, u_final, t_push, st, sides=None) -> dict:
     t1, t2 = fit.win.t1, fit.win.t2
     nb = len(A)
     res1 = (fit.y1 - np.outer(np.exp(-alpha * fit.tau1), A)).ravel()
-    res2 = (fit.y2 - push_model(alpha, fit.tau2, theta2, a, b)).ravel()
-    w1, w2 = fit.w1.ravel(), fit.w2.ravel()
+    model2 = push_model(alpha, fit.tau2, theta2, a, b)
+    res2 = (fit.y2 - model2).ravel()
     sums = _push_sums(fit, res2)
     n1, n2 = res1.size, res2.size
     p1, p2 = 1 + nb, nb + 2
     # each fit's noise scale from its own residuals: the weights are relative within a stage
     # (the noise model of each is fitted separately), and the Eq. 8 residuals also carry
     # position noise, so one pooled scale would misstate one of the two
-    s2_1 = np.sum(w1 * res1**2) / max(1, n1 - p1)
-    s2_2 = np.sum(w2 * res2**2) / max(1, n2 - p2)
-    s2 = (np.sum(w1 * res1**2) + np.sum(w2 * res2**2)) / max(1, n1 + n2 - p1 - p2)
+    q1, q2 = float(res1 @ (fit.w1.ravel() * res1)), float(res2 @ (fit.w2.ravel() * res2))
+    s2_1 = q1 / max(1, n1 - p1)
+    s2_2 = q2 / max(1, n2 - p2)
+    s2 = (q1 + q2) / max(1, n1 + n2 - p1 - p2)
     H2inv = np.linalg.inv(fit.H2)
     g_r = _ratio_grad(alpha, A, theta2, a, b, t_push, t1, t2, fit.r)
     Cq = _force_covariance(fit, a, b, res2, H2inv, (s2_1, s2_2), g_r, sums)
@@ -82,7 +83,7 @@ def stderr(fit, a, b, mesh, nodes, u_final, t_push, st, sides=None) -> dict:
     # scanner's noise this level is above the load cell's own
     if st.weights == "relative":
         from .closed_form import noise_model
-        s_abs2, s_rel2 = noise_model(fit.y2 - res2.reshape(fit.y2.shape), res2.reshape(fit.y2.shape))
+        s_abs2, s_rel2 = noise_model(model2, res2)
         noise = math.sqrt(s_rel2)
         force_txt = (f"force noise (sd {noise:.2g} of the reading in quadrature with {math.sqrt(s_abs2):.2g} N, "
                      "fitted to the push residuals, which also carry position noise)")
@@ -179,6 +180,22 @@ def _ratio_grad(alpha, A, theta2, a, b, t_push, t1, t2, r):
     return np.concatenate([[g_alpha], g_A, g_th])
 
 
+def _arrow_inverse(h00: float, r: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """The inverse of [[h00, r^T], [r, diag(d)]] (the Eq. 9 fit's normal matrix: one shared
+    alpha, one A per node) by its Schur complement s = h00 - r^T d^-1 r."""
+    x = r / d
+    s = h00 - x @ r
+    if not s != 0 or not np.all(d != 0):
+        raise np.linalg.LinAlgError("Singular matrix")
+    n = len(d)
+    out = np.empty((n + 1, n + 1))
+    out[0, 0] = 1.0 / s
+    out[0, 1:] = out[1:, 0] = -x / s
+    out[1:, 1:] = np.outer(x, x / s)
+    out.flat[n + 2::n + 2] += 1.0 / d
+    return out
+
+
 def _force_covariance(fit, a, b, res2, H2inv, s2, g_r, sums=None):
     """Covariance of (alpha, lambda2, mu2, r) from force noise.
 
@@ -193,11 +210,7 @@ def _force_covariance(fit, a, b, res2, H2inv, s2, g_r, sums=None):
     e1 = np.exp(-alpha * tau1)
     K0, K1, K2 = (fit.w1.reshape(len(tau1), nb).T @ (np.stack((np.ones_like(tau1), -tau1, tau1 * tau1), axis=1)
                                                      * (e1 * e1)[:, None])).T
-    H1 = np.zeros((1 + nb, 1 + nb))
-    H1[0, 0] = (A * A) @ K2
-    H1[0, 1:] = H1[1:, 0] = A * K1
-    H1.flat[nb + 2::nb + 2] = K0
-    C11 = s2_1 * np.linalg.inv(H1)
+    C11 = s2_1 * _arrow_inverse((A * A) @ K2, A * K1, K0)
     q = theta2[:nb] - (theta2[nb] * a + theta2[nb + 1] * b)
     wdr = sums["R_de"]
     v = np.concatenate([wdr, [-(a @ wdr), -(b @ wdr)]])
