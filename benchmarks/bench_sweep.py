@@ -151,7 +151,8 @@ def large(out: str, baseline: str | None) -> None:
                           ratio_per_point=report["shares_of_a_chunk"]["per_point_ms"]
                           / base["shares_of_a_chunk"]["per_point_ms"],
                           tables=_same_rows(str(Path(d) / "new.parquet"), str(Path(d) / "old.parquet")))
-    ap.add_argument("--baseline", default=None, help="with --large: another checkout, run after (the ratio)")
+            summary = {k: report[k] for k in ("ratio_wall", "ratio_cpu", "ratio_per_point", "tables")}
+            print(json.dumps(summary, indent=2))
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     Path(out).write_text(json.dumps(report, indent=2))
 
@@ -160,7 +161,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default=None)
     ap.add_argument("--large", action="store_true", help="the 10,000-point dynamic sweep on 2 workers (issue 24 §4)")
-    ap.add_argument("--baseline", default=None, help="with --large: a checkout whose rheobatch runs the sweep after")
+    ap.add_argument("--baseline", default=None, help="with --large: another checkout, run after (the ratio)")
     ap.add_argument("--one-large", default=None, help=argparse.SUPPRESS)  # the baseline's run: its report here
     ap.add_argument("--table", default=None, help=argparse.SUPPRESS)
     a = ap.parse_args()
