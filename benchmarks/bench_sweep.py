@@ -128,8 +128,8 @@ def _same_rows(a: str, b: str) -> dict:
     if not (out["same_columns"] and out["same_rows"]):
         return out
     floats = [c for c in x.columns if x[c].dtype == float and not c.startswith("err_")]
-    rel = {c: float(np.max(np.abs(x[c] - y[c]).fillna(0.0) / np.maximum(np.abs(x[c]).fillna(1.0), 1e-300),
-                           initial=0.0)) for c in floats}
+    rel = {c: float(np.max(np.nan_to_num(np.abs(x[c].to_numpy() - y[c].to_numpy())
+                                         / np.maximum(np.abs(x[c].to_numpy()), 1e-300)), initial=0.0)) for c in floats}
     out.update(same_text=all(x[c].equals(y[c]) for c in x.columns if x[c].dtype != float),
                same_nan=all(np.array_equal(x[c].isna(), y[c].isna()) for c in floats),
                max_rel_diff={k: v for k, v in sorted(rel.items(), key=lambda kv: -kv[1])[:8]})

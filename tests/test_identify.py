@@ -230,6 +230,20 @@ def test_library_never_raises_linear_algebra_errors():
         identify(res.times, -res.normal, res.u_final, *args)
 
 
+def test_vanished_keep_forces_are_not_identifiable_on_relative_weights_too():
+    """Keep forces that vanish leave the keep fit's alpha undefined (0 / 0); with relative
+    weights this was a ValueError from scipy's nnls (a defect that stopped a sweep), now it
+    is the estimator's own verdict, as with uniform weights."""
+    from rheobatch.errors import NotIdentifiable
+    sc = rb.preset("paper-case-2")
+    res = simulate(sc, "closed-form")
+    fy = res.normal.copy()
+    fy[res.times > 80.0] = 0.0
+    for weights in ("relative", "uniform"):
+        with pytest.raises(NotIdentifiable, match=r"^forces: the keep fit \(Eq. 9\) did not converge on "):
+            identify(res.times, fy, res.u_final, sc.mesh, 80.0, 60.0, Settings(lag_multiple=0.0, weights=weights))
+
+
 def test_bias_regime_warning_carries_the_numbers():
     """t_p = 10 s on case 1: alpha t_p = 1.8, c1 far off with a tiny standard error: say so."""
     sc = rb.preset("paper-case-1").replace(protocol={"t_push": 10.0}, effects={"inertia": False})
