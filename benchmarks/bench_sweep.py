@@ -136,6 +136,27 @@ def _same_rows(a: str, b: str) -> dict:
     return out
 
 
+def alternating_shares(baseline: str, rounds: int = 3) -> dict:
+    """Per-point CPU time and shares of this checkout and the baseline, each measured in
+    `rounds` fresh processes taken in turn (new, old, new, old, ...), the fastest of each:
+    on a machine others load, the ratio of the two is the figure that holds."""
+    here = str(Path(__file__).resolve().parent.parent)
+    runs: dict = {"new": [], "old": []}
+    with tempfile.TemporaryDirectory() as d:
+        for r in range(rounds):
+            for label, root in (("new", here), ("old", str(Path(baseline).resolve()))):
+                f = Path(d) / f"{label}{r}.json"
+                subprocess.run([sys.executable, __file__, "--one-shares", str(f)], check=True,
+                               env=dict(os.environ, PYTHONPATH=root))
+                runs[label].append(json.loads(f.read_text()))
+    best = {k: min(v, key=lambda x: x["per_point_ms"]) for k, v in runs.items()}
+    ms = {k: {part: b["per_point_ms"] * b[part] for part in ("simulate", "identify", "rest_of_rows", "write")}
+          for k, b in best.items()}
+    return dict(rounds=rounds, new=best["new"], old=best["old"], ms_per_point=ms,
+                ratio_per_point=best["new"]["per_point_ms"] / best["old"]["per_point_ms"],
+                ratio_by_part={part: ms["new"][part] / ms["old"][part] for part in ms["new"]})
+
+
 def large(out: str, baseline: str | None) -> None:
     with tempfile.TemporaryDirectory() as d:
         report = large_run(str(Path(d) / "new.parquet") if baseline else None)
@@ -151,7 +172,8 @@ def large(out: str, baseline: str | None) -> None:
                           ratio_per_point=report["shares_of_a_chunk"]["per_point_ms"]
                           / base["shares_of_a_chunk"]["per_point_ms"],
                           tables=_same_rows(str(Path(d) / "new.parquet"), str(Path(d) / "old.parquet")))
-            summary = {k: report[k] for k in ("ratio_wall", "ratio_cpu", "ratio_per_point", "tables")}
+            report["alternating"] = alternating_shares(baseline)
+            summary = {k: report[k] for k in ("ratio_wall", "ratio_cpu", "ratio_per_point", "alternating", "tables")}
             print(json.dumps(summary, indent=2))
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     Path(out).write_text(json.dumps(report, indent=2))
@@ -164,7 +186,13 @@ def main():
     ap.add_argument("--baseline", default=None, help="with --large: another checkout, run after (the ratio)")
     ap.add_argument("--one-large", default=None, help=argparse.SUPPRESS)  # the baseline's run: its report here
     ap.add_argument("--table", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--one-shares", default=None, help=argparse.SUPPRESS)  # a chunk's shares only, to this file
     a = ap.parse_args()
+    if a.one_shares:
+        sp = spec((10, 10, 10, 10), True, chunk=100)
+        timed(spec((2, 1, 1, 1), True, 2), 1)  # compile and warm the cache
+        Path(a.one_shares).write_text(json.dumps(dict(shares(sp, 5), load_before=os.getloadavg()[0])))
+        return
     if a.one_large:
         Path(a.one_large).write_text(json.dumps(large_run(a.table)))
         return

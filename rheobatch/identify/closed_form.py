@@ -206,16 +206,18 @@ def _fit_keep(tau, y, weights, iters=30):
     alpha = _log_slope(tau, y.sum(axis=1))
     if not np.isfinite(alpha) or alpha <= 0:
         alpha = 1.0 / max(tau[-1], 1e-300)
-    nb = y.shape[1]
     powers = np.stack((np.ones_like(tau), -tau, tau * tau), axis=1)  # e^2 times these: e^2, e de, de^2
     w = None  # uniform weights; then inverse variances from the noise model of the first pass
     noise = None
-    A = np.full(nb, np.nan)
+    A = np.full(y.shape[1], np.nan)
     for stage in range(2 if weights == "relative" else 1):
         wy = y if w is None else w * y
         for _ in range(iters):
             e = np.exp(-alpha * tau)
-            S0, Sed, Sdd = _weighted_sums(w, powers * (e * e)[:, None], nb)
+            if w is None:  # the weights' sums are one number for every node
+                S0, Sed, Sdd = (e * e) @ powers
+            else:
+                S0, Sed, Sdd = (w.T @ (powers * (e * e)[:, None])).T
             Sye, Syd = (wy.T @ (powers[:, :2] * e[:, None])).T
             A = Sye / S0
             # d A / d alpha (A is the projection, so the model's derivative includes it); the
@@ -223,7 +225,8 @@ def _fit_keep(tau, y, weights, iters=30):
             # definition, drops out of the step
             AS = A * Sed
             dA = (Syd - 2 * AS) / S0
-            alpha_new = alpha + (A @ (Syd - AS)) / (A @ (A * Sdd) + 2 * (dA @ AS) + (dA * dA) @ S0)
+            den = (Sdd * (A @ A) + S0 * (dA @ dA) if w is None else A @ (A * Sdd) + (dA * dA) @ S0) + 2 * (dA @ AS)
+            alpha_new = alpha + (A @ (Syd - AS)) / den
             if alpha_new <= 0:
                 alpha_new = alpha / 2
             if abs(alpha_new - alpha) <= 1e-14 * abs(alpha):
@@ -233,19 +236,12 @@ def _fit_keep(tau, y, weights, iters=30):
         if not math.isfinite(alpha):  # diverged: fit() says so (no noise model of NaN forces)
             break
         e = np.exp(-alpha * tau)
-        A = (wy.T @ e) / _weighted_sums(w, (e * e)[:, None], nb)[0]
+        A = (wy.T @ e) / (e @ e if w is None else w.T @ (e * e))
         if weights == "relative":
             model = np.outer(e, A)
             noise = noise or noise_model(model, y - model)
             w = noise_weights(model, noise)
     return float(alpha), A, np.ones_like(y) if w is None else w
-
-
-def _weighted_sums(w, C, nb: int) -> np.ndarray:
-    """Per node, sum_t w_ti C_tk for each column k of C, as rows (k, nb); w None: uniform."""
-    if w is None:
-        return np.repeat(C.sum(axis=0)[:, None], nb, axis=1)
-    return (w.T @ C).T
 
 
 def _log_slope(tau, tot) -> float:
@@ -267,7 +263,8 @@ def push_normal(alpha, tau, y, a, b, w=None):
     nb = len(a)
     e = np.exp(-alpha * tau)
     g = 1 - e
-    S_ee, S_eg, S_gg = _weighted_sums(w, np.stack((e * e, e * g, g * g), axis=1), nb)
+    C = np.stack((e * e, e * g, g * g), axis=1)
+    S_ee, S_eg, S_gg = C.sum(axis=0) if w is None else (w.T @ C).T  # uniform: one number for every node
     Y_e, Y_g = ((y if w is None else w * y).T @ np.stack((e, g), axis=1)).T
     H = np.zeros((nb + 2, nb + 2))
     H.flat[:nb * (nb + 3):nb + 3] = S_ee
