@@ -50,14 +50,17 @@ def batch_key(d: dict) -> str:
     return json.dumps(k, sort_keys=True, default=str)
 
 
+_ATOMS = frozenset((str, int, float, bool, type(None)))
+
+
 def tree_copy(x):
     """A copy of a scene dict (nested dicts and lists of numbers, strings, booleans and None):
     copy.deepcopy's result at a fraction of its cost; anything else is deep-copied."""
-    if isinstance(x, dict):
-        return {k: tree_copy(v) for k, v in x.items()}
-    if isinstance(x, list):
-        return [tree_copy(v) for v in x]
-    if x is None or isinstance(x, (str, int, float, bool)):
+    if type(x) is dict:
+        return {k: v if type(v) in _ATOMS else tree_copy(v) for k, v in x.items()}
+    if type(x) is list:
+        return [v if type(v) in _ATOMS else tree_copy(v) for v in x]
+    if type(x) in _ATOMS:
         return x
     return copy.deepcopy(x)
 

@@ -251,20 +251,20 @@ def _identify_row(sc, t, f, u, st, truth):
 
 
 def _frame(rows, spec: Spec) -> pd.DataFrame:
+    """The chunk's table: the rows' columns in their order, then the result columns a chunk
+    without them lacks, each of its fixed type (built column by column, then framed once:
+    assigning columns one by one into a frame costs more than the rows)."""
     df = pd.DataFrame(rows)
+    cols = {c: df[c] for c in df.columns}  # a replaced column keeps its place; a new one comes last
     for c in RESULT_FLOATS:
-        if c not in df:
-            df[c] = np.nan
-        df[c] = df[c].astype(float)
+        cols[c] = cols[c].astype(float) if c in cols else pd.Series(np.nan, index=df.index, dtype=float)
     for c in ("n_push", "n_keep"):
-        if c not in df:
-            df[c] = 0
-        df[c] = df[c].fillna(0).astype(np.int64)
-    df["seed"] = df["seed"].astype(np.int64)
+        cols[c] = cols[c].fillna(0).astype(np.int64) if c in cols else pd.Series(0, index=df.index, dtype=np.int64)
+    cols["seed"] = cols["seed"].astype(np.int64)
     for c in TEXT_COLUMNS:
-        if c in df:
-            df[c] = df[c].fillna("").astype(str)
-    for c in [c for c in df.columns if c.startswith("fit_") and c not in TEXT_COLUMNS]:
-        df[c] = df[c].astype(float)
-    df["study"] = spec.name
-    return df
+        if c in cols:
+            cols[c] = cols[c].fillna("").astype(str)
+    for c in [c for c in cols if c.startswith("fit_") and c not in TEXT_COLUMNS]:
+        cols[c] = cols[c].astype(float)
+    cols["study"] = pd.Series(spec.name, index=df.index)
+    return pd.DataFrame(cols)
