@@ -26,7 +26,8 @@ recorded (size, sha256) in DIR/manifest.jsonl; a rerun checks them and skips fin
 chunks.  DIR/spec.json carries the rheobatch signature and the resolved spec a resume must
 match.  One run at a time holds DIR.
 
-The package's parts: spec (the spec, its noise levels and digest), grid (axes -> points),
+The package's parts: spec (the spec, its noise levels and digest), grid (axes -> points), points
+(a chunk's point scenes, built from the first with the same other keys),
 rows (one chunk's rows), chunks (chunk files, read_results), driver (the output folder,
 resume, run_sweep), executors (local worker processes, dask).
 """
