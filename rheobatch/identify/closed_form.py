@@ -105,8 +105,11 @@ def _identify(times, fy, u_final, mesh, t_push, t_keep, st, nodes, sides):
     nodes = sides.support if nodes is None else np.asarray(nodes)
     u_final = np.asarray(u_final, float)
     # nodes that carry no force (none on the paper mesh) would add empty rows
-    keep_nodes = np.max(np.abs(fy), axis=0) > 1e-9 * np.max(np.abs(fy))
-    fy, nodes = fy[:, keep_nodes], nodes[keep_nodes]
+    node_peak = np.max(np.abs(fy), axis=0)
+    peak = float(np.max(node_peak))
+    keep_nodes = node_peak > 1e-9 * peak
+    if not keep_nodes.all():
+        fy, nodes = fy[:, keep_nodes], nodes[keep_nodes]
     a, b = geometry_vectors(mesh, u_final, t_push, nodes, sides.axis, sides.sign)
     cond = checks.split_condition(a, b)
     checks.check_identifiable(cond, st.max_cond)
@@ -116,7 +119,7 @@ def _identify(times, fy, u_final, mesh, t_push, t_keep, st, nodes, sides):
         # the lag needs c1/E to a few %, so the first pass fits once, unweighted
         first = fit(times, fy, a, b, t_push, windows.choose(times, fy, t_push, t_keep, st),
                     replace(st, weights="uniform"))
-        first_noise = _rms(first, a, b) / float(np.max(np.abs(fy)))
+        first_noise = _rms(first, a, b) / peak
         tau_v = first.values["c1"] / first.values["E"]  # Voigt retardation time [s]
         if first_noise > st.lag_max_noise:
             note = (f"no lag: the force noise (residual rms {first_noise:.2g} of the peak) outweighs the transient "
@@ -132,7 +135,6 @@ def _identify(times, fy, u_final, mesh, t_push, t_keep, st, nodes, sides):
     checks.check_plausible(f.values, lambda: checks.likely_cause(times, fy, u_final, mesh, t_push, sides))
 
     unc = uncertainty.stderr(f, a, b, mesh, nodes, u_final, t_push, st, sides)
-    peak = float(np.max(np.abs(fy)))
     res1, res2 = unc.pop("res1"), unc.pop("res2")
     diag = dict(rms_keep=float(np.sqrt(np.mean(res1**2)) / peak), rms_push=float(np.sqrt(np.mean(res2**2)) / peak),
                 cond_split=cond, max_cond=float(st.max_cond), n_keep=int(len(f.tau1)), n_push=int(len(f.tau2)),
@@ -351,7 +353,12 @@ def noise_weights(model: np.ndarray, noise: tuple) -> np.ndarray:
     one noise scale (about 1 where the noise model holds)."""
     s_abs2, s_rel2 = noise
     floor = (1e-12 * float(np.max(np.abs(model)))) ** 2 * s_rel2 + 1e-300
-    return 1.0 / np.maximum(s_abs2 + s_rel2 * model * model, floor)
+    v = model * model  # then the variance and its inverse, in place
+    v *= s_rel2
+    if s_abs2:
+        v += s_abs2
+    np.maximum(v, floor, out=v)
+    return np.divide(1.0, v, out=v)
 
 
 def noise_model(model: np.ndarray, res: np.ndarray) -> tuple[float, float]:
