@@ -262,12 +262,21 @@ def push_normal(alpha, tau, y, a, b, w=None):
     """Normal equations of the Eq. 8 fit, built from its arrow structure (one P per node,
     two shared columns) instead of the (nt nb) x (nb + 2) design matrix: every entry is a
     per-node sum of w (e^2, e g, g^2) or w y (e, g).  w None: uniform weights."""
-    nb = len(a)
+    return _push_normal(_push_columns(alpha, tau), y, a, b, w)
+
+
+def _push_columns(alpha, tau):
+    """(e, g) and (e^2, e g, g^2) as columns, e = exp(-alpha tau), g = 1 - e."""
     e = np.exp(-alpha * tau)
     g = 1 - e
-    C = np.stack((e * e, e * g, g * g), axis=1)
+    return np.stack((e, g), axis=1), np.stack((e * e, e * g, g * g), axis=1)
+
+
+def _push_normal(cols, y, a, b, w):
+    EG, C = cols
+    nb = len(a)
     S_ee, S_eg, S_gg = C.sum(axis=0) if w is None else (w.T @ C).T  # uniform: one number for every node
-    Y_e, Y_g = ((y if w is None else w * y).T @ np.stack((e, g), axis=1)).T
+    Y_e, Y_g = ((y if w is None else w * y).T @ EG).T
     H = np.zeros((nb + 2, nb + 2))
     H.flat[:nb * (nb + 3):nb + 3] = S_ee
     H[:nb, nb] = H[nb, :nb] = a * S_eg
@@ -280,21 +289,26 @@ def push_normal(alpha, tau, y, a, b, w=None):
 
 
 def push_model(alpha, tau, theta, a, b):
+    return _push_model(_push_columns(alpha, tau)[0], theta, a, b)
+
+
+def _push_model(EG, theta, a, b):
+    """P_i e + (lambda2 a_i + mu2 b_i) g at every sample: (e, g) times a (2, nb) matrix."""
     nb = len(a)
-    e = np.exp(-alpha * tau)
-    return np.outer(e, theta[:nb]) + np.outer(1 - e, theta[nb] * a + theta[nb + 1] * b)
+    return EG @ np.stack((theta[:nb], theta[nb] * a + theta[nb + 1] * b))
 
 
 def _fit_push(alpha, tau, y, a, b, weights):
+    cols = _push_columns(alpha, tau)
     w = None
     noise = None  # the noise model, from the first (unweighted) pass
     for stage in range(2 if weights == "relative" else 1):
-        H, rhs = push_normal(alpha, tau, y, a, b, w)
+        H, rhs = _push_normal(cols, y, a, b, w)
         theta = np.linalg.solve(H, rhs)
         if not np.all(np.isfinite(theta)):  # fit() names it (no noise model of NaN forces)
             break
         if weights == "relative":
-            model = push_model(alpha, tau, theta, a, b)
+            model = _push_model(cols[0], theta, a, b)
             noise = noise or noise_model(model, y - model)
             w = noise_weights(model, noise)
     return theta, H, np.ones_like(y) if w is None else w

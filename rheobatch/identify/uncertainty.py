@@ -49,14 +49,15 @@ def sigma_disp(mesh, u_final, setting, sides=None) -> tuple[float, str]:
 
 
 def stderr(fit, a, b, mesh, nodes, u_final, t_push, st, sides=None) -> dict:
-    from .closed_form import params_jacobian, push_model
+    from .closed_form import _push_columns, _push_model, params_jacobian
     alpha, A, theta2 = fit.alpha, fit.A, fit.theta2
     t1, t2 = fit.win.t1, fit.win.t2
     nb = len(A)
     res1 = (fit.y1 - np.outer(np.exp(-alpha * fit.tau1), A)).ravel()
-    model2 = push_model(alpha, fit.tau2, theta2, a, b)
+    EG = _push_columns(alpha, fit.tau2)[0]
+    model2 = _push_model(EG, theta2, a, b)
     res2 = (fit.y2 - model2).ravel()
-    sums = _push_sums(fit, res2)
+    sums = _push_sums(fit, res2, EG)
     n1, n2 = res1.size, res2.size
     p1, p2 = 1 + nb, nb + 2
     # each fit's noise scale from its own residuals: the weights are relative within a stage
@@ -117,13 +118,13 @@ def _ab_gram(mesh, nodes, axis: int = 1) -> np.ndarray:
     return per_mesh[key]
 
 
-def _push_sums(fit, res2) -> dict:
+def _push_sums(fit, res2, EG=None) -> dict:
     """The per-node weighted sums over the push window that both derivatives need (e =
     exp(-alpha tau), g = 1 - e, de = d e / d alpha, the weights w2 and residuals of Eq. 8),
     each a matrix product instead of a pass over the (samples x nodes) arrays."""
+    from .closed_form import _push_columns
     nt, nb = len(fit.tau2), len(fit.A)
-    e = np.exp(-fit.alpha * fit.tau2)
-    g = 1 - e
+    e, g = (_push_columns(fit.alpha, fit.tau2)[0] if EG is None else EG).T
     de = -fit.tau2 * e
     w = fit.w2.reshape(nt, nb)
     S_eg, S_gg, S_ede, S_gde = (w.T @ np.stack((e * g, g * g, e * de, g * de), axis=1)).T
