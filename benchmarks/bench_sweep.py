@@ -136,10 +136,11 @@ def _same_rows(a: str, b: str) -> dict:
     return out
 
 
-def alternating_shares(baseline: str, rounds: int = 3) -> dict:
-    """Per-point CPU time and shares of this checkout and the baseline, each measured in
-    `rounds` fresh processes taken in turn (new, old, new, old, ...), the fastest of each:
-    on a machine others load, the ratio of the two is the figure that holds."""
+def alternating_shares(baseline: str, rounds: int = 2) -> dict:
+    """Per-point CPU time and shares of this checkout and the baseline, and the 2-worker
+    sweep's wall and CPU time, each measured in `rounds` fresh processes taken in turn (new,
+    old, new, old, ...), the fastest of each: on a machine others load, the ratio of the two
+    is the figure that holds."""
     here = str(Path(__file__).resolve().parent.parent)
     runs: dict = {"new": [], "old": []}
     with tempfile.TemporaryDirectory() as d:
@@ -152,7 +153,10 @@ def alternating_shares(baseline: str, rounds: int = 3) -> dict:
     best = {k: min(v, key=lambda x: x["per_point_ms"]) for k, v in runs.items()}
     ms = {k: {part: b["per_point_ms"] * b[part] for part in ("simulate", "identify", "rest_of_rows", "write")}
           for k, b in best.items()}
-    return dict(rounds=rounds, new=best["new"], old=best["old"], ms_per_point=ms,
+    walls = {k: [(x["wall_2_workers_s"], x["cpu_s"]) for x in v] for k, v in runs.items()}
+    return dict(rounds=rounds, new=best["new"], old=best["old"], ms_per_point=ms, walls_and_cpu_s=walls,
+                ratio_wall=min(w for w, _ in walls["new"]) / min(w for w, _ in walls["old"]),
+                ratio_cpu=min(c for _, c in walls["new"]) / min(c for _, c in walls["old"]),
                 ratio_per_point=best["new"]["per_point_ms"] / best["old"]["per_point_ms"],
                 ratio_by_part={part: ms["new"][part] / ms["old"][part] for part in ms["new"]})
 
@@ -186,12 +190,14 @@ def main():
     ap.add_argument("--baseline", default=None, help="with --large: another checkout, run after (the ratio)")
     ap.add_argument("--one-large", default=None, help=argparse.SUPPRESS)  # the baseline's run: its report here
     ap.add_argument("--table", default=None, help=argparse.SUPPRESS)
-    ap.add_argument("--one-shares", default=None, help=argparse.SUPPRESS)  # a chunk's shares only, to this file
+    ap.add_argument("--one-shares", default=None, help=argparse.SUPPRESS)  # shares and the sweep, to this file
     a = ap.parse_args()
     if a.one_shares:
         sp = spec((10, 10, 10, 10), True, chunk=100)
         timed(spec((2, 1, 1, 1), True, 2), 1)  # compile and warm the cache
-        Path(a.one_shares).write_text(json.dumps(dict(shares(sp, 5), load_before=os.getloadavg()[0])))
+        load, sh, cpu = os.getloadavg()[0], shares(sp, 5), []
+        wall, _ = timed(sp, 2, cpu)
+        Path(a.one_shares).write_text(json.dumps(dict(sh, load_before=load, wall_2_workers_s=wall, cpu_s=cpu[0])))
         return
     if a.one_large:
         Path(a.one_large).write_text(json.dumps(large_run(a.table)))
