@@ -109,7 +109,7 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
             ok[i], errors[i] = False, f"non-finite result ({method}: unstable run)"
             continue
         snaps = {k: disp[i][rows[k]] for k in common.phase_end_indices(plan)}  # rows keep every phase end
-        why = common.inversion_error(plan, snaps)
+        why = common.inversion_error(plan, snaps, kernel=None if loop == "auto" else loop == "numba")
         if why:
             ok[i], errors[i] = False, why
         elif not plan.effects.large_strain:

@@ -120,16 +120,53 @@ def test_dense_assembly_equals_sparse(mesh):
 
 
 @pytest.mark.parametrize("path", ["numpy", "kernel"])
-def test_worst_volume_ratio_matches_numpy_determinants(mesh, path, monkeypatch):
-    from rheobatch import config
+def test_worst_volume_ratio_matches_numpy_determinants(mesh, path):
     from rheobatch.mesh import worst_volume_ratio
-    # the numba kernel (large meshes, or once numba has started), or its numpy twin
-    monkeypatch.setattr(config, "numba_started", lambda: path == "kernel")
+    # the numba kernel (the caller's choice, or a large mesh), or its numpy twin
     u = np.random.default_rng(3).normal(0.0, 0.3 * mesh.height, mesh.n_dof)
     ue = u.reshape(-1, mesh.dim)[mesh.conn]
     det = np.linalg.det(np.eye(mesh.dim)[None] + np.einsum("eai,eaj->eij", ue, mesh.grads))
-    e, d = worst_volume_ratio(mesh, u)
+    e, d = worst_volume_ratio(mesh, u, kernel=path == "kernel")
     assert e == int(np.argmin(det)) and d == pytest.approx(det.min(), rel=1e-12)
+
+
+def test_the_inversion_checks_loop_is_the_callers_or_the_meshs_never_the_processs(monkeypatch):
+    """Determinism: worst_volume_ratio takes the kernel when the caller says kernel=True, numpy
+    when it says False, and by default by the mesh's size alone; whether this process has
+    started numba (config.numba_started, which it once consulted) plays no part."""
+    from rheobatch import config
+    from rheobatch.mesh import worst_volume_ratio
+    m = box3d(2, 2, 2, 0.01, 0.01, 0.01)
+    u = np.zeros(m.n_dof)  # undeformed: numpy's ratio is exactly 1
+    monkeypatch.setattr(kernels, "_worst_volume_ratio", lambda *a: (0, 2.0))  # a stand-in that says it ran
+    for started in (True, False):
+        monkeypatch.setattr(config, "numba_started", lambda: started)
+        assert worst_volume_ratio(m, u) == (0, 1.0)
+        assert worst_volume_ratio(m, u, kernel=False) == (0, 1.0)
+        assert worst_volume_ratio(m, u, kernel=True) == (0, 2.0)
+    monkeypatch.setattr(config, "NUMPY_CHECK_MAX_ELEMENTS", m.n_elem - 1)
+    assert worst_volume_ratio(m, u) == (0, 2.0)
+
+
+@pytest.mark.kernels
+def test_the_runners_inversion_check_follows_the_runs_loop(monkeypatch):
+    """The runner checks a "numba" run (the library's default) with the kernel and a run
+    with loop="auto" (the command line's) by the mesh's size: numpy on a small mesh."""
+    from rheobatch import config
+    from rheobatch.simulate import simulate
+
+    from .conftest import small_scene
+    seen = []
+    real = kernels._worst_volume_ratio
+    monkeypatch.setattr(kernels, "_worst_volume_ratio", lambda *a: seen.append(1) or real(*a))
+    for started in (True, False):
+        monkeypatch.setattr(config, "numba_started", lambda: started)
+        seen.clear()
+        simulate(small_scene(), "closed-form")
+        assert seen
+        seen.clear()
+        simulate(small_scene(), "closed-form", loop="auto")
+        assert not seen
 
 
 def test_local_operators_match_the_strain_operator_product():

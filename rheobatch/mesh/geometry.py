@@ -135,14 +135,20 @@ def scaled_jacobian(coords: np.ndarray, conn: np.ndarray) -> np.ndarray:
     return np.nan_to_num(out, nan=0.0)
 
 
-def worst_volume_ratio(mesh, u: np.ndarray) -> tuple[int, float]:
+def worst_volume_ratio(mesh, u: np.ndarray, kernel: bool | None = None) -> tuple[int, float]:
     """(element, det(I + grad u)) of the element whose deformed volume ratio is smallest.
 
     The model is small-strain; a ratio <= 0 means the displacement folds that element.
-    Small meshes take numpy until numba has started (config.NUMPY_CHECK_MAX_ELEMENTS): the
-    kernel's first call costs more than a small run, and after it the kernel is 10x faster."""
+    kernel: True takes the numba kernel, False its numpy twin (they agree to rounding, ~1e-16);
+    None chooses by the mesh alone, numpy up to config.NUMPY_CHECK_MAX_ELEMENTS (the kernel's
+    first call in a process costs more than a small check).  Never by what the process has
+    imported before, so one call gives the same bits in every process: a caller that runs
+    compiled kernels anyway (the runner's numba loop) says kernel=True, where it is 6x faster
+    on the paper cube."""
     u = np.ascontiguousarray(u, float).ravel()
-    if mesh.n_elem > config.NUMPY_CHECK_MAX_ELEMENTS or config.numba_started():
+    if kernel is None:
+        kernel = mesh.n_elem > config.NUMPY_CHECK_MAX_ELEMENTS
+    if kernel:
         from ..kernels import _worst_volume_ratio
         e, det = _worst_volume_ratio(u, mesh.conn, mesh.grads)
         return int(e), float(det)

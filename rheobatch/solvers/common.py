@@ -196,16 +196,17 @@ def check_times(plan, t_out: np.ndarray) -> None:
         raise RuntimeError("internal: kernel record times do not match the plan")
 
 
-def inversion_error(plan, snapshots: dict) -> str | None:
+def inversion_error(plan, snapshots: dict, kernel: bool | None = None) -> str | None:
     """The reason a run is meaningless, or None: an element with det(I + grad u) <= 0 at the
     end of any phase.  The model is small-strain, so nothing in the equations stops a deep
     push from folding an element.  Each phase loads monotonically (push, hold, free
     recovery), so its end is where the deformation is largest; checking there keeps the check
-    cheap.  snapshots: {record index: u}, holding at least the phase ends."""
+    cheap.  snapshots: {record index: u}, holding at least the phase ends.  kernel: the check's
+    loop (mesh.worst_volume_ratio; None: by the mesh's size)."""
     times = plan.times
     for i in phase_end_indices(plan):
         u = snapshots[i]
-        e, det = worst_volume_ratio(plan.mesh, u)
+        e, det = worst_volume_ratio(plan.mesh, u, kernel)
         if det <= 0:
             return (f"element {e} inverted at t = {times[i]:g} s (det(I + grad u) = {det:.3g}); the push is too "
                     "deep for this small-strain model")
