@@ -63,12 +63,119 @@ def case2_dir(tmp_path_factory):
     return out
 
 
+# ---- The tiers (pyproject.toml's markers; README "Tests", docs/benchmarks.md) -------------
+# slow, stats and procs say what a test is; kernels and e2e say what it costs.  A test is
+# "kernels" when it runs compiled numba kernels (a time-stepping run, a batch, a fit, a sweep,
+# or a kernel itself: on a cold cache it waits for their compile), "e2e" when it runs a
+# command, sweep, fit, report or export through to its outputs.  A test with none of the five
+# is "quick": the inner loop `python -m pytest -m quick -n 0`, a few seconds warm.  Quick tests
+# may run the closed form, whose only kernels are the LDL^T factor and solve and the inversion
+# check (QUICK_KERNELS: about 2 s to compile on a cold cache); a quick test that reaches any
+# other kernel fails and names it (_NoKernels below).  Marked here by module where every test
+# of a module is one or the other (the modules of the compiled solvers; of sweeps, reports and
+# VTU exports), by the fixtures that run kernels, otherwise by a decorator on the test.
+QUICK_KERNELS = frozenset({"rheobatch.kernels.ldl._etree", "rheobatch.kernels.ldl._factor",
+                           "rheobatch.kernels.ldl._solve", "rheobatch.kernels.element._worst_volume_ratio"})
+KERNEL_MODULES = frozenset({"test_finite.py", "test_golden.py", "test_kernels_assembly.py", "test_paper_cube_speed.py",
+                            "test_stability.py"})
+E2E_MODULES = frozenset({"test_chunks.py", "test_driver.py", "test_report.py", "test_vtu.py"})
+# fixtures that run kernels outside QUICK_KERNELS ("the defining module::name"): every test
+# that uses one needs them
+KERNEL_FIXTURES = frozenset({"test_identify.py::default_runs", "test_summary.py::small_sweep"})
+HEAVY = ("slow", "stats", "procs", "kernels", "e2e")
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(config, items):
+    """Before -m selects: the module rules above, then quick for the rest."""
+    for item in items:
+        if item.path.name in KERNEL_MODULES or _fixture_ids(item) & KERNEL_FIXTURES:
+            item.add_marker(pytest.mark.kernels)
+        if item.path.name in E2E_MODULES:
+            item.add_marker(pytest.mark.e2e)
+        if not any(item.get_closest_marker(m) for m in HEAVY):
+            item.add_marker(pytest.mark.quick)
+
+
+def _fixture_ids(item) -> set:
+    info = getattr(item, "_fixtureinfo", None)
+    if info is None:
+        return set()
+    return {f"{Path(d.func.__code__.co_filename).name}::{name}"
+            for name, defs in info.name2fixturedefs.items() for d in defs}
+
+
+def _needs_kernels(session) -> bool:
+    return any(item.get_closest_marker("kernels") for item in session.items)
+
+
+class _NoKernels:
+    """In a session that selects no kernels test: a test that reaches numba's compiler for a
+    kernel outside QUICK_KERNELS (a compile, or a load from the disk cache: each kernel's first
+    call in a process) fails and names the kernel, so the quick tier compiles only those and
+    the markers stay true."""
+
+    def __init__(self):
+        self.hits: list[str] = []
+        self.in_setup = False
+
+    def on_start(self, event):
+        import sys
+        f = sys._getframe(1)
+        while f is not None and not (f.f_code.co_name == "compile" and hasattr(f.f_locals.get("self"), "py_func")):
+            f = f.f_back
+        if f is not None:  # (numba also takes the lock to set up its target once per process)
+            fn = f.f_locals["self"].py_func
+            name = f"{fn.__module__}.{fn.__qualname__}"
+            if name not in QUICK_KERNELS:
+                self.hits.append(name)
+
+    def on_end(self, event):
+        pass
+
+
+_guard: _NoKernels | None = None
+
+
+def pytest_collection_finish(session):
+    global _guard
+    if session.config.option.collectonly or not session.items or _needs_kernels(session):
+        return
+    from numba.core import event
+    _guard = type("NoKernels", (_NoKernels, event.Listener), {})()
+    event.register("numba:compiler_lock", _guard)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    """A quick test's compiles fail it in its call (or teardown) report; compiles in its set-up
+    are its fixtures'."""
+    outcome = yield
+    if _guard is None:
+        return
+    rep = outcome.get_result()
+    if call.when == "setup":
+        _guard.in_setup = bool(_guard.hits)
+        if rep.passed:
+            return  # reported with the call
+    if _guard.hits and rep.passed:
+        names = ", ".join(sorted(set(_guard.hits)))
+        how = ("a fixture it uses compiles them: add the fixture to KERNEL_FIXTURES" if _guard.in_setup
+               else "mark it @pytest.mark.kernels")
+        rep.outcome = "failed"
+        rep.longrepr = (f"{item.nodeid} runs compiled kernels ({names}) but is not marked kernels: {how} "
+                        "(tests/conftest.py, the tiers)")
+    _guard.hits.clear()
+    _guard.in_setup = False
+
+
 @pytest.hookimpl(hookwrapper=True, tryfirst=True)
 def pytest_runtestloop(session):
     """Under pytest-xdist, each worker first compiles its own share of the numba kernels
-    (tests/_warmup.py), so a cold cache is compiled once instead of once per worker."""
+    (tests/_warmup.py), so a cold cache is compiled once instead of once per worker; not when
+    no selected test runs kernels (the quick tier)."""
     wi = getattr(session.config, "workerinput", None)
-    if wi is not None and not session.config.option.collectonly:
+    if wi is not None and not session.config.option.collectonly and _needs_kernels(session):
         from . import _warmup
         worker, n = int(wi["workerid"].lstrip("gw")), int(wi["workercount"])
         _warmup.run(worker, n, wi["testrunuid"])

@@ -204,6 +204,7 @@ def test_library_example_is_found():
         library_example("## Library\nno code here\n## Next\n```python\nx = 1\n```\n")
 
 
+@pytest.mark.kernels
 def test_readme_library_example_runs(tmp_path, monkeypatch):
     found = library_example(README.read_text()) if README.exists() else None
     if found is None:
@@ -217,6 +218,7 @@ def test_readme_library_example_runs(tmp_path, monkeypatch):
     exec(compile("\n" * (first - 1) + code, str(README), "exec"), {"__name__": "__readme__"})
 
 
+@pytest.mark.e2e
 def test_fit_values_are_plain_floats():
     """Notebook users print and serialise these: no numpy scalars in the public result."""
     import rheobatch as rb

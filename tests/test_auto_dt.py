@@ -22,6 +22,7 @@ def n_steps(sc, method=None) -> int:
     return sum(s.n_steps for s in p.steps_for(sc.material))
 
 
+@pytest.mark.kernels
 @pytest.mark.parametrize("case", ["paper-case-1", "paper-case-2"])
 @pytest.mark.parametrize("tol", [1e-2, 1e-3, 1e-4, 1e-5])
 def test_paper_cases_reach_the_tolerance(case, tol, paper_refs):
@@ -64,6 +65,7 @@ def test_bias_grid_points_reach_the_tolerance(tol):
     assert np.all(np.array(ests)[big] >= np.array(errs)[big] / 6), (errs, ests)
 
 
+@pytest.mark.kernels
 @pytest.mark.parametrize("inertia", [True, False], ids=["inertia", "quasi-static"])
 @pytest.mark.parametrize("body", sorted(LAYERS))
 def test_layered_bodies_reach_the_tolerance(body, inertia):

@@ -51,6 +51,7 @@ def test_exact_update_matches_a_reference_ode_over_a_random_protocol(kind):
         e, eD, t = e + r * dt, eD_new, t + dt
 
 
+@pytest.mark.kernels
 @pytest.mark.parametrize("branches", [
     [("three-element", KINDS["three-element"])], [("spring", (2.0,)), ("dashpot", (3.0,))], [("voigt", (2.0, 3.0))],
     [("maxwell", (2.0, 3.0))], [("three-element", KINDS["three-element"]), ("spring", (2.0,))],
@@ -75,6 +76,7 @@ def test_closed_form_equals_the_time_stepping_solvers(branches):
     assert rel_err(a.forces, b.forces) < 1e-10
 
 
+@pytest.mark.kernels
 def test_batched_runs_of_branch_bodies_equal_single_runs():
     sc = body(("three-element", KINDS["three-element"]), ("spring", (2.0,)))
     mats = [sc.material, with_values(sc.material, layout(sc.material, sc.regions), {"b1.E": 5.0, "gamma": 0.2})]
@@ -84,6 +86,7 @@ def test_batched_runs_of_branch_bodies_equal_single_runs():
         np.testing.assert_array_equal(res.forces[i], one.forces)
 
 
+@pytest.mark.kernels
 def test_one_branch_table_is_the_shortcut_bit_for_bit():
     a = rb.from_dict({"material": {"poisson": 0.3, "branches": [{"kind": "three-element", "E": 8.0, "c1": 5.0,
                                                                  "c2": 40.0}]}})
@@ -104,6 +107,7 @@ def test_degenerate_limits():
     assert rel_err(small_c1.forces[pk], maxwell.forces[pk]) < 1e-8
 
 
+@pytest.mark.kernels
 def test_a_spring_in_parallel_recovers_part_of_the_deformation():
     """Held to full relaxation, the three-element body keeps all of it (as the paper's Fig. 5);
     a spring in parallel makes it recover the fraction the closed form predicts."""

@@ -25,6 +25,7 @@ def sim(tmp_path_factory):
     return base / "sim"
 
 
+@pytest.mark.e2e
 def test_table_json_and_parquet(sim, tmp_path, capsys):
     code, out, err = run_cli(capsys, "fit", sim)
     assert code == 0, err
@@ -56,6 +57,7 @@ def test_table_json_and_parquet(sim, tmp_path, capsys):
     assert code == 2 and err == f"Error: --out: {pq} exists; choose a new file or pass --overwrite\n"
 
 
+@pytest.mark.e2e
 def test_one_load_cell_needs_the_poisson_ratio_held(sim, tmp_path, capsys):
     """A load-cell file (t, F) alone cannot give the Poisson ratio: exit 3 naming it; held
     with --fix, the other three are recovered."""
@@ -83,6 +85,7 @@ def test_one_load_cell_needs_the_poisson_ratio_held(sim, tmp_path, capsys):
         assert float(rows[k][1]) == pytest.approx(TRUTH[k], rel=1e-5)
 
 
+@pytest.mark.e2e
 def test_model_file_and_comparison(sim, tmp_path, capsys):
     model = tmp_path / "voigt.toml"
     model.write_text('[[material.branches]]\nkind = "voigt"\nE = 250.0\nc = 150.0\n')
@@ -172,6 +175,7 @@ def _side_tracks(d, columns=("ux", "uy"), lost=0.05, scale=1.0):
     return int(t[list(columns)].isna().sum().sum())
 
 
+@pytest.mark.e2e
 def test_tracks_from_one_camera_give_the_poisson_ratio(sim, tmp_path, capsys):
     """Issue 22 §1: a load cell plus a camera's two components, with lost samples (empty
     cells): the fit says which components it used, estimates the tracks' noise and names it."""
@@ -190,6 +194,7 @@ def test_tracks_from_one_camera_give_the_poisson_ratio(sim, tmp_path, capsys):
     assert d2["sigma_disp_m"] == 3e-6 and d2["noise"]["track"] == {"sigma": 3e-6, "unit": "m", "estimated": False}
 
 
+@pytest.mark.e2e
 def test_an_assumed_poisson_ratio_with_its_uncertainty(sim, tmp_path, capsys):
     """Issue 22 §2 on the command line: --fix gamma=0.35+-0.03 (or --prior gamma=0.03) widens
     the other standard errors; a bare --fix warns with the sensitivity."""
@@ -227,6 +232,7 @@ def test_a_long_fit_says_how_long_before_and_while_it_runs(capsys):
     assert "\rfit: 30 forward runs, 60 s, about 54 s left" in err and err.endswith("\n")
 
 
+@pytest.mark.e2e
 def test_compare_prints_each_models_parameters_and_adequacy(sim, capsys):
     """Issue 21 §4: the text table gives every model's parameters, not only --json and --out."""
     code, out, err = run_cli(capsys, "fit", sim, "--compare", "three-element,voigt")

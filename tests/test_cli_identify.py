@@ -19,6 +19,7 @@ def copy(src, dst):
     return dst
 
 
+@pytest.mark.e2e
 def test_identify_table_json_and_parquet(sim_dir, tmp_path, capsys):
     code, out, err = run_cli(capsys, "identify", sim_dir)
     assert code == 0, err
@@ -105,6 +106,7 @@ def test_identify_needs_a_scene(sim_dir, tmp_path, capsys):
     assert err == f"Error: --scene: no run.json or scene.toml in {d}; give the mesh and protocol with --scene\n"
 
 
+@pytest.mark.e2e
 def test_table_explains_every_row_and_what_the_errors_include(sim_dir, capsys):
     code, out, err = run_cli(capsys, "identify", sim_dir)
     assert code == 0, err
@@ -123,6 +125,7 @@ def test_table_explains_every_row_and_what_the_errors_include(sim_dir, capsys):
     assert d["diagnostics"]["lag_s"] > 0 and d["diagnostics"]["max_cond"] == 1000
 
 
+@pytest.mark.kernels
 def test_bias_and_layer_warnings_in_table_and_json(tmp_path, capsys):
     scene = tmp_path / "s.toml"
     scene.write_text("[mesh]\nnodes = [3, 3, 3]\nspacing = [0.02, 0.02, 0.02]\n[material]\nE = 300.0\nc1 = 200.0\n"
@@ -140,6 +143,7 @@ def test_bias_and_layer_warnings_in_table_and_json(tmp_path, capsys):
     assert [f"warning: {w}" for w in d["warnings"]] == warnings
 
 
+@pytest.mark.e2e
 def test_rows_in_any_order_are_sorted(sim_dir, tmp_path, capsys):
     d = copy(sim_dir, tmp_path / "d")
     _edit_forces(d, lambda df: df.sample(frac=1.0, random_state=3))
@@ -181,6 +185,7 @@ def _cylinder_measured(tmp_path, fmt):
     return d
 
 
+@pytest.mark.kernels
 def test_file_mesh_positions_at_printed_precision_are_accepted(tmp_path, capsys, fmt="%.6f"):
     """On an unstructured mesh the position tolerance is 1 % of the shortest edge, not the
     gap between coordinate values (rounding noise), and node ids are the file's."""

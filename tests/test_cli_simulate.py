@@ -11,6 +11,7 @@ SMALL = small("\n", material={"poisson": 0.35}, protocol={"depth": 0.01, "t_push
         effects={"inertia": False}, output={"dt": 1.0})
 
 
+@pytest.mark.e2e
 def test_simulate_preset_writes_tables(tmp_path, capsys):
     out = tmp_path / "case2"
     code, stdout, err = run_cli(capsys, "simulate", "--preset", "paper-case-2", "--out", out)
@@ -49,6 +50,7 @@ def test_simulate_2d_scene_file_writes_zero_z(tmp_path, capsys):
     assert json.loads((tmp_path / "o" / "run.json").read_text())["method"] == "closed-form"
 
 
+@pytest.mark.e2e
 def test_overwrite(tmp_path, capsys):
     scene = tmp_path / "s.toml"
     scene.write_text(SMALL)
@@ -68,6 +70,7 @@ def test_overwrite(tmp_path, capsys):
     assert first == f"Note: --overwrite also replaced vtu/ of the previous run in {out}"
 
 
+@pytest.mark.e2e
 def test_overwrite_keeps_a_users_file_inside_the_runs_vtu_and_report_folders(tmp_path, capsys):
     """Replacing a run replaces its report/ and vtu/ too: a file the user put inside them must
     stop it, as it stops `report --overwrite` and `export-vtu --overwrite` (it was deleted)."""
@@ -145,6 +148,7 @@ def test_explicit_refusal_is_one_line(tmp_path, capsys):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.kernels
 @pytest.mark.parametrize("method", ["auto", "closed-form", "semi-implicit", "quasi-static", "explicit", "reference"])
 def test_every_integrator_runs_through_the_command_line(tmp_path, capsys, method):
     """Issue 20: `--integrator explicit` used to fail after the run (run.json's record took

@@ -33,6 +33,7 @@ def _check(err: float, hat: float) -> None:
     assert err == pytest.approx((hat - GAMMA) / abs(GAMMA), rel=1e-9)
 
 
+@pytest.mark.kernels
 def test_err_gamma_has_one_sign_in_identify_fit_sweep_and_study_tables(tmp_path, capsys, monkeypatch):
     """The same case written through identify --out, fit --out, a sweep and an accuracy study:
     every err_gamma is (gamma_hat - gamma) / |gamma|, so its sign is that of gamma_hat - gamma.

@@ -28,6 +28,7 @@ def test_cylinder_scene_resolves(cylinder):
     assert not sc.warnings
 
 
+@pytest.mark.kernels
 def test_closed_form_equals_quasi_static(cylinder):
     """Exact for a uniform body while the strain is linear in time (push, keep); in release
     the recovery is exponential, which the step resolves only to its time discretisation."""
@@ -41,6 +42,7 @@ def test_closed_form_equals_quasi_static(cylinder):
     assert rel_err(qs.displacements, cf.displacements) < 1e-3
 
 
+@pytest.mark.kernels
 def test_estimator_recovers_closed_form_cylinder_data():
     sc = rb.load(SCENE).replace(effects={"inertia": False})  # t_p = 80 s, t_k = 60 s: well relaxed
     res = simulate(sc, "closed-form")
@@ -55,6 +57,7 @@ def _order(results, sel):
     return float(np.log2(np.abs(f[0] - f[1]).max() / np.abs(f[1] - f[2]).max()))
 
 
+@pytest.mark.kernels
 def test_semi_implicit_time_convergence_orders(cylinder):
     """Observed orders from three halvings of the step (differences, no reference needed):
     the implicit velocity step is backward Euler in the momentum, first order where inertia

@@ -71,6 +71,7 @@ def test_bad_cylinder_keys(mesh, message):
     assert str(e.value) == message
 
 
+@pytest.mark.kernels
 def test_uniaxial_cylinder_reproduces_the_paper_closed_form():
     """At Poisson ratio 0 the body deforms uniaxially whatever the faces hold, and linear
     tetrahedra carry that field exactly: the support force is the paper's closed form with
@@ -88,6 +89,7 @@ def test_uniaxial_cylinder_reproduces_the_paper_closed_form():
     assert area / (math.pi * (D / 2) ** 2) == pytest.approx(1 - 0.0997, abs=1e-4)
 
 
+@pytest.mark.kernels
 def test_closed_form_equals_quasi_static_on_the_cylinder():
     """Poisson 0.35, frictionless plate (bonded support): the closed form (one elastic solve)
     against the time-stepped solve; exact while the strain is linear in time."""
@@ -97,6 +99,7 @@ def test_closed_form_equals_quasi_static_on_the_cylinder():
     assert rel_err(qs.forces[pk], cf.forces[pk]) < 1e-8
 
 
+@pytest.mark.kernels
 @pytest.mark.parametrize("lateral", ["free", "bonded"])
 def test_quarter_is_a_quarter_of_the_full_model(lateral):
     """The full mesh is the quarter mirrored, so the quarter with its planes held normally is

@@ -15,6 +15,7 @@ def top_uy(sc, res):
     return res.u_final[sc.mesh.top_nodes, 1].mean()
 
 
+@pytest.mark.kernels
 def test_maxwell_body_c1_zero():
     sc = small_scene(effects={**QS, "voigt_viscosity": False})
     qs, cf = simulate(sc, "quasi-static"), simulate(sc, "closed-form")
@@ -31,6 +32,7 @@ def test_maxwell_body_c1_zero():
     np.testing.assert_allclose(-top_uy(sc, qs), s_r, rtol=3e-4)
 
 
+@pytest.mark.kernels
 def test_kelvin_voigt_body_recovers_fully():
     sc = small_scene(effects={**QS, "plastic_flow": False}, protocol={"t_release": 2.0})
     qs = simulate(sc, "quasi-static")
@@ -41,6 +43,7 @@ def test_kelvin_voigt_body_recovers_fully():
     np.testing.assert_allclose(-top_uy(sc, qs), 0.01 * np.exp(-(300.0 / 200.0) * 2.0), rtol=3e-3)
 
 
+@pytest.mark.kernels
 def test_elastic_body():
     sc = small_scene(effects={**QS, "plastic_flow": False, "voigt_viscosity": False})
     qs, cf = simulate(sc, "quasi-static"), simulate(sc, "closed-form")
@@ -52,6 +55,7 @@ def test_elastic_body():
     assert np.max(np.abs(qs.u_final)) < 1e-12  # back to the initial shape
 
 
+@pytest.mark.kernels
 def test_zero_length_keep():
     sc = small_scene(effects=QS, protocol={"t_keep": 0.0})
     res = simulate(sc, "quasi-static")

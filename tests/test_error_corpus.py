@@ -526,6 +526,7 @@ def _copied(tmp, sim, name):
     return tmp / name
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("name,setup,message", OUT, ids=[c[0] for c in OUT])
 def test_output_place_corpus(sim_dir, tmp_path, capsys, monkeypatch, name, setup, message):
     (tmp_path / "s.toml").write_text(SCENE)
@@ -557,6 +558,7 @@ READONLY = [
 ]
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("name,setup,message", READONLY, ids=[c[0] for c in READONLY])
 def test_readonly_place_corpus(sim_dir, tmp_path, capsys, name, setup, message):
     from .cli_helpers import copy_into, readonly_place
@@ -882,6 +884,7 @@ DAMAGED = [(cmd, name) for cmd in ("report", "export-vtu") for name in ("run.jso
                                                                          "displacements.parquet")]
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("cmd,name", DAMAGED, ids=[f"{c} {n}" for c, n in DAMAGED])
 def test_report_and_export_vtu_of_a_cut_file_are_one_line(sim_dir, tmp_path, capsys, cmd, name):
     """A truncated Parquet table or run.json gave ArrowInvalid and JSONDecodeError tracebacks."""

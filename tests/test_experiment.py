@@ -161,6 +161,7 @@ def test_model_onto_jittered_times(tmp_path):
     assert got[0] == 0.0 and abs(got[np.searchsorted(times, 2.0)] - ref[np.searchsorted(times, 2.0)]) < 1e-15
 
 
+@pytest.mark.e2e
 def test_all_faults_recovered(tmp_path):
     """The cheap case: every fault but 100 Hz, MTS format, through the closed form; the tare's
     offset and drift are fitted, and the material's standard errors of the profiled fit are
@@ -175,6 +176,7 @@ def test_all_faults_recovered(tmp_path):
 
 
 # ------------------------------------------------------------------ the command line
+@pytest.mark.e2e
 def test_fit_record_cli(tmp_path, capsys):
     s, files = record(tmp_path, "bose", ["preamble", "grams-force", "negative compression", "pre-contact"])
     (tmp_path / "disc.toml").write_text('''[mesh]

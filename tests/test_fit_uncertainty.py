@@ -62,6 +62,7 @@ def replicate(experiment, combo: str, given: bool, rng) -> tuple:
     return Data(times=r.times, forces=f), FitOptions(displacements="none", fix={"gamma": 0.35}, **cell)
 
 
+@pytest.mark.e2e
 def test_tracks_alone_get_their_own_noise_level(experiment):
     """Issue 22: with no nodes file the tracks were weighted as if their noise were 1 mm (the
     provisional level, never re-estimated): standard errors 40-330x too wide.  Now the track
@@ -79,6 +80,7 @@ def test_tracks_alone_get_their_own_noise_level(experiment):
     assert js["noise"]["track"] == {"sigma": res.sigma["track"], "unit": "m", "estimated": True}
 
 
+@pytest.mark.e2e
 def test_a_camera_sees_two_components_and_loses_samples(experiment):
     data, opts = replicate(experiment, "cell+tracks2", True, np.random.default_rng(1))
     n_lost = int(np.isnan(data.track_u[:, :, :2]).sum())
@@ -92,6 +94,7 @@ def test_a_camera_sees_two_components_and_loses_samples(experiment):
     assert {"track/push", "track/keep", "track/release"} <= set(res.residual_rms)
 
 
+@pytest.mark.e2e
 def test_a_given_displacement_noise_is_named(experiment):
     """The noise line said `displacement -` and the JSON sigma_disp_m: null for a given
     --sigma-disp on tracks; every group's level is named, and whether it was given."""
@@ -101,6 +104,7 @@ def test_a_given_displacement_noise_is_named(experiment):
     assert res.as_json()["sigma_disp_m"] == POSITION and "tracks 3e-06 m (given)" in res.noise_text()
 
 
+@pytest.mark.e2e
 def test_an_assumed_poisson_ratio_is_carried_into_the_standard_errors(experiment):
     """Issue 22 §2: from one load cell E, c1 and c2 scale with the assumed Poisson ratio.  Held
     outright, their standard errors hold only the force noise, and a warning gives the

@@ -52,6 +52,7 @@ def test_issue_repro_sweep_overwrite_keeps_a_users_file(tmp_path, capsys, monkey
     assert code == 2 and snapshot(p) == {"t.txt": b"x\n"}
 
 
+@pytest.mark.e2e
 def test_simulate_overwrite_replaces_its_own_output_only_when_the_new_run_succeeds(tmp_path, scene, capsys):
     out = tmp_path / "o"
     assert run_cli(capsys, "simulate", scene, "--out", out)[0] == 0
@@ -71,6 +72,7 @@ def test_simulate_overwrite_replaces_its_own_output_only_when_the_new_run_succee
     assert hidden(tmp_path) == []
 
 
+@pytest.mark.e2e
 def test_empty_folder_may_be_overwritten(tmp_path, scene, capsys):
     (tmp_path / "o").mkdir()
     assert run_cli(capsys, "simulate", scene, "--out", tmp_path / "o", "--overwrite")[0] == 0
@@ -97,6 +99,7 @@ def _runs_then_fails(monkeypatch, exc, after=1):
     monkeypatch.setattr(sweep.rows, "run_chunk", flaky)
 
 
+@pytest.mark.e2e
 def test_sweep_overwrite_swaps_only_when_complete(tmp_path, monkeypatch):
     out = tmp_path / "s"
     run_sweep(spec_from_dict(SPEC), out)
@@ -127,6 +130,7 @@ def test_sweep_overwrite_swaps_only_when_complete(tmp_path, monkeypatch):
                                   .reset_index(drop=True))
 
 
+@pytest.mark.e2e
 def test_failed_fresh_sweep_leaves_no_folder(tmp_path, monkeypatch):
     _runs_then_fails(monkeypatch, RuntimeError("defect"), after=0)
     with pytest.raises(RuntimeError):
@@ -134,6 +138,7 @@ def test_failed_fresh_sweep_leaves_no_folder(tmp_path, monkeypatch):
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.e2e
 def test_identify_out_signature_and_overwrite(tmp_path, case2_dir, capsys):
     est = tmp_path / "est.parquet"
     assert run_cli(capsys, "identify", case2_dir, "--out", est)[0] == 0
@@ -158,6 +163,7 @@ def test_implausible_estimate_writes_no_out(tmp_path, case2_dir, capsys):
     assert not (tmp_path / "e.parquet").exists()
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("mask", [pytest.param(0o022, marks=pytest.mark.slow), 0o027])
 def test_outputs_follow_the_umask(tmp_path, scene, capsys, mask, case2_dir):
     old = os.umask(mask)

@@ -49,6 +49,7 @@ def total_plate_stress(plan, f):
     return f.reshape(len(f), -1, m.dim)[:, :, plan.scene.boundary.axis].sum(axis=1) / area
 
 
+@pytest.mark.kernels
 @pytest.mark.parametrize("kind", list(KINDS))
 @pytest.mark.parametrize("strain", [pytest.param(0.1, marks=pytest.mark.slow),
                                     pytest.param(0.3, marks=pytest.mark.slow),
@@ -68,6 +69,7 @@ def test_homogeneous_block_is_the_discrete_0d_step(kind, strain):
     assert stats["halved_steps"] == 0
 
 
+@pytest.mark.kernels
 @pytest.mark.parametrize("dim", [2])
 @pytest.mark.parametrize("kind", ["spring", "three-element"])
 def test_homogeneous_plane_strain_block_is_the_discrete_0d_step(kind, dim):
@@ -80,6 +82,7 @@ def test_homogeneous_plane_strain_block_is_the_discrete_0d_step(kind, dim):
     assert np.max(np.abs(got - P)) < 1e-8 * np.max(np.abs(P))  # Newton: RTOL 1e-9 per node
 
 
+@pytest.mark.kernels
 def test_elastic_base_matches_the_ode_at_any_step():
     """The spring's stress depends on the stretch alone, so any step gives the ODE's answer."""
     plan = homogeneous_plan(KINDS["spring"], 0.5, 4)
@@ -106,6 +109,7 @@ def test_homogeneous_block_matches_the_ode(kind, strain):
     assert err < 1e-6, err
 
 
+@pytest.mark.kernels
 @pytest.mark.parametrize("inertia", [False, True])
 def test_small_strain_limit_is_the_linear_run(inertia):
     """Issue 23: a push of 1e-4 of the height gives the linear run's support forces (every node,
@@ -126,6 +130,7 @@ def test_small_strain_limit_is_the_linear_run(inertia):
     assert 1e-4 < diffs[1] < 1.4e-4
 
 
+@pytest.mark.kernels
 def test_a_small_strain_run_warns_past_5_percent_strain():
     quiet = simulate(small_scene(protocol={"depth": 0.001}))  # 2.5 % push
     assert not any("peak nominal strain" in w for w in quiet.warnings)
@@ -137,6 +142,7 @@ def test_a_small_strain_run_warns_past_5_percent_strain():
     assert 0.1 < big.extra["peak_strain"] < 0.15
 
 
+@pytest.mark.kernels
 def test_simulate_states_the_model_peak_strain_and_iterations(tmp_path, capsys):
     from .cli_helpers import run_cli
     from .test_error_corpus import scene_with
@@ -171,6 +177,7 @@ def test_closed_form_estimator_warns_with_the_strain_and_the_bias_to_expect():
 LAYERS = {"layers": [{"y_top": 0.02, "E": 150.0, "c1": 100.0}, {"y_top": 0.04, "c2": 900.0, "poisson": 0.3}]}
 
 
+@pytest.mark.kernels
 @pytest.mark.parametrize("case", ["layers", "branches", "plane strain", "lagrange", "free plate"])
 def test_small_strain_limit_holds_for_every_body_and_protocol(case):
     """Layers (regions), parallel branches of several kinds, plane strain, the paper's Eq. 2
@@ -198,6 +205,7 @@ def test_small_strain_limit_holds_for_every_body_and_protocol(case):
     assert np.max(np.abs(big.forces - lin.forces)) < 3e-5 * np.max(np.abs(lin.forces))
 
 
+@pytest.mark.kernels
 def test_small_strain_limit_holds_on_a_measured_displacement_table():
     """A protocol given as a displacement table (ramp, hold, partial unload; bilateral plate)."""
     def scene(large):
@@ -222,6 +230,7 @@ def test_predictor_order_counts_the_velocities_of_the_run():
     assert ls._Run._predictor_order(run, "keep", 0.5) == 0  # another phase
 
 
+@pytest.mark.kernels
 def test_accelerated_library_backend_gives_the_ldl_forces_in_fewer_iterations(monkeypatch):
     """The Anderson-accelerated kept factor (the library backends' path) on a 3 x 3 plane-strain body through
     push, keep and release: the forces of the unaccelerated LDL^T run to the tolerance, in fewer

@@ -44,6 +44,7 @@ def test_conforming_split_shares_faces():
     assert boundary == 6 * 4 * 2  # 6 sides, 4 squares each, 2 triangles per square
 
 
+@pytest.mark.kernels
 def test_patch_test_homogeneous_strain(mesh):
     rng = np.random.default_rng(0)
     d = mesh.dim
@@ -63,6 +64,7 @@ def test_patch_test_homogeneous_strain(mesh):
         assert np.max(np.abs(f.reshape(-1, d)[interior])) < 1e-12 * np.max(np.abs(f))
 
 
+@pytest.mark.kernels
 def test_kernels_match_numpy_reference(mesh):
     rng = np.random.default_rng(1)
     d = mesh.dim
@@ -78,6 +80,7 @@ def test_kernels_match_numpy_reference(mesh):
     np.testing.assert_allclose(f, f_r, rtol=1e-11, atol=1e-12 * np.abs(f_r).max())
 
 
+@pytest.mark.kernels
 def test_zero_net_force_and_rigid_invariance(mesh):
     rng = np.random.default_rng(2)
     d = mesh.dim
@@ -102,6 +105,7 @@ def test_zero_net_force_and_rigid_invariance(mesh):
     assert np.max(np.abs(th)) < 1e-12 and np.max(np.abs(ep)) < 1e-12
 
 
+@pytest.mark.kernels
 def test_assembled_operators_energy(mesh):
     """(1/2) u^T (lambda J_lambda + mu J_mu) u = sum V (lambda/2 tr(eps)^2 + mu eps:eps)."""
     rng = np.random.default_rng(3)
@@ -169,6 +173,7 @@ def test_the_runners_inversion_check_follows_the_runs_loop(monkeypatch):
         assert not seen
 
 
+@pytest.mark.kernels
 def test_local_operators_match_the_strain_operator_product():
     """The written-out element matrices against 2 V Bs^T W Bs and V b b^T built from Bs."""
     from rheobatch.mesh.box import box3d, rect2d

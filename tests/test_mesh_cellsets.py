@@ -187,6 +187,7 @@ def check_regions_equal_layers(reg, lay):
     assert rel_err(a.u_final, b.u_final) <= 1e-12
 
 
+@pytest.mark.kernels
 @pytest.mark.parametrize("kind", ["gmsh41", "vtu"])
 def test_regions_by_physical_volume_equal_layers_at_the_cut(tmp_path, kind):
     """The issue's check on files without duplicate elements (where the sets were permuted);
@@ -230,6 +231,7 @@ def gmsh_two_layer_cylinder(path, version, size=5.0):
     return path
 
 
+@pytest.mark.kernels
 @pytest.mark.parametrize("version", [2.2, 4.1])
 def test_gmsh_cylinder_in_two_physical_volumes(tmp_path, version):
     path = gmsh_two_layer_cylinder(tmp_path / f"cyl{version}.msh", version)

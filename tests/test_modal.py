@@ -38,6 +38,7 @@ def _both(sc, method=None):
     return dense, mod
 
 
+@pytest.mark.kernels
 @pytest.mark.parametrize("name", list(VARIANTS))
 def test_modal_equals_sparse_element_path(name):
     sc = small_scene(**VARIANTS[name])
@@ -51,6 +52,7 @@ def test_modal_equals_sparse_element_path(name):
     assert rel_err(mod.u_final, dense.u_final) < 1e-11
 
 
+@pytest.mark.kernels
 @pytest.mark.parametrize("case", ["paper-case-1", "paper-case-2"])
 def test_modal_equals_sparse_on_paper_cases(case):
     dense, mod = _both(rb.preset(case).replace(integrator={"dt": 0.5}))
@@ -58,6 +60,7 @@ def test_modal_equals_sparse_on_paper_cases(case):
     assert rel_err(mod.displacements, dense.displacements) < 1e-12
 
 
+@pytest.mark.kernels
 def test_auto_picks_modal_for_uniform_and_sparse_for_layers():
     assert simulate(small_scene()).solver == "modal"
     layered = small_scene(material={"layers": [{"y_top": 0.02, "E": 150.0}, {"y_top": 0.04}]})
@@ -66,6 +69,7 @@ def test_auto_picks_modal_for_uniform_and_sparse_for_layers():
         simulate(layered.replace(integrator={"solver": "modal"}))
 
 
+@pytest.mark.kernels
 def test_basis_diagonalises_the_pencil_and_is_reused():
     sc = small_scene()
     plan = prepare(sc)
@@ -88,6 +92,7 @@ def test_basis_diagonalises_the_pencil_and_is_reused():
     np.testing.assert_array_equal(first.forces, again.forces)
 
 
+@pytest.mark.kernels
 def test_mirror_split_equals_plain_eigendecomposition(monkeypatch):
     """The x <-> z symmetry of square boxes halves the eigenproblem; results must not change."""
     sc = rb.preset("paper-case-2").replace(integrator={"dt": 0.5}, protocol={"t_push": 20.0, "t_keep": 10.0})

@@ -32,12 +32,14 @@ def assert_same_run(plan, **kw):
     assert np.abs(a.displacements - b.displacements).max() <= 1e-12 * np.abs(a.displacements).max()
 
 
+@pytest.mark.kernels
 @pytest.mark.parametrize("name", list(VARIANTS))
 def test_numpy_loop_equals_numba_loop(name):
     sc = small_scene(**VARIANTS[name])
     assert_same_run(prepare(sc, "quasi-static" if not sc.effects.inertia else "semi-implicit"))
 
 
+@pytest.mark.kernels
 @pytest.mark.parametrize("name", list(BRANCH_BODIES))
 @pytest.mark.parametrize("inertia", [False, True])
 def test_numpy_loop_equals_numba_loop_on_branch_bodies(name, inertia):
@@ -45,11 +47,13 @@ def test_numpy_loop_equals_numba_loop_on_branch_bodies(name, inertia):
     assert_same_run(prepare(sc, "semi-implicit" if inertia else "quasi-static"))
 
 
+@pytest.mark.kernels
 def test_numpy_loop_without_extrapolation_and_with_auto_steps():
     assert_same_run(prepare(small_scene()), extrapolate=False)
     assert_same_run(prepare(rb.preset("paper-case-2")))  # dt = auto: graded starts, step doubling
 
 
+@pytest.mark.kernels
 def test_the_loop_is_the_callers_choice_never_the_processs(monkeypatch):
     """Determinism: the library's default loop is numba whatever the process imported before;
     "auto" (the command line's single run) takes numpy by the run's size alone."""

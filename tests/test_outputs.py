@@ -150,6 +150,7 @@ USER_FILES = ["report/my_annotated.png", "report/zz_my_plot.png", "vtu/step_9999
               "report/sub/mine.txt"]
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("user", USER_FILES)
 def test_overwrite_refuses_a_file_rheobatch_did_not_record(tmp_path, capsys, run, user):
     """Names matched glob patterns (*.png, step_*.vtu) and were deleted with exit 0."""
@@ -163,6 +164,7 @@ def test_overwrite_refuses_a_file_rheobatch_did_not_record(tmp_path, capsys, run
     assert f.read_text() == "mine"
 
 
+@pytest.mark.e2e
 def test_overwrite_refuses_a_recorded_file_that_changed(tmp_path, capsys, run):
     (run / "report" / "report.md").write_text("my edits to the report, longer than before\n")
     code, _, err = _simulate_over(tmp_path, capsys, run)
@@ -170,6 +172,7 @@ def test_overwrite_refuses_a_recorded_file_that_changed(tmp_path, capsys, run):
                                         "wrote it: 43 bytes, not 32), which rheobatch did not write")
 
 
+@pytest.mark.e2e
 def test_overwrite_deletes_exactly_the_recorded_files(tmp_path, capsys, run):
     assert set(json.loads((run / "run.json").read_text())["files"]) == {
         "forces.parquet", "nodes.parquet", "displacements.parquet"}
@@ -178,6 +181,7 @@ def test_overwrite_deletes_exactly_the_recorded_files(tmp_path, capsys, run):
     assert hidden(tmp_path) == []
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("link", ["report", "vtu", "forces.parquet"])
 def test_a_link_inside_an_output_is_refused_never_followed_or_removed(tmp_path, capsys, run, link):
     """User links named report, vtu or forces.parquet were removed."""
@@ -204,6 +208,7 @@ def _staging(parent: Path, name: str, pid: int, files=("forces.parquet",)) -> Pa
     return d
 
 
+@pytest.mark.e2e
 def test_the_next_run_removes_what_killed_runs_left_and_says_so(tmp_path, capsys, run):
     """18 of 28 killed simulates left hidden .X.tmp-*, .X.old-* and .X.parquet.*.tmp entries
     (up to 5.5 MB); a killed report left .report.tmp-* inside the run, which then blocked
@@ -238,6 +243,7 @@ def _cut_swap(tmp_path, capsys, run, complete: bool):
     return pid
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("complete", [True, False], ids=["new output whole", "new output half-written"])
 def test_a_swap_cut_by_a_kill_is_completed_or_rolled_back(tmp_path, capsys, run, complete):
     """A kill between the two renames of simulate --overwrite left `out` absent."""
@@ -255,6 +261,7 @@ def test_a_swap_cut_by_a_kill_is_completed_or_rolled_back(tmp_path, capsys, run,
                             "half done")
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("exchange", [True, False], ids=["renameat2 exchange", "two renames"])
 def test_a_swap_leaves_the_new_output_and_nothing_else(tmp_path, capsys, run, monkeypatch, exchange):
     calls = []

@@ -13,6 +13,7 @@ from rheobatch.errors import InputError
 from .conftest import small_scene
 
 
+@pytest.mark.kernels
 def test_output_interval_that_does_not_divide_a_phase_is_honoured_and_said():
     sc = rb.preset("paper-case-2").replace(output={"dt": 0.7}, integrator={"dt": 0.3})
     p = plan.prepare(sc)
@@ -41,6 +42,7 @@ def test_capped_step_and_dropped_inertia_are_said():
     assert p.effects == sc.effects and p.effects.inertia
 
 
+@pytest.mark.kernels
 @pytest.mark.parametrize("method", ["closed-form", "quasi-static"])
 def test_the_plan_effects_are_the_effects_that_run(method):
     """One source of truth: an inertia-free method's plan, and its result, say inertia = false."""
@@ -88,6 +90,7 @@ def test_release_frees_only_the_plate_axial_dofs():
     np.testing.assert_array_equal(np.setdiff1d(loose, held), np.sort(p.plate_dofs))
 
 
+@pytest.mark.kernels
 def test_the_step_reported_per_phase_is_the_one_covering_most_of_it():
     """run.json's dt per phase: with dt = auto the graded start can hold more (and much shorter)
     steps than the rest of the phase; the step reported is the one most of the phase ran at."""

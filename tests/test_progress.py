@@ -35,6 +35,7 @@ def test_small_run_is_not_probed():
     assert progress.estimate(prepare(small_scene(integrator={"method": "closed-form"})), sc.material) is None
 
 
+@pytest.mark.kernels
 def test_work_counts_the_steps_the_run_takes():
     """dt = auto: the plan's N steps and 2N of one doubling (each further one: twice the last),
     as the run counts them; a fixed step: the plan's steps."""
@@ -60,6 +61,7 @@ def test_probe_plan_is_the_first_steps():
     assert p.tolerance is None and p.phases[0].free_id == plan.phases[0].free_id
 
 
+@pytest.mark.kernels
 def test_estimate_from_the_probe_leaves_the_run_unchanged(monkeypatch):
     """The probe's arithmetic: runs x once + steps x per step + factorizations x per
     factorization; the run after a probe gives the same bits as one without."""
@@ -79,6 +81,7 @@ def test_estimate_from_the_probe_leaves_the_run_unchanged(monkeypatch):
     assert np.array_equal(res.total_normal, ref.total_normal) and np.array_equal(res.u_final, ref.u_final)
 
 
+@pytest.mark.kernels
 def test_explicit_is_estimated_per_simulated_second(monkeypatch):
     _probe_everything(monkeypatch)
     sc = small_scene(integrator={"method": "explicit"}, protocol={"t_push": 2.0, "t_keep": 1.0, "t_release": 1.0})
@@ -121,6 +124,7 @@ def test_ticker_lines_and_clearing(monkeypatch):
     assert out == []
 
 
+@pytest.mark.kernels
 @pytest.mark.parametrize("tty", [True, False])
 def test_cli_says_how_long_on_a_terminal_only(monkeypatch, capsys, tmp_path, tty):
     """On a terminal a long run prints its estimate first and a progress line (stderr); off a

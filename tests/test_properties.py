@@ -1,5 +1,6 @@
 """Property-based tests (hypothesis) of the kernels and the material update."""
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
@@ -20,6 +21,7 @@ def stresses(draw, dim):
     return sl, sm
 
 
+@pytest.mark.kernels
 @settings(max_examples=60, deadline=None)
 @given(dim=st.sampled_from([2, 3]), data=st.data())
 def test_zero_net_force_and_moment(dim, data):
@@ -33,6 +35,7 @@ def test_zero_net_force_and_moment(dim, data):
     np.testing.assert_allclose(M, 0.0, atol=1e-12 * scale * x.max())
 
 
+@pytest.mark.kernels
 @settings(max_examples=60, deadline=None)
 @given(dim=st.sampled_from([2, 3]), w=arrays(np.float64, 3, elements=st.floats(-5, 5)),
        shift=arrays(np.float64, 3, elements=st.floats(-1, 1)))

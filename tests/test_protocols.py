@@ -110,6 +110,7 @@ def test_simplify_a_noisy_record_path():
     assert np.array_equal(path.simplify(t[:5], d[:5], 0.0)[0], np.arange(5))  # tolerance 0: every row
 
 
+@pytest.mark.kernels
 def test_table_equal_to_push_keep_gives_the_same_run():
     a = scene({"depth": 4e-4, "t_push": 2.0, "t_keep": 10.0}, material={"E": 300.0, "c1": 200.0, "c2": 500.0})
     b = scene({"displacement": [[0, 0], [2, 4e-4], [12, 4e-4]]}, material={"E": 300.0, "c1": 200.0, "c2": 500.0})
@@ -165,6 +166,7 @@ def test_creep_with_instantaneous_viscosity_against_integration():
 
 
 # ------------------------------------------------------------------ solvers against the closed form
+@pytest.mark.kernels
 @pytest.mark.parametrize("method", ["quasi-static", "reference"])
 def test_displacement_table_on_every_solver(method):
     sc = scene({"displacement": DOUBLE, "contact": "bilateral"}, material={"E": 300.0, "c1": 200.0, "c2": 500.0})
@@ -232,6 +234,7 @@ def held_lateral(sc):
     return [(int(n), a) for n in sc.boundary.support for a in (0, 2) if mask[n, a]]
 
 
+@pytest.mark.kernels
 def test_free_support_forces_do_not_depend_on_the_held_nodes(monkeypatch):
     """A frictionless support holds only what removes rigid motion (plan.support_pins): those
     DOFs carry no load, so another choice gives the same forces."""

@@ -30,6 +30,7 @@ def test_meta_keeps_the_solvers_record_without_colliding_with_the_results_fields
     assert list(m)[:3] == ["method", "solver", "effects"]
 
 
+@pytest.mark.kernels
 def test_the_main_paths_use_no_deprecated_name(tmp_path, capsys, case2_dir):
     """rheobatch's own code reads the normal force and support nodes by their new names: the
     library runs, a batch, the closed-form estimate, a fit, a sweep's rows and the command

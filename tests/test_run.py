@@ -12,6 +12,7 @@ from .conftest import small_scene
 LAYERED = {"layers": [{"y_top": 0.02, "E": 150.0, "c1": 100.0}, {"y_top": 0.04, "c2": 900.0, "poisson": 0.3}]}
 
 
+@pytest.mark.kernels
 def test_batch_equals_single_runs_bitwise():
     sc = small_scene()
     params = [dict(E=300.0, c1=200.0, c2=500.0, poisson=0.35), dict(E=80.0, c1=20.0, c2=900.0, poisson=0.2),
@@ -25,6 +26,7 @@ def test_batch_equals_single_runs_bitwise():
         np.testing.assert_array_equal(res.times, single.times)
 
 
+@pytest.mark.kernels
 def test_batch_thread_count_does_not_change_results():
     sc = rb.preset("paper-case-2").replace(integrator={"dt": 0.5})
     params = [dict(E=300.0 * (1 + 0.1 * k), c1=200.0) for k in range(4)]
@@ -41,6 +43,7 @@ def test_batch_quasi_static_matches_closed_form():
     np.testing.assert_allclose(res.forces[0][pk], cf.forces[pk], rtol=0, atol=1e-10 * np.abs(cf.forces).max())
 
 
+@pytest.mark.kernels
 def test_sparse_and_layered_batches_agree_with_single_runs_on_any_thread_count():
     for sc in (small_scene(integrator={"solver": "sparse"}), small_scene(material=LAYERED)):
         params = [dict(E=300.0, c1=200.0), dict(E=80.0, c1=20.0, poisson=0.2), dict(E=120.0, c1=200.0)]
@@ -53,6 +56,7 @@ def test_sparse_and_layered_batches_agree_with_single_runs_on_any_thread_count()
             np.testing.assert_array_equal(a.forces[i], simulate(sc.replace(material=p)).forces)
 
 
+@pytest.mark.kernels
 def test_batches_and_single_runs_share_the_inversion_check():
     """A Kelvin-Voigt push deep enough to fold an element fails in both (it used to pass in
     batches, which checked only the last state)."""
@@ -65,6 +69,7 @@ def test_batches_and_single_runs_share_the_inversion_check():
     assert not res.ok[0] and res.errors[0].startswith("element ")
 
 
+@pytest.mark.kernels
 def test_a_material_that_overflows_fails_alone_in_a_batch_and_raises_alone():
     """Issue 20: E = c1 = 1e308 overflows the step coefficients; every solver used to fail its own
     way (a RuntimeError from the modal solver, LinAlgError in the closed form)."""

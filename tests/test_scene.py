@@ -51,6 +51,7 @@ def _faces_on(m, nodes):
     return out
 
 
+@pytest.mark.kernels
 @pytest.mark.parametrize("case", ["paper-case-1", "paper-case-2"])
 def test_mesh_file_with_shuffled_nodes_reproduces_the_box(tmp_path, case):
     path, perm = _write_box(tmp_path)
@@ -92,6 +93,7 @@ def test_box_keys_cannot_be_combined_with_a_file():
         rb.from_dict({"mesh": {"file": "x.msh", "nodes": [3, 3, 3]}})
 
 
+@pytest.mark.kernels
 def test_regions_by_cell_set_equal_layers(tmp_path):
     """Two regions named by cell sets give the same body as two layers."""
     sc = small_scene(effects={"inertia": False})

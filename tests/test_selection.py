@@ -39,6 +39,7 @@ def test_prony_models_are_candidates_with_relaxation_times_spread_over_the_recor
     assert taus == pytest.approx([0.8, 8.0, 80.0])  # a factor 100 ending at push + keep (80 s)
 
 
+@pytest.mark.e2e
 def test_a_prony_body_is_recovered_with_branches_numbered_by_relaxation_time(gel):
     """Started with its branches the wrong way round (b1 slow, b2 fast), the fit finds the
     truth and numbers the branches fastest first, with the standard errors and the
@@ -88,6 +89,7 @@ def test_a_parameter_the_fit_never_moved_is_not_identifiable(gel):
             assert str(d).endswith(f"(it stayed exactly at its start value {d.value:.4g} {d.unit})")
 
 
+@pytest.mark.e2e
 def test_adequacy_names_where_a_model_fails(gel):
     """Issue 21: the three-element body relaxes to zero force, this gel keeps a residual one;
     the verdict names the phase it misses, the correlation and the peak misfit in %, and the

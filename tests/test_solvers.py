@@ -31,6 +31,7 @@ def run_explicit(sc, dt_crit):
 LAYERED = {"layers": [{"y_top": 0.02, "E": 150.0, "c1": 100.0}, {"y_top": 0.04, "c2": 900.0, "poisson": 0.3}]}
 
 
+@pytest.mark.kernels
 @pytest.mark.parametrize("case", ["paper-case-1", "paper-case-2"])
 @pytest.mark.parametrize("dt", [0.1, 1.0])
 def test_quasi_static_matches_closed_form(case, dt):
@@ -59,6 +60,7 @@ def test_closed_form_matches_reference_quasi_static():
     assert rel_err(cf.displacements, ref.displacements) < 1e-9
 
 
+@pytest.mark.kernels
 @pytest.mark.parametrize("case", ["paper-case-1", "paper-case-2"])
 def test_semi_implicit_light_inertia_matches_closed_form(case):
     sc = rb.preset(case).replace(material={"density": 1.0}, integrator={"dt": 0.1})
@@ -68,6 +70,7 @@ def test_semi_implicit_light_inertia_matches_closed_form(case):
     assert rel_err(si.total_fy, cf.total_fy) < 1e-4
 
 
+@pytest.mark.kernels
 @pytest.mark.parametrize("case", ["paper-case-1", "paper-case-2"])
 def test_paper_cases_default_integrator_matches_reference(case, paper_refs):
     sc = rb.preset(case)
@@ -90,6 +93,7 @@ def dense_reference():
     return SimpleNamespace(times=d["t"], total_fy=d["total_fy"])
 
 
+@pytest.mark.kernels
 def test_explicit_matches_reference_where_affordable(dense_reference):
     sc = small_scene(material={"density": 1e5}, integrator={"dt": 0.01})
     ex = simulate(sc, "explicit")
@@ -98,6 +102,7 @@ def test_explicit_matches_reference_where_affordable(dense_reference):
     assert rel_err(ex.total_fy, ref.total_fy) < 1e-3
 
 
+@pytest.mark.kernels
 def test_explicit_substeps_below_its_limit_and_refuses_over_max_steps():
     sc = small_scene(material={"density": 1e5}, integrator={"dt": 1.0})
     dtc = critical_step(sc)
@@ -108,6 +113,7 @@ def test_explicit_substeps_below_its_limit_and_refuses_over_max_steps():
         simulate(sc.replace(integrator={"max_steps": 100}), "explicit")
 
 
+@pytest.mark.kernels
 def test_explicit_critical_step_is_sharp():
     """Above the computed limit the scheme does blow up (so the limit is not just conservative)."""
     sc = small_scene(material={"density": 1e5}, protocol={"t_push": 2.0, "t_keep": 2.0},
@@ -153,6 +159,7 @@ def test_semi_implicit_and_explicit_orders_with_inertia(dense_reference):
     assert 0.8 < _order(errs) < 1.3
 
 
+@pytest.mark.kernels
 def test_effects_off_equal_negligible_effects():
     base = small_scene(effects={"inertia": False})
     a = simulate(base.replace(effects={"plastic_flow": False}), "quasi-static")
@@ -173,6 +180,7 @@ def test_effects_off_equal_negligible_effects():
     assert rel_err(a.total_fy, b.total_fy[:n]) < 1e-12
 
 
+@pytest.mark.kernels
 def test_switched_off_effects_allocate_no_state(monkeypatch):
     """Kelvin-Voigt runs carry no internal variables; quasi-static runs no mass."""
     from rheobatch import plan as plan_mod
@@ -198,6 +206,7 @@ def test_switched_off_effects_allocate_no_state(monkeypatch):
     assert np.max(np.abs(res.total_fy[~pk])) < 1e-3 * np.max(np.abs(cf.total_fy))
 
 
+@pytest.mark.kernels
 def test_plane_strain_equals_slab_with_z_held():
     base = rb.preset("paper-case-2").to_dict()
     h = 0.01
@@ -214,6 +223,7 @@ def test_plane_strain_equals_slab_with_z_held():
     assert rel_err(qs2.total_fy, r2.total_fy) < 1e-10
 
 
+@pytest.mark.kernels
 def test_layers_with_equal_parameters_equal_uniform_body():
     sc = small_scene(effects={"inertia": False})
     lay = sc.replace(material={"layers": [{"y_top": 0.02}, {"y_top": 0.04}]})
@@ -221,6 +231,7 @@ def test_layers_with_equal_parameters_equal_uniform_body():
     np.testing.assert_allclose(a.forces, b.forces, rtol=0, atol=1e-14 * np.abs(a.forces).max())
 
 
+@pytest.mark.kernels
 def test_layered_semi_implicit_matches_reference():
     sc = small_scene(material=LAYERED)
     ref = simulate(sc.replace(integrator={"rtol": 1e-6}), "reference")  # 1e-6 suffices for a 2e-3 check
@@ -228,6 +239,7 @@ def test_layered_semi_implicit_matches_reference():
     assert rel_err(si.total_fy, ref.total_fy) < 2e-3
 
 
+@pytest.mark.kernels
 def test_lagrange_constraints_converge_to_exact():
     sc = small_scene()
     exact = simulate(sc)
@@ -237,6 +249,7 @@ def test_lagrange_constraints_converge_to_exact():
     assert errs[2] < 1e-6
 
 
+@pytest.mark.kernels
 @pytest.mark.parametrize("case", ["paper-case-1", "paper-case-2"])
 def test_paper_cases_at_the_output_step_match_reference(case, paper_refs):
     """dt = output dt (0.5 s): the graded start (fine steps over 6 c1/E) keeps the first
@@ -271,6 +284,7 @@ def test_closed_form_pattern_is_cached_per_poisson_ratio_and_backends_agree():
 SLOW_BASE = {"bias0-modal-auto", "small-layers-auto-ldl"}  # tens of thousands of steps
 
 
+@pytest.mark.kernels
 @pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in SLOW_BASE else n
                                   for n in speed_golden.cases()])
 def test_faster_paths_reproduce_the_code_before_them(name, speed_base):
@@ -300,6 +314,7 @@ def _library_run(sc, backend, monkeypatch, **cfg):
     return simulate(sc)
 
 
+@pytest.mark.kernels
 @pytest.mark.parametrize("backend", ["pardiso", "superlu"])
 def test_factors_that_do_not_fit_run_in_stretches_with_the_same_bits(backend, monkeypatch):
     """A memory budget below one factor: each segment is its own stretch of the compiled loop,

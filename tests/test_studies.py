@@ -30,6 +30,7 @@ TINY_BASE = {"mesh": scenes.BODY_MESH, "material": {**scenes.CASE2, "poisson": 0
              "effects": {"inertia": False}, "output": {"dt": 0.5, "displacements": False}}
 
 
+@pytest.mark.kernels
 def test_accuracy_study_pins_backward_euler_bias(tmp_path):
     df = run_accuracy(load_study(SPECS / "accuracy-tiny.toml"), tmp_path / "acc")
     assert (df.status == "ok").all()
@@ -71,6 +72,7 @@ def test_bias_from_short_push_matches_closed_form_prediction():
     assert abs(est.values["c1"] / c1 - 1) > 0.1  # a large bias, correctly predicted
 
 
+@pytest.mark.e2e
 def test_bias_summary_flags_the_short_keep_region(tmp_path):
     spec = spec_from_dict({"study": {"name": "b", "chunk": 8}, "base": TINY_BASE,
                            "grid": {"axes": {"t_push": [8.0, 80.0], "t_keep": [4.0, 60.0]}}})
@@ -110,6 +112,7 @@ def test_noise_study_rmse_scales_linearly(tmp_path):
     assert set(thresholds) == {"E", "c1", "c2", "gamma"}
 
 
+@pytest.mark.kernels
 def test_study_shortcut_and_accuracy_cli(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(Path(__file__).parent)
     code, out, err = run_cli(capsys, "sweep", "specs/accuracy-tiny.toml", "--out", tmp_path / "a")

@@ -137,6 +137,7 @@ def _fake_sweep(folder, n_points=5, chunk=2, kind="sweep"):
     return folder
 
 
+@pytest.mark.e2e
 def test_exact_output_of_hand_made_chunks(tmp_path, capsys):
     d = _fake_sweep(tmp_path / "fake")
     code, out, _ = run_cli(capsys, "summary", d)
@@ -188,6 +189,7 @@ def test_reasons_are_cut_to_the_width():
     assert lines[-1] == "      1  failed: " + "x" * 40 + "..." and len(lines[-1]) == 60
 
 
+@pytest.mark.e2e
 def test_more_reasons_than_shown_are_counted(tmp_path):
     d = tmp_path / "many"
     (d / "results").mkdir(parents=True)
@@ -205,6 +207,7 @@ def test_more_reasons_than_shown_are_counted(tmp_path):
     assert "fit" not in summarize(d)["methods"]
 
 
+@pytest.mark.e2e
 def test_replacement_in_progress_is_reported(tmp_path, capsys):
     d = _fake_sweep(tmp_path / "fake")
     stage = _fake_sweep(tmp_path / ".fake.overwrite-d")

@@ -34,6 +34,7 @@ def spec_file(tmp_path):
     return p
 
 
+@pytest.mark.kernels
 def test_rows_columns_and_failed_points(spec_file, tmp_path):
     spec = load_spec(spec_file)
     run_sweep(spec, tmp_path / "out")
@@ -55,6 +56,7 @@ def test_rows_columns_and_failed_points(spec_file, tmp_path):
     assert list(again.run_id) == list(df.run_id)
 
 
+@pytest.mark.kernels
 def test_serial_and_parallel_agree(spec_file, tmp_path):
     spec = load_spec(spec_file)
     run_sweep(spec, tmp_path / "serial", workers=1)
@@ -118,6 +120,7 @@ def test_grid_modes():
     assert spec_from_dict({"study": {"seed": 5}, "grid": lhs.raw["grid"]}).points == lhs.points
 
 
+@pytest.mark.kernels
 def test_sweep_cli_errors_and_summary(spec_file, tmp_path, capsys):
     code, out, err = run_cli(capsys, "sweep", spec_file, "--out", tmp_path / "o")
     assert code == 0, err
@@ -250,6 +253,7 @@ def test_ctrl_c_exits_130_and_resumes(tmp_path):
     assert len(read_results(out)) == n
 
 
+@pytest.mark.kernels
 def test_an_interrupt_removes_unfinished_chunk_writes(tmp_path, spec_file, monkeypatch):
     """A Ctrl-C that reaches a worker in the middle of a chunk's write leaves its temp file
     (timing-dependent with real workers); the interrupted sweep removes it before it exits."""
@@ -268,6 +272,7 @@ def test_an_interrupt_removes_unfinished_chunk_writes(tmp_path, spec_file, monke
     assert sorted(p.name for p in (tmp_path / "o" / "results").iterdir()) == ["chunk-00000.parquet"]
 
 
+@pytest.mark.e2e
 def test_poisson_zero_replicates_fail_as_rows_not_the_sweep(tmp_path):
     """20 noisy replicates at nu = 0: each row fails with the reason; the chunk is written."""
     spec = spec_from_dict({"study": {"name": "nu0", "seed": 1, "chunk": 4},
@@ -289,6 +294,7 @@ def test_poisson_zero_replicates_fail_as_rows_not_the_sweep(tmp_path):
     assert df.err_gamma.isna().all()  # a relative error of a true 0 is undefined, not inf
 
 
+@pytest.mark.kernels
 def test_implausible_rows_keep_estimate_and_reason(tmp_path):
     """An estimate outside the physical domain is a row with status 'implausible' and the reason."""
     from rheobatch.identify import Settings
@@ -344,6 +350,7 @@ def test_sweeps_run_both_estimators_on_the_same_noise(tmp_path):
     assert (noisy.fit_residual_lag1.abs() < 0.5).all() and (df.fit_warnings == "").all()
 
 
+@pytest.mark.kernels
 def test_spec_mesh_file_is_relative_to_the_spec_and_a_broken_base_is_refused(tmp_path, capsys, monkeypatch):
     """A spec's base.mesh.file resolves against the spec's folder (as a scene file's does), and
     a base scene that cannot stand (the file missing) is refused before anything is written,
@@ -394,6 +401,7 @@ def test_spec_mesh_file_is_relative_to_the_spec_and_a_broken_base_is_refused(tmp
 
 
 # ------------------------------------------------------------------ issue 22: progress, a scene file as the base
+@pytest.mark.kernels
 def test_the_progress_bar_reaches_its_total(spec_file, tmp_path):
     """The CLI passes tqdm(total=0), which is falsy: `if progress:` never set its total."""
     import io as _io
@@ -427,6 +435,7 @@ def test_a_spec_names_a_scene_file_relative_to_itself_with_overrides(tmp_path, m
         spec_from_dict({"base": {"scene": "cyl.toml", "preset": "paper-case-1"}})
 
 
+@pytest.mark.kernels
 def test_a_defect_in_a_row_stops_the_sweep_instead_of_failing_the_row(tmp_path, monkeypatch):
     """Only the library's own errors make a failed row: a ZeroDivisionError was a row with
     status failed that no test saw."""

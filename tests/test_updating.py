@@ -34,6 +34,7 @@ def _err(res, truth):
     return {k: abs(res.values[k] / v - 1) for k, v in truth.items()}
 
 
+@pytest.mark.kernels
 @pytest.mark.parametrize("case", CASES)
 def test_per_node_forces_and_final_displacements(runs, case):
     """The whole force history, transients included: nothing but round-off remains (1e-5 %)."""
@@ -44,6 +45,7 @@ def test_per_node_forces_and_final_displacements(runs, case):
     assert res.n_forward_runs < 80
 
 
+@pytest.mark.kernels
 @pytest.mark.parametrize("case", CASES)
 @pytest.mark.parametrize("disp", ["final", "surface"])
 def test_one_load_cell_and_displacements(runs, case, disp):
@@ -69,6 +71,7 @@ def test_one_load_cell_alone_cannot_give_the_poisson_ratio(runs):
     assert max(v for k, v in _err(fixed, TRUTH["paper-case-1"]).items() if k != "gamma") < 1e-5
 
 
+@pytest.mark.kernels
 def test_two_layer_body_is_fitted_where_the_estimator_is_biased():
     layers = [{"y_top": 0.02, "E": 150.0, "c1": 100.0, "c2": 400.0, "poisson": 0.3},
               {"y_top": 0.04, "E": 300.0, "c1": 250.0, "c2": 700.0, "poisson": 0.4}]
@@ -87,6 +90,7 @@ def test_two_layer_body_is_fitted_where_the_estimator_is_biased():
     assert min(abs(est.values["E"] / L["E"] - 1) for L in layers) > 0.01
 
 
+@pytest.mark.e2e
 def test_three_element_plus_spring_from_one_load_cell_and_displacements():
     body = {"poisson": 0.35, "branches": [{"kind": "three-element", "E": 300.0, "c1": 200.0, "c2": 500.0},
                                           {"kind": "spring", "E": 100.0}]}
@@ -153,6 +157,7 @@ def test_model_selection_over_100_replicates():
     assert first >= 95, first
 
 
+@pytest.mark.kernels
 def test_bad_options(runs):
     sc, r = runs["paper-case-2"]
     d = Data(times=r.times, forces=r.normal, nodes=r.support_nodes, u_final=r.u_final)
@@ -228,6 +233,7 @@ def test_a_wrong_model_is_flagged_by_its_correlated_residuals():
     assert fit(sc, Data.from_result(r)).warnings == []
 
 
+@pytest.mark.e2e
 def test_a_start_far_from_the_force_level_is_rescaled_first():
     """Forces of a linear body scale with all its moduli and viscosities: a record 1000x the
     scene's level (a stiffer body, or kN read as N) starts the search around the scaled values
@@ -265,6 +271,7 @@ def test_standard_errors_hold_with_exact_displacements_and_a_noisy_load_cell():
     assert np.all((spread > 0.4) & (spread < 1.7)), spread
 
 
+@pytest.mark.e2e
 def test_a_logger_clock_jitter_is_taken_onto_the_output_times():
     """Sample times within 1 % of the output interval of an output time are that time (the
     result says by how much they moved); farther off is refused, naming output.dt."""

@@ -120,6 +120,7 @@ def test_cell_fields_agree_with_the_reactions_and_the_closed_form(exported):
     assert checked == 8  # t = 10, 20, ..., 80 s
 
 
+@pytest.mark.kernels
 def test_two_layer_plane_strain_fields(tmp_path):
     from rheobatch.vtu import export_vtu
     sc = rb.from_dict(LAYERS_2D)
@@ -143,6 +144,7 @@ def test_two_layer_plane_strain_fields(tmp_path):
             assert np.abs(_field(f, "dashpot_strain")).max() > 0
 
 
+@pytest.mark.kernels
 def test_inertia_runs_get_close_internal_variables(tmp_path):
     """With inertia the strain is not linear between outputs, so the recomputed stresses are an
     approximation: measured on paper case 1, 0.7 % of the peak force in the first output
