@@ -127,8 +127,8 @@ class _NoKernels:
         if f is not None:  # (numba also takes the lock to set up its target once per process)
             fn = f.f_locals["self"].py_func
             name = f"{fn.__module__}.{fn.__qualname__}"
-            if name not in QUICK_KERNELS:
-                self.hits.append(name)
+            if name not in QUICK_KERNELS and fn.__module__.startswith("rheobatch"):  # (not numba's own
+                self.hits.append(name)                            # overloads, compiled inside a kernel)
 
     def on_end(self, event):
         pass
