@@ -63,15 +63,16 @@ def case2_dir(tmp_path_factory):
     return out
 
 
-# ---- The tiers (pyproject.toml's markers; README "Tests", docs/benchmarks.md) -------------
+# ---- The tiers (pyproject.toml's markers; docs/benchmarks.md, "The test suite") -----------
 # slow, stats and procs say what a test is; kernels and e2e say what it costs.  A test is
 # "kernels" when it runs compiled numba kernels (a time-stepping run, a batch, a fit, a sweep,
 # or a kernel itself: on a cold cache it waits for their compile), "e2e" when it runs a
 # command, sweep, fit, report or export through to its outputs.  A test with none of the five
 # is "quick": the inner loop `python -m pytest -m quick -n 0`, a few seconds warm.  Quick tests
 # may run the closed form, whose only kernels are the LDL^T factor and solve and the inversion
-# check (QUICK_KERNELS: about 2 s to compile on a cold cache); a quick test that reaches any
-# other kernel fails and names it (_NoKernels below).  Marked here by module where every test
+# check (QUICK_KERNELS: ~1.5 s of CPU to compile on a cold cache); in a session of quick tests
+# only, a test that reaches any other kernel fails and names it (_NoKernels below), and the
+# xdist warm-up is skipped.  Marked here by module where every test
 # of a module is one or the other (the modules of the compiled solvers; of sweeps, reports and
 # VTU exports), by the fixtures that run kernels, otherwise by a decorator on the test.
 QUICK_KERNELS = frozenset({"rheobatch.kernels.ldl._etree", "rheobatch.kernels.ldl._factor",
@@ -105,12 +106,13 @@ def _fixture_ids(item) -> set:
             for name, defs in info.name2fixturedefs.items() for d in defs}
 
 
-def _needs_kernels(session) -> bool:
-    return any(item.get_closest_marker("kernels") for item in session.items)
+def _quick_only(session) -> bool:
+    """Whether every selected test is quick (the quick tier, or a part of it)."""
+    return bool(session.items) and all(item.get_closest_marker("quick") for item in session.items)
 
 
 class _NoKernels:
-    """In a session that selects no kernels test: a test that reaches numba's compiler for a
+    """In a session of quick tests only: a test that reaches numba's compiler for a
     kernel outside QUICK_KERNELS (a compile, or a load from the disk cache: each kernel's first
     call in a process) fails and names the kernel, so the quick tier compiles only those and
     the markers stay true."""
@@ -139,7 +141,7 @@ _guard: _NoKernels | None = None
 
 def pytest_collection_finish(session):
     global _guard
-    if session.config.option.collectonly or not session.items or _needs_kernels(session):
+    if session.config.option.collectonly or not _quick_only(session):
         return
     from numba.core import event
     _guard = type("NoKernels", (_NoKernels, event.Listener), {})()
@@ -173,9 +175,9 @@ def pytest_runtest_makereport(item, call):
 def pytest_runtestloop(session):
     """Under pytest-xdist, each worker first compiles its own share of the numba kernels
     (tests/_warmup.py), so a cold cache is compiled once instead of once per worker; not when
-    no selected test runs kernels (the quick tier)."""
+    every selected test is quick."""
     wi = getattr(session.config, "workerinput", None)
-    if wi is not None and not session.config.option.collectonly and _needs_kernels(session):
+    if wi is not None and not session.config.option.collectonly and not _quick_only(session):
         from . import _warmup
         worker, n = int(wi["workerid"].lstrip("gw")), int(wi["workercount"])
         _warmup.run(worker, n, wi["testrunuid"])
