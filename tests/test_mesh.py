@@ -152,7 +152,6 @@ def test_the_inversion_checks_loop_is_the_callers_or_the_meshs_never_the_process
     assert worst_volume_ratio(m, u) == (0, 2.0)
 
 
-@pytest.mark.kernels
 def test_the_runners_inversion_check_follows_the_runs_loop(monkeypatch):
     """The runner checks a "numba" run (the library's default) with the kernel and a run
     with loop="auto" (the command line's) by the mesh's size: numpy on a small mesh."""
