@@ -76,7 +76,8 @@ def case2_dir(tmp_path_factory):
 # of a module is one or the other (the modules of the compiled solvers; of sweeps, reports and
 # VTU exports), by the fixtures that run kernels, otherwise by a decorator on the test.
 QUICK_KERNELS = frozenset({"rheobatch.kernels.ldl._etree", "rheobatch.kernels.ldl._factor",
-                           "rheobatch.kernels.ldl._solve", "rheobatch.kernels.element._worst_volume_ratio"})
+                           "rheobatch.kernels.ldl._solve", "rheobatch.kernels.element._worst_volume_ratio",
+                           "rheobatch.kernels.checks._phase_end_checks"})
 KERNEL_MODULES = frozenset({"test_finite.py", "test_golden.py", "test_kernels_assembly.py", "test_paper_cube_speed.py",
                             "test_stability.py"})
 E2E_MODULES = frozenset({"test_chunks.py", "test_driver.py", "test_report.py", "test_vtu.py"})

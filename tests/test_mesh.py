@@ -153,15 +153,17 @@ def test_the_inversion_checks_loop_is_the_callers_or_the_meshs_never_the_process
 
 
 def test_the_runners_inversion_check_follows_the_runs_loop(monkeypatch):
-    """The runner checks a "numba" run (the library's default) with the kernel and a run
-    with loop="auto" (the command line's) by the mesh's size: numpy on a small mesh."""
+    """The runner checks a "numba" run (the library's default) with the compiled phase-end
+    checks and a run with loop="auto" (the command line's) by the mesh's size: numpy on a small
+    mesh; whether numba has started plays no part."""
     from rheobatch import config
     from rheobatch.simulate import simulate
 
     from .conftest import small_scene
+    from rheobatch.kernels import checks
     seen = []
-    real = kernels._worst_volume_ratio
-    monkeypatch.setattr(kernels, "_worst_volume_ratio", lambda *a: seen.append(1) or real(*a))
+    real = checks._phase_end_checks
+    monkeypatch.setattr(checks, "_phase_end_checks", lambda *a: seen.append(1) or real(*a))
     for started in (True, False):
         monkeypatch.setattr(config, "numba_started", lambda: started)
         seen.clear()
