@@ -36,6 +36,14 @@ class Observed:
     track_index: np.ndarray | None = None
 
 
+MEMO_SIZE = 64  # parameter sets whose observables a forward model keeps
+
+
+def _key(vals: dict) -> tuple:
+    """A parameter set as a dictionary key (values as floats, so 0.43 and np.float64(0.43) meet)."""
+    return tuple(sorted((k, float(v)) for k, v in vals.items()))
+
+
 SNAP = 0.01  # of the output interval: sample times this close to an output time are taken as it
 
 
@@ -56,6 +64,9 @@ class ForwardModel:
     interp: dict = field(default_factory=dict)  # {what: (i0, i1, w)}: the model at a record's times
     _times: dict = field(default_factory=dict)  # {what: those times [s]} (the closed form evaluates there)
     tare: object = None  # experiment.Tare: a fitted load-cell offset (and drift), [record] tare = "fit"; False: none
+    _memo: dict = field(default_factory=dict)  # parameter values -> observables, for one (plan, observed)
+    _memo_of: tuple = ()  # the (plan, observed) the memo holds
+    _frozen: dict = field(default_factory=dict)  # parameter values -> their frozen step plan
 
     def __post_init__(self):
         from .plan import prepare
@@ -76,7 +87,10 @@ class ForwardModel:
         A plan that differs only in how long the fine steps last is kept: at 6 c1/E the lag
         has decayed either way, and moving the plan with the parameters would make the
         fitted point depend on which side of a step-count boundary it lands."""
-        new = self._freeze(self.material(vals))
+        key = _key(vals)
+        if key not in self._frozen:  # a fit's passes come back to the same solution
+            self._frozen[key] = self._freeze(self.material(vals))
+        new = self._frozen[key]
         finest = lambda p: min(s.dt for s in p.frozen_steps if s.n_steps > 1)  # noqa: E731
         if finest(new) < finest(self.plan) * (1 - 1e-9):
             self.plan = new
@@ -115,7 +129,27 @@ class ForwardModel:
         evaluates them directly: the elastic pattern phi of the Poisson ratio (one sparse solve,
         cached with the mesh) scaled by the body's 1D response at the sample times, without
         filling the force and displacement histories of every support DOF (a fit of a
-        thousands-sample record on a specimen mesh spent most of its time there)."""
+        thousands-sample record on a specimen mesh spent most of its time there).
+
+        The observables of the last MEMO_SIZE parameter sets are kept (read-only) for the
+        current plan and observed layout: a fit's identifiability test, its optimiser's first
+        and last points and its final Jacobian and residuals meet at the same parameter values
+        (a paper-case fit made 27 runs where 11 differed)."""
+        if len(self._memo_of) != 2 or self._memo_of[0] is not self.plan or self._memo_of[1] is not self.observed:
+            self._memo, self._memo_of = {}, (self.plan, self.observed)
+        keys = [_key(v) for v in sets]
+        todo = [i for i, k in enumerate(keys) if k not in self._memo]
+        if todo:
+            new = self._predict([sets[i] for i in todo])
+            for i, ob in zip(todo, new):
+                for a in (ob or {}).values():
+                    a.setflags(write=False)  # shared by every caller that asks for these values
+                self._memo[keys[i]] = ob
+            while len(self._memo) > MEMO_SIZE:  # oldest first
+                self._memo.pop(next(iter(self._memo)))
+        return [self._memo[k] for k in keys]
+
+    def _predict(self, sets: list[dict]) -> list[dict | None]:
         tab = self.scene.protocol.table
         if self.plan.method != "closed-form" or (tab is not None and tab.has_force):  # creep: the runner
             res = self.simulate(sets)

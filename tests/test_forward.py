@@ -50,3 +50,27 @@ def test_closed_form_observables_of_a_measured_protocol_at_a_records_own_times()
     v = {**fm.start(), "b1.c": 900.0}
     fast, full = fm.predict([v])[0]["forces"], fm.observables(fm.simulate([v]), 0)["forces"]
     np.testing.assert_allclose(fast, full, rtol=0, atol=1e-12 * np.abs(full).max())
+
+
+def test_predictions_are_kept_per_plan_and_observed_layout():
+    """A parameter set asked for again (a fit's passes, its identifiability test and its final
+    Jacobian come back to the same points) is not run again: the kept observables are those of
+    a fresh forward model, read-only; a new step plan or observed layout starts afresh."""
+    sc = rb.from_dict({"mesh": {"nodes": [3, 3, 3], "spacing": [0.02] * 3},
+                       "material": {"E": 50.0, "c1": 40.0, "c2": 400.0, "poisson": 0.3},
+                       "protocol": {"depth": 0.004, "t_push": 20.0, "t_keep": 30.0, "t_release": 10.0},
+                       "effects": {"inertia": False}, "output": {"dt": 1.0}})
+    ob = Observed(forces="total", disp="final", disp_nodes=np.arange(27), disp_rows=np.arange(27),
+                  t_index=np.arange(0, 61, 3))
+    fm = ForwardModel(sc, ob)
+    a, b = fm.start(), {**fm.start(), "E": 60.0}
+    first = fm.predict([a, b])
+    again = fm.predict([b, {**a, "gamma": np.float64(a["gamma"])}])  # the same values, another float type
+    assert fm.n_runs == 2 and again[0] is first[1] and again[1] is first[0]
+    fresh = ForwardModel(sc, ob).predict([b])[0]
+    for k in fresh:
+        np.testing.assert_array_equal(again[0][k], fresh[k])
+        assert not again[0][k].flags.writeable
+    fm.observed = Observed(**{**ob.__dict__, "disp": "none"})
+    fm.predict([a])
+    assert fm.n_runs == 3
