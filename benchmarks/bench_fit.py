@@ -3,7 +3,7 @@ and (issue 21) a fit and a five-model comparison of a real-record-sized fit, aga
 forward run in the same process.
 
     python benchmarks/bench_fit.py [--out benchmarks/results/fit.txt] [--specimen-only]
-                                   [--jacobians-only [--cylinder]]
+                                   [--jacobians-only [--cylinder]] [--paper [--jacobian fd|tangent]]
 
 Warm (kernels compiled, one fit done first), one core (numba and BLAS on one thread), best
 of 3.  Cases:
@@ -170,14 +170,84 @@ def jacobians(cylinder: bool) -> list[str]:
     return lines
 
 
+PAPER_BASE = "6b655f5"  # main before issue 24 §2's fit-side work
+
+
+def _paper_data(case: str):
+    """[(label, Data, FitOptions kwargs)] of a paper case: per-node forces + final displacements
+    (closed-form start), one load cell + final displacements (a start off by OFF)."""
+    sc = rb.preset(case)
+    r = rb.simulate(sc)
+    m = sc.raw["material"]
+    truth = dict(E=m["E"], c1=m["c1"], c2=m["c2"], gamma=m["poisson"])
+    return sc, truth, [("per-node forces + final displacements",
+                        Data(times=r.times, forces=r.normal, nodes=r.support_nodes, u_final=r.u_final), {}),
+                       ("one load cell + final displacements",
+                        Data(times=r.times, forces=r.total_normal[:, None], u_final=r.u_final),
+                        dict(forces="total", start={k: v * OFF[k] for k, v in truth.items()}))]
+
+
+def paper_child(spec: dict) -> dict:
+    """Child of --paper (benchmarks/_compare.py: run against either tree): the four paper-case
+    fits, warm, one core, best of spec["reps"]; {case | data: wall, runs, Jacobians, values}."""
+    numba.set_num_threads(1)
+    out = {}
+    with threadpool_limits(1):
+        for case in ("paper-case-1", "paper-case-2"):
+            sc, truth, rows = _paper_data(case)
+            for label, d, o in rows:
+                opts = FitOptions(**o, **({"jacobian": spec["jacobian"]} if spec.get("jacobian") else {}))
+                fit(sc, d, opts)
+                wall, res = best(lambda: fit(sc, d, opts), reps=spec["reps"])
+                out[f"{case} | {label}"] = dict(wall=wall, runs=res.n_forward_runs, jac=res.n_jacobians,
+                                                values=res.values, truth=truth, jacobian=res.jacobian)
+    return out
+
+
+def paper(reps: int, rounds: int, jacobian: str | None) -> list[str]:
+    """The paper-case fits against PAPER_BASE in the same command, alternating trees."""
+    import sys
+    sys.path.insert(0, str(Path(__file__).parent))
+    from _compare import alternate
+    spec = {"reps": reps, "jacobian": jacobian}
+    got = alternate("bench_fit:paper_child", spec, reps=rounds, base=PAPER_BASE)
+    lines = [f"# paper-case fits against {PAPER_BASE} (before), same command, trees alternating {rounds} x, each "
+             f"best of {reps} warm fits, one core; load average at start: {_load()}",
+             f"# Jacobians after: {jacobian or 'the default'}",
+             "| case | data | before [s] | after [s] | after / before | runs before -> after | "
+             "Jacobians | max rel. difference of the values | max error [%] | target |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for key in got["after"][0]:
+        b = min(r[key]["wall"] for r in got["before"])
+        a = min(r[key]["wall"] for r in got["after"])
+        rb_, ra = got["before"][0][key], got["after"][0][key]
+        diff = max(abs(ra["values"][k] / v - 1) for k, v in rb_["values"].items())
+        err = max(abs(ra["values"][k] / v - 1) * 100 for k, v in ra["truth"].items())
+        lines.append(f"| {key} | {b:.3g} | {a:.3g} | {a / b:.2f} | {rb_['runs']} -> {ra['runs']} | "
+                     f"{ra['jac']} ({ra['jacobian']}) | {diff:.1e} | {err:.1e} | <= 0.1 s |")
+        print(lines[-1], flush=True)
+    lines.append(f"load average at end: {_load()}")
+    return lines
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "fit.txt"))
     ap.add_argument("--specimen-only", action="store_true", help="only the issue-21 specimen case")
     ap.add_argument("--jacobians-only", action="store_true", help="only the issue-24 Jacobian section")
     ap.add_argument("--cylinder", action="store_true", help="the Jacobian section on examples/cylinder too")
+    ap.add_argument("--paper", action="store_true", help=f"only the paper-case fits, against {PAPER_BASE}")
+    ap.add_argument("--jacobian", choices=("fd", "tangent"), help="--paper: the Jacobians of the fits after")
+    ap.add_argument("--rounds", type=int, default=3, help="--paper: alternations of the two trees")
     a = ap.parse_args()
     numba.set_num_threads(1)
+    if a.paper:
+        text = "\n".join(paper(3, a.rounds, a.jacobian))
+        print(text)
+        out = Path(a.out).with_name(Path(a.out).stem + "-paper.txt")
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text + "\n")
+        return
     if a.jacobians_only:
         with threadpool_limits(1):
             lines = [f"# bench_fit --jacobians-only: warm, one core; load average at start: {_load()}"]

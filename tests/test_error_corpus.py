@@ -1102,6 +1102,8 @@ FIT_MESSAGES = [
      "--fix: gamma's uncertainty must be a number (got 'wide')"),
     ("--sigma-track", lambda d: None, ("fit", "--sigma-track", "0"), 2,
      "--sigma-track: must be a number > 0 (got 0.0)"),
+    ("--jacobian unknown", lambda d: None, ("fit", "--jacobian", "exact"), 2,
+     "--jacobian: must be fd or tangent (got 'exact')"),
 ]
 
 

@@ -139,7 +139,7 @@ def test_fit_with_tangent_jacobians_reaches_the_finite_difference_solution(solve
 
 
 def test_jacobian_option_is_checked():
-    with pytest.raises(InputError, match=r"jacobian: must be fd or tangent \(got 'exact'\)"):
+    with pytest.raises(InputError, match=r"--jacobian: must be fd or tangent \(got 'exact'\)"):
         FitOptions(jacobian="exact")
 
 
@@ -150,3 +150,27 @@ def test_paper_case_tangents_equal_central_differences(case):
     sc = rb.preset(case)
     _check(sc.replace(integrator={"dt": 0.5}), "modal")
     _check(sc.replace(integrator={"dt": 0.5, "solver": "sparse"}), "sparse (ldl)")
+
+
+@pytest.mark.slow
+def test_cli_jacobian_option_reaches_the_fit(tmp_path, capsys):
+    """`rheobatch fit --jacobian tangent` fits with tangent Jacobians (modal, with inertia) and
+    reaches the --jacobian fd solution."""
+    import json
+
+    from rheobatch.cli import main
+
+    from .cli_helpers import run_cli
+    from .scenes import small
+    scene = tmp_path / "scene.toml"
+    scene.write_text(small(material={"poisson": 0.35, "density": 1000.0}, protocol={**SHORT["protocol"], "depth": 0.002},
+                           integrator={**SHORT["integrator"], "solver": "modal"}, output={"dt": 0.5}))
+    assert main(["simulate", str(scene), "--out", str(tmp_path / "sim"), "--quiet"]) == 0
+    got = {}
+    for j in ("tangent", "fd"):
+        code, out, err = run_cli(capsys, "fit", tmp_path / "sim", "--jacobian", j, "--fix", "gamma=0.35", "--json")
+        assert code == 0, err
+        got[j] = json.loads(out)
+    assert got["tangent"]["jacobian"].startswith("tangent (modal)") and got["fd"]["jacobian"] == "finite differences"
+    for k, v in got["fd"]["values"].items():
+        assert abs(got["tangent"]["values"][k] / v - 1) < 1e-10, k

@@ -78,19 +78,23 @@ def _fix(items, priors=()) -> tuple[dict, dict]:
               help="fit several models to the same data and rank them by AIC and BIC ('prony': prony-1 .. prony-4)")
 @click.option("--integrator", "method", default=None, help="override the scene's integrator.method")
 @click.option("--threads", type=int, default=1, show_default=True, help="threads for the batched forward runs")
+@click.option("--jacobian", default="fd", show_default=True, metavar="fd|tangent",
+              help="how the fit's Jacobians are formed: fd, forward differences (one more run per parameter); "
+                   "tangent, one run with tangent sensitivities where the solver has them (modal: the moduli and "
+                   "viscosities; sparse: every parameter), differences for the rest (same solution)")
 @click.option("--json", "as_json", is_flag=True, help="print one JSON object instead of the table")
 @click.option("--out", type=click.Path(), default=None, help="write a one-row Parquet table")
 @click.option("--overwrite", is_flag=True, help="replace an --out file that rheobatch wrote")
 @record_options.record_options
 def fit_cmd(folder, scene_path, forces, displacements, sigma_force, sigma_force_rel, sigma_disp, sigma_track, fix,
-            prior, model, compare, method, threads, as_json, out, overwrite, **record):
+            prior, model, compare, method, threads, jacobian, as_json, out, overwrite, **record):
     from .. import io
     from ..updating import FitOptions, fit, model_template
     fixed, priors = _fix(fix, prior)
     forces, displacements = record_options.data_kinds(record, forces, displacements)  # a record: one load cell
     opts = FitOptions(forces=forces, displacements=displacements, sigma_force=sigma_force,
                       sigma_force_rel=sigma_force_rel, sigma_disp=sigma_disp, sigma_track=sigma_track, fix=fixed,
-                      prior=priors, method=method, threads=threads, progress=_Progress())
+                      prior=priors, method=method, threads=threads, progress=_Progress(), jacobian=jacobian)
     if out is not None:
         io.check_out_file(Path(out), overwrite,
                           inputs=[p for p in (folder, scene_path, model, *(record.get("record") or ())) if p])

@@ -100,7 +100,7 @@ class FitOptions:
         if self.start is not None and not isinstance(self.start, dict):
             raise InputError("start", f"must map parameter names to values (got {type(self.start).__name__})")
         if self.jacobian not in JACOBIANS:
-            raise InputError("jacobian", f"must be fd or tangent (got {self.jacobian!r})")
+            raise InputError("--jacobian", f"must be fd or tangent (got {self.jacobian!r})")
         if self.progress is not None and not callable(self.progress):
             raise InputError("progress", "must be a function of the number of forward runs, or None")
 
