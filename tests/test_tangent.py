@@ -164,7 +164,8 @@ def test_cli_jacobian_option_reaches_the_fit(tmp_path, capsys):
     from .scenes import small
     scene = tmp_path / "scene.toml"
     scene.write_text(small(material={"poisson": 0.35, "density": 1000.0},
-                           protocol={**SHORT["protocol"], "depth": 0.002}, integrator={**SHORT["integrator"], "solver": "modal"}, output={"dt": 0.5}))
+                           protocol={**SHORT["protocol"], "depth": 0.002},
+                           integrator={**SHORT["integrator"], "solver": "modal"}, output={"dt": 0.5}))
     assert main(["simulate", str(scene), "--out", str(tmp_path / "sim"), "--quiet"]) == 0
     got = {}
     for j in ("tangent", "fd"):
