@@ -205,7 +205,7 @@ def freeze(plan, material):
     if not needs_doubling(plan, material):
         return frozen
     from .runner import run
-    res = run(plan, [material], fail="record")
+    res = run(plan, [material], fail="record", store_u=False)  # only its step-doubling record is read
     k = (res.extra[0].get("graded_start") or {}).get("doublings", 0) if res.ok[0] else 0
     return replace(frozen, frozen_steps=halved(frozen.frozen_steps, k))
 
