@@ -40,7 +40,20 @@ def operator_derivative(plan, b: modal.Basis, nu: float, even: bool):
     return plan.mesh.cached(key, lambda: modal._pinned(make))
 
 
-def sensitivities(plan, material, params, store_u: bool = False) -> Sensitivity:
+def force_maps(b: modal.Basis, even: bool, W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(A, B): the support forces b.forces(sig, sigT) @ W as sig @ A + sigT @ B (the force map
+    is linear; W (n_rec, m) combines the recorded DOFs, as a fit's observables do)."""
+    n = b.n_even if even else len(b.lam)
+    nT = len(b.T)
+    A = b.forces(np.eye(n), np.zeros((n, nT)))
+    B = b.forces(np.zeros((nT, n)), np.eye(nT)) if nT else np.zeros((0, A.shape[1]))
+    return np.ascontiguousarray(A @ W), np.ascontiguousarray(B @ W)
+
+
+def sensitivities(plan, material, params, store_u: bool = False, force_map: np.ndarray | None = None) -> Sensitivity:
+    """solvers.tangent.sensitivities on the modal path; force_map W (n_rec, m): the forces and
+    their derivatives are returned combined, forces @ W (m columns), each map applied to the
+    modal stresses once (a load cell's sum costs a column, not every recorded DOF)."""
     from ..kernels.modal_tangent import _run_modal_tangent
     plan, segs = fixed_steps(plan, material)
     nu = material.poisson()
@@ -61,7 +74,7 @@ def sensitivities(plan, material, params, store_u: bool = False) -> Sensitivity:
     even = modal.symmetric(plan, [b for b, _, _ in stretches])
     n_slot = max(0, int(slot.max()) + 1) if len(slot) else 0
     nt = len(plan.times)
-    n_rec = len(plan.record_dofs)
+    n_rec = len(plan.record_dofs) if force_map is None else force_map.shape[1]
     rows = common.u_rows(plan, store_u)
     ndof = plan.mesh.n_dof
     forces, dforces = np.zeros((nt, n_rec)), np.zeros((npar, nt, n_rec))
@@ -94,12 +107,19 @@ def sensitivities(plan, material, params, store_u: bool = False) -> Sensitivity:
         t += sum(s.n_steps * s.dt for s in sub)
         first = 0 if k_part == 0 else 1
         m = n_r - first
-        forces[g:g + m] = b.forces(rec.sig[first:], rec.sigT[first:])
-        dforces[:, g:g + m] = b.forces(tg.dsig[:, first:].reshape(npar * m, n),
-                                       tg.dsigT[:, first:].reshape(npar * m, nT)).reshape(npar, m, -1)
+        if force_map is None:
+            forces[g:g + m] = b.forces(rec.sig[first:], rec.sigT[first:])
+            dforces[:, g:g + m] = b.forces(tg.dsig[:, first:].reshape(npar * m, n),
+                                           tg.dsigT[:, first:].reshape(npar * m, nT)).reshape(npar, m, -1)
+        else:
+            A, B = force_maps(b, even, force_map)
+            forces[g:g + m] = rec.sig[first:] @ A + rec.sigT[first:] @ B
+            dforces[:, g:g + m] = (tg.dsig[:, first:].reshape(npar * m, n) @ A +
+                                   tg.dsigT[:, first:].reshape(npar * m, nT) @ B).reshape(npar, m, -1)
         for k in range(npar):
             if kind[k] == 1:
-                dforces[k, g:g + m] += rec.sig[first:] @ dR_I.T + rec.sigT[first:] @ dR_T.T
+                dR = rec.sig[first:] @ dR_I.T + rec.sigT[first:] @ dR_T.T
+                dforces[k, g:g + m] += dR if force_map is None else dR @ force_map
         idx = np.arange(g, g + m)
         keep = idx[rows[idx] >= 0]
         if len(keep):

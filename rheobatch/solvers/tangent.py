@@ -32,6 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..models import lame
 from ..models.parameters import values, with_values
 
 POISSON_STEP = 1e-4  # the coefficient tables' difference step in the Poisson ratio
@@ -62,12 +63,24 @@ def table_derivative(plan, material, params, segs, bal: str) -> np.ndarray:
     one step_coefficients call (elementwise in the moduli: the same numbers as 4 p calls)."""
     from ..models.exact import step_coefficients
     ks, hs = [], []
+    base = None
     for prm in params:
         v = values(material, [prm])[prm.name]
         h = step_of(prm, v)
         hs.append(h)
         for x in (h, -h, 2 * h, -2 * h):
-            ks.append(with_values(material, [prm], {prm.name: v + x}).mode_moduli(plan.effects))
+            if prm.key == "poisson":  # every branch of the region may move
+                ks.append(with_values(material, [prm], {prm.name: v + x}).mode_moduli(plan.effects))
+                continue
+            # one branch moves: the others' Lame pairs are the material's (the same numbers as
+            # the whole perturbed material's mode_moduli, without building it)
+            base = base or material.mode_moduli(plan.effects)
+            b = material.regions[prm.region].branches[prm.branch]
+            one = [a.copy() for a in base]
+            for o, X, X0 in zip(one, b.replace(**{prm.key: v + x}).moduli(plan.effects), b.moduli(plan.effects)):
+                if X != X0:
+                    o[prm.region, prm.branch] = lame(X, b.poisson) if np.isfinite(X) else (np.inf, np.inf)
+            ks.append(one)
     k, k1, k2 = (np.stack([m[i] for m in ks])[:, None] for i in range(3))
     dts = np.array([s.dt for s in segs]).reshape(1, -1, 1, 1, 1)
     c = np.moveaxis(step_coefficients(k, k1, k2, dts, plan.scene.integrator.iv_update, balance=bal), 0, -1)
@@ -107,24 +120,31 @@ def _applies(plan) -> bool:
                 or plan.method not in ("semi-implicit", "quasi-static"))
 
 
-def sensitivities(plan, material, params, store_u: bool = False) -> Sensitivity | None:
+def sensitivities(plan, material, params, store_u: bool = False, force_map: np.ndarray | None = None
+                  ) -> Sensitivity | None:
     """The run of material on plan and its derivatives with respect to params (Parameter
-    objects of models.parameters), by the plan's solver; None where no tangent path applies."""
+    objects of models.parameters), by the plan's solver; None where no tangent path applies.
+    force_map W (n_rec, m): forces and dforces combined over the recorded DOFs, forces @ W
+    (what a fit observes: one load cell, or each support node's push-axis force)."""
     from .._cache import one_blas_thread
     with one_blas_thread():  # as runner.run: the same bits whatever the caller's BLAS threads
-        return _sensitivities(plan, material, params, store_u)
+        return _sensitivities(plan, material, params, store_u, force_map)
 
 
-def _sensitivities(plan, material, params, store_u: bool) -> Sensitivity | None:
+def _sensitivities(plan, material, params, store_u: bool, force_map) -> Sensitivity | None:
     from ..runner import solver_for
     if not _applies(plan):
         return None
     solver = solver_for(plan, [material])
     if solver.NAME == "modal":
         from . import modal_tangent
-        return modal_tangent.sensitivities(plan, material, params, store_u)
+        return modal_tangent.sensitivities(plan, material, params, store_u, force_map)
     if solver.NAME == "sparse":
-        return sparse_sensitivities(plan, material, params, store_u)
+        s = sparse_sensitivities(plan, material, params, store_u)
+        if force_map is None:
+            return s
+        return Sensitivity(forces=s.forces @ force_map, u=s.u, rows=s.rows, dforces=s.dforces @ force_map, du=s.du,
+                           solver=s.solver)
     return None
 
 

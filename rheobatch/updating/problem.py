@@ -250,7 +250,17 @@ def tangent_observables(fm: ForwardModel, vals: dict, params: list) -> tuple:
     ob = fm.observed
     store = ob.track_nodes is not None and len(ob.track_nodes) > 0
     mat = fm.material(vals)
-    sens = tangent.sensitivities(fm.plan, mat, params, store_u=store)
+    plan = fm.plan
+    d = plan.mesh.dim
+    bnd = plan.scene.boundary
+    # the forces the observables read, combined in the solver: each support node's push-axis
+    # force (compression > 0), their sum for one load cell, none without force data
+    n_node = len(plan.record_dofs) // d
+    W = np.zeros((len(plan.record_dofs), n_node if ob.forces == "nodes" else int(ob.forces == "total")))
+    if W.shape[1]:
+        W[np.arange(n_node) * d + bnd.axis, np.arange(n_node) if ob.forces == "nodes" else 0] = \
+            1.0 if bnd.direction < 0 else -1.0
+    sens = tangent.sensitivities(plan, mat, params, store_u=store, force_map=W)
     if sens is None:
         _NO_TANGENT.add(fm)
         return None, None
@@ -260,14 +270,10 @@ def tangent_observables(fm: ForwardModel, vals: dict, params: list) -> tuple:
     if not (np.all(np.isfinite(sens.dforces)) and np.all(np.isfinite(sens.du))):
         return None, None
     p = len(params)
-    plan = fm.plan
-    d = plan.mesh.dim
     nt = len(plan.times)
-    bnd = plan.scene.boundary
-    f = sens.dforces.reshape(p, nt, -1, d)[..., bnd.axis]
     u = sens.du[:, sens.rows[-1]].reshape(p, -1, d)
     hist = sens.du.reshape(p, nt, -1, d) if store else None
-    res = _Runs(normal=f if bnd.direction < 0 else -f, u_final=u, displacements=hist)
+    res = _Runs(normal=sens.dforces, u_final=u, displacements=hist)
     tare, fm.tare = fm.tare, None  # a tare adds an offset the data fix, not the model: its linear part below
     try:
         out = [fm.observables(res, k) for k in range(p)]
