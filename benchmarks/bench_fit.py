@@ -3,7 +3,7 @@ and (issue 21) a fit and a five-model comparison of a real-record-sized fit, aga
 forward run in the same process.
 
     python benchmarks/bench_fit.py [--out benchmarks/results/fit.txt] [--specimen-only]
-                                   [--jacobians-only [--cylinder]] [--paper [--jacobian fd|tangent]]
+                                   [--jacobians-only [--cylinder]] [--paper [--rounds N]]
 
 Warm (kernels compiled, one fit done first), one core (numba and BLAS on one thread), best
 of 3.  Cases:
@@ -23,7 +23,9 @@ of 3.  Cases:
   (solvers.tangent) and the fit's Jacobian (tangent columns + differences for the rest), on
   the paper cases (modal, and sparse), the 13^3 cube and (--cylinder) the shipped cylinder
   mesh (3,979 tets; not the 26k one);
-  and the paper-case fits with FD and with tangent Jacobians, interleaved in one run.
+  and the paper-case fits with FD and with tangent Jacobians, interleaved in one run;
+- (--paper, issue 24 §2) the four paper-case fits of commit PAPER_BASE against this tree's, with
+  forward differences and with tangent Jacobians, each tree in fresh interpreters, alternating.
 """
 from __future__ import annotations
 
@@ -204,27 +206,38 @@ def paper_child(spec: dict) -> dict:
     return out
 
 
-def paper(reps: int, rounds: int, jacobian: str | None) -> list[str]:
-    """The paper-case fits against PAPER_BASE in the same command, alternating trees."""
+def paper(reps: int, rounds: int) -> list[str]:
+    """The paper-case fits of PAPER_BASE (its default: forward differences) against this tree's
+    fits with forward differences and with tangent Jacobians, in one command, the three
+    alternating (each a fresh interpreter, _compare.child)."""
     import sys
     sys.path.insert(0, str(Path(__file__).parent))
-    from _compare import alternate
-    spec = {"reps": reps, "jacobian": jacobian}
-    got = alternate("bench_fit:paper_child", spec, reps=rounds, base=PAPER_BASE)
-    lines = [f"# paper-case fits against {PAPER_BASE} (before), same command, trees alternating {rounds} x, each "
-             f"best of {reps} warm fits, one core; load average at start: {_load()}",
-             f"# Jacobians after: {jacobian or 'the default'}",
-             "| case | data | before [s] | after [s] | after / before | runs before -> after | "
-             "Jacobians | max rel. difference of the values | max error [%] | target |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
-    for key in got["after"][0]:
-        b = min(r[key]["wall"] for r in got["before"])
-        a = min(r[key]["wall"] for r in got["after"])
-        rb_, ra = got["before"][0][key], got["after"][0][key]
-        diff = max(abs(ra["values"][k] / v - 1) for k, v in rb_["values"].items())
-        err = max(abs(ra["values"][k] / v - 1) * 100 for k, v in ra["truth"].items())
-        lines.append(f"| {key} | {b:.3g} | {a:.3g} | {a / b:.2f} | {rb_['runs']} -> {ra['runs']} | "
-                     f"{ra['jac']} ({ra['jacobian']}) | {diff:.1e} | {err:.1e} | <= 0.1 s |")
+    from _compare import base_tree, child
+    runs = {"before": (base_tree(PAPER_BASE), {"reps": reps}),
+            "fd": (Path(__file__).resolve().parents[1], {"reps": reps, "jacobian": "fd"}),
+            "tangent": (Path(__file__).resolve().parents[1], {"reps": reps, "jacobian": "tangent"})}
+    start = _load()
+    got: dict = {k: [] for k in runs}
+    for _ in range(rounds):
+        for k, (tree, spec) in runs.items():
+            got[k].append(child(tree, "bench_fit:paper_child", spec))
+    lines = [f"# paper-case fits: {PAPER_BASE} (before; forward differences) against this tree with forward "
+             f"differences (fd) and tangent Jacobians (tangent), same command, the three alternating {rounds} x, "
+             f"each best of {reps} warm fits, one core; load average at start: {start}",
+             "| case | data | before [s] | fd [s] | fd / before | tangent [s] | tangent / before | runs before, fd, "
+             "tangent | Jacobians (tangent) | max rel. difference of the values from before: fd, tangent | "
+             "max error [%] | target |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for key in got["fd"][0]:
+        t = {k: min(r[key]["wall"] for r in v) for k, v in got.items()}
+        first = {k: v[0][key] for k, v in got.items()}
+        diff = {k: max(abs(first[k]["values"][n] / v - 1) for n, v in first["before"]["values"].items())
+                for k in ("fd", "tangent")}
+        err = max(abs(first["fd"]["values"][n] / v - 1) * 100 for n, v in first["fd"]["truth"].items())
+        lines.append(f"| {key} | {t['before']:.3g} | {t['fd']:.3g} | {t['fd'] / t['before']:.2f} | {t['tangent']:.3g} | "
+                     f"{t['tangent'] / t['before']:.2f} | {first['before']['runs']}, {first['fd']['runs']}, "
+                     f"{first['tangent']['runs']} | {first['tangent']['jac']} ({first['tangent']['jacobian']}) | "
+                     f"{diff['fd']:.1e}, {diff['tangent']:.1e} | {err:.1e} | <= 0.1 s |")
         print(lines[-1], flush=True)
     lines.append(f"load average at end: {_load()}")
     return lines
@@ -237,12 +250,11 @@ def main():
     ap.add_argument("--jacobians-only", action="store_true", help="only the issue-24 Jacobian section")
     ap.add_argument("--cylinder", action="store_true", help="the Jacobian section on examples/cylinder too")
     ap.add_argument("--paper", action="store_true", help=f"only the paper-case fits, against {PAPER_BASE}")
-    ap.add_argument("--jacobian", choices=("fd", "tangent"), help="--paper: the Jacobians of the fits after")
     ap.add_argument("--rounds", type=int, default=3, help="--paper: alternations of the two trees")
     a = ap.parse_args()
     numba.set_num_threads(1)
     if a.paper:
-        text = "\n".join(paper(3, a.rounds, a.jacobian))
+        text = "\n".join(paper(3, a.rounds))
         print(text)
         out = Path(a.out).with_name(Path(a.out).stem + "-paper.txt")
         out.parent.mkdir(parents=True, exist_ok=True)

@@ -39,7 +39,7 @@ class Observed:
 MEMO_SIZE = 64  # parameter sets whose observables a forward model keeps
 
 
-def _key(vals: dict) -> tuple:
+def values_key(vals: dict) -> tuple:
     """A parameter set as a dictionary key (values as floats, so 0.43 and np.float64(0.43) meet)."""
     return tuple(sorted((k, float(v)) for k, v in vals.items()))
 
@@ -67,6 +67,7 @@ class ForwardModel:
     _memo: dict = field(default_factory=dict)  # parameter values -> observables, for one (plan, observed)
     _memo_of: tuple = ()  # the (plan, observed) the memo holds
     _frozen: dict = field(default_factory=dict)  # parameter values -> their frozen step plan
+    tangents: dict = field(default_factory=dict)  # (values, parameter names) -> a tangent run's derivatives
 
     def __post_init__(self):
         from .plan import prepare
@@ -87,7 +88,7 @@ class ForwardModel:
         A plan that differs only in how long the fine steps last is kept: at 6 c1/E the lag
         has decayed either way, and moving the plan with the parameters would make the
         fitted point depend on which side of a step-count boundary it lands."""
-        key = _key(vals)
+        key = values_key(vals)
         if key not in self._frozen:  # a fit's passes come back to the same solution
             self._frozen[key] = self._freeze(self.material(vals))
         new = self._frozen[key]
@@ -135,9 +136,8 @@ class ForwardModel:
         current plan and observed layout: a fit's identifiability test, its optimiser's first
         and last points and its final Jacobian and residuals meet at the same parameter values
         (a paper-case fit made 27 runs where 11 differed)."""
-        if len(self._memo_of) != 2 or self._memo_of[0] is not self.plan or self._memo_of[1] is not self.observed:
-            self._memo, self._memo_of = {}, (self.plan, self.observed)
-        keys = [_key(v) for v in sets]
+        self._fresh()
+        keys = [values_key(v) for v in sets]
         todo = [i for i, k in enumerate(keys) if k not in self._memo]
         if todo:
             new = self._predict([sets[i] for i in todo])
@@ -148,6 +148,23 @@ class ForwardModel:
             while len(self._memo) > MEMO_SIZE:  # oldest first
                 self._memo.pop(next(iter(self._memo)))
         return [self._memo[k] for k in keys]
+
+    def _fresh(self) -> None:
+        """Forget the kept observables and tangents when the plan or the observed layout changed."""
+        if len(self._memo_of) != 2 or self._memo_of[0] is not self.plan or self._memo_of[1] is not self.observed:
+            self._memo, self._memo_of, self.tangents = {}, (self.plan, self.observed), {}
+
+    def remember(self, vals: dict, ob: dict) -> None:
+        """Keep the observables of vals formed elsewhere (a tangent run's primal: the runner's
+        numbers, bit for bit), for the current plan and observed layout."""
+        self._fresh()
+        for a in ob.values():
+            a.setflags(write=False)
+        self._memo[values_key(vals)] = ob
+
+    def kept(self, vals: dict) -> bool:
+        self._fresh()
+        return values_key(vals) in self._memo
 
     def _predict(self, sets: list[dict]) -> list[dict | None]:
         tab = self.scene.protocol.table

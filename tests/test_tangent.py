@@ -175,3 +175,30 @@ def test_cli_jacobian_option_reaches_the_fit(tmp_path, capsys):
     assert got["tangent"]["jacobian"].startswith("tangent (modal)") and got["fd"]["jacobian"] == "finite differences"
     for k, v in got["fd"]["values"].items():
         assert abs(got["tangent"]["values"][k] / v - 1) < 1e-10, k
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("solver", ["modal", "sparse"])
+@pytest.mark.parametrize("forces", ["nodes", "total"])
+def test_a_tangent_runs_observables_are_the_runners(solver, forces):
+    """A fit with tangent Jacobians takes its residuals from the tangent run (updating.problem
+    ._tangents_at): its primal observables equal the runner's bit for bit, and its derivatives
+    of the combined forces (one load cell, or each node's push-axis force) equal those of every
+    recorded DOF combined afterwards."""
+    from rheobatch.forward import ForwardModel, Observed
+    from rheobatch.updating.problem import tangent_observables
+    sc = _scene({}, solver)
+    fm = ForwardModel(sc, Observed(forces=forces, disp="final", disp_nodes=np.arange(sc.mesh.n_nodes)))
+    fm.observed = Observed(**{**fm.observed.__dict__, "t_index": np.arange(1, len(fm.plan.times), 2)})
+    vals = {**fm.start(), "E": 330.0}
+    params = [fm.params[k] for k in tangent.covered(fm.plan, fm.material(vals), fm.params)]
+    kind, dobs, primal = tangent_observables(fm, vals, params)
+    want = fm.observables(fm.simulate([vals]), 0)
+    for g in want:
+        np.testing.assert_array_equal(primal[g], want[g])
+    s = tangent.sensitivities(fm.plan, fm.material(vals), params)
+    d, ax = sc.mesh.dim, sc.boundary.axis
+    f = s.dforces.reshape(len(params), len(fm.plan.times), -1, d)[..., ax][:, fm.observed.t_index]
+    f = f if sc.boundary.direction < 0 else -f
+    f = f.sum(axis=2, keepdims=True) if forces == "total" else f
+    np.testing.assert_allclose(dobs["forces"], f, rtol=0, atol=1e-12 * np.abs(f).max())

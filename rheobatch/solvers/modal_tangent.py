@@ -51,9 +51,10 @@ def force_maps(b: modal.Basis, even: bool, W: np.ndarray) -> tuple[np.ndarray, n
 
 
 def sensitivities(plan, material, params, store_u: bool = False, force_map: np.ndarray | None = None) -> Sensitivity:
-    """solvers.tangent.sensitivities on the modal path; force_map W (n_rec, m): the forces and
-    their derivatives are returned combined, forces @ W (m columns), each map applied to the
-    modal stresses once (a load cell's sum costs a column, not every recorded DOF)."""
+    """solvers.tangent.sensitivities on the modal path; force_map W (n_rec, m): the forces'
+    derivatives are returned combined, dforces @ W (m columns), the map applied to the modal
+    stresses' derivatives once (a load cell's sum costs a column, not every recorded DOF); the
+    forces stay those of every recorded DOF (the runner's, bit for bit)."""
     from ..kernels.modal_tangent import _run_modal_tangent
     plan, segs = fixed_steps(plan, material)
     nu = material.poisson()
@@ -74,10 +75,11 @@ def sensitivities(plan, material, params, store_u: bool = False, force_map: np.n
     even = modal.symmetric(plan, [b for b, _, _ in stretches])
     n_slot = max(0, int(slot.max()) + 1) if len(slot) else 0
     nt = len(plan.times)
-    n_rec = len(plan.record_dofs) if force_map is None else force_map.shape[1]
+    n_rec = len(plan.record_dofs)
+    n_map = n_rec if force_map is None else force_map.shape[1]
     rows = common.u_rows(plan, store_u)
     ndof = plan.mesh.n_dof
-    forces, dforces = np.zeros((nt, n_rec)), np.zeros((npar, nt, n_rec))
+    forces, dforces = np.zeros((nt, n_rec)), np.zeros((npar, nt, n_map))
     u, du = np.zeros((int(rows.max()) + 1, ndof)), np.zeros((npar, int(rows.max()) + 1, ndof))
     st = tg = None
     t, g = 0.0, 0
@@ -107,13 +109,12 @@ def sensitivities(plan, material, params, store_u: bool = False, force_map: np.n
         t += sum(s.n_steps * s.dt for s in sub)
         first = 0 if k_part == 0 else 1
         m = n_r - first
+        forces[g:g + m] = b.forces(rec.sig[first:], rec.sigT[first:])
         if force_map is None:
-            forces[g:g + m] = b.forces(rec.sig[first:], rec.sigT[first:])
             dforces[:, g:g + m] = b.forces(tg.dsig[:, first:].reshape(npar * m, n),
                                            tg.dsigT[:, first:].reshape(npar * m, nT)).reshape(npar, m, -1)
         else:
             A, B = force_maps(b, even, force_map)
-            forces[g:g + m] = rec.sig[first:] @ A + rec.sigT[first:] @ B
             dforces[:, g:g + m] = (tg.dsig[:, first:].reshape(npar * m, n) @ A +
                                    tg.dsigT[:, first:].reshape(npar * m, nT) @ B).reshape(npar, m, -1)
         for k in range(npar):

@@ -124,8 +124,8 @@ def sensitivities(plan, material, params, store_u: bool = False, force_map: np.n
                   ) -> Sensitivity | None:
     """The run of material on plan and its derivatives with respect to params (Parameter
     objects of models.parameters), by the plan's solver; None where no tangent path applies.
-    force_map W (n_rec, m): forces and dforces combined over the recorded DOFs, forces @ W
-    (what a fit observes: one load cell, or each support node's push-axis force)."""
+    force_map W (n_rec, m): dforces combined over the recorded DOFs, dforces @ W (what a fit
+    observes: one load cell, or each support node's push-axis force); forces stay per DOF."""
     from .._cache import one_blas_thread
     with one_blas_thread():  # as runner.run: the same bits whatever the caller's BLAS threads
         return _sensitivities(plan, material, params, store_u, force_map)
@@ -143,7 +143,7 @@ def _sensitivities(plan, material, params, store_u: bool, force_map) -> Sensitiv
         s = sparse_sensitivities(plan, material, params, store_u)
         if force_map is None:
             return s
-        return Sensitivity(forces=s.forces @ force_map, u=s.u, rows=s.rows, dforces=s.dforces @ force_map, du=s.du,
+        return Sensitivity(forces=s.forces, u=s.u, rows=s.rows, dforces=s.dforces @ force_map, du=s.du,
                            solver=s.solver)
     return None
 

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InputError, SimulationError
-from ..forward import ForwardModel, Observed
+from ..forward import ForwardModel, Observed, values_key
 from ..models.parameters import POISSON_BOUNDS
 from .types import Data, FitOptions
 
@@ -169,7 +169,12 @@ class _Problem:
     def residual(self, x: np.ndarray) -> np.ndarray:
         key = x.tobytes()
         if key not in self.cache:
-            self.cache = {key: self.predictions([self.to_values(x)])[0]}
+            vals = self.to_values(x)
+            if self.opts.jacobian == "tangent" and not self.fm.kept(vals):
+                # the optimiser asks for the Jacobian at nearly every point whose residuals it
+                # takes: one run with tangents gives both (its primal: the runner's numbers)
+                self._tangents_at(vals)
+            self.cache = {key: self.predictions([vals])[0]}
         pred = self.cache[key]
         if pred is None:  # an unstable or folded run: push the optimizer away
             return np.full(self.y.size + len(self.priors), 1e6)
@@ -220,18 +225,14 @@ class _Problem:
         """(how, the weighted data rows of the Jacobian with the tangents' columns filled, the
         columns left to differences) from tangent sensitivities, or (None, None, all columns)
         where the forward model has none (another solver, a closed-form plan, a failed run)."""
-        from ..solvers import tangent
         every = list(range(len(x)))
         if self.fm in _NO_TANGENT or self.fm.plan.method == "closed-form":
             return None, None, every
         vals = self.to_values(x)
-        on = tangent.covered(self.fm.plan, self.fm.material(vals), self.free)
-        if not on:
+        on, kind, sens = self._tangents_at(vals)
+        if not on or sens is None:
             return None, None, every
         params = [self.free[k] for k in on]
-        kind, sens = tangent_observables(self.fm, vals, params)
-        if sens is None:
-            return None, None, every
         parts = [sens[k].reshape(len(params), -1) for k in ("forces", "disp") if k in sens]
         if "track" in sens and self.track_mask is not None:
             parts.append(sens["track"].reshape(len(params), -1)[:, self.track_mask])
@@ -242,10 +243,39 @@ class _Problem:
         return kind, J, [k for k in every if k not in on]
 
 
+    def _tangents_at(self, vals: dict) -> tuple:
+        """(positions in self.free the tangents cover, how, {group: derivatives} or None) at
+        vals: one run with tangents, kept with the forward model (with its primal observables,
+        the prediction at vals) for the Jacobian the optimiser asks for next."""
+        from ..solvers import tangent
+        fm = self.fm
+        if fm in _NO_TANGENT or fm.plan.method == "closed-form":
+            return [], None, None
+        on = tangent.covered(fm.plan, fm.material(vals), self.free)
+        if not on:
+            return [], None, None
+        params = [self.free[k] for k in on]
+        key = (values_key(vals), tuple(p.name for p in params))
+        fm._fresh()
+        if key not in fm.tangents:
+            kind, sens, primal = tangent_observables(fm, vals, params)
+            if primal is not None:
+                fm.remember(vals, primal)
+            while len(fm.tangents) >= TANGENTS_KEPT:
+                fm.tangents.pop(next(iter(fm.tangents)))
+            fm.tangents[key] = (kind, sens)
+        kind, sens = fm.tangents[key]
+        return on, kind, sens
+
+
+TANGENTS_KEPT = 8  # tangent runs a forward model keeps (a fit's Jacobian comes right after its residuals)
+
+
 def tangent_observables(fm: ForwardModel, vals: dict, params: list) -> tuple:
-    """(how, {group: (p, ...) d observable / d value of each parameter}) at vals, from one run
-    with tangents (solvers.tangent), or (None, None) where no tangent path applies (the fit
-    then takes finite differences)."""
+    """(how, {group: (p, ...) d observable / d value of each parameter}, the observables) at
+    vals, from one run with tangents (solvers.tangent), or (None, None, None) where no tangent
+    path applies (the fit then takes finite differences).  The observables are None where the
+    runner would have failed the run (a folded element, a non-finite result)."""
     from ..solvers import tangent
     ob = fm.observed
     store = ob.track_nodes is not None and len(ob.track_nodes) > 0
@@ -263,14 +293,15 @@ def tangent_observables(fm: ForwardModel, vals: dict, params: list) -> tuple:
     sens = tangent.sensitivities(plan, mat, params, store_u=store, force_map=W)
     if sens is None:
         _NO_TANGENT.add(fm)
-        return None, None
+        return None, None, None
     fm.n_runs += 1
     if fm.progress is not None:
         fm.progress(fm.n_runs)
     if not (np.all(np.isfinite(sens.dforces)) and np.all(np.isfinite(sens.du))):
-        return None, None
+        return None, None, None
     p = len(params)
     nt = len(plan.times)
+    primal = _primal(fm, mat, sens, store)
     u = sens.du[:, sens.rows[-1]].reshape(p, -1, d)
     hist = sens.du.reshape(p, nt, -1, d) if store else None
     res = _Runs(normal=sens.dforces, u_final=u, displacements=hist)
@@ -282,7 +313,25 @@ def tangent_observables(fm: ForwardModel, vals: dict, params: list) -> tuple:
     if tare and "forces" in out[0]:
         for o in out:
             o["forces"] = tare.apply(o["forces"]) - tare.apply(np.zeros_like(o["forces"]))
-    return f"tangent ({sens.solver})", {g: np.stack([o[g] for o in out]) for g in out[0]}
+    return f"tangent ({sens.solver})", {g: np.stack([o[g] for o in out]) for g in out[0]}, primal
+
+
+def _primal(fm: ForwardModel, mat, sens, store: bool) -> dict | None:
+    """The observables of a tangent run's primal (the runner's forces and displacements, bit
+    for bit: tests/test_tangent.py), or None where the runner would fail the run: a material
+    outside double precision, a non-finite result, an element folded at a phase end."""
+    from ..solvers import common
+    plan = fm.plan
+    if common.material_error(plan, mat) or not (np.all(np.isfinite(sens.forces)) and np.all(np.isfinite(sens.u))):
+        return None
+    if common.inversion_error(plan, {k: sens.u[sens.rows[k]] for k in common.phase_end_indices(plan)}):
+        return None
+    d, nt = plan.mesh.dim, len(plan.times)
+    bnd = plan.scene.boundary
+    f = sens.forces.reshape(nt, -1, d)[..., bnd.axis]
+    res = _Runs(normal=(f if bnd.direction < 0 else -f)[None], u_final=sens.u[sens.rows[-1]].reshape(1, -1, d),
+                displacements=sens.u.reshape(1, nt, -1, d) if store else None)
+    return fm.observables(res, 0)
 
 
 _NO_TANGENT: weakref.WeakSet = weakref.WeakSet()  # forward models whose plan no tangent path covers
