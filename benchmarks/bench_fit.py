@@ -200,8 +200,12 @@ def paper_child(spec: dict) -> dict:
             for label, d, o in rows:
                 opts = FitOptions(**o, **({"jacobian": spec["jacobian"]} if spec.get("jacobian") else {}))
                 fit(sc, d, opts)
-                wall, res = best(lambda: fit(sc, d, opts), reps=spec["reps"])
-                out[f"{case} | {label}"] = dict(wall=wall, runs=res.n_forward_runs, jac=res.n_jacobians,
+                wall = cpu = float("inf")
+                for _ in range(spec["reps"]):
+                    t, c = time.perf_counter(), time.process_time()
+                    res = fit(sc, d, opts)
+                    wall, cpu = min(wall, time.perf_counter() - t), min(cpu, time.process_time() - c)
+                out[f"{case} | {label}"] = dict(wall=wall, cpu=cpu, runs=res.n_forward_runs, jac=res.n_jacobians,
                                                 values=res.values, truth=truth, jacobian=res.jacobian)
     return out
 
@@ -209,7 +213,9 @@ def paper_child(spec: dict) -> dict:
 def paper(reps: int, rounds: int) -> list[str]:
     """The paper-case fits of PAPER_BASE (its default: forward differences) against this tree's
     fits with forward differences and with tangent Jacobians, in one command, the three
-    alternating (each a fresh interpreter, _compare.child)."""
+    alternating (each a fresh interpreter, _compare.child).  Each time is the best of the
+    rounds; the table gives wall time and, less sensitive to a loaded machine (one thread:
+    numba, BLAS), the process's CPU time."""
     import sys
     sys.path.insert(0, str(Path(__file__).parent))
     from _compare import base_tree, child
@@ -224,18 +230,21 @@ def paper(reps: int, rounds: int) -> list[str]:
     lines = [f"# paper-case fits: {PAPER_BASE} (before; forward differences) against this tree with forward "
              f"differences (fd) and tangent Jacobians (tangent), same command, the three alternating {rounds} x, "
              f"each best of {reps} warm fits, one core; load average at start: {start}",
-             "| case | data | before [s] | fd [s] | fd / before | tangent [s] | tangent / before | runs before, fd, "
-             "tangent | Jacobians (tangent) | max rel. difference of the values from before: fd, tangent | "
-             "max error [%] | target |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| case | data | before [s] | fd [s] | fd / before | tangent [s] | tangent / before | CPU [s]: before, "
+             "fd, tangent | CPU: fd / before, tangent / before | runs before, fd, tangent | Jacobians (tangent) | "
+             "max rel. difference of the values from before: fd, tangent | max error [%] | target |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for key in got["fd"][0]:
         t = {k: min(r[key]["wall"] for r in v) for k, v in got.items()}
+        c = {k: min(r[key]["cpu"] for r in v) for k, v in got.items()}
         first = {k: v[0][key] for k, v in got.items()}
         diff = {k: max(abs(first[k]["values"][n] / v - 1) for n, v in first["before"]["values"].items())
                 for k in ("fd", "tangent")}
         err = max(abs(first["fd"]["values"][n] / v - 1) * 100 for n, v in first["fd"]["truth"].items())
-        lines.append(f"| {key} | {t['before']:.3g} | {t['fd']:.3g} | {t['fd'] / t['before']:.2f} | {t['tangent']:.3g} | "
-                     f"{t['tangent'] / t['before']:.2f} | {first['before']['runs']}, {first['fd']['runs']}, "
+        lines.append(f"| {key} | {t['before']:.3g} | {t['fd']:.3g} | {t['fd'] / t['before']:.2f} | "
+                     f"{t['tangent']:.3g} | {t['tangent'] / t['before']:.2f} | {c['before']:.3g}, {c['fd']:.3g}, "
+                     f"{c['tangent']:.3g} | {c['fd'] / c['before']:.2f}, {c['tangent'] / c['before']:.2f} | "
+                     f"{first['before']['runs']}, {first['fd']['runs']}, "
                      f"{first['tangent']['runs']} | {first['tangent']['jac']} ({first['tangent']['jacobian']}) | "
                      f"{diff['fd']:.1e}, {diff['tangent']:.1e} | {err:.1e} | <= 0.1 s |")
         print(lines[-1], flush=True)
