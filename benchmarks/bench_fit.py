@@ -20,7 +20,8 @@ of 3.  Cases:
   same model simulate runs), one fit of the true model, and a five-model --compare
   (three-element, prony-1 .. prony-4); the targets are 10 s and 60 s;
 - (issue 24 §2) Jacobians: one forward run of a fit's plan against its tangent Jacobian
-  (solvers.tangent) and the fit's Jacobian (tangent columns + differences for the rest), on
+  (solvers.tangent, every parameter, forces at every recorded DOF) and the fit's Jacobian
+  (the covered parameters' tangents of per-node push-axis forces + differences for the rest), on
   the paper cases (modal, and sparse), the 13^3 cube and (--cylinder) the shipped cylinder
   mesh (3,979 tets; not the 26k one);
   and the paper-case fits with FD and with tangent Jacobians, interleaved in one run;
@@ -52,13 +53,16 @@ def _load() -> str:
     return " ".join(f"{x:.2f}" for x in os.getloadavg()) + f" on {os.cpu_count()} cores"
 
 
-def best(f, reps=3):
+def best(f, reps=3, clock=time.perf_counter):
     out, tb = None, float("inf")
     for _ in range(reps):
-        t = time.perf_counter()
+        t = clock()
         out = f()
-        tb = min(tb, time.perf_counter() - t)
+        tb = min(tb, clock() - t)
     return tb, out
+
+
+CPU = time.process_time  # one thread (numba, BLAS): the process's CPU time, less sensitive to a loaded machine
 
 
 DISC = {"shape": "cylinder", "diameter": 0.01, "height": 0.001, "resolution": 6}
@@ -113,11 +117,17 @@ def _jacobian_case(label: str, sc, reps: int) -> str:
     s = tangent.sensitivities(plan, mat, params)  # warm
     on = tangent.covered(plan, mat, params)
     sub = [params[k] for k in on]
+    # what a fit from per-node forces observes: each support node's push-axis force
+    d = plan.mesh.dim
+    n_node = len(plan.record_dofs) // d
+    W = np.zeros((len(plan.record_dofs), n_node))
+    W[np.arange(n_node) * d + sc.boundary.axis, np.arange(n_node)] = 1.0
+    tangent.sensitivities(plan, mat, sub, force_map=W)
     t_run = t_all = t_fit = float("inf")
     for _ in range(reps):
-        t_run = min(t_run, best(lambda: run(plan, [mat], store_u=False), reps=1)[0])
-        t_all = min(t_all, best(lambda: tangent.sensitivities(plan, mat, params), reps=1)[0])
-        t_fit = min(t_fit, best(lambda: tangent.sensitivities(plan, mat, sub), reps=1)[0])
+        t_run = min(t_run, best(lambda: run(plan, [mat], store_u=False), reps=1, clock=CPU)[0])
+        t_all = min(t_all, best(lambda: tangent.sensitivities(plan, mat, params), reps=1, clock=CPU)[0])
+        t_fit = min(t_fit, best(lambda: tangent.sensitivities(plan, mat, sub, force_map=W), reps=1, clock=CPU)[0])
     p = len(params)
     n_fd = p - len(on)
     fit_j = t_fit + n_fd * t_run
@@ -141,9 +151,11 @@ def jacobians(cylinder: bool) -> list[str]:
         cyl["mesh"] = {"file": str(msh), "scale": 0.001}
         cyl["protocol"]["depth"] = 0.003
         cases.append(("cylinder.msh (3,979 tets), dt 0.5 s", rb.from_dict(cyl), 1))
-    lines = ["", "# Jacobians (issue 24 §2): one forward run of the fit's plan against its Jacobian, same process",
-             "| case | solver | free DOFs | steps | forward run [s] | p | tangent J, all p [x run] | "
-             "fit's J: tangent + FD [x run] | FD J: p runs [x run] |", "|---|---|---|---|---|---|---|---|---|"]
+    lines = ["", "# Jacobians (issue 24 §2): one forward run of the fit's plan against its Jacobian, same process, "
+             "CPU time (one thread)",
+             "| case | solver | free DOFs | steps | forward run [s] | p | tangent J, all p, every DOF [x run] | "
+             "fit's J: tangent (per-node forces) + FD [x run] | FD J: p runs [x run] |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for label, sc, reps in cases:
         lines.append(_jacobian_case(label, sc, reps))
         print(lines[-1], flush=True)

@@ -6,12 +6,16 @@ Jacobian cost p more right-hand sides per step on the step's own factor (sparse 
 kernels.tangent), p more recurrences per mode (modal path, kernels.modal_tangent).  (The
 closed-form path has none yet: a fit there differences its cheap 1D response.)  On the modal
 path the Poisson ratio moves the operator, not the coefficients, and its tangent couples every
-mode to every other at each step (n^2 work against the run's n): covered() leaves it to a
-difference in a fit.  Measured (benchmarks/bench_fit.py --jacobians-only): the tangents are
-exact to 1e-6 and more (tests/test_tangent.py) but each costs about as much per step as the
-primal step, so a Jacobian costs about what p runs of differences cost; what it buys is
-accuracy (forward differences of the final displacements are round-off at 1e-2 of their
-column on the paper cases) and one factorization per step size.
+mode to every other at each step (n^2 work against the run's n; its forcing depends on the
+primal state alone, so it could be one n x n x steps product per run, which still costs about a
+run): covered() leaves it to a difference in a fit.  Measured (benchmarks/bench_fit.py
+--jacobians-only; benchmarks/results/issue24-s2.md): the tangents are exact to 1e-6 and more
+(tests/test_tangent.py); on the modal path each parameter's tangent step costs about twice a
+primal mode step (three state derivatives and their forcing; a one-branch loop fused over the
+modes measured no faster), so E, c1, c2 cost about 2.3-2.5 runs against 3 of differences; on
+the sparse path every parameter comes at 1.1-1.8 runs in all (one factorization per step size).
+They also buy accuracy: forward differences of the final displacements are round-off at 1e-2
+of their column on the paper cases.
 
 The parameters enter the step only through its coefficient tables (moduli,
 viscosities and the Poisson ratio through Eq. 1; models.exact.step_coefficients), whose
