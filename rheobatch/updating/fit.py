@@ -46,7 +46,18 @@ def fit(scene, data: Data, opts: FitOptions | None = None) -> FitResult:
     A fit whose residuals are a smooth curve (the misfit warning) may have stopped short or sit
     in a local minimum of a many-branch model: it is refitted from its own solution and from
     the next best Latin-hypercube points, and the fit of lowest cost is kept (start_from says
-    which; n_forward_runs counts them all)."""
+    which; n_forward_runs counts them all).
+
+    BLAS runs on one thread throughout (as in every forward run): the fit's products and SVDs
+    are of a few columns, where more threads only wait on each other (a paper-case fit took
+    150-180 ms of CPU with two BLAS threads on a loaded machine, 52-66 ms with one), and its
+    numbers do not depend on the caller's thread settings."""
+    from .._cache import one_blas_thread
+    with one_blas_thread():
+        return _fit(scene, data, opts)
+
+
+def _fit(scene, data: Data, opts: FitOptions | None) -> FitResult:
     opts = opts or FitOptions()
     t0 = time.perf_counter()
     res, others = _fit_once(scene, data, opts)
