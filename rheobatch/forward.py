@@ -36,7 +36,8 @@ class Observed:
     track_index: np.ndarray | None = None
 
 
-MEMO_SIZE = 64  # parameter sets whose observables a forward model keeps
+MEMO_SIZE = 64  # parameter sets whose observables a forward model keeps ...
+MEMO_BYTES = 256 * 2**20  # ... within this many bytes of arrays
 
 
 def values_key(vals: dict) -> tuple:
@@ -145,9 +146,18 @@ class ForwardModel:
                 for a in (ob or {}).values():
                     a.setflags(write=False)  # shared by every caller that asks for these values
                 self._memo[keys[i]] = ob
-            while len(self._memo) > MEMO_SIZE:  # oldest first
-                self._memo.pop(next(iter(self._memo)))
+            out = [self._memo[k] for k in keys]
+            self._trim()
+            return out
         return [self._memo[k] for k in keys]
+
+    def _trim(self) -> None:
+        """Forget the oldest kept sets beyond MEMO_SIZE sets or MEMO_BYTES of arrays (a specimen
+        mesh's per-node force histories are tens of MB a set)."""
+        size = lambda ob: sum(a.nbytes for a in (ob or {}).values())  # noqa: E731
+        total = sum(size(ob) for ob in self._memo.values())
+        while len(self._memo) > 1 and (len(self._memo) > MEMO_SIZE or total > MEMO_BYTES):
+            total -= size(self._memo.pop(next(iter(self._memo))))
 
     def _fresh(self) -> None:
         """Forget the kept observables and tangents when the plan or the observed layout changed."""
@@ -161,6 +171,7 @@ class ForwardModel:
         for a in ob.values():
             a.setflags(write=False)
         self._memo[values_key(vals)] = ob
+        self._trim()
 
     def kept(self, vals: dict) -> bool:
         self._fresh()

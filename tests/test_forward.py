@@ -74,3 +74,18 @@ def test_predictions_are_kept_per_plan_and_observed_layout():
     fm.observed = Observed(**{**ob.__dict__, "disp": "none"})
     fm.predict([a])
     assert fm.n_runs == 3
+
+
+def test_kept_predictions_stay_within_their_byte_budget(monkeypatch):
+    """The oldest kept sets go first once the arrays pass MEMO_BYTES (the newest stays)."""
+    import rheobatch.forward as fwd
+    sc = rb.from_dict({"mesh": {"nodes": [3, 3, 3], "spacing": [0.02] * 3},
+                       "material": {"E": 50.0, "c1": 40.0, "c2": 400.0, "poisson": 0.3},
+                       "protocol": {"depth": 0.004, "t_push": 20.0, "t_keep": 30.0, "t_release": 10.0},
+                       "effects": {"inertia": False}, "output": {"dt": 1.0}})
+    fm = ForwardModel(sc, Observed(forces="total", disp="none", t_index=np.arange(0, 61, 3)))
+    one = fm.predict([fm.start()])[0]["forces"].nbytes
+    monkeypatch.setattr(fwd, "MEMO_BYTES", 2.5 * one)
+    sets = [{**fm.start(), "E": 50.0 + k} for k in range(4)]
+    fm.predict(sets)
+    assert [fm.kept(v) for v in sets] == [False, False, True, True] and not fm.kept(fm.start())

@@ -268,7 +268,7 @@ class _Problem:
         return on, kind, sens
 
 
-TANGENTS_KEPT = 8  # tangent runs a forward model keeps (a fit's Jacobian comes right after its residuals)
+TANGENTS_KEPT = 2  # tangent runs a forward model keeps (a fit's Jacobian comes right after its residuals)
 
 
 def tangent_observables(fm: ForwardModel, vals: dict, params: list) -> tuple:
