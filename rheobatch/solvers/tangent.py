@@ -13,7 +13,10 @@ run): covered() leaves it to a difference in a fit.  Measured (benchmarks/bench_
 (tests/test_tangent.py); on the modal path each parameter's tangent step costs about twice a
 primal mode step (three state derivatives and their forcing; a one-branch loop fused over the
 modes measured no faster), so E, c1, c2 cost about 2.3-2.5 runs against 3 of differences; on
-the sparse path every parameter comes at 1.1-1.8 runs in all (one factorization per step size).
+the sparse path each parameter's tangent costs a triangular solve and an element pass per
+step, as the primal does, so 4 parameters cost 4-5 runs of the compiled loop (one
+factorization per step size; solving the p + 1 right-hand sides together would read each
+factor once).
 They also buy accuracy: forward differences of the final displacements are round-off at 1e-2
 of their column on the paper cases.
 
