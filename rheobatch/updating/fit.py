@@ -333,6 +333,7 @@ def _assumed_poisson(fm, data, prob: _Problem, J: np.ndarray, free: list, vals: 
         # the final problem's data (its fix holds the held parameters too), nu freed
         col = _Problem(fm, data, replace(prob.opts, fix={k: v for k, v in prob.opts.fix.items() if k != nu.name}),
                        free + [nu], prob.sigma, prob.f_rel, prob.priors)
+        col.speculate = False  # two residuals, no Jacobian
         xn = col.to_x(vals)
         h = -1e-6 / POISSON_SCALE if xn[-1] * POISSON_SCALE > 0.49 else 1e-6 / POISSON_SCALE
         xp = xn.copy()

@@ -90,6 +90,9 @@ class _Problem:
         self.priors = {k: v for k, v in (priors or {}).items() if any(p.name == k for p in free)}
         self.cache: dict = {}
         self.n_jac = 0
+        # tangent Jacobians: a new point's residuals come with its tangents (the optimiser asks
+        # for its Jacobian next); off for a problem that only takes residuals
+        self.speculate = opts.jacobian == "tangent"
         parts = group_data(data, opts, fm.observed.disp_rows)
         self.groups: dict = {}
         y = []
@@ -170,7 +173,7 @@ class _Problem:
         key = x.tobytes()
         if key not in self.cache:
             vals = self.to_values(x)
-            if self.opts.jacobian == "tangent" and not self.fm.kept(vals):
+            if self.speculate and not self.fm.kept(vals):
                 # the optimiser asks for the Jacobian at nearly every point whose residuals it
                 # takes: one run with tangents gives both (its primal: the runner's numbers)
                 self._tangents_at(vals)
