@@ -245,7 +245,6 @@ class _Problem:
         J[:, on] = D * dv[None, :] * self._w[:, None]
         return kind, J, [k for k in every if k not in on]
 
-
     def _tangents_at(self, vals: dict) -> tuple:
         """(positions in self.free the tangents cover, how, {group: derivatives} or None) at
         vals: one run with tangents, kept with the forward model (with its primal observables,
