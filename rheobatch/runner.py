@@ -4,7 +4,8 @@ batch of one.
 The plan's integrator method picks its solvers from SOLVERS (solvers.base describes the
 protocol they follow); the first that applies runs every material.  Every set then passes the
 same checks (finite results, no inverted element at any phase end).  Sets run one per thread
-(the kernels release the GIL), each from start to end, so results do not depend on the
+(the kernels release the GIL), or for a large modal batch in forked processes (rheobatch.forked:
+its Python set-up holds the GIL), each from start to end, so results do not depend on the
 thread count.
 """
 from __future__ import annotations
@@ -16,7 +17,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from . import config
+from . import config, forked
 from ._cache import one_blas_thread
 from .errors import InputError, SimulationError
 from .models import Material, finite
@@ -70,7 +71,9 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
     (SimulationError); "record" marks it not ok in the result.  loop: the modal solver's time
     loop, "numba" (the default: the same bits in every process; it releases the GIL, so sets
     run on parallel threads), "numpy" or "auto" (numpy for small runs, which end before numba
-    would have started: the command line's single run asks for it; modal_numpy.choose)."""
+    would have started: the command line's single run asks for it; modal_numpy.choose).
+    threads: how many sets run at once, on threads, or for a large modal batch in forked
+    processes where that is safe (rheobatch.forked: the sets' Python set-up holds the GIL)."""
     t0 = time.perf_counter()
     sc = plan.scene
     materials = [sc.material] if materials is None else list(materials)
@@ -83,37 +86,34 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
     method = plan.method
     m = plan.mesh
     B, nt, nrec = len(materials), len(plan.times), len(plan.record_dofs)
-    forces = np.zeros((B, nt, nrec))
     rows = common.u_rows(plan, store_u)
     n_u = int(rows.max()) + 1
-    disp = np.zeros((B, n_u, m.n_dof))
     errors: list = [common.material_error(plan, mat) for mat in materials]
     if fail == "raise" and any(errors):
         raise SimulationError(next(e for e in errors if e))
     solver = solver_for(plan, materials)
-    stats: list[SetStats] = [SetStats()] * B
+    forces = np.zeros((B, nt, nrec))
+    disp = np.zeros((B, n_u, m.n_dof))
+    end_rows = rows[common.phase_end_indices(plan)]  # rows keep every phase end
 
-    def one(i):
-        if errors[i] is None:
-            out = SetOutput(forces[i], disp[i], rows, extrapolate=extrapolate, loop=loop)
-            stats[i] = solver.run_set(plan, materials[i], out)
+    def one(i) -> tuple:
+        """(stats, why the set failed or None, its peak nominal strain): the set and its checks
+        (finite results, no inverted element at a phase end), on the set's own thread or
+        process."""
+        if errors[i] is not None:
+            return SetStats(), errors[i], 0.0
+        out = SetOutput(forces[i], disp[i], rows, extrapolate=extrapolate, loop=loop)
+        st = solver.run_set(plan, materials[i], out)
+        if not (np.isfinite(forces[i]).all() and np.isfinite(disp[i]).all()):
+            return st, f"non-finite result ({method}: unstable run)", 0.0
+        why, peak = common.phase_end_checks(plan, disp[i][end_rows], not plan.effects.large_strain)
+        return st, why, peak
 
-    _map(one, B, threads)
-
+    done = _map(one, B, threads, [forces, disp] if forked.usable(solver.NAME, B, threads) else None)
+    stats: list[SetStats] = [st for st, _, _ in done]
+    errors = [why for _, why, _ in done]
     ok = np.array([e is None for e in errors])
-    strain = 0.0  # the peak nominal strain of the small-strain sets
-    for i in range(B):
-        if not ok[i]:
-            continue
-        if not (np.all(np.isfinite(forces[i])) and np.all(np.isfinite(disp[i]))):
-            ok[i], errors[i] = False, f"non-finite result ({method}: unstable run)"
-            continue
-        snaps = {k: disp[i][rows[k]] for k in common.phase_end_indices(plan)}  # rows keep every phase end
-        why = common.inversion_error(plan, snaps)
-        if why:
-            ok[i], errors[i] = False, why
-        elif not plan.effects.large_strain:
-            strain = max(strain, finite.peak_nominal_strain(m, *snaps.values()))
+    strain = max([0.0] + [peak for _, why, peak in done if why is None])  # the small-strain sets' peak
     if fail == "raise" and not ok.all():
         raise SimulationError(errors[int(np.flatnonzero(~ok)[0])])
     warnings = []
@@ -151,17 +151,18 @@ def _effects_dict(effects) -> dict:
     return effects.as_dict()
 
 
-def _map(fn, n: int, threads: int):
-    """fn(i) for i < n, on up to `threads` threads; BLAS on one thread throughout, so dense
-    results (eigendecompositions, products) are the same whatever the thread count."""
+def _map(fn, n: int, threads: int, forked_rows: list | None = None) -> list:
+    """[fn(i) for i < n], on up to `threads` threads, or processes (forked.map_sets) when
+    forked_rows names the arrays whose row i fn(i) writes; BLAS on one thread throughout, so
+    dense results (eigendecompositions, products) are the same whatever the thread count."""
     with one_blas_thread():
         if threads <= 1 or n <= 1:
-            for i in range(n):
-                fn(i)
-            return
+            return [fn(i) for i in range(n)]
         def in_batch(i):  # a per-thread BLAS limit (MKL) is this thread's own to set
             with common.batch_thread(), one_blas_thread():
-                fn(i)
-        with ThreadPoolExecutor(max_workers=threads) as pool:
-            list(pool.map(in_batch, range(n)))
+                return fn(i)
 
+        def on_threads(first: int = 0) -> list:
+            with ThreadPoolExecutor(max_workers=threads) as pool:
+                return list(pool.map(in_batch, range(first, n)))
+        return on_threads() if forked_rows is None else forked.map_sets(fn, n, threads, forked_rows, on_threads)
