@@ -3,7 +3,7 @@ and (issue 21) a fit and a five-model comparison of a real-record-sized fit, aga
 forward run in the same process.
 
     python benchmarks/bench_fit.py [--out benchmarks/results/fit.txt] [--specimen-only]
-                                   [--jacobians-only [--cylinder]]
+                                   [--jacobians-only [--cylinder]] [--paper [--rounds N]]
 
 Warm (kernels compiled, one fit done first), one core (numba and BLAS on one thread), best
 of 3.  Cases:
@@ -20,10 +20,13 @@ of 3.  Cases:
   same model simulate runs), one fit of the true model, and a five-model --compare
   (three-element, prony-1 .. prony-4); the targets are 10 s and 60 s;
 - (issue 24 §2) Jacobians: one forward run of a fit's plan against its tangent Jacobian
-  (solvers.tangent) and the fit's Jacobian (tangent columns + differences for the rest), on
+  (solvers.tangent, every parameter, forces at every recorded DOF) and the fit's Jacobian
+  (the covered parameters' tangents of per-node push-axis forces + differences for the rest), on
   the paper cases (modal, and sparse), the 13^3 cube and (--cylinder) the shipped cylinder
   mesh (3,979 tets; not the 26k one);
-  and the paper-case fits with FD and with tangent Jacobians, interleaved in one run.
+  and the paper-case fits with FD and with tangent Jacobians, interleaved in one run;
+- (--paper, issue 24 §2) the four paper-case fits of commit PAPER_BASE against this tree's, with
+  forward differences and with tangent Jacobians, each tree in fresh interpreters, alternating.
 """
 from __future__ import annotations
 
@@ -50,13 +53,16 @@ def _load() -> str:
     return " ".join(f"{x:.2f}" for x in os.getloadavg()) + f" on {os.cpu_count()} cores"
 
 
-def best(f, reps=3):
+def best(f, reps=3, clock=time.perf_counter):
     out, tb = None, float("inf")
     for _ in range(reps):
-        t = time.perf_counter()
+        t = clock()
         out = f()
-        tb = min(tb, time.perf_counter() - t)
+        tb = min(tb, clock() - t)
     return tb, out
+
+
+CPU = time.process_time  # one thread (numba, BLAS): the process's CPU time, less sensitive to a loaded machine
 
 
 DISC = {"shape": "cylinder", "diameter": 0.01, "height": 0.001, "resolution": 6}
@@ -111,11 +117,17 @@ def _jacobian_case(label: str, sc, reps: int) -> str:
     s = tangent.sensitivities(plan, mat, params)  # warm
     on = tangent.covered(plan, mat, params)
     sub = [params[k] for k in on]
+    # what a fit from per-node forces observes: each support node's push-axis force
+    d = plan.mesh.dim
+    n_node = len(plan.record_dofs) // d
+    W = np.zeros((len(plan.record_dofs), n_node))
+    W[np.arange(n_node) * d + sc.boundary.axis, np.arange(n_node)] = 1.0
+    tangent.sensitivities(plan, mat, sub, force_map=W)
     t_run = t_all = t_fit = float("inf")
     for _ in range(reps):
-        t_run = min(t_run, best(lambda: run(plan, [mat], store_u=False), reps=1)[0])
-        t_all = min(t_all, best(lambda: tangent.sensitivities(plan, mat, params), reps=1)[0])
-        t_fit = min(t_fit, best(lambda: tangent.sensitivities(plan, mat, sub), reps=1)[0])
+        t_run = min(t_run, best(lambda: run(plan, [mat], store_u=False), reps=1, clock=CPU)[0])
+        t_all = min(t_all, best(lambda: tangent.sensitivities(plan, mat, params), reps=1, clock=CPU)[0])
+        t_fit = min(t_fit, best(lambda: tangent.sensitivities(plan, mat, sub, force_map=W), reps=1, clock=CPU)[0])
     p = len(params)
     n_fd = p - len(on)
     fit_j = t_fit + n_fd * t_run
@@ -139,9 +151,11 @@ def jacobians(cylinder: bool) -> list[str]:
         cyl["mesh"] = {"file": str(msh), "scale": 0.001}
         cyl["protocol"]["depth"] = 0.003
         cases.append(("cylinder.msh (3,979 tets), dt 0.5 s", rb.from_dict(cyl), 1))
-    lines = ["", "# Jacobians (issue 24 §2): one forward run of the fit's plan against its Jacobian, same process",
-             "| case | solver | free DOFs | steps | forward run [s] | p | tangent J, all p [x run] | "
-             "fit's J: tangent + FD [x run] | FD J: p runs [x run] |", "|---|---|---|---|---|---|---|---|---|"]
+    lines = ["", "# Jacobians (issue 24 §2): one forward run of the fit's plan against its Jacobian, same process, "
+             "CPU time (one thread)",
+             "| case | solver | free DOFs | steps | forward run [s] | p | tangent J, all p, every DOF [x run] | "
+             "fit's J: tangent (per-node forces) + FD [x run] | FD J: p runs [x run] |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for label, sc, reps in cases:
         lines.append(_jacobian_case(label, sc, reps))
         print(lines[-1], flush=True)
@@ -170,14 +184,103 @@ def jacobians(cylinder: bool) -> list[str]:
     return lines
 
 
+PAPER_BASE = "6b655f5"  # main before issue 24 §2's fit-side work
+
+
+def _paper_data(case: str):
+    """[(label, Data, FitOptions kwargs)] of a paper case: per-node forces + final displacements
+    (closed-form start), one load cell + final displacements (a start off by OFF)."""
+    sc = rb.preset(case)
+    r = rb.simulate(sc)
+    m = sc.raw["material"]
+    truth = dict(E=m["E"], c1=m["c1"], c2=m["c2"], gamma=m["poisson"])
+    return sc, truth, [("per-node forces + final displacements",
+                        Data(times=r.times, forces=r.normal, nodes=r.support_nodes, u_final=r.u_final), {}),
+                       ("one load cell + final displacements",
+                        Data(times=r.times, forces=r.total_normal[:, None], u_final=r.u_final),
+                        dict(forces="total", start={k: v * OFF[k] for k, v in truth.items()}))]
+
+
+def paper_child(spec: dict) -> dict:
+    """Child of --paper (benchmarks/_compare.py: run against either tree): the four paper-case
+    fits, warm, one core, best of spec["reps"]; {case | data: wall, runs, Jacobians, values}."""
+    numba.set_num_threads(1)
+    out = {}
+    with threadpool_limits(1):
+        for case in ("paper-case-1", "paper-case-2"):
+            sc, truth, rows = _paper_data(case)
+            for label, d, o in rows:
+                opts = FitOptions(**o, **({"jacobian": spec["jacobian"]} if spec.get("jacobian") else {}))
+                fit(sc, d, opts)
+                wall = cpu = float("inf")
+                for _ in range(spec["reps"]):
+                    t, c = time.perf_counter(), time.process_time()
+                    res = fit(sc, d, opts)
+                    wall, cpu = min(wall, time.perf_counter() - t), min(cpu, time.process_time() - c)
+                out[f"{case} | {label}"] = dict(wall=wall, cpu=cpu, runs=res.n_forward_runs, jac=res.n_jacobians,
+                                                values=res.values, truth=truth, jacobian=res.jacobian)
+    return out
+
+
+def paper(reps: int, rounds: int) -> list[str]:
+    """The paper-case fits of PAPER_BASE (its default: forward differences) against this tree's
+    fits with forward differences and with tangent Jacobians, in one command, the three
+    alternating (each a fresh interpreter, _compare.child).  Each time is the best of the
+    rounds; the table gives wall time and, less sensitive to a loaded machine (one thread:
+    numba, BLAS), the process's CPU time."""
+    import sys
+    sys.path.insert(0, str(Path(__file__).parent))
+    from _compare import base_tree, child
+    runs = {"before": (base_tree(PAPER_BASE), {"reps": reps}),
+            "fd": (Path(__file__).resolve().parents[1], {"reps": reps, "jacobian": "fd"}),
+            "tangent": (Path(__file__).resolve().parents[1], {"reps": reps, "jacobian": "tangent"})}
+    start = _load()
+    got: dict = {k: [] for k in runs}
+    for _ in range(rounds):
+        for k, (tree, spec) in runs.items():
+            got[k].append(child(tree, "bench_fit:paper_child", spec))
+    lines = [f"# paper-case fits: {PAPER_BASE} (before; forward differences) against this tree with forward "
+             f"differences (fd) and tangent Jacobians (tangent), same command, the three alternating {rounds} x, "
+             f"each best of {reps} warm fits, one core; load average at start: {start}",
+             "| case | data | before [s] | fd [s] | fd / before | tangent [s] | tangent / before | CPU [s]: before, "
+             "fd, tangent | CPU: fd / before, tangent / before | runs before, fd, tangent | Jacobians (tangent) | "
+             "max rel. difference of the values from before: fd, tangent | max error [%] | target |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for key in got["fd"][0]:
+        t = {k: min(r[key]["wall"] for r in v) for k, v in got.items()}
+        c = {k: min(r[key]["cpu"] for r in v) for k, v in got.items()}
+        first = {k: v[0][key] for k, v in got.items()}
+        diff = {k: max(abs(first[k]["values"][n] / v - 1) for n, v in first["before"]["values"].items())
+                for k in ("fd", "tangent")}
+        err = max(abs(first["fd"]["values"][n] / v - 1) * 100 for n, v in first["fd"]["truth"].items())
+        lines.append(f"| {key} | {t['before']:.3g} | {t['fd']:.3g} | {t['fd'] / t['before']:.2f} | "
+                     f"{t['tangent']:.3g} | {t['tangent'] / t['before']:.2f} | {c['before']:.3g}, {c['fd']:.3g}, "
+                     f"{c['tangent']:.3g} | {c['fd'] / c['before']:.2f}, {c['tangent'] / c['before']:.2f} | "
+                     f"{first['before']['runs']}, {first['fd']['runs']}, "
+                     f"{first['tangent']['runs']} | {first['tangent']['jac']} ({first['tangent']['jacobian']}) | "
+                     f"{diff['fd']:.1e}, {diff['tangent']:.1e} | {err:.1e} | <= 0.1 s |")
+        print(lines[-1], flush=True)
+    lines.append(f"load average at end: {_load()}")
+    return lines
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "fit.txt"))
     ap.add_argument("--specimen-only", action="store_true", help="only the issue-21 specimen case")
     ap.add_argument("--jacobians-only", action="store_true", help="only the issue-24 Jacobian section")
     ap.add_argument("--cylinder", action="store_true", help="the Jacobian section on examples/cylinder too")
+    ap.add_argument("--paper", action="store_true", help=f"only the paper-case fits, against {PAPER_BASE}")
+    ap.add_argument("--rounds", type=int, default=3, help="--paper: alternations of the two trees")
     a = ap.parse_args()
     numba.set_num_threads(1)
+    if a.paper:
+        text = "\n".join(paper(3, a.rounds))
+        print(text)
+        out = Path(a.out).with_name(Path(a.out).stem + "-paper.txt")
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text + "\n")
+        return
     if a.jacobians_only:
         with threadpool_limits(1):
             lines = [f"# bench_fit --jacobians-only: warm, one core; load average at start: {_load()}"]
