@@ -106,7 +106,8 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
         st = solver.run_set(plan, materials[i], out)
         if not (np.isfinite(forces[i]).all() and np.isfinite(disp[i]).all()):
             return st, f"non-finite result ({method}: unstable run)", 0.0
-        why, peak = common.phase_end_checks(plan, disp[i][end_rows], not plan.effects.large_strain)
+        why, peak = common.phase_end_checks(plan, disp[i][end_rows], not plan.effects.large_strain,
+                                            kernel=None if loop == "auto" else loop == "numba")
         return st, why, peak
 
     done = _map(one, B, threads, [forces, disp] if forked.usable(solver.NAME, B, threads) else None)

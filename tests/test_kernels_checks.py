@@ -44,9 +44,9 @@ def test_phase_end_checks_compiled_and_numpy_agree(monkeypatch):
     plan = prepare(sc)
     n = len(common.phase_end_indices(plan))
     U = fields(sc.mesh, 5)[[0, 1, 2, 0][:n]]
-    compiled = common.phase_end_checks(plan, U, True)
+    compiled = common.phase_end_checks(plan, U, True, kernel=True)
     monkeypatch.setattr(config, "numba_started", lambda: False)
-    plain = common.phase_end_checks(plan, U, True)
+    plain = common.phase_end_checks(plan, U, True, kernel=False)
     assert compiled[0] == plain[0] and compiled[0].startswith("element ")
     assert abs(compiled[1] - plain[1]) <= 1e-14 * plain[1]
     ok = common.phase_end_checks(plan, U[:1].repeat(n, axis=0), False)
