@@ -2,6 +2,9 @@
 
 Run:  python benchmarks/bench_sweep.py
       python benchmarks/bench_sweep.py --large   (issue 24 §4: the 10,000-point dynamic sweep)
+      python benchmarks/bench_sweep.py --large --baseline DIR   (and the same on the rheobatch
+          of another checkout, DIR, e.g. `git worktree add /tmp/base <commit>`, run right after
+          in a subprocess: the ratio of the two is the figure on a shared machine)
 
 A grid around paper case 1 (E x c1 x c2 x poisson), quasi-static and semi-implicit
 (inertia on, dt 0.5 s, outputs every 1 s), each with 1 and 2 worker processes, in the same
@@ -12,7 +15,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -34,11 +40,20 @@ def spec(n_side: tuple, inertia: bool, chunk: int):
     })
 
 
-def timed(sp, workers):
+def _cpu() -> float:
+    """CPU seconds of this process and of its finished children (the sweep's workers)."""
+    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def timed(sp, workers, cpu: list | None = None):
+    """(wall [s], table) of the sweep; cpu: gets the CPU seconds it took (all processes)."""
     with tempfile.TemporaryDirectory() as d:
-        t = time.perf_counter()
+        c, t = _cpu(), time.perf_counter()
         run_sweep(sp, Path(d) / "o", workers=workers)
         wall = time.perf_counter() - t
+        if cpu is not None:
+            cpu.append(_cpu() - c)
         df = read_results(Path(d) / "o")
     assert (df.status == "ok").all()
     return wall, df
@@ -47,17 +62,18 @@ def timed(sp, workers):
 def shares(sp, n_chunks: int) -> dict:
     """Where a chunk's time goes, in this process, serially over the first n_chunks chunks:
     simulation, closed-form identification, the rest of the row loop, and writing the chunk
-    (Parquet, sha256, fsync, rename), as fractions of their sum, and the whole per point."""
+    (Parquet, sha256, fsync, rename), as fractions of their sum, and the whole per point.
+    Times are this process's CPU time: on a machine others load, wall times measure them."""
     from rheobatch.sweep import chunks, rows
     spent = dict(simulate=0.0, identify=0.0)
 
     def timing(name, fn):
         def wrapped(*a, **k):
-            t = time.perf_counter()
+            t = time.process_time()
             try:
                 return fn(*a, **k)
             finally:
-                spent[name] += time.perf_counter() - t
+                spent[name] += time.process_time() - t
         return wrapped
 
     sim0, idf0 = rows._simulate, rows._identify_row_status
@@ -68,12 +84,12 @@ def shares(sp, n_chunks: int) -> dict:
             (out / "results").mkdir()
             t_rows = t_write = 0.0
             for k in range(n_chunks):
-                t = time.perf_counter()
+                t = time.process_time()
                 df = rows.run_chunk(sp, k)
-                t_rows += time.perf_counter() - t
-                t = time.perf_counter()
+                t_rows += time.process_time() - t
+                t = time.process_time()
                 chunks.write_chunk(out, k, df, sp)
-                t_write += time.perf_counter() - t
+                t_write += time.process_time() - t
     finally:
         rows._simulate, rows._identify_row_status = sim0, idf0
     total = t_rows + t_write
@@ -83,19 +99,86 @@ def shares(sp, n_chunks: int) -> dict:
                 identify=spent["identify"] / total, rest_of_rows=rest / total, write=t_write / total)
 
 
-def large(out: str) -> None:
-    """The 10,000-point dynamic sweep with identification on 2 workers (target <= 20 s), against
-    1,000 points of the same grid on 1 worker in the same process, with the shares."""
+def large_run(table: str | None = None) -> dict:
+    """The 10,000-point dynamic sweep with identification on 2 workers (target <= 20 s), with
+    the shares of a chunk measured serially in this process; table: where to keep its rows
+    (Parquet), for a comparison with another checkout's."""
+    import rheobatch
     sp = spec((10, 10, 10, 10), True, chunk=100)
     timed(spec((2, 1, 1, 1), True, 2), 1)  # compile and warm the cache
     sh = shares(sp, 5)
-    w2, d2 = timed(sp, 2)
+    cpu = []
+    w2, d2 = timed(sp, 2, cpu)
+    if table:
+        d2.drop(columns=["wall_time_s"]).sort_values("point").reset_index(drop=True).to_parquet(table)
     n = len(sp.points)
     serial = n * sh["per_point_ms"] / 1e3
-    report = dict(points=n, wall_2_workers_s=w2, sims_per_s=n / w2, serial_estimate_s=serial,
-                  overhead_share=max(0.0, 1 - serial / (2 * w2)), shares_of_a_chunk=sh,
-                  median_err_E=float(np.median(np.abs(d2.err_E))))
-    print(json.dumps(report, indent=2), flush=True)
+    # the sweep's CPU seconds over two cores: its wall time on a machine it has to itself
+    return dict(points=n, wall_2_workers_s=w2, sims_per_s=n / w2, cpu_s=cpu[0], cpu_over_2_cores_s=cpu[0] / 2,
+                serial_estimate_s=serial, overhead_share=max(0.0, 1 - serial / cpu[0]), shares_of_a_chunk=sh,
+                median_err_E=float(np.median(np.abs(d2.err_E))), rheobatch=str(Path(rheobatch.__file__).parent.parent),
+                load_before=os.getloadavg()[0])
+
+
+def _same_rows(a: str, b: str) -> dict:
+    """The two sweeps' tables: the same rows and columns, and how far their floats differ."""
+    import pandas as pd
+    x, y = pd.read_parquet(a), pd.read_parquet(b)
+    out = dict(same_columns=list(x.columns) == list(y.columns), same_rows=len(x) == len(y))
+    if not (out["same_columns"] and out["same_rows"]):
+        return out
+    floats = [c for c in x.columns if x[c].dtype == float and not c.startswith("err_")]
+    rel = {c: float(np.max(np.nan_to_num(np.abs(x[c].to_numpy() - y[c].to_numpy())
+                                         / np.maximum(np.abs(x[c].to_numpy()), 1e-300)), initial=0.0)) for c in floats}
+    out.update(same_text=all(x[c].equals(y[c]) for c in x.columns if x[c].dtype != float),
+               same_nan=all(np.array_equal(x[c].isna(), y[c].isna()) for c in floats),
+               max_rel_diff={k: v for k, v in sorted(rel.items(), key=lambda kv: -kv[1])[:8]})
+    return out
+
+
+def alternating_shares(baseline: str, rounds: int = 2) -> dict:
+    """Per-point CPU time and shares of this checkout and the baseline, and the 2-worker
+    sweep's wall and CPU time, each measured in `rounds` fresh processes taken in turn (new,
+    old, new, old, ...), the fastest of each: on a machine others load, the ratio of the two
+    is the figure that holds."""
+    here = str(Path(__file__).resolve().parent.parent)
+    runs: dict = {"new": [], "old": []}
+    with tempfile.TemporaryDirectory() as d:
+        for r in range(rounds):
+            for label, root in (("new", here), ("old", str(Path(baseline).resolve()))):
+                f = Path(d) / f"{label}{r}.json"
+                subprocess.run([sys.executable, __file__, "--one-shares", str(f)], check=True,
+                               env=dict(os.environ, PYTHONPATH=root))
+                runs[label].append(json.loads(f.read_text()))
+    best = {k: min(v, key=lambda x: x["per_point_ms"]) for k, v in runs.items()}
+    ms = {k: {part: b["per_point_ms"] * b[part] for part in ("simulate", "identify", "rest_of_rows", "write")}
+          for k, b in best.items()}
+    walls = {k: [(x["wall_2_workers_s"], x["cpu_s"]) for x in v] for k, v in runs.items()}
+    return dict(rounds=rounds, new=best["new"], old=best["old"], ms_per_point=ms, walls_and_cpu_s=walls,
+                ratio_wall=min(w for w, _ in walls["new"]) / min(w for w, _ in walls["old"]),
+                ratio_cpu=min(c for _, c in walls["new"]) / min(c for _, c in walls["old"]),
+                ratio_per_point=best["new"]["per_point_ms"] / best["old"]["per_point_ms"],
+                ratio_by_part={part: ms["new"][part] / ms["old"][part] for part in ms["new"]})
+
+
+def large(out: str, baseline: str | None) -> None:
+    with tempfile.TemporaryDirectory() as d:
+        report = large_run(str(Path(d) / "new.parquet") if baseline else None)
+        print(json.dumps(report, indent=2), flush=True)
+        if baseline:
+            env = dict(os.environ, PYTHONPATH=str(Path(baseline).resolve()))
+            old = Path(d) / "old.json"
+            subprocess.run([sys.executable, __file__, "--one-large", str(old), "--table", str(Path(d) / "old.parquet")],
+                           env=env, check=True)
+            base = json.loads(old.read_text())
+            report = dict(report, baseline=base, ratio_wall=report["wall_2_workers_s"] / base["wall_2_workers_s"],
+                          ratio_cpu=report["cpu_s"] / base["cpu_s"],
+                          ratio_per_point=report["shares_of_a_chunk"]["per_point_ms"]
+                          / base["shares_of_a_chunk"]["per_point_ms"],
+                          tables=_same_rows(str(Path(d) / "new.parquet"), str(Path(d) / "old.parquet")))
+            report["alternating"] = alternating_shares(baseline)
+            summary = {k: report[k] for k in ("ratio_wall", "ratio_cpu", "ratio_per_point", "alternating", "tables")}
+            print(json.dumps(summary, indent=2))
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     Path(out).write_text(json.dumps(report, indent=2))
 
@@ -104,9 +187,23 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default=None)
     ap.add_argument("--large", action="store_true", help="the 10,000-point dynamic sweep on 2 workers (issue 24 §4)")
+    ap.add_argument("--baseline", default=None, help="with --large: another checkout, run after (the ratio)")
+    ap.add_argument("--one-large", default=None, help=argparse.SUPPRESS)  # the baseline's run: its report here
+    ap.add_argument("--table", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--one-shares", default=None, help=argparse.SUPPRESS)  # shares and the sweep, to this file
     a = ap.parse_args()
+    if a.one_shares:
+        sp = spec((10, 10, 10, 10), True, chunk=100)
+        timed(spec((2, 1, 1, 1), True, 2), 1)  # compile and warm the cache
+        load, sh, cpu = os.getloadavg()[0], shares(sp, 5), []
+        wall, _ = timed(sp, 2, cpu)
+        Path(a.one_shares).write_text(json.dumps(dict(sh, load_before=load, wall_2_workers_s=wall, cpu_s=cpu[0])))
+        return
+    if a.one_large:
+        Path(a.one_large).write_text(json.dumps(large_run(a.table)))
+        return
     if a.large:
-        large(a.out or "benchmarks/results/sweep-10k.json")
+        large(a.out or "benchmarks/results/sweep-10k.json", a.baseline)
         return
     a.out = a.out or "benchmarks/results/sweep.json"
     report = {}

@@ -44,6 +44,7 @@ def test_conforming_split_shares_faces():
     assert boundary == 6 * 4 * 2  # 6 sides, 4 squares each, 2 triangles per square
 
 
+@pytest.mark.kernels
 def test_patch_test_homogeneous_strain(mesh):
     rng = np.random.default_rng(0)
     d = mesh.dim
@@ -63,6 +64,7 @@ def test_patch_test_homogeneous_strain(mesh):
         assert np.max(np.abs(f.reshape(-1, d)[interior])) < 1e-12 * np.max(np.abs(f))
 
 
+@pytest.mark.kernels
 def test_kernels_match_numpy_reference(mesh):
     rng = np.random.default_rng(1)
     d = mesh.dim
@@ -78,6 +80,7 @@ def test_kernels_match_numpy_reference(mesh):
     np.testing.assert_allclose(f, f_r, rtol=1e-11, atol=1e-12 * np.abs(f_r).max())
 
 
+@pytest.mark.kernels
 def test_zero_net_force_and_rigid_invariance(mesh):
     rng = np.random.default_rng(2)
     d = mesh.dim
@@ -102,6 +105,7 @@ def test_zero_net_force_and_rigid_invariance(mesh):
     assert np.max(np.abs(th)) < 1e-12 and np.max(np.abs(ep)) < 1e-12
 
 
+@pytest.mark.kernels
 def test_assembled_operators_energy(mesh):
     """(1/2) u^T (lambda J_lambda + mu J_mu) u = sum V (lambda/2 tr(eps)^2 + mu eps:eps)."""
     rng = np.random.default_rng(3)
@@ -120,18 +124,57 @@ def test_dense_assembly_equals_sparse(mesh):
 
 
 @pytest.mark.parametrize("path", ["numpy", "kernel"])
-def test_worst_volume_ratio_matches_numpy_determinants(mesh, path, monkeypatch):
-    from rheobatch import config
+def test_worst_volume_ratio_matches_numpy_determinants(mesh, path):
     from rheobatch.mesh import worst_volume_ratio
-    # the numba kernel (large meshes, or once numba has started), or its numpy twin
-    monkeypatch.setattr(config, "numba_started", lambda: path == "kernel")
+    # the numba kernel (the caller's choice, or a large mesh), or its numpy twin
     u = np.random.default_rng(3).normal(0.0, 0.3 * mesh.height, mesh.n_dof)
     ue = u.reshape(-1, mesh.dim)[mesh.conn]
     det = np.linalg.det(np.eye(mesh.dim)[None] + np.einsum("eai,eaj->eij", ue, mesh.grads))
-    e, d = worst_volume_ratio(mesh, u)
+    e, d = worst_volume_ratio(mesh, u, kernel=path == "kernel")
     assert e == int(np.argmin(det)) and d == pytest.approx(det.min(), rel=1e-12)
 
 
+def test_the_inversion_checks_loop_is_the_callers_or_the_meshs_never_the_processs(monkeypatch):
+    """Determinism: worst_volume_ratio takes the kernel when the caller says kernel=True, numpy
+    when it says False, and by default by the mesh's size alone; whether this process has
+    started numba (config.numba_started, which it once consulted) plays no part."""
+    from rheobatch import config
+    from rheobatch.mesh import worst_volume_ratio
+    m = box3d(2, 2, 2, 0.01, 0.01, 0.01)
+    u = np.zeros(m.n_dof)  # undeformed: numpy's ratio is exactly 1
+    monkeypatch.setattr(kernels, "_worst_volume_ratio", lambda *a: (0, 2.0))  # a stand-in that says it ran
+    for started in (True, False):
+        monkeypatch.setattr(config, "numba_started", lambda: started)
+        assert worst_volume_ratio(m, u) == (0, 1.0)
+        assert worst_volume_ratio(m, u, kernel=False) == (0, 1.0)
+        assert worst_volume_ratio(m, u, kernel=True) == (0, 2.0)
+    monkeypatch.setattr(config, "NUMPY_CHECK_MAX_ELEMENTS", m.n_elem - 1)
+    assert worst_volume_ratio(m, u) == (0, 2.0)
+
+
+def test_the_runners_inversion_check_follows_the_runs_loop(monkeypatch):
+    """The runner checks a "numba" run (the library's default) with the compiled phase-end
+    checks and a run with loop="auto" (the command line's) by the mesh's size: numpy on a small
+    mesh; whether numba has started plays no part."""
+    from rheobatch import config
+    from rheobatch.simulate import simulate
+
+    from .conftest import small_scene
+    from rheobatch.kernels import checks
+    seen = []
+    real = checks._phase_end_checks
+    monkeypatch.setattr(checks, "_phase_end_checks", lambda *a: seen.append(1) or real(*a))
+    for started in (True, False):
+        monkeypatch.setattr(config, "numba_started", lambda: started)
+        seen.clear()
+        simulate(small_scene(), "closed-form")
+        assert seen
+        seen.clear()
+        simulate(small_scene(), "closed-form", loop="auto")
+        assert not seen
+
+
+@pytest.mark.kernels
 def test_local_operators_match_the_strain_operator_product():
     """The written-out element matrices against 2 V Bs^T W Bs and V b b^T built from Bs."""
     from rheobatch.mesh.box import box3d, rect2d

@@ -61,8 +61,18 @@ def geometry_vectors(mesh, u_final: np.ndarray, t_push: float, nodes: np.ndarray
     """a, b of Eq. 8 at the given support nodes: (J u_final) along the push axis / t_p for each
     Lame operator (sign: positive in compression, as the normal forces)."""
     u = np.ascontiguousarray(u_final, float).ravel()
+    nodes = np.asarray(nodes)
+    G = mesh.cached(("support-rows", nodes.tobytes(), int(axis)), lambda: _support_rows(mesh, nodes, axis))
+    ab = G @ u  # the rows of J_lambda and J_mu, each sum in the order of the full products
+    n = len(nodes)
+    return sign * ab[:n] / t_push, sign * ab[n:] / t_push
+
+
+def _support_rows(mesh, nodes, axis):
+    """[J_lambda; J_mu] at the support's push-axis DOFs (CSR rows keep their entries' order)."""
+    import scipy.sparse as sp
     dof = nodes * mesh.dim + axis
-    return sign * (mesh.J_lambda @ u)[dof] / t_push, sign * (mesh.J_mu @ u)[dof] / t_push
+    return sp.vstack([mesh.J_lambda[dof], mesh.J_mu[dof]], format="csr")
 
 
 def check_data(times, fy, t_push: float, t_keep: float):
@@ -95,8 +105,11 @@ def _identify(times, fy, u_final, mesh, t_push, t_keep, st, nodes, sides):
     nodes = sides.support if nodes is None else np.asarray(nodes)
     u_final = np.asarray(u_final, float)
     # nodes that carry no force (none on the paper mesh) would add empty rows
-    keep_nodes = np.max(np.abs(fy), axis=0) > 1e-9 * np.max(np.abs(fy))
-    fy, nodes = fy[:, keep_nodes], nodes[keep_nodes]
+    node_peak = np.max(np.abs(fy), axis=0)
+    peak = float(np.max(node_peak))
+    keep_nodes = node_peak > 1e-9 * peak
+    if not keep_nodes.all():
+        fy, nodes = fy[:, keep_nodes], nodes[keep_nodes]
     a, b = geometry_vectors(mesh, u_final, t_push, nodes, sides.axis, sides.sign)
     cond = checks.split_condition(a, b)
     checks.check_identifiable(cond, st.max_cond)
@@ -106,7 +119,7 @@ def _identify(times, fy, u_final, mesh, t_push, t_keep, st, nodes, sides):
         # the lag needs c1/E to a few %, so the first pass fits once, unweighted
         first = fit(times, fy, a, b, t_push, windows.choose(times, fy, t_push, t_keep, st),
                     replace(st, weights="uniform"))
-        first_noise = _rms(first, a, b) / float(np.max(np.abs(fy)))
+        first_noise = _rms(first, a, b) / peak
         tau_v = first.values["c1"] / first.values["E"]  # Voigt retardation time [s]
         if first_noise > st.lag_max_noise:
             note = (f"no lag: the force noise (residual rms {first_noise:.2g} of the peak) outweighs the transient "
@@ -119,10 +132,9 @@ def _identify(times, fy, u_final, mesh, t_push, t_keep, st, nodes, sides):
             if cap < lag:
                 lag, note = cap, f"{note} capped at 1/alpha = {cap:.4g} s"
     f = fit(times, fy, a, b, t_push, windows.choose(times, fy, t_push, t_keep, st, lag, note), st)
-    checks.check_plausible(f.values, checks.likely_cause(times, fy, u_final, mesh, t_push, sides))
+    checks.check_plausible(f.values, lambda: checks.likely_cause(times, fy, u_final, mesh, t_push, sides))
 
     unc = uncertainty.stderr(f, a, b, mesh, nodes, u_final, t_push, st, sides)
-    peak = float(np.max(np.abs(fy)))
     res1, res2 = unc.pop("res1"), unc.pop("res2")
     diag = dict(rms_keep=float(np.sqrt(np.mean(res1**2)) / peak), rms_push=float(np.sqrt(np.mean(res2**2)) / peak),
                 cond_split=cond, max_cond=float(st.max_cond), n_keep=int(len(f.tau1)), n_push=int(len(f.tau2)),
@@ -187,82 +199,119 @@ def params_jacobian(alpha, lam2, mu2, r) -> np.ndarray:
 
 
 def _fit_keep(tau, y, weights, iters=30):
-    """Gauss-Newton for F_i = A_i exp(-alpha tau) (one alpha, one A per node)."""
-    tot = y.sum(axis=1)
-    pos = tot > 0
-    if pos.sum() >= 2:
-        alpha = -np.polyfit(tau[pos], np.log(tot[pos]), 1)[0]
-    else:
-        alpha = 1.0 / max(tau[-1], 1e-300)
+    """Gauss-Newton for F_i = A_i exp(-alpha tau) (one alpha, one A per node), by variable
+    projection: A eliminated, a one-dimensional step in alpha.  Every sum over the samples
+    is a per-node sum, of w e^2 (1, -tau, tau^2) and w y e (1, -tau) (e = exp(-alpha tau)),
+    so an iteration is two small matrix products instead of a dozen passes over the
+    (samples x nodes) arrays: the estimator's cost in a sweep.  The start: the slope of
+    log(total force), the model's linear part."""
+    alpha = _log_slope(tau, y.sum(axis=1))
     if not np.isfinite(alpha) or alpha <= 0:
         alpha = 1.0 / max(tau[-1], 1e-300)
-    w = np.ones(y.size)
-    noise = None  # the noise model, from the first (unweighted) pass
+    powers = np.stack((np.ones_like(tau), -tau, tau * tau), axis=1)  # e^2 times these: e^2, e de, de^2
+    w = None  # uniform weights; then inverse variances from the noise model of the first pass
+    noise = None
+    A = np.full(y.shape[1], np.nan)
     for stage in range(2 if weights == "relative" else 1):
+        wy = y if w is None else w * y
         for _ in range(iters):
             e = np.exp(-alpha * tau)
-            wm = w.reshape(y.shape)
-            A = (wm * y * e[:, None]).sum(0) / (wm * (e**2)[:, None]).sum(0)
-            res = y - A[None, :] * e[:, None]
-            # variable projection: one-dimensional Gauss-Newton in alpha with A eliminated
-            dmodel = -(tau * e)[:, None] * A[None, :]
-            # derivative of the projected model includes dA/dalpha
-            de = -tau * e
-            den = (wm * (e**2)[:, None]).sum(0)
-            dA = ((wm * y * de[:, None]).sum(0) - 2 * A * (wm * (e * de)[:, None]).sum(0)) / den
-            dmodel = dmodel + dA[None, :] * e[:, None]
-            step = (wm * dmodel * res).sum() / (wm * dmodel**2).sum()
-            alpha_new = alpha + step
+            if w is None:  # the weights' sums are one number for every node
+                S0, Sed, Sdd = (e * e) @ powers
+            else:
+                S0, Sed, Sdd = (w.T @ (powers * (e * e)[:, None])).T
+            Sye, Syd = (wy.T @ (powers[:, :2] * e[:, None])).T
+            A = Sye / S0
+            # d A / d alpha (A is the projection, so the model's derivative includes it); the
+            # residual's correlation with the model itself, sum w e (y - A e) = 0 by A's
+            # definition, drops out of the step
+            AS = A * Sed
+            dA = (Syd - 2 * AS) / S0
+            den = (Sdd * (A @ A) + S0 * (dA @ dA) if w is None else A @ (A * Sdd) + (dA * dA) @ S0) + 2 * (dA @ AS)
+            alpha_new = alpha + (A @ (Syd - AS)) / den
             if alpha_new <= 0:
                 alpha_new = alpha / 2
             if abs(alpha_new - alpha) <= 1e-14 * abs(alpha):
                 alpha = alpha_new
                 break
             alpha = alpha_new
+        if not math.isfinite(alpha):  # diverged: fit() says so (no noise model of NaN forces)
+            break
         e = np.exp(-alpha * tau)
-        A = (wm * y * e[:, None]).sum(0) / (wm * (e**2)[:, None]).sum(0)
+        A = (wy.T @ e) / (e @ e if w is None else w.T @ (e * e))
         if weights == "relative":
-            model = A[None, :] * e[:, None]
+            model = np.outer(e, A)
             noise = noise or noise_model(model, y - model)
-            w = noise_weights(model, noise).ravel()
-    return float(alpha), A, w
+            w = noise_weights(model, noise)
+    return float(alpha), A, np.ones_like(y) if w is None else w
 
 
-def push_normal(alpha, tau, y, a, b, w):
+def _log_slope(tau, tot) -> float:
+    """-slope of log(total force) over tau, fitted where the total is positive (nan if fewer
+    than two such samples): the start of the keep fit."""
+    pos = tot > 0
+    n = np.count_nonzero(pos)
+    if n < 2:
+        return float("nan")
+    x, z = tau[pos], np.log(tot[pos])
+    x = x - x.sum() / n
+    return -float(x @ z) / float(x @ x)
+
+
+def push_normal(alpha, tau, y, a, b, w=None):
     """Normal equations of the Eq. 8 fit, built from its arrow structure (one P per node,
-    two shared columns) instead of the (nt nb) x (nb + 2) design matrix."""
-    nb = len(a)
-    e = np.exp(-alpha * tau)[:, None]
+    two shared columns) instead of the (nt nb) x (nb + 2) design matrix: every entry is a
+    per-node sum of w (e^2, e g, g^2) or w y (e, g).  w None: uniform weights."""
+    return _push_normal(_push_columns(alpha, tau), y, a, b, w)
+
+
+def _push_columns(alpha, tau):
+    """(e, g) and (e^2, e g, g^2) as columns, e = exp(-alpha tau), g = 1 - e."""
+    e = np.exp(-alpha * tau)
     g = 1 - e
+    return np.stack((e, g), axis=1), np.stack((e * e, e * g, g * g), axis=1)
+
+
+def _push_normal(cols, y, a, b, w):
+    EG, C = cols
+    nb = len(a)
+    S_ee, S_eg, S_gg = C.sum(axis=0) if w is None else (w.T @ C).T  # uniform: one number for every node
+    Y_e, Y_g = ((y if w is None else w * y).T @ EG).T
     H = np.zeros((nb + 2, nb + 2))
-    H[np.arange(nb), np.arange(nb)] = (w * e * e).sum(0)
-    weg = (w * e * g).sum(0)
-    H[:nb, nb], H[:nb, nb + 1] = a * weg, b * weg
-    wgg = (w * g * g).sum(0)
-    H[nb, nb], H[nb, nb + 1], H[nb + 1, nb + 1] = (a * a * wgg).sum(), (a * b * wgg).sum(), (b * b * wgg).sum()
-    H = np.triu(H) + np.triu(H, 1).T
-    wgy = (w * g * y).sum(0)
-    rhs = np.concatenate([(w * e * y).sum(0), [(a * wgy).sum(), (b * wgy).sum()]])
+    H.flat[:nb * (nb + 3):nb + 3] = S_ee
+    H[:nb, nb] = H[nb, :nb] = a * S_eg
+    H[:nb, nb + 1] = H[nb + 1, :nb] = b * S_eg
+    aw = a * S_gg
+    H[nb, nb], H[nb + 1, nb + 1] = a @ aw, b @ (b * S_gg)
+    H[nb, nb + 1] = H[nb + 1, nb] = b @ aw
+    rhs = np.concatenate([Y_e, [a @ Y_g, b @ Y_g]])
     return H, rhs
 
 
 def push_model(alpha, tau, theta, a, b):
+    return _push_model(_push_columns(alpha, tau)[0], theta, a, b)
+
+
+def _push_model(EG, theta, a, b):
+    """P_i e + (lambda2 a_i + mu2 b_i) g at every sample: (e, g) times a (2, nb) matrix."""
     nb = len(a)
-    e = np.exp(-alpha * tau)[:, None]
-    return theta[:nb][None, :] * e + (theta[nb] * a + theta[nb + 1] * b)[None, :] * (1 - e)
+    return EG @ np.stack((theta[:nb], theta[nb] * a + theta[nb + 1] * b))
 
 
 def _fit_push(alpha, tau, y, a, b, weights):
-    w = np.ones_like(y)
+    cols = _push_columns(alpha, tau)
+    w = None
     noise = None  # the noise model, from the first (unweighted) pass
     for stage in range(2 if weights == "relative" else 1):
-        H, rhs = push_normal(alpha, tau, y, a, b, w)
+        H, rhs = _push_normal(cols, y, a, b, w)
         theta = np.linalg.solve(H, rhs)
+        if not np.all(np.isfinite(theta)):  # fit() names it (no noise model of NaN forces)
+            break
         if weights == "relative":
-            model = push_model(alpha, tau, theta, a, b)
+            model = _push_model(cols[0], theta, a, b)
             noise = noise or noise_model(model, y - model)
             w = noise_weights(model, noise)
-    return theta, H, w
+    return theta, H, np.ones_like(y) if w is None else w
 
 
 def _ratio(alpha, A, theta2, a, b, t_push, t1, t2):
@@ -318,7 +367,12 @@ def noise_weights(model: np.ndarray, noise: tuple) -> np.ndarray:
     one noise scale (about 1 where the noise model holds)."""
     s_abs2, s_rel2 = noise
     floor = (1e-12 * float(np.max(np.abs(model)))) ** 2 * s_rel2 + 1e-300
-    return 1.0 / np.maximum(s_abs2 + s_rel2 * model * model, floor)
+    v = model * model  # then the variance and its inverse, in place
+    v *= s_rel2
+    if s_abs2:
+        v += s_abs2
+    np.maximum(v, floor, out=v)
+    return np.divide(1.0, v, out=v)
 
 
 def noise_model(model: np.ndarray, res: np.ndarray) -> tuple[float, float]:
@@ -328,12 +382,13 @@ def noise_model(model: np.ndarray, res: np.ndarray) -> tuple[float, float]:
     show at NOISE_T standard errors is dropped, so relative noise stays relative (and exact
     data get relative weights) and an absolute error is a floor only where it is there."""
     from scipy.optimize import nnls
-    m2 = (model * model).ravel()
-    r2 = (res * res).ravel()
-    if float(np.mean(r2)) <= (NOISE_MIN * float(np.sqrt(m2.max()))) ** 2:
+    model, res = np.ravel(model), np.ravel(res)
+    rr, mm = float(res @ res), float(model @ model)
+    if rr / res.size <= (NOISE_MIN * float(np.max(np.abs(model)))) ** 2:
         # clean data: the residuals are the model's (a transient, the discretisation), not
         # a sensor's: relative weights
-        return 0.0, max(float(np.sum(r2) / max(float(np.sum(m2)), 1e-300)), 1e-300)
+        return 0.0, max(rr / max(mm, 1e-300), 1e-300)
+    m2, r2 = model * model, res * res
     X = np.column_stack([np.ones_like(m2), m2])
     coef, _ = nnls(X, r2)
     for _ in range(4):  # iteratively reweighted: the weights follow the fitted variance
@@ -347,5 +402,5 @@ def noise_model(model: np.ndarray, res: np.ndarray) -> tuple[float, float]:
     coef = np.where(coef > NOISE_T * se, coef, 0.0)
     s_abs2, s_rel2 = (float(c) for c in coef)
     if s_rel2 == 0 and s_abs2 == 0:  # nothing stands out: relative, as for exact data
-        s_rel2 = max(float(np.sum(r2) / max(float(np.sum(m2)), 1e-300)), 1e-300)
+        s_rel2 = max(rr / max(mm, 1e-300), 1e-300)
     return s_abs2, s_rel2

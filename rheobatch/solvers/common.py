@@ -244,21 +244,24 @@ def inversion_error(plan, snapshots: dict) -> str | None:
     return phase_end_checks(plan, np.stack([np.asarray(snapshots[i], float).ravel() for i in ends]), False)[0]
 
 
-def phase_end_checks(plan, U: np.ndarray, strain: bool) -> tuple[str | None, float]:
+def phase_end_checks(plan, U: np.ndarray, strain: bool, kernel: bool | None = None) -> tuple[str | None, float]:
     """(inversion_error's reason or None, the peak nominal strain (0 unless `strain`)) of the
-    displacements U (k, ndof) [m] at the phase ends (phase_end_indices, in order).  With numba
-    loaded, one compiled pass over the elements (kernels.checks: the numpy forms' arithmetic);
-    else the numpy forms (mesh.worst_volume_ratio, models.finite)."""
+    displacements U (k, ndof) [m] at the phase ends (phase_end_indices, in order).  kernel=True:
+    one compiled pass over the elements (kernels.checks: the numpy forms' arithmetic); False:
+    the numpy forms (mesh.worst_volume_ratio, models.finite); None: by the mesh's size alone
+    (config.NUMPY_CHECK_MAX_ELEMENTS), never by what the process has imported."""
     m = plan.mesh
     U = np.ascontiguousarray(U, dtype=np.float64)
-    if config.numba_started():
+    if kernel is None:
+        kernel = m.n_elem > config.NUMPY_CHECK_MAX_ELEMENTS
+    if kernel:
         from ..kernels.checks import _phase_end_checks
         at, det, lo, hi = _phase_end_checks(U, m.conn, m.grads, strain)
         peak = max(np.sqrt(max(hi, 0.0)) - 1.0, 1.0 - np.sqrt(max(lo, 0.0))) if strain and m.n_elem else 0.0
         worst = [(int(e), float(x)) for e, x in zip(at, det)]
     else:
         from ..models.finite import peak_nominal_strain
-        worst = [worst_volume_ratio(m, u) for u in U]
+        worst = [worst_volume_ratio(m, u, False) for u in U]
         peak = peak_nominal_strain(m, *U) if strain else 0.0
     for i, (e, det) in zip(phase_end_indices(plan), worst):
         if det <= 0:
