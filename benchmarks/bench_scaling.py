@@ -60,6 +60,7 @@ def _force(backend: str):
     from rheobatch.solvers import pardiso
     if backend == "superlu":
         pardiso.available = lambda: False
+        config.LDL_MAX_FREE_WITHOUT_PARDISO = -1
     if backend in FORCED:
         config.LDL_MAX_FREE = FORCED[backend]
 

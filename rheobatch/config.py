@@ -62,6 +62,11 @@ MAX_MODAL_FREE = 1500
 # 0.60 / 1.15; 3267: 3.0 / 1.46 / 3.4.  The simplicial LDL^T factors 4-7x slower than PARDISO's
 # supernodal one (its solve is as fast at 735 free DOFs: 0.25 against 0.32 ms), so the crossover is low.
 LDL_MAX_FREE = 750
+# ... and where PARDISO is not installed, up to which it stays ahead of SciPy's SuperLU: the
+# crossover before PARDISO's was measured lower (the same runs' CPU: ldl 0.56 / SuperLU 0.60 s
+# at 1152 free DOFs; at 1701 and 3267 this run had ldl ahead, 0.99 / 1.15 and 3.0 / 3.4, an
+# earlier one SuperLU, 1.13 / 1.05 and 3.06 / 2.36 s wall), so the old 1000 is kept.
+LDL_MAX_FREE_WITHOUT_PARDISO = 1000
 # Free DOFs from which PARDISO factors with the geometric nested-dissection ordering
 # (solvers.ordering, as the LDL^T) instead of its own METIS: off by default.  Nonzeros of
 # PARDISO's factor (iparm[17]), METIS -> this ordering: 9^3 (1,701 free DOFs) 229,090 ->

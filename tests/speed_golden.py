@@ -79,17 +79,18 @@ def forced(backend):
 
     @contextlib.contextmanager
     def ctx():
-        old_max, old_av = config.LDL_MAX_FREE, pardiso.available
+        old_max, old_av, old_sl = config.LDL_MAX_FREE, pardiso.available, config.LDL_MAX_FREE_WITHOUT_PARDISO
         if backend == "ldl":
             config.LDL_MAX_FREE = 10**12
         elif backend in ("pardiso", "superlu"):
             config.LDL_MAX_FREE = -1
             if backend == "superlu":
                 pardiso.available = lambda: False
+                config.LDL_MAX_FREE_WITHOUT_PARDISO = -1
         try:
             yield
         finally:
-            config.LDL_MAX_FREE, pardiso.available = old_max, old_av
+            config.LDL_MAX_FREE, pardiso.available, config.LDL_MAX_FREE_WITHOUT_PARDISO = old_max, old_av, old_sl
     return ctx()
 
 

@@ -309,6 +309,7 @@ def _library_run(sc, backend, monkeypatch, **cfg):
     monkeypatch.setattr(config, "LDL_MAX_FREE", -1)
     if backend == "superlu":
         monkeypatch.setattr(pardiso, "available", lambda: False)
+        monkeypatch.setattr(config, "LDL_MAX_FREE_WITHOUT_PARDISO", -1)
     for k, v in cfg.items():
         monkeypatch.setattr(config, k, v)
     return simulate(sc)
@@ -386,3 +387,16 @@ def test_mkl_is_located_by_rheobatch_and_a_wrong_path_is_one_clear_import_error(
     with pytest.raises(ImportError, match=r"^MKL's runtime library \(mkl_rt\) was not found: install the pardiso "
                                           r"extra .* or set RHEOBATCH_MKL_RT to its path$"):
         pardiso._find_mkl_rt()
+
+
+@pytest.mark.parametrize("n,has_pardiso,backend", [
+    (750, True, "ldl"), (751, True, "pardiso"), (751, False, "ldl"), (1000, False, "ldl"), (1001, False, "superlu")])
+def test_sparse_backend_crossovers(monkeypatch, n, has_pardiso, backend):
+    """The numba LDL^T up to config.LDL_MAX_FREE, then PARDISO; without PARDISO the LDL^T
+    keeps the runs it still beats SuperLU on (config.LDL_MAX_FREE_WITHOUT_PARDISO)."""
+    from types import SimpleNamespace
+
+    from rheobatch.solvers import pardiso, sparse
+    monkeypatch.setattr(pardiso, "available", lambda: has_pardiso)
+    plan = SimpleNamespace(free_sets=[np.arange(10), np.arange(n)])
+    assert sparse.choose_backend(plan) == backend

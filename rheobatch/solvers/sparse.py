@@ -165,7 +165,9 @@ def choose_backend(plan) -> str:
     if n <= config.LDL_MAX_FREE:
         return "ldl"
     from . import pardiso
-    return "pardiso" if pardiso.available() else "superlu"
+    if pardiso.available():
+        return "pardiso"
+    return "ldl" if n <= config.LDL_MAX_FREE_WITHOUT_PARDISO else "superlu"
 
 
 def applies(plan, materials) -> str | None:
