@@ -52,6 +52,7 @@ def test_a_point_from_the_first_scene_equals_a_full_build(material):
     assert all(e.scene.raw["material"]["c1"] != -1.0 and e.scene_dict["protocol"]["depth"] > 0 for e in ok[1:])
 
 
+@pytest.mark.kernels
 def test_a_sweep_over_material_values_builds_the_modal_basis_once_per_poisson_ratio(monkeypatch):
     """Issue 24 section 4: E, c1, c2 and density leave the modal basis as it is."""
     from rheobatch.solvers import modal

@@ -329,6 +329,7 @@ def test_factors_that_do_not_fit_run_in_stretches_with_the_same_bits(backend, mo
     np.testing.assert_array_equal(one.u_final, many.u_final)
 
 
+@pytest.mark.kernels
 def test_pardiso_with_the_nested_dissection_ordering_equals_its_metis_run_and_the_ldl(monkeypatch):
     """PARDISO factors with solvers.ordering's nested dissection (config.PARDISO_OWN_ORDERING)
     or with its own METIS: the same forces to 1e-12, and those of the numba LDL^T; the
