@@ -207,12 +207,9 @@ def _start_method():
     the chunk threads of this module start only after the workers are forked."""
     import multiprocessing as mp
     import sys
-    try:
-        import numba.np.ufunc.parallel as nbp
-        pool_started = bool(getattr(nbp, "_is_initialized", True))
-    except ImportError:  # pragma: no cover
-        pool_started = True
-    if sys.platform == "linux" and not pool_started:
+
+    from ..forked import numba_pool_started
+    if sys.platform == "linux" and not numba_pool_started():
         return mp.get_context("fork")
     return mp.get_context("spawn")
 
