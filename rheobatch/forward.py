@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ._cache import LRU
 from .errors import InputError
 from .models import Material
 from .models.parameters import Parameter, layout, values, with_values
@@ -67,7 +68,7 @@ class ForwardModel:
     tare: object = None  # experiment.Tare: a fitted load-cell offset (and drift), [record] tare = "fit"; False: none
     _memo: dict = field(default_factory=dict)  # parameter values -> observables, for one (plan, observed)
     _memo_of: tuple = ()  # the (plan, observed) the memo holds
-    _frozen: dict = field(default_factory=dict)  # parameter values -> their frozen step plan
+    _frozen: LRU = field(default_factory=lambda: LRU(MEMO_SIZE))  # parameter values -> their frozen step plan
     tangents: dict = field(default_factory=dict)  # (values, parameter names) -> a tangent run's derivatives
 
     def __post_init__(self):
@@ -89,10 +90,8 @@ class ForwardModel:
         A plan that differs only in how long the fine steps last is kept: at 6 c1/E the lag
         has decayed either way, and moving the plan with the parameters would make the
         fitted point depend on which side of a step-count boundary it lands."""
-        key = values_key(vals)
-        if key not in self._frozen:  # a fit's passes come back to the same solution
-            self._frozen[key] = self._freeze(self.material(vals))
-        new = self._frozen[key]
+        # a fit's passes come back to the same solution
+        new = self._frozen.get(values_key(vals), lambda: self._freeze(self.material(vals)))
         finest = lambda p: min(s.dt for s in p.frozen_steps if s.n_steps > 1)  # noqa: E731
         if finest(new) < finest(self.plan) * (1 - 1e-9):
             self.plan = new
