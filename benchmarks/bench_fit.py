@@ -106,9 +106,10 @@ def specimen() -> list[str]:
             "", f"prony-2 max error {err:.2g} % of the truth; BIC ranking: {', '.join(rank)}"]
 
 
-def _jacobian_case(label: str, sc, reps: int) -> str:
-    """One row: a forward run of the fit's plan, its tangent Jacobian (solvers.tangent, every
-    parameter) and a finite-difference Jacobian of the fit (p runs), best of reps, interleaved."""
+def _jacobian_times(sc, reps: int) -> dict:
+    """A forward run of the fit's plan, its tangent Jacobian (solvers.tangent, every parameter)
+    and the fit's Jacobian (the covered parameters' tangents of per-node push-axis forces, FD for
+    the rest), CPU time, best of reps, interleaved."""
     from rheobatch.forward import ForwardModel, Observed
     from rheobatch.runner import run
     from rheobatch.solvers import tangent
@@ -122,35 +123,107 @@ def _jacobian_case(label: str, sc, reps: int) -> str:
     n_node = len(plan.record_dofs) // d
     W = np.zeros((len(plan.record_dofs), n_node))
     W[np.arange(n_node) * d + sc.boundary.axis, np.arange(n_node)] = 1.0
-    tangent.sensitivities(plan, mat, sub, force_map=W)
+    if len(sub) < len(params):
+        tangent.sensitivities(plan, mat, sub, force_map=W)
     t_run = t_all = t_fit = float("inf")
     for _ in range(reps):
         t_run = min(t_run, best(lambda: run(plan, [mat], store_u=False), reps=1, clock=CPU)[0])
         t_all = min(t_all, best(lambda: tangent.sensitivities(plan, mat, params), reps=1, clock=CPU)[0])
-        t_fit = min(t_fit, best(lambda: tangent.sensitivities(plan, mat, sub, force_map=W), reps=1, clock=CPU)[0])
-    p = len(params)
-    n_fd = p - len(on)
-    fit_j = t_fit + n_fd * t_run
-    return (f"| {label} | {s.solver} | {len(plan.free_sets[0])} | {sum(x.n_steps for x in plan.frozen_steps)} | "
-            f"{t_run:.3g} | {p} | {t_all / t_run:.2f} | {fit_j / t_run:.2f} ({len(on)} tangent + {n_fd} FD) | {p} |")
+        if len(sub) < len(params):
+            t_fit = min(t_fit, best(lambda: tangent.sensitivities(plan, mat, sub, force_map=W), reps=1, clock=CPU)[0])
+    if len(sub) == len(params):  # the same run: every parameter a tangent
+        t_fit = t_all
+    return dict(solver=s.solver, free=len(plan.free_sets[0]), steps=sum(x.n_steps for x in plan.frozen_steps),
+                run=t_run, all=t_all, fit=t_fit, p=len(params), n_tangent=len(on))
 
 
-def jacobians(cylinder: bool) -> list[str]:
+def _jacobian_case(label: str, sc, reps: int) -> str:
+    """One row of _jacobian_times."""
+    r = _jacobian_times(sc, reps)
+    n_fd = r["p"] - r["n_tangent"]
+    fit_j = r["fit"] + n_fd * r["run"]
+    return (f"| {label} | {r['solver']} | {r['free']} | {r['steps']} | {r['run']:.3g} | {r['p']} | "
+            f"{r['all'] / r['run']:.2f} | {fit_j / r['run']:.2f} ({r['n_tangent']} tangent + {n_fd} FD) | {r['p']} |")
+
+
+CYLINDER = Path(__file__).parents[1] / "examples" / "cylinder"
+
+
+def _sparse_scene(case: str):
+    """The sparse Jacobian cases: the 13^3 cube, the shipped cylinder.msh (3,979 tets) and the
+    fine cylinder (make_mesh.py --size 1: ~26k tets), paper-case-1 protocol, dt 0.5 s."""
+    d = rb.scene.preset_dict("paper-case-1")
+    d["integrator"] = {"dt": 0.5, "solver": "sparse"}
+    if case == "cube-13":
+        d["mesh"] = {"nodes": [13] * 3, "spacing": [0.04 / 12] * 3}
+        return rb.from_dict(d)
+    if case == "cylinder":
+        msh = CYLINDER / "cylinder.msh"
+    else:
+        import subprocess
+        import sys
+        import tempfile
+        msh = Path(tempfile.gettempdir()) / "rheobatch-bench-cylinder-fine.msh"
+        if not msh.exists():
+            subprocess.run([sys.executable, str(CYLINDER / "make_mesh.py"), "--size", "1.0", "-o", str(msh)],
+                           check=True, capture_output=True)
+    d["mesh"] = {"file": str(msh), "scale": 0.001}
+    d["protocol"]["depth"] = 0.003
+    return rb.from_dict(d)
+
+
+SPARSE_CASES = {"cube-13": "13^3 cube, dt 0.5 s", "cylinder": "cylinder.msh (3,979 tets), dt 0.5 s",
+                "cylinder-fine": "cylinder, make_mesh --size 1, dt 0.5 s"}
+
+
+def jacobian_child(spec: dict) -> dict:
+    """Child of --jacobians-only --base (benchmarks/_compare.py: run against either tree): a
+    sparse case's _jacobian_times, one core."""
+    numba.set_num_threads(1)
+    with threadpool_limits(1):
+        sc = _sparse_scene(spec["case"])
+        return {**_jacobian_times(sc, spec["reps"]), "n_tet": len(sc.mesh.conn)}
+
+
+def base_jacobians(base: str, cases: list[str], rounds: int) -> list[str]:
+    """The sparse cases' Jacobians of commit `base` against this tree's, each tree in fresh
+    interpreters, alternating `rounds` times; every ratio is taken within one child (the
+    forward run and the Jacobian of the same tree, same process)."""
+    import sys
+    sys.path.insert(0, str(Path(__file__).parent))
+    from _compare import base_tree, child
+    trees = {"before": base_tree(base), "after": Path(__file__).resolve().parents[1]}
+    lines = ["", f"# sparse tangent Jacobians: {base} (before) against this tree (after), same command, "
+             f"alternating {rounds} x in fresh interpreters, CPU time (one thread); load average at start: {_load()}",
+             "| case | tets | free DOFs | steps | forward run before / after [s] | tangent J of all p, before "
+             "[x run] | after [x run] | J after / J before |", "|---|---|---|---|---|---|---|---|"]
+    for case in cases:
+        got: dict = {k: [] for k in trees}
+        for _ in range(rounds):
+            for k, tree in trees.items():
+                got[k].append(child(tree, "bench_fit:jacobian_child", {"case": case, "reps": 1}))
+        b = min(got["before"], key=lambda r: r["all"] / r["run"])
+        a = min(got["after"], key=lambda r: r["all"] / r["run"])
+        jb = min(r["all"] for r in got["before"])
+        ja = min(r["all"] for r in got["after"])
+        spread = {k: ", ".join(f"{r['all'] / r['run']:.2f}" for r in v) for k, v in got.items()}
+        lines.append(f"| {SPARSE_CASES[case]} | {a['n_tet']} | {a['free']} | {a['steps']} | "
+                     f"{min(r['run'] for r in got['before']):.3g} / {min(r['run'] for r in got['after']):.3g} | "
+                     f"{b['all'] / b['run']:.2f} ({spread['before']}) | {a['all'] / a['run']:.2f} "
+                     f"({spread['after']}) | {ja / jb:.2f} |")
+        print(lines[-1], flush=True)
+    lines.append(f"load average at end: {_load()}")
+    return lines
+
+
+def jacobians(cylinder: bool, fits: bool = True) -> list[str]:
     """Issue 24 §2: a Jacobian against one forward run of the same plan, in the same process."""
-    cube = rb.scene.preset_dict("paper-case-1")
-    cube["integrator"] = {"dt": 0.5, "solver": "sparse"}
-    cube["mesh"] = {"nodes": [13] * 3, "spacing": [0.04 / 12] * 3}
     cases = [("paper-case-1 (dt auto)", rb.preset("paper-case-1"), 5),
              ("paper-case-2 (dt auto)", rb.preset("paper-case-2"), 5),
              ("paper-case-2, sparse (dt auto)", rb.preset("paper-case-2").replace(integrator={"solver": "sparse"}), 3),
-             ("13^3 cube, dt 0.5 s", rb.from_dict(cube), 1)]
+             (SPARSE_CASES["cube-13"], _sparse_scene("cube-13"), 1)]
     if cylinder:
-        cyl = rb.scene.preset_dict("paper-case-1")
-        cyl["integrator"] = {"dt": 0.5, "solver": "sparse"}
-        msh = Path(__file__).parents[1] / "examples" / "cylinder" / "cylinder.msh"
-        cyl["mesh"] = {"file": str(msh), "scale": 0.001}
-        cyl["protocol"]["depth"] = 0.003
-        cases.append(("cylinder.msh (3,979 tets), dt 0.5 s", rb.from_dict(cyl), 1))
+        cases.append((SPARSE_CASES["cylinder"], _sparse_scene("cylinder"), 1))
     lines = ["", "# Jacobians (issue 24 §2): one forward run of the fit's plan against its Jacobian, same process, "
              "CPU time (one thread)",
              "| case | solver | free DOFs | steps | forward run [s] | p | tangent J, all p, every DOF [x run] | "
@@ -159,6 +232,8 @@ def jacobians(cylinder: bool) -> list[str]:
     for label, sc, reps in cases:
         lines.append(_jacobian_case(label, sc, reps))
         print(lines[-1], flush=True)
+    if not fits:
+        return lines
     lines += ["", "| case | data | fit, FD Jacobians [s] | fit, tangent Jacobians [s] | ratio | max rel. difference |",
               "|---|---|---|---|---|---|"]
     for case in ("paper-case-1", "paper-case-2"):
@@ -271,7 +346,10 @@ def main():
     ap.add_argument("--jacobians-only", action="store_true", help="only the issue-24 Jacobian section")
     ap.add_argument("--cylinder", action="store_true", help="the Jacobian section on examples/cylinder too")
     ap.add_argument("--paper", action="store_true", help=f"only the paper-case fits, against {PAPER_BASE}")
-    ap.add_argument("--rounds", type=int, default=3, help="--paper: alternations of the two trees")
+    ap.add_argument("--rounds", type=int, default=3, help="--paper, --base: alternations of the trees")
+    ap.add_argument("--base", help="--jacobians-only: the sparse cases' Jacobians of this commit against this tree's")
+    ap.add_argument("--fine", action="store_true", help="--base: the fine cylinder (~26k tets) too")
+    ap.add_argument("--no-fits", action="store_true", help="--jacobians-only: skip the paper-case fits")
     a = ap.parse_args()
     numba.set_num_threads(1)
     if a.paper:
@@ -284,7 +362,11 @@ def main():
     if a.jacobians_only:
         with threadpool_limits(1):
             lines = [f"# bench_fit --jacobians-only: warm, one core; load average at start: {_load()}"]
-            lines += jacobians(a.cylinder)
+            if a.base:
+                cases = ["cube-13"] + (["cylinder"] if a.cylinder else []) + (["cylinder-fine"] if a.fine else [])
+                lines += base_jacobians(a.base, cases, a.rounds)
+            else:
+                lines += jacobians(a.cylinder, not a.no_fits)
         text = "\n".join(lines)
         print(text)
         out = Path(a.out).with_name(Path(a.out).stem + "-jacobians.txt")

@@ -199,6 +199,28 @@ def _elem_pass(mode, geo, coef, region, slot, th, ep, thD, epD, vnew, vt, dt, re
     return impl
 
 
+@njit_inline
+def _tangent_solve(sol, fn, f, b, x, y, n, p):
+    """The p tangent right-hand sides b (columns of n) solved together with factor f, so each
+    step reads its factor once: PARDISO's nrhs = p, one LDL^T or LU sweep over p vectors (y:
+    scratch of p * n).  Returns the solver's error code."""
+    if sol.kind == PARDISO:
+        return _pardiso_solve(sol.pds, fn, f, b[:n * p], x[:n * p], n, p)
+    if sol.kind == LDL:
+        fac = sol.ldl
+        p0, p1 = fac.perm_ptr[f], fac.perm_ptr[f + 1]
+        ldl._solve_many(fac.Lp[fac.Lp_ptr[f]:fac.Lp_ptr[f + 1]], fac.Li[fac.L_ptr[f]:fac.L_ptr[f + 1]],
+                        fac.Lx[fac.L_ptr[f]:fac.L_ptr[f + 1]], fac.Dinv[p0:p1], fac.perm[p0:p1], b, x, y, n, p)
+        return 0
+    lu = sol.lu
+    p0, p1 = lu.ptr[f], lu.ptr[f + 1]
+    ldl._lu_solve_many(lu.Lp[lu.Lp_ptr[f]:lu.Lp_ptr[f + 1]], lu.Li[lu.L_ptr[f]:lu.L_ptr[f + 1]],
+                       lu.Lx[lu.L_ptr[f]:lu.L_ptr[f + 1]], lu.Up[lu.Up_ptr[f]:lu.Up_ptr[f + 1]],
+                       lu.Ui[lu.U_ptr[f]:lu.U_ptr[f + 1]], lu.Ux[lu.U_ptr[f]:lu.U_ptr[f + 1]], lu.Udinv[p0:p1],
+                       lu.perm_r[p0:p1], lu.perm_c[p0:p1], b, x, y, n, p)
+    return 0
+
+
 def tangent_step(tg, geo, mdl, s, coef, free, cur, dt, mass, sol, fn, f, ax, w, st):
     """The tangents' step (kernels.tangent) after the primal solve; nothing for NoTangent."""
 
@@ -209,42 +231,34 @@ def _tangent_step(tg, geo, mdl, s, coef, free, cur, dt, mass, sol, fn, f, ax, w,
         return lambda tg, geo, mdl, s, coef, free, cur, dt, mass, sol, fn, f, ax, w, st: 0
 
     def impl(tg, geo, mdl, s, coef, free, cur, dt, mass, sol, fn, f, ax, w, st):
-        dc = tg.dcoef[:, s]
+        dc = tg.dcoef[s]
         tangent._tangent_rhs(geo, coef, dc, mdl.region, mdl.slot, w.th, w.ep, st.thD, st.epD, cur, tg)
         nf = free.shape[0]
-        p = dc.shape[0]
+        p = tg.du.shape[0]
         inertia = mass.shape[0] > 0
+        dF, dvn, rhs, x = tg.dF, tg.dvn, tg.rhs, tg.sol
         for k in range(p):
+            o = k * nf
             for i in range(nf):
                 d = free[i]
-                r = -tg.dF[k, d]
+                r = -dF[d, k]
                 if inertia:
-                    r += mass[d] * tg.dv[k, d] / dt
-                tg.rhs[k * nf + i] = r
-        if sol.kind == PARDISO:
-            err = _pardiso_solve(sol.pds, fn, f, tg.rhs, tg.sol, nf, p)
-            if err != 0:
-                return err
-        else:
-            y = tg.y[:nf]
-            for k in range(p):
-                b = tg.rhs[k * nf:(k + 1) * nf]
-                x = tg.sol[k * nf:(k + 1) * nf]
-                if sol.kind == LDL:
-                    _factor_solve(sol.ldl, f, b, x, y)
-                else:
-                    _lu_solve(sol.lu, f, b, x, y)
+                    r += mass[d] * dvn[d, k] / dt  # dvn: still the last step's
+                rhs[o + i] = r
+        err = _tangent_solve(sol, fn, f, rhs, x, tg.y, nf, p)
+        if err != 0:
+            return err
+        dvn[:] = 0.0
         for k in range(p):
-            for i in range(tg.dvn.shape[1]):
-                tg.dvn[k, i] = 0.0
+            o = k * nf
             for i in range(nf):
-                tg.dvn[k, free[i]] = tg.sol[k * nf + i]
+                dvn[free[i], k] = x[o + i]
         tangent._tangent_update(geo, coef, dc, mdl.region, mdl.slot, w.th, w.ep, st.thD, st.epD, cur, dt, ax.sup_of,
                                 tg)
+        du = tg.du
         for k in range(p):
-            for i in range(tg.du.shape[1]):
-                tg.du[k, i] += dt * tg.dvn[k, i]
-                tg.dv[k, i] = tg.dvn[k, i]
+            for i in range(du.shape[1]):
+                du[k, i] += dt * dvn[i, k]
         return 0
     return impl
 
@@ -259,7 +273,7 @@ def _tangent_record(tg, geo, mdl, s, coef, wx, ax, w, st, rec, io):
         return lambda tg, geo, mdl, s, coef, wx, ax, w, st, rec, io: None
 
     def impl(tg, geo, mdl, s, coef, wx, ax, w, st, rec, io):
-        tangent._tangent_record(geo, coef, tg.dcoef[:, s], mdl.region, mdl.slot, w.th, w.ep, st.thD, st.epD, wx, ax,
+        tangent._tangent_record(geo, coef, tg.dcoef[s], mdl.region, mdl.slot, w.th, w.ep, st.thD, st.epD, wx, ax,
                                 tg, rec, io)
     return impl
 

@@ -146,6 +146,71 @@ def _lu_solve(Lp, Li, Lx, Up, Ui, Ux, Udinv, perm_r, perm_c, b, x, y):
         x[i] = y[perm_c[i]]
 
 
+
+@njit
+def _solve_many(Lp, Li, Lx, Dinv, perm, b, x, y, n, p):
+    """p right-hand sides at once, b[k * n:(k + 1) * n] -> x[k * n:(k + 1) * n] (_solve's
+    factor): one sweep over L applies each entry to the p vectors, held interleaved in the
+    scratch y (p * n), so the factor is read once, not p times.  Each vector sees _solve's
+    operations in _solve's order: the same bits as p calls of _solve."""
+    for k in range(p):
+        o = k * n
+        for i in range(n):
+            y[i * p + k] = b[o + perm[i]]
+    for i in range(n):
+        ip = i * p
+        for j in range(Lp[i], Lp[i + 1]):
+            l = Lx[j]
+            jp = Li[j] * p
+            for k in range(p):
+                y[jp + k] -= l * y[ip + k]
+    for i in range(n):
+        d = Dinv[i]
+        for k in range(p):
+            y[i * p + k] *= d
+    for i in range(n - 1, -1, -1):
+        ip = i * p
+        for j in range(Lp[i], Lp[i + 1]):
+            l = Lx[j]
+            jp = Li[j] * p
+            for k in range(p):
+                y[ip + k] -= l * y[jp + k]
+    for k in range(p):
+        o = k * n
+        for i in range(n):
+            x[o + perm[i]] = y[i * p + k]
+
+
+@njit
+def _lu_solve_many(Lp, Li, Lx, Up, Ui, Ux, Udinv, perm_r, perm_c, b, x, y, n, p):
+    """p right-hand sides at once with _lu_solve's factors (columns of n in b and x, y scratch of
+    p * n, interleaved): one sweep over L and U; the same bits as p calls of _lu_solve."""
+    for k in range(p):
+        o = k * n
+        for i in range(n):
+            y[perm_r[i] * p + k] = b[o + i]
+    for j in range(n):
+        jp = j * p
+        for q in range(Lp[j], Lp[j + 1]):
+            l = Lx[q]
+            ip = Li[q] * p
+            for k in range(p):
+                y[ip + k] -= l * y[jp + k]
+    for j in range(n - 1, -1, -1):
+        jp = j * p
+        d = Udinv[j]
+        for k in range(p):
+            y[jp + k] *= d
+        for q in range(Up[j], Up[j + 1]):
+            u = Ux[q]
+            ip = Ui[q] * p
+            for k in range(p):
+                y[ip + k] -= u * y[jp + k]
+    for k in range(p):
+        o = k * n
+        for i in range(n):
+            x[o + i] = y[perm_c[i] * p + k]
+
 def symbolic(Ap: np.ndarray, Ai: np.ndarray, n: int):
     """(parent, Lnz, Lp) of the upper-triangular CSC pattern (Ap, Ai)."""
     parent = np.empty(n, np.int64)

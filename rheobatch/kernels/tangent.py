@@ -17,11 +17,15 @@ right-hand sides per step.  dc = dc/dp_k comes from the coefficient tables
 (solvers.tangent).  Each pass below handles all p tangents per element: the element's
 geometry and the primal state are read once.
 
-Tan holds dcoef (p, n_seg, n_region, n_branch, 2, N_COEF); the tangent state du, dv (p, ndof),
-dth (p, ne), dep (p, ne, ns), dthD (p, ne, n_slot), depD (p, ne, n_slot, ns); the support
-elements' tangent rates (drth, drep, and the previous step's drth_p, drep_p); scratch dF,
-dFr, dvn (p, ndof), rhs, sol (p * nmax: right-hand sides packed for a multi-RHS solve), y
-(nmax), c12 (1, 12), H, dH, smu; and the records f_out (p, nt, n_rec), u_out (p, n_u, ndof).
+Tan holds dcoef (n_seg, n_region, n_branch, 2, N_COEF, p); the tangent state du (p, ndof),
+dvn (ndof, p: this step's velocity tangent, the last step's until the solve), dth (ne, p),
+dep (ne, ns, p), dthD (ne, n_slot, p), depD (ne, n_slot, ns, p); the support elements'
+tangent rates (drth (n_sup, p), drep (n_sup, ns, p), and the previous step's drth_p,
+drep_p); scratch dF, dFr (ndof, p), rhs, sol (p * nmax: right-hand sides packed for a
+multi-RHS solve), y (p * nmax: its scratch), H (7), dH (7, p), sl (p), smu (6, p); and the
+records f_out (p, nt, n_rec), u_out (p, n_u, ndof).  The parameter index is the innermost
+one of every per-element array, so an element's p tangents sit together and each pass
+below reads the element's geometry, gradients and primal state once for all p.
 """
 from __future__ import annotations
 
@@ -29,152 +33,323 @@ from collections import namedtuple
 
 import numpy as np
 
-from .._jit import njit
+from .._jit import njit, njit_inline
 from ..models.exact import A1, A2, CR, ETA, KAP, OMX
 from .element import _grad_local
-from .fused import _contrib
 
-Tan = namedtuple("Tan", ["dcoef", "du", "dv", "dth", "dep", "dthD", "depD", "drth", "drep", "drth_p", "drep_p", "dF",
-                         "dFr", "dvn", "rhs", "sol", "y", "c12", "H", "dH", "smu", "f_out", "u_out"])
+Tan = namedtuple("Tan", ["dcoef", "du", "dvn", "dth", "dep", "dthD", "depD", "drth", "drep", "drth_p", "drep_p", "dF",
+                         "dFr", "rhs", "sol", "y", "H", "dH", "sl", "smu", "f_out", "u_out"])
 # no tangents (a primal run): kernels.implicit._run compiles no tangent code for it
 NoTangent = namedtuple("NoTangent", ["p"])
 
 
 def tan(dcoef: np.ndarray, ne: int, ndof: int, ns: int, n_slot: int, n_sup: int, nmax: int, nt: int, n_rec: int,
         n_u: int) -> Tan:
+    """dcoef: (p, n_seg, n_region, n_branch, 2, N_COEF), d table / d p_k (solvers.tangent)."""
     p = dcoef.shape[0]
     z = np.zeros
-    return Tan(dcoef=dcoef, du=z((p, ndof)), dv=z((p, ndof)), dth=z((p, ne)), dep=z((p, ne, ns)),
-               dthD=z((p, ne, max(n_slot, 1))), depD=z((p, ne, max(n_slot, 1), ns)), drth=z((p, n_sup)),
-               drep=z((p, n_sup, ns)), drth_p=z((p, n_sup)), drep_p=z((p, n_sup, ns)), dF=z((p, ndof)),
-               dFr=z((p, ndof)), dvn=z((p, ndof)), rhs=z(p * nmax), sol=z(p * nmax), y=z(nmax), c12=z((1, 12)),
-               H=z(7), dH=z(7), smu=z(6), f_out=z((p, nt, n_rec)), u_out=z((p, n_u, ndof)))
+    sl = max(n_slot, 1)
+    return Tan(dcoef=np.ascontiguousarray(np.moveaxis(dcoef, 0, -1)), du=z((p, ndof)), dvn=z((ndof, p)),
+               dth=z((ne, p)), dep=z((ne, ns, p)), dthD=z((ne, sl, p)), depD=z((ne, sl, ns, p)), drth=z((n_sup, p)),
+               drep=z((n_sup, ns, p)), drth_p=z((n_sup, p)), drep_p=z((n_sup, ns, p)), dF=z((ndof, p)),
+               dFr=z((ndof, p)), rhs=z(p * nmax), sol=z(p * nmax), y=z(p * nmax), H=z(7), dH=z((7, p)), sl=z(p),
+               smu=z((6, p)), f_out=z((p, nt, n_rec)), u_out=z((p, n_u, ndof)))
+
+
+@njit_inline
+def _grad_p(X, conn, grads, e, dH):
+    """dH[:, k] = (div, sym grad) of column k of X (ndof, p) on element e (element._grad_local's
+    layout)."""
+    p = X.shape[1]
+    if grads.shape[2] == 3:
+        for k in range(p):
+            h00 = h01 = h02 = h10 = h11 = h12 = h20 = h21 = h22 = 0.0
+            for a in range(4):
+                b = conn[e, a] * 3
+                x0 = X[b, k]
+                x1 = X[b + 1, k]
+                x2 = X[b + 2, k]
+                g0 = grads[e, a, 0]
+                g1 = grads[e, a, 1]
+                g2 = grads[e, a, 2]
+                h00 += x0 * g0
+                h01 += x0 * g1
+                h02 += x0 * g2
+                h10 += x1 * g0
+                h11 += x1 * g1
+                h12 += x1 * g2
+                h20 += x2 * g0
+                h21 += x2 * g1
+                h22 += x2 * g2
+            dH[0, k] = h00 + h11 + h22
+            dH[1, k] = h00
+            dH[2, k] = h11
+            dH[3, k] = h22
+            dH[4, k] = 0.5 * (h01 + h10)
+            dH[5, k] = 0.5 * (h12 + h21)
+            dH[6, k] = 0.5 * (h02 + h20)
+    else:
+        for k in range(p):
+            h00 = h01 = h10 = h11 = 0.0
+            for a in range(3):
+                b = conn[e, a] * 2
+                x0 = X[b, k]
+                x1 = X[b + 1, k]
+                g0 = grads[e, a, 0]
+                g1 = grads[e, a, 1]
+                h00 += x0 * g0
+                h01 += x0 * g1
+                h10 += x1 * g0
+                h11 += x1 * g1
+            dH[0, k] = h00 + h11
+            dH[1, k] = h00
+            dH[2, k] = h11
+            dH[3, k] = 0.5 * (h01 + h10)
+
+
+@njit_inline
+def _scatter_p(grads, vol, conn, e, sl, smu, F):
+    """F[dof, k] += (V sigma_k g_a)_i over element e's nodes, sigma_k = sl[k] I + 2 smu[:, k]
+    (fused._contrib's terms, for the p columns; smu is overwritten with V sigma)."""
+    p = sl.shape[0]
+    V = vol[e]
+    if grads.shape[2] == 3:
+        for k in range(p):
+            lk = sl[k]
+            smu[0, k] = V * (lk + 2.0 * smu[0, k])
+            smu[1, k] = V * (lk + 2.0 * smu[1, k])
+            smu[2, k] = V * (lk + 2.0 * smu[2, k])
+            smu[3, k] = V * 2.0 * smu[3, k]
+            smu[4, k] = V * 2.0 * smu[4, k]
+            smu[5, k] = V * 2.0 * smu[5, k]
+        for a in range(4):
+            b = conn[e, a] * 3
+            g0 = grads[e, a, 0]
+            g1 = grads[e, a, 1]
+            g2 = grads[e, a, 2]
+            for k in range(p):
+                F[b, k] += smu[0, k] * g0 + smu[3, k] * g1 + smu[5, k] * g2
+                F[b + 1, k] += smu[3, k] * g0 + smu[1, k] * g1 + smu[4, k] * g2
+                F[b + 2, k] += smu[5, k] * g0 + smu[4, k] * g1 + smu[2, k] * g2
+    else:
+        for k in range(p):
+            lk = sl[k]
+            smu[0, k] = V * (lk + 2.0 * smu[0, k])
+            smu[1, k] = V * (lk + 2.0 * smu[1, k])
+            smu[2, k] = V * 2.0 * smu[2, k]
+        for a in range(3):
+            b = conn[e, a] * 2
+            g0 = grads[e, a, 0]
+            g1 = grads[e, a, 1]
+            for k in range(p):
+                F[b, k] += smu[0, k] * g0 + smu[2, k] * g1
+                F[b + 1, k] += smu[2, k] * g0 + smu[1, k] * g1
+
+
+@njit_inline
+def _zero_p(sl, smu, ns):
+    for k in range(sl.shape[0]):
+        sl[k] = 0.0
+        for q in range(ns):
+            smu[q, k] = 0.0
 
 
 @njit
-def _tangent_rhs(geo, coef, dcoef, region, slot, th, ep, thD, epD, vplus, t):
-    """t.dF[k] = F(c; dx_k, 0) + F(dc_k; x, v+) assembled (x: the start-of-step state)."""
+def _tangent_rhs(geo, coef, dc, region, slot, th, ep, thD, epD, vplus, t):
+    """t.dF[:, k] = F(c; dx_k, 0) + F(dc_k; x, v+) assembled (x: the start-of-step state; dc:
+    this segment's (n_region, n_branch, 2, N_COEF, p))."""
+    t.dF[:] = 0.0
+    if geo.grads.shape[2] == 3:
+        _rhs_tets(geo, coef, dc, region, slot, th, ep, thD, epD, vplus, t)
+    else:
+        _rhs_any(geo, coef, dc, region, slot, th, ep, thD, epD, vplus, t)
+
+
+@njit
+def _rhs_any(geo, coef, dc, region, slot, th, ep, thD, epD, vplus, t):
+    """_tangent_rhs on any element (the parameter loops innermost, over scratch arrays)."""
     conn, grads, vol = geo.conn, geo.grads, geo.vol
-    p = dcoef.shape[0]
+    p = dc.shape[4]
     ns = ep.shape[1]
     nb = slot.shape[1]
-    nen = conn.shape[1]
-    dim = grads.shape[2]
-    H, smu, c = t.H, t.smu, t.c12
-    t.dF[:] = 0.0
+    H, sl, smu, F = t.H, t.sl, t.smu, t.dF
+    dth, dep, dthD, depD = t.dth, t.dep, t.dthD, t.depD
     for e in range(conn.shape[0]):
         _grad_local(vplus, conn, grads, e, H)
         r = region[e]
-        for k in range(p):
-            dc = dcoef[k]
-            sl = 0.0
+        _zero_p(sl, smu, ns)
+        for b in range(nb):
+            s = slot[r, b]
+            a1 = coef[r, b, 0, A1]
+            h = H[0]
+            if s >= 0:
+                z = th[e] - thD[e, s]
+                for k in range(p):
+                    sl[k] += a1 * (dth[e, k] - dthD[e, s, k]) + dc[r, b, 0, A1, k] * z + dc[r, b, 0, A2, k] * h
+            else:
+                z = th[e]
+                for k in range(p):
+                    sl[k] += a1 * dth[e, k] + dc[r, b, 0, A1, k] * z + dc[r, b, 0, A2, k] * h
+            a1 = coef[r, b, 1, A1]
             for q in range(ns):
-                smu[q] = 0.0
-            for b in range(nb):
-                s = slot[r, b]
-                z = th[e] - thD[e, s] if s >= 0 else th[e]
-                dz = t.dth[k, e] - t.dthD[k, e, s] if s >= 0 else t.dth[k, e]
-                sl += coef[r, b, 0, A1] * dz + dc[r, b, 0, A1] * z + dc[r, b, 0, A2] * H[0]
-                a1 = coef[r, b, 1, A1]
-                da1 = dc[r, b, 1, A1]
-                da2 = dc[r, b, 1, A2]
-                for q in range(ns):
-                    z = ep[e, q] - epD[e, s, q] if s >= 0 else ep[e, q]
-                    dz = t.dep[k, e, q] - t.depD[k, e, s, q] if s >= 0 else t.dep[k, e, q]
-                    smu[q] += a1 * dz + da1 * z + da2 * H[1 + q]
-            _contrib(grads, vol, e, sl, smu, c, 0)
-            F = t.dF[k]
-            for a in range(nen):
-                bb = conn[e, a] * dim
-                for i in range(dim):
-                    F[bb + i] += c[0, a * dim + i]
+                h = H[1 + q]
+                if s >= 0:
+                    z = ep[e, q] - epD[e, s, q]
+                    for k in range(p):
+                        smu[q, k] += (a1 * (dep[e, q, k] - depD[e, s, q, k]) + dc[r, b, 1, A1, k] * z
+                                      + dc[r, b, 1, A2, k] * h)
+                else:
+                    z = ep[e, q]
+                    for k in range(p):
+                        smu[q, k] += a1 * dep[e, q, k] + dc[r, b, 1, A1, k] * z + dc[r, b, 1, A2, k] * h
+        _scatter_p(grads, vol, conn, e, sl, smu, F)
 
 
 @njit
-def _tangent_update(geo, coef, dcoef, region, slot, th, ep, thD, epD, vplus, dt, sup_of, t):
+def _tangent_update(geo, coef, dc, region, slot, th, ep, thD, epD, vplus, dt, sup_of, t):
     """dx_k+ = U(c; dx_k, dv_k+) + U(dc_k; x, v+) minus x's own advance (x: the start-of-step
-    state, read before the primal update), and the support elements' tangent rates."""
+    state, read before the primal update; dv_k+ in t.dvn), and the support elements' tangent
+    rates."""
     conn, grads = geo.conn, geo.grads
-    p = dcoef.shape[0]
+    p = dc.shape[4]
     ns = ep.shape[1]
     nb = slot.shape[1]
-    H, dr = t.H, t.dH
+    H, dH = t.H, t.dH
+    dth, dep, dthD, depD = t.dth, t.dep, t.dthD, t.depD
     for e in range(conn.shape[0]):
         _grad_local(vplus, conn, grads, e, H)
+        _grad_p(t.dvn, conn, grads, e, dH)
         r = region[e]
         kk = sup_of[e]
-        for k in range(p):
-            dc = dcoef[k]
-            _grad_local(t.dvn[k], conn, grads, e, dr)
-            d0 = dr[0]
-            if kk >= 0:
-                t.drth_p[k, kk] = t.drth[k, kk]
-                t.drth[k, kk] = d0
-                for q in range(ns):
-                    t.drep_p[k, kk, q] = t.drep[k, kk, q]
-                    t.drep[k, kk, q] = dr[1 + q]
-            for b in range(nb):
-                s = slot[r, b]
-                if s < 0:
-                    continue
-                t.dthD[k, e, s] += (dc[r, b, 0, OMX] * (th[e] - thD[e, s]) + dc[r, b, 0, CR] * H[0]
-                                    + coef[r, b, 0, OMX] * (t.dth[k, e] - t.dthD[k, e, s]) + coef[r, b, 0, CR] * d0)
-                om, cr = coef[r, b, 1, OMX], coef[r, b, 1, CR]
-                dom, dcr = dc[r, b, 1, OMX], dc[r, b, 1, CR]
-                for q in range(ns):
-                    t.depD[k, e, s, q] += (dom * (ep[e, q] - epD[e, s, q]) + dcr * H[1 + q]
-                                           + om * (t.dep[k, e, q] - t.depD[k, e, s, q]) + cr * dr[1 + q])
-            t.dth[k, e] += dt * d0
+        if kk >= 0:
+            for k in range(p):
+                t.drth_p[kk, k] = t.drth[kk, k]
+                t.drth[kk, k] = dH[0, k]
             for q in range(ns):
-                t.dep[k, e, q] += dt * dr[1 + q]
+                for k in range(p):
+                    t.drep_p[kk, q, k] = t.drep[kk, q, k]
+                    t.drep[kk, q, k] = dH[1 + q, k]
+        for b in range(nb):
+            s = slot[r, b]
+            if s < 0:
+                continue
+            om, cr = coef[r, b, 0, OMX], coef[r, b, 0, CR]
+            z = th[e] - thD[e, s]
+            h = H[0]
+            for k in range(p):
+                dthD[e, s, k] += (dc[r, b, 0, OMX, k] * z + dc[r, b, 0, CR, k] * h
+                                  + om * (dth[e, k] - dthD[e, s, k]) + cr * dH[0, k])
+            om, cr = coef[r, b, 1, OMX], coef[r, b, 1, CR]
+            for q in range(ns):
+                z = ep[e, q] - epD[e, s, q]
+                h = H[1 + q]
+                for k in range(p):
+                    depD[e, s, q, k] += (dc[r, b, 1, OMX, k] * z + dc[r, b, 1, CR, k] * h
+                                         + om * (dep[e, q, k] - depD[e, s, q, k]) + cr * dH[1 + q, k])
+        for k in range(p):
+            dth[e, k] += dt * dH[0, k]
+        for q in range(ns):
+            for k in range(p):
+                dep[e, q, k] += dt * dH[1 + q, k]
 
 
 @njit
-def _tangent_record(geo, coef, dcoef, region, slot, th, ep, thD, epD, wx, ax, t, rec, io):
+def _tangent_record(geo, coef, dc, region, slot, th, ep, thD, epD, wx, ax, t, rec, io):
     """The tangent records of record io: t.f_out[k, io] = (I(c; dx_k+, dr_k) + I(dc_k; x+, r))
     at the recorded DOFs (over the support's elements; x+ the updated state, r and r_prev the
     primal rates of the support elements in ax) and t.u_out[k, row] = du_k."""
     conn, grads, vol = geo.conn, geo.grads, geo.vol
-    p = dcoef.shape[0]
+    p = dc.shape[4]
     ns = ep.shape[1]
     nb = slot.shape[1]
-    nen = conn.shape[1]
-    dim = grads.shape[2]
-    smu, c = t.smu, t.c12
-    for k in range(p):
-        F = t.dFr[k]
-        for i in range(ax.sup_dofs.shape[0]):
-            F[ax.sup_dofs[i]] = 0.0
-        dc = dcoef[k]
-        for kk in range(ax.sup_e.shape[0]):
-            e = ax.sup_e[kk]
-            r = region[e]
-            rt = ax.rth[kk] + wx * (ax.rth[kk] - ax.rth_p[kk])
-            drt = t.drth[k, kk] + wx * (t.drth[k, kk] - t.drth_p[k, kk])
-            sl = 0.0
+    sl, smu, F = t.sl, t.smu, t.dFr
+    dth, dep, dthD, depD = t.dth, t.dep, t.dthD, t.depD
+    for i in range(ax.sup_dofs.shape[0]):
+        for k in range(p):
+            F[ax.sup_dofs[i], k] = 0.0
+    for kk in range(ax.sup_e.shape[0]):
+        e = ax.sup_e[kk]
+        r = region[e]
+        rt = ax.rth[kk] + wx * (ax.rth[kk] - ax.rth_p[kk])
+        _zero_p(sl, smu, ns)
+        for b in range(nb):
+            s = slot[r, b]
+            kap, eta = coef[r, b, 0, KAP], coef[r, b, 0, ETA]
+            z = th[e] - thD[e, s] if s >= 0 else th[e]
+            for k in range(p):
+                drt = t.drth[kk, k] + wx * (t.drth[kk, k] - t.drth_p[kk, k])
+                dz = dth[e, k] - dthD[e, s, k] if s >= 0 else dth[e, k]
+                sl[k] += kap * dz + eta * drt + dc[r, b, 0, KAP, k] * z + dc[r, b, 0, ETA, k] * rt
+            kap, eta = coef[r, b, 1, KAP], coef[r, b, 1, ETA]
             for q in range(ns):
-                smu[q] = 0.0
-            for b in range(nb):
-                s = slot[r, b]
-                z = th[e] - thD[e, s] if s >= 0 else th[e]
-                dz = t.dth[k, e] - t.dthD[k, e, s] if s >= 0 else t.dth[k, e]
-                sl += coef[r, b, 0, KAP] * dz + coef[r, b, 0, ETA] * drt + dc[r, b, 0, KAP] * z + dc[r, b, 0, ETA] * rt
-                kap, eta = coef[r, b, 1, KAP], coef[r, b, 1, ETA]
-                dkap, deta = dc[r, b, 1, KAP], dc[r, b, 1, ETA]
-                for q in range(ns):
-                    rc = ax.rep[kk, q] + wx * (ax.rep[kk, q] - ax.rep_p[kk, q])
-                    drc = t.drep[k, kk, q] + wx * (t.drep[k, kk, q] - t.drep_p[k, kk, q])
-                    z = ep[e, q] - epD[e, s, q] if s >= 0 else ep[e, q]
-                    dz = t.dep[k, e, q] - t.depD[k, e, s, q] if s >= 0 else t.dep[k, e, q]
-                    smu[q] += kap * dz + eta * drc + dkap * z + deta * rc
-            _contrib(grads, vol, e, sl, smu, c, 0)
-            for a in range(nen):
-                bb = conn[e, a] * dim
-                for i in range(dim):
-                    F[bb + i] += c[0, a * dim + i]
+                rc = ax.rep[kk, q] + wx * (ax.rep[kk, q] - ax.rep_p[kk, q])
+                z = ep[e, q] - epD[e, s, q] if s >= 0 else ep[e, q]
+                for k in range(p):
+                    drc = t.drep[kk, q, k] + wx * (t.drep[kk, q, k] - t.drep_p[kk, q, k])
+                    dz = dep[e, q, k] - depD[e, s, q, k] if s >= 0 else dep[e, q, k]
+                    smu[q, k] += kap * dz + eta * drc + dc[r, b, 1, KAP, k] * z + dc[r, b, 1, ETA, k] * rc
+        _scatter_p(grads, vol, conn, e, sl, smu, F)
+    for k in range(p):
         for i in range(rec.dofs.shape[0]):
-            t.f_out[k, io, i] = F[rec.dofs[i]]
-        row = rec.u_row[io]
-        if row >= 0:
+            t.f_out[k, io, i] = F[rec.dofs[i], k]
+    row = rec.u_row[io]
+    if row >= 0:
+        for k in range(p):
             for i in range(t.du.shape[1]):
                 t.u_out[k, row, i] = t.du[k, i]
+
+
+@njit
+def _rhs_tets(geo, coef, dc, region, slot, th, ep, thD, epD, vplus, t):
+    """_tangent_rhs written out for tetrahedra: one parameter at a time per element, its
+    stress in scalars (in scratch arrays, as _rhs_any's, the element pass took 1.4 x as long
+    at p = 4 on 13^3, benchmarks/bench_tangent.py)."""
+    conn, grads, vol = geo.conn, geo.grads, geo.vol
+    p = dc.shape[4]
+    nb = slot.shape[1]
+    H, F = t.H, t.dF
+    dth, dep, dthD, depD = t.dth, t.dep, t.dthD, t.depD
+    for e in range(conn.shape[0]):
+        _grad_local(vplus, conn, grads, e, H)
+        h0, h1, h2, h3, h4, h5, h6 = H[0], H[1], H[2], H[3], H[4], H[5], H[6]
+        r = region[e]
+        V = vol[e]
+        for k in range(p):
+            sl = m0 = m1 = m2 = m3 = m4 = m5 = 0.0
+            for b in range(nb):
+                s = slot[r, b]
+                a1 = coef[r, b, 1, A1]
+                d1 = dc[r, b, 1, A1, k]
+                d2 = dc[r, b, 1, A2, k]
+                if s >= 0:
+                    sl += (coef[r, b, 0, A1] * (dth[e, k] - dthD[e, s, k]) + dc[r, b, 0, A1, k] * (th[e] - thD[e, s])
+                           + dc[r, b, 0, A2, k] * h0)
+                    m0 += a1 * (dep[e, 0, k] - depD[e, s, 0, k]) + d1 * (ep[e, 0] - epD[e, s, 0]) + d2 * h1
+                    m1 += a1 * (dep[e, 1, k] - depD[e, s, 1, k]) + d1 * (ep[e, 1] - epD[e, s, 1]) + d2 * h2
+                    m2 += a1 * (dep[e, 2, k] - depD[e, s, 2, k]) + d1 * (ep[e, 2] - epD[e, s, 2]) + d2 * h3
+                    m3 += a1 * (dep[e, 3, k] - depD[e, s, 3, k]) + d1 * (ep[e, 3] - epD[e, s, 3]) + d2 * h4
+                    m4 += a1 * (dep[e, 4, k] - depD[e, s, 4, k]) + d1 * (ep[e, 4] - epD[e, s, 4]) + d2 * h5
+                    m5 += a1 * (dep[e, 5, k] - depD[e, s, 5, k]) + d1 * (ep[e, 5] - epD[e, s, 5]) + d2 * h6
+                else:
+                    sl += coef[r, b, 0, A1] * dth[e, k] + dc[r, b, 0, A1, k] * th[e] + dc[r, b, 0, A2, k] * h0
+                    m0 += a1 * dep[e, 0, k] + d1 * ep[e, 0] + d2 * h1
+                    m1 += a1 * dep[e, 1, k] + d1 * ep[e, 1] + d2 * h2
+                    m2 += a1 * dep[e, 2, k] + d1 * ep[e, 2] + d2 * h3
+                    m3 += a1 * dep[e, 3, k] + d1 * ep[e, 3] + d2 * h4
+                    m4 += a1 * dep[e, 4, k] + d1 * ep[e, 4] + d2 * h5
+                    m5 += a1 * dep[e, 5, k] + d1 * ep[e, 5] + d2 * h6
+            s00 = V * (sl + 2.0 * m0)
+            s11 = V * (sl + 2.0 * m1)
+            s22 = V * (sl + 2.0 * m2)
+            s01 = V * 2.0 * m3
+            s12 = V * 2.0 * m4
+            s02 = V * 2.0 * m5
+            for a in range(4):
+                bb = conn[e, a] * 3
+                g0 = grads[e, a, 0]
+                g1 = grads[e, a, 1]
+                g2 = grads[e, a, 2]
+                F[bb, k] += s00 * g0 + s01 * g1 + s02 * g2
+                F[bb + 1, k] += s01 * g0 + s11 * g1 + s12 * g2
+                F[bb + 2, k] += s02 * g0 + s12 * g1 + s22 * g2
+
