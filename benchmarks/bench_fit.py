@@ -115,7 +115,8 @@ def _jacobian_times(sc, reps: int) -> dict:
     from rheobatch.solvers import tangent
     fm = ForwardModel(sc, Observed())
     plan, mat, params = fm.plan, fm.material(fm.start()), fm.params
-    s = tangent.sensitivities(plan, mat, params)  # warm
+    s = tangent.sensitivities(plan, mat, params)  # warm: both specializations of the compiled loop
+    run(plan, [mat], store_u=False)
     on = tangent.covered(plan, mat, params)
     sub = [params[k] for k in on]
     # what a fit from per-node forces observes: each support node's push-axis force
@@ -196,21 +197,20 @@ def base_jacobians(base: str, cases: list[str], rounds: int) -> list[str]:
     lines = ["", f"# sparse tangent Jacobians: {base} (before) against this tree (after), same command, "
              f"alternating {rounds} x in fresh interpreters, CPU time (one thread); load average at start: {_load()}",
              "| case | tets | free DOFs | steps | forward run before / after [s] | tangent J of all p, before "
-             "[x run] | after [x run] | J after / J before |", "|---|---|---|---|---|---|---|---|"]
+             "[x run] (each child) | after [x run] (each child) | J after / J before |", "|---|---|---|---|---|---|---|---|"]
     for case in cases:
         got: dict = {k: [] for k in trees}
         for _ in range(rounds):
             for k, tree in trees.items():
                 got[k].append(child(tree, "bench_fit:jacobian_child", {"case": case, "reps": 1}))
-        b = min(got["before"], key=lambda r: r["all"] / r["run"])
-        a = min(got["after"], key=lambda r: r["all"] / r["run"])
-        jb = min(r["all"] for r in got["before"])
-        ja = min(r["all"] for r in got["after"])
+        run = {k: min(r["run"] for r in v) for k, v in got.items()}
+        jac = {k: min(r["all"] for r in v) for k, v in got.items()}
         spread = {k: ", ".join(f"{r['all'] / r['run']:.2f}" for r in v) for k, v in got.items()}
+        a = got["after"][0]
         lines.append(f"| {SPARSE_CASES[case]} | {a['n_tet']} | {a['free']} | {a['steps']} | "
-                     f"{min(r['run'] for r in got['before']):.3g} / {min(r['run'] for r in got['after']):.3g} | "
-                     f"{b['all'] / b['run']:.2f} ({spread['before']}) | {a['all'] / a['run']:.2f} "
-                     f"({spread['after']}) | {ja / jb:.2f} |")
+                     f"{run['before']:.3g} / {run['after']:.3g} | {jac['before'] / run['before']:.2f} "
+                     f"({spread['before']}) | {jac['after'] / run['after']:.2f} ({spread['after']}) | "
+                     f"{jac['after'] / jac['before']:.2f} |")
         print(lines[-1], flush=True)
     lines.append(f"load average at end: {_load()}")
     return lines

@@ -46,8 +46,19 @@ def _solvers():
     multi = ki._tangent_solve
 
     @numba.njit
-    def one(sol, fn, b, x, y, n, p, k):
+    def flush(junk):
+        """Stream an array larger than the last-level cache: the factor leaves it, as it does
+        between the solves of a run (the element passes stream the state)."""
+        s = 0.0
+        for i in range(junk.shape[0]):
+            junk[i] += 1.0
+            s += junk[i]
+        return s
+
+    @numba.njit
+    def one(sol, fn, b, x, y, n, p, k, junk):
         for _ in range(k):
+            flush(junk)
             for j in range(p):
                 bj = b[j * n:(j + 1) * n]
                 xj = x[j * n:(j + 1) * n]
@@ -59,13 +70,19 @@ def _solvers():
                     pds(sol.pds, fn, 0, bj, xj, n, 1)
 
     @numba.njit
-    def many(sol, fn, b, x, y, n, p, k):
+    def many(sol, fn, b, x, y, n, p, k, junk):
         for _ in range(k):
+            flush(junk)
             multi(sol, fn, 0, b, x, y, n, p)
-    return one, many
+
+    @numba.njit
+    def only_flush(k, junk):
+        for _ in range(k):
+            flush(junk)
+    return one, many, only_flush
 
 
-def solves(plan, backend: str, p: int, k: int) -> dict:
+def solves(plan, backend: str, p: int, k: int, flush_mb: float = 0.0) -> dict:
     from _shares import _system
     from rheobatch.solvers import factors, sparse
     fs, data = _system(plan)
@@ -85,13 +102,16 @@ def solves(plan, backend: str, p: int, k: int) -> dict:
             store = factors.LuStore([key], lambda kk, v: fs.csr(v))
         store.ensure(0, lambda: data, set())
         sol, fn = store.tables([key], 1, 0)
-    one, many = _solvers()
-    one(sol, fn, b, x1, y, n, p, 1)
-    many(sol, fn, b, x2, y, n, p, 1)
+    one, many, only_flush = _solvers()
+    junk = np.zeros(max(1, int(flush_mb * 2**20 / 8)))
+    one(sol, fn, b, x1, y, n, p, 1, junk)
+    many(sol, fn, b, x2, y, n, p, 1, junk)
+    only_flush(1, junk)
     err = float(np.abs(x1 - x2).max() / np.abs(x1).max())
-    t1 = _best(lambda: one(sol, fn, b, x1, y, n, 1, k))
-    tp = _best(lambda: one(sol, fn, b, x1, y, n, p, k))
-    tm = _best(lambda: many(sol, fn, b, x2, y, n, p, k))
+    t0 = _best(lambda: only_flush(k, junk)) if flush_mb > 0 else 0.0
+    t1 = _best(lambda: one(sol, fn, b, x1, y, n, 1, k, junk)) - t0
+    tp = _best(lambda: one(sol, fn, b, x1, y, n, p, k, junk)) - t0
+    tm = _best(lambda: many(sol, fn, b, x2, y, n, p, k, junk)) - t0
     if store is not None:
         store.close()
     return dict(n=n, one=t1 / k, separate=tp / k, multi=tm / k, diff=err)
@@ -170,19 +190,22 @@ def main():
     ap.add_argument("--nodes", type=int, default=13)
     ap.add_argument("--p", type=int, default=4)
     ap.add_argument("--steps", type=int, default=200)
+    ap.add_argument("--flush-mb", type=float, default=0.0,
+                    help="stream this many MB before each step's solves (0: the factor stays in cache)")
     ap.add_argument("--backends", nargs="*", default=["pardiso", "ldl", "superlu"])
     a = ap.parse_args()
     numba.set_num_threads(1)
     from rheobatch.forward import ForwardModel, Observed
     load = " ".join(f"{v:.2f}" for v in os.getloadavg())
-    print(f"# bench_tangent: {a.nodes}^3 cube, p = {a.p}, CPU per step, best of 3; load average {load}")
+    print(f"# bench_tangent: {a.nodes}^3 cube, p = {a.p}, CPU per step, best of 3, {a.flush_mb:g} MB streamed "
+          f"before each step's solves (its time subtracted); load average {load}")
     print("| backend | free DOFs | one solve [ms] | p solves one by one [ms] | one multi-RHS solve [ms] | "
           "multi / one | multi / (p one) | max rel. difference |")
     print("|---|---|---|---|---|---|---|---|")
     with threadpool_limits(1):
         plan = ForwardModel(_scene(a.nodes), Observed()).plan
         for be in a.backends:
-            r = solves(plan, be, a.p, a.steps)
+            r = solves(plan, be, a.p, a.steps, a.flush_mb)
             print(f"| {be} | {r['n']} | {1e3 * r['one']:.3f} | {1e3 * r['separate']:.3f} | {1e3 * r['multi']:.3f} | "
                   f"{r['multi'] / r['one']:.2f} | {r['multi'] / r['separate']:.2f} | {r['diff']:.1e} |", flush=True)
         r = passes(plan, a.p, a.steps)

@@ -57,3 +57,34 @@ def test_indefinite_matrix_is_reported():
     A = sp.csr_matrix(np.array([[1.0, 2.0], [2.0, 1.0]]))
     *_, npos = _factor(A, np.arange(2))
     assert npos == 1
+
+
+@pytest.mark.slow  # compiles the multi-RHS sweeps (the sparse tangents' solves)
+def test_multi_rhs_sweeps_equal_single_solves_bit_for_bit():
+    """ldl._solve_many and ldl._lu_solve_many (p right-hand sides in one sweep over the factor)
+    give the bits of p calls of _solve / _lu_solve, and solve the system."""
+    from scipy.sparse.linalg import splu
+    m, free, A = _spd()
+    n, p = A.shape[0], 3
+    perm = ordering.dof_ordering(m, free).astype(np.int64)
+    Lp, Li, Lx, D, Dinv, _ = _factor(A, perm)
+    b = np.random.default_rng(2).normal(size=p * n)
+    one, many = np.empty(p * n), np.empty(p * n)
+    for k in range(p):
+        ldl._solve(Lp, Li, Lx, Dinv, perm, b[k * n:(k + 1) * n], one[k * n:(k + 1) * n], np.empty(n))
+    ldl._solve_many(Lp, Li, Lx, Dinv, perm, b, many, np.empty(p * n), n, p)
+    np.testing.assert_array_equal(many, one)
+    ref = sp.linalg.spsolve(A.tocsc(), b.reshape(p, n).T).T.ravel()
+    np.testing.assert_allclose(many, ref, rtol=0, atol=1e-11 * np.abs(ref).max())
+    lu = splu(A.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
+    L, U = lu.L.tocsc(), lu.U.tocsc()
+    Ls = sp.tril(L, -1, format="csc")
+    Us = sp.triu(U, 1, format="csc")
+    args = (Ls.indptr.astype(np.int64), Ls.indices.astype(np.int64), Ls.data, Us.indptr.astype(np.int64),
+            Us.indices.astype(np.int64), Us.data, 1.0 / U.diagonal(), lu.perm_r.astype(np.int64),
+            lu.perm_c.astype(np.int64))
+    for k in range(p):
+        ldl._lu_solve(*args, b[k * n:(k + 1) * n], one[k * n:(k + 1) * n], np.empty(n))
+    ldl._lu_solve_many(*args, b, many, np.empty(p * n), n, p)
+    np.testing.assert_array_equal(many, one)
+    np.testing.assert_allclose(many, ref, rtol=0, atol=1e-10 * np.abs(ref).max())

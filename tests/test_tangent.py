@@ -101,6 +101,29 @@ def test_sparse_tangents_equal_central_differences(name):
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("backend", ["pardiso", "superlu", "pardiso in stretches"])
+def test_sparse_tangents_on_the_library_backends(backend, monkeypatch):
+    """The p tangent right-hand sides solved together: PARDISO's nrhs = p, one sweep of
+    SuperLU's factors over p vectors (ldl._lu_solve_many); and across the compiled calls of a
+    run whose factors do not fit in memory at once."""
+    from rheobatch import config
+    from rheobatch.solvers import pardiso
+    monkeypatch.setattr(config, "LDL_MAX_FREE", -1)
+    if backend == "superlu":
+        monkeypatch.setattr(pardiso, "available", lambda: False)
+        monkeypatch.setattr(config, "LDL_MAX_FREE_WITHOUT_PARDISO", -1)
+    if backend.endswith("stretches"):
+        monkeypatch.setattr(config, "MAX_FACTOR_BYTES", 1)
+    _check(_scene({}, "sparse"), f"sparse ({backend.split()[0]})")
+
+
+@pytest.mark.slow
+def test_sparse_tangents_in_2d():
+    """Triangles: the element passes' generic form (tetrahedra have their own)."""
+    _check(_scene(VARIANTS["2D"], "sparse"), "sparse (ldl)")
+
+
+@pytest.mark.slow
 def test_sparse_tangents_of_a_two_region_body():
     """Region-wise parameters (the modal path needs a uniform body)."""
     sc = _scene({}, "sparse", {"layers": LAYERS})
