@@ -13,9 +13,8 @@ constrained DOFs alone)
     df = I(c; dx+, dr, dr_prev) + I(dc; x+, r, r_prev)
 (F(dc; x, v+) carries dS v_f+: the a2 term acts on the whole new velocity).  The tangents
 solve with the step's own factor, so p parameters cost one factorization per step size and p
-right-hand sides per step.  dc = dc/dp_k comes from the coefficient tables
-(solvers.tangent).  Each pass below handles all p tangents per element: the element's
-geometry and the primal state are read once.
+right-hand sides per step, solved together (kernels.implicit._tangent_solve: the factor is
+read once per step).  dc = dc/dp_k comes from the coefficient tables (solvers.tangent).
 
 Tan holds dcoef (n_seg, n_region, n_branch, 2, N_COEF, p); the tangent state du (p, ndof),
 dvn (ndof, p: this step's velocity tangent, the last step's until the solve), dth (ne, p),
