@@ -20,6 +20,9 @@ def always_fork(monkeypatch):
     monkeypatch.setattr(forked, "MIN_SETS", 2)
     monkeypatch.setattr(forked, "MIN_WORK_S", 0.0)
     monkeypatch.setattr(forked, "numba_pool_started", lambda: False)
+    # a Dask test earlier in this worker leaves distributed's IO loop and tqdm's monitor
+    # threads running (idle): the one-thread rule would then keep every batch on threads
+    monkeypatch.setattr(forked.threading, "active_count", lambda: 1)
 
 
 @pytest.mark.procs
