@@ -239,6 +239,58 @@ class ForwardModel:
             return None
         return out
 
+    def closed_form_tangent(self, vals: dict, params: list) -> tuple:
+        """(how, {group: (p, ...) d observable / d value of each parameter}, the observables)
+        of the closed form at vals (solvers.closed_form_tangent), or (None, None, None) where
+        the closed form does not take these values (the fit then differences the runner's)."""
+        from .solvers import closed_form as cf
+        from .solvers import closed_form_tangent as cft
+        tab = getattr(self.scene.protocol, "table", None)
+        mat = self.material(vals)
+        if self.plan.method != "closed-form" or tab is not None or cf.applies(self.plan, [mat]) is not None:
+            return None, None, None
+        nu = float(mat.poisson())
+        dirs = cft.directions(mat, params, self.plan.effects)
+        dphi = dK1phi = None
+        if any(what == "poisson" for what, _ in dirs):  # first: its factorization also makes phi
+            dphi, dK1phi = cft.pattern_tangent(self.plan, nu)
+        primal = self.predict([vals])[0]
+        if primal is None:
+            return None, None, None
+        phi, K1phi = cf.unit_pattern(self.plan, nu)
+        moduli = [i for i, (what, _) in enumerate(dirs) if what == "modulus"]
+        branches = cf.branch_scalars(mat, self.plan.effects)
+        idx, pos = self._cf_times()
+        t = self.plan.times[idx]
+        sigma, w = cf.response(branches, self.scene.protocol, t)
+        p = len(params)
+        dsig, dw = np.zeros((p, len(t))), np.zeros((p, len(t)))
+        if moduli:
+            dsig[moduli], dw[moduli] = cft.response_tangent(branches, self.scene.protocol, t,
+                                                            [dirs[i][1] for i in moduli])
+        ob, dim, bnd = self.observed, self.scene.mesh.dim, self.scene.boundary
+        sign = 1.0 if bnd.direction < 0 else -1.0
+        kn = lambda v: sign * v[self.plan.record_dofs].reshape(-1, dim)[:, bnd.axis]  # noqa: E731
+        sens = {g: np.zeros((p, *a.shape)) for g, a in primal.items()}
+        for i, (what, _) in enumerate(dirs):
+            if what == "none":
+                continue
+            # (d sigma, pattern) for a modulus, (sigma, d pattern) for the Poisson ratio
+            s, ws, K1, ph = ((dsig[i], dw[i], K1phi, phi) if what == "modulus" else (sigma, w, dK1phi, dphi))
+            if ob.forces != "none":
+                f = at(s, self.interp["forces"]) if "forces" in self.interp else s[pos["forces"]]
+                k = kn(K1)
+                sens["forces"][i] = (f * k.sum())[:, None] if ob.forces == "total" else f[:, None] * k[None, :]
+                if self.tare:  # the tare's offset is the data's: its linear part only
+                    x = sens["forces"][i]
+                    sens["forces"][i] = self.tare.apply(x) - self.tare.apply(np.zeros_like(x))
+            pattern = ph.reshape(-1, dim)
+            if ob.disp != "none":
+                sens["disp"][i] = ws[pos["disp"]] * pattern[ob.disp_nodes]
+            if "track" in sens:
+                sens["track"][i] = ws[pos["track"]][:, None, None] * pattern[ob.track_nodes][None]
+        return "tangent (closed-form)", sens, primal
+
     def _cf_times(self):
         """(record indices the observables need, with t = 0 first: the 1D response starts at
         rest; {observable: positions in them}).  A record of push and keep never evaluates

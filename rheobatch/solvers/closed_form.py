@@ -9,6 +9,8 @@ factored once per mesh, boundary conditions and Poisson ratio, and cached with t
 """
 from __future__ import annotations
 
+from contextlib import contextmanager
+
 import numpy as np
 
 from .. import config
@@ -34,30 +36,33 @@ def unit_pattern(plan, nu: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _unit_pattern(plan, nu: float):
-    m = plan.mesh
-    lf, mf = (float(x) for x in lame(1.0, nu))
-    fs = sparse.free_system(plan, 0)
-    n_reg = fs.Jl.shape[0]
-    a2 = np.tile([lf, mf], (n_reg, 1))
-    data = fs.data(a2, None)
-    K = m.assemble(lf, mf)
-    phi = np.zeros(m.n_dof)
+    with _elastic(plan, nu) as (K, fs, solve):
+        return _pattern(plan, K, fs, solve)
+
+
+def unit_pattern_with_tangent(plan, nu: float):
+    """(phi, K1 phi, d phi / d nu, d (K1 phi) / d nu): the pattern and its Poisson-ratio
+    derivative from one factorization (solvers.closed_form_tangent); phi and K1 phi are kept
+    with the mesh as unit_pattern's."""
+    from .modal_tangent import lame_derivative
+    with _elastic(plan, nu) as (K, fs, solve):
+        phi, Kphi = plan.mesh.cached(("unit-pattern", plan.bc_key(), float(nu)), lambda: _pattern(plan, K, fs, solve))
+        dK = plan.mesh.assemble(*lame_derivative(float(nu)))
+        dKphi = dK @ phi
+        dphi = np.zeros(plan.mesh.n_dof)
+        dphi[fs.free] = solve(-dKphi[fs.free])  # the plate's displacement does not move with nu
+    if not np.all(np.isfinite(dphi)):  # pragma: no cover
+        raise SimulationError("closed form: the elastic solve failed (degenerate mesh or material)")
+    dK1phi = dKphi + K @ dphi
+    for a in (dphi, dK1phi):
+        a.flags.writeable = False
+    return phi, Kphi, dphi, dK1phi
+
+
+def _pattern(plan, K, fs, solve):
+    phi = np.zeros(plan.mesh.n_dof)
     phi[plan.plate_dofs] = plan.scene.boundary.direction * 1.0
-    rhs = -(K @ phi)[fs.free]
-    x = np.empty(fs.n)
-    if fs.n <= config.LDL_MAX_FREE:
-        Li, Lx, Dinv = sparse.ldl_factor(fs, data, "closed form")
-        ldl._solve(fs.ldl.Lp, Li, Lx, Dinv, fs.ldl.perm, rhs, x, np.empty(fs.n))
-    elif sparse.choose_backend(plan) == "pardiso":
-        from . import pardiso
-        pat = pardiso.PardisoPattern(fs.indptr, fs.indices, "closed form")
-        try:
-            pat.factor("elastic", data)
-            pat.solve("elastic", rhs, x)
-        finally:
-            pat.close()
-    else:
-        sparse._LibraryFactor(fs.csr(data), "superlu", "closed form").solve(rhs, x)
+    x = solve(-(K @ phi)[fs.free])
     if not np.all(np.isfinite(x)):  # pragma: no cover
         raise SimulationError("closed form: the elastic solve failed (degenerate mesh or material)")
     phi[fs.free] = x
@@ -65,6 +70,49 @@ def _unit_pattern(plan, nu: float):
     Kphi = K @ phi
     Kphi.flags.writeable = False
     return phi, Kphi
+
+
+@contextmanager
+def _elastic(plan, nu: float):
+    """(K (E = 1 Pa), the push phase's free system, solve(rhs) -> x): the free system factored
+    once for as many solves as the caller makes (LDL^T, PARDISO or SuperLU, as the sparse path
+    chooses)."""
+    m = plan.mesh
+    lf, mf = (float(x) for x in lame(1.0, nu))
+    fs = sparse.free_system(plan, 0)
+    n_reg = fs.Jl.shape[0]
+    a2 = np.tile([lf, mf], (n_reg, 1))
+    data = fs.data(a2, None)
+    K = m.assemble(lf, mf)
+    if fs.n <= config.LDL_MAX_FREE:
+        Li, Lx, Dinv = sparse.ldl_factor(fs, data, "closed form")
+
+        def solve(rhs):
+            x = np.empty(fs.n)
+            ldl._solve(fs.ldl.Lp, Li, Lx, Dinv, fs.ldl.perm, rhs, x, np.empty(fs.n))
+            return x
+        yield K, fs, solve
+    elif sparse.choose_backend(plan) == "pardiso":
+        from . import pardiso
+        pat = pardiso.PardisoPattern(fs.indptr, fs.indices, "closed form")
+        try:
+            pat.factor("elastic", data)
+
+            def solve(rhs):
+                x = np.empty(fs.n)
+                pat.solve("elastic", rhs, x)
+                return x
+            yield K, fs, solve
+        finally:
+            pat.close()
+    else:
+        lu = sparse._LibraryFactor(fs.csr(data), "superlu", "closed form")
+
+        def solve(rhs):
+            x = np.empty(fs.n)
+            lu.solve(rhs, x)
+            return x
+        yield K, fs, solve
 
 
 def branch_scalars(material: Material, effects):
@@ -151,6 +199,12 @@ def _propagate(A, x0, tau):
         c = np.linalg.solve(V, x0.astype(complex))
         with np.errstate(under="ignore"):
             return np.real((np.exp(np.outer(tau, lam)) * c[None, :]) @ V.T)
+    return propagate_expm(A, x0, tau)
+
+
+def propagate_expm(A, x0, tau):
+    """x(tau_i) = expm(A tau_i) x0 for increasing tau, one scipy expm per distinct interval
+    (also for a defective A, such as a sensitivity system's)."""
     from scipy.linalg import expm
     out = np.empty((len(tau), len(x0)))
     x, prev, cache = x0, 0.0, {}

@@ -227,9 +227,9 @@ class _Problem:
     def _tangent_jacobian(self, x: np.ndarray) -> tuple:
         """(how, the weighted data rows of the Jacobian with the tangents' columns filled, the
         columns left to differences) from tangent sensitivities, or (None, None, all columns)
-        where the forward model has none (another solver, a closed-form plan, a failed run)."""
+        where the forward model has none (another solver, a measured protocol, a failed run)."""
         every = list(range(len(x)))
-        if self.fm in _NO_TANGENT or self.fm.plan.method == "closed-form":
+        if self.fm in _NO_TANGENT:
             return None, None, every
         vals = self.to_values(x)
         on, kind, sens = self._tangents_at(vals)
@@ -251,16 +251,21 @@ class _Problem:
         the prediction at vals) for the Jacobian the optimiser asks for next."""
         from ..solvers import tangent
         fm = self.fm
-        if fm in _NO_TANGENT or fm.plan.method == "closed-form":
+        closed = fm.plan.method == "closed-form"
+        if closed and getattr(fm.scene.protocol, "table", None) is not None:
+            _NO_TANGENT.add(fm)  # a measured protocol: contact is decided in order (differences)
+        if fm in _NO_TANGENT:
             return [], None, None
-        on = tangent.covered(fm.plan, fm.material(vals), self.free)
+        # the closed form differentiates every parameter (solvers.closed_form_tangent)
+        on = list(range(len(self.free))) if closed else tangent.covered(fm.plan, fm.material(vals), self.free)
         if not on:
             return [], None, None
         params = [self.free[k] for k in on]
         key = (values_key(vals), tuple(p.name for p in params))
         fm._fresh()
         if key not in fm.tangents:
-            kind, sens, primal = tangent_observables(fm, vals, params)
+            kind, sens, primal = (fm.closed_form_tangent(vals, params) if closed
+                                  else tangent_observables(fm, vals, params))
             if primal is not None:
                 fm.remember(vals, primal)
             while len(fm.tangents) >= TANGENTS_KEPT:
