@@ -243,7 +243,7 @@ def _tangent_step(tg, geo, mdl, s, coef, free, cur, dt, mass, sol, fn, f, ax, w,
                 d = free[i]
                 r = -dF[d, k]
                 if inertia:
-                    r += mass[d] * dvn[d, k] / dt  # dvn: still the last step's
+                    r += mass[d] * dvn[k, d] / dt  # dvn: still the last step's
                 rhs[o + i] = r
         err = _tangent_solve(sol, fn, f, rhs, x, tg.y, nf, p)
         if err != 0:
@@ -252,13 +252,13 @@ def _tangent_step(tg, geo, mdl, s, coef, free, cur, dt, mass, sol, fn, f, ax, w,
         for k in range(p):
             o = k * nf
             for i in range(nf):
-                dvn[free[i], k] = x[o + i]
+                dvn[k, free[i]] = x[o + i]
         tangent._tangent_update(geo, coef, dc, mdl.region, mdl.slot, w.th, w.ep, st.thD, st.epD, cur, dt, ax.sup_of,
                                 tg)
         du = tg.du
         for k in range(p):
             for i in range(du.shape[1]):
-                du[k, i] += dt * dvn[i, k]
+                du[k, i] += dt * dvn[k, i]
         return 0
     return impl
 

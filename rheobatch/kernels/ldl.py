@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._jit import njit
+from .._jit import njit, njit_inline
 
 
 @njit
@@ -147,6 +147,19 @@ def _lu_solve(Lp, Li, Lx, Up, Ui, Ux, Udinv, perm_r, perm_c, b, x, y):
 
 
 
+@njit_inline
+def _lower_many(Lp, Li, Lx, y, n, p):
+    """y = L^-1 y for unit lower triangular L (strictly-lower part in CSC), on the p vectors
+    interleaved in y: _solve's and _lu_solve's forward sweep, column by column."""
+    for j in range(n):
+        jp = j * p
+        for q in range(Lp[j], Lp[j + 1]):
+            l = Lx[q]
+            ip = Li[q] * p
+            for k in range(p):
+                y[ip + k] -= l * y[jp + k]
+
+
 @njit
 def _solve_many(Lp, Li, Lx, Dinv, perm, b, x, y, n, p):
     """p right-hand sides at once, b[k * n:(k + 1) * n] -> x[k * n:(k + 1) * n] (_solve's
@@ -157,13 +170,7 @@ def _solve_many(Lp, Li, Lx, Dinv, perm, b, x, y, n, p):
         o = k * n
         for i in range(n):
             y[i * p + k] = b[o + perm[i]]
-    for i in range(n):
-        ip = i * p
-        for j in range(Lp[i], Lp[i + 1]):
-            l = Lx[j]
-            jp = Li[j] * p
-            for k in range(p):
-                y[jp + k] -= l * y[ip + k]
+    _lower_many(Lp, Li, Lx, y, n, p)
     for i in range(n):
         d = Dinv[i]
         for k in range(p):
@@ -189,13 +196,7 @@ def _lu_solve_many(Lp, Li, Lx, Up, Ui, Ux, Udinv, perm_r, perm_c, b, x, y, n, p)
         o = k * n
         for i in range(n):
             y[perm_r[i] * p + k] = b[o + i]
-    for j in range(n):
-        jp = j * p
-        for q in range(Lp[j], Lp[j + 1]):
-            l = Lx[q]
-            ip = Li[q] * p
-            for k in range(p):
-                y[ip + k] -= l * y[jp + k]
+    _lower_many(Lp, Li, Lx, y, n, p)
     for j in range(n - 1, -1, -1):
         jp = j * p
         d = Udinv[j]

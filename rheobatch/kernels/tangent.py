@@ -17,12 +17,12 @@ right-hand sides per step, solved together (kernels.implicit._tangent_solve: the
 read once per step).  dc = dc/dp_k comes from the coefficient tables (solvers.tangent).
 
 Tan holds dcoef (n_seg, n_region, n_branch, 2, N_COEF, p); the tangent state du (p, ndof),
-dvn (ndof, p: this step's velocity tangent, the last step's until the solve), dth (ne, p),
+dvn (p, ndof: this step's velocity tangent, the last step's until the solve), dth (ne, p),
 dep (ne, ns, p), dthD (ne, n_slot, p), depD (ne, n_slot, ns, p); the support elements'
 tangent rates (drth (n_sup, p), drep (n_sup, ns, p), and the previous step's drth_p,
 drep_p); scratch dF, dFr (ndof, p), rhs, sol (p * nmax: right-hand sides packed for a
-multi-RHS solve), y (p * nmax: its scratch), H (7), dH (7, p), sl (p), smu (6, p); and the
-records f_out (p, nt, n_rec), u_out (p, n_u, ndof).  The parameter index is the innermost
+multi-RHS solve), y (p * nmax: its scratch), H (7), g (1 + ns), dH (7, p), sl (p), smu
+(6, p); and the records f_out (p, nt, n_rec), u_out (p, n_u, ndof).  The parameter index is the innermost
 one of every per-element array, so an element's p tangents sit together and each pass
 below reads the element's geometry, gradients and primal state once for all p.
 """
@@ -37,7 +37,7 @@ from ..models.exact import A1, A2, CR, ETA, KAP, OMX
 from .element import _grad_local
 
 Tan = namedtuple("Tan", ["dcoef", "du", "dvn", "dth", "dep", "dthD", "depD", "drth", "drep", "drth_p", "drep_p", "dF",
-                         "dFr", "rhs", "sol", "y", "H", "dH", "sl", "smu", "f_out", "u_out"])
+                         "dFr", "rhs", "sol", "y", "H", "g", "dH", "sl", "smu", "f_out", "u_out"])
 # no tangents (a primal run): kernels.implicit._run compiles no tangent code for it
 NoTangent = namedtuple("NoTangent", ["p"])
 
@@ -48,62 +48,11 @@ def tan(dcoef: np.ndarray, ne: int, ndof: int, ns: int, n_slot: int, n_sup: int,
     p = dcoef.shape[0]
     z = np.zeros
     sl = max(n_slot, 1)
-    return Tan(dcoef=np.ascontiguousarray(np.moveaxis(dcoef, 0, -1)), du=z((p, ndof)), dvn=z((ndof, p)),
+    return Tan(dcoef=np.ascontiguousarray(np.moveaxis(dcoef, 0, -1)), du=z((p, ndof)), dvn=z((p, ndof)),
                dth=z((ne, p)), dep=z((ne, ns, p)), dthD=z((ne, sl, p)), depD=z((ne, sl, ns, p)), drth=z((n_sup, p)),
                drep=z((n_sup, ns, p)), drth_p=z((n_sup, p)), drep_p=z((n_sup, ns, p)), dF=z((ndof, p)),
-               dFr=z((ndof, p)), rhs=z(p * nmax), sol=z(p * nmax), y=z(p * nmax), H=z(7), dH=z((7, p)), sl=z(p),
-               smu=z((6, p)), f_out=z((p, nt, n_rec)), u_out=z((p, n_u, ndof)))
-
-
-@njit_inline
-def _grad_p(X, conn, grads, e, dH):
-    """dH[:, k] = (div, sym grad) of column k of X (ndof, p) on element e (element._grad_local's
-    layout)."""
-    p = X.shape[1]
-    if grads.shape[2] == 3:
-        for k in range(p):
-            h00 = h01 = h02 = h10 = h11 = h12 = h20 = h21 = h22 = 0.0
-            for a in range(4):
-                b = conn[e, a] * 3
-                x0 = X[b, k]
-                x1 = X[b + 1, k]
-                x2 = X[b + 2, k]
-                g0 = grads[e, a, 0]
-                g1 = grads[e, a, 1]
-                g2 = grads[e, a, 2]
-                h00 += x0 * g0
-                h01 += x0 * g1
-                h02 += x0 * g2
-                h10 += x1 * g0
-                h11 += x1 * g1
-                h12 += x1 * g2
-                h20 += x2 * g0
-                h21 += x2 * g1
-                h22 += x2 * g2
-            dH[0, k] = h00 + h11 + h22
-            dH[1, k] = h00
-            dH[2, k] = h11
-            dH[3, k] = h22
-            dH[4, k] = 0.5 * (h01 + h10)
-            dH[5, k] = 0.5 * (h12 + h21)
-            dH[6, k] = 0.5 * (h02 + h20)
-    else:
-        for k in range(p):
-            h00 = h01 = h10 = h11 = 0.0
-            for a in range(3):
-                b = conn[e, a] * 2
-                x0 = X[b, k]
-                x1 = X[b + 1, k]
-                g0 = grads[e, a, 0]
-                g1 = grads[e, a, 1]
-                h00 += x0 * g0
-                h01 += x0 * g1
-                h10 += x1 * g0
-                h11 += x1 * g1
-            dH[0, k] = h00 + h11
-            dH[1, k] = h00
-            dH[2, k] = h11
-            dH[3, k] = 0.5 * (h01 + h10)
+               dFr=z((ndof, p)), rhs=z(p * nmax), sol=z(p * nmax), y=z(p * nmax), H=z(7), g=z(1 + ns),
+               dH=z((7, p)), sl=z(p), smu=z((6, p)), f_out=z((p, nt, n_rec)), u_out=z((p, n_u, ndof)))
 
 
 @njit_inline
@@ -213,11 +162,14 @@ def _tangent_update(geo, coef, dc, region, slot, th, ep, thD, epD, vplus, dt, su
     p = dc.shape[4]
     ns = ep.shape[1]
     nb = slot.shape[1]
-    H, dH = t.H, t.dH
+    H, dH, g = t.H, t.dH, t.g
     dth, dep, dthD, depD = t.dth, t.dep, t.dthD, t.depD
     for e in range(conn.shape[0]):
         _grad_local(vplus, conn, grads, e, H)
-        _grad_p(t.dvn, conn, grads, e, dH)
+        for k in range(p):
+            _grad_local(t.dvn[k], conn, grads, e, g)
+            for j in range(g.shape[0]):
+                dH[j, k] = g[j]
         r = region[e]
         kk = sup_of[e]
         if kk >= 0:
