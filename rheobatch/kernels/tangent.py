@@ -253,8 +253,8 @@ def _tangent_record(geo, coef, dc, region, slot, th, ep, thD, epD, wx, ax, t, re
 @njit
 def _rhs_tets(geo, coef, dc, region, slot, th, ep, thD, epD, vplus, t):
     """_tangent_rhs written out for tetrahedra: one parameter at a time per element, its
-    stress in scalars (in scratch arrays, as _rhs_any's, the element pass took 1.4 x as long
-    at p = 4 on 13^3, benchmarks/bench_tangent.py)."""
+    stress in scalars and scattered from them (at p = 4 on 13^3 the pass took 1.3-1.4 ms; with
+    scratch arrays, as _rhs_any, 1.8 ms; through fused._contrib's scratch row 1.8-1.9 ms)."""
     conn, grads, vol = geo.conn, geo.grads, geo.vol
     p = dc.shape[4]
     nb = slot.shape[1]
