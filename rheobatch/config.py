@@ -84,6 +84,13 @@ PARDISO_OWN_ORDERING = 2**62
 # 14,463-DOF cylinder 12.4-12.7 s against 11.4 s).  Set it (e.g. 20_000) on a machine with
 # cores to spare, and measure there.
 PARALLEL_MIN_ELEMENTS = 2**62
+# Free DOFs above which a graded phase start (steps.ramped, inertia on) takes steps of one size,
+# h/64, where it would grade h/64, h/64, h/32, h/16 before its h/8 steps: a sparse run factors
+# each (free set, step size) once, so a paper-case run then takes 6 factorizations instead of
+# 10 for 12 more steps (13^3 cube: a factorization ~50 ms, a solve ~1 ms).  It is within the
+# tolerance against the Radau references wherever the graded start is (tests/test_steps.py,
+# slow); below, the plan stays the modal and paper cases' (MAX_MODAL_FREE).
+UNIFORM_START_MIN_FREE = 1500
 # Nodes per leaf of the geometric nested-dissection ordering (solvers/ordering.py)
 ORDERING_LEAF = 16
 # Numeric factors PARDISO holds per pattern (its maxfct): at most this many step sizes of one

@@ -177,15 +177,17 @@ def for_material(plan, material) -> tuple:
 
 
 def _for_material(plan, material) -> tuple:
+    # a large body's start in steps of one size (ramped): each size costs a sparse factorization
+    uniform = max(len(f) for f in plan.free_sets) > config.UNIFORM_START_MIN_FREE
     if plan.tolerance is not None and plan.method in ("semi-implicit", "quasi-static"):
         fine_step, fine_time = auto_grading(material, plan.effects, plan.inertia, plan.tolerance)
         if plan.inertia:
-            return tuple(ramped(list(plan.base), RAMP_LEVELS, fine_step, fine_time))
+            return tuple(ramped(list(plan.base), RAMP_LEVELS, fine_step, fine_time, uniform))
         return tuple(fine_start(list(plan.base), fine_step, fine_time))
     if not plan.inertia or plan.method not in ("semi-implicit",):
         return plan.base
     fine_step, fine_time = start_grading(material, plan.effects)
-    return tuple(ramped(list(plan.base), RAMP_LEVELS, fine_step, fine_time))
+    return tuple(ramped(list(plan.base), RAMP_LEVELS, fine_step, fine_time, uniform))
 
 
 def error_estimate(plan, material) -> float | None:
@@ -351,10 +353,14 @@ def start_grading(material: Material, effects) -> tuple[float, float]:
     return min(taus) / FINE_PER_RETARDATION, FINE_RETARDATIONS * max(taus)
 
 
-def ramped(segs: list[Segment], levels: int, fine_step: float = math.inf, fine_time: float = 0.0) -> list[Segment]:
+def ramped(segs: list[Segment], levels: int, fine_step: float = math.inf, fine_time: float = 0.0,
+           uniform: bool = False) -> list[Segment]:
     """Graded start of every phase: steps h/2^m, h/2^m, h/2^(m-1), ..., h/(2 q), then steps
     h/q until the first step end at or after fine_time from the phase start, where q is the
     smallest power of two (<= 2^m) with h/q <= fine_step (q = 1: grade up to h/2 only).
+    uniform (and q > 1): the graded steps, which sum to h/q, as 2^m / q steps of h/2^m instead,
+    a refinement of the same plan with one step size where the graded start has m - log2(q) + 1
+    (on a sparse solver each size is a factorization; tests/test_steps.py checks the accuracy).
 
     With inertia a jump of the prescribed velocity is absorbed by the body within the
     viscous-inertial time 1/c (milliseconds here); a single implicit step of length h spreads
@@ -377,6 +383,11 @@ def ramped(segs: list[Segment], levels: int, fine_step: float = math.inf, fine_t
         fine_div = 2**j
         lengths = [h / 2**levels] + [h / 2**k for k in range(levels, j, -1)]
         t = p.t0
+        if uniform and j > 0:
+            out.append(Segment(p.name, t, h / fine_div, p.free, p.vc, p.gc0, 2**levels // fine_div, NEVER, 0, False,
+                               p.free_id))
+            t += h / fine_div
+            lengths = []
         for i, L in enumerate(lengths):
             rec = 1 if (j == 0 and i == len(lengths) - 1 and p.rec == 1) else NEVER
             out.append(Segment(p.name, t, L, p.free, p.vc, p.gc0 + p.vc * (t - p.t0), 1, rec, 0, i > 0, p.free_id))
@@ -448,7 +459,7 @@ def phase_steps(plan, segs) -> list:
 def grading(plan, mat, segs) -> dict | None:
     """The step plan's record: its finest and coarsest steps, and with dt = auto the tolerance
     and the rule's error estimate."""
-    multi = [s for s in segs if s.n_steps > 1]
+    multi = [s for s in segs if s.n_steps > 1 and s.rec < NEVER]  # not a uniform start (ramped)
     out = dict(segments=len(segs), coarse_step_s=max(s.dt for s in segs),
                fine_step_s=min(s.dt for s in multi) if multi else None)
     if plan.tolerance is not None:
