@@ -14,7 +14,13 @@ solve's iparm of the patterns here.
 The factorization runs in conditional numerical reproducibility mode (iparm[33] = 2: the
 same bits on 1 or 2 threads and in every call); the solve with iparm[33] = 0 gives the same
 bits (measured: identical solutions on 1 and 2 threads, repeated, against solves in CNR mode),
-so solve_iparm has it off.
+so solve_iparm has it off.  The analysis runs outside CNR mode on one MKL thread
+(mkl_set_num_threads_local): its factor then solves faster (one solve, alternating in one
+process: 9^3 cube, 1,701 free DOFs, 0.24 against 0.47 ms; 13^3, 5,577, 1.0-1.3 against
+1.6-1.7 ms; 25^3, 43,125, 29.6 against 33.7 ms), and as the analysis is serial the factor's
+bits are the same on 1 or 2 threads (measured; outside CNR on 2 threads the analysis depends
+on the thread count).  A run factors on one thread anyway (runner.run: one_blas_thread); an
+analysis in CNR mode on 2 threads followed by a run's one-thread factorization crashed (25^3).
 """
 from __future__ import annotations
 
@@ -26,6 +32,7 @@ from .. import config
 from ..errors import SimulationError
 
 _LIB = None
+_RT = None  # the mkl_rt library itself (thread settings)
 
 
 def available() -> bool:
@@ -51,14 +58,19 @@ def _find_mkl_rt() -> ctypes.CDLL:
     import sys
     from ctypes.util import find_library
     given = os.environ.get("RHEOBATCH_MKL_RT") or os.environ.get("PYPARDISO_MKL_RT")
-    tried = [given] if given else []
-    if not given:
+
+    def candidates():
+        # in order, each place searched only if the ones before had none: the recursive search
+        # of the environment took 0.5 s
+        if given:
+            yield given
+            return
         for base in (sys.prefix, site.USER_BASE):
-            tried += sorted(glob.glob(f"{base}/[Ll]ib*/*mkl_rt*"), key=len)
-        tried += [x for x in (find_library("mkl_rt"), find_library("mkl_rt.1")) if x]
+            yield from sorted(glob.glob(f"{base}/[Ll]ib*/*mkl_rt*"), key=len)
+        yield from (x for x in (find_library("mkl_rt"), find_library("mkl_rt.1")) if x)
         for base in (sys.prefix, site.USER_BASE):
-            tried += sorted(glob.glob(f"{base}/[Ll]ib*/**/*mkl_rt*", recursive=True), key=len)
-    for path in tried:
+            yield from sorted(glob.glob(f"{base}/[Ll]ib*/**/*mkl_rt*", recursive=True), key=len)
+    for path in candidates():
         try:
             lib = ctypes.CDLL(path)
             lib.pardiso  # noqa: B018  (AttributeError: not MKL's runtime)
@@ -70,9 +82,10 @@ def _find_mkl_rt() -> ctypes.CDLL:
 
 
 def _mkl():
-    global _LIB
+    global _LIB, _RT
     if _LIB is None:
-        f = _find_mkl_rt().pardiso
+        _RT = _find_mkl_rt()
+        f = _RT.pardiso
         p_i32 = ctypes.POINTER(ctypes.c_int32)
         f.argtypes = [ctypes.POINTER(ctypes.c_int64), p_i32, p_i32, p_i32, p_i32, p_i32, ctypes.c_void_p, p_i32, p_i32,
                       p_i32, p_i32, p_i32, p_i32, ctypes.c_void_p, ctypes.c_void_p, p_i32]
@@ -132,7 +145,13 @@ class PardisoPattern:
     def analyse(self, data_full: np.ndarray) -> None:
         """The symbolic analysis (once): after it factor_nonzeros() is the factor's size."""
         if not self._analysed:
-            e = self._call(11, 1, np.ascontiguousarray(data_full[self.src]))
+            self.iparm[33] = 0  # see the module: one thread, outside CNR mode
+            prev = _RT.MKL_Set_Num_Threads_Local(1)
+            try:
+                e = self._call(11, 1, np.ascontiguousarray(data_full[self.src]))
+            finally:
+                _RT.MKL_Set_Num_Threads_Local(prev)
+                self.iparm[33] = 2
             if e != 0:
                 raise SimulationError(f"{self.what}: PARDISO analysis failed (error {e})")
             self._analysed = True
