@@ -459,7 +459,7 @@ def phase_steps(plan, segs) -> list:
 def grading(plan, mat, segs) -> dict | None:
     """The step plan's record: its finest and coarsest steps, and with dt = auto the tolerance
     and the rule's error estimate."""
-    multi = [s for s in segs if s.n_steps > 1 and s.rec < NEVER]  # not a uniform start (ramped)
+    multi = [s for s in segs if s.n_steps > 1]
     out = dict(segments=len(segs), coarse_step_s=max(s.dt for s in segs),
                fine_step_s=min(s.dt for s in multi) if multi else None)
     if plan.tolerance is not None:

@@ -101,7 +101,7 @@ def test_only_bodies_above_the_threshold_start_uniformly(monkeypatch):
     monkeypatch.setattr(config, "UNIFORM_START_MIN_FREE", 0)
     segs = plan.prepare(sc).steps_for(sc.material)
     assert [(s.n_steps, s.dt) for s in segs][:3] == [(8, 0.5 / 64), (63, 0.5 / 8), (232, 0.5)]
-    assert steps.grading(plan.prepare(sc), sc.material, segs)["fine_step_s"] == 0.5 / 8
+    assert steps.grading(plan.prepare(sc), sc.material, segs)["fine_step_s"] == 0.5 / 64  # the start's
 
 
 @pytest.mark.slow
