@@ -15,10 +15,10 @@ primal mode step (three state derivatives and their forcing; a one-branch loop f
 modes measured no faster), so E, c1, c2 cost about 2.3-2.5 runs against 3 of differences; on
 the sparse path the p right-hand sides of a step are solved together on the step's factor
 (PARDISO's nrhs = p; one sweep of the LDL^T or LU factors over p vectors) and one element pass
-per step forms them (and one updates the p tangent states) for all p, so 4 parameters cost
-2.3-2.9 more runs of the compiled loop (a Jacobian of 3.3-3.9 runs on 13^3 and cylinder.msh):
-PARDISO's solve of 4 right-hand sides alone costs 1.8-2.5 single solves (benchmarks/
-bench_tangent.py).
+per step forms them (and one updates the p tangent states) for all p: a Jacobian of 4
+parameters takes 0.63-0.69 of the time of one solving them one by one, 4.4-5.7 runs on 13^3
+and cylinder.msh (PARDISO's solve of 4 right-hand sides costs about what 4 single solves do
+with its one-thread analysis' factor; benchmarks/bench_tangent.py).
 They also buy accuracy: forward differences of the final displacements are round-off at 1e-2
 of their column on the paper cases.
 
