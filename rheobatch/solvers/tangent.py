@@ -4,7 +4,7 @@ A step of the semi-implicit / quasi-static scheme is linear in the state, A(p) x
 so dx/dp_k solves A dx_k = db_k - (dA/dp_k) x_n+1 with the same matrix: the p parameters of a
 Jacobian cost p more right-hand sides per step on the step's own factor (sparse path,
 kernels.tangent), p more recurrences per mode (modal path, kernels.modal_tangent).  (The
-closed-form path has none yet: a fit there differences its cheap 1D response.)  On the modal
+closed form has its own: solvers.closed_form_tangent.)  On the modal
 path the Poisson ratio moves the operator, not the coefficients, and its tangent couples every
 mode to every other at each step (n^2 work against the run's n; its forcing depends on the
 primal state alone, so it could be one n x n x steps product per run, which still costs about a
@@ -29,7 +29,8 @@ handful of numbers per segment (Richardson: truncation below 1e-12 relative, rou
 1e-13), where the runs' finite differences were whole runs.
 
 sensitivities(plan, material, params) -> Sensitivity, or None for a plan no tangent path
-covers (closed form, explicit, reference, large strain, measured protocols): the fit then
+covers (explicit, reference, large strain, measured protocols; the closed form's are
+solvers.closed_form_tangent's): the fit then
 differences.
 The step plan is the plan's frozen one (model updating) or, with dt = "auto", the one its
 step-doubling check keeps (steps.freeze), as for any fixed step plan the tangents are exact
