@@ -85,6 +85,25 @@ def test_readme_shell_commands_use_real_options():
     assert seen >= 5
 
 
+def test_example_commands_that_write_a_shipped_file_can_replace_it():
+    """A command in an example's README whose --out names a file shipped with the example
+    (examples/gel-disc/fit.parquet) needs --overwrite on a fresh clone, and the file must carry
+    rheobatch's signature, or the documented command exits 2 before it fits anything."""
+    from rheobatch.io.outputs import check_out_file
+
+    root = README.parent
+    seen = 0
+    for doc in sorted((root / "examples").glob("*/README.md")):
+        text = doc.read_text().replace("\\\n", " ")
+        for m in re.finditer(r"rheobatch [a-z-]+[^\n]*?--out (\S+)([^\n]*)", text):
+            target = root / m.group(1)
+            if target.is_file():
+                seen += 1
+                assert "--overwrite" in m.group(0), f"{doc.relative_to(root)}: --out {m.group(1)} needs --overwrite"
+                check_out_file(target, overwrite=True)
+    assert seen >= 1
+
+
 if __name__ == "__main__":
     print(scene_table())
 

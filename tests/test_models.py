@@ -135,3 +135,15 @@ def test_peak_nominal_strain_in_closed_form_equals_the_eigenvalues():
         for u in fields:
             assert abs(finite.peak_nominal_strain(mesh, u) - by_eigvalsh(mesh, u)) < 1e-13
         assert finite.peak_nominal_strain(mesh, *fields) == max(finite.peak_nominal_strain(mesh, u) for u in fields)
+
+
+def test_the_strain_warning_says_its_strain_is_an_element_s_not_depth_over_height():
+    """simulate's strain (paper case 1: 20.5 %) is an element's, identify's and fit's is the push's
+    depth / height (15 %): the warning names which, or the two numbers look contradictory."""
+    from rheobatch.models import finite
+
+    assert finite.strain_warning(0.05) is None
+    assert finite.strain_warning(0.205) == (
+        "peak nominal strain 20.5 % (the largest |principal stretch - 1| of any element) > 5 %: the model is "
+        "small-strain and its forces are off by the order of the strain; effects.large_strain = true simulates "
+        "it (neo-Hookean base, Simo branches)")

@@ -2,7 +2,7 @@
 and the residuals in units of the force noise, with a zoom on the ramp.
 
     rheobatch fit --record examples/gel-disc/gel-disc.csv --scene examples/gel-disc/disc.toml \\
-        --fix gamma=0.45 --tare fit --tare-drift --mesh-check --out examples/gel-disc/fit.parquet
+        --fix gamma=0.45 --tare fit --tare-drift --mesh-check --out examples/gel-disc/fit.parquet --overwrite
     python examples/gel-disc/figures.py       # writes examples/gel-disc/fit.png
 """
 from pathlib import Path

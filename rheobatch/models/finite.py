@@ -71,7 +71,10 @@ def strain_warning(peak: float) -> str | None:
     """The warning of a small-strain run whose peak nominal strain is past WARN_STRAIN, or None."""
     if peak <= WARN_STRAIN:
         return None
-    return (f"peak nominal strain {100 * peak:.3g} % > {100 * WARN_STRAIN:g} %: the model is small-strain and its "
+    # "of any element": a bulging body's peak exceeds the push's depth / height, which is the strain
+    # identify and fit quote (paper case 1: 20.5 % here, 15 % there)
+    return (f"peak nominal strain {100 * peak:.3g} % (the largest |principal stretch - 1| of any element) > "
+            f"{100 * WARN_STRAIN:g} %: the model is small-strain and its "
             f"forces are off by the order of the strain; effects.large_strain = true simulates it ({MODEL})")
 
 
