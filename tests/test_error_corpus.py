@@ -635,6 +635,8 @@ SWEEP_EXACT = [
      "or a list)"),
     ("replicates bool", SPEC_OK + "[noise]\nreplicates = true\n", (), "noise.replicates: must be an integer >= 0 "
      "(got True)"),
+    ("noise in percent", SPEC_OK + "[noise]\nreplicates = 2\nforce_rel = [0.0, 5]\n", (),  # ran: every row failed
+     "noise.force_rel: must be fractions of the reading in [0, 1] (0.01 is 1 %; got 5)"),
 ]
 
 
@@ -1112,6 +1114,8 @@ FIT_MESSAGES = [
      "--sigma-track: must be a number > 0 (got 0.0)"),
     ("--jacobian unknown", lambda d: None, ("fit", "--jacobian", "exact"), 2,
      "--jacobian: must be fd or tangent (got 'exact')"),
+    ("--sigma-force-rel in percent", lambda d: None, ("fit", "--sigma-force-rel", "2"), 2,  # ran with 200 % noise
+     "--sigma-force-rel: must be a fraction of the reading in [0, 1] (0.01 is 1 %; got 2.0)"),
 ]
 
 

@@ -163,6 +163,9 @@ def _parse_noise(raw: dict) -> dict:
         vals = noise[k] if isinstance(noise[k], list) else [noise[k]]
         if not vals or any(not is_number(x) or not math.isfinite(x) or x < 0 for x in vals):
             raise InputError(f"noise.{k}", "must be numbers >= 0 (a number or a list)")
+        if k == "force_rel" and max(vals) > 1:  # a percentage typed as one: 5 for 5 % is 500 % noise
+            raise InputError("noise.force_rel", f"must be fractions of the reading in [0, 1] (0.01 is 1 %; got "
+                             f"{max(vals)!r})")
     se = noise["sample_every"] if isinstance(noise["sample_every"], list) else [noise["sample_every"]]
     if not se or any(isinstance(x, bool) or not isinstance(x, int) or x < 1 for x in se):
         raise InputError("noise.sample_every", "must be integers >= 1 (a number or a list)")

@@ -78,6 +78,9 @@ class FitOptions:
             ok = False
         if not ok:
             raise InputError("--sigma-force-rel", f"must be a number >= 0 (got {rel!r})")
+        if float(rel) > 1:  # a percentage typed as one (2 for 2 %) would weight the forces 100 x too little
+            raise InputError("--sigma-force-rel", f"must be a fraction of the reading in [0, 1] (0.01 is 1 %; got "
+                             f"{rel!r})")
         self.sigma_force_rel = float(rel)
         if isinstance(self.threads, bool) or not isinstance(self.threads, (int, np.integer)) or self.threads < 1:
             raise InputError("--threads", f"must be >= 1 (got {self.threads})")
