@@ -2,9 +2,16 @@
 
 Run metadata travels as fields (integrator, solver, effects, steps, dt_crit, warnings,
 notes), never as strings parsed back.
+
+The displacement history of a modal run is kept as its modal records and formed on first
+access of `displacements`, once (Deferred): a run whose user never reads it does not pay for
+the projection (about 1 ms of paper case 1's 2.7), and the array read is the one the eager
+product gave, bit for bit.  Pickling or deep-copying a result forms it first, so what travels
+is plain arrays; a shallow copy shares the deferred history (and so its one formed array).
 """
 from __future__ import annotations
 
+import threading
 import warnings
 from dataclasses import dataclass, field
 
@@ -58,6 +65,80 @@ class _SupportForces:
         """Deprecated name of `support_nodes` (the support need not be the bottom face)."""
         _deprecated("bottom_nodes", "support_nodes")
         return self.support_nodes
+
+
+class Deferred:
+    """A displacement history (nt, n_nodes, dim) per set, or (B, nt, n_nodes, dim) for a batch,
+    formed on first access and then kept.  sets[i]: set i's deferred part (into(u) writes its
+    records' displacements into u (nt, ndof), which starts zeroed; None: a set that did not
+    run); known (B, n_u, ndof): the rows the run stored itself (at least the phase ends, which
+    win over the deferred part's rows: they are the values u_final and the checks saw); rows
+    (nt,): each record's row in known, -1 for none."""
+
+    def __init__(self, sets: list, known: np.ndarray, rows: np.ndarray, shape: tuple):
+        self.sets, self.known, self.rows, self.shape = sets, known, rows, tuple(shape)
+        self._value: np.ndarray | None = None
+        self._lock = threading.Lock()
+
+    def value(self) -> np.ndarray:
+        """The history, formed once (BLAS on one thread, as the run's own products were)."""
+        with self._lock:
+            if self._value is None:
+                from ._cache import one_blas_thread
+                B, nt = len(self.sets), len(self.rows)
+                out = np.zeros((B, nt, self.known.shape[-1]))
+                have = np.flatnonzero(self.rows >= 0)
+                with one_blas_thread():
+                    for i, part in enumerate(self.sets):
+                        if part is not None:
+                            part.into(out[i])
+                out[:, have] = self.known[:, self.rows[have]]
+                self._value = out.reshape(self.shape)
+            return self._value
+
+    def take(self, i: int):
+        """Set i's history: a view of the formed batch when it is formed, else deferred alone."""
+        if self._value is not None:
+            return self._value[i]
+        return Deferred([self.sets[i]], self.known[i:i + 1], self.rows, self.shape[-3:])
+
+    def __reduce__(self):  # a pickled history travels formed
+        return np.asarray, (self.value(),)
+
+
+def _get_displacements(self) -> np.ndarray | None:
+    """Displacements [m] of every record (..., nt, n_nodes, dim), or None when not kept; a modal
+    run's are formed from its modal records on first access (Deferred), then kept."""
+    d = self.__dict__["displacements"]
+    if isinstance(d, Deferred):
+        d = self.__dict__["displacements"] = d.value()
+    return d
+
+
+def _set_displacements(self, value) -> None:
+    self.__dict__["displacements"] = value
+
+
+def _getstate(self) -> dict:
+    """The instance's state with the history formed (a pickle or deep copy holds plain arrays)."""
+    state = dict(self.__dict__)
+    if isinstance(state.get("displacements"), Deferred):
+        state["displacements"] = self.displacements
+    return state
+
+
+def _copy(self):
+    """A shallow copy: it shares the arrays, and a deferred history (formed once for both)."""
+    new = type(self).__new__(type(self))
+    new.__dict__.update(self.__dict__)
+    return new
+
+
+# the dataclass stores `displacements` in the instance's __dict__ through this property (set
+# after the decorator: a property in the class body would be taken as the field's default)
+_SupportForces.displacements = property(_get_displacements, _set_displacements)
+_SupportForces.__getstate__ = _getstate
+_SupportForces.__copy__ = _copy
 
 
 @dataclass(eq=False)
@@ -124,11 +205,18 @@ class BatchResult(_SupportForces):
     def __len__(self) -> int:
         return self.forces.shape[0]
 
+    def _history(self, i: int):
+        """Set i's displacement history, still deferred when the batch's is."""
+        d = self.__dict__["displacements"]
+        if isinstance(d, Deferred):
+            return d.take(i)
+        return None if d is None else d[i]
+
     def single(self, i: int) -> SimResult:
         """Set i as a SimResult (forces [N], u_final [m]); wall_time is the batch's mean per set."""
         return SimResult(times=self.times, support_nodes=self.support_nodes, forces=self.forces[i],
                          u_final=self.u_final[i],
-                         displacements=None if self.displacements is None else self.displacements[i],
+                         displacements=self._history(i),
                          method=self.method, effects=self.effects, dt=self.dt[i], steps=self.steps[i],
                          wall_time=self.wall_time / len(self), phases=self.phases, solver=self.solver,
                          notes=list(self.notes), warnings=list(self.warnings), axis=self.axis,

@@ -21,7 +21,7 @@ from . import config, forked
 from ._cache import one_blas_thread
 from .errors import InputError, SimulationError
 from .models import Material, finite
-from .result import BatchResult
+from .result import BatchResult, Deferred
 from .solvers import common
 from .solvers.base import SetOutput, SetStats
 
@@ -86,12 +86,13 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
     method = plan.method
     m = plan.mesh
     B, nt, nrec = len(materials), len(plan.times), len(plan.record_dofs)
-    rows = common.u_rows(plan, store_u)
-    n_u = int(rows.max()) + 1
     errors: list = [common.material_error(plan, mat) for mat in materials]
     if fail == "raise" and any(errors):
         raise SimulationError(next(e for e in errors if e))
     solver = solver_for(plan, materials)
+    defer = store_u and getattr(solver, "DEFERS_HISTORY", False)  # the history formed when it is read
+    rows = common.u_rows(plan, store_u and not defer)
+    n_u = int(rows.max()) + 1
     forces = np.zeros((B, nt, nrec))
     disp = np.zeros((B, n_u, m.n_dof))
     end_rows = rows[common.phase_end_indices(plan)]  # rows keep every phase end
@@ -102,9 +103,10 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
         process."""
         if errors[i] is not None:
             return SetStats(), errors[i], 0.0
-        out = SetOutput(forces[i], disp[i], rows, extrapolate=extrapolate, loop=loop)
+        out = SetOutput(forces[i], disp[i], rows, extrapolate=extrapolate, loop=loop, defer_history=defer)
         st = solver.run_set(plan, materials[i], out)
-        if not (np.isfinite(forces[i]).all() and np.isfinite(disp[i]).all()):
+        if not (np.isfinite(forces[i]).all() and np.isfinite(disp[i]).all()
+                and (st.history is None or st.history.finite())):
             return st, f"non-finite result ({method}: unstable run)", 0.0
         why, peak = common.phase_end_checks(plan, disp[i][end_rows], not plan.effects.large_strain,
                                             kernel=None if loop == "auto" else loop == "numba")
@@ -136,7 +138,8 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
     u_final = disp[:, rows[-1]].reshape(B, -1, d) if rows[-1] >= 0 else np.zeros((B, m.n_nodes, d))
     return BatchResult(
         times=plan.times, support_nodes=sc.boundary.support, forces=forces.reshape(B, nt, -1, d), u_final=u_final,
-        displacements=disp.reshape(B, nt, -1, d) if store_u else None, method=method,
+        displacements=(Deferred([st.history for st in stats], disp, rows, (B, nt, m.n_nodes, d)) if defer
+                       else disp.reshape(B, nt, -1, d)) if store_u else None, method=method,
         solver=next((st.label for st in stats if st.label), solver.NAME), effects=dict(_effects_dict(plan.effects)),
         wall_time=time.perf_counter() - t0, ok=ok,
         errors=errors, steps=[st.steps for st in stats], dt=[st.dt for st in stats],

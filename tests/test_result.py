@@ -55,3 +55,49 @@ def test_the_main_paths_use_no_deprecated_name(tmp_path, capsys, case2_dir):
         assert run_cli(capsys, "simulate", "--preset", "paper-case-2", "--integrator", "closed-form",
                        "--out", tmp_path / "o")[0] == 0
         assert run_cli(capsys, "identify", case2_dir)[0] == 0
+
+
+@pytest.mark.kernels
+@pytest.mark.parametrize("loop, dt", [("numba", 0.05), ("numpy", 0.05), ("numba", "auto")])
+def test_a_deferred_history_is_the_eager_one_bit_for_bit_formed_once(monkeypatch, loop, dt):
+    """A modal run keeps its history as modal records until it is read; then it is formed once,
+    with the bits of the eager product (the modal solver told not to defer: solvers.base)."""
+    from rheobatch.result import Deferred
+    from rheobatch.solvers import modal
+    sc = small_scene(integrator={"dt": dt})
+    lazy = simulate(sc, loop=loop)
+    assert isinstance(lazy.__dict__["displacements"], Deferred)  # not formed by the run
+    monkeypatch.setattr(modal, "DEFERS_HISTORY", False)
+    eager = simulate(sc, loop=loop)
+    assert isinstance(eager.__dict__["displacements"], np.ndarray)
+    np.testing.assert_array_equal(lazy.forces, eager.forces)
+    np.testing.assert_array_equal(lazy.u_final, eager.u_final)
+    u = lazy.displacements
+    np.testing.assert_array_equal(u, eager.displacements)
+    assert lazy.displacements is u and isinstance(lazy.__dict__["displacements"], np.ndarray)  # formed once
+    np.testing.assert_array_equal(u[-1], lazy.u_final)
+
+
+@pytest.mark.kernels
+def test_results_with_a_deferred_history_pickle_and_copy_as_plain_arrays():
+    import copy
+    import pickle
+
+    from rheobatch.batch import simulate_batch
+    from rheobatch.result import Deferred
+    sc = small_scene()
+    r = simulate(sc)
+    shallow = copy.copy(r)
+    assert isinstance(shallow.__dict__["displacements"], Deferred)
+    deep = copy.deepcopy(r)
+    back = pickle.loads(pickle.dumps(r))
+    for other in (deep, back):
+        assert isinstance(other.__dict__["displacements"], np.ndarray)
+        np.testing.assert_array_equal(other.displacements, r.displacements)
+    assert shallow.displacements is r.displacements  # one formed array for both
+    b = simulate_batch(sc, [dict(E=300.0), dict(E=250.0, poisson=0.3)], store_u=True)
+    one = b.single(1)  # deferred alone: the batch's history is not formed for it
+    assert isinstance(one.__dict__["displacements"], Deferred) and isinstance(b.__dict__["displacements"], Deferred)
+    np.testing.assert_array_equal(one.displacements, b.displacements[1])
+    assert b.single(0).displacements.base is not None  # the formed batch's view, as before
+    np.testing.assert_array_equal(b.single(0).displacements, simulate(sc).displacements)

@@ -25,6 +25,10 @@ A solver is a module of `rheobatch.solvers` with three names:
         BLAS pinned to one thread: shared state is read-only or in the mesh's caches
         (mesh.cached), and a set's numbers must not depend on the other sets.
 
+A solver may also set DEFERS_HISTORY = True: asked for the displacement history with
+out.defer_history, it stores the phase ends in out.disp as always and returns what forms the
+rest (SetStats.history), so a run whose history is never read does not project it (modal).
+
 `runner.SOLVERS` maps each integrator method to its solvers in order of preference; the first
 whose applies() returns None runs, and integrator.solver narrows the list to one.  A new
 solver is one more module with these names and one more entry in that table.
@@ -50,6 +54,8 @@ class SetOutput:
     rows: np.ndarray  # (nt,) int64: every record, or at least the phase ends (the inversion check)
     extrapolate: bool = True  # time-stepping solvers: record rates extrapolated to the record time
     loop: str = "numba"  # the modal time loop: "numba", "numpy" or "auto" (modal_numpy.choose)
+    defer_history: bool = False  # rows hold the phase ends only; a solver with DEFERS_HISTORY returns the
+    # rest of the history as SetStats.history (formed when the result's displacements are read)
 
     @classmethod
     def for_plan(cls, plan, store_u: bool = False, **options) -> SetOutput:
@@ -69,3 +75,5 @@ class SetStats:
     dt: list = field(default_factory=list)  # the main step of each phase [s] (None: no steps there)
     label: str | None = None  # the result's `solver` field, when more precise than the module's NAME
     extra: dict = field(default_factory=dict)  # JSON-able record of the run (result.extra, run.json)
+    history: object | None = None  # out.defer_history: into(u) writes every record's displacements
+    # into u (nt, ndof) (result.Deferred), and finite() says whether they are all finite

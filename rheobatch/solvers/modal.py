@@ -37,10 +37,11 @@ from ..models import Material, lame
 from ..models.exact import A1, A2, ETA, KAP, N_COEF
 from ..steps import record_arrays
 from . import common, modal_numpy
-from .common import phase_end_indices
 from .base import SetOutput, SetStats
+from .common import phase_end_indices
 
 NAME = "modal"
+DEFERS_HISTORY = True  # a kept history stays modal records until it is read (solvers.base)
 SCALED = np.zeros(N_COEF)  # the rows that carry the Lame factor (omx and cr do not)
 SCALED[[A1, A2, KAP, ETA]] = 1.0
 
@@ -62,34 +63,23 @@ class Basis:
 
     def nodal(self, Q: np.ndarray, out: np.ndarray | None = None, compiled: bool = False) -> np.ndarray:
         """Interior nodal values Q Phi^T (rows, nI) of modal coordinates Q (rows, nI), written
-        into out[:, I] when out (rows, ndof) is given; with a mirror symmetry as two
-        half-size products (Phi is block-structured).  Q with only the even modes' columns
-        (Q.shape[1] == n_even: a symmetric run) takes the even product alone, its columns
-        written by a numba kernel when `compiled` (the numba time loop ran: numba is loaded)."""
-        cols = self.I if out is not None else np.arange(len(self.I))
-        if out is None:
-            out = np.empty((Q.shape[0], len(self.I)))
-        if self.mirror is None:
-            out[:, cols] = Q @ self.Phi.T
-            return out
-        fixed, pair, image, s, ve, vo = self.mirror
-        ne, nf = ve.shape[1], len(fixed)
-        Ue = Q[:, :ne] @ ve.T
-        r = np.sqrt(0.5)
-        if Q.shape[1] == ne and compiled and out.strides[1] == out.itemsize:
-            from ..kernels.modal import _even_nodal
-            _even_nodal(Ue, nf, cols[fixed], s[fixed], cols[pair], r * s[pair], cols[image], r * s[image], out)
-            return out
-        E = Ue[:, nf:]
-        out[:, cols[fixed]] = Ue[:, :nf] * s[fixed]
-        if Q.shape[1] == ne:
-            out[:, cols[pair]] = E * (r * s[pair])
-            out[:, cols[image]] = E * (r * s[image])
-            return out
-        Uo = Q[:, ne:] @ vo.T
-        out[:, cols[pair]] = (E + Uo) * (r * s[pair])
-        out[:, cols[image]] = (E - Uo) * (r * s[image])
-        return out
+        into out[:, I] when out (rows, ndof) is given (nodal())."""
+        return nodal(self.projection(False), Q, out, compiled)
+
+    def projection(self, even: bool) -> tuple:
+        """(I, T, Phi or None, mirror or None): what nodal() needs, of the even modes alone
+        with `even` (no odd block: a forked worker sends a tenth of the basis's arrays), the
+        same tuple for every run, so a worker sends it once for all its sets of this basis."""
+        held = self._projections
+        if even not in held:
+            mir = self.mirror
+            held[even] = (self.I, self.T, self.Phi if mir is None else None,
+                          None if mir is None else (*mir[:5], None) if even else mir)
+        return held[even]
+
+    @cached_property
+    def _projections(self) -> dict:
+        return {}
 
     @property
     def n_even(self) -> int | None:
@@ -388,9 +378,17 @@ def carried(plan, nu: float, st: ModalState, even: bool) -> ModalState:
 
 
 def run_set(plan, material: Material, out: SetOutput) -> SetStats:
-    """One material on the step plan of rheobatch.steps (see solvers.base)."""
-    return common.run_stepped_records(plan, material, out,
-                                      lambda segs, coef: _run_segments(plan, material, segs, coef, out))
+    """One material on the step plan of rheobatch.steps (see solvers.base); with
+    out.defer_history, its history as the kept run's modal records (ModalHistory)."""
+    last = []
+
+    def segments(segs, coef):
+        t_out, stats, done = _run_segments(plan, material, segs, coef, out)
+        last[:] = [done]  # the last run is the one kept (steps.run_checked)
+        return t_out, stats, done
+    st = common.run_stepped_records(plan, material, out, segments)
+    st.history = last[0].deferred
+    return st
 
 
 def _run_segments(plan, material: Material, segs, coef: np.ndarray, out: SetOutput):
@@ -414,7 +412,7 @@ def _run_segments(plan, material: Material, segs, coef: np.ndarray, out: SetOutp
         from ..kernels import modal as mk
         step = mk._run_modal
     t_out = np.empty(len(plan.times))
-    done = _Records(plan, out.rows, loop == "numba")
+    done = _Records(plan, out.rows, loop == "numba", out.defer_history)
     st, t, g = None, 0.0, 0
     for k, (b, i0, i1) in enumerate(stretches):
         lam, BTt = (b.even[0], b.even[1]) if even else (b.lam, b.BTt)
@@ -434,6 +432,63 @@ def _run_segments(plan, material: Material, segs, coef: np.ndarray, out: SetOutp
         done.parts.append((b, rec, first, g))
         g += n_rec - first
     return t_out, {"time_loop": loop, "modes": "even (mirror symmetry)" if even else "all"}, done
+
+
+def nodal(proj: tuple, Q: np.ndarray, out: np.ndarray | None = None, compiled: bool = False) -> np.ndarray:
+    """Interior nodal values Q Phi^T (rows, nI) of modal coordinates Q (rows, nI) of a basis
+    (its projection (I, T, Phi, mirror): Basis.projection), written into out[:, I] when out
+    (rows, ndof) is given; with a mirror symmetry as two half-size products (Phi is
+    block-structured).  Q with only the even modes' columns (Q.shape[1] == n_even: a symmetric
+    run) takes the even product alone, its columns written by a numba kernel when `compiled`
+    (the numba time loop ran: numba is loaded)."""
+    I, _, Phi, mirror = proj
+    cols = I if out is not None else np.arange(len(I))
+    if out is None:
+        out = np.empty((Q.shape[0], len(I)))
+    if mirror is None:
+        out[:, cols] = Q @ Phi.T
+        return out
+    fixed, pair, image, s, ve, vo = mirror
+    ne, nf = ve.shape[1], len(fixed)
+    Ue = Q[:, :ne] @ ve.T
+    r = np.sqrt(0.5)
+    if Q.shape[1] == ne and compiled and out.strides[1] == out.itemsize:
+        from ..kernels.modal import _even_nodal
+        _even_nodal(Ue, nf, cols[fixed], s[fixed], cols[pair], r * s[pair], cols[image], r * s[image], out)
+        return out
+    E = Ue[:, nf:]
+    out[:, cols[fixed]] = Ue[:, :nf] * s[fixed]
+    if Q.shape[1] == ne:
+        out[:, cols[pair]] = E * (r * s[pair])
+        out[:, cols[image]] = E * (r * s[image])
+        return out
+    Uo = Q[:, ne:] @ vo.T
+    out[:, cols[pair]] = (E + Uo) * (r * s[pair])
+    out[:, cols[image]] = (E - Uo) * (r * s[image])
+    return out
+
+
+class ModalHistory:
+    """One run's displacement history as copies of its modal records (SetStats.history): parts
+    [(Basis.projection, modal coordinates Q (rows, n), plate displacements uT (rows, nT), first
+    global record)], one per basis stepped.  into() is _Records.fill's product for a kept
+    history, on the same rows in the same order, so the bits are the eager history's."""
+
+    def __init__(self, parts: list, compiled: bool):
+        self.parts, self.compiled = parts, compiled
+
+    def finite(self) -> bool:
+        """Whether every record is finite (the runner's check of a kept history: a non-finite
+        record projects to a non-finite row, a finite one to a finite row)."""
+        return all(np.isfinite(Q).all() and np.isfinite(uT).all() for _, Q, uT, _ in self.parts)
+
+    def into(self, u: np.ndarray) -> None:
+        """Every record's displacements into u (nt, ndof: zeroed, C-contiguous); the phase ends
+        among them are the caller's to overwrite with the run's own (result.Deferred)."""
+        for proj, Q, uT, g0 in self.parts:
+            view = u[g0:g0 + len(Q)]
+            nodal(proj, Q, view, self.compiled)
+            view[:, proj[1]] = uT
 
 
 _SCRATCH = threading.local()
@@ -459,8 +514,8 @@ def _record_buffers(k: int, n_rec: int, n: int, nT: int) -> ModalRecord:
     (fresh arrays of this size cost more in the allocator and page faults than the time loop
     that fills them).  Safe because a run's records live only until the next run of the
     thread: a step-doubling check takes each run's total force before the next run starts and
-    fills the outputs from the last run alone (steps.run_checked), and the sets of a batch run
-    one after another on each thread."""
+    fills the outputs from the last run alone (steps.run_checked), a deferred history copies
+    the records it keeps, and the sets of a batch run one after another on each thread."""
     key = (k, n_rec, n, nT)
     pool = getattr(_SCRATCH, "pool", None)
     if pool is None:
@@ -481,11 +536,13 @@ def _record_buffers(k: int, n_rec: int, n: int, nT: int) -> ModalRecord:
 class _Records:
     """A modal run's records per basis: the support forces and displacements are linear maps of
     them, formed only for the run that is kept (a step-doubling check compares the other runs'
-    total forces alone)."""
+    total forces alone).  With `defer`, fill projects the phase ends only and keeps the
+    history as `deferred` (a ModalHistory)."""
 
-    def __init__(self, plan, rows: np.ndarray, compiled: bool):
-        self.plan, self.rows, self.compiled = plan, rows, compiled
+    def __init__(self, plan, rows: np.ndarray, compiled: bool, defer: bool = False):
+        self.plan, self.rows, self.compiled, self.defer = plan, rows, compiled, defer
         self.parts = []  # (basis, record, first local row, first global record)
+        self.deferred: ModalHistory | None = None
 
     def total(self) -> np.ndarray:
         """(nt,) the support force along the push axis, summed over the support [N]."""
@@ -506,6 +563,7 @@ class _Records:
         how many rows it has)."""
         rows = self.rows
         ends = np.array(phase_end_indices(self.plan), np.int64)
+        kept = []
         for b, rec, first, g0 in self.parts:
             n = len(rec.t_out) - first
             b.forces(rec.sig[first:], rec.sigT[first:], f_out[g0:g0 + n])
@@ -519,8 +577,13 @@ class _Records:
             elif len(keep) > len(mine):  # records kept besides the phase ends
                 self._project(b, rec, keep - g0 + first, rows[keep], u_out)
             self._project(b, rec, mine - g0 + first, rows[mine], u_out)
+            if self.defer:  # the buffers are this thread's next run's: the history keeps a copy
+                kept.append((b.projection(rec.q_out.shape[1] < len(b.lam)), rec.q_out[first:].copy(),
+                             rec.uT_out[first:].copy(), g0))
+        if self.defer:
+            self.deferred = ModalHistory(kept, self.compiled)
 
-    def _project(self, b: Basis, rec, local: np.ndarray, to: np.ndarray, u_out: np.ndarray) -> None:
+    def _project(self, b, rec, local: np.ndarray, to: np.ndarray, u_out: np.ndarray) -> None:
         tmp = np.zeros((len(local), u_out.shape[1]))
         b.nodal(rec.q_out[local], tmp, self.compiled)
         tmp[:, b.T] = rec.uT_out[local]
