@@ -93,8 +93,10 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
     defer = store_u and getattr(solver, "DEFERS_HISTORY", False)  # the history formed when it is read
     rows = common.u_rows(plan, store_u and not defer)
     n_u = int(rows.max()) + 1
-    forces = np.zeros((B, nt, nrec))
-    disp = np.zeros((B, n_u, m.n_dof))
+    fork = forked.usable(solver.NAME, B, threads)
+    zeros = forked.zeros if fork else np.zeros  # a forked batch's outputs untouched before its fork
+    forces = zeros((B, nt, nrec))
+    disp = zeros((B, n_u, m.n_dof))
     end_rows = rows[common.phase_end_indices(plan)]  # rows keep every phase end
 
     def one(i) -> tuple:
@@ -112,7 +114,7 @@ def run(plan, materials: list[Material] | None = None, threads: int = 1, store_u
                                             kernel=None if loop == "auto" else loop == "numba")
         return st, why, peak
 
-    done = _map(one, B, threads, [forces, disp] if forked.usable(solver.NAME, B, threads) else None)
+    done = _map(one, B, threads, [forces, disp] if fork else None)
     stats: list[SetStats] = [st for st, _, _ in done]
     errors = [why for _, why, _ in done]
     ok = np.array([e is None for e in errors])

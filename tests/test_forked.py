@@ -49,3 +49,26 @@ def test_a_worker_exception_is_raised_as_it_was(always_fork, monkeypatch):
     with pytest.raises(InputError, match=r"^material.E: refused 390$") as e:
         simulate_batch(small_scene(), PARAMS + [dict(E=900.0)], threads=2)
     assert e.value.field == "material.E"
+
+
+@pytest.mark.procs
+def test_rows_come_by_the_pipe_where_the_kernel_refuses_to_read_a_workers_memory(always_fork, monkeypatch):
+    """process_vm_readv can be refused (ptrace rules, seccomp): the worker then writes the rows
+    the parent could not read, and the batch is the same."""
+    params = [dict(p, poisson=0.35) for p in PARAMS]
+    sc = small_scene()
+    a = simulate_batch(sc, params, threads=1, store_u=True)
+    monkeypatch.setattr(forked._Pull, "_libc", staticmethod(lambda: None))
+    b = simulate_batch(sc, params, threads=2, store_u=True)
+    np.testing.assert_array_equal(a.forces, b.forces)
+    np.testing.assert_array_equal(a.u_final, b.u_final)
+    np.testing.assert_array_equal(a.displacements, b.displacements)
+
+
+def test_outputs_of_a_forked_batch_are_fresh_zeroed_writable_memory():
+    a = forked.zeros((3, 2**20 // 8))  # 3 MB: past the 2 MB page
+    assert a.shape == (3, 2**20 // 8) and a.dtype == np.float64 and a.flags.c_contiguous and a.flags.writeable
+    assert a.ctypes.data % forked.HUGE == 0 and not a.any()
+    a[1] = 2.0
+    assert a.sum() == 2.0 * a.shape[1]
+    assert forked.zeros((2, 3)).base is None  # small outputs: np.zeros
