@@ -8,10 +8,15 @@ is a fresh interpreter per tree (the base commit's worktree, then this tree,
 alternating), one core (numba and BLAS on one thread), warm: the kernels compiled and the
 modal basis cached, best of --runs calls of simulate().  Cases: both paper cases at dt 0.5 s
 and at the default dt = auto (tolerance 1e-4, with its step-doubling check), with their
-preset outputs (every displacement recorded), and paper case 1 without the displacement
-history (a sweep's or a force-only run).  Batch throughput: 64 and 256 parameter sets of paper
-case 2 at dt 0.5 s sharing one Poisson ratio, and 64 with one each, on 1 and 2 threads: sims/s,
-the 2-thread speed-up and the machine's own (a GIL-free reference in the same interpreter).  Targets:
+preset outputs (every displacement recorded: disp=True).  A modal run keeps that history as
+its modal records until it is read (result.Deferred), so disp=True times a run whose history
+is not read, and disp=read a run whose history is then read once (simulate(sc).displacements:
+the projection included); at a tree with an eager history the two are the same run.  Paper
+case 1 without the displacement history (disp=False: a sweep's or a force-only run).  Batch
+throughput: 64 and 256 parameter sets of paper case 2 at dt 0.5 s sharing one Poisson ratio,
+and 64 with one each, on 1 and 2 threads: sims/s, the 2-thread speed-up and the machine's own
+(a GIL-free reference in the same interpreter), each after a pause (OpenBLAS's pool, which a
+fork shuts down, spins its new threads for ~0.1 s when it is re-created).  Targets:
 2 ms at dt 0.5 s and 5 ms at dt = auto, from 7.4 and 17 ms at the base commit on a quiet
 machine: ratios 0.27 and 0.29.
 """
@@ -28,7 +33,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _compare  # noqa: E402
 
 CASES = [("paper-case-1", 0.5, True), ("paper-case-1", "auto", True), ("paper-case-2", 0.5, True),
-         ("paper-case-2", "auto", True), ("paper-case-1", 0.5, False), ("paper-case-1", "auto", False)]
+         ("paper-case-2", "auto", True), ("paper-case-1", 0.5, False), ("paper-case-1", "auto", False),
+         ("paper-case-1", 0.5, "read"), ("paper-case-1", "auto", "read"), ("paper-case-2", 0.5, "read")]
 
 
 def child_runs(spec: dict) -> dict:
@@ -42,13 +48,16 @@ def child_runs(spec: dict) -> dict:
     out = {}
     with threadpool_limits(1):
         for case, dt, disp in CASES:
-            sc = rb.preset(case).replace(integrator={"dt": dt}, output={"displacements": disp})
+            sc = rb.preset(case).replace(integrator={"dt": dt}, output={"displacements": bool(disp)})
             for _ in range(3):
                 r = simulate(sc)
             ts, cs = [], []
             for _ in range(spec["runs"]):
                 t, c = time.perf_counter(), time.thread_time()
-                simulate(sc)
+                if disp == "read":
+                    simulate(sc).displacements
+                else:
+                    simulate(sc)
                 cs.append(time.thread_time() - c)
                 ts.append(time.perf_counter() - t)
             out[f"{case} dt={dt} disp={disp}"] = dict(best=min(ts), median=float(np.median(ts)), cpu=min(cs),
@@ -57,6 +66,7 @@ def child_runs(spec: dict) -> dict:
 
 
 BATCHES = (("shared", 64), ("shared", 256), ("random", 64))  # (Poisson ratio, sets)
+PAUSE = 0.3  # s before each timed batch and reference: the BLAS threads a fork re-created are asleep again
 
 
 def child_batch(spec: dict) -> dict:
@@ -96,12 +106,17 @@ def child_batch(spec: dict) -> dict:
         cpu = {1: np.inf, 2: np.inf}  # CPU seconds of this process, and (2) the most any worker process took
         for _ in range(3):
             for th in (1, 2):
-                t, c, kids = time.perf_counter(), time.process_time(), resource.getrusage(resource.RUSAGE_CHILDREN)
+                time.sleep(PAUSE)
+                # CPU of this process's threads (a 1-thread batch runs on this one: process_time would
+                # also count BLAS threads spinning after a fork) and of the forked workers
+                clock = time.thread_time if th == 1 else time.process_time
+                t, c, kids = time.perf_counter(), clock(), resource.getrusage(resource.RUSAGE_CHILDREN)
                 simulate_batch(sc, params, threads=th)
                 best[th] = min(best[th], time.perf_counter() - t)
+                c = clock() - c
                 k1 = resource.getrusage(resource.RUSAGE_CHILDREN)
-                cpu[th] = min(cpu[th], max(time.process_time() - c, k1.ru_utime + k1.ru_stime - kids.ru_utime
-                                           - kids.ru_stime))
+                cpu[th] = min(cpu[th], max(c, k1.ru_utime + k1.ru_stime - kids.ru_utime - kids.ru_stime))
+                time.sleep(PAUSE)
                 with threadpool_limits(1):
                     t = time.perf_counter()
                     with ThreadPoolExecutor(th) as pool:
