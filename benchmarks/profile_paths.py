@@ -98,7 +98,8 @@ def modal_profile(lines, reps):
     # wrapped
     saved = []
     for mod, name, label in ((km, "_run_modal", "kernel: mode updates + records (numba)"),
-                             (modal.Basis, "nodal", "nodal projection (displacement history)"),
+                             (modal.Basis, "nodal", "nodal projection (phase ends; eager history)"),
+                             (modal, "ModalHistory", None),
                              (modal.Basis, "forces", "support forces from modal stresses"),
                              (modal, "steps_arrays", "per-set arrays (Schur inverses)"),
                              (modal, "basis", "modal basis lookup (cached)"),
@@ -116,7 +117,8 @@ def modal_profile(lines, reps):
                              (runner_mod, "run", "runner.run (all of the run but prepare)")):
         if label is None:  # a class: its methods
             for meth, lab in (("fill", "records -> forces + displacements (kept run)"),
-                              ("total", "records -> total force (each run of a check)")):
+                              ("total", "records -> total force (each run of a check)"),
+                              ("into", "deferred history formed (on the first read)")):
                 f = getattr(getattr(mod, name, None), meth, None)
                 if f is not None:
                     saved.append((getattr(mod, name), meth, f))
@@ -133,13 +135,15 @@ def modal_profile(lines, reps):
     saved.append((plan_mod, "prepare", f))
     wrap(plan_mod, "prepare", "prepare (plan)")
     # the solver's own modules import run functions by attribute, so the wrappers are seen
-    for dt, disp in ((0.5, True), ("auto", True), (0.5, False), ("auto", False)):
-        s = sc.replace(integrator={"dt": dt}, output={"displacements": disp})
+    for dt, disp in ((0.5, True), ("auto", True), (0.5, "read"), ("auto", "read"), (0.5, False), ("auto", False)):
+        s = sc.replace(integrator={"dt": dt}, output={"displacements": bool(disp)})
         run_mod.run(plan_of(s))
         ACC.clear()
         t = CLOCK()
         for _ in range(reps):
-            run_mod.run(plan_of(s))
+            r = run_mod.run(plan_of(s))
+            if disp == "read":  # a modal run's history is formed on this first read
+                r.displacements
         total = CLOCK() - t
         report(f"paper-case-1 modal, dt = {dt}, displacements {disp} (wrapped)", total, reps, lines)
     for mod, name, f in saved:
@@ -266,20 +270,118 @@ def fit_profile(lines, reps):
     del fw
 
 
+def batch_profile(lines, reps):
+    """A forked batch of paper case 2 (dt 0.5 s, one Poisson ratio, random E, c1, c2) on 2
+    threads: CPU ms per batch of this process's parts and of the worker's, their page faults
+    (about 4 us each here), and the 1-thread batch beside it."""
+    import json
+    import resource
+    import tempfile
+
+    import multiprocessing.process as mpp
+
+    from rheobatch import forked
+    from rheobatch.batch import simulate_batch
+    from rheobatch.solvers import modal
+    sc = rb.preset("paper-case-2").replace(integrator={"dt": 0.5})
+    faults = lambda: resource.getrusage(resource.RUSAGE_SELF).ru_minflt  # noqa: E731
+    saved = []
+    for mod, name, label in ((type(sc), "material_with", "materials (Scene.material_with, every set)"),
+                             (forked, "map_sets", "forked.map_sets: set 0 to the last row"),
+                             (mpp.BaseProcess, "start", "  the fork (Process.start)"),
+                             (forked, "_sets", "  the sets this process claimed"),
+                             (getattr(forked, "_Push", None), "__call__", "    rows written into the parent's arrays"),
+                             (forked, "_receive", "  the worker's values (pipe)")):
+        if mod is not None:
+            saved.append((mod, name, wrap(mod, name, label)))
+    per_set = []
+    run_set = modal.run_set
+
+    def timed_set(*a):
+        t = CLOCK()
+        f0 = faults()
+        try:
+            return run_set(*a)
+        finally:
+            per_set.append((CLOCK() - t, faults() - f0))
+    modal.run_set = timed_set
+    saved.append((modal, "run_set", run_set))
+    report_file = tempfile.mktemp(prefix="profile-worker-")
+    work = forked._work
+
+    def worker(*a):  # the worker's own timers, written for this process to read
+        ACC.clear()
+        per_set.clear()
+        f0, t = faults(), CLOCK()
+        try:
+            work(*a)
+        finally:
+            Path(report_file).write_text(json.dumps(dict(acc=dict(ACC), whole=CLOCK() - t, faults=faults() - f0,
+                                                         sets=per_set)))
+    forked._work = worker
+    saved.append((forked, "_work", work))
+    rng = np.random.default_rng(0)
+    for n in (64, 256):
+        params = [dict(E=float(e), c1=float(c1), c2=float(c2), poisson=0.35)
+                  for e, c1, c2 in zip(rng.uniform(100, 500, n), rng.uniform(50, 400, n), rng.uniform(200, 900, n))]
+        simulate_batch(sc, params, threads=1)
+        simulate_batch(sc, params, threads=2)
+        one, rows, serial = [], [], []
+        for _ in range(reps):
+            time.sleep(0.3)  # OpenBLAS's re-created pool asleep again (bench_paper_cube.PAUSE)
+            per_set.clear()
+            t = CLOCK()
+            simulate_batch(sc, params, threads=1)
+            one.append(CLOCK() - t)
+            serial.append(np.median([x[0] for x in per_set]))
+            time.sleep(0.3)
+            ACC.clear()
+            per_set.clear()
+            f0, t = faults(), CLOCK()
+            simulate_batch(sc, params, threads=2)
+            total, flt = CLOCK() - t, faults() - f0
+            getattr(forked, "_reap", lambda: None)()  # the worker has written its timers once it exited
+            rows.append((total, flt, dict(ACC), list(per_set), json.loads(Path(report_file).read_text())))
+        total, flt, acc, mine, wk = min(rows, key=lambda r: max(r[0], r[4]["whole"]))
+        lines.append(f"\n## forked batch, {n} sets (2 processes; the run with the smallest max(this process, the "
+                     f"worker) of {reps}): this process {total * 1e3:.1f} ms CPU ({flt} page faults), the worker "
+                     f"{wk['whole'] * 1e3:.1f} ms ({wk['faults']} faults); the 1-thread batch {min(one) * 1e3:.1f} ms "
+                     f"(best of {reps}): bound {min(one) / max(total, wk['whole']):.2f}")
+        lines.append(f"{'part (this process)':<52}{'ms':>9}{'calls':>7}")
+        for k, (tk, c) in sorted(acc.items(), key=lambda kv: -kv[1][0]):
+            lines.append(f"{k:<52}{tk * 1e3:>9.2f}{c:>7}")
+        for who, sets in (("this process", mine[1:]), ("the worker", wk["sets"])):
+            if sets:
+                ts = [x[0] for x in sets]
+                lines.append(f"modal sets of {who}: {len(sets)}, the first after the fork {ts[0] * 1e3:.2f} ms "
+                             f"({sets[0][1]} faults), the others median {np.median(ts[1:]) * 1e3:.2f} ms "
+                             f"({np.median([x[1] for x in sets[1:]]):.0f} faults)")
+        lines.append(f"set 0 (before the fork) {mine[0][0] * 1e3:.2f} ms; the 1-thread batch's sets median "
+                     f"{min(serial) * 1e3:.2f} ms")
+        for k, (tk, c) in sorted(wk["acc"].items(), key=lambda kv: -kv[1][0]):
+            lines.append(f"{'worker: ' + k.strip():<52}{tk * 1e3:>9.2f}{c:>7}")
+    for mod, name, f in saved:
+        setattr(mod, name, f)
+    Path(report_file).unlink(missing_ok=True)
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--sparse", type=int, nargs="*", default=[9, 13])
     ap.add_argument("--reps", type=int, default=10)
-    ap.add_argument("--only", nargs="*", default=["modal", "sparse", "fit"], choices=["modal", "sparse", "fit"])
+    ap.add_argument("--only", nargs="*", default=["modal", "sparse", "fit"],
+                    choices=["modal", "sparse", "fit", "batch"])
     ap.add_argument("--out", default=None)
     a = ap.parse_args()
-    numba.set_num_threads(1)
     root = Path(rb.__file__).resolve().parent.parent
     commit = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"], capture_output=True,
                             text=True).stdout.strip()
     lines = [f"# profile_paths: rheobatch from {root} at {commit}", f"$ python benchmarks/profile_paths.py "
              + " ".join(sys.argv[1:]), f"load average at start: {os.getloadavg()}", "one thread (numba, BLAS)"]
     with threadpool_limits(1):
+        if "batch" in a.only:  # first: numba's thread pool unstarted, so the batch forks (forked.usable)
+            batch_profile(lines, max(2, a.reps // 5))
+        numba.set_num_threads(1)
         if "modal" in a.only:
             modal_profile(lines, a.reps)
         if "sparse" in a.only:

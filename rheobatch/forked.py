@@ -4,11 +4,12 @@ A modal set of the paper cube costs about 1.5 ms, most of it Python set-up that 
 (the time loop and the products release it), so a batch on two threads ran at 0.95-1.7 times
 the speed of one; a set with its own Poisson ratio also builds its modal bases.  Processes
 share no GIL: this process and workers - 1 forked ones take the sets one at a time from a
-shared counter (so a process slowed by the machine's load, or this one by the fork and the
-receiving, takes fewer), each runs its sets from start to end into its own copy of the
-batch's output arrays, and a worker sends back its sets' records (pickled, large arrays out of
-band: a deferred displacement history is its modal records) and the rows it wrote, read
-straight into this process's arrays.  The first set runs here before the fork, so the kernels
+shared counter (so a process slowed by the machine's load, or this one by the fork, takes
+fewer), each runs its sets from start to end into its own copy of the batch's output arrays,
+and a worker writes each set's rows into this process's arrays as the set ends
+(process_vm_writev; by the pipe where the kernel refuses it), then sends back its sets'
+records (pickled, large arrays out of band: a deferred displacement history is its modal
+records).  The first set runs here before the fork, so the kernels
 are loaded and the caches its material fills (the modal basis of its Poisson ratio, shared by
 every set with the same ratio) are inherited; its time decides whether forking pays.  A set
 runs the same code on one BLAS thread wherever it runs, so the numbers equal a serial run's
@@ -86,82 +87,64 @@ def zeros(shape: tuple) -> np.ndarray:
     return np.frombuffer(m, np.float64, count=n, offset=off).reshape(shape)
 
 
-class _Shared:
-    """What the processes of a batch share through the fork: the next set to claim, and the
-    sets finished so far in the order they finished, with the process that ran each (w + 1:
-    process w, its rows written), under one process-shared lock (its release and acquire
-    order the rows before the record)."""
+class _Claims:
+    """The next set to run, for every process of a batch: a counter in memory shared through
+    the fork, under a process-shared lock."""
 
     def __init__(self, ctx, first: int, n: int):
         self.n, self.lock = n, ctx.Lock()
-        self.mem = mmap.mmap(-1, 8 * (2 + 2 * n), flags=mmap.MAP_SHARED)
-        self.head = np.frombuffer(self.mem, np.int64, count=2)  # next set to claim, sets finished
-        self.log = np.frombuffer(self.mem, np.int64, count=2 * n, offset=16).reshape(n, 2)  # (set, process + 1)
-        self.head[0] = first
+        self.mem = mmap.mmap(-1, 8, flags=mmap.MAP_SHARED)
+        self.next = np.frombuffer(self.mem, np.int64, count=1)
+        self.next[0] = first
 
-    def claims(self, me: int):
-        """The sets process `me` runs, one at a time as it is free."""
-        prev = None
+    def __iter__(self):
         while True:
             with self.lock:
-                if prev is not None:
-                    self.log[self.head[1]] = prev, me + 1
-                    self.head[1] += 1
-                i = int(self.head[0])
-                self.head[0] = i + 1
+                i = int(self.next[0])
+                self.next[0] = i + 1
             if i >= self.n:
                 return
             yield i
-            prev = i
-
-    def finished(self, since: int) -> np.ndarray:
-        """(k, 2) the (set, process + 1) of the sets finished after the first `since`."""
-        with self.lock:
-            return self.log[since:self.head[1]].copy()
 
 
-class _Pull:
-    """The rows a worker wrote, read from its memory into this process's arrays (the fork put
-    both copies at the same addresses) with process_vm_readv: one copy, no pipe, and done
-    between this process's own sets while the worker runs on.  Where the kernel refuses it,
-    `ok` turns False and the rows come by the pipe."""
+class _Push:
+    """A worker's rows written straight into its parent's arrays (the fork put both copies at
+    the same addresses) with process_vm_writev, after each set: one copy, no pipe, done by the
+    worker while the parent runs its own sets.  Where the kernel refuses it (ptrace rules:
+    Yama's scope 1 lets a process write only into its descendants; seccomp), `ok` turns False
+    and the parent reads the rows from the pipe."""
 
     _LIBC = None
 
-    def __init__(self, pid: int, arrays: list):
-        self.pid, self.arrays, self.have = pid, arrays, set()
-        self.ok = _Pull._libc() is not None
+    def __init__(self, arrays: list):
+        self.pid, self.arrays = os.getppid(), arrays
+        self.ok = _Push._libc() is not None
 
     @staticmethod
     def _libc():
-        if _Pull._LIBC is None:
+        if _Push._LIBC is None:
             import ctypes
             try:
-                lib = ctypes.CDLL(None, use_errno=True)
-                f = lib.process_vm_readv
+                f = ctypes.CDLL(None, use_errno=True).process_vm_writev
                 f.restype = ctypes.c_ssize_t
                 f.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_ulong, ctypes.c_void_p, ctypes.c_ulong,
                               ctypes.c_ulong]
-                _Pull._LIBC = (ctypes, f)
+                _Push._LIBC = (ctypes, f)
             except (OSError, AttributeError):  # pragma: no cover - not glibc
-                _Pull._LIBC = False
-        return _Pull._LIBC or None
+                _Push._LIBC = False
+        return _Push._LIBC or None
 
-    def take(self, sets) -> None:
-        """Read the rows of `sets` (finished by the worker) not read yet."""
-        todo = [i for i in sets if i not in self.have]
-        if not self.ok or not todo:
-            return
-        ctypes, f = _Pull._LIBC
-        rows = [(a[i].ctypes.data, a[i].nbytes) for i in todo for a in self.arrays]
-        for k in range(0, len(rows), 512):  # IOV_MAX is 1024
-            part = rows[k:k + 512]
-            iov = (ctypes.c_size_t * (2 * len(part)))(*[x for r in part for x in r])
-            want = sum(n for _, n in part)
-            if f(self.pid, ctypes.addressof(iov), len(part), ctypes.addressof(iov), len(part), 0) != want:
-                self.ok = False  # EPERM (ptrace rules, seccomp) or ENOSYS: the pipe then
-                return
-        self.have.update(todo)
+    def __call__(self, i: int) -> bool:
+        """Whether set i's rows are now in the parent's arrays."""
+        if not self.ok:
+            return False
+        ctypes, f = _Push._LIBC
+        rows = [(a[i].ctypes.data, a[i].nbytes) for a in self.arrays]
+        iov = (ctypes.c_size_t * (2 * len(rows)))(*[x for r in rows for x in r])
+        if f(self.pid, ctypes.addressof(iov), len(rows), ctypes.addressof(iov), len(rows), 0) != sum(
+                n for _, n in rows):
+            self.ok = False  # EPERM or ENOSYS (a partial write is written again by the pipe)
+        return self.ok
 
 
 def map_sets(fn, n: int, workers: int, arrays: list, rest) -> list:
@@ -169,8 +152,8 @@ def map_sets(fn, n: int, workers: int, arrays: list, rest) -> list:
     MIN_WORK_S at its pace, rest(1) runs them (on threads: runner._map), else `workers` - 1
     forked processes and this one share them, each taking the next set when it is free.
     fn(i) writes row i of each of `arrays` (C-contiguous; best from zeros()) and returns a
-    picklable value; a worker writes into its own copy, whose rows land in these arrays.
-    Raises the exception of the lowest failing set, as a thread pool's map does."""
+    picklable value; a worker writes into its own copy, whose rows it then writes into these
+    arrays.  Raises the exception of the lowest failing set, as a thread pool's map does."""
     import multiprocessing as mp
 
     from .solvers import common
@@ -182,42 +165,31 @@ def map_sets(fn, n: int, workers: int, arrays: list, rest) -> list:
         return [out[0], *rest(1)]
     _reap()
     ctx = mp.get_context("fork")
-    shared = _Shared(ctx, 1, n)
+    claims = _Claims(ctx, 1, n)
     procs = []
     frozen = gc.get_freeze_count() == 0  # a caller's own frozen objects are left as they are
     if frozen:
         gc.freeze()  # the collector then leaves the objects of the fork alone: fewer pages copied on write
-    for w in range(1, workers):
-        recv, send = ctx.Pipe(duplex=True)
-        p = ctx.Process(target=_work, args=(fn, shared, w, arrays, send), daemon=True)
+    for _ in range(1, workers):
+        recv, send = ctx.Pipe(duplex=False)
+        p = ctx.Process(target=_work, args=(fn, claims, arrays, send), daemon=True)
         p.start()
         send.close()
-        procs.append((p, recv, _Pull(p.pid, arrays)))
+        procs.append((p, recv))
     failed = {}
     try:
-        seen = [0]
-
-        def pull():  # between this process's sets: the rows the workers finished meanwhile
-            new = shared.finished(seen[0])
-            seen[0] += len(new)
-            for w, (_, _, pulling) in enumerate(procs, 1):
-                pulling.take(new[new[:, 1] == w + 1, 0].tolist())
-
-        for i, ok, value in _sets(fn, shared.claims(0), pull):
+        for i, ok, value in _sets(fn, claims):
             (out.__setitem__ if ok else failed.__setitem__)(i, value)
-        for p, conn, pulling in procs:
+        for p, conn in procs:
             try:
                 pipe = io.FileIO(conn.fileno(), closefd=False)
-                got = _receive(conn, pipe)
-                pulling.take([i for i, ok, _ in got if ok])
-                rest_rows = [i for i, ok, _ in got if ok and i not in pulling.have]
-                conn.send_bytes(pickle.dumps(rest_rows))
+                got, by_pipe = _receive(conn, pipe)
                 for i, ok, value in got:
                     if ok:
                         out[i] = value
                     else:
                         failed[i] = _received(value)
-                for i in rest_rows:
+                for i in by_pipe:
                     for a in arrays:
                         _read_into(pipe, _bytes(a[i]))
                 conn.close()
@@ -229,7 +201,7 @@ def map_sets(fn, n: int, workers: int, arrays: list, rest) -> list:
     finally:
         if frozen:
             gc.unfreeze()
-        for p, _, _ in procs:
+        for p, _ in procs:
             if p.is_alive() and p not in _EXITING:  # pragma: no cover - only after an interrupt
                 p.terminate()
                 p.join()
@@ -266,9 +238,9 @@ def _write(fd: int, view: memoryview) -> None:
         pos += os.write(fd, view[pos:])
 
 
-def _sets(fn, claims, between=None) -> list:
+def _sets(fn, claims, after=None) -> list:
     """[(i, True, fn(i)) or (i, False, its exception)] for each set i this process claims;
-    between() after each."""
+    after(i) once set i ran."""
     from .solvers import common
     res = []
     with common.batch_thread():
@@ -277,19 +249,27 @@ def _sets(fn, claims, between=None) -> list:
                 res.append((i, True, fn(i)))
             except Exception as e:  # noqa: BLE001 - raised by map_sets (an interrupt stops the batch)
                 res.append((i, False, e))
-            if between is not None:
-                between()
+            if after is not None and res[-1][1]:
+                after(i)
     return res
 
 
-def _work(fn, shared: _Shared, me: int, arrays, conn) -> None:
-    """Worker process `me`: its sets, as it claims them; then their records (a failed set's
-    exception), and the rows the parent asks for by the pipe (those it could not read from
-    this process's memory).  Ctrl-C is the parent's to handle: it stops the workers."""
+def _work(fn, claims, arrays, conn) -> None:
+    """A worker process's sets, as it claims them, each set's rows written into the parent's
+    arrays as it ends (_Push); then their records (a failed set's exception), and the rows
+    that could not be written so, by the pipe.  Ctrl-C is the parent's to handle: it stops
+    the workers."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    done = _sets(fn, shared.claims(me))
-    _send(conn, [(i, ok, v if ok else _sendable(v)) for i, ok, v in done])
-    for i in pickle.loads(conn.recv_bytes()):  # the parent has read the others: this memory may go
+    push = _Push(arrays)
+    pushed = set()
+
+    def after(i):
+        if push(i):
+            pushed.add(i)
+    done = _sets(fn, claims, after)
+    by_pipe = [i for i, ok, _ in done if ok and i not in pushed]
+    _send(conn, ([(i, ok, v if ok else _sendable(v)) for i, ok, v in done], by_pipe))
+    for i in by_pipe:
         for a in arrays:
             _write(conn.fileno(), _bytes(a[i]))
     conn.close()

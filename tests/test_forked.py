@@ -52,13 +52,13 @@ def test_a_worker_exception_is_raised_as_it_was(always_fork, monkeypatch):
 
 
 @pytest.mark.procs
-def test_rows_come_by_the_pipe_where_the_kernel_refuses_to_read_a_workers_memory(always_fork, monkeypatch):
-    """process_vm_readv can be refused (ptrace rules, seccomp): the worker then writes the rows
-    the parent could not read, and the batch is the same."""
+def test_rows_come_by_the_pipe_where_the_kernel_refuses_a_write_into_the_parent(always_fork, monkeypatch):
+    """process_vm_writev can be refused (ptrace rules, seccomp): the worker then sends its rows
+    by the pipe, and the batch is the same."""
     params = [dict(p, poisson=0.35) for p in PARAMS]
     sc = small_scene()
     a = simulate_batch(sc, params, threads=1, store_u=True)
-    monkeypatch.setattr(forked._Pull, "_libc", staticmethod(lambda: None))
+    monkeypatch.setattr(forked._Push, "_libc", staticmethod(lambda: None))
     b = simulate_batch(sc, params, threads=2, store_u=True)
     np.testing.assert_array_equal(a.forces, b.forces)
     np.testing.assert_array_equal(a.u_final, b.u_final)
