@@ -43,9 +43,34 @@ def _bound(key: str, eff: Effects) -> str:
     return applicable_bound(SCHEMA["material"][key], {"effects": eff.as_dict()})
 
 
+@functools.lru_cache(maxsize=64)
+def _limits(bound: str) -> tuple:
+    """(lo, lo included, hi, hi included) of a bound ("> 0", ">= 0", "(a, b]", ...; "" none)."""
+    if not bound:
+        return -np.inf, True, np.inf, True
+    if bound.startswith(">"):
+        return float(bound.lstrip(">= ")), bound.startswith(">="), np.inf, True
+    lo, hi = (float(x) for x in bound[1:-1].split(","))
+    return lo, bound[0] == "[", hi, bound[-1] == "]"
+
+
+@functools.lru_cache(maxsize=64)
+def _three_element_limits(eff: Effects) -> tuple:
+    """The limits of E, c1, c2, poisson and density for these effects (one tuple: a batch's
+    every material is checked against it; a value outside goes to check_bound for the message)."""
+    return tuple(_limits(_bound(k, eff)) for k in ("E", "c1", "c2")) + (
+        _limits(SCHEMA["material"]["poisson"].bound), _limits(_bound("density", eff)))
+
+
+def _within(v: float, lim: tuple) -> bool:
+    lo, lo_in, hi, hi_in = lim
+    return (lo <= v if lo_in else lo < v) and (v <= hi if hi_in else v < hi)
+
+
 def _check_density(prefix: str, rho: float, eff: Effects):
     # a negative density is wrong whether or not inertia is simulated
-    check_bound(f"{prefix}density", rho, _bound("density", eff))
+    if not _within(rho, _three_element_limits(eff)[4]):
+        check_bound(f"{prefix}density", rho, _bound("density", eff))
 
 
 def check_region(prefix: str, r: RegionMaterial, eff: Effects):
@@ -58,6 +83,9 @@ def check_region(prefix: str, r: RegionMaterial, eff: Effects):
 def _check_branch(prefix: str, b: Branch, eff: Effects):
     from ..models import KINDS
     if b.kind == "three-element":
+        lim = _three_element_limits(eff)
+        if all(_within(v, x) for v, x in zip((*b.values, b.poisson), lim)):  # the common case, without messages
+            return
         for name in ("E", "c1", "c2"):
             check_bound(f"{prefix}{name}", b.get(name), _bound(name, eff))
     else:
