@@ -2,6 +2,7 @@
 keeps dense results bit-reproducible."""
 from __future__ import annotations
 
+import os
 import sys
 import threading
 from collections import OrderedDict
@@ -94,6 +95,24 @@ def _restore(saved) -> None:
     _set_from_this_thread([(lib, n) for lib, n in saved if n is not None])
 
 
+_FORKED = [False]  # a fork happened under the process-wide limit (rheobatch.forked's batches)
+
+
+def _quiet_new_pools(saved) -> None:
+    """After a fork under the limit: OpenBLAS shut its thread pool down for the fork, and the
+    restore just re-created it; new pool threads spin ~0.1 s before they sleep, which slowed
+    whatever ran next (the next batch) by up to that.  So the new pool is shut down again,
+    as its own fork handler does, keeping the thread count: OpenBLAS re-creates it when a
+    threaded call needs it, and the next fork joins it at once.  Only with no other Python
+    thread (none can be inside a BLAS call)."""
+    if threading.active_count() != 1:
+        return
+    for lib, n in saved:
+        stop = getattr(getattr(lib, "dynlib", None), "blas_thread_shutdown_", None)
+        if lib.internal_api == "openblas" and n and n > 1 and stop is not None:
+            stop()
+
+
 @contextmanager
 def one_blas_thread():
     """Context manager: BLAS/LAPACK on one thread.  Dense results (eigh, Cholesky, products)
@@ -123,4 +142,15 @@ def one_blas_thread():
             _DEPTH -= 1
             if _DEPTH == 0:
                 _restore(_SAVED)
+                if _FORKED[0]:
+                    _FORKED[0] = False
+                    _quiet_new_pools(_SAVED)
                 _SAVED = []
+
+
+def _note_fork() -> None:
+    if _DEPTH:
+        _FORKED[0] = True
+
+
+os.register_at_fork(before=_note_fork)

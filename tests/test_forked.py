@@ -75,3 +75,19 @@ def test_outputs_of_a_forked_batch_are_fresh_zeroed_writable_memory():
     a[1] = 2.0
     assert a.sum() == 2.0 * a.shape[1]
     assert forked.zeros((2, 3)).base is None  # small outputs: np.zeros
+
+
+@pytest.mark.procs
+def test_a_forked_batch_leaves_no_new_blas_threads_spinning(always_fork):
+    """A fork shuts OpenBLAS's pool down and restoring the thread count re-creates it, whose
+    new threads spin ~0.1 s (it slowed the next batch): the new pool is shut down again, and
+    the thread counts are those before the batch."""
+    import os
+
+    from threadpoolctl import threadpool_info
+    counts = [i["num_threads"] for i in threadpool_info()]
+    simulate_batch(small_scene(), PARAMS, threads=2)  # OpenBLAS's pool in use before the fork
+    before = set(os.listdir("/proc/self/task"))
+    simulate_batch(small_scene(), PARAMS, threads=2)
+    assert set(os.listdir("/proc/self/task")) - before == set()
+    assert [i["num_threads"] for i in threadpool_info()] == counts
