@@ -16,7 +16,7 @@ case 1 without the displacement history (disp=False: a sweep's or a force-only r
 throughput: 64 and 256 parameter sets of paper case 2 at dt 0.5 s sharing one Poisson ratio,
 and 64 with one each, on 1 and 2 threads: sims/s, the 2-thread speed-up and the machine's own
 (a GIL-free reference in the same interpreter), each after a pause (OpenBLAS's pool, which a
-fork shuts down, spins its new threads for ~0.1 s when it is re-created).  Targets:
+fork shuts down, spins its new threads for ~0.1 s when a thread count is next set).  Targets:
 2 ms at dt 0.5 s and 5 ms at dt = auto, from 7.4 and 17 ms at the base commit on a quiet
 machine: ratios 0.27 and 0.29.
 """
@@ -116,8 +116,8 @@ def child_batch(spec: dict) -> dict:
                 c = clock() - c
                 k1 = resource.getrusage(resource.RUSAGE_CHILDREN)
                 cpu[th] = min(cpu[th], max(c, k1.ru_utime + k1.ru_stime - kids.ru_utime - kids.ru_stime))
-                time.sleep(PAUSE)
                 with threadpool_limits(1):
+                    time.sleep(PAUSE)  # inside: setting the limit re-creates a pool a fork shut down
                     t = time.perf_counter()
                     with ThreadPoolExecutor(th) as pool:
                         list(pool.map(products, range(8)))
