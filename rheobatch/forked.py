@@ -45,6 +45,7 @@ MIN_SETS = 8  # smaller batches take threads
 MIN_WORK_S = 0.05  # ... and so do batches whose other sets would take less at the first's pace:
 # a fork and its exit cost about 10 ms here (a 170 MB process), and threads gain 10-30 %
 SOLVERS = ("modal",)
+CLAIM_TIMEOUT_S = 60.0
 
 
 def usable(solver: str, n: int, workers: int) -> bool:
@@ -99,9 +100,14 @@ class _Claims:
 
     def __iter__(self):
         while True:
-            with self.lock:
+            # held for microseconds: a wait this long means a worker died holding it
+            if not self.lock.acquire(timeout=CLAIM_TIMEOUT_S):
+                raise RuntimeError("a batch worker process died while claiming a set")
+            try:
                 i = int(self.next[0])
                 self.next[0] = i + 1
+            finally:
+                self.lock.release()
             if i >= self.n:
                 return
             yield i
