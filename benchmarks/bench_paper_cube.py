@@ -134,11 +134,13 @@ def main():
     ap.add_argument("--runs", type=int, default=30, help="warm calls per interpreter (best taken)")
     ap.add_argument("--base", default=_compare.BASE_COMMIT)
     ap.add_argument("--out", default=None)
+    ap.add_argument("--only", choices=["runs", "batches"], default=None, help="one half (a short quiet window)")
     a = ap.parse_args()
     lines = [f"# bench_paper_cube: $ python benchmarks/bench_paper_cube.py {' '.join(sys.argv[1:])}",
              f"base {a.base} vs this tree; {_compare.load()} at start", ""]
-    res = _compare.alternate("bench_paper_cube:child_runs", dict(runs=a.runs), reps=a.reps, base=a.base)
-    for what, label in (("cpu", "CPU time of the run's thread"), ("best", "wall time")):
+    res = {"before": [], "after": []} if a.only == "batches" else \
+        _compare.alternate("bench_paper_cube:child_runs", dict(runs=a.runs), reps=a.reps, base=a.base)
+    for what, label in ([] if a.only == "batches" else (("cpu", "CPU time of the run's thread"), ("best", "wall time"))):
         lines += [f"{label} (best of {a.runs} calls per interpreter; range over {a.reps} interpreters per tree):", "",
                   "| case | steps before / after | before | after | after / before | ratio range |",
                   "|---|---|---|---|---|---|"]
@@ -151,7 +153,8 @@ def main():
                          f"{min(ratios):.3f}-{max(ratios):.3f} |")
             print(lines[-1], flush=True)
         lines.append("")
-    bat = _compare.alternate("bench_paper_cube:child_batch", {}, reps=max(1, a.reps // 2), base=a.base)
+    bat = {"before": [], "after": [{}]} if a.only == "runs" else \
+        _compare.alternate("bench_paper_cube:child_batch", {}, reps=max(1, a.reps // 2), base=a.base)
     lines += ["", "| batch (paper case 2, dt 0.5 s), Poisson ratio, sets | tree | sims/s 1 thread | sims/s 2 threads | "
               "2-thread speed-up | the machine's 2-thread speed-up then | CPU of 1 thread / most CPU of one process on 2 | "
               "2 threads = 1 thread bit for bit |",
