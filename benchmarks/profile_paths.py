@@ -341,7 +341,7 @@ def batch_profile(lines, reps):
             simulate_batch(sc, params, threads=2)
             total, flt = CLOCK() - t, faults() - f0
             getattr(forked, "_reap", lambda: None)()  # the worker has written its timers once it exited
-            rows.append((total, flt, dict(ACC), list(per_set), json.loads(Path(report_file).read_text())))
+            rows.append((total, flt, {k: list(v) for k, v in ACC.items()}, list(per_set), json.loads(Path(report_file).read_text())))
         total, flt, acc, mine, wk = min(rows, key=lambda r: max(r[0], r[4]["whole"]))
         lines.append(f"\n## forked batch, {n} sets (2 processes; the run with the smallest max(this process, the "
                      f"worker) of {reps}): this process {total * 1e3:.1f} ms CPU ({flt} page faults), the worker "
