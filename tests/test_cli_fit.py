@@ -117,7 +117,7 @@ def test_model_file_and_comparison(sim, tmp_path, capsys):
     (("--fix", "gamma"), "--fix: must be NAME=VALUE (got 'gamma')"),
     (("--fix", "gamma=half"), "--fix: gamma must be a number (got 'half')"),
     (("--threads", "0"), "--threads: must be >= 1 (got 0)"),
-    (("--jacobian", "exact"), "--jacobian: must be fd or tangent (got 'exact')"),
+    (("--jacobian", "exact"), "--jacobian: must be auto, fd or tangent (got 'exact')"),
     (("--forces", "none", "--displacements", "none"), "--forces: with --displacements none there are no data to fit"),
     (("--compare", "voigt"), "--compare: needs at least two models, comma-separated"),
     (("--compare", "voigt,foo"), "--compare: unknown model 'foo' (built in: three-element, three-element+spring, "

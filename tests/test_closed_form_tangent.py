@@ -118,7 +118,7 @@ def test_a_fit_with_tangents_reaches_the_fit_with_differences():
     data = Data(times=r.times, forces=r.total_normal[:, None], u_final=r.u_final)
     start = {"b0.E": 80.0, "b1.E": 120.0, "b1.c": 900.0, "gamma": 0.2}
     res = {j: fit(sc, data, FitOptions(forces="total", displacements="final", start=start, jacobian=j))
-           for j in ("fd", "tangent")}
+           for j in ("fd", "tangent", "auto")}
     assert res["fd"].ok and res["tangent"].ok
     truth = {"b0.E": 50.0, "b1.E": 200.0, "b1.c": 400.0, "gamma": 0.3}
     for k, v in truth.items():
@@ -126,6 +126,8 @@ def test_a_fit_with_tangents_reaches_the_fit_with_differences():
         assert abs(res["tangent"].values[k] / v - 1) < 1e-10, k
     assert res["tangent"].jacobian == "tangent (closed-form)" and res["fd"].jacobian == "finite differences"
     assert res["tangent"].n_forward_runs < res["fd"].n_forward_runs
+    # the default, auto, takes the closed form's tangents (they cost less than differences)
+    assert res["auto"].jacobian == res["tangent"].jacobian and res["auto"].values == res["tangent"].values
 
 
 def test_a_measured_protocol_takes_differences():

@@ -1111,7 +1111,7 @@ FIT_MESSAGES = [
     ("--sigma-track", lambda d: None, ("fit", "--sigma-track", "0"), 2,
      "--sigma-track: must be a number > 0 (got 0.0)"),
     ("--jacobian unknown", lambda d: None, ("fit", "--jacobian", "exact"), 2,
-     "--jacobian: must be fd or tangent (got 'exact')"),
+     "--jacobian: must be auto, fd or tangent (got 'exact')"),
 ]
 
 

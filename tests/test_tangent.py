@@ -162,7 +162,7 @@ def test_fit_with_tangent_jacobians_reaches_the_finite_difference_solution(solve
 
 
 def test_jacobian_option_is_checked():
-    with pytest.raises(InputError, match=r"--jacobian: must be fd or tangent \(got 'exact'\)"):
+    with pytest.raises(InputError, match=r"--jacobian: must be auto, fd or tangent \(got 'exact'\)"):
         FitOptions(jacobian="exact")
 
 

@@ -41,6 +41,7 @@ def test_per_node_forces_and_final_displacements(runs, case):
     sc, r = runs[case]
     res = fit(sc, Data(times=r.times, forces=r.normal, nodes=r.support_nodes, u_final=r.u_final))
     assert res.start_from == "closed-form estimate" and res.ok
+    assert res.jacobian == "finite differences"  # the default (auto) on the modal path
     assert max(_err(res, TRUTH[case]).values()) < 1e-7
     assert res.n_forward_runs < 80
 

@@ -78,10 +78,11 @@ def _fix(items, priors=()) -> tuple[dict, dict]:
               help="fit several models to the same data and rank them by AIC and BIC ('prony': prony-1 .. prony-4)")
 @click.option("--integrator", "method", default=None, help="override the scene's integrator.method")
 @click.option("--threads", type=int, default=1, show_default=True, help="threads for the batched forward runs")
-@click.option("--jacobian", default="fd", show_default=True, metavar="fd|tangent",
+@click.option("--jacobian", default="auto", show_default=True, metavar="auto|fd|tangent",
               help="how the fit's Jacobians are formed: fd, forward differences (one more run per parameter); "
                    "tangent, one run with tangent sensitivities where the solver has them (modal: the moduli and "
-                   "viscosities; sparse: every parameter), differences for the rest (same solution)")
+                   "viscosities; sparse and closed form: every parameter), differences for the rest (same "
+                   "solution); auto, tangents where they cost less (the closed form), else fd")
 @click.option("--json", "as_json", is_flag=True, help="print one JSON object instead of the table")
 @click.option("--out", type=click.Path(), default=None, help="write a one-row Parquet table")
 @click.option("--overwrite", is_flag=True, help="replace an --out file that rheobatch wrote")

@@ -6,11 +6,12 @@ weighted least squares, with standard errors, correlations and an identifiabilit
 The forward map is the scene's own run (rheobatch.forward.ForwardModel: its effects, a step
 plan frozen at the start).  The fit works in log coordinates for moduli and viscosities and
 in the Poisson ratio itself (bounded to (-1, 0.5)), with scipy's trust-region reflective
-least_squares.  Jacobians are forward finite differences: the p perturbed parameter sets run
-as one batch (FitOptions(jacobian="tangent"), `fit --jacobian tangent`: tangent sensitivities,
-solvers.tangent, where the solver has them; the residuals at a new point then come from the
-same run).  The forward model keeps the observables of the parameter sets it ran, so the
-identifiability tests, the optimiser's passes and the final Jacobian share their runs.
+least_squares.  Jacobians are forward finite differences, the p perturbed parameter sets run
+as one batch, or tangent sensitivities (FitOptions(jacobian="tangent"), `fit --jacobian
+tangent`: solvers.tangent and solvers.closed_form_tangent, where the solver has them; the
+residuals at a new point then come from the same run).  The default, "auto", takes tangents
+where they cost less: on closed-form plans.  The forward model keeps the observables of the
+parameter sets it ran, so the identifiability tests, the optimiser's passes and the final Jacobian share their runs.
 The start is the closed-form estimate (Eq. 9 -> 8 -> 14) where its data exist
 (per-node forces and final displacements of a uniform three-element body), otherwise the best
 point of a small Latin-hypercube search around the scene's material.

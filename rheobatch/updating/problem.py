@@ -92,7 +92,8 @@ class _Problem:
         self.n_jac = 0
         # tangent Jacobians: a new point's residuals come with its tangents (the optimiser asks
         # for its Jacobian next); off for a problem that only takes residuals
-        self.speculate = opts.jacobian == "tangent"
+        self.tangents = opts.jacobian == "tangent" or (opts.jacobian == "auto" and _cheap_tangents(fm))
+        self.speculate = self.tangents
         parts = group_data(data, opts, fm.observed.disp_rows)
         self.groups: dict = {}
         y = []
@@ -191,7 +192,7 @@ class _Problem:
         self.n_jac += 1
         cols = list(range(len(x)))
         J = None
-        if self.opts.jacobian == "tangent":
+        if self.tangents:
             kind, J, cols = self._tangent_jacobian(x)
             if J is not None:
                 _count(self.fm, kind if not cols else f"{kind} + finite differences")
@@ -273,6 +274,14 @@ class _Problem:
             fm.tangents[key] = (kind, sens)
         kind, sens = fm.tangents[key]
         return on, kind, sens
+
+
+def _cheap_tangents(fm: ForwardModel) -> bool:
+    """Whether tangents cost less than differences on fm's plan (FitOptions.jacobian "auto"):
+    the closed form's (a second solve against a second factorization per Poisson ratio,
+    benchmarks/bench_fit_closed_form.py); on the modal and sparse paths a Jacobian of tangents
+    costs about as many runs as one of differences (docs/benchmarks.md, issue 24 section 2)."""
+    return fm.plan.method == "closed-form" and getattr(fm.scene.protocol, "table", None) is None
 
 
 TANGENTS_KEPT = 2  # tangent runs a forward model keeps (a fit's Jacobian comes right after its residuals)

@@ -16,7 +16,7 @@ from ..errors import InputError
 
 FORCES = ("nodes", "total", "none")
 DISPLACEMENTS = ("final", "surface", "none")
-JACOBIANS = ("fd", "tangent")
+JACOBIANS = ("auto", "fd", "tangent")
 
 
 # the data a fit takes: the one measurements type (Data is its name before rheobatch.data)
@@ -45,7 +45,9 @@ class FitOptions:
     deviation, carried into the other parameters' standard errors), the integrator, threads
     and the seed of the start search, and how Jacobians are formed (jacobian "fd": forward
     differences, p more runs; "tangent": one run with tangent sensitivities, solvers.tangent,
-    for what its solver differentiates, differences for the rest).  Checked when made: a bad
+    for what its solver differentiates, differences for the rest; "auto": tangents where they
+    cost less than differences, the closed form's (solvers.closed_form_tangent), else
+    differences).  Checked when made: a bad
     value is an InputError naming the option."""
 
     forces: str = "nodes"  # nodes | total | none
@@ -61,7 +63,7 @@ class FitOptions:
     threads: int = 1
     seed: int = 0
     progress: object = None  # called as progress(forward runs so far) after every batch of runs
-    jacobian: str = "fd"  # fd: forward differences; tangent: tangent sensitivities where the solver has them
+    jacobian: str = "auto"  # fd: forward differences; tangent: tangent sensitivities where the solver has them
 
     def __post_init__(self):
         if self.forces not in FORCES:
@@ -100,7 +102,7 @@ class FitOptions:
         if self.start is not None and not isinstance(self.start, dict):
             raise InputError("start", f"must map parameter names to values (got {type(self.start).__name__})")
         if self.jacobian not in JACOBIANS:
-            raise InputError("--jacobian", f"must be fd or tangent (got {self.jacobian!r})")
+            raise InputError("--jacobian", f"must be auto, fd or tangent (got {self.jacobian!r})")
         if self.progress is not None and not callable(self.progress):
             raise InputError("progress", "must be a function of the number of forward runs, or None")
 
