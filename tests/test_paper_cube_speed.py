@@ -3,7 +3,7 @@
 The force and displacement histories against the code before the speed work (to 1e-12 of the
 peak, at the same steps: both paper cases and bias-grid points) are pinned by
 tests/test_solvers.py::test_faster_paths_reproduce_the_code_before_them.  Here: the record
-buffers a thread reuses between runs (solvers.modal._record_buffers) and the step plan kept
+buffers a thread reuses between runs (solvers.modal_records._record_buffers) and the step plan kept
 with the plan (steps.for_material) leave no trace from one run in the next, and a force-only
 run gives the forces of a run that keeps the displacement history.  Cheap: the paper cube at
 its own Poisson ratio (the cached basis), the already compiled modal kernel.
