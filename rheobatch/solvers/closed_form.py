@@ -131,13 +131,8 @@ def response(branches, protocol, t: np.ndarray):
     Release frees the plate: the body is stress free, sum_b sigma_b = 0, a linear ODE in
     (w, s_b) solved exactly by matrix exponentials (an algebraic constraint on w when no
     branch is viscous at once).  Values at a phase boundary are the left limit."""
+    t, push, keep, rel, tau_p, tau_k = phases(protocol, t)
     V, tp, tk, d = protocol.speed, protocol.t_push, protocol.t_keep, protocol.depth
-    t = np.asarray(t, float)
-    push = t <= tp
-    keep = (t > tp) & (t <= tp + tk)
-    rel = t > tp + tk
-    tau_p = np.minimum(t, tp)
-    tau_k = np.clip(t - tp, 0.0, tk)
     sigma = np.zeros_like(t)
     w = np.where(push, V * tau_p, d)
     iv = []  # (kap, eta, alpha, beta, s at the release start)
@@ -164,6 +159,14 @@ def response(branches, protocol, t: np.ndarray):
     if rel.any():
         w[rel] = _release(iv, kap_sum, eta_sum, d, t[rel] - tp - tk)
     return sigma, w
+
+
+def phases(protocol, t):
+    """(t, push, keep, release masks, the time into the push and into the keep, each capped at
+    its phase's length) of the push, keep and release protocol at times t [s]."""
+    tp, tk = protocol.t_push, protocol.t_keep
+    t = np.asarray(t, float)
+    return t, t <= tp, (t > tp) & (t <= tp + tk), t > tp + tk, np.minimum(t, tp), np.clip(t - tp, 0.0, tk)
 
 
 def _release(iv, kap_sum, eta_sum, d, tau):

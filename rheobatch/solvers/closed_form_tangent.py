@@ -67,13 +67,8 @@ def _branch_parts(k, k1, k2):
 def response_tangent(branches, protocol, t: np.ndarray, dirs: list) -> tuple[np.ndarray, np.ndarray]:
     """(dsigma, dw), each (len(dirs), len(t)): the derivatives of closed_form.response with
     respect to modulus j of branch b for each (b, j) in dirs (branches: (k, k1, k2) each)."""
+    t, push, keep, rel, tau_p, tau_k = cf.phases(protocol, t)
     V, tp, tk, d = protocol.speed, protocol.t_push, protocol.t_keep, protocol.depth
-    t = np.asarray(t, float)
-    push = t <= tp
-    keep = (t > tp) & (t <= tp + tk)
-    rel = t > tp + tk
-    tau_p = np.minimum(t, tp)
-    tau_k = np.clip(t - tp, 0.0, tk)
     p = len(dirs)
     dsig = np.zeros((p, len(t)))
     dw = np.zeros((p, len(t)))
