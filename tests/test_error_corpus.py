@@ -1113,7 +1113,7 @@ FIT_MESSAGES = [
     ("--sigma-track", lambda d: None, ("fit", "--sigma-track", "0"), 2,
      "--sigma-track: must be a number > 0 (got 0.0)"),
     ("--jacobian unknown", lambda d: None, ("fit", "--jacobian", "exact"), 2,
-     "--jacobian: must be fd or tangent (got 'exact')"),
+     "--jacobian: must be auto, fd or tangent (got 'exact')"),
     ("--sigma-force-rel in percent", lambda d: None, ("fit", "--sigma-force-rel", "2"), 2,  # ran with 200 % noise
      "--sigma-force-rel: must be a fraction of the reading in [0, 1] (0.01 is 1 %; got 2.0)"),
 ]
