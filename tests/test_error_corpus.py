@@ -1069,6 +1069,16 @@ def _sweep_folder(d):
     (d / "results").mkdir()
 
 
+def _effect_off(key):
+    """The simulate folder's scene with one effect off (run.json records the scene that ran)."""
+    def f(d):
+        import json
+        run = json.loads((d / "run.json").read_text())
+        run["scene"]["effects"][key] = False
+        (d / "run.json").write_text(json.dumps(run))
+    return f
+
+
 CELL = ("fit", "--forces", "total", "--displacements", "none")
 SWEEP_FOLDER = ("DIR: {d} is a sweep folder, not one run's data: `rheobatch summary {d}` tabulates its estimates, "
                 "`rheobatch report {d}` draws them")
@@ -1116,6 +1126,12 @@ FIT_MESSAGES = [
      "--jacobian: must be auto, fd or tangent (got 'exact')"),
     ("--sigma-force-rel in percent", lambda d: None, ("fit", "--sigma-force-rel", "2"), 2,  # ran with 200 % noise
      "--sigma-force-rel: must be a fraction of the reading in [0, 1] (0.01 is 1 %; got 2.0)"),
+    ("identify a Maxwell body", _effect_off("voigt_viscosity"), ("identify",), 2,  # printed c1 -97 % as an estimate
+     "effects.voigt_viscosity: is off: a Maxwell body, which the closed-form estimator (Eq. 9 -> 8 -> 14) does not "
+     "model; fit it with `rheobatch fit --fix c1=VALUE` (c1 has no effect on it)"),
+    ("identify a Kelvin-Voigt body", _effect_off("plastic_flow"), ("identify",), 2,  # blamed the forces
+     "effects.plastic_flow: is off: a Kelvin-Voigt body, which the closed-form estimator (Eq. 9 -> 8 -> 14) does not "
+     "model; fit it with `rheobatch fit --fix c2=VALUE` (c2 has no effect on it)"),
 ]
 
 

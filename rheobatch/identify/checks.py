@@ -332,3 +332,9 @@ def three_element_only(scene) -> None:
         kinds = sorted({b.kind for r in scene.material.regions for b in r.branches})
         raise InputError("material.branches", f"the closed-form estimator (Eq. 9 -> 8 -> 14) models the three-element "
                          f"body only (this one has {', '.join(kinds)} branches); fit it with `rheobatch fit`")
+    # an effect switched off leaves a two-parameter body whose c1 or c2 the estimator would still
+    # report, against a truth that is not in the data (a Maxwell body gave c1 -97 %)
+    for key, body, p in (("voigt_viscosity", "a Maxwell body", "c1"), ("plastic_flow", "a Kelvin-Voigt body", "c2")):
+        if not getattr(scene.effects, key):
+            raise InputError(f"effects.{key}", f"is off: {body}, which the closed-form estimator (Eq. 9 -> 8 -> 14) "
+                             f"does not model; fit it with `rheobatch fit --fix {p}=VALUE` ({p} has no effect on it)")
