@@ -63,8 +63,8 @@ def test_overwrite(tmp_path, capsys):
     assert json.loads((out / "run.json").read_text())["method"] == "quasi-static"
     # a VTU export of the old run goes with it, and simulate says so
     assert run_cli(capsys, "export-vtu", out)[0] == 0
-    code, _, err = run_cli(capsys, "simulate", scene, "--out", out, "--overwrite", "--quiet")
-    assert code == 0 and not (out / "vtu").exists()
+    code, printed, err = run_cli(capsys, "simulate", scene, "--out", out, "--overwrite", "--quiet")
+    assert code == 0 and not (out / "vtu").exists() and printed == ""  # --quiet: only notes and warnings, on stderr
     # (the small scene's 30 % peak strain adds the small-strain warning after it)
     first = err.splitlines()[0]
     assert first == f"Note: --overwrite also replaced vtu/ of the previous run in {out}"
