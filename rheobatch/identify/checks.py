@@ -87,7 +87,7 @@ def check_forces(times, fy, t_push: float, t_keep: float, column: str = "fy"):
     # finite totals mean finite forces (a NaN or infinity in a row makes its sum one)
     if not np.all(np.isfinite(tot)) and not np.all(np.isfinite(fy)):
         raise InputError(f"forces:{column}", "contains NaN or infinite values")
-    if np.any(np.diff(times) <= 0):
+    if not np.all(np.diff(times) > 0):  # a NaN time fails it too (the windows bisect the times)
         raise InputError("forces:t", "must be strictly increasing (no duplicated or unordered times)")
     if t_keep <= 0:
         raise InputError("protocol.t_keep", "the estimator needs a keep phase (t_k > 0)")

@@ -55,6 +55,8 @@ class Fit:
     y1: np.ndarray
     tau2: np.ndarray  # push-window times - t1
     y2: np.ndarray
+    e1: np.ndarray  # exp(-alpha tau1)
+    EG: np.ndarray  # Eq. 8's columns (e, g) at tau2, for the residuals and standard errors
 
 
 def geometry_vectors(mesh, u_final: np.ndarray, t_push: float, nodes: np.ndarray, axis: int = 1, sign: float = 1.0):
@@ -117,8 +119,7 @@ def _identify(times, fy, u_final, mesh, t_push, t_keep, st, nodes, sides):
     lag, note, first_noise = 0.0, "", float("nan")
     if st.lag_multiple > 0 and (st.t1 is None or st.t2 is None):
         # the lag needs c1/E to a few %, so the first pass fits once, unweighted
-        first = fit(times, fy, a, b, t_push, windows.choose(times, fy, t_push, t_keep, st),
-                    replace(st, weights="uniform"))
+        first = fit(times, fy, a, b, t_push, windows.choose(times, fy, t_push, t_keep, st), _uniform(st))
         first_noise = _rms(first, a, b) / peak
         tau_v = first.values["c1"] / first.values["E"]  # Voigt retardation time [s]
         if first_noise > st.lag_max_noise:
@@ -146,9 +147,27 @@ def _identify(times, fy, u_final, mesh, t_push, t_keep, st, nodes, sides):
     return est
 
 
+_UNIFORM: dict = {}
+
+
+def _uniform(st: Settings) -> Settings:
+    """st with uniform weights (the first pass's), made once per Settings: a sweep asks the
+    same question of every row, and dataclasses.replace costs more than a fit's iteration."""
+    if st.weights == "uniform":
+        return st
+    try:
+        return _UNIFORM[st]
+    except KeyError:
+        if len(_UNIFORM) > 64:
+            _UNIFORM.clear()
+        return _UNIFORM.setdefault(st, replace(st, weights="uniform"))
+    except TypeError:  # an unhashable value in a field
+        return replace(st, weights="uniform")
+
+
 def _rms(f: Fit, a, b) -> float:
-    r1 = f.y1 - f.A[None, :] * np.exp(-f.alpha * f.tau1)[:, None]
-    r2 = f.y2 - push_model(f.alpha, f.tau2, f.theta2, a, b)
+    r1 = f.y1 - f.A[None, :] * f.e1[:, None]
+    r2 = f.y2 - _push_model(f.EG, f.theta2, a, b)
     return float(np.sqrt((np.sum(r1**2) + np.sum(r2**2)) / (r1.size + r2.size)))
 
 
@@ -157,7 +176,7 @@ def fit(times, fy, a, b, t_push, win: windows.Windows, st: Settings) -> Fit:
     W2 = windows.select(times, win.t1, t_push, "push window", st.min_samples)
     # ---- stage 1: Eq. 9
     y1, tau1 = fy[W1], times[W1] - win.t2
-    alpha, A, w1 = _fit_keep(tau1, y1, st.weights)
+    alpha, A, w1, e1 = _fit_keep(tau1, y1, st.weights)
     if not np.isfinite(alpha):
         raise NotIdentifiable("forces", f"the keep fit (Eq. 9) did not converge on [{win.t2:g}, {win.keep_end:g}] s; "
                               "the keep forces are too noisy or too few")
@@ -166,16 +185,16 @@ def fit(times, fy, a, b, t_push, win: windows.Windows, st: Settings) -> Fit:
                          f"{100 * -math.expm1(-alpha * tau1[-1]):.2g} % over the window; need >= 1 %)")
     # ---- stage 2: Eq. 8
     y2, tau2 = fy[W2], times[W2] - win.t1
-    theta2, H2, w2 = _fit_push(alpha, tau2, y2, a, b, st.weights)
+    theta2, H2, w2, EG = _fit_push(alpha, tau2, y2, a, b, st.weights)
     lam2, mu2 = theta2[-2], theta2[-1]
     # ---- stage 3: Eq. 14
     r = _ratio(alpha, A, theta2, a, b, t_push, win.t1, win.t2)
     vals = to_params(alpha, lam2, mu2, r)
-    if not all(np.isfinite(v) for v in vals.values()):
+    if not all(math.isfinite(v) for v in vals.values()):
         raise NotIdentifiable("forces", "the fits gave non-finite parameters (data too noisy or windows wrong)")
     values = dict(alpha=alpha, lambda2=float(lam2), mu2=float(mu2), r=r, **vals)
     return Fit(win=win, alpha=alpha, A=A, w1=w1, theta2=theta2, H2=H2, w2=w2, r=r, values=values,
-               tau1=tau1, y1=y1, tau2=tau2, y2=y2)
+               tau1=tau1, y1=y1, tau2=tau2, y2=y2, e1=e1, EG=EG)
 
 
 def to_params(alpha, lam2, mu2, r) -> dict:
@@ -243,7 +262,7 @@ def _fit_keep(tau, y, weights, iters=30):
             model = np.outer(e, A)
             noise = noise or noise_model(model, y - model)
             w = noise_weights(model, noise)
-    return float(alpha), A, np.ones_like(y) if w is None else w
+    return float(alpha), A, np.ones_like(y) if w is None else w, e
 
 
 def _log_slope(tau, tot) -> float:
@@ -305,13 +324,13 @@ def _fit_push(alpha, tau, y, a, b, weights):
     for stage in range(2 if weights == "relative" else 1):
         H, rhs = _push_normal(cols, y, a, b, w)
         theta = np.linalg.solve(H, rhs)
-        if not np.all(np.isfinite(theta)):  # fit() names it (no noise model of NaN forces)
+        if not np.isfinite(theta).all():  # fit() names it (no noise model of NaN forces)
             break
         if weights == "relative":
             model = _push_model(cols[0], theta, a, b)
             noise = noise or noise_model(model, y - model)
             w = noise_weights(model, noise)
-    return theta, H, np.ones_like(y) if w is None else w
+    return theta, H, np.ones_like(y) if w is None else w, cols[0]
 
 
 def _ratio(alpha, A, theta2, a, b, t_push, t1, t2):

@@ -28,12 +28,24 @@ def held_coordinates(mesh, u_final, sides=None) -> np.ndarray:
     support's nodes, and the plate's lateral components when it is bonded."""
     from .checks import sides_of
     sides = sides or sides_of(mesh)
-    u = np.asarray(u_final, float).reshape(mesh.n_nodes, mesh.dim)
-    parts = [u[sides.support].ravel()]
+    u = np.asarray(u_final, float).reshape(mesh.n_nodes, mesh.dim).ravel()
+    sup, plate = np.asarray(sides.support), np.asarray(sides.plate)
+    key = ("held-coordinates", sup.dtype.str, sup.tobytes(), plate.dtype.str,
+           plate.tobytes() if sides.lateral_held else b"", sides.axis)
+    return u[mesh.cached(key, lambda: _held_index(mesh, sides))]
+
+
+def _held_index(mesh, sides) -> np.ndarray:
+    """The flat indices of held_coordinates' components, in its order (support nodes' every
+    component, then the plate's lateral ones): one gather per estimate, kept with the mesh."""
+    flat = np.arange(mesh.n_nodes * mesh.dim).reshape(mesh.n_nodes, mesh.dim)
+    parts = [flat[sides.support].ravel()]
     if sides.lateral_held:
         lateral = [k for k in range(mesh.dim) if k != sides.axis]
-        parts.append(u[np.ix_(sides.plate, lateral)].ravel())
-    return np.concatenate(parts)
+        parts.append(flat[np.ix_(sides.plate, lateral)].ravel())
+    idx = np.concatenate(parts)
+    idx.flags.writeable = False
+    return idx
 
 
 def sigma_disp(mesh, u_final, setting, sides=None) -> tuple[float, str]:
@@ -49,12 +61,12 @@ def sigma_disp(mesh, u_final, setting, sides=None) -> tuple[float, str]:
 
 
 def stderr(fit, a, b, mesh, nodes, u_final, t_push, st, sides=None) -> dict:
-    from .closed_form import _push_columns, _push_model, params_jacobian
+    from .closed_form import _push_model, params_jacobian
     alpha, A, theta2 = fit.alpha, fit.A, fit.theta2
     t1, t2 = fit.win.t1, fit.win.t2
     nb = len(A)
-    res1 = (fit.y1 - np.outer(np.exp(-alpha * fit.tau1), A)).ravel()
-    EG = _push_columns(alpha, fit.tau2)[0]
+    res1 = (fit.y1 - np.outer(fit.e1, A)).ravel()
+    EG = fit.EG
     model2 = _push_model(EG, theta2, a, b)
     res2 = (fit.y2 - model2).ravel()
     sums = _push_sums(fit, res2, EG)
@@ -122,9 +134,8 @@ def _push_sums(fit, res2, EG=None) -> dict:
     """The per-node weighted sums over the push window that both derivatives need (e =
     exp(-alpha tau), g = 1 - e, de = d e / d alpha, the weights w2 and residuals of Eq. 8),
     each a matrix product instead of a pass over the (samples x nodes) arrays."""
-    from .closed_form import _push_columns
     nt, nb = len(fit.tau2), len(fit.A)
-    e, g = (_push_columns(fit.alpha, fit.tau2)[0] if EG is None else EG).T
+    e, g = (fit.EG if EG is None else EG).T
     de = -fit.tau2 * e
     w = fit.w2.reshape(nt, nb)
     S_eg, S_gg, S_ede, S_gde = (w.T @ np.stack((e * g, g * g, e * de, g * de), axis=1)).T
@@ -204,11 +215,11 @@ def _force_covariance(fit, a, b, res2, H2inv, s2, g_r, sums=None):
     each stage).  y1 and y2 are independent, so: C11 = s2_1 H1^-1; theta2 depends on y2 and,
     through alpha, on y1: d theta2 / d alpha = h = H2^-1 (D^T W res - X^T W D theta2)."""
     s2_1, s2_2 = s2
-    alpha, A, theta2, tau1 = fit.alpha, fit.A, fit.theta2, fit.tau1
+    A, theta2, tau1 = fit.A, fit.theta2, fit.tau1
     nb = len(A)
     sums = sums or _push_sums(fit, res2)
     # H1 = J1^T W J1 for theta1 = (alpha, A): per node, sums of w e^2 (1, -tau, tau^2)
-    e1 = np.exp(-alpha * tau1)
+    e1 = fit.e1
     K0, K1, K2 = (fit.w1.reshape(len(tau1), nb).T @ (np.stack((np.ones_like(tau1), -tau1, tau1 * tau1), axis=1)
                                                      * (e1 * e1)[:, None])).T
     C11 = s2_1 * _arrow_inverse((A * A) @ K2, A * K1, K0)

@@ -28,8 +28,15 @@ def _eps(t: float) -> float:
     return 1e-12 * max(1.0, abs(t))
 
 
+def _span(times, lo, hi) -> tuple[int, int]:
+    """[i, j): the samples with lo - eps <= t <= hi + eps (times strictly increasing, as
+    check_forces ensures: two bisections instead of two passes and a flatnonzero)."""
+    i = int(np.searchsorted(times, lo - _eps(lo), "left"))
+    return i, max(i, int(np.searchsorted(times, hi + _eps(hi), "right")))
+
+
 def select(times, lo, hi, name, min_samples):
-    sel = np.flatnonzero((times >= lo - _eps(lo)) & (times <= hi + _eps(hi)))
+    sel = np.arange(*_span(times, lo, hi))
     if len(sel) < min_samples:
         raise InputError(name, f"needs >= {min_samples} samples in [{lo:g}, {hi:g}] s (got {len(sel)})")
     return sel
@@ -51,11 +58,11 @@ def check_settings(st: Settings, t_push: float, t_keep: float) -> None:
 
 def _first(times, t, strictly_after: float):
     """The first sample >= t and > strictly_after."""
-    ok = (times >= t - _eps(t)) & (times > strictly_after + _eps(strictly_after))
-    i = np.flatnonzero(ok)
-    if len(i) == 0:
+    i = max(int(np.searchsorted(times, t - _eps(t), "left")),
+            int(np.searchsorted(times, strictly_after + _eps(strictly_after), "right")))
+    if i >= len(times):
         raise InputError("forces:t", f"no samples after t = {max(t, strictly_after):g} s")
-    return float(times[i[0]])
+    return float(times[i])
 
 
 def _keep_end(times, fy, t2, t_end, fraction):
@@ -105,4 +112,5 @@ def choose(times, fy, t_push, t_keep, st: Settings, lag: float = 0.0, note: str 
 
 
 def _count(times, lo, hi) -> int:
-    return int(np.count_nonzero((times >= lo - _eps(lo)) & (times <= hi + _eps(hi))))
+    i, j = _span(times, lo, hi)
+    return j - i
