@@ -112,6 +112,7 @@ def _identify(times, fy, u_final, mesh, t_push, t_keep, st, nodes, sides):
     keep_nodes = node_peak > 1e-9 * peak
     if not keep_nodes.all():
         fy, nodes = fy[:, keep_nodes], nodes[keep_nodes]
+    total = np.abs(fy.sum(axis=1))  # the windows' keep_end, in both passes
     a, b = geometry_vectors(mesh, u_final, t_push, nodes, sides.axis, sides.sign)
     cond = checks.split_condition(a, b)
     checks.check_identifiable(cond, st.max_cond)
@@ -119,7 +120,8 @@ def _identify(times, fy, u_final, mesh, t_push, t_keep, st, nodes, sides):
     lag, note, first_noise = 0.0, "", float("nan")
     if st.lag_multiple > 0 and (st.t1 is None or st.t2 is None):
         # the lag needs c1/E to a few %, so the first pass fits once, unweighted
-        first = fit(times, fy, a, b, t_push, windows.choose(times, fy, t_push, t_keep, st), _uniform(st))
+        first = fit(times, fy, a, b, t_push, windows.choose(times, fy, t_push, t_keep, st, total=total),
+                    _uniform(st))
         first_noise = _rms(first, a, b) / peak
         tau_v = first.values["c1"] / first.values["E"]  # Voigt retardation time [s]
         if first_noise > st.lag_max_noise:
@@ -132,7 +134,7 @@ def _identify(times, fy, u_final, mesh, t_push, t_keep, st, nodes, sides):
             note = f"{st.lag_multiple:g} c1/E = {lag:.4g} s"
             if cap < lag:
                 lag, note = cap, f"{note} capped at 1/alpha = {cap:.4g} s"
-    f = fit(times, fy, a, b, t_push, windows.choose(times, fy, t_push, t_keep, st, lag, note), st)
+    f = fit(times, fy, a, b, t_push, windows.choose(times, fy, t_push, t_keep, st, lag, note, total), st)
     checks.check_plausible(f.values, lambda: checks.likely_cause(times, fy, u_final, mesh, t_push, sides))
 
     unc = uncertainty.stderr(f, a, b, mesh, nodes, u_final, t_push, st, sides)
@@ -211,10 +213,16 @@ def params_jacobian(alpha, lam2, mu2, r) -> np.ndarray:
     gamma = lam2 / (2 * s)
     c2 = 2 * mu2 * (1 + gamma)
     dg = np.array([0.0, mu2 / (2 * s * s), -lam2 / (2 * s * s), 0.0])
-    dc2 = 2 * mu2 * dg + np.array([0.0, 0.0, 2 * (1 + gamma), 0.0])
-    dc1 = (r - 1) * dc2 + np.array([0.0, 0.0, 0.0, c2])
-    dE = alpha * r * dc2 + np.array([r * c2, 0.0, 0.0, alpha * c2])
-    return np.vstack([dE, dc1, dc2, dg])
+    dc2 = 2 * mu2 * dg
+    dc2[2] += 2 * (1 + gamma)
+    dc1 = (r - 1) * dc2
+    dc1[3] += c2
+    dE = alpha * r * dc2
+    dE[0] += r * c2
+    dE[3] += alpha * c2
+    out = np.empty((4, 4))
+    out[0], out[1], out[2], out[3] = dE, dc1, dc2, dg
+    return out
 
 
 def _fit_keep(tau, y, weights, iters=30):
@@ -227,7 +235,7 @@ def _fit_keep(tau, y, weights, iters=30):
     alpha = _log_slope(tau, y.sum(axis=1))
     if not np.isfinite(alpha) or alpha <= 0:
         alpha = 1.0 / max(tau[-1], 1e-300)
-    powers = np.stack((np.ones_like(tau), -tau, tau * tau), axis=1)  # e^2 times these: e^2, e de, de^2
+    powers = _columns(np.ones_like(tau), -tau, tau * tau)  # e^2 times these: e^2, e de, de^2
     w = None  # uniform weights; then inverse variances from the noise model of the first pass
     noise = None
     A = np.full(y.shape[1], np.nan)
@@ -288,7 +296,15 @@ def _push_columns(alpha, tau):
     """(e, g) and (e^2, e g, g^2) as columns, e = exp(-alpha tau), g = 1 - e."""
     e = np.exp(-alpha * tau)
     g = 1 - e
-    return np.stack((e, g), axis=1), np.stack((e * e, e * g, g * g), axis=1)
+    return _columns(e, g), _columns(e * e, e * g, g * g)
+
+
+def _columns(*cols) -> np.ndarray:
+    """np.stack(cols, axis=1) (the same C-ordered array) at a third of its cost."""
+    out = np.empty((len(cols[0]), len(cols)))
+    for k, c in enumerate(cols):
+        out[:, k] = c
+    return out
 
 
 def _push_normal(cols, y, a, b, w):
@@ -303,7 +319,9 @@ def _push_normal(cols, y, a, b, w):
     aw = a * S_gg
     H[nb, nb], H[nb + 1, nb + 1] = a @ aw, b @ (b * S_gg)
     H[nb, nb + 1] = H[nb + 1, nb] = b @ aw
-    rhs = np.concatenate([Y_e, [a @ Y_g, b @ Y_g]])
+    rhs = np.empty(nb + 2)
+    rhs[:nb] = Y_e
+    rhs[nb], rhs[nb + 1] = a @ Y_g, b @ Y_g
     return H, rhs
 
 
@@ -314,7 +332,10 @@ def push_model(alpha, tau, theta, a, b):
 def _push_model(EG, theta, a, b):
     """P_i e + (lambda2 a_i + mu2 b_i) g at every sample: (e, g) times a (2, nb) matrix."""
     nb = len(a)
-    return EG @ np.stack((theta[:nb], theta[nb] * a + theta[nb + 1] * b))
+    T = np.empty((2, nb))
+    T[0] = theta[:nb]
+    T[1] = theta[nb] * a + theta[nb + 1] * b
+    return EG @ T
 
 
 def _fit_push(alpha, tau, y, a, b, weights):
@@ -385,13 +406,19 @@ def noise_weights(model: np.ndarray, noise: tuple) -> np.ndarray:
     steer the fit.  Both stages' weights are inverse variances, so their residuals pool into
     one noise scale (about 1 where the noise model holds)."""
     s_abs2, s_rel2 = noise
-    floor = (1e-12 * float(np.max(np.abs(model)))) ** 2 * s_rel2 + 1e-300
+    floor = (1e-12 * _max_abs(model)) ** 2 * s_rel2 + 1e-300
     v = model * model  # then the variance and its inverse, in place
     v *= s_rel2
     if s_abs2:
         v += s_abs2
     np.maximum(v, floor, out=v)
     return np.divide(1.0, v, out=v)
+
+
+def _max_abs(x: np.ndarray) -> float:
+    """float(np.max(np.abs(x))) (the same value, NaN too) without the temporary array."""
+    hi, lo = float(x.max()), float(x.min())
+    return hi if hi != hi else max(hi, -lo)
 
 
 def noise_model(model: np.ndarray, res: np.ndarray) -> tuple[float, float]:
@@ -403,7 +430,7 @@ def noise_model(model: np.ndarray, res: np.ndarray) -> tuple[float, float]:
     from scipy.optimize import nnls
     model, res = np.ravel(model), np.ravel(res)
     rr, mm = float(res @ res), float(model @ model)
-    if rr / res.size <= (NOISE_MIN * float(np.max(np.abs(model)))) ** 2:
+    if rr / res.size <= (NOISE_MIN * _max_abs(model)) ** 2:
         # clean data: the residuals are the model's (a transient, the discretisation), not
         # a sensor's: relative weights
         return 0.0, max(rr / max(mm, 1e-300), 1e-300)

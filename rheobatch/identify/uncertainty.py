@@ -134,12 +134,13 @@ def _push_sums(fit, res2, EG=None) -> dict:
     """The per-node weighted sums over the push window that both derivatives need (e =
     exp(-alpha tau), g = 1 - e, de = d e / d alpha, the weights w2 and residuals of Eq. 8),
     each a matrix product instead of a pass over the (samples x nodes) arrays."""
+    from .closed_form import _columns
     nt, nb = len(fit.tau2), len(fit.A)
     e, g = (fit.EG if EG is None else EG).T
     de = -fit.tau2 * e
     w = fit.w2.reshape(nt, nb)
-    S_eg, S_gg, S_ede, S_gde = (w.T @ np.stack((e * g, g * g, e * de, g * de), axis=1)).T
-    R_de, R_g = ((w * res2.reshape(nt, nb)).T @ np.stack((de, g), axis=1)).T
+    S_eg, S_gg, S_ede, S_gde = (w.T @ _columns(e * g, g * g, e * de, g * de)).T
+    R_de, R_g = ((w * res2.reshape(nt, nb)).T @ _columns(de, g)).T
     return dict(S_eg=S_eg, S_gg=S_gg, S_ede=S_ede, S_gde=S_gde, R_de=R_de, R_g=R_g)
 
 
@@ -214,13 +215,14 @@ def _force_covariance(fit, a, b, res2, H2inv, s2, g_r, sums=None):
     The force noise has variance s2_k / w (w the fit weights, s2 = (s2_1, s2_2) the scale of
     each stage).  y1 and y2 are independent, so: C11 = s2_1 H1^-1; theta2 depends on y2 and,
     through alpha, on y1: d theta2 / d alpha = h = H2^-1 (D^T W res - X^T W D theta2)."""
+    from .closed_form import _columns
     s2_1, s2_2 = s2
     A, theta2, tau1 = fit.A, fit.theta2, fit.tau1
     nb = len(A)
     sums = sums or _push_sums(fit, res2)
     # H1 = J1^T W J1 for theta1 = (alpha, A): per node, sums of w e^2 (1, -tau, tau^2)
     e1 = fit.e1
-    K0, K1, K2 = (fit.w1.reshape(len(tau1), nb).T @ (np.stack((np.ones_like(tau1), -tau1, tau1 * tau1), axis=1)
+    K0, K1, K2 = (fit.w1.reshape(len(tau1), nb).T @ (_columns(np.ones_like(tau1), -tau1, tau1 * tau1)
                                                      * (e1 * e1)[:, None])).T
     C11 = s2_1 * _arrow_inverse((A * A) @ K2, A * K1, K0)
     q = theta2[:nb] - (theta2[nb] * a + theta2[nb + 1] * b)

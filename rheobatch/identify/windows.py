@@ -65,8 +65,8 @@ def _first(times, t, strictly_after: float):
     return float(times[i])
 
 
-def _keep_end(times, fy, t2, t_end, fraction):
-    tot = np.abs(fy.sum(axis=1))
+def _keep_end(times, fy, t2, t_end, fraction, total=None):
+    tot = np.abs(fy.sum(axis=1)) if total is None else total
     i2 = int(np.searchsorted(times, t2 - _eps(t2)))
     # the last sample of the unbroken run after i2 still in the keep phase and above the fraction
     stop = ~((times[i2 + 1:] <= t_end + _eps(t_end)) & (tot[i2 + 1:] >= fraction * tot[i2]))
@@ -74,9 +74,10 @@ def _keep_end(times, fy, t2, t_end, fraction):
     return float(times[i2 + run])
 
 
-def choose(times, fy, t_push, t_keep, st: Settings, lag: float = 0.0, note: str = "") -> Windows:
+def choose(times, fy, t_push, t_keep, st: Settings, lag: float = 0.0, note: str = "", total=None) -> Windows:
     """The windows for one pass: the user's where set, otherwise the defaults shifted by lag
-    (each shift capped at LAG_CAP of its phase; dropped if fewer than min_samples remain)."""
+    (each shift capped at LAG_CAP of its phase; dropped if fewer than min_samples remain).
+    total: |fy.sum(axis=1)| if the caller has it (both passes use it)."""
     t_end = t_push + t_keep
     lag1, lag2 = min(lag, LAG_CAP * t_push), min(lag, LAG_CAP * t_keep)
     rule = []
@@ -94,11 +95,13 @@ def choose(times, fy, t_push, t_keep, st: Settings, lag: float = 0.0, note: str 
         t2 = _first(times, t_push + lag2, t_push)
         if t2 >= t_end:
             raise InputError("forces:t", f"no samples in the keep phase ({t_push:g}, {t_end:g}) s")
-    keep_end = float(st.keep_end) if st.keep_end is not None else _keep_end(times, fy, t2, t_end, st.keep_fraction)
+    def end(t2):
+        return float(st.keep_end) if st.keep_end is not None else _keep_end(times, fy, t2, t_end, st.keep_fraction,
+                                                                              total)
+    keep_end = end(t2)
     if st.t2 is None and lag2 > 0 and _count(times, t2, keep_end) < st.min_samples:
         t2 = _first(times, t_push, t_push)
-        keep_end = float(st.keep_end) if st.keep_end is not None else _keep_end(times, fy, t2, t_end,
-                                                                                   st.keep_fraction)
+        keep_end = end(t2)
         lag2 = 0.0
     if st.keep_end is not None:
         rule.append("keep_end given")
