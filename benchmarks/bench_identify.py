@@ -5,6 +5,9 @@ Run:  python benchmarks/bench_identify.py
           another checkout, DIR, in fresh processes taken in turn: new, old, new, old; the ratio
           is the figure on a shared machine)
 
+Labels ending in "compiled": identify(..., compiled=True), the sweep's path (the keep fit's
+iterations in rheobatch.kernels.keep_fit), against the old checkout's numpy path.
+
 The data are the sweep's: paper case 1, semi-implicit, dt 0.5 s, outputs every 1 s, the 25
 support nodes, default Settings (relative weights, the lag's first pass, standard errors with
 sigma_disp auto), clean and with 1 % relative force noise.  CPU time per estimate, the best of
@@ -33,6 +36,9 @@ def measure(n: int, repeat: int) -> dict:
     rng = np.random.default_rng(1)
     data = {"clean": m.forces, "noisy": m.forces * (1 + 1e-2 * rng.standard_normal(m.forces.shape))}
     pr, st = sc.protocol, Settings()
+    import inspect
+    if "compiled" in inspect.signature(identify).parameters:  # the sweep's path (a checkout that has it)
+        data |= {f"{k} compiled": v for k, v in data.items()}
     spent: dict = {}
 
     def timed(mod, name, key):
@@ -47,9 +53,12 @@ def measure(n: int, repeat: int) -> dict:
         setattr(mod, name, wrapper)
 
     out = {}
+    def kw(label):
+        return {"compiled": True} if label.endswith("compiled") else {}
+
     for label, fy in data.items():
         def once():
-            identify(m.times, fy, m.u_final, sc.mesh, pr.t_push, pr.t_keep, st, boundary=sc.boundary)
+            identify(m.times, fy, m.u_final, sc.mesh, pr.t_push, pr.t_keep, st, boundary=sc.boundary, **kw(label))
         once()
         best = float("inf")
         for _ in range(repeat):
@@ -67,7 +76,7 @@ def measure(n: int, repeat: int) -> dict:
         spent.clear()
         t = time.process_time()
         for _ in range(n):
-            identify(m.times, fy, m.u_final, sc.mesh, pr.t_push, pr.t_keep, st, boundary=sc.boundary)
+            identify(m.times, fy, m.u_final, sc.mesh, pr.t_push, pr.t_keep, st, boundary=sc.boundary, **kw(label))
         total = time.process_time() - t
         out[label]["shares_ms"] = {k: 1e3 * v / n for k, v in spent.items()}
         out[label]["shares_ms"]["rest"] = 1e3 * (total - sum(spent.values())) / n
@@ -101,11 +110,12 @@ def main(argv=None):
         res[k] = {lab: min((r[lab] for r in rr), key=lambda x: x["total_ms"]) for lab in rr[0]}
     for lab in res["new"]:
         line = f"{lab}: new {res['new'][lab]['total_ms']:.3f} ms/estimate"
+        base = lab.replace(" compiled", "")
         if "old" in res:
-            o = res["old"][lab]["total_ms"]
+            o = res["old"][base]["total_ms"]
             line += f", old {o:.3f} ms, ratio {res['new'][lab]['total_ms'] / o:.2f}"
         print(line)
-        for k in res:
+        for k in [k for k in res if lab in res[k]]:
             print(f"  {k} shares: " + ", ".join(f"{s} {v:.3f}" for s, v in res[k][lab]["shares_ms"].items()))
     if a.json:
         with open(a.json, "w") as f:

@@ -82,12 +82,14 @@ def check_data(times, fy, t_push: float, t_keep: float):
 
 
 def identify(times, fy, u_final, mesh, t_push: float, t_keep: float, settings: Settings | None = None,
-             nodes: np.ndarray | None = None, boundary=None) -> Estimate:
+             nodes: np.ndarray | None = None, boundary=None, compiled: bool = False) -> Estimate:
     """Identify E [Pa], c1 [Pa*s], c2 [Pa*s] and Poisson ratio -> Estimate.  times (nt,) [s];
     fy: (nt, nb) normal forces [N] at `nodes` (default: the support's nodes), > 0 in
     compression; u_final (n_nodes, dim) [m]; t_push, t_keep: phase durations [s].
     boundary: the scene's Boundary (support, plate, push axis); default the mesh's bottom
-    and top sets, pushed along y.
+    and top sets, pushed along y.  compiled: the keep fit's iterations in one numba kernel
+    (the same estimate to rounding; a sweep's choice, for the per-row cost), else numpy (no
+    numba import: a single identify's start-up).
 
     Raises InputError (bad data or windows), NotIdentifiable (the data do not determine the
     lambda2 / mu2 split or a fit is singular) or ImplausibleEstimate (an answer outside
@@ -95,13 +97,14 @@ def identify(times, fy, u_final, mesh, t_push: float, t_keep: float, settings: S
     st = settings or Settings()
     with np.errstate(all="ignore"):  # every non-finite intermediate is checked and named below
         try:
-            return _identify(times, fy, u_final, mesh, t_push, t_keep, st, nodes, checks.sides_of(mesh, boundary))
+            return _identify(times, fy, u_final, mesh, t_push, t_keep, st, nodes, checks.sides_of(mesh, boundary),
+                             compiled)
         except (np.linalg.LinAlgError, ZeroDivisionError, FloatingPointError) as e:
             raise NotIdentifiable("estimate", f"a fit is singular ({e}); the data do not determine the "
                                   "parameters") from None
 
 
-def _identify(times, fy, u_final, mesh, t_push, t_keep, st, nodes, sides):
+def _identify(times, fy, u_final, mesh, t_push, t_keep, st, nodes, sides, compiled=False):
     times, fy = check_data(times, fy, t_push, t_keep)
     windows.check_settings(st, t_push, t_keep)
     nodes = sides.support if nodes is None else np.asarray(nodes)
@@ -121,7 +124,7 @@ def _identify(times, fy, u_final, mesh, t_push, t_keep, st, nodes, sides):
     if st.lag_multiple > 0 and (st.t1 is None or st.t2 is None):
         # the lag needs c1/E to a few %, so the first pass fits once, unweighted
         first = fit(times, fy, a, b, t_push, windows.choose(times, fy, t_push, t_keep, st, total=total),
-                    _uniform(st))
+                    _uniform(st), compiled)
         first_noise = _rms(first, a, b) / peak
         tau_v = first.values["c1"] / first.values["E"]  # Voigt retardation time [s]
         if first_noise > st.lag_max_noise:
@@ -134,7 +137,7 @@ def _identify(times, fy, u_final, mesh, t_push, t_keep, st, nodes, sides):
             note = f"{st.lag_multiple:g} c1/E = {lag:.4g} s"
             if cap < lag:
                 lag, note = cap, f"{note} capped at 1/alpha = {cap:.4g} s"
-    f = fit(times, fy, a, b, t_push, windows.choose(times, fy, t_push, t_keep, st, lag, note, total), st)
+    f = fit(times, fy, a, b, t_push, windows.choose(times, fy, t_push, t_keep, st, lag, note, total), st, compiled)
     checks.check_plausible(f.values, lambda: checks.likely_cause(times, fy, u_final, mesh, t_push, sides))
 
     unc = uncertainty.stderr(f, a, b, mesh, nodes, u_final, t_push, st, sides)
@@ -173,12 +176,12 @@ def _rms(f: Fit, a, b) -> float:
     return float(np.sqrt((np.sum(r1**2) + np.sum(r2**2)) / (r1.size + r2.size)))
 
 
-def fit(times, fy, a, b, t_push, win: windows.Windows, st: Settings) -> Fit:
+def fit(times, fy, a, b, t_push, win: windows.Windows, st: Settings, compiled: bool = False) -> Fit:
     W1 = windows.select(times, win.t2, win.keep_end, "keep window", st.min_samples)
     W2 = windows.select(times, win.t1, t_push, "push window", st.min_samples)
     # ---- stage 1: Eq. 9
     y1, tau1 = fy[W1], times[W1] - win.t2
-    alpha, A, w1, e1 = _fit_keep(tau1, y1, st.weights)
+    alpha, A, w1, e1 = _fit_keep(tau1, y1, st.weights, compiled=compiled)
     if not np.isfinite(alpha):
         raise NotIdentifiable("forces", f"the keep fit (Eq. 9) did not converge on [{win.t2:g}, {win.keep_end:g}] s; "
                               "the keep forces are too noisy or too few")
@@ -225,43 +228,31 @@ def params_jacobian(alpha, lam2, mu2, r) -> np.ndarray:
     return out
 
 
-def _fit_keep(tau, y, weights, iters=30):
+def _fit_keep(tau, y, weights, iters=30, compiled=False):
     """Gauss-Newton for F_i = A_i exp(-alpha tau) (one alpha, one A per node), by variable
     projection: A eliminated, a one-dimensional step in alpha.  Every sum over the samples
     is a per-node sum, of w e^2 (1, -tau, tau^2) and w y e (1, -tau) (e = exp(-alpha tau)),
     so an iteration is two small matrix products instead of a dozen passes over the
     (samples x nodes) arrays: the estimator's cost in a sweep.  The start: the slope of
-    log(total force), the model's linear part."""
+    log(total force), the model's linear part.  compiled: the iterations in one numba call
+    (rheobatch.kernels.keep_fit, the same steps; the sweep's choice), else numpy."""
     alpha = _log_slope(tau, y.sum(axis=1))
     if not np.isfinite(alpha) or alpha <= 0:
         alpha = 1.0 / max(tau[-1], 1e-300)
-    powers = _columns(np.ones_like(tau), -tau, tau * tau)  # e^2 times these: e^2, e de, de^2
+    powers = None if compiled else _columns(np.ones_like(tau), -tau, tau * tau)  # e^2 times: e^2, e de, de^2
     w = None  # uniform weights; then inverse variances from the noise model of the first pass
     noise = None
-    A = np.full(y.shape[1], np.nan)
+    A, e = np.full(y.shape[1], np.nan), np.full(len(tau), np.nan)  # what a diverged fit returns
+    if compiled:
+        from ..kernels.keep_fit import _gauss_newton
+        tau_c = np.ascontiguousarray(tau, float)
     for stage in range(2 if weights == "relative" else 1):
         wy = y if w is None else w * y
-        for _ in range(iters):
-            e = np.exp(-alpha * tau)
-            if w is None:  # the weights' sums are one number for every node
-                S0, Sed, Sdd = (e * e) @ powers
-            else:
-                S0, Sed, Sdd = (w.T @ (powers * (e * e)[:, None])).T
-            Sye, Syd = (wy.T @ (powers[:, :2] * e[:, None])).T
-            A = Sye / S0
-            # d A / d alpha (A is the projection, so the model's derivative includes it); the
-            # residual's correlation with the model itself, sum w e (y - A e) = 0 by A's
-            # definition, drops out of the step
-            AS = A * Sed
-            dA = (Syd - 2 * AS) / S0
-            den = (Sdd * (A @ A) + S0 * (dA @ dA) if w is None else A @ (A * Sdd) + (dA * dA) @ S0) + 2 * (dA @ AS)
-            alpha_new = alpha + (A @ (Syd - AS)) / den
-            if alpha_new <= 0:
-                alpha_new = alpha / 2
-            if abs(alpha_new - alpha) <= 1e-14 * abs(alpha):
-                alpha = alpha_new
-                break
-            alpha = alpha_new
+        if compiled:
+            alpha = float(_gauss_newton(tau_c, np.ascontiguousarray(wy, float),
+                                        _NO_WEIGHTS if w is None else w, w is None, float(alpha), iters))
+        else:
+            alpha = _gauss_newton_numpy(tau, wy, w, powers, alpha, iters)
         if not math.isfinite(alpha):  # diverged: fit() says so (no noise model of NaN forces)
             break
         e = np.exp(-alpha * tau)
@@ -271,6 +262,34 @@ def _fit_keep(tau, y, weights, iters=30):
             noise = noise or noise_model(model, y - model)
             w = noise_weights(model, noise)
     return float(alpha), A, np.ones_like(y) if w is None else w, e
+
+
+_NO_WEIGHTS = np.empty((0, 0))
+
+
+def _gauss_newton_numpy(tau, wy, w, powers, alpha, iters):
+    """The keep fit's iterations on alpha (w None: uniform weights)."""
+    for _ in range(iters):
+        e = np.exp(-alpha * tau)
+        if w is None:  # the weights' sums are one number for every node
+            S0, Sed, Sdd = (e * e) @ powers
+        else:
+            S0, Sed, Sdd = (w.T @ (powers * (e * e)[:, None])).T
+        Sye, Syd = (wy.T @ (powers[:, :2] * e[:, None])).T
+        A = Sye / S0
+        # d A / d alpha (A is the projection, so the model's derivative includes it); the
+        # residual's correlation with the model itself, sum w e (y - A e) = 0 by A's
+        # definition, drops out of the step
+        AS = A * Sed
+        dA = (Syd - 2 * AS) / S0
+        den = (Sdd * (A @ A) + S0 * (dA @ dA) if w is None else A @ (A * Sdd) + (dA * dA) @ S0) + 2 * (dA @ AS)
+        alpha_new = alpha + (A @ (Syd - AS)) / den
+        if alpha_new <= 0:
+            alpha_new = alpha / 2
+        if abs(alpha_new - alpha) <= 1e-14 * abs(alpha):
+            return alpha_new
+        alpha = alpha_new
+    return alpha
 
 
 def _log_slope(tau, tot) -> float:
