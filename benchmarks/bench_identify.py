@@ -6,7 +6,7 @@ Run:  python benchmarks/bench_identify.py
           is the figure on a shared machine)
 
 Labels ending in "compiled": identify(..., compiled=True), the sweep's path (the keep fit's
-iterations in rheobatch.kernels.keep_fit), against the old checkout's numpy path.
+iterations in rheobatch.kernels.estimator), against the old checkout's numpy path.
 
 The data are the sweep's: paper case 1, semi-implicit, dt 0.5 s, outputs every 1 s, the 25
 support nodes, default Settings (relative weights, the lag's first pass, standard errors with

@@ -190,7 +190,7 @@ def fit(times, fy, a, b, t_push, win: windows.Windows, st: Settings, compiled: b
                          f"{100 * -math.expm1(-alpha * tau1[-1]):.2g} % over the window; need >= 1 %)")
     # ---- stage 2: Eq. 8
     y2, tau2 = fy[W2], times[W2] - win.t1
-    theta2, H2, w2, EG = _fit_push(alpha, tau2, y2, a, b, st.weights)
+    theta2, H2, w2, EG = _fit_push(alpha, tau2, y2, a, b, st.weights, compiled)
     lam2, mu2 = theta2[-2], theta2[-1]
     # ---- stage 3: Eq. 14
     r = _ratio(alpha, A, theta2, a, b, t_push, win.t1, win.t2)
@@ -235,7 +235,7 @@ def _fit_keep(tau, y, weights, iters=30, compiled=False):
     so an iteration is two small matrix products instead of a dozen passes over the
     (samples x nodes) arrays: the estimator's cost in a sweep.  The start: the slope of
     log(total force), the model's linear part.  compiled: the iterations in one numba call
-    (rheobatch.kernels.keep_fit, the same steps; the sweep's choice), else numpy."""
+    (rheobatch.kernels.estimator, the same steps; the sweep's choice), else numpy."""
     alpha = _log_slope(tau, y.sum(axis=1))
     if not np.isfinite(alpha) or alpha <= 0:
         alpha = 1.0 / max(tau[-1], 1e-300)
@@ -244,7 +244,7 @@ def _fit_keep(tau, y, weights, iters=30, compiled=False):
     noise = None
     A, e = np.full(y.shape[1], np.nan), np.full(len(tau), np.nan)  # what a diverged fit returns
     if compiled:
-        from ..kernels.keep_fit import _gauss_newton
+        from ..kernels.estimator import _gauss_newton
         tau_c = np.ascontiguousarray(tau, float)
     for stage in range(2 if weights == "relative" else 1):
         wy = y if w is None else w * y
@@ -357,12 +357,20 @@ def _push_model(EG, theta, a, b):
     return EG @ T
 
 
-def _fit_push(alpha, tau, y, a, b, weights):
+def _fit_push(alpha, tau, y, a, b, weights, compiled=False):
+    """compiled: the normal equations summed in one numba call (rheobatch.kernels.estimator,
+    the same matrix to rounding), else numpy; the solve is numpy's either way."""
     cols = _push_columns(alpha, tau)
     w = None
     noise = None  # the noise model, from the first (unweighted) pass
+    if compiled:
+        from ..kernels.estimator import _push_normal as _push_normal_compiled
+        y_c, a_c, b_c = (np.ascontiguousarray(v, float) for v in (y, a, b))
     for stage in range(2 if weights == "relative" else 1):
-        H, rhs = _push_normal(cols, y, a, b, w)
+        if compiled:
+            H, rhs = _push_normal_compiled(cols[0], cols[1], y_c, _NO_WEIGHTS if w is None else w, w is None, a_c, b_c)
+        else:
+            H, rhs = _push_normal(cols, y, a, b, w)
         theta = np.linalg.solve(H, rhs)
         if not np.isfinite(theta).all():  # fit() names it (no noise model of NaN forces)
             break

@@ -240,7 +240,7 @@ def _identify_row(sc, t, f, u, st, truth):
     from ..identify import identify
     pr = sc.protocol
     # the compiled keep fit: a sweep has numba loaded for its runs, and the estimate is most of
-    # a row's own cost (the same estimate to rounding: tests/test_keep_fit.py)
+    # a row's own cost (the same estimate to rounding: tests/test_estimator.py)
     est = identify(t, f, u, sc.mesh, pr.t_push, pr.t_keep, st, boundary=sc.boundary, compiled=True)
     out = _value_columns(est.values, truth)
     for p in PARAMS:

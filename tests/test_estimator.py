@@ -1,10 +1,11 @@
-"""rheobatch.kernels.keep_fit: the keep fit's iterations compiled, against the numpy loop."""
+"""rheobatch.kernels.estimator: the keep fit's iterations and the push fit's normal equations
+compiled, against the numpy forms, and identify(compiled=True) against identify()."""
 import numpy as np
 import pytest
 
 import rheobatch as rb
 from rheobatch.identify import Settings, identify
-from rheobatch.identify.closed_form import _columns, _gauss_newton_numpy
+from rheobatch.identify.closed_form import _columns, _gauss_newton_numpy, _push_columns, push_normal
 
 pytestmark = pytest.mark.kernels
 
@@ -21,7 +22,7 @@ def _record(n=120, nb=5, alpha=0.03, seed=0, rel=0.0):
 @pytest.mark.parametrize("weighted", [False, True])
 def test_kernel_takes_the_numpy_loops_steps(rel, weighted):
     """The same iterations (sums, step, halving, stop) to rounding, and on exact data the true rate."""
-    from rheobatch.kernels.keep_fit import _gauss_newton
+    from rheobatch.kernels.estimator import _gauss_newton
     tau, y = _record(rel=rel)
     powers = _columns(np.ones_like(tau), -tau, tau * tau)
     w = 1.0 / (y * y) if weighted else None
@@ -35,6 +36,22 @@ def test_kernel_takes_the_numpy_loops_steps(rel, weighted):
     # a step budget that ends before convergence: both stop at the same place
     assert _gauss_newton(tau, wy, np.empty((0, 0)) if w is None else w, w is None, start, 2) == pytest.approx(
         _gauss_newton_numpy(tau, wy, w, powers, start, 2), rel=1e-13)
+
+
+@pytest.mark.parametrize("weighted", [False, True])
+def test_push_normal_equations_as_numpy(weighted):
+    """The arrow-structured matrix and right-hand side of Eq. 8, entry by entry to rounding."""
+    from rheobatch.kernels.estimator import _push_normal
+    tau, y = _record(nb=4, rel=1e-2)
+    rng = np.random.default_rng(2)
+    a, b = rng.uniform(0.1, 1.0, 4), rng.uniform(-1.0, -0.1, 4)
+    w = rng.uniform(0.5, 2.0, y.shape) if weighted else None
+    H0, r0 = push_normal(0.03, tau, y, a, b, w)
+    EG, C = _push_columns(0.03, tau)
+    H, r = _push_normal(EG, C, y, np.empty((0, 0)) if w is None else w, w is None, a, b)
+    np.testing.assert_allclose(H, H0, rtol=1e-13, atol=0)
+    np.testing.assert_allclose(r, r0, rtol=1e-13, atol=0)
+    assert np.array_equal(H == 0, H0 == 0)  # the same structure
 
 
 def _noisy(ref, level, seed):
