@@ -4,7 +4,7 @@ A step of the semi-implicit / quasi-static scheme is linear in the state, A(p) x
 so dx/dp_k solves A dx_k = db_k - (dA/dp_k) x_n+1 with the same matrix: the p parameters of a
 Jacobian cost p more right-hand sides per step on the step's own factor (sparse path,
 kernels.tangent), p more recurrences per mode (modal path, kernels.modal_tangent).  (The
-closed-form path has none yet: a fit there differences its cheap 1D response.)  On the modal
+closed form has its own: solvers.closed_form_tangent.)  On the modal
 path the Poisson ratio moves the operator, not the coefficients, and its tangent couples every
 mode to every other at each step (n^2 work against the run's n; its forcing depends on the
 primal state alone, so it could be one n x n x steps product per run, which still costs about a
@@ -13,10 +13,12 @@ run): covered() leaves it to a difference in a fit.  Measured (benchmarks/bench_
 (tests/test_tangent.py); on the modal path each parameter's tangent step costs about twice a
 primal mode step (three state derivatives and their forcing; a one-branch loop fused over the
 modes measured no faster), so E, c1, c2 cost about 2.3-2.5 runs against 3 of differences; on
-the sparse path each parameter's tangent costs a triangular solve and an element pass per
-step, as the primal does, so 4 parameters cost 4-5 runs of the compiled loop (one
-factorization per step size; solving the p + 1 right-hand sides together would read each
-factor once).
+the sparse path the p right-hand sides of a step are solved together on the step's factor
+(PARDISO's nrhs = p; one sweep of the LDL^T or LU factors over p vectors) and one element pass
+per step forms them (and one updates the p tangent states) for all p: a Jacobian of 4
+parameters takes 0.63-0.69 of the time of one solving them one by one, 4.4-5.7 runs on 13^3
+and cylinder.msh (PARDISO's solve of 4 right-hand sides costs about what 4 single solves do
+with its one-thread analysis' factor; benchmarks/bench_tangent.py).
 They also buy accuracy: forward differences of the final displacements are round-off at 1e-2
 of their column on the paper cases.
 
@@ -27,7 +29,8 @@ handful of numbers per segment (Richardson: truncation below 1e-12 relative, rou
 1e-13), where the runs' finite differences were whole runs.
 
 sensitivities(plan, material, params) -> Sensitivity, or None for a plan no tangent path
-covers (closed form, explicit, reference, large strain, measured protocols): the fit then
+covers (explicit, reference, large strain, measured protocols; the closed form's are
+solvers.closed_form_tangent's): the fit then
 differences.
 The step plan is the plan's frozen one (model updating) or, with dt = "auto", the one its
 step-doubling check keeps (steps.freeze), as for any fixed step plan the tangents are exact
