@@ -88,7 +88,8 @@ def stderr(fit, a, b, mesh, nodes, u_final, t_push, st, sides=None) -> dict:
         Cab = _ab_gram(mesh, nodes, 1 if sides is None else sides.axis) / (t_push * t_push)
         Cq = Cq + sd * sd * (S @ Cab @ S.T)
     J = params_jacobian(alpha, theta2[nb], theta2[nb + 1], fit.r)
-    M = np.vstack([np.eye(4), J])
+    M = np.empty((8, 4))
+    M[:4], M[4:] = np.eye(4), J
     cov = M @ Cq @ M.T
     se = np.sqrt(np.maximum(np.diag(cov), 0.0))
     names = ("alpha", "lambda2", "mu2", "r") + PARAMS
@@ -108,7 +109,7 @@ def stderr(fit, a, b, mesh, nodes, u_final, t_push, st, sides=None) -> dict:
                 else f"no position noise ({source})")
     diag = dict(noise_rel=noise, sigma_disp=sd, sigma_disp_source=source,
                 stderr_includes=f"{force_txt} and {disp_txt}; not model bias")
-    return dict(stderr=dict(zip(names, (float(v) for v in se))), diagnostics=diag, res1=res1, res2=res2)
+    return dict(stderr=dict(zip(names, se.tolist())), diagnostics=diag, res1=res1, res2=res2)
 
 
 _GRAMS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
@@ -189,8 +190,12 @@ def _ratio_grad(alpha, A, theta2, a, b, t_push, t1, t2, r):
     dFp_da = (P - q) * (-(t_push - t1) * cp)
     g_alpha = (dFp_da @ A) / den + r * (t_push - t2)
     g_A = Fp / den - 2 * r * A / AA
-    g_th = np.concatenate([cp * A / den, [(1 - cp) * (a @ A) / den, (1 - cp) * (b @ A) / den]])
-    return np.concatenate([[g_alpha], g_A, g_th])
+    out = np.empty(2 * nb + 3)  # (alpha, A, P, lambda2, mu2)
+    out[0] = g_alpha
+    out[1:nb + 1] = g_A
+    out[nb + 1:2 * nb + 1] = cp * A / den
+    out[-2], out[-1] = (1 - cp) * (a @ A) / den, (1 - cp) * (b @ A) / den
+    return out
 
 
 def _arrow_inverse(h00: float, r: np.ndarray, d: np.ndarray) -> np.ndarray:
@@ -206,6 +211,14 @@ def _arrow_inverse(h00: float, r: np.ndarray, d: np.ndarray) -> np.ndarray:
     out[0, 1:] = out[1:, 0] = -x / s
     out[1:, 1:] = np.outer(x, x / s)
     out.flat[n + 2::n + 2] += 1.0 / d
+    return out
+
+
+def _append2(x, p, q) -> np.ndarray:
+    """np.concatenate([x, [p, q]]) (the same vector) without the list and its conversion."""
+    out = np.empty(len(x) + 2)
+    out[:-2] = x
+    out[-2], out[-1] = p, q
     return out
 
 
@@ -227,9 +240,9 @@ def _force_covariance(fit, a, b, res2, H2inv, s2, g_r, sums=None):
     C11 = s2_1 * _arrow_inverse((A * A) @ K2, A * K1, K0)
     q = theta2[:nb] - (theta2[nb] * a + theta2[nb + 1] * b)
     wdr = sums["R_de"]
-    v = np.concatenate([wdr, [-(a @ wdr), -(b @ wdr)]])
+    v = _append2(wdr, -(a @ wdr), -(b @ wdr))
     wgd = q * sums["S_gde"]
-    u = np.concatenate([q * sums["S_ede"], [a @ wgd, b @ wgd]])
+    u = _append2(q * sums["S_ede"], a @ wgd, b @ wgd)
     h = H2inv @ (v - u)
     p1, p2 = 1 + nb, nb + 2
     C = np.zeros((p1 + p2, p1 + p2))
