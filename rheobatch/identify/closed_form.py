@@ -55,6 +55,8 @@ class Fit:
     y1: np.ndarray
     tau2: np.ndarray  # push-window times - t1
     y2: np.ndarray
+    e1: np.ndarray  # exp(-alpha tau1)
+    EG: np.ndarray  # Eq. 8's columns (e, g) at tau2, for the residuals and standard errors
 
 
 def geometry_vectors(mesh, u_final: np.ndarray, t_push: float, nodes: np.ndarray, axis: int = 1, sign: float = 1.0):
@@ -80,12 +82,14 @@ def check_data(times, fy, t_push: float, t_keep: float):
 
 
 def identify(times, fy, u_final, mesh, t_push: float, t_keep: float, settings: Settings | None = None,
-             nodes: np.ndarray | None = None, boundary=None) -> Estimate:
+             nodes: np.ndarray | None = None, boundary=None, compiled: bool = False) -> Estimate:
     """Identify E [Pa], c1 [Pa*s], c2 [Pa*s] and Poisson ratio -> Estimate.  times (nt,) [s];
     fy: (nt, nb) normal forces [N] at `nodes` (default: the support's nodes), > 0 in
     compression; u_final (n_nodes, dim) [m]; t_push, t_keep: phase durations [s].
     boundary: the scene's Boundary (support, plate, push axis); default the mesh's bottom
-    and top sets, pushed along y.
+    and top sets, pushed along y.  compiled: the keep fit's iterations in one numba kernel
+    (the same estimate to rounding; a sweep's choice, for the per-row cost), else numpy (no
+    numba import: a single identify's start-up).
 
     Raises InputError (bad data or windows), NotIdentifiable (the data do not determine the
     lambda2 / mu2 split or a fit is singular) or ImplausibleEstimate (an answer outside
@@ -93,13 +97,14 @@ def identify(times, fy, u_final, mesh, t_push: float, t_keep: float, settings: S
     st = settings or Settings()
     with np.errstate(all="ignore"):  # every non-finite intermediate is checked and named below
         try:
-            return _identify(times, fy, u_final, mesh, t_push, t_keep, st, nodes, checks.sides_of(mesh, boundary))
+            return _identify(times, fy, u_final, mesh, t_push, t_keep, st, nodes, checks.sides_of(mesh, boundary),
+                             compiled)
         except (np.linalg.LinAlgError, ZeroDivisionError, FloatingPointError) as e:
             raise NotIdentifiable("estimate", f"a fit is singular ({e}); the data do not determine the "
                                   "parameters") from None
 
 
-def _identify(times, fy, u_final, mesh, t_push, t_keep, st, nodes, sides):
+def _identify(times, fy, u_final, mesh, t_push, t_keep, st, nodes, sides, compiled=False):
     times, fy = check_data(times, fy, t_push, t_keep)
     windows.check_settings(st, t_push, t_keep)
     nodes = sides.support if nodes is None else np.asarray(nodes)
@@ -110,6 +115,7 @@ def _identify(times, fy, u_final, mesh, t_push, t_keep, st, nodes, sides):
     keep_nodes = node_peak > 1e-9 * peak
     if not keep_nodes.all():
         fy, nodes = fy[:, keep_nodes], nodes[keep_nodes]
+    total = np.abs(fy.sum(axis=1))  # the windows' keep_end, in both passes
     a, b = geometry_vectors(mesh, u_final, t_push, nodes, sides.axis, sides.sign)
     cond = checks.split_condition(a, b)
     checks.check_identifiable(cond, st.max_cond)
@@ -117,8 +123,8 @@ def _identify(times, fy, u_final, mesh, t_push, t_keep, st, nodes, sides):
     lag, note, first_noise = 0.0, "", float("nan")
     if st.lag_multiple > 0 and (st.t1 is None or st.t2 is None):
         # the lag needs c1/E to a few %, so the first pass fits once, unweighted
-        first = fit(times, fy, a, b, t_push, windows.choose(times, fy, t_push, t_keep, st),
-                    replace(st, weights="uniform"))
+        first = fit(times, fy, a, b, t_push, windows.choose(times, fy, t_push, t_keep, st, total=total),
+                    _uniform(st), compiled)
         first_noise = _rms(first, a, b) / peak
         tau_v = first.values["c1"] / first.values["E"]  # Voigt retardation time [s]
         if first_noise > st.lag_max_noise:
@@ -131,7 +137,7 @@ def _identify(times, fy, u_final, mesh, t_push, t_keep, st, nodes, sides):
             note = f"{st.lag_multiple:g} c1/E = {lag:.4g} s"
             if cap < lag:
                 lag, note = cap, f"{note} capped at 1/alpha = {cap:.4g} s"
-    f = fit(times, fy, a, b, t_push, windows.choose(times, fy, t_push, t_keep, st, lag, note), st)
+    f = fit(times, fy, a, b, t_push, windows.choose(times, fy, t_push, t_keep, st, lag, note, total), st, compiled)
     checks.check_plausible(f.values, lambda: checks.likely_cause(times, fy, u_final, mesh, t_push, sides))
 
     unc = uncertainty.stderr(f, a, b, mesh, nodes, u_final, t_push, st, sides)
@@ -146,18 +152,36 @@ def _identify(times, fy, u_final, mesh, t_push, t_keep, st, nodes, sides):
     return est
 
 
+_UNIFORM: dict = {}
+
+
+def _uniform(st: Settings) -> Settings:
+    """st with uniform weights (the first pass's), made once per Settings: a sweep asks the
+    same question of every row, and dataclasses.replace costs more than a fit's iteration."""
+    if st.weights == "uniform":
+        return st
+    try:
+        return _UNIFORM[st]
+    except KeyError:
+        if len(_UNIFORM) > 64:
+            _UNIFORM.clear()
+        return _UNIFORM.setdefault(st, replace(st, weights="uniform"))
+    except TypeError:  # an unhashable value in a field
+        return replace(st, weights="uniform")
+
+
 def _rms(f: Fit, a, b) -> float:
-    r1 = f.y1 - f.A[None, :] * np.exp(-f.alpha * f.tau1)[:, None]
-    r2 = f.y2 - push_model(f.alpha, f.tau2, f.theta2, a, b)
+    r1 = f.y1 - f.A[None, :] * f.e1[:, None]
+    r2 = f.y2 - _push_model(f.EG, f.theta2, a, b)
     return float(np.sqrt((np.sum(r1**2) + np.sum(r2**2)) / (r1.size + r2.size)))
 
 
-def fit(times, fy, a, b, t_push, win: windows.Windows, st: Settings) -> Fit:
+def fit(times, fy, a, b, t_push, win: windows.Windows, st: Settings, compiled: bool = False) -> Fit:
     W1 = windows.select(times, win.t2, win.keep_end, "keep window", st.min_samples)
     W2 = windows.select(times, win.t1, t_push, "push window", st.min_samples)
     # ---- stage 1: Eq. 9
     y1, tau1 = fy[W1], times[W1] - win.t2
-    alpha, A, w1 = _fit_keep(tau1, y1, st.weights)
+    alpha, A, w1, e1 = _fit_keep(tau1, y1, st.weights, compiled=compiled)
     if not np.isfinite(alpha):
         raise NotIdentifiable("forces", f"the keep fit (Eq. 9) did not converge on [{win.t2:g}, {win.keep_end:g}] s; "
                               "the keep forces are too noisy or too few")
@@ -166,16 +190,16 @@ def fit(times, fy, a, b, t_push, win: windows.Windows, st: Settings) -> Fit:
                          f"{100 * -math.expm1(-alpha * tau1[-1]):.2g} % over the window; need >= 1 %)")
     # ---- stage 2: Eq. 8
     y2, tau2 = fy[W2], times[W2] - win.t1
-    theta2, H2, w2 = _fit_push(alpha, tau2, y2, a, b, st.weights)
+    theta2, H2, w2, EG = _fit_push(alpha, tau2, y2, a, b, st.weights, compiled)
     lam2, mu2 = theta2[-2], theta2[-1]
     # ---- stage 3: Eq. 14
     r = _ratio(alpha, A, theta2, a, b, t_push, win.t1, win.t2)
     vals = to_params(alpha, lam2, mu2, r)
-    if not all(np.isfinite(v) for v in vals.values()):
+    if not all(math.isfinite(v) for v in vals.values()):
         raise NotIdentifiable("forces", "the fits gave non-finite parameters (data too noisy or windows wrong)")
     values = dict(alpha=alpha, lambda2=float(lam2), mu2=float(mu2), r=r, **vals)
     return Fit(win=win, alpha=alpha, A=A, w1=w1, theta2=theta2, H2=H2, w2=w2, r=r, values=values,
-               tau1=tau1, y1=y1, tau2=tau2, y2=y2)
+               tau1=tau1, y1=y1, tau2=tau2, y2=y2, e1=e1, EG=EG)
 
 
 def to_params(alpha, lam2, mu2, r) -> dict:
@@ -192,49 +216,43 @@ def params_jacobian(alpha, lam2, mu2, r) -> np.ndarray:
     gamma = lam2 / (2 * s)
     c2 = 2 * mu2 * (1 + gamma)
     dg = np.array([0.0, mu2 / (2 * s * s), -lam2 / (2 * s * s), 0.0])
-    dc2 = 2 * mu2 * dg + np.array([0.0, 0.0, 2 * (1 + gamma), 0.0])
-    dc1 = (r - 1) * dc2 + np.array([0.0, 0.0, 0.0, c2])
-    dE = alpha * r * dc2 + np.array([r * c2, 0.0, 0.0, alpha * c2])
-    return np.vstack([dE, dc1, dc2, dg])
+    dc2 = 2 * mu2 * dg
+    dc2[2] += 2 * (1 + gamma)
+    dc1 = (r - 1) * dc2
+    dc1[3] += c2
+    dE = alpha * r * dc2
+    dE[0] += r * c2
+    dE[3] += alpha * c2
+    out = np.empty((4, 4))
+    out[0], out[1], out[2], out[3] = dE, dc1, dc2, dg
+    return out
 
 
-def _fit_keep(tau, y, weights, iters=30):
+def _fit_keep(tau, y, weights, iters=30, compiled=False):
     """Gauss-Newton for F_i = A_i exp(-alpha tau) (one alpha, one A per node), by variable
     projection: A eliminated, a one-dimensional step in alpha.  Every sum over the samples
     is a per-node sum, of w e^2 (1, -tau, tau^2) and w y e (1, -tau) (e = exp(-alpha tau)),
     so an iteration is two small matrix products instead of a dozen passes over the
     (samples x nodes) arrays: the estimator's cost in a sweep.  The start: the slope of
-    log(total force), the model's linear part."""
+    log(total force), the model's linear part.  compiled: the iterations in one numba call
+    (rheobatch.kernels.estimator, the same steps; the sweep's choice), else numpy."""
     alpha = _log_slope(tau, y.sum(axis=1))
     if not np.isfinite(alpha) or alpha <= 0:
         alpha = 1.0 / max(tau[-1], 1e-300)
-    powers = np.stack((np.ones_like(tau), -tau, tau * tau), axis=1)  # e^2 times these: e^2, e de, de^2
+    powers = None if compiled else _columns(np.ones_like(tau), -tau, tau * tau)  # e^2 times: e^2, e de, de^2
     w = None  # uniform weights; then inverse variances from the noise model of the first pass
     noise = None
-    A = np.full(y.shape[1], np.nan)
+    A, e = np.full(y.shape[1], np.nan), np.full(len(tau), np.nan)  # what a diverged fit returns
+    if compiled:
+        from ..kernels.estimator import _gauss_newton
+        tau_c = np.ascontiguousarray(tau, float)
     for stage in range(2 if weights == "relative" else 1):
         wy = y if w is None else w * y
-        for _ in range(iters):
-            e = np.exp(-alpha * tau)
-            if w is None:  # the weights' sums are one number for every node
-                S0, Sed, Sdd = (e * e) @ powers
-            else:
-                S0, Sed, Sdd = (w.T @ (powers * (e * e)[:, None])).T
-            Sye, Syd = (wy.T @ (powers[:, :2] * e[:, None])).T
-            A = Sye / S0
-            # d A / d alpha (A is the projection, so the model's derivative includes it); the
-            # residual's correlation with the model itself, sum w e (y - A e) = 0 by A's
-            # definition, drops out of the step
-            AS = A * Sed
-            dA = (Syd - 2 * AS) / S0
-            den = (Sdd * (A @ A) + S0 * (dA @ dA) if w is None else A @ (A * Sdd) + (dA * dA) @ S0) + 2 * (dA @ AS)
-            alpha_new = alpha + (A @ (Syd - AS)) / den
-            if alpha_new <= 0:
-                alpha_new = alpha / 2
-            if abs(alpha_new - alpha) <= 1e-14 * abs(alpha):
-                alpha = alpha_new
-                break
-            alpha = alpha_new
+        if compiled:
+            alpha = float(_gauss_newton(tau_c, np.ascontiguousarray(wy, float),
+                                        _NO_WEIGHTS if w is None else w, w is None, float(alpha), iters))
+        else:
+            alpha = _gauss_newton_numpy(tau, wy, w, powers, alpha, iters)
         if not math.isfinite(alpha):  # diverged: fit() says so (no noise model of NaN forces)
             break
         e = np.exp(-alpha * tau)
@@ -243,7 +261,35 @@ def _fit_keep(tau, y, weights, iters=30):
             model = np.outer(e, A)
             noise = noise or noise_model(model, y - model)
             w = noise_weights(model, noise)
-    return float(alpha), A, np.ones_like(y) if w is None else w
+    return float(alpha), A, np.ones_like(y) if w is None else w, e
+
+
+_NO_WEIGHTS = np.empty((0, 0))
+
+
+def _gauss_newton_numpy(tau, wy, w, powers, alpha, iters):
+    """The keep fit's iterations on alpha (w None: uniform weights)."""
+    for _ in range(iters):
+        e = np.exp(-alpha * tau)
+        if w is None:  # the weights' sums are one number for every node
+            S0, Sed, Sdd = (e * e) @ powers
+        else:
+            S0, Sed, Sdd = (w.T @ (powers * (e * e)[:, None])).T
+        Sye, Syd = (wy.T @ (powers[:, :2] * e[:, None])).T
+        A = Sye / S0
+        # d A / d alpha (A is the projection, so the model's derivative includes it); the
+        # residual's correlation with the model itself, sum w e (y - A e) = 0 by A's
+        # definition, drops out of the step
+        AS = A * Sed
+        dA = (Syd - 2 * AS) / S0
+        den = (Sdd * (A @ A) + S0 * (dA @ dA) if w is None else A @ (A * Sdd) + (dA * dA) @ S0) + 2 * (dA @ AS)
+        alpha_new = alpha + (A @ (Syd - AS)) / den
+        if alpha_new <= 0:
+            alpha_new = alpha / 2
+        if abs(alpha_new - alpha) <= 1e-14 * abs(alpha):
+            return alpha_new
+        alpha = alpha_new
+    return alpha
 
 
 def _log_slope(tau, tot) -> float:
@@ -269,7 +315,15 @@ def _push_columns(alpha, tau):
     """(e, g) and (e^2, e g, g^2) as columns, e = exp(-alpha tau), g = 1 - e."""
     e = np.exp(-alpha * tau)
     g = 1 - e
-    return np.stack((e, g), axis=1), np.stack((e * e, e * g, g * g), axis=1)
+    return _columns(e, g), _columns(e * e, e * g, g * g)
+
+
+def _columns(*cols) -> np.ndarray:
+    """np.stack(cols, axis=1) (the same C-ordered array) at a third of its cost."""
+    out = np.empty((len(cols[0]), len(cols)))
+    for k, c in enumerate(cols):
+        out[:, k] = c
+    return out
 
 
 def _push_normal(cols, y, a, b, w):
@@ -284,7 +338,9 @@ def _push_normal(cols, y, a, b, w):
     aw = a * S_gg
     H[nb, nb], H[nb + 1, nb + 1] = a @ aw, b @ (b * S_gg)
     H[nb, nb + 1] = H[nb + 1, nb] = b @ aw
-    rhs = np.concatenate([Y_e, [a @ Y_g, b @ Y_g]])
+    rhs = np.empty(nb + 2)
+    rhs[:nb] = Y_e
+    rhs[nb], rhs[nb + 1] = a @ Y_g, b @ Y_g
     return H, rhs
 
 
@@ -295,23 +351,34 @@ def push_model(alpha, tau, theta, a, b):
 def _push_model(EG, theta, a, b):
     """P_i e + (lambda2 a_i + mu2 b_i) g at every sample: (e, g) times a (2, nb) matrix."""
     nb = len(a)
-    return EG @ np.stack((theta[:nb], theta[nb] * a + theta[nb + 1] * b))
+    T = np.empty((2, nb))
+    T[0] = theta[:nb]
+    T[1] = theta[nb] * a + theta[nb + 1] * b
+    return EG @ T
 
 
-def _fit_push(alpha, tau, y, a, b, weights):
+def _fit_push(alpha, tau, y, a, b, weights, compiled=False):
+    """compiled: the normal equations summed in one numba call (rheobatch.kernels.estimator,
+    the same matrix to rounding), else numpy; the solve is numpy's either way."""
     cols = _push_columns(alpha, tau)
     w = None
     noise = None  # the noise model, from the first (unweighted) pass
+    if compiled:
+        from ..kernels.estimator import _push_normal as _push_normal_compiled
+        y_c, a_c, b_c = (np.ascontiguousarray(v, float) for v in (y, a, b))
     for stage in range(2 if weights == "relative" else 1):
-        H, rhs = _push_normal(cols, y, a, b, w)
+        if compiled:
+            H, rhs = _push_normal_compiled(cols[0], cols[1], y_c, _NO_WEIGHTS if w is None else w, w is None, a_c, b_c)
+        else:
+            H, rhs = _push_normal(cols, y, a, b, w)
         theta = np.linalg.solve(H, rhs)
-        if not np.all(np.isfinite(theta)):  # fit() names it (no noise model of NaN forces)
+        if not np.isfinite(theta).all():  # fit() names it (no noise model of NaN forces)
             break
         if weights == "relative":
             model = _push_model(cols[0], theta, a, b)
             noise = noise or noise_model(model, y - model)
             w = noise_weights(model, noise)
-    return theta, H, np.ones_like(y) if w is None else w
+    return theta, H, np.ones_like(y) if w is None else w, cols[0]
 
 
 def _ratio(alpha, A, theta2, a, b, t_push, t1, t2):
@@ -366,13 +433,19 @@ def noise_weights(model: np.ndarray, noise: tuple) -> np.ndarray:
     steer the fit.  Both stages' weights are inverse variances, so their residuals pool into
     one noise scale (about 1 where the noise model holds)."""
     s_abs2, s_rel2 = noise
-    floor = (1e-12 * float(np.max(np.abs(model)))) ** 2 * s_rel2 + 1e-300
+    floor = (1e-12 * _max_abs(model)) ** 2 * s_rel2 + 1e-300
     v = model * model  # then the variance and its inverse, in place
     v *= s_rel2
     if s_abs2:
         v += s_abs2
     np.maximum(v, floor, out=v)
     return np.divide(1.0, v, out=v)
+
+
+def _max_abs(x: np.ndarray) -> float:
+    """float(np.max(np.abs(x))) (the same value, NaN too) without the temporary array."""
+    hi, lo = float(x.max()), float(x.min())
+    return hi if hi != hi else max(hi, -lo)
 
 
 def noise_model(model: np.ndarray, res: np.ndarray) -> tuple[float, float]:
@@ -384,7 +457,7 @@ def noise_model(model: np.ndarray, res: np.ndarray) -> tuple[float, float]:
     from scipy.optimize import nnls
     model, res = np.ravel(model), np.ravel(res)
     rr, mm = float(res @ res), float(model @ model)
-    if rr / res.size <= (NOISE_MIN * float(np.max(np.abs(model)))) ** 2:
+    if rr / res.size <= (NOISE_MIN * _max_abs(model)) ** 2:
         # clean data: the residuals are the model's (a transient, the discretisation), not
         # a sensor's: relative weights
         return 0.0, max(rr / max(mm, 1e-300), 1e-300)
