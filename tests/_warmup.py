@@ -62,12 +62,25 @@ def _large_strain():
                     protocol={"t_push": 2.0, "t_keep": 1.0, "t_release": 1.0}, output={"dt": 1.0}))
 
 
+def _estimator():
+    """The sweep's compiled estimator (kernels.estimator), which every sweep test reaches."""
+    from rheobatch.identify import Settings, identify
+    from rheobatch.simulate import simulate
+    sc = _scene(effects={"inertia": False}, integrator={"dt": 1.0}, output={"dt": 1.0})
+    r = simulate(sc)
+    pr = sc.protocol
+    identify(r.times, r.normal, r.u_final, sc.mesh, pr.t_push, pr.t_keep, Settings(), boundary=sc.boundary,
+             compiled=True)
+
+
 # measured alone at -O1 (cold cache, numba's start-up in the first): sparse LDL 9.5 s, then the
 # library path 0.3 s (it shares implicit._run); modal 3.3, element 0.7, assembly 1.6, then
 # explicit about 2 s once the passes it shares with the implicit loop are cached; the large-strain
 # element pass about 4 s (loaded machine: 23 s at a load of 12 on 2 cores)
+# (2026-12-22, cold, quiet: sparse 18.9 s; modal 4.3, element 1.0, assembly 2.1, explicit 3.3,
+# large strain 4.7, the estimator's two kernels 2.1 s, which each worker compiled before)
 SHARES = [[_sparse_ldl, _sparse_stepped],
-          [_modal, _element, _assembly, _explicit, _large_strain]]
+          [_modal, _element, _assembly, _explicit, _large_strain, _estimator]]
 
 
 def marker_dir(run_id: str) -> str:

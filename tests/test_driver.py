@@ -274,6 +274,7 @@ def test_an_unreachable_scheduler_is_named(tmp_path, capsys):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow  # 2 s of Dask's own timeout; test_an_unreachable_scheduler_is_named keeps the path
 def test_a_cluster_without_workers_times_out_with_one_line(tmp_path, capsys):
     """With every worker gone the client waited silently forever."""
     distributed = pytest.importorskip("dask.distributed")
