@@ -40,6 +40,8 @@ def test_table_json_and_parquet(sim, tmp_path, capsys):
     d = json.loads(out)
     assert code == 0 and set(TRUTH) <= set(d["values"]) and d["truth"] == TRUTH
     assert max(abs(v) for v in d["error"].values()) < 1e-6  # fractions, as in the tables
+    assert d["units"] == {"E": "Pa", "c1": "Pa*s", "c2": "Pa*s", "gamma": "-"}
+    assert d["error_unit"].startswith("fraction")
     pq = tmp_path / "fit.parquet"
     assert run_cli(capsys, "fit", sim, "--out", pq)[0] == 0
     row = pd.read_parquet(pq).iloc[0]

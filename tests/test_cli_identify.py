@@ -30,6 +30,8 @@ def test_identify_table_json_and_parquet(sim_dir, tmp_path, capsys):
     d = json.loads(out)
     assert {"E", "c1", "c2", "gamma", "stderr", "diagnostics", "truth", "error"} <= set(d)
     assert abs(d["error"]["c1"]) < 1e-8
+    assert d["units"]["E"] == "Pa" and d["units"]["c2"] == "Pa*s" and d["units"]["alpha"] == "1/s"
+    assert d["error_unit"].startswith("fraction")
     pq = tmp_path / "est.parquet"
     assert run_cli(capsys, "identify", sim_dir, "--out", pq)[0] == 0
     row = pd.read_parquet(pq)

@@ -74,12 +74,14 @@ def identify_cmd(folder, scene_path, t1, t2, keep_end, keep_fraction, lag_multip
     if as_json:
         d = {k: est.values[k] for k in (*PARAMS, *INTERMEDIATE)}
         d["stderr"] = est.stderr
+        d["units"] = {k: UNITS[k] for k in (*PARAMS, *INTERMEDIATE)}  # of the values and standard errors
         d["stderr_includes"] = est.diagnostics["stderr_includes"]
         d["diagnostics"] = est.diagnostics
         d["warnings"] = est.warnings
         if truth:
             d["truth"] = truth
-            d["error"] = {k: (None if v is None else v / 100.0) for k, v in errs.items()}
+            d["error"] = {k: (None if v is None else v / 100.0) for k, v in errs.items()}  # fractions
+            d["error_unit"] = "fraction of the truth (the table's error % is 100 x)"
         click.echo(json.dumps(d, sort_keys=True))
         _verdict(est)
         return

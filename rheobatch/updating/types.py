@@ -284,7 +284,8 @@ class FitResult:
                 reg, key = k.split(".", 1)
                 regions.setdefault(reg, {})[key] = v
             d["regions"] = regions
-        d.update(values=self.values, stderr=self.stderr, identifiable=self.identifiable, fixed=self.fixed,
+        d.update(values=self.values, stderr=self.stderr, units=self.units, identifiable=self.identifiable,
+                 fixed=self.fixed,
                  correlation=dict(names=self.names, matrix=np.asarray(self.correlation).tolist()),
                  directions=self.directions, unidentified=[u.as_dict() for u in self.unidentified],
                  n_forward_runs=self.n_forward_runs, n_jacobians=self.n_jacobians, iterations=self.iterations,
@@ -300,4 +301,5 @@ class FitResult:
         if errs:
             d["truth"] = truth
             d["error"] = errs
+            d["error_unit"] = "fraction of the truth"
         return d
