@@ -11,6 +11,9 @@ from ..catalog import LAG_MULTIPLE, MAX_COND
 from ..errors import InputError
 
 
+OPTIONS = ("t1", "t2", "keep_end", "keep_fraction", "lag_multiple", "weights", "sigma_disp", "max_cond")
+
+
 def _sigma(value: str):
     if value == "auto":
         return "auto"
@@ -59,10 +62,15 @@ def identify_cmd(folder, scene_path, t1, t2, keep_end, keep_fraction, lag_multip
     from ..identify import INTERMEDIATE, MEANING, PARAMS, UNITS, Settings, identify_observations
     if out is not None:
         io.check_out_file(Path(out), overwrite, inputs=[p for p in (folder, scene_path) if p])
-    settings = Settings(t1=t1, t2=t2, keep_end=keep_end, keep_fraction=keep_fraction, weights=weights,
-                        lag_multiple=lag_multiple, max_cond=max_cond, sigma_disp=_sigma(sigma_disp))
-    obs = io.read_observations(Path(folder), Path(scene_path) if scene_path else None)
-    est = identify_observations(obs, settings)
+    try:
+        settings = Settings(t1=t1, t2=t2, keep_end=keep_end, keep_fraction=keep_fraction, weights=weights,
+                            lag_multiple=lag_multiple, max_cond=max_cond, sigma_disp=_sigma(sigma_disp))
+        obs = io.read_observations(Path(folder), Path(scene_path) if scene_path else None)
+        est = identify_observations(obs, settings)
+    except InputError as e:
+        if e.field in OPTIONS:  # the library names its Settings field; here the user typed the option
+            raise InputError(f"--{e.field.replace('_', '-')}", e.message) from None
+        raise
     truth = obs.truth
     errs = est.errors_pct(truth) if truth else {}
     if out is not None:
