@@ -220,23 +220,29 @@ class ForwardModel:
             sigma, w, _ = closed.history(closed.Body(branches), tab, self.plan.times,
                                          closed.plate_stiffness(K1phi, self.plan))
             pos = {"forces": ob.t_index, "disp": len(self.plan.times) - 1, "track": ob.track_index}
-        dim = self.scene.mesh.dim
+        out = self._scaled(sigma, w, pos, K1phi, phi)
+        if "forces" in out and self.tare:
+            out["forces"] = self.tare.apply(out["forces"])
+        if not all(np.all(np.isfinite(a)) for a in out.values()):
+            return None
+        return out
+
+    def _scaled(self, sigma, w, pos, K1phi, phi) -> dict:
+        """The observed quantities of the pattern (phi, its unit-modulus force K1phi) scaled by
+        the 1D response (sigma, w) at the record positions pos; without a tare."""
+        ob, dim, bnd = self.observed, self.scene.mesh.dim, self.scene.boundary
         out = {}
         if ob.forces != "none":
-            sign = 1.0 if self.scene.boundary.direction < 0 else -1.0
-            kn = sign * K1phi[self.plan.record_dofs].reshape(-1, dim)[:, self.scene.boundary.axis]
+            sign = 1.0 if bnd.direction < 0 else -1.0
+            kn = sign * K1phi[self.plan.record_dofs].reshape(-1, dim)[:, bnd.axis]
             # the model at a record's own times (the runner's observables interpolate the same way)
             s = at(sigma, self.interp["forces"]) if "forces" in self.interp else sigma[pos["forces"]]
             out["forces"] = (s * kn.sum())[:, None] if ob.forces == "total" else s[:, None] * kn[None, :]
-            if self.tare:
-                out["forces"] = self.tare.apply(out["forces"])
         pattern = phi.reshape(-1, dim)
         if ob.disp != "none":
             out["disp"] = w[pos["disp"]] * pattern[ob.disp_nodes]
         if ob.track_nodes is not None and len(ob.track_nodes):
             out["track"] = w[pos["track"]][:, None, None] * pattern[ob.track_nodes][None]
-        if not all(np.all(np.isfinite(a)) for a in out.values()):
-            return None
         return out
 
     def closed_form_tangent(self, vals: dict, params: list) -> tuple:
@@ -268,27 +274,17 @@ class ForwardModel:
         if moduli:
             dsig[moduli], dw[moduli] = cft.response_tangent(branches, self.scene.protocol, t,
                                                             [dirs[i][1] for i in moduli])
-        ob, dim, bnd = self.observed, self.scene.mesh.dim, self.scene.boundary
-        sign = 1.0 if bnd.direction < 0 else -1.0
-        kn = lambda v: sign * v[self.plan.record_dofs].reshape(-1, dim)[:, bnd.axis]  # noqa: E731
         sens = {g: np.zeros((p, *a.shape)) for g, a in primal.items()}
         for i, (what, _) in enumerate(dirs):
             if what == "none":
                 continue
             # (d sigma, pattern) for a modulus, (sigma, d pattern) for the Poisson ratio
-            s, ws, K1, ph = ((dsig[i], dw[i], K1phi, phi) if what == "modulus" else (sigma, w, dK1phi, dphi))
-            if ob.forces != "none":
-                f = at(s, self.interp["forces"]) if "forces" in self.interp else s[pos["forces"]]
-                k = kn(K1)
-                sens["forces"][i] = (f * k.sum())[:, None] if ob.forces == "total" else f[:, None] * k[None, :]
-                if self.tare:  # the tare's offset is the data's: its linear part only
-                    x = sens["forces"][i]
-                    sens["forces"][i] = self.tare.apply(x) - self.tare.apply(np.zeros_like(x))
-            pattern = ph.reshape(-1, dim)
-            if ob.disp != "none":
-                sens["disp"][i] = ws[pos["disp"]] * pattern[ob.disp_nodes]
-            if "track" in sens:
-                sens["track"][i] = ws[pos["track"]][:, None, None] * pattern[ob.track_nodes][None]
+            d = (self._scaled(dsig[i], dw[i], pos, K1phi, phi) if what == "modulus"
+                 else self._scaled(sigma, w, pos, dK1phi, dphi))
+            if "forces" in d and self.tare:  # the tare's offset is the data's: its linear part only
+                d["forces"] = self.tare.apply(d["forces"]) - self.tare.apply(np.zeros_like(d["forces"]))
+            for g, a in d.items():
+                sens[g][i] = a
         return "tangent (closed-form)", sens, primal
 
     def _cf_times(self):
